@@ -1,0 +1,59 @@
+# Set-up and every job of the project. `make demo` and `make test` work from a fresh clone.
+SHELL := /bin/bash
+PYTHON ?= python3
+VENV := .venv
+PY := $(VENV)/bin/python
+BLENDER_VENV := .venv-blender
+ASSETS ?= ../shared/assets
+OUT ?= out
+SRC ?= $(ASSETS)
+FPS ?= 30
+WORKERS ?= 2
+TORCH_VERSION := 2.13.0
+
+.PHONY: install install-blender demo test test-fast bench lint format ingest clean schemas
+
+$(VENV)/.installed: pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q torch==$(TORCH_VERSION)
+	$(PY) -m pip install -q -e '.[torch,usd,pipeline,dev]'
+	touch $@
+
+install: $(VENV)/.installed
+
+# Blender (bpy 5.0.1) needs numpy<2, so its worker processes get their own environment.
+$(BLENDER_VENV)/.installed:
+	$(PYTHON) -m venv $(BLENDER_VENV)
+	$(BLENDER_VENV)/bin/python -m pip install -q --upgrade pip
+	$(BLENDER_VENV)/bin/python -m pip install -q 'bpy==5.0.1' 'numpy<2'
+	touch $@
+
+install-blender: $(BLENDER_VENV)/.installed
+
+test: install install-blender
+	$(PY) -m pytest -q -m "not slow" --durations=15
+
+test-fast: install
+	$(PY) -m pytest -q -x -m "not slow and not blender"
+
+demo: install install-blender
+	$(PY) -m mobjaverse.demo --assets $(ASSETS) --out demo_out
+
+ingest: install install-blender
+	$(PY) -m mobjaverse.cli ingest $(SRC) --out $(OUT) --fps $(FPS) --workers $(WORKERS)
+
+bench: install
+	$(PY) -m benchmarks.run_all
+
+schemas: install
+	$(PY) -m schemas
+
+lint: install
+	$(PY) -m ruff check mobjaverse pipelines topocap_model schemas tests benchmarks
+
+format: install
+	$(PY) -m ruff format mobjaverse pipelines topocap_model schemas tests benchmarks
+
+clean:
+	rm -rf demo_out bench_out out .pytest_cache

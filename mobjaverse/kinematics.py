@@ -1,0 +1,118 @@
+"""Elastic forward kinematics, analytic IK and linear blend skinning in numpy (REPRESENTATION.md).
+
+This is the reference implementation that readers, curation stages and tests use. The batched,
+differentiable torch version lives in ``topocap_model.kinematics`` and is tested against this one.
+
+For joint ``i`` with parent ``f`` (the root takes ``m_f = m*_f = I`` and ``p_f = p*_f = 0``)::
+
+    m*[t,i] = m*[t,f] · m_f⁻¹ · m_i · r[t,i]
+    p*[t,i] = p*[t,f] + (m*[t,f] · m_f⁻¹) · ((p_i − p_f) + m_i · o[t,i])
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from . import quat
+
+
+def depth_levels(parents: np.ndarray) -> list[np.ndarray]:
+    """Joint indices grouped by depth (root first), for loops whose length is the tree depth."""
+    parents = np.asarray(parents)
+    depth = np.zeros(len(parents), dtype=np.int64)
+    for j in range(1, len(parents)):
+        depth[j] = depth[parents[j]] + 1
+    return [np.nonzero(depth == d)[0] for d in range(int(depth.max()) + 1 if len(depth) else 0)]
+
+
+def _parent_rest(parents, rest_rot, rest_pos):
+    """Rest global rotation and position of each joint's parent (identity and zero for the root)."""
+    par = np.asarray(parents)
+    m_f = np.where((par >= 0)[:, None], rest_rot[np.maximum(par, 0)], quat.identity((), rest_rot.dtype))
+    p_f = np.where((par >= 0)[:, None], rest_pos[np.maximum(par, 0)], 0)
+    return m_f, p_f
+
+
+def forward(parents, rest_rot, rest_pos, rotations, offsets=None):
+    """Posed global orientations and positions.
+
+    Args:
+        parents: ``(J,)`` topologically sorted, ``parents[0] == -1``.
+        rest_rot: ``(J, 4)`` rest global orientations ``m``.
+        rest_pos: ``(J, 3)`` rest global positions ``p``.
+        rotations: ``(..., J, 4)`` local rotations ``r``.
+        offsets: ``(..., J, 3)`` elastic offsets ``o`` (zero when None).
+
+    Returns:
+        ``(m*, p*)`` of shapes ``(..., J, 4)`` and ``(..., J, 3)``, float64.
+    """
+    rest_rot = np.asarray(rest_rot, dtype=np.float64)
+    rest_pos = np.asarray(rest_pos, dtype=np.float64)
+    r = np.asarray(rotations, dtype=np.float64)
+    o = np.zeros(r.shape[:-1] + (3,)) if offsets is None else np.asarray(offsets, dtype=np.float64)
+    par = np.asarray(parents)
+    m_f, p_f = _parent_rest(par, rest_rot, rest_pos)
+    # Constant per joint: the rest frame of i seen from its parent's rest frame.
+    rel_rot = quat.mul(quat.conj(m_f), rest_rot)  # m_f⁻¹ m_i, (J, 4)
+    bone = rest_pos - p_f  # (J, 3)
+    gr = np.empty(r.shape)
+    gp = np.empty(o.shape)
+    for level in depth_levels(par):
+        f = par[level]
+        local_rot = quat.mul(rel_rot[level], r[..., level, :])  # m_f⁻¹ m_i r
+        local_pos = quat.rotate(quat.conj(m_f[level]), bone[level] + quat.rotate(rest_rot[level], o[..., level, :]))
+        if level[0] == 0 and len(level) == 1 and f[0] < 0:
+            gr[..., level, :] = local_rot
+            gp[..., level, :] = local_pos
+            continue
+        pr = gr[..., f, :]
+        gr[..., level, :] = quat.mul(pr, local_rot)
+        gp[..., level, :] = gp[..., f, :] + quat.rotate(pr, local_pos)
+    return gr, gp
+
+
+def inverse(parents, rest_rot, rest_pos, global_rot, global_pos):
+    """Analytic IK (the paper's Eq. 3): local rotations and elastic offsets from posed globals.
+
+    Shapes as :func:`forward`, reversed. Returns ``(r, o)`` in float64.
+    """
+    rest_rot = np.asarray(rest_rot, dtype=np.float64)
+    rest_pos = np.asarray(rest_pos, dtype=np.float64)
+    g_r = np.asarray(global_rot, dtype=np.float64)
+    g_p = np.asarray(global_pos, dtype=np.float64)
+    par = np.asarray(parents)
+    m_f, p_f = _parent_rest(par, rest_rot, rest_pos)
+    is_root = par < 0
+    pidx = np.maximum(par, 0)
+    gf_r = np.where(is_root[:, None], quat.identity((), np.float64), g_r[..., pidx, :])
+    gf_p = np.where(is_root[:, None], 0.0, g_p[..., pidx, :])
+    a = quat.mul(m_f, quat.conj(gf_r))  # m_f (m*_f)⁻¹
+    r = quat.mul(quat.conj(rest_rot), quat.mul(a, g_r))
+    o = quat.rotate(quat.conj(rest_rot), quat.rotate(a, g_p - gf_p) - (rest_pos - p_f))
+    return r, o
+
+
+def skinning_matrices(rest_rot, rest_pos, global_rot, global_pos) -> np.ndarray:
+    """``G*[t,i] · G_i⁻¹`` as ``(..., J, 4, 4)``."""
+    g = quat.compose_matrix(global_pos, global_rot)
+    rest = quat.compose_matrix(rest_pos, rest_rot)
+    return g @ np.linalg.inv(rest)
+
+
+def linear_blend_skin(vertices, joint_indices, joint_weights, skin_mats) -> np.ndarray:
+    """Deform ``vertices (N, 3)`` by LBS.
+
+    Args:
+        joint_indices: ``(N, K)`` joint of each influence.
+        joint_weights: ``(N, K)`` weights (normalised here where their sum is non-zero).
+        skin_mats: ``(J, 4, 4)`` from :func:`skinning_matrices` for one frame.
+    """
+    w = np.asarray(joint_weights, dtype=np.float64)
+    s = w.sum(-1, keepdims=True)
+    w = np.where(s > 0, w / np.where(s > 0, s, 1), 0)
+    v = np.concatenate([np.asarray(vertices, np.float64), np.ones((len(vertices), 1))], axis=-1)
+    mats = np.einsum("nk,nkab->nab", w, skin_mats[np.asarray(joint_indices)])
+    out = np.einsum("nab,nb->na", mats, v)[:, :3]
+    unskinned = s[:, 0] <= 0
+    out[unskinned] = vertices[unskinned]
+    return out

@@ -1,0 +1,74 @@
+"""Readers, chosen by file extension. Each converts its format to REPRESENTATION.md at the boundary.
+
+A reader is ``read(path, *, fps=30.0, limits=DEFAULT_LIMITS, **options) -> ReadResult`` and raises
+:class:`~mobjaverse.readers.base.IngestError` with a reason code for anything it cannot ingest. Readers
+are imported lazily, so a missing optional dependency (usd-core, the Blender environment) only affects
+the files that need it.
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+from pathlib import Path
+
+from ..data import ReadResult
+from .base import DEFAULT_LIMITS, IngestError, Limits
+
+#: extension -> (engine, "module:function")
+READERS: dict[str, tuple[str, str]] = {
+    ".gltf": ("native", "mobjaverse.readers.gltf:read_gltf"),
+    ".glb": ("native", "mobjaverse.readers.gltf:read_gltf"),
+    ".bvh": ("native", "mobjaverse.readers.bvh:read_bvh"),
+    ".npz": ("native", "mobjaverse.readers.mobjaverse_npz:read_npz"),
+    ".usd": ("usd", "mobjaverse.readers.usd:read_usd"),
+    ".usda": ("usd", "mobjaverse.readers.usd:read_usd"),
+    ".usdc": ("usd", "mobjaverse.readers.usd:read_usd"),
+    ".usdz": ("usd", "mobjaverse.readers.usd:read_usd"),
+    ".fbx": ("blender", "mobjaverse.readers.blender:read_blender"),
+    ".dae": ("blender", "mobjaverse.readers.blender:read_blender"),
+    ".blend": ("blender", "mobjaverse.readers.blender:read_blender"),
+    ".obj": ("blender", "mobjaverse.readers.blender:read_blender"),
+}
+
+#: Formats Blender can also read, for ``--engine blender``.
+BLENDER_ALSO = {".gltf", ".glb", ".bvh"}
+
+
+def supported_extensions() -> set[str]:
+    return set(READERS)
+
+
+def engine_for(path: str | os.PathLike, engine: str = "auto") -> str:
+    """Which engine reads ``path``: ``native``, ``usd`` or ``blender``."""
+    ext = Path(path).suffix.lower()
+    if ext not in READERS:
+        raise IngestError("unsupported_format", f"no reader for {ext or 'files without an extension'}", path)
+    if engine == "blender":
+        if READERS[ext][0] == "blender" or ext in BLENDER_ALSO:
+            return "blender"
+        raise IngestError("unsupported_format", f"Blender does not read {ext}", path)
+    if engine not in ("auto", "native"):
+        raise ValueError(f"engine must be auto, native or blender, got {engine!r}")
+    return READERS[ext][0]
+
+
+def _load(spec: str):
+    mod, fn = spec.split(":")
+    return getattr(importlib.import_module(mod), fn)
+
+
+def read_file(path: str | os.PathLike, *, fps: float = 30.0, engine: str = "auto",
+              limits: Limits = DEFAULT_LIMITS, **options) -> ReadResult:  # fmt: skip
+    """Read one file with the reader its extension (and ``engine``) selects."""
+    ext = Path(path).suffix.lower()
+    eng = engine_for(path, engine)
+    spec = "mobjaverse.readers.blender:read_blender" if eng == "blender" else READERS[ext][1]
+    try:
+        reader = _load(spec)
+    except ImportError as e:
+        raise IngestError("missing_dependency", f"{e}", path) from e
+    return reader(Path(path), fps=fps, limits=limits, **options)
+
+
+__all__ = ["READERS", "IngestError", "Limits", "DEFAULT_LIMITS", "read_file", "engine_for", "supported_extensions"]

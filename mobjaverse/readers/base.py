@@ -1,0 +1,102 @@
+"""What every reader shares: the error type, limits on untrusted input, ids, paths and time grids."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+
+class IngestError(Exception):
+    """A source file that cannot be ingested. ``reason`` is a short code counted in the failures table.
+
+    Common reasons: ``empty_file``, ``truncated``, ``parse_error``, ``cyclic_hierarchy``, ``uri_escape``,
+    ``buffer_overrun``, ``non_finite``, ``no_skeleton``, ``no_animation``, ``too_large``, ``unsupported_format``,
+    ``timeout``, ``worker_crashed``, ``missing_dependency``.
+    """
+
+    def __init__(self, reason: str, message: str, path: str | os.PathLike | None = None):
+        self.reason = reason
+        self.message = message
+        self.path = None if path is None else str(path)
+        super().__init__(f"{self.path}: {reason}: {message}" if self.path else f"{reason}: {message}")
+
+
+@dataclass(frozen=True)
+class Limits:
+    """Caps on untrusted input, checked before the expensive work."""
+
+    max_file_bytes: int = 2 << 30
+    max_joints: int = 4096  # the curation stage applies the real window, [2, 128] by default
+    max_frames: int = 200_000
+    max_vertices: int = 5_000_000
+    max_faces: int = 10_000_000
+    max_nodes: int = 100_000
+    max_duration_s: float = 3600.0
+
+
+DEFAULT_LIMITS = Limits()
+
+
+def sha256_file(path: str | os.PathLike, chunk: int = 1 << 20) -> str:
+    """Hex SHA-256 of a file's bytes."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        while block := f.read(chunk):
+            h.update(block)
+    return h.hexdigest()
+
+
+def check_file(path: str | os.PathLike, limits: Limits = DEFAULT_LIMITS) -> int:
+    """Raise IngestError for a missing, empty or oversized file; return its size."""
+    p = Path(path)
+    if not p.is_file():
+        raise IngestError("not_found", "no such file", p)
+    size = p.stat().st_size
+    if size == 0:
+        raise IngestError("empty_file", "file is empty", p)
+    if size > limits.max_file_bytes:
+        raise IngestError("too_large", f"{size} bytes exceeds the limit of {limits.max_file_bytes}", p)
+    return size
+
+
+def safe_join(base_dir: str | os.PathLike, uri: str, source: str | os.PathLike) -> Path:
+    """Resolve a relative URI inside ``base_dir``; anything that escapes it (``..``, absolute, scheme) is refused.
+
+    Raises:
+        IngestError: ``uri_escape`` naming the URI; the target is never opened.
+    """
+    from urllib.parse import unquote, urlparse
+
+    parsed = urlparse(uri)
+    if parsed.scheme or parsed.netloc or uri.startswith(("/", "\\")) or (len(uri) > 1 and uri[1] == ":"):
+        raise IngestError("uri_escape", f"URI {uri!r} is not a relative path inside the asset's folder", source)
+    base = Path(base_dir).resolve()
+    target = (base / unquote(parsed.path)).resolve()
+    if target != base and base not in target.parents:
+        raise IngestError("uri_escape", f"URI {uri!r} points outside the asset's folder", source)
+    return target
+
+
+def asset_id(sha256: str, index: int = 0, count: int = 1) -> str:
+    """Stable asset id: the first 16 hex digits of the file's hash, plus ``-s<k>`` when a file has several rigs."""
+    return sha256[:16] if count <= 1 else f"{sha256[:16]}-s{index}"
+
+
+def clip_id(asset: str, index: int) -> str:
+    """Stable clip id within an asset."""
+    return f"{asset}/{index:04d}"
+
+
+def frame_times(start: float, end: float, fps: float) -> np.ndarray:
+    """Sample times from ``start`` to ``end`` inclusive at ``fps`` (the end is included when it falls on the grid).
+
+    A zero-length range gives one frame.
+    """
+    if end < start:
+        raise ValueError(f"end {end} before start {start}")
+    n = int(np.floor((end - start) * fps + 1e-6)) + 1
+    return start + np.arange(n, dtype=np.float64) / fps

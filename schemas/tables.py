@@ -1,0 +1,139 @@
+"""Versioned Arrow schemas of every table the project writes. Each column carries its documentation.
+
+Array columns are Arrow ``binary`` holding raw little-endian, row-major bytes; the field metadata gives
+``dtype`` and ``shape`` (symbols: T = ``num_frames``, J = ``num_joints``, N = ``num_vertices``,
+F = ``num_faces``, K = ``skin_influences``). The encoding was chosen by measurement
+(``benchmarks/bench_shards.py``): binary blobs decode without copies (``numpy.frombuffer``) and scan
+about twice as fast as nested ``list<float>`` columns.
+
+Versioning: ``SCHEMA_VERSION`` is stored in every file's schema metadata. Adding a nullable column is a
+minor bump; renaming, removing or changing a column's meaning is a major bump.
+"""
+
+from __future__ import annotations
+
+import pyarrow as pa
+
+SCHEMA_VERSION = "1.0"
+
+
+def _f(name: str, typ: pa.DataType, doc: str, nullable: bool = False, dtype: str | None = None, shape: str | None = None):
+    meta = {"doc": doc}
+    if dtype:
+        meta["dtype"] = dtype
+    if shape:
+        meta["shape"] = shape
+    return pa.field(name, typ, nullable=nullable, metadata=meta)
+
+
+def _schema(name: str, fields: list[pa.Field]) -> pa.Schema:
+    return pa.schema(fields, metadata={"mobjaverse.table": name, "mobjaverse.schema_version": SCHEMA_VERSION})
+
+
+_SKELETON = [
+    _f("num_joints", pa.int32(), "J, number of joints"),
+    _f("joint_names", pa.list_(pa.string()), "joint names (may be empty strings; nothing depends on them)"),
+    _f("parents", pa.list_(pa.int32()), "parent index per joint, topologically sorted, -1 for the root (index 0)"),
+    _f("rest_positions", pa.binary(), "rest global joint positions p, metres, Y up", dtype="float32", shape="J,3"),
+    _f("rest_rotations", pa.binary(), "rest global joint orientations m, unit quaternions (w, x, y, z)",
+       dtype="float32", shape="J,4"),
+    _f("topology_hash", pa.string(), "canonical rooted-tree hash (AHU), independent of joint order and names"),
+    _f("rig_hash", pa.string(), "topology plus rest geometry quantised relative to the skeleton's size"),
+]
+
+_PROVENANCE = [
+    _f("source_path", pa.string(), "path of the source file as given to ingest"),
+    _f("source_format", pa.string(), "reader that produced the row: gltf, glb, bvh, mobjaverse_npz, fbx, usd, ..."),
+    _f("sha256", pa.string(), "SHA-256 of the source file's bytes"),
+    _f("licence", pa.string(), "licence of the source when known", nullable=True),
+]
+
+CLIP_SCHEMA = _schema(
+    "clips",
+    [
+        _f("clip_id", pa.string(), "unique clip id, <asset_id>/<index>"),
+        _f("asset_id", pa.string(), "the asset (rig, mesh, skin) this clip animates; key into the asset table"),
+        *_PROVENANCE[:2],
+        _f("clip_name", pa.string(), "the source's name for the animation, or a generated one"),
+        _f("fps", pa.float32(), "frames per second of the motion arrays"),
+        _f("source_fps", pa.float32(), "frame rate of the source before resampling", nullable=True),
+        _f("num_frames", pa.int32(), "T, number of frames"),
+        *_SKELETON,
+        _f("rotations", pa.binary(), "local rotations r relative to each joint's rest frame, (w, x, y, z)",
+           dtype="float32", shape="T,J,4"),
+        _f("offsets", pa.binary(), "elastic offsets o in each joint's rest frame, metres", dtype="float32",
+           shape="T,J,3"),
+        _f("joint_skin_weight", pa.binary(), "total skin weight per joint over all vertices (zeros without skin)",
+           dtype="float32", shape="J"),
+        *_PROVENANCE[2:],
+        _f("category", pa.string(), "one of the eight Mobjaverse categories, when known", nullable=True),
+        _f("category_inferred", pa.bool_(), "true when category was inferred from the skeleton, not metadata",
+           nullable=True),
+        _f("split", pa.string(), "train, val_seen or val_unseen once the split stage ran", nullable=True),
+        _f("source_frames", pa.binary(), "indices of the source frames kept by static-frame merging",
+           nullable=True, dtype="int32", shape="T"),
+        _f("meta_json", pa.string(), "JSON object of further metadata (standardisation applied, ...)", nullable=True),
+    ],
+)
+
+ASSET_SCHEMA = _schema(
+    "assets",
+    [
+        _f("asset_id", pa.string(), "unique asset id, the first 16 hex digits of sha256 (plus -s<k> per rig)"),
+        *_PROVENANCE,
+        *_SKELETON,
+        _f("num_vertices", pa.int32(), "N, number of mesh vertices (0 without a mesh)"),
+        _f("num_faces", pa.int32(), "F, number of triangles"),
+        _f("vertices", pa.binary(), "rest-pose vertex positions, metres, Y up", dtype="float32", shape="N,3"),
+        _f("faces", pa.binary(), "triangle vertex indices", dtype="int32", shape="F,3"),
+        _f("uvs", pa.binary(), "per-vertex texture coordinates", nullable=True, dtype="float32", shape="N,2"),
+        _f("skin_influences", pa.int32(), "K, influences per vertex (0 without a skin)"),
+        _f("skin_joints", pa.binary(), "joint index of each influence", dtype="int32", shape="N,K"),
+        _f("skin_weights", pa.binary(), "influence weights, rows normalised to sum 1 where non-zero",
+           dtype="float32", shape="N,K"),
+        _f("joint_skin_weight", pa.binary(), "total skin weight per joint", dtype="float32", shape="J"),
+        _f("textures", pa.list_(pa.struct([("name", pa.string()), ("uri", pa.string()), ("mime", pa.string()),
+                                           ("data", pa.binary())])),
+           "images used by the materials: a URI relative to the source, or the embedded bytes"),
+        _f("meta_json", pa.string(), "JSON object of further metadata", nullable=True),
+    ],
+)
+
+DECISIONS_SCHEMA = _schema(
+    "decisions",
+    [
+        _f("item_id", pa.string(), "clip_id, or the source path for file-level decisions"),
+        _f("item_kind", pa.string(), "clip or file"),
+        _f("stage", pa.string(), "name of the stage that decided"),
+        _f("kept", pa.bool_(), "false when the item was dropped"),
+        _f("changed", pa.bool_(), "true when the item was kept but modified"),
+        _f("reason", pa.string(), "short reason code, such as too_many_joints or static_motion"),
+        _f("message", pa.string(), "human-readable detail"),
+        _f("metrics", pa.map_(pa.string(), pa.float64()), "numbers behind the decision"),
+    ],
+)
+
+FAILURES_SCHEMA = _schema(
+    "failures",
+    [
+        _f("source_path", pa.string(), "the file that failed"),
+        _f("source_format", pa.string(), "the reader that was tried"),
+        _f("reason", pa.string(), "short reason code (IngestError.reason)"),
+        _f("message", pa.string(), "human-readable detail"),
+        _f("sha256", pa.string(), "SHA-256 of the file when it could be read", nullable=True),
+        _f("log_path", pa.string(), "per-asset log of a worker process (Blender), when kept", nullable=True),
+    ],
+)
+
+SCHEMAS = {"clips": CLIP_SCHEMA, "assets": ASSET_SCHEMA, "decisions": DECISIONS_SCHEMA, "failures": FAILURES_SCHEMA}
+
+
+def describe(schema: pa.Schema) -> str:
+    """Markdown table of a schema's columns and their documentation."""
+    lines = ["| column | type | dtype, shape | doc |", "|---|---|---|---|"]
+    for f in schema:
+        m = {k.decode(): v.decode() for k, v in (f.metadata or {}).items()}
+        ds = f"{m['dtype']} ({m['shape']})" if "dtype" in m else ""
+        null = " (nullable)" if f.nullable else ""
+        lines.append(f"| `{f.name}` | {f.type}{null} | {ds} | {m.get('doc', '')} |")
+    return "\n".join(lines)
