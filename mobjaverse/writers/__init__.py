@@ -1,0 +1,1 @@
+"""Writers from the data model to interchange formats (BVH, glTF) for retargeted or curated motion."""

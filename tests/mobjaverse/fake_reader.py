@@ -1,0 +1,28 @@
+"""A tiny reader for ingest tests: a ``.mjv`` file holds JSON describing a generated clip, or a failure to raise."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+from mobjaverse import synthetic
+from mobjaverse.data import ReadResult
+from mobjaverse.readers.base import IngestError, check_file, sha256_file
+
+
+def read_fake(path: Path, *, fps: float = 30.0, limits=None, **_) -> ReadResult:
+    check_file(path)
+    spec = json.loads(Path(path).read_text())
+    if spec.get("fail"):
+        raise IngestError(spec["fail"], "fixture asked to fail", path)
+    if spec.get("crash"):
+        raise RuntimeError("reader bug")
+    if spec.get("exit"):
+        os._exit(3)
+    clip = synthetic.make_clip(spec["index"], spec.get("joints", 8), spec.get("frames", 12), fps=fps)
+    sha = sha256_file(path)
+    prov = clip.provenance.__class__(str(path), sha, "mjv", None, fps)
+    clip = clip.replace(provenance=prov, clip_id=f"{sha[:16]}/0000", asset_id=sha[:16])
+    asset = synthetic.make_asset(clip)
+    return ReadResult([asset], [clip], ["fixture warning"])
