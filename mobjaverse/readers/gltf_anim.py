@@ -1,0 +1,167 @@
+"""glTF animations: channels read and checked, samplers evaluated (LINEAR with slerp, STEP, CUBICSPLINE).
+
+A channel animates one ``translation``, ``rotation`` or ``scale`` of one node (morph ``weights`` are not part
+of the skeleton and are skipped). Sampling follows the glTF 2.0 specification: before the first key the first
+value holds, after the last key the last value holds; CUBICSPLINE keys store ``(in-tangent, value, out-tangent)``
+and tangents are scaled by the key interval; rotations are renormalised after interpolation.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+import numpy as np
+
+from .. import quat
+from .base import IngestError
+from .gltf_io import Document, index
+from .gltf_scene import Hierarchy
+
+PATH_SIZES = {"translation": 3, "rotation": 4, "scale": 3}
+INTERPOLATIONS = ("LINEAR", "STEP", "CUBICSPLINE")
+#: names converters give animations nobody named ("", "Animation_0", "anim.3", "Take 001", "default", "7").
+#: Blender's "Action.001" is not among them: it names a real action (07_nla-anim.gltf has three).
+AUTO_NAME = re.compile(r"^\s*(animation|anim|take|default)?[\s_.\-]*\d*\s*$", re.IGNORECASE)
+
+
+@dataclass
+class Channel:
+    """One animated property: key ``times (K,)`` and ``values (K, C)``, or ``(K, 3, C)`` for CUBICSPLINE."""
+
+    node: int
+    path: str
+    interpolation: str
+    times: np.ndarray
+    values: np.ndarray
+
+    def sample(self, t: np.ndarray) -> np.ndarray:
+        """Values ``(T, C)`` at times ``t (T,)``; rotations come back as unit ``(w, x, y, z)``."""
+        times, k = self.times, len(self.times)
+        t = np.asarray(t, dtype=np.float64)
+        if self.interpolation == "CUBICSPLINE":
+            out = _cubic(times, self.values, t)
+        elif k == 1:
+            out = np.repeat(self.values[:1], len(t), axis=0)
+        elif self.interpolation == "STEP":
+            out = self.values[np.clip(np.searchsorted(times, t, side="right") - 1, 0, k - 1)]
+        else:
+            i = np.clip(np.searchsorted(times, t, side="right") - 1, 0, k - 2)
+            dt = times[i + 1] - times[i]
+            u = np.clip(np.where(dt > 0, (t - times[i]) / np.where(dt > 0, dt, 1), 0.0), 0.0, 1.0)
+            a, b = self.values[i], self.values[i + 1]
+            out = quat.slerp(a, b, u) if self.path == "rotation" else a + (b - a) * u[:, None]
+        return quat.normalize(out) if self.path == "rotation" else out
+
+
+def _cubic(times: np.ndarray, values: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Hermite spline of glTF CUBICSPLINE keys ``values (K, 3, C)`` = (in-tangent, value, out-tangent)."""
+    k = len(times)
+    if k == 1:
+        return np.repeat(values[:1, 1], len(t), axis=0)
+    i = np.clip(np.searchsorted(times, t, side="right") - 1, 0, k - 2)
+    dt = times[i + 1] - times[i]
+    s = np.clip(np.where(dt > 0, (t - times[i]) / np.where(dt > 0, dt, 1), 0.0), 0.0, 1.0)[:, None]
+    s2, s3 = s * s, s * s * s
+    d = dt[:, None]
+    p0, m0 = values[i, 1], values[i, 2] * d
+    p1, m1 = values[i + 1, 1], values[i + 1, 0] * d
+    return (2 * s3 - 3 * s2 + 1) * p0 + (s3 - 2 * s2 + s) * m0 + (-2 * s3 + 3 * s2) * p1 + (s3 - s2) * m1
+
+
+@dataclass
+class Animation:
+    """One glTF animation: its channels and key-time range in seconds."""
+
+    index: int
+    name: str | None
+    channels: list[Channel]
+    start: float
+    end: float
+
+    @property
+    def nodes(self) -> set[int]:
+        return {c.node for c in self.channels}
+
+
+def load_animations(doc: Document, h: Hierarchy) -> list[Animation]:
+    """Every animation of ``doc`` with at least one node TRS channel, keyframes checked."""
+    out = []
+    num_nodes = len(h.parents)
+    for a_i, anim in enumerate(doc.gltf.animations or []):
+        samplers = anim.samplers or []
+        channels = []
+        for c_i, ch in enumerate(anim.channels or []):
+            what = f"animation {a_i} channel {c_i}"
+            target = ch.target
+            if target is None or target.path not in PATH_SIZES or target.node is None:
+                continue  # morph weights, or a target only an extension understands
+            node = index(target.node, num_nodes, f"{what} target node", doc.path)
+            sampler = samplers[index(ch.sampler, len(samplers), f"{what} sampler", doc.path)]
+            interp = sampler.interpolation or "LINEAR"
+            if interp not in INTERPOLATIONS:
+                raise IngestError("bad_animation", f"{what}: unknown interpolation {interp!r}", doc.path)
+            times = doc.accessor(sampler.input)
+            values = doc.accessor(sampler.output)
+            if times.shape[1] != 1 or len(times) == 0:
+                raise IngestError("bad_animation", f"{what}: sampler input must be non-empty SCALAR times", doc.path)
+            times = times[:, 0].astype(np.float64)
+            size = PATH_SIZES[target.path]
+            per_key = 3 if interp == "CUBICSPLINE" else 1
+            if values.shape != (len(times) * per_key, size):
+                raise IngestError("bad_animation", f"{what}: {values.shape[0]}x{values.shape[1]} output values for "
+                                  f"{len(times)} keys of a {size}-vector {interp} sampler", doc.path)  # fmt: skip
+            if not (np.all(np.isfinite(times)) and np.all(np.isfinite(values))):
+                raise IngestError("non_finite", f"{what}: keyframes hold NaN or infinite values", doc.path)
+            if np.any(np.diff(times) < 0):
+                raise IngestError("bad_animation", f"{what}: key times decrease", doc.path)
+            values = values.astype(np.float64)
+            if target.path == "rotation":
+                values = quat.from_xyzw(values)
+            if per_key == 3:
+                values = values.reshape(len(times), 3, size)
+            channels.append(Channel(node, target.path, interp, times, values))
+        if channels:
+            start = min(float(c.times[0]) for c in channels)
+            end = max(float(c.times[-1]) for c in channels)
+            name = anim.name if isinstance(anim.name, str) else None
+            out.append(Animation(a_i, name, channels, start, end))
+    return out
+
+
+def group_animations(anims: list[Animation], rtol: float = 1e-4) -> list[list[Animation]]:
+    """Animations grouped into clips: one group per animation, except the per-joint split some exporters write.
+
+    Several animations that carry no real names, animate disjoint nodes and share one time range are one
+    motion cut into pieces; they become one group.
+    """
+    if len(anims) < 2:
+        return [[a] for a in anims]
+    auto = all(a.name is None or AUTO_NAME.match(a.name) for a in anims)
+    seen: set[int] = set()
+    disjoint = True
+    for a in anims:
+        if seen & a.nodes:
+            disjoint = False
+        seen |= a.nodes
+    span = max(abs(anims[0].end - anims[0].start), 1e-6)
+    same = all(
+        abs(a.start - anims[0].start) <= rtol * span and abs(a.end - anims[0].end) <= rtol * span for a in anims
+    )
+    return [list(anims)] if auto and disjoint and same else [[a] for a in anims]
+
+
+def local_matrices(h: Hierarchy, channels: list[Channel], t: np.ndarray) -> dict[int, np.ndarray]:
+    """``node -> (T, 4, 4)`` local matrices at times ``t`` for every node a channel animates."""
+    per_node: dict[int, dict[str, np.ndarray]] = {}
+    for ch in channels:
+        per_node.setdefault(ch.node, {})[ch.path] = ch.sample(t)
+    out = {}
+    n = len(t)
+    for node, props in per_node.items():
+        t0, q0, s0 = h.trs[node]
+        tr = props.get("translation", np.broadcast_to(t0, (n, 3)))
+        rot = props.get("rotation", np.broadcast_to(q0, (n, 4)))
+        sc = props.get("scale", np.broadcast_to(s0, (n, 3)))
+        out[node] = quat.compose_matrix(tr, rot, sc)
+    return out

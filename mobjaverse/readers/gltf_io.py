@@ -1,0 +1,277 @@
+"""glTF 2.0 containers and binary data: GLB framing, JSON, buffers, bounds-checked accessors, images.
+
+Everything here treats the file as untrusted: GLB chunk lengths, buffer sizes, buffer views and accessor
+ranges are checked against the bytes actually present before any array is built, external URIs are
+resolved with :func:`~mobjaverse.readers.base.safe_join` (a URI escaping the asset's folder is refused and
+never opened), and every failure is an :class:`~mobjaverse.readers.base.IngestError` naming the file.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+import struct
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+from urllib.parse import unquote
+
+import numpy as np
+import pygltflib
+
+from .base import IngestError, Limits, safe_join
+
+GLB_MAGIC = b"glTF"
+CHUNK_JSON = 0x4E4F534A
+CHUNK_BIN = 0x004E4942
+
+#: componentType -> little-endian numpy dtype
+COMPONENT_DTYPES = {5120: "<i1", 5121: "<u1", 5122: "<i2", 5123: "<u2", 5125: "<u4", 5126: "<f4"}
+#: accessor type -> number of components
+TYPE_SIZES = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT2": 4, "MAT3": 9, "MAT4": 16}
+#: the divisor of normalised integer components (signed ones are clamped to -1 below)
+_NORMALISERS = {5120: 127.0, 5121: 255.0, 5122: 32767.0, 5123: 65535.0, 5125: 4294967295.0}
+
+
+def index(value, count: int, what: str, path: Path) -> int:
+    """Check a JSON index into an array of ``count`` items."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not 0 <= value < count:
+        raise IngestError("bad_reference", f"{what} {value!r} is not an index into {count} items", path)
+    return int(value)
+
+
+def _split_glb(data: bytes, path: Path) -> tuple[bytes, bytes | None]:
+    """The JSON chunk and the optional BIN chunk of a GLB file."""
+    if len(data) < 12:
+        raise IngestError("truncated", f"GLB header needs 12 bytes, file has {len(data)}", path)
+    _, version, length = struct.unpack_from("<4sII", data, 0)
+    if version != 2:
+        raise IngestError("parse_error", f"GLB version {version}, only 2 is supported", path)
+    if length > len(data):
+        raise IngestError("truncated", f"GLB header declares {length} bytes, file has {len(data)}", path)
+    chunks, offset = [], 12
+    while offset + 8 <= length:
+        size, kind = struct.unpack_from("<II", data, offset)
+        if offset + 8 + size > length:
+            raise IngestError("truncated", f"GLB chunk at byte {offset} declares {size} bytes past the end", path)
+        chunks.append((kind, data[offset + 8 : offset + 8 + size]))
+        offset += 8 + size + (-size % 4)  # chunks are 4-byte aligned
+    if not chunks or chunks[0][0] != CHUNK_JSON:
+        raise IngestError("truncated" if not chunks else "parse_error", "GLB has no JSON chunk first", path)
+    binary = next((c for k, c in chunks[1:] if k == CHUNK_BIN), None)
+    return chunks[0][1], binary
+
+
+def _parse_json(text: bytes, path: Path) -> dict:
+    try:
+        s = text.decode("utf-8-sig")
+    except UnicodeDecodeError as e:
+        raise IngestError("parse_error", f"JSON is not UTF-8 ({e.reason} at byte {e.start})", path) from e
+    try:
+        doc = json.loads(s)
+    except json.JSONDecodeError as e:
+        cut = e.pos >= len(s.rstrip()) or e.msg.startswith("Unterminated string")  # the text just stops
+        raise IngestError("truncated" if cut else "parse_error", f"invalid JSON: {e.msg} at char {e.pos}", path) from e
+    except RecursionError as e:
+        raise IngestError("parse_error", "JSON nested too deeply", path) from e
+    if not isinstance(doc, dict) or not isinstance(doc.get("asset"), dict):
+        raise IngestError("parse_error", "not a glTF document (no top-level 'asset' object)", path)
+    version = str(doc["asset"].get("version", ""))
+    if not version.startswith("2"):
+        raise IngestError("unsupported_format", f"glTF version {version!r}, only 2.x is supported", path)
+    return doc
+
+
+@dataclass
+class Document:
+    """A parsed glTF file with lazily loaded, size-checked buffers.
+
+    Attributes:
+        gltf: the pygltflib object model.
+        path: the source file (for error messages and URI resolution).
+        glb_bin: the BIN chunk of a GLB file (buffer 0 when its URI is absent).
+    """
+
+    gltf: pygltflib.GLTF2
+    path: Path
+    limits: Limits
+    glb_bin: bytes | None = None
+    is_glb: bool = False
+    _buffers: dict[int, bytes] = field(default_factory=dict)
+
+    @property
+    def folder(self) -> Path:
+        return self.path.parent
+
+    def buffer(self, i: int) -> bytes:
+        """The bytes of buffer ``i``, no longer than its declared ``byteLength``."""
+        if i in self._buffers:
+            return self._buffers[i]
+        buffers = self.gltf.buffers or []
+        b = buffers[index(i, len(buffers), "buffer", self.path)]
+        declared = b.byteLength
+        if isinstance(declared, bool) or not isinstance(declared, int) or declared < 0:
+            raise IngestError("parse_error", f"buffer {i} has no valid byteLength ({declared!r})", self.path)
+        if b.uri is None:
+            if i != 0 or self.glb_bin is None:
+                raise IngestError("parse_error", f"buffer {i} has no URI and there is no GLB binary chunk", self.path)
+            data = self.glb_bin
+        else:
+            data = self.read_uri(b.uri, f"buffer {i}")
+        if len(data) < declared:
+            raise IngestError("truncated", f"buffer {i} declares {declared} bytes but holds {len(data)}", self.path)
+        data = data[:declared]
+        self._buffers[i] = data
+        return data
+
+    def read_uri(self, uri: str, what: str) -> bytes:
+        """Bytes of a ``data:`` URI or of a file inside the asset's folder (checked before it is opened)."""
+        if not isinstance(uri, str):
+            raise IngestError("parse_error", f"{what} URI is not a string", self.path)
+        if uri.startswith("data:"):
+            return decode_data_uri(uri, what, self.path)
+        target = safe_join(self.folder, uri, self.path)
+        if not target.is_file():
+            raise IngestError("missing_file", f"{what} file {uri!r} not found next to the asset", self.path)
+        size = target.stat().st_size
+        if size > self.limits.max_file_bytes:
+            raise IngestError("too_large", f"{what} file {uri!r} has {size} bytes", self.path)
+        return target.read_bytes()
+
+    def buffer_view(self, i: int) -> tuple[bytes, int, int, int | None]:
+        """``(buffer bytes, byteOffset, byteLength, byteStride)`` of buffer view ``i``, bounds checked."""
+        views = self.gltf.bufferViews or []
+        v = views[index(i, len(views), "bufferView", self.path)]
+        data = self.buffer(index(v.buffer, len(self.gltf.buffers or []), f"bufferView {i} buffer", self.path))
+        off, length = v.byteOffset or 0, v.byteLength
+        if not all(isinstance(x, int) and not isinstance(x, bool) and x >= 0 for x in (off, length)):
+            raise IngestError("parse_error", f"bufferView {i} has an invalid offset or length", self.path)
+        if off + length > len(data):
+            raise IngestError("buffer_overrun", f"bufferView {i} spans bytes {off}..{off + length} of a "
+                              f"{len(data)}-byte buffer", self.path)  # fmt: skip
+        stride = v.byteStride
+        if stride is not None and (not isinstance(stride, int) or not 4 <= stride <= 252):
+            raise IngestError("parse_error", f"bufferView {i} has an invalid byteStride {stride!r}", self.path)
+        return data, off, length, stride
+
+    def accessor(self, i: int, *, float64: bool = True) -> np.ndarray:
+        """Decode accessor ``i`` to ``(count, components)`` (normalised integers become floats in [0, 1] / [-1, 1])."""
+        accessors = self.gltf.accessors or []
+        a = accessors[index(i, len(accessors), "accessor", self.path)]
+        ctype, atype, count = a.componentType, a.type, a.count
+        if ctype not in COMPONENT_DTYPES or atype not in TYPE_SIZES:
+            raise IngestError("parse_error", f"accessor {i} has componentType {ctype!r} / type {atype!r}", self.path)
+        if isinstance(count, bool) or not isinstance(count, int) or count < 0:
+            raise IngestError("parse_error", f"accessor {i} has an invalid count {count!r}", self.path)
+        dtype = np.dtype(COMPONENT_DTYPES[ctype])
+        ncomp = TYPE_SIZES[atype]
+        if atype.startswith("MAT") and dtype.itemsize < 4 and atype != "MAT4":
+            raise IngestError("unsupported_format", f"accessor {i}: padded small-integer matrices", self.path)
+        elem = ncomp * dtype.itemsize
+        if a.bufferView is None:
+            out = np.zeros((count, ncomp), dtype)
+        else:
+            data, off, length, stride = self.buffer_view(a.bufferView)
+            stride = stride or elem
+            start = a.byteOffset or 0
+            if not isinstance(start, int) or start < 0 or stride < elem:
+                raise IngestError("parse_error", f"accessor {i} has an invalid byteOffset or stride", self.path)
+            need = 0 if count == 0 else start + stride * (count - 1) + elem
+            if need > length:
+                raise IngestError("buffer_overrun", f"accessor {i} needs {need} bytes of bufferView {a.bufferView}, "
+                                  f"which has {length} (count {count})", self.path)  # fmt: skip
+            if count == 0:
+                out = np.zeros((0, ncomp), dtype)
+            else:
+                view = np.ndarray(
+                    (count, ncomp), dtype, buffer=data, offset=off + start, strides=(stride, dtype.itemsize)
+                )
+                out = view.copy()
+        if a.sparse is not None:
+            out = self._apply_sparse(i, a, out)
+        if a.normalized and ctype != 5126:
+            res = out.astype(np.float64) / _NORMALISERS[ctype]
+            out = np.maximum(res, -1.0)
+        elif ctype == 5126 and float64:
+            out = out.astype(np.float64)
+        return out
+
+    def _apply_sparse(self, i: int, a, out: np.ndarray) -> np.ndarray:
+        s = a.sparse
+        n = s.count
+        if isinstance(n, bool) or not isinstance(n, int) or not 0 <= n <= len(out):
+            raise IngestError("parse_error", f"accessor {i} has an invalid sparse count {n!r}", self.path)
+        idx = self._raw(s.indices.bufferView, s.indices.byteOffset or 0, n, 1, s.indices.componentType, i)[:, 0]
+        if n and idx.max() >= len(out):
+            raise IngestError("buffer_overrun", f"accessor {i} sparse index {int(idx.max())} beyond {len(out)}",
+                              self.path)  # fmt: skip
+        vals = self._raw(s.values.bufferView, s.values.byteOffset or 0, n, out.shape[1], a.componentType, i)
+        out = out.copy()
+        out[idx.astype(np.int64)] = vals
+        return out
+
+    def _raw(self, view: int, start: int, count: int, ncomp: int, ctype, i: int) -> np.ndarray:
+        if ctype not in COMPONENT_DTYPES:
+            raise IngestError("parse_error", f"accessor {i} sparse componentType {ctype!r}", self.path)
+        dtype = np.dtype(COMPONENT_DTYPES[ctype])
+        data, off, length, _ = self.buffer_view(view)
+        need = start + count * ncomp * dtype.itemsize
+        if not isinstance(start, int) or start < 0 or need > length:
+            raise IngestError("buffer_overrun", f"accessor {i} sparse data needs {need} bytes of bufferView {view}, "
+                              f"which has {length}", self.path)  # fmt: skip
+        return np.frombuffer(data, dtype, count * ncomp, off + start).reshape(count, ncomp).copy()
+
+    def image_bytes(self, i: int) -> tuple[str | None, bytes | None, str | None]:
+        """``(relative uri, embedded bytes, mime)`` of image ``i``; a file URI is checked but not read."""
+        images = self.gltf.images or []
+        im = images[index(i, len(images), "image", self.path)]
+        if im.uri is not None:
+            if not isinstance(im.uri, str):
+                raise IngestError("parse_error", f"image {i} URI is not a string", self.path)
+            if im.uri.startswith("data:"):
+                mime = im.uri[5:].split(";", 1)[0].split(",", 1)[0] or im.mimeType
+                return None, decode_data_uri(im.uri, f"image {i}", self.path), mime
+            safe_join(self.folder, im.uri, self.path)
+            return unquote(im.uri), None, im.mimeType
+        if im.bufferView is not None:
+            data, off, length, _ = self.buffer_view(im.bufferView)
+            return None, bytes(data[off : off + length]), im.mimeType
+        return None, None, im.mimeType
+
+
+def decode_data_uri(uri: str, what: str, path: Path) -> bytes:
+    """The payload of a ``data:[mime][;base64],...`` URI."""
+    head, sep, payload = uri.partition(",")
+    if not sep:
+        raise IngestError("parse_error", f"{what} data URI has no ',' separator", path)
+    if head.endswith(";base64"):
+        try:
+            return base64.b64decode(payload, validate=False)
+        except (ValueError, TypeError) as e:
+            raise IngestError("parse_error", f"{what} data URI is not valid base64: {e}", path) from e
+    return unquote(payload).encode("latin-1", errors="replace")
+
+
+def load_document(path: Path, limits: Limits) -> Document:
+    """Parse a ``.gltf`` or ``.glb`` file (recognised by its bytes, not its extension) into a :class:`Document`."""
+    data = path.read_bytes()
+    glb_bin, is_glb = None, data[:4] == GLB_MAGIC
+    if is_glb:
+        text, glb_bin = _split_glb(data, path)
+    elif path.suffix.lower() == ".glb":
+        raise IngestError("parse_error", f"not a GLB file (magic {data[:4]!r})", path)
+    else:
+        text = data
+    doc = _parse_json(text, path)
+    try:
+        with warnings.catch_warnings():  # dataclasses_json warns about optional fields such as a missing 'scene'
+            warnings.simplefilter("ignore")
+            gltf = pygltflib.GLTF2.from_dict(doc)
+    except Exception as e:  # pygltflib raises whatever its decoder meets on malformed fields
+        raise IngestError("parse_error", f"malformed glTF structure: {type(e).__name__}: {e}", path) from e
+    caps = (("nodes", gltf.nodes, limits.max_nodes), ("accessors", gltf.accessors, 16 * limits.max_nodes),
+            ("animations", gltf.animations, limits.max_nodes))  # fmt: skip
+    for what, items, cap in caps:
+        if items is not None and len(items) > cap:
+            raise IngestError("too_large", f"{len(items)} {what} exceed the limit of {cap}", path)
+    return Document(gltf, path, limits, glb_bin, is_glb)

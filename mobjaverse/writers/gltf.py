@@ -1,0 +1,155 @@
+"""Write a clip (and optionally its asset's mesh and skin) as glTF 2.0: ``.gltf`` with embedded buffers or ``.glb``.
+
+One node per joint carries the rest local transform (``m_f⁻¹ m_i``, ``m_f⁻¹ (p_i − p_f)``); one animation holds
+the clip's motion as LINEAR rotation and translation channels per joint, where the posed local transform is
+exactly what the elastic FK of REPRESENTATION.md defines::
+
+    rotation[t, i]    = m_f⁻¹ · m_i · r[t, i]
+    translation[t, i] = m_f⁻¹ · (p_i − p_f) + (m_f⁻¹ · m_i) · o[t, i]
+
+so any glTF viewer shows the same joint world transforms as :meth:`~mobjaverse.data.Clip.world`. With an asset,
+the mesh is a separate top-level node bound to a skin whose inverse bind matrices are the inverse rest frames.
+Textures are not written.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+import os
+import struct
+from pathlib import Path
+
+import numpy as np
+
+from .. import quat
+from ..data import Asset, Clip
+
+_FLOAT, _USHORT, _UINT = 5126, 5123, 5125
+_TYPES = {1: "SCALAR", 2: "VEC2", 3: "VEC3", 4: "VEC4", 16: "MAT4"}
+
+
+class _Buffer:
+    """Collects arrays into one binary buffer with a buffer view and an accessor each."""
+
+    def __init__(self):
+        self.blob = bytearray()
+        self.views: list[dict] = []
+        self.accessors: list[dict] = []
+
+    def add(self, array: np.ndarray, ctype: int, minmax: bool = False, target: int | None = None) -> int:
+        dtype = {_FLOAT: "<f4", _USHORT: "<u2", _UINT: "<u4"}[ctype]
+        a = np.ascontiguousarray(array, dtype=dtype)
+        a2 = a.reshape(len(a), -1)
+        self.blob += b"\0" * (-len(self.blob) % 4)
+        view = {"buffer": 0, "byteOffset": len(self.blob), "byteLength": a.nbytes}
+        if target is not None:
+            view["target"] = target
+        self.blob += a.tobytes()
+        self.views.append(view)
+        acc = {
+            "bufferView": len(self.views) - 1,
+            "componentType": ctype,
+            "count": len(a2),
+            "type": _TYPES[a2.shape[1]],
+        }
+        if minmax and len(a2):
+            acc["min"] = [float(x) for x in a2.min(0)]
+            acc["max"] = [float(x) for x in a2.max(0)]
+        self.accessors.append(acc)
+        return len(self.accessors) - 1
+
+
+def _rest_locals(clip: Clip) -> tuple[np.ndarray, np.ndarray]:
+    """Rest local rotations ``m_f⁻¹ m_i (J, 4)`` and translations ``m_f⁻¹ (p_i − p_f) (J, 3)`` (float64)."""
+    s = clip.skeleton
+    m = s.rest_rotations.astype(np.float64)
+    p = s.rest_positions.astype(np.float64)
+    par = s.parents
+    m_f = np.where((par >= 0)[:, None], m[np.maximum(par, 0)], quat.identity((), np.float64))
+    p_f = np.where((par >= 0)[:, None], p[np.maximum(par, 0)], 0.0)
+    return quat.mul(quat.conj(m_f), m), quat.rotate(quat.conj(m_f), p - p_f)
+
+
+def _skin_mesh(asset: Asset, buf: _Buffer, doc: dict, num_joints: int) -> None:
+    s = asset.skeleton
+    g = quat.compose_matrix(s.rest_positions.astype(np.float64), s.rest_rotations.astype(np.float64))
+    ibm = np.linalg.inv(g).transpose(0, 2, 1).reshape(-1, 16)  # column-major
+    doc["skins"] = [{"joints": list(range(num_joints)), "inverseBindMatrices": buf.add(ibm, _FLOAT)}]
+    mesh = asset.mesh
+    attrs = {"POSITION": buf.add(mesh.vertices, _FLOAT, minmax=True, target=34962)}
+    if mesh.uvs is not None:
+        attrs["TEXCOORD_0"] = buf.add(mesh.uvs, _FLOAT, target=34962)
+    if asset.skin is not None:
+        k = asset.skin.joints.shape[1]
+        k4 = max(4, -(-k // 4) * 4)
+        jj = np.zeros((len(mesh.vertices), k4), np.uint16)
+        ww = np.zeros((len(mesh.vertices), k4), np.float32)
+        jj[:, :k] = asset.skin.joints
+        ww[:, :k] = asset.skin.weights
+        for n in range(k4 // 4):
+            attrs[f"JOINTS_{n}"] = buf.add(jj[:, 4 * n : 4 * n + 4], _USHORT, target=34962)
+            attrs[f"WEIGHTS_{n}"] = buf.add(ww[:, 4 * n : 4 * n + 4], _FLOAT, target=34962)
+    prim = {"attributes": attrs, "mode": 4}
+    if len(mesh.faces):
+        prim["indices"] = buf.add(mesh.faces.reshape(-1), _UINT, target=34963)
+    doc["meshes"] = [{"name": asset.asset_id, "primitives": [prim]}]
+    doc["nodes"].append({"name": "mesh", "mesh": 0, "skin": 0})
+    doc["scenes"][0]["nodes"].append(len(doc["nodes"]) - 1)
+
+
+def write_gltf(clip: Clip, path: str | os.PathLike, asset: Asset | None = None) -> Path:
+    """Write ``clip`` to ``path`` (``.gltf`` with a data-URI buffer, or ``.glb``), with ``asset``'s mesh and skin.
+
+    Args:
+        clip: the motion; its skeleton gives the joint nodes.
+        path: output file; the suffix picks the container.
+        asset: optional rig with mesh and skin (its skeleton must have the clip's joint count).
+
+    Returns:
+        The written path.
+    """
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in (".gltf", ".glb"):
+        raise ValueError(f"{path}: write_gltf writes .gltf or .glb, not {suffix or 'no suffix'}")
+    s, m = clip.skeleton, clip.motion
+    j = s.num_joints
+    if asset is not None and asset.skeleton.num_joints != j:
+        raise ValueError(f"asset {asset.asset_id} has {asset.skeleton.num_joints} joints, clip {clip.clip_id} has {j}")
+    rel_rot, rel_pos = _rest_locals(clip)
+    names = s.joint_names or tuple(f"joint{i}" for i in range(j))
+    nodes = [{"name": names[i], "rotation": [float(x) for x in quat.to_xyzw(rel_rot[i])],
+              "translation": [float(x) for x in rel_pos[i]]} for i in range(j)]  # fmt: skip
+    for i in range(1, j):
+        nodes[s.parents[i]].setdefault("children", []).append(i)
+    doc = {"asset": {"version": "2.0", "generator": "mobjaverse.writers.gltf"}, "scene": 0,
+           "scenes": [{"nodes": [0]}], "nodes": nodes}  # fmt: skip
+    buf = _Buffer()
+    times = buf.add(np.arange(m.num_frames) / m.fps, _FLOAT, minmax=True)
+    r = m.rotations.astype(np.float64)
+    o = m.offsets.astype(np.float64)
+    channels, samplers = [], []
+    for i in range(j):
+        rot = quat.to_xyzw(quat.canonical(quat.mul(rel_rot[i], r[:, i])))  # (T, 4)
+        tr = rel_pos[i] + quat.rotate(rel_rot[i], o[:, i])  # (T, 3)
+        for prop, values in (("rotation", rot), ("translation", tr)):
+            samplers.append({"input": times, "output": buf.add(values, _FLOAT), "interpolation": "LINEAR"})
+            channels.append({"sampler": len(samplers) - 1, "target": {"node": i, "path": prop}})
+    doc["animations"] = [{"name": clip.clip_name, "channels": channels, "samplers": samplers}]
+    if asset is not None and asset.mesh is not None:
+        _skin_mesh(asset, buf, doc, j)
+    doc["accessors"], doc["bufferViews"] = buf.accessors, buf.views
+    blob = bytes(buf.blob) + b"\0" * (-len(buf.blob) % 4)
+    doc["buffers"] = [{"byteLength": len(blob)}]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if suffix == ".gltf":
+        doc["buffers"][0]["uri"] = "data:application/octet-stream;base64," + base64.b64encode(blob).decode("ascii")
+        path.write_text(json.dumps(doc, indent=1))
+        return path
+    text = json.dumps(doc, separators=(",", ":")).encode("utf-8")
+    text += b" " * (-len(text) % 4)
+    out = struct.pack("<4sII", b"glTF", 2, 12 + 8 + len(text) + 8 + len(blob))
+    out += struct.pack("<II", len(text), 0x4E4F534A) + text + struct.pack("<II", len(blob), 0x004E4942) + blob
+    path.write_bytes(out)
+    return path
