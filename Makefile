@@ -38,7 +38,7 @@ test-fast: install
 	$(PY) -m pytest -q -x -m "not slow and not blender"
 
 demo: install install-blender
-	$(PY) -m mobjaverse.demo --assets $(ASSETS) --out demo_out
+	$(PY) -m pipelines.demo --assets $(ASSETS) --out demo_out --workers $(WORKERS)
 
 ingest: install install-blender
 	$(PY) -m mobjaverse.cli ingest $(SRC) --out $(OUT) --fps $(FPS) --workers $(WORKERS)
