@@ -31,7 +31,7 @@ class InvalidData(ValueError):
 def _array(value, dtype, shape: tuple, name: str) -> np.ndarray:
     """Coerce to a C-contiguous array of ``dtype`` and check ``shape`` (None matches any size)."""
     a = np.ascontiguousarray(np.asarray(value), dtype=dtype)
-    if a.ndim != len(shape) or any(s is not None and s != d for s, d in zip(shape, a.shape)):
+    if a.ndim != len(shape) or any(s is not None and s != d for s, d in zip(shape, a.shape, strict=True)):
         raise InvalidData("bad_shape", f"{name} has shape {a.shape}, expected {shape}")
     return a
 
@@ -47,6 +47,8 @@ def _unit(q: np.ndarray, name: str) -> np.ndarray:
     if np.any(bad):
         raise InvalidData("not_unit_quaternion", f"{name}: {int(bad.sum())} quaternions off unit norm (max |n-1| = "
                           f"{float(np.abs(n - 1).max()):.3g})")  # fmt: skip
+    # Leave already-unit values (to float32 rounding) untouched, so that a record read back is bit-identical.
+    n = np.where(np.abs(n - 1) > 4e-7, n, 1.0)
     return (q / n[..., None]).astype(np.float32)
 
 
@@ -294,7 +296,8 @@ class Clip:
         if self.motion.num_joints != self.skeleton.num_joints:
             raise InvalidData("bad_shape", f"motion has {self.motion.num_joints} joints, skeleton "
                               f"{self.skeleton.num_joints}")  # fmt: skip
-        w = np.zeros(self.skeleton.num_joints, np.float32) if self.joint_skin_weight is None else self.joint_skin_weight
+        w = self.joint_skin_weight
+        w = np.zeros(self.skeleton.num_joints, np.float32) if w is None else w
         w = _array(w, np.float32, (self.skeleton.num_joints,), "joint_skin_weight")
         _finite(w, "joint_skin_weight")
         object.__setattr__(self, "joint_skin_weight", w)

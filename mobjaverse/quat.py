@@ -140,7 +140,7 @@ def orthonormalize(m: np.ndarray) -> np.ndarray:
 
 
 def decompose_matrix(mat: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Split affine ``(..., 4, 4)`` matrices into translation ``(..., 3)``, rotation ``(..., 4)`` and scale ``(..., 3)``.
+    """Split affine ``(..., 4, 4)`` matrices into translation ``(..., 3)``, rotation ``(..., 4)``, scale ``(..., 3)``.
 
     Scale is the column norms (sign folded into the rotation by :func:`orthonormalize`); shear is dropped.
     """

@@ -169,7 +169,8 @@ def row_to_asset(row: dict[str, Any]) -> Asset:
     skel = _skeleton_from(row)
     mesh = skin = None
     if row["num_vertices"] > 0:
-        tex = tuple(TextureRef(t.get("uri"), t.get("data"), t.get("mime"), t.get("name")) for t in row["textures"] or [])
+        tex = tuple(TextureRef(t.get("uri"), t.get("data"), t.get("mime"), t.get("name"))
+                    for t in row["textures"] or [])  # fmt: skip
         mesh = Mesh(decode_array(row, "vertices"), decode_array(row, "faces"), decode_array(row, "uvs"), tex)
         if row["skin_influences"] > 0:
             skin = Skin(decode_array(row, "skin_joints"), decode_array(row, "skin_weights"), skel.num_joints)

@@ -17,7 +17,8 @@ import pyarrow as pa
 SCHEMA_VERSION = "1.0"
 
 
-def _f(name: str, typ: pa.DataType, doc: str, nullable: bool = False, dtype: str | None = None, shape: str | None = None):
+def _f(name: str, typ: pa.DataType, doc: str, nullable: bool = False, dtype: str | None = None,
+       shape: str | None = None):  # fmt: skip
     meta = {"doc": doc}
     if dtype:
         meta["dtype"] = dtype
