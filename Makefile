@@ -57,3 +57,6 @@ format: install
 
 clean:
 	rm -rf demo_out bench_out out .pytest_cache
+
+# One target per curation stage, and `make curate` (DATA=ingest folder, CURATED=output folder).
+-include pipelines/make.mk

@@ -3,12 +3,21 @@
 Layout of a dataset folder: ``<dir>/<table>/<prefix>-<NNNNN>.parquet`` (for example ``clips/part-00000.parquet``).
 Files are written as ``.<name>.tmp`` and renamed on close, so a reader never sees half a file; files whose
 names start with ``.`` are ignored by the reader.
+
+Parquet is the storage and exchange format (compressed, self-describing, readable by any Arrow tool). For
+training, random access to single clips matters more: decoding a Parquet row group costs about 0.5 to 1 ms
+even with one clip in it. :func:`materialize` therefore converts the shards once into uncompressed Arrow IPC
+files that :class:`ShardReader` memory-maps (``cache_dir=``), which serves a random clip in microseconds
+without copies. docs/dataset.md gives the measurements behind this (``benchmarks/bench_shards.py``).
 """
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import os
+import tempfile
+import uuid
 from collections import OrderedDict
 from collections.abc import Iterable, Iterator
 from pathlib import Path
@@ -24,6 +33,9 @@ from . import records
 
 log = logging.getLogger(__name__)
 
+#: Target size of one record batch in the IPC cache (row groups are merged up to it).
+CACHE_BATCH_BYTES = 64 << 20
+
 
 class ShardWriter:
     """Write rows of one table as Parquet shards with the table's explicit schema.
@@ -33,10 +45,13 @@ class ShardWriter:
         table: ``clips``, ``assets``, ``decisions`` or ``failures`` (see :mod:`schemas`).
         prefix: file-name prefix, so that parallel tasks write disjoint files (``task-00003``).
         max_file_bytes: a shard is closed and a new one started past this size.
-        row_group_bytes: target uncompressed size of a row group. Small groups make random access
-            cheap (a read decodes one group); the reader's cache makes full scans indifferent to it.
+        row_group_bytes: target uncompressed size of a row group. Random access goes through the reader's
+            memory-mapped cache, so groups are sized for compression and scans, not for single-row reads.
         max_row_group_rows: cap on rows per group.
-        compression: Parquet codec (``zstd``, ``lz4``, ``snappy``, ``none``).
+        compression: Parquet codec (``lz4``, ``zstd``, ``snappy``, ``none``). LZ4 is the default: on motion
+            data it files about 10% larger than zstd level 1 but a full scan decodes it 2.5 times as fast
+            (docs/dataset.md); use ``zstd`` for archives.
+        compression_level: codec level where the codec has one (zstd, gzip, brotli).
     """
 
     def __init__(
@@ -47,12 +62,15 @@ class ShardWriter:
         max_file_bytes: int = 512 << 20,
         row_group_bytes: int = 4 << 20,
         max_row_group_rows: int = 64,
-        compression: str = "zstd",
-        compression_level: int | None = 1,
+        compression: str = "lz4",
+        compression_level: int | None = None,
     ):
         if table not in SCHEMAS:
             raise ValueError(f"unknown table {table!r}; expected one of {sorted(SCHEMAS)}")
         self.schema = SCHEMAS[table]
+        self.table = table
+        self._names = set(self.schema.names)
+        self._required = [f.name for f in self.schema if not f.nullable]
         self.dir = Path(root) / table
         self.dir.mkdir(parents=True, exist_ok=True)
         self.prefix = prefix
@@ -82,7 +100,17 @@ class ShardWriter:
         self._index += 1
 
     def write(self, row: dict[str, Any]) -> None:
-        """Buffer one row (as :func:`mobjaverse.records.clip_to_row` returns)."""
+        """Buffer one row (as :func:`mobjaverse.records.clip_to_row` returns).
+
+        Raises:
+            ValueError: a column the schema does not know, or a missing value for a non-nullable column.
+        """
+        unknown = row.keys() - self._names
+        if unknown:
+            raise ValueError(f"{self.dir}: columns {sorted(unknown)} are not in the {self.table!r} schema")
+        missing = [c for c in self._required if row.get(c) is None]
+        if missing:
+            raise ValueError(f"{self.dir}: row lacks non-nullable columns {missing}")
         self._rows.append(row)
         self._row_bytes += sum(len(v) for v in row.values() if isinstance(v, bytes | bytearray))
         if self._row_bytes >= self.row_group_bytes or len(self._rows) >= self.max_row_group_rows:
@@ -145,93 +173,310 @@ def shard_files(root: str | os.PathLike, table: str = "clips") -> list[Path]:
     return sorted(p for p in d.glob("*.parquet") if not p.name.startswith("."))
 
 
+# ---------------------------------------------------------------------------------------------------------------
+# Memory-mapped Arrow IPC cache: random access at memory speed.
+
+
+def default_cache_dir(root: str | os.PathLike) -> Path:
+    """``<root>/.cache`` when the dataset folder is writable, else a per-dataset folder under the temp dir."""
+    root = Path(root).resolve()
+    if os.access(root, os.W_OK):
+        return root / ".cache"
+    digest = hashlib.sha1(str(root).encode()).hexdigest()[:16]
+    return Path(tempfile.gettempdir()) / "mobjaverse-cache" / digest
+
+
+def _cache_name(shard: Path) -> str:
+    st = shard.stat()
+    return f"{shard.stem}-{st.st_size}-{st.st_mtime_ns}.arrow"
+
+
+def materialize(root: str | os.PathLike, table: str = "clips", cache_dir: str | os.PathLike | None = None,
+                batch_bytes: int = CACHE_BATCH_BYTES) -> list[Path]:  # fmt: skip
+    """Convert every shard of ``table`` once to an uncompressed Arrow IPC file, for memory-mapped reading.
+
+    Cache files are named by the shard's name, size and modification time, so a rewritten shard gets a new
+    cache file (the stale one is removed). Each is written under a temporary name and renamed, so concurrent
+    readers (DataLoader workers, several jobs) never see half a file. Up-to-date files are reused.
+
+    Args:
+        root: dataset folder.
+        table: which table.
+        cache_dir: where the IPC files go (``<cache_dir>/<table>/``); :func:`default_cache_dir` when None.
+        batch_bytes: row groups are merged into IPC record batches of about this many bytes.
+
+    Returns:
+        The cache files, in shard order.
+    """
+    out_dir = Path(cache_dir if cache_dir is not None else default_cache_dir(root)) / table
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for shard in shard_files(root, table):
+        target = out_dir / _cache_name(shard)
+        if not target.is_file():
+            for stale in out_dir.glob(f"{shard.stem}-*.arrow"):
+                if stale.name.count("-") == target.name.count("-"):
+                    stale.unlink(missing_ok=True)
+            _convert(shard, target, batch_bytes)
+        paths.append(target)
+    return paths
+
+
+def _convert(shard: Path, target: Path, batch_bytes: int) -> None:
+    tmp = target.with_name(f".{target.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
+    pf = pq.ParquetFile(shard, memory_map=True)
+    schema = pf.schema_arrow
+    try:
+        with pa.OSFile(str(tmp), "wb") as sink, pa.ipc.new_file(sink, schema) as w:
+            pending: list[pa.Table] = []
+            size = 0
+            for g in range(pf.metadata.num_row_groups):
+                t = pf.read_row_group(g, use_threads=False)
+                pending.append(t)
+                size += t.nbytes
+                if size >= batch_bytes:
+                    _write_merged(w, pending, schema)
+                    pending, size = [], 0
+            _write_merged(w, pending, schema)
+        os.replace(tmp, target)
+    finally:
+        tmp.unlink(missing_ok=True)
+    log.debug("materialised %s -> %s", shard, target)
+
+
+def _write_merged(w: pa.ipc.RecordBatchFileWriter, tables: list[pa.Table], schema: pa.Schema) -> None:
+    if tables:
+        t = pa.concat_tables(tables).combine_chunks()
+        for b in t.to_batches():
+            w.write_batch(b)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Row extraction from one record batch without per-value Arrow scalars.
+
+_BIN, _STR, _NUMLIST, _NUM, _OTHER = range(5)
+
+
+class _Columns:
+    """O(1) row access into one batch: numpy views of the Arrow buffers, built once per batch."""
+
+    def __init__(self, batch: pa.Table | pa.RecordBatch):
+        self.num_rows = batch.num_rows
+        self.cols: list[tuple] = []
+        for name in batch.column_names:
+            arr = batch.column(name)
+            if isinstance(arr, pa.ChunkedArray):
+                arr = arr.chunks[0] if arr.num_chunks == 1 else pa.concat_arrays(arr.chunks)
+            nulls = arr.is_null().to_numpy(zero_copy_only=False) if arr.null_count else None
+            typ = arr.type
+            if pa.types.is_binary(typ) or pa.types.is_string(typ):
+                offsets = _offsets(arr)
+                data = arr.buffers()[2]
+                # read-only: rows share the decoded group with every other reader of it
+                mv = memoryview(data).toreadonly() if data is not None else memoryview(b"")
+                self.cols.append((name, _BIN if pa.types.is_binary(typ) else _STR, offsets, mv, nulls))
+            elif pa.types.is_list(typ) and (pa.types.is_integer(typ.value_type)
+                                            or pa.types.is_floating(typ.value_type)):
+                offsets = _offsets(arr)
+                values = arr.values.to_numpy(zero_copy_only=arr.values.null_count == 0)
+                values.flags.writeable = False
+                self.cols.append((name, _NUMLIST, offsets, values, nulls))
+            elif pa.types.is_integer(typ) or pa.types.is_floating(typ) or pa.types.is_boolean(typ):
+                self.cols.append((name, _NUM, arr.to_numpy(zero_copy_only=False), None, nulls))
+            else:
+                self.cols.append((name, _OTHER, arr, None, nulls))
+
+    def row(self, k: int) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for name, kind, a, b, nulls in self.cols:
+            if nulls is not None and nulls[k]:
+                out[name] = None
+            elif kind == _BIN:
+                out[name] = b[a[k] : a[k + 1]]
+            elif kind == _STR:
+                out[name] = str(b[a[k] : a[k + 1]], "utf-8")
+            elif kind == _NUMLIST:
+                out[name] = b[a[k] : a[k + 1]]
+            elif kind == _NUM:
+                out[name] = a[k].item()
+            else:
+                out[name] = a[k].as_py()
+        return out
+
+
+#: records.ARRAY_COLUMNS compiled once: column -> (little-endian dtype, dims as ints or scalar column names).
+_PLAN = {c: (np.dtype(dt).newbyteorder("<"), tuple(int(d) if d.isdigit() else d for d in dims))
+         for c, (dt, dims) in records.ARRAY_COLUMNS.items()}  # fmt: skip
+
+
+def _decode(row: dict[str, Any]) -> dict[str, Any]:
+    """:func:`mobjaverse.records.decode` in place, for rows fresh from :class:`_Columns` (the hot path)."""
+    for col, (dtype, dims) in _PLAN.items():
+        v = row.get(col)
+        if v is not None and not isinstance(v, np.ndarray):
+            shape = tuple(d if type(d) is int else int(row[d]) for d in dims)
+            row[col] = np.frombuffer(v, dtype=dtype).reshape(shape)
+    return row
+
+
+def _offsets(arr: pa.Array) -> np.ndarray:
+    """The ``len + 1`` value offsets of a binary, string or list array (a view, shifted to the data buffer)."""
+    return np.frombuffer(arr.buffers()[1], dtype=np.int32, count=len(arr) + 1, offset=arr.offset * 4)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+
+
 class ShardReader:
     """Random and sequential access to a folder of shards.
 
-    Position ``i`` and ``clip_id`` lookups are O(1) after an index built at open (row-group row counts
-    from the Parquet footers; ids read from one column). Decoded row groups are kept in a small LRU
-    cache, so reading neighbours or scanning costs one decode per group. Rows come back as dicts whose
-    binary columns are numpy views of Arrow's buffers (no copies).
+    Position ``i`` and id lookups are O(1) after an index built at open (row counts from the Parquet
+    footers or the IPC cache; ids read from one column on first use). Rows come back as dicts whose
+    binary columns are shaped numpy arrays viewing Arrow's buffers and whose numeric list columns
+    (``parents``) are numpy views, so nothing is copied.
+
+    Two backings, chosen by ``cache_dir``:
+
+    * ``None``: Parquet row groups are decoded on demand and the last ``cache_groups`` kept (an LRU),
+      so scans and neighbours cost one decode per group, but a random row costs a whole group's decode.
+    * a folder (or ``"auto"``, :func:`default_cache_dir`): every shard is converted once to an
+      uncompressed Arrow IPC file (:func:`materialize`) that is memory-mapped; a random row then costs
+      a few microseconds and the page cache is shared by every process reading it (DataLoader workers).
+
+    The reader pickles without open files or decoded data, so each DataLoader worker opens its own.
 
     Args:
         root: dataset folder (or a folder of ``.parquet`` files).
         table: which table.
-        columns: columns to read (default all); fewer columns read faster.
-        cache_groups: how many decoded row groups to keep.
+        columns: columns to return (default all); fewer columns read faster.
+        cache_groups: how many decoded Parquet row groups to keep.
+        cache_dir: the memory-mapped IPC cache folder, ``"auto"``, or None for plain Parquet.
     """
 
     def __init__(self, root: str | os.PathLike, table: str = "clips", columns: list[str] | None = None,
-                 cache_groups: int = 8):  # fmt: skip
-        self.files = shard_files(root, table)
+                 cache_groups: int = 8, cache_dir: str | os.PathLike | None = None):  # fmt: skip
+        if table not in SCHEMAS:
+            raise ValueError(f"unknown table {table!r}; expected one of {sorted(SCHEMAS)}")
+        self.root = Path(root)
         self.table = table
-        self.columns = columns
+        self.files = shard_files(root, table)
+        self.columns = list(columns) if columns is not None else None
+        if self.columns is not None:
+            unknown = [c for c in self.columns if c not in SCHEMAS[table].names]
+            if unknown:
+                raise ValueError(f"unknown columns {unknown} for table {table!r}")
         self.cache_groups = cache_groups
-        self._pf: dict[int, pq.ParquetFile] = {}
-        self._cache: OrderedDict[tuple[int, int], pa.Table] = OrderedDict()
-        counts, file_of, group_of, start_of = [], [], [], []
-        for fi, f in enumerate(self.files):
-            md = pq.ParquetFile(f).metadata
-            for g in range(md.num_row_groups):
-                n = md.row_group(g).num_rows
-                counts.append(n)
-                file_of.append(fi)
-                group_of.append(g)
+        if cache_dir == "auto":
+            cache_dir = default_cache_dir(root)
+        self.cache_dir = None if cache_dir is None else Path(cache_dir)
+        self.cache_files = materialize(root, table, self.cache_dir) if self.cache_dir is not None else None
+        counts, file_of, part_of = [], [], []
+        if self.cache_files is None:
+            for fi, f in enumerate(self.files):
+                md = pq.ParquetFile(f).metadata
+                for g in range(md.num_row_groups):
+                    counts.append(md.row_group(g).num_rows)
+                    file_of.append(fi)
+                    part_of.append(g)
+        else:
+            for fi, f in enumerate(self.cache_files):
+                with pa.memory_map(str(f)) as src:
+                    r = pa.ipc.open_file(src)
+                    for b in range(r.num_record_batches):
+                        counts.append(r.get_batch(b).num_rows)
+                        file_of.append(fi)
+                        part_of.append(b)
         counts = np.asarray(counts, dtype=np.int64)
-        self._group_file = np.asarray(file_of, dtype=np.int32)
-        self._group_index = np.asarray(group_of, dtype=np.int32)
-        self._group_start = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
-        n = int(self._group_start[-1])
-        # Position -> row group, as a flat array: O(1) per lookup, 4 bytes per row.
-        self._pos_group = np.repeat(np.arange(len(counts), dtype=np.int32), counts) if n else np.zeros(0, np.int32)
+        self._part_file = np.asarray(file_of, dtype=np.int32)
+        self._part_index = np.asarray(part_of, dtype=np.int32)
+        self._part_start = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+        n = int(self._part_start[-1])
+        # Position -> part, as a flat array: O(1) per lookup, 4 bytes per row.
+        self._pos_part = np.repeat(np.arange(len(counts), dtype=np.int32), counts) if n else np.zeros(0, np.int32)
         self._ids: dict[str, int] | None = None
+        self._reset()
+
+    def _reset(self) -> None:
+        self._pf: dict[int, pq.ParquetFile] = {}
+        self._ipc: dict[int, pa.ipc.RecordBatchFileReader] = {}
+        self._lru: OrderedDict[int, _Columns] = OrderedDict()
+        self._views: dict[int, _Columns] = {}
 
     def __len__(self) -> int:
-        return int(self._group_start[-1])
+        return int(self._part_start[-1])
 
-    def _file(self, fi: int) -> pq.ParquetFile:
+    @property
+    def memory_mapped(self) -> bool:
+        """True when rows are served from the memory-mapped IPC cache."""
+        return self.cache_files is not None
+
+    def _parquet(self, fi: int) -> pq.ParquetFile:
         pf = self._pf.get(fi)
         if pf is None:
             pf = self._pf[fi] = pq.ParquetFile(self.files[fi], memory_map=True)
         return pf
 
-    def _group(self, g: int) -> pa.Table:
-        key = (int(self._group_file[g]), int(self._group_index[g]))
-        t = self._cache.get(key)
-        if t is not None:
-            self._cache.move_to_end(key)
-            return t
-        t = self._file(key[0]).read_row_group(key[1], columns=self.columns, use_threads=False)
-        self._cache[key] = t
-        if len(self._cache) > self.cache_groups:
-            self._cache.popitem(last=False)
-        return t
+    def _ipc_file(self, fi: int) -> pa.ipc.RecordBatchFileReader:
+        r = self._ipc.get(fi)
+        if r is None:
+            r = self._ipc[fi] = pa.ipc.open_file(pa.memory_map(str(self.cache_files[fi])))
+        return r
+
+    def _read_part(self, p: int, columns: list[str] | None) -> pa.Table | pa.RecordBatch:
+        fi, k = int(self._part_file[p]), int(self._part_index[p])
+        if self.cache_files is None:
+            return self._parquet(fi).read_row_group(k, columns=columns, use_threads=False)
+        b = self._ipc_file(fi).get_batch(k)
+        return b.select(columns) if columns is not None else b
+
+    def _columns_of(self, p: int) -> _Columns:
+        if self.cache_files is not None:  # views of a memory map: cheap to keep them all
+            c = self._views.get(p)
+            if c is None:
+                c = self._views[p] = _Columns(self._read_part(p, self.columns))
+            return c
+        c = self._lru.get(p)
+        if c is not None:
+            self._lru.move_to_end(p)
+            return c
+        c = self._lru[p] = _Columns(self._read_part(p, self.columns))
+        if len(self._lru) > self.cache_groups:
+            self._lru.popitem(last=False)
+        return c
 
     def _id_column(self) -> str:
-        return {"clips": "clip_id", "assets": "asset_id", "decisions": "item_id", "failures": "source_path"}[self.table]
+        ids = {"clips": "clip_id", "assets": "asset_id", "decisions": "item_id", "failures": "source_path"}
+        return ids[self.table]
 
     @property
     def ids(self) -> dict[str, int]:
         """Map from id (``clip_id`` for clips) to position, built on first use."""
         if self._ids is None:
-            col = self._id_column()
             ids: dict[str, int] = {}
-            for f in self.files:
-                for v in pq.read_table(f, columns=[col]).column(col).to_pylist():
-                    ids[v] = len(ids)
+            for v in self.read_column(self._id_column()).to_pylist():
+                ids.setdefault(v, len(ids))
+            if len(ids) != len(self):
+                log.warning("%s: %d rows but %d distinct ids", self.root, len(self), len(ids))
+                ids = {}
+                for i, v in enumerate(self.read_column(self._id_column()).to_pylist()):
+                    ids.setdefault(v, i)
             self._ids = ids
         return self._ids
 
-    def row(self, i: int) -> dict[str, Any]:
-        """Row ``i`` with its binary columns decoded to shaped numpy views."""
+    def raw_row(self, i: int) -> dict[str, Any]:
+        """Row ``i`` as stored: binary columns as memoryviews of Arrow's buffers."""
         n = len(self)
+        i = int(i)
         if i < 0:
             i += n
         if not 0 <= i < n:
             raise IndexError(f"position {i} out of range for {n} rows")
-        g = int(self._pos_group[i])
-        t = self._group(g)
-        k = i - int(self._group_start[g])
-        return records.decode(_table_row(t, k))
+        p = int(self._pos_part[i])
+        return self._columns_of(p).row(i - int(self._part_start[p]))
+
+    def row(self, i: int) -> dict[str, Any]:
+        """Row ``i`` with its binary columns decoded to shaped, read-only numpy views."""
+        return _decode(self.raw_row(i))
 
     def __getitem__(self, i: int) -> dict[str, Any]:
         return self.row(i)
@@ -239,9 +484,10 @@ class ShardReader:
     def get(self, key: str) -> dict[str, Any]:
         """Row by id; KeyError naming the id when absent."""
         try:
-            return self.row(self.ids[key])
+            pos = self.ids[key]
         except KeyError:
-            raise KeyError(f"{key!r} not in {self.table} under {self.files[0].parent if self.files else '?'}") from None
+            raise KeyError(f"{key!r} not in {self.table} under {self.root}") from None
+        return self.row(pos)
 
     def clip(self, i: int | str):
         """The :class:`mobjaverse.data.Clip` at position or id ``i``."""
@@ -253,62 +499,44 @@ class ShardReader:
 
     def __iter__(self) -> Iterator[dict[str, Any]]:
         for batch in self.iter_batches():
+            cols = _Columns(batch)
             for k in range(batch.num_rows):
-                yield records.decode(_table_row(batch, k))
+                yield _decode(cols.row(k))
 
     def iter_batches(self, columns: list[str] | None = None) -> Iterator[pa.RecordBatch]:
-        """Stream every row group of every shard in order (bounded memory)."""
+        """Stream every row group (or cache batch) of every shard in order, with bounded memory."""
         cols = columns or self.columns
-        for f in self.files:
-            pf = pq.ParquetFile(f, memory_map=True)
-            for g in range(pf.metadata.num_row_groups):
-                yield from pf.read_row_group(g, columns=cols, use_threads=False).to_batches()
+        if self.cache_files is None:
+            for f in self.files:
+                pf = pq.ParquetFile(f, memory_map=True)
+                for g in range(pf.metadata.num_row_groups):
+                    yield from pf.read_row_group(g, columns=cols, use_threads=False).to_batches()
+        else:
+            for f in self.cache_files:
+                r = pa.ipc.open_file(pa.memory_map(str(f)))  # buffers keep the map alive, so no close here
+                for b in range(r.num_record_batches):
+                    batch = r.get_batch(b)
+                    yield batch.select(cols) if cols is not None else batch
 
     def read_column(self, column: str) -> pa.ChunkedArray:
-        """One column over all shards (for statistics and splits)."""
-        parts = [pq.read_table(f, columns=[column]).column(column) for f in self.files]
-        return pa.chunked_array([c for p in parts for c in p.chunks], type=SCHEMAS[self.table].field(column).type)
+        """One column over all shards (for statistics, splits and samplers)."""
+        typ = SCHEMAS[self.table].field(column).type
+        if self.cache_files is None:
+            parts = [pq.read_table(f, columns=[column]).column(column) for f in self.files]
+            return pa.chunked_array([c for p in parts for c in p.chunks], type=typ)
+        chunks = [b.column(0) for b in self.iter_batches(columns=[column])]
+        return pa.chunked_array(chunks, type=typ)
 
     def __getstate__(self):
-        # Parquet handles and cached tables do not cross process boundaries (DataLoader workers).
+        # Open files and views of their buffers do not cross process boundaries (DataLoader workers).
         state = dict(self.__dict__)
-        state["_pf"] = {}
-        state["_cache"] = OrderedDict()
+        for k in ("_pf", "_ipc", "_lru", "_views"):
+            state.pop(k, None)
         return state
 
-
-def _binary_view(arr: pa.Array, k: int) -> memoryview | None:
-    """Zero-copy view of element ``k`` of a binary array."""
-    if arr.null_count and not arr[k].is_valid:
-        return None
-    offsets = np.frombuffer(arr.buffers()[1], dtype=np.int32, count=len(arr) + 1, offset=arr.offset * 4)
-    data = arr.buffers()[2]
-    start, end = int(offsets[k]), int(offsets[k + 1])
-    return memoryview(data)[start:end]
-
-
-def _table_row(t: pa.Table | pa.RecordBatch, k: int) -> dict[str, Any]:
-    """Row ``k`` of a table as a dict; binary columns as zero-copy memoryviews."""
-    out: dict[str, Any] = {}
-    for name in t.column_names:
-        col = t.column(name)
-        if isinstance(col, pa.ChunkedArray):
-            arr, kk = _locate(col, k)
-        else:
-            arr, kk = col, k
-        if pa.types.is_binary(arr.type):
-            out[name] = _binary_view(arr, kk)
-        else:
-            out[name] = arr[kk].as_py()
-    return out
-
-
-def _locate(col: pa.ChunkedArray, k: int) -> tuple[pa.Array, int]:
-    for chunk in col.chunks:
-        if k < len(chunk):
-            return chunk, k
-        k -= len(chunk)
-    raise IndexError(k)
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+        self._reset()
 
 
 def write_table(root: str | os.PathLike, table: str, rows: Iterable[dict[str, Any]], **kw) -> list[Path]:
