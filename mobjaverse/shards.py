@@ -13,11 +13,8 @@ without copies. docs/dataset.md gives the measurements behind this (``benchmarks
 
 from __future__ import annotations
 
-import hashlib
 import logging
 import os
-import tempfile
-import uuid
 from collections import OrderedDict
 from collections.abc import Iterable, Iterator
 from pathlib import Path
@@ -30,12 +27,9 @@ import pyarrow.parquet as pq
 from schemas import SCHEMAS
 
 from . import records
+from .shard_cache import CACHE_BATCH_BYTES, default_cache_dir, materialize  # noqa: F401 (re-exported)
 
 log = logging.getLogger(__name__)
-
-#: Target size of one record batch in the IPC cache (row groups are merged up to it).
-CACHE_BATCH_BYTES = 64 << 20
-
 
 class ShardWriter:
     """Write rows of one table as Parquet shards with the table's explicit schema.
@@ -171,84 +165,6 @@ def shard_files(root: str | os.PathLike, table: str = "clips") -> list[Path]:
     root = Path(root)
     d = root / table if (root / table).is_dir() else root
     return sorted(p for p in d.glob("*.parquet") if not p.name.startswith("."))
-
-
-# ---------------------------------------------------------------------------------------------------------------
-# Memory-mapped Arrow IPC cache: random access at memory speed.
-
-
-def default_cache_dir(root: str | os.PathLike) -> Path:
-    """``<root>/.cache`` when the dataset folder is writable, else a per-dataset folder under the temp dir."""
-    root = Path(root).resolve()
-    if os.access(root, os.W_OK):
-        return root / ".cache"
-    digest = hashlib.sha1(str(root).encode()).hexdigest()[:16]
-    return Path(tempfile.gettempdir()) / "mobjaverse-cache" / digest
-
-
-def _cache_name(shard: Path) -> str:
-    st = shard.stat()
-    return f"{shard.stem}-{st.st_size}-{st.st_mtime_ns}.arrow"
-
-
-def materialize(root: str | os.PathLike, table: str = "clips", cache_dir: str | os.PathLike | None = None,
-                batch_bytes: int = CACHE_BATCH_BYTES) -> list[Path]:  # fmt: skip
-    """Convert every shard of ``table`` once to an uncompressed Arrow IPC file, for memory-mapped reading.
-
-    Cache files are named by the shard's name, size and modification time, so a rewritten shard gets a new
-    cache file (the stale one is removed). Each is written under a temporary name and renamed, so concurrent
-    readers (DataLoader workers, several jobs) never see half a file. Up-to-date files are reused.
-
-    Args:
-        root: dataset folder.
-        table: which table.
-        cache_dir: where the IPC files go (``<cache_dir>/<table>/``); :func:`default_cache_dir` when None.
-        batch_bytes: row groups are merged into IPC record batches of about this many bytes.
-
-    Returns:
-        The cache files, in shard order.
-    """
-    out_dir = Path(cache_dir if cache_dir is not None else default_cache_dir(root)) / table
-    out_dir.mkdir(parents=True, exist_ok=True)
-    paths = []
-    for shard in shard_files(root, table):
-        target = out_dir / _cache_name(shard)
-        if not target.is_file():
-            for stale in out_dir.glob(f"{shard.stem}-*.arrow"):
-                if stale.name.count("-") == target.name.count("-"):
-                    stale.unlink(missing_ok=True)
-            _convert(shard, target, batch_bytes)
-        paths.append(target)
-    return paths
-
-
-def _convert(shard: Path, target: Path, batch_bytes: int) -> None:
-    tmp = target.with_name(f".{target.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
-    pf = pq.ParquetFile(shard, memory_map=True)
-    schema = pf.schema_arrow
-    try:
-        with pa.OSFile(str(tmp), "wb") as sink, pa.ipc.new_file(sink, schema) as w:
-            pending: list[pa.Table] = []
-            size = 0
-            for g in range(pf.metadata.num_row_groups):
-                t = pf.read_row_group(g, use_threads=False)
-                pending.append(t)
-                size += t.nbytes
-                if size >= batch_bytes:
-                    _write_merged(w, pending, schema)
-                    pending, size = [], 0
-            _write_merged(w, pending, schema)
-        os.replace(tmp, target)
-    finally:
-        tmp.unlink(missing_ok=True)
-    log.debug("materialised %s -> %s", shard, target)
-
-
-def _write_merged(w: pa.ipc.RecordBatchFileWriter, tables: list[pa.Table], schema: pa.Schema) -> None:
-    if tables:
-        t = pa.concat_tables(tables).combine_chunks()
-        for b in t.to_batches():
-            w.write_batch(b)
 
 
 # ---------------------------------------------------------------------------------------------------------------
