@@ -98,5 +98,5 @@ def frame_times(start: float, end: float, fps: float) -> np.ndarray:
     """
     if end < start:
         raise ValueError(f"end {end} before start {start}")
-    n = int(np.floor((end - start) * fps + 1e-6)) + 1
+    n = int(np.floor((end - start) * fps + 1e-4)) + 1  # float32 key times (glTF) sit ~1e-5 frames off the grid
     return start + np.arange(n, dtype=np.float64) / fps

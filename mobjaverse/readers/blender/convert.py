@@ -1,0 +1,174 @@
+"""Main-process side of the Blender path: a worker's ``.npz`` -> :class:`ReadResult` in REPRESENTATION.md.
+
+Blender is Z up; ours is Y up, so every world quantity is rotated by ``C``, the map
+``(x, y, z)_blender -> (x, z, -y)_ours`` (a proper rotation, -90 degrees about X). Positions become
+``C p`` and global orientations ``C m``; a bone's own axes are kept, so local rotations and offsets are
+unchanged by the map. Object and armature scale is applied to positions (so metres come out right) and
+dropped from orientations.
+
+Motion: the worker samples, per frame, the evaluated world matrix of every joint
+(``armature.matrix_world @ pose_bone.matrix``). We take ``(m*, p*)`` from it and recover ``(r, o)`` with the
+analytic IK of REPRESENTATION.md. For a bone without constraints under a uniformly scaled armature
+this *is* Blender's ``matrix_basis`` (``r`` its rotation, ``o`` its translation times the armature's
+scale; ``tests/readers/test_blender.py`` checks it); where constraints, IK or drivers move a bone, the
+evaluated pose is what the mesh shows, so it is the one we keep.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+from ... import kinematics, quat
+from ...data import Asset, Clip, InvalidData, Mesh, Motion, Provenance, ReadResult, Skeleton, Skin, TextureRef
+from ..base import DEFAULT_LIMITS, IngestError, Limits, asset_id, clip_id, safe_join
+
+#: Blender world -> ours: (x, y, z) -> (x, z, -y).
+AXES = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
+AXES_Q = quat.from_matrix(AXES)
+
+#: A relative scale change larger than this between rest and a posed frame is reported as dropped scale.
+SCALE_TOLERANCE = 1e-4
+#: Beyond this (radians, or fraction of the skeleton's extent) the evaluated pose is not the pose basis.
+BASIS_TOLERANCE = 1e-4
+
+
+def to_ours(mats: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Blender world 4x4 matrices ``(..., 4, 4)`` -> positions ``(..., 3)``, orientations ``(..., 4)``, scale."""
+    t, q, s = quat.decompose_matrix(mats)
+    return t @ AXES.T, quat.normalize(quat.mul(AXES_Q, q)), s
+
+
+def basis_deviation(basis: np.ndarray, r: np.ndarray, o: np.ndarray, rest_scale: np.ndarray, first: int,
+                    extent: float) -> tuple[float, float]:  # fmt: skip
+    """How far ``(r, o)`` is from Blender's pose-bone ``matrix_basis`` ``(T, J, 4, 4)``.
+
+    The direct map is ``r = rotation(basis)`` and ``o = armature scale * translation(basis)``. Returns the
+    largest rotation difference (radians) and offset difference (as a fraction of the skeleton's extent)
+    over joints ``first:`` (a virtual root has no basis).
+    """
+    bt, bq, _ = quat.decompose_matrix(basis[:, first:])
+    rot = float(quat.angle_between(r[:, first:], bq).max()) if bt.size else 0.0
+    off = float(np.abs(o[:, first:] - rest_scale[first:] * bt).max()) / extent if bt.size else 0.0
+    return rot, off
+
+
+def load_output(npz_path: str | os.PathLike) -> tuple[dict, dict]:
+    """Open a worker's output with pickling off and check it holds what its meta promises."""
+    try:
+        with np.load(npz_path, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+        meta = json.loads(str(arrays.pop("meta")))
+    except Exception as e:  # noqa: BLE001  anything unreadable is the worker's fault, not ours
+        raise IngestError("bad_worker_output", f"unreadable worker output: {type(e).__name__}: {e}") from e
+    rigs = meta.get("rigs")
+    if not isinstance(rigs, list):
+        raise IngestError("bad_worker_output", "worker output has no rig list")
+    for k, rig in enumerate(rigs):
+        need = [f"rig{k}_rest", f"rig{k}_parents"] + [f"rig{k}_clip{c}_world" for c in range(len(rig["clips"]))]
+        missing = [n for n in need if n not in arrays]
+        if missing:
+            raise IngestError("bad_worker_output", f"worker output lacks {missing}")
+    return arrays, meta
+
+
+def _texture(tex: dict, arrays: dict, key: str, source: Path, warnings: list[str]) -> TextureRef | None:
+    if tex.get("packed"):
+        return TextureRef(data=arrays[key].tobytes(), mime=tex.get("mime"), name=tex.get("name"))
+    fp = tex.get("filepath")
+    if not fp:
+        warnings.append(f"texture {tex.get('name')!r} has neither a file nor packed data")
+        return None
+    base = source.parent.resolve()
+    rel = fp[2:] if fp.startswith("//") else fp  # Blender's "relative to the .blend" prefix
+    if os.path.isabs(rel):
+        target = Path(rel).resolve()
+        if target != base and base not in target.parents:
+            warnings.append(f"texture {tex.get('name')!r} points outside the asset's folder; not recorded")
+            return None
+        rel = str(target.relative_to(base))
+    try:
+        target = safe_join(base, rel.replace("\\", "/"), source)
+    except IngestError:
+        warnings.append(f"texture {tex.get('name')!r} points outside the asset's folder; not recorded")
+        return None
+    return TextureRef(uri=str(target.relative_to(base)), mime=tex.get("mime"), name=tex.get("name"))
+
+
+def _rig_mesh(k: int, rig: dict, arrays: dict, j_count: int, source: Path, warnings: list[str]):
+    if f"rig{k}_vertices" not in arrays:
+        return None, None
+    verts = arrays[f"rig{k}_vertices"] @ AXES.T
+    textures = [_texture(t, arrays, f"rig{k}_tex{i}", source, warnings) for i, t in enumerate(rig["textures"])]
+    mesh = Mesh(verts, arrays[f"rig{k}_faces"], arrays.get(f"rig{k}_uvs"), tuple(t for t in textures if t))
+    skin = Skin(arrays[f"rig{k}_skin_joints"], arrays[f"rig{k}_skin_weights"], j_count)
+    return mesh, skin
+
+
+def convert(arrays: dict, meta: dict, source: str | os.PathLike, sha256: str, fps: float,
+            limits: Limits = DEFAULT_LIMITS) -> ReadResult:  # fmt: skip
+    """Build assets and clips from a worker's arrays and meta (see ``worker.py`` for the layout).
+
+    Raises:
+        IngestError: ``no_animation`` when no rig has a clip or a skinned mesh; ``too_large`` past ``limits``;
+            the data model's reason for anything that breaks an invariant.
+    """
+    source = Path(source)
+    fmt = source.suffix.lower().lstrip(".")
+    warnings = list(meta.get("warnings", []))
+    result = ReadResult(warnings=warnings)
+    rigs = meta["rigs"]
+    src_fps = float(meta["scene_fps"])
+    prov = Provenance(str(source), sha256, fmt, source_fps=src_fps)
+    try:
+        for k, rig in enumerate(rigs):
+            warnings.extend(rig.get("warnings", []))
+            parents = arrays[f"rig{k}_parents"]
+            if len(parents) > limits.max_joints:
+                raise IngestError(
+                    "too_large", f"{len(parents)} joints exceeds the limit of {limits.max_joints}", source
+                )
+            rest_p, rest_q, rest_s = to_ours(arrays[f"rig{k}_rest"])
+            skeleton = Skeleton(parents, rest_q, rest_p, tuple(rig["joint_names"]))
+            mesh, skin = _rig_mesh(k, rig, arrays, skeleton.num_joints, source, warnings)
+            aid = asset_id(sha256, k, len(rigs))
+            asset_meta = {"rig_kind": rig["kind"], "rig_name": rig["name"], "virtual_root": rig["virtual_root"],
+                          "blender": meta.get("blender"), "mesh_objects": rig.get("mesh_objects", [])}  # fmt: skip
+            result.assets.append(Asset(aid, skeleton, prov, mesh, skin, asset_meta))
+            weight = None if skin is None else skin.joint_weight
+            for c, info in enumerate(rig["clips"]):
+                world = arrays[f"rig{k}_clip{c}_world"]
+                if len(world) > limits.max_frames:
+                    raise IngestError("too_large", f"{len(world)} frames exceeds {limits.max_frames}", source)
+                gp, gq, gs = to_ours(world)
+                if np.abs(gs / np.maximum(rest_s, 1e-12) - 1).max() > SCALE_TOLERANCE:
+                    warnings.append(f"{rig['name']}/{info['name']}: animated scale dropped")
+                r, o = kinematics.inverse(parents, rest_q, rest_p, gq, gp)
+                motion = Motion(fps, quat.normalize(r), o)
+                clip_meta = {"source_frame_start": info["frame_start"], "source_frame_end": info["frame_end"],
+                             "start_time_s": info["frame_start"] / src_fps, "action": info["action"],
+                             "rig_kind": rig["kind"]}  # fmt: skip
+                basis = arrays.get(f"rig{k}_clip{c}_basis")
+                if basis is not None:
+                    dev = basis_deviation(basis, r, o, rest_s, int(rig["virtual_root"]), skeleton.extent())
+                    clip_meta.update(basis_rotation_dev_rad=dev[0], basis_offset_dev=dev[1])
+                    if dev[0] > BASIS_TOLERANCE or dev[1] > BASIS_TOLERANCE:
+                        warnings.append(
+                            f"{rig['name']}/{info['name']}: evaluated pose differs from matrix_basis "
+                            f"(constraints, IK or non-inherited transforms); the evaluated pose is kept"
+                        )
+                result.clips.append(
+                    Clip(clip_id(aid, c), aid, info["name"], skeleton, motion, prov, weight, clip_meta)
+                )
+    except InvalidData as e:
+        raise IngestError(e.reason, e.message, source) from e
+    if not result.clips:
+        if not any(a.skin is not None for a in result.assets):
+            names = ", ".join(f"{r['name']} ({len(r['joint_names'])} joints)" for r in rigs)
+            raise IngestError("no_animation", f"no action, NLA track or animated object, and no skinned mesh: "
+                              f"a bare skeleton ({names})", source)  # fmt: skip
+        warnings.append("rigged and skinned but not animated: assets only, no clips")
+    return result

@@ -1,0 +1,383 @@
+"""Blender-side extraction: runs inside the Blender environment (bpy + numpy only, never mobjaverse).
+
+Everything here stays in Blender's own frame (Z up, Blender units times the objects' transforms); the
+main process converts to REPRESENTATION.md (``convert.py``). What one asset yields is a list of *rigs*:
+
+- an **armature rig** per armature object: joints are its bones (plus a virtual root at the armature
+  object when it has several root bones); rest frames are ``matrix_world @ bone.matrix_local``; each
+  clip stores, per frame, the evaluated world matrix of every joint (``matrix_world @ pose_bone.matrix``)
+  and the pose-bone ``matrix_basis``; the skin comes from the vertex groups of meshes deformed by it;
+- an **object rig** for rigid hierarchies without an armature: joints are the objects of the animated
+  trees (plus a virtual scene root when there are several trees); each object's mesh is bound rigidly
+  to its joint.
+"""
+
+from __future__ import annotations
+
+import math
+
+import bpy
+import numpy as np
+
+#: file extension -> how Blender opens it
+IMPORTERS = {
+    ".fbx": "fbx",
+    ".obj": "obj",
+    ".glb": "gltf",
+    ".gltf": "gltf",
+    ".bvh": "bvh",
+    ".blend": "blend",
+    ".dae": "collada",
+}
+
+MAX_INFLUENCES = 8
+MAX_PACKED_BYTES = 64 << 20
+
+
+class ExtractError(Exception):
+    """A failure with a reason code the main process turns into an IngestError."""
+
+    def __init__(self, reason: str, message: str):
+        super().__init__(message)
+        self.reason = reason
+        self.message = message
+
+
+def lock_down() -> None:
+    """No Python from a file may run: auto-execution of scripts (and with it Python drivers) off."""
+    prefs = bpy.context.preferences
+    prefs.filepaths.use_scripts_auto_execute = False
+    if hasattr(prefs.filepaths, "use_load_ui"):
+        prefs.filepaths.use_load_ui = False
+
+
+def reset_scene() -> None:
+    """An empty scene with factory settings, so nothing of one asset leaks into the next."""
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    lock_down()
+
+
+def open_asset(path: str) -> None:
+    """Load ``path`` into the (empty) scene with the importer its extension selects."""
+    ext = "." + path.rsplit(".", 1)[-1].lower() if "." in path else ""
+    kind = IMPORTERS.get(ext)
+    if kind is None:
+        raise ExtractError("unsupported_format", f"Blender reader has no importer for {ext or 'no extension'}")
+    if kind == "collada":
+        if not _collada_available():
+            raise ExtractError("unsupported_format", f"Collada (.dae) import was removed in Blender "
+                               f"{bpy.app.version_string}; convert the file to glTF or FBX first")  # fmt: skip
+        result = bpy.ops.wm.collada_import(filepath=path)
+    elif kind == "blend":
+        # use_scripts=False: registered text blocks and Python drivers are not run.
+        result = bpy.ops.wm.open_mainfile(filepath=path, load_ui=False, use_scripts=False)
+        lock_down()
+    elif kind == "fbx":
+        # anim_offset=0: FBX time 0 is frame 0 (the default shifts the animation by one frame).
+        result = bpy.ops.import_scene.fbx(filepath=path, anim_offset=0.0)
+    elif kind == "gltf":
+        result = bpy.ops.import_scene.gltf(filepath=path)
+    elif kind == "obj":
+        result = bpy.ops.wm.obj_import(filepath=path)
+    else:
+        result = bpy.ops.import_anim.bvh(filepath=path, update_scene_fps=True, update_scene_duration=True)
+    if "FINISHED" not in result:
+        raise ExtractError("parse_error", f"Blender's {kind} importer returned {sorted(result)}")
+
+
+def _collada_available() -> bool:
+    """Blender 5.0 dropped the Collada importer; the operator's name still resolves but its type does not."""
+    try:
+        bpy.ops.wm.collada_import.get_rna_type()
+        return True
+    except (KeyError, AttributeError, RuntimeError):
+        return False
+
+
+def scene_fps() -> float:
+    r = bpy.context.scene.render
+    return float(r.fps) / float(r.fps_base or 1.0)
+
+
+def _mat(m) -> np.ndarray:
+    return np.array(m, dtype=np.float64).reshape(4, 4)
+
+
+# ----------------------------------------------------------------------------------------------- actions
+
+
+def _channelbag(action, slot):
+    from bpy_extras import anim_utils
+
+    return anim_utils.action_get_channelbag_for_slot(action, slot)
+
+
+def _fcurve_paths(action) -> set[str]:
+    paths = set()
+    for slot in action.slots:
+        bag = _channelbag(action, slot)
+        if bag is not None:
+            paths.update(fc.data_path for fc in bag.fcurves)
+    return paths
+
+
+def has_keys(action) -> bool:
+    """Whether any F-curve of ``action`` has a keyframe (FBX takes without curves import as empty actions)."""
+    for slot in action.slots:
+        bag = _channelbag(action, slot)
+        if bag is not None and any(len(fc.keyframe_points) for fc in bag.fcurves):
+            return True
+    return False
+
+
+def _owned_actions(obj) -> list[tuple[str, object]]:
+    """(take name, action) for the object's active action and every NLA strip's action that has keys."""
+    ad = obj.animation_data
+    out = []
+    if ad is None:
+        return out
+    in_strips = set()
+    for track in ad.nla_tracks:
+        for strip in track.strips:
+            if strip.action is not None:
+                name = track.name if len(track.strips) == 1 else f"{track.name}/{strip.name}"
+                out.append((name, strip.action))
+                in_strips.add(strip.action.name)
+    if ad.action is not None and ad.action.name not in in_strips:
+        out.insert(0, (ad.action.name, ad.action))
+    return [(name, a) for name, a in out if has_keys(a)]
+
+
+def armature_takes(arm, all_armatures) -> list[tuple[str, object]]:
+    """Every action that animates ``arm``: its own (active or NLA) plus unowned actions keyed on its bones.
+
+    FBX takes other than the first arrive as actions nobody uses; they are claimed by the armature whose
+    bone names they key (by the first such armature when several share names).
+    """
+    takes = _owned_actions(arm)
+    seen = {a.name for _, a in takes}
+    owned_anywhere = set()
+    for ob in bpy.data.objects:
+        owned_anywhere.update(a.name for _, a in _owned_actions(ob))
+    bone_paths = {f'pose.bones["{b.name}"]' for b in arm.data.bones}
+    for action in bpy.data.actions:
+        if action.name in seen or action.name in owned_anywhere or not has_keys(action):
+            continue
+        prefixes = {p.split("]", 1)[0] + "]" for p in _fcurve_paths(action) if p.startswith("pose.bones[")}
+        if not prefixes or not prefixes <= bone_paths:
+            continue
+        first = next((a for a in all_armatures if prefixes <= {f'pose.bones["{b.name}"]' for b in a.data.bones}), None)
+        if first is arm:
+            takes.append((action.name, action))
+            seen.add(action.name)
+    return takes
+
+
+def assign(obj, action) -> None:
+    """Make ``action`` the object's only evaluated animation (NLA off), picking a slot Blender 5 accepts."""
+    ad = obj.animation_data or obj.animation_data_create()
+    ad.use_nla = False
+    ad.action = action
+    if action is not None and ad.action_slot is None:
+        suitable = list(ad.action_suitable_slots)
+        if suitable:
+            ad.action_slot = suitable[0]
+        elif len(action.slots):
+            ad.action_slot = action.slots[0]
+
+
+def frame_grid(start: float, end: float, src_fps: float, fps: float, max_frames: int) -> np.ndarray:
+    """Scene frames from ``start`` to ``end`` sampled every ``1/fps`` seconds (end included when on the grid)."""
+    n = int(math.floor((end - start) / src_fps * fps + 1e-4)) + 1  # frame ranges are float32
+    if n > max_frames:
+        raise ExtractError("too_large", f"{n} frames exceeds the limit of {max_frames}")
+    return start + np.arange(n, dtype=np.float64) * (src_fps / fps)
+
+
+def set_frame(f: float) -> None:
+    whole = math.floor(f)
+    bpy.context.scene.frame_set(int(whole), subframe=float(f - whole))
+
+
+# ----------------------------------------------------------------------------------------------- rigs
+
+
+def _bone_order(arm) -> list:
+    """Bones in breadth-first order from the roots, so every parent precedes its children."""
+    roots = [b for b in arm.data.bones if b.parent is None]
+    order, queue = [], list(roots)
+    while queue:
+        b = queue.pop(0)
+        order.append(b)
+        queue.extend(b.children)
+    return order
+
+
+def armature_rig(arm, limits: dict) -> dict:
+    """Joints and rest frames of one armature object (Blender world frame); clips come from :func:`sample_armature`."""
+    bones = _bone_order(arm)
+    if len(bones) == 0:
+        raise ExtractError("no_skeleton", f"armature {arm.name!r} has no bones")
+    virtual = sum(b.parent is None for b in bones) > 1
+    names = ([arm.name] if virtual else []) + [b.name for b in bones]
+    index = {b.name: i + int(virtual) for i, b in enumerate(bones)}
+    parents = ([-1] if virtual else []) + [index[b.parent.name] if b.parent else (0 if virtual else -1) for b in bones]
+    if len(names) > limits["max_joints"]:
+        raise ExtractError("too_large", f"{len(names)} joints exceeds the limit of {limits['max_joints']}")
+    a_rest = _mat(arm.matrix_world)
+    rest = np.stack(([a_rest] if virtual else []) + [a_rest @ _mat(b.matrix_local) for b in bones])
+    return {"kind": "armature", "name": arm.name, "joint_names": names, "parents": parents, "rest": rest,
+            "virtual_root": virtual, "clips": [], "warnings": [], "_index": index}  # fmt: skip
+
+
+def sample_armature(rig: dict, arm, all_armatures, fps: float, limits: dict) -> None:
+    """Append one clip per take of ``arm``: per frame, every joint's evaluated world matrix and its basis."""
+    index, virtual, j_count = rig["_index"], rig["virtual_root"], len(rig["joint_names"])
+    src_fps = scene_fps()
+    scaled = set()
+    for take, action in armature_takes(arm, all_armatures):
+        for pb in arm.pose.bones:
+            pb.matrix_basis.identity()
+        assign(arm, action)
+        start, end = (float(x) for x in action.frame_range)
+        frames = frame_grid(start, end, src_fps, fps, limits["max_frames"])
+        world = np.empty((len(frames), j_count, 4, 4))
+        basis = np.empty_like(world)
+        for t, f in enumerate(frames):
+            set_frame(f)
+            ev = arm.evaluated_get(bpy.context.evaluated_depsgraph_get())
+            a = _mat(ev.matrix_world)
+            if virtual:
+                world[t, 0] = a
+                basis[t, 0] = np.eye(4)
+            for pb in ev.pose.bones:
+                world[t, index[pb.name]] = a @ _mat(pb.matrix)
+                basis[t, index[pb.name]] = _mat(pb.matrix_basis)
+        if np.abs(np.linalg.norm(basis[..., :3, :3], axis=-2) - 1).max() > 1e-4:
+            scaled.add(take)
+        rig["clips"].append({"name": take, "action": action.name, "frame_start": start, "frame_end": end,
+                             "world": world, "basis": basis})  # fmt: skip
+    assign(arm, None)
+    for pb in arm.pose.bones:
+        pb.matrix_basis.identity()
+    if scaled:
+        rig["warnings"].append(f"{arm.name}: pose-bone scale dropped in {sorted(scaled)}")
+
+
+def _tree(obj) -> list:
+    order, queue = [], [obj]
+    while queue:
+        o = queue.pop(0)
+        order.append(o)
+        queue.extend(sorted(o.children, key=lambda c: c.name))
+    return order
+
+
+def _under_armature(obj) -> bool:
+    while obj is not None:
+        if obj.type == "ARMATURE":
+            return True
+        obj = obj.parent
+    return False
+
+
+def object_rig(limits: dict) -> dict | None:
+    """A skeleton of objects for animated rigid hierarchies that hold no armature, or None.
+
+    Rest frames are the objects' world matrices as loaded; :func:`sample_objects` adds the clips.
+    """
+    animated = [o for o in bpy.data.objects if o.type != "ARMATURE" and _owned_actions(o) and not _under_armature(o)]
+    if not animated:
+        return None
+    roots = []
+    for o in animated:
+        r = o
+        while r.parent is not None:
+            r = r.parent
+        if r not in roots:
+            roots.append(r)
+    roots.sort(key=lambda o: o.name)
+    virtual = len(roots) > 1
+    objs = [o for r in roots for o in _tree(r)]
+    index = {o.name: i + int(virtual) for i, o in enumerate(objs)}
+    names = (["__scene_root__"] if virtual else []) + [o.name for o in objs]
+    parents = ([-1] if virtual else []) + [index[o.parent.name] if o.parent else (0 if virtual else -1) for o in objs]
+    if len(names) > limits["max_joints"]:
+        raise ExtractError("too_large", f"{len(names)} joints exceeds the limit of {limits['max_joints']}")
+    takes: dict[str, list] = {}
+    for o in objs:
+        for take, action in _owned_actions(o):
+            takes.setdefault(take, []).append((o, action))
+    _hold_first_frames(takes)
+    rest = np.stack(([np.eye(4)] if virtual else []) + [_mat(o.matrix_world) for o in objs])
+    return {"kind": "objects", "name": "__scene_root__" if virtual else roots[0].name, "joint_names": names,
+            "parents": parents, "rest": rest, "virtual_root": virtual, "clips": [], "warnings": [],
+            "_index": index, "_objects": objs, "_takes": takes}  # fmt: skip
+
+
+def _props(o) -> tuple:
+    return (
+        tuple(o.location),
+        o.rotation_mode,
+        tuple(o.rotation_quaternion),
+        tuple(o.rotation_euler),
+        tuple(o.rotation_axis_angle),
+        tuple(o.scale),
+    )
+
+
+def _hold_first_frames(takes: dict[str, list]) -> None:
+    """Put every animated object at the first frame of its first take and remove its animation.
+
+    Blender keeps no static transform beside an animated one (loading evaluates the animation into the
+    object's properties at whatever frame the scene is on), so an object's rest, and its pose in takes that
+    do not animate it, is defined as where its own first take starts.
+    """
+    first: dict[str, tuple] = {}
+    for members in takes.values():
+        for o, action in members:
+            first.setdefault(o.name, (o, action))
+    for o, action in first.values():
+        assign(o, action)
+        set_frame(float(action.frame_range[0]))
+        held = _props(o)
+        assign(o, None)
+        _restore(o, held)
+    bpy.context.view_layer.update()
+
+
+def sample_objects(rig: dict, fps: float, limits: dict) -> None:
+    """One clip per take (an NLA track name or an action name) over the rig's objects."""
+    objs, index = rig["_objects"], rig["_index"]
+    saved = {o.name: _props(o) for o in objs}
+    src_fps = scene_fps()
+    for take, members in rig["_takes"].items():
+        for o in objs:
+            _restore(o, saved[o.name])
+            if o.animation_data is not None:
+                assign(o, None)
+        for o, action in members:
+            assign(o, action)
+        start = min(float(a.frame_range[0]) for _, a in members)
+        end = max(float(a.frame_range[1]) for _, a in members)
+        frames = frame_grid(start, end, src_fps, fps, limits["max_frames"])
+        world = np.empty((len(frames), len(rig["joint_names"]), 4, 4))
+        for t, f in enumerate(frames):
+            set_frame(f)
+            dg = bpy.context.evaluated_depsgraph_get()
+            if rig["virtual_root"]:
+                world[t, 0] = np.eye(4)
+            for o in objs:
+                world[t, index[o.name]] = _mat(o.evaluated_get(dg).matrix_world)
+        rig["clips"].append({"name": take, "action": ",".join(sorted({a.name for _, a in members})),
+                             "frame_start": start, "frame_end": end, "world": world, "basis": None})  # fmt: skip
+    for o in objs:
+        if o.animation_data is not None:
+            assign(o, None)
+        _restore(o, saved[o.name])
+
+
+def _restore(o, saved) -> None:
+    loc, mode, q, e, aa, s = saved
+    o.location, o.rotation_mode, o.scale = loc, mode, s
+    o.rotation_quaternion, o.rotation_euler, o.rotation_axis_angle = q, e, aa

@@ -1,0 +1,36 @@
+"""Shared pieces of the Blender tests: the skip marker, a module-scoped pool and the fixture builder."""
+
+from __future__ import annotations
+
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from mobjaverse.readers.blender import BlenderPool, blender_python
+
+BLENDER = blender_python()
+SCENES = Path(__file__).with_name("blender_scenes.py")
+
+needs_blender = [
+    pytest.mark.blender,
+    pytest.mark.skipif(BLENDER is None, reason="no Blender environment (make install-blender)"),
+]
+
+
+def ingest(pool: BlenderPool, path, fps: float = 30.0):
+    """One file through ``pool``: its ReadResult or IngestError."""
+    (_, result), = list(pool.imap([Path(path)], fps=fps))  # fmt: skip
+    return result
+
+
+def build_scenes(out: Path) -> dict[str, Path]:
+    """Run ``blender_scenes.py`` in the Blender environment; returns the fixture paths and marker paths."""
+    paths = {"text_marker": out / "text_block_ran", "driver_marker": out / "driver_ran"}
+    cmd = [str(BLENDER), str(SCENES), str(out), str(paths["text_marker"]), str(paths["driver_marker"])]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    for name in ("hostile", "mesh_only", "two_rigs"):
+        paths[name] = out / f"{name}.blend"
+        assert paths[name].is_file()
+    return paths

@@ -1,0 +1,72 @@
+"""Builds small .blend fixtures for the Blender tests; run by the Blender environment's python, by path.
+
+    python blender_scenes.py OUT_DIR MARKER_TEXT MARKER_DRIVER
+
+Writes into OUT_DIR:
+- ``hostile.blend``: an animated two-bone armature plus a text block registered to run on load
+  (``use_module``) and a scripted driver, each of which writes its marker file when Python is allowed;
+- ``mesh_only.blend``: one mesh, no armature, no animation;
+- ``two_rigs.blend``: two armatures, each with its own action (2 and 3 bones).
+"""
+
+import sys
+
+import bpy
+
+
+def _armature(name: str, n_bones: int, x: float):
+    data = bpy.data.armatures.new(name)
+    obj = bpy.data.objects.new(name, data)
+    bpy.context.scene.collection.objects.link(obj)
+    obj.location = (x, 0.0, 0.0)
+    bpy.context.view_layer.objects.active = obj
+    bpy.ops.object.mode_set(mode="EDIT")
+    parent = None
+    for i in range(n_bones):
+        b = data.edit_bones.new(f"{name}_b{i}")
+        b.head, b.tail = (0.0, 0.0, float(i)), (0.0, 0.0, float(i + 1))
+        b.parent = parent
+        parent = b
+    bpy.ops.object.mode_set(mode="OBJECT")
+    return obj
+
+
+def _animate(obj, bone: str, frames=((1, 0.0), (11, 1.0))):
+    pb = obj.pose.bones[bone]
+    pb.rotation_mode = "XYZ"
+    for f, angle in frames:
+        pb.rotation_euler = (angle, 0.0, 0.0)
+        pb.keyframe_insert("rotation_euler", frame=f)
+    obj.animation_data.action.name = f"{obj.name}Action"
+
+
+def _reset():
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    bpy.context.preferences.filepaths.use_scripts_auto_execute = False
+
+
+def main():
+    out, marker_text, marker_driver = sys.argv[-3:]
+    _reset()
+    rig = _armature("Rig", 2, 0.0)
+    _animate(rig, "Rig_b1")
+    text = bpy.data.texts.new("autorun.py")
+    text.write(f"open({marker_text!r}, 'w').write('text block ran')\n")
+    text.use_module = True
+    fcurve = rig.driver_add("location", 0)
+    fcurve.driver.type = "SCRIPTED"
+    fcurve.driver.expression = f"open({marker_driver!r}, 'w').write('driver ran') * 0"
+    bpy.ops.wm.save_as_mainfile(filepath=f"{out}/hostile.blend")
+
+    _reset()
+    bpy.ops.mesh.primitive_cube_add(size=1.0)
+    bpy.ops.wm.save_as_mainfile(filepath=f"{out}/mesh_only.blend")
+
+    _reset()
+    _animate(_armature("Left", 2, -2.0), "Left_b1")
+    _animate(_armature("Right", 3, 2.0), "Right_b2", ((1, 0.0), (21, -0.5)))
+    bpy.ops.wm.save_as_mainfile(filepath=f"{out}/two_rigs.blend")
+
+
+if __name__ == "__main__":
+    main()
