@@ -1,0 +1,162 @@
+"""Curation pipeline benchmark: clips/s per stage, dask against the local pool, peak memory against dataset size.
+
+Data: generated ingest folders (:func:`pipelines.fixtures.make_dataset`, every defect kind mixed in, so the
+pruning, collapsing and merging stages do real work), cached under ``--out`` per size and seed.
+
+1. **Stages** (``--clips`` clips, J = ``--joints`` (64), T = ``--frames`` (256)): the default pipeline run
+   inline in one process; clips/s of each stage = its input clips / the summed time of its tasks.
+2. **Executors**: the same run with the local process pool (``--workers`` processes) and with a dask
+   LocalCluster of as many single-threaded worker processes; wall seconds of the whole run, in the same
+   process on the same data, and whether the two outputs are byte-identical.
+3. **Memory**: peak resident memory (``ru_maxrss`` of a fresh process running the pipeline inline) on
+   ``--memory-clips`` (10,000) clips and on a tenth of that (J = 16, T = 64, small clips so that 10k fit the
+   disk quickly). Stages stream row groups, so the two peaks should be close, not ten-fold apart.
+
+Run: ``python -m benchmarks.bench_pipeline [--clips N] [--memory-clips N]`` (``--clips 50 --memory-clips
+1000`` for a quick pass). Writes ``bench_pipeline.json`` under ``--out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from mobjaverse.shards import shard_files
+from pipelines import DEFAULT_CONFIG, DaskExecutor, LocalExecutor, Pipeline
+from pipelines.fixtures import make_dataset
+
+log = logging.getLogger("bench_pipeline")
+
+MEMORY_CHILD = """
+import json, resource, sys
+from pipelines import DEFAULT_CONFIG, LocalExecutor, Pipeline
+Pipeline.from_yaml(DEFAULT_CONFIG).run(sys.argv[1], sys.argv[2], LocalExecutor(1), progress=False)
+print(json.dumps({"peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
+"""
+
+
+def dataset(out: Path, clips: int, joints: int, frames: int, seed: int) -> Path:
+    root = out / f"ingest_n{clips}_j{joints}_t{frames}_s{seed}"
+    if not (root / "_complete").exists():
+        shutil.rmtree(root, ignore_errors=True)
+        t0 = time.perf_counter()
+        make_dataset(root, clips, joints, frames, seed=seed, clips_per_shard=1000, row_group_rows=32)
+        (root / "_complete").write_text("ok")
+        log.info("generated %d clips (J=%d, T=%d) in %.1f s", clips, joints, frames, time.perf_counter() - t0)
+    return root
+
+
+def _outputs(run: Path) -> dict[str, bytes]:
+    return {str(f.relative_to(run)): f.read_bytes() for d in sorted(run.glob("0*_*")) for t in ("clips", "decisions")
+            if (d / t).is_dir() for f in shard_files(d, t)}  # fmt: skip
+
+
+def _pipeline(rows_per_task: int) -> Pipeline:
+    p = Pipeline.from_yaml(DEFAULT_CONFIG)
+    p.rows_per_task = rows_per_task
+    return p
+
+
+def bench_stages(src: Path, out: Path, rows_per_task: int) -> list[dict]:
+    run = out / "run_inline"
+    shutil.rmtree(run, ignore_errors=True)
+    summaries = _pipeline(rows_per_task).run(src, run, LocalExecutor(1), progress=False)
+    rows = []
+    for name, s in summaries.items():
+        if "rows_in" not in s:
+            continue
+        rows.append({"stage": name, "clips_in": s["rows_in"], "clips_out": s["rows_out"], "seconds": s["task_seconds"],
+                     "clips_per_s": round(s["rows_in"] / max(s["task_seconds"], 1e-9), 1)})  # fmt: skip
+    return rows
+
+
+def bench_executors(src: Path, out: Path, workers: int, rows_per_task: int) -> dict:
+    res = {}
+    for name in ("local", "dask"):
+        run = out / f"run_{name}"
+        shutil.rmtree(run, ignore_errors=True)
+        t0 = time.perf_counter()
+        ex = LocalExecutor(workers) if name == "local" else DaskExecutor("local", workers)
+        with ex:
+            t_start = time.perf_counter() - t0
+            _pipeline(rows_per_task).run(src, run, ex, progress=False)
+        res[name] = {"wall_s": round(time.perf_counter() - t0, 2), "startup_s": round(t_start, 2)}
+    res["identical_output"] = _outputs(out / "run_local") == _outputs(out / "run_dask")
+    return res
+
+
+def bench_memory(out: Path, clips: int, seed: int) -> list[dict]:
+    rows = []
+    for n in (max(1, clips // 10), clips):
+        src = dataset(out, n, 16, 64, seed)
+        run = out / f"run_memory_{n}"
+        shutil.rmtree(run, ignore_errors=True)
+        t0 = time.perf_counter()
+        r = subprocess.run([sys.executable, "-c", MEMORY_CHILD, str(src), str(run)], capture_output=True, text=True,
+                           check=True)  # fmt: skip
+        peak = json.loads(r.stdout.strip().splitlines()[-1])["peak_rss_mb"]
+        size = sum(f.stat().st_size for f in shard_files(src, "clips")) / 1e6
+        rows.append({"clips": n, "input_mb": round(size, 1), "peak_rss_mb": round(peak, 1),
+                     "wall_s": round(time.perf_counter() - t0, 1)})  # fmt: skip
+        shutil.rmtree(run, ignore_errors=True)
+    return rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--clips", type=int, default=500, help="clips for the stage and executor runs")
+    ap.add_argument("--joints", type=int, default=64)
+    ap.add_argument("--frames", type=int, default=256)
+    ap.add_argument("--workers", type=int, default=2, help="processes of the local pool and of the dask cluster")
+    ap.add_argument("--memory-clips", type=int, default=10_000, help="clips of the memory run (0 skips it)")
+    ap.add_argument("--rows-per-task", type=int, default=32, help="task size of the stage and executor runs")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", type=Path, default=Path("bench_out") / "pipeline")
+    args, unknown = ap.parse_known_args(argv)
+    if unknown:
+        log.info("bench_pipeline ignores %s", unknown)
+    logging.basicConfig(level=logging.WARNING, format="%(message)s")
+    log.setLevel(logging.INFO)
+    import distributed  # noqa: F401  (configures its loggers on import; quieten them after)
+
+    for name in ["distributed", "pipelines", *logging.root.manager.loggerDict]:
+        if name.startswith(("distributed", "pipelines")):  # dask sets its loggers to INFO on import
+            logging.getLogger(name).setLevel(logging.WARNING)
+    args.out.mkdir(parents=True, exist_ok=True)
+    src = dataset(args.out, args.clips, args.joints, args.frames, args.seed)
+    result: dict = {"clips": args.clips, "joints": args.joints, "frames": args.frames, "workers": args.workers}
+
+    result["stages"] = bench_stages(src, args.out, args.rows_per_task)
+    print(f"\nStages, one process, {args.clips} clips at J={args.joints}, T={args.frames}:\n")
+    print("| stage | clips in | clips out | seconds | clips/s |\n|---|---:|---:|---:|---:|")
+    for r in result["stages"]:
+        print(f"| {r['stage']} | {r['clips_in']} | {r['clips_out']} | {r['seconds']:.2f} | {r['clips_per_s']} |")
+
+    result["executors"] = ex = bench_executors(src, args.out, args.workers, args.rows_per_task)
+    loc, dsk = ex["local"]["wall_s"], ex["dask"]["wall_s"]
+    print(f"\nWhole pipeline, {args.workers} workers, tasks of {args.rows_per_task} clips: local pool {loc} s, "
+          f"dask LocalCluster {dsk} s (cluster start {ex['dask']['startup_s']} s); "
+          f"dask/local {dsk / max(loc, 1e-9):.2f}; "
+          f"identical output: {ex['identical_output']}")  # fmt: skip
+
+    if args.memory_clips > 0:
+        result["memory"] = mem = bench_memory(args.out, args.memory_clips, args.seed)
+        print("\nPeak memory, one process (J=16, T=64):\n")
+        print("| clips | input MB | peak RSS MB | seconds |\n|---:|---:|---:|---:|")
+        for r in mem:
+            print(f"| {r['clips']} | {r['input_mb']} | {r['peak_rss_mb']} | {r['wall_s']} |")
+        if len(mem) == 2:
+            ratio = mem[1]["peak_rss_mb"] / mem[0]["peak_rss_mb"]
+            print(f"\npeak ratio {ratio:.2f} for {mem[1]['clips'] // mem[0]['clips']}x the clips")
+    (args.out / "bench_pipeline.json").write_text(json.dumps(result, indent=1))
+    return 0 if result["executors"]["identical_output"] else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,211 @@
+"""The dataset report: counts per stage and reason, topologies, frames, joints, categories, splits.
+
+:func:`collect` reads a curated folder (the stages' ``_stage.json`` summaries, the curated clip table's
+light columns, the ingest's failures) into one JSON-able dict; :func:`write_report` writes
+``report/report.json``, ``report/report.md`` and PNG plots (matplotlib with the Agg backend), among them
+the paper's label distribution figure (``categories.png``). Nothing here loads motion arrays.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from collections import Counter, defaultdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow.parquet as pq
+
+from mobjaverse.shards import shard_files
+from mobjaverse.synthetic import CATEGORIES
+
+from .tasks import STAGE_FILE, read_json, write_json_atomic
+
+log = logging.getLogger(__name__)
+
+LIGHT_COLUMNS = ["clip_id", "asset_id", "num_joints", "num_frames", "fps", "topology_hash", "category",
+                 "category_inferred", "split", "source_format"]  # fmt: skip
+JOINT_BINS = [2, 4, 8, 16, 24, 32, 48, 64, 96, 128, 100000]
+
+
+def _table_rows(folder: Path, table: str, columns: list[str]) -> list[dict[str, Any]]:
+    rows: list[dict[str, Any]] = []
+    for f in shard_files(folder, table) if (folder / table).is_dir() else []:
+        rows.extend(pq.read_table(f, columns=columns).to_pylist())
+    return rows
+
+
+def _stage_dirs(run_dir: Path) -> list[Path]:
+    return sorted(p for p in run_dir.iterdir() if p.is_dir() and p.name[:2].isdigit() and p.name[2:3] == "_")
+
+
+def final_clips_dir(run_dir: Path) -> Path:
+    """Where the curated clips are: ``clips/`` once published, else the last stage that wrote clips."""
+    if (run_dir / "clips").is_dir():
+        return run_dir
+    with_clips = [d for d in _stage_dirs(run_dir) if (d / "clips").is_dir()]
+    if not with_clips:
+        raise FileNotFoundError(f"{run_dir} holds no curated clips: run `python -m pipelines run` first")
+    return with_clips[-1]
+
+
+def collect(run_dir: str | os.PathLike, clips_dir: str | os.PathLike | None = None) -> dict[str, Any]:
+    """Everything the report shows, as a JSON-able dict."""
+    run_dir = Path(run_dir)
+    clips_dir = Path(clips_dir) if clips_dir is not None else final_clips_dir(run_dir)
+    rows = _table_rows(clips_dir, "clips", LIGHT_COLUMNS)
+    stages = []
+    for d in _stage_dirs(run_dir):
+        if not (d / STAGE_FILE).exists():
+            continue
+        s = read_json(d / STAGE_FILE)
+        if "counts" not in s:
+            continue
+        c = s["counts"]
+        stages.append({
+            "stage": s["stage"], "in": s["rows_in"], "out": s["rows_out"], "tasks": s["tasks"],
+            "dropped": {k.split(":", 1)[1]: v for k, v in c.items() if k.startswith("dropped:")},
+            "changed": {k.split(":", 1)[1]: v for k, v in c.items() if k.startswith("changed:")},
+            "task_seconds": s["task_seconds"], "wall_seconds": s["wall_seconds"],
+            "clips_per_second": round(s["rows_in"] / s["task_seconds"], 1) if s["task_seconds"] > 0 else None,
+        })  # fmt: skip
+    failures = Counter(r["reason"] for r in _table_rows(run_dir, "failures", ["reason"]))
+    joints = np.array([r["num_joints"] for r in rows], dtype=np.int64)
+    frames = np.array([r["num_frames"] for r in rows], dtype=np.int64)
+    hist, _ = np.histogram(joints, bins=JOINT_BINS) if len(joints) else (np.zeros(len(JOINT_BINS) - 1, int), None)
+    cats: dict[str, dict[str, int]] = {c: {"metadata": 0, "inferred": 0} for c in CATEGORIES}
+    for r in rows:
+        c = r["category"] or "unlabelled"
+        cats.setdefault(c, {"metadata": 0, "inferred": 0})["inferred" if r["category_inferred"] else "metadata"] += 1
+    splits: dict[str, dict[str, Any]] = defaultdict(lambda: {"clips": 0, "frames": 0, "topologies": set()})
+    by_cat: dict[str, Counter] = defaultdict(Counter)
+    for r in rows:
+        s = r["split"] or "unsplit"
+        splits[s]["clips"] += 1
+        splits[s]["frames"] += r["num_frames"]
+        splits[s]["topologies"].add(r["topology_hash"])
+        by_cat[s][r["category"] or "unlabelled"] += 1
+    return {
+        "clips": len(rows),
+        "frames": int(frames.sum()),
+        "seconds_of_motion": round(float(sum(r["num_frames"] / r["fps"] for r in rows)), 2),
+        "unique_topologies": len({r["topology_hash"] for r in rows}),
+        "assets": len({r["asset_id"] for r in rows}),
+        "joints": {"min": int(joints.min()) if len(joints) else 0, "max": int(joints.max()) if len(joints) else 0,
+                   "mean": round(float(joints.mean()), 2) if len(joints) else 0.0,
+                   "histogram": {f"{a}-{b - 1}" if b < 100000 else f">={a}": int(h)
+                                 for a, b, h in zip(JOINT_BINS[:-1], JOINT_BINS[1:], hist, strict=True)}},
+        "frames_per_clip": {"min": int(frames.min()) if len(frames) else 0,
+                            "max": int(frames.max()) if len(frames) else 0,
+                            "median": float(np.median(frames)) if len(frames) else 0.0},
+        "categories": cats,
+        "splits": {k: {"clips": v["clips"], "frames": v["frames"], "topologies": len(v["topologies"])}
+                   for k, v in sorted(splits.items())},
+        "split_by_category": {k: dict(sorted(v.items())) for k, v in sorted(by_cat.items())},
+        "formats": dict(sorted(Counter(r["source_format"] for r in rows).items())),
+        "stages": stages,
+        "ingest_failures": dict(sorted(failures.items())),
+    }  # fmt: skip
+
+
+def _plots(data: dict[str, Any], out: Path) -> list[str]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    made = []
+    cats = [c for c, v in data["categories"].items() if c in CATEGORIES or sum(v.values())]
+    meta = [data["categories"][c]["metadata"] for c in cats]
+    inf = [data["categories"][c]["inferred"] for c in cats]
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    ax.bar(cats, meta, label="from metadata", color="#3b6ea5")
+    ax.bar(cats, inf, bottom=meta, label="inferred from skeleton", color="#e49b3a")
+    ax.set_ylabel("clips")
+    ax.set_title("Label distribution")
+    ax.legend(frameon=False)
+    plt.setp(ax.get_xticklabels(), rotation=30, ha="right")
+    fig.tight_layout()
+    fig.savefig(out / "categories.png", dpi=110)
+    plt.close(fig)
+    made.append("categories.png")
+
+    h = data["joints"]["histogram"]
+    fig, ax = plt.subplots(figsize=(7, 3.2))
+    ax.bar(list(h), list(h.values()), color="#5a9e6f")
+    ax.set_xlabel("joints per clip")
+    ax.set_ylabel("clips")
+    ax.set_title("Joint-count histogram")
+    fig.tight_layout()
+    fig.savefig(out / "joints.png", dpi=110)
+    plt.close(fig)
+    made.append("joints.png")
+
+    stages = data["stages"]
+    if stages:
+        fig, ax = plt.subplots(figsize=(7, 0.5 + 0.45 * len(stages)))
+        names = [s["stage"] for s in stages][::-1]
+        left = np.zeros(len(names))
+        reasons = sorted({r for s in stages for r in s["dropped"]})
+        for r in reasons:
+            vals = np.array([s["dropped"].get(r, 0) for s in stages][::-1], dtype=float)
+            ax.barh(names, vals, left=left, label=r)
+            left += vals
+        ax.set_xlabel("clips dropped")
+        ax.set_title("Drops per stage and reason")
+        if reasons:
+            ax.legend(frameon=False, fontsize=7, loc="lower right")
+        fig.tight_layout()
+        fig.savefig(out / "drops.png", dpi=110)
+        plt.close(fig)
+        made.append("drops.png")
+    return made
+
+
+def to_markdown(data: dict[str, Any], plots: list[str] = ()) -> str:
+    """The report as Markdown."""
+    L = ["# Curated dataset report", ""]
+    L += [f"- clips: **{data['clips']}** from {data['assets']} assets; frames: **{data['frames']}** "
+          f"({data['seconds_of_motion']} s of motion)",
+          f"- unique skeletal topologies: **{data['unique_topologies']}**",
+          f"- joints per clip: {data['joints']['min']} to {data['joints']['max']} (mean {data['joints']['mean']})",
+          f"- frames per clip: {data['frames_per_clip']['min']} to {data['frames_per_clip']['max']} "
+          f"(median {data['frames_per_clip']['median']})", ""]  # fmt: skip
+    L += ["## Stages", "", "| stage | in | out | dropped (reason: clips) | changed (reason: clips) | clips/s |",
+          "|---|---:|---:|---|---|---:|"]  # fmt: skip
+    for s in data["stages"]:
+        d = ", ".join(f"{k}: {v}" for k, v in sorted(s["dropped"].items())) or "-"
+        c = ", ".join(f"{k}: {v}" for k, v in sorted(s["changed"].items())) or "-"
+        L.append(f"| {s['stage']} | {s['in']} | {s['out']} | {d} | {c} | {s['clips_per_second'] or '-'} |")
+    if data["ingest_failures"]:
+        L += ["", "Files that failed at ingest (reason: files): "
+              + ", ".join(f"{k}: {v}" for k, v in data["ingest_failures"].items())]  # fmt: skip
+    L += ["", "## Splits", "", "| split | clips | frames | topologies |", "|---|---:|---:|---:|"]
+    for k, v in data["splits"].items():
+        L.append(f"| {k} | {v['clips']} | {v['frames']} | {v['topologies']} |")
+    L += ["", "## Categories", "", "| category | from metadata | inferred |", "|---|---:|---:|"]
+    for k, v in data["categories"].items():
+        L.append(f"| {k} | {v['metadata']} | {v['inferred']} |")
+    L += ["", "## Joint-count histogram", "", "| joints | clips |", "|---|---:|"]
+    L += [f"| {k} | {v} |" for k, v in data["joints"]["histogram"].items()]
+    L += ["", "Source formats: " + (", ".join(f"{k}: {v}" for k, v in data["formats"].items()) or "-")]
+    if plots:
+        L += ["", "## Plots", ""] + [f"![{p[:-4]}]({p})" for p in plots]
+    return "\n".join(L) + "\n"
+
+
+def write_report(run_dir: str | os.PathLike, clips_dir: str | os.PathLike | None = None,
+                 plots: bool = True) -> Path:  # fmt: skip
+    """Write ``run_dir/report/`` (``report.json``, ``report.md``, PNGs); returns the Markdown file."""
+    run_dir = Path(run_dir)
+    out = run_dir / "report"
+    out.mkdir(parents=True, exist_ok=True)
+    data = collect(run_dir, clips_dir)
+    made = _plots(data, out) if plots else []
+    write_json_atomic(out / "report.json", data)
+    md = out / "report.md"
+    tmp = out / ".report.md.tmp"
+    tmp.write_text(to_markdown(data, made))
+    os.replace(tmp, md)
+    return md

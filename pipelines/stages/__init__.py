@@ -1,0 +1,14 @@
+"""The stages, by config name. Each module documents its reason codes."""
+
+#: config name -> "module:class" (imported on use, so a worker loads only what it runs)
+REGISTRY: dict[str, str] = {
+    "validate_tree": "pipelines.stages.validate_tree:ValidateTree",
+    "prune_zero_weight_leaves": "pipelines.stages.prune:PruneZeroWeightLeaves",
+    "collapse_pseudo_roots": "pipelines.stages.collapse:CollapsePseudoRoots",
+    "merge_static_frames": "pipelines.stages.merge_static:MergeStaticFrames",
+    "standardise": "pipelines.stages.standardise:Standardise",
+    "categories": "pipelines.stages.categories:Categories",
+    "dedupe": "pipelines.stages.dedupe:Dedupe",
+    "split": "pipelines.stages.split:Split",
+    "stats": "pipelines.stages.stats:Stats",
+}

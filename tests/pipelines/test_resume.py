@@ -1,0 +1,99 @@
+"""A real run killed with SIGKILL mid-stage resumes to exactly the output of an uninterrupted run."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+from mobjaverse.shards import ShardReader
+from pipelines import DEFAULT_CONFIG, LocalExecutor, Pipeline
+from pipelines.fixtures import make_dataset
+from pipelines.tasks import STAGE_FILE
+
+from .test_framework import _tables
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def _start(cfg: Path, src: Path, out: Path, workers: int) -> subprocess.Popen:
+    cmd = [sys.executable, "-m", "pipelines", "run", "--config", str(cfg), "--input", str(src), "--output", str(out),
+           "--workers", str(workers), "--no-progress"]  # fmt: skip
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    return subprocess.Popen(cmd, cwd=REPO, env=env, start_new_session=True, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE)  # fmt: skip
+
+
+def _kill_when(proc: subprocess.Popen, stage_dir: Path, markers: int, timeout: float = 120) -> None:
+    """SIGKILL the run's process group once ``stage_dir`` has ``markers`` finished tasks."""
+    t0 = time.monotonic()
+    done = stage_dir / "_done"
+    while time.monotonic() - t0 < timeout:
+        if proc.poll() is not None:
+            raise AssertionError(f"run ended before it could be killed: {proc.stderr.read().decode()[-2000:]}")
+        if done.is_dir() and sum(1 for p in done.iterdir() if p.suffix == ".json") >= markers:
+            os.killpg(proc.pid, signal.SIGKILL)  # the driver and its pool workers
+            proc.wait()
+            return
+        time.sleep(0.002)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    raise AssertionError("run did not reach the stage in time")
+
+
+def test_sigkill_mid_stage_then_resume(tmp_path):
+    src = tmp_path / "ingest"
+    kinds = make_dataset(src, num_clips=112, num_joints=12, num_frames=40, seed=7, clips_per_shard=60)
+    cfg = yaml.safe_load(DEFAULT_CONFIG.read_text())
+    cfg["rows_per_task"] = 4
+    cfg_path = tmp_path / "cfg.yaml"
+    cfg_path.write_text(yaml.safe_dump(cfg))
+    pipeline = Pipeline.from_yaml(cfg_path)
+    names = [d.name for d in pipeline.stage_dirs(tmp_path).values()]
+
+    ref = tmp_path / "reference"
+    pipeline.run(src, ref, LocalExecutor(1), progress=False)
+
+    out = tmp_path / "killed"
+    merge = out / "04_merge_static_frames"
+    _kill_when(_start(cfg_path, src, out, workers=1), merge, markers=3)
+    assert not (merge / STAGE_FILE).exists(), "killed after the stage finished: the test did not test a mid-stage kill"
+    assert (out / "03_collapse_pseudo_roots" / STAGE_FILE).exists()
+    before = {p.name: p.stat().st_mtime_ns for p in (out / "03_collapse_pseudo_roots" / "_done").iterdir()}
+
+    std = out / "05_standardise"
+    _kill_when(_start(cfg_path, src, out, workers=2), std, markers=2)  # this time with a process pool
+    assert not (std / STAGE_FILE).exists()
+    after = {p.name: p.stat().st_mtime_ns for p in (out / "03_collapse_pseudo_roots" / "_done").iterdir()}
+    assert before == after  # completed tasks were skipped, not redone
+
+    proc = _start(cfg_path, src, out, workers=1)
+    assert proc.wait(timeout=300) == 0, proc.stderr.read().decode()[-3000:]
+    assert _tables(out, names) == _tables(ref, names)  # identical bytes, stage by stage
+    ids = ShardReader(out, "clips").read_column("clip_id").to_pylist()
+    assert len(ids) == len(set(ids)) and set(ids) <= set(kinds)
+    assert ids == ShardReader(ref, "clips").read_column("clip_id").to_pylist()
+    assert not [p for p in out.rglob("*") if p.name.startswith(".") and p.is_file()]
+    assert (out / "report" / "report.md").exists()
+
+
+@pytest.mark.parametrize("stage", ["validate_tree", "dedupe"])
+def test_stage_make_target_style_runs(tmp_path, ingest, stage):
+    """``--only`` runs one stage of the CLI (what each make target does) once its predecessors are done."""
+    out = tmp_path / "o"
+    p = Pipeline.from_yaml(DEFAULT_CONFIG)
+    if stage == "dedupe":
+        for name in p.names[: p.names.index("dedupe")]:
+            p.run(ingest[0], out, LocalExecutor(1), only=name, progress=False)
+    r = subprocess.run([sys.executable, "-m", "pipelines", "run", "--input", str(ingest[0]), "--output", str(out),
+                        "--only", stage, "--workers", "1", "--no-progress"], cwd=REPO, capture_output=True,
+                       text=True, timeout=120)  # fmt: skip
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert f"{stage}:" in r.stdout
+    assert (p.stage_dirs(out)[stage] / STAGE_FILE).exists()
