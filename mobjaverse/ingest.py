@@ -158,7 +158,7 @@ class _TaskOutput:
 
     def add(self, path: Path, result: ReadResult | BaseException, options: IngestOptions) -> None:
         if isinstance(result, BaseException):
-            log.warning("%s: %s", path, result)
+            log.warning("%s", result if getattr(result, "path", None) else f"{path}: {result}")
             self.writers["failures"].write(_failure_row(path, result, options))
             return
         result = _with_licence(result, options.licence)

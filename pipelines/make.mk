@@ -14,12 +14,12 @@ PIPELINE_STAGES := validate_tree prune_zero_weight_leaves collapse_pseudo_roots 
 
 .PHONY: curate report $(PIPELINE_STAGES)
 
-curate:
+curate: install
 	$(PIPELINE_RUN)
 	$(PY) -m pipelines report $(CURATED)
 
-report:
+report: install
 	$(PY) -m pipelines report $(CURATED)
 
-$(PIPELINE_STAGES):
+$(PIPELINE_STAGES): install
 	$(PIPELINE_RUN) --only $@
