@@ -26,13 +26,13 @@ READERS: dict[str, tuple[str, str]] = {
     ".usdc": ("usd", "mobjaverse.readers.usd:read_usd"),
     ".usdz": ("usd", "mobjaverse.readers.usd:read_usd"),
     ".fbx": ("blender", "mobjaverse.readers.blender:read_blender"),
-    ".dae": ("blender", "mobjaverse.readers.blender:read_blender"),
+    ".dae": ("native", "mobjaverse.readers.collada:read_collada"),
     ".blend": ("blender", "mobjaverse.readers.blender:read_blender"),
     ".obj": ("blender", "mobjaverse.readers.blender:read_blender"),
 }
 
 #: Formats Blender can also read, for ``--engine blender``.
-BLENDER_ALSO = {".gltf", ".glb", ".bvh"}
+BLENDER_ALSO = {".gltf", ".glb", ".bvh", ".dae"}
 
 
 def supported_extensions() -> set[str]:
