@@ -1,0 +1,77 @@
+import math
+
+import pytest
+import torch
+
+from topocap_model import metrics as M
+
+
+def _line(n_frames=4):
+    """One sample, 3 joints (2 real: a 1 m vertical bone, 1 padded), rest extent 2 m."""
+    rest = torch.tensor([[[0.0, 0, 0], [0, 2, 0], [0, 0, 0]]])
+    pos = rest[:, None].repeat(1, n_frames, 1, 1)  # (1, T, 3, 3)
+    jm = torch.tensor([[True, True, False]])
+    fm = torch.ones(1, n_frames, dtype=torch.bool)
+    fm[0, -1] = False  # the last frame is padding
+    par = torch.tensor([[-1, 0, -1]])
+    return rest, pos, jm, fm, par
+
+
+def test_mm_scale_uses_rest_extent():
+    rest, _, jm, _, _ = _line()
+    assert M.mm_scale(rest, jm).tolist() == [500.0]  # 2 m -> 1000 mm
+    assert M.mm_scale(rest, jm, extent_mm=100).tolist() == [50.0]
+
+
+def test_mpjpe_known_value_and_masks():
+    rest, true, jm, fm, _ = _line()
+    pred = true + torch.tensor([0.1, 0, 0])
+    pred[:, :, 2] += 100.0  # padded joint: ignored
+    pred[:, -1] += 100.0  # padded frame: ignored
+    assert M.mpjpe(pred, true, jm, fm, M.mm_scale(rest, jm)).item() == pytest.approx(50.0)
+
+
+def test_mpjve_known_value():
+    rest, true, jm, fm, _ = _line(5)
+    t = torch.arange(5, dtype=torch.float32)[None, :, None, None]
+    pred = true + t * torch.tensor([0.0, 0.0, 0.01])  # drifts 1 cm per frame
+    pred[:, -1] += 7.0  # the padded frame's jump is ignored
+    assert M.mpjve(pred, true, jm, fm, M.mm_scale(rest, jm)).item() == pytest.approx(5.0, rel=1e-5)
+    assert M.mpjve(true, true, jm, fm, M.mm_scale(rest, jm)).item() == 0.0
+
+
+def test_geodesic_known_value():
+    _, _, jm, fm, _ = _line()
+    q = torch.zeros(1, 4, 3, 4)
+    q[..., 0] = 1
+    r = q.clone()
+    r[..., 0] = math.cos(math.pi / 4)
+    r[..., 1] = math.sin(math.pi / 4)  # 90 degrees about x
+    r[:, :, 2] = torch.tensor([0.0, 1, 0, 0])  # padded joint at 180 degrees: ignored
+    assert M.geodesic(r, q, jm, fm).item() == pytest.approx(math.pi / 2, rel=1e-5)
+    assert M.geodesic(-q, q, jm, fm).item() == pytest.approx(0.0, abs=1e-3)  # double cover
+
+
+def test_chamfer_shift_and_cross_topology():
+    rest = torch.tensor([[[0.0, 0, 0], [0, 1, 0]]])
+    pos = rest[:, None]  # (1, 1, 2, 3)
+    par = torch.tensor([[-1, 0]])
+    jm = torch.ones(1, 2, dtype=torch.bool)
+    fm = torch.ones(1, 1, dtype=torch.bool)
+    same = M.chamfer_skeletons(pos, par, jm, pos, par, jm, fm, rest)
+    assert same.item() == pytest.approx(0.0, abs=1e-6)
+    shifted = M.chamfer_skeletons(pos + torch.tensor([0, 0, 0.2]), par, jm, pos, par, jm, fm, rest)
+    assert shifted.item() == pytest.approx(0.2, rel=1e-5)
+    # a 3-joint chain along the same bone: pred points at eighths, true at quarters
+    pred = torch.tensor([[[[0.0, 0, 0], [0, 0.5, 0], [0, 1, 0]]]])
+    cd = M.chamfer_skeletons(pred, torch.tensor([[-1, 0, 1]]), torch.ones(1, 3, dtype=torch.bool), pos, par, jm, fm,
+                             rest)  # fmt: skip
+    assert cd.item() == pytest.approx(0.5 * 4 * 0.125 / 9, rel=1e-5)
+
+
+def test_skeleton_points_masks_padding():
+    _, pos, jm, _, par = _line(1)
+    pts, mask = M.skeleton_points(pos, par, jm, bone_samples=1)
+    assert pts.shape == (1, 1, 6, 3)
+    assert mask.tolist() == [[True, True, False, False, True, False]]  # joints, then one sample per bone
+    assert pts[0, 0, 4].tolist() == [0.0, 1.0, 0.0]

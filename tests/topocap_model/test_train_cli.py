@@ -1,0 +1,133 @@
+import csv
+
+import pytest
+import torch
+
+from mobjaverse.shards import ShardReader
+from topocap_model import checkpoint as ckpt
+from topocap_model.cli import main
+from topocap_model.experiments.synthetic_data import write_dataset, write_unsplit
+from topocap_model.train import TrainConfig, load_config, lr_at
+
+torch.set_num_threads(1)
+
+CONFIG = """
+model:
+  preset: smoke
+train:
+  steps: {steps}
+  batch_size: 2
+  window: 8
+  warmup: 2
+  log_every: 2
+  ckpt_every: 3
+  ema: 0.9
+"""
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory):
+    root = tmp_path_factory.mktemp("tc") / "data"
+    write_dataset(root, clips_per_topology=2, frames=16, seen=((2, 3, 2, 0, 1), (0, 4, 0, 0, 1)),
+                  unseen=((4, 3, 1, 1, 1),))  # fmt: skip
+    return root
+
+
+def _config(tmp_path, steps):
+    p = tmp_path / f"c{steps}.yaml"
+    p.write_text(CONFIG.format(steps=steps))
+    return p
+
+
+def test_train_eval_retarget_end_to_end(data, tmp_path, capsys):
+    run = tmp_path / "run"
+    assert main(["train", "cvae", "--data", str(data), "--config", str(_config(tmp_path, 4)), "--out", str(run),
+                 "--quiet"]) == 0  # fmt: skip
+    assert (run / "final.pt").is_file() and (run / "last.pt").is_file()
+    rows = list(csv.DictReader(open(run / "log.csv")))
+    assert [int(r["step"]) for r in rows] == [2, 4] and all(float(r["loss"]) > 0 for r in rows)
+    capsys.readouterr()
+    assert main(["eval", "cvae", "--data", str(data), "--checkpoint", str(run / "final.pt")]) == 0
+    table = capsys.readouterr().out
+    assert "val_seen" in table and "val_unseen" in table and "MPJPE (mm)" in table
+    vals = [line.split("|") for line in table.splitlines() if line.startswith("| val_")]
+    assert all(float(v[3]) > 0 for v in vals)  # MPJPE of an untrained model is not zero
+    reader = ShardReader(data, "clips")
+    src, tgt = reader.clip(0), reader.clip(len(reader) - 1)
+    assert src.skeleton.topology_hash != tgt.skeleton.topology_hash
+    out = tmp_path / "rt"
+    assert main(["retarget", "--checkpoint", str(run / "final.pt"), "--data", str(data), "--source", src.clip_id,
+                 "--target", str(len(reader) - 1), "--out", str(out)]) == 0  # fmt: skip
+    result = ShardReader(out, "clips").clip(0)
+    assert result.skeleton.num_joints == tgt.skeleton.num_joints
+    assert result.motion.num_frames == src.motion.num_frames
+    assert result.meta["retarget_source"] == src.clip_id
+    assert (out / "retarget.bvh").read_text().startswith("HIERARCHY")
+    assert (out / "retarget.glb").stat().st_size > 0
+
+
+def test_checkpoint_round_trip_and_resume(data, tmp_path):
+    run = tmp_path / "run"
+    assert main(["train", "cvae", "--data", str(data), "--config", str(_config(tmp_path, 3)), "--out", str(run),
+                 "--quiet"]) == 0  # fmt: skip
+    state = torch.load(run / "last.pt", weights_only=True)
+    assert state["step"] == 3 and state["model_config"]["dim"] == 32
+    model, _ = ckpt.load_model(run / "last.pt", use_ema=False)
+    for k, v in model.state_dict().items():
+        assert torch.equal(v, state["model"][k])
+    assert main(["train", "cvae", "--data", str(data), "--config", str(_config(tmp_path, 6)), "--out", str(run),
+                 "--resume", "--quiet"]) == 0  # fmt: skip
+    resumed = torch.load(run / "last.pt", weights_only=True)
+    assert resumed["step"] == 6
+    assert resumed["optimizer"]["state"][0]["step"].item() == 6  # the optimizer continued, not restarted
+    steps = [int(r["step"]) for r in csv.DictReader(open(run / "log.csv"))]
+    assert steps == [2, 3, 4, 6]
+    assert any(not torch.equal(state["model"][k], resumed["model"][k]) for k in state["model"])
+
+
+def test_unsplit_data_trains_on_all_clips(tmp_path):
+    data = write_unsplit(tmp_path / "d", n=3, frames=10)
+    run = tmp_path / "run"
+    assert main(["train", "cvae", "--data", str(data), "--config", str(_config(tmp_path, 2)), "--out", str(run),
+                 "--quiet"]) == 0  # fmt: skip
+    assert (run / "final.pt").is_file()
+
+
+def test_bad_inputs_give_clear_errors(tmp_path, capsys):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("model:\n  preset: smoke\n  widht: 3\n")
+    with pytest.raises(ValueError, match="widht"):
+        load_config(bad)
+    (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
+    assert main(["eval", "cvae", "--data", str(tmp_path), "--checkpoint", str(tmp_path / "junk.pt")]) == 2
+    assert "junk.pt" in capsys.readouterr().err
+
+
+def test_schedule_warmup_then_cosine():
+    cfg = TrainConfig(steps=100, warmup=10, min_lr_ratio=0.1)
+    assert lr_at(0, cfg) == pytest.approx(0.1) and lr_at(9, cfg) == pytest.approx(1.0)
+    assert lr_at(10, cfg) == pytest.approx(1.0) and lr_at(100, cfg) == pytest.approx(0.1)
+    assert lr_at(55, cfg) == pytest.approx(0.55)
+    budget = TrainConfig(steps=10**6, warmup=10, min_lr_ratio=0.1, max_minutes=1.0)
+    assert lr_at(20, budget, elapsed_s=30.0) == pytest.approx(0.55)  # half the time budget: half the cosine
+    assert lr_at(20, budget, elapsed_s=60.0) == pytest.approx(0.1)
+
+
+def test_train_split_values(tmp_path):
+    from mobjaverse import synthetic
+    from mobjaverse.records import clip_to_row
+    from mobjaverse.shards import ShardWriter
+    from topocap_model.train import train_split
+
+    def write(root, splits):
+        with ShardWriter(root, "clips") as w:
+            for i, s in enumerate(splits):
+                clip = synthetic.make_clip(i, num_joints=4, num_frames=4)
+                w.write(clip_to_row(clip.replace(meta_update={"split": s}) if s else clip))
+        return root
+
+    assert train_split(write(tmp_path / "a", [None, None])) is None
+    assert train_split(write(tmp_path / "b", ["train", "val_seen"])) == "train"
+    assert train_split(write(tmp_path / "c", ["train", None, "val_unseen"])) == ["train", None]
+    with pytest.raises(ValueError, match="none is 'train'"):
+        train_split(write(tmp_path / "d", ["val_seen", "val_unseen"]))

@@ -1,0 +1,124 @@
+"""``topocap``: train and evaluate the stage-I Graph CVAE, and retarget clips between skeletons.
+
+topocap train cvae --data DIR --config CONFIG [--out RUN] [--resume] [--steps N] [--minutes M]
+topocap eval cvae --data DIR --checkpoint CKPT [--split S ...] [--window W]
+topocap retarget --checkpoint CKPT --source CLIP --target RIG --out OUT [--data DIR] [--target-data DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+log = logging.getLogger("topocap")
+
+
+def _config_path(name: str) -> Path:
+    """A config file path, or the name of a packaged config (``smoke``, ``small``, ...)."""
+    p = Path(name)
+    if p.is_file():
+        return p
+    packaged = Path(__file__).parent / "configs" / f"{name.removesuffix('.yaml')}.yaml"
+    if packaged.is_file():
+        return packaged
+    raise SystemExit(f"topocap: config {name!r} is neither a file nor a packaged config")
+
+
+def _train(a) -> int:
+    from .train import load_config, train
+
+    mcfg, tcfg = load_config(_config_path(a.config))
+    if a.steps is not None:
+        tcfg = replace(tcfg, steps=a.steps)
+    if a.minutes is not None:
+        tcfg = replace(tcfg, max_minutes=a.minutes)
+    final = train(a.data, mcfg, tcfg, a.out, resume=a.resume, device=a.device, progress=not a.quiet)
+    print(f"checkpoint: {final}")
+    return 0
+
+
+def _eval(a) -> int:
+    from .checkpoint import load_model
+    from .evaluate import available_splits, evaluate, format_table
+
+    model, state = load_model(a.checkpoint, use_ema=not a.no_ema, map_location=a.device)
+    model.to(a.device)
+    splits = a.split or available_splits(a.data)
+    if not splits:
+        raise SystemExit(f"topocap: {a.data} has no val_seen/val_unseen clips; pass --split")
+    window = None if a.window == 0 else (a.window or state["train_config"].get("window", 64))
+    rows = [evaluate(model, a.data, s, window=window, batch_size=a.batch_size, device=a.device) for s in splits]
+    print(format_table(rows))
+    return 0
+
+
+def _retarget(a) -> int:
+    from .checkpoint import load_model
+    from .retarget import find_clip, retarget, write_outputs
+
+    if a.data is None and a.target_data is None:
+        raise SystemExit("topocap retarget: give --data (and optionally --target-data)")
+    model, _ = load_model(a.checkpoint, map_location="cpu")
+    source = find_clip(a.data or a.target_data, a.source)
+    target = find_clip(a.target_data or a.data, a.target)
+    clip = retarget(model, source, target)
+    paths = write_outputs(clip, a.out)
+    print(f"retargeted {source.clip_id} ({source.skeleton.num_joints} joints) onto {target.clip_id} "
+          f"({target.skeleton.num_joints} joints): " + ", ".join(f"{k}={v}" for k, v in paths.items()))  # fmt: skip
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="topocap", description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("-v", "--verbose", action="store_true")
+    sub = p.add_subparsers(dest="command", required=True)
+    t = sub.add_parser("train", help="train a model")
+    t.add_argument("model", choices=["cvae"])
+    t.add_argument("--data", required=True, help="curated shard folder (clips/*.parquet)")
+    t.add_argument("--config", required=True, help="YAML config file or packaged name (smoke, small, ...)")
+    t.add_argument("--out", default="runs/cvae", help="run folder (checkpoints, log.csv)")
+    t.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
+    t.add_argument("--steps", type=int, help="override train.steps")
+    t.add_argument("--minutes", type=float, help="override train.max_minutes")
+    t.add_argument("--device", default=None)
+    t.add_argument("--quiet", action="store_true", help="no progress bar")
+    t.set_defaults(func=_train)
+    e = sub.add_parser("eval", help="evaluate a checkpoint per split")
+    e.add_argument("model", choices=["cvae"])
+    e.add_argument("--data", required=True)
+    e.add_argument("--checkpoint", required=True)
+    e.add_argument("--split", action="append", help="split(s) to evaluate (default val_seen, val_unseen)")
+    e.add_argument(
+        "--window", type=int, default=None, help="frames per clip (default: the training window; 0: whole clips)"
+    )
+    e.add_argument("--batch-size", type=int, default=16)
+    e.add_argument("--no-ema", action="store_true", help="use the raw weights, not the EMA")
+    e.add_argument("--device", default="cpu")
+    e.set_defaults(func=_eval)
+    r = sub.add_parser("retarget", help="decode a clip's motion on another skeleton")
+    r.add_argument("--checkpoint", required=True)
+    r.add_argument("--source", required=True, help="source clip id or position in --data")
+    r.add_argument("--target", required=True, help="target rig: clip id or position in --target-data (or --data)")
+    r.add_argument("--out", required=True, help="output folder (clips/ shard, retarget.bvh, retarget.glb)")
+    r.add_argument("--data", help="shard folder of the source (and target) clips")
+    r.add_argument("--target-data", help="shard folder of the target rig, when different")
+    r.set_defaults(func=_retarget)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    a = build_parser().parse_args(argv)
+    level = logging.DEBUG if a.verbose else logging.INFO
+    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
+    try:
+        return a.func(a)
+    except (ValueError, FileNotFoundError, KeyError) as e:
+        print(f"topocap: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,14 @@
+# A few CPU-minutes on generated or small curated data (the ablation script's default).
+model:
+  preset: small
+train:
+  steps: 100000
+  batch_size: 16
+  window: 16
+  lr: 2.0e-3
+  warmup: 30
+  grad_clip: 5.0
+  log_every: 20
+  ckpt_every: 200
+  ema: 0.99
+  max_minutes: 5

@@ -1,0 +1,260 @@
+"""The TopoCap stage-I Graph CVAE (the paper's Sec. 4.3): any skeleton's motion to z (B, T, L, d) and back.
+
+Encoder: per-frame joint tokens from the local rotation (6D), elastic offset and rest position, plus a
+structural role embedding; blocks of neighbour-restricted graph attention, temporal attention per joint and
+an MLP. Bottleneck: per frame, L learnable queries cross-attend to the joints (Perceiver), then
+self-attention among the latents; heads give mean and log-variance of z. Decoder: structural queries of the
+target skeleton (role embedding and rest geometry, no motion) cross-attend to z of their frame, then graph
+and temporal attention; heads predict global positions and orientations, and the analytic IK gives (r̂, ô).
+With ``global_first=False`` (the Table 3 ablation) the heads predict (r, o) and FK gives the globals.
+
+Everything is in the normalised frame of :mod:`topocap_model.structure` (rest root at the origin, rest
+extent 1); :meth:`GraphCVAE.forward` returns local offsets back in metres.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+from einops import rearrange, repeat
+from torch import nn
+
+from . import kinematics as K
+from . import rotations as R
+from .attention import AttnBlock, FFBlock
+from .structure import log_bucket, normalisation, structural_features
+
+_IDENT_6D = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0)
+
+
+@dataclass
+class CVAEConfig:
+    dim: int = 128  # token width D
+    heads: int = 4
+    enc_layers: int = 2  # encoder blocks (graph + temporal + MLP each)
+    latent_layers: int = 1  # self-attention blocks among the L latents of a frame
+    dec_layers: int = 2  # decoder blocks (cross to z + graph + temporal + MLP each)
+    num_latents: int = 8  # L, fixed whatever the skeleton
+    latent_dim: int = 32  # d of z
+    mlp_ratio: float = 2.0
+    dropout: float = 0.0
+    role_buckets: int = 32  # embedding rows per structural descriptor (larger values clamp)
+    max_frames: int = 512  # longest window the sinusoidal frame code is laid out for (longer still works)
+    global_first: bool = True  # False: "w/o absolute decoding" ablation (predict r, o; FK gives globals)
+    temporal_attention: bool = True  # False: "w/o temporal attention" ablation
+    # loss weights (losses.py); velocity_loss False is the "w/o velocity loss" ablation
+    w_pos: float = 1.0  # MSE on normalised global positions
+    w_rot: float = 0.5  # MSE on global rotation matrices
+    w_quat: float = 0.5  # 1 - <q, q̂>^2 on global orientations
+    w_local: float = 0.1  # MSE on local rotation matrices and normalised offsets (both variants)
+    w_vel: float = 1.0
+    w_acc: float = 0.5
+    w_kl: float = 1e-4
+    velocity_loss: bool = True
+
+
+def frame_code(t: int, dim: int, device, dtype) -> torch.Tensor:
+    """Sinusoidal code ``(T, dim)`` of the frame index within the window."""
+    pos = torch.arange(t, device=device, dtype=torch.float32)[:, None]
+    freq = torch.exp(-math.log(10000.0) * torch.arange(0, dim, 2, device=device, dtype=torch.float32) / dim)
+    code = torch.zeros(t, dim, device=device)
+    code[:, 0::2] = torch.sin(pos * freq)
+    code[:, 1::2] = torch.cos(pos * freq[: dim // 2])
+    return code.to(dtype)
+
+
+def root_shift(batch: dict, sk: dict) -> torch.Tensor:
+    """``(B, 3)`` the root's elastic offset at the window's first frame, normalised.
+
+    The model sees each window relative to where its root starts (the trajectory, not the absolute place
+    in the scene): it is subtracted from the root's offsets before encoding and from the targets.
+    """
+    return batch["offsets"][:, 0, 0] / sk["scale"][:, None]
+
+
+def normalised_offsets(offsets: torch.Tensor, scale: torch.Tensor, shift: torch.Tensor) -> torch.Tensor:
+    """Offsets ``(B, T, J, 3)`` divided by the rest extent, the root's first-frame offset removed."""
+    off = offsets / scale[:, None, None, None]
+    root = off[:, :, :1] - shift[:, None, None]
+    return torch.cat([root, off[:, :, 1:]], 2)
+
+
+class RoleEmbedding(nn.Module):
+    """Learned embedding of a joint's structural role (independent of joint index and names)."""
+
+    def __init__(self, cfg: CVAEConfig):
+        super().__init__()
+        n = cfg.role_buckets
+        self.depth = nn.Embedding(n, cfg.dim)
+        self.degree = nn.Embedding(n, cfg.dim)
+        self.size = nn.Embedding(n, cfg.dim)  # log2-bucketed subtree size
+        self.height = nn.Embedding(n, cfg.dim)
+        self.leaf = nn.Embedding(2, cfg.dim)
+        self.n = n
+
+    def forward(self, feats: dict) -> torch.Tensor:
+        c = lambda x: x.clamp(0, self.n - 1)  # noqa: E731
+        size = log_bucket(feats["size"], self.n)
+        return (self.depth(c(feats["depth"])) + self.degree(c(feats["degree"])) + self.size(size)
+                + self.height(c(feats["height"])) + self.leaf(feats["leaf"]))  # fmt: skip  # (B, J, D)
+
+
+class SpatioTemporalBlock(nn.Module):
+    """Optional cross-attention to per-frame context, graph attention over neighbours, temporal attention, MLP."""
+
+    def __init__(self, cfg: CVAEConfig, cross: bool = False):
+        super().__init__()
+        self.cross = AttnBlock(cfg.dim, cfg.heads, cfg.dim, cfg.dropout) if cross else None
+        self.graph = AttnBlock(cfg.dim, cfg.heads, dropout=cfg.dropout)
+        self.temporal = AttnBlock(cfg.dim, cfg.heads, dropout=cfg.dropout) if cfg.temporal_attention else None
+        self.ff = FFBlock(cfg.dim, cfg.mlp_ratio, cfg.dropout)
+
+    def forward(self, x, role, neighbour_mask, frame_mask, context=None):
+        """``x (B, T, J, D)``, ``role (B, J, D)``, ``context (B, T, L, D)``."""
+        b, t, j, _ = x.shape
+        x = x + role[:, None]  # the paper's + P_i at every layer
+        h = rearrange(x, "b t j d -> (b t) j d")  # (BT, J, D)
+        if self.cross is not None:
+            h = self.cross(h, rearrange(context, "b t l d -> (b t) l d"))  # (BT, J, D)
+        h = self.graph(h, mask=repeat(neighbour_mask, "b i k -> (b t) i k", t=t))  # (BT, J, D)
+        if self.temporal is not None:
+            h = rearrange(h, "(b t) j d -> (b j) t d", b=b)  # (BJ, T, D)
+            h = self.temporal(h, mask=repeat(frame_mask, "b s -> (b j) 1 s", j=j))  # (BJ, T, D)
+            h = rearrange(h, "(b j) t d -> (b t) j d", b=b)  # (BT, J, D)
+        return rearrange(self.ff(h), "(b t) j d -> b t j d", b=b)  # (B, T, J, D)
+
+
+class GraphCVAE(nn.Module):
+    """Topology-agnostic motion VAE; see the module docstring."""
+
+    def __init__(self, cfg: CVAEConfig):
+        super().__init__()
+        self.cfg = cfg
+        d = cfg.dim
+        self.role = RoleEmbedding(cfg)
+        self.joint_in = nn.Linear(6 + 3 + 3, d)  # local rotation 6D, offset, rest position
+        self.skel_in = nn.Sequential(nn.Linear(3 + 6 + 3, d), nn.GELU(), nn.Linear(d, d))  # rest pos, rest 6D, bone
+        self.encoder = nn.ModuleList(SpatioTemporalBlock(cfg) for _ in range(cfg.enc_layers))
+        self.latent_queries = nn.Parameter(torch.randn(cfg.num_latents, d) * 0.02)
+        self.perceiver = AttnBlock(d, cfg.heads, d, cfg.dropout)
+        self.latent_blocks = nn.ModuleList(
+            nn.ModuleList([AttnBlock(d, cfg.heads, dropout=cfg.dropout), FFBlock(d, cfg.mlp_ratio, cfg.dropout)])
+            for _ in range(cfg.latent_layers)
+        )
+        self.enc_norm = nn.LayerNorm(d)
+        self.to_stats = nn.Linear(d, 2 * cfg.latent_dim)  # mean, log-variance
+        self.from_z = nn.Linear(cfg.latent_dim, d)
+        self.decoder = nn.ModuleList(SpatioTemporalBlock(cfg, cross=True) for _ in range(cfg.dec_layers))
+        self.dec_norm = nn.LayerNorm(d)
+        self.head = nn.Linear(d, 3 + 6)  # position (global or offset) and rotation 6D (global or local)
+        self.initialize_weights()
+
+    def initialize_weights(self):
+        for m in self.modules():
+            if isinstance(m, nn.Linear):
+                nn.init.xavier_uniform_(m.weight)
+                if m.bias is not None:
+                    nn.init.zeros_(m.bias)
+        # Zero heads: the decoder starts at the rest pose, z starts at the prior's mean with small variance.
+        nn.init.zeros_(self.head.weight)
+        nn.init.zeros_(self.head.bias)
+        nn.init.normal_(self.to_stats.weight, std=1e-3)
+        nn.init.zeros_(self.to_stats.bias)
+
+    # ---- skeleton side (shared by encoder and decoder) ----
+    def skeleton_tokens(self, skel: dict) -> dict:
+        """Normalised rest geometry and structural embeddings of a batch's skeletons."""
+        mask = skel["joint_mask"]
+        centre, scale = normalisation(skel["rest_positions"], mask)  # (B, 3), (B,)
+        rest_pos = torch.where(mask[..., None], (skel["rest_positions"] - centre[:, None]) / scale[:, None, None], 0)
+        m_f, p_f = K.parent_rest(skel["parents"], skel["rest_rotations"], rest_pos)
+        bone = torch.where((skel["parents"] >= 0)[..., None], rest_pos - p_f, 0)  # (B, J, 3)
+        feats = structural_features(skel["parents"], mask, skel.get("depth"))
+        role = self.role(feats)  # (B, J, D)
+        geo = torch.cat([rest_pos, R.quat_to_6d(skel["rest_rotations"]), bone], -1)  # (B, J, 12)
+        return {"centre": centre, "scale": scale, "rest_pos": rest_pos, "role": role,
+                "query": role + self.skel_in(geo)}  # fmt: skip
+
+    # ---- encoder ----
+    def encode(self, batch: dict, sk: dict | None = None):
+        """Mean and log-variance of z, each ``(B, T, L, d)``."""
+        sk = self.skeleton_tokens(batch) if sk is None else sk
+        b, t, j, _ = batch["rotations"].shape
+        offs = normalised_offsets(batch["offsets"], sk["scale"], root_shift(batch, sk))  # (B, T, J, 3)
+        feat = torch.cat([R.quat_to_6d(batch["rotations"]), offs, sk["rest_pos"][:, None].expand(b, t, j, 3)], -1)
+        x = self.joint_in(feat) + frame_code(t, self.cfg.dim, feat.device, feat.dtype)[None, :, None]  # (B, T, J, D)
+        for blk in self.encoder:
+            x = blk(x, sk["role"], batch["neighbour_mask"], batch["frame_mask"])  # (B, T, J, D)
+        h = rearrange(x, "b t j d -> (b t) j d")  # (BT, J, D)
+        lat = self.latent_queries[None].expand(b * t, -1, -1)  # (BT, L, D)
+        lat = self.perceiver(lat, h, mask=repeat(batch["joint_mask"], "b j -> (b t) 1 j", t=t))  # (BT, L, D)
+        for attn, ff in self.latent_blocks:
+            lat = ff(attn(lat))  # (BT, L, D)
+        stats = self.to_stats(self.enc_norm(lat))  # (BT, L, 2d)
+        mu, logvar = rearrange(stats, "(b t) l (two d) -> two b t l d", b=b, two=2)  # 2 x (B, T, L, d)
+        return mu, logvar.clamp(-10.0, 10.0)
+
+    # ---- decoder ----
+    def decode(self, z: torch.Tensor, skel: dict, frame_mask: torch.Tensor, sk: dict | None = None) -> dict:
+        """Motion of ``z (B, T, L, d)`` on the skeletons ``skel`` (batch-contract skeleton keys).
+
+        Returns normalised ``global_pos (B, T, J, 3)``, ``global_rot (B, T, J, 4)``, ``local_rot`` and
+        normalised ``local_off``, plus ``centre``/``scale`` to undo the normalisation.
+        """
+        sk = self.skeleton_tokens(skel) if sk is None else sk
+        b, t = z.shape[:2]
+        j = skel["parents"].shape[1]
+        ctx = self.from_z(z)  # (B, T, L, D)
+        x = sk["query"][:, None].expand(b, t, j, -1) + frame_code(t, self.cfg.dim, z.device, z.dtype)[None, :, None]
+        for blk in self.decoder:
+            x = blk(x, sk["role"], skel["neighbour_mask"], frame_mask, context=ctx)  # (B, T, J, D)
+        out = self.head(self.dec_norm(x)).float()  # (B, T, J, 9); geometry in float32 even under autocast
+        d6 = out[..., 3:] + out.new_tensor(_IDENT_6D)  # zero output = identity rotation
+        rot = R.quat_from_6d(d6)  # (B, T, J, 4)
+        par, rr, rp = skel["parents"], skel["rest_rotations"], sk["rest_pos"]
+        if self.cfg.global_first:
+            g_rot = R.mul(rot, rr[:, None].expand_as(rot))  # (B, T, J, 4) rotation of the rest orientation
+            g_pos = rp[:, None] + out[..., :3]  # (B, T, J, 3) displacement of the rest position
+            l_rot, l_off = K.inverse(par, rr, rp, g_rot, g_pos)  # analytic IK
+        else:
+            l_rot, l_off = rot, out[..., :3]
+            g_rot, g_pos = K.forward(par, rr, rp, l_rot, l_off)
+        return {"global_pos": g_pos, "global_rot": g_rot, "local_rot": l_rot, "local_off": l_off,
+                "centre": sk["centre"], "scale": sk["scale"]}  # fmt: skip
+
+    def forward(self, batch: dict, sample: bool = True) -> dict:
+        """Encode, reparameterise (``sample``) and decode on the same skeletons.
+
+        ``offsets_m`` are the decoded local offsets in metres with the window's root shift restored, so
+        ``FK(local_rot, offsets_m)`` on the batch's skeletons is the reconstruction in model space.
+        """
+        sk = self.skeleton_tokens(batch)
+        mu, logvar = self.encode(batch, sk)
+        z = mu + torch.randn_like(mu) * torch.exp(0.5 * logvar) if sample else mu  # (B, T, L, d)
+        out = self.decode(z, batch, batch["frame_mask"], sk)
+        shift = root_shift(batch, sk)  # (B, 3)
+        out.update(mu=mu, logvar=logvar, z=z, root_shift=shift)
+        off = out["local_off"].clone()
+        off[:, :, 0] = off[:, :, 0] + shift[:, None]
+        out["offsets_m"] = off * sk["scale"][:, None, None, None]  # (B, T, J, 3) metres
+        return out
+
+
+# ---- size presets (the CLI offers these names) ----
+def cvae_smoke(**kw) -> CVAEConfig:
+    return CVAEConfig(**{**dict(dim=32, heads=2, enc_layers=1, latent_layers=1, dec_layers=1, num_latents=4,
+                                latent_dim=8, mlp_ratio=2.0), **kw})  # fmt: skip
+
+
+def cvae_small(**kw) -> CVAEConfig:
+    return CVAEConfig(**{**dict(dim=64, heads=4, enc_layers=2, latent_layers=1, dec_layers=2, num_latents=8,
+                                latent_dim=16), **kw})  # fmt: skip
+
+
+def cvae_base(**kw) -> CVAEConfig:
+    return CVAEConfig(**kw)
+
+
+PRESETS = {"smoke": cvae_smoke, "small": cvae_small, "base": cvae_base}

@@ -1,0 +1,1 @@
+"""Small-scale experiments (CPU budgets of minutes)."""

@@ -1,0 +1,101 @@
+"""A generated shard folder with several topologies and a seen/unseen split, for demos, tests and experiments.
+
+Clips of ``seen`` topologies go to ``train`` and (a few) to ``val_seen``; every clip of the ``unseen``
+topologies goes to ``val_unseen``. Topologies are stylised creatures (:func:`mobjaverse.synthetic.creature_parents`)
+with different numbers of legs, spine, tail and head joints.
+
+:func:`add_real_clips` adds the animated real assets of a folder (``../shared/assets``), read with
+:func:`mobjaverse.readers.read_file` (ingested as is, not curated), cut into windows of at most
+``chunk`` frames, with a deterministic split: every third real topology (by topology hash) is unseen;
+for the others the last window of each clip goes to ``val_seen`` when the clip has several.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from pathlib import Path
+
+import numpy as np
+
+from mobjaverse import synthetic
+from mobjaverse.records import clip_to_row
+from mobjaverse.shards import ShardWriter
+
+log = logging.getLogger(__name__)
+
+SEEN = ((2, 4, 3, 0, 2), (4, 4, 3, 2, 2), (6, 5, 2, 0, 1), (0, 8, 0, 0, 2), (4, 3, 2, 4, 1))
+UNSEEN = ((2, 5, 2, 3, 1), (8, 5, 2, 0, 1))
+
+
+def write_dataset(root: str | os.PathLike, clips_per_topology: int = 8, frames: int = 48, val_per_seen: int = 1,
+                  seed: int = 0, seen=SEEN, unseen=UNSEEN,
+                  real_assets: str | os.PathLike | None = None) -> Path:  # fmt: skip
+    """Write ``root/clips/*.parquet`` (plus windows of the real clips under ``real_assets``) and return ``root``."""
+    root = Path(root)
+    k = 0
+    with ShardWriter(root, "clips", prefix="synthetic") as w:
+        for group, topo in [("seen", t) for t in seen] + [("unseen", t) for t in unseen]:
+            legs, spine, leg_len, tail, head = topo
+            parents = synthetic.creature_parents(legs, spine=spine, leg_len=leg_len, tail=tail, head=head)
+            for c in range(clips_per_topology):
+                clip = synthetic.make_clip(k, num_frames=frames, seed=seed, parents=parents,
+                                           category=synthetic.CATEGORIES[k % len(synthetic.CATEGORIES)])  # fmt: skip
+                split = "val_unseen" if group == "unseen" else ("val_seen" if c < val_per_seen else "train")
+                w.write(clip_to_row(clip.replace(meta_update={"split": split})))
+                k += 1
+        if real_assets is not None:
+            log.info("real clips per split: %s", add_real_clips(w, real_assets))
+    return root
+
+
+def add_real_clips(writer: ShardWriter, assets: str | os.PathLike, fps: float = 30.0, chunk: int = 64,
+                   min_frames: int = 16) -> dict[str, int]:  # fmt: skip
+    """Write windows of the real clips under ``assets`` to ``writer``; returns clips written per split."""
+    from mobjaverse.data import Motion
+    from mobjaverse.readers import read_file
+    from mobjaverse.readers.base import IngestError
+
+    clips = []
+    for path in sorted(Path(assets).rglob("*")):
+        if not path.is_file() or path.suffix.lower() not in (
+            ".bvh",
+            ".glb",
+            ".gltf",
+            ".fbx",
+            ".usda",
+            ".usdc",
+            ".usd",
+        ):
+            continue
+        try:
+            clips += [c for c in read_file(path, fps=fps).clips if c.motion.num_frames >= min_frames]
+        except (IngestError, ValueError) as e:
+            log.info("skipping %s: %s", path, e)
+    topologies = sorted({c.skeleton.topology_hash for c in clips})
+    unseen = set(topologies[2::3])
+    counts: dict[str, int] = {}
+    for c in clips:
+        t = c.motion.num_frames
+        starts = list(range(0, max(1, t - min_frames + 1), chunk))
+        for k, a in enumerate(starts):
+            b = min(t, a + chunk)
+            if c.skeleton.topology_hash in unseen:
+                split = "val_unseen"
+            else:
+                split = "val_seen" if len(starts) > 1 and k == len(starts) - 1 else "train"
+            m = Motion(c.motion.fps, c.motion.rotations[a:b], c.motion.offsets[a:b])
+            piece = c.replace(clip_id=f"{c.clip_id}-w{k:03d}", motion=m, meta_update={"split": split})
+            writer.write(clip_to_row(piece))
+            counts[split] = counts.get(split, 0) + 1
+    return counts
+
+
+def write_unsplit(root: str | os.PathLike, n: int = 6, frames: int = 24, seed: int = 0) -> Path:
+    """Clips without a split (the split stage has not run)."""
+    rng = np.random.default_rng(seed)
+    with ShardWriter(root, "clips", prefix="synthetic") as w:
+        for i in range(n):
+            clip = synthetic.make_clip(i, num_joints=int(rng.integers(4, 12)), num_frames=frames, seed=seed)
+            w.write(clip_to_row(clip))
+    return Path(root)

@@ -1,0 +1,62 @@
+"""Training objectives of the Graph CVAE (the paper's Sec. 4.3, "Training Objectives"), every weight in the config.
+
+All terms are masked means over real joints and frames, in the normalised frame (rest extent 1):
+positions (MSE), global rotation matrices (MSE), the quaternion cosine loss ``1 − ⟨q, q̂⟩²`` (double-cover
+safe), velocity and acceleration of global positions (MSE of first and second differences over real frame
+pairs and triples), a small local term (rotation matrices and offsets) and the KL divergence of z.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from . import kinematics as K
+from . import rotations as R
+from .cvae import CVAEConfig, normalised_offsets
+
+
+def _masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Mean of ``x (B, T, J)`` where ``mask`` (broadcastable) is True (0 when nothing is)."""
+    m = mask.expand_as(x).to(x.dtype)
+    return (x * m).sum() / m.sum().clamp_min(1.0)
+
+
+def targets(batch: dict, out: dict) -> dict:
+    """Ground-truth globals and locals in the model's normalised frame."""
+    rest = (batch["rest_positions"] - out["centre"][:, None]) / out["scale"][:, None, None]
+    rest = torch.where(batch["joint_mask"][..., None], rest, 0)
+    off = normalised_offsets(batch["offsets"], out["scale"], out["root_shift"])
+    g_rot, g_pos = K.forward(batch["parents"], batch["rest_rotations"], rest, batch["rotations"], off)
+    return {"global_pos": g_pos, "global_rot": g_rot, "local_rot": batch["rotations"], "local_off": off}
+
+
+def cvae_loss(out: dict, batch: dict, cfg: CVAEConfig) -> tuple[torch.Tensor, dict[str, float]]:
+    """Weighted total loss and its parts (as floats, for logging)."""
+    tgt = targets(batch, out)
+    jm, fm = batch["joint_mask"], batch["frame_mask"]
+    valid = fm[:, :, None] & jm[:, None, :]  # (B, T, J)
+    p, pt = out["global_pos"], tgt["global_pos"]
+    parts = {"pos": _masked_mean((p - pt).square().sum(-1), valid)}
+    d_rot = R.to_matrix(out["global_rot"]) - R.to_matrix(tgt["global_rot"])  # (B, T, J, 3, 3)
+    parts["rot"] = _masked_mean(d_rot.square().sum((-1, -2)), valid)
+    cos = (R.normalize(out["global_rot"]) * tgt["global_rot"]).sum(-1)
+    parts["quat"] = _masked_mean(1.0 - cos.square(), valid)
+    local = (R.to_matrix(out["local_rot"]) - R.to_matrix(tgt["local_rot"])).square().sum((-1, -2))
+    parts["local"] = _masked_mean(local + (out["local_off"] - tgt["local_off"]).square().sum(-1), valid)
+    v2 = valid[:, 1:] & valid[:, :-1]  # (B, T-1, J)
+    dv = (p[:, 1:] - p[:, :-1]) - (pt[:, 1:] - pt[:, :-1])
+    parts["vel"] = _masked_mean(dv.square().sum(-1), v2) if p.shape[1] > 1 else p.new_zeros(())
+    v3 = v2[:, 1:] & v2[:, :-1]  # (B, T-2, J)
+    if p.shape[1] > 2:
+        acc = (p[:, 2:] - 2 * p[:, 1:-1] + p[:, :-2]) - (pt[:, 2:] - 2 * pt[:, 1:-1] + pt[:, :-2])
+        parts["acc"] = _masked_mean(acc.square().sum(-1), v3)
+    else:
+        parts["acc"] = p.new_zeros(())
+    mu, logvar = out["mu"], out["logvar"]
+    kl = -0.5 * (1 + logvar - mu.square() - logvar.exp())  # (B, T, L, d)
+    parts["kl"] = _masked_mean(kl.mean((-1, -2)), fm)
+    w_vel = cfg.w_vel if cfg.velocity_loss else 0.0
+    weights = {"pos": cfg.w_pos, "rot": cfg.w_rot, "quat": cfg.w_quat, "local": cfg.w_local, "vel": w_vel,
+               "acc": cfg.w_acc, "kl": cfg.w_kl}  # fmt: skip
+    total = sum(w * parts[k] for k, w in weights.items())
+    return total, {k: float(v.detach()) for k, v in parts.items()}

@@ -1,0 +1,91 @@
+"""Reconstruction metrics of the paper's Sec. 5.1 on padded batches; each returns per-sample values ``(B,)``.
+
+Positions are compared after the rest-skeleton normalisation of REPRESENTATION.md: each sample is scaled so
+its **true** rest skeleton's largest bounding-box side is ``extent_mm`` (default :data:`EXTENT_MM` = 1000 mm).
+
+- MPJPE (mm): mean over real joints and frames of ``‖p̂* − p*‖``.
+- MPJVE (mm per frame): mean over real joints and consecutive real frame pairs of ``‖Δp̂* − Δp*‖``.
+- CD (in units of the rest extent, i.e. ``extent_mm`` = 1): two-sided Chamfer distance between the
+  predicted and the true skeleton point sets (joints plus ``bone_samples`` points inside every bone), per
+  frame, ``(mean_pred→true + mean_true→pred) / 2``, averaged over real frames. The two skeletons may differ.
+- GD (radians): ``2 acos |⟨q̂, q⟩|`` averaged over real joints and frames (the evaluator passes local rotations).
+"""
+
+from __future__ import annotations
+
+import torch
+
+from . import rotations as R
+from .structure import rest_extent
+
+#: The rest skeleton's largest bounding-box side after normalisation, in millimetres.
+EXTENT_MM = 1000.0
+
+
+def mm_scale(rest_pos: torch.Tensor, joint_mask: torch.Tensor, extent_mm: float = EXTENT_MM) -> torch.Tensor:
+    """``(B,)`` factor from metres to normalised millimetres."""
+    return extent_mm / rest_extent(rest_pos, joint_mask)
+
+
+def _per_sample_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    m = mask.expand_as(x).to(x.dtype)
+    return (x * m).flatten(1).sum(1) / m.flatten(1).sum(1).clamp_min(1.0)
+
+
+def mpjpe(pred, true, joint_mask, frame_mask, scale) -> torch.Tensor:
+    """Per-sample MPJPE. ``pred``/``true (B, T, J, 3)`` in metres, ``scale (B,)`` from :func:`mm_scale`."""
+    err = (pred - true).norm(dim=-1) * scale[:, None, None]  # (B, T, J) mm
+    return _per_sample_mean(err, frame_mask[:, :, None] & joint_mask[:, None, :])
+
+
+def mpjve(pred, true, joint_mask, frame_mask, scale) -> torch.Tensor:
+    """Per-sample MPJVE (mm per frame); samples with one frame give 0."""
+    dv = (pred[:, 1:] - pred[:, :-1]) - (true[:, 1:] - true[:, :-1])  # (B, T-1, J, 3)
+    err = dv.norm(dim=-1) * scale[:, None, None]
+    pair = frame_mask[:, 1:] & frame_mask[:, :-1]
+    return _per_sample_mean(err, pair[:, :, None] & joint_mask[:, None, :])
+
+
+def skeleton_points(pos: torch.Tensor, parents: torch.Tensor, joint_mask: torch.Tensor, bone_samples: int = 3):
+    """Joints plus ``bone_samples`` evenly spaced interior points of every bone.
+
+    Returns points ``(B, T, J * (1 + bone_samples), 3)`` and their mask ``(B, J * (1 + bone_samples))``.
+    """
+    b, t, j, _ = pos.shape
+    par = parents.clamp_min(0)
+    ppos = pos.gather(2, par[:, None, :, None].expand(b, t, j, 3))  # (B, T, J, 3)
+    frac = torch.arange(1, bone_samples + 1, dtype=pos.dtype, device=pos.device) / (bone_samples + 1)  # (S,)
+    inner = ppos[..., None, :] + frac[:, None] * (pos - ppos)[..., None, :]  # (B, T, J, S, 3)
+    pts = torch.cat([pos, inner.flatten(2, 3)], 2)
+    bone = (parents >= 0) & joint_mask
+    mask = torch.cat([joint_mask, bone[..., None].expand(b, j, bone_samples).flatten(1)], 1)
+    return pts, mask
+
+
+def chamfer(pred_pts, pred_mask, true_pts, true_mask, frame_mask, unit) -> torch.Tensor:
+    """Per-sample two-sided Chamfer distance (see module docstring); ``unit (B,)`` divides distances."""
+    b, t = pred_pts.shape[:2]
+    d = torch.cdist(pred_pts.flatten(0, 1), true_pts.flatten(0, 1)).view(b, t, pred_pts.shape[2], true_pts.shape[2])
+    big = torch.finfo(d.dtype).max
+    d = torch.where(true_mask[:, None, None, :], d, big)
+    p2t = d.amin(-1)  # (B, T, P)
+    d = torch.where(pred_mask[:, None, :, None], d, big)
+    t2p = d.amin(-2)  # (B, T, Q)
+    m1, m2 = pred_mask[:, None].to(d.dtype), true_mask[:, None].to(d.dtype)
+    p2t = (torch.where(pred_mask[:, None], p2t, 0) * m1).sum(-1) / m1.sum(-1).clamp_min(1)
+    t2p = (torch.where(true_mask[:, None], t2p, 0) * m2).sum(-1) / m2.sum(-1).clamp_min(1)
+    per_frame = 0.5 * (p2t + t2p) / unit[:, None]  # (B, T)
+    return _per_sample_mean(per_frame, frame_mask)
+
+
+def chamfer_skeletons(pred_pos, pred_parents, pred_joint_mask, true_pos, true_parents, true_joint_mask,
+                      frame_mask, true_rest_pos, bone_samples: int = 3) -> torch.Tensor:  # fmt: skip
+    """CD between two (possibly different) skeletons, in units of the true rest extent."""
+    pp, pm = skeleton_points(pred_pos, pred_parents, pred_joint_mask, bone_samples)
+    tp, tm = skeleton_points(true_pos, true_parents, true_joint_mask, bone_samples)
+    return chamfer(pp, pm, tp, tm, frame_mask, rest_extent(true_rest_pos, true_joint_mask))
+
+
+def geodesic(pred_q, true_q, joint_mask, frame_mask) -> torch.Tensor:
+    """Per-sample mean geodesic distance (radians) of ``(B, T, J, 4)`` quaternions."""
+    return _per_sample_mean(R.geodesic(pred_q, true_q, eps=0.0), frame_mask[:, :, None] & joint_mask[:, None, :])

@@ -1,0 +1,108 @@
+"""Zero-shot retargeting (the paper's Sec. 6.1): encode a clip of one skeleton, decode z on another.
+
+The source clip gives z (the mean, no sampling) on its own skeleton; the target rig's skeleton (taken from a
+clip or asset row) provides the decoder's structural queries. The result is a new clip on the target
+skeleton: a clip-table row (written with :class:`mobjaverse.shards.ShardWriter`), a BVH and a glTF file.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import os
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from mobjaverse.data import Clip, Motion, Provenance, Skeleton
+from mobjaverse.records import clip_to_row
+from mobjaverse.shards import ShardReader, ShardWriter
+from mobjaverse.topology import joint_depths
+
+from . import rotations as R
+from .cvae import GraphCVAE
+
+log = logging.getLogger(__name__)
+
+
+def clip_item(clip: Clip, skeleton: Skeleton | None = None) -> dict:
+    """A :func:`mobjaverse.torch_data.collate` item of a whole clip.
+
+    With ``skeleton``, the item carries that skeleton and a rest-pose motion of the clip's length instead.
+    """
+    s = skeleton or clip.skeleton
+    t = clip.motion.num_frames
+    ident = np.tile(np.array([1, 0, 0, 0], np.float32), (t, s.num_joints, 1))
+    rot = clip.motion.rotations if skeleton is None else ident
+    off = clip.motion.offsets if skeleton is None else np.zeros((t, s.num_joints, 3), np.float32)
+    parents = s.parents.astype(np.int64)
+    return {
+        "rotations": rot,
+        "offsets": off,
+        "rest_rotations": s.rest_rotations,
+        "rest_positions": s.rest_positions,
+        "parents": parents,
+        "depth": joint_depths(parents),
+        "joint_skin_weight": np.zeros(s.num_joints, np.float32),
+        "fps": clip.motion.fps,
+        "start": 0,
+        "window": t,
+        "clip_id": clip.clip_id,
+        "topology_hash": s.topology_hash,
+    }
+
+
+def find_clip(data: str | os.PathLike, key: str) -> Clip:
+    """A clip of ``data`` by clip id, or by position when ``key`` is an integer."""
+    reader = ShardReader(data, "clips")
+    if len(reader) == 0:
+        raise ValueError(f"{data}: no clips")
+    if key.lstrip("-").isdigit():
+        return reader.clip(int(key))
+    return reader.clip(key)
+
+
+@torch.no_grad()
+def retarget(model: GraphCVAE, source: Clip, target: Clip) -> Clip:
+    """``source``'s motion on ``target``'s skeleton, as a new clip."""
+    from mobjaverse.torch_data import collate
+
+    model.eval()
+    src = collate([clip_item(source)])
+    tgt = collate([clip_item(source, target.skeleton)])  # target skeleton, source frame count
+    mu, _ = model.encode(src)  # (1, T, L, d)
+    out = model.decode(mu, tgt, src["frame_mask"])
+    scale = out["scale"][:, None, None, None]
+    rot = R.normalize(out["local_rot"].float())[0].numpy()  # (T, J, 4)
+    off = (out["local_off"].float() * scale)[0].numpy()  # (T, J, 3) metres
+    digest = hashlib.sha256(f"{source.clip_id}->{target.clip_id}".encode()).hexdigest()
+    prov = Provenance(f"retarget://{source.clip_id}->{target.clip_id}", digest, "topocap_retarget",
+                      source.provenance.licence, source.motion.fps)  # fmt: skip
+    meta = {"retarget_source": source.clip_id, "retarget_target": target.clip_id}
+    for k in ("category",):
+        if k in target.meta:
+            meta[k] = target.meta[k]
+    return Clip(f"{target.asset_id}/rt{digest[:8]}", target.asset_id, f"retarget_{source.clip_name}", target.skeleton,
+                Motion(source.motion.fps, rot, off), prov, target.joint_skin_weight, meta)  # fmt: skip
+
+
+def write_outputs(clip: Clip, out: str | os.PathLike) -> dict[str, Path]:
+    """Write ``clip`` to ``out/clips/`` (a shard), ``out/retarget.bvh`` and ``out/retarget.glb``."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    paths: dict[str, Path] = {}
+    with ShardWriter(out, "clips", prefix="retarget") as w:
+        w.write(clip_to_row(clip))
+    paths["clips"] = w.files[0]
+    try:
+        from mobjaverse.writers.bvh import write_bvh
+        from mobjaverse.writers.gltf import write_gltf
+    except ImportError as e:  # the writers are part of the builder; say clearly when they are absent
+        log.warning("BVH/glTF writers unavailable (%s); wrote the clip row only", e)
+        return paths
+    write_bvh(clip, out / "retarget.bvh")
+    paths["bvh"] = out / "retarget.bvh"
+    write_gltf(clip, out / "retarget.glb", asset=None)
+    paths["gltf"] = out / "retarget.glb"
+    return paths
