@@ -12,6 +12,7 @@ and of a large add, divided by the bytes FK must move per joint-frame (read r an
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 import numpy as np
@@ -56,7 +57,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--batch", type=int, default=128)
     ap.add_argument("--frames", type=int, default=128)
     ap.add_argument("--joints", type=int, default=64)
-    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--threads", type=int, default=os.cpu_count() or 1, help="torch threads (default: all cores)")
     ap.add_argument("--repeat", type=int, default=7)
     ap.add_argument("--skip-loop", action="store_true", help="skip the (slow) per-joint loop")
     ap.add_argument("--compile", action="store_true", help="also time the torch.compile level step (compiles first)")
