@@ -11,7 +11,7 @@ FPS ?= 30
 WORKERS ?= 2
 TORCH_VERSION := 2.13.0
 
-.PHONY: install install-blender demo test test-fast bench lint format ingest clean schemas
+.PHONY: install install-blender demo test test-fast bench lint format ingest clean schemas topocap-demo
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -60,3 +60,11 @@ clean:
 
 # One target per curation stage, and `make curate` (DATA=ingest folder, CURATED=output folder).
 -include pipelines/make.mk
+
+# A small TopoCap model on the demo's curated folder: train for a few CPU minutes, evaluate, retarget.
+TOPOCAP_MINUTES ?= 2
+topocap-demo: install
+	@test -d demo_out/curated/clips || $(MAKE) demo
+	$(PY) -m topocap_model.cli train cvae --data demo_out/curated --config smoke --out demo_out/topocap --minutes $(TOPOCAP_MINUTES) --quiet
+	$(PY) -m topocap_model.cli eval cvae --data demo_out/curated --checkpoint demo_out/topocap/final.pt
+	$(PY) -m topocap_model.cli retarget --checkpoint demo_out/topocap/final.pt --data demo_out/curated --source 0 --target -1 --out demo_out/retarget

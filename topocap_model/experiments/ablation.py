@@ -74,6 +74,21 @@ def format_results(results: list[dict], splits: list) -> str:
     return "\n".join(lines)
 
 
+def copy_clips(curated: Path, data: Path, prefix: str) -> int:
+    """Copy the clip shards of a curated folder into ``data/clips`` (renamed, so several folders can join)."""
+    import shutil
+
+    from mobjaverse.shards import shard_files
+
+    files = shard_files(curated, "clips")
+    if not files:
+        raise FileNotFoundError(f"{curated} holds no clips/ shards: run the curation pipeline first")
+    (data / "clips").mkdir(parents=True, exist_ok=True)
+    for f in files:
+        shutil.copy2(f, data / "clips" / f"{prefix}-{f.name}")
+    return len(files)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("--data", type=Path, required=True)
@@ -86,6 +101,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--real-assets", type=Path, default=None, help="with --generate: also add windows of these real clips"
     )
+    p.add_argument("--curated", type=Path, action="append", default=[],
+                   help="a curated folder whose clips (with their split column) join --data")  # fmt: skip
     p.add_argument("--seed", type=int, default=0)
     a = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
@@ -94,6 +111,8 @@ def main(argv: list[str] | None = None) -> int:
 
         write_dataset(a.data, clips_per_topology=a.clips_per_topology, frames=64, seed=a.seed,
                       real_assets=a.real_assets)  # fmt: skip
+    for k, folder in enumerate(a.curated):
+        copy_clips(folder, a.data, prefix=f"curated{k}")
     a.out.mkdir(parents=True, exist_ok=True)
     print(run(a.data, a.out, a.minutes, a.steps, a.config, a.seed))
     return 0
