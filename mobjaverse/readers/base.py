@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import hashlib
+import logging
 import os
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from ..data import InvalidData
 
 
 class IngestError(Exception):
@@ -100,3 +103,27 @@ def frame_times(start: float, end: float, fps: float) -> np.ndarray:
         raise ValueError(f"end {end} before start {start}")
     n = int(np.floor((end - start) * fps + 1e-4)) + 1  # float32 key times (glTF) sit ~1e-5 frames off the grid
     return start + np.arange(n, dtype=np.float64) / fps
+
+
+def read_guarded(path: Path, format_name: str, read, *args, sample_times=None, extra_errors: tuple = ()):
+    """Call ``read(*args)`` and turn every way a hostile or malformed file can break it into one IngestError.
+
+    :class:`~mobjaverse.data.InvalidData` keeps its reason; the errors malformed structures raise in parsing
+    code (``TypeError``, ``KeyError``, ``IndexError``, ``ValueError``, ...) become ``parse_error``. A ValueError
+    about the caller's own ``sample_times`` is the caller's mistake and passes through. The result's warnings
+    are logged with the file's name.
+    """
+    try:
+        result = read(*args)
+    except IngestError:
+        raise
+    except InvalidData as e:
+        raise IngestError(e.reason, e.message, path) from e
+    except (TypeError, AttributeError, KeyError, IndexError, ValueError, OverflowError, *extra_errors) as e:
+        if isinstance(e, ValueError) and sample_times is not None and "sample_times" in str(e):
+            raise
+        logging.getLogger(read.__module__).debug("unexpected error reading %s", path, exc_info=True)
+        raise IngestError("parse_error", f"malformed {format_name}: {type(e).__name__}: {e}", path) from e
+    for w in result.warnings:
+        logging.getLogger(read.__module__).warning("%s: %s", path, w)
+    return result

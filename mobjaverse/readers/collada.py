@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import kinematics
-from ..data import Asset, Clip, InvalidData, Mesh, Motion, Provenance, ReadResult, Skeleton, Skin, TextureRef
+from ..data import Asset, Clip, Mesh, Motion, Provenance, ReadResult, Skeleton, Skin, TextureRef
 from .base import (
     DEFAULT_LIMITS,
     IngestError,
@@ -36,6 +36,7 @@ from .base import (
     check_file,
     clip_id,
     frame_times,
+    read_guarded,
     safe_join,
     sha256_file,
 )
@@ -269,17 +270,6 @@ def read_collada(path: Path, *, fps: float = 30.0, limits: Limits = DEFAULT_LIMI
             ``uri_escape``, ...).
     """
     path = Path(path)
-    try:
-        result = _read(path, fps, limits, sample_times)
-    except IngestError:
-        raise
-    except InvalidData as e:
-        raise IngestError(e.reason, e.message, path) from e
-    except (TypeError, AttributeError, KeyError, IndexError, ValueError, OverflowError, np.linalg.LinAlgError) as e:
-        if isinstance(e, ValueError) and sample_times is not None and "sample_times" in str(e):
-            raise
-        log.debug("unexpected error reading %s", path, exc_info=True)
-        raise IngestError("parse_error", f"malformed Collada: {type(e).__name__}: {e}", path) from e
-    for w in result.warnings:
-        log.warning("%s: %s", path, w)
-    return result
+    errors = (np.linalg.LinAlgError,)
+    return read_guarded(path, "Collada", _read, path, fps, limits, sample_times, sample_times=sample_times,
+                        extra_errors=errors)  # fmt: skip

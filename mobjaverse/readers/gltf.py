@@ -25,8 +25,18 @@ from pathlib import Path
 import numpy as np
 
 from .. import kinematics
-from ..data import Asset, Clip, InvalidData, Motion, Provenance, ReadResult, Skeleton
-from .base import DEFAULT_LIMITS, IngestError, Limits, asset_id, check_file, clip_id, frame_times, sha256_file
+from ..data import Asset, Clip, Motion, Provenance, ReadResult, Skeleton
+from .base import (
+    DEFAULT_LIMITS,
+    IngestError,
+    Limits,
+    asset_id,
+    check_file,
+    clip_id,
+    frame_times,
+    read_guarded,
+    sha256_file,
+)
 from .gltf_anim import Animation, group_animations, load_animations, local_matrices
 from .gltf_io import Document, index, load_document
 from .gltf_mesh import skin_surface
@@ -181,17 +191,4 @@ def read_gltf(path: Path, *, fps: float = 30.0, limits: Limits = DEFAULT_LIMITS,
             ``cyclic_hierarchy``, ``multiple_parents``, ``non_finite``, ``no_skeleton``, ``bad_skin``, ...).
     """
     path = Path(path)
-    try:
-        result = _read(path, fps, limits, sample_times)
-    except IngestError:
-        raise
-    except InvalidData as e:
-        raise IngestError(e.reason, e.message, path) from e
-    except (TypeError, AttributeError, KeyError, IndexError, ValueError, OverflowError) as e:
-        if isinstance(e, ValueError) and sample_times is not None and "sample_times" in str(e):
-            raise
-        log.debug("unexpected error reading %s", path, exc_info=True)
-        raise IngestError("parse_error", f"malformed glTF: {type(e).__name__}: {e}", path) from e
-    for w in result.warnings:
-        log.warning("%s: %s", path, w)
-    return result
+    return read_guarded(path, "glTF", _read, path, fps, limits, sample_times, sample_times=sample_times)
