@@ -72,7 +72,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeat", type=int, default=5, help="passes over the files")
     ap.add_argument("--fresh", type=int, default=3, help="files read with a fresh Blender process each")
     ap.add_argument("--fps", type=float, default=30.0)
-    args = ap.parse_args(argv)
+    args, _ = ap.parse_known_args(argv)  # run_all passes its extra arguments to every benchmark
     from mobjaverse.readers.blender import blender_python
 
     if blender_python() is None:

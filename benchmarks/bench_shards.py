@@ -234,7 +234,7 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     ap.add_argument("--batches", type=int, default=40, help="DataLoader batches (of 64) per backing")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--pool", type=int, default=128, help="distinct skeletons (and base motions) to draw from")
-    args = ap.parse_args(argv)
+    args, _ = ap.parse_known_args(argv)  # run_all passes its extra arguments to every benchmark
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     base = args.out / f"n{args.clips}-s{args.seed}-p{args.pool}"
     base.mkdir(parents=True, exist_ok=True)

@@ -34,11 +34,15 @@ def main(argv: list[str] | None = None) -> int:
         except ImportError as e:
             log.warning("%s skipped: %s", name, e)
             continue
+        except SystemExit as e:  # a benchmark's argument parser refused its arguments
+            log.error("%s exited: %s", name, e)
+            failed.append(name)
+            continue
         except Exception:  # one benchmark's failure should not hide the others
             log.exception("%s failed", name)
             failed.append(name)
             continue
-        if rc:
+        if isinstance(rc, int) and not isinstance(rc, bool) and rc != 0:  # some return their results instead
             failed.append(name)
         log.info("(%s took %.1f s)", name, time.perf_counter() - t0)
     if failed:
