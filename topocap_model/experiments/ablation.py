@@ -35,12 +35,15 @@ VARIANTS = {
 log = logging.getLogger(__name__)
 
 
-def run(data: Path, out: Path, minutes: float, steps: int | None, config: Path, seed: int = 0) -> str:
+def run(data: Path, out: Path, minutes: float, steps: int | None, config: Path, seed: int = 0,
+        variants: list[str] | None = None) -> str:  # fmt: skip
     mcfg, tcfg = load_config(config)
     tcfg = replace(tcfg, max_minutes=minutes, seed=seed, **({"steps": steps} if steps else {}))
     splits = available_splits(data)
     results = []
     for name, switch in VARIANTS.items():
+        if variants and name not in variants:
+            continue
         slug = name.replace("/", "").replace(" ", "_")
         t0 = time.perf_counter()
         torch.manual_seed(seed)
@@ -103,6 +106,8 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument("--curated", type=Path, action="append", default=[],
                    help="a curated folder whose clips (with their split column) join --data")  # fmt: skip
+    p.add_argument("--variant", action="append", choices=list(VARIANTS), default=None,
+                   help="run only these variants (repeatable), e.g. to spread them over machines")  # fmt: skip
     p.add_argument("--seed", type=int, default=0)
     a = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
@@ -114,7 +119,7 @@ def main(argv: list[str] | None = None) -> int:
     for k, folder in enumerate(a.curated):
         copy_clips(folder, a.data, prefix=f"curated{k}")
     a.out.mkdir(parents=True, exist_ok=True)
-    print(run(a.data, a.out, a.minutes, a.steps, a.config, a.seed))
+    print(run(a.data, a.out, a.minutes, a.steps, a.config, a.seed, a.variant))
     return 0
 
 
