@@ -161,6 +161,9 @@ class Pipeline:
         if done.exists():
             log.info("stage %s: complete, skipped", sc.key)
             return read_json(done)
+        for stale in sd.glob(".*.tmp*"):  # stage-level JSON whose atomic write a kill cut short
+            if stale.is_file():
+                stale.unlink(missing_ok=True)
         t0 = time.perf_counter()
         if not stage.streams:
             stage.setup(ctx)

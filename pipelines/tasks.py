@@ -100,6 +100,9 @@ def clean_partial(stage_dir: Path, task: Task) -> None:
             continue
         for p in list(d.glob(f"{task.name}-*.parquet")) + list(d.glob(f".{task.name}-*.tmp")):
             p.unlink(missing_ok=True)
+    # a marker whose atomic write was cut short (killed between writing and renaming it)
+    for p in (stage_dir / DONE_DIR).glob(f".{task.name}.json.tmp*"):
+        p.unlink(missing_ok=True)
 
 
 @dataclass

@@ -209,8 +209,12 @@ def test_partial_task_output_is_replaced(tmp_path, ingest, small_pipeline, curat
     stray.write(records.clip_to_row(synthetic.make_clip(999, num_joints=4, num_frames=5)))
     stray.close()
     (sd / "clips" / ".task-00001-00007.parquet.tmp").write_bytes(b"half a file")
+    # markers whose atomic write a kill cut short, for the task and for the stage
+    (sd / "_done" / ".task-00001.json.tmp4242").write_text('{"cut": ')
+    (sd / f".{STAGE_FILE}.tmp4242").write_text("{")
     small_pipeline.run(ingest[0], out, LocalExecutor(1), only="validate_tree", progress=False)
     ids = ShardReader(sd, "clips").read_column("clip_id").to_pylist()
     ref = ShardReader(curated / "01_validate_tree", "clips").read_column("clip_id").to_pylist()
     assert ids == ref and not list((sd / "clips").glob(".*"))
+    assert not [p for p in sd.rglob(".*") if p.is_file()]
     np.testing.assert_equal(len(ids), len(set(ids)))
