@@ -12,6 +12,11 @@ import numpy as np
 
 IDENTITY = np.array([1.0, 0.0, 0.0, 0.0], dtype=np.float32)
 
+#: The axis maps readers apply at the boundary (a proper rotation each): Z up (Blender, many FBX, USD with
+#: ``upAxis Z``, Collada ``Z_UP``) ``(x, y, z) -> (x, z, -y)``, and Collada's ``X_UP`` ``(x, y, z) -> (-y, x, z)``.
+Z_UP_TO_Y_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
+X_UP_TO_Y_UP = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+
 
 def _check(q: np.ndarray, last: int, name: str = "q") -> np.ndarray:
     q = np.asarray(q)

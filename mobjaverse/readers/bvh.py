@@ -32,6 +32,7 @@ import numpy as np
 
 from .. import quat
 from ..data import Asset, Clip, InvalidData, Motion, Provenance, ReadResult, Skeleton
+from ..quat import Z_UP_TO_Y_UP
 from .base import DEFAULT_LIMITS, IngestError, Limits, asset_id, check_file, clip_id, frame_times, sha256_file
 
 log = logging.getLogger(__name__)
@@ -45,7 +46,6 @@ UNIT_SCALES = {"m": 1.0, "cm": 0.01, "mm": 0.001, "inch": 0.0254}
 #: geometric means between the sizes a 0.3 to 3 m creature has in neighbouring units.
 AUTO_UNITS = ((8.0, "m"), (80.0, "inch"), (800.0, "cm"), (float("inf"), "mm"))
 #: Z-up to Y-up: a -90 degree turn about X, (x, y, z) -> (x, z, -y).
-Z_UP_TO_Y_UP = np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]])
 _AXIS = {"X": 0, "Y": 1, "Z": 2}
 
 

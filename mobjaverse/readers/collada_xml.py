@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..quat import X_UP_TO_Y_UP, Z_UP_TO_Y_UP
 from .base import IngestError, Limits
 
 _DECL_ENCODING = re.compile(rb"""^<\?xml[^>]*encoding\s*=\s*["']([A-Za-z0-9._\-]+)["']""")
@@ -64,9 +65,9 @@ def finite(a: np.ndarray, what: str, path: Path) -> np.ndarray:
 def axis_matrix(up: str) -> np.ndarray:
     """``(3, 3)`` rotation taking the file's up axis to +Y: Z_UP (x, y, z) -> (x, z, -y), X_UP -> (-y, x, z)."""
     if up == "Z_UP":
-        return np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]])
+        return Z_UP_TO_Y_UP.copy()
     if up == "X_UP":
-        return np.array([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]])
+        return X_UP_TO_Y_UP.copy()
     return np.eye(3)
 
 

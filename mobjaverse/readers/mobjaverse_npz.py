@@ -38,8 +38,9 @@ import numpy as np
 
 from .. import quat
 from ..data import Asset, Clip, InvalidData, Mesh, Motion, Provenance, ReadResult, Skeleton, Skin, TextureRef
+from ..quat import Z_UP_TO_Y_UP
 from .base import DEFAULT_LIMITS, IngestError, Limits, asset_id, check_file, clip_id, frame_times, sha256_file
-from .bvh import Z_UP_TO_Y_UP, resample_local
+from .bvh import resample_local
 
 log = logging.getLogger(__name__)
 

@@ -37,6 +37,7 @@ except ImportError as e:  # pragma: no cover - depends on the environment
 
 from .. import kinematics, quat
 from ..data import Asset, Clip, InvalidData, Mesh, Motion, Provenance, ReadResult, Skeleton, Skin
+from ..quat import Z_UP_TO_Y_UP
 from .base import DEFAULT_LIMITS, IngestError, Limits, asset_id, check_file, clip_id, frame_times, sha256_file
 from .usd_layers import check_layer_stack, pxr_message
 from .usd_mesh import skinned_surface
@@ -69,7 +70,7 @@ def stage_conversion(stage, path) -> tuple[np.ndarray, str, float]:
         raise IngestError("bad_units", f"metersPerUnit is {mpu}", path)
     c = np.eye(4)
     if up == "Z":
-        c[:3, :3] = [[1, 0, 0], [0, 0, 1], [0, -1, 0]]
+        c[:3, :3] = Z_UP_TO_Y_UP
     elif up != "Y":
         raise IngestError("bad_units", f"upAxis {up!r} is neither Y nor Z", path)
     c[:3, :3] *= mpu

@@ -24,10 +24,11 @@ import numpy as np
 
 from ... import kinematics, quat
 from ...data import Asset, Clip, InvalidData, Mesh, Motion, Provenance, ReadResult, Skeleton, Skin, TextureRef
+from ...quat import Z_UP_TO_Y_UP
 from ..base import DEFAULT_LIMITS, IngestError, Limits, asset_id, clip_id, safe_join
 
 #: Blender world -> ours: (x, y, z) -> (x, z, -y).
-AXES = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
+AXES = Z_UP_TO_Y_UP
 AXES_Q = quat.from_matrix(AXES)
 
 #: A relative scale change larger than this between rest and a posed frame is reported as dropped scale.
