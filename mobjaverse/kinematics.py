@@ -92,6 +92,16 @@ def inverse(parents, rest_rot, rest_pos, global_rot, global_pos):
     return r, o
 
 
+def inverse_matrices(parents, rest_rot, rest_pos, world) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`inverse` from posed world matrices ``(..., J, 4, 4)`` (scale and shear dropped), as readers have them.
+
+    Readers evaluate a file's own transforms to joint world matrices and call this, so FK of the result
+    reproduces the file's joint world positions exactly. Returns ``(r, o)`` like :func:`inverse`.
+    """
+    pos, rot, _ = quat.decompose_matrix(world)
+    return inverse(parents, rest_rot, rest_pos, rot, pos)
+
+
 def skinning_matrices(rest_rot, rest_pos, global_rot, global_pos) -> np.ndarray:
     """``G*[t,i] · G_i⁻¹`` as ``(..., J, 4, 4)``."""
     g = quat.compose_matrix(global_pos, global_rot)

@@ -176,9 +176,8 @@ class _Scene:
 
     def motion(self, rig: Rig, skel: Skeleton, clip: AnimationClip | None, ts: np.ndarray) -> Motion:
         world = _world(self.doc, self.h, self.nodes, rig, clip, ts)
-        g_rot, g_pos = rest_from_matrices(world)
-        r, o = kinematics.inverse(skel.parents, skel.rest_rotations, skel.rest_positions, g_rot, g_pos)
-        return Motion(self.fps, r, o)
+        return Motion(self.fps, *kinematics.inverse_matrices(skel.parents, skel.rest_rotations,
+                                                             skel.rest_positions, world))  # fmt: skip
 
     def clips_for(self, rig: Rig, skel: Skeleton, aid: str, weight) -> list[Clip]:
         relevant = set(self.h.closure(rig.nodes))

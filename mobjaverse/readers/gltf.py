@@ -106,9 +106,8 @@ def _times(group: list[Animation], fps: float, sample_times, doc: Document) -> n
 def _motion(h: Hierarchy, rig: Rig, skeleton: Skeleton, channels, ts: np.ndarray, fps: float) -> Motion:
     """Local rotations and elastic offsets whose FK gives the joints' world transforms at times ``ts``."""
     world = _world_of(h, rig, local_matrices(h, channels, ts), len(ts))  # (T, J, 4, 4)
-    g_rot, g_pos = rest_from_matrices(world)
-    r, o = kinematics.inverse(skeleton.parents, skeleton.rest_rotations, skeleton.rest_positions, g_rot, g_pos)
-    return Motion(fps, r, o)
+    s = skeleton
+    return Motion(fps, *kinematics.inverse_matrices(s.parents, s.rest_rotations, s.rest_positions, world))
 
 
 def _clips(doc: Document, h: Hierarchy, rig: Rig, skeleton: Skeleton, groups: list[list[Animation]], fps: float,

@@ -293,8 +293,7 @@ def _read_skeleton(stage, cache, prim, skinning, conv, fps, limits, sample_times
     rest_rot, rest_pos = _rigid(rest_g)
     names = tuple(SYNTHETIC_ROOT if o < 0 else tokens[o] for o in order)
     skel = Skeleton(parents, rest_rot, rest_pos, names)
-    world_rot, world_pos = _rigid(posed)
-    r, o = kinematics.inverse(skel.parents, skel.rest_rotations, skel.rest_positions, world_rot, world_pos)
+    r, o = kinematics.inverse_matrices(skel.parents, skel.rest_rotations, skel.rest_positions, posed)
     motion = Motion(fps, quat.canonical(r), o)
 
     mesh = skin = None
