@@ -105,6 +105,26 @@ def frame_times(start: float, end: float, fps: float) -> np.ndarray:
     return start + np.arange(n, dtype=np.float64) / fps
 
 
+def sample_grid(start: float, end: float, fps: float, sample_times, limits: Limits, path) -> np.ndarray:
+    """Times in seconds at which a reader samples an animation over ``[start, end]``, limits checked.
+
+    ``sample_times`` (explicit seconds, for tests that sample at a source's key times) overrides the ``fps``
+    grid; a bad one is the caller's ValueError. A grid longer than ``limits`` allows is ``too_large``.
+    """
+    if sample_times is not None:
+        ts = np.asarray(sample_times, dtype=np.float64).reshape(-1)
+        if len(ts) == 0 or not np.all(np.isfinite(ts)):
+            raise ValueError("sample_times must be a non-empty list of finite seconds")
+    else:
+        if end - start > limits.max_duration_s:
+            raise IngestError("too_large", f"animation lasts {end - start:.1f} s (limit {limits.max_duration_s} s)",
+                              path)  # fmt: skip
+        ts = frame_times(start, max(end, start), fps)
+    if len(ts) > limits.max_frames:
+        raise IngestError("too_large", f"{len(ts)} frames exceed the limit of {limits.max_frames}", path)
+    return ts
+
+
 def read_guarded(path: Path, format_name: str, read, *args, sample_times=None, extra_errors: tuple = ()):
     """Call ``read(*args)`` and turn every way a hostile or malformed file can break it into one IngestError.
 

@@ -35,9 +35,9 @@ from .base import (
     asset_id,
     check_file,
     clip_id,
-    frame_times,
     read_guarded,
     safe_join,
+    sample_grid,
     sha256_file,
 )
 from .collada_anim import AnimationClip, animated_locals, load_clips
@@ -130,19 +130,8 @@ def _skin_instances(doc: Document, nodes: list[Node]) -> list[tuple[object, list
 
 
 def _times(clip: AnimationClip, fps: float, sample_times, doc: Document) -> np.ndarray:
-    if sample_times is not None:
-        ts = np.asarray(sample_times, dtype=np.float64).reshape(-1)
-        if len(ts) == 0 or not np.all(np.isfinite(ts)):
-            raise ValueError("sample_times must be a non-empty list of finite seconds")
-    else:
-        start, end = clip.key_range()
-        if end - start > doc.limits.max_duration_s:
-            raise IngestError("too_large", f"animation lasts {end - start:.1f} s (limit "
-                              f"{doc.limits.max_duration_s} s)", doc.path)  # fmt: skip
-        ts = frame_times(start, max(end, start), fps)
-    if len(ts) > doc.limits.max_frames:
-        raise IngestError("too_large", f"{len(ts)} frames exceed the limit of {doc.limits.max_frames}", doc.path)
-    return ts
+    start, end = clip.key_range()
+    return sample_grid(start, end, fps, sample_times, doc.limits, doc.path)
 
 
 def _textures(doc: Document) -> tuple[TextureRef, ...]:

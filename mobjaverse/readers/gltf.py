@@ -33,8 +33,8 @@ from .base import (
     asset_id,
     check_file,
     clip_id,
-    frame_times,
     read_guarded,
+    sample_grid,
     sha256_file,
 )
 from .gltf_anim import Animation, group_animations, load_animations, local_matrices
@@ -89,18 +89,7 @@ def _skin_rig(doc: Document, h: Hierarchy, k: int) -> tuple[Rig, np.ndarray, np.
 
 def _times(group: list[Animation], fps: float, sample_times, doc: Document) -> np.ndarray:
     start, end = min(a.start for a in group), max(a.end for a in group)
-    if sample_times is not None:
-        ts = np.asarray(sample_times, dtype=np.float64).reshape(-1)
-        if len(ts) == 0 or not np.all(np.isfinite(ts)):
-            raise ValueError("sample_times must be a non-empty list of finite seconds")
-    else:
-        if end - start > doc.limits.max_duration_s:
-            raise IngestError("too_large", f"animation lasts {end - start:.1f} s (limit "
-                              f"{doc.limits.max_duration_s} s)", doc.path)  # fmt: skip
-        ts = frame_times(start, end, fps)
-    if len(ts) > doc.limits.max_frames:
-        raise IngestError("too_large", f"{len(ts)} frames exceed the limit of {doc.limits.max_frames}", doc.path)
-    return ts
+    return sample_grid(start, end, fps, sample_times, doc.limits, doc.path)
 
 
 def _motion(h: Hierarchy, rig: Rig, skeleton: Skeleton, channels, ts: np.ndarray, fps: float) -> Motion:

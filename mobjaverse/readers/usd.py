@@ -38,7 +38,16 @@ except ImportError as e:  # pragma: no cover - depends on the environment
 from .. import kinematics, quat
 from ..data import Asset, Clip, InvalidData, Mesh, Motion, Provenance, ReadResult, Skeleton, Skin
 from ..quat import Z_UP_TO_Y_UP
-from .base import DEFAULT_LIMITS, IngestError, Limits, asset_id, check_file, clip_id, frame_times, sha256_file
+from .base import (
+    DEFAULT_LIMITS,
+    IngestError,
+    Limits,
+    asset_id,
+    check_file,
+    clip_id,
+    sample_grid,
+    sha256_file,
+)
 from .usd_layers import check_layer_stack, pxr_message
 from .usd_mesh import skinned_surface
 
@@ -244,14 +253,8 @@ def _read_skeleton(stage, cache, prim, skinning, conv, fps, limits, sample_times
     if not anim:
         warnings.append(f"skeleton {name} has no SkelAnimation: a single-frame rest clip")
         secs = np.zeros(1)
-    elif sample_times is not None:
-        secs = np.asarray(sample_times, np.float64).reshape(-1)
-        if len(secs) == 0 or not np.all(np.isfinite(secs)):
-            raise ValueError(f"sample_times must be a non-empty array of finite seconds, got {sample_times!r}")
     else:
-        secs = frame_times(0.0, (end - start) / tcps, fps)
-    if len(secs) > limits.max_frames:
-        raise IngestError("too_large", f"{len(secs)} frames exceeds the limit of {limits.max_frames}", path)
+        secs = sample_grid(0.0, (end - start) / tcps, fps, sample_times, limits, path)
     if anim and list(anim.GetBlendShapeOrder()):
         warnings.append(f"skeleton {name}: blend shape weights in its animation are ignored")
 
