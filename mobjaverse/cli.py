@@ -74,7 +74,29 @@ def build_parser() -> argparse.ArgumentParser:
     fail = sub.add_parser("failures", help="list the files that failed to ingest, with reasons")
     fail.add_argument("dir", type=Path)
     fail.set_defaults(func=_failures)
+    _add_plugin_commands(sub)
     return p
+
+
+PLUGIN_GROUP = "mobjaverse.commands"
+
+
+def _add_plugin_commands(sub) -> None:
+    """Subcommands that packages above the library provide (``mobjaverse curate``, ``mobjaverse review``).
+
+    Each entry point of the ``mobjaverse.commands`` group is a callable ``register(subparsers)`` that adds its
+    parser with ``set_defaults(func=...)``. The library never imports those packages by name; a plugin that
+    cannot be imported (an optional part not installed) is left out with a debug message.
+    """
+    from importlib.metadata import entry_points
+
+    for ep in sorted(entry_points(group=PLUGIN_GROUP), key=lambda e: e.name):
+        try:
+            register = ep.load()
+        except ImportError as e:
+            logging.getLogger("mobjaverse").debug("command %s unavailable: %s", ep.name, e)
+            continue
+        register(sub)
 
 
 def main(argv: list[str] | None = None) -> int:
