@@ -2,10 +2,12 @@
 
 Work is split deterministically into tasks of ``task_size`` files (sorted paths, native and USD files first,
 then Blender files). Each task writes its own shards (``clips/task-00007-00000.parquet`` ...) and, last, a
-completion marker ``_tasks/task-00007.done``. A rerun skips completed tasks and redoes the others after
-removing their partial shards, so a killed run loses at most the tasks in flight and never duplicates a row.
-Native readers run in a process pool; Blender files go through :class:`~mobjaverse.readers.blender.BlenderPool`
-(long-lived Blender workers with per-asset timeouts). One bad file gives one failure row, never a stopped run.
+completion marker ``_tasks/task-00007.done`` listing them with sizes and checksums. Ingest is the first stage
+of the task framework that curation uses too (:mod:`mobjaverse.tasks`): the same plan check, markers, atomic
+writes, resume, executors (a local process pool or dask.distributed) and crash isolation (a file that kills
+its process costs that file only: a ``worker_crashed`` failure row). Blender files go through one
+:class:`~mobjaverse.readers.blender.BlenderPool` per executor worker, started once per worker, never per file.
+One bad file gives one failure row, never a stopped run.
 """
 
 from __future__ import annotations
@@ -15,8 +17,6 @@ import logging
 import os
 from collections import Counter
 from collections.abc import Iterable, Iterator
-from concurrent.futures import ProcessPoolExecutor, as_completed
-from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -26,7 +26,20 @@ from . import records
 from .data import InvalidData, ReadResult
 from .readers import READERS, engine_for, read_file
 from .readers.base import DEFAULT_LIMITS, IngestError, Limits, sha256_file
-from .shards import ShardReader, ShardWriter, shard_files
+from .shards import ShardReader, shard_files
+from .tasks import (
+    Executor,
+    Output,
+    PlanMismatch,
+    TaskSink,
+    TaskStage,
+    WorkerCrashed,
+    call_isolated,
+    check_plan,
+    make_executor,
+    worker,
+)
+from .tasks.stage import run_stage
 
 log = logging.getLogger(__name__)
 
@@ -148,42 +161,96 @@ def _with_licence(result: ReadResult, licence: str | None) -> ReadResult:
     return ReadResult(assets, clips, list(result.warnings))
 
 
-class _TaskOutput:
-    """The three writers of one task, opened lazily and committed together with the marker."""
+@dataclass
+class IngestStage(TaskStage):
+    """Ingest as the first stage of the task framework (:mod:`mobjaverse.tasks`): files in, three tables out.
 
-    def __init__(self, out: Path, task: Task):
-        self.out, self.task = out, task
-        prefix = f"task-{task.index:05d}"
-        self.writers = {t: ShardWriter(out, t, prefix=prefix) for t in TABLES}
+    A task of native files reads each file in the executor's worker (or, in isolated mode, one process per
+    file); a task of Blender files goes through the worker's own :class:`~mobjaverse.readers.blender.BlenderPool`,
+    started once per executor worker and kept for every later task it runs.
+    """
 
-    def add(self, path: Path, result: ReadResult | BaseException, options: IngestOptions) -> None:
+    out: Path
+    options: IngestOptions
+    name = "ingest"
+
+    def root(self) -> Path:
+        return self.out
+
+    def outputs(self, task: Task) -> list[Output]:
+        return [Output(t, self.out / t, f"task-{task.index:05d}") for t in TABLES]
+
+    def marker(self, task: Task) -> Path:
+        return self.out / TASKS_DIR / f"task-{task.index:05d}.done"
+
+    def task_id(self, task: Task) -> dict:
+        return {"index": task.index, "files": [str(f) for f in task.files], "blender": task.blender}
+
+    def execute(self, task: Task, sink: TaskSink, isolate: bool) -> dict:
+        logging.getLogger("pygltflib").setLevel(logging.ERROR)
+        if task.blender:
+            results = self._read_blender(task.files)
+        elif isolate:
+            results = (_read_isolated(path, self.options) for path in task.files)
+        else:
+            results = (_read_one(path, self.options) for path in task.files)
+        counts: Counter = Counter()
+        for path, result in zip(task.files, results, strict=True):
+            counts[self._add(sink, path, result)] += 1
+        return {"counts": dict(sorted(counts.items()))}
+
+    def _read_blender(self, files: list[Path]) -> Iterator[ReadResult | BaseException]:
+        try:
+            from .readers.blender import BlenderPool
+        except ImportError as e:
+            msg = f"the Blender reader is unavailable ({e}); run `make install-blender`"
+            for f in files:
+                yield IngestError("missing_dependency", msg, f)
+            return
+        o = self.options
+        log_dir = self.out / "logs" / "blender"
+        key = ("blender", o.blender_timeout_s, o.blender_memory_mb, str(log_dir))
+
+        def start() -> BlenderPool:
+            log_dir.mkdir(parents=True, exist_ok=True)
+            return BlenderPool(workers=1, timeout_s=o.blender_timeout_s, memory_mb=o.blender_memory_mb,
+                               log_dir=log_dir)  # fmt: skip
+
+        try:
+            pool = worker.resource(key, start)
+        except IngestError as e:
+            for f in files:
+                yield IngestError(e.reason, e.message, f)
+            return
+        for f in files:
+            try:
+                yield pool.ingest_one(0, f, o.fps, o.limits)
+            except (IngestError, InvalidData) as e:
+                yield e
+            except Exception as e:  # the pool's own bug must cost one file, not the run
+                log.exception("%s: unexpected Blender pool error", f)
+                yield IngestError("reader_error", f"{type(e).__name__}: {e}", f)
+
+    def _add(self, sink: TaskSink, path: Path, result: ReadResult | BaseException) -> str:
+        options = self.options
         if isinstance(result, BaseException):
             log.warning("%s", result if getattr(result, "path", None) else f"{path}: {result}")
-            self.writers["failures"].write(_failure_row(path, result, options))
-            return
+            row = _failure_row(path, result, options)
+            sink.write("failures", row)
+            return row["reason"]
         result = _with_licence(result, options.licence)
         try:
             rows_a = [records.asset_to_row(a) for a in result.assets]
             rows_c = [records.clip_to_row(c) for c in result.clips]
         except (InvalidData, ValueError, TypeError) as e:
-            self.writers["failures"].write(_failure_row(path, e, options))
-            return
+            row = _failure_row(path, e, options)
+            sink.write("failures", row)
+            return row["reason"]
         for w in result.warnings:
             log.info("%s: %s", path, w)
-        self.writers["assets"].write_many(rows_a)
-        self.writers["clips"].write_many(rows_c)
-
-    def commit(self) -> None:
-        for w in self.writers.values():
-            w.close()
-        marker = self.out / TASKS_DIR / f"task-{self.task.index:05d}.done"
-        tmp = marker.with_suffix(".tmp")
-        tmp.write_text(json.dumps({"files": [str(f) for f in self.task.files]}))
-        os.replace(tmp, marker)
-
-    def abort(self) -> None:
-        for w in self.writers.values():
-            w.abort()
+        sink.write_many("assets", rows_a)
+        sink.write_many("clips", rows_c)
+        return "ok"
 
 
 def _read_one(path: Path, options: IngestOptions) -> ReadResult | BaseException:
@@ -198,46 +265,26 @@ def _read_one(path: Path, options: IngestOptions) -> ReadResult | BaseException:
         return IngestError("reader_error", f"{type(e).__name__}: {e}", path)
 
 
-def run_native_task(out: Path, task: Task, options: IngestOptions) -> int:
-    """Read and write one task of native/USD files (runs in a pool worker). Returns the number of files."""
-    logging.getLogger("pygltflib").setLevel(logging.ERROR)
-    output = _TaskOutput(out, task)
+def _read_isolated(path: Path, options: IngestOptions) -> ReadResult | BaseException:
     try:
-        for path in task.files:
-            output.add(path, _read_one(path, options), options)
-        output.commit()
-    except BaseException:
-        output.abort()
-        raise
-    return len(task.files)
-
-
-def _clear_partial(out: Path, task: Task) -> None:
-    prefix = f"task-{task.index:05d}-"
-    for t in TABLES:
-        d = out / t
-        if d.is_dir():
-            for f in d.iterdir():
-                if f.name.startswith(prefix) or f.name.startswith("." + prefix):
-                    f.unlink()
-
-
-def _done(out: Path, task: Task) -> bool:
-    m = out / TASKS_DIR / f"task-{task.index:05d}.done"
-    if not m.is_file():
-        return False
-    try:
-        return json.loads(m.read_text())["files"] == [str(f) for f in task.files]
-    except (ValueError, KeyError):
-        return False
+        return call_isolated(_read_one, path, options)
+    except WorkerCrashed:
+        return IngestError("worker_crashed", "the reader process died on this file", path)
 
 
 def ingest(paths: Iterable[str | os.PathLike], out: str | os.PathLike, *, workers: int = 1, task_size: int = 32,
-           options: IngestOptions | None = None, progress: bool = True) -> IngestSummary:  # fmt: skip
+           options: IngestOptions | None = None, progress: bool = True, scheduler: str | None = None,
+           executor: Executor | None = None) -> IngestSummary:  # fmt: skip
     """Ingest ``paths`` into the dataset folder ``out`` and return the summary.
 
-    Rerunning with the same inputs resumes: completed tasks are skipped. Different inputs into the same
-    folder are refused (the task plan would not match), unless the folder is emptied first.
+    Rerunning with the same inputs resumes: tasks whose marker is trusted are skipped. Different inputs into
+    the same folder are refused (the task plan would not match), unless the folder is emptied first.
+
+    Args:
+        workers: executor worker processes (each with its own Blender worker when Blender files are read);
+            0 reads in this process (no crash isolation).
+        scheduler: a dask scheduler address or ``local`` (a LocalCluster of ``workers``); None: a local pool.
+        executor: an executor to use instead (it is not closed).
     """
     options = options or IngestOptions()
     out = Path(out)
@@ -245,119 +292,29 @@ def ingest(paths: Iterable[str | os.PathLike], out: str | os.PathLike, *, worker
     tasks = make_tasks(files, task_size, options.engine)
     (out / TASKS_DIR).mkdir(parents=True, exist_ok=True)
     _check_plan(out, files, task_size, options)
-    todo = [t for t in tasks if not _done(out, t)]
-    skipped = len(tasks) - len(todo)
-    for t in todo:
-        _clear_partial(out, t)
-    bar = tqdm(total=sum(len(t.files) for t in todo), unit="file", desc="ingest", disable=not progress)
-    native = [t for t in todo if not t.blender]
-    blender = [t for t in todo if t.blender]
-    if native:
-        _run_native_tasks(out, native, options, workers, bar)
-    if blender:
-        _run_blender_tasks(out, blender, options, workers, bar)
-    bar.close()
+    stage = IngestStage(out, options)
+    bar = tqdm(total=len(files), unit="file", desc="ingest", disable=not progress)
+    own = executor is None
+    if own:
+        inline = workers <= 0 and not scheduler
+        executor = make_executor(scheduler, max(1, workers), inline=inline, start_method="fork")
+    try:
+        _, skipped = run_stage(stage, tasks, executor, on_done=lambda t, m: bar.update(len(t.files)))
+    finally:
+        if own:
+            executor.close()
+        bar.close()
     summary = summarise(out)
     summary.tasks_skipped = skipped
     return summary
 
 
-def _run_native_tasks(out: Path, tasks: list[Task], options: IngestOptions, workers: int, bar) -> None:
-    """Run native tasks in a process pool; a task that keeps breaking the pool is rerun file by file in isolation.
-
-    A reader that crashes its process (a segfault in a C extension on a hostile file) breaks the pool; the
-    tasks in flight are retried in a fresh pool, and a task caught in a second break is run one file per
-    fresh process, so only the offending file is lost (``worker_crashed``). ``workers=0`` runs in-process.
-    """
-    if workers <= 0:
-        for t in tasks:
-            bar.update(run_native_task(out, t, options))
-        return
-    attempts: Counter = Counter()
-    pending = list(tasks)
-    while pending:
-        for t in [t for t in pending if attempts[t.index] >= 2]:
-            _run_isolated_task(out, t, options)
-            bar.update(len(t.files))
-        pending = [t for t in pending if attempts[t.index] < 2]
-        if not pending:
-            break
-        retry = []
-        with ProcessPoolExecutor(max_workers=workers) as pool:
-            futures = {pool.submit(run_native_task, out, t, options): t for t in pending}
-            for fut in as_completed(futures):
-                t = futures[fut]
-                try:
-                    bar.update(fut.result())
-                except BrokenProcessPool:
-                    attempts[t.index] += 1
-                    retry.append(t)
-        if retry:
-            log.warning("a reader process died; retrying %d task(s)", len(retry))
-            for t in retry:
-                _clear_partial(out, t)
-        pending = sorted(retry, key=lambda t: t.index)
-
-
-def _run_isolated_task(out: Path, task: Task, options: IngestOptions) -> None:
-    output = _TaskOutput(out, task)
-    try:
-        for path in task.files:
-            with ProcessPoolExecutor(max_workers=1) as one:
-                try:
-                    result = one.submit(_read_one, path, options).result()
-                except BrokenProcessPool:
-                    result = IngestError("worker_crashed", "the reader process died on this file", path)
-            output.add(path, result, options)
-        output.commit()
-    except BaseException:
-        output.abort()
-        raise
-
-
-def _run_blender_tasks(out: Path, tasks: list[Task], options: IngestOptions, workers: int, bar) -> None:
-    try:
-        from .readers.blender import BlenderPool
-    except ImportError as e:
-        err = IngestError("missing_dependency", f"the Blender reader is unavailable ({e}); run `make install-blender`")
-        for t in tasks:
-            output = _TaskOutput(out, t)
-            for f in t.files:
-                output.add(f, IngestError(err.reason, err.message, f), options)
-                bar.update(1)
-            output.commit()
-        return
-    log_dir = out / "logs" / "blender"
-    log_dir.mkdir(parents=True, exist_ok=True)
-    with BlenderPool(workers=max(1, workers), timeout_s=options.blender_timeout_s,
-                     memory_mb=options.blender_memory_mb, log_dir=log_dir) as pool:  # fmt: skip
-        for t in tasks:
-            output = _TaskOutput(out, t)
-            results: dict[Path, object] = {}
-            try:
-                for path, res in pool.imap(t.files, fps=options.fps):
-                    results[Path(path)] = res
-                    bar.update(1)
-                for f in t.files:  # deterministic order within the task
-                    output.add(f, results.get(f, IngestError("worker_crashed", "no result returned", f)), options)
-                output.commit()
-            except BaseException:
-                output.abort()
-                raise
-
-
 def _check_plan(out: Path, files: list[Path], task_size: int, options: IngestOptions) -> None:
-    plan = out / TASKS_DIR / "plan.json"
     current = {"files": [str(f) for f in files], "task_size": task_size, "fps": options.fps, "engine": options.engine}
-    if plan.is_file():
-        previous = json.loads(plan.read_text())
-        if previous != current:
-            raise ValueError(f"{out} holds an ingest of other inputs or options; use an empty folder "
-                             f"(or the same inputs and options to resume)")  # fmt: skip
-        return
-    tmp = plan.with_suffix(".tmp")
-    tmp.write_text(json.dumps(current))
-    os.replace(tmp, plan)
+    try:
+        check_plan(out / TASKS_DIR / "plan.json", current, str(out))
+    except PlanMismatch as e:
+        raise ValueError(str(e)) from None
 
 
 def summarise(out: str | os.PathLike) -> IngestSummary:

@@ -1,7 +1,8 @@
 """Parquet shard IO: an atomic, size-rotating writer and an indexed reader over a folder of shards.
 
 Layout of a dataset folder: ``<dir>/<table>/<prefix>-<NNNNN>.parquet`` (for example ``clips/part-00000.parquet``).
-Files are written as ``.<name>.tmp`` and renamed on close, so a reader never sees half a file; files whose
+Files are written under a temporary name unique to the attempt (``.<name>.<pid>-<random>.tmp``), synced
+and renamed on close, so a reader never sees half a file; files whose
 names start with ``.`` are ignored by the reader.
 
 Parquet is the storage and exchange format (compressed, self-describing, readable by any Arrow tool). For
@@ -28,6 +29,7 @@ from schemas import SCHEMAS
 
 from . import records
 from .shard_cache import CACHE_BATCH_BYTES, default_cache_dir, materialize  # noqa: F401 (re-exported)
+from .tasks.atomic import commit, tmp_name
 
 log = logging.getLogger(__name__)
 
@@ -84,7 +86,7 @@ class ShardWriter:
     def _open(self) -> None:
         name = f"{self.prefix}-{self._index:05d}.parquet"
         self._final = self.dir / name
-        self._tmp = self.dir / f".{name}.tmp"
+        self._tmp = tmp_name(self._final)  # unique per attempt: overlapping runs never share a temp file
         self._sink = pa.OSFile(str(self._tmp), "wb")
         self._writer = pq.ParquetWriter(
             self._sink, self.schema, compression=self.compression, compression_level=self.compression_level,
@@ -131,7 +133,7 @@ class ShardWriter:
             return
         self._writer.close()
         self._sink.close()
-        os.replace(self._tmp, self._final)
+        commit(self._tmp, self._final)  # fsync, rename, fsync the folder: durable before any marker names it
         self.files.append(self._final)
         self._writer = None
 

@@ -1,19 +1,24 @@
 """A pipeline: an ordered list of configured stages read from YAML, run stage by stage on an executor.
 
-Output layout (``CURATED``)::
+Output layout (``CURATED``), once the run is finished::
 
     pipeline.json                 config and input of the run
-    01_validate_tree/             one folder per stage, numbered in pipeline order
-        _config.json              the stage's options and its input's fingerprint
-        _plan.json                dataset-level stages only: the global decision, made once
-        clips/task-00000-00000.parquet
-        decisions/task-00000-00000.parquet
-        _done/task-00000.json     completion marker of each task (counts, files, seconds)
-        _stage.json               written last: the stage is complete (summed counts, wall time)
-    ...
-    clips/                        the curated clip table (hard links to the last stage's shards)
+    clips/                        the curated clip table: the one clip table in the folder
+    decisions/                    one row per clip dropped or changed, every stage (``NN_stage-task-*.parquet``)
     assets/, failures/            the ingest's tables (hard links), so the folder stands alone
     report/                       report.md, report.json and PNG plots (the stats stage)
+    README.md                     a dataset card naming each table (Hugging Face ``datasets`` configs)
+    01_validate_tree/             one folder of bookkeeping per stage, numbered in pipeline order
+        _config.json              the stage's options and its input's fingerprint
+        _plan.json                dataset-level stages only: the global decision, made once
+        _done/task-00000.json     completion marker of each task (counts, files with sizes and checksums)
+        _stage.json               written last: the stage is complete (summed counts, outputs, wall time)
+    ...
+
+While a stage runs, its clips go to ``NN_stage/clips/``. Once the next stage has committed its own output
+(its ``_stage.json``), that folder is removed (``keep_intermediate: true`` keeps it); the last streaming
+stage's shards are moved into ``clips/`` when it completes. A kill at any point resumes: every step is
+idempotent and a stage's input fingerprint is read from its predecessor's ``_stage.json``.
 """
 
 from __future__ import annotations
@@ -30,20 +35,13 @@ from typing import Any
 from tqdm.auto import tqdm
 
 from mobjaverse.shards import shard_files
+from mobjaverse.tasks.atomic import fsync_dir, remove_stale_tmp, write_bytes_atomic
+from mobjaverse.tasks.plan import jsonable
+from mobjaverse.tasks.stage import run_stage
 
 from .base import DatasetStage, DatasetView, Stage, TaskContext
 from .executors import Executor, LocalExecutor
-from .tasks import (
-    PLAN_FILE,
-    STAGE_FILE,
-    TaskSpec,
-    make_tasks,
-    marker_path,
-    read_json,
-    run_task,
-    stage_class,
-    write_json_atomic,  # fmt: skip
-)
+from .tasks import PLAN_FILE, STAGE_FILE, CurationStage, make_tasks, read_json, stage_class, write_json_atomic
 
 log = logging.getLogger(__name__)
 
@@ -63,12 +61,14 @@ class Pipeline:
 
     stages: list[StageConfig]
     rows_per_task: int = 256
+    #: keep every stage's clip table (for debugging) instead of removing it once the next stage has committed
+    keep_intermediate: bool = False
 
     @classmethod
     def from_dict(cls, cfg: dict[str, Any], source: str = "config") -> Pipeline:
         if not isinstance(cfg, dict) or not isinstance(cfg.get("stages"), list) or not cfg["stages"]:
             raise ValueError(f"{source}: expected a mapping with a non-empty list 'stages'")
-        unknown = sorted(set(cfg) - {"stages", "rows_per_task", "description"})
+        unknown = sorted(set(cfg) - {"stages", "rows_per_task", "description", "keep_intermediate"})
         if unknown:
             raise ValueError(f"{source}: unknown top-level key(s) {unknown}")
         stages = []
@@ -84,7 +84,7 @@ class Pipeline:
         names = [s.key for s in stages]
         if len(set(names)) != len(names):
             raise ValueError(f"{source}: a stage appears twice in {names}")
-        return cls(stages, int(cfg.get("rows_per_task", 256)))
+        return cls(stages, int(cfg.get("rows_per_task", 256)), bool(cfg.get("keep_intermediate", False)))
 
     @classmethod
     def from_yaml(cls, path: str | os.PathLike) -> Pipeline:
@@ -124,31 +124,43 @@ class Pipeline:
                     raise RuntimeError(f"{dirs[sc.key]} was made with other options than this run; remove the "
                                        f"folder (and those after it) or choose another --output")  # fmt: skip
         output.mkdir(parents=True, exist_ok=True)
+        remove_stale_tmp(output)
         write_json_atomic(output / "pipeline.json", {"source": str(source), "rows_per_task": self.rows_per_task,
                                                      "stages": [[s.key, s.params] for s in self.stages]})  # fmt: skip
         executor = executor or LocalExecutor(1)
         summaries: dict[str, Any] = {}
-        input_dir = source
-        last_streaming = max((i for i, s in enumerate(self.stages) if s.build().streams), default=-1)
+        input_dir, input_stage = source, None
+        streaming = [i for i, s in enumerate(self.stages) if s.build().streams]
+        last_streaming = max(streaming, default=-1)
         for i, sc in enumerate(self.stages):
             sd = dirs[sc.key]
             ctx = TaskContext(source, output, sd, input_dir, dirs)
             if only is None or only == sc.key:
-                if only is not None and input_dir != source and not (input_dir / STAGE_FILE).exists():
-                    raise RuntimeError(f"stage {sc.key} needs {input_dir.name} complete first: run it before")
-                summaries[sc.key] = self._run_stage(sc, ctx, executor, progress)
-            stage = sc.build()
-            if stage.streams:
+                summaries[sc.key] = self._run_stage(sc, ctx, executor, progress, input_stage)
+            if i not in streaming:
+                continue
+            if not (sd / STAGE_FILE).exists():  # --only a stage: nothing after an incomplete one can run
+                if only is not None and only not in summaries:
+                    raise RuntimeError(f"stage {only} needs {sd.name} complete first: run it before")
+                break
+            if input_stage is not None and not self.keep_intermediate:
+                shutil.rmtree(input_stage / "clips", ignore_errors=True)  # committed downstream: not needed now
+            if i == last_streaming:
+                publish(source, sd, output, move=not self.keep_intermediate)
+                input_dir = output
+            else:
                 input_dir = sd
-                if i == last_streaming and (sd / STAGE_FILE).exists():
-                    publish(source, sd, output)
+            input_stage = sd
+        if (output / "clips").is_dir():
+            write_dataset_card(output)
         return summaries
 
-    def _run_stage(self, sc: StageConfig, ctx: TaskContext, executor: Executor, progress: bool) -> dict[str, Any]:
+    def _run_stage(self, sc: StageConfig, ctx: TaskContext, executor: Executor, progress: bool,
+                   input_stage: Path | None) -> dict[str, Any]:  # fmt: skip
         sd = ctx.stage_dir
         done = sd / STAGE_FILE
         stage = sc.build()
-        fingerprint = {"stage": sc.key, "params": sc.params, "input": _fingerprint(ctx.input_dir),
+        fingerprint = {"stage": sc.key, "params": sc.params, "input": _fingerprint(ctx.input_dir, input_stage),
                        "rows_per_task": self.rows_per_task}  # fmt: skip
         cfg_file = sd / "_config.json"
         if cfg_file.exists():
@@ -161,9 +173,10 @@ class Pipeline:
         if done.exists():
             log.info("stage %s: complete, skipped", sc.key)
             return read_json(done)
-        for stale in sd.glob(".*.tmp*"):  # stage-level JSON whose atomic write a kill cut short
-            if stale.is_file():
-                stale.unlink(missing_ok=True)
+        remove_stale_tmp(sd)  # stage-level JSON whose atomic write a kill cut short
+        if stage.streams and not (ctx.input_dir / "clips").is_dir():
+            raise RuntimeError(f"stage {sc.key}: its input {ctx.input_dir} has no clips/ (removed as intermediate?); "
+                               f"rerun from the first incomplete stage or set keep_intermediate: true")  # fmt: skip
         t0 = time.perf_counter()
         if not stage.streams:
             stage.setup(ctx)
@@ -175,24 +188,23 @@ class Pipeline:
             log.info("stage %s: planning over %s", sc.key, ctx.input_dir)
             write_json_atomic(sd / PLAN_FILE, stage.plan(DatasetView(ctx)))
         tasks = make_tasks(ctx.input_dir, self.rows_per_task)
-        pending = [t for t in tasks if not marker_path(sd, t).exists()]
-        log.info("stage %s: %d tasks, %d to run", sc.key, len(tasks), len(pending))
-        specs = [TaskSpec(sc.key, sc.params, t, ctx) for t in pending]
-        bar = tqdm(total=len(tasks), initial=len(tasks) - len(pending), desc=sc.key, unit="task",
-                   disable=not progress)  # fmt: skip
-        for _ in executor.map_unordered(run_task, specs):
-            bar.update(1)
+        task_stage = CurationStage(sc.key, sc.params, ctx)
+        bar = tqdm(total=len(tasks), desc=sc.key, unit="task", disable=not progress)
+        markers, skipped = run_stage(task_stage, tasks, executor, on_done=lambda t, m: bar.update(1))
         bar.close()
-        markers = [read_json(marker_path(sd, t)) for t in tasks]
+        log.info("stage %s: %d tasks, %d were complete", sc.key, len(tasks), skipped)
         counts: Counter[str] = Counter()
         for m in markers:
             counts.update(m["counts"])
+        outputs = sorted((Path(o["path"]).name, o["size"]) for m in markers for o in m["outputs"]
+                         if o["path"].startswith(f"{sd.name}/clips/"))  # fmt: skip
         summary = {
             "stage": sc.key,
             "tasks": len(tasks),
             "rows_in": counts.get("in", 0),
             "rows_out": counts.get("kept", 0),
             "counts": dict(sorted(counts.items())),
+            "outputs": [list(o) for o in outputs],
             "task_seconds": round(sum(m["seconds"] for m in markers), 3),
             "wall_seconds": round(time.perf_counter() - t0, 3),
             "executor": getattr(executor, "name", "?"),
@@ -202,12 +214,13 @@ class Pipeline:
 
 
 def _jsonable(obj: Any) -> Any:
-    import json
-
-    return json.loads(json.dumps(obj, sort_keys=True, default=str))
+    return jsonable(obj)
 
 
-def _fingerprint(folder: Path) -> list[list]:
+def _fingerprint(folder: Path, stage_dir: Path | None) -> list[list]:
+    """The clip shards a stage reads, as ``[name, size]``: from its predecessor's summary once that is complete."""
+    if stage_dir is not None and (stage_dir / STAGE_FILE).exists():
+        return [list(o) for o in read_json(stage_dir / STAGE_FILE).get("outputs", [])]
     return [[f.name, f.stat().st_size] for f in shard_files(folder, "clips")]
 
 
@@ -218,14 +231,30 @@ def _link_or_copy(src: Path, dst: Path) -> None:
         shutil.copy2(src, dst)
 
 
-def publish(source: Path, final_stage_dir: Path, output: Path) -> None:
+def publish(source: Path, final_stage_dir: Path, output: Path, move: bool = True) -> None:
     """Expose the curated table as ``output/clips`` plus the ingest's ``assets`` and ``failures``.
 
-    Hard links (copies across filesystems) into a temporary folder renamed into place, so a reader sees
-    the old table or the new one, never a mix. Idempotent.
+    The final stage's clip shards are moved (hard-linked with ``move=False``) into ``output/clips``, one
+    rename per file, so there is one clip table in the folder; a kill half-way is finished by the rerun.
+    ``assets`` and ``failures`` are hard links (copies across filesystems) into a temporary folder renamed
+    into place. Idempotent.
     """
-    for table, src_root in (("clips", final_stage_dir), ("assets", source), ("failures", source)):
-        files = shard_files(src_root, table) if (src_root / table).is_dir() else []
+    src_clips = final_stage_dir / "clips"
+    dst = output / "clips"
+    if src_clips.is_dir():
+        dst.mkdir(exist_ok=True)
+        for f in shard_files(final_stage_dir, "clips"):
+            target = dst / f.name
+            if move:
+                os.replace(f, target)
+            elif not target.exists():
+                _link_or_copy(f, target)
+        fsync_dir(dst)
+        if move:
+            shutil.rmtree(src_clips, ignore_errors=True)
+    dst.mkdir(exist_ok=True)
+    for table in ("assets", "failures"):
+        files = shard_files(source, table) if (source / table).is_dir() else []
         dst = output / table
         if dst.is_dir() and sorted(p.name for p in shard_files(output, table)) == sorted(f.name for f in files):
             continue
@@ -237,3 +266,23 @@ def publish(source: Path, final_stage_dir: Path, output: Path) -> None:
         if dst.exists():
             shutil.rmtree(dst)
         os.replace(tmp, dst)
+
+
+CARD_TABLES = ("clips", "decisions", "failures", "assets")
+
+
+def write_dataset_card(output: Path) -> None:
+    """``README.md`` with one Hugging Face ``datasets`` config per table, so each loads on its own."""
+    lines = ["---", "configs:"]
+    for t in CARD_TABLES:
+        if (output / t).is_dir():
+            lines += [f"- config_name: {t}", f"  data_files: \"{t}/*.parquet\""]
+            lines += ["  default: true"] if t == "clips" else []
+    lines += ["---", "", "# Curated Mobjaverse clips", "",
+              "Tables (Parquet): `clips/` (the curated clip table), `decisions/` (every clip a stage dropped or "
+              "changed), `failures/` (files the ingest could not read), `assets/` (meshes and skins). "
+              "The report is in `report/report.md`.", ""]  # fmt: skip
+    text = "\n".join(lines)
+    card = output / "README.md"
+    if not card.exists() or card.read_text() != text:
+        write_bytes_atomic(card, text.encode())

@@ -1,52 +1,38 @@
-"""Deterministic tasks, their outputs and completion markers: what makes a run resumable.
+"""Curation stages as stages of the task framework (:mod:`mobjaverse.tasks`), the same one ingest runs on.
 
 A stage's input (a folder of clip shards) is split into tasks by walking the shards in name order and
 grouping consecutive row groups of one file until a task holds at least ``rows_per_task`` rows. The split
-depends only on the input files, so a rerun, or another executor, makes the same tasks. Task ``k``
-writes ``clips/task-<k>-<n>.parquet`` and ``decisions/task-<k>-<n>.parquet`` in the stage folder, then
-its marker ``_done/task-<k>.json`` (written to a temporary name and renamed, so it exists only
-complete). A rerun skips tasks with a marker and first deletes whatever an unfinished task left behind.
+depends only on the input files, so a rerun, or another executor, makes the same tasks. Task ``k`` of stage
+``NN_name`` writes ``NN_name/clips/task-<k>-<n>.parquet`` and ``decisions/NN_name-task-<k>-<n>.parquet`` (the
+run's one decisions table), then its marker ``NN_name/_done/task-<k>.json``, which lists those files with
+their sizes and checksums; a rerun trusts a marker only when they are intact, and first deletes whatever an
+unfinished task left behind. Everything below (plan, markers, atomic writes, executors, crash isolation) is
+the library's; this module only says what a curation task reads and writes.
 """
 
 from __future__ import annotations
 
 import importlib
-import json
 import logging
-import os
-import time
-from dataclasses import dataclass, field
+from collections import Counter
+from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
 import pyarrow.parquet as pq
 
-from mobjaverse.shards import ShardWriter, shard_files
+from mobjaverse.shards import shard_files
+from mobjaverse.tasks import Output, TaskSink, TaskStage, WorkerCrashed, call_isolated
+from mobjaverse.tasks.atomic import read_json, write_json_atomic  # noqa: F401 (re-exported)
 
-from .base import TaskContext
+from .base import Decision, TaskContext
 
 log = logging.getLogger(__name__)
 
 DONE_DIR = "_done"
 PLAN_FILE = "_plan.json"
 STAGE_FILE = "_stage.json"
-
-
-def write_json_atomic(path: Path, obj: Any) -> None:
-    """Write JSON to ``path`` so that it appears whole or not at all."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    with open(tmp, "w") as f:
-        json.dump(obj, f, indent=1, sort_keys=True, default=str)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
-def read_json(path: Path) -> Any:
-    with open(path) as f:
-        return json.load(f)
 
 
 @dataclass(frozen=True)
@@ -92,30 +78,6 @@ def marker_path(stage_dir: Path, task: Task) -> Path:
     return stage_dir / DONE_DIR / f"{task.name}.json"
 
 
-def clean_partial(stage_dir: Path, task: Task) -> None:
-    """Remove every output of an unfinished attempt of ``task`` (finished shards and temporary files)."""
-    for table in ("clips", "decisions"):
-        d = stage_dir / table
-        if not d.is_dir():
-            continue
-        for p in list(d.glob(f"{task.name}-*.parquet")) + list(d.glob(f".{task.name}-*.tmp")):
-            p.unlink(missing_ok=True)
-    # a marker whose atomic write was cut short (killed between writing and renaming it)
-    for p in (stage_dir / DONE_DIR).glob(f".{task.name}.json.tmp*"):
-        p.unlink(missing_ok=True)
-
-
-@dataclass
-class TaskSpec:
-    """Everything a worker needs to run one task; small and picklable (sent to dask workers as is)."""
-
-    stage_key: str
-    params: dict[str, Any]
-    task: Task
-    context: TaskContext
-    writer: dict[str, Any] = field(default_factory=dict)
-
-
 def stage_class(key: str):
     from .stages import REGISTRY
 
@@ -134,43 +96,77 @@ def read_task_rows(task: Task):
         yield pf.read_row_group(g, use_threads=False).to_pylist()
 
 
-def run_task(spec: TaskSpec) -> dict[str, Any]:
-    """Run one task of one stage and write its marker; returns the marker's content.
+@dataclass
+class CurationStage(TaskStage):
+    """One configured curation stage over one run, as the task framework sees it (picklable)."""
 
-    This is the only function executors call. It is idempotent: a task whose marker exists is not run
-    again, and a task without one starts from a clean slate.
-    """
-    sd = spec.context.stage_dir
-    marker = marker_path(sd, spec.task)
-    if marker.exists():
-        return read_json(marker)
-    clean_partial(sd, spec.task)
-    t0 = time.perf_counter()
-    stage = stage_class(spec.stage_key).from_config(spec.params)
-    stage.setup(spec.context)
-    clips = ShardWriter(sd, "clips", prefix=spec.task.name, **spec.writer)
-    decisions = ShardWriter(sd, "decisions", prefix=spec.task.name)
-    try:
-        for batch in read_task_rows(spec.task):
-            clips.write_many(stage.process_batch(batch))
-            decisions.write_many(stage.take_decisions())
-        files = [p.name for p in clips.close()] + [p.name for p in decisions.close()]
-    except BaseException:
-        clips.abort()
-        decisions.abort()
-        raise
-    out = {
-        "task": spec.task.name,
-        "input": os.path.basename(spec.task.file),
-        "groups": list(spec.task.groups),
-        "rows_in": stage.counts.get("in", 0),
-        "rows_out": stage.counts.get("kept", 0),
-        "counts": dict(sorted(stage.counts.items())),
-        "files": files,
-        "seconds": round(time.perf_counter() - t0, 4),
-    }
-    write_json_atomic(marker, out)
-    return out
+    key: str
+    params: dict[str, Any]
+    context: TaskContext
+    writer: dict[str, Any] | None = None
+
+    @property
+    def name(self) -> str:  # type: ignore[override]
+        return self.key
+
+    def root(self) -> Path:
+        return self.context.run_dir
+
+    def outputs(self, task: Task) -> list[Output]:
+        sd = self.context.stage_dir
+        return [Output("clips", sd / "clips", task.name),
+                Output("decisions", self.context.run_dir / "decisions", f"{sd.name}-{task.name}")]  # fmt: skip
+
+    def marker(self, task: Task) -> Path:
+        return marker_path(self.context.stage_dir, task)
+
+    def task_id(self, task: Task) -> dict[str, Any]:
+        return {"stage": self.key, "input": Path(task.file).name, "groups": list(task.groups), "rows": task.rows}
+
+    def writer_options(self, table: str) -> dict[str, Any]:
+        return dict(self.writer or {}) if table == "clips" else {}
+
+    def build(self):
+        stage = stage_class(self.key).from_config(self.params)
+        stage.setup(self.context)
+        return stage
+
+    def execute(self, task: Task, sink: TaskSink, isolate: bool) -> dict[str, Any]:
+        if isolate:
+            counts = self._execute_isolated(task, sink)
+        else:
+            stage = self.build()
+            for batch in read_task_rows(task):
+                sink.write_many("clips", stage.process_batch(batch))
+                sink.write_many("decisions", stage.take_decisions())
+            counts = stage.counts
+        return {"task": task.name, "input": Path(task.file).name, "groups": list(task.groups),
+                "rows_in": counts.get("in", 0), "rows_out": counts.get("kept", 0),
+                "counts": dict(sorted(counts.items()))}  # fmt: skip
+
+    def _execute_isolated(self, task: Task, sink: TaskSink) -> Counter:
+        counts: Counter = Counter()
+        for batch in read_task_rows(task):
+            for row in batch:
+                try:
+                    out, decisions, delta = call_isolated(_process_one, self, row)
+                except WorkerCrashed as e:
+                    counts.update({"in": 1, "dropped:worker_crashed": 1})
+                    d = Decision(str(row.get("clip_id")), False, False, "worker_crashed", str(e))
+                    sink.write("decisions", d.to_row(self.key))
+                    continue
+                counts.update(delta)
+                if out is not None:
+                    sink.write("clips", out)
+                sink.write_many("decisions", decisions)
+        return counts
+
+
+def _process_one(stage_def: CurationStage, row: dict[str, Any]):
+    """One row through a fresh stage, in a process of its own: (row out or None, decision rows, counts)."""
+    stage = stage_def.build()
+    out = list(stage.process_batch([row]))
+    return (out[0] if out else None), stage.take_decisions(), dict(stage.counts)
 
 
 @lru_cache(maxsize=4)

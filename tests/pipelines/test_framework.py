@@ -105,16 +105,10 @@ def test_tasks_partition_rows(ingest):
     assert sorted(seen) == sorted(kinds)
 
 
-def _tables(run: Path, stage_names: list[str]) -> dict[str, bytes]:
-    """Every data file of a run (clips and decisions of each stage, the published clips), by relative path."""
-    out = {}
-    for name in stage_names:
-        for table in ("clips", "decisions"):
-            for f in shard_files(run / name, table) if (run / name / table).is_dir() else []:
-                out[str(f.relative_to(run))] = f.read_bytes()
-    for f in shard_files(run, "clips"):
-        out[str(f.relative_to(run))] = f.read_bytes()
-    return out
+def _tables(run: Path, stage_names: list[str] | None = None) -> dict[str, bytes]:
+    """Every data file of a run (the clip table, decisions, any intermediate clips), by relative path."""
+    return {str(f.relative_to(run)): f.read_bytes() for f in sorted(run.rglob("*.parquet"))
+            if not any(part.startswith(".") for part in f.relative_to(run).parts)}  # fmt: skip
 
 
 def test_finished_run_layout(curated, small_pipeline, ingest):
@@ -123,26 +117,33 @@ def test_finished_run_layout(curated, small_pipeline, ingest):
     for d in names:
         assert (curated / d / STAGE_FILE).is_file(), d
         assert json.loads((curated / d / "_config.json").read_text())["stage"] == d[3:]
+        assert not list((curated / d).rglob("*.parquet")), f"{d} kept an intermediate table"
     for d in names[:-1]:
         summary = json.loads((curated / d / STAGE_FILE).read_text())
         markers = sorted(p.name for p in (curated / d / "_done").iterdir())
         assert markers == [f"task-{k:05d}.json" for k in range(summary["tasks"])]
-        for m in markers:  # each task wrote only files named after it
+        listed = []
+        for m in markers:  # each task wrote only files named after it, and its marker vouches for each
             info = json.loads((curated / d / "_done" / m).read_text())
             for f in info["files"]:
-                assert f.startswith(m[:-5] + "-")
-        on_disk = sorted(p.name for t in ("clips", "decisions") for p in (curated / d / t).glob("*.parquet"))
-        listed = sorted(f for m in markers for f in json.loads((curated / d / "_done" / m).read_text())["files"])
-        assert on_disk == listed  # nothing else, no temporary files
+                assert f.startswith(m[:-5] + "-") or f.startswith(f"{d}-{m[:-5]}-")
+            assert [o["path"].rsplit("/", 1)[1] for o in info["outputs"]] == info["files"]
+            assert all(len(o["sha256"]) == 64 and o["size"] > 0 for o in info["outputs"])
+            listed += [o["path"] for o in info["outputs"] if o["path"].startswith("decisions/")]
+        on_disk = sorted(f"decisions/{p.name}" for p in (curated / "decisions").glob(f"{d}-*.parquet"))
+        assert on_disk == sorted(listed)  # nothing else, no temporary files
         assert not list((curated / d).rglob(".*.tmp*"))
     for d in ("07_dedupe", "08_split"):
         assert (curated / d / "_plan.json").is_file()
     assert {p.name for p in (curated / "report").iterdir()} >= {"report.md", "report.json", "categories.png",
                                                                  "joints.png", "drops.png"}  # fmt: skip
-    # the published table is the split stage's output, and every clip has a split
+    # one clip table in the whole folder: the split stage's output, moved into clips/
+    assert [p for p in curated.rglob("clips") if p.is_dir()] == [curated / "clips"]
+    split_files = [f for m in sorted((curated / "08_split" / "_done").iterdir())
+                   for f in json.loads(m.read_text())["files"] if f.startswith("task-")]  # fmt: skip
+    assert [p.name for p in shard_files(curated, "clips")] == split_files
     published = ShardReader(curated, "clips")
-    final = ShardReader(curated / "08_split", "clips")
-    assert len(published) == len(final) > 0
+    assert len(published) == json.loads((curated / "08_split" / STAGE_FILE).read_text())["rows_out"] > 0
     assert set(published.read_column("split").to_pylist()) <= {"train", "val_seen", "val_unseen"}
     assert len(ShardReader(curated, "assets")) == len(ShardReader(ingest[0], "assets"))
 
@@ -151,15 +152,22 @@ def test_counts_add_up(curated, ingest):
     """Every input clip is either in the output or has exactly one drop decision, in exactly one stage."""
     kinds = ingest[1]
     out_ids = set(ShardReader(curated, "clips").read_column("clip_id").to_pylist())
-    drops = []
-    for d in sorted(curated.glob("0*_*")):
-        if (d / "decisions").is_dir():
-            t = pa.concat_tables([pq.read_table(f) for f in shard_files(d, "decisions")]) if shard_files(
-                d, "decisions") else None  # fmt: skip
-            if t is not None:
-                drops += [r["item_id"] for r in t.to_pylist() if not r["kept"]]
+    t = pa.concat_tables([pq.read_table(f) for f in shard_files(curated, "decisions")])
+    drops = [r["item_id"] for r in t.to_pylist() if not r["kept"]]
     assert len(drops) == len(set(drops))
     assert out_ids.isdisjoint(drops) and out_ids | set(drops) == set(kinds)
+    assert set(t.column("stage").to_pylist()) >= {"validate_tree", "dedupe"}
+
+
+def test_keep_intermediate(tmp_path, ingest, small_pipeline, curated):
+    """``keep_intermediate: true`` keeps every stage's clip table; the final tables are the same."""
+    p = Pipeline(small_pipeline.stages, small_pipeline.rows_per_task, keep_intermediate=True)
+    p.run(ingest[0], tmp_path / "k", LocalExecutor(1), progress=False)
+    kept = _tables(tmp_path / "k")
+    ref = _tables(curated)
+    assert {k: v for k, v in kept.items() if not k.startswith("0")} == ref
+    for d in [d.name for d in p.stage_dirs(tmp_path / "k").values()][:-1]:
+        assert shard_files(tmp_path / "k" / d, "clips"), d
 
 
 def test_rerun_skips_completed(curated, small_pipeline, ingest):
@@ -203,6 +211,7 @@ def test_partial_task_output_is_replaced(tmp_path, ingest, small_pipeline, curat
     out = tmp_path / "o"
     small_pipeline.run(ingest[0], out, LocalExecutor(1), only="validate_tree", progress=False)
     sd = out / "01_validate_tree"
+    ref = ShardReader(sd, "clips").read_column("clip_id").to_pylist()
     (sd / STAGE_FILE).unlink()
     (sd / "_done" / "task-00001.json").unlink()
     stray = ShardWriter(sd, "clips", prefix="task-00001")
@@ -214,7 +223,6 @@ def test_partial_task_output_is_replaced(tmp_path, ingest, small_pipeline, curat
     (sd / f".{STAGE_FILE}.tmp4242").write_text("{")
     small_pipeline.run(ingest[0], out, LocalExecutor(1), only="validate_tree", progress=False)
     ids = ShardReader(sd, "clips").read_column("clip_id").to_pylist()
-    ref = ShardReader(curated / "01_validate_tree", "clips").read_column("clip_id").to_pylist()
     assert ids == ref and not list((sd / "clips").glob(".*"))
     assert not [p for p in sd.rglob(".*") if p.is_file()]
     np.testing.assert_equal(len(ids), len(set(ids)))
