@@ -16,14 +16,18 @@ from .readers.base import Limits
 
 
 def _ingest(args: argparse.Namespace) -> int:
-    from .ingest import IngestOptions, ingest
+    from .ingest import IngestOptions, ingest, plan_ingest
 
     limits = Limits(max_file_bytes=int(args.max_file_mb * (1 << 20)))
     opts = IngestOptions(fps=args.fps, engine=args.engine, licence=args.licence, limits=limits,
                          blender_timeout_s=args.timeout, blender_memory_mb=args.memory_mb)  # fmt: skip
     try:
+        if args.dry_run:
+            plan = plan_ingest(args.paths, args.out, task_size=args.task_size, options=opts)
+            sys.stdout.write("".join(f"{k:<16} {v}\n" for k, v in plan.items()))
+            return 0
         summary = ingest(args.paths, args.out, workers=args.workers, task_size=args.task_size, options=opts,
-                         progress=not args.quiet)  # fmt: skip
+                         progress=not args.quiet, scheduler=args.scheduler)  # fmt: skip
     except (FileNotFoundError, ValueError) as e:
         logging.getLogger("mobjaverse").error("%s", e)
         return 2
@@ -67,6 +71,9 @@ def build_parser() -> argparse.ArgumentParser:
     ing.add_argument("--memory-mb", type=int, default=4096, help="memory limit of a Blender worker")
     ing.add_argument("--max-file-mb", type=float, default=2048, help="files larger than this fail as too_large")
     ing.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    ing.add_argument("--scheduler", default=None,
+                     help="run on dask.distributed: a scheduler address, or 'local' for a LocalCluster of --workers")
+    ing.add_argument("--dry-run", action="store_true", help="print the task plan and what is complete; write nothing")
     ing.set_defaults(func=_ingest)
     info = sub.add_parser("info", help="summary of a dataset folder")
     info.add_argument("dir", type=Path)

@@ -39,7 +39,7 @@ from .tasks import (
     make_executor,
     worker,
 )
-from .tasks.stage import run_stage
+from .tasks.stage import is_done, run_stage
 
 log = logging.getLogger(__name__)
 
@@ -270,6 +270,29 @@ def _read_isolated(path: Path, options: IngestOptions) -> ReadResult | BaseExcep
         return call_isolated(_read_one, path, options)
     except WorkerCrashed:
         return IngestError("worker_crashed", "the reader process died on this file", path)
+
+
+def plan_ingest(paths: Iterable[str | os.PathLike], out: str | os.PathLike, *, task_size: int = 32,
+                options: IngestOptions | None = None) -> dict:  # fmt: skip
+    """What :func:`ingest` would do, writing nothing: files, tasks, and how many are already complete."""
+    options = options or IngestOptions()
+    out = Path(out)
+    files = collect_files(paths, options.engine)
+    tasks = make_tasks(files, task_size, options.engine)
+    stage = IngestStage(out, options)
+    plan = out / TASKS_DIR / "plan.json"
+    current = {"files": [str(f) for f in files], "task_size": task_size, "fps": options.fps, "engine": options.engine}
+    matches = None
+    if plan.is_file():
+        from .tasks.atomic import read_json
+        from .tasks.plan import jsonable
+
+        matches = read_json(plan) == jsonable(current)
+    done = sum(1 for t in tasks if matches and is_done(stage, t) is not None)
+    existing = None if matches is None else "same" if matches else "other inputs or options"
+    return {"out": str(out), "files": len(files), "tasks": len(tasks), "tasks_complete": done,
+            "blender_files": sum(len(t.files) for t in tasks if t.blender),
+            "formats": dict(sorted(Counter(f.suffix.lower() for f in files).items())), "existing_plan": existing}
 
 
 def ingest(paths: Iterable[str | os.PathLike], out: str | os.PathLike, *, workers: int = 1, task_size: int = 32,

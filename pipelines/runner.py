@@ -41,7 +41,16 @@ from mobjaverse.tasks.stage import run_stage
 
 from .base import DatasetStage, DatasetView, Stage, TaskContext
 from .executors import Executor, LocalExecutor
-from .tasks import PLAN_FILE, STAGE_FILE, CurationStage, make_tasks, read_json, stage_class, write_json_atomic
+from .tasks import (
+    PLAN_FILE,
+    STAGE_FILE,
+    CurationStage,
+    make_tasks,
+    read_json,
+    stage_class,
+    stage_spec,
+    write_json_atomic,
+)
 
 log = logging.getLogger(__name__)
 
@@ -155,6 +164,28 @@ class Pipeline:
             write_dataset_card(output)
         return summaries
 
+    def plan(self, source: str | os.PathLike, output: str | os.PathLike) -> list[dict[str, Any]]:
+        """What :meth:`run` would do, writing nothing: per stage, complete or not, and its tasks where known."""
+        source, output = Path(source), Path(output)
+        if not (source / "clips").is_dir():
+            raise ValueError(f"{source} has no clips/ folder: expected the output of `mobjaverse ingest`")
+        rows = []
+        first, input_dir = True, source
+        for sc, sd in zip(self.stages, self.stage_dirs(output).values(), strict=True):
+            row: dict[str, Any] = {"stage": sc.key, "folder": sd.name, "complete": (sd / STAGE_FILE).exists()}
+            if row["complete"]:
+                summary = read_json(sd / STAGE_FILE)
+                row.update({k: summary[k] for k in ("tasks", "rows_in", "rows_out") if k in summary})
+            elif first and sc.build().streams and (input_dir / "clips").is_dir():
+                tasks = make_tasks(input_dir, self.rows_per_task)
+                row.update(tasks=len(tasks), rows_in=sum(t.rows for t in tasks),
+                           tasks_complete=sum(1 for t in tasks if (sd / "_done" / f"{t.name}.json").exists()))
+            if sc.build().streams:
+                input_dir = sd
+            first = first and row["complete"]
+            rows.append(row)
+        return rows
+
     def _run_stage(self, sc: StageConfig, ctx: TaskContext, executor: Executor, progress: bool,
                    input_stage: Path | None) -> dict[str, Any]:  # fmt: skip
         sd = ctx.stage_dir
@@ -188,7 +219,7 @@ class Pipeline:
             log.info("stage %s: planning over %s", sc.key, ctx.input_dir)
             write_json_atomic(sd / PLAN_FILE, stage.plan(DatasetView(ctx)))
         tasks = make_tasks(ctx.input_dir, self.rows_per_task)
-        task_stage = CurationStage(sc.key, sc.params, ctx)
+        task_stage = CurationStage(sc.key, sc.params, ctx, impl=stage_spec(sc.key))
         bar = tqdm(total=len(tasks), desc=sc.key, unit="task", disable=not progress)
         markers, skipped = run_stage(task_stage, tasks, executor, on_done=lambda t, m: bar.update(1))
         bar.close()

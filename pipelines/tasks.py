@@ -78,14 +78,18 @@ def marker_path(stage_dir: Path, task: Task) -> Path:
     return stage_dir / DONE_DIR / f"{task.name}.json"
 
 
-def stage_class(key: str):
+def stage_spec(key: str) -> str:
+    """The ``module:class`` of a registered stage."""
     from .stages import REGISTRY
 
     try:
-        spec = REGISTRY[key]
+        return REGISTRY[key]
     except KeyError:
         raise ValueError(f"unknown stage {key!r}; known: {sorted(REGISTRY)}") from None
-    mod, cls = spec.split(":")
+
+
+def stage_class(key: str, spec: str | None = None):
+    mod, cls = (spec or stage_spec(key)).split(":")
     return getattr(importlib.import_module(mod), cls)
 
 
@@ -104,6 +108,8 @@ class CurationStage(TaskStage):
     params: dict[str, Any]
     context: TaskContext
     writer: dict[str, Any] | None = None
+    #: ``module:class``, resolved in the driver (so workers need no registry of their own)
+    impl: str | None = None
 
     @property
     def name(self) -> str:  # type: ignore[override]
@@ -127,7 +133,7 @@ class CurationStage(TaskStage):
         return dict(self.writer or {}) if table == "clips" else {}
 
     def build(self):
-        stage = stage_class(self.key).from_config(self.params)
+        stage = stage_class(self.key, self.impl).from_config(self.params)
         stage.setup(self.context)
         return stage
 

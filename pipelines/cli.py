@@ -1,0 +1,71 @@
+"""The curation command line, shared by ``mobjaverse curate`` (a plugin subcommand) and ``python -m pipelines run``.
+
+``register_curate(subparsers)`` is the ``mobjaverse.commands`` entry point ``curate``; :func:`add_run_arguments`
+and :func:`run` are what both spellings use, so they take the same options and behave the same.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from . import DEFAULT_CONFIG
+
+
+def add_run_arguments(p: argparse.ArgumentParser) -> None:
+    """The options of a curation run."""
+    p.add_argument("--config", default=str(DEFAULT_CONFIG), help="pipeline YAML (default: %(default)s)")
+    p.add_argument("--input", required=True, help="the folder `mobjaverse ingest` wrote (clips/, assets/, ...)")
+    p.add_argument("--output", required=True, help="the curated output folder")
+    p.add_argument("--scheduler", default=None,
+                   help="use dask.distributed: a scheduler address, or 'local' for a LocalCluster")  # fmt: skip
+    p.add_argument("--workers", type=int, default=None,
+                   help="local pool processes (default: CPU count; 1 runs inline), or LocalCluster workers (2)")
+    p.add_argument("--only", default=None, help="run just this stage (its predecessors must be complete)")
+    p.add_argument("--dry-run", action="store_true", help="print the stages, their tasks and what is complete")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run (or with ``--dry-run`` describe) the pipeline the arguments name."""
+    from .executors import make_executor
+    from .runner import Pipeline
+
+    pipeline = Pipeline.from_yaml(args.config)
+    if args.dry_run:
+        for row in pipeline.plan(args.input, args.output):
+            sys.stdout.write(json.dumps(row) + "\n")
+        return 0
+    with make_executor(args.scheduler, args.workers) as ex:
+        summaries = pipeline.run(args.input, args.output, ex, only=args.only, progress=not args.no_progress)
+    for name, s in summaries.items():
+        if "rows_in" in s:
+            sys.stdout.write(f"{name}: {s['rows_in']} in, {s['rows_out']} out, {s.get('wall_seconds', 0):.2f} s\n")
+    return 0
+
+
+def _curate(args: argparse.Namespace) -> int:
+    from .report import write_report
+
+    try:
+        code = run(args)
+    except (ValueError, RuntimeError, FileNotFoundError) as e:
+        sys.stderr.write(f"error: {e}\n")
+        return 2
+    if code == 0 and not args.dry_run and args.only is None:
+        from pathlib import Path
+
+        md = Path(args.output) / "report" / "report.md"
+        if not md.exists():
+            md = write_report(Path(args.output))
+        sys.stdout.write(f"report: {md}\n")
+    return code
+
+
+def register_curate(subparsers) -> argparse.ArgumentParser:
+    """Add ``mobjaverse curate`` (the ``mobjaverse.commands`` entry point)."""
+    p = subparsers.add_parser("curate", help="run the curation pipeline on an ingest folder (resumes a killed run)")
+    add_run_arguments(p)
+    p.set_defaults(func=_curate)
+    return p

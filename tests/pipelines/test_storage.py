@@ -1,0 +1,92 @@
+"""A finished curated folder: one clip table, read from the folder root by duckdb, pyarrow.dataset and datasets;
+a stage whose process dies on a clip costs that clip only; dry runs; ``mobjaverse curate``."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pyarrow.dataset as ds
+import pytest
+
+from mobjaverse.shards import ShardReader
+from pipelines import LocalExecutor, Pipeline
+from pipelines.stages import REGISTRY
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def test_duckdb_reads_one_clip_table(curated):
+    duckdb = pytest.importorskip("duckdb")
+    n = len(ShardReader(curated, "clips"))
+    con = duckdb.connect()
+    # the glob that counted every stage's copy (282 rows for 26 clips) now finds the one table
+    assert con.execute(f"SELECT count(*) FROM read_parquet('{curated}/**/clips/*.parquet')").fetchone()[0] == n
+    assert con.execute(f"SELECT count(*) FROM '{curated}/clips/*.parquet'").fetchone()[0] == n
+    d = con.execute(f"SELECT count(DISTINCT stage) FROM '{curated}/decisions/*.parquet'").fetchone()[0]
+    assert d >= 2
+
+
+def test_pyarrow_dataset_reads_each_table(curated):
+    n = len(ShardReader(curated, "clips"))
+    assert ds.dataset(curated / "clips", format="parquet").count_rows() == n
+    assert ds.dataset(str(curated / "clips")).to_table(columns=["clip_id"]).num_rows == n
+    dec = ds.dataset(curated / "decisions", format="parquet")
+    assert "stage" in dec.schema.names and dec.count_rows() > 0
+    # the dataset card names one config per table (what Hugging Face `datasets` reads from the root)
+    card = (curated / "README.md").read_text()
+    assert 'config_name: clips' in card and 'data_files: "clips/*.parquet"' in card
+
+
+def test_hf_datasets_reads_clips_config(curated):
+    datasets = pytest.importorskip("datasets")
+    n = len(ShardReader(curated, "clips"))
+    d = datasets.load_dataset(str(curated), "clips", split="train")
+    assert len(d) == n
+
+
+def test_stage_crash_costs_one_clip(tmp_path, ingest, monkeypatch):
+    """A clip that kills the worker process is retried, then isolated: one worker_crashed decision, rest kept."""
+    monkeypatch.setitem(REGISTRY, "crash_on", "tests.pipelines.crash_stage:CrashOn")
+    victim = sorted(ingest[1])[5]
+    p = Pipeline.from_dict({"rows_per_task": 8, "stages": ["validate_tree", {"stage": "crash_on",
+                                                                             "clip_ids": [victim]}]})  # fmt: skip
+    ref = Pipeline.from_dict({"rows_per_task": 8, "stages": ["validate_tree", {"stage": "crash_on"}]})
+    ref.run(ingest[0], tmp_path / "ref", LocalExecutor(1), progress=False)
+    with LocalExecutor(2) as ex:
+        p.run(ingest[0], tmp_path / "out", ex, progress=False)
+    want = set(ShardReader(tmp_path / "ref", "clips").read_column("clip_id").to_pylist())
+    got = set(ShardReader(tmp_path / "out", "clips").read_column("clip_id").to_pylist())
+    assert victim in want and got == want - {victim}
+    dec = [r for r in ShardReader(tmp_path / "out", "decisions") if r["stage"] == "crash_on"]
+    assert [(r["item_id"], r["reason"], r["kept"]) for r in dec] == [(victim, "worker_crashed", False)]
+
+
+def test_dry_run_writes_nothing(tmp_path, ingest, small_pipeline):
+    rows = small_pipeline.plan(ingest[0], tmp_path / "o")
+    assert [r["stage"] for r in rows] == small_pipeline.names
+    assert rows[0]["tasks"] > 0 and rows[0]["rows_in"] == len(ingest[1]) and not rows[0]["complete"]
+    assert not (tmp_path / "o").exists()
+    small_pipeline.run(ingest[0], tmp_path / "o", LocalExecutor(1), only="validate_tree", progress=False)
+    rows = small_pipeline.plan(ingest[0], tmp_path / "o")
+    assert rows[0]["complete"] and rows[1]["tasks"] > 0 and rows[1]["tasks_complete"] == 0
+
+
+def test_mobjaverse_curate_command(tmp_path, ingest):
+    from mobjaverse.cli import build_parser
+
+    names = {a.dest: a for a in build_parser()._subparsers._actions if a.dest == "command"}
+    if "curate" not in names["command"].choices:
+        pytest.skip("the mobjaverse.commands entry points are not installed in this environment")
+    r = subprocess.run([sys.executable, "-m", "mobjaverse.cli", "curate", "--input", str(ingest[0]), "--output",
+                        str(tmp_path / "c"), "--workers", "1", "--no-progress"], cwd=REPO, capture_output=True,
+                       text=True, timeout=300)  # fmt: skip
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "split:" in r.stdout and (tmp_path / "c" / "report" / "report.md").exists()
+    r = subprocess.run([sys.executable, "-m", "pipelines", "run", "--input", str(ingest[0]), "--output",
+                        str(tmp_path / "c"), "--dry-run"], cwd=REPO, capture_output=True, text=True,
+                       timeout=120)  # fmt: skip
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert all(json.loads(line)["complete"] for line in r.stdout.splitlines())
