@@ -134,14 +134,34 @@ def from_matrix(m: np.ndarray) -> np.ndarray:
     return q.reshape(shape + (4,))
 
 
-def orthonormalize(m: np.ndarray) -> np.ndarray:
-    """Nearest rotation matrix (polar decomposition by SVD); a reflection is flipped to a rotation."""
+def _polar(m: np.ndarray) -> np.ndarray:
     u, _, vt = np.linalg.svd(m)
     d = np.sign(np.linalg.det(u @ vt))
     d = np.where(d == 0, 1.0, d)
     u = u.copy()
     u[..., :, 2] *= d[..., None]
     return u @ vt
+
+
+def orthonormalize(m: np.ndarray, tol: float = 1e-6) -> np.ndarray:
+    """Nearest rotation matrix (polar decomposition); a reflection is flipped to a rotation.
+
+    A rotation times a positive diagonal scale ``R · S`` (what readers meet almost always) has polar factor
+    ``R``: its columns divided by their norms. That fast path is taken wherever the normalised columns are
+    orthonormal to ``tol`` (float32 file data sits ~1e-7 off), followed by one Newton-Schulz step
+    ``X (3I - XᵀX) / 2`` that makes them orthonormal to ~tol²; the other matrices (shear, reflection,
+    degenerate scale) go through the SVD.
+    """
+    m = np.asarray(m, dtype=np.float64)
+    n = np.linalg.norm(m, axis=-2, keepdims=True)
+    r = m / np.where(n > 1e-300, n, 1.0)
+    gram = np.einsum("...ji,...jk->...ik", r, r)
+    err = np.abs(gram - np.eye(3)).reshape(m.shape[:-2] + (9,)).max(-1)
+    r = 0.5 * r @ (3.0 * np.eye(3) - gram)
+    bad = (err > tol) | (np.linalg.det(r) <= 0) | (n[..., 0, :].min(-1) <= 1e-300)
+    if np.any(bad):
+        r[bad] = _polar(m[bad])
+    return r
 
 
 def decompose_matrix(mat: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

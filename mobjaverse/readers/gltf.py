@@ -58,8 +58,8 @@ def _world_of(h: Hierarchy, rig: Rig, animated: dict[int, np.ndarray] | None, fr
 
 def _skin_rig(doc: Document, h: Hierarchy, k: int) -> tuple[Rig, np.ndarray, np.ndarray, np.ndarray]:
     """Rig, rest global matrices ``(J, 4, 4)``, skin-joint -> skeleton-joint map and bind-to-model matrix."""
-    skin = doc.gltf.skins[k]
-    joints = [index(j, len(h.parents), f"skin {k} joint", doc.path) for j in skin.joints or []]
+    skin = doc.items("skins")[k]
+    joints = [index(j, len(h.parents), f"skin {k} joint", doc.path) for j in skin.get("joints") or []]
     if not joints:
         raise IngestError("bad_skin", f"skin {k} has no joints", doc.path)
     if len(joints) > doc.limits.max_joints:
@@ -69,8 +69,8 @@ def _skin_rig(doc: Document, h: Hierarchy, k: int) -> tuple[Rig, np.ndarray, np.
     joint_map = np.array([pos[n] for n in joints], dtype=np.int64)
     rest = _world_of(h, rig, None, None)
     to_model = np.eye(4)
-    if skin.inverseBindMatrices is not None:
-        ibm = doc.accessor(skin.inverseBindMatrices)
+    if skin.get("inverseBindMatrices") is not None:
+        ibm = doc.accessor(skin["inverseBindMatrices"])
         if ibm.shape != (len(joints), 16):
             raise IngestError("bad_skin", f"skin {k}: {ibm.shape[0]} inverse bind matrices for {len(joints)} joints",
                               doc.path)  # fmt: skip
@@ -127,7 +127,7 @@ def _read(path: Path, fps: float, limits: Limits, sample_times) -> ReadResult:
     anims = load_animations(doc, h)
     groups = group_animations(anims)
     prov = Provenance(str(path), sha, "glb" if doc.is_glb else "gltf", None, None)
-    skins = doc.gltf.skins or []
+    skins = doc.items("skins")
     result = ReadResult()
     if not skins:
         if not anims:

@@ -27,46 +27,86 @@ AUTO_NAME = re.compile(r"^\s*(animation|anim|take|default)?[\s_.\-]*\d*\s*$", re
 
 @dataclass
 class Channel:
-    """One animated property: key ``times (K,)`` and ``values (K, C)``, or ``(K, 3, C)`` for CUBICSPLINE."""
+    """One animated property: key ``times (K,)`` and ``values (K, C)``, or ``(K, 3, C)`` for CUBICSPLINE.
+
+    ``times_key`` identifies the key-time accessor: channels that share it are sampled together.
+    """
 
     node: int
     path: str
     interpolation: str
     times: np.ndarray
     values: np.ndarray
+    times_key: int = -1
 
     def sample(self, t: np.ndarray) -> np.ndarray:
         """Values ``(T, C)`` at times ``t (T,)``; rotations come back as unit ``(w, x, y, z)``."""
-        times, k = self.times, len(self.times)
-        t = np.asarray(t, dtype=np.float64)
-        if self.interpolation == "CUBICSPLINE":
-            out = _cubic(times, self.values, t)
-        elif k == 1:
-            out = np.repeat(self.values[:1], len(t), axis=0)
-        elif self.interpolation == "STEP":
-            out = self.values[np.clip(np.searchsorted(times, t, side="right") - 1, 0, k - 1)]
-        else:
-            i = np.clip(np.searchsorted(times, t, side="right") - 1, 0, k - 2)
-            dt = times[i + 1] - times[i]
-            u = np.clip(np.where(dt > 0, (t - times[i]) / np.where(dt > 0, dt, 1), 0.0), 0.0, 1.0)
-            a, b = self.values[i], self.values[i + 1]
-            out = quat.slerp(a, b, u) if self.path == "rotation" else a + (b - a) * u[:, None]
-        return quat.normalize(out) if self.path == "rotation" else out
+        return sample_keys(self.times, self.values, self.interpolation, self.path == "rotation", t)
+
+
+def _segments(times: np.ndarray, t: np.ndarray, last: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Key interval ``i`` of each time, the interval length and the fraction ``u`` in [0, 1] into it."""
+    i = np.clip(np.searchsorted(times, t, side="right") - 1, 0, last)
+    dt = times[i + 1] - times[i]
+    u = np.clip(np.where(dt > 0, (t - times[i]) / np.where(dt > 0, dt, 1), 0.0), 0.0, 1.0)
+    return i, dt, u
+
+
+def sample_keys(times: np.ndarray, values: np.ndarray, interpolation: str, rotation: bool,
+                t: np.ndarray) -> np.ndarray:  # fmt: skip
+    """Sample keys ``times (K,)``, ``values (K, ..., C)`` (``(K, 3, ..., C)`` for CUBICSPLINE) at ``t (T,)``.
+
+    The middle dimensions are channels sampled together (they share the key times); rotations
+    (``C = 4``, w first) are slerped and renormalised.
+    """
+    k = len(times)
+    t = np.asarray(t, dtype=np.float64)
+    if interpolation == "CUBICSPLINE":
+        out = _cubic(times, values, t)
+    elif k == 1:
+        out = np.repeat(values[:1], len(t), axis=0)
+    elif interpolation == "STEP":
+        out = values[np.clip(np.searchsorted(times, t, side="right") - 1, 0, k - 1)]
+    else:
+        i, _, u = _segments(times, t, k - 2)
+        a, b = values[i], values[i + 1]
+        u = u.reshape((-1,) + (1,) * (values.ndim - 1))
+        out = quat.slerp(a, b, u[..., 0]) if rotation else a + (b - a) * u
+    return quat.normalize(out) if rotation else out
 
 
 def _cubic(times: np.ndarray, values: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """Hermite spline of glTF CUBICSPLINE keys ``values (K, 3, C)`` = (in-tangent, value, out-tangent)."""
+    """Hermite spline of glTF CUBICSPLINE keys ``values (K, 3, ..., C)`` = (in-tangent, value, out-tangent)."""
     k = len(times)
     if k == 1:
         return np.repeat(values[:1, 1], len(t), axis=0)
-    i = np.clip(np.searchsorted(times, t, side="right") - 1, 0, k - 2)
-    dt = times[i + 1] - times[i]
-    s = np.clip(np.where(dt > 0, (t - times[i]) / np.where(dt > 0, dt, 1), 0.0), 0.0, 1.0)[:, None]
+    i, dt, s = _segments(times, t, k - 2)
+    shape = (-1,) + (1,) * (values.ndim - 2)
+    s, d = s.reshape(shape), dt.reshape(shape)
     s2, s3 = s * s, s * s * s
-    d = dt[:, None]
     p0, m0 = values[i, 1], values[i, 2] * d
     p1, m1 = values[i + 1, 1], values[i + 1, 0] * d
     return (2 * s3 - 3 * s2 + 1) * p0 + (s3 - 2 * s2 + s) * m0 + (-2 * s3 + 3 * s2) * p1 + (s3 - s2) * m1
+
+
+def sample_channels(channels: list[Channel], t: np.ndarray) -> list[np.ndarray]:
+    """Each channel's values ``(T, C)`` at times ``t``; channels sharing key times, interpolation and
+    property are sampled in one batched call (exporters usually share one time accessor per animation)."""
+    groups: dict[tuple, list[int]] = {}
+    for k, ch in enumerate(channels):
+        key = (ch.times_key if ch.times_key >= 0 else -1 - k, ch.interpolation, ch.path == "rotation", ch.values.shape)
+        groups.setdefault(key, []).append(k)
+    out: list[np.ndarray] = [None] * len(channels)  # type: ignore[list-item]
+    for (_, interp, rotation, _), ks in groups.items():
+        first = channels[ks[0]]
+        if len(ks) == 1:
+            out[ks[0]] = first.sample(t)
+            continue
+        values = np.stack([channels[k].values for k in ks], axis=-2)  # (K, [3,] n, C)
+        sampled = sample_keys(first.times, values, interp, rotation, t)  # (T, n, C)
+        for j, k in enumerate(ks):
+            out[k] = sampled[:, j]
+    return out
 
 
 @dataclass
@@ -88,25 +128,26 @@ def load_animations(doc: Document, h: Hierarchy) -> list[Animation]:
     """Every animation of ``doc`` with at least one node TRS channel, keyframes checked."""
     out = []
     num_nodes = len(h.parents)
-    for a_i, anim in enumerate(doc.gltf.animations or []):
-        samplers = anim.samplers or []
+    for a_i, anim in enumerate(doc.items("animations")):
+        samplers = anim.get("samplers") or []
         channels = []
-        for c_i, ch in enumerate(anim.channels or []):
+        for c_i, ch in enumerate(anim.get("channels") or []):
             what = f"animation {a_i} channel {c_i}"
-            target = ch.target
-            if target is None or target.path not in PATH_SIZES or target.node is None:
+            target = ch.get("target")
+            tpath = None if target is None else target.get("path")
+            if tpath not in PATH_SIZES or target.get("node") is None:
                 continue  # morph weights, or a target only an extension understands
-            node = index(target.node, num_nodes, f"{what} target node", doc.path)
-            sampler = samplers[index(ch.sampler, len(samplers), f"{what} sampler", doc.path)]
-            interp = sampler.interpolation or "LINEAR"
+            node = index(target["node"], num_nodes, f"{what} target node", doc.path)
+            sampler = samplers[index(ch.get("sampler"), len(samplers), f"{what} sampler", doc.path)]
+            interp = sampler.get("interpolation") or "LINEAR"
             if interp not in INTERPOLATIONS:
                 raise IngestError("bad_animation", f"{what}: unknown interpolation {interp!r}", doc.path)
-            times = doc.accessor(sampler.input)
-            values = doc.accessor(sampler.output)
+            times = doc.accessor(sampler.get("input"))
+            values = doc.accessor(sampler.get("output"))
             if times.shape[1] != 1 or len(times) == 0:
                 raise IngestError("bad_animation", f"{what}: sampler input must be non-empty SCALAR times", doc.path)
             times = times[:, 0].astype(np.float64)
-            size = PATH_SIZES[target.path]
+            size = PATH_SIZES[tpath]
             per_key = 3 if interp == "CUBICSPLINE" else 1
             if values.shape != (len(times) * per_key, size):
                 raise IngestError("bad_animation", f"{what}: {values.shape[0]}x{values.shape[1]} output values for "
@@ -116,15 +157,15 @@ def load_animations(doc: Document, h: Hierarchy) -> list[Animation]:
             if np.any(np.diff(times) < 0):
                 raise IngestError("bad_animation", f"{what}: key times decrease", doc.path)
             values = values.astype(np.float64)
-            if target.path == "rotation":
+            if tpath == "rotation":
                 values = quat.from_xyzw(values)
             if per_key == 3:
                 values = values.reshape(len(times), 3, size)
-            channels.append(Channel(node, target.path, interp, times, values))
+            channels.append(Channel(node, tpath, interp, times, values, sampler.get("input")))
         if channels:
             start = min(float(c.times[0]) for c in channels)
             end = max(float(c.times[-1]) for c in channels)
-            name = anim.name if isinstance(anim.name, str) else None
+            name = anim.get("name") if isinstance(anim.get("name"), str) else None
             out.append(Animation(a_i, name, channels, start, end))
     return out
 
@@ -154,14 +195,19 @@ def group_animations(anims: list[Animation], rtol: float = 1e-4) -> list[list[An
 def local_matrices(h: Hierarchy, channels: list[Channel], t: np.ndarray) -> dict[int, np.ndarray]:
     """``node -> (T, 4, 4)`` local matrices at times ``t`` for every node a channel animates."""
     per_node: dict[int, dict[str, np.ndarray]] = {}
-    for ch in channels:
-        per_node.setdefault(ch.node, {})[ch.path] = ch.sample(t)
-    out = {}
-    n = len(t)
-    for node, props in per_node.items():
+    for ch, values in zip(channels, sample_channels(channels, t), strict=True):
+        per_node.setdefault(ch.node, {})[ch.path] = values
+    if not per_node:
+        return {}
+    n, nodes = len(t), list(per_node)
+    tr = np.empty((n, len(nodes), 3))
+    rot = np.empty((n, len(nodes), 4))
+    sc = np.empty((n, len(nodes), 3))
+    for j, node in enumerate(nodes):
+        props = per_node[node]
         t0, q0, s0 = h.trs[node]
-        tr = props.get("translation", np.broadcast_to(t0, (n, 3)))
-        rot = props.get("rotation", np.broadcast_to(q0, (n, 4)))
-        sc = props.get("scale", np.broadcast_to(s0, (n, 3)))
-        out[node] = quat.compose_matrix(tr, rot, sc)
-    return out
+        tr[:, j] = props.get("translation", t0)
+        rot[:, j] = props.get("rotation", q0)
+        sc[:, j] = props.get("scale", s0)
+    mats = quat.compose_matrix(tr, rot, sc)  # (T, n, 4, 4)
+    return {node: mats[:, j] for j, node in enumerate(nodes)}

@@ -11,13 +11,11 @@ from __future__ import annotations
 import base64
 import json
 import struct
-import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from urllib.parse import unquote
 
 import numpy as np
-import pygltflib
 
 from .base import IngestError, Limits, safe_join
 
@@ -82,45 +80,59 @@ def _parse_json(text: bytes, path: Path) -> dict:
     return doc
 
 
+#: top-level glTF arrays whose items must be JSON objects
+COLLECTIONS = ("accessors", "animations", "buffers", "bufferViews", "images", "materials", "meshes", "nodes",
+               "samplers", "scenes", "skins", "textures")  # fmt: skip
+
+
 @dataclass
 class Document:
     """A parsed glTF file with lazily loaded, size-checked buffers.
 
+    The JSON is kept as the standard library parsed it (``dict`` / ``list``); :meth:`items` hands out the
+    top-level arrays, whose shape :func:`load_document` has checked (a list of objects each).
+
     Attributes:
-        gltf: the pygltflib object model.
+        json: the parsed JSON document.
         path: the source file (for error messages and URI resolution).
         glb_bin: the BIN chunk of a GLB file (buffer 0 when its URI is absent).
     """
 
-    gltf: pygltflib.GLTF2
+    json: dict
     path: Path
     limits: Limits
     glb_bin: bytes | None = None
     is_glb: bool = False
     _buffers: dict[int, bytes] = field(default_factory=dict)
+    _decoded: dict[tuple[int, bool], np.ndarray] = field(default_factory=dict)
 
     @property
     def folder(self) -> Path:
         return self.path.parent
 
+    def items(self, name: str) -> list[dict]:
+        """The top-level array ``name`` (``nodes``, ``skins``, ...), empty when absent."""
+        return self.json.get(name) or []
+
     def buffer(self, i: int) -> bytes:
         """The bytes of buffer ``i``, no longer than its declared ``byteLength``."""
         if i in self._buffers:
             return self._buffers[i]
-        buffers = self.gltf.buffers or []
+        buffers = self.items("buffers")
         b = buffers[index(i, len(buffers), "buffer", self.path)]
-        declared = b.byteLength
+        declared = b.get("byteLength")
         if isinstance(declared, bool) or not isinstance(declared, int) or declared < 0:
             raise IngestError("parse_error", f"buffer {i} has no valid byteLength ({declared!r})", self.path)
-        if b.uri is None:
+        uri = b.get("uri")
+        if uri is None:
             if i != 0 or self.glb_bin is None:
                 raise IngestError("parse_error", f"buffer {i} has no URI and there is no GLB binary chunk", self.path)
             data = self.glb_bin
         else:
-            data = self.read_uri(b.uri, f"buffer {i}")
+            data = self.read_uri(uri, f"buffer {i}")
         if len(data) < declared:
             raise IngestError("truncated", f"buffer {i} declares {declared} bytes but holds {len(data)}", self.path)
-        data = data[:declared]
+        data = memoryview(data)[:declared]  # no copy
         self._buffers[i] = data
         return data
 
@@ -140,26 +152,40 @@ class Document:
 
     def buffer_view(self, i: int) -> tuple[bytes, int, int, int | None]:
         """``(buffer bytes, byteOffset, byteLength, byteStride)`` of buffer view ``i``, bounds checked."""
-        views = self.gltf.bufferViews or []
+        views = self.items("bufferViews")
         v = views[index(i, len(views), "bufferView", self.path)]
-        data = self.buffer(index(v.buffer, len(self.gltf.buffers or []), f"bufferView {i} buffer", self.path))
-        off, length = v.byteOffset or 0, v.byteLength
+        data = self.buffer(index(v.get("buffer"), len(self.items("buffers")), f"bufferView {i} buffer", self.path))
+        off, length = v.get("byteOffset", 0), v.get("byteLength")
         if not all(isinstance(x, int) and not isinstance(x, bool) and x >= 0 for x in (off, length)):
             raise IngestError("parse_error", f"bufferView {i} has an invalid offset or length", self.path)
         if off + length > len(data):
             raise IngestError("buffer_overrun", f"bufferView {i} spans bytes {off}..{off + length} of a "
                               f"{len(data)}-byte buffer", self.path)  # fmt: skip
-        stride = v.byteStride
+        stride = v.get("byteStride")
         if stride is not None and (not isinstance(stride, int) or not 4 <= stride <= 252):
             raise IngestError("parse_error", f"bufferView {i} has an invalid byteStride {stride!r}", self.path)
         return data, off, length, stride
 
     def accessor(self, i: int, *, float64: bool = True) -> np.ndarray:
-        """Decode accessor ``i`` to ``(count, components)`` (normalised integers become floats in [0, 1] / [-1, 1])."""
-        accessors = self.gltf.accessors or []
+        """Decode accessor ``i`` to ``(count, components)`` (normalised integers become floats in [0, 1] / [-1, 1]).
+
+        Decoded once per document (animations share key-time accessors): the array is read-only.
+        """
+        key = (i, float64) if isinstance(i, int) and not isinstance(i, bool) else None
+        if key is not None and key in self._decoded:
+            return self._decoded[key]
+        out = self._decode(i, float64)
+        out.flags.writeable = False
+        if key is not None:
+            self._decoded[key] = out
+        return out
+
+    def _decode(self, i: int, float64: bool) -> np.ndarray:
+        accessors = self.items("accessors")
         a = accessors[index(i, len(accessors), "accessor", self.path)]
-        ctype, atype, count = a.componentType, a.type, a.count
-        if ctype not in COMPONENT_DTYPES or atype not in TYPE_SIZES:
+        ctype, atype, count = a.get("componentType"), a.get("type"), a.get("count")
+        if not isinstance(ctype, int) or ctype not in COMPONENT_DTYPES or not isinstance(atype, str) \
+                or atype not in TYPE_SIZES:
             raise IngestError("parse_error", f"accessor {i} has componentType {ctype!r} / type {atype!r}", self.path)
         if isinstance(count, bool) or not isinstance(count, int) or count < 0:
             raise IngestError("parse_error", f"accessor {i} has an invalid count {count!r}", self.path)
@@ -168,17 +194,20 @@ class Document:
         if atype.startswith("MAT") and dtype.itemsize < 4 and atype != "MAT4":
             raise IngestError("unsupported_format", f"accessor {i}: padded small-integer matrices", self.path)
         elem = ncomp * dtype.itemsize
-        if a.bufferView is None:
+        view_index = a.get("bufferView")
+        if view_index is None:
+            if count > 16 * self.limits.max_vertices:
+                raise IngestError("too_large", f"accessor {i} has {count} zero-filled elements", self.path)
             out = np.zeros((count, ncomp), dtype)
         else:
-            data, off, length, stride = self.buffer_view(a.bufferView)
+            data, off, length, stride = self.buffer_view(view_index)
             stride = stride or elem
-            start = a.byteOffset or 0
+            start = a.get("byteOffset", 0)
             if not isinstance(start, int) or start < 0 or stride < elem:
                 raise IngestError("parse_error", f"accessor {i} has an invalid byteOffset or stride", self.path)
             need = 0 if count == 0 else start + stride * (count - 1) + elem
             if need > length:
-                raise IngestError("buffer_overrun", f"accessor {i} needs {need} bytes of bufferView {a.bufferView}, "
+                raise IngestError("buffer_overrun", f"accessor {i} needs {need} bytes of bufferView {view_index}, "
                                   f"which has {length} (count {count})", self.path)  # fmt: skip
             if count == 0:
                 out = np.zeros((0, ncomp), dtype)
@@ -187,31 +216,32 @@ class Document:
                     (count, ncomp), dtype, buffer=data, offset=off + start, strides=(stride, dtype.itemsize)
                 )
                 out = view.copy()
-        if a.sparse is not None:
+        if a.get("sparse") is not None:
             out = self._apply_sparse(i, a, out)
-        if a.normalized and ctype != 5126:
+        if a.get("normalized") and ctype != 5126:
             res = out.astype(np.float64) / _NORMALISERS[ctype]
             out = np.maximum(res, -1.0)
         elif ctype == 5126 and float64:
             out = out.astype(np.float64)
         return out
 
-    def _apply_sparse(self, i: int, a, out: np.ndarray) -> np.ndarray:
-        s = a.sparse
-        n = s.count
+    def _apply_sparse(self, i: int, a: dict, out: np.ndarray) -> np.ndarray:
+        s = a["sparse"]
+        n = s.get("count")
         if isinstance(n, bool) or not isinstance(n, int) or not 0 <= n <= len(out):
             raise IngestError("parse_error", f"accessor {i} has an invalid sparse count {n!r}", self.path)
-        idx = self._raw(s.indices.bufferView, s.indices.byteOffset or 0, n, 1, s.indices.componentType, i)[:, 0]
+        si, sv = s.get("indices") or {}, s.get("values") or {}
+        idx = self._raw(si.get("bufferView"), si.get("byteOffset", 0), n, 1, si.get("componentType"), i)[:, 0]
         if n and idx.max() >= len(out):
             raise IngestError("buffer_overrun", f"accessor {i} sparse index {int(idx.max())} beyond {len(out)}",
                               self.path)  # fmt: skip
-        vals = self._raw(s.values.bufferView, s.values.byteOffset or 0, n, out.shape[1], a.componentType, i)
+        vals = self._raw(sv.get("bufferView"), sv.get("byteOffset", 0), n, out.shape[1], a["componentType"], i)
         out = out.copy()
         out[idx.astype(np.int64)] = vals
         return out
 
     def _raw(self, view: int, start: int, count: int, ncomp: int, ctype, i: int) -> np.ndarray:
-        if ctype not in COMPONENT_DTYPES:
+        if not isinstance(ctype, int) or ctype not in COMPONENT_DTYPES:
             raise IngestError("parse_error", f"accessor {i} sparse componentType {ctype!r}", self.path)
         dtype = np.dtype(COMPONENT_DTYPES[ctype])
         data, off, length, _ = self.buffer_view(view)
@@ -223,20 +253,21 @@ class Document:
 
     def image_bytes(self, i: int) -> tuple[str | None, bytes | None, str | None]:
         """``(relative uri, embedded bytes, mime)`` of image ``i``; a file URI is checked but not read."""
-        images = self.gltf.images or []
+        images = self.items("images")
         im = images[index(i, len(images), "image", self.path)]
-        if im.uri is not None:
-            if not isinstance(im.uri, str):
+        uri, mime = im.get("uri"), im.get("mimeType")
+        if uri is not None:
+            if not isinstance(uri, str):
                 raise IngestError("parse_error", f"image {i} URI is not a string", self.path)
-            if im.uri.startswith("data:"):
-                mime = im.uri[5:].split(";", 1)[0].split(",", 1)[0] or im.mimeType
-                return None, decode_data_uri(im.uri, f"image {i}", self.path), mime
-            safe_join(self.folder, im.uri, self.path)
-            return unquote(im.uri), None, im.mimeType
-        if im.bufferView is not None:
-            data, off, length, _ = self.buffer_view(im.bufferView)
-            return None, bytes(data[off : off + length]), im.mimeType
-        return None, None, im.mimeType
+            if uri.startswith("data:"):
+                mime = uri[5:].split(";", 1)[0].split(",", 1)[0] or mime
+                return None, decode_data_uri(uri, f"image {i}", self.path), mime
+            safe_join(self.folder, uri, self.path)
+            return unquote(uri), None, mime
+        if im.get("bufferView") is not None:
+            data, off, length, _ = self.buffer_view(im["bufferView"])
+            return None, bytes(data[off : off + length]), mime
+        return None, None, mime
 
 
 def decode_data_uri(uri: str, what: str, path: Path) -> bytes:
@@ -263,15 +294,12 @@ def load_document(path: Path, limits: Limits) -> Document:
     else:
         text = data
     doc = _parse_json(text, path)
-    try:
-        with warnings.catch_warnings():  # dataclasses_json warns about optional fields such as a missing 'scene'
-            warnings.simplefilter("ignore")
-            gltf = pygltflib.GLTF2.from_dict(doc)
-    except Exception as e:  # pygltflib raises whatever its decoder meets on malformed fields
-        raise IngestError("parse_error", f"malformed glTF structure: {type(e).__name__}: {e}", path) from e
-    caps = (("nodes", gltf.nodes, limits.max_nodes), ("accessors", gltf.accessors, 16 * limits.max_nodes),
-            ("animations", gltf.animations, limits.max_nodes))  # fmt: skip
-    for what, items, cap in caps:
-        if items is not None and len(items) > cap:
-            raise IngestError("too_large", f"{len(items)} {what} exceed the limit of {cap}", path)
-    return Document(gltf, path, limits, glb_bin, is_glb)
+    for name in COLLECTIONS:
+        items = doc.get(name)
+        if items is not None and not (isinstance(items, list) and all(isinstance(x, dict) for x in items)):
+            raise IngestError("parse_error", f"malformed glTF structure: '{name}' is not a list of objects", path)
+    caps = (("nodes", limits.max_nodes), ("accessors", 16 * limits.max_nodes), ("animations", limits.max_nodes))
+    for what, cap in caps:
+        if len(doc.get(what) or []) > cap:
+            raise IngestError("too_large", f"{len(doc[what])} {what} exceed the limit of {cap}", path)
+    return Document(doc, path, limits, glb_bin, is_glb)

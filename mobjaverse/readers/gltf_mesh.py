@@ -32,36 +32,35 @@ def triangles(idx: np.ndarray, mode: int) -> np.ndarray:
     return f[keep]
 
 
-def _attributes(prim) -> dict[str, int]:
-    attrs = prim.attributes
-    raw = vars(attrs) if attrs is not None and not isinstance(attrs, dict) else (attrs or {})
-    return {k: v for k, v in raw.items() if v is not None and not k.startswith("_")}
+def _attributes(prim: dict) -> dict[str, int]:
+    return {k: v for k, v in (prim.get("attributes") or {}).items() if v is not None}
 
 
 def _material_textures(doc: Document, material: int | None, seen: set[int]) -> list[TextureRef]:
     """Images a material uses (base colour first), each image once per asset."""
-    mats = doc.gltf.materials or []
+    mats = doc.items("materials")
     if material is None:
         return []
     m = mats[index(material, len(mats), "material", doc.path)]
     infos = []
-    pbr = m.pbrMetallicRoughness
+    pbr = m.get("pbrMetallicRoughness")
     if pbr is not None:
-        infos += [pbr.baseColorTexture, pbr.metallicRoughnessTexture]
-    infos += [m.normalTexture, m.occlusionTexture, m.emissiveTexture]
+        infos += [pbr.get("baseColorTexture"), pbr.get("metallicRoughnessTexture")]
+    infos += [m.get("normalTexture"), m.get("occlusionTexture"), m.get("emissiveTexture")]
     out = []
-    textures = doc.gltf.textures or []
+    textures = doc.items("textures")
     for info in infos:
-        if info is None or info.index is None:
+        if info is None or info.get("index") is None:
             continue
-        tex = textures[index(info.index, len(textures), "texture", doc.path)]
-        if tex.source is None or tex.source in seen:
+        tex = textures[index(info["index"], len(textures), "texture", doc.path)]
+        source = tex.get("source")
+        if source is None or source in seen:
             continue
-        seen.add(tex.source)
-        uri, data, mime = doc.image_bytes(tex.source)
+        seen.add(source)
+        uri, data, mime = doc.image_bytes(source)
         if uri is None and data is None:
             continue
-        name = (doc.gltf.images[tex.source].name or None) if doc.gltf.images else None
+        name = doc.items("images")[source].get("name") or None
         out.append(TextureRef(uri=uri, data=data, mime=mime, name=name))
     return out
 
@@ -79,17 +78,17 @@ def skin_surface(doc: Document, skin_index: int, joint_map: np.ndarray, num_join
         ``(mesh, skin, warnings)``; ``(None, None, ...)`` when no primitive has positions.
     """
     warnings: list[str] = []
-    meshes = doc.gltf.meshes or []
+    meshes = doc.items("meshes")
     lim = doc.limits
     verts, faces, uvs, joints, weights, textures = [], [], [], [], [], []
     seen_images: set[int] = set()
     total_v = total_f = 0
-    for n_i, node in enumerate(doc.gltf.nodes or []):
-        if node.skin != skin_index or node.mesh is None:
+    for n_i, node in enumerate(doc.items("nodes")):
+        if node.get("skin") != skin_index or node.get("mesh") is None:
             continue
-        mesh = meshes[index(node.mesh, len(meshes), f"node {n_i} mesh", doc.path)]
-        for p_i, prim in enumerate(mesh.primitives or []):
-            what = f"mesh {node.mesh} primitive {p_i}"
+        mesh = meshes[index(node["mesh"], len(meshes), f"node {n_i} mesh", doc.path)]
+        for p_i, prim in enumerate(mesh.get("primitives") or []):
+            what = f"mesh {node['mesh']} primitive {p_i}"
             attrs = _attributes(prim)
             if "POSITION" not in attrs:
                 warnings.append(f"{what} has no POSITION; skipped")
@@ -101,8 +100,8 @@ def skin_surface(doc: Document, skin_index: int, joint_map: np.ndarray, num_join
             total_v += nv
             if total_v > lim.max_vertices:
                 raise IngestError("too_large", f"more than {lim.max_vertices} vertices", doc.path)
-            mode = TRIANGLES if prim.mode is None else prim.mode
-            idx = np.arange(nv) if prim.indices is None else doc.accessor(prim.indices)[:, 0]
+            mode = prim.get("mode", TRIANGLES)
+            idx = np.arange(nv) if prim.get("indices") is None else doc.accessor(prim["indices"])[:, 0]
             if len(idx) and (idx.min() < 0 or idx.max() >= nv):
                 raise IngestError("bad_reference", f"{what} indexes vertex {int(idx.max())} of {nv}", doc.path)
             if mode in (TRIANGLES, STRIP, FAN):
@@ -113,8 +112,8 @@ def skin_surface(doc: Document, skin_index: int, joint_map: np.ndarray, num_join
             total_f += len(f)
             if total_f > lim.max_faces:
                 raise IngestError("too_large", f"more than {lim.max_faces} faces", doc.path)
-            if prim.targets:
-                warnings.append(f"{what} has {len(prim.targets)} morph targets; ignored")
+            if prim.get("targets"):
+                warnings.append(f"{what} has {len(prim['targets'])} morph targets; ignored")
             base = sum(len(v) for v in verts)
             verts.append(pos)
             faces.append(f + base)
@@ -135,7 +134,7 @@ def skin_surface(doc: Document, skin_index: int, joint_map: np.ndarray, num_join
                 pw.append(w.astype(np.float64))
             joints.append(np.concatenate(pj, axis=1) if pj else np.zeros((nv, 0), np.int64))
             weights.append(np.concatenate(pw, axis=1) if pw else np.zeros((nv, 0)))
-            textures += _material_textures(doc, prim.material, seen_images)
+            textures += _material_textures(doc, prim.get("material"), seen_images)
     if not verts:
         return None, None, warnings
     v = np.concatenate(verts).astype(np.float64)

@@ -87,11 +87,11 @@ class Hierarchy:
 
 def build_hierarchy(doc: Document) -> Hierarchy:
     """Validate the node graph of ``doc`` and read every node's default transform."""
-    nodes = doc.gltf.nodes or []
+    nodes = doc.items("nodes")
     n = len(nodes)
     parents = np.full(n, -1, dtype=np.int64)
     for i, node in enumerate(nodes):
-        for c in node.children or []:
+        for c in node.get("children") or []:
             c = index(c, n, f"node {i} child", doc.path)
             if c == i:
                 raise IngestError("cyclic_hierarchy", f"node {i} is its own child", doc.path)
@@ -109,25 +109,30 @@ def build_hierarchy(doc: Document) -> Hierarchy:
         base = -1 if p < 0 else depth[p]
         for k, c in enumerate(reversed(chain)):
             depth[c] = base + 1 + k
-    trs, local = [], np.empty((n, 4, 4))
+    # batched: matrix nodes decomposed in one call, TRS nodes composed in one call
+    t_all, q_all, s_all = np.zeros((n, 3)), np.tile([1.0, 0, 0, 0], (n, 1)), np.ones((n, 3))
+    local = np.empty((n, 4, 4))
+    is_matrix = np.zeros(n, bool)
     for i, node in enumerate(nodes):
-        if node.matrix is not None:
-            m = _floats(node.matrix, 16, f"node {i} matrix", doc).reshape(4, 4).T  # column-major
-            local[i] = m
-            t, q, s = quat.decompose_matrix(m)
-            trs.append((t, q, s))
-        else:
-            t = np.zeros(3) if node.translation is None else _floats(node.translation, 3, f"node {i} translation", doc)
-            q = (
-                np.array([0, 0, 0, 1.0])
-                if node.rotation is None
-                else _floats(node.rotation, 4, f"node {i} rotation", doc)
-            )
-            s = np.ones(3) if node.scale is None else _floats(node.scale, 3, f"node {i} scale", doc)
-            q = quat.normalize(quat.from_xyzw(q))
-            trs.append((t, q, s))
-            local[i] = quat.compose_matrix(t, q, s)
-    names = [node.name if isinstance(node.name, str) and node.name else f"node{i}" for i, node in enumerate(nodes)]
+        if node.get("matrix") is not None:
+            local[i] = _floats(node["matrix"], 16, f"node {i} matrix", doc).reshape(4, 4).T  # column-major
+            is_matrix[i] = True
+            continue
+        t, q, sc = (node.get(k) for k in ("translation", "rotation", "scale"))
+        if t is not None:
+            t_all[i] = _floats(t, 3, f"node {i} translation", doc)
+        if q is not None:
+            q_all[i] = quat.from_xyzw(_floats(q, 4, f"node {i} rotation", doc))
+        if sc is not None:
+            s_all[i] = _floats(sc, 3, f"node {i} scale", doc)
+    if is_matrix.any():
+        t_all[is_matrix], q_all[is_matrix], s_all[is_matrix] = quat.decompose_matrix(local[is_matrix])
+    trs_nodes = ~is_matrix
+    q_all[trs_nodes] = quat.normalize(q_all[trs_nodes])
+    local[trs_nodes] = quat.compose_matrix(t_all[trs_nodes], q_all[trs_nodes], s_all[trs_nodes])
+    trs = list(zip(t_all, q_all, s_all, strict=True))
+    names = [nd.get("name") for nd in nodes]
+    names = [nm if isinstance(nm, str) and nm else f"node{i}" for i, nm in enumerate(names)]
     return Hierarchy(parents, depth, trs, local, names)
 
 
@@ -198,12 +203,12 @@ def make_rig(h: Hierarchy, members: list[int], path) -> Rig:
 
 def scene_members(doc: Document, h: Hierarchy) -> list[int]:
     """Every node of the default scene (all top-level nodes when the file has no scene)."""
-    scenes = doc.gltf.scenes or []
+    scenes = doc.items("scenes")
     if scenes:
-        s = doc.gltf.scene if doc.gltf.scene is not None else 0
+        s = doc.json.get("scene", 0)
         tops = [
             index(t, len(h.parents), "scene node", doc.path)
-            for t in scenes[index(s, len(scenes), "scene", doc.path)].nodes or []
+            for t in scenes[index(s, len(scenes), "scene", doc.path)].get("nodes") or []
         ]
     else:
         tops = [i for i in range(len(h.parents)) if h.parents[i] < 0]
@@ -211,11 +216,11 @@ def scene_members(doc: Document, h: Hierarchy) -> list[int]:
         raise IngestError("no_skeleton", "the scene has no nodes", doc.path)
     tops = [t for t in tops if h.parents[t] < 0] or tops
     members, stack = [], list(reversed(tops))
-    nodes = doc.gltf.nodes
+    nodes = doc.items("nodes")
     while stack:
         n = stack.pop()
         members.append(n)
-        stack.extend(reversed([int(c) for c in nodes[n].children or []]))
+        stack.extend(reversed([int(c) for c in nodes[n].get("children") or []]))
     return members
 
 
