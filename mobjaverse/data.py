@@ -8,6 +8,7 @@ so a bad asset fails once, at ingest, with a reason. Arrays are stored as float3
 from __future__ import annotations
 
 import dataclasses
+import functools
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -37,13 +38,20 @@ def _array(value, dtype, shape: tuple, name: str) -> np.ndarray:
 
 
 def _finite(a: np.ndarray, name: str) -> None:
+    # a float32 array's float64 sum cannot overflow, and is NaN or infinite exactly when an element is
+    total = a.sum(dtype=np.float64) if a.dtype == np.float32 else None
+    if (total is not None and np.isfinite(total)) or (total is None and np.all(np.isfinite(a))):
+        return
     if not np.all(np.isfinite(a)):
         raise InvalidData("non_finite", f"{name} holds NaN or infinite values")
 
 
 def _unit(q: np.ndarray, name: str) -> np.ndarray:
-    n = np.linalg.norm(q.astype(np.float64), axis=-1)
-    bad = np.abs(n - 1) > UNIT_TOLERANCE
+    n = np.sqrt(np.einsum("...i,...i->...", q, q, dtype=np.float64))
+    dev = np.abs(n - 1)
+    if dev.size == 0 or dev.max() <= 4e-7:
+        return q.astype(np.float32, copy=False)  # already unit to float32 rounding: untouched
+    bad = dev > UNIT_TOLERANCE
     if np.any(bad):
         raise InvalidData("not_unit_quaternion", f"{name}: {int(bad.sum())} quaternions off unit norm (max |n-1| = "
                           f"{float(np.abs(n - 1).max()):.3g})")  # fmt: skip
@@ -105,11 +113,11 @@ class Skeleton:
     def num_joints(self) -> int:
         return len(self.parents)
 
-    @property
+    @functools.cached_property
     def topology_hash(self) -> str:
         return topology.topology_hash(self.parents)
 
-    @property
+    @functools.cached_property
     def rig_hash(self) -> str:
         return topology.rig_hash(self.parents, self.rest_positions, self.rest_rotations)
 

@@ -17,11 +17,11 @@ from . import quat
 
 
 def depth_levels(parents: np.ndarray) -> list[np.ndarray]:
-    """Joint indices grouped by depth (root first), for loops whose length is the tree depth."""
+    """Joint indices grouped by depth (roots first), for loops whose length is the tree depth."""
     parents = np.asarray(parents)
     depth = np.zeros(len(parents), dtype=np.int64)
-    for j in range(1, len(parents)):
-        depth[j] = depth[parents[j]] + 1
+    for j in range(len(parents)):
+        depth[j] = 0 if parents[j] < 0 else depth[parents[j]] + 1
     return [np.nonzero(depth == d)[0] for d in range(int(depth.max()) + 1 if len(depth) else 0)]
 
 
@@ -31,6 +31,23 @@ def _parent_rest(parents, rest_rot, rest_pos):
     m_f = np.where((par >= 0)[:, None], rest_rot[np.maximum(par, 0)], quat.identity((), rest_rot.dtype))
     p_f = np.where((par >= 0)[:, None], rest_pos[np.maximum(par, 0)], 0)
     return m_f, p_f
+
+
+def _qmul(a, b):
+    """Hamilton product of component-major quaternions (sequences ``w, x, y, z`` of broadcastable arrays)."""
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return (aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw)  # fmt: skip
+
+
+def _qrot(q, v):
+    """Rotate component-major vectors ``v = (x, y, z)`` by component-major quaternions ``q``: v + w t + u × t,
+    t = 2 u × v (u the vector part), the same formula as :func:`mobjaverse.quat.rotate`."""
+    w, x, y, z = q
+    vx, vy, vz = v
+    tx, ty, tz = 2 * (y * vz - z * vy), 2 * (z * vx - x * vz), 2 * (x * vy - y * vx)
+    return (vx + w * tx + (y * tz - z * ty), vy + w * ty + (z * tx - x * tz), vz + w * tz + (x * ty - y * tx))
 
 
 def forward(parents, rest_rot, rest_pos, rotations, offsets=None):
@@ -45,30 +62,44 @@ def forward(parents, rest_rot, rest_pos, rotations, offsets=None):
 
     Returns:
         ``(m*, p*)`` of shapes ``(..., J, 4)`` and ``(..., J, 3)``, float64.
+
+    Each joint's transform relative to its parent's posed frame, ``λ = (m_f⁻¹ m_i) r`` and
+    ``τ = m_f⁻¹ (p_i − p_f) + (m_f⁻¹ m_i) o``, is computed for all joints and frames at once; only the
+    composition with the parent, ``m* = m*_f λ`` and ``p* = p*_f + m*_f τ``, runs per depth level. The
+    arrays are component-major and joint-major (``(4, J, N)``), so that every product is a handful of
+    elementwise operations on contiguous rows and gathering the parents of a level is a contiguous copy.
     """
     rest_rot = np.asarray(rest_rot, dtype=np.float64)
     rest_pos = np.asarray(rest_pos, dtype=np.float64)
     r = np.asarray(rotations, dtype=np.float64)
-    o = np.zeros(r.shape[:-1] + (3,)) if offsets is None else np.asarray(offsets, dtype=np.float64)
+    lead, j = r.shape[:-2], r.shape[-2]
     par = np.asarray(parents)
     m_f, p_f = _parent_rest(par, rest_rot, rest_pos)
-    # Constant per joint: the rest frame of i seen from its parent's rest frame.
-    rel_rot = quat.mul(quat.conj(m_f), rest_rot)  # m_f⁻¹ m_i, (J, 4)
-    bone = rest_pos - p_f  # (J, 3)
-    gr = np.empty(r.shape)
-    gp = np.empty(o.shape)
+    c = quat.mul(quat.conj(m_f), rest_rot).T[:, :, None]  # (4, J, 1): the rest frame of i seen from its parent's
+    bone = quat.rotate(quat.conj(m_f), rest_pos - p_f).T[:, :, None]  # (3, J, 1)
+    rc = r.reshape(-1, j, 4).transpose(2, 1, 0)  # (4, J, N) view
+    lam = np.array(_qmul(c, rc))  # (4, J, N)
+    if offsets is None:
+        tau = np.broadcast_to(bone, (3, j, rc.shape[2])).copy()
+    else:
+        oc = np.asarray(offsets, dtype=np.float64).reshape(-1, j, 3).transpose(2, 1, 0)
+        tau = np.array(_qrot(c, oc)) + bone  # (3, J, N)
+    gq = np.empty_like(lam)
+    gp = np.empty_like(tau)
     for level in depth_levels(par):
         f = par[level]
-        local_rot = quat.mul(rel_rot[level], r[..., level, :])  # m_f⁻¹ m_i r
-        local_pos = quat.rotate(quat.conj(m_f[level]), bone[level] + quat.rotate(rest_rot[level], o[..., level, :]))
-        if level[0] == 0 and len(level) == 1 and f[0] < 0:
-            gr[..., level, :] = local_rot
-            gp[..., level, :] = local_pos
-            continue
-        pr = gr[..., f, :]
-        gr[..., level, :] = quat.mul(pr, local_rot)
-        gp[..., level, :] = gp[..., f, :] + quat.rotate(pr, local_pos)
-    return gr, gp
+        root = f < 0
+        if root.any():
+            gq[:, level[root]], gp[:, level[root]] = lam[:, level[root]], tau[:, level[root]]
+            if root.all():
+                continue
+            level, f = level[~root], f[~root]
+        qf = gq[:, f]
+        gq[:, level] = _qmul(qf, lam[:, level])
+        gp[:, level] = gp[:, f] + _qrot(qf, tau[:, level])
+    m_star = gq.transpose(2, 1, 0).reshape(lead + (j, 4))
+    p_star = gp.transpose(2, 1, 0).reshape(lead + (j, 3))
+    return m_star, p_star
 
 
 def inverse(parents, rest_rot, rest_pos, global_rot, global_pos):

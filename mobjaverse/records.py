@@ -78,8 +78,12 @@ def _skeleton_columns(s: Skeleton) -> dict[str, Any]:
 def _skeleton_from(row: dict[str, Any]) -> Skeleton:
     names = row.get("joint_names")
     names = tuple(names) if names is not None and any(names) else None
-    return Skeleton(np.asarray(row["parents"], np.int32), decode_array(row, "rest_rotations"),
+    skel = Skeleton(np.asarray(row["parents"], np.int32), decode_array(row, "rest_rotations"),
                     decode_array(row, "rest_positions"), names)  # fmt: skip
+    for key in ("topology_hash", "rig_hash"):  # written from these very arrays: no need to hash them again
+        if isinstance(row.get(key), str):
+            skel.__dict__[key] = row[key]
+    return skel
 
 
 def clip_to_row(clip: Clip) -> dict[str, Any]:
