@@ -8,7 +8,12 @@ pruning, collapsing and merging stages do real work), cached under ``--out`` per
 2. **Executors**: the same run with the local process pool (``--workers`` processes) and with a dask
    LocalCluster of as many single-threaded worker processes; wall seconds of the whole run, in the same
    process on the same data, and whether the two outputs are byte-identical.
-3. **Memory**: peak resident memory (``ru_maxrss`` of a fresh process running the pipeline inline) on
+   Also, per-clip stages only: clips/s of ``Stage.process_row`` (decode, maths, encode; no Parquet I/O) on
+   up to ``--row-clips`` rows of each stage's own input, so that the maths is seen apart from the storage.
+3. **Baseline** (``--baseline DIR``, a checkout of an older commit, e.g. ``git worktree add DIR <merge-base>``):
+   sections 1 and 2 (local pool only) rerun in a child process importing that tree, on the same data in
+   the same run, and the ratios printed.
+4. **Memory**: peak resident memory (``ru_maxrss`` of a fresh process running the pipeline inline) on
    ``--memory-clips`` (10,000) clips and on a tenth of that (J = 16, T = 64, small clips so that 10k fit the
    disk quickly). Stages stream row groups, so the two peaks should be close, not ten-fold apart.
 
@@ -32,6 +37,49 @@ from pipelines import DEFAULT_CONFIG, DaskExecutor, LocalExecutor, Pipeline
 from pipelines.fixtures import make_dataset
 
 log = logging.getLogger("bench_pipeline")
+
+PER_CLIP = ("validate_tree", "prune_zero_weight_leaves", "collapse_pseudo_roots", "merge_static_frames", "standardise")
+
+#: sections 1 and 2 on whatever tree is first on sys.path (the baseline's), as JSON on the last line
+TREE_CHILD = """
+import json, logging, shutil, sys, time
+from pathlib import Path
+logging.disable(logging.WARNING)
+from mobjaverse.shards import ShardReader
+from pipelines import DEFAULT_CONFIG, LocalExecutor, Pipeline
+from pipelines.tasks import stage_class
+src, out, rows_per_task, row_clips, workers = Path(sys.argv[1]), Path(sys.argv[2]), *map(int, sys.argv[3:6])
+per_clip = sys.argv[6].split(",")
+p = Pipeline.from_yaml(DEFAULT_CONFIG)
+p.rows_per_task = rows_per_task
+run = out / "run_inline"
+shutil.rmtree(run, ignore_errors=True)
+summaries = p.run(src, run, LocalExecutor(1), progress=False)
+stages = [{"stage": k, "clips_in": v["rows_in"], "clips_out": v["rows_out"], "seconds": v["task_seconds"],
+           "clips_per_s": round(v["rows_in"] / max(v["task_seconds"], 1e-9), 1)} for k, v in summaries.items()
+          if "rows_in" in v]
+rows_rate = {}
+dirs = p.stage_dirs(run)
+prev = src
+for sc in p.stages:
+    if sc.key in per_clip and (prev / "clips").is_dir():
+        reader = ShardReader(prev, "clips")
+        rows = [reader.row(i) for i in range(min(row_clips, len(reader)))]
+        stage = stage_class(sc.key).from_config(sc.params)
+        t0 = time.perf_counter()
+        for r in rows:
+            stage.process_row(r)
+        rows_rate[sc.key] = round(len(rows) / max(time.perf_counter() - t0, 1e-9), 1)
+    prev = dirs[sc.key]
+pool = out / "run_pool"
+shutil.rmtree(pool, ignore_errors=True)
+t0 = time.perf_counter()
+with LocalExecutor(workers) as ex:
+    p.run(src, pool, ex, progress=False)
+wall = time.perf_counter() - t0
+shutil.rmtree(pool, ignore_errors=True)
+print(json.dumps({"stages": stages, "process_row": rows_rate, "pool_wall_s": round(wall, 2)}))
+"""
 
 MEMORY_CHILD = """
 import json, resource, sys
@@ -91,6 +139,40 @@ def bench_executors(src: Path, out: Path, workers: int, rows_per_task: int) -> d
     return res
 
 
+def bench_tree(tree: Path | None, src: Path, out: Path, rows_per_task: int, row_clips: int, workers: int) -> dict:
+    """Sections 1 and 2 in a child process with ``tree`` (None: this one) first on the import path."""
+    import os
+
+    env = dict(os.environ)
+    if tree is not None:
+        env["PYTHONPATH"] = os.pathsep.join([str(tree.resolve()), env.get("PYTHONPATH", "")])
+    out.mkdir(parents=True, exist_ok=True)
+    args = [str(src), str(out), str(rows_per_task), str(row_clips), str(workers), ",".join(PER_CLIP)]
+    r = subprocess.run([sys.executable, "-c", TREE_CHILD, *args], capture_output=True, text=True, env=env,
+                       cwd=str(tree.resolve()) if tree is not None else None)  # fmt: skip
+    if r.returncode != 0:
+        raise RuntimeError(f"the benchmark child for {tree or 'this tree'} failed:\n{r.stderr[-3000:]}")
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def _print_comparison(now: dict, base: dict, clips: int, workers: int) -> None:
+    print("\nThis tree against the baseline, same data, same run (clips/s per core):\n")
+    print("| stage | task clips/s (baseline) | task clips/s (now) | ratio | process_row clips/s (baseline) | "
+          "process_row clips/s (now) | ratio |\n|---|---:|---:|---:|---:|---:|---:|")  # fmt: skip
+    b_st = {r["stage"]: r for r in base["stages"]}
+    for r in now["stages"]:
+        b = b_st.get(r["stage"])
+        if b is None:
+            continue
+        pr_b, pr_n = base["process_row"].get(r["stage"]), now["process_row"].get(r["stage"])
+        pr = f"| {pr_b} | {pr_n} | {pr_n / pr_b:.1f}x |" if pr_b and pr_n else "| | | |"
+        print(f"| {r['stage']} | {b['clips_per_s']} | {r['clips_per_s']} | "
+              f"{r['clips_per_s'] / max(b['clips_per_s'], 1e-9):.1f}x {pr}")  # fmt: skip
+    bw, nw = base["pool_wall_s"], now["pool_wall_s"]
+    print(f"\nWhole default pipeline, local pool of {workers} workers, {clips} clips: baseline {bw} s "
+          f"({clips / bw:.1f} clips/s), now {nw} s ({clips / nw:.1f} clips/s), {bw / nw:.1f}x")  # fmt: skip
+
+
 def bench_memory(out: Path, clips: int, seed: int) -> list[dict]:
     rows = []
     for n in (max(1, clips // 10), clips):
@@ -117,6 +199,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--memory-clips", type=int, default=10_000, help="clips of the memory run (0 skips it)")
     ap.add_argument("--rows-per-task", type=int, default=32, help="task size of the stage and executor runs")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--row-clips", type=int, default=100, help="rows per stage for the process_row rates")
+    ap.add_argument("--baseline", type=Path, default=None,
+                    help="a checkout of an older commit to compare with, in the same run")  # fmt: skip
     ap.add_argument("--out", type=Path, default=Path("bench_out") / "pipeline")
     args, unknown = ap.parse_known_args(argv)
     if unknown:
@@ -132,6 +217,12 @@ def main(argv: list[str] | None = None) -> int:
     src = dataset(args.out, args.clips, args.joints, args.frames, args.seed)
     result: dict = {"clips": args.clips, "joints": args.joints, "frames": args.frames, "workers": args.workers}
 
+    if args.baseline is not None:
+        now = bench_tree(None, src, args.out / "tree_now", args.rows_per_task, args.row_clips, args.workers)
+        base = bench_tree(args.baseline, src, args.out / "tree_baseline", args.rows_per_task, args.row_clips,
+                          args.workers)  # fmt: skip
+        result["comparison"] = {"now": now, "baseline": base}
+        _print_comparison(now, base, args.clips, args.workers)
     result["stages"] = bench_stages(src, args.out, args.rows_per_task)
     print(f"\nStages, one process, {args.clips} clips at J={args.joints}, T={args.frames}:\n")
     print("| stage | clips in | clips out | seconds | clips/s |\n|---|---:|---:|---:|---:|")

@@ -24,7 +24,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mobjaverse import quat
 from mobjaverse.data import Clip
 from mobjaverse.topology import children_lists
 
@@ -45,9 +44,14 @@ def subtree_weight(parents: np.ndarray, weight: np.ndarray) -> np.ndarray:
 def constant_joints(clip: Clip, rot_tol: float, pos_tol: float) -> np.ndarray:
     """``(J,)`` bool: the joint's local rotation and offset stay within tolerance of frame 0."""
     r, o = clip.motion.rotations, clip.motion.offsets
-    ang = quat.angle_between(r, r[:1]).max(axis=0)
-    dis = np.linalg.norm(o - o[:1], axis=-1).max(axis=0)
-    return (ang <= rot_tol) & (dis <= pos_tol * clip.skeleton.extent())
+    # angle(r_t, r_0) <= rot_tol  <=>  |<r_t, r_0>| / (|r_t| |r_0|) >= cos(rot_tol / 2); no arccos per frame
+    dot = np.abs(np.einsum("tjc,jc->tj", r, r[0], dtype=np.float64))
+    norms = np.sqrt(np.einsum("tjc,tjc->tj", r, r, dtype=np.float64) * np.einsum("jc,jc->j", r[0], r[0],
+                                                                                   dtype=np.float64))  # fmt: skip
+    cos_min = (dot / np.maximum(norms, 1e-300)).min(axis=0)
+    d = o - o[:1]
+    dis2 = np.einsum("tjc,tjc->tj", d, d, dtype=np.float64).max(axis=0)
+    return (cos_min >= np.cos(min(rot_tol, np.pi) / 2)) & (dis2 <= (pos_tol * clip.skeleton.extent()) ** 2)
 
 
 def prune_leaves(parents: np.ndarray, removable: np.ndarray) -> np.ndarray:

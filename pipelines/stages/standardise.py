@@ -139,7 +139,7 @@ class Standardise(Transform):
         if not extent > 0:
             extent = 1.0
         rot, yaw, heading = self._heading(clip, m_star, p_star, extent)
-        turned = quat.rotate(rot, pts.reshape(-1, 3))
+        turned = pts.reshape(-1, 3) @ quat.to_matrix(rot).T  # one 3x3 for every point
         size = float(np.ptp(turned, axis=0).max())
         scale = 1.0 / size if size > 1e-12 else 1.0
         root0 = scale * quat.rotate(rot, p_star[0, 0])
