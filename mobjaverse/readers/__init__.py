@@ -1,19 +1,23 @@
 """Readers, chosen by file extension. Each converts its format to REPRESENTATION.md at the boundary.
 
 A reader is ``read(path, *, fps=30.0, limits=DEFAULT_LIMITS, **options) -> ReadResult`` and raises
-:class:`~mobjaverse.readers.base.IngestError` with a reason code for anything it cannot ingest. Readers
+:class:`~mobjaverse.readers.base.IngestError` with a reason code for anything it cannot ingest. :func:`read_file`
+runs every reader under :func:`~mobjaverse.readers.base.read_guarded`, so whatever else a reader lets escape
+on a malformed file (``InvalidData`` with its own reason, ``ValueError``, ``KeyError``, ...) still becomes an
+IngestError with a reason code (see docs/adding-a-reader.md). Readers
 are imported lazily, so a missing optional dependency (usd-core, the Blender environment) only affects
 the files that need it.
 """
 
 from __future__ import annotations
 
+import functools
 import importlib
 import os
 from pathlib import Path
 
 from ..data import ReadResult
-from .base import DEFAULT_LIMITS, IngestError, Limits
+from .base import DEFAULT_LIMITS, IngestError, Limits, read_guarded
 
 #: extension -> (engine, "module:function")
 READERS: dict[str, tuple[str, str]] = {
@@ -30,6 +34,11 @@ READERS: dict[str, tuple[str, str]] = {
     ".blend": ("blender", "mobjaverse.readers.blender:read_blender"),
     ".obj": ("blender", "mobjaverse.readers.blender:read_blender"),
 }
+
+#: extension -> the format's name in error messages
+FORMAT_NAMES = {".gltf": "glTF", ".glb": "GLB", ".bvh": "BVH", ".npz": "Mobjaverse npz", ".usd": "USD", ".usda": "USD",
+                ".usdc": "USD", ".usdz": "USD", ".fbx": "FBX", ".dae": "Collada", ".blend": "Blender file",
+                ".obj": "OBJ"}  # fmt: skip
 
 #: Formats Blender can also read, for ``--engine blender``.
 BLENDER_ALSO = {".gltf", ".glb", ".bvh", ".dae"}
@@ -68,7 +77,9 @@ def read_file(path: str | os.PathLike, *, fps: float = 30.0, engine: str = "auto
         reader = _load(spec)
     except ImportError as e:
         raise IngestError("missing_dependency", f"{e}", path) from e
-    return reader(Path(path), fps=fps, limits=limits, **options)
+    path = Path(path)
+    call = functools.partial(reader, path, fps=fps, limits=limits, **options)
+    return read_guarded(path, FORMAT_NAMES.get(ext, ext), call, sample_times=options.get("sample_times"))
 
 
 __all__ = ["READERS", "IngestError", "Limits", "DEFAULT_LIMITS", "read_file", "engine_for", "supported_extensions"]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextvars
 import hashlib
 import logging
 import os
@@ -40,6 +41,19 @@ class Limits:
     max_nodes: int = 100_000
     max_duration_s: float = 3600.0
 
+    def check(self, what: str, count: float, path=None, context: str | None = None) -> None:
+        """Raise ``too_large`` when ``count`` exceeds the cap ``max_<what>`` (``joints``, ``frames``, ...).
+
+        The one wording of every size check: ``"[context: ]<count> <what> exceed the limit of <cap>"``.
+        """
+        cap = getattr(self, f"max_{what}")
+        if count > cap:
+            label = _LIMIT_LABELS.get(what, what)
+            raise IngestError("too_large", f"{context + ': ' if context else ''}{count:g} {label} exceed the limit "
+                              f"of {cap:g}", path)  # fmt: skip
+
+
+_LIMIT_LABELS = {"file_bytes": "bytes", "duration_s": "seconds"}
 
 DEFAULT_LIMITS = Limits()
 
@@ -61,8 +75,7 @@ def check_file(path: str | os.PathLike, limits: Limits = DEFAULT_LIMITS) -> int:
     size = p.stat().st_size
     if size == 0:
         raise IngestError("empty_file", "file is empty", p)
-    if size > limits.max_file_bytes:
-        raise IngestError("too_large", f"{size} bytes exceeds the limit of {limits.max_file_bytes}", p)
+    limits.check("file_bytes", size, p)
     return size
 
 
@@ -116,25 +129,33 @@ def sample_grid(start: float, end: float, fps: float, sample_times, limits: Limi
         if len(ts) == 0 or not np.all(np.isfinite(ts)):
             raise ValueError("sample_times must be a non-empty list of finite seconds")
     else:
-        if end - start > limits.max_duration_s:
-            raise IngestError("too_large", f"animation lasts {end - start:.1f} s (limit {limits.max_duration_s} s)",
-                              path)  # fmt: skip
+        limits.check("duration_s", round(end - start, 3), path, "animation")
         ts = frame_times(start, max(end, start), fps)
-    if len(ts) > limits.max_frames:
-        raise IngestError("too_large", f"{len(ts)} frames exceed the limit of {limits.max_frames}", path)
+    limits.check("frames", len(ts), path)
     return ts
 
 
-def read_guarded(path: Path, format_name: str, read, *args, sample_times=None, extra_errors: tuple = ()):
-    """Call ``read(*args)`` and turn every way a hostile or malformed file can break it into one IngestError.
+#: how many read_guarded calls enclose the running code (the dispatcher's and a reader's own may nest)
+_GUARDS: contextvars.ContextVar[int] = contextvars.ContextVar("read_guards", default=0)
+
+
+def read_guarded(path: Path, format_name: str, read, *args, sample_times=None, extra_errors: tuple = (),
+                 **kwargs):  # fmt: skip
+    """Call ``read(*args, **kwargs)`` and turn every way a hostile or malformed file can break it into one
+    IngestError.
 
     :class:`~mobjaverse.data.InvalidData` keeps its reason; the errors malformed structures raise in parsing
     code (``TypeError``, ``KeyError``, ``IndexError``, ``ValueError``, ...) become ``parse_error``. A ValueError
     about the caller's own ``sample_times`` is the caller's mistake and passes through. The result's warnings
-    are logged with the file's name.
+    are logged with the file's name, once, by the outermost guard: the dispatcher
+    (:func:`mobjaverse.readers.read_file`) guards every reader, and a reader may guard its own entry point
+    for direct calls.
     """
+    func = getattr(read, "func", read)  # functools.partial
+    logger = logging.getLogger(getattr(func, "__module__", None) or __name__)
+    token = _GUARDS.set(_GUARDS.get() + 1)
     try:
-        result = read(*args)
+        result = read(*args, **kwargs)
     except IngestError:
         raise
     except InvalidData as e:
@@ -142,8 +163,11 @@ def read_guarded(path: Path, format_name: str, read, *args, sample_times=None, e
     except (TypeError, AttributeError, KeyError, IndexError, ValueError, OverflowError, *extra_errors) as e:
         if isinstance(e, ValueError) and sample_times is not None and "sample_times" in str(e):
             raise
-        logging.getLogger(read.__module__).debug("unexpected error reading %s", path, exc_info=True)
+        logger.debug("unexpected error reading %s", path, exc_info=True)
         raise IngestError("parse_error", f"malformed {format_name}: {type(e).__name__}: {e}", path) from e
-    for w in result.warnings:
-        logging.getLogger(read.__module__).warning("%s: %s", path, w)
+    finally:
+        _GUARDS.reset(token)
+    if _GUARDS.get() == 0:
+        for w in result.warnings:
+            logger.warning("%s: %s", path, w)
     return result

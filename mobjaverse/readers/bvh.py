@@ -149,8 +149,7 @@ def _parse_hierarchy(tokens: list[str], path, limits: Limits, complete: bool) ->
         else:
             reason = "truncated" if cut(i) else "parse_error"
             raise IngestError(reason, f"unexpected token {tok[:40]!r} in the hierarchy", path)
-        if len(joints) > limits.max_joints:
-            raise IngestError("too_large", f"more than {limits.max_joints} joints", path)
+        limits.check("joints", len(joints), path)
 
     if stack or not joints:
         raise IngestError("truncated", "file ends inside its hierarchy", path)
@@ -230,10 +229,8 @@ def parse_bvh(path: str | os.PathLike, limits: Limits = DEFAULT_LIMITS) -> BvhFi
     if not split:
         reason = "no_animation" if header_frames == 0 else "truncated"
         raise IngestError(reason, f"no complete motion rows (header says {header_frames})", path)
-    if len(split) > limits.max_frames:
-        raise IngestError("too_large", f"{len(split)} frames exceeds the limit of {limits.max_frames}", path)
-    if len(split) * frame_time > limits.max_duration_s:
-        raise IngestError("too_large", f"{len(split) * frame_time:.0f} s exceeds {limits.max_duration_s} s", path)
+    limits.check("frames", len(split), path)
+    limits.check("duration_s", round(len(split) * frame_time, 3), path, "motion")
     if header_frames != len(split):
         warnings.append(f"header says Frames: {header_frames} but {len(split)} rows follow; using the rows")
     try:

@@ -44,7 +44,7 @@ from .collada_anim import AnimationClip, animated_locals, load_clips
 from .collada_scene import Node, convert_local, hierarchy, local_matrix, scene_nodes
 from .collada_skin import read_skin
 from .collada_xml import Document, convert_frames, convert_points, load_document
-from .gltf_scene import SYNTHETIC, Hierarchy, Rig, make_rig, rest_from_matrices
+from .scene import SYNTHETIC, Hierarchy, Rig, make_rig, rest_from_matrices, rig_world
 
 log = logging.getLogger(__name__)
 
@@ -57,13 +57,7 @@ def _world(doc: Document, h: Hierarchy, nodes: list[Node], rig: Rig, clip: Anima
             n: convert_local(doc, local_matrix(nodes[n].ops, len(ts), ops), nodes[n].parent < 0)
             for n, ops in animated_locals(nodes, clip.channels, ts).items()
         }
-    world = h.world([n for n in rig.nodes if n != SYNTHETIC], animated)
-    shape = (len(rig.nodes), 4, 4) if ts is None else (len(ts), len(rig.nodes), 4, 4)
-    out = np.broadcast_to(np.eye(4), shape).copy()
-    for j, n in enumerate(rig.nodes):
-        if n != SYNTHETIC:
-            out[..., j, :, :] = world[n]
-    return out
+    return rig_world(h, rig, animated, None if ts is None else len(ts))
 
 
 def _subtree(nodes: list[Node], root: int) -> list[int]:
@@ -195,8 +189,7 @@ def _skin_asset(sc: _Scene, ctrl, roots: list[int], k: int, count: int, result: 
     members = set(joint_nodes) | set(roots)
     members |= {i for r in roots for i in _subtree(nodes, r) if nodes[i].is_joint}
     members = sorted(members)  # preorder, so parents come first
-    if len(members) > doc.limits.max_joints:
-        raise IngestError("too_large", f"{len(members)} joints exceed the limit {doc.limits.max_joints}", doc.path)
+    doc.limits.check("joints", len(members), doc.path)
     rig = make_rig(sc.h, members, doc.path)
     rest = _world(doc, sc.h, nodes, rig, None, None)
     pos = rig.joint_of()
@@ -226,8 +219,7 @@ def _read(path: Path, fps: float, limits: Limits, sample_times) -> ReadResult:
         if not sc.clips:
             raise IngestError("no_skeleton", "the file has neither a skin nor an animation", path)
         members = list(range(len(sc.nodes)))
-        if len(members) > limits.max_joints:
-            raise IngestError("too_large", f"{len(members)} nodes exceed the joint limit {limits.max_joints}", path)
+        limits.check("joints", len(members), path, "scene nodes")
         rig = make_rig(sc.h, members, path)
         rest_m, rest_p = rest_from_matrices(_world(sc.doc, sc.h, sc.nodes, rig, None, None))
         skel = Skeleton(rig.parents, rest_m, rest_p, rig.names)

@@ -4,7 +4,7 @@ A node's local matrix is the product, in document order, of its transform elemen
 row-major), ``translate``, ``rotate`` (axis and angle in degrees), ``scale``, ``lookat`` and ``skew``. Each
 element keeps its ``sid`` so animation channels can replace its values. ``<instance_node>`` instantiates
 another node (and its subtree) as a child; an instance that reaches one of its own ancestors is a
-``cyclic_hierarchy``. The result is a :class:`~mobjaverse.readers.gltf_scene.Hierarchy`, the node graph the
+``cyclic_hierarchy``. The result is a :class:`~mobjaverse.readers.scene.Hierarchy`, the node graph the
 glTF reader uses too, so rigs are built the same way for both formats.
 """
 
@@ -18,7 +18,7 @@ import numpy as np
 from .. import quat
 from .base import IngestError
 from .collada_xml import Document, convert_frames, finite, floats
-from .gltf_scene import Hierarchy
+from .scene import Hierarchy
 
 #: transform element -> number of values
 TRANSFORMS = {"matrix": 16, "translate": 3, "rotate": 4, "scale": 3, "lookat": 9, "skew": 7}

@@ -123,8 +123,7 @@ def read_geometry(doc: Document, geom: ET.Element) -> Geometry:
     if pos.ndim != 2 or pos.shape[1] < 3:
         raise IngestError("parse_error", f"{what}: positions are not 3-vectors", doc.path)
     pos = finite(pos[:, :3], f"{what} positions", doc.path)
-    if len(pos) > doc.limits.max_vertices:
-        raise IngestError("too_large", f"{what}: {len(pos)} vertices (limit {doc.limits.max_vertices})", doc.path)
+    doc.limits.check("vertices", len(pos), doc.path, what)
     tris, uv_rows, uv_src = [], [], None
     for prim in mesh:
         if prim.tag not in PRIMITIVES:
@@ -140,8 +139,7 @@ def read_geometry(doc: Document, geom: ET.Element) -> Geometry:
                 uv_src = src
                 uv_rows.append((t[:, :, found["VERTEX"][1]], t[:, :, found["TEXCOORD"][1]]))
     faces = np.concatenate(tris) if tris else np.zeros((0, 3), dtype=np.int64)
-    if len(faces) > doc.limits.max_faces:
-        raise IngestError("too_large", f"{what}: {len(faces)} triangles (limit {doc.limits.max_faces})", doc.path)
+    doc.limits.check("faces", len(faces), doc.path, what)
     if faces.size and (faces.min() < 0 or faces.max() >= len(pos)):
         raise IngestError("bad_reference", f"{what}: a face names a vertex outside [0, {len(pos)})", doc.path)
     uvs = _vertex_uvs(doc, what, len(pos), uv_src, uv_rows) if "TEXCOORD" not in vin else None
@@ -205,8 +203,7 @@ def read_skin(doc: Document, controller: ET.Element) -> SkinData:
     names = doc.input_source(jin["JOINT"], what)
     if not isinstance(names, list) or not names:
         raise IngestError("bad_skin", f"{what}: the JOINT source is not a non-empty name list", doc.path)
-    if len(names) > doc.limits.max_joints:
-        raise IngestError("too_large", f"{what}: {len(names)} joints (limit {doc.limits.max_joints})", doc.path)
+    doc.limits.check("joints", len(names), doc.path, what)
     by_idref = doc.ref(jin["JOINT"].get("source"), what).find("IDREF_array") is not None
     ibm = _matrices(doc.input_source(jin["INV_BIND_MATRIX"], what), len(names), f"{what} inverse bind matrices", doc)
     if np.any(np.abs(np.linalg.det(ibm[:, :3, :3])) < 1e-12):

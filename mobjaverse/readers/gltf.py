@@ -40,20 +40,10 @@ from .base import (
 from .gltf_anim import Animation, group_animations, load_animations, local_matrices
 from .gltf_io import Document, index, load_document
 from .gltf_mesh import skin_surface
-from .gltf_scene import SYNTHETIC, Hierarchy, Rig, build_hierarchy, make_rig, rest_from_matrices, scene_members
+from .gltf_scene import build_hierarchy, scene_members
+from .scene import Hierarchy, Rig, make_rig, rest_from_matrices, rig_world
 
 log = logging.getLogger(__name__)
-
-
-def _world_of(h: Hierarchy, rig: Rig, animated: dict[int, np.ndarray] | None, frames: int | None) -> np.ndarray:
-    """``(J, 4, 4)`` (static) or ``(T, J, 4, 4)`` world matrices of the rig's joints."""
-    world = h.world([n for n in rig.nodes if n != SYNTHETIC], animated)
-    shape = (len(rig.nodes), 4, 4) if frames is None else (frames, len(rig.nodes), 4, 4)
-    out = np.broadcast_to(np.eye(4), shape).copy()
-    for j, n in enumerate(rig.nodes):
-        if n != SYNTHETIC:
-            out[..., j, :, :] = world[n]
-    return out
 
 
 def _skin_rig(doc: Document, h: Hierarchy, k: int) -> tuple[Rig, np.ndarray, np.ndarray, np.ndarray]:
@@ -62,12 +52,11 @@ def _skin_rig(doc: Document, h: Hierarchy, k: int) -> tuple[Rig, np.ndarray, np.
     joints = [index(j, len(h.parents), f"skin {k} joint", doc.path) for j in skin.get("joints") or []]
     if not joints:
         raise IngestError("bad_skin", f"skin {k} has no joints", doc.path)
-    if len(joints) > doc.limits.max_joints:
-        raise IngestError("too_large", f"skin {k} has {len(joints)} joints (limit {doc.limits.max_joints})", doc.path)
+    doc.limits.check("joints", len(joints), doc.path, f"skin {k}")
     rig = make_rig(h, joints, doc.path)
     pos = rig.joint_of()
     joint_map = np.array([pos[n] for n in joints], dtype=np.int64)
-    rest = _world_of(h, rig, None, None)
+    rest = rig_world(h, rig, None, None)
     to_model = np.eye(4)
     if skin.get("inverseBindMatrices") is not None:
         ibm = doc.accessor(skin["inverseBindMatrices"])
@@ -94,7 +83,7 @@ def _times(group: list[Animation], fps: float, sample_times, doc: Document) -> n
 
 def _motion(h: Hierarchy, rig: Rig, skeleton: Skeleton, channels, ts: np.ndarray, fps: float) -> Motion:
     """Local rotations and elastic offsets whose FK gives the joints' world transforms at times ``ts``."""
-    world = _world_of(h, rig, local_matrices(h, channels, ts), len(ts))  # (T, J, 4, 4)
+    world = rig_world(h, rig, local_matrices(h, channels, ts), len(ts))  # (T, J, 4, 4)
     s = skeleton
     return Motion(fps, *kinematics.inverse_matrices(s.parents, s.rest_rotations, s.rest_positions, world))
 
@@ -133,10 +122,9 @@ def _read(path: Path, fps: float, limits: Limits, sample_times) -> ReadResult:
         if not anims:
             raise IngestError("no_skeleton", "the file has neither a skin nor an animation", path)
         members = sorted(scene_members(doc, h))  # node order, which writers usually make parent-first
-        if len(members) > limits.max_joints:
-            raise IngestError("too_large", f"{len(members)} nodes exceed the joint limit {limits.max_joints}", path)
+        limits.check("joints", len(members), path, "scene nodes")
         rig = make_rig(h, members, path)
-        rest_m, rest_p = rest_from_matrices(_world_of(h, rig, None, None))
+        rest_m, rest_p = rest_from_matrices(rig_world(h, rig, None, None))
         skel = Skeleton(rig.parents, rest_m, rest_p, rig.names)
         aid = asset_id(sha, 0, 1)
         result.assets.append(Asset(aid, skel, prov, meta={"joint_nodes": list(rig.nodes), "skin": None}))

@@ -16,7 +16,7 @@ import numpy as np
 from .. import quat
 from .base import IngestError
 from .gltf_io import Document, index
-from .gltf_scene import Hierarchy
+from .scene import Hierarchy
 
 PATH_SIZES = {"translation": 3, "rotation": 4, "scale": 3}
 INTERPOLATIONS = ("LINEAR", "STEP", "CUBICSPLINE")

@@ -98,8 +98,7 @@ def skin_surface(doc: Document, skin_index: int, joint_map: np.ndarray, num_join
                 raise IngestError("parse_error", f"{what} POSITION is not VEC3", doc.path)
             nv = len(pos)
             total_v += nv
-            if total_v > lim.max_vertices:
-                raise IngestError("too_large", f"more than {lim.max_vertices} vertices", doc.path)
+            lim.check("vertices", total_v, doc.path)
             mode = prim.get("mode", TRIANGLES)
             idx = np.arange(nv) if prim.get("indices") is None else doc.accessor(prim["indices"])[:, 0]
             if len(idx) and (idx.min() < 0 or idx.max() >= nv):
@@ -110,8 +109,7 @@ def skin_surface(doc: Document, skin_index: int, joint_map: np.ndarray, num_join
                 warnings.append(f"{what} has mode {mode} (points or lines): vertices kept, no faces")
                 f = np.zeros((0, 3), np.int64)
             total_f += len(f)
-            if total_f > lim.max_faces:
-                raise IngestError("too_large", f"more than {lim.max_faces} faces", doc.path)
+            lim.check("faces", total_f, doc.path)
             if prim.get("targets"):
                 warnings.append(f"{what} has {len(prim['targets'])} morph targets; ignored")
             base = sum(len(v) for v in verts)

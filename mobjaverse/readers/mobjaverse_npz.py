@@ -263,8 +263,8 @@ def _mesh(d: dict, to_y_up, limits: Limits, path, warnings: list[str], num_joint
         return None, None, {}
     verts = np.asarray(verts, np.float64).reshape(-1, 3)
     faces = np.asarray(faces).reshape(-1, 3).astype(np.int64)
-    if len(verts) > limits.max_vertices or len(faces) > limits.max_faces:
-        raise IngestError("too_large", f"{len(verts)} vertices / {len(faces)} faces exceed the limits", path)
+    limits.check("vertices", len(verts), path)
+    limits.check("faces", len(faces), path)
     if not np.all(np.isfinite(verts)):
         raise IngestError("non_finite", "vertices hold NaN or infinity", path)
     n, meta = len(verts), {}
@@ -348,8 +348,8 @@ def read_npz(path: str | os.PathLike, *, fps: float = RELEASE_FPS, limits: Limit
     except (ValueError, TypeError) as e:
         raise IngestError("parse_error", f"bad skeleton arrays: {e}", path) from e
     j = len(parents)
-    if j > limits.max_joints or len(basis) > limits.max_frames:
-        raise IngestError("too_large", f"{j} joints, {len(basis)} frames exceed the limits", path)
+    limits.check("joints", j, path)
+    limits.check("frames", len(basis), path)
     if local.shape[0] != j or basis.shape[1:] != (j, 4, 4):
         raise IngestError("parse_error", f"matrix_local {local.shape} / matrix_basis {basis.shape} for {j} joints",
                           path)  # fmt: skip

@@ -239,8 +239,7 @@ def _read_skeleton(stage, cache, prim, skinning, conv, fps, limits, sample_times
     tokens = [str(t) for t in query.GetJointOrder()]
     if not tokens:
         raise _Skip("empty_skeleton", f"skeleton {name} has no joints")
-    if len(tokens) > limits.max_joints:
-        raise IngestError("too_large", f"skeleton {name} has {len(tokens)} joints, limit {limits.max_joints}", path)
+    limits.check("joints", len(tokens), path, f"skeleton {name}")
     order, parents, synthetic = parents_first(np.asarray(query.GetTopology().GetParentIndices(), np.int64), path,
                                               name)  # fmt: skip
     anim = query.GetAnimQuery()
