@@ -17,10 +17,16 @@ from .readers.base import Limits
 
 def _ingest(args: argparse.Namespace) -> int:
     from .ingest import IngestOptions, ingest
+    from .units import parse_unit_overrides
 
     limits = Limits(max_file_bytes=int(args.max_file_mb * (1 << 20)))
+    try:
+        units = parse_unit_overrides(args.units)
+    except ValueError as e:
+        logging.getLogger("mobjaverse").error("%s", e)
+        return 2
     opts = IngestOptions(fps=args.fps, engine=args.engine, licence=args.licence, limits=limits,
-                         blender_timeout_s=args.timeout, blender_memory_mb=args.memory_mb)  # fmt: skip
+                         blender_timeout_s=args.timeout, blender_memory_mb=args.memory_mb, units=units)  # fmt: skip
     try:
         summary = ingest(args.paths, args.out, workers=args.workers, task_size=args.task_size, options=opts,
                          progress=not args.quiet)  # fmt: skip
@@ -66,6 +72,9 @@ def build_parser() -> argparse.ArgumentParser:
     ing.add_argument("--timeout", type=float, default=300.0, help="seconds per asset in a Blender worker")
     ing.add_argument("--memory-mb", type=int, default=4096, help="memory limit of a Blender worker")
     ing.add_argument("--max-file-mb", type=float, default=2048, help="files larger than this fail as too_large")
+    ing.add_argument("--units", action="append", default=[], metavar="PATTERN=UNIT",
+                     help="the length unit of BVH files whose path matches PATTERN (m, cm, mm, inch, cmu); "
+                          "repeatable, first match wins; others are guessed (evidence in clip meta)")  # fmt: skip
     ing.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     ing.set_defaults(func=_ingest)
     info = sub.add_parser("info", help="summary of a dataset folder")

@@ -27,6 +27,7 @@ from .data import InvalidData, ReadResult
 from .readers import READERS, engine_for, read_file
 from .readers.base import DEFAULT_LIMITS, IngestError, Limits, sha256_file
 from .shards import ShardReader, ShardWriter, shard_files
+from .units import unit_override
 
 log = logging.getLogger(__name__)
 
@@ -75,6 +76,7 @@ class IngestOptions:
     limits: Limits = DEFAULT_LIMITS
     blender_timeout_s: float = 300.0
     blender_memory_mb: int = 4096
+    units: tuple[tuple[str, str], ...] = ()  # (pattern, unit) overrides, see mobjaverse.units
 
 
 @dataclass
@@ -188,7 +190,9 @@ class _TaskOutput:
 
 def _read_one(path: Path, options: IngestOptions) -> ReadResult | BaseException:
     try:
-        return read_file(path, fps=options.fps, engine=options.engine, limits=options.limits)
+        unit = unit_override(path, options.units) if options.engine != "blender" else None
+        extra = {} if unit is None else {"units": unit}
+        return read_file(path, fps=options.fps, engine=options.engine, limits=options.limits, **extra)
     except (IngestError, InvalidData) as e:
         return e
     except MemoryError:

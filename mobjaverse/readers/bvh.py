@@ -14,8 +14,10 @@ What it accepts (docs/readers-bvh-npz.md has the full contract):
 - A ``Frames:`` count that disagrees with the rows that follow: the rows win, with a warning. A partial last
   row is dropped with a warning.
 
-Units and axes: ``units`` in ``auto, m, cm, mm, inch``; ``auto`` picks by the rest skeleton's size (largest
-bounding-box side of the rest joints, file units), see :func:`auto_unit_scale`. ``up="z"`` maps a Z-up file
+Units and axes: ``units`` in ``auto, m, cm, mm, inch, cmu``; ``auto`` (:func:`detect_units`) takes the CMU
+database's unit for its skeletons, else picks by the rest skeleton's size (largest bounding-box side of the
+rest joints, file units, :func:`auto_unit_scale`), and records what it measured and which rule decided in
+the clip's ``meta["units_evidence"]``. ``up="z"`` maps a Z-up file
 to Y-up with ``(x, y, z) -> (x, z, -y)``. Time: source fps is ``1 / Frame Time`` (snapped to an integer when
 within 1e-4 relative), kept as ``Provenance.source_fps``; the motion is resampled to ``fps`` (slerp rotations,
 lerp translations) unless ``sample_times`` (seconds from the first frame) is given.
@@ -41,7 +43,16 @@ log = logging.getLogger(__name__)
 MAX_LINE_CHARS = 4 << 20
 #: Longest joint name, in tokens, before a missing ``{`` is called a parse error.
 MAX_NAME_TOKENS = 16
-UNIT_SCALES = {"m": 1.0, "cm": 0.01, "mm": 0.001, "inch": 0.0254}
+#: metres per file unit. ``cmu``: the CMU motion capture database's ASF unit (``length 0.45`` of an inch, so one
+#: unit is 0.0254 / 0.45 m), which the widely used cgspeed BVH conversion of it keeps.
+UNIT_SCALES = {"m": 1.0, "cm": 0.01, "mm": 0.001, "inch": 0.0254, "cmu": 0.0254 / 0.45}
+#: joint names of the cgspeed conversion of the CMU database (the ASF bone names); most must be present, with
+#: the zero-length hip joints that only that conversion has, for ``auto`` to pick ``cmu``.
+CMU_JOINTS = frozenset({"Hips", "LHipJoint", "LeftUpLeg", "LeftLeg", "LeftFoot", "LeftToeBase", "RHipJoint",
+                        "RightUpLeg", "RightLeg", "RightFoot", "RightToeBase", "LowerBack", "Spine", "Spine1",
+                        "Neck", "Neck1", "Head", "LeftShoulder", "LeftArm", "LeftForeArm", "LeftHand",
+                        "LeftFingerBase", "LFingers", "LThumb", "RightShoulder", "RightArm", "RightForeArm",
+                        "RightHand", "RightFingerBase", "RFingers", "RThumb"})  # fmt: skip
 #: ``auto`` units: (upper bound on the rest skeleton's size in file units, unit). The bounds sit at the
 #: geometric means between the sizes a 0.3 to 3 m creature has in neighbouring units.
 AUTO_UNITS = ((8.0, "m"), (80.0, "inch"), (800.0, "cm"), (float("inf"), "mm"))
@@ -289,6 +300,36 @@ def auto_unit_scale(size: float) -> tuple[str, float]:
     return "mm", UNIT_SCALES["mm"]  # pragma: no cover - the last bound is infinite
 
 
+def detect_units(joints: list[BvhJoint], rest: np.ndarray, up: str) -> tuple[str, dict]:
+    """The unit ``auto`` picks for a parsed file, and the evidence: what was measured and which rule decided.
+
+    Rules, in order: a skeleton of the CMU database's cgspeed conversion (its joint names and its zero-length
+    hip joints) is in CMU units; otherwise the rest skeleton's largest bounding-box side decides
+    (:data:`AUTO_UNITS`). ``rest`` is ``(J, 3)`` rest joint positions in file units and axes.
+    """
+    parents = np.array([jt.parent for jt in joints])
+    bones = np.linalg.norm(rest[1:] - rest[parents[1:]], axis=-1) if len(joints) > 1 else np.zeros(1)
+    size = float(np.ptp(rest, axis=0).max())
+    height = float(np.ptp(rest[:, 2 if up == "z" else 1]))
+    names = {jt.name for jt in joints}
+    zero_hips = [jt.name for jt in joints if jt.name in ("LHipJoint", "RHipJoint") and not np.any(jt.offset)]
+    if len(names & CMU_JOINTS) >= 0.8 * len(CMU_JOINTS) and len(zero_hips) == 2:
+        unit, rule = "cmu", "cmu_skeleton: the joint names and zero-length hip joints of the CMU database's BVH"
+    else:
+        unit = auto_unit_scale(size)[0]
+        bound = next(b for b, u in AUTO_UNITS if u == unit)
+        rule = f"skeleton_size: largest rest side {size:.4g} file units, below {bound:g} means {unit}"
+    nonzero = bones[bones > 0]
+    evidence = {
+        "rule": rule,
+        "size_file_units": size,
+        "height_file_units": height,
+        "median_bone_file_units": float(np.median(nonzero)) if len(nonzero) else 0.0,
+        "height_m_if": {u: height * s for u, s in UNIT_SCALES.items()},
+    }
+    return unit, evidence
+
+
 def resample_local(rot: np.ndarray, trans: np.ndarray, src_fps: float, times: np.ndarray):
     """Resample frames ``k / src_fps``: rotations ``(N, J, 4)`` by slerp, translations ``(N, J, 3)`` by lerp.
 
@@ -327,7 +368,8 @@ def read_bvh(path: str | os.PathLike, *, fps: float = 30.0, limits: Limits = DEF
         limits: caps on joints, frames, duration and file size.
         sample_times: optional sample times in seconds from the first frame, overriding the ``fps`` grid
             (the clip's ``fps`` is still ``fps``); used by tests to sample at the source's key times.
-        units: ``auto``, ``m``, ``cm``, ``mm`` or ``inch``: the file's length unit.
+        units: ``auto`` (:func:`detect_units`; the evidence goes to ``meta["units_evidence"]``) or one of
+            :data:`UNIT_SCALES` (``m``, ``cm``, ``mm``, ``inch``, ``cmu``): the file's length unit.
         up: ``y`` or ``z``: the file's up axis.
 
     Raises:
@@ -336,7 +378,7 @@ def read_bvh(path: str | os.PathLike, *, fps: float = 30.0, limits: Limits = DEF
     """
     path = Path(path)
     if units not in ("auto", *UNIT_SCALES):
-        raise ValueError(f"units must be auto, m, cm, mm or inch, got {units!r}")
+        raise ValueError(f"units must be auto or one of {sorted(UNIT_SCALES)}, got {units!r}")
     if up not in ("y", "z"):
         raise ValueError(f"up must be 'y' or 'z', got {up!r}")
     bvh = parse_bvh(path, limits)
@@ -346,8 +388,11 @@ def read_bvh(path: str | os.PathLike, *, fps: float = 30.0, limits: Limits = DEF
     rest_file = np.zeros_like(offsets)
     for k in range(len(joints)):
         rest_file[k] = offsets[k] + (rest_file[parents[k]] if parents[k] >= 0 else 0)
-    size = float(np.ptp(rest_file, axis=0).max())
-    unit, scale = auto_unit_scale(size) if units == "auto" else (units, UNIT_SCALES[units])
+    if units == "auto":
+        unit, evidence = detect_units(joints, rest_file, up)
+    else:
+        unit, evidence = units, {"rule": "given: units passed to the reader (an ingest --units override)"}
+    scale = UNIT_SCALES[unit]
     axes = Z_UP_TO_Y_UP if up == "z" else np.eye(3)
     q_axes = quat.from_matrix(axes)
 
@@ -378,6 +423,7 @@ def read_bvh(path: str | os.PathLike, *, fps: float = 30.0, limits: Limits = DEF
             "units": unit,
             "unit_scale": scale,
             "units_auto": units == "auto",
+            "units_evidence": evidence,
             "up_axis": up,
             "source_num_frames": len(rot),
             "source_frame_time": bvh.frame_time,

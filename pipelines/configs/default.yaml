@@ -29,11 +29,19 @@ stages:
     heading: auto             # auto | trajectory | root | none
     min_travel: 0.1
   - stage: categories        # a documented heuristic where metadata has no label: see pipelines/stages/categories.py
-    ground_tol: 0.15          # leaves this close to the lowest joint (fraction of extent) are feet
-    foot_span: 3              # feet this few bones apart are one foot
-    wing_ratio: 1.5
+    ground_tol: 0.15          # a joint this close to the ground (fraction of the body height) touches it ...
+    min_contact: 0.1          # ... and is a foot when it does in this fraction of the frames
+    foot_height: 0.2          # feet joined by a path below this fraction of the height are one foot
+    leg_rise: 0.12            # a foot is a leg when the body above it rises this fraction of the extent
+    wing_ratio: 1.6           # two legs and arms reaching further than this times the legs: avian
+    upright: 0.5              # two legs and a pelvis-to-arms body rising less than this (sine): avian
     flat_ratio: 0.35
     min_chain: 5
+  - stage: check_scale       # warning rows only: implausible sizes in metres, and units the reader guessed
+    biped_min_m: 0.3
+    biped_max_m: 3.0
+    min_bone_m: 1.0e-4
+    max_bone_m: 100.0
   - stage: dedupe
     tolerance: 1.0e-3
   - stage: split

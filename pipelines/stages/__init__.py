@@ -8,6 +8,7 @@ REGISTRY: dict[str, str] = {
     "merge_static_frames": "pipelines.stages.merge_static:MergeStaticFrames",
     "standardise": "pipelines.stages.standardise:Standardise",
     "categories": "pipelines.stages.categories:Categories",
+    "check_scale": "pipelines.stages.check_scale:CheckScale",
     "dedupe": "pipelines.stages.dedupe:Dedupe",
     "split": "pipelines.stages.split:Split",
     "stats": "pipelines.stages.stats:Stats",

@@ -119,7 +119,7 @@ def _tables(run: Path, stage_names: list[str]) -> dict[str, bytes]:
 
 def test_finished_run_layout(curated, small_pipeline, ingest):
     names = [d.name for d in small_pipeline.stage_dirs(curated).values()]
-    assert names[0] == "01_validate_tree" and names[-1] == "09_stats"
+    assert names[0] == "01_validate_tree" and names[-1] == "10_stats"
     for d in names:
         assert (curated / d / STAGE_FILE).is_file(), d
         assert json.loads((curated / d / "_config.json").read_text())["stage"] == d[3:]
@@ -135,13 +135,13 @@ def test_finished_run_layout(curated, small_pipeline, ingest):
         listed = sorted(f for m in markers for f in json.loads((curated / d / "_done" / m).read_text())["files"])
         assert on_disk == listed  # nothing else, no temporary files
         assert not list((curated / d).rglob(".*.tmp*"))
-    for d in ("07_dedupe", "08_split"):
+    for d in ("08_dedupe", "09_split"):
         assert (curated / d / "_plan.json").is_file()
     assert {p.name for p in (curated / "report").iterdir()} >= {"report.md", "report.json", "categories.png",
                                                                  "joints.png", "drops.png"}  # fmt: skip
     # the published table is the split stage's output, and every clip has a split
     published = ShardReader(curated, "clips")
-    final = ShardReader(curated / "08_split", "clips")
+    final = ShardReader(curated / "09_split", "clips")
     assert len(published) == len(final) > 0
     assert set(published.read_column("split").to_pylist()) <= {"train", "val_seen", "val_unseen"}
     assert len(ShardReader(curated, "assets")) == len(ShardReader(ingest[0], "assets"))

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from mobjaverse import quat, records, synthetic
-from mobjaverse.data import Clip, InvalidData, Motion, Skeleton
+from mobjaverse.data import Clip, InvalidData, Motion, Provenance, Skeleton
 from mobjaverse.shards import ShardReader
 from pipelines.base import Drop
 from pipelines.fixtures import add_pseudo_roots, add_zero_weight_leaves, hold_frames
@@ -262,16 +262,27 @@ def creature(legs: int, leg_len: int = 3) -> Skeleton:
     return Skeleton(np.array(parents), quat.identity((len(parents),)), np.array(pos))
 
 
+def posed(skel: Skeleton, frames: int = 4) -> Clip:
+    """A clip that holds the rest pose of ``skel``."""
+    j = skel.num_joints
+    motion = Motion(30.0, quat.identity((frames, j)), np.zeros((frames, j, 3), np.float32))
+    prov = Provenance("test://rig", "0" * 64, "synthetic")
+    return Clip("rig/0000", "rig", "rest", skel, motion, prov, np.ones(j, np.float32), {})
+
+
 @pytest.mark.parametrize("legs,expected", [(2, "biped"), (4, "quadruped"), (6, "hexapod"), (8, "octopod")])
 def test_category_from_legs(legs, expected):
-    f = skeleton_features(creature(legs))
-    assert f["legs"] == legs and f["symmetry"] == 1.0
+    f = skeleton_features(posed(creature(legs)))
+    assert f["legs"] == legs
     assert infer_category(f) == expected
 
 
 def test_category_chain_and_metadata():
-    chain = Skeleton(np.arange(-1, 7), quat.identity((8,)), np.stack([np.zeros(8), np.zeros(8), np.arange(8.0)], 1))
-    assert infer_category(skeleton_features(chain)) == "serpentine"
+    flat = np.stack([np.zeros(8), np.zeros(8), np.arange(8.0)], 1)
+    chain = Skeleton(np.arange(-1, 7), quat.identity((8,)), flat)
+    assert infer_category(skeleton_features(posed(chain))) == "serpentine"
+    standing = Skeleton(np.arange(-1, 7), quat.identity((8,)), flat[:, [0, 2, 1]])
+    assert infer_category(skeleton_features(posed(standing))) == "others"  # an upright chain is no snake
     clip = synthetic.make_clip(1, num_joints=8, category="avian")
     out, dec = run(Categories(), clip)
     assert dec is None and out.meta["category"] == "avian" and out.meta["category_inferred"] is False

@@ -158,8 +158,12 @@ def test_cmu_default_read_resamples_and_converts_units():
     metres = read_bvh(path, units="m", sample_times=key_times(2752, 120.0)).clips[0].world()[1]
     clip = read_file(path).clips[0]  # auto units, 30 fps
     assert clip.motion.fps == 30.0 and clip.motion.num_frames == 688  # every 4th of 2752 frames at 120 fps
-    assert clip.meta["units"] == "inch" and clip.meta["unit_scale"] == 0.0254  # a 26-unit skeleton
-    np.testing.assert_allclose(clip.world()[1], 0.0254 * metres[::4], atol=1e-5)
+    # the CMU database's own unit (an inch / 0.45), recognised from its skeleton: 1.45 m, not 0.65 m as inches
+    assert clip.meta["units"] == "cmu" and clip.meta["unit_scale"] == pytest.approx(0.0254 / 0.45)
+    ev = clip.meta["units_evidence"]
+    assert ev["rule"].startswith("cmu_skeleton") and ev["height_m_if"]["inch"] < 0.7
+    assert 1.4 < np.ptp(clip.skeleton.rest_positions[:, 1]) < 1.9
+    np.testing.assert_allclose(clip.world()[1], 0.0254 / 0.45 * metres[::4], atol=1e-5)
     np.testing.assert_array_equal(clip.meta["source_frames"], np.arange(0, 2752, 4))
 
 
@@ -189,6 +193,10 @@ def test_units_and_z_up(tmp_path):
     big = [dict(jt, offset=[100 * v for v in jt["offset"]]) for jt in MIXED]  # a 1.3 m skeleton in cm
     auto = read_bvh(write(tmp_path, bvh_text(big, values), "big.bvh")).clips[0]
     assert auto.meta["units"] == "cm" and auto.meta["units_auto"]
+    ev = auto.meta["units_evidence"]
+    assert ev["rule"].startswith("skeleton_size") and ev["size_file_units"] > 100
+    assert ev["height_m_if"]["cm"] == pytest.approx(np.ptp(auto.skeleton.rest_positions[:, 1]), rel=1e-5)
+    assert "given" in cm.meta["units_evidence"]["rule"]
 
 
 def test_resampling_slerps_between_keys(tmp_path):
