@@ -40,6 +40,7 @@ from .tasks import (
     worker,
 )
 from .tasks.stage import is_done, run_stage
+from .units import unit_override
 
 log = logging.getLogger(__name__)
 
@@ -88,6 +89,7 @@ class IngestOptions:
     limits: Limits = DEFAULT_LIMITS
     blender_timeout_s: float = 300.0
     blender_memory_mb: int = 4096
+    units: tuple[tuple[str, str], ...] = ()  # (pattern, unit) overrides, see mobjaverse.units
 
 
 @dataclass
@@ -255,7 +257,9 @@ class IngestStage(TaskStage):
 
 def _read_one(path: Path, options: IngestOptions) -> ReadResult | BaseException:
     try:
-        return read_file(path, fps=options.fps, engine=options.engine, limits=options.limits)
+        unit = unit_override(path, options.units) if options.engine != "blender" else None
+        extra = {} if unit is None else {"units": unit}
+        return read_file(path, fps=options.fps, engine=options.engine, limits=options.limits, **extra)
     except (IngestError, InvalidData) as e:
         return e
     except MemoryError:

@@ -113,7 +113,7 @@ def _tables(run: Path, stage_names: list[str] | None = None) -> dict[str, bytes]
 
 def test_finished_run_layout(curated, small_pipeline, ingest):
     names = [d.name for d in small_pipeline.stage_dirs(curated).values()]
-    assert names[0] == "01_validate_tree" and names[-1] == "09_stats"
+    assert names[0] == "01_validate_tree" and names[-1] == "10_stats"
     for d in names:
         assert (curated / d / STAGE_FILE).is_file(), d
         assert json.loads((curated / d / "_config.json").read_text())["stage"] == d[3:]
@@ -133,17 +133,17 @@ def test_finished_run_layout(curated, small_pipeline, ingest):
         on_disk = sorted(f"decisions/{p.name}" for p in (curated / "decisions").glob(f"{d}-*.parquet"))
         assert on_disk == sorted(listed)  # nothing else, no temporary files
         assert not list((curated / d).rglob(".*.tmp*"))
-    for d in ("07_dedupe", "08_split"):
+    for d in ("08_dedupe", "09_split"):
         assert (curated / d / "_plan.json").is_file()
     assert {p.name for p in (curated / "report").iterdir()} >= {"report.md", "report.json", "categories.png",
                                                                  "joints.png", "drops.png"}  # fmt: skip
     # one clip table in the whole folder: the split stage's output, moved into clips/
     assert [p for p in curated.rglob("clips") if p.is_dir()] == [curated / "clips"]
-    split_files = [f for m in sorted((curated / "08_split" / "_done").iterdir())
+    split_files = [f for m in sorted((curated / "09_split" / "_done").iterdir())
                    for f in json.loads(m.read_text())["files"] if f.startswith("task-")]  # fmt: skip
     assert [p.name for p in shard_files(curated, "clips")] == split_files
     published = ShardReader(curated, "clips")
-    assert len(published) == json.loads((curated / "08_split" / STAGE_FILE).read_text())["rows_out"] > 0
+    assert len(published) == json.loads((curated / "09_split" / STAGE_FILE).read_text())["rows_out"] > 0
     assert set(published.read_column("split").to_pylist()) <= {"train", "val_seen", "val_unseen"}
     assert len(ShardReader(curated, "assets")) == len(ShardReader(ingest[0], "assets"))
 
