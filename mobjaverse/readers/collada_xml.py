@@ -1,8 +1,10 @@
 """Collada documents: safe XML parsing, ``#id`` references, typed sources and the asset's unit and up axis.
 
-The XML is untrusted. A document type declaration is refused before anything is parsed (``unsafe_xml``):
-without one there can be no entity declarations, so no entity-expansion bomb and no external entity. The
-tag namespace (Collada 1.4 or 1.5) is stripped once, so the rest of the reader works with bare tag names.
+The XML is untrusted. It is parsed by ``defusedxml`` (a maintained guard around the standard parser), which
+refuses any entity declaration and any external reference (DTD, entity or XInclude) as ``unsafe_xml``: no
+entity-expansion bomb, no file or network read. A bare ``<!DOCTYPE COLLADA>`` without declarations is harmless
+and accepted. The tag namespace (Collada 1.4 or 1.5) is stripped once, so the rest of the reader works with bare
+tag names.
 """
 
 from __future__ import annotations
@@ -14,6 +16,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from defusedxml import DefusedXmlException
+from defusedxml import ElementTree as SafeET
 
 from ..quat import X_UP_TO_Y_UP, Z_UP_TO_Y_UP
 from .base import IngestError, Limits
@@ -21,7 +25,6 @@ from .base import IngestError, Limits
 _DECL_ENCODING = re.compile(rb"""^<\?xml[^>]*encoding\s*=\s*["']([A-Za-z0-9._\-]+)["']""")
 _BOMS = ((codecs.BOM_UTF32_LE, "utf-32"), (codecs.BOM_UTF32_BE, "utf-32"), (codecs.BOM_UTF8, "utf-8-sig"),
          (codecs.BOM_UTF16_LE, "utf-16"), (codecs.BOM_UTF16_BE, "utf-16"))  # fmt: skip
-_UNSAFE = re.compile(r"<!\s*(DOCTYPE|ENTITY)", re.IGNORECASE)
 
 
 def _decode(raw: bytes, path: Path) -> str:
@@ -146,10 +149,10 @@ class Document:
 def load_document(path: Path, raw: bytes, limits: Limits) -> Document:
     """Parse ``raw`` (the file's bytes) into a :class:`Document`; nothing outside ``path``'s folder is read."""
     text = _decode(raw, path)
-    if _UNSAFE.search(text):
-        raise IngestError("unsafe_xml", "the document declares a DOCTYPE or ENTITY, which is refused", path)
     try:
-        root = ET.fromstring(text)
+        root = SafeET.fromstring(text, forbid_dtd=False, forbid_entities=True, forbid_external=True)
+    except DefusedXmlException as e:
+        raise IngestError("unsafe_xml", f"refused by defusedxml: {type(e).__name__} ({e})", path) from e
     except ET.ParseError as e:
         raise IngestError("parse_error", f"not well-formed XML: {e}", path) from e
     ids: dict[str, ET.Element] = {}

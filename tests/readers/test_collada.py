@@ -435,6 +435,22 @@ def test_entity_bomb_and_external_entity_are_refused(tmp_path):
     fails(p, "unsafe_xml")
 
 
+
+def test_parameter_entity_and_external_dtd_are_refused_and_bare_doctype_is_read(tmp_path):
+    """defusedxml refuses every entity declaration (parameter entities too) and external DTD subsets; a bare
+    DOCTYPE declares nothing and the document is read as usual."""
+    p = tmp_path / "pe.dae"
+    p.write_text('<?xml version="1.0"?><!DOCTYPE x [<!ENTITY % p SYSTEM "file:///etc/passwd"> %p;]><COLLADA/>')
+    fails(p, "unsafe_xml")
+    p.write_text('<?xml version="1.0"?><!DOCTYPE x [<!ENTITY  lol "lol">]><COLLADA/>')  # spaces do not hide it
+    fails(p, "unsafe_xml")
+    good = make(tmp_path).read_text()
+    head, rest = good.split("?>", 1) if good.startswith("<?xml") else ("", good)
+    bare = tmp_path / "bare.dae"
+    bare.write_text((head + "?>" if head else "") + "<!DOCTYPE COLLADA>" + rest)
+    res = read_collada(bare)
+    assert res.clips and res.clips[0].skeleton.num_joints == read_collada(make(tmp_path)).clips[0].skeleton.num_joints
+
 def test_cyclic_instance_node(tmp_path):
     fails(make(tmp_path, extra='<instance_node url="#n0"/>'), "cyclic_hierarchy")
 
