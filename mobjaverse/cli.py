@@ -1,22 +1,31 @@
 """``mobjaverse`` command line: ingest assets into shards, and inspect a dataset folder.
 
     mobjaverse ingest PATH... --out DIR [--fps 30] [--workers N] [--engine auto|native|blender]
-    mobjaverse info DIR
-    mobjaverse failures DIR
+    mobjaverse info DIR [--json]
+    mobjaverse failures DIR [--json]
+    mobjaverse publish CURATED --out DIR [--lists] [--split S ...] [--push REPO]
+    mobjaverse export DATASET CLIP_ID --format glb|gltf|bvh --out FILE [--units m|cm]
+
+Every subcommand takes -v/--verbose and -q/--quiet; user errors print one line and exit 2 (docs/cli.md).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
+import os
 import sys
 from pathlib import Path
 
+from . import cliutil
 from .readers.base import Limits
 
 
 def _ingest(args: argparse.Namespace) -> int:
     from .ingest import IngestOptions, ingest
+
+    _check_blender(args)
 
     limits = Limits(max_file_bytes=int(args.max_file_mb * (1 << 20)))
     opts = IngestOptions(fps=args.fps, engine=args.engine, licence=args.licence, limits=limits,
@@ -25,8 +34,7 @@ def _ingest(args: argparse.Namespace) -> int:
         summary = ingest(args.paths, args.out, workers=args.workers, task_size=args.task_size, options=opts,
                          progress=not args.quiet)  # fmt: skip
     except (FileNotFoundError, ValueError) as e:
-        logging.getLogger("mobjaverse").error("%s", e)
-        return 2
+        return cliutil.error("mobjaverse", str(e))
     sys.stdout.write(f"ingested into {args.out}")
     if summary.tasks_skipped:
         sys.stdout.write(f" (resumed: {summary.tasks_skipped} tasks already complete)")
@@ -37,45 +45,93 @@ def _ingest(args: argparse.Namespace) -> int:
 def _info(args: argparse.Namespace) -> int:
     from .ingest import summarise
 
-    sys.stdout.write(summarise(args.dir).table() + "\n")
+    summary = summarise(cliutil.dataset_dir(args.dir))
+    if args.json:
+        cliutil.print_json({f.name: getattr(summary, f.name) for f in dataclasses.fields(summary)})
+        return 0
+    sys.stdout.write(summary.table() + "\n")
     return 0
 
 
 def _failures(args: argparse.Namespace) -> int:
     from .ingest import iter_failures
 
-    for row in iter_failures(args.dir):
+    rows = iter_failures(cliutil.dataset_dir(args.dir))
+    if args.json:
+        keys = ("source_path", "source_format", "reason", "message", "sha256", "log_path")
+        cliutil.print_json([{k: r.get(k) for k in keys} for r in rows])
+        return 0
+    for row in rows:
         sys.stdout.write(f"{row['reason']:<22} {row['source_path']}: {row['message']}\n")
     return 0
 
 
+def _check_blender(args: argparse.Namespace) -> None:
+    """Name the Blender environment (``--blender-python``), and refuse when inputs need one that is missing."""
+    from .readers.blender.pool import ENV_VAR, INSTALL_HINT, blender_python
+
+    if args.blender_python:
+        py = Path(args.blender_python)
+        if not py.is_file():
+            raise cliutil.UserError(f"--blender-python {py}: no such file")
+        os.environ[ENV_VAR] = str(py)  # inherited by the pool (and its worker processes)
+        return
+    if blender_python() is not None:
+        return
+    from .ingest import collect_files, engine_rank
+
+    need = [f for f in collect_files(args.paths, args.engine) if engine_rank(f, args.engine) == 1]
+    if need:
+        raise cliutil.UserError(f"{len(need)} input file(s) need Blender (first: {need[0]}) but no Blender "
+                                f"environment was found: {INSTALL_HINT}, or pass --blender-python")  # fmt: skip
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="mobjaverse", description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    p.add_argument("-v", "--verbose", action="count", default=0, help="more logging (-vv for debug)")
+    p = cliutil.Parser(prog="mobjaverse", description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    cliutil.add_version(p)
+    cliutil.add_verbosity(p, top=True)
     sub = p.add_subparsers(dest="command", required=True)
     ing = sub.add_parser("ingest", help="read files and folders (recursively) into clip, asset and failure shards")
     ing.add_argument("paths", nargs="+", help="files or folders")
     ing.add_argument("--out", required=True, help="dataset folder to write (resumes when rerun with the same inputs)")
-    ing.add_argument("--fps", type=float, default=30.0, help="target frame rate every animation is resampled to")
-    ing.add_argument("--workers", type=int, default=1, help="parallel reader processes (and Blender workers)")
+    ing.add_argument("--fps", type=cliutil.positive_float, default=30.0,
+                     help="target frame rate every animation is resampled to")
+    ing.add_argument("--workers", type=cliutil.positive_int, default=1,
+                     help="parallel reader processes (and Blender workers)")
     ing.add_argument("--engine", choices=["auto", "native", "blender"], default="auto",
                      help="auto: native glTF/BVH/npz, usd-core for USD, Blender for FBX/DAE/.blend/OBJ; "
                           "blender: also glTF and BVH through Blender")  # fmt: skip
-    ing.add_argument("--task-size", type=int, default=32, help="files per resumable task")
+    ing.add_argument("--task-size", type=cliutil.positive_int, default=32, help="files per resumable task")
     ing.add_argument("--licence", default=None, help="licence to record where the source names none")
-    ing.add_argument("--timeout", type=float, default=300.0, help="seconds per asset in a Blender worker")
-    ing.add_argument("--memory-mb", type=int, default=4096, help="memory limit of a Blender worker")
-    ing.add_argument("--max-file-mb", type=float, default=2048, help="files larger than this fail as too_large")
-    ing.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    ing.add_argument("--timeout", type=cliutil.positive_float, default=300.0,
+                     help="seconds per asset in a Blender worker")
+    ing.add_argument("--memory-mb", type=cliutil.positive_int, default=4096, help="memory limit of a Blender worker")
+    ing.add_argument("--max-file-mb", type=cliutil.positive_float, default=2048,
+                     help="files larger than this fail as too_large")
+    ing.add_argument("--blender-python", default=None,
+                     help=f"python of the Blender environment (else ${_BLENDER_ENV}, the config file, .venv-blender)")
+    cliutil.add_verbosity(ing)
     ing.set_defaults(func=_ingest)
     info = sub.add_parser("info", help="summary of a dataset folder")
     info.add_argument("dir", type=Path)
+    cliutil.add_json(info)
+    cliutil.add_verbosity(info)
     info.set_defaults(func=_info)
     fail = sub.add_parser("failures", help="list the files that failed to ingest, with reasons")
     fail.add_argument("dir", type=Path)
+    cliutil.add_json(fail)
+    cliutil.add_verbosity(fail)
     fail.set_defaults(func=_failures)
+    from .publish.cli import register as register_publish
+    from .writers.export import register as register_export
+
+    register_publish(sub)
+    register_export(sub)
     _add_plugin_commands(sub)
     return p
+
+
+_BLENDER_ENV = "MOBJAVERSE_BLENDER_PYTHON"
 
 
 PLUGIN_GROUP = "mobjaverse.commands"
@@ -96,14 +152,17 @@ def _add_plugin_commands(sub) -> None:
         except ImportError as e:
             logging.getLogger("mobjaverse").debug("command %s unavailable: %s", ep.name, e)
             continue
+        before = set(sub.choices)
         register(sub)
+        for name in set(sub.choices) - before:  # one -v/-q spelling on plugin commands too
+            try:
+                cliutil.add_verbosity(sub.choices[name])
+            except argparse.ArgumentError:
+                pass  # the plugin defines its own -v/-q
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    level = logging.WARNING - 10 * min(args.verbose, 2)
-    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
-    return args.func(args)
+    return cliutil.run("mobjaverse", build_parser(), argv)
 
 
 if __name__ == "__main__":

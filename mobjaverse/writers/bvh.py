@@ -9,7 +9,8 @@ Layout choices: rotations as intrinsic Euler angles in a fixed ``order`` (defaul
 the root and on every joint with a non-zero elastic offset (or on all joints, ``positions="all"``); a leaf
 without position channels becomes an ``End Site`` (its rotation moves no joint position, and
 :func:`mobjaverse.readers.bvh.read_bvh` reads an End Site back as a leaf joint at the same place). Lengths are
-written in metres, Y up: read the file back with ``units="m"``. Frame time is ``1 / fps``.
+written in metres (``units="m"``, the default) or centimetres (``units="cm"``, what most BVH tools and mocap
+libraries expect), Y up: read the file back with the same ``units``. Frame time is ``1 / fps``.
 """
 
 from __future__ import annotations
@@ -66,14 +67,20 @@ def _fmt(v) -> str:
     return " ".join(f"{float(x):.9g}" for x in v)
 
 
-def write_bvh(clip: Clip, path: str | os.PathLike, *, order: str = "ZXY", positions: str = "auto") -> np.ndarray:
-    """Write ``clip`` as a BVH file (metres, Y up, frame time ``1 / fps``).
+#: Length units the writer can use: file units per metre.
+UNITS = {"m": 1.0, "cm": 100.0}
+
+
+def write_bvh(clip: Clip, path: str | os.PathLike, *, order: str = "ZXY", positions: str = "auto",
+              units: str = "m") -> np.ndarray:  # fmt: skip
+    """Write ``clip`` as a BVH file (metres or centimetres, Y up, frame time ``1 / fps``).
 
     Args:
         clip: any clip (non-identity rest rotations and elastic offsets included).
         path: the output ``.bvh`` file (written to a temporary name, then renamed).
         order: rotation channel order, a permutation of ``XYZ``.
         positions: ``auto`` (position channels on the root and where offsets are non-zero) or ``all``.
+        units: ``m`` or ``cm``, the unit of every length in the file.
 
     Returns:
         ``(J,)`` the clip's joint index of each joint in file order (End Sites included), which is the joint
@@ -81,6 +88,9 @@ def write_bvh(clip: Clip, path: str | os.PathLike, *, order: str = "ZXY", positi
     """
     if positions not in ("auto", "all"):
         raise ValueError(f"positions must be auto or all, got {positions!r}")
+    if units not in UNITS:
+        raise ValueError(f"units must be one of {sorted(UNITS)}, got {units!r}")
+    k = UNITS[units]
     s, m = clip.skeleton, clip.motion
     parents = s.parents
     rest_rot = s.rest_rotations.astype(np.float64)
@@ -89,8 +99,8 @@ def write_bvh(clip: Clip, path: str | os.PathLike, *, order: str = "ZXY", positi
     g_bvh = quat.mul(g_rot, quat.conj(rest_rot))  # world-aligned frames, (T, J, 4)
     par_bvh = np.where((parents >= 0)[None, :, None], g_bvh[:, np.maximum(parents, 0)], quat.identity((), np.float64))
     local = quat.mul(quat.conj(par_bvh), g_bvh)
-    bone = rest_pos - np.where((parents >= 0)[:, None], rest_pos[np.maximum(parents, 0)], 0.0)  # (J, 3)
-    trans = bone[None] + quat.rotate(rest_rot, m.offsets.astype(np.float64))  # (T, J, 3)
+    bone = k * (rest_pos - np.where((parents >= 0)[:, None], rest_pos[np.maximum(parents, 0)], 0.0))  # (J, 3)
+    trans = bone[None] + k * quat.rotate(rest_rot, m.offsets.astype(np.float64))  # (T, J, 3)
     moving = np.any(m.offsets != 0, axis=(0, 2)) | (positions == "all")
     moving[0] = True
     children: list[list[int]] = [[] for _ in parents]

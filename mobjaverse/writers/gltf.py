@@ -1,4 +1,4 @@
-"""Write a clip (and optionally its asset's mesh and skin) as glTF 2.0: ``.gltf`` with embedded buffers or ``.glb``.
+"""Write a clip (and optionally its asset's mesh, skin and materials) as glTF 2.0: ``.gltf`` (embedded) or ``.glb``.
 
 One node per joint carries the rest local transform (``m_f⁻¹ m_i``, ``m_f⁻¹ (p_i − p_f)``); one animation holds
 the clip's motion as LINEAR rotation and translation channels per joint, where the posed local transform is
@@ -7,9 +7,12 @@ exactly what the elastic FK of REPRESENTATION.md defines::
     rotation[t, i]    = m_f⁻¹ · m_i · r[t, i]
     translation[t, i] = m_f⁻¹ · (p_i − p_f) + (m_f⁻¹ · m_i) · o[t, i]
 
-so any glTF viewer shows the same joint world transforms as :meth:`~mobjaverse.data.Clip.world`. With an asset,
-the mesh is a separate top-level node bound to a skin whose inverse bind matrices are the inverse rest frames.
-Textures are not written.
+so any glTF viewer shows the same joint world transforms as :meth:`~mobjaverse.data.Clip.world`. A skin over
+the joint nodes (inverse bind matrices: the inverse rest frames) is always written, so importers such as
+Blender build an armature, not empties. With an asset, the mesh is a separate top-level node bound to that
+skin, with normals, UVs and a material whose base colour is the asset's first embedded PNG or JPEG texture (a
+plain grey PBR material otherwise). Every file passes the Khronos glTF validator without errors or warnings
+(tests/writers). The asset must already be on the clip's skeleton (:func:`mobjaverse.rig.asset_for_clip`).
 """
 
 from __future__ import annotations
@@ -71,13 +74,62 @@ def _rest_locals(clip: Clip) -> tuple[np.ndarray, np.ndarray]:
     return quat.mul(quat.conj(m_f), m), quat.rotate(quat.conj(m_f), p - p_f)
 
 
+def _skin(skeleton, buf: _Buffer, doc: dict) -> None:
+    """One skin over every joint node; inverse bind matrices are the inverse rest frames (column-major)."""
+    g = quat.compose_matrix(skeleton.rest_positions.astype(np.float64), skeleton.rest_rotations.astype(np.float64))
+    inv = np.linalg.inv(g)
+    inv[:, 3] = (0.0, 0.0, 0.0, 1.0)  # exactly affine, as the validator requires
+    ibm = inv.transpose(0, 2, 1).reshape(-1, 16)
+    doc["skins"] = [{"name": "armature", "joints": list(range(skeleton.num_joints)), "skeleton": 0,
+                     "inverseBindMatrices": buf.add(ibm, _FLOAT)}]  # fmt: skip
+
+
+def _normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Area-weighted unit vertex normals; +Y where a vertex touches no face of non-zero area."""
+    v = vertices.astype(np.float64)
+    n = np.zeros_like(v)
+    if len(faces):
+        f = faces.astype(np.int64)
+        fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+        for k in range(3):
+            np.add.at(n, f[:, k], fn)
+    length = np.linalg.norm(n, axis=1)
+    ok = length > 1e-12
+    n[ok] /= length[ok, None]
+    n[~ok] = (0.0, 1.0, 0.0)
+    return n
+
+
+_IMAGE_MIMES = {b"\x89PNG": "image/png", b"\xff\xd8\xff": "image/jpeg"}
+
+
+def _material(asset: Asset, buf: _Buffer, doc: dict) -> int:
+    """The mesh's material: the first embedded PNG/JPEG texture as base colour when UVs exist, else plain grey."""
+    mat: dict = {"name": f"{asset.asset_id}_material", "doubleSided": True,
+                 "pbrMetallicRoughness": {"baseColorFactor": [0.8, 0.8, 0.8, 1.0], "metallicFactor": 0.0,
+                                          "roughnessFactor": 0.8}}  # fmt: skip
+    if asset.mesh.uvs is not None:
+        for t in asset.mesh.textures:
+            mime = next((m for magic, m in _IMAGE_MIMES.items() if t.data and t.data.startswith(magic)), None)
+            if mime is None:
+                continue
+            buf.blob += b"\0" * (-len(buf.blob) % 4)
+            buf.views.append({"buffer": 0, "byteOffset": len(buf.blob), "byteLength": len(t.data)})
+            buf.blob += t.data
+            doc["images"] = [{"name": t.name or "texture", "mimeType": mime, "bufferView": len(buf.views) - 1}]
+            doc["samplers"] = [{"magFilter": 9729, "minFilter": 9987, "wrapS": 10497, "wrapT": 10497}]
+            doc["textures"] = [{"sampler": 0, "source": 0}]
+            mat["pbrMetallicRoughness"]["baseColorFactor"] = [1.0, 1.0, 1.0, 1.0]
+            mat["pbrMetallicRoughness"]["baseColorTexture"] = {"index": 0, "texCoord": 0}
+            break
+    doc["materials"] = [mat]
+    return 0
+
+
 def _skin_mesh(asset: Asset, buf: _Buffer, doc: dict, num_joints: int) -> None:
-    s = asset.skeleton
-    g = quat.compose_matrix(s.rest_positions.astype(np.float64), s.rest_rotations.astype(np.float64))
-    ibm = np.linalg.inv(g).transpose(0, 2, 1).reshape(-1, 16)  # column-major
-    doc["skins"] = [{"joints": list(range(num_joints)), "inverseBindMatrices": buf.add(ibm, _FLOAT)}]
     mesh = asset.mesh
-    attrs = {"POSITION": buf.add(mesh.vertices, _FLOAT, minmax=True, target=34962)}
+    attrs = {"POSITION": buf.add(mesh.vertices, _FLOAT, minmax=True, target=34962),
+             "NORMAL": buf.add(_normals(mesh.vertices, mesh.faces), _FLOAT, target=34962)}  # fmt: skip
     if mesh.uvs is not None:
         attrs["TEXCOORD_0"] = buf.add(mesh.uvs, _FLOAT, target=34962)
     if asset.skin is not None:
@@ -90,11 +142,13 @@ def _skin_mesh(asset: Asset, buf: _Buffer, doc: dict, num_joints: int) -> None:
         for n in range(k4 // 4):
             attrs[f"JOINTS_{n}"] = buf.add(jj[:, 4 * n : 4 * n + 4], _USHORT, target=34962)
             attrs[f"WEIGHTS_{n}"] = buf.add(ww[:, 4 * n : 4 * n + 4], _FLOAT, target=34962)
-    prim = {"attributes": attrs, "mode": 4}
+    prim = {"attributes": attrs, "mode": 4, "material": _material(asset, buf, doc)}
     if len(mesh.faces):
         prim["indices"] = buf.add(mesh.faces.reshape(-1), _UINT, target=34963)
+    else:
+        prim["mode"] = 0  # points: a mesh without faces still shows where its vertices are
     doc["meshes"] = [{"name": asset.asset_id, "primitives": [prim]}]
-    doc["nodes"].append({"name": "mesh", "mesh": 0, "skin": 0})
+    doc["nodes"].append({"name": asset.asset_id, "mesh": 0, "skin": 0})
     doc["scenes"][0]["nodes"].append(len(doc["nodes"]) - 1)
 
 
@@ -104,7 +158,8 @@ def write_gltf(clip: Clip, path: str | os.PathLike, asset: Asset | None = None) 
     Args:
         clip: the motion; its skeleton gives the joint nodes.
         path: output file; the suffix picks the container.
-        asset: optional rig with mesh and skin (its skeleton must have the clip's joint count).
+        asset: optional rig with mesh, skin and textures, on the clip's skeleton (same joint count);
+            :func:`mobjaverse.rig.asset_for_clip` maps an ingested asset onto a curated clip.
 
     Returns:
         The written path.
@@ -137,6 +192,7 @@ def write_gltf(clip: Clip, path: str | os.PathLike, asset: Asset | None = None) 
             samplers.append({"input": times, "output": buf.add(values, _FLOAT), "interpolation": "LINEAR"})
             channels.append({"sampler": len(samplers) - 1, "target": {"node": i, "path": prop}})
     doc["animations"] = [{"name": clip.clip_name, "channels": channels, "samplers": samplers}]
+    _skin(s, buf, doc)
     if asset is not None and asset.mesh is not None:
         _skin_mesh(asset, buf, doc, j)
     doc["accessors"], doc["bufferViews"] = buf.accessors, buf.views
@@ -145,11 +201,13 @@ def write_gltf(clip: Clip, path: str | os.PathLike, asset: Asset | None = None) 
     path.parent.mkdir(parents=True, exist_ok=True)
     if suffix == ".gltf":
         doc["buffers"][0]["uri"] = "data:application/octet-stream;base64," + base64.b64encode(blob).decode("ascii")
-        path.write_text(json.dumps(doc, indent=1))
-        return path
-    text = json.dumps(doc, separators=(",", ":")).encode("utf-8")
-    text += b" " * (-len(text) % 4)
-    out = struct.pack("<4sII", b"glTF", 2, 12 + 8 + len(text) + 8 + len(blob))
-    out += struct.pack("<II", len(text), 0x4E4F534A) + text + struct.pack("<II", len(blob), 0x004E4942) + blob
-    path.write_bytes(out)
+        out = json.dumps(doc, indent=1).encode("utf-8")
+    else:
+        text = json.dumps(doc, separators=(",", ":")).encode("utf-8")
+        text += b" " * (-len(text) % 4)
+        out = struct.pack("<4sII", b"glTF", 2, 12 + 8 + len(text) + 8 + len(blob))
+        out += struct.pack("<II", len(text), 0x4E4F534A) + text + struct.pack("<II", len(blob), 0x004E4942) + blob
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_bytes(out)
+    os.replace(tmp, path)  # a reader never sees half a file
     return path

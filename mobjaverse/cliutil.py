@@ -1,0 +1,154 @@
+"""What every command line of the project shares: one error style, exit codes, ``-v``/``-q``, ``--version``, JSON.
+
+Exit codes: 0 success, 1 an internal error (a bug: the traceback is printed), 2 a user error (one line on
+stderr, ``PROG: error: WHAT``, no traceback; argparse's own usage errors also exit 2).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from . import __version__
+
+#: Optional modules -> the extra that installs them (``pip install 'mobjaverse[EXTRA]'``).
+MODULE_EXTRAS = {
+    "torch": "torch", "einops": "torch", "safetensors": "torch", "yaml": "pipeline", "matplotlib": "pipeline",
+    "dask": "pipeline", "distributed": "pipeline", "pxr": "usd", "datasets": "publish", "huggingface_hub": "publish",
+    "duckdb": "publish", "polars": "publish", "pyrender": "render", "OpenGL": "render", "imageio": "render",
+    "bpy": "blender",
+}  # fmt: skip
+
+
+class Parser(argparse.ArgumentParser):
+    """An ArgumentParser whose usage errors are one line too (``PROG: error: WHAT (see PROG --help)``), exit 2.
+
+    Subcommand parsers made by ``add_subparsers`` are of the same class, so the whole tree behaves alike.
+    """
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {' '.join(message.split())} (see {self.prog} --help)\n")
+
+
+class UserError(Exception):
+    """A mistake in the command's input: reported as one line, exit 2."""
+
+
+def missing_extra(e: ImportError) -> str | None:
+    """``pip install`` advice when ``e`` is a missing optional module (None otherwise)."""
+    name = (getattr(e, "name", None) or "").split(".")[0]
+    extra = MODULE_EXTRAS.get(name)
+    if extra is None:
+        return None
+    return f"the optional module {name!r} is not installed: pip install 'mobjaverse[{extra}]'"
+
+
+def positive_float(text: str) -> float:
+    """argparse type: a finite number > 0."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not (v > 0 and v != float("inf")):
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
+    return v
+
+
+def positive_int(text: str) -> int:
+    """argparse type: an integer >= 1."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {v}")
+    return v
+
+
+def dataset_dir(path: str | Path, table: str = "clips", what: str = "dataset folder") -> Path:
+    """``path`` when it is a folder holding shards of ``table`` (directly or in a stage folder); else UserError."""
+    p = Path(path)
+    if not p.exists():
+        raise UserError(f"{what} {p} does not exist")
+    if not p.is_dir():
+        raise UserError(f"{what} {p} is not a folder")
+    if not any(p.glob(f"{table}/*.parquet")) and not any(p.glob(f"*/{table}/*.parquet")):
+        raise UserError(f"{what} {p} holds no {table} table ({table}/*.parquet): is it the output of ingest?")
+    return p
+
+
+class _Version(argparse.Action):
+    def __init__(self, option_strings, dest, **kw):
+        super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS, help="print the version and exit")
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        sys.stdout.write(f"{parser.prog} {__version__}\n")
+        parser.exit(0)
+
+
+def add_version(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--version", action=_Version)
+
+
+def add_verbosity(parser: argparse.ArgumentParser, top: bool = False) -> None:
+    """``-v``/``--verbose`` (count) and ``-q``/``--quiet`` (no progress bars, warnings only).
+
+    Added to the top-level parser (``top``) and to every subcommand, so both ``prog -v cmd`` and
+    ``prog cmd -v`` work; a subcommand's default does not override the top-level value.
+    """
+    default: Any = 0 if top else argparse.SUPPRESS
+    parser.add_argument("-v", "--verbose", action="count", default=default, help="more logging (-vv for debug)")
+    parser.add_argument("-q", "--quiet", action="store_true", default=False if top else argparse.SUPPRESS,
+                        help="no progress bars, warnings and errors only")  # fmt: skip
+
+
+def add_json(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--json", action="store_true", help="print the result as one JSON document")
+
+
+def print_json(obj: Any) -> None:
+    sys.stdout.write(json.dumps(obj, indent=1, sort_keys=True, default=str) + "\n")
+
+
+def setup_logging(args: argparse.Namespace) -> None:
+    verbose = int(getattr(args, "verbose", 0) or 0)
+    level = logging.ERROR if getattr(args, "quiet", False) else logging.WARNING - 10 * min(verbose, 2)
+    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
+
+
+def run(prog: str, parser: argparse.ArgumentParser, argv: list[str] | None,
+        call: Callable[[argparse.Namespace], int] | None = None) -> int:  # fmt: skip
+    """Parse ``argv``, set up logging, run the command and map user errors to one line and exit 2."""
+    args = parser.parse_args(argv)
+    setup_logging(args)
+    try:
+        rc = call(args) if call is not None else args.func(args)
+        return int(rc or 0)
+    except UserError as e:
+        return error(prog, str(e))
+    except ImportError as e:
+        hint = missing_extra(e)
+        if hint is None:
+            raise
+        logging.getLogger(prog).debug("import failed", exc_info=True)
+        return error(prog, hint)
+    except (FileNotFoundError, FileExistsError, NotADirectoryError, IsADirectoryError, PermissionError) as e:
+        logging.getLogger(prog).debug("file error", exc_info=True)
+        return error(prog, str(e) if not getattr(e, "filename", None) or str(e.filename) in str(e)
+                     else f"{e.filename}: {e.strerror or e}")  # fmt: skip
+    except (ValueError, KeyError, IndexError) as e:
+        logging.getLogger(prog).debug("input error", exc_info=True)
+        msg = e.args[0] if isinstance(e, KeyError) and e.args else e
+        return error(prog, str(msg))
+
+
+def error(prog: str, message: str) -> int:
+    """Print ``PROG: error: MESSAGE`` (one line) on stderr and return 2."""
+    line = " ".join(str(message).split())
+    sys.stderr.write(f"{prog}: error: {line}\n")
+    return 2

@@ -1,0 +1,76 @@
+"""What ``mobjaverse publish`` reads from a curated folder, found by file layout only (no pipeline imports).
+
+A curated folder (``python -m pipelines run``'s output) holds the final clip table, the ingest's
+``assets/`` and ``failures/`` tables, ``pipeline.json`` (the stages and their options) and ``report/``
+(``report.json``, ``report.md``, PNG plots, contact sheets where previews were rendered).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+from pathlib import Path
+from typing import Any
+
+from ..shards import shard_files
+
+log = logging.getLogger(__name__)
+
+
+def _stage_dirs(curated: Path) -> list[Path]:
+    return sorted(p for p in curated.iterdir() if p.is_dir() and p.name[:2].isdigit() and p.name[2:3] == "_")
+
+
+def final_clip_table(curated: str | os.PathLike) -> Path:
+    """The folder whose ``clips/`` is the curated clip table: ``CURATED`` itself, else the last stage's folder.
+
+    This is the one place that knows the layout, so a change of where the final table lives is one line here.
+    Raises :class:`FileNotFoundError` naming the folder when it holds no clip table.
+    """
+    curated = Path(curated)
+    if not curated.is_dir():
+        raise FileNotFoundError(f"{curated}: no such folder")
+    if shard_files(curated / "clips", "clips") if (curated / "clips").is_dir() else []:
+        return curated
+    with_clips = [d for d in _stage_dirs(curated) if (d / "clips").is_dir() and shard_files(d, "clips")]
+    if not with_clips:
+        raise FileNotFoundError(f"{curated} holds no clip table (clips/*.parquet): give a curated folder, the "
+                                "output of `python -m pipelines run` or `mobjaverse curate`")  # fmt: skip
+    return with_clips[-1]
+
+
+def read_json(path: Path) -> Any | None:
+    """A JSON file's content, or None (with a warning) when it is absent or unreadable."""
+    if not path.is_file():
+        return None
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError) as e:
+        log.warning("%s: unreadable (%s); left out of the dataset card", path, e)
+        return None
+
+
+def pipeline_config(curated: Path) -> dict[str, Any] | None:
+    """The stages and options that made the folder (``pipeline.json`` without the machine's input path)."""
+    cfg = read_json(curated / "pipeline.json")
+    if not isinstance(cfg, dict):
+        return None
+    return {k: v for k, v in cfg.items() if k != "source"}
+
+
+def report_files(curated: Path) -> dict[str, Any]:
+    """``report/``'s JSON, Markdown, plots and contact sheets (PNG files), whatever of them exists."""
+    rep = curated / "report"
+    images = sorted(p for p in rep.glob("*.png")) if rep.is_dir() else []
+    previews = curated / "previews"
+    sheets = [p for p in images if "contact" in p.name.lower()]
+    if previews.is_dir():
+        sheets += sorted(p for p in previews.glob("*.png") if "contact" in p.name.lower())
+    md = rep / "report.md"
+    return {
+        "json": read_json(rep / "report.json"),
+        "markdown": md.read_text() if md.is_file() else None,
+        "plots": [p for p in images if p not in sheets],
+        "contact_sheets": sheets,
+    }
