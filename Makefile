@@ -11,13 +11,13 @@ FPS ?= 30
 WORKERS ?= 2
 TORCH_VERSION := 2.13.0
 
-.PHONY: install install-blender demo test test-fast bench lint format ingest clean schemas topocap-demo
+.PHONY: install install-blender install-gltf-validator demo test test-fast bench lint format ingest clean schemas topocap-demo
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q torch==$(TORCH_VERSION)
-	$(PY) -m pip install -q -e '.[torch,usd,pipeline,dev]'
+	$(PY) -m pip install -q -e '.[torch,usd,pipeline,dev,publish]'
 	touch $@
 
 install: $(VENV)/.installed
@@ -31,7 +31,17 @@ $(BLENDER_VENV)/.installed:
 
 install-blender: $(BLENDER_VENV)/.installed
 
-test: install install-blender
+# The Khronos glTF validator (npm package gltf-validator, pinned by package-lock.json); the tests run it on every
+# glTF the writers produce. Node and npm come from Debian when missing (as root).
+GLTF_VALIDATOR := tools/gltf-validator/node_modules/.installed
+$(GLTF_VALIDATOR): tools/gltf-validator/package-lock.json
+	@command -v npm >/dev/null || { [ "$$(id -u)" = 0 ] && apt-get update -q && apt-get install -y -q nodejs npm; }
+	cd tools/gltf-validator && npm ci --no-audit --no-fund --loglevel=error
+	touch $@
+
+install-gltf-validator: $(GLTF_VALIDATOR)
+
+test: install install-blender install-gltf-validator
 	$(PY) -m pytest -q -m "not slow" --durations=15
 
 test-fast: install

@@ -41,7 +41,9 @@ class UserError(Exception):
 
 def missing_extra(e: ImportError) -> str | None:
     """``pip install`` advice when ``e`` is a missing optional module (None otherwise)."""
-    name = (getattr(e, "name", None) or "").split(".")[0]
+    if "pip install" in str(e):  # the project's own lazy imports already say which extra
+        return str(e)
+    name = (getattr(e, "name", None) or getattr(e.__cause__, "name", None) or "").split(".")[0]
     extra = MODULE_EXTRAS.get(name)
     if extra is None:
         return None

@@ -202,7 +202,13 @@ def write_report(run_dir: str | os.PathLike, clips_dir: str | os.PathLike | None
     out = run_dir / "report"
     out.mkdir(parents=True, exist_ok=True)
     data = collect(run_dir, clips_dir)
-    made = _plots(data, out) if plots else []
+    made: list[str] = []
+    if plots:
+        try:
+            made = _plots(data, out)
+        except ImportError as e:  # matplotlib is optional: the report is still written, without its plots
+            log.warning("report without plots: %s is not installed (pip install 'mobjaverse[pipeline]')",
+                        getattr(e, "name", None) or e)  # fmt: skip
     write_json_atomic(out / "report.json", data)
     md = out / "report.md"
     tmp = out / ".report.md.tmp"

@@ -15,9 +15,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from mobjaverse.data import Clip, Motion, Provenance, Skeleton
+from mobjaverse.data import Asset, Clip, Motion, Provenance, Skeleton
 from mobjaverse.records import clip_to_row
-from mobjaverse.shards import ShardReader, ShardWriter
+from mobjaverse.shards import ShardWriter
 from mobjaverse.topology import joint_depths
 
 from . import rotations as R
@@ -54,13 +54,10 @@ def clip_item(clip: Clip, skeleton: Skeleton | None = None) -> dict:
 
 
 def find_clip(data: str | os.PathLike, key: str) -> Clip:
-    """A clip of ``data`` by clip id, or by position when ``key`` is an integer."""
-    reader = ShardReader(data, "clips")
-    if len(reader) == 0:
-        raise ValueError(f"{data}: no clips")
-    if key.lstrip("-").isdigit():
-        return reader.clip(int(key))
-    return reader.clip(key)
+    """A clip of ``data`` by clip id, or by position when ``key`` is an integer (errors name the folder)."""
+    from mobjaverse.writers.export import find_clip as find
+
+    return find(data, key)
 
 
 @torch.no_grad()
@@ -87,8 +84,12 @@ def retarget(model: GraphCVAE, source: Clip, target: Clip) -> Clip:
                 Motion(source.motion.fps, rot, off), prov, target.joint_skin_weight, meta)  # fmt: skip
 
 
-def write_outputs(clip: Clip, out: str | os.PathLike) -> dict[str, Path]:
-    """Write ``clip`` to ``out/clips/`` (a shard), ``out/retarget.bvh`` and ``out/retarget.glb``."""
+def write_outputs(clip: Clip, out: str | os.PathLike, asset: Asset | None = None) -> dict[str, Path]:
+    """Write ``clip`` to ``out/clips/`` (a shard), ``out/retarget.bvh`` and ``out/retarget.glb``.
+
+    ``asset``: the target rig's asset on the clip's skeleton (:func:`mobjaverse.writers.export.clip_asset`),
+    so the glTF holds its skinned mesh and material; the skeleton alone (as an armature) without it.
+    """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     paths: dict[str, Path] = {}
@@ -103,6 +104,6 @@ def write_outputs(clip: Clip, out: str | os.PathLike) -> dict[str, Path]:
         return paths
     write_bvh(clip, out / "retarget.bvh")
     paths["bvh"] = out / "retarget.bvh"
-    write_gltf(clip, out / "retarget.glb", asset=None)
+    write_gltf(clip, out / "retarget.glb", asset=asset)
     paths["gltf"] = out / "retarget.glb"
     return paths

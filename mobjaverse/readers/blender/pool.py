@@ -35,16 +35,22 @@ log = logging.getLogger(__name__)
 
 WORKER_SCRIPT = Path(__file__).with_name("worker.py")
 ENV_VAR = "MOBJAVERSE_BLENDER_PYTHON"
-INSTALL_HINT = "run `make install-blender` (bpy 5.0.1 in .venv-blender) or set MOBJAVERSE_BLENDER_PYTHON"
+INSTALL_HINT = ("run `make install-blender` (bpy 5.0.1 in .venv-blender), set MOBJAVERSE_BLENDER_PYTHON, or name it "
+                "in the configuration file ([blender] python = ...)")
 #: How long a fresh worker may take to import bpy and say it is ready.
 STARTUP_TIMEOUT_S = 120.0
 POLL_S = 0.1
 
 
 def blender_python() -> Path | None:
-    """The Blender environment's python: ``$MOBJAVERSE_BLENDER_PYTHON``, else ``.venv-blender`` at the repo root."""
+    """The Blender environment's python: ``$MOBJAVERSE_BLENDER_PYTHON``, else ``[blender] python`` of the user's
+    configuration file (:mod:`mobjaverse.config`), else ``.venv-blender`` at the repo root or the working folder."""
+    from ...config import get_path
+
     env = os.environ.get(ENV_VAR)
     candidates = [Path(env)] if env else []
+    configured = get_path("blender", "python")
+    candidates += [configured] if configured is not None else []
     candidates += [Path(__file__).resolve().parents[3] / ".venv-blender" / "bin" / "python",
                    Path.cwd() / ".venv-blender" / "bin" / "python"]  # fmt: skip
     for c in candidates:
