@@ -52,6 +52,8 @@ def _licences(clips_root: Path, curated: Path, root: str, out: Path):
             formats[lc][f] += 1
             used_assets.setdefault(a, lc)
     assets_by_lic = Counter(used_assets.values())
+    if lic.get(None):
+        log.warning("%d clips name no licence: the card says so; set one at ingest (--licence) where known", lic[None])
     (out / "meta").mkdir(parents=True, exist_ok=True)
     with open(out / "meta" / "sources.csv", "w", newline="") as fh:
         w = csv.writer(fh)
