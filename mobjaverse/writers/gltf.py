@@ -10,9 +10,10 @@ exactly what the elastic FK of REPRESENTATION.md defines::
 so any glTF viewer shows the same joint world transforms as :meth:`~mobjaverse.data.Clip.world`. A skin over
 the joint nodes (inverse bind matrices: the inverse rest frames) is always written, so importers such as
 Blender build an armature, not empties. With an asset, the mesh is a separate top-level node bound to that
-skin, with normals, UVs and a material whose base colour is the asset's first embedded PNG or JPEG texture (a
-plain grey PBR material otherwise). Every file passes the Khronos glTF validator without errors or warnings
-(tests/writers). The asset must already be on the clip's skeleton (:func:`mobjaverse.rig.asset_for_clip`).
+skin, with normals, UVs and a material whose base colour is the asset's first PNG or JPEG texture (embedded
+bytes, or the file its relative URI names beside the source, never outside that folder), or plain grey.
+Every file passes the Khronos glTF validator without errors or warnings (tests/interfaces). The asset must
+already be on the clip's skeleton (:func:`mobjaverse.rig.asset_for_clip`).
 """
 
 from __future__ import annotations
@@ -103,6 +104,25 @@ def _normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
 _IMAGE_MIMES = {b"\x89PNG": "image/png", b"\xff\xd8\xff": "image/jpeg"}
 
 
+#: Largest texture file read from beside the source when the asset table holds only its URI.
+MAX_TEXTURE_BYTES = 64 << 20
+
+
+def _texture_bytes(asset: Asset, t) -> bytes | None:
+    """A texture's bytes: embedded, or the file its relative URI names beside the source (never outside it)."""
+    if t.data:
+        return bytes(t.data)
+    if not t.uri or ":" in t.uri.split("/")[0] or "://" in asset.provenance.source_path:
+        return None  # data: and other schemes, or a remote source: nothing to read
+    from urllib.parse import unquote
+
+    folder = Path(asset.provenance.source_path).resolve().parent
+    f = (folder / unquote(t.uri)).resolve()
+    if not f.is_relative_to(folder) or not f.is_file() or f.stat().st_size > MAX_TEXTURE_BYTES:
+        return None
+    return f.read_bytes()
+
+
 def _material(asset: Asset, buf: _Buffer, doc: dict) -> int:
     """The mesh's material: the first embedded PNG/JPEG texture as base colour when UVs exist, else plain grey."""
     mat: dict = {"name": f"{asset.asset_id}_material", "doubleSided": True,
@@ -110,12 +130,13 @@ def _material(asset: Asset, buf: _Buffer, doc: dict) -> int:
                                           "roughnessFactor": 0.8}}  # fmt: skip
     if asset.mesh.uvs is not None:
         for t in asset.mesh.textures:
-            mime = next((m for magic, m in _IMAGE_MIMES.items() if t.data and t.data.startswith(magic)), None)
+            data = _texture_bytes(asset, t)
+            mime = next((m for magic, m in _IMAGE_MIMES.items() if data and data.startswith(magic)), None)
             if mime is None:
                 continue
             buf.blob += b"\0" * (-len(buf.blob) % 4)
-            buf.views.append({"buffer": 0, "byteOffset": len(buf.blob), "byteLength": len(t.data)})
-            buf.blob += t.data
+            buf.views.append({"buffer": 0, "byteOffset": len(buf.blob), "byteLength": len(data)})
+            buf.blob += data
             doc["images"] = [{"name": t.name or "texture", "mimeType": mime, "bufferView": len(buf.views) - 1}]
             doc["samplers"] = [{"magFilter": 9729, "minFilter": 9987, "wrapS": 10497, "wrapT": 10497}]
             doc["textures"] = [{"sampler": 0, "source": 0}]

@@ -36,7 +36,8 @@ rot = np.frombuffer(row["rotations"], info["columns"]["rotations"]["dtype"]).res
 res["first"] = {"clip_id": row["clip_id"], "rotations": rot.tolist()}
 if "rotations_list" in row:
     res["first"]["rotations_list"] = np.asarray(row["rotations_list"], np.float32).reshape(shape).tolist()
-res["duckdb"] = dict(duckdb.sql(f"SELECT split, count(*) FROM read_parquet('{out}/data/*.parquet') GROUP BY split").fetchall())
+sql = f"SELECT split, count(*) FROM read_parquet('{out}/data/*.parquet') GROUP BY split"
+res["duckdb"] = dict(duckdb.sql(sql).fetchall())
 df = pl.read_parquet(f"{out}/data/*.parquet")
 res["polars"] = {k: v for k, v in df.group_by("split").len().iter_rows()}
 res["polars_frames"] = int(df["num_frames"].sum())
