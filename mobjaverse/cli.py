@@ -25,7 +25,7 @@ from .readers.base import Limits
 def _ingest(args: argparse.Namespace) -> int:
     from .ingest import IngestOptions, ingest
 
-    _check_blender(args)
+    _check_inputs(args)
 
     limits = Limits(max_file_bytes=int(args.max_file_mb * (1 << 20)))
     opts = IngestOptions(fps=args.fps, engine=args.engine, licence=args.licence, limits=limits,
@@ -66,22 +66,23 @@ def _failures(args: argparse.Namespace) -> int:
     return 0
 
 
-def _check_blender(args: argparse.Namespace) -> None:
-    """Name the Blender environment (``--blender-python``), and refuse when inputs need one that is missing."""
+def _check_inputs(args: argparse.Namespace) -> None:
+    """Refuse inputs with nothing to read, and inputs needing a Blender environment that is missing
+    (``--blender-python`` names one; else ``$MOBJAVERSE_BLENDER_PYTHON``, the config file, ``.venv-blender``)."""
+    from .ingest import collect_files, engine_rank
     from .readers.blender.pool import ENV_VAR, INSTALL_HINT, blender_python
 
+    files = collect_files(args.paths, args.engine)
+    if not files:
+        raise cliutil.UserError(f"no file any reader takes under {' '.join(map(str, args.paths))}")
     if args.blender_python:
         py = Path(args.blender_python)
         if not py.is_file():
             raise cliutil.UserError(f"--blender-python {py}: no such file")
         os.environ[ENV_VAR] = str(py)  # inherited by the pool (and its worker processes)
         return
-    if blender_python() is not None:
-        return
-    from .ingest import collect_files, engine_rank
-
-    need = [f for f in collect_files(args.paths, args.engine) if engine_rank(f, args.engine) == 1]
-    if need:
+    need = [f for f in files if engine_rank(f, args.engine) == 1]
+    if need and blender_python() is None:
         raise cliutil.UserError(f"{len(need)} input file(s) need Blender (first: {need[0]}) but no Blender "
                                 f"environment was found: {INSTALL_HINT}, or pass --blender-python")  # fmt: skip
 

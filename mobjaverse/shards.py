@@ -262,7 +262,7 @@ class ShardReader:
     The reader pickles without open files or decoded data, so each DataLoader worker opens its own.
 
     Args:
-        root: dataset folder (or a folder of ``.parquet`` files).
+        root: dataset folder (or a folder of ``.parquet`` files); FileNotFoundError when it does not exist.
         table: which table.
         columns: columns to return (default all); fewer columns read faster.
         cache_groups: how many decoded Parquet row groups to keep.
@@ -273,6 +273,8 @@ class ShardReader:
                  cache_groups: int = 8, cache_dir: str | os.PathLike | None = None):  # fmt: skip
         if table not in SCHEMAS:
             raise ValueError(f"unknown table {table!r}; expected one of {sorted(SCHEMAS)}")
+        if "://" not in str(root) and not os.path.exists(root):  # a URL is checked by its filesystem
+            raise FileNotFoundError(f"{root}: no such dataset folder")
         self.root = Path(root)
         self.table = table
         self.files = shard_files(root, table)

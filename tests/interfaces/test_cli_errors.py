@@ -1,0 +1,169 @@
+"""Every subcommand of the three command lines answers bad input with one line naming it, exit 2, no traceback."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import pytest
+
+from mobjaverse import __version__
+from mobjaverse import cli as mcli
+
+torch = pytest.importorskip("torch")
+from pipelines.__main__ import main as pipelines_main  # noqa: E402
+from topocap_model import cli as tcli  # noqa: E402
+
+torch.set_num_threads(1)
+PROGS = {"mobjaverse": mcli.main, "pipelines": pipelines_main, "topocap": tcli.main}
+
+
+def _call(prog: str, argv: list[str], capsys) -> tuple[int, str, str]:
+    try:
+        rc = PROGS[prog](argv)
+    except SystemExit as e:  # argparse's own errors, --help and --version
+        rc = e.code
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+def _assert_user_error(prog, argv, capsys, *words):
+    rc, out, err = _call(prog, argv, capsys)
+    assert rc == 2, (prog, argv, rc, out, err)
+    lines = [line for line in err.splitlines() if line.strip() and not line.startswith(("WARNING", "INFO"))]
+    assert len(lines) == 1 and "Traceback" not in err and "error" in lines[0], (argv, err)
+    for w in words:
+        assert w in lines[0], (argv, w, lines[0])
+
+
+def _subcommands(parser: argparse.ArgumentParser) -> list[str]:
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    return sorted(sub.choices)
+
+
+def _pipelines_parser() -> list[str]:
+    return ["run", "report"]
+
+
+@pytest.fixture(scope="module")
+def folders(tmp_path_factory, curated_small):
+    root = tmp_path_factory.mktemp("bad")
+    (root / "empty").mkdir()
+    (root / "file.txt").write_text("x")
+    from mobjaverse import synthetic
+    from mobjaverse.writers.bvh import write_bvh
+
+    (root / "src").mkdir()
+    write_bvh(synthetic.make_clip(0, num_joints=4, num_frames=5), root / "src" / "a.bvh")
+    from topocap_model.experiments.synthetic_data import write_dataset
+
+    data = root / "tc"
+    write_dataset(data, clips_per_topology=2, frames=12, seen=((2, 3, 2, 0, 1), (0, 4, 0, 0, 1)),
+                  unseen=((4, 3, 1, 1, 1),))  # fmt: skip
+    cfg = root / "tiny.yaml"
+    cfg.write_text("model:\n  preset: smoke\ntrain:\n  steps: 1\n  batch_size: 2\n  window: 8\n  warmup: 1\n")
+    run = root / "run"
+    assert tcli.main(["train", "cvae", "--data", str(data), "--config", str(cfg), "--out", str(run), "-q"]) == 0
+    return {"root": root, "empty": root / "empty", "missing": root / "missing", "file": root / "file.txt",
+            "curated": curated_small, "src": root / "src", "tc": data, "ckpt": run / "final.pt"}  # fmt: skip
+
+
+def cases(f: dict) -> list[tuple[str, list[str], tuple[str, ...]]]:
+    miss, empty, cur, tc, ck = (str(f[k]) for k in ("missing", "empty", "curated", "tc", "ckpt"))
+    out, src = str(f["root"] / "out"), str(f["src"])
+    return [
+        ("mobjaverse", ["ingest", src, "--out", out, "--fps", "0"], ("--fps", "positive")),
+        ("mobjaverse", ["ingest", src, "--out", out, "--fps", "-30"], ("--fps",)),
+        ("mobjaverse", ["ingest", src, "--out", out, "--fps", "fast"], ("--fps",)),
+        ("mobjaverse", ["ingest", src, "--out", out, "--workers", "0"], ("--workers",)),
+        ("mobjaverse", ["ingest", miss, "--out", out], ("missing",)),
+        ("mobjaverse", ["ingest", empty, "--out", out], ("empty",)),
+        ("mobjaverse", ["ingest", src, "--out", out, "--blender-python", miss], ("--blender-python",)),
+        ("mobjaverse", ["ingest", src, "--out", out, "--engine", "magic"], ("--engine",)),
+        ("mobjaverse", ["info", miss], ("missing",)),
+        ("mobjaverse", ["info", empty], ("empty", "clips")),
+        ("mobjaverse", ["info", str(f["file"])], ("file.txt",)),
+        ("mobjaverse", ["failures", miss, "--json"], ("missing",)),
+        ("mobjaverse", ["failures", empty], ("empty",)),
+        ("mobjaverse", ["publish", miss, "--out", out], ("missing",)),
+        ("mobjaverse", ["publish", empty, "--out", out], ("empty",)),
+        ("mobjaverse", ["publish", cur, "--out", out, "--split", "test"], ("test", "train")),
+        ("mobjaverse", ["export", cur, "1000", "--out", out + ".glb"], ("1000", "out of range")),
+        ("mobjaverse", ["export", cur, "no/such", "--out", out + ".glb"], ("no/such",)),
+        ("mobjaverse", ["export", empty, "0", "--out", out + ".glb"], ("empty",)),
+        ("mobjaverse", ["export", cur, "0", "--format", "fbx", "--out", out], ("--format",)),
+        ("mobjaverse", ["export", cur, "0", "--out", out + ".obj"], ("obj",)),
+        ("mobjaverse", ["frobnicate"], ("frobnicate",)),
+        ("pipelines", ["run", "--input", miss, "--output", out], ("missing",)),
+        ("pipelines", ["run", "--input", empty, "--output", out], ("empty",)),
+        ("pipelines", ["run", "--input", cur, "--output", out, "--config", miss], ("missing",)),
+        ("pipelines", ["run", "--input", cur, "--output", out, "--workers", "0"], ("--workers",)),
+        ("pipelines", ["run", "--input", cur, "--output", out, "--only", "nothing"], ("nothing",)),
+        ("pipelines", ["report", miss], ("missing",)),
+        ("pipelines", ["report", empty, "--json"], ("empty",)),
+        ("topocap", ["train", "cvae", "--data", miss, "--config", "smoke"], ("missing",)),
+        ("topocap", ["train", "cvae", "--data", empty, "--config", "smoke"], ("empty",)),
+        ("topocap", ["train", "cvae", "--data", tc, "--config", "no-such-config"], ("no-such-config",)),
+        ("topocap", ["train", "cvae", "--data", tc, "--config", "smoke", "--steps", "0"], ("--steps",)),
+        ("topocap", ["train", "cvae", "--data", tc, "--config", "smoke", "--minutes", "-1"], ("--minutes",)),
+        ("topocap", ["eval", "cvae", "--data", tc, "--checkpoint", miss], ("missing",)),
+        ("topocap", ["eval", "cvae", "--data", empty, "--checkpoint", ck], ("empty",)),
+        ("topocap", ["eval", "cvae", "--data", miss, "--checkpoint", ck], ("missing",)),
+        ("topocap", ["eval", "cvae", "--data", tc, "--checkpoint", ck, "--split", "test"], ("test", "val_seen")),
+        ("topocap", ["eval", "cvae", "--data", tc, "--checkpoint", ck, "--batch-size", "0"], ("--batch-size",)),
+        ("topocap", ["retarget", "--checkpoint", ck, "--data", tc, "--source", "999", "--target", "0", "--out", out],
+         ("999", "out of range")),
+        ("topocap", ["retarget", "--checkpoint", ck, "--data", tc, "--source", "0", "--target", "x/y", "--out", out],
+         ("x/y",)),
+        ("topocap", ["retarget", "--checkpoint", ck, "--data", empty, "--source", "0", "--target", "0", "--out", out],
+         ("empty",)),
+        ("topocap", ["retarget", "--checkpoint", ck, "--source", "0", "--target", "0", "--out", out], ("--data",)),
+    ]  # fmt: skip
+
+
+def test_every_case_is_one_line_exit_2(folders, capsys):
+    for prog, argv, words in cases(folders):
+        _assert_user_error(prog, argv, capsys, *words)
+
+
+def test_every_subcommand_refuses_an_unknown_option_and_takes_v_q(folders, capsys):
+    """Walks the parsers, so a subcommand added later is covered too."""
+    subs = {"mobjaverse": _subcommands(mcli.build_parser()), "topocap": _subcommands(tcli.build_parser()),
+            "pipelines": _pipelines_parser()}  # fmt: skip
+    assert {"ingest", "info", "failures", "publish", "export"} <= set(subs["mobjaverse"])
+    assert {"train", "eval", "retarget"} <= set(subs["topocap"])
+    for prog, names in subs.items():
+        for name in names:
+            _assert_user_error(prog, [name, "--no-such-option"], capsys)
+            for flag in ("-h", "-v", "-q", "--verbose", "--quiet"):
+                rc, out, err = _call(prog, [name, flag, "--help"] if flag != "-h" else [name, "-h"], capsys)
+                assert rc == 0 and "-v, --verbose" in out and "-q, --quiet" in out, (prog, name, flag, err)
+
+
+def test_version_and_json(folders, capsys):
+    import json
+
+    for prog in PROGS:
+        rc, out, _ = _call(prog, ["--version"], capsys)
+        assert rc == 0 and out.strip().endswith(__version__)
+    cur = str(folders["curated"])
+    rc, out, _ = _call("mobjaverse", ["info", cur, "--json"], capsys)
+    assert rc == 0 and json.loads(out)["clips"] > 0
+    rc, out, _ = _call("mobjaverse", ["failures", cur, "--json", "-q"], capsys)
+    assert rc == 0 and isinstance(json.loads(out), list)
+    rc, out, _ = _call("pipelines", ["report", cur, "--json"], capsys)
+    assert rc == 0 and json.loads(out)["clips"] > 0
+    rc, out, _ = _call("topocap", ["eval", "cvae", "--data", str(folders["tc"]), "--checkpoint", str(folders["ckpt"]),
+                                   "--json", "-q"], capsys)  # fmt: skip
+    rows = json.loads(out)
+    assert rc == 0 and {r["split"] for r in rows} == {"val_seen", "val_unseen"}
+    rc, out, _ = _call("mobjaverse", ["-v", "info", cur, "-q"], capsys)  # top-level and subcommand flags together
+    assert rc == 0 and "clips" in out
+
+
+def test_shard_reader_on_a_missing_path(tmp_path):
+    from mobjaverse.shards import ShardReader
+
+    with pytest.raises(FileNotFoundError, match="nowhere"):
+        ShardReader(tmp_path / "nowhere")
+    assert len(ShardReader(Path(tmp_path))) == 0  # an existing folder without shards is an empty table
