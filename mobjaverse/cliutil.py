@@ -106,7 +106,7 @@ def add_verbosity(parser: argparse.ArgumentParser, top: bool = False) -> None:
     default: Any = 0 if top else argparse.SUPPRESS
     parser.add_argument("-v", "--verbose", action="count", default=default, help="more logging (-vv for debug)")
     parser.add_argument("-q", "--quiet", action="store_true", default=False if top else argparse.SUPPRESS,
-                        help="no progress bars, warnings and errors only")  # fmt: skip
+                        help="no progress bars (warnings and errors still shown)")  # fmt: skip
 
 
 def add_json(parser: argparse.ArgumentParser) -> None:
@@ -119,7 +119,7 @@ def print_json(obj: Any) -> None:
 
 def setup_logging(args: argparse.Namespace) -> None:
     verbose = int(getattr(args, "verbose", 0) or 0)
-    level = logging.ERROR if getattr(args, "quiet", False) else logging.WARNING - 10 * min(verbose, 2)
+    level = logging.WARNING - 10 * min(verbose, 2)  # -q hides progress bars; warnings are always shown
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
 
 
