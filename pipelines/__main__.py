@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import argparse
-import logging
 import sys
-from pathlib import Path
+
+from mobjaverse import cliutil
 
 from .cli import add_run_arguments
 from .cli import run as run_pipeline
@@ -13,23 +13,31 @@ from .report import write_report
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m pipelines", description=__doc__)
+    ap = cliutil.Parser(prog="python -m pipelines", description=__doc__)
+    cliutil.add_version(ap)
+    cliutil.add_verbosity(ap, top=True)
     sub = ap.add_subparsers(dest="cmd", required=True)
     run = sub.add_parser("run", help="run the curation stages (resumes an interrupted run)")
     add_run_arguments(run)
-    run.add_argument("-v", "--verbose", action="store_true")
+    cliutil.add_verbosity(run)
     rep = sub.add_parser("report", help="print the report of a curated folder (writing it if missing)")
     rep.add_argument("curated")
     rep.add_argument("--regenerate", action="store_true", help="rebuild report/ from the folder first")
-    args = ap.parse_args(argv)
-    logging.basicConfig(level=logging.INFO if getattr(args, "verbose", False) else logging.WARNING,
-                        format="%(levelname)s %(name)s: %(message)s")  # fmt: skip
+    cliutil.add_json(rep)
+    cliutil.add_verbosity(rep)
+    return cliutil.run("python -m pipelines", ap, argv, _command)
+
+
+def _command(args: argparse.Namespace) -> int:
     if args.cmd == "run":
         return run_pipeline(args)
-    curated = Path(args.curated)
+    curated = cliutil.dataset_dir(args.curated, what="curated folder")
     md = curated / "report" / "report.md"
     if args.regenerate or not md.exists():
         md = write_report(curated)
+    if args.json:
+        sys.stdout.write((md.parent / "report.json").read_text().rstrip() + "\n")
+        return 0
     sys.stdout.write(md.read_text())
     return 0
 

@@ -10,6 +10,8 @@ import argparse
 import json
 import sys
 
+from mobjaverse import cliutil
+
 from . import DEFAULT_CONFIG
 
 
@@ -20,11 +22,11 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--output", required=True, help="the curated output folder")
     p.add_argument("--scheduler", default=None,
                    help="use dask.distributed: a scheduler address, or 'local' for a LocalCluster")  # fmt: skip
-    p.add_argument("--workers", type=int, default=None,
+    p.add_argument("--workers", type=cliutil.positive_int, default=None,
                    help="local pool processes (default: CPU count; 1 runs inline), or LocalCluster workers (2)")
     p.add_argument("--only", default=None, help="run just this stage (its predecessors must be complete)")
     p.add_argument("--dry-run", action="store_true", help="print the stages, their tasks and what is complete")
-    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.add_argument("--no-progress", action="store_true", help=argparse.SUPPRESS)  # the old spelling of -q
 
 
 def run(args: argparse.Namespace) -> int:
@@ -32,6 +34,8 @@ def run(args: argparse.Namespace) -> int:
     from .executors import make_executor
     from .runner import Pipeline
 
+    args.no_progress = args.no_progress or getattr(args, "quiet", False)
+    cliutil.dataset_dir(args.input, what="--input folder")
     pipeline = Pipeline.from_yaml(args.config)
     if args.dry_run:
         for row in pipeline.plan(args.input, args.output):
