@@ -33,4 +33,6 @@ def build_scenes(out: Path) -> dict[str, Path]:
     for name in ("hostile", "mesh_only", "two_rigs"):
         paths[name] = out / f"{name}.blend"
         assert paths[name].is_file()
+    paths["light_rig"] = out / "light_rig.fbx"
+    paths["light_rig_stock"] = out / "light_rig_stock_import.txt"
     return paths

@@ -7,6 +7,8 @@ Writes into OUT_DIR:
   (``use_module``) and a scripted driver, each of which writes its marker file when Python is allowed;
 - ``mesh_only.blend``: one mesh, no armature, no animation;
 - ``two_rigs.blend``: two armatures, each with its own action (2 and 3 bones).
+- ``light_rig.fbx``: exported by Blender's FBX exporter: a 2-bone armature with an action, an animated point
+  light and a camera; ``light_rig_stock_import.txt`` says how the stock FBX importer fares on it.
 """
 
 import sys
@@ -66,6 +68,29 @@ def main():
     _animate(_armature("Left", 2, -2.0), "Left_b1")
     _animate(_armature("Right", 3, 2.0), "Right_b2", ((1, 0.0), (21, -0.5)))
     bpy.ops.wm.save_as_mainfile(filepath=f"{out}/two_rigs.blend")
+
+    _reset()
+    _animate(_armature("Rig", 2, 0.0), "Rig_b1")
+    light = bpy.data.objects.new("Lamp", bpy.data.lights.new("Lamp", "POINT"))
+    bpy.context.scene.collection.objects.link(light)
+    for f, z in ((1, 2.0), (11, 4.0)):
+        light.location = (1.0, 0.0, z)
+        light.keyframe_insert("location", frame=f)
+    bpy.context.scene.frame_start, bpy.context.scene.frame_end = 1, 11
+    camera = bpy.data.objects.new("Cam", bpy.data.cameras.new("Cam"))
+    camera.location = (0.0, -5.0, 1.0)
+    bpy.context.scene.collection.objects.link(camera)
+    bpy.ops.export_scene.fbx(filepath=f"{out}/light_rig.fbx", object_types={"ARMATURE", "LIGHT", "CAMERA"},
+                             bake_anim=True, bake_anim_use_all_actions=False, bake_anim_use_nla_strips=False,
+                             add_leaf_bones=False)
+    _reset()
+    try:
+        bpy.ops.import_scene.fbx(filepath=f"{out}/light_rig.fbx")
+        stock = "imported"
+    except Exception as e:  # noqa: BLE001  recorded for the test, which checks the work-around is needed
+        stock = f"failed: {type(e).__name__}: {e}"
+    with open(f"{out}/light_rig_stock_import.txt", "w") as f:
+        f.write(stock)
 
 
 if __name__ == "__main__":

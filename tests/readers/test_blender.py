@@ -226,3 +226,19 @@ def test_logs_are_kept_per_asset(pool):
     ingest(pool, asset("gltf/SimpleSkin.gltf"))
     logs = [p for p in pool.log_dir.glob("*_SimpleSkin.gltf.log")]
     assert logs and "mobjaverse worker:" in logs[-1].read_text()
+
+
+def test_fbx_with_light_and_camera_ingests(pool, scenes):
+    """Blender 5.0.1's FBX add-on fails on a light (it writes a Cycles property Blender 5 lacks); we still ingest."""
+    stock = scenes["light_rig_stock"].read_text()
+    assert stock == "imported" or "cast_shadow" in stock, stock  # the work-around is needed on this Blender
+    result = ingest(pool, scenes["light_rig"], fps=24.0)
+    assert not isinstance(result, Exception), result
+    # the armature is the only rig: the animated light and the camera are not motion
+    (a,) = result.assets
+    assert a.meta["rig_kind"] == "armature" and a.skeleton.num_joints == 2
+    (clip,) = result.clips
+    # Rig_b1 turns by 1 rad about Blender's X from frame 1 to 11 (24 fps): 11 frames at 24 fps
+    assert clip.motion.num_frames == 11
+    angle = 2 * np.arccos(np.clip(np.abs(clip.motion.rotations[:, 1, 0]), 0, 1))
+    assert angle[0] == pytest.approx(0.0, abs=1e-5) and angle[-1] == pytest.approx(1.0, abs=1e-5)

@@ -30,6 +30,9 @@ IMPORTERS = {
     ".dae": "collada",
 }
 
+#: object types whose animation is not a character's motion (lights and cameras, common in asset packs)
+NOT_MOTION = {"ARMATURE", "LIGHT", "CAMERA", "SPEAKER", "LIGHT_PROBE"}
+
 MAX_INFLUENCES = 8
 MAX_PACKED_BYTES = 64 << 20
 
@@ -73,6 +76,9 @@ def open_asset(path: str) -> None:
         result = bpy.ops.wm.open_mainfile(filepath=path, load_ui=False, use_scripts=False)
         lock_down()
     elif kind == "fbx":
+        import fbx_compat
+
+        fbx_compat.patch_fbx_importer()
         # anim_offset=0: FBX time 0 is frame 0 (the default shifts the animation by one frame).
         result = bpy.ops.import_scene.fbx(filepath=path, anim_offset=0.0)
     elif kind == "gltf":
@@ -286,7 +292,8 @@ def object_rig(limits: dict) -> dict | None:
 
     Rest frames are the objects' world matrices as loaded; :func:`sample_objects` adds the clips.
     """
-    animated = [o for o in bpy.data.objects if o.type != "ARMATURE" and _owned_actions(o) and not _under_armature(o)]
+    objects = bpy.data.objects
+    animated = [o for o in objects if o.type not in NOT_MOTION and _owned_actions(o) and not _under_armature(o)]
     if not animated:
         return None
     roots = []

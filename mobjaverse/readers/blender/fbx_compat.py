@@ -1,0 +1,56 @@
+"""Work-arounds for Blender's FBX add-on; runs inside the Blender environment (bpy only).
+
+Blender 5.0.1's FBX importer fails on every file that holds a light: its light reader ends with
+``lamp.cycles.cast_shadow = ...``, a Cycles property Blender 5 no longer has, so the import stops with an
+``AttributeError`` before any armature or animation is read. Lights and cameras carry nothing of the motion,
+so the light reader is replaced by one that makes a plain light data-block of the file's name (its object,
+transform and parenting are still created by the importer; only the light's shading settings are not read).
+The patch is applied only when the add-on's own reader would fail, so a fixed add-on is used as it is.
+"""
+
+from __future__ import annotations
+
+import bpy
+
+#: FBX ``LightType`` enum -> Blender light type (FBX SDK: 0 point, 1 directional, 2 spot, 3 area, 4 volume).
+_LIGHT_TYPES = {0: "POINT", 1: "SUN", 2: "SPOT", 3: "AREA"}
+
+
+def _light_reader_broken() -> bool:
+    """Whether a light's Cycles settings lack ``cast_shadow`` (the attribute the add-on writes)."""
+    probe = bpy.data.lights.new("__mobjaverse_probe__", "POINT")
+    try:
+        return hasattr(probe, "cycles") and not hasattr(probe.cycles, "cast_shadow")
+    finally:
+        bpy.data.lights.remove(probe)
+
+
+def _light_type(import_fbx, fbx_tmpl, fbx_obj) -> str:
+    props = (import_fbx.elem_find_first(fbx_obj, b"Properties70"),
+             import_fbx.elem_find_first(fbx_tmpl, b"Properties70", import_fbx.fbx_elem_nil))  # fmt: skip
+    try:
+        code = import_fbx.elem_props_get_enum(props, b"LightType", 0)
+    except Exception:  # noqa: BLE001  a malformed property gives the default type, never a failed import
+        code = 0
+    return _LIGHT_TYPES.get(code, "POINT")
+
+
+def patch_fbx_importer() -> bool:
+    """Install the light-reader work-around when this Blender needs it; returns whether it is installed.
+
+    Called before every FBX import: cheap once installed, and safe if an add-on reload restored the original.
+    """
+    from io_scene_fbx import import_fbx
+
+    if getattr(import_fbx.blen_read_light, "_mobjaverse", False):
+        return True
+    if not _light_reader_broken():
+        return False
+
+    def read_light(fbx_tmpl, fbx_obj, settings):
+        name = import_fbx.elem_name_ensure_class(fbx_obj, b"NodeAttribute")
+        return bpy.data.lights.new(name=name, type=_light_type(import_fbx, fbx_tmpl, fbx_obj))
+
+    read_light._mobjaverse = True
+    import_fbx.blen_read_light = read_light
+    return True
