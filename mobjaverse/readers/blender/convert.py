@@ -26,10 +26,15 @@ from ... import kinematics, quat
 from ...data import Asset, Clip, InvalidData, Mesh, Motion, Provenance, ReadResult, Skeleton, Skin, TextureRef
 from ...quat import Z_UP_TO_Y_UP
 from ..base import DEFAULT_LIMITS, IngestError, Limits, asset_id, clip_id, safe_join
+from .clip_rules import gltf_clip_groups, gltf_joint_names
+from .keys import slerp_between_keys
 
 #: Blender world -> ours: (x, y, z) -> (x, z, -y).
 AXES = Z_UP_TO_Y_UP
 AXES_Q = quat.from_matrix(AXES)
+
+#: Formats whose LINEAR rotations are slerped between keys (glTF by its spec, BVH as the native reader does).
+SLERP_FORMATS = ("gltf", "glb", "bvh")
 
 #: A relative scale change larger than this between rest and a posed frame is reported as dropped scale.
 SCALE_TOLERANCE = 1e-4
@@ -109,6 +114,79 @@ def _rig_mesh(k: int, rig: dict, arrays: dict, j_count: int, source: Path, warni
     return mesh, skin
 
 
+def _bvh_units(source: Path, limits: Limits) -> tuple[str, float]:
+    from ..bvh import auto_unit_scale, parse_bvh
+
+    bvh = parse_bvh(source, limits)
+    rest = np.zeros((len(bvh.joints), 3))
+    for k, jt in enumerate(bvh.joints):
+        rest[k] = jt.offset + (rest[jt.parent] if jt.parent >= 0 else 0)
+    return auto_unit_scale(float(np.ptp(rest, axis=0).max()))
+
+
+def _take(k: int, c: int, info: dict, rig: dict, arrays: dict, parents, rest_q, rest_p, rest_s, skeleton,
+          src_fps: float, fps: float, fmt: str, units: str | None, unit_scale: float, limits: Limits, source,
+          warnings: list[str]):  # fmt: skip
+    """One take's motion and meta; rotations on LINEAR segments slerped where the format says so."""
+    world = arrays[f"rig{k}_clip{c}_world"]
+    if len(world) > limits.max_frames:
+        raise IngestError("too_large", f"{len(world)} frames exceeds {limits.max_frames}", source)
+    gp, gq, gs = to_ours(world)
+    if np.abs(gs / np.maximum(rest_s, 1e-12) - 1).max() > SCALE_TOLERANCE:
+        warnings.append(f"{rig['name']}/{info['name']}: animated scale dropped")
+    r, o = kinematics.inverse(parents, rest_q, rest_p, gq, gp * unit_scale)
+    clip_meta = {"source_frame_start": info["frame_start"], "source_frame_end": info["frame_end"],
+                 "start_time_s": info["frame_start"] / src_fps, "action": info["action"],
+                 "rig_kind": rig["kind"], "source_fps": src_fps}  # fmt: skip
+    if units is not None:
+        clip_meta.update(units=units, unit_scale=unit_scale, units_auto=True)
+    basis = arrays.get(f"rig{k}_clip{c}_basis")
+    if basis is not None:
+        extent = skeleton.extent() / unit_scale
+        dev = basis_deviation(basis, r, o / unit_scale, rest_s, int(rig["virtual_root"]), extent)
+        clip_meta.update(basis_rotation_dev_rad=dev[0], basis_offset_dev=dev[1])
+        if dev[0] > BASIS_TOLERANCE or dev[1] > BASIS_TOLERANCE:
+            warnings.append(
+                f"{rig['name']}/{info['name']}: evaluated pose differs from matrix_basis "
+                f"(constraints, IK or non-inherited transforms); the evaluated pose is kept"
+            )
+    key_frames = arrays.get(f"rig{k}_clip{c}_key_frames")
+    if fmt in SLERP_FORMATS and key_frames is not None and len(key_frames):
+        kp, kq, _ = to_ours(arrays[f"rig{k}_clip{c}_key_world"])
+        key_r, _ = kinematics.inverse(parents, rest_q, rest_p, kq, kp * unit_scale)
+        clip_meta["slerped_samples"] = slerp_between_keys(r, arrays[f"rig{k}_clip{c}_frames"], key_r, key_frames,
+                                                          arrays[f"rig{k}_clip{c}_key_mask"])  # fmt: skip
+    return info["name"], Motion(fps, quat.normalize(r), o), clip_meta, set(info.get("animated", []))
+
+
+def _group(source: Path, fmt: str, takes: list) -> list[tuple[str, Motion, dict]]:
+    """Takes -> clips: for glTF the native reader's grouping, names and order; otherwise one clip per take."""
+    groups = gltf_clip_groups(source, [t[0] for t in takes]) if fmt in ("gltf", "glb") and takes else None
+    if groups is None:
+        return [(name, motion, meta) for name, motion, meta, _ in takes]
+    out = []
+    for name, members in groups:
+        first = takes[members[0]]
+        motion, meta = first[1], dict(first[2])
+        if len(members) > 1 and all(takes[m][1].num_frames == motion.num_frames for m in members):
+            r, o = motion.rotations.copy(), motion.offsets.copy()
+            claimed = set(first[3])
+            for m in members[1:]:
+                joints = sorted(takes[m][3] - claimed)  # each joint from the first take that animates it
+                claimed |= takes[m][3]
+                r[:, joints] = takes[m][1].rotations[:, joints]
+                o[:, joints] = takes[m][1].offsets[:, joints]
+            motion = Motion(motion.fps, r, o)
+            meta["merged_takes"] = [takes[m][0] for m in members]
+            meta["action"] = ",".join(takes[m][2]["action"] for m in members)
+        elif len(members) > 1:
+            out.extend((takes[m][0], takes[m][1], takes[m][2]) for m in members)
+            continue
+        meta["source_take"] = first[0]
+        out.append((name, motion, meta))
+    return out
+
+
 def convert(arrays: dict, meta: dict, source: str | os.PathLike, sha256: str, fps: float,
             limits: Limits = DEFAULT_LIMITS) -> ReadResult:  # fmt: skip
     """Build assets and clips from a worker's arrays and meta (see ``worker.py`` for the layout).
@@ -124,6 +202,8 @@ def convert(arrays: dict, meta: dict, source: str | os.PathLike, sha256: str, fp
     rigs = meta["rigs"]
     src_fps = float(meta["scene_fps"])
     prov = Provenance(str(source), sha256, fmt, source_fps=src_fps)
+    # BVH: the native reader's unit rule (Blender's importer keeps the file's units)
+    units, unit_scale = _bvh_units(source, limits) if fmt == "bvh" else (None, 1.0)
     try:
         for k, rig in enumerate(rigs):
             warnings.extend(rig.get("warnings", []))
@@ -133,37 +213,23 @@ def convert(arrays: dict, meta: dict, source: str | os.PathLike, sha256: str, fp
                     "too_large", f"{len(parents)} joints exceeds the limit of {limits.max_joints}", source
                 )
             rest_p, rest_q, rest_s = to_ours(arrays[f"rig{k}_rest"])
-            skeleton = Skeleton(parents, rest_q, rest_p, tuple(rig["joint_names"]))
+            names = tuple(rig["joint_names"])
+            if fmt in ("gltf", "glb"):
+                names = gltf_joint_names(source, names)
+            skeleton = Skeleton(parents, rest_q, rest_p * unit_scale, names)
             mesh, skin = _rig_mesh(k, rig, arrays, skeleton.num_joints, source, warnings)
             aid = asset_id(sha256, k, len(rigs))
+            n_before = len(result.clips)
             asset_meta = {"rig_kind": rig["kind"], "rig_name": rig["name"], "virtual_root": rig["virtual_root"],
                           "blender": meta.get("blender"), "mesh_objects": rig.get("mesh_objects", [])}  # fmt: skip
             result.assets.append(Asset(aid, skeleton, prov, mesh, skin, asset_meta))
             weight = None if skin is None else skin.joint_weight
-            for c, info in enumerate(rig["clips"]):
-                world = arrays[f"rig{k}_clip{c}_world"]
-                if len(world) > limits.max_frames:
-                    raise IngestError("too_large", f"{len(world)} frames exceeds {limits.max_frames}", source)
-                gp, gq, gs = to_ours(world)
-                if np.abs(gs / np.maximum(rest_s, 1e-12) - 1).max() > SCALE_TOLERANCE:
-                    warnings.append(f"{rig['name']}/{info['name']}: animated scale dropped")
-                r, o = kinematics.inverse(parents, rest_q, rest_p, gq, gp)
-                motion = Motion(fps, quat.normalize(r), o)
-                clip_meta = {"source_frame_start": info["frame_start"], "source_frame_end": info["frame_end"],
-                             "start_time_s": info["frame_start"] / src_fps, "action": info["action"],
-                             "rig_kind": rig["kind"]}  # fmt: skip
-                basis = arrays.get(f"rig{k}_clip{c}_basis")
-                if basis is not None:
-                    dev = basis_deviation(basis, r, o, rest_s, int(rig["virtual_root"]), skeleton.extent())
-                    clip_meta.update(basis_rotation_dev_rad=dev[0], basis_offset_dev=dev[1])
-                    if dev[0] > BASIS_TOLERANCE or dev[1] > BASIS_TOLERANCE:
-                        warnings.append(
-                            f"{rig['name']}/{info['name']}: evaluated pose differs from matrix_basis "
-                            f"(constraints, IK or non-inherited transforms); the evaluated pose is kept"
-                        )
-                result.clips.append(
-                    Clip(clip_id(aid, c), aid, info["name"], skeleton, motion, prov, weight, clip_meta)
-                )
+            takes = [_take(k, c, info, rig, arrays, parents, rest_q, rest_p * unit_scale, rest_s, skeleton,
+                           src_fps, fps, fmt, units, unit_scale, limits, source, warnings)
+                     for c, info in enumerate(rig["clips"])]  # fmt: skip
+            for name, motion, clip_meta in _group(source, fmt, takes):
+                result.clips.append(Clip(clip_id(aid, len(result.clips) - n_before), aid, name, skeleton, motion,
+                                         prov, weight, clip_meta))  # fmt: skip
     except InvalidData as e:
         raise IngestError(e.reason, e.message, source) from e
     if not result.clips:

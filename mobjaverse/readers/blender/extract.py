@@ -86,7 +86,9 @@ def open_asset(path: str) -> None:
     elif kind == "obj":
         result = bpy.ops.wm.obj_import(filepath=path)
     else:
-        result = bpy.ops.import_anim.bvh(filepath=path, update_scene_fps=True, update_scene_duration=True)
+        # frame_start=0: the file's first frame is at time 0, as the native BVH reader counts it.
+        result = bpy.ops.import_anim.bvh(filepath=path, frame_start=0, update_scene_fps=True,
+                                         update_scene_duration=True)  # fmt: skip
     if "FINISHED" not in result:
         raise ExtractError("parse_error", f"Blender's {kind} importer returned {sorted(result)}")
 
@@ -101,8 +103,12 @@ def _collada_available() -> bool:
 
 
 def scene_fps() -> float:
+    """The scene's frame rate; snapped to an integer within 1e-4 relative (BVH's ``Frame Time 0.0083333``
+    makes Blender set 120 / 0.999996), as the native readers snap it."""
     r = bpy.context.scene.render
-    return float(r.fps) / float(r.fps_base or 1.0)
+    fps = float(r.fps) / float(r.fps_base or 1.0)
+    whole = round(fps)
+    return float(whole) if whole > 0 and abs(fps - whole) < 1e-4 * fps else fps
 
 
 def _mat(m) -> np.ndarray:
@@ -205,6 +211,54 @@ def set_frame(f: float) -> None:
     bpy.context.scene.frame_set(int(whole), subframe=float(f - whole))
 
 
+ROTATION_PROPS = ("rotation_quaternion", "rotation_euler", "rotation_axis_angle")
+#: per key of a joint's rotation: 1 when the segment after it is LINEAR, 2 otherwise (CONSTANT, BEZIER...)
+KEY_LINEAR, KEY_OTHER = 1, 2
+
+
+def channel_keys(action, joint_of_prefix: dict[str, int]) -> tuple[set[int], dict[int, dict[float, int]]]:
+    """Which joints ``action`` animates, and per joint the frames of its rotation keys with their segment kind.
+
+    ``joint_of_prefix`` maps a data-path prefix (``'pose.bones["Hip"].'`` for a bone, ``''`` for an object's
+    own transform) to a joint index. A rotation key is LINEAR only when every component's key there is.
+    """
+    animated: set[int] = set()
+    rot: dict[int, dict[float, int]] = {}
+    for slot in action.slots:
+        bag = _channelbag(action, slot)
+        if bag is None:
+            continue
+        for fc in bag.fcurves:
+            path = fc.data_path
+            cut = path.rfind(".") + 1
+            j = joint_of_prefix.get(path[:cut])
+            if j is None or not len(fc.keyframe_points):
+                continue
+            animated.add(j)
+            if path[cut:] not in ROTATION_PROPS:
+                continue
+            keys = rot.setdefault(j, {})
+            for kp in fc.keyframe_points:
+                f = float(kp.co[0])
+                kind = KEY_LINEAR if kp.interpolation == "LINEAR" else KEY_OTHER
+                keys[f] = max(keys.get(f, 0), kind)
+    return animated, rot
+
+
+def key_table(rot: dict[int, dict[float, int]], j_count: int, start: float, end: float, max_keys: int):
+    """Union of rotation key frames in ``[start, end]`` ``(K,)`` and a ``(K, J)`` int8 mask of whose keys they are."""
+    frames = sorted({f for keys in rot.values() for f in keys if start - 1e-4 <= f <= end + 1e-4})
+    if len(frames) > max_keys:
+        raise ExtractError("too_large", f"{len(frames)} rotation key times exceeds the limit of {max_keys}")
+    at = {f: i for i, f in enumerate(frames)}
+    mask = np.zeros((len(frames), j_count), dtype=np.int8)
+    for j, keys in rot.items():
+        for f, kind in keys.items():
+            if f in at:
+                mask[at[f], j] = kind
+    return np.asarray(frames, dtype=np.float64), mask
+
+
 # ----------------------------------------------------------------------------------------------- rigs
 
 
@@ -241,28 +295,40 @@ def sample_armature(rig: dict, arm, all_armatures, fps: float, limits: dict) -> 
     index, virtual, j_count = rig["_index"], rig["virtual_root"], len(rig["joint_names"])
     src_fps = scene_fps()
     scaled = set()
-    for take, action in armature_takes(arm, all_armatures):
-        for pb in arm.pose.bones:
-            pb.matrix_basis.identity()
-        assign(arm, action)
-        start, end = (float(x) for x in action.frame_range)
-        frames = frame_grid(start, end, src_fps, fps, limits["max_frames"])
+    prefixes = {f'pose.bones["{bpy.utils.escape_identifier(name)}"].': j for name, j in index.items()}
+
+    def evaluate(frames, with_basis: bool):
         world = np.empty((len(frames), j_count, 4, 4))
-        basis = np.empty_like(world)
+        basis = np.empty_like(world) if with_basis else None
         for t, f in enumerate(frames):
             set_frame(f)
             ev = arm.evaluated_get(bpy.context.evaluated_depsgraph_get())
             a = _mat(ev.matrix_world)
             if virtual:
                 world[t, 0] = a
-                basis[t, 0] = np.eye(4)
+                if with_basis:
+                    basis[t, 0] = np.eye(4)
             for pb in ev.pose.bones:
                 world[t, index[pb.name]] = a @ _mat(pb.matrix)
-                basis[t, index[pb.name]] = _mat(pb.matrix_basis)
+                if with_basis:
+                    basis[t, index[pb.name]] = _mat(pb.matrix_basis)
+        return world, basis
+
+    for take, action in armature_takes(arm, all_armatures):
+        for pb in arm.pose.bones:
+            pb.matrix_basis.identity()
+        assign(arm, action)
+        start, end = (float(x) for x in action.frame_range)
+        frames = frame_grid(start, end, src_fps, fps, limits["max_frames"])
+        world, basis = evaluate(frames, True)
+        animated, rot = channel_keys(action, prefixes)
+        key_frames, key_mask = key_table(rot, j_count, start, end, 4 * limits["max_frames"])
+        key_world, _ = evaluate(key_frames, False)
         if np.abs(np.linalg.norm(basis[..., :3, :3], axis=-2) - 1).max() > 1e-4:
             scaled.add(take)
         rig["clips"].append({"name": take, "action": action.name, "frame_start": start, "frame_end": end,
-                             "world": world, "basis": basis})  # fmt: skip
+                             "world": world, "basis": basis, "frames": frames, "key_frames": key_frames,
+                             "key_world": key_world, "key_mask": key_mask, "animated": sorted(animated)})  # fmt: skip
     assign(arm, None)
     for pb in arm.pose.bones:
         pb.matrix_basis.identity()
@@ -368,20 +434,34 @@ def sample_objects(rig: dict, fps: float, limits: dict) -> None:
         start = min(float(a.frame_range[0]) for _, a in members)
         end = max(float(a.frame_range[1]) for _, a in members)
         frames = frame_grid(start, end, src_fps, fps, limits["max_frames"])
-        world = np.empty((len(frames), len(rig["joint_names"]), 4, 4))
-        for t, f in enumerate(frames):
-            set_frame(f)
-            dg = bpy.context.evaluated_depsgraph_get()
-            if rig["virtual_root"]:
-                world[t, 0] = np.eye(4)
-            for o in objs:
-                world[t, index[o.name]] = _mat(o.evaluated_get(dg).matrix_world)
+        animated, rot = set(), {}
+        for o, action in members:
+            a_set, a_rot = channel_keys(action, {"": index[o.name]})
+            animated |= a_set
+            rot.update(a_rot)
+        key_frames, key_mask = key_table(rot, len(rig["joint_names"]), start, end, 4 * limits["max_frames"])
+        world, key_world = _evaluate_objects(rig, frames), _evaluate_objects(rig, key_frames)
         rig["clips"].append({"name": take, "action": ",".join(sorted({a.name for _, a in members})),
-                             "frame_start": start, "frame_end": end, "world": world, "basis": None})  # fmt: skip
+                             "frame_start": start, "frame_end": end, "world": world, "basis": None,
+                             "frames": frames, "key_frames": key_frames, "key_world": key_world,
+                             "key_mask": key_mask, "animated": sorted(animated)})  # fmt: skip
     for o in objs:
         if o.animation_data is not None:
             assign(o, None)
         _restore(o, saved[o.name])
+
+
+def _evaluate_objects(rig: dict, frames) -> np.ndarray:
+    """World matrices ``(T, J, 4, 4)`` of the rig's objects at scene ``frames``."""
+    world = np.empty((len(frames), len(rig["joint_names"]), 4, 4))
+    for t, f in enumerate(frames):
+        set_frame(f)
+        dg = bpy.context.evaluated_depsgraph_get()
+        if rig["virtual_root"]:
+            world[t, 0] = np.eye(4)
+        for o in rig["_objects"]:
+            world[t, rig["_index"][o.name]] = _mat(o.evaluated_get(dg).matrix_world)
+    return world
 
 
 def _restore(o, saved) -> None:

@@ -82,7 +82,9 @@ def _serialise(rigs: list[dict], meta: dict) -> dict:
             arrays[f"rig{k}_clip{c}_world"] = clip["world"]
             if clip["basis"] is not None:
                 arrays[f"rig{k}_clip{c}_basis"] = clip["basis"]
-            clips.append({key: clip[key] for key in ("name", "action", "frame_start", "frame_end")})
+            for key in ("frames", "key_frames", "key_world", "key_mask"):
+                arrays[f"rig{k}_clip{c}_{key}"] = clip[key]
+            clips.append({key: clip[key] for key in ("name", "action", "frame_start", "frame_end", "animated")})
         mesh = rig.get("mesh")
         textures = []
         if mesh is not None:
