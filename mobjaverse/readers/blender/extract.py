@@ -290,8 +290,12 @@ def armature_rig(arm, limits: dict) -> dict:
             "virtual_root": virtual, "clips": [], "warnings": [], "_index": index}  # fmt: skip
 
 
-def sample_armature(rig: dict, arm, all_armatures, fps: float, limits: dict) -> None:
-    """Append one clip per take of ``arm``: per frame, every joint's evaluated world matrix and its basis."""
+def sample_armature(rig: dict, arm, all_armatures, fps: float, limits: dict, rest_take: bool = False) -> None:
+    """Append one clip per take of ``arm``: per frame, every joint's evaluated world matrix and its basis.
+
+    ``rest_take``: an armature without takes gets one frame of its pose as loaded, named ``rest`` (what the
+    native glTF reader writes for a skin no animation moves: the nodes' own pose).
+    """
     index, virtual, j_count = rig["_index"], rig["virtual_root"], len(rig["joint_names"])
     src_fps = scene_fps()
     scaled = set()
@@ -314,7 +318,14 @@ def sample_armature(rig: dict, arm, all_armatures, fps: float, limits: dict) -> 
                     basis[t, index[pb.name]] = _mat(pb.matrix_basis)
         return world, basis
 
-    for take, action in armature_takes(arm, all_armatures):
+    takes = armature_takes(arm, all_armatures)
+    if not takes and rest_take:
+        world, basis = evaluate([float(bpy.context.scene.frame_current)], True)
+        rig["clips"].append({"name": "rest", "action": "", "frame_start": 0.0, "frame_end": 0.0, "world": world,
+                             "basis": basis, "frames": np.zeros(1), "key_frames": np.zeros(0),
+                             "key_world": np.zeros((0, j_count, 4, 4)), "key_mask": np.zeros((0, j_count), np.int8),
+                             "animated": []})  # fmt: skip
+    for take, action in takes:
         for pb in arm.pose.bones:
             pb.matrix_basis.identity()
         assign(arm, action)

@@ -125,8 +125,9 @@ def extract_file(path: str, fps: float, limits: dict) -> tuple[list[dict], dict]
         orig["mesh"] = mesh.extract_mesh(mesh.bindings_for_objects(orig["_objects"], orig["_index"]),
                                          orig["joint_names"], limits)  # fmt: skip
     # Sample after every rest-pose mesh is read: sampling changes the objects' animated properties.
+    is_gltf = path.lower().endswith((".gltf", ".glb"))
     for rig, arm in rigs:
-        extract.sample_armature(rig, arm, armatures, fps, limits)
+        extract.sample_armature(rig, arm, armatures, fps, limits, rest_take=is_gltf and rig["mesh"] is not None)
     rigs = [r for r, _ in rigs]
     if orig is not None:
         extract.sample_objects(orig, fps, limits)
