@@ -73,22 +73,6 @@ def test_old_fbx_version_fails_clearly(pool):
     assert err.reason == "unsupported_format" and "3000" in err.message
 
 
-def _gltf_key_times(path, name: str) -> np.ndarray:
-    """The key times of animation ``name``'s first sampler (all samplers share them in these files)."""
-    pygltflib = pytest.importorskip("pygltflib")
-    g = pygltflib.GLTF2.load(str(path))
-    blob = g.binary_blob() if str(path).endswith(".glb") else (path.parent / g.buffers[0].uri).read_bytes()
-    anim = next(a for a in g.animations if a.name == name)
-    acc = g.accessors[anim.samplers[0].input]
-    view = g.bufferViews[acc.bufferView]
-    return np.frombuffer(blob, np.float32, acc.count, (view.byteOffset or 0) + (acc.byteOffset or 0)).astype(float)
-
-
-def _on_keys(clip, keys: np.ndarray, fps: float) -> np.ndarray:
-    times = np.arange(clip.motion.num_frames) / fps + clip.meta["start_time_s"]
-    return np.abs(times[:, None] - keys[None, :]).min(1) < 1e-4
-
-
 @pytest.mark.parametrize("name", ["Fox.glb", "greenman.glb"])
 def test_gltf_through_blender_matches_native_reader(pool, name):
     gltf = pytest.importorskip("mobjaverse.readers.gltf")
@@ -109,13 +93,9 @@ def test_gltf_through_blender_matches_native_reader(pool, name):
         assert cn.motion.num_frames == cb.motion.num_frames
         _, pn = cn.world()
         _, pb = cb.world()
-        # At the file's key times both must agree exactly. Between keys Blender interpolates quaternion
-        # components linearly where glTF asks for slerp, which moves Fox's fast Run by up to ~0.4 % there.
-        on_key = _on_keys(cb, _gltf_key_times(path, cb.clip_name), 24.0)
-        assert on_key.mean() > 0.5  # Run has a 0.2 s gap that moves later keys off the 24 fps grid
-        err = np.abs(pn[on_key][:, i_n] - pb[on_key]).max() / size
+        # at every frame, on keys and between them (LINEAR rotations slerped as glTF specifies)
+        err = np.abs(pn[:, i_n] - pb).max() / size
         assert err < 1e-4, f"{cb.clip_name}: joint positions differ by {err:.2e} of the skeleton's size"
-        assert np.abs(pn[:, i_n] - pb).max() / size < 1e-2
 
 
 @pytest.mark.parametrize("name", ["gltf/Fox.glb", "fbx/maya_kenney_character_7700_binary.fbx", "bvh/01_01.bvh"])
@@ -214,12 +194,8 @@ def test_object_animation_matches_native_reader(pool, name):
         assert cn.motion.num_frames == cb.motion.num_frames
         _, pb = cb.world()
         _, pn = cn.world()
-        # 07's CUBICSPLINE curves reach Blender as Bezier F-curves, whose in-between values differ from the
-        # Hermite spline by up to ~0.8 % of the extent; at key times the two must agree.
-        on_key = _on_keys(cb, _gltf_key_times(path, cb.clip_name), 24.0)
-        assert on_key.sum() >= 2
-        assert np.abs(pb[on_key][:, i_b] - pn[on_key][:, i_n]).max() / size < 1e-4, cb.clip_name
-        assert np.abs(pb[:, i_b] - pn[:, i_n]).max() / size < 1e-2, cb.clip_name
+        # 07's CUBICSPLINE curves: Bezier handles set from the file's tangents are its Hermite spline
+        assert np.abs(pb[:, i_b] - pn[:, i_n]).max() / size < 1e-4, cb.clip_name
 
 
 def test_logs_are_kept_per_asset(pool):

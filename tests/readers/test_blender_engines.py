@@ -80,13 +80,8 @@ def test_blender_engine_matches_native_frame_by_frame(results, rel):
     for cn, cb in zip(native.clips, ours.clips, strict=True):
         assert cn.motion.num_frames == cb.motion.num_frames, cb.clip_name
         worst = max(worst, float(_joint_error(cn, cb).max()))
-    print(json.dumps({"file": rel, "worst": worst}))
-    if worst >= TOL and _cubic_gltf(path):
-        # Blender's glTF importer drops CUBICSPLINE tangents (it gives the Bezier keys auto handles), so
-        # between keys the curve is not the file's. At key times both agree (test_blender.py's
-        # test_object_animation_matches_native_reader); the gap is listed in docs/blender.md.
-        assert worst < 1e-2
-        pytest.xfail(f"{rel}: CUBICSPLINE tangents dropped by Blender's glTF importer ({worst:.2e} of the extent)")
+    cubic = rel.endswith((".gltf", ".glb")) and _cubic_gltf(path)
+    print(json.dumps({"file": rel, "worst": worst, "cubicspline": cubic}))
     assert worst < TOL, f"{rel}: worst joint error {worst:.2e} of the extent"
 
 

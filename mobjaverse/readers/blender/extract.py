@@ -82,6 +82,9 @@ def open_asset(path: str) -> None:
         # anim_offset=0: FBX time 0 is frame 0 (the default shifts the animation by one frame).
         result = bpy.ops.import_scene.fbx(filepath=path, anim_offset=0.0)
     elif kind == "gltf":
+        import gltf_compat
+
+        gltf_compat.patch_gltf_importer()
         result = bpy.ops.import_scene.gltf(filepath=path)
     elif kind == "obj":
         result = bpy.ops.wm.obj_import(filepath=path)
