@@ -7,6 +7,10 @@ Writes into OUT_DIR:
   (``use_module``) and a scripted driver, each of which writes its marker file when Python is allowed;
 - ``mesh_only.blend``: one mesh, no armature, no animation;
 - ``two_rigs.blend``: two armatures, each with its own action (2 and 3 bones).
+- ``nla_timing.blend``: a 2-bone armature whose action (frames 1-11) plays only through an NLA strip that
+  starts at frame 21, is scaled by 2 and repeated twice (scene frames 21-61);
+- ``props.blend``: an armature animated as a whole (its object moves) and in its bones, with a cube
+  parented to a bone that has an action of its own (scene frames 1-11);
 - ``light_rig.fbx``: exported by Blender's FBX exporter: a 2-bone armature with an action, an animated point
   light and a camera; ``light_rig_stock_import.txt`` says how the stock FBX importer fares on it.
 """
@@ -68,6 +72,39 @@ def main():
     _animate(_armature("Left", 2, -2.0), "Left_b1")
     _animate(_armature("Right", 3, 2.0), "Right_b2", ((1, 0.0), (21, -0.5)))
     bpy.ops.wm.save_as_mainfile(filepath=f"{out}/two_rigs.blend")
+
+    _reset()
+    rig = _armature("Rig", 2, 0.0)
+    _animate(rig, "Rig_b1")
+    action = rig.animation_data.action
+    track = rig.animation_data.nla_tracks.new()
+    track.name = "Swing"
+    strip = track.strips.new("Swing", 21, action)
+    strip.scale, strip.repeat = 2.0, 2.0
+    rig.animation_data.action = None
+    bpy.context.scene.frame_start, bpy.context.scene.frame_end = 21, int(strip.frame_end)
+    bpy.ops.wm.save_as_mainfile(filepath=f"{out}/nla_timing.blend")
+
+    _reset()
+    rig = _armature("Rig", 2, 0.0)
+    _animate(rig, "Rig_b1")
+    for f, y in ((1, 0.0), (11, 3.0)):  # the armature object itself moves and turns
+        rig.location = (0.0, y, 0.0)
+        rig.rotation_euler = (0.0, 0.0, 0.3 * y)
+        rig.keyframe_insert("location", frame=f)
+        rig.keyframe_insert("rotation_euler", frame=f)
+    bpy.ops.mesh.primitive_cube_add(size=0.2)
+    cube = bpy.context.active_object
+    cube.name = "Prop"
+    cube.parent, cube.parent_type, cube.parent_bone = rig, "BONE", "Rig_b1"
+    for f, z in ((1, 0.0), (6, 0.5), (11, 0.2)):
+        cube.location = (0.3, z, 0.0)
+        cube.rotation_euler = (0.0, 0.0, 2 * z)
+        cube.keyframe_insert("location", frame=f)
+        cube.keyframe_insert("rotation_euler", frame=f)
+    cube.animation_data.action.name = "PropAction"
+    bpy.context.scene.frame_start, bpy.context.scene.frame_end = 1, 11
+    bpy.ops.wm.save_as_mainfile(filepath=f"{out}/props.blend")
 
     _reset()
     _animate(_armature("Rig", 2, 0.0), "Rig_b1")

@@ -138,12 +138,16 @@ def _take(k: int, c: int, info: dict, rig: dict, arrays: dict, parents, rest_q, 
     clip_meta = {"source_frame_start": info["frame_start"], "source_frame_end": info["frame_end"],
                  "start_time_s": info["frame_start"] / src_fps, "action": info["action"],
                  "rig_kind": rig["kind"], "source_fps": src_fps}  # fmt: skip
+    if info.get("nla_strip"):
+        clip_meta["nla_strip"] = info["nla_strip"]
     if units is not None:
         clip_meta.update(units=units, unit_scale=unit_scale, units_auto=True)
     basis = arrays.get(f"rig{k}_clip{c}_basis")
     if basis is not None:
         extent = skeleton.extent() / unit_scale
-        dev = basis_deviation(basis, r, o / unit_scale, rest_s, int(rig["virtual_root"]), extent)
+        nb = int(rig.get("num_bone_joints", len(parents)))  # props under the armature have no pose basis
+        dev = basis_deviation(basis[:, :nb], r[:, :nb], o[:, :nb] / unit_scale, rest_s[:nb], int(rig["virtual_root"]),
+                              extent)  # fmt: skip
         clip_meta.update(basis_rotation_dev_rad=dev[0], basis_offset_dev=dev[1])
         if dev[0] > BASIS_TOLERANCE or dev[1] > BASIS_TOLERANCE:
             warnings.append(

@@ -163,6 +163,57 @@ def _owned_actions(obj) -> list[tuple[str, object]]:
     return [(name, a) for name, a in out if has_keys(a)]
 
 
+def take_strip(obj, take: str):
+    """The NLA strip a take of :func:`_owned_actions` came from, or None (an active or unowned action)."""
+    ad = obj.animation_data
+    if ad is None:
+        return None
+    for track in ad.nla_tracks:
+        for strip in track.strips:
+            name = track.name if len(track.strips) == 1 else f"{track.name}/{strip.name}"
+            if name == take and strip.action is not None:
+                return strip
+    return None
+
+
+def strip_is_timed(strip) -> bool:
+    """Whether the strip plays its action other than as is: moved, scaled, repeated or reversed."""
+    return (abs(strip.frame_start - strip.action_frame_start) > 1e-6 or abs(strip.scale - 1) > 1e-6
+            or abs(strip.repeat - 1) > 1e-6 or strip.use_reverse)  # fmt: skip
+
+
+def strip_timing(strip) -> dict:
+    return {"frame_start": float(strip.frame_start), "frame_end": float(strip.frame_end), "scale": float(strip.scale),
+            "repeat": float(strip.repeat), "action_frame_start": float(strip.action_frame_start),
+            "action_frame_end": float(strip.action_frame_end), "reversed": bool(strip.use_reverse)}  # fmt: skip
+
+
+def play_strip(obj, strip) -> list:
+    """Evaluate ``obj`` through its NLA with only ``strip`` playing (its start, scale and repeat kept).
+
+    Returns what to give :func:`stop_strip` to restore the mute flags.
+    """
+    ad = obj.animation_data
+    ad.action = None
+    ad.use_nla = True
+    saved = []
+    for track in ad.nla_tracks:
+        saved.append((track, track.mute, track.is_solo, [(s, s.mute) for s in track.strips]))
+        track.is_solo = False
+        track.mute = strip not in list(track.strips)
+        for s in track.strips:
+            s.mute = s != strip
+    return saved
+
+
+def stop_strip(obj, saved: list) -> None:
+    for track, mute, solo, strips in saved:
+        track.mute, track.is_solo = mute, solo
+        for s, m in strips:
+            s.mute = m
+    obj.animation_data.use_nla = False
+
+
 def armature_takes(arm, all_armatures) -> list[tuple[str, object]]:
     """Every action that animates ``arm``: its own (active or NLA) plus unowned actions keyed on its bones.
 
@@ -276,8 +327,41 @@ def _bone_order(arm) -> list:
     return order
 
 
+def armature_props(arm) -> list:
+    """Objects under ``arm`` with animation of their own (a prop parented to a bone), parents first.
+
+    Their non-armature ancestors below ``arm`` come along, so every prop has its parent among the joints.
+    """
+    animated = [o for o in bpy.data.objects if o.type not in NOT_MOTION and _owned_actions(o) and _owner(o) is arm]
+    keep = set()
+    for o in animated:
+        while o is not None and o is not arm:
+            keep.add(o.name)
+            o = o.parent
+    order, queue = [], sorted((c for c in arm.children if c.name in keep), key=lambda o: o.name)
+    while queue:
+        o = queue.pop(0)
+        order.append(o)
+        queue.extend(sorted((c for c in o.children if c.name in keep), key=lambda c: c.name))
+    return order
+
+
+def _owner(obj):
+    """The nearest armature above ``obj`` (None when there is none)."""
+    obj = obj.parent
+    while obj is not None and obj.type != "ARMATURE":
+        obj = obj.parent
+    return obj
+
+
 def armature_rig(arm, limits: dict) -> dict:
-    """Joints and rest frames of one armature object (Blender world frame); clips come from :func:`sample_armature`."""
+    """Joints and rest frames of one armature object (Blender world frame); clips come from :func:`sample_armature`.
+
+    Joints: the bones (breadth first), then the animated objects under the armature (props, see
+    :func:`armature_props`), each the child of the bone it is parented to (or of its parent object; of the
+    root joint when parented to the armature object itself). A prop's rest is its world matrix as loaded
+    with the armature in its rest position.
+    """
     bones = _bone_order(arm)
     if len(bones) == 0:
         raise ExtractError("no_skeleton", f"armature {arm.name!r} has no bones")
@@ -285,16 +369,55 @@ def armature_rig(arm, limits: dict) -> dict:
     names = ([arm.name] if virtual else []) + [b.name for b in bones]
     index = {b.name: i + int(virtual) for i, b in enumerate(bones)}
     parents = ([-1] if virtual else []) + [index[b.parent.name] if b.parent else (0 if virtual else -1) for b in bones]
+    props = armature_props(arm)
+    prop_index = {}
+    for o in props:
+        if o.parent is arm:
+            parent = index[o.parent_bone] if o.parent_type == "BONE" and o.parent_bone in index else 0
+        else:
+            parent = prop_index[o.parent.name]
+        prop_index[o.name] = len(names)
+        names.append(o.name)
+        parents.append(parent)
+    if len(set(names)) != len(names):  # a prop named like a bone: keep both, the prop's name marked
+        names = names[: len(names) - len(props)] + [f"{o.name}.object" for o in props]
     if len(names) > limits["max_joints"]:
         raise ExtractError("too_large", f"{len(names)} joints exceeds the limit of {limits['max_joints']}")
     a_rest = _mat(arm.matrix_world)
-    rest = np.stack(([a_rest] if virtual else []) + [a_rest @ _mat(b.matrix_local) for b in bones])
-    return {"kind": "armature", "name": arm.name, "joint_names": names, "parents": parents, "rest": rest,
-            "virtual_root": virtual, "clips": [], "warnings": [], "_index": index}  # fmt: skip
+    rest = [a_rest] if virtual else []
+    rest += [a_rest @ _mat(b.matrix_local) for b in bones]
+    if props:
+        saved = arm.data.pose_position
+        arm.data.pose_position = "REST"
+        bpy.context.view_layer.update()
+        rest += [_mat(o.matrix_world) for o in props]
+        arm.data.pose_position = saved
+        bpy.context.view_layer.update()
+    return {"kind": "armature", "name": arm.name, "joint_names": names, "parents": parents, "rest": np.stack(rest),
+            "virtual_root": virtual, "clips": [], "warnings": [], "_index": index, "_props": props,
+            "_prop_index": prop_index, "num_bone_joints": len(bones) + int(virtual)}  # fmt: skip
 
 
-def sample_armature(rig: dict, arm, all_armatures, fps: float, limits: dict, rest_take: bool = False) -> None:
+def _prop_actions(props, take: str, n_takes: int) -> list[tuple]:
+    """(prop, action) playing in armature take ``take``: the prop's take of the same name, else its only one."""
+    out = []
+    for o in props:
+        own = _owned_actions(o)
+        match = [a for name, a in own if name == take]
+        if match:
+            out.append((o, match[0]))
+        elif len(own) == 1:
+            out.append((o, own[0][1]))
+    return out
+
+
+def sample_armature(rig: dict, arm, all_armatures, fps: float, limits: dict, rest_take: bool = False,
+                    nla_timing: bool = False) -> None:  # fmt: skip
     """Append one clip per take of ``arm``: per frame, every joint's evaluated world matrix and its basis.
+
+    ``nla_timing``: a take from an NLA strip plays as the strip does (its start, scale, repeat, reversal),
+    for files whose NLA is the author's (``.blend``); importers' NLA stashes (glTF puts every animation's
+    strip at frame 1 whatever its first key) are sampled as their actions, on the source's own clock.
 
     ``rest_take``: an armature without takes gets one frame of its pose as loaded, named ``rest`` (what the
     native glTF reader writes for a skin no animation moves: the nodes' own pose).
@@ -303,18 +426,23 @@ def sample_armature(rig: dict, arm, all_armatures, fps: float, limits: dict, res
     src_fps = scene_fps()
     scaled = set()
     prefixes = {f'pose.bones["{bpy.utils.escape_identifier(name)}"].': j for name, j in index.items()}
+    props, prop_index = rig.get("_props", []), rig.get("_prop_index", {})
+    prop_saved = {o.name: _props(o) for o in props}
 
     def evaluate(frames, with_basis: bool):
         world = np.empty((len(frames), j_count, 4, 4))
         basis = np.empty_like(world) if with_basis else None
+        if with_basis:
+            basis[:] = np.eye(4)
         for t, f in enumerate(frames):
             set_frame(f)
-            ev = arm.evaluated_get(bpy.context.evaluated_depsgraph_get())
+            dg = bpy.context.evaluated_depsgraph_get()
+            ev = arm.evaluated_get(dg)
+            for o in props:
+                world[t, prop_index[o.name]] = _mat(o.evaluated_get(dg).matrix_world)
             a = _mat(ev.matrix_world)
             if virtual:
                 world[t, 0] = a
-                if with_basis:
-                    basis[t, 0] = np.eye(4)
             for pb in ev.pose.bones:
                 world[t, index[pb.name]] = a @ _mat(pb.matrix)
                 if with_basis:
@@ -331,21 +459,50 @@ def sample_armature(rig: dict, arm, all_armatures, fps: float, limits: dict, res
     for take, action in takes:
         for pb in arm.pose.bones:
             pb.matrix_basis.identity()
-        assign(arm, action)
-        start, end = (float(x) for x in action.frame_range)
+        strip = take_strip(arm, take)
+        timed = nla_timing and strip is not None and strip_is_timed(strip)
+        if timed:
+            assign(arm, None)
+            nla_state = play_strip(arm, strip)
+        else:
+            assign(arm, action)
+        playing = _prop_actions(props, take, len(takes))
+        for o in props:
+            _restore(o, prop_saved[o.name])
+            if o.animation_data is not None:
+                assign(o, None)
+        for o, a in playing:
+            assign(o, a)
+        span = (strip.frame_start, strip.frame_end) if timed else action.frame_range
+        start, end = float(span[0]), float(span[1])
+        start = min([start] + [float(a.frame_range[0]) for _, a in playing])
+        end = max([end] + [float(a.frame_range[1]) for _, a in playing])
         frames = frame_grid(start, end, src_fps, fps, limits["max_frames"])
         world, basis = evaluate(frames, True)
         animated, rot = channel_keys(action, prefixes)
+        if timed:  # key frames are the action's, not the scene's: no key table (.blend is Blender's own curves)
+            rot = {}
+        for o, a in playing:
+            a_set, a_rot = channel_keys(a, {"": prop_index[o.name]})
+            animated |= a_set
+            rot.update(a_rot)
         key_frames, key_mask = key_table(rot, j_count, start, end, 4 * limits["max_frames"])
         key_world, _ = evaluate(key_frames, False)
+        if timed:
+            stop_strip(arm, nla_state)
         if np.abs(np.linalg.norm(basis[..., :3, :3], axis=-2) - 1).max() > 1e-4:
             scaled.add(take)
         rig["clips"].append({"name": take, "action": action.name, "frame_start": start, "frame_end": end,
                              "world": world, "basis": basis, "frames": frames, "key_frames": key_frames,
-                             "key_world": key_world, "key_mask": key_mask, "animated": sorted(animated)})  # fmt: skip
+                             "key_world": key_world, "key_mask": key_mask, "animated": sorted(animated),
+                             "nla_strip": strip_timing(strip) if timed else None})  # fmt: skip
     assign(arm, None)
     for pb in arm.pose.bones:
         pb.matrix_basis.identity()
+    for o in props:
+        if o.animation_data is not None:
+            assign(o, None)
+        _restore(o, prop_saved[o.name])
     if scaled:
         rig["warnings"].append(f"{arm.name}: pose-bone scale dropped in {sorted(scaled)}")
 

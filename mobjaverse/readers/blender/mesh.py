@@ -22,13 +22,17 @@ def _deforming_armature(obj):
     return None
 
 
-def bindings_for_armature(arm, index: dict) -> list[tuple]:
-    """(mesh object, mode, joint) for meshes deformed by ``arm`` (mode ``groups``) or bone-parented (``rigid``)."""
+def bindings_for_armature(arm, index: dict, prop_index: dict | None = None) -> list[tuple]:
+    """(mesh object, mode, joint) for meshes deformed by ``arm`` (mode ``groups``), animated props under it
+    (``rigid`` to their own joint) and bone-parented meshes (``rigid`` to the bone)."""
     out = []
+    prop_index = prop_index or {}
     for obj in sorted(bpy.data.objects, key=lambda o: o.name):
         if obj.type != "MESH":
             continue
-        if _deforming_armature(obj) is arm:
+        if obj.name in prop_index:
+            out.append((obj, "rigid", prop_index[obj.name]))
+        elif _deforming_armature(obj) is arm:
             out.append((obj, "groups", None))
         elif obj.parent is arm and obj.parent_type == "BONE" and obj.parent_bone in index:
             out.append((obj, "rigid", index[obj.parent_bone]))

@@ -84,7 +84,8 @@ def _serialise(rigs: list[dict], meta: dict) -> dict:
                 arrays[f"rig{k}_clip{c}_basis"] = clip["basis"]
             for key in ("frames", "key_frames", "key_world", "key_mask"):
                 arrays[f"rig{k}_clip{c}_{key}"] = clip[key]
-            clips.append({key: clip[key] for key in ("name", "action", "frame_start", "frame_end", "animated")})
+            keys = ("name", "action", "frame_start", "frame_end", "animated", "nla_strip")
+            clips.append({key: clip.get(key) for key in keys})
         mesh = rig.get("mesh")
         textures = []
         if mesh is not None:
@@ -98,6 +99,7 @@ def _serialise(rigs: list[dict], meta: dict) -> dict:
                     entry["packed"] = True
                 textures.append(entry)
         rig_meta.append({"kind": rig["kind"], "name": rig["name"], "joint_names": rig["joint_names"],
+                         "num_bone_joints": rig.get("num_bone_joints", len(rig["joint_names"])),
                          "virtual_root": rig["virtual_root"], "clips": clips, "warnings": rig["warnings"],
                          "mesh_objects": [] if mesh is None else mesh["objects"], "textures": textures})  # fmt: skip
     arrays["meta"] = np.array(json.dumps({**meta, "rigs": rig_meta}))
@@ -118,16 +120,19 @@ def extract_file(path: str, fps: float, limits: dict) -> tuple[list[dict], dict]
     rigs = []
     for arm in armatures:
         rig = extract.armature_rig(arm, limits)
-        rig["mesh"] = mesh.extract_mesh(mesh.bindings_for_armature(arm, rig["_index"]), rig["joint_names"], limits)
+        bindings = mesh.bindings_for_armature(arm, rig["_index"], rig["_prop_index"])
+        rig["mesh"] = mesh.extract_mesh(bindings, rig["joint_names"], limits)
         rigs.append((rig, arm))
     orig = extract.object_rig(limits)
     if orig is not None:
         orig["mesh"] = mesh.extract_mesh(mesh.bindings_for_objects(orig["_objects"], orig["_index"]),
                                          orig["joint_names"], limits)  # fmt: skip
+    rigs_armature = list(rigs)
     # Sample after every rest-pose mesh is read: sampling changes the objects' animated properties.
     is_gltf = path.lower().endswith((".gltf", ".glb"))
     for rig, arm in rigs:
-        extract.sample_armature(rig, arm, armatures, fps, limits, rest_take=is_gltf and rig["mesh"] is not None)
+        extract.sample_armature(rig, arm, armatures, fps, limits, rest_take=is_gltf and rig["mesh"] is not None,
+                                nla_timing=path.lower().endswith(".blend"))  # fmt: skip
     rigs = [r for r, _ in rigs]
     if orig is not None:
         extract.sample_objects(orig, fps, limits)
@@ -139,8 +144,9 @@ def extract_file(path: str, fps: float, limits: dict) -> tuple[list[dict], dict]
     meta = {"blender": bpy.app.version_string, "scene_fps": extract.scene_fps(),
             "unit_scale": float(bpy.context.scene.unit_settings.scale_length), "warnings": [],
             "libraries": [lib.filepath for lib in bpy.data.libraries]}  # fmt: skip
+    extracted = {o.name for rig, _ in rigs_armature for o in rig["_props"]}
     ignored = [o.name for o in objects if o.type != "ARMATURE" and extract._owned_actions(o)
-               and extract._under_armature(o)]  # fmt: skip
+               and extract._under_armature(o) and o.name not in extracted]  # fmt: skip
     if meta["libraries"]:
         meta["warnings"].append(f"the file links {len(meta['libraries'])} external .blend libraries")
     if ignored:
