@@ -30,6 +30,9 @@ IMPORTERS = {
     ".dae": "collada",
 }
 
+#: object types whose animation is not a character's motion (lights and cameras, common in asset packs)
+NOT_MOTION = {"ARMATURE", "LIGHT", "CAMERA", "SPEAKER", "LIGHT_PROBE"}
+
 MAX_INFLUENCES = 8
 MAX_PACKED_BYTES = 64 << 20
 
@@ -73,14 +76,22 @@ def open_asset(path: str) -> None:
         result = bpy.ops.wm.open_mainfile(filepath=path, load_ui=False, use_scripts=False)
         lock_down()
     elif kind == "fbx":
+        import fbx_compat
+
+        fbx_compat.patch_fbx_importer()
         # anim_offset=0: FBX time 0 is frame 0 (the default shifts the animation by one frame).
         result = bpy.ops.import_scene.fbx(filepath=path, anim_offset=0.0)
     elif kind == "gltf":
+        import gltf_compat
+
+        gltf_compat.patch_gltf_importer()
         result = bpy.ops.import_scene.gltf(filepath=path)
     elif kind == "obj":
         result = bpy.ops.wm.obj_import(filepath=path)
     else:
-        result = bpy.ops.import_anim.bvh(filepath=path, update_scene_fps=True, update_scene_duration=True)
+        # frame_start=0: the file's first frame is at time 0, as the native BVH reader counts it.
+        result = bpy.ops.import_anim.bvh(filepath=path, frame_start=0, update_scene_fps=True,
+                                         update_scene_duration=True)  # fmt: skip
     if "FINISHED" not in result:
         raise ExtractError("parse_error", f"Blender's {kind} importer returned {sorted(result)}")
 
@@ -95,8 +106,12 @@ def _collada_available() -> bool:
 
 
 def scene_fps() -> float:
+    """The scene's frame rate; snapped to an integer within 1e-4 relative (BVH's ``Frame Time 0.0083333``
+    makes Blender set 120 / 0.999996), as the native readers snap it."""
     r = bpy.context.scene.render
-    return float(r.fps) / float(r.fps_base or 1.0)
+    fps = float(r.fps) / float(r.fps_base or 1.0)
+    whole = round(fps)
+    return float(whole) if whole > 0 and abs(fps - whole) < 1e-4 * fps else fps
 
 
 def _mat(m) -> np.ndarray:
@@ -146,6 +161,57 @@ def _owned_actions(obj) -> list[tuple[str, object]]:
     if ad.action is not None and ad.action.name not in in_strips:
         out.insert(0, (ad.action.name, ad.action))
     return [(name, a) for name, a in out if has_keys(a)]
+
+
+def take_strip(obj, take: str):
+    """The NLA strip a take of :func:`_owned_actions` came from, or None (an active or unowned action)."""
+    ad = obj.animation_data
+    if ad is None:
+        return None
+    for track in ad.nla_tracks:
+        for strip in track.strips:
+            name = track.name if len(track.strips) == 1 else f"{track.name}/{strip.name}"
+            if name == take and strip.action is not None:
+                return strip
+    return None
+
+
+def strip_is_timed(strip) -> bool:
+    """Whether the strip plays its action other than as is: moved, scaled, repeated or reversed."""
+    return (abs(strip.frame_start - strip.action_frame_start) > 1e-6 or abs(strip.scale - 1) > 1e-6
+            or abs(strip.repeat - 1) > 1e-6 or strip.use_reverse)  # fmt: skip
+
+
+def strip_timing(strip) -> dict:
+    return {"frame_start": float(strip.frame_start), "frame_end": float(strip.frame_end), "scale": float(strip.scale),
+            "repeat": float(strip.repeat), "action_frame_start": float(strip.action_frame_start),
+            "action_frame_end": float(strip.action_frame_end), "reversed": bool(strip.use_reverse)}  # fmt: skip
+
+
+def play_strip(obj, strip) -> list:
+    """Evaluate ``obj`` through its NLA with only ``strip`` playing (its start, scale and repeat kept).
+
+    Returns what to give :func:`stop_strip` to restore the mute flags.
+    """
+    ad = obj.animation_data
+    ad.action = None
+    ad.use_nla = True
+    saved = []
+    for track in ad.nla_tracks:
+        saved.append((track, track.mute, track.is_solo, [(s, s.mute) for s in track.strips]))
+        track.is_solo = False
+        track.mute = strip not in list(track.strips)
+        for s in track.strips:
+            s.mute = s != strip
+    return saved
+
+
+def stop_strip(obj, saved: list) -> None:
+    for track, mute, solo, strips in saved:
+        track.mute, track.is_solo = mute, solo
+        for s, m in strips:
+            s.mute = m
+    obj.animation_data.use_nla = False
 
 
 def armature_takes(arm, all_armatures) -> list[tuple[str, object]]:
@@ -199,6 +265,54 @@ def set_frame(f: float) -> None:
     bpy.context.scene.frame_set(int(whole), subframe=float(f - whole))
 
 
+ROTATION_PROPS = ("rotation_quaternion", "rotation_euler", "rotation_axis_angle")
+#: per key of a joint's rotation: 1 when the segment after it is LINEAR, 2 otherwise (CONSTANT, BEZIER...)
+KEY_LINEAR, KEY_OTHER = 1, 2
+
+
+def channel_keys(action, joint_of_prefix: dict[str, int]) -> tuple[set[int], dict[int, dict[float, int]]]:
+    """Which joints ``action`` animates, and per joint the frames of its rotation keys with their segment kind.
+
+    ``joint_of_prefix`` maps a data-path prefix (``'pose.bones["Hip"].'`` for a bone, ``''`` for an object's
+    own transform) to a joint index. A rotation key is LINEAR only when every component's key there is.
+    """
+    animated: set[int] = set()
+    rot: dict[int, dict[float, int]] = {}
+    for slot in action.slots:
+        bag = _channelbag(action, slot)
+        if bag is None:
+            continue
+        for fc in bag.fcurves:
+            path = fc.data_path
+            cut = path.rfind(".") + 1
+            j = joint_of_prefix.get(path[:cut])
+            if j is None or not len(fc.keyframe_points):
+                continue
+            animated.add(j)
+            if path[cut:] not in ROTATION_PROPS:
+                continue
+            keys = rot.setdefault(j, {})
+            for kp in fc.keyframe_points:
+                f = float(kp.co[0])
+                kind = KEY_LINEAR if kp.interpolation == "LINEAR" else KEY_OTHER
+                keys[f] = max(keys.get(f, 0), kind)
+    return animated, rot
+
+
+def key_table(rot: dict[int, dict[float, int]], j_count: int, start: float, end: float, max_keys: int):
+    """Union of rotation key frames in ``[start, end]`` ``(K,)`` and a ``(K, J)`` int8 mask of whose keys they are."""
+    frames = sorted({f for keys in rot.values() for f in keys if start - 1e-4 <= f <= end + 1e-4})
+    if len(frames) > max_keys:
+        raise ExtractError("too_large", f"{len(frames)} rotation key times exceeds the limit of {max_keys}")
+    at = {f: i for i, f in enumerate(frames)}
+    mask = np.zeros((len(frames), j_count), dtype=np.int8)
+    for j, keys in rot.items():
+        for f, kind in keys.items():
+            if f in at:
+                mask[at[f], j] = kind
+    return np.asarray(frames, dtype=np.float64), mask
+
+
 # ----------------------------------------------------------------------------------------------- rigs
 
 
@@ -213,8 +327,41 @@ def _bone_order(arm) -> list:
     return order
 
 
+def armature_props(arm) -> list:
+    """Objects under ``arm`` with animation of their own (a prop parented to a bone), parents first.
+
+    Their non-armature ancestors below ``arm`` come along, so every prop has its parent among the joints.
+    """
+    animated = [o for o in bpy.data.objects if o.type not in NOT_MOTION and _owned_actions(o) and _owner(o) is arm]
+    keep = set()
+    for o in animated:
+        while o is not None and o is not arm:
+            keep.add(o.name)
+            o = o.parent
+    order, queue = [], sorted((c for c in arm.children if c.name in keep), key=lambda o: o.name)
+    while queue:
+        o = queue.pop(0)
+        order.append(o)
+        queue.extend(sorted((c for c in o.children if c.name in keep), key=lambda c: c.name))
+    return order
+
+
+def _owner(obj):
+    """The nearest armature above ``obj`` (None when there is none)."""
+    obj = obj.parent
+    while obj is not None and obj.type != "ARMATURE":
+        obj = obj.parent
+    return obj
+
+
 def armature_rig(arm, limits: dict) -> dict:
-    """Joints and rest frames of one armature object (Blender world frame); clips come from :func:`sample_armature`."""
+    """Joints and rest frames of one armature object (Blender world frame); clips come from :func:`sample_armature`.
+
+    Joints: the bones (breadth first), then the animated objects under the armature (props, see
+    :func:`armature_props`), each the child of the bone it is parented to (or of its parent object; of the
+    root joint when parented to the armature object itself). A prop's rest is its world matrix as loaded
+    with the armature in its rest position.
+    """
     bones = _bone_order(arm)
     if len(bones) == 0:
         raise ExtractError("no_skeleton", f"armature {arm.name!r} has no bones")
@@ -222,44 +369,140 @@ def armature_rig(arm, limits: dict) -> dict:
     names = ([arm.name] if virtual else []) + [b.name for b in bones]
     index = {b.name: i + int(virtual) for i, b in enumerate(bones)}
     parents = ([-1] if virtual else []) + [index[b.parent.name] if b.parent else (0 if virtual else -1) for b in bones]
+    props = armature_props(arm)
+    prop_index = {}
+    for o in props:
+        if o.parent is arm:
+            parent = index[o.parent_bone] if o.parent_type == "BONE" and o.parent_bone in index else 0
+        else:
+            parent = prop_index[o.parent.name]
+        prop_index[o.name] = len(names)
+        names.append(o.name)
+        parents.append(parent)
+    if len(set(names)) != len(names):  # a prop named like a bone: keep both, the prop's name marked
+        names = names[: len(names) - len(props)] + [f"{o.name}.object" for o in props]
     if len(names) > limits["max_joints"]:
         raise ExtractError("too_large", f"{len(names)} joints exceeds the limit of {limits['max_joints']}")
     a_rest = _mat(arm.matrix_world)
-    rest = np.stack(([a_rest] if virtual else []) + [a_rest @ _mat(b.matrix_local) for b in bones])
-    return {"kind": "armature", "name": arm.name, "joint_names": names, "parents": parents, "rest": rest,
-            "virtual_root": virtual, "clips": [], "warnings": [], "_index": index}  # fmt: skip
+    rest = [a_rest] if virtual else []
+    rest += [a_rest @ _mat(b.matrix_local) for b in bones]
+    if props:
+        saved = arm.data.pose_position
+        arm.data.pose_position = "REST"
+        bpy.context.view_layer.update()
+        rest += [_mat(o.matrix_world) for o in props]
+        arm.data.pose_position = saved
+        bpy.context.view_layer.update()
+    return {"kind": "armature", "name": arm.name, "joint_names": names, "parents": parents, "rest": np.stack(rest),
+            "virtual_root": virtual, "clips": [], "warnings": [], "_index": index, "_props": props,
+            "_prop_index": prop_index, "num_bone_joints": len(bones) + int(virtual)}  # fmt: skip
 
 
-def sample_armature(rig: dict, arm, all_armatures, fps: float, limits: dict) -> None:
-    """Append one clip per take of ``arm``: per frame, every joint's evaluated world matrix and its basis."""
+def _prop_actions(props, take: str, n_takes: int) -> list[tuple]:
+    """(prop, action) playing in armature take ``take``: the prop's take of the same name, else its only one."""
+    out = []
+    for o in props:
+        own = _owned_actions(o)
+        match = [a for name, a in own if name == take]
+        if match:
+            out.append((o, match[0]))
+        elif len(own) == 1:
+            out.append((o, own[0][1]))
+    return out
+
+
+def sample_armature(rig: dict, arm, all_armatures, fps: float, limits: dict, rest_take: bool = False,
+                    nla_timing: bool = False) -> None:  # fmt: skip
+    """Append one clip per take of ``arm``: per frame, every joint's evaluated world matrix and its basis.
+
+    ``nla_timing``: a take from an NLA strip plays as the strip does (its start, scale, repeat, reversal),
+    for files whose NLA is the author's (``.blend``); importers' NLA stashes (glTF puts every animation's
+    strip at frame 1 whatever its first key) are sampled as their actions, on the source's own clock.
+
+    ``rest_take``: an armature without takes gets one frame of its pose as loaded, named ``rest`` (what the
+    native glTF reader writes for a skin no animation moves: the nodes' own pose).
+    """
     index, virtual, j_count = rig["_index"], rig["virtual_root"], len(rig["joint_names"])
     src_fps = scene_fps()
     scaled = set()
-    for take, action in armature_takes(arm, all_armatures):
-        for pb in arm.pose.bones:
-            pb.matrix_basis.identity()
-        assign(arm, action)
-        start, end = (float(x) for x in action.frame_range)
-        frames = frame_grid(start, end, src_fps, fps, limits["max_frames"])
+    prefixes = {f'pose.bones["{bpy.utils.escape_identifier(name)}"].': j for name, j in index.items()}
+    props, prop_index = rig.get("_props", []), rig.get("_prop_index", {})
+    prop_saved = {o.name: _props(o) for o in props}
+
+    def evaluate(frames, with_basis: bool):
         world = np.empty((len(frames), j_count, 4, 4))
-        basis = np.empty_like(world)
+        basis = np.empty_like(world) if with_basis else None
+        if with_basis:
+            basis[:] = np.eye(4)
         for t, f in enumerate(frames):
             set_frame(f)
-            ev = arm.evaluated_get(bpy.context.evaluated_depsgraph_get())
+            dg = bpy.context.evaluated_depsgraph_get()
+            ev = arm.evaluated_get(dg)
+            for o in props:
+                world[t, prop_index[o.name]] = _mat(o.evaluated_get(dg).matrix_world)
             a = _mat(ev.matrix_world)
             if virtual:
                 world[t, 0] = a
-                basis[t, 0] = np.eye(4)
             for pb in ev.pose.bones:
                 world[t, index[pb.name]] = a @ _mat(pb.matrix)
-                basis[t, index[pb.name]] = _mat(pb.matrix_basis)
+                if with_basis:
+                    basis[t, index[pb.name]] = _mat(pb.matrix_basis)
+        return world, basis
+
+    takes = armature_takes(arm, all_armatures)
+    if not takes and rest_take:
+        world, basis = evaluate([float(bpy.context.scene.frame_current)], True)
+        rig["clips"].append({"name": "rest", "action": "", "frame_start": 0.0, "frame_end": 0.0, "world": world,
+                             "basis": basis, "frames": np.zeros(1), "key_frames": np.zeros(0),
+                             "key_world": np.zeros((0, j_count, 4, 4)), "key_mask": np.zeros((0, j_count), np.int8),
+                             "animated": []})  # fmt: skip
+    for take, action in takes:
+        for pb in arm.pose.bones:
+            pb.matrix_basis.identity()
+        strip = take_strip(arm, take)
+        timed = nla_timing and strip is not None and strip_is_timed(strip)
+        if timed:
+            assign(arm, None)
+            nla_state = play_strip(arm, strip)
+        else:
+            assign(arm, action)
+        playing = _prop_actions(props, take, len(takes))
+        for o in props:
+            _restore(o, prop_saved[o.name])
+            if o.animation_data is not None:
+                assign(o, None)
+        for o, a in playing:
+            assign(o, a)
+        span = (strip.frame_start, strip.frame_end) if timed else action.frame_range
+        start, end = float(span[0]), float(span[1])
+        start = min([start] + [float(a.frame_range[0]) for _, a in playing])
+        end = max([end] + [float(a.frame_range[1]) for _, a in playing])
+        frames = frame_grid(start, end, src_fps, fps, limits["max_frames"])
+        world, basis = evaluate(frames, True)
+        animated, rot = channel_keys(action, prefixes)
+        if timed:  # key frames are the action's, not the scene's: no key table (.blend is Blender's own curves)
+            rot = {}
+        for o, a in playing:
+            a_set, a_rot = channel_keys(a, {"": prop_index[o.name]})
+            animated |= a_set
+            rot.update(a_rot)
+        key_frames, key_mask = key_table(rot, j_count, start, end, 4 * limits["max_frames"])
+        key_world, _ = evaluate(key_frames, False)
+        if timed:
+            stop_strip(arm, nla_state)
         if np.abs(np.linalg.norm(basis[..., :3, :3], axis=-2) - 1).max() > 1e-4:
             scaled.add(take)
         rig["clips"].append({"name": take, "action": action.name, "frame_start": start, "frame_end": end,
-                             "world": world, "basis": basis})  # fmt: skip
+                             "world": world, "basis": basis, "frames": frames, "key_frames": key_frames,
+                             "key_world": key_world, "key_mask": key_mask, "animated": sorted(animated),
+                             "nla_strip": strip_timing(strip) if timed else None})  # fmt: skip
     assign(arm, None)
     for pb in arm.pose.bones:
         pb.matrix_basis.identity()
+    for o in props:
+        if o.animation_data is not None:
+            assign(o, None)
+        _restore(o, prop_saved[o.name])
     if scaled:
         rig["warnings"].append(f"{arm.name}: pose-bone scale dropped in {sorted(scaled)}")
 
@@ -286,7 +529,8 @@ def object_rig(limits: dict) -> dict | None:
 
     Rest frames are the objects' world matrices as loaded; :func:`sample_objects` adds the clips.
     """
-    animated = [o for o in bpy.data.objects if o.type != "ARMATURE" and _owned_actions(o) and not _under_armature(o)]
+    objects = bpy.data.objects
+    animated = [o for o in objects if o.type not in NOT_MOTION and _owned_actions(o) and not _under_armature(o)]
     if not animated:
         return None
     roots = []
@@ -361,20 +605,34 @@ def sample_objects(rig: dict, fps: float, limits: dict) -> None:
         start = min(float(a.frame_range[0]) for _, a in members)
         end = max(float(a.frame_range[1]) for _, a in members)
         frames = frame_grid(start, end, src_fps, fps, limits["max_frames"])
-        world = np.empty((len(frames), len(rig["joint_names"]), 4, 4))
-        for t, f in enumerate(frames):
-            set_frame(f)
-            dg = bpy.context.evaluated_depsgraph_get()
-            if rig["virtual_root"]:
-                world[t, 0] = np.eye(4)
-            for o in objs:
-                world[t, index[o.name]] = _mat(o.evaluated_get(dg).matrix_world)
+        animated, rot = set(), {}
+        for o, action in members:
+            a_set, a_rot = channel_keys(action, {"": index[o.name]})
+            animated |= a_set
+            rot.update(a_rot)
+        key_frames, key_mask = key_table(rot, len(rig["joint_names"]), start, end, 4 * limits["max_frames"])
+        world, key_world = _evaluate_objects(rig, frames), _evaluate_objects(rig, key_frames)
         rig["clips"].append({"name": take, "action": ",".join(sorted({a.name for _, a in members})),
-                             "frame_start": start, "frame_end": end, "world": world, "basis": None})  # fmt: skip
+                             "frame_start": start, "frame_end": end, "world": world, "basis": None,
+                             "frames": frames, "key_frames": key_frames, "key_world": key_world,
+                             "key_mask": key_mask, "animated": sorted(animated)})  # fmt: skip
     for o in objs:
         if o.animation_data is not None:
             assign(o, None)
         _restore(o, saved[o.name])
+
+
+def _evaluate_objects(rig: dict, frames) -> np.ndarray:
+    """World matrices ``(T, J, 4, 4)`` of the rig's objects at scene ``frames``."""
+    world = np.empty((len(frames), len(rig["joint_names"]), 4, 4))
+    for t, f in enumerate(frames):
+        set_frame(f)
+        dg = bpy.context.evaluated_depsgraph_get()
+        if rig["virtual_root"]:
+            world[t, 0] = np.eye(4)
+        for o in rig["_objects"]:
+            world[t, rig["_index"][o.name]] = _mat(o.evaluated_get(dg).matrix_world)
+    return world
 
 
 def _restore(o, saved) -> None:
