@@ -50,7 +50,14 @@ def _eval(a) -> int:
     if not splits:
         raise SystemExit(f"topocap: {a.data} has no val_seen/val_unseen clips; pass --split")
     window = None if a.window == 0 else (a.window or state["train_config"].get("window", 64))
-    rows = [evaluate(model, a.data, s, window=window, batch_size=a.batch_size, device=a.device) for s in splits]
+    rows = []
+    for s in splits:
+        rows.append(evaluate(model, a.data, s, window=window, batch_size=a.batch_size, device=a.device))
+        if not a.no_baselines:
+            from . import baselines
+
+            rows += [baselines.evaluate(b, a.data, s, window=window, batch_size=a.batch_size)
+                     for b in baselines.BASELINES]  # fmt: skip
     print(format_table(rows))
     return 0
 
@@ -96,6 +103,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     e.add_argument("--batch-size", type=int, default=16)
     e.add_argument("--no-ema", action="store_true", help="use the raw weights, not the EMA")
+    e.add_argument("--no-baselines", action="store_true", help="omit the rest-pose and first-frame-held rows")
     e.add_argument("--device", default="cpu")
     e.set_defaults(func=_eval)
     r = sub.add_parser("retarget", help="decode a clip's motion on another skeleton")

@@ -14,7 +14,6 @@ from torch.utils.data import DataLoader
 
 from mobjaverse.shards import ShardReader
 
-from . import kinematics as K
 from . import metrics as M
 from .cvae import GraphCVAE
 from .train import to_device
@@ -26,17 +25,7 @@ COLUMNS = (("MPJPE (mm)", "mpjpe"), ("MPJVE (mm/frame)", "mpjve"), ("CD (extent)
 def batch_metrics(model: GraphCVAE, batch: dict) -> dict[str, torch.Tensor]:
     """Per-sample metrics ``(B,)`` of reconstructing ``batch`` on its own skeletons."""
     out = model(batch, sample=False)
-    par, rr, rp = batch["parents"], batch["rest_rotations"], batch["rest_positions"]
-    _, pred = K.forward(par, rr, rp, out["local_rot"].float(), out["offsets_m"].float())  # (B, T, J, 3) metres
-    _, true = K.forward(par, rr, rp, batch["rotations"], batch["offsets"])
-    jm, fm = batch["joint_mask"], batch["frame_mask"]
-    mm = M.mm_scale(rp, jm)
-    return {
-        "mpjpe": M.mpjpe(pred, true, jm, fm, mm),
-        "mpjve": M.mpjve(pred, true, jm, fm, mm),
-        "cd": M.chamfer_skeletons(pred, par, jm, true, par, jm, fm, rp),
-        "gd": M.geodesic(out["local_rot"].float(), batch["rotations"], jm, fm),
-    }
+    return M.reconstruction_metrics(batch, out["local_rot"], out["offsets_m"])
 
 
 @torch.no_grad()
@@ -70,11 +59,17 @@ def available_splits(data: str | os.PathLike) -> list[str | None]:
 
 
 def format_table(rows: list[dict[str, Any]], label: str = "split") -> str:
-    """A Markdown table of :func:`evaluate` results (units in the headers)."""
-    head = f"| {label} | clips | " + " | ".join(h for h, _ in COLUMNS) + " |"
-    sep = "|" + "---|" * (len(COLUMNS) + 2)
+    """A Markdown table of :func:`evaluate` results (units in the headers).
+
+    When a row has a ``model`` key (e.g. the trivial baselines of :mod:`topocap_model.baselines`), a
+    ``model`` column follows the label; rows without one are the evaluated checkpoint.
+    """
+    with_model = any("model" in r for r in rows)
+    head = f"| {label} | " + ("model | " if with_model else "") + "clips | " + " | ".join(h for h, _ in COLUMNS) + " |"
+    sep = "|" + "---|" * (len(COLUMNS) + 2 + with_model)
     body = []
     for r in rows:
         vals = " | ".join(f"{r[k]:.2f}" if k in ("mpjpe", "mpjve") else f"{r[k]:.4f}" for _, k in COLUMNS)
-        body.append(f"| {r.get(label, r['split'])} | {r['clips']} | {vals} |")
+        model = f"{r.get('model', 'checkpoint')} | " if with_model else ""
+        body.append(f"| {r.get(label, r['split'])} | {model}{r['clips']} | {vals} |")
     return "\n".join([head, sep, *body])

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import torch
 
+from . import kinematics as K
 from . import rotations as R
 from .structure import rest_extent
 
@@ -89,3 +90,23 @@ def chamfer_skeletons(pred_pos, pred_parents, pred_joint_mask, true_pos, true_pa
 def geodesic(pred_q, true_q, joint_mask, frame_mask) -> torch.Tensor:
     """Per-sample mean geodesic distance (radians) of ``(B, T, J, 4)`` quaternions."""
     return _per_sample_mean(R.geodesic(pred_q, true_q, eps=0.0), frame_mask[:, :, None] & joint_mask[:, None, :])
+
+
+def reconstruction_metrics(batch: dict, local_rot: torch.Tensor, offsets: torch.Tensor) -> dict[str, torch.Tensor]:
+    """Per-sample MPJPE, MPJVE, CD and GD ``(B,)`` of a predicted motion on the batch's own skeletons.
+
+    ``local_rot (B, T, J, 4)`` and ``offsets (B, T, J, 3)`` (metres) are posed by FK on the batch's skeletons and
+    compared with the batch's true motion; the model and the trivial baselines are both scored by this.
+    """
+    par, rr, rp = batch["parents"], batch["rest_rotations"], batch["rest_positions"]
+    plan = K.level_plan(par, batch.get("depth"))
+    _, pred = K.forward(par, rr, rp, local_rot.float(), offsets.float(), plan=plan)  # (B, T, J, 3) metres
+    _, true = K.forward(par, rr, rp, batch["rotations"], batch["offsets"], plan=plan)
+    jm, fm = batch["joint_mask"], batch["frame_mask"]
+    mm = mm_scale(rp, jm)
+    return {
+        "mpjpe": mpjpe(pred, true, jm, fm, mm),
+        "mpjve": mpjve(pred, true, jm, fm, mm),
+        "cd": chamfer_skeletons(pred, par, jm, true, par, jm, fm, rp),
+        "gd": geodesic(local_rot.float(), batch["rotations"], jm, fm),
+    }

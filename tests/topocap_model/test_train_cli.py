@@ -50,8 +50,9 @@ def test_train_eval_retarget_end_to_end(data, tmp_path, capsys):
     assert main(["eval", "cvae", "--data", str(data), "--checkpoint", str(run / "final.pt")]) == 0
     table = capsys.readouterr().out
     assert "val_seen" in table and "val_unseen" in table and "MPJPE (mm)" in table
-    vals = [line.split("|") for line in table.splitlines() if line.startswith("| val_")]
-    assert all(float(v[3]) > 0 for v in vals)  # MPJPE of an untrained model is not zero
+    vals = [[c.strip() for c in line.split("|")] for line in table.splitlines() if line.startswith("| val_")]
+    assert [v[2] for v in vals] == ["checkpoint", "rest pose", "first frame held"] * 2  # model, then the baselines
+    assert all(float(v[4]) > 0 for v in vals)  # MPJPE of an untrained model (and of the baselines) is not zero
     reader = ShardReader(data, "clips")
     src, tgt = reader.clip(0), reader.clip(len(reader) - 1)
     assert src.skeleton.topology_hash != tgt.skeleton.topology_hash

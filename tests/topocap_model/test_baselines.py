@@ -1,0 +1,60 @@
+import pytest
+import torch
+
+from topocap_model import baselines
+from topocap_model.cvae import GraphCVAE, cvae_smoke
+from topocap_model.evaluate import batch_metrics as model_metrics
+from topocap_model.experiments.synthetic_data import write_dataset
+
+from .helpers import batch_from_clips, make_clips
+
+torch.set_num_threads(1)
+
+
+def _static(batch, frame=3):
+    """The batch with every frame replaced by frame ``frame`` (a clip that does not move)."""
+    b = dict(batch)
+    b["rotations"] = batch["rotations"][:, frame : frame + 1].expand_as(batch["rotations"]).clone()
+    b["offsets"] = batch["offsets"][:, frame : frame + 1].expand_as(batch["offsets"]).clone()
+    return b
+
+
+def test_first_frame_held_is_exact_on_a_still_clip_and_not_on_a_moving_one():
+    batch = batch_from_clips(make_clips(3, frames=12))
+    still = baselines.batch_metrics("first frame held", _static(batch))
+    assert torch.allclose(still["mpjpe"], torch.zeros(3), atol=1e-3)
+    assert torch.allclose(still["gd"], torch.zeros(3), atol=1e-3)
+    moving = baselines.batch_metrics("first frame held", batch)
+    assert bool((moving["mpjpe"] > 1.0).all()) and bool((moving["mpjve"] > 0).all())
+
+
+def test_rest_pose_is_exact_on_a_clip_standing_in_rest_pose():
+    batch = batch_from_clips(make_clips(2, frames=8))
+    rest = dict(batch)
+    rest["rotations"] = torch.zeros_like(batch["rotations"])
+    rest["rotations"][..., 0] = 1
+    rest["offsets"] = torch.zeros_like(batch["offsets"])
+    rest["offsets"][:, :, 0] = torch.tensor([0.3, -0.1, 2.0])  # standing somewhere else in the scene
+    vals = baselines.batch_metrics("rest pose", rest)
+    assert torch.allclose(vals["mpjpe"], torch.zeros(2), atol=1e-3)
+    assert bool((baselines.batch_metrics("rest pose", batch)["mpjpe"] > 1.0).all())
+
+
+def test_rest_pose_is_what_an_untrained_cvae_outputs():
+    batch = batch_from_clips(make_clips(3, frames=10))
+    model = GraphCVAE(cvae_smoke()).eval()  # zero-initialised head: decodes the rest pose
+    with torch.no_grad():
+        got = model_metrics(model, batch)
+    want = baselines.batch_metrics("rest pose", batch)
+    for k in ("mpjpe", "mpjve", "cd", "gd"):
+        assert torch.allclose(got[k], want[k], rtol=1e-3, atol=1e-3), k
+
+
+def test_evaluate_over_a_split_and_unknown_name(tmp_path):
+    data = write_dataset(tmp_path / "d", clips_per_topology=2, frames=12, seen=((2, 3, 2, 0, 1),),
+                         unseen=((4, 3, 1, 1, 1),))  # fmt: skip
+    r = baselines.evaluate("first frame held", data, "val_unseen", window=8)
+    assert r["clips"] == 2 and r["model"] == "first frame held" and r["split"] == "val_unseen"
+    assert r["mpjpe"] > 0 and r["cd"] > 0
+    with pytest.raises(ValueError, match="unknown baseline"):
+        baselines.evaluate("mean pose", data, "val_seen")
