@@ -115,13 +115,14 @@ def _rig_mesh(k: int, rig: dict, arrays: dict, j_count: int, source: Path, warni
 
 
 def _bvh_units(source: Path, limits: Limits) -> tuple[str, float]:
-    from ..bvh import auto_unit_scale, parse_bvh
+    from ..bvh import UNIT_SCALES, detect_units, parse_bvh
 
     bvh = parse_bvh(source, limits)
     rest = np.zeros((len(bvh.joints), 3))
     for k, jt in enumerate(bvh.joints):
         rest[k] = jt.offset + (rest[jt.parent] if jt.parent >= 0 else 0)
-    return auto_unit_scale(float(np.ptp(rest, axis=0).max()))
+    unit, _ = detect_units(bvh.joints, rest, "y")
+    return unit, UNIT_SCALES[unit]
 
 
 def _take(k: int, c: int, info: dict, rig: dict, arrays: dict, parents, rest_q, rest_p, rest_s, skeleton,
