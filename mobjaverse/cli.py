@@ -75,6 +75,26 @@ def _failures(args: argparse.Namespace) -> int:
     return 0
 
 
+def _verify(args: argparse.Namespace) -> int:
+    from .verify import verify_dataset
+
+    if not args.dir.is_dir():
+        raise cliutil.UserError(f"dataset folder {args.dir} does not exist")
+    report = verify_dataset(args.dir)
+    if args.json:
+        cliutil.print_json(report.to_dict())
+    else:
+        sys.stdout.write(f"{report.checked} shards checked, {report.vouched} against the commit-time manifest\n")
+        for rel, why in report.damaged:
+            sys.stdout.write(f"DAMAGED  {rel}: {why}\n")
+        for rel in report.missing:
+            sys.stdout.write(f"MISSING  {rel}\n")
+        for rel in report.unvouched:
+            sys.stdout.write(f"UNLISTED {rel} (readable; no completion marker lists it)\n")
+        sys.stdout.write("ok\n" if report.ok else "verification failed\n")
+    return 0 if report.ok else 1
+
+
 def _check_inputs(args: argparse.Namespace) -> None:
     """Refuse inputs with nothing to read, and inputs needing a Blender environment that is missing
     (``--blender-python`` names one; else ``$MOBJAVERSE_BLENDER_PYTHON``, the config file, ``.venv-blender``)."""
@@ -138,6 +158,12 @@ def build_parser() -> argparse.ArgumentParser:
     cliutil.add_json(fail)
     cliutil.add_verbosity(fail)
     fail.set_defaults(func=_failures)
+    ver = sub.add_parser("verify", help="check every shard against the commit-time manifest and its page checksums "
+                         "(exit 1 when something is damaged)")  # fmt: skip
+    ver.add_argument("dir", type=Path)
+    cliutil.add_json(ver)
+    cliutil.add_verbosity(ver)
+    ver.set_defaults(func=_verify)
     from .publish.cli import register as register_publish
     from .writers.export import register as register_export
 

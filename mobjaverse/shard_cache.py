@@ -8,6 +8,7 @@ with one clip in it. :func:`materialize` converts each shard once into an uncomp
 from __future__ import annotations
 
 import hashlib
+import json
 import logging
 import os
 import tempfile
@@ -26,12 +27,60 @@ CACHE_BATCH_BYTES = 64 << 20
 
 
 def default_cache_dir(root: str | os.PathLike) -> Path:
-    """``<root>/.cache`` when the dataset folder is writable, else a per-dataset folder under the temp dir."""
+    """``<root>/.cache`` when the dataset folder is writable, else a per-dataset folder in a private cache.
+
+    The private cache is ``<temp dir>/mobjaverse-cache-<uid>``, created with mode 0700; one that exists but is
+    not owned by this user or is open to others is never trusted (anyone may create names in the temp dir):
+    a fresh private folder is made instead.
+    """
     root = Path(root).resolve()
     if os.access(root, os.W_OK):
         return root / ".cache"
     digest = hashlib.sha1(str(root).encode()).hexdigest()[:16]
-    return Path(tempfile.gettempdir()) / "mobjaverse-cache" / digest
+    return private_cache_root() / digest
+
+
+def private_cache_root() -> Path:
+    """This user's cache folder under the temp dir (mode 0700, owned by the user), made when missing."""
+    base = Path(tempfile.gettempdir()) / f"mobjaverse-cache-{os.getuid()}"
+    try:
+        base.mkdir(mode=0o700, exist_ok=True)
+        st = base.lstat()
+        if base.is_symlink() or st.st_uid != os.getuid() or st.st_mode & 0o077:
+            raise PermissionError(f"{base} is not a private folder of this user")
+        return base
+    except PermissionError as e:
+        fresh = Path(tempfile.mkdtemp(prefix="mobjaverse-cache-"))  # 0700, ours
+        log.warning("%s; caching in %s instead", e, fresh)
+        return fresh
+
+
+def _source_stamp(shard: Path) -> dict:
+    """What a cache file must agree with to stand for ``shard``: its size, time, row count and footer digest."""
+    st = shard.stat()
+    with open(shard, "rb") as f:
+        f.seek(max(0, st.st_size - (64 << 10)))
+        tail = hashlib.sha256(f.read()).hexdigest()
+    rows = pq.ParquetFile(shard).metadata.num_rows
+    return {"name": shard.name, "size": st.st_size, "mtime_ns": st.st_mtime_ns, "rows": rows, "tail_sha256": tail}
+
+
+def _valid_cache(target: Path, shard: Path) -> bool:
+    """Whether an existing cache file was made from ``shard`` as it is now (a stale or planted file is not)."""
+    try:
+        recorded = json.loads(_stamp_path(target).read_text())
+        with pa.memory_map(str(target)) as src:
+            r = pa.ipc.open_file(src)
+            rows = sum(r.get_batch(b).num_rows for b in range(r.num_record_batches))
+        stamp = _source_stamp(shard)
+        return recorded == stamp and rows == stamp["rows"]
+    except (OSError, ValueError, pa.ArrowException):
+        return False
+
+
+def _stamp_path(target: Path) -> Path:
+    """The record beside a cache file of the shard it was made from (:func:`_source_stamp`)."""
+    return target.with_name(target.name + ".source.json")
 
 
 def _cache_name(shard: Path) -> str:
@@ -63,10 +112,15 @@ def materialize(root: str | os.PathLike, table: str = "clips", cache_dir: str | 
     paths = []
     for shard in shard_files(root, table):
         target = out_dir / _cache_name(shard)
+        if target.is_file() and not _valid_cache(target, shard):
+            log.warning("%s does not match its shard %s: rebuilt", target, shard)
+            target.unlink()
+            _stamp_path(target).unlink(missing_ok=True)
         if not target.is_file():
             for stale in out_dir.glob(f"{shard.stem}-*.arrow"):
                 if stale.name.count("-") == target.name.count("-"):
                     stale.unlink(missing_ok=True)
+                    _stamp_path(stale).unlink(missing_ok=True)
             _convert(shard, target, batch_bytes)
         paths.append(target)
     return paths
@@ -74,7 +128,8 @@ def materialize(root: str | os.PathLike, table: str = "clips", cache_dir: str | 
 
 def _convert(shard: Path, target: Path, batch_bytes: int) -> None:
     tmp = target.with_name(f".{target.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
-    pf = pq.ParquetFile(shard, memory_map=True)
+    pf = pq.ParquetFile(shard, memory_map=True, page_checksum_verification=True)
+    stamp = _source_stamp(shard)
     schema = pf.schema_arrow
     try:
         with pa.OSFile(str(tmp), "wb") as sink, pa.ipc.new_file(sink, schema) as w:
@@ -88,9 +143,13 @@ def _convert(shard: Path, target: Path, batch_bytes: int) -> None:
                     _write_merged(w, pending, schema)
                     pending, size = [], 0
             _write_merged(w, pending, schema)
+        stamp_tmp = tmp.with_name(tmp.name + ".json")
+        stamp_tmp.write_text(json.dumps(stamp))
+        os.replace(stamp_tmp, _stamp_path(target))
         os.replace(tmp, target)
     finally:
         tmp.unlink(missing_ok=True)
+        tmp.with_name(tmp.name + ".json").unlink(missing_ok=True)
     log.debug("materialised %s -> %s", shard, target)
 
 

@@ -18,6 +18,7 @@ import logging
 import os
 from collections import OrderedDict
 from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -32,6 +33,27 @@ from .shard_cache import CACHE_BATCH_BYTES, default_cache_dir, materialize  # no
 from .tasks.atomic import commit, tmp_name
 
 log = logging.getLogger(__name__)
+
+class ShardError(OSError):
+    """A shard that cannot be read (truncated, zeroed, a page whose checksum fails): names the file and why."""
+
+
+@contextmanager
+def named(path: str | os.PathLike):
+    """Re-raise a pyarrow read error inside the block as :class:`ShardError` naming ``path``."""
+    try:
+        yield
+    except ShardError:
+        raise
+    except (pa.ArrowException, OSError) as e:
+        raise ShardError(f"{path}: damaged or unreadable shard: {e}") from e
+
+
+def open_shard(path: str | os.PathLike) -> pq.ParquetFile:
+    """A shard opened for reading with its page checksums verified (a damaged page raises, never decodes)."""
+    with named(path):
+        return pq.ParquetFile(path, memory_map=True, page_checksum_verification=True)
+
 
 class ShardWriter:
     """Write rows of one table as Parquet shards with the table's explicit schema.
@@ -92,6 +114,7 @@ class ShardWriter:
             self._sink, self.schema, compression=self.compression, compression_level=self.compression_level,
             write_statistics=["clip_id", "asset_id", "item_id"], use_dictionary=["source_format", "stage", "reason",
                                                                                   "split", "category"],
+            write_page_checksum=True,  # CRC32 per page: readers verify them, so a damaged page is never decoded
         )  # fmt: skip
         self._index += 1
 
@@ -293,7 +316,7 @@ class ShardReader:
         counts, file_of, part_of = [], [], []
         if self.cache_files is None:
             for fi, f in enumerate(self.files):
-                md = pq.ParquetFile(f).metadata
+                md = open_shard(f).metadata
                 for g in range(md.num_row_groups):
                     counts.append(md.row_group(g).num_rows)
                     file_of.append(fi)
@@ -333,7 +356,7 @@ class ShardReader:
     def _parquet(self, fi: int) -> pq.ParquetFile:
         pf = self._pf.get(fi)
         if pf is None:
-            pf = self._pf[fi] = pq.ParquetFile(self.files[fi], memory_map=True)
+            pf = self._pf[fi] = open_shard(self.files[fi])
         return pf
 
     def _ipc_file(self, fi: int) -> pa.ipc.RecordBatchFileReader:
@@ -345,7 +368,8 @@ class ShardReader:
     def _read_part(self, p: int, columns: list[str] | None) -> pa.Table | pa.RecordBatch:
         fi, k = int(self._part_file[p]), int(self._part_index[p])
         if self.cache_files is None:
-            return self._parquet(fi).read_row_group(k, columns=columns, use_threads=False)
+            with named(self.files[fi]):
+                return self._parquet(fi).read_row_group(k, columns=columns, use_threads=False)
         b = self._ipc_file(fi).get_batch(k)
         return b.select(columns) if columns is not None else b
 
@@ -428,9 +452,11 @@ class ShardReader:
         cols = columns or self.columns
         if self.cache_files is None:
             for f in self.files:
-                pf = pq.ParquetFile(f, memory_map=True)
+                pf = open_shard(f)
                 for g in range(pf.metadata.num_row_groups):
-                    yield from pf.read_row_group(g, columns=cols, use_threads=False).to_batches()
+                    with named(f):
+                        batches = pf.read_row_group(g, columns=cols, use_threads=False).to_batches()
+                    yield from batches
         else:
             for f in self.cache_files:
                 r = pa.ipc.open_file(pa.memory_map(str(f)))  # buffers keep the map alive, so no close here
@@ -442,7 +468,10 @@ class ShardReader:
         """One column over all shards (for statistics, splits and samplers)."""
         typ = SCHEMAS[self.table].field(column).type
         if self.cache_files is None:
-            parts = [pq.read_table(f, columns=[column]).column(column) for f in self.files]
+            parts = []
+            for f in self.files:
+                with named(f):
+                    parts.append(open_shard(f).read(columns=[column], use_threads=False).column(column))
             return pa.chunked_array([c for p in parts for c in p.chunks], type=typ)
         chunks = [b.column(0) for b in self.iter_batches(columns=[column])]
         return pa.chunked_array(chunks, type=typ)

@@ -20,9 +20,7 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
-import pyarrow.parquet as pq
-
-from mobjaverse.shards import shard_files
+from mobjaverse.shards import named, open_shard, shard_files
 from mobjaverse.tasks import Output, TaskSink, TaskStage, WorkerCrashed, call_isolated
 from mobjaverse.tasks.atomic import read_json, write_json_atomic  # noqa: F401 (re-exported)
 
@@ -62,7 +60,7 @@ def make_tasks(input_dir: Path, rows_per_task: int) -> list[Task]:
         raise ValueError(f"rows_per_task must be >= 1, got {rows_per_task}")
     tasks: list[Task] = []
     for f in shard_files(input_dir, "clips"):
-        md = pq.ParquetFile(f).metadata
+        md = open_shard(f).metadata
         start, rows = 0, 0
         for g in range(md.num_row_groups):
             rows += md.row_group(g).num_rows
@@ -95,9 +93,11 @@ def stage_class(key: str, spec: str | None = None):
 
 def read_task_rows(task: Task):
     """Yield the raw rows of a task one row group at a time (binary columns as bytes)."""
-    pf = pq.ParquetFile(task.file, memory_map=True)
+    pf = open_shard(task.file)
     for g in range(*task.groups):
-        yield pf.read_row_group(g, use_threads=False).to_pylist()
+        with named(task.file):
+            rows = pf.read_row_group(g, use_threads=False).to_pylist()
+        yield rows
 
 
 @dataclass

@@ -40,6 +40,9 @@ class Limits:
     max_faces: int = 10_000_000
     max_nodes: int = 100_000
     max_duration_s: float = 3600.0
+    #: sampled frames x evaluated joints of one clip: what its arrays (and the world matrices behind them,
+    #: 128 bytes a joint-frame) cost, estimated before anything is allocated
+    max_joint_frames: int = 10_000_000
 
     def check(self, what: str, count: float, path=None, context: str | None = None) -> None:
         """Raise ``too_large`` when ``count`` exceeds the cap ``max_<what>`` (``joints``, ``frames``, ...).
@@ -53,7 +56,7 @@ class Limits:
                               f"of {cap:g}", path)  # fmt: skip
 
 
-_LIMIT_LABELS = {"file_bytes": "bytes", "duration_s": "seconds"}
+_LIMIT_LABELS = {"file_bytes": "bytes", "duration_s": "seconds", "joint_frames": "joint-frames"}
 
 DEFAULT_LIMITS = Limits()
 
@@ -118,11 +121,14 @@ def frame_times(start: float, end: float, fps: float) -> np.ndarray:
     return start + np.arange(n, dtype=np.float64) / fps
 
 
-def sample_grid(start: float, end: float, fps: float, sample_times, limits: Limits, path) -> np.ndarray:
+def sample_grid(start: float, end: float, fps: float, sample_times, limits: Limits, path,
+                joints: int = 1) -> np.ndarray:  # fmt: skip
     """Times in seconds at which a reader samples an animation over ``[start, end]``, limits checked.
 
     ``sample_times`` (explicit seconds, for tests that sample at a source's key times) overrides the ``fps``
-    grid; a bad one is the caller's ValueError. A grid longer than ``limits`` allows is ``too_large``.
+    grid; a bad one is the caller's ValueError. A grid longer than ``limits`` allows is ``too_large``, and so
+    is one whose frames times the ``joints`` the reader will evaluate at each exceed ``max_joint_frames``:
+    a small file with keys at 0 s and 3599 s on a thousand joints must not ask for 14 GB of matrices.
     """
     if sample_times is not None:
         ts = np.asarray(sample_times, dtype=np.float64).reshape(-1)
@@ -130,8 +136,12 @@ def sample_grid(start: float, end: float, fps: float, sample_times, limits: Limi
             raise ValueError("sample_times must be a non-empty list of finite seconds")
     else:
         limits.check("duration_s", round(end - start, 3), path, "animation")
+        n = int(np.floor((max(end, start) - start) * fps + 1e-4)) + 1
+        limits.check("frames", n, path)
+        limits.check("joint_frames", n * joints, path, f"{n} frames x {joints} joints")
         ts = frame_times(start, max(end, start), fps)
     limits.check("frames", len(ts), path)
+    limits.check("joint_frames", len(ts) * joints, path, f"{len(ts)} frames x {joints} joints")
     return ts
 
 

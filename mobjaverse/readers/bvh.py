@@ -35,7 +35,7 @@ import numpy as np
 from .. import quat
 from ..data import Asset, Clip, InvalidData, Motion, Provenance, ReadResult, Skeleton
 from ..quat import Z_UP_TO_Y_UP
-from .base import DEFAULT_LIMITS, IngestError, Limits, asset_id, check_file, clip_id, frame_times, sha256_file
+from .base import DEFAULT_LIMITS, IngestError, Limits, asset_id, check_file, clip_id, sample_grid, sha256_file
 
 log = logging.getLogger(__name__)
 
@@ -404,7 +404,10 @@ def read_bvh(path: str | os.PathLike, *, fps: float = 30.0, limits: Limits = DEF
 
     fr = 1.0 / bvh.frame_time
     src_fps = float(round(fr)) if round(fr) > 0 and abs(fr - round(fr)) < 1e-4 * fr else fr
-    times = frame_times(0.0, (len(rot) - 1) / src_fps, fps) if sample_times is None else np.asarray(sample_times)
+    if sample_times is None:
+        times = sample_grid(0.0, (len(rot) - 1) / src_fps, fps, None, limits, path, joints=len(joints))
+    else:
+        times = np.asarray(sample_times)
     if times.ndim != 1 or len(times) == 0:
         raise ValueError(f"sample_times must be a non-empty 1-D array, got shape {times.shape}")
     r, o, src_frames = resample_local(rot, elastic, src_fps, times)

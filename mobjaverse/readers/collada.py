@@ -123,9 +123,9 @@ def _skin_instances(doc: Document, nodes: list[Node]) -> list[tuple[object, list
     return out
 
 
-def _times(clip: AnimationClip, fps: float, sample_times, doc: Document) -> np.ndarray:
+def _times(clip: AnimationClip, fps: float, sample_times, doc: Document, nodes: int) -> np.ndarray:
     start, end = clip.key_range()
-    return sample_grid(start, end, fps, sample_times, doc.limits, doc.path)
+    return sample_grid(start, end, fps, sample_times, doc.limits, doc.path, joints=nodes)
 
 
 def _textures(doc: Document) -> tuple[TextureRef, ...]:
@@ -168,7 +168,7 @@ class _Scene:
         for clip in self.clips:
             if not any(set(c.nodes) & relevant for c in clip.channels):
                 continue
-            ts = _times(clip, self.fps, self.sample_times, self.doc)
+            ts = _times(clip, self.fps, self.sample_times, self.doc, len(relevant))
             meta = {"joint_nodes": self.joint_ids(rig), "source_time_range": list(clip.key_range())}
             if self.sample_times is not None:
                 meta["sample_times"] = [float(t) for t in ts]

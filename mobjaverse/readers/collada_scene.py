@@ -96,11 +96,17 @@ def scene_nodes(doc: Document) -> list[Node]:
     if vs is None:
         raise IngestError("no_skeleton", "the file has no visual scene", doc.path)
     nodes: list[Node] = []
-    # (element, parent index, elements on the path from the scene root, for cycle detection)
-    stack: list[tuple[ET.Element, int, tuple]] = [(c, -1, ()) for c in reversed(vs.findall("node"))]
+    # a depth-first walk; (element, parent index) enters a node, (element, None) leaves it. ``on_path`` holds
+    # the elements from the scene root down to the current one (cycle detection in O(1), so deep nesting
+    # stays linear)
+    stack: list[tuple[ET.Element, int | None]] = [(c, -1) for c in reversed(vs.findall("node"))]
+    on_path: set[int] = set()
     while stack:
-        el, parent, path = stack.pop()
-        if el in path:
+        el, parent = stack.pop()
+        if parent is None:
+            on_path.discard(id(el))
+            continue
+        if id(el) in on_path:
             raise IngestError("cyclic_hierarchy", f"node {el.get('id') or el.get('name')!r} instantiates itself "
                               "through <instance_node>", doc.path)  # fmt: skip
         if len(nodes) >= doc.limits.max_nodes:
@@ -119,8 +125,9 @@ def scene_nodes(doc: Document) -> list[Node]:
                 children.append(c)
             elif c.tag == "instance_node":
                 children.append(doc.ref(c.get("url"), f"node {name!r} instance_node", "node"))
-        sub = path + (el,)
-        stack.extend((c, me, sub) for c in reversed(children))
+        on_path.add(id(el))
+        stack.append((el, None))
+        stack.extend((c, me) for c in reversed(children))
     if not nodes:
         raise IngestError("no_skeleton", "the visual scene has no nodes", doc.path)
     return nodes
@@ -148,7 +155,7 @@ def hierarchy(doc: Document, nodes: list[Node]) -> Hierarchy:
     for i, p in enumerate(parents):
         depth[i] = 0 if p < 0 else depth[p] + 1
     local = np.stack([convert_local(doc, local_matrix(n.ops), n.parent < 0) for n in nodes])
-    trs = [quat.decompose_matrix(m) for m in local]
+    trs = list(zip(*quat.decompose_matrix(local), strict=True))  # one batched decomposition
     return Hierarchy(parents, depth, trs, local, [n.name for n in nodes])
 
 

@@ -76,9 +76,9 @@ def _skin_rig(doc: Document, h: Hierarchy, k: int) -> tuple[Rig, np.ndarray, np.
     return rig, rest, joint_map, to_model
 
 
-def _times(group: list[Animation], fps: float, sample_times, doc: Document) -> np.ndarray:
+def _times(group: list[Animation], fps: float, sample_times, doc: Document, nodes: int) -> np.ndarray:
     start, end = min(a.start for a in group), max(a.end for a in group)
-    return sample_grid(start, end, fps, sample_times, doc.limits, doc.path)
+    return sample_grid(start, end, fps, sample_times, doc.limits, doc.path, joints=nodes)
 
 
 def _motion(h: Hierarchy, rig: Rig, skeleton: Skeleton, channels, ts: np.ndarray, fps: float) -> Motion:
@@ -96,7 +96,7 @@ def _clips(doc: Document, h: Hierarchy, rig: Rig, skeleton: Skeleton, groups: li
         channels = [c for a in group for c in a.channels if c.node in relevant]
         if not channels:
             continue
-        ts = _times(group, fps, sample_times, doc)
+        ts = _times(group, fps, sample_times, doc, len(relevant))
         motion = _motion(h, rig, skeleton, channels, ts, fps)
         names = [a.name for a in group if a.name]
         name = names[0] if names else f"animation_{group[0].index}"

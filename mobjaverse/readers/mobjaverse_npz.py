@@ -15,8 +15,9 @@ Mapping (REPRESENTATION.md, FIELD.md; docs/readers-bvh-npz.md has the whole cont
 - No fps in the release: 30 is assumed (``Provenance.source_fps``), resampled to ``fps`` if it differs.
 
 Loading treats the file as untrusted: ``np.load(allow_pickle=False)`` first; a member holding an object array
-is unpickled by :class:`RestrictedUnpickler`, which builds only numpy arrays, dtypes and scalars and a few
-inert builtins, never any other class or callable.
+is unpickled by :class:`RestrictedUnpickler`, which builds only numpy arrays, dtypes and scalars (and the
+plain values pickle opcodes make), never any other class or callable, builtins included: a pickle that
+names ``bytearray`` or ``range`` to allocate gigabytes from a few bytes is refused as ``unsafe_pickle``.
 """
 
 from __future__ import annotations
@@ -52,7 +53,11 @@ SPLIT_FILES = (("train", "_128.txt", "train"), ("validate", "_seen_128.txt", "va
 MAX_LIST_BYTES = 64 << 20
 #: Parsed datalists per release root: ``{root: {id: (category, split)}}``, so a batch parses each once.
 _DATALISTS: dict[str, dict[str, tuple[str, str]]] = {}
-_SAFE_BUILTINS = {"set", "frozenset", "complex", "slice", "range", "bytearray", "bytes", "list", "dict", "tuple"}
+#: Builtins a release file's pickles may name: none. Lists, dicts, tuples, strings, bytes, numbers and None
+#: are pickle opcodes, not classes, and numpy's object arrays need only ``_reconstruct``, ``scalar``,
+#: ``ndarray`` and ``dtype``. Callables such as ``bytearray``, ``range`` or ``list`` would let a few bytes of
+#: pickle ask for gigabytes (``bytearray(1 << 33)``, ``list(range(10**9))``), so none is found.
+_SAFE_BUILTINS: frozenset[str] = frozenset()
 
 
 def _multiarray():
@@ -100,6 +105,30 @@ def _object_member(zf: zipfile.ZipFile, member: str, path) -> np.ndarray:
     return value
 
 
+def _check_member(zf: zipfile.ZipFile, info: zipfile.ZipInfo, limits: Limits, path) -> None:
+    """Refuse a ``.npy`` member whose header claims more bytes than it holds (numpy would allocate the claim
+    before reading: a megabyte of zip can claim gigabytes) or more than ``limits`` allow."""
+    if not info.filename.endswith(".npy"):
+        return
+    with zf.open(info) as f:
+        try:
+            version = np.lib.format.read_magic(f)
+            reader = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+            shape, _, dtype = reader(f)
+        except (ValueError, SyntaxError, EOFError) as e:
+            raise IngestError("parse_error", f"member {info.filename!r} has a bad .npy header: {e}", path) from e
+        header = f.tell()
+    if dtype.hasobject:
+        return  # object arrays are unpickled from what the member holds, never from a claimed size
+    claimed = int(np.prod(shape, dtype=np.float64)) * dtype.itemsize
+    if claimed > limits.max_file_bytes:
+        raise IngestError("too_large", f"member {info.filename!r} claims a {claimed}-byte array (shape {shape}), "
+                          f"above the limit of {limits.max_file_bytes}", path)  # fmt: skip
+    if claimed != info.file_size - header:
+        raise IngestError("parse_error", f"member {info.filename!r} claims {claimed} bytes of data (shape "
+                          f"{shape}) but holds {info.file_size - header}", path)  # fmt: skip
+
+
 def load_npz(path: str | os.PathLike, limits: Limits = DEFAULT_LIMITS) -> dict[str, np.ndarray]:
     """All arrays of an ``.npz`` file, safely (see the module docstring); 0-d object arrays stay arrays."""
     path = Path(path)
@@ -112,6 +141,8 @@ def load_npz(path: str | os.PathLike, limits: Limits = DEFAULT_LIMITS) -> dict[s
             total = sum(i.file_size for i in infos)
             if total > limits.max_file_bytes:
                 raise IngestError("too_large", f"{total} bytes uncompressed exceeds {limits.max_file_bytes}", path)
+            for info in infos:
+                _check_member(zf, info, limits, path)
             with np.load(path, allow_pickle=False) as npz:
                 out = {}
                 for key in npz.files:

@@ -53,14 +53,46 @@ class Hierarchy:
         return out
 
     def closure(self, nodes) -> list[int]:
-        """``nodes`` and all their ancestors, parents before children."""
-        keep = set()
+        """``nodes`` and all their ancestors, parents before children.
+
+        Linear in the closure's size: each walk up stops at the first node already kept, so a deep chain
+        above many joints is walked once, not once per joint.
+        """
+        keep: set[int] = set()
         for n in nodes:
-            if n == SYNTHETIC or n in keep:
-                continue
-            keep.add(n)
-            keep.update(self.ancestors(n))
+            while n != SYNTHETIC and n >= 0 and n not in keep:
+                keep.add(int(n))
+                n = int(self.parents[n])
         return sorted(keep, key=lambda n: (self.depth[n], n))
+
+    def nearest_in(self, nodes, inset: set[int]) -> dict[int, int]:
+        """For each node of ``nodes``, its nearest proper ancestor in ``inset`` (:data:`SYNTHETIC` if none).
+
+        One pass over the closure, parents first, instead of one walk to the top per node.
+        """
+        above: dict[int, int] = {}
+        for n in self.closure(nodes):
+            p = int(self.parents[n])
+            above[n] = SYNTHETIC if p < 0 else (p if p in inset else above[p])
+        return {n: above[n] for n in nodes}
+
+    def common_ancestor(self, nodes) -> int:
+        """The deepest node that is a proper ancestor of every node of ``nodes`` (:data:`SYNTHETIC` if none)."""
+        def up(a: int) -> int:
+            return int(self.parents[a])
+
+        nodes = list(nodes)
+        lca = up(nodes[0])
+        for n in nodes[1:]:
+            b = up(n)
+            while lca >= 0 and b >= 0 and lca != b:
+                if self.depth[lca] >= self.depth[b]:
+                    lca = up(lca)
+                else:
+                    b = up(b)
+            if lca < 0 or b < 0:
+                return SYNTHETIC
+        return lca if lca >= 0 else SYNTHETIC
 
     def world(self, nodes, animated: dict[int, np.ndarray] | None = None) -> dict[int, np.ndarray]:
         """World matrices of ``nodes`` (and their ancestors): ``(4, 4)`` where static, ``(T, 4, 4)`` where animated.
@@ -134,20 +166,12 @@ def make_rig(h: Hierarchy, members: list[int], path) -> Rig:
     """Arrange ``members`` (node indices, in their source order) as one rooted, topologically sorted tree."""
     if len(set(members)) != len(members):
         raise IngestError("bad_skin", "a node is listed twice as a joint", path)
-    inset = set(members)
-
-    def nearest(n: int) -> int:
-        return next((a for a in h.ancestors(n) if a in inset), SYNTHETIC)
-
-    parent_of = {n: nearest(n) for n in members}
+    parent_of = h.nearest_in(members, set(members))
     roots = [n for n in members if parent_of[n] == SYNTHETIC]
     added = False
     order_key = {n: k for k, n in enumerate(members)}
     if len(roots) > 1:
-        common = set(h.ancestors(roots[0]))
-        for r in roots[1:]:
-            common &= set(h.ancestors(r))
-        root = max(common, key=lambda a: h.depth[a]) if common else SYNTHETIC
+        root = h.common_ancestor(roots)
         added = True
         for r in roots:
             parent_of[r] = root

@@ -253,7 +253,7 @@ def _read_skeleton(stage, cache, prim, skinning, conv, fps, limits, sample_times
         warnings.append(f"skeleton {name} has no SkelAnimation: a single-frame rest clip")
         secs = np.zeros(1)
     else:
-        secs = sample_grid(0.0, (end - start) / tcps, fps, sample_times, limits, path)
+        secs = sample_grid(0.0, (end - start) / tcps, fps, sample_times, limits, path, joints=len(tokens))
     if anim and list(anim.GetBlendShapeOrder()):
         warnings.append(f"skeleton {name}: blend shape weights in its animation are ignored")
 

@@ -134,7 +134,8 @@ def test_memory_mapped_cache_matches_parquet_and_is_reused(tmp_path, clips):
     fresh = ShardReader(root, cache_dir="auto")
     assert len(fresh) == 3 and fresh.row(0)["clip_id"] == clips[12].clip_id
     assert not cache_file.exists()
-    assert [p.name for p in (root / ".cache" / "clips").iterdir()] == [fresh.cache_files[0].name]
+    name = fresh.cache_files[0].name
+    assert sorted(p.name for p in (root / ".cache" / "clips").iterdir()) == [name, name + ".source.json"]
     # the cache folder never looks like shards
     assert shard_files(root, "clips") == [root / "clips" / "part-00000.parquet"]
 

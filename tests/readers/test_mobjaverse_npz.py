@@ -201,11 +201,38 @@ def test_malicious_pickle_is_refused_and_never_runs(tmp_path):
     assert not marker.exists()
 
 
+class _Huge:
+    """Pickles as a call of a builtin that asks for memory in proportion to a number, not to the file."""
+
+    def __init__(self, call):
+        self.call = call
+
+    def __reduce__(self):
+        return self.call
+
+
+@pytest.mark.parametrize("call", [(bytearray, (1 << 33,)), (list, (range(300_000_000),)), (range, (10**12,))],
+                         ids=["bytearray-8GiB", "list-range-3e8", "range"])  # fmt: skip
+def test_pickles_that_allocate_from_a_number_are_refused(tmp_path, call):
+    good = io.BytesIO()
+    np.savez(good, **{k: v for k, v in npz_arrays(0).items() if v is not None})
+    path = tmp_path / "raw_data.npz"
+    path.write_bytes(good.getvalue())
+    payload = pickle.dumps(_Huge(call), protocol=3)
+    assert len(payload) < 200  # a few bytes of file
+    with zipfile.ZipFile(path, "a") as zf:
+        zf.writestr("texture_slot.npy", _npy_object_member(payload))
+    with pytest.raises(IngestError) as e:
+        mnpz.read_npz(path)
+    assert e.value.reason == "unsafe_pickle" and "builtins" in e.value.message
+
+
 def test_object_arrays_of_plain_values_load(tmp_path):
     path = tmp_path / "x.npz"
-    np.savez(path, a=None, b=np.array({"k": [1, "two", 3.0]}, dtype=object), c=np.arange(3))
+    value = {"k": [1, "two", 3.0, (4, b"\x00"), {"n": None}], "names": ["hip", "knee"], "f": np.float32(2.5)}
+    np.savez(path, a=None, b=np.array(value, dtype=object), c=np.arange(3), d=np.array(["a", None], dtype=object))
     out = mnpz.load_npz(path)
-    assert out["a"].item() is None and out["b"].item() == {"k": [1, "two", 3.0]}
+    assert out["a"].item() is None and out["b"].item() == value and list(out["d"]) == ["a", None]
     np.testing.assert_array_equal(out["c"], np.arange(3))
 
 

@@ -1,0 +1,106 @@
+"""``mobjaverse verify DATASET``: is every shard of a dataset folder what was committed?
+
+Every task's completion marker records, at commit time, each output file's path, size and SHA-256
+(:mod:`mobjaverse.tasks.markers`): those records are the dataset's manifest. Verification checks every
+Parquet file under the folder against it (present, same size, same digest) and reads every page of every
+shard with its CRC checked (``write_page_checksum`` at write time), so damage is found both where the manifest
+vouches for a file and where it does not (a file copied in by hand, or moved after its task). A damaged
+shard is never silently read: :class:`mobjaverse.shards.ShardReader` verifies page checksums too.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .shards import ShardError, open_shard
+from .tasks.markers import file_digest
+
+#: marker files of the task framework, by where they live
+MARKER_GLOBS = ("**/_tasks/*.done", "**/_done/*.json", "**/_tasks/*.json")
+
+
+@dataclass
+class VerifyReport:
+    """What :func:`verify_dataset` found; ``ok`` when nothing is damaged or missing."""
+
+    checked: int = 0
+    vouched: int = 0
+    damaged: list[tuple[str, str]] = field(default_factory=list)  # (path, why)
+    missing: list[str] = field(default_factory=list)  # listed by a marker, absent (and not moved)
+    unvouched: list[str] = field(default_factory=list)  # readable, but no marker lists it
+
+    @property
+    def ok(self) -> bool:
+        return not self.damaged and not self.missing
+
+    def to_dict(self) -> dict:
+        return {"ok": self.ok, "checked": self.checked, "vouched": self.vouched, "damaged": self.damaged,
+                "missing": self.missing, "unvouched": self.unvouched}  # fmt: skip
+
+
+def manifest(root: Path) -> dict[str, dict]:
+    """``relative path -> {size, sha256}`` from every completion marker under ``root``."""
+    out: dict[str, dict] = {}
+    for pattern in MARKER_GLOBS:
+        for m in sorted(root.glob(pattern)):
+            try:
+                content = json.loads(m.read_text())
+            except (OSError, ValueError):
+                continue
+            for o in content.get("outputs", []) if isinstance(content, dict) else []:
+                if isinstance(o, dict) and {"path", "size", "sha256"} <= set(o):
+                    out[o["path"]] = {"size": o["size"], "sha256": o["sha256"], "marker": str(m.relative_to(root))}
+    return out
+
+
+def read_every_page(path: Path) -> None:
+    """Decode every row group of a shard with page checksums verified (raises :class:`ShardError`)."""
+    pf = open_shard(path)
+    for g in range(pf.metadata.num_row_groups):
+        try:
+            pf.read_row_group(g, use_threads=False)
+        except Exception as e:  # pyarrow raises several types for damage; all of them mean "damaged"
+            raise ShardError(f"{path}: row group {g}: {e}") from e
+
+
+def verify_dataset(root: str | os.PathLike) -> VerifyReport:
+    """Check every Parquet file under ``root`` against the markers' manifest and its own page checksums."""
+    root = Path(root)
+    if not root.is_dir():
+        raise FileNotFoundError(f"{root}: no such dataset folder")
+    expected = manifest(root)
+    by_digest = {v["sha256"]: k for k, v in expected.items()}
+    report = VerifyReport()
+    seen_digests = set()
+    for f in sorted(root.rglob("*.parquet")):
+        if f.name.startswith("."):
+            continue  # a temporary file of an unfinished write
+        rel = f.relative_to(root).as_posix()
+        report.checked += 1
+        try:
+            read_every_page(f)
+        except ShardError as e:
+            report.damaged.append((rel, str(e).removeprefix(f"{f}: ")))
+            continue
+        entry = expected.get(rel)
+        digest = file_digest(f) if entry is not None or by_digest else None
+        if entry is not None:
+            report.vouched += 1
+            seen_digests.add(digest)
+            if f.stat().st_size != entry["size"] or digest != entry["sha256"]:
+                report.damaged.append((rel, f"differs from what {entry['marker']} recorded at commit time"))
+        elif digest in by_digest:
+            report.vouched += 1  # committed elsewhere, then moved here (a stage's output published to clips/)
+            seen_digests.add(digest)
+        else:
+            report.unvouched.append(rel)
+    for rel, entry in expected.items():
+        if entry["sha256"] not in seen_digests and not (root / rel).exists():
+            # intermediate outputs a finished run removed on purpose are not "missing": their marker's
+            # folder is gone with them
+            if (root / rel).parent.exists() and rel.endswith(".parquet"):
+                report.missing.append(rel)
+    return report
