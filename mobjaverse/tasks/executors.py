@@ -147,7 +147,7 @@ class DaskExecutor(Executor):
         self.cluster = None
         if address == "local":
             self.cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                        dashboard_address=None, silence_logs=logging.ERROR)  # fmt: skip
+                                        dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR)  # fmt: skip
             self.client = Client(self.cluster)
         else:
             self.client = Client(address)

@@ -1,0 +1,35 @@
+"""Ingest under a kill storm of its main process ends byte-identical to an uninterrupted run, with no orphans."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from mobjaverse import synthetic
+from mobjaverse.ingest import ingest
+from mobjaverse.writers.gltf import write_gltf
+from tests.kill_storm import data_files, finish, hidden_files, storm
+
+
+def _glbs(root: Path, n: int) -> None:
+    root.mkdir()
+    for i in range(n):
+        clip = synthetic.make_clip(i, num_joints=16, num_frames=40)
+        write_gltf(clip, root / f"a{i:03d}.glb", synthetic.make_asset(clip))
+    (root / "broken.glb").write_bytes(b"glTF\x02\x00\x00\x00 truncated")
+
+
+def test_ingest_kill_storm(tmp_path):
+    src = tmp_path / "in"
+    _glbs(src, 30)
+    ref = tmp_path / "ref"
+    ingest([src], ref, workers=0, task_size=1, progress=False)
+    out = tmp_path / "out"
+    args = ["-m", "mobjaverse.cli", "ingest", str(src), "--out", str(out), "--workers", "2", "--task-size", "1", "-q"]
+    total = len(list((ref / "_tasks").glob("*.done")))
+    log = storm(args, kills=20, total=total,
+                progress=lambda: len(list((out / "_tasks").glob("*.done"))) if (out / "_tasks").is_dir() else 0)
+    assert log.kills >= 18 and log.mid_work >= 15, log
+    assert not log.orphans, f"pool workers outlived their killed parent: {log.orphans}"
+    finish(args)
+    assert data_files(out) == data_files(ref)
+    assert not hidden_files(out)
