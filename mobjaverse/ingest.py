@@ -39,6 +39,7 @@ from .tasks import (
     make_executor,
     worker,
 )
+from .tasks.atomic import remove_stale_tmp
 from .tasks.stage import is_done, run_stage
 
 log = logging.getLogger(__name__)
@@ -314,6 +315,7 @@ def ingest(paths: Iterable[str | os.PathLike], out: str | os.PathLike, *, worker
     files = collect_files(paths, options.engine)
     tasks = make_tasks(files, task_size, options.engine)
     (out / TASKS_DIR).mkdir(parents=True, exist_ok=True)
+    remove_stale_tmp(out / TASKS_DIR)  # a plan or marker whose atomic write a kill cut short
     _check_plan(out, files, task_size, options)
     stage = IngestStage(out, options)
     bar = tqdm(total=len(files), unit="file", desc="ingest", disable=not progress)

@@ -18,6 +18,7 @@ def main(argv: list[str] | None = None) -> int:
     run = sub.add_parser("run", help="run the curation stages (resumes an interrupted run)")
     add_run_arguments(run)
     run.add_argument("-v", "--verbose", action="store_true")
+    sub.add_parser("stages", help="print the registered stage names (what the make targets are made from)")
     rep = sub.add_parser("report", help="print the report of a curated folder (writing it if missing)")
     rep.add_argument("curated")
     rep.add_argument("--regenerate", action="store_true", help="rebuild report/ from the folder first")
@@ -26,6 +27,11 @@ def main(argv: list[str] | None = None) -> int:
                         format="%(levelname)s %(name)s: %(message)s")  # fmt: skip
     if args.cmd == "run":
         return run_pipeline(args)
+    if args.cmd == "stages":
+        from .stages import REGISTRY
+
+        sys.stdout.write(" ".join(REGISTRY) + "\n")
+        return 0
     curated = Path(args.curated)
     md = curated / "report" / "report.md"
     if args.regenerate or not md.exists():

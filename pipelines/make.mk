@@ -1,6 +1,7 @@
 # Curation targets, included by the top-level Makefile. DATA is the ingest output, CURATED the curated folder.
 # `make curate` runs every stage (resuming a killed run); `make <stage>` runs one stage, once those before it are done.
 PY ?= .venv/bin/python
+PYTHON ?= python3
 DATA ?= out
 CURATED ?= curated
 PIPELINE_CONFIG ?= pipelines/configs/default.yaml
@@ -9,8 +10,9 @@ PIPELINE_WORKERS ?= $(if $(WORKERS),$(WORKERS),2)
 SCHEDULER ?=
 PIPELINE_RUN = $(PY) -m pipelines run --config $(PIPELINE_CONFIG) --input $(DATA) --output $(CURATED) \
 	--workers $(PIPELINE_WORKERS) $(if $(SCHEDULER),--scheduler $(SCHEDULER))
-PIPELINE_STAGES := validate_tree prune_zero_weight_leaves collapse_pseudo_roots merge_static_frames standardise \
-	categories dedupe split stats
+# One target per registered stage, generated from pipelines/stages/__init__.py's REGISTRY (read without importing
+# the package, so it works before `make install`); `python -m pipelines stages` prints the same list.
+PIPELINE_STAGES := $(shell $(PYTHON) -c "import runpy; print(' '.join(runpy.run_path('pipelines/stages/__init__.py')['REGISTRY']))")
 
 .PHONY: curate report $(PIPELINE_STAGES)
 

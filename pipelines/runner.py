@@ -35,7 +35,7 @@ from typing import Any
 from tqdm.auto import tqdm
 
 from mobjaverse.shards import shard_files
-from mobjaverse.tasks.atomic import fsync_dir, remove_stale_tmp, write_bytes_atomic
+from mobjaverse.tasks.atomic import fsync_dir, remove_stale_tmp, tmp_name, write_bytes_atomic
 from mobjaverse.tasks.plan import jsonable
 from mobjaverse.tasks.stage import run_stage
 
@@ -289,8 +289,9 @@ def publish(source: Path, final_stage_dir: Path, output: Path, move: bool = True
         dst = output / table
         if dst.is_dir() and sorted(p.name for p in shard_files(output, table)) == sorted(f.name for f in files):
             continue
-        tmp = output / f".{table}.tmp"
-        shutil.rmtree(tmp, ignore_errors=True)
+        for stale in output.glob(f".{table}.*tmp"):  # left by a killed run
+            shutil.rmtree(stale, ignore_errors=True)
+        tmp = tmp_name(dst)
         tmp.mkdir(parents=True)
         for f in files:
             _link_or_copy(f, tmp / f.name)
