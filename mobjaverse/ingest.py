@@ -18,15 +18,15 @@ import os
 from collections import Counter
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 
 from tqdm import tqdm
 
-from . import records
+from . import records, storage
 from .data import InvalidData, ReadResult
 from .readers import READERS, engine_for, read_file
 from .readers.base import DEFAULT_LIMITS, IngestError, Limits, sha256_file
-from .shards import ShardReader, shard_files
+from .shards import ShardReader, read_columns, shard_files
 from .tasks import (
     Executor,
     Output,
@@ -40,6 +40,7 @@ from .tasks import (
     worker,
 )
 from .tasks.atomic import remove_stale_tmp
+from .tasks.remote import RemoteMirror
 from .tasks.stage import is_done, run_stage
 
 log = logging.getLogger(__name__)
@@ -48,13 +49,20 @@ TASKS_DIR = "_tasks"
 TABLES = ("clips", "assets", "failures")
 
 
-def collect_files(paths: Iterable[str | os.PathLike], engine: str = "auto") -> list[Path]:
+def collect_files(paths: Iterable[str | os.PathLike], engine: str = "auto") -> list[Path | str]:
     """Every ingestible file under ``paths`` (files taken as given, folders searched recursively), sorted, unique.
 
-    Hidden files and folders are skipped. With ``engine="blender"``, glTF and BVH files are routed to Blender.
+    Paths may be URLs (``s3://bucket/prefix``, ``file://``, ... see :mod:`mobjaverse.storage`): remote files
+    come back as URL strings, local ones as Paths. Hidden files and folders are skipped. With
+    ``engine="blender"``, glTF and BVH files are routed to Blender.
     """
-    found: set[Path] = set()
-    for p in map(Path, paths):
+    found: set[Path | str] = set()
+    for given in paths:
+        loc = storage.normalise(given)
+        if isinstance(loc, str):
+            found |= _collect_remote(loc)
+            continue
+        p = loc
         if p.is_dir():
             for f in p.rglob("*"):
                 rel = f.relative_to(p).parts
@@ -65,6 +73,21 @@ def collect_files(paths: Iterable[str | os.PathLike], engine: str = "auto") -> l
         else:
             raise FileNotFoundError(f"{p}: no such file or folder")
     return sorted(found, key=lambda f: (engine_rank(f, engine), str(f)))
+
+
+def _collect_remote(url: str) -> set[str]:
+    r = storage.Remote.of(url)
+    if r.fs.isdir(r.path):
+        base = r.path.rstrip("/")
+        out = set()
+        for f in r.fs.find(base):
+            rel = f[len(base) :].lstrip("/").split("/")
+            if PurePosixPath(f).suffix.lower() in READERS and not any(s.startswith(".") for s in rel):
+                out.add(r.url_of(f))
+        return out
+    if r.fs.exists(r.path):
+        return {url}
+    raise FileNotFoundError(f"{url}: no such file or prefix")
 
 
 def engine_rank(path: Path, engine: str = "auto") -> int:
@@ -133,18 +156,20 @@ def make_tasks(files: list[Path], task_size: int, engine: str = "auto") -> list[
     return tasks
 
 
-def _failure_row(path: Path, err: IngestError | InvalidData | Exception, options: IngestOptions) -> dict:
+def _failure_row(path: Path | str, err: IngestError | InvalidData | Exception, options: IngestOptions) -> dict:
     reason = getattr(err, "reason", None) or "reader_error"
     message = getattr(err, "message", None) or f"{type(err).__name__}: {err}"
-    ext = path.suffix.lower().lstrip(".") or "unknown"
+    ext = PurePosixPath(str(path)).suffix.lower().lstrip(".") or "unknown"
     try:
         fmt = f"blender:{ext}" if engine_for(path, options.engine) == "blender" else ext
     except IngestError:
         fmt = ext
-    try:
-        sha = sha256_file(path)
-    except OSError:
-        sha = None
+    sha = getattr(err, "sha256", None)
+    if sha is None and isinstance(path, Path):
+        try:
+            sha = sha256_file(path)
+        except OSError:
+            sha = None
     return {"source_path": str(path), "source_format": fmt, "reason": reason, "message": message, "sha256": sha,
             "log_path": getattr(err, "log_path", None)}  # fmt: skip
 
@@ -173,7 +198,14 @@ class IngestStage(TaskStage):
 
     out: Path
     options: IngestOptions
+    #: where the output really goes when it is on object storage (``out`` is then the local staging folder)
+    remote: str | None = None
     name = "ingest"
+
+    def check(self, task: Task) -> dict | None:
+        if self.remote is None:
+            return super().check(task)
+        return RemoteMirror(self.remote, self.out).check(self.marker(task), self.task_id(task))
 
     def root(self) -> Path:
         return self.out
@@ -223,14 +255,17 @@ class IngestStage(TaskStage):
             for f in files:
                 yield IngestError(e.reason, e.message, f)
             return
-        for f in files:
+        def one(f: Path) -> ReadResult | BaseException:
             try:
-                yield pool.ingest_one(0, f, o.fps, o.limits)
+                return pool.ingest_one(0, f, o.fps, o.limits)
             except (IngestError, InvalidData) as e:
-                yield e
+                return e
             except Exception as e:  # the pool's own bug must cost one file, not the run
                 log.exception("%s: unexpected Blender pool error", f)
-                yield IngestError("reader_error", f"{type(e).__name__}: {e}", f)
+                return IngestError("reader_error", f"{type(e).__name__}: {e}", f)
+
+        for f in files:
+            yield _via_local_copy(f, one) if isinstance(f, str) else one(f)
 
     def _add(self, sink: TaskSink, path: Path, result: ReadResult | BaseException) -> str:
         options = self.options
@@ -254,7 +289,9 @@ class IngestStage(TaskStage):
         return "ok"
 
 
-def _read_one(path: Path, options: IngestOptions) -> ReadResult | BaseException:
+def _read_one(path: Path | str, options: IngestOptions) -> ReadResult | BaseException:
+    if isinstance(path, str):  # a URL: read a local copy, report the URL
+        return _via_local_copy(path, lambda local: _read_one(local, options))
     try:
         return read_file(path, fps=options.fps, engine=options.engine, limits=options.limits)
     except (IngestError, InvalidData) as e:
@@ -264,6 +301,32 @@ def _read_one(path: Path, options: IngestOptions) -> ReadResult | BaseException:
     except Exception as e:  # a reader bug must cost one file, not the run
         log.exception("%s: unexpected reader error", path)
         return IngestError("reader_error", f"{type(e).__name__}: {e}", path)
+
+
+def _via_local_copy(url: str, read) -> ReadResult | BaseException:
+    """``read(local file)`` on a download of ``url``; rows and errors name the URL, not the temporary copy."""
+    try:
+        with storage.local_copy(url) as local:
+            result = read(local)
+            sha = sha256_file(local)
+    except (OSError, ImportError, ValueError) as e:
+        return IngestError("fetch_failed", f"{type(e).__name__}: {e}", url)
+    if isinstance(result, BaseException):
+        err = IngestError(getattr(result, "reason", None) or "reader_error",
+                          getattr(result, "message", None) or f"{type(result).__name__}: {result}", url)  # fmt: skip
+        err.log_path, err.sha256 = getattr(result, "log_path", None), sha
+        return err
+    return _with_source(result, url)
+
+
+def _with_source(result: ReadResult, source: str) -> ReadResult:
+    import dataclasses
+
+    def fix(prov):
+        return dataclasses.replace(prov, source_path=source)
+
+    return ReadResult([dataclasses.replace(a, provenance=fix(a.provenance)) for a in result.assets],
+                      [c.replace(provenance=fix(c.provenance)) for c in result.clips], list(result.warnings))
 
 
 def _read_isolated(path: Path, options: IngestOptions) -> ReadResult | BaseException:
@@ -311,25 +374,37 @@ def ingest(paths: Iterable[str | os.PathLike], out: str | os.PathLike, *, worker
         executor: an executor to use instead (it is not closed).
     """
     options = options or IngestOptions()
-    out = Path(out)
+    target = storage.normalise(out, write=True)
+    mirror = RemoteMirror(target) if isinstance(target, str) else None
+    out = mirror.staging if mirror else target
     files = collect_files(paths, options.engine)
     tasks = make_tasks(files, task_size, options.engine)
     (out / TASKS_DIR).mkdir(parents=True, exist_ok=True)
+    if mirror:
+        mirror.pull(TASKS_DIR)  # what is done is what the remote says is done
     remove_stale_tmp(out / TASKS_DIR)  # a plan or marker whose atomic write a kill cut short
     _check_plan(out, files, task_size, options)
-    stage = IngestStage(out, options)
+    if mirror:
+        mirror.push_file(out / TASKS_DIR / "plan.json")
+    stage = IngestStage(out, options, remote=target if mirror else None)
     bar = tqdm(total=len(files), unit="file", desc="ingest", disable=not progress)
+
+    def done(task: Task, marker: dict) -> None:
+        if mirror:
+            mirror.push_task(stage.marker(task), marker)
+        bar.update(len(task.files))
+
     own = executor is None
     if own:
         inline = workers <= 0 and not scheduler
         executor = make_executor(scheduler, max(1, workers), inline=inline, start_method="fork")
     try:
-        _, skipped = run_stage(stage, tasks, executor, on_done=lambda t, m: bar.update(len(t.files)))
+        _, skipped = run_stage(stage, tasks, executor, on_done=done)
     finally:
         if own:
             executor.close()
         bar.close()
-    summary = summarise(out)
+    summary = summarise(target)
     summary.tasks_skipped = skipped
     return summary
 
@@ -343,24 +418,26 @@ def _check_plan(out: Path, files: list[Path], task_size: int, options: IngestOpt
 
 
 def summarise(out: str | os.PathLike) -> IngestSummary:
-    """Totals over the finished shards in ``out`` (streams columns, never the motion arrays)."""
-    out = Path(out)
+    """Totals over the finished shards in ``out`` (a folder or URL; reads a few columns, never the motion arrays)."""
+    out = storage.normalise(out)
     s = IngestSummary()
-    plan = out / TASKS_DIR / "plan.json"
-    if plan.is_file():
-        s.files = len(json.loads(plan.read_text())["files"])
-    if shard_files(out, "clips"):
-        r = ShardReader(out, "clips")
-        nj = r.read_column("num_joints").to_pylist()
-        s.clips = len(nj)
-        s.frames = int(sum(r.read_column("num_frames").to_pylist()))
-        s.unique_topologies = len(set(r.read_column("topology_hash").to_pylist()))
-        s.joints_min, s.joints_max = (min(nj), max(nj)) if nj else (0, 0)
-        s.formats = Counter(r.read_column("source_format").to_pylist())
-    if shard_files(out, "assets"):
-        s.assets = len(ShardReader(out, "assets"))
-    if shard_files(out, "failures"):
-        s.failures = Counter(ShardReader(out, "failures").read_column("reason").to_pylist())
+    plan = storage.join(out, TASKS_DIR, "plan.json")
+    if isinstance(plan, Path):
+        if plan.is_file():
+            s.files = len(json.loads(plan.read_text())["files"])
+    else:
+        r = storage.Remote.of(plan)
+        if r.fs.exists(r.path):
+            s.files = len(json.loads(r.fs.cat_file(r.path))["files"])
+    c = read_columns(out, "clips", ["num_joints", "num_frames", "topology_hash", "source_format"]).to_pydict()
+    nj = c["num_joints"]
+    s.clips = len(nj)
+    s.frames = int(sum(c["num_frames"]))
+    s.unique_topologies = len(set(c["topology_hash"]))
+    s.joints_min, s.joints_max = (min(nj), max(nj)) if nj else (0, 0)
+    s.formats = Counter(c["source_format"])
+    s.assets = read_columns(out, "assets", ["asset_id"]).num_rows
+    s.failures = Counter(read_columns(out, "failures", ["reason"]).column("reason").to_pylist())
     return s
 
 

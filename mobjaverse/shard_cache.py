@@ -10,7 +10,6 @@ from __future__ import annotations
 import hashlib
 import logging
 import os
-import tempfile
 import uuid
 from pathlib import Path
 
@@ -26,17 +25,34 @@ CACHE_BATCH_BYTES = 64 << 20
 
 
 def default_cache_dir(root: str | os.PathLike) -> Path:
-    """``<root>/.cache`` when the dataset folder is writable, else a per-dataset folder under the temp dir."""
-    root = Path(root).resolve()
+    """``<root>/.cache`` when the dataset folder is local and writable, else a private per-user folder (0700)
+    keyed by the dataset's location (never a predictable name under the shared temp folder)."""
+    from . import storage
+
+    if storage.is_remote(root):
+        return storage.private_cache_dir("shards", str(root).rstrip("/"))
+    root = storage.local_path(root).resolve()
     if os.access(root, os.W_OK):
         return root / ".cache"
-    digest = hashlib.sha1(str(root).encode()).hexdigest()[:16]
-    return Path(tempfile.gettempdir()) / "mobjaverse-cache" / digest
+    return storage.private_cache_dir("shards", str(root))
 
 
-def _cache_name(shard: Path) -> str:
-    st = shard.stat()
-    return f"{shard.stem}-{st.st_size}-{st.st_mtime_ns}.arrow"
+def _stem(shard) -> str:
+    name = shard.name if isinstance(shard, Path) else str(shard).rsplit("/", 1)[-1]
+    return name[: -len(".parquet")] if name.endswith(".parquet") else name
+
+
+def _cache_name(shard) -> str:
+    if isinstance(shard, Path):
+        st = shard.stat()
+        return f"{_stem(shard)}-{st.st_size}-{st.st_mtime_ns}.arrow"
+    from . import storage
+
+    fs, path = storage.filesystem(shard)
+    info = fs.info(path)
+    version = info.get("ETag") or info.get("etag") or info.get("mtime") or info.get("LastModified") or ""
+    digest = hashlib.sha1(f"{info.get('size')}:{version}".encode()).hexdigest()[:16]
+    return f"{_stem(shard)}-{info.get('size')}-{digest}.arrow"
 
 
 def materialize(root: str | os.PathLike, table: str = "clips", cache_dir: str | os.PathLike | None = None,
@@ -64,7 +80,7 @@ def materialize(root: str | os.PathLike, table: str = "clips", cache_dir: str | 
     for shard in shard_files(root, table):
         target = out_dir / _cache_name(shard)
         if not target.is_file():
-            for stale in out_dir.glob(f"{shard.stem}-*.arrow"):
+            for stale in out_dir.glob(f"{_stem(shard)}-*.arrow"):
                 if stale.name.count("-") == target.name.count("-"):
                     stale.unlink(missing_ok=True)
             _convert(shard, target, batch_bytes)
@@ -74,7 +90,13 @@ def materialize(root: str | os.PathLike, table: str = "clips", cache_dir: str | 
 
 def _convert(shard: Path, target: Path, batch_bytes: int) -> None:
     tmp = target.with_name(f".{target.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
-    pf = pq.ParquetFile(shard, memory_map=True)
+    if isinstance(shard, Path):
+        pf = pq.ParquetFile(shard, memory_map=True)
+    else:
+        from . import storage
+
+        fs, path = storage.filesystem(shard)
+        pf = pq.ParquetFile(fs.open(path, "rb"))
     schema = pf.schema_arrow
     try:
         with pa.OSFile(str(tmp), "wb") as sink, pa.ipc.new_file(sink, schema) as w:

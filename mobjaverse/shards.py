@@ -27,7 +27,7 @@ import pyarrow.parquet as pq
 
 from schemas import SCHEMAS
 
-from . import records
+from . import records, storage
 from .shard_cache import CACHE_BATCH_BYTES, default_cache_dir, materialize  # noqa: F401 (re-exported)
 from .tasks.atomic import commit, tmp_name
 
@@ -163,10 +163,22 @@ class ShardWriter:
 
 
 def shard_files(root: str | os.PathLike, table: str = "clips") -> list[Path]:
-    """The finished shards of ``table`` under ``root`` (or in ``root`` itself when it holds them), sorted."""
-    root = Path(root)
+    """The finished shards of ``table`` under ``root`` (or in ``root`` itself when it holds them), sorted.
+
+    ``root`` may be a URL (:mod:`mobjaverse.storage`); the shards are then URL strings.
+    """
+    if storage.is_remote(root):
+        return _remote_shard_files(str(root), table)
+    root = storage.local_path(root)
     d = root / table if (root / table).is_dir() else root
     return sorted(p for p in d.glob("*.parquet") if not p.name.startswith("."))
+
+
+def _remote_shard_files(url: str, table: str) -> list:
+    r = storage.Remote.of(url)
+    base = f"{r.path.rstrip('/')}/{table}" if r.fs.isdir(f"{r.path.rstrip('/')}/{table}") else r.path.rstrip("/")
+    names = [p for p in r.fs.glob(f"{base}/*.parquet") if not p.rsplit("/", 1)[-1].startswith(".")]
+    return [r.url_of(p) for p in sorted(names)]
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -264,7 +276,9 @@ class ShardReader:
     The reader pickles without open files or decoded data, so each DataLoader worker opens its own.
 
     Args:
-        root: dataset folder (or a folder of ``.parquet`` files).
+        root: dataset folder (or a folder of ``.parquet`` files), or its URL (``s3://``, ``gs://``, ``hf://``,
+            ``memory://``, ``file://``): remote shards are converted once into the local cache (``cache_dir``
+            ``"auto"`` when None: a private per-user folder) and served from it.
         table: which table.
         columns: columns to return (default all); fewer columns read faster.
         cache_groups: how many decoded Parquet row groups to keep.
@@ -275,7 +289,10 @@ class ShardReader:
                  cache_groups: int = 8, cache_dir: str | os.PathLike | None = None):  # fmt: skip
         if table not in SCHEMAS:
             raise ValueError(f"unknown table {table!r}; expected one of {sorted(SCHEMAS)}")
-        self.root = Path(root)
+        root = storage.normalise(root)
+        if isinstance(root, str) and cache_dir is None:
+            cache_dir = "auto"  # remote shards are read through the local memory-mapped cache
+        self.root = root
         self.table = table
         self.files = shard_files(root, table)
         self.columns = list(columns) if columns is not None else None
@@ -455,6 +472,21 @@ class ShardReader:
     def __setstate__(self, state):
         self.__dict__.update(state)
         self._reset()
+
+
+def read_columns(root: str | os.PathLike, table: str, columns: list[str]) -> pa.Table:
+    """A few columns of every shard of ``table`` (local or remote), without the cache (statistics, summaries)."""
+    parts = []
+    for f in shard_files(root, table):
+        if isinstance(f, Path):
+            parts.append(pq.read_table(f, columns=columns))
+        else:
+            fs, path = storage.filesystem(f)
+            with fs.open(path, "rb") as fh:
+                parts.append(pq.read_table(fh, columns=columns))
+    if not parts:
+        return SCHEMAS[table].empty_table().select(columns)
+    return pa.concat_tables(parts)
 
 
 def write_table(root: str | os.PathLike, table: str, rows: Iterable[dict[str, Any]], **kw) -> list[Path]:

@@ -55,7 +55,8 @@ class ClipWindowDataset(Dataset):
     """Map-style dataset over the clip table of a shard folder; item ``i`` is a window of one clip.
 
     Args:
-        root: dataset folder (holding ``clips/``).
+        root: dataset folder (holding ``clips/``), or its URL (``s3://``, ``gs://``, ``hf://``, ``memory://``,
+            ``file://``; remote shards are served from the local memory-mapped cache).
         window: frames per item. Longer clips are cropped (randomly when ``random_crop``, else from the
             first frame); shorter clips are padded by :func:`collate` and flagged in ``frame_mask``.
             None keeps whole clips (collate then pads to the longest clip of the batch).

@@ -53,6 +53,10 @@ class TaskStage:
     def writer_options(self, table: str) -> dict[str, Any]:
         return {}
 
+    def check(self, task: Any) -> dict[str, Any] | None:
+        """The trusted marker of ``task`` or None; override where outputs live elsewhere (object storage)."""
+        return check_marker(self.marker(task), self.task_id(task), self.root(), self.verify)
+
     def execute(self, task: Any, sink: TaskSink, isolate: bool) -> dict[str, Any]:
         """Do the work of ``task`` into ``sink``; return JSON-able facts for the marker (counts ...)."""
         raise NotImplementedError
@@ -110,7 +114,7 @@ class TaskSpec:
 
 def is_done(stage: TaskStage, task: Any) -> dict[str, Any] | None:
     """The trusted marker of ``task``, or None (missing, torn, of another task, or outputs damaged)."""
-    return check_marker(stage.marker(task), stage.task_id(task), stage.root(), stage.verify)
+    return stage.check(task)
 
 
 def clean(stage: TaskStage, task: Any) -> None:
