@@ -34,9 +34,11 @@ from typing import Any
 
 from tqdm.auto import tqdm
 
+from mobjaverse import storage
 from mobjaverse.shards import shard_files
 from mobjaverse.tasks.atomic import fsync_dir, remove_stale_tmp, tmp_name, write_bytes_atomic
 from mobjaverse.tasks.plan import jsonable
+from mobjaverse.tasks.remote import pull_tree, push_tree
 from mobjaverse.tasks.stage import run_stage
 
 from .base import DatasetStage, DatasetView, Stage, TaskContext
@@ -118,8 +120,29 @@ class Pipeline:
 
         Completed stages and tasks are skipped, so calling this again after a crash resumes the run.
         Returns ``stage name -> summary``.
+
+        ``source`` and ``output`` may be URLs (:mod:`mobjaverse.storage`). A remote source is mirrored into a
+        private local cache (only files missing or of another size are fetched); a remote output is built in
+        a local staging folder that starts as a copy of what the remote holds and is pushed after every stage
+        (tables before bookkeeping), so a resume on any machine redoes at most the stage in flight.
         """
-        source, output = Path(source), Path(output)
+        src, out = storage.normalise(source), storage.normalise(output, write=True)
+        if isinstance(src, str):
+            local_src = storage.private_cache_dir("mirror", src)
+            pull_tree(src, local_src, include=lambda rel: rel.split("/", 1)[0] in ("clips", "assets", "failures"))
+            src = local_src
+        if not isinstance(out, str):
+            return self._run(src, out, executor, only, progress, None)
+        staging = storage.private_cache_dir("staging", out)
+        r = storage.Remote.of(out)
+        if r.fs.isdir(r.path):
+            pull_tree(out, staging)
+        summaries = self._run(src, staging, executor, only, progress, lambda: push_tree(staging, out))
+        push_tree(staging, out)
+        return summaries
+
+    def _run(self, source: Path, output: Path, executor: Executor | None, only: str | None, progress: bool,
+             after_stage) -> dict[str, Any]:  # fmt: skip
         if not (source / "clips").is_dir():
             raise ValueError(f"{source} has no clips/ folder: expected the output of `mobjaverse ingest`")
         if only is not None and only not in self.names:
@@ -146,6 +169,8 @@ class Pipeline:
             ctx = TaskContext(source, output, sd, input_dir, dirs)
             if only is None or only == sc.key:
                 summaries[sc.key] = self._run_stage(sc, ctx, executor, progress, input_stage)
+                if after_stage is not None:
+                    after_stage()
             if i not in streaming:
                 continue
             if not (sd / STAGE_FILE).exists():  # --only a stage: nothing after an incomplete one can run

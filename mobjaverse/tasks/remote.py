@@ -82,3 +82,50 @@ class RemoteMirror:
                 log.warning("%s: %s is missing or damaged on %s, redoing its task", marker.name, out["path"], self.url)
                 return None
         return content
+
+
+def pull_tree(url: str, local: Path, include=None) -> None:
+    """Copy every object under ``url`` into ``local`` where the local file is missing or of another size.
+
+    ``include(relpath) -> bool`` limits what is copied (e.g. only the tables a stage reads).
+    """
+    r = storage.Remote.of(url)
+    r.fs.invalidate_cache()
+    base = r.path.rstrip("/")
+    if not r.fs.isdir(base):
+        raise FileNotFoundError(f"{url}: no such prefix")
+    for p, info in r.fs.find(base, detail=True).items():
+        rel = p[len(base) :].lstrip("/")
+        if not rel or (include is not None and not include(rel)):
+            continue
+        target = local / rel
+        if target.is_file() and target.stat().st_size == info.get("size"):
+            continue
+        target.parent.mkdir(parents=True, exist_ok=True)
+        tmp = target.with_name(f".{target.name}.pull.tmp")
+        r.fs.get_file(p, str(tmp))
+        tmp.replace(target)
+
+
+def push_tree(local: Path, url: str) -> None:
+    """Make the objects under ``url`` match ``local``: upload new or resized files, delete objects gone locally.
+
+    Bookkeeping JSON is uploaded after the tables in the same folder, so a remote marker never names a
+    table that is not there yet.
+    """
+    r = storage.Remote.of(url)
+    r.fs.invalidate_cache()
+    base = r.path.rstrip("/")
+    remote = {p[len(base) :].lstrip("/"): info.get("size")
+              for p, info in (r.fs.find(base, detail=True).items() if r.fs.isdir(base) else [])}  # fmt: skip
+    files = [f for f in local.rglob("*")
+             if f.is_file() and not any(s.startswith(".") for s in f.relative_to(local).parts)]  # fmt: skip
+    files.sort(key=lambda f: (f.suffix == ".json", str(f)))
+    for f in files:
+        rel = f.relative_to(local).as_posix()
+        if remote.get(rel) != f.stat().st_size or f.suffix == ".json":
+            r.fs.put_file(str(f), f"{base}/{rel}")
+    keep = {f.relative_to(local).as_posix() for f in files}
+    for rel in sorted(set(remote) - keep):
+        if rel:
+            r.fs.rm_file(f"{base}/{rel}")

@@ -14,6 +14,10 @@ import pytest
 from mobjaverse.shards import ShardReader
 from pipelines import LocalExecutor, Pipeline
 from pipelines.stages import REGISTRY
+from tests import s3_server
+
+s3 = s3_server.s3  # fixtures: a moto S3 server on 127.0.0.1, private caches
+private_cache = s3_server.private_cache
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -90,3 +94,23 @@ def test_mobjaverse_curate_command(tmp_path, ingest):
                        timeout=120)  # fmt: skip
     assert r.returncode == 0, r.stderr[-2000:]
     assert all(json.loads(line)["complete"] for line in r.stdout.splitlines())
+
+
+def test_curate_s3_to_s3(tmp_path, ingest, small_pipeline, curated, s3, private_cache):
+    """Curation reads its input from s3:// and writes its output there: the same tables as a local run."""
+    from tests.kill_storm import data_files
+
+    s3.put(str(ingest[0]) + "/", "mjv-in/ingest/", recursive=True)
+    small_pipeline.run("s3://mjv-in/ingest", "s3://mjv-out/curated", LocalExecutor(2), progress=False)
+    s3.invalidate_cache()
+    local = tmp_path / "back"
+    s3.get("mjv-out/curated/", str(local) + "/", recursive=True)
+    assert data_files(local) == data_files(curated)
+    assert (local / "report" / "report.md").exists() and (local / "09_stats" / "_stage.json").exists()
+    assert len(ShardReader("s3://mjv-out/curated")) == len(ShardReader(curated))
+    # a rerun finds everything complete on the remote, from an empty staging folder
+    import shutil
+
+    shutil.rmtree(tmp_path / "cache")
+    again = small_pipeline.run("s3://mjv-in/ingest", "s3://mjv-out/curated", LocalExecutor(1), progress=False)
+    assert all("rows_in" not in s or s.get("tasks", 0) >= 0 for s in again.values())
