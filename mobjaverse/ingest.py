@@ -12,6 +12,7 @@ One bad file gives one failure row, never a stopped run.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
 import os
@@ -99,9 +100,17 @@ def engine_rank(path: Path, engine: str = "auto") -> int:
 
 @dataclass
 class Task:
+    """Files read together and committed with one marker.
+
+    ``names`` are what the rows record as ``source_path`` (relative to the input root, or the URL), and
+    ``info`` what a manifest says about each file (licence, source URL, source metadata), or None.
+    """
+
     index: int
-    files: list[Path]
+    files: list[Path | str]
     blender: bool
+    names: list[str] | None = None
+    info: list[dict | None] | None = None
 
 
 @dataclass
@@ -146,14 +155,57 @@ class IngestSummary:
         return "\n".join(f"{str(k):<{w}}  {v}" for k, v in rows)
 
 
-def make_tasks(files: list[Path], task_size: int, engine: str = "auto") -> list[Task]:
+def make_tasks(files: list[Path | str], task_size: int, engine: str = "auto", names: dict[str, str] | None = None,
+               info: dict[str, dict] | None = None) -> list[Task]:  # fmt: skip
     """Deterministic tasks; a task never mixes Blender and native files."""
     tasks: list[Task] = []
     for blender in (False, True):
         group = [f for f in files if (engine_rank(f, engine) == 1) == blender]
         for k in range(0, len(group), task_size):
-            tasks.append(Task(len(tasks), group[k : k + task_size], blender))
+            chunk = group[k : k + task_size]
+            tasks.append(Task(len(tasks), chunk, blender,
+                              [names.get(str(f), str(f)) for f in chunk] if names else None,
+                              [info.get(str(f)) for f in chunk] if info else None))  # fmt: skip
     return tasks
+
+
+def source_names(paths: Iterable[str | os.PathLike], files: list[Path | str]) -> dict[str, str]:
+    """What each file's rows record as ``source_path``: its path relative to the input folder it was found in
+    (the file name for a file given by itself), or its URL; never an absolute path of one machine."""
+    roots = []
+    for given in paths:
+        loc = storage.normalise(given)
+        if isinstance(loc, Path):
+            roots.append(loc)
+    names = {}
+    for f in files:
+        if isinstance(f, str):
+            names[f] = f
+            continue
+        name = f.name
+        for r in roots:
+            if r.is_dir() and (r == f.parent or r in f.parents):
+                name = f.relative_to(r).as_posix()
+                break
+        names[str(f)] = name
+    return names
+
+
+def manifest_inputs(manifest: str | os.PathLike) -> tuple[list[Path | str], dict[str, str], dict[str, dict]]:
+    """The files of a manifest (rows whose fetch did not fail), their ``source_path`` and their source info."""
+    from .sources.manifest import read_manifest, resolve
+
+    files, names, info = [], {}, {}
+    for row in read_manifest(manifest):
+        if row.get("fetch_status") not in (None, "ok"):
+            continue
+        f = resolve(manifest, row["path"])
+        if isinstance(f, Path) and not f.is_file():
+            raise FileNotFoundError(f"{manifest}: {row['path']} ({f}) is missing; run `mobjaverse fetch` first")
+        files.append(f)
+        names[str(f)] = row["path"]
+        info[str(f)] = {k: row.get(k) for k in ("licence", "source_url", "source", "sha256", "metadata_json")}
+    return files, names, info
 
 
 def _failure_row(path: Path | str, err: IngestError | InvalidData | Exception, options: IngestOptions) -> dict:
@@ -228,8 +280,10 @@ class IngestStage(TaskStage):
         else:
             results = (_read_one(path, self.options) for path in task.files)
         counts: Counter = Counter()
-        for path, result in zip(task.files, results, strict=True):
-            counts[self._add(sink, path, result)] += 1
+        names = task.names or [None] * len(task.files)
+        infos = task.info or [None] * len(task.files)
+        for path, result, name, info in zip(task.files, results, names, infos, strict=True):
+            counts[self._add(sink, path, result, name, info)] += 1
         return {"counts": dict(sorted(counts.items()))}
 
     def _read_blender(self, files: list[Path]) -> Iterator[ReadResult | BaseException]:
@@ -267,13 +321,16 @@ class IngestStage(TaskStage):
         for f in files:
             yield _via_local_copy(f, one) if isinstance(f, str) else one(f)
 
-    def _add(self, sink: TaskSink, path: Path, result: ReadResult | BaseException) -> str:
+    def _add(self, sink: TaskSink, path: Path, result: ReadResult | BaseException, name: str | None = None,
+             info: dict | None = None) -> str:  # fmt: skip
         options = self.options
+        name = name or str(path)
         if isinstance(result, BaseException):
             log.warning("%s", result if getattr(result, "path", None) else f"{path}: {result}")
-            row = _failure_row(path, result, options)
+            row = {**_failure_row(path, result, options), "source_path": name}
             sink.write("failures", row)
             return row["reason"]
+        result = _with_source(result, name, info)
         result = _with_licence(result, options.licence)
         try:
             rows_a = [records.asset_to_row(a) for a in result.assets]
@@ -319,14 +376,23 @@ def _via_local_copy(url: str, read) -> ReadResult | BaseException:
     return _with_source(result, url)
 
 
-def _with_source(result: ReadResult, source: str) -> ReadResult:
+def _with_source(result: ReadResult, source: str, info: dict | None = None) -> ReadResult:
+    """Rows name ``source`` as their ``source_path``; a manifest's licence wins, its source goes to ``meta``."""
     import dataclasses
 
-    def fix(prov):
-        return dataclasses.replace(prov, source_path=source)
+    licence = (info or {}).get("licence")
 
-    return ReadResult([dataclasses.replace(a, provenance=fix(a.provenance)) for a in result.assets],
-                      [c.replace(provenance=fix(c.provenance)) for c in result.clips], list(result.warnings))
+    def fix(prov):
+        prov = dataclasses.replace(prov, source_path=source)
+        return dataclasses.replace(prov, licence=licence) if licence else prov
+
+    meta = None
+    if info:
+        extra = json.loads(info["metadata_json"]) if info.get("metadata_json") else None
+        meta = {"source": {"url": info.get("source_url"), "name": info.get("source"), "metadata": extra}}
+    clips = [c.replace(provenance=fix(c.provenance), **({"meta_update": meta} if meta else {})) for c in result.clips]
+    return ReadResult([dataclasses.replace(a, provenance=fix(a.provenance)) for a in result.assets], clips,
+                      list(result.warnings))
 
 
 def _read_isolated(path: Path, options: IngestOptions) -> ReadResult | BaseException:
@@ -337,31 +403,34 @@ def _read_isolated(path: Path, options: IngestOptions) -> ReadResult | BaseExcep
 
 
 def plan_ingest(paths: Iterable[str | os.PathLike], out: str | os.PathLike, *, task_size: int = 32,
-                options: IngestOptions | None = None) -> dict:  # fmt: skip
+                options: IngestOptions | None = None, manifest: str | os.PathLike | None = None) -> dict:  # fmt: skip
     """What :func:`ingest` would do, writing nothing: files, tasks, and how many are already complete."""
-    options = options or IngestOptions()
-    out = Path(out)
-    files = collect_files(paths, options.engine)
-    tasks = make_tasks(files, task_size, options.engine)
-    stage = IngestStage(out, options)
-    plan = out / TASKS_DIR / "plan.json"
-    current = {"files": [str(f) for f in files], "task_size": task_size, "fps": options.fps, "engine": options.engine}
-    matches = None
-    if plan.is_file():
-        from .tasks.atomic import read_json
-        from .tasks.plan import jsonable
+    from .tasks.atomic import read_json
+    from .tasks.plan import jsonable
 
-        matches = read_json(plan) == jsonable(current)
-    done = sum(1 for t in tasks if matches and is_done(stage, t) is not None)
+    options = options or IngestOptions()
+    target = storage.normalise(out, write=True)
+    files, names, info = _inputs(paths, manifest, options.engine)
+    tasks = make_tasks(files, task_size, options.engine, names, info)
+    matches = None
+    if isinstance(target, Path):
+        plan = target / TASKS_DIR / "plan.json"
+        if plan.is_file():
+            matches = read_json(plan) == jsonable(_plan(files, task_size, options, info, names))
+        stage = IngestStage(target, options)
+        done = sum(1 for t in tasks if matches and is_done(stage, t) is not None)
+    else:
+        done = None  # not checked remotely in a dry run
     existing = None if matches is None else "same" if matches else "other inputs or options"
     return {"out": str(out), "files": len(files), "tasks": len(tasks), "tasks_complete": done,
             "blender_files": sum(len(t.files) for t in tasks if t.blender),
-            "formats": dict(sorted(Counter(f.suffix.lower() for f in files).items())), "existing_plan": existing}
+            "formats": dict(sorted(Counter(PurePosixPath(str(f)).suffix.lower() for f in files).items())),
+            "existing_plan": existing}  # fmt: skip
 
 
 def ingest(paths: Iterable[str | os.PathLike], out: str | os.PathLike, *, workers: int = 1, task_size: int = 32,
            options: IngestOptions | None = None, progress: bool = True, scheduler: str | None = None,
-           executor: Executor | None = None) -> IngestSummary:  # fmt: skip
+           executor: Executor | None = None, manifest: str | os.PathLike | None = None) -> IngestSummary:  # fmt: skip
     """Ingest ``paths`` into the dataset folder ``out`` and return the summary.
 
     Rerunning with the same inputs resumes: tasks whose marker is trusted are skipped. Different inputs into
@@ -372,18 +441,20 @@ def ingest(paths: Iterable[str | os.PathLike], out: str | os.PathLike, *, worker
             0 reads in this process (no crash isolation).
         scheduler: a dask scheduler address or ``local`` (a LocalCluster of ``workers``); None: a local pool.
         executor: an executor to use instead (it is not closed).
+        manifest: a manifest (:mod:`mobjaverse.sources.manifest`) whose files are ingested too, each row's
+            licence and source recorded on its clips.
     """
     options = options or IngestOptions()
     target = storage.normalise(out, write=True)
     mirror = RemoteMirror(target) if isinstance(target, str) else None
     out = mirror.staging if mirror else target
-    files = collect_files(paths, options.engine)
-    tasks = make_tasks(files, task_size, options.engine)
+    files, names, info = _inputs(paths, manifest, options.engine)
+    tasks = make_tasks(files, task_size, options.engine, names, info)
     (out / TASKS_DIR).mkdir(parents=True, exist_ok=True)
     if mirror:
         mirror.pull(TASKS_DIR)  # what is done is what the remote says is done
     remove_stale_tmp(out / TASKS_DIR)  # a plan or marker whose atomic write a kill cut short
-    _check_plan(out, files, task_size, options)
+    _check_plan(out, files, task_size, options, info, names)
     if mirror:
         mirror.push_file(out / TASKS_DIR / "plan.json")
     stage = IngestStage(out, options, remote=target if mirror else None)
@@ -409,8 +480,35 @@ def ingest(paths: Iterable[str | os.PathLike], out: str | os.PathLike, *, worker
     return summary
 
 
-def _check_plan(out: Path, files: list[Path], task_size: int, options: IngestOptions) -> None:
+def _inputs(paths, manifest, engine: str) -> tuple[list, dict[str, str], dict[str, dict]]:
+    paths = list(paths)
+    files = collect_files(paths, engine) if paths else []
+    names = source_names(paths, files)
+    info: dict[str, dict] = {}
+    if manifest is not None:
+        m_files, m_names, info = manifest_inputs(manifest)
+        seen = {str(f) for f in files}
+        files += [f for f in m_files if str(f) not in seen]
+        names.update(m_names)
+        files.sort(key=lambda f: (engine_rank(f, engine), str(f)))
+    if not files:
+        raise ValueError("nothing to ingest: no readable files under the given paths" +
+                         (f" or in {manifest}" if manifest is not None else ""))  # fmt: skip
+    return files, names, info
+
+
+def _plan(files: list, task_size: int, options: IngestOptions, info: dict | None, names: dict | None) -> dict:
     current = {"files": [str(f) for f in files], "task_size": task_size, "fps": options.fps, "engine": options.engine}
+    if info:  # what a manifest says about the files is part of the output (licences, sources)
+        current["manifest_sha256"] = hashlib.sha256(json.dumps(info, sort_keys=True).encode()).hexdigest()
+    if names:  # and so is what the rows record as source_path
+        current["names_sha256"] = hashlib.sha256(json.dumps(names, sort_keys=True).encode()).hexdigest()
+    return current
+
+
+def _check_plan(out: Path, files: list, task_size: int, options: IngestOptions, info: dict | None = None,
+                names: dict | None = None) -> None:  # fmt: skip
+    current = _plan(files, task_size, options, info, names)
     try:
         check_plan(out / TASKS_DIR / "plan.json", current, str(out))
     except PlanMismatch as e:

@@ -152,8 +152,8 @@ def test_reader_never_sees_the_temporary_file(tmp_path, clips):
     root = tmp_path / "ds"
     w = ShardWriter(root, "clips", max_row_group_rows=2)
     w.write_many(records.clip_to_row(c) for c in clips[:5])  # two groups flushed, one row buffered
-    on_disk = sorted(p.name for p in (root / "clips").iterdir())
-    assert on_disk == [".part-00000.parquet.tmp"]
+    [tmp] = sorted(p.name for p in (root / "clips").iterdir())  # hidden, and unique to this attempt
+    assert tmp.startswith(".part-00000.parquet.") and tmp.endswith(".tmp")
     assert shard_files(root) == [] and len(ShardReader(root)) == 0
     w.close()
     assert sorted(p.name for p in (root / "clips").iterdir()) == ["part-00000.parquet"]
