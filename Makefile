@@ -17,7 +17,7 @@ $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q torch==$(TORCH_VERSION)
-	$(PY) -m pip install -q -e '.[torch,usd,pipeline,storage,dev]'
+	$(PY) -m pip install -q -e '.[torch,usd,pipeline,storage,sources,dev]'
 	touch $@
 
 install: $(VENV)/.installed

@@ -22,12 +22,14 @@ def _ingest(args: argparse.Namespace) -> int:
     opts = IngestOptions(fps=args.fps, engine=args.engine, licence=args.licence, limits=limits,
                          blender_timeout_s=args.timeout, blender_memory_mb=args.memory_mb)  # fmt: skip
     try:
+        if not args.paths and args.manifest is None:
+            raise ValueError("give files or folders to ingest, or --manifest")
         if args.dry_run:
-            plan = plan_ingest(args.paths, args.out, task_size=args.task_size, options=opts)
+            plan = plan_ingest(args.paths, args.out, task_size=args.task_size, options=opts, manifest=args.manifest)
             sys.stdout.write("".join(f"{k:<16} {v}\n" for k, v in plan.items()))
             return 0
         summary = ingest(args.paths, args.out, workers=args.workers, task_size=args.task_size, options=opts,
-                         progress=not args.quiet, scheduler=args.scheduler)  # fmt: skip
+                         progress=not args.quiet, scheduler=args.scheduler, manifest=args.manifest)  # fmt: skip
     except (FileNotFoundError, ValueError) as e:
         logging.getLogger("mobjaverse").error("%s", e)
         return 2
@@ -58,7 +60,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-v", "--verbose", action="count", default=0, help="more logging (-vv for debug)")
     sub = p.add_subparsers(dest="command", required=True)
     ing = sub.add_parser("ingest", help="read files and folders (recursively) into clip, asset and failure shards")
-    ing.add_argument("paths", nargs="+", help="files or folders")
+    ing.add_argument("paths", nargs="*", help="files or folders (or URLs: s3://bucket/prefix, file://, ...)")
+    ing.add_argument("--manifest", default=None,
+                     help="a manifest (from `mobjaverse fetch`): its files, with their licences and sources")
     ing.add_argument("--out", required=True, help="dataset folder to write (resumes when rerun with the same inputs)")
     ing.add_argument("--fps", type=float, default=30.0, help="target frame rate every animation is resampled to")
     ing.add_argument("--workers", type=int, default=1, help="parallel reader processes (and Blender workers)")
@@ -81,8 +85,62 @@ def build_parser() -> argparse.ArgumentParser:
     fail = sub.add_parser("failures", help="list the files that failed to ingest, with reasons")
     fail.add_argument("dir", type=Path)
     fail.set_defaults(func=_failures)
+    _add_source_commands(sub)
     _add_plugin_commands(sub)
     return p
+
+
+def _sources(args: argparse.Namespace) -> int:
+    from .sources import objaverse_xl
+    from .sources.manifest import write_manifest
+
+    try:
+        table = objaverse_xl.read_annotations(args.annotations)
+        formats = args.formats.split(",") if args.formats else objaverse_xl.ANIMATABLE
+        sources = args.sources.split(",") if args.sources else None
+        rows, why = objaverse_xl.select(table, formats, sources, args.animated_only, args.limit)
+        write_manifest(args.out, rows)
+    except (FileNotFoundError, ValueError) as e:
+        logging.getLogger("mobjaverse").error("%s", e)
+        return 2
+    left = ", ".join(f"{k}: {v}" for k, v in sorted(why.items())) or "none"
+    sys.stdout.write(f"{len(rows)} candidates of {table.num_rows} annotated files into {args.out} "
+                     f"(left out: {left})\n")  # fmt: skip
+    return 0
+
+
+def _fetch(args: argparse.Namespace) -> int:
+    from .sources.fetch import fetch
+
+    try:
+        counts = fetch(args.manifest, args.out, workers=args.workers, via=args.via, progress=not args.quiet)
+    except (FileNotFoundError, ValueError) as e:
+        logging.getLogger("mobjaverse").error("%s", e)
+        return 2
+    sys.stdout.write(f"fetched into {args.out}: " + ", ".join(f"{k} {v}" for k, v in sorted(counts.items())) +
+                     f"\nmanifest: {Path(args.out) / 'manifest.parquet'}\n")  # fmt: skip
+    return 0
+
+
+def _add_source_commands(sub) -> None:
+    src = sub.add_parser("sources", help="select candidate files from a source's annotations into a manifest")
+    which = src.add_subparsers(dest="source", required=True)
+    xl = which.add_parser("objaverse-xl", help="animated candidates from the Objaverse-XL annotation tables")
+    xl.add_argument("--annotations", required=True, help="annotation table (Parquet or CSV), a path or a URL")
+    xl.add_argument("--out", required=True, help="the manifest to write (Parquet)")
+    xl.add_argument("--formats", default=None, help="comma-separated file types (default: every animatable one)")
+    xl.add_argument("--sources", default=None, help="comma-separated sources (github,sketchfab,...; default all)")
+    xl.add_argument("--animated-only", action="store_true", help="only rows whose metadata says they are animated")
+    xl.add_argument("--limit", type=int, default=None, help="at most this many candidates")
+    xl.set_defaults(func=_sources)
+    fe = sub.add_parser("fetch", help="download a manifest's files with checksums (resumable)")
+    fe.add_argument("manifest", help="the manifest (from `mobjaverse sources`)")
+    fe.add_argument("--out", required=True, help="folder for the files and the fetched manifest")
+    fe.add_argument("--workers", type=int, default=4, help="parallel downloads")
+    fe.add_argument("--via", choices=["auto", "objaverse", "fsspec"], default="auto",
+                    help="auto: the objaverse package for its sources, fsspec for direct URLs")
+    fe.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    fe.set_defaults(func=_fetch)
 
 
 PLUGIN_GROUP = "mobjaverse.commands"
