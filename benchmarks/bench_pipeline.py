@@ -53,8 +53,9 @@ def dataset(out: Path, clips: int, joints: int, frames: int, seed: int) -> Path:
 
 
 def _outputs(run: Path) -> dict[str, bytes]:
-    return {str(f.relative_to(run)): f.read_bytes() for d in sorted(run.glob("0*_*")) for t in ("clips", "decisions")
-            if (d / t).is_dir() for f in shard_files(d, t)}  # fmt: skip
+    """Every table of a run (the clip table, decisions, and any intermediate stage table), by relative path."""
+    return {str(f.relative_to(run)): f.read_bytes() for f in sorted(run.rglob("*.parquet"))
+            if not any(p.startswith(".") for p in f.relative_to(run).parts)}  # fmt: skip
 
 
 def _pipeline(rows_per_task: int) -> Pipeline:
