@@ -132,17 +132,17 @@ class Pipeline:
             pull_tree(src, local_src, include=lambda rel: rel.split("/", 1)[0] in ("clips", "assets", "failures"))
             src = local_src
         if not isinstance(out, str):
-            return self._run(src, out, executor, only, progress, None)
+            return self._run(src, out, executor, only, progress, None, str(source))
         staging = storage.private_cache_dir("staging", out)
         r = storage.Remote.of(out)
         if r.fs.isdir(r.path):
             pull_tree(out, staging)
-        summaries = self._run(src, staging, executor, only, progress, lambda: push_tree(staging, out))
+        summaries = self._run(src, staging, executor, only, progress, lambda: push_tree(staging, out), str(source))
         push_tree(staging, out)
         return summaries
 
     def _run(self, source: Path, output: Path, executor: Executor | None, only: str | None, progress: bool,
-             after_stage) -> dict[str, Any]:  # fmt: skip
+             after_stage, label: str) -> dict[str, Any]:  # fmt: skip
         if not (source / "clips").is_dir():
             raise ValueError(f"{source} has no clips/ folder: expected the output of `mobjaverse ingest`")
         if only is not None and only not in self.names:
@@ -157,7 +157,7 @@ class Pipeline:
                                        f"folder (and those after it) or choose another --output")  # fmt: skip
         output.mkdir(parents=True, exist_ok=True)
         remove_stale_tmp(output)
-        write_json_atomic(output / "pipeline.json", {"source": str(source), "rows_per_task": self.rows_per_task,
+        write_json_atomic(output / "pipeline.json", {"source": label, "rows_per_task": self.rows_per_task,
                                                      "stages": [[s.key, s.params] for s in self.stages]})  # fmt: skip
         executor = executor or LocalExecutor(1)
         summaries: dict[str, Any] = {}
@@ -191,7 +191,9 @@ class Pipeline:
 
     def plan(self, source: str | os.PathLike, output: str | os.PathLike) -> list[dict[str, Any]]:
         """What :meth:`run` would do, writing nothing: per stage, complete or not, and its tasks where known."""
-        source, output = Path(source), Path(output)
+        source, output = storage.normalise(source), storage.normalise(output, write=True)
+        if isinstance(source, str) or isinstance(output, str):
+            raise ValueError("a dry run reads local folders only; run it where the folders are mirrored")
         if not (source / "clips").is_dir():
             raise ValueError(f"{source} has no clips/ folder: expected the output of `mobjaverse ingest`")
         rows = []
