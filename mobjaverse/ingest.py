@@ -12,7 +12,6 @@ One bad file gives one failure row, never a stopped run.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import logging
 import os
@@ -25,7 +24,8 @@ from tqdm import tqdm
 
 from . import records, storage
 from .data import InvalidData, ReadResult
-from .readers import READERS, engine_for, read_file
+from .ingest_plan import Task, collect_files, engine_rank, gather_inputs, make_tasks, plan_record  # noqa: F401
+from .readers import engine_for, read_file
 from .readers.base import DEFAULT_LIMITS, IngestError, Limits, sha256_file
 from .shards import ShardReader, read_columns, shard_files
 from .tasks import (
@@ -48,69 +48,6 @@ log = logging.getLogger(__name__)
 
 TASKS_DIR = "_tasks"
 TABLES = ("clips", "assets", "failures")
-
-
-def collect_files(paths: Iterable[str | os.PathLike], engine: str = "auto") -> list[Path | str]:
-    """Every ingestible file under ``paths`` (files taken as given, folders searched recursively), sorted, unique.
-
-    Paths may be URLs (``s3://bucket/prefix``, ``file://``, ... see :mod:`mobjaverse.storage`): remote files
-    come back as URL strings, local ones as Paths. Hidden files and folders are skipped. With
-    ``engine="blender"``, glTF and BVH files are routed to Blender.
-    """
-    found: set[Path | str] = set()
-    for given in paths:
-        loc = storage.normalise(given)
-        if isinstance(loc, str):
-            found |= _collect_remote(loc)
-            continue
-        p = loc
-        if p.is_dir():
-            for f in p.rglob("*"):
-                rel = f.relative_to(p).parts
-                if f.is_file() and f.suffix.lower() in READERS and not any(s.startswith(".") for s in rel):
-                    found.add(f)
-        elif p.exists():
-            found.add(p)
-        else:
-            raise FileNotFoundError(f"{p}: no such file or folder")
-    return sorted(found, key=lambda f: (engine_rank(f, engine), str(f)))
-
-
-def _collect_remote(url: str) -> set[str]:
-    r = storage.Remote.of(url)
-    if r.fs.isdir(r.path):
-        base = r.path.rstrip("/")
-        out = set()
-        for f in r.fs.find(base):
-            rel = f[len(base) :].lstrip("/").split("/")
-            if PurePosixPath(f).suffix.lower() in READERS and not any(s.startswith(".") for s in rel):
-                out.add(r.url_of(f))
-        return out
-    if r.fs.exists(r.path):
-        return {url}
-    raise FileNotFoundError(f"{url}: no such file or prefix")
-
-
-def engine_rank(path: Path, engine: str = "auto") -> int:
-    try:
-        return 1 if engine_for(path, engine) == "blender" else 0
-    except IngestError:
-        return 0  # fails fast in a native task, with its reason
-
-
-@dataclass
-class Task:
-    """Files read together and committed with one marker.
-
-    ``names`` are what the rows record as ``source_path`` (relative to the input root, or the URL), and
-    ``info`` what a manifest says about each file (licence, source URL, source metadata), or None.
-    """
-
-    index: int
-    files: list[Path | str]
-    blender: bool
-    names: list[str] | None = None
-    info: list[dict | None] | None = None
 
 
 @dataclass
@@ -153,59 +90,6 @@ class IngestSummary:
         rows += [(f"clips from {f}", n) for f, n in sorted(self.formats.items())]
         w = max(len(str(k)) for k, _ in rows)
         return "\n".join(f"{str(k):<{w}}  {v}" for k, v in rows)
-
-
-def make_tasks(files: list[Path | str], task_size: int, engine: str = "auto", names: dict[str, str] | None = None,
-               info: dict[str, dict] | None = None) -> list[Task]:  # fmt: skip
-    """Deterministic tasks; a task never mixes Blender and native files."""
-    tasks: list[Task] = []
-    for blender in (False, True):
-        group = [f for f in files if (engine_rank(f, engine) == 1) == blender]
-        for k in range(0, len(group), task_size):
-            chunk = group[k : k + task_size]
-            tasks.append(Task(len(tasks), chunk, blender,
-                              [names.get(str(f), str(f)) for f in chunk] if names else None,
-                              [info.get(str(f)) for f in chunk] if info else None))  # fmt: skip
-    return tasks
-
-
-def source_names(paths: Iterable[str | os.PathLike], files: list[Path | str]) -> dict[str, str]:
-    """What each file's rows record as ``source_path``: its path relative to the input folder it was found in
-    (the file name for a file given by itself), or its URL; never an absolute path of one machine."""
-    roots = []
-    for given in paths:
-        loc = storage.normalise(given)
-        if isinstance(loc, Path):
-            roots.append(loc)
-    names = {}
-    for f in files:
-        if isinstance(f, str):
-            names[f] = f
-            continue
-        name = f.name
-        for r in roots:
-            if r.is_dir() and (r == f.parent or r in f.parents):
-                name = f.relative_to(r).as_posix()
-                break
-        names[str(f)] = name
-    return names
-
-
-def manifest_inputs(manifest: str | os.PathLike) -> tuple[list[Path | str], dict[str, str], dict[str, dict]]:
-    """The files of a manifest (rows whose fetch did not fail), their ``source_path`` and their source info."""
-    from .sources.manifest import read_manifest, resolve
-
-    files, names, info = [], {}, {}
-    for row in read_manifest(manifest):
-        if row.get("fetch_status") not in (None, "ok"):
-            continue
-        f = resolve(manifest, row["path"])
-        if isinstance(f, Path) and not f.is_file():
-            raise FileNotFoundError(f"{manifest}: {row['path']} ({f}) is missing; run `mobjaverse fetch` first")
-        files.append(f)
-        names[str(f)] = row["path"]
-        info[str(f)] = {k: row.get(k) for k in ("licence", "source_url", "source", "sha256", "metadata_json")}
-    return files, names, info
 
 
 def _failure_row(path: Path | str, err: IngestError | InvalidData | Exception, options: IngestOptions) -> dict:
@@ -410,13 +294,13 @@ def plan_ingest(paths: Iterable[str | os.PathLike], out: str | os.PathLike, *, t
 
     options = options or IngestOptions()
     target = storage.normalise(out, write=True)
-    files, names, info = _inputs(paths, manifest, options.engine)
+    files, names, info = gather_inputs(paths, manifest, options.engine)
     tasks = make_tasks(files, task_size, options.engine, names, info)
     matches = None
     if isinstance(target, Path):
         plan = target / TASKS_DIR / "plan.json"
         if plan.is_file():
-            matches = read_json(plan) == jsonable(_plan(files, task_size, options, info, names))
+            matches = read_json(plan) == jsonable(plan_record(files, task_size, options, info, names))
         stage = IngestStage(target, options)
         done = sum(1 for t in tasks if matches and is_done(stage, t) is not None)
     else:
@@ -448,7 +332,7 @@ def ingest(paths: Iterable[str | os.PathLike], out: str | os.PathLike, *, worker
     target = storage.normalise(out, write=True)
     mirror = RemoteMirror(target) if isinstance(target, str) else None
     out = mirror.staging if mirror else target
-    files, names, info = _inputs(paths, manifest, options.engine)
+    files, names, info = gather_inputs(paths, manifest, options.engine)
     tasks = make_tasks(files, task_size, options.engine, names, info)
     (out / TASKS_DIR).mkdir(parents=True, exist_ok=True)
     if mirror:
@@ -480,35 +364,9 @@ def ingest(paths: Iterable[str | os.PathLike], out: str | os.PathLike, *, worker
     return summary
 
 
-def _inputs(paths, manifest, engine: str) -> tuple[list, dict[str, str], dict[str, dict]]:
-    paths = list(paths)
-    files = collect_files(paths, engine) if paths else []
-    names = source_names(paths, files)
-    info: dict[str, dict] = {}
-    if manifest is not None:
-        m_files, m_names, info = manifest_inputs(manifest)
-        seen = {str(f) for f in files}
-        files += [f for f in m_files if str(f) not in seen]
-        names.update(m_names)
-        files.sort(key=lambda f: (engine_rank(f, engine), str(f)))
-    if not files:
-        raise ValueError("nothing to ingest: no readable files under the given paths" +
-                         (f" or in {manifest}" if manifest is not None else ""))  # fmt: skip
-    return files, names, info
-
-
-def _plan(files: list, task_size: int, options: IngestOptions, info: dict | None, names: dict | None) -> dict:
-    current = {"files": [str(f) for f in files], "task_size": task_size, "fps": options.fps, "engine": options.engine}
-    if info:  # what a manifest says about the files is part of the output (licences, sources)
-        current["manifest_sha256"] = hashlib.sha256(json.dumps(info, sort_keys=True).encode()).hexdigest()
-    if names:  # and so is what the rows record as source_path
-        current["names_sha256"] = hashlib.sha256(json.dumps(names, sort_keys=True).encode()).hexdigest()
-    return current
-
-
 def _check_plan(out: Path, files: list, task_size: int, options: IngestOptions, info: dict | None = None,
                 names: dict | None = None) -> None:  # fmt: skip
-    current = _plan(files, task_size, options, info, names)
+    current = plan_record(files, task_size, options, info, names)
     try:
         check_plan(out / TASKS_DIR / "plan.json", current, str(out))
     except PlanMismatch as e:

@@ -1,0 +1,157 @@
+"""What an ingest run is made of: its input files (local or remote, given or from a manifest), the names its
+rows record, and its deterministic task plan. :mod:`mobjaverse.ingest` runs it."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path, PurePosixPath
+
+from . import storage
+from .readers import READERS, engine_for
+from .readers.base import IngestError
+
+
+def collect_files(paths: Iterable[str | os.PathLike], engine: str = "auto") -> list[Path | str]:
+    """Every ingestible file under ``paths`` (files taken as given, folders searched recursively), sorted, unique.
+
+    Paths may be URLs (``s3://bucket/prefix``, ``file://``, ... see :mod:`mobjaverse.storage`): remote files
+    come back as URL strings, local ones as Paths. Hidden files and folders are skipped. With
+    ``engine="blender"``, glTF and BVH files are routed to Blender.
+    """
+    found: set[Path | str] = set()
+    for given in paths:
+        loc = storage.normalise(given)
+        if isinstance(loc, str):
+            found |= _collect_remote(loc)
+            continue
+        p = loc
+        if p.is_dir():
+            for f in p.rglob("*"):
+                rel = f.relative_to(p).parts
+                if f.is_file() and f.suffix.lower() in READERS and not any(s.startswith(".") for s in rel):
+                    found.add(f)
+        elif p.exists():
+            found.add(p)
+        else:
+            raise FileNotFoundError(f"{p}: no such file or folder")
+    return sorted(found, key=lambda f: (engine_rank(f, engine), str(f)))
+
+
+def _collect_remote(url: str) -> set[str]:
+    r = storage.Remote.of(url)
+    if r.fs.isdir(r.path):
+        base = r.path.rstrip("/")
+        out = set()
+        for f in r.fs.find(base):
+            rel = f[len(base) :].lstrip("/").split("/")
+            if PurePosixPath(f).suffix.lower() in READERS and not any(s.startswith(".") for s in rel):
+                out.add(r.url_of(f))
+        return out
+    if r.fs.exists(r.path):
+        return {url}
+    raise FileNotFoundError(f"{url}: no such file or prefix")
+
+
+def engine_rank(path: Path, engine: str = "auto") -> int:
+    try:
+        return 1 if engine_for(path, engine) == "blender" else 0
+    except IngestError:
+        return 0  # fails fast in a native task, with its reason
+
+
+@dataclass
+class Task:
+    """Files read together and committed with one marker.
+
+    ``names`` are what the rows record as ``source_path`` (relative to the input root, or the URL), and
+    ``info`` what a manifest says about each file (licence, source URL, source metadata), or None.
+    """
+
+    index: int
+    files: list[Path | str]
+    blender: bool
+    names: list[str] | None = None
+    info: list[dict | None] | None = None
+
+
+def make_tasks(files: list[Path | str], task_size: int, engine: str = "auto", names: dict[str, str] | None = None,
+               info: dict[str, dict] | None = None) -> list[Task]:  # fmt: skip
+    """Deterministic tasks; a task never mixes Blender and native files."""
+    tasks: list[Task] = []
+    for blender in (False, True):
+        group = [f for f in files if (engine_rank(f, engine) == 1) == blender]
+        for k in range(0, len(group), task_size):
+            chunk = group[k : k + task_size]
+            tasks.append(Task(len(tasks), chunk, blender,
+                              [names.get(str(f), str(f)) for f in chunk] if names else None,
+                              [info.get(str(f)) for f in chunk] if info else None))  # fmt: skip
+    return tasks
+
+
+def source_names(paths: Iterable[str | os.PathLike], files: list[Path | str]) -> dict[str, str]:
+    """What each file's rows record as ``source_path``: its path relative to the input folder it was found in
+    (the file name for a file given by itself), or its URL; never an absolute path of one machine."""
+    roots = []
+    for given in paths:
+        loc = storage.normalise(given)
+        if isinstance(loc, Path):
+            roots.append(loc)
+    names = {}
+    for f in files:
+        if isinstance(f, str):
+            names[f] = f
+            continue
+        name = f.name
+        for r in roots:
+            if r.is_dir() and (r == f.parent or r in f.parents):
+                name = f.relative_to(r).as_posix()
+                break
+        names[str(f)] = name
+    return names
+
+
+def manifest_inputs(manifest: str | os.PathLike) -> tuple[list[Path | str], dict[str, str], dict[str, dict]]:
+    """The files of a manifest (rows whose fetch did not fail), their ``source_path`` and their source info."""
+    from .sources.manifest import read_manifest, resolve
+
+    files, names, info = [], {}, {}
+    for row in read_manifest(manifest):
+        if row.get("fetch_status") not in (None, "ok"):
+            continue
+        f = resolve(manifest, row["path"])
+        if isinstance(f, Path) and not f.is_file():
+            raise FileNotFoundError(f"{manifest}: {row['path']} ({f}) is missing; run `mobjaverse fetch` first")
+        files.append(f)
+        names[str(f)] = row["path"]
+        info[str(f)] = {k: row.get(k) for k in ("licence", "source_url", "source", "sha256", "metadata_json")}
+    return files, names, info
+
+
+def gather_inputs(paths, manifest, engine: str) -> tuple[list, dict[str, str], dict[str, dict]]:
+    paths = list(paths)
+    files = collect_files(paths, engine) if paths else []
+    names = source_names(paths, files)
+    info: dict[str, dict] = {}
+    if manifest is not None:
+        m_files, m_names, info = manifest_inputs(manifest)
+        seen = {str(f) for f in files}
+        files += [f for f in m_files if str(f) not in seen]
+        names.update(m_names)
+        files.sort(key=lambda f: (engine_rank(f, engine), str(f)))
+    if not files:
+        raise ValueError("nothing to ingest: no readable files under the given paths" +
+                         (f" or in {manifest}" if manifest is not None else ""))  # fmt: skip
+    return files, names, info
+
+
+def plan_record(files: list, task_size: int, options, info: dict | None, names: dict | None) -> dict:
+    current = {"files": [str(f) for f in files], "task_size": task_size, "fps": options.fps, "engine": options.engine}
+    if info:  # what a manifest says about the files is part of the output (licences, sources)
+        current["manifest_sha256"] = hashlib.sha256(json.dumps(info, sort_keys=True).encode()).hexdigest()
+    if names:  # and so is what the rows record as source_path
+        current["names_sha256"] = hashlib.sha256(json.dumps(names, sort_keys=True).encode()).hexdigest()
+    return current
