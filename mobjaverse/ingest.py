@@ -18,15 +18,16 @@ import os
 from collections import Counter
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 
 from tqdm import tqdm
 
-from . import records
+from . import records, storage
 from .data import InvalidData, ReadResult
-from .readers import READERS, engine_for, read_file
+from .ingest_plan import Task, collect_files, engine_rank, gather_inputs, make_tasks, plan_record  # noqa: F401
+from .readers import engine_for, read_file
 from .readers.base import DEFAULT_LIMITS, IngestError, Limits, sha256_file
-from .shards import ShardReader, shard_files
+from .shards import ShardReader, read_columns, shard_files
 from .tasks import (
     Executor,
     Output,
@@ -39,6 +40,8 @@ from .tasks import (
     make_executor,
     worker,
 )
+from .tasks.atomic import remove_stale_tmp
+from .tasks.remote import RemoteMirror
 from .tasks.stage import is_done, run_stage
 from .units import unit_override
 
@@ -46,39 +49,6 @@ log = logging.getLogger(__name__)
 
 TASKS_DIR = "_tasks"
 TABLES = ("clips", "assets", "failures")
-
-
-def collect_files(paths: Iterable[str | os.PathLike], engine: str = "auto") -> list[Path]:
-    """Every ingestible file under ``paths`` (files taken as given, folders searched recursively), sorted, unique.
-
-    Hidden files and folders are skipped. With ``engine="blender"``, glTF and BVH files are routed to Blender.
-    """
-    found: set[Path] = set()
-    for p in map(Path, paths):
-        if p.is_dir():
-            for f in p.rglob("*"):
-                rel = f.relative_to(p).parts
-                if f.is_file() and f.suffix.lower() in READERS and not any(s.startswith(".") for s in rel):
-                    found.add(f)
-        elif p.exists():
-            found.add(p)
-        else:
-            raise FileNotFoundError(f"{p}: no such file or folder")
-    return sorted(found, key=lambda f: (engine_rank(f, engine), str(f)))
-
-
-def engine_rank(path: Path, engine: str = "auto") -> int:
-    try:
-        return 1 if engine_for(path, engine) == "blender" else 0
-    except IngestError:
-        return 0  # fails fast in a native task, with its reason
-
-
-@dataclass
-class Task:
-    index: int
-    files: list[Path]
-    blender: bool
 
 
 @dataclass
@@ -124,28 +94,20 @@ class IngestSummary:
         return "\n".join(f"{str(k):<{w}}  {v}" for k, v in rows)
 
 
-def make_tasks(files: list[Path], task_size: int, engine: str = "auto") -> list[Task]:
-    """Deterministic tasks; a task never mixes Blender and native files."""
-    tasks: list[Task] = []
-    for blender in (False, True):
-        group = [f for f in files if (engine_rank(f, engine) == 1) == blender]
-        for k in range(0, len(group), task_size):
-            tasks.append(Task(len(tasks), group[k : k + task_size], blender))
-    return tasks
-
-
-def _failure_row(path: Path, err: IngestError | InvalidData | Exception, options: IngestOptions) -> dict:
+def _failure_row(path: Path | str, err: IngestError | InvalidData | Exception, options: IngestOptions) -> dict:
     reason = getattr(err, "reason", None) or "reader_error"
     message = getattr(err, "message", None) or f"{type(err).__name__}: {err}"
-    ext = path.suffix.lower().lstrip(".") or "unknown"
+    ext = PurePosixPath(str(path)).suffix.lower().lstrip(".") or "unknown"
     try:
         fmt = f"blender:{ext}" if engine_for(path, options.engine) == "blender" else ext
     except IngestError:
         fmt = ext
-    try:
-        sha = sha256_file(path)
-    except OSError:
-        sha = None
+    sha = getattr(err, "sha256", None)
+    if sha is None and isinstance(path, Path):
+        try:
+            sha = sha256_file(path)
+        except OSError:
+            sha = None
     return {"source_path": str(path), "source_format": fmt, "reason": reason, "message": message, "sha256": sha,
             "log_path": getattr(err, "log_path", None)}  # fmt: skip
 
@@ -174,7 +136,14 @@ class IngestStage(TaskStage):
 
     out: Path
     options: IngestOptions
+    #: where the output really goes when it is on object storage (``out`` is then the local staging folder)
+    remote: str | None = None
     name = "ingest"
+
+    def check(self, task: Task) -> dict | None:
+        if self.remote is None:
+            return super().check(task)
+        return RemoteMirror(self.remote, self.out).check(self.marker(task), self.task_id(task))
 
     def root(self) -> Path:
         return self.out
@@ -197,8 +166,10 @@ class IngestStage(TaskStage):
         else:
             results = (_read_one(path, self.options) for path in task.files)
         counts: Counter = Counter()
-        for path, result in zip(task.files, results, strict=True):
-            counts[self._add(sink, path, result)] += 1
+        names = task.names or [None] * len(task.files)
+        infos = task.info or [None] * len(task.files)
+        for path, result, name, info in zip(task.files, results, names, infos, strict=True):
+            counts[self._add(sink, path, result, name, info)] += 1
         return {"counts": dict(sorted(counts.items()))}
 
     def _read_blender(self, files: list[Path]) -> Iterator[ReadResult | BaseException]:
@@ -224,22 +195,28 @@ class IngestStage(TaskStage):
             for f in files:
                 yield IngestError(e.reason, e.message, f)
             return
-        for f in files:
+        def one(f: Path) -> ReadResult | BaseException:
             try:
-                yield pool.ingest_one(0, f, o.fps, o.limits)
+                return pool.ingest_one(0, f, o.fps, o.limits)
             except (IngestError, InvalidData) as e:
-                yield e
+                return e
             except Exception as e:  # the pool's own bug must cost one file, not the run
                 log.exception("%s: unexpected Blender pool error", f)
-                yield IngestError("reader_error", f"{type(e).__name__}: {e}", f)
+                return IngestError("reader_error", f"{type(e).__name__}: {e}", f)
 
-    def _add(self, sink: TaskSink, path: Path, result: ReadResult | BaseException) -> str:
+        for f in files:
+            yield _via_local_copy(f, one) if isinstance(f, str) else one(f)
+
+    def _add(self, sink: TaskSink, path: Path, result: ReadResult | BaseException, name: str | None = None,
+             info: dict | None = None) -> str:  # fmt: skip
         options = self.options
+        name = name or str(path)
         if isinstance(result, BaseException):
             log.warning("%s", result if getattr(result, "path", None) else f"{path}: {result}")
-            row = _failure_row(path, result, options)
+            row = {**_failure_row(path, result, options), "source_path": name}
             sink.write("failures", row)
             return row["reason"]
+        result = _with_source(result, name, info)
         result = _with_licence(result, options.licence)
         try:
             rows_a = [records.asset_to_row(a) for a in result.assets]
@@ -255,7 +232,9 @@ class IngestStage(TaskStage):
         return "ok"
 
 
-def _read_one(path: Path, options: IngestOptions) -> ReadResult | BaseException:
+def _read_one(path: Path | str, options: IngestOptions) -> ReadResult | BaseException:
+    if isinstance(path, str):  # a URL: read a local copy, report the URL
+        return _via_local_copy(path, lambda local: _read_one(local, options))
     try:
         unit = unit_override(path, options.units) if options.engine != "blender" else None
         extra = {} if unit is None else {"units": unit}
@@ -269,6 +248,41 @@ def _read_one(path: Path, options: IngestOptions) -> ReadResult | BaseException:
         return IngestError("reader_error", f"{type(e).__name__}: {e}", path)
 
 
+def _via_local_copy(url: str, read) -> ReadResult | BaseException:
+    """``read(local file)`` on a download of ``url``; rows and errors name the URL, not the temporary copy."""
+    try:
+        with storage.local_copy(url) as local:
+            result = read(local)
+            sha = sha256_file(local)
+    except (OSError, ImportError, ValueError) as e:
+        return IngestError("fetch_failed", f"{type(e).__name__}: {e}", url)
+    if isinstance(result, BaseException):
+        err = IngestError(getattr(result, "reason", None) or "reader_error",
+                          getattr(result, "message", None) or f"{type(result).__name__}: {result}", url)  # fmt: skip
+        err.log_path, err.sha256 = getattr(result, "log_path", None), sha
+        return err
+    return _with_source(result, url)
+
+
+def _with_source(result: ReadResult, source: str, info: dict | None = None) -> ReadResult:
+    """Rows name ``source`` as their ``source_path``; a manifest's licence wins, its source goes to ``meta``."""
+    import dataclasses
+
+    licence = (info or {}).get("licence")
+
+    def fix(prov):
+        prov = dataclasses.replace(prov, source_path=source)
+        return dataclasses.replace(prov, licence=licence) if licence else prov
+
+    meta = None
+    if info:
+        extra = json.loads(info["metadata_json"]) if info.get("metadata_json") else None
+        meta = {"source": {"url": info.get("source_url"), "name": info.get("source"), "metadata": extra}}
+    clips = [c.replace(provenance=fix(c.provenance), **({"meta_update": meta} if meta else {})) for c in result.clips]
+    return ReadResult([dataclasses.replace(a, provenance=fix(a.provenance)) for a in result.assets], clips,
+                      list(result.warnings))
+
+
 def _read_isolated(path: Path, options: IngestOptions) -> ReadResult | BaseException:
     try:
         return call_isolated(_read_one, path, options)
@@ -277,31 +291,34 @@ def _read_isolated(path: Path, options: IngestOptions) -> ReadResult | BaseExcep
 
 
 def plan_ingest(paths: Iterable[str | os.PathLike], out: str | os.PathLike, *, task_size: int = 32,
-                options: IngestOptions | None = None) -> dict:  # fmt: skip
+                options: IngestOptions | None = None, manifest: str | os.PathLike | None = None) -> dict:  # fmt: skip
     """What :func:`ingest` would do, writing nothing: files, tasks, and how many are already complete."""
-    options = options or IngestOptions()
-    out = Path(out)
-    files = collect_files(paths, options.engine)
-    tasks = make_tasks(files, task_size, options.engine)
-    stage = IngestStage(out, options)
-    plan = out / TASKS_DIR / "plan.json"
-    current = {"files": [str(f) for f in files], "task_size": task_size, "fps": options.fps, "engine": options.engine}
-    matches = None
-    if plan.is_file():
-        from .tasks.atomic import read_json
-        from .tasks.plan import jsonable
+    from .tasks.atomic import read_json
+    from .tasks.plan import jsonable
 
-        matches = read_json(plan) == jsonable(current)
-    done = sum(1 for t in tasks if matches and is_done(stage, t) is not None)
+    options = options or IngestOptions()
+    target = storage.normalise(out, write=True)
+    files, names, info = gather_inputs(paths, manifest, options.engine)
+    tasks = make_tasks(files, task_size, options.engine, names, info)
+    matches = None
+    if isinstance(target, Path):
+        plan = target / TASKS_DIR / "plan.json"
+        if plan.is_file():
+            matches = read_json(plan) == jsonable(plan_record(files, task_size, options, info, names))
+        stage = IngestStage(target, options)
+        done = sum(1 for t in tasks if matches and is_done(stage, t) is not None)
+    else:
+        done = None  # not checked remotely in a dry run
     existing = None if matches is None else "same" if matches else "other inputs or options"
     return {"out": str(out), "files": len(files), "tasks": len(tasks), "tasks_complete": done,
             "blender_files": sum(len(t.files) for t in tasks if t.blender),
-            "formats": dict(sorted(Counter(f.suffix.lower() for f in files).items())), "existing_plan": existing}
+            "formats": dict(sorted(Counter(PurePosixPath(str(f)).suffix.lower() for f in files).items())),
+            "existing_plan": existing}  # fmt: skip
 
 
 def ingest(paths: Iterable[str | os.PathLike], out: str | os.PathLike, *, workers: int = 1, task_size: int = 32,
            options: IngestOptions | None = None, progress: bool = True, scheduler: str | None = None,
-           executor: Executor | None = None) -> IngestSummary:  # fmt: skip
+           executor: Executor | None = None, manifest: str | os.PathLike | None = None) -> IngestSummary:  # fmt: skip
     """Ingest ``paths`` into the dataset folder ``out`` and return the summary.
 
     Rerunning with the same inputs resumes: tasks whose marker is trusted are skipped. Different inputs into
@@ -312,32 +329,48 @@ def ingest(paths: Iterable[str | os.PathLike], out: str | os.PathLike, *, worker
             0 reads in this process (no crash isolation).
         scheduler: a dask scheduler address or ``local`` (a LocalCluster of ``workers``); None: a local pool.
         executor: an executor to use instead (it is not closed).
+        manifest: a manifest (:mod:`mobjaverse.sources.manifest`) whose files are ingested too, each row's
+            licence and source recorded on its clips.
     """
     options = options or IngestOptions()
-    out = Path(out)
-    files = collect_files(paths, options.engine)
-    tasks = make_tasks(files, task_size, options.engine)
+    target = storage.normalise(out, write=True)
+    mirror = RemoteMirror(target) if isinstance(target, str) else None
+    out = mirror.staging if mirror else target
+    files, names, info = gather_inputs(paths, manifest, options.engine)
+    tasks = make_tasks(files, task_size, options.engine, names, info)
     (out / TASKS_DIR).mkdir(parents=True, exist_ok=True)
-    _check_plan(out, files, task_size, options)
-    stage = IngestStage(out, options)
+    if mirror:
+        mirror.pull(TASKS_DIR)  # what is done is what the remote says is done
+    remove_stale_tmp(out / TASKS_DIR)  # a plan or marker whose atomic write a kill cut short
+    _check_plan(out, files, task_size, options, info, names)
+    if mirror:
+        mirror.push_file(out / TASKS_DIR / "plan.json")
+    stage = IngestStage(out, options, remote=target if mirror else None)
     bar = tqdm(total=len(files), unit="file", desc="ingest", disable=not progress)
+
+    def done(task: Task, marker: dict) -> None:
+        if mirror:
+            mirror.push_task(stage.marker(task), marker)
+        bar.update(len(task.files))
+
     own = executor is None
     if own:
         inline = workers <= 0 and not scheduler
         executor = make_executor(scheduler, max(1, workers), inline=inline, start_method="fork")
     try:
-        _, skipped = run_stage(stage, tasks, executor, on_done=lambda t, m: bar.update(len(t.files)))
+        _, skipped = run_stage(stage, tasks, executor, on_done=done)
     finally:
         if own:
             executor.close()
         bar.close()
-    summary = summarise(out)
+    summary = summarise(target)
     summary.tasks_skipped = skipped
     return summary
 
 
-def _check_plan(out: Path, files: list[Path], task_size: int, options: IngestOptions) -> None:
-    current = {"files": [str(f) for f in files], "task_size": task_size, "fps": options.fps, "engine": options.engine}
+def _check_plan(out: Path, files: list, task_size: int, options: IngestOptions, info: dict | None = None,
+                names: dict | None = None) -> None:  # fmt: skip
+    current = plan_record(files, task_size, options, info, names)
     try:
         check_plan(out / TASKS_DIR / "plan.json", current, str(out))
     except PlanMismatch as e:
@@ -345,24 +378,26 @@ def _check_plan(out: Path, files: list[Path], task_size: int, options: IngestOpt
 
 
 def summarise(out: str | os.PathLike) -> IngestSummary:
-    """Totals over the finished shards in ``out`` (streams columns, never the motion arrays)."""
-    out = Path(out)
+    """Totals over the finished shards in ``out`` (a folder or URL; reads a few columns, never the motion arrays)."""
+    out = storage.normalise(out)
     s = IngestSummary()
-    plan = out / TASKS_DIR / "plan.json"
-    if plan.is_file():
-        s.files = len(json.loads(plan.read_text())["files"])
-    if shard_files(out, "clips"):
-        r = ShardReader(out, "clips")
-        nj = r.read_column("num_joints").to_pylist()
-        s.clips = len(nj)
-        s.frames = int(sum(r.read_column("num_frames").to_pylist()))
-        s.unique_topologies = len(set(r.read_column("topology_hash").to_pylist()))
-        s.joints_min, s.joints_max = (min(nj), max(nj)) if nj else (0, 0)
-        s.formats = Counter(r.read_column("source_format").to_pylist())
-    if shard_files(out, "assets"):
-        s.assets = len(ShardReader(out, "assets"))
-    if shard_files(out, "failures"):
-        s.failures = Counter(ShardReader(out, "failures").read_column("reason").to_pylist())
+    plan = storage.join(out, TASKS_DIR, "plan.json")
+    if isinstance(plan, Path):
+        if plan.is_file():
+            s.files = len(json.loads(plan.read_text())["files"])
+    else:
+        r = storage.Remote.of(plan)
+        if r.fs.exists(r.path):
+            s.files = len(json.loads(r.fs.cat_file(r.path))["files"])
+    c = read_columns(out, "clips", ["num_joints", "num_frames", "topology_hash", "source_format"]).to_pydict()
+    nj = c["num_joints"]
+    s.clips = len(nj)
+    s.frames = int(sum(c["num_frames"]))
+    s.unique_topologies = len(set(c["topology_hash"]))
+    s.joints_min, s.joints_max = (min(nj), max(nj)) if nj else (0, 0)
+    s.formats = Counter(c["source_format"])
+    s.assets = read_columns(out, "assets", ["asset_id"]).num_rows
+    s.failures = Counter(read_columns(out, "failures", ["reason"]).column("reason").to_pylist())
     return s
 
 

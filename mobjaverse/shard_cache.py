@@ -11,7 +11,6 @@ import hashlib
 import json
 import logging
 import os
-import tempfile
 import uuid
 from pathlib import Path
 
@@ -27,36 +26,23 @@ CACHE_BATCH_BYTES = 64 << 20
 
 
 def default_cache_dir(root: str | os.PathLike) -> Path:
-    """``<root>/.cache`` when the dataset folder is writable, else a per-dataset folder in a private cache.
+    """``<root>/.cache`` when the dataset folder is local and writable, else a private per-user folder (0700)
+    keyed by the dataset's location (never a predictable name under the shared temp folder)."""
+    from . import storage
 
-    The private cache is ``<temp dir>/mobjaverse-cache-<uid>``, created with mode 0700; one that exists but is
-    not owned by this user or is open to others is never trusted (anyone may create names in the temp dir):
-    a fresh private folder is made instead.
-    """
-    root = Path(root).resolve()
+    if storage.is_remote(root):
+        return storage.private_cache_dir("shards", str(root).rstrip("/"))
+    root = storage.local_path(root).resolve()
     if os.access(root, os.W_OK):
         return root / ".cache"
-    digest = hashlib.sha1(str(root).encode()).hexdigest()[:16]
-    return private_cache_root() / digest
+    return storage.private_cache_dir("shards", str(root))
 
 
-def private_cache_root() -> Path:
-    """This user's cache folder under the temp dir (mode 0700, owned by the user), made when missing."""
-    base = Path(tempfile.gettempdir()) / f"mobjaverse-cache-{os.getuid()}"
-    try:
-        base.mkdir(mode=0o700, exist_ok=True)
-        st = base.lstat()
-        if base.is_symlink() or st.st_uid != os.getuid() or st.st_mode & 0o077:
-            raise PermissionError(f"{base} is not a private folder of this user")
-        return base
-    except PermissionError as e:
-        fresh = Path(tempfile.mkdtemp(prefix="mobjaverse-cache-"))  # 0700, ours
-        log.warning("%s; caching in %s instead", e, fresh)
-        return fresh
-
-
-def _source_stamp(shard: Path) -> dict:
-    """What a cache file must agree with to stand for ``shard``: its size, time, row count and footer digest."""
+def _source_stamp(shard) -> dict:
+    """What a cache file must agree with to stand for ``shard``: its size, time, row count and footer digest
+    (a remote shard: its name, whose cache file name already carries its size and version tag)."""
+    if not isinstance(shard, Path):
+        return {"name": str(shard)}
     st = shard.stat()
     with open(shard, "rb") as f:
         f.seek(max(0, st.st_size - (64 << 10)))
@@ -73,7 +59,7 @@ def _valid_cache(target: Path, shard: Path) -> bool:
             r = pa.ipc.open_file(src)
             rows = sum(r.get_batch(b).num_rows for b in range(r.num_record_batches))
         stamp = _source_stamp(shard)
-        return recorded == stamp and rows == stamp["rows"]
+        return recorded == stamp and rows == stamp.get("rows", rows)
     except (OSError, ValueError, pa.ArrowException):
         return False
 
@@ -83,9 +69,22 @@ def _stamp_path(target: Path) -> Path:
     return target.with_name(target.name + ".source.json")
 
 
-def _cache_name(shard: Path) -> str:
-    st = shard.stat()
-    return f"{shard.stem}-{st.st_size}-{st.st_mtime_ns}.arrow"
+def _stem(shard) -> str:
+    name = shard.name if isinstance(shard, Path) else str(shard).rsplit("/", 1)[-1]
+    return name[: -len(".parquet")] if name.endswith(".parquet") else name
+
+
+def _cache_name(shard) -> str:
+    if isinstance(shard, Path):
+        st = shard.stat()
+        return f"{_stem(shard)}-{st.st_size}-{st.st_mtime_ns}.arrow"
+    from . import storage
+
+    fs, path = storage.filesystem(shard)
+    info = fs.info(path)
+    version = info.get("ETag") or info.get("etag") or info.get("mtime") or info.get("LastModified") or ""
+    digest = hashlib.sha1(f"{info.get('size')}:{version}".encode()).hexdigest()[:16]
+    return f"{_stem(shard)}-{info.get('size')}-{digest}.arrow"
 
 
 def materialize(root: str | os.PathLike, table: str = "clips", cache_dir: str | os.PathLike | None = None,
@@ -117,7 +116,7 @@ def materialize(root: str | os.PathLike, table: str = "clips", cache_dir: str | 
             target.unlink()
             _stamp_path(target).unlink(missing_ok=True)
         if not target.is_file():
-            for stale in out_dir.glob(f"{shard.stem}-*.arrow"):
+            for stale in out_dir.glob(f"{_stem(shard)}-*.arrow"):
                 if stale.name.count("-") == target.name.count("-"):
                     stale.unlink(missing_ok=True)
                     _stamp_path(stale).unlink(missing_ok=True)
@@ -128,7 +127,13 @@ def materialize(root: str | os.PathLike, table: str = "clips", cache_dir: str | 
 
 def _convert(shard: Path, target: Path, batch_bytes: int) -> None:
     tmp = target.with_name(f".{target.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
-    pf = pq.ParquetFile(shard, memory_map=True, page_checksum_verification=True)
+    if isinstance(shard, Path):
+        pf = pq.ParquetFile(shard, memory_map=True, page_checksum_verification=True)
+    else:
+        from . import storage
+
+        fs, path = storage.filesystem(shard)
+        pf = pq.ParquetFile(fs.open(path, "rb"), page_checksum_verification=True)
     stamp = _source_stamp(shard)
     schema = pf.schema_arrow
     try:

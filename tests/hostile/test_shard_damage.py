@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -85,21 +86,15 @@ def test_read_only_dataset_caches_in_a_private_folder(dataset, tmp_path, monkeyp
 
     from mobjaverse import shard_cache
 
-    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "tmp"))
-    (tmp_path / "tmp").mkdir()
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "home-cache"))
     real_access = os.access
     monkeypatch.setattr(shard_cache.os, "access", lambda p, m: False if m == os.W_OK else real_access(p, m))
-    # an attacker's folder at the old predictable name, and one at the private name but open to everyone
-    planted = tmp_path / "tmp" / "mobjaverse-cache"
-    planted.mkdir()
-    private = tmp_path / "tmp" / f"mobjaverse-cache-{os.getuid()}"
-    private.mkdir(mode=0o777)
-    private.chmod(0o777)
     d = shard_cache.default_cache_dir(dataset)
-    assert planted not in d.parents and private not in d.parents
-    assert (d.parent.stat().st_mode & 0o077) == 0 and d.parent.stat().st_uid == os.getuid()
-    private.chmod(0o700)
-    assert shard_cache.default_cache_dir(dataset).parent == private
+    assert Path(tempfile.gettempdir()) not in d.parents or (tmp_path / "home-cache") in d.parents
+    for folder in (d, d.parent):
+        st = folder.stat()
+        assert (st.st_mode & 0o077) == 0 and st.st_uid == os.getuid(), folder
+    assert shard_cache.default_cache_dir(dataset) == d  # stable, so the cache is reused
 
 
 def test_planted_cache_file_is_not_served(dataset, tmp_path):
