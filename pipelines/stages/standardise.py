@@ -135,15 +135,17 @@ class Standardise(Transform):
     def transform(self, clip: Clip):
         m_star, p_star = clip.world()
         pts, source = self._points(clip, p_star)
-        extent = float(np.ptp(pts.reshape(-1, 3), axis=0).max())
+        xyz = np.ascontiguousarray(pts.reshape(-1, 3).T)  # (3, N): reductions along rows are ~10x faster
+        extent = float((xyz.max(axis=1) - xyz.min(axis=1)).max())
         if not extent > 0:
             extent = 1.0
         rot, yaw, heading = self._heading(clip, m_star, p_star, extent)
-        turned = pts.reshape(-1, 3) @ quat.to_matrix(rot).T  # one 3x3 for every point
-        size = float(np.ptp(turned, axis=0).max())
+        turned = quat.to_matrix(rot) @ xyz  # (3, N), one 3x3 for every point
+        lo, hi = turned.min(axis=1), turned.max(axis=1)
+        size = float((hi - lo).max())
         scale = 1.0 / size if size > 1e-12 else 1.0
         root0 = scale * quat.rotate(rot, p_star[0, 0])
-        trans = np.array([-root0[0], -scale * float(turned[:, 1].min()), -root0[2]])
+        trans = np.array([-root0[0], -scale * float(lo[1]), -root0[2]])
         out = similarity_clip(clip, scale, rot, trans)
         total_s, total_r, total_t = scale, rot, trans
         prev = clip.meta.get("standardise")
