@@ -244,6 +244,30 @@ def from_euler(angles: np.ndarray, order: str, degrees: bool = True) -> np.ndarr
     return q
 
 
+def to_euler(q: np.ndarray, order: str = "ZXY", degrees: bool = True) -> np.ndarray:
+    """Unit quaternions ``(..., 4)`` to intrinsic Euler angles ``(..., 3)``, the inverse of :func:`from_euler`
+    (``R = R_order[0] · R_order[1] · R_order[2]``).
+
+    The middle angle lies in [-90, 90] degrees; at gimbal lock the last angle is set to 0.
+    """
+    order = order.upper()
+    if len(order) != 3 or set(order) != set("XYZ"):
+        raise ValueError(f"order must be a permutation of XYZ, got {order!r}")
+    i, j, k = ("XYZ".index(c) for c in order)
+    e = 1.0 if (i, j, k) in ((0, 1, 2), (1, 2, 0), (2, 0, 1)) else -1.0  # parity of the axis permutation
+    r = to_matrix(np.asarray(q, dtype=np.float64))
+    cb = np.hypot(r[..., i, i], r[..., i, j])
+    b = np.arctan2(e * r[..., i, k], cb)
+    a = np.arctan2(-e * r[..., j, k], r[..., k, k])
+    c = np.arctan2(-e * r[..., i, j], r[..., i, i])
+    # Gimbal lock: only a ± c is defined; put it all in a (R_i(a) R_j(±90°) with c = 0).
+    lock = cb < 1e-9
+    a = np.where(lock, np.arctan2(e * r[..., k, j], r[..., j, j]), a)  # column j of R is R_i(a) e_j
+    c = np.where(lock, 0.0, c)
+    out = np.stack([a, b, c], axis=-1)
+    return np.rad2deg(out) if degrees else out
+
+
 def angle_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Geodesic distance on SO(3), ``2 acos(|<a, b>|)`` in radians."""
     dot = np.abs(np.sum(normalize(a) * normalize(b), axis=-1))

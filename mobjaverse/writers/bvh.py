@@ -23,31 +23,7 @@ import numpy as np
 
 from .. import quat
 from ..data import Clip
-
-_AXIS = {"X": 0, "Y": 1, "Z": 2}
-
-
-def to_euler(q: np.ndarray, order: str = "ZXY") -> np.ndarray:
-    """Unit quaternions ``(..., 4)`` to intrinsic Euler angles ``(..., 3)`` in degrees, the inverse of
-    :func:`mobjaverse.quat.from_euler` (``R = R_order[0] · R_order[1] · R_order[2]``).
-
-    The middle angle lies in [-90, 90]; at gimbal lock the last angle is set to 0.
-    """
-    order = order.upper()
-    if len(order) != 3 or set(order) != set("XYZ"):
-        raise ValueError(f"order must be a permutation of XYZ, got {order!r}")
-    i, j, k = (_AXIS[c] for c in order)
-    e = 1.0 if (i, j, k) in ((0, 1, 2), (1, 2, 0), (2, 0, 1)) else -1.0  # parity of the axis permutation
-    r = quat.to_matrix(np.asarray(q, dtype=np.float64))
-    cb = np.hypot(r[..., i, i], r[..., i, j])
-    b = np.arctan2(e * r[..., i, k], cb)
-    a = np.arctan2(-e * r[..., j, k], r[..., k, k])
-    c = np.arctan2(-e * r[..., i, j], r[..., i, i])
-    # Gimbal lock: only a ± c is defined; put it all in a (R_i(a) R_j(±90°) with c = 0).
-    lock = cb < 1e-9
-    a = np.where(lock, np.arctan2(e * r[..., k, j], r[..., j, j]), a)  # column j of R is R_i(a) e_j
-    c = np.where(lock, 0.0, c)
-    return np.rad2deg(np.stack([a, b, c], axis=-1))
+from ..quat import to_euler
 
 
 def _names(clip: Clip) -> list[str]:
@@ -117,7 +93,7 @@ def write_bvh(clip: Clip, path: str | os.PathLike, *, order: str = "ZXY", positi
             chans = ["Xposition", "Yposition", "Zposition"] + chans
             columns.append(trans[:, k])
         # Unwrapping the outer angles keeps Euler curves continuous for animation tools; no rotation changes.
-        euler = to_euler(local[:, k], order)
+        euler = to_euler(local[:, k], order)  # degrees
         euler[:, 0::2] = np.unwrap(euler[:, 0::2], period=360.0, axis=0)
         columns.append(euler)
         lines.append(f"{ind}\tCHANNELS {len(chans)} {' '.join(chans)}")

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mobjaverse import quat
 from mobjaverse.data import Clip, Motion
 
 from ..base import Drop, Transform
@@ -33,7 +34,7 @@ def moving_frames(rot: np.ndarray, pos: np.ndarray, pos_tol: float, rot_tol: flo
         pos: ``(T, J, 3)`` world positions, already divided by the skeleton's extent.
     """
     t_total = len(pos)
-    cos_tol = np.cos(rot_tol / 2)
+    cos_tol = np.cos(rot_tol / 2)  # quat.angle_between(a, b) > rot_tol  <=>  |<a, b>| < cos_tol, unit a and b
     # Frame t moved away from frame t-1: when t-1 was kept, that alone decides (the common, moving case).
     step = np.zeros(t_total, bool)
     if t_total > 1:
@@ -86,7 +87,7 @@ class MergeStaticFrames(Transform):
         pos = p_star / clip.skeleton.extent()
         t = clip.motion.num_frames
         excursion = float(np.linalg.norm(pos - pos[:1], axis=-1).max()) if t > 1 else 0.0
-        turn = float(np.max(2 * np.arccos(np.clip(np.abs(np.sum(m_star * m_star[:1], -1)), 0, 1)))) if t > 1 else 0.0
+        turn = float(quat.angle_between(m_star, m_star[:1]).max()) if t > 1 else 0.0
         keep = moving_frames(m_star, pos, self.pos_tol, self.rot_tol)
         metrics = {"frames_in": t, "frames_out": len(keep), "excursion": excursion, "turn": turn}
         if len(keep) < self.min_frames or (excursion < self.min_range and turn < self.min_rotation):

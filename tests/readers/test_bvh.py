@@ -6,10 +6,11 @@ import numpy as np
 import pytest
 
 from mobjaverse import quat, synthetic
+from mobjaverse.quat import to_euler
 from mobjaverse.readers import read_file
 from mobjaverse.readers.base import IngestError, Limits
 from mobjaverse.readers.bvh import read_bvh
-from mobjaverse.writers.bvh import to_euler, write_bvh
+from mobjaverse.writers.bvh import write_bvh
 
 from ..conftest import asset
 
