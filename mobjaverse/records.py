@@ -11,22 +11,12 @@ from typing import Any
 
 import numpy as np
 
+from schemas import array_columns
+
 from .data import Asset, Clip, Mesh, Motion, Provenance, Skeleton, Skin, TextureRef
 
-#: Binary columns: dtype and shape as a function of the row's scalar columns.
-ARRAY_COLUMNS: dict[str, tuple[str, tuple[str, ...]]] = {
-    "rest_positions": ("float32", ("num_joints", "3")),
-    "rest_rotations": ("float32", ("num_joints", "4")),
-    "rotations": ("float32", ("num_frames", "num_joints", "4")),
-    "offsets": ("float32", ("num_frames", "num_joints", "3")),
-    "joint_skin_weight": ("float32", ("num_joints",)),
-    "source_frames": ("int32", ("num_frames",)),
-    "vertices": ("float32", ("num_vertices", "3")),
-    "faces": ("int32", ("num_faces", "3")),
-    "uvs": ("float32", ("num_vertices", "2")),
-    "skin_joints": ("int32", ("num_vertices", "skin_influences")),
-    "skin_weights": ("float32", ("num_vertices", "skin_influences")),
-}
+#: Binary columns: dtype and shape as a function of the row's scalar columns, from the schemas' field metadata.
+ARRAY_COLUMNS: dict[str, tuple[str, tuple[str, ...]]] = array_columns()
 
 #: Clip ``meta`` keys that have their own column; everything else goes to ``meta_json``.
 _CLIP_META_COLUMNS = ("category", "category_inferred", "split", "source_frames")

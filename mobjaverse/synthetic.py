@@ -9,10 +9,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from schemas import CATEGORIES  # noqa: F401  (re-exported: generated clips draw from it)
+
 from . import kinematics, quat
 from .data import Asset, Clip, Mesh, Motion, Provenance, Skeleton, Skin
-
-CATEGORIES = ("aquatic", "avian", "biped", "hexapod", "octopod", "others", "quadruped", "serpentine")
 
 
 def random_parents(num_joints: int, rng: np.random.Generator, chain_bias: float = 0.7) -> np.ndarray:

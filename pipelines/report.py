@@ -18,7 +18,7 @@ import numpy as np
 import pyarrow.parquet as pq
 
 from mobjaverse.shards import shard_files
-from mobjaverse.synthetic import CATEGORIES
+from schemas import CATEGORIES
 
 from .tasks import STAGE_FILE, read_json, write_json_atomic
 

@@ -36,6 +36,8 @@ from pathlib import Path
 
 import numpy as np
 
+from schemas import TRAIN, VAL_SEEN, VAL_UNSEEN
+
 from .. import quat
 from ..data import Asset, Clip, InvalidData, Mesh, Motion, Provenance, ReadResult, Skeleton, Skin, TextureRef
 from ..quat import Z_UP_TO_Y_UP
@@ -47,8 +49,8 @@ log = logging.getLogger(__name__)
 RELEASE_FPS = 30.0
 REQUIRED_KEYS = ("parents", "matrix_local", "matrix_basis")
 #: datalist files: (sub-folder, file-name suffix, split)
-SPLIT_FILES = (("train", "_128.txt", "train"), ("validate", "_seen_128.txt", "val_seen"),
-               ("validate", "_unseen_128.txt", "val_unseen"))  # fmt: skip
+SPLIT_FILES = (("train", "_128.txt", TRAIN), ("validate", "_seen_128.txt", VAL_SEEN),
+               ("validate", "_unseen_128.txt", VAL_UNSEEN))  # fmt: skip
 MAX_LIST_BYTES = 64 << 20
 #: Parsed datalists per release root: ``{root: {id: (category, split)}}``, so a batch parses each once.
 _DATALISTS: dict[str, dict[str, tuple[str, str]]] = {}

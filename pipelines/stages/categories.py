@@ -27,8 +27,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from mobjaverse.data import Clip, Skeleton
-from mobjaverse.synthetic import CATEGORIES
 from mobjaverse.topology import children_lists, joint_depths
+from schemas import CATEGORIES
 
 from ..base import Transform
 

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mobjaverse.data import Clip
+from schemas import TRAIN, VAL_SEEN, VAL_UNSEEN
 
 from ..base import DatasetStage, DatasetView
 
@@ -84,9 +85,9 @@ class Split(DatasetStage):
 
     def apply(self, clip: Clip):
         if clip.skeleton.topology_hash in self._unseen:
-            split = "val_unseen"
+            split = VAL_UNSEEN
         elif clip.clip_id in self._seen:
-            split = "val_seen"
+            split = VAL_SEEN
         else:
-            split = "train"
+            split = TRAIN
         return clip.replace(meta_update={"split": split}), f"split_{split}", split
