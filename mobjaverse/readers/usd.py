@@ -48,6 +48,7 @@ from .base import (
     sample_grid,
     sha256_file,
 )
+from .scene import rest_from_matrices
 from .usd_layers import check_layer_stack, pxr_message
 from .usd_mesh import skinned_surface
 
@@ -118,11 +119,6 @@ def parents_first(parents: np.ndarray, path, name: str) -> tuple[np.ndarray, np.
     new_parents = np.array([-1 if old < 0 else (new_index[int(parents[old])] if parents[old] >= 0 else
                                                (0 if synthetic else -1)) for old in order], np.int32)  # fmt: skip
     return order, new_parents, synthetic
-
-
-def _rigid(g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Rotation ``(..., 4)`` and translation ``(..., 3)`` of affine ``(..., 4, 4)`` matrices (scale dropped)."""
-    return quat.from_matrix(g[..., :3, :3]), g[..., :3, 3].copy()
 
 
 def _not_rigid(g: np.ndarray, tol: float = 1e-3) -> bool:
@@ -292,7 +288,7 @@ def _read_skeleton(stage, cache, prim, skinning, conv, fps, limits, sample_times
     if synthetic:
         rest_g[0] = place0
         posed[:, 0] = places
-    rest_rot, rest_pos = _rigid(rest_g)
+    rest_rot, rest_pos = rest_from_matrices(rest_g)
     names = tuple(SYNTHETIC_ROOT if o < 0 else tokens[o] for o in order)
     skel = Skeleton(parents, rest_rot, rest_pos, names)
     r, o = kinematics.inverse_matrices(skel.parents, skel.rest_rotations, skel.rest_positions, posed)
