@@ -144,6 +144,14 @@ def _polar(m: np.ndarray) -> np.ndarray:
     return u @ vt
 
 
+def _det3(m: np.ndarray) -> np.ndarray:
+    """Determinants of ``(..., 3, 3)`` matrices, by the triple product of the columns."""
+    c0, c1, c2 = m[..., :, 0], m[..., :, 1], m[..., :, 2]
+    return (c0[..., 0] * (c1[..., 1] * c2[..., 2] - c1[..., 2] * c2[..., 1])
+            - c0[..., 1] * (c1[..., 0] * c2[..., 2] - c1[..., 2] * c2[..., 0])
+            + c0[..., 2] * (c1[..., 0] * c2[..., 1] - c1[..., 1] * c2[..., 0]))  # fmt: skip
+
+
 def orthonormalize(m: np.ndarray, tol: float = 1e-6) -> np.ndarray:
     """Nearest rotation matrix (polar decomposition); a reflection is flipped to a rotation.
 
@@ -154,12 +162,13 @@ def orthonormalize(m: np.ndarray, tol: float = 1e-6) -> np.ndarray:
     degenerate scale) go through the SVD.
     """
     m = np.asarray(m, dtype=np.float64)
-    n = np.linalg.norm(m, axis=-2, keepdims=True)
+    n = np.sqrt(np.einsum("...ij,...ij->...j", m, m))[..., None, :]
+    ok = n.min(axis=-1) > 1e-300
     r = m / np.where(n > 1e-300, n, 1.0)
-    gram = np.einsum("...ji,...jk->...ik", r, r)
+    gram = np.swapaxes(r, -1, -2) @ r
     err = np.abs(gram - np.eye(3)).reshape(m.shape[:-2] + (9,)).max(-1)
-    r = 0.5 * r @ (3.0 * np.eye(3) - gram)
-    bad = (err > tol) | (np.linalg.det(r) <= 0) | (n[..., 0, :].min(-1) <= 1e-300)
+    r = 0.5 * (r @ (3.0 * np.eye(3) - gram))
+    bad = (err > tol) | (_det3(r) <= 0) | ~ok[..., 0]
     if np.any(bad):
         r[bad] = _polar(m[bad])
     return r
