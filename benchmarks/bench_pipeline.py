@@ -12,7 +12,8 @@ pruning, collapsing and merging stages do real work), cached under ``--out`` per
    up to ``--row-clips`` rows of each stage's own input, so that the maths is seen apart from the storage.
 3. **Baseline** (``--baseline DIR``, a checkout of an older commit, e.g. ``git worktree add DIR <merge-base>``):
    sections 1 and 2 (local pool only) rerun in a child process importing that tree, on the same data in
-   the same run, and the ratios printed.
+   the same run, and the ratios printed; ``--rounds N`` alternates the two trees N times and keeps the best
+   of each measure (on a shared machine the load changes between runs).
 4. **Memory**: peak resident memory (``ru_maxrss`` of a fresh process running the pipeline inline) on
    ``--memory-clips`` (10,000) clips and on a tenth of that (J = 16, T = 64, small clips so that 10k fit the
    disk quickly). Stages stream row groups, so the two peaks should be close, not ten-fold apart.
@@ -66,10 +67,13 @@ for sc in p.stages:
         reader = ShardReader(prev, "clips")
         rows = [reader.row(i) for i in range(min(row_clips, len(reader)))]
         stage = stage_class(sc.key).from_config(sc.params)
-        t0 = time.perf_counter()
-        for r in rows:
-            stage.process_row(r)
-        rows_rate[sc.key] = round(len(rows) / max(time.perf_counter() - t0, 1e-9), 1)
+        best = float("inf")
+        for _ in range(3):  # best of three passes: the machine may be shared
+            t0 = time.perf_counter()
+            for r in rows:
+                stage.process_row(r)
+            best = min(best, time.perf_counter() - t0)
+        rows_rate[sc.key] = round(len(rows) / max(best, 1e-9), 1)
     prev = dirs[sc.key]
 pool = out / "run_pool"
 shutil.rmtree(pool, ignore_errors=True)
@@ -155,6 +159,16 @@ def bench_tree(tree: Path | None, src: Path, out: Path, rows_per_task: int, row_
     return json.loads(r.stdout.strip().splitlines()[-1])
 
 
+def _best(runs: list[dict]) -> dict:
+    """Per measure, the best of several runs of :func:`bench_tree` (highest rate, shortest wall time)."""
+    out = {"stages": [], "process_row": {}, "pool_wall_s": min(r["pool_wall_s"] for r in runs)}
+    for k in range(len(runs[0]["stages"])):
+        out["stages"].append(max((r["stages"][k] for r in runs), key=lambda x: x["clips_per_s"]))
+    for key in runs[0]["process_row"]:
+        out["process_row"][key] = max(r["process_row"][key] for r in runs)
+    return out
+
+
 def _print_comparison(now: dict, base: dict, clips: int, workers: int) -> None:
     print("\nThis tree against the baseline, same data, same run (clips/s per core):\n")
     print("| stage | task clips/s (baseline) | task clips/s (now) | ratio | process_row clips/s (baseline) | "
@@ -202,6 +216,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--row-clips", type=int, default=100, help="rows per stage for the process_row rates")
     ap.add_argument("--baseline", type=Path, default=None,
                     help="a checkout of an older commit to compare with, in the same run")  # fmt: skip
+    ap.add_argument("--rounds", type=int, default=1,
+                    help="with --baseline: alternate the two trees this many times and keep each one's best")
     ap.add_argument("--out", type=Path, default=Path("bench_out") / "pipeline")
     args, unknown = ap.parse_known_args(argv)
     if unknown:
@@ -218,10 +234,14 @@ def main(argv: list[str] | None = None) -> int:
     result: dict = {"clips": args.clips, "joints": args.joints, "frames": args.frames, "workers": args.workers}
 
     if args.baseline is not None:
-        now = bench_tree(None, src, args.out / "tree_now", args.rows_per_task, args.row_clips, args.workers)
-        base = bench_tree(args.baseline, src, args.out / "tree_baseline", args.rows_per_task, args.row_clips,
-                          args.workers)  # fmt: skip
-        result["comparison"] = {"now": now, "baseline": base}
+        nows, bases = [], []
+        for _ in range(max(1, args.rounds)):  # alternated, so that both trees see the same load on average
+            nows.append(bench_tree(None, src, args.out / "tree_now", args.rows_per_task, args.row_clips,
+                                   args.workers))  # fmt: skip
+            bases.append(bench_tree(args.baseline, src, args.out / "tree_baseline", args.rows_per_task,
+                                    args.row_clips, args.workers))  # fmt: skip
+        now, base = _best(nows), _best(bases)
+        result["comparison"] = {"now": now, "baseline": base, "rounds": {"now": nows, "baseline": bases}}
         _print_comparison(now, base, args.clips, args.workers)
     result["stages"] = bench_stages(src, args.out, args.rows_per_task)
     print(f"\nStages, one process, {args.clips} clips at J={args.joints}, T={args.frames}:\n")
