@@ -53,7 +53,7 @@ def tree_order(parents: np.ndarray) -> np.ndarray:
 
 
 def _unit(q: np.ndarray, name: str, tol: float) -> tuple[np.ndarray, float]:
-    n = np.linalg.norm(q.astype(np.float64), axis=-1)
+    n = np.sqrt(np.einsum("...i,...i->...", q, q, dtype=np.float64))
     drift = float(np.abs(n - 1).max()) if n.size else 0.0
     if drift > tol:
         bad = int((np.abs(n - 1) > tol).sum())
@@ -97,10 +97,11 @@ class ValidateTree(Transform):
         if fps is None or not np.isfinite(fps) or fps <= 0:
             raise Drop("bad_fps", f"fps is {fps}")
         order = tree_order(parents)
-        arrays = {k: np.asarray(row[k], dtype=np.float64) for k in
+        arrays = {k: np.asarray(row[k]) for k in
                   ("rest_positions", "rest_rotations", "rotations", "offsets", "joint_skin_weight")}  # fmt: skip
         for k, a in arrays.items():
-            if not np.all(np.isfinite(a)):
+            # the float64 sum of finite float32 values cannot overflow: it is finite exactly when they all are
+            if not np.isfinite(a.sum(dtype=np.float64)):
                 raise Drop("non_finite", f"{k} holds {int((~np.isfinite(a)).sum())} NaN or infinite values")
         if np.any(arrays["joint_skin_weight"] < 0):
             raise Drop("bad_skin_weight", "negative joint skin weight")
@@ -117,8 +118,11 @@ class ValidateTree(Transform):
         new_parents = np.array([-1 if parents[o] < 0 else new_index[parents[o]] for o in order], dtype=np.int32)
         names = row.get("joint_names")
         names = tuple(names[o] for o in order) if names is not None and any(names) else None
-        skel = Skeleton(new_parents, rest_rot[order], arrays["rest_positions"][order], names)
-        motion = Motion(fps, rot[:, order], arrays["offsets"][:, order])
+        if reordered:
+            rest_rot, rot = rest_rot[order], rot[:, order]
+            arrays = {k: (a[:, order] if k in ("rotations", "offsets") else a[order]) for k, a in arrays.items()}
+        skel = Skeleton(new_parents, rest_rot, arrays["rest_positions"], names)
+        motion = Motion(fps, rot, arrays["offsets"])
         meta = json.loads(row["meta_json"]) if row.get("meta_json") else {}
         for k in ("category", "category_inferred", "split"):
             if row.get(k) is not None:
@@ -132,7 +136,7 @@ class ValidateTree(Transform):
         prov = Provenance(row["source_path"], row["sha256"], row["source_format"], row.get("licence"),
                           row.get("source_fps"))  # fmt: skip
         clip = Clip(row["clip_id"], row["asset_id"], row["clip_name"], skel, motion, prov,
-                    arrays["joint_skin_weight"][order], meta)  # fmt: skip
+                    arrays["joint_skin_weight"], meta)  # fmt: skip
         self._pending = (changes, metrics)
         return clip
 
