@@ -3,9 +3,10 @@
 The same glTF/GLB files from ``../shared/assets`` (``gltf/*`` and ``blend/*.gltf``) are read, ``--repeat``
 times over, by
 
-* the native reader (``mobjaverse.readers.gltf.read_gltf``) in this process, one core;
+* the native reader (``mobjaverse.readers.gltf.read_gltf``) in this process, one core, and
 * a :class:`BlenderPool` with one worker (one core): the worker's start-up (starting Python and importing
-  ``bpy``), its first asset, and the steady state after it;
+  ``bpy``), its first asset, and the steady state after it, alternately file by file (so both see the same
+  load on a shared machine);
 * a fresh Blender process per asset (``read_blender``), what a pool-less pipeline pays.
 
 Printed: assets/s per core for each and the native/Blender ratio (mean seconds per asset over the same
@@ -34,37 +35,43 @@ def _files(root: Path) -> list[Path]:
     return sorted([*root.glob("gltf/*.glb"), *root.glob("gltf/*.gltf"), *root.glob("blend/*.gltf")])
 
 
-def _native(files: list[Path], repeat: int, fps: float) -> tuple[float, list[float]]:
-    """Mean seconds per asset over all files, and per file (the median of its ``repeat`` reads)."""
+def _paired(files: list[Path], repeat: int, fps: float) -> dict:
+    """Each file read natively and then through a one-worker Blender pool, alternately, ``repeat`` passes.
+
+    Alternating keeps the two readers under the same load on a shared machine, so their ratio is fair even
+    when the machine's speed changes during the run. Blender's time per asset is the pool's own (sending the
+    job to reading the result), the first asset (warm-up) excluded from the steady state.
+    """
+    from mobjaverse.readers.blender import BlenderPool
     from mobjaverse.readers.gltf import read_gltf
 
     for f in files:  # warm the imports and the page cache
         read_gltf(f, fps=fps)
-    per_file: list[list[float]] = [[] for _ in files]
-    for _ in range(repeat):
-        for k, f in enumerate(files):
-            t0 = time.perf_counter()
-            read_gltf(f, fps=fps)
-            per_file[k].append(time.perf_counter() - t0)
-    return statistics.mean(t for ts in per_file for t in ts), [statistics.median(ts) for ts in per_file]
-
-
-def _pool(files: list[Path], repeat: int, fps: float) -> dict:
-    from mobjaverse.readers.blender import BlenderPool
-
+    native: list[list[float]] = [[] for _ in files]
+    blender: list[list[float]] = [[] for _ in files]
+    failures = []
     t0 = time.perf_counter()
     with BlenderPool(workers=1) as pool:
-        failures = [p for p, r in pool.imap(files * repeat, fps=fps) if isinstance(r, Exception)]
+        for _ in range(repeat):
+            for k, f in enumerate(files):
+                t = time.perf_counter()
+                read_gltf(f, fps=fps)
+                native[k].append(time.perf_counter() - t)
+                ((_, res),) = list(pool.imap([f], fps=fps))
+                if isinstance(res, Exception):
+                    failures.append(f)
+                else:
+                    blender[k].append(pool.asset_times[-1])
         wall = time.perf_counter() - t0
         startup, times = pool.startup_times[0], list(pool.asset_times)
-    per_file = None
-    if not failures and len(times) == len(files) * repeat:  # one worker: times in submission order
-        per_file = []
-        for k in range(len(files)):
-            ts = [times[k + len(files) * r] for r in range(repeat)]
-            per_file.append(statistics.median(ts[1:] if k == 0 and repeat > 1 else ts))  # the very first is warm-up
-    return {"startup_s": startup, "first_s": times[0], "steady_s": statistics.mean(times[1:]) if len(times) > 1
-            else times[0], "wall_s": wall, "n": len(times), "failures": failures, "per_file": per_file}  # fmt: skip
+    if blender[0]:
+        blender[0] = blender[0][1:] or blender[0]  # the very first asset is the worker's warm-up
+    steady = [t for ts in blender for t in ts]
+    return {"native_s": statistics.mean(t for ts in native for t in ts),
+            "native_files": [statistics.median(ts) for ts in native],
+            "startup_s": startup, "first_s": times[0], "steady_s": statistics.mean(steady), "wall_s": wall,
+            "n": len(times), "failures": failures,
+            "per_file": [statistics.median(ts) if ts else float("nan") for ts in blender]}  # fmt: skip
 
 
 def _fresh(files: list[Path], fps: float, n: int) -> float:
@@ -94,8 +101,8 @@ def main(argv: list[str] | None = None) -> int:
         log.warning("bench_blender skipped: no glTF files under %s", args.assets)
         return 0
     log.info("%d glTF/GLB files x %d passes, %g fps, one core each", len(files), args.repeat, args.fps)
-    native, native_files = _native(files, args.repeat, args.fps)
-    pool = _pool(files, args.repeat, args.fps)
+    pool = _paired(files, args.repeat, args.fps)
+    native, native_files = pool["native_s"], pool["native_files"]
     fresh = _fresh(files, args.fps, args.fresh)
     if pool["failures"]:
         log.warning("Blender failed on %s", sorted({p.name for p in pool["failures"]}))
@@ -106,7 +113,7 @@ def main(argv: list[str] | None = None) -> int:
         log.info("%-34s %12.4f %14.1f", name, s, 1.0 / s)
     log.info("native / Blender (steady) speed ratio: %.1fx; native / fresh process: %.1fx", steady / native,
              fresh / native)  # fmt: skip
-    if pool["per_file"] is not None:
+    if pool["per_file"]:
         log.info("%-30s %10s %12s %12s %8s", "file", "size kB", "native ms", "Blender ms", "ratio")
         for f, n, b in zip(files, native_files, pool["per_file"], strict=True):
             log.info("%-30s %10.0f %12.2f %12.1f %7.1fx", f.name, f.stat().st_size / 1e3, n * 1e3, b * 1e3, b / n)
