@@ -146,7 +146,7 @@ def load_animations(doc: Document, h: Hierarchy) -> list[Animation]:
             values = doc.accessor(sampler.get("output"))
             if times.shape[1] != 1 or len(times) == 0:
                 raise IngestError("bad_animation", f"{what}: sampler input must be non-empty SCALAR times", doc.path)
-            times = times[:, 0].astype(np.float64)
+            times = np.ascontiguousarray(times[:, 0], dtype=np.float64)
             size = PATH_SIZES[tpath]
             per_key = 3 if interp == "CUBICSPLINE" else 1
             if values.shape != (len(times) * per_key, size):
@@ -156,7 +156,7 @@ def load_animations(doc: Document, h: Hierarchy) -> list[Animation]:
                 raise IngestError("non_finite", f"{what}: keyframes hold NaN or infinite values", doc.path)
             if np.any(np.diff(times) < 0):
                 raise IngestError("bad_animation", f"{what}: key times decrease", doc.path)
-            values = values.astype(np.float64)
+            values = np.asarray(values, dtype=np.float64)  # decoded read-only; not modified below
             if tpath == "rotation":
                 values = quat.from_xyzw(values)
             if per_key == 3:
