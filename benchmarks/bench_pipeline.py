@@ -10,6 +10,8 @@ pruning, collapsing and merging stages do real work), cached under ``--out`` per
    process on the same data, and whether the two outputs are byte-identical.
    Also, per-clip stages only: clips/s of ``Stage.process_row`` (decode, maths, encode; no Parquet I/O) on
    up to ``--row-clips`` rows of each stage's own input, so that the maths is seen apart from the storage.
+   With ``--baseline``, both are measured in CPU seconds of the process (clips per core even on a shared,
+   loaded machine), each stage run alone (``only=``) for the whole-stage figure.
 3. **Baseline** (``--baseline DIR``, a checkout of an older commit, e.g. ``git worktree add DIR <merge-base>``):
    sections 1 and 2 (local pool only) rerun in a child process importing that tree, on the same data in
    the same run, and the ratios printed; ``--rounds N`` alternates the two trees N times and keeps the best
@@ -55,10 +57,15 @@ p = Pipeline.from_yaml(DEFAULT_CONFIG)
 p.rows_per_task = rows_per_task
 run = out / "run_inline"
 shutil.rmtree(run, ignore_errors=True)
-summaries = p.run(src, run, LocalExecutor(1), progress=False)
-stages = [{"stage": k, "clips_in": v["rows_in"], "clips_out": v["rows_out"], "seconds": v["task_seconds"],
-           "clips_per_s": round(v["rows_in"] / max(v["task_seconds"], 1e-9), 1)} for k, v in summaries.items()
-          if "rows_in" in v]
+stages = []
+for key in p.names:  # one stage at a time, inline: the CPU seconds of this process are that stage's
+    c0, w0 = time.process_time(), time.perf_counter()
+    v = p.run(src, run, LocalExecutor(1), only=key, progress=False)[key]
+    cpu, wall = time.process_time() - c0, time.perf_counter() - w0
+    if "rows_in" in v:
+        stages.append({"stage": key, "clips_in": v["rows_in"], "clips_out": v["rows_out"], "seconds": round(wall, 3),
+                       "cpu_seconds": round(cpu, 3), "clips_per_s": round(v["rows_in"] / max(wall, 1e-9), 1),
+                       "clips_per_cpu_s": round(v["rows_in"] / max(cpu, 1e-9), 1)})
 rows_rate = {}
 dirs = p.stage_dirs(run)
 prev = src
@@ -68,11 +75,11 @@ for sc in p.stages:
         rows = [reader.row(i) for i in range(min(row_clips, len(reader)))]
         stage = stage_class(sc.key).from_config(sc.params)
         best = float("inf")
-        for _ in range(3):  # best of three passes: the machine may be shared
-            t0 = time.perf_counter()
+        for _ in range(3):  # best of three passes, in CPU seconds of this process: the machine may be shared
+            t0 = time.process_time()
             for r in rows:
                 stage.process_row(r)
-            best = min(best, time.perf_counter() - t0)
+            best = min(best, time.process_time() - t0)
         rows_rate[sc.key] = round(len(rows) / max(best, 1e-9), 1)
     prev = dirs[sc.key]
 pool = out / "run_pool"
@@ -163,16 +170,17 @@ def _best(runs: list[dict]) -> dict:
     """Per measure, the best of several runs of :func:`bench_tree` (highest rate, shortest wall time)."""
     out = {"stages": [], "process_row": {}, "pool_wall_s": min(r["pool_wall_s"] for r in runs)}
     for k in range(len(runs[0]["stages"])):
-        out["stages"].append(max((r["stages"][k] for r in runs), key=lambda x: x["clips_per_s"]))
+        out["stages"].append(max((r["stages"][k] for r in runs), key=lambda x: x.get("clips_per_cpu_s", 0)))
     for key in runs[0]["process_row"]:
         out["process_row"][key] = max(r["process_row"][key] for r in runs)
     return out
 
 
 def _print_comparison(now: dict, base: dict, clips: int, workers: int) -> None:
-    print("\nThis tree against the baseline, same data, same run (clips/s per core):\n")
-    print("| stage | task clips/s (baseline) | task clips/s (now) | ratio | process_row clips/s (baseline) | "
-          "process_row clips/s (now) | ratio |\n|---|---:|---:|---:|---:|---:|---:|")  # fmt: skip
+    print("\nThis tree against the baseline, same data, same run. Clips per CPU second of the process (per core;"
+          " whole stage with its Parquet I/O, and Stage.process_row alone):\n")  # fmt: skip
+    print("| stage | stage, baseline | stage, now | ratio | process_row, baseline | process_row, now | ratio |\n"
+          "|---|---:|---:|---:|---:|---:|---:|")  # fmt: skip
     b_st = {r["stage"]: r for r in base["stages"]}
     for r in now["stages"]:
         b = b_st.get(r["stage"])
@@ -180,10 +188,10 @@ def _print_comparison(now: dict, base: dict, clips: int, workers: int) -> None:
             continue
         pr_b, pr_n = base["process_row"].get(r["stage"]), now["process_row"].get(r["stage"])
         pr = f"| {pr_b} | {pr_n} | {pr_n / pr_b:.1f}x |" if pr_b and pr_n else "| | | |"
-        print(f"| {r['stage']} | {b['clips_per_s']} | {r['clips_per_s']} | "
-              f"{r['clips_per_s'] / max(b['clips_per_s'], 1e-9):.1f}x {pr}")  # fmt: skip
+        bn, nn = b["clips_per_cpu_s"], r["clips_per_cpu_s"]
+        print(f"| {r['stage']} | {bn} | {nn} | {nn / max(bn, 1e-9):.1f}x {pr}")
     bw, nw = base["pool_wall_s"], now["pool_wall_s"]
-    print(f"\nWhole default pipeline, local pool of {workers} workers, {clips} clips: baseline {bw} s "
+    print(f"\nWhole default pipeline, local pool of {workers} workers, {clips} clips (wall clock): baseline {bw} s "
           f"({clips / bw:.1f} clips/s), now {nw} s ({clips / nw:.1f} clips/s), {bw / nw:.1f}x")  # fmt: skip
 
 
