@@ -54,17 +54,14 @@ def mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Hamilton product ``a * b`` (rotation ``b`` then ``a``), broadcast over leading dims."""
     a = _check(a, 4, "a")
     b = _check(b, 4, "b")
-    aw, ax, ay, az = np.moveaxis(a, -1, 0)
-    bw, bx, by, bz = np.moveaxis(b, -1, 0)
-    return np.stack(
-        [
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ],
-        axis=-1,
-    )
+    aw, ax, ay, az = (a[..., k] for k in range(4))
+    bw, bx, by, bz = (b[..., k] for k in range(4))
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape), np.result_type(a, b))
+    out[..., 0] = aw * bw - ax * bx - ay * by - az * bz
+    out[..., 1] = aw * bx + ax * bw + ay * bz - az * by
+    out[..., 2] = aw * by - ax * bz + ay * bw + az * bx
+    out[..., 3] = aw * bz + ax * by - ay * bx + az * bw
+    return out
 
 
 def rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -147,6 +144,14 @@ def _polar(m: np.ndarray) -> np.ndarray:
     return u @ vt
 
 
+def _det3(m: np.ndarray) -> np.ndarray:
+    """Determinants of ``(..., 3, 3)`` matrices, by the triple product of the columns."""
+    c0, c1, c2 = m[..., :, 0], m[..., :, 1], m[..., :, 2]
+    return (c0[..., 0] * (c1[..., 1] * c2[..., 2] - c1[..., 2] * c2[..., 1])
+            - c0[..., 1] * (c1[..., 0] * c2[..., 2] - c1[..., 2] * c2[..., 0])
+            + c0[..., 2] * (c1[..., 0] * c2[..., 1] - c1[..., 1] * c2[..., 0]))  # fmt: skip
+
+
 def orthonormalize(m: np.ndarray, tol: float = 1e-6) -> np.ndarray:
     """Nearest rotation matrix (polar decomposition); a reflection is flipped to a rotation.
 
@@ -157,12 +162,13 @@ def orthonormalize(m: np.ndarray, tol: float = 1e-6) -> np.ndarray:
     degenerate scale) go through the SVD.
     """
     m = np.asarray(m, dtype=np.float64)
-    n = np.linalg.norm(m, axis=-2, keepdims=True)
+    n = np.sqrt(np.einsum("...ij,...ij->...j", m, m))[..., None, :]
+    ok = n.min(axis=-1) > 1e-300
     r = m / np.where(n > 1e-300, n, 1.0)
-    gram = np.einsum("...ji,...jk->...ik", r, r)
+    gram = np.swapaxes(r, -1, -2) @ r
     err = np.abs(gram - np.eye(3)).reshape(m.shape[:-2] + (9,)).max(-1)
-    r = 0.5 * r @ (3.0 * np.eye(3) - gram)
-    bad = (err > tol) | (np.linalg.det(r) <= 0) | (n[..., 0, :].min(-1) <= 1e-300)
+    r = 0.5 * (r @ (3.0 * np.eye(3) - gram))
+    bad = (err > tol) | (_det3(r) <= 0) | ~ok[..., 0]
     if np.any(bad):
         r[bad] = _polar(m[bad])
     return r
@@ -242,6 +248,30 @@ def from_euler(angles: np.ndarray, order: str, degrees: bool = True) -> np.ndarr
     for k, c in enumerate(order):
         q = mul(q, from_axis_angle(np.broadcast_to(_AXES[c], a.shape[:-1] + (3,)), a[..., k]))
     return q
+
+
+def to_euler(q: np.ndarray, order: str = "ZXY", degrees: bool = True) -> np.ndarray:
+    """Unit quaternions ``(..., 4)`` to intrinsic Euler angles ``(..., 3)``, the inverse of :func:`from_euler`
+    (``R = R_order[0] · R_order[1] · R_order[2]``).
+
+    The middle angle lies in [-90, 90] degrees; at gimbal lock the last angle is set to 0.
+    """
+    order = order.upper()
+    if len(order) != 3 or set(order) != set("XYZ"):
+        raise ValueError(f"order must be a permutation of XYZ, got {order!r}")
+    i, j, k = ("XYZ".index(c) for c in order)
+    e = 1.0 if (i, j, k) in ((0, 1, 2), (1, 2, 0), (2, 0, 1)) else -1.0  # parity of the axis permutation
+    r = to_matrix(np.asarray(q, dtype=np.float64))
+    cb = np.hypot(r[..., i, i], r[..., i, j])
+    b = np.arctan2(e * r[..., i, k], cb)
+    a = np.arctan2(-e * r[..., j, k], r[..., k, k])
+    c = np.arctan2(-e * r[..., i, j], r[..., i, i])
+    # Gimbal lock: only a ± c is defined; put it all in a (R_i(a) R_j(±90°) with c = 0).
+    lock = cb < 1e-9
+    a = np.where(lock, np.arctan2(e * r[..., k, j], r[..., j, j]), a)  # column j of R is R_i(a) e_j
+    c = np.where(lock, 0.0, c)
+    out = np.stack([a, b, c], axis=-1)
+    return np.rad2deg(out) if degrees else out
 
 
 def angle_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -21,7 +21,7 @@ from pathlib import Path
 from mobjaverse import records
 from mobjaverse.creatures import make_creature
 from mobjaverse.data import Clip
-from mobjaverse.synthetic import CATEGORIES
+from schemas import CATEGORIES
 
 from . import DEFAULT_CONFIG
 from .base import DatasetStage

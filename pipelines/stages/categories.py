@@ -36,8 +36,8 @@ import numpy as np
 
 from mobjaverse import kinematics
 from mobjaverse.data import Clip
-from mobjaverse.synthetic import CATEGORIES
 from mobjaverse.topology import children_lists, joint_depths
+from schemas import CATEGORIES
 
 from ..base import Transform
 
