@@ -23,7 +23,14 @@ def _publish(args: argparse.Namespace) -> int:
     if args.push:
         from .push import push
 
-        url = push(res.out, args.push, token=args.token, endpoint=args.endpoint, private=args.private)
+        try:
+            url = push(res.out, args.push, token=args.token, endpoint=args.endpoint, private=args.private)
+        except ImportError:
+            raise
+        except Exception as e:  # network, authentication, refusal by the Hub: one line, the folder stays
+            first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+            raise cliutil.UserError(f"push to {args.push} failed ({type(e).__name__}: {first}); the dataset "
+                                    f"is in {res.out}") from e  # fmt: skip
         sys.stdout.write(f"pushed to {args.push}: {url}\n")
     return 0
 

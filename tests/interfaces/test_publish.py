@@ -161,3 +161,30 @@ def test_publish_real_assets(assets_dir, tmp_path):
     got = _third_party(tmp_path / "pub", tmp_path)
     assert got["datasets"] == {k: v["clips"] for k, v in res.splits.items()} == got["duckdb"]
     assert got["project_modules"] == []
+
+
+def test_push_to_a_local_fake_hub(curated_small, tmp_path, monkeypatch, capsys):
+    pytest.importorskip("huggingface_hub")
+    from .fake_hub import FakeHub
+
+    monkeypatch.setenv("HF_HUB_DISABLE_TELEMETRY", "1")
+    monkeypatch.setenv("HF_HOME", str(tmp_path / "hf-home"))
+    out = tmp_path / "pub"
+    with FakeHub() as hub:
+        rc = main(["publish", str(curated_small), "--out", str(out), "--push", "me/rigs", "--endpoint", hub.url,
+                   "--token", "hf_fake", "-q"])  # fmt: skip
+        err = capsys.readouterr().err
+        assert rc == 0, (err, hub.requests)
+    assert hub.repos["me/rigs"]["type"] == "dataset"
+    local = sorted(str(p.relative_to(out).as_posix()) for p in out.rglob("*") if p.is_file())
+    assert sorted(hub.files["me/rigs"]) == local
+    assert hub.files["me/rigs"]["README.md"] == (out / "README.md").read_bytes()
+    data = next(p for p in local if p.startswith("data/train-"))
+    assert hub.files["me/rigs"][data] == (out / data).read_bytes()
+    assert hub.card_headers and "configs:" in hub.card_headers[0]["content"]
+    # an unreachable Hub: one line, exit 2, the folder kept
+    rc = main(["publish", str(curated_small), "--out", str(tmp_path / "pub2"), "--push", "me/rigs", "--endpoint",
+               hub.url, "--token", "hf_fake", "-q"])  # fmt: skip
+    err = capsys.readouterr().err
+    assert rc == 2 and "push to me/rigs failed" in err and len(err.strip().splitlines()) == 1
+    assert (tmp_path / "pub2" / "README.md").is_file()
