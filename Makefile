@@ -11,7 +11,7 @@ FPS ?= 30
 WORKERS ?= 2
 TORCH_VERSION := 2.13.0
 
-.PHONY: install install-blender install-gltf-validator demo test test-fast bench lint format ingest clean schemas topocap-demo
+.PHONY: install install-blender demo test test-fast bench lint format ingest clean schemas topocap-demo
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -39,6 +39,7 @@ $(GLTF_VALIDATOR): tools/gltf-validator/package-lock.json
 	cd tools/gltf-validator && npm ci --no-audit --no-fund --loglevel=error
 	touch $@
 
+.PHONY: install-gltf-validator
 install-gltf-validator: $(GLTF_VALIDATOR)
 
 test: install install-blender install-gltf-validator

@@ -45,7 +45,7 @@ def _ingest(args: argparse.Namespace) -> int:
 def _info(args: argparse.Namespace) -> int:
     from .ingest import summarise
 
-    summary = summarise(cliutil.dataset_dir(args.dir))
+    summary = summarise(cliutil.dataset_dir(args.dir, ("clips", "failures")))
     if args.json:
         cliutil.print_json({f.name: getattr(summary, f.name) for f in dataclasses.fields(summary)})
         return 0
@@ -56,7 +56,7 @@ def _info(args: argparse.Namespace) -> int:
 def _failures(args: argparse.Namespace) -> int:
     from .ingest import iter_failures
 
-    rows = iter_failures(cliutil.dataset_dir(args.dir))
+    rows = iter_failures(cliutil.dataset_dir(args.dir, ("clips", "failures")))
     if args.json:
         keys = ("source_path", "source_format", "reason", "message", "sha256", "log_path")
         cliutil.print_json([{k: r.get(k) for k in keys} for r in rows])

@@ -72,15 +72,18 @@ def positive_int(text: str) -> int:
     return v
 
 
-def dataset_dir(path: str | Path, table: str = "clips", what: str = "dataset folder") -> Path:
-    """``path`` when it is a folder holding shards of ``table`` (directly or in a stage folder); else UserError."""
+def dataset_dir(path: str | Path, table: str | tuple[str, ...] = "clips", what: str = "dataset folder") -> Path:
+    """``path`` when it is a folder holding shards of ``table`` (or of any of several tables), directly or in
+    a stage folder; else a UserError naming the folder and what is missing."""
     p = Path(path)
     if not p.exists():
         raise UserError(f"{what} {p} does not exist")
     if not p.is_dir():
         raise UserError(f"{what} {p} is not a folder")
-    if not any(p.glob(f"{table}/*.parquet")) and not any(p.glob(f"*/{table}/*.parquet")):
-        raise UserError(f"{what} {p} holds no {table} table ({table}/*.parquet): is it the output of ingest?")
+    tables = (table,) if isinstance(table, str) else tuple(table)
+    if not any(any(p.glob(f"{t}/*.parquet")) or any(p.glob(f"*/{t}/*.parquet")) for t in tables):
+        names = " or ".join(f"{t}/*.parquet" for t in tables)
+        raise UserError(f"{what} {p} holds no {' or '.join(tables)} table ({names}): is it the output of ingest?")
     return p
 
 

@@ -167,3 +167,17 @@ def test_shard_reader_on_a_missing_path(tmp_path):
     with pytest.raises(FileNotFoundError, match="nowhere"):
         ShardReader(tmp_path / "nowhere")
     assert len(ShardReader(Path(tmp_path))) == 0  # an existing folder without shards is an empty table
+
+
+def test_a_folder_where_every_file_failed_still_has_info_and_failures(tmp_path, capsys):
+    import json
+
+    from mobjaverse.shards import ShardWriter
+
+    with ShardWriter(tmp_path, "failures") as w:
+        w.write({"source_path": "a.fbx", "source_format": "fbx", "reason": "timeout", "message": "too slow",
+                 "sha256": None, "log_path": None})  # fmt: skip
+    rc, out, _ = _call("mobjaverse", ["failures", str(tmp_path), "--json"], capsys)
+    assert rc == 0 and json.loads(out)[0]["reason"] == "timeout"
+    rc, out, _ = _call("mobjaverse", ["info", str(tmp_path), "--json"], capsys)
+    assert rc == 0 and json.loads(out)["failures"] == {"timeout": 1} and json.loads(out)["clips"] == 0

@@ -188,3 +188,17 @@ def test_push_to_a_local_fake_hub(curated_small, tmp_path, monkeypatch, capsys):
     err = capsys.readouterr().err
     assert rc == 2 and "push to me/rigs failed" in err and len(err.strip().splitlines()) == 1
     assert (tmp_path / "pub2" / "README.md").is_file()
+
+
+def test_contact_sheet_where_previews_exist(curated_small, tmp_path):
+    import shutil
+
+    cur = tmp_path / "cur"
+    shutil.copytree(curated_small, cur)
+    shutil.copy(cur / "report" / "joints.png", cur / "report" / "contact_sheet.png")  # stands in for a render
+    publish(cur, tmp_path / "pub")
+    _, body = _card(tmp_path / "pub")
+    assert "## Contact sheet" in body and "(images/contact_sheet.png)" in body
+    assert (tmp_path / "pub" / "images" / "contact_sheet.png").is_file()
+    _, plain = _card(publish(curated_small, tmp_path / "pub2").out)
+    assert "## Contact sheet" not in plain
