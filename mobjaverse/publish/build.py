@@ -25,6 +25,8 @@ from pathlib import Path
 
 from tqdm.auto import tqdm
 
+from schemas import describe
+
 from .. import __version__
 from ..shards import ShardReader, shard_files
 from . import card, layout, tables
@@ -69,7 +71,7 @@ def _licences(clips_root: Path, curated: Path, root: str, out: Path):
 
 
 def _write_card(out: Path, curated: Path, name: str, repo: str, stats, lic, assets_by_lic, formats,
-                lists: bool) -> None:  # fmt: skip
+                lists: bool, schema) -> None:  # fmt: skip
     rep = layout.report_files(curated)
     images = out / "images"
     renamed: dict[str, str] = {}
@@ -93,6 +95,9 @@ def _write_card(out: Path, curated: Path, name: str, repo: str, stats, lic, asse
     if lists:
         L += [card.LISTS_SNIPPET]
     L += ["## Conventions", "", card.CONVENTIONS, ""]
+    L += ["## Columns", "", "Array columns give their dtype and shape (T = `num_frames`, J = `num_joints`).", "",
+          describe(schema).replace("<", "&lt;").replace(">", "&gt;"), "",
+          "`source_path` is relative to the folder all sources shared when the dataset was built.", ""]  # fmt: skip
     if rep["contact_sheets"]:
         L += ["## Contact sheet", ""] + [f"![{p.stem}](images/{p.name})" for p in rep["contact_sheets"]] + [""]
     L += ["## Statistics", "", card.body_from_report(rep["markdown"], renamed), ""]
@@ -157,7 +162,7 @@ def publish(curated: str | os.PathLike, out: str | os.PathLike, *, lists: bool =
         meta = tables.info(stats, schema, lists, __version__)
         (stage / "meta" / "info.json").write_text(json.dumps(meta, indent=1) + "\n")
         lic, assets_by_lic, formats = _licences(clips_root, curated, root, stage)
-        _write_card(stage, curated, name or out.name, repo or "", stats, lic, assets_by_lic, formats, lists)
+        _write_card(stage, curated, name or out.name, repo or "", stats, lic, assets_by_lic, formats, lists, schema)
     except BaseException:
         shutil.rmtree(stage, ignore_errors=True)
         raise

@@ -87,7 +87,7 @@ SELECT clip_id, rotations_list[1] AS first_joint_first_frame FROM 'data/train-*.
 ```
 '''
 
-CONVENTIONS = """Conventions: metres, Y up, right-handed; quaternions are unit and scalar first (w, x, y, z).
+CONVENTIONS = """Metres, Y up, right-handed; quaternions are unit and scalar first (w, x, y, z).
 Skeletons are topologically sorted with one root at index 0 (`parents[0] == -1`). `rest_rotations` `m` and
 `rest_positions` `p` are the rest pose's global joint frames. The motion is, per frame `t` and joint `i`, a
 local rotation `r[t,i]` relative to the rest frame and an elastic offset `o[t,i]` in it. Posed globals follow

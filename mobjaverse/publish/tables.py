@@ -74,7 +74,8 @@ def list_schema(schema: pa.Schema) -> pa.Schema:
             k = LIST_COLUMNS[f.name]
             inner = pa.list_(pa.float32()) if k == 1 else pa.list_(pa.list_(pa.float32(), k))
             dims = ARRAY_COLUMNS[f.name][1]
-            doc = f"{f.name} as nested lists, {' x '.join(dims)} values flattened to rows of {k}"
+            doc = (f"{f.name} as a list of {dims[0]} values" if k == 1 else
+                   f"{f.name} as nested lists: the {' x '.join(dims)} array as rows of {k}")  # fmt: skip
             fields.append(pa.field(f"{f.name}_list", inner, nullable=f.nullable, metadata={"doc": doc}))
     return pa.schema(fields, metadata=schema.metadata)
 
