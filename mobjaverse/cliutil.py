@@ -81,7 +81,8 @@ def dataset_dir(path: str | Path, table: str | tuple[str, ...] = "clips", what: 
     if not p.is_dir():
         raise UserError(f"{what} {p} is not a folder")
     tables = (table,) if isinstance(table, str) else tuple(table)
-    if not any(any(p.glob(f"{t}/*.parquet")) or any(p.glob(f"*/{t}/*.parquet")) for t in tables):
+    direct = any(p.glob("*.parquet"))  # a folder of shards itself, as ShardReader accepts
+    if not direct and not any(any(p.glob(f"{t}/*.parquet")) or any(p.glob(f"*/{t}/*.parquet")) for t in tables):
         names = " or ".join(f"{t}/*.parquet" for t in tables)
         raise UserError(f"{what} {p} holds no {' or '.join(tables)} table ({names}): is it the output of ingest?")
     return p
