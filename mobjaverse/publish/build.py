@@ -10,11 +10,13 @@ Layout written::
     meta/sources.csv          one row per asset: id, source file (relative), format, licence, sha256
     meta/pipeline.json        the curation stages and their options
     images/*.png              the report's plots and contact sheets
+    assets/assets-NNNNN-of-MMMMM.parquet   with ``assets``: the rigs (mesh, skin, textures) the clips animate
 """
 
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import logging
 import os
@@ -39,6 +41,7 @@ class PublishResult:
     out: Path
     splits: dict[str, dict]
     files: list[str]
+    assets: list[str] = dataclasses.field(default_factory=list)
 
 
 def _licences(clips_root: Path, curated: Path, root: str, out: Path):
@@ -67,11 +70,11 @@ def _licences(clips_root: Path, curated: Path, root: str, out: Path):
                     if r["asset_id"] in used_assets:
                         w.writerow([r["asset_id"], tables.relative_source(r["source_path"], root), r["source_format"],
                                     r["licence"] or "", r["sha256"]])  # fmt: skip
-    return lic, assets_by_lic, formats
+    return lic, assets_by_lic, formats, set(used_assets)
 
 
 def _write_card(out: Path, curated: Path, name: str, repo: str, stats, lic, assets_by_lic, formats,
-                lists: bool, schema) -> None:  # fmt: skip
+                lists: bool, schema, asset_files: list[str]) -> None:  # fmt: skip
     rep = layout.report_files(curated)
     images = out / "images"
     renamed: dict[str, str] = {}
@@ -82,7 +85,7 @@ def _write_card(out: Path, curated: Path, name: str, repo: str, stats, lic, asse
     clips = sum(s.clips for s in stats.values())
     licence = card.card_licence(lic)
     first = next(iter(stats), "train")
-    L = [card.header(name, stats, licence, clips), "", f"# {name}", ""]
+    L = [card.header(name, stats, licence, clips, assets=bool(asset_files)), "", f"# {name}", ""]
     L += [f"Rigged, animated 3D assets curated into one clip table: {clips} clips of "
           f"{len({h for s in stats.values() for h in s.topologies})} skeletal topologies, made with `mobjaverse` "
           f"{__version__}. Each row is one animation of one skeleton: the skeleton (parents, rest pose), the motion "
@@ -95,6 +98,9 @@ def _write_card(out: Path, curated: Path, name: str, repo: str, stats, lic, asse
     if lists:
         L += [card.LISTS_SNIPPET]
     L += ["## Conventions", "", card.CONVENTIONS, ""]
+    if asset_files:
+        L += ["## Assets", "", card.ASSETS_SNIPPET.format(repo=repo or "path/to/this/folder",
+                                                        n=len(asset_files)), ""]  # fmt: skip
     L += ["## Columns", "", "Array columns give their dtype and shape (T = `num_frames`, J = `num_joints`).", "",
           describe(schema).replace("<", "&lt;").replace(">", "&gt;"), "",
           "`source_path` is relative to the folder all sources shared when the dataset was built.", ""]  # fmt: skip
@@ -126,7 +132,7 @@ def _write_card(out: Path, curated: Path, name: str, repo: str, stats, lic, asse
 
 def publish(curated: str | os.PathLike, out: str | os.PathLike, *, lists: bool = False,
             splits: list[str] | None = None, name: str | None = None, repo: str | None = None,
-            overwrite: bool = False, max_file_bytes: int = 512 << 20,
+            overwrite: bool = False, max_file_bytes: int = 512 << 20, assets: bool = False,
             progress: bool = False) -> PublishResult:  # fmt: skip
     """Write the Hub-ready dataset folder ``out`` from the curated folder ``curated``.
 
@@ -134,6 +140,8 @@ def publish(curated: str | os.PathLike, out: str | os.PathLike, *, lists: bool =
         curated: the output of the curation pipeline.
         out: folder to create (refused when it exists and is not empty, unless ``overwrite``).
         lists: also write the motion arrays as nested fixed-size lists (``<name>_list`` columns).
+        assets: also publish the asset rows (rest mesh, skin, textures) of the published clips, as the
+            ``assets`` configuration.
         splits: publish only these splits (default all; an unknown one is a ValueError naming the ones present).
         name: the dataset's display name (default the folder name of ``out``).
         repo: the Hub repository id, used in the card's loading snippet.
@@ -161,8 +169,16 @@ def publish(curated: str | os.PathLike, out: str | os.PathLike, *, lists: bool =
         (stage / "meta").mkdir(exist_ok=True)
         meta = tables.info(stats, schema, lists, __version__)
         (stage / "meta" / "info.json").write_text(json.dumps(meta, indent=1) + "\n")
-        lic, assets_by_lic, formats = _licences(clips_root, curated, root, stage)
-        _write_card(stage, curated, name or out.name, repo or "", stats, lic, assets_by_lic, formats, lists, schema)
+        lic, assets_by_lic, formats, used = _licences(clips_root, curated, root, stage)
+        asset_files: list[str] = []
+        if assets:
+            if not ((curated / "assets").is_dir() and shard_files(curated / "assets", "assets")):
+                raise FileNotFoundError(f"{curated} has no asset table (assets/*.parquet) to publish")
+            asset_files, n_assets = tables.write_assets(curated, stage, used, root, max_file_bytes=max_file_bytes)
+            meta["assets"] = {"files": asset_files, "assets": n_assets}
+            (stage / "meta" / "info.json").write_text(json.dumps(meta, indent=1) + "\n")
+        _write_card(stage, curated, name or out.name, repo or "", stats, lic, assets_by_lic, formats, lists, schema,
+                    asset_files)  # fmt: skip
     except BaseException:
         shutil.rmtree(stage, ignore_errors=True)
         raise
@@ -171,4 +187,4 @@ def publish(curated: str | os.PathLike, out: str | os.PathLike, *, lists: bool =
     os.replace(stage, out)
     files = sorted(str(p.relative_to(out).as_posix()) for p in out.rglob("*") if p.is_file())
     log.info("published %d clips in %d splits to %s", total, len(stats), out)
-    return PublishResult(out, meta["splits"], files)
+    return PublishResult(out, meta["splits"], files, asset_files)

@@ -42,7 +42,7 @@ def _yaml_str(s: str) -> str:
     return json.dumps(s)  # a JSON string is a valid YAML scalar
 
 
-def header(name: str, splits: dict[str, Any], licence: dict[str, str], clips: int) -> str:
+def header(name: str, splits: dict[str, Any], licence: dict[str, str], clips: int, assets: bool = False) -> str:
     size = ("n<1K" if clips < 1_000 else "1K<n<10K" if clips < 10_000 else "10K<n<100K" if clips < 100_000
             else "100K<n<1M" if clips < 1_000_000 else "n>1M")  # fmt: skip
     lines = ["---", f"pretty_name: {_yaml_str(name)}"]
@@ -51,6 +51,8 @@ def header(name: str, splits: dict[str, Any], licence: dict[str, str], clips: in
               "configs:", "- config_name: default", "  data_files:"]  # fmt: skip
     for s in splits:
         lines += [f"  - split: {s}", f"    path: data/{s}-*.parquet"]
+    if assets:
+        lines += ["- config_name: assets", "  data_files: assets/*.parquet"]
     lines.append("---")
     return "\n".join(lines)
 
@@ -86,6 +88,18 @@ the (T, J, 4) array as T * J rows of 4 floats), which SQL and dataframe tools re
 SELECT clip_id, rotations_list[1] AS first_joint_first_frame FROM 'data/train-*.parquet' LIMIT 3;
 ```
 '''
+
+ASSETS_SNIPPET = """The `assets` configuration ({n} file(s) under `assets/`) holds the rig each clip animates
+(`asset_id` is the key): the rest mesh (`vertices` N×3, `faces` F×3, `uvs` N×2), the skin (`skin_joints` and
+`skin_weights`, N×K) and the textures, in the ingested skeleton's joint order and units. A curated clip may
+have fewer joints (removed by curation) and be standardised; its `meta_json` keeps `source_joints` and
+`standardise`, so `mobjaverse.rig.asset_for_clip(asset, clip)` maps the asset onto the clip (and
+`mobjaverse export` writes the pair as an animated glTF character).
+
+```python
+assets = load_dataset("{repo}", "assets", split="train")
+```
+"""
 
 CONVENTIONS = """Metres, Y up, right-handed; quaternions are unit and scalar first (w, x, y, z).
 Skeletons are topologically sorted with one root at index 0 (`parents[0] == -1`). `rest_rotations` `m` and

@@ -13,7 +13,7 @@ def _publish(args: argparse.Namespace) -> int:
 
     try:
         res = publish(args.curated, args.out, lists=args.lists, splits=args.split, name=args.name, repo=args.push,
-                      overwrite=args.overwrite, max_file_bytes=int(args.max_file_mb * (1 << 20)),
+                      overwrite=args.overwrite, max_file_bytes=int(args.max_file_mb * (1 << 20)), assets=args.assets,
                       progress=not args.quiet)  # fmt: skip
     except FileExistsError as e:
         raise cliutil.UserError(str(e)) from None
@@ -41,6 +41,8 @@ def register(sub) -> None:
     p.add_argument("--out", required=True, help="dataset folder to write (README.md, data/, meta/, images/)")
     p.add_argument("--lists", action="store_true",
                    help="also write the motion arrays as nested fixed-size lists (<name>_list columns)")  # fmt: skip
+    p.add_argument("--assets", action="store_true",
+                   help="also publish the rigs (mesh, skin, textures) of the clips as the 'assets' configuration")
     p.add_argument("--split", action="append", help="publish only this split (repeatable; default all)")
     p.add_argument("--name", default=None, help="dataset display name in the card (default: the --out folder name)")
     p.add_argument("--overwrite", action="store_true", help="replace --out when it exists")

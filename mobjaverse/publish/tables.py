@@ -211,3 +211,40 @@ def info(stats: dict[str, SplitStats], schema: pa.Schema, lists: bool, version: 
                    for s, st in stats.items()},  # fmt: skip
         "columns": columns,
     }
+
+
+def write_assets(curated: Path, out: Path, asset_ids: set[str], root: str, max_file_bytes: int = 512 << 20,
+                 compression: str = "zstd") -> tuple[list[str], int]:  # fmt: skip
+    """The asset rows the published clips use into ``out/assets/assets-NNNNN-of-MMMMM.parquet``: the files and
+    the number of rows (clips without an asset row, such as skeleton-only sources, have none)."""
+    reader = ShardReader(curated, "assets")
+    folder = out / "assets"
+    folder.mkdir(parents=True, exist_ok=True)
+    parts: list[Path] = []
+    writer, size, rows = None, 0, 0
+    try:
+        for batch in reader.iter_batches():
+            ids = batch.column("asset_id").to_pylist()
+            keep = [i for i, a in enumerate(ids) if a in asset_ids]
+            if not keep:
+                continue
+            part = batch.take(pa.array(keep, pa.int32()))
+            paths = [relative_source(p, root) for p in part.column("source_path").to_pylist()]
+            part = part.set_column(part.schema.get_field_index("source_path"), "source_path", pa.array(paths))
+            if writer is None or size > max_file_bytes:
+                if writer is not None:
+                    writer.close()
+                parts.append(folder / f".part-{len(parts):05d}.parquet")
+                writer, size = pq.ParquetWriter(str(parts[-1]), part.schema, compression=compression), 0
+            writer.write_batch(part, row_group_size=16)
+            size += part.nbytes
+            rows += part.num_rows
+    finally:
+        if writer is not None:
+            writer.close()
+    names = []
+    for k, p in enumerate(parts):
+        name = f"assets-{k:05d}-of-{len(parts):05d}.parquet"
+        os.replace(p, folder / name)
+        names.append(f"assets/{name}")
+    return names, rows

@@ -202,3 +202,34 @@ def test_contact_sheet_where_previews_exist(curated_small, tmp_path):
     assert (tmp_path / "pub" / "images" / "contact_sheet.png").is_file()
     _, plain = _card(publish(curated_small, tmp_path / "pub2").out)
     assert "## Contact sheet" not in plain
+
+
+def test_assets_configuration_makes_characters(curated_small, tmp_path):
+    from mobjaverse.records import row_to_asset, row_to_clip
+    from mobjaverse.rig import asset_for_clip
+    from mobjaverse.writers.gltf import write_gltf
+
+    from .conftest import assert_valid_gltf
+
+    out = tmp_path / "pub"
+    res = publish(curated_small, out, assets=True)
+    head, body = _card(out)
+    assert [c["config_name"] for c in head["configs"]] == ["default", "assets"] and "## Assets" in body
+    assert res.assets and all((out / f).is_file() for f in res.assets)
+    got = _third_party(out, tmp_path)  # the default configuration still loads alone
+    assert got["project_modules"] == []
+    import datasets
+
+    a = datasets.load_dataset(str(out), "assets", split="train", cache_dir=str(tmp_path / "c2"))
+    clips = datasets.load_dataset(str(out), split="train", cache_dir=str(tmp_path / "c2"))
+    used = {r for s in ("train", "val_seen", "val_unseen") for r in
+            datasets.load_dataset(str(out), split=s, cache_dir=str(tmp_path / "c2"))["asset_id"]}
+    have = set(ShardReader(curated_small, "assets").ids)  # skeleton-only clips have no asset row
+    assert set(a["asset_id"]) == used & have and len(a) < len(have)  # only the assets the clips use
+    by_id = {r["asset_id"]: r for r in a}
+    row = clips[0]
+    asset = row_to_asset(by_id[row["asset_id"]])  # the Hub's rows go straight back into the data model
+    clip = row_to_clip(row)
+    p = write_gltf(clip, tmp_path / "char.glb", asset=asset_for_clip(asset, clip))
+    assert_valid_gltf(p)
+    assert json.loads((out / "meta" / "info.json").read_text())["assets"]["assets"] == len(a)
