@@ -25,3 +25,7 @@ def asset(path: str) -> Path:
     if not p.is_file():
         pytest.skip(f"real asset {p} is absent")
     return p
+
+
+# The interface tests (tests/publish, tests/writers, tests/cli) share one curated folder per session.
+from tests.interface_helpers import curated_small  # noqa: E402, F401

@@ -12,7 +12,7 @@ the joint nodes (inverse bind matrices: the inverse rest frames) is always writt
 Blender build an armature, not empties. With an asset, the mesh is a separate top-level node bound to that
 skin, with normals, UVs and a material whose base colour is the asset's first PNG or JPEG texture (embedded
 bytes, or the file its relative URI names beside the source, never outside that folder), or plain grey.
-Every file passes the Khronos glTF validator without errors or warnings (tests/interfaces). The asset must
+Every file passes the Khronos glTF validator without errors or warnings (tests/writers). The asset must
 already be on the clip's skeleton (:func:`mobjaverse.rig.asset_for_clip`).
 """
 

@@ -1,4 +1,5 @@
-"""Fixtures for the interface tests: a small curated folder, the glTF validator, subprocess helpers."""
+"""Helpers of the interface tests (publish, writers, cli): a small curated folder fixture, the glTF validator, a
+subprocess runner. Each of those test folders imports the fixture in its conftest."""
 
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.conftest import REPO
+REPO = Path(__file__).resolve().parents[1]
 
 VALIDATOR = REPO / "tools" / "gltf-validator"
 

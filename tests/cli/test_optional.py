@@ -8,8 +8,7 @@ from mobjaverse import synthetic
 from mobjaverse.readers.blender import pool
 from mobjaverse.writers.bvh import write_bvh
 from mobjaverse.writers.gltf import write_gltf
-
-from .conftest import run_python
+from tests.interface_helpers import run_python
 
 #: Everything outside ``pip install .`` (the project's extras and the test-only readers).
 EXTRAS = ["torch", "einops", "safetensors", "matplotlib", "dask", "distributed", "pxr", "pyrender", "OpenGL",
@@ -17,7 +16,7 @@ EXTRAS = ["torch", "einops", "safetensors", "matplotlib", "dask", "distributed",
 
 
 def _without(modules: list[str], module: str, *args: str, env: dict | None = None):
-    return run_python(["-m", "tests.interfaces.without_modules", ",".join(modules), "--", module, *args], env=env)
+    return run_python(["-m", "tests.cli.without_modules", ",".join(modules), "--", module, *args], env=env)
 
 
 def test_base_install_ingests_curates_and_publishes(tmp_path):

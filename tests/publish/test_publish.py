@@ -208,8 +208,7 @@ def test_assets_configuration_makes_characters(curated_small, tmp_path):
     from mobjaverse.records import row_to_asset, row_to_clip
     from mobjaverse.rig import asset_for_clip
     from mobjaverse.writers.gltf import write_gltf
-
-    from .conftest import assert_valid_gltf
+    from tests.interface_helpers import assert_valid_gltf
 
     out = tmp_path / "pub"
     res = publish(curated_small, out, assets=True)

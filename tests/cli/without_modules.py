@@ -1,6 +1,6 @@
 """Run a project command as if some optional modules were not installed (a base install, simulated).
 
-    python -m tests.interfaces.without_modules torch,matplotlib -- mobjaverse.cli ingest ...
+    python -m tests.cli.without_modules torch,matplotlib -- mobjaverse.cli ingest ...
 
 Imports of the named top-level modules (and their submodules) raise ModuleNotFoundError, as in an environment
 where they are absent; then the module after ``--`` runs as ``python -m`` would run it.

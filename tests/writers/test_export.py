@@ -21,9 +21,8 @@ from mobjaverse.shards import ShardReader
 from mobjaverse.writers.bvh import write_bvh
 from mobjaverse.writers.export import clip_asset, export_clip
 from mobjaverse.writers.gltf import write_gltf
+from tests.interface_helpers import assert_valid_gltf
 from tests.readers.blender_helpers import BLENDER
-
-from .conftest import assert_valid_gltf
 
 HERE = Path(__file__).parent
 
