@@ -156,10 +156,7 @@ def _add_plugin_commands(sub) -> None:
         before = set(sub.choices)
         register(sub)
         for name in set(sub.choices) - before:  # one -v/-q spelling on plugin commands too
-            try:
-                cliutil.add_verbosity(sub.choices[name])
-            except argparse.ArgumentError:
-                pass  # the plugin defines its own -v/-q
+            cliutil.add_verbosity(sub.choices[name], tolerant=True)
 
 
 def main(argv: list[str] | None = None) -> int:

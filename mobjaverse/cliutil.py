@@ -101,16 +101,23 @@ def add_version(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--version", action=_Version)
 
 
-def add_verbosity(parser: argparse.ArgumentParser, top: bool = False) -> None:
-    """``-v``/``--verbose`` (count) and ``-q``/``--quiet`` (no progress bars, warnings only).
+def add_verbosity(parser: argparse.ArgumentParser, top: bool = False, tolerant: bool = False) -> None:
+    """``-v``/``--verbose`` (count) and ``-q``/``--quiet`` (no progress bars; warnings still shown).
 
     Added to the top-level parser (``top``) and to every subcommand, so both ``prog -v cmd`` and
-    ``prog cmd -v`` work; a subcommand's default does not override the top-level value.
+    ``prog cmd -v`` work; a subcommand's default does not override the top-level value. ``tolerant`` skips
+    an option the parser already defines (a plugin command with its own ``--verbose``).
     """
     default: Any = 0 if top else argparse.SUPPRESS
-    parser.add_argument("-v", "--verbose", action="count", default=default, help="more logging (-vv for debug)")
-    parser.add_argument("-q", "--quiet", action="store_true", default=False if top else argparse.SUPPRESS,
-                        help="no progress bars (warnings and errors still shown)")  # fmt: skip
+    options = [(("-v", "--verbose"), {"action": "count", "default": default, "help": "more logging (-vv for debug)"}),
+               (("-q", "--quiet"), {"action": "store_true", "default": False if top else argparse.SUPPRESS,
+                                    "help": "no progress bars (warnings and errors still shown)"})]  # fmt: skip
+    for flags, kw in options:
+        try:
+            parser.add_argument(*flags, **kw)
+        except argparse.ArgumentError:
+            if not tolerant:
+                raise
 
 
 def add_json(parser: argparse.ArgumentParser) -> None:

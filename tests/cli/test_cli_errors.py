@@ -181,3 +181,25 @@ def test_a_folder_where_every_file_failed_still_has_info_and_failures(tmp_path, 
     assert rc == 0 and json.loads(out)[0]["reason"] == "timeout"
     rc, out, _ = _call("mobjaverse", ["info", str(tmp_path), "--json"], capsys)
     assert rc == 0 and json.loads(out)["failures"] == {"timeout": 1} and json.loads(out)["clips"] == 0
+
+
+def test_plugin_commands_get_v_and_q(monkeypatch, capsys):
+    """A plugin's parser gets -v/-q, and one that defines its own --verbose keeps it and still gets -q."""
+
+    class EP:
+        def __init__(self, name, fn):
+            self.name, self.load = name, lambda: fn
+
+    def own(sub):
+        p = sub.add_parser("own")
+        p.add_argument("--verbose", action="store_true")
+        p.set_defaults(func=lambda a: print("verbose" if a.verbose else "plain", "quiet" if a.quiet else "") or 0)
+
+    def bare(sub):
+        sub.add_parser("bare").set_defaults(func=lambda a: print("bare", a.verbose, a.quiet) or 0)
+
+    import importlib.metadata as md
+
+    monkeypatch.setattr(md, "entry_points", lambda group: [EP("own", own), EP("bare", bare)])
+    assert mcli.main(["own", "--verbose", "-q"]) == 0 and capsys.readouterr().out.split() == ["verbose", "quiet"]
+    assert mcli.main(["bare", "-vv", "-q"]) == 0 and capsys.readouterr().out.split() == ["bare", "2", "True"]
