@@ -11,7 +11,16 @@ import logging
 import sys
 import time
 
-BENCHMARKS = ["bench_shards", "bench_kinematics", "bench_train", "bench_pipeline", "bench_blender", "bench_categories", "bench_scale"]
+BENCHMARKS = [  # one a line, so that adding one never conflicts with another
+    "bench_shards",
+    "bench_kinematics",
+    "bench_train",
+    "bench_pipeline",
+    "bench_blender",
+    "bench_categories",
+    "bench_scale",
+    "bench_publish",
+]
 
 log = logging.getLogger("benchmarks")
 

@@ -56,7 +56,7 @@ def _ingest(args: argparse.Namespace) -> int:
 def _info(args: argparse.Namespace) -> int:
     from .ingest import summarise
 
-    summary = summarise(cliutil.dataset_dir(args.dir))
+    summary = summarise(cliutil.dataset_dir(args.dir, ("clips", "failures")))
     if args.json:
         cliutil.print_json({f.name: getattr(summary, f.name) for f in dataclasses.fields(summary)})
         return 0
@@ -67,7 +67,7 @@ def _info(args: argparse.Namespace) -> int:
 def _failures(args: argparse.Namespace) -> int:
     from .ingest import iter_failures
 
-    rows = iter_failures(cliutil.dataset_dir(args.dir))
+    rows = iter_failures(cliutil.dataset_dir(args.dir, ("clips", "failures")))
     if args.json:
         keys = ("source_path", "source_format", "reason", "message", "sha256", "log_path")
         cliutil.print_json([{k: r.get(k) for k in keys} for r in rows])
@@ -254,10 +254,7 @@ def _add_plugin_commands(sub) -> None:
         before = set(sub.choices)
         register(sub)
         for name in set(sub.choices) - before:  # one -v/-q spelling on plugin commands too
-            try:
-                cliutil.add_verbosity(sub.choices[name])
-            except argparse.ArgumentError:
-                pass  # the plugin defines its own -v/-q
+            cliutil.add_verbosity(sub.choices[name], tolerant=True)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -72,15 +72,19 @@ def positive_int(text: str) -> int:
     return v
 
 
-def dataset_dir(path: str | Path, table: str = "clips", what: str = "dataset folder") -> Path:
-    """``path`` when it is a folder holding shards of ``table`` (directly or in a stage folder); else UserError."""
+def dataset_dir(path: str | Path, table: str | tuple[str, ...] = "clips", what: str = "dataset folder") -> Path:
+    """``path`` when it is a folder holding shards of ``table`` (or of any of several tables), directly or in
+    a stage folder; else a UserError naming the folder and what is missing."""
     p = Path(path)
     if not p.exists():
         raise UserError(f"{what} {p} does not exist")
     if not p.is_dir():
         raise UserError(f"{what} {p} is not a folder")
-    if not any(p.glob(f"{table}/*.parquet")) and not any(p.glob(f"*/{table}/*.parquet")):
-        raise UserError(f"{what} {p} holds no {table} table ({table}/*.parquet): is it the output of ingest?")
+    tables = (table,) if isinstance(table, str) else tuple(table)
+    direct = any(p.glob("*.parquet"))  # a folder of shards itself, as ShardReader accepts
+    if not direct and not any(any(p.glob(f"{t}/*.parquet")) or any(p.glob(f"*/{t}/*.parquet")) for t in tables):
+        names = " or ".join(f"{t}/*.parquet" for t in tables)
+        raise UserError(f"{what} {p} holds no {' or '.join(tables)} table ({names}): is it the output of ingest?")
     return p
 
 
@@ -97,16 +101,23 @@ def add_version(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--version", action=_Version)
 
 
-def add_verbosity(parser: argparse.ArgumentParser, top: bool = False) -> None:
-    """``-v``/``--verbose`` (count) and ``-q``/``--quiet`` (no progress bars, warnings only).
+def add_verbosity(parser: argparse.ArgumentParser, top: bool = False, tolerant: bool = False) -> None:
+    """``-v``/``--verbose`` (count) and ``-q``/``--quiet`` (no progress bars; warnings still shown).
 
     Added to the top-level parser (``top``) and to every subcommand, so both ``prog -v cmd`` and
-    ``prog cmd -v`` work; a subcommand's default does not override the top-level value.
+    ``prog cmd -v`` work; a subcommand's default does not override the top-level value. ``tolerant`` skips
+    an option the parser already defines (a plugin command with its own ``--verbose``).
     """
     default: Any = 0 if top else argparse.SUPPRESS
-    parser.add_argument("-v", "--verbose", action="count", default=default, help="more logging (-vv for debug)")
-    parser.add_argument("-q", "--quiet", action="store_true", default=False if top else argparse.SUPPRESS,
-                        help="no progress bars (warnings and errors still shown)")  # fmt: skip
+    options = [(("-v", "--verbose"), {"action": "count", "default": default, "help": "more logging (-vv for debug)"}),
+               (("-q", "--quiet"), {"action": "store_true", "default": False if top else argparse.SUPPRESS,
+                                    "help": "no progress bars (warnings and errors still shown)"})]  # fmt: skip
+    for flags, kw in options:
+        try:
+            parser.add_argument(*flags, **kw)
+        except argparse.ArgumentError:
+            if not tolerant:
+                raise
 
 
 def add_json(parser: argparse.ArgumentParser) -> None:

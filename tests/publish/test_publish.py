@@ -161,3 +161,74 @@ def test_publish_real_assets(assets_dir, tmp_path):
     got = _third_party(tmp_path / "pub", tmp_path)
     assert got["datasets"] == {k: v["clips"] for k, v in res.splits.items()} == got["duckdb"]
     assert got["project_modules"] == []
+
+
+def test_push_to_a_local_fake_hub(curated_small, tmp_path, monkeypatch, capsys):
+    pytest.importorskip("huggingface_hub")
+    from .fake_hub import FakeHub
+
+    monkeypatch.setenv("HF_HUB_DISABLE_TELEMETRY", "1")
+    monkeypatch.setenv("HF_HOME", str(tmp_path / "hf-home"))
+    out = tmp_path / "pub"
+    with FakeHub() as hub:
+        rc = main(["publish", str(curated_small), "--out", str(out), "--push", "me/rigs", "--endpoint", hub.url,
+                   "--token", "hf_fake", "-q"])  # fmt: skip
+        err = capsys.readouterr().err
+        assert rc == 0, (err, hub.requests)
+    assert hub.repos["me/rigs"]["type"] == "dataset"
+    local = sorted(str(p.relative_to(out).as_posix()) for p in out.rglob("*") if p.is_file())
+    assert sorted(hub.files["me/rigs"]) == local
+    assert hub.files["me/rigs"]["README.md"] == (out / "README.md").read_bytes()
+    data = next(p for p in local if p.startswith("data/train-"))
+    assert hub.files["me/rigs"][data] == (out / data).read_bytes()
+    assert hub.card_headers and "configs:" in hub.card_headers[0]["content"]
+    # an unreachable Hub: one line, exit 2, the folder kept
+    rc = main(["publish", str(curated_small), "--out", str(tmp_path / "pub2"), "--push", "me/rigs", "--endpoint",
+               hub.url, "--token", "hf_fake", "-q"])  # fmt: skip
+    err = capsys.readouterr().err
+    assert rc == 2 and "push to me/rigs failed" in err and len(err.strip().splitlines()) == 1
+    assert (tmp_path / "pub2" / "README.md").is_file()
+
+
+def test_contact_sheet_where_previews_exist(curated_small, tmp_path):
+    import shutil
+
+    cur = tmp_path / "cur"
+    shutil.copytree(curated_small, cur)
+    shutil.copy(cur / "report" / "joints.png", cur / "report" / "contact_sheet.png")  # stands in for a render
+    publish(cur, tmp_path / "pub")
+    _, body = _card(tmp_path / "pub")
+    assert "## Contact sheet" in body and "(images/contact_sheet.png)" in body
+    assert (tmp_path / "pub" / "images" / "contact_sheet.png").is_file()
+    _, plain = _card(publish(curated_small, tmp_path / "pub2").out)
+    assert "## Contact sheet" not in plain
+
+
+def test_assets_configuration_makes_characters(curated_small, tmp_path):
+    from mobjaverse.records import row_to_asset, row_to_clip
+    from mobjaverse.rig import asset_for_clip
+    from mobjaverse.writers.gltf import write_gltf
+    from tests.interface_helpers import assert_valid_gltf
+
+    out = tmp_path / "pub"
+    res = publish(curated_small, out, assets=True)
+    head, body = _card(out)
+    assert [c["config_name"] for c in head["configs"]] == ["default", "assets"] and "## Assets" in body
+    assert res.assets and all((out / f).is_file() for f in res.assets)
+    got = _third_party(out, tmp_path)  # the default configuration still loads alone
+    assert got["project_modules"] == []
+    import datasets
+
+    a = datasets.load_dataset(str(out), "assets", split="train", cache_dir=str(tmp_path / "c2"))
+    clips = datasets.load_dataset(str(out), split="train", cache_dir=str(tmp_path / "c2"))
+    used = {r for s in ("train", "val_seen", "val_unseen") for r in
+            datasets.load_dataset(str(out), split=s, cache_dir=str(tmp_path / "c2"))["asset_id"]}
+    have = set(ShardReader(curated_small, "assets").ids)  # skeleton-only clips have no asset row
+    assert set(a["asset_id"]) == used & have and len(a) < len(have)  # only the assets the clips use
+    by_id = {r["asset_id"]: r for r in a}
+    row = clips[0]
+    asset = row_to_asset(by_id[row["asset_id"]])  # the Hub's rows go straight back into the data model
+    clip = row_to_clip(row)
+    p = write_gltf(clip, tmp_path / "char.glb", asset=asset_for_clip(asset, clip))
+    assert_valid_gltf(p)
+    assert json.loads((out / "meta" / "info.json").read_text())["assets"]["assets"] == len(a)
