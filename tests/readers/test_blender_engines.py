@@ -87,10 +87,9 @@ def test_blender_engine_matches_native_frame_by_frame(results, rel):
 
 @pytest.mark.parametrize("name", FBX)
 def test_blender_fbx_matches_ufbx(results, name):
-    """At the file's own key times (its 24 fps) within 1e-4. Between keys (30 fps) the evaluators differ by
-    design, documented in docs/blender.md: Blender's FBX importer drops cubic tangents (it keys the union of
-    key times and interpolates linearly), and it interpolates rotations as quaternions where linear FBX
-    curves interpolate Euler angles (then the difference is bounded by 1e-3 of the extent)."""
+    """At the file's own key times (its 24 fps) and between them (30 fps), within 1e-4 of the extent: the
+    curves are read by the file's rules (cubic tangents, auto slopes, Euler angles interpolated), see
+    ``fbx_curves.py``."""
     from tests.readers.ufbx_reference import evaluate
 
     path = ASSETS / "fbx" / name
@@ -110,11 +109,6 @@ def test_blender_fbx_matches_ufbx(results, name):
         _, p = c.world()
         size = float(np.ptp(ref[0, known], axis=0).max())
         err = np.abs(p[:, known] - ref[:, known]).max(axis=(1, 2)) / size
-        if fps == c.provenance.source_fps:
-            assert err.max() < TOL, f"{c.clip_name} at its keys: {err.max():.2e} of the extent"
-        elif err.max() >= TOL and "CUBIC" not in facts["interpolations"]:
-            # Linear FBX curves interpolate Euler angles; Blender's importer turns each key into a quaternion
-            # and interpolates its components. A by-design difference, second order in the step: bounded.
-            assert err.max() < 1e-3, f"{c.clip_name}: {err.max():.2e} between linear keys, {facts}"
+        assert err.max() < TOL, f"{c.clip_name} at {fps} fps: {err.max():.2e} of the extent ({facts})"
         print(json.dumps({"file": name, "clip": c.clip_name, "fps": fps, "worst": float(err.max()),
                           "interpolations": facts["interpolations"]}))  # fmt: skip

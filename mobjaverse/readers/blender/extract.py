@@ -60,8 +60,8 @@ def reset_scene() -> None:
     lock_down()
 
 
-def open_asset(path: str) -> None:
-    """Load ``path`` into the (empty) scene with the importer its extension selects."""
+def open_asset(path: str, fps: float = 30.0) -> None:
+    """Load ``path`` into the (empty) scene with the importer its extension selects (``fps``: the output rate)."""
     ext = "." + path.rsplit(".", 1)[-1].lower() if "." in path else ""
     kind = IMPORTERS.get(ext)
     if kind is None:
@@ -79,6 +79,7 @@ def open_asset(path: str) -> None:
         import fbx_compat
 
         fbx_compat.patch_fbx_importer()
+        fbx_compat.patch_fbx_curves(fps)
         # anim_offset=0: FBX time 0 is frame 0 (the default shifts the animation by one frame).
         result = bpy.ops.import_scene.fbx(filepath=path, anim_offset=0.0)
     elif kind == "gltf":

@@ -6,11 +6,15 @@ Blender 5.0.1's FBX importer fails on every file that holds a light: its light r
 so the light reader is replaced by one that makes a plain light data-block of the file's name (its object,
 transform and parenting are still created by the importer; only the light's shading settings are not read).
 The patch is applied only when the add-on's own reader would fail, so a fixed add-on is used as it is.
+
+The add-on also reads every animation curve as linear between its keys; :func:`patch_fbx_curves` makes it
+read each curve by the file's own rules at the times the Blender path samples (``fbx_curves.py``).
 """
 
 from __future__ import annotations
 
 import bpy
+import numpy as np
 
 #: FBX ``LightType`` enum -> Blender light type (FBX SDK: 0 point, 1 directional, 2 spot, 3 area, 4 volume).
 _LIGHT_TYPES = {0: "POINT", 1: "SUN", 2: "SPOT", 3: "AREA"}
@@ -54,3 +58,35 @@ def patch_fbx_importer() -> bool:
     read_light._mobjaverse = True
     import_fbx.blen_read_light = read_light
     return True
+
+
+def patch_fbx_curves(fps: float) -> None:
+    """Make the add-on's curve reader return each curve evaluated by FBX rules at its keys and output times.
+
+    ``fps``: the Blender path's output rate for this file (sample times are multiples of ``1 / fps``).
+    """
+    import fbx_curves
+    from io_scene_fbx import import_fbx
+
+    original = getattr(import_fbx.blen_read_animation_curve, "_mobjaverse_original", None)
+    original = original or import_fbx.blen_read_animation_curve
+
+    def read_curve(fbx_curve):
+        times, values = original(fbx_curve)
+        if len(times) < 2:
+            return times, values
+
+        def prop(name):
+            el = import_fbx.elem_find_first(fbx_curve, name)
+            return None if el is None else import_fbx.parray_as_ndarray(import_fbx.elem_prop_first(el))
+
+        raw_times = prop(b"KeyTime")
+        if raw_times is None or len(raw_times) != len(times) or np.any(raw_times != times):
+            return times, values  # the add-on repaired an invalid curve: keep its reading
+        flags, data = fbx_curves.key_attributes(len(times), prop(b"KeyAttrFlags"), prop(b"KeyAttrDataFloat"),
+                                                prop(b"KeyAttrRefCount"))  # fmt: skip
+        at = fbx_curves.sample_times(times, fps)
+        return at, fbx_curves.evaluate(times, values, flags, data, at).astype(values.dtype)
+
+    read_curve._mobjaverse_original = original
+    import_fbx.blen_read_animation_curve = read_curve

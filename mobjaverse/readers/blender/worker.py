@@ -113,7 +113,7 @@ def extract_file(path: str, fps: float, limits: dict) -> tuple[list[dict], dict]
     import mesh
 
     extract.reset_scene()
-    extract.open_asset(path)
+    extract.open_asset(path, fps)
     bpy.context.view_layer.update()
     objects = list(bpy.data.objects)
     armatures = sorted((o for o in objects if o.type == "ARMATURE"), key=lambda o: o.name)
