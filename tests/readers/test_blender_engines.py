@@ -28,6 +28,7 @@ SHARED = ["gltf/Fox.glb", "gltf/SimpleSkin.gltf", "gltf/greenman.glb", "gltf/qua
 #: binary FBX files Blender reads with animation (the others: no_animation, or the rig only, see docs/blender.md)
 FBX = ["maya_kenney_character_7700_binary.fbx", "blender_279_sausage_7400_binary.fbx",
        "maya_game_sausage_7500_binary_wiggle.fbx"]  # fmt: skip
+STILL = "maya_instanced_skin_7700_binary.fbx"  # its take moves mesh instances, no joint
 
 
 @pytest.fixture(scope="module")
@@ -36,7 +37,7 @@ def results(tmp_path_factory):
     if not ASSETS.is_dir():
         pytest.skip(f"real assets folder {ASSETS} is absent")
     fbx = [ASSETS / "fbx" / f for f in FBX]
-    jobs = {30.0: [ASSETS / p for p in SHARED] + fbx, 24.0: fbx}
+    jobs = {30.0: [ASSETS / p for p in SHARED] + fbx + [ASSETS / "fbx" / STILL], 24.0: fbx}
     out = {}
     with BlenderPool(workers=2, timeout_s=300, log_dir=tmp_path_factory.mktemp("blender_logs")) as pool:
         for fps, paths in jobs.items():
@@ -112,3 +113,21 @@ def test_blender_fbx_matches_ufbx(results, name):
         assert err.max() < TOL, f"{c.clip_name} at {fps} fps: {err.max():.2e} of the extent ({facts})"
         print(json.dumps({"file": name, "clip": c.clip_name, "fps": fps, "worst": float(err.max()),
                           "interpolations": facts["interpolations"]}))  # fmt: skip
+
+
+def test_fbx_whose_take_moves_no_joint(results):
+    """``maya_instanced_skin_7700_binary.fbx``: its take animates only the two mesh instances' own transforms.
+    Blender's importer drops those curves and gives the rig without clips; ufbx moves no joint either."""
+    from tests.readers.ufbx_reference import evaluate
+
+    path = ASSETS / "fbx" / STILL
+    if not path.is_file():
+        pytest.skip(f"{path} is absent")
+    result = results[(f"fbx/{STILL}", 30.0)]
+    assert not isinstance(result, Exception), result
+    assert not result.clips and any("not animated" in w for w in result.warnings)
+    joints = list(result.assets[0].skeleton.joint_names)
+    ((pos, known, facts),) = evaluate(path, [("Take 001", joints + ["pCube2"], np.linspace(0.0, 0.8333, 21))])
+    assert known.all() and facts["stack"] == "Take 001"
+    moved = np.abs(pos - pos[0]).max(axis=(0, 2))
+    assert moved[:-1].max() < 1e-9 and moved[-1] > 1e-2  # joints still, the mesh instance moves

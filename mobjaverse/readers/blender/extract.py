@@ -413,12 +413,14 @@ def _prop_actions(props, take: str, n_takes: int) -> list[tuple]:
 
 
 def sample_armature(rig: dict, arm, all_armatures, fps: float, limits: dict, rest_take: bool = False,
-                    nla_timing: bool = False) -> None:  # fmt: skip
+                    nla_timing: bool = False, key_poses: bool = True) -> None:  # fmt: skip
     """Append one clip per take of ``arm``: per frame, every joint's evaluated world matrix and its basis.
 
     ``nla_timing``: a take from an NLA strip plays as the strip does (its start, scale, repeat, reversal),
     for files whose NLA is the author's (``.blend``); importers' NLA stashes (glTF puts every animation's
     strip at frame 1 whatever its first key) are sampled as their actions, on the source's own clock.
+    ``key_poses``: also evaluate the pose at every rotation key (for the formats whose rotations are
+    slerped between keys, ``convert.SLERP_FORMATS``).
 
     ``rest_take``: an armature without takes gets one frame of its pose as loaded, named ``rest`` (what the
     native glTF reader writes for a skin no animation moves: the nodes' own pose).
@@ -481,12 +483,13 @@ def sample_armature(rig: dict, arm, all_armatures, fps: float, limits: dict, res
         frames = frame_grid(start, end, src_fps, fps, limits["max_frames"])
         world, basis = evaluate(frames, True)
         animated, rot = channel_keys(action, prefixes)
-        if timed:  # key frames are the action's, not the scene's: no key table (.blend is Blender's own curves)
-            rot = {}
+        if timed or not key_poses:  # a timed strip's keys are the action's, not the scene's (and .blend is
+            rot = {}  # Blender's own curves): no key table
         for o, a in playing:
             a_set, a_rot = channel_keys(a, {"": prop_index[o.name]})
             animated |= a_set
-            rot.update(a_rot)
+            if key_poses and not timed:
+                rot.update(a_rot)
         key_frames, key_mask = key_table(rot, j_count, start, end, 4 * limits["max_frames"])
         key_world, _ = evaluate(key_frames, False)
         if timed:
@@ -591,7 +594,7 @@ def _hold_first_frames(takes: dict[str, list]) -> None:
     bpy.context.view_layer.update()
 
 
-def sample_objects(rig: dict, fps: float, limits: dict) -> None:
+def sample_objects(rig: dict, fps: float, limits: dict, key_poses: bool = True) -> None:
     """One clip per take (an NLA track name or an action name) over the rig's objects."""
     objs, index = rig["_objects"], rig["_index"]
     saved = {o.name: _props(o) for o in objs}
@@ -610,7 +613,7 @@ def sample_objects(rig: dict, fps: float, limits: dict) -> None:
         for o, action in members:
             a_set, a_rot = channel_keys(action, {"": index[o.name]})
             animated |= a_set
-            rot.update(a_rot)
+            rot.update(a_rot if key_poses else {})
         key_frames, key_mask = key_table(rot, len(rig["joint_names"]), start, end, 4 * limits["max_frames"])
         world, key_world = _evaluate_objects(rig, frames), _evaluate_objects(rig, key_frames)
         rig["clips"].append({"name": take, "action": ",".join(sorted({a.name for _, a in members})),

@@ -130,12 +130,13 @@ def extract_file(path: str, fps: float, limits: dict) -> tuple[list[dict], dict]
     rigs_armature = list(rigs)
     # Sample after every rest-pose mesh is read: sampling changes the objects' animated properties.
     is_gltf = path.lower().endswith((".gltf", ".glb"))
+    key_poses = path.lower().endswith((".gltf", ".glb", ".bvh"))  # the formats slerped between keys
     for rig, arm in rigs:
         extract.sample_armature(rig, arm, armatures, fps, limits, rest_take=is_gltf and rig["mesh"] is not None,
-                                nla_timing=path.lower().endswith(".blend"))  # fmt: skip
+                                nla_timing=path.lower().endswith(".blend"), key_poses=key_poses)  # fmt: skip
     rigs = [r for r, _ in rigs]
     if orig is not None:
-        extract.sample_objects(orig, fps, limits)
+        extract.sample_objects(orig, fps, limits, key_poses=key_poses)
         rigs.append(orig)
     if not rigs:
         n_mesh = sum(o.type == "MESH" for o in objects)
