@@ -43,6 +43,8 @@ def build_scenes(out: Path) -> dict[str, Path]:
     for name in ("hostile", "mesh_only", "two_rigs", "nla_timing", "props"):
         paths[name] = out / f"{name}.blend"
         assert paths[name].is_file()
+    for name in ("nla_timing", "props"):
+        assert (out / f"{name}.fbx").is_file()
     paths["light_rig"] = out / "light_rig.fbx"
     paths["light_rig_stock"] = out / "light_rig_stock_import.txt"
     return paths

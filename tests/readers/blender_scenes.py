@@ -11,6 +11,7 @@ Writes into OUT_DIR:
   starts at frame 21, is scaled by 2 and repeated twice (scene frames 21-61);
 - ``props.blend``: an armature animated as a whole (its object moves) and in its bones, with a cube
   parented to a bone that has an action of its own (scene frames 1-11);
+- ``nla_timing.fbx``, ``props.fbx``: the same two scenes exported by Blender's FBX exporter (baked as played);
 - ``light_rig.fbx``: exported by Blender's FBX exporter: a 2-bone armature with an action, an animated point
   light and a camera; ``light_rig_stock_import.txt`` says how the stock FBX importer fares on it.
 """
@@ -44,6 +45,13 @@ def _animate(obj, bone: str, frames=((1, 0.0), (11, 1.0))):
         pb.rotation_euler = (angle, 0.0, 0.0)
         pb.keyframe_insert("rotation_euler", frame=f)
     obj.animation_data.action.name = f"{obj.name}Action"
+
+
+def _export_fbx(path: str) -> None:
+    """The scene as Blender's FBX exporter bakes it: one take over the scene's frames, as the file plays."""
+    bpy.ops.export_scene.fbx(filepath=path, object_types={"ARMATURE", "MESH", "EMPTY"}, bake_anim=True,
+                             bake_anim_use_all_actions=False, bake_anim_use_nla_strips=False,
+                             bake_anim_force_startend_keying=True, add_leaf_bones=False)  # fmt: skip
 
 
 def _reset():
@@ -84,6 +92,7 @@ def main():
     rig.animation_data.action = None
     bpy.context.scene.frame_start, bpy.context.scene.frame_end = 21, int(strip.frame_end)
     bpy.ops.wm.save_as_mainfile(filepath=f"{out}/nla_timing.blend")
+    _export_fbx(f"{out}/nla_timing.fbx")
 
     _reset()
     rig = _armature("Rig", 2, 0.0)
@@ -105,6 +114,7 @@ def main():
     cube.animation_data.action.name = "PropAction"
     bpy.context.scene.frame_start, bpy.context.scene.frame_end = 1, 11
     bpy.ops.wm.save_as_mainfile(filepath=f"{out}/props.blend")
+    _export_fbx(f"{out}/props.fbx")
 
     _reset()
     _animate(_armature("Rig", 2, 0.0), "Rig_b1")

@@ -37,12 +37,15 @@ def _against_blender(clip, ref: dict, names) -> float:
     return float(np.abs(p[:, js] - theirs).max()) / size
 
 
-def test_nla_strip_keeps_start_scale_and_repeat(pool, scenes, tmp_path):
+@pytest.mark.parametrize("ext", [".blend", ".fbx"])
+def test_nla_strip_keeps_start_scale_and_repeat(pool, scenes, tmp_path, ext):
+    """The .blend plays the strip; the .fbx is Blender's export of it (the exporter bakes the strip)."""
     ref = blender_pose(scenes["nla_timing"], tmp_path / "ref.json")
-    result = ingest(pool, scenes["nla_timing"], fps=24.0)
+    result = ingest(pool, scenes["nla_timing"].with_suffix(ext), fps=24.0)
     (clip,) = result.clips
-    strip = clip.meta["nla_strip"]
-    assert (strip["frame_start"], strip["scale"], strip["repeat"]) == (21.0, 2.0, 2.0)
+    if ext == ".blend":
+        strip = clip.meta["nla_strip"]
+        assert (strip["frame_start"], strip["scale"], strip["repeat"]) == (21.0, 2.0, 2.0)
     # 10 action frames, scaled by 2 and played twice: 40 scene frames from frame 21
     assert clip.meta["source_frame_start"] == 21.0 and clip.motion.num_frames == 41
     assert _against_blender(clip, ref, ["Rig_b0", "Rig_b1"]) < 1e-5
@@ -52,9 +55,12 @@ def test_nla_strip_keeps_start_scale_and_repeat(pool, scenes, tmp_path):
     assert angle[19] > 0.99 and angle[10] == pytest.approx(angle[30], abs=1e-6)
 
 
-def test_prop_under_bone_and_armature_object_motion(pool, scenes, tmp_path):
+@pytest.mark.parametrize("ext", [".blend", ".fbx"])
+def test_prop_under_bone_and_armature_object_motion(pool, scenes, tmp_path, ext):
+    """The .fbx is Blender's export; Blender's FBX importer skips the animation of meshes under an armature,
+    which the Blender path keeps for meshes parented to a bone (``fbx_compat.patch_fbx_bone_props``)."""
     ref = blender_pose(scenes["props"], tmp_path / "ref.json")
-    result = ingest(pool, scenes["props"], fps=24.0)
+    result = ingest(pool, scenes["props"].with_suffix(ext), fps=24.0)
     (a,) = result.assets
     assert a.skeleton.joint_names == ("Rig_b0", "Rig_b1", "Prop")
     assert a.skeleton.parents.tolist() == [-1, 0, 1]

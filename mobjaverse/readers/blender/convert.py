@@ -152,7 +152,8 @@ def _take(k: int, c: int, info: dict, rig: dict, arrays: dict, parents, rest_q, 
         if dev[0] > BASIS_TOLERANCE or dev[1] > BASIS_TOLERANCE:
             warnings.append(
                 f"{rig['name']}/{info['name']}: evaluated pose differs from matrix_basis "
-                f"(constraints, IK or non-inherited transforms); the evaluated pose is kept"
+                f"(constraints, IK, non-inherited transforms or the armature object's own animation); the evaluated "
+                f"pose is kept"
             )
     key_frames = arrays.get(f"rig{k}_clip{c}_key_frames")
     if fmt in SLERP_FORMATS and key_frames is not None and len(key_frames):

@@ -80,6 +80,7 @@ def open_asset(path: str, fps: float = 30.0) -> None:
 
         fbx_compat.patch_fbx_importer()
         fbx_compat.patch_fbx_curves(fps)
+        fbx_compat.patch_fbx_bone_props()
         # anim_offset=0: FBX time 0 is frame 0 (the default shifts the animation by one frame).
         result = bpy.ops.import_scene.fbx(filepath=path, anim_offset=0.0)
     elif kind == "gltf":

@@ -90,3 +90,33 @@ def patch_fbx_curves(fps: float) -> None:
 
     read_curve._mobjaverse_original = original
     import_fbx.blen_read_animation_curve = read_curve
+
+
+def patch_fbx_bone_props() -> None:
+    """Keep the animation of meshes parented to a bone (props), which the add-on skips on purpose.
+
+    The add-on's animation reader ignores every mesh whose parent is an armature, to avoid animating
+    skinned meshes; a mesh parented to a *bone* is a rigid prop whose own curves matter. Around the reader,
+    such meshes are detached from their armature (the reader builds their actions from the FBX transforms,
+    not from the Blender parent) and attached again as they were.
+    """
+    from io_scene_fbx import import_fbx
+
+    original = getattr(import_fbx.blen_read_animations, "_mobjaverse_original", None)
+    original = original or import_fbx.blen_read_animations
+
+    def read_animations(*args, **kwargs):
+        props = [(o, o.parent, o.parent_bone, o.matrix_parent_inverse.copy()) for o in bpy.data.objects
+                 if o.type == "MESH" and o.parent is not None and o.parent.type == "ARMATURE"
+                 and o.parent_type == "BONE"]  # fmt: skip
+        for o, *_ in props:
+            o.parent = None
+        try:
+            return original(*args, **kwargs)
+        finally:
+            for o, parent, bone, inverse in props:
+                o.parent, o.parent_type, o.parent_bone = parent, "BONE", bone
+                o.matrix_parent_inverse = inverse
+
+    read_animations._mobjaverse_original = original
+    import_fbx.blen_read_animations = read_animations
