@@ -184,7 +184,7 @@ def test_object_animation_matches_native_reader(pool, name):
     assert a.meta["rig_kind"] == "objects" and a.skin is not None
     sn = native.assets[0].skeleton
     names = [n for n in a.skeleton.joint_names if n in sn.joint_names]
-    assert len(names) == a.skeleton.num_joints - 1  # all but our virtual scene root
+    assert len(names) == a.skeleton.num_joints  # the virtual scene root is the native reader's "root"
     i_n = [sn.joint_names.index(n) for n in names]
     i_b = [a.skeleton.joint_names.index(n) for n in names]
     size = np.ptp(sn.rest_positions[i_n], axis=0).max()

@@ -28,6 +28,8 @@ SHARED = ["gltf/Fox.glb", "gltf/SimpleSkin.gltf", "gltf/greenman.glb", "gltf/qua
 #: binary FBX files Blender reads with animation (the others: no_animation, or the rig only, see docs/blender.md)
 FBX = ["maya_kenney_character_7700_binary.fbx", "blender_279_sausage_7400_binary.fbx",
        "maya_game_sausage_7500_binary_wiggle.fbx"]  # fmt: skip
+#: scene nodes the native reader makes joints of and the Blender path does not (a light and a camera, static)
+NOT_JOINTS_IN_BLENDER = {"blend/06_parent-inverse-anim.gltf": {"Camera", "Lamp"}}
 STILL = "maya_instanced_skin_7700_binary.fbx"  # its take moves mesh instances, no joint
 
 
@@ -51,6 +53,27 @@ def _cubic_gltf(path) -> bool:
 
     doc = _gltf_json(path)
     return any(s.get("interpolation") == "CUBICSPLINE" for a in doc.get("animations") or [] for s in a["samplers"])
+
+
+def _quat_close(a, b) -> float:
+    """Largest component difference between quaternions, whichever sign they carry."""
+    return float(np.minimum(np.abs(a - b).max(-1), np.abs(a + b).max(-1)).max())
+
+
+def _same_skeleton_columns(rel, cn, cb) -> None:
+    """The skeleton and motion columns of the clip table agree (joint order, frames, local motion)."""
+    sn, sb = cn.skeleton, cb.skeleton
+    if sn.joint_names != sb.joint_names:
+        assert not set(sb.joint_names) - set(sn.joint_names)
+        assert set(sn.joint_names) - set(sb.joint_names) == NOT_JOINTS_IN_BLENDER.get(rel, set())
+        return
+    ext = sn.extent()
+    assert sn.parents.tolist() == sb.parents.tolist()
+    assert (sn.topology_hash, sn.rig_hash) == (sb.topology_hash, sb.rig_hash)
+    assert np.abs(sn.rest_positions - sb.rest_positions).max() / ext < TOL
+    assert _quat_close(sn.rest_rotations, sb.rest_rotations) < TOL
+    assert _quat_close(cn.motion.rotations, cb.motion.rotations) < TOL, cb.clip_name
+    assert np.abs(cn.motion.offsets - cb.motion.offsets).max() / ext < TOL, cb.clip_name
 
 
 def _joint_error(cn, cb) -> np.ndarray:
@@ -81,6 +104,7 @@ def test_blender_engine_matches_native_frame_by_frame(results, rel):
     for cn, cb in zip(native.clips, ours.clips, strict=True):
         assert cn.motion.num_frames == cb.motion.num_frames, cb.clip_name
         worst = max(worst, float(_joint_error(cn, cb).max()))
+        _same_skeleton_columns(rel, cn, cb)
     cubic = rel.endswith((".gltf", ".glb")) and _cubic_gltf(path)
     print(json.dumps({"file": rel, "worst": worst, "cubicspline": cubic}))
     assert worst < TOL, f"{rel}: worst joint error {worst:.2e} of the extent"

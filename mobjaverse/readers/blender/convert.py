@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import os
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -27,6 +28,7 @@ from ...data import Asset, Clip, InvalidData, Mesh, Motion, Provenance, ReadResu
 from ...quat import Z_UP_TO_Y_UP
 from ..base import DEFAULT_LIMITS, IngestError, Limits, asset_id, clip_id, safe_join
 from .clip_rules import gltf_clip_groups, gltf_joint_names
+from .conventions import Convention, bvh_convention, gltf_convention
 from .keys import slerp_between_keys
 
 #: Blender world -> ours: (x, y, z) -> (x, z, -y).
@@ -104,64 +106,108 @@ def _texture(tex: dict, arrays: dict, key: str, source: Path, warnings: list[str
     return TextureRef(uri=str(target.relative_to(base)), mime=tex.get("mime"), name=tex.get("name"))
 
 
-def _rig_mesh(k: int, rig: dict, arrays: dict, j_count: int, source: Path, warnings: list[str]):
+def _rig_mesh(k: int, rig: dict, arrays: dict, j_count: int, source: Path, warnings: list[str], conv=None):
     if f"rig{k}_vertices" not in arrays:
         return None, None
+    joints = arrays[f"rig{k}_skin_joints"]
+    if conv is not None:
+        joints = conv.old_to_new()[joints].astype(joints.dtype)
     verts = arrays[f"rig{k}_vertices"] @ AXES.T
     textures = [_texture(t, arrays, f"rig{k}_tex{i}", source, warnings) for i, t in enumerate(rig["textures"])]
     mesh = Mesh(verts, arrays[f"rig{k}_faces"], arrays.get(f"rig{k}_uvs"), tuple(t for t in textures if t))
-    skin = Skin(arrays[f"rig{k}_skin_joints"], arrays[f"rig{k}_skin_weights"], j_count)
+    skin = Skin(joints, arrays[f"rig{k}_skin_weights"], j_count)
     return mesh, skin
 
 
-def _bvh_units(source: Path, limits: Limits) -> tuple[str, float]:
+def _bvh(source: Path, limits: Limits):
+    """The file as the native BVH reader parses it, and its unit rule (Blender's importer keeps file units)."""
     from ..bvh import auto_unit_scale, parse_bvh
 
     bvh = parse_bvh(source, limits)
     rest = np.zeros((len(bvh.joints), 3))
     for k, jt in enumerate(bvh.joints):
         rest[k] = jt.offset + (rest[jt.parent] if jt.parent >= 0 else 0)
-    return auto_unit_scale(float(np.ptp(rest, axis=0).max()))
+    return bvh, auto_unit_scale(float(np.ptp(rest, axis=0).max()))
 
 
-def _take(k: int, c: int, info: dict, rig: dict, arrays: dict, parents, rest_q, rest_p, rest_s, skeleton,
-          src_fps: float, fps: float, fmt: str, units: str | None, unit_scale: float, limits: Limits, source,
-          warnings: list[str]):  # fmt: skip
+@dataclass
+class _Rig:
+    """One rig in Blender's convention (``parents``, ``rest_*``, old joint order) and the written skeleton."""
+
+    k: int
+    info: dict
+    parents: np.ndarray
+    rest_q: np.ndarray
+    rest_p: np.ndarray  # scaled to metres
+    rest_s: np.ndarray
+    skeleton: Skeleton  # in the native convention when ``conv`` is set
+    conv: Convention | None
+    unit_scale: float
+    units: str | None
+
+
+def _convention(fmt: str, source: Path, rig: dict, names, parents, rest_q, bvh, unit_scale) -> Convention | None:
+    if fmt in ("gltf", "glb"):
+        return gltf_convention(source, names, parents, rig["kind"], rig["virtual_root"])
+    if fmt == "bvh" and bvh is not None:
+        from ..bvh import _unique_names
+
+        return bvh_convention(bvh, _unique_names([jt.name for jt in bvh.joints]), names, parents, rest_q, unit_scale)
+    return None
+
+
+def _to_native(rc: _Rig, p: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    return (p, q) if rc.conv is None else rc.conv.apply(p, q)
+
+
+def _take(rc: _Rig, c: int, info: dict, arrays: dict, src_fps: float, fps: float, fmt: str, limits: Limits,
+          source, warnings: list[str]):  # fmt: skip
     """One take's motion and meta; rotations on LINEAR segments slerped where the format says so."""
+    k, rig, u = rc.k, rc.info, rc.unit_scale
     world = arrays[f"rig{k}_clip{c}_world"]
     if len(world) > limits.max_frames:
         raise IngestError("too_large", f"{len(world)} frames exceeds {limits.max_frames}", source)
     gp, gq, gs = to_ours(world)
-    if np.abs(gs / np.maximum(rest_s, 1e-12) - 1).max() > SCALE_TOLERANCE:
+    if np.abs(gs / np.maximum(rc.rest_s, 1e-12) - 1).max() > SCALE_TOLERANCE:
         warnings.append(f"{rig['name']}/{info['name']}: animated scale dropped")
-    r, o = kinematics.inverse(parents, rest_q, rest_p, gq, gp * unit_scale)
     clip_meta = {"source_frame_start": info["frame_start"], "source_frame_end": info["frame_end"],
                  "start_time_s": info["frame_start"] / src_fps, "action": info["action"],
                  "rig_kind": rig["kind"], "source_fps": src_fps}  # fmt: skip
     if info.get("nla_strip"):
         clip_meta["nla_strip"] = info["nla_strip"]
-    if units is not None:
-        clip_meta.update(units=units, unit_scale=unit_scale, units_auto=True)
+    if rc.units is not None:
+        clip_meta.update(units=rc.units, unit_scale=u, units_auto=True)
     basis = arrays.get(f"rig{k}_clip{c}_basis")
-    if basis is not None:
-        extent = skeleton.extent() / unit_scale
-        nb = int(rig.get("num_bone_joints", len(parents)))  # props under the armature have no pose basis
-        dev = basis_deviation(basis[:, :nb], r[:, :nb], o[:, :nb] / unit_scale, rest_s[:nb], int(rig["virtual_root"]),
+    if basis is not None:  # checked in Blender's own convention, where r is the pose basis
+        r, o = kinematics.inverse(rc.parents, rc.rest_q, rc.rest_p, gq, gp * u)
+        extent = rc.skeleton.extent() / u
+        nb = int(rig.get("num_bone_joints", len(rc.parents)))  # props under the armature have no pose basis
+        dev = basis_deviation(basis[:, :nb], r[:, :nb], o[:, :nb] / u, rc.rest_s[:nb], int(rig["virtual_root"]),
                               extent)  # fmt: skip
         clip_meta.update(basis_rotation_dev_rad=dev[0], basis_offset_dev=dev[1])
         if dev[0] > BASIS_TOLERANCE or dev[1] > BASIS_TOLERANCE:
             warnings.append(
-                f"{rig['name']}/{info['name']}: evaluated pose differs from matrix_basis "
-                f"(constraints, IK, non-inherited transforms or the armature object's own animation); the evaluated "
-                f"pose is kept"
+                f"{rig['name']}/{info['name']}: evaluated pose differs from matrix_basis (constraints, IK, "
+                f"non-inherited transforms or the armature object's own animation); the evaluated pose is kept"
             )
+    s = rc.skeleton
+    gp, gq = _to_native(rc, gp * u, gq)
+    r, o = kinematics.inverse(s.parents, s.rest_rotations, s.rest_positions, gq, gp)
     key_frames = arrays.get(f"rig{k}_clip{c}_key_frames")
     if fmt in SLERP_FORMATS and key_frames is not None and len(key_frames):
         kp, kq, _ = to_ours(arrays[f"rig{k}_clip{c}_key_world"])
-        key_r, _ = kinematics.inverse(parents, rest_q, rest_p, kq, kp * unit_scale)
+        kp, kq = _to_native(rc, kp * u, kq)
+        key_r, _ = kinematics.inverse(s.parents, s.rest_rotations, s.rest_positions, kq, kp)
+        mask = arrays[f"rig{k}_clip{c}_key_mask"]
+        if rc.conv is not None:
+            mask = np.where(rc.conv.perm[None, :] >= 0, mask[:, np.maximum(rc.conv.perm, 0)], 0)
         clip_meta["slerped_samples"] = slerp_between_keys(r, arrays[f"rig{k}_clip{c}_frames"], key_r, key_frames,
-                                                          arrays[f"rig{k}_clip{c}_key_mask"])  # fmt: skip
-    return info["name"], Motion(fps, quat.normalize(r), o), clip_meta, set(info.get("animated", []))
+                                                          mask)  # fmt: skip
+    animated = set(info.get("animated", []))
+    if rc.conv is not None:
+        new = rc.conv.old_to_new()
+        animated = {int(new[j]) for j in animated if j < len(new) and new[j] >= 0}
+    return info["name"], Motion(fps, quat.normalize(r), o), clip_meta, animated
 
 
 def _group(source: Path, fmt: str, takes: list) -> list[tuple[str, Motion, dict]]:
@@ -207,8 +253,8 @@ def convert(arrays: dict, meta: dict, source: str | os.PathLike, sha256: str, fp
     rigs = meta["rigs"]
     src_fps = float(meta["scene_fps"])
     prov = Provenance(str(source), sha256, fmt, source_fps=src_fps)
-    # BVH: the native reader's unit rule (Blender's importer keeps the file's units)
-    units, unit_scale = _bvh_units(source, limits) if fmt == "bvh" else (None, 1.0)
+    # BVH: the native reader's parse, for its unit rule and skeleton convention
+    bvh, (units, unit_scale) = _bvh(source, limits) if fmt == "bvh" else (None, (None, 1.0))
     try:
         for k, rig in enumerate(rigs):
             warnings.extend(rig.get("warnings", []))
@@ -221,16 +267,21 @@ def convert(arrays: dict, meta: dict, source: str | os.PathLike, sha256: str, fp
             names = tuple(rig["joint_names"])
             if fmt in ("gltf", "glb"):
                 names = gltf_joint_names(source, names)
-            skeleton = Skeleton(parents, rest_q, rest_p * unit_scale, names)
-            mesh, skin = _rig_mesh(k, rig, arrays, skeleton.num_joints, source, warnings)
+            conv = _convention(fmt, source, rig, names, parents, rest_q, bvh, unit_scale)
+            if conv is None:
+                skeleton = Skeleton(parents, rest_q, rest_p * unit_scale, names)
+            else:
+                p_native, q_native = conv.apply(rest_p * unit_scale, rest_q)
+                skeleton = Skeleton(conv.parents, quat.normalize(q_native), p_native, conv.names)
+            mesh, skin = _rig_mesh(k, rig, arrays, skeleton.num_joints, source, warnings, conv)
             aid = asset_id(sha256, k, len(rigs))
             n_before = len(result.clips)
             asset_meta = {"rig_kind": rig["kind"], "rig_name": rig["name"], "virtual_root": rig["virtual_root"],
                           "blender": meta.get("blender"), "mesh_objects": rig.get("mesh_objects", [])}  # fmt: skip
             result.assets.append(Asset(aid, skeleton, prov, mesh, skin, asset_meta))
             weight = None if skin is None else skin.joint_weight
-            takes = [_take(k, c, info, rig, arrays, parents, rest_q, rest_p * unit_scale, rest_s, skeleton,
-                           src_fps, fps, fmt, units, unit_scale, limits, source, warnings)
+            rc = _Rig(k, rig, parents, rest_q, rest_p * unit_scale, rest_s, skeleton, conv, unit_scale, units)
+            takes = [_take(rc, c, info, arrays, src_fps, fps, fmt, limits, source, warnings)
                      for c, info in enumerate(rig["clips"])]  # fmt: skip
             for name, motion, clip_meta in _group(source, fmt, takes):
                 result.clips.append(Clip(clip_id(aid, len(result.clips) - n_before), aid, name, skeleton, motion,
