@@ -28,6 +28,9 @@ SHARED = ["gltf/Fox.glb", "gltf/SimpleSkin.gltf", "gltf/greenman.glb", "gltf/qua
 #: binary FBX files Blender reads with animation (the others: no_animation, or the rig only, see docs/blender.md)
 FBX = ["maya_kenney_character_7700_binary.fbx", "blender_279_sausage_7400_binary.fbx",
        "maya_game_sausage_7500_binary_wiggle.fbx"]  # fmt: skip
+#: scene nodes the native reader makes joints of and the Blender path does not (a light and a camera, static)
+NOT_JOINTS_IN_BLENDER = {"blend/06_parent-inverse-anim.gltf": {"Camera", "Lamp"}}
+STILL = "maya_instanced_skin_7700_binary.fbx"  # its take moves mesh instances, no joint
 
 
 @pytest.fixture(scope="module")
@@ -36,7 +39,7 @@ def results(tmp_path_factory):
     if not ASSETS.is_dir():
         pytest.skip(f"real assets folder {ASSETS} is absent")
     fbx = [ASSETS / "fbx" / f for f in FBX]
-    jobs = {30.0: [ASSETS / p for p in SHARED] + fbx, 24.0: fbx}
+    jobs = {30.0: [ASSETS / p for p in SHARED] + fbx + [ASSETS / "fbx" / STILL], 24.0: fbx}
     out = {}
     with BlenderPool(workers=2, timeout_s=300, log_dir=tmp_path_factory.mktemp("blender_logs")) as pool:
         for fps, paths in jobs.items():
@@ -50,6 +53,27 @@ def _cubic_gltf(path) -> bool:
 
     doc = _gltf_json(path)
     return any(s.get("interpolation") == "CUBICSPLINE" for a in doc.get("animations") or [] for s in a["samplers"])
+
+
+def _quat_close(a, b) -> float:
+    """Largest component difference between quaternions, whichever sign they carry."""
+    return float(np.minimum(np.abs(a - b).max(-1), np.abs(a + b).max(-1)).max())
+
+
+def _same_skeleton_columns(rel, cn, cb) -> None:
+    """The skeleton and motion columns of the clip table agree (joint order, frames, local motion)."""
+    sn, sb = cn.skeleton, cb.skeleton
+    if sn.joint_names != sb.joint_names:
+        assert not set(sb.joint_names) - set(sn.joint_names)
+        assert set(sn.joint_names) - set(sb.joint_names) == NOT_JOINTS_IN_BLENDER.get(rel, set())
+        return
+    ext = sn.extent()
+    assert sn.parents.tolist() == sb.parents.tolist()
+    assert (sn.topology_hash, sn.rig_hash) == (sb.topology_hash, sb.rig_hash)
+    assert np.abs(sn.rest_positions - sb.rest_positions).max() / ext < TOL
+    assert _quat_close(sn.rest_rotations, sb.rest_rotations) < TOL
+    assert _quat_close(cn.motion.rotations, cb.motion.rotations) < TOL, cb.clip_name
+    assert np.abs(cn.motion.offsets - cb.motion.offsets).max() / ext < TOL, cb.clip_name
 
 
 def _joint_error(cn, cb) -> np.ndarray:
@@ -80,6 +104,7 @@ def test_blender_engine_matches_native_frame_by_frame(results, rel):
     for cn, cb in zip(native.clips, ours.clips, strict=True):
         assert cn.motion.num_frames == cb.motion.num_frames, cb.clip_name
         worst = max(worst, float(_joint_error(cn, cb).max()))
+        _same_skeleton_columns(rel, cn, cb)
     cubic = rel.endswith((".gltf", ".glb")) and _cubic_gltf(path)
     print(json.dumps({"file": rel, "worst": worst, "cubicspline": cubic}))
     assert worst < TOL, f"{rel}: worst joint error {worst:.2e} of the extent"
@@ -87,10 +112,9 @@ def test_blender_engine_matches_native_frame_by_frame(results, rel):
 
 @pytest.mark.parametrize("name", FBX)
 def test_blender_fbx_matches_ufbx(results, name):
-    """At the file's own key times (its 24 fps) within 1e-4. Between keys (30 fps) the evaluators differ by
-    design, documented in docs/blender.md: Blender's FBX importer drops cubic tangents (it keys the union of
-    key times and interpolates linearly), and it interpolates rotations as quaternions where linear FBX
-    curves interpolate Euler angles (then the difference is bounded by 1e-3 of the extent)."""
+    """At the file's own key times (its 24 fps) and between them (30 fps), within 1e-4 of the extent: the
+    curves are read by the file's rules (cubic tangents, auto slopes, Euler angles interpolated), see
+    ``fbx_curves.py``."""
     from tests.readers.ufbx_reference import evaluate
 
     path = ASSETS / "fbx" / name
@@ -110,11 +134,24 @@ def test_blender_fbx_matches_ufbx(results, name):
         _, p = c.world()
         size = float(np.ptp(ref[0, known], axis=0).max())
         err = np.abs(p[:, known] - ref[:, known]).max(axis=(1, 2)) / size
-        if fps == c.provenance.source_fps:
-            assert err.max() < TOL, f"{c.clip_name} at its keys: {err.max():.2e} of the extent"
-        elif err.max() >= TOL and "CUBIC" not in facts["interpolations"]:
-            # Linear FBX curves interpolate Euler angles; Blender's importer turns each key into a quaternion
-            # and interpolates its components. A by-design difference, second order in the step: bounded.
-            assert err.max() < 1e-3, f"{c.clip_name}: {err.max():.2e} between linear keys, {facts}"
+        assert err.max() < TOL, f"{c.clip_name} at {fps} fps: {err.max():.2e} of the extent ({facts})"
         print(json.dumps({"file": name, "clip": c.clip_name, "fps": fps, "worst": float(err.max()),
                           "interpolations": facts["interpolations"]}))  # fmt: skip
+
+
+def test_fbx_whose_take_moves_no_joint(results):
+    """``maya_instanced_skin_7700_binary.fbx``: its take animates only the two mesh instances' own transforms.
+    Blender's importer drops those curves and gives the rig without clips; ufbx moves no joint either."""
+    from tests.readers.ufbx_reference import evaluate
+
+    path = ASSETS / "fbx" / STILL
+    if not path.is_file():
+        pytest.skip(f"{path} is absent")
+    result = results[(f"fbx/{STILL}", 30.0)]
+    assert not isinstance(result, Exception), result
+    assert not result.clips and any("not animated" in w for w in result.warnings)
+    joints = list(result.assets[0].skeleton.joint_names)
+    ((pos, known, facts),) = evaluate(path, [("Take 001", joints + ["pCube2"], np.linspace(0.0, 0.8333, 21))])
+    assert known.all() and facts["stack"] == "Take 001"
+    moved = np.abs(pos - pos[0]).max(axis=(0, 2))
+    assert moved[:-1].max() < 1e-9 and moved[-1] > 1e-2  # joints still, the mesh instance moves
