@@ -17,7 +17,13 @@ $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q torch==$(TORCH_VERSION)
-	$(PY) -m pip install -q -e '.[torch,usd,pipeline,dev]'
+	@# CPU rendering (the render extra's pyrender on OSMesa) needs Debian's libosmesa6: installed when missing, as root.
+	@if ! ldconfig -p 2>/dev/null | grep -q libOSMesa; then \
+		if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then apt-get update -qq && apt-get install -y -qq libosmesa6; \
+		else echo "libosmesa6 is missing: install it (apt-get install -y libosmesa6) for CPU rendering"; fi; fi
+	$(PY) -m pip install -q -e '.[torch,usd,pipeline,render,dev]'
+	@# pyrender pins PyOpenGL 3.1.0, which cannot load OSMesa or EGL: a second pip command lifts it.
+	$(PY) -m pip install -q 'PyOpenGL>=3.1.5'
 	touch $@
 
 install: $(VENV)/.installed

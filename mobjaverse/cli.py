@@ -3,6 +3,7 @@
     mobjaverse ingest PATH... --out DIR [--fps 30] [--workers N] [--engine auto|native|blender]
     mobjaverse info DIR
     mobjaverse failures DIR
+    mobjaverse render DATASET [--clips IDS] --out DIR [--views 4] [--frames 8] [--size 512] [--backend pyrender]
 """
 
 from __future__ import annotations
@@ -49,6 +50,12 @@ def _failures(args: argparse.Namespace) -> int:
     return 0
 
 
+def _render(args: argparse.Namespace) -> int:
+    from .render.cli import run
+
+    return run(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="mobjaverse", description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("-v", "--verbose", action="count", default=0, help="more logging (-vv for debug)")
@@ -74,6 +81,9 @@ def build_parser() -> argparse.ArgumentParser:
     fail = sub.add_parser("failures", help="list the files that failed to ingest, with reasons")
     fail.add_argument("dir", type=Path)
     fail.set_defaults(func=_failures)
+    from .render.cli import add_parser as _add_render_parser
+
+    _add_render_parser(sub, _render)
     _add_plugin_commands(sub)
     return p
 
