@@ -121,29 +121,53 @@ def test_rig_without_mesh_renders_as_bone_capsules_with_skeleton(backend):
     assert red.sum() > 20  # the bones of the overlay
 
 
-def test_texture_is_used_and_uv_origin_respected(backend):
-    clip, asset = generated(5)
-    n = len(asset.mesh.vertices)
-    img = np.zeros((8, 8, 3), np.uint8)
-    img[:4] = (250, 20, 20)  # top half red
-    img[4:] = (20, 20, 250)  # bottom half blue
+def two_colour_asset(asset: Asset, origin: str) -> Asset:
+    """``asset`` with a texture whose top half is red and bottom half blue, every UV at v = 0.2 from ``origin``."""
     from io import BytesIO
 
     from PIL import Image
 
     from mobjaverse.data import TextureRef
 
+    img = np.zeros((8, 8, 3), np.uint8)
+    img[:4] = (250, 20, 20)
+    img[4:] = (20, 20, 250)
     buf = BytesIO()
     Image.fromarray(img).save(buf, format="PNG")
-    uv = np.tile([[0.5, 0.2]], (n, 1)).astype(np.float32)  # v = 0.2 from the top (glTF) is the red half
+    uv = np.tile([[0.5, 0.2]], (len(asset.mesh.vertices), 1)).astype(np.float32)
     mesh = Mesh(asset.mesh.vertices, asset.mesh.faces, uv, (TextureRef(data=buf.getvalue(), mime="image/png"),))
+    return Asset(asset.asset_id, asset.skeleton, asset.provenance, mesh, asset.skin, {"uv_origin": origin})
+
+
+def dominant_channel(res) -> float:
+    px = res.rgb[res.mask].astype(int)
+    return np.bincount(np.argmax(px, axis=1), minlength=3) / len(px)
+
+
+def test_texture_is_used_and_uv_origin_respected(backend):
+    clip, asset = generated(5)
     opts = RenderOptions(views=1, frames=1, size=64, mask=True)
-    for origin, want in (("top_left", 0), ("bottom_left", 2)):
-        a = Asset(asset.asset_id, asset.skeleton, asset.provenance, mesh, asset.skin, {"uv_origin": origin})
-        res = render_clip(clip, a, opts, backend)
+    for origin, want in (("top_left", 0), ("bottom_left", 2)):  # v = 0.2 from the top is red, from the bottom blue
+        res = render_clip(clip, two_colour_asset(asset, origin), opts, backend)
         assert res.textured
-        px = res.rgb[res.mask].astype(int)
-        assert np.mean(np.argmax(px, axis=1) == want) > 0.9
+        assert dominant_channel(res)[want] > 0.9
+
+
+@pytest.mark.blender
+def test_workbench_backend_agrees_with_pyrender(backend):
+    from mobjaverse.readers.blender.pool import blender_python
+
+    if blender_python() is None:
+        pytest.skip("the Blender environment (.venv-blender) is absent")
+    clip, asset = generated(3)
+    opts = RenderOptions(views=3, frames=2, size=128, mask=True)
+    with get_backend("workbench") as wb:
+        a = render_clip(clip, asset, opts, wb)
+        textured = render_clip(clip, two_colour_asset(asset, "top_left"), opts.replace(views=1), wb)
+    b = render_clip(clip, asset, opts, backend)
+    assert a.backend == "workbench" and a.rgb.shape == b.rgb.shape
+    assert (a.mask & b.mask).sum() / (a.mask | b.mask).sum() > 0.95  # the same cameras see the same silhouette
+    assert textured.textured and dominant_channel(textured)[0] > 0.9
 
 
 def test_outputs_sheet_preview_and_metadata(tmp_path, backend):
