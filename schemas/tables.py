@@ -128,6 +128,26 @@ FAILURES_SCHEMA = _schema(
 
 SCHEMAS = {"clips": CLIP_SCHEMA, "assets": ASSET_SCHEMA, "decisions": DECISIONS_SCHEMA, "failures": FAILURES_SCHEMA}
 
+VLM_VERDICTS_SCHEMA = _schema(
+    "vlm_verdicts",
+    [
+        _f("clip_id", pa.string(), "the clip judged"),
+        _f("judge", pa.string(), "judge kind: offline (heuristic) or openai (an OpenAI-compatible server)"),
+        _f("model", pa.string(), "model name the server was asked for, or the heuristic's version"),
+        _f("prompt_version", pa.string(), "prompt name and hash (or heuristic thresholds); part of the cache key"),
+        _f("label", pa.string(), "dynamic_meaningful, static_or_broken or vlm_unparseable"),
+        _f("confidence", pa.float64(), "the judge's confidence in [0, 1]", nullable=True),
+        _f("rationale", pa.string(), "the judge's one-sentence reason"),
+        _f("category", pa.string(), "body plan the judge named (one of the eight), when it named one", nullable=True),
+        _f("raw_answer", pa.string(), "the model's reply text (truncated), for audits", nullable=True),
+        _f("attempts", pa.int32(), "answers asked for (a malformed answer is asked again)"),
+        _f("elapsed_s", pa.float64(), "seconds spent on this clip, retries included"),
+        _f("created_at", pa.timestamp("us", tz="UTC"), "when the verdict was made"),
+        _f("metrics", pa.map_(pa.string(), pa.float64()), "numbers behind the verdict (the offline judge's features)"),
+    ],
+)
+SCHEMAS["vlm_verdicts"] = VLM_VERDICTS_SCHEMA
+
 
 def describe(schema: pa.Schema) -> str:
     """Markdown table of a schema's columns and their documentation."""

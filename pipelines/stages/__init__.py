@@ -12,3 +12,7 @@ REGISTRY: dict[str, str] = {
     "split": "pipelines.stages.split:Split",
     "stats": "pipelines.stages.stats:Stats",
 }
+# Rendering-based stages (issue 9): the VLM filter, texture binding and the per-clip previews.
+REGISTRY["vlm_filter"] = "pipelines.stages.vlm_filter:VlmFilter"
+REGISTRY["bind_textures"] = "pipelines.stages.bind_textures:BindTextures"
+REGISTRY["render"] = "pipelines.stages.render:RenderPreviews"
