@@ -11,6 +11,11 @@ PIPELINE_RUN = $(PY) -m pipelines run --config $(PIPELINE_CONFIG) --input $(DATA
 	--workers $(PIPELINE_WORKERS) $(if $(SCHEDULER),--scheduler $(SCHEDULER))
 PIPELINE_STAGES := validate_tree prune_zero_weight_leaves collapse_pseudo_roots merge_static_frames standardise \
 	categories dedupe split stats
+# The rendering stages (docs/render.md, docs/vlm.md): `make render`, `make vlm-filter`, `make bind-textures`.
+PIPELINE_STAGES += vlm_filter bind_textures render
+.PHONY: vlm-filter bind-textures
+vlm-filter: vlm_filter
+bind-textures: bind_textures
 
 .PHONY: curate report $(PIPELINE_STAGES)
 

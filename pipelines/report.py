@@ -106,6 +106,7 @@ def collect(run_dir: str | os.PathLike, clips_dir: str | os.PathLike | None = No
         "formats": dict(sorted(Counter(r["source_format"] for r in rows).items())),
         "stages": stages,
         "ingest_failures": dict(sorted(failures.items())),
+        **render_summary(run_dir, clips_dir),
     }  # fmt: skip
 
 
@@ -190,6 +191,7 @@ def to_markdown(data: dict[str, Any], plots: list[str] = ()) -> str:
     L += ["", "## Joint-count histogram", "", "| joints | clips |", "|---|---:|"]
     L += [f"| {k} | {v} |" for k, v in data["joints"]["histogram"].items()]
     L += ["", "Source formats: " + (", ".join(f"{k}: {v}" for k, v in data["formats"].items()) or "-")]
+    L += render_markdown(data)
     if plots:
         L += ["", "## Plots", ""] + [f"![{p[:-4]}]({p})" for p in plots]
     return "\n".join(L) + "\n"
@@ -203,9 +205,93 @@ def write_report(run_dir: str | os.PathLike, clips_dir: str | os.PathLike | None
     out.mkdir(parents=True, exist_ok=True)
     data = collect(run_dir, clips_dir)
     made = _plots(data, out) if plots else []
+    data["category_sheets"] = category_sheets(run_dir, data, out)
     write_json_atomic(out / "report.json", data)
     md = out / "report.md"
     tmp = out / ".report.md.tmp"
     tmp.write_text(to_markdown(data, made))
     os.replace(tmp, md)
     return md
+
+
+# -- renders: VLM verdict counts and one contact sheet per category (issue 9) ----------------------------
+SHEET_CLIPS = 6
+
+
+def render_summary(run_dir: Path, clips_dir: Path) -> dict[str, Any]:
+    """``vlm``: verdict counts per judge and label (the verdict table), and per label among the curated clips;
+    ``previews``: category -> the preview folders of its curated clips (from ``meta["preview"]``)."""
+    import json
+
+    from .vlm.store import read_verdicts
+
+    by_judge: dict[str, Counter] = defaultdict(Counter)
+    for v in read_verdicts(run_dir / "vlm_verdicts"):
+        by_judge[f"{v.judge} ({v.model})"][v.label] += 1
+    curated: Counter = Counter()
+    review = 0
+    previews: dict[str, list[str]] = defaultdict(list)
+    for r in _table_rows(clips_dir, "clips", ["category", "meta_json"]):
+        meta = json.loads(r["meta_json"]) if r.get("meta_json") else {}
+        if "vlm" in meta:
+            curated[meta["vlm"].get("label", "?")] += 1
+        review += bool(meta.get("needs_review"))
+        if meta.get("preview"):
+            previews[r["category"] or "unlabelled"].append(meta["preview"])
+    return {"vlm": {"verdicts": {k: dict(sorted(v.items())) for k, v in sorted(by_judge.items())},
+                    "curated_clips": dict(sorted(curated.items())), "needs_review": review},
+            "previews": {k: sorted(v) for k, v in sorted(previews.items())}}  # fmt: skip
+
+
+def category_sheets(run_dir: Path, data: dict[str, Any], out: Path, per_category: int = SHEET_CLIPS) -> dict[str, str]:
+    """``report/sheets/<category>.png``: the first view's strip of up to ``per_category`` clips per category."""
+    from PIL import Image, ImageDraw
+
+    made = {}
+    (out / "sheets").mkdir(parents=True, exist_ok=True)
+    for cat, folders in data.get("previews", {}).items():
+        strips = []
+        for rel in folders[:per_category]:
+            f = run_dir / rel / "contact_sheet.png"
+            info = run_dir / rel / "render.json"
+            if not f.is_file() or not info.is_file():
+                continue
+            with Image.open(f) as im:
+                sheet = im.convert("RGB")
+            views = max(1, len(read_json(info)["cameras"]))
+            row = sheet.crop((0, 0, sheet.width, sheet.height // views))  # the first view, every frame
+            row = row.resize((960, max(1, round(row.height * 960 / row.width))))
+            d = ImageDraw.Draw(row)
+            d.text((6, 4), Path(rel).name.replace("__", "/"), fill=(40, 40, 40))
+            strips.append(row)
+        if not strips:
+            continue
+        canvas = Image.new("RGB", (960, sum(s.height for s in strips)), (255, 255, 255))
+        y = 0
+        for st in strips:
+            canvas.paste(st, (0, y))
+            y += st.height
+        name = f"sheets/{cat}.png"
+        tmp = out / f"sheets/.{cat}.png.tmp"
+        canvas.save(tmp, format="PNG")
+        os.replace(tmp, out / name)
+        made[cat] = name
+    return made
+
+
+def render_markdown(data: dict[str, Any]) -> list[str]:
+    L = []
+    vlm = data.get("vlm") or {}
+    if vlm.get("verdicts"):
+        L += ["", "## VLM verdicts", "", "| judge | label | clips |", "|---|---|---:|"]
+        for judge, counts in vlm["verdicts"].items():
+            L += [f"| {judge} | {label} | {n} |" for label, n in counts.items()]
+        L += ["", "Curated clips by verdict: " + (", ".join(f"{k}: {v}" for k, v in vlm["curated_clips"].items())
+                                                 or "-") + f"; sent to review: {vlm['needs_review']}"]  # fmt: skip
+    if data.get("previews"):
+        L += ["", "## Contact sheets per category", ""]
+        for cat, folders in data["previews"].items():
+            L.append(f"- **{cat}** ({len(folders)} clips): " + ", ".join(f"[{Path(p).name}](../{p}/preview.mp4)"
+                                                                        for p in folders[:SHEET_CLIPS]))  # fmt: skip
+            L.append(f"  ![{cat}](sheets/{cat}.png)")
+    return L

@@ -1,4 +1,5 @@
-# The default curation pipeline: the paper's Sec. 3.1 stages 1 and 2, then dedupe, categories, splits, stats.
+# The default curation pipeline: the paper's Sec. 3.1 stages 1 and 2, the VLM filter (stage 3), then dedupe,
+# categories, splits, texture binding (stage 5), previews and stats.
 # Every option is documented in the stage's module (pipelines/stages/<module>.py) and in docs/pipeline.md.
 description: Mobjaverse curation (kinematic-tree validation, motion standardisation, splits, statistics)
 rows_per_task: 256            # a task is a run of row groups of one shard holding at least this many clips
@@ -28,6 +29,14 @@ stages:
     bbox: joints              # joints | mesh (skinned mesh of the asset, over all frames)
     heading: auto             # auto | trajectory | root | none
     min_travel: 0.1
+  - stage: vlm_filter        # the paper's stage 3: renders K views x M frames and asks a judge (docs/vlm.md)
+    judge: offline            # offline (a documented heuristic) | openai (any OpenAI-compatible server)
+    judge_options: {}         # openai: base_url, model, api_key_env, concurrency, timeout_s, request_budget, ...
+    views: 4
+    frames: 4
+    size: 192
+    backend: pyrender         # pyrender (OSMesa on CPU, EGL on GPU) | workbench (Blender)
+    min_drop_confidence: 0.0  # static_or_broken verdicts below this confidence are kept and sent to review
   - stage: categories        # a documented heuristic where metadata has no label: see pipelines/stages/categories.py
     ground_tol: 0.15          # leaves this close to the lowest joint (fraction of extent) are feet
     foot_span: 3              # feet this few bones apart are one foot
@@ -40,5 +49,15 @@ stages:
     val_fraction: 0.05        # half val_seen, half val_unseen
     seed: 0
     min_per_split: 1
+  - stage: bind_textures     # the paper's stage 5: a texture for assets whose texture is missing or poor
+    binder: procedural        # procedural (per-part colours from the skin weights) | http (a service)
+    binder_options: {}        # http: endpoint, model, api_key_env, timeout_s, max_retries
+    min_side: 64              # textures smaller than this (pixels) are poor
+    flat_std: 2.0             # ... and so are single flat colours
+  - stage: render            # previews of every curated clip: <curated>/renders/<clip>/ (docs/render.md)
+    views: 4
+    frames: 8
+    size: 256
+    video: mp4                # mp4 | gif | none
   - stage: stats
     plots: true
