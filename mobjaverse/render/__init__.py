@@ -16,7 +16,16 @@ drawn), :mod:`.renderer` (the interface), :mod:`.pyrender_backend`, :mod:`.workb
 from .cameras import Camera, fit_cameras
 from .output import clip_folder, contact_sheet, write_outputs
 from .posing import Geometry, frame_indices, match_asset, pose_clip
-from .renderer import BACKENDS, Backend, RenderOptions, RenderResult, get_backend, render_clip, render_geometry
+from .renderer import (
+                       BACKENDS,
+                       Backend,
+                       RenderOptions,
+                       RenderResult,
+                       get_backend,
+                       render_clip,
+                       render_geometry,
+                       shared_backend,
+)
 
 __all__ = [
     "BACKENDS",
@@ -34,5 +43,6 @@ __all__ = [
     "pose_clip",
     "render_clip",
     "render_geometry",
+    "shared_backend",
     "write_outputs",
 ]

@@ -3,7 +3,8 @@
 * An asset with a mesh and a skin is posed by linear-blend skinning (:func:`mobjaverse.kinematics.
   linear_blend_skin`) at every rendered frame.
 * A rig without a skinned mesh (mocap, bare skeletons, rigid hierarchies) is drawn as bone capsules: a
-  cylinder along each bone, bound rigidly to the bone's parent joint, and a ball at every joint.
+  cylinder along each bone, bound rigidly to the bone's parent joint, a ball at every joint, and a short
+  nose on every leaf (along its rest +Y) so that a leaf's, or a single joint's, turning shows.
 * A curated clip may have lost joints (pruned, collapsed) and been standardised: :func:`match_asset` moves
   the asset's skin onto the clip's joints (weights of removed joints go to the nearest kept ancestor, the
   rule ``clip.meta["source_joints"]`` records) and applies the clip's standardisation to the mesh.
@@ -209,6 +210,12 @@ def capsule_rig(clip: Clip, radius: float | None = None, joints_world: np.ndarra
         if par >= 0 and np.linalg.norm(p[j] - p[par]) > 1e-6 * s.extent():
             v, f = _tube(p[par], p[j], r)
             verts.append(v), faces.append(f + n), owner.append(np.full(len(v), par))
+            n += len(v)
+        if not any(s.parents[k] == j for k in range(j + 1, s.num_joints)):
+            # a leaf gets a short nose along its rest orientation's +Y, so that its turning shows
+            tip = p[j] + quat.rotate(s.rest_rotations[j].astype(np.float64), np.array([0.0, 3.0 * r, 0.0]))
+            v, f = _tube(p[j], tip, 0.6 * r)
+            verts.append(v), faces.append(f + n), owner.append(np.full(len(v), j))
             n += len(v)
     joints = np.concatenate(owner)[:, None]
     mesh = Mesh(np.concatenate(verts), np.concatenate(faces))

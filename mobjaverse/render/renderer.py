@@ -110,6 +110,24 @@ def get_backend(name: str = "pyrender", **kwargs) -> Backend:
     return getattr(import_module(module), cls)(**kwargs)
 
 
+_SHARED: dict[str, Backend] = {}
+
+
+def shared_backend(name: str = "pyrender") -> Backend:
+    """One backend per process and name, opened on first use and closed at exit.
+
+    Opening a backend is the slow part (a GL context and its shaders, or a Blender worker: seconds), so
+    pipeline stages, which are built once per task, share one per worker process. Never close it yourself.
+    """
+    b = _SHARED.get(name)
+    if b is None:
+        import atexit
+
+        b = _SHARED[name] = get_backend(name)
+        atexit.register(b.close)
+    return b
+
+
 def cameras_for(geometry: Geometry, options: RenderOptions) -> list[Camera]:
     """The K cameras of ``options`` fitted to the clip (the ring turned by the seeded jitter, if any)."""
     az = options.azimuth_deg

@@ -1,16 +1,19 @@
 """Texture binding (the paper's Sec. 3.1, stage 5): give assets with a missing or poor texture a new one.
 
-Runs once over the curated clips' assets (``streams = False``): each asset that a clip of the stage's input
-uses and that has a mesh is judged by :func:`pipelines.textures.quality.texture_problem`; when the problem
-is one of ``bind`` (default: every problem) a :class:`~pipelines.textures.binders.TextureBinder` makes a
-texture and UVs for it (``binder: procedural`` offline by default, or ``http`` for a service; the views it
-gets are renders of the asset's first clip). The asset table is written anew in the stage folder
-(``assets/``, every asset of the ingest, the bound ones replaced), never changed in place; a bound asset's
-``meta["texture_binding"]`` records the binder, model, time and the problem it fixed, and
-``meta["uv_origin"]`` the UV convention. Each binding is kept in ``_bindings/`` as it is made, so a killed
-run does not ask a service twice. The render stage and ``mobjaverse render --assets`` use this table.
+The binding runs once, in the driver, as the stage's plan (a :class:`~pipelines.base.DatasetStage`): each
+asset that a clip of the stage's input uses and that has a mesh is judged by
+:func:`pipelines.textures.quality.texture_problem`; when the problem is one of ``bind`` (default: every
+problem) a :class:`~pipelines.textures.binders.TextureBinder` makes a texture and UVs for it (``binder:
+procedural`` offline by default, or ``http`` for a service; the views it gets are renders of the asset's
+first clip). The asset table is written anew in the stage folder (``assets/``, every asset of the ingest,
+the bound ones replaced), never changed in place; a bound asset's ``meta["texture_binding"]`` records the
+binder, model, time and the problem it fixed, and ``meta["uv_origin"]`` the UV convention. Each binding is
+kept in ``_bindings/`` as it is made, so a killed run does not ask a service twice. The render stage and
+``mobjaverse render --assets`` use this table.
 
-Decision rows (``item_kind = asset``): ``texture_bound`` with the problem as the message, ``bind_failed``.
+Clips pass through; a clip whose asset got a texture gets ``meta["texture_binding"]`` and a decision row
+``texture_bound`` (the problem as the message); one whose binding failed gets ``meta["texture_binding_failed"]``
+and a ``bind_failed`` row.
 """
 
 from __future__ import annotations
@@ -27,7 +30,7 @@ import numpy as np
 
 from mobjaverse.data import Asset, Mesh, TextureRef
 
-from ..base import Stage
+from ..base import DatasetStage
 
 log = logging.getLogger(__name__)
 
@@ -39,7 +42,7 @@ def _safe(asset_id: str) -> str:
 
 
 @dataclass
-class BindTextures(Stage):
+class BindTextures(DatasetStage):
     """Options (YAML):
 
     Attributes:
@@ -52,7 +55,6 @@ class BindTextures(Stage):
     """
 
     name = "bind_textures"
-    streams = False
     binder: str = "procedural"
     binder_options: dict[str, Any] = field(default_factory=dict)
     bind: list[str] = field(default_factory=lambda: list(PROBLEMS))
@@ -61,7 +63,21 @@ class BindTextures(Stage):
     views: int = 4
     size: int = 256
 
-    def run_once(self, context) -> dict:
+    def plan(self, view) -> dict:
+        return self.bind_assets(view.context)
+
+    def prepare(self, plan: dict[str, Any]) -> None:
+        self._bound = plan.get("assets", {})
+
+    def apply(self, clip):
+        b = self._bound.get(clip.asset_id)
+        if b is None:
+            return clip
+        if b["reason"] == "texture_bound":
+            return clip.replace(meta_update={"texture_binding": b["binding"]}), "texture_bound", b["problem"]
+        return clip.replace(meta_update={"texture_binding_failed": b["message"]}), "bind_failed", b["message"]
+
+    def bind_assets(self, context) -> dict:
         from mobjaverse import records
         from mobjaverse.shards import ShardReader, ShardWriter
 
@@ -83,7 +99,7 @@ class BindTextures(Stage):
         tmp = sd / ".assets.tmp"
         shutil.rmtree(tmp, ignore_errors=True)
         problems: dict[str, int] = {}
-        decisions = []
+        outcome: dict[str, dict[str, Any]] = {}
         bound = 0
         with ShardWriter(tmp, "assets", prefix="part") as out:
             for row in ShardReader(src, "assets") if (src / "assets").is_dir() else []:
@@ -97,25 +113,19 @@ class BindTextures(Stage):
                             cid = first_clip[asset.asset_id]
                             asset = self._bind(asset, problem, binder, cache, context.input_dir, cid)
                             bound += 1
-                            decisions.append(self._decision(asset.asset_id, True, "texture_bound", problem))
+                            outcome[asset.asset_id] = {"reason": "texture_bound", "problem": problem,
+                                                       "binding": asset.meta["texture_binding"]}  # fmt: skip
                         except Exception as e:  # one asset's failure keeps its old texture, never the batch
                             log.warning("bind_textures: %s failed: %s", asset.asset_id, e)
-                            decisions.append(self._decision(asset.asset_id, False, "bind_failed",
-                                                            f"{problem}: {type(e).__name__}: {e}"))  # fmt: skip
+                            outcome[asset.asset_id] = {"reason": "bind_failed",
+                                                       "message": f"{problem}: {type(e).__name__}: {e}"}  # fmt: skip
                 out.write(records.asset_to_row(asset))
         if (sd / "assets").exists():
             shutil.rmtree(sd / "assets")
         os.replace(tmp / "assets", sd / "assets")
         shutil.rmtree(tmp, ignore_errors=True)
-        if decisions:
-            with ShardWriter(sd, "decisions", prefix="bind") as w:
-                w.write_many(decisions)
         return {"assets_checked": len(first_clip), "bound": bound, "problems": dict(sorted(problems.items())),
-                "binder": binder.name, "model": binder.model}  # fmt: skip
-
-    def _decision(self, asset_id: str, changed: bool, reason: str, message: str) -> dict[str, Any]:
-        return {"item_id": asset_id, "item_kind": "asset", "stage": self.name, "kept": True, "changed": changed,
-                "reason": reason, "message": message, "metrics": []}  # fmt: skip
+                "binder": binder.name, "model": binder.model, "assets": outcome}  # fmt: skip
 
     def _views(self, asset: Asset, clip) -> list[np.ndarray]:
         from mobjaverse.render import RenderOptions, render_clip

@@ -52,14 +52,14 @@ class RenderPreviews(Transform):
         self._backend = None
 
     def transform(self, clip: Clip):
-        from mobjaverse.render import clip_folder, get_backend, render_clip, write_outputs
+        from mobjaverse.render import clip_folder, render_clip, shared_backend, write_outputs
 
         folder = self._out / clip_folder(clip.clip_id)
         rel = str(Path(self.out) / folder.name)
         if not (folder / "render.json").is_file():
             try:
                 if self._backend is None:
-                    self._backend = get_backend(self.backend)
+                    self._backend = shared_backend(self.backend)
                 res = render_clip(clip, self._assets.get(clip.asset_id), self._options, self._backend)
                 video = None if self.video == "none" else self.video
                 write_outputs(res, self._out, frames=self.frames_png, video=video)
@@ -67,11 +67,3 @@ class RenderPreviews(Transform):
                 log.warning("render: %s failed: %s", clip.clip_id, e)
                 return clip.replace(meta_update={"needs_review": True}), "render_failed", f"{type(e).__name__}: {e}"
         return clip.replace(meta_update={"preview": rel}), None
-
-    def __del__(self):
-        backend = getattr(self, "_backend", None)
-        if backend is not None:
-            try:
-                backend.close()
-            except Exception:  # interpreter shutdown
-                pass

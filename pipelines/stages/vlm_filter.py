@@ -80,10 +80,10 @@ class VlmFilter(Stage):
         self._backend = None
 
     def _render(self, clip: Clip):
-        from mobjaverse.render import get_backend, render_clip
+        from mobjaverse.render import render_clip, shared_backend
 
         if self._backend is None:
-            self._backend = get_backend(self.backend)
+            self._backend = shared_backend(self.backend)
         return render_clip(clip, self._assets.get(clip.asset_id), self._options, self._backend)
 
     # -- the loop ------------------------------------------------------------------------------------
@@ -150,11 +150,3 @@ class VlmFilter(Stage):
         # vlm_unparseable, vlm_error, vlm_budget_exhausted
         self._decide(Decision(clip.clip_id, True, True, v.label, v.rationale, metrics))
         return clip.replace(meta_update={"vlm": info, "needs_review": True})
-
-    def __del__(self):
-        backend = getattr(self, "_backend", None)
-        if backend is not None:
-            try:
-                backend.close()
-            except Exception:  # interpreter shutdown
-                pass
