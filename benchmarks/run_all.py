@@ -12,6 +12,7 @@ import sys
 import time
 
 BENCHMARKS = ["bench_shards", "bench_kinematics", "bench_train", "bench_pipeline", "bench_blender"]
+BENCHMARKS += ["bench_render"]  # rendering backends and the VLM judge (docs/render.md, docs/vlm.md)
 
 log = logging.getLogger("benchmarks")
 

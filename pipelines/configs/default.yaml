@@ -32,9 +32,9 @@ stages:
   - stage: vlm_filter        # the paper's stage 3: renders K views x M frames and asks a judge (docs/vlm.md)
     judge: offline            # offline (a documented heuristic) | openai (any OpenAI-compatible server)
     judge_options: {}         # openai: base_url, model, api_key_env, concurrency, timeout_s, request_budget, ...
-    views: 4
+    views: 3                  # small renders are enough for the offline judge; use 4 x 4 at 256+ px for a real VLM
     frames: 4
-    size: 192
+    size: 128
     backend: pyrender         # pyrender (OSMesa on CPU, EGL on GPU) | workbench (Blender)
     min_drop_confidence: 0.0  # static_or_broken verdicts below this confidence are kept and sent to review
   - stage: categories        # a documented heuristic where metadata has no label: see pipelines/stages/categories.py
@@ -55,9 +55,9 @@ stages:
     min_side: 64              # textures smaller than this (pixels) are poor
     flat_std: 2.0             # ... and so are single flat colours
   - stage: render            # previews of every curated clip: <curated>/renders/<clip>/ (docs/render.md)
-    views: 4
-    frames: 8
-    size: 256
-    video: mp4                # mp4 | gif | none
+    views: 2
+    frames: 6
+    size: 160
+    video: gif                # gif | mp4 (H.264 through imageio-ffmpeg) | none
   - stage: stats
     plots: true

@@ -113,8 +113,10 @@ class BindTextures(DatasetStage):
                             cid = first_clip[asset.asset_id]
                             asset = self._bind(asset, problem, binder, cache, context.input_dir, cid)
                             bound += 1
+                            # the clips carry what was bound, not when: clip tables stay identical across runs
+                            tb = asset.meta["texture_binding"]
                             outcome[asset.asset_id] = {"reason": "texture_bound", "problem": problem,
-                                                       "binding": asset.meta["texture_binding"]}  # fmt: skip
+                                                       "binding": {k: tb[k] for k in ("binder", "model", "problem")}}
                         except Exception as e:  # one asset's failure keeps its old texture, never the batch
                             log.warning("bind_textures: %s failed: %s", asset.asset_id, e)
                             outcome[asset.asset_id] = {"reason": "bind_failed",

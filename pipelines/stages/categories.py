@@ -15,9 +15,14 @@ skeleton (Y up, after standardisation), and the clip gets ``category_inferred = 
 5. No legs and a flat body (height below ``flat_ratio`` times the horizontal span): ``aquatic``.
 6. Anything else: ``others``.
 
+Order (issue 14): metadata first, then the category the vlm_filter stage's judge named (a VLM answering
+the prompt's body-plan question; the offline judge names none), then the heuristic. ``category_source``
+records which: ``metadata``, ``vlm`` or ``heuristic``.
+
 The decision row's metrics carry the features (``legs``, ``leaves``, ``branch_joints``, ``symmetry``: the
 fraction of legs with a partner leg of the same joint count), so the rule can be audited and retuned.
-Reason codes: ``category_inferred``, ``category_unknown_label`` (a label outside the eight, replaced).
+Reason codes: ``category_inferred``, ``category_vlm``, ``category_unknown_label`` (a label outside the eight,
+replaced).
 """
 
 from __future__ import annotations
@@ -117,6 +122,7 @@ class Categories(Transform):
         wing_ratio: two-legged and wider than this times the height: avian.
         flat_ratio: legless and flatter than this times the span: aquatic.
         min_chain: a single chain of at least this many joints: serpentine.
+        use_vlm: take the category the vlm_filter judge named (``meta["vlm"]["category"]``) before the heuristic.
     """
 
     name = "categories"
@@ -125,16 +131,26 @@ class Categories(Transform):
     wing_ratio: float = 1.5
     flat_ratio: float = 0.35
     min_chain: int = 5
+    use_vlm: bool = True
 
     def transform(self, clip: Clip):
         label = clip.meta.get("category")
         if label in CATEGORIES:
+            update = {}
             if clip.meta.get("category_inferred") is None:
-                return clip.replace(meta_update={"category_inferred": False}), None
-            return clip
+                update["category_inferred"] = False
+            if clip.meta.get("category_source") is None:
+                update["category_source"] = "heuristic" if clip.meta.get("category_inferred") else "metadata"
+            return (clip.replace(meta_update=update), None) if update else clip
+        vlm = clip.meta.get("vlm") or {}
+        if self.use_vlm and vlm.get("category") in CATEGORIES:  # the VLM judge named the body plan it saw
+            out = clip.replace(meta_update={"category": vlm["category"], "category_inferred": True,
+                                            "category_source": "vlm"})  # fmt: skip
+            conf = {"confidence": float(vlm["confidence"])} if vlm.get("confidence") is not None else {}
+            return out, "category_vlm", f"{vlm['category']}: named by {vlm.get('judge')} ({vlm.get('model')})", conf
         f = skeleton_features(clip.skeleton, self.ground_tol, self.foot_span)
         cat = infer_category(f, self.wing_ratio, self.flat_ratio, self.min_chain)
-        out = clip.replace(meta_update={"category": cat, "category_inferred": True})
+        out = clip.replace(meta_update={"category": cat, "category_inferred": True, "category_source": "heuristic"})
         detail = f"{cat}: {int(f['legs'])} legs, {int(f['branch_joints'])} branching joints"
         if label is None:
             return out, "category_inferred", detail, f

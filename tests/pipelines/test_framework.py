@@ -135,13 +135,14 @@ def test_finished_run_layout(curated, small_pipeline, ingest):
         listed = sorted(f for m in markers for f in json.loads((curated / d / "_done" / m).read_text())["files"])
         assert on_disk == listed  # nothing else, no temporary files
         assert not list((curated / d).rglob(".*.tmp*"))
-    for d in ("07_dedupe", "08_split"):
-        assert (curated / d / "_plan.json").is_file()
+    dirs = small_pipeline.stage_dirs(curated)
+    for key in ("dedupe", "split"):
+        assert (dirs[key] / "_plan.json").is_file()
     assert {p.name for p in (curated / "report").iterdir()} >= {"report.md", "report.json", "categories.png",
                                                                  "joints.png", "drops.png"}  # fmt: skip
-    # the published table is the split stage's output, and every clip has a split
+    # the published table is the last clip stage's output (the previews after the split), and every clip has a split
     published = ShardReader(curated, "clips")
-    final = ShardReader(curated / "08_split", "clips")
+    final = ShardReader(dirs["render"], "clips")
     assert len(published) == len(final) > 0
     assert set(published.read_column("split").to_pylist()) <= {"train", "val_seen", "val_unseen"}
     assert len(ShardReader(curated, "assets")) == len(ShardReader(ingest[0], "assets"))

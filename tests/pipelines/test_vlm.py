@@ -191,3 +191,22 @@ def test_killed_run_resumes_without_asking_again(plain_ingest, tmp_path):
     assert sum(server.counts[c] - 1 for c in ids) <= 1 and all(server.counts[c] >= 1 for c in ids)
     assert all(asked_before.get(c, 0) == 1 for c in done_before)
     assert len(ShardReader(out / "01_vlm_filter", "clips")) == len(ids)
+
+
+def test_categories_take_metadata_then_vlm_then_heuristic():
+    from pipelines.stages.categories import Categories
+
+    stage = Categories()
+    base = synthetic.make_clip(0, num_joints=9, num_frames=5, seed=1)
+    vlm = {"label": "dynamic_meaningful", "category": "octopod", "judge": "openai", "model": "m", "confidence": 0.8}
+    given = stage.transform(base.replace(meta_update={"category": "avian", "vlm": vlm}))[0]
+    assert (given.meta["category"], given.meta["category_source"], given.meta["category_inferred"]) == (
+        "avian", "metadata", False)  # fmt: skip
+    out, reason, message, metrics = stage.transform(base.replace(meta_update={"vlm": vlm}))
+    assert (out.meta["category"], out.meta["category_source"], reason) == ("octopod", "vlm", "category_vlm")
+    assert "openai" in message and metrics == {"confidence": 0.8}
+    offline = {**vlm, "category": None, "judge": "offline"}  # the offline judge names no category
+    h = stage.transform(base.replace(meta_update={"vlm": offline}))[0]
+    assert h.meta["category_source"] == "heuristic" and h.meta["category"] != "octopod"
+    assert Categories(use_vlm=False).transform(base.replace(meta_update={"vlm": vlm}))[0].meta["category_source"] == (
+        "heuristic")  # fmt: skip
