@@ -4,6 +4,7 @@
     mobjaverse info DIR [--json]
     mobjaverse failures DIR [--json]
     mobjaverse publish CURATED --out DIR [--lists] [--split S ...] [--push REPO]
+    mobjaverse render DATASET [--clips IDS] --out DIR [--views 4] [--frames 8] [--size 512] [--backend pyrender]
     mobjaverse export DATASET CLIP_ID --format glb|gltf|bvh --out FILE [--units m|cm]
 
 Every subcommand takes -v/--verbose and -q/--quiet; user errors print one line and exit 2 (docs/cli.md).
@@ -118,6 +119,12 @@ def _check_inputs(args: argparse.Namespace) -> None:
                                 f"environment was found: {INSTALL_HINT}, or pass --blender-python")  # fmt: skip
 
 
+def _render(args: argparse.Namespace) -> int:
+    from .render.cli import run
+
+    return run(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = cliutil.Parser(prog="mobjaverse", description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     cliutil.add_version(p)
@@ -174,6 +181,9 @@ def build_parser() -> argparse.ArgumentParser:
     register_publish(sub)
     register_export(sub)
     _add_source_commands(sub)
+    from .render.cli import add_parser as _add_render_parser
+
+    _add_render_parser(sub, _render)
     _add_plugin_commands(sub)
     return p
 

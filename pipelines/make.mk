@@ -13,6 +13,10 @@ PIPELINE_RUN = $(PY) -m pipelines run --config $(PIPELINE_CONFIG) --input $(DATA
 # One target per registered stage, generated from pipelines/stages/__init__.py's REGISTRY (read without importing
 # the package, so it works before `make install`); `python -m pipelines stages` prints the same list.
 PIPELINE_STAGES := $(shell $(PYTHON) -c "import runpy; print(' '.join(runpy.run_path('pipelines/stages/__init__.py')['REGISTRY']))")
+# The rendering stages (docs/render.md, docs/vlm.md) also answer to `make vlm-filter` and `make bind-textures`.
+.PHONY: vlm-filter bind-textures
+vlm-filter: vlm_filter
+bind-textures: bind_textures
 
 .PHONY: curate report $(PIPELINE_STAGES)
 
