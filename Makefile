@@ -11,13 +11,13 @@ FPS ?= 30
 WORKERS ?= 2
 TORCH_VERSION := 2.13.0
 
-.PHONY: install install-blender demo test test-fast bench lint format ingest clean schemas topocap-demo
+.PHONY: install install-blender demo test test-fast bench lint format ingest clean schemas topocap-demo viewer chromium
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q torch==$(TORCH_VERSION)
-	$(PY) -m pip install -q -e '.[torch,usd,pipeline,dev]'
+	$(PY) -m pip install -q -e '.[torch,usd,pipeline,dev,review]'
 	touch $@
 
 install: $(VENV)/.installed
@@ -68,3 +68,18 @@ topocap-demo: install
 	$(PY) -m topocap_model.cli train cvae --data demo_out/curated --config smoke --out demo_out/topocap --minutes $(TOPOCAP_MINUTES) --quiet
 	$(PY) -m topocap_model.cli eval cvae --data demo_out/curated --checkpoint demo_out/topocap/final.pt
 	$(PY) -m topocap_model.cli retarget --checkpoint demo_out/topocap/final.pt --data demo_out/curated --source 0 --target -1 --out demo_out/retarget
+
+# The in-page 3D player (mobjaverse/viewer): three.js and esbuild from npm with the lock file, bundled into
+# mobjaverse/viewer/static/player.js (not committed). Needs Node 20 and npm; nothing is fetched at run time.
+VIEWER := mobjaverse/viewer
+$(VIEWER)/static/player.js: $(VIEWER)/package-lock.json $(VIEWER)/package.json $(VIEWER)/src/player.js
+	cd $(VIEWER) && npm ci --no-audit --no-fund --loglevel=error && npm run --silent build
+viewer: $(VIEWER)/static/player.js
+
+# The review app's browser tests drive Debian's chromium through Playwright (never `playwright install`).
+chromium:
+	@command -v chromium >/dev/null || { if [ "$$(id -u)" = 0 ]; then apt-get update -qq && \
+		apt-get install -y -qq chromium chromium-driver; else echo "chromium missing: apt-get install chromium \
+		chromium-driver (as root) for the browser tests"; fi; }
+
+install: viewer chromium

@@ -10,7 +10,7 @@ SCHEDULER ?=
 PIPELINE_RUN = $(PY) -m pipelines run --config $(PIPELINE_CONFIG) --input $(DATA) --output $(CURATED) \
 	--workers $(PIPELINE_WORKERS) $(if $(SCHEDULER),--scheduler $(SCHEDULER))
 PIPELINE_STAGES := validate_tree prune_zero_weight_leaves collapse_pseudo_roots merge_static_frames standardise \
-	categories dedupe split stats
+	categories dedupe split stats manual_review
 
 .PHONY: curate report $(PIPELINE_STAGES)
 

@@ -151,6 +151,9 @@ class Pipeline:
         fingerprint = {"stage": sc.key, "params": sc.params, "input": _fingerprint(ctx.input_dir),
                        "rows_per_task": self.rows_per_task}  # fmt: skip
         cfg_file = sd / "_config.json"
+        if getattr(stage, "refresh_on_change", False):  # a stage reading outside state (manual_review)
+            fingerprint["external"] = stage.external_state(ctx)
+            _refresh_if_changed(cfg_file, fingerprint, ctx)
         if cfg_file.exists():
             old = read_json(cfg_file)
             if old != _jsonable(fingerprint):
@@ -201,6 +204,23 @@ class Pipeline:
         return summary
 
 
+def _refresh_if_changed(cfg_file: Path, fingerprint: dict[str, Any], ctx: TaskContext) -> None:
+    """Remove this stage's output and every later stage's when only the outside state changed."""
+    if not cfg_file.exists():
+        return
+    old = read_json(cfg_file)
+    new = _jsonable(fingerprint)
+    if old == new or {k: v for k, v in old.items() if k != "external"} != {k: v for k, v in new.items()
+                                                                          if k != "external"}:  # fmt: skip
+        return
+    names = list(ctx.stage_dirs)
+    here = next((n for n, d in ctx.stage_dirs.items() if d == ctx.stage_dir), None)
+    later = names[names.index(here) :] if here is not None else [ctx.stage_dir.name]
+    log.info("stage %s: its outside state changed; redoing it and %s", ctx.stage_dir.name, later[1:] or "nothing else")
+    for name in later:
+        shutil.rmtree(ctx.stage_dirs.get(name, ctx.stage_dir), ignore_errors=True)
+
+
 def _jsonable(obj: Any) -> Any:
     import json
 
@@ -227,7 +247,9 @@ def publish(source: Path, final_stage_dir: Path, output: Path) -> None:
     for table, src_root in (("clips", final_stage_dir), ("assets", source), ("failures", source)):
         files = shard_files(src_root, table) if (src_root / table).is_dir() else []
         dst = output / table
-        if dst.is_dir() and sorted(p.name for p in shard_files(output, table)) == sorted(f.name for f in files):
+        same = dst.is_dir() and sorted(p.name for p in shard_files(output, table)) == sorted(f.name for f in files)
+        # the same files, not only the same names: a redone stage rewrites its shards under the same names
+        if same and all(os.path.samefile(f, dst / f.name) for f in files):
             continue
         tmp = output / f".{table}.tmp"
         shutil.rmtree(tmp, ignore_errors=True)

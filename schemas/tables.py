@@ -138,3 +138,20 @@ def describe(schema: pa.Schema) -> str:
         null = " (nullable)" if f.nullable else ""
         lines.append(f"| `{f.name}` | {f.type}{null} | {ds} | {m.get('doc', '')} |")
     return "\n".join(lines)
+
+# The manual review's decisions (`mobjaverse review export`), one row per reviewer action.
+REVIEWS_SCHEMA = _schema(
+    "reviews",
+    [
+        _f("decision_id", pa.int64(), "row id in the review database, increasing in time"),
+        _f("clip_id", pa.string(), "the reviewed clip"),
+        _f("reviewer", pa.string(), "name the reviewer signed in with"),
+        _f("verdict", pa.string(), "accept, reject or skip"),
+        _f("reason", pa.string(), "rejection reason from the configured list", nullable=True),
+        _f("note", pa.string(), "the reviewer's note", nullable=True),
+        _f("created", pa.timestamp("ms", tz="UTC"), "when the decision was committed"),
+        _f("undone", pa.timestamp("ms", tz="UTC"), "when the reviewer undid it (exported with --all only)",
+           nullable=True),
+    ],
+)
+SCHEMAS["reviews"] = REVIEWS_SCHEMA

@@ -40,5 +40,8 @@ stages:
     val_fraction: 0.05        # half val_seen, half val_unseen
     seed: 0
     min_per_split: 1
+  - stage: manual_review      # stage 4: the decisions of `mobjaverse review CURATED` (docs/review.md)
+    policy: keep              # hold | keep | drop for clips nobody has reviewed yet
+    database: review/review.sqlite   # relative to the curated folder
   - stage: stats
     plots: true

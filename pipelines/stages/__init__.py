@@ -11,4 +11,5 @@ REGISTRY: dict[str, str] = {
     "dedupe": "pipelines.stages.dedupe:Dedupe",
     "split": "pipelines.stages.split:Split",
     "stats": "pipelines.stages.stats:Stats",
+    "manual_review": "pipelines.stages.manual_review:ManualReview",
 }

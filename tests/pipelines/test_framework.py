@@ -119,7 +119,7 @@ def _tables(run: Path, stage_names: list[str]) -> dict[str, bytes]:
 
 def test_finished_run_layout(curated, small_pipeline, ingest):
     names = [d.name for d in small_pipeline.stage_dirs(curated).values()]
-    assert names[0] == "01_validate_tree" and names[-1] == "09_stats"
+    assert names[0] == "01_validate_tree" and names[-1] == "10_stats"
     for d in names:
         assert (curated / d / STAGE_FILE).is_file(), d
         assert json.loads((curated / d / "_config.json").read_text())["stage"] == d[3:]

@@ -1,0 +1,102 @@
+"""Manual review (stage 4): apply the reviewers' decisions from the review app's database.
+
+``mobjaverse review CURATED`` records decisions in ``CURATED/review/review.sqlite`` (see docs/review.md);
+this stage reads them once per run (the plan) and drops every rejected clip. A clip is rejected when any
+of its reviewers rejected it; a clip nobody has finished reviewing follows ``policy``:
+
+* ``keep`` (default): kept, so a pipeline without reviews completes as before;
+* ``drop``: dropped as ``manual_unreviewed``;
+* ``hold``: the stage reports how many clips are pending and does not complete (the run stops with
+  :class:`ReviewPending`) until the queue is done.
+
+The stage's fingerprint includes the decisions, so rerunning the pipeline after more reviews (``make
+curate``) applies them: this stage and the ones after it are redone, the stages before are not.
+
+Reason codes: ``manual_reject`` (drop; the message is ``<reason>: <note> (reviewer <name>)``),
+``manual_unreviewed`` (drop, policy ``drop`` only).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, ClassVar
+
+from ..base import DatasetStage, DatasetView, Drop, TaskContext
+
+log = logging.getLogger(__name__)
+
+POLICIES = ("hold", "keep", "drop")
+
+
+class ReviewPending(RuntimeError):
+    """Policy ``hold`` and clips still wait for a reviewer: the stage does not complete."""
+
+
+@dataclass
+class ManualReview(DatasetStage):
+    """Drop the clips reviewers rejected; unreviewed clips follow ``policy``.
+
+    Attributes:
+        policy: ``hold`` | ``keep`` | ``drop`` for clips whose review is not finished.
+        database: the review database; relative paths are under the curated folder
+            (default ``review/review.sqlite``, where ``mobjaverse review CURATED`` writes).
+    """
+
+    name = "manual_review"
+    #: the runner redoes this stage (and those after it) when :meth:`external_state` changes
+    refresh_on_change: ClassVar[bool] = True
+    policy: str = "keep"
+    database: str = "review/review.sqlite"
+
+    def __post_init__(self):
+        super().__post_init__()
+        if self.policy not in POLICIES:
+            raise ValueError(f"stage manual_review: policy must be one of {POLICIES}, not {self.policy!r}")
+
+    def db_path(self, context: TaskContext) -> Path:
+        p = Path(self.database)
+        return p if p.is_absolute() else context.run_dir / p
+
+    def _verdicts(self, context: TaskContext) -> dict[str, dict[str, Any]]:
+        from ..review.db import final_verdicts
+
+        path = self.db_path(context)
+        if not path.is_file():
+            return {}
+        return final_verdicts(path)[0]
+
+    def external_state(self, context: TaskContext) -> str:
+        """A digest of the finished reviews: when it changes, the stage's earlier output is stale."""
+        blob = json.dumps(sorted(self._verdicts(context).items()), sort_keys=True)
+        return hashlib.sha256(blob.encode()).hexdigest()[:32]
+
+    def plan(self, view: DatasetView) -> dict[str, Any]:
+        ids = view.column("clip_id")
+        verdicts = self._verdicts(view.context)
+        rejects = {c: verdicts[c] for c in ids if verdicts.get(c, {}).get("verdict") == "reject"}
+        pending = [c for c in ids if c not in verdicts]
+        log.info("manual_review: %d clips, %d rejected, %d accepted, %d pending (policy %s)", len(ids),
+                 len(rejects), len(ids) - len(rejects) - len(pending), len(pending), self.policy)  # fmt: skip
+        if pending and self.policy == "hold":
+            raise ReviewPending(f"manual_review: {len(pending)} of {len(ids)} clips are not reviewed yet (policy "
+                                f"hold); review them with `mobjaverse review {view.context.run_dir}` and rerun, or "
+                                f"set policy keep or drop")  # fmt: skip
+        return {"rejects": rejects, "pending": pending if self.policy == "drop" else [],
+                "counts": {"clips": len(ids), "rejected": len(rejects), "pending": len(pending)}}  # fmt: skip
+
+    def prepare(self, plan: dict[str, Any]) -> None:
+        self._rejects = plan["rejects"]
+        self._pending = set(plan["pending"])
+
+    def apply(self, clip):
+        r = self._rejects.get(clip.clip_id)
+        if r is not None:
+            note = f": {r['note']}" if r.get("note") else ""
+            raise Drop("manual_reject", f"{r['reason']}{note} (reviewer {r['reviewer']})")
+        if clip.clip_id in self._pending:
+            raise Drop("manual_unreviewed", "no reviewer finished this clip (policy drop)")
+        return clip
