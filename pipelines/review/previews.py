@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import logging
 import os
+import tempfile
 import threading
 from collections.abc import Callable
 from pathlib import Path
@@ -16,6 +17,8 @@ from pathlib import Path
 log = logging.getLogger(__name__)
 
 KINDS = {"mp4": "video/mp4", "gif": "image/gif", "sheet.png": "image/png"}
+_DEFAULT_OPTIONS = {"views": 3, "frames": 12, "size": 256, "skeleton": True}
+_RENDER_LOCK = threading.Lock()  # one render at a time: an offscreen GL context per process
 
 
 class PreviewUnavailable(Exception):
@@ -25,8 +28,10 @@ class PreviewUnavailable(Exception):
 class PreviewMaker:
     """Make and cache the previews of clips under ``folder``."""
 
-    def __init__(self, folder: Path):
+    def __init__(self, folder: Path, backend: str = "pyrender", options=None):
         self.folder = Path(folder)
+        self.backend = backend
+        self.options = options  # a mobjaverse.render.RenderOptions, or None for the defaults above
         self._locks: dict[int, threading.Lock] = {}
         self._guard = threading.Lock()
 
@@ -52,11 +57,23 @@ class PreviewMaker:
 
     def _render(self, num: int, clip, asset) -> None:
         try:
-            from mobjaverse import render  # noqa: F401
+            from mobjaverse.render import RenderOptions, get_backend, render_clip, write_outputs
+            from mobjaverse.render.output import preview_fps, preview_frames, write_video
         except ImportError as e:
             raise PreviewUnavailable(f"previews need the renderer (mobjaverse.render, extra 'render'): {e}") from e
-        raise PreviewUnavailable("previews need the renderer (mobjaverse.render), not yet available in this build")
-
-    @staticmethod
-    def _publish(tmp: Path, dst: Path) -> None:
-        os.replace(tmp, dst)
+        self.folder.mkdir(parents=True, exist_ok=True)
+        with _RENDER_LOCK, tempfile.TemporaryDirectory(dir=self.folder, prefix=".render-") as tmp:
+            try:
+                with get_backend(self.backend) as backend:
+                    result = render_clip(clip, asset, self.options or RenderOptions(**_DEFAULT_OPTIONS), backend)
+                written = write_outputs(result, tmp, frames=False, sheet=True, video="mp4")
+                gif = write_video(Path(written["dir"]) / "preview.gif", preview_frames(result.rgb),
+                                  preview_fps(result))  # fmt: skip
+            except Exception as e:  # a renderer failure costs this preview, never the review
+                log.warning("preview of clip %d failed", num, exc_info=True)
+                raise PreviewUnavailable(f"the renderer failed: {type(e).__name__}: {e}") from e
+            made = {"sheet.png": Path(written["sheet"]), "gif": gif}
+            if str(written.get("preview", "")).endswith(".mp4"):
+                made["mp4"] = Path(written["preview"])
+            for kind, src in made.items():
+                os.replace(src, self.path(num, kind))

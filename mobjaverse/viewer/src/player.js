@@ -2,6 +2,7 @@
 // (mobjaverse/writers/gltf.py): the asset's skinned mesh when the export has one, the bones otherwise.
 //
 //   const player = await MobjaversePlayer.create(container, { url, fps });
+//   await player.load(nextUrl, nextFps);      // the next clip, in the same WebGL context
 //   player.play(); player.pause(); player.toggle(); player.seek(frame); player.step(+1);
 //   player.setSkeleton(true | false); player.dispose();
 //
@@ -77,14 +78,19 @@ class SkeletonOverlay {
 }
 
 class Player {
-  constructor(container, gltf, opts) {
+  // One renderer, camera and set of controls per container; clips are swapped with load() so that the
+  // WebGL context and its compiled shaders are reused from clip to clip.
+  constructor(container, opts = {}) {
     this.container = container;
-    this.fps = opts.fps > 0 ? opts.fps : 30;
     this.playing = opts.autoplay !== false;
+    this.showSkeleton = opts.skeleton !== false;
+    this.fps = 30;
     this.frame = 0;
-    this.listeners = [];
-    this.last = performance.now();
+    this.numFrames = 1;
     this.elapsed = 0;
+    this.last = performance.now();
+    this.listeners = [];
+    this.clip = null; // { gltf, mixer, joints, skeleton, grid }
 
     container.classList.add('mj-player');
     this.viewport = el('div', { class: 'mj-viewport' }, container);
@@ -100,62 +106,96 @@ class Player {
     const sun = new THREE.DirectionalLight(0xffffff, 2.0);
     sun.position.set(3, 5, 4);
     this.scene.add(sun);
-    this.scene.add(gltf.scene);
-    this.gltf = gltf;
-
-    this.mixer = new THREE.AnimationMixer(gltf.scene);
-    const clip = gltf.animations[0];
-    this.duration = clip ? clip.duration : 0;
-    this.numFrames = Math.max(1, Math.round(this.duration * this.fps) + 1);
-    if (clip) this.mixer.clipAction(clip).play();
-
-    this.joints = jointObjects(gltf);
-    this.hasMesh = false;
-    gltf.scene.traverse((o) => {
-      if (o.isMesh) {
-        this.hasMesh = true;
-        o.frustumCulled = false; // skinned vertices move far from the rest-pose bounds
-        if (o.material) o.material.side = THREE.DoubleSide;
-      }
-    });
-    const bounds = this._motionBounds();
-    const size = bounds.getSize(new THREE.Vector3());
-    const extent = Math.max(size.x, size.y, size.z, 1e-3);
-    this.skeleton = new SkeletonOverlay(this.joints, extent * 0.015);
-    this.scene.add(this.skeleton.group);
-    this.skeleton.group.visible = opts.skeleton !== false;
-    const grid = new THREE.GridHelper(extent * 4, 20, 0x556070, 0x39414d);
-    grid.position.y = bounds.min.y;
-    this.scene.add(grid);
-
-    this.camera = new THREE.PerspectiveCamera(40, 1, extent * 0.01, extent * 100);
-    const center = bounds.getCenter(new THREE.Vector3());
-    this.camera.position.copy(center).add(new THREE.Vector3(0.9, 0.55, 1.5).multiplyScalar(extent * 0.8));
+    this.camera = new THREE.PerspectiveCamera(40, 1, 0.01, 1000);
     this.controls = new OrbitControls(this.camera, this.canvas);
-    this.controls.target.copy(center);
     this.controls.enableDamping = true;
-    this.controls.update();
+    this.controls.addEventListener('change', () => { this.dirty = true; });
 
     this._buildControls();
     this._resize = () => this.resize();
     window.addEventListener('resize', this._resize);
     this.resize();
-    this.seek(0);
     this._loop = this._loop.bind(this);
     this._raf = requestAnimationFrame(this._loop);
   }
 
+  // Fetch a glTF/GLB (same origin) and show it in place of the current clip.
+  async load(url, fps) {
+    const res = await fetch(url, { credentials: 'same-origin' });
+    if (!res.ok) throw new Error(`could not load the clip (${res.status} ${res.statusText})`);
+    const gltf = await new GLTFLoader().parseAsync(await res.arrayBuffer(), '');
+    this._setClip(gltf, fps);
+    return this;
+  }
+
+  _clearClip() {
+    if (!this.clip) return;
+    const { gltf, skeleton, grid } = this.clip;
+    for (const root of [gltf.scene, skeleton.group, grid]) {
+      this.scene.remove(root);
+      root.traverse((o) => {
+        if (o.geometry) o.geometry.dispose();
+        if (o.material) [].concat(o.material).forEach((m) => m.dispose());
+      });
+    }
+    this.clip.mixer.stopAllAction();
+    this.clip = null;
+  }
+
+  _setClip(gltf, fps) {
+    this._clearClip();
+    this.fps = fps > 0 ? fps : 30;
+    const mixer = new THREE.AnimationMixer(gltf.scene);
+    const anim = gltf.animations[0];
+    this.duration = anim ? anim.duration : 0;
+    this.numFrames = Math.max(1, Math.round(this.duration * this.fps) + 1);
+    if (anim) mixer.clipAction(anim).play();
+    const joints = jointObjects(gltf);
+    let hasMesh = false;
+    gltf.scene.traverse((o) => {
+      if (o.isMesh) {
+        hasMesh = true;
+        o.frustumCulled = false; // skinned vertices move far from the rest-pose bounds
+        if (o.material) o.material.side = THREE.DoubleSide;
+      }
+    });
+    this.hasMesh = hasMesh;
+    this.scene.add(gltf.scene);
+    this.clip = { gltf, mixer, joints };
+    const bounds = this._motionBounds();
+    const size = bounds.getSize(new THREE.Vector3());
+    const extent = Math.max(size.x, size.y, size.z, 1e-3);
+    const skeleton = new SkeletonOverlay(joints, extent * 0.015);
+    skeleton.group.visible = this.showSkeleton;
+    this.scene.add(skeleton.group);
+    const grid = new THREE.GridHelper(extent * 4, 20, 0x556070, 0x39414d);
+    grid.position.y = bounds.min.y;
+    this.scene.add(grid);
+    Object.assign(this.clip, { skeleton, grid });
+
+    const center = bounds.getCenter(new THREE.Vector3());
+    this.camera.near = extent * 0.01;
+    this.camera.far = extent * 100;
+    this.camera.position.copy(center).add(new THREE.Vector3(0.9, 0.55, 1.5).multiplyScalar(extent * 0.8));
+    this.camera.updateProjectionMatrix();
+    this.controls.target.copy(center);
+    this.controls.update();
+    this.slider.max = String(this.numFrames - 1);
+    this.seek(0);
+  }
+
   // Bounds of the joints and mesh over the whole clip (sampled), so the camera frames the motion.
   _motionBounds() {
+    const { gltf, mixer, joints } = this.clip;
     const box = new THREE.Box3();
     const samples = Math.min(this.numFrames, 24);
     for (let s = 0; s < samples; s++) {
       const f = samples > 1 ? Math.round((s * (this.numFrames - 1)) / (samples - 1)) : 0;
-      this.mixer.setTime(f / this.fps);
-      this.gltf.scene.updateMatrixWorld(true);
-      for (const j of this.joints) box.expandByPoint(j.getWorldPosition(new THREE.Vector3()));
+      mixer.setTime(f / this.fps);
+      gltf.scene.updateMatrixWorld(true);
+      for (const j of joints) box.expandByPoint(j.getWorldPosition(new THREE.Vector3()));
     }
-    if (this.hasMesh) box.union(new THREE.Box3().setFromObject(this.gltf.scene));
+    if (this.hasMesh) box.union(new THREE.Box3().setFromObject(gltf.scene));
     if (box.isEmpty()) box.set(new THREE.Vector3(-0.5, 0, -0.5), new THREE.Vector3(0.5, 1, 0.5));
     return box;
   }
@@ -164,13 +204,13 @@ class Player {
     const bar = el('div', { class: 'mj-controls' }, this.container);
     this.playButton = el('button', { type: 'button', class: 'mj-play', title: 'play / pause (space)' }, bar);
     this.playButton.addEventListener('click', () => this.toggle());
-    this.slider = el('input', { type: 'range', min: '0', max: String(this.numFrames - 1), step: '1', value: '0',
+    this.slider = el('input', { type: 'range', min: '0', max: '0', step: '1', value: '0',
       class: 'mj-scrub', 'aria-label': 'frame' }, bar);
     this.slider.addEventListener('input', () => { this.pause(); this.seek(Number(this.slider.value)); });
     this.label = el('span', { class: 'mj-frame' }, bar);
     const skl = el('label', { class: 'mj-skeleton' }, bar);
     this.skeletonBox = el('input', { type: 'checkbox' }, skl);
-    this.skeletonBox.checked = this.skeleton.group.visible;
+    this.skeletonBox.checked = this.showSkeleton;
     el('span', { text: ' skeleton' }, skl);
     this.skeletonBox.addEventListener('change', () => this.setSkeleton(this.skeletonBox.checked));
     this._syncUi();
@@ -190,15 +230,19 @@ class Player {
     this.renderer.setSize(w, h, false);
     this.camera.aspect = w / h;
     this.camera.updateProjectionMatrix();
+    this.dirty = true;
   }
 
   seek(frame) {
     const f = ((Math.round(frame) % this.numFrames) + this.numFrames) % this.numFrames;
     this.frame = f;
     this.elapsed = f / this.fps;
-    this.mixer.setTime(f / this.fps);
-    this.gltf.scene.updateMatrixWorld(true);
-    this.skeleton.update();
+    if (this.clip) {
+      this.clip.mixer.setTime(f / this.fps);
+      this.clip.gltf.scene.updateMatrixWorld(true);
+      this.clip.skeleton.update();
+    }
+    this.dirty = true;
     this._syncUi();
     this.listeners.forEach((cb) => cb(f));
   }
@@ -207,9 +251,15 @@ class Player {
   play() { this.playing = true; this.last = performance.now(); this._syncUi(); }
   pause() { this.playing = false; this._syncUi(); }
   toggle() { if (this.playing) this.pause(); else this.play(); }
-  setSkeleton(on) { this.skeleton.group.visible = !!on; this.skeletonBox.checked = !!on; }
+  setSkeleton(on) {
+    this.showSkeleton = !!on;
+    if (this.clip) this.clip.skeleton.group.visible = this.showSkeleton;
+    this.skeletonBox.checked = this.showSkeleton;
+    this.dirty = true;
+  }
   onFrame(cb) { this.listeners.push(cb); }
 
+  // Draws only when something changed: a new frame (at the clip's fps), the camera, the overlay.
   _loop() {
     this._raf = requestAnimationFrame(this._loop);
     const now = performance.now();
@@ -225,31 +275,36 @@ class Player {
       }
     }
     this.controls.update();
-    this.renderer.render(this.scene, this.camera);
+    if (this.dirty && this.clip) {
+      this.dirty = false;
+      this.renderer.render(this.scene, this.camera);
+    }
   }
 
   dispose() {
     cancelAnimationFrame(this._raf);
+    this._clearClip();
     window.removeEventListener('resize', this._resize);
     this.controls.dispose();
     this.renderer.dispose();
-    this.scene.traverse((o) => {
-      if (o.geometry) o.geometry.dispose();
-      if (o.material) o.material.dispose();
-    });
     this.container.replaceChildren();
     this.container.classList.remove('mj-player');
   }
 }
 
-// Load a glTF/GLB from `url` (same origin, credentials included) and start a player in `container`.
+// Start a player in `container` and load its first clip: `opts` = { url, fps, autoplay, skeleton }.
 export async function create(container, opts) {
-  const res = await fetch(opts.url, { credentials: 'same-origin' });
-  if (!res.ok) throw new Error(`could not load the clip (${res.status} ${res.statusText})`);
-  const data = await res.arrayBuffer();
-  const gltf = await new GLTFLoader().parseAsync(data, '');
-  return new Player(container, gltf, opts);
+  const player = new Player(container, opts);
+  try {
+    if (opts.url) await player.load(opts.url, opts.fps);
+  } catch (e) {
+    player.dispose();
+    throw e;
+  }
+  return player;
 }
+
+export { Player };
 
 // The default stylesheet of the controls, for pages that do not bring their own.
 export const CSS = `

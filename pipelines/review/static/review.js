@@ -96,13 +96,11 @@
   }
 
   async function showPlayer(c) {
-    if (player) { player.dispose(); player = null; }
     $('player-error').textContent = '';
     if (!window.MobjaversePlayer) { $('player-error').textContent = 'the 3D player bundle is missing (make viewer)'; return; }
     try {
-      const p = await window.MobjaversePlayer.create($('player'), { url: c.model_url, fps: c.fps });
-      if (!current || current.num !== c.num) { p.dispose(); return; }
-      player = p;
+      if (!player) player = await window.MobjaversePlayer.create($('player'), { fps: c.fps });
+      await player.load(c.model_url, c.fps);
     } catch (e) {
       $('player-error').textContent = 'the 3D view failed: ' + e.message;
     }
@@ -227,7 +225,7 @@
     else if (key === ' ' && player) { ev.preventDefault(); player.toggle(); }
     else if (key === 'arrowright' && player) player.step(1);
     else if (key === 'arrowleft' && player) player.step(-1);
-    else if (key === 'k' && player) player.setSkeleton(!player.skeleton.group.visible);
+    else if (key === 'k' && player) player.setSkeleton(!player.showSkeleton);
     else if (key === '?') $('help').open = !$('help').open;
   });
 
