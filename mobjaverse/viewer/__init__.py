@@ -35,12 +35,20 @@ def bundle_path() -> Path:
 def clip_glb(clip: Clip, asset: Asset | None = None) -> bytes:
     """The clip as GLB bytes (the project's glTF export), with the asset's skinned mesh when it has one.
 
-    An asset whose skeleton does not match the clip's joint count (a clip whose rig a curation stage
-    pruned or collapsed) is left out, so the player shows the bones.
+    A curated clip's rig may differ from its asset's (joints pruned or collapsed, standardised to a unit box):
+    the asset is matched to the clip first (:func:`mobjaverse.render.posing.match_asset`: skin moved to the
+    kept joints, mesh moved by the clip's standardisation). An asset that cannot be matched is left out, so
+    the player shows the bones.
     """
+    from ..render.posing import match_asset
     from ..writers.gltf import write_gltf
 
-    if asset is not None and (asset.mesh is None or asset.skeleton.num_joints != clip.skeleton.num_joints):
+    if asset is not None and asset.mesh is not None and len(asset.mesh.vertices):
+        try:
+            asset = match_asset(asset, clip)
+        except ValueError:
+            asset = None
+    else:
         asset = None
     with tempfile.TemporaryDirectory(prefix="mobjaverse-glb-") as d:
         path = write_gltf(clip, Path(d) / "clip.glb", asset=asset)

@@ -158,7 +158,8 @@ class ReviewApp:
             with self._lock:
                 try:
                     arow = self._assets.get(row["asset_id"])
-                    has_mesh = int(arow["num_vertices"]) > 0 and int(arow["num_joints"]) == int(row["num_joints"])
+                    has_mesh = int(arow["num_vertices"]) > 0 and (
+                        int(arow["num_joints"]) == int(row["num_joints"]) or "source_joints" in meta)
                 except KeyError:
                     pass
         return {
