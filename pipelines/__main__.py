@@ -40,8 +40,14 @@ def main(argv: list[str] | None = None) -> int:
                         format="%(levelname)s %(name)s: %(message)s")  # fmt: skip
     if args.cmd == "run":
         pipeline = Pipeline.from_yaml(args.config)
-        with make_executor(args.scheduler, args.workers) as ex:
-            summaries = pipeline.run(args.input, args.output, ex, only=args.only, progress=not args.no_progress)
+        from .stages.manual_review import ReviewPending
+
+        try:
+            with make_executor(args.scheduler, args.workers) as ex:
+                summaries = pipeline.run(args.input, args.output, ex, only=args.only, progress=not args.no_progress)
+        except ReviewPending as e:  # policy hold: a report, not a crash
+            logging.getLogger("pipelines").error("%s", e)
+            return 3
         for name, s in summaries.items():
             if "rows_in" in s:
                 print(f"{name}: {s['rows_in']} in, {s['rows_out']} out, {s.get('wall_seconds', 0):.2f} s")

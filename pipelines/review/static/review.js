@@ -241,5 +241,20 @@
   // Buttons must not keep the focus, or Space would press them instead of pausing the player.
   document.querySelectorAll('button').forEach((b) => b.addEventListener('mouseup', () => b.blur()));
 
+  // Keep the lease while the reviewer is working on a clip; a page left alone lets it expire, so an abandoned
+  // clip returns to the queue. If the lease was lost meanwhile, the server hands out another clip.
+  let lastActivity = Date.now();
+  for (const ev of ['keydown', 'pointerdown', 'wheel']) document.addEventListener(ev, () => { lastActivity = Date.now(); });
+  setInterval(async () => {
+    if (busy || !current || Date.now() - lastActivity > 4 * 60 * 1000) return;
+    try {
+      const data = await api('/api/next', {}, 1);
+      if (!busy && current && (!data.clip || data.clip.num !== current.num)) {
+        setStatus('this clip went back to the queue while you were away; here is the next one', true);
+        await loadNext();
+      }
+    } catch (e) { /* the next action reports it */ }
+  }, 60 * 1000);
+
   loadNext().catch((e) => setStatus(e.message, true));
 })();
