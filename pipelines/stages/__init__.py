@@ -13,3 +13,7 @@ REGISTRY: dict[str, str] = {
     "stats": "pipelines.stages.stats:Stats",
     "manual_review": "pipelines.stages.manual_review:ManualReview",
 }
+# Rendering-based stages (issue 9): the VLM filter, texture binding and the per-clip previews.
+REGISTRY["vlm_filter"] = "pipelines.stages.vlm_filter:VlmFilter"
+REGISTRY["bind_textures"] = "pipelines.stages.bind_textures:BindTextures"
+REGISTRY["render"] = "pipelines.stages.render:RenderPreviews"

@@ -119,12 +119,14 @@ def _tables(run: Path, stage_names: list[str]) -> dict[str, bytes]:
 
 def test_finished_run_layout(curated, small_pipeline, ingest):
     names = [d.name for d in small_pipeline.stage_dirs(curated).values()]
-    assert names[0] == "01_validate_tree" and names[-1] == "10_stats"
+    assert names[0] == "01_validate_tree" and names[-1] == f"{len(names):02d}_stats"
     for d in names:
         assert (curated / d / STAGE_FILE).is_file(), d
         assert json.loads((curated / d / "_config.json").read_text())["stage"] == d[3:]
     for d in names[:-1]:
         summary = json.loads((curated / d / STAGE_FILE).read_text())
+        if "tasks" not in summary:  # a stage that runs once in the driver (streams = False) has no tasks
+            continue
         markers = sorted(p.name for p in (curated / d / "_done").iterdir())
         assert markers == [f"task-{k:05d}.json" for k in range(summary["tasks"])]
         for m in markers:  # each task wrote only files named after it
@@ -135,13 +137,13 @@ def test_finished_run_layout(curated, small_pipeline, ingest):
         listed = sorted(f for m in markers for f in json.loads((curated / d / "_done" / m).read_text())["files"])
         assert on_disk == listed  # nothing else, no temporary files
         assert not list((curated / d).rglob(".*.tmp*"))
-    for d in ("07_dedupe", "08_split"):
+    for d in (n for n in names if n[3:] in ("dedupe", "split")):
         assert (curated / d / "_plan.json").is_file()
     assert {p.name for p in (curated / "report").iterdir()} >= {"report.md", "report.json", "categories.png",
                                                                  "joints.png", "drops.png"}  # fmt: skip
-    # the published table is the split stage's output, and every clip has a split
+    # the published table is the last streaming stage's output, and every clip has a split
     published = ShardReader(curated, "clips")
-    final = ShardReader(curated / "08_split", "clips")
+    final = ShardReader([curated / n for n in names if (curated / n / "clips").is_dir()][-1], "clips")
     assert len(published) == len(final) > 0
     assert set(published.read_column("split").to_pylist()) <= {"train", "val_seen", "val_unseen"}
     assert len(ShardReader(curated, "assets")) == len(ShardReader(ingest[0], "assets"))
