@@ -87,7 +87,7 @@ class ReviewApp:
         self._clips = ShardReader(source.clips, "clips")
         self._assets = ShardReader(source.assets, "assets") if source.assets is not None else None
         self._glb: OrderedDict[int, bytes] = OrderedDict()
-        self.previews = previews.PreviewMaker(source.review_dir / "previews")
+        self.previews = previews.PreviewMaker(source.review_dir / "previews", renders=source.dataset / "renders")
         routes = [
             Route("/", self.page, methods=["GET"]),
             Route("/login", self.login_page, methods=["GET"]),
@@ -177,6 +177,7 @@ class ReviewApp:
             "source_format": row["source_format"],
             "licence": row.get("licence"),
             "vlm": vlm_of(meta),
+            "needs_review": bool(meta.get("needs_review")),
             "mesh": has_mesh,
             "model_url": f"/api/clips/{num}/model.glb",
             "previews": {k: f"/api/clips/{num}/preview/{k}" for k in previews.KINDS},
@@ -338,7 +339,7 @@ class ReviewApp:
         if clip_id is None or kind not in previews.KINDS:
             return _error(404, "no such preview")
         try:
-            data = self.previews.get(num, kind, lambda: self._clip_and_asset(clip_id))
+            data = self.previews.get(num, kind, lambda: self._clip_and_asset(clip_id), clip_id)
         except previews.PreviewUnavailable as e:
             return _error(404, str(e))
         return Response(data, media_type=previews.KINDS[kind])

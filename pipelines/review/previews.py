@@ -1,8 +1,9 @@
 """Preview media of a clip (MP4, GIF, contact sheet) from the project's renderer, made on demand and kept.
 
 Files are named by the clip's queue number only (``<review>/previews/<num>.<kind>``), never by a string from
-a request. When the renderer (:mod:`mobjaverse.render`, the ``render`` extra) is not installed the page says
-so and the in-page 3D view still plays.
+a request. Previews the pipeline's ``render`` stage already made (``<curated>/renders/<clip>/``, named from
+the clip id stored in the dataset) are served as they are. When the renderer (:mod:`mobjaverse.render`, the
+``render`` extra) is not installed the page says so and the in-page 3D view still plays.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from pathlib import Path
 log = logging.getLogger(__name__)
 
 KINDS = {"mp4": "video/mp4", "gif": "image/gif", "sheet.png": "image/png"}
+_RENDERED = {"mp4": "preview.mp4", "gif": "preview.gif", "sheet.png": "contact_sheet.png"}
 _DEFAULT_OPTIONS = {"views": 3, "frames": 12, "size": 256, "skeleton": True}
 _RENDER_LOCK = threading.Lock()  # one render at a time: an offscreen GL context per process
 
@@ -28,8 +30,9 @@ class PreviewUnavailable(Exception):
 class PreviewMaker:
     """Make and cache the previews of clips under ``folder``."""
 
-    def __init__(self, folder: Path, backend: str = "pyrender", options=None):
+    def __init__(self, folder: Path, backend: str = "pyrender", options=None, renders: Path | None = None):
         self.folder = Path(folder)
+        self.renders = None if renders is None else Path(renders)
         self.backend = backend
         self.options = options  # a mobjaverse.render.RenderOptions, or None for the defaults above
         self._locks: dict[int, threading.Lock] = {}
@@ -40,8 +43,20 @@ class PreviewMaker:
             raise ValueError(f"unknown preview kind {kind!r}")
         return self.folder / f"{int(num)}.{kind}"
 
-    def get(self, num: int, kind: str, load: Callable) -> bytes:
+    def rendered(self, clip_id: str, kind: str) -> Path | None:
+        """The render stage's file of this kind for a clip, when the curated folder has one."""
+        if self.renders is None:
+            return None
+        from mobjaverse.render.output import clip_folder
+
+        p = self.renders / clip_folder(clip_id) / _RENDERED[kind]
+        return p if p.is_file() else None
+
+    def get(self, num: int, kind: str, load: Callable, clip_id: str | None = None) -> bytes:
         """The preview bytes; ``load()`` gives ``(clip, asset)`` when the previews must be rendered."""
+        done = self.rendered(clip_id, kind) if clip_id is not None else None
+        if done is not None:
+            return done.read_bytes()
         p = self.path(num, kind)
         if p.is_file():
             return p.read_bytes()

@@ -7,11 +7,12 @@ review's own output); otherwise the folder's ``clips/`` table (any curated or in
 Selection (``--select``):
 
 * ``all``: every clip.
-* ``flagged``: only clips the VLM judge flagged (``meta.vlm.verdict`` not ``pass``/``keep``).
+* ``flagged``: only clips the VLM stage sent to review (``meta.needs_review``: low confidence, unparseable
+  answers, judge errors) or whose ``meta.vlm.label`` is not ``dynamic_meaningful``.
 * ``sample``: at most ``per_category`` clips of each category, a deterministic pseudo-random choice.
 
 Priority (``--priority``), highest first, ties in dataset order: ``dataset`` (dataset order), ``random``
-(seeded), ``vlm`` (flagged first, then the judge's score, lowest first), ``joints`` (most joints first),
+(seeded), ``vlm`` (flagged first, then the judge's confidence, lowest first), ``joints`` (most joints first),
 ``frames`` (longest first). A fraction (``double_review``) of the selected clips, chosen by a seeded hash,
 needs two reviewers.
 """
@@ -32,7 +33,7 @@ log = logging.getLogger(__name__)
 SELECTIONS = ("all", "flagged", "sample")
 PRIORITIES = ("dataset", "random", "vlm", "joints", "frames")
 _LIGHT = ["clip_id", "asset_id", "num_joints", "num_frames", "category", "meta_json"]
-_PASSING = {"pass", "passed", "keep", "ok", "accept"}
+_PASSING = {"dynamic_meaningful", "pass", "keep", "accept"}
 
 
 @dataclass(frozen=True)
@@ -107,8 +108,11 @@ def vlm_of(meta: dict[str, Any]) -> dict[str, Any] | None:
 
 
 def is_flagged(meta: dict[str, Any]) -> bool:
+    """True when the VLM stage asked for a person (``needs_review``) or its verdict is not a pass."""
+    if meta.get("needs_review") is True:
+        return True
     v = vlm_of(meta)
-    return v is not None and str(v.get("verdict", "")).lower() not in _PASSING
+    return v is not None and str(v.get("label", v.get("verdict", ""))).lower() not in _PASSING
 
 
 def build_queue(source: Source, select: str = "all", priority: str = "dataset", per_category: int = 50,
@@ -147,11 +151,10 @@ def build_queue(source: Source, select: str = "all", priority: str = "dataset", 
             p = 0.0
         elif priority == "random":
             p = _unit(cid, seed)
-        elif priority == "vlm":
-            v = vlm_of(r["meta"]) or {}
-            score = v.get("score")
-            p = (1.0 if is_flagged(r["meta"]) else 0.0) + (
-                (1.0 - min(max(float(score), 0.0), 1.0)) * 0.5 if isinstance(score, int | float) else 0.0)
+        elif priority == "vlm":  # flagged first; among them and among the rest, the judge's least sure first
+            conf = (vlm_of(r["meta"]) or {}).get("confidence")
+            unsure = 1.0 - min(max(float(conf), 0.0), 1.0) if isinstance(conf, int | float) else 1.0
+            p = (2.0 if is_flagged(r["meta"]) else 0.0) + unsure
         elif priority == "joints":
             p = float(r["num_joints"])
         else:

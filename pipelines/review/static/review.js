@@ -72,11 +72,15 @@
       dl.append(dt, dd);
     }
     const vlm = c.vlm;
-    $('vlm').hidden = !vlm;
+    $('vlm').hidden = !vlm && !c.needs_review;
     if (vlm) {
-      $('vlm-verdict').textContent = `${vlm.verdict ?? '?'}${vlm.score !== undefined ? ' (score ' + vlm.score + ')' : ''}`;
+      const label = (vlm.label ?? vlm.verdict ?? '?').replace(/_/g, ' ');
+      const conf = typeof vlm.confidence === 'number' ? ` (confidence ${vlm.confidence.toFixed(2)})` : '';
+      $('vlm-verdict').textContent = `${label}${conf}${vlm.judge ? ', judge ' + vlm.judge : ''}`;
       $('vlm-rationale').textContent = vlm.rationale || '';
     }
+    if (c.needs_review) $('vlm-verdict').textContent = (vlm ? $('vlm-verdict').textContent + ' · ' : '') +
+      'sent to review by the VLM stage';
   }
 
   async function showPreviews(c) {

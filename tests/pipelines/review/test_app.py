@@ -135,3 +135,16 @@ def test_previews_are_made_on_demand(client, dataset):
     assert (dataset / "review" / "previews" / f"{clip['num']}.sheet.png").is_file()
     gif = client.get(clip["previews"]["gif"])
     assert gif.status_code == 200 and gif.content[:4] == b"GIF8"
+
+
+def test_previews_of_the_render_stage_are_served(client, dataset):
+    from mobjaverse.render.output import clip_folder
+
+    _sign_in(client, "alice")
+    clip = client.post("/api/next", headers={"X-CSRF-Token": _csrf(client)}, json={}).json()["clip"]
+    folder = dataset / "renders" / clip_folder(clip["clip_id"])
+    folder.mkdir(parents=True)
+    (folder / "contact_sheet.png").write_bytes(b"\x89PNG\r\n\x1a\nmade by the render stage")
+    r = client.get(clip["previews"]["sheet.png"])
+    assert r.status_code == 200 and r.content.endswith(b"made by the render stage")
+    assert not (dataset / "review" / "previews" / f"{clip['num']}.sheet.png").exists()

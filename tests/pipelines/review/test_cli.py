@@ -53,3 +53,24 @@ def test_selection_and_priority(dataset, select):
     assert len(q) == n and len({e["clip_id"] for e in q}) == n
     if n:
         assert 0 < sum(e["required"] == 2 for e in q) < n
+
+
+def test_flagged_clips_and_vlm_priority(dataset, tmp_path):
+    from mobjaverse import records
+    from mobjaverse.shards import ShardReader, ShardWriter
+    from pipelines.review.queue import build_queue, resolve_source
+
+    judged = tmp_path / "judged"
+    metas = [{"vlm": {"label": "dynamic_meaningful", "confidence": 0.9}},
+             {"vlm": {"label": "static_or_broken", "confidence": 0.3}, "needs_review": True},
+             {"vlm": {"label": "vlm_unparseable"}, "needs_review": True},
+             {"vlm": {"label": "dynamic_meaningful", "confidence": 0.6}}]  # fmt: skip
+    reader = ShardReader(dataset, "clips")
+    with ShardWriter(judged, "clips") as w:
+        for i in range(4):
+            w.write(records.clip_to_row(reader.clip(i).replace(meta_update=metas[i])))
+    ids = [reader.clip(i).clip_id for i in range(4)]
+    flagged = build_queue(resolve_source(judged), select="flagged")
+    assert [e["clip_id"] for e in flagged] == [ids[1], ids[2]]
+    order = sorted(build_queue(resolve_source(judged), priority="vlm"), key=lambda e: -e["priority"])
+    assert [e["clip_id"] for e in order] == [ids[2], ids[1], ids[3], ids[0]]
