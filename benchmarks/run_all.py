@@ -11,7 +11,7 @@ import logging
 import sys
 import time
 
-BENCHMARKS = ["bench_shards", "bench_kinematics", "bench_train", "bench_pipeline", "bench_blender"]
+BENCHMARKS = ["bench_shards", "bench_kinematics", "bench_train", "bench_pipeline", "bench_blender", "bench_review"]
 
 log = logging.getLogger("benchmarks")
 

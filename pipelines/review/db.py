@@ -104,9 +104,14 @@ class ReviewDB:
     Args:
         path: the SQLite file (created with its folder when missing).
         lease_seconds: how long a clip stays with a reviewer who does nothing.
+        synchronous: ``FULL`` (a committed decision survives a power cut) or ``NORMAL`` (it survives the
+            process being killed, not the machine losing power; benchmarks/bench_review.py measures both).
     """
 
-    def __init__(self, path: str | Path, lease_seconds: float = 600.0):
+    def __init__(self, path: str | Path, lease_seconds: float = 600.0, synchronous: str = "FULL"):
+        if synchronous not in ("FULL", "NORMAL"):
+            raise ValueError(f"synchronous must be FULL or NORMAL, not {synchronous!r}")
+        self.synchronous = synchronous
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.lease_seconds = float(lease_seconds)
@@ -125,7 +130,7 @@ class ReviewDB:
             c = sqlite3.connect(self.path, timeout=30.0, isolation_level=None, check_same_thread=False)
             c.row_factory = sqlite3.Row
             c.execute("PRAGMA journal_mode=WAL")
-            c.execute("PRAGMA synchronous=FULL")  # a commit is on disk before the page hears of it
+            c.execute(f"PRAGMA synchronous={self.synchronous}")  # FULL: on disk before the page hears of it
             c.execute("PRAGMA foreign_keys=ON")
             c.execute("PRAGMA busy_timeout=30000")
             self._local.conn = c
