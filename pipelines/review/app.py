@@ -1,10 +1,11 @@
 """The review web app (Starlette, served by uvicorn): sign-in, the queue, one clip at a time, decisions.
 
-Security model (docs/review.md): the session cookie is HttpOnly and SameSite=Strict and only its SHA-256 is
-stored; every state change is a POST carrying the session's CSRF token in ``X-CSRF-Token`` (sign-in: a
-double-submit token), and a cross-origin ``Origin`` is refused. Clips are addressed by their queue number,
-an integer looked up in the database, so no string from a request names a file; static files are read
-from the package once at start-up into memory and served by name from that table only.
+Security model (docs/review.md): only the configured Host names are served (no DNS rebinding); the session
+cookie is HttpOnly and SameSite=Strict and only its SHA-256 is stored; every state change is a POST carrying
+the session's CSRF token in ``X-CSRF-Token`` (sign-in: a double-submit token), and a cross-origin ``Origin``
+is refused. Clips are addressed by their queue number, an integer looked up in the database, so no string
+from a request names a file; static files are read from the package once at start-up into memory and
+served by name from that table only.
 """
 
 from __future__ import annotations
@@ -21,6 +22,8 @@ from pathlib import Path
 from typing import Any
 
 from starlette.applications import Starlette
+from starlette.middleware import Middleware
+from starlette.middleware.trustedhost import TrustedHostMiddleware
 from starlette.requests import Request
 from starlette.responses import JSONResponse, RedirectResponse, Response
 from starlette.routing import Route
@@ -59,6 +62,8 @@ class AppConfig:
     auth: Auth = field(default_factory=Auth)
     secure_cookies: bool = False  # set behind an HTTPS proxy
     glb_cache: int = 16
+    #: Host header values served (no port); anything else is refused, which defeats DNS rebinding
+    allowed_hosts: tuple[str, ...] = ("127.0.0.1", "localhost", "::1", "[::1]")
 
 
 def _load_static() -> dict[str, tuple[bytes, str]]:
@@ -101,7 +106,8 @@ class ReviewApp:
             Route("/api/clips/{num:int}/model.glb", self.model, methods=["GET"]),
             Route("/api/clips/{num:int}/preview/{kind:str}", self.preview, methods=["GET"]),
         ]
-        self.asgi = Starlette(routes=routes)
+        self.asgi = Starlette(routes=routes, middleware=[
+            Middleware(TrustedHostMiddleware, allowed_hosts=list(self.config.allowed_hosts))])  # fmt: skip
 
     async def __call__(self, scope, receive, send):
         async def send_with_headers(message):

@@ -52,6 +52,8 @@ def register(sub) -> None:
     s.add_argument("--reasons", default=",".join(DEFAULT_REASONS),
                    help="comma-separated rejection reasons, keys 1.. in order (default: %(default)s)")  # fmt: skip
     s.add_argument("--secure-cookies", action="store_true", help="mark cookies Secure (behind an HTTPS proxy)")
+    s.add_argument("--allowed-host", action="append", default=[],
+                   help="a host name browsers reach the app by, besides the bound address")  # fmt: skip
     e = p.add_argument_group("export")
     e.add_argument("--out", type=Path, default=None, help="Parquet file (default: DATASET/review/decisions.parquet)")
     e.add_argument("--all", action="store_true", help="include undone decisions")
@@ -105,7 +107,7 @@ def _serve(args) -> int:
         from .app import AppConfig, ReviewApp
     except ImportError as e:
         raise ImportError(f"the review app needs its extra: pip install 'mobjaverse[review]' ({e})") from e
-    from .auth import Auth
+    from .auth import Auth, is_loopback
     from .db import ReviewDB
     from .queue import build_queue, resolve_source
 
@@ -118,7 +120,10 @@ def _serve(args) -> int:
     db = ReviewDB(_db_path(args, source.review_dir), lease_seconds=args.lease_minutes * 60)
     entries = build_queue(source, args.select, args.priority, args.per_category, args.double_review, args.seed)
     counts = db.sync_clips(entries)
-    app = ReviewApp(db, source, AppConfig(reasons=reasons, auth=auth, secure_cookies=args.secure_cookies))
+    hosts = ("127.0.0.1", "localhost", "::1", "[::1]") if is_loopback(args.host) else (args.host,)
+    config = AppConfig(reasons=reasons, auth=auth, secure_cookies=args.secure_cookies,
+                       allowed_hosts=(*hosts, *args.allowed_host))  # fmt: skip
+    app = ReviewApp(db, source, config)
     progress = db.progress()
     sys.stdout.write(f"reviewing {source.clips} ({counts['selected']} clips in the queue, {counts['added']} new, "
                      f"{progress['done']} done); decisions in {db.path}\n"

@@ -56,6 +56,17 @@
     if (p.agreement && p.agreement.pairs) all += `, agreement ${(100 * p.agreement.agreement).toFixed(0)}% ` +
       `(κ ${p.agreement.kappa}, ${p.agreement.pairs} pairs)`;
     $('progress-all').textContent = all;
+    const body = $('team-table');
+    body.replaceChildren();
+    for (const [name, c] of Object.entries(p.reviewers || {}).sort()) {
+      const tr = document.createElement('tr');
+      for (const v of [name, c.accept, c.reject, c.skip]) {
+        const td = document.createElement('td');
+        td.textContent = String(v);
+        tr.appendChild(td);
+      }
+      body.appendChild(tr);
+    }
   }
 
   function showMeta(c) {

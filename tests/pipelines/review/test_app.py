@@ -37,7 +37,7 @@ def _csrf(client: TestClient) -> str:
 
 @pytest.fixture
 def client(dataset):
-    with TestClient(_app(dataset), base_url="http://testserver") as c:
+    with TestClient(_app(dataset), base_url="http://127.0.0.1") as c:
         yield c
 
 
@@ -62,6 +62,14 @@ def test_every_state_change_needs_the_csrf_token(client):
         assert client.post(path, json={}, headers={"X-CSRF-Token": "wrong"}).status_code == 403, path
     h = {"X-CSRF-Token": _csrf(client), "Origin": "http://evil.example"}
     assert client.post("/api/next", headers=h, json={}).status_code == 403
+
+
+def test_other_host_names_are_refused(client):
+    # DNS rebinding: a page of evil.example resolving to 127.0.0.1 is same-origin with itself, not with the app
+    assert client.get("/login", headers={"Host": "evil.example:8765"}).status_code == 400
+    assert client.post("/api/login", headers={"Host": "evil.example", "Origin": "http://evil.example"},
+                       json={}).status_code == 400  # fmt: skip
+    assert client.get("/login", headers={"Host": "localhost:8765"}).status_code == 200
 
 
 def test_sign_in_needs_the_form_token(client):
@@ -110,12 +118,12 @@ def test_other_addresses_need_a_token_or_passwords(dataset, tmp_path):
         Auth.make().check_bind("0.0.0.0")
     Auth.make().check_bind("127.0.0.1")
     Auth.make(token="t" * 24).check_bind("0.0.0.0")
-    with TestClient(_app(dataset, Auth.make(token="s3cret-s3cret-s3cret")), base_url="http://testserver") as c:
+    with TestClient(_app(dataset, Auth.make(token="s3cret-s3cret-s3cret")), base_url="http://127.0.0.1") as c:
         assert _sign_in(c, "alice", "wrong").status_code == 403
         assert _sign_in(c, "alice", "s3cret-s3cret-s3cret").status_code == 200
     pw = tmp_path / "passwords"
     pw.write_text(f"alice:{hash_password('correct horse')}\n")
-    with TestClient(_app(dataset, Auth.make(passwords=pw)), base_url="http://testserver") as c:
+    with TestClient(_app(dataset, Auth.make(passwords=pw)), base_url="http://127.0.0.1") as c:
         assert _sign_in(c, "bob", "correct horse").status_code == 403
         assert _sign_in(c, "alice", "correct horse").status_code == 200
     pw.write_text("alice:plain\n")

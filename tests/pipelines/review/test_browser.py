@@ -128,3 +128,23 @@ def test_two_reviewers_keyboard_undo_kill_restart(browser, dataset, server_facto
     assert rows[undone_id]["undone"] is not None
     assert len([r for r in rows.values() if r["undone"] is None]) == len(acked)
     assert not alice.errors and not bob.errors, alice.errors + bob.errors
+
+
+def test_real_asset_plays_with_its_mesh(browser, tmp_path, server_factory, output_dir):
+    from mobjaverse.ingest import ingest
+    from tests.conftest import asset
+
+    fox = asset("gltf/Fox.glb")
+    ingest([fox], tmp_path / "fox", workers=1, progress=False)
+    server = server_factory(tmp_path / "fox").start()
+    page = sign_in(browser, server.url, "carol")
+    assert page.inner_text("dd[data-key=view]") == "skinned mesh"
+    assert page.inner_text("dd[data-key=source]").endswith("Fox.glb")
+    a = canvas_image(page)
+    page.wait_for_timeout(400)
+    b = canvas_image(page)
+    mesh = (np.abs(a - np.array([0xB0, 0xB0, 0xB0])).max(-1) < 60).mean()  # the untextured mesh is light grey
+    assert mesh > 0.01, f"the Fox's mesh covers {mesh:.4f} of the canvas"
+    assert (np.abs(a - b).max(-1) > 24).sum() > 20
+    page.screenshot(path=str(output_dir / "05_real_fox.png"))
+    assert not page.errors, page.errors
