@@ -372,7 +372,7 @@ def final_verdicts(db_path: str | Path) -> tuple[dict[str, dict[str, Any]], set[
     that disagrees counts as a rejection, see docs/review.md), accepted when its reviews are all in and
     accept, pending otherwise.
     """
-    c = sqlite3.connect(f"file:{Path(db_path)}?mode=ro", uri=True, timeout=30.0)
+    c = sqlite3.connect(Path(db_path).resolve().as_uri() + "?mode=ro", uri=True, timeout=30.0)
     c.row_factory = sqlite3.Row
     try:
         clips = c.execute("SELECT num, clip_id, required, reviews FROM clips WHERE active = 1").fetchall()
