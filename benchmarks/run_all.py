@@ -21,6 +21,7 @@ BENCHMARKS = [  # one a line, so that adding one never conflicts with another
     "bench_scale",
     "bench_publish",
     "bench_render",  # rendering backends and the VLM judge (docs/render.md, docs/vlm.md)
+    "bench_review",
 ]
 
 log = logging.getLogger("benchmarks")

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import sys
 
 from mobjaverse import cliutil
@@ -41,8 +42,14 @@ def run(args: argparse.Namespace) -> int:
         for row in pipeline.plan(args.input, args.output):
             sys.stdout.write(json.dumps(row) + "\n")
         return 0
-    with make_executor(args.scheduler, args.workers) as ex:
-        summaries = pipeline.run(args.input, args.output, ex, only=args.only, progress=not args.no_progress)
+    from .stages.manual_review import ReviewPending
+
+    try:
+        with make_executor(args.scheduler, args.workers) as ex:
+            summaries = pipeline.run(args.input, args.output, ex, only=args.only, progress=not args.no_progress)
+    except ReviewPending as e:  # manual_review's policy hold: clips await reviewers; a report, not a crash
+        logging.getLogger("pipelines").error("%s", e)
+        return 3
     for name, s in summaries.items():
         if "rows_in" in s:
             sys.stdout.write(f"{name}: {s['rows_in']} in, {s['rows_out']} out, {s.get('wall_seconds', 0):.2f} s\n")

@@ -57,6 +57,9 @@ stages:
     val_fraction: 0.05        # half val_seen, half val_unseen
     seed: 0
     min_per_split: 1
+  - stage: manual_review      # stage 4: the decisions of `mobjaverse review CURATED` (docs/review.md)
+    policy: keep              # hold | keep | drop for clips nobody has reviewed yet
+    database: review/review.sqlite   # relative to the curated folder
   - stage: bind_textures     # the paper's stage 5: a texture for assets whose texture is missing or poor
     binder: procedural        # procedural (per-part colours from the skin weights) | http (a service)
     binder_options: {}        # http: endpoint, model, api_key_env, timeout_s, max_retries

@@ -12,6 +12,7 @@ REGISTRY: dict[str, str] = {
     "dedupe": "pipelines.stages.dedupe:Dedupe",
     "split": "pipelines.stages.split:Split",
     "stats": "pipelines.stages.stats:Stats",
+    "manual_review": "pipelines.stages.manual_review:ManualReview",
 }
 # Rendering-based stages (issue 9): the VLM filter, texture binding and the per-clip previews.
 REGISTRY["vlm_filter"] = "pipelines.stages.vlm_filter:VlmFilter"

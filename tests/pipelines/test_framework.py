@@ -120,6 +120,8 @@ def test_finished_run_layout(curated, small_pipeline, ingest):
         assert not list((curated / d).rglob("*.parquet")), f"{d} kept an intermediate table"
     for d in names[:-1]:
         summary = json.loads((curated / d / STAGE_FILE).read_text())
+        if "tasks" not in summary:  # a stage that runs once in the driver (streams = False) has no tasks
+            continue
         markers = sorted(p.name for p in (curated / d / "_done").iterdir())
         assert markers == [f"task-{k:05d}.json" for k in range(summary["tasks"])]
         listed = []
@@ -139,7 +141,7 @@ def test_finished_run_layout(curated, small_pipeline, ingest):
     assert {p.name for p in (curated / "report").iterdir()} >= {"report.md", "report.json", "categories.png",
                                                                  "joints.png", "drops.png"}  # fmt: skip
     # one clip table in the whole folder: the last clip stage's output (before stats), moved into clips/
-    last = dirs[list(dirs)[-2]]
+    last = [d for d in dirs.values() if "tasks" in json.loads((d / STAGE_FILE).read_text())][-1]
     assert [p for p in curated.rglob("clips") if p.is_dir()] == [curated / "clips"]
     last_files = [f for m in sorted((last / "_done").iterdir())
                   for f in json.loads(m.read_text())["files"] if f.startswith("task-")]  # fmt: skip
