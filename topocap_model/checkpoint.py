@@ -1,36 +1,49 @@
-"""Checkpoints: the configs as plain dicts plus tensors, written atomically, read with ``weights_only=True``.
+"""Checkpoints: resumable training state (``.pt``) and published weights (``model.safetensors`` + ``config.json``).
 
-A checkpoint is a ``torch.save`` of a dict holding ``model_config`` and ``train_config`` (``asdict`` of the
-dataclasses), ``model`` and ``ema`` state dicts, the optimizer state, the step and the
-elapsed training time. Nothing in it is pickled code, so ``torch.load(..., weights_only=True)`` reads it and
-the model is rebuilt from the stored config.
+A run folder holds
+
+* ``last.pt`` (and ``final.pt`` at the end): the resumable training state, a ``torch.save`` of a dict with
+  ``model_name`` (the registry name), ``model_config`` and ``train_config`` (``asdict`` of the dataclasses),
+  ``model`` and ``ema`` state dicts, the optimizer state, the step and the elapsed time. Nothing in it is
+  pickled code, so ``torch.load(..., weights_only=True)`` reads it;
+* ``model.safetensors`` and ``config.json`` beside it: the weights to use (the EMA when there is one) and
+  ``{"model_name", "model_config", "train_config", "step", "weights"}``. This pair is what ``eval``,
+  ``retarget`` and ``animate`` read; it holds no optimizer state.
+
+:func:`load_model` takes either form (a run folder, its ``model.safetensors``, or a ``.pt``) and rebuilds the
+model from the stored name and config. Every file is written to a temporary name and renamed.
 """
 
 from __future__ import annotations
 
 import copy
+import json
 import os
-from dataclasses import asdict, fields
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
 import torch
 
-from .cvae import CVAEConfig, GraphCVAE
+WEIGHTS = "model.safetensors"
+CONFIG = "config.json"
 
 
-def save(path: str | os.PathLike, state: dict[str, Any]) -> Path:
-    """Write ``state`` to ``path`` via a temporary file and an atomic rename."""
-    path = Path(path)
+def _atomic(path: Path, write) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp")
-    torch.save(state, tmp)
+    write(tmp)
     os.replace(tmp, path)
     return path
 
 
+def save(path: str | os.PathLike, state: dict[str, Any]) -> Path:
+    """Write a training state to ``path`` via a temporary file and an atomic rename."""
+    return _atomic(Path(path), lambda tmp: torch.save(state, tmp))
+
+
 def load(path: str | os.PathLike, map_location="cpu") -> dict[str, Any]:
-    """Read a checkpoint (``weights_only=True``); ValueError naming the file when it is not one of ours."""
+    """Read a training state (``weights_only=True``); ValueError naming the file when it is not one of ours."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such checkpoint")
@@ -40,22 +53,68 @@ def load(path: str | os.PathLike, map_location="cpu") -> dict[str, Any]:
         raise ValueError(f"{path}: not a readable checkpoint ({e})") from e
     if not isinstance(state, dict) or "model_config" not in state or "model" not in state:
         raise ValueError(f"{path}: not a TopoCap checkpoint (no model_config/model)")
+    state.setdefault("model_name", "cvae")  # states written before the registry held only the CVAE
     return state
 
 
-def config_from_dict(d: dict[str, Any]) -> CVAEConfig:
-    """Rebuild a :class:`CVAEConfig`, ignoring keys a newer version may have added."""
-    names = {f.name for f in fields(CVAEConfig)}
-    return CVAEConfig(**{k: v for k, v in d.items() if k in names})
+def export(folder: str | os.PathLike, model_name: str, model_config: Any, train_config: Any,
+           weights: dict[str, torch.Tensor], step: int, which: str = "ema") -> Path:  # fmt: skip
+    """Write ``folder/model.safetensors`` and ``folder/config.json``; returns the weights path."""
+    from safetensors.torch import save_file
+
+    folder = Path(folder)
+    # safetensors refuses shared storage and non-contiguous tensors: store independent copies.
+    tensors = {k: v.detach().to("cpu").contiguous().clone() for k, v in weights.items()}
+    meta = {"model_name": model_name, "step": int(step), "weights": which,
+            "model_config": model_config if isinstance(model_config, dict) else asdict(model_config),
+            "train_config": train_config if isinstance(train_config, dict) else asdict(train_config)}  # fmt: skip
+    w = _atomic(folder / WEIGHTS, lambda tmp: save_file(tensors, str(tmp), metadata={"model_name": model_name}))
+    _atomic(folder / CONFIG, lambda tmp: tmp.write_text(json.dumps(meta, indent=2, sort_keys=True)))
+    return w
 
 
-def load_model(path: str | os.PathLike, use_ema: bool = True, map_location="cpu") -> tuple[GraphCVAE, dict]:
-    """The model of a checkpoint (its EMA weights when present and ``use_ema``), in eval mode."""
+def read(path: str | os.PathLike, use_ema: bool = True, map_location="cpu") -> tuple[dict, dict[str, torch.Tensor]]:
+    """``(meta, weights)`` of a run folder, a ``model.safetensors`` file or a ``.pt`` training state.
+
+    ``meta`` has ``model_name``, ``model_config`` and ``train_config`` (and ``step``).
+    """
+    path = Path(path)
+    if path.is_dir():
+        path = path / WEIGHTS
+    if path.suffix == ".safetensors":
+        from safetensors.torch import load_file
+
+        cfg_path = path.with_name(CONFIG)
+        if not path.is_file():
+            raise FileNotFoundError(f"{path}: no such weights file")
+        if not cfg_path.is_file():
+            raise FileNotFoundError(f"{cfg_path}: missing beside {path.name} (it names the model and its config)")
+        try:
+            meta = json.loads(cfg_path.read_text())
+            weights = load_file(str(path), device=str(map_location))
+        except Exception as e:  # noqa: BLE001 - json and safetensors raise several types
+            raise ValueError(f"{path}: not readable weights ({e})") from e
+        if not isinstance(meta, dict) or "model_name" not in meta or "model_config" not in meta:
+            raise ValueError(f"{cfg_path}: not a TopoCap config (no model_name/model_config)")
+        return meta, weights
     state = load(path, map_location)
-    model = GraphCVAE(config_from_dict(state["model_config"]))
     weights = state.get("ema") if use_ema and state.get("ema") else state["model"]
-    model.load_state_dict(weights)
-    return model.eval(), state
+    return state, weights
+
+
+def load_model(path: str | os.PathLike, use_ema: bool = True, map_location="cpu") -> tuple[torch.nn.Module, dict]:
+    """The model stored at ``path`` (see :func:`read`), rebuilt from its registry name and config, in eval mode."""
+    from . import registry
+    from .config import config_from_dict
+
+    meta, weights = read(path, use_ema, map_location)
+    spec = registry.get(meta["model_name"])
+    model = spec.build(config_from_dict(spec.config_cls, meta["model_config"]))
+    try:
+        model.load_state_dict(weights)
+    except RuntimeError as e:
+        raise ValueError(f"{path}: weights do not match the stored {meta['model_name']} config ({e})") from e
+    return model.eval(), meta
 
 
 class EMA:
@@ -72,7 +131,3 @@ class EMA:
                 e.lerp_(p.detach(), 1.0 - self.decay)
             else:
                 e.copy_(p)
-
-
-def model_config_dict(cfg: CVAEConfig) -> dict[str, Any]:
-    return asdict(cfg)

@@ -1,7 +1,7 @@
 """``topocap``: train and evaluate the stage-I Graph CVAE, and retarget clips between skeletons.
 
-topocap train cvae --data DIR --config CONFIG [--out RUN] [--resume] [--steps N] [--minutes M]
-topocap eval cvae --data DIR --checkpoint CKPT [--split S ...] [--window W]
+topocap train cvae|flow --data DIR [--config CONFIG] [--out RUN] [--resume] [--steps N] [--minutes M] [KEY=VALUE ...]
+topocap eval cvae|flow --data DIR --checkpoint RUN|WEIGHTS|CKPT [--split S ...] [--window W]
 topocap retarget --checkpoint CKPT --source CLIP --target RIG --out OUT [--data DIR] [--target-data DIR]
 """
 
@@ -12,6 +12,8 @@ import logging
 import sys
 from dataclasses import replace
 from pathlib import Path
+
+from .registry import NAMES
 
 log = logging.getLogger("topocap")
 
@@ -30,13 +32,15 @@ def _config_path(name: str) -> Path:
 def _train(a) -> int:
     from .train import load_config, train
 
-    mcfg, tcfg = load_config(_config_path(a.config))
+    mcfg, tcfg = load_config(_config_path(a.config) if a.config else None, a.model, a.overrides)
     if a.steps is not None:
         tcfg = replace(tcfg, steps=a.steps)
     if a.minutes is not None:
         tcfg = replace(tcfg, max_minutes=a.minutes)
-    final = train(a.data, mcfg, tcfg, a.out, resume=a.resume, device=a.device, progress=not a.quiet)
+    out = a.out or f"runs/{a.model}"
+    final = train(a.data, mcfg, tcfg, out, resume=a.resume, device=a.device, progress=not a.quiet, model_name=a.model)
     print(f"checkpoint: {final}")
+    print(f"weights: {Path(out) / 'model.safetensors'}")
     return 0
 
 
@@ -45,6 +49,8 @@ def _eval(a) -> int:
     from .evaluate import available_splits, evaluate, format_table
 
     model, state = load_model(a.checkpoint, use_ema=not a.no_ema, map_location=a.device)
+    if state["model_name"] != a.model:
+        raise ValueError(f"{a.checkpoint}: holds a {state['model_name']} model, not {a.model}")
     model.to(a.device)
     splits = a.split or available_splits(a.data)
     if not splits:
@@ -76,18 +82,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-v", "--verbose", action="store_true")
     sub = p.add_subparsers(dest="command", required=True)
     t = sub.add_parser("train", help="train a model")
-    t.add_argument("model", choices=["cvae"])
+    t.add_argument("model", choices=list(NAMES))
     t.add_argument("--data", required=True, help="curated shard folder (clips/*.parquet)")
-    t.add_argument("--config", required=True, help="YAML config file or packaged name (smoke, small, ...)")
-    t.add_argument("--out", default="runs/cvae", help="run folder (checkpoints, log.csv)")
+    t.add_argument("--config", help="YAML config file or packaged name (smoke, small, flow_smoke, ...)")
+    t.add_argument("--out", help="run folder (checkpoints, weights, log.csv; default runs/MODEL)")
     t.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
     t.add_argument("--steps", type=int, help="override train.steps")
     t.add_argument("--minutes", type=float, help="override train.max_minutes")
     t.add_argument("--device", default=None)
     t.add_argument("--quiet", action="store_true", help="no progress bar")
+    t.add_argument("overrides", nargs="*", metavar="KEY=VALUE",
+                   help="config overrides after the file: model.dim=64 train.lr=1e-3 (or a bare unique key)")
     t.set_defaults(func=_train)
     e = sub.add_parser("eval", help="evaluate a checkpoint per split")
-    e.add_argument("model", choices=["cvae"])
+    e.add_argument("model", choices=list(NAMES))
     e.add_argument("--data", required=True)
     e.add_argument("--checkpoint", required=True)
     e.add_argument("--split", action="append", help="split(s) to evaluate (default val_seen, val_unseen)")
@@ -110,7 +118,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    a = build_parser().parse_args(argv)
+    parser = build_parser()
+    a, extra = parser.parse_known_args(argv)
+    # KEY=VALUE overrides may come anywhere after the model name (argparse only takes them before options).
+    if extra and not (hasattr(a, "overrides") and all("=" in x and not x.startswith("-") for x in extra)):
+        parser.error(f"unrecognized arguments: {' '.join(extra)}")
+    if extra:
+        a.overrides = [*(a.overrides or []), *extra]
     level = logging.DEBUG if a.verbose else logging.INFO
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
     try:
