@@ -91,8 +91,12 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--minutes", type=float, help="override train.max_minutes")
     t.add_argument("--device", default=None)
     t.add_argument("--quiet", action="store_true", help="no progress bar")
-    t.add_argument("overrides", nargs="*", metavar="KEY=VALUE",
-                   help="config overrides after the file: model.dim=64 train.lr=1e-3 (or a bare unique key)")
+    t.add_argument(
+        "overrides",
+        nargs="*",
+        metavar="KEY=VALUE",
+        help="config overrides after the file: model.dim=64 train.lr=1e-3 (or a bare unique key)",
+    )
     t.set_defaults(func=_train)
     e = sub.add_parser("eval", help="evaluate a checkpoint per split")
     e.add_argument("model", choices=list(NAMES))

@@ -7,8 +7,8 @@ here and nothing in the training loop. Every checkpoint stores the model's regis
 An entry's callables:
 
 * ``build(cfg) -> nn.Module``: a fresh model.
-* ``prepare(model, cfg, tcfg, data, split, device)``: once before training from scratch (not on resume), e.g. loading the
-  frozen CVAE into the flow model or measuring latent statistics; may be None.
+* ``prepare(model, cfg, tcfg, data, split, device)``: once before training from scratch (not on resume),
+  e.g. loading the frozen CVAE into the flow model or measuring latent statistics; may be None.
 * ``step(net, batch, cfg) -> (loss, parts)``: forward and loss of one batch; ``parts`` maps names to floats.
 * ``loader(data, tcfg, cfg, split, seed) -> DataLoader``: the training batches.
 """
