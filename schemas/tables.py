@@ -36,8 +36,13 @@ _SKELETON = [
     _f("joint_names", pa.list_(pa.string()), "joint names (may be empty strings; nothing depends on them)"),
     _f("parents", pa.list_(pa.int32()), "parent index per joint, topologically sorted, -1 for the root (index 0)"),
     _f("rest_positions", pa.binary(), "rest global joint positions p, metres, Y up", dtype="float32", shape="J,3"),
-    _f("rest_rotations", pa.binary(), "rest global joint orientations m, unit quaternions (w, x, y, z)",
-       dtype="float32", shape="J,4"),
+    _f(
+        "rest_rotations",
+        pa.binary(),
+        "rest global joint orientations m, unit quaternions (w, x, y, z)",
+        dtype="float32",
+        shape="J,4",
+    ),
     _f("topology_hash", pa.string(), "canonical rooted-tree hash (AHU), independent of joint order and names"),
     _f("rig_hash", pa.string(), "topology plus rest geometry quantised relative to the skeleton's size"),
 ]
@@ -60,19 +65,44 @@ CLIP_SCHEMA = _schema(
         _f("source_fps", pa.float32(), "frame rate of the source before resampling", nullable=True),
         _f("num_frames", pa.int32(), "T, number of frames"),
         *_SKELETON,
-        _f("rotations", pa.binary(), "local rotations r relative to each joint's rest frame, (w, x, y, z)",
-           dtype="float32", shape="T,J,4"),
-        _f("offsets", pa.binary(), "elastic offsets o in each joint's rest frame, metres", dtype="float32",
-           shape="T,J,3"),
-        _f("joint_skin_weight", pa.binary(), "total skin weight per joint over all vertices (zeros without skin)",
-           dtype="float32", shape="J"),
+        _f(
+            "rotations",
+            pa.binary(),
+            "local rotations r relative to each joint's rest frame, (w, x, y, z)",
+            dtype="float32",
+            shape="T,J,4",
+        ),
+        _f(
+            "offsets",
+            pa.binary(),
+            "elastic offsets o in each joint's rest frame, metres",
+            dtype="float32",
+            shape="T,J,3",
+        ),
+        _f(
+            "joint_skin_weight",
+            pa.binary(),
+            "total skin weight per joint over all vertices (zeros without skin)",
+            dtype="float32",
+            shape="J",
+        ),
         *_PROVENANCE[2:],
         _f("category", pa.string(), "one of the eight Mobjaverse categories, when known", nullable=True),
-        _f("category_inferred", pa.bool_(), "true when category was inferred from the skeleton, not metadata",
-           nullable=True),
+        _f(
+            "category_inferred",
+            pa.bool_(),
+            "true when category was inferred from the skeleton, not metadata",
+            nullable=True,
+        ),
         _f("split", pa.string(), "train, val_seen or val_unseen once the split stage ran", nullable=True),
-        _f("source_frames", pa.binary(), "indices of the source frames kept by static-frame merging",
-           nullable=True, dtype="int32", shape="T"),
+        _f(
+            "source_frames",
+            pa.binary(),
+            "indices of the source frames kept by static-frame merging",
+            nullable=True,
+            dtype="int32",
+            shape="T",
+        ),
         _f("meta_json", pa.string(), "JSON object of further metadata (standardisation applied, ...)", nullable=True),
     ],
 )
@@ -90,12 +120,21 @@ ASSET_SCHEMA = _schema(
         _f("uvs", pa.binary(), "per-vertex texture coordinates", nullable=True, dtype="float32", shape="N,2"),
         _f("skin_influences", pa.int32(), "K, influences per vertex (0 without a skin)"),
         _f("skin_joints", pa.binary(), "joint index of each influence", dtype="int32", shape="N,K"),
-        _f("skin_weights", pa.binary(), "influence weights, rows normalised to sum 1 where non-zero",
-           dtype="float32", shape="N,K"),
+        _f(
+            "skin_weights",
+            pa.binary(),
+            "influence weights, rows normalised to sum 1 where non-zero",
+            dtype="float32",
+            shape="N,K",
+        ),
         _f("joint_skin_weight", pa.binary(), "total skin weight per joint", dtype="float32", shape="J"),
-        _f("textures", pa.list_(pa.struct([("name", pa.string()), ("uri", pa.string()), ("mime", pa.string()),
-                                           ("data", pa.binary())])),
-           "images used by the materials: a URI relative to the source, or the embedded bytes"),
+        _f(
+            "textures",
+            pa.list_(
+                pa.struct([("name", pa.string()), ("uri", pa.string()), ("mime", pa.string()), ("data", pa.binary())])
+            ),
+            "images used by the materials: a URI relative to the source, or the embedded bytes",
+        ),
         _f("meta_json", pa.string(), "JSON object of further metadata", nullable=True),
     ],
 )
@@ -138,3 +177,43 @@ def describe(schema: pa.Schema) -> str:
         null = " (nullable)" if f.nullable else ""
         lines.append(f"| `{f.name}` | {f.type}{null} | {ds} | {m.get('doc', '')} |")
     return "\n".join(lines)
+
+
+# ---- TopoCap stage II: rendered training videos and cached visual features (``topocap render-videos``) ----
+
+VIDEO_SCHEMA = _schema(
+    "videos",
+    [
+        _f("clip_id", pa.string(), "the clip (key into the clip table) whose motion the video shows"),
+        _f("video_id", pa.string(), "unique video id, <clip_id>/<render index>"),
+        _f("num_frames", pa.int32(), "T, frames (one per motion frame, from the clip's first)"),
+        _f("width", pa.int32(), "frame width in pixels"),
+        _f("height", pa.int32(), "frame height in pixels"),
+        _f("fps", pa.float32(), "frames per second (the clip's)"),
+        _f("image_format", pa.string(), "encoding of each frame: png or jpeg"),
+        _f("frames", pa.list_(pa.binary()), "the encoded frames, in order"),
+        _f(
+            "camera",
+            pa.string(),
+            "JSON: intrinsics (yfov radians, aspect) and the camera-to-world 4x4 per frame "
+            "or one for all, in model space (Y up, metres)",
+        ),  # fmt: skip
+        _f("render", pa.string(), "JSON: renderer, lighting, background and seed used", nullable=True),
+    ],
+)
+
+FEATURE_SCHEMA = _schema(
+    "features",
+    [
+        _f("video_id", pa.string(), "the video (key into the videos table) the features were computed from"),
+        _f("clip_id", pa.string(), "the clip of that video"),
+        _f("encoder", pa.string(), "visual encoder that produced them: builtin or dinov2 (with its folder name)"),
+        _f("num_frames", pa.int32(), "T"),
+        _f("num_tokens", pa.int32(), "P, patch tokens per frame"),
+        _f("dim", pa.int32(), "C, token width"),
+        _f("features", pa.binary(), "patch tokens per frame", dtype="float16", shape="T,P,C"),
+    ],
+)
+
+SCHEMAS["videos"] = VIDEO_SCHEMA
+SCHEMAS["features"] = FEATURE_SCHEMA

@@ -1,0 +1,134 @@
+"""Video windows for the flow model: clip windows (the motion batch contract) joined with their rendered frames.
+
+The ``videos`` table (``schemas.VIDEO_SCHEMA``, written by ``topocap render-videos``) sits next to the clip
+table. An item is a window of a clip plus the same frames of its video, decoded and resized to
+``image_size``; when a ``features`` table (cached encoder tokens) is given, the window's tokens instead.
+Clips without a video are skipped (counted in a warning). The collated batch adds
+
+=================  =======================  ================================================
+``frames``         uint8 (B, T, S, S, 3)    video frames (zero where missing or padded)
+``features``       float32 (B, T, P, C)     cached tokens instead of ``frames``, when used
+``video_mask``     bool (B, T)              True where the frame exists in the video
+=================  =======================  ================================================
+"""
+
+from __future__ import annotations
+
+import io
+import logging
+import os
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch.utils.data import DataLoader, RandomSampler
+
+from mobjaverse.shards import ShardReader, shard_files
+from mobjaverse.torch_data import ClipWindowDataset, TopologyBalancedSampler, collate
+
+log = logging.getLogger(__name__)
+
+
+def decode_frame(data: bytes, size: int | None = None) -> np.ndarray:
+    """One encoded frame -> ``(S, S, 3)`` uint8 (resized to ``size`` when given)."""
+    from PIL import Image
+
+    with Image.open(io.BytesIO(bytes(data))) as im:
+        im = im.convert("RGB")
+        if size is not None and im.size != (size, size):
+            im = im.resize((size, size), Image.BILINEAR)
+        return np.asarray(im, dtype=np.uint8)
+
+
+def encode_frame(frame: np.ndarray, fmt: str = "png") -> bytes:
+    """``(H, W, 3)`` uint8 -> PNG or JPEG bytes."""
+    from PIL import Image
+
+    buf = io.BytesIO()
+    Image.fromarray(np.ascontiguousarray(frame, dtype=np.uint8)).save(buf, format="JPEG" if fmt == "jpeg" else "PNG")
+    return buf.getvalue()
+
+
+class VideoWindowDataset(ClipWindowDataset):
+    """:class:`ClipWindowDataset` restricted to clips with a video, each item carrying its frames.
+
+    Args:
+        root: dataset folder holding ``clips/`` and ``videos/`` (and ``features/`` when ``use_features``).
+        image_size: frames are resized to this square size.
+        use_features: read cached encoder tokens from ``features/`` instead of decoding frames.
+        **kw: :class:`ClipWindowDataset` arguments (window, split, random_crop, seed, min_frames, ...).
+    """
+
+    def __init__(self, root: str | os.PathLike, image_size: int = 64, use_features: bool = False, **kw):
+        super().__init__(root, **kw)
+        self.image_size = image_size
+        table = "features" if use_features else "videos"
+        if not (Path(root) / table).is_dir() or not shard_files(root, table):
+            hint = "topocap features" if use_features else "topocap render-videos"
+            raise ValueError(f"{root}: no {table} table (run `{hint}` first)")
+        self.table = table
+        cols = ["clip_id", "features", "num_frames", "num_tokens", "dim"] if use_features else ["clip_id", "frames"]
+        self.videos = ShardReader(root, table, columns=cols, cache_dir=None)
+        by_clip: dict[str, int] = {}
+        for i, cid in enumerate(self.videos.read_column("clip_id").to_pylist()):
+            by_clip.setdefault(cid, i)
+        self.by_clip = by_clip
+        ids = self.reader.read_column("clip_id").to_pylist()
+        keep = np.array([ids[int(i)] in by_clip for i in self.indices], dtype=bool)
+        if not keep.all():
+            log.warning("%s: %d of %d clips have no %s row; skipped", root, int((~keep).sum()), len(keep), table)
+        self.indices = self.indices[keep]
+        self.topology_hashes = [h for h, k in zip(self.topology_hashes, keep, strict=True) if k]
+        self.num_frames = self.num_frames[keep]
+
+    def __getitem__(self, i: int) -> dict[str, Any]:
+        item = super().__getitem__(i)
+        row = self.videos.raw_row(self.by_clip[item["clip_id"]])
+        start, t = int(item["start"]), len(item["rotations"])
+        if self.table == "features":
+            shape = (int(row["num_frames"]), int(row["num_tokens"]), int(row["dim"]))
+            feats = np.frombuffer(row["features"], dtype="<f2").reshape(shape)
+            item["features"] = np.asarray(feats[start : start + t], dtype=np.float32)
+        else:
+            frames = row["frames"][start : start + t]
+            item["frames"] = np.stack([decode_frame(f, self.image_size) for f in frames]) if frames else None
+        return item
+
+
+def collate_video(items: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """:func:`mobjaverse.torch_data.collate` plus ``frames`` (or ``features``) and ``video_mask``."""
+    out = collate(items)
+    b, t = out["frame_mask"].shape
+    mask = torch.zeros(b, t, dtype=torch.bool)
+    key = "features" if "features" in items[0] else "frames"
+    ref = next((it[key] for it in items if it.get(key) is not None), None)
+    if ref is None:
+        raise ValueError(f"no item of the batch has {key}")
+    arr = np.zeros((b, t, *ref.shape[1:]), dtype=ref.dtype)
+    for k, it in enumerate(items):
+        v = it.get(key)
+        if v is not None:
+            n = min(len(v), t)
+            arr[k, :n] = v[:n]
+            mask[k, :n] = True
+    out[key] = torch.from_numpy(arr)
+    out["video_mask"] = mask & out["frame_mask"]
+    return out
+
+
+def make_video_loader(root, batch_size: int, window: int | None, image_size: int, split=None, seed: int = 0,
+                      balanced: bool = True, num_workers: int = 0, num_samples: int | None = None,
+                      use_features: bool = False) -> DataLoader:  # fmt: skip
+    """A DataLoader of collated video windows (see :class:`VideoWindowDataset`)."""
+    ds = VideoWindowDataset(root, image_size=image_size, use_features=use_features, window=window, split=split,
+                            seed=seed, min_frames=2)  # fmt: skip
+    if len(ds) == 0:
+        raise ValueError(f"{root}: no clips with a video (split={split!r})")
+    if balanced:
+        sampler = TopologyBalancedSampler(ds, num_samples=num_samples, seed=seed)
+    else:
+        sampler = RandomSampler(ds, generator=torch.Generator().manual_seed(seed))
+    return DataLoader(ds, batch_size=batch_size, sampler=sampler, num_workers=num_workers, collate_fn=collate_video,
+                      persistent_workers=num_workers > 0)  # fmt: skip

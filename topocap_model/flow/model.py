@@ -1,0 +1,173 @@
+"""TopoCap stage II (the paper's Sec. 4.4): video + target rig -> z (B, T, L, d) by latent flow matching.
+
+Parts, one module each: the visual encoder (:mod:`topocap_model.visual`), the context refinement transformer
+(:mod:`.context`), canonical structural injection (here: the frozen CVAE's encoder applied to a zero-motion
+sequence of the target rig gives ``C_skel``), the latent DiT (:mod:`.dit`), the rectified-flow path
+(:mod:`.path`) and the Euler/Heun samplers (:mod:`.sampler`). The frozen CVAE's decoder turns a sampled z
+into motion on the target rig.
+
+z is standardised per channel (``z_mean``, ``z_std`` buffers measured on training data before the first
+step) so the flow works at unit scale whatever the CVAE's latent scale.
+
+Sparse keyframe conditioning: only every ``stride``-th frame carries visual evidence; the others get the
+refiner's learnable missing-frame tokens. Training draws a stride per clip from ``keyframe_strides`` and
+also hides each frame with probability ``frame_dropout``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import torch
+from torch import nn
+
+from ..cvae import GraphCVAE
+from ..visual import build_encoder, frames_to_tensor
+from .context import ContextRefiner
+from .dit import LatentDiT
+from .sampler import initial_noise, solve
+
+
+@dataclass
+class FlowConfig:
+    dim: int = 128  # width of the refiner and the DiT
+    heads: int = 4
+    depth: int = 4  # DiT blocks
+    context_layers: int = 2  # (temporal, global) attention pairs of the context refiner
+    mlp_ratio: float = 4.0
+    dropout: float = 0.0
+    # visual encoder
+    encoder: str = "builtin"  # builtin (trained from scratch) or dinov2 (frozen, local checkpoint folder)
+    encoder_path: str | None = None  # the dinov2 checkpoint folder (config.json + weights)
+    encoder_width: int = 64  # builtin encoder's token width
+    grid: int = 4  # patch tokens per side per frame after pooling (P = grid**2)
+    image_size: int = 64  # frames are resized to image_size x image_size
+    # the frozen stage-I model
+    cvae_checkpoint: str | None = None  # run folder / weights of a trained CVAE (read before training)
+    cvae_config: dict = field(default_factory=dict)  # that CVAE's config, stored so a checkpoint is self-contained
+    # training
+    keyframe_strides: list = field(default_factory=lambda: [1, 4, 8])  # evidence every X frames, X drawn per clip
+    frame_dropout: float = 0.1  # further probability of hiding a frame's evidence
+    logit_mean: float = 0.0  # logit-normal flow-time distribution
+    logit_std: float = 1.0
+    # sampling
+    sampler: str = "heun"  # euler or heun
+    sample_steps: int = 8
+
+
+def zero_motion(skel: dict, frames: int = 1) -> dict:
+    """A batch-contract batch of the rigs in ``skel`` holding still at their rest pose for ``frames`` frames."""
+    b, j = skel["parents"].shape
+    dev = skel["rest_positions"].device
+    rot = torch.zeros(b, frames, j, 4, device=dev)
+    rot[..., 0] = 1.0
+    keys = ("parents", "rest_rotations", "rest_positions", "joint_mask", "neighbour_mask", "depth")
+    out = {k: skel[k] for k in keys if k in skel}
+    out.update(rotations=rot, offsets=torch.zeros(b, frames, j, 3, device=dev),
+               frame_mask=torch.ones(b, frames, dtype=torch.bool, device=dev))  # fmt: skip
+    return out
+
+
+class TopoCapFlow(nn.Module):
+    """Latent flow model with its frozen CVAE; see the module docstring."""
+
+    def __init__(self, cfg: FlowConfig):
+        super().__init__()
+        if not cfg.cvae_config:
+            if not cfg.cvae_checkpoint:
+                raise ValueError("the flow model needs a trained CVAE: set model.cvae_checkpoint=RUN_FOLDER")
+            from ..checkpoint import read
+
+            meta, _ = read(cfg.cvae_checkpoint)
+            if meta["model_name"] != "cvae":
+                raise ValueError(f"{cfg.cvae_checkpoint}: holds a {meta['model_name']} model, not a CVAE")
+            cfg.cvae_config = dict(meta["model_config"])
+        from ..config import config_from_dict
+        from ..cvae import CVAEConfig
+
+        self.cfg = cfg
+        ccfg = config_from_dict(CVAEConfig, cfg.cvae_config)
+        self.cvae = GraphCVAE(ccfg).requires_grad_(False)
+        self.encoder = build_encoder(cfg.encoder, cfg.grid, cfg.encoder_width, cfg.encoder_path)
+        if self.encoder.frozen:
+            self.encoder.requires_grad_(False)
+        self.refiner = ContextRefiner(self.encoder.out_dim, cfg.dim, cfg.grid**2, cfg.context_layers, cfg.heads,
+                                      cfg.mlp_ratio, cfg.dropout)  # fmt: skip
+        self.skel_proj = nn.Sequential(nn.LayerNorm(ccfg.latent_dim), nn.Linear(ccfg.latent_dim, cfg.dim))
+        self.dit = LatentDiT(ccfg.latent_dim, ccfg.num_latents, cfg.dim, cfg.depth, cfg.heads, cfg.mlp_ratio,
+                             cfg.dropout)  # fmt: skip
+        self.register_buffer("z_mean", torch.zeros(ccfg.latent_dim))
+        self.register_buffer("z_std", torch.ones(ccfg.latent_dim))
+
+    def train(self, mode: bool = True):
+        super().train(mode)
+        self.cvae.eval()  # frozen
+        return self
+
+    # ---- conditioning ----
+    def visual_tokens(self, batch: dict) -> torch.Tensor:
+        """``(B, T, P, C)`` tokens of the batch's frames (or its precomputed ``features``)."""
+        if "features" in batch:
+            return batch["features"].float()
+        frames = batch["frames"]  # (B, T, H, W, 3) uint8
+        b, t = frames.shape[:2]
+        x = frames_to_tensor(frames.flatten(0, 1), self.cfg.image_size)  # (BT, 3, S, S)
+        return self.encoder(x).unflatten(0, (b, t))  # (B, T, P, C)
+
+    @torch.no_grad()
+    def skeleton_context(self, skel: dict) -> torch.Tensor:
+        """Canonical structural injection: ``C_skel (B, L, d)``, the CVAE encoding of the rig at rest."""
+        mu, _ = self.cvae.encode(zero_motion(skel))  # (B, 1, L, d)
+        return mu[:, 0]
+
+    def condition(self, batch: dict, visible: torch.Tensor) -> dict:
+        """The DiT's conditioning tokens ``(B, T*P + L, D)``, their mask, and the frame mask."""
+        fm = batch["frame_mask"]
+        ctx, cmask = self.refiner(self.visual_tokens(batch), visible & fm, fm)  # (B, T*P, D), (B, T*P)
+        skel = self.skel_proj(self.skeleton_context(batch))  # (B, L, D)
+        smask = torch.ones(skel.shape[:2], dtype=torch.bool, device=skel.device)
+        return {"context": torch.cat([ctx, skel], 1), "context_mask": torch.cat([cmask, smask], 1), "frame_mask": fm}
+
+    def visible_frames(self, batch: dict, stride: int | torch.Tensor = 1) -> torch.Tensor:
+        """``(B, T)`` True where frame evidence is given: video frames present, every ``stride``-th frame."""
+        fm = batch["frame_mask"]
+        t = torch.arange(fm.shape[1], device=fm.device)
+        stride = torch.as_tensor(stride, device=fm.device).view(-1, 1)  # (B|1, 1)
+        vis = fm & (t[None] % stride == 0)
+        if "video_mask" in batch:
+            vis = vis & batch["video_mask"]
+        return vis
+
+    # ---- latents ----
+    @torch.no_grad()
+    def target_latent(self, batch: dict) -> torch.Tensor:
+        """The standardised CVAE mean ``(B, T, L, d)`` of the batch's motion (the flow's data point x1)."""
+        mu, _ = self.cvae.encode(batch)
+        return (mu - self.z_mean) / self.z_std
+
+    def velocity(self, x, t, context, context_mask, frame_mask):
+        return self.dit(x, t, context, context_mask, frame_mask)
+
+    @torch.no_grad()
+    def sample(self, batch: dict, stride: int = 1, steps: int | None = None, method: str | None = None,
+               seed: int = 0) -> torch.Tensor:  # fmt: skip
+        """z ``(B, T, L, d)`` (CVAE scale) for the batch's video and rigs; deterministic for ``seed``."""
+        cond = self.condition(batch, self.visible_frames(batch, stride))
+        b, t = batch["frame_mask"].shape
+        shape = (b, t, self.cvae.cfg.num_latents, self.cvae.cfg.latent_dim)
+        x0 = initial_noise(shape, seed, device=self.z_mean.device)
+        x1 = solve(self.velocity, x0, steps or self.cfg.sample_steps, method or self.cfg.sampler, **cond)
+        return x1 * self.z_std + self.z_mean
+
+    @torch.no_grad()
+    def decode(self, z: torch.Tensor, batch: dict, root_shift: torch.Tensor | None = None) -> dict:
+        """Motion of z on the batch's rigs: the CVAE decoder's output plus ``offsets_m`` in metres.
+
+        ``root_shift (B, 3)`` (normalised) places the root at the first frame; None starts it at the rest root.
+        """
+        out = self.cvae.decode(z, batch, batch["frame_mask"])
+        off = out["local_off"].clone()
+        if root_shift is not None:
+            off[:, :, 0] = off[:, :, 0] + root_shift[:, None]
+        out["offsets_m"] = off * out["scale"][:, None, None, None]  # (B, T, J, 3)
+        return out

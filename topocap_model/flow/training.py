@@ -1,0 +1,105 @@
+"""The flow model's registry entry: preparation, the training step and the data loader.
+
+Training step (rectified flow): x1 = standardised CVAE mean of the window's motion, x0 ~ N(0, I),
+t ~ logit-normal, x_t on the straight path; the DiT regresses the velocity x1 - x0 (MSE over real frames).
+Every clip draws a keyframe stride from ``keyframe_strides`` (visual evidence every X frames) and each
+frame's evidence is also hidden with probability ``frame_dropout``.
+
+Preparation before a fresh start: load the frozen CVAE's weights from ``cvae_checkpoint`` and measure the
+per-channel mean and deviation of its latent means on up to 8 training batches.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import torch
+
+from ..registry import ModelSpec
+from .data import make_video_loader
+from .model import FlowConfig, TopoCapFlow
+from .path import RectifiedFlowPath
+
+log = logging.getLogger(__name__)
+
+
+def flow_smoke(**kw) -> FlowConfig:
+    return FlowConfig(**{**dict(dim=32, heads=2, depth=2, context_layers=1, mlp_ratio=2.0, encoder_width=32,
+                                grid=2, image_size=32, sample_steps=4), **kw})  # fmt: skip
+
+
+def flow_small(**kw) -> FlowConfig:
+    return FlowConfig(**{**dict(dim=64, heads=4, depth=3, context_layers=1, mlp_ratio=2.0, encoder_width=48,
+                                grid=3, image_size=48, sample_steps=8), **kw})  # fmt: skip
+
+
+def flow_base(**kw) -> FlowConfig:
+    return FlowConfig(**kw)
+
+
+PRESETS = {"smoke": flow_smoke, "small": flow_small, "base": flow_base}
+
+
+def keyframe_visibility(model: TopoCapFlow, batch: dict, cfg: FlowConfig) -> torch.Tensor:
+    """``(B, T)`` training visibility: a stride drawn per clip, then random frame dropout."""
+    fm = batch["frame_mask"]
+    strides = torch.tensor(cfg.keyframe_strides or [1], device=fm.device)
+    pick = strides[torch.randint(len(strides), (fm.shape[0],), device=fm.device)]  # (B,)
+    vis = model.visible_frames(batch, pick)
+    if cfg.frame_dropout > 0:
+        vis = vis & (torch.rand(vis.shape, device=fm.device) >= cfg.frame_dropout)
+    return vis
+
+
+def flow_loss(net, batch: dict, cfg: FlowConfig) -> tuple[torch.Tensor, dict[str, float]]:
+    """Velocity MSE of one batch (``net`` may be the DDP wrapper)."""
+    model: TopoCapFlow = getattr(net, "module", net)
+    x1 = model.target_latent(batch)  # (B, T, L, d)
+    x0 = torch.randn_like(x1)
+    path = RectifiedFlowPath(cfg.logit_mean, cfg.logit_std)
+    ps = path.sample(x0, x1, path.sample_t(x1.shape[0], x1.device))
+    cond = model.condition(batch, keyframe_visibility(model, batch, cfg))
+    v = model.velocity(ps.x_t, ps.t, **cond)  # (B, T, L, d)
+    m = batch["frame_mask"][:, :, None, None].to(v.dtype)
+    err = ((v.float() - ps.velocity) ** 2) * m
+    loss = err.sum() / (m.sum() * v.shape[2] * v.shape[3]).clamp_min(1.0)
+    return loss, {"velocity_mse": float(loss.detach())}
+
+
+def _loader(data, tcfg, cfg: FlowConfig, split, seed):
+    return make_video_loader(data, tcfg.batch_size, tcfg.window, cfg.image_size, split=split, seed=seed,
+                             balanced=tcfg.balanced, num_workers=tcfg.num_workers,
+                             num_samples=max(tcfg.batch_size, 1) * 1000)  # fmt: skip
+
+
+@torch.no_grad()
+def prepare(model: TopoCapFlow, cfg: FlowConfig, tcfg, data, split, device, batches: int = 8) -> None:
+    """Load the frozen CVAE and measure the latent statistics (see the module docstring)."""
+    from ..checkpoint import read
+    from ..train import to_device
+
+    if not cfg.cvae_checkpoint:
+        raise ValueError("the flow model needs a trained CVAE: set model.cvae_checkpoint=RUN_FOLDER")
+    _, weights = read(cfg.cvae_checkpoint)
+    model.cvae.load_state_dict(weights)
+    loader = _loader(data, tcfg, cfg, split, tcfg.seed + 12345)
+    sums = torch.zeros(2, model.z_mean.numel(), dtype=torch.float64, device=device)
+    n = 0.0
+    for k, batch in enumerate(loader):
+        if k >= batches:
+            break
+        batch = to_device(batch, device)
+        mu, _ = model.cvae.encode(batch)  # (B, T, L, d)
+        m = batch["frame_mask"][:, :, None, None].to(mu.dtype)
+        sums[0] += (mu * m).sum((0, 1, 2)).double()
+        sums[1] += (mu**2 * m).sum((0, 1, 2)).double()
+        n += float(m.sum()) * mu.shape[2]
+    mean = sums[0] / max(n, 1.0)
+    std = (sums[1] / max(n, 1.0) - mean**2).clamp_min(1e-8).sqrt().clamp_min(1e-3)
+    model.z_mean.copy_(mean.float())
+    model.z_std.copy_(std.float())
+    log.info("latent statistics over %d tokens: |mean| %.3f, std %.3f", int(n), float(mean.abs().mean()),
+             float(std.mean()))  # fmt: skip
+
+
+SPEC = ModelSpec("flow", FlowConfig, PRESETS, TopoCapFlow, flow_loss, _loader, prepare, "smoke")

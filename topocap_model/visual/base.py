@@ -1,0 +1,62 @@
+"""The visual-encoder interface, the factory and frame preprocessing."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+
+class VisualEncoder(nn.Module):
+    """Frames ``(N, 3, H, W)`` in [0, 1] -> patch tokens ``(N, grid**2, out_dim)``.
+
+    Attributes:
+        out_dim: token width C.
+        grid: tokens per side after pooling (P = grid**2).
+        frozen: True when the weights are never trained (a pretrained backbone).
+    """
+
+    out_dim: int
+    grid: int
+    frozen: bool = False
+
+    def pool(self, tokens: torch.Tensor, side: int) -> torch.Tensor:
+        """Average-pool a square token map ``(N, side*side, C)`` to ``(N, grid*grid, C)``."""
+        n, _, c = tokens.shape
+        x = tokens.transpose(1, 2).reshape(n, c, side, side)  # (N, C, s, s)
+        x = F.adaptive_avg_pool2d(x, self.grid)  # (N, C, g, g)
+        return x.flatten(2).transpose(1, 2)  # (N, P, C)
+
+
+def frames_to_tensor(frames: np.ndarray | torch.Tensor, size: int) -> torch.Tensor:
+    """Frames ``(N, H, W, 3)`` uint8 (or ``(N, 3, H, W)`` floats in [0, 1]) -> ``(N, 3, size, size)`` floats.
+
+    Non-square frames are resized without cropping (the aspect ratio is not kept; a render is square).
+    """
+    x = torch.as_tensor(frames)
+    if x.ndim != 4:
+        raise ValueError(f"frames must be (N, H, W, 3) or (N, 3, H, W), got shape {tuple(x.shape)}")
+    if x.dtype == torch.uint8:
+        if x.shape[-1] != 3:
+            raise ValueError(f"uint8 frames must be (N, H, W, 3), got shape {tuple(x.shape)}")
+        x = x.permute(0, 3, 1, 2).float() / 255.0  # (N, 3, H, W)
+    x = x.float()
+    if x.shape[-2:] != (size, size):
+        x = F.interpolate(x, size=(size, size), mode="bilinear", align_corners=False, antialias=True)
+    return x
+
+
+def build_encoder(kind: str, grid: int, width: int = 64, path: str | None = None) -> VisualEncoder:
+    """The encoder ``kind`` (``builtin`` or ``dinov2``; ``dinov2`` needs the local checkpoint folder ``path``)."""
+    if kind == "builtin":
+        from .builtin import BuiltinEncoder
+
+        return BuiltinEncoder(width, grid)
+    if kind == "dinov2":
+        if not path:
+            raise ValueError("encoder 'dinov2' needs encoder_path: a local folder with config.json and weights")
+        from .dinov2 import Dinov2Encoder
+
+        return Dinov2Encoder(path, grid)
+    raise ValueError(f"unknown visual encoder {kind!r}; choose 'builtin' or 'dinov2'")
