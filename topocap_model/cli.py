@@ -46,7 +46,7 @@ def _train(a) -> int:
 
 def _eval(a) -> int:
     from .checkpoint import load_model
-    from .evaluate import available_splits, evaluate, format_table
+    from .evaluate import available_splits, evaluate, evaluate_flow, format_table
 
     model, state = load_model(a.checkpoint, use_ema=not a.no_ema, map_location=a.device)
     if state["model_name"] != a.model:
@@ -56,7 +56,13 @@ def _eval(a) -> int:
     if not splits:
         raise SystemExit(f"topocap: {a.data} has no val_seen/val_unseen clips; pass --split")
     window = None if a.window == 0 else (a.window or state["train_config"].get("window", 64))
-    rows = [evaluate(model, a.data, s, window=window, batch_size=a.batch_size, device=a.device) for s in splits]
+    rows = []
+    for s in splits:
+        if a.model == "flow":
+            rows += evaluate_flow(model, a.data, s, window=window, strides=tuple(a.strides), batch_size=a.batch_size,
+                                  device=a.device, steps=a.sample_steps, method=a.sampler, seed=a.seed)  # fmt: skip
+        else:
+            rows += evaluate(model, a.data, s, window=window, batch_size=a.batch_size, device=a.device, baselines=True)
     print(format_table(rows))
     return 0
 
@@ -107,7 +113,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--window", type=int, default=None, help="frames per clip (default: the training window; 0: whole clips)"
     )
     e.add_argument("--batch-size", type=int, default=16)
-    e.add_argument("--no-ema", action="store_true", help="use the raw weights, not the EMA")
+    e.add_argument("--no-ema", action="store_true", help="use the raw weights, not the EMA (from a .pt state)")
+    e.add_argument("--strides", type=int, nargs="+", default=[1, 4, 8], help="flow: keyframe strides")
+    e.add_argument("--sampler", choices=["euler", "heun"], help="flow: ODE sampler (default: the config's)")
+    e.add_argument("--sample-steps", type=int, help="flow: sampler steps (default: the config's)")
+    e.add_argument("--seed", type=int, default=0, help="flow: sampling seed")
     e.add_argument("--device", default="cpu")
     e.set_defaults(func=_eval)
     r = sub.add_parser("retarget", help="decode a clip's motion on another skeleton")

@@ -1,12 +1,22 @@
-"""Reconstruction evaluation per split (``topocap eval cvae``): MPJPE, MPJVE, CD and GD (see metrics.py).
+"""Evaluation per split (``topocap eval cvae|flow``): MPJPE, MPJVE, CD and GD (see metrics.py), with baselines.
 
-Each clip of a split contributes its first ``window`` frames (``window=None``: the whole clip), encoded with
-the mean of z (no sampling) and decoded on its own skeleton. Values are averaged over clips.
+Each clip of a split contributes its first ``window`` frames (``window=None``: the whole clip). Values are
+averaged over clips.
+
+* CVAE: reconstruction, z = the encoder's mean (no sampling), decoded on the clip's own skeleton.
+* Flow: z sampled from the clip's video (seeded, so repeatable) at each keyframe stride (visual evidence
+  every X frames; the paper's Table 4 uses 1, 4 and 8), decoded on the clip's skeleton by the frozen CVAE.
+* Baselines, in the same table and on the same windows: the rest pose held (``rest pose``) and the
+  first frame held (``first frame held``). Both, like the models, are placed at the clip's true
+  first-frame root position (monocular video cannot recover the absolute place in the scene), so a
+  model's row can be read against them. :data:`BASELINES` is the table of baseline predictors; swap or
+  extend it to compare against others.
 """
 
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from typing import Any
 
 import torch
@@ -16,18 +26,19 @@ from mobjaverse.shards import ShardReader
 
 from . import kinematics as K
 from . import metrics as M
-from .cvae import GraphCVAE
+from .cvae import root_shift
 from .train import to_device
 
 SPLITS = ("val_seen", "val_unseen")
+STRIDES = (1, 4, 8)
 COLUMNS = (("MPJPE (mm)", "mpjpe"), ("MPJVE (mm/frame)", "mpjve"), ("CD (extent)", "cd"), ("GD (rad)", "gd"))
 
 
-def batch_metrics(model: GraphCVAE, batch: dict) -> dict[str, torch.Tensor]:
-    """Per-sample metrics ``(B,)`` of reconstructing ``batch`` on its own skeletons."""
-    out = model(batch, sample=False)
+def prediction_metrics(local_rot: torch.Tensor, offsets_m: torch.Tensor, batch: dict) -> dict[str, torch.Tensor]:
+    """Per-sample metrics ``(B,)`` of predicted locals ``(B, T, J, 4)``, ``(B, T, J, 3)`` (metres) on the batch's
+    own skeletons."""
     par, rr, rp = batch["parents"], batch["rest_rotations"], batch["rest_positions"]
-    _, pred = K.forward(par, rr, rp, out["local_rot"].float(), out["offsets_m"].float())  # (B, T, J, 3) metres
+    _, pred = K.forward(par, rr, rp, local_rot.float(), offsets_m.float())  # (B, T, J, 3) metres
     _, true = K.forward(par, rr, rp, batch["rotations"], batch["offsets"])
     jm, fm = batch["joint_mask"], batch["frame_mask"]
     mm = M.mm_scale(rp, jm)
@@ -35,29 +46,112 @@ def batch_metrics(model: GraphCVAE, batch: dict) -> dict[str, torch.Tensor]:
         "mpjpe": M.mpjpe(pred, true, jm, fm, mm),
         "mpjve": M.mpjve(pred, true, jm, fm, mm),
         "cd": M.chamfer_skeletons(pred, par, jm, true, par, jm, fm, rp),
-        "gd": M.geodesic(out["local_rot"].float(), batch["rotations"], jm, fm),
+        "gd": M.geodesic(local_rot.float(), batch["rotations"], jm, fm),
     }
 
 
-@torch.no_grad()
-def evaluate(model: GraphCVAE, data: str | os.PathLike, split: str | None, window: int | None = 64,
-             batch_size: int = 16, device: str | torch.device = "cpu",
-             max_clips: int | None = None) -> dict[str, Any]:  # fmt: skip
-    """Mean metrics over the clips of ``split`` (``clips`` is their number; 0 when the split is empty)."""
+def batch_metrics(model, batch: dict) -> dict[str, torch.Tensor]:
+    """Per-sample metrics ``(B,)`` of the CVAE reconstructing ``batch`` on its own skeletons."""
+    out = model(batch, sample=False)
+    return prediction_metrics(out["local_rot"], out["offsets_m"], batch)
+
+
+# ---- baselines: batch -> (local rotations, offsets in metres) ----
+def rest_pose(batch: dict) -> tuple[torch.Tensor, torch.Tensor]:
+    """Every joint at its rest pose (identity rotation, zero offset); the root at its true first-frame offset."""
+    rot = torch.zeros_like(batch["rotations"])
+    rot[..., 0] = 1.0
+    off = torch.zeros_like(batch["offsets"])
+    off[:, :, 0] = batch["offsets"][:, :1, 0]
+    return rot, off
+
+
+def first_frame_held(batch: dict) -> tuple[torch.Tensor, torch.Tensor]:
+    """The window's first true frame repeated over the window."""
+    t = batch["rotations"].shape[1]
+    return batch["rotations"][:, :1].expand(-1, t, -1, -1), batch["offsets"][:, :1].expand(-1, t, -1, -1)
+
+
+BASELINES: dict[str, Callable[[dict], tuple[torch.Tensor, torch.Tensor]]] = {
+    "rest pose": rest_pose,
+    "first frame held": first_frame_held,
+}
+
+
+def _loader(data, split, window, batch_size, max_clips, video: bool, image_size: int = 64):
     from mobjaverse.torch_data import ClipWindowDataset, collate
 
-    ds = ClipWindowDataset(data, window=window, split=split, random_crop=False, min_frames=2)
+    if video:
+        from .flow.data import VideoWindowDataset, collate_video
+
+        ds = VideoWindowDataset(data, image_size=image_size, window=window, split=split, random_crop=False,
+                                min_frames=2)  # fmt: skip
+        fn = collate_video
+    else:
+        ds = ClipWindowDataset(data, window=window, split=split, random_crop=False, min_frames=2)
+        fn = collate
     if max_clips is not None:
         ds.indices = ds.indices[:max_clips]
-    sums = {k: 0.0 for _, k in COLUMNS}
-    n = 0
+    return DataLoader(ds, batch_size=batch_size, shuffle=False, collate_fn=fn)
+
+
+class _Mean:
+    def __init__(self):
+        self.sums = {k: 0.0 for _, k in COLUMNS}
+        self.n = 0
+
+    def add(self, vals: dict[str, torch.Tensor]) -> None:
+        for k in self.sums:
+            self.sums[k] += float(vals[k].sum())
+        self.n += len(next(iter(vals.values())))
+
+    def row(self, **labels) -> dict[str, Any]:
+        n = self.n
+        return {**labels, "clips": n, **{k: (v / n if n else float("nan")) for k, v in self.sums.items()}}
+
+
+@torch.no_grad()
+def evaluate(model, data: str | os.PathLike, split: str | None, window: int | None = 64, batch_size: int = 16,
+             device: str | torch.device = "cpu", max_clips: int | None = None,
+             baselines: bool = False) -> dict[str, Any] | list[dict[str, Any]]:  # fmt: skip
+    """CVAE reconstruction: mean metrics over the clips of ``split`` (``clips``: their number; 0 when empty).
+
+    With ``baselines`` a list of rows: the model's, then one per entry of :data:`BASELINES`.
+    """
     model.eval()
-    for batch in DataLoader(ds, batch_size=batch_size, shuffle=False, collate_fn=collate):
-        vals = batch_metrics(model, to_device(batch, device))
-        for k in sums:
-            sums[k] += float(vals[k].sum())
-        n += len(batch["clip_id"])
-    return {"split": split or "all", "clips": n, **{k: (v / n if n else float("nan")) for k, v in sums.items()}}
+    acc = {"cvae": _Mean(), **{k: _Mean() for k in (BASELINES if baselines else {})}}
+    for batch in _loader(data, split, window, batch_size, max_clips, video=False):
+        batch = to_device(batch, device)
+        acc["cvae"].add(batch_metrics(model, batch))
+        for name, fn in BASELINES.items() if baselines else ():
+            acc[name].add(prediction_metrics(*fn(batch), batch))
+    rows = [a.row(split=split or "all", method=name) for name, a in acc.items()]
+    return rows if baselines else rows[0]
+
+
+@torch.no_grad()
+def evaluate_flow(model, data: str | os.PathLike, split: str | None, window: int | None = 64,
+                  strides: tuple[int, ...] = STRIDES, batch_size: int = 8, device: str | torch.device = "cpu",
+                  steps: int | None = None, method: str | None = None, seed: int = 0,
+                  max_clips: int | None = None) -> list[dict[str, Any]]:  # fmt: skip
+    """Flow rows (one per stride) and baseline rows for the clips of ``split`` that have a video."""
+    model.eval()
+    acc = {s: _Mean() for s in strides}
+    base = {k: _Mean() for k in BASELINES}
+    loader = _loader(data, split, window, batch_size, max_clips, video=True, image_size=model.cfg.image_size)
+    for k, batch in enumerate(loader):
+        batch = to_device(batch, device)
+        sk = model.cvae.skeleton_tokens(batch)
+        shift = root_shift(batch, sk)  # (B, 3) the true first-frame root placement, as for the baselines
+        for s in strides:
+            z = model.sample(batch, stride=s, steps=steps, method=method, seed=seed + 1000 * k)
+            out = model.decode(z, batch, shift)
+            acc[s].add(prediction_metrics(out["local_rot"], out["offsets_m"], batch))
+        for name, fn in BASELINES.items():
+            base[name].add(prediction_metrics(*fn(batch), batch))
+    sp = split or "all"
+    return [*(acc[s].row(split=sp, method="flow", stride=s) for s in strides),
+            *(base[n].row(split=sp, method=n, stride="-") for n in BASELINES)]  # fmt: skip
 
 
 def available_splits(data: str | os.PathLike) -> list[str | None]:
@@ -70,11 +164,13 @@ def available_splits(data: str | os.PathLike) -> list[str | None]:
 
 
 def format_table(rows: list[dict[str, Any]], label: str = "split") -> str:
-    """A Markdown table of :func:`evaluate` results (units in the headers)."""
-    head = f"| {label} | clips | " + " | ".join(h for h, _ in COLUMNS) + " |"
-    sep = "|" + "---|" * (len(COLUMNS) + 2)
+    """A Markdown table of evaluation rows (units in the headers); ``method``/``stride`` columns when present."""
+    extra = [c for c in ("method", "stride") if any(c in r for r in rows)]
+    head = f"| {label} | " + "".join(f"{c} | " for c in extra) + "clips | " + " | ".join(h for h, _ in COLUMNS) + " |"
+    sep = "|" + "---|" * (len(COLUMNS) + 2 + len(extra))
     body = []
     for r in rows:
         vals = " | ".join(f"{r[k]:.2f}" if k in ("mpjpe", "mpjve") else f"{r[k]:.4f}" for _, k in COLUMNS)
-        body.append(f"| {r.get(label, r['split'])} | {r['clips']} | {vals} |")
+        cells = "".join(f"{r.get(c, '')} | " for c in extra)
+        body.append(f"| {r.get(label, r['split'])} | {cells}{r['clips']} | {vals} |")
     return "\n".join([head, sep, *body])

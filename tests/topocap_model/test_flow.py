@@ -1,0 +1,138 @@
+import csv
+
+import pytest
+import torch
+
+from topocap_model.checkpoint import load_model
+from topocap_model.evaluate import evaluate, evaluate_flow
+from topocap_model.experiments.placeholder_videos import write_placeholder_videos
+from topocap_model.experiments.synthetic_data import write_unsplit
+from topocap_model.flow.context import ContextRefiner
+from topocap_model.flow.dit import LatentDiT
+from topocap_model.flow.model import zero_motion
+from topocap_model.flow.path import RectifiedFlowPath
+from topocap_model.flow.sampler import initial_noise, solve
+from topocap_model.train import load_config, train
+
+from .helpers import batch_from_clips, make_clips
+
+torch.set_num_threads(1)
+
+
+def test_context_refiner_shapes_and_masks():
+    torch.manual_seed(0)
+    ref = ContextRefiner(in_dim=6, dim=16, tokens=4, layers=2, heads=2).eval()
+    tok = torch.randn(2, 5, 4, 6)
+    visible = torch.tensor([[1, 0, 1, 0, 1], [1, 1, 1, 1, 0]], dtype=torch.bool)
+    fm = torch.tensor([[1, 1, 1, 1, 1], [1, 1, 1, 0, 0]], dtype=torch.bool)
+    ctx, mask = ref(tok, visible, fm)
+    assert ctx.shape == (2, 20, 16) and mask.shape == (2, 20)
+    assert mask[1].tolist() == [True] * 12 + [False] * 8
+    tok2 = tok.clone()
+    tok2[0, 1] += 5.0  # a hidden frame's tokens are replaced by the learnable ones
+    tok2[1, 3:] = 99.0  # padded frames are never attended to
+    ctx2, _ = ref(tok2, visible, fm)
+    assert torch.allclose(ctx[0], ctx2[0], atol=1e-6) and torch.allclose(ctx[1, :12], ctx2[1, :12], atol=1e-6)
+    tok2[0, 2] += 1.0  # a visible frame's evidence reaches every token (global attention)
+    ctx3, _ = ref(tok2, visible, fm)
+    assert (ctx3[0] - ctx2[0]).abs().amax(-1).min() > 0
+
+
+def test_dit_starts_at_zero_and_masks_padding():
+    torch.manual_seed(0)
+    dit = LatentDiT(latent_dim=3, num_latents=2, dim=16, depth=2, heads=2)
+    x, t = torch.randn(2, 4, 2, 3), torch.rand(2)
+    ctx, cmask = torch.randn(2, 5, 16), torch.ones(2, 5, dtype=torch.bool)
+    fm = torch.tensor([[1, 1, 1, 1], [1, 1, 0, 0]], dtype=torch.bool)
+    assert torch.equal(dit(x, t, ctx, cmask, fm), torch.zeros_like(x))  # adaLN-Zero and a zero output layer
+    for p in dit.parameters():  # leave the zero init so that the next checks see a working network
+        torch.nn.init.normal_(p, std=0.2)
+    v = dit(x, t, ctx, cmask, fm)
+    assert v.shape == (2, 4, 2, 3) and v[1, 2:].abs().max() == 0 and v[1, :2].abs().max() > 0
+    x2 = x.clone()
+    x2[1, 2:] = 50.0
+    cmask[1, 3:] = False
+    ctx2 = ctx.clone()
+    ctx2[1, 3:] = 50.0
+    assert torch.allclose(dit(x2, t, ctx2, cmask, fm)[1], dit(x, t, ctx, cmask, fm)[1], atol=1e-5)
+    assert not torch.allclose(dit(x, t.flip(0), ctx, cmask, fm), v)  # the flow time conditions the output
+
+
+def test_rectified_flow_path():
+    x0, x1 = torch.randn(3, 4, 2), torch.randn(3, 4, 2)
+    path = RectifiedFlowPath()
+    s = path.sample(x0, x1, torch.tensor([0.0, 1.0, 0.25]))
+    assert torch.equal(s.x_t[0], x0[0]) and torch.equal(s.x_t[1], x1[1])
+    assert torch.allclose(s.x_t[2], 0.75 * x0[2] + 0.25 * x1[2]) and torch.equal(s.velocity, x1 - x0)
+    t = path.sample_t(1000, "cpu", torch.Generator().manual_seed(0))
+    assert 0 < t.min() and t.max() < 1 and abs(float(t.mean()) - 0.5) < 0.03
+    with pytest.raises(ValueError, match="do not agree"):
+        path.sample(x0, x1[:2], torch.zeros(3))
+
+
+def test_samplers_deterministic_and_ordered():
+    x0 = initial_noise((2, 3), seed=7)
+    assert torch.equal(x0, initial_noise((2, 3), seed=7)) and not torch.equal(x0, initial_noise((2, 3), seed=8))
+    torch.manual_seed(123)  # the global RNG does not matter
+    assert torch.equal(x0, initial_noise((2, 3), seed=7))
+
+    def v(x, t, shift):  # dx/dt = t + shift: x(1) = x0 + 1/2 + shift
+        return t[:, None].expand_as(x) + shift
+
+    exact = x0 + 0.5 + 0.1
+    heun = solve(v, x0, steps=3, method="heun", shift=0.1)
+    euler = solve(v, x0, steps=3, method="euler", shift=0.1)
+    assert torch.allclose(heun, exact, atol=1e-6)  # second order: exact for a velocity linear in t
+    assert torch.allclose(euler, x0 + 1 / 3 + 0.1, atol=1e-6)  # left Riemann sum of t over 3 steps
+    assert torch.equal(solve(v, x0, steps=3, method="heun", shift=0.1), heun)
+    with pytest.raises(ValueError, match="unknown sampler"):
+        solve(v, x0, method="rk4", shift=0.1)
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    """A CVAE and a flow model that overfit three clips (with placeholder videos)."""
+    root = tmp_path_factory.mktemp("flow")
+    data = write_placeholder_videos(write_unsplit(root / "data", n=3, frames=12))
+    common = ["batch_size=3", "window=12", "warmup=10", "ema=0", "log_every=25", "ckpt_every=100000"]
+    mcfg, tcfg = load_config(None, "cvae", ["steps=150", "lr=3e-3", "w_kl=0", *common])
+    train(data, mcfg, tcfg, root / "cvae", progress=False)
+    flow = ["steps=150", "lr=2e-3", "frame_dropout=0", f"cvae_checkpoint={root / 'cvae'}"]
+    mcfg, tcfg = load_config(None, "flow", [*flow, *common])
+    train(data, mcfg, tcfg, root / "flow", progress=False)
+    return data, root
+
+
+def test_flow_overfits_a_few_clips_below_the_baselines(trained):
+    data, root = trained
+    losses = [float(r["loss"]) for r in csv.DictReader(open(root / "flow" / "log.csv"))]
+    assert losses[-1] < 0.6 * losses[0]
+    flow, meta = load_model(root / "flow")
+    assert meta["model_name"] == "flow" and meta["model_config"]["cvae_config"]["dim"] == 32
+    cvae, _ = load_model(root / "cvae")
+    recon = evaluate(cvae, data, None, window=12, baselines=True)
+    rows = {(r["method"], r["stride"]): r for r in evaluate_flow(flow, data, None, window=12, strides=(1, 4))}
+    rest, held = rows[("rest pose", "-")], rows[("first frame held", "-")]
+    assert rest["mpjpe"] == pytest.approx(recon[1]["mpjpe"]) and held["mpjpe"] == pytest.approx(recon[2]["mpjpe"])
+    for s in (1, 4):
+        r = rows[("flow", s)]
+        assert r["clips"] == 3 and r["mpjpe"] < 0.7 * min(rest["mpjpe"], held["mpjpe"])
+        assert r["mpjpe"] < 1.2 * recon[0]["mpjpe"]  # close to what the CVAE itself reconstructs
+    again = {(r["method"], r["stride"]): r for r in evaluate_flow(flow, data, None, window=12, strides=(1,))}
+    assert again[("flow", 1)]["mpjpe"] == rows[("flow", 1)]["mpjpe"]  # sampling is seeded
+
+
+def test_canonical_structure_and_keyframes(trained):
+    _, root = trained
+    flow, _ = load_model(root / "flow")
+    batch = batch_from_clips(make_clips(2, joints=(5, 9), frames=10))
+    c = flow.skeleton_context(batch)
+    assert c.shape == (2, flow.cvae.cfg.num_latents, flow.cvae.cfg.latent_dim)
+    moved = dict(batch, rotations=torch.randn_like(batch["rotations"]), offsets=torch.randn_like(batch["offsets"]))
+    assert torch.equal(flow.skeleton_context(moved), c)  # the rig at rest, whatever the motion
+    assert not torch.allclose(c[0], c[1])  # different rigs, different tokens
+    still = zero_motion(batch, frames=3)
+    assert still["rotations"].shape == (2, 3, 9, 4) and still["offsets"].abs().max() == 0
+    batch["frame_mask"][1, 7:] = False
+    vis = flow.visible_frames(batch, torch.tensor([4, 3]))
+    assert vis[0].nonzero().flatten().tolist() == [0, 4, 8] and vis[1].nonzero().flatten().tolist() == [0, 3, 6]
