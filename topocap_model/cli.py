@@ -59,10 +59,13 @@ def _eval(a) -> int:
     rows = []
     for s in splits:
         if a.model == "flow":
-            rows += evaluate_flow(model, a.data, s, window=window, strides=tuple(a.strides), batch_size=a.batch_size,
-                                  device=a.device, steps=a.sample_steps, method=a.sampler, seed=a.seed)  # fmt: skip
+            r = evaluate_flow(model, a.data, s, window=window, strides=tuple(a.strides), batch_size=a.batch_size,
+                              device=a.device, steps=a.sample_steps, method=a.sampler, seed=a.seed)  # fmt: skip
+            rows += [x for x in r if not a.no_baselines or x["model"] == "flow"]
         else:
-            rows += evaluate(model, a.data, s, window=window, batch_size=a.batch_size, device=a.device, baselines=True)
+            r = evaluate(model, a.data, s, window=window, batch_size=a.batch_size, device=a.device,
+                         baselines=not a.no_baselines)  # fmt: skip
+            rows += r if isinstance(r, list) else [r]
     print(format_table(rows))
     return 0
 
@@ -118,6 +121,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--sampler", choices=["euler", "heun"], help="flow: ODE sampler (default: the config's)")
     e.add_argument("--sample-steps", type=int, help="flow: sampler steps (default: the config's)")
     e.add_argument("--seed", type=int, default=0, help="flow: sampling seed")
+    e.add_argument("--no-baselines", action="store_true", help="omit the rest-pose and first-frame-held rows")
     e.add_argument("--device", default="cpu")
     e.set_defaults(func=_eval)
     r = sub.add_parser("retarget", help="decode a clip's motion on another skeleton")

@@ -9,14 +9,15 @@ averaged over clips.
 * Baselines, in the same table and on the same windows: the rest pose held (``rest pose``) and the
   first frame held (``first frame held``). Both, like the models, are placed at the clip's true
   first-frame root position (monocular video cannot recover the absolute place in the scene), so a
-  model's row can be read against them. :data:`BASELINES` is the table of baseline predictors; swap or
-  extend it to compare against others.
+  model's row can be read against them (:mod:`topocap_model.baselines`). :data:`BASELINES` is the table
+  of baseline predictors; swap or extend it to compare against others.
 """
 
 from __future__ import annotations
 
 import os
 from collections.abc import Callable
+from functools import partial
 from typing import Any
 
 import torch
@@ -24,7 +25,7 @@ from torch.utils.data import DataLoader
 
 from mobjaverse.shards import ShardReader
 
-from . import kinematics as K
+from . import baselines
 from . import metrics as M
 from .cvae import root_shift
 from .train import to_device
@@ -36,18 +37,8 @@ COLUMNS = (("MPJPE (mm)", "mpjpe"), ("MPJVE (mm/frame)", "mpjve"), ("CD (extent)
 
 def prediction_metrics(local_rot: torch.Tensor, offsets_m: torch.Tensor, batch: dict) -> dict[str, torch.Tensor]:
     """Per-sample metrics ``(B,)`` of predicted locals ``(B, T, J, 4)``, ``(B, T, J, 3)`` (metres) on the batch's
-    own skeletons."""
-    par, rr, rp = batch["parents"], batch["rest_rotations"], batch["rest_positions"]
-    _, pred = K.forward(par, rr, rp, local_rot.float(), offsets_m.float())  # (B, T, J, 3) metres
-    _, true = K.forward(par, rr, rp, batch["rotations"], batch["offsets"])
-    jm, fm = batch["joint_mask"], batch["frame_mask"]
-    mm = M.mm_scale(rp, jm)
-    return {
-        "mpjpe": M.mpjpe(pred, true, jm, fm, mm),
-        "mpjve": M.mpjve(pred, true, jm, fm, mm),
-        "cd": M.chamfer_skeletons(pred, par, jm, true, par, jm, fm, rp),
-        "gd": M.geodesic(local_rot.float(), batch["rotations"], jm, fm),
-    }
+    own skeletons (:func:`topocap_model.metrics.reconstruction_metrics`)."""
+    return M.reconstruction_metrics(batch, local_rot, offsets_m)
 
 
 def batch_metrics(model, batch: dict) -> dict[str, torch.Tensor]:
@@ -56,25 +47,9 @@ def batch_metrics(model, batch: dict) -> dict[str, torch.Tensor]:
     return prediction_metrics(out["local_rot"], out["offsets_m"], batch)
 
 
-# ---- baselines: batch -> (local rotations, offsets in metres) ----
-def rest_pose(batch: dict) -> tuple[torch.Tensor, torch.Tensor]:
-    """Every joint at its rest pose (identity rotation, zero offset); the root at its true first-frame offset."""
-    rot = torch.zeros_like(batch["rotations"])
-    rot[..., 0] = 1.0
-    off = torch.zeros_like(batch["offsets"])
-    off[:, :, 0] = batch["offsets"][:, :1, 0]
-    return rot, off
-
-
-def first_frame_held(batch: dict) -> tuple[torch.Tensor, torch.Tensor]:
-    """The window's first true frame repeated over the window."""
-    t = batch["rotations"].shape[1]
-    return batch["rotations"][:, :1].expand(-1, t, -1, -1), batch["offsets"][:, :1].expand(-1, t, -1, -1)
-
-
+#: Baseline predictors, name -> ``batch -> (local rotations, offsets in metres)`` (:mod:`.baselines`).
 BASELINES: dict[str, Callable[[dict], tuple[torch.Tensor, torch.Tensor]]] = {
-    "rest pose": rest_pose,
-    "first frame held": first_frame_held,
+    name: partial(baselines.predict, name) for name in baselines.BASELINES
 }
 
 
@@ -125,7 +100,7 @@ def evaluate(model, data: str | os.PathLike, split: str | None, window: int | No
         acc["cvae"].add(batch_metrics(model, batch))
         for name, fn in BASELINES.items() if baselines else ():
             acc[name].add(prediction_metrics(*fn(batch), batch))
-    rows = [a.row(split=split or "all", method=name) for name, a in acc.items()]
+    rows = [a.row(split=split or "all", model=name) for name, a in acc.items()]
     return rows if baselines else rows[0]
 
 
@@ -150,8 +125,8 @@ def evaluate_flow(model, data: str | os.PathLike, split: str | None, window: int
         for name, fn in BASELINES.items():
             base[name].add(prediction_metrics(*fn(batch), batch))
     sp = split or "all"
-    return [*(acc[s].row(split=sp, method="flow", stride=s) for s in strides),
-            *(base[n].row(split=sp, method=n, stride="-") for n in BASELINES)]  # fmt: skip
+    return [*(acc[s].row(split=sp, model="flow", stride=s) for s in strides),
+            *(base[n].row(split=sp, model=n, stride="-") for n in BASELINES)]  # fmt: skip
 
 
 def available_splits(data: str | os.PathLike) -> list[str | None]:
@@ -164,13 +139,14 @@ def available_splits(data: str | os.PathLike) -> list[str | None]:
 
 
 def format_table(rows: list[dict[str, Any]], label: str = "split") -> str:
-    """A Markdown table of evaluation rows (units in the headers); ``method``/``stride`` columns when present."""
-    extra = [c for c in ("method", "stride") if any(c in r for r in rows)]
+    """A Markdown table of evaluation rows (units in the headers); ``model``/``stride`` columns when present
+    (a row without ``model`` is the evaluated checkpoint)."""
+    extra = [c for c in ("model", "stride") if any(c in r for r in rows)]
     head = f"| {label} | " + "".join(f"{c} | " for c in extra) + "clips | " + " | ".join(h for h, _ in COLUMNS) + " |"
     sep = "|" + "---|" * (len(COLUMNS) + 2 + len(extra))
     body = []
     for r in rows:
         vals = " | ".join(f"{r[k]:.2f}" if k in ("mpjpe", "mpjve") else f"{r[k]:.4f}" for _, k in COLUMNS)
-        cells = "".join(f"{r.get(c, '')} | " for c in extra)
+        cells = "".join(f"{r.get(c, 'checkpoint' if c == 'model' else '')} | " for c in extra)
         body.append(f"| {r.get(label, r['split'])} | {cells}{r['clips']} | {vals} |")
     return "\n".join([head, sep, *body])

@@ -111,14 +111,14 @@ def test_flow_overfits_a_few_clips_below_the_baselines(trained):
     assert meta["model_name"] == "flow" and meta["model_config"]["cvae_config"]["dim"] == 32
     cvae, _ = load_model(root / "cvae")
     recon = evaluate(cvae, data, None, window=12, baselines=True)
-    rows = {(r["method"], r["stride"]): r for r in evaluate_flow(flow, data, None, window=12, strides=(1, 4))}
+    rows = {(r["model"], r["stride"]): r for r in evaluate_flow(flow, data, None, window=12, strides=(1, 4))}
     rest, held = rows[("rest pose", "-")], rows[("first frame held", "-")]
     assert rest["mpjpe"] == pytest.approx(recon[1]["mpjpe"]) and held["mpjpe"] == pytest.approx(recon[2]["mpjpe"])
     for s in (1, 4):
         r = rows[("flow", s)]
         assert r["clips"] == 3 and r["mpjpe"] < 0.7 * min(rest["mpjpe"], held["mpjpe"])
         assert r["mpjpe"] < 1.2 * recon[0]["mpjpe"]  # close to what the CVAE itself reconstructs
-    again = {(r["method"], r["stride"]): r for r in evaluate_flow(flow, data, None, window=12, strides=(1,))}
+    again = {(r["model"], r["stride"]): r for r in evaluate_flow(flow, data, None, window=12, strides=(1,))}
     assert again[("flow", 1)]["mpjpe"] == rows[("flow", 1)]["mpjpe"]  # sampling is seeded
 
 
