@@ -2,6 +2,7 @@
 
 topocap train cvae|flow --data DIR [--config CONFIG] [--out RUN] [--resume] [--steps N] [--minutes M] [KEY=VALUE ...]
 topocap eval cvae|flow --data DIR --checkpoint RUN|WEIGHTS|CKPT [--split S ...] [--window W]
+topocap render-videos --data DIR [--size 128] [--videos-per-clip 1] [--seed 0] [--assets DIR]
 topocap retarget --checkpoint CKPT --source CLIP --target RIG --out OUT [--data DIR] [--target-data DIR]
 """
 
@@ -86,6 +87,19 @@ def _retarget(a) -> int:
     return 0
 
 
+def _render_videos(a) -> int:
+    from .videos import VideoSettings, render_videos
+
+    settings = VideoSettings(size=a.size, videos_per_clip=a.videos_per_clip, max_frames=a.max_frames, seed=a.seed,
+                             image_format=a.image_format)  # fmt: skip
+    s = render_videos(a.data, settings, backend=a.backend, assets_dir=a.assets, split=a.split, limit=a.limit,
+                      clips_per_shard=a.clips_per_shard, progress=not a.quiet)  # fmt: skip
+    print(f"videos written {s.written}, tasks already done {s.skipped_tasks}, failed {len(s.failed)}")
+    for k, msg in sorted(s.failed.items()):
+        print(f"  {k}: {msg}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="topocap", description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("-v", "--verbose", action="store_true")
@@ -124,6 +138,20 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--no-baselines", action="store_true", help="omit the rest-pose and first-frame-held rows")
     e.add_argument("--device", default="cpu")
     e.set_defaults(func=_eval)
+    v = sub.add_parser("render-videos", help="render the clips of a dataset into training videos (videos/ table)")
+    v.add_argument("--data", required=True, help="dataset folder (clips/, and assets/ for meshes)")
+    v.add_argument("--assets", help="another folder whose asset table has the meshes (e.g. the ingest output)")
+    v.add_argument("--size", type=int, default=128, help="square frame size in pixels")
+    v.add_argument("--videos-per-clip", type=int, default=1, help="videos per clip, each from a random camera")
+    v.add_argument("--max-frames", type=int, default=256, help="frames rendered from each clip's first")
+    v.add_argument("--seed", type=int, default=0, help="seed of the cameras and colours")
+    v.add_argument("--image-format", choices=["png", "jpeg"], default="png")
+    v.add_argument("--backend", default="pyrender", help="render backend (pyrender or workbench)")
+    v.add_argument("--split", help="only clips of this split")
+    v.add_argument("--limit", type=int, help="at most this many clips")
+    v.add_argument("--clips-per-shard", type=int, default=64, help="clips per resumable task (one shard each)")
+    v.add_argument("--quiet", action="store_true", help="no progress bar")
+    v.set_defaults(func=_render_videos)
     r = sub.add_parser("retarget", help="decode a clip's motion on another skeleton")
     r.add_argument("--checkpoint", required=True)
     r.add_argument("--source", required=True, help="source clip id or position in --data")

@@ -1,0 +1,49 @@
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from mobjaverse.shards import ShardReader
+from topocap_model.cli import main
+from topocap_model.experiments.synthetic_data import write_unsplit
+from topocap_model.flow.data import VideoWindowDataset, collate_video
+
+torch.set_num_threads(1)
+
+
+def _renderer_or_skip():
+    try:
+        from mobjaverse.render import get_backend
+
+        get_backend("pyrender").close()
+    except Exception as e:  # noqa: BLE001 - no OpenGL / OSMesa on this machine
+        pytest.skip(f"pyrender backend unavailable: {e}")
+
+
+def test_render_videos_table_resume_and_loader(tmp_path, capsys):
+    _renderer_or_skip()
+    data = write_unsplit(tmp_path / "d", n=3, frames=9)
+    args = ["render-videos", "--data", str(data), "--size", "32", "--clips-per-shard", "2", "--quiet"]
+    assert main(args) == 0
+    assert "videos written 3" in capsys.readouterr().out
+    files = sorted(p.name for p in (data / "videos").glob("*.parquet"))
+    assert len(files) == 2 and not list((data / "videos").glob(".*"))
+    assert main(args) == 0  # a rerun skips finished tasks
+    assert "videos written 0, tasks already done 2" in capsys.readouterr().out
+    videos = ShardReader(data, "videos", cache_dir=None)
+    clips = ShardReader(data, "clips", cache_dir=None)
+    assert len(videos) == 3
+    row = videos.raw_row(1)
+    assert row["clip_id"] == clips.raw_row(1)["clip_id"] and row["num_frames"] == len(row["frames"]) == 9
+    cam = json.loads(row["camera"])
+    pose = np.array(cam["pose"])
+    assert pose.shape == (4, 4) and np.allclose(pose[:3, :3] @ pose[:3, :3].T, np.eye(3), atol=1e-5)
+    assert 0 < cam["yfov"] < np.pi and cam["size"] == 32
+    assert json.loads(row["render"])["renderer"] == "pyrender"
+    cams = {tuple(np.round(json.loads(videos.raw_row(i)["camera"])["pose"], 3).ravel()) for i in range(3)}
+    assert len(cams) == 3  # a random camera per clip
+    ds = VideoWindowDataset(data, image_size=16, window=6, random_crop=False)
+    batch = collate_video([ds[0], ds[1]])
+    assert batch["frames"].shape == (2, 6, 16, 16, 3) and batch["frames"].dtype == torch.uint8
+    assert batch["video_mask"].all() and batch["frames"].float().std() > 0

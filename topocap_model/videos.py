@@ -1,0 +1,140 @@
+"""Synthetic training videos (``topocap render-videos``): curated clips rendered under random cameras and colours.
+
+Every clip of a dataset folder is rendered with the project's renderer (:mod:`mobjaverse.render`: the
+asset's skinned mesh when the asset table has it, else bone capsules) from one random camera per clip and
+video: azimuth all round, elevation, distance and focal length drawn from ranges, and a random background
+and base colour (the renderer's lighting is its default head light set-up; it exposes no lighting
+parameters). Every frame of the clip is rendered (up to ``max_frames`` from the first), so a video frame
+lines up with a motion frame. The camera (intrinsics and camera-to-world pose, model space) and the draw
+(seed, colours, backend, what was drawn) are recorded with the frames.
+
+Output: the ``videos`` table (``schemas.VIDEO_SCHEMA``) next to the clip table, frames PNG-encoded.
+The work is split into tasks of ``clips_per_shard`` clips; each task writes one shard under a name of its
+own, atomically, and a rerun skips tasks whose shard exists, so an interrupted run resumes. A clip that
+fails to render is logged and counted, never fatal.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class VideoSettings:
+    size: int = 128  # square frames, pixels
+    videos_per_clip: int = 1  # each under its own random camera
+    max_frames: int = 256  # frames rendered from each clip's first
+    elevation_deg: tuple[float, float] = (-5.0, 35.0)
+    distance: tuple[float, float] = (2.2, 3.8)  # the renderer's fitted-distance factor
+    focal_mm: tuple[float, float] = (24.0, 50.0)
+    seed: int = 0
+    image_format: str = "png"  # png or jpeg
+
+
+@dataclass
+class RenderSummary:
+    written: int = 0
+    skipped_tasks: int = 0
+    failed: dict[str, str] = field(default_factory=dict)
+
+
+def random_view(settings: VideoSettings, clip_position: int, video: int):
+    """Render options and colours of one video, drawn from ``(seed, clip position, video index)``."""
+    from mobjaverse.render import RenderOptions
+
+    rng = np.random.default_rng([settings.seed, clip_position, video])
+    background = tuple(float(x) for x in rng.uniform(0.15, 1.0, 3))
+    base = tuple(float(x) for x in rng.uniform(0.3, 0.9, 3))
+    opts = RenderOptions(views=1, frames=0, size=settings.size, distance=float(rng.uniform(*settings.distance)),
+                         elevation_deg=float(rng.uniform(*settings.elevation_deg)),
+                         azimuth_deg=float(rng.uniform(0.0, 360.0)), focal_mm=float(rng.uniform(*settings.focal_mm)),
+                         background=background, base_color=base, seed=int(rng.integers(2**31)))  # fmt: skip
+    return opts
+
+
+def camera_json(camera, options) -> str:
+    """The recorded camera: intrinsics and the camera-to-world pose (OpenGL axes: the camera looks down -Z)."""
+    return json.dumps({"yfov": 2.0 * math.atan(camera.size / (2.0 * camera.focal_px)), "aspect": 1.0,
+                       "focal_px": float(camera.focal_px), "size": int(camera.size),
+                       "pose": np.asarray(camera.pose, float).round(6).tolist(), "znear": float(camera.znear),
+                       "zfar": float(camera.zfar), "azimuth_deg": options.azimuth_deg,
+                       "elevation_deg": options.elevation_deg, "distance": options.distance,
+                       "focal_mm": options.focal_mm})  # fmt: skip
+
+
+def render_videos(data: str | os.PathLike, settings: VideoSettings | None = None, backend: str = "pyrender",
+                  assets_dir: str | os.PathLike | None = None, split: str | None = None, limit: int | None = None,
+                  clips_per_shard: int = 64, progress: bool = True) -> RenderSummary:  # fmt: skip
+    """Render the clips of ``data`` into ``data/videos/``; see the module docstring."""
+    from tqdm import tqdm
+
+    from mobjaverse.render import get_backend, render_clip
+    from mobjaverse.render.batch import AssetLookup
+    from mobjaverse.shards import ShardReader, ShardWriter
+
+    from .flow.data import encode_frame
+
+    settings = settings or VideoSettings()
+    clips = ShardReader(data, "clips")
+    positions = list(range(len(clips)))
+    if split is not None:
+        splits = clips.read_column("split").to_pylist()
+        positions = [i for i in positions if splits[i] == split]
+    if limit is not None:
+        positions = positions[:limit]
+    assets = AssetLookup([p for p in (assets_dir, data) if p is not None])
+    out_dir = Path(data) / "videos"
+    summary = RenderSummary()
+    tasks = [positions[i : i + clips_per_shard] for i in range(0, len(positions), clips_per_shard)]
+    bar = tqdm(total=len(positions), desc="render-videos", unit="clip", disable=not progress)
+    with get_backend(backend) as b:
+        for k, task in enumerate(tasks):
+            prefix = f"render-s{settings.seed}-{settings.size}px-t{k:05d}"
+            if out_dir.is_dir() and any(out_dir.glob(f"{prefix}-*.parquet")):
+                summary.skipped_tasks += 1
+                bar.update(len(task))
+                continue
+            with ShardWriter(data, "videos", prefix=prefix) as w:
+                for pos in task:
+                    bar.update(1)
+                    clip = clips.clip(pos)
+                    if clip.motion.num_frames > settings.max_frames:
+                        m, n = clip.motion, settings.max_frames
+                        clip = clip.replace(motion=dataclasses.replace(m, rotations=m.rotations[:n],
+                                                                       offsets=m.offsets[:n]))  # fmt: skip
+                    try:
+                        asset = assets.get(clip.asset_id)
+                    except Exception as e:  # noqa: BLE001 - a bad asset row costs its mesh, not the clip
+                        log.warning("%s: asset %s unreadable (%s); drawing bone capsules", clip.clip_id,
+                                    clip.asset_id, e)  # fmt: skip
+                        asset = None
+                    for v in range(settings.videos_per_clip):
+                        opts = random_view(settings, pos, v)
+                        try:
+                            res = render_clip(clip, asset, opts, b)
+                        except Exception as e:  # noqa: BLE001 - one bad clip never stops a batch
+                            log.warning("render failed for %s: %s", clip.clip_id, e)
+                            summary.failed[f"{clip.clip_id}/{v}"] = f"{type(e).__name__}: {e}"
+                            continue
+                        frames = [encode_frame(f, settings.image_format) for f in res.rgb[0]]
+                        draw = {"renderer": res.backend, "kind": res.kind, "textured": res.textured,
+                                "background": opts.background, "base_color": opts.base_color, "seed": opts.seed,
+                                "lighting": "renderer default"}  # fmt: skip
+                        w.write({"clip_id": clip.clip_id, "video_id": f"{clip.clip_id}/{v}",
+                                 "num_frames": len(frames), "width": settings.size, "height": settings.size,
+                                 "fps": float(clip.motion.fps), "image_format": settings.image_format,
+                                 "frames": frames, "camera": camera_json(res.cameras[0], opts),
+                                 "render": json.dumps(draw)})  # fmt: skip
+                        summary.written += 1
+    bar.close()
+    return summary
