@@ -3,6 +3,7 @@
 topocap train cvae|flow --data DIR [--config CONFIG] [--out RUN] [--resume] [--steps N] [--minutes M] [KEY=VALUE ...]
 topocap eval cvae|flow --data DIR --checkpoint RUN|WEIGHTS|CKPT [--split S ...] [--window W]
 topocap render-videos --data DIR [--size 128] [--videos-per-clip 1] [--seed 0] [--assets DIR]
+topocap animate --video VIDEO_OR_FRAME_DIR --rig RIG --out OUT.glb --checkpoint RUN [--bvh OUT.bvh] [--compare OUT.mp4]
 topocap retarget --checkpoint CKPT --source CLIP --target RIG --out OUT [--data DIR] [--target-data DIR]
 """
 
@@ -100,6 +101,16 @@ def _render_videos(a) -> int:
     return 0
 
 
+def _animate(a) -> int:
+    from .animate import animate
+
+    paths, _ = animate(a.video, a.rig, a.out, a.checkpoint, bvh=a.bvh, compare=a.compare, stride=a.stride,
+                       steps=a.sample_steps, method=a.sampler, seed=a.seed, fps=a.fps, max_frames=a.max_frames,
+                       progress=not a.quiet)  # fmt: skip
+    print(", ".join(f"{k}={v}" for k, v in paths.items()))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="topocap", description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("-v", "--verbose", action="store_true")
@@ -152,6 +163,21 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--clips-per-shard", type=int, default=64, help="clips per resumable task (one shard each)")
     v.add_argument("--quiet", action="store_true", help="no progress bar")
     v.set_defaults(func=_render_videos)
+    n = sub.add_parser("animate", help="animate a rig from a video (encoder, flow model, CVAE decoder; CPU)")
+    n.add_argument("--video", required=True, help="video file or folder of frames (sorted by name)")
+    n.add_argument("--rig", required=True, help="rigged character: any file mobjaverse ingest reads")
+    n.add_argument("--out", required=True, help="output .glb (a copy of a glTF rig with a new animation)")
+    n.add_argument("--checkpoint", required=True, help="flow run folder or model.safetensors")
+    n.add_argument("--bvh", help="also write the motion as BVH")
+    n.add_argument("--compare", help="also write an MP4 of the input beside the animated rig")
+    n.add_argument("--stride", type=int, default=1, help="use every STRIDE-th frame as evidence (sparse keyframes)")
+    n.add_argument("--sampler", choices=["euler", "heun"], help="ODE sampler (default: the config's)")
+    n.add_argument("--sample-steps", type=int, help="sampler steps (default: the config's)")
+    n.add_argument("--seed", type=int, default=0)
+    n.add_argument("--fps", type=float, help="frame rate (default: the video's; 30 for a folder)")
+    n.add_argument("--max-frames", type=int, default=2000)
+    n.add_argument("--quiet", action="store_true", help="no progress bar")
+    n.set_defaults(func=_animate)
     r = sub.add_parser("retarget", help="decode a clip's motion on another skeleton")
     r.add_argument("--checkpoint", required=True)
     r.add_argument("--source", required=True, help="source clip id or position in --data")
