@@ -3,6 +3,7 @@
 topocap train cvae|flow --data DIR [--config CONFIG] [--out RUN] [--resume] [--steps N] [--minutes M] [KEY=VALUE ...]
 topocap eval cvae|flow --data DIR --checkpoint RUN|WEIGHTS|CKPT [--split S ...] [--window W]
 topocap render-videos --data DIR [--size 128] [--videos-per-clip 1] [--seed 0] [--assets DIR]
+topocap features --data DIR --encoder dinov2 --encoder-path LOCAL_DIR [--grid 4] [--image-size 224]
 topocap animate --video VIDEO_OR_FRAME_DIR --rig RIG --out OUT.glb --checkpoint RUN [--bvh OUT.bvh] [--compare OUT.mp4]
 topocap retarget --checkpoint CKPT --source CLIP --target RIG --out OUT [--data DIR] [--target-data DIR]
 """
@@ -101,6 +102,20 @@ def _render_videos(a) -> int:
     return 0
 
 
+def _features(a) -> int:
+    from .visual import build_encoder
+    from .visual.cache import cache_features
+
+    enc = build_encoder(a.encoder, a.grid, path=a.encoder_path)
+    if not enc.frozen:
+        raise ValueError(f"encoder {a.encoder!r} is trained with the flow model; only frozen encoders are cached")
+    name = f"{a.encoder}:{Path(a.encoder_path).name}" if a.encoder_path else a.encoder
+    n = cache_features(a.data, enc, name, a.image_size, batch_frames=a.batch_frames, device=a.device,
+                       progress=not a.quiet)  # fmt: skip
+    print(f"features of {n} videos written to {Path(a.data) / 'features'}")
+    return 0
+
+
 def _animate(a) -> int:
     from .animate import animate
 
@@ -163,6 +178,16 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--clips-per-shard", type=int, default=64, help="clips per resumable task (one shard each)")
     v.add_argument("--quiet", action="store_true", help="no progress bar")
     v.set_defaults(func=_render_videos)
+    f = sub.add_parser("features", help="cache a frozen visual encoder's tokens of every video (features/ table)")
+    f.add_argument("--data", required=True, help="dataset folder with a videos/ table")
+    f.add_argument("--encoder", default="dinov2", choices=["dinov2"], help="frozen encoder")
+    f.add_argument("--encoder-path", required=True, help="local checkpoint folder of the backbone")
+    f.add_argument("--grid", type=int, default=4, help="tokens per side after pooling (must match model.grid)")
+    f.add_argument("--image-size", type=int, default=224, help="frame size fed to the encoder (model.image_size)")
+    f.add_argument("--batch-frames", type=int, default=64)
+    f.add_argument("--device", default="cpu")
+    f.add_argument("--quiet", action="store_true", help="no progress bar")
+    f.set_defaults(func=_features)
     n = sub.add_parser("animate", help="animate a rig from a video (encoder, flow model, CVAE decoder; CPU)")
     n.add_argument("--video", required=True, help="video file or folder of frames (sorted by name)")
     n.add_argument("--rig", required=True, help="rigged character: any file mobjaverse ingest reads")

@@ -42,6 +42,7 @@ class FlowConfig:
     encoder_width: int = 64  # builtin encoder's token width
     grid: int = 4  # patch tokens per side per frame after pooling (P = grid**2)
     image_size: int = 64  # frames are resized to image_size x image_size
+    cached_features: bool = False  # train on the features table (topocap features) instead of decoding frames
     # the frozen stage-I model
     cvae_checkpoint: str | None = None  # run folder / weights of a trained CVAE (read before training)
     cvae_config: dict = field(default_factory=dict)  # that CVAE's config, stored so a checkpoint is self-contained

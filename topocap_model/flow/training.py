@@ -69,7 +69,8 @@ def flow_loss(net, batch: dict, cfg: FlowConfig) -> tuple[torch.Tensor, dict[str
 def _loader(data, tcfg, cfg: FlowConfig, split, seed):
     return make_video_loader(data, tcfg.batch_size, tcfg.window, cfg.image_size, split=split, seed=seed,
                              balanced=tcfg.balanced, num_workers=tcfg.num_workers,
-                             num_samples=max(tcfg.batch_size, 1) * 1000)  # fmt: skip
+                             num_samples=max(tcfg.batch_size, 1) * 1000,
+                             use_features=cfg.cached_features)  # fmt: skip
 
 
 @torch.no_grad()

@@ -1,0 +1,98 @@
+"""The paper's Table 4 at small scale: the flow model per split and keyframe stride, against the baselines.
+
+    python -m topocap_model.experiments.flow_results --data DIR [--generate] [--cvae-minutes 10] [--flow-minutes 10]
+
+Steps, each skipped when its output exists (so a rerun resumes): generated clips (``--generate``), the
+training videos (``topocap render-videos``: one random camera per clip), a CVAE (``--cvae-config``, default
+``small``), its reconstruction table with the baselines, the flow model on the videos (``--flow-config``,
+default ``flow_small``, with the CVAE frozen), and its table on ``val_seen`` and ``val_unseen`` at strides
+1, 4 and 8. ``OUT/results.md`` holds both tables and ``OUT/results.json`` the rows. The same command runs on
+a GPU machine unchanged (the training loop picks CUDA when there is one).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import time
+from pathlib import Path
+
+import torch
+
+from ..checkpoint import load_model
+from ..evaluate import available_splits, evaluate, evaluate_flow, format_table
+from ..train import load_config, train
+
+log = logging.getLogger(__name__)
+CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+
+
+def _config(name: str) -> Path:
+    p = Path(name)
+    return p if p.is_file() else CONFIGS / f"{name}.yaml"
+
+
+def run(data: Path, out: Path, cvae_minutes: float, flow_minutes: float, cvae_config: str, flow_config: str,
+        size: int, seed: int, overrides: list[str]) -> str:  # fmt: skip
+    from ..videos import VideoSettings, render_videos
+
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    if not (data / "videos").is_dir():
+        s = render_videos(data, VideoSettings(size=size, seed=seed), progress=True)
+        minutes = (time.perf_counter() - t0) / 60
+        log.info("rendered %d videos (%d failed) in %.1f min", s.written, len(s.failed), minutes)
+    splits = available_splits(data)
+    info: dict = {}
+    if not (out / "cvae" / "model.safetensors").is_file():
+        mcfg, tcfg = load_config(_config(cvae_config), "cvae", [f"train.max_minutes={cvae_minutes}", f"seed={seed}"])
+        train(data, mcfg, tcfg, out / "cvae", progress=True)
+    cvae, cmeta = load_model(out / "cvae")
+    window = int(cmeta["train_config"]["window"])
+    rows_c = [r for s in splits for r in evaluate(cvae, data, s, window=window, baselines=True)]
+    info["cvae_steps"] = cmeta["step"]
+    if not (out / "flow" / "model.safetensors").is_file():
+        ov = [f"train.max_minutes={flow_minutes}", f"seed={seed}", f"model.cvae_checkpoint={out / 'cvae'}",
+              f"train.window={window}", *overrides]  # fmt: skip
+        mcfg, tcfg = load_config(_config(flow_config), "flow", ov)
+        train(data, mcfg, tcfg, out / "flow", progress=True)
+    flow, fmeta = load_model(out / "flow")
+    info["flow_steps"] = fmeta["step"]
+    rows_f = [r for s in splits for r in evaluate_flow(flow, data, s, window=window, seed=seed)]
+    (out / "results.json").write_text(json.dumps({"cvae": rows_c, "flow": rows_f, **info}, indent=1))
+    text = (f"CVAE reconstruction ({info['cvae_steps']} steps), window {window}:\n\n{format_table(rows_c)}\n\n"
+            f"Flow model from video ({info['flow_steps']} steps), window {window}:\n\n"
+            f"{format_table(rows_f)}\n")  # fmt: skip
+    (out / "results.md").write_text(text)
+    return text
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("--data", type=Path, required=True)
+    p.add_argument("--out", type=Path, default=Path("runs/flow_results"))
+    p.add_argument("--generate", action="store_true", help="write generated clips into --data first (if empty)")
+    p.add_argument("--clips-per-topology", type=int, default=12)
+    p.add_argument("--size", type=int, default=64, help="rendered frame size")
+    p.add_argument("--cvae-minutes", type=float, default=10.0)
+    p.add_argument("--flow-minutes", type=float, default=10.0)
+    p.add_argument("--cvae-config", default="small")
+    p.add_argument("--flow-config", default="flow_small")
+    p.add_argument("--threads", type=int, default=1, help="torch CPU threads")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="flow config overrides")
+    a = p.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    torch.set_num_threads(a.threads)
+    if a.generate and not (a.data / "clips").is_dir():
+        from .synthetic_data import write_dataset
+
+        write_dataset(a.data, clips_per_topology=a.clips_per_topology, frames=64, seed=a.seed)
+    print(run(a.data, a.out, a.cvae_minutes, a.flow_minutes, a.cvae_config, a.flow_config, a.size, a.seed,
+              a.overrides))  # fmt: skip
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
