@@ -179,7 +179,6 @@ def animate(video: str | os.PathLike, rig: str | os.PathLike, out: str | os.Path
     """Run the whole pipeline (module docstring); returns the written paths by kind and the predicted clip."""
     from ..checkpoint import load_model
 
-    torch.set_grad_enabled(False)
     model, meta = load_model(checkpoint, map_location="cpu")
     if meta["model_name"] != "flow":
         raise ValueError(f"{checkpoint}: holds a {meta['model_name']} model; animate needs a flow model")
