@@ -135,9 +135,11 @@ def setup_logging(args: argparse.Namespace) -> None:
 
 
 def run(prog: str, parser: argparse.ArgumentParser, argv: list[str] | None,
-        call: Callable[[argparse.Namespace], int] | None = None) -> int:  # fmt: skip
-    """Parse ``argv``, set up logging, run the command and map user errors to one line and exit 2."""
-    args = parser.parse_args(argv)
+        call: Callable[[argparse.Namespace], int] | None = None,
+        parse: Callable[[list[str] | None], argparse.Namespace] | None = None) -> int:  # fmt: skip
+    """Parse ``argv`` (with ``parse`` when given), set up logging, run the command and map user errors to one
+    line and exit 2."""
+    args = parse(argv) if parse is not None else parser.parse_args(argv)
     setup_logging(args)
     try:
         rc = call(args) if call is not None else args.func(args)

@@ -175,3 +175,42 @@ REVIEWS_SCHEMA = _schema(
     ],
 )
 SCHEMAS["reviews"] = REVIEWS_SCHEMA
+
+# ---- TopoCap stage II: rendered training videos and cached visual features (``topocap render-videos``) ----
+
+VIDEO_SCHEMA = _schema(
+    "videos",
+    [
+        _f("clip_id", pa.string(), "the clip (key into the clip table) whose motion the video shows"),
+        _f("video_id", pa.string(), "unique video id, <clip_id>/<render index>"),
+        _f("num_frames", pa.int32(), "T, frames (one per motion frame, from the clip's first)"),
+        _f("width", pa.int32(), "frame width in pixels"),
+        _f("height", pa.int32(), "frame height in pixels"),
+        _f("fps", pa.float32(), "frames per second (the clip's)"),
+        _f("image_format", pa.string(), "encoding of each frame: png or jpeg"),
+        _f("frames", pa.list_(pa.binary()), "the encoded frames, in order"),
+        _f(
+            "camera",
+            pa.string(),
+            "JSON: intrinsics (yfov radians, aspect) and the camera-to-world 4x4 per frame "
+            "or one for all, in model space (Y up, metres)",
+        ),  # fmt: skip
+        _f("render", pa.string(), "JSON: renderer, lighting, background and seed used", nullable=True),
+    ],
+)
+
+FEATURE_SCHEMA = _schema(
+    "features",
+    [
+        _f("video_id", pa.string(), "the video (key into the videos table) the features were computed from"),
+        _f("clip_id", pa.string(), "the clip of that video"),
+        _f("encoder", pa.string(), "visual encoder that produced them: builtin or dinov2 (with its folder name)"),
+        _f("num_frames", pa.int32(), "T"),
+        _f("num_tokens", pa.int32(), "P, patch tokens per frame"),
+        _f("dim", pa.int32(), "C, token width"),
+        _f("features", pa.binary(), "patch tokens per frame", dtype="float16", shape="T,P,C"),
+    ],
+)
+
+SCHEMAS["videos"] = VIDEO_SCHEMA
+SCHEMAS["features"] = FEATURE_SCHEMA

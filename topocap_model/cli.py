@@ -1,7 +1,10 @@
 """``topocap``: train and evaluate the stage-I Graph CVAE, and retarget clips between skeletons.
 
-topocap train cvae --data DIR --config CONFIG [--out RUN] [--resume] [--steps N] [--minutes M]
-topocap eval cvae --data DIR --checkpoint CKPT [--split S ...] [--window W]
+topocap train cvae|flow --data DIR [--config CONFIG] [--out RUN] [--resume] [--steps N] [--minutes M] [KEY=VALUE ...]
+topocap eval cvae|flow --data DIR --checkpoint RUN|WEIGHTS|CKPT [--split S ...] [--window W]
+topocap render-videos --data DIR [--size 128] [--videos-per-clip 1] [--seed 0] [--assets DIR]
+topocap features --data DIR --encoder dinov2 --encoder-path LOCAL_DIR [--grid 4] [--image-size 224]
+topocap animate --video VIDEO_OR_FRAME_DIR --rig RIG --out OUT.glb --checkpoint RUN [--bvh OUT.bvh] [--compare OUT.mp4]
 topocap retarget --checkpoint CKPT --source CLIP --target RIG --out OUT [--data DIR] [--target-data DIR]
 """
 
@@ -14,6 +17,8 @@ from dataclasses import replace
 from pathlib import Path
 
 from mobjaverse import cliutil
+
+from .registry import NAMES
 
 log = logging.getLogger("topocap")
 
@@ -33,21 +38,25 @@ def _train(a) -> int:
     from .train import load_config, train
 
     cliutil.dataset_dir(a.data)
-    mcfg, tcfg = load_config(_config_path(a.config))
+    mcfg, tcfg = load_config(_config_path(a.config) if a.config else None, a.model, a.overrides)
     if a.steps is not None:
         tcfg = replace(tcfg, steps=a.steps)
     if a.minutes is not None:
         tcfg = replace(tcfg, max_minutes=a.minutes)
-    final = train(a.data, mcfg, tcfg, a.out, resume=a.resume, device=a.device, progress=not a.quiet)
+    out = a.out or f"runs/{a.model}"
+    final = train(a.data, mcfg, tcfg, out, resume=a.resume, device=a.device, progress=not a.quiet, model_name=a.model)
     print(f"checkpoint: {final}")
+    print(f"weights: {Path(out) / 'model.safetensors'}")
     return 0
 
 
 def _eval(a) -> int:
     from .checkpoint import load_model
-    from .evaluate import available_splits, evaluate, format_table
+    from .evaluate import available_splits, evaluate, evaluate_flow, format_table
 
     model, state = load_model(a.checkpoint, use_ema=not a.no_ema, map_location=a.device)
+    if state["model_name"] != a.model:
+        raise ValueError(f"{a.checkpoint}: holds a {state['model_name']} model, not {a.model}")
     model.to(a.device)
     cliutil.dataset_dir(a.data)
     present = available_splits(a.data)
@@ -58,12 +67,14 @@ def _eval(a) -> int:
     window = None if a.window == 0 else (a.window or state["train_config"].get("window", 64))
     rows = []
     for s in splits:
-        rows.append(evaluate(model, a.data, s, window=window, batch_size=a.batch_size, device=a.device))
-        if not a.no_baselines:
-            from . import baselines
-
-            rows += [baselines.evaluate(b, a.data, s, window=window, batch_size=a.batch_size)
-                     for b in baselines.BASELINES]  # fmt: skip
+        if a.model == "flow":
+            r = evaluate_flow(model, a.data, s, window=window, strides=tuple(a.strides), batch_size=a.batch_size,
+                              device=a.device, steps=a.sample_steps, method=a.sampler, seed=a.seed)  # fmt: skip
+            rows += [x for x in r if not a.no_baselines or x["model"] == "flow"]
+        else:
+            r = evaluate(model, a.data, s, window=window, batch_size=a.batch_size, device=a.device,
+                         baselines=not a.no_baselines)  # fmt: skip
+            rows += r if isinstance(r, list) else [r]
     if a.json:
         cliutil.print_json(rows)
         return 0
@@ -104,24 +115,67 @@ def _check_splits(data, wanted: list[str] | None) -> None:
         raise cliutil.UserError(f"unknown split(s) {unknown}: {data} has {sorted(have) or 'no splits'}")
 
 
+def _render_videos(a) -> int:
+    from .videos import VideoSettings, render_videos
+
+    settings = VideoSettings(size=a.size, videos_per_clip=a.videos_per_clip, max_frames=a.max_frames, seed=a.seed,
+                             image_format=a.image_format)  # fmt: skip
+    s = render_videos(a.data, settings, backend=a.backend, assets_dir=a.assets, split=a.split, limit=a.limit,
+                      clips_per_shard=a.clips_per_shard, progress=not a.quiet)  # fmt: skip
+    print(f"videos written {s.written}, tasks already done {s.skipped_tasks}, failed {len(s.failed)}")
+    for k, msg in sorted(s.failed.items()):
+        print(f"  {k}: {msg}")
+    return 0
+
+
+def _features(a) -> int:
+    from .visual import build_encoder
+    from .visual.cache import cache_features
+
+    enc = build_encoder(a.encoder, a.grid, path=a.encoder_path)
+    if not enc.frozen:
+        raise ValueError(f"encoder {a.encoder!r} is trained with the flow model; only frozen encoders are cached")
+    name = f"{a.encoder}:{Path(a.encoder_path).name}" if a.encoder_path else a.encoder
+    n = cache_features(a.data, enc, name, a.image_size, batch_frames=a.batch_frames, device=a.device,
+                       progress=not a.quiet)  # fmt: skip
+    print(f"features of {n} videos written to {Path(a.data) / 'features'}")
+    return 0
+
+
+def _animate(a) -> int:
+    from .animate import animate
+
+    paths, _ = animate(a.video, a.rig, a.out, a.checkpoint, bvh=a.bvh, compare=a.compare, stride=a.stride,
+                       steps=a.sample_steps, method=a.sampler, seed=a.seed, fps=a.fps, max_frames=a.max_frames,
+                       progress=not a.quiet)  # fmt: skip
+    print(", ".join(f"{k}={v}" for k, v in paths.items()))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = cliutil.Parser(prog="topocap", description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     cliutil.add_version(p)
     cliutil.add_verbosity(p, top=True)
     sub = p.add_subparsers(dest="command", required=True)
     t = sub.add_parser("train", help="train a model")
-    t.add_argument("model", choices=["cvae"])
+    t.add_argument("model", choices=list(NAMES))
     t.add_argument("--data", required=True, help="curated shard folder (clips/*.parquet)")
-    t.add_argument("--config", required=True, help="YAML config file or packaged name (smoke, small, ...)")
-    t.add_argument("--out", default="runs/cvae", help="run folder (checkpoints, log.csv)")
+    t.add_argument("--config", help="YAML config file or packaged name (smoke, small, flow_smoke, ...)")
+    t.add_argument("--out", help="run folder (checkpoints, weights, log.csv; default runs/MODEL)")
     t.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
     t.add_argument("--steps", type=cliutil.positive_int, help="override train.steps")
     t.add_argument("--minutes", type=cliutil.positive_float, help="override train.max_minutes")
     t.add_argument("--device", default=None)
     cliutil.add_verbosity(t)
+    t.add_argument(
+        "overrides",
+        nargs="*",
+        metavar="KEY=VALUE",
+        help="config overrides after the file: model.dim=64 train.lr=1e-3 (or a bare unique key)",
+    )
     t.set_defaults(func=_train)
     e = sub.add_parser("eval", help="evaluate a checkpoint per split")
-    e.add_argument("model", choices=["cvae"])
+    e.add_argument("model", choices=list(NAMES))
     e.add_argument("--data", required=True)
     e.add_argument("--checkpoint", required=True)
     e.add_argument("--split", action="append", help="split(s) to evaluate (default val_seen, val_unseen)")
@@ -130,11 +184,54 @@ def build_parser() -> argparse.ArgumentParser:
     )
     e.add_argument("--batch-size", type=cliutil.positive_int, default=16)
     e.add_argument("--no-ema", action="store_true", help="use the raw weights, not the EMA")
+    e.add_argument("--strides", type=int, nargs="+", default=[1, 4, 8], help="flow: keyframe strides")
+    e.add_argument("--sampler", choices=["euler", "heun"], help="flow: ODE sampler (default: the config's)")
+    e.add_argument("--sample-steps", type=int, help="flow: sampler steps (default: the config's)")
+    e.add_argument("--seed", type=int, default=0, help="flow: sampling seed")
     e.add_argument("--no-baselines", action="store_true", help="omit the rest-pose and first-frame-held rows")
     e.add_argument("--device", default="cpu")
     cliutil.add_json(e)
     cliutil.add_verbosity(e)
     e.set_defaults(func=_eval)
+    v = sub.add_parser("render-videos", help="render the clips of a dataset into training videos (videos/ table)")
+    v.add_argument("--data", required=True, help="dataset folder (clips/, and assets/ for meshes)")
+    v.add_argument("--assets", help="another folder whose asset table has the meshes (e.g. the ingest output)")
+    v.add_argument("--size", type=int, default=128, help="square frame size in pixels")
+    v.add_argument("--videos-per-clip", type=int, default=1, help="videos per clip, each from a random camera")
+    v.add_argument("--max-frames", type=int, default=256, help="frames rendered from each clip's first")
+    v.add_argument("--seed", type=int, default=0, help="seed of the cameras and colours")
+    v.add_argument("--image-format", choices=["png", "jpeg"], default="png")
+    v.add_argument("--backend", default="pyrender", help="render backend (pyrender or workbench)")
+    v.add_argument("--split", help="only clips of this split")
+    v.add_argument("--limit", type=int, help="at most this many clips")
+    v.add_argument("--clips-per-shard", type=int, default=64, help="clips per resumable task (one shard each)")
+    cliutil.add_verbosity(v)
+    v.set_defaults(func=_render_videos)
+    f = sub.add_parser("features", help="cache a frozen visual encoder's tokens of every video (features/ table)")
+    f.add_argument("--data", required=True, help="dataset folder with a videos/ table")
+    f.add_argument("--encoder", default="dinov2", choices=["dinov2"], help="frozen encoder")
+    f.add_argument("--encoder-path", required=True, help="local checkpoint folder of the backbone")
+    f.add_argument("--grid", type=int, default=4, help="tokens per side after pooling (must match model.grid)")
+    f.add_argument("--image-size", type=int, default=224, help="frame size fed to the encoder (model.image_size)")
+    f.add_argument("--batch-frames", type=int, default=64)
+    f.add_argument("--device", default="cpu")
+    cliutil.add_verbosity(f)
+    f.set_defaults(func=_features)
+    n = sub.add_parser("animate", help="animate a rig from a video (encoder, flow model, CVAE decoder; CPU)")
+    n.add_argument("--video", required=True, help="video file or folder of frames (sorted by name)")
+    n.add_argument("--rig", required=True, help="rigged character: any file mobjaverse ingest reads")
+    n.add_argument("--out", required=True, help="output .glb (a copy of a glTF rig with a new animation)")
+    n.add_argument("--checkpoint", required=True, help="flow run folder or model.safetensors")
+    n.add_argument("--bvh", help="also write the motion as BVH")
+    n.add_argument("--compare", help="also write an MP4 of the input beside the animated rig")
+    n.add_argument("--stride", type=int, default=1, help="use every STRIDE-th frame as evidence (sparse keyframes)")
+    n.add_argument("--sampler", choices=["euler", "heun"], help="ODE sampler (default: the config's)")
+    n.add_argument("--sample-steps", type=int, help="sampler steps (default: the config's)")
+    n.add_argument("--seed", type=int, default=0)
+    n.add_argument("--fps", type=float, help="frame rate (default: the video's; 30 for a folder)")
+    n.add_argument("--max-frames", type=int, default=2000)
+    cliutil.add_verbosity(n)
+    n.set_defaults(func=_animate)
     r = sub.add_parser("retarget", help="decode a clip's motion on another skeleton")
     r.add_argument("--checkpoint", required=True)
     r.add_argument("--source", required=True, help="source clip id or position in --data")
@@ -148,7 +245,18 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    return cliutil.run("topocap", build_parser(), argv)
+    parser = build_parser()
+
+    def parse(argv):
+        a, extra = parser.parse_known_args(argv)
+        # KEY=VALUE overrides may come anywhere after the model name (argparse only takes them before options)
+        if extra and not (hasattr(a, "overrides") and all("=" in x and not x.startswith("-") for x in extra)):
+            parser.error(f"unrecognized arguments: {' '.join(extra)}")
+        if extra:
+            a.overrides = [*(a.overrides or []), *extra]
+        return a
+
+    return cliutil.run("topocap", parser, argv, parse=parse)
 
 
 if __name__ == "__main__":

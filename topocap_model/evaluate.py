@@ -1,12 +1,23 @@
-"""Reconstruction evaluation per split (``topocap eval cvae``): MPJPE, MPJVE, CD and GD (see metrics.py).
+"""Evaluation per split (``topocap eval cvae|flow``): MPJPE, MPJVE, CD and GD (see metrics.py), with baselines.
 
-Each clip of a split contributes its first ``window`` frames (``window=None``: the whole clip), encoded with
-the mean of z (no sampling) and decoded on its own skeleton. Values are averaged over clips.
+Each clip of a split contributes its first ``window`` frames (``window=None``: the whole clip). Values are
+averaged over clips.
+
+* CVAE: reconstruction, z = the encoder's mean (no sampling), decoded on the clip's own skeleton.
+* Flow: z sampled from the clip's video (seeded, so repeatable) at each keyframe stride (visual evidence
+  every X frames; the paper's Table 4 uses 1, 4 and 8), decoded on the clip's skeleton by the frozen CVAE.
+* Baselines, in the same table and on the same windows: the rest pose held (``rest pose``) and the
+  first frame held (``first frame held``). Both, like the models, are placed at the clip's true
+  first-frame root position (monocular video cannot recover the absolute place in the scene), so a
+  model's row can be read against them (:mod:`topocap_model.baselines`). :data:`BASELINES` is the table
+  of baseline predictors; swap or extend it to compare against others.
 """
 
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
+from functools import partial
 from typing import Any
 
 import torch
@@ -14,39 +25,108 @@ from torch.utils.data import DataLoader
 
 from mobjaverse.shards import ShardReader
 
+from . import baselines
 from . import metrics as M
-from .cvae import GraphCVAE
+from .cvae import root_shift
 from .train import to_device
 
 SPLITS = ("val_seen", "val_unseen")
+STRIDES = (1, 4, 8)
 COLUMNS = (("MPJPE (mm)", "mpjpe"), ("MPJVE (mm/frame)", "mpjve"), ("CD (extent)", "cd"), ("GD (rad)", "gd"))
 
 
-def batch_metrics(model: GraphCVAE, batch: dict) -> dict[str, torch.Tensor]:
-    """Per-sample metrics ``(B,)`` of reconstructing ``batch`` on its own skeletons."""
+def prediction_metrics(local_rot: torch.Tensor, offsets_m: torch.Tensor, batch: dict) -> dict[str, torch.Tensor]:
+    """Per-sample metrics ``(B,)`` of predicted locals ``(B, T, J, 4)``, ``(B, T, J, 3)`` (metres) on the batch's
+    own skeletons (:func:`topocap_model.metrics.reconstruction_metrics`)."""
+    return M.reconstruction_metrics(batch, local_rot, offsets_m)
+
+
+def batch_metrics(model, batch: dict) -> dict[str, torch.Tensor]:
+    """Per-sample metrics ``(B,)`` of the CVAE reconstructing ``batch`` on its own skeletons."""
     out = model(batch, sample=False)
-    return M.reconstruction_metrics(batch, out["local_rot"], out["offsets_m"])
+    return prediction_metrics(out["local_rot"], out["offsets_m"], batch)
+
+
+#: Baseline predictors, name -> ``batch -> (local rotations, offsets in metres)`` (:mod:`.baselines`).
+BASELINES: dict[str, Callable[[dict], tuple[torch.Tensor, torch.Tensor]]] = {
+    name: partial(baselines.predict, name) for name in baselines.BASELINES
+}
+
+
+def _loader(data, split, window, batch_size, max_clips, video: bool, image_size: int = 64):
+    from mobjaverse.torch_data import ClipWindowDataset, collate
+
+    if video:
+        from .flow.data import VideoWindowDataset, collate_video
+
+        ds = VideoWindowDataset(data, image_size=image_size, window=window, split=split, random_crop=False,
+                                min_frames=2)  # fmt: skip
+        fn = collate_video
+    else:
+        ds = ClipWindowDataset(data, window=window, split=split, random_crop=False, min_frames=2)
+        fn = collate
+    if max_clips is not None:
+        ds.indices = ds.indices[:max_clips]
+    return DataLoader(ds, batch_size=batch_size, shuffle=False, collate_fn=fn)
+
+
+class _Mean:
+    def __init__(self):
+        self.sums = {k: 0.0 for _, k in COLUMNS}
+        self.n = 0
+
+    def add(self, vals: dict[str, torch.Tensor]) -> None:
+        for k in self.sums:
+            self.sums[k] += float(vals[k].sum())
+        self.n += len(next(iter(vals.values())))
+
+    def row(self, **labels) -> dict[str, Any]:
+        n = self.n
+        return {**labels, "clips": n, **{k: (v / n if n else float("nan")) for k, v in self.sums.items()}}
 
 
 @torch.no_grad()
-def evaluate(model: GraphCVAE, data: str | os.PathLike, split: str | None, window: int | None = 64,
-             batch_size: int = 16, device: str | torch.device = "cpu",
-             max_clips: int | None = None) -> dict[str, Any]:  # fmt: skip
-    """Mean metrics over the clips of ``split`` (``clips`` is their number; 0 when the split is empty)."""
-    from mobjaverse.torch_data import ClipWindowDataset, collate
+def evaluate(model, data: str | os.PathLike, split: str | None, window: int | None = 64, batch_size: int = 16,
+             device: str | torch.device = "cpu", max_clips: int | None = None,
+             baselines: bool = False) -> dict[str, Any] | list[dict[str, Any]]:  # fmt: skip
+    """CVAE reconstruction: mean metrics over the clips of ``split`` (``clips``: their number; 0 when empty).
 
-    ds = ClipWindowDataset(data, window=window, split=split, random_crop=False, min_frames=2)
-    if max_clips is not None:
-        ds.indices = ds.indices[:max_clips]
-    sums = {k: 0.0 for _, k in COLUMNS}
-    n = 0
+    With ``baselines`` a list of rows: the model's, then one per entry of :data:`BASELINES`.
+    """
     model.eval()
-    for batch in DataLoader(ds, batch_size=batch_size, shuffle=False, collate_fn=collate):
-        vals = batch_metrics(model, to_device(batch, device))
-        for k in sums:
-            sums[k] += float(vals[k].sum())
-        n += len(batch["clip_id"])
-    return {"split": split or "all", "clips": n, **{k: (v / n if n else float("nan")) for k, v in sums.items()}}
+    acc = {"cvae": _Mean(), **{k: _Mean() for k in (BASELINES if baselines else {})}}
+    for batch in _loader(data, split, window, batch_size, max_clips, video=False):
+        batch = to_device(batch, device)
+        acc["cvae"].add(batch_metrics(model, batch))
+        for name, fn in BASELINES.items() if baselines else ():
+            acc[name].add(prediction_metrics(*fn(batch), batch))
+    rows = [a.row(split=split or "all", model=name) for name, a in acc.items()]
+    return rows if baselines else rows[0]
+
+
+@torch.no_grad()
+def evaluate_flow(model, data: str | os.PathLike, split: str | None, window: int | None = 64,
+                  strides: tuple[int, ...] = STRIDES, batch_size: int = 8, device: str | torch.device = "cpu",
+                  steps: int | None = None, method: str | None = None, seed: int = 0,
+                  max_clips: int | None = None) -> list[dict[str, Any]]:  # fmt: skip
+    """Flow rows (one per stride) and baseline rows for the clips of ``split`` that have a video."""
+    model.eval()
+    acc = {s: _Mean() for s in strides}
+    base = {k: _Mean() for k in BASELINES}
+    loader = _loader(data, split, window, batch_size, max_clips, video=True, image_size=model.cfg.image_size)
+    for k, batch in enumerate(loader):
+        batch = to_device(batch, device)
+        sk = model.cvae.skeleton_tokens(batch)
+        shift = root_shift(batch, sk)  # (B, 3) the true first-frame root placement, as for the baselines
+        for s in strides:
+            z = model.sample(batch, stride=s, steps=steps, method=method, seed=seed + 1000 * k)
+            out = model.decode(z, batch, shift)
+            acc[s].add(prediction_metrics(out["local_rot"], out["offsets_m"], batch))
+        for name, fn in BASELINES.items():
+            base[name].add(prediction_metrics(*fn(batch), batch))
+    sp = split or "all"
+    return [*(acc[s].row(split=sp, model="flow", stride=s) for s in strides),
+            *(base[n].row(split=sp, model=n, stride="-") for n in BASELINES)]  # fmt: skip
 
 
 def available_splits(data: str | os.PathLike) -> list[str | None]:
@@ -59,17 +139,14 @@ def available_splits(data: str | os.PathLike) -> list[str | None]:
 
 
 def format_table(rows: list[dict[str, Any]], label: str = "split") -> str:
-    """A Markdown table of :func:`evaluate` results (units in the headers).
-
-    When a row has a ``model`` key (e.g. the trivial baselines of :mod:`topocap_model.baselines`), a
-    ``model`` column follows the label; rows without one are the evaluated checkpoint.
-    """
-    with_model = any("model" in r for r in rows)
-    head = f"| {label} | " + ("model | " if with_model else "") + "clips | " + " | ".join(h for h, _ in COLUMNS) + " |"
-    sep = "|" + "---|" * (len(COLUMNS) + 2 + with_model)
+    """A Markdown table of evaluation rows (units in the headers); ``model``/``stride`` columns when present
+    (a row without ``model`` is the evaluated checkpoint)."""
+    extra = [c for c in ("model", "stride") if any(c in r for r in rows)]
+    head = f"| {label} | " + "".join(f"{c} | " for c in extra) + "clips | " + " | ".join(h for h, _ in COLUMNS) + " |"
+    sep = "|" + "---|" * (len(COLUMNS) + 2 + len(extra))
     body = []
     for r in rows:
         vals = " | ".join(f"{r[k]:.2f}" if k in ("mpjpe", "mpjve") else f"{r[k]:.4f}" for _, k in COLUMNS)
-        model = f"{r.get('model', 'checkpoint')} | " if with_model else ""
-        body.append(f"| {r.get(label, r['split'])} | {model}{r['clips']} | {vals} |")
+        cells = "".join(f"{r.get(c, 'checkpoint' if c == 'model' else '')} | " for c in extra)
+        body.append(f"| {r.get(label, r['split'])} | {cells}{r['clips']} | {vals} |")
     return "\n".join([head, sep, *body])
