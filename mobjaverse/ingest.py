@@ -12,6 +12,7 @@ One bad file gives one failure row, never a stopped run.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import os
@@ -24,7 +25,16 @@ from tqdm import tqdm
 
 from . import records, storage
 from .data import InvalidData, ReadResult
-from .ingest_plan import Task, collect_files, engine_rank, gather_inputs, make_tasks, plan_record  # noqa: F401
+from .ingest_plan import (  # noqa: F401 (re-exported)
+    Task,
+    collect_files,
+    engine_rank,
+    gather_inputs,
+    input_roots,
+    lossless_name,
+    make_tasks,
+    plan_record,
+)
 from .readers import engine_for, read_file
 from .readers.base import DEFAULT_LIMITS, IngestError, Limits, sha256_file
 from .shards import ShardReader, read_columns, shard_files
@@ -96,20 +106,21 @@ class IngestSummary:
 
 def _failure_row(path: Path | str, err: IngestError | InvalidData | Exception, options: IngestOptions) -> dict:
     reason = getattr(err, "reason", None) or "reader_error"
-    message = getattr(err, "message", None) or f"{type(err).__name__}: {err}"
+    message = lossless_name(getattr(err, "message", None) or f"{type(err).__name__}: {err}")
     ext = PurePosixPath(str(path)).suffix.lower().lstrip(".") or "unknown"
     try:
         fmt = f"blender:{ext}" if engine_for(path, options.engine) == "blender" else ext
     except IngestError:
         fmt = ext
     sha = getattr(err, "sha256", None)
-    if sha is None and isinstance(path, Path):
+    never_open = ("symlink_escape", "not_a_file", "symlink_loop")
+    if sha is None and isinstance(path, Path) and reason not in never_open and path.is_file():
         try:
             sha = sha256_file(path)
         except OSError:
             sha = None
-    return {"source_path": str(path), "source_format": fmt, "reason": reason, "message": message, "sha256": sha,
-            "log_path": getattr(err, "log_path", None)}  # fmt: skip
+    return {"source_path": lossless_name(str(path)), "source_format": fmt, "reason": reason, "message": message,
+            "sha256": sha, "log_path": getattr(err, "log_path", None)}  # fmt: skip
 
 
 def _with_licence(result: ReadResult, licence: str | None) -> ReadResult:
@@ -213,7 +224,7 @@ class IngestStage(TaskStage):
         name = name or str(path)
         if isinstance(result, BaseException):
             log.warning("%s", result if getattr(result, "path", None) else f"{path}: {result}")
-            row = {**_failure_row(path, result, options), "source_path": name}
+            row = {**_failure_row(path, result, options), "source_path": lossless_name(name)}
             sink.write("failures", row)
             return row["reason"]
         result = _with_source(result, name, info)
@@ -290,13 +301,22 @@ def _read_isolated(path: Path, options: IngestOptions) -> ReadResult | BaseExcep
         return IngestError("worker_crashed", "the reader process died on this file", path)
 
 
+def _with_input_roots(options: IngestOptions, paths: list, manifest) -> IngestOptions:
+    """``options`` whose limits let links lead anywhere inside the inputs (and a manifest's folder), never out."""
+    if options.limits.allowed_roots:
+        return options
+    roots = input_roots([*paths, *([] if manifest is None or "://" in str(manifest) else [manifest])])
+    return dataclasses.replace(options, limits=dataclasses.replace(options.limits, allowed_roots=roots))
+
+
 def plan_ingest(paths: Iterable[str | os.PathLike], out: str | os.PathLike, *, task_size: int = 32,
                 options: IngestOptions | None = None, manifest: str | os.PathLike | None = None) -> dict:  # fmt: skip
     """What :func:`ingest` would do, writing nothing: files, tasks, and how many are already complete."""
     from .tasks.atomic import read_json
     from .tasks.plan import jsonable
 
-    options = options or IngestOptions()
+    paths = list(paths)
+    options = _with_input_roots(options or IngestOptions(), paths, manifest)
     target = storage.normalise(out, write=True)
     files, names, info = gather_inputs(paths, manifest, options.engine)
     tasks = make_tasks(files, task_size, options.engine, names, info)
@@ -332,7 +352,8 @@ def ingest(paths: Iterable[str | os.PathLike], out: str | os.PathLike, *, worker
         manifest: a manifest (:mod:`mobjaverse.sources.manifest`) whose files are ingested too, each row's
             licence and source recorded on its clips.
     """
-    options = options or IngestOptions()
+    paths = list(paths)
+    options = _with_input_roots(options or IngestOptions(), paths, manifest)
     target = storage.normalise(out, write=True)
     mirror = RemoteMirror(target) if isinstance(target, str) else None
     out = mirror.staging if mirror else target

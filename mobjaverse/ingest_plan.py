@@ -30,15 +30,48 @@ def collect_files(paths: Iterable[str | os.PathLike], engine: str = "auto") -> l
             continue
         p = loc
         if p.is_dir():
-            for f in p.rglob("*"):
+            for f in _walk(p):
                 rel = f.relative_to(p).parts
-                if f.is_file() and f.suffix.lower() in READERS and not any(s.startswith(".") for s in rel):
+                # anything named like an ingestible file is taken, whatever it is: a folder, a FIFO, a device
+                # or a dangling or looping link gets its failure row from the reader's check, never silence
+                if f.suffix.lower() in READERS and not any(s.startswith(".") for s in rel):
                     found.add(f)
         elif p.exists():
             found.add(p)
         else:
             raise FileNotFoundError(f"{p}: no such file or folder")
     return sorted(found, key=lambda f: (engine_rank(f, engine), str(f)))
+
+
+def _walk(root: Path):
+    """Every entry under ``root`` (files, folders, links, FIFOs, ...), without following links to folders, so a
+    link loop or a link to a large tree outside the input is never walked."""
+    for folder, dirs, files in os.walk(root, followlinks=False):
+        base = Path(folder)
+        for name in dirs:
+            yield base / name
+        for name in files:
+            yield base / name
+
+
+def lossless_name(name: str) -> str:
+    """``name`` as text every table can hold: bytes of a file name that are not UTF-8 (which Python keeps as
+    surrogate escapes) become ``\\xNN``, so the original bytes can be recovered and nothing fails to encode."""
+    try:
+        name.encode("utf-8")
+        return name
+    except UnicodeEncodeError:
+        return name.encode("utf-8", "surrogateescape").decode("utf-8", "backslashreplace")
+
+
+def input_roots(paths: Iterable[str | os.PathLike]) -> tuple[str, ...]:
+    """The local folders symbolic links may lead into: each folder given, and the folder of each file given."""
+    roots = []
+    for given in paths:
+        loc = storage.normalise(given)
+        if isinstance(loc, Path):
+            roots.append(str((loc if loc.is_dir() else loc.parent).resolve()))
+    return tuple(roots)
 
 
 def _collect_remote(url: str) -> set[str]:
@@ -110,7 +143,7 @@ def source_names(paths: Iterable[str | os.PathLike], files: list[Path | str]) ->
             if r.is_dir() and (r == f.parent or r in f.parents):
                 name = f.relative_to(r).as_posix()
                 break
-        names[str(f)] = name
+        names[str(f)] = lossless_name(name)
     return names
 
 

@@ -43,6 +43,8 @@ class Limits:
     #: sampled frames x evaluated joints of one clip: what its arrays (and the world matrices behind them,
     #: 128 bytes a joint-frame) cost, estimated before anything is allocated
     max_joint_frames: int = 10_000_000
+    #: folders a file may be reached through by symbolic links (ingest sets its input roots); empty: any
+    allowed_roots: tuple[str, ...] = ()
 
     def check(self, what: str, count: float, path=None, context: str | None = None) -> None:
         """Raise ``too_large`` when ``count`` exceeds the cap ``max_<what>`` (``joints``, ``frames``, ...).
@@ -71,11 +73,33 @@ def sha256_file(path: str | os.PathLike, chunk: int = 1 << 20) -> str:
 
 
 def check_file(path: str | os.PathLike, limits: Limits = DEFAULT_LIMITS) -> int:
-    """Raise IngestError for a missing, empty or oversized file; return its size."""
+    """Raise IngestError for anything but a regular, non-empty file within the limits; return its size.
+
+    Reasons: ``not_found``; ``symlink_loop``; ``not_a_file`` (a folder named like a file, a FIFO, a device such
+    as a link to ``/dev/zero``: never opened, since reading one blocks or never ends); ``symlink_escape`` (a
+    link that leads outside ``limits.allowed_roots``); ``empty_file``; ``too_large``.
+    """
+    import errno
+    import stat
+
     p = Path(path)
-    if not p.is_file():
-        raise IngestError("not_found", "no such file", p)
-    size = p.stat().st_size
+    try:
+        st = os.stat(p)
+    except OSError as e:
+        if e.errno == errno.ELOOP:
+            raise IngestError("symlink_loop", "a symbolic link loop", p) from e
+        raise IngestError("not_found", "no such file", p) from e
+    if not stat.S_ISREG(st.st_mode):
+        m = st.st_mode
+        kind = ("a folder" if stat.S_ISDIR(m) else "a FIFO" if stat.S_ISFIFO(m)
+                else "a device" if stat.S_ISCHR(m) or stat.S_ISBLK(m) else "not a regular file")  # fmt: skip
+        raise IngestError("not_a_file", f"{kind}, not a regular file", p)
+    if limits.allowed_roots:
+        real = p.resolve()
+        roots = [Path(r).resolve() for r in limits.allowed_roots]
+        if not any(real == r or r in real.parents for r in roots):
+            raise IngestError("symlink_escape", f"a symbolic link to {real}, outside the input folder(s)", p)
+    size = st.st_size
     if size == 0:
         raise IngestError("empty_file", "file is empty", p)
     limits.check("file_bytes", size, p)
