@@ -29,6 +29,7 @@ from .ingest_plan import (  # noqa: F401 (re-exported)
     Task,
     collect_files,
     engine_rank,
+    find_duplicates,
     gather_inputs,
     input_roots,
     lossless_name,
@@ -170,16 +171,24 @@ class IngestStage(TaskStage):
 
     def execute(self, task: Task, sink: TaskSink, isolate: bool) -> dict:
         logging.getLogger("pygltflib").setLevel(logging.ERROR)
+        dups = task.duplicates or {}
+        to_read = [f for f in task.files if str(f) not in dups]  # a second copy of the same bytes is not read
         if task.blender:
-            results = self._read_blender(task.files)
+            results = self._read_blender(to_read)
         elif isolate:
-            results = (_read_isolated(path, self.options) for path in task.files)
+            results = (_read_isolated(path, self.options) for path in to_read)
         else:
-            results = (_read_one(path, self.options) for path in task.files)
+            results = (_read_one(path, self.options) for path in to_read)
         counts: Counter = Counter()
         names = task.names or [None] * len(task.files)
         infos = task.info or [None] * len(task.files)
-        for path, result, name, info in zip(task.files, results, names, infos, strict=True):
+        read = iter(results)
+        for path, name, info in zip(task.files, names, infos, strict=True):
+            if str(path) in dups:
+                result = IngestError("duplicate_file", f"the same bytes as {dups[str(path)]}, ingested under that "
+                                     "name", path)  # fmt: skip
+            else:
+                result = next(read)
             counts[self._add(sink, path, result, name, info)] += 1
         return {"counts": dict(sorted(counts.items()))}
 
@@ -358,7 +367,8 @@ def ingest(paths: Iterable[str | os.PathLike], out: str | os.PathLike, *, worker
     mirror = RemoteMirror(target) if isinstance(target, str) else None
     out = mirror.staging if mirror else target
     files, names, info = gather_inputs(paths, manifest, options.engine)
-    tasks = make_tasks(files, task_size, options.engine, names, info)
+    duplicates = find_duplicates(files, names, options.limits.allowed_roots)
+    tasks = make_tasks(files, task_size, options.engine, names, info, duplicates)
     (out / TASKS_DIR).mkdir(parents=True, exist_ok=True)
     if mirror:
         mirror.pull(TASKS_DIR)  # what is done is what the remote says is done

@@ -74,6 +74,46 @@ def input_roots(paths: Iterable[str | os.PathLike]) -> tuple[str, ...]:
     return tuple(roots)
 
 
+def find_duplicates(files: list[Path | str], names: dict[str, str], roots: tuple[str, ...] = ()) -> dict[str, str]:
+    """Local files whose bytes equal an earlier file's (in ``files`` order): ``file -> that file's name``.
+
+    Only files of one size are hashed; anything but a regular file inside ``roots`` is left to the reader's
+    checks (never opened here).
+    """
+    import stat
+
+    by_size: dict[int, list[Path]] = {}
+    real_roots = [Path(r).resolve() for r in roots]
+    for f in files:
+        if not isinstance(f, Path):
+            continue
+        try:
+            st = os.stat(f)
+        except OSError:
+            continue
+        if not stat.S_ISREG(st.st_mode) or st.st_size == 0:
+            continue
+        if real_roots and not any(r == f.resolve() or r in f.resolve().parents for r in real_roots):
+            continue
+        by_size.setdefault(st.st_size, []).append(f)
+    out: dict[str, str] = {}
+    for group in by_size.values():
+        if len(group) < 2:
+            continue
+        first: dict[str, Path] = {}
+        for f in group:
+            h = hashlib.sha256()
+            with open(f, "rb") as fh:
+                while block := fh.read(1 << 20):
+                    h.update(block)
+            d = h.hexdigest()
+            if d in first:
+                out[str(f)] = names.get(str(first[d]), str(first[d]))
+            else:
+                first[d] = f
+    return out
+
+
 def _collect_remote(url: str) -> set[str]:
     r = storage.Remote.of(url)
     if r.fs.isdir(r.path):
@@ -109,19 +149,23 @@ class Task:
     blender: bool
     names: list[str] | None = None
     info: list[dict | None] | None = None
+    #: file -> the ``source_path`` of an earlier file with the same bytes (ingested once, under that name)
+    duplicates: dict[str, str] | None = None
 
 
 def make_tasks(files: list[Path | str], task_size: int, engine: str = "auto", names: dict[str, str] | None = None,
-               info: dict[str, dict] | None = None) -> list[Task]:  # fmt: skip
+               info: dict[str, dict] | None = None,
+               duplicates: dict[str, str] | None = None) -> list[Task]:  # fmt: skip
     """Deterministic tasks; a task never mixes Blender and native files."""
     tasks: list[Task] = []
     for blender in (False, True):
         group = [f for f in files if (engine_rank(f, engine) == 1) == blender]
         for k in range(0, len(group), task_size):
             chunk = group[k : k + task_size]
+            dup = {str(f): duplicates[str(f)] for f in chunk if str(f) in (duplicates or {})}
             tasks.append(Task(len(tasks), chunk, blender,
                               [names.get(str(f), str(f)) for f in chunk] if names else None,
-                              [info.get(str(f)) for f in chunk] if info else None))  # fmt: skip
+                              [info.get(str(f)) for f in chunk] if info else None, dup or None))  # fmt: skip
     return tasks
 
 

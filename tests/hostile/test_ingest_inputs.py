@@ -76,3 +76,20 @@ def test_rerun_is_identical_and_resumes(odd_inputs):
     assert again.tasks_skipped >= 1 and again.clips == a.clips
     fails = sorted((r["source_path"], r["reason"]) for r in iter_failures(tmp / "a"))
     assert len(fails) == 6
+
+
+def test_identical_bytes_at_two_paths_are_ingested_once(tmp_path):
+    src = tmp_path / "in"
+    (src / "a").mkdir(parents=True)
+    (src / "b").mkdir()
+    first = _good(src / "a", "walk.glb")
+    (src / "b" / "copy.glb").write_bytes(first.read_bytes())
+    _good(src / "b", "other.glb", k=3)
+    out = tmp_path / "out"
+    ingest([src], out, workers=1, progress=False)
+    clips = ShardReader(out)
+    ids = clips.read_column("clip_id").to_pylist()
+    assert len(ids) == len(set(ids)) == 2
+    assert sorted(clips.read_column("source_path").to_pylist()) == ["a/walk.glb", "b/other.glb"]
+    dup = [(r["source_path"], r["reason"], r["message"]) for r in iter_failures(out)]
+    assert dup == [("b/copy.glb", "duplicate_file", "the same bytes as a/walk.glb, ingested under that name")]
