@@ -12,10 +12,13 @@ One bad file gives one failure row, never a stopped run.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import logging
 import os
+import signal
+import threading
 from collections import Counter
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
@@ -71,6 +74,8 @@ class IngestOptions:
     blender_timeout_s: float = 300.0
     blender_memory_mb: int = 4096
     units: tuple[tuple[str, str], ...] = ()  # (pattern, unit) overrides, see mobjaverse.units
+    #: seconds a native reader may spend on one file (0: no limit); past it the file fails as ``timeout``
+    native_timeout_s: float = 300.0
 
 
 @dataclass
@@ -258,7 +263,10 @@ def _read_one(path: Path | str, options: IngestOptions) -> ReadResult | BaseExce
     try:
         unit = unit_override(path, options.units) if options.engine != "blender" else None
         extra = {} if unit is None else {"units": unit}
-        return read_file(path, fps=options.fps, engine=options.engine, limits=options.limits, **extra)
+        with time_limit(options.native_timeout_s):
+            return read_file(path, fps=options.fps, engine=options.engine, limits=options.limits, **extra)
+    except ReadTimeout:
+        return IngestError("timeout", f"the reader took longer than {options.native_timeout_s:g} s", path)
     except (IngestError, InvalidData) as e:
         return e
     except MemoryError:
@@ -266,6 +274,30 @@ def _read_one(path: Path | str, options: IngestOptions) -> ReadResult | BaseExce
     except Exception as e:  # a reader bug must cost one file, not the run
         log.exception("%s: unexpected reader error", path)
         return IngestError("reader_error", f"{type(e).__name__}: {e}", path)
+
+
+class ReadTimeout(BaseException):
+    """Raised into a reader that ran past its time (a BaseException, so no reader's ``except Exception`` eats it)."""
+
+
+@contextlib.contextmanager
+def time_limit(seconds: float):
+    """Interrupt the block after ``seconds`` with :class:`ReadTimeout` (SIGALRM; in the main thread of a process,
+    as in the pool's and isolated workers; elsewhere, such as dask's worker threads, no limit applies)."""
+    if not seconds or seconds <= 0 or threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def fire(signum, frame):
+        raise ReadTimeout()
+
+    old = signal.signal(signal.SIGALRM, fire)
+    signal.setitimer(signal.ITIMER_REAL, seconds)
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, old)
 
 
 def _via_local_copy(url: str, read) -> ReadResult | BaseException:

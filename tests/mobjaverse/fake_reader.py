@@ -20,6 +20,9 @@ def read_fake(path: Path, *, fps: float = 30.0, limits=None, **_) -> ReadResult:
         raise RuntimeError("reader bug")
     if spec.get("exit"):
         os._exit(3)
+    if spec.get("hang"):
+        while True:  # a reader stuck in Python code (a quadratic walk, a loop a hostile file makes endless)
+            pass
     clip = synthetic.make_clip(spec["index"], spec.get("joints", 8), spec.get("frames", 12), fps=fps)
     sha = sha256_file(path)
     prov = clip.provenance.__class__(str(path), sha, "mjv", None, fps)

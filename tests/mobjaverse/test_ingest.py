@@ -117,3 +117,15 @@ def test_options_are_passed(tmp_path, fake_ext):
     ingest([tmp_path / "in"], tmp_path / "out", options=IngestOptions(fps=24, licence="CC0-1.0"), progress=False)
     r = ShardReader(tmp_path / "out")
     assert r.row(0)["fps"] == 24 and r.row(0)["licence"] == "CC0-1.0"
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_reader_stuck_on_a_file_costs_that_file_only(tmp_path, fake_ext, workers):
+    good = _corpus(tmp_path / "in", n_good=2)
+    (tmp_path / "in" / "stuck.mjv").write_text(json.dumps({"hang": True}))
+    out = tmp_path / "out"
+    summary = ingest([tmp_path / "in"], out, workers=workers, progress=False,
+                     options=IngestOptions(native_timeout_s=1.0))  # fmt: skip
+    assert summary.clips == len(good)
+    timeouts = [r["source_path"] for r in ShardReader(out, "failures") if r["reason"] == "timeout"]
+    assert timeouts == ["stuck.mjv"]
