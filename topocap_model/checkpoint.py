@@ -102,6 +102,26 @@ def read(path: str | os.PathLike, use_ema: bool = True, map_location="cpu") -> t
     return state, weights
 
 
+#: the most a stored config may ask for (parameters and buffers, float32); a checkpoint is untrusted input
+MAX_MODEL_BYTES = 4 << 30
+
+
+def check_model_size(spec, cfg, path) -> int:
+    """Refuse a config whose model would exceed :data:`MAX_MODEL_BYTES`, counted on the ``meta`` device (shapes
+    only, nothing allocated) before the real model is built; returns the count of values."""
+    try:
+        with torch.device("meta"):
+            probe = spec.build(cfg)
+    except Exception as e:  # noqa: BLE001 - a config its model cannot be built from is refused alike
+        why = f"{type(e).__name__}: {e}"
+        raise ValueError(f"{path}: the stored {spec.name} config does not build a model ({why})") from e
+    n = sum(t.numel() for t in probe.parameters()) + sum(t.numel() for t in probe.buffers())
+    if 4 * n > MAX_MODEL_BYTES:
+        raise ValueError(f"{path}: the stored {spec.name} config asks for {n:,} values ({4 * n / 2**30:.1f} GiB), "
+                         f"above the {MAX_MODEL_BYTES / 2**30:g} GiB a checkpoint may ask for")  # fmt: skip
+    return n
+
+
 def load_model(path: str | os.PathLike, use_ema: bool = True, map_location="cpu") -> tuple[torch.nn.Module, dict]:
     """The model stored at ``path`` (see :func:`read`), rebuilt from its registry name and config, in eval mode."""
     from . import registry
@@ -109,7 +129,9 @@ def load_model(path: str | os.PathLike, use_ema: bool = True, map_location="cpu"
 
     meta, weights = read(path, use_ema, map_location)
     spec = registry.get(meta["model_name"])
-    model = spec.build(config_from_dict(spec.config_cls, meta["model_config"]))
+    cfg = config_from_dict(spec.config_cls, meta["model_config"])
+    check_model_size(spec, cfg, path)
+    model = spec.build(cfg)
     try:
         model.load_state_dict(weights)
     except RuntimeError as e:

@@ -66,3 +66,23 @@ def test_run_folder_holds_safetensors_and_config(tmp_path, capsys):
     (run / "config.json").unlink()
     with pytest.raises(FileNotFoundError, match="config.json"):
         ckpt.load_model(run)
+
+
+def test_checkpoint_asking_for_absurd_sizes_is_refused_before_allocating(tmp_path):
+    import resource
+
+    spec = registry.get("cvae")
+    cfg = spec.config_cls()
+    model = spec.build(cfg)
+    ckpt.export(tmp_path, "cvae", cfg, {}, model.state_dict(), step=0)
+    meta = json.loads((tmp_path / "config.json").read_text())
+    meta["model_config"]["dim"] = 65536
+    (tmp_path / "config.json").write_text(json.dumps(meta))
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    with pytest.raises(ValueError, match="GiB"):
+        ckpt.load_model(tmp_path)
+    assert resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before < 512 * 1024  # KiB: nothing like 16 GiB
+    meta["model_config"]["dim"] = -3
+    (tmp_path / "config.json").write_text(json.dumps(meta))
+    with pytest.raises(ValueError):
+        ckpt.load_model(tmp_path)
