@@ -29,6 +29,7 @@ import psutil
 
 from ...data import ReadResult
 from ..base import DEFAULT_LIMITS, IngestError, Limits, check_file, sha256_file
+from ..references import check_references
 from .convert import convert, load_output
 
 log = logging.getLogger(__name__)
@@ -217,6 +218,7 @@ class BlenderPool:
     def ingest_one(self, slot: int, path: Path, fps: float, limits: Limits) -> ReadResult:
         """Run one file through the worker in ``slot``; raises IngestError for any failure."""
         check_file(path, limits)
+        check_references(path, limits)  # before Blender's importer follows them on its own
         sha = sha256_file(path)
         seq = next(self._seq)
         log_path = self.log_dir / f"{seq:06d}_{path.name}.log"

@@ -1,0 +1,44 @@
+"""References a file makes to other files, checked before a foreign importer (Blender's) follows them.
+
+The native readers resolve every reference through :func:`mobjaverse.readers.base.safe_join` as they read.
+Blender's importers open what a file names on their own, so the Blender path checks first: a glTF/GLB
+buffer or image URI that leads outside the file's folder refuses the file (``uri_escape``) before Blender
+starts on it. What only Blender can see (a ``.blend`` file's linked libraries, FBX external textures) is
+checked after import, in :mod:`mobjaverse.readers.blender.convert`.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from .base import DEFAULT_LIMITS, Limits, safe_join
+
+
+def check_references(path: Path, limits: Limits = DEFAULT_LIMITS) -> None:
+    """Raise ``uri_escape`` when a reference of ``path`` (glTF/GLB buffers and images) leaves its folder."""
+    if path.suffix.lower() not in (".gltf", ".glb"):
+        return
+    from .gltf_io import load_document
+
+    doc = load_document(path, limits).json
+    for kind in ("buffers", "images"):
+        for item in doc.get(kind) or []:
+            uri = item.get("uri")
+            if isinstance(uri, str) and not uri.startswith("data:"):
+                safe_join(path.parent, uri, path)
+
+
+def outside(paths, folder: Path) -> list[str]:
+    """Those of ``paths`` (absolute, or Blender's ``//``-relative to ``folder``) that resolve outside ``folder``."""
+    base = folder.resolve()
+    out = []
+    for p in paths:
+        if not p:
+            continue
+        text = str(p)
+        target = (base / text[2:]) if text.startswith("//") else Path(text)
+        target = (base / target) if not target.is_absolute() else target
+        real = target.resolve()
+        if real != base and base not in real.parents:
+            out.append(text)
+    return out

@@ -1,0 +1,56 @@
+"""The Blender path opens nothing outside the input: references are checked before Blender's importers see
+the file (glTF/GLB URIs), and what Blender linked in on its own (.blend libraries) refuses the file after."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from mobjaverse.readers.base import DEFAULT_LIMITS, IngestError
+from mobjaverse.readers.blender.convert import convert
+from mobjaverse.readers.references import check_references, outside
+
+from .corpus import CASES, write_canary
+
+ESCAPES = [c for c in CASES if c.name.startswith("gltf_buffer_uri_") or c.name == "gltf_image_uri_outside"]
+
+
+@pytest.mark.parametrize("case", ESCAPES, ids=[c.name for c in ESCAPES])
+def test_gltf_references_checked_before_blender(tmp_path, case):
+    write_canary(tmp_path)
+    folder = tmp_path / case.name
+    folder.mkdir()
+    path = case.make(folder)
+    with pytest.raises(IngestError) as e:
+        check_references(path)
+    assert e.value.reason == "uri_escape" and str(path) in str(e.value)
+
+
+def test_blender_engine_refuses_an_escaping_gltf_before_import(tmp_path):
+    from mobjaverse.readers.blender import BlenderPool
+    from tests.readers.blender_helpers import BLENDER
+
+    if BLENDER is None:
+        pytest.skip("no Blender environment")
+    write_canary(tmp_path)
+    folder = tmp_path / "case"
+    folder.mkdir()
+    path = next(c for c in CASES if c.name == "gltf_buffer_uri_absolute").make(folder)
+    with BlenderPool(workers=1, log_dir=tmp_path / "logs") as pool:
+        with pytest.raises(IngestError) as e:
+            pool.ingest_one(0, path, 30.0, DEFAULT_LIMITS)
+    assert e.value.reason == "uri_escape"
+
+
+def test_linked_libraries_outside_the_folder_refuse_the_file(tmp_path):
+    folder = tmp_path / "in"
+    (folder / "libs").mkdir(parents=True)
+    assert outside(["//libs/chars.blend", str(folder / "libs" / "x.blend")], folder) == []
+    bad = ["//../secret.blend", "/etc/passwd.blend"]
+    assert outside(bad, folder) == bad
+    meta = {"libraries": ["//../secret.blend"], "rigs": [], "scene_fps": 24.0, "warnings": []}
+    with pytest.raises(IngestError) as e:
+        convert({}, meta, folder / "scene.blend", "0" * 64, 30.0)
+    assert e.value.reason == "uri_escape" and "secret.blend" in e.value.message
+    assert Path(folder / "scene.blend").name in str(e.value)
