@@ -44,7 +44,8 @@ def _ingest(args: argparse.Namespace) -> int:
             sys.stdout.write("".join(f"{k:<16} {v}\n" for k, v in plan.items()))
             return 0
         summary = ingest(args.paths, args.out, workers=args.workers, task_size=args.task_size, options=opts,
-                         progress=not args.quiet, scheduler=args.scheduler, manifest=args.manifest)  # fmt: skip
+                         progress=not args.quiet, scheduler=args.scheduler, manifest=args.manifest,
+                         append=args.append)  # fmt: skip
     except (FileNotFoundError, ValueError) as e:
         return cliutil.error("mobjaverse", str(e))
     sys.stdout.write(f"ingested into {args.out}")
@@ -157,6 +158,8 @@ def build_parser() -> argparse.ArgumentParser:
     ing.add_argument("--scheduler", default=None,
                      help="run on dask.distributed: a scheduler address, or 'local' for a LocalCluster of --workers")
     ing.add_argument("--dry-run", action="store_true", help="print the task plan and what is complete; write nothing")
+    ing.add_argument("--append", action="store_true",
+                     help="keep table files already in --out that this run did not write (refused by default)")
     cliutil.add_verbosity(ing)
     ing.set_defaults(func=_ingest)
     info = sub.add_parser("info", help="summary of a dataset folder")

@@ -156,6 +156,14 @@ def run(prog: str, parser: argparse.ArgumentParser, argv: list[str] | None,
         logging.getLogger(prog).debug("file error", exc_info=True)
         return error(prog, str(e) if not getattr(e, "filename", None) or str(e.filename) in str(e)
                      else f"{e.filename}: {e.strerror or e}")  # fmt: skip
+    except OSError as e:
+        import errno
+
+        if e.errno not in (errno.ENOSPC, errno.EROFS, errno.EDQUOT, errno.EACCES):
+            raise
+        logging.getLogger(prog).debug("file system error", exc_info=True)
+        where = f"{e.filename}: " if getattr(e, "filename", None) else ""
+        return error(prog, f"{where}{e.strerror or e} (what was committed is kept; rerun to resume)")
     except (ValueError, KeyError, IndexError) as e:
         logging.getLogger(prog).debug("input error", exc_info=True)
         msg = e.args[0] if isinstance(e, KeyError) and e.args else e

@@ -379,7 +379,8 @@ def plan_ingest(paths: Iterable[str | os.PathLike], out: str | os.PathLike, *, t
 
 def ingest(paths: Iterable[str | os.PathLike], out: str | os.PathLike, *, workers: int = 1, task_size: int = 32,
            options: IngestOptions | None = None, progress: bool = True, scheduler: str | None = None,
-           executor: Executor | None = None, manifest: str | os.PathLike | None = None) -> IngestSummary:  # fmt: skip
+           executor: Executor | None = None, manifest: str | os.PathLike | None = None,
+           append: bool = False) -> IngestSummary:  # fmt: skip
     """Ingest ``paths`` into the dataset folder ``out`` and return the summary.
 
     Rerunning with the same inputs resumes: tasks whose marker is trusted are skipped. Different inputs into
@@ -392,6 +393,8 @@ def ingest(paths: Iterable[str | os.PathLike], out: str | os.PathLike, *, worker
         executor: an executor to use instead (it is not closed).
         manifest: a manifest (:mod:`mobjaverse.sources.manifest`) whose files are ingested too, each row's
             licence and source recorded on its clips.
+        append: keep table files in ``out`` that this run's tasks did not write (they are read with the
+            rest); by default such a folder is refused, since its rows would silently join the run's.
     """
     paths = list(paths)
     options = _with_input_roots(options or IngestOptions(), paths, manifest)
@@ -406,6 +409,8 @@ def ingest(paths: Iterable[str | os.PathLike], out: str | os.PathLike, *, worker
         mirror.pull(TASKS_DIR)  # what is done is what the remote says is done
     remove_stale_tmp(out / TASKS_DIR)  # a plan or marker whose atomic write a kill cut short
     _check_plan(out, files, task_size, options, info, names)
+    if not append:
+        _refuse_foreign_tables(out, tasks)
     if mirror:
         mirror.push_file(out / TASKS_DIR / "plan.json")
     stage = IngestStage(out, options, remote=target if mirror else None)
@@ -429,6 +434,27 @@ def ingest(paths: Iterable[str | os.PathLike], out: str | os.PathLike, *, worker
     summary = summarise(target)
     summary.tasks_skipped = skipped
     return summary
+
+
+def _refuse_foreign_tables(out: Path, tasks: list[Task]) -> None:
+    """ValueError naming the table files in ``out`` that no task of this plan wrote or is about to redo."""
+    vouched: set[str] = set()
+    for m in (out / TASKS_DIR).glob("*.done"):
+        try:
+            vouched |= {o["path"] for o in json.loads(m.read_text()).get("outputs", [])}
+        except (OSError, ValueError, AttributeError, KeyError, TypeError):
+            continue  # a torn marker: its task is redone from a clean slate
+    prefixes = tuple(f"task-{t.index:05d}-" for t in tasks)
+    foreign = []
+    for table in TABLES:
+        for f in sorted((out / table).glob("*.parquet")) if (out / table).is_dir() else []:
+            rel = f.relative_to(out).as_posix()
+            if rel not in vouched and not f.name.startswith(prefixes):
+                foreign.append(rel)
+    if foreign:
+        shown = ", ".join(foreign[:3]) + (f" and {len(foreign) - 3} more" if len(foreign) > 3 else "")
+        raise ValueError(f"{out} holds tables this ingest did not write ({shown}): their rows would join this "
+                         "run's; use an empty folder, or pass --append to keep them")  # fmt: skip
 
 
 def _check_plan(out: Path, files: list, task_size: int, options: IngestOptions, info: dict | None = None,

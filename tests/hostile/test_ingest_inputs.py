@@ -93,3 +93,49 @@ def test_identical_bytes_at_two_paths_are_ingested_once(tmp_path):
     assert sorted(clips.read_column("source_path").to_pylist()) == ["a/walk.glb", "b/other.glb"]
     dup = [(r["source_path"], r["reason"], r["message"]) for r in iter_failures(out)]
     assert dup == [("b/copy.glb", "duplicate_file", "the same bytes as a/walk.glb, ingested under that name")]
+
+
+def test_output_folder_with_foreign_tables_is_refused(tmp_path, capsys):
+    from mobjaverse.cli import main
+
+    src = tmp_path / "in"
+    src.mkdir()
+    _good(src)
+    other = tmp_path / "other_in"
+    other.mkdir()
+    for k in range(3):
+        _good(other, f"o{k}.glb", k=10 + k)
+    ingest([other], tmp_path / "other", workers=1, progress=False)
+    out = tmp_path / "out"
+    (out / "clips").mkdir(parents=True)
+    planted = out / "clips" / "part-00000.parquet"
+    planted.write_bytes(shard_files(tmp_path / "other", "clips")[0].read_bytes())  # same schema, other rows
+    with pytest.raises(ValueError, match="did not write .*clips/part-00000.parquet"):
+        ingest([src], out, workers=1, progress=False)
+    assert main(["ingest", str(src), "--out", str(out), "-q"]) == 2
+    assert "did not write" in capsys.readouterr().err
+    # asked to append, the rows join; a normal rerun of a finished run is not refused
+    summary = ingest([src], out, workers=1, progress=False, append=True)
+    assert summary.clips == 4
+    planted.unlink()
+    assert ingest([src], out, workers=1, progress=False).clips == 1
+
+
+@pytest.mark.parametrize("code", ["ENOSPC", "EROFS"])
+def test_full_disk_or_read_only_output_is_one_line(tmp_path, monkeypatch, capsys, code):
+    import errno
+
+    from mobjaverse import ingest as ingest_mod
+    from mobjaverse.cli import main
+
+    src = tmp_path / "in"
+    src.mkdir()
+    _good(src)
+
+    def no_space(*a, **k):
+        raise OSError(getattr(errno, code), os.strerror(getattr(errno, code)), str(tmp_path / "out" / "clips"))
+
+    monkeypatch.setattr(ingest_mod, "run_stage", no_space)
+    assert main(["ingest", str(src), "--out", str(tmp_path / "out"), "-q"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and os.strerror(getattr(errno, code)) in err[0] and "Traceback" not in err[0]
