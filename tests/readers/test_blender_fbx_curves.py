@@ -62,3 +62,14 @@ def test_sample_times_add_the_output_grid_and_keep_the_keys():
         assert np.min(np.abs(got - k / 30)) < 1e-9
         assert np.min(np.abs(got - (1 / 24 + (k - 2) / 30))) < 1e-9 or 1 / 24 + (k - 2) / 30 > 9 / 24
     assert np.all(np.diff(got) > 0)
+
+
+def test_sample_times_follow_the_take_start():
+    """A curve that starts after its take gets the take's grid (the Blender path samples from the take start)."""
+    take_start, fps = 1 / 24, 30.0
+    times = np.array([5 / 24, 9 / 24, 13 / 24]) * S
+    got = fc.sample_times(times, fps, [take_start * S]) / S
+    grid = take_start + np.arange(20) / fps
+    inside = grid[(grid >= 5 / 24) & (grid <= 13 / 24)]
+    assert all(np.min(np.abs(got - g)) < 1e-9 for g in inside)
+    assert got.min() == pytest.approx(5 / 24) and got.max() == pytest.approx(13 / 24)

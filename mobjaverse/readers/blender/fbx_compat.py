@@ -18,6 +18,8 @@ import numpy as np
 
 #: FBX ``LightType`` enum -> Blender light type (FBX SDK: 0 point, 1 directional, 2 spot, 3 area, 4 volume).
 _LIGHT_TYPES = {0: "POINT", 1: "SUN", 2: "SPOT", 3: "AREA"}
+#: id of an FBX curve element -> the first key time of its take (filled while the add-on reads animations)
+_TAKE_START: dict[int, float] = {}
 
 
 def _light_reader_broken() -> bool:
@@ -85,15 +87,39 @@ def patch_fbx_curves(fps: float) -> None:
             return times, values  # the add-on repaired an invalid curve: keep its reading
         flags, data = fbx_curves.key_attributes(len(times), prop(b"KeyAttrFlags"), prop(b"KeyAttrDataFloat"),
                                                 prop(b"KeyAttrRefCount"))  # fmt: skip
-        at = fbx_curves.sample_times(times, fps)
+        at = fbx_curves.sample_times(times, fps, [_TAKE_START.get(id(fbx_curve), 0.0)])
         return at, fbx_curves.evaluate(times, values, flags, data, at).astype(values.dtype)
 
     read_curve._mobjaverse_original = original
     import_fbx.blen_read_animation_curve = read_curve
 
 
+def _take_starts(import_fbx, stacks) -> dict[int, float]:
+    """For every curve of every take (animation stack), the take's first key time (FBX time units).
+
+    ``stacks``: the add-on's ``{stack: ((element, _), {layer: ((element, _), {item: curve nodes})})}``.
+    """
+    out: dict[int, float] = {}
+    for _stack, (_data, layers) in stacks.items():
+        curves = []
+        for _layer, (_ldata, items) in layers.items():
+            for cnodes in items.values():
+                for curve_map, _prop in cnodes.values():
+                    curves += [acdata for (acdata, _blen), _channel in curve_map.values()]
+        firsts = []
+        for c in curves:
+            el = import_fbx.elem_find_first(c, b"KeyTime")
+            keys = None if el is None else import_fbx.parray_as_ndarray(import_fbx.elem_prop_first(el))
+            if keys is not None and len(keys):
+                firsts.append(float(keys[0]))
+        if firsts:
+            out.update({id(c): min(firsts) for c in curves})
+    return out
+
+
 def patch_fbx_bone_props() -> None:
-    """Keep the animation of meshes parented to a bone (props), which the add-on skips on purpose.
+    """Keep the animation of meshes parented to a bone (props), which the add-on skips on purpose; and tell
+    :func:`patch_fbx_curves` where each take starts.
 
     The add-on's animation reader ignores every mesh whose parent is an armature, to avoid animating
     skinned meshes; a mesh parented to a *bone* is a rigid prop whose own curves matter. Around the reader,
@@ -105,15 +131,18 @@ def patch_fbx_bone_props() -> None:
     original = getattr(import_fbx.blen_read_animations, "_mobjaverse_original", None)
     original = original or import_fbx.blen_read_animations
 
-    def read_animations(*args, **kwargs):
+    def read_animations(fbx_tmpl_astack, fbx_tmpl_alayer, stacks, *args, **kwargs):
+        _TAKE_START.clear()
+        _TAKE_START.update(_take_starts(import_fbx, stacks))
         props = [(o, o.parent, o.parent_bone, o.matrix_parent_inverse.copy()) for o in bpy.data.objects
                  if o.type == "MESH" and o.parent is not None and o.parent.type == "ARMATURE"
                  and o.parent_type == "BONE"]  # fmt: skip
         for o, *_ in props:
             o.parent = None
         try:
-            return original(*args, **kwargs)
+            return original(fbx_tmpl_astack, fbx_tmpl_alayer, stacks, *args, **kwargs)
         finally:
+            _TAKE_START.clear()
             for o, parent, bone, inverse in props:
                 o.parent, o.parent_type, o.parent_bone = parent, "BONE", bone
                 o.matrix_parent_inverse = inverse

@@ -32,7 +32,7 @@ TANGENT_AUTO, TANGENT_TCB, TANGENT_USER, TANGENT_BREAK = 0x100, 0x200, 0x400, 0x
 CLAMP, CLAMP_PROGRESSIVE = 0x1000, 0x4000
 WEIGHTED_RIGHT, WEIGHTED_NEXT_LEFT = 0x1000000, 0x2000000
 DEFAULT_WEIGHT = 1.0 / 3.0
-MAX_SAMPLES = 1 << 20
+MAX_SAMPLES = 100_000  # per curve; longer curves keep their keys only
 
 
 def key_attributes(n: int, flags, data, refcount) -> tuple[np.ndarray, np.ndarray]:
@@ -123,19 +123,25 @@ def evaluate(times: np.ndarray, values: np.ndarray, flags: np.ndarray, data: np.
     return np.where(t >= times[-1], values[-1], out)
 
 
-def sample_times(times: np.ndarray, fps: float) -> np.ndarray:
-    """The curve's key times plus every output sample time inside its range (from time 0 and from its first key)."""
+def sample_times(times: np.ndarray, fps: float, origins=()) -> np.ndarray:
+    """The curve's key times plus every output sample time inside its range.
+
+    Output samples are multiples of ``1 / fps`` counted from time 0, from the curve's first key and from each
+    of ``origins`` (the start of the take the curve belongs to: the Blender path's grid starts there).
+    """
     times = np.asarray(times, dtype=np.float64)
     if len(times) < 2 or fps <= 0:
         return times
     step = KTIME_PER_S / fps
     lo, hi = times[0], times[-1]
-    n = int((hi - lo) / step) + 2
-    if n > MAX_SAMPLES:
+    if (hi - lo) / step + 2 > MAX_SAMPLES:
         return times
-    from_zero = np.arange(np.ceil(lo / step), np.floor(hi / step) + 1) * step
-    from_first = lo + np.arange(n) * step
-    extra = np.unique(np.concatenate([from_zero, from_first[from_first <= hi]]))
+    grids = []
+    for origin in (0.0, lo, *origins):
+        first, last = np.ceil((lo - origin) / step - 1e-9), np.floor((hi - origin) / step + 1e-9)
+        grids.append(origin + np.arange(first, last + 1) * step)
+    extra = np.unique(np.concatenate(grids))
+    extra = extra[(extra >= lo) & (extra <= hi)]
     # a sample within a microsecond of a key is that key; keys are kept as they are
     near = np.clip(np.searchsorted(times, extra), 1, len(times) - 1)
     gap = np.minimum(np.abs(extra - times[near - 1]), np.abs(extra - times[near]))
