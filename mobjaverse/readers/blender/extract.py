@@ -14,10 +14,25 @@ main process converts to REPRESENTATION.md (``convert.py``). What one asset yiel
 
 from __future__ import annotations
 
-import math
-
 import bpy
 import numpy as np
+from actions import (
+    _owned_actions,
+    _props,
+    _restore,
+    armature_takes,
+    assign,
+    channel_keys,
+    frame_grid,
+    key_table,
+    play_strip,
+    set_frame,
+    stop_strip,
+    strip_is_timed,
+    strip_timing,
+    take_strip,
+)
+from errors import ExtractError  # noqa: F401  (re-exported: the worker and mesh.py use extract.ExtractError)
 
 #: file extension -> how Blender opens it
 IMPORTERS = {
@@ -35,15 +50,6 @@ NOT_MOTION = {"ARMATURE", "LIGHT", "CAMERA", "SPEAKER", "LIGHT_PROBE"}
 
 MAX_INFLUENCES = 8
 MAX_PACKED_BYTES = 64 << 20
-
-
-class ExtractError(Exception):
-    """A failure with a reason code the main process turns into an IngestError."""
-
-    def __init__(self, reason: str, message: str):
-        super().__init__(message)
-        self.reason = reason
-        self.message = message
 
 
 def lock_down() -> None:
@@ -118,201 +124,6 @@ def scene_fps() -> float:
 
 def _mat(m) -> np.ndarray:
     return np.array(m, dtype=np.float64).reshape(4, 4)
-
-
-# ----------------------------------------------------------------------------------------------- actions
-
-
-def _channelbag(action, slot):
-    from bpy_extras import anim_utils
-
-    return anim_utils.action_get_channelbag_for_slot(action, slot)
-
-
-def _fcurve_paths(action) -> set[str]:
-    paths = set()
-    for slot in action.slots:
-        bag = _channelbag(action, slot)
-        if bag is not None:
-            paths.update(fc.data_path for fc in bag.fcurves)
-    return paths
-
-
-def has_keys(action) -> bool:
-    """Whether any F-curve of ``action`` has a keyframe (FBX takes without curves import as empty actions)."""
-    for slot in action.slots:
-        bag = _channelbag(action, slot)
-        if bag is not None and any(len(fc.keyframe_points) for fc in bag.fcurves):
-            return True
-    return False
-
-
-def _owned_actions(obj) -> list[tuple[str, object]]:
-    """(take name, action) for the object's active action and every NLA strip's action that has keys."""
-    ad = obj.animation_data
-    out = []
-    if ad is None:
-        return out
-    in_strips = set()
-    for track in ad.nla_tracks:
-        for strip in track.strips:
-            if strip.action is not None:
-                name = track.name if len(track.strips) == 1 else f"{track.name}/{strip.name}"
-                out.append((name, strip.action))
-                in_strips.add(strip.action.name)
-    if ad.action is not None and ad.action.name not in in_strips:
-        out.insert(0, (ad.action.name, ad.action))
-    return [(name, a) for name, a in out if has_keys(a)]
-
-
-def take_strip(obj, take: str):
-    """The NLA strip a take of :func:`_owned_actions` came from, or None (an active or unowned action)."""
-    ad = obj.animation_data
-    if ad is None:
-        return None
-    for track in ad.nla_tracks:
-        for strip in track.strips:
-            name = track.name if len(track.strips) == 1 else f"{track.name}/{strip.name}"
-            if name == take and strip.action is not None:
-                return strip
-    return None
-
-
-def strip_is_timed(strip) -> bool:
-    """Whether the strip plays its action other than as is: moved, scaled, repeated or reversed."""
-    return (abs(strip.frame_start - strip.action_frame_start) > 1e-6 or abs(strip.scale - 1) > 1e-6
-            or abs(strip.repeat - 1) > 1e-6 or strip.use_reverse)  # fmt: skip
-
-
-def strip_timing(strip) -> dict:
-    return {"frame_start": float(strip.frame_start), "frame_end": float(strip.frame_end), "scale": float(strip.scale),
-            "repeat": float(strip.repeat), "action_frame_start": float(strip.action_frame_start),
-            "action_frame_end": float(strip.action_frame_end), "reversed": bool(strip.use_reverse)}  # fmt: skip
-
-
-def play_strip(obj, strip) -> list:
-    """Evaluate ``obj`` through its NLA with only ``strip`` playing (its start, scale and repeat kept).
-
-    Returns what to give :func:`stop_strip` to restore the mute flags.
-    """
-    ad = obj.animation_data
-    ad.action = None
-    ad.use_nla = True
-    saved = []
-    for track in ad.nla_tracks:
-        saved.append((track, track.mute, track.is_solo, [(s, s.mute) for s in track.strips]))
-        track.is_solo = False
-        track.mute = strip not in list(track.strips)
-        for s in track.strips:
-            s.mute = s != strip
-    return saved
-
-
-def stop_strip(obj, saved: list) -> None:
-    for track, mute, solo, strips in saved:
-        track.mute, track.is_solo = mute, solo
-        for s, m in strips:
-            s.mute = m
-    obj.animation_data.use_nla = False
-
-
-def armature_takes(arm, all_armatures) -> list[tuple[str, object]]:
-    """Every action that animates ``arm``: its own (active or NLA) plus unowned actions keyed on its bones.
-
-    FBX takes other than the first arrive as actions nobody uses; they are claimed by the armature whose
-    bone names they key (by the first such armature when several share names).
-    """
-    takes = _owned_actions(arm)
-    seen = {a.name for _, a in takes}
-    owned_anywhere = set()
-    for ob in bpy.data.objects:
-        owned_anywhere.update(a.name for _, a in _owned_actions(ob))
-    bone_paths = {f'pose.bones["{b.name}"]' for b in arm.data.bones}
-    for action in bpy.data.actions:
-        if action.name in seen or action.name in owned_anywhere or not has_keys(action):
-            continue
-        prefixes = {p.split("]", 1)[0] + "]" for p in _fcurve_paths(action) if p.startswith("pose.bones[")}
-        if not prefixes or not prefixes <= bone_paths:
-            continue
-        first = next((a for a in all_armatures if prefixes <= {f'pose.bones["{b.name}"]' for b in a.data.bones}), None)
-        if first is arm:
-            takes.append((action.name, action))
-            seen.add(action.name)
-    return takes
-
-
-def assign(obj, action) -> None:
-    """Make ``action`` the object's only evaluated animation (NLA off), picking a slot Blender 5 accepts."""
-    ad = obj.animation_data or obj.animation_data_create()
-    ad.use_nla = False
-    ad.action = action
-    if action is not None and ad.action_slot is None:
-        suitable = list(ad.action_suitable_slots)
-        if suitable:
-            ad.action_slot = suitable[0]
-        elif len(action.slots):
-            ad.action_slot = action.slots[0]
-
-
-def frame_grid(start: float, end: float, src_fps: float, fps: float, max_frames: int) -> np.ndarray:
-    """Scene frames from ``start`` to ``end`` sampled every ``1/fps`` seconds (end included when on the grid)."""
-    n = int(math.floor((end - start) / src_fps * fps + 1e-4)) + 1  # frame ranges are float32
-    if n > max_frames:
-        raise ExtractError("too_large", f"{n} frames exceeds the limit of {max_frames}")
-    return start + np.arange(n, dtype=np.float64) * (src_fps / fps)
-
-
-def set_frame(f: float) -> None:
-    whole = math.floor(f)
-    bpy.context.scene.frame_set(int(whole), subframe=float(f - whole))
-
-
-ROTATION_PROPS = ("rotation_quaternion", "rotation_euler", "rotation_axis_angle")
-#: per key of a joint's rotation: 1 when the segment after it is LINEAR, 2 otherwise (CONSTANT, BEZIER...)
-KEY_LINEAR, KEY_OTHER = 1, 2
-
-
-def channel_keys(action, joint_of_prefix: dict[str, int]) -> tuple[set[int], dict[int, dict[float, int]]]:
-    """Which joints ``action`` animates, and per joint the frames of its rotation keys with their segment kind.
-
-    ``joint_of_prefix`` maps a data-path prefix (``'pose.bones["Hip"].'`` for a bone, ``''`` for an object's
-    own transform) to a joint index. A rotation key is LINEAR only when every component's key there is.
-    """
-    animated: set[int] = set()
-    rot: dict[int, dict[float, int]] = {}
-    for slot in action.slots:
-        bag = _channelbag(action, slot)
-        if bag is None:
-            continue
-        for fc in bag.fcurves:
-            path = fc.data_path
-            cut = path.rfind(".") + 1
-            j = joint_of_prefix.get(path[:cut])
-            if j is None or not len(fc.keyframe_points):
-                continue
-            animated.add(j)
-            if path[cut:] not in ROTATION_PROPS:
-                continue
-            keys = rot.setdefault(j, {})
-            for kp in fc.keyframe_points:
-                f = float(kp.co[0])
-                kind = KEY_LINEAR if kp.interpolation == "LINEAR" else KEY_OTHER
-                keys[f] = max(keys.get(f, 0), kind)
-    return animated, rot
-
-
-def key_table(rot: dict[int, dict[float, int]], j_count: int, start: float, end: float, max_keys: int):
-    """Union of rotation key frames in ``[start, end]`` ``(K,)`` and a ``(K, J)`` int8 mask of whose keys they are."""
-    frames = sorted({f for keys in rot.values() for f in keys if start - 1e-4 <= f <= end + 1e-4})
-    if len(frames) > max_keys:
-        raise ExtractError("too_large", f"{len(frames)} rotation key times exceeds the limit of {max_keys}")
-    at = {f: i for i, f in enumerate(frames)}
-    mask = np.zeros((len(frames), j_count), dtype=np.int8)
-    for j, keys in rot.items():
-        for f, kind in keys.items():
-            if f in at:
-                mask[at[f], j] = kind
-    return np.asarray(frames, dtype=np.float64), mask
 
 
 # ----------------------------------------------------------------------------------------------- rigs
@@ -512,135 +323,3 @@ def sample_armature(rig: dict, arm, all_armatures, fps: float, limits: dict, res
         rig["warnings"].append(f"{arm.name}: pose-bone scale dropped in {sorted(scaled)}")
 
 
-def _tree(obj) -> list:
-    order, queue = [], [obj]
-    while queue:
-        o = queue.pop(0)
-        order.append(o)
-        queue.extend(sorted(o.children, key=lambda c: c.name))
-    return order
-
-
-def _under_armature(obj) -> bool:
-    while obj is not None:
-        if obj.type == "ARMATURE":
-            return True
-        obj = obj.parent
-    return False
-
-
-def object_rig(limits: dict) -> dict | None:
-    """A skeleton of objects for animated rigid hierarchies that hold no armature, or None.
-
-    Rest frames are the objects' world matrices as loaded; :func:`sample_objects` adds the clips.
-    """
-    objects = bpy.data.objects
-    animated = [o for o in objects if o.type not in NOT_MOTION and _owned_actions(o) and not _under_armature(o)]
-    if not animated:
-        return None
-    roots = []
-    for o in animated:
-        r = o
-        while r.parent is not None:
-            r = r.parent
-        if r not in roots:
-            roots.append(r)
-    roots.sort(key=lambda o: o.name)
-    virtual = len(roots) > 1
-    objs = [o for r in roots for o in _tree(r)]
-    index = {o.name: i + int(virtual) for i, o in enumerate(objs)}
-    names = (["__scene_root__"] if virtual else []) + [o.name for o in objs]
-    parents = ([-1] if virtual else []) + [index[o.parent.name] if o.parent else (0 if virtual else -1) for o in objs]
-    if len(names) > limits["max_joints"]:
-        raise ExtractError("too_large", f"{len(names)} joints exceeds the limit of {limits['max_joints']}")
-    takes: dict[str, list] = {}
-    for o in objs:
-        for take, action in _owned_actions(o):
-            takes.setdefault(take, []).append((o, action))
-    _hold_first_frames(takes)
-    rest = np.stack(([np.eye(4)] if virtual else []) + [_mat(o.matrix_world) for o in objs])
-    return {"kind": "objects", "name": "__scene_root__" if virtual else roots[0].name, "joint_names": names,
-            "parents": parents, "rest": rest, "virtual_root": virtual, "clips": [], "warnings": [],
-            "_index": index, "_objects": objs, "_takes": takes}  # fmt: skip
-
-
-def _props(o) -> tuple:
-    return (
-        tuple(o.location),
-        o.rotation_mode,
-        tuple(o.rotation_quaternion),
-        tuple(o.rotation_euler),
-        tuple(o.rotation_axis_angle),
-        tuple(o.scale),
-    )
-
-
-def _hold_first_frames(takes: dict[str, list]) -> None:
-    """Put every animated object at the first frame of its first take and remove its animation.
-
-    Blender keeps no static transform beside an animated one (loading evaluates the animation into the
-    object's properties at whatever frame the scene is on), so an object's rest, and its pose in takes that
-    do not animate it, is defined as where its own first take starts.
-    """
-    first: dict[str, tuple] = {}
-    for members in takes.values():
-        for o, action in members:
-            first.setdefault(o.name, (o, action))
-    for o, action in first.values():
-        assign(o, action)
-        set_frame(float(action.frame_range[0]))
-        held = _props(o)
-        assign(o, None)
-        _restore(o, held)
-    bpy.context.view_layer.update()
-
-
-def sample_objects(rig: dict, fps: float, limits: dict, key_poses: bool = True) -> None:
-    """One clip per take (an NLA track name or an action name) over the rig's objects."""
-    objs, index = rig["_objects"], rig["_index"]
-    saved = {o.name: _props(o) for o in objs}
-    src_fps = scene_fps()
-    for take, members in rig["_takes"].items():
-        for o in objs:
-            _restore(o, saved[o.name])
-            if o.animation_data is not None:
-                assign(o, None)
-        for o, action in members:
-            assign(o, action)
-        start = min(float(a.frame_range[0]) for _, a in members)
-        end = max(float(a.frame_range[1]) for _, a in members)
-        frames = frame_grid(start, end, src_fps, fps, limits["max_frames"])
-        animated, rot = set(), {}
-        for o, action in members:
-            a_set, a_rot = channel_keys(action, {"": index[o.name]})
-            animated |= a_set
-            rot.update(a_rot if key_poses else {})
-        key_frames, key_mask = key_table(rot, len(rig["joint_names"]), start, end, 4 * limits["max_frames"])
-        world, key_world = _evaluate_objects(rig, frames), _evaluate_objects(rig, key_frames)
-        rig["clips"].append({"name": take, "action": ",".join(sorted({a.name for _, a in members})),
-                             "frame_start": start, "frame_end": end, "world": world, "basis": None,
-                             "frames": frames, "key_frames": key_frames, "key_world": key_world,
-                             "key_mask": key_mask, "animated": sorted(animated)})  # fmt: skip
-    for o in objs:
-        if o.animation_data is not None:
-            assign(o, None)
-        _restore(o, saved[o.name])
-
-
-def _evaluate_objects(rig: dict, frames) -> np.ndarray:
-    """World matrices ``(T, J, 4, 4)`` of the rig's objects at scene ``frames``."""
-    world = np.empty((len(frames), len(rig["joint_names"]), 4, 4))
-    for t, f in enumerate(frames):
-        set_frame(f)
-        dg = bpy.context.evaluated_depsgraph_get()
-        if rig["virtual_root"]:
-            world[t, 0] = np.eye(4)
-        for o in rig["_objects"]:
-            world[t, rig["_index"][o.name]] = _mat(o.evaluated_get(dg).matrix_world)
-    return world
-
-
-def _restore(o, saved) -> None:
-    loc, mode, q, e, aa, s = saved
-    o.location, o.rotation_mode, o.scale = loc, mode, s
-    o.rotation_quaternion, o.rotation_euler, o.rotation_axis_angle = q, e, aa

@@ -108,9 +108,11 @@ def _serialise(rigs: list[dict], meta: dict) -> dict:
 
 def extract_file(path: str, fps: float, limits: dict) -> tuple[list[dict], dict]:
     """Open one asset and extract every rig (see ``extract.py``); raises ExtractError for a clear failure."""
+    import actions
     import bpy
     import extract
     import mesh
+    import object_rig
 
     extract.reset_scene()
     extract.open_asset(path, fps)
@@ -123,7 +125,7 @@ def extract_file(path: str, fps: float, limits: dict) -> tuple[list[dict], dict]
         bindings = mesh.bindings_for_armature(arm, rig["_index"], rig["_prop_index"])
         rig["mesh"] = mesh.extract_mesh(bindings, rig["joint_names"], limits)
         rigs.append((rig, arm))
-    orig = extract.object_rig(limits)
+    orig = object_rig.object_rig(limits)
     if orig is not None:
         orig["mesh"] = mesh.extract_mesh(mesh.bindings_for_objects(orig["_objects"], orig["_index"]),
                                          orig["joint_names"], limits)  # fmt: skip
@@ -136,7 +138,7 @@ def extract_file(path: str, fps: float, limits: dict) -> tuple[list[dict], dict]
                                 nla_timing=path.lower().endswith(".blend"), key_poses=key_poses)  # fmt: skip
     rigs = [r for r, _ in rigs]
     if orig is not None:
-        extract.sample_objects(orig, fps, limits, key_poses=key_poses)
+        object_rig.sample_objects(orig, fps, limits, key_poses=key_poses)
         rigs.append(orig)
     if not rigs:
         n_mesh = sum(o.type == "MESH" for o in objects)
@@ -146,8 +148,8 @@ def extract_file(path: str, fps: float, limits: dict) -> tuple[list[dict], dict]
             "unit_scale": float(bpy.context.scene.unit_settings.scale_length), "warnings": [],
             "libraries": [lib.filepath for lib in bpy.data.libraries]}  # fmt: skip
     extracted = {o.name for rig, _ in rigs_armature for o in rig["_props"]}
-    ignored = [o.name for o in objects if o.type != "ARMATURE" and extract._owned_actions(o)
-               and extract._under_armature(o) and o.name not in extracted]  # fmt: skip
+    ignored = [o.name for o in objects if o.type != "ARMATURE" and actions._owned_actions(o)
+               and object_rig._under_armature(o) and o.name not in extracted]  # fmt: skip
     if meta["libraries"]:
         meta["warnings"].append(f"the file links {len(meta['libraries'])} external .blend libraries")
     if ignored:
