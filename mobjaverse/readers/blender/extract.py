@@ -7,9 +7,11 @@ main process converts to REPRESENTATION.md (``convert.py``). What one asset yiel
   object when it has several root bones); rest frames are ``matrix_world @ bone.matrix_local``; each
   clip stores, per frame, the evaluated world matrix of every joint (``matrix_world @ pose_bone.matrix``)
   and the pose-bone ``matrix_basis``; the skin comes from the vertex groups of meshes deformed by it;
-- an **object rig** for rigid hierarchies without an armature: joints are the objects of the animated
-  trees (plus a virtual scene root when there are several trees); each object's mesh is bound rigidly
-  to its joint.
+  animated objects under it (props on bones) are joints too;
+- an **object rig** for rigid hierarchies without an armature (``object_rig.py``).
+
+Importing (with the add-on work-arounds of ``fbx_compat.py`` and ``gltf_compat.py``) and the armature rigs
+live here; actions, takes and key tables in ``actions.py``.
 """
 
 from __future__ import annotations
@@ -211,7 +213,7 @@ def armature_rig(arm, limits: dict) -> dict:
             "_prop_index": prop_index, "num_bone_joints": len(bones) + int(virtual)}  # fmt: skip
 
 
-def _prop_actions(props, take: str, n_takes: int) -> list[tuple]:
+def _prop_actions(props, take: str) -> list[tuple]:
     """(prop, action) playing in armature take ``take``: the prop's take of the same name, else its only one."""
     out = []
     for o in props:
@@ -281,7 +283,7 @@ def sample_armature(rig: dict, arm, all_armatures, fps: float, limits: dict, res
             nla_state = play_strip(arm, strip)
         else:
             assign(arm, action)
-        playing = _prop_actions(props, take, len(takes))
+        playing = _prop_actions(props, take)
         for o in props:
             _restore(o, prop_saved[o.name])
             if o.animation_data is not None:
