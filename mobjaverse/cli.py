@@ -183,6 +183,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     register_publish(sub)
     register_export(sub)
+    from .browse.cli import register as register_browse
+
+    register_browse(sub)
     _add_source_commands(sub)
     from .render.cli import add_parser as _add_render_parser
 
