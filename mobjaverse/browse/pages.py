@@ -127,10 +127,10 @@ def decisions_table(rows: list[dict[str, Any]]) -> str:
         "<th>message</th><th>metrics</th></tr></thead><tbody>"
     ]
     for d in rows:
-        metrics = ", ".join(f"{e(k)}={float(v):.4g}" for k, v in sorted(d["metrics"].items()))
+        metrics = "<br>".join(f"{e(k)} = {float(v):.4g}" for k, v in sorted(d["metrics"].items()))
         out.append(f'<tr><td>{e(d["stage"])}</td><td>{"yes" if d["kept"] else "no"}</td>'
                    f'<td>{"yes" if d["changed"] else "no"}</td><td>{e(d["reason"])}</td>'
-                   f'<td>{e(d["message"])}</td><td class="unit">{metrics}</td></tr>')  # fmt: skip
+                   f'<td>{e(d["message"])}</td><td class="unit metrics">{metrics}</td></tr>')  # fmt: skip
     out.append("</tbody></table>")
     return "".join(out)
 
@@ -155,7 +155,9 @@ def clip_page(
              ("licence", e(r.get("licence")) or "<i>unknown</i>")]  # fmt: skip
     if isinstance(meta.get("vlm"), dict):
         v = meta["vlm"]
-        items.append(("VLM verdict", f"{e(v.get('label'))} {e(v.get('confidence'))} {e(v.get('rationale'))}"))
+        conf = v.get("confidence")
+        conf = f" (confidence {conf:.2f})" if isinstance(conf, (int, float)) else ""
+        items.append(("VLM verdict", f"<b>{e(v.get('label'))}</b>{conf}<br>{e(v.get('rationale'))}"))
     prev, nxt = neighbours
     links = " ".join(x for x in (f'<a rel="prev" href="{e(prev)}">&larr; previous</a>' if prev else "",
                                  f'<a rel="next" href="{e(nxt)}">next &rarr;</a>' if nxt else "") if x)  # fmt: skip

@@ -129,3 +129,23 @@ def test_served_by_a_static_server(browser, browse_dataset, tmp_path, static_ser
     assert page.get_attribute("[data-testid=player-canvas]", "data-playing") == "0"
     page.screenshot(path=str(output_dir / "05_clip_served.png"), full_page=True)
     assert page.errors == [], page.errors
+
+
+def test_curated_folder_with_renders(browser, curated_small, tmp_path, output_dir):
+    """The default pipeline's output: the render stage's contact sheets as thumbnails, skinned meshes played."""
+    site = tmp_path / "site"
+    res = build_site(curated_small, site, limit=8)
+    assert res.with_previews == res.clips == 8
+    page = _page(browser, (site / "index.html").as_uri())
+    assert page.locator("#clips tbody tr").count() == 8
+    assert page.locator("#clips img").count() == 8
+    page.locator("#clips img").last.scroll_into_view_if_needed()  # thumbnails load lazily
+    page.wait_for_function("() => [...document.querySelectorAll('#clips img')].every(i => i.complete)")
+    assert all(w > 0 for w in page.eval_on_selector_all("#clips img", "els => els.map(e => e.naturalWidth)"))
+    page.evaluate("() => window.scrollTo(0, 0)")
+    page.screenshot(path=str(output_dir / "06_curated_index.png"), full_page=True)
+    page.locator("a.clip").first.click()
+    _assert_plays(page)
+    assert page.locator(".media img.sheet").count() == 1
+    page.screenshot(path=str(output_dir / "07_curated_clip.png"), full_page=True)
+    assert page.errors == [], page.errors

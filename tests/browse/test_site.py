@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import html
+import importlib.util
 import re
 
 import pytest
@@ -43,7 +44,7 @@ def test_decisions_on_their_clip_page_only(browse_dataset, tmp_path):
     root, ids = browse_dataset
     site = tmp_path / "site"
     build_site(root, site)
-    with_rows = [p for p in site.glob("clips/*.html") if "<table class=\"decisions\">" in p.read_text()]
+    with_rows = [p for p in site.glob("clips/*.html") if '<table class="decisions">' in p.read_text()]
     assert len(with_rows) == 1 and "scaled to a unit box &lt;b&gt;bold&lt;/b&gt;" in with_rows[0].read_text()
     assert "walk 1" in with_rows[0].read_text()
 
@@ -114,3 +115,17 @@ def test_real_curated_folder(curated_small, tmp_path):
     for p in (tmp_path / "site").rglob("*"):
         if p.is_file():
             assert str(curated_small.parent).encode() not in p.read_bytes(), p
+
+
+def test_render_makes_missing_previews(tmp_path):
+    """``--render``: clips without the render stage's previews get them from mobjaverse.render, kept for reruns."""
+    if importlib.util.find_spec("pyrender") is None:  # not imported here: the backend picks the GL platform first
+        pytest.skip("needs the renderer (pip install 'mobjaverse[render]')")
+    from .conftest import make_browse_dataset
+
+    make_browse_dataset(tmp_path / "ds", previews=False)
+    site = tmp_path / "site"
+    res = build_site(tmp_path / "ds", site, limit=2, three_d=False, render=True)
+    assert res.with_previews == 2 and len(list(site.glob("clips/*.thumb.png"))) == 2
+    assert len(list(site.glob("clips/*.gif"))) == 2
+    assert len(list((site / ".renders").glob("*/contact_sheet.png"))) == 2
