@@ -79,7 +79,10 @@ def _copy_static(out: Path, three_d: bool) -> None:
     if three_d:
         from ..viewer import bundle_path
 
-        bundle = bundle_path()
+        try:
+            bundle = bundle_path()
+        except FileNotFoundError as e:
+            raise FileNotFoundError(f"{e}; or leave the 3D view out with --no-3d") from None
         _write(out / "static" / "player.js", bundle.read_bytes())
         legal = bundle.with_name(bundle.name + ".LEGAL.txt")
         if legal.is_file():
@@ -179,7 +182,7 @@ def build_site(
     }
     header_top, header_clip = pages.nav("", groups), pages.nav("../", groups)
     decisions = decisions_by_clip(src, {r["clip_id"] for r in rows})
-    reader = ShardReader(src.clips, "clips")
+    reader = ShardReader(src.clips, "clips") if three_d else None
     assets = ShardReader(src.assets, "assets") if (three_d and src.assets is not None) else None
     try:
         from tqdm import tqdm
@@ -215,8 +218,6 @@ def build_site(
                 note = f"No 3D view: the export failed ({type(e).__name__})."
         else:
             note = "3D view left out (--no-3d)."
-        row = reader.get(r["clip_id"])
-        r["joint_names"] = row.get("joint_names")
         prev = f"{rows[i - 1]['slug']}.html" if i > 0 else None
         nxt = f"{rows[i + 1]['slug']}.html" if i + 1 < len(rows) else None
         html = pages.clip_page(r, header_clip, decisions.get(r["clip_id"], []), player, previews, (prev, nxt), note)

@@ -129,3 +129,14 @@ def test_render_makes_missing_previews(tmp_path):
     assert res.with_previews == 2 and len(list(site.glob("clips/*.thumb.png"))) == 2
     assert len(list(site.glob("clips/*.gif"))) == 2
     assert len(list((site / ".renders").glob("*/contact_sheet.png"))) == 2
+
+
+def test_missing_player_bundle_says_how_to_build_it(browse_dataset, tmp_path, monkeypatch, capsys):
+    import mobjaverse.viewer as viewer
+
+    monkeypatch.setattr(viewer, "STATIC_DIR", tmp_path / "no-bundle")
+    root, ids = browse_dataset
+    assert main(["browse", str(root), "--out", str(tmp_path / "site")]) == 2
+    err = capsys.readouterr().err
+    assert "make viewer" in err and "--no-3d" in err and len(err.strip().splitlines()) == 1
+    assert build_site(root, tmp_path / "site", three_d=False).clips == len(PLAN)
