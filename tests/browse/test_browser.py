@@ -35,12 +35,22 @@ def _canvas(page) -> np.ndarray:
 
 
 def _assert_plays(page) -> None:
+    """The player loaded the clip, plays it (the frame advances) and draws it (pixels change from frame to frame)."""
     page.wait_for_selector("body[data-player]:not([data-player=loading])", state="attached", timeout=30000)
     assert page.get_attribute("body", "data-player") == "ready", page.locator("main").inner_text()[:500]
-    page.wait_for_timeout(300)
+    canvas = "[data-testid=player-canvas]"
+    f0 = page.get_attribute(canvas, "data-frame")
+    page.wait_for_selector(f"{canvas}:not([data-frame='{f0}'])", state="attached", timeout=20000)
+    # two animation frames six apart, paused so that a slow machine cannot alias them to the same pose
+    page.keyboard.press("Space")
+    assert page.get_attribute(canvas, "data-playing") == "0"
+    page.wait_for_timeout(200)
     a = _canvas(page)
-    page.wait_for_timeout(500)
+    for _ in range(6):
+        page.keyboard.press("ArrowRight")
+    page.wait_for_timeout(200)
     b = _canvas(page)
+    page.keyboard.press("Space")
     not_bg = (np.abs(a - BACKGROUND).max(-1) > 24).mean()
     changed = (np.abs(a - b).max(-1) > 24).sum()
     assert not_bg > 0.005, f"the canvas is background only ({not_bg:.4f} of pixels differ)"
