@@ -24,8 +24,7 @@ PLAN = [(8, "biped", "train"), (12, "biped", "train"), (20, "quadruped", "val_se
 
 
 def _sheet(path: Path, seed: int) -> None:
-    from PIL import Image
-
+    Image = pytest.importorskip("PIL.Image", reason="needs Pillow (the render extra)")
     rng = np.random.default_rng(seed)
     img = np.zeros((128, 384, 3), np.uint8)
     img[:] = rng.integers(40, 220, 3)
