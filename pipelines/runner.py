@@ -180,7 +180,10 @@ class Pipeline:
             if input_stage is not None and not self.keep_intermediate:
                 shutil.rmtree(input_stage / "clips", ignore_errors=True)  # committed downstream: not needed now
             if i == last_streaming:
-                publish(source, sd, output, move=not self.keep_intermediate)
+                # a stage that writes the asset table anew (bind_textures) gives the published one
+                writers = [dirs[c.key] for c in self.stages if getattr(stage_class(c.key), "writes_assets", False)]
+                publish(source, sd, output, move=not self.keep_intermediate,
+                        assets_from=writers[-1] if writers else None)  # fmt: skip
                 input_dir = output
             else:
                 input_dir = sd
@@ -309,8 +312,12 @@ def _link_or_copy(src: Path, dst: Path) -> None:
         shutil.copy2(src, dst)
 
 
-def publish(source: Path, final_stage_dir: Path, output: Path, move: bool = True) -> None:
+def publish(source: Path, final_stage_dir: Path, output: Path, move: bool = True,
+            assets_from: Path | None = None) -> None:  # fmt: skip
     """Expose the curated table as ``output/clips`` plus the ingest's ``assets`` and ``failures``.
+
+    ``assets_from``: a stage folder whose ``assets`` table replaces the ingest's (bind_textures writes the
+    asset table anew); its files are moved like the clips (linked with ``move=False``).
 
     The final stage's clip shards are moved (hard-linked with ``move=False``) into ``output/clips``, one
     rename per file, so there is one clip table in the folder; a kill half-way is finished by the rerun.
@@ -332,7 +339,10 @@ def publish(source: Path, final_stage_dir: Path, output: Path, move: bool = True
             shutil.rmtree(src_clips, ignore_errors=True)
     dst.mkdir(exist_ok=True)
     for table in ("assets", "failures"):
-        files = shard_files(source, table) if (source / table).is_dir() else []
+        origin = assets_from if table == "assets" and assets_from is not None else source
+        if origin is not source and not (origin / table).is_dir() and (output / table).is_dir():
+            continue  # published from that stage by an earlier run (which moved its files): keep it
+        files = shard_files(origin, table) if (origin / table).is_dir() else []
         dst = output / table
         same = dst.is_dir() and sorted(p.name for p in shard_files(output, table)) == sorted(f.name for f in files)
         # the same files, not only the same names: a redone stage rewrites its shards under the same names
@@ -347,6 +357,8 @@ def publish(source: Path, final_stage_dir: Path, output: Path, move: bool = True
         if dst.exists():
             shutil.rmtree(dst)
         os.replace(tmp, dst)
+        if move and origin is not source:  # the stage's table is now the published one: one copy only
+            shutil.rmtree(origin / table, ignore_errors=True)
 
 
 CARD_TABLES = ("clips", "decisions", "failures", "assets")

@@ -55,6 +55,7 @@ class BindTextures(DatasetStage):
     """
 
     name = "bind_textures"
+    writes_assets = True  # the runner publishes this stage's asset table as the curated folder's
     binder: str = "procedural"
     binder_options: dict[str, Any] = field(default_factory=dict)
     bind: list[str] = field(default_factory=lambda: list(PROBLEMS))
