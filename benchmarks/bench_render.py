@@ -51,18 +51,31 @@ def fox():
     return r.clips[0], r.assets[0]
 
 
+def _cpu(backend) -> float:
+    """CPU seconds of this process and, for Workbench, of its Blender worker (all threads)."""
+    t = time.process_time()
+    proc = getattr(backend, "proc", None)
+    if proc is not None:
+        import psutil
+
+        c = psutil.Process(proc.pid).cpu_times()
+        t += c.user + c.system
+    return t
+
+
 def frames_per_second(backend, clip, asset, frames: int, size: int = 256) -> dict:
     from mobjaverse.render import RenderOptions, pose_clip, render_geometry
 
     opts = RenderOptions(views=1, frames=frames, size=size)
     render_geometry(pose_clip(clip, asset, 2), opts.replace(frames=2), backend)  # warm: context, shaders, worker
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), _cpu(backend)
     geo = pose_clip(clip, asset, frames)
-    t_pose = time.perf_counter() - t0
+    c_pose = _cpu(backend) - c0
     render_geometry(geo, opts, backend)
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, _cpu(backend) - c0
     n = len(geo.frames)
-    return {"fps": n / wall, "pose_ms": 1e3 * t_pose / n, "frames": n, "triangles": len(geo.faces)}
+    return {"fps": n / wall, "cpu_fps": n / cpu, "pose_ms": 1e3 * c_pose / n, "frames": n,
+            "triangles": len(geo.faces)}  # fmt: skip
 
 
 def bench_renderers(frames: int, workbench: bool) -> None:
@@ -80,16 +93,20 @@ def bench_renderers(frames: int, workbench: bool) -> None:
             log.warning("workbench skipped: %s", e)
     log.info("frames/s at 256 px, one core (LP_NUM_THREADS=%s); goal >= %.0f for a 20k-triangle skinned mesh",
              os.environ.get("LP_NUM_THREADS"), GOAL_FPS)  # fmt: skip
-    log.info("%-18s %9s %-10s %8s %9s %s", "clip", "triangles", "backend", "frames/s", "pose ms", "vs goal")
+    log.info("frames/s per CPU-second (all threads of the process and its worker) is the per-core figure; the")
+    log.info("wall-clock figure depends on what else the machine runs")
+    log.info("%-18s %9s %-10s %14s %12s %12s %s", "clip", "triangles", "backend", "frames/CPU-s", "frames/s wall",
+             "pose CPU ms", "vs goal")  # fmt: skip
     for name, clip, asset in cases:
         results = {}
         for bname, b in backends:
             r = frames_per_second(b, clip, asset, frames)
-            results[bname] = r["fps"]
-            log.info("%-18s %9d %-10s %8.1f %9.2f %.2fx", name, r["triangles"], bname, r["fps"], r["pose_ms"],
-                     r["fps"] / GOAL_FPS)  # fmt: skip
+            results[bname] = r["cpu_fps"]
+            log.info("%-18s %9d %-10s %14.1f %12.1f %12.2f %.2fx", name, r["triangles"], bname, r["cpu_fps"], r["fps"],
+                     r["pose_ms"], r["cpu_fps"] / GOAL_FPS)  # fmt: skip
         if "workbench" in results:
-            log.info("%-18s pyrender / workbench = %.1fx", name, results["pyrender"] / results["workbench"])
+            log.info("%-18s pyrender / workbench = %.1fx (per CPU-second)", name,
+                     results["pyrender"] / results["workbench"])  # fmt: skip
     for _, b in backends:
         b.close()
 

@@ -1,7 +1,7 @@
 """What a renderer draws for one clip: the posed surface per frame, its texture, and the posed joints.
 
-* An asset with a mesh and a skin is posed by linear-blend skinning (:func:`mobjaverse.kinematics.
-  linear_blend_skin`) at every rendered frame.
+* An asset with a mesh and a skin is posed by linear-blend skinning (the skinning matrices of
+  :func:`mobjaverse.kinematics.skinning_matrices`, blended per vertex in float32) at every rendered frame.
 * A rig without a skinned mesh (mocap, bare skeletons, rigid hierarchies) is drawn as bone capsules: a
   cylinder along each bone, bound rigidly to the bone's parent joint, a ball at every joint, and a short
   nose on every leaf (along its rest +Y) so that a leaf's, or a single joint's, turning shows.
@@ -224,12 +224,22 @@ def capsule_rig(clip: Clip, radius: float | None = None, joints_world: np.ndarra
 
 # -- posing --------------------------------------------------------------------------------------------
 def _skin_frames(mesh: Mesh, skin: Skin, clip: Clip, frames: np.ndarray, world=None) -> np.ndarray:
+    """LBS of ``mesh`` at ``frames``: :func:`mobjaverse.kinematics.linear_blend_skin` in float32, blending the
+    ``(3, 4)`` skinning matrices per vertex (the skin's weights are normalised; unweighted vertices stay put)."""
     s = clip.skeleton
     g_rot, g_pos = world if world is not None else clip.world()
     mats = kinematics.skinning_matrices(s.rest_rotations, s.rest_positions, g_rot[frames], g_pos[frames])
-    out = np.empty((len(frames), len(mesh.vertices), 3), np.float32)
+    mats = mats[:, :, :3, :].astype(np.float32)
+    v = mesh.vertices
+    w, j = skin.weights, skin.joints
+    unweighted = w.sum(axis=1) <= 0
+    out = np.empty((len(frames), len(v), 3), np.float32)
     for i in range(len(frames)):
-        out[i] = kinematics.linear_blend_skin(mesh.vertices, skin.joints, skin.weights, mats[i])
+        b = w[:, 0, None, None] * mats[i, j[:, 0]]
+        for k in range(1, j.shape[1]):
+            b += w[:, k, None, None] * mats[i, j[:, k]]
+        out[i] = np.einsum("nij,nj->ni", b[:, :, :3], v) + b[:, :, 3]
+        out[i, unweighted] = v[unweighted]
     return out
 
 

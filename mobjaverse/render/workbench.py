@@ -6,7 +6,7 @@ The posed vertices, faces, UVs, texture and cameras are handed to ``workbench_wo
 colour (over the background colour) and the silhouette (alpha) come. Workbench gives no depth here: with
 ``depth=True`` the depth is 1.0 on the silhouette and 0 elsewhere (a mask, not distances), documented as
 such. One worker is started per backend and reused for every clip; a worker that dies or overruns
-``timeout_s`` is killed and the clip fails with a clear error (the next clip starts a new worker).
+``timeout_s`` is killed and replaced, and the clip is tried once more before it fails with a clear error.
 """
 
 from __future__ import annotations
@@ -97,6 +97,15 @@ class WorkbenchBackend(Backend):
 
     # -- drawing -------------------------------------------------------------------------------------
     def draw(self, geometry: Geometry, cameras: list[Camera], options: RenderOptions):
+        try:
+            return self._draw(geometry, cameras, options)
+        except WorkbenchError as e:
+            if self.proc is not None:  # the worker answered an error: it is not a crash, do not retry
+                raise
+            log.warning("Blender render worker died (%s); retrying once with a new worker", e)
+            return self._draw(geometry, cameras, options)
+
+    def _draw(self, geometry: Geometry, cameras: list[Camera], options: RenderOptions):
         from PIL import Image
 
         if self.proc is None or self.proc.poll() is not None:

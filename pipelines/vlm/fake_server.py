@@ -71,6 +71,7 @@ class FakeVLM:
                 pass
 
             def _send(self, code: int, body: bytes, headers: dict[str, str] | None = None):
+                self._done()
                 self.send_response(code)
                 self.send_header("Content-Type", "application/json")
                 self.send_header("Content-Length", str(len(body)))
@@ -98,6 +99,7 @@ class FakeVLM:
                     fake.max_in_flight = max(fake.max_in_flight, fake.in_flight)
                     fake.images_seen.append(images)
                     fake.auth.append(self.headers.get("Authorization"))
+                self._counted = True
                 try:
                     action = fake._next(clip)
                     time.sleep(fake.latency_s)
@@ -105,6 +107,13 @@ class FakeVLM:
                         return self._send(400, b'{"error": "no image"}')
                     self._act(action, body.get("model", ""))
                 finally:
+                    self._done()
+
+            def _done(self):
+                # a request stops being in flight once its answer is ready (before it is written, so that a
+                # client that sends the next request at once is not counted twice)
+                if getattr(self, "_counted", False):
+                    self._counted = False
                     with fake._lock:
                         fake.in_flight -= 1
 
