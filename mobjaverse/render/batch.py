@@ -2,9 +2,10 @@
 
 A dataset folder is an ingest output or a curated one (``clips/`` and ``assets/``; a curated clip's
 asset is matched to its joints by :func:`~mobjaverse.render.posing.match_asset`). Assets may also come
-from another folder (``assets_dir``): the ingest folder of a curated run, or a bind_textures output whose
-asset table carries the bound textures. One clip that fails is logged and counted, never fatal; a clip
-whose ``render.json`` exists is skipped unless ``overwrite``, so an interrupted run resumes.
+from another folder (``assets_dir``), first; by default a curated folder's ``NN_bind_textures`` stage
+folder is used when there is one, so the bound textures are drawn. One clip that fails is logged and
+counted, never fatal; a clip whose ``render.json`` exists is skipped unless ``overwrite``, so an
+interrupted run resumes.
 """
 
 from __future__ import annotations
@@ -66,6 +67,9 @@ def render_dataset(dataset: str | os.PathLike, out: str | os.PathLike, clip_ids:
     summary = BatchSummary()
     for c in unknown:
         summary.failed[c] = "no such clip in the dataset"
+    if assets_dir is None:  # a curated folder: its bind_textures stage's asset table holds the bound textures
+        bound = sorted(Path(dataset).glob("[0-9][0-9]_bind_textures"))
+        assets_dir = bound[-1] if bound else None
     assets = AssetLookup([p for p in (assets_dir, dataset) if p is not None])
     own = isinstance(backend, str)
     b = get_backend(backend) if own else backend

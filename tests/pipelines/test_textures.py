@@ -160,6 +160,12 @@ def test_bind_textures_and_render_stages(tmp_path):
 
     dec = pq.read_table(out / "01_bind_textures" / "decisions").to_pylist()
     assert sorted(d["item_id"] for d in dec) == ids and {d["reason"] for d in dec} == {"texture_bound"}
+    from mobjaverse.render import RenderOptions
+    from mobjaverse.render.batch import render_dataset
+
+    again = render_dataset(out, tmp_path / "cli", ids[:1], RenderOptions(views=1, frames=1, size=48), video=None)
+    assert again.rendered == ids[:1]  # `mobjaverse render CURATED` finds the bound textures by itself
+    assert json.loads((tmp_path / "cli" / ids[0].replace("/", "__") / "render.json").read_text())["textured"]
     md = (out / "report" / "report.md").read_text()
     assert "Contact sheets per category" in md and (out / "report" / "sheets").is_dir()
     assert any((out / "report" / "sheets").glob("*.png"))
