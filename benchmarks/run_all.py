@@ -11,7 +11,9 @@ import logging
 import sys
 import time
 
-BENCHMARKS = ["bench_shards", "bench_kinematics", "bench_train", "bench_pipeline", "bench_blender", "bench_review"]
+BENCHMARKS = ["bench_shards", "bench_kinematics", "bench_train", "bench_pipeline", "bench_blender"]
+BENCHMARKS += ["bench_render"]  # rendering backends and the VLM judge (docs/render.md, docs/vlm.md)
+BENCHMARKS += ["bench_review"]  # the review queue database (docs/review.md)
 
 log = logging.getLogger("benchmarks")
 

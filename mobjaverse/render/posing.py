@@ -1,9 +1,10 @@
 """What a renderer draws for one clip: the posed surface per frame, its texture, and the posed joints.
 
-* An asset with a mesh and a skin is posed by linear-blend skinning (:func:`mobjaverse.kinematics.
-  linear_blend_skin`) at every rendered frame.
+* An asset with a mesh and a skin is posed by linear-blend skinning (the skinning matrices of
+  :func:`mobjaverse.kinematics.skinning_matrices`, blended per vertex in float32) at every rendered frame.
 * A rig without a skinned mesh (mocap, bare skeletons, rigid hierarchies) is drawn as bone capsules: a
-  cylinder along each bone, bound rigidly to the bone's parent joint, and a ball at every joint.
+  cylinder along each bone, bound rigidly to the bone's parent joint, a ball at every joint, and a short
+  nose on every leaf (along its rest +Y) so that a leaf's, or a single joint's, turning shows.
 * A curated clip may have lost joints (pruned, collapsed) and been standardised: :func:`match_asset` moves
   the asset's skin onto the clip's joints (weights of removed joints go to the nearest kept ancestor, the
   rule ``clip.meta["source_joints"]`` records) and applies the clip's standardisation to the mesh.
@@ -210,6 +211,12 @@ def capsule_rig(clip: Clip, radius: float | None = None, joints_world: np.ndarra
             v, f = _tube(p[par], p[j], r)
             verts.append(v), faces.append(f + n), owner.append(np.full(len(v), par))
             n += len(v)
+        if not any(s.parents[k] == j for k in range(j + 1, s.num_joints)):
+            # a leaf gets a short nose along its rest orientation's +Y, so that its turning shows
+            tip = p[j] + quat.rotate(s.rest_rotations[j].astype(np.float64), np.array([0.0, 3.0 * r, 0.0]))
+            v, f = _tube(p[j], tip, 0.6 * r)
+            verts.append(v), faces.append(f + n), owner.append(np.full(len(v), j))
+            n += len(v)
     joints = np.concatenate(owner)[:, None]
     mesh = Mesh(np.concatenate(verts), np.concatenate(faces))
     return mesh, Skin(joints, np.ones_like(joints, dtype=np.float32), s.num_joints)
@@ -217,12 +224,22 @@ def capsule_rig(clip: Clip, radius: float | None = None, joints_world: np.ndarra
 
 # -- posing --------------------------------------------------------------------------------------------
 def _skin_frames(mesh: Mesh, skin: Skin, clip: Clip, frames: np.ndarray, world=None) -> np.ndarray:
+    """LBS of ``mesh`` at ``frames``: :func:`mobjaverse.kinematics.linear_blend_skin` in float32, blending the
+    ``(3, 4)`` skinning matrices per vertex (the skin's weights are normalised; unweighted vertices stay put)."""
     s = clip.skeleton
     g_rot, g_pos = world if world is not None else clip.world()
     mats = kinematics.skinning_matrices(s.rest_rotations, s.rest_positions, g_rot[frames], g_pos[frames])
-    out = np.empty((len(frames), len(mesh.vertices), 3), np.float32)
+    mats = mats[:, :, :3, :].astype(np.float32)
+    v = mesh.vertices
+    w, j = skin.weights, skin.joints
+    unweighted = w.sum(axis=1) <= 0
+    out = np.empty((len(frames), len(v), 3), np.float32)
     for i in range(len(frames)):
-        out[i] = kinematics.linear_blend_skin(mesh.vertices, skin.joints, skin.weights, mats[i])
+        b = w[:, 0, None, None] * mats[i, j[:, 0]]
+        for k in range(1, j.shape[1]):
+            b += w[:, k, None, None] * mats[i, j[:, k]]
+        out[i] = np.einsum("nij,nj->ni", b[:, :, :3], v) + b[:, :, 3]
+        out[i, unweighted] = v[unweighted]
     return out
 
 
