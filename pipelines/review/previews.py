@@ -18,7 +18,7 @@ from pathlib import Path
 log = logging.getLogger(__name__)
 
 KINDS = {"mp4": "video/mp4", "gif": "image/gif", "sheet.png": "image/png"}
-_RENDERED = {"mp4": "preview.mp4", "gif": "preview.gif", "sheet.png": "contact_sheet.png"}
+_RENDERED = {"mp4": "preview.mp4", "gif": "preview.gif", "sheet.png": "contact_sheet.png", "info": "render.json"}
 _DEFAULT_OPTIONS = {"views": 3, "frames": 12, "size": 256, "skeleton": True}
 _RENDER_LOCK = threading.Lock()  # one render at a time: an offscreen GL context per process
 
@@ -57,6 +57,8 @@ class PreviewMaker:
         done = self.rendered(clip_id, kind) if clip_id is not None else None
         if done is not None:
             return done.read_bytes()
+        if clip_id is not None and self.rendered(clip_id, "info") is not None:
+            raise PreviewUnavailable(f"the render stage made no {kind} preview of this clip (see its render.json)")
         p = self.path(num, kind)
         if p.is_file():
             return p.read_bytes()

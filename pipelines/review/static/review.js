@@ -95,18 +95,28 @@
   }
 
   async function showPreviews(c) {
-    const video = $('preview-video'), sheet = $('preview-sheet'), err = $('preview-error');
-    video.hidden = true; sheet.hidden = true; err.textContent = '';
-    if (video.src) { URL.revokeObjectURL(video.src); video.removeAttribute('src'); }
-    if (sheet.src) { URL.revokeObjectURL(sheet.src); sheet.removeAttribute('src'); }
+    const video = $('preview-video'), gif = $('preview-gif'), sheet = $('preview-sheet'), err = $('preview-error');
+    for (const el of [video, gif, sheet]) {
+      el.hidden = true;
+      if (el.src) { URL.revokeObjectURL(el.src); el.removeAttribute('src'); }
+    }
+    err.textContent = '';
     if (!$('previews').open) return;
-    for (const [kind, el] of [['mp4', video], ['sheet.png', sheet]]) {
-      const r = await fetch(c.previews[kind], { credentials: 'same-origin' });
-      if (!current || current.num !== c.num) return;
-      if (!r.ok) { const d = await r.json().catch(() => ({})); err.textContent = d.error || r.statusText; continue; }
-      el.src = URL.createObjectURL(await r.blob());
-      el.hidden = false;
-      if (el === video) video.play().catch(() => {});
+    // the MP4, else the GIF (the render stage may have made only that), then the contact sheet
+    const wanted = [[['mp4', video], ['gif', gif]], [['sheet.png', sheet]]];
+    for (const choices of wanted) {
+      let message = '';
+      for (const [kind, el] of choices) {
+        const r = await fetch(c.previews[kind], { credentials: 'same-origin' });
+        if (!current || current.num !== c.num) return;
+        if (!r.ok) { const d = await r.json().catch(() => ({})); message = d.error || r.statusText; continue; }
+        el.src = URL.createObjectURL(await r.blob());
+        el.hidden = false;
+        if (el === video) video.play().catch(() => {});
+        message = '';
+        break;
+      }
+      if (message) err.textContent = message;
     }
   }
 

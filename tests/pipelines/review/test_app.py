@@ -156,3 +156,7 @@ def test_previews_of_the_render_stage_are_served(client, dataset):
     r = client.get(clip["previews"]["sheet.png"])
     assert r.status_code == 200 and r.content.endswith(b"made by the render stage")
     assert not (dataset / "review" / "previews" / f"{clip['num']}.sheet.png").exists()
+    (folder / "render.json").write_text("{}")  # the render stage finished this clip without an MP4
+    mp4 = client.get(clip["previews"]["mp4"])
+    assert mp4.status_code == 404 and "render stage made no mp4" in mp4.json()["error"]
+    assert not (dataset / "review" / "previews" / f"{clip['num']}.mp4").exists()  # not rendered again
