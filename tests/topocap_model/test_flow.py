@@ -136,3 +136,28 @@ def test_canonical_structure_and_keyframes(trained):
     batch["frame_mask"][1, 7:] = False
     vis = flow.visible_frames(batch, torch.tensor([4, 3]))
     assert vis[0].nonzero().flatten().tolist() == [0, 4, 8] and vis[1].nonzero().flatten().tolist() == [0, 3, 6]
+
+
+def test_eval_flow_cli_and_resume(trained, tmp_path, capsys):
+    from topocap_model.cli import main
+
+    data, root = trained
+    capsys.readouterr()
+    args = ["eval", "flow", "--data", str(data), "--checkpoint", str(root / "flow"), "--strides", "1", "8",
+            "--sampler", "euler", "--sample-steps", "2"]  # fmt: skip
+    assert main(args) == 0
+    table = capsys.readouterr().out
+    rows = [[c.strip() for c in line.split("|")[1:-1]] for line in table.splitlines()[2:]]
+    assert [(r[1], r[2]) for r in rows] == [("flow", "1"), ("flow", "8"), ("rest pose", "-"), ("first frame held", "-")]
+    assert main(args) == 0 and capsys.readouterr().out == table  # seeded: the same table again
+    run = tmp_path / "flow"
+    common = ["batch_size=2", "window=8", "warmup=1", "ema=0.5", "log_every=1", "ckpt_every=100",
+              f"cvae_checkpoint={root / 'cvae'}"]  # fmt: skip
+    assert main(["train", "flow", "--data", str(data), "--out", str(run), "--quiet", "steps=2", *common]) == 0
+    first = torch.load(run / "last.pt", weights_only=True)
+    assert main(["train", "flow", "--data", str(data), "--out", str(run), "--quiet", "--resume", "steps=4",
+                 *common]) == 0  # fmt: skip
+    resumed = torch.load(run / "last.pt", weights_only=True)
+    assert resumed["step"] == 4 and resumed["model_name"] == "flow"
+    assert torch.equal(resumed["model"]["z_std"], first["model"]["z_std"])  # statistics kept, not re-measured
+    assert all(torch.equal(resumed["model"][k], first["model"][k]) for k in first["model"] if k.startswith("cvae."))
