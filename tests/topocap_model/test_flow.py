@@ -148,7 +148,8 @@ def test_eval_flow_cli_and_resume(trained, tmp_path, capsys):
     assert main(args) == 0
     table = capsys.readouterr().out
     rows = [[c.strip() for c in line.split("|")[1:-1]] for line in table.splitlines()[2:]]
-    assert [(r[1], r[2]) for r in rows] == [("flow", "1"), ("flow", "8"), ("rest pose", "-"), ("first frame held", "-")]
+    expected = [("flow", "1"), ("flow", "8"), ("rest pose", "-"), ("first frame held", "-")]
+    assert [(r[1], r[2]) for r in rows] == expected
     assert main(args) == 0 and capsys.readouterr().out == table  # seeded: the same table again
     run = tmp_path / "flow"
     common = ["batch_size=2", "window=8", "warmup=1", "ema=0.5", "log_every=1", "ckpt_every=100",
