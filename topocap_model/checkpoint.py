@@ -67,11 +67,23 @@ class EMA:
 
     @torch.no_grad()
     def update(self, model: torch.nn.Module) -> None:
-        for e, p in zip(self.model.state_dict().values(), model.state_dict().values(), strict=True):
-            if e.dtype.is_floating_point:
-                e.lerp_(p.detach(), 1.0 - self.decay)
-            else:
-                e.copy_(p)
+        pairs = self._pairs(model)
+        if pairs[0]:
+            torch._foreach_lerp_(pairs[0], pairs[1], 1.0 - self.decay)  # one call for all floating tensors
+        for e, p in zip(pairs[2], pairs[3], strict=True):
+            e.copy_(p)
+
+    def _pairs(self, model: torch.nn.Module):
+        """(EMA floats, model floats, EMA others, model others), cached while ``model``'s parameters stay put."""
+        key = (id(model), tuple(p.data_ptr() for p in model.parameters()))
+        if getattr(self, "_key", None) != key:
+            ema, cur = list(self.model.state_dict().values()), list(model.state_dict().values())
+            fl = [i for i, e in enumerate(ema) if e.dtype.is_floating_point]
+            rest = [i for i, e in enumerate(ema) if not e.dtype.is_floating_point]
+            self._cache = ([ema[i] for i in fl], [cur[i].detach() for i in fl], [ema[i] for i in rest],
+                           [cur[i] for i in rest])  # fmt: skip
+            self._key = key
+        return self._cache
 
 
 def model_config_dict(cfg: CVAEConfig) -> dict[str, Any]:

@@ -14,6 +14,7 @@ extent 1); :meth:`GraphCVAE.forward` returns local offsets back in metres.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -55,8 +56,9 @@ class CVAEConfig:
     velocity_loss: bool = True
 
 
+@functools.lru_cache(maxsize=64)
 def frame_code(t: int, dim: int, device, dtype) -> torch.Tensor:
-    """Sinusoidal code ``(T, dim)`` of the frame index within the window."""
+    """Sinusoidal code ``(T, dim)`` of the frame index within the window (cached: do not modify it in place)."""
     pos = torch.arange(t, device=device, dtype=torch.float32)[:, None]
     freq = torch.exp(-math.log(10000.0) * torch.arange(0, dim, 2, device=device, dtype=torch.float32) / dim)
     code = torch.zeros(t, dim, device=device)
@@ -79,6 +81,31 @@ def normalised_offsets(offsets: torch.Tensor, scale: torch.Tensor, shift: torch.
     off = offsets / scale[:, None, None, None]
     root = off[:, :, :1] - shift[:, None, None]
     return torch.cat([root, off[:, :, 1:]], 2)
+
+
+class DecoderOutputs(dict):
+    """The decoder's outputs: a dict whose quaternion entries ``global_rot``/``local_rot`` are computed from the
+    rotation matrices ``global_mat``/``local_mat`` on first access (then stored).
+
+    The training loss works on the matrices, so a training step never pays for the conversion; evaluation,
+    retargeting and any other reader get the quaternions as if they were plain entries.
+    """
+
+    _FROM = {"global_rot": "global_mat", "local_rot": "local_mat"}
+
+    def __missing__(self, key):
+        src = self._FROM.get(key)
+        if src is None or not dict.__contains__(self, src):
+            raise KeyError(key)
+        value = R.from_matrix(self[src])  # (..., 4), w >= 0
+        self[key] = value
+        return value
+
+    def __contains__(self, key) -> bool:
+        return dict.__contains__(self, key) or (key in self._FROM and dict.__contains__(self, self._FROM[key]))
+
+    def get(self, key, default=None):
+        return self[key] if key in self else default
 
 
 class RoleEmbedding(nn.Module):
@@ -111,19 +138,29 @@ class SpatioTemporalBlock(nn.Module):
         self.temporal = AttnBlock(cfg.dim, cfg.heads, dropout=cfg.dropout) if cfg.temporal_attention else None
         self.ff = FFBlock(cfg.dim, cfg.mlp_ratio, cfg.dropout)
 
-    def forward(self, x, role, neighbour_mask, frame_mask, context=None):
-        """``x (B, T, J, D)``, ``role (B, J, D)``, ``context (B, T, L, D)``."""
-        b, t, j, _ = x.shape
+    def forward(self, x, role, neighbour_mask, frame_mask, context=None, masks=None):
+        """``x (B, T, J, D)``, ``role (B, J, D)``, ``context (B, T, L, D)``; ``masks``: :func:`block_masks` (else
+        built here from ``neighbour_mask (B, J, J)`` and ``frame_mask (B, T)``)."""
+        b, t, j, d = x.shape
+        graph_mask, time_mask = block_masks(neighbour_mask, frame_mask, t, j) if masks is None else masks
         x = x + role[:, None]  # the paper's + P_i at every layer
-        h = rearrange(x, "b t j d -> (b t) j d")  # (BT, J, D)
+        h = x.reshape(b * t, j, d)  # (BT, J, D)
         if self.cross is not None:
-            h = self.cross(h, rearrange(context, "b t l d -> (b t) l d"))  # (BT, J, D)
-        h = self.graph(h, mask=repeat(neighbour_mask, "b i k -> (b t) i k", t=t))  # (BT, J, D)
+            h = self.cross(h, context.reshape(b * t, -1, d))  # (BT, J, D)
+        h = self.graph(h, mask=graph_mask)  # (BT, J, D)
         if self.temporal is not None:
-            h = rearrange(h, "(b t) j d -> (b j) t d", b=b)  # (BJ, T, D)
-            h = self.temporal(h, mask=repeat(frame_mask, "b s -> (b j) 1 s", j=j))  # (BJ, T, D)
-            h = rearrange(h, "(b j) t d -> (b t) j d", b=b)  # (BT, J, D)
-        return rearrange(self.ff(h), "(b t) j d -> b t j d", b=b)  # (B, T, J, D)
+            h = h.view(b, t, j, d).transpose(1, 2).reshape(b * j, t, d)  # (BJ, T, D)
+            h = self.temporal(h, mask=time_mask)  # (BJ, T, D)
+            h = h.view(b, j, t, d).transpose(1, 2).reshape(b * t, j, d)  # (BT, J, D)
+        return self.ff(h).view(b, t, j, d)  # (B, T, J, D)
+
+
+def block_masks(neighbour_mask: torch.Tensor, frame_mask: torch.Tensor, t: int, j: int):
+    """The attention masks of a :class:`SpatioTemporalBlock`, built once per pass and shared by all blocks:
+    graph ``(B*T, J, J)`` (neighbours only) and temporal ``(B*J, 1, T)`` (real frames only)."""
+    graph = repeat(neighbour_mask, "b i k -> (b t) i k", t=t)
+    time = repeat(frame_mask, "b s -> (b j) 1 s", j=j)
+    return graph, time
 
 
 class GraphCVAE(nn.Module):
@@ -185,8 +222,9 @@ class GraphCVAE(nn.Module):
         offs = normalised_offsets(batch["offsets"], sk["scale"], root_shift(batch, sk))  # (B, T, J, 3)
         feat = torch.cat([R.quat_to_6d(batch["rotations"]), offs, sk["rest_pos"][:, None].expand(b, t, j, 3)], -1)
         x = self.joint_in(feat) + frame_code(t, self.cfg.dim, feat.device, feat.dtype)[None, :, None]  # (B, T, J, D)
+        masks = block_masks(batch["neighbour_mask"], batch["frame_mask"], t, j)
         for blk in self.encoder:
-            x = blk(x, sk["role"], batch["neighbour_mask"], batch["frame_mask"])  # (B, T, J, D)
+            x = blk(x, sk["role"], batch["neighbour_mask"], batch["frame_mask"], masks=masks)  # (B, T, J, D)
         h = rearrange(x, "b t j d -> (b t) j d")  # (BT, J, D)
         lat = self.latent_queries[None].expand(b * t, -1, -1)  # (BT, L, D)
         lat = self.perceiver(lat, h, mask=repeat(batch["joint_mask"], "b j -> (b t) 1 j", t=t))  # (BT, L, D)
@@ -201,28 +239,33 @@ class GraphCVAE(nn.Module):
         """Motion of ``z (B, T, L, d)`` on the skeletons ``skel`` (batch-contract skeleton keys).
 
         Returns normalised ``global_pos (B, T, J, 3)``, ``global_rot (B, T, J, 4)``, ``local_rot`` and
-        normalised ``local_off``, plus ``centre``/``scale`` to undo the normalisation.
+        normalised ``local_off``, the rotations also as matrices ``global_mat``/``local_mat (B, T, J, 3, 3)``,
+        plus ``centre``/``scale`` to undo the normalisation.
         """
         sk = self.skeleton_tokens(skel) if sk is None else sk
         b, t = z.shape[:2]
         j = skel["parents"].shape[1]
         ctx = self.from_z(z)  # (B, T, L, D)
         x = sk["query"][:, None].expand(b, t, j, -1) + frame_code(t, self.cfg.dim, z.device, z.dtype)[None, :, None]
+        masks = block_masks(skel["neighbour_mask"], frame_mask, t, j)
         for blk in self.decoder:
-            x = blk(x, sk["role"], skel["neighbour_mask"], frame_mask, context=ctx)  # (B, T, J, D)
+            x = blk(x, sk["role"], skel["neighbour_mask"], frame_mask, context=ctx, masks=masks)  # (B, T, J, D)
         out = self.head(self.dec_norm(x)).float()  # (B, T, J, 9); geometry in float32 even under autocast
         d6 = out[..., 3:] + out.new_tensor(_IDENT_6D)  # zero output = identity rotation
-        rot = R.quat_from_6d(d6)  # (B, T, J, 4)
         par, rr, rp = skel["parents"], skel["rest_rotations"], sk["rest_pos"]
         if self.cfg.global_first:
-            g_rot = R.mul(rot, rr[:, None].expand_as(rot))  # (B, T, J, 4) rotation of the rest orientation
+            # Rotation matrices throughout (a few batched 3x3 products instead of quaternion algebra);
+            # quaternions only as outputs, which the training loss does not use.
+            g_mat = R.matrix_from_6d(d6) @ R.to_matrix(rr)[:, None]  # (B, T, J, 3, 3) rotation of the rest orientation
             g_pos = rp[:, None] + out[..., :3]  # (B, T, J, 3) displacement of the rest position
-            l_rot, l_off = K.inverse(par, rr, rp, g_rot, g_pos)  # analytic IK
-        else:
-            l_rot, l_off = rot, out[..., :3]
-            g_rot, g_pos = K.forward(par, rr, rp, l_rot, l_off)
-        return {"global_pos": g_pos, "global_rot": g_rot, "local_rot": l_rot, "local_off": l_off,
-                "centre": sk["centre"], "scale": sk["scale"]}  # fmt: skip
+            l_mat, l_off = K.inverse_matrices(par, rr, rp, g_mat, g_pos)  # analytic IK
+            return DecoderOutputs(global_pos=g_pos, local_off=l_off, global_mat=g_mat, local_mat=l_mat,
+                                  centre=sk["centre"], scale=sk["scale"])  # fmt: skip
+        l_rot, l_off = R.quat_from_6d(d6), out[..., :3]
+        g_rot, g_pos = K.forward_doubling(par, rr, rp, l_rot, l_off)
+        return DecoderOutputs(global_pos=g_pos, global_rot=g_rot, local_rot=l_rot, local_off=l_off,
+                              global_mat=R.to_matrix(g_rot), local_mat=R.to_matrix(l_rot), centre=sk["centre"],
+                              scale=sk["scale"])  # fmt: skip
 
     def forward(self, batch: dict, sample: bool = True) -> dict:
         """Encode, reparameterise (``sample``) and decode on the same skeletons.

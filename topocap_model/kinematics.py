@@ -216,6 +216,86 @@ def forward(parents, rest_rot, rest_pos, rotations, offsets=None, plan: LevelPla
     return out[:, :, :4].permute(0, 3, 1, 2), out[:, :, 4:].permute(0, 3, 1, 2)
 
 
+@dataclass(frozen=True)
+class AncestorPlan:
+    """Pointer-doubling plan of a padded batch (depends on ``parents`` only; reusable).
+
+    Attributes:
+        jumps: per round ``k``, the flat row ``b*J + j`` of each joint's ancestor ``2^k`` levels up, ``N = B*J``
+            (an identity row) where there is none; ``N`` maps to itself. ``ceil(log2(max depth + 1))`` rounds.
+    """
+
+    jumps: tuple[torch.Tensor, ...]
+
+
+def ancestor_plan(parents: torch.Tensor) -> AncestorPlan:
+    """The :func:`forward_doubling` plan of ``parents (B, J)``."""
+    check_parents(parents)
+    b, j = parents.shape
+    n = b * j
+    offs = torch.arange(b, device=parents.device)[:, None] * j
+    anc = torch.where(parents >= 0, parents + offs, n).reshape(-1)  # (N,)
+    anc = torch.cat([anc, anc.new_tensor([n])])  # (N + 1,) the identity row points at itself
+    jumps = []
+    while bool((anc[:n] < n).any()):
+        jumps.append(anc)
+        anc = anc[anc]
+    return AncestorPlan(tuple(jumps))
+
+
+def forward_doubling(parents, rest_rot, rest_pos, rotations, offsets=None, plan: AncestorPlan | None = None):
+    """Same result as :func:`forward` by pointer doubling: ``ceil(log2(max depth + 1))`` rounds over all joints.
+
+    Each joint starts with its transform relative to its parent's posed frame; a round composes every joint's
+    transform with the one of its current ancestor and doubles the ancestor distance. At small batches (tens
+    of frames, the training step) the cost is per op, and this needs far fewer ops than one step per depth
+    level (4 rounds instead of 13 levels for a depth-12 tree); at large batches the level loop moves less
+    memory (each joint is composed once, not once per round).
+    """
+    _check_batch(parents, rest_rot, rest_pos, rotations, 4, offsets, 3, ("rotations", "offsets"))
+    bsz, t, j, _ = rotations.shape
+    plan = ancestor_plan(parents) if plan is None else plan
+    m_f, p_f = parent_rest(parents, rest_rot, rest_pos)
+    inv_f = R.conj(m_f)
+    rel = R.mul(inv_f, rest_rot).reshape(-1, 4, 1)  # (N, 4, 1) m_f⁻¹ m_i
+    bone = R.rotate(inv_f, rest_pos - p_f).reshape(-1, 3, 1)  # (N, 3, 1) m_f⁻¹ (p_i − p_f)
+    rel_c = rel.unbind(1)
+    r = rotations.permute(0, 2, 3, 1).reshape(bsz * j, 4, t).unbind(1)  # 4 x (N, T)
+    lr = _qmul(rel_c, r)  # m_f⁻¹ m_i r
+    if offsets is None:
+        lp = tuple(bone[:, k].expand(-1, t) for k in range(3))
+    else:
+        o = offsets.permute(0, 2, 3, 1).reshape(bsz * j, 3, t).unbind(1)
+        lp = tuple(bone[:, k] + v for k, v in enumerate(_qrot(rel_c, o)))  # m_f⁻¹ (p_i − p_f + m_i o)
+    ident = rotations.new_tensor([1.0, 0, 0, 0, 0, 0, 0])[:, None].expand(7, t)
+    a = torch.cat([torch.stack(lr + lp, 1), ident[None]], 0)  # (N + 1, 7, T); the last row is the identity
+    for anc in plan.jumps:
+        up = a.index_select(0, anc).unbind(1)  # the ancestor's transform, 7 x (N + 1, T)
+        cur = a.unbind(1)
+        ur, upos = up[:4], up[4:]
+        gr = _qmul(ur, cur[:4])
+        gp = tuple(x + y for x, y in zip(upos, _qrot(ur, cur[4:]), strict=True))
+        a = torch.stack(gr + gp, 1)
+    out = a[: bsz * j].view(bsz, j, 7, t)
+    return out[:, :, :4].permute(0, 3, 1, 2), out[:, :, 4:].permute(0, 3, 1, 2)
+
+
+def inverse_matrices(parents, rest_rot, rest_pos, global_mat, global_pos):
+    """Analytic IK (as :func:`inverse`) on rotation matrices: ``m* (B, T, J, 3, 3)`` to local ``r (B, T, J, 3, 3)``
+    and offsets ``o (B, T, J, 3)``, with a handful of batched 3x3 products instead of quaternion algebra."""
+    bsz, t, j = global_mat.shape[:3]
+    m_f, p_f = parent_rest(parents, rest_rot, rest_pos)
+    c = R.to_matrix(R.mul(R.conj(rest_rot), m_f))[:, None]  # (B, 1, J, 3, 3) m_i⁻¹ m_f
+    bone = R.rotate(R.conj(rest_rot), rest_pos - p_f)[:, None]  # (B, 1, J, 3) m_i⁻¹ (p_i − p_f)
+    is_root = (parents < 0)[:, None, :, None]  # (B, 1, J, 1)
+    idx = parents.clamp_min(0)[:, None, :, None]  # (B, 1, J, 1)
+    gf = global_mat.flatten(-2).gather(2, idx.expand(bsz, t, j, 9))  # (B, T, J, 9) parent's m*
+    eye = torch.eye(3, dtype=global_mat.dtype, device=global_mat.device).reshape(9)
+    q = c @ torch.where(is_root, eye, gf).view(bsz, t, j, 3, 3).transpose(-1, -2)  # m_i⁻¹ m_f (m*_f)⁻¹
+    d_p = global_pos - torch.where(is_root, 0.0, global_pos.gather(2, idx.expand(bsz, t, j, 3)))  # p*_i − p*_f
+    return q @ global_mat, (q @ d_p[..., None])[..., 0] - bone
+
+
 def inverse(parents, rest_rot, rest_pos, global_rot, global_pos):
     """Analytic IK (the paper's Eq. 3): local rotations and elastic offsets from posed globals.
 

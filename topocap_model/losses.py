@@ -21,27 +21,41 @@ def _masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     return (x * m).sum() / m.sum().clamp_min(1.0)
 
 
+@torch.no_grad()
 def targets(batch: dict, out: dict) -> dict:
-    """Ground-truth globals and locals in the model's normalised frame."""
+    """Ground-truth globals and locals in the model's normalised frame (no gradient: they are data).
+
+    Rotations come both as quaternions and as matrices (``global_mat``, ``local_mat``); FK by pointer doubling.
+    """
     rest = (batch["rest_positions"] - out["centre"][:, None]) / out["scale"][:, None, None]
     rest = torch.where(batch["joint_mask"][..., None], rest, 0)
     off = normalised_offsets(batch["offsets"], out["scale"], out["root_shift"])
-    g_rot, g_pos = K.forward(batch["parents"], batch["rest_rotations"], rest, batch["rotations"], off)
-    return {"global_pos": g_pos, "global_rot": g_rot, "local_rot": batch["rotations"], "local_off": off}
+    g_rot, g_pos = K.forward_doubling(batch["parents"], batch["rest_rotations"], rest, batch["rotations"], off)
+    return {"global_pos": g_pos, "global_rot": g_rot, "local_rot": batch["rotations"], "local_off": off,
+            "global_mat": R.to_matrix(g_rot), "local_mat": R.to_matrix(batch["rotations"])}  # fmt: skip
+
+
+def _trace(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """``tr(aᵀ b)`` of ``(..., 3, 3)`` matrices, ``(...)``."""
+    return (a * b).flatten(-2).sum(-1)
 
 
 def cvae_loss(out: dict, batch: dict, cfg: CVAEConfig) -> tuple[torch.Tensor, dict[str, float]]:
-    """Weighted total loss and its parts (as floats, for logging)."""
+    """Weighted total loss and its parts (as floats, for logging).
+
+    The rotation terms work on the decoder's rotation matrices. For rotations ``A``, ``B`` with quaternions
+    ``a``, ``b``: ``‖A − B‖²_F = 6 − 2 tr(AᵀB)`` and ``1 − ⟨a, b⟩² = (3 − tr(AᵀB)) / 4``, so both the matrix MSE
+    and the quaternion cosine loss come from one trace (the same values as computing them from quaternions).
+    """
     tgt = targets(batch, out)
     jm, fm = batch["joint_mask"], batch["frame_mask"]
     valid = fm[:, :, None] & jm[:, None, :]  # (B, T, J)
     p, pt = out["global_pos"], tgt["global_pos"]
     parts = {"pos": _masked_mean((p - pt).square().sum(-1), valid)}
-    d_rot = R.to_matrix(out["global_rot"]) - R.to_matrix(tgt["global_rot"])  # (B, T, J, 3, 3)
-    parts["rot"] = _masked_mean(d_rot.square().sum((-1, -2)), valid)
-    cos = (R.normalize(out["global_rot"]) * tgt["global_rot"]).sum(-1)
-    parts["quat"] = _masked_mean(1.0 - cos.square(), valid)
-    local = (R.to_matrix(out["local_rot"]) - R.to_matrix(tgt["local_rot"])).square().sum((-1, -2))
+    tr = _trace(out["global_mat"], tgt["global_mat"])  # (B, T, J)
+    parts["rot"] = _masked_mean(6.0 - 2.0 * tr, valid)
+    parts["quat"] = _masked_mean((3.0 - tr) * 0.25, valid)
+    local = 6.0 - 2.0 * _trace(out["local_mat"], tgt["local_mat"])
     parts["local"] = _masked_mean(local + (out["local_off"] - tgt["local_off"]).square().sum(-1), valid)
     v2 = valid[:, 1:] & valid[:, :-1]  # (B, T-1, J)
     dv = (p[:, 1:] - p[:, :-1]) - (pt[:, 1:] - pt[:, :-1])

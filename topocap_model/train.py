@@ -162,7 +162,8 @@ def train(data: str | os.PathLike, mcfg: CVAEConfig, tcfg: TrainConfig, out: str
     for n, p in model.named_parameters():
         (no_decay if p.ndim < 2 or "norm" in n else decay).append(p)
     opt = torch.optim.AdamW([{"params": decay, "weight_decay": tcfg.weight_decay},
-                             {"params": no_decay, "weight_decay": 0.0}], lr=tcfg.lr, betas=(0.9, 0.99))  # fmt: skip
+                             {"params": no_decay, "weight_decay": 0.0}], lr=tcfg.lr, betas=(0.9, 0.99),
+                            fused=True)  # fmt: skip  # one kernel for all parameters, not a loop of small ops
     use_amp = dev.type == "cuda" and tcfg.amp in ("bf16", "fp16")
     amp_dtype = torch.bfloat16 if tcfg.amp == "bf16" else torch.float16
     scaler = torch.amp.GradScaler("cuda", enabled=use_amp and tcfg.amp == "fp16")
@@ -215,7 +216,7 @@ def train(data: str | os.PathLike, mcfg: CVAEConfig, tcfg: TrainConfig, out: str
         opt.zero_grad(set_to_none=True)
         scaler.scale(loss).backward()
         scaler.unscale_(opt)
-        gnorm = torch.nn.utils.clip_grad_norm_(model.parameters(), tcfg.grad_clip)
+        gnorm = torch.nn.utils.clip_grad_norm_(model.parameters(), tcfg.grad_clip, foreach=True)
         scaler.step(opt)
         scaler.update()
         if ema is not None:

@@ -103,3 +103,37 @@ def test_scale_invariance_of_normalisation(batch):
     real = batch["frame_mask"][:, :, None] & batch["joint_mask"][:, None, :]
     assert torch.allclose(a["global_pos"][real], b["global_pos"][real], atol=1e-4)
     assert torch.allclose(a["offsets_m"][real] * 3, b["offsets_m"][real], atol=1e-4)
+
+
+def test_matrix_loss_terms_equal_the_quaternion_definitions(batch):
+    """rot (matrix MSE) and quat (1 - <q, q̂>²) come from one trace; check them against their definitions."""
+    from topocap_model.losses import _masked_mean, targets
+
+    torch.manual_seed(0)
+    cfg = cvae_smoke()
+    model = GraphCVAE(cfg)
+    with torch.no_grad():
+        for p in model.parameters():
+            p.add_(torch.randn_like(p) * 0.05)
+        out = model(batch)
+        _, parts = cvae_loss(out, batch, cfg)
+        tgt = targets(batch, out)
+    valid = batch["frame_mask"][:, :, None] & batch["joint_mask"][:, None, :]
+    rot = (R.to_matrix(out["global_rot"]) - R.to_matrix(tgt["global_rot"])).square().sum((-1, -2))
+    cos = (R.normalize(out["global_rot"]) * tgt["global_rot"]).sum(-1)
+    assert parts["rot"] == pytest.approx(float(_masked_mean(rot, valid)), rel=1e-4)
+    assert parts["quat"] == pytest.approx(float(_masked_mean(1 - cos.square(), valid)), rel=1e-4)
+    assert parts["rot"] > 0.01  # a perturbed model does not reconstruct
+
+
+def test_decoder_quaternions_are_computed_on_demand(batch):
+    model = GraphCVAE(cvae_smoke()).eval()
+    with torch.no_grad():
+        out = model(batch, sample=False)
+    assert "local_rot" in out and not dict.__contains__(out, "local_rot")  # not computed yet
+    q = out["local_rot"]
+    assert dict.__contains__(out, "local_rot") and out.get("local_rot") is q
+    torch.testing.assert_close(R.to_matrix(q), out["local_mat"], atol=1e-5, rtol=0)
+    assert out.get("nothing") is None and "nothing" not in out
+    with pytest.raises(KeyError):
+        out["nothing"]

@@ -158,3 +158,43 @@ def test_compiled_level_step_agrees(batch):
     c = K.forward(*_args(b32), b32["rotations"], b32["offsets"], compile=True)
     for x, y in zip(a, c, strict=True):
         torch.testing.assert_close(x, y, atol=1e-5, rtol=1e-5)
+
+
+def test_doubling_fk_matches_level_fk_and_reference(batch):
+    a = K.forward(*_args(batch), batch["rotations"], batch["offsets"])
+    b = K.forward_doubling(*_args(batch), batch["rotations"], batch["offsets"])
+    for x, y in zip(a, b, strict=True):
+        torch.testing.assert_close(x, y, atol=1e-12, rtol=0)
+    par, rr, rp = _args(batch)
+    c = K.forward_doubling(par, rr.float(), rp.float(), batch["rotations"].float(), None)  # float32, no offsets
+    d = K.forward(par, rr.float(), rp.float(), batch["rotations"].float(), None)
+    assert c[0].dtype == torch.float32
+    torch.testing.assert_close(c[1], d[1], atol=1e-5, rtol=0)
+    depth = int(K.joint_depths(batch["parents"]).max())
+    assert len(K.ancestor_plan(batch["parents"]).jumps) == depth.bit_length()  # ceil(log2(depth + 1))
+
+
+def test_doubling_fk_on_a_deep_chain_and_gradients():
+    j = 13  # a chain: depth 12, 4 doubling rounds instead of 13 levels
+    parents = torch.arange(-1, j - 1)[None]
+    gen = torch.Generator().manual_seed(1)
+    rr = R.normalize(torch.randn(1, j, 4, generator=gen, dtype=torch.float64))
+    rp = torch.randn(1, j, 3, generator=gen, dtype=torch.float64)
+    r = R.normalize(torch.randn(1, 5, j, 4, generator=gen, dtype=torch.float64)).requires_grad_()
+    o = torch.randn(1, 5, j, 3, generator=gen, dtype=torch.float64, requires_grad=True)
+    assert len(K.ancestor_plan(parents).jumps) == 4
+    ref_r, ref_p = K.forward_per_joint(parents, rr, rp, r, o)
+    got_r, got_p = K.forward_doubling(parents, rr, rp, r, o)
+    torch.testing.assert_close(got_p, ref_p, atol=1e-12, rtol=0)
+    torch.testing.assert_close(got_r, ref_r, atol=1e-12, rtol=0)
+    assert torch.autograd.gradcheck(lambda a, b: K.forward_doubling(parents, rr, rp, a, b)[1], (r, o))
+
+
+def test_matrix_ik_matches_quaternion_ik(batch):
+    gen = torch.Generator().manual_seed(2)
+    g_r = R.normalize(torch.randn(batch["rotations"].shape, generator=gen, dtype=torch.float64))
+    g_p = torch.randn(batch["offsets"].shape, generator=gen, dtype=torch.float64)
+    r, o = K.inverse(*_args(batch), g_r, g_p)
+    rm, om = K.inverse_matrices(*_args(batch), R.to_matrix(g_r), g_p)
+    torch.testing.assert_close(rm, R.to_matrix(r), atol=1e-12, rtol=0)
+    torch.testing.assert_close(om, o, atol=1e-12, rtol=0)
