@@ -113,6 +113,7 @@ def train(data: str | os.PathLike, mcfg, tcfg: TrainConfig, out: str | os.PathLi
     amp_dtype = torch.bfloat16 if tcfg.amp == "bf16" else torch.float16
     scaler = torch.amp.GradScaler("cuda", enabled=use_amp and tcfg.amp == "fp16")
     net = distributed.wrap(model, dev, world)
+    trainable = [p for p in model.parameters() if p.requires_grad]
     loader = spec.loader(data, tcfg, mcfg, split, tcfg.seed + rank + 1000 * step)
 
     def save_state(path: Path) -> None:
@@ -145,7 +146,7 @@ def train(data: str | os.PathLike, mcfg, tcfg: TrainConfig, out: str | os.PathLi
         opt.zero_grad(set_to_none=True)
         scaler.scale(loss).backward()
         scaler.unscale_(opt)
-        gnorm = torch.nn.utils.clip_grad_norm_([p for p in model.parameters() if p.requires_grad], tcfg.grad_clip)
+        gnorm = torch.nn.utils.clip_grad_norm_(trainable, tcfg.grad_clip, foreach=True)
         scaler.step(opt)
         scaler.update()
         if ema is not None:

@@ -17,7 +17,8 @@ def build_optimizer(model: torch.nn.Module, cfg: TrainConfig) -> torch.optim.Ada
             continue
         (no_decay if p.ndim < 2 or "norm" in n else decay).append(p)
     groups = [{"params": decay, "weight_decay": cfg.weight_decay}, {"params": no_decay, "weight_decay": 0.0}]
-    return torch.optim.AdamW(groups, lr=cfg.lr, betas=(0.9, 0.99))
+    # fused: one kernel for all parameters, not a loop of small ops
+    return torch.optim.AdamW(groups, lr=cfg.lr, betas=(0.9, 0.99), fused=True)
 
 
 def lr_at(step: int, cfg: TrainConfig, elapsed_s: float = 0.0) -> float:
