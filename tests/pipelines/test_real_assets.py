@@ -98,8 +98,7 @@ def test_real_assets_every_clip_accounted_for(real_run):
     ins = set(ShardReader(src, "clips").read_column("clip_id").to_pylist())
     outs = ShardReader(cur, "clips")
     kept = set(outs.read_column("clip_id").to_pylist())
-    dropped = {r["item_id"]: r["reason"] for d in sorted(cur.glob("0*_*")) if (d / "decisions").is_dir()
-               for f in shard_files(d, "decisions")
+    dropped = {r["item_id"]: r["reason"] for f in shard_files(cur, "decisions")  # the run's one decisions table
                for r in pq.read_table(f).to_pylist() if not r["kept"]}  # fmt: skip
     assert kept | set(dropped) == ins and not kept & set(dropped)
     names = dict(zip(outs.read_column("clip_id").to_pylist(), outs.read_column("clip_name").to_pylist(), strict=True))
