@@ -20,9 +20,13 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")
 def s3(tmp_path_factory):
-    """A moto S3 server on 127.0.0.1 for this module; yields an s3fs filesystem talking to it."""
+    """A moto S3 server on 127.0.0.1 for the session; yields an s3fs filesystem talking to it.
+
+    fsspec caches filesystem instances by their arguments, and the endpoint comes from the environment, so
+    the cache is cleared when the server starts and when it stops (no instance keeps a dead endpoint).
+    """
     pytest.importorskip("moto")
     s3fs = pytest.importorskip("s3fs")
     port = _free_port()
@@ -41,11 +45,13 @@ def s3(tmp_path_factory):
                 if time.monotonic() - t0 > 60 or proc.poll() is not None:
                     raise RuntimeError("moto server did not start") from None
                 time.sleep(0.2)
+        s3fs.S3FileSystem.clear_instance_cache()
         fs = s3fs.S3FileSystem(anon=False)
         for b in ("mjv-in", "mjv-out"):
             fs.mkdir(b)
         yield fs
     finally:
+        s3fs.S3FileSystem.clear_instance_cache()
         os.killpg(proc.pid, signal.SIGKILL)
         proc.wait()
         log.close()
