@@ -43,7 +43,11 @@ def _ingest(args: argparse.Namespace) -> int:
 def _info(args: argparse.Namespace) -> int:
     from .ingest import summarise
 
-    sys.stdout.write(summarise(args.dir).table() + "\n")
+    try:
+        sys.stdout.write(summarise(args.dir).table() + "\n")
+    except ValueError as e:  # an unknown URL scheme, an unreadable folder
+        logging.getLogger("mobjaverse").error("%s", e)
+        return 2
     return 0
 
 
@@ -80,10 +84,10 @@ def build_parser() -> argparse.ArgumentParser:
     ing.add_argument("--dry-run", action="store_true", help="print the task plan and what is complete; write nothing")
     ing.set_defaults(func=_ingest)
     info = sub.add_parser("info", help="summary of a dataset folder")
-    info.add_argument("dir", type=Path)
+    info.add_argument("dir", help="dataset folder or URL")
     info.set_defaults(func=_info)
     fail = sub.add_parser("failures", help="list the files that failed to ingest, with reasons")
-    fail.add_argument("dir", type=Path)
+    fail.add_argument("dir", help="dataset folder or URL")
     fail.set_defaults(func=_failures)
     _add_source_commands(sub)
     _add_plugin_commands(sub)
