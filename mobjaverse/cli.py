@@ -55,10 +55,15 @@ def _ingest(args: argparse.Namespace) -> int:
     return 0
 
 
+def _dataset(where: str, tables=("clips",)):
+    """A dataset folder checked for its tables (one line and exit 2 when it is not one), or a URL as given."""
+    return where if "://" in str(where) else cliutil.dataset_dir(where, tables)
+
+
 def _info(args: argparse.Namespace) -> int:
     from .ingest import summarise
 
-    summary = summarise(cliutil.dataset_dir(args.dir, ("clips", "failures")))
+    summary = summarise(_dataset(args.dir, ("clips", "failures")))
     if args.json:
         cliutil.print_json({f.name: getattr(summary, f.name) for f in dataclasses.fields(summary)})
         return 0
@@ -69,7 +74,7 @@ def _info(args: argparse.Namespace) -> int:
 def _failures(args: argparse.Namespace) -> int:
     from .ingest import iter_failures
 
-    rows = iter_failures(cliutil.dataset_dir(args.dir, ("clips", "failures")))
+    rows = iter_failures(_dataset(args.dir, ("clips", "failures")))
     if args.json:
         keys = ("source_path", "source_format", "reason", "message", "sha256", "log_path")
         cliutil.print_json([{k: r.get(k) for k in keys} for r in rows])
@@ -163,12 +168,12 @@ def build_parser() -> argparse.ArgumentParser:
     cliutil.add_verbosity(ing)
     ing.set_defaults(func=_ingest)
     info = sub.add_parser("info", help="summary of a dataset folder")
-    info.add_argument("dir", type=Path)
+    info.add_argument("dir", help="dataset folder or URL")
     cliutil.add_json(info)
     cliutil.add_verbosity(info)
     info.set_defaults(func=_info)
     fail = sub.add_parser("failures", help="list the files that failed to ingest, with reasons")
-    fail.add_argument("dir", type=Path)
+    fail.add_argument("dir", help="dataset folder or URL")
     cliutil.add_json(fail)
     cliutil.add_verbosity(fail)
     fail.set_defaults(func=_failures)
