@@ -128,6 +128,7 @@ def load_animations(doc: Document, h: Hierarchy) -> list[Animation]:
     """Every animation of ``doc`` with at least one node TRS channel, keyframes checked."""
     out = []
     num_nodes = len(h.parents)
+    key_times: dict[int, np.ndarray] = {}
     for a_i, anim in enumerate(doc.items("animations")):
         samplers = anim.get("samplers") or []
         channels = []
@@ -142,20 +143,29 @@ def load_animations(doc: Document, h: Hierarchy) -> list[Animation]:
             interp = sampler.get("interpolation") or "LINEAR"
             if interp not in INTERPOLATIONS:
                 raise IngestError("bad_animation", f"{what}: unknown interpolation {interp!r}", doc.path)
-            times = doc.accessor(sampler.get("input"))
+            t_index = sampler.get("input")
+            times = key_times.get(t_index) if type(t_index) is int else None
+            if times is None:  # checked once per key-time accessor: exporters share one across channels
+                raw = doc.accessor(t_index)
+                if raw.shape[1] != 1 or len(raw) == 0:
+                    raise IngestError("bad_animation", f"{what}: sampler input must be non-empty SCALAR times",
+                                      doc.path)  # fmt: skip
+                times = np.ascontiguousarray(raw[:, 0], dtype=np.float64)
+                if not np.isfinite(times.sum()):  # NaN and infinities propagate into the sum
+                    raise IngestError("non_finite", f"{what}: keyframes hold NaN or infinite values", doc.path)
+                if len(times) > 1 and (times[1:] < times[:-1]).any():
+                    raise IngestError("bad_animation", f"{what}: key times decrease", doc.path)
+                times.flags.writeable = False
+                if type(t_index) is int:
+                    key_times[t_index] = times
             values = doc.accessor(sampler.get("output"))
-            if times.shape[1] != 1 or len(times) == 0:
-                raise IngestError("bad_animation", f"{what}: sampler input must be non-empty SCALAR times", doc.path)
-            times = np.ascontiguousarray(times[:, 0], dtype=np.float64)
             size = PATH_SIZES[tpath]
             per_key = 3 if interp == "CUBICSPLINE" else 1
             if values.shape != (len(times) * per_key, size):
                 raise IngestError("bad_animation", f"{what}: {values.shape[0]}x{values.shape[1]} output values for "
                                   f"{len(times)} keys of a {size}-vector {interp} sampler", doc.path)  # fmt: skip
-            if not (np.all(np.isfinite(times)) and np.all(np.isfinite(values))):
+            if not np.isfinite(values.sum()):  # float64 sums of decoded file values cannot overflow
                 raise IngestError("non_finite", f"{what}: keyframes hold NaN or infinite values", doc.path)
-            if np.any(np.diff(times) < 0):
-                raise IngestError("bad_animation", f"{what}: key times decrease", doc.path)
             values = np.asarray(values, dtype=np.float64)  # decoded read-only; not modified below
             if tpath == "rotation":
                 values = quat.from_xyzw(values)
