@@ -212,10 +212,10 @@ class Document:
             if count == 0:
                 out = np.zeros((0, ncomp), dtype)
             else:
-                view = np.ndarray(
+                # a read-only view of the buffer: the conversions below (and sparse substitution) copy
+                out = np.ndarray(
                     (count, ncomp), dtype, buffer=data, offset=off + start, strides=(stride, dtype.itemsize)
                 )
-                out = view.copy()
         if a.get("sparse") is not None:
             out = self._apply_sparse(i, a, out)
         if a.get("normalized") and ctype != 5126:
