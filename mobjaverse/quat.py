@@ -35,10 +35,12 @@ def identity(shape: tuple[int, ...] = (), dtype=np.float32) -> np.ndarray:
 def normalize(q: np.ndarray, eps: float = 1e-12) -> np.ndarray:
     """Scale to unit norm; a zero quaternion becomes the identity."""
     q = _check(q, 4)
-    n = np.linalg.norm(q, axis=-1, keepdims=True)
-    ident = np.zeros_like(q)
-    ident[..., 0] = 1
-    return np.where(n > eps, q / np.maximum(n, eps), ident)
+    n = np.sqrt(np.add.reduce(q * q, axis=-1, keepdims=True))  # what np.linalg.norm computes, without its checks
+    out = q / np.maximum(n, eps)
+    small = n[..., 0] <= eps
+    if small.any():
+        out[small] = np.array([1, 0, 0, 0], dtype=out.dtype)
+    return out
 
 
 def conj(q: np.ndarray) -> np.ndarray:
