@@ -58,3 +58,16 @@ def test_evaluate_over_a_split_and_unknown_name(tmp_path):
     assert r["mpjpe"] > 0 and r["cd"] > 0
     with pytest.raises(ValueError, match="unknown baseline"):
         baselines.evaluate("mean pose", data, "val_seen")
+
+
+def test_ablation_table_has_baseline_rows(tmp_path):
+    from pathlib import Path
+
+    from topocap_model.experiments.ablation import run
+
+    data = write_dataset(tmp_path / "d", clips_per_topology=2, frames=12, seen=((2, 3, 2, 0, 1),),
+                         unseen=((4, 3, 1, 1, 1),))  # fmt: skip
+    config = Path(baselines.__file__).parent / "configs" / "smoke.yaml"
+    table = run(data, tmp_path / "out", 1.0, 1, config, variants=["full"])
+    rows = [line.split("|")[1].strip() for line in table.splitlines()[2:]]
+    assert rows == ["full", "rest pose", "first frame held"]

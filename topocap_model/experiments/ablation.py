@@ -53,6 +53,11 @@ def run(data: Path, out: Path, minutes: float, steps: int | None, config: Path, 
             r = evaluate(model, data, split, window=tcfg.window)
             results.append({"variant": name, "steps": state["step"], "minutes": (time.perf_counter() - t0) / 60, **r})
         log.info("%s: %d steps", name, state["step"])
+    from .. import baselines
+
+    for name in baselines.BASELINES:  # the trivial predictors on the same windows, for reading the numbers
+        for split in splits:
+            results.append({"variant": name, "steps": 0, **baselines.evaluate(name, data, split, window=tcfg.window)})
     (out / "results.json").write_text(json.dumps(results, indent=1))
     table = format_results(results, splits)
     (out / "results.md").write_text(table + "\n")
@@ -63,7 +68,9 @@ def format_results(results: list[dict], splits: list) -> str:
     head = "| variant | steps | " + " | ".join(f"{s} {h}" for s in splits for h, _ in COLUMNS) + " |"
     sep = "|" + "---|" * (2 + len(splits) * len(COLUMNS))
     lines = [head, sep]
-    for name in VARIANTS:
+    from ..baselines import BASELINES
+
+    for name in [*VARIANTS, *BASELINES]:
         rows = {r["split"]: r for r in results if r["variant"] == name}
         if not rows:
             continue
