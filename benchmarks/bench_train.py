@@ -104,8 +104,17 @@ def main(argv: list[str] | None = None) -> None:
         sides = {"this tree": None} | ({f"baseline {a.baseline}": base} if base is not None else {})
         best: dict[str, dict] = {}
         for _ in range(a.rounds):
-            for name, tree in sides.items():
-                r = _measure(tree, a, data)
+            for name, tree in list(sides.items()):
+                try:
+                    r = _measure(tree, a, data)
+                except subprocess.CalledProcessError as e:
+                    if tree is None:
+                        raise
+                    tail = (e.stderr or "").strip().splitlines()[-1:]
+                    print(f"{name}: does not run against this tree's library ({tail}); measuring this tree only")
+                    del sides[name]
+                    best.pop(name, None)
+                    continue
                 if name not in best or r["cpu_s"] < best[name]["cpu_s"]:
                     best[name] = r
     first = next(iter(best.values()))
