@@ -3,10 +3,10 @@
 ``--files`` (1,000) files: every native case of the standing hostile corpus (:mod:`tests.hostile.corpus`),
 repeated in turn (each copy in its own folder beside its canary; text formats made unique by trailing
 whitespace so that each copy is read, binary ones are recognised as duplicates), mixed half and half with
-generated good GLB files. The same good files alone are ingested in the same run as the baseline. Printed: files/s of both and
-their ratio, the peak resident memory of the driver and of the largest worker, how many good clips came out
-(must be all of them), and the failure reasons counted. Each run is a fresh process (``ru_maxrss``).
-Run: ``python -m benchmarks.bench_soak [--files N] [--workers N]``.
+generated good GLB files. The same good files alone are ingested in the same run as the baseline. Printed:
+files/s of both and their ratio, the peak resident memory of the driver and of the largest worker, how many
+good clips came out (must be all of them), and the failure reasons counted. Each run is a fresh process
+(``ru_maxrss``). Run: ``python -m benchmarks.bench_soak [--files N] [--workers N]``.
 """
 
 from __future__ import annotations
