@@ -68,6 +68,11 @@ def read_labels(path: str | Path = LABELS) -> list[tuple[str, str, str]]:
     return rows
 
 
+#: stages before ``categories`` that the evaluation leaves out: the VLM judge renders each clip and may ask a
+#: service (the heuristic is what is measured here, as in a run whose judge names no category)
+SKIPPED = ("vlm_filter",)
+
+
 def prefix_stages(config: str | Path = DEFAULT_CONFIG) -> list:
     """The configured per-clip stages that run before ``categories``, and the configured category stage."""
     stages, cat = [], None
@@ -75,6 +80,8 @@ def prefix_stages(config: str | Path = DEFAULT_CONFIG) -> list:
         if sc.key == "categories":
             cat = sc.build()
             break
+        if sc.key in SKIPPED:
+            continue
         stage = sc.build()
         if stage.streams and not isinstance(stage, DatasetStage):
             stages.append(stage)
