@@ -56,6 +56,10 @@ from .tasks import (
 
 log = logging.getLogger(__name__)
 
+#: where the input of a ``keeps_input`` stage (manual_review) stays in a finished folder: not named ``clips``,
+#: so that the folder still holds one clip table for duckdb's ``**/clips`` and pyarrow.dataset
+KEPT_INPUT = "input.kept"
+
 
 @dataclass
 class StageConfig:
@@ -166,6 +170,9 @@ class Pipeline:
         last_streaming = max(streaming, default=-1)
         for i, sc in enumerate(self.stages):
             sd = dirs[sc.key]
+            keeps = input_stage is not None and getattr(stage_class(sc.key), "keeps_input", False)
+            if keeps and not (input_stage / "clips").is_dir() and (input_stage / KEPT_INPUT).is_dir():
+                os.replace(input_stage / KEPT_INPUT, input_stage / "clips")  # the stage may be redone from it
             ctx = TaskContext(source, output, sd, input_dir, dirs)
             if only is None or only == sc.key:
                 summaries[sc.key] = self._run_stage(sc, ctx, executor, progress, input_stage)
@@ -178,7 +185,12 @@ class Pipeline:
                     raise RuntimeError(f"stage {only} needs {sd.name} complete first: run it before")
                 break
             if input_stage is not None and not self.keep_intermediate:
-                shutil.rmtree(input_stage / "clips", ignore_errors=True)  # committed downstream: not needed now
+                if keeps:  # a stage whose outside state may change (manual review) keeps its input, off `clips`
+                    if (input_stage / "clips").is_dir():
+                        shutil.rmtree(input_stage / KEPT_INPUT, ignore_errors=True)
+                        os.replace(input_stage / "clips", input_stage / KEPT_INPUT)
+                else:
+                    shutil.rmtree(input_stage / "clips", ignore_errors=True)  # committed downstream: not needed now
             if i == last_streaming:
                 # a stage that writes the asset table anew (bind_textures) gives the published one
                 writers = [dirs[c.key] for c in self.stages if getattr(stage_class(c.key), "writes_assets", False)]

@@ -111,10 +111,18 @@ def finish(args: list[str], timeout: float = 300) -> None:
     assert rc == 0, proc.stderr.read().decode(errors="replace")[-3000:]
 
 
-def data_files(root: Path) -> dict[str, bytes]:
-    """Every Parquet file under ``root`` that is not hidden, by relative path, with its bytes."""
+#: tables that record when they were made: the VLM verdict cache (time of each answer, a file per write) and
+#: the bound asset table (the binding's time); compared across independent runs only with ``timed=False``
+TIMED = ("vlm_verdicts/", "assets/")
+
+
+def data_files(root: Path, timed: bool = True) -> dict[str, bytes]:
+    """Every Parquet file under ``root`` that is not hidden, by relative path, with its bytes (the verdict
+    cache never: it is a cache; ``timed=False`` also leaves out the other tables of :data:`TIMED`)."""
+    skip = TIMED if not timed else TIMED[:1]
     return {str(f.relative_to(root)): f.read_bytes() for f in sorted(root.rglob("*.parquet"))
-            if not any(part.startswith(".") for part in f.relative_to(root).parts)}  # fmt: skip
+            if not any(part.startswith(".") for part in f.relative_to(root).parts)
+            and not str(f.relative_to(root)).startswith(skip)}  # fmt: skip
 
 
 def hidden_files(root: Path) -> list[str]:

@@ -55,6 +55,10 @@ def resolve_source(dataset: str | Path) -> Source:
     pj = dataset / "pipeline.json"
     if pj.exists():
         clips = _manual_review_input(dataset, pj) or dataset
+        from pipelines.runner import KEPT_INPUT
+
+        if not (clips / "clips").is_dir() and (clips / KEPT_INPUT).is_dir():
+            clips = clips / KEPT_INPUT  # a finished run keeps the reviewed clips there
     if not shard_files(clips, "clips"):
         raise ValueError(f"{clips}: no clip shards under clips/ (run `mobjaverse ingest` or `make curate` first)")
     assets = None

@@ -47,6 +47,7 @@ class ManualReview(DatasetStage):
     """
 
     name = "manual_review"
+    keeps_input = True  # the runner keeps the reviewed clips, so new decisions can be applied again
     #: the runner redoes this stage (and those after it) when :meth:`external_state` changes
     refresh_on_change: ClassVar[bool] = True
     policy: str = "keep"

@@ -15,6 +15,7 @@ from mobjaverse import records, synthetic
 from mobjaverse.data import InvalidData
 from mobjaverse.shards import ShardReader, ShardWriter, shard_files
 from pipelines import DaskExecutor, Drop, Filter, LocalExecutor, Pipeline, Transform
+from pipelines.runner import KEPT_INPUT
 from pipelines.tasks import STAGE_FILE, make_tasks
 from schemas import DECISIONS_SCHEMA
 
@@ -122,7 +123,8 @@ def test_finished_run_layout(curated, small_pipeline, ingest):
     for d in names:
         assert (curated / d / STAGE_FILE).is_file(), d
         assert json.loads((curated / d / "_config.json").read_text())["stage"] == d[3:]
-        assert not list((curated / d).rglob("*.parquet")), f"{d} kept an intermediate table"
+        left = [p for p in (curated / d).rglob("*.parquet") if KEPT_INPUT not in p.parts]  # manual review's input
+        assert not left, f"{d} kept an intermediate table"
     for d in names[:-1]:
         summary = json.loads((curated / d / STAGE_FILE).read_text())
         if "tasks" not in summary:  # a stage that runs once in the driver (streams = False) has no tasks
@@ -175,7 +177,8 @@ def test_keep_intermediate(tmp_path, ingest, small_pipeline, curated):
     kept = _tables(tmp_path / "k")
     ref = _tables(curated)
     stages = tuple(f"{d.name}/" for d in p.stage_dirs(tmp_path / "k").values())
-    assert {k: v for k, v in kept.items() if not k.startswith(stages)} == ref
+    assert {k: v for k, v in kept.items() if not k.startswith(stages)} == {k: v for k, v in ref.items()
+                                                                           if not k.startswith(stages)}  # fmt: skip
     for d in [d.name for d in p.stage_dirs(tmp_path / "k").values()][:-1]:
         assert shard_files(tmp_path / "k" / d, "clips"), d
 

@@ -31,6 +31,6 @@ def test_curation_kill_storm(tmp_path):
     assert log.kills >= 18 and log.mid_work >= 15, log
     assert not log.orphans, f"pool workers outlived their killed parent: {log.orphans}"
     finish(args)
-    assert data_files(out) == data_files(ref)
+    assert data_files(out, timed=False) == data_files(ref, timed=False)
     assert not hidden_files(out)
     assert (out / "report" / "report.md").exists()

@@ -105,8 +105,8 @@ def test_curate_s3_to_s3(tmp_path, ingest, small_pipeline, curated, s3, private_
     s3.invalidate_cache()
     local = tmp_path / "back"
     s3.get("mjv-out/curated/", str(local) + "/", recursive=True)
-    assert data_files(local) == data_files(curated)
-    assert (local / "report" / "report.md").exists() and (local / "09_stats" / "_stage.json").exists()
+    assert data_files(local, timed=False) == data_files(curated, timed=False)
+    assert (local / "report" / "report.md").exists() and list(local.glob("*_stats/_stage.json"))
     assert len(ShardReader("s3://mjv-out/curated")) == len(ShardReader(curated))
     # a rerun finds everything complete on the remote, from an empty staging folder
     import shutil

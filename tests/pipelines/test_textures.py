@@ -14,7 +14,7 @@ from PIL import Image
 
 from mobjaverse import synthetic
 from mobjaverse.data import Asset, Mesh, TextureRef
-from mobjaverse.shards import ShardReader
+from mobjaverse.shards import ShardReader, shard_files
 from pipelines import LocalExecutor, Pipeline
 from pipelines.fixtures import make_dataset
 from pipelines.textures import HttpBinder, ProceduralBinder, make_binder, part_palette, texture_problem
@@ -139,14 +139,14 @@ def test_bind_textures_and_render_stages(tmp_path):
     out = tmp_path / "cur"
     Pipeline.from_dict(cfg).run(src, out, LocalExecutor(1), progress=False)
     assert {p.name: p.read_bytes() for p in (src / "assets").iterdir()} == before  # never changed in place
-    assets = ShardReader(out / "01_bind_textures", "assets")
+    assets = ShardReader(out, "assets")  # the bound table is the curated folder's
     assert len(assets) == 4
     for aid in assets.ids:
         a = assets.asset(aid)
         tb = a.meta["texture_binding"]
         assert tb["binder"] == "procedural" and tb["problem"] == "no_texture" and tb["created_at"]
         assert a.meta["uv_origin"] == "bottom_left" and texture_problem(a) in ("ok", "texture_small")
-    clips = ShardReader(out / "02_render", "clips")
+    clips = ShardReader(out, "clips")
     for cid in ids:
         c = clips.clip(cid)
         assert c.meta["texture_binding"]["binder"] == "procedural"
@@ -158,7 +158,8 @@ def test_bind_textures_and_render_stages(tmp_path):
         assert len(colourful) > 30  # per-part colours, not clay grey
     import pyarrow.parquet as pq
 
-    dec = pq.read_table(out / "01_bind_textures" / "decisions").to_pylist()
+    dec = [r for f in shard_files(out, "decisions") for r in pq.read_table(f).to_pylist()
+           if r["stage"] == "bind_textures"]  # fmt: skip
     assert sorted(d["item_id"] for d in dec) == ids and {d["reason"] for d in dec} == {"texture_bound"}
     from mobjaverse.render import RenderOptions
     from mobjaverse.render.batch import render_dataset

@@ -15,7 +15,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from mobjaverse import synthetic
-from mobjaverse.shards import ShardReader
+from mobjaverse.shards import ShardReader, shard_files
 from pipelines import LocalExecutor, Pipeline
 from pipelines.fixtures import hold_frames, make_dataset
 from pipelines.vlm import JudgeRequest, Unparseable, load_prompt, make_judge, parse_answer, read_verdicts
@@ -149,12 +149,12 @@ def test_stage_drops_with_rationale_reviews_unparseable_and_never_asks_twice(pla
         second = {k: server.counts[k] - first.get(k, 0) for k in server.counts}
     assert set(first) == set(ids) and first[ids[1]] == 3 and first[ids[2]] == 2
     assert {k: v for k, v in second.items() if v} == {ids[2]: 2}
-    out = ShardReader(tmp_path / "a" / "01_vlm_filter", "clips")
+    out = ShardReader(tmp_path / "a", "clips")  # the run's one clip table (vlm_filter is its last stage)
     assert ids[0] not in out.ids and len(out) == len(ids) - 1
     c1 = out.clip(ids[1])
     assert c1.meta["needs_review"] and c1.meta["vlm"]["label"] == "vlm_unparseable"
     assert out.clip(ids[2]).meta["vlm"]["label"] == "vlm_error" and out.clip(ids[3]).meta["vlm"]["category"] == "biped"
-    dec = pq.read_table(tmp_path / "a" / "01_vlm_filter" / "decisions").to_pylist()
+    dec = [r for f in shard_files(tmp_path / "a", "decisions") for r in pq.read_table(f).to_pylist()]
     by = {d["item_id"]: d for d in dec}
     assert by[ids[0]]["reason"] == "vlm_static_or_broken" and not by[ids[0]]["kept"]
     assert by[ids[0]]["message"] == "fake says static_or_broken"
@@ -190,7 +190,7 @@ def test_killed_run_resumes_without_asking_again(plain_ingest, tmp_path):
     assert all(server.counts[c] == 1 for c in done_before), dict(server.counts)
     assert sum(server.counts[c] - 1 for c in ids) <= 1 and all(server.counts[c] >= 1 for c in ids)
     assert all(asked_before.get(c, 0) == 1 for c in done_before)
-    assert len(ShardReader(out / "01_vlm_filter", "clips")) == len(ids)
+    assert len(ShardReader(out, "clips")) == len(ids)
 
 
 def test_categories_take_metadata_then_vlm_then_heuristic():

@@ -7,11 +7,12 @@ import json
 import pyarrow.parquet as pq
 import pytest
 
-from mobjaverse.shards import ShardReader
+from mobjaverse.shards import ShardReader, shard_files
 from pipelines import LocalExecutor, Pipeline
 from pipelines.review.db import ReviewDB
 from pipelines.review.export import export_decisions
 from pipelines.review.queue import build_queue, resolve_source
+from pipelines.runner import KEPT_INPUT
 from pipelines.stages.manual_review import ReviewPending
 from schemas.tables import REVIEWS_SCHEMA
 
@@ -23,6 +24,11 @@ def _pipeline(**review) -> Pipeline:
 
 def _ids(folder) -> set[str]:
     return set(ShardReader(folder, "clips").read_column("clip_id").to_pylist())
+
+
+def _decisions(curated, stage: str) -> list[dict]:
+    """The decision rows one stage wrote into the curated folder's one decisions table."""
+    return [r for f in shard_files(curated, "decisions") for r in pq.read_table(f).to_pylist() if r["stage"] == stage]
 
 
 def _review(curated, rejects: dict[str, tuple], accepts: list[str]) -> ReviewDB:
@@ -42,7 +48,8 @@ def test_manual_review_applies_decisions_and_reruns(dataset, tmp_path):
     all_ids = sorted(_ids(curated))
     assert len(all_ids) == 12  # policy keep, no reviews yet: everything passes
     source = resolve_source(curated)
-    assert source.clips == curated / "01_validate_tree"  # reviewers see the clips that reach stage 4
+    # reviewers see the clips that reach stage 4 (kept by the finished run, off the one clip table)
+    assert source.clips == curated / "01_validate_tree" / KEPT_INPUT
 
     rejected = {all_ids[0]: ("alice", "tearing", "left knee"), all_ids[5]: ("bob", "other", "two roots")}
     db = _review(curated, rejected, all_ids[1:4])
@@ -50,7 +57,7 @@ def test_manual_review_applies_decisions_and_reruns(dataset, tmp_path):
     _pipeline().run(dataset, curated, LocalExecutor(1), progress=False)  # `make curate` again
     assert _ids(curated) == set(all_ids) - set(rejected)
     assert (curated / "01_validate_tree" / "_stage.json").stat().st_mtime_ns == first_stage  # not redone
-    rows = pq.read_table(curated / "02_manual_review" / "decisions").to_pylist()
+    rows = _decisions(curated, "manual_review")
     assert {r["item_id"]: (r["reason"], r["kept"]) for r in rows} == {c: ("manual_reject", False) for c in rejected}
     msg = {r["item_id"]: r["message"] for r in rows}
     assert msg[all_ids[0]] == "tearing: left knee (reviewer alice)"
@@ -71,7 +78,7 @@ def test_manual_review_applies_decisions_and_reruns(dataset, tmp_path):
     dropped = tmp_path / "dropped"
     _pipeline(policy="drop", database=database).run(dataset, dropped, LocalExecutor(1), progress=False)
     assert _ids(dropped) == set(all_ids[1:4])
-    reasons = [r["reason"] for r in pq.read_table(dropped / "02_manual_review" / "decisions").to_pylist()]
+    reasons = [r["reason"] for r in _decisions(dropped, "manual_review")]
     assert reasons.count("manual_unreviewed") == 6 and reasons.count("manual_reject") == 3
     held = tmp_path / "held"
     with pytest.raises(ReviewPending, match="6 of 12 clips are not reviewed"):
