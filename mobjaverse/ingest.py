@@ -76,6 +76,9 @@ class IngestOptions:
     units: tuple[tuple[str, str], ...] = ()  # (pattern, unit) overrides, see mobjaverse.units
     #: seconds a native reader may spend on one file (0: no limit); past it the file fails as ``timeout``
     native_timeout_s: float = 300.0
+    #: memory a native reader's worker process may add, in MB (0: no limit); past it the file fails as
+    #: ``out_of_memory`` (an address-space limit on pool and isolated workers; never on the driver itself)
+    native_memory_mb: int = 4096
 
 
 @dataclass
@@ -263,6 +266,7 @@ def _read_one(path: Path | str, options: IngestOptions) -> ReadResult | BaseExce
     try:
         unit = unit_override(path, options.units) if options.engine != "blender" else None
         extra = {} if unit is None else {"units": unit}
+        _cap_memory(options.native_memory_mb)
         with time_limit(options.native_timeout_s):
             return read_file(path, fps=options.fps, engine=options.engine, limits=options.limits, **extra)
     except ReadTimeout:
@@ -274,6 +278,24 @@ def _read_one(path: Path | str, options: IngestOptions) -> ReadResult | BaseExce
     except Exception as e:  # a reader bug must cost one file, not the run
         log.exception("%s: unexpected reader error", path)
         return IngestError("reader_error", f"{type(e).__name__}: {e}", path)
+
+
+_MEMORY_CAP: list[int] = []  # the cap this worker process set, once
+
+
+def _cap_memory(mb: int) -> None:
+    """Limit this worker process's address space to what it uses now plus ``mb`` (once per process)."""
+    import multiprocessing
+    import resource
+
+    if mb <= 0 or _MEMORY_CAP or multiprocessing.parent_process() is None:
+        return
+    import psutil
+
+    limit = psutil.Process().memory_info().vms + (mb << 20)
+    _, hard = resource.getrlimit(resource.RLIMIT_AS)
+    resource.setrlimit(resource.RLIMIT_AS, (limit if hard == resource.RLIM_INFINITY else min(limit, hard), hard))
+    _MEMORY_CAP.append(limit)
 
 
 class ReadTimeout(BaseException):

@@ -19,7 +19,7 @@ from .data import Asset, Clip, Mesh, Motion, Provenance, Skeleton, Skin, Texture
 ARRAY_COLUMNS: dict[str, tuple[str, tuple[str, ...]]] = array_columns()
 
 #: Clip ``meta`` keys that have their own column; everything else goes to ``meta_json``.
-_CLIP_META_COLUMNS = ("category", "category_inferred", "split", "source_frames")
+_CLIP_META_COLUMNS = ("category", "category_inferred", "category_source", "split", "source_frames")
 
 
 def _blob(a: np.ndarray | None, dtype: str) -> bytes | None:
@@ -99,6 +99,7 @@ def clip_to_row(clip: Clip) -> dict[str, Any]:
         "licence": p.licence,
         "category": meta.get("category"),
         "category_inferred": meta.get("category_inferred"),
+        "category_source": meta.get("category_source"),
         "split": meta.get("split"),
         "source_frames": None if frames is None else _blob(np.asarray(frames), "int32"),
         "meta_json": json.dumps(extra, sort_keys=True, default=_json_default) if extra else None,
@@ -116,7 +117,7 @@ def _json_default(o):
 def row_to_clip(row: dict[str, Any]) -> Clip:
     """Rebuild the :class:`Clip` of a clip table row."""
     meta = json.loads(row["meta_json"]) if row.get("meta_json") else {}
-    for k in ("category", "category_inferred", "split"):
+    for k in ("category", "category_inferred", "category_source", "split"):
         if row.get(k) is not None:
             meta[k] = row[k]
     if row.get("source_frames") is not None:

@@ -70,6 +70,8 @@ CLIP_SCHEMA = _schema(
         _f("category", pa.string(), "one of the eight Mobjaverse categories, when known", nullable=True),
         _f("category_inferred", pa.bool_(), "true when category was inferred from the skeleton, not metadata",
            nullable=True),
+        _f("category_source", pa.string(), "where the category came from: metadata, vlm or heuristic",
+           nullable=True),
         _f("split", pa.string(), "train, val_seen or val_unseen once the split stage ran", nullable=True),
         _f("source_frames", pa.binary(), "indices of the source frames kept by static-frame merging",
            nullable=True, dtype="int32", shape="T"),

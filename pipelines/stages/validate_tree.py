@@ -124,7 +124,7 @@ class ValidateTree(Transform):
         skel = Skeleton(new_parents, rest_rot, arrays["rest_positions"], names)
         motion = Motion(fps, rot, arrays["offsets"])
         meta = json.loads(row["meta_json"]) if row.get("meta_json") else {}
-        for k in ("category", "category_inferred", "split"):
+        for k in ("category", "category_inferred", "category_source", "split"):
             if row.get(k) is not None:
                 meta[k] = row[k]
         if row.get("source_frames") is not None:

@@ -54,3 +54,43 @@ def test_linked_libraries_outside_the_folder_refuse_the_file(tmp_path):
         convert({}, meta, folder / "scene.blend", "0" * 64, 30.0)
     assert e.value.reason == "uri_escape" and "secret.blend" in e.value.message
     assert Path(folder / "scene.blend").name in str(e.value)
+
+
+PROBE = """
+import os, sys
+sys.path.insert(0, sys.argv[1])
+import bpy
+from bpy_extras import image_utils
+import fbx_compat
+base, outside, inside = sys.argv[2:5]
+fbx_compat.patch_image_loading(base)
+img = image_utils.load_image(outside, dirname=base, place_holder=True, recursive=True)
+print("OUTSIDE", img.name, img.size[0], img.filepath == "")
+img = image_utils.load_image(os.path.basename(inside), dirname=base, place_holder=True)
+print("INSIDE", img.name, img.size[0], img.size[1])
+"""
+
+
+def test_fbx_texture_paths_outside_the_folder_are_never_opened(tmp_path):
+    """A FIFO outside the folder stands for the outside file: opening it would block the import for good."""
+    import os
+    import subprocess
+
+    from tests.readers.blender_helpers import BLENDER
+
+    if BLENDER is None:
+        pytest.skip("no Blender environment")
+    import numpy as np
+    from PIL import Image
+
+    base = tmp_path / "in"
+    base.mkdir()
+    Image.fromarray(np.full((4, 3, 3), 200, np.uint8)).save(base / "skin.png")
+    fifo = tmp_path / "outside.png"
+    os.mkfifo(fifo)
+    worker_dir = Path(__file__).resolve().parents[2] / "mobjaverse" / "readers" / "blender"
+    p = subprocess.run([str(BLENDER), "-c", PROBE, str(worker_dir), str(base), str(fifo), str(base / "skin.png")],
+                       capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert p.returncode == 0, p.stderr[-2000:]
+    lines = {ln.split()[0]: ln.split()[1:] for ln in p.stdout.splitlines() if ln.startswith(("OUTSIDE", "INSIDE"))}
+    assert lines["OUTSIDE"][-1] == "True" and lines["INSIDE"][1:] == ["3", "4"]

@@ -20,6 +20,9 @@ def read_fake(path: Path, *, fps: float = 30.0, limits=None, **_) -> ReadResult:
         raise RuntimeError("reader bug")
     if spec.get("exit"):
         os._exit(3)
+    if spec.get("hog"):
+        hog = bytearray(spec["hog"] << 20)  # a reader asking for far more memory than the file is worth
+        del hog
     if spec.get("hang"):
         while True:  # a reader stuck in Python code (a quadratic walk, a loop a hostile file makes endless)
             pass

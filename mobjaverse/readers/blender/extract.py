@@ -16,6 +16,8 @@ live here; actions, takes and key tables in ``actions.py``.
 
 from __future__ import annotations
 
+import os
+
 import bpy
 import numpy as np
 from actions import (
@@ -87,6 +89,7 @@ def open_asset(path: str, fps: float = 30.0) -> None:
         import fbx_compat
 
         fbx_compat.patch_fbx_importer()
+        fbx_compat.patch_image_loading(os.path.dirname(os.path.abspath(path)))
         fbx_compat.patch_fbx_curves(fps)
         fbx_compat.patch_fbx_bone_props()
         # anim_offset=0: FBX time 0 is frame 0 (the default shifts the animation by one frame).

@@ -149,3 +149,31 @@ def patch_fbx_bone_props() -> None:
 
     read_animations._mobjaverse_original = original
     import_fbx.blen_read_animations = read_animations
+
+
+def patch_image_loading(base: str) -> None:
+    """Keep the FBX add-on's image loader inside ``base``, the folder of the file being imported.
+
+    The add-on hands every texture path an FBX names to ``bpy_extras.image_utils.load_image``, which tries the
+    path as given (absolute or relative), then beside the file, and can search folders recursively: a hostile
+    FBX would have Blender open any readable file. Here a path is resolved against ``base`` once; inside it the
+    original loader runs with no search, outside it a placeholder image is made instead (its pixels never read;
+    data embedded in the FBX itself is still attached by the add-on).
+    """
+    import os
+
+    from bpy_extras import image_utils
+
+    original = getattr(image_utils.load_image, "_mobjaverse_original", image_utils.load_image)
+    root = os.path.realpath(base)
+
+    def load_image(imagepath, dirname="", place_holder=False, recursive=False, **kw):
+        path = imagepath if os.path.isabs(imagepath) else os.path.join(dirname or root, imagepath)
+        real = os.path.realpath(path)
+        if real == root or real.startswith(root + os.sep):
+            return original(real, dirname=root, place_holder=place_holder, recursive=False, **kw)
+        print(f"mobjaverse: texture {imagepath!r} is outside the file's folder: not opened")
+        return bpy.data.images.new(os.path.basename(imagepath) or "texture", 1, 1)
+
+    load_image._mobjaverse_original = original
+    image_utils.load_image = load_image

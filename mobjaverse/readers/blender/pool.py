@@ -34,6 +34,15 @@ from .convert import convert, load_output
 
 log = logging.getLogger(__name__)
 
+
+def _unlimited_address_space() -> None:
+    """In the child before exec: lift an address-space cap the parent worker may carry (a native reader's,
+    see ``IngestOptions.native_memory_mb``); Blender's own cap is the pool's memory watch."""
+    import resource
+
+    _, hard = resource.getrlimit(resource.RLIMIT_AS)
+    resource.setrlimit(resource.RLIMIT_AS, (hard, hard))
+
 WORKER_SCRIPT = Path(__file__).with_name("worker.py")
 ENV_VAR = "MOBJAVERSE_BLENDER_PYTHON"
 INSTALL_HINT = ("run `make install-blender` (bpy 5.0.1 in .venv-blender), set MOBJAVERSE_BLENDER_PYTHON, or name it "
@@ -85,7 +94,7 @@ class _Worker:
         )
         t0 = time.perf_counter()
         self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self._log,
-                                     start_new_session=True)  # fmt: skip
+                                     start_new_session=True, preexec_fn=_unlimited_address_space)  # fmt: skip
         self._buf = b""
         self.baseline_rss = 0
         ready = self.read(STARTUP_TIMEOUT_S, None)
