@@ -110,6 +110,8 @@ def _check_inputs(args: argparse.Namespace) -> None:
     from .ingest import collect_files, engine_rank
     from .readers.blender.pool import ENV_VAR, INSTALL_HINT, blender_python
 
+    if not args.paths:  # a manifest alone: its files are checked as they are read
+        return
     files = collect_files(args.paths, args.engine)
     if not files:
         raise cliutil.UserError(f"no file any reader takes under {' '.join(map(str, args.paths))}")
@@ -231,6 +233,7 @@ def _fetch(args: argparse.Namespace) -> int:
 
 def _add_source_commands(sub) -> None:
     src = sub.add_parser("sources", help="select candidate files from a source's annotations into a manifest")
+    cliutil.add_verbosity(src)
     which = src.add_subparsers(dest="source", required=True)
     xl = which.add_parser("objaverse-xl", help="animated candidates from the Objaverse-XL annotation tables")
     xl.add_argument("--annotations", required=True, help="annotation table (Parquet or CSV), a path or a URL")

@@ -112,14 +112,33 @@ def check_model_size(spec, cfg, path) -> int:
     try:
         with torch.device("meta"):
             probe = spec.build(cfg)
-    except Exception as e:  # noqa: BLE001 - a config its model cannot be built from is refused alike
-        why = f"{type(e).__name__}: {e}"
-        raise ValueError(f"{path}: the stored {spec.name} config does not build a model ({why})") from e
+    except Exception as e:  # noqa: BLE001 - a config its model cannot be built from is refused alike ...
+        if "meta" not in str(e):
+            why = f"{type(e).__name__}: {e}"
+            raise ValueError(f"{path}: the stored {spec.name} config does not build a model ({why})") from e
+        _check_config_ints(cfg, path, spec.name)  # ... but a backbone loaded from a folder cannot go on meta
+        return 0
     n = sum(t.numel() for t in probe.parameters()) + sum(t.numel() for t in probe.buffers())
     if 4 * n > MAX_MODEL_BYTES:
         raise ValueError(f"{path}: the stored {spec.name} config asks for {n:,} values ({4 * n / 2**30:.1f} GiB), "
                          f"above the {MAX_MODEL_BYTES / 2**30:g} GiB a checkpoint may ask for")  # fmt: skip
     return n
+
+
+#: the largest integer a stored config may hold where its model cannot be sized on the meta device
+MAX_CONFIG_INT = 1 << 14
+
+
+def _check_config_ints(cfg, path, name: str) -> None:
+    """Refuse a config holding an integer field (a width, a count) no CPU model of this project would use."""
+    from dataclasses import fields, is_dataclass
+
+    for f in fields(cfg) if is_dataclass(cfg) else []:
+        v = getattr(cfg, f.name)
+        if is_dataclass(v):
+            _check_config_ints(v, path, name)
+        elif isinstance(v, int) and not isinstance(v, bool) and abs(v) > MAX_CONFIG_INT:
+            raise ValueError(f"{path}: the stored {name} config asks for {f.name} = {v}, above {MAX_CONFIG_INT}")
 
 
 def load_model(path: str | os.PathLike, use_ema: bool = True, map_location="cpu") -> tuple[torch.nn.Module, dict]:

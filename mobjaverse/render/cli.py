@@ -27,7 +27,9 @@ def add_parser(sub, func) -> argparse.ArgumentParser:
     p.add_argument("--no-textures", action="store_true", help="shade every mesh in clay grey")
     p.add_argument("--video", choices=["mp4", "gif", "none"], default="mp4", help="preview format")
     p.add_argument("--overwrite", action="store_true", help="render clips already rendered again")
-    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    from .. import cliutil
+
+    cliutil.add_verbosity(p)
     p.set_defaults(func=func)
     return p
 

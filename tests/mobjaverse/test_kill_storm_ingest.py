@@ -13,7 +13,9 @@ from tests.kill_storm import data_files, finish, hidden_files, storm
 def _glbs(root: Path, n: int) -> None:
     root.mkdir()
     for i in range(n):
-        clip = synthetic.make_clip(i, num_joints=16, num_frames=40)
+        # long enough clips that a task takes a good part of a second: a fast reader on an idle machine would
+        # finish the whole run before a kill could land mid-work
+        clip = synthetic.make_clip(i, num_joints=32, num_frames=3000)
         write_gltf(clip, root / f"a{i:03d}.glb", synthetic.make_asset(clip))
     (root / "broken.glb").write_bytes(b"glTF\x02\x00\x00\x00 truncated")
 
@@ -26,7 +28,7 @@ def test_ingest_kill_storm(tmp_path):
     out = tmp_path / "out"
     args = ["-m", "mobjaverse.cli", "ingest", str(src), "--out", str(out), "--workers", "2", "--task-size", "1", "-q"]
     total = len(list((ref / "_tasks").glob("*.done")))
-    log = storm(args, kills=20, total=total,
+    log = storm(args, kills=20, total=total, jitter=0.2,
                 progress=lambda: len(list((out / "_tasks").glob("*.done"))) if (out / "_tasks").is_dir() else 0)
     assert log.kills >= 18 and log.mid_work >= 15, log
     assert not log.orphans, f"pool workers outlived their killed parent: {log.orphans}"

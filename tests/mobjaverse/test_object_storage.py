@@ -114,11 +114,12 @@ def test_memory_and_file_urls(tmp_path, private_cache):
     assert data_files(out) == data_files(tmp_path / "plain") and local.clips == 3
 
 
-def test_unknown_scheme_is_an_error_not_a_folder(tmp_path, monkeypatch, caplog):
+def test_unknown_scheme_is_an_error_not_a_folder(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
     (tmp_path / "in").mkdir()
+    (tmp_path / "in" / "a.bvh").write_text("HIERARCHY\n")
     assert main(["ingest", str(tmp_path / "in"), "--out", "foo://bucket/x", "-q"]) == 2
-    assert "foo://bucket/x: unknown URL scheme 'foo'" in caplog.text
+    assert "foo://bucket/x: unknown URL scheme 'foo'" in capsys.readouterr().err
     assert main(["ingest", "bar://x/y", "--out", str(tmp_path / "o"), "-q"]) == 2
     assert not list(tmp_path.glob("*:*")) and not (tmp_path / "foo:").exists()
     with pytest.raises(UnsupportedURL):

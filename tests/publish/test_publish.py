@@ -198,10 +198,10 @@ def test_contact_sheet_where_previews_exist(curated_small, tmp_path):
     shutil.copy(cur / "report" / "joints.png", cur / "report" / "contact_sheet.png")  # stands in for a render
     publish(cur, tmp_path / "pub")
     _, body = _card(tmp_path / "pub")
-    assert "## Contact sheet" in body and "(images/contact_sheet.png)" in body
+    assert "## Contact sheet" in body.splitlines() and "(images/contact_sheet.png)" in body
     assert (tmp_path / "pub" / "images" / "contact_sheet.png").is_file()
     _, plain = _card(publish(curated_small, tmp_path / "pub2").out)
-    assert "## Contact sheet" not in plain
+    assert "## Contact sheet" not in plain.splitlines()
 
 
 def test_assets_configuration_makes_characters(curated_small, tmp_path):
