@@ -2,8 +2,8 @@
 
 The native readers resolve every reference through :func:`mobjaverse.readers.base.safe_join` as they read.
 Blender's importers open what a file names on their own, so the Blender path checks first: a glTF/GLB
-buffer or image URI that leads outside the file's folder refuses the file (``uri_escape``) before Blender
-starts on it. What only Blender can see (a ``.blend`` file's linked libraries, FBX external textures) is
+buffer or image URI, or an OBJ material library or texture map, that leads outside the file's folder
+refuses the file (``uri_escape``) before Blender starts on it. What only Blender can see (a ``.blend`` file's linked libraries, FBX external textures) is
 checked after import, in :mod:`mobjaverse.readers.blender.convert`.
 """
 
@@ -13,9 +13,39 @@ from pathlib import Path
 
 from .base import DEFAULT_LIMITS, Limits, safe_join
 
+#: OBJ and MTL statements that name another file (the material library, texture maps)
+_OBJ_REFS = ("mtllib",)
+_MTL_REFS = ("map_ka", "map_kd", "map_ks", "map_ns", "map_d", "map_bump", "bump", "disp", "decal", "refl",
+             "map_pr", "map_pm", "map_ps", "map_ke", "norm")  # fmt: skip
+
+
+def _obj_references(path: Path, limits: Limits) -> None:
+    """OBJ: every ``mtllib`` and every texture its material libraries name stay inside the folder."""
+    from .base import check_file
+
+    def named(file: Path, keys) -> list[str]:
+        check_file(file, limits)
+        out = []
+        with open(file, "rb") as f:
+            for raw in f:
+                words = raw.decode("utf-8", "replace").strip().split()
+                if words and words[0].lower() in keys and len(words) > 1:
+                    out.append(words[-1] if words[0].lower() != "mtllib" else " ".join(words[1:]))
+        return out
+
+    for lib in named(path, _OBJ_REFS):
+        mtl = safe_join(path.parent, lib, path)
+        if mtl.is_file():
+            for tex in named(mtl, _MTL_REFS):
+                safe_join(path.parent, tex.replace("\\", "/"), path)
+
 
 def check_references(path: Path, limits: Limits = DEFAULT_LIMITS) -> None:
-    """Raise ``uri_escape`` when a reference of ``path`` (glTF/GLB buffers and images) leaves its folder."""
+    """Raise ``uri_escape`` when a reference of ``path`` (glTF/GLB buffers and images, OBJ material libraries
+    and their textures) leaves its folder."""
+    if path.suffix.lower() == ".obj":
+        _obj_references(path, limits)
+        return
     if path.suffix.lower() not in (".gltf", ".glb"):
         return
     from .gltf_io import load_document

@@ -94,3 +94,19 @@ def test_fbx_texture_paths_outside_the_folder_are_never_opened(tmp_path):
     assert p.returncode == 0, p.stderr[-2000:]
     lines = {ln.split()[0]: ln.split()[1:] for ln in p.stdout.splitlines() if ln.startswith(("OUTSIDE", "INSIDE"))}
     assert lines["OUTSIDE"][-1] == "True" and lines["INSIDE"][1:] == ["3", "4"]
+
+
+@pytest.mark.parametrize("mtllib,texture,escapes", [("a.mtl", "skin.png", False), ("../a.mtl", "skin.png", True),
+                                                    ("a.mtl", "/etc/hostname", True), ("a.mtl", "..\\\\x.png", True)])
+def test_obj_material_libraries_and_textures_stay_inside(tmp_path, mtllib, texture, escapes):
+    folder = tmp_path / "in"
+    folder.mkdir()
+    (folder / "m.obj").write_text(f"mtllib {mtllib}\nv 0 0 0\nv 1 0 0\nv 0 1 0\nusemtl m\nf 1 2 3\n")
+    mtl = (folder / mtllib).resolve()
+    mtl.write_text(f"newmtl m\nKd 1 1 1\nmap_Kd {texture}\n")
+    if escapes:
+        with pytest.raises(IngestError) as e:
+            check_references(folder / "m.obj")
+        assert e.value.reason == "uri_escape"
+    else:
+        check_references(folder / "m.obj")
