@@ -3,8 +3,9 @@
 The native readers resolve every reference through :func:`mobjaverse.readers.base.safe_join` as they read.
 Blender's importers open what a file names on their own, so the Blender path checks first: a glTF/GLB
 buffer or image URI, or an OBJ material library or texture map, that leads outside the file's folder
-refuses the file (``uri_escape``) before Blender starts on it. What only Blender can see (a ``.blend`` file's linked libraries, FBX external textures) is
-checked after import, in :mod:`mobjaverse.readers.blender.convert`.
+refuses the file (``uri_escape``) before Blender starts on it. What only Blender can see (a ``.blend``
+file's linked libraries, FBX external textures) is checked after import, in
+:mod:`mobjaverse.readers.blender.convert`.
 """
 
 from __future__ import annotations
