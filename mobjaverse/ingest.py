@@ -76,9 +76,11 @@ class IngestOptions:
     units: tuple[tuple[str, str], ...] = ()  # (pattern, unit) overrides, see mobjaverse.units
     #: seconds a native reader may spend on one file (0: no limit); past it the file fails as ``timeout``
     native_timeout_s: float = 300.0
-    #: memory a native reader's worker process may add, in MB (0: no limit); past it the file fails as
-    #: ``out_of_memory`` (an address-space limit on pool and isolated workers; never on the driver itself)
-    native_memory_mb: int = 4096
+    #: memory a native reader's worker process may add, in MB (0: no limit, the default); past it the file fails
+    #: as ``out_of_memory``. It is an address-space limit on pool and isolated workers (never the driver), so it
+    #: is opt-in: C++ libraries that reserve address space for threads and arenas (pyarrow with s3fs was seen
+    #: aborting under a 4 GB cap) can fail under it; the readers' own size estimates (``Limits``) are the default
+    native_memory_mb: int = 0
 
 
 @dataclass
