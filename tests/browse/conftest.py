@@ -11,12 +11,9 @@ import pytest
 from mobjaverse import records, synthetic
 from mobjaverse.render.output import clip_folder
 from mobjaverse.shards import ShardWriter, write_table
+from tests.browser_helpers import launch_chromium
+from tests.browser_helpers import output_dir as browser_output_dir
 
-ROOT = Path(__file__).resolve().parents[2]
-CHROMIUM = "/usr/bin/chromium"
-# headless Chromium draws WebGL in software (SwiftShader) where no GPU is visible
-CHROMIUM_ARGS = ["--use-gl=angle", "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--no-sandbox",
-                 "--disable-dev-shm-usage"]  # fmt: skip
 HOSTILE_NAME = '<script>window.PWNED=1</script><img src=x onerror="window.PWNED=2">"\'&'
 # (joints, category, split) of each clip; clip 0 carries the hostile name
 PLAN = [(8, "biped", "train"), (12, "biped", "train"), (20, "quadruped", "val_seen"), (12, "bird", "val_unseen"),
@@ -71,24 +68,10 @@ def browse_dataset(tmp_path) -> tuple[Path, list[str]]:
 @pytest.fixture(scope="session")
 def output_dir() -> Path:
     """Screenshots for a person to look at: ``test-output/browse/`` (ignored by git)."""
-    d = ROOT / "test-output" / "browse"
-    d.mkdir(parents=True, exist_ok=True)
-    return d
+    return browser_output_dir("browse")
 
 
 @pytest.fixture(scope="module")
 def browser():
     """Debian's chromium driven by Playwright (its own browser download is never used)."""
-    sync_api = pytest.importorskip("playwright.sync_api", reason="needs playwright (pip install playwright)")
-    if not os.path.exists(CHROMIUM):
-        pytest.skip(f"needs Debian's chromium at {CHROMIUM} (make install, as root, installs it)")
-    from mobjaverse.viewer import bundle_path
-
-    try:
-        bundle_path()
-    except FileNotFoundError as e:
-        pytest.skip(str(e))
-    with sync_api.sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS, headless=True)
-        yield b
-        b.close()
+    yield from launch_chromium()

@@ -14,20 +14,16 @@ from pathlib import Path
 import pytest
 
 from pipelines.fixtures import make_dataset
+from tests.browser_helpers import launch_chromium
+from tests.browser_helpers import output_dir as browser_output_dir
 
 ROOT = Path(__file__).resolve().parents[3]
-CHROMIUM = "/usr/bin/chromium"
-# headless Chromium draws WebGL in software (SwiftShader) where no GPU is visible
-CHROMIUM_ARGS = ["--use-gl=angle", "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--no-sandbox",
-                 "--disable-dev-shm-usage"]  # fmt: skip
 
 
 @pytest.fixture(scope="session")
 def output_dir() -> Path:
     """Screenshots and figures for a person to look at: ``test-output/review/`` (ignored by git)."""
-    d = ROOT / "test-output" / "review"
-    d.mkdir(parents=True, exist_ok=True)
-    return d
+    return browser_output_dir("review")
 
 
 @pytest.fixture
@@ -106,16 +102,4 @@ def server_factory(tmp_path):
 @pytest.fixture(scope="module")
 def browser():
     """Debian's chromium driven by Playwright (its own browser download is never used)."""
-    sync_api = pytest.importorskip("playwright.sync_api", reason="needs playwright (pip install playwright)")
-    if not os.path.exists(CHROMIUM):
-        pytest.skip(f"needs Debian's chromium at {CHROMIUM} (make install, as root, installs it)")
-    from mobjaverse.viewer import bundle_path
-
-    try:
-        bundle_path()
-    except FileNotFoundError as e:
-        pytest.skip(str(e))
-    with sync_api.sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS, headless=True)
-        yield b
-        b.close()
+    yield from launch_chromium()
