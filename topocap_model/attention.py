@@ -13,6 +13,15 @@ from einops import rearrange
 from torch import nn
 
 
+def xavier_linears(module: nn.Module) -> None:
+    """Xavier-uniform weights and zero biases for every ``nn.Linear`` in ``module`` (the models' base init)."""
+    for m in module.modules():
+        if isinstance(m, nn.Linear):
+            nn.init.xavier_uniform_(m.weight)
+            if m.bias is not None:
+                nn.init.zeros_(m.bias)
+
+
 class Attention(nn.Module):
     """Multi-head attention on ``F.scaled_dot_product_attention``; ``context=None`` means self-attention.
 

@@ -24,7 +24,7 @@ from torch import nn
 
 from . import kinematics as K
 from . import rotations as R
-from .attention import AttnBlock, FFBlock
+from .attention import AttnBlock, FFBlock, xavier_linears
 from .structure import log_bucket, normalisation, structural_features
 
 _IDENT_6D = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0)
@@ -189,11 +189,7 @@ class GraphCVAE(nn.Module):
         self.initialize_weights()
 
     def initialize_weights(self):
-        for m in self.modules():
-            if isinstance(m, nn.Linear):
-                nn.init.xavier_uniform_(m.weight)
-                if m.bias is not None:
-                    nn.init.zeros_(m.bias)
+        xavier_linears(self)
         # Zero heads: the decoder starts at the rest pose, z starts at the prior's mean with small variance.
         nn.init.zeros_(self.head.weight)
         nn.init.zeros_(self.head.bias)

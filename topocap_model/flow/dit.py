@@ -14,7 +14,7 @@ import torch
 from einops import rearrange, repeat
 from torch import nn
 
-from ..attention import MLP, Attention, AttnBlock
+from ..attention import MLP, Attention, AttnBlock, xavier_linears
 from .embed import TimeEmbedding, frame_positions, modulate, sinusoidal
 
 
@@ -69,11 +69,7 @@ class LatentDiT(nn.Module):
         self.initialize_weights()
 
     def initialize_weights(self):
-        for m in self.modules():
-            if isinstance(m, nn.Linear):
-                nn.init.xavier_uniform_(m.weight)
-                if m.bias is not None:
-                    nn.init.zeros_(m.bias)
+        xavier_linears(self)
         nn.init.normal_(self.t_embed.mlp[0].weight, std=0.02)
         nn.init.normal_(self.t_embed.mlp[2].weight, std=0.02)
         for blk in self.blocks:  # adaLN-Zero: every block starts as the identity
