@@ -221,6 +221,13 @@ def collate(items: Sequence[dict[str, Any]]) -> dict[str, Any]:
     return out
 
 
+def make_sampler(ds: Dataset, balanced: bool, seed: int, num_samples: int | None = None):
+    """The loaders' sampler: :class:`TopologyBalancedSampler` (every topology equally often) or a seeded shuffle."""
+    if balanced:
+        return TopologyBalancedSampler(ds, num_samples=num_samples, seed=seed)
+    return RandomSampler(ds, generator=torch.Generator().manual_seed(seed))
+
+
 def make_loader(root: str | os.PathLike, batch_size: int, window: int | None = 64, balanced: bool = True,
                 num_workers: int = 0, split: str | Sequence[str] | None = None, seed: int = 0,
                 num_samples: int | None = None, **dataset_kw) -> DataLoader:  # fmt: skip
@@ -241,9 +248,6 @@ def make_loader(root: str | os.PathLike, batch_size: int, window: int | None = 6
     ds = ClipWindowDataset(root, window=window, split=split, seed=seed, **dataset_kw)
     if len(ds) == 0:
         raise ValueError(f"{root}: no clips (split={split!r})")
-    if balanced:
-        sampler = TopologyBalancedSampler(ds, num_samples=num_samples, seed=seed)
-    else:
-        sampler = RandomSampler(ds, generator=torch.Generator().manual_seed(seed))
+    sampler = make_sampler(ds, balanced, seed, num_samples)
     return DataLoader(ds, batch_size=batch_size, sampler=sampler, num_workers=num_workers, collate_fn=collate,
                       persistent_workers=num_workers > 0, drop_last=False)  # fmt: skip

@@ -23,10 +23,10 @@ from typing import Any
 
 import numpy as np
 import torch
-from torch.utils.data import DataLoader, RandomSampler
+from torch.utils.data import DataLoader
 
 from mobjaverse.shards import ShardReader, shard_files
-from mobjaverse.torch_data import ClipWindowDataset, TopologyBalancedSampler, collate
+from mobjaverse.torch_data import ClipWindowDataset, collate, make_sampler
 
 log = logging.getLogger(__name__)
 
@@ -126,9 +126,6 @@ def make_video_loader(root, batch_size: int, window: int | None, image_size: int
                             seed=seed, min_frames=2)  # fmt: skip
     if len(ds) == 0:
         raise ValueError(f"{root}: no clips with a video (split={split!r})")
-    if balanced:
-        sampler = TopologyBalancedSampler(ds, num_samples=num_samples, seed=seed)
-    else:
-        sampler = RandomSampler(ds, generator=torch.Generator().manual_seed(seed))
+    sampler = make_sampler(ds, balanced, seed, num_samples)
     return DataLoader(ds, batch_size=batch_size, sampler=sampler, num_workers=num_workers, collate_fn=collate_video,
                       persistent_workers=num_workers > 0)  # fmt: skip
