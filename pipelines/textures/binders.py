@@ -23,13 +23,15 @@ import logging
 import os
 import time
 import urllib.error
-import urllib.request
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from mobjaverse.data import Asset
+
+from .. import http_post
+from ..http_post import json_headers
 
 log = logging.getLogger(__name__)
 
@@ -126,18 +128,12 @@ class HttpBinder(TextureBinder):
                 "mesh": {"vertices": _b64(mesh.vertices, "<f4"), "faces": _b64(mesh.faces, "<i4"),
                          "num_vertices": len(mesh.vertices), "num_faces": len(mesh.faces)},
                 "views": [base64.b64encode(_png(v)).decode("ascii") for v in views]}  # fmt: skip
-        headers = {"Content-Type": "application/json"}
-        if self.api_key:
-            headers["Authorization"] = f"Bearer {self.api_key}"
+        headers = json_headers(self.api_key)
         data = json.dumps(body).encode()
         last = ""
         for attempt in range(self.max_retries + 1):
             try:
-                req = urllib.request.Request(self.endpoint, data=data, headers=headers, method="POST")
-                with urllib.request.urlopen(req, timeout=self.timeout_s) as resp:
-                    payload = resp.read(MAX_REPLY_BYTES + 1)
-                if len(payload) > MAX_REPLY_BYTES:
-                    raise ValueError(f"reply larger than {MAX_REPLY_BYTES} bytes")
+                payload = http_post.post(self.endpoint, data, headers, self.timeout_s, MAX_REPLY_BYTES)
                 return self._parse(asset, json.loads(payload))
             except urllib.error.HTTPError as e:
                 last = f"HTTP {e.code}"

@@ -31,7 +31,6 @@ import random
 import threading
 import time
 import urllib.error
-import urllib.request
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 
@@ -39,6 +38,8 @@ import numpy as np
 
 from mobjaverse.render import contact_sheet
 
+from .. import http_post
+from ..http_post import ReplyTooLarge, json_headers
 from .answer import UNPARSEABLE, Unparseable, parse_answer
 from .judges import Judge, JudgeRequest, Verdict, load_prompt
 
@@ -129,19 +130,16 @@ class OpenAIJudge(Judge):
     def post(self, body: dict) -> str:
         """The assistant's text for one chat request, retrying transport failures (see the module docstring)."""
         data = json.dumps(body).encode()
-        headers = {"Content-Type": "application/json"}
-        if self.api_key:
-            headers["Authorization"] = f"Bearer {self.api_key}"
+        headers = json_headers(self.api_key)
         last = ""
         for attempt in range(self.max_retries + 1):
             self._reserve()
             retry_after = None
             try:
-                req = urllib.request.Request(self.url, data=data, headers=headers, method="POST")
-                with urllib.request.urlopen(req, timeout=self.timeout_s) as resp:
-                    payload = resp.read(MAX_REPLY_BYTES + 1)
-                if len(payload) > MAX_REPLY_BYTES:
-                    raise RequestFailed(f"reply larger than {MAX_REPLY_BYTES} bytes")
+                try:
+                    payload = http_post.post(self.url, data, headers, self.timeout_s, MAX_REPLY_BYTES)
+                except ReplyTooLarge as e:
+                    raise RequestFailed(str(e)) from None
                 try:
                     reply = json.loads(payload)
                     return reply["choices"][0]["message"]["content"] or ""
