@@ -7,6 +7,7 @@ with one clip in it. :func:`materialize` converts each shard once into an uncomp
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import logging
@@ -21,8 +22,6 @@ log = logging.getLogger(__name__)
 
 #: Target size of one record batch in the IPC cache (row groups are merged up to it).
 CACHE_BATCH_BYTES = 64 << 20
-
-
 
 
 def default_cache_dir(root: str | os.PathLike) -> Path:
@@ -127,13 +126,22 @@ def materialize(root: str | os.PathLike, table: str = "clips", cache_dir: str | 
 
 def _convert(shard: Path, target: Path, batch_bytes: int) -> None:
     tmp = target.with_name(f".{target.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
-    if isinstance(shard, Path):
-        pf = pq.ParquetFile(shard, memory_map=True, page_checksum_verification=True)
-    else:
-        from . import storage
+    with contextlib.ExitStack() as stack:
+        if isinstance(shard, Path):
+            pf = pq.ParquetFile(shard, memory_map=True, page_checksum_verification=True)
+        else:
+            from . import storage
 
-        fs, path = storage.filesystem(shard)
-        pf = pq.ParquetFile(fs.open(path, "rb"), page_checksum_verification=True)
+            # read in this thread and closed here: Arrow's threads never hold the Python file (see
+            # shards.read_remote_table)
+            fs, path = storage.filesystem(shard)
+            pf = pq.ParquetFile(stack.enter_context(fs.open(path, "rb")), page_checksum_verification=True)
+        stack.enter_context(pf)
+        _convert_file(pf, shard, target, tmp, batch_bytes)
+    log.debug("materialised %s -> %s", shard, target)
+
+
+def _convert_file(pf: pq.ParquetFile, shard, target: Path, tmp: Path, batch_bytes: int) -> None:
     stamp = _source_stamp(shard)
     schema = pf.schema_arrow
     try:
@@ -155,7 +163,6 @@ def _convert(shard: Path, target: Path, batch_bytes: int) -> None:
     finally:
         tmp.unlink(missing_ok=True)
         tmp.with_name(tmp.name + ".json").unlink(missing_ok=True)
-    log.debug("materialised %s -> %s", shard, target)
 
 
 def _write_merged(w: pa.ipc.RecordBatchFileWriter, tables: list[pa.Table], schema: pa.Schema) -> None:

@@ -34,6 +34,7 @@ from .tasks.atomic import commit, tmp_name
 
 log = logging.getLogger(__name__)
 
+
 class ShardError(OSError):
     """A shard that cannot be read (truncated, zeroed, a page whose checksum fails): names the file and why."""
 
@@ -228,8 +229,9 @@ class _Columns:
                 # read-only: rows share the decoded group with every other reader of it
                 mv = memoryview(data).toreadonly() if data is not None else memoryview(b"")
                 self.cols.append((name, _BIN if pa.types.is_binary(typ) else _STR, offsets, mv, nulls))
-            elif pa.types.is_list(typ) and (pa.types.is_integer(typ.value_type)
-                                            or pa.types.is_floating(typ.value_type)):
+            elif pa.types.is_list(typ) and (
+                pa.types.is_integer(typ.value_type) or pa.types.is_floating(typ.value_type)
+            ):
                 offsets = _offsets(arr)
                 values = arr.values.to_numpy(zero_copy_only=arr.values.null_count == 0)
                 values.flags.writeable = False
@@ -512,12 +514,23 @@ def read_columns(root: str | os.PathLike, table: str, columns: list[str]) -> pa.
         if isinstance(f, Path):
             parts.append(pq.read_table(f, columns=columns))
         else:
-            fs, path = storage.filesystem(f)
-            with fs.open(path, "rb") as fh:
-                parts.append(pq.read_table(fh, columns=columns))
+            parts.append(read_remote_table(f, columns))
     if not parts:
         return SCHEMAS[table].empty_table().select(columns)
     return pa.concat_tables(parts)
+
+
+def read_remote_table(url: str, columns: list[str] | None = None) -> pa.Table:
+    """One remote Parquet file read in the calling thread.
+
+    An fsspec file handed to pyarrow's threaded readers (``pq.read_table``) is read from, and at last released
+    by, Arrow's own threads; one that still holds it when the interpreter exits is stopped inside C++ and the
+    process aborts ("terminate called without an active exception"). Reading without threads keeps every call
+    into Python on this thread, and the file is closed before returning.
+    """
+    fs, path = storage.filesystem(url)
+    with fs.open(path, "rb") as fh, pq.ParquetFile(fh, pre_buffer=False) as pf:
+        return pf.read(columns=columns, use_threads=False)
 
 
 def write_table(root: str | os.PathLike, table: str, rows: Iterable[dict[str, Any]], **kw) -> list[Path]:

@@ -19,6 +19,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from .. import storage
+from ..shards import read_remote_table
 from ..tasks.atomic import write_bytes_atomic
 
 MANIFEST_SCHEMA = pa.schema([
@@ -55,9 +56,7 @@ def read_manifest(path: str | os.PathLike) -> list[dict[str, Any]]:
         if isinstance(loc, Path):
             table = pq.read_table(loc)
         else:
-            r = storage.Remote.of(loc)
-            with r.fs.open(r.path, "rb") as f:
-                table = pq.read_table(f)
+            table = read_remote_table(loc)
     except (OSError, pa.ArrowInvalid) as e:
         raise ValueError(f"{path}: not a readable manifest ({e})") from None
     if "path" not in table.column_names:
