@@ -12,7 +12,6 @@ a zero count or false flag ``False``, none ``None`` (unknown: most FBX and GLB f
 
 from __future__ import annotations
 
-import io
 import json
 import logging
 import os
@@ -47,9 +46,9 @@ def read_annotations(location: str | os.PathLike) -> pa.Table:
         data = loc.read_bytes()
     try:
         if name.endswith((".csv", ".csv.gz")):
-            table = pcsv.read_csv(io.BytesIO(data))
+            table = pcsv.read_csv(pa.BufferReader(data))
         else:
-            table = pq.read_table(io.BytesIO(data))
+            table = pq.read_table(pa.BufferReader(data))  # Arrow's own buffer: no Python file
     except pa.ArrowInvalid as e:
         raise ValueError(f"{location}: not a readable annotation table ({e})") from None
     missing = [c for c in REQUIRED if c not in table.column_names]

@@ -129,3 +129,36 @@ def test_unknown_scheme_is_an_error_not_a_folder(tmp_path, monkeypatch, capsys):
     assert local_path("file:///a/b%20c") == Path("/a/b c")
     with pytest.raises(UnsupportedURL, match="local path"):
         local_path("file://otherhost/x")
+
+
+_READ_AND_EXIT = """
+import sys
+from mobjaverse.shards import read_remote_table
+for url in sys.argv[1:]:
+    assert read_remote_table(url, ["a"]).num_rows == 200_000
+"""
+
+
+def test_remote_reads_never_abort_the_process_at_exit(tmp_path, s3):
+    """An fsspec file given to pyarrow's threaded reader aborted about one process in six at exit ("terminate
+    called without an active exception", the CI failure of an S3 ingest); remote tables are read in the calling
+    thread, so a process that read them ends cleanly, every time."""
+    import numpy as np
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    urls = []
+    for i in range(6):
+        path = tmp_path / f"f{i}.parquet"
+        pq.write_table(pa.table({"a": np.arange(200_000), "b": np.random.rand(200_000)}), path, row_group_size=20_000)
+        s3.put(str(path), f"mjv-in/abort/f{i}.parquet")
+        urls.append(f"s3://mjv-in/abort/f{i}.parquet")
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    procs = []
+    for _ in range(12):  # before the fix, all 12 ending cleanly had a chance of about 1 in 9
+        procs.append(subprocess.Popen([sys.executable, "-c", _READ_AND_EXIT, *urls], env=env, stderr=subprocess.PIPE))
+        if len(procs) % 3 == 0:
+            for p in procs[-3:]:
+                p.wait(timeout=120)
+    codes = [p.wait(timeout=120) for p in procs]
+    assert codes == [0] * 12, [p.stderr.read().decode()[-300:] for p in procs if p.returncode]
