@@ -3,8 +3,9 @@
 The native readers resolve every reference through :func:`mobjaverse.readers.base.safe_join` as they read.
 Blender's importers open what a file names on their own, so the Blender path checks first: a glTF/GLB
 buffer or image URI, or an OBJ material library or texture map, that leads outside the file's folder
-refuses the file (``uri_escape``) before Blender starts on it. What only Blender can see (a ``.blend``
-file's linked libraries, FBX external textures) is checked after import, in
+refuses the file (``uri_escape``) before Blender starts on it; so does a ``.blend`` file's linked library
+outside its folder (:func:`mobjaverse.readers.blend_file.check_libraries`, called by the Blender pool). What only
+Blender can see (FBX external textures, the libraries Blender reports having linked) is checked after import, in
 :mod:`mobjaverse.readers.blender.convert`.
 """
 

@@ -23,6 +23,7 @@ import numpy as np
 
 from ..readers.gltf_fixtures import FLOAT, GltfBuilder, quat_xyzw, skinned_chain, two_bone
 from ..readers.npz_fixtures import npz_arrays
+from .blend_fixtures import classic_blend
 
 CANARY = "canary.bin"
 #: the canary's bytes: float32 values no real asset holds, so a leak shows in any float table too
@@ -529,10 +530,66 @@ def _(f):
     return f / "a.fbx"
 
 
-@case("blend_garbage", "blend", "unsupported_format", "parse_error", "import_failed", blender=True)
+@case("blend_garbage", "blend", "unsupported_format", "parse_error", "truncated", "import_failed", blender=True)
 def _(f):
     (f / "a.blend").write_bytes(b"BLENDER-v300" + os.urandom(2048))
     return f / "a.blend"
+
+
+# .blend containers, refused by the main process's container check before any Blender worker starts
+def _blend(f: Path, data: bytes) -> Path:
+    (f / "a.blend").write_bytes(data)
+    return f / "a.blend"
+
+
+for _label, _lib in {"dotdot": f"//../{CANARY}", "backslash": f"//..\\{CANARY}", "absolute": None}.items():
+    case(f"blend_library_{_label}", "blend", "uri_escape", blender=True)(
+        lambda f, lib=_lib: _blend(f, classic_blend([lib or str(canary_of(f))]))
+    )
+
+
+@case("blend_library_gzip_big_endian_32bit", "blend", "uri_escape", blender=True)
+def _(f):
+    import gzip
+
+    return _blend(f, gzip.compress(classic_blend([f"//../{CANARY}"], pointer_size=4, little=False)))
+
+
+@case("blend_library_symlink_inside", "blend", "uri_escape", blender=True)
+def _(f):
+    (f / "lib.blend").symlink_to(canary_of(f))
+    return _blend(f, classic_blend(["//lib.blend"]))
+
+
+@case("blend_library_nested", "blend", "uri_escape", blender=True)
+def _(f):
+    (f / "lib.blend").write_bytes(classic_blend([f"//../{CANARY}"]))
+    return _blend(f, classic_blend(["//lib.blend"]))
+
+
+@case("blend_truncated", "blend", "truncated", blender=True)
+def _(f):
+    good = classic_blend(["//lib.blend"])
+    return _blend(f, good[: len(good) - 100])
+
+
+@case("blend_oversized_block", "blend", "truncated", blender=True)
+def _(f):
+    data = bytearray(classic_blend([]))
+    struct.pack_into("<i", data, 16, 0x7FFF_FFFF)
+    return _blend(f, bytes(data))
+
+
+@case("blend_zstd_garbage", "blend", "parse_error", "truncated", blender=True)
+def _(f):
+    return _blend(f, b"\x28\xb5\x2f\xfd" + os.urandom(1024))
+
+
+@case("blend_library_struct_mismatch", "blend", "parse_error", blender=True)
+def _(f):
+    data = bytearray(classic_blend([f"//../{CANARY}"]))
+    struct.pack_into("<i", data, data.index(b"LI\0\0") + 16, 9)  # the LI block names a struct that is not there
+    return _blend(f, bytes(data))
 
 
 def cases(include_blender: bool = True) -> list[Case]:

@@ -8,22 +8,12 @@ import pytest
 
 from mobjaverse import kinematics
 from mobjaverse.readers.base import IngestError
-from mobjaverse.readers.blender import BlenderPool
 from tests.conftest import asset
-from tests.readers.blender_helpers import build_scenes, ingest, needs_blender
+from tests.readers.blender_helpers import ingest, needs_blender
 
 pytestmark = needs_blender
 
 
-@pytest.fixture(scope="module")
-def pool(tmp_path_factory):
-    with BlenderPool(workers=2, timeout_s=120, log_dir=tmp_path_factory.mktemp("blender_logs")) as p:
-        yield p
-
-
-@pytest.fixture(scope="module")
-def scenes(tmp_path_factory):
-    return build_scenes(tmp_path_factory.mktemp("blender_scenes"))
 
 
 def _obj_vertices(path) -> np.ndarray:

@@ -27,7 +27,7 @@ from ... import kinematics, quat
 from ...data import Asset, Clip, InvalidData, Mesh, Motion, Provenance, ReadResult, Skeleton, Skin, TextureRef
 from ...quat import Z_UP_TO_Y_UP
 from ..base import DEFAULT_LIMITS, IngestError, Limits, asset_id, clip_id, safe_join
-from ..references import outside
+from ..blend_file import escaping_libraries
 from .clip_rules import gltf_clip_groups, gltf_joint_names
 from .conventions import Convention, bvh_convention, gltf_convention
 from .keys import slerp_between_keys
@@ -250,8 +250,8 @@ def convert(arrays: dict, meta: dict, source: str | os.PathLike, sha256: str, fp
     """
     source = Path(source)
     fmt = source.suffix.lower().lstrip(".")
-    escaping = outside(meta.get("libraries") or [], source.parent)
-    if escaping:  # Blender linked them in; none of their data may reach a table
+    escaping = escaping_libraries(meta.get("libraries") or [], source.parent)
+    if escaping:  # Blender linked them in (the check before load missed them); none of their data may reach a table
         raise IngestError("uri_escape", f"the file links libraries outside its folder: {escaping}", source)
     warnings = list(meta.get("warnings", []))
     result = ReadResult(warnings=warnings)

@@ -29,6 +29,7 @@ import psutil
 
 from ...data import ReadResult
 from ..base import DEFAULT_LIMITS, IngestError, Limits, check_file, sha256_file
+from ..blend_file import check_libraries
 from ..references import check_references
 from .convert import convert, load_output
 
@@ -228,6 +229,8 @@ class BlenderPool:
         """Run one file through the worker in ``slot``; raises IngestError for any failure."""
         check_file(path, limits)
         check_references(path, limits)  # before Blender's importer follows them on its own
+        # a .blend's linked libraries: Blender opens them as it loads the file, so they are checked here first
+        libraries = check_libraries(path, limits) if path.suffix.lower() == ".blend" else None
         sha = sha256_file(path)
         seq = next(self._seq)
         log_path = self.log_dir / f"{seq:06d}_{path.name}.log"
@@ -269,7 +272,10 @@ class BlenderPool:
         finally:
             out.unlink(missing_ok=True)
         try:
-            return convert(arrays, meta, path, sha, fps, limits)
+            result = convert(arrays, meta, path, sha, fps, limits)
+            if libraries is not None:
+                result.warnings.extend(libraries.warnings())
+            return result
         except IngestError as e:
             raise _error(e.reason, e.message, path, log_path) from None
         except (KeyError, TypeError, ValueError, IndexError) as e:
