@@ -1,5 +1,6 @@
 """The Blender path opens nothing outside the input: references are checked before Blender's importers see
-the file (glTF/GLB URIs), and what Blender linked in on its own (.blend libraries) refuses the file after."""
+the file (glTF/GLB URIs, .blend libraries: see also test_blend_file.py), and what Blender linked in on its own
+refuses the file after."""
 
 from __future__ import annotations
 
@@ -49,11 +50,19 @@ def test_linked_libraries_outside_the_folder_refuse_the_file(tmp_path):
     assert outside(["//libs/chars.blend", str(folder / "libs" / "x.blend")], folder) == []
     bad = ["//../secret.blend", "/etc/passwd.blend"]
     assert outside(bad, folder) == bad
-    meta = {"libraries": ["//../secret.blend"], "rigs": [], "scene_fps": 24.0, "warnings": []}
+    # after load (what Blender reports having linked): one outside the folder that exists refuses the file,
+    # with a backslash too (Blender makes it a separator); one that does not exist gave Blender nothing to open
+    (tmp_path / "secret.blend").write_bytes(b"BLENDER-v300")
+    for libs in (["//../secret.blend"], ["//..\\secret.blend"]):
+        meta = {"libraries": libs, "rigs": [], "scene_fps": 24.0, "warnings": []}
+        with pytest.raises(IngestError) as e:
+            convert({}, meta, folder / "scene.blend", "0" * 64, 30.0)
+        assert e.value.reason == "uri_escape" and "secret.blend" in e.value.message
+        assert Path(folder / "scene.blend").name in str(e.value)
+    meta = {"libraries": ["//../gone.blend"], "rigs": [], "scene_fps": 24.0, "warnings": []}
     with pytest.raises(IngestError) as e:
         convert({}, meta, folder / "scene.blend", "0" * 64, 30.0)
-    assert e.value.reason == "uri_escape" and "secret.blend" in e.value.message
-    assert Path(folder / "scene.blend").name in str(e.value)
+    assert e.value.reason == "no_animation"
 
 
 PROBE = """
