@@ -12,13 +12,10 @@ One bad file gives one failure row, never a stopped run.
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import json
 import logging
 import os
-import signal
-import threading
 from collections import Counter
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
@@ -57,6 +54,7 @@ from .tasks import (
 from .tasks.atomic import remove_stale_tmp
 from .tasks.remote import RemoteMirror
 from .tasks.stage import is_done, run_stage
+from .tasks.watchdog import MemoryLimitExceeded, ReadTimeout, guard, reason_for_exit
 from .units import unit_override
 
 log = logging.getLogger(__name__)
@@ -74,13 +72,14 @@ class IngestOptions:
     blender_timeout_s: float = 300.0
     blender_memory_mb: int = 4096
     units: tuple[tuple[str, str], ...] = ()  # (pattern, unit) overrides, see mobjaverse.units
-    #: seconds a native reader may spend on one file (0: no limit); past it the file fails as ``timeout``
+    #: seconds a native reader may spend on one file (0: no limit); past it the file fails as ``timeout``. In any
+    #: thread: SIGALRM in a process's main thread, the watchdog of :mod:`mobjaverse.tasks.watchdog` elsewhere
+    #: (dask's worker threads)
     native_timeout_s: float = 300.0
-    #: memory a native reader's worker process may add, in MB (0: no limit, the default); past it the file fails
-    #: as ``out_of_memory``. It is an address-space limit on pool and isolated workers (never the driver), so it
-    #: is opt-in: C++ libraries that reserve address space for threads and arenas (pyarrow with s3fs was seen
-    #: aborting under a 4 GB cap) can fail under it; the readers' own size estimates (``Limits``) are the default
-    native_memory_mb: int = 0
+    #: resident memory a native reader may add to its process while it reads one file, in MB (0: no limit); past
+    #: it the file fails as ``out_of_memory``. A resident-set watchdog, not an address-space cap, so it is on by
+    #: default without failing libraries that reserve address space (pyarrow, s3fs, torch); see docs/security.md
+    native_memory_mb: int = 4096
 
 
 @dataclass
@@ -268,11 +267,13 @@ def _read_one(path: Path | str, options: IngestOptions) -> ReadResult | BaseExce
     try:
         unit = unit_override(path, options.units) if options.engine != "blender" else None
         extra = {} if unit is None else {"units": unit}
-        _cap_memory(options.native_memory_mb)
-        with time_limit(options.native_timeout_s):
+        with guard(options.native_timeout_s, options.native_memory_mb, label=str(path)):
             return read_file(path, fps=options.fps, engine=options.engine, limits=options.limits, **extra)
     except ReadTimeout:
         return IngestError("timeout", f"the reader took longer than {options.native_timeout_s:g} s", path)
+    except MemoryLimitExceeded:
+        return IngestError("out_of_memory", f"the reader grew its process by more than {options.native_memory_mb} "
+                           "MB", path)  # fmt: skip
     except (IngestError, InvalidData) as e:
         return e
     except MemoryError:
@@ -282,46 +283,10 @@ def _read_one(path: Path | str, options: IngestOptions) -> ReadResult | BaseExce
         return IngestError("reader_error", f"{type(e).__name__}: {e}", path)
 
 
-_MEMORY_CAP: list[int] = []  # the cap this worker process set, once
-
-
-def _cap_memory(mb: int) -> None:
-    """Limit this worker process's address space to what it uses now plus ``mb`` (once per process)."""
-    import multiprocessing
-    import resource
-
-    if mb <= 0 or _MEMORY_CAP or multiprocessing.parent_process() is None:
-        return
-    import psutil
-
-    limit = psutil.Process().memory_info().vms + (mb << 20)
-    _, hard = resource.getrlimit(resource.RLIMIT_AS)
-    resource.setrlimit(resource.RLIMIT_AS, (limit if hard == resource.RLIM_INFINITY else min(limit, hard), hard))
-    _MEMORY_CAP.append(limit)
-
-
-class ReadTimeout(BaseException):
-    """Raised into a reader that ran past its time (a BaseException, so no reader's ``except Exception`` eats it)."""
-
-
-@contextlib.contextmanager
 def time_limit(seconds: float):
-    """Interrupt the block after ``seconds`` with :class:`ReadTimeout` (SIGALRM; in the main thread of a process,
-    as in the pool's and isolated workers; elsewhere, such as dask's worker threads, no limit applies)."""
-    if not seconds or seconds <= 0 or threading.current_thread() is not threading.main_thread():
-        yield
-        return
-
-    def fire(signum, frame):
-        raise ReadTimeout()
-
-    old = signal.signal(signal.SIGALRM, fire)
-    signal.setitimer(signal.ITIMER_REAL, seconds)
-    try:
-        yield
-    finally:
-        signal.setitimer(signal.ITIMER_REAL, 0)
-        signal.signal(signal.SIGALRM, old)
+    """Interrupt the block after ``seconds`` with :class:`ReadTimeout`, in any thread (see
+    :func:`mobjaverse.tasks.watchdog.guard`)."""
+    return guard(seconds)
 
 
 def _via_local_copy(url: str, read) -> ReadResult | BaseException:
@@ -362,8 +327,15 @@ def _with_source(result: ReadResult, source: str, info: dict | None = None) -> R
 def _read_isolated(path: Path, options: IngestOptions) -> ReadResult | BaseException:
     try:
         return call_isolated(_read_one, path, options)
-    except WorkerCrashed:
-        return IngestError("worker_crashed", "the reader process died on this file", path)
+    except WorkerCrashed as e:
+        reason = reason_for_exit(e.exitcode)
+        if reason == "out_of_memory":
+            return IngestError(reason, f"the reader grew its process by more than {options.native_memory_mb} MB and "
+                               "could not be interrupted; its process was ended", path)  # fmt: skip
+        if reason == "timeout":
+            return IngestError(reason, f"the reader took longer than {options.native_timeout_s:g} s and could not be "
+                               "interrupted; its process was ended", path)  # fmt: skip
+        return IngestError("worker_crashed", f"the reader process died on this file (exit code {e.exitcode})", path)
 
 
 def _with_input_roots(options: IngestOptions, paths: list, manifest) -> IngestOptions:

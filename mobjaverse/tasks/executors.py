@@ -132,12 +132,13 @@ class DaskExecutor(Executor):
     installed and the input and output folders on storage they share with the driver. Every worker gets
     :class:`~.worker.TaskWorkerPlugin` (dies with its parent, closes its resources on teardown). A task
     whose worker dies is retried by the scheduler; after its ``allowed-failures`` it comes back as a
-    final :class:`WorkerLost` and :func:`run_tasks` reruns it isolated.
+    final :class:`WorkerLost` and :func:`run_tasks` reruns it isolated. ``processes=False`` runs the local
+    cluster's workers as threads of the driver (tests, debugging: no crash isolation).
     """
 
     name = "dask"
 
-    def __init__(self, address: str = "local", workers: int = 2):
+    def __init__(self, address: str = "local", workers: int = 2, processes: bool = True):
         try:
             import dask
             from distributed import Client, LocalCluster
@@ -146,7 +147,9 @@ class DaskExecutor(Executor):
         dask.config.set({"distributed.scheduler.allowed-failures": 1})
         self.cluster = None
         if address == "local":
-            self.cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+            # worker processes talk over 127.0.0.1; worker threads in-process (inproc://, no socket at all)
+            where = {"host": "127.0.0.1"} if processes else {}
+            self.cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=processes, **where,
                                         dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR)  # fmt: skip
             self.client = Client(self.cluster)
         else:

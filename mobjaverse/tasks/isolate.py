@@ -10,17 +10,20 @@ from __future__ import annotations
 
 import multiprocessing
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
-from concurrent.futures.process import BrokenProcessPool
 from typing import Any
 
 from .worker import init_worker
 
 
 class WorkerCrashed(RuntimeError):
-    """The process running an item died (signal, ``os._exit``, out of memory)."""
+    """The process running an item died (signal, ``os._exit``, out of memory); ``exitcode`` is how it ended
+    (negative: the signal that killed it; see :func:`mobjaverse.tasks.watchdog.reason_for_exit`)."""
 
     reason = "worker_crashed"
+
+    def __init__(self, message: str, exitcode: int | None = None):
+        super().__init__(message)
+        self.exitcode = exitcode
 
 
 def _context():
@@ -29,13 +32,38 @@ def _context():
     return multiprocessing.get_context("fork" if "fork" in methods else "spawn")
 
 
+def _child(conn, parent_pid: int, fn: Callable[..., Any], args: tuple) -> None:
+    init_worker(parent_pid)
+    try:
+        out = (True, fn(*args))
+    except BaseException as e:  # noqa: BLE001  handed to the parent, which raises it
+        out = (False, e)
+    try:
+        conn.send(out)
+    except Exception as e:  # an unpicklable result or error
+        conn.send((False, RuntimeError(f"the isolated item's {'result' if out[0] else 'error'} could not be sent "
+                                       f"back: {type(e).__name__}: {e}")))  # fmt: skip
+    conn.close()
+
+
 def call_isolated(fn: Callable[..., Any], *args: Any) -> Any:
-    """``fn(*args)`` in a fresh child process; raises :class:`WorkerCrashed` when that process dies."""
+    """``fn(*args)`` in a fresh child process; raises :class:`WorkerCrashed` (with the child's exit code) when
+    that process dies, and what ``fn`` raised when it raised."""
     import os
 
-    with ProcessPoolExecutor(max_workers=1, mp_context=_context(), initializer=init_worker,
-                             initargs=(os.getpid(),)) as one:  # fmt: skip
-        try:
-            return one.submit(fn, *args).result()
-        except BrokenProcessPool:
-            raise WorkerCrashed("the process running this item died") from None
+    ctx = _context()
+    recv, send = ctx.Pipe(duplex=False)
+    proc = ctx.Process(target=_child, args=(send, os.getpid(), fn, args), name="isolated-item")
+    proc.start()
+    send.close()
+    try:
+        ok, value = recv.recv()
+    except (EOFError, OSError):
+        proc.join()
+        raise WorkerCrashed(f"the process running this item died (exit code {proc.exitcode})", proc.exitcode) from None
+    finally:
+        recv.close()
+    proc.join()
+    if ok:
+        return value
+    raise value

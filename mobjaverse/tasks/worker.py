@@ -21,6 +21,8 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+from . import watchdog
+
 log = logging.getLogger(__name__)
 
 PR_SET_PDEATHSIG = 1
@@ -54,6 +56,7 @@ def die_with_parent(parent_pid: int | None = None) -> None:
 def init_worker(parent_pid: int | None = None, log_level: int = logging.WARNING) -> None:
     """The initialiser of a local pool worker (and the set-up of a dask worker)."""
     die_with_parent(parent_pid)
+    watchdog.allow_exit()  # an item stuck past its limits may end this process (the driver maps the exit code)
     logging.getLogger().setLevel(log_level)
     logging.getLogger("pygltflib").setLevel(logging.ERROR)
     global _finaliser_registered
@@ -107,8 +110,13 @@ class TaskWorkerPlugin:
 
     name = "mobjaverse-tasks"
 
+    def __init__(self):
+        self.driver_pid = os.getpid()  # made in the driver, unpickled in each worker
+
     def setup(self, worker=None) -> None:
-        die_with_parent()
+        if os.getpid() != self.driver_pid:  # a worker process (not a worker thread of the driver's own cluster)
+            die_with_parent()
+            watchdog.allow_exit()
         logging.getLogger("pygltflib").setLevel(logging.ERROR)
 
     def teardown(self, worker=None) -> None:

@@ -23,6 +23,24 @@ def read_fake(path: Path, *, fps: float = 30.0, limits=None, **_) -> ReadResult:
     if spec.get("hog"):
         hog = bytearray(spec["hog"] << 20)  # a reader asking for far more memory than the file is worth
         del hog
+    if spec.get("grow"):  # a reader allocating without bound, 16 MB at a time (each page touched)
+        import numpy as np
+
+        held = []
+        while True:
+            held.append(np.ones(2 << 20))
+    if spec.get("hold"):  # one allocation of ``hold`` MB, then a long C call no exception can interrupt
+        import time
+
+        import numpy as np
+
+        held = np.ones(spec["hold"] << 17)
+        time.sleep(600)
+        del held
+    if spec.get("sleep"):  # a long C call holding nothing
+        import time
+
+        time.sleep(spec["sleep"])
     if spec.get("hang"):
         while True:  # a reader stuck in Python code (a quadratic walk, a loop a hostile file makes endless)
             pass

@@ -1,0 +1,209 @@
+"""Per-item time and memory limits that work in any thread: the pool's workers, dask's worker threads, the driver.
+
+:func:`guard` wraps one item's work (one file read). Two mechanisms stop an item that runs past its limits:
+
+* **time**: in a process's main thread, SIGALRM raises :class:`ReadTimeout` at the deadline (as before); in
+  any other thread (dask.distributed runs tasks in worker threads) a watchdog thread raises it into the
+  reading thread with ``PyThreadState_SetAsyncExc``, and again every second while the item keeps running.
+* **memory**: the watchdog samples the process's resident set every :data:`POLL_S` seconds; once it has grown
+  by more than the item's allowance since the item started, :class:`MemoryLimitExceeded` is raised into the
+  item's thread. Resident memory is what the machine pays, unlike an address-space cap (``RLIMIT_AS`` or
+  ``RLIMIT_DATA``), which counts what allocators and thread stacks merely reserve (see docs/security.md).
+
+Both exceptions land at the item's next Python bytecode: a pure-Python or numpy reader stops within a poll.
+A single long C call (one giant allocation being filled, a blocking system call, a C++ parser) cannot be
+interrupted that way. For that case, a process that may be sacrificed (a pool or isolated worker, a dask
+worker process: :func:`allow_exit`) exits with :data:`OOM_EXIT` or :data:`TIMEOUT_EXIT` once the item is
+:data:`GRACE_S` seconds past its limit; the driver maps those codes back to ``out_of_memory`` / ``timeout``
+for that item only (:func:`reason_for_exit`). The driver itself is never exited.
+
+Memory is per process: with several reading threads in one process (a dask worker with more than one
+thread, or ``processes=False``) the growth since an item started is charged to that item, so a neighbour's
+allocation may be blamed on it. One reader per process (the pool, dask's default here) is exact.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import logging
+import os
+import signal
+import threading
+import time
+from dataclasses import dataclass
+
+log = logging.getLogger(__name__)
+
+#: how often the watchdog samples the resident set while an item with a memory allowance runs
+POLL_S = 0.05
+#: seconds an item may run past a limit, after the exception was raised into it, before its process exits
+GRACE_S = 10.0
+#: exit codes of a worker process that ended itself over an item's limit
+OOM_EXIT = 86
+TIMEOUT_EXIT = 87
+
+
+class ReadTimeout(BaseException):
+    """Raised into an item that ran past its time (a BaseException, so no reader's ``except Exception`` eats it)."""
+
+
+class MemoryLimitExceeded(BaseException):
+    """Raised into an item whose process grew past the item's memory allowance."""
+
+
+def reason_for_exit(exitcode: int | None) -> str | None:
+    """The failure reason of an item whose worker ended with ``exitcode`` (None: a crash like any other)."""
+    return {OOM_EXIT: "out_of_memory", TIMEOUT_EXIT: "timeout"}.get(exitcode)
+
+
+_exit_allowed = False
+
+
+def allow_exit(allowed: bool = True) -> None:
+    """Let the watchdog end this process when an item cannot be interrupted (worker processes only)."""
+    global _exit_allowed
+    _exit_allowed = allowed
+
+
+def raise_in_thread(thread_id: int, exc: type[BaseException] | None) -> bool:
+    """Raise ``exc`` in the thread ``thread_id`` at its next bytecode (None clears one not yet raised)."""
+    n = ctypes.pythonapi.PyThreadState_SetAsyncExc(ctypes.c_ulong(thread_id),
+                                                   ctypes.py_object(exc) if exc is not None else None)  # fmt: skip
+    if n > 1:  # cannot happen for a valid id; undo rather than hit several threads
+        ctypes.pythonapi.PyThreadState_SetAsyncExc(ctypes.c_ulong(thread_id), None)
+        return False
+    return n == 1
+
+
+def _rss() -> int:
+    try:
+        with open("/proc/self/statm", "rb") as f:
+            return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+    except (OSError, ValueError, IndexError):
+        import psutil
+
+        return psutil.Process().memory_info().rss
+
+
+@dataclass
+class _Watch:
+    thread_id: int
+    label: str
+    deadline: float | None  # monotonic seconds, None: no time limit through the watchdog
+    seconds: float
+    rss_start: int
+    allowance: int  # bytes, 0: no memory limit
+    fired: float | None = None  # when an exception was last raised into the thread
+    over_since: float | None = None  # when the item first went past a limit
+    kind: str | None = None  # "timeout" or "memory"
+
+
+class _Watchdog:
+    """One daemon thread per process, watching every guarded item."""
+
+    def __init__(self):
+        self.lock = threading.Lock()
+        self.wake = threading.Condition(self.lock)
+        self.watches: dict[int, _Watch] = {}
+        self.ids = iter(range(1 << 62))
+        self.thread: threading.Thread | None = None
+
+    def add(self, w: _Watch) -> int:
+        with self.lock:
+            if self.thread is None or not self.thread.is_alive():
+                self.thread = threading.Thread(target=self._run, name="item-watchdog", daemon=True)
+                self.thread.start()
+            token = next(self.ids)
+            self.watches[token] = w
+            self.wake.notify()
+            return token
+
+    def remove(self, token: int) -> _Watch | None:
+        with self.lock:
+            w = self.watches.pop(token, None)
+            if w is not None and w.fired is not None:
+                raise_in_thread(w.thread_id, None)  # one raised but not landed yet must not escape the item
+            return w
+
+    def _run(self) -> None:
+        while True:
+            with self.lock:
+                if not self.watches:
+                    self.wake.wait(1.0)
+                    continue
+                now = time.monotonic()
+                wait = 1.0
+                rss = _rss() if any(w.allowance for w in self.watches.values()) else 0
+                for w in self.watches.values():
+                    self._check(w, now, rss)
+                    if w.allowance:
+                        wait = min(wait, POLL_S)
+                    if w.deadline is not None:
+                        wait = min(wait, max(w.deadline - now, 0.0) + 0.001 if w.fired is None else 1.0)
+                self.wake.wait(max(wait, 0.001))
+
+    def _check(self, w: _Watch, now: float, rss: int) -> None:
+        kind = None
+        if w.allowance and rss - w.rss_start > w.allowance:
+            kind = "memory"
+        elif w.deadline is not None and now >= w.deadline:
+            kind = "timeout"
+        if kind is None:
+            return
+        if w.over_since is None:
+            w.over_since, w.kind = now, kind
+            log.warning("%s: past its %s; stopping it", w.label,
+                        f"{w.allowance >> 20} MB memory allowance" if kind == "memory" else f"{w.seconds:g} s limit")
+        if w.fired is None or now - w.fired >= 1.0:  # again every second, in case a reader swallowed it
+            raise_in_thread(w.thread_id, MemoryLimitExceeded if w.kind == "memory" else ReadTimeout)
+            w.fired = now
+        if _exit_allowed and now - w.over_since > GRACE_S:
+            log.error("%s: still running %g s past its limit (a long C call?); ending this worker process",
+                      w.label, GRACE_S)  # fmt: skip
+            logging.shutdown()
+            os._exit(OOM_EXIT if w.kind == "memory" else TIMEOUT_EXIT)
+
+
+_watchdog = _Watchdog()
+
+
+def _after_fork() -> None:
+    """A forked child inherits no watchdog thread and perhaps a held lock: it starts from a fresh one."""
+    global _watchdog
+    _watchdog = _Watchdog()
+
+
+os.register_at_fork(after_in_child=_after_fork)
+
+
+@contextlib.contextmanager
+def guard(seconds: float = 0.0, memory_mb: int = 0, label: str = "item"):
+    """Run the block under a time limit (``seconds``, 0: none) and a resident-memory allowance (``memory_mb``
+    above the process's resident set at entry, 0: none); raises :class:`ReadTimeout` or
+    :class:`MemoryLimitExceeded` into the block past them."""
+    seconds = float(seconds or 0)
+    alarm = (seconds > 0 and threading.current_thread() is threading.main_thread()
+             and hasattr(signal, "setitimer") and signal.getsignal(signal.SIGALRM) in (signal.SIG_DFL, None,
+                                                                                         signal.SIG_IGN))  # fmt: skip
+    use_watch = (seconds > 0 and not alarm) or memory_mb > 0
+    token = None
+    if use_watch:
+        deadline = time.monotonic() + seconds if seconds > 0 and not alarm else None
+        token = _watchdog.add(_Watch(threading.get_ident(), label, deadline, seconds,
+                                     _rss() if memory_mb > 0 else 0, max(0, int(memory_mb)) << 20))  # fmt: skip
+    old = None
+    if alarm:
+        def fire(signum, frame):
+            raise ReadTimeout()
+
+        old = signal.signal(signal.SIGALRM, fire)
+        signal.setitimer(signal.ITIMER_REAL, seconds)
+    try:
+        yield
+    finally:
+        if alarm:
+            signal.setitimer(signal.ITIMER_REAL, 0)
+            signal.signal(signal.SIGALRM, old)
+        if token is not None:
+            _watchdog.remove(token)

@@ -1,0 +1,173 @@
+"""Per-file time and memory limits in any thread (mobjaverse/tasks/watchdog.py): a plain thread, dask worker
+threads, the pool's worker processes; a file past a limit costs a ``timeout`` / ``out_of_memory`` row and the run
+goes on; a reader stuck in one long C call ends its worker, which the driver maps back to that file only."""
+
+from __future__ import annotations
+
+import json
+import os
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from mobjaverse import readers
+from mobjaverse.ingest import IngestOptions, ingest
+from mobjaverse.shards import ShardReader
+from mobjaverse.tasks import watchdog
+from mobjaverse.tasks.watchdog import MemoryLimitExceeded, ReadTimeout, guard
+
+
+@pytest.fixture
+def fake_ext(monkeypatch):
+    monkeypatch.setitem(readers.READERS, ".mjv", ("native", "tests.mobjaverse.fake_reader:read_fake"))
+
+
+def _in_thread(fn):
+    out = {}
+
+    def run():
+        t0 = time.monotonic()
+        try:
+            out["value"] = fn()
+        except BaseException as e:  # noqa: BLE001  what the watchdog raised is the result
+            out["error"] = e
+        out["s"] = time.monotonic() - t0
+
+    t = threading.Thread(target=run)
+    t.start()
+    t.join(60)
+    assert not t.is_alive(), "the watchdog did not stop the thread"
+    return out
+
+
+def _forever():
+    n = 0
+    while True:
+        n += 1
+
+
+def test_time_limit_in_a_plain_thread():
+    def work():
+        with guard(0.3, label="loop"):
+            _forever()
+
+    out = _in_thread(work)
+    assert isinstance(out["error"], ReadTimeout) and 0.25 < out["s"] < 5
+
+
+def test_time_limit_in_the_main_thread_still_interrupts_a_sleep():
+    """SIGALRM (main thread, as in a pool worker) interrupts even a blocking C call like sleep; the watchdog
+    could not. A SIGALRM handler someone else installed (pytest-timeout's) is left alone: the watchdog is used."""
+    import signal
+
+    old = signal.signal(signal.SIGALRM, signal.SIG_DFL)
+    try:
+        t0 = time.monotonic()
+        with pytest.raises(ReadTimeout):
+            with guard(0.3):
+                time.sleep(20)
+        assert time.monotonic() - t0 < 5
+        assert signal.getsignal(signal.SIGALRM) == signal.SIG_DFL
+    finally:
+        signal.signal(signal.SIGALRM, old)
+
+
+def test_nothing_is_raised_after_the_block():
+    def work():
+        for _ in range(20):
+            with guard(0.05):
+                sum(range(1000))
+        time.sleep(0.3)  # a deadline that passes after the block raises nothing
+        return "done"
+
+    assert _in_thread(work) == {"value": "done", "s": pytest.approx(0.3, abs=2)}
+
+
+def test_memory_allowance_in_a_plain_thread():
+    import numpy as np
+
+    peak = {}
+
+    def work():
+        start = watchdog._rss()
+        held = []
+        try:
+            with guard(memory_mb=200, label="grow"):
+                while True:
+                    held.append(np.ones(1 << 20))  # 8 MB, touched
+                    peak["mb"] = (watchdog._rss() - start) >> 20
+        finally:
+            held.clear()
+
+    out = _in_thread(work)
+    assert isinstance(out["error"], MemoryLimitExceeded)
+    assert 190 < peak["mb"] < 1200  # stopped within a few polls of the allowance
+
+
+def _corpus(root: Path, bad: dict[str, dict], n_good: int = 3) -> None:
+    root.mkdir(parents=True, exist_ok=True)
+    for i in range(n_good):
+        (root / f"good{i}.mjv").write_text(json.dumps({"index": i}))
+    for name, spec in bad.items():
+        (root / name).write_text(json.dumps(spec))
+
+
+def _failures(out: Path) -> dict[str, str]:
+    return {Path(r["source_path"]).name: r["reason"] for r in ShardReader(out, "failures")}
+
+
+@pytest.fixture
+def threaded_dask():
+    pytest.importorskip("distributed")
+    from mobjaverse.tasks.executors import DaskExecutor
+
+    with DaskExecutor("local", workers=1, processes=False) as ex:
+        yield ex
+
+
+def test_dask_worker_threads_get_time_and_memory_limits(tmp_path, fake_ext, threaded_dask):
+    """Readers run in a dask worker thread (not a main thread: no SIGALRM); a slow case of the hostile corpus
+    (60k nested Collada nodes) too."""
+    from tests.hostile.corpus import CASES
+
+    _corpus(tmp_path / "in", {"stuck.mjv": {"hang": True}, "hog.mjv": {"grow": True}})
+    slow = next(c for c in CASES if c.name == "dae_nested_nodes_60k")
+    (tmp_path / "in" / "slow").mkdir()
+    slow.make(tmp_path / "in" / "slow")
+    opts = IngestOptions(native_timeout_s=1.0, native_memory_mb=64)
+    s = ingest([tmp_path / "in"], tmp_path / "out", executor=threaded_dask, task_size=2, options=opts,
+               progress=False)  # fmt: skip
+    assert s.clips == 3
+    assert _failures(tmp_path / "out") == {"stuck.mjv": "timeout", "hog.mjv": "out_of_memory", "a.dae": "timeout"}
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_pool_workers_memory_limit_on_by_default(tmp_path, fake_ext, workers, monkeypatch):
+    """The default allowance (4 GiB) stops an unbounded reader in the pool's worker processes."""
+    assert IngestOptions().native_memory_mb == 4096
+    monkeypatch.setattr(watchdog, "POLL_S", 0.02)
+    _corpus(tmp_path / "in", {"hog.mjv": {"grow": True}})
+    s = ingest([tmp_path / "in"], tmp_path / "out", workers=workers, task_size=2, progress=False)
+    assert s.clips == 3 and _failures(tmp_path / "out") == {"hog.mjv": "out_of_memory"}
+
+
+def test_uninterruptible_reader_ends_its_worker_and_costs_its_file_only(tmp_path, fake_ext, monkeypatch):
+    """One long C call holding 300 MB, then sleeping: the exception cannot land, so the worker exits with the
+    out-of-memory code; the task is retried, then run one file per process, and only that file fails."""
+    monkeypatch.setattr(watchdog, "GRACE_S", 0.5)  # forked workers inherit it
+    _corpus(tmp_path / "in", {"held.mjv": {"hold": 300}, "nap.mjv": {"sleep": 600}})
+    opts = IngestOptions(native_timeout_s=0.5, native_memory_mb=128)
+    t0 = time.monotonic()
+    s = ingest([tmp_path / "in"], tmp_path / "out", workers=2, task_size=5, options=opts, progress=False)
+    assert s.clips == 3
+    assert _failures(tmp_path / "out") == {"held.mjv": "out_of_memory", "nap.mjv": "timeout"}
+    assert time.monotonic() - t0 < 60
+
+
+def test_exit_codes_map_to_reasons():
+    assert watchdog.reason_for_exit(watchdog.OOM_EXIT) == "out_of_memory"
+    assert watchdog.reason_for_exit(watchdog.TIMEOUT_EXIT) == "timeout"
+    assert watchdog.reason_for_exit(-9) is None and watchdog.reason_for_exit(1) is None
+    assert os.getpid() > 0
