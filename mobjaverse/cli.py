@@ -35,7 +35,8 @@ def _ingest(args: argparse.Namespace) -> int:
     except ValueError as e:
         return cliutil.error("mobjaverse", str(e))
     opts = IngestOptions(fps=args.fps, engine=args.engine, licence=args.licence, limits=limits,
-                         blender_timeout_s=args.timeout, blender_memory_mb=args.memory_mb, units=units)  # fmt: skip
+                         blender_timeout_s=args.timeout, blender_memory_mb=args.memory_mb, units=units,
+                         native_timeout_s=args.native_timeout, native_memory_mb=args.native_memory_mb)  # fmt: skip
     try:
         if not args.paths and args.manifest is None:
             raise ValueError("give files or folders to ingest, or --manifest")
@@ -155,6 +156,10 @@ def build_parser() -> argparse.ArgumentParser:
     ing.add_argument("--timeout", type=cliutil.positive_float, default=300.0,
                      help="seconds per asset in a Blender worker")
     ing.add_argument("--memory-mb", type=cliutil.positive_int, default=4096, help="memory limit of a Blender worker")
+    ing.add_argument("--native-timeout", type=float, default=300.0,
+                     help="seconds a native reader may spend on one file (0: no limit)")
+    ing.add_argument("--native-memory-mb", type=int, default=4096,
+                     help="resident memory a native reader may add while reading one file (0: no limit)")
     ing.add_argument("--max-file-mb", type=cliutil.positive_float, default=2048,
                      help="files larger than this fail as too_large")
     ing.add_argument("--blender-python", default=None,

@@ -97,6 +97,7 @@ class _Watch:
     fired: float | None = None  # when an exception was last raised into the thread
     over_since: float | None = None  # when the item first went past a limit
     kind: str | None = None  # "timeout" or "memory"
+    alarm: bool = False  # SIGALRM raises the timeout; the watchdog only ends the process past the grace
 
 
 class _Watchdog:
@@ -140,7 +141,7 @@ class _Watchdog:
                     if w.allowance:
                         wait = min(wait, POLL_S)
                     if w.deadline is not None:
-                        wait = min(wait, max(w.deadline - now, 0.0) + 0.001 if w.fired is None else 1.0)
+                        wait = min(wait, max(w.deadline - now, 0.0) + 0.001 if w.over_since is None else 1.0)
                 self.wake.wait(max(wait, 0.001))
 
     def _check(self, w: _Watch, now: float, rss: int) -> None:
@@ -155,7 +156,9 @@ class _Watchdog:
             w.over_since, w.kind = now, kind
             log.warning("%s: past its %s; stopping it", w.label,
                         f"{w.allowance >> 20} MB memory allowance" if kind == "memory" else f"{w.seconds:g} s limit")
-        if w.fired is None or now - w.fired >= 1.0:  # again every second, in case a reader swallowed it
+        if w.kind == "timeout" and w.alarm:
+            pass  # SIGALRM raised it (and will again if the block returns to Python)
+        elif w.fired is None or now - w.fired >= 1.0:  # again every second, in case a reader swallowed it
             raise_in_thread(w.thread_id, MemoryLimitExceeded if w.kind == "memory" else ReadTimeout)
             w.fired = now
         if _exit_allowed and now - w.over_since > GRACE_S:
@@ -186,12 +189,12 @@ def guard(seconds: float = 0.0, memory_mb: int = 0, label: str = "item"):
     alarm = (seconds > 0 and threading.current_thread() is threading.main_thread()
              and hasattr(signal, "setitimer") and signal.getsignal(signal.SIGALRM) in (signal.SIG_DFL, None,
                                                                                          signal.SIG_IGN))  # fmt: skip
-    use_watch = (seconds > 0 and not alarm) or memory_mb > 0
     token = None
-    if use_watch:
-        deadline = time.monotonic() + seconds if seconds > 0 and not alarm else None
+    if seconds > 0 or memory_mb > 0:  # with SIGALRM too: a C call SIGALRM cannot stop ends a worker process
+        deadline = time.monotonic() + seconds if seconds > 0 else None
         token = _watchdog.add(_Watch(threading.get_ident(), label, deadline, seconds,
-                                     _rss() if memory_mb > 0 else 0, max(0, int(memory_mb)) << 20))  # fmt: skip
+                                     _rss() if memory_mb > 0 else 0, max(0, int(memory_mb)) << 20,
+                                     alarm=alarm))  # fmt: skip
     old = None
     if alarm:
         def fire(signum, frame):

@@ -171,3 +171,27 @@ def test_exit_codes_map_to_reasons():
     assert watchdog.reason_for_exit(watchdog.TIMEOUT_EXIT) == "timeout"
     assert watchdog.reason_for_exit(-9) is None and watchdog.reason_for_exit(1) is None
     assert os.getpid() > 0
+
+
+def _sleep_in_a_thread_under_a_limit() -> str:
+    def work():
+        with guard(0.3):
+            time.sleep(600)  # one C call: the exception raised into the thread cannot land
+
+    t = threading.Thread(target=work, daemon=True)
+    t.start()
+    t.join(120)
+    return "returned"
+
+
+def test_uninterruptible_timeout_ends_an_isolated_worker_with_the_timeout_code(monkeypatch):
+    from mobjaverse.tasks.isolate import WorkerCrashed, call_isolated
+
+    monkeypatch.setattr(watchdog, "GRACE_S", 0.5)
+    t0 = time.monotonic()
+    with pytest.raises(WorkerCrashed) as e:
+        call_isolated(_sleep_in_a_thread_under_a_limit)
+    assert e.value.exitcode == watchdog.TIMEOUT_EXIT and time.monotonic() - t0 < 30
+    assert call_isolated(sum, [1, 2]) == 3  # and an item that returns comes back
+    with pytest.raises(ZeroDivisionError):
+        call_isolated(divmod, 1, 0)

@@ -37,8 +37,8 @@ log = logging.getLogger(__name__)
 
 
 def _unlimited_address_space() -> None:
-    """In the child before exec: lift an address-space cap the parent worker may carry (a native reader's,
-    see ``IngestOptions.native_memory_mb``); Blender's own cap is the pool's memory watch."""
+    """In the child before exec: lift an address-space cap the parent worker may carry (one set by whoever
+    started it); Blender's own cap is set by the worker and the pool's memory watch."""
     import resource
 
     _, hard = resource.getrlimit(resource.RLIMIT_AS)
