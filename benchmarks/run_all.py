@@ -23,6 +23,7 @@ BENCHMARKS = [  # one a line, so that adding one never conflicts with another
     "bench_render",  # rendering backends and the VLM judge (docs/render.md, docs/vlm.md)
     "bench_review",
     "bench_soak",  # 1,000 mixed hostile and good files on 2 workers (docs/security.md)
+    "bench_limits",  # per-file time/memory watchdog and the .blend container check (docs/security.md)
 ]
 
 log = logging.getLogger("benchmarks")
