@@ -162,9 +162,10 @@ class _Watchdog:
             raise_in_thread(w.thread_id, MemoryLimitExceeded if w.kind == "memory" else ReadTimeout)
             w.fired = now
         if _exit_allowed and now - w.over_since > GRACE_S:
-            log.error("%s: still running %g s past its limit (a long C call?); ending this worker process",
-                      w.label, GRACE_S)  # fmt: skip
-            logging.shutdown()
+            # straight to the file descriptor: the stuck thread may hold a logging handler's lock
+            msg = f"{w.label}: still running {GRACE_S:g} s past its limit (a long C call?); ending this worker\n"
+            with contextlib.suppress(OSError):
+                os.write(2, msg.encode("utf-8", "replace"))
             os._exit(OOM_EXIT if w.kind == "memory" else TIMEOUT_EXIT)
 
 
