@@ -127,6 +127,9 @@ def threaded_dask():
         yield ex
 
 
+# an exception raised asynchronously may land in a gc callback of dask's (which reports it and goes on);
+# the watchdog raises it again a second later
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
 def test_dask_worker_threads_get_time_and_memory_limits(tmp_path, fake_ext, threaded_dask):
     """Readers run in a dask worker thread (not a main thread: no SIGALRM); a slow case of the hostile corpus
     (60k nested Collada nodes) too."""
