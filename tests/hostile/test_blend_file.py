@@ -48,7 +48,8 @@ def test_classic_headers_and_library_paths(tmp_path, pointer_size, little):
 def test_blender5_files_and_zstd(linked):
     for key, compression in (("outside", None), ("outside_z", "zstd")):
         info = read_blend(linked[key])
-        assert info.header.compression == compression and linked[key].read_bytes()[:4] != b"BLEN" or not compression
+        assert info.header.compression == compression
+        assert linked[key].read_bytes()[:4] == (b"\x28\xb5\x2f\xfd" if compression else b"BLEN")
         h = info.header
         assert (h.version, h.header_size, h.large_blocks, h.pointer_size) == (500, 17, True, 8)
         assert info.libraries == ["//../libs/lib.blend"]
