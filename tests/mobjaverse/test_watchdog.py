@@ -198,3 +198,26 @@ def test_uninterruptible_timeout_ends_an_isolated_worker_with_the_timeout_code(m
     assert call_isolated(sum, [1, 2]) == 3  # and an item that returns comes back
     with pytest.raises(ZeroDivisionError):
         call_isolated(divmod, 1, 0)
+
+
+def test_dask_worker_processes_limit_real_readers(tmp_path):
+    """The executor ``--scheduler local`` really uses (worker processes, tasks in their threads), on a slow case
+    of the hostile corpus read by the native Collada reader: past 1 s it is a ``timeout``; under a 16 MB
+    allowance it is ``out_of_memory``; the good files are read both times."""
+    pytest.importorskip("distributed")
+    from mobjaverse import synthetic
+    from mobjaverse.tasks.executors import DaskExecutor
+    from mobjaverse.writers.gltf import write_gltf
+    from tests.hostile.corpus import CASES
+
+    src = tmp_path / "in"
+    (src / "slow").mkdir(parents=True)
+    next(c for c in CASES if c.name == "dae_nested_nodes_60k").make(src / "slow")
+    for k in range(2):
+        clip = synthetic.make_clip(k, num_joints=6, num_frames=10)
+        write_gltf(clip, src / f"g{k}.glb", synthetic.make_asset(clip))
+    with DaskExecutor("local", workers=1) as ex:
+        for name, opts, reason in (("t", IngestOptions(native_timeout_s=1.0), "timeout"),
+                                   ("m", IngestOptions(native_memory_mb=16), "out_of_memory")):  # fmt: skip
+            s = ingest([src], tmp_path / name, executor=ex, task_size=3, options=opts, progress=False)
+            assert s.clips == 2 and _failures(tmp_path / name) == {"a.dae": reason}, name
