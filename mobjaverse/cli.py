@@ -23,6 +23,21 @@ from . import cliutil
 from .readers.base import Limits
 
 
+def _no_less_than_zero(kind):
+    """argparse type: a finite ``kind`` (int or float) >= 0 (0 turns a limit off)."""
+
+    def parse(text: str):
+        try:
+            v = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+        if not 0 <= v < float("inf"):
+            raise argparse.ArgumentTypeError(f"must be 0 (no limit) or more, got {text}")
+        return v
+
+    return parse
+
+
 def _ingest(args: argparse.Namespace) -> int:
     from .ingest import IngestOptions, ingest, plan_ingest
     from .units import parse_unit_overrides
@@ -156,9 +171,9 @@ def build_parser() -> argparse.ArgumentParser:
     ing.add_argument("--timeout", type=cliutil.positive_float, default=300.0,
                      help="seconds per asset in a Blender worker")
     ing.add_argument("--memory-mb", type=cliutil.positive_int, default=4096, help="memory limit of a Blender worker")
-    ing.add_argument("--native-timeout", type=float, default=300.0,
+    ing.add_argument("--native-timeout", type=_no_less_than_zero(float), default=300.0,
                      help="seconds a native reader may spend on one file (0: no limit)")
-    ing.add_argument("--native-memory-mb", type=int, default=4096,
+    ing.add_argument("--native-memory-mb", type=_no_less_than_zero(int), default=4096,
                      help="resident memory a native reader may add while reading one file (0: no limit)")
     ing.add_argument("--max-file-mb", type=cliutil.positive_float, default=2048,
                      help="files larger than this fail as too_large")

@@ -221,3 +221,18 @@ def test_dask_worker_processes_limit_real_readers(tmp_path):
                                    ("m", IngestOptions(native_memory_mb=16), "out_of_memory")):  # fmt: skip
             s = ingest([src], tmp_path / name, executor=ex, task_size=3, options=opts, progress=False)
             assert s.clips == 2 and _failures(tmp_path / name) == {"a.dae": reason}, name
+
+
+def test_cli_limits(tmp_path, fake_ext, capsys):
+    from mobjaverse.cli import main
+
+    _corpus(tmp_path / "in", {"stuck.mjv": {"hang": True}, "hog.mjv": {"grow": True}}, n_good=2)
+    out = tmp_path / "out"
+    assert main(["ingest", str(tmp_path / "in"), "--out", str(out), "-q", "--workers", "1",
+                 "--native-timeout", "1", "--native-memory-mb", "64"]) == 0  # fmt: skip
+    assert _failures(out) == {"stuck.mjv": "timeout", "hog.mjv": "out_of_memory"}
+    for bad in (["--native-timeout", "-1"], ["--native-memory-mb", "x"]):
+        with pytest.raises(SystemExit) as e:
+            main(["ingest", str(tmp_path / "in"), "--out", str(tmp_path / "o2"), *bad])
+        assert e.value.code == 2
+    assert "no limit" in capsys.readouterr().err
