@@ -181,3 +181,30 @@ def test_shared_blend_assets_still_ingest(tmp_path):
         assert r.assets and (r.clips or name == "parent_is_skined.blend"), name
     warned = [w for w in results["03_skinned_cylinder.blend"].warnings if "does not exist" in w]
     assert len(warned) == 2 and "pbr_node" in warned[1]
+
+
+def test_damaged_blender5_files(linked, tmp_path):
+    """Variants of the files bpy 5 wrote: cut short (plain and zstd), a block claiming more than the file,
+    garbage after the header; each fails before Blender with its reason, the file named."""
+    zstandard = pytest.importorskip("zstandard")
+    plain = linked["outside"].read_bytes()
+    raw = zstandard.ZstdDecompressor().stream_reader(linked["outside_z"].read_bytes(), read_across_frames=True)
+    inflated = raw.read()
+    assert inflated.startswith(b"BLENDER17-01v0500")
+    big = bytearray(plain)
+    struct.pack_into("<q", big, 17 + 4 + 4 + 8, 1 << 40)  # the first block's 64-bit length: 1 TiB
+    cases = {
+        "cut.blend": (plain[: len(plain) * 2 // 3], "truncated"),
+        "cut_z.blend": (linked["outside_z"].read_bytes()[:-500], "truncated"),
+        "oversized.blend": (bytes(big), "truncated"),
+        "garbage.blend": (plain[:17] + bytes(range(256)) * 40, "truncated"),
+        "recompressed.blend": (gzip.compress(inflated), None),
+    }
+    for name, (data, reason) in cases.items():
+        p = tmp_path / name
+        p.write_bytes(data)
+        if reason is None:
+            assert read_blend(p).libraries == ["//../libs/lib.blend"]
+            continue
+        e = _err(read_blend, p)
+        assert e.reason == reason and name in str(e), (name, e)
