@@ -235,7 +235,7 @@ class IngestStage(TaskStage):
                 return IngestError("reader_error", f"{type(e).__name__}: {e}", f)
 
         for f in files:
-            yield _via_local_copy(f, one) if isinstance(f, str) else one(f)
+            yield _via_local_copy(f, one, o.limits) if isinstance(f, str) else one(f)
 
     def _add(self, sink: TaskSink, path: Path, result: ReadResult | BaseException, name: str | None = None,
              info: dict | None = None) -> str:  # fmt: skip
@@ -264,7 +264,7 @@ class IngestStage(TaskStage):
 
 def _read_one(path: Path | str, options: IngestOptions) -> ReadResult | BaseException:
     if isinstance(path, str):  # a URL: read a local copy, report the URL
-        return _via_local_copy(path, lambda local: _read_one(local, options))
+        return _via_local_copy(path, lambda local: _read_one(local, options), options.limits)
     try:
         unit = unit_override(path, options.units) if options.engine != "blender" else None
         extra = {} if unit is None else {"units": unit}
@@ -324,12 +324,17 @@ def time_limit(seconds: float):
         signal.signal(signal.SIGALRM, old)
 
 
-def _via_local_copy(url: str, read) -> ReadResult | BaseException:
-    """``read(local file)`` on a download of ``url``; rows and errors name the URL, not the temporary copy."""
+def _via_local_copy(url: str, read, limits: Limits = DEFAULT_LIMITS) -> ReadResult | BaseException:
+    """``read(local file)`` on a download of ``url`` (with the buffers and images a glTF names beside it, see
+    :mod:`mobjaverse.remote_input`); rows and errors name the URL, not the temporary copy."""
+    from .remote_input import fetch_input
+
     try:
-        with storage.local_copy(url) as local:
+        with fetch_input(url, limits) as local:
             result = read(local)
             sha = sha256_file(local)
+    except IngestError as e:
+        return IngestError(e.reason, e.message, url)
     except (OSError, ImportError, ValueError) as e:
         return IngestError("fetch_failed", f"{type(e).__name__}: {e}", url)
     if isinstance(result, BaseException):

@@ -59,6 +59,29 @@ def check_references(path: Path, limits: Limits = DEFAULT_LIMITS) -> None:
                 safe_join(path.parent, uri, path)
 
 
+def external_uris(path: Path, limits: Limits = DEFAULT_LIMITS) -> list[str]:
+    """The files a glTF/GLB document names beside itself (buffer and image URIs that are not ``data:``), each
+    once, in document order; empty for other formats and for a document that does not parse (its reader then
+    reports why). Nothing is checked here: a fetcher confines each URI with
+    :func:`~mobjaverse.readers.base.safe_join` before following it."""
+    if path.suffix.lower() not in (".gltf", ".glb"):
+        return []
+    from .base import IngestError
+    from .gltf_io import load_document
+
+    try:
+        doc = load_document(path, limits).json
+    except IngestError:
+        return []
+    out: dict[str, None] = {}
+    for kind in ("buffers", "images"):
+        for item in doc.get(kind) or []:
+            uri = item.get("uri")
+            if isinstance(uri, str) and not uri.startswith("data:"):
+                out[uri] = None
+    return list(out)
+
+
 def outside(paths, folder: Path) -> list[str]:
     """Those of ``paths`` (absolute, or Blender's ``//``-relative to ``folder``) that resolve outside ``folder``."""
     base = folder.resolve()
