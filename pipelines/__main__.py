@@ -1,4 +1,4 @@
-"""Command line: ``python -m pipelines run ...`` and ``python -m pipelines report CURATED``."""
+"""Command line: ``python -m pipelines run ...``, ``report CURATED``, ``stages`` and ``config``."""
 
 from __future__ import annotations
 
@@ -21,6 +21,10 @@ def main(argv: list[str] | None = None) -> int:
     add_run_arguments(run)
     cliutil.add_verbosity(run)
     sub.add_parser("stages", help="print the registered stage names (what the make targets are made from)")
+    conf = sub.add_parser("config", help="print a pipeline config resolved: every stage with every option")
+    conf.add_argument("--config", default=None,
+                      help="the config to resolve (default: the registry's stages with their own defaults)")
+    cliutil.add_json(conf)
     rep = sub.add_parser("report", help="print the report of a curated folder (writing it if missing)")
     rep.add_argument("curated")
     rep.add_argument("--regenerate", action="store_true", help="rebuild report/ from the folder first")
@@ -36,6 +40,16 @@ def _command(args: argparse.Namespace) -> int:
         from .stages import REGISTRY
 
         sys.stdout.write(" ".join(REGISTRY) + "\n")
+        return 0
+    if args.cmd == "config":
+        from .config import load_yaml, resolve, to_yaml
+
+        cfg, source = ({}, "the default pipeline") if args.config is None else (load_yaml(args.config), args.config)
+        resolved = resolve(cfg, source)
+        if args.json:
+            cliutil.print_json({**resolved, "stages": [{"stage": k, **p} for k, p in resolved["stages"]]})
+        else:
+            sys.stdout.write(to_yaml(resolved, (cfg or {}).get("description")))
         return 0
     curated = cliutil.dataset_dir(args.curated, what="curated folder")
     md = curated / "report" / "report.md"

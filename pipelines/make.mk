@@ -17,7 +17,6 @@ PIPELINE_STAGES := $(shell $(PYTHON) -c "import runpy; print(' '.join(runpy.run_
 .PHONY: vlm-filter bind-textures
 vlm-filter: vlm_filter
 bind-textures: bind_textures
-PIPELINE_STAGES += manual_review
 
 .PHONY: curate report $(PIPELINE_STAGES)
 

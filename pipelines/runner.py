@@ -80,35 +80,24 @@ class Pipeline:
     keep_intermediate: bool = False
 
     @classmethod
-    def from_dict(cls, cfg: dict[str, Any], source: str = "config") -> Pipeline:
-        if not isinstance(cfg, dict) or not isinstance(cfg.get("stages"), list) or not cfg["stages"]:
-            raise ValueError(f"{source}: expected a mapping with a non-empty list 'stages'")
-        unknown = sorted(set(cfg) - {"stages", "rows_per_task", "description", "keep_intermediate"})
-        if unknown:
-            raise ValueError(f"{source}: unknown top-level key(s) {unknown}")
-        stages = []
-        for i, entry in enumerate(cfg["stages"]):
-            if isinstance(entry, str):
-                entry = {"stage": entry}
-            if not isinstance(entry, dict) or "stage" not in entry:
-                raise ValueError(f"{source}: stages[{i}] must be a name or a mapping with 'stage'")
-            params = {k: v for k, v in entry.items() if k != "stage"}
-            sc = StageConfig(str(entry["stage"]), params)
-            sc.build()  # fail early on unknown stages or options
-            stages.append(sc)
-        names = [s.key for s in stages]
-        if len(set(names)) != len(names):
-            raise ValueError(f"{source}: a stage appears twice in {names}")
-        return cls(stages, int(cfg.get("rows_per_task", 256)), bool(cfg.get("keep_intermediate", False)))
+    def from_dict(cls, cfg: dict[str, Any] | None, source: str = "config") -> Pipeline:
+        """The pipeline a config describes (:mod:`pipelines.config`): the registry's stages unless it names
+        others, each with its own defaults under what the config sets; unknown stages and options are errors."""
+        from .config import resolve
+
+        r = resolve(cfg, source)
+        return cls([StageConfig(k, p) for k, p in r["stages"]], r["rows_per_task"], r["keep_intermediate"])
 
     @classmethod
     def from_yaml(cls, path: str | os.PathLike) -> Pipeline:
-        try:
-            import yaml
-        except ImportError as e:
-            raise ImportError("reading pipeline configs needs pyyaml: pip install 'mobjaverse[pipeline]'") from e
-        with open(path) as f:
-            return cls.from_dict(yaml.safe_load(f), str(path))
+        from .config import load_yaml
+
+        return cls.from_dict(load_yaml(path), str(path))
+
+    @classmethod
+    def default(cls) -> Pipeline:
+        """Every registered stage in the registry's order, each with its own defaults (no config file)."""
+        return cls.from_dict({}, "the default pipeline")
 
     @property
     def names(self) -> list[str]:

@@ -1,20 +1,34 @@
-"""The stages, by config name. Each module documents its reason codes."""
+"""The stages, by config name: the one place a stage is registered. Each module documents its reason codes.
 
-#: config name -> "module:class" (imported on use, so a worker loads only what it runs)
+The registry's order is the default curation pipeline's, and each stage's options default to its own
+dataclass fields (:mod:`pipelines.config`); a config file names only what it changes
+(``pipelines/configs/default.yaml``), and ``python -m pipelines config`` prints the whole resolved pipeline.
+The make targets (``pipelines/make.mk``) are generated from this file too, read without importing the package:
+keep it free of imports.
+"""
+
+#: config name -> "module:class" (imported on use, so a worker loads only what it runs), in pipeline order
 REGISTRY: dict[str, str] = {
+    # the paper's Sec. 3.1 stage 1 (kinematic-tree validation) and stage 2 (motion standardisation); pruning
+    # comes before the collapse, since pruning control bones can expose a pseudo-root
     "validate_tree": "pipelines.stages.validate_tree:ValidateTree",
     "prune_zero_weight_leaves": "pipelines.stages.prune:PruneZeroWeightLeaves",
     "collapse_pseudo_roots": "pipelines.stages.collapse:CollapsePseudoRoots",
     "merge_static_frames": "pipelines.stages.merge_static:MergeStaticFrames",
     "standardise": "pipelines.stages.standardise:Standardise",
+    # stage 3: renders K views x M frames and asks a judge (docs/vlm.md); categories reads the label it named
+    "vlm_filter": "pipelines.stages.vlm_filter:VlmFilter",
     "categories": "pipelines.stages.categories:Categories",
     "check_scale": "pipelines.stages.check_scale:CheckScale",
     "dedupe": "pipelines.stages.dedupe:Dedupe",
     "split": "pipelines.stages.split:Split",
-    "stats": "pipelines.stages.stats:Stats",
+    # stage 4: the decisions of `mobjaverse review CURATED` (docs/review.md)
     "manual_review": "pipelines.stages.manual_review:ManualReview",
+    # stage 5: a texture for assets whose texture is missing or poor; then previews (docs/render.md) and stats
+    "bind_textures": "pipelines.stages.bind_textures:BindTextures",
+    "render": "pipelines.stages.render:RenderPreviews",
+    "stats": "pipelines.stages.stats:Stats",
 }
-# Rendering-based stages (issue 9): the VLM filter, texture binding and the per-clip previews.
-REGISTRY["vlm_filter"] = "pipelines.stages.vlm_filter:VlmFilter"
-REGISTRY["bind_textures"] = "pipelines.stages.bind_textures:BindTextures"
-REGISTRY["render"] = "pipelines.stages.render:RenderPreviews"
+#: the default pipeline: the stages registered above, in that order (a stage added to REGISTRY later, by a
+#: plugin or a test, runs only where a config names it)
+DEFAULT_STAGES: tuple[str, ...] = tuple(REGISTRY)

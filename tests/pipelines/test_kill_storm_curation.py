@@ -19,7 +19,7 @@ def test_curation_kill_storm(tmp_path):
     make_dataset(src, num_clips=48, num_joints=10, num_frames=32, seed=3, clips_per_shard=24)
     cfg = yaml.safe_load(DEFAULT_CONFIG.read_text())
     cfg["rows_per_task"] = 4
-    cfg["stages"][-1]["plots"] = False
+    cfg["options"]["stats"] = {"plots": False}
     cfg_path = tmp_path / "cfg.yaml"
     cfg_path.write_text(yaml.safe_dump(cfg))
     ref = tmp_path / "ref"
