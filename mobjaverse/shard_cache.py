@@ -81,7 +81,9 @@ def _cache_name(shard) -> str:
 
     fs, path = storage.filesystem(shard)
     info = fs.info(path)
-    version = info.get("ETag") or info.get("etag") or info.get("mtime") or info.get("LastModified") or ""
+    # S3 and GCS give an ETag, the Hugging Face Hub a blob id (the content's git hash)
+    version = (info.get("ETag") or info.get("etag") or info.get("blob_id") or info.get("generation")
+               or info.get("mtime") or info.get("LastModified") or "")  # fmt: skip
     digest = hashlib.sha1(f"{info.get('size')}:{version}".encode()).hexdigest()[:16]
     return f"{_stem(shard)}-{info.get('size')}-{digest}.arrow"
 

@@ -4,8 +4,9 @@
 Every place that takes a path takes a URL too and goes through :func:`parse`: a local path or ``file://`` URL
 becomes a :class:`~pathlib.Path`; a known remote scheme gives an fsspec filesystem and the path inside it; a
 string that looks like a URL with any other scheme is an error (it never becomes a local folder named
-``foo:``). The filesystem packages are optional: ``s3fs`` (the ``storage`` extra) for ``s3://``, ``gcsfs`` for
-``gs://``, ``huggingface_hub`` for ``hf://``; a missing one is an ImportError naming what to install.
+``foo:``). The filesystem packages are optional: ``s3fs`` and ``gcsfs`` (the ``storage`` extra) for ``s3://`` and
+``gs://``, ``huggingface_hub`` (the ``publish`` extra) for ``hf://``; a missing one is an ImportError naming what
+to install.
 """
 
 from __future__ import annotations
@@ -25,8 +26,9 @@ from urllib.parse import unquote, urlparse
 REMOTE_SCHEMES = ("s3", "gs", "gcs", "hf", "memory")
 READ_ONLY_SCHEMES = ("http", "https")
 _URL = re.compile(r"^([A-Za-z][A-Za-z0-9+.\-]*)://")
-_PACKAGES = {"s3": "s3fs (pip install 'mobjaverse[storage]')", "gs": "gcsfs (pip install gcsfs)",
-             "gcs": "gcsfs (pip install gcsfs)", "hf": "huggingface_hub (pip install huggingface_hub)",
+_PACKAGES = {"s3": "s3fs (pip install 'mobjaverse[storage]')", "gs": "gcsfs (pip install 'mobjaverse[storage]')",
+             "gcs": "gcsfs (pip install 'mobjaverse[storage]')",
+             "hf": "huggingface_hub (pip install 'mobjaverse[publish]')",
              "http": "aiohttp (pip install aiohttp)", "https": "aiohttp (pip install aiohttp)"}  # fmt: skip
 
 
