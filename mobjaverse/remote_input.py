@@ -32,7 +32,11 @@ MAX_REFERENCES = 1024
 
 
 def _size(fs, path: str) -> int | None:
-    size = fs.info(path).get("size")
+    """The size of the object ``path`` as the store reports it (None when it does not say)."""
+    info = fs.info(path)
+    if info.get("type") == "directory":
+        raise IsADirectoryError(f"{path} is a folder on the store, not a file")
+    size = info.get("size")
     return int(size) if size is not None else None
 
 
@@ -69,7 +73,7 @@ def _fetch_references(fs, path: str, local: Path, url: str, limits: Limits, used
         source = posixpath.join(posixpath.dirname(path), rel)
         try:
             _fetch(fs, source, target, url, limits, used, f"referenced file {uri!r}")
-        except FileNotFoundError:
+        except (FileNotFoundError, IsADirectoryError):
             continue  # the reader reports it missing, as for a local file
         fetched += 1
     return fetched

@@ -93,10 +93,13 @@ def test_remote_gltf_missing_or_too_large_reference(tmp_path, s3, private_cache)
     src = tmp_path / "in"
     big = _external(src / "big", "big.gltf", "big.bin", image=None)
     _external(src / "gone", "gone.gltf", "gone.bin", image=None)
+    _external(src / "gone", "dir.gltf", "sub", image=None)  # names a folder on the store
     s3.put(str(src) + "/", "mjv-in/lim/", recursive=True)
     s3.rm("mjv-in/lim/gone/gone.bin")
+    s3.rm("mjv-in/lim/gone/sub")
+    s3.pipe("mjv-in/lim/gone/sub/x.bin", b"\0" * 64)
     s = ingest(["s3://mjv-in/lim/gone"], tmp_path / "o", workers=0, progress=False)
-    assert _failures(tmp_path / "o") == {"gone.gltf": "missing_file"}
+    assert _failures(tmp_path / "o") == {"gone.gltf": "missing_file", "dir.gltf": "missing_file"}
     size = (src / "big" / "big.bin").stat().st_size
     doc = big.stat().st_size
     with pytest.raises(IngestError, match="referenced file 'big.bin'") as e:  # one file over the limit
