@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import quat
+from . import kinematics_jit, quat
 
 
 def depth_levels(parents: np.ndarray) -> list[np.ndarray]:
@@ -68,6 +68,8 @@ def forward(parents, rest_rot, rest_pos, rotations, offsets=None):
     composition with the parent, ``m* = m*_f λ`` and ``p* = p*_f + m*_f τ``, runs per depth level. The
     arrays are component-major and joint-major (``(4, J, N)``), so that every product is a handful of
     elementwise operations on contiguous rows and gathering the parents of a level is a contiguous copy.
+    With numba installed the composition runs compiled (:mod:`mobjaverse.kinematics_jit`), with the same
+    operations in the same order, so the result is bit-identical either way.
     """
     rest_rot = np.asarray(rest_rot, dtype=np.float64)
     rest_pos = np.asarray(rest_pos, dtype=np.float64)
@@ -77,6 +79,11 @@ def forward(parents, rest_rot, rest_pos, rotations, offsets=None):
     m_f, p_f = _parent_rest(par, rest_rot, rest_pos)
     c = quat.mul(quat.conj(m_f), rest_rot).T[:, :, None]  # (4, J, 1): the rest frame of i seen from its parent's
     bone = quat.rotate(quat.conj(m_f), rest_pos - p_f).T[:, :, None]  # (3, J, 1)
+    sorted_tree = j > 0 and bool(np.all(par < np.arange(j)))  # every parent before its child (roots are -1)
+    if sorted_tree and kinematics_jit.kernel() is not None:  # the same operations, compiled: bit-identical
+        off = None if offsets is None else np.asarray(offsets, dtype=np.float64).reshape(-1, j, 3)
+        gq, gp = kinematics_jit.compose(par, c[:, :, 0], bone[:, :, 0], r.reshape(-1, j, 4), off)
+        return gq.transpose(2, 1, 0).reshape(lead + (j, 4)), gp.transpose(2, 1, 0).reshape(lead + (j, 3))
     rc = r.reshape(-1, j, 4).transpose(2, 1, 0)  # (4, J, N) view
     lam = np.array(_qmul(c, rc))  # (4, J, N)
     if offsets is None:

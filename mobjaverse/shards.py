@@ -29,6 +29,7 @@ import pyarrow.parquet as pq
 from schemas import SCHEMAS
 
 from . import records, storage
+from .arrow_rows import ArrowRow
 from .shard_cache import CACHE_BATCH_BYTES, default_cache_dir, materialize  # noqa: F401 (re-exported)
 from .tasks.atomic import commit, tmp_name
 
@@ -120,11 +121,17 @@ class ShardWriter:
         self._index += 1
 
     def write(self, row: dict[str, Any]) -> None:
-        """Buffer one row (as :func:`mobjaverse.records.clip_to_row` returns).
+        """Buffer one row (as :func:`mobjaverse.records.clip_to_row` returns, or an :class:`ArrowRow` passed through).
 
         Raises:
             ValueError: a column the schema does not know, or a missing value for a non-nullable column.
         """
+        if isinstance(row, ArrowRow):  # a row of a table of this schema, written as it is (no re-encoding)
+            self._rows.append(row)
+            self._row_bytes += row.nbytes
+            if self._row_bytes >= self.row_group_bytes or len(self._rows) >= self.max_row_group_rows:
+                self._flush()
+            return
         unknown = row.keys() - self._names
         if unknown:
             raise ValueError(f"{self.dir}: columns {sorted(unknown)} are not in the {self.table!r} schema")
@@ -145,12 +152,33 @@ class ShardWriter:
             return
         if self._writer is None:
             self._open()
-        table = pa.Table.from_pylist(self._rows, schema=self.schema)
+        table = self._table(self._rows)
         self._writer.write_table(table, row_group_size=len(self._rows))
         self.rows_written += len(self._rows)
         self._rows, self._row_bytes = [], 0
         if self._sink.tell() >= self.max_file_bytes:
             self._close_file()
+
+    def _table(self, rows: list) -> pa.Table:
+        """The buffered rows as one table: runs of row dicts converted, passed-through rows sliced, in order."""
+        if not any(isinstance(r, ArrowRow) for r in rows):
+            return pa.Table.from_pylist(rows, schema=self.schema)
+        parts: list[pa.Table] = []
+        run: list[dict[str, Any]] = []
+        for r in rows:
+            if isinstance(r, ArrowRow):
+                if run:
+                    parts.append(pa.Table.from_pylist(run, schema=self.schema))
+                    run = []
+                t = r.table
+                parts.append(t if t.schema.equals(self.schema, check_metadata=True) else t.cast(self.schema))
+            else:
+                run.append(r)
+        if run:
+            parts.append(pa.Table.from_pylist(run, schema=self.schema))
+        # one chunk per column, as from_pylist makes it: the writer splits pages at chunk boundaries, and the
+        # same rows must give the same bytes whichever way they arrived (a copy of the group, ~0.1 ms per MB)
+        return pa.concat_tables(parts).combine_chunks()
 
     def _close_file(self) -> None:
         if self._writer is None:

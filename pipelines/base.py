@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any, ClassVar
 
 from mobjaverse import records
+from mobjaverse.arrow_rows import ArrowRow
 from mobjaverse.data import Clip, InvalidData
 
 log = logging.getLogger(__name__)
@@ -147,8 +148,12 @@ class Stage:
         raise NotImplementedError
 
     # -- the loop the executors call --------------------------------------------------------------
-    def process_row(self, row: dict[str, Any]) -> dict[str, Any] | None:
-        """One raw row in, one row out (or None); counts and decisions are recorded on the stage."""
+    def process_row(self, row: dict[str, Any]) -> dict[str, Any] | ArrowRow | None:
+        """One raw row in, one row out (or None); counts and decisions are recorded on the stage.
+
+        A row read by :func:`mobjaverse.arrow_rows.table_rows` whose clip comes back unchanged is returned as
+        its :class:`~mobjaverse.arrow_rows.ArrowRow`, which the shard writer copies as it is.
+        """
         item = str(row.get("clip_id"))
         try:
             clip = self.row_to_clip(row)
@@ -166,7 +171,15 @@ class Stage:
         if out is None:
             return None
         self.counts["kept"] += 1
+        source = getattr(row, "source", None)
+        if out is clip and source is not None and self._faithful_decode():
+            return source  # unchanged: the input row itself, neither re-encoded nor copied
         return records.clip_to_row(out)
+
+    def _faithful_decode(self) -> bool:
+        """Whether :meth:`row_to_clip` is the plain decoder, so that an unchanged clip *is* its input row
+        (a stage that rebuilds or annotates clips while decoding, like ``validate_tree``, re-encodes)."""
+        return type(self).row_to_clip is Stage.row_to_clip
 
     def process_batch(self, rows: Iterable[dict[str, Any]]) -> Iterator[dict[str, Any]]:
         for row in rows:

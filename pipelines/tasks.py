@@ -20,6 +20,7 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
+from mobjaverse.arrow_rows import table_rows
 from mobjaverse.shards import named, open_shard, shard_files
 from mobjaverse.tasks import Output, TaskSink, TaskStage, WorkerCrashed, call_isolated
 from mobjaverse.tasks.atomic import read_json, write_json_atomic  # noqa: F401 (re-exported)
@@ -92,12 +93,13 @@ def stage_class(key: str, spec: str | None = None):
 
 
 def read_task_rows(task: Task):
-    """Yield the raw rows of a task one row group at a time (binary columns as bytes)."""
+    """Yield the raw rows of a task one row group at a time (binary columns as zero-copy numpy views, each row
+    able to pass itself through unchanged: :func:`mobjaverse.arrow_rows.table_rows`)."""
     pf = open_shard(task.file)
     for g in range(*task.groups):
         with named(task.file):
-            rows = pf.read_row_group(g, use_threads=False).to_pylist()
-        yield rows
+            table = pf.read_row_group(g, use_threads=False)
+        yield table_rows(table)
 
 
 @dataclass
