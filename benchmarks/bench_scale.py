@@ -3,7 +3,8 @@
 1. **Ingest** of ``--files`` (1,000) generated GLB files on ``--workers`` (2) pool workers, against a tenth
    of them: files/s, and the peak resident memory of the driver and of the largest worker.
 2. **Curation** of ``--clips`` (100,000) generated clips (every defect kind mixed in) with the default
-   pipeline on the local pool, against a tenth of them: clips/s and the same peak memories.
+   pipeline on the local pool, against a tenth of them: clips/s and the same peak memories (``--without
+   vlm_filter,render`` leaves the rendering stages out, which at 100k clips would be most of the time).
 
 Each run is a fresh process, so ``ru_maxrss`` is that run's own peak (``RUSAGE_CHILDREN`` gives the largest
 worker). Ratios are large run / small run of the same kind, in the same invocation: about 1.0 means memory
@@ -38,6 +39,7 @@ import json, resource, sys, time
 from pipelines import DEFAULT_CONFIG, LocalExecutor, Pipeline
 p = Pipeline.from_yaml(DEFAULT_CONFIG)
 p.stages[-1].params["plots"] = False
+p.stages = [s for s in p.stages if s.key not in sys.argv[4].split(",")]
 t0 = time.perf_counter()
 with LocalExecutor(int(sys.argv[3])) as ex:
     s = p.run(sys.argv[1], sys.argv[2], ex, progress=False)
@@ -91,6 +93,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--clips", type=int, default=100_000, help="clips of the large curation run (0 skips it)")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", type=Path, default=None, help="working folder (default: a temporary one)")
+    ap.add_argument("--without", default="",
+                    help="comma-separated stages left out of the curation run (e.g. vlm_filter,render: rendering "
+                         "every one of 100k clips is an hour of CPU, and says nothing about memory)")  # fmt: skip
     args, _ = ap.parse_known_args(argv)
     out = args.out or Path(tempfile.mkdtemp(prefix="bench_scale-"))
     rows = []
@@ -106,9 +111,10 @@ def main(argv: list[str] | None = None) -> int:
             src = make_clips(out, n)
             run = out / f"curate_{n}"
             shutil.rmtree(run, ignore_errors=True)
-            rows.append(_row("curation (clips)", n, _child(CURATE_CHILD, str(src), str(run), str(args.workers))))
+            rows.append(_row("curation (clips)", n, _child(CURATE_CHILD, str(src), str(run), str(args.workers),
+                                                          args.without)))  # fmt: skip
             shutil.rmtree(run, ignore_errors=True)
-    print(f"\n{args.workers} workers\n")
+    print(f"\n{args.workers} workers" + (f"; curation without {args.without}" if args.without else "") + "\n")
     print("| run | n | seconds | per s | driver peak MB | largest worker peak MB |")
     print("|---|---:|---:|---:|---:|---:|")
     for r in rows:

@@ -5,7 +5,7 @@ copies it back; at J = 64, T = 256 a clip row holds 460 KB of arrays, and the tw
 than most curation stages' maths. :func:`table_rows` instead gives each binary column of a row as a typed,
 read-only numpy view of the table's own buffer (what :func:`mobjaverse.records.decode_array` would make of
 the bytes, so every consumer of a row dict works unchanged), and remembers where each row came from. A
-stage that keeps a row unchanged hands back :class:`ArrowRow` (a one-row slice of the input), which
+stage that keeps a row unchanged hands back :class:`ArrowRow` (its place in the input table), which
 :class:`mobjaverse.shards.ShardWriter` writes without decoding or re-encoding anything.
 """
 
@@ -27,13 +27,38 @@ class ArrowRow:
     """One row of an Arrow table, to be written as it is.
 
     Attributes:
-        table: a one-row slice of the table it was read from (no copy).
+        table: the table it was read from (shared by its rows, never copied).
+        index: the row's position in ``table``.
         nbytes: the row's binary payload in bytes (the writer's row-group accounting counts the same bytes
             for a row dict).
     """
 
     table: pa.Table
+    index: int
     nbytes: int
+
+    def __reduce__(self):  # pickled (crash-isolated stages) as its own row only, not the whole table
+        return (ArrowRow, (self.table.slice(self.index, 1).combine_chunks(), 0, self.nbytes))
+
+
+def arrow_runs(rows: list) -> list:
+    """``rows`` with each run of consecutive :class:`ArrowRow` of one table merged into one slice of it."""
+    out: list = []
+    start = prev = None
+    for r in rows:
+        if isinstance(r, ArrowRow) and prev is not None and r.table is prev.table and r.index == prev.index + 1:
+            prev = r
+            continue
+        if prev is not None:
+            out.append(prev.table.slice(start.index, prev.index - start.index + 1))
+            start = prev = None
+        if isinstance(r, ArrowRow):
+            start = prev = r
+        else:
+            out.append(r)
+    if prev is not None:
+        out.append(prev.table.slice(start.index, prev.index - start.index + 1))
+    return out
 
 
 class SourceRow(dict):
@@ -95,6 +120,6 @@ def table_rows(table: pa.Table) -> list[SourceRow]:
     names = list(columns)
     for i, values in enumerate(zip(*(columns[k] for k in names), strict=True)):
         r = SourceRow(zip(names, values, strict=True))
-        r.source = ArrowRow(table.slice(i, 1), int(nbytes[i]))
+        r.source = ArrowRow(table, i, int(nbytes[i]))
         rows.append(r)
     return rows

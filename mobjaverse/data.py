@@ -38,7 +38,11 @@ def _array(value, dtype, shape: tuple, name: str) -> np.ndarray:
 
 
 def _finite(a: np.ndarray, name: str) -> None:
-    # a float32 array's float64 sum cannot overflow, and is NaN or infinite exactly when an element is
+    # a finite sum means finite elements (a NaN or an infinity propagates); a float32 sum may also overflow,
+    # so a non-finite one is decided by the float64 sum, which cannot, and is NaN or infinite exactly when an
+    # element is
+    if a.dtype == np.float32 and np.isfinite(a.sum()):
+        return
     total = a.sum(dtype=np.float64) if a.dtype == np.float32 else None
     if (total is not None and np.isfinite(total)) or (total is None and np.all(np.isfinite(a))):
         return
@@ -47,6 +51,13 @@ def _finite(a: np.ndarray, name: str) -> None:
 
 
 def _unit(q: np.ndarray, name: str) -> np.ndarray:
+    if q.dtype == np.float32 and q.size:
+        # Float32 squared norms of four terms are within gamma_4 = 4u / (1 - 4u) (u = 2**-24, so 2.4e-7) of the
+        # exact ones relative to |q|^2; within 4e-7 of 1, every exact |q|^2 is within 6.4e-7 of 1 and every norm
+        # within 3.2e-7 of 1: inside the float64 test's 4e-7 below, which would return q untouched too.
+        n2 = np.einsum("...i,...i->...", q, q)
+        if float(np.abs(n2 - 1).max()) <= 4e-7:
+            return q
     n = np.sqrt(np.einsum("...i,...i->...", q, q, dtype=np.float64))
     dev = np.abs(n - 1)
     if dev.size == 0 or dev.max() <= 4e-7:

@@ -29,7 +29,7 @@ import pyarrow.parquet as pq
 from schemas import SCHEMAS
 
 from . import records, storage
-from .arrow_rows import ArrowRow
+from .arrow_rows import ArrowRow, arrow_runs
 from .shard_cache import CACHE_BATCH_BYTES, default_cache_dir, materialize  # noqa: F401 (re-exported)
 from .tasks.atomic import commit, tmp_name
 
@@ -165,17 +165,18 @@ class ShardWriter:
             return pa.Table.from_pylist(rows, schema=self.schema)
         parts: list[pa.Table] = []
         run: list[dict[str, Any]] = []
-        for r in rows:
-            if isinstance(r, ArrowRow):
+        for r in arrow_runs(rows):
+            if isinstance(r, pa.Table):
                 if run:
                     parts.append(pa.Table.from_pylist(run, schema=self.schema))
                     run = []
-                t = r.table
-                parts.append(t if t.schema.equals(self.schema, check_metadata=True) else t.cast(self.schema))
+                parts.append(r if r.schema.equals(self.schema) else r.cast(self.schema))
             else:
                 run.append(r)
         if run:
             parts.append(pa.Table.from_pylist(run, schema=self.schema))
+        if len(parts) == 1 and all(c.num_chunks == 1 for c in parts[0].columns):
+            return parts[0]  # one slice of one input table: written without a copy
         # one chunk per column, as from_pylist makes it: the writer splits pages at chunk boundaries, and the
         # same rows must give the same bytes whichever way they arrived (a copy of the group, ~0.1 ms per MB)
         return pa.concat_tables(parts).combine_chunks()

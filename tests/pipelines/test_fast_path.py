@@ -4,7 +4,9 @@ the plain one (rows as dicts of bytes, every clip re-encoded, FK in numpy) on ge
 from __future__ import annotations
 
 import hashlib
+import pickle
 
+import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
@@ -77,5 +79,11 @@ def test_table_rows_decode_like_records():
     assert isinstance(got[2]["offsets"], bytes)
     with pytest.raises(ValueError):
         records.decode(got[2])
-    assert got[0].source.table.to_pylist() == table.slice(0, 1).to_pylist()
-    assert got[0].source.nbytes == sum(len(v) for v in rows[0].values() if isinstance(v, bytes))
+    src = got[1].source
+    assert src.table is table and src.index == 1
+    assert src.nbytes == sum(len(v) for v in rows[1].values() if isinstance(v, bytes))
+    # pickled (a crash-isolated stage sends rows to a process of its own): the row alone travels, and decodes the same
+    back = pickle.loads(pickle.dumps(got[1]))
+    assert back.source.table.to_pylist() == table.slice(1, 1).to_pylist() and back.source.index == 0
+    assert all(np.array_equal(back[k], got[1][k]) if isinstance(got[1][k], np.ndarray) else back[k] == got[1][k]
+               for k in got[1])  # fmt: skip
