@@ -53,8 +53,15 @@ from pipelines import DEFAULT_CONFIG, LocalExecutor, Pipeline
 from pipelines.tasks import stage_class
 src, out, rows_per_task, row_clips, workers = Path(sys.argv[1]), Path(sys.argv[2]), *map(int, sys.argv[3:6])
 per_clip = sys.argv[6].split(",")
+from mobjaverse import synthetic
+w0 = time.process_time()
+synthetic.make_clip(0, num_joints=4, num_frames=2).world()  # a compiled FK loads here, once per process
+warm = time.process_time() - w0
 p = Pipeline.from_yaml(DEFAULT_CONFIG)
 p.rows_per_task = rows_per_task
+p.keep_intermediate = True  # every stage's input stays, for the task-path and process_row measures below
+if len(sys.argv) > 8 and sys.argv[8] == "1":  # the rendering stages left out of the per-stage runs too
+    p.stages = [s for s in p.stages if s.key not in sys.argv[7].split(",")]
 run = out / "run_inline"
 shutil.rmtree(run, ignore_errors=True)
 stages = []
@@ -66,8 +73,33 @@ for key in p.names:  # one stage at a time, inline: the CPU seconds of this proc
         stages.append({"stage": key, "clips_in": v["rows_in"], "clips_out": v["rows_out"], "seconds": round(wall, 3),
                        "cpu_seconds": round(cpu, 3), "clips_per_s": round(v["rows_in"] / max(wall, 1e-9), 1),
                        "clips_per_cpu_s": round(v["rows_in"] / max(cpu, 1e-9), 1)})
-rows_rate = {}
+import hashlib
+from mobjaverse.tasks import TaskSink
+from pipelines.base import TaskContext
+from pipelines.tasks import CurationStage, make_tasks, stage_spec
+digest = hashlib.sha256()
+for f in sorted((run / "clips").glob("*.parquet")) + sorted((run / "decisions").glob("*.parquet")):
+    digest.update(f.name.encode() + f.read_bytes())
+rows_rate, task_rate = {}, {}
 dirs = p.stage_dirs(run)
+prev = src
+for sc in p.stages:  # the task path: read the input shards, process, write and commit the output shards
+    if sc.key in per_clip:
+        scratch = out / "task_path"
+        cs = CurationStage(sc.key, sc.params, TaskContext(src, scratch, scratch, prev), impl=stage_spec(sc.key))
+        tasks = make_tasks(prev, rows_per_task)
+        best = float("inf")
+        for _ in range(2):
+            shutil.rmtree(scratch, ignore_errors=True)
+            t0, n = time.process_time(), 0
+            for t in tasks:
+                sink = TaskSink(cs, t)
+                n += cs.execute(t, sink, False)["rows_in"]
+                sink.commit()
+            best = min(best, time.process_time() - t0)
+        task_rate[sc.key] = round(n / max(best, 1e-9), 1)
+    prev = dirs[sc.key]
+shutil.rmtree(out / "task_path", ignore_errors=True)
 prev = src
 for sc in p.stages:
     if sc.key in per_clip and (prev / "clips").is_dir():
@@ -83,13 +115,21 @@ for sc in p.stages:
         rows_rate[sc.key] = round(len(rows) / max(best, 1e-9), 1)
     prev = dirs[sc.key]
 pool = out / "run_pool"
-shutil.rmtree(pool, ignore_errors=True)
-t0 = time.perf_counter()
-with LocalExecutor(workers) as ex:
-    p.run(src, pool, ex, progress=False)
-wall = time.perf_counter() - t0
-shutil.rmtree(pool, ignore_errors=True)
-print(json.dumps({"stages": stages, "process_row": rows_rate, "pool_wall_s": round(wall, 2)}))
+walls = {}
+without = [k for k in sys.argv[7].split(",") if k] if len(sys.argv) > 7 else []
+for label, keys in [("default", []), ("without " + ",".join(without), without)][: 2 if without else 1]:
+    pp = Pipeline.from_yaml(DEFAULT_CONFIG)
+    pp.rows_per_task = rows_per_task
+    pp.stages = [s for s in pp.stages if s.key not in keys]
+    shutil.rmtree(pool, ignore_errors=True)
+    t0 = time.perf_counter()
+    with LocalExecutor(workers) as ex:
+        pp.run(src, pool, ex, progress=False)
+    walls[label] = round(time.perf_counter() - t0, 2)
+    shutil.rmtree(pool, ignore_errors=True)
+wall = walls["default"]
+print(json.dumps({"stages": stages, "process_row": rows_rate, "task_path": task_rate, "pool_wall_s": round(wall, 2),
+                  "pool_walls": walls, "outputs_sha256": digest.hexdigest(), "fk_warm_cpu_s": round(warm, 3)}))
 """
 
 MEMORY_CHILD = """
@@ -147,11 +187,18 @@ def bench_executors(src: Path, out: Path, workers: int, rows_per_task: int) -> d
             t_start = time.perf_counter() - t0
             _pipeline(rows_per_task).run(src, run, ex, progress=False)
         res[name] = {"wall_s": round(time.perf_counter() - t0, 2), "startup_s": round(t_start, 2)}
-    res["identical_output"] = _outputs(out / "run_local") == _outputs(out / "run_dask")
+    a, b = _outputs(out / "run_local"), _outputs(out / "run_dask")
+    # the clip and decisions tables must agree; side tables of the rendering stages (the VLM verdict store's
+    # shard names, the asset table bind_textures rewrites) are listed where they differ
+    main = [k for k in sorted(a.keys() | b.keys()) if k.split("/")[0] in ("clips", "decisions")]
+    res["identical_output"] = bool(main) and all(a.get(k) == b.get(k) for k in main)
+    res["other_tables_differing"] = sorted({k.split("/")[0] for k in a.keys() ^ b.keys()}
+                                           | {k.split("/")[0] for k in a.keys() & b.keys() if a[k] != b[k]})
     return res
 
 
-def bench_tree(tree: Path | None, src: Path, out: Path, rows_per_task: int, row_clips: int, workers: int) -> dict:
+def bench_tree(tree: Path | None, src: Path, out: Path, rows_per_task: int, row_clips: int, workers: int,
+               pool_without: str = "", stages_without: bool = False) -> dict:
     """Sections 1 and 2 in a child process with ``tree`` (None: this one) first on the import path."""
     import os
 
@@ -159,7 +206,8 @@ def bench_tree(tree: Path | None, src: Path, out: Path, rows_per_task: int, row_
     if tree is not None:
         env["PYTHONPATH"] = os.pathsep.join([str(tree.resolve()), env.get("PYTHONPATH", "")])
     out.mkdir(parents=True, exist_ok=True)
-    args = [str(src), str(out), str(rows_per_task), str(row_clips), str(workers), ",".join(PER_CLIP)]
+    args = [str(src), str(out), str(rows_per_task), str(row_clips), str(workers), ",".join(PER_CLIP), pool_without,
+            "1" if stages_without else "0"]
     r = subprocess.run([sys.executable, "-c", TREE_CHILD, *args], capture_output=True, text=True, env=env,
                        cwd=str(tree.resolve()) if tree is not None else None)  # fmt: skip
     if r.returncode != 0:
@@ -169,31 +217,43 @@ def bench_tree(tree: Path | None, src: Path, out: Path, rows_per_task: int, row_
 
 def _best(runs: list[dict]) -> dict:
     """Per measure, the best of several runs of :func:`bench_tree` (highest rate, shortest wall time)."""
-    out = {"stages": [], "process_row": {}, "pool_wall_s": min(r["pool_wall_s"] for r in runs)}
+    out = {"stages": [], "process_row": {}, "task_path": {}, "pool_wall_s": min(r["pool_wall_s"] for r in runs),
+           "outputs_sha256": sorted({r["outputs_sha256"] for r in runs}), "fk_warm_cpu_s": runs[0]["fk_warm_cpu_s"],
+           "pool_walls": {k: min(r["pool_walls"][k] for r in runs) for k in runs[0]["pool_walls"]}}
     for k in range(len(runs[0]["stages"])):
         out["stages"].append(max((r["stages"][k] for r in runs), key=lambda x: x.get("clips_per_cpu_s", 0)))
-    for key in runs[0]["process_row"]:
-        out["process_row"][key] = max(r["process_row"][key] for r in runs)
+    for part in ("process_row", "task_path"):
+        for key in runs[0][part]:
+            out[part][key] = max(r[part][key] for r in runs)
     return out
 
 
 def _print_comparison(now: dict, base: dict, clips: int, workers: int) -> None:
-    print("\nThis tree against the baseline, same data, same run. Clips per CPU second of the process (per core;"
-          " whole stage with its Parquet I/O, and Stage.process_row alone):\n")  # fmt: skip
-    print("| stage | stage, baseline | stage, now | ratio | process_row, baseline | process_row, now | ratio |\n"
-          "|---|---:|---:|---:|---:|---:|---:|")  # fmt: skip
+    print("\nThis tree against the baseline, same data, same run. Clips per CPU second of the process (per core):"
+          " the stage's task path (read shards, process, write and commit shards), the whole stage run alone"
+          " (planning, markers and bookkeeping too), and Stage.process_row alone (decode, maths, encode):\n")
+    print("| stage | task path, baseline | now | ratio | whole stage, baseline | now | ratio "
+          "| process_row, baseline | now | ratio |\n|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")  # fmt: skip
     b_st = {r["stage"]: r for r in base["stages"]}
+
+    def cell(b, n):
+        return f"| {b} | {n} | {n / b:.1f}x " if b and n else "| | | "
+
     for r in now["stages"]:
         b = b_st.get(r["stage"])
         if b is None:
             continue
-        pr_b, pr_n = base["process_row"].get(r["stage"]), now["process_row"].get(r["stage"])
-        pr = f"| {pr_b} | {pr_n} | {pr_n / pr_b:.1f}x |" if pr_b and pr_n else "| | | |"
-        bn, nn = b["clips_per_cpu_s"], r["clips_per_cpu_s"]
-        print(f"| {r['stage']} | {bn} | {nn} | {nn / max(bn, 1e-9):.1f}x {pr}")
-    bw, nw = base["pool_wall_s"], now["pool_wall_s"]
-    print(f"\nWhole default pipeline, local pool of {workers} workers, {clips} clips (wall clock): baseline {bw} s "
-          f"({clips / bw:.1f} clips/s), now {nw} s ({clips / nw:.1f} clips/s), {bw / nw:.1f}x")  # fmt: skip
+        key = r["stage"]
+        tp = cell(base.get("task_path", {}).get(key), now.get("task_path", {}).get(key))
+        pr = cell(base["process_row"].get(key), now["process_row"].get(key))
+        print(f"| {key} {tp}{cell(b['clips_per_cpu_s'], r['clips_per_cpu_s'])}{pr}|")
+    for label, nw in now["pool_walls"].items():
+        bw = base["pool_walls"][label]
+        print(f"\nWhole pipeline ({label}), local pool of {workers} workers, {clips} clips (wall clock): baseline "
+              f"{bw} s ({clips / bw:.1f} clips/s), now {nw} s ({clips / nw:.1f} clips/s), {bw / nw:.1f}x")  # fmt: skip
+    same = now["outputs_sha256"] == base["outputs_sha256"] and len(now["outputs_sha256"]) == 1
+    print(f"Outputs (the clip and decisions tables of the inline run) byte-identical to the baseline's: {same}; "
+          f"compiled FK loaded in {now['fk_warm_cpu_s']} CPU s once per process")  # fmt: skip
 
 
 def bench_memory(out: Path, clips: int, seed: int) -> list[dict]:
@@ -228,6 +288,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rounds", type=int, default=1,
                     help="with --baseline: alternate the two trees this many times and keep each one's best")
     ap.add_argument("--out", type=Path, default=Path("bench_out") / "pipeline")
+    ap.add_argument("--pool-without", default="vlm_filter,manual_review,bind_textures,render",
+                    help="with --baseline: also time the whole pipeline without these stages (the stage list of "
+                         "issue 8's original 16 clips/s figure, before the rendering stages joined the default)")
+    ap.add_argument("--stages-without", action="store_true",
+                    help="with --baseline: leave the --pool-without stages out of the per-stage runs as well "
+                         "(rendering every clip twice per tree is most of the benchmark's time)")
     args, unknown = ap.parse_known_args(argv)
     if unknown:
         log.info("bench_pipeline ignores %s", unknown)
@@ -246,9 +312,10 @@ def main(argv: list[str] | None = None) -> int:
         nows, bases = [], []
         for _ in range(max(1, args.rounds)):  # alternated, so that both trees see the same load on average
             nows.append(bench_tree(None, src, args.out / "tree_now", args.rows_per_task, args.row_clips,
-                                   args.workers))  # fmt: skip
+                                   args.workers, args.pool_without, args.stages_without))  # fmt: skip
             bases.append(bench_tree(args.baseline, src, args.out / "tree_baseline", args.rows_per_task,
-                                    args.row_clips, args.workers))  # fmt: skip
+                                    args.row_clips, args.workers, args.pool_without,
+                                    args.stages_without))  # fmt: skip
         now, base = _best(nows), _best(bases)
         result["comparison"] = {"now": now, "baseline": base, "rounds": {"now": nows, "baseline": bases}}
         _print_comparison(now, base, args.clips, args.workers)
@@ -263,7 +330,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"\nWhole pipeline, {args.workers} workers, tasks of {args.rows_per_task} clips: local pool {loc} s, "
           f"dask LocalCluster {dsk} s (cluster start {ex['dask']['startup_s']} s); "
           f"dask/local {dsk / max(loc, 1e-9):.2f}; "
-          f"identical output: {ex['identical_output']}")  # fmt: skip
+          f"identical clip and decisions tables: {ex['identical_output']}; other tables differing: "
+          f"{ex['other_tables_differing'] or 'none'}")  # fmt: skip
 
     if args.memory_clips > 0:
         result["memory"] = mem = bench_memory(args.out, args.memory_clips, args.seed)

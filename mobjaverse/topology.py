@@ -8,6 +8,7 @@ and adds the rest geometry quantised to a grid relative to the skeleton's size, 
 
 from __future__ import annotations
 
+import functools
 import hashlib
 
 import numpy as np
@@ -22,14 +23,37 @@ def children_lists(parents: np.ndarray) -> list[list[int]]:
     return kids
 
 
-def canonical_codes(parents: np.ndarray) -> list[str]:
-    """AHU code of the subtree under every joint (parents must be topologically sorted)."""
-    parents = np.asarray(parents)
+def _key(parents: np.ndarray) -> bytes:
+    return np.asarray(parents, dtype=np.int64).tobytes()
+
+
+@functools.lru_cache(maxsize=1024)  # a function of the parent array alone; datasets repeat few topologies
+def _codes(key: bytes) -> tuple[str, ...]:
+    parents = np.frombuffer(key, dtype=np.int64)
     kids = children_lists(parents)
     codes = [""] * len(parents)
     for j in range(len(parents) - 1, -1, -1):  # children have larger indices than parents
         codes[j] = "(" + "".join(sorted(codes[c] for c in kids[j])) + ")"
-    return codes
+    return tuple(codes)
+
+
+@functools.lru_cache(maxsize=1024)
+def _order(key: bytes) -> tuple[int, ...]:
+    parents = np.frombuffer(key, dtype=np.int64)
+    codes = _codes(key)
+    kids = children_lists(parents)
+    order: list[int] = []
+    stack = [0] if len(parents) else []
+    while stack:
+        j = stack.pop()
+        order.append(j)
+        stack.extend(sorted(kids[j], key=lambda c: (codes[c], c), reverse=True))
+    return tuple(order)
+
+
+def canonical_codes(parents: np.ndarray) -> list[str]:
+    """AHU code of the subtree under every joint (parents must be topologically sorted)."""
+    return list(_codes(_key(parents)))
 
 
 def canonical_order(parents: np.ndarray) -> list[int]:
@@ -38,20 +62,12 @@ def canonical_order(parents: np.ndarray) -> list[int]:
     Ties between isomorphic sibling subtrees are broken by index, which does not change the result
     of anything computed from the shape alone.
     """
-    codes = canonical_codes(parents)
-    kids = children_lists(parents)
-    order: list[int] = []
-    stack = [0] if len(parents) else []
-    while stack:
-        j = stack.pop()
-        order.append(j)
-        stack.extend(sorted(kids[j], key=lambda c: (codes[c], c), reverse=True))
-    return order
+    return list(_order(_key(parents)))
 
 
 def topology_hash(parents: np.ndarray) -> str:
     """Hex digest (16 chars) of the rooted tree's canonical form."""
-    code = canonical_codes(parents)[0] if len(parents) else ""
+    code = _codes(_key(parents))[0] if len(parents) else ""
     return hashlib.sha256(code.encode()).hexdigest()[:16]
 
 
@@ -71,7 +87,7 @@ def rig_hash(parents: np.ndarray, rest_positions: np.ndarray, rest_rotations: np
     rot = np.where(rot[:, :1] < 0, -rot, rot)
     qp = np.round(rel[order] / grid).astype(np.int64)
     qr = np.round(rot[order] / grid).astype(np.int64)
-    h = hashlib.sha256(canonical_codes(parents)[0].encode())
+    h = hashlib.sha256(_codes(_key(parents))[0].encode())
     h.update(qp.tobytes())
     h.update(qr.tobytes())
     return h.hexdigest()[:16]

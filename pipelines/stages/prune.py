@@ -41,9 +41,12 @@ def subtree_weight(parents: np.ndarray, weight: np.ndarray) -> np.ndarray:
     return sub
 
 
-def constant_joints(clip: Clip, rot_tol: float, pos_tol: float) -> np.ndarray:
-    """``(J,)`` bool: the joint's local rotation and offset stay within tolerance of frame 0."""
+def constant_joints(clip: Clip, rot_tol: float, pos_tol: float, joints=None) -> np.ndarray:
+    """``(J,)`` bool: the joint's local rotation and offset stay within tolerance of frame 0 (``joints``: only
+    those, in that order; each joint's verdict is computed from its own values alone either way)."""
     r, o = clip.motion.rotations, clip.motion.offsets
+    if joints is not None:
+        r, o = r[:, joints], o[:, joints]
     # angle(r_t, r_0) <= rot_tol  <=>  |<r_t, r_0>| / (|r_t| |r_0|) >= cos(rot_tol / 2); no arccos per frame
     dot = np.abs(np.einsum("tjc,jc->tj", r, r[0], dtype=np.float64))
     norms = np.sqrt(np.einsum("tjc,tjc->tj", r, r, dtype=np.float64) * np.einsum("jc,jc->j", r[0], r[0],
