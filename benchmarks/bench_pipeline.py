@@ -15,7 +15,12 @@ pruning, collapsing and merging stages do real work), cached under ``--out`` per
 3. **Baseline** (``--baseline DIR``, a checkout of an older commit, e.g. ``git worktree add DIR <merge-base>``):
    sections 1 and 2 (local pool only) rerun in a child process importing that tree, on the same data in
    the same run, and the ratios printed; ``--rounds N`` alternates the two trees N times and keeps the best
-   of each measure (on a shared machine the load changes between runs).
+   of each measure (on a shared machine the load changes between runs). Per-clip stages also get the rate
+   of their **task path** (``CurationStage.execute`` over every task of the stage's input, then the commit:
+   read the shards, decode, process, encode, write, fsync; no planning or markers), and the SHA-256 of each
+   tree's clip and decisions tables says whether the outputs are byte-identical. The whole pipeline is
+   timed as configured and without ``--pool-without`` (the rendering stages, which joined the default after
+   issue 8's original 16 clips/s figure); ``--stages-without`` leaves them out of the per-stage runs too.
 4. **Memory**: peak resident memory (``ru_maxrss`` of a fresh process running the pipeline inline) on
    ``--memory-clips`` (10,000) clips and on a tenth of that (J = 16, T = 64, small clips so that 10k fit the
    disk quickly). Stages stream row groups, so the two peaks should be close, not ten-fold apart.
@@ -80,13 +85,26 @@ from pipelines.tasks import CurationStage, make_tasks, stage_spec
 digest = hashlib.sha256()
 for f in sorted((run / "clips").glob("*.parquet")) + sorted((run / "decisions").glob("*.parquet")):
     digest.update(f.name.encode() + f.read_bytes())
+from pipelines.base import Filter
+
+
+class KeepAll(Filter):  # the storage floor: a stage that keeps every clip unchanged and computes nothing
+    name = "keep_all"
+
+    def keep(self, clip):
+        return True
+
+
 rows_rate, task_rate = {}, {}
 dirs = p.stage_dirs(run)
 prev = src
-for sc in p.stages:  # the task path: read the input shards, process, write and commit the output shards
-    if sc.key in per_clip:
+floor = [("keep_all", {}, "__main__:KeepAll", dirs[p.stages[0].key])]  # over validate_tree's output
+for key, params, impl, inp in [(sc.key, sc.params, stage_spec(sc.key), None) for sc in p.stages] + floor:
+    # the task path: read the input shards, process, write and commit the output shards
+    if key in per_clip or key == "keep_all":
+        prev = prev if inp is None else inp
         scratch = out / "task_path"
-        cs = CurationStage(sc.key, sc.params, TaskContext(src, scratch, scratch, prev), impl=stage_spec(sc.key))
+        cs = CurationStage(key, params, TaskContext(src, scratch, scratch, prev), impl=impl)
         tasks = make_tasks(prev, rows_per_task)
         best = float("inf")
         for _ in range(2):
@@ -97,8 +115,9 @@ for sc in p.stages:  # the task path: read the input shards, process, write and 
                 n += cs.execute(t, sink, False)["rows_in"]
                 sink.commit()
             best = min(best, time.process_time() - t0)
-        task_rate[sc.key] = round(n / max(best, 1e-9), 1)
-    prev = dirs[sc.key]
+        task_rate[key] = round(n / max(best, 1e-9), 1)
+    if inp is None:
+        prev = dirs[key]
 shutil.rmtree(out / "task_path", ignore_errors=True)
 prev = src
 for sc in p.stages:
@@ -251,6 +270,10 @@ def _print_comparison(now: dict, base: dict, clips: int, workers: int) -> None:
         bw = base["pool_walls"][label]
         print(f"\nWhole pipeline ({label}), local pool of {workers} workers, {clips} clips (wall clock): baseline "
               f"{bw} s ({clips / bw:.1f} clips/s), now {nw} s ({clips / nw:.1f} clips/s), {bw / nw:.1f}x")  # fmt: skip
+    fb, fn = base.get("task_path", {}).get("keep_all"), now.get("task_path", {}).get("keep_all")
+    if fb and fn:
+        print(f"\nStorage floor (the task path of a stage that keeps every clip and computes nothing): baseline {fb}, "
+              f"now {fn} clips per CPU second, {fn / fb:.1f}x")  # fmt: skip
     same = now["outputs_sha256"] == base["outputs_sha256"] and len(now["outputs_sha256"]) == 1
     print(f"Outputs (the clip and decisions tables of the inline run) byte-identical to the baseline's: {same}; "
           f"compiled FK loaded in {now['fk_warm_cpu_s']} CPU s once per process")  # fmt: skip
