@@ -105,6 +105,7 @@ def main(argv: list[str] | None = None) -> int:
             run = out / f"ingest_{n}"
             shutil.rmtree(run, ignore_errors=True)
             rows.append(_row("ingest (files)", n, _child(INGEST_CHILD, str(src), str(run), str(args.workers))))
+            log.info("%s", rows[-1])  # as it comes: the large runs take long
             shutil.rmtree(run, ignore_errors=True)
     if args.clips:
         for n in (max(1, args.clips // 10), args.clips):
@@ -113,6 +114,7 @@ def main(argv: list[str] | None = None) -> int:
             shutil.rmtree(run, ignore_errors=True)
             rows.append(_row("curation (clips)", n, _child(CURATE_CHILD, str(src), str(run), str(args.workers),
                                                           args.without)))  # fmt: skip
+            log.info("%s", rows[-1])
             shutil.rmtree(run, ignore_errors=True)
     print(f"\n{args.workers} workers" + (f"; curation without {args.without}" if args.without else "") + "\n")
     print("| run | n | seconds | per s | driver peak MB | largest worker peak MB |")
