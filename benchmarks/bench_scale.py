@@ -3,8 +3,9 @@
 1. **Ingest** of ``--files`` (1,000) generated GLB files on ``--workers`` (2) pool workers, against a tenth
    of them: files/s, and the peak resident memory of the driver and of the largest worker.
 2. **Curation** of ``--clips`` (100,000) generated clips (every defect kind mixed in) with the default
-   pipeline on the local pool, against a tenth of them: clips/s and the same peak memories (``--without
-   vlm_filter,render`` leaves the rendering stages out, which at 100k clips would be most of the time).
+   pipeline on the local pool, against a tenth of them: clips/s and the same peak memories (``--without``,
+   by default ``vlm_filter,render,bind_textures``, leaves the rendering and texture stages out, which at
+   100k clips would be hours of CPU).
 
 Each run is a fresh process, so ``ru_maxrss`` is that run's own peak (``RUSAGE_CHILDREN`` gives the largest
 worker). Ratios are large run / small run of the same kind, in the same invocation: about 1.0 means memory
@@ -93,9 +94,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--clips", type=int, default=100_000, help="clips of the large curation run (0 skips it)")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", type=Path, default=None, help="working folder (default: a temporary one)")
-    ap.add_argument("--without", default="",
-                    help="comma-separated stages left out of the curation run (e.g. vlm_filter,render: rendering "
-                         "every one of 100k clips is an hour of CPU, and says nothing about memory)")  # fmt: skip
+    ap.add_argument("--without", default="vlm_filter,render,bind_textures",
+                    help="comma-separated stages left out of the curation run ('' for none): rendering every one of "
+                         "100k clips is hours of CPU, and says nothing about memory")  # fmt: skip
     args, _ = ap.parse_known_args(argv)
     out = args.out or Path(tempfile.mkdtemp(prefix="bench_scale-"))
     rows = []
