@@ -2,14 +2,17 @@
 
 Masks are boolean, ``True`` where a query may attend to a key, broadcastable to ``(N, Q, K)``. A query row
 with no allowed key (a fully padded row) attends to nothing: its output is exactly zero rather than NaN,
-and it contributes no gradient.
+and it contributes no gradient. A mask shared by several attention calls can be turned once into a
+:class:`PreparedMask` (:func:`prepare_mask`: the additive float bias that SDPA's CPU kernel runs fastest with,
+and the empty rows found once), which every call then takes in place of the boolean mask, with the same result.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import torch
 import torch.nn.functional as F
-from einops import rearrange
 from torch import nn
 
 
@@ -20,6 +23,31 @@ def xavier_linears(module: nn.Module) -> None:
             nn.init.xavier_uniform_(m.weight)
             if m.bias is not None:
                 nn.init.zeros_(m.bias)
+
+
+@dataclass(frozen=True)
+class PreparedMask:
+    """A boolean mask made ready for :class:`Attention` once, for every call that shares it.
+
+    Attributes:
+        bias: ``(N, 1, Q|1, K)`` float, 0 where a query may attend to a key and ``-inf`` where not (an empty
+            row is all 0: it attends uniformly and its output is zeroed).
+        empty: ``(N, Q|1, 1)`` bool, the rows with no allowed key; None when every row has one.
+    """
+
+    bias: torch.Tensor
+    empty: torch.Tensor | None
+
+
+def prepare_mask(mask: torch.Tensor, n: int, dtype: torch.dtype = torch.float32) -> PreparedMask:
+    """:class:`PreparedMask` of a boolean ``mask (N|1, Q|1, K)`` for ``n`` sequences, the bias in ``dtype``."""
+    mask = mask.expand(n, *mask.shape[1:])
+    empty = ~mask.any(-1, keepdim=True)  # (N, Q|1, 1)
+    if not bool(empty.any()):
+        empty = None
+    allowed = mask if empty is None else mask | empty
+    bias = torch.zeros(allowed.shape, dtype=dtype, device=mask.device).masked_fill_(~allowed, float("-inf"))
+    return PreparedMask(bias[:, None], empty)
 
 
 class Attention(nn.Module):
@@ -42,19 +70,24 @@ class Attention(nn.Module):
         self.to_kv = nn.Linear(context_dim or dim, 2 * dim, bias=False)
         self.to_out = nn.Linear(dim, dim)
 
-    def forward(self, x: torch.Tensor, context: torch.Tensor | None = None, mask: torch.Tensor | None = None):
-        """Attend from ``x (N, Q, D)`` to ``context (N, K, Dc)`` (``x`` when None) under ``mask (N|1, Q|1, K)``."""
+    def forward(self, x: torch.Tensor, context: torch.Tensor | None = None,
+                mask: torch.Tensor | PreparedMask | None = None):  # fmt: skip
+        """Attend from ``x (N, Q, D)`` to ``context (N, K, Dc)`` (``x`` when None) under ``mask (N|1, Q|1, K)``
+        (boolean, or the same made ready by :func:`prepare_mask`)."""
         ctx = x if context is None else context
-        q = rearrange(self.to_q(x), "n q (h d) -> n h q d", h=self.heads)  # (N, H, Q, d)
-        k, v = rearrange(self.to_kv(ctx), "n k (two h d) -> two n h k d", two=2, h=self.heads)  # 2 x (N, H, K, d)
-        empty = None
-        if mask is not None:
-            mask = mask.expand(x.shape[0], x.shape[1], ctx.shape[1])  # (N, Q, K)
+        n, nq, dim = x.shape
+        q = self.to_q(x).view(n, nq, self.heads, -1).transpose(1, 2)  # (N, H, Q, d)
+        k, v = self.to_kv(ctx).view(n, ctx.shape[1], 2, self.heads, -1).transpose(1, 3).unbind(2)  # 2 x (N, H, K, d)
+        empty = bias = None
+        if isinstance(mask, torch.Tensor):
+            mask = mask.expand(n, nq, ctx.shape[1])  # (N, Q, K)
             empty = ~mask.any(-1, keepdim=True)  # (N, Q, 1) rows with no key
-            mask = (mask | empty)[:, None]  # (N, 1, Q, K): an empty row attends uniformly, zeroed below
+            bias = (mask | empty)[:, None]  # (N, 1, Q, K): an empty row attends uniformly, zeroed below
+        elif mask is not None:
+            empty, bias = mask.empty, mask.bias.to(q.dtype)
         p = self.dropout if self.training else 0.0
-        out = F.scaled_dot_product_attention(q, k, v, attn_mask=mask, dropout_p=p)  # (N, H, Q, d)
-        out = self.to_out(rearrange(out, "n h q d -> n q (h d)"))  # (N, Q, D)
+        out = F.scaled_dot_product_attention(q, k, v, attn_mask=bias, dropout_p=p)  # (N, H, Q, d)
+        out = self.to_out(out.transpose(1, 2).reshape(n, nq, dim))  # (N, Q, D)
         if empty is not None:
             out = out.masked_fill(empty, 0.0)
         return out

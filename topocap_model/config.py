@@ -32,6 +32,7 @@ class TrainConfig:
     log_every: int = 10
     ckpt_every: int = 200
     max_minutes: float | None = None  # stop (and checkpoint) after this much training time
+    clock: str = "wall"  # what max_minutes counts: "wall" (elapsed time) or "cpu" (this process's CPU time)
     seed: int = 0
     extra: dict[str, Any] = field(default_factory=dict)  # free-form notes carried into the checkpoint
 

@@ -19,12 +19,11 @@ import math
 from dataclasses import dataclass
 
 import torch
-from einops import rearrange, repeat
 from torch import nn
 
 from . import kinematics as K
 from . import rotations as R
-from .attention import AttnBlock, FFBlock, xavier_linears
+from .attention import AttnBlock, FFBlock, prepare_mask, xavier_linears
 from .structure import log_bucket, normalisation, structural_features
 
 _IDENT_6D = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0)
@@ -45,6 +44,17 @@ class CVAEConfig:
     max_frames: int = 512  # longest window the sinusoidal frame code is laid out for (longer still works)
     global_first: bool = True  # False: "w/o absolute decoding" ablation (predict r, o; FK gives globals)
     temporal_attention: bool = True  # False: "w/o temporal attention" ablation
+    # Root-trajectory head: a per-frame translation of the whole skeleton, read from z of that frame and
+    # scaled by root_scale (rest extents), added to every joint's global position (global_first) or to the
+    # root's offset; zero-initialised, so an untrained decoder still outputs the rest pose.
+    root_head: bool = False
+    root_scale: float = 1.0
+    # Encoder inputs in the world-aligned frame: the local rotation conjugated by the rest orientation
+    # (m r m⁻¹) and the offset rotated by it (m o), instead of both in the joint's own rest frame. The
+    # decoder's targets are world-frame deltas of the rest pose (global rotation m* m⁻¹ = product of the
+    # ancestors' m r m⁻¹; the root's travel = m o), so the encoder need not learn to undo arbitrary rest
+    # orientations (generated rigs draw them at random).
+    world_inputs: bool = False
     # loss weights (losses.py); velocity_loss False is the "w/o velocity loss" ablation
     w_pos: float = 1.0  # MSE on normalised global positions
     w_rot: float = 0.5  # MSE on global rotation matrices
@@ -156,11 +166,13 @@ class SpatioTemporalBlock(nn.Module):
 
 
 def block_masks(neighbour_mask: torch.Tensor, frame_mask: torch.Tensor, t: int, j: int):
-    """The attention masks of a :class:`SpatioTemporalBlock`, built once per pass and shared by all blocks:
-    graph ``(B*T, J, J)`` (neighbours only) and temporal ``(B*J, 1, T)`` (real frames only)."""
-    graph = repeat(neighbour_mask, "b i k -> (b t) i k", t=t)
-    time = repeat(frame_mask, "b s -> (b j) 1 s", j=j)
-    return graph, time
+    """The attention masks of a :class:`SpatioTemporalBlock`, built once per pass and shared by all blocks
+    (as :class:`~topocap_model.attention.PreparedMask`): graph ``(B*T, J, J)`` (neighbours only) and temporal
+    ``(B*J, 1, T)`` (real frames only)."""
+    b = neighbour_mask.shape[0]
+    graph = neighbour_mask[:, None].expand(b, t, j, j).reshape(b * t, j, j)
+    time = frame_mask[:, None, None].expand(b, j, 1, t).reshape(b * j, 1, t)
+    return prepare_mask(graph, b * t), prepare_mask(time, b * j)
 
 
 class GraphCVAE(nn.Module):
@@ -186,6 +198,7 @@ class GraphCVAE(nn.Module):
         self.decoder = nn.ModuleList(SpatioTemporalBlock(cfg, cross=True) for _ in range(cfg.dec_layers))
         self.dec_norm = nn.LayerNorm(d)
         self.head = nn.Linear(d, 3 + 6)  # position (global or offset) and rotation 6D (global or local)
+        self.root_out = nn.Linear(cfg.num_latents * cfg.latent_dim, 3) if cfg.root_head else None
         self.initialize_weights()
 
     def initialize_weights(self):
@@ -193,6 +206,9 @@ class GraphCVAE(nn.Module):
         # Zero heads: the decoder starts at the rest pose, z starts at the prior's mean with small variance.
         nn.init.zeros_(self.head.weight)
         nn.init.zeros_(self.head.bias)
+        if self.root_out is not None:
+            nn.init.zeros_(self.root_out.weight)
+            nn.init.zeros_(self.root_out.bias)
         nn.init.normal_(self.to_stats.weight, std=1e-3)
         nn.init.zeros_(self.to_stats.bias)
 
@@ -216,18 +232,23 @@ class GraphCVAE(nn.Module):
         sk = self.skeleton_tokens(batch) if sk is None else sk
         b, t, j, _ = batch["rotations"].shape
         offs = normalised_offsets(batch["offsets"], sk["scale"], root_shift(batch, sk))  # (B, T, J, 3)
-        feat = torch.cat([R.quat_to_6d(batch["rotations"]), offs, sk["rest_pos"][:, None].expand(b, t, j, 3)], -1)
+        rot = batch["rotations"]
+        if self.cfg.world_inputs:
+            rr = batch["rest_rotations"][:, None]  # (B, 1, J, 4)
+            rot, offs = R.mul(R.mul(rr, rot), R.conj(rr)), R.rotate(rr, offs)
+        feat = torch.cat([R.quat_to_6d(rot), offs, sk["rest_pos"][:, None].expand(b, t, j, 3)], -1)
         x = self.joint_in(feat) + frame_code(t, self.cfg.dim, feat.device, feat.dtype)[None, :, None]  # (B, T, J, D)
         masks = block_masks(batch["neighbour_mask"], batch["frame_mask"], t, j)
         for blk in self.encoder:
             x = blk(x, sk["role"], batch["neighbour_mask"], batch["frame_mask"], masks=masks)  # (B, T, J, D)
-        h = rearrange(x, "b t j d -> (b t) j d")  # (BT, J, D)
+        h = x.reshape(b * t, j, -1)  # (BT, J, D)
         lat = self.latent_queries[None].expand(b * t, -1, -1)  # (BT, L, D)
-        lat = self.perceiver(lat, h, mask=repeat(batch["joint_mask"], "b j -> (b t) 1 j", t=t))  # (BT, L, D)
+        jm = prepare_mask(batch["joint_mask"][:, None, None].expand(b, t, 1, j).reshape(b * t, 1, j), b * t)
+        lat = self.perceiver(lat, h, mask=jm)  # (BT, L, D)
         for attn, ff in self.latent_blocks:
             lat = ff(attn(lat))  # (BT, L, D)
         stats = self.to_stats(self.enc_norm(lat))  # (BT, L, 2d)
-        mu, logvar = rearrange(stats, "(b t) l (two d) -> two b t l d", b=b, two=2)  # 2 x (B, T, L, d)
+        mu, logvar = stats.view(b, t, stats.shape[1], 2, -1).unbind(3)  # 2 x (B, T, L, d)
         return mu, logvar.clamp(-10.0, 10.0)
 
     # ---- decoder ----
@@ -249,19 +270,32 @@ class GraphCVAE(nn.Module):
         out = self.head(self.dec_norm(x)).float()  # (B, T, J, 9); geometry in float32 even under autocast
         d6 = out[..., 3:] + out.new_tensor(_IDENT_6D)  # zero output = identity rotation
         par, rr, rp = skel["parents"], skel["rest_rotations"], sk["rest_pos"]
+        traj = self.root_trajectory(z)  # (B, T, 3) or None
         if self.cfg.global_first:
             # Rotation matrices throughout (a few batched 3x3 products instead of quaternion algebra);
             # quaternions only as outputs, which the training loss does not use.
             g_mat = R.matrix_from_6d(d6) @ R.to_matrix(rr)[:, None]  # (B, T, J, 3, 3) rotation of the rest orientation
             g_pos = rp[:, None] + out[..., :3]  # (B, T, J, 3) displacement of the rest position
+            if traj is not None:
+                g_pos = g_pos + traj[:, :, None]  # the whole skeleton moves with the root
             l_mat, l_off = K.inverse_matrices(par, rr, rp, g_mat, g_pos)  # analytic IK
             return DecoderOutputs(global_pos=g_pos, local_off=l_off, global_mat=g_mat, local_mat=l_mat,
                                   centre=sk["centre"], scale=sk["scale"])  # fmt: skip
         l_rot, l_off = R.quat_from_6d(d6), out[..., :3]
+        if traj is not None:  # the root's offset lives in its rest frame: rotate the world translation into it
+            root_traj = R.rotate(R.conj(rr[:, None, :1]), traj[:, :, None])  # (B, T, 1, 3)
+            l_off = torch.cat([l_off[:, :, :1] + root_traj, l_off[:, :, 1:]], 2)
         g_rot, g_pos = K.forward_doubling(par, rr, rp, l_rot, l_off)
         return DecoderOutputs(global_pos=g_pos, global_rot=g_rot, local_rot=l_rot, local_off=l_off,
                               global_mat=R.to_matrix(g_rot), local_mat=R.to_matrix(l_rot), centre=sk["centre"],
                               scale=sk["scale"])  # fmt: skip
+
+    def root_trajectory(self, z: torch.Tensor) -> torch.Tensor | None:
+        """``(B, T, 3)`` translation of the skeleton per frame (normalised units) from ``z (B, T, L, d)``, or None
+        without the root head."""
+        if self.root_out is None:
+            return None
+        return self.cfg.root_scale * self.root_out(z.flatten(2)).float()
 
     def forward(self, batch: dict, sample: bool = True) -> dict:
         """Encode, reparameterise (``sample``) and decode on the same skeletons.

@@ -129,11 +129,14 @@ def train(data: str | os.PathLike, mcfg, tcfg: TrainConfig, out: str | os.PathLi
     model.train()
     batches = _batches(loader)
     t_log, n_log = time.perf_counter(), 0
+    if tcfg.clock not in ("wall", "cpu"):
+        raise ValueError(f"train.clock must be 'wall' or 'cpu', not {tcfg.clock!r}")
+    clock = time.process_time if tcfg.clock == "cpu" else time.perf_counter
     while step < tcfg.steps:
         if tcfg.max_minutes is not None and elapsed >= 60 * tcfg.max_minutes:
             log.info("time budget of %.2f min reached at step %d", tcfg.max_minutes, step)
             break
-        t0 = time.perf_counter()
+        t0 = clock()
         lr = tcfg.lr * lr_at(step, tcfg, elapsed)
         for g in opt.param_groups:
             g["lr"] = lr
@@ -152,7 +155,7 @@ def train(data: str | os.PathLike, mcfg, tcfg: TrainConfig, out: str | os.PathLi
         if ema is not None:
             ema.update(model)
         step += 1
-        elapsed += time.perf_counter() - t0
+        elapsed += clock() - t0
         n_log += len(batch["clip_id"])
         bar.update(1)
         if writer is not None and (step % tcfg.log_every == 0 or step == tcfg.steps):

@@ -27,3 +27,26 @@ def test_cross_attention_ignores_masked_keys():
     ctx2[:, 2:] = 100.0
     torch.testing.assert_close(attn(x, ctx2, mask), a)
     torch.testing.assert_close(attn(x, ctx[:, :2]), a)  # same as dropping the masked keys
+
+
+def test_prepared_mask_gives_the_boolean_mask_result_and_gradients():
+    from topocap_model.attention import prepare_mask
+
+    torch.manual_seed(1)
+    attn = Attention(8, 2, context_dim=6)
+    x, ctx = torch.randn(3, 4, 8, requires_grad=True), torch.randn(3, 5, 6, requires_grad=True)
+    mask = torch.rand(3, 4, 5) > 0.5
+    mask[1, 2] = False  # an empty row
+    ref = attn(x, ctx, mask)
+    gx, gc = torch.autograd.grad(ref.square().sum(), (x, ctx))
+    prepared = prepare_mask(mask, 3)
+    assert prepared.bias.shape == (3, 1, 4, 5) and prepared.empty is not None
+    out = attn(x, ctx, prepared)
+    torch.testing.assert_close(out, ref)
+    assert torch.all(out[1, 2] == 0)
+    hx, hc = torch.autograd.grad(out.square().sum(), (x, ctx))
+    torch.testing.assert_close(hx, gx)
+    torch.testing.assert_close(hc, gc)
+    full = prepare_mask(torch.ones(1, 1, 5, dtype=torch.bool), 3)  # broadcast rows, none empty
+    assert full.empty is None and full.bias.shape == (3, 1, 1, 5)
+    torch.testing.assert_close(attn(x, ctx, full), attn(x, ctx))

@@ -1,0 +1,115 @@
+"""The fast training step keeps the maths: same losses and gradients as the original masks, and the options
+of the CPU recipe (root-trajectory head, world-frame inputs, CPU-time budget) behave as documented."""
+
+import pytest
+import torch
+
+from topocap_model import cvae as C
+from topocap_model import kinematics as K
+from topocap_model import rotations as R
+from topocap_model.attention import PreparedMask
+from topocap_model.cvae import GraphCVAE, cvae_smoke
+from topocap_model.losses import cvae_loss
+
+from .helpers import batch_from_clips, make_clips
+
+torch.set_num_threads(1)
+
+
+@pytest.fixture
+def batch():
+    b = batch_from_clips(make_clips(3, joints=(5, 9, 7), frames=10))
+    b["frame_mask"][0, 7:] = False
+    return b
+
+
+def _loss_and_grads(model, batch, cfg):
+    torch.manual_seed(5)  # the same reparameterisation noise
+    loss, parts = cvae_loss(model(batch), batch, cfg)
+    grads = torch.autograd.grad(loss, [p for p in model.parameters()], allow_unused=True)
+    return loss, parts, grads
+
+
+def _boolean_block_masks(neighbour_mask, frame_mask, t, j):
+    """The original masks: plain booleans, each attention call expanding them and finding empty rows itself."""
+    b = neighbour_mask.shape[0]
+    graph = neighbour_mask[:, None].expand(b, t, j, j).reshape(b * t, j, j)
+    return graph, frame_mask[:, None, None].expand(b, j, 1, t).reshape(b * j, 1, t)
+
+
+@pytest.mark.parametrize("kw", [dict(), dict(global_first=False), dict(root_head=True, world_inputs=True)],
+                         ids=["full", "local", "recipe"])  # fmt: skip
+def test_prepared_masks_give_the_original_loss_and_gradients(batch, kw, monkeypatch):
+    torch.manual_seed(0)
+    cfg = cvae_smoke(**kw)
+    model = GraphCVAE(cfg)
+    with torch.no_grad():  # non-zero heads, so that every parameter gets a gradient
+        for p in model.parameters():
+            p.add_(torch.randn_like(p) * 0.05)
+    masks = C.block_masks(batch["neighbour_mask"], batch["frame_mask"], 10, 9)
+    assert all(isinstance(m, PreparedMask) for m in masks)
+    loss, parts, grads = _loss_and_grads(model, batch, cfg)
+    monkeypatch.setattr(C, "block_masks", _boolean_block_masks)
+    monkeypatch.setattr(C, "prepare_mask", lambda mask, n, dtype=torch.float32: mask)
+    ref_loss, ref_parts, ref_grads = _loss_and_grads(model, batch, cfg)
+    torch.testing.assert_close(loss, ref_loss, rtol=1e-5, atol=1e-6)
+    assert parts.keys() == ref_parts.keys()
+    for g, r in zip(grads, ref_grads, strict=True):
+        assert (g is None) == (r is None)
+        if g is not None:
+            torch.testing.assert_close(g, r, rtol=1e-4, atol=1e-6)
+
+
+@pytest.mark.parametrize("global_first", [True, False])
+def test_root_head_moves_the_whole_skeleton_consistently(batch, global_first):
+    torch.manual_seed(0)
+    cfg = cvae_smoke(root_head=True, root_scale=2.0, global_first=global_first)
+    model = GraphCVAE(cfg).eval()
+    with torch.no_grad():
+        rest = model(batch, sample=False)  # zero-initialised heads: the rest pose
+        assert torch.allclose(rest["local_off"], torch.zeros_like(rest["local_off"]), atol=1e-6)
+        model.root_out.bias.copy_(torch.tensor([0.3, -0.1, 0.2]))
+        out = model(batch, sample=False)
+        jm = batch["joint_mask"][:, None, :, None]
+        shift = torch.where(jm, out["global_pos"] - rest["global_pos"], 0)  # every real joint moves by 2 * bias
+        expect = torch.where(jm, torch.tensor([0.6, -0.2, 0.4]).expand_as(shift), 0)
+        torch.testing.assert_close(shift, expect, atol=1e-5, rtol=1e-5)
+        # the locals (IK or the root offset rotated into the rest frame) reproduce the globals by FK
+        rest_pos = torch.where(batch["joint_mask"][..., None],
+                               (batch["rest_positions"] - out["centre"][:, None]) / out["scale"][:, None, None], 0)
+        _, g_pos = K.forward_doubling(batch["parents"], batch["rest_rotations"], rest_pos, out["local_rot"],
+                                      out["local_off"])  # fmt: skip
+        torch.testing.assert_close(torch.where(jm, g_pos, 0), torch.where(jm, out["global_pos"], 0), atol=1e-4,
+                                   rtol=1e-4)  # fmt: skip
+
+
+def test_world_inputs_remove_the_rest_orientation(batch):
+    """With world-frame inputs the encoder sees m r m⁻¹ and m o: a clip whose rest orientations are turned
+    (and its locals conjugated to keep the same world motion) gives the encoder the same rotation inputs."""
+    torch.manual_seed(0)
+    model = GraphCVAE(cvae_smoke(world_inputs=True)).eval()
+    seen = []
+    model.joint_in.register_forward_hook(lambda m, a, out: seen.append(a[0].clone()))
+    turn = R.normalize(torch.randn(batch["rest_rotations"].shape))
+    other = dict(batch)
+    other["rest_rotations"] = R.mul(batch["rest_rotations"], turn)  # m' = m u
+    u = turn[:, None]
+    other["rotations"] = R.mul(R.mul(R.conj(u), batch["rotations"]), u)  # r' = u⁻¹ r u: m' r' m'⁻¹ = m r m⁻¹
+    other["offsets"] = R.rotate(R.conj(u), batch["offsets"])  # o' = u⁻¹ o: m' o' = m o
+    with torch.no_grad():
+        model.encode(batch)
+        model.encode(other)
+    m = (batch["frame_mask"][:, :, None] & batch["joint_mask"][:, None])[..., None]
+    torch.testing.assert_close(torch.where(m, seen[1][..., :9], 0), torch.where(m, seen[0][..., :9], 0), atol=1e-5,
+                               rtol=1e-5)  # fmt: skip
+
+
+def test_clock_must_be_wall_or_cpu(tmp_path):
+    from topocap_model.config import TrainConfig
+    from topocap_model.experiments.synthetic_data import write_dataset
+    from topocap_model.train import train
+
+    data = write_dataset(tmp_path / "data", clips_per_topology=2, frames=16)
+    with pytest.raises(ValueError, match="clock"):
+        train(data, cvae_smoke(), TrainConfig(steps=1, batch_size=2, window=8, clock="gpu"), tmp_path / "run",
+              progress=False)  # fmt: skip
