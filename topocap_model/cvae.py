@@ -55,6 +55,12 @@ class CVAEConfig:
     # ancestors' m r m⁻¹; the root's travel = m o), so the encoder need not learn to undo arbitrary rest
     # orientations (generated rigs draw them at random).
     world_inputs: bool = False
+    # Initialisation of the encoder's z head: mean weights ~ N(0, mu_init_std²), log-variance bias logvar_init.
+    # With the defaults (1e-3, 0) the reparameterisation noise (std 1) drowns the mean at the start and, at CPU
+    # budgets, the encoder's output stays constant (the decoder learns to ignore z); the CPU recipe starts
+    # with an informative mean and little noise instead.
+    mu_init_std: float = 1e-3
+    logvar_init: float = 0.0
     # loss weights (losses.py); velocity_loss False is the "w/o velocity loss" ablation
     w_pos: float = 1.0  # MSE on normalised global positions
     w_rot: float = 0.5  # MSE on global rotation matrices
@@ -209,8 +215,11 @@ class GraphCVAE(nn.Module):
         if self.root_out is not None:
             nn.init.zeros_(self.root_out.weight)
             nn.init.zeros_(self.root_out.bias)
-        nn.init.normal_(self.to_stats.weight, std=1e-3)
+        nn.init.normal_(self.to_stats.weight, std=self.cfg.mu_init_std)
         nn.init.zeros_(self.to_stats.bias)
+        if self.cfg.mu_init_std != 1e-3 or self.cfg.logvar_init != 0.0:  # (the defaults draw as before)
+            nn.init.normal_(self.to_stats.weight[self.cfg.latent_dim:], std=1e-3)  # log-variance half
+            nn.init.constant_(self.to_stats.bias[self.cfg.latent_dim:], self.cfg.logvar_init)
 
     # ---- skeleton side (shared by encoder and decoder) ----
     def skeleton_tokens(self, skel: dict) -> dict:

@@ -113,3 +113,20 @@ def test_clock_must_be_wall_or_cpu(tmp_path):
     with pytest.raises(ValueError, match="clock"):
         train(data, cvae_smoke(), TrainConfig(steps=1, batch_size=2, window=8, clock="gpu"), tmp_path / "run",
               progress=False)  # fmt: skip
+
+
+def test_recipe_initialisation_gives_an_informative_z(batch):
+    """Default init: the z mean barely depends on the input and the noise (std 1) drowns it; the recipe's
+    init (mu_init_std, logvar_init) starts with a mean that varies between clips and little noise."""
+    torch.manual_seed(0)
+    default = GraphCVAE(cvae_smoke()).eval()
+    torch.manual_seed(0)
+    recipe = GraphCVAE(cvae_smoke(mu_init_std=0.1, logvar_init=-6.0)).eval()
+    with torch.no_grad():
+        mu_d, lv_d = default.encode(batch)
+        mu_r, lv_r = recipe.encode(batch)
+    spread = lambda mu: mu[:, 0].std(0).mean()  # noqa: E731  # across clips, first frame
+    assert spread(mu_r) > 20 * spread(mu_d)
+    assert spread(mu_r) > 3 * lv_r.mul(0.5).exp().mean()  # signal above the noise
+    assert spread(mu_d) < lv_d.mul(0.5).exp().mean() / 100  # the default: the noise dominates
+    torch.testing.assert_close(lv_r.mean(), torch.tensor(-6.0), atol=0.1, rtol=0)
