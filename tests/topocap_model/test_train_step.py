@@ -130,3 +130,20 @@ def test_recipe_initialisation_gives_an_informative_z(batch):
     assert spread(mu_r) > 3 * lv_r.mul(0.5).exp().mean()  # signal above the noise
     assert spread(mu_d) < lv_d.mul(0.5).exp().mean() / 100  # the default: the noise dominates
     torch.testing.assert_close(lv_r.mean(), torch.tensor(-6.0), atol=0.1, rtol=0)
+
+
+def test_cpu_recipe_config_loads_and_trains(tmp_path):
+    from pathlib import Path
+
+    from topocap_model.checkpoint import load_model
+    from topocap_model.experiments.synthetic_data import write_dataset
+    from topocap_model.train import load_config, train
+
+    path = Path(C.__file__).parent / "configs" / "cpu_recipe.yaml"
+    mcfg, tcfg = load_config(path, overrides=["train.steps=3", "batch_size=2", "window=8", "max_minutes=5"])
+    assert mcfg.root_head and mcfg.world_inputs and mcfg.logvar_init == -6.0 and tcfg.clock == "cpu"
+    data = write_dataset(tmp_path / "data", clips_per_topology=2, frames=16)
+    final = train(data, mcfg, tcfg, tmp_path / "run", progress=False)
+    model, state = load_model(final)
+    assert state["step"] == 3 and model.cfg.root_head and model.root_out is not None
+    assert 0 < state["elapsed_s"] < 60  # CPU seconds of the three steps

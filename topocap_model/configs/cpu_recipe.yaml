@@ -1,0 +1,26 @@
+# The CPU recipe (issue 11, point 8): a smoke-sized CVAE that beats the rest-pose and first-frame baselines
+# in minutes of one CPU thread on the generated demo data (docs/topocap.md, "Training at CPU scale").
+#   topocap train cvae --data DIR --config cpu_recipe --out runs/cvae
+# What makes it learn: an informative z from the first step (mu_init_std, logvar_init; the default init
+# leaves the encoder's output constant at CPU budgets), encoder inputs in the world-aligned frame
+# (world_inputs) and a root-trajectory head (root_head) for the creatures' travel.
+model:
+  preset: smoke
+  root_head: true
+  root_scale: 2.0
+  world_inputs: true
+  mu_init_std: 0.1
+  logvar_init: -6.0
+  w_kl: 1.0e-5
+train:
+  steps: 100000
+  batch_size: 16
+  window: 16
+  lr: 3.0e-3
+  warmup: 100
+  grad_clip: 5.0
+  log_every: 50
+  ckpt_every: 500
+  ema: 0.99
+  max_minutes: 30
+  clock: cpu  # the budget is CPU time of the training process (robust to a shared machine)
