@@ -147,3 +147,23 @@ def test_cpu_recipe_config_loads_and_trains(tmp_path):
     model, state = load_model(final)
     assert state["step"] == 3 and model.cfg.root_head and model.root_out is not None
     assert 0 < state["elapsed_s"] < 60  # CPU seconds of the three steps
+
+
+def test_cpu_recipe_script_trains_evaluates_and_resumes(tmp_path):
+    import json
+
+    from topocap_model.experiments import cpu_recipe
+
+    data, out = tmp_path / "data", tmp_path / "out"
+    args = ["--data", str(data), "--out", str(out), "--generate", "--clips-per-topology", "2", "--minutes", "5",
+            "train.steps=3", "batch_size=2", "window=8"]  # fmt: skip
+    assert cpu_recipe.main(args) == 0
+    res = json.loads((out / "results.json").read_text())
+    assert res["steps"] == 3 and res["window"] == 8 and 0 < res["cpu_minutes"] < 5
+    models = {(r["split"], r["model"]) for r in res["rows"]}
+    for split in ("val_seen", "val_unseen"):
+        assert {(split, "cvae"), (split, "rest pose"), (split, "first frame held")} <= models
+    assert "first frame held" in (out / "results.md").read_text()
+    mtime = (out / "cvae" / "model.safetensors").stat().st_mtime
+    assert cpu_recipe.main(args) == 0  # a finished run is evaluated again, not retrained
+    assert (out / "cvae" / "model.safetensors").stat().st_mtime == mtime

@@ -1,0 +1,75 @@
+"""The CPU recipe's results: train the CVAE with ``configs/cpu_recipe.yaml`` and evaluate it per split against
+the baselines (the README's stage I table "at CPU scale").
+
+    python -m topocap_model.experiments.cpu_recipe --data DIR [--generate] [--minutes 30] [--out runs/cpu_recipe]
+
+``--generate`` first fills an empty ``DIR`` with the generated clips the README's tables use (7 creature
+topologies, 5 seen and 2 unseen, 12 clips of 64 frames each; :mod:`.synthetic_data`). The training budget is
+``--minutes`` of the training process's CPU time (``train.clock=cpu``), so a shared machine gives the same
+number of steps per minute as an idle one (within its speed). A finished run is not retrained (delete
+``OUT/cvae`` to retrain). ``OUT/results.md`` holds the table, ``OUT/results.json`` the rows and the run's steps
+and CPU minutes. The same command runs unchanged on a GPU machine (the training loop picks CUDA).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+from pathlib import Path
+
+import torch
+
+from ..checkpoint import load_model
+from ..evaluate import available_splits, evaluate, format_table
+from ..train import load_config, train
+
+log = logging.getLogger(__name__)
+CONFIG = Path(__file__).resolve().parents[1] / "configs" / "cpu_recipe.yaml"
+
+
+def run(data: Path, out: Path, minutes: float, seed: int = 0, window: int | None = None,
+        overrides: list[str] | None = None) -> str:  # fmt: skip
+    """Train (unless ``OUT/cvae`` is finished), evaluate, write ``OUT/results.md`` and return its text."""
+    out.mkdir(parents=True, exist_ok=True)
+    if not (out / "cvae" / "model.safetensors").is_file():
+        ov = [f"train.max_minutes={minutes}", "train.clock=cpu", f"train.seed={seed}", *(overrides or [])]
+        mcfg, tcfg = load_config(CONFIG, "cvae", ov)
+        torch.manual_seed(seed)
+        train(data, mcfg, tcfg, out / "cvae", progress=True)
+    model, meta = load_model(out / "cvae")
+    window = int(window or meta["train_config"]["window"])
+    rows = [r for s in available_splits(data) for r in evaluate(model, data, s, window=window, baselines=True)]
+    state = torch.load(out / "cvae" / "final.pt", map_location="cpu", weights_only=True)
+    info = {"steps": int(meta["step"]), "cpu_minutes": float(state.get("elapsed_s", 0.0)) / 60, "window": window}
+    (out / "results.json").write_text(json.dumps({"rows": rows, **info}, indent=1))
+    text = (f"CVAE `cpu_recipe`: {info['steps']} steps in {info['cpu_minutes']:.1f} CPU-minutes, first {window} "
+            f"frames of every held-out clip:\n\n{format_table(rows)}\n")  # fmt: skip
+    (out / "results.md").write_text(text)
+    return text
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("--data", type=Path, required=True)
+    p.add_argument("--out", type=Path, default=Path("runs/cpu_recipe"))
+    p.add_argument("--generate", action="store_true", help="write generated clips into --data first (if empty)")
+    p.add_argument("--clips-per-topology", type=int, default=12)
+    p.add_argument("--minutes", type=float, default=30.0, help="training budget in CPU-minutes")
+    p.add_argument("--window", type=int, default=None, help="frames per evaluated clip (default: the training window)")
+    p.add_argument("--threads", type=int, default=1, help="torch CPU threads")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="config overrides (model.dim=64, lr=1e-3)")
+    a = p.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    torch.set_num_threads(a.threads)
+    if a.generate and not (a.data / "clips").is_dir():
+        from .synthetic_data import write_dataset
+
+        write_dataset(a.data, clips_per_topology=a.clips_per_topology, frames=64, seed=a.seed)
+    print(run(a.data, a.out, a.minutes, a.seed, a.window, a.overrides))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
