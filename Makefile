@@ -55,7 +55,7 @@ test-fast: install
 	$(PY) -m pytest -q -x -m "not slow and not blender"
 
 demo: install install-blender
-	$(PY) -m pipelines.demo --assets $(ASSETS) --out demo_out --workers $(WORKERS)
+	$(PY) -m mobjaverse_pipelines.demo --assets $(ASSETS) --out demo_out --workers $(WORKERS)
 
 ingest: install install-blender
 	$(PY) -m mobjaverse.cli ingest $(SRC) --out $(OUT) --fps $(FPS) --workers $(WORKERS)
@@ -64,7 +64,7 @@ bench: install
 	$(PY) -m benchmarks.run_all
 
 schemas: install
-	$(PY) -m schemas
+	$(PY) -m mobjaverse_schemas
 
 lint: install
 	$(PY) -m ruff check mobjaverse pipelines topocap_model schemas tests benchmarks

@@ -1,6 +1,6 @@
 """Category inference benchmark: the confusion matrix on the hand-labelled rigs, against a majority-class baseline.
 
-Data: the labelled set of :mod:`pipelines.category_eval` (generated creatures, and every rig of the shared
+Data: the labelled set of :mod:`mobjaverse_pipelines.category_eval` (generated creatures, and every rig of the shared
 assets when ``--assets`` (default ``../shared/assets``) exists; they are ingested once under ``--out``).
 Prints the matrix, the accuracy over distinct rigs against always answering the most common label (the
 baseline any classifier must beat), and the time per clip of the category stage against the standardise
@@ -17,8 +17,9 @@ import time
 from collections import Counter
 from pathlib import Path
 
+from mobjaverse_pipelines.category_eval import accuracy, curate_clip, evaluate, format_report, prefix_stages
+
 from mobjaverse.creatures import CREATURES, make_creature
-from pipelines.category_eval import accuracy, curate_clip, evaluate, format_report, prefix_stages
 
 log = logging.getLogger("bench_categories")
 

@@ -1,6 +1,6 @@
 """Curation pipeline benchmark: clips/s per stage, dask against the local pool, peak memory against dataset size.
 
-Data: generated ingest folders (:func:`pipelines.fixtures.make_dataset`, every defect kind mixed in, so the
+Data: generated ingest folders (:func:`mobjaverse_pipelines.fixtures.make_dataset`, every defect kind mixed in, so the
 pruning, collapsing and merging stages do real work), cached under ``--out`` per size and seed.
 
 1. **Stages** (``--clips`` clips, J = ``--joints`` (64), T = ``--frames`` (256)): the default pipeline run
@@ -40,9 +40,10 @@ import sys
 import time
 from pathlib import Path
 
+from mobjaverse_pipelines import DEFAULT_CONFIG, DaskExecutor, LocalExecutor, Pipeline
+from mobjaverse_pipelines.fixtures import make_dataset
+
 from mobjaverse.shards import shard_files
-from pipelines import DEFAULT_CONFIG, DaskExecutor, LocalExecutor, Pipeline
-from pipelines.fixtures import make_dataset
 
 log = logging.getLogger("bench_pipeline")
 
@@ -54,8 +55,8 @@ import json, logging, shutil, sys, time
 from pathlib import Path
 logging.disable(logging.WARNING)
 from mobjaverse.shards import ShardReader
-from pipelines import DEFAULT_CONFIG, LocalExecutor, Pipeline
-from pipelines.tasks import stage_class
+from mobjaverse_pipelines import DEFAULT_CONFIG, LocalExecutor, Pipeline
+from mobjaverse_pipelines.tasks import stage_class
 src, out, rows_per_task, row_clips, workers = Path(sys.argv[1]), Path(sys.argv[2]), *map(int, sys.argv[3:6])
 per_clip = sys.argv[6].split(",")
 from mobjaverse import synthetic
@@ -80,12 +81,12 @@ for key in p.names:  # one stage at a time, inline: the CPU seconds of this proc
                        "clips_per_cpu_s": round(v["rows_in"] / max(cpu, 1e-9), 1)})
 import hashlib
 from mobjaverse.tasks import TaskSink
-from pipelines.base import TaskContext
-from pipelines.tasks import CurationStage, make_tasks, stage_spec
+from mobjaverse_pipelines.base import TaskContext
+from mobjaverse_pipelines.tasks import CurationStage, make_tasks, stage_spec
 digest = hashlib.sha256()
 for f in sorted((run / "clips").glob("*.parquet")) + sorted((run / "decisions").glob("*.parquet")):
     digest.update(f.name.encode() + f.read_bytes())
-from pipelines.base import Filter
+from mobjaverse_pipelines.base import Filter
 
 
 class KeepAll(Filter):  # the storage floor: a stage that keeps every clip unchanged and computes nothing
@@ -153,7 +154,7 @@ print(json.dumps({"stages": stages, "process_row": rows_rate, "task_path": task_
 
 MEMORY_CHILD = """
 import json, resource, sys
-from pipelines import DEFAULT_CONFIG, LocalExecutor, Pipeline
+from mobjaverse_pipelines import DEFAULT_CONFIG, LocalExecutor, Pipeline
 Pipeline.from_yaml(DEFAULT_CONFIG).run(sys.argv[1], sys.argv[2], LocalExecutor(1), progress=False)
 print(json.dumps({"peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
 """
@@ -324,8 +325,8 @@ def main(argv: list[str] | None = None) -> int:
     log.setLevel(logging.INFO)
     import distributed  # noqa: F401  (configures its loggers on import; quieten them after)
 
-    for name in ["distributed", "pipelines", *logging.root.manager.loggerDict]:
-        if name.startswith(("distributed", "pipelines")):  # dask sets its loggers to INFO on import
+    for name in ["distributed", "mobjaverse_pipelines", *logging.root.manager.loggerDict]:
+        if name.startswith(("distributed", "mobjaverse_pipelines")):  # dask sets its loggers to INFO on import
             logging.getLogger(name).setLevel(logging.WARNING)
     args.out.mkdir(parents=True, exist_ok=True)
     src = dataset(args.out, args.clips, args.joints, args.frames, args.seed)

@@ -5,7 +5,7 @@
    20k triangles (the goal: at least 30 frames/s per core) and, when ``../shared/assets`` is there, the Fox.
    A frame is one posed mesh seen from one camera: posing (LBS), upload, draw and read-back. Printed:
    frames/s of each backend, the pyrender/Workbench ratio (measured in the same run), and the goal.
-2. The vlm_filter judge's clips per second against the fake OpenAI-compatible server (``pipelines.vlm.
+2. The vlm_filter judge's clips per second against the fake OpenAI-compatible server (``mobjaverse_pipelines.vlm.
    fake_server``) answering after 1 s: with ``concurrency`` requests in flight it must reach about
    ``concurrency`` clips/s; the baseline is concurrency 1 in the same run, and the server's peak
    in-flight count is printed.
@@ -112,9 +112,10 @@ def bench_renderers(frames: int, workbench: bool) -> None:
 
 
 def bench_vlm(concurrency: int, latency_s: float = 1.0) -> None:
+    from mobjaverse_pipelines.vlm import JudgeRequest, make_judge
+    from mobjaverse_pipelines.vlm.fake_server import FakeVLM
+
     from mobjaverse import synthetic
-    from pipelines.vlm import JudgeRequest, make_judge
-    from pipelines.vlm.fake_server import FakeVLM
 
     rgb = np.full((2, 2, 64, 64, 3), 180, np.uint8)
     log.info("\nvlm_filter judge against the fake server, %.1f s per reply", latency_s)

@@ -18,8 +18,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-
-from pipelines.review.db import ReviewDB
+from mobjaverse_pipelines.review.db import ReviewDB
 
 log = logging.getLogger("benchmarks")
 

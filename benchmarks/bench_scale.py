@@ -37,7 +37,7 @@ print(json.dumps({"seconds": time.perf_counter() - t0, "clips": s.clips,
 
 CURATE_CHILD = """
 import json, resource, sys, time
-from pipelines import DEFAULT_CONFIG, LocalExecutor, Pipeline
+from mobjaverse_pipelines import DEFAULT_CONFIG, LocalExecutor, Pipeline
 p = Pipeline.from_yaml(DEFAULT_CONFIG)
 p.stages[-1].params["plots"] = False
 p.stages = [s for s in p.stages if s.key not in sys.argv[4].split(",")]
@@ -73,7 +73,7 @@ def make_glbs(root: Path, n: int) -> Path:
 
 
 def make_clips(root: Path, n: int) -> Path:
-    from pipelines.fixtures import make_dataset
+    from mobjaverse_pipelines.fixtures import make_dataset
 
     d = root / f"clips_{n}"
     if not (d / "_complete").exists():

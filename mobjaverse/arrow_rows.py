@@ -16,8 +16,7 @@ from typing import Any
 
 import numpy as np
 import pyarrow as pa
-
-from schemas import array_columns
+from mobjaverse_schemas import array_columns
 
 _ARRAYS = array_columns()
 

@@ -1,4 +1,4 @@
-"""Conversion between the data model (:mod:`mobjaverse.data`) and table rows (:mod:`schemas`).
+"""Conversion between the data model (:mod:`mobjaverse.data`) and table rows (:mod:`mobjaverse_schemas`).
 
 Rows are plain dicts: scalars as Python values, arrays as numpy (raw bytes on the way to Arrow).
 ``decode`` turns the binary columns of a row back into shaped numpy arrays without copying.
@@ -10,8 +10,7 @@ import json
 from typing import Any
 
 import numpy as np
-
-from schemas import array_columns
+from mobjaverse_schemas import array_columns
 
 from .data import Asset, Clip, Mesh, Motion, Provenance, Skeleton, Skin, TextureRef
 

@@ -25,8 +25,7 @@ from typing import Any
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
-
-from schemas import SCHEMAS
+from mobjaverse_schemas import SCHEMAS
 
 from . import records, storage
 from .arrow_rows import ArrowRow, arrow_runs
@@ -62,7 +61,7 @@ class ShardWriter:
 
     Args:
         root: dataset folder; shards go to ``root/<table>/``.
-        table: ``clips``, ``assets``, ``decisions`` or ``failures`` (see :mod:`schemas`).
+        table: ``clips``, ``assets``, ``decisions`` or ``failures`` (see :mod:`mobjaverse_schemas`).
         prefix: file-name prefix, so that parallel tasks write disjoint files (``task-00003``).
         max_file_bytes: a shard is closed and a new one started past this size.
         row_group_bytes: target uncompressed size of a row group. Random access goes through the reader's

@@ -1,6 +1,6 @@
 """The curation pipeline: configured stages over clip shards, run by a local pool or dask, resumable.
 
-See ``docs/pipeline.md``. Entry points: ``python -m pipelines run|report`` and :class:`Pipeline`.
+See ``docs/pipeline.md``. Entry points: ``python -m mobjaverse_pipelines run|report`` and :class:`Pipeline`.
 """
 
 from .base import DatasetStage, DatasetView, Decision, Drop, Filter, Stage, TaskContext, Transform

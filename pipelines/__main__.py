@@ -1,4 +1,4 @@
-"""Command line: ``python -m pipelines run ...``, ``report CURATED``, ``stages`` and ``config``."""
+"""Command line: ``python -m mobjaverse_pipelines run ...``, ``report CURATED``, ``stages`` and ``config``."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from .report import write_report
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = cliutil.Parser(prog="python -m pipelines", description=__doc__)
+    ap = cliutil.Parser(prog="python -m mobjaverse_pipelines", description=__doc__)
     cliutil.add_version(ap)
     cliutil.add_verbosity(ap, top=True)
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -30,7 +30,7 @@ def main(argv: list[str] | None = None) -> int:
     rep.add_argument("--regenerate", action="store_true", help="rebuild report/ from the folder first")
     cliutil.add_json(rep)
     cliutil.add_verbosity(rep)
-    return cliutil.run("python -m pipelines", ap, argv, _command)
+    return cliutil.run("python -m mobjaverse_pipelines", ap, argv, _command)
 
 
 def _command(args: argparse.Namespace) -> int:

@@ -3,7 +3,7 @@
 A stage is a small configured class. The base :class:`Stage` handles what every stage needs: reading a
 task's rows in batches (one Parquet row group at a time), turning rows into clips, catching per-clip
 errors, counting outcomes per reason, timing, and the decisions log (one row of
-``schemas.DECISIONS_SCHEMA`` for every clip dropped or changed). The specialised bases reduce a new
+``mobjaverse_schemas.DECISIONS_SCHEMA`` for every clip dropped or changed). The specialised bases reduce a new
 stage to one method:
 
 * :class:`Filter`: ``keep(clip) -> bool | (bool, reason) | (bool, reason, message[, metrics])``

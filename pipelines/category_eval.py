@@ -5,7 +5,7 @@ the shared assets (``shared:<path under the assets folder>``) and the generated 
 :mod:`mobjaverse.creatures` (``generated:<name>``). Each clip goes through the default pipeline's per-clip
 stages before ``categories`` (validation, pruning, collapse, static-frame merging, standardisation), exactly
 as in a curation run, then through the category heuristic. A rig counts as right when most of its clips
-get its label. ``python -m pipelines.category_eval [--ingest DIR]`` prints the matrix.
+get its label. ``python -m mobjaverse_pipelines.category_eval [--ingest DIR]`` prints the matrix.
 """
 
 from __future__ import annotations
@@ -18,10 +18,11 @@ from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from mobjaverse_schemas import CATEGORIES
+
 from mobjaverse import records
 from mobjaverse.creatures import make_creature
 from mobjaverse.data import Clip
-from schemas import CATEGORIES
 
 from . import DEFAULT_CONFIG
 from .base import DatasetStage
@@ -181,7 +182,7 @@ def format_report(results: list[RigResult]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m pipelines.category_eval", description=__doc__)
+    ap = argparse.ArgumentParser(prog="python -m mobjaverse_pipelines.category_eval", description=__doc__)
     ap.add_argument("--ingest", default=None, help="an ingest folder of the shared assets (else generated rigs only)")
     ap.add_argument("--labels", default=str(LABELS))
     ap.add_argument("--config", default=str(DEFAULT_CONFIG))

@@ -1,4 +1,4 @@
-"""The curation command line, shared by ``mobjaverse curate`` (a plugin subcommand) and ``python -m pipelines run``.
+"""The curation command line, shared by ``mobjaverse curate`` (a plugin subcommand) and ``python -m mobjaverse_pipelines run``.
 
 ``register_curate(subparsers)`` is the ``mobjaverse.commands`` entry point ``curate``; :func:`add_run_arguments`
 and :func:`run` are what both spellings use, so they take the same options and behave the same.
@@ -48,7 +48,7 @@ def run(args: argparse.Namespace) -> int:
         with make_executor(args.scheduler, args.workers) as ex:
             summaries = pipeline.run(args.input, args.output, ex, only=args.only, progress=not args.no_progress)
     except ReviewPending as e:  # manual_review's policy hold: clips await reviewers; a report, not a crash
-        logging.getLogger("pipelines").error("%s", e)
+        logging.getLogger("mobjaverse_pipelines").error("%s", e)
         return 3
     for name, s in summaries.items():
         if "rows_in" in s:

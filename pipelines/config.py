@@ -1,6 +1,6 @@
 """Pipeline configs: the default pipeline comes from the stage registry; a config file says what it changes.
 
-The stage list and every option have one source each: the order of :data:`pipelines.stages.REGISTRY` is the
+The stage list and every option have one source each: the order of :data:`mobjaverse_pipelines.stages.REGISTRY` is the
 default pipeline, and each stage's dataclass fields are its options with their defaults. A config (a YAML file
 or a mapping) holds only what differs::
 
@@ -14,7 +14,7 @@ or a mapping) holds only what differs::
 
 Every name is checked: an unknown top-level key, stage (in ``stages``, ``skip`` or ``options``) or option is a
 ``ValueError`` naming the config and what is known. :func:`resolve` returns each stage with *all* its options
-(defaults filled in), which is what a run records and fingerprints; ``python -m pipelines config`` prints it.
+(defaults filled in), which is what a run records and fingerprints; ``python -m mobjaverse_pipelines config`` prints it.
 """
 
 from __future__ import annotations

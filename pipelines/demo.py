@@ -1,6 +1,6 @@
 """``make demo``: ingest real assets (or generated ones), curate them, print the summary and the report.
 
-    python -m pipelines.demo --assets ../shared/assets --out demo_out [--workers 2]
+    python -m mobjaverse_pipelines.demo --assets ../shared/assets --out demo_out [--workers 2]
 
 Without the assets folder, the demo writes a small corpus itself (glTF with skinned tube meshes and BVH
 files of several topologies, plus two broken files) so it runs anywhere.
@@ -24,7 +24,7 @@ from .executors import make_executor
 from .report import write_report
 from .runner import Pipeline
 
-log = logging.getLogger("pipelines.demo")
+log = logging.getLogger("mobjaverse_pipelines.demo")
 
 #: (legs, spine, leg_len, tail, head) of the generated creatures: serpentine, biped, quadruped, hexapod, octopod.
 CREATURES = [(0, 8, 0, 0, 1), (2, 4, 3, 0, 2), (4, 4, 3, 2, 2), (6, 5, 2, 1, 1), (8, 4, 3, 0, 1)]
@@ -56,7 +56,7 @@ def generate_assets(folder: Path, clips_per_rig: int = 3, seed: int = 0) -> Path
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m pipelines.demo", description=__doc__)
+    ap = argparse.ArgumentParser(prog="python -m mobjaverse_pipelines.demo", description=__doc__)
     ap.add_argument("--assets", default="../shared/assets", help="folder of real assets (generated when absent)")
     ap.add_argument("--out", default="demo_out", help="output folder (recreated)")
     ap.add_argument("--workers", type=int, default=2)

@@ -8,10 +8,10 @@ PIPELINE_CONFIG ?= pipelines/configs/default.yaml
 PIPELINE_WORKERS ?= $(if $(WORKERS),$(WORKERS),2)
 # e.g. SCHEDULER=local (a dask LocalCluster) or SCHEDULER=tcp://host:8786
 SCHEDULER ?=
-PIPELINE_RUN = $(PY) -m pipelines run --config $(PIPELINE_CONFIG) --input $(DATA) --output $(CURATED) \
+PIPELINE_RUN = $(PY) -m mobjaverse_pipelines run --config $(PIPELINE_CONFIG) --input $(DATA) --output $(CURATED) \
 	--workers $(PIPELINE_WORKERS) $(if $(SCHEDULER),--scheduler $(SCHEDULER))
 # One target per registered stage, generated from pipelines/stages/__init__.py's REGISTRY (read without importing
-# the package, so it works before `make install`); `python -m pipelines stages` prints the same list.
+# the package, so it works before `make install`); `python -m mobjaverse_pipelines stages` prints the same list.
 PIPELINE_STAGES := $(shell $(PYTHON) -c "import runpy; print(' '.join(runpy.run_path('pipelines/stages/__init__.py')['REGISTRY']))")
 # The rendering stages (docs/render.md, docs/vlm.md) also answer to `make vlm-filter` and `make bind-textures`.
 .PHONY: vlm-filter bind-textures
@@ -22,10 +22,10 @@ bind-textures: bind_textures
 
 curate: install
 	$(PIPELINE_RUN)
-	$(PY) -m pipelines report $(CURATED)
+	$(PY) -m mobjaverse_pipelines report $(CURATED)
 
 report: install
-	$(PY) -m pipelines report $(CURATED)
+	$(PY) -m mobjaverse_pipelines report $(CURATED)
 
 $(PIPELINE_STAGES): install
 	$(PIPELINE_RUN) --only $@

@@ -16,9 +16,9 @@ from typing import Any
 
 import numpy as np
 import pyarrow.parquet as pq
+from mobjaverse_schemas import CATEGORIES
 
 from mobjaverse.shards import shard_files
-from schemas import CATEGORIES
 
 from .tasks import STAGE_FILE, read_json, write_json_atomic
 
@@ -46,7 +46,7 @@ def final_clips_dir(run_dir: Path) -> Path:
         return run_dir
     with_clips = [d for d in _stage_dirs(run_dir) if (d / "clips").is_dir()]
     if not with_clips:
-        raise FileNotFoundError(f"{run_dir} holds no curated clips: run `python -m pipelines run` first")
+        raise FileNotFoundError(f"{run_dir} holds no curated clips: run `python -m mobjaverse_pipelines run` first")
     return with_clips[-1]
 
 

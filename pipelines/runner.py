@@ -81,7 +81,7 @@ class Pipeline:
 
     @classmethod
     def from_dict(cls, cfg: dict[str, Any] | None, source: str = "config") -> Pipeline:
-        """The pipeline a config describes (:mod:`pipelines.config`): the registry's stages unless it names
+        """The pipeline a config describes (:mod:`mobjaverse_pipelines.config`): the registry's stages unless it names
         others, each with its own defaults under what the config sets; unknown stages and options are errors."""
         from .config import resolve
 

@@ -1,4 +1,4 @@
-"""Print every schema as Markdown: ``python -m schemas``."""
+"""Print every schema as Markdown: ``python -m mobjaverse_schemas``."""
 
 from . import SCHEMA_VERSION, SCHEMAS, describe
 

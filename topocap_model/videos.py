@@ -8,7 +8,7 @@ parameters). Every frame of the clip is rendered (up to ``max_frames`` from the 
 lines up with a motion frame. The camera (intrinsics and camera-to-world pose, model space) and the draw
 (seed, colours, backend, what was drawn) are recorded with the frames.
 
-Output: the ``videos`` table (``schemas.VIDEO_SCHEMA``) next to the clip table, frames PNG-encoded.
+Output: the ``videos`` table (``mobjaverse_schemas.VIDEO_SCHEMA``) next to the clip table, frames PNG-encoded.
 The work is split into tasks of ``clips_per_shard`` clips; each task writes one shard under a name of its
 own, atomically, and a rerun skips tasks whose shard exists, so an interrupted run resumes. A clip that
 fails to render is logged and counted, never fatal.

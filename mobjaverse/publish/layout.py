@@ -1,6 +1,6 @@
 """What ``mobjaverse publish`` reads from a curated folder, found by file layout only (no pipeline imports).
 
-A curated folder (``python -m pipelines run``'s output) holds the final clip table, the ingest's
+A curated folder (``python -m mobjaverse_pipelines run``'s output) holds the final clip table, the ingest's
 ``assets/`` and ``failures/`` tables, ``pipeline.json`` (the stages and their options) and ``report/``
 (``report.json``, ``report.md``, PNG plots, contact sheets where previews were rendered).
 """
@@ -36,7 +36,7 @@ def final_clip_table(curated: str | os.PathLike) -> Path:
     with_clips = [d for d in _stage_dirs(curated) if (d / "clips").is_dir() and shard_files(d, "clips")]
     if not with_clips:
         raise FileNotFoundError(f"{curated} holds no clip table (clips/*.parquet): give a curated folder, the "
-                                "output of `python -m pipelines run` or `mobjaverse curate`")  # fmt: skip
+                                "output of `python -m mobjaverse_pipelines run` or `mobjaverse curate`")  # fmt: skip
     return with_clips[-1]
 
 

@@ -36,8 +36,7 @@ import zlib
 from pathlib import Path
 
 import numpy as np
-
-from schemas import TRAIN, VAL_SEEN, VAL_UNSEEN
+from mobjaverse_schemas import TRAIN, VAL_SEEN, VAL_UNSEEN
 
 from .. import quat
 from ..data import Asset, Clip, InvalidData, Mesh, Motion, Provenance, ReadResult, Skeleton, Skin, TextureRef

@@ -4,7 +4,7 @@ The JavaScript source is ``src/player.js``; three.js and esbuild come from npm w
 (``package-lock.json``) and ``npm ci && npm run build`` (``make viewer``, run by ``make install`` when the
 bundle is missing) writes ``static/player.js``. Nothing is fetched at run time: a page loads the bundle
 from the server that serves it and the clip's GLB from the same origin. Used by the review app
-(``pipelines.review``) and meant for any page that shows clips.
+(``mobjaverse_pipelines.review``) and meant for any page that shows clips.
 
 In a page::
 

@@ -1,4 +1,4 @@
-"""``python -m pipelines.review DATASET ...``: the same as ``mobjaverse review``."""
+"""``python -m mobjaverse_pipelines.review DATASET ...``: the same as ``mobjaverse review``."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from .cli import register
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m pipelines.review")
+    ap = argparse.ArgumentParser(prog="python -m mobjaverse_pipelines.review")
     sub = ap.add_subparsers(dest="command", required=True)
     register(sub)
     args = ap.parse_args(["review", *(argv if argv is not None else __import__("sys").argv[1:])])

@@ -1,7 +1,7 @@
 """Who may review: a name on 127.0.0.1, a shared token or per-reviewer passwords on any other address.
 
 Passwords are stored as scrypt hashes, one ``name:scrypt$n$r$p$salt$hash`` line per reviewer; make a
-line with ``python -m pipelines.review.auth NAME`` (asks for the password).
+line with ``python -m mobjaverse_pipelines.review.auth NAME`` (asks for the password).
 """
 
 from __future__ import annotations
@@ -52,7 +52,7 @@ def load_passwords(path: str | Path) -> dict[str, str]:
             continue
         name, sep, stored = line.partition(":")
         if not sep or not valid_name(name) or not stored.startswith("scrypt$"):
-            raise ValueError(f"{path}:{k}: expected 'name:scrypt$...' (make one with python -m pipelines.review.auth)")
+            raise ValueError(f"{path}:{k}: expected 'name:scrypt$...' (make one with python -m mobjaverse_pipelines.review.auth)")
         out[name] = stored
     if not out:
         raise ValueError(f"{path}: no reviewer in the password file")
@@ -112,7 +112,7 @@ class Auth:
 def main(argv: list[str] | None = None) -> int:
     args = sys.argv[1:] if argv is None else argv
     if len(args) != 1 or not valid_name(args[0]):
-        sys.stderr.write("usage: python -m pipelines.review.auth NAME   (prints a password-file line)\n")
+        sys.stderr.write("usage: python -m mobjaverse_pipelines.review.auth NAME   (prints a password-file line)\n")
         return 2
     pw = getpass.getpass(f"password for {args[0]}: ")
     if len(pw) < 8:

@@ -1,4 +1,4 @@
-"""``mobjaverse review export``: the review database's decisions as a Parquet table (``schemas.REVIEWS_SCHEMA``)."""
+"""``mobjaverse review export``: the review database's decisions as a Parquet table (``mobjaverse_schemas.REVIEWS_SCHEMA``)."""
 
 from __future__ import annotations
 
@@ -8,8 +8,7 @@ from pathlib import Path
 
 import pyarrow as pa
 import pyarrow.parquet as pq
-
-from schemas.tables import REVIEWS_SCHEMA
+from mobjaverse_schemas.tables import REVIEWS_SCHEMA
 
 from .db import ReviewDB
 

@@ -55,7 +55,7 @@ def resolve_source(dataset: str | Path) -> Source:
     pj = dataset / "pipeline.json"
     if pj.exists():
         clips = _manual_review_input(dataset, pj) or dataset
-        from pipelines.runner import KEPT_INPUT
+        from mobjaverse_pipelines.runner import KEPT_INPUT
 
         if not (clips / "clips").is_dir() and (clips / KEPT_INPUT).is_dir():
             clips = clips / KEPT_INPUT  # a finished run keeps the reviewed clips there
@@ -86,7 +86,7 @@ def _manual_review_input(dataset: Path, pj: Path) -> Path | None:
         return None
     if "manual_review" not in stages:
         return None
-    from pipelines.runner import Pipeline  # late: only curated folders need the pipeline's stage list
+    from mobjaverse_pipelines.runner import Pipeline  # late: only curated folders need the pipeline's stage list
 
     k = stages.index("manual_review")
     pipe = Pipeline.from_dict({"stages": stages[:k]}, str(pj)) if k else None

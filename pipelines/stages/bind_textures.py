@@ -1,9 +1,9 @@
 """Texture binding (the paper's Sec. 3.1, stage 5): give assets with a missing or poor texture a new one.
 
-The binding runs once, in the driver, as the stage's plan (a :class:`~pipelines.base.DatasetStage`): each
+The binding runs once, in the driver, as the stage's plan (a :class:`~mobjaverse_pipelines.base.DatasetStage`): each
 asset that a clip of the stage's input uses and that has a mesh is judged by
-:func:`pipelines.textures.quality.texture_problem`; when the problem is one of ``bind`` (default: every
-problem) a :class:`~pipelines.textures.binders.TextureBinder` makes a texture and UVs for it (``binder:
+:func:`mobjaverse_pipelines.textures.quality.texture_problem`; when the problem is one of ``bind`` (default: every
+problem) a :class:`~mobjaverse_pipelines.textures.binders.TextureBinder` makes a texture and UVs for it (``binder:
 procedural`` offline by default, or ``http`` for a service; the views it gets are renders of the asset's
 first clip). The asset table is written anew in the stage folder (``assets/``, every asset of the ingest,
 the bound ones replaced), never changed in place; a bound asset's ``meta["texture_binding"]`` records the

@@ -4,7 +4,7 @@ A category in the clip's metadata (the ``category`` column: the public release's
 that knows it) is kept with ``category_inferred = False``. Otherwise a documented heuristic reads the body
 plan of the standardised clip (Y up, ground at y = 0) over the **whole clip**, not one frame, and the clip
 gets ``category_inferred = True``. Joint names are never read. Measured on a hand-labelled set of real and
-generated rigs (:mod:`pipelines.category_eval`, docs/categories.md).
+generated rigs (:mod:`mobjaverse_pipelines.category_eval`, docs/categories.md).
 
 1. **Feet**: joints within ``ground_tol`` times the body height of the ground in at least ``min_contact``
    of the frames (a walking foot is lifted half the time; a static clip counts its one pose).
@@ -38,11 +38,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from mobjaverse_schemas import CATEGORIES
 
 from mobjaverse import kinematics
 from mobjaverse.data import Clip
 from mobjaverse.topology import children_lists, joint_depths
-from schemas import CATEGORIES
 
 from ..base import Transform
 

@@ -1,6 +1,6 @@
 """Motion standardisation (the paper's Sec. 3.1, step 2): unit scale, root over the origin, ground, heading.
 
-One similarity ``x' = s R x + t`` per clip (see :mod:`pipelines.rig` for how it acts on rest pose and
+One similarity ``x' = s R x + t`` per clip (see :mod:`mobjaverse_pipelines.rig` for how it acts on rest pose and
 motion), chosen as follows:
 
 1. ``R``, a turn about +Y (up) that points the heading along +Z. ``heading``: ``trajectory`` uses the

@@ -1,7 +1,7 @@
 """Statistics: the last stage writes the report (``report/``) over the curated clips and every stage's counts.
 
 It runs once in the driver (``streams = False``) and reads only light columns and the stages'
-summaries; see :mod:`pipelines.report` for what the report holds.
+summaries; see :mod:`mobjaverse_pipelines.report` for what the report holds.
 """
 
 from __future__ import annotations

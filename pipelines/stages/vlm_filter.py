@@ -2,9 +2,9 @@
 "Dynamic and Meaningful" or "Static or Broken".
 
 Per clip: K views x M frames are rendered (:mod:`mobjaverse.render`, the clip's asset posed by LBS, or bone
-capsules), and the judge (:mod:`pipelines.vlm`) answers from the images (a contact sheet, or one image per
+capsules), and the judge (:mod:`mobjaverse_pipelines.vlm`) answers from the images (a contact sheet, or one image per
 frame: the judge's ``images`` option) and, for the offline judge, the motion. Every verdict goes to the
-``vlm_verdicts`` table (:mod:`pipelines.vlm.store`), so a rerun or a resumed run never asks twice for the
+``vlm_verdicts`` table (:mod:`mobjaverse_pipelines.vlm.store`), so a rerun or a resumed run never asks twice for the
 same (clip, judge, prompt version). The rows of one Parquet row group are judged together, so the
 OpenAI-compatible judge keeps its ``concurrency`` requests in flight.
 

@@ -1,8 +1,8 @@
 """Judges behind one interface: a clip's renders (and motion) in, a :class:`Verdict` out.
 
-* ``offline`` (:class:`~pipelines.vlm.heuristic.OfflineJudge`, the default): motion statistics and the
+* ``offline`` (:class:`~mobjaverse_pipelines.vlm.heuristic.OfflineJudge`, the default): motion statistics and the
   rendered silhouettes' change over time; a documented heuristic that needs no service.
-* ``openai`` (:class:`~pipelines.vlm.openai_judge.OpenAIJudge`): any OpenAI-compatible chat-completions
+* ``openai`` (:class:`~mobjaverse_pipelines.vlm.openai_judge.OpenAIJudge`): any OpenAI-compatible chat-completions
   server (a hosted API, vLLM, Ollama, llama.cpp), images sent as ``image_url`` data URLs.
 
 :meth:`Judge.judge_many` takes a list of requests and returns their verdicts in order, running as many at
@@ -23,7 +23,7 @@ import numpy as np
 
 from mobjaverse.data import Clip
 
-PROMPTS = "pipelines.vlm.prompts"
+PROMPTS = "mobjaverse_pipelines.vlm.prompts"
 
 
 @dataclass(frozen=True)
@@ -70,7 +70,7 @@ class JudgeRequest:
 
 @dataclass
 class Verdict:
-    """One row of the ``vlm_verdicts`` table (``schemas.VLM_VERDICTS_SCHEMA``).
+    """One row of the ``vlm_verdicts`` table (``mobjaverse_schemas.VLM_VERDICTS_SCHEMA``).
 
     ``label`` is ``dynamic_meaningful``, ``static_or_broken`` or ``vlm_unparseable``; a verdict with
     ``final = False`` (the service failed or the budget ran out) is not stored, so a rerun asks again.
@@ -139,8 +139,8 @@ class Judge:
 
 
 JUDGES = {
-    "offline": "pipelines.vlm.heuristic:OfflineJudge",
-    "openai": "pipelines.vlm.openai_judge:OpenAIJudge",
+    "offline": "mobjaverse_pipelines.vlm.heuristic:OfflineJudge",
+    "openai": "mobjaverse_pipelines.vlm.openai_judge:OpenAIJudge",
 }
 
 

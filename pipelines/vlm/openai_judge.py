@@ -11,7 +11,7 @@ Robustness, all from the config:
 * ``max_retries`` retries on 429, 5xx, timeouts and connection errors, waiting ``backoff_s * 2**attempt``
   (capped at ``max_backoff_s``) times a random jitter in [0.5, 1.5), or the server's ``Retry-After`` when it
   sends one (also capped); any other 4xx fails at once;
-* ``parse_retries`` more requests when the answer does not parse (:mod:`pipelines.vlm.answer`), then the
+* ``parse_retries`` more requests when the answer does not parse (:mod:`mobjaverse_pipelines.vlm.answer`), then the
   verdict is ``vlm_unparseable`` (stored; the stage sends the clip to review);
 * ``request_budget``: the most HTTP requests this judge makes (retries included); past it, clips get a
   non-final verdict ``vlm_budget_exhausted`` that is not stored, so a rerun with a larger budget asks.

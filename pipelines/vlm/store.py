@@ -4,7 +4,7 @@ A verdict is keyed by ``(clip_id, judge, prompt_version)``. The store is a folde
 ``<curated>/vlm_verdicts/``, outside the stage folders, so it survives a stage folder removed to change
 an option) holding:
 
-* ``part-*.parquet``: finished shards in ``schemas.VLM_VERDICTS_SCHEMA``, written atomically;
+* ``part-*.parquet``: finished shards in ``mobjaverse_schemas.VLM_VERDICTS_SCHEMA``, written atomically;
 * ``journal-*.jsonl``: verdicts of a task still running, one JSON line each, flushed and fsynced as each
   answer arrives, so a killed run keeps every answer it got (a torn last line is ignored).
 
@@ -79,8 +79,7 @@ class VerdictStore:
         """Write this writer's journal as a Parquet shard and remove the journal; returns the shard."""
         import pyarrow as pa
         import pyarrow.parquet as pq
-
-        from schemas.tables import VLM_VERDICTS_SCHEMA
+        from mobjaverse_schemas.tables import VLM_VERDICTS_SCHEMA
 
         if self._fh is not None:
             self._fh.close()

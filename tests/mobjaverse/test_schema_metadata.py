@@ -2,18 +2,18 @@
 
 from __future__ import annotations
 
+import mobjaverse_schemas
 import numpy as np
 import pyarrow as pa
 import pytest
+from mobjaverse_schemas import arrays
 
-import schemas
 from mobjaverse import records, synthetic
-from schemas import arrays
 
 
 def test_every_binary_column_has_its_dtype_and_shape_in_the_schema():
-    cols = schemas.array_columns()
-    for table, schema in schemas.SCHEMAS.items():
+    cols = mobjaverse_schemas.array_columns()
+    for table, schema in mobjaverse_schemas.SCHEMAS.items():
         for f in schema:
             if f.type == pa.binary():
                 assert f.name in cols, f"{table}.{f.name} has no dtype/shape metadata"
@@ -34,15 +34,15 @@ def test_shapes_follow_the_metadata():
 
 def test_unknown_shape_symbol_is_refused(monkeypatch):
     bad = pa.schema([pa.field("x", pa.binary(), metadata={"dtype": "float32", "shape": "Q,3"})])
-    monkeypatch.setattr(schemas.tables, "SCHEMAS", {"bad": bad})
+    monkeypatch.setattr(mobjaverse_schemas.tables, "SCHEMAS", {"bad": bad})
     with pytest.raises(ValueError, match="unknown shape symbol 'Q'"):
         arrays.array_columns()
 
 
 def test_categories_and_splits_come_from_schemas():
-    assert synthetic.CATEGORIES is schemas.CATEGORIES and len(schemas.CATEGORIES) == 8
-    assert schemas.SPLITS == ("train", "val_seen", "val_unseen")
-    from pipelines.stages import categories, split
+    assert synthetic.CATEGORIES is mobjaverse_schemas.CATEGORIES and len(mobjaverse_schemas.CATEGORIES) == 8
+    assert mobjaverse_schemas.SPLITS == ("train", "val_seen", "val_unseen")
+    from mobjaverse_pipelines.stages import categories, split
 
-    assert categories.CATEGORIES is schemas.CATEGORIES
-    assert {split.TRAIN, split.VAL_SEEN, split.VAL_UNSEEN} == set(schemas.SPLITS)
+    assert categories.CATEGORIES is mobjaverse_schemas.CATEGORIES
+    assert {split.TRAIN, split.VAL_SEEN, split.VAL_UNSEEN} == set(mobjaverse_schemas.SPLITS)

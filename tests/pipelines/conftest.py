@@ -5,9 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-
-from pipelines import DEFAULT_CONFIG, LocalExecutor, Pipeline
-from pipelines.fixtures import make_dataset
+from mobjaverse_pipelines import DEFAULT_CONFIG, LocalExecutor, Pipeline
+from mobjaverse_pipelines.fixtures import make_dataset
 
 
 @pytest.fixture(scope="session")

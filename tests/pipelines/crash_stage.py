@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass, field
 
-from pipelines import Filter
+from mobjaverse_pipelines import Filter
 
 
 @dataclass

@@ -6,12 +6,20 @@ import logging
 
 import numpy as np
 import pytest
+from mobjaverse_pipelines.category_eval import (
+    LABELS,
+    accuracy,
+    curate_clip,
+    evaluate,
+    format_report,
+    prefix_stages,
+    read_labels,
+)
 
 from mobjaverse import quat
 from mobjaverse.creatures import CREATURES, make_creature
 from mobjaverse.data import Motion
 from mobjaverse.ingest import ingest
-from pipelines.category_eval import LABELS, accuracy, curate_clip, evaluate, format_report, prefix_stages, read_labels
 
 log = logging.getLogger(__name__)
 

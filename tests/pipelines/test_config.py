@@ -10,11 +10,10 @@ from pathlib import Path
 
 import pytest
 import yaml
-
-from pipelines import DEFAULT_CONFIG, Pipeline
-from pipelines.config import load_yaml, resolve, stage_defaults, to_yaml
-from pipelines.stages import DEFAULT_STAGES, REGISTRY
-from pipelines.tasks import stage_class
+from mobjaverse_pipelines import DEFAULT_CONFIG, Pipeline
+from mobjaverse_pipelines.config import load_yaml, resolve, stage_defaults, to_yaml
+from mobjaverse_pipelines.stages import DEFAULT_STAGES, REGISTRY
+from mobjaverse_pipelines.tasks import stage_class
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -56,7 +55,7 @@ def test_make_targets_are_the_registry():
 
 
 def test_config_command_prints_a_config_that_reads_back_the_same(tmp_path):
-    r = subprocess.run([sys.executable, "-m", "pipelines", "config", "--config", str(DEFAULT_CONFIG)], cwd=REPO,
+    r = subprocess.run([sys.executable, "-m", "mobjaverse_pipelines", "config", "--config", str(DEFAULT_CONFIG)], cwd=REPO,
                        capture_output=True, text=True, timeout=120)  # fmt: skip
     assert r.returncode == 0, r.stderr
     full = yaml.safe_load(r.stdout)
@@ -101,15 +100,15 @@ def test_config_errors_name_the_file_and_the_reason(tmp_path, cfg, message):
 def test_cli_refuses_a_bad_config_in_one_line(tmp_path):
     f = tmp_path / "bad.yaml"
     f.write_text("options:\n  standardise: {bboxx: mesh}\n")
-    from pipelines.fixtures import make_dataset
+    from mobjaverse_pipelines.fixtures import make_dataset
 
     make_dataset(tmp_path / "in", num_clips=2, num_joints=4, num_frames=8, seed=0)
-    r = subprocess.run([sys.executable, "-m", "pipelines", "run", "--config", str(f), "--input", str(tmp_path / "in"),
+    r = subprocess.run([sys.executable, "-m", "mobjaverse_pipelines", "run", "--config", str(f), "--input", str(tmp_path / "in"),
                         "--output", str(tmp_path / "out")], cwd=REPO, capture_output=True, text=True,
                        timeout=120)  # fmt: skip
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
     assert f"{f}: stage standardise: unknown option(s) ['bboxx']" in r.stderr and not (tmp_path / "out").exists()
     f.write_text("stages: [validate_tree\n")
-    r = subprocess.run([sys.executable, "-m", "pipelines", "config", "--config", str(f)], cwd=REPO,
+    r = subprocess.run([sys.executable, "-m", "mobjaverse_pipelines", "config", "--config", str(f)], cwd=REPO,
                        capture_output=True, text=True, timeout=120)  # fmt: skip
     assert r.returncode == 2 and f"{f}: not valid YAML" in r.stderr

@@ -4,9 +4,9 @@ the output ends byte-identical to an uninterrupted run, and no pool worker outli
 from __future__ import annotations
 
 import yaml
+from mobjaverse_pipelines import DEFAULT_CONFIG, LocalExecutor, Pipeline
+from mobjaverse_pipelines.fixtures import make_dataset
 
-from pipelines import DEFAULT_CONFIG, LocalExecutor, Pipeline
-from pipelines.fixtures import make_dataset
 from tests.kill_storm import data_files, finish, hidden_files, storm
 
 
@@ -25,7 +25,7 @@ def test_curation_kill_storm(tmp_path):
     ref = tmp_path / "ref"
     Pipeline.from_yaml(cfg_path).run(src, ref, LocalExecutor(1), progress=False)
     out = tmp_path / "out"
-    args = ["-m", "pipelines", "run", "--config", str(cfg_path), "--input", str(src), "--output", str(out),
+    args = ["-m", "mobjaverse_pipelines", "run", "--config", str(cfg_path), "--input", str(src), "--output", str(out),
             "--workers", "2", "--no-progress"]  # fmt: skip
     log = storm(args, kills=20, total=_markers(ref), progress=lambda: _markers(out))
     assert log.kills >= 18 and log.mid_work >= 15, log

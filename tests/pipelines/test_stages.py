@@ -4,20 +4,20 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from mobjaverse_pipelines.base import Drop
+from mobjaverse_pipelines.fixtures import add_pseudo_roots, add_zero_weight_leaves, hold_frames
+from mobjaverse_pipelines.rig import source_joints
+from mobjaverse_pipelines.stages.categories import Categories, infer_category, skeleton_features
+from mobjaverse_pipelines.stages.collapse import CollapsePseudoRoots
+from mobjaverse_pipelines.stages.merge_static import MergeStaticFrames
+from mobjaverse_pipelines.stages.prune import PruneZeroWeightLeaves
+from mobjaverse_pipelines.stages.split import plan_split
+from mobjaverse_pipelines.stages.standardise import Standardise, unstandardise
+from mobjaverse_pipelines.stages.validate_tree import ValidateTree
 
 from mobjaverse import quat, records, synthetic
 from mobjaverse.data import Clip, InvalidData, Motion, Provenance, Skeleton
 from mobjaverse.shards import ShardReader
-from pipelines.base import Drop
-from pipelines.fixtures import add_pseudo_roots, add_zero_weight_leaves, hold_frames
-from pipelines.rig import source_joints
-from pipelines.stages.categories import Categories, infer_category, skeleton_features
-from pipelines.stages.collapse import CollapsePseudoRoots
-from pipelines.stages.merge_static import MergeStaticFrames
-from pipelines.stages.prune import PruneZeroWeightLeaves
-from pipelines.stages.split import plan_split
-from pipelines.stages.standardise import Standardise, unstandardise
-from pipelines.stages.validate_tree import ValidateTree
 
 
 def run(stage, clip_or_row):

@@ -10,10 +10,10 @@ from pathlib import Path
 
 import pyarrow.dataset as ds
 import pytest
+from mobjaverse_pipelines import LocalExecutor, Pipeline
+from mobjaverse_pipelines.stages import REGISTRY
 
 from mobjaverse.shards import ShardReader
-from pipelines import LocalExecutor, Pipeline
-from pipelines.stages import REGISTRY
 from tests import s3_server
 
 s3 = s3_server.s3  # fixtures: a moto S3 server on 127.0.0.1, private caches
@@ -89,7 +89,7 @@ def test_mobjaverse_curate_command(tmp_path, ingest):
                        text=True, timeout=300)  # fmt: skip
     assert r.returncode == 0, r.stderr[-2000:]
     assert "split:" in r.stdout and (tmp_path / "c" / "report" / "report.md").exists()
-    r = subprocess.run([sys.executable, "-m", "pipelines", "run", "--input", str(ingest[0]), "--output",
+    r = subprocess.run([sys.executable, "-m", "mobjaverse_pipelines", "run", "--input", str(ingest[0]), "--output",
                         str(tmp_path / "c"), "--dry-run"], cwd=REPO, capture_output=True, text=True,
                        timeout=120)  # fmt: skip
     assert r.returncode == 0, r.stderr[-2000:]

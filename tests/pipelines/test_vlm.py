@@ -13,13 +13,13 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
+from mobjaverse_pipelines import LocalExecutor, Pipeline
+from mobjaverse_pipelines.fixtures import hold_frames, make_dataset
+from mobjaverse_pipelines.vlm import JudgeRequest, Unparseable, load_prompt, make_judge, parse_answer, read_verdicts
+from mobjaverse_pipelines.vlm.fake_server import FakeVLM
 
 from mobjaverse import synthetic
 from mobjaverse.shards import ShardReader, shard_files
-from pipelines import LocalExecutor, Pipeline
-from pipelines.fixtures import hold_frames, make_dataset
-from pipelines.vlm import JudgeRequest, Unparseable, load_prompt, make_judge, parse_answer, read_verdicts
-from pipelines.vlm.fake_server import FakeVLM
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -170,7 +170,7 @@ def test_killed_run_resumes_without_asking_again(plain_ingest, tmp_path):
     with FakeVLM(latency_s=0.3) as server:
         script = textwrap.dedent(f"""
             from pathlib import Path
-            from pipelines import LocalExecutor
+            from mobjaverse_pipelines import LocalExecutor
             from tests.pipelines.test_vlm import vlm_pipeline
             vlm_pipeline({server.base_url!r}, Path({str(vd)!r}), concurrency=1).run(
                 Path({str(root)!r}), Path({str(out)!r}), LocalExecutor(1), progress=False)
@@ -194,7 +194,7 @@ def test_killed_run_resumes_without_asking_again(plain_ingest, tmp_path):
 
 
 def test_categories_take_metadata_then_vlm_then_heuristic():
-    from pipelines.stages.categories import Categories
+    from mobjaverse_pipelines.stages.categories import Categories
 
     stage = Categories()
     base = synthetic.make_clip(0, num_joints=9, num_frames=5, seed=1)

@@ -41,7 +41,7 @@ res["duckdb"] = dict(duckdb.sql(sql).fetchall())
 df = pl.read_parquet(f"{out}/data/*.parquet")
 res["polars"] = {k: v for k, v in df.group_by("split").len().iter_rows()}
 res["polars_frames"] = int(df["num_frames"].sum())
-res["project_modules"] = sorted(m for m in sys.modules if m.split(".")[0] in ("mobjaverse", "pipelines", "schemas",
+res["project_modules"] = sorted(m for m in sys.modules if m.split(".")[0] in ("mobjaverse", "mobjaverse_pipelines", "mobjaverse_schemas",
                                                                               "topocap_model"))
 print(json.dumps(res))
 '''
@@ -151,8 +151,9 @@ def test_publish_cli_errors(curated_small, tmp_path, capsys):
 
 def test_publish_real_assets(assets_dir, tmp_path):
     """Natively read shared assets, curated and published: the Hub's readers open the result."""
+    from mobjaverse_pipelines import DEFAULT_CONFIG, LocalExecutor, Pipeline
+
     from mobjaverse.ingest import IngestOptions, ingest
-    from pipelines import DEFAULT_CONFIG, LocalExecutor, Pipeline
 
     srcs = [assets_dir / d for d in ("gltf", "dae", "bvh") if (assets_dir / d).is_dir()]
     ingest(srcs, tmp_path / "ingest", options=IngestOptions(engine="native"), progress=False)

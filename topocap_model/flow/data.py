@@ -1,6 +1,6 @@
 """Video windows for the flow model: clip windows (the motion batch contract) joined with their rendered frames.
 
-The ``videos`` table (``schemas.VIDEO_SCHEMA``, written by ``topocap render-videos``) sits next to the clip
+The ``videos`` table (``mobjaverse_schemas.VIDEO_SCHEMA``, written by ``topocap render-videos``) sits next to the clip
 table. An item is a window of a clip plus the same frames of its video, decoded and resized to
 ``image_size``; when a ``features`` table (cached encoder tokens) is given, the window's tokens instead.
 Clips without a video are skipped (counted in a warning). The collated batch adds

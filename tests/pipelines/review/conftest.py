@@ -12,8 +12,8 @@ import urllib.request
 from pathlib import Path
 
 import pytest
+from mobjaverse_pipelines.fixtures import make_dataset
 
-from pipelines.fixtures import make_dataset
 from tests.browser_helpers import launch_chromium
 from tests.browser_helpers import output_dir as browser_output_dir
 
@@ -40,7 +40,7 @@ def free_port() -> int:
 
 
 class Server:
-    """``python -m pipelines.review DATASET`` in a child process, bound to 127.0.0.1."""
+    """``python -m mobjaverse_pipelines.review DATASET`` in a child process, bound to 127.0.0.1."""
 
     def __init__(self, dataset: Path, log: Path, *args: str):
         self.dataset, self.log, self.args = dataset, log, args
@@ -50,7 +50,7 @@ class Server:
 
     def start(self, timeout: float = 30.0) -> Server:
         env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
-        cmd = [sys.executable, "-m", "pipelines.review", str(self.dataset), "--host", "127.0.0.1",
+        cmd = [sys.executable, "-m", "mobjaverse_pipelines.review", str(self.dataset), "--host", "127.0.0.1",
                "--port", str(self.port), *self.args]  # fmt: skip
         self._out = open(self.log, "ab")
         self.proc = subprocess.Popen(cmd, env=env, stdout=self._out, stderr=subprocess.STDOUT, cwd=ROOT)

@@ -5,8 +5,7 @@ from __future__ import annotations
 import io
 
 import numpy as np
-
-from pipelines.review.db import ReviewDB
+from mobjaverse_pipelines.review.db import ReviewDB
 
 BACKGROUND = np.array([0x20, 0x24, 0x2B])
 JOINT = np.array([0xFF, 0xC8, 0x57])  # the skeleton overlay's joint points

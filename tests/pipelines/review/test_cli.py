@@ -5,8 +5,7 @@ from __future__ import annotations
 import argparse
 
 import pytest
-
-from pipelines.review.cli import register
+from mobjaverse_pipelines.review.cli import register
 
 
 def _run(*argv: str) -> int:
@@ -34,8 +33,7 @@ def test_bad_arguments_are_reported(dataset, tmp_path):
 
 def test_hold_stops_the_pipeline_command(dataset, tmp_path, caplog):
     import yaml
-
-    from pipelines.__main__ import main
+    from mobjaverse_pipelines.__main__ import main
 
     cfg = tmp_path / "p.yaml"
     cfg.write_text(yaml.safe_dump({"stages": ["validate_tree", {"stage": "manual_review", "policy": "hold"}]}))
@@ -46,7 +44,7 @@ def test_hold_stops_the_pipeline_command(dataset, tmp_path, caplog):
 
 @pytest.mark.parametrize("select", ["all", "sample", "flagged"])
 def test_selection_and_priority(dataset, select):
-    from pipelines.review.queue import build_queue, resolve_source
+    from mobjaverse_pipelines.review.queue import build_queue, resolve_source
 
     q = build_queue(resolve_source(dataset), select=select, priority="random", per_category=5, double_review=0.5)
     n = {"all": 12, "sample": 5, "flagged": 0}[select]  # synthetic clips: no category, no VLM verdict
@@ -56,9 +54,10 @@ def test_selection_and_priority(dataset, select):
 
 
 def test_flagged_clips_and_vlm_priority(dataset, tmp_path):
+    from mobjaverse_pipelines.review.queue import build_queue, resolve_source
+
     from mobjaverse import records
     from mobjaverse.shards import ShardReader, ShardWriter
-    from pipelines.review.queue import build_queue, resolve_source
 
     judged = tmp_path / "judged"
     metas = [{"vlm": {"label": "dynamic_meaningful", "confidence": 0.9}},

@@ -5,8 +5,7 @@ from __future__ import annotations
 import time
 
 import pytest
-
-from pipelines.review.db import LeaseLost, NothingToUndo, ReviewDB, final_verdicts
+from mobjaverse_pipelines.review.db import LeaseLost, NothingToUndo, ReviewDB, final_verdicts
 
 
 def _db(tmp_path, n=6, lease=600.0, required=None) -> ReviewDB:

@@ -14,9 +14,8 @@ import threading
 import time
 
 import numpy as np
-
-from pipelines.fixtures import make_dataset
-from pipelines.review.db import ReviewDB
+from mobjaverse_pipelines.fixtures import make_dataset
+from mobjaverse_pipelines.review.db import ReviewDB
 
 REVIEWERS = 8
 CLIPS = 1000
