@@ -1,4 +1,4 @@
-"""The curation command line, shared by ``mobjaverse curate`` (a plugin subcommand) and ``python -m mobjaverse_pipelines run``.
+"""The curation command line of ``mobjaverse curate`` (a plugin subcommand) and ``python -m mobjaverse_pipelines run``.
 
 ``register_curate(subparsers)`` is the ``mobjaverse.commands`` entry point ``curate``; :func:`add_run_arguments`
 and :func:`run` are what both spellings use, so they take the same options and behave the same.

@@ -52,7 +52,8 @@ def load_passwords(path: str | Path) -> dict[str, str]:
             continue
         name, sep, stored = line.partition(":")
         if not sep or not valid_name(name) or not stored.startswith("scrypt$"):
-            raise ValueError(f"{path}:{k}: expected 'name:scrypt$...' (make one with python -m mobjaverse_pipelines.review.auth)")
+            raise ValueError(f"{path}:{k}: expected 'name:scrypt$...' "
+                             "(make one with python -m mobjaverse_pipelines.review.auth)")
         out[name] = stored
     if not out:
         raise ValueError(f"{path}: no reviewer in the password file")

@@ -39,7 +39,8 @@ def register(sub) -> None:
     s.add_argument("--token-file", type=Path, default=None,
                    help=f"file holding the shared access token (or set {TOKEN_ENV})")  # fmt: skip
     s.add_argument("--passwords", type=Path, default=None,
-                   help="per-reviewer password file (lines from `python -m mobjaverse_pipelines.review.auth NAME`)")  # fmt: skip
+                   help="per-reviewer password file (lines made by "
+                        "`python -m mobjaverse_pipelines.review.auth NAME`)")  # fmt: skip
     s.add_argument("--select", choices=SELECTIONS, default="all",
                    help="queue: all clips, the VLM-flagged ones, or a sample per category")  # fmt: skip
     s.add_argument("--per-category", type=int, default=50, help="clips per category with --select sample")

@@ -1,4 +1,7 @@
-"""``mobjaverse review export``: the review database's decisions as a Parquet table (``mobjaverse_schemas.REVIEWS_SCHEMA``)."""
+"""``mobjaverse review export``: the review database's decisions as a Parquet table.
+
+The table's schema is ``mobjaverse_schemas.REVIEWS_SCHEMA``.
+"""
 
 from __future__ import annotations
 

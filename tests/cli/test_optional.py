@@ -28,8 +28,8 @@ def test_base_install_ingests_curates_and_publishes(tmp_path):
         write_bvh(clip, src / f"rig{i}.bvh")
     r = _without(EXTRAS, "mobjaverse.cli", "ingest", str(src), "--out", str(tmp_path / "data"), "-q")
     assert r.returncode == 0, r.stderr[-3000:]
-    r = _without(EXTRAS, "mobjaverse_pipelines", "run", "--input", str(tmp_path / "data"), "--output", str(tmp_path / "cur"),
-                 "--workers", "1", "-q")  # fmt: skip
+    r = _without(EXTRAS, "mobjaverse_pipelines", "run", "--input", str(tmp_path / "data"),
+                 "--output", str(tmp_path / "cur"), "--workers", "1", "-q")  # fmt: skip
     assert r.returncode == 0, r.stderr[-3000:]
     assert "report without plots" in r.stderr and "matplotlib" in r.stderr  # a warning, not a failure
     assert (tmp_path / "cur" / "report" / "report.md").is_file()

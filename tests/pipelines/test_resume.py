@@ -23,8 +23,8 @@ REPO = Path(__file__).resolve().parents[2]
 
 
 def _start(cfg: Path, src: Path, out: Path, workers: int) -> subprocess.Popen:
-    cmd = [sys.executable, "-m", "mobjaverse_pipelines", "run", "--config", str(cfg), "--input", str(src), "--output", str(out),
-           "--workers", str(workers), "--no-progress"]  # fmt: skip
+    cmd = [sys.executable, "-m", "mobjaverse_pipelines", "run", "--config", str(cfg), "--input", str(src),
+           "--output", str(out), "--workers", str(workers), "--no-progress"]  # fmt: skip
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     return subprocess.Popen(cmd, cwd=REPO, env=env, start_new_session=True, stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE)  # fmt: skip
@@ -91,9 +91,9 @@ def test_stage_make_target_style_runs(tmp_path, ingest, stage):
     if stage == "dedupe":
         for name in p.names[: p.names.index("dedupe")]:
             p.run(ingest[0], out, LocalExecutor(1), only=name, progress=False)
-    r = subprocess.run([sys.executable, "-m", "mobjaverse_pipelines", "run", "--input", str(ingest[0]), "--output", str(out),
-                        "--only", stage, "--workers", "1", "--no-progress"], cwd=REPO, capture_output=True,
-                       text=True, timeout=120)  # fmt: skip
+    r = subprocess.run([sys.executable, "-m", "mobjaverse_pipelines", "run", "--input", str(ingest[0]),
+                        "--output", str(out), "--only", stage, "--workers", "1", "--no-progress"], cwd=REPO,
+                       capture_output=True, text=True, timeout=120)  # fmt: skip
     assert r.returncode == 0, r.stderr[-2000:]
     assert f"{stage}:" in r.stdout
     assert (p.stage_dirs(out)[stage] / STAGE_FILE).exists()

@@ -41,8 +41,8 @@ res["duckdb"] = dict(duckdb.sql(sql).fetchall())
 df = pl.read_parquet(f"{out}/data/*.parquet")
 res["polars"] = {k: v for k, v in df.group_by("split").len().iter_rows()}
 res["polars_frames"] = int(df["num_frames"].sum())
-res["project_modules"] = sorted(m for m in sys.modules if m.split(".")[0] in ("mobjaverse", "mobjaverse_pipelines", "mobjaverse_schemas",
-                                                                              "topocap_model"))
+res["project_modules"] = sorted(m for m in sys.modules if m.split(".")[0] in ("mobjaverse", "mobjaverse_pipelines",
+                                                                              "mobjaverse_schemas", "topocap_model"))
 print(json.dumps(res))
 '''
 

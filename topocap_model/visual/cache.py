@@ -2,8 +2,8 @@
 
 A frozen backbone (``dinov2``) gives the same tokens at every epoch, so they are computed once: for every row
 of the ``videos`` table, the frames are resized to ``image_size``, encoded in batches of ``batch_frames``, and
-the ``(T, P, C)`` tokens are stored as float16 in the ``features`` table (``mobjaverse_schemas.FEATURE_SCHEMA``) next to
-it. The flow model reads them instead of frames with ``model.cached_features=true``. Work is split into
+the ``(T, P, C)`` tokens are stored as float16 in the ``features`` table (``mobjaverse_schemas.FEATURE_SCHEMA``)
+next to it. The flow model reads them instead of frames with ``model.cached_features=true``. Work is split into
 tasks of ``videos_per_shard`` videos, each written atomically under its own name; a rerun skips finished
 tasks. (The built-in encoder is trained with the flow model, so its tokens are not cached.)
 """
