@@ -14,7 +14,8 @@ or a mapping) holds only what differs::
 
 Every name is checked: an unknown top-level key, stage (in ``stages``, ``skip`` or ``options``) or option is a
 ``ValueError`` naming the config and what is known. :func:`resolve` returns each stage with *all* its options
-(defaults filled in), which is what a run records and fingerprints; ``python -m mobjaverse_pipelines config`` prints it.
+(defaults filled in), which is what a run records and fingerprints; ``python -m mobjaverse_pipelines config``
+prints it.
 """
 
 from __future__ import annotations

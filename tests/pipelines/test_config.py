@@ -55,8 +55,8 @@ def test_make_targets_are_the_registry():
 
 
 def test_config_command_prints_a_config_that_reads_back_the_same(tmp_path):
-    r = subprocess.run([sys.executable, "-m", "mobjaverse_pipelines", "config", "--config", str(DEFAULT_CONFIG)], cwd=REPO,
-                       capture_output=True, text=True, timeout=120)  # fmt: skip
+    r = subprocess.run([sys.executable, "-m", "mobjaverse_pipelines", "config", "--config", str(DEFAULT_CONFIG)],
+                       cwd=REPO, capture_output=True, text=True, timeout=120)  # fmt: skip
     assert r.returncode == 0, r.stderr
     full = yaml.safe_load(r.stdout)
     assert [s["stage"] for s in full["stages"]] == list(DEFAULT_STAGES)
@@ -103,9 +103,9 @@ def test_cli_refuses_a_bad_config_in_one_line(tmp_path):
     from mobjaverse_pipelines.fixtures import make_dataset
 
     make_dataset(tmp_path / "in", num_clips=2, num_joints=4, num_frames=8, seed=0)
-    r = subprocess.run([sys.executable, "-m", "mobjaverse_pipelines", "run", "--config", str(f), "--input", str(tmp_path / "in"),
-                        "--output", str(tmp_path / "out")], cwd=REPO, capture_output=True, text=True,
-                       timeout=120)  # fmt: skip
+    r = subprocess.run([sys.executable, "-m", "mobjaverse_pipelines", "run", "--config", str(f),
+                        "--input", str(tmp_path / "in"), "--output", str(tmp_path / "out")], cwd=REPO,
+                       capture_output=True, text=True, timeout=120)  # fmt: skip
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
     assert f"{f}: stage standardise: unknown option(s) ['bboxx']" in r.stderr and not (tmp_path / "out").exists()
     f.write_text("stages: [validate_tree\n")
