@@ -13,7 +13,6 @@ and CPU minutes. The same command runs unchanged on a GPU machine (the training 
 
 from __future__ import annotations
 
-import argparse
 import json
 import logging
 from pathlib import Path
@@ -23,6 +22,7 @@ import torch
 from ..checkpoint import load_model
 from ..evaluate import available_splits, evaluate, format_table
 from ..train import load_config, train
+from . import cli_common
 
 log = logging.getLogger(__name__)
 CONFIG = Path(__file__).resolve().parents[1] / "configs" / "cpu_recipe.yaml"
@@ -50,23 +50,11 @@ def run(data: Path, out: Path, minutes: float, seed: int = 0, window: int | None
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    p.add_argument("--data", type=Path, required=True)
-    p.add_argument("--out", type=Path, default=Path("runs/cpu_recipe"))
-    p.add_argument("--generate", action="store_true", help="write generated clips into --data first (if empty)")
-    p.add_argument("--clips-per-topology", type=int, default=12)
+    p = cli_common.parser(__doc__, "runs/cpu_recipe", "config overrides (model.dim=64, lr=1e-3)")
     p.add_argument("--minutes", type=float, default=30.0, help="training budget in CPU-minutes")
     p.add_argument("--window", type=int, default=None, help="frames per evaluated clip (default: the training window)")
-    p.add_argument("--threads", type=int, default=1, help="torch CPU threads")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="config overrides (model.dim=64, lr=1e-3)")
     a = p.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    torch.set_num_threads(a.threads)
-    if a.generate and not (a.data / "clips").is_dir():
-        from .synthetic_data import write_dataset
-
-        write_dataset(a.data, clips_per_topology=a.clips_per_topology, frames=64, seed=a.seed)
+    cli_common.set_up(a)
     print(run(a.data, a.out, a.minutes, a.seed, a.window, a.overrides))
     return 0
 

@@ -12,17 +12,15 @@ a GPU machine unchanged (the training loop picks CUDA when there is one).
 
 from __future__ import annotations
 
-import argparse
 import json
 import logging
 import time
 from pathlib import Path
 
-import torch
-
 from ..checkpoint import load_model
 from ..evaluate import available_splits, evaluate, evaluate_flow, format_table
 from ..train import load_config, train
+from . import cli_common
 
 log = logging.getLogger(__name__)
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
@@ -69,26 +67,14 @@ def run(data: Path, out: Path, cvae_minutes: float, flow_minutes: float, cvae_co
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    p.add_argument("--data", type=Path, required=True)
-    p.add_argument("--out", type=Path, default=Path("runs/flow_results"))
-    p.add_argument("--generate", action="store_true", help="write generated clips into --data first (if empty)")
-    p.add_argument("--clips-per-topology", type=int, default=12)
+    p = cli_common.parser(__doc__, "runs/flow_results", "flow config overrides")
     p.add_argument("--size", type=int, default=64, help="rendered frame size")
     p.add_argument("--cvae-minutes", type=float, default=10.0)
     p.add_argument("--flow-minutes", type=float, default=10.0)
     p.add_argument("--cvae-config", default="small")
     p.add_argument("--flow-config", default="flow_small")
-    p.add_argument("--threads", type=int, default=1, help="torch CPU threads")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="flow config overrides")
     a = p.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    torch.set_num_threads(a.threads)
-    if a.generate and not (a.data / "clips").is_dir():
-        from .synthetic_data import write_dataset
-
-        write_dataset(a.data, clips_per_topology=a.clips_per_topology, frames=64, seed=a.seed)
+    cli_common.set_up(a)
     print(run(a.data, a.out, a.cvae_minutes, a.flow_minutes, a.cvae_config, a.flow_config, a.size, a.seed,
               a.overrides))  # fmt: skip
     return 0

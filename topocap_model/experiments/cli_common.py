@@ -1,0 +1,33 @@
+"""What the experiment scripts share on the command line: data, output, generated data, threads, seed and
+config overrides, and the set-up those options ask for."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+from pathlib import Path
+
+
+def parser(description: str | None, default_out: str, overrides_help: str) -> argparse.ArgumentParser:
+    """An argument parser with the options every experiment takes (its own are added by the caller)."""
+    p = argparse.ArgumentParser(description=description, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("--data", type=Path, required=True)
+    p.add_argument("--out", type=Path, default=Path(default_out))
+    p.add_argument("--generate", action="store_true", help="write generated clips into --data first (if empty)")
+    p.add_argument("--clips-per-topology", type=int, default=12)
+    p.add_argument("--threads", type=int, default=1, help="torch CPU threads")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help=overrides_help)
+    return p
+
+
+def set_up(a: argparse.Namespace) -> None:
+    """Logging, the torch thread count, and the generated data set when ``--generate`` asks and none is there."""
+    import torch
+
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    torch.set_num_threads(a.threads)
+    if a.generate and not (a.data / "clips").is_dir():
+        from .synthetic_data import write_dataset
+
+        write_dataset(a.data, clips_per_topology=a.clips_per_topology, frames=64, seed=a.seed)
