@@ -15,29 +15,13 @@ from __future__ import annotations
 
 import os
 import signal
-import socket
 import subprocess
 import sys
-import time
 from contextlib import contextmanager
 
 import pytest
 
-from tests.s3_server import _free_port
-
-
-@contextmanager
-def _environ(**values):
-    saved = {k: os.environ.get(k) for k in values}
-    os.environ.update(values)
-    try:
-        yield
-    finally:
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
+from tests.local_servers import environ, free_port, wait_for_port
 
 
 @contextmanager
@@ -57,27 +41,15 @@ def _fsspec_defaults(protocols, **kwargs):
                 fsspec.config.conf[p] = v
 
 
-def _wait(port: int, proc: subprocess.Popen | None = None, what: str = "server") -> None:
-    t0 = time.monotonic()
-    while True:
-        try:
-            socket.create_connection(("127.0.0.1", port), timeout=0.5).close()
-            return
-        except OSError:
-            if time.monotonic() - t0 > 60 or (proc is not None and proc.poll() is not None):
-                raise RuntimeError(f"{what} did not start") from None
-            time.sleep(0.2)
-
-
 @pytest.fixture(scope="session")
 def gcs(tmp_path_factory):
     """A GCS emulator on 127.0.0.1 with buckets ``mjv-in`` and ``mjv-out``; yields a gcsfs filesystem on it."""
     pytest.importorskip("gcp_storage_emulator")
-    with _environ(GCSFS_EXPERIMENTAL_ZB_HNS_SUPPORT="false"):
+    with environ(GCSFS_EXPERIMENTAL_ZB_HNS_SUPPORT="false"):
         gcsfs = pytest.importorskip("gcsfs")
     import fsspec
 
-    port = _free_port()
+    port = free_port()
     log = open(tmp_path_factory.mktemp("gcs") / "server.log", "wb")
     proc = subprocess.Popen([sys.executable, "-m", "gcp_storage_emulator", "start", "--host", "127.0.0.1", "--port",
                              str(port), "--in-memory", "-q"], stdout=log, stderr=subprocess.STDOUT,
@@ -86,8 +58,8 @@ def gcs(tmp_path_factory):
            "FSSPEC_GS_TOKEN": "anon", "FSSPEC_GCS_TOKEN": "anon"}  # fmt: skip
     plain = gcsfs.core.GCSFileSystem  # not the experimental subclass an earlier import may have chosen
     try:
-        with _environ(**env), _fsspec_defaults(("gs", "gcs"), token="anon"):
-            _wait(port, proc, "the GCS emulator")
+        with environ(**env), _fsspec_defaults(("gs", "gcs"), token="anon"):
+            wait_for_port(port, proc, "the GCS emulator")
             for p in ("gs", "gcs"):
                 fsspec.register_implementation(p, plain, clobber=True)
             plain.clear_instance_cache()
@@ -122,7 +94,7 @@ def hf_hub(tmp_path_factory):
         # in this process huggingface_hub has read HF_ENDPOINT already: the filesystem gets the endpoint from
         # fsspec's defaults (new processes read the environment)
         try:
-            with _environ(**env), _fsspec_defaults(("hf",), endpoint=hub.url):
+            with environ(**env), _fsspec_defaults(("hf",), endpoint=hub.url):
                 HfFileSystem.clear_instance_cache()
                 yield hub
         finally:

@@ -4,20 +4,14 @@ from __future__ import annotations
 
 import os
 import signal
-import socket
 import subprocess
 import sys
-import time
 
 import pytest
 
+from tests.local_servers import environ, free_port, wait_for_port
+
 CREDS = {"AWS_ACCESS_KEY_ID": "testing", "AWS_SECRET_ACCESS_KEY": "testing", "AWS_DEFAULT_REGION": "us-east-1"}
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.fixture(scope="session")
@@ -29,39 +23,23 @@ def s3(tmp_path_factory):
     """
     pytest.importorskip("moto")
     s3fs = pytest.importorskip("s3fs")
-    port = _free_port()
+    port = free_port()
     log = open(tmp_path_factory.mktemp("moto") / "server.log", "wb")
     proc = subprocess.Popen([sys.executable, "-m", "moto.server", "-H", "127.0.0.1", "-p", str(port)],
                             stdout=log, stderr=subprocess.STDOUT, start_new_session=True)  # fmt: skip
-    saved = {k: os.environ.get(k) for k in [*CREDS, "AWS_ENDPOINT_URL"]}
-    os.environ.update(CREDS, AWS_ENDPOINT_URL=f"http://127.0.0.1:{port}")
-    try:
-        t0 = time.monotonic()
-        while True:
-            try:
-                socket.create_connection(("127.0.0.1", port), timeout=0.5).close()
-                break
-            except OSError:
-                if time.monotonic() - t0 > 60 or proc.poll() is not None:
-                    raise RuntimeError("moto server did not start") from None
-                time.sleep(0.2)
-        s3fs.S3FileSystem.clear_instance_cache()
-        fs = s3fs.S3FileSystem(anon=False)
-        for b in ("mjv-in", "mjv-out"):
-            fs.mkdir(b)
-        yield fs
-    finally:
-        s3fs.S3FileSystem.clear_instance_cache()
-        os.killpg(proc.pid, signal.SIGKILL)
-        proc.wait()
-        log.close()
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
-
-
+    with environ(**CREDS, AWS_ENDPOINT_URL=f"http://127.0.0.1:{port}"):
+        try:
+            wait_for_port(port, proc, "moto server")
+            s3fs.S3FileSystem.clear_instance_cache()
+            fs = s3fs.S3FileSystem(anon=False)
+            for b in ("mjv-in", "mjv-out"):
+                fs.mkdir(b)
+            yield fs
+        finally:
+            s3fs.S3FileSystem.clear_instance_cache()
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+            log.close()
 
 
 @pytest.fixture
