@@ -31,3 +31,24 @@ def set_up(a: argparse.Namespace) -> None:
         from .synthetic_data import write_dataset
 
         write_dataset(a.data, clips_per_topology=a.clips_per_topology, frames=64, seed=a.seed)
+
+
+def train_once(data: Path, config, kind: str, overrides: list[str], out: Path):
+    """Train ``kind`` into ``out`` unless a finished model is there (a rerun evaluates it again); returns
+    ``load_model(out)``."""
+    from ..checkpoint import load_model
+    from ..train import load_config, train
+
+    if not (out / "model.safetensors").is_file():
+        mcfg, tcfg = load_config(config, kind, overrides)
+        train(data, mcfg, tcfg, out, progress=True)
+    return load_model(out)
+
+
+def write_results(out: Path, payload: dict, text: str) -> str:
+    """``results.json`` and ``results.md`` in ``out``; returns the text."""
+    import json
+
+    (out / "results.json").write_text(json.dumps(payload, indent=1))
+    (out / "results.md").write_text(text)
+    return text

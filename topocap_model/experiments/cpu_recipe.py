@@ -13,15 +13,12 @@ and CPU minutes. The same command runs unchanged on a GPU machine (the training 
 
 from __future__ import annotations
 
-import json
 import logging
 from pathlib import Path
 
 import torch
 
-from ..checkpoint import load_model
 from ..evaluate import available_splits, evaluate, format_table
-from ..train import load_config, train
 from . import cli_common
 
 log = logging.getLogger(__name__)
@@ -32,21 +29,16 @@ def run(data: Path, out: Path, minutes: float, seed: int = 0, window: int | None
         overrides: list[str] | None = None) -> str:  # fmt: skip
     """Train (unless ``OUT/cvae`` is finished), evaluate, write ``OUT/results.md`` and return its text."""
     out.mkdir(parents=True, exist_ok=True)
-    if not (out / "cvae" / "model.safetensors").is_file():
-        ov = [f"train.max_minutes={minutes}", "train.clock=cpu", f"train.seed={seed}", *(overrides or [])]
-        mcfg, tcfg = load_config(CONFIG, "cvae", ov)
-        torch.manual_seed(seed)
-        train(data, mcfg, tcfg, out / "cvae", progress=True)
-    model, meta = load_model(out / "cvae")
+    torch.manual_seed(seed)
+    ov = [f"train.max_minutes={minutes}", "train.clock=cpu", f"train.seed={seed}", *(overrides or [])]
+    model, meta = cli_common.train_once(data, CONFIG, "cvae", ov, out / "cvae")
     window = int(window or meta["train_config"]["window"])
     rows = [r for s in available_splits(data) for r in evaluate(model, data, s, window=window, baselines=True)]
     state = torch.load(out / "cvae" / "final.pt", map_location="cpu", weights_only=True)
     info = {"steps": int(meta["step"]), "cpu_minutes": float(state.get("elapsed_s", 0.0)) / 60, "window": window}
-    (out / "results.json").write_text(json.dumps({"rows": rows, **info}, indent=1))
     text = (f"CVAE `cpu_recipe`: {info['steps']} steps in {info['cpu_minutes']:.1f} CPU-minutes, first {window} "
             f"frames of every held-out clip:\n\n{format_table(rows)}\n")  # fmt: skip
-    (out / "results.md").write_text(text)
-    return text
+    return cli_common.write_results(out, {"rows": rows, **info}, text)
 
 
 def main(argv: list[str] | None = None) -> int:

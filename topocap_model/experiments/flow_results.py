@@ -12,14 +12,11 @@ a GPU machine unchanged (the training loop picks CUDA when there is one).
 
 from __future__ import annotations
 
-import json
 import logging
 import time
 from pathlib import Path
 
-from ..checkpoint import load_model
 from ..evaluate import available_splits, evaluate, evaluate_flow, format_table
-from ..train import load_config, train
 from . import cli_common
 
 log = logging.getLogger(__name__)
@@ -43,27 +40,20 @@ def run(data: Path, out: Path, cvae_minutes: float, flow_minutes: float, cvae_co
         log.info("rendered %d videos (%d failed) in %.1f min", s.written, len(s.failed), minutes)
     splits = available_splits(data)
     info: dict = {}
-    if not (out / "cvae" / "model.safetensors").is_file():
-        mcfg, tcfg = load_config(_config(cvae_config), "cvae", [f"train.max_minutes={cvae_minutes}", f"seed={seed}"])
-        train(data, mcfg, tcfg, out / "cvae", progress=True)
-    cvae, cmeta = load_model(out / "cvae")
+    ov = [f"train.max_minutes={cvae_minutes}", f"seed={seed}"]
+    cvae, cmeta = cli_common.train_once(data, _config(cvae_config), "cvae", ov, out / "cvae")
     window = int(cmeta["train_config"]["window"])
     rows_c = [r for s in splits for r in evaluate(cvae, data, s, window=window, baselines=True)]
     info["cvae_steps"] = cmeta["step"]
-    if not (out / "flow" / "model.safetensors").is_file():
-        ov = [f"train.max_minutes={flow_minutes}", f"seed={seed}", f"model.cvae_checkpoint={out / 'cvae'}",
-              f"train.window={window}", *overrides]  # fmt: skip
-        mcfg, tcfg = load_config(_config(flow_config), "flow", ov)
-        train(data, mcfg, tcfg, out / "flow", progress=True)
-    flow, fmeta = load_model(out / "flow")
+    ov = [f"train.max_minutes={flow_minutes}", f"seed={seed}", f"model.cvae_checkpoint={out / 'cvae'}",
+          f"train.window={window}", *overrides]  # fmt: skip
+    flow, fmeta = cli_common.train_once(data, _config(flow_config), "flow", ov, out / "flow")
     info["flow_steps"] = fmeta["step"]
     rows_f = [r for s in splits for r in evaluate_flow(flow, data, s, window=window, seed=seed)]
-    (out / "results.json").write_text(json.dumps({"cvae": rows_c, "flow": rows_f, **info}, indent=1))
     text = (f"CVAE reconstruction ({info['cvae_steps']} steps), window {window}:\n\n{format_table(rows_c)}\n\n"
             f"Flow model from video ({info['flow_steps']} steps), window {window}:\n\n"
             f"{format_table(rows_f)}\n")  # fmt: skip
-    (out / "results.md").write_text(text)
-    return text
+    return cli_common.write_results(out, {"cvae": rows_c, "flow": rows_f, **info}, text)
 
 
 def main(argv: list[str] | None = None) -> int:
