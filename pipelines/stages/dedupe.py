@@ -4,14 +4,17 @@ Candidates share ``rig_hash`` (topology plus quantised rest geometry) and frame 
 clips are duplicates when every joint's world position, taken relative to the first-frame root and
 divided by the rest skeleton's extent, differs by at most ``tolerance`` in every frame. The first clip in
 dataset order is kept. The plan reads the light columns of the whole input once and loads only the clips
-of candidate groups, one at a time, so memory stays bounded by the largest group.
+of candidate groups, one at a time; within a group a clip is compared only with kept clips whose signature
+means are near its own, and only a bounded number of signatures is held, so memory does not grow with a group
+(a group of thousands of clips of one rig is common in generated or mocap data).
 
 Reason code: ``duplicate`` (drop; the message names the clip kept).
 """
 
 from __future__ import annotations
 
-from collections import defaultdict
+import itertools
+from collections import OrderedDict, defaultdict
 from dataclasses import dataclass
 
 import numpy as np
@@ -19,6 +22,9 @@ import numpy as np
 from mobjaverse.data import Clip
 
 from ..base import DatasetStage, DatasetView, Drop
+
+#: signatures a group's comparison keeps at once (the rest are computed again when a candidate needs them)
+SIGNATURE_CACHE = 256
 
 
 def motion_signature(clip: Clip) -> np.ndarray:
@@ -45,17 +51,45 @@ class Dedupe(DatasetStage):
             groups[(rig, t)].append(cid)
         duplicates: dict[str, str] = {}
         for members in groups.values():
-            if len(members) < 2:
-                continue
-            kept: list[tuple[str, np.ndarray]] = []
-            for cid in members:
-                sig = motion_signature(view.clip(cid))
-                match = next((k for k, s in kept if np.abs(sig - s).max() <= self.tolerance), None)
-                if match is None:
-                    kept.append((cid, sig))
-                else:
-                    duplicates[cid] = match
+            if len(members) > 1:
+                duplicates.update(self._group_duplicates(view, members))
         return {"duplicates": duplicates, "candidate_groups": sum(len(m) > 1 for m in groups.values())}
+
+    def _group_duplicates(self, view: DatasetView, members: list[str]) -> dict[str, str]:
+        """Each member that repeats an earlier kept member (the first such in order), as ``{clip: kept}``.
+
+        Two signatures within ``tolerance`` everywhere have the means of any part of them within ``tolerance``
+        too, so a kept clip is filed under the means of its signature's three thirds, in cells of twice the
+        tolerance, and a new clip is compared only with the kept clips of its own and the 26 neighbouring
+        cells, in the order they were kept: the answer is the all-pairs one. What is held per kept clip is its
+        id and cell; the signatures of recent clips are cached (:data:`SIGNATURE_CACHE` of them) and others are
+        computed again when a candidate needs them, so memory does not grow with a group.
+        """
+        width = max(2.0 * self.tolerance, 1e-12)
+        cells: dict[tuple[int, ...], list[tuple[int, str]]] = defaultdict(list)
+        cache: OrderedDict[str, np.ndarray] = OrderedDict()
+
+        def signature(cid: str) -> np.ndarray:
+            sig = cache.pop(cid, None)
+            if sig is None:
+                sig = motion_signature(view.clip(cid))
+            cache[cid] = sig
+            if len(cache) > SIGNATURE_CACHE:
+                cache.popitem(last=False)
+            return sig
+
+        found: dict[str, str] = {}
+        for order, cid in enumerate(members):
+            sig = signature(cid)
+            cell = tuple(int(np.floor(float(part.mean()) / width)) for part in np.array_split(sig.ravel(), 3))
+            candidates = sorted(c for near in itertools.product(*[(i - 1, i, i + 1) for i in cell])
+                                for c in cells.get(near, ()))  # fmt: skip
+            match = next((k for _, k in candidates if np.abs(sig - signature(k)).max() <= self.tolerance), None)
+            if match is None:
+                cells[cell].append((order, cid))
+            else:
+                found[cid] = match
+        return found
 
     def prepare(self, plan):
         self._dup = plan["duplicates"]

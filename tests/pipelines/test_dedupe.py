@@ -1,0 +1,68 @@
+"""Dedupe's plan within one group (one rig, one frame count): the binned comparison finds exactly what comparing
+every clip with every kept clip finds, with a bounded number of signatures held."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mobjaverse_pipelines.stages import dedupe
+from mobjaverse_pipelines.stages.dedupe import Dedupe
+
+
+def _all_pairs(sigs: dict[str, np.ndarray], order: list[str], tol: float) -> dict[str, str]:
+    kept: list[tuple[str, np.ndarray]] = []
+    out = {}
+    for cid in order:
+        match = next((k for k, s in kept if np.abs(sigs[cid] - s).max() <= tol), None)
+        if match is None:
+            kept.append((cid, sigs[cid]))
+        else:
+            out[cid] = match
+    return out
+
+
+class _View:
+    def __init__(self):
+        self.loads = 0
+
+    def clip(self, cid):
+        self.loads += 1
+        return cid
+
+
+@pytest.mark.parametrize("cache", [256, 4])
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_binned_comparison_matches_all_pairs(monkeypatch, seed, cache):
+    rng = np.random.default_rng(seed)
+    tol = 1e-3
+    sigs: dict[str, np.ndarray] = {}
+    centres = rng.normal(size=(12, 4, 3, 3))
+    for i in range(600):
+        c = centres[rng.integers(len(centres))]
+        scale = rng.choice([0.0, 0.3, 0.9, 1.0, 1.1, 3.0]) * tol  # inside, at and outside the tolerance
+        sigs[f"c{i:04d}"] = c + rng.uniform(-scale, scale, size=c.shape)
+    # means on bin edges (bins are 2 * tol wide): neighbours across an edge must still be compared
+    edge = np.full((4, 3, 3), 10 * 2 * tol)
+    sigs["e0"], sigs["e1"], sigs["e2"] = edge - 0.4 * tol, edge + 0.4 * tol, edge + 1.2 * tol
+    order = list(sigs)
+    rng.shuffle(order)
+    monkeypatch.setattr(dedupe, "motion_signature", lambda cid: sigs[cid])
+    monkeypatch.setattr(dedupe, "SIGNATURE_CACHE", cache)
+    view = _View()
+    got = Dedupe(tolerance=tol)._group_duplicates(view, order)
+    want = _all_pairs(sigs, order, tol)
+    assert got == want
+    assert len(want) > 100 and len(order) - len(want) > 12  # both outcomes are common
+    assert any(e in want for e in ("e0", "e1", "e2"))  # the pairs across the bin edge were found
+
+
+def test_distinct_motions_are_not_compared_with_every_kept_clip(monkeypatch):
+    """3,000 distinct motions of one rig: each is compared with a few neighbours, not with all kept clips."""
+    rng = np.random.default_rng(0)
+    sigs = {f"c{i}": rng.normal(size=(4, 3, 3)) for i in range(3000)}
+    compared = []
+    monkeypatch.setattr(dedupe, "motion_signature", lambda cid: compared.append(cid) or sigs[cid])
+    got = Dedupe(tolerance=1e-3)._group_duplicates(_View(), list(sigs))
+    assert got == {}
+    assert len(compared) < 2 * len(sigs)  # each clip's signature once, plus the few recomputed candidates
