@@ -40,10 +40,9 @@ import sys
 import time
 from pathlib import Path
 
+from mobjaverse.shards import shard_files
 from mobjaverse_pipelines import DEFAULT_CONFIG, DaskExecutor, LocalExecutor, Pipeline
 from mobjaverse_pipelines.fixtures import make_dataset
-
-from mobjaverse.shards import shard_files
 
 log = logging.getLogger("bench_pipeline")
 

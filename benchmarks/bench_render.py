@@ -112,10 +112,9 @@ def bench_renderers(frames: int, workbench: bool) -> None:
 
 
 def bench_vlm(concurrency: int, latency_s: float = 1.0) -> None:
+    from mobjaverse import synthetic
     from mobjaverse_pipelines.vlm import JudgeRequest, make_judge
     from mobjaverse_pipelines.vlm.fake_server import FakeVLM
-
-    from mobjaverse import synthetic
 
     rgb = np.full((2, 2, 64, 64, 3), 180, np.uint8)
     log.info("\nvlm_filter judge against the fake server, %.1f s per reply", latency_s)

@@ -18,6 +18,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+
 from mobjaverse_pipelines.review.db import ReviewDB
 
 log = logging.getLogger("benchmarks")

@@ -27,11 +27,11 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
-from mobjaverse_schemas import CLIP_SCHEMA
 
 from mobjaverse import records, synthetic
 from mobjaverse.shards import ShardReader, ShardWriter, shard_files
 from mobjaverse.torch_data import ITEM_COLUMNS, ClipWindowDataset, collate
+from mobjaverse_schemas import CLIP_SCHEMA
 
 log = logging.getLogger("bench_shards")
 

@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 import pyarrow as pa
+
 from mobjaverse_schemas import array_columns
 
 _ARRAYS = array_columns()

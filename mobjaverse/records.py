@@ -10,6 +10,7 @@ import json
 from typing import Any
 
 import numpy as np
+
 from mobjaverse_schemas import array_columns
 
 from .data import Asset, Clip, Mesh, Motion, Provenance, Skeleton, Skin, TextureRef

@@ -8,6 +8,7 @@ elastic offsets; assets get a tube mesh around each bone with distance-based ski
 from __future__ import annotations
 
 import numpy as np
+
 from mobjaverse_schemas import CATEGORIES  # noqa: F401  (re-exported: generated clips draw from it)
 
 from . import kinematics, quat

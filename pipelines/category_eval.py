@@ -18,11 +18,10 @@ from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from mobjaverse_schemas import CATEGORIES
-
 from mobjaverse import records
 from mobjaverse.creatures import make_creature
 from mobjaverse.data import Clip
+from mobjaverse_schemas import CATEGORIES
 
 from . import DEFAULT_CONFIG
 from .base import DatasetStage

@@ -16,9 +16,9 @@ from typing import Any
 
 import numpy as np
 import pyarrow.parquet as pq
-from mobjaverse_schemas import CATEGORIES
 
 from mobjaverse.shards import shard_files
+from mobjaverse_schemas import CATEGORIES
 
 from .tasks import STAGE_FILE, read_json, write_json_atomic
 

@@ -25,8 +25,9 @@ from collections import Counter, defaultdict
 from dataclasses import dataclass
 from pathlib import Path
 
-from mobjaverse_schemas import describe
 from tqdm.auto import tqdm
+
+from mobjaverse_schemas import describe
 
 from .. import __version__
 from ..shards import ShardReader, shard_files

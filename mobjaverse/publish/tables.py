@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
+
 from mobjaverse_schemas import CLIP_SCHEMA, SCHEMA_VERSION
 
 from ..records import ARRAY_COLUMNS

@@ -36,6 +36,7 @@ import zlib
 from pathlib import Path
 
 import numpy as np
+
 from mobjaverse_schemas import TRAIN, VAL_SEEN, VAL_UNSEEN
 
 from .. import quat

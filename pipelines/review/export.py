@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pyarrow as pa
 import pyarrow.parquet as pq
+
 from mobjaverse_schemas.tables import REVIEWS_SCHEMA
 
 from .db import ReviewDB

@@ -38,11 +38,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from mobjaverse_schemas import CATEGORIES
 
 from mobjaverse import kinematics
 from mobjaverse.data import Clip
 from mobjaverse.topology import children_lists, joint_depths
+from mobjaverse_schemas import CATEGORIES
 
 from ..base import Transform
 

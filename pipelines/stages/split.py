@@ -19,9 +19,9 @@ from collections import Counter
 from dataclasses import dataclass
 
 import numpy as np
-from mobjaverse_schemas import TRAIN, VAL_SEEN, VAL_UNSEEN
 
 from mobjaverse.data import Clip
+from mobjaverse_schemas import TRAIN, VAL_SEEN, VAL_UNSEEN
 
 from ..base import DatasetStage, DatasetView
 

@@ -79,6 +79,7 @@ class VerdictStore:
         """Write this writer's journal as a Parquet shard and remove the journal; returns the shard."""
         import pyarrow as pa
         import pyarrow.parquet as pq
+
         from mobjaverse_schemas.tables import VLM_VERDICTS_SCHEMA
 
         if self._fh is not None:

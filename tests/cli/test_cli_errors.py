@@ -12,7 +12,6 @@ from mobjaverse import cli as mcli
 
 torch = pytest.importorskip("torch")
 from mobjaverse_pipelines.__main__ import main as pipelines_main  # noqa: E402
-
 from topocap_model import cli as tcli  # noqa: E402
 
 torch.set_num_threads(1)

@@ -39,9 +39,8 @@ def _rows(root, table="clips"):
 
 
 def _raw(root, table):
-    from mobjaverse_schemas import SCHEMAS
-
     from mobjaverse.shards import read_columns
+    from mobjaverse_schemas import SCHEMAS
 
     return read_columns(root, table, SCHEMAS[table].names).to_pylist()
 

@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import mobjaverse_schemas
 import numpy as np
 import pyarrow as pa
 import pytest
-from mobjaverse_schemas import arrays
 
+import mobjaverse_schemas
 from mobjaverse import records, synthetic
+from mobjaverse_schemas import arrays
 
 
 def test_every_binary_column_has_its_dtype_and_shape_in_the_schema():

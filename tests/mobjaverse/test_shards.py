@@ -9,10 +9,10 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
-from mobjaverse_schemas import CLIP_SCHEMA, DECISIONS_SCHEMA, FAILURES_SCHEMA
 
 from mobjaverse import records, synthetic
 from mobjaverse.shards import ShardReader, ShardWriter, materialize, shard_files, write_table
+from mobjaverse_schemas import CLIP_SCHEMA, DECISIONS_SCHEMA, FAILURES_SCHEMA
 
 
 def _clips(n: int, seed: int = 0):

@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+
 from mobjaverse_pipelines import DEFAULT_CONFIG, LocalExecutor, Pipeline
 from mobjaverse_pipelines.fixtures import make_dataset
 

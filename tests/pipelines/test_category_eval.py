@@ -6,6 +6,11 @@ import logging
 
 import numpy as np
 import pytest
+
+from mobjaverse import quat
+from mobjaverse.creatures import CREATURES, make_creature
+from mobjaverse.data import Motion
+from mobjaverse.ingest import ingest
 from mobjaverse_pipelines.category_eval import (
     LABELS,
     accuracy,
@@ -15,11 +20,6 @@ from mobjaverse_pipelines.category_eval import (
     prefix_stages,
     read_labels,
 )
-
-from mobjaverse import quat
-from mobjaverse.creatures import CREATURES, make_creature
-from mobjaverse.data import Motion
-from mobjaverse.ingest import ingest
 
 log = logging.getLogger(__name__)
 

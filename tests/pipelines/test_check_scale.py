@@ -7,15 +7,15 @@ import json
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
-from mobjaverse_pipelines import DEFAULT_CONFIG, LocalExecutor, Pipeline
-from mobjaverse_pipelines.category_eval import curate_clip, prefix_stages
-from mobjaverse_pipelines.stages.check_scale import CheckScale, rest_sizes_m
 
 from mobjaverse.cli import main as mobjaverse_main
 from mobjaverse.creatures import make_creature
 from mobjaverse.data import Motion, Skeleton
 from mobjaverse.shards import ShardReader
 from mobjaverse.units import parse_unit_overrides, unit_override
+from mobjaverse_pipelines import DEFAULT_CONFIG, LocalExecutor, Pipeline
+from mobjaverse_pipelines.category_eval import curate_clip, prefix_stages
+from mobjaverse_pipelines.stages.check_scale import CheckScale, rest_sizes_m
 
 from ..conftest import asset
 

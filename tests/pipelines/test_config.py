@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 import yaml
+
 from mobjaverse_pipelines import DEFAULT_CONFIG, Pipeline
 from mobjaverse_pipelines.config import load_yaml, resolve, stage_defaults, to_yaml
 from mobjaverse_pipelines.stages import DEFAULT_STAGES, REGISTRY

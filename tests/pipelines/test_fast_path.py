@@ -9,12 +9,12 @@ import pickle
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
-from mobjaverse_pipelines import DEFAULT_CONFIG, LocalExecutor, Pipeline
-from mobjaverse_pipelines import tasks as curation_tasks
-from mobjaverse_pipelines.fixtures import make_dataset
 
 from mobjaverse import arrow_rows, records
 from mobjaverse.shards import named, open_shard
+from mobjaverse_pipelines import DEFAULT_CONFIG, LocalExecutor, Pipeline
+from mobjaverse_pipelines import tasks as curation_tasks
+from mobjaverse_pipelines.fixtures import make_dataset
 
 #: rendering stages are tested on their own (docs/render.md); the maths and storage stages all run here
 SKIP = ("vlm_filter", "render", "bind_textures")
@@ -60,9 +60,9 @@ def test_fast_path_writes_the_same_bytes_as_the_plain_path(tmp_path, monkeypatch
 def test_table_rows_decode_like_records():
     """Zero-copy row dicts hold what decoding the bytes gives; odd-sized blobs stay bytes for the decoder."""
     import pyarrow as pa
-    from mobjaverse_schemas import SCHEMAS
 
     from mobjaverse import synthetic
+    from mobjaverse_schemas import SCHEMAS
 
     rows = [records.clip_to_row(synthetic.make_clip(i, num_joints=5, num_frames=7)) for i in range(3)]
     rows[1]["source_frames"] = None

@@ -10,14 +10,14 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
-from mobjaverse_pipelines import DaskExecutor, Drop, Filter, LocalExecutor, Pipeline, Transform
-from mobjaverse_pipelines.runner import KEPT_INPUT
-from mobjaverse_pipelines.tasks import STAGE_FILE, make_tasks
-from mobjaverse_schemas import DECISIONS_SCHEMA
 
 from mobjaverse import records, synthetic
 from mobjaverse.data import InvalidData
 from mobjaverse.shards import ShardReader, ShardWriter, shard_files
+from mobjaverse_pipelines import DaskExecutor, Drop, Filter, LocalExecutor, Pipeline, Transform
+from mobjaverse_pipelines.runner import KEPT_INPUT
+from mobjaverse_pipelines.tasks import STAGE_FILE, make_tasks
+from mobjaverse_schemas import DECISIONS_SCHEMA
 
 
 @dataclass

@@ -8,12 +8,12 @@ import json
 from pathlib import Path
 
 import pytest
-from mobjaverse_pipelines import LocalExecutor, Pipeline
 
 from mobjaverse import synthetic
 from mobjaverse.ingest import ingest as run_ingest
 from mobjaverse.shards import ShardReader
 from mobjaverse.writers.gltf import write_gltf
+from mobjaverse_pipelines import LocalExecutor, Pipeline
 from tests import object_stores, s3_server
 from tests.kill_storm import data_files
 
@@ -85,9 +85,8 @@ def _inputs(root: Path) -> None:
 
 
 def _rows(root, table: str) -> list:
-    from mobjaverse_schemas import SCHEMAS
-
     from mobjaverse.shards import read_columns
+    from mobjaverse_schemas import SCHEMAS
 
     rows = read_columns(root, table, SCHEMAS[table].names).to_pylist()
     return sorted((tuple((k, v) for k, v in r.items() if k not in ("source_path", "log_path")) for r in rows), key=str)

@@ -4,9 +4,9 @@ the output ends byte-identical to an uninterrupted run, and no pool worker outli
 from __future__ import annotations
 
 import yaml
+
 from mobjaverse_pipelines import DEFAULT_CONFIG, LocalExecutor, Pipeline
 from mobjaverse_pipelines.fixtures import make_dataset
-
 from tests.kill_storm import data_files, finish, hidden_files, storm
 
 

@@ -5,14 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
-from mobjaverse_pipelines import DEFAULT_CONFIG, LocalExecutor, Pipeline, asset_for_clip
-from mobjaverse_pipelines.rig import similarity_points
-from mobjaverse_pipelines.stages.collapse import CollapsePseudoRoots
-from mobjaverse_pipelines.stages.prune import PruneZeroWeightLeaves
 
 from mobjaverse import quat, records, synthetic
 from mobjaverse.data import Clip, Motion, Skeleton
 from mobjaverse.shards import ShardReader, shard_files
+from mobjaverse_pipelines import DEFAULT_CONFIG, LocalExecutor, Pipeline, asset_for_clip
+from mobjaverse_pipelines.rig import similarity_points
+from mobjaverse_pipelines.stages.collapse import CollapsePseudoRoots
+from mobjaverse_pipelines.stages.prune import PruneZeroWeightLeaves
 
 from ..conftest import asset
 from .test_rig import lbs

@@ -11,11 +11,11 @@ from pathlib import Path
 
 import pytest
 import yaml
+
+from mobjaverse.shards import ShardReader
 from mobjaverse_pipelines import DEFAULT_CONFIG, LocalExecutor, Pipeline
 from mobjaverse_pipelines.fixtures import make_dataset
 from mobjaverse_pipelines.tasks import STAGE_FILE
-
-from mobjaverse.shards import ShardReader
 
 from .test_framework import _tables
 

@@ -4,14 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
+from mobjaverse import kinematics, records, synthetic
+from mobjaverse.data import Asset, Mesh, Skin
 from mobjaverse_pipelines.fixtures import add_pseudo_roots, add_zero_weight_leaves
 from mobjaverse_pipelines.rig import asset_for_clip, remap_skin, similarity_points, subset_clip
 from mobjaverse_pipelines.stages.collapse import CollapsePseudoRoots
 from mobjaverse_pipelines.stages.prune import PruneZeroWeightLeaves
 from mobjaverse_pipelines.stages.standardise import Standardise
-
-from mobjaverse import kinematics, records, synthetic
-from mobjaverse.data import Asset, Mesh, Skin
 
 
 def lbs(asset: Asset, clip) -> np.ndarray:
@@ -60,9 +60,8 @@ def test_curated_clip_skins_the_asset_like_the_original():
 
 @pytest.mark.parametrize("bbox", ["joints", "mesh"])
 def test_standardised_clip_skins_the_standardised_mesh(bbox, tmp_path):
-    from mobjaverse_pipelines.base import TaskContext
-
     from mobjaverse.shards import write_table
+    from mobjaverse_pipelines.base import TaskContext
 
     clip = synthetic.make_clip(11, num_joints=8, num_frames=10)
     asset = synthetic.make_asset(clip)

@@ -4,6 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
+from mobjaverse import quat, records, synthetic
+from mobjaverse.data import Clip, InvalidData, Motion, Provenance, Skeleton
+from mobjaverse.shards import ShardReader
 from mobjaverse_pipelines.base import Drop
 from mobjaverse_pipelines.fixtures import add_pseudo_roots, add_zero_weight_leaves, hold_frames
 from mobjaverse_pipelines.rig import source_joints
@@ -14,10 +18,6 @@ from mobjaverse_pipelines.stages.prune import PruneZeroWeightLeaves
 from mobjaverse_pipelines.stages.split import plan_split
 from mobjaverse_pipelines.stages.standardise import Standardise, unstandardise
 from mobjaverse_pipelines.stages.validate_tree import ValidateTree
-
-from mobjaverse import quat, records, synthetic
-from mobjaverse.data import Clip, InvalidData, Motion, Provenance, Skeleton
-from mobjaverse.shards import ShardReader
 
 
 def run(stage, clip_or_row):

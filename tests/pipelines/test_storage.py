@@ -10,10 +10,10 @@ from pathlib import Path
 
 import pyarrow.dataset as ds
 import pytest
-from mobjaverse_pipelines import LocalExecutor, Pipeline
-from mobjaverse_pipelines.stages import REGISTRY
 
 from mobjaverse.shards import ShardReader
+from mobjaverse_pipelines import LocalExecutor, Pipeline
+from mobjaverse_pipelines.stages import REGISTRY
 from tests import s3_server
 
 s3 = s3_server.s3  # fixtures: a moto S3 server on 127.0.0.1, private caches

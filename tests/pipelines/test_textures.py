@@ -10,14 +10,14 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 
 import numpy as np
 import pytest
-from mobjaverse_pipelines import LocalExecutor, Pipeline
-from mobjaverse_pipelines.fixtures import make_dataset
-from mobjaverse_pipelines.textures import HttpBinder, ProceduralBinder, make_binder, part_palette, texture_problem
 from PIL import Image
 
 from mobjaverse import synthetic
 from mobjaverse.data import Asset, Mesh, TextureRef
 from mobjaverse.shards import ShardReader, shard_files
+from mobjaverse_pipelines import LocalExecutor, Pipeline
+from mobjaverse_pipelines.fixtures import make_dataset
+from mobjaverse_pipelines.textures import HttpBinder, ProceduralBinder, make_binder, part_palette, texture_problem
 
 
 def png(img: np.ndarray) -> bytes:

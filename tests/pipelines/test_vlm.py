@@ -13,13 +13,13 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
+
+from mobjaverse import synthetic
+from mobjaverse.shards import ShardReader, shard_files
 from mobjaverse_pipelines import LocalExecutor, Pipeline
 from mobjaverse_pipelines.fixtures import hold_frames, make_dataset
 from mobjaverse_pipelines.vlm import JudgeRequest, Unparseable, load_prompt, make_judge, parse_answer, read_verdicts
 from mobjaverse_pipelines.vlm.fake_server import FakeVLM
-
-from mobjaverse import synthetic
-from mobjaverse.shards import ShardReader, shard_files
 
 REPO = Path(__file__).resolve().parents[2]
 

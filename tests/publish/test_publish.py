@@ -151,9 +151,8 @@ def test_publish_cli_errors(curated_small, tmp_path, capsys):
 
 def test_publish_real_assets(assets_dir, tmp_path):
     """Natively read shared assets, curated and published: the Hub's readers open the result."""
-    from mobjaverse_pipelines import DEFAULT_CONFIG, LocalExecutor, Pipeline
-
     from mobjaverse.ingest import IngestOptions, ingest
+    from mobjaverse_pipelines import DEFAULT_CONFIG, LocalExecutor, Pipeline
 
     srcs = [assets_dir / d for d in ("gltf", "dae", "bvh") if (assets_dir / d).is_dir()]
     ingest(srcs, tmp_path / "ingest", options=IngestOptions(engine="native"), progress=False)

@@ -10,11 +10,12 @@ import pytest
 pytest.importorskip("starlette", reason="needs the review extra (pip install 'mobjaverse[review]')")
 pytest.importorskip("httpx", reason="the Starlette test client needs httpx")
 
+from starlette.testclient import TestClient  # noqa: E402
+
 from mobjaverse_pipelines.review.app import AppConfig, ReviewApp  # noqa: E402
 from mobjaverse_pipelines.review.auth import Auth, hash_password, load_passwords  # noqa: E402
 from mobjaverse_pipelines.review.db import ReviewDB  # noqa: E402
 from mobjaverse_pipelines.review.queue import build_queue, resolve_source  # noqa: E402
-from starlette.testclient import TestClient  # noqa: E402
 
 
 def _app(dataset, auth: Auth | None = None) -> ReviewApp:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import io
 
 import numpy as np
+
 from mobjaverse_pipelines.review.db import ReviewDB
 
 BACKGROUND = np.array([0x20, 0x24, 0x2B])

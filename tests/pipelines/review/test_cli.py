@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 
 import pytest
+
 from mobjaverse_pipelines.review.cli import register
 
 
@@ -33,6 +34,7 @@ def test_bad_arguments_are_reported(dataset, tmp_path):
 
 def test_hold_stops_the_pipeline_command(dataset, tmp_path, caplog):
     import yaml
+
     from mobjaverse_pipelines.__main__ import main
 
     cfg = tmp_path / "p.yaml"
@@ -54,10 +56,9 @@ def test_selection_and_priority(dataset, select):
 
 
 def test_flagged_clips_and_vlm_priority(dataset, tmp_path):
-    from mobjaverse_pipelines.review.queue import build_queue, resolve_source
-
     from mobjaverse import records
     from mobjaverse.shards import ShardReader, ShardWriter
+    from mobjaverse_pipelines.review.queue import build_queue, resolve_source
 
     judged = tmp_path / "judged"
     metas = [{"vlm": {"label": "dynamic_meaningful", "confidence": 0.9}},

@@ -5,6 +5,7 @@ from __future__ import annotations
 import time
 
 import pytest
+
 from mobjaverse_pipelines.review.db import LeaseLost, NothingToUndo, ReviewDB, final_verdicts
 
 

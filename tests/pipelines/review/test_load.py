@@ -14,6 +14,7 @@ import threading
 import time
 
 import numpy as np
+
 from mobjaverse_pipelines.fixtures import make_dataset
 from mobjaverse_pipelines.review.db import ReviewDB
 

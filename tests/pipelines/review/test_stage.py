@@ -6,6 +6,8 @@ import json
 
 import pyarrow.parquet as pq
 import pytest
+
+from mobjaverse.shards import ShardReader, shard_files
 from mobjaverse_pipelines import LocalExecutor, Pipeline
 from mobjaverse_pipelines.review.db import ReviewDB
 from mobjaverse_pipelines.review.export import export_decisions
@@ -13,8 +15,6 @@ from mobjaverse_pipelines.review.queue import build_queue, resolve_source
 from mobjaverse_pipelines.runner import KEPT_INPUT
 from mobjaverse_pipelines.stages.manual_review import ReviewPending
 from mobjaverse_schemas.tables import REVIEWS_SCHEMA
-
-from mobjaverse.shards import ShardReader, shard_files
 
 
 def _pipeline(**review) -> Pipeline:
