@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import time
 
 import numpy as np
 import torch
@@ -22,17 +21,9 @@ from mobjaverse import synthetic
 from topocap_model import kinematics as K
 from topocap_model import rotations as R
 
+from .timing import best_time
+
 BYTES_PER_JOINT_FRAME = (4 + 3 + 4 + 3) * 4
-
-
-def best_time(fn, repeat: int) -> float:
-    fn()
-    best = float("inf")
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t0)
-    return best
 
 
 def bandwidth(n_bytes: int = 256 << 20, repeat: int = 5) -> dict[str, float]:

@@ -26,6 +26,7 @@ from mobjaverse.publish import publish
 from mobjaverse.shards import ShardWriter
 
 from .bench_shards import generate_rows
+from .timing import best_time
 
 log = logging.getLogger("bench_publish")
 
@@ -34,13 +35,8 @@ def _size(folder: Path) -> int:
     return sum(p.stat().st_size for p in folder.rglob("*.parquet"))
 
 
-def _timed(fn, repeat: int = 3) -> float:
-    best = float("inf")
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t0)
-    return best
+def _time(fn) -> float:
+    return best_time(fn, 3, warmup=False)
 
 
 def _arrow_scan(out: Path, col: str, lists: bool) -> float:
@@ -90,9 +86,9 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
         files = str(out / "data" / "*.parquet")
         col = "rotations_list" if lists else "rotations"
 
-        arrow_s = _timed(lambda o=out, c=col, li=lists: _arrow_scan(o, c, li))
-        duck_s = _timed(lambda f=files, c=col, li=lists: _duckdb_scan(duckdb, f, c, li))
-        polars_s = _timed(lambda f=files, c=col: pl.read_parquet(f, columns=[c]))
+        arrow_s = _time(lambda o=out, c=col, li=lists: _arrow_scan(o, c, li))
+        duck_s = _time(lambda f=files, c=col, li=lists: _duckdb_scan(duckdb, f, c, li))
+        polars_s = _time(lambda f=files, c=col: pl.read_parquet(f, columns=[c]))
         res[name] = {"publish_s": pub_s, "mb": _size(out) / 1e6, "arrow_s": arrow_s, "duckdb_s": duck_s,
                      "polars_s": polars_s}  # fmt: skip
     b, li = res["blobs"], res["lists"]
