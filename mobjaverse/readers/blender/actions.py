@@ -219,3 +219,14 @@ def _restore(o, saved) -> None:
     loc, mode, q, e, aa, s = saved
     o.location, o.rotation_mode, o.scale = loc, mode, s
     o.rotation_quaternion, o.rotation_euler, o.rotation_axis_angle = q, e, aa
+
+
+def play_on(objects, saved: dict, playing) -> None:
+    """``objects`` back to their ``saved`` transforms (``{name: _props(o)}``) with no action, then each
+    ``(object, action)`` of ``playing`` assigned: one take's object animation, from a clean start."""
+    for o in objects:
+        _restore(o, saved[o.name])
+        if o.animation_data is not None:
+            assign(o, None)
+    for o, action in playing:
+        assign(o, action)

@@ -29,6 +29,7 @@ from actions import (
     channel_keys,
     frame_grid,
     key_table,
+    play_on,
     play_strip,
     set_frame,
     stop_strip,
@@ -287,12 +288,7 @@ def sample_armature(rig: dict, arm, all_armatures, fps: float, limits: dict, res
         else:
             assign(arm, action)
         playing = _prop_actions(props, take)
-        for o in props:
-            _restore(o, prop_saved[o.name])
-            if o.animation_data is not None:
-                assign(o, None)
-        for o, a in playing:
-            assign(o, a)
+        play_on(props, prop_saved, playing)
         span = (strip.frame_start, strip.frame_end) if timed else action.frame_range
         start, end = float(span[0]), float(span[1])
         start = min([start] + [float(a.frame_range[0]) for _, a in playing])

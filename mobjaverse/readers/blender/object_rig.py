@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import bpy
 import numpy as np
-from actions import _owned_actions, _props, _restore, assign, channel_keys, frame_grid, key_table, set_frame
+from actions import _owned_actions, _props, _restore, assign, channel_keys, frame_grid, key_table, play_on, set_frame
 from errors import ExtractError
 from extract import NOT_MOTION, _mat, scene_fps
 
@@ -91,12 +91,7 @@ def sample_objects(rig: dict, fps: float, limits: dict, key_poses: bool = True) 
     saved = {o.name: _props(o) for o in objs}
     src_fps = scene_fps()
     for take, members in rig["_takes"].items():
-        for o in objs:
-            _restore(o, saved[o.name])
-            if o.animation_data is not None:
-                assign(o, None)
-        for o, action in members:
-            assign(o, action)
+        play_on(objs, saved, members)
         start = min(float(a.frame_range[0]) for _, a in members)
         end = max(float(a.frame_range[1]) for _, a in members)
         frames = frame_grid(start, end, src_fps, fps, limits["max_frames"])
