@@ -57,6 +57,13 @@ def _assert_plays(page) -> None:
     assert changed > 20, "the 3D view does not change between two frames of the animation"
 
 
+def _follow(page, link) -> None:
+    """Click a link and wait until the page it opens has loaded (a click does not wait for the new document, so
+    a query right after it may run on a page not yet parsed)."""
+    with page.expect_navigation():
+        link.click()
+
+
 def test_from_disk_filter_clip_page_player(browser, browse_dataset, tmp_path, output_dir):
     root, ids = browse_dataset
     site = tmp_path / "site"
@@ -85,13 +92,13 @@ def test_from_disk_filter_clip_page_player(browser, browse_dataset, tmp_path, ou
     page.wait_for_selector(f"body[data-shown='{len(PLAN)}']", state="attached")
 
     # the split and category pages list their clips
-    page.click("header.nav a:has-text('val_seen')")
+    _follow(page, page.locator("header.nav a:has-text('val_seen')"))
     assert page.locator("#clips tbody tr").count() == 1
-    page.click("header.nav a:has-text('biped')")
+    _follow(page, page.locator("header.nav a:has-text('biped')"))
     assert page.locator("#clips tbody tr").count() == 2
 
     # a clip page: metadata, decisions (escaped), the player drawing and animating the clip's GLB
-    page.locator("a.clip", has_text="walk 1").click()
+    _follow(page, page.locator("a.clip", has_text="walk 1"))
     assert page.locator("[data-testid=clip-name]").text_content() == "walk 1"
     assert page.locator("table.decisions tbody tr").count() == 1
     assert "scaled to a unit box <b>bold</b>" in page.locator("table.decisions").inner_text()
@@ -101,7 +108,7 @@ def test_from_disk_filter_clip_page_player(browser, browse_dataset, tmp_path, ou
 
     # the hostile clip's own page shows its name as text too
     page.goto((site / "index.html").as_uri())
-    page.locator("a.clip").first.click()
+    _follow(page, page.locator("a.clip").first)
     assert page.locator("[data-testid=clip-name]").text_content() == HOSTILE_NAME
     assert page.title() == HOSTILE_NAME
     assert page.locator("img[src=x]").count() == 0
@@ -133,7 +140,7 @@ def test_served_by_a_static_server(browser, browse_dataset, tmp_path, static_ser
     build_site(root, tmp_path / "site", limit=3)
     page = _page(browser, static_server + "/index.html")
     assert page.locator("#clips tbody tr").count() == 3
-    page.locator("a.clip", has_text="walk 2").click()
+    _follow(page, page.locator("a.clip", has_text="walk 2"))
     _assert_plays(page)  # fetched the .glb over HTTP this time
     page.keyboard.press("Space")
     assert page.get_attribute("[data-testid=player-canvas]", "data-playing") == "0"
@@ -154,7 +161,7 @@ def test_curated_folder_with_renders(browser, curated_small, tmp_path, output_di
     assert all(w > 0 for w in page.eval_on_selector_all("#clips img", "els => els.map(e => e.naturalWidth)"))
     page.evaluate("() => window.scrollTo(0, 0)")
     page.screenshot(path=str(output_dir / "06_curated_index.png"), full_page=True)
-    page.locator("a.clip").first.click()
+    _follow(page, page.locator("a.clip").first)
     _assert_plays(page)
     assert page.locator(".media img.sheet").count() == 1
     page.screenshot(path=str(output_dir / "07_curated_clip.png"), full_page=True)
