@@ -54,7 +54,7 @@ from .tasks import (
 from .tasks.atomic import remove_stale_tmp
 from .tasks.remote import RemoteMirror
 from .tasks.stage import is_done, run_stage
-from .tasks.watchdog import MemoryLimitExceeded, ReadTimeout, guard, reason_for_exit
+from .tasks.watchdog import MemoryLimitExceeded, ReadTimeout, SharedMemoryLimitExceeded, guard, reason_for_exit
 from .units import unit_override
 
 log = logging.getLogger(__name__)
@@ -267,8 +267,15 @@ def _read_one(path: Path | str, options: IngestOptions) -> ReadResult | BaseExce
     try:
         unit = unit_override(path, options.units) if options.engine != "blender" else None
         extra = {} if unit is None else {"units": unit}
-        with guard(options.native_timeout_s, options.native_memory_mb, label=str(path)):
-            return read_file(path, fps=options.fps, engine=options.engine, limits=options.limits, **extra)
+        def read(alone: bool) -> ReadResult:
+            with guard(options.native_timeout_s, options.native_memory_mb, label=str(path), alone=alone):
+                return read_file(path, fps=options.fps, engine=options.engine, limits=options.limits, **extra)
+
+        try:
+            return read(alone=False)
+        except SharedMemoryLimitExceeded:  # other readers grew the process too: the verdict comes from a rerun alone
+            log.info("%s: over its memory allowance beside other readers; reading it again alone", path)
+        return read(alone=True)  # outside the handler: the first try's frames (and what they held) are freed
     except ReadTimeout:
         return IngestError("timeout", f"the reader took longer than {options.native_timeout_s:g} s", path)
     except MemoryLimitExceeded:

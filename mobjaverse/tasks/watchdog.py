@@ -10,7 +10,9 @@
   item's thread. Resident memory is what the machine pays, unlike an address-space cap (``RLIMIT_AS`` or
   ``RLIMIT_DATA``), which counts what allocators and thread stacks merely reserve (see docs/security.md).
 
-Both exceptions land at the item's next Python bytecode: a pure-Python or numpy reader stops within a poll.
+Both exceptions land at the item's next Python bytecode: a pure-Python or numpy reader stops within a poll. An
+item that went past a limit and still ended otherwise (the exception landed where something swallowed it) gets
+the limit's exception at the end of the block all the same, so the verdict does not depend on timing.
 A single long C call (one giant allocation being filled, a blocking system call, a C++ parser) cannot be
 interrupted that way. For that case, a process that may be sacrificed (a pool or isolated worker, a dask
 worker process: :func:`allow_exit`) exits with :data:`OOM_EXIT` or :data:`TIMEOUT_EXIT` once the item is
@@ -18,8 +20,11 @@ worker process: :func:`allow_exit`) exits with :data:`OOM_EXIT` or :data:`TIMEOU
 for that item only (:func:`reason_for_exit`). The driver itself is never exited.
 
 Memory is per process: with several reading threads in one process (a dask worker with more than one
-thread, or ``processes=False``) the growth since an item started is charged to that item, so a neighbour's
-allocation may be blamed on it. One reader per process (the pool, dask's default here) is exact.
+thread, or ``processes=False``) the growth since an item started may be a neighbour's. An item stopped over its
+allowance while other items with an allowance ran beside it gets :class:`SharedMemoryLimitExceeded` (a
+:class:`MemoryLimitExceeded`): the caller reruns it with ``guard(..., alone=True)``, which waits until no other
+item with an allowance runs in the process and holds new ones back meanwhile, so the verdict of the rerun is
+that item's own. One reader per process (the pool, dask's default here) is exact from the start.
 """
 
 from __future__ import annotations
@@ -50,6 +55,11 @@ class ReadTimeout(BaseException):
 
 class MemoryLimitExceeded(BaseException):
     """Raised into an item whose process grew past the item's memory allowance."""
+
+
+class SharedMemoryLimitExceeded(MemoryLimitExceeded):
+    """The process grew past an item's allowance while other items with an allowance ran beside it: the growth
+    may be theirs. Rerun the item with ``guard(..., alone=True)`` for a verdict of its own."""
 
 
 def reason_for_exit(exitcode: int | None) -> str | None:
@@ -98,6 +108,61 @@ class _Watch:
     over_since: float | None = None  # when the item first went past a limit
     kind: str | None = None  # "timeout" or "memory"
     alarm: bool = False  # SIGALRM raises the timeout; the watchdog only ends the process past the grace
+    shared: bool = False  # another item with an allowance ran beside it at some time during its run
+
+
+class _Turns:
+    """Items with a memory allowance share the process; one run ``alone`` waits for the others to finish and
+    holds new ones back until it ends (waiting ``alone`` items go first, so they are never starved). A thread
+    already inside a guarded item never waits for its nested ones."""
+
+    def __init__(self):
+        self.cond = threading.Condition()
+        self.shared: dict[int, int] = {}  # thread id -> nesting depth
+        self.alone: int | None = None  # thread id running alone
+        self.alone_depth = 0
+        self.waiting_alone = 0
+
+    def enter(self, alone: bool) -> None:
+        me = threading.get_ident()
+        with self.cond:
+            if self.alone == me:
+                self.alone_depth += 1
+                return
+            if me in self.shared:
+                if not alone:
+                    self.shared[me] += 1
+                    return
+                raise RuntimeError("an item cannot run alone inside another guarded item of the same thread")
+            if alone:
+                self.waiting_alone += 1
+                try:
+                    self.cond.wait_for(lambda: self.alone is None and not self.shared)
+                finally:
+                    self.waiting_alone -= 1
+                self.alone, self.alone_depth = me, 1
+            else:
+                self.cond.wait_for(lambda: self.alone is None and not self.waiting_alone)
+                self.shared[me] = 1
+
+    def leave(self) -> None:
+        me = threading.get_ident()
+        with self.cond:
+            if self.alone == me:
+                self.alone_depth -= 1
+                if not self.alone_depth:
+                    self.alone = None
+            else:
+                self.shared[me] -= 1
+                if not self.shared[me]:
+                    del self.shared[me]
+            self.cond.notify_all()
+
+
+def _exception_for(w: _Watch) -> type[BaseException]:
+    if w.kind != "memory":
+        return ReadTimeout
+    return SharedMemoryLimitExceeded if w.shared else MemoryLimitExceeded
 
 
 class _Watchdog:
@@ -116,6 +181,10 @@ class _Watchdog:
                 self.thread = threading.Thread(target=self._run, name="item-watchdog", daemon=True)
                 self.thread.start()
             token = next(self.ids)
+            if w.allowance:  # items with an allowance side by side: growth may be either one's
+                for other in self.watches.values():
+                    if other.allowance:
+                        other.shared = w.shared = True
             self.watches[token] = w
             self.wake.notify()
             return token
@@ -159,7 +228,7 @@ class _Watchdog:
         if w.kind == "timeout" and w.alarm:
             pass  # SIGALRM raised it (and will again if the block returns to Python)
         elif w.fired is None or now - w.fired >= 1.0:  # again every second, in case a reader swallowed it
-            raise_in_thread(w.thread_id, MemoryLimitExceeded if w.kind == "memory" else ReadTimeout)
+            raise_in_thread(w.thread_id, _exception_for(w))
             w.fired = now
         if _exit_allowed and now - w.over_since > GRACE_S:
             # straight to the file descriptor: the stuck thread may hold a logging handler's lock
@@ -172,21 +241,40 @@ class _Watchdog:
 _watchdog = _Watchdog()
 
 
+_turns = _Turns()
+
+
 def _after_fork() -> None:
-    """A forked child inherits no watchdog thread and perhaps a held lock: it starts from a fresh one."""
-    global _watchdog
+    """A forked child inherits no watchdog thread and perhaps a held lock: it starts from fresh ones."""
+    global _watchdog, _turns
     _watchdog = _Watchdog()
+    _turns = _Turns()
 
 
 os.register_at_fork(after_in_child=_after_fork)
 
 
 @contextlib.contextmanager
-def guard(seconds: float = 0.0, memory_mb: int = 0, label: str = "item"):
+def guard(seconds: float = 0.0, memory_mb: int = 0, label: str = "item", alone: bool = False):
     """Run the block under a time limit (``seconds``, 0: none) and a resident-memory allowance (``memory_mb``
     above the process's resident set at entry, 0: none); raises :class:`ReadTimeout` or
-    :class:`MemoryLimitExceeded` into the block past them."""
+    :class:`MemoryLimitExceeded` into the block past them (:class:`SharedMemoryLimitExceeded` when other items
+    with an allowance ran beside it). ``alone``: with an allowance, wait until no other item with one runs in
+    this process, and keep new ones out until the block ends."""
     seconds = float(seconds or 0)
+    turns = _turns if memory_mb > 0 else None
+    if turns is not None:
+        turns.enter(alone)
+    try:
+        with _guarded(seconds, memory_mb, label):
+            yield
+    finally:
+        if turns is not None:
+            turns.leave()
+
+
+@contextlib.contextmanager
+def _guarded(seconds: float, memory_mb: int, label: str):
     alarm = (seconds > 0 and threading.current_thread() is threading.main_thread()
              and hasattr(signal, "setitimer") and signal.getsignal(signal.SIGALRM) in (signal.SIG_DFL, None,
                                                                                          signal.SIG_IGN))  # fmt: skip
@@ -203,11 +291,24 @@ def guard(seconds: float = 0.0, memory_mb: int = 0, label: str = "item"):
 
         old = signal.signal(signal.SIGALRM, fire)
         signal.setitimer(signal.ITIMER_REAL, seconds)
+    watch = None
+    late: BaseException | None = None
     try:
         yield
+    except (ReadTimeout, MemoryLimitExceeded):
+        raise
+    except BaseException as e:  # noqa: BLE001  judged below: past a limit, the limit is the verdict
+        late = e
     finally:
         if alarm:
             signal.setitimer(signal.ITIMER_REAL, 0)
             signal.signal(signal.SIGALRM, old)
         if token is not None:
-            _watchdog.remove(token)
+            watch = _watchdog.remove(token)
+    if watch is not None and watch.kind is not None:
+        # The item went past a limit but ended some other way: the exception raised into it landed where it was
+        # swallowed (a reader's broad ``except``, a gc callback) and it ran on to a result or an error of its
+        # own. The limit is still the verdict, the same on every machine whatever the item did after it.
+        raise _exception_for(watch)() from late
+    if late is not None:
+        raise late

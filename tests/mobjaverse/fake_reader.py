@@ -41,6 +41,12 @@ def read_fake(path: Path, *, fps: float = 30.0, limits=None, **_) -> ReadResult:
         import time
 
         time.sleep(spec["sleep"])
+    if spec.get("spin"):  # a reader busy in Python code for ``spin`` seconds, allocating nothing, then done
+        import time
+
+        end = time.monotonic() + spec["spin"]
+        while time.monotonic() < end:
+            pass
     if spec.get("hang"):
         while True:  # a reader stuck in Python code (a quadratic walk, a loop a hostile file makes endless)
             pass

@@ -139,11 +139,65 @@ def test_dask_worker_threads_get_time_and_memory_limits(tmp_path, fake_ext, thre
     slow = next(c for c in CASES if c.name == "dae_nested_nodes_60k")
     (tmp_path / "in" / "slow").mkdir()
     slow.make(tmp_path / "in" / "slow")
-    opts = IngestOptions(native_timeout_s=1.0, native_memory_mb=64)
+    # the Collada case takes about 1.2 s and grows its process by about 100 MB when read in full: the limits
+    # leave it a clear margin on both, so it is the time limit that stops it on any machine
+    opts = IngestOptions(native_timeout_s=0.5, native_memory_mb=160)
     s = ingest([tmp_path / "in"], tmp_path / "out", executor=threaded_dask, task_size=2, options=opts,
                progress=False)  # fmt: skip
     assert s.clips == 3
     assert _failures(tmp_path / "out") == {"stuck.mjv": "timeout", "hog.mjv": "out_of_memory", "a.dae": "timeout"}
+
+
+def test_a_neighbours_growth_is_not_blamed_on_a_reader(tmp_path, fake_ext):
+    """Two readers in threads of one process (a dask worker with several threads): one grows without bound while
+    the other computes. The watchdog cannot tell whose the growth is, so the quiet one is read again alone and
+    comes back as a clip; only the grower is ``out_of_memory``."""
+    from mobjaverse.ingest import _read_one
+
+    _corpus(tmp_path / "in", {"quiet.mjv": {"spin": 1.5, "index": 7}, "hog.mjv": {"grow": True}})
+    opts = IngestOptions(native_timeout_s=30, native_memory_mb=64)
+    out = {}
+
+    def read(name):
+        out[name] = _read_one(tmp_path / "in" / name, opts)
+
+    quiet = threading.Thread(target=read, args=("quiet.mjv",))
+    quiet.start()
+    time.sleep(0.2)  # the grower starts while the quiet reader runs
+    read("hog.mjv")
+    quiet.join(60)
+    assert getattr(out["hog.mjv"], "reason", None) == "out_of_memory"
+    assert len(getattr(out["quiet.mjv"], "clips", ())) == 1, out["quiet.mjv"]
+
+
+def test_an_item_alone_waits_for_the_others_and_keeps_new_ones_out():
+    events = []
+    first_in = threading.Event()
+
+    def item(name, alone, hold):
+        with guard(memory_mb=1 << 20, alone=alone):
+            events.append(f"{name}+")
+            first_in.set()
+            time.sleep(hold)
+            events.append(f"{name}-")
+
+    a = threading.Thread(target=item, args=("a", False, 0.4))
+    a.start()
+    first_in.wait(10)
+    b = threading.Thread(target=item, args=("b", True, 0.3))  # alone: waits for a
+    b.start()
+    time.sleep(0.1)
+    c = threading.Thread(target=item, args=("c", False, 0.0))  # arrives while b waits: after b
+    c.start()
+    for t in (a, b, c):
+        t.join(10)
+    assert events == ["a+", "a-", "b+", "b-", "c+", "c-"]
+    with guard(memory_mb=1 << 20):  # nested items of one thread never wait for themselves
+        with guard(memory_mb=1 << 20):
+            pass
+    with guard(memory_mb=1 << 20, alone=True):
+        with guard(memory_mb=1 << 20):
+            pass
 
 
 @pytest.mark.parametrize("workers", [1, 2])
