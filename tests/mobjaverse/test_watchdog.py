@@ -132,20 +132,23 @@ def threaded_dask():
 @pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
 def test_dask_worker_threads_get_time_and_memory_limits(tmp_path, fake_ext, threaded_dask):
     """Readers run in a dask worker thread (not a main thread: no SIGALRM); a slow case of the hostile corpus
-    (60k nested Collada nodes) too."""
+    (60k nested Collada nodes, about 1.2 s and 100 MB when read in full) too. One run per limit, each with the
+    other far away, so that which limit a file meets first does not depend on the machine's speed or load."""
     from tests.hostile.corpus import CASES
 
-    _corpus(tmp_path / "in", {"stuck.mjv": {"hang": True}, "hog.mjv": {"grow": True}})
+    _corpus(tmp_path / "t", {"stuck.mjv": {"hang": True}})
+    _corpus(tmp_path / "m", {"hog.mjv": {"grow": True}})
     slow = next(c for c in CASES if c.name == "dae_nested_nodes_60k")
-    (tmp_path / "in" / "slow").mkdir()
-    slow.make(tmp_path / "in" / "slow")
-    # the Collada case takes about 1.2 s and grows its process by about 100 MB when read in full: the limits
-    # leave it a clear margin on both, so it is the time limit that stops it on any machine
-    opts = IngestOptions(native_timeout_s=0.5, native_memory_mb=160)
-    s = ingest([tmp_path / "in"], tmp_path / "out", executor=threaded_dask, task_size=2, options=opts,
-               progress=False)  # fmt: skip
-    assert s.clips == 3
-    assert _failures(tmp_path / "out") == {"stuck.mjv": "timeout", "hog.mjv": "out_of_memory", "a.dae": "timeout"}
+    for d in ("t", "m"):
+        (tmp_path / d / "slow").mkdir()
+        slow.make(tmp_path / d / "slow")
+    for d, opts, reason in (("t", IngestOptions(native_timeout_s=0.3), "timeout"),
+                            ("m", IngestOptions(native_memory_mb=16), "out_of_memory")):  # fmt: skip
+        s = ingest([tmp_path / d], tmp_path / f"out_{d}", executor=threaded_dask, task_size=2, options=opts,
+                   progress=False)  # fmt: skip
+        assert s.clips == 3, d
+        expected = {"stuck.mjv" if d == "t" else "hog.mjv": reason, "a.dae": reason}
+        assert _failures(tmp_path / f"out_{d}") == expected
 
 
 def test_a_neighbours_growth_is_not_blamed_on_a_reader(tmp_path, fake_ext):
@@ -283,7 +286,7 @@ def test_cli_limits(tmp_path, fake_ext, capsys):
     _corpus(tmp_path / "in", {"stuck.mjv": {"hang": True}, "hog.mjv": {"grow": True}}, n_good=2)
     out = tmp_path / "out"
     assert main(["ingest", str(tmp_path / "in"), "--out", str(out), "-q", "--workers", "1",
-                 "--native-timeout", "1", "--native-memory-mb", "64"]) == 0  # fmt: skip
+                 "--native-timeout", "2", "--native-memory-mb", "64"]) == 0  # fmt: skip
     assert _failures(out) == {"stuck.mjv": "timeout", "hog.mjv": "out_of_memory"}
     for bad in (["--native-timeout", "-1"], ["--native-memory-mb", "x"]):
         with pytest.raises(SystemExit) as e:
