@@ -67,6 +67,8 @@ p.rows_per_task = rows_per_task
 p.keep_intermediate = True  # every stage's input stays, for the task-path and process_row measures below
 if len(sys.argv) > 8 and sys.argv[8] == "1":  # the rendering stages left out of the per-stage runs too
     p.stages = [s for s in p.stages if s.key not in sys.argv[7].split(",")]
+if len(sys.argv) > 9 and sys.argv[9] == "1":  # --pool-only: the whole-pipeline timings alone
+    p.stages = []
 run = out / "run_inline"
 shutil.rmtree(run, ignore_errors=True)
 stages = []
@@ -98,7 +100,7 @@ class KeepAll(Filter):  # the storage floor: a stage that keeps every clip uncha
 rows_rate, task_rate = {}, {}
 dirs = p.stage_dirs(run)
 prev = src
-floor = [("keep_all", {}, "__main__:KeepAll", dirs[p.stages[0].key])]  # over validate_tree's output
+floor = [("keep_all", {}, "__main__:KeepAll", dirs[p.stages[0].key])] if p.stages else []  # over validate_tree's
 for key, params, impl, inp in [(sc.key, sc.params, stage_spec(sc.key), None) for sc in p.stages] + floor:
     # the task path: read the input shards, process, write and commit the output shards
     if key in per_clip or key == "keep_all":
@@ -119,6 +121,64 @@ for key, params, impl, inp in [(sc.key, sc.params, stage_spec(sc.key), None) for
     if inp is None:
         prev = dirs[key]
 shutil.rmtree(out / "task_path", ignore_errors=True)
+fused = {}
+try:  # the fused task path: the per-clip stages as one task (trees from issue 8's fusing on)
+    from mobjaverse_pipelines.tasks import SegmentStage
+except ImportError:
+    SegmentStage = None
+if SegmentStage is not None:
+    pf = Pipeline(p.stages, rows_per_task)
+    seg = next((s for s in pf.segments() if len(s) > 1), None)
+    if seg is not None:
+        members = [pf.stages[i] for i in seg]
+        scratch = out / "fused_path"
+        segment = SegmentStage([CurationStage(sc.key, sc.params, TaskContext(src, scratch, scratch / sc.key, src),
+                                              impl=stage_spec(sc.key)) for sc in members])
+        tasks = make_tasks(src, rows_per_task)
+        spent = {}
+        best = None
+        for _ in range(2):
+            shutil.rmtree(scratch, ignore_errors=True)
+            spent = {sc.key: 0.0 for sc in members}
+            built = []
+            real_build = CurationStage.build
+
+            def timed_build(self, _real=real_build):  # each member's own time: its process_row, decode and encode
+                st = _real(self)
+                inner, key = st.process_row, self.key
+
+                def process_row(row, _inner=inner, _key=key):
+                    t = time.process_time()
+                    try:
+                        return _inner(row)
+                    finally:
+                        spent[_key] += time.process_time() - t
+
+                st.process_row = process_row  # (a stage with its own process_batch, vlm_filter, counts as storage)
+                built.append(st)
+                return st
+
+            CurationStage.build = timed_build
+            try:
+                t0, n, per = time.process_time(), 0, {}
+                for t in tasks:
+                    sink = TaskSink(segment, t)
+                    info = segment.execute(t, sink, False)
+                    n += info["rows_in"]
+                    for k, c in info["members"].items():
+                        per[k] = per.get(k, 0) + c.get("in", 0)
+                    sink.commit()
+                total = time.process_time() - t0
+            finally:
+                CurationStage.build = real_build
+            if best is None or total < best[0]:
+                best = (total, n, per, dict(spent))
+        total, n, per, spent = best
+        storage = max(total - sum(spent.values()), 0.0)
+        fused = {"stages": [sc.key for sc in members], "clips_per_cpu_s": round(n / max(total, 1e-9), 1),
+                 "storage_cpu_s_per_clip": round(storage / max(n, 1), 6),
+                 "per_stage": {k: round(per[k] / max(spent[k] + storage / len(members), 1e-9), 1) for k in spent}}
+        shutil.rmtree(scratch, ignore_errors=True)
 prev = src
 for sc in p.stages:
     if sc.key in per_clip and (prev / "clips").is_dir():
@@ -136,7 +196,10 @@ for sc in p.stages:
 pool = out / "run_pool"
 walls = {}
 without = [k for k in sys.argv[7].split(",") if k] if len(sys.argv) > 7 else []
-for label, keys in [("default", []), ("without " + ",".join(without), without)][: 2 if without else 1]:
+runs = [("default", []), ("without " + ",".join(without), without)][: 2 if without else 1]
+if len(sys.argv) > 9 and sys.argv[9] == "1" and without:  # --pool-only: the pipeline of the issue's figure
+    runs = runs[1:]
+for label, keys in runs:
     pp = Pipeline.from_yaml(DEFAULT_CONFIG)
     pp.rows_per_task = rows_per_task
     pp.stages = [s for s in pp.stages if s.key not in keys]
@@ -146,8 +209,9 @@ for label, keys in [("default", []), ("without " + ",".join(without), without)][
         pp.run(src, pool, ex, progress=False)
     walls[label] = round(time.perf_counter() - t0, 2)
     shutil.rmtree(pool, ignore_errors=True)
-wall = walls["default"]
-print(json.dumps({"stages": stages, "process_row": rows_rate, "task_path": task_rate, "pool_wall_s": round(wall, 2),
+wall = next(iter(walls.values()))
+print(json.dumps({"stages": stages, "process_row": rows_rate, "task_path": task_rate, "fused": fused,
+                  "pool_wall_s": round(wall, 2),
                   "pool_walls": walls, "outputs_sha256": digest.hexdigest(), "fk_warm_cpu_s": round(warm, 3)}))
 """
 
@@ -217,16 +281,24 @@ def bench_executors(src: Path, out: Path, workers: int, rows_per_task: int) -> d
 
 
 def bench_tree(tree: Path | None, src: Path, out: Path, rows_per_task: int, row_clips: int, workers: int,
-               pool_without: str = "", stages_without: bool = False) -> dict:
+               pool_without: str = "", stages_without: bool = False, pool_only: bool = False) -> dict:
     """Sections 1 and 2 in a child process with ``tree`` (None: this one) first on the import path."""
     import os
 
     env = dict(os.environ)
     if tree is not None:
-        env["PYTHONPATH"] = os.pathsep.join([str(tree.resolve()), env.get("PYTHONPATH", "")])
+        # the installed names of the folders (pipelines/ -> mobjaverse_pipelines, ...) would resolve to the
+        # installed tree: links under those names put the other tree's folders first on the path
+        names = out / "_import_names"
+        names.mkdir(parents=True, exist_ok=True)
+        for folder, name in (("pipelines", "mobjaverse_pipelines"), ("schemas", "mobjaverse_schemas")):
+            link = names / name
+            if (tree / folder).is_dir() and not link.exists():
+                link.symlink_to((tree / folder).resolve(), target_is_directory=True)
+        env["PYTHONPATH"] = os.pathsep.join([str(names.resolve()), str(tree.resolve()), env.get("PYTHONPATH", "")])
     out.mkdir(parents=True, exist_ok=True)
     args = [str(src), str(out), str(rows_per_task), str(row_clips), str(workers), ",".join(PER_CLIP), pool_without,
-            "1" if stages_without else "0"]
+            "1" if stages_without else "0", "1" if pool_only else "0"]
     r = subprocess.run([sys.executable, "-c", TREE_CHILD, *args], capture_output=True, text=True, env=env,
                        cwd=str(tree.resolve()) if tree is not None else None)  # fmt: skip
     if r.returncode != 0:
@@ -244,6 +316,8 @@ def _best(runs: list[dict]) -> dict:
     for part in ("process_row", "task_path"):
         for key in runs[0][part]:
             out[part][key] = max(r[part][key] for r in runs)
+    fused = [r["fused"] for r in runs if r.get("fused")]
+    out["fused"] = max(fused, key=lambda f: f["clips_per_cpu_s"]) if fused else {}
     return out
 
 
@@ -274,6 +348,17 @@ def _print_comparison(now: dict, base: dict, clips: int, workers: int) -> None:
     if fb and fn:
         print(f"\nStorage floor (the task path of a stage that keeps every clip and computes nothing): baseline {fb}, "
               f"now {fn} clips per CPU second, {fn / fb:.1f}x")  # fmt: skip
+    for label, tree in (("baseline", base), ("now", now)):
+        f = tree.get("fused")
+        if f:
+            print(f"\nFused task path ({label}): {' + '.join(f['stages'])} as one task: {f['clips_per_cpu_s']} clips "
+                  f"per CPU second through all {len(f['stages'])} stages; storage (read, encode, checksums, write) "
+                  f"{f['storage_cpu_s_per_clip'] * 1e3:.2f} ms a clip, once. Per stage (its own time plus an equal "
+                  f"share of the storage), clips per CPU second:\n")  # fmt: skip
+            print("| stage | fused, clips per CPU s | separate task path | ratio |\n|---|---:|---:|---:|")
+            for k, v in f["per_stage"].items():
+                sep = tree.get("task_path", {}).get(k)
+                print(f"| {k} | {v} | {sep or ''} | {f'{v / sep:.1f}x' if sep else ''} |")
     same = now["outputs_sha256"] == base["outputs_sha256"] and len(now["outputs_sha256"]) == 1
     print(f"Outputs (the clip and decisions tables of the inline run) byte-identical to the baseline's: {same}; "
           f"compiled FK loaded in {now['fk_warm_cpu_s']} CPU s once per process")  # fmt: skip
@@ -314,6 +399,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--pool-without", default="vlm_filter,manual_review,bind_textures,render",
                     help="with --baseline: also time the whole pipeline without these stages (the stage list of "
                          "issue 8's original 16 clips/s figure, before the rendering stages joined the default)")
+    ap.add_argument("--pool-only", action="store_true",
+                    help="with --baseline: time only the whole pipeline of each tree (at larger --clips, where the "
+                         "per-run costs are spread over more clips), then stop")
+    ap.add_argument("--comparison-only", action="store_true",
+                    help="with --baseline: stop after the comparison (skip sections 1, 2 and 4 of this tree)")
     ap.add_argument("--stages-without", action="store_true",
                     help="with --baseline: leave the --pool-without stages out of the per-stage runs as well "
                          "(rendering every clip twice per tree is most of the benchmark's time)")
@@ -335,13 +425,17 @@ def main(argv: list[str] | None = None) -> int:
         nows, bases = [], []
         for _ in range(max(1, args.rounds)):  # alternated, so that both trees see the same load on average
             nows.append(bench_tree(None, src, args.out / "tree_now", args.rows_per_task, args.row_clips,
-                                   args.workers, args.pool_without, args.stages_without))  # fmt: skip
+                                   args.workers, args.pool_without, args.stages_without,
+                                   args.pool_only))  # fmt: skip
             bases.append(bench_tree(args.baseline, src, args.out / "tree_baseline", args.rows_per_task,
                                     args.row_clips, args.workers, args.pool_without,
-                                    args.stages_without))  # fmt: skip
+                                    args.stages_without, args.pool_only))  # fmt: skip
         now, base = _best(nows), _best(bases)
         result["comparison"] = {"now": now, "baseline": base, "rounds": {"now": nows, "baseline": bases}}
         _print_comparison(now, base, args.clips, args.workers)
+        if args.pool_only or args.comparison_only:
+            (args.out / "bench_pipeline.json").write_text(json.dumps(result, indent=1))
+            return 0
     result["stages"] = bench_stages(src, args.out, args.rows_per_task)
     print(f"\nStages, one process, {args.clips} clips at J={args.joints}, T={args.frames}:\n")
     print("| stage | clips in | clips out | seconds | clips/s |\n|---|---:|---:|---:|---:|")

@@ -7,6 +7,7 @@ or a mapping) holds only what differs::
     description: a short text for people    # optional
     rows_per_task: 256                       # optional run options
     keep_intermediate: false
+    fuse: true                               # consecutive per-clip stages run as one task
     stages: [validate_tree, {stage: split, seed: 1}]   # optional: another stage list (default: the registry's)
     skip: [render]                           # optional: stages left out of that list
     options:                                 # optional: options over each stage's defaults
@@ -24,7 +25,7 @@ import dataclasses
 from typing import Any
 
 #: what a config may hold at the top level
-TOP_LEVEL = ("description", "rows_per_task", "keep_intermediate", "stages", "skip", "options")
+TOP_LEVEL = ("description", "rows_per_task", "keep_intermediate", "fuse", "stages", "skip", "options")
 
 
 def default_stage_names() -> list[str]:
@@ -131,7 +132,10 @@ def resolve(cfg: dict[str, Any] | None, source: str = "config") -> dict[str, Any
     rows = cfg.get("rows_per_task", 256)
     if isinstance(rows, bool) or not isinstance(rows, int) or rows < 1:
         raise ValueError(f"{source}: rows_per_task must be a positive integer, got {rows!r}")
-    return {"rows_per_task": rows, "keep_intermediate": bool(cfg.get("keep_intermediate", False)),
+    fuse = cfg.get("fuse", True)
+    if not isinstance(fuse, bool):
+        raise ValueError(f"{source}: fuse must be true or false, got {fuse!r}")
+    return {"rows_per_task": rows, "keep_intermediate": bool(cfg.get("keep_intermediate", False)), "fuse": fuse,
             "stages": stages}  # fmt: skip
 
 
@@ -157,5 +161,6 @@ def to_yaml(resolved: dict[str, Any], description: str | None = None) -> str:
     doc: dict[str, Any] = {} if description is None else {"description": description}
     doc["rows_per_task"] = resolved["rows_per_task"]
     doc["keep_intermediate"] = resolved["keep_intermediate"]
+    doc["fuse"] = resolved.get("fuse", True)
     doc["stages"] = [{"stage": k, **{o: jsonable(v) for o, v in p.items()}} for k, p in resolved["stages"]]
     return yaml.safe_dump(doc, sort_keys=False, default_flow_style=False, width=119)

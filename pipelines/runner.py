@@ -15,6 +15,10 @@ Output layout (``CURATED``), once the run is finished::
         _stage.json               written last: the stage is complete (summed counts, outputs, wall time)
     ...
 
+Consecutive per-clip stages run fused (:meth:`Pipeline.segments`): one task takes a clip through all of them
+in memory and only the segment's last stage writes clips and task markers; the others get ``_config.json``
+and ``_stage.json`` with their own counts.
+
 While a stage runs, its clips go to ``NN_stage/clips/``. Once the next stage has committed its own output
 (its ``_stage.json``), that folder is removed (``keep_intermediate: true`` keeps it); the last streaming
 stage's shards are moved into ``clips/`` when it completes. A kill at any point resumes: every step is
@@ -47,6 +51,9 @@ from .tasks import (
     PLAN_FILE,
     STAGE_FILE,
     CurationStage,
+    SegmentStage,
+    can_follow,
+    can_lead,
     make_tasks,
     read_json,
     stage_class,
@@ -78,6 +85,8 @@ class Pipeline:
     rows_per_task: int = 256
     #: keep every stage's clip table (for debugging) instead of removing it once the next stage has committed
     keep_intermediate: bool = False
+    #: run consecutive per-clip stages as one task each (:meth:`segments`); off with ``keep_intermediate``
+    fuse: bool = True
 
     @classmethod
     def from_dict(cls, cfg: dict[str, Any] | None, source: str = "config") -> Pipeline:
@@ -86,7 +95,8 @@ class Pipeline:
         from .config import resolve
 
         r = resolve(cfg, source)
-        return cls([StageConfig(k, p) for k, p in r["stages"]], r["rows_per_task"], r["keep_intermediate"])
+        stages = [StageConfig(k, p) for k, p in r["stages"]]
+        return cls(stages, r["rows_per_task"], r["keep_intermediate"], r["fuse"])
 
     @classmethod
     def from_yaml(cls, path: str | os.PathLike) -> Pipeline:
@@ -105,6 +115,31 @@ class Pipeline:
 
     def stage_dirs(self, output: Path) -> dict[str, Path]:
         return {s.key: output / f"{i + 1:02d}_{s.key}" for i, s in enumerate(self.stages)}
+
+    def segments(self) -> list[list[int]]:
+        """The stages' positions grouped into segments, each run as one set of tasks: consecutive per-clip
+        stages fuse (a clip goes from one to the next in memory, and only the segment's last stage writes a
+        clip table); a dataset stage (its plan reads its whole input) can only start a segment; a stage that
+        keeps its input, reads outside state or writes the asset table stands alone; and nothing fuses with
+        ``fuse: false`` or ``keep_intermediate: true`` (which asks for every stage's table)."""
+        if not self.fuse or self.keep_intermediate:
+            return [[i] for i in range(len(self.stages))]
+        out: list[list[int]] = []
+        for i, sc in enumerate(self.stages):
+            if out and can_follow(stage_class(sc.key)) and can_lead(stage_class(self.stages[out[-1][-1]].key)):
+                out[-1].append(i)
+            else:
+                out.append([i])
+        return out
+
+    def _fused_with(self) -> dict[str, list[str] | None]:
+        """``stage -> the stages of its segment`` (None for a stage run alone), as recorded in ``_config.json``."""
+        out: dict[str, list[str] | None] = {}
+        for seg in self.segments():
+            keys = [self.stages[i].key for i in seg]
+            for k in keys:
+                out[k] = keys if len(keys) > 1 else None
+        return out
 
     # -- running ---------------------------------------------------------------------------------
     def run(self, source: str | os.PathLike, output: str | os.PathLike, executor: Executor | None = None,
@@ -141,33 +176,47 @@ class Pipeline:
         if only is not None and only not in self.names:
             raise ValueError(f"--only {only!r} is not a stage of this pipeline; stages: {self.names}")
         dirs = self.stage_dirs(output)
+        fused = self._fused_with()
         for sc in self.stages:  # refuse before writing anything when the folder was made with other options
             cfg = dirs[sc.key] / "_config.json"
             if cfg.exists():
                 old = read_json(cfg)
-                if [old["params"], old["rows_per_task"]] != _jsonable([sc.params, self.rows_per_task]):
+                if [old["params"], old["rows_per_task"], old.get("fused")] != _jsonable([sc.params, self.rows_per_task,
+                                                                                          fused[sc.key]]):  # fmt: skip
                     raise RuntimeError(f"{dirs[sc.key]} was made with other options than this run; remove the "
                                        f"folder (and those after it) or choose another --output")  # fmt: skip
         output.mkdir(parents=True, exist_ok=True)
         remove_stale_tmp(output)
+        segments = self.segments()
         write_json_atomic(output / "pipeline.json", {"source": label, "rows_per_task": self.rows_per_task,
-                                                     "stages": [[s.key, s.params] for s in self.stages]})  # fmt: skip
+                                                     "stages": [[s.key, s.params] for s in self.stages],
+                                                     "segments": [[self.stages[i].key for i in seg]
+                                                                  for seg in segments]})  # fmt: skip
         executor = executor or LocalExecutor(1)
         summaries: dict[str, Any] = {}
         input_dir, input_stage = source, None
-        streaming = [i for i, s in enumerate(self.stages) if s.build().streams]
+        streaming = [i for i, s in enumerate(self.stages) if stage_class(s.key).streams]
         last_streaming = max(streaming, default=-1)
-        for i, sc in enumerate(self.stages):
-            sd = dirs[sc.key]
-            keeps = input_stage is not None and getattr(stage_class(sc.key), "keeps_input", False)
+        for seg in segments:
+            scs = [self.stages[i] for i in seg]
+            keys = [sc.key for sc in scs]
+            last = seg[-1]
+            sd = dirs[keys[-1]]
+            keeps = input_stage is not None and getattr(stage_class(keys[0]), "keeps_input", False)
             if keeps and not (input_stage / "clips").is_dir() and (input_stage / KEPT_INPUT).is_dir():
                 os.replace(input_stage / KEPT_INPUT, input_stage / "clips")  # the stage may be redone from it
-            ctx = TaskContext(source, output, sd, input_dir, dirs)
-            if only is None or only == sc.key:
-                summaries[sc.key] = self._run_stage(sc, ctx, executor, progress, input_stage)
+            ctxs = [TaskContext(source, output, dirs[k], input_dir, dirs) for k in keys]
+            if only is None or only in keys:
+                if len(seg) == 1:
+                    summaries[keys[0]] = self._run_stage(scs[0], ctxs[0], executor, progress, input_stage)
+                else:
+                    if only is not None:
+                        log.info("stage %s runs fused with %s: running them together", only,
+                                 [k for k in keys if k != only])  # fmt: skip
+                    summaries.update(self._run_segment(scs, ctxs, executor, progress, input_stage))
                 if after_stage is not None:
                     after_stage()
-            if i not in streaming:
+            if last not in streaming:
                 continue
             if not (sd / STAGE_FILE).exists():  # --only a stage: nothing after an incomplete one can run
                 if only is not None and only not in summaries:
@@ -180,7 +229,7 @@ class Pipeline:
                         os.replace(input_stage / "clips", input_stage / KEPT_INPUT)
                 else:
                     shutil.rmtree(input_stage / "clips", ignore_errors=True)  # committed downstream: not needed now
-            if i == last_streaming:
+            if last == last_streaming:
                 # a stage that writes the asset table anew (bind_textures) gives the published one
                 writers = [dirs[c.key] for c in self.stages if getattr(stage_class(c.key), "writes_assets", False)]
                 publish(source, sd, output, move=not self.keep_intermediate,
@@ -202,19 +251,29 @@ class Pipeline:
             raise ValueError(f"{source} has no clips/ folder: expected the output of `mobjaverse ingest`")
         rows = []
         first, input_dir = True, source
-        for sc, sd in zip(self.stages, self.stage_dirs(output).values(), strict=True):
-            row: dict[str, Any] = {"stage": sc.key, "folder": sd.name, "complete": (sd / STAGE_FILE).exists()}
-            if row["complete"]:
-                summary = read_json(sd / STAGE_FILE)
-                row.update({k: summary[k] for k in ("tasks", "rows_in", "rows_out") if k in summary})
-            elif first and sc.build().streams and (input_dir / "clips").is_dir():
-                tasks = make_tasks(input_dir, self.rows_per_task)
-                row.update(tasks=len(tasks), rows_in=sum(t.rows for t in tasks),
-                           tasks_complete=sum(1 for t in tasks if (sd / "_done" / f"{t.name}.json").exists()))
-            if sc.build().streams:
-                input_dir = sd
-            first = first and row["complete"]
-            rows.append(row)
+        dirs = self.stage_dirs(output)
+        for seg in self.segments():
+            keys = [self.stages[i].key for i in seg]
+            last_sd = dirs[keys[-1]]
+            streams = stage_class(keys[-1]).streams
+            tasks = None
+            reached = first  # every stage before this segment is complete: its tasks can be listed
+            for k in keys:
+                sd = dirs[k]
+                row: dict[str, Any] = {"stage": k, "folder": sd.name, "complete": (sd / STAGE_FILE).exists()}
+                if len(keys) > 1:
+                    row["fused"] = keys
+                if row["complete"]:
+                    summary = read_json(sd / STAGE_FILE)
+                    row.update({f: summary[f] for f in ("tasks", "rows_in", "rows_out") if f in summary})
+                elif reached and streams and (input_dir / "clips").is_dir():
+                    tasks = tasks if tasks is not None else make_tasks(input_dir, self.rows_per_task)
+                    row.update(tasks=len(tasks), rows_in=sum(t.rows for t in tasks) if k == keys[0] else None,
+                               tasks_complete=sum(1 for t in tasks if (last_sd / "_done" / f"{t.name}.json").exists()))
+                first = first and row["complete"]
+                rows.append(row)
+            if streams:
+                input_dir = last_sd
         return rows
 
     def _run_stage(self, sc: StageConfig, ctx: TaskContext, executor: Executor, progress: bool,
@@ -276,6 +335,69 @@ class Pipeline:
         }
         write_json_atomic(done, summary)
         return summary
+
+
+    def _run_segment(self, scs: list[StageConfig], ctxs: list[TaskContext], executor: Executor, progress: bool,
+                     input_stage: Path | None) -> dict[str, dict[str, Any]]:  # fmt: skip
+        """Run fused stages as one set of tasks (:class:`~mobjaverse_pipelines.tasks.SegmentStage`); every
+        member gets its ``_config.json`` and ``_stage.json``, the last one's written last (the segment's
+        completion marker)."""
+        keys = [sc.key for sc in scs]
+        dirs = [c.stage_dir for c in ctxs]
+        src = ctxs[0].input_dir
+        inputs = _fingerprint(src, input_stage)
+        for sc, sd in zip(scs, dirs, strict=True):
+            fingerprint = {"stage": sc.key, "params": sc.params, "input": inputs, "rows_per_task": self.rows_per_task,
+                           "fused": keys}  # fmt: skip
+            cfg_file = sd / "_config.json"
+            if cfg_file.exists():
+                if read_json(cfg_file) != _jsonable(fingerprint):
+                    raise RuntimeError(f"{sd} was made with other options or another input than this run; remove "
+                                       f"the folder (and those after it) or choose another --output")  # fmt: skip
+            else:
+                write_json_atomic(cfg_file, fingerprint)
+        if (dirs[-1] / STAGE_FILE).exists():
+            log.info("stages %s: complete, skipped", "+".join(keys))
+            return {k: read_json(sd / STAGE_FILE) for k, sd in zip(keys, dirs, strict=True)}
+        for sd in dirs:
+            remove_stale_tmp(sd)
+        if not (src / "clips").is_dir():
+            raise RuntimeError(f"stage {keys[0]}: its input {src} has no clips/ (removed as intermediate?); rerun "
+                               f"from the first incomplete stage or set keep_intermediate: true")  # fmt: skip
+        t0 = time.perf_counter()
+        head = scs[0].build()
+        if isinstance(head, DatasetStage) and not (dirs[0] / PLAN_FILE).exists():
+            log.info("stage %s: planning over %s", keys[0], src)
+            write_json_atomic(dirs[0] / PLAN_FILE, head.plan(DatasetView(ctxs[0])))
+        tasks = make_tasks(src, self.rows_per_task)
+        segment = SegmentStage([CurationStage(sc.key, sc.params, ctx, impl=stage_spec(sc.key))
+                                for sc, ctx in zip(scs, ctxs, strict=True)])  # fmt: skip
+        bar = tqdm(total=len(tasks), desc=f"{keys[0]}..{keys[-1]}", unit="task", disable=not progress)
+        markers, skipped = run_stage(segment, tasks, executor, on_done=lambda t, m: bar.update(1))
+        bar.close()
+        log.info("stages %s (fused): %d tasks, %d were complete", "+".join(keys), len(tasks), skipped)
+        outputs = sorted((Path(o["path"]).name, o["size"]) for m in markers for o in m["outputs"]
+                         if o["path"].startswith(f"{dirs[-1].name}/clips/"))  # fmt: skip
+        seconds = round(sum(m["seconds"] for m in markers), 3)
+        summaries = {}
+        for k, sd in zip(keys, dirs, strict=True):
+            counts: Counter[str] = Counter()
+            for m in markers:
+                counts.update(m["members"][k])
+            summaries[k] = {
+                "stage": k,
+                "tasks": len(tasks),
+                "rows_in": counts.get("in", 0),
+                "rows_out": counts.get("kept", 0),
+                "counts": dict(sorted(counts.items())),
+                "outputs": [list(o) for o in outputs] if sd == dirs[-1] else [],
+                "fused": keys,
+                "task_seconds": seconds,  # of the whole segment
+                "wall_seconds": round(time.perf_counter() - t0, 3),
+                "executor": getattr(executor, "name", "?"),
+            }
+            write_json_atomic(sd / STAGE_FILE, summaries[k])  # the last member's is written last
+        return summaries
 
 
 def _refresh_if_changed(cfg_file: Path, fingerprint: dict[str, Any], ctx: TaskContext) -> None:

@@ -8,6 +8,11 @@ run's one decisions table), then its marker ``NN_name/_done/task-<k>.json``, whi
 their sizes and checksums; a rerun trusts a marker only when they are intact, and first deletes whatever an
 unfinished task left behind. Everything below (plan, markers, atomic writes, executors, crash isolation) is
 the library's; this module only says what a curation task reads and writes.
+
+Consecutive per-clip stages run **fused** (:class:`SegmentStage`): one task reads the first stage's input,
+hands each clip from stage to stage in memory and writes the last stage's clips once, with every stage's
+decisions under that stage's name. The storage (reading, encoding, checksums, fsync) is paid once for the
+segment instead of once per stage, and the results are the same rows (:func:`as_stored`).
 """
 
 from __future__ import annotations
@@ -19,6 +24,8 @@ from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from mobjaverse.arrow_rows import table_rows
 from mobjaverse.shards import named, open_shard, shard_files
@@ -167,6 +174,123 @@ class CurationStage(TaskStage):
                 if out is not None:
                     sink.write("clips", out)
                 sink.write_many("decisions", decisions)
+        return counts
+
+
+def can_lead(cls) -> bool:
+    """Whether stages may run fused after one of class ``cls`` (its clips handed on in memory)."""
+    return bool(getattr(cls, "streams", True) and getattr(cls, "fusable", True)
+                and not getattr(cls, "keeps_input", False) and not getattr(cls, "refresh_on_change", False)
+                and not getattr(cls, "writes_assets", False))  # fmt: skip
+
+
+def can_follow(cls) -> bool:
+    """Whether a stage of class ``cls`` may run fused after another: it must not need its input as a table (a
+    dataset stage plans over its whole input, so it can only start a segment)."""
+    from .base import DatasetStage
+
+    return can_lead(cls) and not issubclass(cls, DatasetStage)
+
+
+def _float32_columns() -> tuple[str, ...]:
+    import pyarrow as pa
+
+    from mobjaverse_schemas import CLIP_SCHEMA
+
+    return tuple(f.name for f in CLIP_SCHEMA if pa.types.is_floating(f.type) and f.type.bit_width < 64)
+
+
+_NARROW = None
+
+
+def as_stored(row):
+    """``row`` as the next stage would read it back from the clip table: a row a stage built (a dict) gets its
+    scalar floats rounded to the schema's float32, as Parquet stores them; a row read from a table (passed on
+    unchanged) is already so. Arrays are bytes either way and decode to the same values."""
+    global _NARROW
+    if not isinstance(row, dict):
+        return row
+    if _NARROW is None:
+        _NARROW = _float32_columns()
+    for k in _NARROW:
+        v = row.get(k)
+        if v is not None:
+            row[k] = float(np.float32(v))
+    return row
+
+
+@dataclass
+class SegmentStage(TaskStage):
+    """Consecutive curation stages fused into one task (picklable). Task ``k`` reads the first member's input,
+    writes ``<last>/clips/task-k-*`` and ``decisions/<member>-task-k-*`` for every member, and its marker
+    ``<last>/_done/task-k.json`` lists them all, with each member's counts."""
+
+    members: list[CurationStage]
+
+    @property
+    def name(self) -> str:  # type: ignore[override]
+        return "+".join(m.key for m in self.members)
+
+    def root(self) -> Path:
+        return self.members[-1].root()
+
+    def outputs(self, task: Task) -> list[Output]:
+        last = self.members[-1]
+        outs = [Output("clips", last.context.stage_dir / "clips", task.name)]
+        for m in self.members:
+            outs.append(Output(f"decisions:{m.key}", m.context.run_dir / "decisions",
+                               f"{m.context.stage_dir.name}-{task.name}"))  # fmt: skip
+        return outs
+
+    def marker(self, task: Task) -> Path:
+        return self.members[-1].marker(task)
+
+    def task_id(self, task: Task) -> dict[str, Any]:
+        return {"stages": [m.key for m in self.members], "input": Path(task.file).name, "groups": list(task.groups),
+                "rows": task.rows}  # fmt: skip
+
+    def writer_options(self, table: str) -> dict[str, Any]:
+        return self.members[-1].writer_options(table)
+
+    def execute(self, task: Task, sink: TaskSink, isolate: bool) -> dict[str, Any]:
+        if isolate:
+            counts = self._execute_isolated(task, sink)
+        else:
+            stages = [m.build() for m in self.members]
+            for batch in read_task_rows(task):
+                rows = batch
+                for st in stages:
+                    rows = st.process_batch(map(as_stored, rows))
+                sink.write_many("clips", rows)  # pulls every row through the chain
+                for m, st in zip(self.members, stages, strict=True):
+                    sink.write_many(f"decisions:{m.key}", st.take_decisions())
+            counts = {m.key: st.counts for m, st in zip(self.members, stages, strict=True)}
+        first, last = counts[self.members[0].key], counts[self.members[-1].key]
+        return {"task": task.name, "input": Path(task.file).name, "groups": list(task.groups),
+                "rows_in": first.get("in", 0), "rows_out": last.get("kept", 0),
+                "members": {k: dict(sorted(c.items())) for k, c in counts.items()}}  # fmt: skip
+
+    def _execute_isolated(self, task: Task, sink: TaskSink) -> dict[str, Counter]:
+        """Every clip through every member in a process of its own, so a crash is charged to the clip and the
+        stage it happened in."""
+        counts: dict[str, Counter] = {m.key: Counter() for m in self.members}
+        for batch in read_task_rows(task):
+            for row in batch:
+                for m in self.members:
+                    try:
+                        row, decisions, delta = call_isolated(_process_one, m, as_stored(row))
+                    except WorkerCrashed as e:
+                        counts[m.key].update({"in": 1, "dropped:worker_crashed": 1})
+                        d = Decision(str(row.get("clip_id")), False, False, "worker_crashed", str(e))
+                        sink.write(f"decisions:{m.key}", d.to_row(m.key))
+                        row = None
+                    else:
+                        counts[m.key].update(delta)
+                        sink.write_many(f"decisions:{m.key}", decisions)
+                    if row is None:
+                        break
+                if row is not None:
+                    sink.write("clips", row)
         return counts
 
 

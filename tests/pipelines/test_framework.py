@@ -125,30 +125,37 @@ def test_finished_run_layout(curated, small_pipeline, ingest):
         assert json.loads((curated / d / "_config.json").read_text())["stage"] == d[3:]
         left = [p for p in (curated / d).rglob("*.parquet") if KEPT_INPUT not in p.parts]  # manual review's input
         assert not left, f"{d} kept an intermediate table"
-    for d in names[:-1]:
+    folder = dict(zip(small_pipeline.names, names, strict=True))
+    segments = [[folder[small_pipeline.names[i]] for i in seg] for seg in small_pipeline.segments()]
+    assert segments[0][:5] == names[:5]  # the per-clip stages of stages 1 and 2 run fused
+    for seg in segments:
+        d = seg[-1]
         summary = json.loads((curated / d / STAGE_FILE).read_text())
         if "tasks" not in summary:  # a stage that runs once in the driver (streams = False) has no tasks
             continue
+        for inner in seg[:-1]:  # fused: the segment's last stage holds the markers of its tasks
+            assert not (curated / inner / "_done").exists()
+            assert json.loads((curated / inner / STAGE_FILE).read_text())["fused"] == [n[3:] for n in seg]
         markers = sorted(p.name for p in (curated / d / "_done").iterdir())
         assert markers == [f"task-{k:05d}.json" for k in range(summary["tasks"])]
         listed = []
         for m in markers:  # each task wrote only files named after it, and its marker vouches for each
             info = json.loads((curated / d / "_done" / m).read_text())
             for f in info["files"]:
-                assert f.startswith(m[:-5] + "-") or f.startswith(f"{d}-{m[:-5]}-")
+                assert f.startswith(m[:-5] + "-") or any(f.startswith(f"{s}-{m[:-5]}-") for s in seg)
             assert [o["path"].rsplit("/", 1)[1] for o in info["outputs"]] == info["files"]
             assert all(len(o["sha256"]) == 64 and o["size"] > 0 for o in info["outputs"])
             listed += [o["path"] for o in info["outputs"] if o["path"].startswith("decisions/")]
-        on_disk = sorted(f"decisions/{p.name}" for p in (curated / "decisions").glob(f"{d}-*.parquet"))
+        on_disk = sorted(f"decisions/{p.name}" for s in seg for p in (curated / "decisions").glob(f"{s}-*.parquet"))
         assert on_disk == sorted(listed)  # nothing else, no temporary files
-        assert not list((curated / d).rglob(".*.tmp*"))
+        assert not any(list((curated / s).rglob(".*.tmp*")) for s in seg)
     dirs = small_pipeline.stage_dirs(curated)
     for key in ("dedupe", "split"):
         assert (dirs[key] / "_plan.json").is_file()
     assert {p.name for p in (curated / "report").iterdir()} >= {"report.md", "report.json", "categories.png",
                                                                  "joints.png", "drops.png"}  # fmt: skip
     # one clip table in the whole folder: the last clip stage's output (before stats), moved into clips/
-    last = [d for d in dirs.values() if "tasks" in json.loads((d / STAGE_FILE).read_text())][-1]
+    last = [d for d in dirs.values() if json.loads((d / STAGE_FILE).read_text()).get("outputs")][-1]
     assert [p for p in curated.rglob("clips") if p.is_dir()] == [curated / "clips"]
     last_files = [f for m in sorted((last / "_done").iterdir())
                   for f in json.loads(m.read_text())["files"] if f.startswith("task-")]  # fmt: skip
@@ -183,6 +190,24 @@ def test_keep_intermediate(tmp_path, ingest, small_pipeline, curated):
         assert shard_files(tmp_path / "k" / d, "clips"), d
 
 
+def test_fused_and_separate_stages_write_the_same_tables(tmp_path, ingest, small_pipeline, curated):
+    """The per-clip stages run fused by default (one task hands each clip from stage to stage in memory);
+    ``fuse: false`` runs each stage over the previous one's table. Same clip table, same decisions, byte for
+    byte; only the bookkeeping differs (the fused stages' markers are their segment's)."""
+    assert len(small_pipeline.segments()[0]) > 1
+    p = Pipeline(small_pipeline.stages, small_pipeline.rows_per_task, fuse=False)
+    assert p.segments() == [[i] for i in range(len(p.stages))]
+    p.run(ingest[0], tmp_path / "s", LocalExecutor(1), progress=False)
+    separate, fused = _tables(tmp_path / "s"), _tables(curated)
+    assert any(k.startswith("clips/") for k in fused) and any(k.startswith("decisions/") for k in fused)
+    assert separate == fused
+    for d in p.stage_dirs(tmp_path / "s").values():  # each stage has its own markers when run alone
+        if json.loads((d / STAGE_FILE).read_text()).get("tasks"):
+            assert (d / "_done").is_dir() and "fused" not in json.loads((d / STAGE_FILE).read_text())
+    with pytest.raises(RuntimeError, match="other options"):  # a folder made one way is not resumed the other
+        p.run(ingest[0], curated, LocalExecutor(1), progress=False)
+
+
 def test_rerun_skips_completed(curated, small_pipeline, ingest):
     before = {p: p.stat().st_mtime_ns for p in curated.rglob("*") if p.is_file() and "report" not in p.parts}
     small_pipeline.run(ingest[0], curated, LocalExecutor(1), progress=False)
@@ -200,10 +225,19 @@ def test_other_options_refuse_old_output(curated, ingest):
 
 def test_only_needs_previous_stage(tmp_path, ingest, small_pipeline):
     with pytest.raises(RuntimeError, match="complete first"):
-        small_pipeline.run(ingest[0], tmp_path / "o", LocalExecutor(1), only="collapse_pseudo_roots", progress=False)
-    small_pipeline.run(ingest[0], tmp_path / "o", LocalExecutor(1), only="validate_tree", progress=False)
-    assert (tmp_path / "o" / "01_validate_tree" / STAGE_FILE).exists()
-    assert not (tmp_path / "o" / "02_prune_zero_weight_leaves").exists()
+        small_pipeline.run(ingest[0], tmp_path / "o", LocalExecutor(1), only="dedupe", progress=False)
+    unfused = Pipeline(small_pipeline.stages, small_pipeline.rows_per_task, fuse=False)
+    with pytest.raises(RuntimeError, match="complete first"):
+        unfused.run(ingest[0], tmp_path / "u", LocalExecutor(1), only="collapse_pseudo_roots", progress=False)
+    unfused.run(ingest[0], tmp_path / "u", LocalExecutor(1), only="validate_tree", progress=False)
+    assert (tmp_path / "u" / "01_validate_tree" / STAGE_FILE).exists()
+    assert not (tmp_path / "u" / "02_prune_zero_weight_leaves").exists()
+    # a stage fused with its neighbours runs with them: --only names one of them
+    small_pipeline.run(ingest[0], tmp_path / "o", LocalExecutor(1), only="collapse_pseudo_roots", progress=False)
+    fused = [small_pipeline.names[i] for i in small_pipeline.segments()[0]]
+    dirs = small_pipeline.stage_dirs(tmp_path / "o")
+    assert all((dirs[k] / STAGE_FILE).exists() for k in fused) and "dedupe" not in fused
+    assert not dirs["dedupe"].exists()
 
 
 def test_executors_agree(tmp_path, ingest, small_pipeline, curated):
@@ -223,7 +257,8 @@ def test_partial_task_output_is_replaced(tmp_path, ingest, small_pipeline, curat
     """Files a killed task left (a finished shard, a temporary file) are removed before it reruns."""
     out = tmp_path / "o"
     small_pipeline.run(ingest[0], out, LocalExecutor(1), only="validate_tree", progress=False)
-    sd = out / "01_validate_tree"
+    sd = small_pipeline.stage_dirs(out)[small_pipeline.names[small_pipeline.segments()[0][-1]]]  # fused: its tasks'
+    assert sd.name != "01_validate_tree"
     ref = ShardReader(sd, "clips").read_column("clip_id").to_pylist()
     (sd / STAGE_FILE).unlink()
     (sd / "_done" / "task-00001.json").unlink()

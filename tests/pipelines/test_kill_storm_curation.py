@@ -11,12 +11,13 @@ from tests.kill_storm import data_files, finish, hidden_files, storm
 
 
 def _markers(run) -> int:
-    return sum(1 for p in run.glob("0*_*/_done/task-*.json")) if run.is_dir() else 0
+    return sum(1 for p in run.glob("[0-9][0-9]_*/_done/task-*.json")) if run.is_dir() else 0
 
 
 def test_curation_kill_storm(tmp_path):
     src = tmp_path / "ingest"
-    make_dataset(src, num_clips=48, num_joints=10, num_frames=32, seed=3, clips_per_shard=24)
+    # row groups of 4 clips: 12 tasks per segment (the per-clip stages run fused, one marker per task for all)
+    make_dataset(src, num_clips=48, num_joints=10, num_frames=32, seed=3, clips_per_shard=24, row_group_rows=4)
     cfg = yaml.safe_load(DEFAULT_CONFIG.read_text())
     cfg["rows_per_task"] = 4
     cfg["options"]["stats"] = {"plots": False}

@@ -61,17 +61,21 @@ def test_sigkill_mid_stage_then_resume(tmp_path):
     pipeline.run(src, ref, LocalExecutor(1), progress=False)
 
     out = tmp_path / "killed"
-    merge = out / "04_merge_static_frames"
-    _kill_when(_start(cfg_path, src, out, workers=1), merge, markers=3)
-    assert not (merge / STAGE_FILE).exists(), "killed after the stage finished: the test did not test a mid-stage kill"
-    assert (out / "03_collapse_pseudo_roots" / STAGE_FILE).exists()
-    before = {p.name: p.stat().st_mtime_ns for p in (out / "03_collapse_pseudo_roots" / "_done").iterdir()}
+    dirs = pipeline.stage_dirs(out)
+    fused = [pipeline.names[i] for i in pipeline.segments()[0]]  # the per-clip stages, run as one task each
+    assert "merge_static_frames" in fused and "dedupe" not in fused
+    seg = dirs[fused[-1]]  # their tasks' markers and clips are the segment's last stage's
+    _kill_when(_start(cfg_path, src, out, workers=1), seg, markers=3)
+    assert not (seg / STAGE_FILE).exists(), "killed after the stage finished: the test did not test a mid-stage kill"
+    assert not any((dirs[k] / STAGE_FILE).exists() for k in fused)  # a fused stage completes with its segment
+    before = {p.name: p.stat().st_mtime_ns for p in (seg / "_done").iterdir()}
+    assert len(before) >= 3
 
-    std = out / "05_standardise"
-    _kill_when(_start(cfg_path, src, out, workers=2), std, markers=2)  # this time with a process pool
-    assert not (std / STAGE_FILE).exists()
-    after = {p.name: p.stat().st_mtime_ns for p in (out / "03_collapse_pseudo_roots" / "_done").iterdir()}
-    assert before == after  # completed tasks were skipped, not redone
+    dedupe = dirs["dedupe"]
+    _kill_when(_start(cfg_path, src, out, workers=2), dedupe, markers=2)  # this time with a process pool
+    assert not (dedupe / STAGE_FILE).exists() and all((dirs[k] / STAGE_FILE).exists() for k in fused)
+    after = {p.name: p.stat().st_mtime_ns for p in (seg / "_done").iterdir()}
+    assert {k: after[k] for k in before} == before  # completed tasks were skipped, not redone
 
     proc = _start(cfg_path, src, out, workers=1)
     assert proc.wait(timeout=300) == 0, proc.stderr.read().decode()[-3000:]

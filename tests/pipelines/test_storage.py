@@ -51,13 +51,17 @@ def test_hf_datasets_reads_clips_config(curated):
     assert len(d) == n
 
 
-def test_stage_crash_costs_one_clip(tmp_path, ingest, monkeypatch):
-    """A clip that kills the worker process is retried, then isolated: one worker_crashed decision, rest kept."""
+@pytest.mark.parametrize("fuse", [True, False])
+def test_stage_crash_costs_one_clip(tmp_path, ingest, monkeypatch, fuse):
+    """A clip that kills the worker process is retried, then isolated: one worker_crashed decision, charged to
+    the stage it crashed in (also when that stage runs fused between two others), rest kept."""
     monkeypatch.setitem(REGISTRY, "crash_on", "tests.pipelines.crash_stage:CrashOn")
     victim = sorted(ingest[1])[5]
-    p = Pipeline.from_dict({"rows_per_task": 8, "stages": ["validate_tree", {"stage": "crash_on",
-                                                                             "clip_ids": [victim]}]})  # fmt: skip
-    ref = Pipeline.from_dict({"rows_per_task": 8, "stages": ["validate_tree", {"stage": "crash_on"}]})
+    p = Pipeline.from_dict({"rows_per_task": 8, "fuse": fuse, "stages": [
+        "validate_tree", {"stage": "crash_on", "clip_ids": [victim]}, "prune_zero_weight_leaves"]})  # fmt: skip
+    assert p.segments() == ([[0, 1, 2]] if fuse else [[0], [1], [2]])
+    ref = Pipeline.from_dict({"rows_per_task": 8, "fuse": fuse, "stages": ["validate_tree", {"stage": "crash_on"},
+                                                                           "prune_zero_weight_leaves"]})  # fmt: skip
     ref.run(ingest[0], tmp_path / "ref", LocalExecutor(1), progress=False)
     with LocalExecutor(2) as ex:
         p.run(ingest[0], tmp_path / "out", ex, progress=False)
@@ -73,9 +77,13 @@ def test_dry_run_writes_nothing(tmp_path, ingest, small_pipeline):
     assert [r["stage"] for r in rows] == small_pipeline.names
     assert rows[0]["tasks"] > 0 and rows[0]["rows_in"] == len(ingest[1]) and not rows[0]["complete"]
     assert not (tmp_path / "o").exists()
+    first = [small_pipeline.names[i] for i in small_pipeline.segments()[0]]  # fused: they run and finish together
+    assert rows[0]["fused"] == first and all(r["tasks"] == rows[0]["tasks"] for r in rows[: len(first)])
     small_pipeline.run(ingest[0], tmp_path / "o", LocalExecutor(1), only="validate_tree", progress=False)
     rows = small_pipeline.plan(ingest[0], tmp_path / "o")
-    assert rows[0]["complete"] and rows[1]["tasks"] > 0 and rows[1]["tasks_complete"] == 0
+    n = len(first)
+    assert all(r["complete"] for r in rows[:n]) and not rows[n]["complete"]
+    assert rows[n]["tasks"] > 0 and rows[n]["tasks_complete"] == 0
 
 
 def test_mobjaverse_curate_command(tmp_path, ingest):
