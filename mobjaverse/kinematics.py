@@ -73,17 +73,19 @@ def forward(parents, rest_rot, rest_pos, rotations, offsets=None):
     """
     rest_rot = np.asarray(rest_rot, dtype=np.float64)
     rest_pos = np.asarray(rest_pos, dtype=np.float64)
-    r = np.asarray(rotations, dtype=np.float64)
-    lead, j = r.shape[:-2], r.shape[-2]
+    r_in = np.asarray(rotations)
+    lead, j = r_in.shape[:-2], r_in.shape[-2]
     par = np.asarray(parents)
     m_f, p_f = _parent_rest(par, rest_rot, rest_pos)
     c = quat.mul(quat.conj(m_f), rest_rot).T[:, :, None]  # (4, J, 1): the rest frame of i seen from its parent's
     bone = quat.rotate(quat.conj(m_f), rest_pos - p_f).T[:, :, None]  # (3, J, 1)
     sorted_tree = j > 0 and bool(np.all(par < np.arange(j)))  # every parent before its child (roots are -1)
     if sorted_tree and kinematics_jit.kernel() is not None:  # the same operations, compiled: bit-identical
-        off = None if offsets is None else np.asarray(offsets, dtype=np.float64).reshape(-1, j, 3)
-        gq, gp = kinematics_jit.compose(par, c[:, :, 0], bone[:, :, 0], r.reshape(-1, j, 4), off)
+        # the clip's own float32 arrays go in as they are: the kernel widens each value exactly, as astype would
+        off = None if offsets is None else np.asarray(offsets).reshape(-1, j, 3)
+        gq, gp = kinematics_jit.compose(par, c[:, :, 0], bone[:, :, 0], r_in.reshape(-1, j, 4), off)
         return gq.transpose(2, 1, 0).reshape(lead + (j, 4)), gp.transpose(2, 1, 0).reshape(lead + (j, 3))
+    r = r_in.astype(np.float64, copy=False)
     rc = r.reshape(-1, j, 4).transpose(2, 1, 0)  # (4, J, N) view
     lam = np.array(_qmul(c, rc))  # (4, J, N)
     if offsets is None:

@@ -29,24 +29,27 @@ def _build(cache: bool = True):
 
     @numba.njit(cache=cache, nogil=True)
     def compose(parents, c, bone, rot, off, has_off, gq, gp):  # pragma: no cover (compiled)
-        """``gq (4, J, N)``, ``gp (3, J, N)`` from ``c (4, J)``, ``bone (3, J)``, ``rot (4, J, N)``, ``off (3, J, N)``.
+        """``gq (4, J, N)``, ``gp (3, J, N)`` from ``c (4, J)``, ``bone (3, J)``, ``rot (N, J, 4)``, ``off (N, J, 3)``
+        (the clip's own arrays, float32 or float64: a float32 operand is widened exactly, as numpy's ``astype``
+        would, before any arithmetic).
 
         Per joint and frame: ``λ = c r``, ``τ = c o c⁻¹ + bone`` (see :func:`kinematics._qmul`, ``_qrot``), then
         ``m* = m*_f λ`` and ``p* = p*_f + m*_f τ m*_f⁻¹`` with the parent's values already final (parents
         precede their children). ``gq`` and ``gp`` first hold ``λ`` and ``τ``.
         """
-        n_frames = rot.shape[2]
+        n_frames = rot.shape[0]
         for i in range(parents.shape[0]):
             aw, ax, ay, az = c[0, i], c[1, i], c[2, i], c[3, i]
             for n in range(n_frames):
-                bw, bx, by, bz = rot[0, i, n], rot[1, i, n], rot[2, i, n], rot[3, i, n]
+                bw, bx, by, bz = (np.float64(rot[n, i, 0]), np.float64(rot[n, i, 1]), np.float64(rot[n, i, 2]),
+                                  np.float64(rot[n, i, 3]))
                 gq[0, i, n] = aw * bw - ax * bx - ay * by - az * bz
                 gq[1, i, n] = aw * bx + ax * bw + ay * bz - az * by
                 gq[2, i, n] = aw * by - ax * bz + ay * bw + az * bx
                 gq[3, i, n] = aw * bz + ax * by - ay * bx + az * bw
             if has_off:
                 for n in range(n_frames):
-                    vx, vy, vz = off[0, i, n], off[1, i, n], off[2, i, n]
+                    vx, vy, vz = np.float64(off[n, i, 0]), np.float64(off[n, i, 1]), np.float64(off[n, i, 2])
                     tx, ty, tz = 2 * (ay * vz - az * vy), 2 * (az * vx - ax * vz), 2 * (ax * vy - ay * vx)
                     gp[0, i, n] = vx + aw * tx + (ay * tz - az * ty) + bone[0, i]
                     gp[1, i, n] = vy + aw * ty + (az * tx - ax * tz) + bone[1, i]
@@ -96,9 +99,15 @@ def kernel():
 
 def _warm(k):
     """Compile (or load from the cache) now, on a one-joint pose, so that a failure shows here and not mid-run."""
-    k(np.array([-1], np.int64), np.ones((4, 1)), np.zeros((3, 1)), np.ones((4, 1, 1)), np.zeros((3, 1, 1)), True,
-      np.empty((4, 1, 1)), np.empty((3, 1, 1)))  # fmt: skip
+    for dtype in (np.float32, np.float64):  # the clips' float32 arrays, and float64 ones from other callers
+        k(np.array([-1], np.int64), np.ones((4, 1)), np.zeros((3, 1)), np.ones((1, 1, 4), dtype),
+          np.zeros((1, 1, 3), dtype), True, np.empty((4, 1, 1)), np.empty((3, 1, 1)))  # fmt: skip
     return k
+
+
+def _as_input(a) -> np.ndarray:
+    a = np.asarray(a)
+    return np.ascontiguousarray(a if a.dtype in (np.float32, np.float64) else a.astype(np.float64))
 
 
 def compose(parents, c, bone, rot, off) -> tuple[np.ndarray, np.ndarray]:
@@ -107,11 +116,8 @@ def compose(parents, c, bone, rot, off) -> tuple[np.ndarray, np.ndarray]:
     n, j = rot.shape[0], rot.shape[1]
     gq = np.empty((4, j, n), np.float64)
     gp = np.empty((3, j, n), np.float64)
-    rc = np.ascontiguousarray(np.asarray(rot, dtype=np.float64).transpose(2, 1, 0))
-    if off is None:  # τ = bone
-        oc = np.zeros((3, 1, 1), np.float64)
-    else:
-        oc = np.ascontiguousarray(np.asarray(off, dtype=np.float64).transpose(2, 1, 0))
+    rc = _as_input(rot)  # read in place: no float64 copy, no transposed copy
+    oc = np.zeros((1, 1, 3), rc.dtype) if off is None else _as_input(off)  # None: τ = bone
     kernel()(np.ascontiguousarray(parents, dtype=np.int64), np.ascontiguousarray(c), np.ascontiguousarray(bone),
              rc, oc, off is not None, gq, gp)  # fmt: skip
     return gq, gp

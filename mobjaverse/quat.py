@@ -282,6 +282,15 @@ def angle_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return 2.0 * np.arccos(np.clip(dot, 0.0, 1.0))
 
 
+def max_angle_between(a: np.ndarray, b: np.ndarray) -> float:
+    """``angle_between(a, b).max()`` without an arccos per element: arccos decreases, so the largest angle is
+    that of the smallest ``|<a, b>|`` (0.0 for empty inputs)."""
+    dot = np.abs(np.sum(normalize(a) * normalize(b), axis=-1))
+    if dot.size == 0:
+        return 0.0
+    return float(2.0 * np.arccos(np.clip(dot.min(), 0.0, 1.0)))
+
+
 def from_xyzw(q: np.ndarray) -> np.ndarray:
     """Scalar-last ``(x, y, z, w)`` to our scalar-first order."""
     q = _check(q, 4)

@@ -1,6 +1,6 @@
 """``mobjaverse verify DATASET``: is every shard of a dataset folder what was committed?
 
-Every task's completion marker records, at commit time, each output file's path, size and SHA-256
+Every task's completion marker records, at commit time, each output file's path, size and checksum
 (:mod:`mobjaverse.tasks.markers`): those records are the dataset's manifest. Verification checks every
 Parquet file under the folder against it (present, same size, same digest) and reads every page of every
 shard with its CRC checked (``write_page_checksum`` at write time), so damage is found both where the manifest
@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .shards import ShardError, open_shard
-from .tasks.markers import file_digest
+from .tasks.markers import digest_file, output_digest
 
 #: marker files of the task framework, by where they live
 MARKER_GLOBS = ("**/_tasks/*.done", "**/_done/*.json", "**/_tasks/*.json")
@@ -42,7 +42,7 @@ class VerifyReport:
 
 
 def manifest(root: Path) -> dict[str, dict]:
-    """``relative path -> {size, sha256}`` from every completion marker under ``root``."""
+    """``relative path -> {size, digest}`` from every completion marker under ``root``."""
     out: dict[str, dict] = {}
     for pattern in MARKER_GLOBS:
         for m in sorted(root.glob(pattern)):
@@ -51,8 +51,9 @@ def manifest(root: Path) -> dict[str, dict]:
             except (OSError, ValueError):
                 continue
             for o in content.get("outputs", []) if isinstance(content, dict) else []:
-                if isinstance(o, dict) and {"path", "size", "sha256"} <= set(o):
-                    out[o["path"]] = {"size": o["size"], "sha256": o["sha256"], "marker": str(m.relative_to(root))}
+                digest = output_digest(o) if isinstance(o, dict) else None
+                if digest is not None and {"path", "size"} <= set(o):
+                    out[o["path"]] = {"size": o["size"], "digest": digest, "marker": str(m.relative_to(root))}
     return out
 
 
@@ -72,7 +73,8 @@ def verify_dataset(root: str | os.PathLike) -> VerifyReport:
     if not root.is_dir():
         raise FileNotFoundError(f"{root}: no such dataset folder")
     expected = manifest(root)
-    by_digest = {v["sha256"]: k for k, v in expected.items()}
+    by_digest = {v["digest"]: k for k, v in expected.items()}
+    algorithms = sorted({d.split(":", 1)[0] for d in by_digest})
     report = VerifyReport()
     seen_digests = set()
     for f in sorted(root.rglob("*.parquet")):
@@ -86,19 +88,24 @@ def verify_dataset(root: str | os.PathLike) -> VerifyReport:
             report.damaged.append((rel, str(e).removeprefix(f"{f}: ")))
             continue
         entry = expected.get(rel)
-        digest = file_digest(f) if entry is not None or by_digest else None
+        digests = set()
+        for a in algorithms if entry is not None or by_digest else ():
+            try:
+                digests.add(digest_file(f, a))
+            except ValueError:  # an algorithm this environment lacks: those entries cannot vouch here
+                pass
         if entry is not None:
             report.vouched += 1
-            seen_digests.add(digest)
-            if f.stat().st_size != entry["size"] or digest != entry["sha256"]:
+            seen_digests |= digests
+            if f.stat().st_size != entry["size"] or entry["digest"] not in digests:
                 report.damaged.append((rel, f"differs from what {entry['marker']} recorded at commit time"))
-        elif digest in by_digest:
+        elif digests & by_digest.keys():
             report.vouched += 1  # committed elsewhere, then moved here (a stage's output published to clips/)
-            seen_digests.add(digest)
+            seen_digests |= digests
         else:
             report.unvouched.append(rel)
     for rel, entry in expected.items():
-        if entry["sha256"] not in seen_digests and not (root / rel).exists():
+        if entry["digest"] not in seen_digests and not (root / rel).exists():
             # intermediate outputs a finished run removed on purpose are not "missing": their marker's
             # folder is gone with them
             if (root / rel).parent.exists() and rel.endswith(".parquet"):

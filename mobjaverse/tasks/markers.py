@@ -2,9 +2,17 @@
 
 A marker is a small JSON file written (atomically, durably) only after every output file of its task has
 been committed. It records what the task was (so a marker of another plan is not trusted) and, for each
-output file, its path relative to the run's root, size and SHA-256. On resume a marker is believed only
-when every file it lists exists with that size (and, with ``verify="checksum"``, that digest); otherwise
-the task is redone from a clean slate. Torn or foreign markers are treated the same way.
+output file, its path relative to the run's root, size and checksum (``"digest": "<algorithm>:<hex>"``). On
+resume a marker is believed only when every file it lists exists with that size (and, with
+``verify="checksum"``, that digest); otherwise the task is redone from a clean slate. Torn or foreign markers
+are treated the same way.
+
+The checksum is XXH3-128 (the ``xxhash`` package): about 15 times faster than SHA-256 on this kind of machine
+(5.9 GB/s against 0.4 GB/s measured under load), which matters because every task hashes everything it wrote
+(at J = 64, T = 256 SHA-256 cost about 1 ms a clip per stage). A marker guards against torn, truncated and
+damaged files, not against someone who can write the folder (who could rewrite the markers too), so a
+non-cryptographic hash does the job. Markers written with SHA-256 (older runs, or without ``xxhash``) are
+still verified with it. Source files keep their SHA-256 (:func:`file_digest`): that is their identity.
 """
 
 from __future__ import annotations
@@ -33,9 +41,58 @@ def file_digest(path: Path, chunk: int = 1 << 20) -> str:
     return h.hexdigest()
 
 
+def _xxh3():
+    try:
+        import xxhash
+    except ImportError:
+        return None
+    return xxhash.xxh3_128
+
+
+#: the algorithm new markers use
+MARKER_ALGORITHM = "xxh3_128" if _xxh3() is not None else "sha256"
+
+
+def digest_file(path: Path, algorithm: str = MARKER_ALGORITHM, chunk: int = 4 << 20) -> str:
+    """``"<algorithm>:<hex>"`` of a file's bytes (``xxh3_128`` or ``sha256``)."""
+    if algorithm == "sha256":
+        return f"sha256:{file_digest(path)}"
+    make = _xxh3() if algorithm == "xxh3_128" else None
+    if make is None:
+        raise ValueError(f"checksum algorithm {algorithm!r} is not available (xxh3_128 needs: pip install xxhash)")
+    h = make()
+    with open(path, "rb") as f:
+        while True:
+            b = f.read(chunk)
+            if not b:
+                break
+            h.update(b)
+    return f"{algorithm}:{h.hexdigest()}"
+
+
+def output_digest(entry: dict[str, Any]) -> str | None:
+    """The ``"<algorithm>:<hex>"`` a marker's output entry records (older markers: a bare ``sha256``)."""
+    d = entry.get("digest")
+    if isinstance(d, str) and ":" in d:
+        return d
+    if isinstance(entry.get("sha256"), str):
+        return f"sha256:{entry['sha256']}"
+    return None
+
+
+def digest_matches(path: Path, recorded: str) -> bool:
+    """Whether ``path``'s bytes have the recorded digest (False when its algorithm is not available here)."""
+    algorithm = recorded.split(":", 1)[0]
+    try:
+        return digest_file(path, algorithm) == recorded
+    except ValueError:
+        log.warning("%s: its marker's checksum is %s, which this environment cannot compute", path, algorithm)
+        return False
+
+
 def describe_outputs(root: Path, files: list[Path]) -> list[dict[str, Any]]:
-    """``[{path, size, sha256}]`` of committed output files, paths relative to ``root``."""
-    return [{"path": f.relative_to(root).as_posix(), "size": f.stat().st_size, "sha256": file_digest(f)}
+    """``[{path, size, digest}]`` of committed output files, paths relative to ``root``."""
+    return [{"path": f.relative_to(root).as_posix(), "size": f.stat().st_size, "digest": digest_file(f)}
             for f in files]  # fmt: skip
 
 
@@ -65,7 +122,9 @@ def check_marker(path: Path, task: dict[str, Any], root: Path, verify: str = "si
     for out in content.get("outputs", []):
         f = root / out["path"]
         try:
-            ok = f.stat().st_size == out["size"] and (verify == "size" or file_digest(f) == out["sha256"])
+            recorded = output_digest(out)
+            ok = f.stat().st_size == out["size"] and recorded is not None and (verify == "size"
+                                                                                or digest_matches(f, recorded))
         except (OSError, KeyError, TypeError):
             ok = False
         if not ok:

@@ -87,7 +87,7 @@ class MergeStaticFrames(Transform):
         pos = p_star / clip.skeleton.extent()
         t = clip.motion.num_frames
         excursion = float(np.linalg.norm(pos - pos[:1], axis=-1).max()) if t > 1 else 0.0
-        turn = float(quat.angle_between(m_star, m_star[:1]).max()) if t > 1 else 0.0
+        turn = quat.max_angle_between(m_star, m_star[:1]) if t > 1 else 0.0
         keep = moving_frames(m_star, pos, self.pos_tol, self.rot_tol)
         metrics = {"frames_in": t, "frames_out": len(keep), "excursion": excursion, "turn": turn}
         if len(keep) < self.min_frames or (excursion < self.min_range and turn < self.min_rotation):

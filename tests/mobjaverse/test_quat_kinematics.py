@@ -159,3 +159,13 @@ def test_fk_moves_children_with_their_parent():
     o[1] = [0.5, 0, 0]
     _, gp = kinematics.forward(par, m, p, quat.identity((3,), np.float64), o)
     np.testing.assert_allclose(gp, [[0, 0, 0], [1.5, 0, 0], [2.5, 0, 0]], atol=1e-12)
+
+
+def test_max_angle_between_is_the_largest_angle():
+    rng = np.random.default_rng(5)
+    a = quat.normalize(rng.normal(size=(50, 7, 4)))
+    b = quat.normalize(rng.normal(size=(1, 7, 4)))
+    full = quat.angle_between(a, b)
+    assert abs(quat.max_angle_between(a, b) - full.max()) <= 1e-12
+    assert quat.max_angle_between(a[:1], a[:1]) < 1e-6  # the same rotations: no turn
+    assert quat.max_angle_between(a[:0], b) == 0.0

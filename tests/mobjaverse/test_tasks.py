@@ -46,6 +46,32 @@ def test_marker_vouches_only_for_intact_outputs(tmp_path):
     assert check_marker(m, task, tmp_path) is None
 
 
+def test_marker_checksums_xxh3_and_older_sha256_markers(tmp_path):
+    """New markers record XXH3-128 (the value xxhash computes for those bytes); a marker an older run wrote with
+    a bare SHA-256 is still verified with SHA-256, and ``mobjaverse verify`` reads both."""
+    import hashlib
+
+    import xxhash
+
+    from mobjaverse.verify import verify_dataset
+
+    f = tmp_path / "clips" / "task-00000-00000.parquet"
+    f.parent.mkdir()
+    f.write_bytes(bytes(range(256)) * 40)
+    m = tmp_path / "_done" / "task-00000.json"
+    content = write_marker(m, {"index": 0}, tmp_path, [f])
+    assert content["outputs"][0]["digest"] == "xxh3_128:" + xxhash.xxh3_128(f.read_bytes()).hexdigest()
+    old = {"task_id": {"index": 0}, "files": [f.name],
+           "outputs": [{"path": "clips/" + f.name, "size": f.stat().st_size,
+                        "sha256": hashlib.sha256(f.read_bytes()).hexdigest()}]}  # fmt: skip
+    m.write_text(json.dumps(old))
+    assert check_marker(m, {"index": 0}, tmp_path, verify="checksum") is not None
+    f.write_bytes(bytes(range(256)) * 39 + bytes(256))
+    assert check_marker(m, {"index": 0}, tmp_path, verify="checksum") is None
+    report = verify_dataset(tmp_path)  # not a Parquet file: damaged on reading, whatever the manifest says
+    assert report.checked == 1 and not report.ok
+
+
 def test_temporary_names_are_unique_per_attempt(tmp_path):
     final = tmp_path / "a.parquet"
     names = {tmp_name(final) for _ in range(100)}

@@ -144,7 +144,8 @@ def test_finished_run_layout(curated, small_pipeline, ingest):
             for f in info["files"]:
                 assert f.startswith(m[:-5] + "-") or any(f.startswith(f"{s}-{m[:-5]}-") for s in seg)
             assert [o["path"].rsplit("/", 1)[1] for o in info["outputs"]] == info["files"]
-            assert all(len(o["sha256"]) == 64 and o["size"] > 0 for o in info["outputs"])
+            assert all(o["digest"].startswith("xxh3_128:") and len(o["digest"]) == 9 + 32 and o["size"] > 0
+                       for o in info["outputs"])  # fmt: skip
             listed += [o["path"] for o in info["outputs"] if o["path"].startswith("decisions/")]
         on_disk = sorted(f"decisions/{p.name}" for s in seg for p in (curated / "decisions").glob(f"{s}-*.parquet"))
         assert on_disk == sorted(listed)  # nothing else, no temporary files
