@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from mobjaverse.arrow_rows import table_rows
+from mobjaverse.arrow_rows import ArrowRow, table_rows
 from mobjaverse.shards import named, open_shard, shard_files
 from mobjaverse.tasks import Output, TaskSink, TaskStage, WorkerCrashed, call_isolated
 from mobjaverse.tasks.atomic import read_json, write_json_atomic  # noqa: F401 (re-exported)
@@ -219,6 +219,14 @@ def as_stored(row):
     return row
 
 
+def as_row(row):
+    """A row for the next stage: an :class:`~mobjaverse.arrow_rows.ArrowRow` passed on unchanged becomes the row
+    dict it stands for (:func:`as_stored` otherwise)."""
+    if isinstance(row, ArrowRow):
+        return table_rows(row.table.slice(row.index, 1))[0]
+    return as_stored(row)
+
+
 @dataclass
 class SegmentStage(TaskStage):
     """Consecutive curation stages fused into one task (picklable). Task ``k`` reads the first member's input,
@@ -258,9 +266,18 @@ class SegmentStage(TaskStage):
         else:
             stages = [m.build() for m in self.members]
             for batch in read_task_rows(task):
+                table = batch[0].source.table if batch else None
+
+                def handoff(row, _batch=batch, _table=table):
+                    # a row a stage passed on unchanged is its input's Arrow row: the next stage reads the row
+                    # dict it came from (the same values, and it can still be passed through to the writer)
+                    if isinstance(row, ArrowRow):
+                        return _batch[row.index] if row.table is _table else as_row(row)
+                    return as_stored(row)
+
                 rows = batch
                 for st in stages:
-                    rows = st.process_batch(map(as_stored, rows))
+                    rows = st.process_batch(map(handoff, rows))
                 sink.write_many("clips", rows)  # pulls every row through the chain
                 for m, st in zip(self.members, stages, strict=True):
                     sink.write_many(f"decisions:{m.key}", st.take_decisions())
@@ -278,7 +295,7 @@ class SegmentStage(TaskStage):
             for row in batch:
                 for m in self.members:
                     try:
-                        row, decisions, delta = call_isolated(_process_one, m, as_stored(row))
+                        row, decisions, delta = call_isolated(_process_one, m, as_row(row))
                     except WorkerCrashed as e:
                         counts[m.key].update({"in": 1, "dropped:worker_crashed": 1})
                         d = Decision(str(row.get("clip_id")), False, False, "worker_crashed", str(e))

@@ -8,10 +8,12 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pyarrow as pa
 import pyarrow.dataset as ds
+import pyarrow.parquet as pq
 import pytest
 
-from mobjaverse.shards import ShardReader
+from mobjaverse.shards import ShardReader, shard_files
 from mobjaverse_pipelines import LocalExecutor, Pipeline
 from mobjaverse_pipelines.stages import REGISTRY
 from tests import s3_server
@@ -70,6 +72,28 @@ def test_stage_crash_costs_one_clip(tmp_path, ingest, monkeypatch, fuse):
     assert victim in want and got == want - {victim}
     dec = [r for r in ShardReader(tmp_path / "out", "decisions") if r["stage"] == "crash_on"]
     assert [(r["item_id"], r["reason"], r["kept"]) for r in dec] == [(victim, "worker_crashed", False)]
+
+
+@pytest.mark.parametrize("isolate", [False, True])
+def test_fused_stage_after_a_pass_through_stage(tmp_path, ingest, monkeypatch, isolate):
+    """check_scale passes its rows through unchanged (the input's own Arrow rows); fused, the next stage still
+    gets row dicts, also when every clip runs in a process of its own; the tables equal those of fuse: false."""
+    monkeypatch.setitem(REGISTRY, "crash_on", "tests.pipelines.crash_stage:CrashOn")
+    if isolate:
+        from mobjaverse_pipelines import tasks as curation_tasks
+
+        real = curation_tasks.SegmentStage.execute
+        monkeypatch.setattr(curation_tasks.SegmentStage, "execute", lambda self, t, sink, _: real(self, t, sink, True))
+    stages = ["check_scale", {"stage": "crash_on"}, "prune_zero_weight_leaves"]
+    runs = {}
+    for fuse in (True, False):
+        p = Pipeline.from_dict({"rows_per_task": 8, "fuse": fuse, "stages": stages})
+        assert len(p.segments()) == (1 if fuse else 3)
+        p.run(ingest[0], tmp_path / str(fuse), LocalExecutor(1), progress=False)
+        runs[fuse] = {t: pa.concat_tables([pq.read_table(f) for f in shard_files(tmp_path / str(fuse), t)])
+                      for t in ("clips", "decisions")}  # fmt: skip
+    assert runs[True]["clips"].num_rows > 0 and runs[True]["decisions"].num_rows > 0
+    assert all(runs[True][t].equals(runs[False][t]) for t in runs[True])
 
 
 def test_dry_run_writes_nothing(tmp_path, ingest, small_pipeline):
