@@ -194,7 +194,7 @@ for sc in p.stages:
         rows_rate[sc.key] = round(len(rows) / max(best, 1e-9), 1)
     prev = dirs[sc.key]
 pool = out / "run_pool"
-walls = {}
+walls, cpus = {}, {}
 without = [k for k in sys.argv[7].split(",") if k] if len(sys.argv) > 7 else []
 runs = [("default", []), ("without " + ",".join(without), without)][: 2 if without else 1]
 if len(sys.argv) > 9 and sys.argv[9] == "1" and without:  # --pool-only: the pipeline of the issue's figure
@@ -204,15 +204,23 @@ for label, keys in runs:
     pp.rows_per_task = rows_per_task
     pp.stages = [s for s in pp.stages if s.key not in keys]
     shutil.rmtree(pool, ignore_errors=True)
-    t0 = time.perf_counter()
+    import resource
+
+    def cpu_all():  # this process and its reaped children (the pool's workers once it is closed)
+        me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+        return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
+
+    c0, t0 = cpu_all(), time.perf_counter()
     with LocalExecutor(workers) as ex:
         pp.run(src, pool, ex, progress=False)
     walls[label] = round(time.perf_counter() - t0, 2)
+    cpus[label] = round(cpu_all() - c0, 2)
     shutil.rmtree(pool, ignore_errors=True)
 wall = next(iter(walls.values()))
 print(json.dumps({"stages": stages, "process_row": rows_rate, "task_path": task_rate, "fused": fused,
                   "pool_wall_s": round(wall, 2),
-                  "pool_walls": walls, "outputs_sha256": digest.hexdigest(), "fk_warm_cpu_s": round(warm, 3)}))
+                  "pool_walls": walls, "pool_cpu_s": cpus, "outputs_sha256": digest.hexdigest(),
+                  "fk_warm_cpu_s": round(warm, 3)}))
 """
 
 MEMORY_CHILD = """
@@ -310,7 +318,9 @@ def _best(runs: list[dict]) -> dict:
     """Per measure, the best of several runs of :func:`bench_tree` (highest rate, shortest wall time)."""
     out = {"stages": [], "process_row": {}, "task_path": {}, "pool_wall_s": min(r["pool_wall_s"] for r in runs),
            "outputs_sha256": sorted({r["outputs_sha256"] for r in runs}), "fk_warm_cpu_s": runs[0]["fk_warm_cpu_s"],
-           "pool_walls": {k: min(r["pool_walls"][k] for r in runs) for k in runs[0]["pool_walls"]}}
+           "pool_walls": {k: min(r["pool_walls"][k] for r in runs) for k in runs[0]["pool_walls"]},
+           "pool_cpu_s": {k: min(r.get("pool_cpu_s", {}).get(k, float("inf")) for r in runs)
+                          for k in runs[0].get("pool_cpu_s", {})}}  # fmt: skip
     for k in range(len(runs[0]["stages"])):
         out["stages"].append(max((r["stages"][k] for r in runs), key=lambda x: x.get("clips_per_cpu_s", 0)))
     for part in ("process_row", "task_path"):
@@ -344,6 +354,11 @@ def _print_comparison(now: dict, base: dict, clips: int, workers: int) -> None:
         bw = base["pool_walls"][label]
         print(f"\nWhole pipeline ({label}), local pool of {workers} workers, {clips} clips (wall clock): baseline "
               f"{bw} s ({clips / bw:.1f} clips/s), now {nw} s ({clips / nw:.1f} clips/s), {bw / nw:.1f}x")  # fmt: skip
+        bc, nc = base.get("pool_cpu_s", {}).get(label), now.get("pool_cpu_s", {}).get(label)
+        if bc and nc:  # CPU seconds of the driver and its workers: what the run costs whatever else shares the cores
+            print(f"  CPU seconds, driver and workers together: baseline {bc} ({clips / bc:.1f} clips per CPU s), "
+                  f"now {nc} ({clips / nc:.1f} clips per CPU s), {bc / nc:.1f}x; on {workers} idle cores: "
+                  f"baseline {workers * clips / bc:.0f}, now {workers * clips / nc:.0f} clips/s at most")  # fmt: skip
     fb, fn = base.get("task_path", {}).get("keep_all"), now.get("task_path", {}).get("keep_all")
     if fb and fn:
         print(f"\nStorage floor (the task path of a stage that keeps every clip and computes nothing): baseline {fb}, "

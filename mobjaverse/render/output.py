@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import re
 from pathlib import Path
 from typing import Any
 
@@ -28,6 +29,33 @@ def clip_folder(clip_id: str) -> str:
     """A file-system safe folder name for a clip id (``asset/0001`` -> ``asset__0001``)."""
     safe = "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in clip_id.replace("/", "__"))
     return safe.lstrip(".") or "clip"
+
+
+_TMP = re.compile(r"^\..+\.tmp(\d+)(\.[^.]*)?$")
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's process
+        return True
+    return True
+
+
+def remove_dead_tmp(folder: Path) -> int:
+    """Remove the temporary files in ``folder`` that a killed writer left (its process is gone); a writer still
+    running (another process rendering the same clip) keeps its own. Returns how many were removed."""
+    n = 0
+    if not folder.is_dir():
+        return 0
+    for p in folder.iterdir():
+        m = _TMP.match(p.name)
+        if m and p.is_file() and int(m.group(1)) != os.getpid() and not _pid_alive(int(m.group(1))):
+            p.unlink(missing_ok=True)
+            n += 1
+    return n
 
 
 def _atomic(path: Path, write) -> Path:
@@ -107,6 +135,8 @@ def write_outputs(result: RenderResult, out: str | os.PathLike, frames: bool = T
     """Write the files of ``result`` under ``out/<clip folder>``; returns ``{"dir", "sheet", "preview", ...}``."""
     folder = Path(out) / clip_folder(result.clip_id)
     folder.mkdir(parents=True, exist_ok=True)
+    for d in (folder, folder / "frames"):  # what a writer killed mid-file left (a pipeline killed and resumed)
+        remove_dead_tmp(d)
     written: dict[str, Any] = {"dir": str(folder)}
     k, m = result.rgb.shape[:2]
     if frames:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 
 import numpy as np
 import pytest
@@ -185,6 +186,18 @@ def test_outputs_sheet_preview_and_metadata(tmp_path, backend):
     assert len(list((tmp_path / "synthetic000500000006__0000" / "frames").glob("depth_*.npy"))) == 6
     gif = write_outputs(res, tmp_path / "g", frames=False, video="gif")
     assert gif["preview"].endswith(".gif")
+    # a writer killed mid-file left its temporary file; one still running (another process) keeps its own
+    import subprocess
+    import sys
+
+    gone = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    folder = tmp_path / "g" / "synthetic000500000006__0000"
+    dead = folder / f".preview.gif.tmp{int(gone.stdout)}.gif"
+    live = folder / f".preview.gif.tmp{os.getppid()}.gif"
+    for f in (dead, live):
+        f.write_bytes(b"GIF89a cut short")
+    write_outputs(res, tmp_path / "g", frames=False, video="gif")
+    assert not dead.exists() and live.exists()
 
 
 def test_render_cli_on_a_dataset_and_resume(tmp_path):
