@@ -51,10 +51,14 @@ def named(path: str | os.PathLike):
         raise ShardError(f"{path}: damaged or unreadable shard: {e}") from e
 
 
-def open_shard(path: str | os.PathLike) -> pq.ParquetFile:
-    """A shard opened for reading with its page checksums verified (a damaged page raises, never decodes)."""
+def open_shard(path: str | os.PathLike, memory_map: bool = True) -> pq.ParquetFile:
+    """A shard opened for reading with its page checksums verified (a damaged page raises, never decodes).
+
+    ``memory_map=False`` reads with ``pread`` instead: the pages a long-lived reader touches stay in the page
+    cache, not in its own resident memory (a driver that reads clips all over a large table).
+    """
     with named(path):
-        return pq.ParquetFile(path, memory_map=True, page_checksum_verification=True)
+        return pq.ParquetFile(path, memory_map=memory_map, page_checksum_verification=True)
 
 
 class ShardWriter:
@@ -337,10 +341,14 @@ class ShardReader:
         columns: columns to return (default all); fewer columns read faster.
         cache_groups: how many decoded Parquet row groups to keep.
         cache_dir: the memory-mapped IPC cache folder, ``"auto"``, or None for plain Parquet.
+        memory_map: memory-map the Parquet shards (the default). A reader kept open while it reads rows from
+            all over a large table holds every page it touched as its own resident memory while mapped; False
+            reads them with ``pread`` (``cache_dir=None`` only), so its memory is the decoded groups alone.
     """
 
     def __init__(self, root: str | os.PathLike, table: str = "clips", columns: list[str] | None = None,
-                 cache_groups: int = 8, cache_dir: str | os.PathLike | None = None):  # fmt: skip
+                 cache_groups: int = 8, cache_dir: str | os.PathLike | None = None,
+                 memory_map: bool = True):  # fmt: skip
         if table not in SCHEMAS:
             raise ValueError(f"unknown table {table!r}; expected one of {sorted(SCHEMAS)}")
         root = storage.normalise(root)
@@ -357,6 +365,7 @@ class ShardReader:
             if unknown:
                 raise ValueError(f"unknown columns {unknown} for table {table!r}")
         self.cache_groups = cache_groups
+        self.memory_map = memory_map
         if cache_dir == "auto":
             cache_dir = default_cache_dir(root)
         self.cache_dir = None if cache_dir is None else Path(cache_dir)
@@ -404,7 +413,7 @@ class ShardReader:
     def _parquet(self, fi: int) -> pq.ParquetFile:
         pf = self._pf.get(fi)
         if pf is None:
-            pf = self._pf[fi] = open_shard(self.files[fi])
+            pf = self._pf[fi] = open_shard(self.files[fi], self.memory_map)
         return pf
 
     def _ipc_file(self, fi: int) -> pa.ipc.RecordBatchFileReader:

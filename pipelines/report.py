@@ -3,7 +3,8 @@
 :func:`collect` reads a curated folder (the stages' ``_stage.json`` summaries, the curated clip table's
 light columns, the ingest's failures) into one JSON-able dict; :func:`write_report` writes
 ``report/report.json``, ``report/report.md`` and PNG plots (matplotlib with the Agg backend), among them
-the paper's label distribution figure (``categories.png``). Nothing here loads motion arrays.
+the paper's label distribution figure (``categories.png``). Nothing here loads motion arrays, and nothing holds
+a whole table: the light columns are read a batch at a time into counts (distinct values as Arrow arrays).
 """
 
 from __future__ import annotations
@@ -11,10 +12,13 @@ from __future__ import annotations
 import logging
 import os
 from collections import Counter, defaultdict
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from mobjaverse.shards import shard_files
@@ -29,11 +33,42 @@ LIGHT_COLUMNS = ["clip_id", "asset_id", "num_joints", "num_frames", "fps", "topo
 JOINT_BINS = [2, 4, 8, 16, 24, 32, 48, 64, 96, 128, 100000]
 
 
-def _table_rows(folder: Path, table: str, columns: list[str]) -> list[dict[str, Any]]:
-    rows: list[dict[str, Any]] = []
+#: rows per batch the report reads at a time (it never holds a whole table)
+BATCH_ROWS = 8192
+
+
+def _table_batches(folder: Path, table: str, columns: list[str]) -> Iterator[list[dict[str, Any]]]:
+    """The rows of a table's ``columns``, a batch at a time in table order (not memory-mapped: a long scan's pages
+    would otherwise stay in this process's resident memory)."""
     for f in shard_files(folder, table) if (folder / table).is_dir() else []:
-        rows.extend(pq.read_table(f, columns=columns).to_pylist())
-    return rows
+        pf = pq.ParquetFile(f, memory_map=False)
+        for batch in pf.iter_batches(batch_size=BATCH_ROWS, columns=columns, use_threads=False):
+            yield batch.to_pylist()
+
+
+class _Distinct:
+    """How many distinct values a stream of Arrow arrays holds, kept as Arrow arrays (tens of bytes a value)."""
+
+    def __init__(self):
+        self.parts: list[pa.Array] = []
+        self.size = 0
+        self.compact = 0
+
+    def add(self, values: list) -> None:
+        arr = pc.unique(pa.array(values, pa.string()))
+        self.parts.append(arr)
+        self.size += len(arr)
+        if self.size > 2 * self.compact + 65536:
+            self._merge()
+
+    def _merge(self) -> None:
+        if len(self.parts) > 1:
+            self.parts = [pc.unique(pa.concat_arrays(self.parts))]
+        self.size = self.compact = sum(len(p) for p in self.parts)
+
+    def __len__(self) -> int:
+        self._merge()
+        return self.size
 
 
 def _stage_dirs(run_dir: Path) -> list[Path]:
@@ -54,7 +89,6 @@ def collect(run_dir: str | os.PathLike, clips_dir: str | os.PathLike | None = No
     """Everything the report shows, as a JSON-able dict."""
     run_dir = Path(run_dir)
     clips_dir = Path(clips_dir) if clips_dir is not None else final_clips_dir(run_dir)
-    rows = _table_rows(clips_dir, "clips", LIGHT_COLUMNS)
     stages = []
     for d in _stage_dirs(run_dir):
         if not (d / STAGE_FILE).exists():
@@ -70,44 +104,77 @@ def collect(run_dir: str | os.PathLike, clips_dir: str | os.PathLike | None = No
             "task_seconds": s["task_seconds"], "wall_seconds": s["wall_seconds"],
             "clips_per_second": round(s["rows_in"] / s["task_seconds"], 1) if s["task_seconds"] > 0 else None,
         })  # fmt: skip
-    failures = Counter(r["reason"] for r in _table_rows(run_dir, "failures", ["reason"]))
-    joints = np.array([r["num_joints"] for r in rows], dtype=np.int64)
-    frames = np.array([r["num_frames"] for r in rows], dtype=np.int64)
-    hist, _ = np.histogram(joints, bins=JOINT_BINS) if len(joints) else (np.zeros(len(JOINT_BINS) - 1, int), None)
+    failures = Counter(r["reason"] for rows in _table_batches(run_dir, "failures", ["reason"]) for r in rows)
+    # one pass over the light columns, in table order, keeping counts only: memory is flat in the clips
+    n, seconds, joint_sum = 0, 0, 0
+    frames_of: Counter[int] = Counter()
+    joints_of: Counter[int] = Counter()
+    hist = np.zeros(len(JOINT_BINS) - 1, dtype=np.int64)
+    topologies, assets = _Distinct(), _Distinct()
     cats: dict[str, dict[str, int]] = {c: {"metadata": 0, "inferred": 0} for c in CATEGORIES}
-    for r in rows:
-        c = r["category"] or "unlabelled"
-        cats.setdefault(c, {"metadata": 0, "inferred": 0})["inferred" if r["category_inferred"] else "metadata"] += 1
-    splits: dict[str, dict[str, Any]] = defaultdict(lambda: {"clips": 0, "frames": 0, "topologies": set()})
+    splits: dict[str, dict[str, Any]] = defaultdict(lambda: {"clips": 0, "frames": 0, "topologies": _Distinct()})
     by_cat: dict[str, Counter] = defaultdict(Counter)
-    for r in rows:
-        s = r["split"] or "unsplit"
-        splits[s]["clips"] += 1
-        splits[s]["frames"] += r["num_frames"]
-        splits[s]["topologies"].add(r["topology_hash"])
-        by_cat[s][r["category"] or "unlabelled"] += 1
+    formats: Counter = Counter()
+    for rows in _table_batches(clips_dir, "clips", LIGHT_COLUMNS):
+        n += len(rows)
+        joints = np.array([r["num_joints"] for r in rows], dtype=np.int64)
+        hist += np.histogram(joints, bins=JOINT_BINS)[0]
+        joint_sum += int(joints.sum())
+        joints_of.update(joints.tolist())
+        topologies.add([r["topology_hash"] for r in rows])
+        assets.add([r["asset_id"] for r in rows])
+        batch_topos: dict[str, list] = defaultdict(list)
+        for r in rows:
+            frames_of[r["num_frames"]] += 1
+            seconds += r["num_frames"] / r["fps"]
+            c = r["category"] or "unlabelled"
+            kind = "inferred" if r["category_inferred"] else "metadata"
+            cats.setdefault(c, {"metadata": 0, "inferred": 0})[kind] += 1
+            sp = r["split"] or "unsplit"
+            splits[sp]["clips"] += 1
+            splits[sp]["frames"] += r["num_frames"]
+            batch_topos[sp].append(r["topology_hash"])
+            by_cat[sp][r["category"] or "unlabelled"] += 1
+            formats[r["source_format"]] += 1
+        for sp, topos in batch_topos.items():
+            splits[sp]["topologies"].add(topos)
+    pa.default_memory_pool().release_unused()
     return {
-        "clips": len(rows),
-        "frames": int(frames.sum()),
-        "seconds_of_motion": round(float(sum(r["num_frames"] / r["fps"] for r in rows)), 2),
-        "unique_topologies": len({r["topology_hash"] for r in rows}),
-        "assets": len({r["asset_id"] for r in rows}),
-        "joints": {"min": int(joints.min()) if len(joints) else 0, "max": int(joints.max()) if len(joints) else 0,
-                   "mean": round(float(joints.mean()), 2) if len(joints) else 0.0,
+        "clips": n,
+        "frames": sum(t * k for t, k in frames_of.items()),
+        "seconds_of_motion": round(float(seconds), 2),
+        "unique_topologies": len(topologies),
+        "assets": len(assets),
+        "joints": {"min": min(joints_of, default=0), "max": max(joints_of, default=0),
+                   "mean": round(joint_sum / n, 2) if n else 0.0,
                    "histogram": {f"{a}-{b - 1}" if b < 100000 else f">={a}": int(h)
                                  for a, b, h in zip(JOINT_BINS[:-1], JOINT_BINS[1:], hist, strict=True)}},
-        "frames_per_clip": {"min": int(frames.min()) if len(frames) else 0,
-                            "max": int(frames.max()) if len(frames) else 0,
-                            "median": float(np.median(frames)) if len(frames) else 0.0},
+        "frames_per_clip": {"min": min(frames_of, default=0), "max": max(frames_of, default=0),
+                            "median": _median(frames_of, n)},
         "categories": cats,
         "splits": {k: {"clips": v["clips"], "frames": v["frames"], "topologies": len(v["topologies"])}
                    for k, v in sorted(splits.items())},
         "split_by_category": {k: dict(sorted(v.items())) for k, v in sorted(by_cat.items())},
-        "formats": dict(sorted(Counter(r["source_format"] for r in rows).items())),
+        "formats": dict(sorted(formats.items())),
         "stages": stages,
         "ingest_failures": dict(sorted(failures.items())),
         **render_summary(run_dir, clips_dir),
     }  # fmt: skip
+
+
+def _median(counts: Counter, n: int) -> float:
+    """The median of ``n`` values given as ``value -> how many`` (numpy's: the mean of the middle two)."""
+    if not n:
+        return 0.0
+    middle, seen, below = [], 0, None
+    for v in sorted(counts):
+        seen += counts[v]
+        if below is None and seen > (n - 1) // 2:
+            below = v
+        if seen > n // 2:
+            middle = [below, v]
+            break
+    return float(middle[0]) if n % 2 else float(np.mean(np.array(middle, dtype=np.int64)))
 
 
 def _plots(data: dict[str, Any], out: Path) -> list[str]:
@@ -237,7 +304,7 @@ def render_summary(run_dir: Path, clips_dir: Path) -> dict[str, Any]:
     curated: Counter = Counter()
     review = 0
     previews: dict[str, list[str]] = defaultdict(list)
-    for r in _table_rows(clips_dir, "clips", ["category", "meta_json"]):
+    for r in (r for rows in _table_batches(clips_dir, "clips", ["category", "meta_json"]) for r in rows):
         meta = json.loads(r["meta_json"]) if r.get("meta_json") else {}
         if "vlm" in meta:
             curated[meta["vlm"].get("label", "?")] += 1

@@ -3,10 +3,12 @@
 Candidates share ``rig_hash`` (topology plus quantised rest geometry) and frame count; among them, two
 clips are duplicates when every joint's world position, taken relative to the first-frame root and
 divided by the rest skeleton's extent, differs by at most ``tolerance`` in every frame. The first clip in
-dataset order is kept. The plan reads the light columns of the whole input once and loads only the clips
-of candidate groups, one at a time; within a group a clip is compared only with kept clips whose signature
-means are near its own, and only a bounded number of signatures is held, so memory does not grow with a group
-(a group of thousands of clips of one rig is common in generated or mocap data).
+dataset order is kept. The plan reads the light columns of the whole input once, as Arrow and numpy arrays
+(a code per rig hash, the frame counts: some bytes per clip, no Python object per clip), and loads only the
+clips of candidate groups, one at a time, through a reader that does not memory-map the shards; within a
+group a clip is compared only with kept clips whose signature means are near its own, and only a bounded
+number of signatures is held, so memory does not grow with a group (a group of thousands of clips of one rig
+is common in generated or mocap data).
 
 Reason code: ``duplicate`` (drop; the message names the clip kept).
 """
@@ -18,13 +20,50 @@ from collections import OrderedDict, defaultdict
 from dataclasses import dataclass
 
 import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
 
 from mobjaverse.data import Clip
+from mobjaverse.shards import ShardReader
 
 from ..base import DatasetStage, DatasetView, Drop
 
 #: signatures a group's comparison keeps at once (the rest are computed again when a candidate needs them)
 SIGNATURE_CACHE = 256
+
+
+def candidate_groups(rigs: pa.ChunkedArray | pa.Array, frames: pa.ChunkedArray | pa.Array) -> list[np.ndarray]:
+    """The positions of the clips sharing a rig hash and a frame count, for every such set of two or more.
+
+    Groups come in the order of their first clip, positions in dataset order (as a dict of lists filled in one
+    pass would give them), from compact arrays: a code per rig hash, the frame counts, one sort.
+    """
+    if isinstance(rigs, pa.ChunkedArray):
+        rigs, frames = rigs.combine_chunks(), frames.combine_chunks()
+    codes = pc.dictionary_encode(rigs, null_encoding="encode").indices.to_numpy().astype(np.int64)
+    t = pc.fill_null(frames, -1).to_numpy().astype(np.int64)
+    key = codes * int(t.max() - t.min() + 1) + (t - t.min()) if len(t) else codes
+    _, first, inverse, counts = np.unique(key, return_index=True, return_inverse=True, return_counts=True)
+    inverse = inverse.reshape(-1)
+    members = np.flatnonzero(counts[inverse] > 1)
+    if not len(members):
+        return []
+    rank = np.empty(len(first), dtype=np.int64)
+    rank[np.argsort(first, kind="stable")] = np.arange(len(first))
+    group_rank = rank[inverse[members]]
+    order = np.lexsort((members, group_rank))
+    members, group_rank = members[order], group_rank[order]
+    return np.split(members, np.flatnonzero(np.diff(group_rank)) + 1)
+
+
+class _ByPosition:
+    """``clip(position)`` of a reader, the one method :meth:`Dedupe._group_duplicates` needs of a view."""
+
+    def __init__(self, reader: ShardReader):
+        self.reader = reader
+
+    def clip(self, position: int) -> Clip:
+        return self.reader.clip(int(position))
 
 
 def motion_signature(clip: Clip) -> np.ndarray:
@@ -45,15 +84,19 @@ class Dedupe(DatasetStage):
     tolerance: float = 1e-3
 
     def plan(self, view: DatasetView) -> dict:
-        ids, rigs, frames = view.column("clip_id"), view.column("rig_hash"), view.column("num_frames")
-        groups: dict[tuple, list[str]] = defaultdict(list)
-        for cid, rig, t in zip(ids, rigs, frames, strict=True):
-            groups[(rig, t)].append(cid)
+        if len(view) == 0:
+            return {"duplicates": {}, "candidate_groups": 0}
+        groups = candidate_groups(view.reader.read_column("rig_hash"), view.reader.read_column("num_frames"))
+        ids = view.reader.read_column("clip_id").combine_chunks()
+        # clips by position from a reader that does not map the shards: a plan reads clips from all over the
+        # table, and mapped pages it touched would stay in the driver's resident memory
+        clips = _ByPosition(ShardReader(view.context.input_dir, "clips", memory_map=False))
         duplicates: dict[str, str] = {}
-        for members in groups.values():
-            if len(members) > 1:
-                duplicates.update(self._group_duplicates(view, members))
-        return {"duplicates": duplicates, "candidate_groups": sum(len(m) > 1 for m in groups.values())}
+        for members in groups:
+            for dup, kept in self._group_duplicates(clips, members.tolist()).items():
+                duplicates[ids[dup].as_py()] = ids[kept].as_py()
+        pa.default_memory_pool().release_unused()
+        return {"duplicates": duplicates, "candidate_groups": len(groups)}
 
     def _group_duplicates(self, view: DatasetView, members: list[str]) -> dict[str, str]:
         """Each member that repeats an earlier kept member (the first such in order), as ``{clip: kept}``.

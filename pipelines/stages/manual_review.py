@@ -76,18 +76,28 @@ class ManualReview(DatasetStage):
         return hashlib.sha256(blob.encode()).hexdigest()[:32]
 
     def plan(self, view: DatasetView) -> dict[str, Any]:
-        ids = view.column("clip_id")
         verdicts = self._verdicts(view.context)
-        rejects = {c: verdicts[c] for c in ids if verdicts.get(c, {}).get("verdict") == "reject"}
-        pending = [c for c in ids if c not in verdicts]
-        log.info("manual_review: %d clips, %d rejected, %d accepted, %d pending (policy %s)", len(ids),
-                 len(rejects), len(ids) - len(rejects) - len(pending), len(pending), self.policy)  # fmt: skip
-        if pending and self.policy == "hold":
-            raise ReviewPending(f"manual_review: {len(pending)} of {len(ids)} clips are not reviewed yet (policy "
+        rejects: dict[str, Any] = {}
+        pending: list[str] = []  # held only where the plan lists them (policy drop)
+        clips = unreviewed = 0
+        # the ids a batch at a time: the driver holds the reviewed clips and the plan, not every clip id
+        for batch in view.reader.iter_batches(columns=["clip_id"]) if len(view) else ():
+            for c in batch.column(0).to_pylist():
+                clips += 1
+                if c not in verdicts:
+                    unreviewed += 1
+                    if self.policy == "drop":
+                        pending.append(c)
+                elif verdicts[c].get("verdict") == "reject":
+                    rejects[c] = verdicts[c]
+        log.info("manual_review: %d clips, %d rejected, %d accepted, %d pending (policy %s)", clips,
+                 len(rejects), clips - len(rejects) - unreviewed, unreviewed, self.policy)  # fmt: skip
+        if unreviewed and self.policy == "hold":
+            raise ReviewPending(f"manual_review: {unreviewed} of {clips} clips are not reviewed yet (policy "
                                 f"hold); review them with `mobjaverse review {view.context.run_dir}` and rerun, or "
                                 f"set policy keep or drop")  # fmt: skip
-        return {"rejects": rejects, "pending": pending if self.policy == "drop" else [],
-                "counts": {"clips": len(ids), "rejected": len(rejects), "pending": len(pending)}}  # fmt: skip
+        return {"rejects": rejects, "pending": pending,
+                "counts": {"clips": clips, "rejected": len(rejects), "pending": unreviewed}}  # fmt: skip
 
     def prepare(self, plan: dict[str, Any]) -> None:
         self._rejects = plan["rejects"]
