@@ -12,11 +12,16 @@ folder, so the reader resolves them exactly as it does for a local file. The rul
 - sizes are checked before anything is downloaded: each file against ``Limits.max_file_bytes``, the whole
   download (the document and its references together) against the same figure, and at most
   :data:`MAX_REFERENCES` referenced files (``too_large``).
+
+``mobjaverse fetch`` (:mod:`mobjaverse.sources.fetch`) fetches a manifest's glTF references with the same two
+functions (:func:`fetch_file`, :func:`fetch_references`), strictly: there a reference that escapes or is missing
+refuses the document instead of being left to the reader.
 """
 
 from __future__ import annotations
 
 import contextlib
+import os
 import posixpath
 import shutil
 import tempfile
@@ -26,6 +31,7 @@ from pathlib import Path
 from . import storage
 from .readers.base import DEFAULT_LIMITS, IngestError, Limits, safe_join
 from .readers.references import external_uris
+from .tasks.atomic import tmp_name
 
 #: the most files one remote document may name beside itself (buffers and images together)
 MAX_REFERENCES = 1024
@@ -40,43 +46,68 @@ def _size(fs, path: str) -> int | None:
     return int(size) if size is not None else None
 
 
-def _fetch(fs, path: str, target: Path, url: str, limits: Limits, used: list[int], what: str) -> None:
-    """Download ``path`` to ``target`` within the per-file limit and the whole download's (``used[0]`` so far)."""
+def fetch_file(fs, path: str, target: Path, url: str, limits: Limits, used: list[int], what: str) -> None:
+    """Download ``path`` to ``target`` within the per-file limit and the whole download's (``used[0]`` so far).
+
+    The bytes go to a temporary name beside ``target``, renamed once complete and within the limits, so a
+    ``target`` that exists is whole.
+    """
     total = "the file and its references"
     size = _size(fs, path)
     if size is not None:
         limits.check("file_bytes", size, url, what)
         limits.check("file_bytes", used[0] + size, url, total)
     target.parent.mkdir(parents=True, exist_ok=True)
-    fs.get_file(path, str(target))
-    got = target.stat().st_size
+    tmp = tmp_name(target)
+    try:
+        fs.get_file(path, str(tmp))
+        got = tmp.stat().st_size
+        limits.check("file_bytes", got, url, what)  # a store that reported no size, or the wrong one
+        limits.check("file_bytes", used[0] + got, url, total)
+        os.replace(tmp, target)
+    finally:
+        tmp.unlink(missing_ok=True)
     used[0] += got
-    limits.check("file_bytes", got, url, what)  # a store that reported no size, or the wrong one
-    limits.check("file_bytes", used[0], url, total)
 
 
-def _fetch_references(fs, path: str, local: Path, url: str, limits: Limits, used: list[int]) -> int:
-    """Fetch what the document ``local`` (downloaded from ``path``) names beside itself; returns how many."""
+def fetch_references(fs, path: str, local: Path, url: str, limits: Limits = DEFAULT_LIMITS,
+                     used: list[int] | None = None, strict: bool = False) -> dict[str, Path]:  # fmt: skip
+    """Fetch what the document ``local`` (downloaded from ``path`` on ``fs``) names beside itself.
+
+    Returns ``{uri: local file}`` for every reference now beside ``local`` (fetched, or there already). ``used``
+    holds the bytes downloaded so far (the document's, for the whole download's limit). Without ``strict``, a
+    URI that leaves the folder is not followed and a reference the store lacks is skipped: the reader reports
+    them (``uri_escape``, ``missing_file``), as for a local file. With ``strict`` (``mobjaverse fetch``, which
+    must leave a folder that reads), both raise :class:`IngestError` with those reasons, naming the URI.
+    """
+    used = [local.stat().st_size] if used is None else used
     uris = external_uris(local, limits)
     if len(uris) > MAX_REFERENCES:
         raise IngestError("too_large", f"{len(uris)} referenced files exceed the limit of {MAX_REFERENCES}", url)
     folder = local.parent.resolve()
-    fetched = 0
+    got: dict[str, Path] = {}
     for uri in uris:
         try:
             target = safe_join(folder, uri, url)
         except IngestError:
+            if strict:
+                raise
             continue  # never followed; the reader refuses the file with this reason
         rel = target.relative_to(folder).as_posix()
-        if rel == "." or target.exists():
+        if rel == ".":
+            if strict:
+                raise IngestError("uri_escape", f"URI {uri!r} names the document's folder, not a file", url)
             continue
-        source = posixpath.join(posixpath.dirname(path), rel)
-        try:
-            _fetch(fs, source, target, url, limits, used, f"referenced file {uri!r}")
-        except (FileNotFoundError, IsADirectoryError):
-            continue  # the reader reports it missing, as for a local file
-        fetched += 1
-    return fetched
+        if not target.exists():
+            source = posixpath.join(posixpath.dirname(path), rel)
+            try:
+                fetch_file(fs, source, target, url, limits, used, f"referenced file {uri!r}")
+            except (FileNotFoundError, IsADirectoryError):
+                if strict:
+                    raise IngestError("missing_file", f"referenced file {uri!r} is not on the source", url) from None
+                continue  # the reader reports it missing, as for a local file
+        got[uri] = target
+    return got
 
 
 @contextlib.contextmanager
@@ -97,8 +128,8 @@ def fetch_input(location: str | Path, limits: Limits = DEFAULT_LIMITS) -> Iterat
         # the document sits in a subfolder, so that nothing it names can land beside the temporary folder
         target = d / "asset" / storage.basename(url)
         used = [0]
-        _fetch(fs, path, target, url, limits, used, "the file")
-        _fetch_references(fs, path, target, url, limits, used)
+        fetch_file(fs, path, target, url, limits, used, "the file")
+        fetch_references(fs, path, target, url, limits, used)
         yield target
     finally:
         shutil.rmtree(d, ignore_errors=True)

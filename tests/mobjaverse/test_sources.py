@@ -133,3 +133,77 @@ def test_source_path_is_relative_to_the_input_root(tmp_path):
     assert [r["source_path"] for r in ShardReader(tmp_path / "o", "failures")] == ["sub/bad.glb"]
     ingest([tmp_path / "in" / "b.glb"], tmp_path / "one", workers=0, progress=False)
     assert [r["source_path"] for r in ShardReader(tmp_path / "one")] == ["b.glb"]
+
+
+def _gltf_manifest(www: Path, base: str, path: Path) -> Path:
+    """A manifest over the HTTP server: a .gltf with an external .bin and .png, one whose buffer URI escapes its
+    folder, one whose .bin the server lacks, and a plain GLB."""
+    from mobjaverse.sources.manifest import write_manifest
+    from tests.mobjaverse.test_remote_gltf import _external
+
+    _external(www / "good", "a.gltf", "data/a%20buf.bin", 0)  # percent-encoded, in a subfolder; tex/skin.png
+    _external(www / "esc", "esc.gltf", "../outside.bin", 1, image=None)
+    (www / "outside.bin").write_bytes(b"\0" * 4096)  # what the escape would reach
+    _external(www / "gone", "g.gltf", "g.bin", 2, image=None)
+    (www / "gone" / "g.bin").unlink()
+    sha = {n: _glb(www / "m.glb", 3) if n == "m.glb" else hashlib.sha256((www / n).read_bytes()).hexdigest()
+           for n in ("good/a.gltf", "esc/esc.gltf", "gone/g.gltf", "m.glb")}  # fmt: skip
+    write_manifest(path, [{"path": f"{base}/{n}", "sha256": s, "licence": "CC0", "source": "web",
+                           "file_type": n.rsplit(".", 1)[1]} for n, s in sha.items()])  # fmt: skip
+    return path
+
+
+def _by_name(manifest: Path) -> dict[str, dict]:
+    return {(r["source_url"] or r["path"]).rsplit("/", 1)[1]: r for r in read_manifest(manifest)}
+
+
+def test_fetch_gltf_with_its_buffers_and_images(tmp_path, http_root):
+    """fetch places a .gltf's external .bin and .png beside it, so RAW ingests to the clips of a direct ingest; a
+    document whose URI escapes is refused (nothing of it kept), one whose .bin is gone is missing, the rest is
+    fetched; a rerun trusts the recorded digests and repairs a damaged reference."""
+    pytest.importorskip("aiohttp")
+    from mobjaverse.readers.base import Limits
+    from mobjaverse.sources.fetch import fetch
+    from tests.mobjaverse.test_remote_gltf import PNG, _clips
+
+    www, base = http_root
+    manifest = _gltf_manifest(www, base, tmp_path / "m.parquet")
+    raw = tmp_path / "raw"
+    assert fetch(manifest, raw, workers=2, progress=False) == {"ok": 2, "refused": 1, "missing": 1}
+    got = _by_name(raw / "manifest.parquet")
+    assert {k: r["fetch_status"] for k, r in got.items()} == {"a.gltf": "ok", "esc.gltf": "refused",
+                                                              "g.gltf": "missing", "m.glb": "ok"}  # fmt: skip
+    assert "uri_escape" in got["esc.gltf"]["fetch_message"] and "../outside.bin" in got["esc.gltf"]["fetch_message"]
+    assert "missing_file" in got["g.gltf"]["fetch_message"] and "'g.bin'" in got["g.gltf"]["fetch_message"]
+    doc = raw / got["a.gltf"]["path"]
+    key = got["a.gltf"]["sha256"]
+    assert doc == raw / "files" / key / "asset" / f"{key}.gltf"
+    assert (doc.parent / "data" / "a buf.bin").read_bytes() == (www / "good" / "data" / "a buf.bin").read_bytes()
+    assert (doc.parent / "tex" / "skin.png").read_bytes() == PNG
+    record = json.loads((raw / "files" / key / "references.json").read_text())
+    want = [(p, hashlib.sha256((doc.parent / p).read_bytes()).hexdigest()) for p in ("data/a buf.bin", "tex/skin.png")]
+    assert [(f["path"], f["sha256"]) for f in record["files"]] == want
+    assert got["m.glb"]["path"] == f"files/{got['m.glb']['sha256']}.glb"  # a file without references stays flat
+    files = sorted(p.relative_to(raw / "files").as_posix() for p in (raw / "files").rglob("*") if p.is_file())
+    assert not [f for f in files if "outside" in f or "esc" in f or f.startswith(".")]  # refused: nothing kept
+    assert len(files) == 5  # the good folder (document, two references, record) and the GLB
+
+    direct = ingest([www / "good" / "a.gltf", www / "m.glb"], tmp_path / "direct", workers=0, progress=False)
+    via = ingest([], tmp_path / "via", workers=0, progress=False, manifest=raw / "manifest.parquet")
+    assert direct.clips == via.clips == 2 and not sum(via.failures.values())
+    assert _clips(tmp_path / "via") == _clips(tmp_path / "direct")
+
+    # resumable: nothing is fetched again while intact; a damaged reference makes its document fetched again
+    stamp = {f: (raw / "files" / f).stat().st_mtime_ns for f in files}
+    assert fetch(manifest, raw, progress=False)["ok"] == 2
+    assert {f: (raw / "files" / f).stat().st_mtime_ns for f in files} == stamp
+    (doc.parent / "tex" / "skin.png").write_bytes(b"cut")
+    assert fetch(manifest, raw, progress=False)["ok"] == 2
+    assert (doc.parent / "tex" / "skin.png").read_bytes() == PNG
+
+    # the size limit on a reference, as ingest applies it: that document is refused, the rest fetched
+    small = Limits(max_file_bytes=(www / "good" / "data" / "a buf.bin").stat().st_size - 1)
+    counts = fetch(manifest, tmp_path / "raw2", progress=False, limits=small)
+    assert counts["ok"] == 1 and counts["refused"] == 2
+    msg = {k: r["fetch_message"] for k, r in _by_name(tmp_path / "raw2" / "manifest.parquet").items()}
+    assert msg["a.gltf"].startswith("too_large") and "a%20buf.bin" in msg["a.gltf"]
