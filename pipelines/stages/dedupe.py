@@ -36,24 +36,30 @@ def candidate_groups(rigs: pa.ChunkedArray | pa.Array, frames: pa.ChunkedArray |
     """The positions of the clips sharing a rig hash and a frame count, for every such set of two or more.
 
     Groups come in the order of their first clip, positions in dataset order (as a dict of lists filled in one
-    pass would give them), from compact arrays: a code per rig hash, the frame counts, one sort.
+    pass would give them). One stable sort of the two columns and a comparison of neighbours find them, on
+    Arrow and numpy arrays (some tens of bytes a clip; a hash table of the rig hashes would cost ~200).
     """
-    if isinstance(rigs, pa.ChunkedArray):
-        rigs, frames = rigs.combine_chunks(), frames.combine_chunks()
-    codes = pc.dictionary_encode(rigs, null_encoding="encode").indices.to_numpy().astype(np.int64)
-    t = pc.fill_null(frames, -1).to_numpy().astype(np.int64)
-    key = codes * int(t.max() - t.min() + 1) + (t - t.min()) if len(t) else codes
-    _, first, inverse, counts = np.unique(key, return_index=True, return_inverse=True, return_counts=True)
-    inverse = inverse.reshape(-1)
-    members = np.flatnonzero(counts[inverse] > 1)
-    if not len(members):
+    table = pa.table({"rig": rigs, "frames": frames})
+    order = pc.sort_indices(table, sort_keys=[("rig", "ascending"), ("frames", "ascending")]).to_numpy()
+    n = len(order)
+    if n < 2:
         return []
-    rank = np.empty(len(first), dtype=np.int64)
-    rank[np.argsort(first, kind="stable")] = np.arange(len(first))
-    group_rank = rank[inverse[members]]
-    order = np.lexsort((members, group_rank))
-    members, group_rank = members[order], group_rank[order]
-    return np.split(members, np.flatnonzero(np.diff(group_rank)) + 1)
+    new = np.zeros(n, dtype=bool)
+    new[0] = True
+    for name in ("rig", "frames"):
+        col = table.column(name).take(order)
+        same = pc.fill_null(pc.equal(col.slice(1), col.slice(0, n - 1)), False).to_numpy(zero_copy_only=False)
+        both_null = (pc.is_null(col.slice(1)).to_numpy(zero_copy_only=False)
+                     & pc.is_null(col.slice(0, n - 1)).to_numpy(zero_copy_only=False))  # fmt: skip
+        new[1:] |= ~(same | both_null)
+        del col
+    starts = np.flatnonzero(new)
+    sizes = np.diff(np.append(starts, n))
+    multi = sizes > 1
+    # the sort is stable, so a group's sorted run lists its positions in dataset order, the first one first
+    groups = [order[a : a + k] for a, k in zip(starts[multi], sizes[multi], strict=True)]
+    groups.sort(key=lambda g: int(g[0]))
+    return groups
 
 
 class _ByPosition:
@@ -87,14 +93,13 @@ class Dedupe(DatasetStage):
         if len(view) == 0:
             return {"duplicates": {}, "candidate_groups": 0}
         groups = candidate_groups(view.reader.read_column("rig_hash"), view.reader.read_column("num_frames"))
-        ids = view.reader.read_column("clip_id").combine_chunks()
         # clips by position from a reader that does not map the shards: a plan reads clips from all over the
         # table, and mapped pages it touched would stay in the driver's resident memory
         clips = _ByPosition(ShardReader(view.context.input_dir, "clips", memory_map=False))
-        duplicates: dict[str, str] = {}
-        for members in groups:
-            for dup, kept in self._group_duplicates(clips, members.tolist()).items():
-                duplicates[ids[dup].as_py()] = ids[kept].as_py()
+        found = [pair for members in groups for pair in self._group_duplicates(clips, members.tolist()).items()]
+        ids = view.reader.read_column("clip_id")  # read only now: the ids of the duplicates and the clips kept
+        dup, kept = (ids.take(np.array([p[k] for p in found], dtype=np.int64)).to_pylist() for k in (0, 1))
+        duplicates = dict(zip(dup, kept, strict=True))
         pa.default_memory_pool().release_unused()
         return {"duplicates": duplicates, "candidate_groups": len(groups)}
 
