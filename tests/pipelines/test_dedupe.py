@@ -66,3 +66,21 @@ def test_distinct_motions_are_not_compared_with_every_kept_clip(monkeypatch):
     got = Dedupe(tolerance=1e-3)._group_duplicates(_View(), list(sigs))
     assert got == {}
     assert len(compared) < 2 * len(sigs)  # each clip's signature once, plus the few recomputed candidates
+
+
+def test_candidate_groups_are_those_of_a_dict_of_lists():
+    """The sort-based grouping gives the groups (two or more clips of one rig hash and frame count) in the order and
+    with the members a dict filled in dataset order gives, over chunked columns with nulls."""
+    import pyarrow as pa
+
+    rng = np.random.default_rng(0)
+    n = 3000
+    rigs = [None if k % 97 == 0 else f"r{k}" for k in rng.integers(0, 400, n)]
+    frames = [None if k % 89 == 0 else int(k % 5) for k in rng.integers(0, 1000, n)]
+    want: dict[tuple, list[int]] = {}
+    for i, key in enumerate(zip(rigs, frames, strict=True)):
+        want.setdefault(key, []).append(i)
+    chunks = lambda v, t: pa.chunked_array([pa.array(v[a : a + 700], t) for a in range(0, n, 700)])  # noqa: E731
+    got = dedupe.candidate_groups(chunks(rigs, pa.string()), chunks(frames, pa.int32()))
+    assert [g.tolist() for g in got] == [m for m in want.values() if len(m) > 1]
+    assert dedupe.candidate_groups(pa.array(["a"]), pa.array([3])) == []

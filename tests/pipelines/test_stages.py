@@ -338,3 +338,31 @@ def test_collapse_interior_unskinned_joint_keeps_world_motion():
     assert run(CollapsePseudoRoots(interior=False), clip)[1] is None
     bvh = clip.replace(joint_skin_weight=np.zeros(6, np.float32))  # no skin: interior joints are kept
     assert run(CollapsePseudoRoots(), bvh)[1] is None
+
+
+def test_split_plan_from_arrow_columns_is_the_plan_from_lists():
+    import pyarrow as pa
+
+    ids, topo = _split_input()
+    chunked = [pa.chunked_array([pa.array(v[a : a + 300]) for a in range(0, len(v), 300)]) for v in (ids, topo)]
+    assert plan_split(*chunked, 0.05, seed=3) == plan_split(ids, topo, 0.05, seed=3)
+    assert plan_split([], [], 0.05, seed=3)["clips"] == 0
+
+
+def test_report_counts_match_whole_table_statistics():
+    """The report's streaming counts: numpy's median from value counts, distinct values as sets count them."""
+    from collections import Counter
+
+    from mobjaverse_pipelines import report
+
+    rng = np.random.default_rng(0)
+    for n in (1, 2, 7, 100, 1001):
+        values = rng.integers(1, 40, n).tolist()
+        assert report._median(Counter(values), n) == float(np.median(values))
+    d = report._Distinct()
+    seen: set = set()
+    for _ in range(40):
+        batch = [None if k == 0 else f"t{k}" for k in rng.integers(0, 5000, 3000)]
+        d.add(batch)
+        seen |= set(batch)
+    assert len(d) == len(seen)
