@@ -61,6 +61,23 @@ def open_shard(path: str | os.PathLike, memory_map: bool = True) -> pq.ParquetFi
         return pq.ParquetFile(path, memory_map=memory_map, page_checksum_verification=True)
 
 
+@contextmanager
+def system_memory_pool():
+    """Arrow allocations made in the block come from the C library's allocator (``pa.system_memory_pool()``).
+
+    For a long-lived process that reads a large table once, a piece at a time (a pipeline driver planning a
+    stage): pyarrow's default pool (mimalloc) keeps memory the reads freed in proportion to what was read, the
+    C allocator reuses it, so the process's peak stays that of one piece. Buffers remember their pool, so
+    freeing them after the block is safe. The pool is process-wide while the block runs.
+    """
+    previous = pa.default_memory_pool()
+    pa.set_memory_pool(pa.system_memory_pool())
+    try:
+        yield
+    finally:
+        pa.set_memory_pool(previous)
+
+
 class ShardWriter:
     """Write rows of one table as Parquet shards with the table's explicit schema.
 
@@ -344,11 +361,14 @@ class ShardReader:
         memory_map: memory-map the Parquet shards (the default). A reader kept open while it reads rows from
             all over a large table holds every page it touched as its own resident memory while mapped; False
             reads them with ``pread`` (``cache_dir=None`` only), so its memory is the decoded groups alone.
+        open_files: keep at most this many Parquet shards open (the most recently read), or None for all. An
+            open shard holds its footer, a few MB for a 5,000-clip shard (the statistics of its binary columns),
+            so a reader over a table of many shards that must stay small bounds them.
     """
 
     def __init__(self, root: str | os.PathLike, table: str = "clips", columns: list[str] | None = None,
                  cache_groups: int = 8, cache_dir: str | os.PathLike | None = None,
-                 memory_map: bool = True):  # fmt: skip
+                 memory_map: bool = True, open_files: int | None = None):  # fmt: skip
         if table not in SCHEMAS:
             raise ValueError(f"unknown table {table!r}; expected one of {sorted(SCHEMAS)}")
         root = storage.normalise(root)
@@ -366,6 +386,7 @@ class ShardReader:
                 raise ValueError(f"unknown columns {unknown} for table {table!r}")
         self.cache_groups = cache_groups
         self.memory_map = memory_map
+        self.open_files = open_files
         if cache_dir == "auto":
             cache_dir = default_cache_dir(root)
         self.cache_dir = None if cache_dir is None else Path(cache_dir)
@@ -411,9 +432,12 @@ class ShardReader:
         return self.cache_files is not None
 
     def _parquet(self, fi: int) -> pq.ParquetFile:
-        pf = self._pf.get(fi)
+        pf = self._pf.pop(fi, None)
         if pf is None:
-            pf = self._pf[fi] = open_shard(self.files[fi], self.memory_map)
+            pf = open_shard(self.files[fi], self.memory_map)
+        self._pf[fi] = pf  # the most recent last
+        if self.open_files is not None and len(self._pf) > self.open_files:
+            del self._pf[next(iter(self._pf))]
         return pf
 
     def _ipc_file(self, fi: int) -> pa.ipc.RecordBatchFileReader:

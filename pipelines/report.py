@@ -21,7 +21,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from mobjaverse.shards import shard_files
+from mobjaverse.shards import shard_files, system_memory_pool
 from mobjaverse_schemas import CATEGORIES
 
 from .tasks import STAGE_FILE, read_json, write_json_atomic
@@ -87,6 +87,11 @@ def final_clips_dir(run_dir: Path) -> Path:
 
 def collect(run_dir: str | os.PathLike, clips_dir: str | os.PathLike | None = None) -> dict[str, Any]:
     """Everything the report shows, as a JSON-able dict."""
+    with system_memory_pool():  # what the scans free is reused, not kept in proportion to the tables
+        return _collect(run_dir, clips_dir)
+
+
+def _collect(run_dir: str | os.PathLike, clips_dir: str | os.PathLike | None) -> dict[str, Any]:
     run_dir = Path(run_dir)
     clips_dir = Path(clips_dir) if clips_dir is not None else final_clips_dir(run_dir)
     stages = []
@@ -138,7 +143,6 @@ def collect(run_dir: str | os.PathLike, clips_dir: str | os.PathLike | None = No
             formats[r["source_format"]] += 1
         for sp, topos in batch_topos.items():
             splits[sp]["topologies"].add(topos)
-    pa.default_memory_pool().release_unused()
     return {
         "clips": n,
         "frames": sum(t * k for t, k in frames_of.items()),

@@ -24,7 +24,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from mobjaverse.data import Clip
-from mobjaverse.shards import ShardReader
+from mobjaverse.shards import ShardReader, system_memory_pool
 
 from ..base import DatasetStage, DatasetView, Drop
 
@@ -92,16 +92,16 @@ class Dedupe(DatasetStage):
     def plan(self, view: DatasetView) -> dict:
         if len(view) == 0:
             return {"duplicates": {}, "candidate_groups": 0}
-        groups = candidate_groups(view.reader.read_column("rig_hash"), view.reader.read_column("num_frames"))
-        # clips by position from a reader that does not map the shards: a plan reads clips from all over the
-        # table, and mapped pages it touched would stay in the driver's resident memory
-        clips = _ByPosition(ShardReader(view.context.input_dir, "clips", memory_map=False))
-        found = [pair for members in groups for pair in self._group_duplicates(clips, members.tolist()).items()]
-        ids = view.reader.read_column("clip_id")  # read only now: the ids of the duplicates and the clips kept
-        dup, kept = (ids.take(np.array([p[k] for p in found], dtype=np.int64)).to_pylist() for k in (0, 1))
-        duplicates = dict(zip(dup, kept, strict=True))
-        pa.default_memory_pool().release_unused()
-        return {"duplicates": duplicates, "candidate_groups": len(groups)}
+        with system_memory_pool():  # what the reads free is reused, not kept in proportion to the table
+            groups = candidate_groups(view.reader.read_column("rig_hash"), view.reader.read_column("num_frames"))
+            # clips by position from a reader that does not map the shards (a plan reads clips from all over the
+            # table, and mapped pages it touched would stay in the driver's resident memory) and keeps two open
+            reader = ShardReader(view.context.input_dir, "clips", memory_map=False, open_files=2)
+            found = [pair for g in groups for pair in self._group_duplicates(_ByPosition(reader), g.tolist()).items()]
+            del reader
+            ids = view.reader.read_column("clip_id")  # read only now: the ids of the duplicates and the clips kept
+            dup, kept = (ids.take(np.array([p[k] for p in found], dtype=np.int64)).to_pylist() for k in (0, 1))
+        return {"duplicates": dict(zip(dup, kept, strict=True)), "candidate_groups": len(groups)}
 
     def _group_duplicates(self, view: DatasetView, members: list[str]) -> dict[str, str]:
         """Each member that repeats an earlier kept member (the first such in order), as ``{clip: kept}``.

@@ -23,6 +23,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from mobjaverse.data import Clip
+from mobjaverse.shards import system_memory_pool
 from mobjaverse_schemas import TRAIN, VAL_SEEN, VAL_UNSEEN
 
 from ..base import DatasetStage, DatasetView
@@ -87,7 +88,6 @@ def plan_split(ids, topologies, val_fraction: float, seed: int, min_per_split: i
         if train_left[t] > 1:
             seen.append(ids[int(pos)].as_py())
             train_left[t] -= 1
-    pa.default_memory_pool().release_unused()
     return {"val_unseen_topologies": sorted(unseen), "val_seen": sorted(seen), "seed": seed,
             "clips": n, "val_unseen_clips": sum(count[t] for t in unseen)}  # fmt: skip
 
@@ -110,8 +110,9 @@ class Split(DatasetStage):
     def plan(self, view: DatasetView) -> dict:
         if len(view) == 0:
             return plan_split([], [], self.val_fraction, self.seed, self.min_per_split)
-        return plan_split(view.reader.read_column("clip_id"), view.reader.read_column("topology_hash"),
-                          self.val_fraction, self.seed, self.min_per_split)  # fmt: skip
+        with system_memory_pool():  # what the reads free is reused, not kept in proportion to the table
+            return plan_split(view.reader.read_column("clip_id"), view.reader.read_column("topology_hash"),
+                              self.val_fraction, self.seed, self.min_per_split)  # fmt: skip
 
     def prepare(self, plan):
         self._unseen = set(plan["val_unseen_topologies"])

@@ -251,3 +251,22 @@ def test_benchmark_runs_and_reports(tmp_path, capsys):
     assert res["clips"] == 50 and res["payload_mb"] > 0
     assert all(res[k] > 0 for k in ("write_lz4_s", "scan_lz4_s", "random_cache_s", "random_npz_s", "loader_ours"))
     assert len(ShardReader(tmp_path / "n50-s0-p4" / "lz4")) == 50
+
+
+def test_unmapped_reader_with_few_open_files_reads_the_same_rows(dataset, clips):
+    """``memory_map=False`` and ``open_files``: the same clips, in any order, with at most that many shards open."""
+    import pyarrow as pa
+
+    from mobjaverse.shards import system_memory_pool
+
+    root, files = dataset
+    assert len(files) > 2
+    r = ShardReader(root, memory_map=False, open_files=2)
+    order = np.random.default_rng(0).permutation(len(clips))
+    before = pa.default_memory_pool().backend_name
+    with system_memory_pool():
+        assert pa.default_memory_pool().backend_name == "system"
+        for i in order:
+            _assert_same_clip(r.clip(int(i)), clips[i])
+            assert len(r._pf) <= 2
+    assert pa.default_memory_pool().backend_name == before  # restored after the block
