@@ -3,9 +3,10 @@
 Candidates share ``rig_hash`` (topology plus quantised rest geometry) and frame count; among them, two
 clips are duplicates when every joint's world position, taken relative to the first-frame root and
 divided by the rest skeleton's extent, differs by at most ``tolerance`` in every frame. The first clip in
-dataset order is kept. The plan reads the light columns of the whole input once, as Arrow and numpy arrays
-(a code per rig hash, the frame counts: some bytes per clip, no Python object per clip), and loads only the
-clips of candidate groups, one at a time, through a reader that does not memory-map the shards; within a
+dataset order is kept. The plan reads the rig hash and frame count columns of the whole input once and finds
+the candidate groups by one stable sort of them (Arrow and numpy arrays: some tens of bytes a clip, no Python
+object per clip), then loads only the clips of candidate groups, one at a time, through a reader that does not
+memory-map the shards and keeps two open, so the driver's memory does not grow with the table; within a
 group a clip is compared only with kept clips whose signature means are near its own, and only a bounded
 number of signatures is held, so memory does not grow with a group (a group of thousands of clips of one rig
 is common in generated or mocap data).
