@@ -3,10 +3,13 @@
 Candidates share ``rig_hash`` (topology plus quantised rest geometry) and frame count; among them, two
 clips are duplicates when every joint's world position, taken relative to the first-frame root and
 divided by the rest skeleton's extent, differs by at most ``tolerance`` in every frame. The first clip in
-dataset order is kept. The plan reads the light columns of the whole input once and loads only the clips
-of candidate groups, one at a time; within a group a clip is compared only with kept clips whose signature
-means are near its own, and only a bounded number of signatures is held, so memory does not grow with a group
-(a group of thousands of clips of one rig is common in generated or mocap data).
+dataset order is kept. The plan reads the rig hash and frame count columns of the whole input once and finds
+the candidate groups by one stable sort of them (Arrow and numpy arrays: some tens of bytes a clip, no Python
+object per clip), then loads only the clips of candidate groups, one at a time, through a reader that does not
+memory-map the shards and keeps two open, so the driver's memory does not grow with the table; within a
+group a clip is compared only with kept clips whose signature means are near its own, and only a bounded
+number of signatures is held, so memory does not grow with a group (a group of thousands of clips of one rig
+is common in generated or mocap data).
 
 Reason code: ``duplicate`` (drop; the message names the clip kept).
 """
@@ -18,13 +21,56 @@ from collections import OrderedDict, defaultdict
 from dataclasses import dataclass
 
 import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
 
 from mobjaverse.data import Clip
+from mobjaverse.shards import ShardReader, system_memory_pool
 
 from ..base import DatasetStage, DatasetView, Drop
 
 #: signatures a group's comparison keeps at once (the rest are computed again when a candidate needs them)
 SIGNATURE_CACHE = 256
+
+
+def candidate_groups(rigs: pa.ChunkedArray | pa.Array, frames: pa.ChunkedArray | pa.Array) -> list[np.ndarray]:
+    """The positions of the clips sharing a rig hash and a frame count, for every such set of two or more.
+
+    Groups come in the order of their first clip, positions in dataset order (as a dict of lists filled in one
+    pass would give them). One stable sort of the two columns and a comparison of neighbours find them, on
+    Arrow and numpy arrays (some tens of bytes a clip; a hash table of the rig hashes would cost ~200).
+    """
+    table = pa.table({"rig": rigs, "frames": frames})
+    order = pc.sort_indices(table, sort_keys=[("rig", "ascending"), ("frames", "ascending")]).to_numpy()
+    n = len(order)
+    if n < 2:
+        return []
+    new = np.zeros(n, dtype=bool)
+    new[0] = True
+    for name in ("rig", "frames"):
+        col = table.column(name).take(order)
+        same = pc.fill_null(pc.equal(col.slice(1), col.slice(0, n - 1)), False).to_numpy(zero_copy_only=False)
+        both_null = (pc.is_null(col.slice(1)).to_numpy(zero_copy_only=False)
+                     & pc.is_null(col.slice(0, n - 1)).to_numpy(zero_copy_only=False))  # fmt: skip
+        new[1:] |= ~(same | both_null)
+        del col
+    starts = np.flatnonzero(new)
+    sizes = np.diff(np.append(starts, n))
+    multi = sizes > 1
+    # the sort is stable, so a group's sorted run lists its positions in dataset order, the first one first
+    groups = [order[a : a + k] for a, k in zip(starts[multi], sizes[multi], strict=True)]
+    groups.sort(key=lambda g: int(g[0]))
+    return groups
+
+
+class _ByPosition:
+    """``clip(position)`` of a reader, the one method :meth:`Dedupe._group_duplicates` needs of a view."""
+
+    def __init__(self, reader: ShardReader):
+        self.reader = reader
+
+    def clip(self, position: int) -> Clip:
+        return self.reader.clip(int(position))
 
 
 def motion_signature(clip: Clip) -> np.ndarray:
@@ -45,15 +91,18 @@ class Dedupe(DatasetStage):
     tolerance: float = 1e-3
 
     def plan(self, view: DatasetView) -> dict:
-        ids, rigs, frames = view.column("clip_id"), view.column("rig_hash"), view.column("num_frames")
-        groups: dict[tuple, list[str]] = defaultdict(list)
-        for cid, rig, t in zip(ids, rigs, frames, strict=True):
-            groups[(rig, t)].append(cid)
-        duplicates: dict[str, str] = {}
-        for members in groups.values():
-            if len(members) > 1:
-                duplicates.update(self._group_duplicates(view, members))
-        return {"duplicates": duplicates, "candidate_groups": sum(len(m) > 1 for m in groups.values())}
+        if len(view) == 0:
+            return {"duplicates": {}, "candidate_groups": 0}
+        with system_memory_pool():  # what the reads free is reused, not kept in proportion to the table
+            groups = candidate_groups(view.reader.read_column("rig_hash"), view.reader.read_column("num_frames"))
+            # clips by position from a reader that does not map the shards (a plan reads clips from all over the
+            # table, and mapped pages it touched would stay in the driver's resident memory) and keeps two open
+            reader = ShardReader(view.context.input_dir, "clips", memory_map=False, open_files=2)
+            found = [pair for g in groups for pair in self._group_duplicates(_ByPosition(reader), g.tolist()).items()]
+            del reader
+            ids = view.reader.read_column("clip_id")  # read only now: the ids of the duplicates and the clips kept
+            dup, kept = (ids.take(np.array([p[k] for p in found], dtype=np.int64)).to_pylist() for k in (0, 1))
+        return {"duplicates": dict(zip(dup, kept, strict=True)), "candidate_groups": len(groups)}
 
     def _group_duplicates(self, view: DatasetView, members: list[str]) -> dict[str, str]:
         """Each member that repeats an earlier kept member (the first such in order), as ``{clip: kept}``.
