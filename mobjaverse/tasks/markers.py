@@ -30,15 +30,18 @@ log = logging.getLogger(__name__)
 VERIFY_MODES = ("size", "checksum")
 
 
-def file_digest(path: Path, chunk: int = 1 << 20) -> str:
-    h = hashlib.sha256()
+def _hashed(h, path: Path, chunk: int):
     with open(path, "rb") as f:
         while True:
             b = f.read(chunk)
             if not b:
-                break
+                return h
             h.update(b)
-    return h.hexdigest()
+
+
+def file_digest(path: Path, chunk: int = 1 << 20) -> str:
+    """SHA-256 of a file's bytes, hex (a source file's identity)."""
+    return _hashed(hashlib.sha256(), path, chunk).hexdigest()
 
 
 def _xxh3():
@@ -60,14 +63,7 @@ def digest_file(path: Path, algorithm: str = MARKER_ALGORITHM, chunk: int = 4 <<
     make = _xxh3() if algorithm == "xxh3_128" else None
     if make is None:
         raise ValueError(f"checksum algorithm {algorithm!r} is not available (xxh3_128 needs: pip install xxhash)")
-    h = make()
-    with open(path, "rb") as f:
-        while True:
-            b = f.read(chunk)
-            if not b:
-                break
-            h.update(b)
-    return f"{algorithm}:{h.hexdigest()}"
+    return f"{algorithm}:{_hashed(make(), path, chunk).hexdigest()}"
 
 
 def output_digest(entry: dict[str, Any]) -> str | None:
