@@ -336,7 +336,6 @@ class Pipeline:
         write_json_atomic(done, summary)
         return summary
 
-
     def _run_segment(self, scs: list[StageConfig], ctxs: list[TaskContext], executor: Executor, progress: bool,
                      input_stage: Path | None) -> dict[str, dict[str, Any]]:  # fmt: skip
         """Run fused stages as one set of tasks (:class:`~mobjaverse_pipelines.tasks.SegmentStage`); every
@@ -384,6 +383,7 @@ class Pipeline:
             counts: Counter[str] = Counter()
             for m in markers:
                 counts.update(m["members"][k])
+            own = [m.get("member_seconds", {}).get(k) for m in markers]
             summaries[k] = {
                 "stage": k,
                 "tasks": len(tasks),
@@ -392,7 +392,10 @@ class Pipeline:
                 "counts": dict(sorted(counts.items())),
                 "outputs": [list(o) for o in outputs] if sd == dirs[-1] else [],
                 "fused": keys,
-                "task_seconds": seconds,  # of the whole segment
+                # this stage's own time in the fused tasks (isolated tasks do not split it: then the segment's);
+                # reading and writing the clips are in the segment's time only
+                "task_seconds": round(sum(own), 3) if all(x is not None for x in own) and own else seconds,
+                "segment_task_seconds": seconds,
                 "wall_seconds": round(time.perf_counter() - t0, 3),
                 "executor": getattr(executor, "name", "?"),
             }

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import importlib
 import logging
+import time
 from collections import Counter
 from dataclasses import dataclass
 from functools import lru_cache
@@ -219,6 +220,20 @@ def as_stored(row):
     return row
 
 
+def _timed(rows, seconds: dict[str, float], key: str):
+    """``rows`` as they are, adding the time spent producing each to ``seconds[key]``."""
+    it = iter(rows)
+    while True:
+        t = time.perf_counter()
+        try:
+            row = next(it)
+        except StopIteration:
+            seconds[key] += time.perf_counter() - t
+            return
+        seconds[key] += time.perf_counter() - t
+        yield row
+
+
 def as_row(row):
     """A row for the next stage: an :class:`~mobjaverse.arrow_rows.ArrowRow` passed on unchanged becomes the row
     dict it stands for (:func:`as_stored` otherwise)."""
@@ -261,10 +276,12 @@ class SegmentStage(TaskStage):
         return self.members[-1].writer_options(table)
 
     def execute(self, task: Task, sink: TaskSink, isolate: bool) -> dict[str, Any]:
+        own: dict[str, float] = {}  # each stage's own seconds (not split in isolated mode)
         if isolate:
             counts = self._execute_isolated(task, sink)
         else:
             stages = [m.build() for m in self.members]
+            inclusive = dict.fromkeys((m.key for m in self.members), 0.0)  # a stage's pulls include its upstream's
             for batch in read_task_rows(task):
                 table = batch[0].source.table if batch else None
 
@@ -276,16 +293,19 @@ class SegmentStage(TaskStage):
                     return as_stored(row)
 
                 rows = batch
-                for st in stages:
-                    rows = st.process_batch(map(handoff, rows))
+                for m, st in zip(self.members, stages, strict=True):
+                    rows = _timed(st.process_batch(map(handoff, rows)), inclusive, m.key)
                 sink.write_many("clips", rows)  # pulls every row through the chain
                 for m, st in zip(self.members, stages, strict=True):
                     sink.write_many(f"decisions:{m.key}", st.take_decisions())
             counts = {m.key: st.counts for m, st in zip(self.members, stages, strict=True)}
+            keys = [m.key for m in self.members]
+            own = {k: round(inclusive[k] - (inclusive[keys[i - 1]] if i else 0.0), 4) for i, k in enumerate(keys)}
         first, last = counts[self.members[0].key], counts[self.members[-1].key]
         return {"task": task.name, "input": Path(task.file).name, "groups": list(task.groups),
                 "rows_in": first.get("in", 0), "rows_out": last.get("kept", 0),
-                "members": {k: dict(sorted(c.items())) for k, c in counts.items()}}  # fmt: skip
+                "members": {k: dict(sorted(c.items())) for k, c in counts.items()},
+                "member_seconds": own}  # fmt: skip
 
     def _execute_isolated(self, task: Task, sink: TaskSink) -> dict[str, Counter]:
         """Every clip through every member in a process of its own, so a crash is charged to the clip and the

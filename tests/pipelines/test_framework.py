@@ -136,6 +136,9 @@ def test_finished_run_layout(curated, small_pipeline, ingest):
         for inner in seg[:-1]:  # fused: the segment's last stage holds the markers of its tasks
             assert not (curated / inner / "_done").exists()
             assert json.loads((curated / inner / STAGE_FILE).read_text())["fused"] == [n[3:] for n in seg]
+        if len(seg) > 1:  # each stage's own time in the fused tasks; reading and writing are the segment's
+            own = [json.loads((curated / x / STAGE_FILE).read_text())["task_seconds"] for x in seg]
+            assert all(t > 0 for t in own) and sum(own) <= summary["segment_task_seconds"]
         markers = sorted(p.name for p in (curated / d / "_done").iterdir())
         assert markers == [f"task-{k:05d}.json" for k in range(summary["tasks"])]
         listed = []
