@@ -107,10 +107,13 @@ class Stage:
     Class attributes:
         name: the registry key and the default reason code for changes.
         streams: False for stages that run once in the driver and write no clips (stats).
+        fusable: False for a stage that must read its input from a table and write its own (it then runs
+            alone, never fused with its neighbours into one task: :meth:`Pipeline.segments`).
     """
 
     name: ClassVar[str] = "stage"
     streams: ClassVar[bool] = True
+    fusable: ClassVar[bool] = True
 
     def __post_init__(self):
         self.context: TaskContext | None = None
