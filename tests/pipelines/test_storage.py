@@ -146,3 +146,18 @@ def test_curate_s3_to_s3(tmp_path, ingest, small_pipeline, curated, s3, private_
     shutil.rmtree(tmp_path / "cache")
     again = small_pipeline.run("s3://mjv-in/ingest", "s3://mjv-out/curated", LocalExecutor(1), progress=False)
     assert all("rows_in" not in s or s.get("tasks", 0) >= 0 for s in again.values())
+
+
+def test_segments_follow_the_stages_needs(monkeypatch):
+    """Per-clip stages fuse; a dataset stage only starts a segment; one that keeps its input (manual_review) or
+    writes the asset table (bind_textures) stands alone; a stage may refuse (``fusable = False``)."""
+    from tests.pipelines.crash_stage import CrashOn
+
+    monkeypatch.setitem(REGISTRY, "crash_on", "tests.pipelines.crash_stage:CrashOn")
+    monkeypatch.setattr(CrashOn, "fusable", False)
+    p = Pipeline.from_dict({"stages": ["validate_tree", "prune_zero_weight_leaves", "crash_on",
+                                       "collapse_pseudo_roots", "split", "categories", "manual_review",
+                                       "check_scale", "bind_textures", "render", "stats"]})  # fmt: skip
+    assert p.segments() == [[0, 1], [2], [3], [4, 5], [6], [7], [8], [9], [10]]
+    assert Pipeline(p.stages, fuse=False).segments() == [[i] for i in range(11)]
+    assert Pipeline(p.stages, keep_intermediate=True).segments() == [[i] for i in range(11)]
