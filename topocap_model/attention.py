@@ -43,7 +43,7 @@ def prepare_mask(mask: torch.Tensor, n: int, dtype: torch.dtype = torch.float32)
     """:class:`PreparedMask` of a boolean ``mask (N|1, Q|1, K)`` for ``n`` sequences, the bias in ``dtype``."""
     mask = mask.expand(n, *mask.shape[1:])
     empty = ~mask.any(-1, keepdim=True)  # (N, Q|1, 1)
-    if not bool(empty.any()):
+    if not torch.compiler.is_compiling() and not bool(empty.any()):  # (a compiled step keeps the zeroing: no sync)
         empty = None
     allowed = mask if empty is None else mask | empty
     bias = torch.zeros(allowed.shape, dtype=dtype, device=mask.device).masked_fill_(~allowed, float("-inf"))

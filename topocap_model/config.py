@@ -34,6 +34,10 @@ class TrainConfig:
     max_minutes: float | None = None  # stop (and checkpoint) after this much training time
     clock: str = "wall"  # what max_minutes counts: "wall" (elapsed time) or "cpu" (this process's CPU time)
     seed: int = 0
+    # torch.compile of the forward + loss with static shapes (models that offer it: the CVAE); joints are padded to
+    # a multiple of compile_joint_bucket so that a run compiles once per bucket (docs/topocap.md)
+    compile: bool = False
+    compile_joint_bucket: int = 8
     extra: dict[str, Any] = field(default_factory=dict)  # free-form notes carried into the checkpoint
 
 

@@ -72,15 +72,23 @@ class CVAEConfig:
     velocity_loss: bool = True
 
 
-@functools.lru_cache(maxsize=64)
 def frame_code(t: int, dim: int, device, dtype) -> torch.Tensor:
     """Sinusoidal code ``(T, dim)`` of the frame index within the window (cached: do not modify it in place)."""
+    if torch.compiler.is_compiling():  # a compiled graph folds it into a constant; no cache to trace through
+        return _frame_code(t, dim, device, dtype)
+    return _cached_frame_code(t, dim, device, dtype)
+
+
+def _frame_code(t: int, dim: int, device, dtype) -> torch.Tensor:
     pos = torch.arange(t, device=device, dtype=torch.float32)[:, None]
     freq = torch.exp(-math.log(10000.0) * torch.arange(0, dim, 2, device=device, dtype=torch.float32) / dim)
     code = torch.zeros(t, dim, device=device)
     code[:, 0::2] = torch.sin(pos * freq)
     code[:, 1::2] = torch.cos(pos * freq[: dim // 2])
     return code.to(dtype)
+
+
+_cached_frame_code = functools.lru_cache(maxsize=64)(_frame_code)
 
 
 def root_shift(batch: dict, sk: dict) -> torch.Tensor:
@@ -306,15 +314,19 @@ class GraphCVAE(nn.Module):
             return None
         return self.cfg.root_scale * self.root_out(z.flatten(2)).float()
 
-    def forward(self, batch: dict, sample: bool = True) -> dict:
-        """Encode, reparameterise (``sample``) and decode on the same skeletons.
+    def forward(self, batch: dict, sample: bool = True, noise: torch.Tensor | None = None) -> dict:
+        """Encode, reparameterise (``sample``; with ``noise (B, T, L, d)`` when given, else drawn here) and decode
+        on the same skeletons.
 
         ``offsets_m`` are the decoded local offsets in metres with the window's root shift restored, so
         ``FK(local_rot, offsets_m)`` on the batch's skeletons is the reconstruction in model space.
         """
         sk = self.skeleton_tokens(batch)
         mu, logvar = self.encode(batch, sk)
-        z = mu + torch.randn_like(mu) * torch.exp(0.5 * logvar) if sample else mu  # (B, T, L, d)
+        if sample:
+            z = mu + (torch.randn_like(mu) if noise is None else noise) * torch.exp(0.5 * logvar)  # (B, T, L, d)
+        else:
+            z = mu
         out = self.decode(z, batch, batch["frame_mask"], sk)
         shift = root_shift(batch, sk)  # (B, 3)
         out.update(mu=mu, logvar=logvar, z=z, root_shift=shift)

@@ -20,6 +20,7 @@ memory and a level reads its parents with one ``index_select`` per component.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
@@ -230,13 +231,20 @@ class AncestorPlan:
 
 def ancestor_plan(parents: torch.Tensor) -> AncestorPlan:
     """The :func:`forward_doubling` plan of ``parents (B, J)``."""
-    check_parents(parents)
     b, j = parents.shape
     n = b * j
     offs = torch.arange(b, device=parents.device)[:, None] * j
     anc = torch.where(parents >= 0, parents + offs, n).reshape(-1)  # (N,)
     anc = torch.cat([anc, anc.new_tensor([n])])  # (N + 1,) the identity row points at itself
     jumps = []
+    if torch.compiler.is_compiling():
+        # No data-dependent loop under torch.compile: enough rounds for any tree of J joints (depth <= J - 1).
+        # A round past a joint's root composes it with the identity row, which leaves it exactly unchanged.
+        for _ in range(math.ceil(math.log2(j)) if j > 1 else 0):
+            jumps.append(anc)
+            anc = anc[anc]
+        return AncestorPlan(tuple(jumps))
+    check_parents(parents)
     while bool((anc[:n] < n).any()):
         jumps.append(anc)
         anc = anc[anc]

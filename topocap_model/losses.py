@@ -41,7 +41,13 @@ def _trace(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
 
 
 def cvae_loss(out: dict, batch: dict, cfg: CVAEConfig) -> tuple[torch.Tensor, dict[str, float]]:
-    """Weighted total loss and its parts (as floats, for logging).
+    """Weighted total loss and its parts (as floats, for logging); see :func:`cvae_loss_terms`."""
+    total, parts = cvae_loss_terms(out, batch, cfg)
+    return total, {k: float(v.detach()) for k, v in parts.items()}
+
+
+def cvae_loss_terms(out: dict, batch: dict, cfg: CVAEConfig) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    """Weighted total loss and its parts as tensors (no host sync: what a compiled step returns).
 
     The rotation terms work on the decoder's rotation matrices. For rotations ``A``, ``B`` with quaternions
     ``a``, ``b``: ``‖A − B‖²_F = 6 − 2 tr(AᵀB)`` and ``1 − ⟨a, b⟩² = (3 − tr(AᵀB)) / 4``, so both the matrix MSE
@@ -73,4 +79,4 @@ def cvae_loss(out: dict, batch: dict, cfg: CVAEConfig) -> tuple[torch.Tensor, di
     weights = {"pos": cfg.w_pos, "rot": cfg.w_rot, "quat": cfg.w_quat, "local": cfg.w_local, "vel": w_vel,
                "acc": cfg.w_acc, "kl": cfg.w_kl}  # fmt: skip
     total = sum(w * parts[k] for k, w in weights.items())
-    return total, {k: float(v.detach()) for k, v in parts.items()}
+    return total, parts

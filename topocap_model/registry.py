@@ -11,6 +11,7 @@ An entry's callables:
   e.g. loading the frozen CVAE into the flow model or measuring latent statistics; may be None.
 * ``step(net, batch, cfg) -> (loss, parts)``: forward and loss of one batch; ``parts`` maps names to floats.
 * ``loader(data, tcfg, cfg, split, seed) -> DataLoader``: the training batches.
+* ``compiled_step(tcfg, run_dir) -> step``: a compiled drop-in for ``step`` (``train.compile: true``); may be None.
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ class ModelSpec:
     loader: Callable[..., Any]
     prepare: Callable[..., None] | None = None
     default_preset: str = "smoke"
+    compiled_step: Callable[..., Any] | None = None
 
 
 def _cvae_spec() -> ModelSpec:
@@ -47,7 +49,12 @@ def _cvae_spec() -> ModelSpec:
                            num_workers=tcfg.num_workers, split=split, seed=seed,
                            num_samples=max(tcfg.batch_size, 1) * 1000, min_frames=2)  # fmt: skip
 
-    return ModelSpec("cvae", CVAEConfig, PRESETS, GraphCVAE, step, loader)
+    def compiled_step(tcfg, run_dir):
+        from .compiled_step import CompiledCVAEStep
+
+        return CompiledCVAEStep(tcfg.compile_joint_bucket, run_dir)
+
+    return ModelSpec("cvae", CVAEConfig, PRESETS, GraphCVAE, step, loader, compiled_step=compiled_step)
 
 
 def _flow_spec() -> ModelSpec:

@@ -2,7 +2,8 @@
 
 Structural role of a joint: depth, number of children, subtree size, height (distance to its deepest leaf)
 and whether it is a leaf. These depend on the tree alone, so two isomorphic skeletons give the same roles
-whatever their joint order. Computed on ``(B, J)`` parents with loops whose length is the tree depth.
+whatever their joint order. Computed on ``(B, J)`` parents from the ancestor matrix, with a number of ops that
+depends on ``J`` only (no loop over the trees' depth levels, so a compiled step sees no data-dependent loop).
 
 Normalisation (documented in docs/topocap.md): every clip is expressed relative to its rest root position
 and divided by its rest skeleton's extent (the largest side of the bounding box of the real rest joints), so
@@ -11,28 +12,43 @@ rigs of any size train together. FK and IK commute with this (positions and offs
 
 from __future__ import annotations
 
+import math
+
 import torch
 
-from .kinematics import joint_depths
+
+def ancestor_matrix(parents: torch.Tensor) -> torch.Tensor:
+    """``(B, J, J)`` float, 1 where joint ``k`` is joint ``i``'s ancestor or ``i`` itself (row ``i``, column ``k``).
+
+    By repeated squaring of the one-step matrix (self and parent): ``ceil(log2(J))`` batched products whatever
+    the trees' depths, so the number of ops depends on ``J`` only (no loop over depth levels).
+    """
+    b, j = parents.shape
+    eye = torch.eye(j, dtype=torch.float32, device=parents.device).expand(b, j, j)
+    up = torch.zeros_like(eye).scatter_(2, parents.clamp_min(0)[..., None], (parents >= 0)[..., None].float())
+    step = eye + up  # self and parent
+    m = step
+    for _ in range(max(0, math.ceil(math.log2(max(j - 1, 1))))):  # covers ancestors up to distance 2^rounds
+        m = (m @ m).clamp_max_(1.0)
+    return m
 
 
 def structural_features(parents: torch.Tensor, joint_mask: torch.Tensor, depth: torch.Tensor | None = None):
     """Integer descriptors ``(B, J)`` each: depth, degree (children), subtree size, height, leaf flag.
 
-    Padded joints (``joint_mask`` False, parents -1) get depth 0, degree 0, size 1, height 0.
+    Padded joints (``joint_mask`` False, parents -1) get depth 0, degree 0, size 1, height 0. Computed from the
+    :func:`ancestor_matrix` (a fixed number of ops for a given ``J``; no loop over the trees' depth levels).
     """
-    depth = joint_depths(parents) if depth is None else depth
+    anc = ancestor_matrix(parents)  # (B, J, J) [i, k]: k is i or an ancestor of i
+    if depth is None:
+        depth = anc.sum(-1).long() - 1
     is_child = (parents >= 0) & joint_mask
     par = parents.clamp_min(0)
-    ones = torch.ones_like(parents)
     degree = torch.zeros_like(parents).scatter_add_(1, par, is_child.long())
-    size = ones.clone()
-    height = torch.zeros_like(parents)
-    max_depth = int(depth.max()) if depth.numel() else 0
-    for d in range(max_depth, 0, -1):  # bottom-up: children of level d push into their parents
-        at = (depth == d) & is_child
-        size = size.scatter_add(1, par, torch.where(at, size, 0))
-        height = height.scatter_reduce(1, par, torch.where(at, height + 1, 0), reduce="amax")
+    real = (joint_mask | (parents < 0))[..., None].float()  # rows of real joints (padded rows only reach themselves)
+    size = (anc * real).sum(1).long()  # (B, J) descendants of k, itself included
+    below = (depth[:, :, None] - depth[:, None, :]).float() * anc  # (B, J, J) depth below k of each descendant i
+    height = below.amax(1).long()
     leaf = (degree == 0).long()
     return {"depth": depth, "degree": degree, "size": size, "height": height, "leaf": leaf}
 

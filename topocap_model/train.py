@@ -115,6 +115,11 @@ def train(data: str | os.PathLike, mcfg, tcfg: TrainConfig, out: str | os.PathLi
     net = distributed.wrap(model, dev, world)
     trainable = [p for p in model.parameters() if p.requires_grad]
     loader = spec.loader(data, tcfg, mcfg, split, tcfg.seed + rank + 1000 * step)
+    step_fn = spec.step
+    if tcfg.compile:
+        if spec.compiled_step is None:
+            raise ValueError(f"train.compile: the {name} model has no compiled training step")
+        step_fn = spec.compiled_step(tcfg, out)
 
     def save_state(path: Path) -> None:
         if rank != 0:
@@ -142,7 +147,7 @@ def train(data: str | os.PathLike, mcfg, tcfg: TrainConfig, out: str | os.PathLi
             g["lr"] = lr
         batch = to_device(next(batches), dev)
         with torch.autocast(dev.type, dtype=amp_dtype, enabled=use_amp):
-            loss, parts = spec.step(net, batch, mcfg)
+            loss, parts = step_fn(net, batch, mcfg)
         loss = loss.float()
         if not torch.isfinite(loss):
             raise FloatingPointError(f"non-finite loss at step {step}: {parts}")

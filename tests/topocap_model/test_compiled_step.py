@@ -1,0 +1,84 @@
+"""The compiled training step keeps the maths: padding joints to a bucket changes neither the loss nor any
+gradient, the step's noise is the eager step's, and (slow) the compiled graph gives the eager loss and gradients."""
+
+import pytest
+import torch
+
+from topocap_model.compiled_step import CompiledCVAEStep, bucket_size, pad_joints
+from topocap_model.cvae import GraphCVAE, cvae_smoke
+from topocap_model.losses import cvae_loss
+
+from .helpers import batch_from_clips, make_clips
+
+torch.set_num_threads(1)
+
+
+@pytest.fixture
+def batch():
+    b = batch_from_clips(make_clips(3, joints=(5, 9, 7), frames=10))
+    b["frame_mask"][0, 7:] = False
+    return b
+
+
+def _model(**kw):
+    torch.manual_seed(0)
+    cfg = cvae_smoke(**kw)
+    model = GraphCVAE(cfg)
+    with torch.no_grad():  # non-zero heads, so that every parameter gets a gradient
+        for p in model.parameters():
+            p.add_(torch.randn_like(p) * 0.05)
+    return model, cfg
+
+
+def _eager(model, batch, cfg):
+    torch.manual_seed(5)
+    loss, parts = cvae_loss(model(batch), batch, cfg)
+    return loss, parts, torch.autograd.grad(loss, list(model.parameters()), allow_unused=True)
+
+
+def _assert_same(a, b):
+    loss, parts, grads = a
+    ref_loss, ref_parts, ref_grads = b
+    torch.testing.assert_close(loss, ref_loss, rtol=1e-5, atol=1e-6)
+    assert parts.keys() == ref_parts.keys()
+    for k in parts:
+        assert parts[k] == pytest.approx(ref_parts[k], rel=1e-4, abs=1e-7), k
+    for g, r in zip(grads, ref_grads, strict=True):
+        assert (g is None) == (r is None)
+        if g is not None:
+            torch.testing.assert_close(g, r, rtol=1e-4, atol=1e-6)
+
+
+def test_bucket_size():
+    assert [bucket_size(j, 8) for j in (1, 8, 9, 16, 17)] == [8, 8, 16, 16, 24]
+    assert bucket_size(13, 1) == 13
+
+
+def test_padded_joints_are_inert(batch):
+    padded = pad_joints(batch, 16)
+    assert padded["parents"].shape == (3, 16) and padded["rotations"].shape == (3, 10, 16, 4)
+    assert not padded["joint_mask"][:, 9:].any() and (padded["parents"][:, 9:] == -1).all()
+    assert padded["neighbour_mask"][:, 9:, :].sum() == 3 * 7 and padded["neighbour_mask"][:, 12, 12].all()
+    assert torch.equal(padded["rotations"][:, :, 9:], torch.tensor([1.0, 0, 0, 0]).expand(3, 10, 7, 4))
+    assert pad_joints(batch, 9) is batch
+    with pytest.raises(ValueError, match="pad 9 joints down"):
+        pad_joints(batch, 8)
+
+
+@pytest.mark.parametrize("kw", [dict(), dict(global_first=False), dict(root_head=True, world_inputs=True)],
+                         ids=["full", "local", "recipe"])  # fmt: skip
+def test_padding_to_a_bucket_keeps_loss_and_gradients(batch, kw):
+    model, cfg = _model(**kw)
+    _assert_same(_eager(model, pad_joints(batch, 16), cfg), _eager(model, batch, cfg))
+
+
+@pytest.mark.slow  # dynamo tracing: about 30 s
+def test_step_with_eager_backend_matches_the_eager_step(batch):
+    """The step's own path (padding, noise drawn outside, tensor loss parts) through dynamo's eager backend."""
+    model, cfg = _model(root_head=True, world_inputs=True)
+    step = CompiledCVAEStep(joint_bucket=8, backend="eager")
+    torch.manual_seed(5)
+    loss, parts = step(model, batch, cfg)
+    grads = torch.autograd.grad(loss, list(model.parameters()), allow_unused=True)
+    _assert_same((loss, parts, grads), _eager(model, batch, cfg))
+    assert list(step.shapes) == [(3, 10, 16)]
