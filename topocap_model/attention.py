@@ -50,6 +50,23 @@ def prepare_mask(mask: torch.Tensor, n: int, dtype: torch.dtype = torch.float32)
     return PreparedMask(bias[:, None], empty)
 
 
+#: Under ``torch.compile``, attention as explicit products and a softmax (which the compiler fuses with the scale
+#: and the mask) instead of the SDPA kernel, whose fixed cost per call dominates at the training step's tiny
+#: sequences (16-24 keys). The same maths; the eager path always uses SDPA.
+COMPILED_MATH_ATTENTION = True
+
+
+def _math_attention(q, k, v, bias, dropout_p: float):
+    """``softmax(q kᵀ / sqrt(d) + bias) v`` for ``(N, H, Q|K, d)`` inputs and a float or boolean ``bias``."""
+    scores = (q * q.shape[-1] ** -0.5) @ k.transpose(-1, -2)  # (N, H, Q, K)
+    if bias is not None:
+        scores = scores.masked_fill(~bias, float("-inf")) if bias.dtype == torch.bool else scores + bias
+    w = scores.softmax(-1)
+    if dropout_p > 0:
+        w = F.dropout(w, dropout_p)
+    return w @ v
+
+
 class Attention(nn.Module):
     """Multi-head attention on ``F.scaled_dot_product_attention``; ``context=None`` means self-attention.
 
@@ -86,7 +103,10 @@ class Attention(nn.Module):
         elif mask is not None:
             empty, bias = mask.empty, mask.bias.to(q.dtype)
         p = self.dropout if self.training else 0.0
-        out = F.scaled_dot_product_attention(q, k, v, attn_mask=bias, dropout_p=p)  # (N, H, Q, d)
+        if torch.compiler.is_compiling() and COMPILED_MATH_ATTENTION:
+            out = _math_attention(q, k, v, bias, p)  # (N, H, Q, d)
+        else:
+            out = F.scaled_dot_product_attention(q, k, v, attn_mask=bias, dropout_p=p)  # (N, H, Q, d)
         out = self.to_out(out.transpose(1, 2).reshape(n, nq, dim))  # (N, Q, D)
         if empty is not None:
             out = out.masked_fill(empty, 0.0)

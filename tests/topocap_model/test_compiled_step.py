@@ -82,3 +82,23 @@ def test_step_with_eager_backend_matches_the_eager_step(batch):
     grads = torch.autograd.grad(loss, list(model.parameters()), allow_unused=True)
     _assert_same((loss, parts, grads), _eager(model, batch, cfg))
     assert list(step.shapes) == [(3, 10, 16)]
+
+
+def test_math_attention_equals_sdpa():
+    """The compiled path's explicit attention gives SDPA's output and gradients (float bias and boolean mask)."""
+    import torch.nn.functional as F
+
+    from topocap_model.attention import _math_attention, prepare_mask
+
+    torch.manual_seed(0)
+    q, k, v = (torch.randn(6, 2, 5, 8, requires_grad=True) for _ in range(3))
+    mask = torch.rand(6, 5, 7 - 2) > 0.3
+    mask[..., 0] = True
+    for bias in (prepare_mask(mask, 6).bias, mask[:, None]):
+        out = _math_attention(q, k, v, bias, 0.0)
+        ref = F.scaled_dot_product_attention(q, k, v, attn_mask=bias)
+        torch.testing.assert_close(out, ref, rtol=1e-5, atol=1e-6)
+        g = torch.autograd.grad(out.square().sum(), (q, k, v))
+        r = torch.autograd.grad(ref.square().sum(), (q, k, v))
+        for a, b in zip(g, r, strict=True):
+            torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
