@@ -77,6 +77,17 @@ def _cache_dir(run_dir: str | os.PathLike | None) -> None:
     os.environ["TORCHINDUCTOR_CACHE_DIR"] = str(path)
 
 
+def _forward_loss(net, batch: dict, noise: torch.Tensor, cfg):
+    from .losses import cvae_loss_terms
+
+    out = net(batch, noise=noise)
+    out = {k: (v.float() if torch.is_tensor(v) else v) for k, v in out.items()}
+    return cvae_loss_terms(out, batch, cfg)
+
+
+_COMPILED: dict[str, object] = {}
+
+
 class CompiledCVAEStep:
     """A drop-in for the registry's CVAE ``step(net, batch, cfg)``: joints padded to a bucket, forward + loss
     compiled with static shapes; returns ``(loss, parts as floats)`` like the eager step."""
@@ -85,15 +96,9 @@ class CompiledCVAEStep:
         _cache_dir(run_dir)
         self.joint_bucket = joint_bucket
         self.shapes: dict[tuple, float] = {}  # input shape -> seconds its first (compiling) call took
-        self._fn = torch.compile(self._forward_loss, dynamic=False, backend=backend)
-
-    @staticmethod
-    def _forward_loss(net, batch: dict, noise: torch.Tensor, cfg):
-        from .losses import cvae_loss_terms
-
-        out = net(batch, noise=noise)
-        out = {k: (v.float() if torch.is_tensor(v) else v) for k, v in out.items()}
-        return cvae_loss_terms(out, batch, cfg)
+        if backend not in _COMPILED:  # one compiled function per process: a second run reuses its graphs
+            _COMPILED[backend] = torch.compile(_forward_loss, dynamic=False, backend=backend)
+        self._fn = _COMPILED[backend]
 
     def __call__(self, net, batch: dict, cfg):
         model = getattr(net, "module", net)
@@ -107,6 +112,6 @@ class CompiledCVAEStep:
         loss, parts = self._fn(net, padded, noise, cfg)
         if first:
             self.shapes[key] = time.perf_counter() - t0
-            log.info("compiled the training step for batch %d x %d frames x %d joints in %.1f s", b, t, size,
-                     self.shapes[key])  # fmt: skip
+            log.info("first step of batch %d x %d frames x %d joints: %.1f s (compiling unless this process has the "
+                     "graph)", b, t, size, self.shapes[key])  # fmt: skip
         return loss, {k: float(v.detach()) for k, v in parts.items()}
