@@ -34,7 +34,8 @@ def cvae_run(data, tmp_path_factory):
 
 
 def test_every_config_is_tested():
-    assert {"cpu_recipe", "smoke", "small", "flow_smoke", "flow_small"} <= {p.stem for p in CONFIGS}
+    expected = {"cpu_recipe", "cpu_recipe_wide_latent", "smoke", "small", "flow_smoke", "flow_small"}
+    assert expected <= {p.stem for p in CONFIGS}
 
 
 @pytest.mark.parametrize("path", CONFIGS, ids=[p.stem for p in CONFIGS])

@@ -149,15 +149,20 @@ def test_cpu_recipe_config_loads_and_trains(tmp_path):
     assert 0 < state["elapsed_s"] < 60  # CPU seconds of the three steps
 
 
-def test_cpu_recipe_script_trains_evaluates_and_resumes(tmp_path):
+@pytest.mark.parametrize("config", ["cpu_recipe", "cpu_recipe_wide_latent"])
+def test_cpu_recipe_script_trains_evaluates_and_resumes(tmp_path, config):
     import json
 
+    from topocap_model.checkpoint import load_model
     from topocap_model.experiments import cpu_recipe
 
     data, out = tmp_path / "data", tmp_path / "out"
     args = ["--data", str(data), "--out", str(out), "--generate", "--clips-per-topology", "2", "--minutes", "5",
-            "train.steps=3", "batch_size=2", "window=8"]  # fmt: skip
+            "--config", config, "train.steps=3", "batch_size=2", "window=8"]  # fmt: skip
     assert cpu_recipe.main(args) == 0
+    model, _ = load_model(out / "cvae")
+    assert model.cfg.num_latents == (8 if config == "cpu_recipe_wide_latent" else 4)
+    assert f"`{config}`" in (out / "results.md").read_text()
     res = json.loads((out / "results.json").read_text())
     assert res["steps"] == 3 and res["window"] == 8 and 0 < res["cpu_minutes"] < 5
     models = {(r["split"], r["model"]) for r in res["rows"]}
