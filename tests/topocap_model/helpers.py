@@ -61,3 +61,25 @@ def batch_from_clips(clips, window: int | None = None, dtype=torch.float32) -> d
         "clip_id": [c.clip_id for c in clips], "topology_hash": [c.skeleton.topology_hash for c in clips],
         "start": torch.zeros(b, dtype=torch.int64),
     }  # fmt: skip
+
+
+def loss_and_grads(model, batch, cfg):
+    """The CVAE loss, its parts and every parameter's gradient, with the reparameterisation noise seeded."""
+    from topocap_model.losses import cvae_loss
+
+    torch.manual_seed(5)
+    loss, parts = cvae_loss(model(batch), batch, cfg)
+    return loss, parts, torch.autograd.grad(loss, list(model.parameters()), allow_unused=True)
+
+
+def perturbed_model(cfg, seed: int = 0):
+    """A GraphCVAE of ``cfg`` whose parameters are nudged off their initial values (zero-initialised heads
+    too), so that every parameter gets a gradient."""
+    from topocap_model.cvae import GraphCVAE
+
+    torch.manual_seed(seed)
+    model = GraphCVAE(cfg)
+    with torch.no_grad():
+        for p in model.parameters():
+            p.add_(torch.randn_like(p) * 0.05)
+    return model

@@ -5,35 +5,20 @@ import pytest
 import torch
 
 from topocap_model.compiled_step import CompiledCVAEStep, bucket_size, pad_joints
-from topocap_model.cvae import GraphCVAE, cvae_smoke
-from topocap_model.losses import cvae_loss
+from topocap_model.cvae import cvae_smoke
 
-from .helpers import batch_from_clips, make_clips
+from .helpers import loss_and_grads, perturbed_model
 
 torch.set_num_threads(1)
 
 
-@pytest.fixture
-def batch():
-    b = batch_from_clips(make_clips(3, joints=(5, 9, 7), frames=10))
-    b["frame_mask"][0, 7:] = False
-    return b
-
 
 def _model(**kw):
-    torch.manual_seed(0)
     cfg = cvae_smoke(**kw)
-    model = GraphCVAE(cfg)
-    with torch.no_grad():  # non-zero heads, so that every parameter gets a gradient
-        for p in model.parameters():
-            p.add_(torch.randn_like(p) * 0.05)
-    return model, cfg
+    return perturbed_model(cfg), cfg
 
 
-def _eager(model, batch, cfg):
-    torch.manual_seed(5)
-    loss, parts = cvae_loss(model(batch), batch, cfg)
-    return loss, parts, torch.autograd.grad(loss, list(model.parameters()), allow_unused=True)
+_eager = loss_and_grads
 
 
 def _assert_same(a, b):

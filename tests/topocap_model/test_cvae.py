@@ -6,18 +6,10 @@ from topocap_model.cvae import GraphCVAE, cvae_smoke
 from topocap_model.losses import cvae_loss
 from topocap_model.structure import structural_features
 
-from .helpers import batch_from_clips, make_clips
-
 torch.set_num_threads(1)
 
 ABLATIONS = [dict(), dict(global_first=False), dict(temporal_attention=False), dict(velocity_loss=False)]
 
-
-@pytest.fixture
-def batch():
-    b = batch_from_clips(make_clips(3, joints=(5, 9, 7), frames=10))
-    b["frame_mask"][0, 7:] = False  # a shorter clip: padded frames
-    return b
 
 
 @pytest.mark.parametrize("kw", ABLATIONS, ids=["full", "local", "no_temporal", "no_velocity"])

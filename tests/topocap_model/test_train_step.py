@@ -9,25 +9,14 @@ from topocap_model import kinematics as K
 from topocap_model import rotations as R
 from topocap_model.attention import PreparedMask
 from topocap_model.cvae import GraphCVAE, cvae_smoke
-from topocap_model.losses import cvae_loss
 
-from .helpers import batch_from_clips, make_clips
+from .helpers import loss_and_grads, perturbed_model
 
 torch.set_num_threads(1)
 
 
-@pytest.fixture
-def batch():
-    b = batch_from_clips(make_clips(3, joints=(5, 9, 7), frames=10))
-    b["frame_mask"][0, 7:] = False
-    return b
 
-
-def _loss_and_grads(model, batch, cfg):
-    torch.manual_seed(5)  # the same reparameterisation noise
-    loss, parts = cvae_loss(model(batch), batch, cfg)
-    grads = torch.autograd.grad(loss, [p for p in model.parameters()], allow_unused=True)
-    return loss, parts, grads
+_loss_and_grads = loss_and_grads
 
 
 def _boolean_block_masks(neighbour_mask, frame_mask, t, j):
@@ -40,12 +29,8 @@ def _boolean_block_masks(neighbour_mask, frame_mask, t, j):
 @pytest.mark.parametrize("kw", [dict(), dict(global_first=False), dict(root_head=True, world_inputs=True)],
                          ids=["full", "local", "recipe"])  # fmt: skip
 def test_prepared_masks_give_the_original_loss_and_gradients(batch, kw, monkeypatch):
-    torch.manual_seed(0)
     cfg = cvae_smoke(**kw)
-    model = GraphCVAE(cfg)
-    with torch.no_grad():  # non-zero heads, so that every parameter gets a gradient
-        for p in model.parameters():
-            p.add_(torch.randn_like(p) * 0.05)
+    model = perturbed_model(cfg)
     masks = C.block_masks(batch["neighbour_mask"], batch["frame_mask"], 10, 9)
     assert all(isinstance(m, PreparedMask) for m in masks)
     loss, parts, grads = _loss_and_grads(model, batch, cfg)
