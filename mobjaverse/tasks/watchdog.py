@@ -297,7 +297,7 @@ def _guarded(seconds: float, memory_mb: int, label: str):
         yield
     except (ReadTimeout, MemoryLimitExceeded):
         raise
-    except BaseException as e:  # noqa: BLE001  judged below: past a limit, the limit is the verdict
+    except Exception as e:  # judged below: past a limit, the limit is the verdict (Ctrl-C and exits pass as they are)
         late = e
     finally:
         if alarm:
