@@ -164,18 +164,24 @@ class CurationStage(TaskStage):
         counts: Counter = Counter()
         for batch in read_task_rows(task):
             for row in batch:
-                try:
-                    out, decisions, delta = call_isolated(_process_one, self, row)
-                except WorkerCrashed as e:
-                    counts.update({"in": 1, "dropped:worker_crashed": 1})
-                    d = Decision(str(row.get("clip_id")), False, False, "worker_crashed", str(e))
-                    sink.write("decisions", d.to_row(self.key))
-                    continue
-                counts.update(delta)
+                out = self.isolated_row(row, counts, sink)
                 if out is not None:
                     sink.write("clips", out)
-                sink.write_many("decisions", decisions)
         return counts
+
+    def isolated_row(self, row, counts: Counter, sink: TaskSink, decisions: str = "decisions"):
+        """``row`` through this stage in a process of its own: the row out, or None when the stage dropped it
+        or it ended the process (a ``worker_crashed`` decision); its decisions go to ``sink``'s ``decisions``."""
+        try:
+            out, rows, delta = call_isolated(_process_one, self, row)
+        except WorkerCrashed as e:
+            counts.update({"in": 1, "dropped:worker_crashed": 1})
+            d = Decision(str(row.get("clip_id")), False, False, "worker_crashed", str(e))
+            sink.write(decisions, d.to_row(self.key))
+            return None
+        counts.update(delta)
+        sink.write_many(decisions, rows)
+        return out
 
 
 def can_lead(cls) -> bool:
@@ -314,16 +320,7 @@ class SegmentStage(TaskStage):
         for batch in read_task_rows(task):
             for row in batch:
                 for m in self.members:
-                    try:
-                        row, decisions, delta = call_isolated(_process_one, m, as_row(row))
-                    except WorkerCrashed as e:
-                        counts[m.key].update({"in": 1, "dropped:worker_crashed": 1})
-                        d = Decision(str(row.get("clip_id")), False, False, "worker_crashed", str(e))
-                        sink.write(f"decisions:{m.key}", d.to_row(m.key))
-                        row = None
-                    else:
-                        counts[m.key].update(delta)
-                        sink.write_many(f"decisions:{m.key}", decisions)
+                    row = m.isolated_row(as_row(row), counts[m.key], sink, f"decisions:{m.key}")
                     if row is None:
                         break
                 if row is not None:
