@@ -287,13 +287,7 @@ class Pipeline:
         if getattr(stage, "refresh_on_change", False):  # a stage reading outside state (manual_review)
             fingerprint["external"] = stage.external_state(ctx)
             _refresh_if_changed(cfg_file, fingerprint, ctx)
-        if cfg_file.exists():
-            old = read_json(cfg_file)
-            if old != _jsonable(fingerprint):
-                raise RuntimeError(f"{sd} was made with other options or another input than this run; remove the "
-                                   f"folder (and those after it) or choose another --output")  # fmt: skip
-        else:
-            write_json_atomic(cfg_file, fingerprint)
+        _check_or_record(cfg_file, fingerprint)
         if done.exists():
             log.info("stage %s: complete, skipped", sc.key)
             return read_json(done)
@@ -348,13 +342,7 @@ class Pipeline:
         for sc, sd in zip(scs, dirs, strict=True):
             fingerprint = {"stage": sc.key, "params": sc.params, "input": inputs, "rows_per_task": self.rows_per_task,
                            "fused": keys}  # fmt: skip
-            cfg_file = sd / "_config.json"
-            if cfg_file.exists():
-                if read_json(cfg_file) != _jsonable(fingerprint):
-                    raise RuntimeError(f"{sd} was made with other options or another input than this run; remove "
-                                       f"the folder (and those after it) or choose another --output")  # fmt: skip
-            else:
-                write_json_atomic(cfg_file, fingerprint)
+            _check_or_record(sd / "_config.json", fingerprint)
         if (dirs[-1] / STAGE_FILE).exists():
             log.info("stages %s: complete, skipped", "+".join(keys))
             return {k: read_json(sd / STAGE_FILE) for k, sd in zip(keys, dirs, strict=True)}
@@ -401,6 +389,15 @@ class Pipeline:
             }
             write_json_atomic(sd / STAGE_FILE, summaries[k])  # the last member's is written last
         return summaries
+
+
+def _check_or_record(cfg_file: Path, fingerprint: dict[str, Any]) -> None:
+    """Record a stage's fingerprint (options and input) in ``_config.json``, or refuse a folder made otherwise."""
+    if not cfg_file.exists():
+        write_json_atomic(cfg_file, fingerprint)
+    elif read_json(cfg_file) != _jsonable(fingerprint):
+        raise RuntimeError(f"{cfg_file.parent} was made with other options or another input than this run; remove "
+                           f"the folder (and those after it) or choose another --output")
 
 
 def _refresh_if_changed(cfg_file: Path, fingerprint: dict[str, Any], ctx: TaskContext) -> None:
