@@ -199,6 +199,7 @@ def can_follow(cls) -> bool:
     return can_lead(cls) and not issubclass(cls, DatasetStage)
 
 
+@lru_cache(maxsize=1)
 def _float32_columns() -> tuple[str, ...]:
     import pyarrow as pa
 
@@ -207,19 +208,13 @@ def _float32_columns() -> tuple[str, ...]:
     return tuple(f.name for f in CLIP_SCHEMA if pa.types.is_floating(f.type) and f.type.bit_width < 64)
 
 
-_NARROW = None
-
-
 def as_stored(row):
     """``row`` as the next stage would read it back from the clip table: a row a stage built (a dict) gets its
     scalar floats rounded to the schema's float32, as Parquet stores them; a row read from a table (passed on
     unchanged) is already so. Arrays are bytes either way and decode to the same values."""
-    global _NARROW
     if not isinstance(row, dict):
         return row
-    if _NARROW is None:
-        _NARROW = _float32_columns()
-    for k in _NARROW:
+    for k in _float32_columns():
         v = row.get(k)
         if v is not None:
             row[k] = float(np.float32(v))
