@@ -71,7 +71,8 @@ def fetch_file(fs, path: str, target: Path, url: str, limits: Limits, used: list
 
 
 def fetch_references(fs, path: str, local: Path, url: str, limits: Limits = DEFAULT_LIMITS,
-                     used: list[int] | None = None, strict: bool = False) -> dict[str, Path]:  # fmt: skip
+                     used: list[int] | None = None, strict: bool = False,
+                     uris: list[str] | None = None) -> dict[str, Path]:  # fmt: skip
     """Fetch what the document ``local`` (downloaded from ``path`` on ``fs``) names beside itself.
 
     Returns ``{uri: local file}`` for every reference now beside ``local`` (fetched, or there already). ``used``
@@ -79,9 +80,10 @@ def fetch_references(fs, path: str, local: Path, url: str, limits: Limits = DEFA
     URI that leaves the folder is not followed and a reference the store lacks is skipped: the reader reports
     them (``uri_escape``, ``missing_file``), as for a local file. With ``strict`` (``mobjaverse fetch``, which
     must leave a folder that reads), both raise :class:`IngestError` with those reasons, naming the URI.
+    ``uris``: the document's external URIs when the caller has read them already.
     """
     used = [local.stat().st_size] if used is None else used
-    uris = external_uris(local, limits)
+    uris = external_uris(local, limits) if uris is None else uris
     if len(uris) > MAX_REFERENCES:
         raise IngestError("too_large", f"{len(uris)} referenced files exceed the limit of {MAX_REFERENCES}", url)
     folder = local.parent.resolve()

@@ -118,7 +118,7 @@ def _place(local: Path, target: Path, sha: str | None, source=None, limits: Limi
     target.parent.mkdir(parents=True, exist_ok=True)
     uris = external_uris(local, limits) if source is not None else []
     if uris:
-        _place_with_references(local, target, source, limits)
+        _place_with_references(local, target, source, limits, uris)
         target.unlink(missing_ok=True)  # a flat copy an earlier version of the source left
         return None
     tmp = tmp_name(target)
@@ -131,7 +131,7 @@ def _place(local: Path, target: Path, sha: str | None, source=None, limits: Limi
     return None
 
 
-def _place_with_references(local: Path, target: Path, source, limits: Limits) -> None:
+def _place_with_references(local: Path, target: Path, source, limits: Limits, uris: list[str]) -> None:
     """Build ``files/<key>/`` in a temporary folder (the document, its references, their record); rename it."""
     fs, path, url = source
     final = folder_for(target)
@@ -140,7 +140,7 @@ def _place_with_references(local: Path, target: Path, source, limits: Limits) ->
         doc = tmp / "asset" / target.name
         doc.parent.mkdir(parents=True)
         shutil.copyfile(local, doc)
-        refs = fetch_references(fs, path, doc, url, limits, [doc.stat().st_size], strict=True)
+        refs = fetch_references(fs, path, doc, url, limits, [doc.stat().st_size], strict=True, uris=uris)
         asset = doc.parent.resolve()
         files = sorted({p.relative_to(asset).as_posix() for p in refs.values()})
         record = [{"path": f, "size": (asset / f).stat().st_size, "sha256": file_digest(asset / f)} for f in files]
