@@ -52,7 +52,9 @@ def run(args: argparse.Namespace) -> int:
         return 3
     for name, s in summaries.items():
         if "rows_in" in s:
-            sys.stdout.write(f"{name}: {s['rows_in']} in, {s['rows_out']} out, {s.get('wall_seconds', 0):.2f} s\n")
+            fused = f" (fused with {len(s['fused']) - 1} others: the segment's time)" if s.get("fused") else ""
+            sys.stdout.write(f"{name}: {s['rows_in']} in, {s['rows_out']} out, {s.get('wall_seconds', 0):.2f} s"
+                             f"{fused}\n")  # fmt: skip
     return 0
 
 
