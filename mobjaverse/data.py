@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import threading
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -27,6 +29,30 @@ class InvalidData(ValueError):
         super().__init__(f"{reason}: {message}")
         self.reason = reason
         self.message = message
+
+
+_checked = threading.local()
+
+
+@contextmanager
+def values_checked():
+    """Inside this block (this thread), :class:`Skeleton`, :class:`Motion` and :class:`Clip` take their float
+    arrays as checked already: finite, and quaternions unit to float32 rounding, as every array of a clip
+    built in this process is. Shapes and parents are still checked. For rebuilding a clip from the row that
+    :func:`mobjaverse.records.clip_to_row` made of such a clip (:class:`mobjaverse.records.CheckedRow`): the
+    checks would pass and leave every array as it is (the unit normalisation is idempotent: a float32
+    rounding of a unit quaternion is within 6e-8 of unit, inside the 4e-7 that is left untouched), so
+    skipping them changes nothing but the time (about half of rebuilding a clip at J = 64, T = 256)."""
+    before = getattr(_checked, "on", False)
+    _checked.on = True
+    try:
+        yield
+    finally:
+        _checked.on = before
+
+
+def _values_checked() -> bool:
+    return getattr(_checked, "on", False)
 
 
 def _array(value, dtype, shape: tuple, name: str) -> np.ndarray:
@@ -109,10 +135,12 @@ class Skeleton:
         j = len(p)
         rr = _array(self.rest_rotations, np.float32, (j, 4), "rest_rotations")
         rp = _array(self.rest_positions, np.float32, (j, 3), "rest_positions")
-        _finite(rr, "rest_rotations")
-        _finite(rp, "rest_positions")
+        if not _values_checked():
+            _finite(rr, "rest_rotations")
+            _finite(rp, "rest_positions")
+            rr = _unit(rr, "rest_rotations")
         object.__setattr__(self, "parents", p)
-        object.__setattr__(self, "rest_rotations", _unit(rr, "rest_rotations"))
+        object.__setattr__(self, "rest_rotations", rr)
         object.__setattr__(self, "rest_positions", rp)
         if self.joint_names is not None:
             names = tuple(str(n) for n in self.joint_names)
@@ -177,10 +205,12 @@ class Motion:
         o = _array(self.offsets, np.float32, (r.shape[0], r.shape[1], 3), "offsets")
         if r.shape[0] == 0:
             raise InvalidData("no_frames", "motion has no frames")
-        _finite(r, "rotations")
-        _finite(o, "offsets")
+        if not _values_checked():
+            _finite(r, "rotations")
+            _finite(o, "offsets")
+            r = _unit(r, "rotations")
         object.__setattr__(self, "fps", float(self.fps))
-        object.__setattr__(self, "rotations", _unit(r, "rotations"))
+        object.__setattr__(self, "rotations", r)
         object.__setattr__(self, "offsets", o)
 
     @property
@@ -318,7 +348,8 @@ class Clip:
         w = self.joint_skin_weight
         w = np.zeros(self.skeleton.num_joints, np.float32) if w is None else w
         w = _array(w, np.float32, (self.skeleton.num_joints,), "joint_skin_weight")
-        _finite(w, "joint_skin_weight")
+        if not _values_checked():
+            _finite(w, "joint_skin_weight")
         object.__setattr__(self, "joint_skin_weight", w)
 
     @property

@@ -13,7 +13,7 @@ import numpy as np
 
 from mobjaverse_schemas import array_columns
 
-from .data import Asset, Clip, Mesh, Motion, Provenance, Skeleton, Skin, TextureRef
+from .data import Asset, Clip, Mesh, Motion, Provenance, Skeleton, Skin, TextureRef, values_checked
 
 #: Binary columns: dtype and shape as a function of the row's scalar columns, from the schemas' field metadata.
 ARRAY_COLUMNS: dict[str, tuple[str, tuple[str, ...]]] = array_columns()
@@ -114,8 +114,20 @@ def _json_default(o):
     raise TypeError(f"not JSON serialisable: {type(o)}")
 
 
-def row_to_clip(row: dict[str, Any]) -> Clip:
-    """Rebuild the :class:`Clip` of a clip table row."""
+class CheckedRow(dict):
+    """A clip row that :func:`clip_to_row` made, in this process, of a :class:`Clip` (whose arrays were checked
+    when it was built), unchanged since: :func:`row_to_clip` rebuilds it without checking the values again
+    (:func:`mobjaverse.data.values_checked`). What a curation stage hands the next one in a fused task;
+    a row read from a table is never one."""
+
+    __slots__ = ()
+
+
+def row_to_clip(row: dict[str, Any], checked: bool = False) -> Clip:
+    """Rebuild the :class:`Clip` of a clip table row (``checked``: of a :class:`CheckedRow`, decoded)."""
+    if checked:
+        with values_checked():
+            return row_to_clip(row)
     meta = json.loads(row["meta_json"]) if row.get("meta_json") else {}
     for k in ("category", "category_inferred", "category_source", "split"):
         if row.get(k) is not None:

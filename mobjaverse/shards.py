@@ -93,6 +93,9 @@ class ShardWriter:
             data it files about 10% larger than zstd level 1 but a full scan decodes it 2.5 times as fast
             (docs/dataset.md); use ``zstd`` for archives.
         compression_level: codec level where the codec has one (zstd, gzip, brotli).
+        durable: ``fsync`` each shard and its folder before it gets its final name (the default). False
+            only renames it: whole for every process, lost in a machine crash; for tables that can be made
+            again from an input that is kept (a curation run's first intermediate table).
     """
 
     def __init__(
@@ -105,6 +108,7 @@ class ShardWriter:
         max_row_group_rows: int = 64,
         compression: str = "lz4",
         compression_level: int | None = None,
+        durable: bool = True,
     ):
         if table not in SCHEMAS:
             raise ValueError(f"unknown table {table!r}; expected one of {sorted(SCHEMAS)}")
@@ -120,6 +124,7 @@ class ShardWriter:
         self.max_row_group_rows = max_row_group_rows
         self.compression = compression
         self.compression_level = compression_level if compression in ("zstd", "gzip", "brotli") else None
+        self.durable = durable
         self._rows: list[dict[str, Any]] = []
         self._row_bytes = 0
         self._writer: pq.ParquetWriter | None = None
@@ -207,7 +212,9 @@ class ShardWriter:
             return
         self._writer.close()
         self._sink.close()
-        commit(self._tmp, self._final)  # fsync, rename, fsync the folder: durable before any marker names it
+        # fsync, rename, fsync the folder: durable before any marker names it (durable=False: renamed only, for
+        # a table that can be made again from a kept input; its marker says so: mobjaverse.tasks.markers)
+        commit(self._tmp, self._final, self.durable)
         self.files.append(self._final)
         self._writer = None
 

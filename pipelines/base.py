@@ -139,8 +139,9 @@ class Stage:
         self.context = context
 
     def row_to_clip(self, row: dict[str, Any]) -> Clip:
-        """Build the clip of a raw row (binary columns still bytes). Override to see raw values."""
-        return records.row_to_clip(records.decode(row))
+        """Build the clip of a raw row (binary columns still bytes). Override to see raw values. A row the stage
+        before made of a clip (:class:`~mobjaverse.records.CheckedRow`, in a fused task) is not checked again."""
+        return records.row_to_clip(records.decode(row), checked=isinstance(row, records.CheckedRow))
 
     def process(self, clip: Clip) -> tuple[Clip | None, Decision | None]:
         """Return the output clip (None when dropped) and the decision to log (None when unchanged)."""
@@ -149,6 +150,12 @@ class Stage:
     def run_once(self, context: TaskContext) -> dict[str, Any]:
         """The whole work of a stage with ``streams = False``, run in the driver; returns a summary."""
         raise NotImplementedError
+
+    @classmethod
+    def preload(cls) -> None:
+        """Import what :meth:`run_once` will need (a stage with ``streams = False``). The runner calls it in a
+        background thread of the driver at the start of a run, while the workers run the streaming stages,
+        so that the import is not paid at the end of the run, when nothing else runs beside it."""
 
     # -- the loop the executors call --------------------------------------------------------------
     def process_row(self, row: dict[str, Any]) -> dict[str, Any] | ArrowRow | None:
@@ -177,7 +184,7 @@ class Stage:
         source = getattr(row, "source", None)
         if out is clip and source is not None and self._faithful_decode():
             return source  # unchanged: the input row itself, neither re-encoded nor copied
-        return records.clip_to_row(out)
+        return records.CheckedRow(records.clip_to_row(out))  # made of a clip built here: checked
 
     def _faithful_decode(self) -> bool:
         """Whether :meth:`row_to_clip` is the plain decoder, so that an unchanged clip *is* its input row
@@ -239,8 +246,22 @@ class DatasetStage(Transform):
     Per clip, :meth:`apply` works like :meth:`Transform.transform`.
     """
 
+    #: the columns :meth:`plan` reads (through ``view.reader.read_column``), or None when it reads clips or
+    #: anything else of its input: then the stage can only start a segment. A stage that declares them may run
+    #: fused after dataset stages that only drop clips by their plan (:meth:`planned_drops`) and change none of
+    #: these columns: its plan is made over their input less the clips they will drop, which is their output
+    plan_columns: ClassVar[tuple[str, ...] | None] = None
+    #: the columns :meth:`apply` may change (None: any); a stage that drops clips only by its plan and changes
+    #: no column a later dataset stage's plan reads lets that stage fuse after it
+    changes_columns: ClassVar[tuple[str, ...] | None] = None
+
     def plan(self, view: DatasetView) -> dict[str, Any]:
         raise NotImplementedError
+
+    def planned_drops(self, plan: dict[str, Any]) -> list[str] | None:
+        """The ids of every clip :meth:`apply` drops under ``plan`` (by id: each row of such an id), or None when
+        the plan does not say (the default: a dataset stage's output is then known only once it ran)."""
+        return None
 
     def apply(self, clip: Clip) -> Clip | tuple:
         return clip
@@ -260,13 +281,40 @@ class DatasetStage(Transform):
 
 
 class DatasetView:
-    """Read-only access to a stage's whole input for :meth:`DatasetStage.plan`, streaming by columns."""
+    """Read-only access to a stage's whole input for :meth:`DatasetStage.plan`, streaming by columns.
 
-    def __init__(self, context: TaskContext):
+    With ``dropped`` (the clip ids that stages fused before this one drop by their plans), the view is of
+    their output: the input less those clips, in the same order, and only the stage's ``plan_columns`` can be
+    read (its declaration is what lets it fuse, so reading anything else is an error, not a silent mistake).
+    """
+
+    def __init__(self, context: TaskContext, dropped: list[str] | None = None,
+                 columns: tuple[str, ...] | None = None, executor=None):  # fmt: skip
         from mobjaverse.shards import ShardReader
 
         self.context = context
+        self.executor = executor
         self.reader = ShardReader(context.input_dir, "clips")
+        if dropped is not None:
+            self.reader = _KeptRows(self.reader, dropped, columns or ())
+
+    def map(self, fn, items) -> list:
+        """``[fn(item) for item in items]``, run on the run's workers (the executor's processes, where the
+        compiled kernels are loaded already) when there is more than one item: for a plan whose work falls
+        apart into independent pieces. ``fn`` is a module-level function and items are picklable; results
+        come back in the order of ``items``. A piece whose worker died is an error naming it."""
+        from mobjaverse.tasks import WorkerLost
+
+        items = list(items)
+        if self.executor is None or len(items) < 2:
+            return [fn(it) for it in items]
+        results: dict[int, Any] = {}
+        for (k, _, _), r in self.executor.map_unordered(_call_piece, [(k, fn, it) for k, it in enumerate(items)]):
+            if isinstance(r, WorkerLost):
+                raise RuntimeError(f"stage {self.context.stage_dir.name}: a worker died planning piece {k} of "
+                                   f"{len(items)}: {r.message}")  # fmt: skip
+            results[k] = r
+        return [results[k] for k in range(len(items))]
 
     def __len__(self) -> int:
         return len(self.reader)
@@ -279,3 +327,35 @@ class DatasetView:
 
     def clip(self, clip_id: str) -> Clip:
         return self.reader.clip(clip_id)
+
+
+class _KeptRows:
+    """The columns of a :class:`~mobjaverse.shards.ShardReader`'s table less the rows of some clip ids."""
+
+    def __init__(self, reader, dropped: list[str], columns: tuple[str, ...]):
+        import numpy as np
+        import pyarrow as pa
+        import pyarrow.compute as pc
+
+        self._reader, self._columns = reader, frozenset(columns)
+        if len(reader):
+            ids = reader.read_column("clip_id")
+            self._keep = pc.invert(pc.is_in(ids, value_set=pa.array(dropped, pa.string())))
+        else:
+            self._keep = pa.array([], pa.bool_())
+        self._n = int(np.count_nonzero(self._keep.to_numpy(zero_copy_only=False))) if len(reader) else 0
+
+    def __len__(self) -> int:
+        return self._n
+
+    def read_column(self, name: str):
+        if name not in self._columns:
+            raise KeyError(f"column {name!r} is not among the stage's plan_columns {sorted(self._columns)}: a stage "
+                           f"fused after others plans over the columns it declared only")
+        return self._reader.read_column(name).filter(self._keep)
+
+
+def _call_piece(piece):
+    """One piece of :meth:`DatasetView.map` in a worker: ``(index, fn, item) -> fn(item)``."""
+    _, fn, item = piece
+    return fn(item)

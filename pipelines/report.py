@@ -181,11 +181,18 @@ def _median(counts: Counter, n: int) -> float:
     return float(middle[0]) if n % 2 else float(np.mean(np.array(middle, dtype=np.int64)))
 
 
-def _plots(data: dict[str, Any], out: Path) -> list[str]:
+def preload_plotting():
+    """``matplotlib.pyplot`` with the Agg backend (about 1 CPU s to import: :meth:`Stats.preload` does it early)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _plots(data: dict[str, Any], out: Path) -> list[str]:
+    plt = preload_plotting()
 
     made = []
     cats = [c for c, v in data["categories"].items() if c in CATEGORIES or sum(v.values())]

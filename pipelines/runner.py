@@ -30,6 +30,7 @@ from __future__ import annotations
 import logging
 import os
 import shutil
+import threading
 import time
 from collections import Counter
 from dataclasses import dataclass
@@ -41,6 +42,7 @@ from tqdm.auto import tqdm
 from mobjaverse import storage
 from mobjaverse.shards import shard_files
 from mobjaverse.tasks.atomic import fsync_dir, remove_stale_tmp, tmp_name, write_bytes_atomic
+from mobjaverse.tasks.markers import unsynced_damage
 from mobjaverse.tasks.plan import jsonable
 from mobjaverse.tasks.remote import pull_tree, push_tree
 from mobjaverse.tasks.stage import run_stage
@@ -126,7 +128,8 @@ class Pipeline:
             return [[i] for i in range(len(self.stages))]
         out: list[list[int]] = []
         for i, sc in enumerate(self.stages):
-            if out and can_follow(stage_class(sc.key)) and can_lead(stage_class(self.stages[out[-1][-1]].key)):
+            before = [stage_class(self.stages[j].key) for j in out[-1]] if out else []
+            if before and can_lead(before[-1]) and can_follow(stage_class(sc.key), before):
                 out[-1].append(i)
             else:
                 out.append([i])
@@ -193,6 +196,7 @@ class Pipeline:
                                                      "segments": [[self.stages[i].key for i in seg]
                                                                   for seg in segments]})  # fmt: skip
         executor = executor or LocalExecutor(1)
+        _preload([stage_class(s.key) for s in self.stages if only in (None, s.key)])
         summaries: dict[str, Any] = {}
         input_dir, input_stage = source, None
         streaming = [i for i, s in enumerate(self.stages) if stage_class(s.key).streams]
@@ -206,14 +210,18 @@ class Pipeline:
             if keeps and not (input_stage / "clips").is_dir() and (input_stage / KEPT_INPUT).is_dir():
                 os.replace(input_stage / KEPT_INPUT, input_stage / "clips")  # the stage may be redone from it
             ctxs = [TaskContext(source, output, dirs[k], input_dir, dirs) for k in keys]
+            # a table made from the ingest folder (kept) that a later stage replaces needs no fsync: a machine
+            # crash costs a check of its tasks and the redoing of those it damaged
+            redoable = input_stage is None and last in streaming and last != last_streaming
+            unsynced = ("clips",) if redoable and not self.keep_intermediate else ()
             if only is None or only in keys:
                 if len(seg) == 1:
-                    summaries[keys[0]] = self._run_stage(scs[0], ctxs[0], executor, progress, input_stage)
+                    summaries[keys[0]] = self._run_stage(scs[0], ctxs[0], executor, progress, input_stage, unsynced)
                 else:
                     if only is not None:
                         log.info("stage %s runs fused with %s: running them together", only,
                                  [k for k in keys if k != only])  # fmt: skip
-                    summaries.update(self._run_segment(scs, ctxs, executor, progress, input_stage))
+                    summaries.update(self._run_segment(scs, ctxs, executor, progress, input_stage, unsynced))
                 if after_stage is not None:
                     after_stage()
             if last not in streaming:
@@ -277,7 +285,7 @@ class Pipeline:
         return rows
 
     def _run_stage(self, sc: StageConfig, ctx: TaskContext, executor: Executor, progress: bool,
-                   input_stage: Path | None) -> dict[str, Any]:  # fmt: skip
+                   input_stage: Path | None, unsynced: tuple[str, ...] = ()) -> dict[str, Any]:  # fmt: skip
         sd = ctx.stage_dir
         done = sd / STAGE_FILE
         stage = sc.build()
@@ -288,7 +296,7 @@ class Pipeline:
             fingerprint["external"] = stage.external_state(ctx)
             _refresh_if_changed(cfg_file, fingerprint, ctx)
         _check_or_record(cfg_file, fingerprint)
-        if done.exists():
+        if done.exists() and _intact(ctx.run_dir, [sd]):
             log.info("stage %s: complete, skipped", sc.key)
             return read_json(done)
         remove_stale_tmp(sd)  # stage-level JSON whose atomic write a kill cut short
@@ -304,9 +312,10 @@ class Pipeline:
             return summary
         if isinstance(stage, DatasetStage) and not (sd / PLAN_FILE).exists():
             log.info("stage %s: planning over %s", sc.key, ctx.input_dir)
-            write_json_atomic(sd / PLAN_FILE, stage.plan(DatasetView(ctx)))
+            write_json_atomic(sd / PLAN_FILE, stage.plan(DatasetView(ctx, executor=executor)))
         tasks = make_tasks(ctx.input_dir, self.rows_per_task)
         task_stage = CurationStage(sc.key, sc.params, ctx, impl=stage_spec(sc.key))
+        task_stage.unsynced_tables = unsynced
         bar = tqdm(total=len(tasks), desc=sc.key, unit="task", disable=not progress)
         markers, skipped = run_stage(task_stage, tasks, executor, on_done=lambda t, m: bar.update(1))
         bar.close()
@@ -331,7 +340,7 @@ class Pipeline:
         return summary
 
     def _run_segment(self, scs: list[StageConfig], ctxs: list[TaskContext], executor: Executor, progress: bool,
-                     input_stage: Path | None) -> dict[str, dict[str, Any]]:  # fmt: skip
+                     input_stage: Path | None, unsynced: tuple[str, ...] = ()) -> dict[str, dict[str, Any]]:  # fmt: skip
         """Run fused stages as one set of tasks (:class:`~mobjaverse_pipelines.tasks.SegmentStage`); every
         member gets its ``_config.json`` and ``_stage.json``, the last one's written last (the segment's
         completion marker)."""
@@ -343,7 +352,7 @@ class Pipeline:
             fingerprint = {"stage": sc.key, "params": sc.params, "input": inputs, "rows_per_task": self.rows_per_task,
                            "fused": keys}  # fmt: skip
             _check_or_record(sd / "_config.json", fingerprint)
-        if (dirs[-1] / STAGE_FILE).exists():
+        if (dirs[-1] / STAGE_FILE).exists() and _intact(ctxs[0].run_dir, dirs):
             log.info("stages %s: complete, skipped", "+".join(keys))
             return {k: read_json(sd / STAGE_FILE) for k, sd in zip(keys, dirs, strict=True)}
         for sd in dirs:
@@ -352,13 +361,11 @@ class Pipeline:
             raise RuntimeError(f"stage {keys[0]}: its input {src} has no clips/ (removed as intermediate?); rerun "
                                f"from the first incomplete stage or set keep_intermediate: true")  # fmt: skip
         t0 = time.perf_counter()
-        head = scs[0].build()
-        if isinstance(head, DatasetStage) and not (dirs[0] / PLAN_FILE).exists():
-            log.info("stage %s: planning over %s", keys[0], src)
-            write_json_atomic(dirs[0] / PLAN_FILE, head.plan(DatasetView(ctxs[0])))
+        self._plan_members(scs, ctxs, executor)
         tasks = make_tasks(src, self.rows_per_task)
         segment = SegmentStage([CurationStage(sc.key, sc.params, ctx, impl=stage_spec(sc.key))
                                 for sc, ctx in zip(scs, ctxs, strict=True)])  # fmt: skip
+        segment.unsynced_tables = unsynced
         bar = tqdm(total=len(tasks), desc=f"{keys[0]}..{keys[-1]}", unit="task", disable=not progress)
         markers, skipped = run_stage(segment, tasks, executor, on_done=lambda t, m: bar.update(1))
         bar.close()
@@ -389,6 +396,67 @@ class Pipeline:
             }
             write_json_atomic(sd / STAGE_FILE, summaries[k])  # the last member's is written last
         return summaries
+
+
+    @staticmethod
+    def _plan_members(scs: list[StageConfig], ctxs: list[TaskContext], executor: Executor) -> None:
+        """Make the plan of each dataset stage of a segment, in order, unless saved: the first over the input,
+        each later one over the input less the clips the earlier ones' plans drop (their output, known before
+        they run: :func:`~mobjaverse_pipelines.tasks.can_follow`)."""
+        dropped: list[str] | None = None
+        for sc, ctx in zip(scs, ctxs, strict=True):
+            stage = sc.build()
+            if not isinstance(stage, DatasetStage):
+                break  # per-clip stages follow; only the segment's head run of dataset stages plans
+            if dropped is None and sc is not scs[0]:
+                raise RuntimeError(f"stage {sc.key} runs fused after a dataset stage whose plan did not name the "
+                                   f"clips it drops, so its input is not known before the segment runs")
+            plan_file = ctx.stage_dir / PLAN_FILE
+            if plan_file.exists():
+                plan = read_json(plan_file)
+            else:
+                log.info("stage %s: planning over %s%s", sc.key, ctx.input_dir,
+                         "" if dropped is None else f" less the {len(dropped)} clips dropped before it")  # fmt: skip
+                view = DatasetView(ctx, dropped, stage.plan_columns if dropped is not None else None, executor)
+                plan = stage.plan(view)
+                write_json_atomic(plan_file, plan)
+            drops = stage.planned_drops(plan)
+            dropped = None if drops is None else sorted(set(dropped or ()) | set(drops))
+
+
+def _preload(classes: list[type]) -> None:
+    """Start the imports of the driver-side stages (:meth:`~mobjaverse_pipelines.base.Stage.preload`) in a daemon
+    thread: they overlap the streaming stages; one that fails is only logged (the stage imports again itself)."""
+    todo = [c for c in classes if not c.streams and c.preload.__func__ is not Stage.preload.__func__]
+    if not todo:
+        return
+
+    def run():
+        for c in todo:
+            try:
+                c.preload()
+            except Exception as e:  # noqa: BLE001 (an optional speed-up: the stage reports its own import errors)
+                log.debug("preloading stage %s failed: %s", c.name, e)
+
+    threading.Thread(target=run, name="preload", daemon=True).start()
+
+
+def _intact(run_dir: Path, dirs: list[Path]) -> bool:
+    """Whether a complete stage (or fused segment: ``dirs`` in order, the last holding the tasks' markers) still
+    has what its markers vouch for. Only tables written without ``fsync`` in another boot are read (a machine
+    crash since); tasks whose files it damaged lose their markers, and the stage its completion, so it runs
+    again and redoes just those tasks. Its input is the ingest folder, which is kept, so it always can."""
+    if not (dirs[-1] / "clips").is_dir():
+        return True  # consumed by the next stage already (which is durable) or published
+    bad = unsynced_damage(dirs[-1] / "_done", run_dir)
+    if not bad:
+        return True
+    log.warning("stage %s: %d of its tasks lost files in a machine crash; redoing them", dirs[-1].name, len(bad))
+    for sd in reversed(dirs):  # the last member's completion first: the segment is incomplete from then on
+        (sd / STAGE_FILE).unlink(missing_ok=True)
+    for m in bad:
+        m.unlink()
+    return False
 
 
 def _check_or_record(cfg_file: Path, fingerprint: dict[str, Any]) -> None:

@@ -191,12 +191,23 @@ def can_lead(cls) -> bool:
                 and not getattr(cls, "writes_assets", False))  # fmt: skip
 
 
-def can_follow(cls) -> bool:
-    """Whether a stage of class ``cls`` may run fused after another: it must not need its input as a table (a
-    dataset stage plans over its whole input, so it can only start a segment)."""
+def can_follow(cls, before: list | tuple = ()) -> bool:
+    """Whether a stage of class ``cls`` may run fused after the stages of classes ``before`` (the segment so far,
+    the last of which :func:`can_lead`). A per-clip stage may. A dataset stage plans over its whole input, so it
+    may only when that input is known before the segment runs: every stage before it is a dataset stage whose
+    plan names the clips it drops (:meth:`~mobjaverse_pipelines.base.DatasetStage.planned_drops`) and whose
+    ``apply`` changes none of the columns this one's plan reads (``plan_columns``, declared)."""
     from .base import DatasetStage
 
-    return can_lead(cls) and not issubclass(cls, DatasetStage)
+    if not can_lead(cls):
+        return False
+    if not issubclass(cls, DatasetStage):
+        return True
+    reads = cls.plan_columns
+    return (reads is not None and bool(before)
+            and all(issubclass(b, DatasetStage) and b.planned_drops is not DatasetStage.planned_drops
+                    and b.changes_columns is not None and not set(b.changes_columns) & set(reads)
+                    for b in before))  # fmt: skip
 
 
 @lru_cache(maxsize=1)

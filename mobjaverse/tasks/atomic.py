@@ -51,11 +51,27 @@ def fsync_dir(path: Path) -> None:
         os.close(fd)
 
 
-def commit(tmp: Path, final: Path) -> None:
-    """``fsync`` ``tmp``, rename it onto ``final`` and ``fsync`` the folder."""
-    fsync_file(tmp)
+def commit(tmp: Path, final: Path, durable: bool = True) -> None:
+    """``fsync`` ``tmp``, rename it onto ``final`` and ``fsync`` the folder; ``durable=False`` only renames (the
+    file is whole under its name for every process, but a machine crash may lose it: see :func:`boot_id`)."""
+    if durable:
+        fsync_file(tmp)
     os.replace(tmp, final)
-    fsync_dir(final.parent)
+    if durable:
+        fsync_dir(final.parent)
+
+
+def boot_id() -> str | None:
+    """An id of the running kernel (Linux: ``/proc/sys/kernel/random/boot_id``), None where there is none.
+
+    A file written without ``fsync`` is safe from anything but a crash of the machine: a killed process leaves
+    what it wrote in the kernel's page cache. A marker of such a file records the boot it was written in; the
+    same boot id later means the data is there, another (or None) means it must be checked.
+    """
+    try:
+        return Path("/proc/sys/kernel/random/boot_id").read_text().strip() or None
+    except OSError:
+        return None
 
 
 def write_bytes_atomic(path: Path, data: bytes) -> None:

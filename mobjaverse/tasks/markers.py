@@ -22,7 +22,7 @@ import logging
 from pathlib import Path
 from typing import Any
 
-from .atomic import is_tmp_of, read_json, write_json_atomic
+from .atomic import boot_id, is_tmp_of, read_json, write_json_atomic
 
 log = logging.getLogger(__name__)
 
@@ -127,6 +127,27 @@ def check_marker(path: Path, task: dict[str, Any], root: Path, verify: str = "si
             log.warning("%s: output %s is missing or damaged, redoing its task", path, out.get("path"))
             return None
     return content
+
+
+def unsynced_damage(done: Path, root: Path) -> list[Path]:
+    """The markers under ``done`` whose outputs were written without ``fsync`` in another boot of the machine (or
+    where no boot id is known) and are no longer intact: what a machine crash took. Durable outputs, and
+    unsynced ones of the running boot (a killed process leaves its writes in the page cache), are trusted as
+    they are, so this reads files only after a reboot."""
+    here = boot_id()
+    bad = []
+    for m in sorted(done.glob("*.json")) if done.is_dir() else []:
+        try:
+            content = read_json(m)
+        except (OSError, ValueError):
+            bad.append(m)
+            continue
+        u = content.get("unsynced") if isinstance(content, dict) else None
+        if not u or (here is not None and u.get("boot") == here):
+            continue
+        if check_marker(m, content.get("task_id"), root, "checksum") is None:
+            bad.append(m)
+    return bad
 
 
 def clean_task_outputs(folders: list[Path], prefix: str, marker: Path | None = None) -> None:

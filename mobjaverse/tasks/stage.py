@@ -14,6 +14,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
+from .atomic import boot_id
 from .markers import check_marker, clean_task_outputs, write_marker
 
 
@@ -35,6 +36,10 @@ class TaskStage:
     name: str = "stage"
     #: ``size`` or ``checksum``: how much :func:`run_task` re-reads to trust a marker on resume
     verify: str = "checksum"
+    #: tables written without ``fsync`` (``ShardWriter(durable=False)``): for outputs that can be made again
+    #: from an input that is kept. The marker records the boot they were written in (``"unsynced"``), so that
+    #: after a machine crash they are checked (:func:`~mobjaverse.tasks.markers.unsynced_damage`)
+    unsynced_tables: tuple[str, ...] = ()
 
     def root(self) -> Path:
         """The folder marker paths are relative to (the run's output folder)."""
@@ -77,8 +82,10 @@ class TaskSink:
         w = self.writers.get(table)
         if w is None:
             o = self.outputs[table]
-            w = self.writers[table] = self._make(o.folder.parent, o.folder.name, prefix=o.prefix,
-                                                 **self.stage.writer_options(table))  # fmt: skip
+            options = dict(self.stage.writer_options(table))
+            if table in self.stage.unsynced_tables:
+                options["durable"] = False
+            w = self.writers[table] = self._make(o.folder.parent, o.folder.name, prefix=o.prefix, **options)
         return w
 
     def write(self, table: str, row: dict[str, Any]) -> None:
@@ -140,6 +147,9 @@ def run_task(spec: TaskSpec) -> dict[str, Any]:
         sink.abort()
         raise
     info = {**info, "seconds": round(time.perf_counter() - t0, 4)}
+    unsynced = [t for t in stage.unsynced_tables if t in sink.writers]
+    if unsynced:
+        info["unsynced"] = {"tables": unsynced, "boot": boot_id()}
     return write_marker(stage.marker(task), stage.task_id(task), stage.root(), files, info)
 
 

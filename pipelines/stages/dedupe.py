@@ -6,7 +6,9 @@ divided by the rest skeleton's extent, differs by at most ``tolerance`` in every
 dataset order is kept. The plan reads the rig hash and frame count columns of the whole input once and finds
 the candidate groups by one stable sort of them (Arrow and numpy arrays: some tens of bytes a clip, no Python
 object per clip), then loads only the clips of candidate groups, one at a time, through a reader that does not
-memory-map the shards and keeps two open, so the driver's memory does not grow with the table; within a
+memory-map the shards and keeps two open, so memory does not grow with the table. The groups are independent:
+they are compared in pieces of about :data:`PIECE_CLIPS` clips on the run's workers
+(:meth:`~mobjaverse_pipelines.base.DatasetView.map`), whose compiled FK is loaded already; within a
 group a clip is compared only with kept clips whose signature means are near its own, and only a bounded
 number of signatures is held, so memory does not grow with a group (a group of thousands of clips of one rig
 is common in generated or mocap data).
@@ -31,6 +33,8 @@ from ..base import DatasetStage, DatasetView, Drop
 
 #: signatures a group's comparison keeps at once (the rest are computed again when a candidate needs them)
 SIGNATURE_CACHE = 256
+#: clips of the candidate groups in one piece of the plan's work on the run's workers
+PIECE_CLIPS = 64
 
 
 def candidate_groups(rigs: pa.ChunkedArray | pa.Array, frames: pa.ChunkedArray | pa.Array) -> list[np.ndarray]:
@@ -63,6 +67,16 @@ def candidate_groups(rigs: pa.ChunkedArray | pa.Array, frames: pa.ChunkedArray |
     return groups
 
 
+def _piece_duplicates(work: tuple[str, float, list[list[int]]]) -> list[tuple[int, int]]:
+    """``(duplicate, kept)`` positions within some candidate groups (a piece of :meth:`Dedupe.plan`, in a worker
+    or in the driver). Clips by position come from a reader that does not map the shards (a plan reads clips
+    from all over the table, and mapped pages it touched would stay resident) and keeps two open."""
+    folder, tolerance, groups = work
+    reader = ShardReader(folder, "clips", memory_map=False, open_files=2)
+    stage = Dedupe(tolerance=tolerance)
+    return [pair for g in groups for pair in stage._group_duplicates(_ByPosition(reader), g).items()]
+
+
 class _ByPosition:
     """``clip(position)`` of a reader, the one method :meth:`Dedupe._group_duplicates` needs of a view."""
 
@@ -88,6 +102,7 @@ class Dedupe(DatasetStage):
     """
 
     name = "dedupe"
+    changes_columns = ()  # it only drops clips, all named by its plan
     tolerance: float = 1e-3
 
     def plan(self, view: DatasetView) -> dict:
@@ -95,11 +110,16 @@ class Dedupe(DatasetStage):
             return {"duplicates": {}, "candidate_groups": 0}
         with system_memory_pool():  # what the reads free is reused, not kept in proportion to the table
             groups = candidate_groups(view.reader.read_column("rig_hash"), view.reader.read_column("num_frames"))
-            # clips by position from a reader that does not map the shards (a plan reads clips from all over the
-            # table, and mapped pages it touched would stay in the driver's resident memory) and keeps two open
-            reader = ShardReader(view.context.input_dir, "clips", memory_map=False, open_files=2)
-            found = [pair for g in groups for pair in self._group_duplicates(_ByPosition(reader), g.tolist()).items()]
-            del reader
+            # the groups are independent: pieces of about PIECE_CLIPS clips go to the run's workers
+            pieces, piece = [], []
+            for g in groups:
+                piece.append(g.tolist())
+                if sum(map(len, piece)) >= PIECE_CLIPS:
+                    pieces.append(piece)
+                    piece = []
+            pieces += [piece] if piece else []
+            work = [(str(view.context.input_dir), self.tolerance, p) for p in pieces]
+            found = [pair for part in view.map(_piece_duplicates, work) for pair in part]
             ids = view.reader.read_column("clip_id")  # read only now: the ids of the duplicates and the clips kept
             dup, kept = (ids.take(np.array([p[k] for p in found], dtype=np.int64)).to_pylist() for k in (0, 1))
         return {"duplicates": dict(zip(dup, kept, strict=True)), "candidate_groups": len(groups)}
@@ -139,6 +159,9 @@ class Dedupe(DatasetStage):
             else:
                 found[cid] = match
         return found
+
+    def planned_drops(self, plan):
+        return list(plan["duplicates"])
 
     def prepare(self, plan):
         self._dup = plan["duplicates"]

@@ -103,6 +103,8 @@ class Split(DatasetStage):
     """
 
     name = "split"
+    plan_columns = ("clip_id", "topology_hash")
+    changes_columns = ("split",)
     val_fraction: float = 0.05
     seed: int = 0
     min_per_split: int = 1

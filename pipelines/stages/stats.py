@@ -24,6 +24,12 @@ class Stats(Stage):
     streams = False
     plots: bool = True
 
+    @classmethod
+    def preload(cls) -> None:
+        from ..report import preload_plotting
+
+        preload_plotting()
+
     def run_once(self, context) -> dict:
         md = write_report(context.run_dir, context.input_dir, plots=self.plots)
         return {"report": str(md.relative_to(context.run_dir))}

@@ -200,6 +200,34 @@ def test_clip_record_round_trip_is_exact():
     assert d["rotations"].shape == (11, 9, 4) and d["source_frames"].dtype == np.int32
 
 
+def test_a_checked_row_rebuilds_the_clip_the_checks_would_give():
+    """A row made of a clip built here (``CheckedRow``) is rebuilt without the value checks, to the same arrays
+    the checks would give: a float32 clip's quaternions, normalised once (here from 2e-5 off unit), are left
+    as they are by a second normalisation. The skip is only for such rows: outside ``values_checked`` a bad
+    value is still refused."""
+    from mobjaverse.data import values_checked
+
+    rng = np.random.default_rng(5)
+    for seed in range(12):
+        c = synthetic.make_clip(seed, num_joints=24, num_frames=40, seed=seed)
+        r = c.motion.rotations.astype(np.float64) * (1 + rng.uniform(-2e-5, 2e-5, c.motion.rotations.shape[:2]))[..., None]
+        c = c.replace(motion=Motion(c.motion.fps, r.astype(np.float32), c.motion.offsets))  # normalised on the way in
+        row = records.CheckedRow(records.clip_to_row(c))
+        full, fast = records.row_to_clip(records.decode(dict(row))), records.row_to_clip(records.decode(row), checked=True)
+        for a, b in ((full.motion.rotations, fast.motion.rotations), (full.motion.offsets, fast.motion.offsets),
+                     (full.skeleton.rest_rotations, fast.skeleton.rest_rotations),
+                     (full.skeleton.rest_positions, fast.skeleton.rest_positions),
+                     (full.joint_skin_weight, fast.joint_skin_weight)):  # fmt: skip
+            assert a.dtype == b.dtype and a.tobytes() == b.tobytes()
+        assert full.motion.rotations.tobytes() == c.motion.rotations.tobytes()  # idempotent normalisation
+        assert (full.meta, full.motion.fps, full.clip_id) == (fast.meta, fast.motion.fps, fast.clip_id)
+    bad = np.full((2, 3, 4), 0.9, np.float32)
+    _reason(lambda: Motion(30.0, bad, np.zeros((2, 3, 3), np.float32)), "not_unit_quaternion")
+    with values_checked():
+        assert Motion(30.0, bad, np.zeros((2, 3, 3), np.float32)).rotations is not None  # trusted as checked
+    _reason(lambda: Motion(30.0, bad, np.zeros((2, 3, 3), np.float32)), "not_unit_quaternion")  # only inside
+
+
 def test_asset_record_round_trip():
     a = synthetic.make_asset(synthetic.make_clip(1, num_joints=6))
     tex = (TextureRef(uri="tex/skin.png", mime="image/png", name="skin"),

@@ -15,7 +15,7 @@ import yaml
 from mobjaverse.shards import ShardReader
 from mobjaverse_pipelines import DEFAULT_CONFIG, LocalExecutor, Pipeline
 from mobjaverse_pipelines.fixtures import make_dataset
-from mobjaverse_pipelines.tasks import STAGE_FILE
+from mobjaverse_pipelines.tasks import STAGE_FILE, read_json
 
 from .test_framework import _tables
 
@@ -71,9 +71,11 @@ def test_sigkill_mid_stage_then_resume(tmp_path):
     before = {p.name: p.stat().st_mtime_ns for p in (seg / "_done").iterdir()}
     assert len(before) >= 3
 
-    dedupe = dirs["dedupe"]
-    _kill_when(_start(cfg_path, src, out, workers=2), dedupe, markers=2)  # this time with a process pool
-    assert not (dedupe / STAGE_FILE).exists() and all((dirs[k] / STAGE_FILE).exists() for k in fused)
+    second = [pipeline.names[i] for i in pipeline.segments()[1]]  # dedupe and split: both plans made first
+    assert second[0] == "dedupe"
+    tail = dirs[second[-1]]
+    _kill_when(_start(cfg_path, src, out, workers=2), tail, markers=2)  # this time with a process pool
+    assert not (tail / STAGE_FILE).exists() and all((dirs[k] / STAGE_FILE).exists() for k in fused)
     after = {p.name: p.stat().st_mtime_ns for p in (seg / "_done").iterdir()}
     assert {k: after[k] for k in before} == before  # completed tasks were skipped, not redone
 
@@ -101,3 +103,43 @@ def test_stage_make_target_style_runs(tmp_path, ingest, stage):
     assert r.returncode == 0, r.stderr[-2000:]
     assert f"{stage}:" in r.stdout
     assert (p.stage_dirs(out)[stage] / STAGE_FILE).exists()
+
+
+def test_first_table_unsynced_and_checked_after_a_machine_crash(tmp_path, ingest, small_pipeline, curated,
+                                                                monkeypatch):  # fmt: skip
+    """The first segment's clip table is made from the ingest folder (which is kept) and replaced by the next
+    stage's, so it is written without fsync; its markers record the boot. A later run of the same boot trusts
+    it as it is (a killed process leaves its writes in the page cache); after a reboot it is checked, and a
+    task whose file the crash damaged is redone, alone, to the same output as an uninterrupted run."""
+    from mobjaverse.tasks import atomic, markers
+
+    synced: list[str] = []
+    real = atomic.fsync_file
+    monkeypatch.setattr(atomic, "fsync_file", lambda p: (synced.append(Path(p).name), real(p))[1])
+    out = tmp_path / "o"
+    first = [small_pipeline.names[i] for i in small_pipeline.segments()[0]]
+    small_pipeline.run(ingest[0], out, LocalExecutor(1), only=first[0], progress=False)
+    seg = small_pipeline.stage_dirs(out)[first[-1]]
+    shards = sorted((seg / "clips").glob("*.parquet"))
+    assert len(shards) >= 3 and not any(n.startswith(f".{f.name}") for f in shards for n in synced)
+    assert any("-task-" in n for n in synced)  # the decisions are durable (their names start with the stage)
+    marks = sorted((seg / "_done").glob("*.json"))
+    here = atomic.boot_id()
+    assert all(read_json(m)["unsynced"] == {"tables": ["clips"], "boot": here} for m in marks)
+
+    victim = shards[1]  # damage one shard, as a crash before writeback would
+    data = bytearray(victim.read_bytes())
+    data[len(data) // 2 : len(data) // 2 + 64] = bytes(64)
+    victim.write_bytes(bytes(data))
+    assert markers.unsynced_damage(seg / "_done", out) == []  # same boot: trusted without reading a byte
+    monkeypatch.setattr(markers, "boot_id", lambda: "another boot")
+    damaged = markers.unsynced_damage(seg / "_done", out)
+    assert [m.name for m in damaged] == [f"{victim.name.rsplit('-', 1)[0]}.json"]
+    before = {m.name: m.stat().st_mtime_ns for m in marks}
+
+    small_pipeline.run(ingest[0], out, LocalExecutor(1), progress=False)  # after the "reboot"
+    after = {n: (seg / "_done" / n).stat().st_mtime_ns for n in before if (seg / "_done" / n).exists()}
+    assert [n for n in before if after.get(n) != before[n]] == [damaged[0].name]  # that task alone was redone
+    names = [d.name for d in small_pipeline.stage_dirs(out).values()]
+    assert _tables(out, names) == _tables(curated, names)
+    assert not (seg / "clips").exists()  # replaced by the next (durable) stage's table, then removed

@@ -162,3 +162,59 @@ def test_segments_follow_the_stages_needs(monkeypatch):
     assert p.segments() == [[0, 1], [2], [3], [4, 5], [6], [7], [8], [9], [10]]
     assert Pipeline(p.stages, fuse=False).segments() == [[i] for i in range(11)]
     assert Pipeline(p.stages, keep_intermediate=True).segments() == [[i] for i in range(11)]
+
+
+def test_a_dataset_stage_fuses_after_dataset_stages_that_name_their_drops(monkeypatch):
+    """``split`` plans over two columns that ``dedupe`` never changes, and dedupe's plan names every clip it
+    drops: so split's input is known before they run, and the two run as one segment. After a per-clip stage,
+    or after a dataset stage that changes what split's plan reads, split starts a segment of its own; dedupe
+    (its plan reads clips) never follows another stage."""
+    from mobjaverse_pipelines.stages.dedupe import Dedupe
+
+    p = Pipeline.from_dict({"stages": ["dedupe", "split", "categories", "check_scale", "stats"]})
+    assert p.segments() == [[0, 1, 2, 3], [4]]
+    p = Pipeline.from_dict({"stages": ["split", "dedupe", "categories"]})
+    assert p.segments() == [[0], [1, 2]]  # dedupe's plan reads clips: it never follows
+    assert Pipeline.from_dict({"stages": ["dedupe", "categories", "split"]}).segments() == [[0, 1], [2]]
+    monkeypatch.setattr(Dedupe, "changes_columns", ("topology_hash",))
+    assert Pipeline.from_dict({"stages": ["dedupe", "split"]}).segments() == [[0], [1]]
+    monkeypatch.setattr(Dedupe, "changes_columns", None)  # undeclared: it may change anything
+    assert Pipeline.from_dict({"stages": ["dedupe", "split"]}).segments() == [[0], [1]]
+
+
+def test_a_fused_dataset_stage_plans_over_its_predecessors_output(tmp_path, ingest):
+    """The fused split's plan is the plan it makes over dedupe's table when the two run apart (the clips dedupe
+    kept, in the same order); the view it plans over refuses the columns it did not declare."""
+    from mobjaverse_pipelines.base import DatasetView, TaskContext
+
+    fused = Pipeline.from_dict({"stages": ["validate_tree", "dedupe", "split"], "rows_per_task": 8})
+    apart = Pipeline(fused.stages, fused.rows_per_task, fuse=False)
+    assert fused.segments() == [[0], [1, 2]]
+    fused.run(ingest[0], tmp_path / "f", LocalExecutor(1), progress=False)
+    apart.run(ingest[0], tmp_path / "a", LocalExecutor(1), progress=False)
+    plans = [json.loads((p.stage_dirs(tmp_path / k)["split"] / "_plan.json").read_text())
+             for p, k in ((fused, "f"), (apart, "a"))]  # fmt: skip
+    assert plans[0] == plans[1]
+    dup = json.loads((fused.stage_dirs(tmp_path / "f")["dedupe"] / "_plan.json").read_text())["duplicates"]
+    assert dup, "the generated data has duplicates: the test would not see them dropped otherwise"
+    assert plans[0]["clips"] == len(ShardReader(ingest[0], "clips")) - len(dup) - _dropped_by_validate(tmp_path / "a")
+    ctx = TaskContext(ingest[0], tmp_path / "v", tmp_path / "v" / "s", ingest[0], {})
+    view = DatasetView(ctx, sorted(dup)[:1], ("clip_id",))
+    assert len(view) == len(ShardReader(ingest[0], "clips")) - 1
+    assert sorted(dup)[0] not in view.reader.read_column("clip_id").to_pylist()
+    with pytest.raises(KeyError, match="plan_columns"):
+        view.reader.read_column("topology_hash")
+    assert shard_files(tmp_path / "f", "clips") and _tables_equal(tmp_path / "f", tmp_path / "a")
+
+
+def _dropped_by_validate(run: Path) -> int:
+    summary = json.loads((run / "01_validate_tree" / "_stage.json").read_text())
+    return summary["rows_in"] - summary["rows_out"]
+
+
+def _tables_equal(a: Path, b: Path) -> bool:
+    def tables(root):
+        return {str(f.relative_to(root)): f.read_bytes() for t in ("clips", "decisions")
+                for f in shard_files(root, t)}  # fmt: skip
+
+    return tables(a) == tables(b)
