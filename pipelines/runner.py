@@ -121,7 +121,8 @@ class Pipeline:
     def segments(self) -> list[list[int]]:
         """The stages' positions grouped into segments, each run as one set of tasks: consecutive per-clip
         stages fuse (a clip goes from one to the next in memory, and only the segment's last stage writes a
-        clip table); a dataset stage (its plan reads its whole input) can only start a segment; a stage that
+        clip table); a dataset stage (its plan reads its whole input) starts a segment unless its input is known
+        before the segment runs (:func:`~mobjaverse_pipelines.tasks.can_follow`: dedupe then split); a stage that
         keeps its input, reads outside state or writes the asset table stands alone; and nothing fuses with
         ``fuse: false`` or ``keep_intermediate: true`` (which asks for every stage's table)."""
         if not self.fuse or self.keep_intermediate:
