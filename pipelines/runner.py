@@ -341,7 +341,8 @@ class Pipeline:
         return summary
 
     def _run_segment(self, scs: list[StageConfig], ctxs: list[TaskContext], executor: Executor, progress: bool,
-                     input_stage: Path | None, unsynced: tuple[str, ...] = ()) -> dict[str, dict[str, Any]]:  # fmt: skip
+                     input_stage: Path | None,
+                     unsynced: tuple[str, ...] = ()) -> dict[str, dict[str, Any]]:  # fmt: skip
         """Run fused stages as one set of tasks (:class:`~mobjaverse_pipelines.tasks.SegmentStage`); every
         member gets its ``_config.json`` and ``_stage.json``, the last one's written last (the segment's
         completion marker)."""
@@ -397,7 +398,6 @@ class Pipeline:
             }
             write_json_atomic(sd / STAGE_FILE, summaries[k])  # the last member's is written last
         return summaries
-
 
     @staticmethod
     def _plan_members(scs: list[StageConfig], ctxs: list[TaskContext], executor: Executor) -> None:

@@ -210,10 +210,12 @@ def test_a_checked_row_rebuilds_the_clip_the_checks_would_give():
     rng = np.random.default_rng(5)
     for seed in range(12):
         c = synthetic.make_clip(seed, num_joints=24, num_frames=40, seed=seed)
-        r = c.motion.rotations.astype(np.float64) * (1 + rng.uniform(-2e-5, 2e-5, c.motion.rotations.shape[:2]))[..., None]
+        scale = 1 + rng.uniform(-2e-5, 2e-5, c.motion.rotations.shape[:2])
+        r = c.motion.rotations.astype(np.float64) * scale[..., None]
         c = c.replace(motion=Motion(c.motion.fps, r.astype(np.float32), c.motion.offsets))  # normalised on the way in
         row = records.CheckedRow(records.clip_to_row(c))
-        full, fast = records.row_to_clip(records.decode(dict(row))), records.row_to_clip(records.decode(row), checked=True)
+        full = records.row_to_clip(records.decode(dict(row)))
+        fast = records.row_to_clip(records.decode(row), checked=True)
         for a, b in ((full.motion.rotations, fast.motion.rotations), (full.motion.offsets, fast.motion.offsets),
                      (full.skeleton.rest_rotations, fast.skeleton.rest_rotations),
                      (full.skeleton.rest_positions, fast.skeleton.rest_positions),
