@@ -52,7 +52,8 @@ def run(args: argparse.Namespace) -> int:
         return 3
     for name, s in summaries.items():
         if "rows_in" in s:
-            fused = f" (fused with {len(s['fused']) - 1} others: the segment's time)" if s.get("fused") else ""
+            others = len(s["fused"]) - 1 if s.get("fused") else 0
+            fused = f" (fused with {others} other{'s' if others != 1 else ''}: the segment's time)" if others else ""
             sys.stdout.write(f"{name}: {s['rows_in']} in, {s['rows_out']} out, {s.get('wall_seconds', 0):.2f} s"
                              f"{fused}\n")  # fmt: skip
     return 0

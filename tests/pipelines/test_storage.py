@@ -122,6 +122,7 @@ def test_mobjaverse_curate_command(tmp_path, ingest):
     assert r.returncode == 0, r.stderr[-2000:]
     assert "split:" in r.stdout and (tmp_path / "c" / "report" / "report.md").exists()
     assert "validate_tree:" in r.stdout and "(fused with 7 others: the segment's time)" in r.stdout
+    assert "split:" in r.stdout and "(fused with 1 other: the segment's time)" in r.stdout  # dedupe and split
     r = subprocess.run([sys.executable, "-m", "mobjaverse_pipelines", "run", "--input", str(ingest[0]), "--output",
                         str(tmp_path / "c"), "--dry-run"], cwd=REPO, capture_output=True, text=True,
                        timeout=120)  # fmt: skip
