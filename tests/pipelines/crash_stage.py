@@ -17,3 +17,10 @@ class CrashOn(Filter):
         if clip.clip_id in self.clip_ids:
             os._exit(3)
         return True
+
+
+def square_or_exit(x: int) -> int:
+    """A plan piece for tests: ``x * x``, or the death of its process for a negative ``x``."""
+    if x < 0:
+        os._exit(3)
+    return x * x

@@ -84,3 +84,34 @@ def test_candidate_groups_are_those_of_a_dict_of_lists():
     got = dedupe.candidate_groups(chunks(rigs, pa.string()), chunks(frames, pa.int32()))
     assert [g.tolist() for g in got] == [m for m in want.values() if len(m) > 1]
     assert dedupe.candidate_groups(pa.array(["a"]), pa.array([3])) == []
+
+
+@pytest.mark.parametrize("engine", ["local", "dask"])
+def test_the_plan_on_the_workers_is_the_plan_made_in_the_driver(ingest, tmp_path, monkeypatch, engine):
+    """Dedupe's candidate groups go to the run's workers in pieces (``DatasetView.map``), on a process pool or
+    a dask cluster; the plan is the one made in the driver, duplicates and the clips kept alike."""
+    from mobjaverse_pipelines import DaskExecutor, LocalExecutor
+    from mobjaverse_pipelines.base import DatasetView, TaskContext
+
+    monkeypatch.setattr(dedupe, "PIECE_CLIPS", 2)  # many pieces from the fixture's few candidate groups
+    ctx = TaskContext(ingest[0], tmp_path, tmp_path / "09_dedupe", ingest[0], {})
+    inline = Dedupe().plan(DatasetView(ctx))
+    assert inline["candidate_groups"] >= 3 and inline["duplicates"]
+    with (LocalExecutor(2) if engine == "local" else DaskExecutor("local", workers=2)) as ex:
+        pooled = Dedupe().plan(DatasetView(ctx, executor=ex))
+    assert pooled == inline
+
+
+def test_view_map_keeps_the_order_and_names_a_dead_worker(ingest, tmp_path):
+    from mobjaverse_pipelines import LocalExecutor
+    from mobjaverse_pipelines.base import DatasetView, TaskContext
+    from tests.pipelines.crash_stage import square_or_exit
+
+    ctx = TaskContext(ingest[0], tmp_path, tmp_path / "09_dedupe", ingest[0], {})
+    with LocalExecutor(2) as ex:
+        view = DatasetView(ctx, executor=ex)
+        assert view.map(square_or_exit, range(9, 0, -1)) == [k * k for k in range(9, 0, -1)]
+        with pytest.raises(RuntimeError, match="a worker died planning piece 2 of 4"):
+            view.map(square_or_exit, [1, 2, -1, 3])
+    view.executor = None  # without an executor the pieces run in the driver
+    assert view.map(square_or_exit, [3, 4]) == [9, 16]

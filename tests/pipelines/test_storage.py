@@ -219,3 +219,26 @@ def _tables_equal(a: Path, b: Path) -> bool:
                 for f in shard_files(root, t)}  # fmt: skip
 
     return tables(a) == tables(b)
+
+
+def test_driver_stages_preload_their_imports_in_a_thread(monkeypatch):
+    """A stage that runs in the driver (stats) imports what it needs in a background thread while the workers
+    run; streaming stages are not asked, and a preload that fails costs nothing but a log line."""
+    import threading
+
+    from mobjaverse_pipelines import runner
+    from mobjaverse_pipelines.stages.dedupe import Dedupe
+    from mobjaverse_pipelines.stages.stats import Stats
+
+    calls, done = [], threading.Event()
+
+    def fake(cls):
+        calls.append((cls.name, threading.current_thread().name))
+        done.set()
+        raise ImportError("no matplotlib here")
+
+    monkeypatch.setattr(Stats, "preload", classmethod(fake))
+    monkeypatch.setattr(Dedupe, "preload", classmethod(fake))  # streams: never preloaded
+    runner._preload([Dedupe, Stats])
+    assert done.wait(10)
+    assert calls == [("stats", "preload")]
