@@ -338,12 +338,11 @@ class _KeptRows:
         import pyarrow.compute as pc
 
         self._reader, self._columns = reader, frozenset(columns)
+        self._keep, self._n = pa.array([], pa.bool_()), 0
         if len(reader):
             ids = reader.read_column("clip_id")
             self._keep = pc.invert(pc.is_in(ids, value_set=pa.array(dropped, pa.string())))
-        else:
-            self._keep = pa.array([], pa.bool_())
-        self._n = int(np.count_nonzero(self._keep.to_numpy(zero_copy_only=False))) if len(reader) else 0
+            self._n = int(np.count_nonzero(self._keep.to_numpy(zero_copy_only=False)))
 
     def __len__(self) -> int:
         return self._n

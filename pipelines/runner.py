@@ -428,7 +428,7 @@ class Pipeline:
 def _preload(classes: list[type]) -> None:
     """Start the imports of the driver-side stages (:meth:`~mobjaverse_pipelines.base.Stage.preload`) in a daemon
     thread: they overlap the streaming stages; one that fails is only logged (the stage imports again itself)."""
-    todo = [c for c in classes if not c.streams and c.preload.__func__ is not Stage.preload.__func__]
+    todo = [c for c in classes if not c.streams]
     if not todo:
         return
 

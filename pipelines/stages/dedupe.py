@@ -67,13 +67,12 @@ def candidate_groups(rigs: pa.ChunkedArray | pa.Array, frames: pa.ChunkedArray |
     return groups
 
 
-def _piece_duplicates(work: tuple[str, float, list[list[int]]]) -> list[tuple[int, int]]:
+def _piece_duplicates(work: tuple[Dedupe, str, list[list[int]]]) -> list[tuple[int, int]]:
     """``(duplicate, kept)`` positions within some candidate groups (a piece of :meth:`Dedupe.plan`, in a worker
     or in the driver). Clips by position come from a reader that does not map the shards (a plan reads clips
     from all over the table, and mapped pages it touched would stay resident) and keeps two open."""
-    folder, tolerance, groups = work
+    stage, folder, groups = work
     reader = ShardReader(folder, "clips", memory_map=False, open_files=2)
-    stage = Dedupe(tolerance=tolerance)
     return [pair for g in groups for pair in stage._group_duplicates(_ByPosition(reader), g).items()]
 
 
@@ -111,14 +110,15 @@ class Dedupe(DatasetStage):
         with system_memory_pool():  # what the reads free is reused, not kept in proportion to the table
             groups = candidate_groups(view.reader.read_column("rig_hash"), view.reader.read_column("num_frames"))
             # the groups are independent: pieces of about PIECE_CLIPS clips go to the run's workers
-            pieces, piece = [], []
+            pieces, piece, size = [], [], 0
             for g in groups:
                 piece.append(g.tolist())
-                if sum(map(len, piece)) >= PIECE_CLIPS:
+                size += len(g)
+                if size >= PIECE_CLIPS:
                     pieces.append(piece)
-                    piece = []
+                    piece, size = [], 0
             pieces += [piece] if piece else []
-            work = [(str(view.context.input_dir), self.tolerance, p) for p in pieces]
+            work = [(self, str(view.context.input_dir), p) for p in pieces]
             found = [pair for part in view.map(_piece_duplicates, work) for pair in part]
             ids = view.reader.read_column("clip_id")  # read only now: the ids of the duplicates and the clips kept
             dup, kept = (ids.take(np.array([p[k] for p in found], dtype=np.int64)).to_pylist() for k in (0, 1))
