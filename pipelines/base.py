@@ -133,6 +133,13 @@ class Stage:
     def params(self) -> dict[str, Any]:
         return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
 
+    def outside_dirs(self, run_dir: Path) -> list[Path]:
+        """Folders outside the stage folder that the stage's tasks write (a side table kept across reruns).
+
+        The runner removes the temporary files a killed run left in them before anything runs, as it does in
+        the stage folders."""
+        return []
+
     # -- hooks ---------------------------------------------------------------------------------
     def setup(self, context: TaskContext) -> None:
         """Called once per task before any row (open side tables, load a plan)."""

@@ -191,6 +191,9 @@ class Pipeline:
                                        f"folder (and those after it) or choose another --output")  # fmt: skip
         output.mkdir(parents=True, exist_ok=True)
         remove_stale_tmp(output)
+        for sc in self.stages:  # side tables outside the stage folders (vlm_filter's verdicts)
+            for d in sc.build().outside_dirs(output):
+                remove_stale_tmp(d)
         segments = self.segments()
         write_json_atomic(output / "pipeline.json", {"source": label, "rows_per_task": self.rows_per_task,
                                                      "stages": [[s.key, s.params] for s in self.stages],

@@ -7,6 +7,7 @@ summaries; see :mod:`mobjaverse_pipelines.report` for what the report holds.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 from ..base import Stage
 from ..report import write_report
@@ -29,6 +30,9 @@ class Stats(Stage):
         from ..report import preload_plotting
 
         preload_plotting()
+
+    def outside_dirs(self, run_dir: Path) -> list[Path]:
+        return [Path(run_dir) / "report", Path(run_dir) / "report" / "sheets"]
 
     def run_once(self, context) -> dict:
         md = write_report(context.run_dir, context.input_dir, plots=self.plots)

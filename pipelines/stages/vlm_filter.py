@@ -62,6 +62,13 @@ class VlmFilter(Stage):
     min_drop_confidence: float = 0.0
     verdicts_dir: str | None = None
 
+    def _verdicts_folder(self, run_dir: Path) -> Path:
+        folder = Path(self.verdicts_dir) if self.verdicts_dir else Path("vlm_verdicts")
+        return folder if folder.is_absolute() else Path(run_dir) / folder
+
+    def outside_dirs(self, run_dir: Path) -> list[Path]:
+        return [self._verdicts_folder(run_dir)]
+
     def setup(self, context) -> None:
         super().setup(context)
         from mobjaverse.render import RenderOptions
@@ -71,9 +78,7 @@ class VlmFilter(Stage):
         from ..vlm.store import VerdictStore
 
         self._judge = make_judge(self.judge, self.judge_options)
-        folder = Path(self.verdicts_dir) if self.verdicts_dir else Path("vlm_verdicts")
-        folder = folder if folder.is_absolute() else context.run_dir / folder
-        self._store = VerdictStore(folder, writer=context.stage_dir.name)
+        self._store = VerdictStore(self._verdicts_folder(context.run_dir), writer=context.stage_dir.name)
         self._assets = AssetLookup([context.source_dir])
         self._options = RenderOptions(views=self.views, frames=self.frames, size=self.size, mask=True,
                                       elevation_deg=self.elevation_deg)  # fmt: skip

@@ -9,7 +9,8 @@ an option) holding:
   answer arrives, so a killed run keeps every answer it got (a torn last line is ignored).
 
 :meth:`VerdictStore.compact` turns the writer's journal into a Parquet shard (the stage calls it after each
-batch of clips); a journal left by a killed run is read as it is.
+batch of clips); a journal left by a killed run is read as it is. A shard's temporary file that a kill left is removed by the
+runner before the next run starts (:meth:`~mobjaverse_pipelines.base.Stage.outside_dirs`).
 """
 
 from __future__ import annotations
@@ -19,6 +20,8 @@ import logging
 import os
 import uuid
 from pathlib import Path
+
+from mobjaverse.tasks.atomic import commit, tmp_name
 
 from .judges import Verdict
 
@@ -95,9 +98,12 @@ class VerdictStore:
                 except (ValueError, TypeError):
                     continue
         out = self.folder / f"part-{self.journal.stem[len('journal-'):]}.parquet"
-        tmp = out.with_name(f".{out.name}.tmp")
-        pq.write_table(pa.Table.from_pylist(rows, schema=VLM_VERDICTS_SCHEMA), tmp)
-        os.replace(tmp, out)
+        tmp = tmp_name(out)
+        try:
+            pq.write_table(pa.Table.from_pylist(rows, schema=VLM_VERDICTS_SCHEMA), tmp)
+            commit(tmp, out)  # durable before the journal it replaces goes
+        finally:
+            tmp.unlink(missing_ok=True)
         self.journal.unlink()
         self._new_journal()
         return out

@@ -193,6 +193,33 @@ def test_killed_run_resumes_without_asking_again(plain_ingest, tmp_path):
     assert len(ShardReader(out, "clips")) == len(ids)
 
 
+def test_a_shard_a_kill_cut_short_is_swept_and_a_failed_compaction_leaves_nothing(plain_ingest, tmp_path, monkeypatch):
+    # a kill between writing a verdict shard and renaming it left its temporary file (seen in a kill storm)
+    root, ids = plain_ingest
+    vd = tmp_path / "verdicts"
+    vd.mkdir()
+    stale = vd / ".part-00_vlm_filter-0123456789ab.parquet.4242-0123456789ab.tmp"
+    stale.write_bytes(b"PAR1 cut short")
+    with FakeVLM() as server:
+        vlm_pipeline(server.base_url, vd).run(root, tmp_path / "run", LocalExecutor(1), progress=False)
+    assert not stale.exists() and [p.name for p in vd.iterdir() if p.name.startswith(".")] == []
+    assert {v.clip_id for v in read_verdicts(vd)} == set(ids)
+    # a compaction that fails part way keeps its journal and leaves no temporary file behind
+    from mobjaverse_pipelines.vlm import store as store_mod
+
+    s = store_mod.VerdictStore(tmp_path / "v2", writer="w")
+    s.add(next(iter(read_verdicts(vd))))
+
+    def fail(tmp, final, durable=True):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(store_mod, "commit", fail)
+    with pytest.raises(OSError, match="disk full"):
+        s.compact()
+    assert sorted(p.name.split("-")[0] for p in (tmp_path / "v2").iterdir()) == ["journal"]
+    assert len(read_verdicts(tmp_path / "v2")) == 1
+
+
 def test_categories_take_metadata_then_vlm_then_heuristic():
     from mobjaverse_pipelines.stages.categories import Categories
 
