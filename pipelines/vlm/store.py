@@ -9,8 +9,8 @@ an option) holding:
   answer arrives, so a killed run keeps every answer it got (a torn last line is ignored).
 
 :meth:`VerdictStore.compact` turns the writer's journal into a Parquet shard (the stage calls it after each
-batch of clips); a journal left by a killed run is read as it is. A shard's temporary file that a kill left is removed by the
-runner before the next run starts (:meth:`~mobjaverse_pipelines.base.Stage.outside_dirs`).
+batch of clips); a journal left by a killed run is read as it is. A shard's temporary file that a kill left
+is removed by the runner before the next run starts (:meth:`~mobjaverse_pipelines.base.Stage.outside_dirs`).
 """
 
 from __future__ import annotations
