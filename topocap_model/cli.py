@@ -147,7 +147,7 @@ def _animate(a) -> int:
 
     paths, _ = animate(a.video, a.rig, a.out, a.checkpoint, bvh=a.bvh, compare=a.compare, stride=a.stride,
                        steps=a.sample_steps, method=a.sampler, seed=a.seed, fps=a.fps, max_frames=a.max_frames,
-                       progress=not a.quiet)  # fmt: skip
+                       progress=not a.quiet, camera_azimuth_deg=a.camera_azimuth)  # fmt: skip
     print(", ".join(f"{k}={v}" for k, v in paths.items()))
     return 0
 
@@ -230,6 +230,9 @@ def build_parser() -> argparse.ArgumentParser:
     n.add_argument("--seed", type=int, default=0)
     n.add_argument("--fps", type=float, help="frame rate (default: the video's; 30 for a folder)")
     n.add_argument("--max-frames", type=int, default=2000)
+    n.add_argument("--camera-azimuth", type=float, default=0.0, metavar="DEG",
+                   help="where the camera stood around the character, degrees from +Z towards +X (0: in front of a "
+                        "character facing +Z); the motion's travel is read relative to it")  # fmt: skip
     cliutil.add_verbosity(n)
     n.set_defaults(func=_animate)
     r = sub.add_parser("retarget", help="decode a clip's motion on another skeleton")

@@ -162,3 +162,26 @@ def test_eval_flow_cli_and_resume(trained, tmp_path, capsys):
     assert resumed["step"] == 4 and resumed["model_name"] == "flow"
     assert torch.equal(resumed["model"]["z_std"], first["model"]["z_std"])  # statistics kept, not re-measured
     assert all(torch.equal(resumed["model"][k], first["model"][k]) for k in first["model"] if k.startswith("cvae."))
+
+
+def test_the_flow_model_works_in_the_camera_heading_frame(trained):
+    """A batch's rigs enter the frozen CVAE turned by their video's camera_yaw (flow.heading): the target latent,
+    the structural context and the decoding; with camera_frame off, or without a camera, the rigs as they are."""
+    from topocap_model.flow.heading import turn_rig
+
+    _, root = trained
+    flow, _ = load_model(root / "flow")
+    assert flow.cfg.camera_frame
+    batch = batch_from_clips(make_clips(2, joints=(5, 9), frames=10))
+    yaw = torch.tensor([0.7, -1.9])
+    seen = dict(batch, camera_yaw=yaw)
+    mu, _ = flow.cvae.encode(turn_rig(batch, yaw))
+    assert torch.allclose(flow.target_latent(seen) * flow.z_std + flow.z_mean, mu, atol=1e-5)
+    assert not torch.allclose(flow.target_latent(seen), flow.target_latent(batch), atol=1e-3)
+    assert torch.allclose(flow.skeleton_context(turn_rig(batch, yaw)),
+                          flow.skeleton_context(flow.in_heading_frame(seen)))  # fmt: skip
+    out = flow.decode(mu, seen)
+    ref = flow.cvae.decode(mu, turn_rig(batch, yaw), batch["frame_mask"])
+    assert torch.allclose(out["local_off"], ref["local_off"]) and torch.allclose(out["local_mat"], ref["local_mat"])
+    flow.cfg.camera_frame = False
+    assert torch.equal(flow.target_latent(seen), flow.target_latent(batch))

@@ -1,4 +1,5 @@
 import json
+import math
 
 import numpy as np
 import pytest
@@ -47,3 +48,29 @@ def test_render_videos_table_resume_and_loader(tmp_path, capsys):
     batch = collate_video([ds[0], ds[1]])
     assert batch["frames"].shape == (2, 6, 16, 16, 3) and batch["frames"].dtype == torch.uint8
     assert batch["video_mask"].all() and batch["frames"].float().std() > 0
+    # each window carries its video's camera heading: the turn about +Y that takes the camera's view onto -Z
+    for k in range(2):
+        az = json.loads(videos.raw_row(k)["camera"])["azimuth_deg"]
+        turn = float(batch["camera_yaw"][k]) + np.radians(az)
+        assert np.isclose(np.cos(turn), 1.0, atol=1e-5), (az, float(batch["camera_yaw"][k]))
+
+
+def test_several_videos_per_clip_are_all_used_in_training(tmp_path):
+    _renderer_or_skip()
+    data = write_unsplit(tmp_path / "d", n=1, frames=4)
+    args = ["render-videos", "--data", str(data), "--size", "16", "--videos-per-clip", "3", "--quiet"]
+    assert main(args) == 0
+    videos = ShardReader(data, "videos", cache_dir=None)
+    assert len(videos) == 3
+    yaws = {round(float(json.loads(videos.raw_row(k)["camera"])["azimuth_deg"]), 3) for k in range(3)}
+    ds = VideoWindowDataset(data, image_size=16, window=4, random_crop=True)
+    seen = set()
+    for epoch in range(12):
+        ds.set_epoch(epoch)
+        batch = collate_video([ds[0]])
+        seen.add(round(-math.degrees(float(batch["camera_yaw"][0])) % 360.0, 1))
+    assert len(seen) == 3 and seen == {round(y % 360.0, 1) for y in yaws}  # each of the clip's videos, by epoch
+    again = collate_video([ds[0]])
+    assert torch.equal(again["frames"], collate_video([ds[0]])["frames"])  # the same for the same epoch
+    fixed = VideoWindowDataset(data, image_size=16, window=4, random_crop=False)
+    assert len({float(collate_video([fixed[0]])["camera_yaw"][0]) for _ in range(3)}) == 1  # evaluation: the first

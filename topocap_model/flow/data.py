@@ -9,6 +9,9 @@ Clips without a video are skipped (counted in a warning). The collated batch add
 ``frames``         uint8 (B, T, S, S, 3)    video frames (zero where missing or padded)
 ``features``       float32 (B, T, P, C)     cached tokens instead of ``frames``, when used
 ``video_mask``     bool (B, T)              True where the frame exists in the video
+``camera_yaw``     float32 (B,)             the turn about +Y that takes the video's camera to the
+                                            heading frame (:func:`.heading.camera_yaw`), at the window's
+                                            first frame; present when the ``videos`` table is there
 =================  =======================  ================================================
 """
 
@@ -54,6 +57,9 @@ def encode_frame(frame: np.ndarray, fmt: str = "png") -> bytes:
 class VideoWindowDataset(ClipWindowDataset):
     """:class:`ClipWindowDataset` restricted to clips with a video, each item carrying its frames.
 
+    A clip with several videos (``render-videos --videos-per-clip``) gives, with ``random_crop`` (training),
+    one of them per ``(seed, epoch, index)``, like the crop; without it (evaluation), its first.
+
     Args:
         root: dataset folder holding ``clips/`` and ``videos/`` (and ``features/`` when ``use_features``).
         image_size: frames are resized to this square size.
@@ -69,12 +75,14 @@ class VideoWindowDataset(ClipWindowDataset):
             hint = "topocap features" if use_features else "topocap render-videos"
             raise ValueError(f"{root}: no {table} table (run `{hint}` first)")
         self.table = table
-        cols = ["clip_id", "features", "num_frames", "num_tokens", "dim"] if use_features else ["clip_id", "frames"]
+        cols = ["clip_id", "video_id", "features", "num_frames", "num_tokens", "dim"]
+        cols = cols if use_features else ["clip_id", "frames"]
         self.videos = ShardReader(root, table, columns=cols, cache_dir=None)
-        by_clip: dict[str, int] = {}
+        by_clip: dict[str, list[int]] = {}
         for i, cid in enumerate(self.videos.read_column("clip_id").to_pylist()):
-            by_clip.setdefault(cid, i)
-        self.by_clip = by_clip
+            by_clip.setdefault(cid, []).append(i)
+        self.by_clip = by_clip  # clip id -> its video rows (render-videos --videos-per-clip)
+        self.cameras = self._cameras(root, table)
         ids = self.reader.read_column("clip_id").to_pylist()
         keep = np.array([ids[int(i)] in by_clip for i in self.indices], dtype=bool)
         if not keep.all():
@@ -83,10 +91,39 @@ class VideoWindowDataset(ClipWindowDataset):
         self.topology_hashes = [h for h, k in zip(self.topology_hashes, keep, strict=True) if k]
         self.num_frames = self.num_frames[keep]
 
+    def _cameras(self, root, table: str) -> list[str | None] | ShardReader | None:
+        """The recorded cameras, row for row with ``self.videos``: the videos table's column itself, or for a
+        features table a list looked up by video id (None without a videos table)."""
+        if table == "videos":
+            return ShardReader(root, "videos", columns=["camera"], cache_dir=None)
+        if not (Path(root) / "videos").is_dir() or not shard_files(root, "videos"):
+            log.warning("%s: features without their videos table: no camera, taken as looking down -Z", root)
+            return None
+        videos = ShardReader(root, "videos", columns=["video_id", "camera"], cache_dir=None)
+        by_video = dict(zip(videos.read_column("video_id").to_pylist(), videos.read_column("camera").to_pylist(),
+                            strict=True))  # fmt: skip
+        return [by_video.get(v) for v in self.videos.read_column("video_id").to_pylist()]
+
+    def camera(self, row: int) -> str | None:
+        """The recorded camera JSON of video row ``row`` (None when unknown)."""
+        if isinstance(self.cameras, ShardReader):
+            return self.cameras.raw_row(row)["camera"]
+        return self.cameras[row] if self.cameras is not None else None
+
     def __getitem__(self, i: int) -> dict[str, Any]:
+        from .heading import camera_yaw
+
         item = super().__getitem__(i)
-        row = self.videos.raw_row(self.by_clip[item["clip_id"]])
+        rows = self.by_clip[item["clip_id"]]
+        pos = rows[0]
+        if len(rows) > 1 and self.random_crop:  # training: one of the clip's videos per (seed, epoch, item)
+            pos = rows[int(np.random.default_rng([self.seed, self.epoch, int(i) % len(self), 1]).integers(len(rows)))]
+        row = self.videos.raw_row(pos)
         start, t = int(item["start"]), len(item["rotations"])
+        camera = self.camera(pos)
+        yaw = camera_yaw(camera, start) if camera is not None else None
+        if yaw is not None:
+            item["camera_yaw"] = yaw
         if self.table == "features":
             shape = (int(row["num_frames"]), int(row["num_tokens"]), int(row["dim"]))
             feats = np.frombuffer(row["features"], dtype="<f2").reshape(shape)
@@ -115,6 +152,8 @@ def collate_video(items: Sequence[dict[str, Any]]) -> dict[str, Any]:
             mask[k, :n] = True
     out[key] = torch.from_numpy(arr)
     out["video_mask"] = mask & out["frame_mask"]
+    if any("camera_yaw" in it for it in items):  # a clip without a recorded camera: seen looking down -Z
+        out["camera_yaw"] = torch.tensor([float(it.get("camera_yaw", 0.0)) for it in items], dtype=torch.float32)
     return out
 
 

@@ -7,7 +7,8 @@ sequence of the target rig gives ``C_skel``), the latent DiT (:mod:`.dit`), the 
 into motion on the target rig.
 
 z is standardised per channel (``z_mean``, ``z_std`` buffers measured on training data before the first
-step) so the flow works at unit scale whatever the CVAE's latent scale.
+step) so the flow works at unit scale whatever the CVAE's latent scale. z describes the motion in the video's
+camera heading frame (:mod:`.heading`), where the video can tell where the character travels.
 
 Sparse keyframe conditioning: only every ``stride``-th frame carries visual evidence; the others get the
 refiner's learnable missing-frame tokens. Training draws a stride per clip from ``keyframe_strides`` and
@@ -51,6 +52,9 @@ class FlowConfig:
     frame_dropout: float = 0.1  # further probability of hiding a frame's evidence
     logit_mean: float = 0.0  # logit-normal flow-time distribution
     logit_std: float = 1.0
+    # the motion's frame: the camera's heading frame (heading.py; the rig turned by each video's camera_yaw)
+    # or, False, the world frame, in which a video from a random azimuth cannot tell where a creature travels
+    camera_frame: bool = True
     # sampling
     sampler: str = "heun"  # euler or heun
     sample_steps: int = 8
@@ -105,6 +109,17 @@ class TopoCapFlow(nn.Module):
         self.cvae.eval()  # frozen
         return self
 
+    # ---- the motion's frame ----
+    def in_heading_frame(self, batch: dict) -> dict:
+        """``batch`` with its rigs turned into their video's camera heading frame (:mod:`.heading`): what the
+        frozen CVAE encodes and decodes on. A batch without ``camera_yaw`` (a video whose camera is unknown) is
+        taken as seen by a camera looking down -Z, and so is every batch with ``camera_frame`` off."""
+        if not self.cfg.camera_frame or "camera_yaw" not in batch:
+            return batch
+        from .heading import turn_rig
+
+        return turn_rig(batch, batch["camera_yaw"])
+
     # ---- conditioning ----
     def visual_tokens(self, batch: dict) -> torch.Tensor:
         """``(B, T, P, C)`` tokens of the batch's frames (or its precomputed ``features``)."""
@@ -125,7 +140,7 @@ class TopoCapFlow(nn.Module):
         """The DiT's conditioning tokens ``(B, T*P + L, D)``, their mask, and the frame mask."""
         fm = batch["frame_mask"]
         ctx, cmask = self.refiner(self.visual_tokens(batch), visible & fm, fm)  # (B, T*P, D), (B, T*P)
-        skel = self.skel_proj(self.skeleton_context(batch))  # (B, L, D)
+        skel = self.skel_proj(self.skeleton_context(self.in_heading_frame(batch)))  # (B, L, D)
         smask = torch.ones(skel.shape[:2], dtype=torch.bool, device=skel.device)
         return {"context": torch.cat([ctx, skel], 1), "context_mask": torch.cat([cmask, smask], 1), "frame_mask": fm}
 
@@ -143,7 +158,7 @@ class TopoCapFlow(nn.Module):
     @torch.no_grad()
     def target_latent(self, batch: dict) -> torch.Tensor:
         """The standardised CVAE mean ``(B, T, L, d)`` of the batch's motion (the flow's data point x1)."""
-        mu, _ = self.cvae.encode(batch)
+        mu, _ = self.cvae.encode(self.in_heading_frame(batch))
         return (mu - self.z_mean) / self.z_std
 
     def velocity(self, x, t, context, context_mask, frame_mask):
@@ -165,8 +180,11 @@ class TopoCapFlow(nn.Module):
         """Motion of z on the batch's rigs: the CVAE decoder's output plus ``offsets_m`` in metres.
 
         ``root_shift (B, 3)`` (normalised) places the root at the first frame; None starts it at the rest root.
+        z is decoded on the rigs turned into the heading frame, and the local rotations and offsets it gives
+        apply to the rigs as they are (:mod:`.heading`), so the motion comes out in the world frame;
+        ``global_pos`` stays in the heading frame.
         """
-        out = self.cvae.decode(z, batch, batch["frame_mask"])
+        out = self.cvae.decode(z, self.in_heading_frame(batch), batch["frame_mask"])
         off = out["local_off"].clone()
         if root_shift is not None:
             off[:, :, 0] = off[:, :, 0] + root_shift[:, None]

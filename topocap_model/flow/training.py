@@ -90,7 +90,7 @@ def prepare(model: TopoCapFlow, cfg: FlowConfig, tcfg, data, split, device, batc
         if k >= batches:
             break
         batch = to_device(batch, device)
-        mu, _ = model.cvae.encode(batch)  # (B, T, L, d)
+        mu, _ = model.cvae.encode(model.in_heading_frame(batch))  # (B, T, L, d)
         m = batch["frame_mask"][:, :, None, None].to(mu.dtype)
         sums[0] += (mu * m).sum((0, 1, 2)).double()
         sums[1] += (mu**2 * m).sum((0, 1, 2)).double()
