@@ -5,6 +5,7 @@ topocap eval cvae|flow --data DIR --checkpoint RUN|WEIGHTS|CKPT [--split S ...] 
 topocap render-videos --data DIR [--size 128] [--videos-per-clip 1] [--seed 0] [--assets DIR]
 topocap features --data DIR --encoder dinov2 --encoder-path LOCAL_DIR [--grid 4] [--image-size 224]
 topocap animate --video VIDEO_OR_FRAME_DIR --rig RIG --out OUT.glb --checkpoint RUN [--bvh OUT.bvh] [--compare OUT.mp4]
+                [--camera-azimuth DEG]
 topocap retarget --checkpoint CKPT --source CLIP --target RIG --out OUT [--data DIR] [--target-data DIR]
 """
 
