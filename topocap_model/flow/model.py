@@ -113,7 +113,8 @@ class TopoCapFlow(nn.Module):
     def in_heading_frame(self, batch: dict) -> dict:
         """``batch`` with its rigs turned into their video's camera heading frame (:mod:`.heading`): what the
         frozen CVAE encodes and decodes on. A batch without ``camera_yaw`` (a video whose camera is unknown) is
-        taken as seen by a camera looking down -Z, and so is every batch with ``camera_frame`` off."""
+        taken as seen by a camera looking down -Z (the rigs as they are); with ``camera_frame`` off every batch
+        keeps its rigs (the world frame)."""
         if not self.cfg.camera_frame or "camera_yaw" not in batch:
             return batch
         from .heading import turn_rig
