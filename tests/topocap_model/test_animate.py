@@ -137,3 +137,32 @@ def test_compare_video_side_by_side(flow_run, tmp_path):
     assert video.shape[0] == 19 and video.shape[2] == 2 * video.shape[1]  # input | render, side by side
     frames, _ = read_frames(paths["compare"])  # and animate reads videos as well as folders
     assert len(frames) == 19
+
+
+def test_the_camera_azimuth_turns_the_rig_the_flow_model_reads_from(flow_run):
+    """animate's camera azimuth a: the motion read as by a camera at a on the rig, which is the motion read as by a
+    camera at 0 on the rig turned by -a about its root (the heading frame, topocap_model.flow.heading)."""
+    import dataclasses
+
+    from mobjaverse import quat
+    from topocap_model.animate.pipeline import predict_motion
+    from topocap_model.checkpoint import load_model
+
+    model, _ = load_model(flow_run / "flow")
+    frames = np.stack([np.asarray(Image.open(p)) for p in sorted((flow_run / "frames").iterdir())])
+    clip = synthetic.make_clip(5, num_joints=7, num_frames=4)
+    az = 70.0
+    seen = predict_motion(model, frames, clip, 30.0, window=8, progress=False, camera_azimuth_deg=az)
+    yaw = -np.radians(az)
+    q = np.array([np.cos(yaw / 2), 0.0, np.sin(yaw / 2), 0.0])
+    sk = clip.skeleton
+    p0 = sk.rest_positions[:1]
+    turned = dataclasses.replace(sk, rest_rotations=quat.mul(np.broadcast_to(q, sk.rest_rotations.shape),
+                                                             sk.rest_rotations),
+                                 rest_positions=p0 + quat.rotate(np.broadcast_to(q, sk.rest_rotations.shape),
+                                                                 sk.rest_positions - p0))  # fmt: skip
+    front = predict_motion(model, frames, dataclasses.replace(clip, skeleton=turned), 30.0, window=8, progress=False)
+    assert np.allclose(seen.motion.rotations, front.motion.rotations, atol=1e-4)
+    assert np.allclose(seen.motion.offsets, front.motion.offsets, atol=1e-5)
+    plain = predict_motion(model, frames, clip, 30.0, window=8, progress=False)
+    assert not np.allclose(plain.motion.offsets, seen.motion.offsets, atol=1e-4)  # the azimuth matters
