@@ -1,6 +1,7 @@
 """``topocap``: train and evaluate the stage-I Graph CVAE, and retarget clips between skeletons.
 
-topocap train cvae|flow --data DIR [--config CONFIG] [--out RUN] [--resume] [--steps N] [--minutes M] [KEY=VALUE ...]
+topocap train cvae|flow --data DIR [--config CONFIG] [--out RUN] [--resume] [--steps N] [--minutes M] [--threads N]
+              [KEY=VALUE ...]
 topocap eval cvae|flow --data DIR --checkpoint RUN|WEIGHTS|CKPT [--split S ...] [--window W]
 topocap render-videos --data DIR [--size 128] [--videos-per-clip 1] [--seed 0] [--assets DIR]
 topocap features --data DIR --encoder dinov2 --encoder-path LOCAL_DIR [--grid 4] [--image-size 224]
@@ -167,6 +168,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--steps", type=cliutil.positive_int, help="override train.steps")
     t.add_argument("--minutes", type=cliutil.positive_float, help="override train.max_minutes")
     t.add_argument("--device", default=None)
+    _threads_option(t)
     cliutil.add_verbosity(t)
     t.add_argument(
         "overrides",
@@ -184,6 +186,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--window", type=int, default=None, help="frames per clip (default: the training window; 0: whole clips)"
     )
     e.add_argument("--batch-size", type=cliutil.positive_int, default=16)
+    _threads_option(e)
     e.add_argument("--no-ema", action="store_true", help="use the raw weights, not the EMA")
     e.add_argument("--strides", type=int, nargs="+", default=[1, 4, 8], help="flow: keyframe strides")
     e.add_argument("--sampler", choices=["euler", "heun"], help="flow: ODE sampler (default: the config's)")
@@ -231,6 +234,7 @@ def build_parser() -> argparse.ArgumentParser:
     n.add_argument("--seed", type=int, default=0)
     n.add_argument("--fps", type=float, help="frame rate (default: the video's; 30 for a folder)")
     n.add_argument("--max-frames", type=int, default=2000)
+    _threads_option(n)
     n.add_argument("--camera-azimuth", type=float, default=0.0, metavar="DEG",
                    help="where the camera stood around the character, degrees from +Z towards +X (0: in front of a "
                         "character facing +Z); the motion's travel is read relative to it")  # fmt: skip
@@ -248,6 +252,12 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _threads_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--threads", type=cliutil.positive_int, metavar="N",
+                   help="torch CPU threads (default: torch's, one per core); give 1 to each of several runs that "
+                        "share the machine, or they slow each other down many times over")  # fmt: skip
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
 
@@ -258,6 +268,10 @@ def main(argv: list[str] | None = None) -> int:
             parser.error(f"unrecognized arguments: {' '.join(extra)}")
         if extra:
             a.overrides = [*(a.overrides or []), *extra]
+        if getattr(a, "threads", None) is not None:  # before any torch work of the command
+            import torch
+
+            torch.set_num_threads(a.threads)
         return a
 
     return cliutil.run("topocap", parser, argv, parse=parse)

@@ -67,6 +67,19 @@ def test_train_eval_retarget_end_to_end(data, tmp_path, capsys):
     assert (out / "retarget.glb").stat().st_size > 0
 
 
+def test_threads_option_sets_torchs_threads(data, tmp_path):
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        assert main(["train", "cvae", "--data", str(data), "--config", str(_config(tmp_path, 2)), "--out",
+                     str(tmp_path / "run"), "--threads", "1", "--quiet"]) == 0  # fmt: skip
+        assert torch.get_num_threads() == 1
+    finally:
+        torch.set_num_threads(before)
+    with pytest.raises(SystemExit):
+        main(["train", "cvae", "--data", str(data), "--threads", "0"])
+
+
 def test_checkpoint_round_trip_and_resume(data, tmp_path):
     run = tmp_path / "run"
     assert main(["train", "cvae", "--data", str(data), "--config", str(_config(tmp_path, 3)), "--out", str(run),
