@@ -153,8 +153,7 @@ def test_the_camera_azimuth_turns_the_rig_the_flow_model_reads_from(flow_run):
     clip = synthetic.make_clip(5, num_joints=7, num_frames=4)
     az = 70.0
     seen = predict_motion(model, frames, clip, 30.0, window=8, progress=False, camera_azimuth_deg=az)
-    yaw = -np.radians(az)
-    q = np.array([np.cos(yaw / 2), 0.0, np.sin(yaw / 2), 0.0])
+    q = quat.from_axis_angle(np.array([0.0, 1.0, 0.0]), -np.radians(az))
     sk = clip.skeleton
     p0 = sk.rest_positions[:1]
     turned = dataclasses.replace(sk, rest_rotations=quat.mul(np.broadcast_to(q, sk.rest_rotations.shape),

@@ -65,6 +65,9 @@ def test_feature_cache_feeds_flow_training(tmp_path, capsys):
     ds = VideoWindowDataset(data, use_features=True, window=6, random_crop=False)
     batch = collate_video([ds[0], ds[1]])
     assert batch["features"].shape == (2, 6, 4, 16) and "frames" not in batch
+    videos = ShardReader(data, "videos", cache_dir=None)
+    by_video = {videos.raw_row(k)["video_id"]: videos.raw_row(k)["camera"] for k in range(len(videos))}
+    assert ds.cameras == [by_video[feats.raw_row(k)["video_id"]] for k in range(len(feats))]  # each row's camera
     run = tmp_path / "cvae"
     common = ["batch_size=2", "window=6", "warmup=1", "ckpt_every=100", "log_every=1"]
     assert main(["train", "cvae", "--data", str(data), "--out", str(run), "--quiet", "steps=2", *common]) == 0

@@ -31,6 +31,8 @@ from torch.utils.data import DataLoader
 from mobjaverse.shards import ShardReader, shard_files
 from mobjaverse.torch_data import ClipWindowDataset, collate, make_sampler
 
+from .heading import camera_yaw
+
 log = logging.getLogger(__name__)
 
 
@@ -76,13 +78,13 @@ class VideoWindowDataset(ClipWindowDataset):
             raise ValueError(f"{root}: no {table} table (run `{hint}` first)")
         self.table = table
         cols = ["clip_id", "video_id", "features", "num_frames", "num_tokens", "dim"]
-        cols = cols if use_features else ["clip_id", "frames"]
+        cols = cols if use_features else ["clip_id", "frames", "camera"]
         self.videos = ShardReader(root, table, columns=cols, cache_dir=None)
         by_clip: dict[str, list[int]] = {}
         for i, cid in enumerate(self.videos.read_column("clip_id").to_pylist()):
             by_clip.setdefault(cid, []).append(i)
         self.by_clip = by_clip  # clip id -> its video rows (render-videos --videos-per-clip)
-        self.cameras = self._cameras(root, table)
+        self.cameras = self._feature_cameras(root) if use_features else None
         ids = self.reader.read_column("clip_id").to_pylist()
         keep = np.array([ids[int(i)] in by_clip for i in self.indices], dtype=bool)
         if not keep.all():
@@ -91,11 +93,9 @@ class VideoWindowDataset(ClipWindowDataset):
         self.topology_hashes = [h for h, k in zip(self.topology_hashes, keep, strict=True) if k]
         self.num_frames = self.num_frames[keep]
 
-    def _cameras(self, root, table: str) -> list[str | None] | ShardReader | None:
-        """The recorded cameras, row for row with ``self.videos``: the videos table's column itself, or for a
-        features table a list looked up by video id (None without a videos table)."""
-        if table == "videos":
-            return ShardReader(root, "videos", columns=["camera"], cache_dir=None)
+    def _feature_cameras(self, root) -> list[str | None] | None:
+        """For a features table: the recorded camera of each row's video, from the videos table (None without
+        one). A videos table's own rows carry their camera."""
         if not (Path(root) / "videos").is_dir() or not shard_files(root, "videos"):
             log.warning("%s: features without their videos table: no camera, taken as looking down -Z", root)
             return None
@@ -104,15 +104,7 @@ class VideoWindowDataset(ClipWindowDataset):
                             strict=True))  # fmt: skip
         return [by_video.get(v) for v in self.videos.read_column("video_id").to_pylist()]
 
-    def camera(self, row: int) -> str | None:
-        """The recorded camera JSON of video row ``row`` (None when unknown)."""
-        if isinstance(self.cameras, ShardReader):
-            return self.cameras.raw_row(row)["camera"]
-        return self.cameras[row] if self.cameras is not None else None
-
     def __getitem__(self, i: int) -> dict[str, Any]:
-        from .heading import camera_yaw
-
         item = super().__getitem__(i)
         rows = self.by_clip[item["clip_id"]]
         pos = rows[0]
@@ -120,7 +112,7 @@ class VideoWindowDataset(ClipWindowDataset):
             pos = rows[int(np.random.default_rng([self.seed, self.epoch, int(i) % len(self), 1]).integers(len(rows)))]
         row = self.videos.raw_row(pos)
         start, t = int(item["start"]), len(item["rotations"])
-        camera = self.camera(pos)
+        camera = row["camera"] if self.table == "videos" else (self.cameras[pos] if self.cameras else None)
         yaw = camera_yaw(camera, start) if camera is not None else None
         if yaw is not None:
             item["camera_yaw"] = yaw
