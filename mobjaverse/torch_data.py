@@ -26,8 +26,9 @@ key                    dtype, shape        meaning
 ``topology_hash``      list[str]
 =====================  ==================  =========================================================
 
-Random crops are deterministic per ``(seed, epoch, index)`` whichever worker loads the item; the epoch
-lives in shared memory, so :meth:`ClipWindowDataset.set_epoch` reaches persistent workers too.
+Random crops (and the augmentation of :mod:`mobjaverse.augment`, when asked for) are deterministic per
+``(seed, epoch, index)`` whichever worker loads the item; the epoch lives in shared memory, so
+:meth:`ClipWindowDataset.set_epoch` reaches persistent workers too.
 """
 
 from __future__ import annotations
@@ -40,6 +41,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset, RandomSampler
 
+from .augment import MotionAugment, resample_window
 from .sampler import TopologyBalancedSampler
 from .shards import ShardReader
 from .topology import joint_depths
@@ -48,7 +50,7 @@ from .topology import joint_depths
 ITEM_COLUMNS = ("clip_id", "fps", "num_frames", "num_joints", "parents", "rest_positions", "rest_rotations",
                 "rotations", "offsets", "joint_skin_weight", "topology_hash")  # fmt: skip
 
-__all__ = ["ClipWindowDataset", "TopologyBalancedSampler", "collate", "make_loader", "ITEM_COLUMNS"]
+__all__ = ["ClipWindowDataset", "TopologyBalancedSampler", "collate", "epoch_draws", "make_loader", "ITEM_COLUMNS"]
 
 
 class ClipWindowDataset(Dataset):
@@ -67,17 +69,21 @@ class ClipWindowDataset(Dataset):
         columns: further clip-table columns to return under ``item["extra"]`` (e.g. ``["category"]``).
         cache_dir: the reader's memory-mapped Arrow cache (see :class:`mobjaverse.shards.ShardReader`):
             ``"auto"`` (default, ``<root>/.cache``), a folder, or None to read Parquet directly.
+        augment: a :class:`mobjaverse.augment.MotionAugment` (mirror, turn of heading, playback speed) drawn
+            per ``(seed, epoch, index)``; None (default) returns the clips as stored. With a speed change the
+            window is resampled (``start`` is then the first source frame it reads from).
     """
 
     def __init__(self, root: str | os.PathLike, window: int | None = 64, split: str | Sequence[str] | None = None,
                  random_crop: bool = True, seed: int = 0, min_frames: int = 1, columns: Sequence[str] = (),
-                 cache_dir: str | os.PathLike | None = "auto"):  # fmt: skip
+                 cache_dir: str | os.PathLike | None = "auto", augment: MotionAugment | None = None):  # fmt: skip
         if window is not None and window < 1:
             raise ValueError(f"window must be positive or None, got {window}")
         self.root = root
         self.window = window
         self.random_crop = random_crop
         self.seed = int(seed)
+        self.augment = augment if augment is not None and augment.active else None
         self.extra_columns = [c for c in columns if c not in ITEM_COLUMNS]
         self.reader = ShardReader(root, "clips", columns=[*ITEM_COLUMNS, *self.extra_columns], cache_dir=cache_dir)
         num_frames = self.reader.read_column("num_frames").to_numpy()
@@ -117,11 +123,20 @@ class ClipWindowDataset(Dataset):
         row = self._load_row(int(self.indices[i]))
         t = int(row["num_frames"])
         w = t if self.window is None else self.window
-        start = 0
-        if t > w and self.random_crop:
-            rng = np.random.default_rng([self.seed, self.epoch, i])
-            start = int(rng.integers(0, t - w + 1))
-        end = min(t, start + w)
+        aug = self.augment
+        aug_rng = None if aug is None else np.random.default_rng([self.seed, self.epoch, i, 1])
+        speed = 1.0 if aug is None else aug.draw_speed(aug_rng)
+        if speed != 1.0:
+            first, speed, frames = aug.crop(t, w, speed, aug_rng, self.random_crop)
+            rotations, offsets = resample_window(row["rotations"], row["offsets"], first, speed, frames)
+            start = int(first)
+        else:
+            start = 0
+            if t > w and self.random_crop:
+                rng = np.random.default_rng([self.seed, self.epoch, i])
+                start = int(rng.integers(0, t - w + 1))
+            end = min(t, start + w)
+            rotations, offsets = row["rotations"][start:end], row["offsets"][start:end]
         parents = np.asarray(row["parents"], dtype=np.int64)
         key = parents.tobytes()
         depth = self._depths.get(key)
@@ -130,8 +145,8 @@ class ClipWindowDataset(Dataset):
             if len(self._depths) < 100_000:
                 self._depths[key] = depth
         item = {
-            "rotations": row["rotations"][start:end],
-            "offsets": row["offsets"][start:end],
+            "rotations": rotations,
+            "offsets": offsets,
             "rest_rotations": row["rest_rotations"],
             "rest_positions": row["rest_positions"],
             "parents": parents,
@@ -143,6 +158,8 @@ class ClipWindowDataset(Dataset):
             "clip_id": row["clip_id"],
             "topology_hash": row["topology_hash"],
         }
+        if aug is not None:
+            item = aug.apply(item, aug_rng)
         if self.extra_columns:
             item["extra"] = {c: row.get(c) for c in self.extra_columns}
         return item
@@ -221,6 +238,15 @@ def collate(items: Sequence[dict[str, Any]]) -> dict[str, Any]:
     return out
 
 
+def training_draws(num_items: int, batch_size: int, num_samples: int | None, whole_batches: bool) -> int | None:
+    """``num_samples``, or with ``whole_batches`` :func:`epoch_draws` (a ValueError when both are given)."""
+    if not whole_batches:
+        return num_samples
+    if num_samples is not None:
+        raise ValueError("give num_samples or whole_batches, not both")
+    return epoch_draws(num_items, batch_size)
+
+
 def make_sampler(ds: Dataset, balanced: bool, seed: int, num_samples: int | None = None):
     """The loaders' sampler: :class:`TopologyBalancedSampler` (every topology equally often) or a seeded shuffle."""
     if balanced:
@@ -228,9 +254,22 @@ def make_sampler(ds: Dataset, balanced: bool, seed: int, num_samples: int | None
     return RandomSampler(ds, generator=torch.Generator().manual_seed(seed))
 
 
+def epoch_draws(num_items: int, batch_size: int) -> int:
+    """Items per training epoch of :func:`make_loader` ``(whole_batches=True)``: whole batches covering the
+    dataset about once, at least one batch.
+
+    Crops and augmentation are drawn per ``(seed, epoch, index)``, so an epoch that draws an index many times
+    gives it the same window every time: an epoch of 1,000 batches over 55 clips trains on 55 windows for
+    1,000 steps. An epoch of about one pass keeps the windows fresh (a clip drawn twice within it, with
+    replacement, repeats its window).
+    """
+    b = max(1, int(batch_size))
+    return max(b, (int(num_items) // b) * b)
+
+
 def make_loader(root: str | os.PathLike, batch_size: int, window: int | None = 64, balanced: bool = True,
                 num_workers: int = 0, split: str | Sequence[str] | None = None, seed: int = 0,
-                num_samples: int | None = None, **dataset_kw) -> DataLoader:  # fmt: skip
+                num_samples: int | None = None, whole_batches: bool = False, **dataset_kw) -> DataLoader:  # fmt: skip
     """A DataLoader of collated windows over ``root``.
 
     Args:
@@ -243,11 +282,14 @@ def make_loader(root: str | os.PathLike, batch_size: int, window: int | None = 6
         split: the clip table's ``split`` value(s) to keep.
         seed: seed of crops and sampling.
         num_samples: items per epoch for the balanced sampler (default: the dataset's length).
+        whole_batches: an epoch of :func:`epoch_draws` items (about one pass, in full batches; for training
+            loops that run many epochs); not with ``num_samples``.
         **dataset_kw: further :class:`ClipWindowDataset` arguments.
     """
     ds = ClipWindowDataset(root, window=window, split=split, seed=seed, **dataset_kw)
     if len(ds) == 0:
         raise ValueError(f"{root}: no clips (split={split!r})")
+    num_samples = training_draws(len(ds), batch_size, num_samples, whole_batches)
     sampler = make_sampler(ds, balanced, seed, num_samples)
     return DataLoader(ds, batch_size=batch_size, sampler=sampler, num_workers=num_workers, collate_fn=collate,
                       persistent_workers=num_workers > 0, drop_last=False)  # fmt: skip

@@ -72,7 +72,7 @@ def _eval(a) -> int:
         if a.model == "flow":
             r = evaluate_flow(model, a.data, s, window=window, strides=tuple(a.strides), batch_size=a.batch_size,
                               device=a.device, steps=a.sample_steps, method=a.sampler, seed=a.seed)  # fmt: skip
-            rows += [x for x in r if not a.no_baselines or x["model"] == "flow"]
+            rows += [x for x in r if not a.no_baselines or x["model"] in ("flow", "regress")]
         else:
             r = evaluate(model, a.data, s, window=window, batch_size=a.batch_size, device=a.device,
                          baselines=not a.no_baselines)  # fmt: skip

@@ -109,9 +109,14 @@ def evaluate_flow(model, data: str | os.PathLike, split: str | None, window: int
                   strides: tuple[int, ...] = STRIDES, batch_size: int = 8, device: str | torch.device = "cpu",
                   steps: int | None = None, method: str | None = None, seed: int = 0,
                   max_clips: int | None = None) -> list[dict[str, Any]]:  # fmt: skip
-    """Flow rows (one per stride) and baseline rows for the clips of ``split`` that have a video."""
+    """Flow rows (one per stride) and baseline rows for the clips of ``split`` that have a video.
+
+    A model trained with an auxiliary regression head (``w_aux > 0``) also gets ``regress`` rows: the z its
+    head reads from the video, decoded the same way, with no sampling.
+    """
     model.eval()
     acc = {s: _Mean() for s in strides}
+    reg = {s: _Mean() for s in strides} if getattr(model, "aux_head", None) is not None else {}
     base = {k: _Mean() for k in BASELINES}
     loader = _loader(data, split, window, batch_size, max_clips, video=True, image_size=model.cfg.image_size)
     for k, batch in enumerate(loader):
@@ -122,10 +127,14 @@ def evaluate_flow(model, data: str | os.PathLike, split: str | None, window: int
             z = model.sample(batch, stride=s, steps=steps, method=method, seed=seed + 1000 * k)
             out = model.decode(z, batch, shift)
             acc[s].add(prediction_metrics(out["local_rot"], out["offsets_m"], batch))
+            if reg:
+                out = model.decode(model.regress(batch, stride=s), batch, shift)
+                reg[s].add(prediction_metrics(out["local_rot"], out["offsets_m"], batch))
         for name, fn in BASELINES.items():
             base[name].add(prediction_metrics(*fn(batch), batch))
     sp = split or "all"
     return [*(acc[s].row(split=sp, model="flow", stride=s) for s in strides),
+            *(reg[s].row(split=sp, model="regress", stride=s) for s in reg),
             *(base[n].row(split=sp, model=n, stride="-") for n in BASELINES)]  # fmt: skip
 
 

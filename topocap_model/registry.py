@@ -43,11 +43,13 @@ def _cvae_spec() -> ModelSpec:
         return cvae_loss({k: (v.float() if hasattr(v, "float") else v) for k, v in out.items()}, batch, cfg)
 
     def loader(data, tcfg, cfg, split, seed):
+        from mobjaverse.augment import MotionAugment
         from mobjaverse.torch_data import make_loader
 
         return make_loader(data, tcfg.batch_size, window=tcfg.window, balanced=tcfg.balanced,
                            num_workers=tcfg.num_workers, split=split, seed=seed,
-                           num_samples=max(tcfg.batch_size, 1) * 1000, min_frames=2)  # fmt: skip
+                           whole_batches=True, min_frames=2,
+                           augment=MotionAugment.from_config(tcfg.augment))  # fmt: skip
 
     def compiled_step(tcfg, run_dir):
         from .compiled_step import CompiledCVAEStep

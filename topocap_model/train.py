@@ -65,7 +65,12 @@ def to_device(batch: dict, device) -> dict:
     return {k: (v.to(device, non_blocking=True) if torch.is_tensor(v) else v) for k, v in batch.items()}
 
 
-def _batches(loader):
+def endless_batches(loader):
+    """The loader's batches epoch after epoch, each epoch with new crops and draws (``set_epoch``).
+
+    The models' training loaders have epochs of about one pass over the clips
+    (:func:`mobjaverse.torch_data.epoch_draws`), because a window is drawn per ``(seed, epoch, clip)``.
+    """
     epoch = 0
     while True:
         loader.dataset.set_epoch(epoch)
@@ -132,7 +137,7 @@ def train(data: str | os.PathLike, mcfg, tcfg: TrainConfig, out: str | os.PathLi
     tb = tensorboard(out) if rank == 0 else None
     bar = tqdm(total=tcfg.steps, initial=step, disable=not progress or rank != 0, desc=f"train {name}", unit="step")
     model.train()
-    batches = _batches(loader)
+    batches = endless_batches(loader)
     t_log, n_log = time.perf_counter(), 0
     if tcfg.clock not in ("wall", "cpu"):
         raise ValueError(f"train.clock must be 'wall' or 'cpu', not {tcfg.clock!r}")

@@ -12,7 +12,7 @@ from torch.utils.data import DataLoader
 
 from mobjaverse import records, synthetic
 from mobjaverse.shards import write_table
-from mobjaverse.torch_data import ClipWindowDataset, TopologyBalancedSampler, collate, make_loader
+from mobjaverse.torch_data import ClipWindowDataset, TopologyBalancedSampler, collate, epoch_draws, make_loader
 
 WINDOW = 16
 # three topologies, unbalanced like the public release: 24 "bipeds", 6 and 3 others
@@ -185,3 +185,13 @@ def test_dataset_pickles_and_workers_open_their_own_files(root):
     loader = DataLoader(ds, batch_size=4, num_workers=1, collate_fn=collate, multiprocessing_context="spawn")
     ids = [c for b in loader for c in b["clip_id"]]
     assert ids == [ds[i]["clip_id"] for i in range(len(ds))]
+
+
+def test_whole_batch_epochs_cover_the_dataset_about_once(root):
+    assert [epoch_draws(n, 16) for n in (1, 15, 16, 55, 64)] == [16, 16, 16, 48, 64]
+    loader = make_loader(root, batch_size=4, window=WINDOW, whole_batches=True)
+    n = len(loader.dataset)
+    assert len(loader.sampler) == epoch_draws(n, 4) and len(list(loader)) == epoch_draws(n, 4) // 4
+    assert all(len(b["clip_id"]) == 4 for b in loader)
+    with pytest.raises(ValueError, match="not both"):
+        make_loader(root, batch_size=4, window=WINDOW, whole_batches=True, num_samples=8)

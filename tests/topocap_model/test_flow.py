@@ -185,3 +185,48 @@ def test_the_flow_model_works_in_the_camera_heading_frame(trained):
     assert torch.allclose(out["local_off"], ref["local_off"]) and torch.allclose(out["local_mat"], ref["local_mat"])
     flow.cfg.camera_frame = False
     assert torch.equal(flow.target_latent(seen), flow.target_latent(batch))
+
+
+def test_the_auxiliary_head_reads_z_from_the_video_and_trains_the_encoder(trained, tmp_path):
+    data, root = trained
+    common = ["batch_size=3", "window=12", "warmup=10", "ema=0", "log_every=10", "ckpt_every=100000", "lr=2e-3",
+              "frame_dropout=0", f"cvae_checkpoint={root / 'cvae'}"]  # fmt: skip
+    mcfg, tcfg = load_config(None, "flow", ["steps=60", "w_aux=1.0", *common])
+    train(data, mcfg, tcfg, tmp_path / "aux", progress=False)
+    log = list(csv.DictReader(open(tmp_path / "aux" / "log.csv")))
+    aux = [float(r["aux_mse"]) for r in log]
+    assert aux[-1] < 0.5 * aux[0]
+    assert all(float(r["loss"]) > float(r["velocity_mse"]) for r in log)  # the aux term is in the loss
+    flow, meta = load_model(tmp_path / "aux")
+    assert meta["model_config"]["w_aux"] == 1.0 and flow.aux_head is not None
+    rows = {(r["model"], r["stride"]): r for r in evaluate_flow(flow, data, None, window=12, strides=(1, 4))}
+    assert rows[("regress", 1)]["clips"] == 3 and ("regress", 4) in rows
+    assert rows[("regress", 1)]["mpjpe"] < rows[("first frame held", "-")]["mpjpe"]
+    # the head's loss alone reaches the visual encoder; the velocity loss alone does not reach the head
+    from topocap_model.flow.data import VideoWindowDataset, collate_video
+    from topocap_model.flow.training import flow_loss
+
+    ds = VideoWindowDataset(data, image_size=flow.cfg.image_size, window=12, random_crop=False)
+    batch = collate_video([ds[i] for i in range(3)])
+    flow.train()
+    cond = flow.condition(batch, flow.visible_frames(batch))
+    flow.regress_from_context(cond).square().mean().backward()
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in flow.encoder.parameters())
+    assert all(p.grad is None for p in flow.dit.parameters())
+    flow.zero_grad(set_to_none=True)
+    flow.cfg.w_aux = 0.0
+    flow_loss(flow, batch, flow.cfg)[0].backward()
+    assert all(p.grad is None for p in flow.aux_head.parameters())
+    plain, _ = load_model(root / "flow")
+    assert plain.aux_head is None and not any(r["model"] == "regress" for r in evaluate_flow(
+        plain, data, None, window=12, strides=(1,)))  # fmt: skip
+    with pytest.raises(ValueError, match="no regression head"):
+        plain.regress(batch)
+    from mobjaverse.augment import MotionAugment
+
+    with pytest.raises(ValueError, match="no longer match the video"):
+        VideoWindowDataset(data, window=12, augment=MotionAugment(mirror=1.0))
+    from mobjaverse.torch_data import epoch_draws
+    from topocap_model.flow.training import _loader
+
+    assert len(_loader(data, tcfg, mcfg, None, 0).sampler) == epoch_draws(3, tcfg.batch_size) == 3

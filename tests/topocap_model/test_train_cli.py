@@ -145,3 +145,42 @@ def test_train_split_values(tmp_path):
     assert train_split(write(tmp_path / "c", ["train", None, "val_unseen"])) == ["train", None]
     with pytest.raises(ValueError, match="none is 'train'"):
         train_split(write(tmp_path / "d", ["val_seen", "val_unseen"]))
+
+
+def test_train_augment_reaches_the_cvae_loader_and_the_flow_model_refuses_it(data, tmp_path):
+    from mobjaverse.augment import MotionAugment
+    from topocap_model import registry
+
+    ov = ["train.augment={mirror: 0.5, speed: [0.8, 1.25]}"]
+    mcfg, tcfg = load_config(_config(tmp_path, 2), "cvae", ov)
+    assert tcfg.augment == {"mirror": 0.5, "speed": [0.8, 1.25]}
+    loader = registry.get("cvae").loader(data, tcfg, mcfg, "train", 0)
+    assert loader.dataset.augment == MotionAugment(mirror=0.5, speed=(0.8, 1.25))
+    assert registry.get("cvae").loader(data, load_config(_config(tmp_path, 2))[1], mcfg, "train", 0).dataset.augment \
+        is None
+    run = tmp_path / "aug"
+    assert main(["train", "cvae", "--data", str(data), "--config", str(_config(tmp_path, 2)), "--out", str(run),
+                 "--quiet", *ov]) == 0  # fmt: skip
+    assert torch.load(run / "final.pt", weights_only=True)["train_config"]["augment"]["mirror"] == 0.5
+    fcfg, ftcfg = load_config(_config(tmp_path, 2), "flow", ov)
+    with pytest.raises(ValueError, match="cannot augment motion"):
+        registry.get("flow").loader(data, ftcfg, fcfg, "train", 0)
+
+
+def test_training_windows_change_between_draws_of_a_clip(data, tmp_path):
+    """A window is drawn per (seed, epoch, clip): the training loaders' epochs are about one pass, so a clip
+    drawn again a few steps later gets another window (an epoch of 1,000 batches gave it the same one)."""
+    from mobjaverse.torch_data import epoch_draws
+    from topocap_model import registry
+    from topocap_model.train import endless_batches
+
+    mcfg, tcfg = load_config(_config(tmp_path, 2))
+    loader = registry.get("cvae").loader(data, tcfg, mcfg, "train", 0)
+    assert len(loader.sampler) == epoch_draws(len(loader.dataset), tcfg.batch_size) <= len(loader.dataset)
+    starts: dict[str, set[int]] = {}
+    stream = endless_batches(loader)
+    for _ in range(40):
+        b = next(stream)
+        for cid, s in zip(b["clip_id"], b["start"].tolist(), strict=True):
+            starts.setdefault(cid, set()).add(s)
+    assert starts and all(len(v) > 1 for v in starts.values())

@@ -29,7 +29,7 @@ import torch
 from torch.utils.data import DataLoader
 
 from mobjaverse.shards import ShardReader, shard_files
-from mobjaverse.torch_data import ClipWindowDataset, collate, make_sampler
+from mobjaverse.torch_data import ClipWindowDataset, collate, make_sampler, training_draws
 
 from .heading import camera_yaw
 
@@ -70,6 +70,8 @@ class VideoWindowDataset(ClipWindowDataset):
     """
 
     def __init__(self, root: str | os.PathLike, image_size: int = 64, use_features: bool = False, **kw):
+        if kw.get("augment") is not None and kw["augment"].active:
+            raise ValueError("VideoWindowDataset: motion augmentation would no longer match the video frames")
         super().__init__(root, **kw)
         self.image_size = image_size
         table = "features" if use_features else "videos"
@@ -151,12 +153,13 @@ def collate_video(items: Sequence[dict[str, Any]]) -> dict[str, Any]:
 
 def make_video_loader(root, batch_size: int, window: int | None, image_size: int, split=None, seed: int = 0,
                       balanced: bool = True, num_workers: int = 0, num_samples: int | None = None,
-                      use_features: bool = False) -> DataLoader:  # fmt: skip
-    """A DataLoader of collated video windows (see :class:`VideoWindowDataset`)."""
+                      use_features: bool = False, whole_batches: bool = False) -> DataLoader:  # fmt: skip
+    """A DataLoader of collated video windows (see :class:`VideoWindowDataset`; ``num_samples`` and
+    ``whole_batches`` as in :func:`mobjaverse.torch_data.make_loader`)."""
     ds = VideoWindowDataset(root, image_size=image_size, use_features=use_features, window=window, split=split,
                             seed=seed, min_frames=2)  # fmt: skip
     if len(ds) == 0:
         raise ValueError(f"{root}: no clips with a video (split={split!r})")
-    sampler = make_sampler(ds, balanced, seed, num_samples)
+    sampler = make_sampler(ds, balanced, seed, training_draws(len(ds), batch_size, num_samples, whole_batches))
     return DataLoader(ds, batch_size=batch_size, sampler=sampler, num_workers=num_workers, collate_fn=collate_video,
                       persistent_workers=num_workers > 0)  # fmt: skip

@@ -55,6 +55,11 @@ class FlowConfig:
     # the motion's frame: the camera's heading frame (heading.py; the rig turned by each video's camera_yaw)
     # or, False, the world frame, in which a video from a random azimuth cannot tell where a creature travels
     camera_frame: bool = True
+    # auxiliary latent regression: a linear head reads each frame's z from the refined visual context, trained by
+    # MSE with weight w_aux (0: no head). It gives the visual encoder a direct, low-noise signal to read the motion
+    # (the velocity loss alone reaches it through the DiT, mixed with noise), and TopoCapFlow.regress is a
+    # deterministic reading of the video to compare the flow samples with (topocap eval flow's "regress" rows)
+    w_aux: float = 0.0
     # sampling
     sampler: str = "heun"  # euler or heun
     sample_steps: int = 8
@@ -101,6 +106,10 @@ class TopoCapFlow(nn.Module):
         self.skel_proj = nn.Sequential(nn.LayerNorm(ccfg.latent_dim), nn.Linear(ccfg.latent_dim, cfg.dim))
         self.dit = LatentDiT(ccfg.latent_dim, ccfg.num_latents, cfg.dim, cfg.depth, cfg.heads, cfg.mlp_ratio,
                              cfg.dropout)  # fmt: skip
+        self.aux_head = None
+        if cfg.w_aux > 0:
+            out = ccfg.num_latents * ccfg.latent_dim
+            self.aux_head = nn.Sequential(nn.LayerNorm(cfg.dim), nn.Linear(cfg.dim, out))
         self.register_buffer("z_mean", torch.zeros(ccfg.latent_dim))
         self.register_buffer("z_std", torch.ones(ccfg.latent_dim))
 
@@ -144,6 +153,22 @@ class TopoCapFlow(nn.Module):
         skel = self.skel_proj(self.skeleton_context(self.in_heading_frame(batch)))  # (B, L, D)
         smask = torch.ones(skel.shape[:2], dtype=torch.bool, device=skel.device)
         return {"context": torch.cat([ctx, skel], 1), "context_mask": torch.cat([cmask, smask], 1), "frame_mask": fm}
+
+    def regress_from_context(self, cond: dict) -> torch.Tensor:
+        """The auxiliary head's standardised z ``(B, T, L, d)`` from :meth:`condition`'s output (its visual part:
+        the refined tokens of each frame, averaged over the frame's patches)."""
+        if self.aux_head is None:
+            raise ValueError("this flow model has no regression head (trained with model.w_aux=0)")
+        t = cond["frame_mask"].shape[1]
+        n = self.cvae.cfg.num_latents
+        frames = cond["context"][:, : cond["context"].shape[1] - n].unflatten(1, (t, -1)).mean(2)  # (B, T, D)
+        return self.aux_head(frames).unflatten(-1, (n, self.cvae.cfg.latent_dim))
+
+    @torch.no_grad()
+    def regress(self, batch: dict, stride: int = 1) -> torch.Tensor:
+        """z ``(B, T, L, d)`` (CVAE scale) read from the video by the auxiliary head, with no sampling."""
+        cond = self.condition(batch, self.visible_frames(batch, stride))
+        return self.regress_from_context(cond) * self.z_std + self.z_mean
 
     def visible_frames(self, batch: dict, stride: int | torch.Tensor = 1) -> torch.Tensor:
         """``(B, T)`` True where frame evidence is given: video frames present, every ``stride``-th frame."""

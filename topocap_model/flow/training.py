@@ -2,6 +2,7 @@
 
 Training step (rectified flow): x1 = standardised CVAE mean of the window's motion, x0 ~ N(0, I),
 t ~ logit-normal, x_t on the straight path; the DiT regresses the velocity x1 - x0 (MSE over real frames).
+With ``w_aux > 0`` the auxiliary head also regresses x1 from the visual context (MSE, weight ``w_aux``).
 Every clip draws a keyframe stride from ``keyframe_strides`` (visual evidence every X frames) and each
 frame's evidence is also hidden with probability ``frame_dropout``.
 
@@ -62,22 +63,29 @@ def flow_loss(net, batch: dict, cfg: FlowConfig) -> tuple[torch.Tensor, dict[str
     v = model.velocity(ps.x_t, ps.t, **cond)  # (B, T, L, d)
     m = batch["frame_mask"][:, :, None, None].to(v.dtype)
     err = ((v.float() - ps.velocity) ** 2) * m
-    loss = err.sum() / (m.sum() * v.shape[2] * v.shape[3]).clamp_min(1.0)
-    return loss, {"velocity_mse": float(loss.detach())}
+    denom = (m.sum() * v.shape[2] * v.shape[3]).clamp_min(1.0)
+    loss = err.sum() / denom
+    parts = {"velocity_mse": float(loss.detach())}
+    if cfg.w_aux > 0:
+        aux = (((model.regress_from_context(cond).float() - x1) ** 2) * m).sum() / denom
+        parts["aux_mse"] = float(aux.detach())
+        loss = loss + cfg.w_aux * aux
+    return loss, parts
 
 
 def _loader(data, tcfg, cfg: FlowConfig, split, seed):
+    if tcfg.augment:
+        raise ValueError("train.augment: the flow model cannot augment motion (its videos show the clips as stored)")
     return make_video_loader(data, tcfg.batch_size, tcfg.window, cfg.image_size, split=split, seed=seed,
                              balanced=tcfg.balanced, num_workers=tcfg.num_workers,
-                             num_samples=max(tcfg.batch_size, 1) * 1000,
-                             use_features=cfg.cached_features)  # fmt: skip
+                             whole_batches=True, use_features=cfg.cached_features)  # fmt: skip
 
 
 @torch.no_grad()
 def prepare(model: TopoCapFlow, cfg: FlowConfig, tcfg, data, split, device, batches: int = 8) -> None:
     """Load the frozen CVAE and measure the latent statistics (see the module docstring)."""
     from ..checkpoint import read
-    from ..train import to_device
+    from ..train import endless_batches, to_device
 
     if not cfg.cvae_checkpoint:
         raise ValueError("the flow model needs a trained CVAE: set model.cvae_checkpoint=RUN_FOLDER")
@@ -86,10 +94,9 @@ def prepare(model: TopoCapFlow, cfg: FlowConfig, tcfg, data, split, device, batc
     loader = _loader(data, tcfg, cfg, split, tcfg.seed + 12345)
     sums = torch.zeros(2, model.z_mean.numel(), dtype=torch.float64, device=device)
     n = 0.0
-    for k, batch in enumerate(loader):
-        if k >= batches:
-            break
-        batch = to_device(batch, device)
+    stream = endless_batches(loader)  # an epoch is about one pass over the clips: may be fewer than `batches`
+    for _ in range(batches):
+        batch = to_device(next(stream), device)
         mu, _ = model.cvae.encode(model.in_heading_frame(batch))  # (B, T, L, d)
         m = batch["frame_mask"][:, :, None, None].to(mu.dtype)
         sums[0] += (mu * m).sum((0, 1, 2)).double()
