@@ -71,8 +71,9 @@ def _eval(a) -> int:
     for s in splits:
         if a.model == "flow":
             r = evaluate_flow(model, a.data, s, window=window, strides=tuple(a.strides), batch_size=a.batch_size,
-                              device=a.device, steps=a.sample_steps, method=a.sampler, seed=a.seed)  # fmt: skip
-            rows += [x for x in r if not a.no_baselines or x["model"] in ("flow", "regress")]
+                              device=a.device, steps=a.sample_steps, method=a.sampler, seed=a.seed,
+                              temperatures=tuple(a.temperature or [None]))  # fmt: skip
+            rows += [x for x in r if not a.no_baselines or x["model"].startswith(("flow", "regress"))]
         else:
             r = evaluate(model, a.data, s, window=window, batch_size=a.batch_size, device=a.device,
                          baselines=not a.no_baselines)  # fmt: skip
@@ -149,7 +150,8 @@ def _animate(a) -> int:
 
     paths, _ = animate(a.video, a.rig, a.out, a.checkpoint, bvh=a.bvh, compare=a.compare, stride=a.stride,
                        steps=a.sample_steps, method=a.sampler, seed=a.seed, fps=a.fps, max_frames=a.max_frames,
-                       progress=not a.quiet, camera_azimuth_deg=a.camera_azimuth)  # fmt: skip
+                       progress=not a.quiet, camera_azimuth_deg=a.camera_azimuth,
+                       temperature=a.temperature)  # fmt: skip
     print(", ".join(f"{k}={v}" for k, v in paths.items()))
     return 0
 
@@ -191,6 +193,8 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--strides", type=int, nargs="+", default=[1, 4, 8], help="flow: keyframe strides")
     e.add_argument("--sampler", choices=["euler", "heun"], help="flow: ODE sampler (default: the config's)")
     e.add_argument("--sample-steps", type=int, help="flow: sampler steps (default: the config's)")
+    e.add_argument("--temperature", type=float, nargs="+", metavar="T",
+                   help="flow: sampling temperatures, rows for each (default: the config's, 1; 0: deterministic)")
     e.add_argument("--seed", type=int, default=0, help="flow: sampling seed")
     e.add_argument("--no-baselines", action="store_true", help="omit the rest-pose and first-frame-held rows")
     e.add_argument("--device", default="cpu")
@@ -231,6 +235,8 @@ def build_parser() -> argparse.ArgumentParser:
     n.add_argument("--stride", type=int, default=1, help="use every STRIDE-th frame as evidence (sparse keyframes)")
     n.add_argument("--sampler", choices=["euler", "heun"], help="ODE sampler (default: the config's)")
     n.add_argument("--sample-steps", type=int, help="sampler steps (default: the config's)")
+    n.add_argument("--temperature", type=float, metavar="T",
+                   help="sampling temperature (default: the config's, 1); 0 gives the deterministic best guess")
     n.add_argument("--seed", type=int, default=0)
     n.add_argument("--fps", type=float, help="frame rate (default: the video's; 30 for a folder)")
     n.add_argument("--max-frames", type=int, default=2000)

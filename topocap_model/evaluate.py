@@ -108,14 +108,19 @@ def evaluate(model, data: str | os.PathLike, split: str | None, window: int | No
 def evaluate_flow(model, data: str | os.PathLike, split: str | None, window: int | None = 64,
                   strides: tuple[int, ...] = STRIDES, batch_size: int = 8, device: str | torch.device = "cpu",
                   steps: int | None = None, method: str | None = None, seed: int = 0,
-                  max_clips: int | None = None) -> list[dict[str, Any]]:  # fmt: skip
-    """Flow rows (one per stride) and baseline rows for the clips of ``split`` that have a video.
+                  max_clips: int | None = None,
+                  temperatures: tuple[float | None, ...] = (None,)) -> list[dict[str, Any]]:  # fmt: skip
+    """Flow rows (one per stride and sampling temperature) and baseline rows for the clips of ``split`` that have
+    a video. A temperature of None is the model config's; rows at a temperature other than 1 are labelled
+    ``flow T=<t>`` (``T=0``: the deterministic sample from the noise's mean).
 
     A model trained with an auxiliary regression head (``w_aux > 0``) also gets ``regress`` rows: the z its
     head reads from the video, decoded the same way, with no sampling.
     """
     model.eval()
-    acc = {s: _Mean() for s in strides}
+    temps = list(dict.fromkeys(model.cfg.temperature if t is None else float(t) for t in temperatures))
+    labels = {t: "flow" if t == 1.0 else f"flow T={t:g}" for t in temps}
+    acc = {(t, s): _Mean() for t in temps for s in strides}
     reg = {s: _Mean() for s in strides} if getattr(model, "aux_head", None) is not None else {}
     base = {k: _Mean() for k in BASELINES}
     loader = _loader(data, split, window, batch_size, max_clips, video=True, image_size=model.cfg.image_size)
@@ -124,16 +129,17 @@ def evaluate_flow(model, data: str | os.PathLike, split: str | None, window: int
         sk = model.cvae.skeleton_tokens(batch)
         shift = root_shift(batch, sk)  # (B, 3) the true first-frame root placement, as for the baselines
         for s in strides:
-            z = model.sample(batch, stride=s, steps=steps, method=method, seed=seed + 1000 * k)
-            out = model.decode(z, batch, shift)
-            acc[s].add(prediction_metrics(out["local_rot"], out["offsets_m"], batch))
+            for tau in temps:
+                z = model.sample(batch, stride=s, steps=steps, method=method, seed=seed + 1000 * k, temperature=tau)
+                out = model.decode(z, batch, shift)
+                acc[tau, s].add(prediction_metrics(out["local_rot"], out["offsets_m"], batch))
             if reg:
                 out = model.decode(model.regress(batch, stride=s), batch, shift)
                 reg[s].add(prediction_metrics(out["local_rot"], out["offsets_m"], batch))
         for name, fn in BASELINES.items():
             base[name].add(prediction_metrics(*fn(batch), batch))
     sp = split or "all"
-    return [*(acc[s].row(split=sp, model="flow", stride=s) for s in strides),
+    return [*(acc[t, s].row(split=sp, model=labels[t], stride=s) for t in temps for s in strides),
             *(reg[s].row(split=sp, model="regress", stride=s) for s in reg),
             *(base[n].row(split=sp, model=n, stride="-") for n in BASELINES)]  # fmt: skip
 

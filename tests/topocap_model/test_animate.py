@@ -165,3 +165,16 @@ def test_the_camera_azimuth_turns_the_rig_the_flow_model_reads_from(flow_run):
     assert np.allclose(seen.motion.offsets, front.motion.offsets, atol=1e-5)
     plain = predict_motion(model, frames, clip, 30.0, window=8, progress=False)
     assert not np.allclose(plain.motion.offsets, seen.motion.offsets, atol=1e-4)  # the azimuth matters
+
+
+def test_animate_at_temperature_zero_does_not_depend_on_the_seed(flow_run):
+    from topocap_model.animate.pipeline import predict_motion
+    from topocap_model.checkpoint import load_model
+
+    model, _ = load_model(flow_run / "flow")
+    frames = np.stack([np.asarray(Image.open(p)) for p in sorted((flow_run / "frames").iterdir())])
+    clip = synthetic.make_clip(5, num_joints=7, num_frames=4)
+    run = [predict_motion(model, frames, clip, 30.0, window=8, progress=False, seed=s, temperature=t)
+           for s, t in ((0, 0.0), (3, 0.0), (0, None), (3, None))]  # fmt: skip
+    assert np.array_equal(run[0].motion.offsets, run[1].motion.offsets)
+    assert not np.allclose(run[2].motion.offsets, run[3].motion.offsets)  # sampled: the seed matters

@@ -151,6 +151,9 @@ def test_eval_flow_cli_and_resume(trained, tmp_path, capsys):
     expected = [("flow", "1"), ("flow", "8"), ("rest pose", "-"), ("first frame held", "-")]
     assert [(r[1], r[2]) for r in rows] == expected
     assert main(args) == 0 and capsys.readouterr().out == table  # seeded: the same table again
+    assert main([*args, "--temperature", "1", "0", "--no-baselines"]) == 0
+    rows = [[c.strip() for c in line.split("|")[1:-1]] for line in capsys.readouterr().out.splitlines()[2:]]
+    assert [(r[1], r[2]) for r in rows] == [("flow", "1"), ("flow", "8"), ("flow T=0", "1"), ("flow T=0", "8")]
     run = tmp_path / "flow"
     common = ["batch_size=2", "window=8", "warmup=1", "ema=0.5", "log_every=1", "ckpt_every=100",
               f"cvae_checkpoint={root / 'cvae'}"]  # fmt: skip
@@ -230,3 +233,25 @@ def test_the_auxiliary_head_reads_z_from_the_video_and_trains_the_encoder(traine
     from topocap_model.flow.training import _loader
 
     assert len(_loader(data, tcfg, mcfg, None, 0).sampler) == epoch_draws(3, tcfg.batch_size) == 3
+
+
+def test_sampling_temperature_scales_the_starting_noise(trained):
+    data, root = trained
+    flow, _ = load_model(root / "flow")
+    ds = __import__("topocap_model.flow.data", fromlist=["x"])
+    batch = ds.collate_video([ds.VideoWindowDataset(data, image_size=flow.cfg.image_size, window=12,
+                                                    random_crop=False)[i] for i in range(3)])  # fmt: skip
+    cold = flow.sample(batch, seed=1, temperature=0.0)
+    assert torch.equal(cold, flow.sample(batch, seed=2, temperature=0.0))  # no noise: the seed does not matter
+    assert not torch.equal(flow.sample(batch, seed=1), flow.sample(batch, seed=2))
+    cond = flow.condition(batch, flow.visible_frames(batch))
+    half = solve(flow.velocity, 0.5 * initial_noise(cold.shape, 1), flow.cfg.sample_steps, flow.cfg.sampler, **cond)
+    assert torch.allclose(flow.sample(batch, seed=1, temperature=0.5), half * flow.z_std + flow.z_mean, atol=1e-5)
+    flow.cfg.temperature = 0.0  # the config's temperature is the default
+    assert torch.equal(flow.sample(batch, seed=5), cold)
+    with pytest.raises(ValueError, match="temperature must be >= 0"):
+        flow.sample(batch, temperature=-1.0)
+    rows = evaluate_flow(flow, data, None, window=12, strides=(1,), temperatures=(1.0, 0.0, None))
+    assert [r["model"] for r in rows if r["model"].startswith("flow")] == ["flow", "flow T=0"]
+    by = {r["model"]: r for r in rows}
+    assert by["flow T=0"]["mpjpe"] != by["flow"]["mpjpe"]

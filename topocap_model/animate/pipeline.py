@@ -139,7 +139,7 @@ def check_rig(skeleton, cvae_cfg, path) -> None:
 @torch.no_grad()
 def predict_motion(model, frames: np.ndarray, clip: Clip, fps: float, stride: int = 1, steps: int | None = None,
                    method: str | None = None, seed: int = 0, window: int = 32, progress: bool = True,
-                   camera_azimuth_deg: float = 0.0) -> Clip:  # fmt: skip
+                   camera_azimuth_deg: float = 0.0, temperature: float | None = None) -> Clip:  # fmt: skip
     """The motion of ``frames (T, H, W, 3)`` on ``clip``'s skeleton, window by window, as a new clip.
 
     ``camera_azimuth_deg``: where the camera stood around the character, from +Z towards +X (the renderer's
@@ -163,7 +163,8 @@ def predict_motion(model, frames: np.ndarray, clip: Clip, fps: float, stride: in
         batch["frames"] = torch.from_numpy(np.ascontiguousarray(chunk))[None]  # (1, T, H, W, 3)
         batch["video_mask"] = torch.ones(1, t, dtype=torch.bool)
         batch["camera_yaw"] = torch.tensor([-np.radians(camera_azimuth_deg)], dtype=torch.float32)
-        z = model.sample(batch, stride=stride, steps=steps, method=method, seed=seed + k)  # (1, T, L, d)
+        z = model.sample(batch, stride=stride, steps=steps, method=method, seed=seed + k,
+                         temperature=temperature)  # (1, T, L, d)
         out = model.decode(z, batch, shift)
         rot = R.normalize(out["local_rot"].float())[0].numpy()  # (T, J, 4)
         off = out["offsets_m"][0].numpy()  # (T, J, 3) metres
@@ -181,11 +182,12 @@ def predict_motion(model, frames: np.ndarray, clip: Clip, fps: float, stride: in
 def animate(video: str | os.PathLike, rig: str | os.PathLike, out: str | os.PathLike, checkpoint: str | os.PathLike,
             bvh: str | os.PathLike | None = None, compare: str | os.PathLike | None = None, stride: int = 1,
             steps: int | None = None, method: str | None = None, seed: int = 0, fps: float | None = None,
-            max_frames: int = 2000, progress: bool = True,
-            camera_azimuth_deg: float = 0.0) -> tuple[dict[str, Path], Clip]:  # fmt: skip
+            max_frames: int = 2000, progress: bool = True, camera_azimuth_deg: float = 0.0,
+            temperature: float | None = None) -> tuple[dict[str, Path], Clip]:  # fmt: skip
     """Run the whole pipeline (module docstring); returns the written paths by kind and the predicted clip.
 
-    ``camera_azimuth_deg``: see :func:`predict_motion`; the comparison video is rendered from there too."""
+    ``camera_azimuth_deg``: see :func:`predict_motion`; the comparison video is rendered from there too.
+    ``temperature``: the sampling temperature (default: the model config's; 0: deterministic)."""
     from ..checkpoint import load_model
 
     model, meta = load_model(checkpoint, map_location="cpu")
@@ -201,7 +203,7 @@ def animate(video: str | os.PathLike, rig: str | os.PathLike, out: str | os.Path
     log.info("animating %d frames at %.1f fps onto %s (%d joints), windows of %d", len(frames), fps, rig,
              asset.skeleton.num_joints, window)  # fmt: skip
     clip = predict_motion(model, frames, rest_clip, fps, stride, steps, method, seed, window, progress,
-                          camera_azimuth_deg)  # fmt: skip
+                          camera_azimuth_deg, temperature)  # fmt: skip
     paths: dict[str, Path] = {}
     if Path(rig).suffix.lower() in (".glb", ".gltf") and asset.meta.get("joint_nodes"):
         from .gltf_animation import write_animation

@@ -6,8 +6,10 @@ Steps, each skipped when its output exists (so a rerun resumes): generated clips
 training videos (``topocap render-videos``: one random camera per clip), a CVAE (``--cvae-config``, default
 ``small``), its reconstruction table with the baselines, the flow model on the videos (``--flow-config``,
 default ``flow_small``, with the CVAE frozen), and its table on ``val_seen`` and ``val_unseen`` at strides
-1, 4 and 8. ``OUT/results.md`` holds both tables and ``OUT/results.json`` the rows. The same command runs on
-a GPU machine unchanged (the training loop picks CUDA when there is one).
+1, 4 and 8, sampled at temperature 1 and 0 (the deterministic sample; ``flow T=0`` rows), with the
+regression head's rows when it has one (``model.w_aux``). ``OUT/results.md`` holds both tables and
+``OUT/results.json`` the rows. The same command runs on a GPU machine unchanged (the training loop picks
+CUDA when there is one).
 """
 
 from __future__ import annotations
@@ -49,7 +51,9 @@ def run(data: Path, out: Path, cvae_minutes: float, flow_minutes: float, cvae_co
           f"train.window={window}", *overrides]  # fmt: skip
     flow, fmeta = cli_common.train_once(data, _config(flow_config), "flow", ov, out / "flow")
     info["flow_steps"] = fmeta["step"]
-    rows_f = [r for s in splits for r in evaluate_flow(flow, data, s, window=window, seed=seed)]
+    # the samples at temperature 1 and the deterministic one from the noise's mean (temperature 0)
+    temps = (1.0, 0.0)
+    rows_f = [r for s in splits for r in evaluate_flow(flow, data, s, window=window, seed=seed, temperatures=temps)]
     text = (f"CVAE reconstruction ({info['cvae_steps']} steps), window {window}:\n\n{format_table(rows_c)}\n\n"
             f"Flow model from video ({info['flow_steps']} steps), window {window}:\n\n"
             f"{format_table(rows_f)}\n")  # fmt: skip

@@ -63,6 +63,9 @@ class FlowConfig:
     # sampling
     sampler: str = "heun"  # euler or heun
     sample_steps: int = 8
+    # scale of the starting noise: 1 samples p(z | video, rig); 0 integrates from the noise's mean, a deterministic
+    # single guess (the seed then has no effect), which beats a sample on MPJPE when the video leaves doubt
+    temperature: float = 1.0
 
 
 def zero_motion(skel: dict, frames: int = 1) -> dict:
@@ -192,12 +195,17 @@ class TopoCapFlow(nn.Module):
 
     @torch.no_grad()
     def sample(self, batch: dict, stride: int = 1, steps: int | None = None, method: str | None = None,
-               seed: int = 0) -> torch.Tensor:  # fmt: skip
-        """z ``(B, T, L, d)`` (CVAE scale) for the batch's video and rigs; deterministic for ``seed``."""
+               seed: int = 0, temperature: float | None = None) -> torch.Tensor:  # fmt: skip
+        """z ``(B, T, L, d)`` (CVAE scale) for the batch's video and rigs; deterministic for ``seed``.
+
+        ``temperature`` (default: the config's) scales the starting noise (see :class:`FlowConfig`)."""
+        tau = self.cfg.temperature if temperature is None else float(temperature)
+        if tau < 0:
+            raise ValueError(f"temperature must be >= 0, got {tau}")
         cond = self.condition(batch, self.visible_frames(batch, stride))
         b, t = batch["frame_mask"].shape
         shape = (b, t, self.cvae.cfg.num_latents, self.cvae.cfg.latent_dim)
-        x0 = initial_noise(shape, seed, device=self.z_mean.device)
+        x0 = initial_noise(shape, seed, device=self.z_mean.device) * tau
         x1 = solve(self.velocity, x0, steps or self.cfg.sample_steps, method or self.cfg.sampler, **cond)
         return x1 * self.z_std + self.z_mean
 
