@@ -1,11 +1,12 @@
 """The paper's Table 4 at small scale: the flow model per split and keyframe stride, against the baselines.
 
     python -m topocap_model.experiments.flow_results --data DIR [--generate] [--cvae-minutes 10] [--flow-minutes 10]
+                                                     [--videos-per-clip 1]
 
 Steps, each skipped when its output exists (so a rerun resumes): generated clips (``--generate``), the
-training videos (``topocap render-videos``: one random camera per clip), a CVAE (``--cvae-config``, default
-``small``), its reconstruction table with the baselines, the flow model on the videos (``--flow-config``,
-default ``flow_small``, with the CVAE frozen), and its table on ``val_seen`` and ``val_unseen`` at strides
+training videos (``topocap render-videos``: ``--videos-per-clip`` random cameras per clip, default 1), a CVAE
+(``--cvae-config``, default ``small``), its reconstruction table with the baselines, the flow model on the
+videos (``--flow-config``, default ``flow_small``, with the CVAE frozen), and its table on ``val_seen`` and ``val_unseen`` at strides
 1, 4 and 8, sampled at temperature 1 and 0 (the deterministic sample; ``flow T=0`` rows), with the
 regression head's rows when it has one (``model.w_aux``). ``OUT/results.md`` holds both tables and
 ``OUT/results.json`` the rows. The same command runs on a GPU machine unchanged (the training loop picks
@@ -31,13 +32,13 @@ def _config(name: str) -> Path:
 
 
 def run(data: Path, out: Path, cvae_minutes: float, flow_minutes: float, cvae_config: str, flow_config: str,
-        size: int, seed: int, overrides: list[str]) -> str:  # fmt: skip
+        size: int, seed: int, overrides: list[str], videos_per_clip: int = 1) -> str:  # fmt: skip
     from ..videos import VideoSettings, render_videos
 
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     if not (data / "videos").is_dir():
-        s = render_videos(data, VideoSettings(size=size, seed=seed), progress=True)
+        s = render_videos(data, VideoSettings(size=size, seed=seed, videos_per_clip=videos_per_clip), progress=True)
         minutes = (time.perf_counter() - t0) / 60
         log.info("rendered %d videos (%d failed) in %.1f min", s.written, len(s.failed), minutes)
     splits = available_splits(data)
@@ -63,6 +64,7 @@ def run(data: Path, out: Path, cvae_minutes: float, flow_minutes: float, cvae_co
 def main(argv: list[str] | None = None) -> int:
     p = cli_common.parser(__doc__, "runs/flow_results", "flow config overrides")
     p.add_argument("--size", type=int, default=64, help="rendered frame size")
+    p.add_argument("--videos-per-clip", type=int, default=1, help="rendered videos per clip, each its own camera")
     p.add_argument("--cvae-minutes", type=float, default=10.0)
     p.add_argument("--flow-minutes", type=float, default=10.0)
     p.add_argument("--cvae-config", default="small")
@@ -70,7 +72,7 @@ def main(argv: list[str] | None = None) -> int:
     a = p.parse_args(argv)
     cli_common.set_up(a)
     print(run(a.data, a.out, a.cvae_minutes, a.flow_minutes, a.cvae_config, a.flow_config, a.size, a.seed,
-              a.overrides))  # fmt: skip
+              a.overrides, a.videos_per_clip))  # fmt: skip
     return 0
 
 
