@@ -6,9 +6,9 @@
 Steps, each skipped when its output exists (so a rerun resumes): generated clips (``--generate``), the
 training videos (``topocap render-videos``: ``--videos-per-clip`` random cameras per clip, default 1), a CVAE
 (``--cvae-config``, default ``small``), its reconstruction table with the baselines, the flow model on the
-videos (``--flow-config``, default ``flow_small``, with the CVAE frozen), and its table on ``val_seen`` and ``val_unseen`` at strides
-1, 4 and 8, sampled at temperature 1 and 0 (the deterministic sample; ``flow T=0`` rows), with the
-regression head's rows when it has one (``model.w_aux``). ``OUT/results.md`` holds both tables and
+videos (``--flow-config``, default ``flow_small``, with the CVAE frozen), and its table on ``val_seen`` and
+``val_unseen`` at strides 1, 4 and 8, sampled at temperature 1 and 0 (the deterministic sample; ``flow T=0``
+rows), with the regression head's rows when it has one (``model.w_aux``). ``OUT/results.md`` holds both tables and
 ``OUT/results.json`` the rows. The same command runs on a GPU machine unchanged (the training loop picks
 CUDA when there is one).
 """
