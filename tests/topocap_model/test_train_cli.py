@@ -184,3 +184,31 @@ def test_training_windows_change_between_draws_of_a_clip(data, tmp_path):
         for cid, s in zip(b["clip_id"], b["start"].tolist(), strict=True):
             starts.setdefault(cid, set()).add(s)
     assert starts and all(len(v) > 1 for v in starts.values())
+
+
+def test_cut_into_windows_keeps_the_evaluated_window_of_held_out_clips(data, tmp_path):
+    import numpy as np
+
+    from mobjaverse.records import row_to_clip
+    from topocap_model.experiments.synthetic_data import cut_into_windows
+
+    def clips(root):
+        r = ShardReader(root, "clips", cache_dir=None)
+        return {c.clip_id: c for c in (row_to_clip(r.row(i)) for i in range(len(r)))}
+
+    src = clips(data)
+    n = cut_into_windows(data, tmp_path / "w", 5)
+    out = clips(tmp_path / "w")
+    assert n == len(out)
+    for cid, c in src.items():
+        held_out = c.meta["split"] != "train"
+        expected = 1 if held_out else c.motion.num_frames // 5
+        pieces = [out[f"{cid}-w{k:03d}"] for k in range(expected)]
+        assert f"{cid}-w{expected:03d}" not in out
+        for k, p in enumerate(pieces):
+            assert p.meta["split"] == c.meta["split"] and p.motion.num_frames == 5
+            np.testing.assert_array_equal(p.motion.rotations, c.motion.rotations[5 * k : 5 * k + 5])
+            np.testing.assert_array_equal(p.skeleton.rest_positions, c.skeleton.rest_positions)
+    assert sum(1 if c.meta["split"] != "train" else c.motion.num_frames // 5 for c in src.values()) == n
+    with pytest.raises(ValueError, match="positive"):
+        cut_into_windows(data, tmp_path / "x", 0)

@@ -74,3 +74,27 @@ def test_several_videos_per_clip_are_all_used_in_training(tmp_path):
     assert torch.equal(again["frames"], collate_video([ds[0]])["frames"])  # the same for the same epoch
     fixed = VideoWindowDataset(data, image_size=16, window=4, random_crop=False)
     assert len({float(collate_video([fixed[0]])["camera_yaw"][0]) for _ in range(3)}) == 1  # evaluation: the first
+
+
+def test_flow_results_on_window_clips_with_several_videos(tmp_path):
+    """The experiment script end to end at a tiny size: CVAE, clips cut into windows, 2 videos each, flow model,
+    tables at temperature 1 and 0."""
+    _renderer_or_skip()
+    from topocap_model.experiments import flow_results
+    from topocap_model.experiments.synthetic_data import write_dataset
+
+    data = write_dataset(tmp_path / "data", clips_per_topology=2, frames=32, seen=((2, 3, 2, 0, 1),),
+                         unseen=((4, 3, 1, 1, 1),))  # fmt: skip
+    out = tmp_path / "out"
+    text = flow_results.run(data, out, 0.01, 0.01, "smoke", "flow_smoke", 32, 0,
+                            ["train.steps=3", "train.batch_size=2"], videos_per_clip=2, window_clips=16)  # fmt: skip
+    vdata = out / "window_clips_16"
+    ids = ShardReader(vdata, "clips").read_column("clip_id").to_pylist()
+    src = ShardReader(data, "clips")
+    pairs = zip(src.read_column("clip_id").to_pylist(), src.read_column("split").to_pylist(), strict=True)
+    assert sorted(ids) == sorted(f"{c}-w{k:03d}" for c, s in pairs for k in range(2 if s == "train" else 1))
+    assert len(ShardReader(vdata, "videos").read_column("clip_id").to_pylist()) == 2 * len(ids)
+    assert not (data / "videos").exists()  # the videos show the windows, not the whole clips
+    assert "| flow T=0 |" in text and "| val_unseen | flow | 1 |" in text
+    results = json.loads((out / "results.json").read_text())
+    assert {r["model"] for r in results["flow"]} >= {"flow", "flow T=0", "rest pose", "first frame held"}

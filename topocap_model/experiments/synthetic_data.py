@@ -91,6 +91,37 @@ def add_real_clips(writer: ShardWriter, assets: str | os.PathLike, fps: float = 
     return counts
 
 
+def cut_into_windows(src: str | os.PathLike, dst: str | os.PathLike, frames: int) -> int:
+    """Write the clips of ``src`` to ``dst`` cut into clips of ``frames`` frames; returns how many were written.
+
+    Training clips (and clips without a split) give every whole window (``<clip_id>-w000``, ``-w001``, ...,
+    the remainder dropped; a shorter clip is kept whole); held-out clips give their first window only, the
+    window the evaluation reads, so that a table on ``dst`` is measured on the same motion as one on ``src``.
+    Rendering ``dst`` frames every video on its window (``topocap render-videos`` fits the camera to the
+    clip), so a creature that travels far in its whole clip is not drawn a few pixels tall.
+    """
+    from mobjaverse.data import Motion
+    from mobjaverse.records import row_to_clip
+    from mobjaverse.shards import ShardReader
+
+    if frames < 1:
+        raise ValueError(f"frames must be positive, got {frames}")
+    reader = ShardReader(src, "clips", cache_dir=None)
+    n = 0
+    with ShardWriter(dst, "clips", prefix="windows") as w:
+        for i in range(len(reader)):
+            clip = row_to_clip(reader.row(i))
+            m = clip.motion
+            held_out = clip.meta.get("split") not in (None, "train")
+            count = 1 if held_out or m.num_frames <= frames else m.num_frames // frames
+            for k in range(count):
+                sl = slice(k * frames, (k + 1) * frames)
+                piece = Motion(m.fps, m.rotations[sl], m.offsets[sl])
+                w.write(clip_to_row(clip.replace(clip_id=f"{clip.clip_id}-w{k:03d}", motion=piece)))
+                n += 1
+    return n
+
+
 def write_unsplit(root: str | os.PathLike, n: int = 6, frames: int = 24, seed: int = 0) -> Path:
     """Clips without a split (the split stage has not run)."""
     rng = np.random.default_rng(seed)
