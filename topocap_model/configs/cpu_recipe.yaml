@@ -3,7 +3,8 @@
 #   topocap train cvae --data DIR --config cpu_recipe --out runs/cvae
 # What makes it learn: an informative z from the first step (mu_init_std, logvar_init; the default init
 # leaves the encoder's output constant at CPU budgets), encoder inputs in the world-aligned frame
-# (world_inputs) and a root-trajectory head (root_head) for the creatures' travel.
+# (world_inputs) and a root-trajectory head (root_head) for the creatures' travel; playback-speed augmentation
+# (train.augment) for the held-out clips (docs/topocap.md, "Fourth round": 85 / 107 mm against 93 / 116 without).
 model:
   preset: smoke
   root_head: true
@@ -24,3 +25,5 @@ train:
   ema: 0.99
   max_minutes: 30
   clock: cpu  # the budget is CPU time of the training process (robust to a shared machine)
+  augment:
+    speed: [0.8, 1.25]  # each window played 0.8-1.25x as fast (mobjaverse.augment)
