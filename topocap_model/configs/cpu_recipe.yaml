@@ -4,7 +4,7 @@
 # What makes it learn: an informative z from the first step (mu_init_std, logvar_init; the default init
 # leaves the encoder's output constant at CPU budgets), encoder inputs in the world-aligned frame
 # (world_inputs) and a root-trajectory head (root_head) for the creatures' travel; playback-speed augmentation
-# (train.augment) for the held-out clips (docs/topocap.md, "Fourth round": 85 / 107 mm against 93 / 116 without).
+# (train.augment; docs/topocap.md, "Fourth round": 85 / 107 and 92 / 116 mm for two seeds, 93 / 116 without).
 model:
   preset: smoke
   root_head: true
