@@ -54,7 +54,7 @@ def _train(a) -> int:
 
 def _eval(a) -> int:
     from .checkpoint import load_model
-    from .evaluate import available_splits, evaluate, evaluate_flow, format_table
+    from .evaluate import BASELINES, available_splits, evaluate, evaluate_flow, format_table
 
     model, state = load_model(a.checkpoint, use_ema=not a.no_ema, map_location=a.device)
     if state["model_name"] != a.model:
@@ -73,7 +73,7 @@ def _eval(a) -> int:
             r = evaluate_flow(model, a.data, s, window=window, strides=tuple(a.strides), batch_size=a.batch_size,
                               device=a.device, steps=a.sample_steps, method=a.sampler, seed=a.seed,
                               temperatures=tuple(a.temperature or [None]))  # fmt: skip
-            rows += [x for x in r if not a.no_baselines or x["model"].startswith(("flow", "regress"))]
+            rows += [x for x in r if not a.no_baselines or x["model"] not in BASELINES]
         else:
             r = evaluate(model, a.data, s, window=window, batch_size=a.batch_size, device=a.device,
                          baselines=not a.no_baselines)  # fmt: skip

@@ -129,12 +129,13 @@ def evaluate_flow(model, data: str | os.PathLike, split: str | None, window: int
         sk = model.cvae.skeleton_tokens(batch)
         shift = root_shift(batch, sk)  # (B, 3) the true first-frame root placement, as for the baselines
         for s in strides:
+            cond = model.conditioning(batch, s)  # the video read once per stride, for every temperature and the head
             for tau in temps:
-                z = model.sample(batch, stride=s, steps=steps, method=method, seed=seed + 1000 * k, temperature=tau)
+                z = model.sample(batch, steps=steps, method=method, seed=seed + 1000 * k, temperature=tau, cond=cond)
                 out = model.decode(z, batch, shift)
                 acc[tau, s].add(prediction_metrics(out["local_rot"], out["offsets_m"], batch))
             if reg:
-                out = model.decode(model.regress(batch, stride=s), batch, shift)
+                out = model.decode(model.regress(batch, cond=cond), batch, shift)
                 reg[s].add(prediction_metrics(out["local_rot"], out["offsets_m"], batch))
         for name, fn in BASELINES.items():
             base[name].add(prediction_metrics(*fn(batch), batch))

@@ -238,9 +238,10 @@ def test_the_auxiliary_head_reads_z_from_the_video_and_trains_the_encoder(traine
 def test_sampling_temperature_scales_the_starting_noise(trained):
     data, root = trained
     flow, _ = load_model(root / "flow")
-    ds = __import__("topocap_model.flow.data", fromlist=["x"])
-    batch = ds.collate_video([ds.VideoWindowDataset(data, image_size=flow.cfg.image_size, window=12,
-                                                    random_crop=False)[i] for i in range(3)])  # fmt: skip
+    from topocap_model.flow.data import VideoWindowDataset, collate_video
+
+    ds = VideoWindowDataset(data, image_size=flow.cfg.image_size, window=12, random_crop=False)
+    batch = collate_video([ds[i] for i in range(3)])
     cold = flow.sample(batch, seed=1, temperature=0.0)
     assert torch.equal(cold, flow.sample(batch, seed=2, temperature=0.0))  # no noise: the seed does not matter
     assert not torch.equal(flow.sample(batch, seed=1), flow.sample(batch, seed=2))

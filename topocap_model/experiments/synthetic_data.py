@@ -52,7 +52,6 @@ def write_dataset(root: str | os.PathLike, clips_per_topology: int = 8, frames: 
 def add_real_clips(writer: ShardWriter, assets: str | os.PathLike, fps: float = 30.0, chunk: int = 64,
                    min_frames: int = 16) -> dict[str, int]:  # fmt: skip
     """Write windows of the real clips under ``assets`` to ``writer``; returns clips written per split."""
-    from mobjaverse.data import Motion
     from mobjaverse.readers import read_file
     from mobjaverse.readers.base import IngestError
 
@@ -84,11 +83,18 @@ def add_real_clips(writer: ShardWriter, assets: str | os.PathLike, fps: float = 
                 split = "val_unseen"
             else:
                 split = "val_seen" if len(starts) > 1 and k == len(starts) - 1 else "train"
-            m = Motion(c.motion.fps, c.motion.rotations[a:b], c.motion.offsets[a:b])
-            piece = c.replace(clip_id=f"{c.clip_id}-w{k:03d}", motion=m, meta_update={"split": split})
-            writer.write(clip_to_row(piece))
+            writer.write(clip_to_row(_window_of(c, k, a, b, {"split": split})))
             counts[split] = counts.get(split, 0) + 1
     return counts
+
+
+def _window_of(clip, k: int, a: int, b: int, meta_update: dict | None = None):
+    """Frames ``a:b`` of ``clip`` as its ``k``-th window clip ``<clip_id>-w<k>``."""
+    from mobjaverse.data import Motion
+
+    m = clip.motion
+    return clip.replace(clip_id=f"{clip.clip_id}-w{k:03d}", motion=Motion(m.fps, m.rotations[a:b], m.offsets[a:b]),
+                        meta_update=meta_update)  # fmt: skip
 
 
 def cut_into_windows(src: str | os.PathLike, dst: str | os.PathLike, frames: int) -> int:
@@ -100,7 +106,6 @@ def cut_into_windows(src: str | os.PathLike, dst: str | os.PathLike, frames: int
     Rendering ``dst`` frames every video on its window (``topocap render-videos`` fits the camera to the
     clip), so a creature that travels far in its whole clip is not drawn a few pixels tall.
     """
-    from mobjaverse.data import Motion
     from mobjaverse.records import row_to_clip
     from mobjaverse.shards import ShardReader
 
@@ -111,13 +116,10 @@ def cut_into_windows(src: str | os.PathLike, dst: str | os.PathLike, frames: int
     with ShardWriter(dst, "clips", prefix="windows") as w:
         for i in range(len(reader)):
             clip = row_to_clip(reader.row(i))
-            m = clip.motion
+            t = clip.motion.num_frames
             held_out = clip.meta.get("split") not in (None, "train")
-            count = 1 if held_out or m.num_frames <= frames else m.num_frames // frames
-            for k in range(count):
-                sl = slice(k * frames, (k + 1) * frames)
-                piece = Motion(m.fps, m.rotations[sl], m.offsets[sl])
-                w.write(clip_to_row(clip.replace(clip_id=f"{clip.clip_id}-w{k:03d}", motion=piece)))
+            for k in range(1 if held_out or t <= frames else t // frames):
+                w.write(clip_to_row(_window_of(clip, k, k * frames, (k + 1) * frames)))
                 n += 1
     return n
 

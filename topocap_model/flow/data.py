@@ -70,9 +70,9 @@ class VideoWindowDataset(ClipWindowDataset):
     """
 
     def __init__(self, root: str | os.PathLike, image_size: int = 64, use_features: bool = False, **kw):
-        if kw.get("augment") is not None and kw["augment"].active:
-            raise ValueError("VideoWindowDataset: motion augmentation would no longer match the video frames")
         super().__init__(root, **kw)
+        if self.augment is not None:
+            raise ValueError("VideoWindowDataset: motion augmentation would no longer match the video frames")
         self.image_size = image_size
         table = "features" if use_features else "videos"
         if not (Path(root) / table).is_dir() or not shard_files(root, table):

@@ -168,10 +168,17 @@ class TopoCapFlow(nn.Module):
         return self.aux_head(frames).unflatten(-1, (n, self.cvae.cfg.latent_dim))
 
     @torch.no_grad()
-    def regress(self, batch: dict, stride: int = 1) -> torch.Tensor:
-        """z ``(B, T, L, d)`` (CVAE scale) read from the video by the auxiliary head, with no sampling."""
-        cond = self.condition(batch, self.visible_frames(batch, stride))
+    def regress(self, batch: dict, stride: int = 1, cond: dict | None = None) -> torch.Tensor:
+        """z ``(B, T, L, d)`` (CVAE scale) read from the video by the auxiliary head, with no sampling.
+
+        ``cond``: :meth:`conditioning` of the batch at ``stride`` when already computed."""
+        cond = self.conditioning(batch, stride) if cond is None else cond
         return self.regress_from_context(cond) * self.z_std + self.z_mean
+
+    def conditioning(self, batch: dict, stride: int = 1) -> dict:
+        """:meth:`condition` with evidence every ``stride``-th frame: what :meth:`sample` and :meth:`regress`
+        use, computed once when both read the same batch."""
+        return self.condition(batch, self.visible_frames(batch, stride))
 
     def visible_frames(self, batch: dict, stride: int | torch.Tensor = 1) -> torch.Tensor:
         """``(B, T)`` True where frame evidence is given: video frames present, every ``stride``-th frame."""
@@ -195,14 +202,15 @@ class TopoCapFlow(nn.Module):
 
     @torch.no_grad()
     def sample(self, batch: dict, stride: int = 1, steps: int | None = None, method: str | None = None,
-               seed: int = 0, temperature: float | None = None) -> torch.Tensor:  # fmt: skip
+               seed: int = 0, temperature: float | None = None, cond: dict | None = None) -> torch.Tensor:  # fmt: skip
         """z ``(B, T, L, d)`` (CVAE scale) for the batch's video and rigs; deterministic for ``seed``.
 
-        ``temperature`` (default: the config's) scales the starting noise (see :class:`FlowConfig`)."""
+        ``temperature`` (default: the config's) scales the starting noise (see :class:`FlowConfig`).
+        ``cond``: :meth:`conditioning` of the batch at ``stride`` when already computed."""
         tau = self.cfg.temperature if temperature is None else float(temperature)
         if tau < 0:
             raise ValueError(f"temperature must be >= 0, got {tau}")
-        cond = self.condition(batch, self.visible_frames(batch, stride))
+        cond = self.conditioning(batch, stride) if cond is None else cond
         b, t = batch["frame_mask"].shape
         shape = (b, t, self.cvae.cfg.num_latents, self.cvae.cfg.latent_dim)
         x0 = initial_noise(shape, seed, device=self.z_mean.device) * tau
