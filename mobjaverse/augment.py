@@ -1,4 +1,4 @@
-"""Motion augmentation of clip windows: reflection, a turn of heading, a change of playback speed.
+"""Augmentation of clip windows: reflection, a turn of heading, a change of playback speed, and changes of the tree.
 
 Each is exact under the project's elastic forward kinematics (docs/conventions.md): the augmented
 window is the FK of another valid clip, not an approximation of one.
@@ -14,7 +14,17 @@ window is the FK of another valid clip, not an approximation of one.
 * **Speed** plays the clip ``s`` times as fast: output frame ``k`` is the source at time ``start + k s``,
   rotations by slerp and offsets (the root's travel included) linearly between the two nearest frames.
   The frame rate is kept, so the motion is faster (``s > 1``) or slower.
+* **Prune** removes leaves (a few at a time, so a whole limb's end or a whole short limb may go). Every joint
+  kept keeps its channels, and since a joint's posed frame depends only on its ancestors, every kept joint's
+  posed global is exactly what it was: the window shows the same creature with a smaller tree.
+* **Graft** copies a limb (the subtree of a joint, with its channels) onto the same parent, its rest pose
+  turned about the world's up axis (+Y) by ``Q`` through the parent's rest position: ``p'_i = p_f + Q (p_i − p_f)``
+  and ``m'_i = Q m_i`` for every joint ``i`` of the copy. The original joints are untouched, and the copy's
+  posed globals are the original limb's turned rigidly about the parent's posed position by ``A Q A⁻¹`` with
+  ``A = m*_f m_f⁻¹`` (``m*'_i = A Q A⁻¹ m*_i``): the creature grows one more limb moving as its twin does.
 
+The tree transforms make the training set's topologies more diverse than its rigs (more limbs, shorter
+chains), for a model that must read skeletons it has not seen; the others vary the motion on the same tree.
 :class:`MotionAugment` draws these per window from a seeded generator; :class:`mobjaverse.torch_data.
 ClipWindowDataset` applies it with a generator seeded by ``(seed, epoch, index)``, so an augmented item is the
 same whichever worker loads it.
@@ -29,8 +39,18 @@ from typing import Any
 import numpy as np
 
 from . import quat
+from .topology import joint_depths, topology_hash
 
-__all__ = ["MotionAugment", "mirror", "turn_heading", "resample_window"]
+__all__ = [
+    "MotionAugment",
+    "graft_limb",
+    "keep_joints",
+    "mirror",
+    "prune_leaves",
+    "resample_window",
+    "subtree",
+    "turn_heading",
+]
 
 
 def mirror(item: dict[str, Any]) -> dict[str, Any]:
@@ -59,6 +79,94 @@ def turn_heading(item: dict[str, Any], angle: float) -> dict[str, Any]:
     return out
 
 
+#: Per-joint item keys and the axis their joints lie on.
+_JOINT_KEYS = {"rotations": 1, "offsets": 1, "rest_rotations": 0, "rest_positions": 0, "joint_skin_weight": 0}
+
+
+def _retree(item: dict[str, Any], out: dict[str, Any], parents: np.ndarray) -> dict[str, Any]:
+    """``out`` with ``parents`` and what derives from the tree (``depth``, ``topology_hash``) as in ``item``."""
+    out["parents"] = parents
+    if "depth" in item:
+        out["depth"] = joint_depths(parents)
+    if "topology_hash" in item:
+        out["topology_hash"] = topology_hash(parents)
+    return out
+
+
+def keep_joints(item: dict[str, Any], keep: np.ndarray) -> dict[str, Any]:
+    """``item`` with only the joints where ``keep (J,)`` is True, which must hold the root and every kept
+    joint's parent (so the kept joints form a tree rooted at joint 0, in the same order)."""
+    parents = np.asarray(item["parents"], dtype=np.int64)
+    keep = np.asarray(keep, dtype=bool)
+    if keep.shape != parents.shape or not keep[0]:
+        raise ValueError("keep_joints: keep must be a (J,) mask that keeps the root")
+    if np.any(keep[1:] & ~keep[np.maximum(parents[1:], 0)]):
+        raise ValueError("keep_joints: a kept joint's parent is dropped")
+    new_index = np.cumsum(keep) - 1  # new position of each kept joint
+    out = dict(item)
+    for key, axis in _JOINT_KEYS.items():
+        if key in item:
+            out[key] = np.compress(keep, np.asarray(item[key]), axis=axis)
+    kept = parents[keep]
+    return _retree(item, out, np.where(kept < 0, -1, new_index[np.maximum(kept, 0)]).astype(np.int64))
+
+
+def prune_leaves(item: dict[str, Any], count: int, rng: np.random.Generator) -> dict[str, Any]:
+    """``item`` with ``count`` leaves removed one after another (each a uniformly drawn leaf of the tree left
+    by the removals before it, so a chain can shorten by several joints); the root always stays."""
+    parents = np.asarray(item["parents"], dtype=np.int64)
+    j = len(parents)
+    keep = np.ones(j, dtype=bool)
+    children = np.bincount(parents[1:], minlength=j) if j > 1 else np.zeros(j, np.int64)
+    for _ in range(min(int(count), j - 1)):
+        leaves = np.flatnonzero(keep & (children == 0))
+        leaves = leaves[leaves != 0]
+        if len(leaves) == 0:
+            break
+        leaf = int(rng.choice(leaves))
+        keep[leaf] = False
+        children[parents[leaf]] -= 1
+    return keep_joints(item, keep)
+
+
+def subtree(parents: np.ndarray, joint: int) -> np.ndarray:
+    """``(J,)`` bool: ``joint`` and its descendants (parents topologically sorted)."""
+    parents = np.asarray(parents, dtype=np.int64)
+    inside = np.zeros(len(parents), dtype=bool)
+    inside[joint] = True
+    for i in range(joint + 1, len(parents)):
+        inside[i] = parents[i] >= 0 and inside[parents[i]]
+    return inside
+
+
+def graft_limb(item: dict[str, Any], joint: int, angle: float) -> dict[str, Any]:
+    """``item`` with a copy of the subtree of ``joint`` (not the root) attached to its parent, after the
+    existing joints, its rest pose turned by ``angle`` radians about +Y through the parent's rest position."""
+    parents = np.asarray(item["parents"], dtype=np.int64)
+    if not 0 < joint < len(parents):
+        raise ValueError(f"graft_limb: joint {joint} is the root or not in a tree of {len(parents)} joints")
+    src = np.flatnonzero(subtree(parents, joint))  # ascending, so copies stay topologically sorted
+    j = len(parents)
+    to_copy = {int(s): j + k for k, s in enumerate(src)}
+    new_par = np.array([parents[joint]] + [to_copy[int(parents[s])] for s in src[1:]], dtype=np.int64)
+    turn = quat.from_axis_angle(np.array([0.0, 1.0, 0.0]), np.float64(angle))
+    pivot = np.asarray(item["rest_positions"], dtype=np.float64)[parents[joint]]
+    rest_pos = np.asarray(item["rest_positions"], dtype=np.float64)[src]
+    rest_rot = np.asarray(item["rest_rotations"], dtype=np.float64)[src]
+    copies = {
+        "rest_positions": quat.rotate(turn, rest_pos - pivot) + pivot,
+        "rest_rotations": quat.normalize(quat.mul(turn[None], rest_rot)),
+    }
+    out = dict(item)
+    for key, axis in _JOINT_KEYS.items():
+        if key not in item:
+            continue
+        x = np.asarray(item[key])
+        add = copies[key] if key in copies else np.take(x, src, axis=axis)
+        out[key] = np.concatenate([x, add.astype(x.dtype)], axis=axis)
+    return _retree(item, out, np.concatenate([parents, new_par]))
+
+
 def resample_window(rotations: np.ndarray, offsets: np.ndarray, start: float, speed: float,
                     frames: int) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
     """``frames`` frames at source times ``start + k * speed`` (slerp / lerp between neighbours).
@@ -77,6 +185,9 @@ def resample_window(rotations: np.ndarray, offsets: np.ndarray, start: float, sp
     return rot.astype(np.float32), off.astype(np.float32)
 
 
+_KEYS = ("mirror", "yaw_degrees", "speed", "prune", "graft")
+
+
 @dataclass(frozen=True)
 class MotionAugment:
     """What to draw per window. All off by default (``MotionAugment()`` changes nothing).
@@ -85,15 +196,22 @@ class MotionAugment:
         mirror: probability of reflecting the window (see the module docstring).
         yaw_degrees: the turn of heading is uniform in ``[-yaw_degrees, yaw_degrees]`` (180: all round; 0: none).
         speed: ``(low, high)`` range of the playback-speed factor, drawn log-uniformly (``(1, 1)``: none).
+        prune: probability of removing leaves (:func:`prune_leaves`); their number is uniform in
+            ``1 .. max(1, J // 4)`` for a tree of ``J`` joints.
+        graft: probability of copying a limb (:func:`graft_limb`): the subtree of a uniformly drawn non-root joint
+            whose subtree holds at most a third of the tree's joints, turned by a uniform angle about +Y.
     """
 
     mirror: float = 0.0
     yaw_degrees: float = 0.0
     speed: tuple[float, float] = (1.0, 1.0)
+    prune: float = 0.0
+    graft: float = 0.0
 
     def __post_init__(self):
-        if not 0.0 <= self.mirror <= 1.0:
-            raise ValueError(f"MotionAugment.mirror is a probability, got {self.mirror}")
+        for name in ("mirror", "prune", "graft"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"MotionAugment.{name} is a probability, got {getattr(self, name)}")
         if not 0.0 <= self.yaw_degrees <= 180.0:
             raise ValueError(f"MotionAugment.yaw_degrees must be in [0, 180], got {self.yaw_degrees}")
         lo, hi = (float(s) for s in self.speed)
@@ -103,18 +221,19 @@ class MotionAugment:
 
     @classmethod
     def from_config(cls, d: dict[str, Any] | None) -> MotionAugment | None:
-        """From a config mapping (``{"mirror": 0.5, "yaw_degrees": 180, "speed": [0.8, 1.25]}``); None if empty."""
+        """From a config mapping (``{"mirror": 0.5, "yaw_degrees": 180, "speed": [0.8, 1.25], "prune": 0.3}``);
+        None if empty."""
         if not d:
             return None
-        unknown = sorted(set(d) - {"mirror", "yaw_degrees", "speed"})
+        unknown = sorted(set(d) - set(_KEYS))
         if unknown:
-            raise ValueError(f"augment: unknown keys {unknown}; expected mirror, yaw_degrees, speed")
+            raise ValueError(f"augment: unknown keys {unknown}; expected {', '.join(_KEYS)}")
         aug = cls(**{k: (tuple(v) if k == "speed" else float(v)) for k, v in d.items()})
         return aug if aug.active else None
 
     @property
     def active(self) -> bool:
-        return self.mirror > 0 or self.yaw_degrees > 0 or self.speed != (1.0, 1.0)
+        return self.mirror > 0 or self.yaw_degrees > 0 or self.speed != (1.0, 1.0) or self.prune > 0 or self.graft > 0
 
     def draw_speed(self, rng: np.random.Generator) -> float:
         lo, hi = self.speed
@@ -135,7 +254,18 @@ class MotionAugment:
         return start, speed, frames
 
     def apply(self, item: dict[str, Any], rng: np.random.Generator) -> dict[str, Any]:
-        """Mirror and turn ``item`` (a window whose speed change, if any, is already applied)."""
+        """Graft, prune, mirror and turn ``item`` (a window whose speed change, if any, is already applied)."""
+        if self.graft > 0 and rng.random() < self.graft:
+            parents = np.asarray(item["parents"], dtype=np.int64)
+            j = len(parents)
+            sizes = np.ones(j, dtype=np.int64)
+            for i in range(j - 1, 0, -1):  # children after parents: accumulate upwards
+                sizes[parents[i]] += sizes[i]
+            limbs = np.flatnonzero(sizes[1:] * 3 <= j) + 1
+            if len(limbs):
+                item = graft_limb(item, int(rng.choice(limbs)), float(rng.uniform(-math.pi, math.pi)))
+        if self.prune > 0 and rng.random() < self.prune:
+            item = prune_leaves(item, int(rng.integers(1, max(1, len(item["parents"]) // 4) + 1)), rng)
         if self.mirror > 0 and rng.random() < self.mirror:
             item = mirror(item)
         if self.yaw_degrees > 0:

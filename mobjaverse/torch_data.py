@@ -69,9 +69,10 @@ class ClipWindowDataset(Dataset):
         columns: further clip-table columns to return under ``item["extra"]`` (e.g. ``["category"]``).
         cache_dir: the reader's memory-mapped Arrow cache (see :class:`mobjaverse.shards.ShardReader`):
             ``"auto"`` (default, ``<root>/.cache``), a folder, or None to read Parquet directly.
-        augment: a :class:`mobjaverse.augment.MotionAugment` (mirror, turn of heading, playback speed) drawn
-            per ``(seed, epoch, index)``; None (default) returns the clips as stored. With a speed change the
-            window is resampled (``start`` is then the first source frame it reads from).
+        augment: a :class:`mobjaverse.augment.MotionAugment` (mirror, turn of heading, playback speed, pruned
+            leaves, a grafted limb) drawn per ``(seed, epoch, index)``; None (default) returns the clips as
+            stored. With a speed change the window is resampled (``start`` is then the first source frame it
+            reads from); a tree change gives the item its new ``parents``, ``depth`` and ``topology_hash``.
     """
 
     def __init__(self, root: str | os.PathLike, window: int | None = 64, split: str | Sequence[str] | None = None,

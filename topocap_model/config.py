@@ -39,8 +39,8 @@ class TrainConfig:
     compile: bool = False
     compile_joint_bucket: int = 8
     # motion augmentation of the CVAE's training windows (mobjaverse.augment.MotionAugment): e.g.
-    # {mirror: 0.5, yaw_degrees: 180, speed: [0.8, 1.25]}; empty = none. The flow model refuses it (its videos
-    # show the motion as stored).
+    # {mirror: 0.5, yaw_degrees: 180, speed: [0.8, 1.25], prune: 0.5, graft: 0.5}; empty = none. The flow model
+    # refuses it (its videos show the motion as stored).
     augment: dict[str, Any] = field(default_factory=dict)
     extra: dict[str, Any] = field(default_factory=dict)  # free-form notes carried into the checkpoint
 

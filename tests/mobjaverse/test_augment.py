@@ -7,8 +7,17 @@ import math
 import numpy as np
 import pytest
 
-from mobjaverse import kinematics, quat, records, synthetic
-from mobjaverse.augment import MotionAugment, mirror, resample_window, turn_heading
+from mobjaverse import kinematics, quat, records, synthetic, topology
+from mobjaverse.augment import (
+    MotionAugment,
+    graft_limb,
+    keep_joints,
+    mirror,
+    prune_leaves,
+    resample_window,
+    subtree,
+    turn_heading,
+)
 from mobjaverse.shards import write_table
 from mobjaverse.torch_data import ClipWindowDataset, collate
 
@@ -147,3 +156,93 @@ def test_mirror_only_keeps_the_crop_and_mirrors_it(root):
     off = ClipWindowDataset(root, window=WINDOW, seed=4, augment=MotionAugment())
     assert off.augment is None
     np.testing.assert_array_equal(off[1]["rotations"], plain[1]["rotations"])
+
+
+def _creature_item(frames=20, seed=0):
+    parents = synthetic.creature_parents(4, spine=4, leg_len=3, tail=2, head=2)
+    c = synthetic.make_clip(seed, num_frames=frames, seed=seed, parents=parents)
+    it = {"rotations": c.motion.rotations, "offsets": c.motion.offsets, "rest_rotations": c.skeleton.rest_rotations,
+          "rest_positions": c.skeleton.rest_positions, "parents": np.asarray(c.skeleton.parents, np.int64),
+          "joint_skin_weight": np.arange(len(parents), dtype=np.float32)}  # fmt: skip
+    it["depth"] = topology.joint_depths(it["parents"])
+    it["topology_hash"] = topology.topology_hash(it["parents"])
+    return it
+
+
+def test_pruning_leaves_keeps_every_kept_joints_posed_global():
+    it = _creature_item()
+    g_rot, g_pos = _fk(it)
+    j = len(it["parents"])
+    for seed in range(6):
+        p = prune_leaves(it, 1 + seed, np.random.default_rng(seed))
+        assert len(p["parents"]) == j - 1 - seed
+        # which joints survived: match by skin weight (a distinct value per joint)
+        kept = p["joint_skin_weight"].astype(int)
+        assert kept[0] == 0 and np.all(np.diff(kept) > 0)
+        assert np.all(p["parents"][1:] >= 0) and np.all(p["parents"][1:] < np.arange(1, len(kept)))
+        np.testing.assert_array_equal(kept[np.maximum(p["parents"][1:], 0)], it["parents"][kept[1:]])
+        p_rot, p_pos = _fk(p)
+        np.testing.assert_allclose(p_pos, g_pos[:, kept], atol=1e-5)
+        np.testing.assert_allclose(np.abs(np.sum(p_rot * g_rot[:, kept], -1)), 1.0, atol=1e-5)
+        np.testing.assert_array_equal(p["depth"], topology.joint_depths(p["parents"]))
+        assert p["topology_hash"] == topology.topology_hash(p["parents"]) != it["topology_hash"]
+    # pruning can shorten a chain by more than its end joint: every leaf removal draws from the current tree
+    many = prune_leaves(it, j - 1, np.random.default_rng(0))
+    assert len(many["parents"]) == 1 and many["rotations"].shape == (20, 1, 4)
+
+
+def test_keep_joints_refuses_a_mask_that_breaks_the_tree():
+    it = _creature_item()
+    keep = np.ones(len(it["parents"]), bool)
+    keep[1] = False  # joint 1 is a spine joint with children
+    with pytest.raises(ValueError, match="parent is dropped"):
+        keep_joints(it, keep)
+    with pytest.raises(ValueError, match="keeps the root"):
+        keep_joints(it, np.zeros(len(it["parents"]), bool))
+
+
+def test_a_grafted_limb_moves_as_its_twin_turned_about_the_posed_parent():
+    it = _creature_item()
+    g_rot, g_pos = _fk(it)
+    parents = it["parents"]
+    j = len(parents)
+    joint = int(np.flatnonzero(parents == 1)[-1])  # a limb on the second spine joint
+    limb = np.flatnonzero(subtree(parents, joint))
+    angle = 1.1
+    g = graft_limb(it, joint, angle)
+    assert len(g["parents"]) == j + len(limb)
+    np.testing.assert_array_equal(g["parents"][:j], parents)
+    assert g["parents"][j] == parents[joint]
+    n_rot, n_pos = _fk(g)
+    np.testing.assert_allclose(n_pos[:, :j], g_pos, atol=1e-5)  # the original joints do not move
+    # copy = twin turned by A Q A^-1 about the parent's posed position, A = m*_f m_f^-1
+    f = int(parents[joint])
+    q = quat.from_axis_angle(np.array([0.0, 1.0, 0.0]), np.float64(angle))
+    a = quat.mul(g_rot[:, f].astype(np.float64), quat.conj(it["rest_rotations"][f].astype(np.float64))[None])
+    turn = quat.mul(quat.mul(a, np.broadcast_to(q, a.shape)), quat.conj(a))  # (T, 4)
+    want = quat.rotate(turn[:, None], g_pos[:, limb] - g_pos[:, f : f + 1]) + g_pos[:, f : f + 1]
+    np.testing.assert_allclose(n_pos[:, j:], want, atol=1e-4)
+    want_rot = quat.mul(turn[:, None], g_rot[:, limb].astype(np.float64))
+    np.testing.assert_allclose(np.abs(np.sum(n_rot[:, j:] * want_rot, -1)), 1.0, atol=1e-5)
+    assert not np.allclose(n_pos[:, j:], g_pos[:, limb], atol=1e-3)
+    np.testing.assert_array_equal(g["joint_skin_weight"][j:], it["joint_skin_weight"][limb])
+    assert g["topology_hash"] == topology.topology_hash(g["parents"]) != it["topology_hash"]
+    with pytest.raises(ValueError, match="is the root"):
+        graft_limb(it, 0, 0.3)
+
+
+def test_dataset_tree_augmentation_changes_topologies_and_collates(root):
+    plain = ClipWindowDataset(root, window=WINDOW, seed=1)
+    ds = ClipWindowDataset(root, window=WINDOW, seed=1, augment=MotionAugment(prune=0.5, graft=0.5))
+    sizes = [(len(ds[i]["parents"]), len(plain[i]["parents"])) for i in range(len(ds))]
+    assert any(a < b for a, b in sizes) and any(a > b for a, b in sizes)
+    batch = collate([ds[i] for i in range(len(ds))])
+    assert batch["parents"].shape[1] == max(a for a, _ in sizes)
+    for k in range(len(ds)):
+        it = ds[k]
+        np.testing.assert_array_equal(batch["depth"][k, : len(it["parents"])].numpy(),
+                                      topology.joint_depths(it["parents"]))  # fmt: skip
+    assert MotionAugment.from_config({"prune": 0.3, "graft": 0.2}) == MotionAugment(prune=0.3, graft=0.2)
+    for bad in ({"prune": 2}, {"graft": -0.1}):
+        with pytest.raises(ValueError, match="MotionAugment"):
+            MotionAugment.from_config(bad)

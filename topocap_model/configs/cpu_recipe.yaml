@@ -3,8 +3,9 @@
 #   topocap train cvae --data DIR --config cpu_recipe --out runs/cvae
 # What makes it learn: an informative z from the first step (mu_init_std, logvar_init; the default init
 # leaves the encoder's output constant at CPU budgets), encoder inputs in the world-aligned frame
-# (world_inputs) and a root-trajectory head (root_head) for the creatures' travel; playback-speed augmentation
-# (train.augment; docs/topocap.md, "Fourth round": 85 / 107 and 92 / 116 mm for two seeds, 93 / 116 without).
+# (world_inputs) and a root-trajectory head (root_head) for the creatures' travel; augmentation (train.augment):
+# playback speed and, above all, changes of the tree (pruned leaves, a grafted limb; docs/topocap.md, "Fifth
+# round": 79 / 71 and 82 / 76 mm for two seeds, against 85 / 107 and 92 / 116 with the speed change alone).
 model:
   preset: smoke
   root_head: true
@@ -27,3 +28,5 @@ train:
   clock: cpu  # the budget is CPU time of the training process (robust to a shared machine)
   augment:
     speed: [0.8, 1.25]  # each window played 0.8-1.25x as fast (mobjaverse.augment)
+    prune: 0.5  # half the windows lose 1 to J // 4 leaves
+    graft: 0.5  # half the windows get a copy of one limb, turned about +Y
