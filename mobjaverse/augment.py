@@ -39,7 +39,7 @@ from typing import Any
 import numpy as np
 
 from . import quat
-from .topology import joint_depths, topology_hash
+from .topology import joint_depths, subtree_sums, topology_hash
 
 __all__ = [
     "MotionAugment",
@@ -256,11 +256,8 @@ class MotionAugment:
     def apply(self, item: dict[str, Any], rng: np.random.Generator) -> dict[str, Any]:
         """Graft, prune, mirror and turn ``item`` (a window whose speed change, if any, is already applied)."""
         if self.graft > 0 and rng.random() < self.graft:
-            parents = np.asarray(item["parents"], dtype=np.int64)
-            j = len(parents)
-            sizes = np.ones(j, dtype=np.int64)
-            for i in range(j - 1, 0, -1):  # children after parents: accumulate upwards
-                sizes[parents[i]] += sizes[i]
+            j = len(item["parents"])
+            sizes = subtree_sums(item["parents"], np.ones(j, dtype=np.int64))
             limbs = np.flatnonzero(sizes[1:] * 3 <= j) + 1
             if len(limbs):
                 item = graft_limb(item, int(rng.choice(limbs)), float(rng.uniform(-math.pi, math.pi)))

@@ -23,6 +23,17 @@ def children_lists(parents: np.ndarray) -> list[list[int]]:
     return kids
 
 
+def subtree_sums(parents: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """``(J,)`` sum of ``values`` over each joint's subtree, itself included (parents topologically sorted);
+    ``values`` of ones give the subtree sizes."""
+    parents = np.asarray(parents)
+    sub = np.array(values, dtype=np.result_type(np.asarray(values).dtype, np.int64))
+    for j in range(len(parents) - 1, 0, -1):  # children after parents: accumulate upwards
+        if parents[j] >= 0:
+            sub[parents[j]] += sub[j]
+    return sub
+
+
 def _key(parents: np.ndarray) -> bytes:
     return np.asarray(parents, dtype=np.int64).tobytes()
 

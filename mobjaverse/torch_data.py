@@ -138,20 +138,12 @@ class ClipWindowDataset(Dataset):
                 start = int(rng.integers(0, t - w + 1))
             end = min(t, start + w)
             rotations, offsets = row["rotations"][start:end], row["offsets"][start:end]
-        parents = np.asarray(row["parents"], dtype=np.int64)
-        key = parents.tobytes()
-        depth = self._depths.get(key)
-        if depth is None:
-            depth = joint_depths(parents)
-            if len(self._depths) < 100_000:
-                self._depths[key] = depth
         item = {
             "rotations": rotations,
             "offsets": offsets,
             "rest_rotations": row["rest_rotations"],
             "rest_positions": row["rest_positions"],
-            "parents": parents,
-            "depth": depth,
+            "parents": np.asarray(row["parents"], dtype=np.int64),
             "joint_skin_weight": row["joint_skin_weight"],
             "fps": float(row["fps"]),
             "start": start,
@@ -161,9 +153,20 @@ class ClipWindowDataset(Dataset):
         }
         if aug is not None:
             item = aug.apply(item, aug_rng)
+        item["depth"] = self._depth_of(item["parents"])  # after augmentation: of the tree the item has
         if self.extra_columns:
             item["extra"] = {c: row.get(c) for c in self.extra_columns}
         return item
+
+    def _depth_of(self, parents: np.ndarray) -> np.ndarray:
+        """Tree depths of ``parents``, cached by parent array (skeletons, augmented ones too, repeat)."""
+        key = parents.tobytes()
+        depth = self._depths.get(key)
+        if depth is None:
+            depth = joint_depths(parents)
+            if len(self._depths) < 100_000:
+                self._depths[key] = depth
+        return depth
 
 
 def _zeros(shape: tuple[int, ...], dtype: torch.dtype, shared: bool) -> tuple[torch.Tensor, np.ndarray]:

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mobjaverse.data import Clip
-from mobjaverse.topology import children_lists
+from mobjaverse.topology import children_lists, subtree_sums
 
 from ..base import Drop, Transform
 from ..rig import subset_clip
@@ -35,10 +35,7 @@ POLICIES = ("keep_all", "prune_end_sites_only", "drop")
 
 def subtree_weight(parents: np.ndarray, weight: np.ndarray) -> np.ndarray:
     """``(J,)`` total skin weight of each joint's subtree (itself included)."""
-    sub = np.asarray(weight, dtype=np.float64).copy()
-    for j in range(len(parents) - 1, 0, -1):  # children after parents: accumulate upwards
-        sub[parents[j]] += sub[j]
-    return sub
+    return subtree_sums(parents, np.asarray(weight, dtype=np.float64))
 
 
 def constant_joints(clip: Clip, rot_tol: float, pos_tol: float, joints=None) -> np.ndarray:

@@ -246,3 +246,13 @@ def test_dataset_tree_augmentation_changes_topologies_and_collates(root):
     for bad in ({"prune": 2}, {"graft": -0.1}):
         with pytest.raises(ValueError, match="MotionAugment"):
             MotionAugment.from_config(bad)
+
+
+def test_subtree_sums_give_sizes_and_the_limbs_subtree_marks():
+    parents = synthetic.creature_parents(2, spine=3, leg_len=2, tail=1, head=1)  # spine 0-1-2, legs, head, tail
+    sizes = topology.subtree_sums(parents, np.ones(len(parents), dtype=np.int64))
+    assert sizes[0] == len(parents)
+    for j in range(len(parents)):
+        assert sizes[j] == subtree(parents, j).sum()
+    w = np.linspace(0.1, 1.0, len(parents))
+    np.testing.assert_allclose(topology.subtree_sums(parents, w)[0], w.sum())
