@@ -32,7 +32,10 @@ from .train import to_device
 
 SPLITS = ("val_seen", "val_unseen")
 STRIDES = (1, 4, 8)
-COLUMNS = (("MPJPE (mm)", "mpjpe"), ("MPJVE (mm/frame)", "mpjve"), ("CD (extent)", "cd"), ("GD (rad)", "gd"))
+COLUMNS = (("MPJPE (mm)", "mpjpe"), ("MPJVE (mm/frame)", "mpjve"), ("CD (extent)", "cd"), ("GD (rad)", "gd"),
+           ("pose MPJPE (mm)", "pose"), ("travel (mm)", "travel"))  # fmt: skip
+#: The columns given in millimetres (two decimals in a table; the others four).
+MM_COLUMNS = ("mpjpe", "mpjve", "pose", "travel")
 
 
 def prediction_metrics(local_rot: torch.Tensor, offsets_m: torch.Tensor, batch: dict) -> dict[str, torch.Tensor]:
@@ -162,7 +165,7 @@ def format_table(rows: list[dict[str, Any]], label: str = "split") -> str:
     sep = "|" + "---|" * (len(COLUMNS) + 2 + len(extra))
     body = []
     for r in rows:
-        vals = " | ".join(f"{r[k]:.2f}" if k in ("mpjpe", "mpjve") else f"{r[k]:.4f}" for _, k in COLUMNS)
+        vals = " | ".join(f"{r[k]:.2f}" if k in MM_COLUMNS else f"{r[k]:.4f}" for _, k in COLUMNS)
         cells = "".join(f"{r.get(c, 'checkpoint' if c == 'model' else '')} | " for c in extra)
         body.append(f"| {r.get(label, r['split'])} | {cells}{r['clips']} | {vals} |")
     return "\n".join([head, sep, *body])

@@ -9,6 +9,14 @@ its **true** rest skeleton's largest bounding-box side is ``extent_mm`` (default
   predicted and the true skeleton point sets (joints plus ``bone_samples`` points inside every bone), per
   frame, ``(mean_pred→true + mean_true→pred) / 2``, averaged over real frames. The two skeletons may differ.
 - GD (radians): ``2 acos |⟨q̂, q⟩|`` averaged over real joints and frames (the evaluator passes local rotations).
+
+Two more split MPJPE into where the skeleton is and how it is posed (:func:`pose_and_travel`):
+
+- pose MPJPE (mm): MPJPE after removing, per frame, the centroid of the real joints from each skeleton;
+- travel (mm): mean over real frames of the distance between the two centroids.
+
+(Per frame, the mean squared joint error is exactly the squared centroid error plus the mean squared centred
+error; the two means above are the plain, not squared, forms, so they do not add up to MPJPE exactly.)
 """
 
 from __future__ import annotations
@@ -37,6 +45,16 @@ def mpjpe(pred, true, joint_mask, frame_mask, scale) -> torch.Tensor:
     """Per-sample MPJPE. ``pred``/``true (B, T, J, 3)`` in metres, ``scale (B,)`` from :func:`mm_scale`."""
     err = (pred - true).norm(dim=-1) * scale[:, None, None]  # (B, T, J) mm
     return _per_sample_mean(err, frame_mask[:, :, None] & joint_mask[:, None, :])
+
+
+def pose_and_travel(pred, true, joint_mask, frame_mask, scale) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-sample pose MPJPE and travel error ``(B,)`` (see the module docstring); arguments as :func:`mpjpe`."""
+    m = joint_mask[:, None, :, None].to(pred.dtype)  # (B, 1, J, 1)
+    n = m.sum(2, keepdim=True).clamp_min(1.0)
+    c_pred, c_true = (pred * m).sum(2, keepdim=True) / n, (true * m).sum(2, keepdim=True) / n  # (B, T, 1, 3)
+    pose = mpjpe(pred - c_pred, true - c_true, joint_mask, frame_mask, scale)
+    travel = (c_pred - c_true)[:, :, 0].norm(dim=-1) * scale[:, None]  # (B, T) mm
+    return pose, _per_sample_mean(travel, frame_mask)
 
 
 def mpjve(pred, true, joint_mask, frame_mask, scale) -> torch.Tensor:
@@ -104,9 +122,12 @@ def reconstruction_metrics(batch: dict, local_rot: torch.Tensor, offsets: torch.
     _, true = K.forward(par, rr, rp, batch["rotations"], batch["offsets"], plan=plan)
     jm, fm = batch["joint_mask"], batch["frame_mask"]
     mm = mm_scale(rp, jm)
+    pose, travel = pose_and_travel(pred, true, jm, fm, mm)
     return {
         "mpjpe": mpjpe(pred, true, jm, fm, mm),
         "mpjve": mpjve(pred, true, jm, fm, mm),
         "cd": chamfer_skeletons(pred, par, jm, true, par, jm, fm, rp),
         "gd": geodesic(local_rot.float(), batch["rotations"], jm, fm),
+        "pose": pose,
+        "travel": travel,
     }

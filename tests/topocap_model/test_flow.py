@@ -256,3 +256,58 @@ def test_sampling_temperature_scales_the_starting_noise(trained):
     assert [r["model"] for r in rows if r["model"].startswith("flow")] == ["flow", "flow T=0"]
     by = {r["model"]: r for r in rows}
     assert by["flow T=0"]["mpjpe"] != by["flow"]["mpjpe"]
+
+
+def test_a_flow_model_with_the_keypoint_token_trains_and_reloads(trained, tmp_path):
+    data, root = trained
+    args = ["steps=4", "batch_size=3", "window=12", "warmup=1", "ema=0", "log_every=2", "ckpt_every=100000",
+            "encoder_keypoints=3", "w_aux=1.0", f"cvae_checkpoint={root / 'cvae'}"]  # fmt: skip
+    mcfg, tcfg = load_config(None, "flow", args)
+    train(data, mcfg, tcfg, tmp_path / "kp", progress=False)
+    flow, meta = load_model(tmp_path / "kp")
+    assert meta["model_config"]["encoder_keypoints"] == 3 and flow.encoder.keypoints == 3
+    p = flow.cfg.grid**2 + 1
+    assert flow.refiner.missing.shape[0] == p and flow.refiner.patch_pos.shape[0] == p
+    from topocap_model.flow.data import VideoWindowDataset, collate_video
+
+    ds = VideoWindowDataset(data, image_size=flow.cfg.image_size, window=12, random_crop=False)
+    batch = collate_video([ds[i] for i in range(2)])
+    assert flow.visual_tokens(batch).shape[2] == p
+    cond = flow.conditioning(batch)
+    assert cond["context"].shape[1] == 12 * p + flow.cvae.cfg.num_latents
+    assert flow.regress(batch, cond=cond).shape == (2, 12, flow.cvae.cfg.num_latents, flow.cvae.cfg.latent_dim)
+    rows = evaluate_flow(flow, data, None, window=12, strides=(1,))
+    assert all(torch.isfinite(torch.tensor(r["mpjpe"])) for r in rows)
+
+
+def test_decoded_position_error_of_the_head(trained, tmp_path):
+    """The head's z decoded by the frozen CVAE, against the clip: zero-ish for the clip's own latent, larger for a
+    wrong one; in training it is logged and its gradient reaches the encoder, not the frozen CVAE."""
+    data, root = trained
+    from topocap_model.flow.data import VideoWindowDataset, collate_video
+    from topocap_model.flow.training import decoded_position_error, flow_loss
+
+    args = ["steps=2", "batch_size=3", "window=12", "warmup=1", "ema=0", "log_every=1", "ckpt_every=100000",
+            "w_aux=1.0", "w_aux_pos=2.0", f"cvae_checkpoint={root / 'cvae'}"]  # fmt: skip
+    mcfg, tcfg = load_config(None, "flow", args)
+    train(data, mcfg, tcfg, tmp_path / "pos", progress=False)
+    log = list(csv.DictReader(open(tmp_path / "pos" / "log.csv")))
+    assert all(float(r["aux_pos"]) > 0 for r in log)
+    flow, _ = load_model(tmp_path / "pos")
+    ds = VideoWindowDataset(data, image_size=flow.cfg.image_size, window=12, random_crop=False)
+    batch = collate_video([ds[i] for i in range(3)])
+    with torch.no_grad():
+        own = flow.cvae.encode(flow.in_heading_frame(batch))[0]  # the clips' own latents
+        err_own = float(decoded_position_error(flow, batch, own))
+        err_other = float(decoded_position_error(flow, batch, own.roll(1, 0)))  # another clip's latent
+    assert err_own < 0.3 * err_other
+    flow.train()
+    loss, parts = flow_loss(flow, batch, flow.cfg)
+    assert parts["aux_pos"] > 0 and float(loss.detach()) > parts["velocity_mse"] + parts["aux_mse"]
+    loss.backward()
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in flow.encoder.parameters())
+    assert all(p.grad is None for p in flow.cvae.parameters())
+    from dataclasses import replace
+
+    with pytest.raises(ValueError, match="needs w_aux > 0"):
+        type(flow)(replace(flow.cfg, w_aux=0.0, w_aux_pos=1.0))

@@ -31,6 +31,31 @@ def test_mpjpe_known_value_and_masks():
     assert M.mpjpe(pred, true, jm, fm, M.mm_scale(rest, jm)).item() == pytest.approx(50.0)
 
 
+def test_pose_and_travel_split_where_from_how():
+    rest, true, jm, fm, _ = _line()
+    scale = M.mm_scale(rest, jm)  # 500 per metre
+    shifted = true + torch.tensor([0.3, 0.0, 0.4])  # the whole skeleton 0.5 m off: travel only
+    shifted[:, :, 2] += 9.0  # padded joint: ignored (also in the centroid)
+    shifted[:, -1] += 9.0  # padded frame: ignored
+    pose, travel = M.pose_and_travel(shifted, true, jm, fm, scale)
+    assert pose.item() == pytest.approx(0.0, abs=1e-4) and travel.item() == pytest.approx(250.0)
+    assert M.mpjpe(shifted, true, jm, fm, scale).item() == pytest.approx(250.0)
+    bent = true.clone()
+    bent[:, :, 1] += torch.tensor([0.2, 0.0, 0.0])  # the child joint 0.2 m aside: the centroid moves 0.1 m
+    pose, travel = M.pose_and_travel(bent, true, jm, fm, scale)
+    assert travel.item() == pytest.approx(50.0) and pose.item() == pytest.approx(50.0)  # each joint 0.1 m off centred
+    # squared errors split exactly: mean |e|^2 = |mean e|^2 + mean |e - mean e|^2
+    g = torch.Generator().manual_seed(0)
+    pred = true + torch.randn(true.shape, generator=g) * 0.1
+    pred[:, :, 2] = 0.0
+    e = (pred - true)[:, :3][:, :, :2]  # real frames and joints
+    c = e.mean(2, keepdim=True)
+    torch.testing.assert_close(e.square().sum(-1).mean(), c.square().sum(-1).mean() + (e - c).square().sum(-1).mean())
+    pose, travel = M.pose_and_travel(pred, true, jm, fm, scale)
+    torch.testing.assert_close(travel, c[:, :, 0].norm(dim=-1).mean(1) * 500)
+    torch.testing.assert_close(pose, (e - c).norm(dim=-1).mean((1, 2)) * 500)
+
+
 def test_mpjve_known_value():
     rest, true, jm, fm, _ = _line(5)
     t = torch.arange(5, dtype=torch.float32)[None, :, None, None]

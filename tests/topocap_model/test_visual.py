@@ -78,3 +78,76 @@ def test_feature_cache_feeds_flow_training(tmp_path, capsys):
     model, meta = load_model(tmp_path / "flow")
     assert meta["model_config"]["cached_features"] and model.encoder.frozen
     assert not any(k.startswith("encoder.") for k in model.state_dict())  # the backbone stays in its folder
+
+
+def test_spatial_softmax_gives_position_and_spread_in_frame_coordinates():
+    from topocap_model.visual.builtin import spatial_softmax
+
+    logits = torch.full((1, 3, 8, 16), -1e4)
+    logits[0, 0, 2, 12] = 0.0  # one pixel: its centre, no spread
+    logits[0, 1, 5, 3] = logits[0, 1, 5, 9] = 0.0  # two equal pixels in a row: between them, spread half the gap
+    logits[0, 2] = 0.0  # uniform
+    kp = spatial_softmax(logits)[0]  # (3, 4)
+    assert kp.shape == (3, 4)
+    torch.testing.assert_close(kp[0, :2], torch.tensor([12.5 / 8 - 1, 2.5 / 4 - 1]))
+    assert float(kp[0, 2:].max()) < 1e-2
+    torch.testing.assert_close(kp[1], torch.tensor([6.5 / 8 - 1, 5.5 / 4 - 1, 3 / 8, 0.0]), atol=1e-2, rtol=0)
+    xs = (torch.arange(16) + 0.5) / 8 - 1
+    torch.testing.assert_close(kp[2, :2], torch.zeros(2), atol=1e-6, rtol=0)
+    torch.testing.assert_close(kp[2, 2], xs.square().mean().sqrt(), atol=1e-4, rtol=0)
+    # the same picture at twice the resolution gives the same keypoints
+    blob = torch.randn(1, 2, 6, 6)
+    fine = blob.repeat_interleave(2, 2).repeat_interleave(2, 3)  # (1, 2, 12, 12)
+    torch.testing.assert_close(spatial_softmax(fine)[..., :2], spatial_softmax(blob)[..., :2], atol=1e-5, rtol=0)
+
+
+def test_builtin_encoder_keypoint_token():
+    plain = build_encoder("builtin", grid=2, width=24)
+    enc = build_encoder("builtin", grid=2, width=24, keypoints=5)
+    assert (plain.tokens, enc.tokens, enc.extra_tokens) == (4, 5, 1)
+    # the patch path keeps its parameter names, so a checkpoint without keypoints reads the same
+    assert set(plain.state_dict()) < set(enc.state_dict())
+    x = torch.rand(3, 3, 32, 32)
+    tok = enc(x)
+    assert tok.shape == (3, 5, 24)
+    enc.load_state_dict({**enc.state_dict(), **plain.state_dict()})
+    torch.testing.assert_close(enc(x)[:, :4], plain(x))  # the patch tokens are the plain encoder's
+    enc(x)[:, 4].square().sum().backward()
+    assert enc.heat.weight.grad.abs().sum() > 0 and enc.net[0].weight.grad.abs().sum() > 0
+    last = enc.net[-3].weight.grad  # the keypoints read the second stage, not the last
+    assert last is None or not last.any()
+    with pytest.raises(ValueError, match="keypoints must be >= 0"):
+        build_encoder("builtin", grid=2, keypoints=-1)
+    with pytest.raises(ValueError, match="feature of the builtin encoder"):
+        build_encoder("dinov2", grid=2, path="x", keypoints=4)
+
+
+def test_keypoint_token_alone_learns_where_a_square_is():
+    """A linear reading of the keypoint token alone (not the patch tokens) finds a square's centre on a noisy
+    background to under a pixel after a short training."""
+    size, n = 32, 64
+
+    def squares(gen):
+        c = torch.randint(4, size - 4, (n, 2), generator=gen)  # centre (x, y) in pixels
+        img = torch.rand(n, 3, size, size, generator=gen) * 0.4
+        for i, (cx, cy) in enumerate(c.tolist()):
+            img[i, :, cy - 3 : cy + 3, cx - 3 : cx + 3] = 1.0
+        return img, c.float() * (2.0 / size) - 1.0  # frame coordinates
+
+    torch.manual_seed(0)
+    enc = build_encoder("builtin", grid=2, width=16, keypoints=4)
+    read = torch.nn.Linear(16, 2)
+    opt = torch.optim.Adam([*enc.parameters(), *read.parameters()], lr=3e-3)
+    gen = torch.Generator().manual_seed(1)
+    img, c = squares(torch.Generator().manual_seed(2))
+    with torch.no_grad():
+        before = float((read(enc(img)[:, -1]) - c).abs().mean()) * size / 2  # pixels
+    for _ in range(150):
+        x, y = squares(gen)
+        loss = (read(enc(x)[:, -1]) - y).abs().mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    with torch.no_grad():
+        after = float((read(enc(img)[:, -1]) - c).abs().mean()) * size / 2
+    assert after < 1.0 and after < 0.2 * before, (before, after)

@@ -22,7 +22,7 @@ from pathlib import Path
 import torch
 
 from ..checkpoint import load_model
-from ..evaluate import COLUMNS, available_splits, evaluate
+from ..evaluate import COLUMNS, MM_COLUMNS, available_splits, evaluate
 from ..train import load_config, train
 
 VARIANTS = {
@@ -79,7 +79,7 @@ def format_results(results: list[dict], splits: list) -> str:
         for s in splits:
             r = rows.get(s or "all")
             for _, k in COLUMNS:
-                cells.append("-" if r is None else (f"{r[k]:.1f}" if k in ("mpjpe", "mpjve") else f"{r[k]:.3f}"))
+                cells.append("-" if r is None else (f"{r[k]:.1f}" if k in MM_COLUMNS else f"{r[k]:.3f}"))
         lines.append(f"| {name} | {first['steps']} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 

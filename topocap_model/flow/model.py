@@ -41,7 +41,10 @@ class FlowConfig:
     encoder: str = "builtin"  # builtin (trained from scratch) or dinov2 (frozen, local checkpoint folder)
     encoder_path: str | None = None  # the dinov2 checkpoint folder (config.json + weights)
     encoder_width: int = 64  # builtin encoder's token width
-    grid: int = 4  # patch tokens per side per frame after pooling (P = grid**2)
+    grid: int = 4  # patch tokens per side per frame after pooling (grid**2 patch tokens)
+    # builtin encoder: K soft keypoints (a spatial softmax of K heat maps) read into one more token per frame,
+    # where the character is and how far it spreads (visual/builtin.py); 0: the patch tokens only
+    encoder_keypoints: int = 0
     image_size: int = 64  # frames are resized to image_size x image_size
     cached_features: bool = False  # train on the features table (topocap features) instead of decoding frames
     # the frozen stage-I model
@@ -60,6 +63,10 @@ class FlowConfig:
     # (the velocity loss alone reaches it through the DiT, mixed with noise), and TopoCapFlow.regress is a
     # deterministic reading of the video to compare the flow samples with (topocap eval flow's "regress" rows)
     w_aux: float = 0.0
+    # the head's reading also decoded by the frozen CVAE and compared with the clip's motion: MSE of the global joint
+    # positions (normalised, rest extent 1), weight w_aux_pos (0: off; needs w_aux > 0 for the head). The z MSE weighs
+    # every standardised channel alike; this weighs them by what they do to the skeleton, above all where it travels
+    w_aux_pos: float = 0.0
     # sampling
     sampler: str = "heun"  # euler or heun
     sample_steps: int = 8
@@ -101,15 +108,17 @@ class TopoCapFlow(nn.Module):
         self.cfg = cfg
         ccfg = config_from_dict(CVAEConfig, cfg.cvae_config)
         self.cvae = GraphCVAE(ccfg).requires_grad_(False)
-        self.encoder = build_encoder(cfg.encoder, cfg.grid, cfg.encoder_width, cfg.encoder_path)
+        self.encoder = build_encoder(cfg.encoder, cfg.grid, cfg.encoder_width, cfg.encoder_path, cfg.encoder_keypoints)
         if self.encoder.frozen:
             self.encoder.requires_grad_(False)
-        self.refiner = ContextRefiner(self.encoder.out_dim, cfg.dim, cfg.grid**2, cfg.context_layers, cfg.heads,
-                                      cfg.mlp_ratio, cfg.dropout)  # fmt: skip
+        self.refiner = ContextRefiner(self.encoder.out_dim, cfg.dim, self.encoder.tokens, cfg.context_layers,
+                                      cfg.heads, cfg.mlp_ratio, cfg.dropout)  # fmt: skip
         self.skel_proj = nn.Sequential(nn.LayerNorm(ccfg.latent_dim), nn.Linear(ccfg.latent_dim, cfg.dim))
         self.dit = LatentDiT(ccfg.latent_dim, ccfg.num_latents, cfg.dim, cfg.depth, cfg.heads, cfg.mlp_ratio,
                              cfg.dropout)  # fmt: skip
         self.aux_head = None
+        if cfg.w_aux_pos > 0 and cfg.w_aux <= 0:
+            raise ValueError(f"w_aux_pos={cfg.w_aux_pos} decodes the regression head's reading: it needs w_aux > 0")
         if cfg.w_aux > 0:
             out = ccfg.num_latents * ccfg.latent_dim
             self.aux_head = nn.Sequential(nn.LayerNorm(cfg.dim), nn.Linear(cfg.dim, out))

@@ -2,7 +2,9 @@
 
 Training step (rectified flow): x1 = standardised CVAE mean of the window's motion, x0 ~ N(0, I),
 t ~ logit-normal, x_t on the straight path; the DiT regresses the velocity x1 - x0 (MSE over real frames).
-With ``w_aux > 0`` the auxiliary head also regresses x1 from the visual context (MSE, weight ``w_aux``).
+With ``w_aux > 0`` the auxiliary head also regresses x1 from the visual context (MSE, weight ``w_aux``), and with
+``w_aux_pos > 0`` its reading is decoded by the frozen CVAE and the joint positions compared with the clip's
+(:func:`decoded_position_error`, weight ``w_aux_pos``).
 Every clip draws a keyframe stride from ``keyframe_strides`` (visual evidence every X frames) and each
 frame's evidence is also hidden with probability ``frame_dropout``.
 
@@ -67,10 +69,33 @@ def flow_loss(net, batch: dict, cfg: FlowConfig) -> tuple[torch.Tensor, dict[str
     loss = err.sum() / denom
     parts = {"velocity_mse": float(loss.detach())}
     if cfg.w_aux > 0:
-        aux = (((model.regress_from_context(cond).float() - x1) ** 2) * m).sum() / denom
+        z_hat = model.regress_from_context(cond).float()  # (B, T, L, d) standardised
+        aux = (((z_hat - x1) ** 2) * m).sum() / denom
         parts["aux_mse"] = float(aux.detach())
         loss = loss + cfg.w_aux * aux
+        if cfg.w_aux_pos > 0:
+            pos = decoded_position_error(model, batch, z_hat * model.z_std + model.z_mean)
+            parts["aux_pos"] = float(pos.detach())
+            loss = loss + cfg.w_aux_pos * pos
     return loss, parts
+
+
+def decoded_position_error(model: TopoCapFlow, batch: dict, z: torch.Tensor) -> torch.Tensor:
+    """Mean squared error of the global joint positions ``z (B, T, L, d)`` (CVAE scale) decodes to on the batch's
+    rigs, against the batch's motion, in the CVAE's normalised frame (rest extent 1, the window's first root
+    position removed) and the model's motion frame (:meth:`TopoCapFlow.in_heading_frame`); over real joints and
+    frames. The CVAE is frozen: the gradient reaches ``z`` only."""
+    from ..cvae import root_shift
+    from ..losses import targets
+
+    rigs = model.in_heading_frame(batch)
+    sk = model.cvae.skeleton_tokens(rigs)
+    out = model.cvae.decode(z, rigs, rigs["frame_mask"], sk)
+    out["root_shift"] = root_shift(rigs, sk)
+    true = targets(rigs, out)["global_pos"]  # (B, T, J, 3)
+    valid = (rigs["frame_mask"][:, :, None] & rigs["joint_mask"][:, None, :]).to(true.dtype)  # (B, T, J)
+    err = (out["global_pos"].float() - true).square().sum(-1)
+    return (err * valid).sum() / valid.sum().clamp_min(1.0)
 
 
 def _loader(data, tcfg, cfg: FlowConfig, split, seed):

@@ -5,7 +5,8 @@
 * :class:`~.dinov2.Dinov2Encoder` (``"dinov2"``): a frozen DINOv2-class backbone read from a local checkpoint
   folder through ``transformers`` (never downloaded).
 
-Both take frames ``(N, 3, H, W)`` as floats in [0, 1] and return tokens ``(N, P, C)`` with ``P = grid**2``.
+Both take frames ``(N, 3, H, W)`` as floats in [0, 1] and return tokens ``(N, P, C)`` with ``P = grid**2`` (plus
+one with the built-in encoder's keypoint token: ``encoder.tokens``).
 """
 
 from __future__ import annotations

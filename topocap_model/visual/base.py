@@ -9,17 +9,25 @@ from torch import nn
 
 
 class VisualEncoder(nn.Module):
-    """Frames ``(N, 3, H, W)`` in [0, 1] -> patch tokens ``(N, grid**2, out_dim)``.
+    """Frames ``(N, 3, H, W)`` in [0, 1] -> tokens ``(N, tokens, out_dim)``: ``grid**2`` patch tokens, then
+    ``extra_tokens`` more (the built-in encoder's keypoint token).
 
     Attributes:
         out_dim: token width C.
-        grid: tokens per side after pooling (P = grid**2).
+        grid: tokens per side after pooling (``grid**2`` patch tokens).
+        extra_tokens: tokens per frame after the patch tokens (0 unless the encoder adds some).
         frozen: True when the weights are never trained (a pretrained backbone).
     """
 
     out_dim: int
     grid: int
+    extra_tokens: int = 0
     frozen: bool = False
+
+    @property
+    def tokens(self) -> int:
+        """P, the tokens per frame: ``grid**2 + extra_tokens``."""
+        return self.grid**2 + self.extra_tokens
 
     def pool(self, tokens: torch.Tensor, side: int) -> torch.Tensor:
         """Average-pool a square token map ``(N, side*side, C)`` to ``(N, grid*grid, C)``."""
@@ -47,12 +55,16 @@ def frames_to_tensor(frames: np.ndarray | torch.Tensor, size: int) -> torch.Tens
     return x
 
 
-def build_encoder(kind: str, grid: int, width: int = 64, path: str | None = None) -> VisualEncoder:
-    """The encoder ``kind`` (``builtin`` or ``dinov2``; ``dinov2`` needs the local checkpoint folder ``path``)."""
+def build_encoder(kind: str, grid: int, width: int = 64, path: str | None = None,
+                  keypoints: int = 0) -> VisualEncoder:  # fmt: skip
+    """The encoder ``kind`` (``builtin`` or ``dinov2``; ``dinov2`` needs the local checkpoint folder ``path``);
+    ``keypoints``: the built-in encoder's soft keypoints (:class:`~.builtin.BuiltinEncoder`)."""
     if kind == "builtin":
         from .builtin import BuiltinEncoder
 
-        return BuiltinEncoder(width, grid)
+        return BuiltinEncoder(width, grid, keypoints)
+    if keypoints:
+        raise ValueError(f"keypoints ({keypoints}) are a feature of the builtin encoder, not of {kind!r}")
     if kind == "dinov2":
         if not path:
             raise ValueError("encoder 'dinov2' needs encoder_path: a local folder with config.json and weights")

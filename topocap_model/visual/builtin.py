@@ -9,29 +9,77 @@ from torch import nn
 
 from .base import VisualEncoder
 
+#: The stage whose feature map the keypoints are read from (0-based; stride 2 ** (stage + 1) in pixels): the
+#: second, at a quarter of the frame's resolution (16 x 16 for 64 px frames), fine enough to place the
+#: character to about a pixel, and after two convolutions of context.
+KEYPOINT_STAGE = 1
+
+
+def spatial_softmax(logits: torch.Tensor) -> torch.Tensor:
+    """Soft keypoints of heat maps ``logits (N, K, h, w)``: ``(N, K, 4)``, per map the expected image position
+    ``(x, y)`` under its softmax over the pixels and the spread ``(sx, sy)`` (standard deviation) about it, all in
+    the frame's normalised coordinates (-1 to 1 across the image, +y down), so that the values do not depend on
+    the map's resolution."""
+    n, k, h, w = logits.shape
+    prob = logits.flatten(2).float().softmax(-1).view(n, k, h, w)  # (N, K, h, w)
+    ys = (torch.arange(h, device=logits.device, dtype=prob.dtype) + 0.5) * (2.0 / h) - 1.0  # pixel centres
+    xs = (torch.arange(w, device=logits.device, dtype=prob.dtype) + 0.5) * (2.0 / w) - 1.0
+    px, py = prob.sum(2), prob.sum(3)  # marginals (N, K, w), (N, K, h)
+    mx, my = (px * xs).sum(-1), (py * ys).sum(-1)  # (N, K)
+    sx = ((px * xs**2).sum(-1) - mx**2).clamp_min(0.0).add(1e-6).sqrt()
+    sy = ((py * ys**2).sum(-1) - my**2).clamp_min(0.0).add(1e-6).sqrt()
+    return torch.stack([mx, my, sx, sy], -1)
+
 
 class BuiltinEncoder(VisualEncoder):
     """Four stride-2 conv stages (GroupNorm, GELU), then adaptive pooling to a ``grid x grid`` token map.
 
+    With ``keypoints`` K > 0, one more token per frame says *where* the character is: K heat maps (a 1x1
+    convolution of the second stage's features, :data:`KEYPOINT_STAGE`) are turned into soft keypoints by a
+    spatial softmax (:func:`spatial_softmax`: expected position and spread of each map), and a linear layer
+    maps their ``4K`` numbers to a token. Pooling to a few patch tokens keeps what is in each cell but
+    blurs where in the cell it is; a creature's travel across the frame (most of a motion's error when it
+    is missed: docs/topocap.md, "Sixth round") is such a shift of position and, towards or away from the
+    camera, of spread. The token count is then ``grid**2 + 1`` (:attr:`tokens`).
+
     Args:
         width: channels of the last stage (the token width); earlier stages use width/4, width/2, width.
         grid: tokens per side.
+        keypoints: K soft keypoints read into one extra token per frame (0: none, the patch tokens only).
     """
 
     frozen = False
 
-    def __init__(self, width: int = 64, grid: int = 4):
+    def __init__(self, width: int = 64, grid: int = 4, keypoints: int = 0):
         super().__init__()
-        self.out_dim, self.grid = width, grid
+        if keypoints < 0:
+            raise ValueError(f"keypoints must be >= 0, got {keypoints}")
+        self.out_dim, self.grid, self.keypoints = width, grid, keypoints
+        self.extra_tokens = 1 if keypoints else 0
         chans = [3, max(8, width // 4), max(8, width // 2), width, width]
         layers: list[nn.Module] = []
         for cin, cout in zip(chans[:-1], chans[1:], strict=True):
             layers += [nn.Conv2d(cin, cout, 3, stride=2, padding=1), nn.GroupNorm(math.gcd(8, cout), cout), nn.GELU()]
         self.net = nn.Sequential(*layers)
+        self.heat = self.kp_token = None
+        if keypoints:
+            self.heat = nn.Conv2d(chans[KEYPOINT_STAGE + 1], keypoints, 1)
+            self.kp_token = nn.Linear(4 * keypoints, width)
         self.register_buffer("mean", torch.tensor([0.5, 0.5, 0.5]).view(1, 3, 1, 1), persistent=False)
 
     def forward(self, frames: torch.Tensor) -> torch.Tensor:
-        """``frames (N, 3, H, W)`` in [0, 1] -> ``(N, grid**2, width)``."""
-        x = self.net(frames - self.mean)  # (N, C, H/16, W/16)
+        """``frames (N, 3, H, W)`` in [0, 1] -> ``(N, tokens, width)``: the ``grid**2`` patch tokens, then the
+        keypoint token when there is one."""
+        x = frames - self.mean
+        early = None
+        for i, layer in enumerate(self.net):
+            x = layer(x)
+            if i == 3 * KEYPOINT_STAGE + 2:
+                early = x  # (N, C1, H/4, W/4)
         x = nn.functional.adaptive_avg_pool2d(x, self.grid)  # (N, C, g, g)
-        return x.flatten(2).transpose(1, 2)  # (N, P, C)
+        tokens = x.flatten(2).transpose(1, 2)  # (N, P, C)
+        if self.heat is None:
+            return tokens
+        kp = spatial_softmax(self.heat(early))  # (N, K, 4)
+        kp_tok = self.kp_token(kp.flatten(1).to(tokens.dtype))[:, None]  # (N, 1, C)
+        return torch.cat([tokens, kp_tok], 1)  # (N, P + 1, C)
