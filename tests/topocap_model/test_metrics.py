@@ -31,7 +31,7 @@ def test_mpjpe_known_value_and_masks():
     assert M.mpjpe(pred, true, jm, fm, M.mm_scale(rest, jm)).item() == pytest.approx(50.0)
 
 
-def test_pose_and_travel_split_where_from_how():
+def test_pose_and_travel_split_the_position_error():
     rest, true, jm, fm, _ = _line()
     scale = M.mm_scale(rest, jm)  # 500 per metre
     shifted = true + torch.tensor([0.3, 0.0, 0.4])  # the whole skeleton 0.5 m off: travel only
