@@ -1,4 +1,5 @@
-"""Evaluation per split (``topocap eval cvae|flow``): MPJPE, MPJVE, CD and GD (see metrics.py), with baselines.
+"""Evaluation per split (``topocap eval cvae|flow``): MPJPE, MPJVE, CD, GD, pose MPJPE and travel (see metrics.py),
+with baselines.
 
 Each clip of a split contributes its first ``window`` frames (``window=None``: the whole clip). Values are
 averaged over clips.

@@ -111,7 +111,8 @@ def geodesic(pred_q, true_q, joint_mask, frame_mask) -> torch.Tensor:
 
 
 def reconstruction_metrics(batch: dict, local_rot: torch.Tensor, offsets: torch.Tensor) -> dict[str, torch.Tensor]:
-    """Per-sample MPJPE, MPJVE, CD and GD ``(B,)`` of a predicted motion on the batch's own skeletons.
+    """Per-sample MPJPE, MPJVE, CD, GD, pose MPJPE and travel ``(B,)`` of a predicted motion on the batch's own
+    skeletons.
 
     ``local_rot (B, T, J, 4)`` and ``offsets (B, T, J, 3)`` (metres) are posed by FK on the batch's skeletons and
     compared with the batch's true motion; the model and the trivial baselines are both scored by this.
