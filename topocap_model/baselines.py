@@ -62,6 +62,5 @@ def evaluate(name: str, data: str | os.PathLike, split: str | None, window: int 
         for k, v in batch_metrics(name, batch).items():
             sums[k] = sums.get(k, 0.0) + float(v.sum())
         n += len(batch["clip_id"])
-    keys = ("mpjpe", "mpjve", "cd", "gd", "pose", "travel")
     return {"model": name, "split": split or "all", "clips": n,
-            **{k: (sums[k] / n if n else float("nan")) for k in keys}}  # fmt: skip
+            **{k: (sums[k] / n if n else float("nan")) for k in M.METRICS}}  # fmt: skip

@@ -33,8 +33,10 @@ from .train import to_device
 
 SPLITS = ("val_seen", "val_unseen")
 STRIDES = (1, 4, 8)
-COLUMNS = (("MPJPE (mm)", "mpjpe"), ("MPJVE (mm/frame)", "mpjve"), ("CD (extent)", "cd"), ("GD (rad)", "gd"),
-           ("pose MPJPE (mm)", "pose"), ("travel (mm)", "travel"))  # fmt: skip
+_LABELS = {"mpjpe": "MPJPE (mm)", "mpjve": "MPJVE (mm/frame)", "cd": "CD (extent)", "gd": "GD (rad)",
+           "pose": "pose MPJPE (mm)", "travel": "travel (mm)"}  # fmt: skip
+#: (table header, metric key) of every metric, in :data:`topocap_model.metrics.METRICS` order.
+COLUMNS = tuple((_LABELS[k], k) for k in M.METRICS)
 #: The columns given in millimetres (two decimals in a table; the others four).
 MM_COLUMNS = ("mpjpe", "mpjve", "pose", "travel")
 

@@ -29,6 +29,8 @@ from .structure import rest_extent
 
 #: The rest skeleton's largest bounding-box side after normalisation, in millimetres.
 EXTENT_MM = 1000.0
+#: The metrics :func:`reconstruction_metrics` returns, by key, in the order the evaluation tables show them.
+METRICS = ("mpjpe", "mpjve", "cd", "gd", "pose", "travel")
 
 
 def mm_scale(rest_pos: torch.Tensor, joint_mask: torch.Tensor, extent_mm: float = EXTENT_MM) -> torch.Tensor:

@@ -86,16 +86,15 @@ def decoded_position_error(model: TopoCapFlow, batch: dict, z: torch.Tensor) -> 
     position removed) and the model's motion frame (:meth:`TopoCapFlow.in_heading_frame`); over real joints and
     frames. The CVAE is frozen: the gradient reaches ``z`` only."""
     from ..cvae import root_shift
-    from ..losses import targets
+    from ..losses import _masked_mean, targets
 
     rigs = model.in_heading_frame(batch)
     sk = model.cvae.skeleton_tokens(rigs)
     out = model.cvae.decode(z, rigs, rigs["frame_mask"], sk)
     out["root_shift"] = root_shift(rigs, sk)
     true = targets(rigs, out)["global_pos"]  # (B, T, J, 3)
-    valid = (rigs["frame_mask"][:, :, None] & rigs["joint_mask"][:, None, :]).to(true.dtype)  # (B, T, J)
-    err = (out["global_pos"].float() - true).square().sum(-1)
-    return (err * valid).sum() / valid.sum().clamp_min(1.0)
+    valid = rigs["frame_mask"][:, :, None] & rigs["joint_mask"][:, None, :]  # (B, T, J)
+    return _masked_mean((out["global_pos"].float() - true).square().sum(-1), valid)  # the CVAE's "pos" term
 
 
 def _loader(data, tcfg, cfg: FlowConfig, split, seed):
