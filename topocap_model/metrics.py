@@ -17,6 +17,11 @@ Two more split MPJPE into where the skeleton is and how it is posed (:func:`pose
 
 (Per frame, the mean squared joint error is exactly the squared centroid error plus the mean squared centred
 error; the two means above are the plain, not squared, forms, so they do not add up to MPJPE exactly.)
+
+:func:`travel_along_view` splits the travel error once more, by the axes of the video camera's heading frame
+(lateral, vertical, along the view): what a monocular video shows directly and what it shows only through
+a change of size. It is a diagnostic (``python -m topocap_model.experiments.flow_diagnostics``), not a table
+column.
 """
 
 from __future__ import annotations
@@ -57,6 +62,23 @@ def pose_and_travel(pred, true, joint_mask, frame_mask, scale) -> tuple[torch.Te
     pose = mpjpe(pred - c_pred, true - c_true, joint_mask, frame_mask, scale)
     travel = (c_pred - c_true)[:, :, 0].norm(dim=-1) * scale[:, None]  # (B, T) mm
     return pose, _per_sample_mean(travel, frame_mask)
+
+
+def travel_along_view(pred, true, joint_mask, frame_mask, scale, yaw) -> torch.Tensor:
+    """Per-sample travel error along the camera heading frame's axes ``(B, 3)``, mm: the mean over real frames of
+    the centroid error's absolute component across the view (x, lateral), up (y) and along the view (z, depth).
+
+    ``yaw (B,)`` is each video's turn about +Y that takes its camera's view direction onto −Z
+    (:func:`topocap_model.flow.heading.camera_yaw`); positions are in the world frame. Other arguments as
+    :func:`mpjpe`.
+    """
+    m = joint_mask[:, None, :, None].to(pred.dtype)  # (B, 1, J, 1)
+    n = m.sum(2).clamp_min(1.0)
+    d = ((pred - true) * m).sum(2) / n  # (B, T, 3) the centroids' difference
+    c, s = torch.cos(yaw).to(d.dtype)[:, None], torch.sin(yaw).to(d.dtype)[:, None]  # (B, 1)
+    along = torch.stack([c * d[..., 0] + s * d[..., 2], d[..., 1], c * d[..., 2] - s * d[..., 0]], -1)  # R_y(yaw) d
+    err = along.abs() * scale[:, None, None]  # (B, T, 3)
+    return torch.stack([_per_sample_mean(err[..., k], frame_mask) for k in range(3)], -1)
 
 
 def mpjve(pred, true, joint_mask, frame_mask, scale) -> torch.Tensor:

@@ -311,3 +311,27 @@ def test_decoded_position_error_of_the_head(trained, tmp_path):
 
     with pytest.raises(ValueError, match="needs w_aux > 0"):
         type(flow)(replace(flow.cfg, w_aux=0.0, w_aux_pos=1.0))
+
+
+def test_flow_diagnostics_split_the_error_as_the_evaluation_does(trained, tmp_path, capsys):
+    from topocap_model.experiments import flow_diagnostics as D
+
+    data, root = trained
+    flow, _ = load_model(root / "flow")
+    rows, clips = D.diagnose(flow, data, None, window=12)
+    assert clips == 3 and set(rows) == {"flow T=0", "cvae", "rest pose", "first frame held"}  # no head: no regress
+    table = {(r["model"], r["stride"]): r for r in evaluate_flow(flow, data, None, window=12, strides=(1,),
+                                                                 temperatures=(0.0,))}  # fmt: skip
+    for name, key in (("flow T=0", ("flow T=0", 1)), ("rest pose", ("rest pose", "-")),
+                      ("first frame held", ("first frame held", "-"))):  # fmt: skip
+        mpjpe, pose, travel, *along = rows[name]
+        want = table[key]
+        assert (mpjpe, pose, travel) == pytest.approx((want["mpjpe"], want["pose"], want["travel"]), rel=1e-4)
+        # per frame |d| <= |dx| + |dy| + |dz| and each |component| <= |d|; the means keep both
+        assert max(along) <= travel + 1e-3 and travel <= sum(along) + 1e-3
+    assert rows["cvae"][0] < rows["first frame held"][0]
+    out = tmp_path / "diag.md"
+    assert D.main(["--data", str(data), "--splits", "all", "--out", str(out), str(root)]) == 0
+    lines = out.read_text().splitlines()
+    assert len(lines) == 2 + 4 and lines[2].startswith(f"| {root.name} | all | flow T=0 | 3 | ")
+    assert capsys.readouterr().out.strip() == out.read_text().strip()

@@ -56,6 +56,33 @@ def test_pose_and_travel_split_the_position_error():
     torch.testing.assert_close(pose, (e - c).norm(dim=-1).mean((1, 2)) * 500)
 
 
+def test_travel_along_view_splits_by_the_cameras_axes():
+    import numpy as np
+
+    from mobjaverse.render.cameras import look_at
+    from topocap_model.flow.heading import camera_yaw
+
+    rest, true, jm, fm, _ = _line()
+    scale = M.mm_scale(rest, jm)  # 500 per metre
+    eye = np.array([3.0 * math.sin(math.radians(30)), 1.2, 3.0 * math.cos(math.radians(30))])  # up and to one side
+    pose = look_at(eye, np.zeros(3))
+    yaw = torch.tensor([camera_yaw({"pose": pose.tolist()})], dtype=torch.float32)
+    flat = lambda v: torch.tensor([v[0], 0.0, v[2]], dtype=torch.float32) / float(np.hypot(v[0], v[2]))  # noqa: E731
+    view, right = flat(-pose[:3, 2]), flat(pose[:3, 0])
+    for shift, want in ((0.4 * view, [0, 0, 200]), (0.2 * right, [100, 0, 0]), (torch.tensor([0, 0.1, 0]), [0, 50, 0]),
+                        (0.4 * view + 0.2 * right, [100, 0, 200])):  # fmt: skip
+        moved = true + shift
+        moved[:, :, 2] += 9.0  # padded joint: ignored
+        moved[:, -1] += 9.0  # padded frame: ignored
+        got = M.travel_along_view(moved, true, jm, fm, scale, yaw)
+        torch.testing.assert_close(got, torch.tensor([want], dtype=torch.float32), atol=1e-3, rtol=1e-4)
+    # a bent joint moves the centroid across the view only when the bend is
+    bent = true.clone()
+    bent[:, :, 1] += 0.2 * right  # the child 0.2 m to the camera's right: the centroid 0.1 m
+    torch.testing.assert_close(M.travel_along_view(bent, true, jm, fm, scale, yaw), torch.tensor([[50.0, 0, 0]]),
+                               atol=1e-3, rtol=1e-4)  # fmt: skip
+
+
 def test_mpjve_known_value():
     rest, true, jm, fm, _ = _line(5)
     t = torch.arange(5, dtype=torch.float32)[None, :, None, None]

@@ -212,3 +212,34 @@ def test_cut_into_windows_keeps_the_evaluated_window_of_held_out_clips(data, tmp
     assert sum(1 if c.meta["split"] != "train" else c.motion.num_frames // 5 for c in src.values()) == n
     with pytest.raises(ValueError, match="positive"):
         cut_into_windows(data, tmp_path / "x", 0)
+
+
+def test_more_clips_of_the_training_trees(data, tmp_path):
+    import numpy as np
+
+    from mobjaverse.records import row_to_clip
+    from topocap_model.experiments.synthetic_data import write_more_of_topologies
+
+    def clips(root):
+        r = ShardReader(root, "clips", cache_dir=None)
+        return [row_to_clip(r.row(i)) for i in range(len(r))]
+
+    src = clips(data)
+    train_trees = {c.skeleton.topology_hash for c in src if c.meta["split"] == "train"}
+    unseen_trees = {c.skeleton.topology_hash for c in src if c.meta["split"] == "val_unseen"}
+    assert len(train_trees) == 2 and unseen_trees and not unseen_trees & train_trees
+    n = write_more_of_topologies(data, tmp_path / "more", 3, frames=12, seed=5)
+    more = clips(tmp_path / "more")
+    assert n == len(more) == 3 * len(train_trees)
+    assert {c.skeleton.topology_hash for c in more} == train_trees  # no held-out tree leaks into training
+    assert all(c.meta["split"] == "train" and c.motion.num_frames == 12 for c in more)
+    write_more_of_topologies(data, tmp_path / "long", 1, seed=5)
+    assert {c.motion.num_frames for c in clips(tmp_path / "long")} == {16}  # as long as the source's clips
+    assert not {c.clip_id for c in more} & {c.clip_id for c in src}
+    same_tree = [c for c in more if c.skeleton.topology_hash == more[0].skeleton.topology_hash]
+    assert not np.allclose(same_tree[0].skeleton.rest_positions, same_tree[1].skeleton.rest_positions)  # drawn afresh
+    write_more_of_topologies(data, tmp_path / "again", 3, frames=12, seed=5)
+    again = clips(tmp_path / "again")
+    np.testing.assert_array_equal(again[0].motion.rotations, more[0].motion.rotations)  # reproducible from the seed
+    with pytest.raises(ValueError, match="positive"):
+        write_more_of_topologies(data, tmp_path / "x", 0)

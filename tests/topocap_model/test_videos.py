@@ -86,9 +86,19 @@ def test_flow_results_on_window_clips_with_several_videos(tmp_path):
     data = write_dataset(tmp_path / "data", clips_per_topology=2, frames=32, seen=((2, 3, 2, 0, 1),),
                          unseen=((4, 3, 1, 1, 1),))  # fmt: skip
     out = tmp_path / "out"
-    text = flow_results.run(data, out, 0.01, 0.01, "smoke", "flow_smoke", 32, 0,
-                            ["train.steps=3", "train.batch_size=2"], videos_per_clip=2, window_clips=16)  # fmt: skip
+    overrides = ["train.steps=3", "train.batch_size=2"]
+    text = flow_results.run(data, out, 0.01, 0.01, "smoke", "flow_smoke", 32, 0, overrides, videos_per_clip=2,
+                            window_clips=16, more_clips=1)  # fmt: skip
     vdata = out / "window_clips_16"
+    # more clips: one per training tree (one tree here), cut into its two windows, two videos each, trained on
+    # beside the dataset's videos, and kept out of the tables (evaluated on vdata)
+    more = ShardReader(out / "more_clips_1", "clips")
+    assert set(more.read_column("split").to_pylist()) == {"train"} and len(more) == 2
+    assert len(ShardReader(out / "more_clips_1", "videos")) == 4
+    both = ShardReader(out / "flow_data", "clips").read_column("clip_id").to_pylist()
+    assert sorted(both) == sorted(ShardReader(vdata, "clips").read_column("clip_id").to_pylist()
+                                  + more.read_column("clip_id").to_pylist())  # fmt: skip
+    assert len(ShardReader(out / "flow_data", "videos")) == len(ShardReader(vdata, "videos")) + 4
     ids = ShardReader(vdata, "clips").read_column("clip_id").to_pylist()
     src = ShardReader(data, "clips")
     pairs = zip(src.read_column("clip_id").to_pylist(), src.read_column("split").to_pylist(), strict=True)

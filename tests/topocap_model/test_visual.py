@@ -122,6 +122,32 @@ def test_builtin_encoder_keypoint_token():
         build_encoder("dinov2", grid=2, path="x", keypoints=4)
 
 
+def test_builtin_encoder_depth_adds_residual_convolutions_per_stage():
+    plain = build_encoder("builtin", grid=2, width=24)
+    assert set(build_encoder("builtin", grid=2, width=24, depth=1).state_dict()) == set(plain.state_dict())
+    deep = build_encoder("builtin", grid=2, width=24, depth=3, keypoints=2)
+    assert len(deep.blocks) == 4 and all(len(b) == 2 for b in deep.blocks)
+    # the stride-2 path keeps its names: a depth-1 checkpoint's weights load into it; with the blocks' last
+    # convolutions zeroed (each block then adds GELU(GroupNorm(0)) = 0), it is the plain encoder again
+    deep.load_state_dict({**deep.state_dict(), **plain.state_dict()})
+    x = torch.rand(3, 3, 32, 32)
+    assert deep(x).shape == (3, 5, 24)
+    with torch.no_grad():
+        for stage in deep.blocks:
+            for block in stage:
+                block[0].weight.zero_()
+                block[0].bias.zero_()
+    torch.testing.assert_close(deep(x)[:, :4], plain(x))
+    deep = build_encoder("builtin", grid=2, width=24, depth=2, keypoints=2)
+    deep(x)[:, 4].square().sum().backward()  # the keypoints read the second stage after its blocks
+    assert deep.blocks[1][0][0].weight.grad.abs().sum() > 0
+    assert deep.blocks[2][0][0].weight.grad is None or not deep.blocks[2][0][0].weight.grad.any()
+    with pytest.raises(ValueError, match="depth"):
+        build_encoder("builtin", grid=2, depth=0)
+    with pytest.raises(ValueError, match="feature of the builtin encoder"):
+        build_encoder("dinov2", grid=2, path="x", depth=2)
+
+
 def test_keypoint_token_alone_learns_where_a_square_is():
     """A linear reading of the keypoint token alone (not the patch tokens) finds a square's centre on a noisy
     background to under a pixel after a short training."""

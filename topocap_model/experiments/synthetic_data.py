@@ -88,6 +88,41 @@ def add_real_clips(writer: ShardWriter, assets: str | os.PathLike, fps: float = 
     return counts
 
 
+def write_more_of_topologies(src: str | os.PathLike, dst: str | os.PathLike, clips_per_topology: int,
+                             frames: int | None = None, seed: int = 1000) -> int:  # fmt: skip
+    """Write ``dst/clips``: ``clips_per_topology`` generated clips (split ``train``) of every tree of ``src``'s
+    training clips, with rest poses and motions drawn afresh from ``seed`` (:func:`mobjaverse.synthetic.make_clip`
+    on the tree's parents), ``frames`` long (None: as long as the tree's first training clip); returns how many
+    were written.
+
+    More training data of the topologies a model already trains on, for the flow model's videos, where a
+    rendered clip costs a fraction of a second. ``src``'s own clips are not touched, so its held-out splits stay
+    what they were. The source's rest poses are not kept (the generator draws its own), so for a folder of
+    generated creatures the new clips come from the same distribution, and for real rigs they are creatures
+    with the rigs' trees.
+    """
+    from mobjaverse.records import row_to_clip
+    from mobjaverse.shards import ShardReader
+
+    if clips_per_topology < 1:
+        raise ValueError(f"clips_per_topology must be positive, got {clips_per_topology}")
+    reader = ShardReader(src, "clips", cache_dir=None)
+    trees: dict[str, tuple[np.ndarray, int]] = {}
+    for i, split in enumerate(reader.read_column("split").to_pylist()):
+        if split in (None, "train"):
+            clip = row_to_clip(reader.row(i))
+            trees.setdefault(clip.skeleton.topology_hash, (clip.skeleton.parents, clip.motion.num_frames))
+    k = 0
+    with ShardWriter(dst, "clips", prefix="more") as w:
+        for _, (parents, length) in sorted(trees.items()):
+            for _ in range(clips_per_topology):
+                clip = synthetic.make_clip(k, num_frames=frames or length, seed=seed, parents=parents,
+                                           category=synthetic.CATEGORIES[k % len(synthetic.CATEGORIES)])  # fmt: skip
+                w.write(clip_to_row(clip.replace(meta_update={"split": "train"})))
+                k += 1
+    return k
+
+
 def _window_of(clip, k: int, a: int, b: int, meta_update: dict | None = None):
     """Frames ``a:b`` of ``clip`` as its ``k``-th window clip ``<clip_id>-w<k>``."""
     from mobjaverse.data import Motion

@@ -45,6 +45,7 @@ class FlowConfig:
     # builtin encoder: K soft keypoints (a spatial softmax of K heat maps) read into one more token per frame,
     # where the character is and how far it spreads (visual/builtin.py); 0: the patch tokens only
     encoder_keypoints: int = 0
+    encoder_depth: int = 1  # builtin encoder: convolutions per stage (extra ones are residual, at the same resolution)
     image_size: int = 64  # frames are resized to image_size x image_size
     cached_features: bool = False  # train on the features table (topocap features) instead of decoding frames
     # the frozen stage-I model
@@ -108,7 +109,8 @@ class TopoCapFlow(nn.Module):
         self.cfg = cfg
         ccfg = config_from_dict(CVAEConfig, cfg.cvae_config)
         self.cvae = GraphCVAE(ccfg).requires_grad_(False)
-        self.encoder = build_encoder(cfg.encoder, cfg.grid, cfg.encoder_width, cfg.encoder_path, cfg.encoder_keypoints)
+        self.encoder = build_encoder(cfg.encoder, cfg.grid, cfg.encoder_width, cfg.encoder_path, cfg.encoder_keypoints,
+                                     cfg.encoder_depth)  # fmt: skip
         if self.encoder.frozen:
             self.encoder.requires_grad_(False)
         self.refiner = ContextRefiner(self.encoder.out_dim, cfg.dim, self.encoder.tokens, cfg.context_layers,

@@ -55,16 +55,19 @@ def frames_to_tensor(frames: np.ndarray | torch.Tensor, size: int) -> torch.Tens
     return x
 
 
-def build_encoder(kind: str, grid: int, width: int = 64, path: str | None = None,
-                  keypoints: int = 0) -> VisualEncoder:  # fmt: skip
+def build_encoder(kind: str, grid: int, width: int = 64, path: str | None = None, keypoints: int = 0,
+                  depth: int = 1) -> VisualEncoder:  # fmt: skip
     """The encoder ``kind`` (``builtin`` or ``dinov2``; ``dinov2`` needs the local checkpoint folder ``path``);
-    ``keypoints``: the built-in encoder's soft keypoints (:class:`~.builtin.BuiltinEncoder`)."""
+    ``keypoints`` and ``depth``: the built-in encoder's soft keypoints and convolutions per stage
+    (:class:`~.builtin.BuiltinEncoder`)."""
     if kind == "builtin":
         from .builtin import BuiltinEncoder
 
-        return BuiltinEncoder(width, grid, keypoints)
+        return BuiltinEncoder(width, grid, keypoints, depth)
     if keypoints:
         raise ValueError(f"keypoints ({keypoints}) are a feature of the builtin encoder, not of {kind!r}")
+    if depth != 1:
+        raise ValueError(f"depth ({depth}) is a feature of the builtin encoder, not of {kind!r}")
     if kind == "dinov2":
         if not path:
             raise ValueError("encoder 'dinov2' needs encoder_path: a local folder with config.json and weights")

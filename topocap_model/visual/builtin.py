@@ -31,6 +31,12 @@ def spatial_softmax(logits: torch.Tensor) -> torch.Tensor:
     return torch.stack([mx, my, sx, sy], -1)
 
 
+def _residual_block(channels: int) -> nn.Sequential:
+    """A 3x3 convolution at the stage's resolution, GroupNorm, GELU (the stage adds it to its features)."""
+    return nn.Sequential(nn.Conv2d(channels, channels, 3, padding=1), nn.GroupNorm(math.gcd(8, channels), channels),
+                         nn.GELU())  # fmt: skip
+
+
 class BuiltinEncoder(VisualEncoder):
     """Four stride-2 conv stages (GroupNorm, GELU), then adaptive pooling to a ``grid x grid`` token map.
 
@@ -42,25 +48,35 @@ class BuiltinEncoder(VisualEncoder):
     is missed: docs/topocap.md, "Sixth round") is such a shift of position and, towards or away from the
     camera, of spread. The token count is then ``grid**2 + 1`` (:attr:`tokens`).
 
+    With ``depth`` D > 1, each stage's stride-2 convolution is followed by D - 1 residual blocks (a 3x3
+    convolution, GroupNorm, GELU, added to the stage's features): more layers to read a pose with, at the same
+    resolution. D = 1 is the four-layer encoder with the parameter names it always had.
+
     Args:
         width: channels of the last stage (the token width); earlier stages use width/4, width/2, width.
         grid: tokens per side.
         keypoints: K soft keypoints read into one extra token per frame (0: none, the patch tokens only).
+        depth: convolutions per stage (1: the stride-2 one only).
     """
 
     frozen = False
 
-    def __init__(self, width: int = 64, grid: int = 4, keypoints: int = 0):
+    def __init__(self, width: int = 64, grid: int = 4, keypoints: int = 0, depth: int = 1):
         super().__init__()
         if keypoints < 0:
             raise ValueError(f"keypoints must be >= 0, got {keypoints}")
-        self.out_dim, self.grid, self.keypoints = width, grid, keypoints
+        if depth < 1:
+            raise ValueError(f"depth (convolutions per stage) must be >= 1, got {depth}")
+        self.out_dim, self.grid, self.keypoints, self.depth = width, grid, keypoints, depth
         self.extra_tokens = 1 if keypoints else 0
         chans = [3, max(8, width // 4), max(8, width // 2), width, width]
         layers: list[nn.Module] = []
         for cin, cout in zip(chans[:-1], chans[1:], strict=True):
             layers += [nn.Conv2d(cin, cout, 3, stride=2, padding=1), nn.GroupNorm(math.gcd(8, cout), cout), nn.GELU()]
         self.net = nn.Sequential(*layers)
+        self.blocks = None
+        if depth > 1:
+            self.blocks = nn.ModuleList(nn.ModuleList(_residual_block(c) for _ in range(depth - 1)) for c in chans[1:])
         self.heat = self.kp_token = None
         if keypoints:
             self.heat = nn.Conv2d(chans[KEYPOINT_STAGE + 1], keypoints, 1)
@@ -72,9 +88,12 @@ class BuiltinEncoder(VisualEncoder):
         keypoint token when there is one."""
         x = frames - self.mean
         early = None
-        for i, layer in enumerate(self.net):
-            x = layer(x)
-            if i == 3 * KEYPOINT_STAGE + 2:
+        for stage in range(4):
+            x = self.net[3 * stage + 2](self.net[3 * stage + 1](self.net[3 * stage](x)))
+            if self.blocks is not None:
+                for block in self.blocks[stage]:
+                    x = x + block(x)
+            if stage == KEYPOINT_STAGE:
                 early = x  # (N, C1, H/4, W/4)
         x = nn.functional.adaptive_avg_pool2d(x, self.grid)  # (N, C, g, g)
         tokens = x.flatten(2).transpose(1, 2)  # (N, P, C)

@@ -1,0 +1,116 @@
+"""Where a flow model's position error is: pose, and travel along each axis of the video camera's heading frame.
+
+    python -m topocap_model.experiments.flow_diagnostics --data VIDEO_DATA RUN [RUN ...] [--splits val_seen val_unseen]
+                                                        [--max-clips N] [--window 16] [--out TABLE.md]
+
+For every run folder (the output of :mod:`.flow_results`, or any folder with a trained flow model under
+``RUN/flow``) and split, one row per reading of the videos: the flow model's deterministic sample
+(``flow T=0``), its regression head (``regress``, when it has one), the frozen CVAE reconstructing the clip
+itself (``cvae``: the floor any reading of z has) and the two trivial baselines. Columns: MPJPE, pose MPJPE
+and travel as in the evaluation tables, then the travel error along the camera heading frame's axes
+(:func:`topocap_model.metrics.travel_along_view`): lateral and vertical, which a video shows as a shift in
+the image, and depth, along the view, which it shows only as a change of size. The ``train`` split (with
+``--max-clips``) says whether a shortfall is fitting or generalising. Tables go to stdout and, with ``--out``,
+to a Markdown file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+from pathlib import Path
+
+import torch
+
+log = logging.getLogger(__name__)
+COLUMNS = ("MPJPE", "pose MPJPE", "travel", "lateral", "vertical", "depth")
+
+
+def _positions(batch: dict, local_rot: torch.Tensor, offsets: torch.Tensor):
+    from .. import kinematics as K
+
+    par, rr, rp = batch["parents"], batch["rest_rotations"], batch["rest_positions"]
+    plan = K.level_plan(par, batch.get("depth"))
+    _, pred = K.forward(par, rr, rp, local_rot.float(), offsets.float(), plan=plan)
+    _, true = K.forward(par, rr, rp, batch["rotations"], batch["offsets"], plan=plan)
+    return pred, true
+
+
+def error_parts(batch: dict, local_rot: torch.Tensor, offsets: torch.Tensor) -> torch.Tensor:
+    """``(B, 6)`` per sample, mm: MPJPE, pose MPJPE, travel and its lateral, vertical and depth parts."""
+    from .. import metrics as M
+
+    pred, true = _positions(batch, local_rot, offsets)
+    jm, fm = batch["joint_mask"], batch["frame_mask"]
+    mm = M.mm_scale(batch["rest_positions"], jm)
+    yaw = batch.get("camera_yaw", torch.zeros(len(jm)))
+    pose, travel = M.pose_and_travel(pred, true, jm, fm, mm)
+    along = M.travel_along_view(pred, true, jm, fm, mm, yaw)
+    return torch.cat([M.mpjpe(pred, true, jm, fm, mm)[:, None], pose[:, None], travel[:, None], along], 1)
+
+
+@torch.no_grad()
+def diagnose(flow, data: str | Path, split: str, window: int = 16, max_clips: int | None = None,
+             seed: int = 0) -> tuple[dict[str, list[float]], int]:  # fmt: skip
+    """Mean :func:`error_parts` per reading (module docstring) over the clips of ``split`` that have a video,
+    and the number of clips."""
+    from .. import baselines
+    from ..cvae import root_shift
+    from ..evaluate import _loader
+
+    flow.eval()
+    acc: dict[str, list[torch.Tensor]] = {}
+    for k, batch in enumerate(_loader(data, split, window, 8, max_clips, video=True, image_size=flow.cfg.image_size)):
+        shift = root_shift(batch, flow.cvae.skeleton_tokens(batch))
+        cond = flow.conditioning(batch, 1)
+        out = flow.decode(flow.sample(batch, seed=seed + 1000 * k, temperature=0.0, cond=cond), batch, shift)
+        acc.setdefault("flow T=0", []).append(error_parts(batch, out["local_rot"], out["offsets_m"]))
+        if getattr(flow, "aux_head", None) is not None:
+            out = flow.decode(flow.regress(batch, cond=cond), batch, shift)
+            acc.setdefault("regress", []).append(error_parts(batch, out["local_rot"], out["offsets_m"]))
+        out = flow.decode(flow.cvae(flow.in_heading_frame(batch), sample=False)["mu"], batch, shift)
+        acc.setdefault("cvae", []).append(error_parts(batch, out["local_rot"], out["offsets_m"]))
+        for name in baselines.BASELINES:
+            acc.setdefault(name, []).append(error_parts(batch, *baselines.predict(name, batch)))
+    clips = sum(len(x) for x in acc["cvae"]) if acc else 0
+    return {name: torch.cat(v).mean(0).tolist() for name, v in acc.items()}, clips
+
+
+def format_rows(run: str, split: str, rows: dict[str, list[float]], clips: int) -> str:
+    """Markdown table rows of :func:`diagnose`'s result (the header is :func:`main`'s)."""
+    return "\n".join(f"| {run} | {split} | {name} | {clips} | " + " | ".join(f"{x:.1f}" for x in vals) + " |"
+                     for name, vals in rows.items())  # fmt: skip
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m topocap_model.experiments.flow_diagnostics", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
+    p.add_argument("--data", type=Path, required=True, help="the videos' dataset folder (clips/ and videos/)")
+    p.add_argument("runs", nargs="+", type=Path, help="run folders with a trained flow model under RUN/flow")
+    p.add_argument("--splits", nargs="+", default=["val_seen", "val_unseen"],
+                   help="splits to read ('all': every clip)")  # fmt: skip
+    p.add_argument("--max-clips", type=int, default=None, help="at most this many clips per split")
+    p.add_argument("--window", type=int, default=16)
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--out", type=Path, default=None, help="also write the table to this Markdown file")
+    a = p.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    torch.set_num_threads(a.threads)
+    from ..checkpoint import load_model
+
+    head = "| run | split | reading | clips | " + " | ".join(f"{c} (mm)" for c in COLUMNS) + " |"
+    body = [head, "|" + "---|" * (4 + len(COLUMNS))]
+    for run in a.runs:
+        flow, _ = load_model(run / "flow" if (run / "flow").is_dir() else run)
+        for split in a.splits:
+            rows, clips = diagnose(flow, a.data, None if split == "all" else split, a.window, a.max_clips)
+            body.append(format_rows(run.name, split, rows, clips))
+    text = "\n".join(body)
+    print(text)  # the table is the command's output
+    if a.out is not None:
+        a.out.write_text(text + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
