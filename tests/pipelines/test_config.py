@@ -47,8 +47,10 @@ def test_a_stage_registered_later_is_not_in_the_default(monkeypatch):
 
 
 def test_make_targets_are_the_registry():
-    r = subprocess.run(["make", "-s", "-f", "pipelines/make.mk", "--eval", "print-stages: ; @echo $(PIPELINE_STAGES)",
-                        "print-stages"], cwd=REPO, capture_output=True, text=True, timeout=60)  # fmt: skip
+    # --no-print-directory: under an outer `make -C DIR` the inner make would print "Entering directory" lines
+    r = subprocess.run(["make", "-s", "--no-print-directory", "-f", "pipelines/make.mk", "--eval",
+                        "print-stages: ; @echo $(PIPELINE_STAGES)", "print-stages"], cwd=REPO, capture_output=True,
+                       text=True, timeout=60)  # fmt: skip
     if r.returncode != 0 and "No such file" in r.stderr:
         pytest.skip("make is not installed")
     assert r.returncode == 0, r.stderr

@@ -50,7 +50,7 @@ def error_parts(batch: dict, local_rot: torch.Tensor, offsets: torch.Tensor) -> 
 
 
 @torch.no_grad()
-def diagnose(flow, data: str | Path, split: str, window: int = 16, max_clips: int | None = None,
+def diagnose(flow, data: str | Path, split: str | None, window: int = 16, max_clips: int | None = None,
              seed: int = 0) -> tuple[dict[str, list[float]], int]:  # fmt: skip
     """Mean :func:`error_parts` per reading (module docstring) over the clips of ``split`` that have a video,
     and the number of clips."""
