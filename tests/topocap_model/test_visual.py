@@ -127,7 +127,7 @@ def test_builtin_encoder_depth_adds_residual_convolutions_per_stage():
     assert set(build_encoder("builtin", grid=2, width=24, depth=1).state_dict()) == set(plain.state_dict())
     deep = build_encoder("builtin", grid=2, width=24, depth=3, keypoints=2)
     assert len(deep.blocks) == 4 and all(len(b) == 2 for b in deep.blocks)
-    # the stride-2 path keeps its names: a depth-1 checkpoint's weights load into it; with the blocks' last
+    # the stride-2 path keeps its names: a depth-1 checkpoint's weights load into it; with the blocks'
     # convolutions zeroed (each block then adds GELU(GroupNorm(0)) = 0), it is the plain encoder again
     deep.load_state_dict({**deep.state_dict(), **plain.state_dict()})
     x = torch.rand(3, 3, 32, 32)
