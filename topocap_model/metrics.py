@@ -134,6 +134,16 @@ def geodesic(pred_q, true_q, joint_mask, frame_mask) -> torch.Tensor:
     return _per_sample_mean(R.geodesic(pred_q, true_q, eps=0.0), frame_mask[:, :, None] & joint_mask[:, None, :])
 
 
+def posed_positions(batch: dict, local_rot: torch.Tensor, offsets: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Joint positions ``(B, T, J, 3)`` (metres) of a predicted motion and of the batch's true one, both posed by FK
+    on the batch's own skeletons."""
+    par, rr, rp = batch["parents"], batch["rest_rotations"], batch["rest_positions"]
+    plan = K.level_plan(par, batch.get("depth"))
+    _, pred = K.forward(par, rr, rp, local_rot.float(), offsets.float(), plan=plan)
+    _, true = K.forward(par, rr, rp, batch["rotations"], batch["offsets"], plan=plan)
+    return pred, true
+
+
 def reconstruction_metrics(batch: dict, local_rot: torch.Tensor, offsets: torch.Tensor) -> dict[str, torch.Tensor]:
     """Per-sample MPJPE, MPJVE, CD, GD, pose MPJPE and travel ``(B,)`` of a predicted motion on the batch's own
     skeletons.
@@ -141,10 +151,8 @@ def reconstruction_metrics(batch: dict, local_rot: torch.Tensor, offsets: torch.
     ``local_rot (B, T, J, 4)`` and ``offsets (B, T, J, 3)`` (metres) are posed by FK on the batch's skeletons and
     compared with the batch's true motion; the model and the trivial baselines are both scored by this.
     """
-    par, rr, rp = batch["parents"], batch["rest_rotations"], batch["rest_positions"]
-    plan = K.level_plan(par, batch.get("depth"))
-    _, pred = K.forward(par, rr, rp, local_rot.float(), offsets.float(), plan=plan)  # (B, T, J, 3) metres
-    _, true = K.forward(par, rr, rp, batch["rotations"], batch["offsets"], plan=plan)
+    par, rp = batch["parents"], batch["rest_positions"]
+    pred, true = posed_positions(batch, local_rot, offsets)  # (B, T, J, 3) metres
     jm, fm = batch["joint_mask"], batch["frame_mask"]
     mm = mm_scale(rp, jm)
     pose, travel = pose_and_travel(pred, true, jm, fm, mm)

@@ -26,21 +26,11 @@ log = logging.getLogger(__name__)
 COLUMNS = ("MPJPE", "pose MPJPE", "travel", "lateral", "vertical", "depth")
 
 
-def _positions(batch: dict, local_rot: torch.Tensor, offsets: torch.Tensor):
-    from .. import kinematics as K
-
-    par, rr, rp = batch["parents"], batch["rest_rotations"], batch["rest_positions"]
-    plan = K.level_plan(par, batch.get("depth"))
-    _, pred = K.forward(par, rr, rp, local_rot.float(), offsets.float(), plan=plan)
-    _, true = K.forward(par, rr, rp, batch["rotations"], batch["offsets"], plan=plan)
-    return pred, true
-
-
 def error_parts(batch: dict, local_rot: torch.Tensor, offsets: torch.Tensor) -> torch.Tensor:
     """``(B, 6)`` per sample, mm: MPJPE, pose MPJPE, travel and its lateral, vertical and depth parts."""
     from .. import metrics as M
 
-    pred, true = _positions(batch, local_rot, offsets)
+    pred, true = M.posed_positions(batch, local_rot, offsets)
     jm, fm = batch["joint_mask"], batch["frame_mask"]
     mm = M.mm_scale(batch["rest_positions"], jm)
     yaw = batch.get("camera_yaw", torch.zeros(len(jm)))
