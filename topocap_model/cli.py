@@ -119,10 +119,13 @@ def _check_splits(data, wanted: list[str] | None) -> None:
 
 
 def _render_videos(a) -> int:
-    from .videos import VideoSettings, render_videos
+    from .videos import VideoSettings, look_fields, render_videos
 
-    settings = VideoSettings(size=a.size, videos_per_clip=a.videos_per_clip, max_frames=a.max_frames, seed=a.seed,
-                             image_format=a.image_format)  # fmt: skip
+    try:
+        settings = VideoSettings(size=a.size, videos_per_clip=a.videos_per_clip, max_frames=a.max_frames,
+                                 seed=a.seed, image_format=a.image_format, **look_fields(a))  # fmt: skip
+    except ValueError as e:
+        raise cliutil.UserError(str(e)) from None
     s = render_videos(a.data, settings, backend=a.backend, assets_dir=a.assets, split=a.split, limit=a.limit,
                       clips_per_shard=a.clips_per_shard, progress=not a.quiet)  # fmt: skip
     print(f"videos written {s.written}, tasks already done {s.skipped_tasks}, failed {len(s.failed)}")
@@ -209,6 +212,9 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--max-frames", type=int, default=256, help="frames rendered from each clip's first")
     v.add_argument("--seed", type=int, default=0, help="seed of the cameras and colours")
     v.add_argument("--image-format", choices=["png", "jpeg"], default="png")
+    from .videos import add_look_arguments  # (numpy only; the renderer is imported when a video is drawn)
+
+    add_look_arguments(v)
     v.add_argument("--backend", default="pyrender", help="render backend (pyrender or workbench)")
     v.add_argument("--split", help="only clips of this split")
     v.add_argument("--limit", type=int, help="at most this many clips")

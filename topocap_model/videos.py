@@ -39,6 +39,25 @@ class VideoSettings:
     focal_mm: tuple[float, float] = (24.0, 50.0)
     seed: int = 0
     image_format: str = "png"  # png or jpeg
+    # Bone capsules' radius in rest extents of the skeleton (None: the renderer's, 2.5 %); a clip whose asset has
+    # a skinned mesh is drawn with its mesh and ignores it.
+    capsule_radius: float | None = None
+    # Render at ``supersample`` times the size and average each block of pixels (anti-aliasing: a thin limb
+    # becomes a faint continuous line instead of a dotted one); the stored frames and camera are at ``size``.
+    supersample: int = 1
+    # Framing: when set, each video's distance is not drawn from ``distance`` but set from its lens so that the
+    # clip's bounding sphere spans a fraction drawn from ``fill`` of the frame's height (1: it just fits, so no
+    # part of the clip leaves the frame); ``distance`` draws it independently of the lens (fractions of about
+    # 0.35-1.25 with the defaults).
+    fill: tuple[float, float] | None = None
+
+    def __post_init__(self):
+        if self.supersample < 1:
+            raise ValueError(f"supersample must be at least 1, got {self.supersample}")
+        if self.capsule_radius is not None and not self.capsule_radius > 0:
+            raise ValueError(f"capsule_radius must be positive, got {self.capsule_radius}")
+        if self.fill is not None and not 0 < self.fill[0] <= self.fill[1]:
+            raise ValueError(f"fill must be a range (lo, hi) with 0 < lo <= hi, got {self.fill}")
 
 
 @dataclass
@@ -48,6 +67,24 @@ class RenderSummary:
     failed: dict[str, str] = field(default_factory=dict)
 
 
+def add_look_arguments(parser) -> None:
+    """The command-line options of :class:`VideoSettings`' look of the frames (``topocap render-videos`` and
+    ``flow_results``); :func:`look_fields` reads them back."""
+    parser.add_argument("--capsule-radius", type=float, metavar="EXTENTS",
+                        help="bone capsules' radius in rest extents (default: the renderer's 0.025)")  # fmt: skip
+    parser.add_argument("--supersample", type=int, default=1, metavar="K",
+                        help="render K times larger and average K x K pixels (anti-aliasing; default 1)")  # fmt: skip
+    parser.add_argument("--fill", type=float, nargs=2, metavar=("LO", "HI"),
+                        help="frame each video so that the clip spans a fraction in [LO, HI] of its height "
+                             "(distance from the lens; default: distance drawn apart from the lens)")  # fmt: skip
+
+
+def look_fields(args) -> dict:
+    """The :class:`VideoSettings` fields given by :func:`add_look_arguments`' options."""
+    return {"capsule_radius": args.capsule_radius, "supersample": args.supersample,
+            "fill": None if args.fill is None else tuple(args.fill)}  # fmt: skip
+
+
 def random_view(settings: VideoSettings, clip_position: int, video: int):
     """Render options and colours of one video, drawn from ``(seed, clip position, video index)``."""
     from mobjaverse.render import RenderOptions
@@ -55,21 +92,38 @@ def random_view(settings: VideoSettings, clip_position: int, video: int):
     rng = np.random.default_rng([settings.seed, clip_position, video])
     background = tuple(float(x) for x in rng.uniform(0.15, 1.0, 3))
     base = tuple(float(x) for x in rng.uniform(0.3, 0.9, 3))
-    opts = RenderOptions(views=1, frames=0, size=settings.size, distance=float(rng.uniform(*settings.distance)),
+    opts = RenderOptions(views=1, frames=0, size=settings.size * settings.supersample,
+                         distance=float(rng.uniform(*settings.distance)),
                          elevation_deg=float(rng.uniform(*settings.elevation_deg)),
                          azimuth_deg=float(rng.uniform(0.0, 360.0)), focal_mm=float(rng.uniform(*settings.focal_mm)),
                          background=background, base_color=base, seed=int(rng.integers(2**31)))  # fmt: skip
+    if settings.fill is not None:  # drawn last, so every other draw is the same with or without it
+        fill = float(rng.uniform(*settings.fill))
+        # a sphere of radius r at distance D spans r / (D tan(yfov / 2)) of the height, tan(yfov / 2) = sensor / 2f
+        opts = opts.replace(distance=2.0 * opts.focal_mm / (opts.sensor_mm * fill))
     return opts
 
 
-def camera_json(camera, options) -> str:
-    """The recorded camera: intrinsics and the camera-to-world pose (OpenGL axes: the camera looks down -Z)."""
+def camera_json(camera, options, supersample: int = 1) -> str:
+    """The recorded camera: intrinsics (of the stored frames, ``supersample`` times smaller than the rendered
+    ones) and the camera-to-world pose (OpenGL axes: the camera looks down -Z)."""
     return json.dumps({"yfov": 2.0 * math.atan(camera.size / (2.0 * camera.focal_px)), "aspect": 1.0,
-                       "focal_px": float(camera.focal_px), "size": int(camera.size),
+                       "focal_px": float(camera.focal_px) / supersample, "size": int(camera.size) // supersample,
                        "pose": np.asarray(camera.pose, float).round(6).tolist(), "znear": float(camera.znear),
                        "zfar": float(camera.zfar), "azimuth_deg": options.azimuth_deg,
                        "elevation_deg": options.elevation_deg, "distance": options.distance,
                        "focal_mm": options.focal_mm})  # fmt: skip
+
+
+def downsample(frames: np.ndarray, k: int) -> np.ndarray:
+    """``(M, k*S, k*S, 3)`` uint8 frames to ``(M, S, S, 3)``, each output pixel the rounded mean of its k x k block."""
+    if k == 1:
+        return frames
+    m, h, w, c = frames.shape
+    if h % k or w % k:
+        raise ValueError(f"frames of {h}x{w} do not divide by {k}")
+    blocks = frames.reshape(m, h // k, k, w // k, k, c).astype(np.float32)
+    return np.rint(blocks.mean((2, 4))).astype(np.uint8)
 
 
 def render_videos(data: str | os.PathLike, settings: VideoSettings | None = None, backend: str = "pyrender",
@@ -120,20 +174,25 @@ def render_videos(data: str | os.PathLike, settings: VideoSettings | None = None
                         asset = None
                     for v in range(settings.videos_per_clip):
                         opts = random_view(settings, pos, v)
+                        if settings.capsule_radius is not None:
+                            opts = opts.replace(capsule_radius=settings.capsule_radius * clip.skeleton.extent())
                         try:
                             res = render_clip(clip, asset, opts, b)
                         except Exception as e:  # noqa: BLE001 - one bad clip never stops a batch
                             log.warning("render failed for %s: %s", clip.clip_id, e)
                             summary.failed[f"{clip.clip_id}/{v}"] = f"{type(e).__name__}: {e}"
                             continue
-                        frames = [encode_frame(f, settings.image_format) for f in res.rgb[0]]
+                        rgb = downsample(res.rgb[0], settings.supersample)  # (M, S, S, 3)
+                        frames = [encode_frame(f, settings.image_format) for f in rgb]
                         draw = {"renderer": res.backend, "kind": res.kind, "textured": res.textured,
                                 "background": opts.background, "base_color": opts.base_color, "seed": opts.seed,
-                                "lighting": "renderer default"}  # fmt: skip
+                                "lighting": "renderer default", "capsule_radius": settings.capsule_radius,
+                                "supersample": settings.supersample}  # fmt: skip
                         w.write({"clip_id": clip.clip_id, "video_id": f"{clip.clip_id}/{v}",
                                  "num_frames": len(frames), "width": settings.size, "height": settings.size,
                                  "fps": float(clip.motion.fps), "image_format": settings.image_format,
-                                 "frames": frames, "camera": camera_json(res.cameras[0], opts),
+                                 "frames": frames,
+                                 "camera": camera_json(res.cameras[0], opts, settings.supersample),
                                  "render": json.dumps(draw)})  # fmt: skip
                         summary.written += 1
     bar.close()

@@ -1,3 +1,4 @@
+import io
 import json
 import math
 
@@ -87,14 +88,18 @@ def test_flow_results_on_window_clips_with_several_videos(tmp_path):
                          unseen=((4, 3, 1, 1, 1),))  # fmt: skip
     out = tmp_path / "out"
     overrides = ["train.steps=3", "train.batch_size=2"]
+    look = {"capsule_radius": 0.05, "supersample": 2, "fill": (0.8, 1.0)}
     text = flow_results.run(data, out, 0.01, 0.01, "smoke", "flow_smoke", 32, 0, overrides, videos_per_clip=2,
-                            window_clips=16, more_clips=1)  # fmt: skip
+                            window_clips=16, more_clips=1, video=look)  # fmt: skip
     vdata = out / "window_clips_16"
     # more clips: one per training tree (one tree here), cut into its two windows, two videos each, trained on
     # beside the dataset's videos, and kept out of the tables (evaluated on vdata)
     more = ShardReader(out / "more_clips_1", "clips")
     assert set(more.read_column("split").to_pylist()) == {"train"} and len(more) == 2
     assert len(ShardReader(out / "more_clips_1", "videos")) == 4
+    for folder in (out / "more_clips_1", out / "window_clips_16"):  # every render has the look asked for
+        draw = json.loads(ShardReader(folder, "videos").raw_row(0)["render"])
+        assert (draw["capsule_radius"], draw["supersample"]) == (0.05, 2)
     both = ShardReader(out / "flow_data", "clips").read_column("clip_id").to_pylist()
     assert sorted(both) == sorted(ShardReader(vdata, "clips").read_column("clip_id").to_pylist()
                                   + more.read_column("clip_id").to_pylist())  # fmt: skip
@@ -108,3 +113,92 @@ def test_flow_results_on_window_clips_with_several_videos(tmp_path):
     assert "| flow T=0 |" in text and "| val_unseen | flow | 1 |" in text
     results = json.loads((out / "results.json").read_text())
     assert {r["model"] for r in results["flow"]} >= {"flow", "flow T=0", "rest pose", "first frame held"}
+
+
+def test_downsample_averages_blocks():
+    from topocap_model.videos import downsample
+
+    frames = np.zeros((2, 4, 4, 3), np.uint8)
+    frames[0, :2, :2] = [10, 20, 255]  # one whole block
+    frames[1, 0, 0, 0] = 255  # one pixel of a block: a quarter of it (63.75)
+    frames[1, 2:, 2:, 1] = [[1, 2], [2, 2]]  # 7 / 4 rounds to 2
+    out = downsample(frames, 2)
+    assert out.shape == (2, 2, 2, 3) and out.dtype == np.uint8
+    assert out[0, 0, 0].tolist() == [10, 20, 255] and not out[0].ravel()[3:].any()
+    assert out[1, 0, 0].tolist() == [64, 0, 0] and out[1, 1, 1].tolist() == [0, 2, 0]
+    assert downsample(frames, 1) is frames
+    with pytest.raises(ValueError, match="divide"):
+        downsample(frames[:, :3], 2)
+
+
+def test_video_settings_refuse_bad_looks(tmp_path, capsys):
+    from topocap_model.videos import VideoSettings
+
+    for bad in (dict(supersample=0), dict(capsule_radius=0.0), dict(fill=(0.9, 0.5)), dict(fill=(0.0, 1.0))):
+        with pytest.raises(ValueError):
+            VideoSettings(**bad)
+    data = write_unsplit(tmp_path / "d", n=1, frames=2)
+    assert main(["render-videos", "--data", str(data), "--supersample", "0", "--quiet"]) != 0
+    assert "supersample must be at least 1" in capsys.readouterr().err
+
+
+def test_fill_sets_the_distance_from_the_lens_and_keeps_the_other_draws():
+    from topocap_model.videos import VideoSettings, random_view
+
+    plain = VideoSettings(seed=3)
+    framed = VideoSettings(seed=3, fill=(0.8, 1.0))
+    for pos, video in [(0, 0), (5, 2), (17, 1)]:
+        a, b = random_view(plain, pos, video), random_view(framed, pos, video)
+        assert a.replace(distance=b.distance) == b  # lens, angles, colours, seed: the same draws
+        # the clip's bounding sphere spans fill = r / (D tan(yfov / 2)) of the height, D = distance * r
+        fill = 1.0 / (b.distance * b.sensor_mm / (2.0 * b.focal_mm))
+        assert 0.8 <= fill <= 1.0 and b.distance != a.distance
+
+
+def _foreground(data):
+    """Per video: the fraction of pixels unlike the corner pixel (the background), and the height they span."""
+    from PIL import Image
+
+    videos = ShardReader(data, "videos", cache_dir=None)
+    out = []
+    for i in range(len(videos)):
+        row = videos.raw_row(i)
+        img = np.asarray(Image.open(io.BytesIO(row["frames"][0])).convert("RGB")).astype(int)
+        fg = np.abs(img - img[0, 0]).sum(-1) > 30
+        rows = np.flatnonzero(fg.any(1))
+        out.append((fg.mean(), rows.max() - rows.min() + 1 if rows.size else 0))
+    return out
+
+
+def test_supersampled_thick_and_framed_videos(tmp_path):
+    """``--supersample`` is the larger render averaged down; thicker capsules and a fuller framing draw the
+    creature larger."""
+    _renderer_or_skip()
+    from PIL import Image
+
+    from topocap_model.videos import VideoSettings, downsample, render_videos
+
+    def render(name, **kw):
+        d = write_unsplit(tmp_path / name, n=2, frames=3)
+        render_videos(d, VideoSettings(seed=1, **kw), progress=False)
+        return d
+
+    big, small = render("big", size=64), render("small", size=32, supersample=2)
+    vb, vs = ShardReader(big, "videos", cache_dir=None), ShardReader(small, "videos", cache_dir=None)
+    for i in range(2):
+        rb, rs = vb.raw_row(i), vs.raw_row(i)
+        for fb, fs in zip(rb["frames"], rs["frames"], strict=True):
+            hi = np.asarray(Image.open(io.BytesIO(fb)).convert("RGB"))[None]
+            lo = np.asarray(Image.open(io.BytesIO(fs)).convert("RGB"))
+            assert lo.shape == (32, 32, 3) and np.array_equal(downsample(hi, 2)[0], lo)
+        cb, cs = json.loads(rb["camera"]), json.loads(rs["camera"])
+        assert cs["size"] == rs["width"] == 32 and np.isclose(cs["focal_px"], cb["focal_px"] / 2)
+        assert np.isclose(cs["yfov"], cb["yfov"]) and cs["pose"] == cb["pose"]
+        assert json.loads(rs["render"])["supersample"] == 2
+    thin = _foreground(render("thin", size=48))
+    thick = _foreground(render("thick", size=48, capsule_radius=0.08))
+    assert all(k[0] > 1.5 * t[0] for k, t in zip(thick, thin, strict=True)), (thin, thick)
+    half = _foreground(render("half", size=48, fill=(0.5, 0.5)))
+    full = _foreground(render("full", size=48, fill=(1.0, 1.0)))
+    for h, f in zip(half, full, strict=True):
+        assert 1.5 < f[1] / h[1] < 2.5 and f[1] <= 48, (half, full)  # twice the fill, about twice as tall

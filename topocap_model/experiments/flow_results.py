@@ -2,6 +2,7 @@
 
     python -m topocap_model.experiments.flow_results --data DIR [--generate] [--cvae-minutes 10] [--flow-minutes 10]
                                                      [--videos-per-clip 1] [--window-clips FRAMES] [--more-clips N]
+                                                     [--capsule-radius EXTENTS] [--supersample K] [--fill LO HI]
 
 Steps, each skipped when its output exists (so a rerun resumes): generated clips (``--generate``), the
 CVAE (``--cvae-config``, default ``small``) and its reconstruction table with the baselines, the training
@@ -9,7 +10,8 @@ videos (``topocap render-videos``: ``--videos-per-clip`` random cameras per clip
 ``--window-clips FRAMES`` of the clips cut into windows first, :func:`.synthetic_data.cut_into_windows`, so
 that every video is framed on its window; with ``--more-clips N`` the flow model also trains on videos of N
 more generated clips of every training tree, :func:`.synthetic_data.write_more_of_topologies`, cut and
-rendered the same way under seeds of their own, while the CVAE and every table keep the dataset's clips),
+rendered the same way under seeds of their own, while the CVAE and every table keep the dataset's clips; every
+render takes the look options of ``topocap render-videos``: ``--capsule-radius``, ``--supersample``, ``--fill``),
 the flow model on the videos (``--flow-config``, default
 ``flow_small``, with the CVAE frozen), and its table on ``val_seen`` and ``val_unseen`` at strides 1, 4 and
 8, sampled at temperature 1 and 0 (the deterministic sample; ``flow T=0`` rows), with the regression head's
@@ -26,6 +28,7 @@ import time
 from pathlib import Path
 
 from ..evaluate import available_splits, evaluate, evaluate_flow, format_table
+from ..videos import add_look_arguments, look_fields
 from . import cli_common
 
 log = logging.getLogger(__name__)
@@ -39,7 +42,9 @@ def _config(name: str) -> Path:
 
 def run(data: Path, out: Path, cvae_minutes: float, flow_minutes: float, cvae_config: str, flow_config: str,
         size: int, seed: int, overrides: list[str], videos_per_clip: int = 1,
-        window_clips: int | None = None, more_clips: int = 0) -> str:  # fmt: skip
+        window_clips: int | None = None, more_clips: int = 0, video: dict | None = None) -> str:  # fmt: skip
+    """See the module docstring; ``video``: more :class:`~topocap_model.videos.VideoSettings` fields of every
+    render (``capsule_radius``, ``supersample``, ``fill``)."""
     from ..videos import VideoSettings
     from .synthetic_data import cut_into_windows, write_more_of_topologies
 
@@ -56,7 +61,8 @@ def run(data: Path, out: Path, cvae_minutes: float, flow_minutes: float, cvae_co
         vdata = out / f"window_clips_{window_clips}"
         if not (vdata / "clips").is_dir():
             log.info("%d clips of %d frames in %s", cut_into_windows(data, vdata, window_clips), window_clips, vdata)
-    _render(vdata, VideoSettings(size=size, seed=seed, videos_per_clip=videos_per_clip))
+    video = dict(video or {})
+    _render(vdata, VideoSettings(size=size, seed=seed, videos_per_clip=videos_per_clip, **video))
     train_data = vdata  # what the flow model trains on: the videos of vdata, and (more_clips) of more clips
     if more_clips:
         more = out / f"more_clips_{more_clips}"
@@ -66,7 +72,7 @@ def run(data: Path, out: Path, cvae_minutes: float, flow_minutes: float, cvae_co
             if window_clips:
                 n = cut_into_windows(whole, more, window_clips)
             log.info("%d more training clips in %s", n, more)
-        _render(more, VideoSettings(size=size, seed=seed + 1000, videos_per_clip=videos_per_clip))
+        _render(more, VideoSettings(size=size, seed=seed + 1000, videos_per_clip=videos_per_clip, **video))
         train_data = _linked(out / "flow_data", [vdata, more])
     ov = [f"train.max_minutes={flow_minutes}", f"seed={seed}", f"model.cvae_checkpoint={out / 'cvae'}",
           f"train.window={window}", *overrides]  # fmt: skip
@@ -121,6 +127,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--more-clips", type=int, default=0, metavar="N",
                    help="the flow model also trains on videos of N more generated clips of every training tree "
                         "(cut and rendered as the others; the CVAE and tables keep the dataset's clips)")  # fmt: skip
+    add_look_arguments(p)
     p.add_argument("--cvae-minutes", type=float, default=10.0)
     p.add_argument("--flow-minutes", type=float, default=10.0)
     p.add_argument("--cvae-config", default="small")
@@ -128,7 +135,7 @@ def main(argv: list[str] | None = None) -> int:
     a = p.parse_args(argv)
     cli_common.set_up(a)
     print(run(a.data, a.out, a.cvae_minutes, a.flow_minutes, a.cvae_config, a.flow_config, a.size, a.seed,
-              a.overrides, a.videos_per_clip, a.window_clips, a.more_clips))  # fmt: skip
+              a.overrides, a.videos_per_clip, a.window_clips, a.more_clips, look_fields(a)))  # fmt: skip
     return 0
 
 
