@@ -1,4 +1,5 @@
 import csv
+from dataclasses import replace
 
 import pytest
 import torch
@@ -285,7 +286,7 @@ def test_decoded_position_error_of_the_head(trained, tmp_path):
     wrong one; in training it is logged and its gradient reaches the encoder, not the frozen CVAE."""
     data, root = trained
     from topocap_model.flow.data import VideoWindowDataset, collate_video
-    from topocap_model.flow.training import decoded_position_error, flow_loss
+    from topocap_model.flow.training import decoded_errors, decoded_position_error, flow_loss
 
     args = ["steps=2", "batch_size=3", "window=12", "warmup=1", "ema=0", "log_every=1", "ckpt_every=100000",
             "w_aux=1.0", "w_aux_pos=2.0", f"cvae_checkpoint={root / 'cvae'}"]  # fmt: skip
@@ -301,16 +302,37 @@ def test_decoded_position_error_of_the_head(trained, tmp_path):
         err_own = float(decoded_position_error(flow, batch, own))
         err_other = float(decoded_position_error(flow, batch, own.roll(1, 0)))  # another clip's latent
     assert err_own < 0.3 * err_other
+    # the pose part: the same decode against the clip moved by a different translation in every frame (the root's
+    # offset ramped; the first frame, which sets the window's root shift, unmoved) keeps its pose error and
+    # changes the whole error by the travel alone
+    moved = dict(batch, offsets=batch["offsets"].clone())
+    ramp = torch.arange(moved["offsets"].shape[1], dtype=torch.float32)[None, :, None] * torch.tensor([0.3, -0.1, 0.2])
+    moved["offsets"][:, :, 0] += ramp * batch["rest_positions"].norm(dim=-1).amax(1)[:, None, None]
+    with torch.no_grad():
+        whole, pose = decoded_errors(flow, batch, own)
+        whole_m, pose_m = decoded_errors(flow, moved, own)
+        _, pose_other = decoded_errors(flow, batch, own.roll(1, 0))
+    assert float(whole) == pytest.approx(err_own) and 0 < float(pose) < float(whole)
+    assert float(pose_m) == pytest.approx(float(pose), rel=1e-4) and float(whole_m) > 10 * float(whole)
+    assert float(pose) < 0.7 * float(pose_other)  # (a tiny CVAE: its poses are less apart than its travels)
     flow.train()
     loss, parts = flow_loss(flow, batch, flow.cfg)
     assert parts["aux_pos"] > 0 and float(loss.detach()) > parts["velocity_mse"] + parts["aux_mse"]
+    assert 0 < parts["aux_pose"] < parts["aux_pos"]  # logged beside it (weight 0 here)
+    weighted = type(flow)(replace(flow.cfg, w_aux_pose=3.0))
+    weighted.load_state_dict(flow.state_dict())
+    weighted.train()
+    torch.manual_seed(0)
+    loss0, parts0 = flow_loss(flow, batch, flow.cfg)
+    torch.manual_seed(0)
+    loss3, parts3 = flow_loss(weighted, batch, weighted.cfg)
+    assert float((loss3 - loss0).detach()) == pytest.approx(3.0 * parts0["aux_pose"], rel=1e-4)
     loss.backward()
     assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in flow.encoder.parameters())
     assert all(p.grad is None for p in flow.cvae.parameters())
-    from dataclasses import replace
-
-    with pytest.raises(ValueError, match="needs w_aux > 0"):
-        type(flow)(replace(flow.cfg, w_aux=0.0, w_aux_pos=1.0))
+    for name in ("w_aux_pos", "w_aux_pose"):
+        with pytest.raises(ValueError, match=f"{name}=1.0 decodes .* needs w_aux > 0"):
+            type(flow)(replace(flow.cfg, **{"w_aux": 0.0, "w_aux_pos": 0.0, "w_aux_pose": 0.0, name: 1.0}))
 
 
 def test_flow_diagnostics_split_the_error_as_the_evaluation_does(trained, tmp_path, capsys):

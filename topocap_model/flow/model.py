@@ -68,6 +68,10 @@ class FlowConfig:
     # positions (normalised, rest extent 1), weight w_aux_pos (0: off; needs w_aux > 0 for the head). The z MSE weighs
     # every standardised channel alike; this weighs them by what they do to the skeleton, above all where it travels
     w_aux_pos: float = 0.0
+    # the pose part of that error once more (each frame's joint centroid removed from both skeletons), weight
+    # w_aux_pose (0: off; needs w_aux > 0). The whole error is the pose's plus the travel's, and on these clips the
+    # travel's is several times the pose's, so the pose gets a small share of the head's gradient without it
+    w_aux_pose: float = 0.0
     # sampling
     sampler: str = "heun"  # euler or heun
     sample_steps: int = 8
@@ -119,8 +123,10 @@ class TopoCapFlow(nn.Module):
         self.dit = LatentDiT(ccfg.latent_dim, ccfg.num_latents, cfg.dim, cfg.depth, cfg.heads, cfg.mlp_ratio,
                              cfg.dropout)  # fmt: skip
         self.aux_head = None
-        if cfg.w_aux_pos > 0 and cfg.w_aux <= 0:
-            raise ValueError(f"w_aux_pos={cfg.w_aux_pos} decodes the regression head's reading: it needs w_aux > 0")
+        for name in ("w_aux_pos", "w_aux_pose"):
+            if getattr(cfg, name) > 0 and cfg.w_aux <= 0:
+                raise ValueError(f"{name}={getattr(cfg, name)} decodes the regression head's reading: it needs "
+                                 "w_aux > 0")  # fmt: skip
         if cfg.w_aux > 0:
             out = ccfg.num_latents * ccfg.latent_dim
             self.aux_head = nn.Sequential(nn.LayerNorm(cfg.dim), nn.Linear(cfg.dim, out))

@@ -4,7 +4,8 @@ Training step (rectified flow): x1 = standardised CVAE mean of the window's moti
 t ~ logit-normal, x_t on the straight path; the DiT regresses the velocity x1 - x0 (MSE over real frames).
 With ``w_aux > 0`` the auxiliary head also regresses x1 from the visual context (MSE, weight ``w_aux``), and with
 ``w_aux_pos > 0`` its reading is decoded by the frozen CVAE and the joint positions compared with the clip's
-(:func:`decoded_position_error`, weight ``w_aux_pos``).
+(:func:`decoded_position_error`, weight ``w_aux_pos``), and with ``w_aux_pose > 0`` the pose part of that error
+(each frame's joint centroid removed) once more with weight ``w_aux_pose``.
 Every clip draws a keyframe stride from ``keyframe_strides`` (visual evidence every X frames) and each
 frame's evidence is also hidden with probability ``frame_dropout``.
 
@@ -73,10 +74,10 @@ def flow_loss(net, batch: dict, cfg: FlowConfig) -> tuple[torch.Tensor, dict[str
         aux = (((z_hat - x1) ** 2) * m).sum() / denom
         parts["aux_mse"] = float(aux.detach())
         loss = loss + cfg.w_aux * aux
-        if cfg.w_aux_pos > 0:
-            pos = decoded_position_error(model, batch, z_hat * model.z_std + model.z_mean)
-            parts["aux_pos"] = float(pos.detach())
-            loss = loss + cfg.w_aux_pos * pos
+        if cfg.w_aux_pos > 0 or cfg.w_aux_pose > 0:
+            pos, pose = decoded_errors(model, batch, z_hat * model.z_std + model.z_mean)
+            parts["aux_pos"], parts["aux_pose"] = float(pos.detach()), float(pose.detach())
+            loss = loss + cfg.w_aux_pos * pos + cfg.w_aux_pose * pose
     return loss, parts
 
 
@@ -85,6 +86,13 @@ def decoded_position_error(model: TopoCapFlow, batch: dict, z: torch.Tensor) -> 
     rigs, against the batch's motion, in the CVAE's normalised frame (rest extent 1, the window's first root
     position removed) and the model's motion frame (:meth:`TopoCapFlow.in_heading_frame`); over real joints and
     frames. The CVAE is frozen: the gradient reaches ``z`` only."""
+    return decoded_errors(model, batch, z)[0]
+
+
+def decoded_errors(model: TopoCapFlow, batch: dict, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`decoded_position_error` and its pose part from one decode: the same squared error once each frame's
+    joint centroid is removed from both skeletons (the travel part is the centroids' squared error; the two add up
+    to the whole, as for :func:`topocap_model.metrics.pose_and_travel`)."""
     from ..cvae import root_shift
     from ..losses import _masked_mean, targets
 
@@ -94,7 +102,11 @@ def decoded_position_error(model: TopoCapFlow, batch: dict, z: torch.Tensor) -> 
     out["root_shift"] = root_shift(rigs, sk)
     true = targets(rigs, out)["global_pos"]  # (B, T, J, 3)
     valid = rigs["frame_mask"][:, :, None] & rigs["joint_mask"][:, None, :]  # (B, T, J)
-    return _masked_mean((out["global_pos"].float() - true).square().sum(-1), valid)  # the CVAE's "pos" term
+    diff = out["global_pos"].float() - true  # (B, T, J, 3)
+    jm = rigs["joint_mask"][:, None, :, None].to(diff.dtype)  # (B, 1, J, 1)
+    centroid = (diff * jm).sum(2, keepdim=True) / jm.sum(2, keepdim=True).clamp_min(1.0)  # (B, T, 1, 3)
+    whole = _masked_mean(diff.square().sum(-1), valid)  # the CVAE's "pos" term
+    return whole, _masked_mean((diff - centroid).square().sum(-1), valid)
 
 
 def _loader(data, tcfg, cfg: FlowConfig, split, seed):
