@@ -6,7 +6,10 @@ video: azimuth all round, elevation, distance and focal length drawn from ranges
 and base colour (the renderer's lighting is its default head light set-up; it exposes no lighting
 parameters). Every frame of the clip is rendered (up to ``max_frames`` from the first), so a video frame
 lines up with a motion frame. The camera (intrinsics and camera-to-world pose, model space) and the draw
-(seed, colours, backend, what was drawn) are recorded with the frames.
+(seed, colours, backend, what was drawn) are recorded with the frames. ``VideoSettings.capsule_radius``,
+``supersample`` and ``fill`` (``--capsule-radius``, ``--supersample``, ``--fill``) change how the frames look:
+thicker bone capsules, anti-aliasing, and a distance set from the lens so that the clip fills a given part of
+the frame.
 
 Output: the ``videos`` table (``mobjaverse_schemas.VIDEO_SCHEMA``) next to the clip table, frames PNG-encoded.
 The work is split into tasks of ``clips_per_shard`` clips; each task writes one shard under a name of its
@@ -39,8 +42,8 @@ class VideoSettings:
     focal_mm: tuple[float, float] = (24.0, 50.0)
     seed: int = 0
     image_format: str = "png"  # png or jpeg
-    # Bone capsules' radius in rest extents of the skeleton (None: the renderer's, 2.5 %); a clip whose asset has
-    # a skinned mesh is drawn with its mesh and ignores it.
+    # Bone capsules' radius in rest extents of the skeleton (None: the renderer's, 2.5 %, and a single joint's); a
+    # clip whose asset has a skinned mesh is drawn with its mesh and ignores it.
     capsule_radius: float | None = None
     # Render at ``supersample`` times the size and average each block of pixels (anti-aliasing: a thin limb
     # becomes a faint continuous line instead of a dotted one); the stored frames and camera are at ``size``.
@@ -174,8 +177,9 @@ def render_videos(data: str | os.PathLike, settings: VideoSettings | None = None
                         asset = None
                     for v in range(settings.videos_per_clip):
                         opts = random_view(settings, pos, v)
-                        if settings.capsule_radius is not None:
-                            opts = opts.replace(capsule_radius=settings.capsule_radius * clip.skeleton.extent())
+                        radius = (settings.capsule_radius or 0.0) * clip.skeleton.extent()
+                        if radius > 0:  # (a single joint has no extent: the renderer's radius then)
+                            opts = opts.replace(capsule_radius=radius)
                         try:
                             res = render_clip(clip, asset, opts, b)
                         except Exception as e:  # noqa: BLE001 - one bad clip never stops a batch
