@@ -54,11 +54,15 @@ def mpjpe(pred, true, joint_mask, frame_mask, scale) -> torch.Tensor:
     return _per_sample_mean(err, frame_mask[:, :, None] & joint_mask[:, None, :])
 
 
+def joint_centroid(pos: torch.Tensor, joint_mask: torch.Tensor) -> torch.Tensor:
+    """``(B, T, 1, 3)`` per frame, the mean of ``pos (B, T, J, 3)`` over the real joints of ``joint_mask (B, J)``."""
+    m = joint_mask[:, None, :, None].to(pos.dtype)  # (B, 1, J, 1)
+    return (pos * m).sum(2, keepdim=True) / m.sum(2, keepdim=True).clamp_min(1.0)
+
+
 def pose_and_travel(pred, true, joint_mask, frame_mask, scale) -> tuple[torch.Tensor, torch.Tensor]:
     """Per-sample pose MPJPE and travel error ``(B,)`` (see the module docstring); arguments as :func:`mpjpe`."""
-    m = joint_mask[:, None, :, None].to(pred.dtype)  # (B, 1, J, 1)
-    n = m.sum(2, keepdim=True).clamp_min(1.0)
-    c_pred, c_true = (pred * m).sum(2, keepdim=True) / n, (true * m).sum(2, keepdim=True) / n  # (B, T, 1, 3)
+    c_pred, c_true = joint_centroid(pred, joint_mask), joint_centroid(true, joint_mask)  # (B, T, 1, 3)
     pose = mpjpe(pred - c_pred, true - c_true, joint_mask, frame_mask, scale)
     travel = (c_pred - c_true)[:, :, 0].norm(dim=-1) * scale[:, None]  # (B, T) mm
     return pose, _per_sample_mean(travel, frame_mask)
@@ -72,9 +76,7 @@ def travel_along_view(pred, true, joint_mask, frame_mask, scale, yaw) -> torch.T
     (:func:`topocap_model.flow.heading.camera_yaw`); positions are in the world frame. Other arguments as
     :func:`mpjpe`.
     """
-    m = joint_mask[:, None, :, None].to(pred.dtype)  # (B, 1, J, 1)
-    n = m.sum(2).clamp_min(1.0)
-    d = ((pred - true) * m).sum(2) / n  # (B, T, 3) the centroids' difference
+    d = joint_centroid(pred - true, joint_mask)[:, :, 0]  # (B, T, 3) the centroids' difference
     c, s = torch.cos(yaw).to(d.dtype)[:, None], torch.sin(yaw).to(d.dtype)[:, None]  # (B, 1)
     along = torch.stack([c * d[..., 0] + s * d[..., 2], d[..., 1], c * d[..., 2] - s * d[..., 0]], -1)  # R_y(yaw) d
     err = along.abs() * scale[:, None, None]  # (B, T, 3)

@@ -95,6 +95,7 @@ def decoded_errors(model: TopoCapFlow, batch: dict, z: torch.Tensor) -> tuple[to
     to the whole, as for :func:`topocap_model.metrics.pose_and_travel`)."""
     from ..cvae import root_shift
     from ..losses import _masked_mean, targets
+    from ..metrics import joint_centroid
 
     rigs = model.in_heading_frame(batch)
     sk = model.cvae.skeleton_tokens(rigs)
@@ -103,8 +104,7 @@ def decoded_errors(model: TopoCapFlow, batch: dict, z: torch.Tensor) -> tuple[to
     true = targets(rigs, out)["global_pos"]  # (B, T, J, 3)
     valid = rigs["frame_mask"][:, :, None] & rigs["joint_mask"][:, None, :]  # (B, T, J)
     diff = out["global_pos"].float() - true  # (B, T, J, 3)
-    jm = rigs["joint_mask"][:, None, :, None].to(diff.dtype)  # (B, 1, J, 1)
-    centroid = (diff * jm).sum(2, keepdim=True) / jm.sum(2, keepdim=True).clamp_min(1.0)  # (B, T, 1, 3)
+    centroid = joint_centroid(diff, rigs["joint_mask"])  # (B, T, 1, 3) the centroids' difference
     whole = _masked_mean(diff.square().sum(-1), valid)  # the CVAE's "pos" term
     return whole, _masked_mean((diff - centroid).square().sum(-1), valid)
 
