@@ -175,9 +175,9 @@ def render_videos(data: str | os.PathLike, settings: VideoSettings | None = None
                         log.warning("%s: asset %s unreadable (%s); drawing bone capsules", clip.clip_id,
                                     clip.asset_id, e)  # fmt: skip
                         asset = None
+                    radius = (settings.capsule_radius or 0.0) * clip.skeleton.extent()  # one per clip
                     for v in range(settings.videos_per_clip):
                         opts = random_view(settings, pos, v)
-                        radius = (settings.capsule_radius or 0.0) * clip.skeleton.extent()
                         if radius > 0:  # (a single joint has no extent: the renderer's radius then)
                             opts = opts.replace(capsule_radius=radius)
                         try:

@@ -61,7 +61,7 @@ def run(data: Path, out: Path, cvae_minutes: float, flow_minutes: float, cvae_co
         vdata = out / f"window_clips_{window_clips}"
         if not (vdata / "clips").is_dir():
             log.info("%d clips of %d frames in %s", cut_into_windows(data, vdata, window_clips), window_clips, vdata)
-    video = dict(video or {})
+    video = video or {}
     _render(vdata, VideoSettings(size=size, seed=seed, videos_per_clip=videos_per_clip, **video))
     train_data = vdata  # what the flow model trains on: the videos of vdata, and (more_clips) of more clips
     if more_clips:
