@@ -59,14 +59,14 @@ BASELINES: dict[str, Callable[[dict], tuple[torch.Tensor, torch.Tensor]]] = {
 }
 
 
-def _loader(data, split, window, batch_size, max_clips, video: bool, image_size: int = 64):
+def _loader(data, split, window, batch_size, max_clips, video: bool, image_size: int = 64, joints: bool = False):
     from mobjaverse.torch_data import ClipWindowDataset, collate
 
     if video:
         from .flow.data import VideoWindowDataset, collate_video
 
         ds = VideoWindowDataset(data, image_size=image_size, window=window, split=split, random_crop=False,
-                                min_frames=2)  # fmt: skip
+                                min_frames=2, joints=joints)  # fmt: skip
         fn = collate_video
     else:
         ds = ClipWindowDataset(data, window=window, split=split, random_crop=False, min_frames=2)
@@ -129,7 +129,8 @@ def evaluate_flow(model, data: str | os.PathLike, split: str | None, window: int
     acc = {(t, s): _Mean() for t in temps for s in strides}
     reg = {s: _Mean() for s in strides} if getattr(model, "aux_head", None) is not None else {}
     base = {k: _Mean() for k in BASELINES}
-    loader = _loader(data, split, window, batch_size, max_clips, video=True, image_size=model.cfg.image_size)
+    loader = _loader(data, split, window, batch_size, max_clips, video=True, image_size=model.cfg.image_size,
+                     joints=model.cfg.encoder == "joints")  # fmt: skip
     for k, batch in enumerate(loader):
         batch = to_device(batch, device)
         sk = model.cvae.skeleton_tokens(batch)

@@ -50,7 +50,9 @@ def diagnose(flow, data: str | Path, split: str | None, window: int = 16, max_cl
 
     flow.eval()
     acc: dict[str, list[torch.Tensor]] = {}
-    for k, batch in enumerate(_loader(data, split, window, 8, max_clips, video=True, image_size=flow.cfg.image_size)):
+    loader = _loader(data, split, window, 8, max_clips, video=True, image_size=flow.cfg.image_size,
+                     joints=flow.cfg.encoder == "joints")  # fmt: skip
+    for k, batch in enumerate(loader):
         shift = root_shift(batch, flow.cvae.skeleton_tokens(batch))
         cond = flow.conditioning(batch, 1)
         out = flow.decode(flow.sample(batch, seed=seed + 1000 * k, temperature=0.0, cond=cond), batch, shift)

@@ -12,12 +12,21 @@ Clips without a video are skipped (counted in a warning). The collated batch add
 ``camera_yaw``     float32 (B,)             the turn about +Y that takes the video's camera to the
                                             heading frame (:func:`.heading.camera_yaw`), at the window's
                                             first frame; present when the ``videos`` table is there
+``joints_camera``  float32 (B, T, J, 3)     with ``joints=True``: the window's joints (elastic FK, metres)
+                                            in its video camera's frame (OpenGL: in front is z < 0),
+                                            zero where padded
+``focal``          float32 (B,)             with ``joints=True``: that camera's focal length in half
+                                            image widths (``2 * focal_px / size``)
 =================  =======================  ================================================
+
+``joints=True`` serves the true-joints diagnostic (:mod:`topocap_model.visual.joints`); it needs every video to
+record its camera's pose and focal length, as ``topocap render-videos`` does.
 """
 
 from __future__ import annotations
 
 import io
+import json
 import logging
 import os
 from collections.abc import Sequence
@@ -28,6 +37,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader
 
+from mobjaverse import kinematics
 from mobjaverse.shards import ShardReader, shard_files
 from mobjaverse.torch_data import ClipWindowDataset, collate, make_sampler, training_draws
 
@@ -66,11 +76,15 @@ class VideoWindowDataset(ClipWindowDataset):
         root: dataset folder holding ``clips/`` and ``videos/`` (and ``features/`` when ``use_features``).
         image_size: frames are resized to this square size.
         use_features: read cached encoder tokens from ``features/`` instead of decoding frames.
+        joints: also give each window's joints in its video camera's frame (``joints_camera``, ``focal``: the
+            module docstring).
         **kw: :class:`ClipWindowDataset` arguments (window, split, random_crop, seed, min_frames, ...).
     """
 
-    def __init__(self, root: str | os.PathLike, image_size: int = 64, use_features: bool = False, **kw):
+    def __init__(self, root: str | os.PathLike, image_size: int = 64, use_features: bool = False,
+                 joints: bool = False, **kw):  # fmt: skip
         super().__init__(root, **kw)
+        self.joints = joints
         if self.augment is not None:
             raise ValueError("VideoWindowDataset: motion augmentation would no longer match the video frames")
         self.image_size = image_size
@@ -80,7 +94,7 @@ class VideoWindowDataset(ClipWindowDataset):
             raise ValueError(f"{root}: no {table} table (run `{hint}` first)")
         self.table = table
         cols = ["clip_id", "video_id", "features", "num_frames", "num_tokens", "dim"]
-        cols = cols if use_features else ["clip_id", "frames", "camera"]
+        cols = cols if use_features else ["clip_id", "video_id", "frames", "camera"]
         self.videos = ShardReader(root, table, columns=cols, cache_dir=None)
         by_clip: dict[str, list[int]] = {}
         for i, cid in enumerate(self.videos.read_column("clip_id").to_pylist()):
@@ -118,6 +132,8 @@ class VideoWindowDataset(ClipWindowDataset):
         yaw = camera_yaw(camera, start) if camera is not None else None
         if yaw is not None:
             item["camera_yaw"] = yaw
+        if self.joints:
+            item["joints_camera"], item["focal"] = camera_joints(item, camera, start, row["video_id"])
         if self.table == "features":
             shape = (int(row["num_frames"]), int(row["num_tokens"]), int(row["dim"]))
             feats = np.frombuffer(row["features"], dtype="<f2").reshape(shape)
@@ -128,8 +144,36 @@ class VideoWindowDataset(ClipWindowDataset):
         return item
 
 
+def camera_joints(item: dict[str, Any], camera: str | dict | None, start: int,
+                  video: Any) -> tuple[np.ndarray, float]:  # fmt: skip
+    """The window ``item``'s joints ``(T, J, 3)`` float32 in the frame of its video's ``camera`` (the ``videos``
+    table's JSON; its ``pose`` is camera-to-world, one for the video or one per frame, of which frames ``start``
+    onwards are used) and the focal length in half image widths. ValueError naming ``video`` when the camera
+    records no pose or focal length."""
+    cam = json.loads(camera) if isinstance(camera, str) else camera
+    if not isinstance(cam, dict) or cam.get("pose") is None or not cam.get("focal_px") or not cam.get("size"):
+        raise ValueError(f"video {video}: its camera records no pose, focal_px and size, so its clip's "
+                         "joints cannot be seen through it (joints=True needs `topocap render-videos`)")  # fmt: skip
+    fk = kinematics.forward(item["parents"], item["rest_rotations"], item["rest_positions"], item["rotations"],
+                            item["offsets"])  # fmt: skip
+    world = fk[1]  # (T, J, 3) metres
+    pose = np.asarray(cam["pose"], dtype=np.float64)
+    t = len(world)
+    if pose.ndim == 3:
+        pose = pose[np.clip(np.arange(start, start + t), 0, len(pose) - 1)]  # (T, 4, 4)
+    if pose.shape[-2:] != (4, 4) or not np.isfinite(pose).all():
+        raise ValueError(f"video {video}: camera pose must be a finite 4x4 matrix (or one per frame)")
+    to_camera = np.linalg.inv(pose)  # (4, 4) or (T, 4, 4)
+    rot, shift = to_camera[..., :3, :3], to_camera[..., :3, 3]
+    if rot.ndim == 2:
+        rot, shift = rot[None], shift[None]
+    points = np.einsum("tij,tkj->tki", rot, world) + shift[:, None]  # (T, J, 3)
+    return points.astype(np.float32), 2.0 * float(cam["focal_px"]) / float(cam["size"])
+
+
 def collate_video(items: Sequence[dict[str, Any]]) -> dict[str, Any]:
-    """:func:`mobjaverse.torch_data.collate` plus ``frames`` (or ``features``) and ``video_mask``."""
+    """:func:`mobjaverse.torch_data.collate` plus ``frames`` (or ``features``), ``video_mask``, and the optional
+    keys of the module docstring."""
     out = collate(items)
     b, t = out["frame_mask"].shape
     mask = torch.zeros(b, t, dtype=torch.bool)
@@ -148,16 +192,24 @@ def collate_video(items: Sequence[dict[str, Any]]) -> dict[str, Any]:
     out["video_mask"] = mask & out["frame_mask"]
     if any("camera_yaw" in it for it in items):  # a clip without a recorded camera: seen looking down -Z
         out["camera_yaw"] = torch.tensor([float(it.get("camera_yaw", 0.0)) for it in items], dtype=torch.float32)
+    if "joints_camera" in items[0]:
+        points = np.zeros((b, t, out["joint_mask"].shape[1], 3), dtype=np.float32)
+        for k, it in enumerate(items):
+            n, j = min(len(it["joints_camera"]), t), it["joints_camera"].shape[1]
+            points[k, :n, :j] = it["joints_camera"][:n]
+        out["joints_camera"] = torch.from_numpy(points)
+        out["focal"] = torch.tensor([float(it["focal"]) for it in items], dtype=torch.float32)
     return out
 
 
 def make_video_loader(root, batch_size: int, window: int | None, image_size: int, split=None, seed: int = 0,
                       balanced: bool = True, num_workers: int = 0, num_samples: int | None = None,
-                      use_features: bool = False, whole_batches: bool = False) -> DataLoader:  # fmt: skip
+                      use_features: bool = False, whole_batches: bool = False,
+                      joints: bool = False) -> DataLoader:  # fmt: skip
     """A DataLoader of collated video windows (see :class:`VideoWindowDataset`; ``num_samples`` and
     ``whole_batches`` as in :func:`mobjaverse.torch_data.make_loader`)."""
-    ds = VideoWindowDataset(root, image_size=image_size, use_features=use_features, window=window, split=split,
-                            seed=seed, min_frames=2)  # fmt: skip
+    ds = VideoWindowDataset(root, image_size=image_size, use_features=use_features, joints=joints, window=window,
+                            split=split, seed=seed, min_frames=2)  # fmt: skip
     if len(ds) == 0:
         raise ValueError(f"{root}: no clips with a video (split={split!r})")
     sampler = make_sampler(ds, balanced, seed, training_draws(len(ds), batch_size, num_samples, whole_batches))

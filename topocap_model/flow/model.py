@@ -38,7 +38,10 @@ class FlowConfig:
     mlp_ratio: float = 4.0
     dropout: float = 0.0
     # visual encoder
-    encoder: str = "builtin"  # builtin (trained from scratch) or dinov2 (frozen, local checkpoint folder)
+    # builtin (trained from scratch), dinov2 (frozen, local checkpoint folder) or joints: a diagnostic that reads
+    # the clip's true joints through the video's camera instead of its pixels (visual/joints.py), to tell whether a
+    # shortfall is the pixels' or the rest of the model's; it cannot read a user's video
+    encoder: str = "builtin"
     encoder_path: str | None = None  # the dinov2 checkpoint folder (config.json + weights)
     encoder_width: int = 64  # builtin encoder's token width
     grid: int = 4  # patch tokens per side per frame after pooling (grid**2 patch tokens)
@@ -46,6 +49,7 @@ class FlowConfig:
     # where the character is and how far it spreads (visual/builtin.py); 0: the patch tokens only
     encoder_keypoints: int = 0
     encoder_depth: int = 1  # builtin encoder: convolutions per stage (extra ones are residual, at the same resolution)
+    joint_depth: bool = False  # encoder=joints: also each joint's 3D position in the camera's frame, not (u, v) alone
     image_size: int = 64  # frames are resized to image_size x image_size
     cached_features: bool = False  # train on the features table (topocap features) instead of decoding frames
     # the frozen stage-I model
@@ -114,7 +118,9 @@ class TopoCapFlow(nn.Module):
         ccfg = config_from_dict(CVAEConfig, cfg.cvae_config)
         self.cvae = GraphCVAE(ccfg).requires_grad_(False)
         self.encoder = build_encoder(cfg.encoder, cfg.grid, cfg.encoder_width, cfg.encoder_path, cfg.encoder_keypoints,
-                                     cfg.encoder_depth)  # fmt: skip
+                                     cfg.encoder_depth, cfg.joint_depth, ccfg.dim)  # fmt: skip
+        if self.encoder.reads == "joints" and cfg.cached_features:
+            raise ValueError("cached_features: the 'joints' encoder reads the clips' joints, not cached features")
         if self.encoder.frozen:
             self.encoder.requires_grad_(False)
         self.refiner = ContextRefiner(self.encoder.out_dim, cfg.dim, self.encoder.tokens, cfg.context_layers,
@@ -153,12 +159,32 @@ class TopoCapFlow(nn.Module):
     # ---- conditioning ----
     def visual_tokens(self, batch: dict) -> torch.Tensor:
         """``(B, T, P, C)`` tokens of the batch's frames (or its precomputed ``features``)."""
+        if self.encoder.reads == "joints":
+            return self.joint_tokens(batch)
         if "features" in batch:
             return batch["features"].float()
         frames = batch["frames"]  # (B, T, H, W, 3) uint8
         b, t = frames.shape[:2]
         x = frames_to_tensor(frames.flatten(0, 1), self.cfg.image_size)  # (BT, 3, S, S)
         return self.encoder(x).unflatten(0, (b, t))  # (B, T, P, C)
+
+    def joint_tokens(self, batch: dict) -> torch.Tensor:
+        """``(B, T, P, C)`` tokens of the batch's true joints as its videos' cameras see them (``encoder=joints``,
+        :mod:`topocap_model.visual.joints`): ``joints_camera (B, T, J, 3)`` and ``focal (B,)`` from a loader
+        with ``joints=True``; which joint is which from the frozen CVAE's structural tokens of the rig in the
+        heading frame."""
+        if "joints_camera" not in batch or "focal" not in batch:
+            raise ValueError("this flow model reads the clips' true joints (model.encoder=joints, a diagnostic), "
+                             "not video frames: the batch needs joints_camera and focal (a video loader with "
+                             "joints=True, on videos with a recorded camera): not a user's video")  # fmt: skip
+        cam = batch["joints_camera"].float()  # (B, T, J, 3)
+        b, t, j, _ = cam.shape
+        with torch.no_grad():
+            sk = self.cvae.skeleton_tokens(self.in_heading_frame(batch))
+        valid = batch["frame_mask"][:, :, None] & batch["joint_mask"][:, None]  # (B, T, J)
+        per_clip = (batch["focal"].float(), cam[:, 0, 0], sk["scale"], sk["query"])  # reference: the first root
+        tokens = self.encoder(cam.flatten(0, 1), valid.flatten(0, 1), *(x.repeat_interleave(t, 0) for x in per_clip))
+        return tokens.unflatten(0, (b, t))  # (B, T, P, C)
 
     @torch.no_grad()
     def skeleton_context(self, skel: dict) -> torch.Tensor:

@@ -114,7 +114,8 @@ def _loader(data, tcfg, cfg: FlowConfig, split, seed):
         raise ValueError("train.augment: the flow model cannot augment motion (its videos show the clips as stored)")
     return make_video_loader(data, tcfg.batch_size, tcfg.window, cfg.image_size, split=split, seed=seed,
                              balanced=tcfg.balanced, num_workers=tcfg.num_workers,
-                             whole_batches=True, use_features=cfg.cached_features)  # fmt: skip
+                             whole_batches=True, use_features=cfg.cached_features,
+                             joints=cfg.encoder == "joints")  # fmt: skip
 
 
 @torch.no_grad()

@@ -17,12 +17,15 @@ class VisualEncoder(nn.Module):
         grid: tokens per side after pooling (``grid**2`` patch tokens).
         extra_tokens: tokens per frame after the patch tokens (0 unless the encoder adds some).
         frozen: True when the weights are never trained (a pretrained backbone).
+        reads: what ``forward`` takes: ``"frames"`` (every visual encoder) or ``"joints"`` (the true-joints
+            diagnostic, :class:`~.joints.JointEvidenceEncoder`, whose arguments are the batch's joints instead).
     """
 
     out_dim: int
     grid: int
     extra_tokens: int = 0
     frozen: bool = False
+    reads: str = "frames"
 
     @property
     def tokens(self) -> int:
@@ -56,10 +59,14 @@ def frames_to_tensor(frames: np.ndarray | torch.Tensor, size: int) -> torch.Tens
 
 
 def build_encoder(kind: str, grid: int, width: int = 64, path: str | None = None, keypoints: int = 0,
-                  depth: int = 1) -> VisualEncoder:  # fmt: skip
-    """The encoder ``kind`` (``builtin`` or ``dinov2``; ``dinov2`` needs the local checkpoint folder ``path``);
-    ``keypoints`` and ``depth``: the built-in encoder's soft keypoints and convolutions per stage
-    (:class:`~.builtin.BuiltinEncoder`)."""
+                  depth: int = 1, joint_depth: bool = False,
+                  skeleton_dim: int | None = None) -> VisualEncoder:  # fmt: skip
+    """The encoder ``kind`` (``builtin``, ``dinov2`` or ``joints``; ``dinov2`` needs the local checkpoint folder
+    ``path``); ``keypoints`` and ``depth``: the built-in encoder's soft keypoints and convolutions per stage
+    (:class:`~.builtin.BuiltinEncoder`); ``joint_depth`` and ``skeleton_dim``: the true-joints diagnostic's 3D
+    reading and the width of the structural tokens it is given (:class:`~.joints.JointEvidenceEncoder`)."""
+    if joint_depth and kind != "joints":
+        raise ValueError(f"joint_depth is a feature of the 'joints' diagnostic, not of {kind!r}")
     if kind == "builtin":
         from .builtin import BuiltinEncoder
 
@@ -74,4 +81,10 @@ def build_encoder(kind: str, grid: int, width: int = 64, path: str | None = None
         from .dinov2 import Dinov2Encoder
 
         return Dinov2Encoder(path, grid)
-    raise ValueError(f"unknown visual encoder {kind!r}; choose 'builtin' or 'dinov2'")
+    if kind == "joints":
+        if skeleton_dim is None:
+            raise ValueError("encoder 'joints' needs skeleton_dim, the width of the CVAE's structural tokens")
+        from .joints import JointEvidenceEncoder
+
+        return JointEvidenceEncoder(width, grid, skeleton_dim, joint_depth)
+    raise ValueError(f"unknown visual encoder {kind!r}; choose 'builtin', 'dinov2' or 'joints'")
