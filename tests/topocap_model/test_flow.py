@@ -1,6 +1,8 @@
 import csv
+import json
 from dataclasses import replace
 
+import numpy as np
 import pytest
 import torch
 
@@ -357,3 +359,123 @@ def test_flow_diagnostics_split_the_error_as_the_evaluation_does(trained, tmp_pa
     lines = out.read_text().splitlines()
     assert len(lines) == 2 + 4 and lines[2].startswith(f"| {root.name} | all | flow T=0 | 3 | ")
     assert capsys.readouterr().out.strip() == out.read_text().strip()
+
+
+def test_video_windows_carry_their_joints_as_the_camera_sees_them(tmp_path):
+    from mobjaverse.render.cameras import Camera
+    from mobjaverse.shards import ShardReader
+    from topocap_model.flow.data import VideoWindowDataset, collate_video
+
+    data = write_placeholder_videos(write_unsplit(tmp_path / "d", n=3, frames=12), camera=True)
+    clips = ShardReader(data, "clips", cache_dir=None)
+    videos = ShardReader(data, "videos", cache_dir=None)
+    ds = VideoWindowDataset(data, image_size=16, window=7, random_crop=True, seed=4, joints=True)
+    items = [ds[i] for i in range(3)]
+    assert any(it["start"] > 0 for it in items)  # random windows: the camera sees the window's own frames
+    for i, it in enumerate(items):
+        clip = clips.clip(it["clip_id"])
+        cam_json = json.loads(videos.raw_row(i)["camera"])
+        cam = Camera(np.array(cam_json["pose"]), cam_json["focal_px"], cam_json["size"], 0.1, 100.0)
+        want = cam.camera_points(clip.world()[1][it["start"] : it["start"] + 7])
+        np.testing.assert_allclose(it["joints_camera"], want, rtol=1e-5, atol=1e-5)
+        assert it["focal"] == pytest.approx(2 * cam_json["focal_px"] / cam_json["size"])
+        assert (it["joints_camera"][..., 2] < 0).all()  # the placeholder camera sees every joint in front of it
+    batch = collate_video(items)
+    nj = batch["num_joints"].tolist()
+    assert batch["joints_camera"].shape == (3, 7, max(nj), 3) and batch["focal"].shape == (3,)
+    for k, j in enumerate(nj):
+        assert torch.equal(batch["joints_camera"][k, :, :j], torch.from_numpy(items[k]["joints_camera"]))
+        assert batch["joints_camera"][k, :, j:].abs().sum() == 0
+    assert "joints_camera" not in collate_video([VideoWindowDataset(data, window=7)[0]])  # only when asked
+    # a video whose camera is unknown cannot give the joints: the error names it
+    blind = write_placeholder_videos(write_unsplit(tmp_path / "e", n=2, frames=8))
+    with pytest.raises(ValueError, match=r"video .*/0: its camera records no pose"):
+        VideoWindowDataset(blind, window=6, joints=True)[0]
+
+
+def test_a_flow_model_reading_the_true_joints_trains_and_evaluates(trained, tmp_path):
+    """``model.encoder=joints``: the tokens come from the joints, not the frames; it trains, evaluates with the
+    usual table, and refuses what it cannot read (a video alone, cached features)."""
+    from topocap_model.flow.data import VideoWindowDataset, collate_video
+    from topocap_model.flow.model import TopoCapFlow
+
+    _, root = trained
+    data = write_placeholder_videos(write_unsplit(tmp_path / "d", n=3, frames=12), camera=True)
+    args = ["steps=30", "batch_size=3", "window=12", "warmup=1", "ema=0", "log_every=5", "ckpt_every=100000",
+            "encoder=joints", "joint_depth=true", "w_aux=1.0", "w_aux_pos=1.0",
+            f"cvae_checkpoint={root / 'cvae'}"]  # fmt: skip
+    mcfg, tcfg = load_config(None, "flow", args)
+    train(data, mcfg, tcfg, tmp_path / "joints", progress=False)
+    losses = [float(r["loss"]) for r in csv.DictReader(open(tmp_path / "joints" / "log.csv"))]
+    assert losses[-1] < losses[0]
+    flow, meta = load_model(tmp_path / "joints")
+    assert meta["model_config"]["encoder"] == "joints" and flow.encoder.reads == "joints" and flow.encoder.depth
+    ds = VideoWindowDataset(data, image_size=flow.cfg.image_size, window=12, random_crop=False, joints=True)
+    batch = collate_video([ds[i] for i in range(3)])
+    tokens = flow.visual_tokens(batch)
+    assert tokens.shape == (3, 12, flow.cfg.grid**2, flow.cfg.encoder_width)
+    # the frames are not read; the joints are
+    assert torch.equal(flow.visual_tokens(dict(batch, frames=torch.zeros_like(batch["frames"]))), tokens)
+    moved = batch["joints_camera"].clone()
+    moved[0, 5:, 2] += 0.5  # the first clip's joints step back from the camera halfway through
+    changed = flow.visual_tokens(dict(batch, joints_camera=moved))
+    assert torch.allclose(changed[1:], tokens[1:]) and torch.allclose(changed[0, :5], tokens[0, :5])
+    assert not torch.allclose(changed[0, 5:], tokens[0, 5:], atol=1e-4)
+    rows = evaluate_flow(flow, data, None, window=12, strides=(1, 4))
+    assert {r["model"] for r in rows} >= {"flow", "regress", "rest pose"}
+    assert all(np.isfinite(r["mpjpe"]) for r in rows)
+    frames_only = {k: v for k, v in batch.items() if k not in ("joints_camera", "focal")}
+    with pytest.raises(ValueError, match="true joints .*not a user's video"):
+        flow.sample(frames_only)
+    with pytest.raises(ValueError, match="cached_features"):
+        TopoCapFlow(replace(flow.cfg, cached_features=True))
+
+
+def test_joint_location_error_counts_frames_with_evidence_and_joints_in_view():
+    from topocap_model.flow.locate import joint_location_error
+    from topocap_model.visual.joints import image_coordinates
+
+    g = torch.Generator().manual_seed(0)
+    cam = torch.randn(2, 4, 3, 3, generator=g) * 0.2 + torch.tensor([0.0, 0.0, -2.0])
+    cam[1, 2, 1, 2] = 0.5  # behind the camera: not counted
+    batch = {"joints_camera": cam, "focal": torch.tensor([1.5, 2.0]),
+             "joint_mask": torch.tensor([[True, True, True], [True, True, False]])}  # fmt: skip
+    visible = torch.tensor([[True, False, True, True], [True, True, True, False]])
+    uv = image_coordinates(cam, batch["focal"][:, None, None])
+    assert float(joint_location_error(uv, batch, visible)) == 0.0
+    wrong = uv.clone()
+    wrong[0, 1] += 5.0  # a frame without evidence
+    wrong[1, :, 2] += 5.0  # a padding joint
+    wrong[1, 2, 1] += 5.0  # the joint behind the camera
+    wrong[1, 3] += 5.0  # another frame without evidence
+    assert float(joint_location_error(wrong, batch, visible)) == 0.0
+    wrong[0, 0, 0, 0] += 0.3  # one counted joint off by 0.3: 0.09 over the 3 + 3 + 3 + 2 + 1 + 2 counted joints
+    assert float(joint_location_error(wrong, batch, visible)) == pytest.approx(0.09 / 14)
+
+
+def test_the_joint_head_trains_the_visual_side_on_where_the_joints_are(trained, tmp_path):
+    from topocap_model.flow.data import VideoWindowDataset, collate_video
+    from topocap_model.flow.training import flow_loss
+
+    _, root = trained
+    data = write_placeholder_videos(write_unsplit(tmp_path / "d", n=3, frames=12), camera=True)
+    args = ["steps=40", "batch_size=3", "window=12", "warmup=1", "ema=0", "log_every=5", "ckpt_every=100000",
+            "w_aux_joints=1.0", f"cvae_checkpoint={root / 'cvae'}"]  # fmt: skip
+    mcfg, tcfg = load_config(None, "flow", args)
+    train(data, mcfg, tcfg, tmp_path / "located", progress=False)
+    log = list(csv.DictReader(open(tmp_path / "located" / "log.csv")))
+    assert float(log[-1]["aux_joints"]) < float(log[0]["aux_joints"])  # it learns where the joints are
+    flow, _ = load_model(tmp_path / "located")
+    ds = VideoWindowDataset(data, image_size=flow.cfg.image_size, window=12, random_crop=False, joints=True)
+    batch = collate_video([ds[i] for i in range(3)])
+    cond = flow.conditioning(batch)
+    assert flow.locate_joints(cond, batch).shape == (3, 12, int(batch["num_joints"].max()), 2)
+    flow.train()
+    flow.zero_grad()
+    loss, parts = flow_loss(flow, batch, replace(flow.cfg, w_aux_joints=1.0, frame_dropout=0.0))
+    assert parts["aux_joints"] > 0
+    loss.backward()
+    assert flow.encoder.net[0].weight.grad.abs().sum() > 0 and flow.joint_head.query[1].weight.grad.abs().sum() > 0
+    plain, _ = load_model(root / "flow")
+    with pytest.raises(ValueError, match="no joint head"):
+        plain.locate_joints(plain.conditioning(batch), batch)

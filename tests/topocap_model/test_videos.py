@@ -202,3 +202,33 @@ def test_supersampled_thick_and_framed_videos(tmp_path):
     full = _foreground(render("full", size=48, fill=(1.0, 1.0)))
     for h, f in zip(half, full, strict=True):
         assert 1.5 < f[1] / h[1] < 2.5 and f[1] <= 48, (half, full)  # twice the fill, about twice as tall
+
+
+def test_the_rendered_characters_joints_project_onto_the_character(tmp_path):
+    """The recorded camera is the one the frames were drawn with: a window's joints (``joints=True``), projected
+    through it, fall on the drawn character (not its background), in random windows of supersampled, framed
+    renders too."""
+    _renderer_or_skip()
+    from topocap_model.visual.joints import image_coordinates
+
+    data = write_unsplit(tmp_path / "d", n=3, frames=10)
+    args = ["render-videos", "--data", str(data), "--size", "48", "--supersample", "2", "--fill", "0.8", "1.0",
+            "--quiet"]  # fmt: skip
+    assert main(args) == 0
+    ds = VideoWindowDataset(data, image_size=48, window=6, random_crop=True, seed=2, joints=True)
+    on = seen = 0
+    for i in range(len(ds)):
+        it = ds[i]
+        uv = image_coordinates(torch.from_numpy(it["joints_camera"]), it["focal"]).numpy()  # (T, J, 2)
+        px = np.floor((uv + 1) * 24).astype(int)
+        inside = ((px >= 0) & (px < 48)).all(-1)
+        assert inside.mean() > 0.9  # framed: the character is in view
+        frames = it["frames"].astype(int)  # (T, 48, 48, 3)
+        t_idx, j_idx = np.nonzero(inside)
+        colour = frames[t_idx, px[t_idx, j_idx, 1], px[t_idx, j_idx, 0]]  # (n, 3)
+        on += int((np.abs(colour - frames[t_idx, 0, 0]).sum(-1) > 30).sum())  # unlike the corner: the character
+        seen += len(t_idx)
+    assert on >= 0.95 * seen, (on, seen)
+    # and a joint's projection moves with it: the first and last frames of a window differ where the clip moves
+    uv0 = image_coordinates(torch.from_numpy(ds[0]["joints_camera"]), ds[0]["focal"])
+    assert (uv0[0] - uv0[-1]).abs().max() > 1e-3

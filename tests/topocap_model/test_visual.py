@@ -177,3 +177,98 @@ def test_keypoint_token_alone_learns_where_a_square_is():
     with torch.no_grad():
         after = float((read(enc(img)[:, -1]) - c).abs().mean()) * size / 2
     assert after < 1.0 and after < 0.2 * before, (before, after)
+
+
+def test_image_coordinates_are_the_cameras_pixels():
+    from mobjaverse.render.cameras import Camera, look_at
+    from topocap_model.visual.joints import image_coordinates
+
+    rng = np.random.default_rng(3)
+    cam = Camera(look_at(np.array([1.0, 0.8, 3.0]), np.zeros(3)), focal_px=37.0, size=48, znear=0.1, zfar=10.0)
+    world = rng.normal(0, 0.4, (5, 3))
+    pixels, depth = cam.project(world)
+    assert (depth > 0).all()
+    uv = image_coordinates(torch.from_numpy(cam.camera_points(world)), 2 * 37.0 / 48).numpy()
+    np.testing.assert_allclose(48 / 2 * (1 + uv), pixels, rtol=1e-6, atol=1e-6)
+
+
+def _joint_inputs(n=3, j=6, dim=8, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    pts = torch.randn(n, j, 3, generator=g) * 0.3 + torch.tensor([0.0, 0.0, -3.0])  # in front of the camera
+    mask = torch.ones(n, j, dtype=torch.bool)
+    mask[0, 4:] = False  # a smaller rig in the batch: two padding joints
+    parents = torch.tensor([-1, 0, 1, 0, 3, 4]).expand(n, j).clone()
+    parents[0, 4:] = -1  # padding
+    skel = torch.randn(n, j, dim, generator=g)
+    return pts, mask, torch.full((n,), 1.5), pts[:, 0].clone(), torch.full((n,), 0.7), skel, parents
+
+
+@pytest.mark.parametrize("relations", [True, False])
+def test_joint_evidence_encoder_reads_a_set_of_joints(relations):
+    torch.manual_seed(0)
+    enc = build_encoder("joints", grid=2, width=16, skeleton_dim=8, joint_relations=relations)
+    assert enc.reads == "joints" and not enc.frozen and enc.tokens == 4 and enc.relations == relations
+    pts, mask, focal, ref, scale, skel, par = _joint_inputs()
+    tok = enc(pts, mask, focal, ref, scale, skel, par)
+    assert tok.shape == (3, 4, 16) and torch.isfinite(tok).all()
+    # padding joints are not read, whatever they hold
+    moved = pts.clone()
+    moved[0, 4:] = 123.0
+    assert torch.allclose(enc(moved, mask, focal, ref, scale, skel, par), tok, atol=1e-6)
+    # a set: the same joints in another order (with their structural tokens and parents) give the same tokens
+    perm = torch.tensor([2, 0, 3, 1, 4, 5])
+    where = torch.argsort(perm)  # old index -> new index
+    par_p = torch.where(par[:, perm] >= 0, where[par[:, perm].clamp_min(0)], -1)
+    again = enc(pts[:, perm], mask[:, perm], focal, ref, scale, skel[:, perm], par_p)
+    assert torch.allclose(again, tok, atol=1e-5)
+    # which joint a point is matters: the same points with the structural tokens swapped read differently
+    assert not torch.allclose(enc(pts, mask, focal, ref, scale, skel[:, perm], par), tok, atol=1e-3)
+    if relations:  # and so does the tree: the same points under other parents read differently
+        other = torch.tensor([-1, 0, 0, 0, 0, 0]).expand_as(par)
+        assert not torch.allclose(enc(pts, mask, focal, ref, scale, skel, other), tok, atol=1e-3)
+        with pytest.raises(ValueError, match="parent"):
+            enc(pts, mask, focal, ref, scale, skel)
+    tok.square().sum().backward()
+    assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in enc.parameters())
+
+
+def test_the_joint_relations_are_the_bones():
+    enc = build_encoder("joints", grid=2, width=16, skeleton_dim=8, joint_depth=True)
+    pts, mask, focal, ref, scale, skel, par = _joint_inputs()
+    seen = {}
+    enc.point.register_forward_hook(lambda m, args, out: seen.update(inputs=args[0]))  # (returns None)
+    enc(pts, mask, focal, ref, scale, skel, par)
+    feats = enc.features(pts, focal, ref, scale)  # (N, J, 5)
+    got = seen["inputs"]  # (N, J, 10): the points, then the bones
+    torch.testing.assert_close(got[1, :, :5], feats[1])
+    torch.testing.assert_close(got[1, 4, 5:], feats[1, 4] - feats[1, 3])  # joint 4's parent is 3
+    assert got[1, 0, 5:].abs().max() == 0 and got[0, 4:].abs().max() == 0  # the root's bone; padding
+
+
+def test_the_2d_reading_sees_only_the_image_and_the_3d_one_sees_depth():
+    """Points moved along their own rays (each to a new depth) project to the same pixels: the 2D reading cannot
+    tell them apart, the 3D one can."""
+    pts, mask, focal, ref, scale, skel, par = _joint_inputs(seed=1)
+    along = pts * torch.linspace(0.8, 1.3, pts.shape[1])[None, :, None]  # every joint to another depth, same ray
+    torch.manual_seed(0)
+    flat = build_encoder("joints", grid=2, width=16, skeleton_dim=8)
+    assert torch.allclose(flat(along, mask, focal, ref, scale, skel, par),
+                          flat(pts, mask, focal, ref, scale, skel, par), atol=1e-5)  # fmt: skip
+    torch.manual_seed(0)
+    deep = build_encoder("joints", grid=2, width=16, skeleton_dim=8, joint_depth=True)
+    feats = deep.features(pts, focal, ref, scale)
+    assert feats.shape == (3, 6, 5)
+    torch.testing.assert_close(feats[..., 2:], (pts - ref[:, None]) / scale[:, None, None])
+    assert not torch.allclose(deep(along, mask, focal, ref, scale, skel, par),
+                              deep(pts, mask, focal, ref, scale, skel, par), atol=1e-3)  # fmt: skip
+
+
+def test_joint_encoder_refusals():
+    with pytest.raises(ValueError, match="skeleton_dim"):
+        build_encoder("joints", grid=2)
+    with pytest.raises(ValueError, match="joint_depth"):
+        build_encoder("builtin", grid=2, joint_depth=True)
+    with pytest.raises(ValueError, match="keypoints"):
+        build_encoder("joints", grid=2, keypoints=2, skeleton_dim=8)
+    with pytest.raises(ValueError, match="depth"):
+        build_encoder("joints", grid=2, depth=3, skeleton_dim=8)

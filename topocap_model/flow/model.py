@@ -50,6 +50,7 @@ class FlowConfig:
     encoder_keypoints: int = 0
     encoder_depth: int = 1  # builtin encoder: convolutions per stage (extra ones are residual, at the same resolution)
     joint_depth: bool = False  # encoder=joints: also each joint's 3D position in the camera's frame, not (u, v) alone
+    joint_relations: bool = True  # encoder=joints: each point's difference from its parent's, and joint self-attention
     image_size: int = 64  # frames are resized to image_size x image_size
     cached_features: bool = False  # train on the features table (topocap features) instead of decoding frames
     # the frozen stage-I model
@@ -76,6 +77,10 @@ class FlowConfig:
     # w_aux_pose (0: off; needs w_aux > 0). The whole error is the pose's plus the travel's, and on these clips the
     # travel's is several times the pose's, so the pose gets a small share of the head's gradient without it
     w_aux_pose: float = 0.0
+    # a training-only head (flow/locate.py) reads every joint's image position in every frame with evidence from the
+    # refined context, against the positions the recorded camera gives (MSE, weight w_aux_joints; 0: off): a direct
+    # signal for the pose, the labels a 2D pose estimator learns from. Needs videos with a recorded camera
+    w_aux_joints: float = 0.0
     # sampling
     sampler: str = "heun"  # euler or heun
     sample_steps: int = 8
@@ -118,7 +123,7 @@ class TopoCapFlow(nn.Module):
         ccfg = config_from_dict(CVAEConfig, cfg.cvae_config)
         self.cvae = GraphCVAE(ccfg).requires_grad_(False)
         self.encoder = build_encoder(cfg.encoder, cfg.grid, cfg.encoder_width, cfg.encoder_path, cfg.encoder_keypoints,
-                                     cfg.encoder_depth, cfg.joint_depth, ccfg.dim)  # fmt: skip
+                                     cfg.encoder_depth, cfg.joint_depth, ccfg.dim, cfg.joint_relations)  # fmt: skip
         if self.encoder.reads == "joints" and cfg.cached_features:
             raise ValueError("cached_features: the 'joints' encoder reads the clips' joints, not cached features")
         if self.encoder.frozen:
@@ -136,6 +141,11 @@ class TopoCapFlow(nn.Module):
         if cfg.w_aux > 0:
             out = ccfg.num_latents * ccfg.latent_dim
             self.aux_head = nn.Sequential(nn.LayerNorm(cfg.dim), nn.Linear(cfg.dim, out))
+        self.joint_head = None
+        if cfg.w_aux_joints > 0:
+            from .locate import JointLocator
+
+            self.joint_head = JointLocator(cfg.dim, ccfg.dim, cfg.heads)
         self.register_buffer("z_mean", torch.zeros(ccfg.latent_dim))
         self.register_buffer("z_std", torch.ones(ccfg.latent_dim))
 
@@ -183,6 +193,7 @@ class TopoCapFlow(nn.Module):
             sk = self.cvae.skeleton_tokens(self.in_heading_frame(batch))
         valid = batch["frame_mask"][:, :, None] & batch["joint_mask"][:, None]  # (B, T, J)
         per_clip = (batch["focal"].float(), cam[:, 0, 0], sk["scale"], sk["query"])  # reference: the first root
+        per_clip = (*per_clip, batch["parents"])
         tokens = self.encoder(cam.flatten(0, 1), valid.flatten(0, 1), *(x.repeat_interleave(t, 0) for x in per_clip))
         return tokens.unflatten(0, (b, t))  # (B, T, P, C)
 
@@ -209,6 +220,20 @@ class TopoCapFlow(nn.Module):
         n = self.cvae.cfg.num_latents
         frames = cond["context"][:, : cond["context"].shape[1] - n].unflatten(1, (t, -1)).mean(2)  # (B, T, D)
         return self.aux_head(frames).unflatten(-1, (n, self.cvae.cfg.latent_dim))
+
+    def locate_joints(self, cond: dict, batch: dict) -> torch.Tensor:
+        """The joint head's image positions ``(B, T, J, 2)`` of every joint of the batch's rigs in every frame
+        (:mod:`.locate`), read from :meth:`condition`'s output."""
+        if self.joint_head is None:
+            raise ValueError("this flow model has no joint head (trained with model.w_aux_joints=0)")
+        fm = cond["frame_mask"]
+        b, t = fm.shape
+        n = self.cvae.cfg.num_latents
+        frames = cond["context"][:, : cond["context"].shape[1] - n].unflatten(1, (t, -1))  # (B, T, P, D)
+        with torch.no_grad():
+            query = self.cvae.skeleton_tokens(self.in_heading_frame(batch))["query"]  # (B, J, Ds)
+        uv = self.joint_head(frames.flatten(0, 1), query.repeat_interleave(t, 0))  # (B*T, J, 2)
+        return uv.unflatten(0, (b, t))
 
     @torch.no_grad()
     def regress(self, batch: dict, stride: int = 1, cond: dict | None = None) -> torch.Tensor:

@@ -5,7 +5,8 @@ t ~ logit-normal, x_t on the straight path; the DiT regresses the velocity x1 - 
 With ``w_aux > 0`` the auxiliary head also regresses x1 from the visual context (MSE, weight ``w_aux``), and with
 ``w_aux_pos > 0`` its reading is decoded by the frozen CVAE and the joint positions compared with the clip's
 (:func:`decoded_position_error`, weight ``w_aux_pos``), and with ``w_aux_pose > 0`` the pose part of that error
-(each frame's joint centroid removed) once more with weight ``w_aux_pose``.
+(each frame's joint centroid removed) once more with weight ``w_aux_pose``. With ``w_aux_joints > 0`` a head reads
+every joint's image position from the frames with evidence (:mod:`.locate`, weight ``w_aux_joints``).
 Every clip draws a keyframe stride from ``keyframe_strides`` (visual evidence every X frames) and each
 frame's evidence is also hidden with probability ``frame_dropout``.
 
@@ -62,7 +63,8 @@ def flow_loss(net, batch: dict, cfg: FlowConfig) -> tuple[torch.Tensor, dict[str
     x0 = torch.randn_like(x1)
     path = RectifiedFlowPath(cfg.logit_mean, cfg.logit_std)
     ps = path.sample(x0, x1, path.sample_t(x1.shape[0], x1.device))
-    cond = model.condition(batch, keyframe_visibility(model, batch, cfg))
+    visible = keyframe_visibility(model, batch, cfg)
+    cond = model.condition(batch, visible)
     v = model.velocity(ps.x_t, ps.t, **cond)  # (B, T, L, d)
     m = batch["frame_mask"][:, :, None, None].to(v.dtype)
     err = ((v.float() - ps.velocity) ** 2) * m
@@ -78,6 +80,12 @@ def flow_loss(net, batch: dict, cfg: FlowConfig) -> tuple[torch.Tensor, dict[str
             pos, pose = decoded_errors(model, batch, z_hat * model.z_std + model.z_mean)
             parts["aux_pos"], parts["aux_pose"] = float(pos.detach()), float(pose.detach())
             loss = loss + cfg.w_aux_pos * pos + cfg.w_aux_pose * pose
+    if cfg.w_aux_joints > 0:
+        from .locate import joint_location_error
+
+        located = joint_location_error(model.locate_joints(cond, batch), batch, visible)
+        parts["aux_joints"] = float(located.detach())
+        loss = loss + cfg.w_aux_joints * located
     return loss, parts
 
 
@@ -115,7 +123,7 @@ def _loader(data, tcfg, cfg: FlowConfig, split, seed):
     return make_video_loader(data, tcfg.batch_size, tcfg.window, cfg.image_size, split=split, seed=seed,
                              balanced=tcfg.balanced, num_workers=tcfg.num_workers,
                              whole_batches=True, use_features=cfg.cached_features,
-                             joints=cfg.encoder == "joints")  # fmt: skip
+                             joints=cfg.encoder == "joints" or cfg.w_aux_joints > 0)  # fmt: skip
 
 
 @torch.no_grad()

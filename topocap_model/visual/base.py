@@ -59,12 +59,13 @@ def frames_to_tensor(frames: np.ndarray | torch.Tensor, size: int) -> torch.Tens
 
 
 def build_encoder(kind: str, grid: int, width: int = 64, path: str | None = None, keypoints: int = 0,
-                  depth: int = 1, joint_depth: bool = False,
-                  skeleton_dim: int | None = None) -> VisualEncoder:  # fmt: skip
+                  depth: int = 1, joint_depth: bool = False, skeleton_dim: int | None = None,
+                  joint_relations: bool = True) -> VisualEncoder:  # fmt: skip
     """The encoder ``kind`` (``builtin``, ``dinov2`` or ``joints``; ``dinov2`` needs the local checkpoint folder
     ``path``); ``keypoints`` and ``depth``: the built-in encoder's soft keypoints and convolutions per stage
-    (:class:`~.builtin.BuiltinEncoder`); ``joint_depth`` and ``skeleton_dim``: the true-joints diagnostic's 3D
-    reading and the width of the structural tokens it is given (:class:`~.joints.JointEvidenceEncoder`)."""
+    (:class:`~.builtin.BuiltinEncoder`); ``joint_depth``, ``skeleton_dim`` and ``joint_relations``: the true-joints
+    diagnostic's 3D reading, the width of the structural tokens it is given, and its bones and self-attention
+    (:class:`~.joints.JointEvidenceEncoder`)."""
     if joint_depth and kind != "joints":
         raise ValueError(f"joint_depth is a feature of the 'joints' diagnostic, not of {kind!r}")
     if kind == "builtin":
@@ -86,5 +87,5 @@ def build_encoder(kind: str, grid: int, width: int = 64, path: str | None = None
             raise ValueError("encoder 'joints' needs skeleton_dim, the width of the CVAE's structural tokens")
         from .joints import JointEvidenceEncoder
 
-        return JointEvidenceEncoder(width, grid, skeleton_dim, joint_depth)
+        return JointEvidenceEncoder(width, grid, skeleton_dim, joint_depth, relations=joint_relations)
     raise ValueError(f"unknown visual encoder {kind!r}; choose 'builtin', 'dinov2' or 'joints'")

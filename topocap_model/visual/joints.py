@@ -16,6 +16,10 @@ frozen CVAE's structural token of that joint (:meth:`topocap_model.cvae.GraphCVA
 turned into the camera's heading frame), so the reading works on any rig. Each joint becomes a token (an MLP of
 its point plus its projected structural token), and ``grid**2`` learned queries attend over the frame's joints
 (padding joints masked), so a frame gives the same number of tokens as a visual encoder, whatever the rig.
+With ``relations`` (the default) the pose is made explicit before that: each joint's point comes with its
+difference from its parent's (the bone as the camera sees it; zero at the root), and one self-attention block
+over the frame's joints lets every joint's token see the others. Without them a pose can only be read from
+the set of absolute points through the pooling.
 
 It needs the ``joints_camera`` and ``focal`` batch keys (:class:`topocap_model.flow.data.VideoWindowDataset`
 with ``joints=True``, which the flow model's loaders set for this encoder), so it cannot read a user's video:
@@ -54,18 +58,21 @@ class JointEvidenceEncoder(VisualEncoder):
         grid: ``grid**2`` tokens per frame (learned queries over the frame's joints).
         skeleton_dim: width of the structural tokens that say which joint a point is (the CVAE's ``dim``).
         depth: also read each joint's camera-frame position (3D), not its image position alone (2D).
-        heads: attention heads of the pooling (``width`` must divide by it).
+        heads: attention heads (``width`` must divide by it).
+        relations: each point's difference from its parent's, and self-attention over the frame's joints.
     """
 
     frozen = False
     reads = "joints"
 
-    def __init__(self, width: int = 64, grid: int = 4, skeleton_dim: int = 64, depth: bool = False, heads: int = 2):
+    def __init__(self, width: int = 64, grid: int = 4, skeleton_dim: int = 64, depth: bool = False, heads: int = 2,
+                 relations: bool = True):  # fmt: skip
         super().__init__()
-        self.out_dim, self.grid, self.depth = width, grid, bool(depth)
-        n_in = 5 if depth else 2
+        self.out_dim, self.grid, self.depth, self.relations = width, grid, bool(depth), bool(relations)
+        n_in = (5 if depth else 2) * (2 if relations else 1)
         self.point = nn.Sequential(nn.Linear(n_in, width), nn.GELU(), nn.Linear(width, width))
         self.role = nn.Sequential(nn.LayerNorm(skeleton_dim), nn.Linear(skeleton_dim, width))
+        self.joint_attn = AttnBlock(width, heads) if relations else None
         self.joint_ff = FFBlock(width, 2.0)
         self.queries = nn.Parameter(torch.randn(grid * grid, width) * 0.02)
         self.gather = AttnBlock(width, heads, context_dim=width)  # (the joints' tokens layer-normed too)
@@ -84,7 +91,8 @@ class JointEvidenceEncoder(VisualEncoder):
         return torch.cat([uv, rel], -1)
 
     def forward(self, camera_points: torch.Tensor, joint_mask: torch.Tensor, focal: torch.Tensor,
-                reference: torch.Tensor, scale: torch.Tensor, skeleton: torch.Tensor) -> torch.Tensor:  # fmt: skip
+                reference: torch.Tensor, scale: torch.Tensor, skeleton: torch.Tensor,
+                parents: torch.Tensor | None = None) -> torch.Tensor:  # fmt: skip
         """Tokens ``(N, grid**2, width)`` of ``N`` frames.
 
         Args:
@@ -92,9 +100,20 @@ class JointEvidenceEncoder(VisualEncoder):
             joint_mask: ``(N, J)`` bool, True for the rig's real joints (a frame with none gives zero attention).
             focal, reference, scale: as in :meth:`features`.
             skeleton: ``(N, J, skeleton_dim)`` structural token of each joint.
+            parents: ``(N, J)`` each joint's parent index (-1 for the root and padding); needed with ``relations``.
         """
         feats = self.features(camera_points.float(), focal.float(), reference.float(), scale.float())
         feats = torch.where(joint_mask[..., None], feats, 0.0)  # (N, J, n_in): padding reads as nothing
-        joints = self.joint_ff(self.point(feats) + self.role(skeleton))  # (N, J, C)
+        if self.relations:
+            if parents is None:
+                raise ValueError("the joints encoder with relations needs each joint's parent")
+            own = torch.arange(feats.shape[1], device=feats.device).expand_as(parents)
+            par = torch.where(parents >= 0, parents, own)  # (N, J): the root is its own parent (a zero bone)
+            parent_feats = torch.gather(feats, 1, par[..., None].expand_as(feats))
+            feats = torch.cat([feats, feats - parent_feats], -1)  # (N, J, 2 n_in)
+        joints = self.point(feats) + self.role(skeleton)  # (N, J, C)
+        if self.joint_attn is not None:
+            joints = self.joint_attn(joints, mask=joint_mask[:, None])  # every joint sees the frame's others
+        joints = self.joint_ff(joints)  # (N, J, C)
         q = self.queries[None].expand(len(joints), -1, -1)  # (N, P, C)
         return self.out_ff(self.gather(q, joints, mask=joint_mask[:, None]))  # (N, P, C)

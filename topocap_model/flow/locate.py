@@ -1,0 +1,51 @@
+"""Where each of the rig's joints is in each frame, read from the refined visual context: a training-only head
+(``model.w_aux_joints``) that gives the visual side a direct signal about the pose.
+
+The rendered training videos come with their cameras, so every frame's joints have known image positions
+(``joints_camera`` and ``focal`` of :mod:`.data`, :func:`topocap_model.visual.joints.image_coordinates`): the
+labels a 2D pose estimator learns from, free here. The head asks for them: each joint's query (the frozen CVAE's
+structural token of that joint on the rig in the heading frame, projected to the model width) attends over its
+frame's refined context tokens, and an MLP gives the joint's ``(u, v)``. The loss is their squared error over
+the frames that carry evidence and the joints in front of the camera (:func:`joint_location_error`). It asks
+the encoder and the refiner to find each joint in the frame, where the other losses ask only for the latent
+that the whole window decodes to.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from ..attention import AttnBlock
+
+
+class JointLocator(nn.Module):
+    """``(N, P, D)`` context tokens of a frame and ``(N, J, Ds)`` joint queries -> ``(N, J, 2)`` image positions.
+
+    Args:
+        dim: the context's width D.
+        skeleton_dim: the structural tokens' width Ds (the CVAE's ``dim``).
+        heads: attention heads (``dim`` must divide by it).
+    """
+
+    def __init__(self, dim: int, skeleton_dim: int, heads: int):
+        super().__init__()
+        self.query = nn.Sequential(nn.LayerNorm(skeleton_dim), nn.Linear(skeleton_dim, dim))
+        self.read = AttnBlock(dim, heads, context_dim=dim)
+        self.out = nn.Sequential(nn.LayerNorm(dim), nn.Linear(dim, dim), nn.GELU(), nn.Linear(dim, 2))
+
+    def forward(self, context: torch.Tensor, skeleton: torch.Tensor) -> torch.Tensor:
+        return self.out(self.read(self.query(skeleton), context))  # (N, J, 2)
+
+
+def joint_location_error(uv_hat: torch.Tensor, batch: dict, visible: torch.Tensor) -> torch.Tensor:
+    """Mean squared distance (normalised image units: 2 across the frame) between the predicted ``uv_hat
+    (B, T, J, 2)`` and the true image positions of the batch's joints, over frames with evidence (``visible
+    (B, T)``), the rig's real joints, and joints in front of the camera."""
+    from ..visual.joints import image_coordinates
+
+    cam = batch["joints_camera"].float()  # (B, T, J, 3)
+    uv = image_coordinates(cam, batch["focal"].float()[:, None, None])  # (B, T, J, 2)
+    valid = visible[:, :, None] & batch["joint_mask"][:, None] & (cam[..., 2] < 0)  # (B, T, J)
+    err = (uv_hat.float() - uv).square().sum(-1)  # (B, T, J)
+    return torch.where(valid, err, 0.0).sum() / valid.sum().clamp_min(1)
