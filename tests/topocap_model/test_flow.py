@@ -361,6 +361,27 @@ def test_flow_diagnostics_split_the_error_as_the_evaluation_does(trained, tmp_pa
     assert capsys.readouterr().out.strip() == out.read_text().strip()
 
 
+def test_flow_diagnostics_say_how_precisely_z_must_be_read(trained):
+    from topocap_model.experiments import flow_diagnostics as D
+
+    data, root = trained
+    flow, _ = load_model(root / "flow")
+    mu = torch.randn(2, 5, flow.cvae.cfg.num_latents, flow.cvae.cfg.latent_dim)
+    fm = torch.ones(2, 5, dtype=torch.bool)
+    fm[1, 3:] = False  # the time-mean counts real frames only
+    z = D.latent_readings(flow, mu, fm, (0.5,), torch.Generator().manual_seed(0))
+    assert list(z) == ["cvae + noise 0.5", "cvae time-mean", "mean z"]
+    off = (z["cvae + noise 0.5"] - mu) / flow.z_std  # in each channel's standard deviations
+    assert 0.3 < float(off.std()) < 0.7 and not torch.equal(off[0], off[1])
+    torch.testing.assert_close(z["cvae time-mean"][1, 4], mu[1, :3].mean(0))
+    torch.testing.assert_close(z["cvae time-mean"][0, 0], mu[0].mean(0))
+    assert torch.equal(z["mean z"], flow.z_mean.expand_as(mu))
+    rows, _ = D.diagnose(flow, data, None, window=12, z_noise=(0.0, 3.0))
+    assert rows["cvae + noise 0"] == pytest.approx(rows["cvae"], rel=1e-5)  # no noise: the CVAE's own reading
+    assert rows["cvae + noise 3"][1] > rows["cvae"][1]  # a pose read three deviations off is worse
+    assert {"cvae time-mean", "mean z"} <= set(rows)
+
+
 def test_video_windows_carry_their_joints_as_the_camera_sees_them(tmp_path):
     from mobjaverse.render.cameras import Camera
     from mobjaverse.shards import ShardReader

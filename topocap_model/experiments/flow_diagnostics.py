@@ -2,6 +2,7 @@
 
     python -m topocap_model.experiments.flow_diagnostics --data VIDEO_DATA RUN [RUN ...] [--splits val_seen val_unseen]
                                                         [--max-clips N] [--window 16] [--out TABLE.md]
+                                                        [--z-noise 0.1 0.3 0.6]
 
 For every run folder (the output of :mod:`.flow_results`, or any folder with a trained flow model under
 ``RUN/flow``) and split, one row per reading of the videos: the flow model's deterministic sample
@@ -12,6 +13,12 @@ and travel as in the evaluation tables, then the travel error along the camera h
 the image, and depth, along the view, which it shows only as a change of size. The ``train`` split (with
 ``--max-clips``) says whether a shortfall is fitting or generalising. Tables go to stdout and, with ``--out``,
 to a Markdown file.
+
+``--z-noise S ...`` adds rows that say how precisely a reading must know z (:func:`latent_readings`): the
+CVAE's own z with Gaussian noise of ``S`` standard deviations of each latent channel added (``cvae + noise
+S``; the regression head's ``aux_mse`` of about ``S**2`` is that far off), each clip's z averaged over its
+frames (``cvae time-mean``: the right motion on average, no change within the window) and the flow model's
+mean z in every frame (``mean z``: knowing nothing of the video).
 """
 
 from __future__ import annotations
@@ -39,11 +46,27 @@ def error_parts(batch: dict, local_rot: torch.Tensor, offsets: torch.Tensor) -> 
     return torch.cat([M.mpjpe(pred, true, jm, fm, mm)[:, None], pose[:, None], travel[:, None], along], 1)
 
 
+def latent_readings(flow, mu: torch.Tensor, frame_mask: torch.Tensor, z_noise=(),
+                    generator: torch.Generator | None = None) -> dict[str, torch.Tensor]:  # fmt: skip
+    """The sensitivity readings of the module docstring: name -> z ``(B, T, L, d)`` (CVAE scale) from the CVAE's
+    mean ``mu`` of the clips, for each noise scale of ``z_noise`` (in the flow model's per-channel ``z_std``)
+    and the two references."""
+    out = {}
+    for s in z_noise:
+        noise = torch.randn(mu.shape, generator=generator, dtype=mu.dtype).to(mu.device)
+        out[f"cvae + noise {s:g}"] = mu + float(s) * flow.z_std * noise
+    w = frame_mask.to(mu.dtype)[:, :, None, None]  # (B, T, 1, 1)
+    mean_t = (mu * w).sum(1, keepdim=True) / w.sum(1, keepdim=True).clamp_min(1.0)  # (B, 1, L, d)
+    out["cvae time-mean"] = mean_t.expand_as(mu)
+    out["mean z"] = flow.z_mean.expand_as(mu)
+    return out
+
+
 @torch.no_grad()
 def diagnose(flow, data: str | Path, split: str | None, window: int = 16, max_clips: int | None = None,
-             seed: int = 0) -> tuple[dict[str, list[float]], int]:  # fmt: skip
+             seed: int = 0, z_noise=()) -> tuple[dict[str, list[float]], int]:  # fmt: skip
     """Mean :func:`error_parts` per reading (module docstring) over the clips of ``split`` that have a video,
-    and the number of clips."""
+    and the number of clips; ``z_noise``: also :func:`latent_readings` (empty: none)."""
     from .. import baselines
     from ..cvae import root_shift
     from ..evaluate import _loader
@@ -60,8 +83,14 @@ def diagnose(flow, data: str | Path, split: str | None, window: int = 16, max_cl
         if getattr(flow, "aux_head", None) is not None:
             out = flow.decode(flow.regress(batch, cond=cond), batch, shift)
             acc.setdefault("regress", []).append(error_parts(batch, out["local_rot"], out["offsets_m"]))
-        out = flow.decode(flow.cvae(flow.in_heading_frame(batch), sample=False)["mu"], batch, shift)
+        mu = flow.cvae(flow.in_heading_frame(batch), sample=False)["mu"]
+        out = flow.decode(mu, batch, shift)
         acc.setdefault("cvae", []).append(error_parts(batch, out["local_rot"], out["offsets_m"]))
+        if z_noise:
+            gen = torch.Generator().manual_seed(seed + 1000 * k)
+            for name, z in latent_readings(flow, mu, batch["frame_mask"], z_noise, gen).items():
+                out = flow.decode(z, batch, shift)
+                acc.setdefault(name, []).append(error_parts(batch, out["local_rot"], out["offsets_m"]))
         for name in baselines.BASELINES:
             acc.setdefault(name, []).append(error_parts(batch, *baselines.predict(name, batch)))
     clips = sum(len(x) for x in acc["cvae"]) if acc else 0
@@ -85,6 +114,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--window", type=int, default=16)
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--out", type=Path, default=None, help="also write the table to this Markdown file")
+    p.add_argument("--z-noise", type=float, nargs="*", default=[], metavar="S",
+                   help="also the sensitivity rows: the CVAE's z with noise of S latent standard deviations, its "
+                        "time-mean and the mean z (module docstring)")  # fmt: skip
     a = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     torch.set_num_threads(a.threads)
@@ -95,7 +127,8 @@ def main(argv: list[str] | None = None) -> int:
     for run in a.runs:
         flow, _ = load_model(run / "flow" if (run / "flow").is_dir() else run)
         for split in a.splits:
-            rows, clips = diagnose(flow, a.data, None if split == "all" else split, a.window, a.max_clips)
+            rows, clips = diagnose(flow, a.data, None if split == "all" else split, a.window, a.max_clips,
+                                   z_noise=a.z_noise)  # fmt: skip
             body.append(format_rows(run.name, split, rows, clips))
     text = "\n".join(body)
     print(text)  # the table is the command's output
