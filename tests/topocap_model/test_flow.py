@@ -382,6 +382,34 @@ def test_flow_diagnostics_say_how_precisely_z_must_be_read(trained):
     assert {"cvae time-mean", "mean z"} <= set(rows)
 
 
+def test_flow_diagnostics_split_z_between_and_within_windows(trained, tmp_path):
+    from topocap_model.experiments import flow_diagnostics as D
+
+    g = torch.Generator().manual_seed(0)
+    level = torch.randn(3, 1, 2, 4, generator=g)  # each window's own level
+    swing = torch.randn(3, 6, 2, 4, generator=g)
+    swing = swing - swing.mean(1, keepdim=True)  # frame-to-frame changes about it
+    target, fm = level + swing, torch.ones(3, 6, dtype=torch.bool)
+    var_b, var_w, err_b, err_w, n = D.latent_parts(target, target, fm).tolist()
+    assert n == 3 * 6 * 8 and err_b == err_w == 0
+    assert (var_b + var_w) / n == pytest.approx(float(((target - target.mean()) ** 2).mean()), rel=1e-5)
+    assert var_w / n == pytest.approx(float((swing**2).mean()), rel=1e-5)
+    # the windows' levels read right and no frame-to-frame change: all the error is within, as large as it is
+    _, _, err_b, err_w, _ = D.latent_parts(level.expand_as(target), target, fm).tolist()
+    assert err_b == pytest.approx(0, abs=1e-9) and err_w == pytest.approx(var_w, rel=1e-5)
+    fm[0, 4:] = False  # padded frames count for nothing
+    _, var_w2, *_ = D.latent_parts(target, target + 100 * (~fm)[:, :, None, None], fm).tolist()
+    assert var_w2 < var_w
+    data, root = trained
+    flow, _ = load_model(root / "flow")
+    rows = D.diagnose_latents(flow, data, None, window=12)
+    assert list(rows) == ["flow T=0"] and rows["flow T=0"][2] + rows["flow T=0"][3] > 0
+    out = tmp_path / "diag.md"
+    assert D.main(["--data", str(data), "--splits", "all", "--latent-parts", "--out", str(out), str(root)]) == 0
+    lines = out.read_text().splitlines()
+    assert len(lines) == 2 + 4 + 1 + 2 + 1 and lines[-1].startswith(f"| {root.name} | all | flow T=0 | ")
+
+
 def test_video_windows_carry_their_joints_as_the_camera_sees_them(tmp_path):
     from mobjaverse.render.cameras import Camera
     from mobjaverse.shards import ShardReader

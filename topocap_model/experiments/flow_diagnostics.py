@@ -2,7 +2,7 @@
 
     python -m topocap_model.experiments.flow_diagnostics --data VIDEO_DATA RUN [RUN ...] [--splits val_seen val_unseen]
                                                         [--max-clips N] [--window 16] [--out TABLE.md]
-                                                        [--z-noise 0.1 0.3 0.6]
+                                                        [--z-noise 0.1 0.3 0.6] [--latent-parts]
 
 For every run folder (the output of :mod:`.flow_results`, or any folder with a trained flow model under
 ``RUN/flow``) and split, one row per reading of the videos: the flow model's deterministic sample
@@ -19,6 +19,13 @@ CVAE's own z with Gaussian noise of ``S`` standard deviations of each latent cha
 S``; the regression head's ``aux_mse`` of about ``S**2`` is that far off), each clip's z averaged over its
 frames (``cvae time-mean``: the right motion on average, no change within the window) and the flow model's
 mean z in every frame (``mean z``: knowing nothing of the video).
+
+``--latent-parts`` adds a second table (:func:`diagnose_latents`) of how much of z itself a reading gets, in
+the flow model's standardised units (mean squares per channel): z's variance split into the part between
+windows (each window's mean over its frames, about the data's mean) and the part within them (each frame
+about its window's mean: what changes from frame to frame, where a limb's swing is), and the reading's
+squared error split the same way. An error within as large as the variance within means the frame-to-frame
+changes are not read at all.
 """
 
 from __future__ import annotations
@@ -97,6 +104,48 @@ def diagnose(flow, data: str | Path, split: str | None, window: int = 16, max_cl
     return {name: torch.cat(v).mean(0).tolist() for name, v in acc.items()}, clips
 
 
+def latent_parts(pred: torch.Tensor, target: torch.Tensor, frame_mask: torch.Tensor) -> torch.Tensor:
+    """``(5,)`` sums over the real frames and channels of z ``(B, T, L, d)``: the target's squared deviation
+    between windows and within them, the reading's squared error between and within, and the count (see the
+    module docstring; divide the first four by the last for means)."""
+    w = frame_mask.to(target.dtype)[:, :, None, None]  # (B, T, 1, 1)
+    n = w.sum() * target.shape[2] * target.shape[3]
+
+    def split(x):  # (per-window mean (B, 1, L, d), deviation from it (B, T, L, d))
+        m = (x * w).sum(1, keepdim=True) / w.sum(1, keepdim=True).clamp_min(1.0)
+        return m, x - m
+
+    grand = (target * w).sum() / n.clamp_min(1.0)
+    tb, tw = split(target)
+    eb, ew = split(pred - target)
+    sums = [((tb - grand) ** 2 * w).sum(), (tw**2 * w).sum(), (eb**2 * w).sum(), (ew**2 * w).sum(), n]
+    return torch.stack(sums)
+
+
+@torch.no_grad()
+def diagnose_latents(flow, data: str | Path, split: str | None, window: int = 16, max_clips: int | None = None,
+                     seed: int = 0) -> dict[str, list[float]]:  # fmt: skip
+    """``reading -> [variance between, variance within, error between, error within]`` (standardised z, means
+    per frame and channel; module docstring) of the flow model's deterministic sample and, when it has one,
+    its regression head, over the clips of ``split`` that have a video."""
+    from ..evaluate import _loader
+
+    flow.eval()
+    acc: dict[str, torch.Tensor] = {}
+    loader = _loader(data, split, window, 8, max_clips, video=True, image_size=flow.cfg.image_size,
+                     joints=flow.cfg.encoder == "joints")  # fmt: skip
+    for k, batch in enumerate(loader):
+        target = flow.target_latent(batch)  # standardised
+        cond = flow.conditioning(batch, 1)
+        readings = {"flow T=0": flow.sample(batch, seed=seed + 1000 * k, temperature=0.0, cond=cond)}
+        if getattr(flow, "aux_head", None) is not None:
+            readings["regress"] = flow.regress(batch, cond=cond)
+        for name, z in readings.items():
+            parts = latent_parts((z - flow.z_mean) / flow.z_std, target, batch["frame_mask"])
+            acc[name] = acc.get(name, 0) + parts
+    return {name: (v[:4] / v[4].clamp_min(1.0)).tolist() for name, v in acc.items()}
+
+
 def format_rows(run: str, split: str, rows: dict[str, list[float]], clips: int) -> str:
     """Markdown table rows of :func:`diagnose`'s result (the header is :func:`main`'s)."""
     return "\n".join(f"| {run} | {split} | {name} | {clips} | " + " | ".join(f"{x:.1f}" for x in vals) + " |"
@@ -117,6 +166,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--z-noise", type=float, nargs="*", default=[], metavar="S",
                    help="also the sensitivity rows: the CVAE's z with noise of S latent standard deviations, its "
                         "time-mean and the mean z (module docstring)")  # fmt: skip
+    p.add_argument("--latent-parts", action="store_true",
+                   help="also the table of z's variance and each reading's error, between and within "
+                        "windows")  # fmt: skip
     a = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     torch.set_num_threads(a.threads)
@@ -130,6 +182,15 @@ def main(argv: list[str] | None = None) -> int:
             rows, clips = diagnose(flow, a.data, None if split == "all" else split, a.window, a.max_clips,
                                    z_noise=a.z_noise)  # fmt: skip
             body.append(format_rows(run.name, split, rows, clips))
+    if a.latent_parts:
+        body += ["", "| run | split | reading | var. between | var. within | error between | error within |",
+                 "|---|---|---|---|---|---|---|"]  # fmt: skip
+        for run in a.runs:
+            flow, _ = load_model(run / "flow" if (run / "flow").is_dir() else run)
+            for split in a.splits:
+                for name, v in diagnose_latents(flow, a.data, None if split == "all" else split, a.window,
+                                                a.max_clips).items():  # fmt: skip
+                    body.append(f"| {run.name} | {split} | {name} | " + " | ".join(f"{x:.3f}" for x in v) + " |")
     text = "\n".join(body)
     print(text)  # the table is the command's output
     if a.out is not None:
