@@ -130,7 +130,7 @@ def evaluate_flow(model, data: str | os.PathLike, split: str | None, window: int
     reg = {s: _Mean() for s in strides} if getattr(model, "aux_head", None) is not None else {}
     base = {k: _Mean() for k in BASELINES}
     loader = _loader(data, split, window, batch_size, max_clips, video=True, image_size=model.cfg.image_size,
-                     joints=model.cfg.encoder == "joints")  # fmt: skip
+                     joints=model.encoder.reads == "joints")  # fmt: skip
     for k, batch in enumerate(loader):
         batch = to_device(batch, device)
         sk = model.cvae.skeleton_tokens(batch)

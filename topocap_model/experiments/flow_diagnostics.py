@@ -53,6 +53,29 @@ def error_parts(batch: dict, local_rot: torch.Tensor, offsets: torch.Tensor) -> 
     return torch.cat([M.mpjpe(pred, true, jm, fm, mm)[:, None], pose[:, None], travel[:, None], along], 1)
 
 
+def window_mean(x: torch.Tensor, frame_mask: torch.Tensor) -> torch.Tensor:
+    """``(B, 1, ...)``: the mean of ``x (B, T, ...)`` over each window's real frames (``frame_mask (B, T)``)."""
+    w = frame_mask.to(x.dtype).view(*frame_mask.shape, *(1,) * (x.dim() - 2))
+    return (x * w).sum(1, keepdim=True) / w.sum(1, keepdim=True).clamp_min(1.0)
+
+
+def flow_readings(flow, data: str | Path, split: str | None, window: int, max_clips: int | None, seed: int):
+    """Per batch of the clips of ``split`` that have a video: ``(batch, {reading: z (B, T, L, d)})`` (CVAE scale)
+    of the flow model's deterministic sample (``flow T=0``) and, when it has one, its regression head
+    (``regress``), with every frame as evidence. The caller sets the grad mode."""
+    from ..evaluate import _loader
+
+    flow.eval()
+    loader = _loader(data, split, window, 8, max_clips, video=True, image_size=flow.cfg.image_size,
+                     joints=flow.encoder.reads == "joints")  # fmt: skip
+    for k, batch in enumerate(loader):
+        cond = flow.conditioning(batch, 1)
+        z = {"flow T=0": flow.sample(batch, seed=seed + 1000 * k, temperature=0.0, cond=cond)}
+        if getattr(flow, "aux_head", None) is not None:
+            z["regress"] = flow.regress(batch, cond=cond)
+        yield batch, z
+
+
 def latent_readings(flow, mu: torch.Tensor, frame_mask: torch.Tensor, z_noise=(),
                     generator: torch.Generator | None = None) -> dict[str, torch.Tensor]:  # fmt: skip
     """The sensitivity readings of the module docstring: name -> z ``(B, T, L, d)`` (CVAE scale) from the CVAE's
@@ -62,9 +85,7 @@ def latent_readings(flow, mu: torch.Tensor, frame_mask: torch.Tensor, z_noise=()
     for s in z_noise:
         noise = torch.randn(mu.shape, generator=generator, dtype=mu.dtype).to(mu.device)
         out[f"cvae + noise {s:g}"] = mu + float(s) * flow.z_std * noise
-    w = frame_mask.to(mu.dtype)[:, :, None, None]  # (B, T, 1, 1)
-    mean_t = (mu * w).sum(1, keepdim=True) / w.sum(1, keepdim=True).clamp_min(1.0)  # (B, 1, L, d)
-    out["cvae time-mean"] = mean_t.expand_as(mu)
+    out["cvae time-mean"] = window_mean(mu, frame_mask).expand_as(mu)
     out["mean z"] = flow.z_mean.expand_as(mu)
     return out
 
@@ -76,28 +97,18 @@ def diagnose(flow, data: str | Path, split: str | None, window: int = 16, max_cl
     and the number of clips; ``z_noise``: also :func:`latent_readings` (empty: none)."""
     from .. import baselines
     from ..cvae import root_shift
-    from ..evaluate import _loader
 
-    flow.eval()
     acc: dict[str, list[torch.Tensor]] = {}
-    loader = _loader(data, split, window, 8, max_clips, video=True, image_size=flow.cfg.image_size,
-                     joints=flow.cfg.encoder == "joints")  # fmt: skip
-    for k, batch in enumerate(loader):
+    for k, (batch, readings) in enumerate(flow_readings(flow, data, split, window, max_clips, seed)):
         shift = root_shift(batch, flow.cvae.skeleton_tokens(batch))
-        cond = flow.conditioning(batch, 1)
-        out = flow.decode(flow.sample(batch, seed=seed + 1000 * k, temperature=0.0, cond=cond), batch, shift)
-        acc.setdefault("flow T=0", []).append(error_parts(batch, out["local_rot"], out["offsets_m"]))
-        if getattr(flow, "aux_head", None) is not None:
-            out = flow.decode(flow.regress(batch, cond=cond), batch, shift)
-            acc.setdefault("regress", []).append(error_parts(batch, out["local_rot"], out["offsets_m"]))
         mu = flow.cvae(flow.in_heading_frame(batch), sample=False)["mu"]
-        out = flow.decode(mu, batch, shift)
-        acc.setdefault("cvae", []).append(error_parts(batch, out["local_rot"], out["offsets_m"]))
+        readings["cvae"] = mu
         if z_noise:
             gen = torch.Generator().manual_seed(seed + 1000 * k)
-            for name, z in latent_readings(flow, mu, batch["frame_mask"], z_noise, gen).items():
-                out = flow.decode(z, batch, shift)
-                acc.setdefault(name, []).append(error_parts(batch, out["local_rot"], out["offsets_m"]))
+            readings.update(latent_readings(flow, mu, batch["frame_mask"], z_noise, gen))
+        for name, z in readings.items():
+            out = flow.decode(z, batch, shift)
+            acc.setdefault(name, []).append(error_parts(batch, out["local_rot"], out["offsets_m"]))
         for name in baselines.BASELINES:
             acc.setdefault(name, []).append(error_parts(batch, *baselines.predict(name, batch)))
     clips = sum(len(x) for x in acc["cvae"]) if acc else 0
@@ -112,7 +123,7 @@ def latent_parts(pred: torch.Tensor, target: torch.Tensor, frame_mask: torch.Ten
     n = w.sum() * target.shape[2] * target.shape[3]
 
     def split(x):  # (per-window mean (B, 1, L, d), deviation from it (B, T, L, d))
-        m = (x * w).sum(1, keepdim=True) / w.sum(1, keepdim=True).clamp_min(1.0)
+        m = window_mean(x, frame_mask)
         return m, x - m
 
     grand = (target * w).sum() / n.clamp_min(1.0)
@@ -128,18 +139,9 @@ def diagnose_latents(flow, data: str | Path, split: str | None, window: int = 16
     """``reading -> [variance between, variance within, error between, error within]`` (standardised z, means
     per frame and channel; module docstring) of the flow model's deterministic sample and, when it has one,
     its regression head, over the clips of ``split`` that have a video."""
-    from ..evaluate import _loader
-
-    flow.eval()
     acc: dict[str, torch.Tensor] = {}
-    loader = _loader(data, split, window, 8, max_clips, video=True, image_size=flow.cfg.image_size,
-                     joints=flow.cfg.encoder == "joints")  # fmt: skip
-    for k, batch in enumerate(loader):
+    for batch, readings in flow_readings(flow, data, split, window, max_clips, seed):
         target = flow.target_latent(batch)  # standardised
-        cond = flow.conditioning(batch, 1)
-        readings = {"flow T=0": flow.sample(batch, seed=seed + 1000 * k, temperature=0.0, cond=cond)}
-        if getattr(flow, "aux_head", None) is not None:
-            readings["regress"] = flow.regress(batch, cond=cond)
         for name, z in readings.items():
             parts = latent_parts((z - flow.z_mean) / flow.z_std, target, batch["frame_mask"])
             acc[name] = acc.get(name, 0) + parts
@@ -176,21 +178,20 @@ def main(argv: list[str] | None = None) -> int:
 
     head = "| run | split | reading | clips | " + " | ".join(f"{c} (mm)" for c in COLUMNS) + " |"
     body = [head, "|" + "---|" * (4 + len(COLUMNS))]
+    latent_body = []  # the --latent-parts table's rows
     for run in a.runs:
         flow, _ = load_model(run / "flow" if (run / "flow").is_dir() else run)
         for split in a.splits:
-            rows, clips = diagnose(flow, a.data, None if split == "all" else split, a.window, a.max_clips,
-                                   z_noise=a.z_noise)  # fmt: skip
+            which = None if split == "all" else split
+            rows, clips = diagnose(flow, a.data, which, a.window, a.max_clips, z_noise=a.z_noise)
             body.append(format_rows(run.name, split, rows, clips))
+            if a.latent_parts:
+                for name, v in diagnose_latents(flow, a.data, which, a.window, a.max_clips).items():
+                    cells = " | ".join(f"{x:.3f}" for x in v)
+                    latent_body.append(f"| {run.name} | {split} | {name} | {cells} |")
     if a.latent_parts:
         body += ["", "| run | split | reading | var. between | var. within | error between | error within |",
-                 "|---|---|---|---|---|---|---|"]  # fmt: skip
-        for run in a.runs:
-            flow, _ = load_model(run / "flow" if (run / "flow").is_dir() else run)
-            for split in a.splits:
-                for name, v in diagnose_latents(flow, a.data, None if split == "all" else split, a.window,
-                                                a.max_clips).items():  # fmt: skip
-                    body.append(f"| {run.name} | {split} | {name} | " + " | ".join(f"{x:.3f}" for x in v) + " |")
+                 "|---|---|---|---|---|---|---|", *latent_body]  # fmt: skip
     text = "\n".join(body)
     print(text)  # the table is the command's output
     if a.out is not None:

@@ -192,8 +192,8 @@ class TopoCapFlow(nn.Module):
         with torch.no_grad():
             sk = self.cvae.skeleton_tokens(self.in_heading_frame(batch))
         valid = batch["frame_mask"][:, :, None] & batch["joint_mask"][:, None]  # (B, T, J)
-        per_clip = (batch["focal"].float(), cam[:, 0, 0], sk["scale"], sk["query"])  # reference: the first root
-        per_clip = (*per_clip, batch["parents"])
+        # reference: the window's first root position
+        per_clip = (batch["focal"].float(), cam[:, 0, 0], sk["scale"], sk["query"], batch["parents"])
         tokens = self.encoder(cam.flatten(0, 1), valid.flatten(0, 1), *(x.repeat_interleave(t, 0) for x in per_clip))
         return tokens.unflatten(0, (b, t))  # (B, T, P, C)
 
@@ -211,25 +211,27 @@ class TopoCapFlow(nn.Module):
         smask = torch.ones(skel.shape[:2], dtype=torch.bool, device=skel.device)
         return {"context": torch.cat([ctx, skel], 1), "context_mask": torch.cat([cmask, smask], 1), "frame_mask": fm}
 
+    def frame_context(self, cond: dict) -> torch.Tensor:
+        """The refined visual tokens of :meth:`condition`'s output, per frame: ``(B, T, P, D)`` (the context
+        without its structural tokens)."""
+        n = self.cvae.cfg.num_latents
+        return cond["context"][:, : cond["context"].shape[1] - n].unflatten(1, (cond["frame_mask"].shape[1], -1))
+
     def regress_from_context(self, cond: dict) -> torch.Tensor:
         """The auxiliary head's standardised z ``(B, T, L, d)`` from :meth:`condition`'s output (its visual part:
         the refined tokens of each frame, averaged over the frame's patches)."""
         if self.aux_head is None:
             raise ValueError("this flow model has no regression head (trained with model.w_aux=0)")
-        t = cond["frame_mask"].shape[1]
-        n = self.cvae.cfg.num_latents
-        frames = cond["context"][:, : cond["context"].shape[1] - n].unflatten(1, (t, -1)).mean(2)  # (B, T, D)
-        return self.aux_head(frames).unflatten(-1, (n, self.cvae.cfg.latent_dim))
+        frames = self.frame_context(cond).mean(2)  # (B, T, D)
+        return self.aux_head(frames).unflatten(-1, (self.cvae.cfg.num_latents, self.cvae.cfg.latent_dim))
 
     def locate_joints(self, cond: dict, batch: dict) -> torch.Tensor:
         """The joint head's image positions ``(B, T, J, 2)`` of every joint of the batch's rigs in every frame
         (:mod:`.locate`), read from :meth:`condition`'s output."""
         if self.joint_head is None:
             raise ValueError("this flow model has no joint head (trained with model.w_aux_joints=0)")
-        fm = cond["frame_mask"]
-        b, t = fm.shape
-        n = self.cvae.cfg.num_latents
-        frames = cond["context"][:, : cond["context"].shape[1] - n].unflatten(1, (t, -1))  # (B, T, P, D)
+        frames = self.frame_context(cond)  # (B, T, P, D)
+        b, t = frames.shape[:2]
         with torch.no_grad():
             query = self.cvae.skeleton_tokens(self.in_heading_frame(batch))["query"]  # (B, J, Ds)
         uv = self.joint_head(frames.flatten(0, 1), query.repeat_interleave(t, 0))  # (B*T, J, 2)
