@@ -12,6 +12,9 @@ An entry's callables:
 * ``step(net, batch, cfg) -> (loss, parts)``: forward and loss of one batch; ``parts`` maps names to floats.
 * ``loader(data, tcfg, cfg, split, seed) -> DataLoader``: the training batches.
 * ``compiled_step(tcfg, run_dir) -> step``: a compiled drop-in for ``step`` (``train.compile: true``); may be None.
+* ``schedule(cfg, done) -> cfg``: the model config the step is given when ``done`` (in [0, 1]) of the training
+  budget is used (:func:`topocap_model.training.optim.budget_fraction`), e.g. the flow model's keyframe warm-up;
+  it returns ``cfg`` itself where nothing changes. May be None: the config as set throughout.
 """
 
 from __future__ import annotations
@@ -32,6 +35,7 @@ class ModelSpec:
     prepare: Callable[..., None] | None = None
     default_preset: str = "smoke"
     compiled_step: Callable[..., Any] | None = None
+    schedule: Callable[[Any, float], Any] | None = None
 
 
 def _cvae_spec() -> ModelSpec:

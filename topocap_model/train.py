@@ -31,7 +31,7 @@ from . import registry
 from .config import TrainConfig
 from .config import load_config as _load_config
 from .training import distributed
-from .training.optim import build_optimizer, lr_at
+from .training.optim import budget_fraction, build_optimizer, lr_at
 from .training.runlog import CsvLog, tensorboard
 
 log = logging.getLogger(__name__)
@@ -142,6 +142,7 @@ def train(data: str | os.PathLike, mcfg, tcfg: TrainConfig, out: str | os.PathLi
     if tcfg.clock not in ("wall", "cpu"):
         raise ValueError(f"train.clock must be 'wall' or 'cpu', not {tcfg.clock!r}")
     clock = time.process_time if tcfg.clock == "cpu" else time.perf_counter
+    on_plan = True  # whether the step runs on the model config as set (a schedule may change it early on)
     while step < tcfg.steps:
         if tcfg.max_minutes is not None and elapsed >= 60 * tcfg.max_minutes:
             log.info("time budget of %.2f min reached at step %d", tcfg.max_minutes, step)
@@ -151,8 +152,16 @@ def train(data: str | os.PathLike, mcfg, tcfg: TrainConfig, out: str | os.PathLi
         for g in opt.param_groups:
             g["lr"] = lr
         batch = to_device(next(batches), dev)
+        step_cfg = mcfg
+        if spec.schedule is not None:
+            done = budget_fraction(step, tcfg, elapsed)
+            step_cfg = spec.schedule(mcfg, done)
+            if (step_cfg is mcfg) != on_plan:
+                on_plan = step_cfg is mcfg
+                log.info("step %d (%.0f%% of the budget): training on %s", step, 100 * done,
+                         "the model config as set" if on_plan else "the schedule's early model config")  # fmt: skip
         with torch.autocast(dev.type, dtype=amp_dtype, enabled=use_amp):
-            loss, parts = step_fn(net, batch, mcfg)
+            loss, parts = step_fn(net, batch, step_cfg)
         loss = loss.float()
         if not torch.isfinite(loss):
             raise FloatingPointError(f"non-finite loss at step {step}: {parts}")

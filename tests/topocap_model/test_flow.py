@@ -528,3 +528,47 @@ def test_the_joint_head_trains_the_visual_side_on_where_the_joints_are(trained, 
     plain, _ = load_model(root / "flow")
     with pytest.raises(ValueError, match="no joint head"):
         plain.locate_joints(plain.conditioning(batch), batch)
+
+
+def test_the_keyframe_warmup_shows_every_frame_first(trained):
+    from topocap_model.flow.training import keyframe_schedule, keyframe_visibility
+
+    _, root = trained
+    flow, _ = load_model(root / "flow")
+    cfg = replace(flow.cfg, keyframe_strides=[4, 8], frame_dropout=0.5, keyframe_warmup=0.25)
+    early = keyframe_schedule(cfg, 0.1)
+    assert early.keyframe_strides == [1] and early.frame_dropout == 0.0 and early.dim == cfg.dim
+    assert cfg.keyframe_strides == [4, 8]  # the run's own config is not changed
+    assert keyframe_schedule(cfg, 0.25) is cfg and keyframe_schedule(cfg, 0.9) is cfg
+    assert keyframe_schedule(replace(cfg, keyframe_warmup=0.0), 0.0).keyframe_strides == [4, 8]
+    batch = batch_from_clips(make_clips(3, joints=(5, 9), frames=12))
+    batch["frame_mask"][2, 9:] = False
+    torch.manual_seed(0)
+    assert torch.equal(keyframe_visibility(flow, batch, early), batch["frame_mask"])  # every real frame
+    late = keyframe_visibility(flow, batch, cfg)
+    assert late.sum() < 0.3 * batch["frame_mask"].sum()  # strides 4 and 8, half of those dropped
+    with pytest.raises(ValueError, match="keyframe_warmup"):
+        type(flow)(replace(flow.cfg, keyframe_warmup=1.5))
+
+
+def test_the_training_loop_follows_the_models_schedule(trained, tmp_path, monkeypatch, caplog):
+    from topocap_model import registry
+    from topocap_model.flow import training
+
+    data, root = trained
+    seen = []
+
+    def recording_step(net, batch, cfg):
+        seen.append((list(cfg.keyframe_strides), cfg.frame_dropout))
+        return training.flow_loss(net, batch, cfg)
+
+    monkeypatch.setattr(registry, "get", lambda name: replace(training.SPEC, step=recording_step))
+    args = ["steps=8", "batch_size=3", "window=12", "warmup=1", "ema=0", "log_every=4", "ckpt_every=100000",
+            "keyframe_strides=[4]", "frame_dropout=0.2", "keyframe_warmup=0.5",
+            f"cvae_checkpoint={root / 'cvae'}"]  # fmt: skip
+    mcfg, tcfg = load_config(None, "flow", args)
+    with caplog.at_level("INFO", logger="topocap_model.train"):
+        train(data, mcfg, tcfg, tmp_path / "warm", progress=False)
+    assert seen == [([1], 0.0)] * 4 + [([4], 0.2)] * 4  # steps 0-3 are the first half of the budget
+    assert "step 4 (50% of the budget): training on the model config as set" in caplog.text
+    assert json.loads((tmp_path / "warm" / "config.json").read_text())["model_config"]["keyframe_strides"] == [4]

@@ -8,6 +8,7 @@ from topocap_model import checkpoint as ckpt
 from topocap_model.cli import main
 from topocap_model.experiments.synthetic_data import write_dataset, write_unsplit
 from topocap_model.train import TrainConfig, load_config, lr_at
+from topocap_model.training.optim import budget_fraction
 
 torch.set_num_threads(1)
 
@@ -125,6 +126,16 @@ def test_schedule_warmup_then_cosine():
     budget = TrainConfig(steps=10**6, warmup=10, min_lr_ratio=0.1, max_minutes=1.0)
     assert lr_at(20, budget, elapsed_s=30.0) == pytest.approx(0.55)  # half the time budget: half the cosine
     assert lr_at(20, budget, elapsed_s=60.0) == pytest.approx(0.1)
+
+
+def test_budget_fraction_is_whichever_budget_runs_out_first():
+    cfg = TrainConfig(steps=100)
+    assert budget_fraction(0, cfg) == 0.0 and budget_fraction(25, cfg) == pytest.approx(0.25)
+    assert budget_fraction(250, cfg) == 1.0
+    budget = TrainConfig(steps=100, max_minutes=2.0)
+    assert budget_fraction(10, budget, elapsed_s=60.0) == pytest.approx(0.5)  # the time runs out first
+    assert budget_fraction(80, budget, elapsed_s=60.0) == pytest.approx(0.8)  # the steps do
+    assert budget_fraction(10, budget, elapsed_s=600.0) == 1.0
 
 
 def test_train_split_values(tmp_path):

@@ -12,7 +12,8 @@ camera heading frame (:mod:`.heading`), where the video can tell where the chara
 
 Sparse keyframe conditioning: only every ``stride``-th frame carries visual evidence; the others get the
 refiner's learnable missing-frame tokens. Training draws a stride per clip from ``keyframe_strides`` and
-also hides each frame with probability ``frame_dropout``.
+also hides each frame with probability ``frame_dropout``, after a warm-up (``keyframe_warmup``, a fraction of
+the training budget) that shows every frame.
 """
 
 from __future__ import annotations
@@ -59,6 +60,11 @@ class FlowConfig:
     # training
     keyframe_strides: list = field(default_factory=lambda: [1, 4, 8])  # evidence every X frames, X drawn per clip
     frame_dropout: float = 0.1  # further probability of hiding a frame's evidence
+    # the first keyframe_warmup of the training budget (a fraction of the steps or of the time budget, whichever
+    # runs out first) shows every frame: stride 1 and no dropout; keyframe_strides and frame_dropout apply after it.
+    # Trained on sparse keyframes from the start, the heads learn to guess no change between frames (docs/topocap.md,
+    # "Ninth round"); this lets them learn to read each frame first
+    keyframe_warmup: float = 0.0
     logit_mean: float = 0.0  # logit-normal flow-time distribution
     logit_std: float = 1.0
     # the motion's frame: the camera's heading frame (heading.py; the rig turned by each video's camera_yaw)
@@ -133,6 +139,8 @@ class TopoCapFlow(nn.Module):
         self.skel_proj = nn.Sequential(nn.LayerNorm(ccfg.latent_dim), nn.Linear(ccfg.latent_dim, cfg.dim))
         self.dit = LatentDiT(ccfg.latent_dim, ccfg.num_latents, cfg.dim, cfg.depth, cfg.heads, cfg.mlp_ratio,
                              cfg.dropout)  # fmt: skip
+        if not 0.0 <= cfg.keyframe_warmup <= 1.0:
+            raise ValueError(f"keyframe_warmup is a fraction of the training budget, in [0, 1]: {cfg.keyframe_warmup}")
         self.aux_head = None
         for name in ("w_aux_pos", "w_aux_pose"):
             if getattr(cfg, name) > 0 and cfg.w_aux <= 0:

@@ -8,7 +8,8 @@ With ``w_aux > 0`` the auxiliary head also regresses x1 from the visual context 
 (each frame's joint centroid removed) once more with weight ``w_aux_pose``. With ``w_aux_joints > 0`` a head reads
 every joint's image position from the frames with evidence (:mod:`.locate`, weight ``w_aux_joints``).
 Every clip draws a keyframe stride from ``keyframe_strides`` (visual evidence every X frames) and each
-frame's evidence is also hidden with probability ``frame_dropout``.
+frame's evidence is also hidden with probability ``frame_dropout``, once the first ``keyframe_warmup`` of the
+training budget, which shows every frame, is over (:func:`keyframe_schedule`).
 
 Preparation before a fresh start: load the frozen CVAE's weights from ``cvae_checkpoint`` and measure the
 per-channel mean and deviation of its latent means on up to 8 training batches.
@@ -17,6 +18,7 @@ per-channel mean and deviation of its latent means on up to 8 training batches.
 from __future__ import annotations
 
 import logging
+from dataclasses import replace
 
 import torch
 
@@ -54,6 +56,14 @@ def keyframe_visibility(model: TopoCapFlow, batch: dict, cfg: FlowConfig) -> tor
     if cfg.frame_dropout > 0:
         vis = vis & (torch.rand(vis.shape, device=fm.device) >= cfg.frame_dropout)
     return vis
+
+
+def keyframe_schedule(cfg: FlowConfig, done: float) -> FlowConfig:
+    """The config a training step uses when ``done`` of the budget is used: within the first ``keyframe_warmup``
+    every frame is visible (stride 1, no frame dropout), after it ``cfg`` as set."""
+    if done >= cfg.keyframe_warmup or (list(cfg.keyframe_strides or [1]) == [1] and cfg.frame_dropout <= 0):
+        return cfg
+    return replace(cfg, keyframe_strides=[1], frame_dropout=0.0)
 
 
 def flow_loss(net, batch: dict, cfg: FlowConfig) -> tuple[torch.Tensor, dict[str, float]]:
@@ -155,4 +165,6 @@ def prepare(model: TopoCapFlow, cfg: FlowConfig, tcfg, data, split, device, batc
              float(std.mean()))  # fmt: skip
 
 
-SPEC = ModelSpec("flow", FlowConfig, PRESETS, TopoCapFlow, flow_loss, _loader, prepare, "smoke")
+SPEC = ModelSpec(
+    "flow", FlowConfig, PRESETS, TopoCapFlow, flow_loss, _loader, prepare, "smoke", schedule=keyframe_schedule
+)

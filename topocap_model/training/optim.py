@@ -1,4 +1,5 @@
-"""AdamW with decoupled weight decay on matrices only, and the warm-up + cosine learning-rate schedule."""
+"""AdamW with decoupled weight decay on matrices only, the warm-up + cosine learning-rate schedule, and how far
+through its budget a run is (:func:`budget_fraction`, what a model's training schedule reads)."""
 
 from __future__ import annotations
 
@@ -19,6 +20,16 @@ def build_optimizer(model: torch.nn.Module, cfg: TrainConfig) -> torch.optim.Ada
     groups = [{"params": decay, "weight_decay": cfg.weight_decay}, {"params": no_decay, "weight_decay": 0.0}]
     # fused: one kernel for all parameters, not a loop of small ops
     return torch.optim.AdamW(groups, lr=cfg.lr, betas=(0.9, 0.99), fused=True)
+
+
+def budget_fraction(step: int, cfg: TrainConfig, elapsed_s: float = 0.0) -> float:
+    """How much of the training budget is used, in [0, 1]: the larger of the step fraction (``step / steps``) and,
+    under a time budget (``max_minutes``), the fraction of the time used, so that it reaches 1 whichever runs out
+    first."""
+    done = step / max(1, cfg.steps)
+    if cfg.max_minutes:
+        done = max(done, elapsed_s / (60.0 * cfg.max_minutes))
+    return min(1.0, max(0.0, done))
 
 
 def lr_at(step: int, cfg: TrainConfig, elapsed_s: float = 0.0) -> float:
