@@ -244,16 +244,27 @@ class GraphCVAE(nn.Module):
                 "query": role + self.skel_in(geo)}  # fmt: skip
 
     # ---- encoder ----
-    def encode(self, batch: dict, sk: dict | None = None):
-        """Mean and log-variance of z, each ``(B, T, L, d)``."""
+    def motion_inputs(self, batch: dict, sk: dict | None = None) -> torch.Tensor:
+        """The encoder's per-joint motion input ``(B, T, J, 9)``: each joint's local rotation in 6D and its offset
+        normalised (rest extent 1, the window's first root position removed); with ``world_inputs`` both turned
+        by the joint's rest rotation."""
         sk = self.skeleton_tokens(batch) if sk is None else sk
-        b, t, j, _ = batch["rotations"].shape
         offs = normalised_offsets(batch["offsets"], sk["scale"], root_shift(batch, sk))  # (B, T, J, 3)
         rot = batch["rotations"]
         if self.cfg.world_inputs:
             rr = batch["rest_rotations"][:, None]  # (B, 1, J, 4)
             rot, offs = R.mul(R.mul(rr, rot), R.conj(rr)), R.rotate(rr, offs)
-        feat = torch.cat([R.quat_to_6d(rot), offs, sk["rest_pos"][:, None].expand(b, t, j, 3)], -1)
+        return torch.cat([R.quat_to_6d(rot), offs], -1)
+
+    def encode(self, batch: dict, sk: dict | None = None, motion: torch.Tensor | None = None):
+        """Mean and log-variance of z, each ``(B, T, L, d)``.
+
+        ``motion``: a per-joint motion input ``(B, T, J, 9)`` (the form of :meth:`motion_inputs`) to encode on the
+        batch's rigs in place of the batch's own motion."""
+        sk = self.skeleton_tokens(batch) if sk is None else sk
+        motion = self.motion_inputs(batch, sk) if motion is None else motion
+        b, t, j, _ = motion.shape
+        feat = torch.cat([motion, sk["rest_pos"][:, None].expand(b, t, j, 3)], -1)
         x = self.joint_in(feat) + frame_code(t, self.cfg.dim, feat.device, feat.dtype)[None, :, None]  # (B, T, J, D)
         masks = block_masks(batch["neighbour_mask"], batch["frame_mask"], t, j)
         for blk in self.encoder:

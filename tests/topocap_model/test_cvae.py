@@ -129,3 +129,16 @@ def test_decoder_quaternions_are_computed_on_demand(batch):
     assert out.get("nothing") is None and "nothing" not in out
     with pytest.raises(KeyError):
         out["nothing"]
+
+
+@pytest.mark.parametrize("world_inputs", [False, True])
+def test_the_encoder_reads_a_given_motion_input_in_place_of_the_batchs(batch, world_inputs):
+    torch.manual_seed(0)
+    model = GraphCVAE(cvae_smoke(world_inputs=world_inputs)).eval()
+    own = model.motion_inputs(batch)
+    assert own.shape == (*batch["rotations"].shape[:3], 9)
+    mu, logvar = model.encode(batch)
+    mu2, logvar2 = model.encode(batch, motion=own)
+    assert torch.equal(mu, mu2) and torch.equal(logvar, logvar2)
+    other = dict(batch, rotations=torch.randn_like(batch["rotations"]))
+    assert not torch.allclose(model.encode(batch, motion=model.motion_inputs(other))[0], mu)

@@ -87,6 +87,11 @@ class FlowConfig:
     # refined context, against the positions the recorded camera gives (MSE, weight w_aux_joints; 0: off): a direct
     # signal for the pose, the labels a 2D pose estimator learns from. Needs videos with a recorded camera
     w_aux_joints: float = 0.0
+    # how the regression head reads z: latent (a linear map of each frame's averaged context) or motion
+    # (flow/read_motion.py: each joint's rotation and offset in every frame, which the frozen CVAE encodes); with
+    # w_aux_motion > 0 the motion route's reading is also compared with the clip's (MSE, weight w_aux_motion)
+    aux_route: str = "latent"
+    w_aux_motion: float = 0.0
     # sampling
     sampler: str = "heun"  # euler or heun
     sample_steps: int = 8
@@ -146,7 +151,16 @@ class TopoCapFlow(nn.Module):
             if getattr(cfg, name) > 0 and cfg.w_aux <= 0:
                 raise ValueError(f"{name}={getattr(cfg, name)} decodes the regression head's reading: it needs "
                                  "w_aux > 0")  # fmt: skip
-        if cfg.w_aux > 0:
+        if cfg.aux_route not in ("latent", "motion"):
+            raise ValueError(f"aux_route must be 'latent' or 'motion', not {cfg.aux_route!r}")
+        if cfg.w_aux_motion > 0 and (cfg.w_aux <= 0 or cfg.aux_route != "motion"):
+            raise ValueError("w_aux_motion compares the motion route's reading with the clip's: it needs w_aux > 0 "
+                             "and aux_route=motion")  # fmt: skip
+        if cfg.w_aux > 0 and cfg.aux_route == "motion":
+            from .read_motion import MotionReader
+
+            self.aux_head = MotionReader(cfg.dim, ccfg.dim, cfg.heads)
+        elif cfg.w_aux > 0:
             out = ccfg.num_latents * ccfg.latent_dim
             self.aux_head = nn.Sequential(nn.LayerNorm(cfg.dim), nn.Linear(cfg.dim, out))
         self.joint_head = None
@@ -225,13 +239,39 @@ class TopoCapFlow(nn.Module):
         n = self.cvae.cfg.num_latents
         return cond["context"][:, : cond["context"].shape[1] - n].unflatten(1, (cond["frame_mask"].shape[1], -1))
 
-    def regress_from_context(self, cond: dict) -> torch.Tensor:
+    def regress_from_context(self, cond: dict, batch: dict | None = None) -> torch.Tensor:
         """The auxiliary head's standardised z ``(B, T, L, d)`` from :meth:`condition`'s output (its visual part:
-        the refined tokens of each frame, averaged over the frame's patches)."""
+        the refined tokens of each frame, averaged over the frame's patches, for the latent route; each frame's
+        tokens read joint by joint on the batch's rigs, then encoded by the frozen CVAE, for the motion route,
+        which needs ``batch``)."""
         if self.aux_head is None:
             raise ValueError("this flow model has no regression head (trained with model.w_aux=0)")
+        if self.cfg.aux_route == "motion":
+            if batch is None:
+                raise ValueError("the motion route reads z on the batch's rigs: pass the batch")
+            return self.latent_of_motion(*self.read_motion(cond, batch))
         frames = self.frame_context(cond).mean(2)  # (B, T, D)
         return self.aux_head(frames).unflatten(-1, (self.cvae.cfg.num_latents, self.cvae.cfg.latent_dim))
+
+    def read_motion(self, cond: dict, batch: dict) -> tuple[torch.Tensor, dict, dict]:
+        """The motion route's reading (:mod:`.read_motion`): each joint's motion input ``(B, T, J, 9)`` in the form
+        of :meth:`topocap_model.cvae.GraphCVAE.motion_inputs`, on the batch's rigs in the heading frame; also those
+        rigs and their structural tokens. Padding joints get the batch's own values."""
+        frames = self.frame_context(cond)  # (B, T, P, D)
+        b, t = frames.shape[:2]
+        rigs = self.in_heading_frame(batch)
+        with torch.no_grad():
+            sk = self.cvae.skeleton_tokens(rigs)
+            own = self.cvae.motion_inputs(rigs, sk)  # (B, T, J, 9)
+        jm = batch["joint_mask"]
+        motion = self.aux_head(frames.flatten(0, 1), sk["query"].repeat_interleave(t, 0), jm.repeat_interleave(t, 0))
+        motion = torch.where(jm[:, None, :, None], motion.unflatten(0, (b, t)).to(own.dtype), own)
+        return motion, rigs, sk
+
+    def latent_of_motion(self, motion: torch.Tensor, rigs: dict, sk: dict) -> torch.Tensor:
+        """The standardised z ``(B, T, L, d)`` the frozen CVAE encodes ``motion (B, T, J, 9)`` to on ``rigs``."""
+        mu, _ = self.cvae.encode(rigs, sk, motion=motion)
+        return (mu - self.z_mean) / self.z_std
 
     def locate_joints(self, cond: dict, batch: dict) -> torch.Tensor:
         """The joint head's image positions ``(B, T, J, 2)`` of every joint of the batch's rigs in every frame
@@ -251,7 +291,7 @@ class TopoCapFlow(nn.Module):
 
         ``cond``: :meth:`conditioning` of the batch at ``stride`` when already computed."""
         cond = self.conditioning(batch, stride) if cond is None else cond
-        return self.regress_from_context(cond) * self.z_std + self.z_mean
+        return self.regress_from_context(cond, batch) * self.z_std + self.z_mean
 
     def conditioning(self, batch: dict, stride: int = 1) -> dict:
         """:meth:`condition` with evidence every ``stride``-th frame: what :meth:`sample` and :meth:`regress`

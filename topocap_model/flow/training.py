@@ -2,7 +2,9 @@
 
 Training step (rectified flow): x1 = standardised CVAE mean of the window's motion, x0 ~ N(0, I),
 t ~ logit-normal, x_t on the straight path; the DiT regresses the velocity x1 - x0 (MSE over real frames).
-With ``w_aux > 0`` the auxiliary head also regresses x1 from the visual context (MSE, weight ``w_aux``), and with
+With ``w_aux > 0`` the auxiliary head also regresses x1 from the visual context (MSE, weight ``w_aux``; with
+``aux_route=motion`` through a reading of every joint's motion that the frozen CVAE encodes, :mod:`.read_motion`,
+itself compared with the clip's motion with weight ``w_aux_motion``), and with
 ``w_aux_pos > 0`` its reading is decoded by the frozen CVAE and the joint positions compared with the clip's
 (:func:`decoded_position_error`, weight ``w_aux_pos``), and with ``w_aux_pose > 0`` the pose part of that error
 (each frame's joint centroid removed) once more with weight ``w_aux_pose``. With ``w_aux_joints > 0`` a head reads
@@ -82,7 +84,17 @@ def flow_loss(net, batch: dict, cfg: FlowConfig) -> tuple[torch.Tensor, dict[str
     loss = err.sum() / denom
     parts = {"velocity_mse": float(loss.detach())}
     if cfg.w_aux > 0:
-        z_hat = model.regress_from_context(cond).float()  # (B, T, L, d) standardised
+        if cfg.aux_route == "motion":
+            from .read_motion import motion_input_error
+
+            motion, rigs, sk = model.read_motion(cond, batch)
+            z_hat = model.latent_of_motion(motion, rigs, sk).float()  # (B, T, L, d) standardised
+            if cfg.w_aux_motion > 0:
+                read = motion_input_error(motion, model.cvae.motion_inputs(rigs, sk), batch)
+                parts["aux_motion"] = float(read.detach())
+                loss = loss + cfg.w_aux_motion * read
+        else:
+            z_hat = model.regress_from_context(cond).float()  # (B, T, L, d) standardised
         aux = (((z_hat - x1) ** 2) * m).sum() / denom
         parts["aux_mse"] = float(aux.detach())
         loss = loss + cfg.w_aux * aux
