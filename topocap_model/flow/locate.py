@@ -16,26 +16,19 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from ..attention import AttnBlock
+from .joint_query import JointQuery
 
 
-class JointLocator(nn.Module):
-    """``(N, P, D)`` context tokens of a frame and ``(N, J, Ds)`` joint queries -> ``(N, J, 2)`` image positions.
-
-    Args:
-        dim: the context's width D.
-        skeleton_dim: the structural tokens' width Ds (the CVAE's ``dim``).
-        heads: attention heads (``dim`` must divide by it).
-    """
+class JointLocator(JointQuery):
+    """``(N, P, D)`` context tokens of a frame and ``(N, J, Ds)`` joint queries -> ``(N, J, 2)`` image positions
+    (the arguments of :class:`.joint_query.JointQuery`)."""
 
     def __init__(self, dim: int, skeleton_dim: int, heads: int):
-        super().__init__()
-        self.query = nn.Sequential(nn.LayerNorm(skeleton_dim), nn.Linear(skeleton_dim, dim))
-        self.read = AttnBlock(dim, heads, context_dim=dim)
+        super().__init__(dim, skeleton_dim, heads)
         self.out = nn.Sequential(nn.LayerNorm(dim), nn.Linear(dim, dim), nn.GELU(), nn.Linear(dim, 2))
 
     def forward(self, context: torch.Tensor, skeleton: torch.Tensor) -> torch.Tensor:
-        return self.out(self.read(self.query(skeleton), context))  # (N, J, 2)
+        return self.out(self.read_joints(context, skeleton))  # (N, J, 2)
 
 
 def joint_location_error(uv_hat: torch.Tensor, batch: dict, visible: torch.Tensor) -> torch.Tensor:

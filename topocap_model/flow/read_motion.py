@@ -23,25 +23,18 @@ from torch import nn
 
 from .. import rotations as R
 from ..attention import AttnBlock, FFBlock
+from .joint_query import JointQuery
 
 #: Numbers per joint and frame: a 6D rotation and a 3D offset.
 MOTION_WIDTH = 9
 
 
-class MotionReader(nn.Module):
+class MotionReader(JointQuery):
     """``(N, P, D)`` context tokens of a frame, ``(N, J, Ds)`` joint queries and ``(N, J)`` joint mask -> ``(N, J, 9)``
-    each joint's motion input.
-
-    Args:
-        dim: the context's width D.
-        skeleton_dim: the structural tokens' width Ds (the CVAE's ``dim``).
-        heads: attention heads (``dim`` must divide by it).
-    """
+    each joint's motion input (the arguments of :class:`.joint_query.JointQuery`)."""
 
     def __init__(self, dim: int, skeleton_dim: int, heads: int):
-        super().__init__()
-        self.query = nn.Sequential(nn.LayerNorm(skeleton_dim), nn.Linear(skeleton_dim, dim))
-        self.read = AttnBlock(dim, heads, context_dim=dim)
+        super().__init__(dim, skeleton_dim, heads)
         self.joints = AttnBlock(dim, heads)
         self.ff = FFBlock(dim, 2.0)
         self.out = nn.Sequential(nn.LayerNorm(dim), nn.Linear(dim, MOTION_WIDTH))
@@ -51,7 +44,7 @@ class MotionReader(nn.Module):
             self.out[1].bias.copy_(rest)
 
     def forward(self, context: torch.Tensor, skeleton: torch.Tensor, joint_mask: torch.Tensor) -> torch.Tensor:
-        x = self.read(self.query(skeleton), context)  # (N, J, D)
+        x = self.read_joints(context, skeleton)  # (N, J, D)
         x = self.joints(x, mask=joint_mask[:, None])  # every joint sees the frame's others
         return self.out(self.ff(x))  # (N, J, 9)
 
