@@ -551,6 +551,34 @@ def test_the_keyframe_warmup_shows_every_frame_first(trained):
         type(flow)(replace(flow.cfg, keyframe_warmup=1.5))
 
 
+def test_the_keyframe_ramp_brings_the_strides_in_gradually(trained):
+    from topocap_model.flow.training import keyframe_schedule, keyframe_visibility
+
+    _, root = trained
+    flow, _ = load_model(root / "flow")
+    cfg = replace(flow.cfg, keyframe_strides=[8], frame_dropout=0.0, keyframe_warmup=0.2, keyframe_ramp=0.4)
+    assert keyframe_schedule(cfg, 0.1).keyframe_strides == [1]  # the warm-up
+    shares = [keyframe_schedule(cfg, d).keyframe_dense for d in (0.2, 0.3, 0.4, 0.5)]
+    assert shares == pytest.approx([1.0, 0.75, 0.5, 0.25])  # from every clip dense down to none over the ramp
+    assert keyframe_schedule(cfg, 0.3).keyframe_strides == [8] and keyframe_schedule(cfg, 0.6) is cfg
+    mixed = replace(cfg, keyframe_dense=0.5)
+    assert keyframe_schedule(mixed, 0.4).keyframe_dense == pytest.approx(0.75)  # down to the share set
+    assert keyframe_schedule(mixed, 0.9) is mixed
+
+    batch = batch_from_clips(make_clips(64, joints=(5,), frames=16))
+    fm = batch["frame_mask"]
+    torch.manual_seed(0)
+    vis = keyframe_visibility(flow, batch, mixed)
+    dense = (vis == fm).all(1)  # a clip at stride 8 shows 2 of its 16 frames; a dense one all of them
+    assert torch.equal(vis[~dense].sum(1), torch.full(((~dense).sum(),), 2))
+    assert 16 <= dense.sum() <= 48  # about half of the 64 clips
+    torch.manual_seed(0)
+    assert (keyframe_visibility(flow, batch, replace(cfg, keyframe_dense=1.0)) == fm).all()
+    for bad in (dict(keyframe_ramp=-0.1), dict(keyframe_dense=1.5)):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            type(flow)(replace(flow.cfg, **bad))
+
+
 def test_the_training_loop_follows_the_models_schedule(trained, tmp_path, monkeypatch, caplog):
     from topocap_model import registry
     from topocap_model.flow import training

@@ -13,7 +13,8 @@ camera heading frame (:mod:`.heading`), where the video can tell where the chara
 Sparse keyframe conditioning: only every ``stride``-th frame carries visual evidence; the others get the
 refiner's learnable missing-frame tokens. Training draws a stride per clip from ``keyframe_strides`` and
 also hides each frame with probability ``frame_dropout``, after a warm-up (``keyframe_warmup``, a fraction of
-the training budget) that shows every frame.
+the training budget) that shows every frame and, with ``keyframe_ramp``, a further fraction over which the share of
+clips that see every frame (``keyframe_dense``) falls from 1 to the value set.
 """
 
 from __future__ import annotations
@@ -65,6 +66,12 @@ class FlowConfig:
     # Trained on sparse keyframes from the start, the heads learn to guess no change between frames (docs/topocap.md,
     # "Ninth round"); this lets them learn to read each frame first
     keyframe_warmup: float = 0.0
+    # after the warm-up, over the next keyframe_ramp of the budget, the share of windows that see every frame falls
+    # linearly from 1 to keyframe_dense, so the strides come in gradually rather than at once (0: at once)
+    keyframe_ramp: float = 0.0
+    # the share of training windows that see every frame (stride 1, no dropout) whatever their drawn stride:
+    # a mix of dense and sparse windows (0: every window draws its stride)
+    keyframe_dense: float = 0.0
     logit_mean: float = 0.0  # logit-normal flow-time distribution
     logit_std: float = 1.0
     # the motion's frame: the camera's heading frame (heading.py; the rig turned by each video's camera_yaw)
@@ -144,8 +151,9 @@ class TopoCapFlow(nn.Module):
         self.skel_proj = nn.Sequential(nn.LayerNorm(ccfg.latent_dim), nn.Linear(ccfg.latent_dim, cfg.dim))
         self.dit = LatentDiT(ccfg.latent_dim, ccfg.num_latents, cfg.dim, cfg.depth, cfg.heads, cfg.mlp_ratio,
                              cfg.dropout)  # fmt: skip
-        if not 0.0 <= cfg.keyframe_warmup <= 1.0:
-            raise ValueError(f"keyframe_warmup is a fraction of the training budget, in [0, 1]: {cfg.keyframe_warmup}")
+        for name in ("keyframe_warmup", "keyframe_ramp", "keyframe_dense"):
+            if not 0.0 <= getattr(cfg, name) <= 1.0:
+                raise ValueError(f"{name} is a fraction, in [0, 1]: {getattr(cfg, name)}")
         self.aux_head = None
         for name in ("w_aux_pos", "w_aux_pose"):
             if getattr(cfg, name) > 0 and cfg.w_aux <= 0:

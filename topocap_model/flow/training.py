@@ -50,22 +50,32 @@ PRESETS = {"smoke": flow_smoke, "small": flow_small, "base": flow_base}
 
 
 def keyframe_visibility(model: TopoCapFlow, batch: dict, cfg: FlowConfig) -> torch.Tensor:
-    """``(B, T)`` training visibility: a stride drawn per clip, then random frame dropout."""
+    """``(B, T)`` training visibility: a stride drawn per clip, then random frame dropout; with ``keyframe_dense``
+    that share of the clips (drawn per clip) sees every real frame instead."""
     fm = batch["frame_mask"]
     strides = torch.tensor(cfg.keyframe_strides or [1], device=fm.device)
     pick = strides[torch.randint(len(strides), (fm.shape[0],), device=fm.device)]  # (B,)
     vis = model.visible_frames(batch, pick)
     if cfg.frame_dropout > 0:
         vis = vis & (torch.rand(vis.shape, device=fm.device) >= cfg.frame_dropout)
+    if cfg.keyframe_dense > 0:
+        dense = torch.rand(fm.shape[0], device=fm.device) < cfg.keyframe_dense  # (B,)
+        vis = torch.where(dense[:, None], model.visible_frames(batch, torch.ones_like(pick)), vis)
     return vis
 
 
 def keyframe_schedule(cfg: FlowConfig, done: float) -> FlowConfig:
     """The config a training step uses when ``done`` of the budget is used: within the first ``keyframe_warmup``
-    every frame is visible (stride 1, no frame dropout), after it ``cfg`` as set."""
-    if done >= cfg.keyframe_warmup or (list(cfg.keyframe_strides or [1]) == [1] and cfg.frame_dropout <= 0):
-        return cfg
-    return replace(cfg, keyframe_strides=[1], frame_dropout=0.0)
+    every frame is visible (stride 1, no frame dropout); over the next ``keyframe_ramp`` the share of clips that
+    see every frame (``keyframe_dense``) falls linearly from 1 to the value set; after that ``cfg`` as set."""
+    if list(cfg.keyframe_strides or [1]) == [1] and cfg.frame_dropout <= 0:
+        return cfg  # every frame is seen anyway
+    if done < cfg.keyframe_warmup:
+        return replace(cfg, keyframe_strides=[1], frame_dropout=0.0)
+    left = 1.0 - (done - cfg.keyframe_warmup) / cfg.keyframe_ramp if cfg.keyframe_ramp > 0 else 0.0
+    if left > 1e-9 and cfg.keyframe_dense < 1:  # within the ramp: 1 at the warm-up's end, 0 at the ramp's
+        return replace(cfg, keyframe_dense=cfg.keyframe_dense + (1.0 - cfg.keyframe_dense) * left)
+    return cfg
 
 
 def flow_loss(net, batch: dict, cfg: FlowConfig) -> tuple[torch.Tensor, dict[str, float]]:
