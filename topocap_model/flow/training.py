@@ -60,7 +60,7 @@ def keyframe_visibility(model: TopoCapFlow, batch: dict, cfg: FlowConfig) -> tor
         vis = vis & (torch.rand(vis.shape, device=fm.device) >= cfg.frame_dropout)
     if cfg.keyframe_dense > 0:
         dense = torch.rand(fm.shape[0], device=fm.device) < cfg.keyframe_dense  # (B,)
-        vis = torch.where(dense[:, None], model.visible_frames(batch, torch.ones_like(pick)), vis)
+        vis = torch.where(dense[:, None], model.visible_frames(batch), vis)  # stride 1
     return vis
 
 
