@@ -500,6 +500,15 @@ def test_joint_location_error_counts_frames_with_evidence_and_joints_in_view():
     assert float(joint_location_error(wrong, batch, visible)) == 0.0
     wrong[0, 0, 0, 0] += 0.3  # one counted joint off by 0.3: 0.09 over the 3 + 3 + 3 + 2 + 1 + 2 counted joints
     assert float(joint_location_error(wrong, batch, visible)) == pytest.approx(0.09 / 14)
+    # in_frame: a joint whose true place is outside the frame is not counted either
+    cam[0, 0, 0, 0] = 5.0  # far to the right of the frame
+    uv = image_coordinates(cam, batch["focal"][:, None, None])
+    assert uv[0, 0, 0, 0] > 1 and float(joint_location_error(uv + 0.1, batch, visible, in_frame=True)) == \
+        pytest.approx(0.02)  # fmt: skip
+    off = uv.clone()
+    off[0, 0, 0] += 3.0
+    assert float(joint_location_error(off, batch, visible, in_frame=True)) == 0.0
+    assert float(joint_location_error(off, batch, visible)) == pytest.approx(2 * 9.0 / 14)  # 3 in u and in v
 
 
 def test_the_joint_head_trains_the_visual_side_on_where_the_joints_are(trained, tmp_path):
@@ -647,3 +656,72 @@ def test_the_motion_route_reads_each_joint_and_lets_the_cvae_encode_it(trained, 
     for bad, match in ((dict(aux_route="joints"), "aux_route"), (dict(aux_route="latent"), "w_aux_motion")):
         with pytest.raises(ValueError, match=match):
             type(flow)(replace(flow.cfg, **bad))
+
+
+def test_a_flow_model_with_the_keypoint_encoder_learns_where_the_joints_are(trained, tmp_path):
+    """``model.encoder=keypoints`` with ``w_keypoints``: the detector's error falls in training, its detections
+    come with every conditioning, the flow losses and the keypoint loss reach the backbone, and it reads frames and
+    the rig alone (a user's video), so that it samples without the joints; bad combinations are refused."""
+    from topocap_model.flow.data import VideoWindowDataset, collate_video
+    from topocap_model.flow.model import TopoCapFlow
+    from topocap_model.flow.training import flow_loss
+
+    _, root = trained
+    data = write_placeholder_videos(write_unsplit(tmp_path / "d", n=3, frames=12), camera=True)
+    args = ["steps=40", "batch_size=3", "window=12", "warmup=1", "ema=0", "log_every=5", "ckpt_every=100000",
+            "encoder=keypoints", "w_keypoints=10", "w_aux=1.0", f"cvae_checkpoint={root / 'cvae'}"]  # fmt: skip
+    mcfg, tcfg = load_config(None, "flow", args)
+    train(data, mcfg, tcfg, tmp_path / "kp", progress=False)
+    log = list(csv.DictReader(open(tmp_path / "kp" / "log.csv")))
+    assert float(log[-1]["keypoints"]) < float(log[0]["keypoints"])  # it learns where the joints are
+    flow, meta = load_model(tmp_path / "kp")
+    assert meta["model_config"]["encoder"] == "keypoints" and flow.encoder.reads == "frames_and_rig"
+    ds = VideoWindowDataset(data, image_size=flow.cfg.image_size, window=12, random_crop=False, joints=True)
+    batch = collate_video([ds[i] for i in range(3)])
+    extras: dict = {}
+    tokens = flow.visual_tokens(batch, extras)
+    assert tokens.shape == (3, 12, 2 * flow.cfg.grid**2, flow.cfg.encoder_width)
+    assert extras["keypoints"].shape == (3, 12, int(batch["num_joints"].max()), 4)
+    # the frames are read: another video gives other tokens
+    assert not torch.allclose(flow.visual_tokens(dict(batch, frames=batch["frames"].flip(2))), tokens, atol=1e-4)
+    flow.train()
+    flow.zero_grad()
+    loss, parts = flow_loss(flow, batch, flow.cfg)
+    assert parts["keypoints"] > 0 and parts["aux_mse"] > 0
+    loss.backward()
+    assert flow.encoder.keys.weight.grad.abs().sum() > 0 and flow.encoder.backbone.net[0].weight.grad.abs().sum() > 0
+    flow.zero_grad()
+    loss, _ = flow_loss(flow, batch, replace(flow.cfg, w_keypoints=0.0))  # the flow's own losses reach it too
+    loss.backward()
+    assert flow.encoder.query[1].weight.grad.abs().sum() > 0
+    flow.eval()
+    frames_only = {k: v for k, v in batch.items() if k not in ("joints_camera", "focal")}
+    assert torch.isfinite(flow.sample(frames_only)).all()  # no joints needed to read a video
+    rows = evaluate_flow(flow, data, None, window=12, strides=(1, 4))
+    assert {r["model"] for r in rows} >= {"flow", "regress", "rest pose"}
+    with pytest.raises(ValueError, match="cached_features"):
+        TopoCapFlow(replace(flow.cfg, cached_features=True))
+    with pytest.raises(ValueError, match="w_keypoints .*encoder=keypoints"):
+        TopoCapFlow(replace(flow.cfg, encoder="builtin"))
+    # the diagnostics' table of the detections, and its measure: a perfect detector is 0 px off
+    from topocap_model.experiments import flow_diagnostics as D
+    from topocap_model.visual.joints import image_coordinates
+
+    k = D.diagnose_keypoints(flow, data, None, window=12)
+    assert k["clips"] == 3 and k["joints"] > 0 and k["mean_px"] > 0 and k["centroid_px"] > 0
+    plain = flow.visual_tokens
+
+    def perfect(b, extras=None):
+        out = plain(b, extras)
+        extras["keypoints"][..., :2] = image_coordinates(b["joints_camera"].float(), b["focal"][:, None, None])
+        return out
+
+    flow.visual_tokens = perfect
+    k = D.diagnose_keypoints(flow, data, None, window=12)
+    assert k["mean_px"] == pytest.approx(0, abs=1e-4) and k["within_2px"] == 1.0 and k["centroid_px"] > 0
+    out = tmp_path / "kp.md"
+    args = ["--data", str(data), "--splits", "all", "--keypoints", "--out", str(out), str(tmp_path / "kp")]
+    assert D.main(args) == 0
+    assert out.read_text().splitlines()[-1].startswith("| kp | all | 3 | ")
+    with pytest.raises(ValueError, match="finds no joints"):
+        D.diagnose_keypoints(load_model(root / "flow")[0], data, None, window=12)

@@ -272,3 +272,106 @@ def test_joint_encoder_refusals():
         build_encoder("joints", grid=2, keypoints=2, skeleton_dim=8)
     with pytest.raises(ValueError, match="depth"):
         build_encoder("joints", grid=2, depth=3, skeleton_dim=8)
+
+
+def test_coordinate_channels_are_the_spatial_softmax_grid():
+    from topocap_model.visual.builtin import spatial_softmax
+    from topocap_model.visual.keypoints import coordinate_channels
+
+    grid = coordinate_channels(2, 4, 6)
+    assert grid.shape == (2, 2, 4, 6)
+    for y, x in [(0, 0), (3, 5), (1, 4)]:
+        logits = torch.full((1, 1, 4, 6), -1e4)
+        logits[0, 0, y, x] = 0.0  # all the weight on one pixel: its position is that pixel's centre
+        kp = spatial_softmax(logits)[0, 0]
+        assert torch.allclose(kp[:2], grid[0, :, y, x], atol=1e-5)
+    assert torch.allclose(grid[0, 0, 0], (torch.arange(6) + 0.5) / 3 - 1)  # +x right, pixel centres
+    assert torch.allclose(grid[0, 1, :, 0], (torch.arange(4) + 0.5) / 2 - 1)  # +y down
+
+
+def _keypoint_rig(n=3, j=5, dim=8, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    skel = torch.randn(n, j, dim, generator=g)
+    mask = torch.ones(n, j, dtype=torch.bool)
+    mask[0, 3:] = False  # a smaller rig in the batch: two padding joints
+    parents = torch.tensor([-1, 0, 1, 0, 3]).expand(n, j).clone()
+    parents[0, 3:] = -1
+    return skel, mask, parents
+
+
+def test_keypoint_encoder_finds_a_map_per_joint_of_any_rig():
+    torch.manual_seed(0)
+    enc = build_encoder("keypoints", grid=2, width=16, skeleton_dim=8, depth=2)
+    assert enc.reads == "frames_and_rig" and not enc.frozen and enc.tokens == 8
+    frames = torch.rand(3, 3, 32, 32)
+    skel, mask, parents = _keypoint_rig()
+    tok, kp = enc(frames, skel, mask, parents)
+    assert tok.shape == (3, 8, 16) and kp.shape == (3, 5, 4) and torch.isfinite(tok).all()
+    assert (kp[..., :2].abs() <= 1).all() and (kp[..., 2:] > 0).all()  # inside the frame, with a spread
+    logits, _ = enc.heat_maps(frames, skel)
+    assert logits.shape == (3, 5, 8, 8)  # a quarter of the frame's resolution, one map per joint
+    # the padding joints' maps and places are not read
+    other = skel.clone()
+    other[0, 3:] = 50.0
+    tok2, kp2 = enc(frames, other, mask, parents)
+    assert torch.allclose(tok2, tok, atol=1e-5) and torch.allclose(kp2[:, :3], kp[:, :3])
+    # each joint's map is its own: another joint's structural token moves only that joint's keypoint
+    other = skel.clone()
+    other[1, 2] = torch.randn(8)
+    _, kp3 = enc(frames, other, mask, parents)
+    assert not torch.allclose(kp3[1, 2], kp[1, 2]) and torch.allclose(kp3[1, [0, 1, 3, 4]], kp[1, [0, 1, 3, 4]])
+    # a rig with more joints works with the same weights
+    skel7, mask7, parents7 = skel[:, [0, 1, 2, 3, 4, 1, 2]], torch.ones(3, 7, dtype=torch.bool), \
+        torch.tensor([-1, 0, 1, 0, 3, 4, 5]).expand(3, 7)  # fmt: skip
+    tok7, kp7 = enc(frames, skel7, mask7, parents7)
+    assert tok7.shape == (3, 8, 16) and kp7.shape == (3, 7, 4)
+    (tok.square().sum() + kp.square().sum()).backward()
+    assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in enc.parameters())
+
+
+def test_keypoint_encoder_learns_which_joint_is_where():
+    """Two joints told apart only by their structural tokens, a red and a blue square at random places on a noisy
+    background: trained on the squared distance alone, each joint's keypoint goes to its own square, to about a
+    pixel."""
+    size, n = 32, 48
+
+    def scene(gen):
+        c = torch.randint(4, size - 4, (n, 2, 2), generator=gen)  # (frame, joint, (x, y)) in pixels
+        img = torch.rand(n, 3, size, size, generator=gen) * 0.3
+        for i in range(n):
+            for j, colour in enumerate(([1.0, 0.1, 0.1], [0.1, 0.1, 1.0])):
+                x, y = c[i, j].tolist()
+                img[i, :, y - 2 : y + 2, x - 2 : x + 2] = torch.tensor(colour)[:, None, None]
+        return img, (c.float() + 0.0) * (2.0 / size) - 1.0  # frame coordinates of the squares' centres
+
+    torch.manual_seed(0)
+    enc = build_encoder("keypoints", grid=2, width=16, skeleton_dim=4)
+    skel = torch.eye(4)[:2][None].expand(n, -1, -1)  # joint 0 and joint 1
+    mask, parents = torch.ones(n, 2, dtype=torch.bool), torch.tensor([-1, 0]).expand(n, 2)
+    opt = torch.optim.Adam(enc.parameters(), lr=3e-3)
+    gen = torch.Generator().manual_seed(1)
+    img, c = scene(torch.Generator().manual_seed(2))
+
+    def error(x, want):  # mean distance in pixels
+        return float((enc(x, skel, mask, parents)[1][..., :2] - want).norm(dim=-1).mean()) * size / 2
+
+    with torch.no_grad():
+        before = error(img, c)
+    for _ in range(200):
+        x, y = scene(gen)
+        loss = (enc(x, skel, mask, parents)[1][..., :2] - y).square().sum(-1).mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    with torch.no_grad():
+        after, swapped = error(img, c), error(img, c.flip(1))
+    assert after < 1.5 and after < 0.2 * before and swapped > 4 * after, (before, after, swapped)
+
+
+def test_keypoint_encoder_refusals():
+    with pytest.raises(ValueError, match="skeleton_dim"):
+        build_encoder("keypoints", grid=2, width=16)
+    with pytest.raises(ValueError, match="no count of soft keypoints"):
+        build_encoder("keypoints", grid=2, width=16, skeleton_dim=8, keypoints=3)
+    with pytest.raises(ValueError, match="joint_depth"):
+        build_encoder("keypoints", grid=2, width=16, skeleton_dim=8, joint_depth=True)

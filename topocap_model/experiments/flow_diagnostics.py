@@ -2,7 +2,7 @@
 
     python -m topocap_model.experiments.flow_diagnostics --data VIDEO_DATA RUN [RUN ...] [--splits val_seen val_unseen]
                                                         [--max-clips N] [--window 16] [--out TABLE.md]
-                                                        [--z-noise 0.1 0.3 0.6] [--latent-parts]
+                                                        [--z-noise 0.1 0.3 0.6] [--latent-parts] [--keypoints]
 
 For every run folder (the output of :mod:`.flow_results`, or any folder with a trained flow model under
 ``RUN/flow``) and split, one row per reading of the videos: the flow model's deterministic sample
@@ -26,6 +26,13 @@ windows (each window's mean over its frames, about the data's mean) and the part
 about its window's mean: what changes from frame to frame, where a limb's swing is), and the reading's
 squared error split the same way. An error within as large as the variance within means the frame-to-frame
 changes are not read at all.
+
+``--keypoints`` adds a table (:func:`diagnose_keypoints`) of how well a flow model with the keypoint encoder
+(``model.encoder=keypoints``) finds the rig's joints in the frames: the mean distance of its detections from the
+joints' true image positions, in pixels of the frames it reads, and the share within 2 and 4 pixels, over every
+frame and every joint inside the frame, against a reference that knows where the character is but nothing of its
+pose: every joint put at the frame's true joint centroid. A detector no better than the reference has found the
+character, not its limbs. It needs videos with a recorded camera.
 """
 
 from __future__ import annotations
@@ -148,6 +155,39 @@ def diagnose_latents(flow, data: str | Path, split: str | None, window: int = 16
     return {name: (v[:4] / v[4].clamp_min(1.0)).tolist() for name, v in acc.items()}
 
 
+@torch.no_grad()
+def diagnose_keypoints(flow, data: str | Path, split: str | None, window: int = 16,
+                       max_clips: int | None = None) -> dict[str, float]:  # fmt: skip
+    """The keypoint encoder's detection error over the clips of ``split`` that have a video (module docstring):
+    ``clips``, ``joints`` (joint-frames counted), ``mean_px``, ``within_2px``, ``within_4px`` and the centroid
+    reference's ``centroid_px``, in pixels of the ``image_size`` frames the model reads."""
+    from ..evaluate import _loader
+    from ..visual.joints import image_coordinates
+
+    if flow.encoder.reads != "frames_and_rig":
+        raise ValueError(f"--keypoints: this flow model's encoder ({flow.cfg.encoder!r}) finds no joints; train it "
+                         "with model.encoder=keypoints")  # fmt: skip
+    flow.eval()
+    loader = _loader(data, split, window, 8, max_clips, video=True, image_size=flow.cfg.image_size, joints=True)
+    half = flow.cfg.image_size / 2.0  # pixels per normalised image unit
+    dist, ref, clips = [], [], 0
+    for batch in loader:
+        extras: dict = {}
+        flow.visual_tokens(batch, extras)
+        cam = batch["joints_camera"].float()
+        uv = image_coordinates(cam, batch["focal"].float()[:, None, None])  # (B, T, J, 2)
+        valid = flow.visible_frames(batch)[:, :, None] & batch["joint_mask"][:, None] & (cam[..., 2] < 0)
+        valid = valid & (uv.abs() <= 1.0).all(-1)
+        w = valid[..., None].float()
+        centroid = (uv * w).sum(2, keepdim=True) / w.sum(2, keepdim=True).clamp_min(1.0)  # (B, T, 1, 2)
+        dist.append(((extras["keypoints"][..., :2] - uv).norm(dim=-1) * half)[valid])
+        ref.append(((centroid - uv).norm(dim=-1) * half)[valid])
+        clips += len(cam)
+    d, r = torch.cat(dist), torch.cat(ref)
+    return {"clips": clips, "joints": len(d), "mean_px": float(d.mean()), "within_2px": float((d <= 2).float().mean()),
+            "within_4px": float((d <= 4).float().mean()), "centroid_px": float(r.mean())}  # fmt: skip
+
+
 def format_rows(run: str, split: str, rows: dict[str, list[float]], clips: int) -> str:
     """Markdown table rows of :func:`diagnose`'s result (the header is :func:`main`'s)."""
     return "\n".join(f"| {run} | {split} | {name} | {clips} | " + " | ".join(f"{x:.1f}" for x in vals) + " |"
@@ -171,6 +211,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--latent-parts", action="store_true",
                    help="also the table of z's variance and each reading's error, between and within "
                         "windows")  # fmt: skip
+    p.add_argument("--keypoints", action="store_true",
+                   help="also the keypoint encoder's detection error in pixels (model.encoder=keypoints)")
     a = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     torch.set_num_threads(a.threads)
@@ -179,6 +221,7 @@ def main(argv: list[str] | None = None) -> int:
     head = "| run | split | reading | clips | " + " | ".join(f"{c} (mm)" for c in COLUMNS) + " |"
     body = [head, "|" + "---|" * (4 + len(COLUMNS))]
     latent_body = []  # the --latent-parts table's rows
+    keypoint_body = []  # the --keypoints table's rows
     for run in a.runs:
         flow, _ = load_model(run / "flow" if (run / "flow").is_dir() else run)
         for split in a.splits:
@@ -189,9 +232,18 @@ def main(argv: list[str] | None = None) -> int:
                 for name, v in diagnose_latents(flow, a.data, which, a.window, a.max_clips).items():
                     cells = " | ".join(f"{x:.3f}" for x in v)
                     latent_body.append(f"| {run.name} | {split} | {name} | {cells} |")
+            if a.keypoints:
+                k = diagnose_keypoints(flow, a.data, which, a.window, a.max_clips)
+                keypoint_body.append(f"| {run.name} | {split} | {k['clips']} | {k['joints']} | {k['mean_px']:.2f} | "
+                                     f"{100 * k['within_2px']:.1f} | {100 * k['within_4px']:.1f} | "
+                                     f"{k['centroid_px']:.2f} |")  # fmt: skip
     if a.latent_parts:
         body += ["", "| run | split | reading | var. between | var. within | error between | error within |",
                  "|---|---|---|---|---|---|---|", *latent_body]  # fmt: skip
+    if a.keypoints:
+        body += ["", f"| run | split | clips | joint-frames | detection error (px of {flow.cfg.image_size}) | "
+                     "within 2 px (%) | within 4 px (%) | centroid reference (px) |",
+                 "|---|---|---|---|---|---|---|---|", *keypoint_body]  # fmt: skip
     text = "\n".join(body)
     print(text)  # the table is the command's output
     if a.out is not None:

@@ -43,6 +43,8 @@ class FlowConfig:
     # builtin (trained from scratch), dinov2 (frozen, local checkpoint folder) or joints: a diagnostic that reads
     # the clip's true joints through the video's camera instead of its pixels (visual/joints.py), to tell whether a
     # shortfall is the pixels' or the rest of the model's; it cannot read a user's video
+    # keypoints: the built-in backbone with a heat map per joint of the target rig (visual/keypoints.py): a 2D keypoint
+    # detector whose detections are read as the joints diagnostic reads true 2D joints; trained with w_keypoints
     encoder: str = "builtin"
     encoder_path: str | None = None  # the dinov2 checkpoint folder (config.json + weights)
     encoder_width: int = 64  # builtin encoder's token width
@@ -94,6 +96,10 @@ class FlowConfig:
     # refined context, against the positions the recorded camera gives (MSE, weight w_aux_joints; 0: off): a direct
     # signal for the pose, the labels a 2D pose estimator learns from. Needs videos with a recorded camera
     w_aux_joints: float = 0.0
+    # encoder=keypoints: the detections' squared distance (normalised image units) from the joints' true image
+    # positions, over frames with video and joints inside the frame, weight w_keypoints (0: learnt from the other
+    # losses alone). Needs videos with a recorded camera
+    w_keypoints: float = 0.0
     # how the regression head reads z: latent (a linear map of each frame's averaged context) or motion
     # (flow/read_motion.py: each joint's rotation and offset in every frame, which the frozen CVAE encodes); with
     # w_aux_motion > 0 the motion route's reading is also compared with the clip's (MSE, weight w_aux_motion)
@@ -142,8 +148,12 @@ class TopoCapFlow(nn.Module):
         self.cvae = GraphCVAE(ccfg).requires_grad_(False)
         self.encoder = build_encoder(cfg.encoder, cfg.grid, cfg.encoder_width, cfg.encoder_path, cfg.encoder_keypoints,
                                      cfg.encoder_depth, cfg.joint_depth, ccfg.dim, cfg.joint_relations)  # fmt: skip
-        if self.encoder.reads == "joints" and cfg.cached_features:
-            raise ValueError("cached_features: the 'joints' encoder reads the clips' joints, not cached features")
+        if self.encoder.reads != "frames" and cfg.cached_features:
+            raise ValueError(f"cached_features: the {cfg.encoder!r} encoder reads the clips' rigs or joints, which "
+                             "cached features do not hold")  # fmt: skip
+        if cfg.w_keypoints > 0 and self.encoder.reads != "frames_and_rig":
+            raise ValueError(f"w_keypoints supervises the keypoint encoder's detections: it needs encoder=keypoints, "
+                             f"not {cfg.encoder!r}")  # fmt: skip
         if self.encoder.frozen:
             self.encoder.requires_grad_(False)
         self.refiner = ContextRefiner(self.encoder.out_dim, cfg.dim, self.encoder.tokens, cfg.context_layers,
@@ -197,8 +207,9 @@ class TopoCapFlow(nn.Module):
         return turn_rig(batch, batch["camera_yaw"])
 
     # ---- conditioning ----
-    def visual_tokens(self, batch: dict) -> torch.Tensor:
-        """``(B, T, P, C)`` tokens of the batch's frames (or its precomputed ``features``)."""
+    def visual_tokens(self, batch: dict, extras: dict | None = None) -> torch.Tensor:
+        """``(B, T, P, C)`` tokens of the batch's frames (or its precomputed ``features``). With the keypoint
+        encoder, ``extras`` (a dict, when given) gets its detections: ``keypoints (B, T, J, 4)``."""
         if self.encoder.reads == "joints":
             return self.joint_tokens(batch)
         if "features" in batch:
@@ -206,6 +217,14 @@ class TopoCapFlow(nn.Module):
         frames = batch["frames"]  # (B, T, H, W, 3) uint8
         b, t = frames.shape[:2]
         x = frames_to_tensor(frames.flatten(0, 1), self.cfg.image_size)  # (BT, 3, S, S)
+        if self.encoder.reads == "frames_and_rig":
+            with torch.no_grad():
+                query = self.cvae.skeleton_tokens(self.in_heading_frame(batch))["query"]  # (B, J, Ds)
+            per_clip = (query, batch["joint_mask"], batch["parents"])
+            tokens, kp = self.encoder(x, *(v.repeat_interleave(t, 0) for v in per_clip))
+            if extras is not None:
+                extras["keypoints"] = kp.unflatten(0, (b, t))  # (B, T, J, 4)
+            return tokens.unflatten(0, (b, t))
         return self.encoder(x).unflatten(0, (b, t))  # (B, T, P, C)
 
     def joint_tokens(self, batch: dict) -> torch.Tensor:
@@ -233,10 +252,11 @@ class TopoCapFlow(nn.Module):
         mu, _ = self.cvae.encode(zero_motion(skel))  # (B, 1, L, d)
         return mu[:, 0]
 
-    def condition(self, batch: dict, visible: torch.Tensor) -> dict:
-        """The DiT's conditioning tokens ``(B, T*P + L, D)``, their mask, and the frame mask."""
+    def condition(self, batch: dict, visible: torch.Tensor, extras: dict | None = None) -> dict:
+        """The DiT's conditioning tokens ``(B, T*P + L, D)``, their mask, and the frame mask (``extras``: as in
+        :meth:`visual_tokens`)."""
         fm = batch["frame_mask"]
-        ctx, cmask = self.refiner(self.visual_tokens(batch), visible & fm, fm)  # (B, T*P, D), (B, T*P)
+        ctx, cmask = self.refiner(self.visual_tokens(batch, extras), visible & fm, fm)  # (B, T*P, D), (B, T*P)
         skel = self.skel_proj(self.skeleton_context(self.in_heading_frame(batch)))  # (B, L, D)
         smask = torch.ones(skel.shape[:2], dtype=torch.bool, device=skel.device)
         return {"context": torch.cat([ctx, skel], 1), "context_mask": torch.cat([cmask, smask], 1), "frame_mask": fm}

@@ -8,7 +8,9 @@ itself compared with the clip's motion with weight ``w_aux_motion``), and with
 ``w_aux_pos > 0`` its reading is decoded by the frozen CVAE and the joint positions compared with the clip's
 (:func:`decoded_position_error`, weight ``w_aux_pos``), and with ``w_aux_pose > 0`` the pose part of that error
 (each frame's joint centroid removed) once more with weight ``w_aux_pose``. With ``w_aux_joints > 0`` a head reads
-every joint's image position from the frames with evidence (:mod:`.locate`, weight ``w_aux_joints``).
+every joint's image position from the frames with evidence (:mod:`.locate`, weight ``w_aux_joints``), and with
+``w_keypoints > 0`` the keypoint encoder's detections (:mod:`topocap_model.visual.keypoints`) are compared with the
+joints' true image positions in every frame with video (weight ``w_keypoints``).
 Every clip draws a keyframe stride from ``keyframe_strides`` (visual evidence every X frames) and each
 frame's evidence is also hidden with probability ``frame_dropout``, once the first ``keyframe_warmup`` of the
 training budget, which shows every frame, is over (:func:`keyframe_schedule`).
@@ -86,7 +88,8 @@ def flow_loss(net, batch: dict, cfg: FlowConfig) -> tuple[torch.Tensor, dict[str
     path = RectifiedFlowPath(cfg.logit_mean, cfg.logit_std)
     ps = path.sample(x0, x1, path.sample_t(x1.shape[0], x1.device))
     visible = keyframe_visibility(model, batch, cfg)
-    cond = model.condition(batch, visible)
+    extras: dict = {}
+    cond = model.condition(batch, visible, extras)
     v = model.velocity(ps.x_t, ps.t, **cond)  # (B, T, L, d)
     m = batch["frame_mask"][:, :, None, None].to(v.dtype)
     err = ((v.float() - ps.velocity) ** 2) * m
@@ -118,6 +121,14 @@ def flow_loss(net, batch: dict, cfg: FlowConfig) -> tuple[torch.Tensor, dict[str
         located = joint_location_error(model.locate_joints(cond, batch), batch, visible)
         parts["aux_joints"] = float(located.detach())
         loss = loss + cfg.w_aux_joints * located
+    if cfg.w_keypoints > 0:
+        from .locate import joint_location_error
+
+        # the detector sees every frame with video, whatever the keyframe mask hides from the refiner
+        detected = joint_location_error(extras["keypoints"][..., :2], batch, model.visible_frames(batch),
+                                        in_frame=True)  # fmt: skip
+        parts["keypoints"] = float(detected.detach())
+        loss = loss + cfg.w_keypoints * detected
     return loss, parts
 
 
@@ -155,7 +166,13 @@ def _loader(data, tcfg, cfg: FlowConfig, split, seed):
     return make_video_loader(data, tcfg.batch_size, tcfg.window, cfg.image_size, split=split, seed=seed,
                              balanced=tcfg.balanced, num_workers=tcfg.num_workers,
                              whole_batches=True, use_features=cfg.cached_features,
-                             joints=cfg.encoder == "joints" or cfg.w_aux_joints > 0)  # fmt: skip
+                             joints=needs_joints(cfg))  # fmt: skip
+
+
+def needs_joints(cfg: FlowConfig) -> bool:
+    """Whether training reads the clips' joints as the videos' cameras see them (``joints_camera``, ``focal``): the
+    true-joints diagnostic reads them, the joint head and the keypoint encoder's loss are supervised by them."""
+    return cfg.encoder == "joints" or cfg.w_aux_joints > 0 or cfg.w_keypoints > 0
 
 
 @torch.no_grad()

@@ -17,8 +17,10 @@ class VisualEncoder(nn.Module):
         grid: tokens per side after pooling (``grid**2`` patch tokens).
         extra_tokens: tokens per frame after the patch tokens (0 unless the encoder adds some).
         frozen: True when the weights are never trained (a pretrained backbone).
-        reads: what ``forward`` takes: ``"frames"`` (every visual encoder) or ``"joints"`` (the true-joints
-            diagnostic, :class:`~.joints.JointEvidenceEncoder`, whose arguments are the batch's joints instead).
+        reads: what ``forward`` takes: ``"frames"`` (most visual encoders), ``"frames_and_rig"`` (the frames and
+            each frame's rig: :class:`~.keypoints.KeypointEncoder`, which also returns its soft keypoints) or
+            ``"joints"`` (the true-joints diagnostic, :class:`~.joints.JointEvidenceEncoder`, whose arguments are
+            the batch's joints instead).
     """
 
     out_dim: int
@@ -61,17 +63,28 @@ def frames_to_tensor(frames: np.ndarray | torch.Tensor, size: int) -> torch.Tens
 def build_encoder(kind: str, grid: int, width: int = 64, path: str | None = None, keypoints: int = 0,
                   depth: int = 1, joint_depth: bool = False, skeleton_dim: int | None = None,
                   joint_relations: bool = True) -> VisualEncoder:  # fmt: skip
-    """The encoder ``kind`` (``builtin``, ``dinov2`` or ``joints``; ``dinov2`` needs the local checkpoint folder
-    ``path``); ``keypoints`` and ``depth``: the built-in encoder's soft keypoints and convolutions per stage
-    (:class:`~.builtin.BuiltinEncoder`); ``joint_depth``, ``skeleton_dim`` and ``joint_relations``: the true-joints
-    diagnostic's 3D reading, the width of the structural tokens it is given, and its bones and self-attention
-    (:class:`~.joints.JointEvidenceEncoder`)."""
+    """The encoder ``kind`` (``builtin``, ``keypoints``, ``dinov2`` or ``joints``; ``dinov2`` needs the local
+    checkpoint folder ``path``); ``keypoints`` and ``depth``: the built-in encoder's soft keypoints and
+    convolutions per stage (:class:`~.builtin.BuiltinEncoder`; ``depth`` also the backbone's of the ``keypoints``
+    encoder, :class:`~.keypoints.KeypointEncoder`, which finds every joint of the rig); ``skeleton_dim``: the width
+    of the structural tokens that say which joint is which (the ``keypoints`` encoder and the ``joints``
+    diagnostic); ``joint_depth`` and ``joint_relations``: the true-joints diagnostic's 3D reading and its bones
+    and self-attention (:class:`~.joints.JointEvidenceEncoder`)."""
     if joint_depth and kind != "joints":
         raise ValueError(f"joint_depth is a feature of the 'joints' diagnostic, not of {kind!r}")
     if kind == "builtin":
         from .builtin import BuiltinEncoder
 
         return BuiltinEncoder(width, grid, keypoints, depth)
+    if kind == "keypoints":
+        if keypoints:
+            raise ValueError(f"keypoints ({keypoints}): the 'keypoints' encoder finds every joint of the rig, "
+                             "it takes no count of soft keypoints")  # fmt: skip
+        if skeleton_dim is None:
+            raise ValueError("encoder 'keypoints' needs skeleton_dim, the width of the CVAE's structural tokens")
+        from .keypoints import KeypointEncoder
+
+        return KeypointEncoder(width, grid, skeleton_dim, depth)
     if keypoints:
         raise ValueError(f"keypoints ({keypoints}) are a feature of the builtin encoder, not of {kind!r}")
     if depth != 1:
@@ -88,4 +101,4 @@ def build_encoder(kind: str, grid: int, width: int = 64, path: str | None = None
         from .joints import JointEvidenceEncoder
 
         return JointEvidenceEncoder(width, grid, skeleton_dim, joint_depth, relations=joint_relations)
-    raise ValueError(f"unknown visual encoder {kind!r}; choose 'builtin', 'dinov2' or 'joints'")
+    raise ValueError(f"unknown visual encoder {kind!r}; choose 'builtin', 'keypoints', 'dinov2' or 'joints'")

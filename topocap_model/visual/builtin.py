@@ -83,22 +83,31 @@ class BuiltinEncoder(VisualEncoder):
             self.kp_token = nn.Linear(4 * keypoints, width)
         self.register_buffer("mean", torch.tensor([0.5, 0.5, 0.5]).view(1, 3, 1, 1), persistent=False)
 
-    def forward(self, frames: torch.Tensor) -> torch.Tensor:
-        """``frames (N, 3, H, W)`` in [0, 1] -> ``(N, tokens, width)``: the ``grid**2`` patch tokens, then the
-        keypoint token when there is one."""
+    def stages(self, frames: torch.Tensor) -> list[torch.Tensor]:
+        """``frames (N, 3, H, W)`` in [0, 1] -> the four stages' feature maps, at strides 2, 4, 8 and 16 (channels
+        width/4, width/2, width, width)."""
         x = frames - self.mean
-        early = None
+        maps = []
         for stage in range(4):
             x = self.net[3 * stage + 2](self.net[3 * stage + 1](self.net[3 * stage](x)))
             if self.blocks is not None:
                 for block in self.blocks[stage]:
                     x = x + block(x)
-            if stage == KEYPOINT_STAGE:
-                early = x  # (N, C1, H/4, W/4)
-        x = nn.functional.adaptive_avg_pool2d(x, self.grid)  # (N, C, g, g)
-        tokens = x.flatten(2).transpose(1, 2)  # (N, P, C)
+            maps.append(x)
+        return maps
+
+    def patch_tokens(self, last: torch.Tensor) -> torch.Tensor:
+        """The last stage's map ``(N, C, h, w)`` pooled to ``(N, grid**2, C)`` patch tokens."""
+        x = nn.functional.adaptive_avg_pool2d(last, self.grid)  # (N, C, g, g)
+        return x.flatten(2).transpose(1, 2)
+
+    def forward(self, frames: torch.Tensor) -> torch.Tensor:
+        """``frames (N, 3, H, W)`` in [0, 1] -> ``(N, tokens, width)``: the ``grid**2`` patch tokens, then the
+        keypoint token when there is one."""
+        maps = self.stages(frames)
+        tokens = self.patch_tokens(maps[-1])  # (N, P, C)
         if self.heat is None:
             return tokens
-        kp = spatial_softmax(self.heat(early))  # (N, K, 4)
+        kp = spatial_softmax(self.heat(maps[KEYPOINT_STAGE]))  # (N, K, 4)
         kp_tok = self.kp_token(kp.flatten(1).to(tokens.dtype))[:, None]  # (N, 1, C)
         return torch.cat([tokens, kp_tok], 1)  # (N, P + 1, C)

@@ -103,6 +103,13 @@ class JointEvidenceEncoder(VisualEncoder):
             parents: ``(N, J)`` each joint's parent index (-1 for the root and padding); needed with ``relations``.
         """
         feats = self.features(camera_points.float(), focal.float(), reference.float(), scale.float())
+        return self.read_points(feats, joint_mask, skeleton, parents)
+
+    def read_points(self, feats: torch.Tensor, joint_mask: torch.Tensor, skeleton: torch.Tensor,
+                    parents: torch.Tensor | None = None) -> torch.Tensor:  # fmt: skip
+        """Tokens ``(N, grid**2, width)`` of each frame's per-joint points ``feats (N, J, 2|5)`` (those of
+        :meth:`features`, or a 2D keypoint detector's image positions: :class:`~.keypoints.KeypointEncoder`); the
+        other arguments as in :meth:`forward`."""
         feats = torch.where(joint_mask[..., None], feats, 0.0)  # (N, J, n_in): padding reads as nothing
         if self.relations:
             if parents is None:
