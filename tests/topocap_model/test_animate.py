@@ -178,3 +178,19 @@ def test_animate_at_temperature_zero_does_not_depend_on_the_seed(flow_run):
            for s, t in ((0, 0.0), (3, 0.0), (0, None), (3, None))]  # fmt: skip
     assert np.array_equal(run[0].motion.offsets, run[1].motion.offsets)
     assert not np.allclose(run[2].motion.offsets, run[3].motion.offsets)  # sampled: the seed matters
+
+
+def test_animate_with_the_keypoint_encoder(flow_run, tmp_path):
+    """A flow model with the keypoint encoder reads a video and the rig alone: ``animate`` runs on it (the
+    keypoint loss needs the recorded cameras in training only)."""
+    data = write_placeholder_videos(write_unsplit(tmp_path / "data", n=3, frames=10), camera=True)
+    common = ["batch_size=3", "window=8", "warmup=2", "ema=0", "log_every=5", "ckpt_every=1000"]
+    mcfg, tcfg = load_config(None, "flow", ["steps=3", "encoder=keypoints", "w_keypoints=10",
+                                            f"cvae_checkpoint={flow_run / 'cvae'}", *common])  # fmt: skip
+    train(data, mcfg, tcfg, tmp_path / "kp", progress=False)
+    src = synthetic.make_clip(7, num_joints=9, num_frames=4)
+    rig = write_gltf(src, tmp_path / "rig.glb", asset=synthetic.make_asset(src))
+    paths, clip = animate(flow_run / "frames", rig, tmp_path / "out.glb", tmp_path / "kp", progress=False)
+    assert clip.motion.num_frames == 19 and clip.skeleton.num_joints == 9
+    assert np.isfinite(clip.motion.rotations).all()
+    _assert_reproduces(paths["glb"], clip)
