@@ -478,6 +478,8 @@ def test_a_flow_model_reading_the_true_joints_trains_and_evaluates(trained, tmp_
         flow.sample(frames_only)
     with pytest.raises(ValueError, match="cached_features"):
         TopoCapFlow(replace(flow.cfg, cached_features=True))
+    # joint_noise_px: pixels of the frames the model reads, turned into normalised image units (2 across)
+    assert TopoCapFlow(replace(flow.cfg, joint_noise_px=4.0)).encoder.noise == pytest.approx(8.0 / flow.cfg.image_size)
 
 
 def test_joint_location_error_counts_frames_with_evidence_and_joints_in_view():

@@ -272,6 +272,23 @@ def test_joint_encoder_refusals():
         build_encoder("joints", grid=2, keypoints=2, skeleton_dim=8)
     with pytest.raises(ValueError, match="depth"):
         build_encoder("joints", grid=2, depth=3, skeleton_dim=8)
+    with pytest.raises(ValueError, match="joint_noise"):
+        build_encoder("builtin", grid=2, joint_noise=0.1)
+    with pytest.raises(ValueError, match="noise"):
+        build_encoder("joints", grid=2, skeleton_dim=8, joint_noise=-0.1)
+
+
+def test_the_joints_reading_with_noise_jitters_the_image_positions():
+    """``joint_noise``: the image positions get Gaussian noise of that standard deviation (a detector's error);
+    the depth part of the 3D reading does not."""
+    pts, mask, focal, ref, scale, _, _ = _joint_inputs(n=2000, j=6)
+    exact = build_encoder("joints", grid=2, width=16, skeleton_dim=8, joint_depth=True)
+    noisy = build_encoder("joints", grid=2, width=16, skeleton_dim=8, joint_depth=True, joint_noise=0.05)
+    torch.manual_seed(0)
+    a, b = exact.features(pts, focal, ref, scale), noisy.features(pts, focal, ref, scale)
+    diff = b - a
+    assert torch.equal(diff[..., 2:], torch.zeros_like(diff[..., 2:]))  # depth untouched
+    assert float(diff[..., :2].std()) == pytest.approx(0.05, rel=0.03) and abs(float(diff[..., :2].mean())) < 2e-3
 
 
 def test_coordinate_channels_are_the_spatial_softmax_grid():

@@ -55,6 +55,9 @@ class FlowConfig:
     encoder_depth: int = 1  # builtin encoder: convolutions per stage (extra ones are residual, at the same resolution)
     joint_depth: bool = False  # encoder=joints: also each joint's 3D position in the camera's frame, not (u, v) alone
     joint_relations: bool = True  # encoder=joints: each point's difference from its parent's, and joint self-attention
+    # encoder=joints: Gaussian noise of this many pixels (of image_size frames) added to every joint's image position,
+    # in training and evaluation: a detector's error, to ask how precisely the joints must be found (0: exact)
+    joint_noise_px: float = 0.0
     image_size: int = 64  # frames are resized to image_size x image_size
     cached_features: bool = False  # train on the features table (topocap features) instead of decoding frames
     # the frozen stage-I model
@@ -147,7 +150,8 @@ class TopoCapFlow(nn.Module):
         ccfg = config_from_dict(CVAEConfig, cfg.cvae_config)
         self.cvae = GraphCVAE(ccfg).requires_grad_(False)
         self.encoder = build_encoder(cfg.encoder, cfg.grid, cfg.encoder_width, cfg.encoder_path, cfg.encoder_keypoints,
-                                     cfg.encoder_depth, cfg.joint_depth, ccfg.dim, cfg.joint_relations)  # fmt: skip
+                                     cfg.encoder_depth, cfg.joint_depth, ccfg.dim, cfg.joint_relations,
+                                     cfg.joint_noise_px * 2.0 / cfg.image_size)  # fmt: skip
         if self.encoder.reads != "frames" and cfg.cached_features:
             raise ValueError(f"cached_features: the {cfg.encoder!r} encoder reads the clips' rigs or joints, which "
                              "cached features do not hold")  # fmt: skip

@@ -62,16 +62,18 @@ def frames_to_tensor(frames: np.ndarray | torch.Tensor, size: int) -> torch.Tens
 
 def build_encoder(kind: str, grid: int, width: int = 64, path: str | None = None, keypoints: int = 0,
                   depth: int = 1, joint_depth: bool = False, skeleton_dim: int | None = None,
-                  joint_relations: bool = True) -> VisualEncoder:  # fmt: skip
+                  joint_relations: bool = True, joint_noise: float = 0.0) -> VisualEncoder:  # fmt: skip
     """The encoder ``kind`` (``builtin``, ``keypoints``, ``dinov2`` or ``joints``; ``dinov2`` needs the local
     checkpoint folder ``path``); ``keypoints`` and ``depth``: the built-in encoder's soft keypoints and
     convolutions per stage (:class:`~.builtin.BuiltinEncoder`; ``depth`` also the backbone's of the ``keypoints``
     encoder, :class:`~.keypoints.KeypointEncoder`, which finds every joint of the rig); ``skeleton_dim``: the width
     of the structural tokens that say which joint is which (the ``keypoints`` encoder and the ``joints``
     diagnostic); ``joint_depth`` and ``joint_relations``: the true-joints diagnostic's 3D reading and its bones
-    and self-attention (:class:`~.joints.JointEvidenceEncoder`)."""
-    if joint_depth and kind != "joints":
-        raise ValueError(f"joint_depth is a feature of the 'joints' diagnostic, not of {kind!r}")
+    and self-attention, and ``joint_noise`` the noise it adds to the image positions
+    (:class:`~.joints.JointEvidenceEncoder`)."""
+    for name, value in (("joint_depth", joint_depth), ("joint_noise", joint_noise)):
+        if value and kind != "joints":
+            raise ValueError(f"{name} is a feature of the 'joints' diagnostic, not of {kind!r}")
     if kind == "builtin":
         from .builtin import BuiltinEncoder
 
@@ -100,5 +102,6 @@ def build_encoder(kind: str, grid: int, width: int = 64, path: str | None = None
             raise ValueError("encoder 'joints' needs skeleton_dim, the width of the CVAE's structural tokens")
         from .joints import JointEvidenceEncoder
 
-        return JointEvidenceEncoder(width, grid, skeleton_dim, joint_depth, relations=joint_relations)
+        return JointEvidenceEncoder(width, grid, skeleton_dim, joint_depth, relations=joint_relations,
+                                    noise=joint_noise)  # fmt: skip
     raise ValueError(f"unknown visual encoder {kind!r}; choose 'builtin', 'keypoints', 'dinov2' or 'joints'")

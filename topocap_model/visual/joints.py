@@ -60,15 +60,21 @@ class JointEvidenceEncoder(VisualEncoder):
         depth: also read each joint's camera-frame position (3D), not its image position alone (2D).
         heads: attention heads (``width`` must divide by it).
         relations: each point's difference from its parent's, and self-attention over the frame's joints.
+        noise: standard deviation of Gaussian noise added to every image position ``(u, v)`` (normalised image
+            units, 2 across the frame; 0: exact), in training and evaluation alike: how precisely a 2D keypoint
+            detector would have to find the joints for the reading to work.
     """
 
     frozen = False
     reads = "joints"
 
     def __init__(self, width: int = 64, grid: int = 4, skeleton_dim: int = 64, depth: bool = False, heads: int = 2,
-                 relations: bool = True):  # fmt: skip
+                 relations: bool = True, noise: float = 0.0):  # fmt: skip
         super().__init__()
+        if noise < 0:
+            raise ValueError(f"noise (the image positions' standard deviation) must be >= 0, got {noise}")
         self.out_dim, self.grid, self.depth, self.relations = width, grid, bool(depth), bool(relations)
+        self.noise = float(noise)
         n_in = (5 if depth else 2) * (2 if relations else 1)
         self.point = nn.Sequential(nn.Linear(n_in, width), nn.GELU(), nn.Linear(width, width))
         self.role = nn.Sequential(nn.LayerNorm(skeleton_dim), nn.Linear(skeleton_dim, width))
@@ -85,6 +91,8 @@ class JointEvidenceEncoder(VisualEncoder):
         ``camera_points (N, J, 3)``, ``focal (N,)``, ``reference (N, 3)`` (the window's first root position in
         the same camera frame), ``scale (N,)`` (the rig's rest extent, metres)."""
         uv = image_coordinates(camera_points, focal[:, None])  # (N, J, 2)
+        if self.noise > 0:  # a detector's error: the image positions jittered, in training and in evaluation alike
+            uv = uv + self.noise * torch.randn_like(uv)
         if not self.depth:
             return uv
         rel = (camera_points - reference[:, None]) / scale[:, None, None]  # (N, J, 3)
