@@ -20,7 +20,7 @@ that it works on pixels, and so on a user's video:
    the frame, +v down) and the spread of the map about it: differentiable, at sub-pixel precision.
 4. **Tokens.** The detected positions go through the true-joints diagnostic's 2D reading (each point with its
    bone to its parent's, one self-attention over the frame's joints, ``grid**2`` learned queries gathering them:
-   :meth:`.joints.JointEvidenceEncoder.read_points`), and the last stage's pooled patch tokens follow (what the
+   :meth:`.joints.JointEvidenceEncoder.read_points`), after the last stage's pooled patch tokens (what the
    points leave out: how large the character is in the frame, which says how far away it is). A frame gives
    ``2 * grid**2`` tokens.
 
