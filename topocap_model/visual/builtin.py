@@ -15,6 +15,11 @@ from .base import VisualEncoder
 KEYPOINT_STAGE = 1
 
 
+def pixel_centres(n: int, device=None, dtype=None) -> torch.Tensor:
+    """``(n,)``: the centres of ``n`` pixels along one axis in normalised coordinates, -1 to 1 across the map."""
+    return (torch.arange(n, device=device, dtype=dtype) + 0.5) * (2.0 / n) - 1.0
+
+
 def spatial_softmax(logits: torch.Tensor) -> torch.Tensor:
     """Soft keypoints of heat maps ``logits (N, K, h, w)``: ``(N, K, 4)``, per map the expected image position
     ``(x, y)`` under its softmax over the pixels and the spread ``(sx, sy)`` (standard deviation) about it, all in
@@ -22,8 +27,7 @@ def spatial_softmax(logits: torch.Tensor) -> torch.Tensor:
     the map's resolution."""
     n, k, h, w = logits.shape
     prob = logits.flatten(2).float().softmax(-1).view(n, k, h, w)  # (N, K, h, w)
-    ys = (torch.arange(h, device=logits.device, dtype=prob.dtype) + 0.5) * (2.0 / h) - 1.0  # pixel centres
-    xs = (torch.arange(w, device=logits.device, dtype=prob.dtype) + 0.5) * (2.0 / w) - 1.0
+    ys, xs = pixel_centres(h, logits.device, prob.dtype), pixel_centres(w, logits.device, prob.dtype)
     px, py = prob.sum(2), prob.sum(3)  # marginals (N, K, w), (N, K, h)
     mx, my = (px * xs).sum(-1), (py * ys).sum(-1)  # (N, K)
     sx = ((px * xs**2).sum(-1) - mx**2).clamp_min(0.0).add(1e-6).sqrt()
@@ -70,6 +74,7 @@ class BuiltinEncoder(VisualEncoder):
         self.out_dim, self.grid, self.keypoints, self.depth = width, grid, keypoints, depth
         self.extra_tokens = 1 if keypoints else 0
         chans = [3, max(8, width // 4), max(8, width // 2), width, width]
+        self.channels = chans[1:]  # of the four stages' maps (:meth:`stages`)
         layers: list[nn.Module] = []
         for cin, cout in zip(chans[:-1], chans[1:], strict=True):
             layers += [nn.Conv2d(cin, cout, 3, stride=2, padding=1), nn.GroupNorm(math.gcd(8, cout), cout), nn.GELU()]
@@ -85,7 +90,7 @@ class BuiltinEncoder(VisualEncoder):
 
     def stages(self, frames: torch.Tensor) -> list[torch.Tensor]:
         """``frames (N, 3, H, W)`` in [0, 1] -> the four stages' feature maps, at strides 2, 4, 8 and 16 (channels
-        width/4, width/2, width, width)."""
+        :attr:`channels`: width/4, width/2, width, width, at least 8)."""
         x = frames - self.mean
         maps = []
         for stage in range(4):

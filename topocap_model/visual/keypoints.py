@@ -40,15 +40,14 @@ import torch.nn.functional as F
 from torch import nn
 
 from .base import VisualEncoder
-from .builtin import BuiltinEncoder, spatial_softmax
+from .builtin import BuiltinEncoder, pixel_centres, spatial_softmax
 from .joints import JointEvidenceEncoder
 
 
 def coordinate_channels(n: int, h: int, w: int, device=None, dtype=None) -> torch.Tensor:
     """``(n, 2, h, w)``: each pixel centre's normalised ``(x, y)`` (-1 to 1 across the map, +y down), the grid
     :func:`.builtin.spatial_softmax` measures positions on."""
-    ys = (torch.arange(h, device=device, dtype=dtype) + 0.5) * (2.0 / h) - 1.0
-    xs = (torch.arange(w, device=device, dtype=dtype) + 0.5) * (2.0 / w) - 1.0
+    ys, xs = pixel_centres(h, device, dtype), pixel_centres(w, device, dtype)
     grid = torch.stack([xs[None, :].expand(h, w), ys[:, None].expand(h, w)], 0)  # (2, h, w)
     return grid[None].expand(n, -1, -1, -1)
 
@@ -73,9 +72,8 @@ class KeypointEncoder(VisualEncoder):
         self.out_dim, self.grid = width, grid
         self.extra_tokens = grid * grid  # the joints' reading's tokens, after the patch tokens
         self.backbone = BuiltinEncoder(width, grid, 0, depth)
-        chans = [max(8, width // 4), max(8, width // 2), width, width]  # the backbone's stages
         self.key_dim = kd = max(8, width // 2)
-        self.lateral = nn.ModuleList(nn.Conv2d(c, kd, 1) for c in chans[1:])  # strides 4, 8, 16
+        self.lateral = nn.ModuleList(nn.Conv2d(c, kd, 1) for c in self.backbone.channels[1:])  # strides 4, 8, 16
         self.smooth = nn.Sequential(nn.Conv2d(kd, kd, 3, padding=1), nn.GroupNorm(math.gcd(8, kd), kd), nn.GELU())
         self.keys = nn.Conv2d(kd + 2, kd, 1)
         self.query = nn.Sequential(nn.LayerNorm(skeleton_dim), nn.Linear(skeleton_dim, kd), nn.GELU(),
