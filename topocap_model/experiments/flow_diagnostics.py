@@ -162,7 +162,7 @@ def diagnose_keypoints(flow, data: str | Path, split: str | None, window: int = 
     ``clips``, ``joints`` (joint-frames counted), ``mean_px``, ``within_2px``, ``within_4px`` and the centroid
     reference's ``centroid_px``, in pixels of the ``image_size`` frames the model reads."""
     from ..evaluate import _loader
-    from ..visual.joints import image_coordinates
+    from ..flow.locate import joint_labels
 
     if flow.encoder.reads != "frames_and_rig":
         raise ValueError(f"--keypoints: this flow model's encoder ({flow.cfg.encoder!r}) finds no joints; train it "
@@ -174,15 +174,12 @@ def diagnose_keypoints(flow, data: str | Path, split: str | None, window: int = 
     for batch in loader:
         extras: dict = {}
         flow.visual_tokens(batch, extras)
-        cam = batch["joints_camera"].float()
-        uv = image_coordinates(cam, batch["focal"].float()[:, None, None])  # (B, T, J, 2)
-        valid = flow.visible_frames(batch)[:, :, None] & batch["joint_mask"][:, None] & (cam[..., 2] < 0)
-        valid = valid & (uv.abs() <= 1.0).all(-1)
+        uv, valid = joint_labels(batch, flow.visible_frames(batch), in_frame=True)  # (B, T, J, 2), (B, T, J)
         w = valid[..., None].float()
         centroid = (uv * w).sum(2, keepdim=True) / w.sum(2, keepdim=True).clamp_min(1.0)  # (B, T, 1, 2)
         dist.append(((extras["keypoints"][..., :2] - uv).norm(dim=-1) * half)[valid])
         ref.append(((centroid - uv).norm(dim=-1) * half)[valid])
-        clips += len(cam)
+        clips += len(uv)
     d, r = torch.cat(dist), torch.cat(ref)
     return {"clips": clips, "joints": len(d), "mean_px": float(d.mean()), "within_2px": float((d <= 2).float().mean()),
             "within_4px": float((d <= 4).float().mean()), "centroid_px": float(r.mean())}  # fmt: skip
