@@ -210,6 +210,13 @@ class TopoCapFlow(nn.Module):
 
         return turn_rig(batch, batch["camera_yaw"])
 
+    @torch.no_grad()
+    def rig_tokens(self, batch: dict) -> dict:
+        """The frozen CVAE's structural tokens of the batch's rigs in the heading frame
+        (:meth:`topocap_model.cvae.GraphCVAE.skeleton_tokens`: ``query (B, J, Ds)`` says which joint is which,
+        ``scale`` the rest extent): what the keypoint encoder, the joints diagnostic and the joint head are told."""
+        return self.cvae.skeleton_tokens(self.in_heading_frame(batch))
+
     # ---- conditioning ----
     def visual_tokens(self, batch: dict, extras: dict | None = None) -> torch.Tensor:
         """``(B, T, P, C)`` tokens of the batch's frames (or its precomputed ``features``). With the keypoint
@@ -222,9 +229,7 @@ class TopoCapFlow(nn.Module):
         b, t = frames.shape[:2]
         x = frames_to_tensor(frames.flatten(0, 1), self.cfg.image_size)  # (BT, 3, S, S)
         if self.encoder.reads == "frames_and_rig":
-            with torch.no_grad():
-                query = self.cvae.skeleton_tokens(self.in_heading_frame(batch))["query"]  # (B, J, Ds)
-            per_clip = (query, batch["joint_mask"], batch["parents"])
+            per_clip = (self.rig_tokens(batch)["query"], batch["joint_mask"], batch["parents"])
             tokens, kp = self.encoder(x, *(v.repeat_interleave(t, 0) for v in per_clip))
             if extras is not None:
                 extras["keypoints"] = kp.unflatten(0, (b, t))  # (B, T, J, 4)
@@ -242,8 +247,7 @@ class TopoCapFlow(nn.Module):
                              "joints=True, on videos with a recorded camera): not a user's video")  # fmt: skip
         cam = batch["joints_camera"].float()  # (B, T, J, 3)
         b, t, j, _ = cam.shape
-        with torch.no_grad():
-            sk = self.cvae.skeleton_tokens(self.in_heading_frame(batch))
+        sk = self.rig_tokens(batch)
         valid = batch["frame_mask"][:, :, None] & batch["joint_mask"][:, None]  # (B, T, J)
         # reference: the window's first root position
         per_clip = (batch["focal"].float(), cam[:, 0, 0], sk["scale"], sk["query"], batch["parents"])
@@ -312,8 +316,7 @@ class TopoCapFlow(nn.Module):
             raise ValueError("this flow model has no joint head (trained with model.w_aux_joints=0)")
         frames = self.frame_context(cond)  # (B, T, P, D)
         b, t = frames.shape[:2]
-        with torch.no_grad():
-            query = self.cvae.skeleton_tokens(self.in_heading_frame(batch))["query"]  # (B, J, Ds)
+        query = self.rig_tokens(batch)["query"]  # (B, J, Ds)
         uv = self.joint_head(frames.flatten(0, 1), query.repeat_interleave(t, 0))  # (B*T, J, 2)
         return uv.unflatten(0, (b, t))
 
