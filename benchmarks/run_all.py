@@ -15,6 +15,7 @@ BENCHMARKS = [  # one a line, so that adding one never conflicts with another
     "bench_shards",
     "bench_kinematics",
     "bench_train",
+    "bench_flow",  # the flow model's training step by visual encoder (bench_train --model flow)
     "bench_pipeline",
     "bench_blender",
     "bench_categories",

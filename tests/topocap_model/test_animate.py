@@ -180,17 +180,39 @@ def test_animate_at_temperature_zero_does_not_depend_on_the_seed(flow_run):
     assert not np.allclose(run[2].motion.offsets, run[3].motion.offsets)  # sampled: the seed matters
 
 
-def test_animate_with_the_keypoint_encoder(flow_run, tmp_path):
-    """A flow model with the keypoint encoder reads a video and the rig alone: ``animate`` runs on it (the
-    keypoint loss needs the recorded cameras in training only)."""
-    data = write_placeholder_videos(write_unsplit(tmp_path / "data", n=3, frames=10), camera=True)
+@pytest.fixture(scope="module")
+def keypoint_run(flow_run, tmp_path_factory):
+    """A flow model with the keypoint encoder, trained a few steps on videos with cameras."""
+    root = tmp_path_factory.mktemp("anim_kp")
+    data = write_placeholder_videos(write_unsplit(root / "data", n=3, frames=10), camera=True)
     common = ["batch_size=3", "window=8", "warmup=2", "ema=0", "log_every=5", "ckpt_every=1000"]
     mcfg, tcfg = load_config(None, "flow", ["steps=3", "encoder=keypoints", "w_keypoints=10",
                                             f"cvae_checkpoint={flow_run / 'cvae'}", *common])  # fmt: skip
-    train(data, mcfg, tcfg, tmp_path / "kp", progress=False)
+    train(data, mcfg, tcfg, root / "kp", progress=False)
+    return root / "kp"
+
+
+def test_animate_with_the_keypoint_encoder(flow_run, keypoint_run, tmp_path):
+    """A flow model with the keypoint encoder reads a video and the rig alone: ``animate`` runs on it (the
+    keypoint loss needs the recorded cameras in training only)."""
     src = synthetic.make_clip(7, num_joints=9, num_frames=4)
     rig = write_gltf(src, tmp_path / "rig.glb", asset=synthetic.make_asset(src))
-    paths, clip = animate(flow_run / "frames", rig, tmp_path / "out.glb", tmp_path / "kp", progress=False)
+    paths, clip = animate(flow_run / "frames", rig, tmp_path / "out.glb", keypoint_run, progress=False)
     assert clip.motion.num_frames == 19 and clip.skeleton.num_joints == 9
     assert np.isfinite(clip.motion.rotations).all()
     _assert_reproduces(paths["glb"], clip)
+
+
+def test_animate_a_real_rig_with_the_keypoint_encoder(flow_run, keypoint_run, tmp_path, assets_dir):
+    """The keypoint encoder's heat maps are one per joint of whatever rig is given: a real glTF character (the
+    Fox, its own skeleton and skin) animates, keeps its mesh, skin and materials, and reads back as predicted."""
+    fox = assets_dir / "gltf" / "Fox.glb"
+    if not fox.is_file():
+        pytest.skip("Fox.glb not in the shared assets")
+    paths, clip = animate(flow_run / "frames", fox, tmp_path / "fox.glb", keypoint_run, progress=False)
+    src = read_file(fox)
+    assert clip.skeleton.num_joints == src.clips[0].skeleton.num_joints and clip.motion.num_frames == 19
+    assert np.isfinite(clip.motion.rotations).all()
+    res = _assert_reproduces(paths["glb"], clip)
+    assert [c.clip_name for c in res.clips] == [c.clip_name for c in src.clips] + ["topocap"]
+    _validate(paths["glb"])
