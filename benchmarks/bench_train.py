@@ -155,7 +155,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--baseline", default=BASELINE, help="git revision to compare with ('none': skip; cvae only)")
     ap.add_argument("--compile", action="store_true", help="also measure this tree with train.compile=true")
     ap.add_argument("--encoders", nargs="+", default=list(ENCODERS), metavar="NAME",
-                    help=f"--model flow: the visual encoders, the first the reference ({', '.join(ENCODERS)})")  # fmt: skip
+                    help=f"--model flow: the encoders, the first the reference ({', '.join(ENCODERS)})")  # fmt: skip
     ap.add_argument("--image-size", type=int, default=64, help="--model flow: the videos' frame size in pixels")
     ap.add_argument("--compiled", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
