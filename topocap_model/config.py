@@ -29,6 +29,7 @@ class TrainConfig:
     amp: str = "bf16"  # bf16, fp16 or none; used only on CUDA
     balanced: bool = True  # sample every topology equally
     num_workers: int = 0
+    frame_cache_mb: float = 512.0  # the flow model's decoded video frames kept per dataset (topocap_model.flow.data)
     log_every: int = 10
     ckpt_every: int = 200
     max_minutes: float | None = None  # stop (and checkpoint) after this much training time

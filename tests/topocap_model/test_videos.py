@@ -232,3 +232,41 @@ def test_the_rendered_characters_joints_project_onto_the_character(tmp_path):
     # and a joint's projection moves with it: the first and last frames of a window differ where the clip moves
     uv0 = image_coordinates(torch.from_numpy(ds[0]["joints_camera"]), ds[0]["focal"])
     assert (uv0[0] - uv0[-1]).abs().max() > 1e-3
+
+
+def test_decoded_frames_are_cached_within_a_bound_and_equal_to_decoding(tmp_path, monkeypatch):
+    """The dataset keeps decoded frames (least recently used out first, within ``frame_cache_mb``): a second
+    epoch decodes nothing while the cache holds the dataset, the frames equal those decoded afresh, and a bound
+    smaller than the dataset keeps the cache at that bound."""
+    from topocap_model.experiments.placeholder_videos import write_placeholder_videos
+    from topocap_model.flow import data as flow_data
+
+    data = write_placeholder_videos(write_unsplit(tmp_path / "d", n=3, frames=10), size=24)
+    calls = []
+    decode = flow_data.decode_frame
+    monkeypatch.setattr(flow_data, "decode_frame", lambda b, size=None: calls.append(1) or decode(b, size))
+
+    def epoch(ds, e):
+        ds.set_epoch(e)
+        return [ds[i]["frames"] for i in range(len(ds))]
+
+    fresh = VideoWindowDataset(data, image_size=16, window=6, random_crop=True, seed=3, frame_cache_mb=0)
+    cached = VideoWindowDataset(data, image_size=16, window=6, random_crop=True, seed=3)
+    for e in range(3):
+        a, b = epoch(fresh, e), epoch(cached, e)
+        assert all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
+    calls.clear()
+    epoch(cached, 0)  # the same windows as epoch 0: every frame in the cache
+    assert calls == []
+    epoch(fresh, 0)
+    assert len(calls) == 3 * 6  # without the cache each of the 3 windows decodes its 6 frames
+    assert len(cached._cache) <= 3 * 10 and len(fresh._cache) == 0
+
+    one_frame = 16 * 16 * 3 / 2**20  # MiB
+    small = VideoWindowDataset(data, image_size=16, window=6, random_crop=True, seed=3, frame_cache_mb=4 * one_frame)
+    for e in range(3):
+        got = epoch(small, e)
+        assert all(np.array_equal(x, y) for x, y in zip(got, epoch(fresh, e), strict=True))
+        assert len(small._cache) == 4  # filled to its bound and no further
+    with pytest.raises(ValueError, match="frame_cache_mb"):
+        VideoWindowDataset(data, image_size=16, window=6, frame_cache_mb=-1)

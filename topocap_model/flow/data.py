@@ -19,6 +19,13 @@ Clips without a video are skipped (counted in a warning). The collated batch add
                                             image widths (``2 * focal_px / size``)
 =================  =======================  ================================================
 
+Decoding the frames is most of what loading a window costs: a 64 px PNG frame takes about 0.15 ms, and a
+batch of 4 x 16 frames about 5 % of a step of the smallest flow model (``flow_smoke``, one thread: 95 against
+100 ms of CPU time per step over 200 steps). A dataset therefore keeps the frames it has decoded, resized, in a
+cache bounded by ``frame_cache_mb``. The least recently
+used frame goes first, so a dataset larger than the bound still works, only with fewer hits. A DataLoader worker
+holds a cache of its own.
+
 ``joints=True`` serves the true-joints diagnostic (:mod:`topocap_model.visual.joints`); it needs every video to
 record its camera's pose and focal length, as ``topocap render-videos`` does.
 """
@@ -29,6 +36,7 @@ import io
 import json
 import logging
 import os
+from collections import OrderedDict
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -78,13 +86,18 @@ class VideoWindowDataset(ClipWindowDataset):
         use_features: read cached encoder tokens from ``features/`` instead of decoding frames.
         joints: also give each window's joints in its video camera's frame (``joints_camera``, ``focal``: the
             module docstring).
+        frame_cache_mb: bound in MiB of the decoded-frame cache (the module docstring); 0 decodes every time.
         **kw: :class:`ClipWindowDataset` arguments (window, split, random_crop, seed, min_frames, ...).
     """
 
     def __init__(self, root: str | os.PathLike, image_size: int = 64, use_features: bool = False,
-                 joints: bool = False, **kw):  # fmt: skip
+                 joints: bool = False, frame_cache_mb: float = 512.0, **kw):  # fmt: skip
         super().__init__(root, **kw)
         self.joints = joints
+        if frame_cache_mb < 0:
+            raise ValueError(f"frame_cache_mb must be >= 0, not {frame_cache_mb}")
+        self.cache_frames = int(frame_cache_mb * 2**20) // (3 * image_size * image_size)  # capacity in frames
+        self._cache: OrderedDict[tuple[int, int], np.ndarray] = OrderedDict()  # (video row, frame) -> frame
         if self.augment is not None:
             raise ValueError("VideoWindowDataset: motion augmentation would no longer match the video frames")
         self.image_size = image_size
@@ -139,9 +152,25 @@ class VideoWindowDataset(ClipWindowDataset):
             feats = np.frombuffer(row["features"], dtype="<f2").reshape(shape)
             item["features"] = np.asarray(feats[start : start + t], dtype=np.float32)
         else:
-            frames = row["frames"][start : start + t]
-            item["frames"] = np.stack([decode_frame(f, self.image_size) for f in frames]) if frames else None
+            item["frames"] = self._decoded(pos, row["frames"], start, t)
         return item
+
+    def _decoded(self, pos: int, frames: Sequence[bytes], start: int, t: int) -> np.ndarray | None:
+        """Frames ``start .. start + t`` of video row ``pos`` (its encoded ``frames``), decoded and resized, through
+        the cache; None when the video has none of them."""
+        out = []
+        for k, data in enumerate(frames[start : start + t], start):
+            frame = self._cache.get((pos, k))
+            if frame is None:
+                frame = decode_frame(data, self.image_size)
+                if self.cache_frames > 0:
+                    self._cache[pos, k] = frame
+                    if len(self._cache) > self.cache_frames:
+                        self._cache.popitem(last=False)
+            else:
+                self._cache.move_to_end((pos, k))
+            out.append(frame)
+        return np.stack(out) if out else None
 
 
 def camera_joints(item: dict[str, Any], camera: str | dict | None, start: int,
@@ -205,11 +234,11 @@ def collate_video(items: Sequence[dict[str, Any]]) -> dict[str, Any]:
 def make_video_loader(root, batch_size: int, window: int | None, image_size: int, split=None, seed: int = 0,
                       balanced: bool = True, num_workers: int = 0, num_samples: int | None = None,
                       use_features: bool = False, whole_batches: bool = False,
-                      joints: bool = False) -> DataLoader:  # fmt: skip
+                      joints: bool = False, frame_cache_mb: float = 512.0) -> DataLoader:  # fmt: skip
     """A DataLoader of collated video windows (see :class:`VideoWindowDataset`; ``num_samples`` and
     ``whole_batches`` as in :func:`mobjaverse.torch_data.make_loader`)."""
     ds = VideoWindowDataset(root, image_size=image_size, use_features=use_features, joints=joints, window=window,
-                            split=split, seed=seed, min_frames=2)  # fmt: skip
+                            split=split, seed=seed, min_frames=2, frame_cache_mb=frame_cache_mb)  # fmt: skip
     if len(ds) == 0:
         raise ValueError(f"{root}: no clips with a video (split={split!r})")
     sampler = make_sampler(ds, balanced, seed, training_draws(len(ds), batch_size, num_samples, whole_batches))

@@ -166,7 +166,7 @@ def _loader(data, tcfg, cfg: FlowConfig, split, seed):
     return make_video_loader(data, tcfg.batch_size, tcfg.window, cfg.image_size, split=split, seed=seed,
                              balanced=tcfg.balanced, num_workers=tcfg.num_workers,
                              whole_batches=True, use_features=cfg.cached_features,
-                             joints=needs_joints(cfg))  # fmt: skip
+                             joints=needs_joints(cfg), frame_cache_mb=tcfg.frame_cache_mb)  # fmt: skip
 
 
 def needs_joints(cfg: FlowConfig) -> bool:
