@@ -22,9 +22,8 @@ Clips without a video are skipped (counted in a warning). The collated batch add
 Decoding the frames is most of what loading a window costs: a 64 px PNG frame takes about 0.15 ms, and a
 batch of 4 x 16 frames about 5 % of a step of the smallest flow model (``flow_smoke``, one thread: 95 against
 100 ms of CPU time per step over 200 steps). A dataset therefore keeps the frames it has decoded, resized, in a
-cache bounded by ``frame_cache_mb``. The least recently
-used frame goes first, so a dataset larger than the bound still works, only with fewer hits. A DataLoader worker
-holds a cache of its own.
+cache bounded by ``frame_cache_mb``. The least recently used frame goes first, so a dataset larger than the
+bound still works, only with fewer hits. A DataLoader worker holds a cache of its own.
 
 ``joints=True`` serves the true-joints diagnostic (:mod:`topocap_model.visual.joints`); it needs every video to
 record its camera's pose and focal length, as ``topocap render-videos`` does.
