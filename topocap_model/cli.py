@@ -267,7 +267,8 @@ def build_parser() -> argparse.ArgumentParser:
 def _threads_option(p: argparse.ArgumentParser) -> None:
     p.add_argument("--threads", type=cliutil.positive_int, metavar="N",
                    help="torch CPU threads (default: torch's, one per core); give 1 to each of several runs that "
-                        "share the machine, or they slow each other down many times over")  # fmt: skip
+                        "share the machine, or they slow each other down many times over; 1 is also faster for "
+                        "smoke-sized models, whose ops are too small to split")  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> int:
