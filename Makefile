@@ -66,11 +66,13 @@ bench: install
 schemas: install
 	$(PY) -m mobjaverse_schemas
 
+LINT_DIRS := mobjaverse pipelines topocap_model schemas tests benchmarks
 lint: install
-	$(PY) -m ruff check mobjaverse pipelines topocap_model schemas tests benchmarks
+	$(PY) -m ruff check $(LINT_DIRS)
+	$(PY) -m ruff format --check $(LINT_DIRS)
 
 format: install
-	$(PY) -m ruff format mobjaverse pipelines topocap_model schemas tests benchmarks
+	$(PY) -m ruff format $(LINT_DIRS)
 
 clean:
 	rm -rf demo_out bench_out out .pytest_cache

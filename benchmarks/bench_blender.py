@@ -67,11 +67,17 @@ def _paired(files: list[Path], repeat: int, fps: float) -> dict:
     if blender[0]:
         blender[0] = blender[0][1:] or blender[0]  # the very first asset is the worker's warm-up
     steady = [t for ts in blender for t in ts]
-    return {"native_s": statistics.mean(t for ts in native for t in ts),
-            "native_files": [statistics.median(ts) for ts in native],
-            "startup_s": startup, "first_s": times[0], "steady_s": statistics.mean(steady), "wall_s": wall,
-            "n": len(times), "failures": failures,
-            "per_file": [statistics.median(ts) if ts else float("nan") for ts in blender]}  # fmt: skip
+    return {
+        "native_s": statistics.mean(t for ts in native for t in ts),
+        "native_files": [statistics.median(ts) for ts in native],
+        "startup_s": startup,
+        "first_s": times[0],
+        "steady_s": statistics.mean(steady),
+        "wall_s": wall,
+        "n": len(times),
+        "failures": failures,
+        "per_file": [statistics.median(ts) if ts else float("nan") for ts in blender],
+    }
 
 
 def _fresh(files: list[Path], fps: float, n: int) -> float:
@@ -108,17 +114,26 @@ def main(argv: list[str] | None = None) -> int:
         log.warning("Blender failed on %s", sorted({p.name for p in pool["failures"]}))
     steady = pool["steady_s"]
     log.info("%-34s %12s %14s", "reader", "s / asset", "assets/s/core")
-    for name, s in [("native glTF", native), ("Blender pool, steady state", steady),
-                    ("Blender, fresh process per asset", fresh)]:  # fmt: skip
+    for name, s in [
+        ("native glTF", native),
+        ("Blender pool, steady state", steady),
+        ("Blender, fresh process per asset", fresh),
+    ]:
         log.info("%-34s %12.4f %14.1f", name, s, 1.0 / s)
-    log.info("native / Blender (steady) speed ratio: %.1fx; native / fresh process: %.1fx", steady / native,
-             fresh / native)  # fmt: skip
+    log.info(
+        "native / Blender (steady) speed ratio: %.1fx; native / fresh process: %.1fx", steady / native, fresh / native
+    )
     if pool["per_file"]:
         log.info("%-30s %10s %12s %12s %8s", "file", "size kB", "native ms", "Blender ms", "ratio")
         for f, n, b in zip(files, native_files, pool["per_file"], strict=True):
             log.info("%-30s %10.0f %12.2f %12.1f %7.1fx", f.name, f.stat().st_size / 1e3, n * 1e3, b * 1e3, b / n)
-    log.info("Blender worker start-up %.2f s, first asset %.3f s, steady %.3f s per asset (%d assets)",
-             pool["startup_s"], pool["first_s"], steady, pool["n"])  # fmt: skip
+    log.info(
+        "Blender worker start-up %.2f s, first asset %.3f s, steady %.3f s per asset (%d assets)",
+        pool["startup_s"],
+        pool["first_s"],
+        steady,
+        pool["n"],
+    )
     log.info("%-10s %16s %18s", "batch n", "pool s / asset", "vs fresh process")
     for n in (1, 10, 100, 1000):
         per = (pool["startup_s"] + pool["first_s"] + (n - 1) * steady) / n

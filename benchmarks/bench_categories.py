@@ -41,8 +41,14 @@ def main(argv: list[str] | None = None) -> int:
     log.info("%s", format_report(results))
     right, n = accuracy(results)
     majority = Counter(r.expected for r in results).most_common(1)[0]
-    log.info("\naccuracy over %d distinct rigs: %.1f%%; majority-class baseline (always %r): %.1f%%; ratio %.2fx",
-             n, 100 * right / n, majority[0], 100 * majority[1] / n, right / majority[1])  # fmt: skip
+    log.info(
+        "\naccuracy over %d distinct rigs: %.1f%%; majority-class baseline (always %r): %.1f%%; ratio %.2fx",
+        n,
+        100 * right / n,
+        majority[0],
+        100 * majority[1] / n,
+        right / majority[1],
+    )
 
     stages, cat = prefix_stages()
     std = next(s for s in stages if s.name == "standardise")
@@ -57,8 +63,12 @@ def main(argv: list[str] | None = None) -> int:
             t_std += time.perf_counter() - t1
             t_cat += t1 - t0
     k = a.repeat * len(clips)
-    log.info("per clip: categories %.2f ms, standardise %.2f ms (categories / standardise = %.2fx)",
-             1e3 * t_cat / k, 1e3 * t_std / k, t_cat / max(t_std, 1e-12))  # fmt: skip
+    log.info(
+        "per clip: categories %.2f ms, standardise %.2f ms (categories / standardise = %.2fx)",
+        1e3 * t_cat / k,
+        1e3 * t_std / k,
+        t_cat / max(t_std, 1e-12),
+    )
     return 0
 
 

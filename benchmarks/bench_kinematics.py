@@ -51,8 +51,12 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--threads", type=int, default=os.cpu_count() or 1, help="torch threads (default: all cores)")
     ap.add_argument("--repeat", type=int, default=7)
     ap.add_argument("--skip-loop", action="store_true", help="skip the (slow) per-joint loop")
-    ap.add_argument("--no-compile", dest="compile", action="store_false",
-                    help="skip the torch.compile level step (timed by default; compiling takes tens of seconds)")
+    ap.add_argument(
+        "--no-compile",
+        dest="compile",
+        action="store_false",
+        help="skip the torch.compile level step (timed by default; compiling takes tens of seconds)",
+    )
     a, _ = ap.parse_known_args(argv)  # run_all passes its extra arguments to every benchmark
     torch.set_num_threads(a.threads)
     b, t, j = a.batch, a.frames, a.joints

@@ -120,9 +120,13 @@ def bench_stopping() -> None:
             out["s"] = time.monotonic() - out["t0"]
 
     times = [_in_thread(loop)["s"] for _ in range(3)]
-    log.info("time limit 0.5 s in a thread: stopped after %s s (ratio to the limit %.3f)",
-             ", ".join(f"{t:.3f}" for t in times), max(times) / 0.5)  # fmt: skip
+    log.info(
+        "time limit 0.5 s in a thread: stopped after %s s (ratio to the limit %.3f)",
+        ", ".join(f"{t:.3f}" for t in times),
+        max(times) / 0.5,
+    )
     for mb in (256, 1024):
+
         def grow(out, mb=mb):
             start, held = watchdog._rss(), []
             try:
@@ -134,8 +138,13 @@ def bench_stopping() -> None:
                 held.clear()
 
         out = _in_thread(grow)
-        log.info("allowance %4d MB in a thread: %s with %d MB grown (ratio to the allowance %.3f)", mb,
-                 out.get("error"), out["grown"], out["grown"] / mb)  # fmt: skip
+        log.info(
+            "allowance %4d MB in a thread: %s with %d MB grown (ratio to the allowance %.3f)",
+            mb,
+            out.get("error"),
+            out["grown"],
+            out["grown"] / mb,
+        )
 
 
 def bench_blend(root: Path) -> None:
@@ -160,13 +169,15 @@ def bench_blend(root: Path) -> None:
         for _ in range(reps):
             sha256_file(p)
         digest = (time.perf_counter() - t0) / reps
-        log.info("%-42s %9.2f %9d %10.2f %8.2f", p.name, p.stat().st_size / 1e6, info.blocks, check * 1e3,
-                 check / digest)  # fmt: skip
+        log.info(
+            "%-42s %9.2f %9d %10.2f %8.2f", p.name, p.stat().st_size / 1e6, info.blocks, check * 1e3, check / digest
+        )
 
 
 def bench_virtual_memory(root: Path) -> None:
-    p = subprocess.run([sys.executable, "-c", VM_CHILD, str(root / "vm.parquet")], capture_output=True, text=True,
-                       timeout=300)  # fmt: skip
+    p = subprocess.run(
+        [sys.executable, "-c", VM_CHILD, str(root / "vm.parquet")], capture_output=True, text=True, timeout=300
+    )
     if p.returncode != 0:
         log.warning("virtual memory probe failed: %s", p.stderr[-500:])
         return

@@ -244,8 +244,11 @@ def dataset(out: Path, clips: int, joints: int, frames: int, seed: int) -> Path:
 
 def _outputs(run: Path) -> dict[str, bytes]:
     """Every table of a run (the clip table, decisions, and any intermediate stage table), by relative path."""
-    return {str(f.relative_to(run)): f.read_bytes() for f in sorted(run.rglob("*.parquet"))
-            if not any(p.startswith(".") for p in f.relative_to(run).parts)}  # fmt: skip
+    return {
+        str(f.relative_to(run)): f.read_bytes()
+        for f in sorted(run.rglob("*.parquet"))
+        if not any(p.startswith(".") for p in f.relative_to(run).parts)
+    }
 
 
 def _pipeline(rows_per_task: int) -> Pipeline:
@@ -262,8 +265,15 @@ def bench_stages(src: Path, out: Path, rows_per_task: int) -> list[dict]:
     for name, s in summaries.items():
         if "rows_in" not in s:
             continue
-        rows.append({"stage": name, "clips_in": s["rows_in"], "clips_out": s["rows_out"], "seconds": s["task_seconds"],
-                     "clips_per_s": round(s["rows_in"] / max(s["task_seconds"], 1e-9), 1)})  # fmt: skip
+        rows.append(
+            {
+                "stage": name,
+                "clips_in": s["rows_in"],
+                "clips_out": s["rows_out"],
+                "seconds": s["task_seconds"],
+                "clips_per_s": round(s["rows_in"] / max(s["task_seconds"], 1e-9), 1),
+            }
+        )
     return rows
 
 
@@ -283,13 +293,23 @@ def bench_executors(src: Path, out: Path, workers: int, rows_per_task: int) -> d
     # shard names, the asset table bind_textures rewrites) are listed where they differ
     main = [k for k in sorted(a.keys() | b.keys()) if k.split("/")[0] in ("clips", "decisions")]
     res["identical_output"] = bool(main) and all(a.get(k) == b.get(k) for k in main)
-    res["other_tables_differing"] = sorted({k.split("/")[0] for k in a.keys() ^ b.keys()}
-                                           | {k.split("/")[0] for k in a.keys() & b.keys() if a[k] != b[k]})
+    res["other_tables_differing"] = sorted(
+        {k.split("/")[0] for k in a.keys() ^ b.keys()} | {k.split("/")[0] for k in a.keys() & b.keys() if a[k] != b[k]}
+    )
     return res
 
 
-def bench_tree(tree: Path | None, src: Path, out: Path, rows_per_task: int, row_clips: int, workers: int,
-               pool_without: str = "", stages_without: bool = False, pool_only: bool = False) -> dict:
+def bench_tree(
+    tree: Path | None,
+    src: Path,
+    out: Path,
+    rows_per_task: int,
+    row_clips: int,
+    workers: int,
+    pool_without: str = "",
+    stages_without: bool = False,
+    pool_only: bool = False,
+) -> dict:
     """Sections 1 and 2 in a child process with ``tree`` (None: this one) first on the import path."""
     import os
 
@@ -305,10 +325,24 @@ def bench_tree(tree: Path | None, src: Path, out: Path, rows_per_task: int, row_
                 link.symlink_to((tree / folder).resolve(), target_is_directory=True)
         env["PYTHONPATH"] = os.pathsep.join([str(names.resolve()), str(tree.resolve()), env.get("PYTHONPATH", "")])
     out.mkdir(parents=True, exist_ok=True)
-    args = [str(src), str(out), str(rows_per_task), str(row_clips), str(workers), ",".join(PER_CLIP), pool_without,
-            "1" if stages_without else "0", "1" if pool_only else "0"]
-    r = subprocess.run([sys.executable, "-c", TREE_CHILD, *args], capture_output=True, text=True, env=env,
-                       cwd=str(tree.resolve()) if tree is not None else None)  # fmt: skip
+    args = [
+        str(src),
+        str(out),
+        str(rows_per_task),
+        str(row_clips),
+        str(workers),
+        ",".join(PER_CLIP),
+        pool_without,
+        "1" if stages_without else "0",
+        "1" if pool_only else "0",
+    ]
+    r = subprocess.run(
+        [sys.executable, "-c", TREE_CHILD, *args],
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=str(tree.resolve()) if tree is not None else None,
+    )
     if r.returncode != 0:
         raise RuntimeError(f"the benchmark child for {tree or 'this tree'} failed:\n{r.stderr[-3000:]}")
     return json.loads(r.stdout.strip().splitlines()[-1])
@@ -316,11 +350,18 @@ def bench_tree(tree: Path | None, src: Path, out: Path, rows_per_task: int, row_
 
 def _best(runs: list[dict]) -> dict:
     """Per measure, the best of several runs of :func:`bench_tree` (highest rate, shortest wall time)."""
-    out = {"stages": [], "process_row": {}, "task_path": {}, "pool_wall_s": min(r["pool_wall_s"] for r in runs),
-           "outputs_sha256": sorted({r["outputs_sha256"] for r in runs}), "fk_warm_cpu_s": runs[0]["fk_warm_cpu_s"],
-           "pool_walls": {k: min(r["pool_walls"][k] for r in runs) for k in runs[0]["pool_walls"]},
-           "pool_cpu_s": {k: min(r.get("pool_cpu_s", {}).get(k, float("inf")) for r in runs)
-                          for k in runs[0].get("pool_cpu_s", {})}}  # fmt: skip
+    out = {
+        "stages": [],
+        "process_row": {},
+        "task_path": {},
+        "pool_wall_s": min(r["pool_wall_s"] for r in runs),
+        "outputs_sha256": sorted({r["outputs_sha256"] for r in runs}),
+        "fk_warm_cpu_s": runs[0]["fk_warm_cpu_s"],
+        "pool_walls": {k: min(r["pool_walls"][k] for r in runs) for k in runs[0]["pool_walls"]},
+        "pool_cpu_s": {
+            k: min(r.get("pool_cpu_s", {}).get(k, float("inf")) for r in runs) for k in runs[0].get("pool_cpu_s", {})
+        },
+    }
     for k in range(len(runs[0]["stages"])):
         out["stages"].append(max((r["stages"][k] for r in runs), key=lambda x: x.get("clips_per_cpu_s", 0)))
     for part in ("process_row", "task_path"):
@@ -332,11 +373,15 @@ def _best(runs: list[dict]) -> dict:
 
 
 def _print_comparison(now: dict, base: dict, clips: int, workers: int) -> None:
-    print("\nThis tree against the baseline, same data, same run. Clips per CPU second of the process (per core):"
-          " the stage's task path (read shards, process, write and commit shards), the whole stage run alone"
-          " (planning, markers and bookkeeping too), and Stage.process_row alone (decode, maths, encode):\n")
-    print("| stage | task path, baseline | now | ratio | whole stage, baseline | now | ratio "
-          "| process_row, baseline | now | ratio |\n|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")  # fmt: skip
+    print(
+        "\nThis tree against the baseline, same data, same run. Clips per CPU second of the process (per core):"
+        " the stage's task path (read shards, process, write and commit shards), the whole stage run alone"
+        " (planning, markers and bookkeeping too), and Stage.process_row alone (decode, maths, encode):\n"
+    )
+    print(
+        "| stage | task path, baseline | now | ratio | whole stage, baseline | now | ratio "
+        "| process_row, baseline | now | ratio |\n|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"
+    )
     b_st = {r["stage"]: r for r in base["stages"]}
 
     def cell(b, n):
@@ -352,31 +397,41 @@ def _print_comparison(now: dict, base: dict, clips: int, workers: int) -> None:
         print(f"| {key} {tp}{cell(b['clips_per_cpu_s'], r['clips_per_cpu_s'])}{pr}|")
     for label, nw in now["pool_walls"].items():
         bw = base["pool_walls"][label]
-        print(f"\nWhole pipeline ({label}), local pool of {workers} workers, {clips} clips (wall clock): baseline "
-              f"{bw} s ({clips / bw:.1f} clips/s), now {nw} s ({clips / nw:.1f} clips/s), {bw / nw:.1f}x")  # fmt: skip
+        print(
+            f"\nWhole pipeline ({label}), local pool of {workers} workers, {clips} clips (wall clock): baseline "
+            f"{bw} s ({clips / bw:.1f} clips/s), now {nw} s ({clips / nw:.1f} clips/s), {bw / nw:.1f}x"
+        )
         bc, nc = base.get("pool_cpu_s", {}).get(label), now.get("pool_cpu_s", {}).get(label)
         if bc and nc:  # CPU seconds of the driver and its workers: what the run costs whatever else shares the cores
-            print(f"  CPU seconds, driver and workers together: baseline {bc} ({clips / bc:.1f} clips per CPU s), "
-                  f"now {nc} ({clips / nc:.1f} clips per CPU s), {bc / nc:.1f}x; on {workers} idle cores: "
-                  f"baseline {workers * clips / bc:.0f}, now {workers * clips / nc:.0f} clips/s at most")  # fmt: skip
+            print(
+                f"  CPU seconds, driver and workers together: baseline {bc} ({clips / bc:.1f} clips per CPU s), "
+                f"now {nc} ({clips / nc:.1f} clips per CPU s), {bc / nc:.1f}x; on {workers} idle cores: "
+                f"baseline {workers * clips / bc:.0f}, now {workers * clips / nc:.0f} clips/s at most"
+            )
     fb, fn = base.get("task_path", {}).get("keep_all"), now.get("task_path", {}).get("keep_all")
     if fb and fn:
-        print(f"\nStorage floor (the task path of a stage that keeps every clip and computes nothing): baseline {fb}, "
-              f"now {fn} clips per CPU second, {fn / fb:.1f}x")  # fmt: skip
+        print(
+            f"\nStorage floor (the task path of a stage that keeps every clip and computes nothing): baseline {fb}, "
+            f"now {fn} clips per CPU second, {fn / fb:.1f}x"
+        )
     for label, tree in (("baseline", base), ("now", now)):
         f = tree.get("fused")
         if f:
-            print(f"\nFused task path ({label}): {' + '.join(f['stages'])} as one task: {f['clips_per_cpu_s']} clips "
-                  f"per CPU second through all {len(f['stages'])} stages; storage (read, encode, checksums, write) "
-                  f"{f['storage_cpu_s_per_clip'] * 1e3:.2f} ms a clip, once. Per stage (its own time plus an equal "
-                  f"share of the storage), clips per CPU second:\n")  # fmt: skip
+            print(
+                f"\nFused task path ({label}): {' + '.join(f['stages'])} as one task: {f['clips_per_cpu_s']} clips "
+                f"per CPU second through all {len(f['stages'])} stages; storage (read, encode, checksums, write) "
+                f"{f['storage_cpu_s_per_clip'] * 1e3:.2f} ms a clip, once. Per stage (its own time plus an equal "
+                f"share of the storage), clips per CPU second:\n"
+            )
             print("| stage | fused, clips per CPU s | separate task path | ratio |\n|---|---:|---:|---:|")
             for k, v in f["per_stage"].items():
                 sep = tree.get("task_path", {}).get(k)
                 print(f"| {k} | {v} | {sep or ''} | {f'{v / sep:.1f}x' if sep else ''} |")
     same = now["outputs_sha256"] == base["outputs_sha256"] and len(now["outputs_sha256"]) == 1
-    print(f"Outputs (the clip and decisions tables of the inline run) byte-identical to the baseline's: {same}; "
-          f"compiled FK loaded in {now['fk_warm_cpu_s']} CPU s once per process")  # fmt: skip
+    print(
+        f"Outputs (the clip and decisions tables of the inline run) byte-identical to the baseline's: {same}; "
+        f"compiled FK loaded in {now['fk_warm_cpu_s']} CPU s once per process"
+    )
 
 
 def bench_memory(out: Path, clips: int, seed: int) -> list[dict]:
@@ -386,12 +441,19 @@ def bench_memory(out: Path, clips: int, seed: int) -> list[dict]:
         run = out / f"run_memory_{n}"
         shutil.rmtree(run, ignore_errors=True)
         t0 = time.perf_counter()
-        r = subprocess.run([sys.executable, "-c", MEMORY_CHILD, str(src), str(run)], capture_output=True, text=True,
-                           check=True)  # fmt: skip
+        r = subprocess.run(
+            [sys.executable, "-c", MEMORY_CHILD, str(src), str(run)], capture_output=True, text=True, check=True
+        )
         peak = json.loads(r.stdout.strip().splitlines()[-1])["peak_rss_mb"]
         size = sum(f.stat().st_size for f in shard_files(src, "clips")) / 1e6
-        rows.append({"clips": n, "input_mb": round(size, 1), "peak_rss_mb": round(peak, 1),
-                     "wall_s": round(time.perf_counter() - t0, 1)})  # fmt: skip
+        rows.append(
+            {
+                "clips": n,
+                "input_mb": round(size, 1),
+                "peak_rss_mb": round(peak, 1),
+                "wall_s": round(time.perf_counter() - t0, 1),
+            }
+        )
         shutil.rmtree(run, ignore_errors=True)
     return rows
 
@@ -406,22 +468,39 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rows-per-task", type=int, default=32, help="task size of the stage and executor runs")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--row-clips", type=int, default=100, help="rows per stage for the process_row rates")
-    ap.add_argument("--baseline", type=Path, default=None,
-                    help="a checkout of an older commit to compare with, in the same run")  # fmt: skip
-    ap.add_argument("--rounds", type=int, default=1,
-                    help="with --baseline: alternate the two trees this many times and keep each one's best")
+    ap.add_argument(
+        "--baseline", type=Path, default=None, help="a checkout of an older commit to compare with, in the same run"
+    )
+    ap.add_argument(
+        "--rounds",
+        type=int,
+        default=1,
+        help="with --baseline: alternate the two trees this many times and keep each one's best",
+    )
     ap.add_argument("--out", type=Path, default=Path("bench_out") / "pipeline")
-    ap.add_argument("--pool-without", default="vlm_filter,manual_review,bind_textures,render",
-                    help="with --baseline: also time the whole pipeline without these stages (the stage list of "
-                         "issue 8's original 16 clips/s figure, before the rendering stages joined the default)")
-    ap.add_argument("--pool-only", action="store_true",
-                    help="with --baseline: time only the whole pipeline of each tree (at larger --clips, where the "
-                         "per-run costs are spread over more clips), then stop")
-    ap.add_argument("--comparison-only", action="store_true",
-                    help="with --baseline: stop after the comparison (skip sections 1, 2 and 4 of this tree)")
-    ap.add_argument("--stages-without", action="store_true",
-                    help="with --baseline: leave the --pool-without stages out of the per-stage runs as well "
-                         "(rendering every clip twice per tree is most of the benchmark's time)")
+    ap.add_argument(
+        "--pool-without",
+        default="vlm_filter,manual_review,bind_textures,render",
+        help="with --baseline: also time the whole pipeline without these stages (the stage list of "
+        "issue 8's original 16 clips/s figure, before the rendering stages joined the default)",
+    )
+    ap.add_argument(
+        "--pool-only",
+        action="store_true",
+        help="with --baseline: time only the whole pipeline of each tree (at larger --clips, where the "
+        "per-run costs are spread over more clips), then stop",
+    )
+    ap.add_argument(
+        "--comparison-only",
+        action="store_true",
+        help="with --baseline: stop after the comparison (skip sections 1, 2 and 4 of this tree)",
+    )
+    ap.add_argument(
+        "--stages-without",
+        action="store_true",
+        help="with --baseline: leave the --pool-without stages out of the per-stage runs as well "
+        "(rendering every clip twice per tree is most of the benchmark's time)",
+    )
     args, unknown = ap.parse_known_args(argv)
     if unknown:
         log.info("bench_pipeline ignores %s", unknown)
@@ -439,12 +518,32 @@ def main(argv: list[str] | None = None) -> int:
     if args.baseline is not None:
         nows, bases = [], []
         for _ in range(max(1, args.rounds)):  # alternated, so that both trees see the same load on average
-            nows.append(bench_tree(None, src, args.out / "tree_now", args.rows_per_task, args.row_clips,
-                                   args.workers, args.pool_without, args.stages_without,
-                                   args.pool_only))  # fmt: skip
-            bases.append(bench_tree(args.baseline, src, args.out / "tree_baseline", args.rows_per_task,
-                                    args.row_clips, args.workers, args.pool_without,
-                                    args.stages_without, args.pool_only))  # fmt: skip
+            nows.append(
+                bench_tree(
+                    None,
+                    src,
+                    args.out / "tree_now",
+                    args.rows_per_task,
+                    args.row_clips,
+                    args.workers,
+                    args.pool_without,
+                    args.stages_without,
+                    args.pool_only,
+                )
+            )
+            bases.append(
+                bench_tree(
+                    args.baseline,
+                    src,
+                    args.out / "tree_baseline",
+                    args.rows_per_task,
+                    args.row_clips,
+                    args.workers,
+                    args.pool_without,
+                    args.stages_without,
+                    args.pool_only,
+                )
+            )
         now, base = _best(nows), _best(bases)
         result["comparison"] = {"now": now, "baseline": base, "rounds": {"now": nows, "baseline": bases}}
         _print_comparison(now, base, args.clips, args.workers)
@@ -459,11 +558,13 @@ def main(argv: list[str] | None = None) -> int:
 
     result["executors"] = ex = bench_executors(src, args.out, args.workers, args.rows_per_task)
     loc, dsk = ex["local"]["wall_s"], ex["dask"]["wall_s"]
-    print(f"\nWhole pipeline, {args.workers} workers, tasks of {args.rows_per_task} clips: local pool {loc} s, "
-          f"dask LocalCluster {dsk} s (cluster start {ex['dask']['startup_s']} s); "
-          f"dask/local {dsk / max(loc, 1e-9):.2f}; "
-          f"identical clip and decisions tables: {ex['identical_output']}; other tables differing: "
-          f"{ex['other_tables_differing'] or 'none'}")  # fmt: skip
+    print(
+        f"\nWhole pipeline, {args.workers} workers, tasks of {args.rows_per_task} clips: local pool {loc} s, "
+        f"dask LocalCluster {dsk} s (cluster start {ex['dask']['startup_s']} s); "
+        f"dask/local {dsk / max(loc, 1e-9):.2f}; "
+        f"identical clip and decisions tables: {ex['identical_output']}; other tables differing: "
+        f"{ex['other_tables_differing'] or 'none'}"
+    )
 
     if args.memory_clips > 0:
         result["memory"] = mem = bench_memory(args.out, args.memory_clips, args.seed)

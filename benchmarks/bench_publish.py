@@ -71,7 +71,9 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
 
     shutil.rmtree(args.out, ignore_errors=True)
     rows = generate_rows(args.clips, args.seed)
-    splits = np.random.default_rng(args.seed).choice(["train", "val_seen", "val_unseen"], len(rows), p=[.9, .05, .05])
+    splits = np.random.default_rng(args.seed).choice(
+        ["train", "val_seen", "val_unseen"], len(rows), p=[0.9, 0.05, 0.05]
+    )
     with ShardWriter(args.out / "curated", "clips") as w:
         for r, s in zip(rows, splits, strict=True):
             w.write({**r, "split": str(s)})
@@ -89,15 +91,24 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
         arrow_s = _time(lambda o=out, c=col, li=lists: _arrow_scan(o, c, li))
         duck_s = _time(lambda f=files, c=col, li=lists: _duckdb_scan(duckdb, f, c, li))
         polars_s = _time(lambda f=files, c=col: pl.read_parquet(f, columns=[c]))
-        res[name] = {"publish_s": pub_s, "mb": _size(out) / 1e6, "arrow_s": arrow_s, "duckdb_s": duck_s,
-                     "polars_s": polars_s}  # fmt: skip
+        res[name] = {
+            "publish_s": pub_s,
+            "mb": _size(out) / 1e6,
+            "arrow_s": arrow_s,
+            "duckdb_s": duck_s,
+            "polars_s": polars_s,
+        }
     b, li = res["blobs"], res["lists"]
     log.info("%d clips, %.0f MB of rotations (float32)", len(rows), payload)
     log.info("| measure | blobs (default) | --lists | lists / blobs |")
     log.info("|---|---:|---:|---:|")
-    for k, label in (("publish_s", "publish s"), ("mb", "data MB"), ("arrow_s", "pyarrow full scan s"),
-                     ("duckdb_s", "duckdb scan s (lists: sum over every quaternion)"),
-                     ("polars_s", "polars read of the column s")):  # fmt: skip
+    for k, label in (
+        ("publish_s", "publish s"),
+        ("mb", "data MB"),
+        ("arrow_s", "pyarrow full scan s"),
+        ("duckdb_s", "duckdb scan s (lists: sum over every quaternion)"),
+        ("polars_s", "polars read of the column s"),
+    ):
         log.info("| %s | %.3f | %.3f | %.1fx |", label, b[k], li[k], li[k] / b[k] if b[k] else float("nan"))
     log.info("pyarrow scan MB/s of rotations: blobs %.0f, lists %.0f", payload / b["arrow_s"], payload / li["arrow_s"])
     return {f"{n}_{k}": v for n, d in res.items() for k, v in d.items()}

@@ -74,8 +74,7 @@ def frames_per_second(backend, clip, asset, frames: int, size: int = 256) -> dic
     render_geometry(geo, opts, backend)
     wall, cpu = time.perf_counter() - t0, _cpu(backend) - c0
     n = len(geo.frames)
-    return {"fps": n / wall, "cpu_fps": n / cpu, "pose_ms": 1e3 * c_pose / n, "frames": n,
-            "triangles": len(geo.faces)}  # fmt: skip
+    return {"fps": n / wall, "cpu_fps": n / cpu, "pose_ms": 1e3 * c_pose / n, "frames": n, "triangles": len(geo.faces)}
 
 
 def bench_renderers(frames: int, workbench: bool) -> None:
@@ -91,22 +90,42 @@ def bench_renderers(frames: int, workbench: bool) -> None:
             backends.append(("workbench", get_backend("workbench")))
         except ImportError as e:
             log.warning("workbench skipped: %s", e)
-    log.info("frames/s at 256 px, one core (LP_NUM_THREADS=%s); goal >= %.0f for a 20k-triangle skinned mesh",
-             os.environ.get("LP_NUM_THREADS"), GOAL_FPS)  # fmt: skip
+    log.info(
+        "frames/s at 256 px, one core (LP_NUM_THREADS=%s); goal >= %.0f for a 20k-triangle skinned mesh",
+        os.environ.get("LP_NUM_THREADS"),
+        GOAL_FPS,
+    )
     log.info("frames/s per CPU-second (all threads of the process and its worker) is the per-core figure; the")
     log.info("wall-clock figure depends on what else the machine runs")
-    log.info("%-18s %9s %-10s %14s %12s %12s %s", "clip", "triangles", "backend", "frames/CPU-s", "frames/s wall",
-             "pose CPU ms", "vs goal")  # fmt: skip
+    log.info(
+        "%-18s %9s %-10s %14s %12s %12s %s",
+        "clip",
+        "triangles",
+        "backend",
+        "frames/CPU-s",
+        "frames/s wall",
+        "pose CPU ms",
+        "vs goal",
+    )
     for name, clip, asset in cases:
         results = {}
         for bname, b in backends:
             r = frames_per_second(b, clip, asset, frames)
             results[bname] = r["cpu_fps"]
-            log.info("%-18s %9d %-10s %14.1f %12.1f %12.2f %.2fx", name, r["triangles"], bname, r["cpu_fps"], r["fps"],
-                     r["pose_ms"], r["cpu_fps"] / GOAL_FPS)  # fmt: skip
+            log.info(
+                "%-18s %9d %-10s %14.1f %12.1f %12.2f %.2fx",
+                name,
+                r["triangles"],
+                bname,
+                r["cpu_fps"],
+                r["fps"],
+                r["pose_ms"],
+                r["cpu_fps"] / GOAL_FPS,
+            )
         if "workbench" in results:
-            log.info("%-18s pyrender / workbench = %.1fx (per CPU-second)", name,
-                     results["pyrender"] / results["workbench"])  # fmt: skip
+            log.info(
+                "%-18s pyrender / workbench = %.1fx (per CPU-second)", name, results["pyrender"] / results["workbench"]
+            )
     for _, b in backends:
         b.close()
 
@@ -123,8 +142,9 @@ def bench_vlm(concurrency: int, latency_s: float = 1.0) -> None:
     for c, n in ((1, 4), (concurrency, 4 * concurrency)):
         reqs = [JudgeRequest(synthetic.make_clip(i, num_joints=6, num_frames=8), rgb) for i in range(n)]
         with FakeVLM(latency_s=latency_s) as server:
-            judge = make_judge("openai", {"base_url": server.base_url, "api_key_env": None, "concurrency": c,
-                                          "timeout_s": 30})  # fmt: skip
+            judge = make_judge(
+                "openai", {"base_url": server.base_url, "api_key_env": None, "concurrency": c, "timeout_s": 30}
+            )
             t0 = time.perf_counter()
             verdicts = judge.judge_many(reqs)
             rate = n / (time.perf_counter() - t0)

@@ -65,8 +65,15 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
             full = run(Path(d), args.clips, r, "FULL")
             for name, res in (("NORMAL", base), ("FULL", full)):
                 ratio = res["clips_per_s"] / base["clips_per_s"]
-                log.info("%-10s %9d %12.0f %10.2f %10.2f %8.2f", name, r, res["clips_per_s"], res["p50_ms"],
-                         res["p95_ms"], ratio)  # fmt: skip
+                log.info(
+                    "%-10s %9d %12.0f %10.2f %10.2f %8.2f",
+                    name,
+                    r,
+                    res["clips_per_s"],
+                    res["p50_ms"],
+                    res["p95_ms"],
+                    ratio,
+                )
                 out[f"{name.lower()}_{r}_clips_per_s"] = res["clips_per_s"]
     return out
 

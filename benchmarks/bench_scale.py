@@ -84,8 +84,14 @@ def make_clips(root: Path, n: int) -> Path:
 
 
 def _row(kind: str, n: int, r: dict) -> dict:
-    return {"kind": kind, "n": n, "seconds": round(r["seconds"], 1), "per_s": round(n / r["seconds"], 1),
-            "driver_mb": round(r["driver_mb"], 1), "worker_mb": round(r["worker_mb"], 1)}  # fmt: skip
+    return {
+        "kind": kind,
+        "n": n,
+        "seconds": round(r["seconds"], 1),
+        "per_s": round(n / r["seconds"], 1),
+        "driver_mb": round(r["driver_mb"], 1),
+        "worker_mb": round(r["worker_mb"], 1),
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -94,9 +100,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--clips", type=int, default=100_000, help="clips of the large curation run (0 skips it)")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", type=Path, default=None, help="working folder (default: a temporary one)")
-    ap.add_argument("--without", default="vlm_filter,render,bind_textures",
-                    help="comma-separated stages left out of the curation run ('' for none): rendering every one of "
-                         "100k clips is hours of CPU, and says nothing about memory")  # fmt: skip
+    ap.add_argument(
+        "--without",
+        default="vlm_filter,render,bind_textures",
+        help="comma-separated stages left out of the curation run ('' for none): rendering every one of "
+        "100k clips is hours of CPU, and says nothing about memory",
+    )
     args, _ = ap.parse_known_args(argv)
     out = args.out or Path(tempfile.mkdtemp(prefix="bench_scale-"))
     rows = []
@@ -113,8 +122,9 @@ def main(argv: list[str] | None = None) -> int:
             src = make_clips(out, n)
             run = out / f"curate_{n}"
             shutil.rmtree(run, ignore_errors=True)
-            rows.append(_row("curation (clips)", n, _child(CURATE_CHILD, str(src), str(run), str(args.workers),
-                                                          args.without)))  # fmt: skip
+            rows.append(
+                _row("curation (clips)", n, _child(CURATE_CHILD, str(src), str(run), str(args.workers), args.without))
+            )
             log.info("%s", rows[-1])
             shutil.rmtree(run, ignore_errors=True)
     print(f"\n{args.workers} workers" + (f"; curation without {args.without}" if args.without else "") + "\n")
@@ -125,8 +135,10 @@ def main(argv: list[str] | None = None) -> int:
     for kind in ("ingest (files)", "curation (clips)"):
         pair = [r for r in rows if r["kind"] == kind]
         if len(pair) == 2:
-            print(f"{kind}: 10x the data -> driver peak x{pair[1]['driver_mb'] / pair[0]['driver_mb']:.2f}, "
-                  f"worker peak x{pair[1]['worker_mb'] / pair[0]['worker_mb']:.2f}")  # fmt: skip
+            print(
+                f"{kind}: 10x the data -> driver peak x{pair[1]['driver_mb'] / pair[0]['driver_mb']:.2f}, "
+                f"worker peak x{pair[1]['worker_mb'] / pair[0]['worker_mb']:.2f}"
+            )
     if args.out is None:
         shutil.rmtree(out, ignore_errors=True)
     return 0

@@ -49,8 +49,9 @@ def generate_rows(n: int, seed: int = 0, pool: int = 128) -> list[dict]:
     js[:2] = 2, 128
     templates, motions = [], []
     for k, j in enumerate(js):
-        clip = synthetic.make_clip(k, num_joints=int(j), num_frames=256, seed=seed, skinned=False,
-                                   category=synthetic.CATEGORIES[k % 8])  # fmt: skip
+        clip = synthetic.make_clip(
+            k, num_joints=int(j), num_frames=256, seed=seed, skinned=False, category=synthetic.CATEGORIES[k % 8]
+        )
         templates.append(records.clip_to_row(clip))
         motions.append((clip.motion.rotations, clip.motion.offsets))
     ts = _log_uniform_int(rng, 16, 256, n)
@@ -67,9 +68,16 @@ def generate_rows(n: int, seed: int = 0, pool: int = 128) -> list[dict]:
         o[:, 0] += rng.normal(0, 1e-4, (t, 3)).astype(np.float32)
         aid = f"bench{seed:04d}{i:08d}"
         row = dict(templates[k])
-        row.update(clip_id=f"{aid}/0000", asset_id=aid, clip_name=f"bench_{i}", source_path=f"synthetic://{seed}/{i}",
-                   num_frames=t, rotations=r.astype("<f4").tobytes(), offsets=o.astype("<f4").tobytes(),
-                   split="train" if i % 20 else "val_seen")  # fmt: skip
+        row.update(
+            clip_id=f"{aid}/0000",
+            asset_id=aid,
+            clip_name=f"bench_{i}",
+            source_path=f"synthetic://{seed}/{i}",
+            num_frames=t,
+            rotations=r.astype("<f4").tobytes(),
+            offsets=o.astype("<f4").tobytes(),
+            split="train" if i % 20 else "val_seen",
+        )
         rows.append(row)
     return rows
 
@@ -89,8 +97,10 @@ def write_shards(root: Path, rows: list[dict], **kw) -> float:
     return time.perf_counter() - t0
 
 
-LIST_SCHEMA = pa.schema([pa.field(f.name, pa.list_(pa.float32()), f.nullable, f.metadata)
-                         if f.name in ARRAYS else f for f in CLIP_SCHEMA], metadata=CLIP_SCHEMA.metadata)  # fmt: skip
+LIST_SCHEMA = pa.schema(
+    [pa.field(f.name, pa.list_(pa.float32()), f.nullable, f.metadata) if f.name in ARRAYS else f for f in CLIP_SCHEMA],
+    metadata=CLIP_SCHEMA.metadata,
+)
 
 
 def _list_table(rows: list[dict]) -> pa.Table:
@@ -128,8 +138,7 @@ def write_npz(root: Path, rows: list[dict]) -> float:
         d = records.decode(row)
         p = npz_path(root, i)
         p.parent.mkdir(parents=True, exist_ok=True)
-        np.savez(p, parents=np.asarray(d["parents"], np.int32), fps=np.float32(d["fps"]),
-                 **{c: d[c] for c in ARRAYS})  # fmt: skip
+        np.savez(p, parents=np.asarray(d["parents"], np.int32), fps=np.float32(d["fps"]), **{c: d[c] for c in ARRAYS})
     (root / ".complete").write_text(str(len(rows)))
     return time.perf_counter() - t0
 
@@ -203,8 +212,14 @@ class NpzWindowDataset(ClipWindowDataset):
     def _load_row(self, position: int) -> dict:
         d = load_npz(npz_path(self.npz_root, position))
         j, t = d["rotations"].shape[1], d["rotations"].shape[0]
-        return {**d, "num_frames": t, "num_joints": j, "fps": float(d["fps"]), "clip_id": str(position),
-                "topology_hash": ""}  # fmt: skip
+        return {
+            **d,
+            "num_frames": t,
+            "num_joints": j,
+            "fps": float(d["fps"]),
+            "clip_id": str(position),
+            "topology_hash": "",
+        }
 
 
 def loader_rate(ds: ClipWindowDataset, batches: int, workers: int = 2, batch_size: int = 64) -> float:
@@ -212,8 +227,9 @@ def loader_rate(ds: ClipWindowDataset, batches: int, workers: int = 2, batch_siz
     import torch
     from torch.utils.data import DataLoader, RandomSampler
 
-    sampler = RandomSampler(ds, replacement=True, num_samples=batches * batch_size,
-                            generator=torch.Generator().manual_seed(0))  # fmt: skip
+    sampler = RandomSampler(
+        ds, replacement=True, num_samples=batches * batch_size, generator=torch.Generator().manual_seed(0)
+    )
     loader = DataLoader(ds, batch_size=batch_size, sampler=sampler, num_workers=workers, collate_fn=collate)
     it = iter(loader)
     next(it)
@@ -296,9 +312,12 @@ def _fmt(x: float) -> str:
 def print_report(res: dict[str, float], size: dict[str, float]) -> None:
     mb, n = res["payload_mb"], res["clips"]
     rate = {k: mb / res[k] for k in res if k.endswith("_s") and k.startswith(("write", "scan"))}
-    lines = [f"\nShard IO benchmark: {n:,} clips, {mb:,.0f} MB of float32 arrays (MB = 1e6 bytes)", "",
-             "| measure | ours (Parquet LZ4 + IPC cache) | npz per clip (baseline) | ratio | target |",
-             "|---|---|---|---|---|"]  # fmt: skip
+    lines = [
+        f"\nShard IO benchmark: {n:,} clips, {mb:,.0f} MB of float32 arrays (MB = 1e6 bytes)",
+        "",
+        "| measure | ours (Parquet LZ4 + IPC cache) | npz per clip (baseline) | ratio | target |",
+        "|---|---|---|---|---|",
+    ]
 
     def line(name, ours, base, target=""):
         ratio = ours / base if base == base and base else float("nan")
@@ -311,14 +330,25 @@ def print_report(res: dict[str, float], size: dict[str, float]) -> None:
     line("random clips/s, DataLoader 2 workers", res["loader_ours"], res["loader_npz"], ">= 3x")
     line("random clips/s, DataLoader in-process", res["loader_ours_1proc"], res["loader_npz_1proc"])
     line("random clips/s, Parquet without cache", 1 / res["random_parquet_s"], 1 / res["random_npz_s"])
-    lines += ["", f"IPC cache built once in {res['materialize_s']:.1f} s.", "",
-              "| encoding | file MB | write MB/s | full scan MB/s |", "|---|---|---|---|"]  # fmt: skip
-    for key, name in (("lz4", "binary blobs, LZ4 (chosen)"), ("zstd", "binary blobs, zstd 1"),
-                      ("list", "list<float32>, LZ4")):  # fmt: skip
-        lines.append(f"| {name} | {size[key]:,.0f} | {_fmt(rate['write_' + key + '_s'])} | "
-                     f"{_fmt(rate['scan_' + key + '_s'])} |")  # fmt: skip
-    lines.append(f"| npz per clip | {size['npz']:,.0f} | {_fmt(rate.get('write_npz_s', float('nan')))} | "
-                 f"{_fmt(rate['scan_npz_s'])} |")  # fmt: skip
+    lines += [
+        "",
+        f"IPC cache built once in {res['materialize_s']:.1f} s.",
+        "",
+        "| encoding | file MB | write MB/s | full scan MB/s |",
+        "|---|---|---|---|",
+    ]
+    for key, name in (
+        ("lz4", "binary blobs, LZ4 (chosen)"),
+        ("zstd", "binary blobs, zstd 1"),
+        ("list", "list<float32>, LZ4"),
+    ):
+        lines.append(
+            f"| {name} | {size[key]:,.0f} | {_fmt(rate['write_' + key + '_s'])} | {_fmt(rate['scan_' + key + '_s'])} |"
+        )
+    lines.append(
+        f"| npz per clip | {size['npz']:,.0f} | {_fmt(rate.get('write_npz_s', float('nan')))} | "
+        f"{_fmt(rate['scan_npz_s'])} |"
+    )
     print("\n".join(lines))
 
 

@@ -72,8 +72,9 @@ def make_corpus(root: Path, files: int) -> tuple[Path, Path, int]:
 
 
 def run(src: Path, out: Path, workers: int) -> dict:
-    p = subprocess.run([sys.executable, "-c", CHILD, str(src), str(out), str(workers)], capture_output=True,
-                       text=True, check=True)  # fmt: skip
+    p = subprocess.run(
+        [sys.executable, "-c", CHILD, str(src), str(out), str(workers)], capture_output=True, text=True, check=True
+    )
     return json.loads(p.stdout.strip().splitlines()[-1])
 
 
@@ -91,13 +92,29 @@ def main(argv: list[str] | None = None) -> int:
     rate_good, rate_mixed = n_good / base["seconds"], files_mixed / soak["seconds"]
     log.info("| run | files | files/s | good clips | driver peak MB | largest worker MB |")
     log.info("|---|---:|---:|---:|---:|---:|")
-    log.info("| good only | %d | %.1f | %d | %.0f | %.0f |", n_good, rate_good, base["good_clips"],
-             base["driver_mb"], base["worker_mb"])  # fmt: skip
-    log.info("| hostile mix | %d | %.1f | %d | %.0f | %.0f |", files_mixed, rate_mixed, soak["good_clips"],
-             soak["driver_mb"], soak["worker_mb"])  # fmt: skip
+    log.info(
+        "| good only | %d | %.1f | %d | %.0f | %.0f |",
+        n_good,
+        rate_good,
+        base["good_clips"],
+        base["driver_mb"],
+        base["worker_mb"],
+    )
+    log.info(
+        "| hostile mix | %d | %.1f | %d | %.0f | %.0f |",
+        files_mixed,
+        rate_mixed,
+        soak["good_clips"],
+        soak["driver_mb"],
+        soak["worker_mb"],
+    )
     lost = n_good - soak["good_clips"]
-    log.info("files/s mixed / good-only: %.2fx; good clips lost: %d; clips from hostile files that still read: %d",
-             rate_mixed / rate_good, lost, soak["clips"] - soak["good_clips"])  # fmt: skip
+    log.info(
+        "files/s mixed / good-only: %.2fx; good clips lost: %d; clips from hostile files that still read: %d",
+        rate_mixed / rate_good,
+        lost,
+        soak["clips"] - soak["good_clips"],
+    )
     log.info("failure reasons: %s", dict(Counter(soak["reasons"]).most_common()))
     return 0 if lost == 0 and base["good_clips"] == n_good else 1
 

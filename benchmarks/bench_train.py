@@ -89,8 +89,18 @@ def child(a) -> None:
         c1, w1 = run(a.warmup, tmp)
         c2, w2 = run(a.warmup + a.steps, tmp)
     params = _trainable_parameters(a.model, mcfg)
-    print(json.dumps({"cpu_s": (c2 - c1) / a.steps, "wall_s": (w2 - w1) / a.steps, "batch": tcfg.batch_size,
-                      "window": tcfg.window, "params": params, "first_cpu_s": first}))  # fmt: skip
+    print(
+        json.dumps(
+            {
+                "cpu_s": (c2 - c1) / a.steps,
+                "wall_s": (w2 - w1) / a.steps,
+                "batch": tcfg.batch_size,
+                "window": tcfg.window,
+                "params": params,
+                "first_cpu_s": first,
+            }
+        )
+    )
 
 
 def _trainable_parameters(model: str, mcfg) -> int:
@@ -108,9 +118,23 @@ def _trainable_parameters(model: str, mcfg) -> int:
 def _measure(tree: Path | None, a, data: Path, compiled: bool = False, overrides: list[str] = ()) -> dict:
     env = dict(os.environ, OMP_NUM_THREADS=str(a.threads))
     env["PYTHONPATH"] = os.pathsep.join(str(p) for p in (tree, ROOT) if p is not None)
-    cmd = [sys.executable, str(Path(__file__).resolve()), "--child", "--data", str(data),
-           "--config", str(_config_path(a.config)), "--steps", str(a.steps), "--warmup", str(a.warmup),
-           "--threads", str(a.threads), "--model", a.model] + (["--compiled"] if compiled else [])  # fmt: skip
+    cmd = [
+        sys.executable,
+        str(Path(__file__).resolve()),
+        "--child",
+        "--data",
+        str(data),
+        "--config",
+        str(_config_path(a.config)),
+        "--steps",
+        str(a.steps),
+        "--warmup",
+        str(a.warmup),
+        "--threads",
+        str(a.threads),
+        "--model",
+        a.model,
+    ] + (["--compiled"] if compiled else [])
     cmd += [f"--override={o}" for o in overrides]
     out = subprocess.run(cmd, env=env, check=True, capture_output=True, text=True, cwd=ROOT).stdout
     return json.loads(out.strip().splitlines()[-1])
@@ -119,8 +143,9 @@ def _measure(tree: Path | None, a, data: Path, compiled: bool = False, overrides
 def _extract(rev: str, dest: Path) -> Path | None:
     """``topocap_model`` of revision ``rev`` under ``dest`` (None when git or the revision is unavailable)."""
     try:
-        tar = subprocess.run(["git", "-C", str(ROOT), "archive", rev, "topocap_model"], check=True,
-                             capture_output=True).stdout  # fmt: skip
+        tar = subprocess.run(
+            ["git", "-C", str(ROOT), "archive", rev, "topocap_model"], check=True, capture_output=True
+        ).stdout
         subprocess.run(["tar", "-x", "-C", str(dest)], input=tar, check=True, capture_output=True)
     except (OSError, subprocess.CalledProcessError) as e:
         print(f"baseline {rev}: not available ({e}); measuring this tree only")
@@ -154,8 +179,13 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--baseline", default=BASELINE, help="git revision to compare with ('none': skip; cvae only)")
     ap.add_argument("--compile", action="store_true", help="also measure this tree with train.compile=true")
-    ap.add_argument("--encoders", nargs="+", default=list(ENCODERS), metavar="NAME",
-                    help=f"--model flow: the encoders, the first the reference ({', '.join(ENCODERS)})")  # fmt: skip
+    ap.add_argument(
+        "--encoders",
+        nargs="+",
+        default=list(ENCODERS),
+        metavar="NAME",
+        help=f"--model flow: the encoders, the first the reference ({', '.join(ENCODERS)})",
+    )
     ap.add_argument("--image-size", type=int, default=64, help="--model flow: the videos' frame size in pixels")
     ap.add_argument("--compiled", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
@@ -198,27 +228,35 @@ def main(argv: list[str] | None = None) -> None:
                 if name not in best or r["cpu_s"] < best[name]["cpu_s"]:
                     best[name] = r
     first = next(iter(best.values()))
-    print(f"{a.model}, config {a.config}: batch {first['batch']} x window {first['window']}, {a.threads} thread(s); "
-          f"best of {a.rounds} rounds of {a.steps} steps")  # fmt: skip
+    print(
+        f"{a.model}, config {a.config}: batch {first['batch']} x window {first['window']}, {a.threads} thread(s); "
+        f"best of {a.rounds} rounds of {a.steps} steps"
+    )
     for name, r in best.items():
-        print(f"{name:>20}: {r['batch'] / r['cpu_s']:7.1f} samples/s CPU time ({r['cpu_s'] * 1e3:6.1f} ms/step), "
-              f"{r['batch'] / r['wall_s']:7.1f} samples/s wall ({r['wall_s'] * 1e3:6.1f} ms/step), "
-              f"{r['params'] / 1e3:.1f}k trainable parameters")  # fmt: skip
+        print(
+            f"{name:>20}: {r['batch'] / r['cpu_s']:7.1f} samples/s CPU time ({r['cpu_s'] * 1e3:6.1f} ms/step), "
+            f"{r['batch'] / r['wall_s']:7.1f} samples/s wall ({r['wall_s'] * 1e3:6.1f} ms/step), "
+            f"{r['params'] / 1e3:.1f}k trainable parameters"
+        )
     if "this tree, compiled" in best:
         first = best["this tree, compiled"]["first_cpu_s"]
         print(f"compiling (first 30 steps, process + finished compiler workers): {first:.0f} CPU-s")
     if a.model == "flow":
         ref_name, ref = next(iter(best.items()))
         for name, r in list(best.items())[1:]:
-            print(f"cost of a step with the {name}: {r['cpu_s'] / ref['cpu_s']:.2f}x the {ref_name}'s (CPU time), "
-                  f"{r['wall_s'] / ref['wall_s']:.2f}x (wall)")  # fmt: skip
+            print(
+                f"cost of a step with the {name}: {r['cpu_s'] / ref['cpu_s']:.2f}x the {ref_name}'s (CPU time), "
+                f"{r['wall_s'] / ref['wall_s']:.2f}x (wall)"
+            )
         return
     old = best.get(f"baseline {a.baseline}")
     for name in ("this tree", "this tree, compiled"):
         if old is not None and name in best:
             new = best[name]
-            print(f"speed-up of {name}: {old['cpu_s'] / new['cpu_s']:.2f}x (CPU time), "
-                  f"{old['wall_s'] / new['wall_s']:.2f}x (wall)")  # fmt: skip
+            print(
+                f"speed-up of {name}: {old['cpu_s'] / new['cpu_s']:.2f}x (CPU time), "
+                f"{old['wall_s'] / new['wall_s']:.2f}x (wall)"
+            )
 
 
 if __name__ == "__main__":

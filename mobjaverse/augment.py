@@ -167,8 +167,9 @@ def graft_limb(item: dict[str, Any], joint: int, angle: float) -> dict[str, Any]
     return _retree(item, out, np.concatenate([parents, new_par]))
 
 
-def resample_window(rotations: np.ndarray, offsets: np.ndarray, start: float, speed: float,
-                    frames: int) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+def resample_window(
+    rotations: np.ndarray, offsets: np.ndarray, start: float, speed: float, frames: int
+) -> tuple[np.ndarray, np.ndarray]:
     """``frames`` frames at source times ``start + k * speed`` (slerp / lerp between neighbours).
 
     Times must lie within the clip (``start + (frames - 1) * speed <= len(rotations) - 1``).
@@ -239,8 +240,9 @@ class MotionAugment:
         lo, hi = self.speed
         return lo if lo == hi else float(math.exp(rng.uniform(math.log(lo), math.log(hi))))
 
-    def crop(self, num_frames: int, window: int, speed: float, rng: np.random.Generator,
-             random_start: bool = True) -> tuple[float, float, int]:  # fmt: skip
+    def crop(
+        self, num_frames: int, window: int, speed: float, rng: np.random.Generator, random_start: bool = True
+    ) -> tuple[float, float, int]:
         """``(start, speed, frames)`` of a window of at most ``window`` frames at ``speed`` in a clip.
 
         A clip too short for the whole window at ``speed`` gives as many frames as fit (as an unaugmented

@@ -49,9 +49,17 @@ def _ingest(args: argparse.Namespace) -> int:
         units = parse_unit_overrides(args.units)
     except ValueError as e:
         return cliutil.error("mobjaverse", str(e))
-    opts = IngestOptions(fps=args.fps, engine=args.engine, licence=args.licence, limits=limits,
-                         blender_timeout_s=args.timeout, blender_memory_mb=args.memory_mb, units=units,
-                         native_timeout_s=args.native_timeout, native_memory_mb=args.native_memory_mb)  # fmt: skip
+    opts = IngestOptions(
+        fps=args.fps,
+        engine=args.engine,
+        licence=args.licence,
+        limits=limits,
+        blender_timeout_s=args.timeout,
+        blender_memory_mb=args.memory_mb,
+        units=units,
+        native_timeout_s=args.native_timeout,
+        native_memory_mb=args.native_memory_mb,
+    )
     try:
         if not args.paths and args.manifest is None:
             raise ValueError("give files or folders to ingest, or --manifest")
@@ -59,9 +67,17 @@ def _ingest(args: argparse.Namespace) -> int:
             plan = plan_ingest(args.paths, args.out, task_size=args.task_size, options=opts, manifest=args.manifest)
             sys.stdout.write("".join(f"{k:<16} {v}\n" for k, v in plan.items()))
             return 0
-        summary = ingest(args.paths, args.out, workers=args.workers, task_size=args.task_size, options=opts,
-                         progress=not args.quiet, scheduler=args.scheduler, manifest=args.manifest,
-                         append=args.append)  # fmt: skip
+        summary = ingest(
+            args.paths,
+            args.out,
+            workers=args.workers,
+            task_size=args.task_size,
+            options=opts,
+            progress=not args.quiet,
+            scheduler=args.scheduler,
+            manifest=args.manifest,
+            append=args.append,
+        )
     except (FileNotFoundError, ValueError) as e:
         return cliutil.error("mobjaverse", str(e))
     sys.stdout.write(f"ingested into {args.out}")
@@ -139,8 +155,10 @@ def _check_inputs(args: argparse.Namespace) -> None:
         return
     need = [f for f in files if engine_rank(f, args.engine) == 1]
     if need and blender_python() is None:
-        raise cliutil.UserError(f"{len(need)} input file(s) need Blender (first: {need[0]}) but no Blender "
-                                f"environment was found: {INSTALL_HINT}, or pass --blender-python")  # fmt: skip
+        raise cliutil.UserError(
+            f"{len(need)} input file(s) need Blender (first: {need[0]}) but no Blender "
+            f"environment was found: {INSTALL_HINT}, or pass --blender-python"
+        )
 
 
 def _render(args: argparse.Namespace) -> int:
@@ -156,37 +174,70 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
     ing = sub.add_parser("ingest", help="read files and folders (recursively) into clip, asset and failure shards")
     ing.add_argument("paths", nargs="*", help="files or folders (or URLs: s3://bucket/prefix, file://, ...)")
-    ing.add_argument("--manifest", default=None,
-                     help="a manifest (from `mobjaverse fetch`): its files, with their licences and sources")
+    ing.add_argument(
+        "--manifest",
+        default=None,
+        help="a manifest (from `mobjaverse fetch`): its files, with their licences and sources",
+    )
     ing.add_argument("--out", required=True, help="dataset folder to write (resumes when rerun with the same inputs)")
-    ing.add_argument("--fps", type=cliutil.positive_float, default=30.0,
-                     help="target frame rate every animation is resampled to")
-    ing.add_argument("--workers", type=cliutil.positive_int, default=1,
-                     help="parallel reader processes (and Blender workers)")
-    ing.add_argument("--engine", choices=["auto", "native", "blender"], default="auto",
-                     help="auto: native glTF/BVH/npz, usd-core for USD, Blender for FBX/DAE/.blend/OBJ; "
-                          "blender: also glTF and BVH through Blender")  # fmt: skip
+    ing.add_argument(
+        "--fps", type=cliutil.positive_float, default=30.0, help="target frame rate every animation is resampled to"
+    )
+    ing.add_argument(
+        "--workers", type=cliutil.positive_int, default=1, help="parallel reader processes (and Blender workers)"
+    )
+    ing.add_argument(
+        "--engine",
+        choices=["auto", "native", "blender"],
+        default="auto",
+        help="auto: native glTF/BVH/npz, usd-core for USD, Blender for FBX/DAE/.blend/OBJ; "
+        "blender: also glTF and BVH through Blender",
+    )
     ing.add_argument("--task-size", type=cliutil.positive_int, default=32, help="files per resumable task")
     ing.add_argument("--licence", default=None, help="licence to record where the source names none")
-    ing.add_argument("--timeout", type=cliutil.positive_float, default=300.0,
-                     help="seconds per asset in a Blender worker")
+    ing.add_argument(
+        "--timeout", type=cliutil.positive_float, default=300.0, help="seconds per asset in a Blender worker"
+    )
     ing.add_argument("--memory-mb", type=cliutil.positive_int, default=4096, help="memory limit of a Blender worker")
-    ing.add_argument("--native-timeout", type=_no_less_than_zero(float), default=300.0,
-                     help="seconds a native reader may spend on one file (0: no limit)")
-    ing.add_argument("--native-memory-mb", type=_no_less_than_zero(int), default=4096,
-                     help="resident memory a native reader may add while reading one file (0: no limit)")
-    ing.add_argument("--max-file-mb", type=cliutil.positive_float, default=2048,
-                     help="files larger than this fail as too_large")
-    ing.add_argument("--blender-python", default=None,
-                     help=f"python of the Blender environment (else ${_BLENDER_ENV}, the config file, .venv-blender)")
-    ing.add_argument("--units", action="append", default=[], metavar="PATTERN=UNIT",
-                     help="the length unit of BVH files whose path matches PATTERN (m, cm, mm, inch, cmu); "
-                          "repeatable, first match wins; others are guessed (evidence in clip meta)")  # fmt: skip
-    ing.add_argument("--scheduler", default=None,
-                     help="run on dask.distributed: a scheduler address, or 'local' for a LocalCluster of --workers")
+    ing.add_argument(
+        "--native-timeout",
+        type=_no_less_than_zero(float),
+        default=300.0,
+        help="seconds a native reader may spend on one file (0: no limit)",
+    )
+    ing.add_argument(
+        "--native-memory-mb",
+        type=_no_less_than_zero(int),
+        default=4096,
+        help="resident memory a native reader may add while reading one file (0: no limit)",
+    )
+    ing.add_argument(
+        "--max-file-mb", type=cliutil.positive_float, default=2048, help="files larger than this fail as too_large"
+    )
+    ing.add_argument(
+        "--blender-python",
+        default=None,
+        help=f"python of the Blender environment (else ${_BLENDER_ENV}, the config file, .venv-blender)",
+    )
+    ing.add_argument(
+        "--units",
+        action="append",
+        default=[],
+        metavar="PATTERN=UNIT",
+        help="the length unit of BVH files whose path matches PATTERN (m, cm, mm, inch, cmu); "
+        "repeatable, first match wins; others are guessed (evidence in clip meta)",
+    )
+    ing.add_argument(
+        "--scheduler",
+        default=None,
+        help="run on dask.distributed: a scheduler address, or 'local' for a LocalCluster of --workers",
+    )
     ing.add_argument("--dry-run", action="store_true", help="print the task plan and what is complete; write nothing")
-    ing.add_argument("--append", action="store_true",
-                     help="keep table files already in --out that this run did not write (refused by default)")
+    ing.add_argument(
+        "--append",
+        action="store_true",
+        help="keep table files already in --out that this run did not write (refused by default)",
+    )
     cliutil.add_verbosity(ing)
     ing.set_defaults(func=_ingest)
     info = sub.add_parser("info", help="summary of a dataset folder")
@@ -199,8 +250,11 @@ def build_parser() -> argparse.ArgumentParser:
     cliutil.add_json(fail)
     cliutil.add_verbosity(fail)
     fail.set_defaults(func=_failures)
-    ver = sub.add_parser("verify", help="check every shard against the commit-time manifest and its page checksums "
-                         "(exit 1 when something is damaged)")  # fmt: skip
+    ver = sub.add_parser(
+        "verify",
+        help="check every shard against the commit-time manifest and its page checksums "
+        "(exit 1 when something is damaged)",
+    )
     ver.add_argument("dir", type=Path)
     cliutil.add_json(ver)
     cliutil.add_verbosity(ver)
@@ -237,8 +291,9 @@ def _sources(args: argparse.Namespace) -> int:
     except (FileNotFoundError, ValueError) as e:
         return cliutil.error("mobjaverse", str(e))
     left = ", ".join(f"{k}: {v}" for k, v in sorted(why.items())) or "none"
-    sys.stdout.write(f"{len(rows)} candidates of {table.num_rows} annotated files into {args.out} "
-                     f"(left out: {left})\n")  # fmt: skip
+    sys.stdout.write(
+        f"{len(rows)} candidates of {table.num_rows} annotated files into {args.out} (left out: {left})\n"
+    )
     return 0
 
 
@@ -249,8 +304,11 @@ def _fetch(args: argparse.Namespace) -> int:
         counts = fetch(args.manifest, args.out, workers=args.workers, via=args.via, progress=not args.quiet)
     except (FileNotFoundError, ValueError) as e:
         return cliutil.error("mobjaverse", str(e))
-    sys.stdout.write(f"fetched into {args.out}: " + ", ".join(f"{k} {v}" for k, v in sorted(counts.items())) +
-                     f"\nmanifest: {Path(args.out) / 'manifest.parquet'}\n")  # fmt: skip
+    sys.stdout.write(
+        f"fetched into {args.out}: "
+        + ", ".join(f"{k} {v}" for k, v in sorted(counts.items()))
+        + f"\nmanifest: {Path(args.out) / 'manifest.parquet'}\n"
+    )
     return 0
 
 
@@ -271,8 +329,12 @@ def _add_source_commands(sub) -> None:
     fe.add_argument("manifest", help="the manifest (from `mobjaverse sources`)")
     fe.add_argument("--out", required=True, help="folder for the files and the fetched manifest")
     fe.add_argument("--workers", type=int, default=4, help="parallel downloads")
-    fe.add_argument("--via", choices=["auto", "objaverse", "fsspec"], default="auto",
-                    help="auto: the objaverse package for its sources, fsspec for direct URLs")
+    fe.add_argument(
+        "--via",
+        choices=["auto", "objaverse", "fsspec"],
+        default="auto",
+        help="auto: the objaverse package for its sources, fsspec for direct URLs",
+    )
     cliutil.add_verbosity(fe)
     fe.set_defaults(func=_fetch)
 

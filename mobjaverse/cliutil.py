@@ -18,11 +18,23 @@ from . import __version__
 
 #: Optional modules -> the extra that installs them (``pip install 'mobjaverse[EXTRA]'``).
 MODULE_EXTRAS = {
-    "torch": "torch", "einops": "torch", "safetensors": "torch", "yaml": "pipeline", "matplotlib": "pipeline",
-    "dask": "pipeline", "distributed": "pipeline", "pxr": "usd", "datasets": "publish", "huggingface_hub": "publish",
-    "duckdb": "publish", "polars": "publish", "pyrender": "render", "OpenGL": "render", "imageio": "render",
+    "torch": "torch",
+    "einops": "torch",
+    "safetensors": "torch",
+    "yaml": "pipeline",
+    "matplotlib": "pipeline",
+    "dask": "pipeline",
+    "distributed": "pipeline",
+    "pxr": "usd",
+    "datasets": "publish",
+    "huggingface_hub": "publish",
+    "duckdb": "publish",
+    "polars": "publish",
+    "pyrender": "render",
+    "OpenGL": "render",
+    "imageio": "render",
     "bpy": "blender",
-}  # fmt: skip
+}
 
 
 class Parser(argparse.ArgumentParser):
@@ -109,9 +121,17 @@ def add_verbosity(parser: argparse.ArgumentParser, top: bool = False, tolerant: 
     an option the parser already defines (a plugin command with its own ``--verbose``).
     """
     default: Any = 0 if top else argparse.SUPPRESS
-    options = [(("-v", "--verbose"), {"action": "count", "default": default, "help": "more logging (-vv for debug)"}),
-               (("-q", "--quiet"), {"action": "store_true", "default": False if top else argparse.SUPPRESS,
-                                    "help": "no progress bars (warnings and errors still shown)"})]  # fmt: skip
+    options = [
+        (("-v", "--verbose"), {"action": "count", "default": default, "help": "more logging (-vv for debug)"}),
+        (
+            ("-q", "--quiet"),
+            {
+                "action": "store_true",
+                "default": False if top else argparse.SUPPRESS,
+                "help": "no progress bars (warnings and errors still shown)",
+            },
+        ),
+    ]
     for flags, kw in options:
         try:
             parser.add_argument(*flags, **kw)
@@ -134,9 +154,13 @@ def setup_logging(args: argparse.Namespace) -> None:
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
 
 
-def run(prog: str, parser: argparse.ArgumentParser, argv: list[str] | None,
-        call: Callable[[argparse.Namespace], int] | None = None,
-        parse: Callable[[list[str] | None], argparse.Namespace] | None = None) -> int:  # fmt: skip
+def run(
+    prog: str,
+    parser: argparse.ArgumentParser,
+    argv: list[str] | None,
+    call: Callable[[argparse.Namespace], int] | None = None,
+    parse: Callable[[list[str] | None], argparse.Namespace] | None = None,
+) -> int:
     """Parse ``argv`` (with ``parse`` when given), set up logging, run the command and map user errors to one
     line and exit 2."""
     args = parse(argv) if parse is not None else parser.parse_args(argv)
@@ -154,8 +178,12 @@ def run(prog: str, parser: argparse.ArgumentParser, argv: list[str] | None,
         return error(prog, hint)
     except (FileNotFoundError, FileExistsError, NotADirectoryError, IsADirectoryError, PermissionError) as e:
         logging.getLogger(prog).debug("file error", exc_info=True)
-        return error(prog, str(e) if not getattr(e, "filename", None) or str(e.filename) in str(e)
-                     else f"{e.filename}: {e.strerror or e}")  # fmt: skip
+        return error(
+            prog,
+            str(e)
+            if not getattr(e, "filename", None) or str(e.filename) in str(e)
+            else f"{e.filename}: {e.strerror or e}",
+        )
     except OSError as e:
         import errno
 

@@ -48,8 +48,9 @@ class _Rig:
         """Rotate ``joint`` about ``axis`` by ``amplitude * sin(2 pi f t + phase)`` radians."""
         self.swings.append((joint, np.asarray(axis, dtype=np.float64), amplitude, phase, frequency))
 
-    def clip(self, name: str, fps: float = 30.0, seconds: float = 2.0, travel=(0.0, 0.0, 0.0),
-             bob: float = 0.0) -> Clip:  # fmt: skip
+    def clip(
+        self, name: str, fps: float = 30.0, seconds: float = 2.0, travel=(0.0, 0.0, 0.0), bob: float = 0.0
+    ) -> Clip:
         j = len(self.names)
         t = np.arange(int(round(seconds * fps)))[:, None] / fps  # (T, 1)
         aa = np.zeros((len(t), j, 3))
@@ -98,8 +99,16 @@ def _humanoid(fingers: bool, t_pose: bool, extras: bool) -> _Rig:
                 r.chain(f"{side}Finger{f}_", arm[-1], [base + d * 0.03 * (k + 1) for k in range(3)])
         foot_x = s * 0.12
         toes = [[(foot_x, 0.02, 0.12), (foot_x, 0.01, 0.18)]]
-        leg = _leg(r, f"{side}Leg", hips, (foot_x, 0.9, 0), (foot_x, 0.5, 0.02), (foot_x, 0.08, 0), toes,
-                   phase=0.0 if s > 0 else np.pi)  # fmt: skip
+        leg = _leg(
+            r,
+            f"{side}Leg",
+            hips,
+            (foot_x, 0.9, 0),
+            (foot_x, 0.5, 0.02),
+            (foot_x, 0.08, 0),
+            toes,
+            phase=0.0 if s > 0 else np.pi,
+        )
         if extras:  # a robot's armour plates and pistons: short unskinned-looking leaves all over the limbs
             r.add(f"{side}ShoulderPad", arm[0], (s * 0.3, 1.6, 0))
             r.add(f"{side}ElbowPiston", arm[1], (s * 0.5, 1.35, -0.08))
@@ -134,8 +143,17 @@ def _quadruped(legs_len: float, tail_on_ground: bool) -> _Rig:
         for side, s in (("L", 1.0), ("R", -1.0)):
             phase = (0.0 if s > 0 else np.pi) + k * np.pi / 2
             toes = [[(s * 0.11, 0.01, z + 0.06)]]
-            _leg(r, f"{'Hind' if k == 0 else 'Front'}{side}", attach, (s * 0.1, h - 0.05, z),
-                 (s * 0.11, h * 0.5, z + 0.04), (s * 0.11, 0.06, z), toes, phase, 0.4)  # fmt: skip
+            _leg(
+                r,
+                f"{'Hind' if k == 0 else 'Front'}{side}",
+                attach,
+                (s * 0.1, h - 0.05, z),
+                (s * 0.11, h * 0.5, z + 0.04),
+                (s * 0.11, 0.06, z),
+                toes,
+                phase,
+                0.4,
+            )
     return r
 
 
@@ -166,8 +184,17 @@ def _bird(wings_spread: bool) -> _Rig:
         r.swing(wing[0], Z, (0.8 if wings_spread else 0.1) * s, 0.0, 2.0)
         toes = [[(s * 0.06 + 0.03 * (k - 1), 0.01, 0.05), (s * 0.06 + 0.05 * (k - 1), 0.0, 0.1)] for k in range(3)]
         toes.append([(s * 0.06, 0.01, -0.04), (s * 0.06, 0.0, -0.07)])
-        _leg(r, f"Leg{side}", pelvis, (s * 0.06, 0.33, 0), (s * 0.06, 0.22, -0.05), (s * 0.06, 0.04, 0), toes,
-             0.0 if s > 0 else np.pi, 0.35)  # fmt: skip
+        _leg(
+            r,
+            f"Leg{side}",
+            pelvis,
+            (s * 0.06, 0.33, 0),
+            (s * 0.06, 0.22, -0.05),
+            (s * 0.06, 0.04, 0),
+            toes,
+            0.0 if s > 0 else np.pi,
+            0.35,
+        )
     return r
 
 
@@ -245,8 +272,11 @@ def _fish(length: float, fins: bool) -> _Rig:
     for side, s in (("L", 1.0), ("R", -1.0)):
         r.chain(f"Fluke{side}", spine[-1], [(s * 0.12 * length, 0.5, -0.58 * length)])
         if fins:
-            r.chain(f"Pectoral{side}", spine[1], [(s * 0.06 * length, 0.47, length * 0.3),
-                                                   (s * 0.14 * length, 0.44, length * 0.26)])  # fmt: skip
+            r.chain(
+                f"Pectoral{side}",
+                spine[1],
+                [(s * 0.06 * length, 0.47, length * 0.3), (s * 0.14 * length, 0.44, length * 0.26)],
+            )
     if fins:
         r.chain("Dorsal", spine[3], [(0, 0.5 + 0.08 * length, 0), (0, 0.5 + 0.12 * length, -0.05 * length)])
     return r

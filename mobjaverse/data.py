@@ -90,8 +90,10 @@ def _unit(q: np.ndarray, name: str) -> np.ndarray:
         return q.astype(np.float32, copy=False)  # already unit to float32 rounding: untouched
     bad = dev > UNIT_TOLERANCE
     if np.any(bad):
-        raise InvalidData("not_unit_quaternion", f"{name}: {int(bad.sum())} quaternions off unit norm (max |n-1| = "
-                          f"{float(np.abs(n - 1).max()):.3g})")  # fmt: skip
+        raise InvalidData(
+            "not_unit_quaternion",
+            f"{name}: {int(bad.sum())} quaternions off unit norm (max |n-1| = {float(np.abs(n - 1).max()):.3g})",
+        )
     # Leave already-unit values (to float32 rounding) untouched, so that a record read back is bit-identical.
     n = np.where(np.abs(n - 1) > 4e-7, n, 1.0)
     return (q / n[..., None]).astype(np.float32)
@@ -343,8 +345,9 @@ class Clip:
 
     def __post_init__(self):
         if self.motion.num_joints != self.skeleton.num_joints:
-            raise InvalidData("bad_shape", f"motion has {self.motion.num_joints} joints, skeleton "
-                              f"{self.skeleton.num_joints}")  # fmt: skip
+            raise InvalidData(
+                "bad_shape", f"motion has {self.motion.num_joints} joints, skeleton {self.skeleton.num_joints}"
+            )
         w = self.joint_skin_weight
         w = np.zeros(self.skeleton.num_joints, np.float32) if w is None else w
         w = _array(w, np.float32, (self.skeleton.num_joints,), "joint_skin_weight")
@@ -386,8 +389,9 @@ class Asset:
                 n = None if self.mesh is None else len(self.mesh.vertices)
                 raise InvalidData("bad_shape", f"skin has {len(self.skin.joints)} vertices, mesh {n}")
             if self.skin.num_joints != self.skeleton.num_joints:
-                raise InvalidData("bad_shape", f"skin is over {self.skin.num_joints} joints, skeleton "
-                                  f"{self.skeleton.num_joints}")  # fmt: skip
+                raise InvalidData(
+                    "bad_shape", f"skin is over {self.skin.num_joints} joints, skeleton {self.skeleton.num_joints}"
+                )
 
     @property
     def joint_skin_weight(self) -> np.ndarray:

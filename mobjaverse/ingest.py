@@ -129,8 +129,14 @@ def _failure_row(path: Path | str, err: IngestError | InvalidData | Exception, o
             sha = sha256_file(path)
         except OSError:
             sha = None
-    return {"source_path": lossless_name(str(path)), "source_format": fmt, "reason": reason, "message": message,
-            "sha256": sha, "log_path": getattr(err, "log_path", None)}  # fmt: skip
+    return {
+        "source_path": lossless_name(str(path)),
+        "source_format": fmt,
+        "reason": reason,
+        "message": message,
+        "sha256": sha,
+        "log_path": getattr(err, "log_path", None),
+    }
 
 
 def _with_licence(result: ReadResult, licence: str | None) -> ReadResult:
@@ -141,8 +147,12 @@ def _with_licence(result: ReadResult, licence: str | None) -> ReadResult:
         return prov if prov.licence or not licence else dataclasses.replace(prov, licence=licence)
 
     assets = [dataclasses.replace(a, provenance=fix(a.provenance)) for a in result.assets]
-    clips = [c.replace(provenance=fix(c.provenance), meta_update={"warnings": list(result.warnings)})
-             if result.warnings else c.replace(provenance=fix(c.provenance)) for c in result.clips]  # fmt: skip
+    clips = [
+        c.replace(provenance=fix(c.provenance), meta_update={"warnings": list(result.warnings)})
+        if result.warnings
+        else c.replace(provenance=fix(c.provenance))
+        for c in result.clips
+    ]
     return ReadResult(assets, clips, list(result.warnings))
 
 
@@ -194,8 +204,9 @@ class IngestStage(TaskStage):
         read = iter(results)
         for path, name, info in zip(task.files, names, infos, strict=True):
             if str(path) in dups:
-                result = IngestError("duplicate_file", f"the same bytes as {dups[str(path)]}, ingested under that "
-                                     "name", path)  # fmt: skip
+                result = IngestError(
+                    "duplicate_file", f"the same bytes as {dups[str(path)]}, ingested under that name", path
+                )
             else:
                 result = next(read)
             counts[self._add(sink, path, result, name, info)] += 1
@@ -215,8 +226,9 @@ class IngestStage(TaskStage):
 
         def start() -> BlenderPool:
             log_dir.mkdir(parents=True, exist_ok=True)
-            return BlenderPool(workers=1, timeout_s=o.blender_timeout_s, memory_mb=o.blender_memory_mb,
-                               log_dir=log_dir)  # fmt: skip
+            return BlenderPool(
+                workers=1, timeout_s=o.blender_timeout_s, memory_mb=o.blender_memory_mb, log_dir=log_dir
+            )
 
         try:
             pool = worker.resource(key, start)
@@ -224,6 +236,7 @@ class IngestStage(TaskStage):
             for f in files:
                 yield IngestError(e.reason, e.message, f)
             return
+
         def one(f: Path) -> ReadResult | BaseException:
             try:
                 return pool.ingest_one(0, f, o.fps, o.limits)
@@ -236,8 +249,14 @@ class IngestStage(TaskStage):
         for f in files:
             yield _via_local_copy(f, one, o.limits) if isinstance(f, str) else one(f)
 
-    def _add(self, sink: TaskSink, path: Path, result: ReadResult | BaseException, name: str | None = None,
-             info: dict | None = None) -> str:  # fmt: skip
+    def _add(
+        self,
+        sink: TaskSink,
+        path: Path,
+        result: ReadResult | BaseException,
+        name: str | None = None,
+        info: dict | None = None,
+    ) -> str:
         options = self.options
         name = name or str(path)
         if isinstance(result, BaseException):
@@ -267,6 +286,7 @@ def _read_one(path: Path | str, options: IngestOptions) -> ReadResult | BaseExce
     try:
         unit = unit_override(path, options.units) if options.engine != "blender" else None
         extra = {} if unit is None else {"units": unit}
+
         def read(alone: bool) -> ReadResult:
             with guard(options.native_timeout_s, options.native_memory_mb, label=str(path), alone=alone):
                 return read_file(path, fps=options.fps, engine=options.engine, limits=options.limits, **extra)
@@ -279,8 +299,9 @@ def _read_one(path: Path | str, options: IngestOptions) -> ReadResult | BaseExce
     except ReadTimeout:
         return IngestError("timeout", f"the reader took longer than {options.native_timeout_s:g} s", path)
     except MemoryLimitExceeded:
-        return IngestError("out_of_memory", f"the reader grew its process by more than {options.native_memory_mb} "
-                           "MB", path)  # fmt: skip
+        return IngestError(
+            "out_of_memory", f"the reader grew its process by more than {options.native_memory_mb} MB", path
+        )
     except (IngestError, InvalidData) as e:
         return e
     except MemoryError:
@@ -310,8 +331,11 @@ def _via_local_copy(url: str, read, limits: Limits = DEFAULT_LIMITS) -> ReadResu
     except (OSError, ImportError, ValueError) as e:
         return IngestError("fetch_failed", f"{type(e).__name__}: {e}", url)
     if isinstance(result, BaseException):
-        err = IngestError(getattr(result, "reason", None) or "reader_error",
-                          getattr(result, "message", None) or f"{type(result).__name__}: {result}", url)  # fmt: skip
+        err = IngestError(
+            getattr(result, "reason", None) or "reader_error",
+            getattr(result, "message", None) or f"{type(result).__name__}: {result}",
+            url,
+        )
         err.log_path, err.sha256 = getattr(result, "log_path", None), sha
         return err
     return _with_source(result, url)
@@ -332,8 +356,9 @@ def _with_source(result: ReadResult, source: str, info: dict | None = None) -> R
         extra = json.loads(info["metadata_json"]) if info.get("metadata_json") else None
         meta = {"source": {"url": info.get("source_url"), "name": info.get("source"), "metadata": extra}}
     clips = [c.replace(provenance=fix(c.provenance), **({"meta_update": meta} if meta else {})) for c in result.clips]
-    return ReadResult([dataclasses.replace(a, provenance=fix(a.provenance)) for a in result.assets], clips,
-                      list(result.warnings))
+    return ReadResult(
+        [dataclasses.replace(a, provenance=fix(a.provenance)) for a in result.assets], clips, list(result.warnings)
+    )
 
 
 def _read_isolated(path: Path, options: IngestOptions) -> ReadResult | BaseException:
@@ -342,11 +367,19 @@ def _read_isolated(path: Path, options: IngestOptions) -> ReadResult | BaseExcep
     except WorkerCrashed as e:
         reason = reason_for_exit(e.exitcode)
         if reason == "out_of_memory":
-            return IngestError(reason, f"the reader grew its process by more than {options.native_memory_mb} MB and "
-                               "could not be interrupted; its process was ended", path)  # fmt: skip
+            return IngestError(
+                reason,
+                f"the reader grew its process by more than {options.native_memory_mb} MB and "
+                "could not be interrupted; its process was ended",
+                path,
+            )
         if reason == "timeout":
-            return IngestError(reason, f"the reader took longer than {options.native_timeout_s:g} s and could not be "
-                               "interrupted; its process was ended", path)  # fmt: skip
+            return IngestError(
+                reason,
+                f"the reader took longer than {options.native_timeout_s:g} s and could not be "
+                "interrupted; its process was ended",
+                path,
+            )
         return IngestError("worker_crashed", f"the reader process died on this file (exit code {e.exitcode})", path)
 
 
@@ -358,8 +391,14 @@ def _with_input_roots(options: IngestOptions, paths: list, manifest) -> IngestOp
     return dataclasses.replace(options, limits=dataclasses.replace(options.limits, allowed_roots=roots))
 
 
-def plan_ingest(paths: Iterable[str | os.PathLike], out: str | os.PathLike, *, task_size: int = 32,
-                options: IngestOptions | None = None, manifest: str | os.PathLike | None = None) -> dict:  # fmt: skip
+def plan_ingest(
+    paths: Iterable[str | os.PathLike],
+    out: str | os.PathLike,
+    *,
+    task_size: int = 32,
+    options: IngestOptions | None = None,
+    manifest: str | os.PathLike | None = None,
+) -> dict:
     """What :func:`ingest` would do, writing nothing: files, tasks, and how many are already complete."""
     from .tasks.atomic import read_json
     from .tasks.plan import jsonable
@@ -379,16 +418,30 @@ def plan_ingest(paths: Iterable[str | os.PathLike], out: str | os.PathLike, *, t
     else:
         done = None  # not checked remotely in a dry run
     existing = None if matches is None else "same" if matches else "other inputs or options"
-    return {"out": str(out), "files": len(files), "tasks": len(tasks), "tasks_complete": done,
-            "blender_files": sum(len(t.files) for t in tasks if t.blender),
-            "formats": dict(sorted(Counter(PurePosixPath(str(f)).suffix.lower() for f in files).items())),
-            "existing_plan": existing}  # fmt: skip
+    return {
+        "out": str(out),
+        "files": len(files),
+        "tasks": len(tasks),
+        "tasks_complete": done,
+        "blender_files": sum(len(t.files) for t in tasks if t.blender),
+        "formats": dict(sorted(Counter(PurePosixPath(str(f)).suffix.lower() for f in files).items())),
+        "existing_plan": existing,
+    }
 
 
-def ingest(paths: Iterable[str | os.PathLike], out: str | os.PathLike, *, workers: int = 1, task_size: int = 32,
-           options: IngestOptions | None = None, progress: bool = True, scheduler: str | None = None,
-           executor: Executor | None = None, manifest: str | os.PathLike | None = None,
-           append: bool = False) -> IngestSummary:  # fmt: skip
+def ingest(
+    paths: Iterable[str | os.PathLike],
+    out: str | os.PathLike,
+    *,
+    workers: int = 1,
+    task_size: int = 32,
+    options: IngestOptions | None = None,
+    progress: bool = True,
+    scheduler: str | None = None,
+    executor: Executor | None = None,
+    manifest: str | os.PathLike | None = None,
+    append: bool = False,
+) -> IngestSummary:
     """Ingest ``paths`` into the dataset folder ``out`` and return the summary.
 
     Rerunning with the same inputs resumes: tasks whose marker is trusted are skipped. Different inputs into
@@ -461,12 +514,15 @@ def _refuse_foreign_tables(out: Path, tasks: list[Task]) -> None:
                 foreign.append(rel)
     if foreign:
         shown = ", ".join(foreign[:3]) + (f" and {len(foreign) - 3} more" if len(foreign) > 3 else "")
-        raise ValueError(f"{out} holds tables this ingest did not write ({shown}): their rows would join this "
-                         "run's; use an empty folder, or pass --append to keep them")  # fmt: skip
+        raise ValueError(
+            f"{out} holds tables this ingest did not write ({shown}): their rows would join this "
+            "run's; use an empty folder, or pass --append to keep them"
+        )
 
 
-def _check_plan(out: Path, files: list, task_size: int, options: IngestOptions, info: dict | None = None,
-                names: dict | None = None) -> None:  # fmt: skip
+def _check_plan(
+    out: Path, files: list, task_size: int, options: IngestOptions, info: dict | None = None, names: dict | None = None
+) -> None:
     current = plan_record(files, task_size, options, info, names)
     try:
         check_plan(out / TASKS_DIR / "plan.json", current, str(out))

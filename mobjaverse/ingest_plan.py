@@ -153,9 +153,14 @@ class Task:
     duplicates: dict[str, str] | None = None
 
 
-def make_tasks(files: list[Path | str], task_size: int, engine: str = "auto", names: dict[str, str] | None = None,
-               info: dict[str, dict] | None = None,
-               duplicates: dict[str, str] | None = None) -> list[Task]:  # fmt: skip
+def make_tasks(
+    files: list[Path | str],
+    task_size: int,
+    engine: str = "auto",
+    names: dict[str, str] | None = None,
+    info: dict[str, dict] | None = None,
+    duplicates: dict[str, str] | None = None,
+) -> list[Task]:
     """Deterministic tasks; a task never mixes Blender and native files."""
     tasks: list[Task] = []
     for blender in (False, True):
@@ -163,9 +168,16 @@ def make_tasks(files: list[Path | str], task_size: int, engine: str = "auto", na
         for k in range(0, len(group), task_size):
             chunk = group[k : k + task_size]
             dup = {str(f): duplicates[str(f)] for f in chunk if str(f) in (duplicates or {})}
-            tasks.append(Task(len(tasks), chunk, blender,
-                              [names.get(str(f), str(f)) for f in chunk] if names else None,
-                              [info.get(str(f)) for f in chunk] if info else None, dup or None))  # fmt: skip
+            tasks.append(
+                Task(
+                    len(tasks),
+                    chunk,
+                    blender,
+                    [names.get(str(f), str(f)) for f in chunk] if names else None,
+                    [info.get(str(f)) for f in chunk] if info else None,
+                    dup or None,
+                )
+            )
     return tasks
 
 
@@ -220,8 +232,10 @@ def gather_inputs(paths, manifest, engine: str) -> tuple[list, dict[str, str], d
         names.update(m_names)
         files.sort(key=lambda f: (engine_rank(f, engine), str(f)))
     if not files:
-        raise ValueError("nothing to ingest: no readable files under the given paths" +
-                         (f" or in {manifest}" if manifest is not None else ""))  # fmt: skip
+        raise ValueError(
+            "nothing to ingest: no readable files under the given paths"
+            + (f" or in {manifest}" if manifest is not None else "")
+        )
     return files, names, info
 
 

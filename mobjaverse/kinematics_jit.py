@@ -41,8 +41,12 @@ def _build(cache: bool = True):
         for i in range(parents.shape[0]):
             aw, ax, ay, az = c[0, i], c[1, i], c[2, i], c[3, i]
             for n in range(n_frames):
-                bw, bx, by, bz = (np.float64(rot[n, i, 0]), np.float64(rot[n, i, 1]), np.float64(rot[n, i, 2]),
-                                  np.float64(rot[n, i, 3]))
+                bw, bx, by, bz = (
+                    np.float64(rot[n, i, 0]),
+                    np.float64(rot[n, i, 1]),
+                    np.float64(rot[n, i, 2]),
+                    np.float64(rot[n, i, 3]),
+                )
                 gq[0, i, n] = aw * bw - ax * bx - ay * by - az * bz
                 gq[1, i, n] = aw * bx + ax * bw + ay * bz - az * by
                 gq[2, i, n] = aw * by - ax * bz + ay * bw + az * bx
@@ -100,8 +104,16 @@ def kernel():
 def _warm(k):
     """Compile (or load from the cache) now, on a one-joint pose, so that a failure shows here and not mid-run."""
     for dtype in (np.float32, np.float64):  # the clips' float32 arrays, and float64 ones from other callers
-        k(np.array([-1], np.int64), np.ones((4, 1)), np.zeros((3, 1)), np.ones((1, 1, 4), dtype),
-          np.zeros((1, 1, 3), dtype), True, np.empty((4, 1, 1)), np.empty((3, 1, 1)))  # fmt: skip
+        k(
+            np.array([-1], np.int64),
+            np.ones((4, 1)),
+            np.zeros((3, 1)),
+            np.ones((1, 1, 4), dtype),
+            np.zeros((1, 1, 3), dtype),
+            True,
+            np.empty((4, 1, 1)),
+            np.empty((3, 1, 1)),
+        )
     return k
 
 
@@ -118,6 +130,14 @@ def compose(parents, c, bone, rot, off) -> tuple[np.ndarray, np.ndarray]:
     gp = np.empty((3, j, n), np.float64)
     rc = _as_input(rot)  # read in place: no float64 copy, no transposed copy
     oc = np.zeros((1, 1, 3), rc.dtype) if off is None else _as_input(off)  # None: τ = bone
-    kernel()(np.ascontiguousarray(parents, dtype=np.int64), np.ascontiguousarray(c), np.ascontiguousarray(bone),
-             rc, oc, off is not None, gq, gp)  # fmt: skip
+    kernel()(
+        np.ascontiguousarray(parents, dtype=np.int64),
+        np.ascontiguousarray(c),
+        np.ascontiguousarray(bone),
+        rc,
+        oc,
+        off is not None,
+        gq,
+        gp,
+    )
     return gq, gp

@@ -68,8 +68,12 @@ def _skeleton_columns(s: Skeleton) -> dict[str, Any]:
 def _skeleton_from(row: dict[str, Any]) -> Skeleton:
     names = row.get("joint_names")
     names = tuple(names) if names is not None and any(names) else None
-    skel = Skeleton(np.asarray(row["parents"], np.int32), decode_array(row, "rest_rotations"),
-                    decode_array(row, "rest_positions"), names)  # fmt: skip
+    skel = Skeleton(
+        np.asarray(row["parents"], np.int32),
+        decode_array(row, "rest_rotations"),
+        decode_array(row, "rest_positions"),
+        names,
+    )
     for key in ("topology_hash", "rig_hash"):  # written from these very arrays: no need to hash them again
         if isinstance(row.get(key), str):
             skel.__dict__[key] = row[key]
@@ -134,11 +138,20 @@ def row_to_clip(row: dict[str, Any], checked: bool = False) -> Clip:
             meta[k] = row[k]
     if row.get("source_frames") is not None:
         meta["source_frames"] = decode_array(row, "source_frames").copy()
-    prov = Provenance(row["source_path"], row["sha256"], row["source_format"], row.get("licence"),
-                      row.get("source_fps"))  # fmt: skip
+    prov = Provenance(
+        row["source_path"], row["sha256"], row["source_format"], row.get("licence"), row.get("source_fps")
+    )
     motion = Motion(row["fps"], decode_array(row, "rotations"), decode_array(row, "offsets"))
-    return Clip(row["clip_id"], row["asset_id"], row["clip_name"], _skeleton_from(row), motion, prov,
-                decode_array(row, "joint_skin_weight"), meta)  # fmt: skip
+    return Clip(
+        row["clip_id"],
+        row["asset_id"],
+        row["clip_name"],
+        _skeleton_from(row),
+        motion,
+        prov,
+        decode_array(row, "joint_skin_weight"),
+        meta,
+    )
 
 
 def asset_to_row(asset: Asset) -> dict[str, Any]:
@@ -176,8 +189,9 @@ def row_to_asset(row: dict[str, Any]) -> Asset:
     skel = _skeleton_from(row)
     mesh = skin = None
     if row["num_vertices"] > 0:
-        tex = tuple(TextureRef(t.get("uri"), t.get("data"), t.get("mime"), t.get("name"))
-                    for t in row["textures"] or [])  # fmt: skip
+        tex = tuple(
+            TextureRef(t.get("uri"), t.get("data"), t.get("mime"), t.get("name")) for t in row["textures"] or []
+        )
         mesh = Mesh(decode_array(row, "vertices"), decode_array(row, "faces"), decode_array(row, "uvs"), tex)
         if row["skin_influences"] > 0:
             skin = Skin(decode_array(row, "skin_joints"), decode_array(row, "skin_weights"), skel.num_joints)

@@ -70,9 +70,16 @@ def fetch_file(fs, path: str, target: Path, url: str, limits: Limits, used: list
     used[0] += got
 
 
-def fetch_references(fs, path: str, local: Path, url: str, limits: Limits = DEFAULT_LIMITS,
-                     used: list[int] | None = None, strict: bool = False,
-                     uris: list[str] | None = None) -> dict[str, Path]:  # fmt: skip
+def fetch_references(
+    fs,
+    path: str,
+    local: Path,
+    url: str,
+    limits: Limits = DEFAULT_LIMITS,
+    used: list[int] | None = None,
+    strict: bool = False,
+    uris: list[str] | None = None,
+) -> dict[str, Path]:
     """Fetch what the document ``local`` (downloaded from ``path`` on ``fs``) names beside itself.
 
     Returns ``{uri: local file}`` for every reference now beside ``local`` (fetched, or there already). ``used``

@@ -60,8 +60,10 @@ def remap_skin(asset: Asset, clip: Clip) -> Skin | None:
         return None
     src = source_joints(clip)
     if src.size and src.max() >= asset.skeleton.num_joints:
-        raise ValueError(f"{clip.clip_id}: source_joints name joint {src.max()} but asset {asset.asset_id} has "
-                         f"{asset.skeleton.num_joints}")  # fmt: skip
+        raise ValueError(
+            f"{clip.clip_id}: source_joints name joint {src.max()} but asset {asset.asset_id} has "
+            f"{asset.skeleton.num_joints}"
+        )
     target = nearest_kept_ancestor(asset.skeleton.parents, src)
     jj = target[asset.skin.joints]
     ww = np.array(asset.skin.weights, dtype=np.float32)

@@ -82,14 +82,25 @@ def _cache_name(shard) -> str:
     fs, path = storage.filesystem(shard)
     info = fs.info(path)
     # S3 and GCS give an ETag, the Hugging Face Hub a blob id (the content's git hash)
-    version = (info.get("ETag") or info.get("etag") or info.get("blob_id") or info.get("generation")
-               or info.get("mtime") or info.get("LastModified") or "")  # fmt: skip
+    version = (
+        info.get("ETag")
+        or info.get("etag")
+        or info.get("blob_id")
+        or info.get("generation")
+        or info.get("mtime")
+        or info.get("LastModified")
+        or ""
+    )
     digest = hashlib.sha1(f"{info.get('size')}:{version}".encode()).hexdigest()[:16]
     return f"{_stem(shard)}-{info.get('size')}-{digest}.arrow"
 
 
-def materialize(root: str | os.PathLike, table: str = "clips", cache_dir: str | os.PathLike | None = None,
-                batch_bytes: int = CACHE_BATCH_BYTES) -> list[Path]:  # fmt: skip
+def materialize(
+    root: str | os.PathLike,
+    table: str = "clips",
+    cache_dir: str | os.PathLike | None = None,
+    batch_bytes: int = CACHE_BATCH_BYTES,
+) -> list[Path]:
     """Convert every shard of ``table`` once to an uncompressed Arrow IPC file, for memory-mapped reading.
 
     Cache files are named by the shard's name, size and modification time, so a rewritten shard gets a new

@@ -139,11 +139,14 @@ class ShardWriter:
         self._tmp = tmp_name(self._final)  # unique per attempt: overlapping runs never share a temp file
         self._sink = pa.OSFile(str(self._tmp), "wb")
         self._writer = pq.ParquetWriter(
-            self._sink, self.schema, compression=self.compression, compression_level=self.compression_level,
-            write_statistics=["clip_id", "asset_id", "item_id"], use_dictionary=["source_format", "stage", "reason",
-                                                                                  "split", "category"],
+            self._sink,
+            self.schema,
+            compression=self.compression,
+            compression_level=self.compression_level,
+            write_statistics=["clip_id", "asset_id", "item_id"],
+            use_dictionary=["source_format", "stage", "reason", "split", "category"],
             write_page_checksum=True,  # CRC32 per page: readers verify them, so a damaged page is never decoded
-        )  # fmt: skip
+        )
         self._index += 1
 
     def write(self, row: dict[str, Any]) -> None:
@@ -317,8 +320,10 @@ class _Columns:
 
 
 #: records.ARRAY_COLUMNS compiled once: column -> (little-endian dtype, dims as ints or scalar column names).
-_PLAN = {c: (np.dtype(dt).newbyteorder("<"), tuple(int(d) if d.isdigit() else d for d in dims))
-         for c, (dt, dims) in records.ARRAY_COLUMNS.items()}  # fmt: skip
+_PLAN = {
+    c: (np.dtype(dt).newbyteorder("<"), tuple(int(d) if d.isdigit() else d for d in dims))
+    for c, (dt, dims) in records.ARRAY_COLUMNS.items()
+}
 
 
 def _decode(row: dict[str, Any]) -> dict[str, Any]:
@@ -373,9 +378,16 @@ class ShardReader:
             so a reader over a table of many shards that must stay small bounds them.
     """
 
-    def __init__(self, root: str | os.PathLike, table: str = "clips", columns: list[str] | None = None,
-                 cache_groups: int = 8, cache_dir: str | os.PathLike | None = None,
-                 memory_map: bool = True, open_files: int | None = None):  # fmt: skip
+    def __init__(
+        self,
+        root: str | os.PathLike,
+        table: str = "clips",
+        columns: list[str] | None = None,
+        cache_groups: int = 8,
+        cache_dir: str | os.PathLike | None = None,
+        memory_map: bool = True,
+        open_files: int | None = None,
+    ):
         if table not in SCHEMAS:
             raise ValueError(f"unknown table {table!r}; expected one of {sorted(SCHEMAS)}")
         root = storage.normalise(root)

@@ -26,10 +26,14 @@ from urllib.parse import unquote, urlparse
 REMOTE_SCHEMES = ("s3", "gs", "gcs", "hf", "memory")
 READ_ONLY_SCHEMES = ("http", "https")
 _URL = re.compile(r"^([A-Za-z][A-Za-z0-9+.\-]*)://")
-_PACKAGES = {"s3": "s3fs (pip install 'mobjaverse[storage]')", "gs": "gcsfs (pip install 'mobjaverse[storage]')",
-             "gcs": "gcsfs (pip install 'mobjaverse[storage]')",
-             "hf": "huggingface_hub (pip install 'mobjaverse[publish]')",
-             "http": "aiohttp (pip install aiohttp)", "https": "aiohttp (pip install aiohttp)"}  # fmt: skip
+_PACKAGES = {
+    "s3": "s3fs (pip install 'mobjaverse[storage]')",
+    "gs": "gcsfs (pip install 'mobjaverse[storage]')",
+    "gcs": "gcsfs (pip install 'mobjaverse[storage]')",
+    "hf": "huggingface_hub (pip install 'mobjaverse[publish]')",
+    "http": "aiohttp (pip install aiohttp)",
+    "https": "aiohttp (pip install aiohttp)",
+}
 
 
 class UnsupportedURL(ValueError):
@@ -56,8 +60,10 @@ def is_remote(location: str | os.PathLike) -> bool:
 def _check(s: str, location: str, write: bool = False) -> None:
     known = REMOTE_SCHEMES + (() if write else READ_ONLY_SCHEMES)
     if s not in known and s != "file":
-        raise UnsupportedURL(f"{location}: unknown URL scheme {s!r}; use a local path, file://, or one of "
-                             f"{', '.join(f'{k}://' for k in known)}")  # fmt: skip
+        raise UnsupportedURL(
+            f"{location}: unknown URL scheme {s!r}; use a local path, file://, or one of "
+            f"{', '.join(f'{k}://' for k in known)}"
+        )
 
 
 def local_path(location: str | os.PathLike) -> Path:
@@ -68,8 +74,9 @@ def local_path(location: str | os.PathLike) -> Path:
     if s == "file":
         u = urlparse(str(location))
         if u.netloc not in ("", "localhost"):
-            raise UnsupportedURL(f"{location}: a file:// URL names a local path (file:///abs/path), "
-                                 f"not host {u.netloc!r}")  # fmt: skip
+            raise UnsupportedURL(
+                f"{location}: a file:// URL names a local path (file:///abs/path), not host {u.netloc!r}"
+            )
         return Path(unquote(u.path))
     _check(s, str(location))
     raise ValueError(f"{location}: a local path is needed here, not a {s}:// URL")

@@ -47,9 +47,13 @@ def creature_parents(legs: int, spine: int = 4, leg_len: int = 3, tail: int = 0,
     return np.asarray(parents, dtype=np.int32)
 
 
-def random_skeleton(num_joints: int | None = None, rng: np.random.Generator | None = None,
-                    parents: np.ndarray | None = None, bone_length: float = 0.1,
-                    random_rest_rotations: bool = True) -> Skeleton:  # fmt: skip
+def random_skeleton(
+    num_joints: int | None = None,
+    rng: np.random.Generator | None = None,
+    parents: np.ndarray | None = None,
+    bone_length: float = 0.1,
+    random_rest_rotations: bool = True,
+) -> Skeleton:
     """A skeleton with random bone directions, about ``bone_length`` metres per bone, root above the ground."""
     rng = rng or np.random.default_rng(0)
     if parents is None:
@@ -66,8 +70,15 @@ def random_skeleton(num_joints: int | None = None, rng: np.random.Generator | No
     return Skeleton(parents, rot, pos)
 
 
-def random_motion(skeleton: Skeleton, num_frames: int, rng: np.random.Generator | None = None, fps: float = 30.0,
-                  amplitude: float = 0.6, root_motion: bool = True, elastic: float = 0.0) -> Motion:  # fmt: skip
+def random_motion(
+    skeleton: Skeleton,
+    num_frames: int,
+    rng: np.random.Generator | None = None,
+    fps: float = 30.0,
+    amplitude: float = 0.6,
+    root_motion: bool = True,
+    elastic: float = 0.0,
+) -> Motion:
     """Smooth motion: per joint, axis-angle rotations from a few sinusoids; root drift; optional stretch."""
     rng = rng or np.random.default_rng(0)
     j = skeleton.num_joints
@@ -124,14 +135,25 @@ def tube_mesh(skeleton: Skeleton, radius: float = 0.02, sides: int = 6, rings: i
     verts = np.asarray(verts, dtype=np.float32).reshape(-1, 3)
     uvs = np.stack([verts[:, 0], verts[:, 1]], axis=-1) if len(verts) else None
     mesh = Mesh(verts, np.asarray(faces, dtype=np.int32).reshape(-1, 3), uvs)
-    skin = Skin(np.asarray(joints, np.int32).reshape(-1, 2), np.asarray(weights, np.float32).reshape(-1, 2),
-                skeleton.num_joints)  # fmt: skip
+    skin = Skin(
+        np.asarray(joints, np.int32).reshape(-1, 2),
+        np.asarray(weights, np.float32).reshape(-1, 2),
+        skeleton.num_joints,
+    )
     return mesh, skin
 
 
-def make_clip(index: int, num_joints: int = 16, num_frames: int = 64, seed: int = 0, fps: float = 30.0,
-              parents: np.ndarray | None = None, skinned: bool = True, category: str | None = None,
-              source_format: str = "synthetic") -> Clip:  # fmt: skip
+def make_clip(
+    index: int,
+    num_joints: int = 16,
+    num_frames: int = 64,
+    seed: int = 0,
+    fps: float = 30.0,
+    parents: np.ndarray | None = None,
+    skinned: bool = True,
+    category: str | None = None,
+    source_format: str = "synthetic",
+) -> Clip:
     """One generated clip, reproducible from ``(index, seed)``."""
     rng = np.random.default_rng([seed, index])
     skel = random_skeleton(num_joints, rng, parents=parents)

@@ -47,8 +47,19 @@ from .shards import ShardReader
 from .topology import joint_depths
 
 #: Columns an item needs; others named in ``columns=`` are passed through under ``extra``.
-ITEM_COLUMNS = ("clip_id", "fps", "num_frames", "num_joints", "parents", "rest_positions", "rest_rotations",
-                "rotations", "offsets", "joint_skin_weight", "topology_hash")  # fmt: skip
+ITEM_COLUMNS = (
+    "clip_id",
+    "fps",
+    "num_frames",
+    "num_joints",
+    "parents",
+    "rest_positions",
+    "rest_rotations",
+    "rotations",
+    "offsets",
+    "joint_skin_weight",
+    "topology_hash",
+)
 
 __all__ = ["ClipWindowDataset", "TopologyBalancedSampler", "collate", "epoch_draws", "make_loader", "ITEM_COLUMNS"]
 
@@ -75,9 +86,18 @@ class ClipWindowDataset(Dataset):
             reads from); a tree change gives the item its new ``parents``, ``depth`` and ``topology_hash``.
     """
 
-    def __init__(self, root: str | os.PathLike, window: int | None = 64, split: str | Sequence[str] | None = None,
-                 random_crop: bool = True, seed: int = 0, min_frames: int = 1, columns: Sequence[str] = (),
-                 cache_dir: str | os.PathLike | None = "auto", augment: MotionAugment | None = None):  # fmt: skip
+    def __init__(
+        self,
+        root: str | os.PathLike,
+        window: int | None = 64,
+        split: str | Sequence[str] | None = None,
+        random_crop: bool = True,
+        seed: int = 0,
+        min_frames: int = 1,
+        columns: Sequence[str] = (),
+        cache_dir: str | os.PathLike | None = "auto",
+        augment: MotionAugment | None = None,
+    ):
         if window is not None and window < 1:
             raise ValueError(f"window must be positive or None, got {window}")
         self.root = root
@@ -271,9 +291,18 @@ def epoch_draws(num_items: int, batch_size: int) -> int:
     return max(b, (int(num_items) // b) * b)
 
 
-def make_loader(root: str | os.PathLike, batch_size: int, window: int | None = 64, balanced: bool = True,
-                num_workers: int = 0, split: str | Sequence[str] | None = None, seed: int = 0,
-                num_samples: int | None = None, whole_batches: bool = False, **dataset_kw) -> DataLoader:  # fmt: skip
+def make_loader(
+    root: str | os.PathLike,
+    batch_size: int,
+    window: int | None = 64,
+    balanced: bool = True,
+    num_workers: int = 0,
+    split: str | Sequence[str] | None = None,
+    seed: int = 0,
+    num_samples: int | None = None,
+    whole_batches: bool = False,
+    **dataset_kw,
+) -> DataLoader:
     """A DataLoader of collated windows over ``root``.
 
     Args:
@@ -295,5 +324,12 @@ def make_loader(root: str | os.PathLike, batch_size: int, window: int | None = 6
         raise ValueError(f"{root}: no clips (split={split!r})")
     num_samples = training_draws(len(ds), batch_size, num_samples, whole_batches)
     sampler = make_sampler(ds, balanced, seed, num_samples)
-    return DataLoader(ds, batch_size=batch_size, sampler=sampler, num_workers=num_workers, collate_fn=collate,
-                      persistent_workers=num_workers > 0, drop_last=False)  # fmt: skip
+    return DataLoader(
+        ds,
+        batch_size=batch_size,
+        sampler=sampler,
+        num_workers=num_workers,
+        collate_fn=collate,
+        persistent_workers=num_workers > 0,
+        drop_last=False,
+    )

@@ -37,8 +37,14 @@ class VerifyReport:
         return not self.damaged and not self.missing
 
     def to_dict(self) -> dict:
-        return {"ok": self.ok, "checked": self.checked, "vouched": self.vouched, "damaged": self.damaged,
-                "missing": self.missing, "unvouched": self.unvouched}  # fmt: skip
+        return {
+            "ok": self.ok,
+            "checked": self.checked,
+            "vouched": self.vouched,
+            "damaged": self.damaged,
+            "missing": self.missing,
+            "unvouched": self.unvouched,
+        }
 
 
 def manifest(root: Path) -> dict[str, dict]:

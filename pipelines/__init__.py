@@ -16,6 +16,21 @@ from .runner import Pipeline
 
 DEFAULT_CONFIG = __import__("pathlib").Path(__file__).parent / "configs" / "default.yaml"
 
-__all__ = ["DEFAULT_CONFIG", "DaskExecutor", "DatasetStage", "DatasetView", "Decision", "Drop", "Filter",
-           "LocalExecutor", "Pipeline", "Stage", "TaskContext", "Transform", "asset_for_clip", "make_executor",
-           "remap_skin", "source_joints"]  # fmt: skip
+__all__ = [
+    "DEFAULT_CONFIG",
+    "DaskExecutor",
+    "DatasetStage",
+    "DatasetView",
+    "Decision",
+    "Drop",
+    "Filter",
+    "LocalExecutor",
+    "Pipeline",
+    "Stage",
+    "TaskContext",
+    "Transform",
+    "asset_for_clip",
+    "make_executor",
+    "remap_skin",
+    "source_joints",
+]

@@ -22,8 +22,9 @@ def main(argv: list[str] | None = None) -> int:
     cliutil.add_verbosity(run)
     sub.add_parser("stages", help="print the registered stage names (what the make targets are made from)")
     conf = sub.add_parser("config", help="print a pipeline config resolved: every stage with every option")
-    conf.add_argument("--config", default=None,
-                      help="the config to resolve (default: the registry's stages with their own defaults)")
+    conf.add_argument(
+        "--config", default=None, help="the config to resolve (default: the registry's stages with their own defaults)"
+    )
     cliutil.add_json(conf)
     rep = sub.add_parser("report", help="print the report of a curated folder (writing it if missing)")
     rep.add_argument("curated")

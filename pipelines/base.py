@@ -295,8 +295,13 @@ class DatasetView:
     read (its declaration is what lets it fuse, so reading anything else is an error, not a silent mistake).
     """
 
-    def __init__(self, context: TaskContext, dropped: list[str] | None = None,
-                 columns: tuple[str, ...] | None = None, executor=None):  # fmt: skip
+    def __init__(
+        self,
+        context: TaskContext,
+        dropped: list[str] | None = None,
+        columns: tuple[str, ...] | None = None,
+        executor=None,
+    ):
         from mobjaverse.shards import ShardReader
 
         self.context = context
@@ -318,8 +323,10 @@ class DatasetView:
         results: dict[int, Any] = {}
         for (k, _, _), r in self.executor.map_unordered(_call_piece, [(k, fn, it) for k, it in enumerate(items)]):
             if isinstance(r, WorkerLost):
-                raise RuntimeError(f"stage {self.context.stage_dir.name}: a worker died planning piece {k} of "
-                                   f"{len(items)}: {r.message}")  # fmt: skip
+                raise RuntimeError(
+                    f"stage {self.context.stage_dir.name}: a worker died planning piece {k} of "
+                    f"{len(items)}: {r.message}"
+                )
             results[k] = r
         return [results[k] for k in range(len(items))]
 
@@ -356,8 +363,10 @@ class _KeptRows:
 
     def read_column(self, name: str):
         if name not in self._columns:
-            raise KeyError(f"column {name!r} is not among the stage's plan_columns {sorted(self._columns)}: a stage "
-                           f"fused after others plans over the columns it declared only")
+            raise KeyError(
+                f"column {name!r} is not among the stage's plan_columns {sorted(self._columns)}: a stage "
+                f"fused after others plans over the columns it declared only"
+            )
         return self._reader.read_column(name).filter(self._keep)
 
 

@@ -116,8 +116,9 @@ def _shared_clips(ingest_dir: str | Path) -> Iterator[tuple[str, Clip]]:
         yield f"shared:{key}", clip
 
 
-def evaluate(ingest_dir: str | Path | None = None, labels: str | Path = LABELS,
-             config: str | Path = DEFAULT_CONFIG) -> list[RigResult]:  # fmt: skip
+def evaluate(
+    ingest_dir: str | Path | None = None, labels: str | Path = LABELS, config: str | Path = DEFAULT_CONFIG
+) -> list[RigResult]:
     """Run the heuristic on every labelled rig found (generated ones always; shared ones in ``ingest_dir``)."""
     results = {s: RigResult(s, e, w) for s, e, w in read_labels(labels)}
     stages, cat = prefix_stages(config)
@@ -159,9 +160,12 @@ def format_report(results: list[RigResult]) -> str:
     reached = [r for r in results if r.reached]
     r_right, r_n = accuracy(reached)
     humans = [r for r in results if r.expected == "biped"]
-    lines = [f"distinct rigs right: {right}/{n} ({100 * right / max(1, n):.1f}%); of those that reach the category "
-             f"stage in a curation run: {r_right}/{r_n} ({100 * r_right / max(1, r_n):.1f}%); bipeds labelled "
-             f"biped: {sum(r.right for r in humans)}/{len(humans)}", ""]  # fmt: skip
+    lines = [
+        f"distinct rigs right: {right}/{n} ({100 * right / max(1, n):.1f}%); of those that reach the category "
+        f"stage in a curation run: {r_right}/{r_n} ({100 * r_right / max(1, r_n):.1f}%); bipeds labelled "
+        f"biped: {sum(r.right for r in humans)}/{len(humans)}",
+        "",
+    ]
     lines.append("| expected \\ predicted | " + " | ".join(CATEGORIES) + " |")
     lines.append("|---" * (len(CATEGORIES) + 1) + "|")
     for exp, row in confusion(results).items():
@@ -171,8 +175,10 @@ def format_report(results: list[RigResult]) -> str:
         lines += ["", "Wrong:"]
         for r in misses:
             f = r.features
-            lines.append(f"- {r.source}: expected {r.expected}, got {r.label} ({int(f.get('legs', 0))} legs, "
-                         f"arm ratio {f.get('arm_ratio', 0):.2f}, upright {f.get('upright', 0):.2f})")  # fmt: skip
+            lines.append(
+                f"- {r.source}: expected {r.expected}, got {r.label} ({int(f.get('legs', 0))} legs, "
+                f"arm ratio {f.get('arm_ratio', 0):.2f}, upright {f.get('upright', 0):.2f})"
+            )
     dropped = [r for r in results if not r.reached]
     if dropped:
         listed = ", ".join(f"{r.source} ({r.dropped[0]})" for r in dropped)

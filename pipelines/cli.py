@@ -21,10 +21,15 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", default=str(DEFAULT_CONFIG), help="pipeline YAML (default: %(default)s)")
     p.add_argument("--input", required=True, help="the folder `mobjaverse ingest` wrote (clips/, assets/, ...)")
     p.add_argument("--output", required=True, help="the curated output folder")
-    p.add_argument("--scheduler", default=None,
-                   help="use dask.distributed: a scheduler address, or 'local' for a LocalCluster")  # fmt: skip
-    p.add_argument("--workers", type=cliutil.positive_int, default=None,
-                   help="local pool processes (default: CPU count; 1 runs inline), or LocalCluster workers (2)")
+    p.add_argument(
+        "--scheduler", default=None, help="use dask.distributed: a scheduler address, or 'local' for a LocalCluster"
+    )
+    p.add_argument(
+        "--workers",
+        type=cliutil.positive_int,
+        default=None,
+        help="local pool processes (default: CPU count; 1 runs inline), or LocalCluster workers (2)",
+    )
     p.add_argument("--only", default=None, help="run just this stage (its predecessors must be complete)")
     p.add_argument("--dry-run", action="store_true", help="print the stages, their tasks and what is complete")
     p.add_argument("--no-progress", action="store_true", help=argparse.SUPPRESS)  # the old spelling of -q
@@ -54,8 +59,9 @@ def run(args: argparse.Namespace) -> int:
         if "rows_in" in s:
             others = len(s["fused"]) - 1 if s.get("fused") else 0
             fused = f" (fused with {others} other{'s' if others != 1 else ''}: the segment's time)" if others else ""
-            sys.stdout.write(f"{name}: {s['rows_in']} in, {s['rows_out']} out, {s.get('wall_seconds', 0):.2f} s"
-                             f"{fused}\n")  # fmt: skip
+            sys.stdout.write(
+                f"{name}: {s['rows_in']} in, {s['rows_out']} out, {s.get('wall_seconds', 0):.2f} s{fused}\n"
+            )
     return 0
 
 

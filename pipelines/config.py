@@ -135,8 +135,12 @@ def resolve(cfg: dict[str, Any] | None, source: str = "config") -> dict[str, Any
     fuse = cfg.get("fuse", True)
     if not isinstance(fuse, bool):
         raise ValueError(f"{source}: fuse must be true or false, got {fuse!r}")
-    return {"rows_per_task": rows, "keep_intermediate": bool(cfg.get("keep_intermediate", False)), "fuse": fuse,
-            "stages": stages}  # fmt: skip
+    return {
+        "rows_per_task": rows,
+        "keep_intermediate": bool(cfg.get("keep_intermediate", False)),
+        "fuse": fuse,
+        "stages": stages,
+    }
 
 
 def load_yaml(path) -> dict[str, Any] | None:

@@ -53,8 +53,11 @@ def add_zero_weight_leaves(clip: Clip, asset: Asset | None, count: int, rng: np.
     n = len(parents) - s.num_joints
     skel = Skeleton(np.array(parents), np.array(rot), np.array(pos))
     extra = synthetic.random_motion(skel, m.num_frames, rng, fps=m.fps, root_motion=False)
-    motion = Motion(m.fps, np.concatenate([m.rotations, extra.rotations[:, -n:]], axis=1),
-                    np.concatenate([m.offsets, extra.offsets[:, -n:]], axis=1))  # fmt: skip
+    motion = Motion(
+        m.fps,
+        np.concatenate([m.rotations, extra.rotations[:, -n:]], axis=1),
+        np.concatenate([m.offsets, extra.offsets[:, -n:]], axis=1),
+    )
     w = np.concatenate([clip.joint_skin_weight, np.zeros(n, np.float32)])
     out = clip.replace(skeleton=skel, motion=motion, joint_skin_weight=w)
     return out, None if asset is None else _reindex_asset(asset, skel, np.arange(s.num_joints))
@@ -86,13 +89,35 @@ def _scale_blob(row: dict, column: str, factor: float, joint: int = 0) -> None:
     row[column] = a.astype("<f4").tobytes()
 
 
-KINDS = ("plain", "duplicate", "pseudo_root", "control_bones", "static_segment", "static", "drift", "garbage_quat",
-         "too_many_joints", "cycle", "two_roots", "nan", "skeleton_only", "both")  # fmt: skip
+KINDS = (
+    "plain",
+    "duplicate",
+    "pseudo_root",
+    "control_bones",
+    "static_segment",
+    "static",
+    "drift",
+    "garbage_quat",
+    "too_many_joints",
+    "cycle",
+    "two_roots",
+    "nan",
+    "skeleton_only",
+    "both",
+)
 
 
-def make_dataset(root: str | os.PathLike, num_clips: int = 40, num_joints: int = 16, num_frames: int = 48,
-                 seed: int = 0, defects: bool = True, clips_per_shard: int = 1000, row_group_rows: int = 8,
-                 with_assets: bool = True) -> dict[str, str]:  # fmt: skip
+def make_dataset(
+    root: str | os.PathLike,
+    num_clips: int = 40,
+    num_joints: int = 16,
+    num_frames: int = 48,
+    seed: int = 0,
+    defects: bool = True,
+    clips_per_shard: int = 1000,
+    row_group_rows: int = 8,
+    with_assets: bool = True,
+) -> dict[str, str]:
     """Write an ingest-like folder; returns ``clip_id -> kind`` (see :data:`KINDS`) of what was written."""
     root = Path(root)
     kinds: dict[str, str] = {}

@@ -28,8 +28,18 @@ from .tasks import STAGE_FILE, read_json, write_json_atomic
 
 log = logging.getLogger(__name__)
 
-LIGHT_COLUMNS = ["clip_id", "asset_id", "num_joints", "num_frames", "fps", "topology_hash", "category",
-                 "category_inferred", "split", "source_format"]  # fmt: skip
+LIGHT_COLUMNS = [
+    "clip_id",
+    "asset_id",
+    "num_joints",
+    "num_frames",
+    "fps",
+    "topology_hash",
+    "category",
+    "category_inferred",
+    "split",
+    "source_format",
+]
 JOINT_BINS = [2, 4, 8, 16, 24, 32, 48, 64, 96, 128, 100000]
 
 
@@ -102,13 +112,19 @@ def _collect(run_dir: str | os.PathLike, clips_dir: str | os.PathLike | None) ->
         if "counts" not in s:
             continue
         c = s["counts"]
-        stages.append({
-            "stage": s["stage"], "in": s["rows_in"], "out": s["rows_out"], "tasks": s["tasks"],
-            "dropped": {k.split(":", 1)[1]: v for k, v in c.items() if k.startswith("dropped:")},
-            "changed": {k.split(":", 1)[1]: v for k, v in c.items() if k.startswith("changed:")},
-            "task_seconds": s["task_seconds"], "wall_seconds": s["wall_seconds"],
-            "clips_per_second": round(s["rows_in"] / s["task_seconds"], 1) if s["task_seconds"] > 0 else None,
-        })  # fmt: skip
+        stages.append(
+            {
+                "stage": s["stage"],
+                "in": s["rows_in"],
+                "out": s["rows_out"],
+                "tasks": s["tasks"],
+                "dropped": {k.split(":", 1)[1]: v for k, v in c.items() if k.startswith("dropped:")},
+                "changed": {k.split(":", 1)[1]: v for k, v in c.items() if k.startswith("changed:")},
+                "task_seconds": s["task_seconds"],
+                "wall_seconds": s["wall_seconds"],
+                "clips_per_second": round(s["rows_in"] / s["task_seconds"], 1) if s["task_seconds"] > 0 else None,
+            }
+        )
     failures = Counter(r["reason"] for rows in _table_batches(run_dir, "failures", ["reason"]) for r in rows)
     # one pass over the light columns, in table order, keeping counts only: memory is flat in the clips
     n, seconds, joint_sum = 0, 0, 0
@@ -149,21 +165,31 @@ def _collect(run_dir: str | os.PathLike, clips_dir: str | os.PathLike | None) ->
         "seconds_of_motion": round(float(seconds), 2),
         "unique_topologies": len(topologies),
         "assets": len(assets),
-        "joints": {"min": min(joints_of, default=0), "max": max(joints_of, default=0),
-                   "mean": round(joint_sum / n, 2) if n else 0.0,
-                   "histogram": {f"{a}-{b - 1}" if b < 100000 else f">={a}": int(h)
-                                 for a, b, h in zip(JOINT_BINS[:-1], JOINT_BINS[1:], hist, strict=True)}},
-        "frames_per_clip": {"min": min(frames_of, default=0), "max": max(frames_of, default=0),
-                            "median": _median(frames_of, n)},
+        "joints": {
+            "min": min(joints_of, default=0),
+            "max": max(joints_of, default=0),
+            "mean": round(joint_sum / n, 2) if n else 0.0,
+            "histogram": {
+                f"{a}-{b - 1}" if b < 100000 else f">={a}": int(h)
+                for a, b, h in zip(JOINT_BINS[:-1], JOINT_BINS[1:], hist, strict=True)
+            },
+        },
+        "frames_per_clip": {
+            "min": min(frames_of, default=0),
+            "max": max(frames_of, default=0),
+            "median": _median(frames_of, n),
+        },
         "categories": cats,
-        "splits": {k: {"clips": v["clips"], "frames": v["frames"], "topologies": len(v["topologies"])}
-                   for k, v in sorted(splits.items())},
+        "splits": {
+            k: {"clips": v["clips"], "frames": v["frames"], "topologies": len(v["topologies"])}
+            for k, v in sorted(splits.items())
+        },
         "split_by_category": {k: dict(sorted(v.items())) for k, v in sorted(by_cat.items())},
         "formats": dict(sorted(formats.items())),
         "stages": stages,
         "ingest_failures": dict(sorted(failures.items())),
         **render_summary(run_dir, clips_dir),
-    }  # fmt: skip
+    }
 
 
 def _median(counts: Counter, n: int) -> float:
@@ -245,21 +271,31 @@ def _plots(data: dict[str, Any], out: Path) -> list[str]:
 def to_markdown(data: dict[str, Any], plots: list[str] = ()) -> str:
     """The report as Markdown."""
     L = ["# Curated dataset report", ""]
-    L += [f"- clips: **{data['clips']}** from {data['assets']} assets; frames: **{data['frames']}** "
-          f"({data['seconds_of_motion']} s of motion)",
-          f"- unique skeletal topologies: **{data['unique_topologies']}**",
-          f"- joints per clip: {data['joints']['min']} to {data['joints']['max']} (mean {data['joints']['mean']})",
-          f"- frames per clip: {data['frames_per_clip']['min']} to {data['frames_per_clip']['max']} "
-          f"(median {data['frames_per_clip']['median']})", ""]  # fmt: skip
-    L += ["## Stages", "", "| stage | in | out | dropped (reason: clips) | changed (reason: clips) | clips/s |",
-          "|---|---:|---:|---|---|---:|"]  # fmt: skip
+    L += [
+        f"- clips: **{data['clips']}** from {data['assets']} assets; frames: **{data['frames']}** "
+        f"({data['seconds_of_motion']} s of motion)",
+        f"- unique skeletal topologies: **{data['unique_topologies']}**",
+        f"- joints per clip: {data['joints']['min']} to {data['joints']['max']} (mean {data['joints']['mean']})",
+        f"- frames per clip: {data['frames_per_clip']['min']} to {data['frames_per_clip']['max']} "
+        f"(median {data['frames_per_clip']['median']})",
+        "",
+    ]
+    L += [
+        "## Stages",
+        "",
+        "| stage | in | out | dropped (reason: clips) | changed (reason: clips) | clips/s |",
+        "|---|---:|---:|---|---|---:|",
+    ]
     for s in data["stages"]:
         d = ", ".join(f"{k}: {v}" for k, v in sorted(s["dropped"].items())) or "-"
         c = ", ".join(f"{k}: {v}" for k, v in sorted(s["changed"].items())) or "-"
         L.append(f"| {s['stage']} | {s['in']} | {s['out']} | {d} | {c} | {s['clips_per_second'] or '-'} |")
     if data["ingest_failures"]:
-        L += ["", "Files that failed at ingest (reason: files): "
-              + ", ".join(f"{k}: {v}" for k, v in data["ingest_failures"].items())]  # fmt: skip
+        L += [
+            "",
+            "Files that failed at ingest (reason: files): "
+            + ", ".join(f"{k}: {v}" for k, v in data["ingest_failures"].items()),
+        ]
     L += ["", "## Splits", "", "| split | clips | frames | topologies |", "|---|---:|---:|---:|"]
     for k, v in data["splits"].items():
         L.append(f"| {k} | {v['clips']} | {v['frames']} | {v['topologies']} |")
@@ -275,8 +311,7 @@ def to_markdown(data: dict[str, Any], plots: list[str] = ()) -> str:
     return "\n".join(L) + "\n"
 
 
-def write_report(run_dir: str | os.PathLike, clips_dir: str | os.PathLike | None = None,
-                 plots: bool = True) -> Path:  # fmt: skip
+def write_report(run_dir: str | os.PathLike, clips_dir: str | os.PathLike | None = None, plots: bool = True) -> Path:
     """Write ``run_dir/report/`` (``report.json``, ``report.md``, PNGs); returns the Markdown file."""
     run_dir = Path(run_dir)
     out = run_dir / "report"
@@ -287,8 +322,10 @@ def write_report(run_dir: str | os.PathLike, clips_dir: str | os.PathLike | None
         try:
             made = _plots(data, out)
         except ImportError as e:  # matplotlib is optional: the report is still written, without its plots
-            log.warning("report without plots: %s is not installed (pip install 'mobjaverse[pipeline]')",
-                        getattr(e, "name", None) or e)  # fmt: skip
+            log.warning(
+                "report without plots: %s is not installed (pip install 'mobjaverse[pipeline]')",
+                getattr(e, "name", None) or e,
+            )
     data["category_sheets"] = category_sheets(run_dir, data, out)
     write_json_atomic(out / "report.json", data)
     md = out / "report.md"
@@ -322,9 +359,14 @@ def render_summary(run_dir: Path, clips_dir: Path) -> dict[str, Any]:
         review += bool(meta.get("needs_review"))
         if meta.get("preview"):
             previews[r["category"] or "unlabelled"].append(meta["preview"])
-    return {"vlm": {"verdicts": {k: dict(sorted(v.items())) for k, v in sorted(by_judge.items())},
-                    "curated_clips": dict(sorted(curated.items())), "needs_review": review},
-            "previews": {k: sorted(v) for k, v in sorted(previews.items())}}  # fmt: skip
+    return {
+        "vlm": {
+            "verdicts": {k: dict(sorted(v.items())) for k, v in sorted(by_judge.items())},
+            "curated_clips": dict(sorted(curated.items())),
+            "needs_review": review,
+        },
+        "previews": {k: sorted(v) for k, v in sorted(previews.items())},
+    }
 
 
 def category_sheets(run_dir: Path, data: dict[str, Any], out: Path, per_category: int = SHEET_CLIPS) -> dict[str, str]:
@@ -370,12 +412,18 @@ def render_markdown(data: dict[str, Any]) -> list[str]:
         L += ["", "## VLM verdicts", "", "| judge | label | clips |", "|---|---|---:|"]
         for judge, counts in vlm["verdicts"].items():
             L += [f"| {judge} | {label} | {n} |" for label, n in counts.items()]
-        L += ["", "Curated clips by verdict: " + (", ".join(f"{k}: {v}" for k, v in vlm["curated_clips"].items())
-                                                 or "-") + f"; sent to review: {vlm['needs_review']}"]  # fmt: skip
+        L += [
+            "",
+            "Curated clips by verdict: "
+            + (", ".join(f"{k}: {v}" for k, v in vlm["curated_clips"].items()) or "-")
+            + f"; sent to review: {vlm['needs_review']}",
+        ]
     if data.get("previews"):
         L += ["", "## Contact sheets per category", ""]
         for cat, folders in data["previews"].items():
-            L.append(f"- **{cat}** ({len(folders)} clips): " + ", ".join(f"[{Path(p).name}](../{p}/preview.mp4)"
-                                                                        for p in folders[:SHEET_CLIPS]))  # fmt: skip
+            L.append(
+                f"- **{cat}** ({len(folders)} clips): "
+                + ", ".join(f"[{Path(p).name}](../{p}/preview.mp4)" for p in folders[:SHEET_CLIPS])
+            )
             L.append(f"  ![{cat}](sheets/{cat}.png)")
     return L

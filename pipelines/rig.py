@@ -18,12 +18,21 @@ from mobjaverse import quat
 from mobjaverse.data import Clip, Motion, Skeleton
 from mobjaverse.rig import asset_for_clip, nearest_kept_ancestor, remap_skin, similarity_points, source_joints
 
-__all__ = ["asset_for_clip", "inverse_similarity", "nearest_kept_ancestor", "remap_skin", "similarity_clip",
-           "similarity_points", "source_joints", "subset_clip"]
+__all__ = [
+    "asset_for_clip",
+    "inverse_similarity",
+    "nearest_kept_ancestor",
+    "remap_skin",
+    "similarity_clip",
+    "similarity_points",
+    "source_joints",
+    "subset_clip",
+]
 
 
-def subset_clip(clip: Clip, keep: np.ndarray, root_rotations: np.ndarray | None = None,
-                root_offsets: np.ndarray | None = None) -> Clip:  # fmt: skip
+def subset_clip(
+    clip: Clip, keep: np.ndarray, root_rotations: np.ndarray | None = None, root_offsets: np.ndarray | None = None
+) -> Clip:
     """The clip restricted to joints ``keep`` (sorted; ``keep[0]`` becomes the root).
 
     The motion of kept joints is copied; a new root's motion may be given (``(T, 4)``, ``(T, 3)``) when
@@ -39,9 +48,12 @@ def subset_clip(clip: Clip, keep: np.ndarray, root_rotations: np.ndarray | None 
     if root_offsets is not None:
         o[:, 0] = root_offsets
     skel = clip.skeleton.subset(keep)
-    return clip.replace(skeleton=skel, motion=Motion(clip.motion.fps, r, o),
-                        joint_skin_weight=clip.joint_skin_weight[keep],
-                        meta_update={"source_joints": source_joints(clip)[keep].tolist()})  # fmt: skip
+    return clip.replace(
+        skeleton=skel,
+        motion=Motion(clip.motion.fps, r, o),
+        joint_skin_weight=clip.joint_skin_weight[keep],
+        meta_update={"source_joints": source_joints(clip)[keep].tolist()},
+    )
 
 
 def similarity_clip(clip: Clip, scale: float, rotation: np.ndarray, translation: np.ndarray) -> Clip:

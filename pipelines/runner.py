@@ -146,8 +146,14 @@ class Pipeline:
         return out
 
     # -- running ---------------------------------------------------------------------------------
-    def run(self, source: str | os.PathLike, output: str | os.PathLike, executor: Executor | None = None,
-            only: str | None = None, progress: bool = True) -> dict[str, Any]:  # fmt: skip
+    def run(
+        self,
+        source: str | os.PathLike,
+        output: str | os.PathLike,
+        executor: Executor | None = None,
+        only: str | None = None,
+        progress: bool = True,
+    ) -> dict[str, Any]:
         """Run every stage (or ``only`` one) from the ingest folder ``source`` into ``output``.
 
         Completed stages and tasks are skipped, so calling this again after a crash resumes the run.
@@ -173,8 +179,16 @@ class Pipeline:
         push_tree(staging, out)
         return summaries
 
-    def _run(self, source: Path, output: Path, executor: Executor | None, only: str | None, progress: bool,
-             after_stage, label: str) -> dict[str, Any]:  # fmt: skip
+    def _run(
+        self,
+        source: Path,
+        output: Path,
+        executor: Executor | None,
+        only: str | None,
+        progress: bool,
+        after_stage,
+        label: str,
+    ) -> dict[str, Any]:
         if not (source / "clips").is_dir():
             raise ValueError(f"{source} has no clips/ folder: expected the output of `mobjaverse ingest`")
         if only is not None and only not in self.names:
@@ -185,20 +199,28 @@ class Pipeline:
             cfg = dirs[sc.key] / "_config.json"
             if cfg.exists():
                 old = read_json(cfg)
-                if [old["params"], old["rows_per_task"], old.get("fused")] != _jsonable([sc.params, self.rows_per_task,
-                                                                                          fused[sc.key]]):  # fmt: skip
-                    raise RuntimeError(f"{dirs[sc.key]} was made with other options than this run; remove the "
-                                       f"folder (and those after it) or choose another --output")  # fmt: skip
+                if [old["params"], old["rows_per_task"], old.get("fused")] != _jsonable(
+                    [sc.params, self.rows_per_task, fused[sc.key]]
+                ):
+                    raise RuntimeError(
+                        f"{dirs[sc.key]} was made with other options than this run; remove the "
+                        f"folder (and those after it) or choose another --output"
+                    )
         output.mkdir(parents=True, exist_ok=True)
         remove_stale_tmp(output)
         for sc in self.stages:  # side tables outside the stage folders (vlm_filter's verdicts)
             for d in sc.build().outside_dirs(output):
                 remove_stale_tmp(d)
         segments = self.segments()
-        write_json_atomic(output / "pipeline.json", {"source": label, "rows_per_task": self.rows_per_task,
-                                                     "stages": [[s.key, s.params] for s in self.stages],
-                                                     "segments": [[self.stages[i].key for i in seg]
-                                                                  for seg in segments]})  # fmt: skip
+        write_json_atomic(
+            output / "pipeline.json",
+            {
+                "source": label,
+                "rows_per_task": self.rows_per_task,
+                "stages": [[s.key, s.params] for s in self.stages],
+                "segments": [[self.stages[i].key for i in seg] for seg in segments],
+            },
+        )
         executor = executor or LocalExecutor(1)
         _preload([stage_class(s.key) for s in self.stages if only in (None, s.key)])
         summaries: dict[str, Any] = {}
@@ -223,8 +245,9 @@ class Pipeline:
                     summaries[keys[0]] = self._run_stage(scs[0], ctxs[0], executor, progress, input_stage, unsynced)
                 else:
                     if only is not None:
-                        log.info("stage %s runs fused with %s: running them together", only,
-                                 [k for k in keys if k != only])  # fmt: skip
+                        log.info(
+                            "stage %s runs fused with %s: running them together", only, [k for k in keys if k != only]
+                        )
                     summaries.update(self._run_segment(scs, ctxs, executor, progress, input_stage, unsynced))
                 if after_stage is not None:
                     after_stage()
@@ -244,8 +267,9 @@ class Pipeline:
             if last == last_streaming:
                 # a stage that writes the asset table anew (bind_textures) gives the published one
                 writers = [dirs[c.key] for c in self.stages if getattr(stage_class(c.key), "writes_assets", False)]
-                publish(source, sd, output, move=not self.keep_intermediate,
-                        assets_from=writers[-1] if writers else None)  # fmt: skip
+                publish(
+                    source, sd, output, move=not self.keep_intermediate, assets_from=writers[-1] if writers else None
+                )
                 input_dir = output
             else:
                 input_dir = sd
@@ -280,21 +304,35 @@ class Pipeline:
                     row.update({f: summary[f] for f in ("tasks", "rows_in", "rows_out") if f in summary})
                 elif reached and streams and (input_dir / "clips").is_dir():
                     tasks = tasks if tasks is not None else make_tasks(input_dir, self.rows_per_task)
-                    row.update(tasks=len(tasks), rows_in=sum(t.rows for t in tasks) if k == keys[0] else None,
-                               tasks_complete=sum(1 for t in tasks if (last_sd / "_done" / f"{t.name}.json").exists()))
+                    row.update(
+                        tasks=len(tasks),
+                        rows_in=sum(t.rows for t in tasks) if k == keys[0] else None,
+                        tasks_complete=sum(1 for t in tasks if (last_sd / "_done" / f"{t.name}.json").exists()),
+                    )
                 first = first and row["complete"]
                 rows.append(row)
             if streams:
                 input_dir = last_sd
         return rows
 
-    def _run_stage(self, sc: StageConfig, ctx: TaskContext, executor: Executor, progress: bool,
-                   input_stage: Path | None, unsynced: tuple[str, ...] = ()) -> dict[str, Any]:  # fmt: skip
+    def _run_stage(
+        self,
+        sc: StageConfig,
+        ctx: TaskContext,
+        executor: Executor,
+        progress: bool,
+        input_stage: Path | None,
+        unsynced: tuple[str, ...] = (),
+    ) -> dict[str, Any]:
         sd = ctx.stage_dir
         done = sd / STAGE_FILE
         stage = sc.build()
-        fingerprint = {"stage": sc.key, "params": sc.params, "input": _fingerprint(ctx.input_dir, input_stage),
-                       "rows_per_task": self.rows_per_task}  # fmt: skip
+        fingerprint = {
+            "stage": sc.key,
+            "params": sc.params,
+            "input": _fingerprint(ctx.input_dir, input_stage),
+            "rows_per_task": self.rows_per_task,
+        }
         cfg_file = sd / "_config.json"
         if getattr(stage, "refresh_on_change", False):  # a stage reading outside state (manual_review)
             fingerprint["external"] = stage.external_state(ctx)
@@ -305,8 +343,10 @@ class Pipeline:
             return read_json(done)
         remove_stale_tmp(sd)  # stage-level JSON whose atomic write a kill cut short
         if stage.streams and not (ctx.input_dir / "clips").is_dir():
-            raise RuntimeError(f"stage {sc.key}: its input {ctx.input_dir} has no clips/ (removed as intermediate?); "
-                               f"rerun from the first incomplete stage or set keep_intermediate: true")  # fmt: skip
+            raise RuntimeError(
+                f"stage {sc.key}: its input {ctx.input_dir} has no clips/ (removed as intermediate?); "
+                f"rerun from the first incomplete stage or set keep_intermediate: true"
+            )
         t0 = time.perf_counter()
         if not stage.streams:
             stage.setup(ctx)
@@ -327,8 +367,12 @@ class Pipeline:
         counts: Counter[str] = Counter()
         for m in markers:
             counts.update(m["counts"])
-        outputs = sorted((Path(o["path"]).name, o["size"]) for m in markers for o in m["outputs"]
-                         if o["path"].startswith(f"{sd.name}/clips/"))  # fmt: skip
+        outputs = sorted(
+            (Path(o["path"]).name, o["size"])
+            for m in markers
+            for o in m["outputs"]
+            if o["path"].startswith(f"{sd.name}/clips/")
+        )
         summary = {
             "stage": sc.key,
             "tasks": len(tasks),
@@ -343,9 +387,15 @@ class Pipeline:
         write_json_atomic(done, summary)
         return summary
 
-    def _run_segment(self, scs: list[StageConfig], ctxs: list[TaskContext], executor: Executor, progress: bool,
-                     input_stage: Path | None,
-                     unsynced: tuple[str, ...] = ()) -> dict[str, dict[str, Any]]:  # fmt: skip
+    def _run_segment(
+        self,
+        scs: list[StageConfig],
+        ctxs: list[TaskContext],
+        executor: Executor,
+        progress: bool,
+        input_stage: Path | None,
+        unsynced: tuple[str, ...] = (),
+    ) -> dict[str, dict[str, Any]]:
         """Run fused stages as one set of tasks (:class:`~mobjaverse_pipelines.tasks.SegmentStage`); every
         member gets its ``_config.json`` and ``_stage.json``, the last one's written last (the segment's
         completion marker)."""
@@ -354,8 +404,13 @@ class Pipeline:
         src = ctxs[0].input_dir
         inputs = _fingerprint(src, input_stage)
         for sc, sd in zip(scs, dirs, strict=True):
-            fingerprint = {"stage": sc.key, "params": sc.params, "input": inputs, "rows_per_task": self.rows_per_task,
-                           "fused": keys}  # fmt: skip
+            fingerprint = {
+                "stage": sc.key,
+                "params": sc.params,
+                "input": inputs,
+                "rows_per_task": self.rows_per_task,
+                "fused": keys,
+            }
             _check_or_record(sd / "_config.json", fingerprint)
         if (dirs[-1] / STAGE_FILE).exists() and _intact(ctxs[0].run_dir, dirs):
             log.info("stages %s: complete, skipped", "+".join(keys))
@@ -363,20 +418,27 @@ class Pipeline:
         for sd in dirs:
             remove_stale_tmp(sd)
         if not (src / "clips").is_dir():
-            raise RuntimeError(f"stage {keys[0]}: its input {src} has no clips/ (removed as intermediate?); rerun "
-                               f"from the first incomplete stage or set keep_intermediate: true")  # fmt: skip
+            raise RuntimeError(
+                f"stage {keys[0]}: its input {src} has no clips/ (removed as intermediate?); rerun "
+                f"from the first incomplete stage or set keep_intermediate: true"
+            )
         t0 = time.perf_counter()
         self._plan_members(scs, ctxs, executor)
         tasks = make_tasks(src, self.rows_per_task)
-        segment = SegmentStage([CurationStage(sc.key, sc.params, ctx, impl=stage_spec(sc.key))
-                                for sc, ctx in zip(scs, ctxs, strict=True)])  # fmt: skip
+        segment = SegmentStage(
+            [CurationStage(sc.key, sc.params, ctx, impl=stage_spec(sc.key)) for sc, ctx in zip(scs, ctxs, strict=True)]
+        )
         segment.unsynced_tables = unsynced
         bar = tqdm(total=len(tasks), desc=f"{keys[0]}..{keys[-1]}", unit="task", disable=not progress)
         markers, skipped = run_stage(segment, tasks, executor, on_done=lambda t, m: bar.update(1))
         bar.close()
         log.info("stages %s (fused): %d tasks, %d were complete", "+".join(keys), len(tasks), skipped)
-        outputs = sorted((Path(o["path"]).name, o["size"]) for m in markers for o in m["outputs"]
-                         if o["path"].startswith(f"{dirs[-1].name}/clips/"))  # fmt: skip
+        outputs = sorted(
+            (Path(o["path"]).name, o["size"])
+            for m in markers
+            for o in m["outputs"]
+            if o["path"].startswith(f"{dirs[-1].name}/clips/")
+        )
         seconds = round(sum(m["seconds"] for m in markers), 3)
         summaries = {}
         for k, sd in zip(keys, dirs, strict=True):
@@ -413,14 +475,20 @@ class Pipeline:
             if not isinstance(stage, DatasetStage):
                 break  # per-clip stages follow; only the segment's head run of dataset stages plans
             if dropped is None and sc is not scs[0]:
-                raise RuntimeError(f"stage {sc.key} runs fused after a dataset stage whose plan did not name the "
-                                   f"clips it drops, so its input is not known before the segment runs")
+                raise RuntimeError(
+                    f"stage {sc.key} runs fused after a dataset stage whose plan did not name the "
+                    f"clips it drops, so its input is not known before the segment runs"
+                )
             plan_file = ctx.stage_dir / PLAN_FILE
             if plan_file.exists():
                 plan = read_json(plan_file)
             else:
-                log.info("stage %s: planning over %s%s", sc.key, ctx.input_dir,
-                         "" if dropped is None else f" less the {len(dropped)} clips dropped before it")  # fmt: skip
+                log.info(
+                    "stage %s: planning over %s%s",
+                    sc.key,
+                    ctx.input_dir,
+                    "" if dropped is None else f" less the {len(dropped)} clips dropped before it",
+                )
                 view = DatasetView(ctx, dropped, stage.plan_columns if dropped is not None else None, executor)
                 plan = stage.plan(view)
                 write_json_atomic(plan_file, plan)
@@ -468,8 +536,10 @@ def _check_or_record(cfg_file: Path, fingerprint: dict[str, Any]) -> None:
     if not cfg_file.exists():
         write_json_atomic(cfg_file, fingerprint)
     elif read_json(cfg_file) != _jsonable(fingerprint):
-        raise RuntimeError(f"{cfg_file.parent} was made with other options or another input than this run; remove "
-                           f"the folder (and those after it) or choose another --output")
+        raise RuntimeError(
+            f"{cfg_file.parent} was made with other options or another input than this run; remove "
+            f"the folder (and those after it) or choose another --output"
+        )
 
 
 def _refresh_if_changed(cfg_file: Path, fingerprint: dict[str, Any], ctx: TaskContext) -> None:
@@ -478,8 +548,9 @@ def _refresh_if_changed(cfg_file: Path, fingerprint: dict[str, Any], ctx: TaskCo
         return
     old = read_json(cfg_file)
     new = _jsonable(fingerprint)
-    if old == new or {k: v for k, v in old.items() if k != "external"} != {k: v for k, v in new.items()
-                                                                          if k != "external"}:  # fmt: skip
+    if old == new or {k: v for k, v in old.items() if k != "external"} != {
+        k: v for k, v in new.items() if k != "external"
+    }:
         return
     names = list(ctx.stage_dirs)
     here = next((n for n, d in ctx.stage_dirs.items() if d == ctx.stage_dir), None)
@@ -507,8 +578,9 @@ def _link_or_copy(src: Path, dst: Path) -> None:
         shutil.copy2(src, dst)
 
 
-def publish(source: Path, final_stage_dir: Path, output: Path, move: bool = True,
-            assets_from: Path | None = None) -> None:  # fmt: skip
+def publish(
+    source: Path, final_stage_dir: Path, output: Path, move: bool = True, assets_from: Path | None = None
+) -> None:
     """Expose the curated table as ``output/clips`` plus the ingest's ``assets`` and ``failures``.
 
     ``assets_from``: a stage folder whose ``assets`` table replaces the ingest's (bind_textures writes the
@@ -564,12 +636,18 @@ def write_dataset_card(output: Path) -> None:
     lines = ["---", "configs:"]
     for t in CARD_TABLES:
         if (output / t).is_dir():
-            lines += [f"- config_name: {t}", f"  data_files: \"{t}/*.parquet\""]
+            lines += [f"- config_name: {t}", f'  data_files: "{t}/*.parquet"']
             lines += ["  default: true"] if t == "clips" else []
-    lines += ["---", "", "# Curated Mobjaverse clips", "",
-              "Tables (Parquet): `clips/` (the curated clip table), `decisions/` (every clip a stage dropped or "
-              "changed), `failures/` (files the ingest could not read), `assets/` (meshes and skins). "
-              "The report is in `report/report.md`.", ""]  # fmt: skip
+    lines += [
+        "---",
+        "",
+        "# Curated Mobjaverse clips",
+        "",
+        "Tables (Parquet): `clips/` (the curated clip table), `decisions/` (every clip a stage dropped or "
+        "changed), `failures/` (files the ingest could not read), `assets/` (meshes and skins). "
+        "The report is in `report/report.md`.",
+        "",
+    ]
     text = "\n".join(lines)
     card = output / "README.md"
     if not card.exists() or card.read_text() != text:

@@ -130,8 +130,10 @@ class CurationStage(TaskStage):
 
     def outputs(self, task: Task) -> list[Output]:
         sd = self.context.stage_dir
-        return [Output("clips", sd / "clips", task.name),
-                Output("decisions", self.context.run_dir / "decisions", f"{sd.name}-{task.name}")]  # fmt: skip
+        return [
+            Output("clips", sd / "clips", task.name),
+            Output("decisions", self.context.run_dir / "decisions", f"{sd.name}-{task.name}"),
+        ]
 
     def marker(self, task: Task) -> Path:
         return marker_path(self.context.stage_dir, task)
@@ -156,9 +158,14 @@ class CurationStage(TaskStage):
                 sink.write_many("clips", stage.process_batch(batch))
                 sink.write_many("decisions", stage.take_decisions())
             counts = stage.counts
-        return {"task": task.name, "input": Path(task.file).name, "groups": list(task.groups),
-                "rows_in": counts.get("in", 0), "rows_out": counts.get("kept", 0),
-                "counts": dict(sorted(counts.items()))}  # fmt: skip
+        return {
+            "task": task.name,
+            "input": Path(task.file).name,
+            "groups": list(task.groups),
+            "rows_in": counts.get("in", 0),
+            "rows_out": counts.get("kept", 0),
+            "counts": dict(sorted(counts.items())),
+        }
 
     def _execute_isolated(self, task: Task, sink: TaskSink) -> Counter:
         counts: Counter = Counter()
@@ -186,9 +193,13 @@ class CurationStage(TaskStage):
 
 def can_lead(cls) -> bool:
     """Whether stages may run fused after one of class ``cls`` (its clips handed on in memory)."""
-    return bool(getattr(cls, "streams", True) and getattr(cls, "fusable", True)
-                and not getattr(cls, "keeps_input", False) and not getattr(cls, "refresh_on_change", False)
-                and not getattr(cls, "writes_assets", False))  # fmt: skip
+    return bool(
+        getattr(cls, "streams", True)
+        and getattr(cls, "fusable", True)
+        and not getattr(cls, "keeps_input", False)
+        and not getattr(cls, "refresh_on_change", False)
+        and not getattr(cls, "writes_assets", False)
+    )
 
 
 def can_follow(cls, before: list | tuple = ()) -> bool:
@@ -204,10 +215,17 @@ def can_follow(cls, before: list | tuple = ()) -> bool:
     if not issubclass(cls, DatasetStage):
         return True
     reads = cls.plan_columns
-    return (reads is not None and bool(before)
-            and all(issubclass(b, DatasetStage) and b.planned_drops is not DatasetStage.planned_drops
-                    and b.changes_columns is not None and not set(b.changes_columns) & set(reads)
-                    for b in before))  # fmt: skip
+    return (
+        reads is not None
+        and bool(before)
+        and all(
+            issubclass(b, DatasetStage)
+            and b.planned_drops is not DatasetStage.planned_drops
+            and b.changes_columns is not None
+            and not set(b.changes_columns) & set(reads)
+            for b in before
+        )
+    )
 
 
 @lru_cache(maxsize=1)
@@ -273,16 +291,23 @@ class SegmentStage(TaskStage):
         last = self.members[-1]
         outs = [Output("clips", last.context.stage_dir / "clips", task.name)]
         for m in self.members:
-            outs.append(Output(f"decisions:{m.key}", m.context.run_dir / "decisions",
-                               f"{m.context.stage_dir.name}-{task.name}"))  # fmt: skip
+            outs.append(
+                Output(
+                    f"decisions:{m.key}", m.context.run_dir / "decisions", f"{m.context.stage_dir.name}-{task.name}"
+                )
+            )
         return outs
 
     def marker(self, task: Task) -> Path:
         return self.members[-1].marker(task)
 
     def task_id(self, task: Task) -> dict[str, Any]:
-        return {"stages": [m.key for m in self.members], "input": Path(task.file).name, "groups": list(task.groups),
-                "rows": task.rows}  # fmt: skip
+        return {
+            "stages": [m.key for m in self.members],
+            "input": Path(task.file).name,
+            "groups": list(task.groups),
+            "rows": task.rows,
+        }
 
     def writer_options(self, table: str) -> dict[str, Any]:
         return self.members[-1].writer_options(table)
@@ -314,10 +339,15 @@ class SegmentStage(TaskStage):
             keys = [m.key for m in self.members]
             own = {k: round(inclusive[k] - (inclusive[keys[i - 1]] if i else 0.0), 4) for i, k in enumerate(keys)}
         first, last = counts[self.members[0].key], counts[self.members[-1].key]
-        return {"task": task.name, "input": Path(task.file).name, "groups": list(task.groups),
-                "rows_in": first.get("in", 0), "rows_out": last.get("kept", 0),
-                "members": {k: dict(sorted(c.items())) for k, c in counts.items()},
-                "member_seconds": own}  # fmt: skip
+        return {
+            "task": task.name,
+            "input": Path(task.file).name,
+            "groups": list(task.groups),
+            "rows_in": first.get("in", 0),
+            "rows_out": last.get("kept", 0),
+            "members": {k: dict(sorted(c.items())) for k, c in counts.items()},
+            "member_seconds": own,
+        }
 
     def _execute_isolated(self, task: Task, sink: TaskSink) -> dict[str, Counter]:
         """Every clip through every member in a process of its own, so a crash is charged to the clip and the

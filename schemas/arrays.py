@@ -7,8 +7,15 @@ sizes and symbols; each symbol names the scalar column that holds that size in t
 from __future__ import annotations
 
 #: shape symbol -> scalar column with the size
-SHAPE_SYMBOLS = {"T": "num_frames", "J": "num_joints", "N": "num_vertices", "F": "num_faces", "K": "skin_influences",
-                 "P": "num_tokens", "C": "dim"}  # fmt: skip
+SHAPE_SYMBOLS = {
+    "T": "num_frames",
+    "J": "num_joints",
+    "N": "num_vertices",
+    "F": "num_faces",
+    "K": "skin_influences",
+    "P": "num_tokens",
+    "C": "dim",
+}
 
 
 def array_columns() -> dict[str, tuple[str, tuple[str, ...]]]:

@@ -17,8 +17,9 @@ import pyarrow as pa
 SCHEMA_VERSION = "1.0"
 
 
-def _f(name: str, typ: pa.DataType, doc: str, nullable: bool = False, dtype: str | None = None,
-       shape: str | None = None):  # fmt: skip
+def _f(
+    name: str, typ: pa.DataType, doc: str, nullable: bool = False, dtype: str | None = None, shape: str | None = None
+):
     meta = {"doc": doc}
     if dtype:
         meta["dtype"] = dtype
@@ -36,8 +37,13 @@ _SKELETON = [
     _f("joint_names", pa.list_(pa.string()), "joint names (may be empty strings; nothing depends on them)"),
     _f("parents", pa.list_(pa.int32()), "parent index per joint, topologically sorted, -1 for the root (index 0)"),
     _f("rest_positions", pa.binary(), "rest global joint positions p, metres, Y up", dtype="float32", shape="J,3"),
-    _f("rest_rotations", pa.binary(), "rest global joint orientations m, unit quaternions (w, x, y, z)",
-       dtype="float32", shape="J,4"),
+    _f(
+        "rest_rotations",
+        pa.binary(),
+        "rest global joint orientations m, unit quaternions (w, x, y, z)",
+        dtype="float32",
+        shape="J,4",
+    ),
     _f("topology_hash", pa.string(), "canonical rooted-tree hash (AHU), independent of joint order and names"),
     _f("rig_hash", pa.string(), "topology plus rest geometry quantised relative to the skeleton's size"),
 ]
@@ -60,21 +66,45 @@ CLIP_SCHEMA = _schema(
         _f("source_fps", pa.float32(), "frame rate of the source before resampling", nullable=True),
         _f("num_frames", pa.int32(), "T, number of frames"),
         *_SKELETON,
-        _f("rotations", pa.binary(), "local rotations r relative to each joint's rest frame, (w, x, y, z)",
-           dtype="float32", shape="T,J,4"),
-        _f("offsets", pa.binary(), "elastic offsets o in each joint's rest frame, metres", dtype="float32",
-           shape="T,J,3"),
-        _f("joint_skin_weight", pa.binary(), "total skin weight per joint over all vertices (zeros without skin)",
-           dtype="float32", shape="J"),
+        _f(
+            "rotations",
+            pa.binary(),
+            "local rotations r relative to each joint's rest frame, (w, x, y, z)",
+            dtype="float32",
+            shape="T,J,4",
+        ),
+        _f(
+            "offsets",
+            pa.binary(),
+            "elastic offsets o in each joint's rest frame, metres",
+            dtype="float32",
+            shape="T,J,3",
+        ),
+        _f(
+            "joint_skin_weight",
+            pa.binary(),
+            "total skin weight per joint over all vertices (zeros without skin)",
+            dtype="float32",
+            shape="J",
+        ),
         *_PROVENANCE[2:],
         _f("category", pa.string(), "one of the eight Mobjaverse categories, when known", nullable=True),
-        _f("category_inferred", pa.bool_(), "true when category was inferred from the skeleton, not metadata",
-           nullable=True),
-        _f("category_source", pa.string(), "where the category came from: metadata, vlm or heuristic",
-           nullable=True),
+        _f(
+            "category_inferred",
+            pa.bool_(),
+            "true when category was inferred from the skeleton, not metadata",
+            nullable=True,
+        ),
+        _f("category_source", pa.string(), "where the category came from: metadata, vlm or heuristic", nullable=True),
         _f("split", pa.string(), "train, val_seen or val_unseen once the split stage ran", nullable=True),
-        _f("source_frames", pa.binary(), "indices of the source frames kept by static-frame merging",
-           nullable=True, dtype="int32", shape="T"),
+        _f(
+            "source_frames",
+            pa.binary(),
+            "indices of the source frames kept by static-frame merging",
+            nullable=True,
+            dtype="int32",
+            shape="T",
+        ),
         _f("meta_json", pa.string(), "JSON object of further metadata (standardisation applied, ...)", nullable=True),
     ],
 )
@@ -92,12 +122,21 @@ ASSET_SCHEMA = _schema(
         _f("uvs", pa.binary(), "per-vertex texture coordinates", nullable=True, dtype="float32", shape="N,2"),
         _f("skin_influences", pa.int32(), "K, influences per vertex (0 without a skin)"),
         _f("skin_joints", pa.binary(), "joint index of each influence", dtype="int32", shape="N,K"),
-        _f("skin_weights", pa.binary(), "influence weights, rows normalised to sum 1 where non-zero",
-           dtype="float32", shape="N,K"),
+        _f(
+            "skin_weights",
+            pa.binary(),
+            "influence weights, rows normalised to sum 1 where non-zero",
+            dtype="float32",
+            shape="N,K",
+        ),
         _f("joint_skin_weight", pa.binary(), "total skin weight per joint", dtype="float32", shape="J"),
-        _f("textures", pa.list_(pa.struct([("name", pa.string()), ("uri", pa.string()), ("mime", pa.string()),
-                                           ("data", pa.binary())])),
-           "images used by the materials: a URI relative to the source, or the embedded bytes"),
+        _f(
+            "textures",
+            pa.list_(
+                pa.struct([("name", pa.string()), ("uri", pa.string()), ("mime", pa.string()), ("data", pa.binary())])
+            ),
+            "images used by the materials: a URI relative to the source, or the embedded bytes",
+        ),
         _f("meta_json", pa.string(), "JSON object of further metadata", nullable=True),
     ],
 )
@@ -161,6 +200,7 @@ def describe(schema: pa.Schema) -> str:
         lines.append(f"| `{f.name}` | {f.type}{null} | {ds} | {m.get('doc', '')} |")
     return "\n".join(lines)
 
+
 # The manual review's decisions (`mobjaverse review export`), one row per reviewer action.
 REVIEWS_SCHEMA = _schema(
     "reviews",
@@ -172,8 +212,12 @@ REVIEWS_SCHEMA = _schema(
         _f("reason", pa.string(), "rejection reason from the configured list", nullable=True),
         _f("note", pa.string(), "the reviewer's note", nullable=True),
         _f("created", pa.timestamp("ms", tz="UTC"), "when the decision was committed"),
-        _f("undone", pa.timestamp("ms", tz="UTC"), "when the reviewer undid it (exported with --all only)",
-           nullable=True),
+        _f(
+            "undone",
+            pa.timestamp("ms", tz="UTC"),
+            "when the reviewer undid it (exported with --all only)",
+            nullable=True,
+        ),
     ],
 )
 SCHEMAS["reviews"] = REVIEWS_SCHEMA
@@ -196,7 +240,7 @@ VIDEO_SCHEMA = _schema(
             pa.string(),
             "JSON: intrinsics (yfov radians, aspect) and the camera-to-world 4x4 per frame "
             "or one for all, in model space (Y up, metres)",
-        ),  # fmt: skip
+        ),
         _f("render", pa.string(), "JSON: renderer, lighting, background and seed used", nullable=True),
     ],
 )

@@ -35,8 +35,9 @@ def validate_gltf(*paths: Path) -> list[dict]:
     node = shutil.which("node")
     if node is None or not (VALIDATOR / "node_modules" / "gltf-validator").is_dir():
         pytest.skip("glTF validator not installed (make install-gltf-validator)")
-    res = subprocess.run([node, str(VALIDATOR / "validate.mjs"), *map(str, paths)], capture_output=True, text=True,
-                         timeout=120)  # fmt: skip
+    res = subprocess.run(
+        [node, str(VALIDATOR / "validate.mjs"), *map(str, paths)], capture_output=True, text=True, timeout=120
+    )
     assert res.stdout, res.stderr
     return json.loads(res.stdout)
 
@@ -47,9 +48,11 @@ def assert_valid_gltf(*paths: Path) -> None:
         assert r["errors"] == 0 and r["warnings"] == 0, (r["path"], bad)
 
 
-def run_python(code_or_args: list[str], cwd: Path | None = None, env: dict | None = None,
-               timeout: float = 300) -> subprocess.CompletedProcess:  # fmt: skip
+def run_python(
+    code_or_args: list[str], cwd: Path | None = None, env: dict | None = None, timeout: float = 300
+) -> subprocess.CompletedProcess:
     """Run the project's python with the worktree first on the path."""
     e = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1", **(env or {})}
-    return subprocess.run([sys.executable, *code_or_args], cwd=cwd or REPO, env=e, capture_output=True, text=True,
-                          timeout=timeout)  # fmt: skip
+    return subprocess.run(
+        [sys.executable, *code_or_args], cwd=cwd or REPO, env=e, capture_output=True, text=True, timeout=timeout
+    )

@@ -32,8 +32,14 @@ class StormLog:
 
 def start(args: list[str]) -> subprocess.Popen:
     env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(REPO)}
-    return subprocess.Popen([sys.executable, *args], cwd=REPO, env=env, start_new_session=True,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)  # fmt: skip
+    return subprocess.Popen(
+        [sys.executable, *args],
+        cwd=REPO,
+        env=env,
+        start_new_session=True,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
 
 
 def _descendants(pid: int) -> list[psutil.Process]:
@@ -43,8 +49,9 @@ def _descendants(pid: int) -> list[psutil.Process]:
         return []
 
 
-def storm(args: list[str], kills: int, progress: Callable[[], int], total: int, jitter: float = 0.5,
-          seed: int = 0) -> StormLog:  # fmt: skip
+def storm(
+    args: list[str], kills: int, progress: Callable[[], int], total: int, jitter: float = 0.5, seed: int = 0
+) -> StormLog:
     """Start ``args``, SIGKILL its main process mid-work, restart it at once; ``kills`` times.
 
     Kill points are chosen by progress, not by the clock, so the storm tests the same thing on a loaded
@@ -120,9 +127,12 @@ def data_files(root: Path, timed: bool = True) -> dict[str, bytes]:
     """Every Parquet file under ``root`` that is not hidden, by relative path, with its bytes (the verdict
     cache never: it is a cache; ``timed=False`` also leaves out the other tables of :data:`TIMED`)."""
     skip = TIMED if not timed else TIMED[:1]
-    return {str(f.relative_to(root)): f.read_bytes() for f in sorted(root.rglob("*.parquet"))
-            if not any(part.startswith(".") for part in f.relative_to(root).parts)
-            and not str(f.relative_to(root)).startswith(skip)}  # fmt: skip
+    return {
+        str(f.relative_to(root)): f.read_bytes()
+        for f in sorted(root.rglob("*.parquet"))
+        if not any(part.startswith(".") for part in f.relative_to(root).parts)
+        and not str(f.relative_to(root)).startswith(skip)
+    }
 
 
 def hidden_files(root: Path) -> list[str]:

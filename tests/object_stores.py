@@ -51,11 +51,29 @@ def gcs(tmp_path_factory):
 
     port = free_port()
     log = open(tmp_path_factory.mktemp("gcs") / "server.log", "wb")
-    proc = subprocess.Popen([sys.executable, "-m", "gcp_storage_emulator", "start", "--host", "127.0.0.1", "--port",
-                             str(port), "--in-memory", "-q"], stdout=log, stderr=subprocess.STDOUT,
-                            start_new_session=True)  # fmt: skip
-    env = {"STORAGE_EMULATOR_HOST": f"http://127.0.0.1:{port}", "GCSFS_EXPERIMENTAL_ZB_HNS_SUPPORT": "false",
-           "FSSPEC_GS_TOKEN": "anon", "FSSPEC_GCS_TOKEN": "anon"}  # fmt: skip
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "gcp_storage_emulator",
+            "start",
+            "--host",
+            "127.0.0.1",
+            "--port",
+            str(port),
+            "--in-memory",
+            "-q",
+        ],
+        stdout=log,
+        stderr=subprocess.STDOUT,
+        start_new_session=True,
+    )
+    env = {
+        "STORAGE_EMULATOR_HOST": f"http://127.0.0.1:{port}",
+        "GCSFS_EXPERIMENTAL_ZB_HNS_SUPPORT": "false",
+        "FSSPEC_GS_TOKEN": "anon",
+        "FSSPEC_GCS_TOKEN": "anon",
+    }
     plain = gcsfs.core.GCSFileSystem  # not the experimental subclass an earlier import may have chosen
     try:
         with environ(**env), _fsspec_defaults(("gs", "gcs"), token="anon"):
@@ -89,8 +107,14 @@ def hf_hub(tmp_path_factory):
         for repo in ("me/in", "me/out"):
             hub.repos[repo] = {"type": "dataset"}
             hub.files[repo] = {}
-        env = {"HF_ENDPOINT": hub.url, "HF_TOKEN": "hf_fake", "HF_HOME": str(home), "HF_HUB_DISABLE_TELEMETRY": "1",
-               "HF_HUB_OFFLINE": "0", "FSSPEC_HF_ENDPOINT": hub.url}  # fmt: skip
+        env = {
+            "HF_ENDPOINT": hub.url,
+            "HF_TOKEN": "hf_fake",
+            "HF_HOME": str(home),
+            "HF_HUB_DISABLE_TELEMETRY": "1",
+            "HF_HUB_OFFLINE": "0",
+            "FSSPEC_HF_ENDPOINT": hub.url,
+        }
         # in this process huggingface_hub has read HF_ENDPOINT already: the filesystem gets the endpoint from
         # fsspec's defaults (new processes read the environment)
         try:

@@ -25,8 +25,12 @@ def s3(tmp_path_factory):
     s3fs = pytest.importorskip("s3fs")
     port = free_port()
     log = open(tmp_path_factory.mktemp("moto") / "server.log", "wb")
-    proc = subprocess.Popen([sys.executable, "-m", "moto.server", "-H", "127.0.0.1", "-p", str(port)],
-                            stdout=log, stderr=subprocess.STDOUT, start_new_session=True)  # fmt: skip
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "moto.server", "-H", "127.0.0.1", "-p", str(port)],
+        stdout=log,
+        stderr=subprocess.STDOUT,
+        start_new_session=True,
+    )
     with environ(**CREDS, AWS_ENDPOINT_URL=f"http://127.0.0.1:{port}"):
         try:
             wait_for_port(port, proc, "moto server")

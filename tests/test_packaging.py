@@ -14,8 +14,12 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-FOLDERS = {"mobjaverse": "mobjaverse", "pipelines": "mobjaverse_pipelines", "schemas": "mobjaverse_schemas",
-           "topocap_model": "topocap_model"}  # fmt: skip
+FOLDERS = {
+    "mobjaverse": "mobjaverse",
+    "pipelines": "mobjaverse_pipelines",
+    "schemas": "mobjaverse_schemas",
+    "topocap_model": "topocap_model",
+}
 
 
 def _config() -> dict:
@@ -35,15 +39,33 @@ def test_every_package_folder_is_listed_under_its_installed_name():
 
 def test_wheel_claims_only_namespaced_top_level_names(tmp_path):
     pytest.importorskip("wheel")
-    proc = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q",
-                           "-w", str(tmp_path), str(REPO)], capture_output=True, text=True, timeout=600)  # fmt: skip
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "wheel",
+            "--no-deps",
+            "--no-build-isolation",
+            "-q",
+            "-w",
+            str(tmp_path),
+            str(REPO),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert proc.returncode == 0, proc.stderr[-2000:]
     (whl,) = tmp_path.glob("mobjaverse-*.whl")
     names = zipfile.ZipFile(whl).namelist()
     tops = {n.split("/", 1)[0] for n in names if not n.split("/", 1)[0].endswith((".dist-info", ".data"))}
     assert tops == set(FOLDERS.values())
-    for data in ("mobjaverse_pipelines/configs/default.yaml", "mobjaverse_pipelines/data/category_labels.csv",
-                 "topocap_model/configs/small.yaml"):  # fmt: skip
+    for data in (
+        "mobjaverse_pipelines/configs/default.yaml",
+        "mobjaverse_pipelines/data/category_labels.csv",
+        "topocap_model/configs/small.yaml",
+    ):
         assert data in names
     entry = next(n for n in names if n.endswith("entry_points.txt"))
     text = zipfile.ZipFile(whl).read(entry).decode()
@@ -53,8 +75,12 @@ def test_wheel_claims_only_namespaced_top_level_names(tmp_path):
 
 def test_python_m_through_the_new_names():
     for mod in ("mobjaverse_pipelines", "mobjaverse_schemas"):
-        proc = subprocess.run([sys.executable, "-m", mod, "--help"] if mod.endswith("pipelines") else
-                              [sys.executable, "-m", mod], capture_output=True, text=True, timeout=120)  # fmt: skip
+        proc = subprocess.run(
+            [sys.executable, "-m", mod, "--help"] if mod.endswith("pipelines") else [sys.executable, "-m", mod],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
         assert proc.returncode == 0, proc.stderr[-2000:]
         assert proc.stdout.strip()
 

@@ -87,8 +87,9 @@ class Attention(nn.Module):
         self.to_kv = nn.Linear(context_dim or dim, 2 * dim, bias=False)
         self.to_out = nn.Linear(dim, dim)
 
-    def forward(self, x: torch.Tensor, context: torch.Tensor | None = None,
-                mask: torch.Tensor | PreparedMask | None = None):  # fmt: skip
+    def forward(
+        self, x: torch.Tensor, context: torch.Tensor | None = None, mask: torch.Tensor | PreparedMask | None = None
+    ):
         """Attend from ``x (N, Q, D)`` to ``context (N, K, Dc)`` (``x`` when None) under ``mask (N|1, Q|1, K)``
         (boolean, or the same made ready by :func:`prepare_mask`)."""
         ctx = x if context is None else context

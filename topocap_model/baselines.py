@@ -46,8 +46,14 @@ def batch_metrics(name: str, batch: dict) -> dict[str, torch.Tensor]:
 
 
 @torch.no_grad()
-def evaluate(name: str, data: str | os.PathLike, split: str | None, window: int | None = 64,
-             batch_size: int = 16, max_clips: int | None = None) -> dict[str, Any]:  # fmt: skip
+def evaluate(
+    name: str,
+    data: str | os.PathLike,
+    split: str | None,
+    window: int | None = 64,
+    batch_size: int = 16,
+    max_clips: int | None = None,
+) -> dict[str, Any]:
     """Mean metrics of baseline ``name`` over the clips of ``split`` (same windows as the model's evaluation)."""
     from mobjaverse.torch_data import ClipWindowDataset, collate
 
@@ -62,5 +68,9 @@ def evaluate(name: str, data: str | os.PathLike, split: str | None, window: int 
         for k, v in batch_metrics(name, batch).items():
             sums[k] = sums.get(k, 0.0) + float(v.sum())
         n += len(batch["clip_id"])
-    return {"model": name, "split": split or "all", "clips": n,
-            **{k: (sums[k] / n if n else float("nan")) for k in M.METRICS}}  # fmt: skip
+    return {
+        "model": name,
+        "split": split or "all",
+        "clips": n,
+        **{k: (sums[k] / n if n else float("nan")) for k in M.METRICS},
+    }

@@ -57,17 +57,28 @@ def load(path: str | os.PathLike, map_location="cpu") -> dict[str, Any]:
     return state
 
 
-def export(folder: str | os.PathLike, model_name: str, model_config: Any, train_config: Any,
-           weights: dict[str, torch.Tensor], step: int, which: str = "ema") -> Path:  # fmt: skip
+def export(
+    folder: str | os.PathLike,
+    model_name: str,
+    model_config: Any,
+    train_config: Any,
+    weights: dict[str, torch.Tensor],
+    step: int,
+    which: str = "ema",
+) -> Path:
     """Write ``folder/model.safetensors`` and ``folder/config.json``; returns the weights path."""
     from safetensors.torch import save_file
 
     folder = Path(folder)
     # safetensors refuses shared storage and non-contiguous tensors: store independent copies.
     tensors = {k: v.detach().to("cpu").contiguous().clone() for k, v in weights.items()}
-    meta = {"model_name": model_name, "step": int(step), "weights": which,
-            "model_config": model_config if isinstance(model_config, dict) else asdict(model_config),
-            "train_config": train_config if isinstance(train_config, dict) else asdict(train_config)}  # fmt: skip
+    meta = {
+        "model_name": model_name,
+        "step": int(step),
+        "weights": which,
+        "model_config": model_config if isinstance(model_config, dict) else asdict(model_config),
+        "train_config": train_config if isinstance(train_config, dict) else asdict(train_config),
+    }
     w = _atomic(folder / WEIGHTS, lambda tmp: save_file(tensors, str(tmp), metadata={"model_name": model_name}))
     _atomic(folder / CONFIG, lambda tmp: tmp.write_text(json.dumps(meta, indent=2, sort_keys=True)))
     return w
@@ -120,8 +131,10 @@ def check_model_size(spec, cfg, path) -> int:
         return 0
     n = sum(t.numel() for t in probe.parameters()) + sum(t.numel() for t in probe.buffers())
     if 4 * n > MAX_MODEL_BYTES:
-        raise ValueError(f"{path}: the stored {spec.name} config asks for {n:,} values ({4 * n / 2**30:.1f} GiB), "
-                         f"above the {MAX_MODEL_BYTES / 2**30:g} GiB a checkpoint may ask for")  # fmt: skip
+        raise ValueError(
+            f"{path}: the stored {spec.name} config asks for {n:,} values ({4 * n / 2**30:.1f} GiB), "
+            f"above the {MAX_MODEL_BYTES / 2**30:g} GiB a checkpoint may ask for"
+        )
     return n
 
 
@@ -180,7 +193,11 @@ class EMA:
             ema, cur = list(self.model.state_dict().values()), list(model.state_dict().values())
             fl = [i for i, e in enumerate(ema) if e.dtype.is_floating_point]
             rest = [i for i, e in enumerate(ema) if not e.dtype.is_floating_point]
-            self._cache = ([ema[i] for i in fl], [cur[i].detach() for i in fl], [ema[i] for i in rest],
-                           [cur[i] for i in rest])  # fmt: skip
+            self._cache = (
+                [ema[i] for i in fl],
+                [cur[i].detach() for i in fl],
+                [ema[i] for i in rest],
+                [cur[i] for i in rest],
+            )
             self._key = key
         return self._cache

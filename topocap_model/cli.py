@@ -70,13 +70,24 @@ def _eval(a) -> int:
     rows = []
     for s in splits:
         if a.model == "flow":
-            r = evaluate_flow(model, a.data, s, window=window, strides=tuple(a.strides), batch_size=a.batch_size,
-                              device=a.device, steps=a.sample_steps, method=a.sampler, seed=a.seed,
-                              temperatures=tuple(a.temperature or [None]))  # fmt: skip
+            r = evaluate_flow(
+                model,
+                a.data,
+                s,
+                window=window,
+                strides=tuple(a.strides),
+                batch_size=a.batch_size,
+                device=a.device,
+                steps=a.sample_steps,
+                method=a.sampler,
+                seed=a.seed,
+                temperatures=tuple(a.temperature or [None]),
+            )
             rows += [x for x in r if not a.no_baselines or x["model"] not in BASELINES]
         else:
-            r = evaluate(model, a.data, s, window=window, batch_size=a.batch_size, device=a.device,
-                         baselines=not a.no_baselines)  # fmt: skip
+            r = evaluate(
+                model, a.data, s, window=window, batch_size=a.batch_size, device=a.device, baselines=not a.no_baselines
+            )
             rows += r if isinstance(r, list) else [r]
     if a.json:
         cliutil.print_json(rows)
@@ -101,8 +112,10 @@ def _retarget(a) -> int:
     target = find_clip(a.target_data or a.data, a.target)
     clip = retarget(model, source, target)
     paths = write_outputs(clip, a.out, asset=clip_asset(a.target_data or a.data, target))
-    print(f"retargeted {source.clip_id} ({source.skeleton.num_joints} joints) onto {target.clip_id} "
-          f"({target.skeleton.num_joints} joints): " + ", ".join(f"{k}={v}" for k, v in paths.items()))  # fmt: skip
+    print(
+        f"retargeted {source.clip_id} ({source.skeleton.num_joints} joints) onto {target.clip_id} "
+        f"({target.skeleton.num_joints} joints): " + ", ".join(f"{k}={v}" for k, v in paths.items())
+    )
     return 0
 
 
@@ -122,12 +135,26 @@ def _render_videos(a) -> int:
     from .videos import VideoSettings, look_fields, render_videos
 
     try:
-        settings = VideoSettings(size=a.size, videos_per_clip=a.videos_per_clip, max_frames=a.max_frames,
-                                 seed=a.seed, image_format=a.image_format, **look_fields(a))  # fmt: skip
+        settings = VideoSettings(
+            size=a.size,
+            videos_per_clip=a.videos_per_clip,
+            max_frames=a.max_frames,
+            seed=a.seed,
+            image_format=a.image_format,
+            **look_fields(a),
+        )
     except ValueError as e:
         raise cliutil.UserError(str(e)) from None
-    s = render_videos(a.data, settings, backend=a.backend, assets_dir=a.assets, split=a.split, limit=a.limit,
-                      clips_per_shard=a.clips_per_shard, progress=not a.quiet)  # fmt: skip
+    s = render_videos(
+        a.data,
+        settings,
+        backend=a.backend,
+        assets_dir=a.assets,
+        split=a.split,
+        limit=a.limit,
+        clips_per_shard=a.clips_per_shard,
+        progress=not a.quiet,
+    )
     print(f"videos written {s.written}, tasks already done {s.skipped_tasks}, failed {len(s.failed)}")
     for k, msg in sorted(s.failed.items()):
         print(f"  {k}: {msg}")
@@ -142,8 +169,9 @@ def _features(a) -> int:
     if not enc.frozen:
         raise ValueError(f"encoder {a.encoder!r} is trained with the flow model; only frozen encoders are cached")
     name = f"{a.encoder}:{Path(a.encoder_path).name}" if a.encoder_path else a.encoder
-    n = cache_features(a.data, enc, name, a.image_size, batch_frames=a.batch_frames, device=a.device,
-                       progress=not a.quiet)  # fmt: skip
+    n = cache_features(
+        a.data, enc, name, a.image_size, batch_frames=a.batch_frames, device=a.device, progress=not a.quiet
+    )
     print(f"features of {n} videos written to {Path(a.data) / 'features'}")
     return 0
 
@@ -151,10 +179,23 @@ def _features(a) -> int:
 def _animate(a) -> int:
     from .animate import animate
 
-    paths, _ = animate(a.video, a.rig, a.out, a.checkpoint, bvh=a.bvh, compare=a.compare, stride=a.stride,
-                       steps=a.sample_steps, method=a.sampler, seed=a.seed, fps=a.fps, max_frames=a.max_frames,
-                       progress=not a.quiet, camera_azimuth_deg=a.camera_azimuth,
-                       temperature=a.temperature)  # fmt: skip
+    paths, _ = animate(
+        a.video,
+        a.rig,
+        a.out,
+        a.checkpoint,
+        bvh=a.bvh,
+        compare=a.compare,
+        stride=a.stride,
+        steps=a.sample_steps,
+        method=a.sampler,
+        seed=a.seed,
+        fps=a.fps,
+        max_frames=a.max_frames,
+        progress=not a.quiet,
+        camera_azimuth_deg=a.camera_azimuth,
+        temperature=a.temperature,
+    )
     print(", ".join(f"{k}={v}" for k, v in paths.items()))
     return 0
 
@@ -196,8 +237,13 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--strides", type=int, nargs="+", default=[1, 4, 8], help="flow: keyframe strides")
     e.add_argument("--sampler", choices=["euler", "heun"], help="flow: ODE sampler (default: the config's)")
     e.add_argument("--sample-steps", type=int, help="flow: sampler steps (default: the config's)")
-    e.add_argument("--temperature", type=float, nargs="+", metavar="T",
-                   help="flow: sampling temperatures, rows for each (default: the config's, 1; 0: deterministic)")
+    e.add_argument(
+        "--temperature",
+        type=float,
+        nargs="+",
+        metavar="T",
+        help="flow: sampling temperatures, rows for each (default: the config's, 1; 0: deterministic)",
+    )
     e.add_argument("--seed", type=int, default=0, help="flow: sampling seed")
     e.add_argument("--no-baselines", action="store_true", help="omit the rest-pose and first-frame-held rows")
     e.add_argument("--device", default="cpu")
@@ -241,15 +287,24 @@ def build_parser() -> argparse.ArgumentParser:
     n.add_argument("--stride", type=int, default=1, help="use every STRIDE-th frame as evidence (sparse keyframes)")
     n.add_argument("--sampler", choices=["euler", "heun"], help="ODE sampler (default: the config's)")
     n.add_argument("--sample-steps", type=int, help="sampler steps (default: the config's)")
-    n.add_argument("--temperature", type=float, metavar="T",
-                   help="sampling temperature (default: the config's, 1); 0 gives the deterministic best guess")
+    n.add_argument(
+        "--temperature",
+        type=float,
+        metavar="T",
+        help="sampling temperature (default: the config's, 1); 0 gives the deterministic best guess",
+    )
     n.add_argument("--seed", type=int, default=0)
     n.add_argument("--fps", type=float, help="frame rate (default: the video's; 30 for a folder)")
     n.add_argument("--max-frames", type=int, default=2000)
     _threads_option(n)
-    n.add_argument("--camera-azimuth", type=float, default=0.0, metavar="DEG",
-                   help="where the camera stood around the character, degrees from +Z towards +X (0: in front of a "
-                        "character facing +Z); the motion's travel is read relative to it")  # fmt: skip
+    n.add_argument(
+        "--camera-azimuth",
+        type=float,
+        default=0.0,
+        metavar="DEG",
+        help="where the camera stood around the character, degrees from +Z towards +X (0: in front of a "
+        "character facing +Z); the motion's travel is read relative to it",
+    )
     cliutil.add_verbosity(n)
     n.set_defaults(func=_animate)
     r = sub.add_parser("retarget", help="decode a clip's motion on another skeleton")
@@ -265,10 +320,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _threads_option(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--threads", type=cliutil.positive_int, metavar="N",
-                   help="torch CPU threads (default: torch's, one per core); give 1 to each of several runs that "
-                        "share the machine, or they slow each other down many times over; 1 is also faster for "
-                        "smoke-sized models, whose ops are too small to split")  # fmt: skip
+    p.add_argument(
+        "--threads",
+        type=cliutil.positive_int,
+        metavar="N",
+        help="torch CPU threads (default: torch's, one per core); give 1 to each of several runs that "
+        "share the machine, or they slow each other down many times over; 1 is also faster for "
+        "smoke-sized models, whose ops are too small to split",
+    )
 
 
 def main(argv: list[str] | None = None) -> int:

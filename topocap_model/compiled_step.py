@@ -30,8 +30,16 @@ import torch
 log = logging.getLogger(__name__)
 
 #: Per-joint batch keys and the value their padding takes (the loader's padding, mobjaverse.torch_data).
-_JOINT_AXIS = {"rotations": 2, "offsets": 2, "rest_rotations": 1, "rest_positions": 1, "parents": 1,
-               "joint_mask": 1, "depth": 1, "joint_skin_weight": 1}  # fmt: skip
+_JOINT_AXIS = {
+    "rotations": 2,
+    "offsets": 2,
+    "rest_rotations": 1,
+    "rest_positions": 1,
+    "parents": 1,
+    "joint_mask": 1,
+    "depth": 1,
+    "joint_skin_weight": 1,
+}
 
 
 def bucket_size(j: int, bucket: int) -> int:
@@ -112,6 +120,11 @@ class CompiledCVAEStep:
         loss, parts = self._fn(net, padded, noise, cfg)
         if first:
             self.shapes[key] = time.perf_counter() - t0
-            log.info("first step of batch %d x %d frames x %d joints: %.1f s (compiling unless this process has the "
-                     "graph)", b, t, size, self.shapes[key])  # fmt: skip
+            log.info(
+                "first step of batch %d x %d frames x %d joints: %.1f s (compiling unless this process has the graph)",
+                b,
+                t,
+                size,
+                self.shapes[key],
+            )
         return loss, {k: float(v.detach()) for k, v in parts.items()}

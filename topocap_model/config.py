@@ -88,8 +88,13 @@ def _scalar(v: Any) -> Any:
     return v
 
 
-def load_config(path: str | os.PathLike | None, presets: dict, config_cls, overrides: list[str] | None = None,
-                default_preset: str = "smoke") -> tuple[Any, TrainConfig]:  # fmt: skip
+def load_config(
+    path: str | os.PathLike | None,
+    presets: dict,
+    config_cls,
+    overrides: list[str] | None = None,
+    default_preset: str = "smoke",
+) -> tuple[Any, TrainConfig]:
     """A model config and a :class:`TrainConfig` from a YAML file (None: the defaults) and overrides.
 
     Args:

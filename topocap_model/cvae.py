@@ -148,8 +148,13 @@ class RoleEmbedding(nn.Module):
     def forward(self, feats: dict) -> torch.Tensor:
         c = lambda x: x.clamp(0, self.n - 1)  # noqa: E731
         size = log_bucket(feats["size"], self.n)
-        return (self.depth(c(feats["depth"])) + self.degree(c(feats["degree"])) + self.size(size)
-                + self.height(c(feats["height"])) + self.leaf(feats["leaf"]))  # fmt: skip  # (B, J, D)
+        return (
+            self.depth(c(feats["depth"]))
+            + self.degree(c(feats["degree"]))
+            + self.size(size)
+            + self.height(c(feats["height"]))
+            + self.leaf(feats["leaf"])
+        )  # # (B, J, D)
 
 
 class SpatioTemporalBlock(nn.Module):
@@ -226,8 +231,8 @@ class GraphCVAE(nn.Module):
         nn.init.normal_(self.to_stats.weight, std=self.cfg.mu_init_std)
         nn.init.zeros_(self.to_stats.bias)
         if self.cfg.mu_init_std != 1e-3 or self.cfg.logvar_init != 0.0:  # (the defaults draw as before)
-            nn.init.normal_(self.to_stats.weight[self.cfg.latent_dim:], std=1e-3)  # log-variance half
-            nn.init.constant_(self.to_stats.bias[self.cfg.latent_dim:], self.cfg.logvar_init)
+            nn.init.normal_(self.to_stats.weight[self.cfg.latent_dim :], std=1e-3)  # log-variance half
+            nn.init.constant_(self.to_stats.bias[self.cfg.latent_dim :], self.cfg.logvar_init)
 
     # ---- skeleton side (shared by encoder and decoder) ----
     def skeleton_tokens(self, skel: dict) -> dict:
@@ -240,8 +245,13 @@ class GraphCVAE(nn.Module):
         feats = structural_features(skel["parents"], mask, skel.get("depth"))
         role = self.role(feats)  # (B, J, D)
         geo = torch.cat([rest_pos, R.quat_to_6d(skel["rest_rotations"]), bone], -1)  # (B, J, 12)
-        return {"centre": centre, "scale": scale, "rest_pos": rest_pos, "role": role,
-                "query": role + self.skel_in(geo)}  # fmt: skip
+        return {
+            "centre": centre,
+            "scale": scale,
+            "rest_pos": rest_pos,
+            "role": role,
+            "query": role + self.skel_in(geo),
+        }
 
     # ---- encoder ----
     def motion_inputs(self, batch: dict, sk: dict | None = None) -> torch.Tensor:
@@ -307,16 +317,29 @@ class GraphCVAE(nn.Module):
             if traj is not None:
                 g_pos = g_pos + traj[:, :, None]  # the whole skeleton moves with the root
             l_mat, l_off = K.inverse_matrices(par, rr, rp, g_mat, g_pos)  # analytic IK
-            return DecoderOutputs(global_pos=g_pos, local_off=l_off, global_mat=g_mat, local_mat=l_mat,
-                                  centre=sk["centre"], scale=sk["scale"])  # fmt: skip
+            return DecoderOutputs(
+                global_pos=g_pos,
+                local_off=l_off,
+                global_mat=g_mat,
+                local_mat=l_mat,
+                centre=sk["centre"],
+                scale=sk["scale"],
+            )
         l_rot, l_off = R.quat_from_6d(d6), out[..., :3]
         if traj is not None:  # the root's offset lives in its rest frame: rotate the world translation into it
             root_traj = R.rotate(R.conj(rr[:, None, :1]), traj[:, :, None])  # (B, T, 1, 3)
             l_off = torch.cat([l_off[:, :, :1] + root_traj, l_off[:, :, 1:]], 2)
         g_rot, g_pos = K.forward_doubling(par, rr, rp, l_rot, l_off)
-        return DecoderOutputs(global_pos=g_pos, global_rot=g_rot, local_rot=l_rot, local_off=l_off,
-                              global_mat=R.to_matrix(g_rot), local_mat=R.to_matrix(l_rot), centre=sk["centre"],
-                              scale=sk["scale"])  # fmt: skip
+        return DecoderOutputs(
+            global_pos=g_pos,
+            global_rot=g_rot,
+            local_rot=l_rot,
+            local_off=l_off,
+            global_mat=R.to_matrix(g_rot),
+            local_mat=R.to_matrix(l_rot),
+            centre=sk["centre"],
+            scale=sk["scale"],
+        )
 
     def root_trajectory(self, z: torch.Tensor) -> torch.Tensor | None:
         """``(B, T, 3)`` translation of the skeleton per frame (normalised units) from ``z (B, T, L, d)``, or None
@@ -349,13 +372,27 @@ class GraphCVAE(nn.Module):
 
 # ---- size presets (the CLI offers these names) ----
 def cvae_smoke(**kw) -> CVAEConfig:
-    return CVAEConfig(**{**dict(dim=32, heads=2, enc_layers=1, latent_layers=1, dec_layers=1, num_latents=4,
-                                latent_dim=8, mlp_ratio=2.0), **kw})  # fmt: skip
+    return CVAEConfig(
+        **{
+            **dict(
+                dim=32,
+                heads=2,
+                enc_layers=1,
+                latent_layers=1,
+                dec_layers=1,
+                num_latents=4,
+                latent_dim=8,
+                mlp_ratio=2.0,
+            ),
+            **kw,
+        }
+    )
 
 
 def cvae_small(**kw) -> CVAEConfig:
-    return CVAEConfig(**{**dict(dim=64, heads=4, enc_layers=2, latent_layers=1, dec_layers=2, num_latents=8,
-                                latent_dim=16), **kw})  # fmt: skip
+    return CVAEConfig(
+        **{**dict(dim=64, heads=4, enc_layers=2, latent_layers=1, dec_layers=2, num_latents=8, latent_dim=16), **kw}
+    )
 
 
 def cvae_base(**kw) -> CVAEConfig:

@@ -33,8 +33,14 @@ from .train import to_device
 
 SPLITS = ("val_seen", "val_unseen")
 STRIDES = (1, 4, 8)
-_LABELS = {"mpjpe": "MPJPE (mm)", "mpjve": "MPJVE (mm/frame)", "cd": "CD (extent)", "gd": "GD (rad)",
-           "pose": "pose MPJPE (mm)", "travel": "travel (mm)"}  # fmt: skip
+_LABELS = {
+    "mpjpe": "MPJPE (mm)",
+    "mpjve": "MPJVE (mm/frame)",
+    "cd": "CD (extent)",
+    "gd": "GD (rad)",
+    "pose": "pose MPJPE (mm)",
+    "travel": "travel (mm)",
+}
 #: (table header, metric key) of every metric, in :data:`topocap_model.metrics.METRICS` order.
 COLUMNS = tuple((_LABELS[k], k) for k in M.METRICS)
 #: The columns given in millimetres (two decimals in a table; the others four).
@@ -65,8 +71,9 @@ def _loader(data, split, window, batch_size, max_clips, video: bool, image_size:
     if video:
         from .flow.data import VideoWindowDataset, collate_video
 
-        ds = VideoWindowDataset(data, image_size=image_size, window=window, split=split, random_crop=False,
-                                min_frames=2, joints=joints)  # fmt: skip
+        ds = VideoWindowDataset(
+            data, image_size=image_size, window=window, split=split, random_crop=False, min_frames=2, joints=joints
+        )
         fn = collate_video
     else:
         ds = ClipWindowDataset(data, window=window, split=split, random_crop=False, min_frames=2)
@@ -92,9 +99,16 @@ class _Mean:
 
 
 @torch.no_grad()
-def evaluate(model, data: str | os.PathLike, split: str | None, window: int | None = 64, batch_size: int = 16,
-             device: str | torch.device = "cpu", max_clips: int | None = None,
-             baselines: bool = False) -> dict[str, Any] | list[dict[str, Any]]:  # fmt: skip
+def evaluate(
+    model,
+    data: str | os.PathLike,
+    split: str | None,
+    window: int | None = 64,
+    batch_size: int = 16,
+    device: str | torch.device = "cpu",
+    max_clips: int | None = None,
+    baselines: bool = False,
+) -> dict[str, Any] | list[dict[str, Any]]:
     """CVAE reconstruction: mean metrics over the clips of ``split`` (``clips``: their number; 0 when empty).
 
     With ``baselines`` a list of rows: the model's, then one per entry of :data:`BASELINES`.
@@ -111,11 +125,20 @@ def evaluate(model, data: str | os.PathLike, split: str | None, window: int | No
 
 
 @torch.no_grad()
-def evaluate_flow(model, data: str | os.PathLike, split: str | None, window: int | None = 64,
-                  strides: tuple[int, ...] = STRIDES, batch_size: int = 8, device: str | torch.device = "cpu",
-                  steps: int | None = None, method: str | None = None, seed: int = 0,
-                  max_clips: int | None = None,
-                  temperatures: tuple[float | None, ...] = (None,)) -> list[dict[str, Any]]:  # fmt: skip
+def evaluate_flow(
+    model,
+    data: str | os.PathLike,
+    split: str | None,
+    window: int | None = 64,
+    strides: tuple[int, ...] = STRIDES,
+    batch_size: int = 8,
+    device: str | torch.device = "cpu",
+    steps: int | None = None,
+    method: str | None = None,
+    seed: int = 0,
+    max_clips: int | None = None,
+    temperatures: tuple[float | None, ...] = (None,),
+) -> list[dict[str, Any]]:
     """Flow rows (one per stride and sampling temperature) and baseline rows for the clips of ``split`` that have
     a video. A temperature of None is the model config's; rows at a temperature other than 1 are labelled
     ``flow T=<t>`` (``T=0``: the deterministic sample from the noise's mean).
@@ -129,8 +152,16 @@ def evaluate_flow(model, data: str | os.PathLike, split: str | None, window: int
     acc = {(t, s): _Mean() for t in temps for s in strides}
     reg = {s: _Mean() for s in strides} if getattr(model, "aux_head", None) is not None else {}
     base = {k: _Mean() for k in BASELINES}
-    loader = _loader(data, split, window, batch_size, max_clips, video=True, image_size=model.cfg.image_size,
-                     joints=model.encoder.reads == "joints")  # fmt: skip
+    loader = _loader(
+        data,
+        split,
+        window,
+        batch_size,
+        max_clips,
+        video=True,
+        image_size=model.cfg.image_size,
+        joints=model.encoder.reads == "joints",
+    )
     for k, batch in enumerate(loader):
         batch = to_device(batch, device)
         sk = model.cvae.skeleton_tokens(batch)
@@ -147,9 +178,11 @@ def evaluate_flow(model, data: str | os.PathLike, split: str | None, window: int
         for name, fn in BASELINES.items():
             base[name].add(prediction_metrics(*fn(batch), batch))
     sp = split or "all"
-    return [*(acc[t, s].row(split=sp, model=labels[t], stride=s) for t in temps for s in strides),
-            *(reg[s].row(split=sp, model="regress", stride=s) for s in reg),
-            *(base[n].row(split=sp, model=n, stride="-") for n in BASELINES)]  # fmt: skip
+    return [
+        *(acc[t, s].row(split=sp, model=labels[t], stride=s) for t in temps for s in strides),
+        *(reg[s].row(split=sp, model="regress", stride=s) for s in reg),
+        *(base[n].row(split=sp, model=n, stride="-") for n in BASELINES),
+    ]
 
 
 def available_splits(data: str | os.PathLike) -> list[str | None]:

@@ -171,8 +171,9 @@ def _compiled_step():
     return _COMPILED_STEP
 
 
-def forward(parents, rest_rot, rest_pos, rotations, offsets=None, plan: LevelPlan | None = None,
-            compile: bool = False):  # fmt: skip
+def forward(
+    parents, rest_rot, rest_pos, rotations, offsets=None, plan: LevelPlan | None = None, compile: bool = False
+):
     """Posed global orientations and positions of a padded batch.
 
     Args:
@@ -211,8 +212,11 @@ def forward(parents, rest_rot, rest_pos, rotations, offsets=None, plan: LevelPla
         idx = plan.order[lo:hi]  # (n_d,) flat joints of this level
         parent_rows = root.expand(hi - lo, 7, 1) if d == 0 else prev.index_select(0, plan.parent_rows[d - 1])
         prev = step(parent_rows, r_jm.index_select(0, idx), o_jm.index_select(0, idx), rel[lo:hi], bone[lo:hi])
-        out = out.index_copy(0, idx, prev) if torch.is_grad_enabled() and prev.requires_grad else \
-            out.index_copy_(0, idx, prev)  # fmt: skip
+        out = (
+            out.index_copy(0, idx, prev)
+            if torch.is_grad_enabled() and prev.requires_grad
+            else out.index_copy_(0, idx, prev)
+        )
     out = out.view(bsz, j, 7, t)
     return out[:, :, :4].permute(0, 3, 1, 2), out[:, :, 4:].permute(0, 3, 1, 2)
 

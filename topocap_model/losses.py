@@ -31,8 +31,14 @@ def targets(batch: dict, out: dict) -> dict:
     rest = torch.where(batch["joint_mask"][..., None], rest, 0)
     off = normalised_offsets(batch["offsets"], out["scale"], out["root_shift"])
     g_rot, g_pos = K.forward_doubling(batch["parents"], batch["rest_rotations"], rest, batch["rotations"], off)
-    return {"global_pos": g_pos, "global_rot": g_rot, "local_rot": batch["rotations"], "local_off": off,
-            "global_mat": R.to_matrix(g_rot), "local_mat": R.to_matrix(batch["rotations"])}  # fmt: skip
+    return {
+        "global_pos": g_pos,
+        "global_rot": g_rot,
+        "local_rot": batch["rotations"],
+        "local_off": off,
+        "global_mat": R.to_matrix(g_rot),
+        "local_mat": R.to_matrix(batch["rotations"]),
+    }
 
 
 def _trace(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -76,7 +82,14 @@ def cvae_loss_terms(out: dict, batch: dict, cfg: CVAEConfig) -> tuple[torch.Tens
     kl = -0.5 * (1 + logvar - mu.square() - logvar.exp())  # (B, T, L, d)
     parts["kl"] = _masked_mean(kl.mean((-1, -2)), fm)
     w_vel = cfg.w_vel if cfg.velocity_loss else 0.0
-    weights = {"pos": cfg.w_pos, "rot": cfg.w_rot, "quat": cfg.w_quat, "local": cfg.w_local, "vel": w_vel,
-               "acc": cfg.w_acc, "kl": cfg.w_kl}  # fmt: skip
+    weights = {
+        "pos": cfg.w_pos,
+        "rot": cfg.w_rot,
+        "quat": cfg.w_quat,
+        "local": cfg.w_local,
+        "vel": w_vel,
+        "acc": cfg.w_acc,
+        "kl": cfg.w_kl,
+    }
     total = sum(w * parts[k] for k, w in weights.items())
     return total, parts

@@ -123,8 +123,17 @@ def chamfer(pred_pts, pred_mask, true_pts, true_mask, frame_mask, unit) -> torch
     return _per_sample_mean(per_frame, frame_mask)
 
 
-def chamfer_skeletons(pred_pos, pred_parents, pred_joint_mask, true_pos, true_parents, true_joint_mask,
-                      frame_mask, true_rest_pos, bone_samples: int = 3) -> torch.Tensor:  # fmt: skip
+def chamfer_skeletons(
+    pred_pos,
+    pred_parents,
+    pred_joint_mask,
+    true_pos,
+    true_parents,
+    true_joint_mask,
+    frame_mask,
+    true_rest_pos,
+    bone_samples: int = 3,
+) -> torch.Tensor:
     """CD between two (possibly different) skeletons, in units of the true rest extent."""
     pp, pm = skeleton_points(pred_pos, pred_parents, pred_joint_mask, bone_samples)
     tp, tm = skeleton_points(true_pos, true_parents, true_joint_mask, bone_samples)

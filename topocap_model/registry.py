@@ -50,10 +50,18 @@ def _cvae_spec() -> ModelSpec:
         from mobjaverse.augment import MotionAugment
         from mobjaverse.torch_data import make_loader
 
-        return make_loader(data, tcfg.batch_size, window=tcfg.window, balanced=tcfg.balanced,
-                           num_workers=tcfg.num_workers, split=split, seed=seed,
-                           whole_batches=True, min_frames=2,
-                           augment=MotionAugment.from_config(tcfg.augment))  # fmt: skip
+        return make_loader(
+            data,
+            tcfg.batch_size,
+            window=tcfg.window,
+            balanced=tcfg.balanced,
+            num_workers=tcfg.num_workers,
+            split=split,
+            seed=seed,
+            whole_batches=True,
+            min_frames=2,
+            augment=MotionAugment.from_config(tcfg.augment),
+        )
 
     def compiled_step(tcfg, run_dir):
         from .compiled_step import CompiledCVAEStep

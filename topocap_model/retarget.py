@@ -74,14 +74,27 @@ def retarget(model: GraphCVAE, source: Clip, target: Clip) -> Clip:
     rot = R.normalize(out["local_rot"].float())[0].numpy()  # (T, J, 4)
     off = (out["local_off"].float() * scale)[0].numpy()  # (T, J, 3) metres
     digest = hashlib.sha256(f"{source.clip_id}->{target.clip_id}".encode()).hexdigest()
-    prov = Provenance(f"retarget://{source.clip_id}->{target.clip_id}", digest, "topocap_retarget",
-                      source.provenance.licence, source.motion.fps)  # fmt: skip
+    prov = Provenance(
+        f"retarget://{source.clip_id}->{target.clip_id}",
+        digest,
+        "topocap_retarget",
+        source.provenance.licence,
+        source.motion.fps,
+    )
     meta = {"retarget_source": source.clip_id, "retarget_target": target.clip_id}
     for k in ("category",):
         if k in target.meta:
             meta[k] = target.meta[k]
-    return Clip(f"{target.asset_id}/rt{digest[:8]}", target.asset_id, f"retarget_{source.clip_name}", target.skeleton,
-                Motion(source.motion.fps, rot, off), prov, target.joint_skin_weight, meta)  # fmt: skip
+    return Clip(
+        f"{target.asset_id}/rt{digest[:8]}",
+        target.asset_id,
+        f"retarget_{source.clip_name}",
+        target.skeleton,
+        Motion(source.motion.fps, rot, off),
+        prov,
+        target.joint_skin_weight,
+        meta,
+    )
 
 
 def write_outputs(clip: Clip, out: str | os.PathLike, asset: Asset | None = None) -> dict[str, Path]:

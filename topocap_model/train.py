@@ -80,8 +80,16 @@ def endless_batches(loader):
         epoch += 1
 
 
-def train(data: str | os.PathLike, mcfg, tcfg: TrainConfig, out: str | os.PathLike, resume: bool = False,
-          device: str | None = None, progress: bool = True, model_name: str | None = None) -> Path:  # fmt: skip
+def train(
+    data: str | os.PathLike,
+    mcfg,
+    tcfg: TrainConfig,
+    out: str | os.PathLike,
+    resume: bool = False,
+    device: str | None = None,
+    progress: bool = True,
+    model_name: str | None = None,
+) -> Path:
     """Train the registered model whose config is ``mcfg`` and return the path of ``final.pt``."""
     name = model_name or registry.name_of(mcfg)
     spec = registry.get(name)
@@ -129,9 +137,19 @@ def train(data: str | os.PathLike, mcfg, tcfg: TrainConfig, out: str | os.PathLi
     def save_state(path: Path) -> None:
         if rank != 0:
             return
-        ckpt.save(path, {"model_name": name, "model_config": asdict(mcfg), "train_config": asdict(tcfg),
-                         "model": model.state_dict(), "ema": ema.model.state_dict() if ema is not None else {},
-                         "optimizer": opt.state_dict(), "step": step, "elapsed_s": elapsed})  # fmt: skip
+        ckpt.save(
+            path,
+            {
+                "model_name": name,
+                "model_config": asdict(mcfg),
+                "train_config": asdict(tcfg),
+                "model": model.state_dict(),
+                "ema": ema.model.state_dict() if ema is not None else {},
+                "optimizer": opt.state_dict(),
+                "step": step,
+                "elapsed_s": elapsed,
+            },
+        )
 
     writer = CsvLog(out / "log.csv", resume) if rank == 0 else None
     tb = tensorboard(out) if rank == 0 else None
@@ -158,8 +176,12 @@ def train(data: str | os.PathLike, mcfg, tcfg: TrainConfig, out: str | os.PathLi
             step_cfg = spec.schedule(mcfg, done)
             if (step_cfg is mcfg) != on_plan:
                 on_plan = step_cfg is mcfg
-                log.info("step %d (%.0f%% of the budget): training on %s", step, 100 * done,
-                         "the model config as set" if on_plan else "the schedule's early model config")  # fmt: skip
+                log.info(
+                    "step %d (%.0f%% of the budget): training on %s",
+                    step,
+                    100 * done,
+                    "the model config as set" if on_plan else "the schedule's early model config",
+                )
         with torch.autocast(dev.type, dtype=amp_dtype, enabled=use_amp):
             loss, parts = step_fn(net, batch, step_cfg)
         loss = loss.float()
@@ -179,8 +201,15 @@ def train(data: str | os.PathLike, mcfg, tcfg: TrainConfig, out: str | os.PathLi
         bar.update(1)
         if writer is not None and (step % tcfg.log_every == 0 or step == tcfg.steps):
             sps = n_log / max(1e-9, time.perf_counter() - t_log)
-            row = {"step": step, "lr": lr, "loss": float(loss.detach()), "grad_norm": float(gnorm),
-                   "samples_per_s": sps, "elapsed_s": elapsed, **parts}  # fmt: skip
+            row = {
+                "step": step,
+                "lr": lr,
+                "loss": float(loss.detach()),
+                "grad_norm": float(gnorm),
+                "samples_per_s": sps,
+                "elapsed_s": elapsed,
+                **parts,
+            }
             writer.write(row)
             if tb is not None:
                 for k, v in row.items():

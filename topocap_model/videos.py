@@ -73,19 +73,36 @@ class RenderSummary:
 def add_look_arguments(parser) -> None:
     """The command-line options of :class:`VideoSettings`' look of the frames (``topocap render-videos`` and
     ``flow_results``); :func:`look_fields` reads them back."""
-    parser.add_argument("--capsule-radius", type=float, metavar="EXTENTS",
-                        help="bone capsules' radius in rest extents (default: the renderer's 0.025)")  # fmt: skip
-    parser.add_argument("--supersample", type=int, default=1, metavar="K",
-                        help="render K times larger and average K x K pixels (anti-aliasing; default 1)")  # fmt: skip
-    parser.add_argument("--fill", type=float, nargs=2, metavar=("LO", "HI"),
-                        help="frame each video so that the clip spans a fraction in [LO, HI] of its height "
-                             "(distance from the lens; default: distance drawn apart from the lens)")  # fmt: skip
+    parser.add_argument(
+        "--capsule-radius",
+        type=float,
+        metavar="EXTENTS",
+        help="bone capsules' radius in rest extents (default: the renderer's 0.025)",
+    )
+    parser.add_argument(
+        "--supersample",
+        type=int,
+        default=1,
+        metavar="K",
+        help="render K times larger and average K x K pixels (anti-aliasing; default 1)",
+    )
+    parser.add_argument(
+        "--fill",
+        type=float,
+        nargs=2,
+        metavar=("LO", "HI"),
+        help="frame each video so that the clip spans a fraction in [LO, HI] of its height "
+        "(distance from the lens; default: distance drawn apart from the lens)",
+    )
 
 
 def look_fields(args) -> dict:
     """The :class:`VideoSettings` fields given by :func:`add_look_arguments`' options."""
-    return {"capsule_radius": args.capsule_radius, "supersample": args.supersample,
-            "fill": None if args.fill is None else tuple(args.fill)}  # fmt: skip
+    return {
+        "capsule_radius": args.capsule_radius,
+        "supersample": args.supersample,
+        "fill": None if args.fill is None else tuple(args.fill),
+    }
 
 
 def random_view(settings: VideoSettings, clip_position: int, video: int):
@@ -95,11 +112,18 @@ def random_view(settings: VideoSettings, clip_position: int, video: int):
     rng = np.random.default_rng([settings.seed, clip_position, video])
     background = tuple(float(x) for x in rng.uniform(0.15, 1.0, 3))
     base = tuple(float(x) for x in rng.uniform(0.3, 0.9, 3))
-    opts = RenderOptions(views=1, frames=0, size=settings.size * settings.supersample,
-                         distance=float(rng.uniform(*settings.distance)),
-                         elevation_deg=float(rng.uniform(*settings.elevation_deg)),
-                         azimuth_deg=float(rng.uniform(0.0, 360.0)), focal_mm=float(rng.uniform(*settings.focal_mm)),
-                         background=background, base_color=base, seed=int(rng.integers(2**31)))  # fmt: skip
+    opts = RenderOptions(
+        views=1,
+        frames=0,
+        size=settings.size * settings.supersample,
+        distance=float(rng.uniform(*settings.distance)),
+        elevation_deg=float(rng.uniform(*settings.elevation_deg)),
+        azimuth_deg=float(rng.uniform(0.0, 360.0)),
+        focal_mm=float(rng.uniform(*settings.focal_mm)),
+        background=background,
+        base_color=base,
+        seed=int(rng.integers(2**31)),
+    )
     if settings.fill is not None:  # drawn last, so every other draw is the same with or without it
         fill = float(rng.uniform(*settings.fill))
         # a sphere of radius r at distance D spans r / (D tan(yfov / 2)) of the height, tan(yfov / 2) = sensor / 2f
@@ -110,12 +134,21 @@ def random_view(settings: VideoSettings, clip_position: int, video: int):
 def camera_json(camera, options, supersample: int = 1) -> str:
     """The recorded camera: intrinsics (of the stored frames, ``supersample`` times smaller than the rendered
     ones) and the camera-to-world pose (OpenGL axes: the camera looks down -Z)."""
-    return json.dumps({"yfov": 2.0 * math.atan(camera.size / (2.0 * camera.focal_px)), "aspect": 1.0,
-                       "focal_px": float(camera.focal_px) / supersample, "size": int(camera.size) // supersample,
-                       "pose": np.asarray(camera.pose, float).round(6).tolist(), "znear": float(camera.znear),
-                       "zfar": float(camera.zfar), "azimuth_deg": options.azimuth_deg,
-                       "elevation_deg": options.elevation_deg, "distance": options.distance,
-                       "focal_mm": options.focal_mm})  # fmt: skip
+    return json.dumps(
+        {
+            "yfov": 2.0 * math.atan(camera.size / (2.0 * camera.focal_px)),
+            "aspect": 1.0,
+            "focal_px": float(camera.focal_px) / supersample,
+            "size": int(camera.size) // supersample,
+            "pose": np.asarray(camera.pose, float).round(6).tolist(),
+            "znear": float(camera.znear),
+            "zfar": float(camera.zfar),
+            "azimuth_deg": options.azimuth_deg,
+            "elevation_deg": options.elevation_deg,
+            "distance": options.distance,
+            "focal_mm": options.focal_mm,
+        }
+    )
 
 
 def downsample(frames: np.ndarray, k: int) -> np.ndarray:
@@ -129,9 +162,16 @@ def downsample(frames: np.ndarray, k: int) -> np.ndarray:
     return np.rint(blocks.mean((2, 4))).astype(np.uint8)
 
 
-def render_videos(data: str | os.PathLike, settings: VideoSettings | None = None, backend: str = "pyrender",
-                  assets_dir: str | os.PathLike | None = None, split: str | None = None, limit: int | None = None,
-                  clips_per_shard: int = 64, progress: bool = True) -> RenderSummary:  # fmt: skip
+def render_videos(
+    data: str | os.PathLike,
+    settings: VideoSettings | None = None,
+    backend: str = "pyrender",
+    assets_dir: str | os.PathLike | None = None,
+    split: str | None = None,
+    limit: int | None = None,
+    clips_per_shard: int = 64,
+    progress: bool = True,
+) -> RenderSummary:
     """Render the clips of ``data`` into ``data/videos/``; see the module docstring."""
     from tqdm import tqdm
 
@@ -167,13 +207,15 @@ def render_videos(data: str | os.PathLike, settings: VideoSettings | None = None
                     clip = clips.clip(pos)
                     if clip.motion.num_frames > settings.max_frames:
                         m, n = clip.motion, settings.max_frames
-                        clip = clip.replace(motion=dataclasses.replace(m, rotations=m.rotations[:n],
-                                                                       offsets=m.offsets[:n]))  # fmt: skip
+                        clip = clip.replace(
+                            motion=dataclasses.replace(m, rotations=m.rotations[:n], offsets=m.offsets[:n])
+                        )
                     try:
                         asset = assets.get(clip.asset_id)
                     except Exception as e:  # noqa: BLE001 - a bad asset row costs its mesh, not the clip
-                        log.warning("%s: asset %s unreadable (%s); drawing bone capsules", clip.clip_id,
-                                    clip.asset_id, e)  # fmt: skip
+                        log.warning(
+                            "%s: asset %s unreadable (%s); drawing bone capsules", clip.clip_id, clip.asset_id, e
+                        )
                         asset = None
                     radius = (settings.capsule_radius or 0.0) * clip.skeleton.extent()  # one per clip
                     for v in range(settings.videos_per_clip):
@@ -188,16 +230,31 @@ def render_videos(data: str | os.PathLike, settings: VideoSettings | None = None
                             continue
                         rgb = downsample(res.rgb[0], settings.supersample)  # (M, S, S, 3)
                         frames = [encode_frame(f, settings.image_format) for f in rgb]
-                        draw = {"renderer": res.backend, "kind": res.kind, "textured": res.textured,
-                                "background": opts.background, "base_color": opts.base_color, "seed": opts.seed,
-                                "lighting": "renderer default", "capsule_radius": settings.capsule_radius,
-                                "supersample": settings.supersample}  # fmt: skip
-                        w.write({"clip_id": clip.clip_id, "video_id": f"{clip.clip_id}/{v}",
-                                 "num_frames": len(frames), "width": settings.size, "height": settings.size,
-                                 "fps": float(clip.motion.fps), "image_format": settings.image_format,
-                                 "frames": frames,
-                                 "camera": camera_json(res.cameras[0], opts, settings.supersample),
-                                 "render": json.dumps(draw)})  # fmt: skip
+                        draw = {
+                            "renderer": res.backend,
+                            "kind": res.kind,
+                            "textured": res.textured,
+                            "background": opts.background,
+                            "base_color": opts.base_color,
+                            "seed": opts.seed,
+                            "lighting": "renderer default",
+                            "capsule_radius": settings.capsule_radius,
+                            "supersample": settings.supersample,
+                        }
+                        w.write(
+                            {
+                                "clip_id": clip.clip_id,
+                                "video_id": f"{clip.clip_id}/{v}",
+                                "num_frames": len(frames),
+                                "width": settings.size,
+                                "height": settings.size,
+                                "fps": float(clip.motion.fps),
+                                "image_format": settings.image_format,
+                                "frames": frames,
+                                "camera": camera_json(res.cameras[0], opts, settings.supersample),
+                                "render": json.dumps(draw),
+                            }
+                        )
                         summary.written += 1
     bar.close()
     return summary

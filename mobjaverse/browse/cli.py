@@ -13,13 +13,22 @@ def _browse(args: argparse.Namespace) -> int:
     from .site import build_site
 
     try:
-        res = build_site(args.dataset, args.out, limit=args.limit, three_d=not args.no_3d, render=args.render,
-                         max_glb_mb=args.max_glb_mb, progress=not args.quiet)  # fmt: skip
+        res = build_site(
+            args.dataset,
+            args.out,
+            limit=args.limit,
+            three_d=not args.no_3d,
+            render=args.render,
+            max_glb_mb=args.max_glb_mb,
+            progress=not args.quiet,
+        )
     except (FileNotFoundError, FileExistsError) as e:
         raise cliutil.UserError(str(e)) from None
     index = Path(args.out).resolve() / "index.html"
-    sys.stdout.write(f"wrote {res.clips} clip pages ({res.with_3d} with the 3D view, {res.with_previews} with "
-                     f"previews) into {args.out}; open {index.as_uri()}\n")  # fmt: skip
+    sys.stdout.write(
+        f"wrote {res.clips} clip pages ({res.with_3d} with the 3D view, {res.with_previews} with "
+        f"previews) into {args.out}; open {index.as_uri()}\n"
+    )
     if res.failed:
         sys.stdout.write(f"{len(res.failed)} clips have no 3D view (see the warnings)\n")
     return 0
@@ -36,7 +45,11 @@ def register(sub) -> None:
         action="store_true",
         help="render previews of clips that have none (mobjaverse.render, the render extra)",
     )
-    p.add_argument("--max-glb-mb", type=cliutil.positive_float, default=64.0,
-                   help="leave out the 3D view of a clip whose GLB is larger than this")  # fmt: skip
+    p.add_argument(
+        "--max-glb-mb",
+        type=cliutil.positive_float,
+        default=64.0,
+        help="leave out the 3D view of a clip whose GLB is larger than this",
+    )
     cliutil.add_verbosity(p)
     p.set_defaults(func=_browse)

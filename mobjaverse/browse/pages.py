@@ -14,8 +14,10 @@ from html import escape
 from pathlib import PurePosixPath, PureWindowsPath
 from typing import Any
 
-CSP = ("default-src 'self'; script-src 'self'; style-src 'self'; img-src 'self' data: blob:; media-src 'self'; "
-       "connect-src 'self' data: blob:; object-src 'none'; base-uri 'none'; form-action 'none'")  # fmt: skip
+CSP = (
+    "default-src 'self'; script-src 'self'; style-src 'self'; img-src 'self' data: blob:; media-src 'self'; "
+    "connect-src 'self' data: blob:; object-src 'none'; base-uri 'none'; form-action 'none'"
+)
 MAX_JOINT_NAMES = 512
 
 
@@ -55,12 +57,14 @@ def scrub(value: Any) -> Any:
 def page(title: str, body: str, root: str, scripts: tuple[str, ...] = (), body_attrs: str = "") -> str:
     """A whole page; ``root`` is the relative way up to the site's top folder ('' or '../')."""
     tags = "".join(f'<script src="{root}static/{s}"></script>' for s in scripts)
-    return (f'<!doctype html>\n<html lang="en"><head><meta charset="utf-8">'
-            f'<meta http-equiv="Content-Security-Policy" content="{CSP}">'
-            f'<meta name="viewport" content="width=device-width, initial-scale=1">'
-            f'<meta name="referrer" content="no-referrer"><link rel="icon" href="data:,">'
-            f'<title>{e(title)}</title><link rel="stylesheet" href="{root}static/browse.css">{tags}</head>\n'
-            f'<body{body_attrs}>{body}</body></html>\n')  # fmt: skip
+    return (
+        f'<!doctype html>\n<html lang="en"><head><meta charset="utf-8">'
+        f'<meta http-equiv="Content-Security-Policy" content="{CSP}">'
+        f'<meta name="viewport" content="width=device-width, initial-scale=1">'
+        f'<meta name="referrer" content="no-referrer"><link rel="icon" href="data:,">'
+        f'<title>{e(title)}</title><link rel="stylesheet" href="{root}static/browse.css">{tags}</head>\n'
+        f"<body{body_attrs}>{body}</body></html>\n"
+    )
 
 
 def nav(root: str, groups: dict[str, list[tuple[str, str, int]]]) -> str:
@@ -74,13 +78,15 @@ def nav(root: str, groups: dict[str, list[tuple[str, str, int]]]) -> str:
 
 def filters(categories: list[str], jmin: int, jmax: int) -> str:
     opts = "".join(f'<option value="{e(c)}">{e(c)}</option>' for c in categories)
-    return (f'<form class="filters" id="filters" autocomplete="off">'
-            f'<label>joints <input type="number" id="jmin" min="0" value="{jmin}"></label>'
-            f'<label>to <input type="number" id="jmax" min="0" value="{jmax}"></label>'
-            f'<label>category <select id="category"><option value="">all</option>{opts}</select></label>'
-            f'<label>name <input type="search" id="text" placeholder="clip name or id"></label>'
-            f'<button type="reset" id="reset">reset</button>'
-            f'<span id="shown" data-testid="shown"></span></form>')  # fmt: skip
+    return (
+        f'<form class="filters" id="filters" autocomplete="off">'
+        f'<label>joints <input type="number" id="jmin" min="0" value="{jmin}"></label>'
+        f'<label>to <input type="number" id="jmax" min="0" value="{jmax}"></label>'
+        f'<label>category <select id="category"><option value="">all</option>{opts}</select></label>'
+        f'<label>name <input type="search" id="text" placeholder="clip name or id"></label>'
+        f'<button type="reset" id="reset">reset</button>'
+        f'<span id="shown" data-testid="shown"></span></form>'
+    )
 
 
 def clip_table(rows: list[dict[str, Any]], root: str) -> str:
@@ -90,8 +96,11 @@ def clip_table(rows: list[dict[str, Any]], root: str) -> str:
         "<th>frames</th><th>category</th><th>split</th><th>source</th><th>licence</th></tr></thead><tbody>"
     ]
     for r in rows:
-        thumb = (f'<img loading="lazy" alt="" src="{root}{e(r["thumb"])}">' if r.get("thumb")
-                 else '<span class="none">no preview</span>')  # fmt: skip
+        thumb = (
+            f'<img loading="lazy" alt="" src="{root}{e(r["thumb"])}">'
+            if r.get("thumb")
+            else '<span class="none">no preview</span>'
+        )
         cat = r.get("category") or ""
         out.append(
             f'<tr data-joints="{int(r["num_joints"])}" data-category="{e(cat)}" '
@@ -101,17 +110,20 @@ def clip_table(rows: list[dict[str, Any]], root: str) -> str:
             f'<div class="id">{e(r["clip_id"])}</div></td>'
             f'<td class="num">{int(r["num_joints"])}</td>'
             f'<td class="num">{int(r["num_frames"])} <span class="unit">@ {float(r["fps"]):g} fps</span></td>'
-            f'<td>{e(cat) or "<i>unknown</i>"}</td><td>{e(r.get("split")) or "<i>none</i>"}</td>'
+            f"<td>{e(cat) or '<i>unknown</i>'}</td><td>{e(r.get('split')) or '<i>none</i>'}</td>"
             f'<td>{e(public_path(r.get("source_path")))} <span class="unit">{e(r.get("source_format"))}</span></td>'
-            f'<td>{e(r.get("licence")) or "<i>unknown</i>"}</td></tr>')  # fmt: skip
+            f"<td>{e(r.get('licence')) or '<i>unknown</i>'}</td></tr>"
+        )
     out.append("</tbody></table>")
     return "".join(out)
 
 
 def listing_page(title: str, summary: str, rows: list[dict[str, Any]], header: str, categories: list[str]) -> str:
     joints = [int(r["num_joints"]) for r in rows] or [0]
-    body = (f'{header}<main><h1>{e(title)}</h1><p class="summary">{summary}</p>'
-            f'{filters(categories, min(joints), max(joints))}{clip_table(rows, "")}</main>')  # fmt: skip
+    body = (
+        f'{header}<main><h1>{e(title)}</h1><p class="summary">{summary}</p>'
+        f"{filters(categories, min(joints), max(joints))}{clip_table(rows, '')}</main>"
+    )
     return page(title, body, "", scripts=("browse.js",))
 
 
@@ -128,9 +140,11 @@ def decisions_table(rows: list[dict[str, Any]]) -> str:
     ]
     for d in rows:
         metrics = "<br>".join(f"{e(k)} = {float(v):.4g}" for k, v in sorted(d["metrics"].items()))
-        out.append(f'<tr><td>{e(d["stage"])}</td><td>{"yes" if d["kept"] else "no"}</td>'
-                   f'<td>{"yes" if d["changed"] else "no"}</td><td>{e(d["reason"])}</td>'
-                   f'<td>{e(d["message"])}</td><td class="unit metrics">{metrics}</td></tr>')  # fmt: skip
+        out.append(
+            f"<tr><td>{e(d['stage'])}</td><td>{'yes' if d['kept'] else 'no'}</td>"
+            f"<td>{'yes' if d['changed'] else 'no'}</td><td>{e(d['reason'])}</td>"
+            f'<td>{e(d["message"])}</td><td class="unit metrics">{metrics}</td></tr>'
+        )
     out.append("</tbody></table>")
     return "".join(out)
 
@@ -147,26 +161,42 @@ def clip_page(
     """One clip: the 3D player, previews, metadata, joint names, decisions, further metadata."""
     meta = scrub(r.get("meta") or {})
     names = [str(n) for n in r.get("joint_names") or []]
-    items = [("clip id", e(r["clip_id"])), ("asset id", e(r["asset_id"])), ("joints", str(int(r["num_joints"]))),
-             ("frames", f'{int(r["num_frames"])} at {float(r["fps"]):g} fps '
-                        f'({int(r["num_frames"]) / max(float(r["fps"]), 1e-9):.2f} s)'),
-             ("category", e(r.get("category")) or "<i>unknown</i>"), ("split", e(r.get("split")) or "<i>none</i>"),
-             ("source", f'{e(public_path(r.get("source_path")))} ({e(r.get("source_format"))})'),
-             ("licence", e(r.get("licence")) or "<i>unknown</i>")]  # fmt: skip
+    items = [
+        ("clip id", e(r["clip_id"])),
+        ("asset id", e(r["asset_id"])),
+        ("joints", str(int(r["num_joints"]))),
+        (
+            "frames",
+            f"{int(r['num_frames'])} at {float(r['fps']):g} fps "
+            f"({int(r['num_frames']) / max(float(r['fps']), 1e-9):.2f} s)",
+        ),
+        ("category", e(r.get("category")) or "<i>unknown</i>"),
+        ("split", e(r.get("split")) or "<i>none</i>"),
+        ("source", f"{e(public_path(r.get('source_path')))} ({e(r.get('source_format'))})"),
+        ("licence", e(r.get("licence")) or "<i>unknown</i>"),
+    ]
     if isinstance(meta.get("vlm"), dict):
         v = meta["vlm"]
         conf = v.get("confidence")
         conf = f" (confidence {conf:.2f})" if isinstance(conf, (int, float)) else ""
         items.append(("VLM verdict", f"<b>{e(v.get('label'))}</b>{conf}<br>{e(v.get('rationale'))}"))
     prev, nxt = neighbours
-    links = " ".join(x for x in (f'<a rel="prev" href="{e(prev)}">&larr; previous</a>' if prev else "",
-                                 f'<a rel="next" href="{e(nxt)}">next &rarr;</a>' if nxt else "") if x)  # fmt: skip
+    links = " ".join(
+        x
+        for x in (
+            f'<a rel="prev" href="{e(prev)}">&larr; previous</a>' if prev else "",
+            f'<a rel="next" href="{e(nxt)}">next &rarr;</a>' if nxt else "",
+        )
+        if x
+    )
     view = ""
     if player is not None:
-        view = (f'<div class="player" id="player" data-testid="player" data-glb="{e(player["glb"])}" '
-                f'data-glb-script="{e(player["script"])}" data-fps="{float(r["fps"]):g}"></div>'
-                f'<p class="small"><a href="{e(player["glb"])}" download>download the clip as GLB</a> '
-                f'({player["bytes"] / 1e6:.2f} MB)</p>')  # fmt: skip
+        view = (
+            f'<div class="player" id="player" data-testid="player" data-glb="{e(player["glb"])}" '
+            f'data-glb-script="{e(player["script"])}" data-fps="{float(r["fps"]):g}"></div>'
+            f'<p class="small"><a href="{e(player["glb"])}" download>download the clip as GLB</a> '
+            f"({player['bytes'] / 1e6:.2f} MB)</p>"
+        )
     elif note:
         view = f'<p class="none">{e(note)}</p>'
     media = []
@@ -178,12 +208,14 @@ def clip_page(
         media.append(f'<img class="sheet" alt="contact sheet" src="{e(previews["sheet"])}">')
     shown_names = "".join(f"<li>{e(n) or '<i>unnamed</i>'}</li>" for n in names[:MAX_JOINT_NAMES])
     more = f"<li>... and {len(names) - MAX_JOINT_NAMES} more</li>" if len(names) > MAX_JOINT_NAMES else ""
-    body = (f'{header}<main class="clip-page"><p class="pager">{links}</p>'
-            f'<h1 data-testid="clip-name">{e(r["clip_name"])}</h1><div class="cols"><section class="view">{view}'
-            f'<div class="media">{"".join(media)}</div></section><section class="info">{_kv(items)}'
-            f'<h2>Decisions</h2>{decisions_table(decisions)}'
-            f'<details><summary>{len(names)} joint names</summary><ol start="0">{shown_names}{more}</ol></details>'
-            f'<details><summary>further metadata</summary><pre>{e(json.dumps(meta, indent=1, sort_keys=True))}'
-            f'</pre></details></section></div></main>')  # fmt: skip
+    body = (
+        f'{header}<main class="clip-page"><p class="pager">{links}</p>'
+        f'<h1 data-testid="clip-name">{e(r["clip_name"])}</h1><div class="cols"><section class="view">{view}'
+        f'<div class="media">{"".join(media)}</div></section><section class="info">{_kv(items)}'
+        f"<h2>Decisions</h2>{decisions_table(decisions)}"
+        f'<details><summary>{len(names)} joint names</summary><ol start="0">{shown_names}{more}</ol></details>'
+        f"<details><summary>further metadata</summary><pre>{e(json.dumps(meta, indent=1, sort_keys=True))}"
+        f"</pre></details></section></div></main>"
+    )
     scripts = ("player.js", "browse.js") if player is not None else ("browse.js",)
     return page(str(r["clip_name"]), body, "../", scripts=scripts)

@@ -63,8 +63,9 @@ def _prepare(out: Path) -> None:
     if out.exists() and not out.is_dir():
         raise FileExistsError(f"{out}: exists and is not a folder")
     if out.is_dir() and any(out.iterdir()) and not (out / MARKER).is_file():
-        raise FileExistsError(f"{out}: a non-empty folder that is not a dataset browser site; give an empty or new "
-                              "folder")  # fmt: skip
+        raise FileExistsError(
+            f"{out}: a non-empty folder that is not a dataset browser site; give an empty or new folder"
+        )
     if (out / MARKER).is_file():  # a rebuild: the pages of clips no longer listed must not linger
         for old in out.iterdir():
             if old.name not in (MARKER, ".renders"):
@@ -121,8 +122,16 @@ def _render_missing(src: DatasetSource, rows: list[dict[str, Any]], out: Path, p
     if not todo:
         return
     cache = out / ".renders"
-    summary = render_dataset(src.clips, cache, todo, RenderOptions(views=3, frames=8, size=256, skeleton=True),
-                             assets_dir=src.assets, video="gif", frames=False, progress=progress)  # fmt: skip
+    summary = render_dataset(
+        src.clips,
+        cache,
+        todo,
+        RenderOptions(views=3, frames=8, size=256, skeleton=True),
+        assets_dir=src.assets,
+        video="gif",
+        frames=False,
+        progress=progress,
+    )
     for cid, why in summary.failed.items():
         log.warning("clip %s: no preview (%s)", cid, why)
     src.renders.append(cache)
@@ -225,8 +234,9 @@ def build_site(
 
     cat_names = sorted({r.get("category") for r in rows if r.get("category")})
     per_split = ", ".join(f"{pages.e(s)} {n}" for s, n in sorted(splits.items()))
-    summary = (f"{len(rows)} clips ({per_split}); {result.with_previews} with previews"
-               + (f"; the first {limit} of the dataset" if limit is not None else ""))  # fmt: skip
+    summary = f"{len(rows)} clips ({per_split}); {result.with_previews} with previews" + (
+        f"; the first {limit} of the dataset" if limit is not None else ""
+    )
     name = src.dataset.resolve().name or "dataset"
     _write(out / "index.html", pages.listing_page(f"{name}: all clips", summary, rows, header_top, cat_names))
     for label, fname, n in groups["splits"]:

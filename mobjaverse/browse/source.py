@@ -20,8 +20,21 @@ from ..shards import read_columns, shard_files
 
 log = logging.getLogger(__name__)
 
-LIST_COLUMNS = ["clip_id", "asset_id", "clip_name", "num_joints", "num_frames", "fps", "category", "split",
-                "source_path", "source_format", "licence", "meta_json", "joint_names"]  # fmt: skip
+LIST_COLUMNS = [
+    "clip_id",
+    "asset_id",
+    "clip_name",
+    "num_joints",
+    "num_frames",
+    "fps",
+    "category",
+    "split",
+    "source_path",
+    "source_format",
+    "licence",
+    "meta_json",
+    "joint_names",
+]
 PREVIEW_FILES = {"sheet": "contact_sheet.png", "gif": "preview.gif", "mp4": "preview.mp4"}
 MAX_DECISIONS_PER_CLIP = 200
 

@@ -68,13 +68,31 @@ def _licences(clips_root: Path, curated: Path, root: str, out: Path):
             for b in ShardReader(curated, "assets", columns=cols).iter_batches():
                 for r in b.to_pylist():
                     if r["asset_id"] in used_assets:
-                        w.writerow([r["asset_id"], tables.relative_source(r["source_path"], root), r["source_format"],
-                                    r["licence"] or "", r["sha256"]])  # fmt: skip
+                        w.writerow(
+                            [
+                                r["asset_id"],
+                                tables.relative_source(r["source_path"], root),
+                                r["source_format"],
+                                r["licence"] or "",
+                                r["sha256"],
+                            ]
+                        )
     return lic, assets_by_lic, formats, set(used_assets)
 
 
-def _write_card(out: Path, curated: Path, name: str, repo: str, stats, lic, assets_by_lic, formats,
-                lists: bool, schema, asset_files: list[str]) -> None:  # fmt: skip
+def _write_card(
+    out: Path,
+    curated: Path,
+    name: str,
+    repo: str,
+    stats,
+    lic,
+    assets_by_lic,
+    formats,
+    lists: bool,
+    schema,
+    asset_files: list[str],
+) -> None:
     rep = layout.report_files(curated)
     images = out / "images"
     renamed: dict[str, str] = {}
@@ -86,34 +104,60 @@ def _write_card(out: Path, curated: Path, name: str, repo: str, stats, lic, asse
     licence = card.card_licence(lic)
     first = next(iter(stats), "train")
     L = [card.header(name, stats, licence, clips, assets=bool(asset_files)), "", f"# {name}", ""]
-    L += [f"Rigged, animated 3D assets curated into one clip table: {clips} clips of "
-          f"{len({h for s in stats.values() for h in s.topologies})} skeletal topologies, made with `mobjaverse` "
-          f"{__version__}. Each row is one animation of one skeleton: the skeleton (parents, rest pose), the motion "
-          "(local rotations and elastic offsets per frame and joint) and where it came from.", ""]  # fmt: skip
+    L += [
+        f"Rigged, animated 3D assets curated into one clip table: {clips} clips of "
+        f"{len({h for s in stats.values() for h in s.topologies})} skeletal topologies, made with `mobjaverse` "
+        f"{__version__}. Each row is one animation of one skeleton: the skeleton (parents, rest pose), the motion "
+        "(local rotations and elastic offsets per frame and joint) and where it came from.",
+        "",
+    ]
     L += ["## Splits", "", "| split | clips | frames | topologies | files |", "|---|---:|---:|---:|---:|"]
     L += [f"| {s} | {st.clips} | {st.frames} | {len(st.topologies)} | {len(st.files)} |" for s, st in stats.items()]
-    L += ["", "## How to decode the arrays", "", "Array columns are raw little-endian float32 bytes in row-major "
-          "order; their shapes come from `num_frames` (T) and `num_joints` (J).", "",
-          card.DECODE_SNIPPET.format(repo=repo or "path/to/this/folder", split=first)]  # fmt: skip
+    L += [
+        "",
+        "## How to decode the arrays",
+        "",
+        "Array columns are raw little-endian float32 bytes in row-major "
+        "order; their shapes come from `num_frames` (T) and `num_joints` (J).",
+        "",
+        card.DECODE_SNIPPET.format(repo=repo or "path/to/this/folder", split=first),
+    ]
     if lists:
         L += [card.LISTS_SNIPPET]
     L += ["## Conventions", "", card.CONVENTIONS, ""]
     if asset_files:
-        L += ["## Assets", "", card.ASSETS_SNIPPET.format(repo=repo or "path/to/this/folder",
-                                                        n=len(asset_files)), ""]  # fmt: skip
-    L += ["## Columns", "", "Array columns give their dtype and shape (T = `num_frames`, J = `num_joints`).", "",
-          describe(schema).replace("<", "&lt;").replace(">", "&gt;"), "",
-          "`source_path` is relative to the folder all sources shared when the dataset was built.", ""]  # fmt: skip
+        L += ["## Assets", "", card.ASSETS_SNIPPET.format(repo=repo or "path/to/this/folder", n=len(asset_files)), ""]
+    L += [
+        "## Columns",
+        "",
+        "Array columns give their dtype and shape (T = `num_frames`, J = `num_joints`).",
+        "",
+        describe(schema).replace("<", "&lt;").replace(">", "&gt;"),
+        "",
+        "`source_path` is relative to the folder all sources shared when the dataset was built.",
+        "",
+    ]
     if rep["contact_sheets"]:
         L += ["## Contact sheet", ""] + [f"![{p.stem}](images/{p.name})" for p in rep["contact_sheets"]] + [""]
     L += ["## Statistics", "", card.body_from_report(rep["markdown"], renamed), ""]
-    L += ["## Licences and sources", "", card.licence_table(lic, assets_by_lic, formats), "",
-          "Every asset with its source file (relative to the sources' common folder), format, licence and "
-          "SHA-256: [`meta/sources.csv`](meta/sources.csv). Each clip row names its `licence`; use a clip under its "
-          "own licence's terms.", ""]  # fmt: skip
+    L += [
+        "## Licences and sources",
+        "",
+        card.licence_table(lic, assets_by_lic, formats),
+        "",
+        "Every asset with its source file (relative to the sources' common folder), format, licence and "
+        "SHA-256: [`meta/sources.csv`](meta/sources.csv). Each clip row names its `licence`; use a clip under its "
+        "own licence's terms.",
+        "",
+    ]
     cfg = layout.pipeline_config(curated)
-    L += ["## How it was made", "", f"`mobjaverse` {__version__}, clip table schema "
-          f"{tables.SCHEMA_VERSION}. Curation stages and their options (`meta/pipeline.json`):", ""]  # fmt: skip
+    L += [
+        "## How it was made",
+        "",
+        f"`mobjaverse` {__version__}, clip table schema "
+        f"{tables.SCHEMA_VERSION}. Curation stages and their options (`meta/pipeline.json`):",
+        "",
+    ]
     if cfg is not None:
         (out / "meta" / "pipeline.json").write_text(json.dumps(cfg, indent=1) + "\n")
         stages = cfg.get("stages", [])
@@ -125,15 +169,30 @@ def _write_card(out: Path, curated: Path, name: str, repo: str, stats, lic, asse
         L.append("_No `pipeline.json` in the curated folder._")
     (out / "README.md").write_text("\n".join(L).rstrip() + "\n")
     if licence.get("license") == "other":
-        M = ["# Licences", "", "The clips do not share one licence. Each clip row's `licence` column is binding for "
-             "that clip.", "", card.licence_table(lic, assets_by_lic, formats), ""]  # fmt: skip
+        M = [
+            "# Licences",
+            "",
+            "The clips do not share one licence. Each clip row's `licence` column is binding for that clip.",
+            "",
+            card.licence_table(lic, assets_by_lic, formats),
+            "",
+        ]
         (out / "LICENSE.md").write_text("\n".join(M))
 
 
-def publish(curated: str | os.PathLike, out: str | os.PathLike, *, lists: bool = False,
-            splits: list[str] | None = None, name: str | None = None, repo: str | None = None,
-            overwrite: bool = False, max_file_bytes: int = 512 << 20, assets: bool = False,
-            progress: bool = False) -> PublishResult:  # fmt: skip
+def publish(
+    curated: str | os.PathLike,
+    out: str | os.PathLike,
+    *,
+    lists: bool = False,
+    splits: list[str] | None = None,
+    name: str | None = None,
+    repo: str | None = None,
+    overwrite: bool = False,
+    max_file_bytes: int = 512 << 20,
+    assets: bool = False,
+    progress: bool = False,
+) -> PublishResult:
     """Write the Hub-ready dataset folder ``out`` from the curated folder ``curated``.
 
     Args:
@@ -164,8 +223,9 @@ def publish(curated: str | os.PathLike, out: str | os.PathLike, *, lists: bool =
     try:
         total = sum(s.clips for s in stats.values())
         with tqdm(total=total, desc="publish", unit="clip", disable=not progress) as bar:
-            schema = tables.write_splits(clips_root, stage, stats, root, lists=lists, max_file_bytes=max_file_bytes,
-                                         progress=bar)  # fmt: skip
+            schema = tables.write_splits(
+                clips_root, stage, stats, root, lists=lists, max_file_bytes=max_file_bytes, progress=bar
+            )
         (stage / "meta").mkdir(exist_ok=True)
         meta = tables.info(stats, schema, lists, __version__)
         (stage / "meta" / "info.json").write_text(json.dumps(meta, indent=1) + "\n")
@@ -177,8 +237,19 @@ def publish(curated: str | os.PathLike, out: str | os.PathLike, *, lists: bool =
             asset_files, n_assets = tables.write_assets(curated, stage, used, root, max_file_bytes=max_file_bytes)
             meta["assets"] = {"files": asset_files, "assets": n_assets}
             (stage / "meta" / "info.json").write_text(json.dumps(meta, indent=1) + "\n")
-        _write_card(stage, curated, name or out.name, repo or "", stats, lic, assets_by_lic, formats, lists, schema,
-                    asset_files)  # fmt: skip
+        _write_card(
+            stage,
+            curated,
+            name or out.name,
+            repo or "",
+            stats,
+            lic,
+            assets_by_lic,
+            formats,
+            lists,
+            schema,
+            asset_files,
+        )
     except BaseException:
         shutil.rmtree(stage, ignore_errors=True)
         raise

@@ -9,12 +9,25 @@ from typing import Any
 
 #: Licence spellings found in sources -> the Hub's licence identifiers.
 _HUB_LICENCES = {
-    "cc0-1.0": "cc0-1.0", "cc0": "cc0-1.0", "public domain": "cc0-1.0", "cc-by-4.0": "cc-by-4.0",
-    "cc-by-3.0": "cc-by-3.0", "cc-by-sa-4.0": "cc-by-sa-4.0", "cc-by-sa-3.0": "cc-by-sa-3.0",
-    "cc-by-nc-4.0": "cc-by-nc-4.0", "cc-by-nc-sa-4.0": "cc-by-nc-sa-4.0", "cc-by-nd-4.0": "cc-by-nd-4.0",
-    "cc-by-nc-nd-4.0": "cc-by-nc-nd-4.0", "mit": "mit", "apache-2.0": "apache-2.0", "odc-by": "odc-by",
-    "odbl": "odbl", "pddl": "pddl", "bsd-3-clause": "bsd-3-clause", "gpl-3.0": "gpl-3.0",
-}  # fmt: skip
+    "cc0-1.0": "cc0-1.0",
+    "cc0": "cc0-1.0",
+    "public domain": "cc0-1.0",
+    "cc-by-4.0": "cc-by-4.0",
+    "cc-by-3.0": "cc-by-3.0",
+    "cc-by-sa-4.0": "cc-by-sa-4.0",
+    "cc-by-sa-3.0": "cc-by-sa-3.0",
+    "cc-by-nc-4.0": "cc-by-nc-4.0",
+    "cc-by-nc-sa-4.0": "cc-by-nc-sa-4.0",
+    "cc-by-nd-4.0": "cc-by-nd-4.0",
+    "cc-by-nc-nd-4.0": "cc-by-nc-nd-4.0",
+    "mit": "mit",
+    "apache-2.0": "apache-2.0",
+    "odc-by": "odc-by",
+    "odbl": "odbl",
+    "pddl": "pddl",
+    "bsd-3-clause": "bsd-3-clause",
+    "gpl-3.0": "gpl-3.0",
+}
 
 
 def hub_licence(value: str | None) -> str | None:
@@ -34,8 +47,7 @@ def card_licence(licences: Counter) -> dict[str, str]:
         return {"license": ids.pop()}
     if set(licences) == {None}:
         return {"license": "unknown"}
-    return {"license": "other", "license_name": "mixed-per-clip",
-            "license_link": "LICENSE.md"}  # fmt: skip
+    return {"license": "other", "license_name": "mixed-per-clip", "license_link": "LICENSE.md"}
 
 
 def _yaml_str(s: str) -> str:
@@ -43,12 +55,31 @@ def _yaml_str(s: str) -> str:
 
 
 def header(name: str, splits: dict[str, Any], licence: dict[str, str], clips: int, assets: bool = False) -> str:
-    size = ("n<1K" if clips < 1_000 else "1K<n<10K" if clips < 10_000 else "10K<n<100K" if clips < 100_000
-            else "100K<n<1M" if clips < 1_000_000 else "n>1M")  # fmt: skip
+    size = (
+        "n<1K"
+        if clips < 1_000
+        else "1K<n<10K"
+        if clips < 10_000
+        else "10K<n<100K"
+        if clips < 100_000
+        else "100K<n<1M"
+        if clips < 1_000_000
+        else "n>1M"
+    )
     lines = ["---", f"pretty_name: {_yaml_str(name)}"]
     lines += [f"{k}: {_yaml_str(v)}" for k, v in licence.items()]
-    lines += ["tags:", "- motion", "- animation", "- skeleton", "- 3d", "- rigging", f"size_categories:\n- {size}",
-              "configs:", "- config_name: default", "  data_files:"]  # fmt: skip
+    lines += [
+        "tags:",
+        "- motion",
+        "- animation",
+        "- skeleton",
+        "- 3d",
+        "- rigging",
+        f"size_categories:\n- {size}",
+        "configs:",
+        "- config_name: default",
+        "  data_files:",
+    ]
     for s in splits:
         lines += [f"  - split: {s}", f"    path: data/{s}-*.parquet"]
     if assets:
@@ -57,7 +88,7 @@ def header(name: str, splits: dict[str, Any], licence: dict[str, str], clips: in
     return "\n".join(lines)
 
 
-DECODE_SNIPPET = '''```python
+DECODE_SNIPPET = """```python
 import numpy as np
 from datasets import load_dataset
 
@@ -79,15 +110,15 @@ SELECT split, count(*) AS clips, sum(num_frames) AS frames FROM 'data/*.parquet'
 ```
 
 Every array column's dtype and shape formula is in `meta/info.json` (`columns.<name>.shape_formula`).
-'''
+"""
 
-LISTS_SNIPPET = '''With `--lists`, every motion array also has a nested-list column (`rotations_list`:
+LISTS_SNIPPET = """With `--lists`, every motion array also has a nested-list column (`rotations_list`:
 the (T, J, 4) array as T * J rows of 4 floats), which SQL and dataframe tools read directly:
 
 ```sql
 SELECT clip_id, rotations_list[1] AS first_joint_first_frame FROM 'data/train-*.parquet' LIMIT 3;
 ```
-'''
+"""
 
 ASSETS_SNIPPET = """The `assets` configuration ({n} file(s) under `assets/`) holds the rig each clip animates
 (`asset_id` is the key): the rest mesh (`vertices` N×3, `faces` F×3, `uvs` N×2), the skin (`skin_joints` and

@@ -12,14 +12,26 @@ def _publish(args: argparse.Namespace) -> int:
     from .build import publish
 
     try:
-        res = publish(args.curated, args.out, lists=args.lists, splits=args.split, name=args.name, repo=args.push,
-                      overwrite=args.overwrite, max_file_bytes=int(args.max_file_mb * (1 << 20)), assets=args.assets,
-                      progress=not args.quiet)  # fmt: skip
+        res = publish(
+            args.curated,
+            args.out,
+            lists=args.lists,
+            splits=args.split,
+            name=args.name,
+            repo=args.push,
+            overwrite=args.overwrite,
+            max_file_bytes=int(args.max_file_mb * (1 << 20)),
+            assets=args.assets,
+            progress=not args.quiet,
+        )
     except FileExistsError as e:
         raise cliutil.UserError(str(e)) from None
     clips = sum(s["clips"] for s in res.splits.values())
-    sys.stdout.write(f"published {clips} clips to {res.out}: " + ", ".join(
-        f"{k} {v['clips']}" for k, v in res.splits.items()) + f" ({len(res.files)} files)\n")  # fmt: skip
+    sys.stdout.write(
+        f"published {clips} clips to {res.out}: "
+        + ", ".join(f"{k} {v['clips']}" for k, v in res.splits.items())
+        + f" ({len(res.files)} files)\n"
+    )
     if args.push:
         from .push import push
 
@@ -29,8 +41,9 @@ def _publish(args: argparse.Namespace) -> int:
             raise
         except Exception as e:  # network, authentication, refusal by the Hub: one line, the folder stays
             first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-            raise cliutil.UserError(f"push to {args.push} failed ({type(e).__name__}: {first}); the dataset "
-                                    f"is in {res.out}") from e  # fmt: skip
+            raise cliutil.UserError(
+                f"push to {args.push} failed ({type(e).__name__}: {first}); the dataset is in {res.out}"
+            ) from e
         sys.stdout.write(f"pushed to {args.push}: {url}\n")
     return 0
 
@@ -39,10 +52,16 @@ def register(sub) -> None:
     p = sub.add_parser("publish", help="write a Hugging Face-ready dataset folder from a curated folder")
     p.add_argument("curated", help="curated folder (the output of the curation pipeline)")
     p.add_argument("--out", required=True, help="dataset folder to write (README.md, data/, meta/, images/)")
-    p.add_argument("--lists", action="store_true",
-                   help="also write the motion arrays as nested fixed-size lists (<name>_list columns)")  # fmt: skip
-    p.add_argument("--assets", action="store_true",
-                   help="also publish the rigs (mesh, skin, textures) of the clips as the 'assets' configuration")
+    p.add_argument(
+        "--lists",
+        action="store_true",
+        help="also write the motion arrays as nested fixed-size lists (<name>_list columns)",
+    )
+    p.add_argument(
+        "--assets",
+        action="store_true",
+        help="also publish the rigs (mesh, skin, textures) of the clips as the 'assets' configuration",
+    )
     p.add_argument("--split", action="append", help="publish only this split (repeatable; default all)")
     p.add_argument("--name", default=None, help="dataset display name in the card (default: the --out folder name)")
     p.add_argument("--overwrite", action="store_true", help="replace --out when it exists")

@@ -35,8 +35,10 @@ def final_clip_table(curated: str | os.PathLike) -> Path:
         return curated
     with_clips = [d for d in _stage_dirs(curated) if (d / "clips").is_dir() and shard_files(d, "clips")]
     if not with_clips:
-        raise FileNotFoundError(f"{curated} holds no clip table (clips/*.parquet): give a curated folder, the "
-                                "output of `python -m mobjaverse_pipelines run` or `mobjaverse curate`")  # fmt: skip
+        raise FileNotFoundError(
+            f"{curated} holds no clip table (clips/*.parquet): give a curated folder, the "
+            "output of `python -m mobjaverse_pipelines run` or `mobjaverse curate`"
+        )
     return with_clips[-1]
 
 

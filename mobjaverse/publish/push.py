@@ -9,8 +9,15 @@ from pathlib import Path
 log = logging.getLogger(__name__)
 
 
-def push(folder: str | os.PathLike, repo: str, *, token: str | None = None, endpoint: str | None = None,
-         private: bool = False, message: str = "Upload dataset with mobjaverse publish") -> str:  # fmt: skip
+def push(
+    folder: str | os.PathLike,
+    repo: str,
+    *,
+    token: str | None = None,
+    endpoint: str | None = None,
+    private: bool = False,
+    message: str = "Upload dataset with mobjaverse publish",
+) -> str:
     """Create the dataset repository ``repo`` when missing and upload ``folder`` as one commit.
 
     ``endpoint`` (or ``HF_ENDPOINT``) points at another Hub; ``token`` defaults to the logged-in one

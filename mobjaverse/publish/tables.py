@@ -74,8 +74,11 @@ def list_schema(schema: pa.Schema) -> pa.Schema:
             k = LIST_COLUMNS[f.name]
             inner = pa.list_(pa.float32()) if k == 1 else pa.list_(pa.list_(pa.float32(), k))
             dims = ARRAY_COLUMNS[f.name][1]
-            doc = (f"{f.name} as a list of {dims[0]} values" if k == 1 else
-                   f"{f.name} as nested lists: the {' x '.join(dims)} array as rows of {k}")  # fmt: skip
+            doc = (
+                f"{f.name} as a list of {dims[0]} values"
+                if k == 1
+                else f"{f.name} as nested lists: the {' x '.join(dims)} array as rows of {k}"
+            )
             fields.append(pa.field(f"{f.name}_list", inner, nullable=f.nullable, metadata={"doc": doc}))
     return pa.schema(fields, metadata=schema.metadata)
 
@@ -136,8 +139,16 @@ def scan(clips_root: Path, splits: list[str] | None) -> tuple[dict[str, SplitSta
     return dict(stats), _common_root(paths), names
 
 
-def write_splits(clips_root: Path, out: Path, stats: dict[str, SplitStats], root: str, lists: bool = False,
-                 max_file_bytes: int = 512 << 20, compression: str = "zstd", progress=None) -> pa.Schema:  # fmt: skip
+def write_splits(
+    clips_root: Path,
+    out: Path,
+    stats: dict[str, SplitStats],
+    root: str,
+    lists: bool = False,
+    max_file_bytes: int = 512 << 20,
+    compression: str = "zstd",
+    progress=None,
+) -> pa.Schema:
     """Stream the clip table into ``out/data/<split>-NNNNN-of-MMMMM.parquet``; fills ``stats[split].files``."""
     schema = list_schema(CLIP_SCHEMA) if lists else CLIP_SCHEMA
     data = out / "data"
@@ -189,16 +200,23 @@ def info(stats: dict[str, SplitStats], schema: pa.Schema, lists: bool, version: 
         entry: dict[str, Any] = {"type": str(f.type), "nullable": f.nullable, "doc": m.get("doc", "")}
         if f.name in ARRAY_COLUMNS:
             dtype, dims = ARRAY_COLUMNS[f.name]
-            entry.update(encoding="raw bytes, little-endian, row-major (C order)", dtype=dtype,
-                         shape=[int(d) if d.isdigit() else d for d in dims],
-                         shape_formula="(" + ", ".join(dims) + ("," if len(dims) == 1 else "") + ")")  # fmt: skip
+            entry.update(
+                encoding="raw bytes, little-endian, row-major (C order)",
+                dtype=dtype,
+                shape=[int(d) if d.isdigit() else d for d in dims],
+                shape_formula="(" + ", ".join(dims) + ("," if len(dims) == 1 else "") + ")",
+            )
         elif f.name.endswith("_list") and f.name[:-5] in LIST_COLUMNS:
             dtype, dims = ARRAY_COLUMNS[f.name[:-5]]
             k = LIST_COLUMNS[f.name[:-5]]
             rows = " * ".join(d for d in dims[:-1]) if k > 1 else " * ".join(dims)
-            entry.update(dtype=dtype, shape=[int(d) if d.isdigit() else d for d in dims],
-                         shape_formula="(" + ", ".join(dims) + ("," if len(dims) == 1 else "") + ")",
-                         list_length=rows, inner_length=k)  # fmt: skip
+            entry.update(
+                dtype=dtype,
+                shape=[int(d) if d.isdigit() else d for d in dims],
+                shape_formula="(" + ", ".join(dims) + ("," if len(dims) == 1 else "") + ")",
+                list_length=rows,
+                inner_length=k,
+            )
         columns[f.name] = entry
     return {
         "format": "mobjaverse clip table",
@@ -207,14 +225,22 @@ def info(stats: dict[str, SplitStats], schema: pa.Schema, lists: bool, version: 
         "conventions": "metres, Y up, right-handed; quaternions (w, x, y, z); local rotations and elastic offsets "
         "relative to each joint's rest frame (see the dataset card)",
         "lists": lists,
-        "splits": {s: {"clips": st.clips, "frames": st.frames, "topologies": len(st.topologies), "files": st.files}
-                   for s, st in stats.items()},  # fmt: skip
+        "splits": {
+            s: {"clips": st.clips, "frames": st.frames, "topologies": len(st.topologies), "files": st.files}
+            for s, st in stats.items()
+        },
         "columns": columns,
     }
 
 
-def write_assets(curated: Path, out: Path, asset_ids: set[str], root: str, max_file_bytes: int = 512 << 20,
-                 compression: str = "zstd") -> tuple[list[str], int]:  # fmt: skip
+def write_assets(
+    curated: Path,
+    out: Path,
+    asset_ids: set[str],
+    root: str,
+    max_file_bytes: int = 512 << 20,
+    compression: str = "zstd",
+) -> tuple[list[str], int]:
     """The asset rows the published clips use into ``out/assets/assets-NNNNN-of-MMMMM.parquet``: the files and
     the number of rows (clips without an asset row, such as skeleton-only sources, have none)."""
     reader = ShardReader(curated, "assets")

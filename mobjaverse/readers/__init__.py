@@ -36,9 +36,20 @@ READERS: dict[str, tuple[str, str]] = {
 }
 
 #: extension -> the format's name in error messages
-FORMAT_NAMES = {".gltf": "glTF", ".glb": "GLB", ".bvh": "BVH", ".npz": "Mobjaverse npz", ".usd": "USD", ".usda": "USD",
-                ".usdc": "USD", ".usdz": "USD", ".fbx": "FBX", ".dae": "Collada", ".blend": "Blender file",
-                ".obj": "OBJ"}  # fmt: skip
+FORMAT_NAMES = {
+    ".gltf": "glTF",
+    ".glb": "GLB",
+    ".bvh": "BVH",
+    ".npz": "Mobjaverse npz",
+    ".usd": "USD",
+    ".usda": "USD",
+    ".usdc": "USD",
+    ".usdz": "USD",
+    ".fbx": "FBX",
+    ".dae": "Collada",
+    ".blend": "Blender file",
+    ".obj": "OBJ",
+}
 
 #: Formats Blender can also read, for ``--engine blender``.
 BLENDER_ALSO = {".gltf", ".glb", ".bvh", ".dae"}
@@ -67,8 +78,9 @@ def _load(spec: str):
     return getattr(importlib.import_module(mod), fn)
 
 
-def read_file(path: str | os.PathLike, *, fps: float = 30.0, engine: str = "auto",
-              limits: Limits = DEFAULT_LIMITS, **options) -> ReadResult:  # fmt: skip
+def read_file(
+    path: str | os.PathLike, *, fps: float = 30.0, engine: str = "auto", limits: Limits = DEFAULT_LIMITS, **options
+) -> ReadResult:
     """Read one file with the reader its extension (and ``engine``) selects."""
     ext = Path(path).suffix.lower()
     eng = engine_for(path, engine)

@@ -54,8 +54,9 @@ class Limits:
         cap = getattr(self, f"max_{what}")
         if count > cap:
             label = _LIMIT_LABELS.get(what, what)
-            raise IngestError("too_large", f"{context + ': ' if context else ''}{count:g} {label} exceed the limit "
-                              f"of {cap:g}", path)  # fmt: skip
+            raise IngestError(
+                "too_large", f"{context + ': ' if context else ''}{count:g} {label} exceed the limit of {cap:g}", path
+            )
 
 
 _LIMIT_LABELS = {"file_bytes": "bytes", "duration_s": "seconds", "joint_frames": "joint-frames"}
@@ -91,8 +92,15 @@ def check_file(path: str | os.PathLike, limits: Limits = DEFAULT_LIMITS) -> int:
         raise IngestError("not_found", "no such file", p) from e
     if not stat.S_ISREG(st.st_mode):
         m = st.st_mode
-        kind = ("a folder" if stat.S_ISDIR(m) else "a FIFO" if stat.S_ISFIFO(m)
-                else "a device" if stat.S_ISCHR(m) or stat.S_ISBLK(m) else "not a regular file")  # fmt: skip
+        kind = (
+            "a folder"
+            if stat.S_ISDIR(m)
+            else "a FIFO"
+            if stat.S_ISFIFO(m)
+            else "a device"
+            if stat.S_ISCHR(m) or stat.S_ISBLK(m)
+            else "not a regular file"
+        )
         raise IngestError("not_a_file", f"{kind}, not a regular file", p)
     if limits.allowed_roots:
         real = p.resolve()
@@ -145,8 +153,9 @@ def frame_times(start: float, end: float, fps: float) -> np.ndarray:
     return start + np.arange(n, dtype=np.float64) / fps
 
 
-def sample_grid(start: float, end: float, fps: float, sample_times, limits: Limits, path,
-                joints: int = 1) -> np.ndarray:  # fmt: skip
+def sample_grid(
+    start: float, end: float, fps: float, sample_times, limits: Limits, path, joints: int = 1
+) -> np.ndarray:
     """Times in seconds at which a reader samples an animation over ``[start, end]``, limits checked.
 
     ``sample_times`` (explicit seconds, for tests that sample at a source's key times) overrides the ``fps``
@@ -173,8 +182,7 @@ def sample_grid(start: float, end: float, fps: float, sample_times, limits: Limi
 _GUARDS: contextvars.ContextVar[int] = contextvars.ContextVar("read_guards", default=0)
 
 
-def read_guarded(path: Path, format_name: str, read, *args, sample_times=None, extra_errors: tuple = (),
-                 **kwargs):  # fmt: skip
+def read_guarded(path: Path, format_name: str, read, *args, sample_times=None, extra_errors: tuple = (), **kwargs):
     """Call ``read(*args, **kwargs)`` and turn every way a hostile or malformed file can break it into one
     IngestError.
 

@@ -77,8 +77,11 @@ class _Stream:
         while len(data) < n:  # decompressors may return short reads
             more = self.raw.read(n - len(data))
             if not more:
-                raise IngestError("truncated", f"the file ends inside {what} at byte {self.pos + len(data)} "
-                                  f"({n} bytes expected)", self.path)  # fmt: skip
+                raise IngestError(
+                    "truncated",
+                    f"the file ends inside {what} at byte {self.pos + len(data)} ({n} bytes expected)",
+                    self.path,
+                )
             data += more
         self.pos += n
         return data
@@ -97,8 +100,9 @@ class _Stream:
     def _spend(self, n: int) -> None:
         if self.pos + n > self.budget:
             if not self.compressed:  # the budget of a plain file is its size
-                raise IngestError("truncated", f"the file ends at byte {self.budget}, inside what needs "
-                                  f"{self.pos + n}", self.path)  # fmt: skip
+                raise IngestError(
+                    "truncated", f"the file ends at byte {self.budget}, inside what needs {self.pos + n}", self.path
+                )
             raise IngestError("too_large", f"more than {self.budget} bytes once decompressed", self.path)
 
 
@@ -123,8 +127,11 @@ def _zstd_reader(path: Path):
     try:
         import zstandard
     except ImportError:
-        raise IngestError("missing_dependency", "the file is zstd-compressed and the zstandard package is "
-                          "missing: pip install 'mobjaverse[blend]'", path) from None  # fmt: skip
+        raise IngestError(
+            "missing_dependency",
+            "the file is zstd-compressed and the zstandard package is missing: pip install 'mobjaverse[blend]'",
+            path,
+        ) from None
     f = open(path, "rb")
     return zstandard.ZstdDecompressor().stream_reader(f, read_across_frames=True, closefd=True)
 
@@ -197,15 +204,25 @@ def _scan(s: _Stream, compression: str | None, max_blocks: int) -> BlendInfo:
         if code == b"ENDB":
             break
         if length < 0 or nr < 0 or sdna < 0:
-            raise IngestError("parse_error", f"block {code!r} at byte {at} has a negative size, count or struct "
-                              f"index ({length}, {nr}, {sdna})", s.path)  # fmt: skip
+            raise IngestError(
+                "parse_error",
+                f"block {code!r} at byte {at} has a negative size, count or struct index ({length}, {nr}, {sdna})",
+                s.path,
+            )
         left = s.budget - s.pos
         if length > left:
             if s.compressed:
-                raise IngestError("too_large", f"block {code!r} at byte {at} claims {length} bytes, past the "
-                                  f"{s.budget} bytes a compressed file may inflate to", s.path)  # fmt: skip
-            raise IngestError("truncated", f"block {code!r} at byte {at} claims {length} bytes, only {left} are "
-                              "left in the file", s.path)  # fmt: skip
+                raise IngestError(
+                    "too_large",
+                    f"block {code!r} at byte {at} claims {length} bytes, past the "
+                    f"{s.budget} bytes a compressed file may inflate to",
+                    s.path,
+                )
+            raise IngestError(
+                "truncated",
+                f"block {code!r} at byte {at} claims {length} bytes, only {left} are left in the file",
+                s.path,
+            )
         what = f"block {code!r} at byte {at}"
         if code in (b"LI\0\0", b"DNA1"):
             if length > MAX_KEPT_BLOCK:
@@ -265,8 +282,10 @@ class LibraryCheck:
     missing: list[str] = field(default_factory=list)
 
     def warnings(self) -> list[str]:
-        return [f"linked library {lib!r} is outside the file's folder and does not exist: nothing was read from it"
-                for lib in self.missing]  # fmt: skip
+        return [
+            f"linked library {lib!r} is outside the file's folder and does not exist: nothing was read from it"
+            for lib in self.missing
+        ]
 
 
 def check_libraries(path: str | os.PathLike, limits: Limits = DEFAULT_LIMITS) -> LibraryCheck:
@@ -290,8 +309,7 @@ def check_libraries(path: str | os.PathLike, limits: Limits = DEFAULT_LIMITS) ->
             if is_outside(real, root):
                 if os.path.lexists(real):
                     via = "" if file == path else f" (through {file.name})"
-                    raise IngestError("uri_escape", f"the file links a library outside its folder{via}: {lib!r}",
-                                      path)  # fmt: skip
+                    raise IngestError("uri_escape", f"the file links a library outside its folder{via}: {lib!r}", path)
                 out.missing.append(lib)
                 continue
             if real in seen or not real.is_file():

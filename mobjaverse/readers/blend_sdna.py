@@ -78,8 +78,9 @@ class SDNA:
             flat = c.ints("h", 2 * n)
             fields = list(zip(flat[::2], flat[1::2], strict=True))
             if any(not (0 <= ft < len(self.types) and 0 <= fn < len(self.names)) for ft, fn in fields):
-                raise c.fail(f"struct {self.types[t].decode(errors='replace')} names a type or field that does "
-                             "not exist")  # fmt: skip
+                raise c.fail(
+                    f"struct {self.types[t].decode(errors='replace')} names a type or field that does not exist"
+                )
             self.structs.append((t, fields))
         self._c = c
 
@@ -115,8 +116,9 @@ class SDNA:
         return self.sizes[self.structs[index][0]]
 
 
-def library_paths(dna: bytes, blocks: list[tuple[int, int, bytes]], pointer_size: int, little: bool,
-                  path: Path) -> list[str]:  # fmt: skip
+def library_paths(
+    dna: bytes, blocks: list[tuple[int, int, bytes]], pointer_size: int, little: bool, path: Path
+) -> list[str]:
     """The library paths written in ``LI`` blocks ``(SDNA index, count, data)``, as text (undecodable bytes
     escaped), read from the ``filepath`` field of struct ``Library`` (and ``name``, its path before Blender 2.93).
 
@@ -135,8 +137,12 @@ def library_paths(dna: bytes, blocks: list[tuple[int, int, bytes]], pointer_size
             raise IngestError("parse_error", "the file's Library struct has no path field", path)
         size = sdna.size_of(index)
         if size <= 0 or len(data) < size * max(count, 1):
-            raise IngestError("parse_error", f"a library block of {len(data)} bytes is shorter than {max(count, 1)} "
-                              f"Library structs of {size} bytes", path)  # fmt: skip
+            raise IngestError(
+                "parse_error",
+                f"a library block of {len(data)} bytes is shorter than {max(count, 1)} "
+                f"Library structs of {size} bytes",
+                path,
+            )
         for k in range(max(count, 1)):
             for offset, length, _ in wanted:
                 raw = data[k * size + offset : k * size + offset + length].split(b"\0", 1)[0]

@@ -48,11 +48,41 @@ MAX_NAME_TOKENS = 16
 UNIT_SCALES = {"m": 1.0, "cm": 0.01, "mm": 0.001, "inch": 0.0254, "cmu": 0.0254 / 0.45}
 #: joint names of the cgspeed conversion of the CMU database (the ASF bone names); most must be present, with
 #: the zero-length hip joints that only that conversion has, for ``auto`` to pick ``cmu``.
-CMU_JOINTS = frozenset({"Hips", "LHipJoint", "LeftUpLeg", "LeftLeg", "LeftFoot", "LeftToeBase", "RHipJoint",
-                        "RightUpLeg", "RightLeg", "RightFoot", "RightToeBase", "LowerBack", "Spine", "Spine1",
-                        "Neck", "Neck1", "Head", "LeftShoulder", "LeftArm", "LeftForeArm", "LeftHand",
-                        "LeftFingerBase", "LFingers", "LThumb", "RightShoulder", "RightArm", "RightForeArm",
-                        "RightHand", "RightFingerBase", "RFingers", "RThumb"})  # fmt: skip
+CMU_JOINTS = frozenset(
+    {
+        "Hips",
+        "LHipJoint",
+        "LeftUpLeg",
+        "LeftLeg",
+        "LeftFoot",
+        "LeftToeBase",
+        "RHipJoint",
+        "RightUpLeg",
+        "RightLeg",
+        "RightFoot",
+        "RightToeBase",
+        "LowerBack",
+        "Spine",
+        "Spine1",
+        "Neck",
+        "Neck1",
+        "Head",
+        "LeftShoulder",
+        "LeftArm",
+        "LeftForeArm",
+        "LeftHand",
+        "LeftFingerBase",
+        "LFingers",
+        "LThumb",
+        "RightShoulder",
+        "RightArm",
+        "RightForeArm",
+        "RightHand",
+        "RightFingerBase",
+        "RFingers",
+        "RThumb",
+    }
+)
 #: ``auto`` units: (upper bound on the rest skeleton's size in file units, unit). The bounds sit at the
 #: geometric means between the sizes a 0.3 to 3 m creature has in neighbouring units.
 AUTO_UNITS = ((8.0, "m"), (80.0, "inch"), (800.0, "cm"), (float("inf"), "mm"))
@@ -87,8 +117,9 @@ def _float(tok: str, what: str, path, cut: bool = False) -> float:
     try:
         return float(tok)
     except ValueError:
-        raise IngestError("truncated" if cut else "parse_error", f"{what}: {tok[:40]!r} is not a number",
-                          path) from None  # fmt: skip
+        raise IngestError(
+            "truncated" if cut else "parse_error", f"{what}: {tok[:40]!r} is not a number", path
+        ) from None
 
 
 def _parse_hierarchy(tokens: list[str], path, limits: Limits, complete: bool) -> tuple[list[BvhJoint], bool]:
@@ -235,8 +266,9 @@ def parse_bvh(path: str | os.PathLike, limits: Limits = DEFAULT_LIMITS) -> BvhFi
         split.pop()
     bad = [n for n, r in enumerate(split) if len(r) != num_channels]
     if bad:
-        raise IngestError("parse_error", f"motion row {bad[0]} has {len(split[bad[0]])} values, expected "
-                          f"{num_channels}", path)  # fmt: skip
+        raise IngestError(
+            "parse_error", f"motion row {bad[0]} has {len(split[bad[0]])} values, expected {num_channels}", path
+        )
     if not split:
         reason = "no_animation" if header_frames == 0 else "truncated"
         raise IngestError(reason, f"no complete motion rows (header says {header_frames})", path)
@@ -250,8 +282,9 @@ def parse_bvh(path: str | os.PathLike, limits: Limits = DEFAULT_LIMITS) -> BvhFi
         raise IngestError("parse_error", f"motion data is not numeric ({str(e)[:60]})", path) from None
     if not np.all(np.isfinite(values)):
         rows_bad = np.nonzero(~np.isfinite(values).all(1))[0]
-        raise IngestError("non_finite", f"{len(rows_bad)} motion rows hold NaN or infinity (first {rows_bad[0]})",
-                          path)  # fmt: skip
+        raise IngestError(
+            "non_finite", f"{len(rows_bad)} motion rows hold NaN or infinity (first {rows_bad[0]})", path
+        )
     if not all(np.all(np.isfinite(j.offset)) for j in joints):
         raise IngestError("non_finite", "an OFFSET holds NaN or infinity", path)
     return BvhFile(joints, frame_time, values, header_frames, synthetic, warnings)
@@ -355,8 +388,15 @@ def _unique_names(names: list[str]) -> tuple[str, ...]:
     return tuple(out)
 
 
-def read_bvh(path: str | os.PathLike, *, fps: float = 30.0, limits: Limits = DEFAULT_LIMITS,
-             sample_times: np.ndarray | None = None, units: str = "auto", up: str = "y") -> ReadResult:  # fmt: skip
+def read_bvh(
+    path: str | os.PathLike,
+    *,
+    fps: float = 30.0,
+    limits: Limits = DEFAULT_LIMITS,
+    sample_times: np.ndarray | None = None,
+    units: str = "auto",
+    up: str = "y",
+) -> ReadResult:
     """Read a BVH file as one asset (skeleton only) and one clip.
 
     Args:
@@ -418,19 +458,28 @@ def read_bvh(path: str | os.PathLike, *, fps: float = 30.0, limits: Limits = DEF
     aid = asset_id(sha)
     try:
         skel = Skeleton(parents, quat.identity((len(joints),)), rest_pos, names)
-        clip = Clip(clip_id(aid, 0), aid, path.stem, skel, Motion(fps, r, o), prov, None, {
-            "source_frames": src_frames,
-            "units": unit,
-            "unit_scale": scale,
-            "units_auto": units == "auto",
-            "units_evidence": evidence,
-            "up_axis": up,
-            "source_num_frames": len(rot),
-            "source_frame_time": bvh.frame_time,
-            "bvh_header_frames": bvh.header_frames,
-            "bvh_end_sites": [k for k, jt in enumerate(joints) if jt.end_site],
-            "synthetic_root": bvh.synthetic_root,
-        })  # fmt: skip
+        clip = Clip(
+            clip_id(aid, 0),
+            aid,
+            path.stem,
+            skel,
+            Motion(fps, r, o),
+            prov,
+            None,
+            {
+                "source_frames": src_frames,
+                "units": unit,
+                "unit_scale": scale,
+                "units_auto": units == "auto",
+                "units_evidence": evidence,
+                "up_axis": up,
+                "source_num_frames": len(rot),
+                "source_frame_time": bvh.frame_time,
+                "bvh_header_frames": bvh.header_frames,
+                "bvh_end_sites": [k for k, jt in enumerate(joints) if jt.end_site],
+                "synthetic_root": bvh.synthetic_root,
+            },
+        )
     except InvalidData as e:
         raise IngestError("invalid_data", f"{e.reason}: {e.message}", path) from e
     for w in bvh.warnings:

@@ -132,8 +132,13 @@ def _textures(doc: Document) -> tuple[TextureRef, ...]:
     out = []
     for im in doc.root.iter("image"):
         el = im.find("init_from")
-        uri = (el.findtext("ref") if el is not None and el.find("ref") is not None else el.text if el is not None
-               else None)  # fmt: skip
+        uri = (
+            el.findtext("ref")
+            if el is not None and el.find("ref") is not None
+            else el.text
+            if el is not None
+            else None
+        )
         if uri and uri.strip():
             uri = uri.strip()
             safe_join(doc.folder, uri, doc.path)  # checked, never opened
@@ -159,8 +164,9 @@ class _Scene:
 
     def motion(self, rig: Rig, skel: Skeleton, clip: AnimationClip | None, ts: np.ndarray) -> Motion:
         world = _world(self.doc, self.h, self.nodes, rig, clip, ts)
-        return Motion(self.fps, *kinematics.inverse_matrices(skel.parents, skel.rest_rotations,
-                                                             skel.rest_positions, world))  # fmt: skip
+        return Motion(
+            self.fps, *kinematics.inverse_matrices(skel.parents, skel.rest_rotations, skel.rest_positions, world)
+        )
 
     def clips_for(self, rig: Rig, skel: Skeleton, aid: str, weight) -> list[Clip]:
         relevant = set(self.h.closure(rig.nodes))
@@ -251,5 +257,6 @@ def read_collada(path: Path, *, fps: float = 30.0, limits: Limits = DEFAULT_LIMI
     """
     path = Path(path)
     errors = (np.linalg.LinAlgError,)
-    return read_guarded(path, "Collada", _read, path, fps, limits, sample_times, sample_times=sample_times,
-                        extra_errors=errors)  # fmt: skip
+    return read_guarded(
+        path, "Collada", _read, path, fps, limits, sample_times, sample_times=sample_times, extra_errors=errors
+    )

@@ -116,8 +116,9 @@ def _matrix_lerp(v: np.ndarray, i: np.ndarray, u: np.ndarray) -> np.ndarray:
     if np.any(np.linalg.det(m[:, :3, :3]) <= 0):
         return v[i] + (v[i + 1] - v[i]) * u[:, None]
     tr, q, s = quat.decompose_matrix(m)
-    out = quat.compose_matrix(tr[i] + (tr[i + 1] - tr[i]) * u[:, None], quat.slerp(q[i], q[i + 1], u),
-                              s[i] + (s[i + 1] - s[i]) * u[:, None])  # fmt: skip
+    out = quat.compose_matrix(
+        tr[i] + (tr[i + 1] - tr[i]) * u[:, None], quat.slerp(q[i], q[i + 1], u), s[i] + (s[i + 1] - s[i]) * u[:, None]
+    )
     out[:, 3, :] = m[i, 3, :] + (m[i + 1, 3, :] - m[i, 3, :]) * u[:, None]
     exact0, exact1 = u <= 1e-12, u >= 1 - 1e-12
     out[exact0], out[exact1] = m[i[exact0]], m[i[exact1] + 1]
@@ -155,8 +156,9 @@ def _columns(node: Node, target: str, doc: Document) -> tuple[int, np.ndarray] |
     if member is not None:
         c = _COMPONENT.get(member.upper())
         if c is None or c >= n:
-            raise IngestError("bad_reference", f"animation target {target!r}: no member {member!r} on <{op.kind}>",
-                              doc.path)  # fmt: skip
+            raise IngestError(
+                "bad_reference", f"animation target {target!r}: no member {member!r} on <{op.kind}>", doc.path
+            )
         return k, np.array([c])
     idx = [int(x) for x in re.findall(r"\d+", index)]
     flat = idx[0] * 4 + idx[1] if len(idx) == 2 and op.kind == "matrix" else idx[0]
@@ -189,8 +191,11 @@ def _channel(doc: Document, ch: ET.Element, nodes: list[Node], by_id: dict[str, 
         raise IngestError("bad_animation", f"{what}: INPUT must be one time per key", doc.path)
     times = times[:, 0]
     if values.shape != (len(times), len(cols)):
-        raise IngestError("bad_animation", f"{what}: OUTPUT is {values.shape[0]}x{values.shape[1]}, expected "
-                          f"{len(times)}x{len(cols)}", doc.path)  # fmt: skip
+        raise IngestError(
+            "bad_animation",
+            f"{what}: OUTPUT is {values.shape[0]}x{values.shape[1]}, expected {len(times)}x{len(cols)}",
+            doc.path,
+        )
     finite(times, f"{what} key times", doc.path)
     finite(values, f"{what} key values", doc.path)
     if np.any(np.diff(times) < 0):
@@ -239,14 +244,24 @@ def load_clips(doc: Document, nodes: list[Node]) -> list[AnimationClip]:
         for k, ce in enumerate(clip_els):
             channels: list[Channel] = []
             for ia in ce.findall("instance_animation"):
-                _collect(doc, doc.ref(ia.get("url"), "animation_clip instance_animation", "animation"), nodes,
-                         by_id, channels)  # fmt: skip
+                _collect(
+                    doc,
+                    doc.ref(ia.get("url"), "animation_clip instance_animation", "animation"),
+                    nodes,
+                    by_id,
+                    channels,
+                )
             start = float(ce.get("start", "nan"))
             end = float(ce.get("end", "nan"))
             if channels:
-                clips.append(AnimationClip(ce.get("name") or ce.get("id") or f"clip_{k}", channels,
-                                           start if np.isfinite(start) else None,
-                                           end if np.isfinite(end) and end >= start else None))  # fmt: skip
+                clips.append(
+                    AnimationClip(
+                        ce.get("name") or ce.get("id") or f"clip_{k}",
+                        channels,
+                        start if np.isfinite(start) else None,
+                        end if np.isfinite(end) and end >= start else None,
+                    )
+                )
         return clips
     channels = []
     tops = doc.root.findall("library_animations/animation")

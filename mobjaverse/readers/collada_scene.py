@@ -107,13 +107,23 @@ def scene_nodes(doc: Document) -> list[Node]:
             on_path.discard(id(el))
             continue
         if id(el) in on_path:
-            raise IngestError("cyclic_hierarchy", f"node {el.get('id') or el.get('name')!r} instantiates itself "
-                              "through <instance_node>", doc.path)  # fmt: skip
+            raise IngestError(
+                "cyclic_hierarchy",
+                f"node {el.get('id') or el.get('name')!r} instantiates itself through <instance_node>",
+                doc.path,
+            )
         if len(nodes) >= doc.limits.max_nodes:
             raise IngestError("too_large", f"more than {doc.limits.max_nodes} scene nodes", doc.path)
         name = el.get("name") or el.get("id") or el.get("sid") or f"node{len(nodes)}"
-        node = Node(el, parent, _ops(doc, el, f"node {name!r}"), el.get("id"), el.get("sid"), name,
-                    el.get("type", "NODE").upper() == "JOINT")  # fmt: skip
+        node = Node(
+            el,
+            parent,
+            _ops(doc, el, f"node {name!r}"),
+            el.get("id"),
+            el.get("sid"),
+            name,
+            el.get("type", "NODE").upper() == "JOINT",
+        )
         for ic in el.findall("instance_controller"):
             node.controllers.append((ic.get("url", ""), [(s.text or "").strip() for s in ic.findall("skeleton")]))
         node.geometries = [g.get("url", "") for g in el.findall("instance_geometry")]

@@ -84,8 +84,9 @@ def _triangles(doc: Document, prim: ET.Element, stride: int, what: str) -> np.nd
             if np.any(counts < 0):
                 raise IngestError("parse_error", f"{what}: negative vertex count", doc.path)
         if counts.sum() * stride != len(p):
-            raise IngestError("parse_error", f"{what}: <p> has {len(p)} indices, expected {counts.sum() * stride}",
-                              doc.path)  # fmt: skip
+            raise IngestError(
+                "parse_error", f"{what}: <p> has {len(p)} indices, expected {counts.sum() * stride}", doc.path
+            )
         rows = [p.reshape(-1, stride)]
     else:
         if prim.find("ph") is not None:
@@ -94,8 +95,9 @@ def _triangles(doc: Document, prim: ET.Element, stride: int, what: str) -> np.nd
         for el in prim.findall("p") + [ph.find("p") for ph in prim.findall("ph") if ph.find("p") is not None]:
             p = ints(el.text, f"{what} <p>", doc.path)
             if len(p) % stride:
-                raise IngestError("parse_error", f"{what}: a <p> has {len(p)} indices, not a multiple of {stride}",
-                                  doc.path)  # fmt: skip
+                raise IngestError(
+                    "parse_error", f"{what}: a <p> has {len(p)} indices, not a multiple of {stride}", doc.path
+                )
             rows.append(p.reshape(-1, stride))
         counts = np.array([len(r) for r in rows], dtype=np.int64)
     if counts.sum() > 3 * doc.limits.max_faces:
@@ -168,8 +170,9 @@ def _vertex_uvs(doc: Document, what: str, n: int, src, rows) -> np.ndarray | Non
     conflict = np.abs(corner_uv - uvs[v]).max(axis=1) > 1e-6 if len(v) else np.zeros(0, bool)
     if np.any(conflict):
         bad = len(np.unique(v[conflict]))
-        doc.warnings.append(f"{what}: {bad} vertices have different UVs on different corners (seams); "
-                            "each keeps its first corner's")  # fmt: skip
+        doc.warnings.append(
+            f"{what}: {bad} vertices have different UVs on different corners (seams); each keeps its first corner's"
+        )
     return uvs
 
 
@@ -224,11 +227,13 @@ def _weights(doc: Document, skin: ET.Element, num_joints: int, num_verts: int, w
     vcount = ints(vw.findtext("vcount"), f"{what} <vcount>", doc.path)
     v = ints(vw.findtext("v"), f"{what} <v>", doc.path)
     if len(vcount) != num_verts:
-        raise IngestError("bad_skin", f"{what}: weights for {len(vcount)} vertices, the mesh has {num_verts}",
-                          doc.path)  # fmt: skip
+        raise IngestError(
+            "bad_skin", f"{what}: weights for {len(vcount)} vertices, the mesh has {num_verts}", doc.path
+        )
     if np.any(vcount < 0) or vcount.sum() * stride != len(v):
-        raise IngestError("bad_skin", f"{what}: <v> has {len(v)} indices, <vcount> needs {vcount.sum() * stride}",
-                          doc.path)  # fmt: skip
+        raise IngestError(
+            "bad_skin", f"{what}: <v> has {len(v)} indices, <vcount> needs {vcount.sum() * stride}", doc.path
+        )
     v = v.reshape(-1, stride)
     j, wi = v[:, found["JOINT"][1]], v[:, found["WEIGHT"][1]]
     if len(j) and (j.max() >= num_joints or j.min() < -1 or wi.min() < 0 or wi.max() >= len(w_src)):
@@ -242,8 +247,9 @@ def _weights(doc: Document, skin: ET.Element, num_joints: int, num_verts: int, w
     rows, j, w = rows[order], j[order], w[order]
     cols = np.arange(len(j)) - np.repeat(np.cumsum(vcount) - vcount, vcount)
     if len(vcount) and vcount.max() > MAX_INFLUENCES:
-        doc.warnings.append(f"{what}: up to {int(vcount.max())} influences per vertex; the {MAX_INFLUENCES} "
-                            "heaviest kept")  # fmt: skip
+        doc.warnings.append(
+            f"{what}: up to {int(vcount.max())} influences per vertex; the {MAX_INFLUENCES} heaviest kept"
+        )
         keep = cols < MAX_INFLUENCES
         rows, cols, j, w = rows[keep], cols[keep], j[keep], w[keep]
     k = int(min(max(vcount.max(), 1), MAX_INFLUENCES)) if len(vcount) else 1

@@ -23,8 +23,13 @@ from ..quat import X_UP_TO_Y_UP, Z_UP_TO_Y_UP
 from .base import IngestError, Limits
 
 _DECL_ENCODING = re.compile(rb"""^<\?xml[^>]*encoding\s*=\s*["']([A-Za-z0-9._\-]+)["']""")
-_BOMS = ((codecs.BOM_UTF32_LE, "utf-32"), (codecs.BOM_UTF32_BE, "utf-32"), (codecs.BOM_UTF8, "utf-8-sig"),
-         (codecs.BOM_UTF16_LE, "utf-16"), (codecs.BOM_UTF16_BE, "utf-16"))  # fmt: skip
+_BOMS = (
+    (codecs.BOM_UTF32_LE, "utf-32"),
+    (codecs.BOM_UTF32_BE, "utf-32"),
+    (codecs.BOM_UTF8, "utf-8-sig"),
+    (codecs.BOM_UTF16_LE, "utf-16"),
+    (codecs.BOM_UTF16_BE, "utf-16"),
+)
 
 
 def _decode(raw: bytes, path: Path) -> str:
@@ -136,8 +141,9 @@ class Document:
             count = n
         need = offset + count * stride
         if need > n:
-            raise IngestError("parse_error", f"{what}: source {sid!r} needs {need} values, its array has {n}",
-                              self.path)  # fmt: skip
+            raise IngestError(
+                "parse_error", f"{what}: source {sid!r} needs {need} values, its array has {n}", self.path
+            )
         if isinstance(values, list):
             return values[offset:need:stride]
         return values[offset:need].reshape(count, stride)

@@ -61,8 +61,9 @@ def _skin_rig(doc: Document, h: Hierarchy, k: int) -> tuple[Rig, np.ndarray, np.
     if skin.get("inverseBindMatrices") is not None:
         ibm = doc.accessor(skin["inverseBindMatrices"])
         if ibm.shape != (len(joints), 16):
-            raise IngestError("bad_skin", f"skin {k}: {ibm.shape[0]} inverse bind matrices for {len(joints)} joints",
-                              doc.path)  # fmt: skip
+            raise IngestError(
+                "bad_skin", f"skin {k}: {ibm.shape[0]} inverse bind matrices for {len(joints)} joints", doc.path
+            )
         if not np.all(np.isfinite(ibm)):
             raise IngestError("non_finite", f"skin {k}: inverse bind matrices hold NaN or infinite values", doc.path)
         ibm = ibm.reshape(-1, 4, 4).transpose(0, 2, 1)  # column-major
@@ -88,8 +89,18 @@ def _motion(h: Hierarchy, rig: Rig, skeleton: Skeleton, channels, ts: np.ndarray
     return Motion(fps, *kinematics.inverse_matrices(s.parents, s.rest_rotations, s.rest_positions, world))
 
 
-def _clips(doc: Document, h: Hierarchy, rig: Rig, skeleton: Skeleton, groups: list[list[Animation]], fps: float,
-           sample_times, aid: str, prov: Provenance, weight: np.ndarray) -> list[Clip]:  # fmt: skip
+def _clips(
+    doc: Document,
+    h: Hierarchy,
+    rig: Rig,
+    skeleton: Skeleton,
+    groups: list[list[Animation]],
+    fps: float,
+    sample_times,
+    aid: str,
+    prov: Provenance,
+    weight: np.ndarray,
+) -> list[Clip]:
     relevant = set(h.closure(rig.nodes))
     clips = []
     for group in groups:
@@ -100,8 +111,11 @@ def _clips(doc: Document, h: Hierarchy, rig: Rig, skeleton: Skeleton, groups: li
         motion = _motion(h, rig, skeleton, channels, ts, fps)
         names = [a.name for a in group if a.name]
         name = names[0] if names else f"animation_{group[0].index}"
-        meta = {"animations": [a.index for a in group], "joint_nodes": list(rig.nodes),
-                "source_time_range": [min(a.start for a in group), max(a.end for a in group)]}  # fmt: skip
+        meta = {
+            "animations": [a.index for a in group],
+            "joint_nodes": list(rig.nodes),
+            "source_time_range": [min(a.start for a in group), max(a.end for a in group)],
+        }
         if sample_times is not None:
             meta["sample_times"] = [float(t) for t in ts]
         clips.append(Clip(clip_id(aid, len(clips)), aid, name, skeleton, motion, prov, weight, meta))

@@ -52,8 +52,9 @@ def _segments(times: np.ndarray, t: np.ndarray, last: int) -> tuple[np.ndarray, 
     return i, dt, u
 
 
-def sample_keys(times: np.ndarray, values: np.ndarray, interpolation: str, rotation: bool,
-                t: np.ndarray) -> np.ndarray:  # fmt: skip
+def sample_keys(
+    times: np.ndarray, values: np.ndarray, interpolation: str, rotation: bool, t: np.ndarray
+) -> np.ndarray:
     """Sample keys ``times (K,)``, ``values (K, ..., C)`` (``(K, 3, ..., C)`` for CUBICSPLINE) at ``t (T,)``.
 
     The middle dimensions are channels sampled together (they share the key times); rotations
@@ -148,8 +149,9 @@ def load_animations(doc: Document, h: Hierarchy) -> list[Animation]:
             if times is None:  # checked once per key-time accessor: exporters share one across channels
                 raw = doc.accessor(t_index)
                 if raw.shape[1] != 1 or len(raw) == 0:
-                    raise IngestError("bad_animation", f"{what}: sampler input must be non-empty SCALAR times",
-                                      doc.path)  # fmt: skip
+                    raise IngestError(
+                        "bad_animation", f"{what}: sampler input must be non-empty SCALAR times", doc.path
+                    )
                 times = np.ascontiguousarray(raw[:, 0], dtype=np.float64)
                 if not np.isfinite(times.sum()):  # NaN and infinities propagate into the sum
                     raise IngestError("non_finite", f"{what}: keyframes hold NaN or infinite values", doc.path)
@@ -162,8 +164,12 @@ def load_animations(doc: Document, h: Hierarchy) -> list[Animation]:
             size = PATH_SIZES[tpath]
             per_key = 3 if interp == "CUBICSPLINE" else 1
             if values.shape != (len(times) * per_key, size):
-                raise IngestError("bad_animation", f"{what}: {values.shape[0]}x{values.shape[1]} output values for "
-                                  f"{len(times)} keys of a {size}-vector {interp} sampler", doc.path)  # fmt: skip
+                raise IngestError(
+                    "bad_animation",
+                    f"{what}: {values.shape[0]}x{values.shape[1]} output values for "
+                    f"{len(times)} keys of a {size}-vector {interp} sampler",
+                    doc.path,
+                )
             if not np.isfinite(values.sum()):  # float64 sums of decoded file values cannot overflow
                 raise IngestError("non_finite", f"{what}: keyframes hold NaN or infinite values", doc.path)
             values = np.asarray(values, dtype=np.float64)  # decoded read-only; not modified below

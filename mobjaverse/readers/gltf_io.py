@@ -81,8 +81,20 @@ def _parse_json(text: bytes, path: Path) -> dict:
 
 
 #: top-level glTF arrays whose items must be JSON objects
-COLLECTIONS = ("accessors", "animations", "buffers", "bufferViews", "images", "materials", "meshes", "nodes",
-               "samplers", "scenes", "skins", "textures")  # fmt: skip
+COLLECTIONS = (
+    "accessors",
+    "animations",
+    "buffers",
+    "bufferViews",
+    "images",
+    "materials",
+    "meshes",
+    "nodes",
+    "samplers",
+    "scenes",
+    "skins",
+    "textures",
+)
 
 
 @dataclass
@@ -159,8 +171,11 @@ class Document:
         if not all(isinstance(x, int) and not isinstance(x, bool) and x >= 0 for x in (off, length)):
             raise IngestError("parse_error", f"bufferView {i} has an invalid offset or length", self.path)
         if off + length > len(data):
-            raise IngestError("buffer_overrun", f"bufferView {i} spans bytes {off}..{off + length} of a "
-                              f"{len(data)}-byte buffer", self.path)  # fmt: skip
+            raise IngestError(
+                "buffer_overrun",
+                f"bufferView {i} spans bytes {off}..{off + length} of a {len(data)}-byte buffer",
+                self.path,
+            )
         stride = v.get("byteStride")
         if stride is not None and (not isinstance(stride, int) or not 4 <= stride <= 252):
             raise IngestError("parse_error", f"bufferView {i} has an invalid byteStride {stride!r}", self.path)
@@ -184,8 +199,12 @@ class Document:
         accessors = self.items("accessors")
         a = accessors[index(i, len(accessors), "accessor", self.path)]
         ctype, atype, count = a.get("componentType"), a.get("type"), a.get("count")
-        if not isinstance(ctype, int) or ctype not in COMPONENT_DTYPES or not isinstance(atype, str) \
-                or atype not in TYPE_SIZES:
+        if (
+            not isinstance(ctype, int)
+            or ctype not in COMPONENT_DTYPES
+            or not isinstance(atype, str)
+            or atype not in TYPE_SIZES
+        ):
             raise IngestError("parse_error", f"accessor {i} has componentType {ctype!r} / type {atype!r}", self.path)
         if isinstance(count, bool) or not isinstance(count, int) or count < 0:
             raise IngestError("parse_error", f"accessor {i} has an invalid count {count!r}", self.path)
@@ -207,8 +226,11 @@ class Document:
                 raise IngestError("parse_error", f"accessor {i} has an invalid byteOffset or stride", self.path)
             need = 0 if count == 0 else start + stride * (count - 1) + elem
             if need > length:
-                raise IngestError("buffer_overrun", f"accessor {i} needs {need} bytes of bufferView {view_index}, "
-                                  f"which has {length} (count {count})", self.path)  # fmt: skip
+                raise IngestError(
+                    "buffer_overrun",
+                    f"accessor {i} needs {need} bytes of bufferView {view_index}, which has {length} (count {count})",
+                    self.path,
+                )
             if count == 0:
                 out = np.zeros((0, ncomp), dtype)
             else:
@@ -233,8 +255,9 @@ class Document:
         si, sv = s.get("indices") or {}, s.get("values") or {}
         idx = self._raw(si.get("bufferView"), si.get("byteOffset", 0), n, 1, si.get("componentType"), i)[:, 0]
         if n and idx.max() >= len(out):
-            raise IngestError("buffer_overrun", f"accessor {i} sparse index {int(idx.max())} beyond {len(out)}",
-                              self.path)  # fmt: skip
+            raise IngestError(
+                "buffer_overrun", f"accessor {i} sparse index {int(idx.max())} beyond {len(out)}", self.path
+            )
         vals = self._raw(sv.get("bufferView"), sv.get("byteOffset", 0), n, out.shape[1], a["componentType"], i)
         out = out.copy()
         out[idx.astype(np.int64)] = vals
@@ -247,8 +270,11 @@ class Document:
         data, off, length, _ = self.buffer_view(view)
         need = start + count * ncomp * dtype.itemsize
         if not isinstance(start, int) or start < 0 or need > length:
-            raise IngestError("buffer_overrun", f"accessor {i} sparse data needs {need} bytes of bufferView {view}, "
-                              f"which has {length}", self.path)  # fmt: skip
+            raise IngestError(
+                "buffer_overrun",
+                f"accessor {i} sparse data needs {need} bytes of bufferView {view}, which has {length}",
+                self.path,
+            )
         return np.frombuffer(data, dtype, count * ncomp, off + start).reshape(count, ncomp).copy()
 
     def image_bytes(self, i: int) -> tuple[str | None, bytes | None, str | None]:

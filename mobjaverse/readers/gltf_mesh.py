@@ -65,8 +65,9 @@ def _material_textures(doc: Document, material: int | None, seen: set[int]) -> l
     return out
 
 
-def skin_surface(doc: Document, skin_index: int, joint_map: np.ndarray, num_joints: int,
-                 to_model: np.ndarray) -> tuple[Mesh | None, Skin | None, list[str]]:  # fmt: skip
+def skin_surface(
+    doc: Document, skin_index: int, joint_map: np.ndarray, num_joints: int, to_model: np.ndarray
+) -> tuple[Mesh | None, Skin | None, list[str]]:
     """Mesh and skin of every primitive of every mesh node bound to skin ``skin_index``.
 
     Args:
@@ -154,8 +155,9 @@ def skin_surface(doc: Document, skin_index: int, joint_map: np.ndarray, num_join
         raise IngestError("bad_skin", "skin weights are negative or not finite", doc.path)
     used = ww > 0
     if np.any(used & (jj >= len(joint_map))):
-        raise IngestError("bad_skin", f"JOINTS_n names joint {int(jj[used].max())} of a {len(joint_map)}-joint skin",
-                          doc.path)  # fmt: skip
+        raise IngestError(
+            "bad_skin", f"JOINTS_n names joint {int(jj[used].max())} of a {len(joint_map)}-joint skin", doc.path
+        )
     jj = np.where(used, joint_map[np.clip(jj, 0, len(joint_map) - 1)], 0)
     unweighted = int((ww.sum(1) <= 0).sum())
     if unweighted:

@@ -89,5 +89,3 @@ def scene_members(doc: Document, h: Hierarchy) -> list[int]:
         members.append(n)
         stack.extend(reversed([int(c) for c in nodes[n].get("children") or []]))
     return members
-
-

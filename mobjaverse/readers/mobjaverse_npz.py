@@ -50,8 +50,11 @@ log = logging.getLogger(__name__)
 RELEASE_FPS = 30.0
 REQUIRED_KEYS = ("parents", "matrix_local", "matrix_basis")
 #: datalist files: (sub-folder, file-name suffix, split)
-SPLIT_FILES = (("train", "_128.txt", TRAIN), ("validate", "_seen_128.txt", VAL_SEEN),
-               ("validate", "_unseen_128.txt", VAL_UNSEEN))  # fmt: skip
+SPLIT_FILES = (
+    ("train", "_128.txt", TRAIN),
+    ("validate", "_seen_128.txt", VAL_SEEN),
+    ("validate", "_unseen_128.txt", VAL_UNSEEN),
+)
 MAX_LIST_BYTES = 64 << 20
 #: Parsed datalists per release root: ``{root: {id: (category, split)}}``, so a batch parses each once.
 _DATALISTS: dict[str, dict[str, tuple[str, str]]] = {}
@@ -124,11 +127,19 @@ def _check_member(zf: zipfile.ZipFile, info: zipfile.ZipInfo, limits: Limits, pa
         return  # object arrays are unpickled from what the member holds, never from a claimed size
     claimed = int(np.prod(shape, dtype=np.float64)) * dtype.itemsize
     if claimed > limits.max_file_bytes:
-        raise IngestError("too_large", f"member {info.filename!r} claims a {claimed}-byte array (shape {shape}), "
-                          f"above the limit of {limits.max_file_bytes}", path)  # fmt: skip
+        raise IngestError(
+            "too_large",
+            f"member {info.filename!r} claims a {claimed}-byte array (shape {shape}), "
+            f"above the limit of {limits.max_file_bytes}",
+            path,
+        )
     if claimed != info.file_size - header:
-        raise IngestError("parse_error", f"member {info.filename!r} claims {claimed} bytes of data (shape "
-                          f"{shape}) but holds {info.file_size - header}", path)  # fmt: skip
+        raise IngestError(
+            "parse_error",
+            f"member {info.filename!r} claims {claimed} bytes of data (shape "
+            f"{shape}) but holds {info.file_size - header}",
+            path,
+        )
 
 
 def load_npz(path: str | os.PathLike, limits: Limits = DEFAULT_LIMITS) -> dict[str, np.ndarray]:
@@ -269,8 +280,10 @@ def _rigid(mats: np.ndarray, what: str, warnings: list[str]) -> tuple[np.ndarray
     t, q, s = quat.decompose_matrix(mats)
     bad = np.abs(s - 1) > 1e-4
     if np.any(bad):
-        warnings.append(f"{what}: scale dropped in {int(bad.any(-1).sum())} matrices (max |s-1| = "
-                        f"{float(np.abs(s - 1).max()):.3g})")  # fmt: skip
+        warnings.append(
+            f"{what}: scale dropped in {int(bad.any(-1).sum())} matrices (max |s-1| = "
+            f"{float(np.abs(s - 1).max()):.3g})"
+        )
     return t, q
 
 
@@ -346,8 +359,14 @@ def _mesh(d: dict, to_y_up, limits: Limits, path, warnings: list[str], num_joint
     return mesh, skin, meta
 
 
-def read_npz(path: str | os.PathLike, *, fps: float = RELEASE_FPS, limits: Limits = DEFAULT_LIMITS,
-             release_root: str | os.PathLike | None = None, mesh_space: str = "world") -> ReadResult:  # fmt: skip
+def read_npz(
+    path: str | os.PathLike,
+    *,
+    fps: float = RELEASE_FPS,
+    limits: Limits = DEFAULT_LIMITS,
+    release_root: str | os.PathLike | None = None,
+    mesh_space: str = "world",
+) -> ReadResult:
     """Read one ``raw_data.npz`` of the public Mobjaverse release as one asset and one clip.
 
     Args:
@@ -384,8 +403,9 @@ def read_npz(path: str | os.PathLike, *, fps: float = RELEASE_FPS, limits: Limit
     limits.check("joints", j, path)
     limits.check("frames", len(basis), path)
     if local.shape[0] != j or basis.shape[1:] != (j, 4, 4):
-        raise IngestError("parse_error", f"matrix_local {local.shape} / matrix_basis {basis.shape} for {j} joints",
-                          path)  # fmt: skip
+        raise IngestError(
+            "parse_error", f"matrix_local {local.shape} / matrix_basis {basis.shape} for {j} joints", path
+        )
     for name, a in (("matrix_local", local), ("matrix_basis", basis), ("matrix_world", world_m)):
         if a is not None and not np.all(np.isfinite(np.asarray(a, np.float64))):
             raise IngestError("non_finite", f"{name} holds NaN or infinity", path)
@@ -422,15 +442,33 @@ def read_npz(path: str | os.PathLike, *, fps: float = RELEASE_FPS, limits: Limit
                 warnings.append(f"id {ident} is in no datalist file under {root}")
             else:
                 meta.update(category=entry[0], category_inferred=False, split=entry[1])
-        for key in ("armature_name", "mesh_names", "vertex_bias", "face_bias", "lengths", "texture_slot",
-                    "have_texture", "cls", "path", "meta"):  # fmt: skip
+        for key in (
+            "armature_name",
+            "mesh_names",
+            "vertex_bias",
+            "face_bias",
+            "lengths",
+            "texture_slot",
+            "have_texture",
+            "cls",
+            "path",
+            "meta",
+        ):
             if _item(d, key) is not None:
                 mesh_meta[key] = _jsonable(_item(d, key))
         asset = Asset(aid, skel, prov, mesh, skin, {**mesh_meta, "mobjaverse_id": ident})
         name = mesh_meta.get("armature_name")
         clip_name = name if isinstance(name, str) and name else (ident or path.parent.name)
-        clip = Clip(clip_id(aid, 0), aid, clip_name, skel, Motion(fps, rot, offsets), prov,
-                    asset.joint_skin_weight, {**meta, "source_frames": src_frames})  # fmt: skip
+        clip = Clip(
+            clip_id(aid, 0),
+            aid,
+            clip_name,
+            skel,
+            Motion(fps, rot, offsets),
+            prov,
+            asset.joint_skin_weight,
+            {**meta, "source_frames": src_frames},
+        )
     except InvalidData as e:
         raise IngestError("invalid_data", f"{e.reason}: {e.message}", path) from e
     for w in warnings:

@@ -17,8 +17,23 @@ from .base import DEFAULT_LIMITS, Limits, safe_join
 
 #: OBJ and MTL statements that name another file (the material library, texture maps)
 _OBJ_REFS = ("mtllib",)
-_MTL_REFS = ("map_ka", "map_kd", "map_ks", "map_ns", "map_d", "map_bump", "bump", "disp", "decal", "refl",
-             "map_pr", "map_pm", "map_ps", "map_ke", "norm")  # fmt: skip
+_MTL_REFS = (
+    "map_ka",
+    "map_kd",
+    "map_ks",
+    "map_ns",
+    "map_d",
+    "map_bump",
+    "bump",
+    "disp",
+    "decal",
+    "refl",
+    "map_pr",
+    "map_pm",
+    "map_ps",
+    "map_ke",
+    "norm",
+)
 
 
 def _obj_references(path: Path, limits: Limits) -> None:

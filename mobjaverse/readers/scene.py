@@ -78,6 +78,7 @@ class Hierarchy:
 
     def common_ancestor(self, nodes) -> int:
         """The deepest node that is a proper ancestor of every node of ``nodes`` (:data:`SYNTHETIC` if none)."""
+
         def up(a: int) -> int:
             return int(self.parents[a])
 
@@ -126,8 +127,9 @@ def validated_depths(parents: np.ndarray, path) -> np.ndarray:
     return depth
 
 
-def rig_world(h: Hierarchy, rig: Rig, animated: dict[int, np.ndarray] | None = None,
-              frames: int | None = None) -> np.ndarray:  # fmt: skip
+def rig_world(
+    h: Hierarchy, rig: Rig, animated: dict[int, np.ndarray] | None = None, frames: int | None = None
+) -> np.ndarray:
     """World matrices of the rig's joints: ``(J, 4, 4)`` static, or ``(T, J, 4, 4)`` with ``frames``.
 
     Args:

@@ -112,12 +112,20 @@ def parents_first(parents: np.ndarray, path, name: str) -> tuple[np.ndarray, np.
         order.append(j)
         stack.extend(children[j][::-1])
     if len(order) - synthetic != n:
-        raise IngestError("cyclic_hierarchy", f"skeleton {name}: {n - len(order) + synthetic} joints are in a "
-                          "cycle or unreachable from a root", path)  # fmt: skip
+        raise IngestError(
+            "cyclic_hierarchy",
+            f"skeleton {name}: {n - len(order) + synthetic} joints are in a cycle or unreachable from a root",
+            path,
+        )
     order = np.array(order, np.int64)
     new_index = {int(old): k for k, old in enumerate(order)}
-    new_parents = np.array([-1 if old < 0 else (new_index[int(parents[old])] if parents[old] >= 0 else
-                                               (0 if synthetic else -1)) for old in order], np.int32)  # fmt: skip
+    new_parents = np.array(
+        [
+            -1 if old < 0 else (new_index[int(parents[old])] if parents[old] >= 0 else (0 if synthetic else -1))
+            for old in order
+        ],
+        np.int32,
+    )
     return order, new_parents, synthetic
 
 
@@ -203,8 +211,20 @@ def read_usd(path, *, fps: float = 30.0, limits: Limits = DEFAULT_LIMITS, sample
     skipped: list[_Skip] = []
     for prim in skeletons:
         try:
-            extracted.append(_read_skeleton(stage, cache, prim, targets.get(str(prim.GetPath()), []), conv, fps,
-                                            limits, sample_times, path, result.warnings))  # fmt: skip
+            extracted.append(
+                _read_skeleton(
+                    stage,
+                    cache,
+                    prim,
+                    targets.get(str(prim.GetPath()), []),
+                    conv,
+                    fps,
+                    limits,
+                    sample_times,
+                    path,
+                    result.warnings,
+                )
+            )
         except _Skip as e:
             skipped.append(e)
             result.warnings.append(f"{e.message}; skipped")
@@ -230,14 +250,15 @@ def _read_skeleton(stage, cache, prim, skinning, conv, fps, limits, sample_times
     name = str(prim.GetPath())
     query = cache.GetSkelQuery(UsdSkel.Skeleton(prim))
     if not query:
-        raise _Skip("invalid_skeleton", f"UsdSkel rejects skeleton {name} (see its diagnostics: joints must name "
-                    "parents before children)")  # fmt: skip
+        raise _Skip(
+            "invalid_skeleton",
+            f"UsdSkel rejects skeleton {name} (see its diagnostics: joints must name parents before children)",
+        )
     tokens = [str(t) for t in query.GetJointOrder()]
     if not tokens:
         raise _Skip("empty_skeleton", f"skeleton {name} has no joints")
     limits.check("joints", len(tokens), path, f"skeleton {name}")
-    order, parents, synthetic = parents_first(np.asarray(query.GetTopology().GetParentIndices(), np.int64), path,
-                                              name)  # fmt: skip
+    order, parents, synthetic = parents_first(np.asarray(query.GetTopology().GetParentIndices(), np.int64), path, name)
     anim = query.GetAnimQuery()
     start, end = _time_range(stage, anim)
     tcps = float(stage.GetTimeCodesPerSecond())
@@ -264,8 +285,10 @@ def _read_skeleton(stage, cache, prim, skinning, conv, fps, limits, sample_times
         warnings.append(f"skeleton {name} has no valid bindTransforms; the rest pose (restTransforms) is used")
     rest_g = place0 @ _columns(bind)  # (J, 4, 4)
     if _not_rigid(rest_g):
-        warnings.append(f"skeleton {name}: bind transforms carry non-uniform scale, shear or a mirror; rest "
-                        "frames keep rotation and translation only, so skinning may differ from UsdSkel")  # fmt: skip
+        warnings.append(
+            f"skeleton {name}: bind transforms carry non-uniform scale, shear or a mirror; rest "
+            "frames keep rotation and translation only, so skinning may differ from UsdSkel"
+        )
     posed = np.empty((len(secs), len(tokens), 4, 4))
     places = np.empty((len(secs), 4, 4))
     for f, s in enumerate(secs):
@@ -276,8 +299,11 @@ def _read_skeleton(stage, cache, prim, skinning, conv, fps, limits, sample_times
                 warnings.append(f"skeleton {name} has no restTransforms: its rest clip holds the bind pose")
             joint = bind
         if not joint or len(joint) != len(tokens):
-            raise IngestError("bad_animation", f"skeleton {name}: joint transforms could not be computed at time "
-                              f"code {t.GetValue()}", path)  # fmt: skip
+            raise IngestError(
+                "bad_animation",
+                f"skeleton {name}: joint transforms could not be computed at time code {t.GetValue()}",
+                path,
+            )
         places[f] = conv @ _columns(xform.ComputeLocalToWorldTransform(t))
         posed[f] = places[f] @ _columns(joint)
 
@@ -308,8 +334,10 @@ def _read_skeleton(stage, cache, prim, skinning, conv, fps, limits, sample_times
         method = surface.methods[0] if len(surface.methods) == 1 else surface.methods
         ameta.update(skinning_method=method, mesh_prims=surface.prims)
         if "dualQuaternion" in surface.methods:
-            warnings.append(f"skeleton {name}: dual-quaternion skinning; linear blend skinning of this asset "
-                            "will not reproduce it exactly")  # fmt: skip
+            warnings.append(
+                f"skeleton {name}: dual-quaternion skinning; linear blend skinning of this asset "
+                "will not reproduce it exactly"
+            )
         if surface.blend_shapes:
             warnings.append(f"skeleton {name}: blend shapes are not part of the representation; ignored")
     cmeta = {

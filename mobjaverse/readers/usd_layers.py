@@ -85,8 +85,9 @@ def _open_layer(identifier: str, source: Path):
     try:
         layer = Sdf.Layer.FindOrOpen(identifier)
     except Tf.ErrorException as e:
-        raise IngestError("parse_error", f"USD layer {Path(_outer_file(identifier)).name} does not parse: "
-                          f"{pxr_message(e)}", source) from e  # fmt: skip
+        raise IngestError(
+            "parse_error", f"USD layer {Path(_outer_file(identifier)).name} does not parse: {pxr_message(e)}", source
+        ) from e
     if layer is None:
         raise IngestError("parse_error", f"USD layer {identifier!r} could not be opened", source)
     return layer
@@ -116,8 +117,12 @@ def check_layer_stack(path: Path):
             resolved = layer.ComputeAbsolutePath(asset_path)
             if not _inside(base, resolved):
                 where = Path(_outer_file(layer.identifier)).name
-                raise IngestError("uri_escape", f"layer {where} names {asset_path!r}, which resolves outside the "
-                                  "asset's folder; it was not opened", path)  # fmt: skip
+                raise IngestError(
+                    "uri_escape",
+                    f"layer {where} names {asset_path!r}, which resolves outside the "
+                    "asset's folder; it was not opened",
+                    path,
+                )
             # Clip layers only supply values: their paths are checked, their own contents are not composed.
             if not recurse or resolved in seen:
                 continue

@@ -45,8 +45,11 @@ class SkinnedSurface:
 def _triangulate(counts: np.ndarray, indices: np.ndarray, num_points: int, prim: str, path) -> np.ndarray:
     """Fan-triangulate polygons given as ``faceVertexCounts`` / ``faceVertexIndices``."""
     if np.any(counts < 0) or counts.sum() != len(indices):
-        raise IngestError("bad_mesh", f"{prim}: faceVertexCounts sum to {int(counts.sum())}, "
-                          f"faceVertexIndices has {len(indices)}", path)  # fmt: skip
+        raise IngestError(
+            "bad_mesh",
+            f"{prim}: faceVertexCounts sum to {int(counts.sum())}, faceVertexIndices has {len(indices)}",
+            path,
+        )
     if len(indices) and (indices.min() < 0 or indices.max() >= num_points):
         raise IngestError("bad_face_index", f"{prim}: faceVertexIndices outside [0, {num_points})", path)
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
@@ -114,8 +117,9 @@ def skinned_surface(
         total_v += n
         total_f += len(tri)
         if total_v > limits.max_vertices or total_f > limits.max_faces:
-            raise IngestError("too_large", f"skinned meshes exceed {limits.max_vertices} vertices or "
-                              f"{limits.max_faces} faces", path)  # fmt: skip
+            raise IngestError(
+                "too_large", f"skinned meshes exceed {limits.max_vertices} vertices or {limits.max_faces} faces", path
+            )
         infl = sq.ComputeVaryingJointInfluences(n, time)
         if not infl or infl[0] is None or len(infl[0]) == 0:
             warnings.append(f"{name}: joint influences could not be computed; skipped")
@@ -131,12 +135,14 @@ def skinned_surface(
                 continue
             remap = np.array([index_of[str(t)] for t in local], np.int64)
             if ji.size and (ji.min() < 0 or ji.max() >= len(remap)):
-                raise IngestError("bad_joint_index", f"{name}: jointIndices outside its {len(remap)} "
-                                  "skel:joints", path)  # fmt: skip
+                raise IngestError(
+                    "bad_joint_index", f"{name}: jointIndices outside its {len(remap)} skel:joints", path
+                )
             ji = remap[ji]
         elif ji.size and (ji.min() < 0 or ji.max() >= len(joint_order)):
-            raise IngestError("bad_joint_index", f"{name}: jointIndices outside the skeleton's "
-                              f"{len(joint_order)} joints", path)  # fmt: skip
+            raise IngestError(
+                "bad_joint_index", f"{name}: jointIndices outside the skeleton's {len(joint_order)} joints", path
+            )
         gb = np.asarray(sq.GetGeomBindTransform(time), np.float64).T  # Gf is row-vector: transpose to column
         p = p @ gb[:3, :3].T + gb[:3, 3]
         faces.append(tri + sum(len(a) for a in pts))
@@ -149,8 +155,10 @@ def skinned_surface(
     if not pts:
         return None
     kmax = max(a.shape[1] for a in joints)
-    pad = [(np.pad(j, ((0, 0), (0, kmax - j.shape[1]))), np.pad(w, ((0, 0), (0, kmax - w.shape[1]))))
-           for j, w in zip(joints, weights, strict=True)]  # fmt: skip
+    pad = [
+        (np.pad(j, ((0, 0), (0, kmax - j.shape[1]))), np.pad(w, ((0, 0), (0, kmax - w.shape[1]))))
+        for j, w in zip(joints, weights, strict=True)
+    ]
     return SkinnedSurface(
         points=np.concatenate(pts),
         faces=np.concatenate(faces).astype(np.int32),

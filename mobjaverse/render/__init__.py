@@ -17,14 +17,14 @@ from .cameras import Camera, fit_cameras
 from .output import clip_folder, contact_sheet, write_outputs
 from .posing import Geometry, frame_indices, match_asset, pose_clip
 from .renderer import (
-                       BACKENDS,
-                       Backend,
-                       RenderOptions,
-                       RenderResult,
-                       get_backend,
-                       render_clip,
-                       render_geometry,
-                       shared_backend,
+    BACKENDS,
+    Backend,
+    RenderOptions,
+    RenderResult,
+    get_backend,
+    render_clip,
+    render_geometry,
+    shared_backend,
 )
 
 __all__ = [

@@ -29,8 +29,11 @@ class BatchSummary:
     failed: dict[str, str] = field(default_factory=dict)
 
     def table(self) -> str:
-        lines = [f"rendered  {len(self.rendered)}", f"skipped   {len(self.skipped)} (already rendered)",
-                 f"failed    {len(self.failed)}"]  # fmt: skip
+        lines = [
+            f"rendered  {len(self.rendered)}",
+            f"skipped   {len(self.skipped)} (already rendered)",
+            f"failed    {len(self.failed)}",
+        ]
         lines += [f"  {cid}: {msg}" for cid, msg in sorted(self.failed.items())]
         return "\n".join(lines)
 
@@ -53,10 +56,18 @@ class AssetLookup:
         return None
 
 
-def render_dataset(dataset: str | os.PathLike, out: str | os.PathLike, clip_ids: Iterable[str] | None = None,
-                   options: RenderOptions | None = None, backend: str | Backend = "pyrender",
-                   assets_dir: str | os.PathLike | None = None, video: str | None = "mp4", frames: bool = True,
-                   overwrite: bool = False, progress: bool = False) -> BatchSummary:  # fmt: skip
+def render_dataset(
+    dataset: str | os.PathLike,
+    out: str | os.PathLike,
+    clip_ids: Iterable[str] | None = None,
+    options: RenderOptions | None = None,
+    backend: str | Backend = "pyrender",
+    assets_dir: str | os.PathLike | None = None,
+    video: str | None = "mp4",
+    frames: bool = True,
+    overwrite: bool = False,
+    progress: bool = False,
+) -> BatchSummary:
     """Render ``clip_ids`` (default every clip) of ``dataset`` into ``out``; see the module docstring."""
     from ..shards import ShardReader
 

@@ -88,9 +88,16 @@ def bounds(points: np.ndarray) -> tuple[np.ndarray, float]:
     return (lo + hi) / 2, max(float(np.linalg.norm(hi - lo)) / 2, 1e-3)
 
 
-def fit_cameras(points: np.ndarray, views: int = 4, size: int = 512, distance: float = 3.0,
-                elevation_deg: float = 15.0, azimuth_deg: float = 0.0, focal_mm: float = 32.0,
-                sensor_mm: float = 36.0) -> list[Camera]:  # fmt: skip
+def fit_cameras(
+    points: np.ndarray,
+    views: int = 4,
+    size: int = 512,
+    distance: float = 3.0,
+    elevation_deg: float = 15.0,
+    azimuth_deg: float = 0.0,
+    focal_mm: float = 32.0,
+    sensor_mm: float = 36.0,
+) -> list[Camera]:
     """``views`` cameras on a ring around the box of ``points (..., 3)`` (every frame of the clip).
 
     Args:
@@ -110,6 +117,15 @@ def fit_cameras(points: np.ndarray, views: int = 4, size: int = 512, distance: f
         az = np.radians(az_deg)
         eye = centre + d * np.array([np.cos(el) * np.sin(az), np.sin(el), np.cos(el) * np.cos(az)])
         pose = look_at(eye, centre)
-        cams.append(Camera(pose, f, int(size), znear=max(d - 2 * radius, d * 1e-3), zfar=d + 2 * radius,
-                           azimuth_deg=float(az_deg), elevation_deg=float(elevation_deg)))  # fmt: skip
+        cams.append(
+            Camera(
+                pose,
+                f,
+                int(size),
+                znear=max(d - 2 * radius, d * 1e-3),
+                zfar=d + 2 * radius,
+                azimuth_deg=float(az_deg),
+                elevation_deg=float(elevation_deg),
+            )
+        )
     return cams

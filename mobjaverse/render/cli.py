@@ -38,15 +38,32 @@ def run(args: argparse.Namespace) -> int:
     from .batch import render_dataset
     from .renderer import RenderOptions
 
-    opts = RenderOptions(views=args.views, frames=args.frames, size=args.size, seed=args.seed,
-                         azimuth_jitter_deg=args.jitter, elevation_deg=args.elevation, distance=args.distance,
-                         skeleton=args.skeleton, depth=args.depth, mask=args.mask,
-                         textures=not args.no_textures)  # fmt: skip
+    opts = RenderOptions(
+        views=args.views,
+        frames=args.frames,
+        size=args.size,
+        seed=args.seed,
+        azimuth_jitter_deg=args.jitter,
+        elevation_deg=args.elevation,
+        distance=args.distance,
+        skeleton=args.skeleton,
+        depth=args.depth,
+        mask=args.mask,
+        textures=not args.no_textures,
+    )
     ids = [c for c in args.clips.split(",") if c] if args.clips else None
     try:
-        summary = render_dataset(args.dataset, args.out, ids, opts, args.backend, assets_dir=args.assets,
-                                 video=None if args.video == "none" else args.video, overwrite=args.overwrite,
-                                 progress=not args.quiet)  # fmt: skip
+        summary = render_dataset(
+            args.dataset,
+            args.out,
+            ids,
+            opts,
+            args.backend,
+            assets_dir=args.assets,
+            video=None if args.video == "none" else args.video,
+            overwrite=args.overwrite,
+            progress=not args.quiet,
+        )
     except (ImportError, FileNotFoundError, ValueError) as e:
         logging.getLogger("mobjaverse").error("%s", e)
         return 2

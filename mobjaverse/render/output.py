@@ -110,8 +110,16 @@ def write_video(path: Path, frames: np.ndarray, fps: float) -> Path:
             raise ImportError("MP4 previews need the 'render' extra (imageio, imageio-ffmpeg)") from e
 
         def write(p):
-            with iio.get_writer(p, format="FFMPEG", mode="I", fps=fps, codec="libx264", pixelformat="yuv420p",
-                                macro_block_size=2, ffmpeg_log_level="error") as w:  # fmt: skip
+            with iio.get_writer(
+                p,
+                format="FFMPEG",
+                mode="I",
+                fps=fps,
+                codec="libx264",
+                pixelformat="yuv420p",
+                macro_block_size=2,
+                ffmpeg_log_level="error",
+            ) as w:
                 for f in frames:
                     w.append_data(f)
 
@@ -120,8 +128,9 @@ def write_video(path: Path, frames: np.ndarray, fps: float) -> Path:
 
     ims = [Image.fromarray(f) for f in frames]
     ms = max(20, int(round(1000 / max(fps, 1e-3))))
-    return _atomic(path, lambda p: ims[0].save(p, format="GIF", save_all=True, append_images=ims[1:], duration=ms,
-                                               loop=0))  # fmt: skip
+    return _atomic(
+        path, lambda p: ims[0].save(p, format="GIF", save_all=True, append_images=ims[1:], duration=ms, loop=0)
+    )
 
 
 def preview_fps(result: RenderResult) -> float:
@@ -130,8 +139,14 @@ def preview_fps(result: RenderResult) -> float:
     return max(1.0, result.fps * len(result.frames) / max(n, 1))
 
 
-def write_outputs(result: RenderResult, out: str | os.PathLike, frames: bool = True, sheet: bool = True,
-                  video: str | None = "mp4", sheet_side: int | None = 2048) -> dict[str, Any]:  # fmt: skip
+def write_outputs(
+    result: RenderResult,
+    out: str | os.PathLike,
+    frames: bool = True,
+    sheet: bool = True,
+    video: str | None = "mp4",
+    sheet_side: int | None = 2048,
+) -> dict[str, Any]:
     """Write the files of ``result`` under ``out/<clip folder>``; returns ``{"dir", "sheet", "preview", ...}``."""
     folder = Path(out) / clip_folder(result.clip_id)
     folder.mkdir(parents=True, exist_ok=True)
@@ -155,14 +170,16 @@ def write_outputs(result: RenderResult, out: str | os.PathLike, frames: bool = T
     if video:
         ext = ".mp4" if video == "mp4" else ".gif"
         try:
-            written["preview"] = str(write_video(folder / f"preview{ext}", preview_frames(result.rgb),
-                                                 preview_fps(result)))  # fmt: skip
+            written["preview"] = str(
+                write_video(folder / f"preview{ext}", preview_frames(result.rgb), preview_fps(result))
+            )
         except (ImportError, OSError, RuntimeError) as e:  # no ffmpeg: fall back to a GIF
             if ext == ".gif":
                 raise
             log.warning("%s: MP4 preview failed (%s); writing a GIF", result.clip_id, e)
-            written["preview"] = str(write_video(folder / "preview.gif", preview_frames(result.rgb),
-                                                 preview_fps(result)))  # fmt: skip
+            written["preview"] = str(
+                write_video(folder / "preview.gif", preview_frames(result.rgb), preview_fps(result))
+            )
     info = {
         "clip_id": result.clip_id,
         "backend": result.backend,
@@ -170,9 +187,17 @@ def write_outputs(result: RenderResult, out: str | os.PathLike, frames: bool = T
         "textured": result.textured,
         "frames": [int(f) for f in result.frames],
         "size": int(result.rgb.shape[2]),
-        "cameras": [{"pose": c.pose.tolist(), "focal_px": c.focal_px, "azimuth_deg": c.azimuth_deg,
-                     "elevation_deg": c.elevation_deg, "znear": c.znear, "zfar": c.zfar}
-                    for c in result.cameras],  # fmt: skip
+        "cameras": [
+            {
+                "pose": c.pose.tolist(),
+                "focal_px": c.focal_px,
+                "azimuth_deg": c.azimuth_deg,
+                "elevation_deg": c.elevation_deg,
+                "znear": c.znear,
+                "zfar": c.zfar,
+            }
+            for c in result.cameras
+        ],
         "files": {k2: v2 for k2, v2 in written.items() if k2 != "dir"},
     }
     _atomic(folder / "render.json", lambda p: p.write_text(json.dumps(info, indent=1)))

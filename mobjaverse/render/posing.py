@@ -85,8 +85,10 @@ def match_asset(asset: Asset, clip: Clip) -> Asset:
     src = clip.meta.get("source_joints")
     mesh, skin = asset.mesh, asset.skin
     if src is None and asset.skeleton.num_joints != clip.skeleton.num_joints:
-        raise ValueError(f"{clip.clip_id}: asset {asset.asset_id} has {asset.skeleton.num_joints} joints, the clip "
-                         f"{clip.skeleton.num_joints}, and the clip records no source_joints")  # fmt: skip
+        raise ValueError(
+            f"{clip.clip_id}: asset {asset.asset_id} has {asset.skeleton.num_joints} joints, the clip "
+            f"{clip.skeleton.num_joints}, and the clip records no source_joints"
+        )
     if skin is not None and src is not None:
         src = np.asarray(src, dtype=np.int64)
         if src.shape != (clip.skeleton.num_joints,) or src.max() >= asset.skeleton.num_joints:
@@ -96,8 +98,9 @@ def match_asset(asset: Asset, clip: Clip) -> Asset:
     std = clip.meta.get("standardise")
     if mesh is not None and std is not None:
         r = np.asarray(std["rotation"], np.float64)
-        v = std["scale"] * quat.rotate(np.broadcast_to(r, mesh.vertices.shape[:-1] + (4,)), mesh.vertices.astype(
-            np.float64)) + np.asarray(std["translation"], np.float64)  # fmt: skip
+        v = std["scale"] * quat.rotate(
+            np.broadcast_to(r, mesh.vertices.shape[:-1] + (4,)), mesh.vertices.astype(np.float64)
+        ) + np.asarray(std["translation"], np.float64)
         mesh = Mesh(v, mesh.faces, mesh.uvs, mesh.textures)
     return Asset(asset.asset_id, clip.skeleton, asset.provenance, mesh, skin, dict(asset.meta))
 
@@ -159,8 +162,9 @@ def _frame(axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def _ball(centre: np.ndarray, radius: float, lat: int = 5, lon: int = 8) -> tuple[np.ndarray, np.ndarray]:
     th = np.linspace(0, np.pi, lat + 1)[1:-1]
     ph = np.linspace(0, 2 * np.pi, lon, endpoint=False)
-    ring = np.stack([np.sin(th)[:, None] * np.cos(ph), np.cos(th)[:, None].repeat(lon, 1),
-                     np.sin(th)[:, None] * np.sin(ph)], -1).reshape(-1, 3)  # fmt: skip
+    ring = np.stack(
+        [np.sin(th)[:, None] * np.cos(ph), np.cos(th)[:, None].repeat(lon, 1), np.sin(th)[:, None] * np.sin(ph)], -1
+    ).reshape(-1, 3)
     v = np.concatenate([[[0, 1.0, 0]], ring, [[0, -1.0, 0]]]) * radius + centre
     faces = [[0, 1 + (k + 1) % lon, 1 + k] for k in range(lon)]
     for r in range(lat - 2):
@@ -243,8 +247,14 @@ def _skin_frames(mesh: Mesh, skin: Skin, clip: Clip, frames: np.ndarray, world=N
     return out
 
 
-def pose_clip(clip: Clip, asset: Asset | None = None, frames: int | np.ndarray = 8, textures: bool = True,
-              radius: float | None = None, bounds_vertices: int = 2000) -> Geometry:  # fmt: skip
+def pose_clip(
+    clip: Clip,
+    asset: Asset | None = None,
+    frames: int | np.ndarray = 8,
+    textures: bool = True,
+    radius: float | None = None,
+    bounds_vertices: int = 2000,
+) -> Geometry:
     """The :class:`Geometry` of ``clip`` at ``frames`` (a count spread over the clip, or explicit indices).
 
     ``asset`` is the clip's asset (from the asset table); it is matched to the clip's joints here. Without

@@ -40,8 +40,10 @@ def _import_pyrender(platform: str | None):
     try:
         import pyrender
     except ImportError as e:
-        raise ImportError("the pyrender render backend needs the 'render' extra: pip install 'mobjaverse[render]' "
-                          "'PyOpenGL>=3.1.5' (and libosmesa6 for CPU rendering)") from e  # fmt: skip
+        raise ImportError(
+            "the pyrender render backend needs the 'render' extra: pip install 'mobjaverse[render]' "
+            "'PyOpenGL>=3.1.5' (and libosmesa6 for CPU rendering)"
+        ) from e
     return pyrender
 
 
@@ -81,11 +83,16 @@ class PyrenderBackend(Backend):
         if geometry.textured:
             tex = geometry.texture
             channels = "RGBA" if tex.shape[-1] == 4 else "RGB"
-            return pr.MetallicRoughnessMaterial(baseColorTexture=pr.Texture(source=tex, source_channels=channels),
-                                                metallicFactor=0.0, roughnessFactor=0.9, doubleSided=True,
-                                                alphaMode="OPAQUE")  # fmt: skip
-        return pr.MetallicRoughnessMaterial(baseColorFactor=[*options.base_color, 1.0], metallicFactor=0.0,
-                                            roughnessFactor=0.85, doubleSided=True)  # fmt: skip
+            return pr.MetallicRoughnessMaterial(
+                baseColorTexture=pr.Texture(source=tex, source_channels=channels),
+                metallicFactor=0.0,
+                roughnessFactor=0.9,
+                doubleSided=True,
+                alphaMode="OPAQUE",
+            )
+        return pr.MetallicRoughnessMaterial(
+            baseColorFactor=[*options.base_color, 1.0], metallicFactor=0.0, roughnessFactor=0.85, doubleSided=True
+        )
 
     def draw(self, geometry: Geometry, cameras: list[Camera], options: RenderOptions):
         pr = self.pyrender
@@ -103,9 +110,14 @@ class PyrenderBackend(Backend):
         depth = np.empty((k, m, size, size), np.float32)
         for i in range(m):
             verts = geometry.vertices[i]
-            prim = pr.Primitive(positions=verts, normals=vertex_normals(verts, geometry.faces),
-                                indices=geometry.faces, texcoord_0=geometry.uvs if geometry.textured else None,
-                                material=material, mode=4)  # fmt: skip
+            prim = pr.Primitive(
+                positions=verts,
+                normals=vertex_normals(verts, geometry.faces),
+                indices=geometry.faces,
+                texcoord_0=geometry.uvs if geometry.textured else None,
+                material=material,
+                mode=4,
+            )
             mesh_node = scene.add(pr.Mesh([prim]))
             for v, camera in enumerate(cameras):
                 scene.set_pose(cam_node, camera.pose)

@@ -134,8 +134,16 @@ def cameras_for(geometry: Geometry, options: RenderOptions) -> list[Camera]:
     if options.azimuth_jitter_deg:
         rng = np.random.default_rng(options.seed)
         az += float(rng.uniform(-options.azimuth_jitter_deg, options.azimuth_jitter_deg))
-    return fit_cameras(geometry.bounds_points, options.views, options.size, options.distance, options.elevation_deg,
-                       az, options.focal_mm, options.sensor_mm)  # fmt: skip
+    return fit_cameras(
+        geometry.bounds_points,
+        options.views,
+        options.size,
+        options.distance,
+        options.elevation_deg,
+        az,
+        options.focal_mm,
+        options.sensor_mm,
+    )
 
 
 def draw_skeleton(rgb: np.ndarray, joints_2d: np.ndarray, parents: np.ndarray, width: int = 2) -> np.ndarray:
@@ -153,20 +161,37 @@ def draw_skeleton(rgb: np.ndarray, joints_2d: np.ndarray, parents: np.ndarray, w
     return np.asarray(im)
 
 
-def render_geometry(geometry: Geometry, options: RenderOptions, backend: Backend, clip_id: str = "",
-                    fps: float = 30.0) -> RenderResult:  # fmt: skip
+def render_geometry(
+    geometry: Geometry, options: RenderOptions, backend: Backend, clip_id: str = "", fps: float = 30.0
+) -> RenderResult:
     cameras = cameras_for(geometry, options)
     rgb, depth = backend.draw(geometry, cameras, options)
     j2d = np.stack([cam.project(geometry.joints)[0] for cam in cameras])  # (K, M, J, 2)
     if options.skeleton:
-        rgb = np.stack([[draw_skeleton(rgb[k, m], j2d[k, m], geometry.parents) for m in range(rgb.shape[1])]
-                        for k in range(rgb.shape[0])])  # fmt: skip
-    return RenderResult(clip_id, rgb, cameras, geometry.frames, geometry.kind, geometry.textured, backend.name, fps,
-                        depth if options.depth else None, (depth > 0) if options.mask else None, j2d)  # fmt: skip
+        rgb = np.stack(
+            [
+                [draw_skeleton(rgb[k, m], j2d[k, m], geometry.parents) for m in range(rgb.shape[1])]
+                for k in range(rgb.shape[0])
+            ]
+        )
+    return RenderResult(
+        clip_id,
+        rgb,
+        cameras,
+        geometry.frames,
+        geometry.kind,
+        geometry.textured,
+        backend.name,
+        fps,
+        depth if options.depth else None,
+        (depth > 0) if options.mask else None,
+        j2d,
+    )
 
 
-def render_clip(clip: Clip, asset: Asset | None = None, options: RenderOptions | None = None,
-                backend: Backend | str = "pyrender") -> RenderResult:  # fmt: skip
+def render_clip(
+    clip: Clip, asset: Asset | None = None, options: RenderOptions | None = None, backend: Backend | str = "pyrender"
+) -> RenderResult:
     """Render ``clip`` (posed with its ``asset``'s skinned mesh, or as bone capsules) from K views at M frames.
 
     ``backend`` is a name or an open :class:`Backend` (reuse one across clips: opening a GL context or a

@@ -58,8 +58,13 @@ class WorkbenchBackend(Backend):
     # -- the worker process ------------------------------------------------------------------------
     def _start(self) -> None:
         self._log = open(self.log_path, "ab")
-        self.proc = subprocess.Popen([str(self.python), str(WORKER)], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                     stderr=self._log, start_new_session=True)  # fmt: skip
+        self.proc = subprocess.Popen(
+            [str(self.python), str(WORKER)],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=self._log,
+            start_new_session=True,
+        )
         self._buf = b""
         msg = self._read(STARTUP_TIMEOUT_S)
         if not msg or not msg.get("ready"):
@@ -116,23 +121,29 @@ class WorkbenchBackend(Backend):
         size = options.size
         cam0 = cameras[0]
         arrays = {
-            "vertices": geometry.vertices, "faces": geometry.faces, "poses": np.stack([c.pose for c in cameras]),
+            "vertices": geometry.vertices,
+            "faces": geometry.faces,
+            "poses": np.stack([c.pose for c in cameras]),
             "focal_mm": np.float64(cam0.focal_px * options.sensor_mm / size),
             "sensor_mm": np.float64(options.sensor_mm),
-            "size": np.int64(size), "clip": np.array([cam0.znear, cam0.zfar]), "color": np.array(options.base_color),
-        }  # fmt: skip
+            "size": np.int64(size),
+            "clip": np.array([cam0.znear, cam0.zfar]),
+            "color": np.array(options.base_color),
+        }
         if geometry.textured:
             arrays["uvs"], arrays["texture"] = geometry.uvs, geometry.texture
         np.savez(job_dir / "job.npz", **arrays)
         try:
-            self.proc.stdin.write((json.dumps({"seq": self._seq, "job": str(job_dir / "job.npz"),
-                                               "out": str(job_dir)}) + "\n").encode())  # fmt: skip
+            self.proc.stdin.write(
+                (json.dumps({"seq": self._seq, "job": str(job_dir / "job.npz"), "out": str(job_dir)}) + "\n").encode()
+            )
             self.proc.stdin.flush()
             msg = self._read(self.timeout_s)
             if msg is None:
                 self._kill()
-                raise WorkbenchError(f"Blender render worker died or timed out after {self.timeout_s} s "
-                                     f"(log: {self.log_path})")  # fmt: skip
+                raise WorkbenchError(
+                    f"Blender render worker died or timed out after {self.timeout_s} s (log: {self.log_path})"
+                )
             if not msg.get("ok"):
                 raise WorkbenchError(f"Workbench render failed: {msg.get('message')}")
             k, m = len(cameras), len(geometry.frames)

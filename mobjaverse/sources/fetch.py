@@ -85,8 +85,12 @@ def _intact_folder(target: Path, sha: str | None) -> bool:
         files = read_json(record)["files"]
     except (OSError, ValueError, KeyError):
         return False
-    return all((asset / f["path"]).is_file() and (asset / f["path"]).stat().st_size == f["size"]
-               and file_digest(asset / f["path"]) == f["sha256"] for f in files)  # fmt: skip
+    return all(
+        (asset / f["path"]).is_file()
+        and (asset / f["path"]).stat().st_size == f["size"]
+        and file_digest(asset / f["path"]) == f["sha256"]
+        for f in files
+    )
 
 
 def fetched_path(target: Path, sha: str | None) -> Path | None:
@@ -158,8 +162,9 @@ def _status(raw: Path, target: Path, status: str, message: str) -> None:
 
 
 # -- the objaverse package's handlers (module level: its pools pickle them) ---------------------------------
-def _found(raw: str, targets: dict, limits: Limits, local_path: str, file_identifier: str, sha256: str, metadata,
-           **_) -> None:  # fmt: skip
+def _found(
+    raw: str, targets: dict, limits: Limits, local_path: str, file_identifier: str, sha256: str, metadata, **_
+) -> None:
     target = Path(targets[file_identifier])
     try:
         bad = _place(Path(local_path), target, sha256, (*_local_fs(Path(local_path)), file_identifier), limits)
@@ -170,29 +175,40 @@ def _found(raw: str, targets: dict, limits: Limits, local_path: str, file_identi
         _status(Path(raw), target, "checksum_mismatch", f"got {bad}")
 
 
-def _modified(raw: str, targets: dict, local_path: str, file_identifier: str, new_sha256: str, old_sha256: str,
-              metadata, **_) -> None:  # fmt: skip
-    _status(Path(raw), Path(targets[file_identifier]), "checksum_mismatch",
-            f"the source now serves other bytes (sha256 {new_sha256}, expected {old_sha256})")
+def _modified(
+    raw: str, targets: dict, local_path: str, file_identifier: str, new_sha256: str, old_sha256: str, metadata, **_
+) -> None:
+    _status(
+        Path(raw),
+        Path(targets[file_identifier]),
+        "checksum_mismatch",
+        f"the source now serves other bytes (sha256 {new_sha256}, expected {old_sha256})",
+    )
 
 
 def _missing(raw: str, targets: dict, file_identifier: str, sha256: str, metadata, **_) -> None:
     _status(Path(raw), Path(targets[file_identifier]), "missing", "the source no longer has this file")
 
 
-def _via_objaverse(raw: Path, rows: list[dict[str, Any]], targets: dict[str, str], workers: int,
-                   limits: Limits) -> None:  # fmt: skip
+def _via_objaverse(
+    raw: Path, rows: list[dict[str, Any]], targets: dict[str, str], workers: int, limits: Limits
+) -> None:
     try:
         import objaverse.xl as oxl
         import pandas as pd
     except ImportError as e:
-        raise ImportError("fetching Objaverse-XL sources needs the objaverse package: pip install "
-                          "'mobjaverse[sources]'") from e  # fmt: skip
+        raise ImportError(
+            "fetching Objaverse-XL sources needs the objaverse package: pip install 'mobjaverse[sources]'"
+        ) from e
     df = pd.DataFrame([{"fileIdentifier": r["path"], "sha256": r["sha256"], "source": r["source"]} for r in rows])
-    oxl.download_objects(objects=df, download_dir=None, processes=max(1, workers),
-                         handle_found_object=functools.partial(_found, str(raw), targets, limits),
-                         handle_modified_object=functools.partial(_modified, str(raw), targets),
-                         handle_missing_object=functools.partial(_missing, str(raw), targets))  # fmt: skip
+    oxl.download_objects(
+        objects=df,
+        download_dir=None,
+        processes=max(1, workers),
+        handle_found_object=functools.partial(_found, str(raw), targets, limits),
+        handle_modified_object=functools.partial(_modified, str(raw), targets),
+        handle_missing_object=functools.partial(_missing, str(raw), targets),
+    )
 
 
 #: the fetch status of a document refused by its references (``missing_file``: the source lacks one)
@@ -218,8 +234,15 @@ def _via_fsspec(raw: Path, manifest: str, limits: Limits, row: dict[str, Any], t
         _status(raw, target, "checksum_mismatch", f"got sha256 {bad}, expected {row.get('sha256')}")
 
 
-def fetch(manifest: str | os.PathLike, out: str | os.PathLike, *, workers: int = 4, via: str = "auto",
-          progress: bool = True, limits: Limits = DEFAULT_LIMITS) -> Counter:  # fmt: skip
+def fetch(
+    manifest: str | os.PathLike,
+    out: str | os.PathLike,
+    *,
+    workers: int = 4,
+    via: str = "auto",
+    progress: bool = True,
+    limits: Limits = DEFAULT_LIMITS,
+) -> Counter:
     """Fetch every file of ``manifest`` into the folder ``out``; returns counts by status.
 
     ``limits``: the size limits on a glTF's references (``max_file_bytes``), as ingest applies them.
@@ -238,16 +261,23 @@ def fetch(manifest: str | os.PathLike, out: str | os.PathLike, *, workers: int =
     todo = [(r, t) for r, t in zip(rows, targets, strict=True) if fetched_path(t, r.get("sha256")) is None]
     for _, t in todo:
         (raw / STATUS_DIR / f"{t.name}.json").unlink(missing_ok=True)
-    use_objaverse = [(r, t) for r, t in todo
-                     if via != "fsspec" and (r.get("source") or "") in OBJAVERSE_SOURCES]  # fmt: skip
+    use_objaverse = [(r, t) for r, t in todo if via != "fsspec" and (r.get("source") or "") in OBJAVERSE_SOURCES]
     direct = [(r, t) for r, t in todo if (r, t) not in use_objaverse]
-    log.info("fetch: %d files, %d already here, %d via objaverse, %d via fsspec", len(rows),
-             len(rows) - len(todo), len(use_objaverse), len(direct))  # fmt: skip
+    log.info(
+        "fetch: %d files, %d already here, %d via objaverse, %d via fsspec",
+        len(rows),
+        len(rows) - len(todo),
+        len(use_objaverse),
+        len(direct),
+    )
     if use_objaverse:
-        _via_objaverse(raw, [r for r, _ in use_objaverse], {r["path"]: str(t) for r, t in use_objaverse}, workers,
-                       limits)  # fmt: skip
-    with ThreadPoolExecutor(max(1, workers)) as pool, tqdm(total=len(direct), desc="fetch", unit="file",
-                                                          disable=not progress) as bar:  # fmt: skip
+        _via_objaverse(
+            raw, [r for r, _ in use_objaverse], {r["path"]: str(t) for r, t in use_objaverse}, workers, limits
+        )
+    with (
+        ThreadPoolExecutor(max(1, workers)) as pool,
+        tqdm(total=len(direct), desc="fetch", unit="file", disable=not progress) as bar,
+    ):
         for _ in pool.map(lambda rt: _via_fsspec(raw, str(manifest), limits, *rt), direct):
             bar.update(1)
     counts: Counter = Counter()
@@ -256,8 +286,15 @@ def fetch(manifest: str | os.PathLike, out: str | os.PathLike, *, workers: int =
         status_file = raw / STATUS_DIR / f"{t.name}.json"
         got = None if status_file.exists() else t if t.is_file() else _document(t) if _document(t).is_file() else None
         if got is not None:
-            out_rows.append({**r, "path": got.relative_to(raw).as_posix(), "fetch_status": "ok",
-                             "fetch_message": None, "source_url": r.get("source_url") or r["path"]})  # fmt: skip
+            out_rows.append(
+                {
+                    **r,
+                    "path": got.relative_to(raw).as_posix(),
+                    "fetch_status": "ok",
+                    "fetch_message": None,
+                    "source_url": r.get("source_url") or r["path"],
+                }
+            )
             counts["ok"] += 1
         else:
             st = read_json(status_file) if status_file.exists() else {"status": "missing", "message": "not fetched"}

@@ -22,18 +22,20 @@ from .. import storage
 from ..shards import read_remote_table
 from ..tasks.atomic import write_bytes_atomic
 
-MANIFEST_SCHEMA = pa.schema([
-    pa.field("path", pa.string(), nullable=False),
-    pa.field("sha256", pa.string()),
-    pa.field("licence", pa.string()),
-    pa.field("source_url", pa.string()),
-    pa.field("source", pa.string()),
-    pa.field("file_type", pa.string()),
-    pa.field("animated", pa.bool_()),
-    pa.field("metadata_json", pa.string()),
-    pa.field("fetch_status", pa.string()),
-    pa.field("fetch_message", pa.string()),
-])  # fmt: skip
+MANIFEST_SCHEMA = pa.schema(
+    [
+        pa.field("path", pa.string(), nullable=False),
+        pa.field("sha256", pa.string()),
+        pa.field("licence", pa.string()),
+        pa.field("source_url", pa.string()),
+        pa.field("source", pa.string()),
+        pa.field("file_type", pa.string()),
+        pa.field("animated", pa.bool_()),
+        pa.field("metadata_json", pa.string()),
+        pa.field("fetch_status", pa.string()),
+        pa.field("fetch_message", pa.string()),
+    ]
+)
 
 
 def write_manifest(path: str | os.PathLike, rows: list[dict[str, Any]]) -> None:

@@ -84,8 +84,13 @@ def animation_hint(metadata: Any) -> bool | None:
     return None
 
 
-def select(table: pa.Table, formats: Iterable[str] = ANIMATABLE, sources: Iterable[str] | None = None,
-           animated_only: bool = False, limit: int | None = None) -> tuple[list[dict[str, Any]], Counter]:  # fmt: skip
+def select(
+    table: pa.Table,
+    formats: Iterable[str] = ANIMATABLE,
+    sources: Iterable[str] | None = None,
+    animated_only: bool = False,
+    limit: int | None = None,
+) -> tuple[list[dict[str, Any]], Counter]:
     """Manifest rows of the candidates in ``table`` and the counts of why the others were left out."""
     formats = {f.lower().lstrip(".") for f in formats}
     sources = None if sources is None else {s.lower() for s in sources}
@@ -106,13 +111,23 @@ def select(table: pa.Table, formats: Iterable[str] = ANIMATABLE, sources: Iterab
         if hint is False or (animated_only and hint is not True):
             why["not_animated" if hint is False else "no_animation_hint"] += 1
             continue
-        extra = {k: r[k] for k in cols if k not in ("fileIdentifier", "sha256", "license", "source", "fileType",
-                                                      "metadata")}  # fmt: skip
+        extra = {
+            k: r[k] for k in cols if k not in ("fileIdentifier", "sha256", "license", "source", "fileType", "metadata")
+        }
         meta_obj = meta if isinstance(meta, dict) else _json_or_text(meta)
         meta_json = json.dumps({"metadata": meta_obj, **extra}, sort_keys=True, default=str)
-        rows.append({"path": str(r["fileIdentifier"]), "sha256": r.get("sha256") or None,
-                     "licence": r.get("license") or None, "source_url": str(r["fileIdentifier"]), "source": src,
-                     "file_type": ftype, "animated": hint, "metadata_json": meta_json})  # fmt: skip
+        rows.append(
+            {
+                "path": str(r["fileIdentifier"]),
+                "sha256": r.get("sha256") or None,
+                "licence": r.get("license") or None,
+                "source_url": str(r["fileIdentifier"]),
+                "source": src,
+                "file_type": ftype,
+                "animated": hint,
+                "metadata_json": meta_json,
+            }
+        )
         if limit is not None and len(rows) >= limit:
             break
     return rows, why

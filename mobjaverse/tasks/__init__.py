@@ -15,6 +15,25 @@ from .isolate import WorkerCrashed, call_isolated
 from .plan import PlanMismatch, check_plan
 from .stage import Output, TaskSink, TaskSpec, TaskStage, is_done, run_isolated, run_task
 
-__all__ = ["DaskExecutor", "Executor", "InlineExecutor", "LocalExecutor", "Output", "PlanMismatch", "TaskSink",
-           "TaskSpec", "TaskStage", "WorkerCrashed", "WorkerLost", "call_isolated", "check_plan", "is_done",
-           "make_executor", "read_json", "run_isolated", "run_task", "run_tasks", "write_json_atomic"]  # fmt: skip
+__all__ = [
+    "DaskExecutor",
+    "Executor",
+    "InlineExecutor",
+    "LocalExecutor",
+    "Output",
+    "PlanMismatch",
+    "TaskSink",
+    "TaskSpec",
+    "TaskStage",
+    "WorkerCrashed",
+    "WorkerLost",
+    "call_isolated",
+    "check_plan",
+    "is_done",
+    "make_executor",
+    "read_json",
+    "run_isolated",
+    "run_task",
+    "run_tasks",
+    "write_json_atomic",
+]

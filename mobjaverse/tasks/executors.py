@@ -91,8 +91,9 @@ class LocalExecutor(Executor):
     def _make_pool(self) -> ProcessPoolExecutor:
         ctx = multiprocessing.get_context(self.start_method)
         level = logging.getLogger().level
-        return ProcessPoolExecutor(self.workers, mp_context=ctx, initializer=init_worker,
-                                   initargs=(os.getpid(), level))  # fmt: skip
+        return ProcessPoolExecutor(
+            self.workers, mp_context=ctx, initializer=init_worker, initargs=(os.getpid(), level)
+        )
 
     def map_unordered(self, fn, items):
         items = list(items)
@@ -149,8 +150,14 @@ class DaskExecutor(Executor):
         if address == "local":
             # worker processes talk over 127.0.0.1; worker threads in-process (inproc://, no socket at all)
             where = {"host": "127.0.0.1"} if processes else {}
-            self.cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=processes, **where,
-                                        dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR)  # fmt: skip
+            self.cluster = LocalCluster(
+                n_workers=workers,
+                threads_per_worker=1,
+                processes=processes,
+                **where,
+                dashboard_address="127.0.0.1:0",
+                silence_logs=logging.ERROR,
+            )
             self.client = Client(self.cluster)
         else:
             self.client = Client(address)
@@ -192,16 +199,23 @@ def _dask_plugin():
     return _Plugin()
 
 
-def make_executor(scheduler: str | None = None, workers: int | None = None, inline: bool | None = None,
-                  start_method: str = "spawn") -> Executor:  # fmt: skip
+def make_executor(
+    scheduler: str | None = None, workers: int | None = None, inline: bool | None = None, start_method: str = "spawn"
+) -> Executor:
     """``scheduler=None`` gives the local pool (``workers`` processes); ``local`` or an address gives dask."""
     if scheduler:
         return DaskExecutor(scheduler, workers or 2)
     return LocalExecutor(workers, inline=inline, start_method=start_method)
 
 
-def run_tasks(executor: Executor, fn: Callable[[Any], Any], specs: list[Any], isolated: Callable[[Any], Any],
-              key: Callable[[Any], Any] = id, on_result: Callable[[Any, Any], None] | None = None) -> None:
+def run_tasks(
+    executor: Executor,
+    fn: Callable[[Any], Any],
+    specs: list[Any],
+    isolated: Callable[[Any], Any],
+    key: Callable[[Any], Any] = id,
+    on_result: Callable[[Any, Any], None] | None = None,
+) -> None:
     """Run ``fn`` over ``specs`` on ``executor``; a task whose worker dies twice runs as ``isolated(spec)``.
 
     ``isolated`` runs in the driver and must itself keep each item in a process of its own.

@@ -41,8 +41,15 @@ def _child(conn, parent_pid: int, fn: Callable[..., Any], args: tuple) -> None:
     try:
         conn.send(out)
     except Exception as e:  # an unpicklable result or error
-        conn.send((False, RuntimeError(f"the isolated item's {'result' if out[0] else 'error'} could not be sent "
-                                       f"back: {type(e).__name__}: {e}")))  # fmt: skip
+        conn.send(
+            (
+                False,
+                RuntimeError(
+                    f"the isolated item's {'result' if out[0] else 'error'} could not be sent "
+                    f"back: {type(e).__name__}: {e}"
+                ),
+            )
+        )
     conn.close()
 
 

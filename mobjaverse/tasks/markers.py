@@ -88,15 +88,21 @@ def digest_matches(path: Path, recorded: str) -> bool:
 
 def describe_outputs(root: Path, files: list[Path]) -> list[dict[str, Any]]:
     """``[{path, size, digest}]`` of committed output files, paths relative to ``root``."""
-    return [{"path": f.relative_to(root).as_posix(), "size": f.stat().st_size, "digest": digest_file(f)}
-            for f in files]  # fmt: skip
+    return [
+        {"path": f.relative_to(root).as_posix(), "size": f.stat().st_size, "digest": digest_file(f)} for f in files
+    ]
 
 
-def write_marker(path: Path, task: dict[str, Any], root: Path, files: list[Path],
-                 info: dict[str, Any] | None = None) -> dict[str, Any]:  # fmt: skip
+def write_marker(
+    path: Path, task: dict[str, Any], root: Path, files: list[Path], info: dict[str, Any] | None = None
+) -> dict[str, Any]:
     """Write the marker of a task whose ``files`` are committed; returns its content."""
-    content = {**(info or {}), "task_id": task, "files": [f.name for f in files],
-               "outputs": describe_outputs(root, files)}  # fmt: skip
+    content = {
+        **(info or {}),
+        "task_id": task,
+        "files": [f.name for f in files],
+        "outputs": describe_outputs(root, files),
+    }
     write_json_atomic(path, content)
     return content
 
@@ -119,8 +125,11 @@ def check_marker(path: Path, task: dict[str, Any], root: Path, verify: str = "si
         f = root / out["path"]
         try:
             recorded = output_digest(out)
-            ok = f.stat().st_size == out["size"] and recorded is not None and (verify == "size"
-                                                                                or digest_matches(f, recorded))
+            ok = (
+                f.stat().st_size == out["size"]
+                and recorded is not None
+                and (verify == "size" or digest_matches(f, recorded))
+            )
         except (OSError, KeyError, TypeError):
             ok = False
         if not ok:

@@ -40,8 +40,10 @@ def check_plan(path: Path, plan: dict[str, Any], what: str) -> bool:
             saved = None  # torn by a kill before the atomic rename existed: rewrite it
         if saved is not None:
             if saved != jsonable(plan):
-                raise PlanMismatch(f"{what} holds a run of other inputs or options; use an empty folder "
-                                   f"(or the same inputs and options to resume)")  # fmt: skip
+                raise PlanMismatch(
+                    f"{what} holds a run of other inputs or options; use an empty folder "
+                    f"(or the same inputs and options to resume)"
+                )
             return True
     write_json_atomic(path, plan)
     return False

@@ -116,10 +116,13 @@ def push_tree(local: Path, url: str) -> None:
     r = storage.Remote.of(url)
     r.fs.invalidate_cache()
     base = r.path.rstrip("/")
-    remote = {p[len(base) :].lstrip("/"): info.get("size")
-              for p, info in (r.fs.find(base, detail=True).items() if r.fs.isdir(base) else [])}  # fmt: skip
-    files = [f for f in local.rglob("*")
-             if f.is_file() and not any(s.startswith(".") for s in f.relative_to(local).parts)]  # fmt: skip
+    remote = {
+        p[len(base) :].lstrip("/"): info.get("size")
+        for p, info in (r.fs.find(base, detail=True).items() if r.fs.isdir(base) else [])
+    }
+    files = [
+        f for f in local.rglob("*") if f.is_file() and not any(s.startswith(".") for s in f.relative_to(local).parts)
+    ]
     files.sort(key=lambda f: (f.suffix == ".json", str(f)))
     for f in files:
         rel = f.relative_to(local).as_posix()

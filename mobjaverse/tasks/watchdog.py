@@ -78,8 +78,9 @@ def allow_exit(allowed: bool = True) -> None:
 
 def raise_in_thread(thread_id: int, exc: type[BaseException] | None) -> bool:
     """Raise ``exc`` in the thread ``thread_id`` at its next bytecode (None clears one not yet raised)."""
-    n = ctypes.pythonapi.PyThreadState_SetAsyncExc(ctypes.c_ulong(thread_id),
-                                                   ctypes.py_object(exc) if exc is not None else None)  # fmt: skip
+    n = ctypes.pythonapi.PyThreadState_SetAsyncExc(
+        ctypes.c_ulong(thread_id), ctypes.py_object(exc) if exc is not None else None
+    )
     if n > 1:  # cannot happen for a valid id; undo rather than hit several threads
         ctypes.pythonapi.PyThreadState_SetAsyncExc(ctypes.c_ulong(thread_id), None)
         return False
@@ -223,8 +224,11 @@ class _Watchdog:
             return
         if w.over_since is None:
             w.over_since, w.kind = now, kind
-            log.warning("%s: past its %s; stopping it", w.label,
-                        f"{w.allowance >> 20} MB memory allowance" if kind == "memory" else f"{w.seconds:g} s limit")
+            log.warning(
+                "%s: past its %s; stopping it",
+                w.label,
+                f"{w.allowance >> 20} MB memory allowance" if kind == "memory" else f"{w.seconds:g} s limit",
+            )
         if w.kind == "timeout" and w.alarm:
             pass  # SIGALRM raised it (and will again if the block returns to Python)
         elif w.fired is None or now - w.fired >= 1.0:  # again every second, in case a reader swallowed it
@@ -275,17 +279,29 @@ def guard(seconds: float = 0.0, memory_mb: int = 0, label: str = "item", alone: 
 
 @contextlib.contextmanager
 def _guarded(seconds: float, memory_mb: int, label: str):
-    alarm = (seconds > 0 and threading.current_thread() is threading.main_thread()
-             and hasattr(signal, "setitimer") and signal.getsignal(signal.SIGALRM) in (signal.SIG_DFL, None,
-                                                                                         signal.SIG_IGN))  # fmt: skip
+    alarm = (
+        seconds > 0
+        and threading.current_thread() is threading.main_thread()
+        and hasattr(signal, "setitimer")
+        and signal.getsignal(signal.SIGALRM) in (signal.SIG_DFL, None, signal.SIG_IGN)
+    )
     token = None
     if seconds > 0 or memory_mb > 0:  # with SIGALRM too: a C call SIGALRM cannot stop ends a worker process
         deadline = time.monotonic() + seconds if seconds > 0 else None
-        token = _watchdog.add(_Watch(threading.get_ident(), label, deadline, seconds,
-                                     _rss() if memory_mb > 0 else 0, max(0, int(memory_mb)) << 20,
-                                     alarm=alarm))  # fmt: skip
+        token = _watchdog.add(
+            _Watch(
+                threading.get_ident(),
+                label,
+                deadline,
+                seconds,
+                _rss() if memory_mb > 0 else 0,
+                max(0, int(memory_mb)) << 20,
+                alarm=alarm,
+            )
+        )
     old = None
     if alarm:
+
         def fire(signum, frame):
             raise ReadTimeout()
 

@@ -27,8 +27,10 @@ def bundle_path() -> Path:
     """The built player bundle; FileNotFoundError saying how to build it when missing."""
     p = STATIC_DIR / BUNDLE
     if not p.is_file():
-        raise FileNotFoundError(f"{p} is missing: build the 3D player with `make viewer` "
-                                "(npm ci && npm run build in mobjaverse/viewer; needs Node 20 and npm)")  # fmt: skip
+        raise FileNotFoundError(
+            f"{p} is missing: build the 3D player with `make viewer` "
+            "(npm ci && npm run build in mobjaverse/viewer; needs Node 20 and npm)"
+        )
     return p
 
 

@@ -47,8 +47,9 @@ def _fmt(v) -> str:
 UNITS = {"m": 1.0, "cm": 100.0}
 
 
-def write_bvh(clip: Clip, path: str | os.PathLike, *, order: str = "ZXY", positions: str = "auto",
-              units: str = "m") -> np.ndarray:  # fmt: skip
+def write_bvh(
+    clip: Clip, path: str | os.PathLike, *, order: str = "ZXY", positions: str = "auto", units: str = "m"
+) -> np.ndarray:
     """Write ``clip`` as a BVH file (metres or centimetres, Y up, frame time ``1 / fps``).
 
     Args:

@@ -66,8 +66,14 @@ def find_clip(root: str | os.PathLike, key: str | int) -> Clip:
         raise KeyError(f"no clip {key!r} in {root} ({n} clips; give an id or a position)") from None
 
 
-def export_clip(root: str | os.PathLike, key: str | int, out: str | os.PathLike, fmt: str | None = None,
-                units: str = "m", mesh: bool = True) -> Path:  # fmt: skip
+def export_clip(
+    root: str | os.PathLike,
+    key: str | int,
+    out: str | os.PathLike,
+    fmt: str | None = None,
+    units: str = "m",
+    mesh: bool = True,
+) -> Path:
     """Write clip ``key`` of dataset ``root`` to ``out`` as glb, gltf or bvh (``fmt`` defaults to the suffix)."""
     out = Path(out)
     fmt = (fmt or out.suffix.lstrip(".")).lower()

@@ -81,8 +81,14 @@ def _skin(skeleton, buf: _Buffer, doc: dict) -> None:
     inv = np.linalg.inv(g)
     inv[:, 3] = (0.0, 0.0, 0.0, 1.0)  # exactly affine, as the validator requires
     ibm = inv.transpose(0, 2, 1).reshape(-1, 16)
-    doc["skins"] = [{"name": "armature", "joints": list(range(skeleton.num_joints)), "skeleton": 0,
-                     "inverseBindMatrices": buf.add(ibm, _FLOAT)}]  # fmt: skip
+    doc["skins"] = [
+        {
+            "name": "armature",
+            "joints": list(range(skeleton.num_joints)),
+            "skeleton": 0,
+            "inverseBindMatrices": buf.add(ibm, _FLOAT),
+        }
+    ]
 
 
 def _normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -125,9 +131,15 @@ def _texture_bytes(asset: Asset, t) -> bytes | None:
 
 def _material(asset: Asset, buf: _Buffer, doc: dict) -> int:
     """The mesh's material: the first embedded PNG/JPEG texture as base colour when UVs exist, else plain grey."""
-    mat: dict = {"name": f"{asset.asset_id}_material", "doubleSided": True,
-                 "pbrMetallicRoughness": {"baseColorFactor": [0.8, 0.8, 0.8, 1.0], "metallicFactor": 0.0,
-                                          "roughnessFactor": 0.8}}  # fmt: skip
+    mat: dict = {
+        "name": f"{asset.asset_id}_material",
+        "doubleSided": True,
+        "pbrMetallicRoughness": {
+            "baseColorFactor": [0.8, 0.8, 0.8, 1.0],
+            "metallicFactor": 0.0,
+            "roughnessFactor": 0.8,
+        },
+    }
     if asset.mesh.uvs is not None:
         for t in asset.mesh.textures:
             data = _texture_bytes(asset, t)
@@ -149,8 +161,10 @@ def _material(asset: Asset, buf: _Buffer, doc: dict) -> int:
 
 def _skin_mesh(asset: Asset, buf: _Buffer, doc: dict, num_joints: int) -> None:
     mesh = asset.mesh
-    attrs = {"POSITION": buf.add(mesh.vertices, _FLOAT, minmax=True, target=34962),
-             "NORMAL": buf.add(_normals(mesh.vertices, mesh.faces), _FLOAT, target=34962)}  # fmt: skip
+    attrs = {
+        "POSITION": buf.add(mesh.vertices, _FLOAT, minmax=True, target=34962),
+        "NORMAL": buf.add(_normals(mesh.vertices, mesh.faces), _FLOAT, target=34962),
+    }
     if mesh.uvs is not None:
         attrs["TEXCOORD_0"] = buf.add(mesh.uvs, _FLOAT, target=34962)
     if asset.skin is not None:
@@ -195,12 +209,22 @@ def write_gltf(clip: Clip, path: str | os.PathLike, asset: Asset | None = None) 
         raise ValueError(f"asset {asset.asset_id} has {asset.skeleton.num_joints} joints, clip {clip.clip_id} has {j}")
     rel_rot, rel_pos = _rest_locals(clip)
     names = s.joint_names or tuple(f"joint{i}" for i in range(j))
-    nodes = [{"name": names[i], "rotation": [float(x) for x in quat.to_xyzw(rel_rot[i])],
-              "translation": [float(x) for x in rel_pos[i]]} for i in range(j)]  # fmt: skip
+    nodes = [
+        {
+            "name": names[i],
+            "rotation": [float(x) for x in quat.to_xyzw(rel_rot[i])],
+            "translation": [float(x) for x in rel_pos[i]],
+        }
+        for i in range(j)
+    ]
     for i in range(1, j):
         nodes[s.parents[i]].setdefault("children", []).append(i)
-    doc = {"asset": {"version": "2.0", "generator": "mobjaverse.writers.gltf"}, "scene": 0,
-           "scenes": [{"nodes": [0]}], "nodes": nodes}  # fmt: skip
+    doc = {
+        "asset": {"version": "2.0", "generator": "mobjaverse.writers.gltf"},
+        "scene": 0,
+        "scenes": [{"nodes": [0]}],
+        "nodes": nodes,
+    }
     buf = _Buffer()
     times = buf.add(np.arange(m.num_frames) / m.fps, _FLOAT, minmax=True)
     r = m.rotations.astype(np.float64)

@@ -106,8 +106,10 @@ class ReviewApp:
             Route("/api/clips/{num:int}/model.glb", self.model, methods=["GET"]),
             Route("/api/clips/{num:int}/preview/{kind:str}", self.preview, methods=["GET"]),
         ]
-        self.asgi = Starlette(routes=routes, middleware=[
-            Middleware(TrustedHostMiddleware, allowed_hosts=list(self.config.allowed_hosts))])  # fmt: skip
+        self.asgi = Starlette(
+            routes=routes,
+            middleware=[Middleware(TrustedHostMiddleware, allowed_hosts=list(self.config.allowed_hosts))],
+        )
 
     async def __call__(self, scope, receive, send):
         async def send_with_headers(message):
@@ -127,8 +129,9 @@ class ReviewApp:
         return self.db.session(request.cookies.get(COOKIE))
 
     def _cookie(self, response: Response, name: str, value: str, max_age: int | None = None) -> None:
-        response.set_cookie(name, value, max_age=max_age, httponly=True, samesite="strict",
-                            secure=self.config.secure_cookies, path="/")  # fmt: skip
+        response.set_cookie(
+            name, value, max_age=max_age, httponly=True, samesite="strict", secure=self.config.secure_cookies, path="/"
+        )
 
     @staticmethod
     def _same_origin(request: Request) -> bool:
@@ -165,7 +168,8 @@ class ReviewApp:
                 try:
                     arow = self._assets.get(row["asset_id"])
                     has_mesh = int(arow["num_vertices"]) > 0 and (
-                        int(arow["num_joints"]) == int(row["num_joints"]) or "source_joints" in meta)
+                        int(arow["num_joints"]) == int(row["num_joints"]) or "source_joints" in meta
+                    )
                 except KeyError:
                     pass
         return {
@@ -213,8 +217,9 @@ class ReviewApp:
             return RedirectResponse("/login", status_code=303)
         reviewer, csrf = sess
         reasons = json.dumps(list(self.config.reasons))
-        return Response(self._html("review.html", csrf=csrf, reviewer=reviewer, reasons=reasons),
-                        media_type="text/html")  # fmt: skip
+        return Response(
+            self._html("review.html", csrf=csrf, reviewer=reviewer, reasons=reasons), media_type="text/html"
+        )
 
     def login_page(self, request: Request) -> Response:
         token = secrets.token_urlsafe(24)
@@ -267,8 +272,13 @@ class ReviewApp:
         progress = self.db.progress(reviewer)
         if lease is None:
             return JSONResponse({"clip": None, "progress": progress})
-        return JSONResponse({"clip": self._clip_payload(lease.num, lease.clip_id), "lease_expires": lease.expires,
-                             "progress": progress})  # fmt: skip
+        return JSONResponse(
+            {
+                "clip": self._clip_payload(lease.num, lease.clip_id),
+                "lease_expires": lease.expires,
+                "progress": progress,
+            }
+        )
 
     async def decide(self, request: Request) -> Response:
         got = await self._state_change(request)
@@ -297,8 +307,9 @@ class ReviewApp:
             row = self.db.decide(reviewer, num, verdict, reason, note.strip() or None, action_id)
         except LeaseLost as e:
             return _error(409, str(e))
-        return JSONResponse({"saved": True, "decision": row["id"], "verdict": row["verdict"],
-                             "progress": self.db.progress(reviewer)})  # fmt: skip
+        return JSONResponse(
+            {"saved": True, "decision": row["id"], "verdict": row["verdict"], "progress": self.db.progress(reviewer)}
+        )
 
     async def undo(self, request: Request) -> Response:
         got = await self._state_change(request)
@@ -352,8 +363,14 @@ class ReviewApp:
 
 
 def _escape(text: str) -> str:
-    return (str(text).replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;").replace('"', "&quot;")
-            .replace("'", "&#39;"))  # fmt: skip
+    return (
+        str(text)
+        .replace("&", "&amp;")
+        .replace("<", "&lt;")
+        .replace(">", "&gt;")
+        .replace('"', "&quot;")
+        .replace("'", "&#39;")
+    )
 
 
 def _error(status: int, message: str) -> JSONResponse:

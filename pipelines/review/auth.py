@@ -35,8 +35,9 @@ def verify_password(password: str, stored: str) -> bool:
         kind, n, r, p, salt, h = stored.split("$")
         if kind != "scrypt":
             return False
-        got = hashlib.scrypt(password.encode("utf-8"), salt=bytes.fromhex(salt), n=int(n), r=int(r), p=int(p),
-                             dklen=len(h) // 2)  # fmt: skip
+        got = hashlib.scrypt(
+            password.encode("utf-8"), salt=bytes.fromhex(salt), n=int(n), r=int(r), p=int(p), dklen=len(h) // 2
+        )
     except (ValueError, TypeError):
         return False
     return hmac.compare_digest(got.hex(), h)
@@ -52,8 +53,9 @@ def load_passwords(path: str | Path) -> dict[str, str]:
             continue
         name, sep, stored = line.partition(":")
         if not sep or not valid_name(name) or not stored.startswith("scrypt$"):
-            raise ValueError(f"{path}:{k}: expected 'name:scrypt$...' "
-                             "(make one with python -m mobjaverse_pipelines.review.auth)")
+            raise ValueError(
+                f"{path}:{k}: expected 'name:scrypt$...' (make one with python -m mobjaverse_pipelines.review.auth)"
+            )
         out[name] = stored
     if not out:
         raise ValueError(f"{path}: no reviewer in the password file")
@@ -92,8 +94,10 @@ class Auth:
     def check_bind(self, host: str) -> None:
         """Refuse a non-loopback address without a token or passwords."""
         if not is_loopback(host) and self.mode == "name":
-            raise ValueError(f"binding {host} exposes the review app beyond this machine: give --token-file or "
-                             f"--passwords (or bind 127.0.0.1)")  # fmt: skip
+            raise ValueError(
+                f"binding {host} exposes the review app beyond this machine: give --token-file or "
+                f"--passwords (or bind 127.0.0.1)"
+            )
 
     def check(self, name: str, secret: str | None) -> bool:
         if not valid_name(name):

@@ -33,28 +33,54 @@ def register(sub) -> None:
     p.add_argument("export_dataset", nargs="?", help=argparse.SUPPRESS)
     p.add_argument("--db", type=Path, default=None, help="review database (default: DATASET/review/review.sqlite)")
     s = p.add_argument_group("serving")
-    s.add_argument("--host", default="127.0.0.1", help="address to bind; other than loopback needs a token or "
-                   "passwords (default: %(default)s)")  # fmt: skip
+    s.add_argument(
+        "--host",
+        default="127.0.0.1",
+        help="address to bind; other than loopback needs a token or passwords (default: %(default)s)",
+    )
     s.add_argument("--port", type=int, default=8765, help="port (default: %(default)s)")
-    s.add_argument("--token-file", type=Path, default=None,
-                   help=f"file holding the shared access token (or set {TOKEN_ENV})")  # fmt: skip
-    s.add_argument("--passwords", type=Path, default=None,
-                   help="per-reviewer password file (lines made by "
-                        "`python -m mobjaverse_pipelines.review.auth NAME`)")  # fmt: skip
-    s.add_argument("--select", choices=SELECTIONS, default="all",
-                   help="queue: all clips, the VLM-flagged ones, or a sample per category")  # fmt: skip
+    s.add_argument(
+        "--token-file", type=Path, default=None, help=f"file holding the shared access token (or set {TOKEN_ENV})"
+    )
+    s.add_argument(
+        "--passwords",
+        type=Path,
+        default=None,
+        help="per-reviewer password file (lines made by `python -m mobjaverse_pipelines.review.auth NAME`)",
+    )
+    s.add_argument(
+        "--select",
+        choices=SELECTIONS,
+        default="all",
+        help="queue: all clips, the VLM-flagged ones, or a sample per category",
+    )
     s.add_argument("--per-category", type=int, default=50, help="clips per category with --select sample")
     s.add_argument("--priority", choices=PRIORITIES, default="dataset", help="queue order (default: %(default)s)")
-    s.add_argument("--double-review", type=float, default=0.0,
-                   help="fraction of clips that two reviewers see, for the agreement figure (default: 0)")  # fmt: skip
+    s.add_argument(
+        "--double-review",
+        type=float,
+        default=0.0,
+        help="fraction of clips that two reviewers see, for the agreement figure (default: 0)",
+    )
     s.add_argument("--seed", type=int, default=0, help="seed of the sample, random order and double-review draw")
-    s.add_argument("--lease-minutes", type=float, default=10.0,
-                   help="a clip returns to the queue when its reviewer is idle this long (default: 10)")  # fmt: skip
-    s.add_argument("--reasons", default=",".join(DEFAULT_REASONS),
-                   help="comma-separated rejection reasons, keys 1.. in order (default: %(default)s)")  # fmt: skip
+    s.add_argument(
+        "--lease-minutes",
+        type=float,
+        default=10.0,
+        help="a clip returns to the queue when its reviewer is idle this long (default: 10)",
+    )
+    s.add_argument(
+        "--reasons",
+        default=",".join(DEFAULT_REASONS),
+        help="comma-separated rejection reasons, keys 1.. in order (default: %(default)s)",
+    )
     s.add_argument("--secure-cookies", action="store_true", help="mark cookies Secure (behind an HTTPS proxy)")
-    s.add_argument("--allowed-host", action="append", default=[],
-                   help="a host name browsers reach the app by, besides the bound address")  # fmt: skip
+    s.add_argument(
+        "--allowed-host",
+        action="append",
+        default=[],
+        help="a host name browsers reach the app by, besides the bound address",
+    )
     e = p.add_argument_group("export")
     e.add_argument("--out", type=Path, default=None, help="Parquet file (default: DATASET/review/decisions.parquet)")
     e.add_argument("--all", action="store_true", help="include undone decisions")
@@ -122,13 +148,16 @@ def _serve(args) -> int:
     entries = build_queue(source, args.select, args.priority, args.per_category, args.double_review, args.seed)
     counts = db.sync_clips(entries)
     hosts = ("127.0.0.1", "localhost", "::1", "[::1]") if is_loopback(args.host) else (args.host,)
-    config = AppConfig(reasons=reasons, auth=auth, secure_cookies=args.secure_cookies,
-                       allowed_hosts=(*hosts, *args.allowed_host))  # fmt: skip
+    config = AppConfig(
+        reasons=reasons, auth=auth, secure_cookies=args.secure_cookies, allowed_hosts=(*hosts, *args.allowed_host)
+    )
     app = ReviewApp(db, source, config)
     progress = db.progress()
-    sys.stdout.write(f"reviewing {source.clips} ({counts['selected']} clips in the queue, {counts['added']} new, "
-                     f"{progress['done']} done); decisions in {db.path}\n"
-                     f"open http://{args.host}:{args.port}/ (Ctrl+C stops)\n")  # fmt: skip
+    sys.stdout.write(
+        f"reviewing {source.clips} ({counts['selected']} clips in the queue, {counts['added']} new, "
+        f"{progress['done']} done); decisions in {db.path}\n"
+        f"open http://{args.host}:{args.port}/ (Ctrl+C stops)\n"
+    )
     sys.stdout.flush()
     uvicorn.run(app, host=args.host, port=args.port, log_level="warning", access_log=False)
     return 0

@@ -158,10 +158,13 @@ class ReviewDB:
             self._local.conn = None
 
     @staticmethod
-    def _audit(c: sqlite3.Connection, reviewer: str | None, action: str, clip_id: str | None = None,
-               **detail: Any) -> None:  # fmt: skip
-        c.execute("INSERT INTO audit (ts, reviewer, action, clip_id, detail) VALUES (?, ?, ?, ?, ?)",
-                  (time.time(), reviewer, action, clip_id, json.dumps(detail, sort_keys=True) if detail else None))
+    def _audit(
+        c: sqlite3.Connection, reviewer: str | None, action: str, clip_id: str | None = None, **detail: Any
+    ) -> None:
+        c.execute(
+            "INSERT INTO audit (ts, reviewer, action, clip_id, detail) VALUES (?, ?, ?, ?, ?)",
+            (time.time(), reviewer, action, clip_id, json.dumps(detail, sort_keys=True) if detail else None),
+        )
 
     def audit(self, reviewer: str | None, action: str, clip_id: str | None = None, **detail: Any) -> None:
         with self.write() as c:
@@ -191,11 +194,16 @@ class ReviewDB:
                 cid = e["clip_id"]
                 args = (e.get("category"), float(e.get("priority", 0.0)), pos, int(e.get("required", 1)))
                 if cid in known:
-                    c.execute("UPDATE clips SET category = ?, priority = ?, position = ?, required = ?, active = 1 "
-                              "WHERE num = ?", (*args, known[cid]))  # fmt: skip
+                    c.execute(
+                        "UPDATE clips SET category = ?, priority = ?, position = ?, required = ?, active = 1 "
+                        "WHERE num = ?",
+                        (*args, known[cid]),
+                    )
                 else:
-                    c.execute("INSERT INTO clips (clip_id, category, priority, position, required) "
-                              "VALUES (?, ?, ?, ?, ?)", (cid, *args))  # fmt: skip
+                    c.execute(
+                        "INSERT INTO clips (clip_id, category, priority, position, required) VALUES (?, ?, ?, ?, ?)",
+                        (cid, *args),
+                    )
                     added += 1
             c.execute("DELETE FROM leases WHERE expires < ?", (now,))
             self._audit(c, None, "sync", None, selected=len(entries), added=added)
@@ -214,26 +222,40 @@ class ReviewDB:
         now = time.time()
         expires = now + self.lease_seconds
         with self.write() as c:
-            row = c.execute("SELECT l.clip_num, c.clip_id FROM leases l JOIN clips c ON c.num = l.clip_num "
-                            "WHERE l.reviewer = ? AND l.expires >= ? AND c.active = 1", (reviewer, now)).fetchone()
+            row = c.execute(
+                "SELECT l.clip_num, c.clip_id FROM leases l JOIN clips c ON c.num = l.clip_num "
+                "WHERE l.reviewer = ? AND l.expires >= ? AND c.active = 1",
+                (reviewer, now),
+            ).fetchone()
             if row is None:
                 c.execute("DELETE FROM leases WHERE reviewer = ? OR expires < ?", (reviewer, now))
                 row = c.execute(
                     "SELECT c.num AS clip_num, c.clip_id FROM clips c WHERE c.active = 1 AND c.reviews < c.required "
                     "AND NOT EXISTS (SELECT 1 FROM leases l WHERE l.clip_num = c.num) "
                     "AND NOT EXISTS (SELECT 1 FROM decisions d WHERE d.clip_num = c.num AND d.reviewer = ? "
-                    "AND d.undone IS NULL) ORDER BY c.priority DESC, c.position LIMIT 1", (reviewer,)).fetchone()
+                    "AND d.undone IS NULL) ORDER BY c.priority DESC, c.position LIMIT 1",
+                    (reviewer,),
+                ).fetchone()
                 if row is None:
                     return None
-                c.execute("INSERT INTO leases (clip_num, reviewer, expires) VALUES (?, ?, ?)",
-                          (row["clip_num"], reviewer, expires))  # fmt: skip
+                c.execute(
+                    "INSERT INTO leases (clip_num, reviewer, expires) VALUES (?, ?, ?)",
+                    (row["clip_num"], reviewer, expires),
+                )
                 self._audit(c, reviewer, "lease", row["clip_id"], expires=round(expires, 3))
             else:
                 c.execute("UPDATE leases SET expires = ? WHERE clip_num = ?", (expires, row["clip_num"]))
             return Lease(row["clip_num"], row["clip_id"], expires)
 
-    def decide(self, reviewer: str, num: int, verdict: str, reason: str | None = None, note: str | None = None,
-               action_id: str | None = None) -> dict[str, Any]:  # fmt: skip
+    def decide(
+        self,
+        reviewer: str,
+        num: int,
+        verdict: str,
+        reason: str | None = None,
+        note: str | None = None,
+        action_id: str | None = None,
+    ) -> dict[str, Any]:
         """Record accept / reject / skip of clip ``num`` by ``reviewer`` (who must hold it) and release it.
 
         Returns the stored decision; a repeated ``action_id`` returns the first one without a second row.
@@ -254,16 +276,20 @@ class ReviewDB:
             lease = c.execute("SELECT reviewer, expires FROM leases WHERE clip_num = ?", (num,)).fetchone()
             if lease is not None and lease["reviewer"] != reviewer and lease["expires"] >= now:
                 raise LeaseLost(f"clip {clip['clip_id']} is with another reviewer now")
-            mine = c.execute("SELECT 1 FROM decisions WHERE clip_num = ? AND reviewer = ? AND undone IS NULL",
-                             (num, reviewer)).fetchone()  # fmt: skip
+            mine = c.execute(
+                "SELECT 1 FROM decisions WHERE clip_num = ? AND reviewer = ? AND undone IS NULL", (num, reviewer)
+            ).fetchone()
             if mine is not None:
                 raise LeaseLost(f"clip {clip['clip_id']} was already decided by {reviewer}")
             if lease is None or lease["reviewer"] != reviewer:
                 full = c.execute("SELECT reviews >= required FROM clips WHERE num = ?", (num,)).fetchone()[0]
                 if full and verdict != "skip":
                     raise LeaseLost(f"clip {clip['clip_id']} has all its reviews")
-            cur = c.execute("INSERT INTO decisions (clip_num, reviewer, verdict, reason, note, created, action_id) "
-                            "VALUES (?, ?, ?, ?, ?, ?, ?)", (num, reviewer, verdict, reason, note, now, action_id))
+            cur = c.execute(
+                "INSERT INTO decisions (clip_num, reviewer, verdict, reason, note, created, action_id) "
+                "VALUES (?, ?, ?, ?, ?, ?, ?)",
+                (num, reviewer, verdict, reason, note, now, action_id),
+            )
             if verdict != "skip":
                 c.execute("UPDATE clips SET reviews = reviews + 1 WHERE num = ?", (num,))
             c.execute("DELETE FROM leases WHERE clip_num = ? AND reviewer = ?", (num, reviewer))
@@ -278,9 +304,11 @@ class ReviewDB:
         """
         now = time.time()
         with self.write() as c:
-            row = c.execute("SELECT d.*, c.clip_id FROM decisions d JOIN clips c ON c.num = d.clip_num "
-                            "WHERE d.reviewer = ? AND d.undone IS NULL ORDER BY d.id DESC LIMIT 1",
-                            (reviewer,)).fetchone()  # fmt: skip
+            row = c.execute(
+                "SELECT d.*, c.clip_id FROM decisions d JOIN clips c ON c.num = d.clip_num "
+                "WHERE d.reviewer = ? AND d.undone IS NULL ORDER BY d.id DESC LIMIT 1",
+                (reviewer,),
+            ).fetchone()
             if row is None:
                 raise NothingToUndo(reviewer)
             c.execute("UPDATE decisions SET undone = ? WHERE id = ?", (now, row["id"]))
@@ -291,8 +319,10 @@ class ReviewDB:
             returned = held is None or held["reviewer"] == reviewer
             if returned:
                 c.execute("DELETE FROM leases WHERE reviewer = ?", (reviewer,))
-                c.execute("INSERT OR REPLACE INTO leases (clip_num, reviewer, expires) VALUES (?, ?, ?)",
-                          (row["clip_num"], reviewer, now + self.lease_seconds))  # fmt: skip
+                c.execute(
+                    "INSERT OR REPLACE INTO leases (clip_num, reviewer, expires) VALUES (?, ?, ?)",
+                    (row["clip_num"], reviewer, now + self.lease_seconds),
+                )
             self._audit(c, reviewer, "undo", row["clip_id"], decision=row["id"], verdict=row["verdict"])
             return {"undone": row["id"], "clip_id": row["clip_id"], "verdict": row["verdict"], "returned": returned}
 
@@ -328,29 +358,46 @@ class ReviewDB:
     def decisions(self, include_undone: bool = False) -> list[dict[str, Any]]:
         """Every accept/reject/skip row with its clip id, oldest first."""
         where = "" if include_undone else "WHERE d.undone IS NULL"
-        rows = self.read(f"SELECT d.*, c.clip_id FROM decisions d JOIN clips c ON c.num = d.clip_num {where} "
-                         "ORDER BY d.id")  # fmt: skip
+        rows = self.read(
+            f"SELECT d.*, c.clip_id FROM decisions d JOIN clips c ON c.num = d.clip_num {where} ORDER BY d.id"
+        )
         return [dict(r) for r in rows]
 
     def progress(self, reviewer: str | None = None) -> dict[str, Any]:
         """Counts overall (clips done, pending, accepted, rejected), per reviewer, and double-review agreement."""
-        total, done = self.read("SELECT COUNT(*), COALESCE(SUM(reviews >= required), 0) FROM clips "
-                                "WHERE active = 1")[0]  # fmt: skip
-        per = {r["reviewer"]: {"accept": r["a"], "reject": r["r"], "skip": r["s"]} for r in self.read(
-            "SELECT reviewer, SUM(verdict = 'accept') a, SUM(verdict = 'reject') r, SUM(verdict = 'skip') s "
-            "FROM decisions WHERE undone IS NULL GROUP BY reviewer")}  # fmt: skip
-        verdicts = self.read("SELECT SUM(verdict = 'accept'), SUM(verdict = 'reject') FROM decisions d "
-                             "JOIN clips c ON c.num = d.clip_num WHERE d.undone IS NULL AND c.active = 1")[0]
-        out = {"total": total, "done": done, "pending": total - done, "accepted": verdicts[0] or 0,
-               "rejected": verdicts[1] or 0, "reviewers": per, "agreement": self.agreement()}  # fmt: skip
+        total, done = self.read("SELECT COUNT(*), COALESCE(SUM(reviews >= required), 0) FROM clips WHERE active = 1")[
+            0
+        ]
+        per = {
+            r["reviewer"]: {"accept": r["a"], "reject": r["r"], "skip": r["s"]}
+            for r in self.read(
+                "SELECT reviewer, SUM(verdict = 'accept') a, SUM(verdict = 'reject') r, SUM(verdict = 'skip') s "
+                "FROM decisions WHERE undone IS NULL GROUP BY reviewer"
+            )
+        }
+        verdicts = self.read(
+            "SELECT SUM(verdict = 'accept'), SUM(verdict = 'reject') FROM decisions d "
+            "JOIN clips c ON c.num = d.clip_num WHERE d.undone IS NULL AND c.active = 1"
+        )[0]
+        out = {
+            "total": total,
+            "done": done,
+            "pending": total - done,
+            "accepted": verdicts[0] or 0,
+            "rejected": verdicts[1] or 0,
+            "reviewers": per,
+            "agreement": self.agreement(),
+        }
         if reviewer is not None:
             out["you"] = per.get(reviewer, {"accept": 0, "reject": 0, "skip": 0})
         return out
 
     def agreement(self) -> dict[str, Any]:
         """Agreement on the double-reviewed clips: fraction of equal verdicts and Cohen's kappa."""
-        rows = self.read("SELECT d.clip_num, d.verdict FROM decisions d JOIN clips c ON c.num = d.clip_num "
-                         "WHERE c.required > 1 AND d.undone IS NULL AND d.verdict != 'skip' ORDER BY d.id")
+        rows = self.read(
+            "SELECT d.clip_num, d.verdict FROM decisions d JOIN clips c ON c.num = d.clip_num "
+            "WHERE c.required > 1 AND d.undone IS NULL AND d.verdict != 'skip' ORDER BY d.id"
+        )
         by: dict[int, list[str]] = {}
         for r in rows:
             by.setdefault(r["clip_num"], []).append(r["verdict"])
@@ -376,8 +423,10 @@ def final_verdicts(db_path: str | Path) -> tuple[dict[str, dict[str, Any]], set[
     c.row_factory = sqlite3.Row
     try:
         clips = c.execute("SELECT num, clip_id, required, reviews FROM clips WHERE active = 1").fetchall()
-        rows = c.execute("SELECT clip_num, reviewer, verdict, reason, note FROM decisions "
-                         "WHERE undone IS NULL AND verdict != 'skip' ORDER BY id").fetchall()  # fmt: skip
+        rows = c.execute(
+            "SELECT clip_num, reviewer, verdict, reason, note FROM decisions "
+            "WHERE undone IS NULL AND verdict != 'skip' ORDER BY id"
+        ).fetchall()
     finally:
         c.close()
     by: dict[int, list[sqlite3.Row]] = {}
@@ -389,8 +438,12 @@ def final_verdicts(db_path: str | Path) -> tuple[dict[str, dict[str, Any]], set[
         ds = by.get(clip["num"], [])
         rej = next((d for d in ds if d["verdict"] == "reject"), None)
         if rej is not None:
-            verdicts[clip["clip_id"]] = {"verdict": "reject", "reason": rej["reason"] or "other",
-                                         "note": rej["note"] or "", "reviewer": rej["reviewer"]}  # fmt: skip
+            verdicts[clip["clip_id"]] = {
+                "verdict": "reject",
+                "reason": rej["reason"] or "other",
+                "note": rej["note"] or "",
+                "reviewer": rej["reviewer"],
+            }
         elif len(ds) >= clip["required"]:
             verdicts[clip["clip_id"]] = {"verdict": "accept", "reviewer": ",".join(d["reviewer"] for d in ds)}
         else:

@@ -24,10 +24,22 @@ def _ts(t: float | None) -> datetime | None:
 def export_decisions(db: ReviewDB, out: str | Path, include_undone: bool = False) -> int:
     """Write the decisions (undone ones too with ``include_undone``) to ``out``; returns the row count."""
     rows = db.decisions(include_undone=include_undone)
-    table = pa.Table.from_pylist([{
-        "decision_id": r["id"], "clip_id": r["clip_id"], "reviewer": r["reviewer"], "verdict": r["verdict"],
-        "reason": r["reason"], "note": r["note"], "created": _ts(r["created"]), "undone": _ts(r["undone"]),
-    } for r in rows], schema=REVIEWS_SCHEMA)  # fmt: skip
+    table = pa.Table.from_pylist(
+        [
+            {
+                "decision_id": r["id"],
+                "clip_id": r["clip_id"],
+                "reviewer": r["reviewer"],
+                "verdict": r["verdict"],
+                "reason": r["reason"],
+                "note": r["note"],
+                "created": _ts(r["created"]),
+                "undone": _ts(r["undone"]),
+            }
+            for r in rows
+        ],
+        schema=REVIEWS_SCHEMA,
+    )
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(f".{out.name}.tmp{os.getpid()}")

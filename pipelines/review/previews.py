@@ -84,8 +84,9 @@ class PreviewMaker:
                 with get_backend(self.backend) as backend:
                     result = render_clip(clip, asset, self.options or RenderOptions(**_DEFAULT_OPTIONS), backend)
                 written = write_outputs(result, tmp, frames=False, sheet=True, video="mp4")
-                gif = write_video(Path(written["dir"]) / "preview.gif", preview_frames(result.rgb),
-                                  preview_fps(result))  # fmt: skip
+                gif = write_video(
+                    Path(written["dir"]) / "preview.gif", preview_frames(result.rgb), preview_fps(result)
+                )
             except Exception as e:  # a renderer failure costs this preview, never the review
                 log.warning("preview of clip %d failed", num, exc_info=True)
                 raise PreviewUnavailable(f"the renderer failed: {type(e).__name__}: {e}") from e

@@ -119,8 +119,14 @@ def is_flagged(meta: dict[str, Any]) -> bool:
     return v is not None and str(v.get("label", v.get("verdict", ""))).lower() not in _PASSING
 
 
-def build_queue(source: Source, select: str = "all", priority: str = "dataset", per_category: int = 50,
-                double_review: float = 0.0, seed: int = 0) -> list[dict[str, Any]]:  # fmt: skip
+def build_queue(
+    source: Source,
+    select: str = "all",
+    priority: str = "dataset",
+    per_category: int = 50,
+    double_review: float = 0.0,
+    seed: int = 0,
+) -> list[dict[str, Any]]:
     """The queue entries (clip_id, category, priority, required) in dataset order."""
     if select not in SELECTIONS:
         raise ValueError(f"select must be one of {SELECTIONS}, not {select!r}")

@@ -116,19 +116,30 @@ class BindTextures(DatasetStage):
                             bound += 1
                             # the clips carry what was bound, not when: clip tables stay identical across runs
                             tb = asset.meta["texture_binding"]
-                            outcome[asset.asset_id] = {"reason": "texture_bound", "problem": problem,
-                                                       "binding": {k: tb[k] for k in ("binder", "model", "problem")}}
+                            outcome[asset.asset_id] = {
+                                "reason": "texture_bound",
+                                "problem": problem,
+                                "binding": {k: tb[k] for k in ("binder", "model", "problem")},
+                            }
                         except Exception as e:  # one asset's failure keeps its old texture, never the batch
                             log.warning("bind_textures: %s failed: %s", asset.asset_id, e)
-                            outcome[asset.asset_id] = {"reason": "bind_failed",
-                                                       "message": f"{problem}: {type(e).__name__}: {e}"}  # fmt: skip
+                            outcome[asset.asset_id] = {
+                                "reason": "bind_failed",
+                                "message": f"{problem}: {type(e).__name__}: {e}",
+                            }
                 out.write(records.asset_to_row(asset))
         if (sd / "assets").exists():
             shutil.rmtree(sd / "assets")
         os.replace(tmp / "assets", sd / "assets")
         shutil.rmtree(tmp, ignore_errors=True)
-        return {"assets_checked": len(first_clip), "bound": bound, "problems": dict(sorted(problems.items())),
-                "binder": binder.name, "model": binder.model, "assets": outcome}  # fmt: skip
+        return {
+            "assets_checked": len(first_clip),
+            "bound": bound,
+            "problems": dict(sorted(problems.items())),
+            "binder": binder.name,
+            "model": binder.model,
+            "assets": outcome,
+        }
 
     def _views(self, asset: Asset, clip) -> list[np.ndarray]:
         from mobjaverse.render import RenderOptions, render_clip
@@ -152,12 +163,28 @@ class BindTextures(DatasetStage):
             png, uvs, origin, name, model = b.png, b.uvs, b.uv_origin, b.binder, b.model
             created = dt.datetime.fromtimestamp(b.created_at, dt.UTC).isoformat()
             tmp = f.with_name(f".{f.stem}.tmp.npz")
-            np.savez(tmp, png=np.frombuffer(png, np.uint8), uvs=uvs, uv_origin=origin, binder=name, model=model,
-                     created_at=created)  # fmt: skip
+            np.savez(
+                tmp,
+                png=np.frombuffer(png, np.uint8),
+                uvs=uvs,
+                uv_origin=origin,
+                binder=name,
+                model=model,
+                created_at=created,
+            )
             os.replace(tmp, f)
-        mesh = Mesh(asset.mesh.vertices, asset.mesh.faces, uvs,
-                    (TextureRef(data=png, mime="image/png", name=f"bound:{name}"),))  # fmt: skip
-        meta = {**asset.meta, "uv_origin": origin,
-                "texture_binding": {"binder": name, "model": model, "created_at": created, "problem": problem,
-                                    "previous_textures": len(asset.mesh.textures)}}  # fmt: skip
+        mesh = Mesh(
+            asset.mesh.vertices, asset.mesh.faces, uvs, (TextureRef(data=png, mime="image/png", name=f"bound:{name}"),)
+        )
+        meta = {
+            **asset.meta,
+            "uv_origin": origin,
+            "texture_binding": {
+                "binder": name,
+                "model": model,
+                "created_at": created,
+                "problem": problem,
+                "previous_textures": len(asset.mesh.textures),
+            },
+        }
         return Asset(asset.asset_id, asset.skeleton, asset.provenance, mesh, asset.skin, meta)

@@ -115,8 +115,14 @@ def _two_arms_two_legs(parents, kids, size, reach, bone, med, hmed, tall, wing_r
     return False
 
 
-def skeleton_features(clip: Clip, ground_tol: float = 0.15, min_contact: float = 0.1, foot_height: float = 0.2,
-                      leg_rise: float = 0.12, wing_ratio: float = 1.6) -> dict[str, float]:  # fmt: skip
+def skeleton_features(
+    clip: Clip,
+    ground_tol: float = 0.15,
+    min_contact: float = 0.1,
+    foot_height: float = 0.2,
+    leg_rise: float = 0.12,
+    wing_ratio: float = 1.6,
+) -> dict[str, float]:
     """The body-plan features the heuristic reads (see the module docstring), from the posed clip."""
     s = clip.skeleton
     parents = s.parents.astype(np.int64)
@@ -197,8 +203,9 @@ def skeleton_features(clip: Clip, ground_tol: float = 0.15, min_contact: float =
             if best is None or ra > best[0]:
                 best = (ra, int(parents[a]))
         if best is not None:
-            feats["arm_ratio"] = float(best[0] / max(np.mean([_path_length(bone, parents, fs[0], pelvis)
-                                                             for _, fs in legs]), 1e-9))  # fmt: skip
+            feats["arm_ratio"] = float(
+                best[0] / max(np.mean([_path_length(bone, parents, fs[0], pelvis) for _, fs in legs]), 1e-9)
+            )
             d = med[best[1]] - med[pelvis]
             n = float(np.linalg.norm(d))
             feats["upright"] = float(d[1] / n) if n > 1e-9 else 1.0
@@ -208,8 +215,9 @@ def skeleton_features(clip: Clip, ground_tol: float = 0.15, min_contact: float =
     return feats
 
 
-def infer_category(f: dict[str, float], wing_ratio: float = 1.6, upright: float = 0.5, flat_ratio: float = 0.35,
-                   min_chain: int = 5) -> str:  # fmt: skip
+def infer_category(
+    f: dict[str, float], wing_ratio: float = 1.6, upright: float = 0.5, flat_ratio: float = 0.35, min_chain: int = 5
+) -> str:
     """The category the features suggest (the rule in the module docstring)."""
     legs = int(f["legs"])
     if f["branch_joints"] == 0:
@@ -261,8 +269,9 @@ class Categories(Transform):
 
     def infer(self, clip: Clip) -> tuple[str, dict[str, float]]:
         """The inferred category of ``clip`` and the features behind it."""
-        f = skeleton_features(clip, self.ground_tol, self.min_contact, self.foot_height, self.leg_rise,
-                              self.wing_ratio)  # fmt: skip
+        f = skeleton_features(
+            clip, self.ground_tol, self.min_contact, self.foot_height, self.leg_rise, self.wing_ratio
+        )
         return infer_category(f, self.wing_ratio, self.upright, self.flat_ratio, self.min_chain), f
 
     def transform(self, clip: Clip):
@@ -276,8 +285,9 @@ class Categories(Transform):
             return (clip.replace(meta_update=update), None) if update else clip
         vlm = clip.meta.get("vlm") or {}
         if self.use_vlm and vlm.get("category") in CATEGORIES:  # the VLM judge named the body plan it saw
-            out = clip.replace(meta_update={"category": vlm["category"], "category_inferred": True,
-                                            "category_source": "vlm"})  # fmt: skip
+            out = clip.replace(
+                meta_update={"category": vlm["category"], "category_inferred": True, "category_source": "vlm"}
+            )
             conf = {"confidence": float(vlm["confidence"])} if vlm.get("confidence") is not None else {}
             return out, "category_vlm", f"{vlm['category']}: named by {vlm.get('judge')} ({vlm.get('model')})", conf
         cat, f = self.infer(clip)

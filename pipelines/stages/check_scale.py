@@ -64,8 +64,11 @@ class CheckScale(Stage):
         evidence = clip.meta.get("units_evidence") or {}
         guessed = bool(clip.meta.get("units_auto"))
         unit = clip.meta.get("units")
-        metrics = {"height_m": height, "min_bone_m": float(bones.min(initial=0.0)),
-                   "max_bone_m": float(bones.max(initial=0.0))}  # fmt: skip
+        metrics = {
+            "height_m": height,
+            "min_bone_m": float(bones.min(initial=0.0)),
+            "max_bone_m": float(bones.max(initial=0.0)),
+        }
         metrics.update({f"height_m_if_{u}": float(h) for u, h in (evidence.get("height_m_if") or {}).items()})
         how = f"units {unit} ({'guessed' if guessed else 'given'}: {evidence['rule']})" if evidence.get("rule") else ""
         if problems:

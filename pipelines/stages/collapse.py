@@ -36,16 +36,21 @@ from ..rig import subset_clip
 from .prune import constant_joints
 
 
-def pseudo_root_chain(clip: Clip, weight_epsilon: float, rot_tol: float, pos_tol: float,
-                      min_joints: int = 2) -> list[int]:  # fmt: skip
+def pseudo_root_chain(
+    clip: Clip, weight_epsilon: float, rot_tol: float, pos_tol: float, min_joints: int = 2
+) -> list[int]:
     """Joints from the root down that are pseudo-roots (the chain to fold), possibly empty."""
     kids = children_lists(clip.skeleton.parents)
     w = clip.joint_skin_weight
     chain: list[int] = []
     j = 0
     # constancy is per joint and costs a pass over every frame: tested only for the joints the walk reaches
-    while (len(kids[j]) == 1 and w[j] <= weight_epsilon and clip.skeleton.num_joints - len(chain) - 1 >= min_joints
-           and constant_joints(clip, rot_tol, pos_tol, joints=[j])[0]):  # fmt: skip
+    while (
+        len(kids[j]) == 1
+        and w[j] <= weight_epsilon
+        and clip.skeleton.num_joints - len(chain) - 1 >= min_joints
+        and constant_joints(clip, rot_tol, pos_tol, joints=[j])[0]
+    ):
         chain.append(j)
         j = kids[j][0]
     return chain

@@ -54,8 +54,9 @@ def candidate_groups(rigs: pa.ChunkedArray | pa.Array, frames: pa.ChunkedArray |
     for name in ("rig", "frames"):
         col = table.column(name).take(order)
         same = pc.fill_null(pc.equal(col.slice(1), col.slice(0, n - 1)), False).to_numpy(zero_copy_only=False)
-        both_null = (pc.is_null(col.slice(1)).to_numpy(zero_copy_only=False)
-                     & pc.is_null(col.slice(0, n - 1)).to_numpy(zero_copy_only=False))  # fmt: skip
+        both_null = pc.is_null(col.slice(1)).to_numpy(zero_copy_only=False) & pc.is_null(col.slice(0, n - 1)).to_numpy(
+            zero_copy_only=False
+        )
         new[1:] |= ~(same | both_null)
         del col
     starts = np.flatnonzero(new)
@@ -151,8 +152,9 @@ class Dedupe(DatasetStage):
         for order, cid in enumerate(members):
             sig = signature(cid)
             cell = tuple(int(np.floor(float(part.mean()) / width)) for part in np.array_split(sig.ravel(), 3))
-            candidates = sorted(c for near in itertools.product(*[(i - 1, i, i + 1) for i in cell])
-                                for c in cells.get(near, ()))  # fmt: skip
+            candidates = sorted(
+                c for near in itertools.product(*[(i - 1, i, i + 1) for i in cell]) for c in cells.get(near, ())
+            )
             match = next((k for _, k in candidates if np.abs(sig - signature(k)).max() <= self.tolerance), None)
             if match is None:
                 cells[cell].append((order, cid))

@@ -90,14 +90,25 @@ class ManualReview(DatasetStage):
                         pending.append(c)
                 elif verdicts[c].get("verdict") == "reject":
                     rejects[c] = verdicts[c]
-        log.info("manual_review: %d clips, %d rejected, %d accepted, %d pending (policy %s)", clips,
-                 len(rejects), clips - len(rejects) - unreviewed, unreviewed, self.policy)  # fmt: skip
+        log.info(
+            "manual_review: %d clips, %d rejected, %d accepted, %d pending (policy %s)",
+            clips,
+            len(rejects),
+            clips - len(rejects) - unreviewed,
+            unreviewed,
+            self.policy,
+        )
         if unreviewed and self.policy == "hold":
-            raise ReviewPending(f"manual_review: {unreviewed} of {clips} clips are not reviewed yet (policy "
-                                f"hold); review them with `mobjaverse review {view.context.run_dir}` and rerun, or "
-                                f"set policy keep or drop")  # fmt: skip
-        return {"rejects": rejects, "pending": pending,
-                "counts": {"clips": clips, "rejected": len(rejects), "pending": unreviewed}}  # fmt: skip
+            raise ReviewPending(
+                f"manual_review: {unreviewed} of {clips} clips are not reviewed yet (policy "
+                f"hold); review them with `mobjaverse review {view.context.run_dir}` and rerun, or "
+                f"set policy keep or drop"
+            )
+        return {
+            "rejects": rejects,
+            "pending": pending,
+            "counts": {"clips": clips, "rejected": len(rejects), "pending": unreviewed},
+        }
 
     def prepare(self, plan: dict[str, Any]) -> None:
         self._rejects = plan["rejects"]

@@ -91,8 +91,12 @@ class MergeStaticFrames(Transform):
         keep = moving_frames(m_star, pos, self.pos_tol, self.rot_tol)
         metrics = {"frames_in": t, "frames_out": len(keep), "excursion": excursion, "turn": turn}
         if len(keep) < self.min_frames or (excursion < self.min_range and turn < self.min_rotation):
-            raise Drop("static_motion", f"{len(keep)} of {t} frames move; largest excursion {excursion:.3g} of the "
-                       f"skeleton's extent, largest turn {turn:.3g} rad", metrics)  # fmt: skip
+            raise Drop(
+                "static_motion",
+                f"{len(keep)} of {t} frames move; largest excursion {excursion:.3g} of the "
+                f"skeleton's extent, largest turn {turn:.3g} rad",
+                metrics,
+            )
         prev = clip.meta.get("source_frames")
         src = np.arange(t) if prev is None else np.asarray(prev, dtype=np.int64)
         if len(keep) == t:

@@ -46,8 +46,9 @@ def constant_joints(clip: Clip, rot_tol: float, pos_tol: float, joints=None) -> 
         r, o = r[:, joints], o[:, joints]
     # angle(r_t, r_0) <= rot_tol  <=>  |<r_t, r_0>| / (|r_t| |r_0|) >= cos(rot_tol / 2); no arccos per frame
     dot = np.abs(np.einsum("tjc,jc->tj", r, r[0], dtype=np.float64))
-    norms = np.sqrt(np.einsum("tjc,tjc->tj", r, r, dtype=np.float64) * np.einsum("jc,jc->j", r[0], r[0],
-                                                                                   dtype=np.float64))  # fmt: skip
+    norms = np.sqrt(
+        np.einsum("tjc,tjc->tj", r, r, dtype=np.float64) * np.einsum("jc,jc->j", r[0], r[0], dtype=np.float64)
+    )
     cos_min = (dot / np.maximum(norms, 1e-300)).min(axis=0)
     d = o - o[:1]
     dis2 = np.einsum("tjc,tjc->tj", d, d, dtype=np.float64).max(axis=0)
@@ -109,7 +110,10 @@ class PruneZeroWeightLeaves(Transform):
         if len(keep) == j:
             return clip
         if len(keep) < self.min_joints:
-            raise Drop("too_few_joints", f"only {len(keep)} of {j} joints carry skin weight",
-                       {"num_joints": j, "kept": len(keep)})  # fmt: skip
+            raise Drop(
+                "too_few_joints",
+                f"only {len(keep)} of {j} joints carry skin weight",
+                {"num_joints": j, "kept": len(keep)},
+            )
         out = subset_clip(clip, keep)
         return out, reason, f"removed {j - len(keep)} of {j} joints", {"removed": j - len(keep), "num_joints": j}

@@ -88,8 +88,13 @@ def plan_split(ids, topologies, val_fraction: float, seed: int, min_per_split: i
         if train_left[t] > 1:
             seen.append(ids[int(pos)].as_py())
             train_left[t] -= 1
-    return {"val_unseen_topologies": sorted(unseen), "val_seen": sorted(seen), "seed": seed,
-            "clips": n, "val_unseen_clips": sum(count[t] for t in unseen)}  # fmt: skip
+    return {
+        "val_unseen_topologies": sorted(unseen),
+        "val_seen": sorted(seen),
+        "seed": seed,
+        "clips": n,
+        "val_unseen_clips": sum(count[t] for t in unseen),
+    }
 
 
 @dataclass
@@ -113,8 +118,13 @@ class Split(DatasetStage):
         if len(view) == 0:
             return plan_split([], [], self.val_fraction, self.seed, self.min_per_split)
         with system_memory_pool():  # what the reads free is reused, not kept in proportion to the table
-            return plan_split(view.reader.read_column("clip_id"), view.reader.read_column("topology_hash"),
-                              self.val_fraction, self.seed, self.min_per_split)  # fmt: skip
+            return plan_split(
+                view.reader.read_column("clip_id"),
+                view.reader.read_column("topology_hash"),
+                self.val_fraction,
+                self.seed,
+                self.min_per_split,
+            )
 
     def prepare(self, plan):
         self._unseen = set(plan["val_unseen_topologies"])

@@ -153,8 +153,17 @@ class Standardise(Transform):
             total_s = scale * prev["scale"]
             total_r = quat.mul(rot, np.asarray(prev["rotation"]))
             total_t = scale * quat.rotate(rot, np.asarray(prev["translation"])) + trans
-        std = {"scale": float(total_s), "rotation": [float(x) for x in total_r],
-               "translation": [float(x) for x in total_t], "bbox": source, "heading": heading}  # fmt: skip
+        std = {
+            "scale": float(total_s),
+            "rotation": [float(x) for x in total_r],
+            "translation": [float(x) for x in total_t],
+            "bbox": source,
+            "heading": heading,
+        }
         out = out.replace(meta_update={"standardise": std})
-        return out, "standardised", f"scale {scale:.4g}, yaw {yaw:.1f} deg ({heading}), box of {source}", {
-            "scale": scale, "yaw_degrees": yaw}  # fmt: skip
+        return (
+            out,
+            "standardised",
+            f"scale {scale:.4g}, yaw {yaw:.1f} deg ({heading}), box of {source}",
+            {"scale": scale, "yaw_degrees": yaw},
+        )

@@ -45,8 +45,11 @@ def tree_order(parents: np.ndarray) -> np.ndarray:
     for k in order:  # grows while iterating: breadth-first walk from the root
         order.extend(kids[k])
     if len(order) < j:
-        raise Drop("cyclic_hierarchy", f"{j - len(order)} joints are on a cycle, unreachable from the root",
-                   {"unreachable": j - len(order)})  # fmt: skip
+        raise Drop(
+            "cyclic_hierarchy",
+            f"{j - len(order)} joints are on a cycle, unreachable from the root",
+            {"unreachable": j - len(order)},
+        )
     if parents[0] == -1 and np.all(parents[1:] < np.arange(1, j)):
         return np.arange(j)  # already topologically sorted: keep the ingested order
     return np.asarray(order, dtype=np.int64)
@@ -57,8 +60,11 @@ def _unit(q: np.ndarray, name: str, tol: float) -> tuple[np.ndarray, float]:
     drift = float(np.abs(n - 1).max()) if n.size else 0.0
     if drift > tol:
         bad = int((np.abs(n - 1) > tol).sum())
-        raise Drop("not_unit_quaternion", f"{name}: {bad} quaternions off unit norm (max |n-1| = {drift:.3g})",
-                   {"max_norm_drift": drift, "count": bad})  # fmt: skip
+        raise Drop(
+            "not_unit_quaternion",
+            f"{name}: {bad} quaternions off unit norm (max |n-1| = {drift:.3g})",
+            {"max_norm_drift": drift, "count": bad},
+        )
     return q / n[..., None], drift
 
 
@@ -97,8 +103,10 @@ class ValidateTree(Transform):
         if fps is None or not np.isfinite(fps) or fps <= 0:
             raise Drop("bad_fps", f"fps is {fps}")
         order = tree_order(parents)
-        arrays = {k: np.asarray(row[k]) for k in
-                  ("rest_positions", "rest_rotations", "rotations", "offsets", "joint_skin_weight")}  # fmt: skip
+        arrays = {
+            k: np.asarray(row[k])
+            for k in ("rest_positions", "rest_rotations", "rotations", "offsets", "joint_skin_weight")
+        }
         for k, a in arrays.items():
             # the float64 sum of finite float32 values cannot overflow: it is finite exactly when they all are
             if not np.isfinite(a.sum(dtype=np.float64)):
@@ -133,10 +141,12 @@ class ValidateTree(Transform):
         if src.shape != (j,):
             raise Drop("bad_shape", f"meta source_joints has {src.shape} entries for {j} joints")
         meta["source_joints"] = src[order].tolist()
-        prov = Provenance(row["source_path"], row["sha256"], row["source_format"], row.get("licence"),
-                          row.get("source_fps"))  # fmt: skip
-        clip = Clip(row["clip_id"], row["asset_id"], row["clip_name"], skel, motion, prov,
-                    arrays["joint_skin_weight"], meta)  # fmt: skip
+        prov = Provenance(
+            row["source_path"], row["sha256"], row["source_format"], row.get("licence"), row.get("source_fps")
+        )
+        clip = Clip(
+            row["clip_id"], row["asset_id"], row["clip_name"], skel, motion, prov, arrays["joint_skin_weight"], meta
+        )
         self._pending = (changes, metrics)
         return clip
 

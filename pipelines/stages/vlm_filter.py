@@ -80,8 +80,9 @@ class VlmFilter(Stage):
         self._judge = make_judge(self.judge, self.judge_options)
         self._store = VerdictStore(self._verdicts_folder(context.run_dir), writer=context.stage_dir.name)
         self._assets = AssetLookup([context.source_dir])
-        self._options = RenderOptions(views=self.views, frames=self.frames, size=self.size, mask=True,
-                                      elevation_deg=self.elevation_deg)  # fmt: skip
+        self._options = RenderOptions(
+            views=self.views, frames=self.frames, size=self.size, mask=True, elevation_deg=self.elevation_deg
+        )
         self._backend = None
 
     def _render(self, clip: Clip):
@@ -141,8 +142,15 @@ class VlmFilter(Stage):
             reason, message = v
             self._decide(Decision(clip.clip_id, True, True, reason, message))
             return clip.replace(meta_update={"vlm": {"label": reason}, "needs_review": True})
-        info = {"label": v.label, "confidence": v.confidence, "judge": v.judge, "model": v.model,
-                "prompt_version": v.prompt_version, "category": v.category, "rationale": v.rationale}  # fmt: skip
+        info = {
+            "label": v.label,
+            "confidence": v.confidence,
+            "judge": v.judge,
+            "model": v.model,
+            "prompt_version": v.prompt_version,
+            "category": v.category,
+            "rationale": v.rationale,
+        }
         metrics = {**v.metrics, **({"confidence": v.confidence} if v.confidence is not None else {})}
         if v.label == "dynamic_meaningful":
             return clip.replace(meta_update={"vlm": info})

@@ -3,5 +3,13 @@
 from .binders import BINDERS, Binding, HttpBinder, ProceduralBinder, TextureBinder, make_binder, part_palette
 from .quality import texture_problem
 
-__all__ = ["BINDERS", "Binding", "HttpBinder", "ProceduralBinder", "TextureBinder", "make_binder", "part_palette",
-           "texture_problem"]  # fmt: skip
+__all__ = [
+    "BINDERS",
+    "Binding",
+    "HttpBinder",
+    "ProceduralBinder",
+    "TextureBinder",
+    "make_binder",
+    "part_palette",
+    "texture_problem",
+]

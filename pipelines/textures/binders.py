@@ -114,8 +114,15 @@ class HttpBinder(TextureBinder):
 
     name = "http"
 
-    def __init__(self, endpoint: str, model: str = "default", api_key_env: str | None = None, timeout_s: float = 120.0,
-                 max_retries: int = 2, backoff_s: float = 1.0):  # fmt: skip
+    def __init__(
+        self,
+        endpoint: str,
+        model: str = "default",
+        api_key_env: str | None = None,
+        timeout_s: float = 120.0,
+        max_retries: int = 2,
+        backoff_s: float = 1.0,
+    ):
         self.endpoint, self.model = endpoint, model
         self.api_key = os.environ.get(api_key_env) if api_key_env else None
         self.timeout_s, self.max_retries, self.backoff_s = timeout_s, max_retries, backoff_s
@@ -124,10 +131,17 @@ class HttpBinder(TextureBinder):
         mesh = asset.mesh
         if mesh is None:
             raise ValueError(f"{asset.asset_id}: no mesh to texture")
-        body = {"model": self.model, "asset_id": asset.asset_id,
-                "mesh": {"vertices": _b64(mesh.vertices, "<f4"), "faces": _b64(mesh.faces, "<i4"),
-                         "num_vertices": len(mesh.vertices), "num_faces": len(mesh.faces)},
-                "views": [base64.b64encode(_png(v)).decode("ascii") for v in views]}  # fmt: skip
+        body = {
+            "model": self.model,
+            "asset_id": asset.asset_id,
+            "mesh": {
+                "vertices": _b64(mesh.vertices, "<f4"),
+                "faces": _b64(mesh.faces, "<i4"),
+                "num_vertices": len(mesh.vertices),
+                "num_faces": len(mesh.faces),
+            },
+            "views": [base64.b64encode(_png(v)).decode("ascii") for v in views],
+        }
         headers = json_headers(self.api_key)
         data = json.dumps(body).encode()
         last = ""

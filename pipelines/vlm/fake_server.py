@@ -27,8 +27,15 @@ CLIP_RE = re.compile(r"Clip: (\S+) \(")
 
 
 class FakeVLM:
-    def __init__(self, script: dict[str, list[str]] | None = None, default: str = "dynamic", latency_s: float = 0.0,
-                 slow_s: float = 2.0, max_requests: int = 10000, category: str = "biped"):  # fmt: skip
+    def __init__(
+        self,
+        script: dict[str, list[str]] | None = None,
+        default: str = "dynamic",
+        latency_s: float = 0.0,
+        slow_s: float = 2.0,
+        max_requests: int = 10000,
+        category: str = "biped",
+    ):
         self.script = defaultdict(list, {k: list(v) for k, v in (script or {}).items()})
         self.default, self.latency_s, self.slow_s = default, latency_s, slow_s
         self.max_requests, self.category = max_requests, category
@@ -90,8 +97,11 @@ class FakeVLM:
                 body = json.loads(self.rfile.read(min(n, 64 << 20)))
                 parts = body["messages"][-1]["content"]
                 text = " ".join(p.get("text", "") for p in parts if p.get("type") == "text")
-                images = sum(1 for p in parts if p.get("type") == "image_url"
-                             and p["image_url"]["url"].startswith("data:image/png;base64,"))  # fmt: skip
+                images = sum(
+                    1
+                    for p in parts
+                    if p.get("type") == "image_url" and p["image_url"]["url"].startswith("data:image/png;base64,")
+                )
                 m = CLIP_RE.search(text)
                 clip = m.group(1) if m else "?"
                 with fake._lock:
@@ -131,11 +141,26 @@ class FakeVLM:
                     content = json.dumps({"label": "maybe", "confidence": 0.5, "rationale": "?"})
                 else:
                     label = "dynamic_meaningful" if action == "dynamic" else "static_or_broken"
-                    content = "```json\n" + json.dumps({"label": label, "confidence": 0.9, "category": fake.category,
-                                                        "rationale": f"fake says {label}"}) + "\n```"  # fmt: skip
-                reply = {"id": "fake", "object": "chat.completion", "model": model,
-                         "choices": [{"index": 0, "message": {"role": "assistant", "content": content},
-                                      "finish_reason": "stop"}]}  # fmt: skip
+                    content = (
+                        "```json\n"
+                        + json.dumps(
+                            {
+                                "label": label,
+                                "confidence": 0.9,
+                                "category": fake.category,
+                                "rationale": f"fake says {label}",
+                            }
+                        )
+                        + "\n```"
+                    )
+                reply = {
+                    "id": "fake",
+                    "object": "chat.completion",
+                    "model": model,
+                    "choices": [
+                        {"index": 0, "message": {"role": "assistant", "content": content}, "finish_reason": "stop"}
+                    ],
+                }
                 self._send(200, json.dumps(reply).encode())
 
         return Handler

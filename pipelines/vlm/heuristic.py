@@ -74,14 +74,23 @@ class OfflineJudge(Judge):
     model = VERSION
     prompt_version = VERSION
 
-    def __init__(self, min_silhouette_change: float = 0.02, min_joint_motion: float = 0.05, min_travel: float = 0.1,
-                 min_turn: float = 0.2, max_stretch: float = 3.0, max_jitter: float = 1.9):  # fmt: skip
+    def __init__(
+        self,
+        min_silhouette_change: float = 0.02,
+        min_joint_motion: float = 0.05,
+        min_travel: float = 0.1,
+        min_turn: float = 0.2,
+        max_stretch: float = 3.0,
+        max_jitter: float = 1.9,
+    ):
         self.min_sil, self.min_motion, self.min_travel = min_silhouette_change, min_joint_motion, min_travel
         self.min_turn = min_turn
         self.max_stretch, self.max_jitter = max_stretch, max_jitter
         # the thresholds are part of what decides: they version the verdicts
-        self.prompt_version = (f"{VERSION}:{min_silhouette_change:g}/{min_joint_motion:g}/{min_travel:g}/"
-                               f"{min_turn:g}/{max_stretch:g}/{max_jitter:g}")  # fmt: skip
+        self.prompt_version = (
+            f"{VERSION}:{min_silhouette_change:g}/{min_joint_motion:g}/{min_travel:g}/"
+            f"{min_turn:g}/{max_stretch:g}/{max_jitter:g}"
+        )
 
     def judge(self, request: JudgeRequest) -> Verdict:
         t0 = time.perf_counter()
@@ -90,9 +99,11 @@ class OfflineJudge(Judge):
         reasons, margins = [], []
         moving = f["silhouette_change"] >= self.min_sil or f["joint_motion"] >= self.min_motion
         if not moving and f["travel"] < self.min_travel and f["turn"] < self.min_turn:
-            reasons.append(f"static: silhouette changes {f['silhouette_change']:.3f} (< {self.min_sil:g}), joints "
-                           f"move {f['joint_motion']:.3f} of the extent (< {self.min_motion:g}), turn "
-                           f"{f['turn']:.3f} rad (< {self.min_turn:g})")  # fmt: skip
+            reasons.append(
+                f"static: silhouette changes {f['silhouette_change']:.3f} (< {self.min_sil:g}), joints "
+                f"move {f['joint_motion']:.3f} of the extent (< {self.min_motion:g}), turn "
+                f"{f['turn']:.3f} rad (< {self.min_turn:g})"
+            )
         if f["stretch"] > self.max_stretch:
             reasons.append(f"broken: the skeleton's size changes {f['stretch']:.2f}x (> {self.max_stretch:g}x)")
         if f["jitter"] > self.max_jitter:
@@ -104,8 +115,22 @@ class OfflineJudge(Judge):
             label, rationale = "static_or_broken", "; ".join(reasons)
         else:
             label = "dynamic_meaningful"
-            rationale = (f"moves: silhouette changes {f['silhouette_change']:.3f}, joints move "
-                         f"{f['joint_motion']:.3f} and travel {f['travel']:.3f} of the extent, turn {f['turn']:.2f} "
-                         "rad")  # fmt: skip
-        return Verdict(request.clip_id, self.name, self.model, self.prompt_version, label, conf, rationale, None,
-                       None, 1, time.perf_counter() - t0, metrics=f)  # fmt: skip
+            rationale = (
+                f"moves: silhouette changes {f['silhouette_change']:.3f}, joints move "
+                f"{f['joint_motion']:.3f} and travel {f['travel']:.3f} of the extent, turn {f['turn']:.2f} "
+                "rad"
+            )
+        return Verdict(
+            request.clip_id,
+            self.name,
+            self.model,
+            self.prompt_version,
+            label,
+            conf,
+            rationale,
+            None,
+            None,
+            1,
+            time.perf_counter() - t0,
+            metrics=f,
+        )

@@ -95,13 +95,20 @@ class Verdict:
         import datetime as dt
 
         return {
-            "clip_id": self.clip_id, "judge": self.judge, "model": self.model, "prompt_version": self.prompt_version,
-            "label": self.label, "confidence": self.confidence, "rationale": self.rationale,
-            "category": self.category, "raw_answer": self.raw_answer, "attempts": int(self.attempts),
+            "clip_id": self.clip_id,
+            "judge": self.judge,
+            "model": self.model,
+            "prompt_version": self.prompt_version,
+            "label": self.label,
+            "confidence": self.confidence,
+            "rationale": self.rationale,
+            "category": self.category,
+            "raw_answer": self.raw_answer,
+            "attempts": int(self.attempts),
             "elapsed_s": float(self.elapsed_s),
             "created_at": dt.datetime.fromtimestamp(self.created_at, dt.UTC),
             "metrics": sorted((str(k), float(v)) for k, v in self.metrics.items()),
-        }  # fmt: skip
+        }
 
     @classmethod
     def from_row(cls, row: dict[str, Any]) -> Verdict:
@@ -109,9 +116,21 @@ class Verdict:
         ts = created.timestamp() if hasattr(created, "timestamp") else float(created or 0)
         metrics = row.get("metrics") or []
         metrics = dict(metrics.items() if isinstance(metrics, dict) else metrics)
-        return cls(row["clip_id"], row["judge"], row["model"], row["prompt_version"], row["label"],
-                   row.get("confidence"), row.get("rationale") or "", row.get("category"), row.get("raw_answer"),
-                   int(row.get("attempts") or 1), float(row.get("elapsed_s") or 0.0), ts, metrics)  # fmt: skip
+        return cls(
+            row["clip_id"],
+            row["judge"],
+            row["model"],
+            row["prompt_version"],
+            row["label"],
+            row.get("confidence"),
+            row.get("rationale") or "",
+            row.get("category"),
+            row.get("raw_answer"),
+            int(row.get("attempts") or 1),
+            float(row.get("elapsed_s") or 0.0),
+            ts,
+            metrics,
+        )
 
 
 class Judge:
@@ -124,8 +143,9 @@ class Judge:
     def judge(self, request: JudgeRequest) -> Verdict:
         raise NotImplementedError
 
-    def judge_many(self, requests: list[JudgeRequest],
-                   on_verdict: Callable[[Verdict], None] | None = None) -> list[Verdict]:  # fmt: skip
+    def judge_many(
+        self, requests: list[JudgeRequest], on_verdict: Callable[[Verdict], None] | None = None
+    ) -> list[Verdict]:
         out = []
         for r in requests:
             v = self.judge(r)

@@ -70,12 +70,26 @@ class OpenAIJudge(Judge):
 
     name = "openai"
 
-    def __init__(self, base_url: str = "http://127.0.0.1:8000/v1", model: str = "default", api_key_env: str | None =
-                 "OPENAI_API_KEY", prompt: str = "filter_v1", images: str = "grid", concurrency: int = 4,
-                 timeout_s: float = 60.0, max_retries: int = 4, backoff_s: float = 1.0, max_backoff_s: float = 30.0,
-                 parse_retries: int = 2, request_budget: int | None = None, temperature: float = 0.0,
-                 max_tokens: int = 300, json_mode: bool = False, max_image_side: int = 1536,
-                 seed: int = 0):  # fmt: skip
+    def __init__(
+        self,
+        base_url: str = "http://127.0.0.1:8000/v1",
+        model: str = "default",
+        api_key_env: str | None = "OPENAI_API_KEY",
+        prompt: str = "filter_v1",
+        images: str = "grid",
+        concurrency: int = 4,
+        timeout_s: float = 60.0,
+        max_retries: int = 4,
+        backoff_s: float = 1.0,
+        max_backoff_s: float = 30.0,
+        parse_retries: int = 2,
+        request_budget: int | None = None,
+        temperature: float = 0.0,
+        max_tokens: int = 300,
+        json_mode: bool = False,
+        max_image_side: int = 1536,
+        seed: int = 0,
+    ):
         if images not in ("grid", "frames"):
             raise ValueError(f"images must be grid or frames, got {images!r}")
         if concurrency < 1:
@@ -105,8 +119,13 @@ class OpenAIJudge(Judge):
         else:
             imgs = [request.rgb[v, f] for v in range(k) for f in range(m)]
             layout = f"{k * m} images, {m} frames of view 1, then {m} of view 2, and so on ({k} views)"
-        text = self.prompt.render(layout=layout, clip_id=c.clip_id, num_frames=c.motion.num_frames,
-                                  fps=f"{c.motion.fps:g}", num_joints=c.skeleton.num_joints)  # fmt: skip
+        text = self.prompt.render(
+            layout=layout,
+            clip_id=c.clip_id,
+            num_frames=c.motion.num_frames,
+            fps=f"{c.motion.fps:g}",
+            num_joints=c.skeleton.num_joints,
+        )
         parts = [{"type": "text", "text": text}]
         parts += [{"type": "image_url", "image_url": {"url": png_data_url(im)}} for im in imgs]
         return [{"role": "user", "content": parts}]
@@ -162,38 +181,71 @@ class OpenAIJudge(Judge):
 
     def judge(self, request: JudgeRequest) -> Verdict:
         t0 = time.perf_counter()
-        body = {"model": self.model, "messages": self.messages(request), "temperature": self.temperature,
-                "max_tokens": self.max_tokens}  # fmt: skip
+        body = {
+            "model": self.model,
+            "messages": self.messages(request),
+            "temperature": self.temperature,
+            "max_tokens": self.max_tokens,
+        }
         if self.json_mode:
             body["response_format"] = {"type": "json_object"}
-        base = {"clip_id": request.clip_id, "judge": self.name, "model": self.model,
-                "prompt_version": self.prompt_version}  # fmt: skip
+        base = {
+            "clip_id": request.clip_id,
+            "judge": self.name,
+            "model": self.model,
+            "prompt_version": self.prompt_version,
+        }
         text, why = None, ""
         for attempt in range(self.parse_retries + 1):
             try:
                 text = self.post(body)
             except BudgetExhausted as e:
-                return Verdict(**base, label="vlm_budget_exhausted", rationale=str(e), final=False,
-                               attempts=attempt + 1, elapsed_s=time.perf_counter() - t0)  # fmt: skip
+                return Verdict(
+                    **base,
+                    label="vlm_budget_exhausted",
+                    rationale=str(e),
+                    final=False,
+                    attempts=attempt + 1,
+                    elapsed_s=time.perf_counter() - t0,
+                )
             except RequestFailed as e:
-                return Verdict(**base, label="vlm_error", rationale=str(e), final=False, attempts=attempt + 1,
-                               elapsed_s=time.perf_counter() - t0)  # fmt: skip
+                return Verdict(
+                    **base,
+                    label="vlm_error",
+                    rationale=str(e),
+                    final=False,
+                    attempts=attempt + 1,
+                    elapsed_s=time.perf_counter() - t0,
+                )
             try:
                 a = parse_answer(text)
             except Unparseable as e:
                 why = str(e)
                 log.info("%s: unparseable answer (%s), attempt %d", request.clip_id, why, attempt + 1)
                 continue
-            return Verdict(**base, label=a.label, confidence=a.confidence, rationale=a.rationale, category=a.category,
-                           raw_answer=text[:4000], attempts=attempt + 1,
-                           elapsed_s=time.perf_counter() - t0)  # fmt: skip
+            return Verdict(
+                **base,
+                label=a.label,
+                confidence=a.confidence,
+                rationale=a.rationale,
+                category=a.category,
+                raw_answer=text[:4000],
+                attempts=attempt + 1,
+                elapsed_s=time.perf_counter() - t0,
+            )
         why = f"unparseable after {self.parse_retries + 1} answers: {why}"
-        return Verdict(**base, label=UNPARSEABLE, rationale=why,
-                       raw_answer=None if text is None else text[:4000], attempts=self.parse_retries + 1,
-                       elapsed_s=time.perf_counter() - t0)  # fmt: skip
+        return Verdict(
+            **base,
+            label=UNPARSEABLE,
+            rationale=why,
+            raw_answer=None if text is None else text[:4000],
+            attempts=self.parse_retries + 1,
+            elapsed_s=time.perf_counter() - t0,
+        )
 
-    def judge_many(self, requests: list[JudgeRequest],
-                   on_verdict: Callable[[Verdict], None] | None = None) -> list[Verdict]:  # fmt: skip
+    def judge_many(
+        self, requests: list[JudgeRequest], on_verdict: Callable[[Verdict], None] | None = None
+    ) -> list[Verdict]:
         """Up to ``concurrency`` requests in flight; verdicts in the order of ``requests``."""
         if not requests:
             return []

@@ -97,7 +97,7 @@ class VerdictStore:
                     rows.append(Verdict(**json.loads(line)).to_row())
                 except (ValueError, TypeError):
                     continue
-        out = self.folder / f"part-{self.journal.stem[len('journal-'):]}.parquet"
+        out = self.folder / f"part-{self.journal.stem[len('journal-') :]}.parquet"
         tmp = tmp_name(out)
         try:
             pq.write_table(pa.Table.from_pylist(rows, schema=VLM_VERDICTS_SCHEMA), tmp)

@@ -16,8 +16,13 @@ from tests.browser_helpers import output_dir as browser_output_dir
 
 HOSTILE_NAME = '<script>window.PWNED=1</script><img src=x onerror="window.PWNED=2">"\'&'
 # (joints, category, split) of each clip; clip 0 carries the hostile name
-PLAN = [(8, "biped", "train"), (12, "biped", "train"), (20, "quadruped", "val_seen"), (12, "bird", "val_unseen"),
-        (30, "quadruped", "train")]  # fmt: skip
+PLAN = [
+    (8, "biped", "train"),
+    (12, "biped", "train"),
+    (20, "quadruped", "val_seen"),
+    (12, "bird", "val_unseen"),
+    (30, "quadruped", "train"),
+]
 
 
 def _sheet(path: Path, seed: int) -> None:
@@ -48,11 +53,32 @@ def make_browse_dataset(root: Path, previews: bool = True) -> list[str]:
             cw.write(row)
             aw.write(records.asset_to_row(synthetic.make_asset(clip)))
             ids.append(clip.clip_id)
-    write_table(root, "decisions", [
-        {"item_id": ids[1], "item_kind": "clip", "stage": "standardise", "kept": True, "changed": True,
-         "reason": "standardised", "message": "scaled to a unit box <b>bold</b>", "metrics": {"scale": 0.5}},
-        {"item_id": "someone/else", "item_kind": "clip", "stage": "prune", "kept": False, "changed": False,
-         "reason": "too_many_joints", "message": "dropped", "metrics": {}}])  # fmt: skip
+    write_table(
+        root,
+        "decisions",
+        [
+            {
+                "item_id": ids[1],
+                "item_kind": "clip",
+                "stage": "standardise",
+                "kept": True,
+                "changed": True,
+                "reason": "standardised",
+                "message": "scaled to a unit box <b>bold</b>",
+                "metrics": {"scale": 0.5},
+            },
+            {
+                "item_id": "someone/else",
+                "item_kind": "clip",
+                "stage": "prune",
+                "kept": False,
+                "changed": False,
+                "reason": "too_many_joints",
+                "message": "dropped",
+                "metrics": {},
+            },
+        ],
+    )
     if previews:
         for i, cid in enumerate(ids[:3]):
             _sheet(root / "renders" / clip_folder(cid) / "contact_sheet.png", i)

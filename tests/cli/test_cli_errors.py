@@ -58,14 +58,23 @@ def folders(tmp_path_factory, curated_small):
     from topocap_model.experiments.synthetic_data import write_dataset
 
     data = root / "tc"
-    write_dataset(data, clips_per_topology=2, frames=12, seen=((2, 3, 2, 0, 1), (0, 4, 0, 0, 1)),
-                  unseen=((4, 3, 1, 1, 1),))  # fmt: skip
+    write_dataset(
+        data, clips_per_topology=2, frames=12, seen=((2, 3, 2, 0, 1), (0, 4, 0, 0, 1)), unseen=((4, 3, 1, 1, 1),)
+    )
     cfg = root / "tiny.yaml"
     cfg.write_text("model:\n  preset: smoke\ntrain:\n  steps: 1\n  batch_size: 2\n  window: 8\n  warmup: 1\n")
     run = root / "run"
     assert tcli.main(["train", "cvae", "--data", str(data), "--config", str(cfg), "--out", str(run), "-q"]) == 0
-    return {"root": root, "empty": root / "empty", "missing": root / "missing", "file": root / "file.txt",
-            "curated": curated_small, "src": root / "src", "tc": data, "ckpt": run / "final.pt"}  # fmt: skip
+    return {
+        "root": root,
+        "empty": root / "empty",
+        "missing": root / "missing",
+        "file": root / "file.txt",
+        "curated": curated_small,
+        "src": root / "src",
+        "tc": data,
+        "ckpt": run / "final.pt",
+    }
 
 
 def cases(f: dict) -> list[tuple[str, list[str], tuple[str, ...]]]:
@@ -111,14 +120,23 @@ def cases(f: dict) -> list[tuple[str, list[str], tuple[str, ...]]]:
         ("topocap", ["eval", "cvae", "--data", miss, "--checkpoint", ck], ("missing",)),
         ("topocap", ["eval", "cvae", "--data", tc, "--checkpoint", ck, "--split", "test"], ("test", "val_seen")),
         ("topocap", ["eval", "cvae", "--data", tc, "--checkpoint", ck, "--batch-size", "0"], ("--batch-size",)),
-        ("topocap", ["retarget", "--checkpoint", ck, "--data", tc, "--source", "999", "--target", "0", "--out", out],
-         ("999", "out of range")),
-        ("topocap", ["retarget", "--checkpoint", ck, "--data", tc, "--source", "0", "--target", "x/y", "--out", out],
-         ("x/y",)),
-        ("topocap", ["retarget", "--checkpoint", ck, "--data", empty, "--source", "0", "--target", "0", "--out", out],
-         ("empty",)),
+        (
+            "topocap",
+            ["retarget", "--checkpoint", ck, "--data", tc, "--source", "999", "--target", "0", "--out", out],
+            ("999", "out of range"),
+        ),
+        (
+            "topocap",
+            ["retarget", "--checkpoint", ck, "--data", tc, "--source", "0", "--target", "x/y", "--out", out],
+            ("x/y",),
+        ),
+        (
+            "topocap",
+            ["retarget", "--checkpoint", ck, "--data", empty, "--source", "0", "--target", "0", "--out", out],
+            ("empty",),
+        ),
         ("topocap", ["retarget", "--checkpoint", ck, "--source", "0", "--target", "0", "--out", out], ("--data",)),
-    ]  # fmt: skip
+    ]
 
 
 def test_every_case_is_one_line_exit_2(folders, capsys):
@@ -128,8 +146,11 @@ def test_every_case_is_one_line_exit_2(folders, capsys):
 
 def test_every_subcommand_refuses_an_unknown_option_and_takes_v_q(folders, capsys):
     """Walks the parsers, so a subcommand added later is covered too."""
-    subs = {"mobjaverse": _subcommands(mcli.build_parser()), "topocap": _subcommands(tcli.build_parser()),
-            "pipelines": _pipelines_parser()}  # fmt: skip
+    subs = {
+        "mobjaverse": _subcommands(mcli.build_parser()),
+        "topocap": _subcommands(tcli.build_parser()),
+        "pipelines": _pipelines_parser(),
+    }
     assert {"ingest", "info", "failures", "publish", "export"} <= set(subs["mobjaverse"])
     assert {"train", "eval", "retarget"} <= set(subs["topocap"])
     for prog, names in subs.items():
@@ -153,8 +174,11 @@ def test_version_and_json(folders, capsys):
     assert rc == 0 and isinstance(json.loads(out), list)
     rc, out, _ = _call("pipelines", ["report", cur, "--json"], capsys)
     assert rc == 0 and json.loads(out)["clips"] > 0
-    rc, out, _ = _call("topocap", ["eval", "cvae", "--data", str(folders["tc"]), "--checkpoint", str(folders["ckpt"]),
-                                   "--json", "-q"], capsys)  # fmt: skip
+    rc, out, _ = _call(
+        "topocap",
+        ["eval", "cvae", "--data", str(folders["tc"]), "--checkpoint", str(folders["ckpt"]), "--json", "-q"],
+        capsys,
+    )
     rows = json.loads(out)
     assert rc == 0 and {r["split"] for r in rows} == {"val_seen", "val_unseen"}
     rc, out, _ = _call("mobjaverse", ["-v", "info", cur, "-q"], capsys)  # top-level and subcommand flags together
@@ -175,8 +199,16 @@ def test_a_folder_where_every_file_failed_still_has_info_and_failures(tmp_path, 
     from mobjaverse.shards import ShardWriter
 
     with ShardWriter(tmp_path, "failures") as w:
-        w.write({"source_path": "a.fbx", "source_format": "fbx", "reason": "timeout", "message": "too slow",
-                 "sha256": None, "log_path": None})  # fmt: skip
+        w.write(
+            {
+                "source_path": "a.fbx",
+                "source_format": "fbx",
+                "reason": "timeout",
+                "message": "too slow",
+                "sha256": None,
+                "log_path": None,
+            }
+        )
     rc, out, _ = _call("mobjaverse", ["failures", str(tmp_path), "--json"], capsys)
     assert rc == 0 and json.loads(out)[0]["reason"] == "timeout"
     rc, out, _ = _call("mobjaverse", ["info", str(tmp_path), "--json"], capsys)

@@ -11,8 +11,23 @@ from mobjaverse.writers.gltf import write_gltf
 from tests.interface_helpers import run_python
 
 #: Everything outside ``pip install .`` (the project's extras and the test-only readers).
-EXTRAS = ["torch", "einops", "safetensors", "matplotlib", "dask", "distributed", "pxr", "pyrender", "OpenGL",
-          "imageio", "datasets", "duckdb", "polars", "huggingface_hub", "bpy"]  # fmt: skip
+EXTRAS = [
+    "torch",
+    "einops",
+    "safetensors",
+    "matplotlib",
+    "dask",
+    "distributed",
+    "pxr",
+    "pyrender",
+    "OpenGL",
+    "imageio",
+    "datasets",
+    "duckdb",
+    "polars",
+    "huggingface_hub",
+    "bpy",
+]
 
 
 def _without(modules: list[str], module: str, *args: str, env: dict | None = None):
@@ -28,8 +43,18 @@ def test_base_install_ingests_curates_and_publishes(tmp_path):
         write_bvh(clip, src / f"rig{i}.bvh")
     r = _without(EXTRAS, "mobjaverse.cli", "ingest", str(src), "--out", str(tmp_path / "data"), "-q")
     assert r.returncode == 0, r.stderr[-3000:]
-    r = _without(EXTRAS, "mobjaverse_pipelines", "run", "--input", str(tmp_path / "data"),
-                 "--output", str(tmp_path / "cur"), "--workers", "1", "-q")  # fmt: skip
+    r = _without(
+        EXTRAS,
+        "mobjaverse_pipelines",
+        "run",
+        "--input",
+        str(tmp_path / "data"),
+        "--output",
+        str(tmp_path / "cur"),
+        "--workers",
+        "1",
+        "-q",
+    )
     assert r.returncode == 0, r.stderr[-3000:]
     assert "report without plots" in r.stderr and "matplotlib" in r.stderr  # a warning, not a failure
     assert (tmp_path / "cur" / "report" / "report.md").is_file()
@@ -49,8 +74,10 @@ def test_missing_extras_are_named(tmp_path):
 
     with ShardWriter(data, "clips") as w:
         w.write(clip_to_row(synthetic.make_clip(0, num_joints=4, num_frames=8)))
-    for args in (["train", "cvae", "--data", str(data), "--config", "smoke"],
-                 ["eval", "cvae", "--data", str(data), "--checkpoint", str(tmp_path / "x.pt")]):  # fmt: skip
+    for args in (
+        ["train", "cvae", "--data", str(data), "--config", "smoke"],
+        ["eval", "cvae", "--data", str(data), "--checkpoint", str(tmp_path / "x.pt")],
+    ):
         r = _without(["torch"], "topocap_model.cli", *args)
         assert r.returncode == 2 and "mobjaverse[torch]" in r.stderr and "Traceback" not in r.stderr, r.stderr
         assert len(r.stderr.strip().splitlines()) == 1

@@ -35,8 +35,14 @@ def library_size(pointer_size: int) -> int:
     return pointer_size + 66 + 1024 + 4
 
 
-def classic_blend(libraries: list[str], pointer_size: int = 8, little: bool = True, version: str = "279",
-                  extra_blocks: int = 1, filler_bytes: int = 16) -> bytes:  # fmt: skip
+def classic_blend(
+    libraries: list[str],
+    pointer_size: int = 8,
+    little: bool = True,
+    version: str = "279",
+    extra_blocks: int = 1,
+    filler_bytes: int = 16,
+) -> bytes:
     """A classic-format ``.blend``: ``extra_blocks`` filler blocks of ``filler_bytes``, one ``LI`` block a library."""
     e = "<" if little else ">"
     head = b"BLENDER" + (b"_" if pointer_size == 4 else b"-") + (b"v" if little else b"V") + version.encode()
@@ -62,9 +68,16 @@ def make_linked_files(blender: Path, out: Path) -> dict[str, Path]:
 
     p = subprocess.run([str(blender), str(BPY_SCRIPT), str(out)], capture_output=True, text=True, timeout=180)
     assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-2000:]
-    names = {"outside_lib": "libs/lib.blend", "outside": "in/scene.blend", "outside_z": "in/scene_z.blend",
-             "inside_lib": "ok/lib.blend", "inside": "ok/scene.blend", "inside_z": "ok/scene_z.blend",
-             "via": "in/via.blend", "via_mid": "in/mid.blend"}  # fmt: skip
+    names = {
+        "outside_lib": "libs/lib.blend",
+        "outside": "in/scene.blend",
+        "outside_z": "in/scene_z.blend",
+        "inside_lib": "ok/lib.blend",
+        "inside": "ok/scene.blend",
+        "inside_z": "ok/scene_z.blend",
+        "via": "in/via.blend",
+        "via_mid": "in/mid.blend",
+    }
     paths = {k: out / v for k, v in names.items()}
     for p in paths.values():
         assert p.is_file(), p

@@ -148,8 +148,9 @@ def _escape_buffer(uri_of: Callable[[Path], str]):
         doc = json.loads(p.read_text())
         doc["buffers"].append({"uri": uri_of(f), "byteLength": CANARY_VALUES.nbytes})
         doc["bufferViews"].append({"buffer": 1, "byteOffset": 0, "byteLength": 48})
-        doc["accessors"].append({"bufferView": len(doc["bufferViews"]) - 1, "componentType": FLOAT, "count": 4,
-                                 "type": "VEC3"})  # fmt: skip
+        doc["accessors"].append(
+            {"bufferView": len(doc["bufferViews"]) - 1, "componentType": FLOAT, "count": 4, "type": "VEC3"}
+        )
         doc["meshes"][0]["primitives"][0]["attributes"]["POSITION"] = len(doc["accessors"]) - 1
         p.write_text(json.dumps(doc))
         return p
@@ -202,8 +203,11 @@ def _(f):
 @case("gltf_sparse_count_huge", "gltf", "buffer_overrun", "too_large", "parse_error")
 def _(f):
     def mutate(d):
-        d["accessors"][0]["sparse"] = {"count": 50_000_000, "indices": {"bufferView": 0, "componentType": 5125},
-                                       "values": {"bufferView": 0}}  # fmt: skip
+        d["accessors"][0]["sparse"] = {
+            "count": 50_000_000,
+            "indices": {"bufferView": 0, "componentType": 5125},
+            "values": {"bufferView": 0},
+        }
 
     return _gltf_doc(skinned_chain(3), f, mutate)
 
@@ -214,8 +218,7 @@ def _(f):
 
     def mutate(d):
         sampler = d["animations"][0]["samplers"][0]
-        d["accessors"].append({"componentType": FLOAT, "count": 50_000_000, "type": "SCALAR", "min": [0],
-                               "max": [1]})  # fmt: skip
+        d["accessors"].append({"componentType": FLOAT, "count": 50_000_000, "type": "SCALAR", "min": [0], "max": [1]})
         sampler["input"] = len(d["accessors"]) - 1
 
     return _gltf_doc(two_bone(), f, mutate)
@@ -229,8 +232,7 @@ def _(f):
     for a, c in zip(nodes[:-1], nodes[1:], strict=True):
         b.child(a, c)
     b.scene([nodes[0]])
-    b.animation([(nodes[-1], "rotation", [0.0, 3599.0], [quat_xyzw([0, 1, 0], 0), quat_xyzw([0, 1, 0], 1)],
-                  "LINEAR")])  # fmt: skip
+    b.animation([(nodes[-1], "rotation", [0.0, 3599.0], [quat_xyzw([0, 1, 0], 0), quat_xyzw([0, 1, 0], 1)], "LINEAR")])
     return b.save_gltf(f / "a.gltf")
 
 
@@ -249,8 +251,7 @@ def _(f):
     pos[1, 0] = pos[2, 1] = 1.0
     b.skinned_mesh(joints, pos, np.eye(4)[[0, 0, 0]], np.zeros((3, 4), int), indices=np.arange(3))
     b.scene([chain[0], len(b.doc["nodes"]) - 1])
-    b.animation([(joints[0], "rotation", [0.0, 1.0], [quat_xyzw([0, 1, 0], 0), quat_xyzw([0, 1, 0], 1)],
-                  "LINEAR")])  # fmt: skip
+    b.animation([(joints[0], "rotation", [0.0, 1.0], [quat_xyzw([0, 1, 0], 0), quat_xyzw([0, 1, 0], 1)], "LINEAR")])
     return b.save_gltf(f / "a.gltf")
 
 
@@ -295,8 +296,9 @@ def _(f):
 
 
 # ------------------------------------------------------------------------------------------------------- BVH
-BVH_HEAD = ("HIERARCHY\nROOT Hips\n{\n OFFSET 0 0 0\n"
-            " CHANNELS 6 Xposition Yposition Zposition Zrotation Yrotation Xrotation\n")
+BVH_HEAD = (
+    "HIERARCHY\nROOT Hips\n{\n OFFSET 0 0 0\n CHANNELS 6 Xposition Yposition Zposition Zrotation Yrotation Xrotation\n"
+)
 
 
 def _bvh(f: Path, text: str) -> Path:
@@ -319,8 +321,11 @@ def _(f):
 @case("bvh_flat_2000_joints_long_frame_time", "bvh", "too_large")
 def _(f):
     """2,000 joints under the root and two rows of Frame Time 1799 s (a 30 fps grid of 108M joint-frames)."""
-    joints = "".join(f" JOINT j{k}\n {{\n  OFFSET 0 1 0\n  CHANNELS 3 Zrotation Yrotation Xrotation\n"
-                     "  End Site\n  {\n   OFFSET 0 1 0\n  }\n }\n" for k in range(2000))  # fmt: skip
+    joints = "".join(
+        f" JOINT j{k}\n {{\n  OFFSET 0 1 0\n  CHANNELS 3 Zrotation Yrotation Xrotation\n"
+        "  End Site\n  {\n   OFFSET 0 1 0\n  }\n }\n"
+        for k in range(2000)
+    )
     row = " ".join(["0"] * (6 + 3 * 2000))
     return _bvh(f, BVH_HEAD + joints + f"}}\nMOTION\nFrames: 2\nFrame Time: 1799\n{row}\n{row}\n")
 
@@ -338,21 +343,28 @@ def _(f):
 @case("bvh_huge_frame_count_header", "bvh", "ok", "truncated", "parse_error")
 def _(f):
     rows = "\n".join(["0 0 0 0 0 0"] * 3)
-    return _bvh(f, BVH_HEAD + " End Site\n {\n  OFFSET 0 1 0\n }\n}\nMOTION\nFrames: 999999999999\n"
-                f"Frame Time: 0.0333\n{rows}\n")  # fmt: skip
+    return _bvh(
+        f,
+        BVH_HEAD + " End Site\n {\n  OFFSET 0 1 0\n }\n}\nMOTION\nFrames: 999999999999\n"
+        f"Frame Time: 0.0333\n{rows}\n",
+    )
 
 
 @case("bvh_nan_values", "bvh", "non_finite")
 def _(f):
-    return _bvh(f, BVH_HEAD + " End Site\n {\n  OFFSET 0 1 0\n }\n}\nMOTION\nFrames: 2\nFrame Time: 0.0333\n"
-                "0 0 0 0 0 0\nnan 0 0 0 0 0\n")  # fmt: skip
+    return _bvh(
+        f,
+        BVH_HEAD + " End Site\n {\n  OFFSET 0 1 0\n }\n}\nMOTION\nFrames: 2\nFrame Time: 0.0333\n"
+        "0 0 0 0 0 0\nnan 0 0 0 0 0\n",
+    )
 
 
 @case("bvh_deep_nesting", "bvh", "too_large", "ok", "parse_error")
 def _(f):
     depth = 5000
-    text = BVH_HEAD + "".join(f"{' ' * 0}JOINT j{k}\n{{\n OFFSET 0 0.01 0\n CHANNELS 3 Zrotation Yrotation Xrotation\n"
-                              for k in range(depth))  # fmt: skip
+    text = BVH_HEAD + "".join(
+        f"{' ' * 0}JOINT j{k}\n{{\n OFFSET 0 0.01 0\n CHANNELS 3 Zrotation Yrotation Xrotation\n" for k in range(depth)
+    )
     text += " End Site\n {\n OFFSET 0 1 0\n }\n" + "}\n" * (depth + 1)
     row = " ".join(["0"] * (6 + 3 * depth))
     return _bvh(f, text + f"MOTION\nFrames: 1\nFrame Time: 0.0333\n{row}\n")
@@ -360,22 +372,28 @@ def _(f):
 
 @case("bvh_unknown_channel", "bvh", "parse_error")
 def _(f):
-    return _bvh(f, BVH_HEAD.replace("Xrotation\n", "Wrotation\n") + " End Site\n {\n  OFFSET 0 1 0\n }\n}\n"
-                "MOTION\nFrames: 1\nFrame Time: 0.0333\n0 0 0 0 0 0\n")  # fmt: skip
+    return _bvh(
+        f,
+        BVH_HEAD.replace("Xrotation\n", "Wrotation\n") + " End Site\n {\n  OFFSET 0 1 0\n }\n}\n"
+        "MOTION\nFrames: 1\nFrame Time: 0.0333\n0 0 0 0 0 0\n",
+    )
 
 
 # --------------------------------------------------------------------------------------------------- Collada
 def _dae(f: Path, body: str, doctype: str = "") -> Path:
-    text = (f'<?xml version="1.0"?>{doctype}<COLLADA xmlns="http://www.collada.org/2005/11/COLLADASchema" '
-            f'version="1.4.1">{body}</COLLADA>')  # fmt: skip
+    text = (
+        f'<?xml version="1.0"?>{doctype}<COLLADA xmlns="http://www.collada.org/2005/11/COLLADASchema" '
+        f'version="1.4.1">{body}</COLLADA>'
+    )
     (f / "a.dae").write_text(text)
     return f / "a.dae"
 
 
 @case("dae_entity_bomb", "dae", "unsafe_xml", "parse_error")
 def _(f):
-    ents = '<!ENTITY a "aaaaaaaaaa">' + "".join(f'<!ENTITY {chr(98 + k)} "&{chr(97 + k)};' * 10 + '">'
-                                                for k in range(8))  # fmt: skip
+    ents = '<!ENTITY a "aaaaaaaaaa">' + "".join(
+        f'<!ENTITY {chr(98 + k)} "&{chr(97 + k)};' * 10 + '">' for k in range(8)
+    )
     return _dae(f, "<asset><title>&i;</title></asset>", f"<!DOCTYPE COLLADA [{ents}]>")
 
 
@@ -401,16 +419,22 @@ def _(f):
     """60k nested nodes (3.2 MB): the walks over the scene must stay linear."""
     n = 60_000
     nodes = "".join(f'<node id="n{k}">' for k in range(n)) + "</node>" * n
-    return _dae(f, f'<library_visual_scenes><visual_scene id="s">{nodes}</visual_scene></library_visual_scenes>'
-                '<scene><instance_visual_scene url="#s"/></scene>')  # fmt: skip
+    return _dae(
+        f,
+        f'<library_visual_scenes><visual_scene id="s">{nodes}</visual_scene></library_visual_scenes>'
+        '<scene><instance_visual_scene url="#s"/></scene>',
+    )
 
 
 @case("dae_cyclic_instance_node", "dae", "cyclic_hierarchy")
 def _(f):
-    return _dae(f, '<library_nodes><node id="a"><instance_node url="#b"/></node><node id="b">'
-                '<instance_node url="#a"/></node></library_nodes><library_visual_scenes><visual_scene id="s">'
-                '<node id="r"><instance_node url="#a"/></node></visual_scene></library_visual_scenes>'
-                '<scene><instance_visual_scene url="#s"/></scene>')  # fmt: skip
+    return _dae(
+        f,
+        '<library_nodes><node id="a"><instance_node url="#b"/></node><node id="b">'
+        '<instance_node url="#a"/></node></library_nodes><library_visual_scenes><visual_scene id="s">'
+        '<node id="r"><instance_node url="#a"/></node></visual_scene></library_visual_scenes>'
+        '<scene><instance_visual_scene url="#s"/></scene>',
+    )
 
 
 @case("dae_instance_fan_out", "dae", "too_large", "cyclic_hierarchy", "no_skeleton", "no_animation")
@@ -418,9 +442,12 @@ def _(f):
     """Each library node instances the next one ten times: 10^8 expanded nodes from a few lines."""
     lib = "".join(f'<node id="l{k}">' + f'<instance_node url="#l{k + 1}"/>' * 10 + "</node>" for k in range(8))
     lib += '<node id="l8"/>'
-    return _dae(f, f"<library_nodes>{lib}</library_nodes><library_visual_scenes><visual_scene id=\"s\">"
-                '<node id="r"><instance_node url="#l0"/></node></visual_scene></library_visual_scenes>'
-                '<scene><instance_visual_scene url="#s"/></scene>')  # fmt: skip
+    return _dae(
+        f,
+        f'<library_nodes>{lib}</library_nodes><library_visual_scenes><visual_scene id="s">'
+        '<node id="r"><instance_node url="#l0"/></node></visual_scene></library_visual_scenes>'
+        '<scene><instance_visual_scene url="#s"/></scene>',
+    )
 
 
 # ------------------------------------------------------------------------------------------------------- USD
@@ -438,7 +465,7 @@ def _(f):
 
 @case("usd_sublayer_outside", "usda", "uri_escape", "layer_escape", "parse_error")
 def _(f):
-    (f / "a.usda").write_text(f'#usda 1.0\n(\n    subLayers = [@{canary_of(f)}@]\n)\n')
+    (f / "a.usda").write_text(f"#usda 1.0\n(\n    subLayers = [@{canary_of(f)}@]\n)\n")
     return f / "a.usda"
 
 
@@ -482,9 +509,13 @@ class _Reduce:
         return self.call
 
 
-for _label, _call in {"os_system": (os.system, ("true",)), "bytearray_8gib": (bytearray, (1 << 33,)),
-                      "list_range": (list, (range(300_000_000),)), "eval": (eval, ("1",)),
-                      "open_canary": (open, ("canary.bin",))}.items():  # fmt: skip
+for _label, _call in {
+    "os_system": (os.system, ("true",)),
+    "bytearray_8gib": (bytearray, (1 << 33,)),
+    "list_range": (list, (range(300_000_000),)),
+    "eval": (eval, ("1",)),
+    "open_canary": (open, ("canary.bin",)),
+}.items():
     case(f"npz_pickle_{_label}", "npz", "unsafe_pickle")(
         lambda f, c=_call: _npz_with(f, "texture_slot.npy", pickle.dumps(_Reduce(c), protocol=3))
     )

@@ -38,7 +38,12 @@ def test_classic_headers_and_library_paths(tmp_path, pointer_size, little):
     info = read_blend(p)
     h = info.header
     assert (h.version, h.pointer_size, h.little_endian, h.large_blocks, h.compression) == (
-        279, pointer_size, little, False, None)  # fmt: skip
+        279,
+        pointer_size,
+        little,
+        False,
+        None,
+    )
     assert info.libraries == ["//chars/hero.blend", "/abs/x.blend"] and info.blocks == 5 + 2 + 2
     g = tmp_path / "g.blend"
     g.write_bytes(gzip.compress(p.read_bytes()))

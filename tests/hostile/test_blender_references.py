@@ -98,15 +98,26 @@ def test_fbx_texture_paths_outside_the_folder_are_never_opened(tmp_path):
     fifo = tmp_path / "outside.png"
     os.mkfifo(fifo)
     worker_dir = Path(__file__).resolve().parents[2] / "mobjaverse" / "readers" / "blender"
-    p = subprocess.run([str(BLENDER), "-c", PROBE, str(worker_dir), str(base), str(fifo), str(base / "skin.png")],
-                       capture_output=True, text=True, timeout=120)  # fmt: skip
+    p = subprocess.run(
+        [str(BLENDER), "-c", PROBE, str(worker_dir), str(base), str(fifo), str(base / "skin.png")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert p.returncode == 0, p.stderr[-2000:]
     lines = {ln.split()[0]: ln.split()[1:] for ln in p.stdout.splitlines() if ln.startswith(("OUTSIDE", "INSIDE"))}
     assert lines["OUTSIDE"][-1] == "True" and lines["INSIDE"][1:] == ["3", "4"]
 
 
-@pytest.mark.parametrize("mtllib,texture,escapes", [("a.mtl", "skin.png", False), ("../a.mtl", "skin.png", True),
-                                                    ("a.mtl", "/etc/hostname", True), ("a.mtl", "..\\\\x.png", True)])
+@pytest.mark.parametrize(
+    "mtllib,texture,escapes",
+    [
+        ("a.mtl", "skin.png", False),
+        ("../a.mtl", "skin.png", True),
+        ("a.mtl", "/etc/hostname", True),
+        ("a.mtl", "..\\\\x.png", True),
+    ],
+)
 def test_obj_material_libraries_and_textures_stay_inside(tmp_path, mtllib, texture, escapes):
     folder = tmp_path / "in"
     folder.mkdir()

@@ -29,8 +29,9 @@ def run_case(c: Case, root: Path) -> tuple[Case, dict, float]:
         cmd += ["--memory-mb", str(MEMORY_MB)]
     t0 = time.perf_counter()
     try:
-        p = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=SECONDS,
-                           env={**os.environ, "PYTHONPATH": str(REPO)})  # fmt: skip
+        p = subprocess.run(
+            cmd, cwd=REPO, capture_output=True, text=True, timeout=SECONDS, env={**os.environ, "PYTHONPATH": str(REPO)}
+        )
     except subprocess.TimeoutExpired:
         return c, {"reason": "TIMEOUT"}, SECONDS
     wall = time.perf_counter() - t0

@@ -47,9 +47,14 @@ def test_every_odd_entry_is_one_failure_row(odd_inputs):
     out = tmp / "out"
     summary = ingest([src], out, workers=1, progress=False)
     reasons = {r["source_path"]: r["reason"] for r in iter_failures(out)}
-    assert reasons == {"folder.glb": "not_a_file", "pipe.bvh": "not_a_file", "zero.glb": "not_a_file",
-                       "loop.gltf": "symlink_loop", "escape.glb": "symlink_escape",
-                       "canary.bvh": "symlink_escape"}, reasons  # fmt: skip
+    assert reasons == {
+        "folder.glb": "not_a_file",
+        "pipe.bvh": "not_a_file",
+        "zero.glb": "not_a_file",
+        "loop.gltf": "symlink_loop",
+        "escape.glb": "symlink_escape",
+        "canary.bvh": "symlink_escape",
+    }, reasons
     clips = ShardReader(out)
     names = sorted(clips.read_column("source_path").to_pylist())
     assert names == ["caf\\xe9-\\xff.glb", "good.glb"]  # the secret behind a link was never read

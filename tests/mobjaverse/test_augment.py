@@ -26,13 +26,19 @@ WINDOW = 16
 
 def _item(index=0, frames=40, joints=9):
     c = synthetic.make_clip(index, num_joints=joints, num_frames=frames, seed=index)
-    return {"rotations": c.motion.rotations, "offsets": c.motion.offsets, "rest_rotations": c.skeleton.rest_rotations,
-            "rest_positions": c.skeleton.rest_positions, "parents": c.skeleton.parents}  # fmt: skip
+    return {
+        "rotations": c.motion.rotations,
+        "offsets": c.motion.offsets,
+        "rest_rotations": c.skeleton.rest_rotations,
+        "rest_positions": c.skeleton.rest_positions,
+        "parents": c.skeleton.parents,
+    }
 
 
 def _fk(it):
-    return kinematics.forward(it["parents"], it["rest_rotations"], it["rest_positions"], it["rotations"],
-                              it["offsets"])  # fmt: skip
+    return kinematics.forward(
+        it["parents"], it["rest_rotations"], it["rest_positions"], it["rotations"], it["offsets"]
+    )
 
 
 @pytest.fixture(scope="module")
@@ -161,9 +167,14 @@ def test_mirror_only_keeps_the_crop_and_mirrors_it(root):
 def _creature_item(frames=20, seed=0):
     parents = synthetic.creature_parents(4, spine=4, leg_len=3, tail=2, head=2)
     c = synthetic.make_clip(seed, num_frames=frames, seed=seed, parents=parents)
-    it = {"rotations": c.motion.rotations, "offsets": c.motion.offsets, "rest_rotations": c.skeleton.rest_rotations,
-          "rest_positions": c.skeleton.rest_positions, "parents": np.asarray(c.skeleton.parents, np.int64),
-          "joint_skin_weight": np.arange(len(parents), dtype=np.float32)}  # fmt: skip
+    it = {
+        "rotations": c.motion.rotations,
+        "offsets": c.motion.offsets,
+        "rest_rotations": c.skeleton.rest_rotations,
+        "rest_positions": c.skeleton.rest_positions,
+        "parents": np.asarray(c.skeleton.parents, np.int64),
+        "joint_skin_weight": np.arange(len(parents), dtype=np.float32),
+    }
     it["depth"] = topology.joint_depths(it["parents"])
     it["topology_hash"] = topology.topology_hash(it["parents"])
     return it
@@ -240,8 +251,9 @@ def test_dataset_tree_augmentation_changes_topologies_and_collates(root):
     assert batch["parents"].shape[1] == max(a for a, _ in sizes)
     for k in range(len(ds)):
         it = ds[k]
-        np.testing.assert_array_equal(batch["depth"][k, : len(it["parents"])].numpy(),
-                                      topology.joint_depths(it["parents"]))  # fmt: skip
+        np.testing.assert_array_equal(
+            batch["depth"][k, : len(it["parents"])].numpy(), topology.joint_depths(it["parents"])
+        )
     assert MotionAugment.from_config({"prune": 0.3, "graft": 0.2}) == MotionAugment(prune=0.3, graft=0.2)
     for bad in ({"prune": 2}, {"graft": -0.1}):
         with pytest.raises(ValueError, match="MotionAugment"):

@@ -177,24 +177,41 @@ def test_rig_hash_tracks_rest_geometry():
 
 def test_clip_record_round_trip_is_exact():
     c = synthetic.make_clip(3, num_joints=9, num_frames=11, seed=2, category="avian")
-    c = c.replace(meta_update={"split": "val_unseen", "source_frames": np.arange(0, 22, 2), "standardised": {"a": 1}},
-                  skeleton=Skeleton(c.skeleton.parents, c.skeleton.rest_rotations, c.skeleton.rest_positions,
-                                    tuple(f"bone{k}" for k in range(9))))  # fmt: skip
+    c = c.replace(
+        meta_update={"split": "val_unseen", "source_frames": np.arange(0, 22, 2), "standardised": {"a": 1}},
+        skeleton=Skeleton(
+            c.skeleton.parents,
+            c.skeleton.rest_rotations,
+            c.skeleton.rest_positions,
+            tuple(f"bone{k}" for k in range(9)),
+        ),
+    )
     row = records.clip_to_row(c)
     assert row["category"] == "avian" and row["split"] == "val_unseen" and row["num_frames"] == 11
     assert row["topology_hash"] == c.skeleton.topology_hash and row["rig_hash"] == c.skeleton.rig_hash
     back = records.row_to_clip(row)
-    assert (back.clip_id, back.asset_id, back.clip_name, back.provenance) == (c.clip_id, c.asset_id, c.clip_name,
-                                                                              c.provenance)  # fmt: skip
+    assert (back.clip_id, back.asset_id, back.clip_name, back.provenance) == (
+        c.clip_id,
+        c.asset_id,
+        c.clip_name,
+        c.provenance,
+    )
     assert back.skeleton.joint_names == c.skeleton.joint_names
-    for x, y in ((back.motion.rotations, c.motion.rotations), (back.motion.offsets, c.motion.offsets),
-                 (back.skeleton.rest_rotations, c.skeleton.rest_rotations),
-                 (back.skeleton.rest_positions, c.skeleton.rest_positions),
-                 (back.joint_skin_weight, c.joint_skin_weight)):  # fmt: skip
+    for x, y in (
+        (back.motion.rotations, c.motion.rotations),
+        (back.motion.offsets, c.motion.offsets),
+        (back.skeleton.rest_rotations, c.skeleton.rest_rotations),
+        (back.skeleton.rest_positions, c.skeleton.rest_positions),
+        (back.joint_skin_weight, c.joint_skin_weight),
+    ):
         np.testing.assert_array_equal(x, y)
     np.testing.assert_array_equal(back.meta.pop("source_frames"), np.arange(0, 22, 2))
-    assert back.meta == {"category": "avian", "category_inferred": False, "split": "val_unseen",
-                         "standardised": {"a": 1}}  # fmt: skip
+    assert back.meta == {
+        "category": "avian",
+        "category_inferred": False,
+        "split": "val_unseen",
+        "standardised": {"a": 1},
+    }
     # decode gives shaped views of the bytes
     d = records.decode(row)
     assert d["rotations"].shape == (11, 9, 4) and d["source_frames"].dtype == np.int32
@@ -216,10 +233,13 @@ def test_a_checked_row_rebuilds_the_clip_the_checks_would_give():
         row = records.CheckedRow(records.clip_to_row(c))
         full = records.row_to_clip(records.decode(dict(row)))
         fast = records.row_to_clip(records.decode(row), checked=True)
-        for a, b in ((full.motion.rotations, fast.motion.rotations), (full.motion.offsets, fast.motion.offsets),
-                     (full.skeleton.rest_rotations, fast.skeleton.rest_rotations),
-                     (full.skeleton.rest_positions, fast.skeleton.rest_positions),
-                     (full.joint_skin_weight, fast.joint_skin_weight)):  # fmt: skip
+        for a, b in (
+            (full.motion.rotations, fast.motion.rotations),
+            (full.motion.offsets, fast.motion.offsets),
+            (full.skeleton.rest_rotations, fast.skeleton.rest_rotations),
+            (full.skeleton.rest_positions, fast.skeleton.rest_positions),
+            (full.joint_skin_weight, fast.joint_skin_weight),
+        ):
             assert a.dtype == b.dtype and a.tobytes() == b.tobytes()
         assert full.motion.rotations.tobytes() == c.motion.rotations.tobytes()  # idempotent normalisation
         assert (full.meta, full.motion.fps, full.clip_id) == (fast.meta, fast.motion.fps, fast.clip_id)
@@ -232,10 +252,13 @@ def test_a_checked_row_rebuilds_the_clip_the_checks_would_give():
 
 def test_asset_record_round_trip():
     a = synthetic.make_asset(synthetic.make_clip(1, num_joints=6))
-    tex = (TextureRef(uri="tex/skin.png", mime="image/png", name="skin"),
-           TextureRef(data=b"\x89PNG", mime="image/png"))
-    a = Asset(a.asset_id, a.skeleton, a.provenance, Mesh(a.mesh.vertices, a.mesh.faces, a.mesh.uvs, tex), a.skin,
-              {"up": "Y"})  # fmt: skip
+    tex = (
+        TextureRef(uri="tex/skin.png", mime="image/png", name="skin"),
+        TextureRef(data=b"\x89PNG", mime="image/png"),
+    )
+    a = Asset(
+        a.asset_id, a.skeleton, a.provenance, Mesh(a.mesh.vertices, a.mesh.faces, a.mesh.uvs, tex), a.skin, {"up": "Y"}
+    )
     back = records.row_to_asset(records.asset_to_row(a))
     np.testing.assert_array_equal(back.mesh.vertices, a.mesh.vertices)
     np.testing.assert_array_equal(back.mesh.faces, a.mesh.faces)

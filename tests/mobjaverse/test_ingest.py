@@ -124,8 +124,9 @@ def test_reader_stuck_on_a_file_costs_that_file_only(tmp_path, fake_ext, workers
     good = _corpus(tmp_path / "in", n_good=2)
     (tmp_path / "in" / "stuck.mjv").write_text(json.dumps({"hang": True}))
     out = tmp_path / "out"
-    summary = ingest([tmp_path / "in"], out, workers=workers, progress=False,
-                     options=IngestOptions(native_timeout_s=1.0))  # fmt: skip
+    summary = ingest(
+        [tmp_path / "in"], out, workers=workers, progress=False, options=IngestOptions(native_timeout_s=1.0)
+    )
     assert summary.clips == len(good)
     timeouts = [r["source_path"] for r in ShardReader(out, "failures") if r["reason"] == "timeout"]
     assert timeouts == ["stuck.mjv"]
@@ -135,8 +136,7 @@ def test_reader_asking_for_too_much_memory_costs_that_file_only(tmp_path, fake_e
     good = _corpus(tmp_path / "in", n_good=2)
     (tmp_path / "in" / "hog.mjv").write_text(json.dumps({"hog": 64 << 10}))  # 64 GiB
     out = tmp_path / "out"
-    summary = ingest([tmp_path / "in"], out, workers=1, progress=False,
-                     options=IngestOptions(native_memory_mb=1024))  # fmt: skip
+    summary = ingest([tmp_path / "in"], out, workers=1, progress=False, options=IngestOptions(native_memory_mb=1024))
     assert summary.clips == len(good)
     oom = [r["source_path"] for r in ShardReader(out, "failures") if r["reason"] == "out_of_memory"]
     assert oom == ["hog.mjv"]

@@ -28,8 +28,13 @@ def test_ingest_kill_storm(tmp_path):
     out = tmp_path / "out"
     args = ["-m", "mobjaverse.cli", "ingest", str(src), "--out", str(out), "--workers", "2", "--task-size", "1", "-q"]
     total = len(list((ref / "_tasks").glob("*.done")))
-    log = storm(args, kills=20, total=total, jitter=0.2,
-                progress=lambda: len(list((out / "_tasks").glob("*.done"))) if (out / "_tasks").is_dir() else 0)
+    log = storm(
+        args,
+        kills=20,
+        total=total,
+        jitter=0.2,
+        progress=lambda: len(list((out / "_tasks").glob("*.done"))) if (out / "_tasks").is_dir() else 0,
+    )
     assert log.kills >= 18 and log.mid_work >= 15, log
     assert not log.orphans, f"pool workers outlived their killed parent: {log.orphans}"
     finish(args)

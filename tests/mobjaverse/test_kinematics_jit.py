@@ -36,10 +36,12 @@ def test_compiled_fk_is_bit_identical(monkeypatch, joints, frames):
         # large random elastic offsets and far-from-rest rotations: every term of the equations matters
         off = RNG.normal(scale=0.3, size=m.offsets.shape).astype(np.float32)
         rot = quat.normalize(RNG.normal(size=m.rotations.shape)).astype(np.float32)
-        for args in [(s.parents, s.rest_rotations, s.rest_positions, m.rotations, m.offsets),
-                     (s.parents, s.rest_rotations, s.rest_positions, rot, off),
-                     (s.parents, s.rest_rotations, s.rest_positions, rot, None),
-                     (s.parents, s.rest_rotations, s.rest_positions, rot[0], off[0])]:  # fmt: skip
+        for args in [
+            (s.parents, s.rest_rotations, s.rest_positions, m.rotations, m.offsets),
+            (s.parents, s.rest_rotations, s.rest_positions, rot, off),
+            (s.parents, s.rest_rotations, s.rest_positions, rot, None),
+            (s.parents, s.rest_rotations, s.rest_positions, rot[0], off[0]),
+        ]:
             (fq, fp), (sq, sp) = _both(monkeypatch, *args)
             _same_bits(fq, sq)
             _same_bits(fp, sp)

@@ -75,8 +75,20 @@ def test_ingest_to_s3_resumes_after_kill(tmp_path, s3, private_cache):
     s3.put(str(src) + "/", "mjv-in/k/", recursive=True)
     ingest(["s3://mjv-in/k"], "s3://mjv-out/ref", workers=0, task_size=1, progress=False)
     env = {**os.environ, "PYTHONPATH": str(REPO), "XDG_CACHE_HOME": str(tmp_path / "cache2")}
-    args = [sys.executable, "-m", "mobjaverse.cli", "ingest", "s3://mjv-in/k", "--out", "s3://mjv-out/k",
-            "--workers", "2", "--task-size", "1", "-q"]  # fmt: skip
+    args = [
+        sys.executable,
+        "-m",
+        "mobjaverse.cli",
+        "ingest",
+        "s3://mjv-in/k",
+        "--out",
+        "s3://mjv-out/k",
+        "--workers",
+        "2",
+        "--task-size",
+        "1",
+        "-q",
+    ]
     proc = subprocess.Popen(args, cwd=REPO, env=env, start_new_session=True, stderr=subprocess.PIPE)
     t0 = time.monotonic()
     while time.monotonic() - t0 < 120 and proc.poll() is None:

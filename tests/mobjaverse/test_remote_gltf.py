@@ -22,8 +22,9 @@ from tests.conftest import ASSETS
 s3 = s3_server.s3  # fixtures: a moto S3 server on 127.0.0.1, private caches
 private_cache = s3_server.private_cache
 
-PNG = base64.b64decode("iVBORw0KGgoAAAANSUhEUgAAAAEAAAABCAYAAAAfFcSJAAAADUlEQVR42mP8z8DwHwAFBQIAX8jx0gAAAABJRU5Erk"
-                       "Jggg==")  # a 1x1 image
+PNG = base64.b64decode(
+    "iVBORw0KGgoAAAANSUhEUgAAAAEAAAABCAYAAAAfFcSJAAAADUlEQVR42mP8z8DwHwAFBQIAX8jx0gAAAABJRU5ErkJggg=="
+)  # a 1x1 image
 
 
 def _external(folder: Path, name: str, bin_uri: str, seed: int = 0, image: str | None = "tex/skin.png") -> Path:
@@ -76,8 +77,16 @@ def test_remote_gltf_reads_its_bin_and_image(tmp_path, s3, private_cache):
     assert _clips(tmp_path / "remote") == _clips(tmp_path / "local")
 
 
-@pytest.mark.parametrize("uri", ["../outside.bin", "sub/../../outside.bin", "/mjv-in/outside.bin",
-                                 "s3://mjv-in/outside.bin", "file:///etc/passwd"])  # fmt: skip
+@pytest.mark.parametrize(
+    "uri",
+    [
+        "../outside.bin",
+        "sub/../../outside.bin",
+        "/mjv-in/outside.bin",
+        "s3://mjv-in/outside.bin",
+        "file:///etc/passwd",
+    ],
+)
 def test_remote_gltf_reference_outside_its_folder_is_never_fetched(tmp_path, s3, private_cache, uri):
     src = tmp_path / "in"
     _external(src, "esc.gltf", uri, image=None)

@@ -209,8 +209,25 @@ def test_render_cli_on_a_dataset_and_resume(tmp_path):
     write_table(tmp_path / "data", "assets", [records.asset_to_row(synthetic.make_asset(c)) for c in clips[:2]])
     out = tmp_path / "r"
     ids = ",".join(c.clip_id for c in clips[:2]) + ",nope/0000"
-    rc = main(["render", str(tmp_path / "data"), "--clips", ids, "--out", str(out), "--views", "2", "--frames", "2",
-               "--size", "48", "-q", "--video", "gif"])  # fmt: skip
+    rc = main(
+        [
+            "render",
+            str(tmp_path / "data"),
+            "--clips",
+            ids,
+            "--out",
+            str(out),
+            "--views",
+            "2",
+            "--frames",
+            "2",
+            "--size",
+            "48",
+            "-q",
+            "--video",
+            "gif",
+        ]
+    )
     assert rc == 0
     assert sorted(p.name for p in out.iterdir()) == sorted(c.clip_id.replace("/", "__") for c in clips[:2])
     s = render_dataset(tmp_path / "data", out, options=RenderOptions(views=1, frames=1, size=32), video=None)

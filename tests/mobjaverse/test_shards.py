@@ -19,8 +19,14 @@ def _clips(n: int, seed: int = 0):
     rng = np.random.default_rng(seed)
     out = []
     for i in range(n):
-        c = synthetic.make_clip(i, num_joints=int(rng.integers(2, 24)), num_frames=int(rng.integers(3, 40)),
-                                seed=seed, skinned=i % 2 == 0, category=synthetic.CATEGORIES[i % 8])  # fmt: skip
+        c = synthetic.make_clip(
+            i,
+            num_joints=int(rng.integers(2, 24)),
+            num_frames=int(rng.integers(3, 40)),
+            seed=seed,
+            skinned=i % 2 == 0,
+            category=synthetic.CATEGORIES[i % 8],
+        )
         out.append(c.replace(meta_update={"split": "train" if i % 3 else "val_seen", "note": i}))
     return out
 
@@ -34,8 +40,9 @@ def clips():
 def dataset(tmp_path_factory, clips):
     root = tmp_path_factory.mktemp("shards")
     # tiny files and groups, so that the reader has to index several files and groups
-    files = write_table(root, "clips", (records.clip_to_row(c) for c in clips), max_file_bytes=20_000,
-                        max_row_group_rows=4)  # fmt: skip
+    files = write_table(
+        root, "clips", (records.clip_to_row(c) for c in clips), max_file_bytes=20_000, max_row_group_rows=4
+    )
     return root, files
 
 
@@ -219,13 +226,38 @@ def test_iteration_columns_and_other_tables(tmp_path, dataset, clips):
     np.testing.assert_array_equal(back.mesh.faces, assets[1].mesh.faces)
     np.testing.assert_array_equal(back.skin.weights, assets[1].skin.weights)
     # decisions (a map column) and failures
-    write_table(tmp_path, "decisions", [{"item_id": "a/0", "item_kind": "clip", "stage": "s", "kept": False,
-                                         "changed": False, "reason": "static_motion", "message": "m",
-                                         "metrics": [("energy", 0.5)]}])  # fmt: skip
+    write_table(
+        tmp_path,
+        "decisions",
+        [
+            {
+                "item_id": "a/0",
+                "item_kind": "clip",
+                "stage": "s",
+                "kept": False,
+                "changed": False,
+                "reason": "static_motion",
+                "message": "m",
+                "metrics": [("energy", 0.5)],
+            }
+        ],
+    )
     d = ShardReader(tmp_path, "decisions").get("a/0")
     assert d["kept"] is False and d["metrics"] == [("energy", 0.5)]
-    write_table(tmp_path, "failures", [{"source_path": "x.glb", "source_format": "glb", "reason": "truncated",
-                                        "message": "cut", "sha256": None, "log_path": None}])  # fmt: skip
+    write_table(
+        tmp_path,
+        "failures",
+        [
+            {
+                "source_path": "x.glb",
+                "source_format": "glb",
+                "reason": "truncated",
+                "message": "cut",
+                "sha256": None,
+                "log_path": None,
+            }
+        ],
+    )
     f = pq.read_table(shard_files(tmp_path, "failures")[0])
     assert _same_schema(f.schema, FAILURES_SCHEMA) and f.column("reason").to_pylist() == ["truncated"]
     assert DECISIONS_SCHEMA.field("metrics").type == ShardReader(tmp_path, "decisions").read_column("metrics").type
@@ -233,8 +265,12 @@ def test_iteration_columns_and_other_tables(tmp_path, dataset, clips):
 
 def test_parallel_prefixes_do_not_collide(tmp_path, clips):
     for task in range(3):
-        write_table(tmp_path, "clips", (records.clip_to_row(c) for c in clips[task * 4 : task * 4 + 4]),
-                    prefix=f"task-{task:05d}")  # fmt: skip
+        write_table(
+            tmp_path,
+            "clips",
+            (records.clip_to_row(c) for c in clips[task * 4 : task * 4 + 4]),
+            prefix=f"task-{task:05d}",
+        )
     r = ShardReader(tmp_path)
     assert [x["clip_id"] for x in r] == [c.clip_id for c in clips[:12]]
     assert not any(p.name.startswith(".") for p in (tmp_path / "clips").iterdir())
@@ -244,8 +280,9 @@ def test_parallel_prefixes_do_not_collide(tmp_path, clips):
 def test_benchmark_runs_and_reports(tmp_path, capsys):
     from benchmarks import bench_shards
 
-    res = bench_shards.main(["--clips", "50", "--random", "50", "--batches", "2", "--workers", "0",
-                             "--pool", "4", "--out", str(tmp_path)])  # fmt: skip
+    res = bench_shards.main(
+        ["--clips", "50", "--random", "50", "--batches", "2", "--workers", "0", "--pool", "4", "--out", str(tmp_path)]
+    )
     out = capsys.readouterr().out
     assert "| random clips/s, one process |" in out and "list<float32>" in out
     assert res["clips"] == 50 and res["payload_mb"] > 0

@@ -53,22 +53,64 @@ def _annotations(www: Path, base: str) -> Path:
     shas = [_glb(www / f"m{i}.glb", i) for i in range(4)]
     rows = [
         # served by the objaverse package's XL API (smithsonian: a plain download of fileIdentifier)
-        {"fileIdentifier": f"{base}/m0.glb", "source": "smithsonian", "license": "CC0", "fileType": "glb",
-         "sha256": shas[0], "metadata": "{}"},
-        {"fileIdentifier": f"{base}/m1.glb", "source": "smithsonian", "license": "CC-BY-4.0", "fileType": "glb",
-         "sha256": shas[1], "metadata": json.dumps({"animationCount": 2})},
+        {
+            "fileIdentifier": f"{base}/m0.glb",
+            "source": "smithsonian",
+            "license": "CC0",
+            "fileType": "glb",
+            "sha256": shas[0],
+            "metadata": "{}",
+        },
+        {
+            "fileIdentifier": f"{base}/m1.glb",
+            "source": "smithsonian",
+            "license": "CC-BY-4.0",
+            "fileType": "glb",
+            "sha256": shas[1],
+            "metadata": json.dumps({"animationCount": 2}),
+        },
         # a direct URL: fsspec
-        {"fileIdentifier": f"{base}/m2.glb", "source": "web", "license": "CC-BY-SA-4.0", "fileType": "glb",
-         "sha256": shas[2], "metadata": json.dumps({"isAnimated": True})},
-        {"fileIdentifier": f"{base}/m3.glb", "source": "web", "license": "CC0", "fileType": "glb",
-         "sha256": "0" * 64, "metadata": "{}"},  # the server has other bytes: checksum_mismatch
-        {"fileIdentifier": f"{base}/gone.glb", "source": "web", "license": "CC0", "fileType": "glb",
-         "sha256": "1" * 64, "metadata": "{}"},  # 404: missing
-        {"fileIdentifier": f"{base}/still.glb", "source": "web", "license": "CC0", "fileType": "glb",
-         "sha256": "2" * 64, "metadata": json.dumps({"animationCount": 0})},  # left out: not animated
-        {"fileIdentifier": f"{base}/x.stl", "source": "thingiverse", "license": "CC0", "fileType": "stl",
-         "sha256": "3" * 64, "metadata": "{}"},  # left out: format
-    ]  # fmt: skip
+        {
+            "fileIdentifier": f"{base}/m2.glb",
+            "source": "web",
+            "license": "CC-BY-SA-4.0",
+            "fileType": "glb",
+            "sha256": shas[2],
+            "metadata": json.dumps({"isAnimated": True}),
+        },
+        {
+            "fileIdentifier": f"{base}/m3.glb",
+            "source": "web",
+            "license": "CC0",
+            "fileType": "glb",
+            "sha256": "0" * 64,
+            "metadata": "{}",
+        },  # the server has other bytes: checksum_mismatch
+        {
+            "fileIdentifier": f"{base}/gone.glb",
+            "source": "web",
+            "license": "CC0",
+            "fileType": "glb",
+            "sha256": "1" * 64,
+            "metadata": "{}",
+        },  # 404: missing
+        {
+            "fileIdentifier": f"{base}/still.glb",
+            "source": "web",
+            "license": "CC0",
+            "fileType": "glb",
+            "sha256": "2" * 64,
+            "metadata": json.dumps({"animationCount": 0}),
+        },  # left out: not animated
+        {
+            "fileIdentifier": f"{base}/x.stl",
+            "source": "thingiverse",
+            "license": "CC0",
+            "fileType": "stl",
+            "sha256": "3" * 64,
+            "metadata": "{}",
+        },  # left out: format
+    ]
     p = www / "annotations.parquet"
     pq.write_table(pa.Table.from_pylist(rows), p)
     return p
@@ -86,8 +128,9 @@ def test_sources_fetch_ingest(tmp_path, http_root, capsys):
     www, base = http_root
     _annotations(www, base)
     manifest = tmp_path / "candidates.parquet"
-    assert main(["sources", "objaverse-xl", "--annotations", f"{base}/annotations.parquet", "--out",
-                 str(manifest)]) == 0  # fmt: skip
+    assert (
+        main(["sources", "objaverse-xl", "--annotations", f"{base}/annotations.parquet", "--out", str(manifest)]) == 0
+    )
     assert "5 candidates of 7" in capsys.readouterr().out
     rows = read_manifest(manifest)
     assert [r["path"].rsplit("/", 1)[1] for r in rows] == ["m0.glb", "m1.glb", "m2.glb", "m3.glb", "gone.glb"]
@@ -97,7 +140,12 @@ def test_sources_fetch_ingest(tmp_path, http_root, capsys):
     assert main(["fetch", str(manifest), "--out", str(raw), "--workers", "2", "-q"]) == 0
     got = {Path(r["source_url"]).name: r for r in read_manifest(raw / "manifest.parquet")}
     assert {k: r["fetch_status"] for k, r in got.items()} == {
-        "m0.glb": "ok", "m1.glb": "ok", "m2.glb": "ok", "m3.glb": "checksum_mismatch", "gone.glb": "missing"}
+        "m0.glb": "ok",
+        "m1.glb": "ok",
+        "m2.glb": "ok",
+        "m3.glb": "checksum_mismatch",
+        "gone.glb": "missing",
+    }
     for name in ("m0.glb", "m1.glb", "m2.glb"):
         f = raw / got[name]["path"]
         assert hashlib.sha256(f.read_bytes()).hexdigest() == got[name]["sha256"] == f.stem
@@ -146,10 +194,17 @@ def _gltf_manifest(www: Path, base: str, path: Path) -> Path:
     (www / "outside.bin").write_bytes(b"\0" * 4096)  # what the escape would reach
     _external(www / "gone", "g.gltf", "g.bin", 2, image=None)
     (www / "gone" / "g.bin").unlink()
-    sha = {n: _glb(www / "m.glb", 3) if n == "m.glb" else hashlib.sha256((www / n).read_bytes()).hexdigest()
-           for n in ("good/a.gltf", "esc/esc.gltf", "gone/g.gltf", "m.glb")}  # fmt: skip
-    write_manifest(path, [{"path": f"{base}/{n}", "sha256": s, "licence": "CC0", "source": "web",
-                           "file_type": n.rsplit(".", 1)[1]} for n, s in sha.items()])  # fmt: skip
+    sha = {
+        n: _glb(www / "m.glb", 3) if n == "m.glb" else hashlib.sha256((www / n).read_bytes()).hexdigest()
+        for n in ("good/a.gltf", "esc/esc.gltf", "gone/g.gltf", "m.glb")
+    }
+    write_manifest(
+        path,
+        [
+            {"path": f"{base}/{n}", "sha256": s, "licence": "CC0", "source": "web", "file_type": n.rsplit(".", 1)[1]}
+            for n, s in sha.items()
+        ],
+    )
     return path
 
 
@@ -171,8 +226,12 @@ def test_fetch_gltf_with_its_buffers_and_images(tmp_path, http_root):
     raw = tmp_path / "raw"
     assert fetch(manifest, raw, workers=2, progress=False) == {"ok": 2, "refused": 1, "missing": 1}
     got = _by_name(raw / "manifest.parquet")
-    assert {k: r["fetch_status"] for k, r in got.items()} == {"a.gltf": "ok", "esc.gltf": "refused",
-                                                              "g.gltf": "missing", "m.glb": "ok"}  # fmt: skip
+    assert {k: r["fetch_status"] for k, r in got.items()} == {
+        "a.gltf": "ok",
+        "esc.gltf": "refused",
+        "g.gltf": "missing",
+        "m.glb": "ok",
+    }
     assert "uri_escape" in got["esc.gltf"]["fetch_message"] and "../outside.bin" in got["esc.gltf"]["fetch_message"]
     assert "missing_file" in got["g.gltf"]["fetch_message"] and "'g.bin'" in got["g.gltf"]["fetch_message"]
     doc = raw / got["a.gltf"]["path"]

@@ -61,9 +61,13 @@ def test_marker_checksums_xxh3_and_older_sha256_markers(tmp_path):
     m = tmp_path / "_done" / "task-00000.json"
     content = write_marker(m, {"index": 0}, tmp_path, [f])
     assert content["outputs"][0]["digest"] == "xxh3_128:" + xxhash.xxh3_128(f.read_bytes()).hexdigest()
-    old = {"task_id": {"index": 0}, "files": [f.name],
-           "outputs": [{"path": "clips/" + f.name, "size": f.stat().st_size,
-                        "sha256": hashlib.sha256(f.read_bytes()).hexdigest()}]}  # fmt: skip
+    old = {
+        "task_id": {"index": 0},
+        "files": [f.name],
+        "outputs": [
+            {"path": "clips/" + f.name, "size": f.stat().st_size, "sha256": hashlib.sha256(f.read_bytes()).hexdigest()}
+        ],
+    }
     m.write_text(json.dumps(old))
     assert check_marker(m, {"index": 0}, tmp_path, verify="checksum") is not None
     f.write_bytes(bytes(range(256)) * 39 + bytes(256))
@@ -104,14 +108,21 @@ def test_pool_workers_die_with_their_parent(tmp_path, start_method):
     """Busy pool workers of a driver killed with SIGKILL (not its group) end at once, instead of living on."""
     script = tmp_path / "driver.py"
     script.write_text(textwrap.dedent(DRIVER))
-    proc = subprocess.Popen([sys.executable, str(script), start_method], cwd=REPO, start_new_session=True,
-                            env={**os.environ, "PYTHONPATH": str(REPO)})  # fmt: skip
+    proc = subprocess.Popen(
+        [sys.executable, str(script), start_method],
+        cwd=REPO,
+        start_new_session=True,
+        env={**os.environ, "PYTHONPATH": str(REPO)},
+    )
     try:
         t0 = time.monotonic()
         kids = []
         while len(kids) < 2 and time.monotonic() - t0 < 60:
-            kids = [k for k in psutil.Process(proc.pid).children(recursive=True) if "resource_tracker" not in
-                    " ".join(k.cmdline())]  # fmt: skip
+            kids = [
+                k
+                for k in psutil.Process(proc.pid).children(recursive=True)
+                if "resource_tracker" not in " ".join(k.cmdline())
+            ]
             time.sleep(0.05)
         assert len(kids) >= 2, "the pool did not start"
         time.sleep(1.0)  # the workers are inside their 60 s task

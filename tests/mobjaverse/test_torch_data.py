@@ -16,8 +16,11 @@ from mobjaverse.torch_data import ClipWindowDataset, TopologyBalancedSampler, co
 
 WINDOW = 16
 # three topologies, unbalanced like the public release: 24 "bipeds", 6 and 3 others
-SHAPES = [(synthetic.creature_parents(2, spine=3, leg_len=2), 24), (synthetic.creature_parents(4), 6),
-          (synthetic.creature_parents(0, spine=2, head=1), 3)]  # fmt: skip
+SHAPES = [
+    (synthetic.creature_parents(2, spine=3, leg_len=2), 24),
+    (synthetic.creature_parents(4), 6),
+    (synthetic.creature_parents(0, spine=2, head=1), 3),
+]
 
 
 @pytest.fixture(scope="module")
@@ -28,8 +31,14 @@ def root(tmp_path_factory):
     for parents, count in SHAPES:
         for _ in range(count):
             t = int(rng.choice([4, 12, 40, 70]))
-            c = synthetic.make_clip(i, parents=parents, num_frames=t, skinned=i % 2 == 0, fps=30.0 if i % 2 else 24.0,
-                                    category="biped" if len(parents) == len(SHAPES[0][0]) else "others")  # fmt: skip
+            c = synthetic.make_clip(
+                i,
+                parents=parents,
+                num_frames=t,
+                skinned=i % 2 == 0,
+                fps=30.0 if i % 2 else 24.0,
+                category="biped" if len(parents) == len(SHAPES[0][0]) else "others",
+            )
             clips.append(c.replace(meta_update={"split": "train" if i % 4 else "val_seen"}))
             i += 1
     write_table(root, "clips", (records.clip_to_row(c) for c in clips), max_row_group_rows=5)
@@ -81,13 +90,22 @@ def test_collate_returns_the_batch_contract(root):
     items = [ds[i] for i in (0, 25, 31, 3)]  # three topologies, mixed lengths
     b = collate(items)
     bsz, jmax = 4, max(len(it["parents"]) for it in items)
-    spec = {"rotations": (torch.float32, (bsz, WINDOW, jmax, 4)), "offsets": (torch.float32, (bsz, WINDOW, jmax, 3)),
-            "rest_rotations": (torch.float32, (bsz, jmax, 4)), "rest_positions": (torch.float32, (bsz, jmax, 3)),
-            "parents": (torch.int64, (bsz, jmax)), "joint_mask": (torch.bool, (bsz, jmax)),
-            "frame_mask": (torch.bool, (bsz, WINDOW)), "neighbour_mask": (torch.bool, (bsz, jmax, jmax)),
-            "depth": (torch.int64, (bsz, jmax)), "joint_skin_weight": (torch.float32, (bsz, jmax)),
-            "num_joints": (torch.int64, (bsz,)), "num_frames": (torch.int64, (bsz,)), "fps": (torch.float32, (bsz,)),
-            "start": (torch.int64, (bsz,))}  # fmt: skip
+    spec = {
+        "rotations": (torch.float32, (bsz, WINDOW, jmax, 4)),
+        "offsets": (torch.float32, (bsz, WINDOW, jmax, 3)),
+        "rest_rotations": (torch.float32, (bsz, jmax, 4)),
+        "rest_positions": (torch.float32, (bsz, jmax, 3)),
+        "parents": (torch.int64, (bsz, jmax)),
+        "joint_mask": (torch.bool, (bsz, jmax)),
+        "frame_mask": (torch.bool, (bsz, WINDOW)),
+        "neighbour_mask": (torch.bool, (bsz, jmax, jmax)),
+        "depth": (torch.int64, (bsz, jmax)),
+        "joint_skin_weight": (torch.float32, (bsz, jmax)),
+        "num_joints": (torch.int64, (bsz,)),
+        "num_frames": (torch.int64, (bsz,)),
+        "fps": (torch.float32, (bsz,)),
+        "start": (torch.int64, (bsz,)),
+    }
     for k, (dtype, shape) in spec.items():
         assert b[k].dtype == dtype and tuple(b[k].shape) == shape, k
     assert b["clip_id"] == [it["clip_id"] for it in items]
@@ -173,7 +191,8 @@ def test_dataloader_with_two_workers_matches_one_process(root):
     assert Counter(h for b in one for h in b["topology_hash"]).most_common(1)[0][1] < 24
     plain = make_loader(root, batch_size=8, window=WINDOW, balanced=False)
     assert sorted(c for b in plain for c in b["clip_id"]) == sorted(
-        ClipWindowDataset(root).reader.read_column("clip_id").to_pylist())
+        ClipWindowDataset(root).reader.read_column("clip_id").to_pylist()
+    )
 
 
 def test_dataset_pickles_and_workers_open_their_own_files(root):

@@ -37,5 +37,7 @@ def test_player_source_and_lock_file_are_in_the_package():
     root = STATIC_DIR.parent
     assert (root / "src" / "player.js").is_file()
     lock = json.loads((root / "package-lock.json").read_text())
-    assert lock["packages"]["node_modules/three"]["version"] == json.loads((root / "package.json").read_text())[
-        "dependencies"]["three"]  # fmt: skip
+    assert (
+        lock["packages"]["node_modules/three"]["version"]
+        == json.loads((root / "package.json").read_text())["dependencies"]["three"]
+    )

@@ -142,10 +142,13 @@ def test_dask_worker_threads_get_time_and_memory_limits(tmp_path, fake_ext, thre
     for d in ("t", "m"):
         (tmp_path / d / "slow").mkdir()
         slow.make(tmp_path / d / "slow")
-    for d, opts, reason in (("t", IngestOptions(native_timeout_s=0.3), "timeout"),
-                            ("m", IngestOptions(native_memory_mb=16), "out_of_memory")):  # fmt: skip
-        s = ingest([tmp_path / d], tmp_path / f"out_{d}", executor=threaded_dask, task_size=2, options=opts,
-                   progress=False)  # fmt: skip
+    for d, opts, reason in (
+        ("t", IngestOptions(native_timeout_s=0.3), "timeout"),
+        ("m", IngestOptions(native_memory_mb=16), "out_of_memory"),
+    ):
+        s = ingest(
+            [tmp_path / d], tmp_path / f"out_{d}", executor=threaded_dask, task_size=2, options=opts, progress=False
+        )
         assert s.clips == 3, d
         expected = {"stuck.mjv" if d == "t" else "hog.mjv": reason, "a.dae": reason}
         assert _failures(tmp_path / f"out_{d}") == expected
@@ -274,8 +277,10 @@ def test_dask_worker_processes_limit_real_readers(tmp_path):
         clip = synthetic.make_clip(k, num_joints=6, num_frames=10)
         write_gltf(clip, src / f"g{k}.glb", synthetic.make_asset(clip))
     with DaskExecutor("local", workers=1) as ex:
-        for name, opts, reason in (("t", IngestOptions(native_timeout_s=1.0), "timeout"),
-                                   ("m", IngestOptions(native_memory_mb=16), "out_of_memory")):  # fmt: skip
+        for name, opts, reason in (
+            ("t", IngestOptions(native_timeout_s=1.0), "timeout"),
+            ("m", IngestOptions(native_memory_mb=16), "out_of_memory"),
+        ):
             s = ingest([src], tmp_path / name, executor=ex, task_size=3, options=opts, progress=False)
             assert s.clips == 2 and _failures(tmp_path / name) == {"a.dae": reason}, name
 
@@ -285,8 +290,24 @@ def test_cli_limits(tmp_path, fake_ext, capsys):
 
     _corpus(tmp_path / "in", {"stuck.mjv": {"hang": True}, "hog.mjv": {"grow": True}}, n_good=2)
     out = tmp_path / "out"
-    assert main(["ingest", str(tmp_path / "in"), "--out", str(out), "-q", "--workers", "1",
-                 "--native-timeout", "2", "--native-memory-mb", "64"]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "ingest",
+                str(tmp_path / "in"),
+                "--out",
+                str(out),
+                "-q",
+                "--workers",
+                "1",
+                "--native-timeout",
+                "2",
+                "--native-memory-mb",
+                "64",
+            ]
+        )
+        == 0
+    )
     assert _failures(out) == {"stuck.mjv": "timeout", "hog.mjv": "out_of_memory"}
     for bad in (["--native-timeout", "-1"], ["--native-memory-mb", "x"]):
         with pytest.raises(SystemExit) as e:

@@ -28,8 +28,16 @@ def test_labels_table_covers_every_creature_and_category():
     rows = read_labels(LABELS)
     sources = {s for s, _, _ in rows}
     assert {f"generated:{n}" for n in CREATURES} <= sources
-    assert {e for _, e, _ in rows} == {"aquatic", "avian", "biped", "hexapod", "octopod", "others", "quadruped",
-                                       "serpentine"}  # fmt: skip
+    assert {e for _, e, _ in rows} == {
+        "aquatic",
+        "avian",
+        "biped",
+        "hexapod",
+        "octopod",
+        "others",
+        "quadruped",
+        "serpentine",
+    }
     assert all(why for _, _, why in rows)
 
 
@@ -45,8 +53,11 @@ def test_generated_creature_gets_its_label(name):
 def test_labels_do_not_depend_on_joint_names():
     stages, cat = prefix_stages()
     clip, _ = curate_clip(make_creature("humanoid_robot"), stages)
-    anonymous = clip.replace(skeleton=clip.skeleton.__class__(clip.skeleton.parents, clip.skeleton.rest_rotations,
-                                                              clip.skeleton.rest_positions, None))  # fmt: skip
+    anonymous = clip.replace(
+        skeleton=clip.skeleton.__class__(
+            clip.skeleton.parents, clip.skeleton.rest_rotations, clip.skeleton.rest_positions, None
+        )
+    )
     assert cat.infer(anonymous)[0] == cat.infer(clip)[0] == "biped"
 
 

@@ -31,8 +31,10 @@ def curated(clip):
 def scaled(clip, s: float):
     sk = clip.skeleton
     m = clip.motion
-    return clip.replace(skeleton=Skeleton(sk.parents, sk.rest_rotations, sk.rest_positions * s, sk.joint_names),
-                        motion=Motion(m.fps, m.rotations, m.offsets * s))
+    return clip.replace(
+        skeleton=Skeleton(sk.parents, sk.rest_rotations, sk.rest_positions * s, sk.joint_names),
+        motion=Motion(m.fps, m.rotations, m.offsets * s),
+    )
 
 
 def test_rest_sizes_undo_standardisation():
@@ -43,8 +45,10 @@ def test_rest_sizes_undo_standardisation():
     assert out.meta["standardise"]["scale"] != 1.0
 
 
-@pytest.mark.parametrize("factor,reason", [(1.0, None), (100.0, "implausible_scale"), (0.01, "implausible_scale"),
-                                           (1e-4, "implausible_scale")])  # fmt: skip
+@pytest.mark.parametrize(
+    "factor,reason",
+    [(1.0, None), (100.0, "implausible_scale"), (0.01, "implausible_scale"), (1e-4, "implausible_scale")],
+)
 def test_biped_height_and_bone_lengths(factor, reason):
     clip = curated(scaled(make_creature("human_t_pose"), factor))
     out, dec = CheckScale().process(clip)
@@ -55,8 +59,16 @@ def test_biped_height_and_bone_lengths(factor, reason):
 
 
 def test_guessed_units_are_reported_with_evidence():
-    clip = curated(make_creature("dog")).replace(meta_update={"units_auto": True, "units": "cm", "units_evidence": {
-        "rule": "skeleton_size: largest rest side 120 file units, below 800 means cm", "height_m_if": {"m": 60.0}}})
+    clip = curated(make_creature("dog")).replace(
+        meta_update={
+            "units_auto": True,
+            "units": "cm",
+            "units_evidence": {
+                "rule": "skeleton_size: largest rest side 120 file units, below 800 means cm",
+                "height_m_if": {"m": 60.0},
+            },
+        }
+    )
     _, dec = CheckScale().process(clip)
     assert dec.reason == "units_guessed" and "skeleton_size" in dec.message
     assert dec.metrics["height_m_if_m"] == 60.0

@@ -48,9 +48,22 @@ def test_a_stage_registered_later_is_not_in_the_default(monkeypatch):
 
 def test_make_targets_are_the_registry():
     # --no-print-directory: under an outer `make -C DIR` the inner make would print "Entering directory" lines
-    r = subprocess.run(["make", "-s", "--no-print-directory", "-f", "pipelines/make.mk", "--eval",
-                        "print-stages: ; @echo $(PIPELINE_STAGES)", "print-stages"], cwd=REPO, capture_output=True,
-                       text=True, timeout=60)  # fmt: skip
+    r = subprocess.run(
+        [
+            "make",
+            "-s",
+            "--no-print-directory",
+            "-f",
+            "pipelines/make.mk",
+            "--eval",
+            "print-stages: ; @echo $(PIPELINE_STAGES)",
+            "print-stages",
+        ],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     if r.returncode != 0 and "No such file" in r.stderr:
         pytest.skip("make is not installed")
     assert r.returncode == 0, r.stderr
@@ -58,8 +71,13 @@ def test_make_targets_are_the_registry():
 
 
 def test_config_command_prints_a_config_that_reads_back_the_same(tmp_path):
-    r = subprocess.run([sys.executable, "-m", "mobjaverse_pipelines", "config", "--config", str(DEFAULT_CONFIG)],
-                       cwd=REPO, capture_output=True, text=True, timeout=120)  # fmt: skip
+    r = subprocess.run(
+        [sys.executable, "-m", "mobjaverse_pipelines", "config", "--config", str(DEFAULT_CONFIG)],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode == 0, r.stderr
     full = yaml.safe_load(r.stdout)
     assert [s["stage"] for s in full["stages"]] == list(DEFAULT_STAGES)
@@ -68,31 +86,34 @@ def test_config_command_prints_a_config_that_reads_back_the_same(tmp_path):
 
 
 def test_overrides_skip_and_explicit_lists():
-    p = Pipeline.from_dict({"skip": ["vlm_filter", "render"], "options": {"split": {"seed": 3}},
-                            "rows_per_task": 8})  # fmt: skip
+    p = Pipeline.from_dict({"skip": ["vlm_filter", "render"], "options": {"split": {"seed": 3}}, "rows_per_task": 8})
     assert p.names == [k for k in DEFAULT_STAGES if k not in ("vlm_filter", "render")] and p.rows_per_task == 8
     assert dict((s.key, s.params) for s in p.stages)["split"]["seed"] == 3
-    q = Pipeline.from_dict({"stages": ["validate_tree", {"stage": "split", "seed": 2}],
-                            "options": {"validate_tree": {"max_joints": 64}}})  # fmt: skip
+    q = Pipeline.from_dict(
+        {"stages": ["validate_tree", {"stage": "split", "seed": 2}], "options": {"validate_tree": {"max_joints": 64}}}
+    )
     assert q.names == ["validate_tree", "split"]
     assert q.stages[0].params["max_joints"] == 64 and q.stages[1].params["seed"] == 2
 
 
-@pytest.mark.parametrize(("cfg", "message"), [
-    ({"stages": ["validate_tree", "no_such_stage"]}, r"stages\[1\]: unknown stage 'no_such_stage'; known: \["),
-    ({"options": {"renderr": {"size": 2}}}, r"options: unknown stage 'renderr'"),
-    ({"skip": ["stat"]}, r"skip: unknown stage 'stat'"),
-    ({"options": {"render": {"vidoe": "gif"}}}, r"stage render: unknown option\(s\) \['vidoe'\]; known: \["),
-    ({"stages": [{"stage": "validate_tree", "max_jionts": 3}]}, r"unknown option\(s\) \['max_jionts'\]"),
-    ({"stagse": []}, r"unknown top-level key\(s\) \['stagse'\]"),
-    ({"stages": ["split"], "options": {"dedupe": {"tolerance": 1}}}, r"options: 'dedupe' is not a stage of this"),
-    ({"stages": [{"stage": "split", "seed": 1}], "options": {"split": {"seed": 2}}}, r"both in 'stages' and in"),
-    ({"stages": ["split", "split"]}, r"a stage appears twice"),
-    ({"stages": []}, r"non-empty list"),
-    ({"stages": ["split"], "skip": ["split"]}, r"every stage is skipped"),
-    ({"rows_per_task": 0}, r"rows_per_task must be a positive integer"),
-    ({"options": {"prune_zero_weight_leaves": {"no_skin": "maybe"}}}, r"no_skin"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    ("cfg", "message"),
+    [
+        ({"stages": ["validate_tree", "no_such_stage"]}, r"stages\[1\]: unknown stage 'no_such_stage'; known: \["),
+        ({"options": {"renderr": {"size": 2}}}, r"options: unknown stage 'renderr'"),
+        ({"skip": ["stat"]}, r"skip: unknown stage 'stat'"),
+        ({"options": {"render": {"vidoe": "gif"}}}, r"stage render: unknown option\(s\) \['vidoe'\]; known: \["),
+        ({"stages": [{"stage": "validate_tree", "max_jionts": 3}]}, r"unknown option\(s\) \['max_jionts'\]"),
+        ({"stagse": []}, r"unknown top-level key\(s\) \['stagse'\]"),
+        ({"stages": ["split"], "options": {"dedupe": {"tolerance": 1}}}, r"options: 'dedupe' is not a stage of this"),
+        ({"stages": [{"stage": "split", "seed": 1}], "options": {"split": {"seed": 2}}}, r"both in 'stages' and in"),
+        ({"stages": ["split", "split"]}, r"a stage appears twice"),
+        ({"stages": []}, r"non-empty list"),
+        ({"stages": ["split"], "skip": ["split"]}, r"every stage is skipped"),
+        ({"rows_per_task": 0}, r"rows_per_task must be a positive integer"),
+        ({"options": {"prune_zero_weight_leaves": {"no_skin": "maybe"}}}, r"no_skin"),
+    ],
+)
 def test_config_errors_name_the_file_and_the_reason(tmp_path, cfg, message):
     f = tmp_path / "mine.yaml"
     f.write_text(yaml.safe_dump(cfg))
@@ -106,12 +127,32 @@ def test_cli_refuses_a_bad_config_in_one_line(tmp_path):
     from mobjaverse_pipelines.fixtures import make_dataset
 
     make_dataset(tmp_path / "in", num_clips=2, num_joints=4, num_frames=8, seed=0)
-    r = subprocess.run([sys.executable, "-m", "mobjaverse_pipelines", "run", "--config", str(f),
-                        "--input", str(tmp_path / "in"), "--output", str(tmp_path / "out")], cwd=REPO,
-                       capture_output=True, text=True, timeout=120)  # fmt: skip
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "mobjaverse_pipelines",
+            "run",
+            "--config",
+            str(f),
+            "--input",
+            str(tmp_path / "in"),
+            "--output",
+            str(tmp_path / "out"),
+        ],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
     assert f"{f}: stage standardise: unknown option(s) ['bboxx']" in r.stderr and not (tmp_path / "out").exists()
     f.write_text("stages: [validate_tree\n")
-    r = subprocess.run([sys.executable, "-m", "mobjaverse_pipelines", "config", "--config", str(f)], cwd=REPO,
-                       capture_output=True, text=True, timeout=120)  # fmt: skip
+    r = subprocess.run(
+        [sys.executable, "-m", "mobjaverse_pipelines", "config", "--config", str(f)],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode == 2 and f"{f}: not valid YAML" in r.stderr

@@ -97,7 +97,7 @@ def test_the_plan_on_the_workers_is_the_plan_made_in_the_driver(ingest, tmp_path
     ctx = TaskContext(ingest[0], tmp_path, tmp_path / "09_dedupe", ingest[0], {})
     inline = Dedupe().plan(DatasetView(ctx))
     assert inline["candidate_groups"] >= 3 and inline["duplicates"]
-    with (LocalExecutor(2) if engine == "local" else DaskExecutor("local", workers=2)) as ex:
+    with LocalExecutor(2) if engine == "local" else DaskExecutor("local", workers=2) as ex:
         pooled = Dedupe().plan(DatasetView(ctx, executor=ex))
     assert pooled == inline
 

@@ -29,8 +29,11 @@ def _plain_rows(task):
 
 
 def _tables(run):
-    return {str(f.relative_to(run)): hashlib.sha256(f.read_bytes()).hexdigest() for f in sorted(run.rglob("*.parquet"))
-            if not any(p.startswith(".") for p in f.relative_to(run).parts)}  # fmt: skip
+    return {
+        str(f.relative_to(run)): hashlib.sha256(f.read_bytes()).hexdigest()
+        for f in sorted(run.rglob("*.parquet"))
+        if not any(p.startswith(".") for p in f.relative_to(run).parts)
+    }
 
 
 def _pipeline() -> Pipeline:
@@ -85,5 +88,7 @@ def test_table_rows_decode_like_records():
     # pickled (a crash-isolated stage sends rows to a process of its own): the row alone travels, and decodes the same
     back = pickle.loads(pickle.dumps(got[1]))
     assert back.source.table.to_pylist() == table.slice(1, 1).to_pylist() and back.source.index == 0
-    assert all(np.array_equal(back[k], got[1][k]) if isinstance(got[1][k], np.ndarray) else back[k] == got[1][k]
-               for k in got[1])  # fmt: skip
+    assert all(
+        np.array_equal(back[k], got[1][k]) if isinstance(got[1][k], np.ndarray) else back[k] == got[1][k]
+        for k in got[1]
+    )

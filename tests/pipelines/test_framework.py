@@ -101,8 +101,12 @@ def test_tasks_partition_rows(ingest):
     assert sum(t.rows for t in tasks) == len(kinds)
     assert len({t.file for t in tasks}) == 2  # never crosses a shard: two input shards
     assert all(t.rows >= 8 for t in tasks if t.groups[1] < pq.ParquetFile(t.file).metadata.num_row_groups)
-    seen = [r["clip_id"] for t in tasks for g in range(*t.groups)
-            for r in pq.ParquetFile(t.file).read_row_group(g, columns=["clip_id"]).to_pylist()]  # fmt: skip
+    seen = [
+        r["clip_id"]
+        for t in tasks
+        for g in range(*t.groups)
+        for r in pq.ParquetFile(t.file).read_row_group(g, columns=["clip_id"]).to_pylist()
+    ]
     assert sorted(seen) == sorted(kinds)
 
 
@@ -112,9 +116,12 @@ TIMED = ("vlm_verdicts/", "assets/")
 
 def _tables(run: Path, stage_names: list[str] | None = None) -> dict[str, bytes]:
     """Every data file of a run (the clip table, decisions, any intermediate clips), by relative path."""
-    return {str(f.relative_to(run)): f.read_bytes() for f in sorted(run.rglob("*.parquet"))
-            if not any(part.startswith(".") for part in f.relative_to(run).parts)
-            and not str(f.relative_to(run)).startswith(TIMED)}  # fmt: skip
+    return {
+        str(f.relative_to(run)): f.read_bytes()
+        for f in sorted(run.rglob("*.parquet"))
+        if not any(part.startswith(".") for part in f.relative_to(run).parts)
+        and not str(f.relative_to(run)).startswith(TIMED)
+    }
 
 
 def test_finished_run_layout(curated, small_pipeline, ingest):
@@ -147,8 +154,10 @@ def test_finished_run_layout(curated, small_pipeline, ingest):
             for f in info["files"]:
                 assert f.startswith(m[:-5] + "-") or any(f.startswith(f"{s}-{m[:-5]}-") for s in seg)
             assert [o["path"].rsplit("/", 1)[1] for o in info["outputs"]] == info["files"]
-            assert all(o["digest"].startswith("xxh3_128:") and len(o["digest"]) == 9 + 32 and o["size"] > 0
-                       for o in info["outputs"])  # fmt: skip
+            assert all(
+                o["digest"].startswith("xxh3_128:") and len(o["digest"]) == 9 + 32 and o["size"] > 0
+                for o in info["outputs"]
+            )
             listed += [o["path"] for o in info["outputs"] if o["path"].startswith("decisions/")]
         on_disk = sorted(f"decisions/{p.name}" for s in seg for p in (curated / "decisions").glob(f"{s}-*.parquet"))
         assert on_disk == sorted(listed)  # nothing else, no temporary files
@@ -156,13 +165,22 @@ def test_finished_run_layout(curated, small_pipeline, ingest):
     dirs = small_pipeline.stage_dirs(curated)
     for key in ("dedupe", "split"):
         assert (dirs[key] / "_plan.json").is_file()
-    assert {p.name for p in (curated / "report").iterdir()} >= {"report.md", "report.json", "categories.png",
-                                                                 "joints.png", "drops.png"}  # fmt: skip
+    assert {p.name for p in (curated / "report").iterdir()} >= {
+        "report.md",
+        "report.json",
+        "categories.png",
+        "joints.png",
+        "drops.png",
+    }
     # one clip table in the whole folder: the last clip stage's output (before stats), moved into clips/
     last = [d for d in dirs.values() if json.loads((d / STAGE_FILE).read_text()).get("outputs")][-1]
     assert [p for p in curated.rglob("clips") if p.is_dir()] == [curated / "clips"]
-    last_files = [f for m in sorted((last / "_done").iterdir())
-                  for f in json.loads(m.read_text())["files"] if f.startswith("task-")]  # fmt: skip
+    last_files = [
+        f
+        for m in sorted((last / "_done").iterdir())
+        for f in json.loads(m.read_text())["files"]
+        if f.startswith("task-")
+    ]
     assert [p.name for p in shard_files(curated, "clips")] == last_files
     published = ShardReader(curated, "clips")
     assert len(published) == json.loads((last / STAGE_FILE).read_text())["rows_out"] > 0
@@ -188,8 +206,9 @@ def test_keep_intermediate(tmp_path, ingest, small_pipeline, curated):
     kept = _tables(tmp_path / "k")
     ref = _tables(curated)
     stages = tuple(f"{d.name}/" for d in p.stage_dirs(tmp_path / "k").values())
-    assert {k: v for k, v in kept.items() if not k.startswith(stages)} == {k: v for k, v in ref.items()
-                                                                           if not k.startswith(stages)}  # fmt: skip
+    assert {k: v for k, v in kept.items() if not k.startswith(stages)} == {
+        k: v for k, v in ref.items() if not k.startswith(stages)
+    }
     for d in [d.name for d in p.stage_dirs(tmp_path / "k").values()][:-1]:
         assert shard_files(tmp_path / "k" / d, "clips"), d
 

@@ -26,8 +26,20 @@ def test_curation_kill_storm(tmp_path):
     ref = tmp_path / "ref"
     Pipeline.from_yaml(cfg_path).run(src, ref, LocalExecutor(1), progress=False)
     out = tmp_path / "out"
-    args = ["-m", "mobjaverse_pipelines", "run", "--config", str(cfg_path), "--input", str(src), "--output", str(out),
-            "--workers", "2", "--no-progress"]  # fmt: skip
+    args = [
+        "-m",
+        "mobjaverse_pipelines",
+        "run",
+        "--config",
+        str(cfg_path),
+        "--input",
+        str(src),
+        "--output",
+        str(out),
+        "--workers",
+        "2",
+        "--no-progress",
+    ]
     log = storm(args, kills=20, total=_markers(ref), progress=lambda: _markers(out))
     assert log.kills >= 18 and log.mid_work >= 15, log
     assert not log.orphans, f"pool workers outlived their killed parent: {log.orphans}"

@@ -28,11 +28,34 @@ def through(stage, clip):
 def leg_with_control_bones() -> Clip:
     """The structure of ``dae/leg-with-control-bones.dae``: a skinned leg under an armature node whose foot
     hangs from an unskinned IK control, plus unskinned controls (foot roll, IK target, toe control, pole)."""
-    names = ["Armature", "Upper.Leg.L", "Lower.Leg.L", "Leg.Control.L", "Foot.L", "Toe.L", "Foot.Roll.L",
-             "Leg.IK.L", "Toe.Control.L", "Leg.Pole.Target.L"]  # fmt: skip
+    names = [
+        "Armature",
+        "Upper.Leg.L",
+        "Lower.Leg.L",
+        "Leg.Control.L",
+        "Foot.L",
+        "Toe.L",
+        "Foot.Roll.L",
+        "Leg.IK.L",
+        "Toe.Control.L",
+        "Leg.Pole.Target.L",
+    ]
     parents = np.array([-1, 0, 1, 0, 3, 4, 3, 6, 3, 0])
-    pos = np.array([[0, 0, 0], [0, 2, 0], [0, 1, 0.1], [0, 0.1, -0.2], [0, 0.1, 0], [0, 0, 0.3], [0, 0, -0.3],
-                    [0, 0.1, 0], [0, 0, 0.3], [0, 1, 1]], np.float64)  # fmt: skip
+    pos = np.array(
+        [
+            [0, 0, 0],
+            [0, 2, 0],
+            [0, 1, 0.1],
+            [0, 0.1, -0.2],
+            [0, 0.1, 0],
+            [0, 0, 0.3],
+            [0, 0, -0.3],
+            [0, 0.1, 0],
+            [0, 0, 0.3],
+            [0, 1, 1],
+        ],
+        np.float64,
+    )
     skel = Skeleton(parents, quat.identity((10,)), pos, names)
     m = synthetic.random_motion(skel, 30, np.random.default_rng(0), root_motion=False)
     r = np.array(m.rotations)
@@ -76,8 +99,10 @@ def test_leg_with_control_bones_dae():
         try:  # the native Collada reader, where the extension table does not dispatch to it yet
             from mobjaverse.readers.collada import read_collada
         except ImportError:
-            pytest.skip(f"no reader ingests {path.name} here ({e.reason}: {e}); the same structure is tested on a "
-                        "generated rig in test_leg_rig_prune_then_collapse")  # fmt: skip
+            pytest.skip(
+                f"no reader ingests {path.name} here ({e.reason}: {e}); the same structure is tested on a "
+                "generated rig in test_leg_rig_prune_then_collapse"
+            )
         result = read_collada(path, fps=30.0)
     _check_leg(result.clips[0])
 
@@ -98,8 +123,12 @@ def test_real_assets_every_clip_accounted_for(real_run):
     ins = set(ShardReader(src, "clips").read_column("clip_id").to_pylist())
     outs = ShardReader(cur, "clips")
     kept = set(outs.read_column("clip_id").to_pylist())
-    dropped = {r["item_id"]: r["reason"] for f in shard_files(cur, "decisions")  # the run's one decisions table
-               for r in pq.read_table(f).to_pylist() if not r["kept"]}  # fmt: skip
+    dropped = {
+        r["item_id"]: r["reason"]
+        for f in shard_files(cur, "decisions")  # the run's one decisions table
+        for r in pq.read_table(f).to_pylist()
+        if not r["kept"]
+    }
     assert kept | set(dropped) == ins and not kept & set(dropped)
     names = dict(zip(outs.read_column("clip_id").to_pylist(), outs.read_column("clip_name").to_pylist(), strict=True))
     assert {"Walk", "Run", "Survey", "1_idle", "2_move", "3_attack"} <= set(names.values())

@@ -23,11 +23,25 @@ REPO = Path(__file__).resolve().parents[2]
 
 
 def _start(cfg: Path, src: Path, out: Path, workers: int) -> subprocess.Popen:
-    cmd = [sys.executable, "-m", "mobjaverse_pipelines", "run", "--config", str(cfg), "--input", str(src),
-           "--output", str(out), "--workers", str(workers), "--no-progress"]  # fmt: skip
+    cmd = [
+        sys.executable,
+        "-m",
+        "mobjaverse_pipelines",
+        "run",
+        "--config",
+        str(cfg),
+        "--input",
+        str(src),
+        "--output",
+        str(out),
+        "--workers",
+        str(workers),
+        "--no-progress",
+    ]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    return subprocess.Popen(cmd, cwd=REPO, env=env, start_new_session=True, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE)  # fmt: skip
+    return subprocess.Popen(
+        cmd, cwd=REPO, env=env, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
+    )
 
 
 def _kill_when(proc: subprocess.Popen, stage_dir: Path, markers: int, timeout: float = 120) -> None:
@@ -97,16 +111,35 @@ def test_stage_make_target_style_runs(tmp_path, ingest, stage):
     if stage == "dedupe":
         for name in p.names[: p.names.index("dedupe")]:
             p.run(ingest[0], out, LocalExecutor(1), only=name, progress=False)
-    r = subprocess.run([sys.executable, "-m", "mobjaverse_pipelines", "run", "--input", str(ingest[0]),
-                        "--output", str(out), "--only", stage, "--workers", "1", "--no-progress"], cwd=REPO,
-                       capture_output=True, text=True, timeout=120)  # fmt: skip
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "mobjaverse_pipelines",
+            "run",
+            "--input",
+            str(ingest[0]),
+            "--output",
+            str(out),
+            "--only",
+            stage,
+            "--workers",
+            "1",
+            "--no-progress",
+        ],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode == 0, r.stderr[-2000:]
     assert f"{stage}:" in r.stdout
     assert (p.stage_dirs(out)[stage] / STAGE_FILE).exists()
 
 
-def test_first_table_unsynced_and_checked_after_a_machine_crash(tmp_path, ingest, small_pipeline, curated,
-                                                                monkeypatch):  # fmt: skip
+def test_first_table_unsynced_and_checked_after_a_machine_crash(
+    tmp_path, ingest, small_pipeline, curated, monkeypatch
+):
     """The first segment's clip table is made from the ingest folder (which is kept) and replaced by the next
     stage's, so it is written without fsync; its markers record the boot. A later run of the same boot trusts
     it as it is (a killed process leaves its writes in the page cache); after a reboot it is checked, and a

@@ -19,8 +19,9 @@ def lbs(asset: Asset, clip) -> np.ndarray:
     s = clip.skeleton
     m, p = clip.world()
     mats = kinematics.skinning_matrices(s.rest_rotations, s.rest_positions, m, p)
-    return np.stack([kinematics.linear_blend_skin(asset.mesh.vertices, asset.skin.joints, asset.skin.weights, mt)
-                     for mt in mats])  # fmt: skip
+    return np.stack(
+        [kinematics.linear_blend_skin(asset.mesh.vertices, asset.skin.joints, asset.skin.weights, mt) for mt in mats]
+    )
 
 
 def through(stage, clip):
@@ -31,8 +32,7 @@ def through(stage, clip):
 def test_remap_gives_removed_weight_to_nearest_kept_ancestor():
     skel = synthetic.random_skeleton(parents=np.array([-1, 0, 1, 2, 1]))
     verts = np.zeros((4, 3), np.float32)
-    skin = Skin(np.array([[2, 3], [3, 4], [0, 1], [2, 2]]), np.array([[0.5, 0.5], [0.3, 0.7], [1, 0], [0.4, 0.6]]),
-                5)  # fmt: skip
+    skin = Skin(np.array([[2, 3], [3, 4], [0, 1], [2, 2]]), np.array([[0.5, 0.5], [0.3, 0.7], [1, 0], [0.4, 0.6]]), 5)
     asset = Asset("a", skel, synthetic.make_clip(0).provenance, Mesh(verts, np.zeros((0, 3), np.int32)), skin)
     clip = synthetic.make_clip(0, parents=skel.parents)
     curated = subset_clip(clip, np.array([0, 1, 4]))  # joints 2 and 3 removed: their weight goes to joint 1

@@ -37,8 +37,13 @@ def world_pos(clip: Clip) -> np.ndarray:
 def test_validate_tree_reasons(ingest):
     root, kinds = ingest
     st = ValidateTree()
-    expect = {"too_many_joints": "too_many_joints", "cycle": "cyclic_hierarchy", "two_roots": "multiple_roots",
-              "nan": "non_finite", "garbage_quat": "not_unit_quaternion"}  # fmt: skip
+    expect = {
+        "too_many_joints": "too_many_joints",
+        "cycle": "cyclic_hierarchy",
+        "two_roots": "multiple_roots",
+        "nan": "non_finite",
+        "garbage_quat": "not_unit_quaternion",
+    }
     reader = ShardReader(root, "clips")
     for batch in reader.iter_batches():
         for raw in batch.to_pylist():
@@ -126,8 +131,9 @@ def _bvh_like(num_frames=20):
     r, o = np.array(m.rotations), np.array(m.offsets)
     r[:, [3, 6]] = [1, 0, 0, 0]
     o[:, [3, 6]] = 0
-    return synthetic.make_clip(0, skinned=False).replace(skeleton=skel, motion=Motion(30, r, o),
-                                                         joint_skin_weight=np.zeros(7, np.float32))  # fmt: skip
+    return synthetic.make_clip(0, skinned=False).replace(
+        skeleton=skel, motion=Motion(30, r, o), joint_skin_weight=np.zeros(7, np.float32)
+    )
 
 
 def test_prune_no_skin_policies():

@@ -43,7 +43,7 @@ def test_pyarrow_dataset_reads_each_table(curated):
     assert "stage" in dec.schema.names and dec.count_rows() > 0
     # the dataset card names one config per table (what Hugging Face `datasets` reads from the root)
     card = (curated / "README.md").read_text()
-    assert 'config_name: clips' in card and 'data_files: "clips/*.parquet"' in card
+    assert "config_name: clips" in card and 'data_files: "clips/*.parquet"' in card
 
 
 def test_hf_datasets_reads_clips_config(curated):
@@ -59,11 +59,21 @@ def test_stage_crash_costs_one_clip(tmp_path, ingest, monkeypatch, fuse):
     the stage it crashed in (also when that stage runs fused between two others), rest kept."""
     monkeypatch.setitem(REGISTRY, "crash_on", "tests.pipelines.crash_stage:CrashOn")
     victim = sorted(ingest[1])[5]
-    p = Pipeline.from_dict({"rows_per_task": 8, "fuse": fuse, "stages": [
-        "validate_tree", {"stage": "crash_on", "clip_ids": [victim]}, "prune_zero_weight_leaves"]})  # fmt: skip
+    p = Pipeline.from_dict(
+        {
+            "rows_per_task": 8,
+            "fuse": fuse,
+            "stages": ["validate_tree", {"stage": "crash_on", "clip_ids": [victim]}, "prune_zero_weight_leaves"],
+        }
+    )
     assert p.segments() == ([[0, 1, 2]] if fuse else [[0], [1], [2]])
-    ref = Pipeline.from_dict({"rows_per_task": 8, "fuse": fuse, "stages": ["validate_tree", {"stage": "crash_on"},
-                                                                           "prune_zero_weight_leaves"]})  # fmt: skip
+    ref = Pipeline.from_dict(
+        {
+            "rows_per_task": 8,
+            "fuse": fuse,
+            "stages": ["validate_tree", {"stage": "crash_on"}, "prune_zero_weight_leaves"],
+        }
+    )
     ref.run(ingest[0], tmp_path / "ref", LocalExecutor(1), progress=False)
     with LocalExecutor(2) as ex:
         p.run(ingest[0], tmp_path / "out", ex, progress=False)
@@ -90,8 +100,10 @@ def test_fused_stage_after_a_pass_through_stage(tmp_path, ingest, monkeypatch, i
         p = Pipeline.from_dict({"rows_per_task": 8, "fuse": fuse, "stages": stages})
         assert len(p.segments()) == (1 if fuse else 3)
         p.run(ingest[0], tmp_path / str(fuse), LocalExecutor(1), progress=False)
-        runs[fuse] = {t: pa.concat_tables([pq.read_table(f) for f in shard_files(tmp_path / str(fuse), t)])
-                      for t in ("clips", "decisions")}  # fmt: skip
+        runs[fuse] = {
+            t: pa.concat_tables([pq.read_table(f) for f in shard_files(tmp_path / str(fuse), t)])
+            for t in ("clips", "decisions")
+        }
     assert runs[True]["clips"].num_rows > 0 and runs[True]["decisions"].num_rows > 0
     assert all(runs[True][t].equals(runs[False][t]) for t in runs[True])
 
@@ -116,16 +128,46 @@ def test_mobjaverse_curate_command(tmp_path, ingest):
     names = {a.dest: a for a in build_parser()._subparsers._actions if a.dest == "command"}
     if "curate" not in names["command"].choices:
         pytest.skip("the mobjaverse.commands entry points are not installed in this environment")
-    r = subprocess.run([sys.executable, "-m", "mobjaverse.cli", "curate", "--input", str(ingest[0]), "--output",
-                        str(tmp_path / "c"), "--workers", "1", "--no-progress"], cwd=REPO, capture_output=True,
-                       text=True, timeout=300)  # fmt: skip
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "mobjaverse.cli",
+            "curate",
+            "--input",
+            str(ingest[0]),
+            "--output",
+            str(tmp_path / "c"),
+            "--workers",
+            "1",
+            "--no-progress",
+        ],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert r.returncode == 0, r.stderr[-2000:]
     assert "split:" in r.stdout and (tmp_path / "c" / "report" / "report.md").exists()
     assert "validate_tree:" in r.stdout and "(fused with 7 others: the segment's time)" in r.stdout
     assert "split:" in r.stdout and "(fused with 1 other: the segment's time)" in r.stdout  # dedupe and split
-    r = subprocess.run([sys.executable, "-m", "mobjaverse_pipelines", "run", "--input", str(ingest[0]), "--output",
-                        str(tmp_path / "c"), "--dry-run"], cwd=REPO, capture_output=True, text=True,
-                       timeout=120)  # fmt: skip
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "mobjaverse_pipelines",
+            "run",
+            "--input",
+            str(ingest[0]),
+            "--output",
+            str(tmp_path / "c"),
+            "--dry-run",
+        ],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode == 0, r.stderr[-2000:]
     assert all(json.loads(line)["complete"] for line in r.stdout.splitlines())
 
@@ -157,9 +199,23 @@ def test_segments_follow_the_stages_needs(monkeypatch):
 
     monkeypatch.setitem(REGISTRY, "crash_on", "tests.pipelines.crash_stage:CrashOn")
     monkeypatch.setattr(CrashOn, "fusable", False)
-    p = Pipeline.from_dict({"stages": ["validate_tree", "prune_zero_weight_leaves", "crash_on",
-                                       "collapse_pseudo_roots", "split", "categories", "manual_review",
-                                       "check_scale", "bind_textures", "render", "stats"]})  # fmt: skip
+    p = Pipeline.from_dict(
+        {
+            "stages": [
+                "validate_tree",
+                "prune_zero_weight_leaves",
+                "crash_on",
+                "collapse_pseudo_roots",
+                "split",
+                "categories",
+                "manual_review",
+                "check_scale",
+                "bind_textures",
+                "render",
+                "stats",
+            ]
+        }
+    )
     assert p.segments() == [[0, 1], [2], [3], [4, 5], [6], [7], [8], [9], [10]]
     assert Pipeline(p.stages, fuse=False).segments() == [[i] for i in range(11)]
     assert Pipeline(p.stages, keep_intermediate=True).segments() == [[i] for i in range(11)]
@@ -193,8 +249,10 @@ def test_a_fused_dataset_stage_plans_over_its_predecessors_output(tmp_path, inge
     assert fused.segments() == [[0], [1, 2]]
     fused.run(ingest[0], tmp_path / "f", LocalExecutor(1), progress=False)
     apart.run(ingest[0], tmp_path / "a", LocalExecutor(1), progress=False)
-    plans = [json.loads((p.stage_dirs(tmp_path / k)["split"] / "_plan.json").read_text())
-             for p, k in ((fused, "f"), (apart, "a"))]  # fmt: skip
+    plans = [
+        json.loads((p.stage_dirs(tmp_path / k)["split"] / "_plan.json").read_text())
+        for p, k in ((fused, "f"), (apart, "a"))
+    ]
     assert plans[0] == plans[1]
     dup = json.loads((fused.stage_dirs(tmp_path / "f")["dedupe"] / "_plan.json").read_text())["duplicates"]
     assert dup, "the generated data has duplicates: the test would not see them dropped otherwise"
@@ -215,8 +273,7 @@ def _dropped_by_validate(run: Path) -> int:
 
 def _tables_equal(a: Path, b: Path) -> bool:
     def tables(root):
-        return {str(f.relative_to(root)): f.read_bytes() for t in ("clips", "decisions")
-                for f in shard_files(root, t)}  # fmt: skip
+        return {str(f.relative_to(root)): f.read_bytes() for t in ("clips", "decisions") for f in shard_files(root, t)}
 
     return tables(a) == tables(b)
 

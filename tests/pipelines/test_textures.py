@@ -89,8 +89,12 @@ class FakeTextureService:
                 uvs = np.tile([[0.25, 0.75]], (n, 1)).astype("<f4")
                 img = np.zeros((32, 32, 3), np.uint8)
                 img[:16, :16] = (10, 200, 10)  # the top-left quarter green: where (0.25, 0.75) from the bottom lands
-                reply = {"texture_png": base64.b64encode(png(img)).decode(), "uv_origin": "bottom_left",
-                         "uvs": base64.b64encode(uvs.tobytes()).decode(), "model": "fake-tex-1"}  # fmt: skip
+                reply = {
+                    "texture_png": base64.b64encode(png(img)).decode(),
+                    "uv_origin": "bottom_left",
+                    "uvs": base64.b64encode(uvs.tobytes()).decode(),
+                    "model": "fake-tex-1",
+                }
                 if act == "bad":
                     reply["uvs"] = "not base64!"
                 data = json.dumps(reply).encode()
@@ -132,10 +136,14 @@ def test_bind_textures_and_render_stages(tmp_path):
     src = tmp_path / "ingest"
     ids = sorted(make_dataset(src, num_clips=4, num_joints=8, num_frames=10, seed=3, defects=False))
     before = {p.name: p.read_bytes() for p in (src / "assets").iterdir()}
-    cfg = {"rows_per_task": 2, "stages": [
-        {"stage": "bind_textures"},
-        {"stage": "render", "views": 2, "frames": 3, "size": 64, "video": "gif"},
-        {"stage": "stats", "plots": False}]}  # fmt: skip
+    cfg = {
+        "rows_per_task": 2,
+        "stages": [
+            {"stage": "bind_textures"},
+            {"stage": "render", "views": 2, "frames": 3, "size": 64, "video": "gif"},
+            {"stage": "stats", "plots": False},
+        ],
+    }
     out = tmp_path / "cur"
     Pipeline.from_dict(cfg).run(src, out, LocalExecutor(1), progress=False)
     assert {p.name: p.read_bytes() for p in (src / "assets").iterdir()} == before  # never changed in place
@@ -158,8 +166,9 @@ def test_bind_textures_and_render_stages(tmp_path):
         assert len(colourful) > 30  # per-part colours, not clay grey
     import pyarrow.parquet as pq
 
-    dec = [r for f in shard_files(out, "decisions") for r in pq.read_table(f).to_pylist()
-           if r["stage"] == "bind_textures"]  # fmt: skip
+    dec = [
+        r for f in shard_files(out, "decisions") for r in pq.read_table(f).to_pylist() if r["stage"] == "bind_textures"
+    ]
     assert sorted(d["item_id"] for d in dec) == ids and {d["reason"] for d in dec} == {"texture_bound"}
     from mobjaverse.render import RenderOptions
     from mobjaverse.render.batch import render_dataset

@@ -31,22 +31,38 @@ def request(i: int, frames: int = 16) -> JudgeRequest:
 
 
 def client(server: FakeVLM, **kw):
-    opts = {"base_url": server.base_url, "model": "fake-vl", "api_key_env": "FAKE_VLM_KEY", "concurrency": 4,
-            "timeout_s": 2.0, "max_retries": 3, "backoff_s": 0.01, "max_backoff_s": 0.05,
-            "parse_retries": 2}  # fmt: skip
+    opts = {
+        "base_url": server.base_url,
+        "model": "fake-vl",
+        "api_key_env": "FAKE_VLM_KEY",
+        "concurrency": 4,
+        "timeout_s": 2.0,
+        "max_retries": 3,
+        "backoff_s": 0.01,
+        "max_backoff_s": 0.05,
+        "parse_retries": 2,
+    }
     opts.update(kw)
     return make_judge("openai", opts)
 
 
 def test_parse_answer_schema():
-    a = parse_answer('Sure! ```json\n{"label": "static_or_broken", "confidence": 0.7, "category": "Biped", '
-                     '"rationale": "the arm {stretches}"}\n``` hope that helps')  # fmt: skip
+    a = parse_answer(
+        'Sure! ```json\n{"label": "static_or_broken", "confidence": 0.7, "category": "Biped", '
+        '"rationale": "the arm {stretches}"}\n``` hope that helps'
+    )
     assert (a.label, a.confidence, a.category) == ("static_or_broken", 0.7, "biped")
     assert a.rationale == "the arm {stretches}"
     assert parse_answer('{"label": "dynamic meaningful"}').label == "dynamic_meaningful"
     assert parse_answer('{"label": "dynamic_meaningful", "category": "dragon"}').category is None
-    for bad in ("", "it moves", '{"label": "maybe"}', '{"label": "static_or_broken", "confidence": 7}',
-                '{"label": "static_or_broken", "confidence": "high"}', "{not json}"):  # fmt: skip
+    for bad in (
+        "",
+        "it moves",
+        '{"label": "maybe"}',
+        '{"label": "static_or_broken", "confidence": 7}',
+        '{"label": "static_or_broken", "confidence": "high"}',
+        "{not json}",
+    ):
         with pytest.raises(Unparseable):
             parse_answer(bad)
 
@@ -63,8 +79,13 @@ def test_client_retries_429_500_timeouts_and_reasks_malformed(monkeypatch):
     monkeypatch.setenv("FAKE_VLM_KEY", "sk-test")
     reqs = [request(i) for i in range(5)]
     ids = [r.clip_id for r in reqs]
-    script = {ids[0]: ["429", "500", "503", "static"], ids[1]: ["garbage", "badjson", "badlabel"],
-              ids[2]: ["slow", "dynamic"], ids[3]: ["500"] * 10, ids[4]: ["garbage", "dynamic"]}  # fmt: skip
+    script = {
+        ids[0]: ["429", "500", "503", "static"],
+        ids[1]: ["garbage", "badjson", "badlabel"],
+        ids[2]: ["slow", "dynamic"],
+        ids[3]: ["500"] * 10,
+        ids[4]: ["garbage", "dynamic"],
+    }
     with FakeVLM(script, slow_s=1.0) as server:
         judge = client(server, timeout_s=0.4)
         verdicts = judge.judge_many(reqs)
@@ -115,18 +136,38 @@ def test_offline_judge_static_broken_and_moving():
     from mobjaverse.data import Motion
 
     grow = np.linspace(1, 40, 30, dtype=np.float32)[:, None, None]
-    offsets = clip.motion.offsets + grow * (clip.skeleton.rest_positions[None] - clip.skeleton.rest_positions[
-        clip.skeleton.parents.clip(0)][None])  # fmt: skip
+    offsets = clip.motion.offsets + grow * (
+        clip.skeleton.rest_positions[None] - clip.skeleton.rest_positions[clip.skeleton.parents.clip(0)][None]
+    )
     broken = verdict(clip.replace(motion=Motion(30, clip.motion.rotations, offsets)))
     assert broken.label == "static_or_broken" and "broken" in broken.rationale
 
 
 def vlm_pipeline(base_url: str, verdicts_dir: Path, **opts) -> Pipeline:
-    judge_options = {"base_url": base_url, "model": "fake-vl", "api_key_env": None, "concurrency": 3,
-                     "timeout_s": 2.0, "backoff_s": 0.01, "max_backoff_s": 0.02, **opts}  # fmt: skip
-    cfg = {"rows_per_task": 4, "stages": [{"stage": "vlm_filter", "judge": "openai", "judge_options": judge_options,
-                                           "views": 2, "frames": 2, "size": 48,
-                                           "verdicts_dir": str(verdicts_dir)}]}  # fmt: skip
+    judge_options = {
+        "base_url": base_url,
+        "model": "fake-vl",
+        "api_key_env": None,
+        "concurrency": 3,
+        "timeout_s": 2.0,
+        "backoff_s": 0.01,
+        "max_backoff_s": 0.02,
+        **opts,
+    }
+    cfg = {
+        "rows_per_task": 4,
+        "stages": [
+            {
+                "stage": "vlm_filter",
+                "judge": "openai",
+                "judge_options": judge_options,
+                "views": 2,
+                "frames": 2,
+                "size": 48,
+                "verdicts_dir": str(verdicts_dir),
+            }
+        ],
+    }
     return Pipeline.from_dict(cfg)
 
 
@@ -174,7 +215,7 @@ def test_killed_run_resumes_without_asking_again(plain_ingest, tmp_path):
             from tests.pipelines.test_vlm import vlm_pipeline
             vlm_pipeline({server.base_url!r}, Path({str(vd)!r}), concurrency=1).run(
                 Path({str(root)!r}), Path({str(out)!r}), LocalExecutor(1), progress=False)
-        """)  # fmt: skip
+        """)
         env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"}
         proc = subprocess.Popen([sys.executable, "-c", script], cwd=REPO, env=env, start_new_session=True)
         deadline = time.monotonic() + 60
@@ -228,7 +269,10 @@ def test_categories_take_metadata_then_vlm_then_heuristic():
     vlm = {"label": "dynamic_meaningful", "category": "octopod", "judge": "openai", "model": "m", "confidence": 0.8}
     given = stage.transform(base.replace(meta_update={"category": "avian", "vlm": vlm}))[0]
     assert (given.meta["category"], given.meta["category_source"], given.meta["category_inferred"]) == (
-        "avian", "metadata", False)  # fmt: skip
+        "avian",
+        "metadata",
+        False,
+    )
     out, reason, message, metrics = stage.transform(base.replace(meta_update={"vlm": vlm}))
     assert (out.meta["category"], out.meta["category_source"], reason) == ("octopod", "vlm", "category_vlm")
     assert "openai" in message and metrics == {"confidence": 0.8}
@@ -236,4 +280,5 @@ def test_categories_take_metadata_then_vlm_then_heuristic():
     h = stage.transform(base.replace(meta_update={"vlm": offline}))[0]
     assert h.meta["category_source"] == "heuristic" and h.meta["category"] != "octopod"
     assert Categories(use_vlm=False).transform(base.replace(meta_update={"vlm": vlm}))[0].meta["category_source"] == (
-        "heuristic")  # fmt: skip
+        "heuristic"
+    )

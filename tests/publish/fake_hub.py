@@ -86,8 +86,15 @@ class FakeHub:
                     if repo not in hub.repos:
                         return self._missing("RepoNotFound", f"no repository {repo}")
                     if kind != "tree":
-                        return self._send(200, {"id": repo, "sha": _SHA, "private": False, "siblings": [
-                            {"rfilename": f} for f in sorted(hub.files.get(repo, {}))]})  # fmt: skip
+                        return self._send(
+                            200,
+                            {
+                                "id": repo,
+                                "sha": _SHA,
+                                "private": False,
+                                "siblings": [{"rfilename": f} for f in sorted(hub.files.get(repo, {}))],
+                            },
+                        )
                     recursive = (query.get("recursive") or ["false"])[0].lower() == "true"
                     entries = hub.tree(repo, inner, recursive)
                     if entries is None:
@@ -136,15 +143,22 @@ class FakeHub:
                     return self._send(404, {"error": f"no repository {repo}"})
                 if kind == "preupload":
                     files = json.loads(body)["files"]
-                    return self._send(200, {"files": [{"path": f["path"], "uploadMode": "regular",
-                                                       "shouldIgnore": False} for f in files]})  # fmt: skip
+                    return self._send(
+                        200,
+                        {
+                            "files": [
+                                {"path": f["path"], "uploadMode": "regular", "shouldIgnore": False} for f in files
+                            ]
+                        },
+                    )
                 store = hub.files.setdefault(repo, {})
                 for line in body.decode().splitlines():
                     item = json.loads(line) if line.strip() else {}
                     if item.get("key") == "file":
                         v = item["value"]
-                        store[v["path"]] = base64.b64decode(v["content"]) if v.get("encoding") == "base64" \
-                            else v["content"].encode()
+                        store[v["path"]] = (
+                            base64.b64decode(v["content"]) if v.get("encoding") == "base64" else v["content"].encode()
+                        )
                     elif item.get("key") == "deletedFile":
                         store.pop(item["value"]["path"], None)
                     elif item.get("key") == "deletedFolder":
@@ -152,8 +166,14 @@ class FakeHub:
                         for f in [f for f in store if f.startswith(folder)]:
                             del store[f]
                 hub.commits += 1
-                return self._send(200, {"commitUrl": f"{hub.url}/datasets/{repo}/commit/{'1' * 40}",
-                                        "commitOid": "1" * 40, "success": True})  # fmt: skip
+                return self._send(
+                    200,
+                    {
+                        "commitUrl": f"{hub.url}/datasets/{repo}/commit/{'1' * 40}",
+                        "commitOid": "1" * 40,
+                        "success": True,
+                    },
+                )
 
         self.commits = 0
         self.server = HTTPServer(("127.0.0.1", 0), Handler)

@@ -22,7 +22,7 @@ pytest.importorskip("duckdb")
 pytest.importorskip("polars")
 
 #: Runs in a fresh interpreter (-I: no PYTHONPATH, no user site) and fails if any project package gets imported.
-THIRD_PARTY_READERS = r'''
+THIRD_PARTY_READERS = r"""
 import json, sys
 import numpy as np
 out, cache = sys.argv[1], sys.argv[2]
@@ -44,12 +44,17 @@ res["polars_frames"] = int(df["num_frames"].sum())
 res["project_modules"] = sorted(m for m in sys.modules if m.split(".")[0] in ("mobjaverse", "mobjaverse_pipelines",
                                                                               "mobjaverse_schemas", "topocap_model"))
 print(json.dumps(res))
-'''
+"""
 
 
 def _third_party(out: Path, tmp_path: Path) -> dict:
-    res = subprocess.run([sys.executable, "-I", "-c", THIRD_PARTY_READERS, str(out), str(tmp_path / "hf-cache")],
-                         cwd=tmp_path, capture_output=True, text=True, timeout=300)  # fmt: skip
+    res = subprocess.run(
+        [sys.executable, "-I", "-c", THIRD_PARTY_READERS, str(out), str(tmp_path / "hf-cache")],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert res.returncode == 0, res.stderr[-3000:]
     return json.loads(res.stdout.strip().splitlines()[-1])
 
@@ -91,8 +96,15 @@ def test_card_header_info_and_layout(curated_small, tmp_path):
     assert [f["split"] for f in files] == ["train", "val_seen", "val_unseen"]
     for f in files:
         assert list(out.glob(f["path"])), f
-    for section in ("## Splits", "## How to decode the arrays", "## Statistics", "## Licences and sources",
-                    "## How it was made", "np.frombuffer", "validate_tree"):  # fmt: skip
+    for section in (
+        "## Splits",
+        "## How to decode the arrays",
+        "## Statistics",
+        "## Licences and sources",
+        "## How it was made",
+        "np.frombuffer",
+        "validate_tree",
+    ):
         assert section in body, section
     for img in ("categories.png", "joints.png"):  # the report's plots, linked from the card
         assert (out / "images" / img).is_file() and f"(images/{img})" in body
@@ -171,8 +183,21 @@ def test_push_to_a_local_fake_hub(curated_small, tmp_path, monkeypatch, capsys):
     monkeypatch.setenv("HF_HOME", str(tmp_path / "hf-home"))
     out = tmp_path / "pub"
     with FakeHub() as hub:
-        rc = main(["publish", str(curated_small), "--out", str(out), "--push", "me/rigs", "--endpoint", hub.url,
-                   "--token", "hf_fake", "-q"])  # fmt: skip
+        rc = main(
+            [
+                "publish",
+                str(curated_small),
+                "--out",
+                str(out),
+                "--push",
+                "me/rigs",
+                "--endpoint",
+                hub.url,
+                "--token",
+                "hf_fake",
+                "-q",
+            ]
+        )
         err = capsys.readouterr().err
         assert rc == 0, (err, hub.requests)
     assert hub.repos["me/rigs"]["type"] == "dataset"
@@ -183,8 +208,21 @@ def test_push_to_a_local_fake_hub(curated_small, tmp_path, monkeypatch, capsys):
     assert hub.files["me/rigs"][data] == (out / data).read_bytes()
     assert hub.card_headers and "configs:" in hub.card_headers[0]["content"]
     # an unreachable Hub: one line, exit 2, the folder kept
-    rc = main(["publish", str(curated_small), "--out", str(tmp_path / "pub2"), "--push", "me/rigs", "--endpoint",
-               hub.url, "--token", "hf_fake", "-q"])  # fmt: skip
+    rc = main(
+        [
+            "publish",
+            str(curated_small),
+            "--out",
+            str(tmp_path / "pub2"),
+            "--push",
+            "me/rigs",
+            "--endpoint",
+            hub.url,
+            "--token",
+            "hf_fake",
+            "-q",
+        ]
+    )
     err = capsys.readouterr().err
     assert rc == 2 and "push to me/rigs failed" in err and len(err.strip().splitlines()) == 1
     assert (tmp_path / "pub2" / "README.md").is_file()
@@ -221,8 +259,11 @@ def test_assets_configuration_makes_characters(curated_small, tmp_path):
 
     a = datasets.load_dataset(str(out), "assets", split="train", cache_dir=str(tmp_path / "c2"))
     clips = datasets.load_dataset(str(out), split="train", cache_dir=str(tmp_path / "c2"))
-    used = {r for s in ("train", "val_seen", "val_unseen") for r in
-            datasets.load_dataset(str(out), split=s, cache_dir=str(tmp_path / "c2"))["asset_id"]}
+    used = {
+        r
+        for s in ("train", "val_seen", "val_unseen")
+        for r in datasets.load_dataset(str(out), split=s, cache_dir=str(tmp_path / "c2"))["asset_id"]
+    }
     have = set(ShardReader(curated_small, "assets").ids)  # skeleton-only clips have no asset row
     assert set(a["asset_id"]) == used & have and len(a) < len(have)  # only the assets the clips use
     by_id = {r["asset_id"]: r for r in a}

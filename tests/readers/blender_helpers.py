@@ -22,7 +22,7 @@ needs_blender = [
 
 def ingest(pool: BlenderPool, path, fps: float = 30.0):
     """One file through ``pool``: its ReadResult or IngestError."""
-    (_, result), = list(pool.imap([Path(path)], fps=fps))  # fmt: skip
+    ((_, result),) = list(pool.imap([Path(path)], fps=fps))
     return result
 
 

@@ -49,9 +49,15 @@ def _animate(obj, bone: str, frames=((1, 0.0), (11, 1.0))):
 
 def _export_fbx(path: str) -> None:
     """The scene as Blender's FBX exporter bakes it: one take over the scene's frames, as the file plays."""
-    bpy.ops.export_scene.fbx(filepath=path, object_types={"ARMATURE", "MESH", "EMPTY"}, bake_anim=True,
-                             bake_anim_use_all_actions=False, bake_anim_use_nla_strips=False,
-                             bake_anim_force_startend_keying=True, add_leaf_bones=False)  # fmt: skip
+    bpy.ops.export_scene.fbx(
+        filepath=path,
+        object_types={"ARMATURE", "MESH", "EMPTY"},
+        bake_anim=True,
+        bake_anim_use_all_actions=False,
+        bake_anim_use_nla_strips=False,
+        bake_anim_force_startend_keying=True,
+        add_leaf_bones=False,
+    )
 
 
 def _reset():
@@ -127,9 +133,14 @@ def main():
     camera = bpy.data.objects.new("Cam", bpy.data.cameras.new("Cam"))
     camera.location = (0.0, -5.0, 1.0)
     bpy.context.scene.collection.objects.link(camera)
-    bpy.ops.export_scene.fbx(filepath=f"{out}/light_rig.fbx", object_types={"ARMATURE", "LIGHT", "CAMERA"},
-                             bake_anim=True, bake_anim_use_all_actions=False, bake_anim_use_nla_strips=False,
-                             add_leaf_bones=False)
+    bpy.ops.export_scene.fbx(
+        filepath=f"{out}/light_rig.fbx",
+        object_types={"ARMATURE", "LIGHT", "CAMERA"},
+        bake_anim=True,
+        bake_anim_use_all_actions=False,
+        bake_anim_use_nla_strips=False,
+        add_leaf_bones=False,
+    )
     _reset()
     try:
         bpy.ops.import_scene.fbx(filepath=f"{out}/light_rig.fbx")

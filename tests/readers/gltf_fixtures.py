@@ -35,8 +35,12 @@ class GltfBuilder:
         self.blob += b"\0" * (-len(self.blob) % 4)
         self.doc["bufferViews"].append({"buffer": 0, "byteOffset": len(self.blob), "byteLength": len(raw)})
         self.blob += raw
-        acc = {"bufferView": len(self.doc["bufferViews"]) - 1, "componentType": ctype, "count": len(a2),
-               "type": _TYPES[a2.shape[1]]}  # fmt: skip
+        acc = {
+            "bufferView": len(self.doc["bufferViews"]) - 1,
+            "componentType": ctype,
+            "count": len(a2),
+            "type": _TYPES[a2.shape[1]],
+        }
         if normalized:
             acc["normalized"] = True
         acc.update(extra)
@@ -63,8 +67,18 @@ class GltfBuilder:
         self.doc.setdefault("animations", []).append(anim)
         return len(self.doc["animations"]) - 1
 
-    def skinned_mesh(self, joints: list[int], positions, weights, joint_idx, ibm=None, indices=None,
-                     uvs=None, mode: int | None = None, parent: int | None = None) -> int:  # fmt: skip
+    def skinned_mesh(
+        self,
+        joints: list[int],
+        positions,
+        weights,
+        joint_idx,
+        ibm=None,
+        indices=None,
+        uvs=None,
+        mode: int | None = None,
+        parent: int | None = None,
+    ) -> int:
         """A mesh node with a skin over ``joints``; ``weights``/``joint_idx`` are ``(N, 4k)`` (k sets)."""
         skin: dict = {"joints": list(joints)}
         if ibm is not None:
@@ -141,8 +155,9 @@ def two_bone(interp: str = "LINEAR", path: str = "rotation", times=(0.0, 1.0), v
     return b
 
 
-def skinned_chain(num_joints: int = 3, armature_rotation=None, armature_scale=None, bend: float = 0.4,
-                  frames: int = 5) -> GltfBuilder:  # fmt: skip
+def skinned_chain(
+    num_joints: int = 3, armature_rotation=None, armature_scale=None, bend: float = 0.4, frames: int = 5
+) -> GltfBuilder:
     """An animated chain of ``num_joints`` under a non-joint 'Armature' node, with a skinned strip mesh.
 
     Bones are 0.5 m along +Y; the armature node may be rotated and scaled; every joint bends about Z over
@@ -182,8 +197,10 @@ def skinned_chain(num_joints: int = 3, armature_rotation=None, armature_scale=No
     mesh_node = b.skinned_mesh(joints, pos, wts, jidx, ibm=ibm, indices=np.asarray(tri), uvs=uvs)
     b.scene([arm, mesh_node])
     t = np.linspace(0, 1, frames)
-    chans = [(j, "rotation", t, [quat_xyzw([0, 0, 1], bend * np.sin(3 * s + i)) for s in t], "LINEAR")
-             for i, j in enumerate(joints)]  # fmt: skip
+    chans = [
+        (j, "rotation", t, [quat_xyzw([0, 0, 1], bend * np.sin(3 * s + i)) for s in t], "LINEAR")
+        for i, j in enumerate(joints)
+    ]
     chans.append((joints[0], "translation", t, [[0.2 * s, 0.1 * s * s, 0.0] for s in t], "LINEAR"))
     b.animation(chans, name="bend")
     return b

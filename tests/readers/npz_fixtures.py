@@ -16,8 +16,11 @@ from mobjaverse import quat, synthetic
 
 CATEGORIES = ("biped", "quadruped", "serpentine")
 SPLITS = ("train", "val_seen", "val_unseen")
-SPLIT_FILES = {"train": ("train", "_128.txt"), "val_seen": ("validate", "_seen_128.txt"),
-               "val_unseen": ("validate", "_unseen_128.txt")}  # fmt: skip
+SPLIT_FILES = {
+    "train": ("train", "_128.txt"),
+    "val_seen": ("validate", "_seen_128.txt"),
+    "val_unseen": ("validate", "_unseen_128.txt"),
+}
 
 
 def matrix_world(k: int) -> np.ndarray:

@@ -14,8 +14,6 @@ from tests.readers.blender_helpers import ingest, needs_blender
 pytestmark = needs_blender
 
 
-
-
 def _obj_vertices(path) -> np.ndarray:
     return np.array([[float(x) for x in line.split()[1:4]] for line in open(path) if line.startswith("v ")])
 

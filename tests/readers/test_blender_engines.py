@@ -22,12 +22,22 @@ from tests.readers.blender_helpers import needs_blender
 pytestmark = needs_blender
 
 TOL = 1e-4
-SHARED = ["gltf/Fox.glb", "gltf/SimpleSkin.gltf", "gltf/greenman.glb", "gltf/quad_skin.glb",
-          "blend/03_skinned_cylinder.gltf", "blend/06_parent-inverse-anim.gltf", "blend/07_nla-anim.gltf",
-          "bvh/01_01.bvh"]  # fmt: skip
+SHARED = [
+    "gltf/Fox.glb",
+    "gltf/SimpleSkin.gltf",
+    "gltf/greenman.glb",
+    "gltf/quad_skin.glb",
+    "blend/03_skinned_cylinder.gltf",
+    "blend/06_parent-inverse-anim.gltf",
+    "blend/07_nla-anim.gltf",
+    "bvh/01_01.bvh",
+]
 #: binary FBX files Blender reads with animation (the others: no_animation, or the rig only, see docs/blender.md)
-FBX = ["maya_kenney_character_7700_binary.fbx", "blender_279_sausage_7400_binary.fbx",
-       "maya_game_sausage_7500_binary_wiggle.fbx"]  # fmt: skip
+FBX = [
+    "maya_kenney_character_7700_binary.fbx",
+    "blender_279_sausage_7400_binary.fbx",
+    "maya_game_sausage_7500_binary_wiggle.fbx",
+]
 #: scene nodes the native reader makes joints of and the Blender path does not (a light and a camera, static)
 NOT_JOINTS_IN_BLENDER = {"blend/06_parent-inverse-anim.gltf": {"Camera", "Lamp"}}
 STILL = "maya_instanced_skin_7700_binary.fbx"  # its take moves mesh instances, no joint
@@ -135,8 +145,17 @@ def test_blender_fbx_matches_ufbx(results, name):
         size = float(np.ptp(ref[0, known], axis=0).max())
         err = np.abs(p[:, known] - ref[:, known]).max(axis=(1, 2)) / size
         assert err.max() < TOL, f"{c.clip_name} at {fps} fps: {err.max():.2e} of the extent ({facts})"
-        print(json.dumps({"file": name, "clip": c.clip_name, "fps": fps, "worst": float(err.max()),
-                          "interpolations": facts["interpolations"]}))  # fmt: skip
+        print(
+            json.dumps(
+                {
+                    "file": name,
+                    "clip": c.clip_name,
+                    "fps": fps,
+                    "worst": float(err.max()),
+                    "interpolations": facts["interpolations"],
+                }
+            )
+        )
 
 
 def test_fbx_whose_take_moves_no_joint(results):

@@ -28,13 +28,15 @@ def test_weights_of_a_third_change_nothing_and_other_weights_bend_time():
     times, values = np.array([0.0, 2.0]) * S, np.array([1.0, 3.0])
     packed = np.array([(3333 << 16) | 3333], dtype=np.int32).view(np.float32)[0]
     plain = _attrs(2, fc.INTERP_CUBIC | fc.TANGENT_USER, (0.5, 0.5, 0.0, 0.0))
-    third = _attrs(2, fc.INTERP_CUBIC | fc.TANGENT_USER | fc.WEIGHTED_RIGHT | fc.WEIGHTED_NEXT_LEFT,
-                   (0.5, 0.5, packed, 0.0))  # fmt: skip
+    third = _attrs(
+        2, fc.INTERP_CUBIC | fc.TANGENT_USER | fc.WEIGHTED_RIGHT | fc.WEIGHTED_NEXT_LEFT, (0.5, 0.5, packed, 0.0)
+    )
     t = np.linspace(0, 2, 9) * S
     assert fc.evaluate(times, values, *third, t) == pytest.approx(fc.evaluate(times, values, *plain, t), abs=1e-3)
     heavy = np.array([(8000 << 16) | 8000], dtype=np.int32).view(np.float32)[0]
-    bent = _attrs(2, fc.INTERP_CUBIC | fc.TANGENT_USER | fc.WEIGHTED_RIGHT | fc.WEIGHTED_NEXT_LEFT,
-                  (0.5, 0.5, heavy, 0.0))  # fmt: skip
+    bent = _attrs(
+        2, fc.INTERP_CUBIC | fc.TANGENT_USER | fc.WEIGHTED_RIGHT | fc.WEIGHTED_NEXT_LEFT, (0.5, 0.5, heavy, 0.0)
+    )
     assert np.abs(fc.evaluate(times, values, *bent, t) - fc.evaluate(times, values, *plain, t)).max() > 1e-2
 
 

@@ -17,8 +17,11 @@ pytestmark = needs_blender
 def test_one_blender_per_executor_worker(tmp_path):
     src = tmp_path / "in"
     src.mkdir()
-    names = ["fbx/blender_279_sausage_7400_binary.fbx", "fbx/blender_293_half_skinned_7400_binary.fbx",
-             "fbx/maya_game_sausage_7500_binary_wiggle.fbx"]  # three different files (copies would be deduped)
+    names = [
+        "fbx/blender_279_sausage_7400_binary.fbx",
+        "fbx/blender_293_half_skinned_7400_binary.fbx",
+        "fbx/maya_game_sausage_7500_binary_wiggle.fbx",
+    ]  # three different files (copies would be deduped)
     for i, name in enumerate(names):
         shutil.copy(asset(name), src / f"f{i}.fbx")
     s = ingest([src], tmp_path / "out", workers=1, task_size=1, progress=False)  # 3 tasks, one executor worker

@@ -45,8 +45,9 @@ def test_hostile_blend_runs_no_code(scenes, tmp_path):
     assert clip.clip_name == "RigAction" and clip.motion.num_frames == 11  # frames 1..11 at 24 fps
     assert np.degrees(2 * np.arccos(min(1.0, abs(clip.motion.rotations[-1, 1, 0])))) == pytest.approx(57.3, abs=0.1)
     # Positive control: the same file, opened by a Blender that trusts it, does write both markers.
-    proc = subprocess.run([str(BLENDER), "-c", TRUSTING_LOAD, str(scenes["hostile"])], capture_output=True,
-                          text=True, timeout=120)  # fmt: skip
+    proc = subprocess.run(
+        [str(BLENDER), "-c", TRUSTING_LOAD, str(scenes["hostile"])], capture_output=True, text=True, timeout=120
+    )
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert text_marker.exists() and driver_marker.exists()
 
@@ -61,8 +62,16 @@ def _hook(tmp_path, name: str, action: str):
 @pytest.mark.skipif(BLENDER is None, reason="no Blender environment (make install-blender)")
 def test_crash_hang_and_oom_cost_one_asset_each(tmp_path):
     good = asset("fbx/blender_279_sausage_7400_binary.fbx")
-    paths = [_hook(tmp_path, "crash", "exit"), good, _hook(tmp_path, "hang", "hang"), good,
-             _hook(tmp_path, "oom", "oom"), good, _hook(tmp_path, "segv", "segfault"), good]  # fmt: skip
+    paths = [
+        _hook(tmp_path, "crash", "exit"),
+        good,
+        _hook(tmp_path, "hang", "hang"),
+        good,
+        _hook(tmp_path, "oom", "oom"),
+        good,
+        _hook(tmp_path, "segv", "segfault"),
+        good,
+    ]
     with BlenderPool(workers=1, timeout_s=4, memory_mb=512, log_dir=tmp_path / "logs", test_hooks=True) as pool:
         out = list(pool.imap(paths))
         starts = len(pool.startup_times)
@@ -95,8 +104,12 @@ def test_worker_output_is_checked_before_it_is_trusted(tmp_path):
         load_output(bad)
     assert e.value.reason == "bad_worker_output"
     # a well-formed archive that promises a clip it does not hold
-    np.savez(bad, meta=np.array('{"rigs": [{"clips": [{"name": "x"}]}], "scene_fps": 24}'),
-             rig0_rest=np.eye(4)[None], rig0_parents=np.array([-1]))  # fmt: skip
+    np.savez(
+        bad,
+        meta=np.array('{"rigs": [{"clips": [{"name": "x"}]}], "scene_fps": 24}'),
+        rig0_rest=np.eye(4)[None],
+        rig0_parents=np.array([-1]),
+    )
     with pytest.raises(IngestError) as e:
         load_output(bad)
     assert e.value.reason == "bad_worker_output" and "rig0_clip0_world" in e.value.message

@@ -14,8 +14,6 @@ from tests.readers.blender_helpers import blender_pose, ingest, needs_blender
 pytestmark = needs_blender
 
 
-
-
 def _against_blender(clip, ref: dict, names) -> float:
     """Largest distance between our world joint positions and Blender's, over the extent, frame by frame."""
     frames = clip.meta["source_frame_start"] + np.arange(clip.motion.num_frames)  # sampled at the scene rate

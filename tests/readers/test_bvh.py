@@ -21,8 +21,11 @@ def rot_axis(axis: str, deg: np.ndarray) -> np.ndarray:
     """``(N, 3, 3)`` rotation about one axis by ``deg`` degrees."""
     a = np.deg2rad(deg)
     c, s, o, z = np.cos(a), np.sin(a), np.ones_like(a), np.zeros_like(a)
-    m = {"X": [[o, z, z], [z, c, -s], [z, s, c]], "Y": [[c, z, s], [z, o, z], [-s, z, c]],
-         "Z": [[c, -s, z], [s, c, z], [z, z, o]]}[axis]  # fmt: skip
+    m = {
+        "X": [[o, z, z], [z, c, -s], [z, s, c]],
+        "Y": [[c, z, s], [z, o, z], [-s, z, c]],
+        "Z": [[c, -s, z], [s, c, z], [z, z, o]],
+    }[axis]
     return np.moveaxis(np.array(m), -1, 0)
 
 
@@ -107,14 +110,18 @@ POS = ["Xposition", "Yposition", "Zposition"]
 MIXED = [
     {"name": "hips", "parent": -1, "offset": [0.1, 0.9, -0.2], "channels": POS + R_ZXY},
     {"name": "spine", "parent": 0, "offset": [0, 0.2, 0], "channels": ["Xrotation", "Yrotation", "Zrotation"]},
-    {"name": "neck", "parent": 1, "offset": [0.01, 0.25, 0.02],
-     "channels": ["Yrotation", "Xposition", "Zrotation", "Yposition", "Xrotation", "Zposition"]},
+    {
+        "name": "neck",
+        "parent": 1,
+        "offset": [0.01, 0.25, 0.02],
+        "channels": ["Yrotation", "Xposition", "Zrotation", "Yposition", "Xrotation", "Zposition"],
+    },
     {"name": "head", "parent": 2, "offset": [0, 0.1, 0.05], "channels": ["Yrotation", "Zrotation", "Xrotation"]},
     {"name": "head_end", "parent": 3, "offset": [0, 0.1, 0], "end": True},
     {"name": "leg", "parent": 0, "offset": [0.1, -0.1, 0], "channels": ["Zrotation", "Yrotation", "Xrotation"]},
     {"name": "foot", "parent": 5, "offset": [0, -0.4, 0.1], "channels": POS + ["Xrotation", "Zrotation"]},
     {"name": "foot_end", "parent": 6, "offset": [0, 0, 0.1], "end": True},
-]  # fmt: skip
+]
 
 
 def random_values(joints: list[dict], n: int, seed: int = 0) -> np.ndarray:
@@ -208,8 +215,9 @@ def test_resampling_slerps_between_keys(tmp_path):
     half = read_bvh(p, units="m", sample_times=(np.arange(6) + 0.5) / 60).clips[0]
     mid = quat.slerp(keys.motion.rotations[:-1], keys.motion.rotations[1:], 0.5)
     np.testing.assert_allclose(quat.canonical(half.motion.rotations), quat.canonical(mid), atol=1e-6)
-    np.testing.assert_allclose(half.motion.offsets, 0.5 * (keys.motion.offsets[:-1] + keys.motion.offsets[1:]),
-                               atol=1e-6)  # fmt: skip
+    np.testing.assert_allclose(
+        half.motion.offsets, 0.5 * (keys.motion.offsets[:-1] + keys.motion.offsets[1:]), atol=1e-6
+    )
     at30 = read_bvh(p, units="m", fps=30.0).clips[0]
     assert at30.motion.num_frames == 4 and at30.provenance.source_fps == 60.0
     np.testing.assert_allclose(at30.world()[1], keys.world()[1][::2], atol=1e-6)
@@ -218,8 +226,9 @@ def test_resampling_slerps_between_keys(tmp_path):
 @pytest.mark.parametrize("frames", [3, 40])
 def test_header_frame_count_disagrees(tmp_path, frames):
     values = random_values(MIXED, 12)
-    res = read_bvh(write(tmp_path, bvh_text(MIXED, values, frames=frames)), units="m",
-                   sample_times=key_times(12, 60.0))  # fmt: skip
+    res = read_bvh(
+        write(tmp_path, bvh_text(MIXED, values, frames=frames)), units="m", sample_times=key_times(12, 60.0)
+    )
     assert res.clips[0].meta["source_num_frames"] == 12 and res.clips[0].meta["bvh_header_frames"] == frames
     assert any("rows follow" in w for w in res.warnings)
     np.testing.assert_allclose(res.clips[0].world()[1], evaluate(MIXED, values), atol=1e-5)

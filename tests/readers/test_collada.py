@@ -39,8 +39,11 @@ class Plain:
         unit = self.root.find(f"{self.ns}asset/{self.ns}unit")
         self.meter = float(unit.get("meter")) if unit is not None else 1.0
         up = self.root.findtext(f"{self.ns}asset/{self.ns}up_axis", "Y_UP").strip()
-        self.axes = {"Z_UP": np.array([[1, 0, 0], [0, 0, 1], [0, -1, 0]]), "Y_UP": np.eye(3),
-                     "X_UP": np.array([[0, -1, 0], [1, 0, 0], [0, 0, 1]])}[up]  # fmt: skip
+        self.axes = {
+            "Z_UP": np.array([[1, 0, 0], [0, 0, 1], [0, -1, 0]]),
+            "Y_UP": np.eye(3),
+            "X_UP": np.array([[0, -1, 0], [1, 0, 0], [0, 0, 1]]),
+        }[up]
         self.keys = {}  # (node id, sid) -> list of (member, times, values)
         for ch in self.root.iter(self.ns + "channel"):
             node_id, rest = ch.get("target").split("/")
@@ -143,8 +146,15 @@ def test_joint_world_positions_match_independent_evaluator(name):
     res = _read(name, sample_times=times)
     for clip in res.clips:
         _, got = clip.world()  # (T, J, 3)
-        want = np.array([[np.zeros(3) if n is None else plain.to_ours(plain.world(n, t)[:3, 3])
-                          for n in clip.meta["joint_nodes"]] for t in times])  # fmt: skip
+        want = np.array(
+            [
+                [
+                    np.zeros(3) if n is None else plain.to_ours(plain.world(n, t)[:3, 3])
+                    for n in clip.meta["joint_nodes"]
+                ]
+                for t in times
+            ]
+        )
         tol = 1e-4 * max(clip.skeleton.extent(), float(np.ptp(want.reshape(-1, 3), axis=0).max()))
         np.testing.assert_allclose(got, want, atol=tol)
         assert np.ptp(got, axis=0).max() > 10 * tol  # the clip really moves
@@ -280,8 +290,18 @@ GOOD = """<?xml version="1.0" encoding="utf-8"?>
   <scene><instance_visual_scene url="#s"/></scene>
 </COLLADA>
 """
-DEFAULTS = dict(meter="1", up="Y_UP", image="tex.png", angle="90", interp="LINEAR", target="n1/rz.ANGLE",
-                joint1="b1", lift="0", extra="", controller="#c")  # fmt: skip
+DEFAULTS = dict(
+    meter="1",
+    up="Y_UP",
+    image="tex.png",
+    angle="90",
+    interp="LINEAR",
+    target="n1/rz.ANGLE",
+    joint1="b1",
+    lift="0",
+    extra="",
+    controller="#c",
+)
 
 
 def make(tmp_path: Path, name: str = "gen.dae", **changes) -> Path:
@@ -347,8 +367,10 @@ def test_bezier_with_time_value_tangents(tmp_path):
     # ease-in-out tangents: flat at both keys; halfway in time the curve is halfway in value, a quarter is not
     p = make(tmp_path, interp="BEZIER")
     tangents = '<input semantic="IN_TANGENT" source="#a-it"/><input semantic="OUT_TANGENT" source="#a-ot"/>'
-    text = p.read_text().replace('<input semantic="INTERPOLATION" source="#a-int"/>',
-                                 '<input semantic="INTERPOLATION" source="#a-int"/>' + tangents)  # fmt: skip
+    text = p.read_text().replace(
+        '<input semantic="INTERPOLATION" source="#a-int"/>',
+        '<input semantic="INTERPOLATION" source="#a-int"/>' + tangents,
+    )
     tans = """<source id="a-it"><float_array id="a-it-a" count="6">-0.5 0 0.5 90 1.5 0</float_array>
       <technique_common><accessor source="#a-it-a" count="3" stride="2"/></technique_common></source>
     <source id="a-ot"><float_array id="a-ot-a" count="6">0.5 0 1.5 90 2.5 0</float_array>
@@ -422,9 +444,11 @@ def test_garbage_and_not_collada(tmp_path, data):
 
 
 def test_entity_bomb_and_external_entity_are_refused(tmp_path):
-    bomb = ('<?xml version="1.0"?><!DOCTYPE COLLADA [<!ENTITY a "aaaaaaaaaa">'
-            + "".join(f'<!ENTITY {c} "{("&" + p + ";") * 10}">' for p, c in zip("abcdefgh", "bcdefghi", strict=True)) +
-            ']><COLLADA><asset><up_axis>&i;</up_axis></asset></COLLADA>')  # fmt: skip
+    bomb = (
+        '<?xml version="1.0"?><!DOCTYPE COLLADA [<!ENTITY a "aaaaaaaaaa">'
+        + "".join(f'<!ENTITY {c} "{("&" + p + ";") * 10}">' for p, c in zip("abcdefgh", "bcdefghi", strict=True))
+        + "]><COLLADA><asset><up_axis>&i;</up_axis></asset></COLLADA>"
+    )
     p = tmp_path / "bomb.dae"
     p.write_text(bomb)
     fails(p, "unsafe_xml")
@@ -433,7 +457,6 @@ def test_entity_bomb_and_external_entity_are_refused(tmp_path):
     fails(p, "unsafe_xml")
     p.write_bytes(ext.encode("utf-16"))  # not hidden by another encoding
     fails(p, "unsafe_xml")
-
 
 
 def test_parameter_entity_and_external_dtd_are_refused_and_bare_doctype_is_read(tmp_path):
@@ -450,6 +473,7 @@ def test_parameter_entity_and_external_dtd_are_refused_and_bare_doctype_is_read(
     bare.write_text((head + "?>" if head else "") + "<!DOCTYPE COLLADA>" + rest)
     res = read_collada(bare)
     assert res.clips and res.clips[0].skeleton.num_joints == read_collada(make(tmp_path)).clips[0].skeleton.num_joints
+
 
 def test_cyclic_instance_node(tmp_path):
     fails(make(tmp_path, extra='<instance_node url="#n0"/>'), "cyclic_hierarchy")

@@ -38,8 +38,9 @@ def fake_reader(monkeypatch):
     return read_fake
 
 
-@pytest.mark.parametrize("kind, reason", [("invalid", "not_topologically_sorted"), ("key", "parse_error"),
-                                          ("value", "parse_error")])  # fmt: skip
+@pytest.mark.parametrize(
+    "kind, reason", [("invalid", "not_topologically_sorted"), ("key", "parse_error"), ("value", "parse_error")]
+)
 def test_read_file_guards_every_reader(tmp_path, fake_reader, kind, reason):
     p = tmp_path / f"{kind}.fake"
     p.write_text(kind)

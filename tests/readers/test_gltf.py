@@ -18,8 +18,16 @@ from tests.conftest import ASSETS, asset
 
 from .gltf_fixtures import SHORT, USHORT, GltfBuilder, quat_xyzw, skinned_chain, two_bone
 
-REAL = sorted(p.relative_to(ASSETS).as_posix() for d in ("gltf", "blend") for p in (ASSETS / d).glob("*.gl[tb]*")
-              if p.suffix in (".gltf", ".glb")) if ASSETS.is_dir() else []  # fmt: skip
+REAL = (
+    sorted(
+        p.relative_to(ASSETS).as_posix()
+        for d in ("gltf", "blend")
+        for p in (ASSETS / d).glob("*.gl[tb]*")
+        if p.suffix in (".gltf", ".glb")
+    )
+    if ASSETS.is_dir()
+    else []
+)
 
 
 # ---- an independent evaluator: pygltflib's object model, our own accessor decoding and 4x4 products ----
@@ -78,16 +86,23 @@ class Plain:
             t, q, s = quat.decompose_matrix(np.array(n.matrix, dtype=np.float64).reshape(4, 4).T)
             trs = {"translation": t, "rotation": quat.to_xyzw(q), "scale": s}
         else:
-            trs = {"translation": n.translation or [0, 0, 0], "rotation": n.rotation or [0, 0, 0, 1],
-                   "scale": n.scale or [1, 1, 1]}  # fmt: skip
+            trs = {
+                "translation": n.translation or [0, 0, 0],
+                "rotation": n.rotation or [0, 0, 0, 1],
+                "scale": n.scale or [1, 1, 1],
+            }
         for path, (kt, kv) in keys.get(i, {}).items():
             hit = np.nonzero(np.abs(kt - time) < 1e-7)[0]
             assert len(hit), f"node {i} {path} has no key at {time}"
             trs[path] = kv[hit[-1]]
         x, y, z, w = np.asarray(trs["rotation"], np.float64) / np.linalg.norm(trs["rotation"])
-        r = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                      [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                      [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])  # fmt: skip
+        r = np.array(
+            [
+                [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+            ]
+        )
         m = np.eye(4)
         m[:3, :3] = r * np.asarray(trs["scale"], np.float64)
         m[:3, 3] = trs["translation"]
@@ -161,8 +176,12 @@ def test_real_file_skin_weights(rel):
         np.testing.assert_allclose(s, 1, atol=1e-5)
         # dense (vertex, node) weights straight from the file's JOINTS_n / WEIGHTS_n, through skin.joints
         gskin = plain.g.skins[a.meta["skin"]]
-        prim = [p for n in plain.g.nodes if n.skin == a.meta["skin"] and n.mesh is not None
-                for p in plain.g.meshes[n.mesh].primitives]  # fmt: skip
+        prim = [
+            p
+            for n in plain.g.nodes
+            if n.skin == a.meta["skin"] and n.mesh is not None
+            for p in plain.g.meshes[n.mesh].primitives
+        ]
         rows = []
         for p in prim:
             attrs = vars(p.attributes)
@@ -177,8 +196,11 @@ def test_real_file_skin_weights(rel):
         dense /= dense.sum(1, keepdims=True)
         ours = np.zeros_like(dense)
         nodes = np.asarray(a.meta["joint_nodes"])
-        np.add.at(ours, (np.arange(len(dense))[:, None].repeat(a.skin.joints.shape[1], 1), nodes[a.skin.joints]),
-                  a.skin.weights)  # fmt: skip
+        np.add.at(
+            ours,
+            (np.arange(len(dense))[:, None].repeat(a.skin.joints.shape[1], 1), nodes[a.skin.joints]),
+            a.skin.weights,
+        )
         np.testing.assert_allclose(ours, dense, atol=1e-5)
 
 

@@ -106,8 +106,17 @@ def test_child_index_out_of_range(tmp_path, good):
     fails(b.save_gltf(tmp_path / "ref.gltf"), "bad_reference")
 
 
-@pytest.mark.parametrize("uri", ["../outside.bin", "sub/../../outside.bin", "/etc/passwd", "file:///etc/passwd",
-                                 "http://example.com/x.bin", "C:/x.bin"])  # fmt: skip
+@pytest.mark.parametrize(
+    "uri",
+    [
+        "../outside.bin",
+        "sub/../../outside.bin",
+        "/etc/passwd",
+        "file:///etc/passwd",
+        "http://example.com/x.bin",
+        "C:/x.bin",
+    ],
+)
 def test_buffer_uri_outside_folder_is_never_opened(tmp_path, good, monkeypatch, uri):
     inner = tmp_path / "asset"
     inner.mkdir()
@@ -165,8 +174,10 @@ def test_buffer_view_beyond_buffer(tmp_path, good):
 def test_non_finite_keyframes(tmp_path, good, bad):
     v = [[0, 0, 0], [bad, 0, 0]]
     fails(two_bone("LINEAR", "translation", (0.0, 1.0), v).save_glb(tmp_path / "nan.glb"), "non_finite")
-    fails(two_bone("LINEAR", "translation", (0.0, bad), [[0, 0, 0], [1, 0, 0]]).save_gltf(tmp_path / "t.gltf"),
-          "non_finite")  # fmt: skip
+    fails(
+        two_bone("LINEAR", "translation", (0.0, bad), [[0, 0, 0], [1, 0, 0]]).save_gltf(tmp_path / "t.gltf"),
+        "non_finite",
+    )
 
 
 def test_nan_in_node_transform(tmp_path, good):
@@ -178,8 +189,10 @@ def test_nan_in_node_transform(tmp_path, good):
 
 
 def test_bad_sampler_output_count(tmp_path, good):
-    fails(two_bone("LINEAR", "translation", (0.0, 1.0, 2.0), [[0, 0, 0], [1, 0, 0]]).save_glb(tmp_path / "o.glb"),
-          "bad_animation")  # fmt: skip
+    fails(
+        two_bone("LINEAR", "translation", (0.0, 1.0, 2.0), [[0, 0, 0], [1, 0, 0]]).save_glb(tmp_path / "o.glb"),
+        "bad_animation",
+    )
 
 
 def test_neither_skin_nor_animation(tmp_path, good):

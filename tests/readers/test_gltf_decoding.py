@@ -38,18 +38,28 @@ def test_interleaved_sparse_and_normalised_accessors(tmp_path):
     idx = np.array([1, 3], "<u1").tobytes() + b"\0\0"
     vals = np.array([[9, 8, 7], [6, 5, 4]], "<f4").tobytes()
     blob = inter + idx + vals
-    views = [{"buffer": 0, "byteOffset": 0, "byteLength": 80, "byteStride": 16},
-             {"buffer": 0, "byteOffset": 80, "byteLength": 2}, {"buffer": 0, "byteOffset": 84, "byteLength": 24}]
+    views = [
+        {"buffer": 0, "byteOffset": 0, "byteLength": 80, "byteStride": 16},
+        {"buffer": 0, "byteOffset": 80, "byteLength": 2},
+        {"buffer": 0, "byteOffset": 84, "byteLength": 24},
+    ]
     accessors = [
         {"bufferView": 0, "componentType": 5126, "count": 5, "type": "VEC3"},
         {"bufferView": 0, "byteOffset": 12, "componentType": 5123, "count": 5, "type": "VEC2", "normalized": True},
-        {"bufferView": 0, "componentType": 5126, "count": 5, "type": "VEC3",  # dense base plus two replaced rows
-         "sparse": {"count": 2, "indices": {"bufferView": 1, "componentType": 5121},
-                    "values": {"bufferView": 2}}},
-        {"componentType": 5126, "count": 4, "type": "SCALAR",  # no bufferView: zeros, then sparse values
-         "sparse": {"count": 2, "indices": {"bufferView": 1, "componentType": 5121},
-                    "values": {"bufferView": 2}}},
-    ]  # fmt: skip
+        {
+            "bufferView": 0,
+            "componentType": 5126,
+            "count": 5,
+            "type": "VEC3",  # dense base plus two replaced rows
+            "sparse": {"count": 2, "indices": {"bufferView": 1, "componentType": 5121}, "values": {"bufferView": 2}},
+        },
+        {
+            "componentType": 5126,
+            "count": 4,
+            "type": "SCALAR",  # no bufferView: zeros, then sparse values
+            "sparse": {"count": 2, "indices": {"bufferView": 1, "componentType": 5121}, "values": {"bufferView": 2}},
+        },
+    ]
     doc = load_document(_glb(tmp_path / "a.glb", {"bufferViews": views, "accessors": accessors}, blob), DEFAULT_LIMITS)
     np.testing.assert_array_equal(doc.accessor(0), pos.astype(np.float64))
     np.testing.assert_allclose(doc.accessor(1), uv / 65535.0)
@@ -74,8 +84,11 @@ def test_batched_sampling_equals_per_channel_sampling(interp, path):
         if path == "rotation":
             v = quat.normalize(v)
         chans.append(Channel(node, path, interp, times, v, times_key=5))
-    chans.append(Channel(9, path, interp, times[:3], rng.normal(size=(3, 3, c) if interp == "CUBICSPLINE" else (3, c)),
-                         times_key=6))  # fmt: skip  (other key times: sampled on its own)
+    chans.append(
+        Channel(
+            9, path, interp, times[:3], rng.normal(size=(3, 3, c) if interp == "CUBICSPLINE" else (3, c)), times_key=6
+        )
+    )  # (other key times: sampled on its own)
     t = np.linspace(-0.5, 2.5, 40)
     for ch, got in zip(chans, sample_channels(chans, t), strict=True):
         np.testing.assert_allclose(got, ch.sample(t), atol=1e-12)

@@ -211,8 +211,11 @@ class _Huge:
         return self.call
 
 
-@pytest.mark.parametrize("call", [(bytearray, (1 << 33,)), (list, (range(300_000_000),)), (range, (10**12,))],
-                         ids=["bytearray-8GiB", "list-range-3e8", "range"])  # fmt: skip
+@pytest.mark.parametrize(
+    "call",
+    [(bytearray, (1 << 33,)), (list, (range(300_000_000),)), (range, (10**12,))],
+    ids=["bytearray-8GiB", "list-range-3e8", "range"],
+)
 def test_pickles_that_allocate_from_a_number_are_refused(tmp_path, call):
     good = io.BytesIO()
     np.savez(good, **{k: v for k, v in npz_arrays(0).items() if v is not None})

@@ -217,8 +217,9 @@ def test_real_meshes_skinned_by_us_match_pxr_skinning(name):
             rows = slice(prim["start"], prim["start"] + prim["count"])
             size = float(np.ptp(want.reshape(-1, 3), axis=0).max())
             for f in range(len(tcs)):
-                ours = kinematics.linear_blend_skin(a.mesh.vertices[rows], a.skin.joints[rows], a.skin.weights[rows],
-                                                    mats[f])  # fmt: skip
+                ours = kinematics.linear_blend_skin(
+                    a.mesh.vertices[rows], a.skin.joints[rows], a.skin.weights[rows], mats[f]
+                )
                 np.testing.assert_allclose(
                     ours, want[f], atol=1e-3 * size, err_msg=f"{name} {prim['path']} @ {tcs[f]}"
                 )
@@ -236,8 +237,11 @@ def test_lbs_usda_skinned_by_us_matches_pixar_baked():
     mats = kinematics.skinning_matrices(a.skeleton.rest_rotations, a.skeleton.rest_positions, gr, gp)
     ours = np.stack([kinematics.linear_blend_skin(a.mesh.vertices, a.skin.joints, a.skin.weights, m) for m in mats])
     baked = Usd.Stage.Open(str(baked_path))
-    assert [p["path"] for p in a.meta["mesh_prims"]] == ["/Root/Mesh", "/Root/MeshWithFaceVaryingNormals",
-                                                        "/Root/MeshWithNormals"]  # fmt: skip
+    assert [p["path"] for p in a.meta["mesh_prims"]] == [
+        "/Root/Mesh",
+        "/Root/MeshWithFaceVaryingNormals",
+        "/Root/MeshWithNormals",
+    ]
     moved = 0.0
     for prim in a.meta["mesh_prims"]:
         mesh = UsdGeom.Mesh(baked.GetPrimAtPath(prim["path"]))

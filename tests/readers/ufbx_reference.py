@@ -21,8 +21,9 @@ import pytest
 def _load(path):
     import ufbx
 
-    axes = ufbx.CoordinateAxes(ufbx.CoordinateAxis.POSITIVE_X, ufbx.CoordinateAxis.POSITIVE_Y,
-                               ufbx.CoordinateAxis.POSITIVE_Z)  # fmt: skip
+    axes = ufbx.CoordinateAxes(
+        ufbx.CoordinateAxis.POSITIVE_X, ufbx.CoordinateAxis.POSITIVE_Y, ufbx.CoordinateAxis.POSITIVE_Z
+    )
     return ufbx, ufbx.load_file(str(path), target_axes=axes, target_unit_meters=1.0)
 
 

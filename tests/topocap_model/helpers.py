@@ -52,15 +52,23 @@ def batch_from_clips(clips, window: int | None = None, dtype=torch.float32) -> d
                 nb[i, k, ch] = True
     as_t = lambda x: torch.tensor(x, dtype=dtype)  # noqa: E731
     return {
-        "rotations": as_t(rot), "offsets": as_t(off), "rest_rotations": as_t(rr), "rest_positions": as_t(rp),
-        "parents": torch.tensor(par), "joint_mask": torch.tensor(jm), "frame_mask": torch.tensor(fm),
-        "neighbour_mask": torch.tensor(nb), "depth": torch.tensor(depth), "joint_skin_weight": torch.tensor(w),
+        "rotations": as_t(rot),
+        "offsets": as_t(off),
+        "rest_rotations": as_t(rr),
+        "rest_positions": as_t(rp),
+        "parents": torch.tensor(par),
+        "joint_mask": torch.tensor(jm),
+        "frame_mask": torch.tensor(fm),
+        "neighbour_mask": torch.tensor(nb),
+        "depth": torch.tensor(depth),
+        "joint_skin_weight": torch.tensor(w),
         "num_joints": torch.tensor([c.skeleton.num_joints for c in clips]),
         "num_frames": torch.tensor([min(c.motion.num_frames, t) for c in clips]),
         "fps": torch.tensor([c.motion.fps for c in clips], dtype=torch.float32),
-        "clip_id": [c.clip_id for c in clips], "topology_hash": [c.skeleton.topology_hash for c in clips],
+        "clip_id": [c.clip_id for c in clips],
+        "topology_hash": [c.skeleton.topology_hash for c in clips],
         "start": torch.zeros(b, dtype=torch.int64),
-    }  # fmt: skip
+    }
 
 
 def loss_and_grads(model, batch, cfg):

@@ -44,8 +44,9 @@ def _validate(*paths):
     """The Khronos validator (tools/gltf-validator) when installed: no errors and no warnings."""
     if not (VALIDATOR / "node_modules" / "gltf-validator").is_dir() or shutil.which("node") is None:
         return None
-    r = subprocess.run(["node", str(VALIDATOR / "validate.mjs"), *map(str, paths)], capture_output=True, text=True,
-                       timeout=120)  # fmt: skip
+    r = subprocess.run(
+        ["node", str(VALIDATOR / "validate.mjs"), *map(str, paths)], capture_output=True, text=True, timeout=120
+    )
     reports = json.loads(r.stdout)
     assert all(x["errors"] == 0 and x["warnings"] == 0 for x in reports), reports
     return reports
@@ -65,8 +66,9 @@ def _assert_reproduces(path, clip, name="topocap"):
 def test_animate_a_generated_skinned_rig_round_trips(flow_run, tmp_path):
     src = synthetic.make_clip(7, num_joints=9, num_frames=4)
     rig = write_gltf(src, tmp_path / "rig.glb", asset=synthetic.make_asset(src))
-    paths, clip = animate(flow_run / "frames", rig, tmp_path / "out.glb", flow_run / "flow", bvh=tmp_path / "o.bvh",
-                          progress=False)  # fmt: skip
+    paths, clip = animate(
+        flow_run / "frames", rig, tmp_path / "out.glb", flow_run / "flow", bvh=tmp_path / "o.bvh", progress=False
+    )
     assert clip.motion.num_frames == 19 and clip.skeleton.num_joints == 9
     assert np.isfinite(clip.motion.rotations).all() and np.isfinite(clip.motion.offsets).all()
     res = _assert_reproduces(paths["glb"], clip)
@@ -92,7 +94,11 @@ def test_animate_real_rigs(flow_run, tmp_path, assets_dir):
 
     a, b = pygltflib.GLTF2().load(str(fox)), pygltflib.GLTF2().load(str(paths["glb"]))
     assert (len(b.meshes), len(b.skins), len(b.materials), len(b.textures)) == (
-        len(a.meshes), len(a.skins), len(a.materials), len(a.textures))  # fmt: skip
+        len(a.meshes),
+        len(a.skins),
+        len(a.materials),
+        len(a.textures),
+    )
     paths2, clip2 = animate(flow_run / "frames", bvh, tmp_path / "cmu.glb", flow_run / "flow", progress=False)
     _assert_reproduces(paths2["glb"], clip2, name=clip2.clip_name)
     _validate(paths["glb"], paths2["glb"])
@@ -108,8 +114,22 @@ def test_animate_errors_are_clear(flow_run, tmp_path, capsys):
     assert "broken.mp4" in err and "cannot decode" in err
     assert main([*args, "--video", str(tmp_path / "missing")]) == 2
     assert "no such video" in capsys.readouterr().err
-    assert main(["animate", "--video", str(flow_run / "frames"), "--rig", str(tmp_path / "rig.txt"), "--out",
-                 str(tmp_path / "o.glb"), "--checkpoint", str(flow_run / "flow")]) == 2  # fmt: skip
+    assert (
+        main(
+            [
+                "animate",
+                "--video",
+                str(flow_run / "frames"),
+                "--rig",
+                str(tmp_path / "rig.txt"),
+                "--out",
+                str(tmp_path / "o.glb"),
+                "--checkpoint",
+                str(flow_run / "flow"),
+            ]
+        )
+        == 2
+    )
     assert "rig" in capsys.readouterr().err
     assert main([*args, "--video", str(flow_run / "frames"), "--checkpoint", str(flow_run / "cvae")]) == 2
     assert "needs a flow model" in capsys.readouterr().err
@@ -131,8 +151,9 @@ def test_compare_video_side_by_side(flow_run, tmp_path):
 
     src = synthetic.make_clip(3, num_joints=6, num_frames=2)
     rig = write_gltf(src, tmp_path / "rig.glb", asset=synthetic.make_asset(src))
-    paths, _ = animate(flow_run / "frames", rig, tmp_path / "o.glb", flow_run / "flow", compare=tmp_path / "c.mp4",
-                       progress=False)  # fmt: skip
+    paths, _ = animate(
+        flow_run / "frames", rig, tmp_path / "o.glb", flow_run / "flow", compare=tmp_path / "c.mp4", progress=False
+    )
     video = iio.imread(paths["compare"])
     assert video.shape[0] == 19 and video.shape[2] == 2 * video.shape[1]  # input | render, side by side
     frames, _ = read_frames(paths["compare"])  # and animate reads videos as well as folders
@@ -156,10 +177,11 @@ def test_the_camera_azimuth_turns_the_rig_the_flow_model_reads_from(flow_run):
     q = quat.from_axis_angle(np.array([0.0, 1.0, 0.0]), -np.radians(az))
     sk = clip.skeleton
     p0 = sk.rest_positions[:1]
-    turned = dataclasses.replace(sk, rest_rotations=quat.mul(np.broadcast_to(q, sk.rest_rotations.shape),
-                                                             sk.rest_rotations),
-                                 rest_positions=p0 + quat.rotate(np.broadcast_to(q, sk.rest_rotations.shape),
-                                                                 sk.rest_positions - p0))  # fmt: skip
+    turned = dataclasses.replace(
+        sk,
+        rest_rotations=quat.mul(np.broadcast_to(q, sk.rest_rotations.shape), sk.rest_rotations),
+        rest_positions=p0 + quat.rotate(np.broadcast_to(q, sk.rest_rotations.shape), sk.rest_positions - p0),
+    )
     front = predict_motion(model, frames, dataclasses.replace(clip, skeleton=turned), 30.0, window=8, progress=False)
     assert np.allclose(seen.motion.rotations, front.motion.rotations, atol=1e-4)
     assert np.allclose(seen.motion.offsets, front.motion.offsets, atol=1e-5)
@@ -174,8 +196,10 @@ def test_animate_at_temperature_zero_does_not_depend_on_the_seed(flow_run):
     model, _ = load_model(flow_run / "flow")
     frames = np.stack([np.asarray(Image.open(p)) for p in sorted((flow_run / "frames").iterdir())])
     clip = synthetic.make_clip(5, num_joints=7, num_frames=4)
-    run = [predict_motion(model, frames, clip, 30.0, window=8, progress=False, seed=s, temperature=t)
-           for s, t in ((0, 0.0), (3, 0.0), (0, None), (3, None))]  # fmt: skip
+    run = [
+        predict_motion(model, frames, clip, 30.0, window=8, progress=False, seed=s, temperature=t)
+        for s, t in ((0, 0.0), (3, 0.0), (0, None), (3, None))
+    ]
     assert np.array_equal(run[0].motion.offsets, run[1].motion.offsets)
     assert not np.allclose(run[2].motion.offsets, run[3].motion.offsets)  # sampled: the seed matters
 
@@ -186,8 +210,11 @@ def keypoint_run(flow_run, tmp_path_factory):
     root = tmp_path_factory.mktemp("anim_kp")
     data = write_placeholder_videos(write_unsplit(root / "data", n=3, frames=10), camera=True)
     common = ["batch_size=3", "window=8", "warmup=2", "ema=0", "log_every=5", "ckpt_every=1000"]
-    mcfg, tcfg = load_config(None, "flow", ["steps=3", "encoder=keypoints", "w_keypoints=10",
-                                            f"cvae_checkpoint={flow_run / 'cvae'}", *common])  # fmt: skip
+    mcfg, tcfg = load_config(
+        None,
+        "flow",
+        ["steps=3", "encoder=keypoints", "w_keypoints=10", f"cvae_checkpoint={flow_run / 'cvae'}", *common],
+    )
     train(data, mcfg, tcfg, root / "kp", progress=False)
     return root / "kp"
 

@@ -51,8 +51,9 @@ def test_rest_pose_is_what_an_untrained_cvae_outputs():
 
 
 def test_evaluate_over_a_split_and_unknown_name(tmp_path):
-    data = write_dataset(tmp_path / "d", clips_per_topology=2, frames=12, seen=((2, 3, 2, 0, 1),),
-                         unseen=((4, 3, 1, 1, 1),))  # fmt: skip
+    data = write_dataset(
+        tmp_path / "d", clips_per_topology=2, frames=12, seen=((2, 3, 2, 0, 1),), unseen=((4, 3, 1, 1, 1),)
+    )
     r = baselines.evaluate("first frame held", data, "val_unseen", window=8)
     assert r["clips"] == 2 and r["model"] == "first frame held" and r["split"] == "val_unseen"
     assert r["mpjpe"] > 0 and r["cd"] > 0
@@ -65,8 +66,9 @@ def test_ablation_table_has_baseline_rows(tmp_path):
 
     from topocap_model.experiments.ablation import run
 
-    data = write_dataset(tmp_path / "d", clips_per_topology=2, frames=12, seen=((2, 3, 2, 0, 1),),
-                         unseen=((4, 3, 1, 1, 1),))  # fmt: skip
+    data = write_dataset(
+        tmp_path / "d", clips_per_topology=2, frames=12, seen=((2, 3, 2, 0, 1),), unseen=((4, 3, 1, 1, 1),)
+    )
     config = Path(baselines.__file__).parent / "configs" / "smoke.yaml"
     table = run(data, tmp_path / "out", 1.0, 1, config, variants=["full"])
     rows = [line.split("|")[1].strip() for line in table.splitlines()[2:]]

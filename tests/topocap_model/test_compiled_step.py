@@ -12,7 +12,6 @@ from .helpers import loss_and_grads, perturbed_model
 torch.set_num_threads(1)
 
 
-
 def _model(**kw):
     cfg = cvae_smoke(**kw)
     return perturbed_model(cfg), cfg
@@ -50,8 +49,9 @@ def test_padded_joints_are_inert(batch):
         pad_joints(batch, 8)
 
 
-@pytest.mark.parametrize("kw", [dict(), dict(global_first=False), dict(root_head=True, world_inputs=True)],
-                         ids=["full", "local", "recipe"])  # fmt: skip
+@pytest.mark.parametrize(
+    "kw", [dict(), dict(global_first=False), dict(root_head=True, world_inputs=True)], ids=["full", "local", "recipe"]
+)
 def test_padding_to_a_bucket_keeps_loss_and_gradients(batch, kw):
     model, cfg = _model(**kw)
     _assert_same(_eager(model, pad_joints(batch, 16), cfg), _eager(model, batch, cfg))

@@ -11,7 +11,6 @@ torch.set_num_threads(1)
 ABLATIONS = [dict(), dict(global_first=False), dict(temporal_attention=False), dict(velocity_loss=False)]
 
 
-
 @pytest.mark.parametrize("kw", ABLATIONS, ids=["full", "local", "no_temporal", "no_velocity"])
 def test_smoke_forward_backward(batch, kw):
     torch.manual_seed(0)
@@ -55,8 +54,9 @@ def test_padding_does_not_change_real_outputs(batch, kw):
         pad = pad_j[:, None, :] | pad_t[:, :, None]  # (B, T, J)
         garbage["rotations"] = torch.where(pad[..., None], noise_r, garbage["rotations"])
         garbage["offsets"] = torch.where(pad[..., None], noise_o, garbage["offsets"])
-        garbage["rest_positions"] = torch.where(pad_j[..., None], torch.randn(pad_j.shape + (3,), generator=g),
-                                                garbage["rest_positions"])  # fmt: skip
+        garbage["rest_positions"] = torch.where(
+            pad_j[..., None], torch.randn(pad_j.shape + (3,), generator=g), garbage["rest_positions"]
+        )
         noise_q = R.normalize(torch.randn(pad_j.shape + (4,), generator=g))
         garbage["rest_rotations"] = torch.where(pad_j[..., None], noise_q, garbage["rest_rotations"])
         out = model(garbage, sample=False)

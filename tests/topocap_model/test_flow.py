@@ -146,8 +146,21 @@ def test_eval_flow_cli_and_resume(trained, tmp_path, capsys):
 
     data, root = trained
     capsys.readouterr()
-    args = ["eval", "flow", "--data", str(data), "--checkpoint", str(root / "flow"), "--strides", "1", "8",
-            "--sampler", "euler", "--sample-steps", "2"]  # fmt: skip
+    args = [
+        "eval",
+        "flow",
+        "--data",
+        str(data),
+        "--checkpoint",
+        str(root / "flow"),
+        "--strides",
+        "1",
+        "8",
+        "--sampler",
+        "euler",
+        "--sample-steps",
+        "2",
+    ]
     assert main(args) == 0
     table = capsys.readouterr().out
     rows = [[c.strip() for c in line.split("|")[1:-1]] for line in table.splitlines()[2:]]
@@ -158,12 +171,20 @@ def test_eval_flow_cli_and_resume(trained, tmp_path, capsys):
     rows = [[c.strip() for c in line.split("|")[1:-1]] for line in capsys.readouterr().out.splitlines()[2:]]
     assert [(r[1], r[2]) for r in rows] == [("flow", "1"), ("flow", "8"), ("flow T=0", "1"), ("flow T=0", "8")]
     run = tmp_path / "flow"
-    common = ["batch_size=2", "window=8", "warmup=1", "ema=0.5", "log_every=1", "ckpt_every=100",
-              f"cvae_checkpoint={root / 'cvae'}"]  # fmt: skip
+    common = [
+        "batch_size=2",
+        "window=8",
+        "warmup=1",
+        "ema=0.5",
+        "log_every=1",
+        "ckpt_every=100",
+        f"cvae_checkpoint={root / 'cvae'}",
+    ]
     assert main(["train", "flow", "--data", str(data), "--out", str(run), "--quiet", "steps=2", *common]) == 0
     first = torch.load(run / "last.pt", weights_only=True)
-    assert main(["train", "flow", "--data", str(data), "--out", str(run), "--quiet", "--resume", "steps=4",
-                 *common]) == 0  # fmt: skip
+    assert (
+        main(["train", "flow", "--data", str(data), "--out", str(run), "--quiet", "--resume", "steps=4", *common]) == 0
+    )
     resumed = torch.load(run / "last.pt", weights_only=True)
     assert resumed["step"] == 4 and resumed["model_name"] == "flow"
     assert torch.equal(resumed["model"]["z_std"], first["model"]["z_std"])  # statistics kept, not re-measured
@@ -184,8 +205,9 @@ def test_the_flow_model_works_in_the_camera_heading_frame(trained):
     mu, _ = flow.cvae.encode(turn_rig(batch, yaw))
     assert torch.allclose(flow.target_latent(seen) * flow.z_std + flow.z_mean, mu, atol=1e-5)
     assert not torch.allclose(flow.target_latent(seen), flow.target_latent(batch), atol=1e-3)
-    assert torch.allclose(flow.skeleton_context(turn_rig(batch, yaw)),
-                          flow.skeleton_context(flow.in_heading_frame(seen)))  # fmt: skip
+    assert torch.allclose(
+        flow.skeleton_context(turn_rig(batch, yaw)), flow.skeleton_context(flow.in_heading_frame(seen))
+    )
     out = flow.decode(mu, seen)
     ref = flow.cvae.decode(mu, turn_rig(batch, yaw), batch["frame_mask"])
     assert torch.allclose(out["local_off"], ref["local_off"]) and torch.allclose(out["local_mat"], ref["local_mat"])
@@ -195,8 +217,17 @@ def test_the_flow_model_works_in_the_camera_heading_frame(trained):
 
 def test_the_auxiliary_head_reads_z_from_the_video_and_trains_the_encoder(trained, tmp_path):
     data, root = trained
-    common = ["batch_size=3", "window=12", "warmup=10", "ema=0", "log_every=10", "ckpt_every=100000", "lr=2e-3",
-              "frame_dropout=0", f"cvae_checkpoint={root / 'cvae'}"]  # fmt: skip
+    common = [
+        "batch_size=3",
+        "window=12",
+        "warmup=10",
+        "ema=0",
+        "log_every=10",
+        "ckpt_every=100000",
+        "lr=2e-3",
+        "frame_dropout=0",
+        f"cvae_checkpoint={root / 'cvae'}",
+    ]
     mcfg, tcfg = load_config(None, "flow", ["steps=60", "w_aux=1.0", *common])
     train(data, mcfg, tcfg, tmp_path / "aux", progress=False)
     log = list(csv.DictReader(open(tmp_path / "aux" / "log.csv")))
@@ -224,8 +255,9 @@ def test_the_auxiliary_head_reads_z_from_the_video_and_trains_the_encoder(traine
     flow_loss(flow, batch, flow.cfg)[0].backward()
     assert all(p.grad is None for p in flow.aux_head.parameters())
     plain, _ = load_model(root / "flow")
-    assert plain.aux_head is None and not any(r["model"] == "regress" for r in evaluate_flow(
-        plain, data, None, window=12, strides=(1,)))  # fmt: skip
+    assert plain.aux_head is None and not any(
+        r["model"] == "regress" for r in evaluate_flow(plain, data, None, window=12, strides=(1,))
+    )
     with pytest.raises(ValueError, match="no regression head"):
         plain.regress(batch)
     from mobjaverse.augment import MotionAugment
@@ -263,8 +295,18 @@ def test_sampling_temperature_scales_the_starting_noise(trained):
 
 def test_a_flow_model_with_the_keypoint_token_trains_and_reloads(trained, tmp_path):
     data, root = trained
-    args = ["steps=4", "batch_size=3", "window=12", "warmup=1", "ema=0", "log_every=2", "ckpt_every=100000",
-            "encoder_keypoints=3", "w_aux=1.0", f"cvae_checkpoint={root / 'cvae'}"]  # fmt: skip
+    args = [
+        "steps=4",
+        "batch_size=3",
+        "window=12",
+        "warmup=1",
+        "ema=0",
+        "log_every=2",
+        "ckpt_every=100000",
+        "encoder_keypoints=3",
+        "w_aux=1.0",
+        f"cvae_checkpoint={root / 'cvae'}",
+    ]
     mcfg, tcfg = load_config(None, "flow", args)
     train(data, mcfg, tcfg, tmp_path / "kp", progress=False)
     flow, meta = load_model(tmp_path / "kp")
@@ -290,8 +332,18 @@ def test_decoded_position_error_of_the_head(trained, tmp_path):
     from topocap_model.flow.data import VideoWindowDataset, collate_video
     from topocap_model.flow.training import decoded_errors, decoded_position_error, flow_loss
 
-    args = ["steps=2", "batch_size=3", "window=12", "warmup=1", "ema=0", "log_every=1", "ckpt_every=100000",
-            "w_aux=1.0", "w_aux_pos=2.0", f"cvae_checkpoint={root / 'cvae'}"]  # fmt: skip
+    args = [
+        "steps=2",
+        "batch_size=3",
+        "window=12",
+        "warmup=1",
+        "ema=0",
+        "log_every=1",
+        "ckpt_every=100000",
+        "w_aux=1.0",
+        "w_aux_pos=2.0",
+        f"cvae_checkpoint={root / 'cvae'}",
+    ]
     mcfg, tcfg = load_config(None, "flow", args)
     train(data, mcfg, tcfg, tmp_path / "pos", progress=False)
     log = list(csv.DictReader(open(tmp_path / "pos" / "log.csv")))
@@ -344,10 +396,15 @@ def test_flow_diagnostics_split_the_error_as_the_evaluation_does(trained, tmp_pa
     flow, _ = load_model(root / "flow")
     rows, clips = D.diagnose(flow, data, None, window=12)
     assert clips == 3 and set(rows) == {"flow T=0", "cvae", "rest pose", "first frame held"}  # no head: no regress
-    table = {(r["model"], r["stride"]): r for r in evaluate_flow(flow, data, None, window=12, strides=(1,),
-                                                                 temperatures=(0.0,))}  # fmt: skip
-    for name, key in (("flow T=0", ("flow T=0", 1)), ("rest pose", ("rest pose", "-")),
-                      ("first frame held", ("first frame held", "-"))):  # fmt: skip
+    table = {
+        (r["model"], r["stride"]): r
+        for r in evaluate_flow(flow, data, None, window=12, strides=(1,), temperatures=(0.0,))
+    }
+    for name, key in (
+        ("flow T=0", ("flow T=0", 1)),
+        ("rest pose", ("rest pose", "-")),
+        ("first frame held", ("first frame held", "-")),
+    ):
         mpjpe, pose, travel, *along = rows[name]
         want = table[key]
         assert (mpjpe, pose, travel) == pytest.approx((want["mpjpe"], want["pose"], want["travel"]), rel=1e-4)
@@ -450,9 +507,20 @@ def test_a_flow_model_reading_the_true_joints_trains_and_evaluates(trained, tmp_
 
     _, root = trained
     data = write_placeholder_videos(write_unsplit(tmp_path / "d", n=3, frames=12), camera=True)
-    args = ["steps=30", "batch_size=3", "window=12", "warmup=1", "ema=0", "log_every=5", "ckpt_every=100000",
-            "encoder=joints", "joint_depth=true", "w_aux=1.0", "w_aux_pos=1.0",
-            f"cvae_checkpoint={root / 'cvae'}"]  # fmt: skip
+    args = [
+        "steps=30",
+        "batch_size=3",
+        "window=12",
+        "warmup=1",
+        "ema=0",
+        "log_every=5",
+        "ckpt_every=100000",
+        "encoder=joints",
+        "joint_depth=true",
+        "w_aux=1.0",
+        "w_aux_pos=1.0",
+        f"cvae_checkpoint={root / 'cvae'}",
+    ]
     mcfg, tcfg = load_config(None, "flow", args)
     train(data, mcfg, tcfg, tmp_path / "joints", progress=False)
     losses = [float(r["loss"]) for r in csv.DictReader(open(tmp_path / "joints" / "log.csv"))]
@@ -489,8 +557,11 @@ def test_joint_location_error_counts_frames_with_evidence_and_joints_in_view():
     g = torch.Generator().manual_seed(0)
     cam = torch.randn(2, 4, 3, 3, generator=g) * 0.2 + torch.tensor([0.0, 0.0, -2.0])
     cam[1, 2, 1, 2] = 0.5  # behind the camera: not counted
-    batch = {"joints_camera": cam, "focal": torch.tensor([1.5, 2.0]),
-             "joint_mask": torch.tensor([[True, True, True], [True, True, False]])}  # fmt: skip
+    batch = {
+        "joints_camera": cam,
+        "focal": torch.tensor([1.5, 2.0]),
+        "joint_mask": torch.tensor([[True, True, True], [True, True, False]]),
+    }
     visible = torch.tensor([[True, False, True, True], [True, True, True, False]])
     uv = image_coordinates(cam, batch["focal"][:, None, None])
     assert float(joint_location_error(uv, batch, visible)) == 0.0
@@ -505,8 +576,9 @@ def test_joint_location_error_counts_frames_with_evidence_and_joints_in_view():
     # in_frame: a joint whose true place is outside the frame is not counted either
     cam[0, 0, 0, 0] = 5.0  # far to the right of the frame
     uv = image_coordinates(cam, batch["focal"][:, None, None])
-    assert uv[0, 0, 0, 0] > 1 and float(joint_location_error(uv + 0.1, batch, visible, in_frame=True)) == \
-        pytest.approx(0.02)  # fmt: skip
+    assert uv[0, 0, 0, 0] > 1 and float(
+        joint_location_error(uv + 0.1, batch, visible, in_frame=True)
+    ) == pytest.approx(0.02)
     off = uv.clone()
     off[0, 0, 0] += 3.0
     assert float(joint_location_error(off, batch, visible, in_frame=True)) == 0.0
@@ -519,8 +591,17 @@ def test_the_joint_head_trains_the_visual_side_on_where_the_joints_are(trained, 
 
     _, root = trained
     data = write_placeholder_videos(write_unsplit(tmp_path / "d", n=3, frames=12), camera=True)
-    args = ["steps=40", "batch_size=3", "window=12", "warmup=1", "ema=0", "log_every=5", "ckpt_every=100000",
-            "w_aux_joints=1.0", f"cvae_checkpoint={root / 'cvae'}"]  # fmt: skip
+    args = [
+        "steps=40",
+        "batch_size=3",
+        "window=12",
+        "warmup=1",
+        "ema=0",
+        "log_every=5",
+        "ckpt_every=100000",
+        "w_aux_joints=1.0",
+        f"cvae_checkpoint={root / 'cvae'}",
+    ]
     mcfg, tcfg = load_config(None, "flow", args)
     train(data, mcfg, tcfg, tmp_path / "located", progress=False)
     log = list(csv.DictReader(open(tmp_path / "located" / "log.csv")))
@@ -602,9 +683,19 @@ def test_the_training_loop_follows_the_models_schedule(trained, tmp_path, monkey
         return training.flow_loss(net, batch, cfg)
 
     monkeypatch.setattr(registry, "get", lambda name: replace(training.SPEC, step=recording_step))
-    args = ["steps=8", "batch_size=3", "window=12", "warmup=1", "ema=0", "log_every=4", "ckpt_every=100000",
-            "keyframe_strides=[4]", "frame_dropout=0.2", "keyframe_warmup=0.5",
-            f"cvae_checkpoint={root / 'cvae'}"]  # fmt: skip
+    args = [
+        "steps=8",
+        "batch_size=3",
+        "window=12",
+        "warmup=1",
+        "ema=0",
+        "log_every=4",
+        "ckpt_every=100000",
+        "keyframe_strides=[4]",
+        "frame_dropout=0.2",
+        "keyframe_warmup=0.5",
+        f"cvae_checkpoint={root / 'cvae'}",
+    ]
     mcfg, tcfg = load_config(None, "flow", args)
     with caplog.at_level("INFO", logger="topocap_model.train"):
         train(data, mcfg, tcfg, tmp_path / "warm", progress=False)
@@ -619,8 +710,17 @@ def test_the_motion_route_reads_each_joint_and_lets_the_cvae_encode_it(trained, 
     from topocap_model.flow.read_motion import MotionReader, motion_input_error
 
     data, root = trained
-    common = ["batch_size=3", "window=12", "warmup=5", "ema=0", "log_every=10", "ckpt_every=100000", "lr=2e-3",
-              "frame_dropout=0", f"cvae_checkpoint={root / 'cvae'}"]  # fmt: skip
+    common = [
+        "batch_size=3",
+        "window=12",
+        "warmup=5",
+        "ema=0",
+        "log_every=10",
+        "ckpt_every=100000",
+        "lr=2e-3",
+        "frame_dropout=0",
+        f"cvae_checkpoint={root / 'cvae'}",
+    ]
     mcfg, tcfg = load_config(None, "flow", ["steps=60", "w_aux=1.0", "aux_route=motion", "w_aux_motion=1.0", *common])
     train(data, mcfg, tcfg, tmp_path / "motion", progress=False)
     log = list(csv.DictReader(open(tmp_path / "motion" / "log.csv")))
@@ -670,8 +770,19 @@ def test_a_flow_model_with_the_keypoint_encoder_learns_where_the_joints_are(trai
 
     _, root = trained
     data = write_placeholder_videos(write_unsplit(tmp_path / "d", n=3, frames=12), camera=True)
-    args = ["steps=40", "batch_size=3", "window=12", "warmup=1", "ema=0", "log_every=5", "ckpt_every=100000",
-            "encoder=keypoints", "w_keypoints=10", "w_aux=1.0", f"cvae_checkpoint={root / 'cvae'}"]  # fmt: skip
+    args = [
+        "steps=40",
+        "batch_size=3",
+        "window=12",
+        "warmup=1",
+        "ema=0",
+        "log_every=5",
+        "ckpt_every=100000",
+        "encoder=keypoints",
+        "w_keypoints=10",
+        "w_aux=1.0",
+        f"cvae_checkpoint={root / 'cvae'}",
+    ]
     mcfg, tcfg = load_config(None, "flow", args)
     train(data, mcfg, tcfg, tmp_path / "kp", progress=False)
     log = list(csv.DictReader(open(tmp_path / "kp" / "log.csv")))

@@ -47,8 +47,7 @@ def test_turning_the_rig_turns_the_posed_character_and_keeps_the_motion():
     assert turned["rotations"] is batch["rotations"] and turned["offsets"] is batch["offsets"]
 
     def fk(b):
-        return K.forward_doubling(b["parents"], b["rest_rotations"], b["rest_positions"], b["rotations"],
-                                  b["offsets"])  # fmt: skip
+        return K.forward_doubling(b["parents"], b["rest_rotations"], b["rest_positions"], b["rotations"], b["offsets"])
 
     (g_rot, g_pos), (g_rot2, g_pos2) = fk(batch), fk(turned)
     q = yaw_quaternion(yaw)[:, None, None]  # (B, 1, 1, 4)

@@ -34,8 +34,13 @@ def test_forward_matches_reference_fk_per_sample(batch):
     for i, c in enumerate(clips):
         n = c.skeleton.num_joints
         s = c.skeleton
-        wr, wp = ref.forward(s.parents, batch["rest_rotations"][i, :n].numpy(), s.rest_positions,
-                             batch["rotations"][i, :, :n].numpy(), c.motion.offsets)  # fmt: skip
+        wr, wp = ref.forward(
+            s.parents,
+            batch["rest_rotations"][i, :n].numpy(),
+            s.rest_positions,
+            batch["rotations"][i, :, :n].numpy(),
+            c.motion.offsets,
+        )
         np.testing.assert_allclose(gp[i, :, :n].numpy(), wp, atol=1e-12)
         np.testing.assert_allclose(np.abs((gr[i, :, :n].numpy() * wr).sum(-1)), 1.0, atol=1e-12)
 
@@ -93,7 +98,7 @@ def test_gradients_finite(batch):
             batch["rest_positions"][:1, :5],
             R.normalize(x),
             batch["offsets"][:1, :2, :5],
-        )[1],  # fmt: skip
+        )[1],
         (batch["rotations"][:1, :2, :5].clone().requires_grad_(True),),
     )
 

@@ -69,8 +69,12 @@ def test_travel_along_view_splits_by_the_cameras_axes():
     yaw = torch.tensor([camera_yaw({"pose": pose.tolist()})], dtype=torch.float32)
     flat = lambda v: torch.tensor([v[0], 0.0, v[2]], dtype=torch.float32) / float(np.hypot(v[0], v[2]))  # noqa: E731
     view, right = flat(-pose[:3, 2]), flat(pose[:3, 0])
-    for shift, want in ((0.4 * view, [0, 0, 200]), (0.2 * right, [100, 0, 0]), (torch.tensor([0, 0.1, 0]), [0, 50, 0]),
-                        (0.4 * view + 0.2 * right, [100, 0, 200])):  # fmt: skip
+    for shift, want in (
+        (0.4 * view, [0, 0, 200]),
+        (0.2 * right, [100, 0, 0]),
+        (torch.tensor([0, 0.1, 0]), [0, 50, 0]),
+        (0.4 * view + 0.2 * right, [100, 0, 200]),
+    ):
         moved = true + shift
         moved[:, :, 2] += 9.0  # padded joint: ignored
         moved[:, -1] += 9.0  # padded frame: ignored
@@ -79,8 +83,9 @@ def test_travel_along_view_splits_by_the_cameras_axes():
     # a bent joint moves the centroid across the view only when the bend is
     bent = true.clone()
     bent[:, :, 1] += 0.2 * right  # the child 0.2 m to the camera's right: the centroid 0.1 m
-    torch.testing.assert_close(M.travel_along_view(bent, true, jm, fm, scale, yaw), torch.tensor([[50.0, 0, 0]]),
-                               atol=1e-3, rtol=1e-4)  # fmt: skip
+    torch.testing.assert_close(
+        M.travel_along_view(bent, true, jm, fm, scale, yaw), torch.tensor([[50.0, 0, 0]]), atol=1e-3, rtol=1e-4
+    )
 
 
 def test_mpjve_known_value():
@@ -116,8 +121,9 @@ def test_chamfer_shift_and_cross_topology():
     assert shifted.item() == pytest.approx(0.2, rel=1e-5)
     # a 3-joint chain along the same bone: pred points at eighths, true at quarters
     pred = torch.tensor([[[[0.0, 0, 0], [0, 0.5, 0], [0, 1, 0]]]])
-    cd = M.chamfer_skeletons(pred, torch.tensor([[-1, 0, 1]]), torch.ones(1, 3, dtype=torch.bool), pos, par, jm, fm,
-                             rest)  # fmt: skip
+    cd = M.chamfer_skeletons(
+        pred, torch.tensor([[-1, 0, 1]]), torch.ones(1, 3, dtype=torch.bool), pos, par, jm, fm, rest
+    )
     assert cd.item() == pytest.approx(0.5 * 4 * 0.125 / 9, rel=1e-5)
 
 

@@ -45,8 +45,26 @@ def test_overrides_apply_after_the_file(tmp_path):
 def test_run_folder_holds_safetensors_and_config(tmp_path, capsys):
     data = write_unsplit(tmp_path / "d", n=3, frames=10)
     run = tmp_path / "run"
-    assert main(["train", "cvae", "--data", str(data), "--config", "smoke", "--out", str(run), "--quiet",
-                 "train.steps=3", "train.batch_size=2", "window=8", "ckpt_every=100"]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "train",
+                "cvae",
+                "--data",
+                str(data),
+                "--config",
+                "smoke",
+                "--out",
+                str(run),
+                "--quiet",
+                "train.steps=3",
+                "train.batch_size=2",
+                "window=8",
+                "ckpt_every=100",
+            ]
+        )
+        == 0
+    )
     meta = json.loads((run / "config.json").read_text())
     assert meta["model_name"] == "cvae" and meta["step"] == 3 and meta["weights"] == "ema"
     assert meta["model_config"]["dim"] == 32 and meta["train_config"]["window"] == 8

@@ -29,8 +29,9 @@ train:
 @pytest.fixture(scope="module")
 def data(tmp_path_factory):
     root = tmp_path_factory.mktemp("tc") / "data"
-    write_dataset(root, clips_per_topology=2, frames=16, seen=((2, 3, 2, 0, 1), (0, 4, 0, 0, 1)),
-                  unseen=((4, 3, 1, 1, 1),))  # fmt: skip
+    write_dataset(
+        root, clips_per_topology=2, frames=16, seen=((2, 3, 2, 0, 1), (0, 4, 0, 0, 1)), unseen=((4, 3, 1, 1, 1),)
+    )
     return root
 
 
@@ -42,8 +43,12 @@ def _config(tmp_path, steps):
 
 def test_train_eval_retarget_end_to_end(data, tmp_path, capsys):
     run = tmp_path / "run"
-    assert main(["train", "cvae", "--data", str(data), "--config", str(_config(tmp_path, 4)), "--out", str(run),
-                 "--quiet"]) == 0  # fmt: skip
+    assert (
+        main(
+            ["train", "cvae", "--data", str(data), "--config", str(_config(tmp_path, 4)), "--out", str(run), "--quiet"]
+        )
+        == 0
+    )
     assert (run / "final.pt").is_file() and (run / "last.pt").is_file()
     rows = list(csv.DictReader(open(run / "log.csv")))
     assert [int(r["step"]) for r in rows] == [2, 4] and all(float(r["loss"]) > 0 for r in rows)
@@ -58,8 +63,24 @@ def test_train_eval_retarget_end_to_end(data, tmp_path, capsys):
     src, tgt = reader.clip(0), reader.clip(len(reader) - 1)
     assert src.skeleton.topology_hash != tgt.skeleton.topology_hash
     out = tmp_path / "rt"
-    assert main(["retarget", "--checkpoint", str(run / "final.pt"), "--data", str(data), "--source", src.clip_id,
-                 "--target", str(len(reader) - 1), "--out", str(out)]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "retarget",
+                "--checkpoint",
+                str(run / "final.pt"),
+                "--data",
+                str(data),
+                "--source",
+                src.clip_id,
+                "--target",
+                str(len(reader) - 1),
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     result = ShardReader(out, "clips").clip(0)
     assert result.skeleton.num_joints == tgt.skeleton.num_joints
     assert result.motion.num_frames == src.motion.num_frames
@@ -72,8 +93,24 @@ def test_threads_option_sets_torchs_threads(data, tmp_path):
     before = torch.get_num_threads()
     try:
         torch.set_num_threads(2)
-        assert main(["train", "cvae", "--data", str(data), "--config", str(_config(tmp_path, 2)), "--out",
-                     str(tmp_path / "run"), "--threads", "1", "--quiet"]) == 0  # fmt: skip
+        assert (
+            main(
+                [
+                    "train",
+                    "cvae",
+                    "--data",
+                    str(data),
+                    "--config",
+                    str(_config(tmp_path, 2)),
+                    "--out",
+                    str(tmp_path / "run"),
+                    "--threads",
+                    "1",
+                    "--quiet",
+                ]
+            )
+            == 0
+        )
         assert torch.get_num_threads() == 1
     finally:
         torch.set_num_threads(before)
@@ -83,15 +120,34 @@ def test_threads_option_sets_torchs_threads(data, tmp_path):
 
 def test_checkpoint_round_trip_and_resume(data, tmp_path):
     run = tmp_path / "run"
-    assert main(["train", "cvae", "--data", str(data), "--config", str(_config(tmp_path, 3)), "--out", str(run),
-                 "--quiet"]) == 0  # fmt: skip
+    assert (
+        main(
+            ["train", "cvae", "--data", str(data), "--config", str(_config(tmp_path, 3)), "--out", str(run), "--quiet"]
+        )
+        == 0
+    )
     state = torch.load(run / "last.pt", weights_only=True)
     assert state["step"] == 3 and state["model_config"]["dim"] == 32
     model, _ = ckpt.load_model(run / "last.pt", use_ema=False)
     for k, v in model.state_dict().items():
         assert torch.equal(v, state["model"][k])
-    assert main(["train", "cvae", "--data", str(data), "--config", str(_config(tmp_path, 6)), "--out", str(run),
-                 "--resume", "--quiet"]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "train",
+                "cvae",
+                "--data",
+                str(data),
+                "--config",
+                str(_config(tmp_path, 6)),
+                "--out",
+                str(run),
+                "--resume",
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     resumed = torch.load(run / "last.pt", weights_only=True)
     assert resumed["step"] == 6
     assert resumed["optimizer"]["state"][0]["step"].item() == 6  # the optimizer continued, not restarted
@@ -103,8 +159,12 @@ def test_checkpoint_round_trip_and_resume(data, tmp_path):
 def test_unsplit_data_trains_on_all_clips(tmp_path):
     data = write_unsplit(tmp_path / "d", n=3, frames=10)
     run = tmp_path / "run"
-    assert main(["train", "cvae", "--data", str(data), "--config", str(_config(tmp_path, 2)), "--out", str(run),
-                 "--quiet"]) == 0  # fmt: skip
+    assert (
+        main(
+            ["train", "cvae", "--data", str(data), "--config", str(_config(tmp_path, 2)), "--out", str(run), "--quiet"]
+        )
+        == 0
+    )
     assert (run / "final.pt").is_file()
 
 
@@ -167,11 +227,28 @@ def test_train_augment_reaches_the_cvae_loader_and_the_flow_model_refuses_it(dat
     assert tcfg.augment == {"mirror": 0.5, "speed": [0.8, 1.25]}
     loader = registry.get("cvae").loader(data, tcfg, mcfg, "train", 0)
     assert loader.dataset.augment == MotionAugment(mirror=0.5, speed=(0.8, 1.25))
-    assert registry.get("cvae").loader(data, load_config(_config(tmp_path, 2))[1], mcfg, "train", 0).dataset.augment \
+    assert (
+        registry.get("cvae").loader(data, load_config(_config(tmp_path, 2))[1], mcfg, "train", 0).dataset.augment
         is None
+    )
     run = tmp_path / "aug"
-    assert main(["train", "cvae", "--data", str(data), "--config", str(_config(tmp_path, 2)), "--out", str(run),
-                 "--quiet", *ov]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "train",
+                "cvae",
+                "--data",
+                str(data),
+                "--config",
+                str(_config(tmp_path, 2)),
+                "--out",
+                str(run),
+                "--quiet",
+                *ov,
+            ]
+        )
+        == 0
+    )
     assert torch.load(run / "final.pt", weights_only=True)["train_config"]["augment"]["mirror"] == 0.5
     fcfg, ftcfg = load_config(_config(tmp_path, 2), "flow", ov)
     with pytest.raises(ValueError, match="cannot augment motion"):

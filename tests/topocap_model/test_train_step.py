@@ -15,7 +15,6 @@ from .helpers import loss_and_grads, perturbed_model
 torch.set_num_threads(1)
 
 
-
 _loss_and_grads = loss_and_grads
 
 
@@ -26,8 +25,9 @@ def _boolean_block_masks(neighbour_mask, frame_mask, t, j):
     return graph, frame_mask[:, None, None].expand(b, j, 1, t).reshape(b * j, 1, t)
 
 
-@pytest.mark.parametrize("kw", [dict(), dict(global_first=False), dict(root_head=True, world_inputs=True)],
-                         ids=["full", "local", "recipe"])  # fmt: skip
+@pytest.mark.parametrize(
+    "kw", [dict(), dict(global_first=False), dict(root_head=True, world_inputs=True)], ids=["full", "local", "recipe"]
+)
 def test_prepared_masks_give_the_original_loss_and_gradients(batch, kw, monkeypatch):
     cfg = cvae_smoke(**kw)
     model = perturbed_model(cfg)
@@ -60,12 +60,17 @@ def test_root_head_moves_the_whole_skeleton_consistently(batch, global_first):
         expect = torch.where(jm, torch.tensor([0.6, -0.2, 0.4]).expand_as(shift), 0)
         torch.testing.assert_close(shift, expect, atol=1e-5, rtol=1e-5)
         # the locals (IK or the root offset rotated into the rest frame) reproduce the globals by FK
-        rest_pos = torch.where(batch["joint_mask"][..., None],
-                               (batch["rest_positions"] - out["centre"][:, None]) / out["scale"][:, None, None], 0)
-        _, g_pos = K.forward_doubling(batch["parents"], batch["rest_rotations"], rest_pos, out["local_rot"],
-                                      out["local_off"])  # fmt: skip
-        torch.testing.assert_close(torch.where(jm, g_pos, 0), torch.where(jm, out["global_pos"], 0), atol=1e-4,
-                                   rtol=1e-4)  # fmt: skip
+        rest_pos = torch.where(
+            batch["joint_mask"][..., None],
+            (batch["rest_positions"] - out["centre"][:, None]) / out["scale"][:, None, None],
+            0,
+        )
+        _, g_pos = K.forward_doubling(
+            batch["parents"], batch["rest_rotations"], rest_pos, out["local_rot"], out["local_off"]
+        )
+        torch.testing.assert_close(
+            torch.where(jm, g_pos, 0), torch.where(jm, out["global_pos"], 0), atol=1e-4, rtol=1e-4
+        )
 
 
 def test_world_inputs_remove_the_rest_orientation(batch):
@@ -85,8 +90,9 @@ def test_world_inputs_remove_the_rest_orientation(batch):
         model.encode(batch)
         model.encode(other)
     m = (batch["frame_mask"][:, :, None] & batch["joint_mask"][:, None])[..., None]
-    torch.testing.assert_close(torch.where(m, seen[1][..., :9], 0), torch.where(m, seen[0][..., :9], 0), atol=1e-5,
-                               rtol=1e-5)  # fmt: skip
+    torch.testing.assert_close(
+        torch.where(m, seen[1][..., :9], 0), torch.where(m, seen[0][..., :9], 0), atol=1e-5, rtol=1e-5
+    )
 
 
 def test_clock_must_be_wall_or_cpu(tmp_path):
@@ -96,8 +102,13 @@ def test_clock_must_be_wall_or_cpu(tmp_path):
 
     data = write_dataset(tmp_path / "data", clips_per_topology=2, frames=16)
     with pytest.raises(ValueError, match="clock"):
-        train(data, cvae_smoke(), TrainConfig(steps=1, batch_size=2, window=8, clock="gpu"), tmp_path / "run",
-              progress=False)  # fmt: skip
+        train(
+            data,
+            cvae_smoke(),
+            TrainConfig(steps=1, batch_size=2, window=8, clock="gpu"),
+            tmp_path / "run",
+            progress=False,
+        )
 
 
 def test_recipe_initialisation_gives_an_informative_z(batch):
@@ -142,8 +153,22 @@ def test_cpu_recipe_script_trains_evaluates_and_resumes(tmp_path, config):
     from topocap_model.experiments import cpu_recipe
 
     data, out = tmp_path / "data", tmp_path / "out"
-    args = ["--data", str(data), "--out", str(out), "--generate", "--clips-per-topology", "2", "--minutes", "5",
-            "--config", config, "train.steps=3", "batch_size=2", "window=8"]  # fmt: skip
+    args = [
+        "--data",
+        str(data),
+        "--out",
+        str(out),
+        "--generate",
+        "--clips-per-topology",
+        "2",
+        "--minutes",
+        "5",
+        "--config",
+        config,
+        "train.steps=3",
+        "batch_size=2",
+        "window=8",
+    ]
     assert cpu_recipe.main(args) == 0
     model, _ = load_model(out / "cvae")
     assert model.cfg.num_latents == (8 if config == "cpu_recipe_wide_latent" else 4)

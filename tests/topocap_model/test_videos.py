@@ -84,13 +84,27 @@ def test_flow_results_on_window_clips_with_several_videos(tmp_path):
     from topocap_model.experiments import flow_results
     from topocap_model.experiments.synthetic_data import write_dataset
 
-    data = write_dataset(tmp_path / "data", clips_per_topology=2, frames=32, seen=((2, 3, 2, 0, 1),),
-                         unseen=((4, 3, 1, 1, 1),))  # fmt: skip
+    data = write_dataset(
+        tmp_path / "data", clips_per_topology=2, frames=32, seen=((2, 3, 2, 0, 1),), unseen=((4, 3, 1, 1, 1),)
+    )
     out = tmp_path / "out"
     overrides = ["train.steps=3", "train.batch_size=2"]
     look = {"capsule_radius": 0.05, "supersample": 2, "fill": (0.8, 1.0)}
-    text = flow_results.run(data, out, 0.01, 0.01, "smoke", "flow_smoke", 32, 0, overrides, videos_per_clip=2,
-                            window_clips=16, more_clips=1, video=look)  # fmt: skip
+    text = flow_results.run(
+        data,
+        out,
+        0.01,
+        0.01,
+        "smoke",
+        "flow_smoke",
+        32,
+        0,
+        overrides,
+        videos_per_clip=2,
+        window_clips=16,
+        more_clips=1,
+        video=look,
+    )
     vdata = out / "window_clips_16"
     # more clips: one per training tree (one tree here), cut into its two windows, two videos each, trained on
     # beside the dataset's videos, and kept out of the tables (evaluated on vdata)
@@ -101,8 +115,9 @@ def test_flow_results_on_window_clips_with_several_videos(tmp_path):
         draw = json.loads(ShardReader(folder, "videos").raw_row(0)["render"])
         assert (draw["capsule_radius"], draw["supersample"]) == (0.05, 2)
     both = ShardReader(out / "flow_data", "clips").read_column("clip_id").to_pylist()
-    assert sorted(both) == sorted(ShardReader(vdata, "clips").read_column("clip_id").to_pylist()
-                                  + more.read_column("clip_id").to_pylist())  # fmt: skip
+    assert sorted(both) == sorted(
+        ShardReader(vdata, "clips").read_column("clip_id").to_pylist() + more.read_column("clip_id").to_pylist()
+    )
     assert len(ShardReader(out / "flow_data", "videos")) == len(ShardReader(vdata, "videos")) + 4
     ids = ShardReader(vdata, "clips").read_column("clip_id").to_pylist()
     src = ShardReader(data, "clips")
@@ -212,8 +227,19 @@ def test_the_rendered_characters_joints_project_onto_the_character(tmp_path):
     from topocap_model.visual.joints import image_coordinates
 
     data = write_unsplit(tmp_path / "d", n=3, frames=10)
-    args = ["render-videos", "--data", str(data), "--size", "48", "--supersample", "2", "--fill", "0.8", "1.0",
-            "--quiet"]  # fmt: skip
+    args = [
+        "render-videos",
+        "--data",
+        str(data),
+        "--size",
+        "48",
+        "--supersample",
+        "2",
+        "--fill",
+        "0.8",
+        "1.0",
+        "--quiet",
+    ]
     assert main(args) == 0
     ds = VideoWindowDataset(data, image_size=48, window=6, random_crop=True, seed=2, joints=True)
     on = seen = 0

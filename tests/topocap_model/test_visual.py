@@ -24,8 +24,9 @@ def test_frames_to_tensor_and_builtin_encoder():
 
 def test_dinov2_from_a_local_folder(tmp_path):
     transformers = pytest.importorskip("transformers")
-    cfg = transformers.Dinov2Config(hidden_size=32, num_hidden_layers=2, num_attention_heads=2, intermediate_size=64,
-                                    patch_size=8, image_size=32)  # fmt: skip
+    cfg = transformers.Dinov2Config(
+        hidden_size=32, num_hidden_layers=2, num_attention_heads=2, intermediate_size=64, patch_size=8, image_size=32
+    )
     torch.manual_seed(0)
     transformers.Dinov2Model(cfg).save_pretrained(tmp_path / "dino")
     enc = build_encoder("dinov2", grid=2, path=str(tmp_path / "dino"))
@@ -50,13 +51,24 @@ def test_feature_cache_feeds_flow_training(tmp_path, capsys):
     from topocap_model.experiments.synthetic_data import write_unsplit
     from topocap_model.flow.data import VideoWindowDataset, collate_video
 
-    cfg = transformers.Dinov2Config(hidden_size=16, num_hidden_layers=1, num_attention_heads=2, intermediate_size=32,
-                                    patch_size=8, image_size=32)  # fmt: skip
+    cfg = transformers.Dinov2Config(
+        hidden_size=16, num_hidden_layers=1, num_attention_heads=2, intermediate_size=32, patch_size=8, image_size=32
+    )
     torch.manual_seed(0)
     transformers.Dinov2Model(cfg).save_pretrained(tmp_path / "dino")
     data = write_placeholder_videos(write_unsplit(tmp_path / "d", n=2, frames=8))
-    args = ["features", "--data", str(data), "--encoder-path", str(tmp_path / "dino"), "--grid", "2",
-            "--image-size", "32", "--quiet"]  # fmt: skip
+    args = [
+        "features",
+        "--data",
+        str(data),
+        "--encoder-path",
+        str(tmp_path / "dino"),
+        "--grid",
+        "2",
+        "--image-size",
+        "32",
+        "--quiet",
+    ]
     assert main(args) == 0 and "features of 2 videos" in capsys.readouterr().out
     assert main(args) == 0 and "features of 0 videos" in capsys.readouterr().out  # finished tasks are skipped
     feats = ShardReader(data, "features", cache_dir=None)
@@ -71,9 +83,23 @@ def test_feature_cache_feeds_flow_training(tmp_path, capsys):
     run = tmp_path / "cvae"
     common = ["batch_size=2", "window=6", "warmup=1", "ckpt_every=100", "log_every=1"]
     assert main(["train", "cvae", "--data", str(data), "--out", str(run), "--quiet", "steps=2", *common]) == 0
-    flow = ["train", "flow", "--data", str(data), "--out", str(tmp_path / "flow"), "--quiet", "steps=2",
-            f"cvae_checkpoint={run}", "encoder=dinov2", f"encoder_path={tmp_path / 'dino'}", "grid=2",
-            "image_size=32", "cached_features=true", *common]  # fmt: skip
+    flow = [
+        "train",
+        "flow",
+        "--data",
+        str(data),
+        "--out",
+        str(tmp_path / "flow"),
+        "--quiet",
+        "steps=2",
+        f"cvae_checkpoint={run}",
+        "encoder=dinov2",
+        f"encoder_path={tmp_path / 'dino'}",
+        "grid=2",
+        "image_size=32",
+        "cached_features=true",
+        *common,
+    ]
     assert main(flow) == 0
     model, meta = load_model(tmp_path / "flow")
     assert meta["model_config"]["cached_features"] and model.encoder.frozen
@@ -252,15 +278,17 @@ def test_the_2d_reading_sees_only_the_image_and_the_3d_one_sees_depth():
     along = pts * torch.linspace(0.8, 1.3, pts.shape[1])[None, :, None]  # every joint to another depth, same ray
     torch.manual_seed(0)
     flat = build_encoder("joints", grid=2, width=16, skeleton_dim=8)
-    assert torch.allclose(flat(along, mask, focal, ref, scale, skel, par),
-                          flat(pts, mask, focal, ref, scale, skel, par), atol=1e-5)  # fmt: skip
+    assert torch.allclose(
+        flat(along, mask, focal, ref, scale, skel, par), flat(pts, mask, focal, ref, scale, skel, par), atol=1e-5
+    )
     torch.manual_seed(0)
     deep = build_encoder("joints", grid=2, width=16, skeleton_dim=8, joint_depth=True)
     feats = deep.features(pts, focal, ref, scale)
     assert feats.shape == (3, 6, 5)
     torch.testing.assert_close(feats[..., 2:], (pts - ref[:, None]) / scale[:, None, None])
-    assert not torch.allclose(deep(along, mask, focal, ref, scale, skel, par),
-                              deep(pts, mask, focal, ref, scale, skel, par), atol=1e-3)  # fmt: skip
+    assert not torch.allclose(
+        deep(along, mask, focal, ref, scale, skel, par), deep(pts, mask, focal, ref, scale, skel, par), atol=1e-3
+    )
 
 
 def test_joint_encoder_refusals():
@@ -338,8 +366,11 @@ def test_keypoint_encoder_finds_a_map_per_joint_of_any_rig():
     _, kp3 = enc(frames, other, mask, parents)
     assert not torch.allclose(kp3[1, 2], kp[1, 2]) and torch.allclose(kp3[1, [0, 1, 3, 4]], kp[1, [0, 1, 3, 4]])
     # a rig with more joints works with the same weights
-    skel7, mask7, parents7 = skel[:, [0, 1, 2, 3, 4, 1, 2]], torch.ones(3, 7, dtype=torch.bool), \
-        torch.tensor([-1, 0, 1, 0, 3, 4, 5]).expand(3, 7)  # fmt: skip
+    skel7, mask7, parents7 = (
+        skel[:, [0, 1, 2, 3, 4, 1, 2]],
+        torch.ones(3, 7, dtype=torch.bool),
+        torch.tensor([-1, 0, 1, 0, 3, 4, 5]).expand(3, 7),
+    )
     tok7, kp7 = enc(frames, skel7, mask7, parents7)
     assert tok7.shape == (3, 8, 16) and kp7.shape == (3, 7, 4)
     (tok.square().sum() + kp.square().sum()).backward()

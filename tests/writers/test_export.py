@@ -29,8 +29,10 @@ HERE = Path(__file__).parent
 
 def _png(w: int = 4, h: int = 4) -> bytes:
     """A small valid RGB PNG."""
+
     def chunk(tag: bytes, data: bytes) -> bytes:
         return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", zlib.crc32(tag + data) & 0xFFFFFFFF)
+
     raw = b"".join(b"\0" + b"".join(bytes([(x * 60) % 256, (y * 60) % 256, 128]) for x in range(w)) for y in range(h))
     ihdr = struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0)
     return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", zlib.compress(raw)) + chunk(b"IEND", b"")
@@ -47,8 +49,12 @@ def _textured_asset(clip):
 def _blender_import(*paths: Path) -> list[dict]:
     if BLENDER is None:
         pytest.skip("no Blender environment (make install-blender)")
-    res = subprocess.run([str(BLENDER), str(HERE / "blender_import.py"), "--", *map(str, paths)],
-                         capture_output=True, text=True, timeout=300)  # fmt: skip
+    res = subprocess.run(
+        [str(BLENDER), str(HERE / "blender_import.py"), "--", *map(str, paths)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert res.returncode == 0, res.stderr[-3000:]
     return [json.loads(line) for line in res.stdout.splitlines() if line.startswith("{")]
 
@@ -63,7 +69,8 @@ def test_written_gltf_validates_with_and_without_mesh(tmp_path, suffix):
     doc = json.loads(textured.read_text()) if suffix == ".gltf" else None
     if doc is not None:
         assert doc["images"][0]["mimeType"] == "image/png" and doc["materials"][0]["pbrMetallicRoughness"][
-            "baseColorTexture"] == {"index": 0, "texCoord": 0}  # fmt: skip
+            "baseColorTexture"
+        ] == {"index": 0, "texCoord": 0}
         assert doc["skins"][0]["joints"] == list(range(9))
     back = read_gltf(textured, sample_times=np.arange(12) / clip.motion.fps)
     np.testing.assert_allclose(back.clips[0].world()[1], clip.world()[1], atol=1e-5 * clip.skeleton.extent())
@@ -113,12 +120,22 @@ def test_bvh_units(tmp_path, units):
     order = write_bvh(clip, p, units=units)
     back = read_bvh(p, units=units, sample_times=np.arange(15) / clip.motion.fps).clips[0]
     np.testing.assert_allclose(back.world()[1], clip.world()[1][:, order], atol=1e-5 * clip.skeleton.extent())
-    off = [float(x) for x in next(line for line in p.read_text().splitlines() if "OFFSET" in line and
-                                  any(float(v) for v in line.split()[1:])).split()[1:]]  # fmt: skip
+    off = [
+        float(x)
+        for x in next(
+            line for line in p.read_text().splitlines() if "OFFSET" in line and any(float(v) for v in line.split()[1:])
+        ).split()[1:]
+    ]
     m_file = tmp_path / "ref.bvh"
     write_bvh(clip, m_file, units="m")
-    off_m = [float(x) for x in next(line for line in m_file.read_text().splitlines() if "OFFSET" in line and
-                                    any(float(v) for v in line.split()[1:])).split()[1:]]  # fmt: skip
+    off_m = [
+        float(x)
+        for x in next(
+            line
+            for line in m_file.read_text().splitlines()
+            if "OFFSET" in line and any(float(v) for v in line.split()[1:])
+        ).split()[1:]
+    ]
     np.testing.assert_allclose(off, np.asarray(off_m) * (100 if units == "cm" else 1), rtol=1e-6)
     with pytest.raises(ValueError, match="units"):
         write_bvh(clip, p, units="ft")

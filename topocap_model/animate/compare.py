@@ -10,8 +10,16 @@ import numpy as np
 from mobjaverse.data import Asset, Clip
 
 
-def write_comparison(frames: np.ndarray, clip: Clip, asset: Asset | None, out: str | os.PathLike, fps: float,
-                     size: int = 256, backend: str = "pyrender", azimuth_deg: float = 0.0) -> Path:  # fmt: skip
+def write_comparison(
+    frames: np.ndarray,
+    clip: Clip,
+    asset: Asset | None,
+    out: str | os.PathLike,
+    fps: float,
+    size: int = 256,
+    backend: str = "pyrender",
+    azimuth_deg: float = 0.0,
+) -> Path:
     """Render ``clip`` (with ``asset``'s mesh when it has one) from the camera's azimuth (0: the front view of a
     character facing +Z) and write it beside ``frames``."""
     import imageio.v3 as iio

@@ -86,8 +86,9 @@ def _trs(mats: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return t, q, s
 
 
-def write_animation(source: str | os.PathLike, clip: Clip, asset: Asset, out: str | os.PathLike,
-                    name: str = "topocap") -> Path:  # fmt: skip
+def write_animation(
+    source: str | os.PathLike, clip: Clip, asset: Asset, out: str | os.PathLike, name: str = "topocap"
+) -> Path:
     """Copy the glTF ``source`` to ``out`` (``.glb``) with ``clip``'s motion as a new animation ``name``."""
     import pygltflib
 

@@ -31,8 +31,9 @@ IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".webp")
 MAX_JOINTS = 512  # the model's attention is quadratic in joints; larger rigs are outside what it was built for
 
 
-def read_frames(path: str | os.PathLike, max_frames: int = 2000, fps: float | None = None,
-                size: int | None = None) -> tuple[np.ndarray, float]:  # fmt: skip
+def read_frames(
+    path: str | os.PathLike, max_frames: int = 2000, fps: float | None = None, size: int | None = None
+) -> tuple[np.ndarray, float]:
     """``(T, H, W, 3)`` uint8 frames and the frame rate of a video file or a folder of images.
 
     ``size`` resizes every frame to a square of that side. A folder's frame rate is ``fps`` (default 30); a
@@ -107,8 +108,14 @@ def load_rig(path: str | os.PathLike) -> tuple[Asset, Clip]:
     asset = result.assets[0]
     clip = next((c for c in result.clips if c.asset_id == asset.asset_id), None)
     if clip is None:
-        clip = Clip(f"{asset.asset_id}/rest", asset.asset_id, "rest", asset.skeleton,
-                    _rest_motion(asset.skeleton.num_joints, 1, 30.0), asset.provenance)  # fmt: skip
+        clip = Clip(
+            f"{asset.asset_id}/rest",
+            asset.asset_id,
+            "rest",
+            asset.skeleton,
+            _rest_motion(asset.skeleton.num_joints, 1, 30.0),
+            asset.provenance,
+        )
     return asset, clip
 
 
@@ -129,17 +136,30 @@ def check_rig(skeleton, cvae_cfg, path) -> None:
     depth = int(joint_depths(skeleton.parents).max())
     kids = max(len(c) for c in children_lists(skeleton.parents))
     if depth >= cvae_cfg.role_buckets or kids >= cvae_cfg.role_buckets:
-        raise ValueError(f"{path}: the rig's depth {depth} or branching {kids} is outside the model's structural "
-                         f"range (< {cvae_cfg.role_buckets})")  # fmt: skip
+        raise ValueError(
+            f"{path}: the rig's depth {depth} or branching {kids} is outside the model's structural "
+            f"range (< {cvae_cfg.role_buckets})"
+        )
     ext = float(np.ptp(skeleton.rest_positions, axis=0).max())
     if not np.isfinite(ext) or ext <= 1e-6:
         raise ValueError(f"{path}: the rig's rest joints all lie at one point; it has no extent to normalise")
 
 
 @torch.no_grad()
-def predict_motion(model, frames: np.ndarray, clip: Clip, fps: float, stride: int = 1, steps: int | None = None,
-                   method: str | None = None, seed: int = 0, window: int = 32, progress: bool = True,
-                   camera_azimuth_deg: float = 0.0, temperature: float | None = None) -> Clip:  # fmt: skip
+def predict_motion(
+    model,
+    frames: np.ndarray,
+    clip: Clip,
+    fps: float,
+    stride: int = 1,
+    steps: int | None = None,
+    method: str | None = None,
+    seed: int = 0,
+    window: int = 32,
+    progress: bool = True,
+    camera_azimuth_deg: float = 0.0,
+    temperature: float | None = None,
+) -> Clip:
     """The motion of ``frames (T, H, W, 3)`` on ``clip``'s skeleton, window by window, as a new clip.
 
     ``camera_azimuth_deg``: where the camera stood around the character, from +Z towards +X (the renderer's
@@ -163,8 +183,9 @@ def predict_motion(model, frames: np.ndarray, clip: Clip, fps: float, stride: in
         batch["frames"] = torch.from_numpy(np.ascontiguousarray(chunk))[None]  # (1, T, H, W, 3)
         batch["video_mask"] = torch.ones(1, t, dtype=torch.bool)
         batch["camera_yaw"] = torch.tensor([-np.radians(camera_azimuth_deg)], dtype=torch.float32)
-        z = model.sample(batch, stride=stride, steps=steps, method=method, seed=seed + k,
-                         temperature=temperature)  # (1, T, L, d)
+        z = model.sample(
+            batch, stride=stride, steps=steps, method=method, seed=seed + k, temperature=temperature
+        )  # (1, T, L, d)
         out = model.decode(z, batch, shift)
         rot = R.normalize(out["local_rot"].float())[0].numpy()  # (T, J, 4)
         off = out["offsets_m"][0].numpy()  # (T, J, 3) metres
@@ -172,18 +193,38 @@ def predict_motion(model, frames: np.ndarray, clip: Clip, fps: float, stride: in
         rots.append(rot)
         offs.append(off)
     digest = hashlib.sha256(f"animate:{clip.clip_id}:{t_all}:{seed}".encode()).hexdigest()
-    prov = Provenance(f"animate://{clip.provenance.source_path}", digest, "topocap_animate",
-                      clip.provenance.licence, fps)  # fmt: skip
-    return Clip(f"{clip.asset_id}/anim{digest[:8]}", clip.asset_id, "topocap_animate", clip.skeleton,
-                Motion(fps, np.concatenate(rots), np.concatenate(offs)), prov, clip.joint_skin_weight,
-                {"animate_frames": t_all, "animate_stride": stride})  # fmt: skip
+    prov = Provenance(
+        f"animate://{clip.provenance.source_path}", digest, "topocap_animate", clip.provenance.licence, fps
+    )
+    return Clip(
+        f"{clip.asset_id}/anim{digest[:8]}",
+        clip.asset_id,
+        "topocap_animate",
+        clip.skeleton,
+        Motion(fps, np.concatenate(rots), np.concatenate(offs)),
+        prov,
+        clip.joint_skin_weight,
+        {"animate_frames": t_all, "animate_stride": stride},
+    )
 
 
-def animate(video: str | os.PathLike, rig: str | os.PathLike, out: str | os.PathLike, checkpoint: str | os.PathLike,
-            bvh: str | os.PathLike | None = None, compare: str | os.PathLike | None = None, stride: int = 1,
-            steps: int | None = None, method: str | None = None, seed: int = 0, fps: float | None = None,
-            max_frames: int = 2000, progress: bool = True, camera_azimuth_deg: float = 0.0,
-            temperature: float | None = None) -> tuple[dict[str, Path], Clip]:  # fmt: skip
+def animate(
+    video: str | os.PathLike,
+    rig: str | os.PathLike,
+    out: str | os.PathLike,
+    checkpoint: str | os.PathLike,
+    bvh: str | os.PathLike | None = None,
+    compare: str | os.PathLike | None = None,
+    stride: int = 1,
+    steps: int | None = None,
+    method: str | None = None,
+    seed: int = 0,
+    fps: float | None = None,
+    max_frames: int = 2000,
+    progress: bool = True,
+    camera_azimuth_deg: float = 0.0,
+    temperature: float | None = None,
+) -> tuple[dict[str, Path], Clip]:
     """Run the whole pipeline (module docstring); returns the written paths by kind and the predicted clip.
 
     ``camera_azimuth_deg``: see :func:`predict_motion`; the comparison video is rendered from there too.
@@ -200,10 +241,17 @@ def animate(video: str | os.PathLike, rig: str | os.PathLike, out: str | os.Path
     check_rig(asset.skeleton, model.cvae.cfg, rig)
     frames, fps = read_frames(video, max_frames=max_frames, fps=fps)
     window = int(meta.get("train_config", {}).get("window", 32))
-    log.info("animating %d frames at %.1f fps onto %s (%d joints), windows of %d", len(frames), fps, rig,
-             asset.skeleton.num_joints, window)  # fmt: skip
-    clip = predict_motion(model, frames, rest_clip, fps, stride, steps, method, seed, window, progress,
-                          camera_azimuth_deg, temperature)  # fmt: skip
+    log.info(
+        "animating %d frames at %.1f fps onto %s (%d joints), windows of %d",
+        len(frames),
+        fps,
+        rig,
+        asset.skeleton.num_joints,
+        window,
+    )
+    clip = predict_motion(
+        model, frames, rest_clip, fps, stride, steps, method, seed, window, progress, camera_azimuth_deg, temperature
+    )
     paths: dict[str, Path] = {}
     if Path(rig).suffix.lower() in (".glb", ".gltf") and asset.meta.get("joint_nodes"):
         from .gltf_animation import write_animation

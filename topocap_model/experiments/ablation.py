@@ -35,8 +35,15 @@ VARIANTS = {
 log = logging.getLogger(__name__)
 
 
-def run(data: Path, out: Path, minutes: float, steps: int | None, config: Path, seed: int = 0,
-        variants: list[str] | None = None) -> str:  # fmt: skip
+def run(
+    data: Path,
+    out: Path,
+    minutes: float,
+    steps: int | None,
+    config: Path,
+    seed: int = 0,
+    variants: list[str] | None = None,
+) -> str:
     mcfg, tcfg = load_config(config)
     tcfg = replace(tcfg, max_minutes=minutes, seed=seed, **({"steps": steps} if steps else {}))
     splits = available_splits(data)
@@ -111,18 +118,29 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--real-assets", type=Path, default=None, help="with --generate: also add windows of these real clips"
     )
-    p.add_argument("--curated", type=Path, action="append", default=[],
-                   help="a curated folder whose clips (with their split column) join --data")  # fmt: skip
-    p.add_argument("--variant", action="append", choices=list(VARIANTS), default=None,
-                   help="run only these variants (repeatable), e.g. to spread them over machines")  # fmt: skip
+    p.add_argument(
+        "--curated",
+        type=Path,
+        action="append",
+        default=[],
+        help="a curated folder whose clips (with their split column) join --data",
+    )
+    p.add_argument(
+        "--variant",
+        action="append",
+        choices=list(VARIANTS),
+        default=None,
+        help="run only these variants (repeatable), e.g. to spread them over machines",
+    )
     p.add_argument("--seed", type=int, default=0)
     a = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     if a.generate:
         from .synthetic_data import write_dataset
 
-        write_dataset(a.data, clips_per_topology=a.clips_per_topology, frames=64, seed=a.seed,
-                      real_assets=a.real_assets)  # fmt: skip
+        write_dataset(
+            a.data, clips_per_topology=a.clips_per_topology, frames=64, seed=a.seed, real_assets=a.real_assets
+        )
     for k, folder in enumerate(a.curated):
         copy_clips(folder, a.data, prefix=f"curated{k}")
     a.out.mkdir(parents=True, exist_ok=True)

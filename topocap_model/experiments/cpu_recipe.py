@@ -32,8 +32,15 @@ def config_path(name: str | Path) -> Path:
     return p if p.suffix in (".yaml", ".yml") else CONFIG.with_name(f"{name}.yaml")
 
 
-def run(data: Path, out: Path, minutes: float, seed: int = 0, window: int | None = None,
-        overrides: list[str] | None = None, config: str | Path = CONFIG) -> str:  # fmt: skip
+def run(
+    data: Path,
+    out: Path,
+    minutes: float,
+    seed: int = 0,
+    window: int | None = None,
+    overrides: list[str] | None = None,
+    config: str | Path = CONFIG,
+) -> str:
     """Train (unless ``OUT/cvae`` is finished), evaluate, write ``OUT/results.md`` and return its text."""
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(seed)
@@ -43,8 +50,10 @@ def run(data: Path, out: Path, minutes: float, seed: int = 0, window: int | None
     rows = [r for s in available_splits(data) for r in evaluate(model, data, s, window=window, baselines=True)]
     state = torch.load(out / "cvae" / "final.pt", map_location="cpu", weights_only=True)
     info = {"steps": int(meta["step"]), "cpu_minutes": float(state.get("elapsed_s", 0.0)) / 60, "window": window}
-    text = (f"CVAE `{config_path(config).stem}`: {info['steps']} steps in {info['cpu_minutes']:.1f} CPU-minutes, "
-            f"first {window} frames of every held-out clip:\n\n{format_table(rows)}\n")  # fmt: skip
+    text = (
+        f"CVAE `{config_path(config).stem}`: {info['steps']} steps in {info['cpu_minutes']:.1f} CPU-minutes, "
+        f"first {window} frames of every held-out clip:\n\n{format_table(rows)}\n"
+    )
     return cli_common.write_results(out, {"rows": rows, **info}, text)
 
 

@@ -73,8 +73,16 @@ def flow_readings(flow, data: str | Path, split: str | None, window: int, max_cl
     from ..evaluate import _loader
 
     flow.eval()
-    loader = _loader(data, split, window, 8, max_clips, video=True, image_size=flow.cfg.image_size,
-                     joints=flow.encoder.reads == "joints")  # fmt: skip
+    loader = _loader(
+        data,
+        split,
+        window,
+        8,
+        max_clips,
+        video=True,
+        image_size=flow.cfg.image_size,
+        joints=flow.encoder.reads == "joints",
+    )
     for k, batch in enumerate(loader):
         cond = flow.conditioning(batch, 1)
         z = {"flow T=0": flow.sample(batch, seed=seed + 1000 * k, temperature=0.0, cond=cond)}
@@ -83,8 +91,9 @@ def flow_readings(flow, data: str | Path, split: str | None, window: int, max_cl
         yield batch, z
 
 
-def latent_readings(flow, mu: torch.Tensor, frame_mask: torch.Tensor, z_noise=(),
-                    generator: torch.Generator | None = None) -> dict[str, torch.Tensor]:  # fmt: skip
+def latent_readings(
+    flow, mu: torch.Tensor, frame_mask: torch.Tensor, z_noise=(), generator: torch.Generator | None = None
+) -> dict[str, torch.Tensor]:
     """The sensitivity readings of the module docstring: name -> z ``(B, T, L, d)`` (CVAE scale) from the CVAE's
     mean ``mu`` of the clips, for each noise scale of ``z_noise`` (in the flow model's per-channel ``z_std``)
     and the two references."""
@@ -98,8 +107,15 @@ def latent_readings(flow, mu: torch.Tensor, frame_mask: torch.Tensor, z_noise=()
 
 
 @torch.no_grad()
-def diagnose(flow, data: str | Path, split: str | None, window: int = 16, max_clips: int | None = None,
-             seed: int = 0, z_noise=()) -> tuple[dict[str, list[float]], int]:  # fmt: skip
+def diagnose(
+    flow,
+    data: str | Path,
+    split: str | None,
+    window: int = 16,
+    max_clips: int | None = None,
+    seed: int = 0,
+    z_noise=(),
+) -> tuple[dict[str, list[float]], int]:
     """Mean :func:`error_parts` per reading (module docstring) over the clips of ``split`` that have a video,
     and the number of clips; ``z_noise``: also :func:`latent_readings` (empty: none)."""
     from .. import baselines
@@ -141,8 +157,9 @@ def latent_parts(pred: torch.Tensor, target: torch.Tensor, frame_mask: torch.Ten
 
 
 @torch.no_grad()
-def diagnose_latents(flow, data: str | Path, split: str | None, window: int = 16, max_clips: int | None = None,
-                     seed: int = 0) -> dict[str, list[float]]:  # fmt: skip
+def diagnose_latents(
+    flow, data: str | Path, split: str | None, window: int = 16, max_clips: int | None = None, seed: int = 0
+) -> dict[str, list[float]]:
     """``reading -> [variance between, variance within, error between, error within]`` (standardised z, means
     per frame and channel; module docstring) of the flow model's deterministic sample and, when it has one,
     its regression head, over the clips of ``split`` that have a video."""
@@ -156,8 +173,9 @@ def diagnose_latents(flow, data: str | Path, split: str | None, window: int = 16
 
 
 @torch.no_grad()
-def diagnose_keypoints(flow, data: str | Path, split: str | None, window: int = 16,
-                       max_clips: int | None = None) -> dict[str, float]:  # fmt: skip
+def diagnose_keypoints(
+    flow, data: str | Path, split: str | None, window: int = 16, max_clips: int | None = None
+) -> dict[str, float]:
     """The keypoint encoder's detection error over the clips of ``split`` that have a video (module docstring):
     ``clips``, ``joints`` (joint-frames counted), ``mean_px``, ``within_2px``, ``within_4px`` and the centroid
     reference's ``centroid_px``, in pixels of the ``image_size`` frames the model reads."""
@@ -165,8 +183,10 @@ def diagnose_keypoints(flow, data: str | Path, split: str | None, window: int = 
     from ..flow.locate import joint_labels
 
     if flow.encoder.reads != "frames_and_rig":
-        raise ValueError(f"--keypoints: this flow model's encoder ({flow.cfg.encoder!r}) finds no joints; train it "
-                         "with model.encoder=keypoints")  # fmt: skip
+        raise ValueError(
+            f"--keypoints: this flow model's encoder ({flow.cfg.encoder!r}) finds no joints; train it "
+            "with model.encoder=keypoints"
+        )
     flow.eval()
     loader = _loader(data, split, window, 8, max_clips, video=True, image_size=flow.cfg.image_size, joints=True)
     half = flow.cfg.image_size / 2.0  # pixels per normalised image unit
@@ -181,35 +201,58 @@ def diagnose_keypoints(flow, data: str | Path, split: str | None, window: int = 
         ref.append(((centroid - uv).norm(dim=-1) * half)[valid])
         clips += len(uv)
     d, r = torch.cat(dist), torch.cat(ref)
-    return {"clips": clips, "joints": len(d), "mean_px": float(d.mean()), "within_2px": float((d <= 2).float().mean()),
-            "within_4px": float((d <= 4).float().mean()), "centroid_px": float(r.mean())}  # fmt: skip
+    return {
+        "clips": clips,
+        "joints": len(d),
+        "mean_px": float(d.mean()),
+        "within_2px": float((d <= 2).float().mean()),
+        "within_4px": float((d <= 4).float().mean()),
+        "centroid_px": float(r.mean()),
+    }
 
 
 def format_rows(run: str, split: str, rows: dict[str, list[float]], clips: int) -> str:
     """Markdown table rows of :func:`diagnose`'s result (the header is :func:`main`'s)."""
-    return "\n".join(f"| {run} | {split} | {name} | {clips} | " + " | ".join(f"{x:.1f}" for x in vals) + " |"
-                     for name, vals in rows.items())  # fmt: skip
+    return "\n".join(
+        f"| {run} | {split} | {name} | {clips} | " + " | ".join(f"{x:.1f}" for x in vals) + " |"
+        for name, vals in rows.items()
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m topocap_model.experiments.flow_diagnostics", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
+    p = argparse.ArgumentParser(
+        prog="python -m topocap_model.experiments.flow_diagnostics",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     p.add_argument("--data", type=Path, required=True, help="the videos' dataset folder (clips/ and videos/)")
     p.add_argument("runs", nargs="+", type=Path, help="run folders with a trained flow model under RUN/flow")
-    p.add_argument("--splits", nargs="+", default=["val_seen", "val_unseen"],
-                   help="splits to read ('all': every clip)")  # fmt: skip
+    p.add_argument(
+        "--splits", nargs="+", default=["val_seen", "val_unseen"], help="splits to read ('all': every clip)"
+    )
     p.add_argument("--max-clips", type=int, default=None, help="at most this many clips per split")
     p.add_argument("--window", type=int, default=16)
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--out", type=Path, default=None, help="also write the table to this Markdown file")
-    p.add_argument("--z-noise", type=float, nargs="*", default=[], metavar="S",
-                   help="also the sensitivity rows: the CVAE's z with noise of S latent standard deviations, its "
-                        "time-mean and the mean z (module docstring)")  # fmt: skip
-    p.add_argument("--latent-parts", action="store_true",
-                   help="also the table of z's variance and each reading's error, between and within "
-                        "windows")  # fmt: skip
-    p.add_argument("--keypoints", action="store_true",
-                   help="also the keypoint encoder's detection error in pixels (model.encoder=keypoints)")
+    p.add_argument(
+        "--z-noise",
+        type=float,
+        nargs="*",
+        default=[],
+        metavar="S",
+        help="also the sensitivity rows: the CVAE's z with noise of S latent standard deviations, its "
+        "time-mean and the mean z (module docstring)",
+    )
+    p.add_argument(
+        "--latent-parts",
+        action="store_true",
+        help="also the table of z's variance and each reading's error, between and within windows",
+    )
+    p.add_argument(
+        "--keypoints",
+        action="store_true",
+        help="also the keypoint encoder's detection error in pixels (model.encoder=keypoints)",
+    )
     a = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     torch.set_num_threads(a.threads)
@@ -231,16 +274,26 @@ def main(argv: list[str] | None = None) -> int:
                     latent_body.append(f"| {run.name} | {split} | {name} | {cells} |")
             if a.keypoints:
                 k = diagnose_keypoints(flow, a.data, which, a.window, a.max_clips)
-                keypoint_body.append(f"| {run.name} | {split} | {k['clips']} | {k['joints']} | {k['mean_px']:.2f} | "
-                                     f"{100 * k['within_2px']:.1f} | {100 * k['within_4px']:.1f} | "
-                                     f"{k['centroid_px']:.2f} |")  # fmt: skip
+                keypoint_body.append(
+                    f"| {run.name} | {split} | {k['clips']} | {k['joints']} | {k['mean_px']:.2f} | "
+                    f"{100 * k['within_2px']:.1f} | {100 * k['within_4px']:.1f} | "
+                    f"{k['centroid_px']:.2f} |"
+                )
     if a.latent_parts:
-        body += ["", "| run | split | reading | var. between | var. within | error between | error within |",
-                 "|---|---|---|---|---|---|---|", *latent_body]  # fmt: skip
+        body += [
+            "",
+            "| run | split | reading | var. between | var. within | error between | error within |",
+            "|---|---|---|---|---|---|---|",
+            *latent_body,
+        ]
     if a.keypoints:
-        body += ["", f"| run | split | clips | joint-frames | detection error (px of {flow.cfg.image_size}) | "
-                     "within 2 px (%) | within 4 px (%) | centroid reference (px) |",
-                 "|---|---|---|---|---|---|---|---|", *keypoint_body]  # fmt: skip
+        body += [
+            "",
+            f"| run | split | clips | joint-frames | detection error (px of {flow.cfg.image_size}) | "
+            "within 2 px (%) | within 4 px (%) | centroid reference (px) |",
+            "|---|---|---|---|---|---|---|---|",
+            *keypoint_body,
+        ]
     text = "\n".join(body)
     print(text)  # the table is the command's output
     if a.out is not None:

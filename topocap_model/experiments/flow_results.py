@@ -40,9 +40,21 @@ def _config(name: str) -> Path:
     return p if p.is_file() else CONFIGS / f"{name}.yaml"
 
 
-def run(data: Path, out: Path, cvae_minutes: float, flow_minutes: float, cvae_config: str, flow_config: str,
-        size: int, seed: int, overrides: list[str], videos_per_clip: int = 1,
-        window_clips: int | None = None, more_clips: int = 0, video: dict | None = None) -> str:  # fmt: skip
+def run(
+    data: Path,
+    out: Path,
+    cvae_minutes: float,
+    flow_minutes: float,
+    cvae_config: str,
+    flow_config: str,
+    size: int,
+    seed: int,
+    overrides: list[str],
+    videos_per_clip: int = 1,
+    window_clips: int | None = None,
+    more_clips: int = 0,
+    video: dict | None = None,
+) -> str:
     """See the module docstring; ``video``: more :class:`~topocap_model.videos.VideoSettings` fields of every
     render (``capsule_radius``, ``supersample``, ``fill``)."""
     from ..videos import VideoSettings
@@ -74,16 +86,23 @@ def run(data: Path, out: Path, cvae_minutes: float, flow_minutes: float, cvae_co
             log.info("%d more training clips in %s", n, more)
         _render(more, VideoSettings(size=size, seed=seed + 1000, videos_per_clip=videos_per_clip, **video))
         train_data = _linked(out / "flow_data", [vdata, more])
-    ov = [f"train.max_minutes={flow_minutes}", f"seed={seed}", f"model.cvae_checkpoint={out / 'cvae'}",
-          f"train.window={window}", *overrides]  # fmt: skip
+    ov = [
+        f"train.max_minutes={flow_minutes}",
+        f"seed={seed}",
+        f"model.cvae_checkpoint={out / 'cvae'}",
+        f"train.window={window}",
+        *overrides,
+    ]
     flow, fmeta = cli_common.train_once(train_data, _config(flow_config), "flow", ov, out / "flow")
     info["flow_steps"] = fmeta["step"]
     # the samples at temperature 1 and the deterministic one from the noise's mean (temperature 0)
     temps = (1.0, 0.0)
     rows_f = [r for s in splits for r in evaluate_flow(flow, vdata, s, window=window, seed=seed, temperatures=temps)]
-    text = (f"CVAE reconstruction ({info['cvae_steps']} steps), window {window}:\n\n{format_table(rows_c)}\n\n"
-            f"Flow model from video ({info['flow_steps']} steps), window {window}:\n\n"
-            f"{format_table(rows_f)}\n")  # fmt: skip
+    text = (
+        f"CVAE reconstruction ({info['cvae_steps']} steps), window {window}:\n\n{format_table(rows_c)}\n\n"
+        f"Flow model from video ({info['flow_steps']} steps), window {window}:\n\n"
+        f"{format_table(rows_f)}\n"
+    )
     return cli_common.write_results(out, {"cvae": rows_c, "flow": rows_f, **info}, text)
 
 
@@ -121,12 +140,21 @@ def main(argv: list[str] | None = None) -> int:
     p = cli_common.parser(__doc__, "runs/flow_results", "flow config overrides")
     p.add_argument("--size", type=int, default=64, help="rendered frame size")
     p.add_argument("--videos-per-clip", type=int, default=1, help="rendered videos per clip, each its own camera")
-    p.add_argument("--window-clips", type=int, metavar="FRAMES",
-                   help="train and evaluate the flow model on the clips cut into clips of FRAMES frames (each video "
-                        "then framed on its window; held-out clips keep their first window)")  # fmt: skip
-    p.add_argument("--more-clips", type=int, default=0, metavar="N",
-                   help="the flow model also trains on videos of N more generated clips of every training tree "
-                        "(cut and rendered as the others; the CVAE and tables keep the dataset's clips)")  # fmt: skip
+    p.add_argument(
+        "--window-clips",
+        type=int,
+        metavar="FRAMES",
+        help="train and evaluate the flow model on the clips cut into clips of FRAMES frames (each video "
+        "then framed on its window; held-out clips keep their first window)",
+    )
+    p.add_argument(
+        "--more-clips",
+        type=int,
+        default=0,
+        metavar="N",
+        help="the flow model also trains on videos of N more generated clips of every training tree "
+        "(cut and rendered as the others; the CVAE and tables keep the dataset's clips)",
+    )
     add_look_arguments(p)
     p.add_argument("--cvae-minutes", type=float, default=10.0)
     p.add_argument("--flow-minutes", type=float, default=10.0)
@@ -134,8 +162,23 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--flow-config", default="flow_small")
     a = p.parse_args(argv)
     cli_common.set_up(a)
-    print(run(a.data, a.out, a.cvae_minutes, a.flow_minutes, a.cvae_config, a.flow_config, a.size, a.seed,
-              a.overrides, a.videos_per_clip, a.window_clips, a.more_clips, look_fields(a)))  # fmt: skip
+    print(
+        run(
+            a.data,
+            a.out,
+            a.cvae_minutes,
+            a.flow_minutes,
+            a.cvae_config,
+            a.flow_config,
+            a.size,
+            a.seed,
+            a.overrides,
+            a.videos_per_clip,
+            a.window_clips,
+            a.more_clips,
+            look_fields(a),
+        )
+    )
     return 0
 
 

@@ -43,9 +43,15 @@ def placeholder_camera(clip, size: int, azimuth_deg: float) -> dict:
     direction = np.array([np.cos(el) * np.sin(az), np.sin(el), np.cos(el) * np.cos(az)])
     eye = target + 3.0 * clip.skeleton.extent() * direction
     focal = float(size)  # a 53 degree field of view
-    return {"placeholder": True, "pose": look_at(eye, target).round(6).tolist(), "focal_px": focal,
-            "size": int(size), "yfov": 2.0 * float(np.arctan(size / (2.0 * focal))), "aspect": 1.0,
-            "azimuth_deg": float(azimuth_deg)}  # fmt: skip
+    return {
+        "placeholder": True,
+        "pose": look_at(eye, target).round(6).tolist(),
+        "focal_px": focal,
+        "size": int(size),
+        "yfov": 2.0 * float(np.arctan(size / (2.0 * focal))),
+        "aspect": 1.0,
+        "azimuth_deg": float(azimuth_deg),
+    }
 
 
 def write_placeholder_videos(root: str | os.PathLike, size: int = 32, seed: int = 0, camera: bool = False) -> Path:
@@ -58,8 +64,18 @@ def write_placeholder_videos(root: str | os.PathLike, size: int = 32, seed: int 
             cam = {"placeholder": True}
             if camera:
                 cam = placeholder_camera(reader.clip(i), size, 137.5 * i + 40.0 * seed)
-            w.write({"clip_id": row["clip_id"], "video_id": f"{row['clip_id']}/0", "num_frames": len(frames),
-                     "width": size, "height": size, "fps": float(row["fps"]), "image_format": "png",
-                     "frames": [encode_frame(f) for f in frames], "camera": json.dumps(cam),
-                     "render": json.dumps({"renderer": "noise"})})  # fmt: skip
+            w.write(
+                {
+                    "clip_id": row["clip_id"],
+                    "video_id": f"{row['clip_id']}/0",
+                    "num_frames": len(frames),
+                    "width": size,
+                    "height": size,
+                    "fps": float(row["fps"]),
+                    "image_format": "png",
+                    "frames": [encode_frame(f) for f in frames],
+                    "camera": json.dumps(cam),
+                    "render": json.dumps({"renderer": "noise"}),
+                }
+            )
     return Path(root)

@@ -28,9 +28,16 @@ SEEN = ((2, 4, 3, 0, 2), (4, 4, 3, 2, 2), (6, 5, 2, 0, 1), (0, 8, 0, 0, 2), (4, 
 UNSEEN = ((2, 5, 2, 3, 1), (8, 5, 2, 0, 1))
 
 
-def write_dataset(root: str | os.PathLike, clips_per_topology: int = 8, frames: int = 48, val_per_seen: int = 1,
-                  seed: int = 0, seen=SEEN, unseen=UNSEEN,
-                  real_assets: str | os.PathLike | None = None) -> Path:  # fmt: skip
+def write_dataset(
+    root: str | os.PathLike,
+    clips_per_topology: int = 8,
+    frames: int = 48,
+    val_per_seen: int = 1,
+    seed: int = 0,
+    seen=SEEN,
+    unseen=UNSEEN,
+    real_assets: str | os.PathLike | None = None,
+) -> Path:
     """Write ``root/clips/*.parquet`` (plus windows of the real clips under ``real_assets``) and return ``root``."""
     root = Path(root)
     k = 0
@@ -39,8 +46,13 @@ def write_dataset(root: str | os.PathLike, clips_per_topology: int = 8, frames: 
             legs, spine, leg_len, tail, head = topo
             parents = synthetic.creature_parents(legs, spine=spine, leg_len=leg_len, tail=tail, head=head)
             for c in range(clips_per_topology):
-                clip = synthetic.make_clip(k, num_frames=frames, seed=seed, parents=parents,
-                                           category=synthetic.CATEGORIES[k % len(synthetic.CATEGORIES)])  # fmt: skip
+                clip = synthetic.make_clip(
+                    k,
+                    num_frames=frames,
+                    seed=seed,
+                    parents=parents,
+                    category=synthetic.CATEGORIES[k % len(synthetic.CATEGORIES)],
+                )
                 split = "val_unseen" if group == "unseen" else ("val_seen" if c < val_per_seen else "train")
                 w.write(clip_to_row(clip.replace(meta_update={"split": split})))
                 k += 1
@@ -49,8 +61,9 @@ def write_dataset(root: str | os.PathLike, clips_per_topology: int = 8, frames: 
     return root
 
 
-def add_real_clips(writer: ShardWriter, assets: str | os.PathLike, fps: float = 30.0, chunk: int = 64,
-                   min_frames: int = 16) -> dict[str, int]:  # fmt: skip
+def add_real_clips(
+    writer: ShardWriter, assets: str | os.PathLike, fps: float = 30.0, chunk: int = 64, min_frames: int = 16
+) -> dict[str, int]:
     """Write windows of the real clips under ``assets`` to ``writer``; returns clips written per split."""
     from mobjaverse.readers import read_file
     from mobjaverse.readers.base import IngestError
@@ -88,8 +101,13 @@ def add_real_clips(writer: ShardWriter, assets: str | os.PathLike, fps: float = 
     return counts
 
 
-def write_more_of_topologies(src: str | os.PathLike, dst: str | os.PathLike, clips_per_topology: int,
-                             frames: int | None = None, seed: int = 1000) -> int:  # fmt: skip
+def write_more_of_topologies(
+    src: str | os.PathLike,
+    dst: str | os.PathLike,
+    clips_per_topology: int,
+    frames: int | None = None,
+    seed: int = 1000,
+) -> int:
     """Write ``dst/clips``: ``clips_per_topology`` generated clips (split ``train``) of every tree of ``src``'s
     training clips, with rest poses and motions drawn afresh from ``seed`` (:func:`mobjaverse.synthetic.make_clip`
     on the tree's parents), ``frames`` long (None: as long as the tree's first training clip); returns how many
@@ -116,8 +134,13 @@ def write_more_of_topologies(src: str | os.PathLike, dst: str | os.PathLike, cli
     with ShardWriter(dst, "clips", prefix="more") as w:
         for _, (parents, length) in sorted(trees.items()):
             for _ in range(clips_per_topology):
-                clip = synthetic.make_clip(k, num_frames=frames or length, seed=seed, parents=parents,
-                                           category=synthetic.CATEGORIES[k % len(synthetic.CATEGORIES)])  # fmt: skip
+                clip = synthetic.make_clip(
+                    k,
+                    num_frames=frames or length,
+                    seed=seed,
+                    parents=parents,
+                    category=synthetic.CATEGORIES[k % len(synthetic.CATEGORIES)],
+                )
                 w.write(clip_to_row(clip.replace(meta_update={"split": "train"})))
                 k += 1
     return k
@@ -128,8 +151,11 @@ def _window_of(clip, k: int, a: int, b: int, meta_update: dict | None = None):
     from mobjaverse.data import Motion
 
     m = clip.motion
-    return clip.replace(clip_id=f"{clip.clip_id}-w{k:03d}", motion=Motion(m.fps, m.rotations[a:b], m.offsets[a:b]),
-                        meta_update=meta_update)  # fmt: skip
+    return clip.replace(
+        clip_id=f"{clip.clip_id}-w{k:03d}",
+        motion=Motion(m.fps, m.rotations[a:b], m.offsets[a:b]),
+        meta_update=meta_update,
+    )
 
 
 def cut_into_windows(src: str | os.PathLike, dst: str | os.PathLike, frames: int) -> int:

@@ -28,8 +28,9 @@ class ContextRefiner(nn.Module):
         heads, mlp_ratio, dropout: as in the attention blocks.
     """
 
-    def __init__(self, in_dim: int, dim: int, tokens: int, layers: int, heads: int, mlp_ratio: float = 4.0,
-                 dropout: float = 0.0):  # fmt: skip
+    def __init__(
+        self, in_dim: int, dim: int, tokens: int, layers: int, heads: int, mlp_ratio: float = 4.0, dropout: float = 0.0
+    ):
         super().__init__()
         self.dim = dim
         self.proj = nn.Sequential(nn.LayerNorm(in_dim), nn.Linear(in_dim, dim))

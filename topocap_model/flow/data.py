@@ -89,8 +89,15 @@ class VideoWindowDataset(ClipWindowDataset):
         **kw: :class:`ClipWindowDataset` arguments (window, split, random_crop, seed, min_frames, ...).
     """
 
-    def __init__(self, root: str | os.PathLike, image_size: int = 64, use_features: bool = False,
-                 joints: bool = False, frame_cache_mb: float = 512.0, **kw):  # fmt: skip
+    def __init__(
+        self,
+        root: str | os.PathLike,
+        image_size: int = 64,
+        use_features: bool = False,
+        joints: bool = False,
+        frame_cache_mb: float = 512.0,
+        **kw,
+    ):
         super().__init__(root, **kw)
         self.joints = joints
         if frame_cache_mb < 0:
@@ -128,8 +135,9 @@ class VideoWindowDataset(ClipWindowDataset):
             log.warning("%s: features without their videos table: no camera, taken as looking down -Z", root)
             return None
         videos = ShardReader(root, "videos", columns=["video_id", "camera"], cache_dir=None)
-        by_video = dict(zip(videos.read_column("video_id").to_pylist(), videos.read_column("camera").to_pylist(),
-                            strict=True))  # fmt: skip
+        by_video = dict(
+            zip(videos.read_column("video_id").to_pylist(), videos.read_column("camera").to_pylist(), strict=True)
+        )
         return [by_video.get(v) for v in self.videos.read_column("video_id").to_pylist()]
 
     def __getitem__(self, i: int) -> dict[str, Any]:
@@ -172,18 +180,20 @@ class VideoWindowDataset(ClipWindowDataset):
         return np.stack(out) if out else None
 
 
-def camera_joints(item: dict[str, Any], camera: str | dict | None, start: int,
-                  video: Any) -> tuple[np.ndarray, float]:  # fmt: skip
+def camera_joints(item: dict[str, Any], camera: str | dict | None, start: int, video: Any) -> tuple[np.ndarray, float]:
     """The window ``item``'s joints ``(T, J, 3)`` float32 in the frame of its video's ``camera`` (the ``videos``
     table's JSON; its ``pose`` is camera-to-world, one for the video or one per frame, of which frames ``start``
     onwards are used) and the focal length in half image widths. ValueError naming ``video`` when the camera
     records no pose or focal length."""
     cam = json.loads(camera) if isinstance(camera, str) else camera
     if not isinstance(cam, dict) or cam.get("pose") is None or not cam.get("focal_px") or not cam.get("size"):
-        raise ValueError(f"video {video}: its camera records no pose, focal_px and size, so its clip's "
-                         "joints cannot be seen through it (joints=True needs `topocap render-videos`)")  # fmt: skip
-    fk = kinematics.forward(item["parents"], item["rest_rotations"], item["rest_positions"], item["rotations"],
-                            item["offsets"])  # fmt: skip
+        raise ValueError(
+            f"video {video}: its camera records no pose, focal_px and size, so its clip's "
+            "joints cannot be seen through it (joints=True needs `topocap render-videos`)"
+        )
+    fk = kinematics.forward(
+        item["parents"], item["rest_rotations"], item["rest_positions"], item["rotations"], item["offsets"]
+    )
     world = fk[1]  # (T, J, 3) metres
     pose = np.asarray(cam["pose"], dtype=np.float64)
     t = len(world)
@@ -230,16 +240,42 @@ def collate_video(items: Sequence[dict[str, Any]]) -> dict[str, Any]:
     return out
 
 
-def make_video_loader(root, batch_size: int, window: int | None, image_size: int, split=None, seed: int = 0,
-                      balanced: bool = True, num_workers: int = 0, num_samples: int | None = None,
-                      use_features: bool = False, whole_batches: bool = False,
-                      joints: bool = False, frame_cache_mb: float = 512.0) -> DataLoader:  # fmt: skip
+def make_video_loader(
+    root,
+    batch_size: int,
+    window: int | None,
+    image_size: int,
+    split=None,
+    seed: int = 0,
+    balanced: bool = True,
+    num_workers: int = 0,
+    num_samples: int | None = None,
+    use_features: bool = False,
+    whole_batches: bool = False,
+    joints: bool = False,
+    frame_cache_mb: float = 512.0,
+) -> DataLoader:
     """A DataLoader of collated video windows (see :class:`VideoWindowDataset`; ``num_samples`` and
     ``whole_batches`` as in :func:`mobjaverse.torch_data.make_loader`)."""
-    ds = VideoWindowDataset(root, image_size=image_size, use_features=use_features, joints=joints, window=window,
-                            split=split, seed=seed, min_frames=2, frame_cache_mb=frame_cache_mb)  # fmt: skip
+    ds = VideoWindowDataset(
+        root,
+        image_size=image_size,
+        use_features=use_features,
+        joints=joints,
+        window=window,
+        split=split,
+        seed=seed,
+        min_frames=2,
+        frame_cache_mb=frame_cache_mb,
+    )
     if len(ds) == 0:
         raise ValueError(f"{root}: no clips with a video (split={split!r})")
     sampler = make_sampler(ds, balanced, seed, training_draws(len(ds), batch_size, num_samples, whole_batches))
-    return DataLoader(ds, batch_size=batch_size, sampler=sampler, num_workers=num_workers, collate_fn=collate_video,
-                      persistent_workers=num_workers > 0)  # fmt: skip
+    return DataLoader(
+        ds,
+        batch_size=batch_size,
+        sampler=sampler,
+        num_workers=num_workers,
+        collate_fn=collate_video,
+        persistent_workers=num_workers > 0,
+    )

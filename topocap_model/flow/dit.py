@@ -57,8 +57,16 @@ class LatentDiT(nn.Module):
         dim, depth, heads, mlp_ratio, dropout: width, blocks and attention settings.
     """
 
-    def __init__(self, latent_dim: int, num_latents: int, dim: int, depth: int, heads: int, mlp_ratio: float = 4.0,
-                 dropout: float = 0.0):  # fmt: skip
+    def __init__(
+        self,
+        latent_dim: int,
+        num_latents: int,
+        dim: int,
+        depth: int,
+        heads: int,
+        mlp_ratio: float = 4.0,
+        dropout: float = 0.0,
+    ):
         super().__init__()
         self.dim = dim
         self.x_in = nn.Linear(latent_dim, dim)
@@ -80,8 +88,14 @@ class LatentDiT(nn.Module):
         nn.init.zeros_(self.final.linear.weight)
         nn.init.zeros_(self.final.linear.bias)
 
-    def forward(self, x: torch.Tensor, t: torch.Tensor, context: torch.Tensor, context_mask: torch.Tensor,
-                frame_mask: torch.Tensor) -> torch.Tensor:  # fmt: skip
+    def forward(
+        self,
+        x: torch.Tensor,
+        t: torch.Tensor,
+        context: torch.Tensor,
+        context_mask: torch.Tensor,
+        frame_mask: torch.Tensor,
+    ) -> torch.Tensor:
         """Velocity of ``x``.
 
         Args:

@@ -45,8 +45,9 @@ def joint_labels(batch: dict, visible: torch.Tensor, in_frame: bool = False) -> 
     return uv, valid
 
 
-def joint_location_error(uv_hat: torch.Tensor, batch: dict, visible: torch.Tensor,
-                         in_frame: bool = False) -> torch.Tensor:  # fmt: skip
+def joint_location_error(
+    uv_hat: torch.Tensor, batch: dict, visible: torch.Tensor, in_frame: bool = False
+) -> torch.Tensor:
     """Mean squared distance (normalised image units: 2 across the frame) between the predicted ``uv_hat
     (B, T, J, 2)`` and the true image positions of the batch's joints, over frames with evidence (``visible
     (B, T)``), the rig's real joints, and joints in front of the camera; with ``in_frame`` only the joints inside

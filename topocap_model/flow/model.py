@@ -124,8 +124,11 @@ def zero_motion(skel: dict, frames: int = 1) -> dict:
     rot[..., 0] = 1.0
     keys = ("parents", "rest_rotations", "rest_positions", "joint_mask", "neighbour_mask", "depth")
     out = {k: skel[k] for k in keys if k in skel}
-    out.update(rotations=rot, offsets=torch.zeros(b, frames, j, 3, device=dev),
-               frame_mask=torch.ones(b, frames, dtype=torch.bool, device=dev))  # fmt: skip
+    out.update(
+        rotations=rot,
+        offsets=torch.zeros(b, frames, j, 3, device=dev),
+        frame_mask=torch.ones(b, frames, dtype=torch.bool, device=dev),
+    )
     return out
 
 
@@ -149,35 +152,59 @@ class TopoCapFlow(nn.Module):
         self.cfg = cfg
         ccfg = config_from_dict(CVAEConfig, cfg.cvae_config)
         self.cvae = GraphCVAE(ccfg).requires_grad_(False)
-        self.encoder = build_encoder(cfg.encoder, cfg.grid, cfg.encoder_width, cfg.encoder_path, cfg.encoder_keypoints,
-                                     cfg.encoder_depth, cfg.joint_depth, ccfg.dim, cfg.joint_relations,
-                                     cfg.joint_noise_px * 2.0 / cfg.image_size)  # fmt: skip
+        self.encoder = build_encoder(
+            cfg.encoder,
+            cfg.grid,
+            cfg.encoder_width,
+            cfg.encoder_path,
+            cfg.encoder_keypoints,
+            cfg.encoder_depth,
+            cfg.joint_depth,
+            ccfg.dim,
+            cfg.joint_relations,
+            cfg.joint_noise_px * 2.0 / cfg.image_size,
+        )
         if self.encoder.reads != "frames" and cfg.cached_features:
-            raise ValueError(f"cached_features: the {cfg.encoder!r} encoder reads the clips' rigs or joints, which "
-                             "cached features do not hold")  # fmt: skip
+            raise ValueError(
+                f"cached_features: the {cfg.encoder!r} encoder reads the clips' rigs or joints, which "
+                "cached features do not hold"
+            )
         if cfg.w_keypoints > 0 and self.encoder.reads != "frames_and_rig":
-            raise ValueError(f"w_keypoints supervises the keypoint encoder's detections: it needs encoder=keypoints, "
-                             f"not {cfg.encoder!r}")  # fmt: skip
+            raise ValueError(
+                f"w_keypoints supervises the keypoint encoder's detections: it needs encoder=keypoints, "
+                f"not {cfg.encoder!r}"
+            )
         if self.encoder.frozen:
             self.encoder.requires_grad_(False)
-        self.refiner = ContextRefiner(self.encoder.out_dim, cfg.dim, self.encoder.tokens, cfg.context_layers,
-                                      cfg.heads, cfg.mlp_ratio, cfg.dropout)  # fmt: skip
+        self.refiner = ContextRefiner(
+            self.encoder.out_dim,
+            cfg.dim,
+            self.encoder.tokens,
+            cfg.context_layers,
+            cfg.heads,
+            cfg.mlp_ratio,
+            cfg.dropout,
+        )
         self.skel_proj = nn.Sequential(nn.LayerNorm(ccfg.latent_dim), nn.Linear(ccfg.latent_dim, cfg.dim))
-        self.dit = LatentDiT(ccfg.latent_dim, ccfg.num_latents, cfg.dim, cfg.depth, cfg.heads, cfg.mlp_ratio,
-                             cfg.dropout)  # fmt: skip
+        self.dit = LatentDiT(
+            ccfg.latent_dim, ccfg.num_latents, cfg.dim, cfg.depth, cfg.heads, cfg.mlp_ratio, cfg.dropout
+        )
         for name in ("keyframe_warmup", "keyframe_ramp", "keyframe_dense"):
             if not 0.0 <= getattr(cfg, name) <= 1.0:
                 raise ValueError(f"{name} is a fraction, in [0, 1]: {getattr(cfg, name)}")
         self.aux_head = None
         for name in ("w_aux_pos", "w_aux_pose"):
             if getattr(cfg, name) > 0 and cfg.w_aux <= 0:
-                raise ValueError(f"{name}={getattr(cfg, name)} decodes the regression head's reading: it needs "
-                                 "w_aux > 0")  # fmt: skip
+                raise ValueError(
+                    f"{name}={getattr(cfg, name)} decodes the regression head's reading: it needs w_aux > 0"
+                )
         if cfg.aux_route not in ("latent", "motion"):
             raise ValueError(f"aux_route must be 'latent' or 'motion', not {cfg.aux_route!r}")
         if cfg.w_aux_motion > 0 and (cfg.w_aux <= 0 or cfg.aux_route != "motion"):
-            raise ValueError("w_aux_motion compares the motion route's reading with the clip's: it needs w_aux > 0 "
-                             "and aux_route=motion")  # fmt: skip
+            raise ValueError(
+                "w_aux_motion compares the motion route's reading with the clip's: it needs w_aux > 0 "
+                "and aux_route=motion"
+            )
         if cfg.w_aux > 0 and cfg.aux_route == "motion":
             from .read_motion import MotionReader
 
@@ -242,9 +269,11 @@ class TopoCapFlow(nn.Module):
         with ``joints=True``; which joint is which from the frozen CVAE's structural tokens of the rig in the
         heading frame."""
         if "joints_camera" not in batch or "focal" not in batch:
-            raise ValueError("this flow model reads the clips' true joints (model.encoder=joints, a diagnostic), "
-                             "not video frames: the batch needs joints_camera and focal (a video loader with "
-                             "joints=True, on videos with a recorded camera): not a user's video")  # fmt: skip
+            raise ValueError(
+                "this flow model reads the clips' true joints (model.encoder=joints, a diagnostic), "
+                "not video frames: the batch needs joints_camera and focal (a video loader with "
+                "joints=True, on videos with a recorded camera): not a user's video"
+            )
         cam = batch["joints_camera"].float()  # (B, T, J, 3)
         b, t, j, _ = cam.shape
         sk = self.rig_tokens(batch)
@@ -354,8 +383,16 @@ class TopoCapFlow(nn.Module):
         return self.dit(x, t, context, context_mask, frame_mask)
 
     @torch.no_grad()
-    def sample(self, batch: dict, stride: int = 1, steps: int | None = None, method: str | None = None,
-               seed: int = 0, temperature: float | None = None, cond: dict | None = None) -> torch.Tensor:  # fmt: skip
+    def sample(
+        self,
+        batch: dict,
+        stride: int = 1,
+        steps: int | None = None,
+        method: str | None = None,
+        seed: int = 0,
+        temperature: float | None = None,
+        cond: dict | None = None,
+    ) -> torch.Tensor:
         """z ``(B, T, L, d)`` (CVAE scale) for the batch's video and rigs; deterministic for ``seed``.
 
         ``temperature`` (default: the config's) scales the starting noise (see :class:`FlowConfig`).

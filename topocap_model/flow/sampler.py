@@ -21,8 +21,9 @@ def initial_noise(shape: tuple[int, ...], seed: int, device="cpu", dtype=torch.f
 
 
 @torch.no_grad()
-def solve(velocity: Callable[..., torch.Tensor], x0: torch.Tensor, steps: int = 16, method: str = "heun",
-          **cond) -> torch.Tensor:  # fmt: skip
+def solve(
+    velocity: Callable[..., torch.Tensor], x0: torch.Tensor, steps: int = 16, method: str = "heun", **cond
+) -> torch.Tensor:
     """Integrate ``dx/dt = velocity(x, t, **cond)`` from ``x0`` at t = 0 to t = 1 on ``steps`` uniform steps.
 
     Args:

@@ -35,13 +35,41 @@ log = logging.getLogger(__name__)
 
 
 def flow_smoke(**kw) -> FlowConfig:
-    return FlowConfig(**{**dict(dim=32, heads=2, depth=2, context_layers=1, mlp_ratio=2.0, encoder_width=32,
-                                grid=2, image_size=32, sample_steps=4), **kw})  # fmt: skip
+    return FlowConfig(
+        **{
+            **dict(
+                dim=32,
+                heads=2,
+                depth=2,
+                context_layers=1,
+                mlp_ratio=2.0,
+                encoder_width=32,
+                grid=2,
+                image_size=32,
+                sample_steps=4,
+            ),
+            **kw,
+        }
+    )
 
 
 def flow_small(**kw) -> FlowConfig:
-    return FlowConfig(**{**dict(dim=64, heads=4, depth=3, context_layers=1, mlp_ratio=2.0, encoder_width=48,
-                                grid=3, image_size=48, sample_steps=8), **kw})  # fmt: skip
+    return FlowConfig(
+        **{
+            **dict(
+                dim=64,
+                heads=4,
+                depth=3,
+                context_layers=1,
+                mlp_ratio=2.0,
+                encoder_width=48,
+                grid=3,
+                image_size=48,
+                sample_steps=8,
+            ),
+            **kw,
+        }
+    )
 
 
 def flow_base(**kw) -> FlowConfig:
@@ -125,8 +153,9 @@ def flow_loss(net, batch: dict, cfg: FlowConfig) -> tuple[torch.Tensor, dict[str
         from .locate import joint_location_error
 
         # the detector sees every frame with video, whatever the keyframe mask hides from the refiner
-        detected = joint_location_error(extras["keypoints"][..., :2], batch, model.visible_frames(batch),
-                                        in_frame=True)  # fmt: skip
+        detected = joint_location_error(
+            extras["keypoints"][..., :2], batch, model.visible_frames(batch), in_frame=True
+        )
         parts["keypoints"] = float(detected.detach())
         loss = loss + cfg.w_keypoints * detected
     return loss, parts
@@ -163,10 +192,20 @@ def decoded_errors(model: TopoCapFlow, batch: dict, z: torch.Tensor) -> tuple[to
 def _loader(data, tcfg, cfg: FlowConfig, split, seed):
     if tcfg.augment:
         raise ValueError("train.augment: the flow model cannot augment motion (its videos show the clips as stored)")
-    return make_video_loader(data, tcfg.batch_size, tcfg.window, cfg.image_size, split=split, seed=seed,
-                             balanced=tcfg.balanced, num_workers=tcfg.num_workers,
-                             whole_batches=True, use_features=cfg.cached_features,
-                             joints=needs_joints(cfg), frame_cache_mb=tcfg.frame_cache_mb)  # fmt: skip
+    return make_video_loader(
+        data,
+        tcfg.batch_size,
+        tcfg.window,
+        cfg.image_size,
+        split=split,
+        seed=seed,
+        balanced=tcfg.balanced,
+        num_workers=tcfg.num_workers,
+        whole_batches=True,
+        use_features=cfg.cached_features,
+        joints=needs_joints(cfg),
+        frame_cache_mb=tcfg.frame_cache_mb,
+    )
 
 
 def needs_joints(cfg: FlowConfig) -> bool:
@@ -200,8 +239,9 @@ def prepare(model: TopoCapFlow, cfg: FlowConfig, tcfg, data, split, device, batc
     std = (sums[1] / max(n, 1.0) - mean**2).clamp_min(1e-8).sqrt().clamp_min(1e-3)
     model.z_mean.copy_(mean.float())
     model.z_std.copy_(std.float())
-    log.info("latent statistics over %d tokens: |mean| %.3f, std %.3f", int(n), float(mean.abs().mean()),
-             float(std.mean()))  # fmt: skip
+    log.info(
+        "latent statistics over %d tokens: |mean| %.3f, std %.3f", int(n), float(mean.abs().mean()), float(std.mean())
+    )
 
 
 SPEC = ModelSpec(

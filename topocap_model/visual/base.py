@@ -60,9 +60,18 @@ def frames_to_tensor(frames: np.ndarray | torch.Tensor, size: int) -> torch.Tens
     return x
 
 
-def build_encoder(kind: str, grid: int, width: int = 64, path: str | None = None, keypoints: int = 0,
-                  depth: int = 1, joint_depth: bool = False, skeleton_dim: int | None = None,
-                  joint_relations: bool = True, joint_noise: float = 0.0) -> VisualEncoder:  # fmt: skip
+def build_encoder(
+    kind: str,
+    grid: int,
+    width: int = 64,
+    path: str | None = None,
+    keypoints: int = 0,
+    depth: int = 1,
+    joint_depth: bool = False,
+    skeleton_dim: int | None = None,
+    joint_relations: bool = True,
+    joint_noise: float = 0.0,
+) -> VisualEncoder:
     """The encoder ``kind`` (``builtin``, ``keypoints``, ``dinov2`` or ``joints``; ``dinov2`` needs the local
     checkpoint folder ``path``); ``keypoints`` and ``depth``: the built-in encoder's soft keypoints and
     convolutions per stage (:class:`~.builtin.BuiltinEncoder`; ``depth`` also the backbone's of the ``keypoints``
@@ -80,8 +89,10 @@ def build_encoder(kind: str, grid: int, width: int = 64, path: str | None = None
         return BuiltinEncoder(width, grid, keypoints, depth)
     if kind == "keypoints":
         if keypoints:
-            raise ValueError(f"keypoints ({keypoints}): the 'keypoints' encoder finds every joint of the rig, "
-                             "it takes no count of soft keypoints")  # fmt: skip
+            raise ValueError(
+                f"keypoints ({keypoints}): the 'keypoints' encoder finds every joint of the rig, "
+                "it takes no count of soft keypoints"
+            )
         if skeleton_dim is None:
             raise ValueError("encoder 'keypoints' needs skeleton_dim, the width of the CVAE's structural tokens")
         from .keypoints import KeypointEncoder
@@ -102,6 +113,7 @@ def build_encoder(kind: str, grid: int, width: int = 64, path: str | None = None
             raise ValueError("encoder 'joints' needs skeleton_dim, the width of the CVAE's structural tokens")
         from .joints import JointEvidenceEncoder
 
-        return JointEvidenceEncoder(width, grid, skeleton_dim, joint_depth, relations=joint_relations,
-                                    noise=joint_noise)  # fmt: skip
+        return JointEvidenceEncoder(
+            width, grid, skeleton_dim, joint_depth, relations=joint_relations, noise=joint_noise
+        )
     raise ValueError(f"unknown visual encoder {kind!r}; choose 'builtin', 'keypoints', 'dinov2' or 'joints'")

@@ -37,8 +37,9 @@ def spatial_softmax(logits: torch.Tensor) -> torch.Tensor:
 
 def _residual_block(channels: int) -> nn.Sequential:
     """A 3x3 convolution at the stage's resolution, GroupNorm, GELU (the stage adds it to its features)."""
-    return nn.Sequential(nn.Conv2d(channels, channels, 3, padding=1), nn.GroupNorm(math.gcd(8, channels), channels),
-                         nn.GELU())  # fmt: skip
+    return nn.Sequential(
+        nn.Conv2d(channels, channels, 3, padding=1), nn.GroupNorm(math.gcd(8, channels), channels), nn.GELU()
+    )
 
 
 class BuiltinEncoder(VisualEncoder):

@@ -18,8 +18,16 @@ import torch
 
 
 @torch.no_grad()
-def cache_features(data: str | os.PathLike, encoder, encoder_name: str, image_size: int, batch_frames: int = 64,
-                   videos_per_shard: int = 64, device: str = "cpu", progress: bool = True) -> int:  # fmt: skip
+def cache_features(
+    data: str | os.PathLike,
+    encoder,
+    encoder_name: str,
+    image_size: int,
+    batch_frames: int = 64,
+    videos_per_shard: int = 64,
+    device: str = "cpu",
+    progress: bool = True,
+) -> int:
     """Write ``data/features/`` for every video of ``data/videos/``; returns the number of videos encoded."""
     from tqdm import tqdm
 
@@ -52,9 +60,17 @@ def cache_features(data: str | os.PathLike, encoder, encoder_name: str, image_si
                         x = frames_to_tensor(frames[b : b + batch_frames], image_size).to(device)
                         toks.append(encoder(x).float().cpu())  # (n, P, C)
                     tok = torch.cat(toks).numpy().astype("<f2")  # (T, P, C)
-                    w.write({"video_id": row["video_id"], "clip_id": row["clip_id"], "encoder": encoder_name,
-                             "num_frames": tok.shape[0], "num_tokens": tok.shape[1], "dim": tok.shape[2],
-                             "features": tok.tobytes()})  # fmt: skip
+                    w.write(
+                        {
+                            "video_id": row["video_id"],
+                            "clip_id": row["clip_id"],
+                            "encoder": encoder_name,
+                            "num_frames": tok.shape[0],
+                            "num_tokens": tok.shape[1],
+                            "dim": tok.shape[2],
+                            "features": tok.tobytes(),
+                        }
+                    )
                     done += 1
                     bar.update(1)
     return done

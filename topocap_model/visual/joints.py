@@ -68,8 +68,16 @@ class JointEvidenceEncoder(VisualEncoder):
     frozen = False
     reads = "joints"
 
-    def __init__(self, width: int = 64, grid: int = 4, skeleton_dim: int = 64, depth: bool = False, heads: int = 2,
-                 relations: bool = True, noise: float = 0.0):  # fmt: skip
+    def __init__(
+        self,
+        width: int = 64,
+        grid: int = 4,
+        skeleton_dim: int = 64,
+        depth: bool = False,
+        heads: int = 2,
+        relations: bool = True,
+        noise: float = 0.0,
+    ):
         super().__init__()
         if noise < 0:
             raise ValueError(f"noise (the image positions' standard deviation) must be >= 0, got {noise}")
@@ -84,8 +92,9 @@ class JointEvidenceEncoder(VisualEncoder):
         self.gather = AttnBlock(width, heads, context_dim=width)  # (the joints' tokens layer-normed too)
         self.out_ff = FFBlock(width, 2.0)
 
-    def features(self, camera_points: torch.Tensor, focal: torch.Tensor, reference: torch.Tensor,
-                 scale: torch.Tensor) -> torch.Tensor:  # fmt: skip
+    def features(
+        self, camera_points: torch.Tensor, focal: torch.Tensor, reference: torch.Tensor, scale: torch.Tensor
+    ) -> torch.Tensor:
         """``(N, J, 2|5)``: the image coordinates and, with ``depth``, ``(p - reference) / scale`` (camera frame).
 
         ``camera_points (N, J, 3)``, ``focal (N,)``, ``reference (N, 3)`` (the window's first root position in
@@ -98,9 +107,16 @@ class JointEvidenceEncoder(VisualEncoder):
         rel = (camera_points - reference[:, None]) / scale[:, None, None]  # (N, J, 3)
         return torch.cat([uv, rel], -1)
 
-    def forward(self, camera_points: torch.Tensor, joint_mask: torch.Tensor, focal: torch.Tensor,
-                reference: torch.Tensor, scale: torch.Tensor, skeleton: torch.Tensor,
-                parents: torch.Tensor | None = None) -> torch.Tensor:  # fmt: skip
+    def forward(
+        self,
+        camera_points: torch.Tensor,
+        joint_mask: torch.Tensor,
+        focal: torch.Tensor,
+        reference: torch.Tensor,
+        scale: torch.Tensor,
+        skeleton: torch.Tensor,
+        parents: torch.Tensor | None = None,
+    ) -> torch.Tensor:
         """Tokens ``(N, grid**2, width)`` of ``N`` frames.
 
         Args:
@@ -113,8 +129,13 @@ class JointEvidenceEncoder(VisualEncoder):
         feats = self.features(camera_points.float(), focal.float(), reference.float(), scale.float())
         return self.read_points(feats, joint_mask, skeleton, parents)
 
-    def read_points(self, feats: torch.Tensor, joint_mask: torch.Tensor, skeleton: torch.Tensor,
-                    parents: torch.Tensor | None = None) -> torch.Tensor:  # fmt: skip
+    def read_points(
+        self,
+        feats: torch.Tensor,
+        joint_mask: torch.Tensor,
+        skeleton: torch.Tensor,
+        parents: torch.Tensor | None = None,
+    ) -> torch.Tensor:
         """Tokens ``(N, grid**2, width)`` of each frame's per-joint points ``feats (N, J, 2|5)`` (those of
         :meth:`features`, or a 2D keypoint detector's image positions: :class:`~.keypoints.KeypointEncoder`); the
         other arguments as in :meth:`forward`."""

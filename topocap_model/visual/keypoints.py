@@ -76,8 +76,9 @@ class KeypointEncoder(VisualEncoder):
         self.lateral = nn.ModuleList(nn.Conv2d(c, kd, 1) for c in self.backbone.channels[1:])  # strides 4, 8, 16
         self.smooth = nn.Sequential(nn.Conv2d(kd, kd, 3, padding=1), nn.GroupNorm(math.gcd(8, kd), kd), nn.GELU())
         self.keys = nn.Conv2d(kd + 2, kd, 1)
-        self.query = nn.Sequential(nn.LayerNorm(skeleton_dim), nn.Linear(skeleton_dim, kd), nn.GELU(),
-                                   nn.Linear(kd, kd))  # fmt: skip
+        self.query = nn.Sequential(
+            nn.LayerNorm(skeleton_dim), nn.Linear(skeleton_dim, kd), nn.GELU(), nn.Linear(kd, kd)
+        )
         self.frame_query = nn.Linear(width, kd)
         self.reader = JointEvidenceEncoder(width, grid, skeleton_dim, depth=False, heads=heads, relations=True)
 
@@ -101,8 +102,9 @@ class KeypointEncoder(VisualEncoder):
         logits = torch.einsum("njc,nchw->njhw", q, keys) / math.sqrt(self.key_dim)
         return logits, maps[3]
 
-    def forward(self, frames: torch.Tensor, skeleton: torch.Tensor, joint_mask: torch.Tensor,
-                parents: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:  # fmt: skip
+    def forward(
+        self, frames: torch.Tensor, skeleton: torch.Tensor, joint_mask: torch.Tensor, parents: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """Tokens ``(N, 2 * grid**2, width)`` (the patch tokens, then the joints' reading) and soft keypoints
         ``(N, J, 4)`` (``u, v`` and the spreads, :func:`.builtin.spatial_softmax`) of ``N`` frames.
 

@@ -14,9 +14,16 @@ from ..base import DEFAULT_LIMITS, Limits
 from .pool import BlenderPool, blender_python
 
 
-def read_blender(path: str | os.PathLike, *, fps: float = 30.0, limits: Limits = DEFAULT_LIMITS,
-                 timeout_s: float = 120.0, memory_mb: int = 4096, log_dir: str | os.PathLike | None = None,
-                 **options) -> ReadResult:  # fmt: skip
+def read_blender(
+    path: str | os.PathLike,
+    *,
+    fps: float = 30.0,
+    limits: Limits = DEFAULT_LIMITS,
+    timeout_s: float = 120.0,
+    memory_mb: int = 4096,
+    log_dir: str | os.PathLike | None = None,
+    **options,
+) -> ReadResult:
     """Read one file through a one-off Blender worker (use :class:`BlenderPool` for many files).
 
     Raises:

@@ -69,14 +69,24 @@ def take_strip(obj, take: str):
 
 def strip_is_timed(strip) -> bool:
     """Whether the strip plays its action other than as is: moved, scaled, repeated or reversed."""
-    return (abs(strip.frame_start - strip.action_frame_start) > 1e-6 or abs(strip.scale - 1) > 1e-6
-            or abs(strip.repeat - 1) > 1e-6 or strip.use_reverse)  # fmt: skip
+    return (
+        abs(strip.frame_start - strip.action_frame_start) > 1e-6
+        or abs(strip.scale - 1) > 1e-6
+        or abs(strip.repeat - 1) > 1e-6
+        or strip.use_reverse
+    )
 
 
 def strip_timing(strip) -> dict:
-    return {"frame_start": float(strip.frame_start), "frame_end": float(strip.frame_end), "scale": float(strip.scale),
-            "repeat": float(strip.repeat), "action_frame_start": float(strip.action_frame_start),
-            "action_frame_end": float(strip.action_frame_end), "reversed": bool(strip.use_reverse)}  # fmt: skip
+    return {
+        "frame_start": float(strip.frame_start),
+        "frame_end": float(strip.frame_end),
+        "scale": float(strip.scale),
+        "repeat": float(strip.repeat),
+        "action_frame_start": float(strip.action_frame_start),
+        "action_frame_end": float(strip.action_frame_end),
+        "reversed": bool(strip.use_reverse),
+    }
 
 
 def play_strip(obj, strip) -> list:

@@ -94,8 +94,9 @@ def _reorder(order: list[int], parents: np.ndarray, names, right: np.ndarray) ->
     return Convention(np.array(order), tuple(names[j] for j in order), new_parents, right[order])
 
 
-def gltf_convention(source, names: tuple[str, ...], parents: np.ndarray, kind: str,
-                    virtual: bool) -> Convention | None:  # fmt: skip
+def gltf_convention(
+    source, names: tuple[str, ...], parents: np.ndarray, kind: str, virtual: bool
+) -> Convention | None:
     """The native glTF convention for one rig, or None when the file's tables do not match it."""
     try:
         doc = _gltf_json(source)
@@ -122,8 +123,9 @@ def gltf_convention(source, names: tuple[str, ...], parents: np.ndarray, kind: s
     return _reorder(native_order(parents, key), parents, names, right)
 
 
-def bvh_convention(bvh, unique_names: tuple[str, ...], names: tuple[str, ...], parents: np.ndarray,
-                   rest_q: np.ndarray, scale: float) -> Convention | None:  # fmt: skip
+def bvh_convention(
+    bvh, unique_names: tuple[str, ...], names: tuple[str, ...], parents: np.ndarray, rest_q: np.ndarray, scale: float
+) -> Convention | None:
     """The native BVH convention: file order, identity rests, end sites as leaves (``bvh``: ``parse_bvh``'s)."""
     where = {nm: j for j, nm in enumerate(names)}
     perm, leaves, new_parents = [], [], []

@@ -51,8 +51,9 @@ def to_ours(mats: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return t @ AXES.T, quat.normalize(quat.mul(AXES_Q, q)), s
 
 
-def basis_deviation(basis: np.ndarray, r: np.ndarray, o: np.ndarray, rest_scale: np.ndarray, first: int,
-                    extent: float) -> tuple[float, float]:  # fmt: skip
+def basis_deviation(
+    basis: np.ndarray, r: np.ndarray, o: np.ndarray, rest_scale: np.ndarray, first: int, extent: float
+) -> tuple[float, float]:
     """How far ``(r, o)`` is from Blender's pose-bone ``matrix_basis`` ``(T, J, 4, 4)``.
 
     The direct map is ``r = rotation(basis)`` and ``o = armature scale * translation(basis)``. Returns the
@@ -162,8 +163,18 @@ def _to_native(rc: _Rig, p: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.n
     return (p, q) if rc.conv is None else rc.conv.apply(p, q)
 
 
-def _take(rc: _Rig, c: int, info: dict, arrays: dict, src_fps: float, fps: float, fmt: str, limits: Limits,
-          source, warnings: list[str]):  # fmt: skip
+def _take(
+    rc: _Rig,
+    c: int,
+    info: dict,
+    arrays: dict,
+    src_fps: float,
+    fps: float,
+    fmt: str,
+    limits: Limits,
+    source,
+    warnings: list[str],
+):
     """One take's motion and meta; rotations on LINEAR segments slerped where the format says so."""
     k, rig, u = rc.k, rc.info, rc.unit_scale
     world = arrays[f"rig{k}_clip{c}_world"]
@@ -172,9 +183,14 @@ def _take(rc: _Rig, c: int, info: dict, arrays: dict, src_fps: float, fps: float
     gp, gq, gs = to_ours(world)
     if np.abs(gs / np.maximum(rc.rest_s, 1e-12) - 1).max() > SCALE_TOLERANCE:
         warnings.append(f"{rig['name']}/{info['name']}: animated scale dropped")
-    clip_meta = {"source_frame_start": info["frame_start"], "source_frame_end": info["frame_end"],
-                 "start_time_s": info["frame_start"] / src_fps, "action": info["action"],
-                 "rig_kind": rig["kind"], "source_fps": src_fps}  # fmt: skip
+    clip_meta = {
+        "source_frame_start": info["frame_start"],
+        "source_frame_end": info["frame_end"],
+        "start_time_s": info["frame_start"] / src_fps,
+        "action": info["action"],
+        "rig_kind": rig["kind"],
+        "source_fps": src_fps,
+    }
     if info.get("nla_strip"):
         clip_meta["nla_strip"] = info["nla_strip"]
     if rc.units is not None:
@@ -184,8 +200,9 @@ def _take(rc: _Rig, c: int, info: dict, arrays: dict, src_fps: float, fps: float
         r, o = kinematics.inverse(rc.parents, rc.rest_q, rc.rest_p, gq, gp * u)
         extent = rc.skeleton.extent() / u
         nb = int(rig.get("num_bone_joints", len(rc.parents)))  # props under the armature have no pose basis
-        dev = basis_deviation(basis[:, :nb], r[:, :nb], o[:, :nb] / u, rc.rest_s[:nb], int(rig["virtual_root"]),
-                              extent)  # fmt: skip
+        dev = basis_deviation(
+            basis[:, :nb], r[:, :nb], o[:, :nb] / u, rc.rest_s[:nb], int(rig["virtual_root"]), extent
+        )
         clip_meta.update(basis_rotation_dev_rad=dev[0], basis_offset_dev=dev[1])
         if dev[0] > BASIS_TOLERANCE or dev[1] > BASIS_TOLERANCE:
             warnings.append(
@@ -203,8 +220,7 @@ def _take(rc: _Rig, c: int, info: dict, arrays: dict, src_fps: float, fps: float
         mask = arrays[f"rig{k}_clip{c}_key_mask"]
         if rc.conv is not None:
             mask = np.where(rc.conv.perm[None, :] >= 0, mask[:, np.maximum(rc.conv.perm, 0)], 0)
-        clip_meta["slerped_samples"] = slerp_between_keys(r, arrays[f"rig{k}_clip{c}_frames"], key_r, key_frames,
-                                                          mask)  # fmt: skip
+        clip_meta["slerped_samples"] = slerp_between_keys(r, arrays[f"rig{k}_clip{c}_frames"], key_r, key_frames, mask)
     animated = set(info.get("animated", []))
     if rc.conv is not None:
         new = rc.conv.old_to_new()
@@ -240,8 +256,9 @@ def _group(source: Path, fmt: str, takes: list) -> list[tuple[str, Motion, dict]
     return out
 
 
-def convert(arrays: dict, meta: dict, source: str | os.PathLike, sha256: str, fps: float,
-            limits: Limits = DEFAULT_LIMITS) -> ReadResult:  # fmt: skip
+def convert(
+    arrays: dict, meta: dict, source: str | os.PathLike, sha256: str, fps: float, limits: Limits = DEFAULT_LIMITS
+) -> ReadResult:
     """Build assets and clips from a worker's arrays and meta (see ``worker.py`` for the layout).
 
     Raises:
@@ -281,22 +298,42 @@ def convert(arrays: dict, meta: dict, source: str | os.PathLike, sha256: str, fp
             mesh, skin = _rig_mesh(k, rig, arrays, skeleton.num_joints, source, warnings, conv)
             aid = asset_id(sha256, k, len(rigs))
             n_before = len(result.clips)
-            asset_meta = {"rig_kind": rig["kind"], "rig_name": rig["name"], "virtual_root": rig["virtual_root"],
-                          "blender": meta.get("blender"), "mesh_objects": rig.get("mesh_objects", [])}  # fmt: skip
+            asset_meta = {
+                "rig_kind": rig["kind"],
+                "rig_name": rig["name"],
+                "virtual_root": rig["virtual_root"],
+                "blender": meta.get("blender"),
+                "mesh_objects": rig.get("mesh_objects", []),
+            }
             result.assets.append(Asset(aid, skeleton, prov, mesh, skin, asset_meta))
             weight = None if skin is None else skin.joint_weight
             rc = _Rig(k, rig, parents, rest_q, rest_p * unit_scale, rest_s, skeleton, conv, unit_scale, units)
-            takes = [_take(rc, c, info, arrays, src_fps, fps, fmt, limits, source, warnings)
-                     for c, info in enumerate(rig["clips"])]  # fmt: skip
+            takes = [
+                _take(rc, c, info, arrays, src_fps, fps, fmt, limits, source, warnings)
+                for c, info in enumerate(rig["clips"])
+            ]
             for name, motion, clip_meta in _group(source, fmt, takes):
-                result.clips.append(Clip(clip_id(aid, len(result.clips) - n_before), aid, name, skeleton, motion,
-                                         prov, weight, clip_meta))  # fmt: skip
+                result.clips.append(
+                    Clip(
+                        clip_id(aid, len(result.clips) - n_before),
+                        aid,
+                        name,
+                        skeleton,
+                        motion,
+                        prov,
+                        weight,
+                        clip_meta,
+                    )
+                )
     except InvalidData as e:
         raise IngestError(e.reason, e.message, source) from e
     if not result.clips:
         if not any(a.skin is not None for a in result.assets):
             names = ", ".join(f"{r['name']} ({len(r['joint_names'])} joints)" for r in rigs)
-            raise IngestError("no_animation", f"no action, NLA track or animated object, and no skinned mesh: "
-                              f"a bare skeleton ({names})", source)  # fmt: skip
+            raise IngestError(
+                "no_animation",
+                f"no action, NLA track or animated object, and no skinned mesh: a bare skeleton ({names})",
+                source,
+            )
         warnings.append("rigged and skinned but not animated: assets only, no clips")
     return result

@@ -79,8 +79,11 @@ def open_asset(path: str, fps: float = 30.0) -> None:
         raise ExtractError("unsupported_format", f"Blender reader has no importer for {ext or 'no extension'}")
     if kind == "collada":
         if not _collada_available():
-            raise ExtractError("unsupported_format", f"Collada (.dae) import was removed in Blender "
-                               f"{bpy.app.version_string}; convert the file to glTF or FBX first")  # fmt: skip
+            raise ExtractError(
+                "unsupported_format",
+                f"Collada (.dae) import was removed in Blender "
+                f"{bpy.app.version_string}; convert the file to glTF or FBX first",
+            )
         result = bpy.ops.wm.collada_import(filepath=path)
     elif kind == "blend":
         # use_scripts=False: registered text blocks and Python drivers are not run.
@@ -104,8 +107,9 @@ def open_asset(path: str, fps: float = 30.0) -> None:
         result = bpy.ops.wm.obj_import(filepath=path)
     else:
         # frame_start=0: the file's first frame is at time 0, as the native BVH reader counts it.
-        result = bpy.ops.import_anim.bvh(filepath=path, frame_start=0, update_scene_fps=True,
-                                         update_scene_duration=True)  # fmt: skip
+        result = bpy.ops.import_anim.bvh(
+            filepath=path, frame_start=0, update_scene_fps=True, update_scene_duration=True
+        )
     if "FINISHED" not in result:
         raise ExtractError("parse_error", f"Blender's {kind} importer returned {sorted(result)}")
 
@@ -212,9 +216,20 @@ def armature_rig(arm, limits: dict) -> dict:
         rest += [_mat(o.matrix_world) for o in props]
         arm.data.pose_position = saved
         bpy.context.view_layer.update()
-    return {"kind": "armature", "name": arm.name, "joint_names": names, "parents": parents, "rest": np.stack(rest),
-            "virtual_root": virtual, "clips": [], "warnings": [], "_index": index, "_props": props,
-            "_prop_index": prop_index, "num_bone_joints": len(bones) + int(virtual)}  # fmt: skip
+    return {
+        "kind": "armature",
+        "name": arm.name,
+        "joint_names": names,
+        "parents": parents,
+        "rest": np.stack(rest),
+        "virtual_root": virtual,
+        "clips": [],
+        "warnings": [],
+        "_index": index,
+        "_props": props,
+        "_prop_index": prop_index,
+        "num_bone_joints": len(bones) + int(virtual),
+    }
 
 
 def _prop_actions(props, take: str) -> list[tuple]:
@@ -230,8 +245,16 @@ def _prop_actions(props, take: str) -> list[tuple]:
     return out
 
 
-def sample_armature(rig: dict, arm, all_armatures, fps: float, limits: dict, rest_take: bool = False,
-                    nla_timing: bool = False, key_poses: bool = True) -> None:  # fmt: skip
+def sample_armature(
+    rig: dict,
+    arm,
+    all_armatures,
+    fps: float,
+    limits: dict,
+    rest_take: bool = False,
+    nla_timing: bool = False,
+    key_poses: bool = True,
+) -> None:
     """Append one clip per take of ``arm``: per frame, every joint's evaluated world matrix and its basis.
 
     ``nla_timing``: a take from an NLA strip plays as the strip does (its start, scale, repeat, reversal),
@@ -273,10 +296,21 @@ def sample_armature(rig: dict, arm, all_armatures, fps: float, limits: dict, res
     takes = armature_takes(arm, all_armatures)
     if not takes and rest_take:
         world, basis = evaluate([float(bpy.context.scene.frame_current)], True)
-        rig["clips"].append({"name": "rest", "action": "", "frame_start": 0.0, "frame_end": 0.0, "world": world,
-                             "basis": basis, "frames": np.zeros(1), "key_frames": np.zeros(0),
-                             "key_world": np.zeros((0, j_count, 4, 4)), "key_mask": np.zeros((0, j_count), np.int8),
-                             "animated": []})  # fmt: skip
+        rig["clips"].append(
+            {
+                "name": "rest",
+                "action": "",
+                "frame_start": 0.0,
+                "frame_end": 0.0,
+                "world": world,
+                "basis": basis,
+                "frames": np.zeros(1),
+                "key_frames": np.zeros(0),
+                "key_world": np.zeros((0, j_count, 4, 4)),
+                "key_mask": np.zeros((0, j_count), np.int8),
+                "animated": [],
+            }
+        )
     for take, action in takes:
         for pb in arm.pose.bones:
             pb.matrix_basis.identity()
@@ -309,10 +343,22 @@ def sample_armature(rig: dict, arm, all_armatures, fps: float, limits: dict, res
             stop_strip(arm, nla_state)
         if np.abs(np.linalg.norm(basis[..., :3, :3], axis=-2) - 1).max() > 1e-4:
             scaled.add(take)
-        rig["clips"].append({"name": take, "action": action.name, "frame_start": start, "frame_end": end,
-                             "world": world, "basis": basis, "frames": frames, "key_frames": key_frames,
-                             "key_world": key_world, "key_mask": key_mask, "animated": sorted(animated),
-                             "nla_strip": strip_timing(strip) if timed else None})  # fmt: skip
+        rig["clips"].append(
+            {
+                "name": take,
+                "action": action.name,
+                "frame_start": start,
+                "frame_end": end,
+                "world": world,
+                "basis": basis,
+                "frames": frames,
+                "key_frames": key_frames,
+                "key_world": key_world,
+                "key_mask": key_mask,
+                "animated": sorted(animated),
+                "nla_strip": strip_timing(strip) if timed else None,
+            }
+        )
     assign(arm, None)
     for pb in arm.pose.bones:
         pb.matrix_basis.identity()
@@ -322,5 +368,3 @@ def sample_armature(rig: dict, arm, all_armatures, fps: float, limits: dict, res
         _restore(o, prop_saved[o.name])
     if scaled:
         rig["warnings"].append(f"{arm.name}: pose-bone scale dropped in {sorted(scaled)}")
-
-

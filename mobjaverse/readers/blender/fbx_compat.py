@@ -32,8 +32,10 @@ def _light_reader_broken() -> bool:
 
 
 def _light_type(import_fbx, fbx_tmpl, fbx_obj) -> str:
-    props = (import_fbx.elem_find_first(fbx_obj, b"Properties70"),
-             import_fbx.elem_find_first(fbx_tmpl, b"Properties70", import_fbx.fbx_elem_nil))  # fmt: skip
+    props = (
+        import_fbx.elem_find_first(fbx_obj, b"Properties70"),
+        import_fbx.elem_find_first(fbx_tmpl, b"Properties70", import_fbx.fbx_elem_nil),
+    )
     try:
         code = import_fbx.elem_props_get_enum(props, b"LightType", 0)
     except Exception:  # noqa: BLE001  a malformed property gives the default type, never a failed import
@@ -85,8 +87,9 @@ def patch_fbx_curves(fps: float) -> None:
         raw_times = prop(b"KeyTime")
         if raw_times is None or len(raw_times) != len(times) or np.any(raw_times != times):
             return times, values  # the add-on repaired an invalid curve: keep its reading
-        flags, data = fbx_curves.key_attributes(len(times), prop(b"KeyAttrFlags"), prop(b"KeyAttrDataFloat"),
-                                                prop(b"KeyAttrRefCount"))  # fmt: skip
+        flags, data = fbx_curves.key_attributes(
+            len(times), prop(b"KeyAttrFlags"), prop(b"KeyAttrDataFloat"), prop(b"KeyAttrRefCount")
+        )
         at = fbx_curves.sample_times(times, fps, [_TAKE_START.get(id(fbx_curve), 0.0)])
         return at, fbx_curves.evaluate(times, values, flags, data, at).astype(values.dtype)
 
@@ -134,9 +137,11 @@ def patch_fbx_bone_props() -> None:
     def read_animations(fbx_tmpl_astack, fbx_tmpl_alayer, stacks, *args, **kwargs):
         _TAKE_START.clear()
         _TAKE_START.update(_take_starts(import_fbx, stacks))
-        props = [(o, o.parent, o.parent_bone, o.matrix_parent_inverse.copy()) for o in bpy.data.objects
-                 if o.type == "MESH" and o.parent is not None and o.parent.type == "ARMATURE"
-                 and o.parent_type == "BONE"]  # fmt: skip
+        props = [
+            (o, o.parent, o.parent_bone, o.matrix_parent_inverse.copy())
+            for o in bpy.data.objects
+            if o.type == "MESH" and o.parent is not None and o.parent.type == "ARMATURE" and o.parent_type == "BONE"
+        ]
         for o, *_ in props:
             o.parent = None
         try:

@@ -22,8 +22,9 @@ from ... import quat
 KEY_LINEAR = 1  # extract.KEY_LINEAR
 
 
-def slerp_between_keys(r: np.ndarray, frames: np.ndarray, key_r: np.ndarray, key_frames: np.ndarray,
-                       key_mask: np.ndarray) -> int:  # fmt: skip
+def slerp_between_keys(
+    r: np.ndarray, frames: np.ndarray, key_r: np.ndarray, key_frames: np.ndarray, key_mask: np.ndarray
+) -> int:
     """Replace ``r (T, J, 4)`` at scene ``frames (T,)`` by slerp of ``key_r (K, J, 4)`` on LINEAR segments.
 
     ``key_mask (K, J)``: 0 where joint ``j`` has no rotation key at ``key_frames[k]``, 1 where it has one

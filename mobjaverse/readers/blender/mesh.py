@@ -66,8 +66,15 @@ def _texture(img, budget: list[int]) -> dict:
 
 
 def _mime(fmt: str) -> str | None:
-    return {"PNG": "image/png", "JPEG": "image/jpeg", "WEBP": "image/webp", "TARGA": "image/x-tga",
-            "BMP": "image/bmp", "OPEN_EXR": "image/x-exr", "TIFF": "image/tiff"}.get(fmt)  # fmt: skip
+    return {
+        "PNG": "image/png",
+        "JPEG": "image/jpeg",
+        "WEBP": "image/webp",
+        "TARGA": "image/x-tga",
+        "BMP": "image/bmp",
+        "OPEN_EXR": "image/x-exr",
+        "TIFF": "image/tiff",
+    }.get(fmt)
 
 
 def extract_mesh(bindings: list[tuple], joint_names: list[str], limits: dict) -> dict | None:
@@ -140,6 +147,12 @@ def extract_mesh(bindings: list[tuple], joint_names: list[str], limits: dict) ->
         for a, pos in zip(armatures, saved, strict=True):
             a.data.pose_position = pos
         bpy.context.view_layer.update()
-    return {"vertices": np.concatenate(verts), "faces": np.concatenate(faces).astype(np.int32),
-            "uvs": np.concatenate(uvs) if any_uv else None, "skin_joints": np.concatenate(sj),
-            "skin_weights": np.concatenate(sw), "textures": textures, "objects": objects}  # fmt: skip
+    return {
+        "vertices": np.concatenate(verts),
+        "faces": np.concatenate(faces).astype(np.int32),
+        "uvs": np.concatenate(uvs) if any_uv else None,
+        "skin_joints": np.concatenate(sj),
+        "skin_weights": np.concatenate(sw),
+        "textures": textures,
+        "objects": objects,
+    }

@@ -60,9 +60,19 @@ def object_rig(limits: dict) -> dict | None:
             takes.setdefault(take, []).append((o, action))
     _hold_first_frames(takes)
     rest = np.stack(([np.eye(4)] if virtual else []) + [_mat(o.matrix_world) for o in objs])
-    return {"kind": "objects", "name": "__scene_root__" if virtual else roots[0].name, "joint_names": names,
-            "parents": parents, "rest": rest, "virtual_root": virtual, "clips": [], "warnings": [],
-            "_index": index, "_objects": objs, "_takes": takes}  # fmt: skip
+    return {
+        "kind": "objects",
+        "name": "__scene_root__" if virtual else roots[0].name,
+        "joint_names": names,
+        "parents": parents,
+        "rest": rest,
+        "virtual_root": virtual,
+        "clips": [],
+        "warnings": [],
+        "_index": index,
+        "_objects": objs,
+        "_takes": takes,
+    }
 
 
 def _hold_first_frames(takes: dict[str, list]) -> None:
@@ -102,10 +112,21 @@ def sample_objects(rig: dict, fps: float, limits: dict, key_poses: bool = True) 
             rot.update(a_rot if key_poses else {})
         key_frames, key_mask = key_table(rot, len(rig["joint_names"]), start, end, 4 * limits["max_frames"])
         world, key_world = _evaluate_objects(rig, frames), _evaluate_objects(rig, key_frames)
-        rig["clips"].append({"name": take, "action": ",".join(sorted({a.name for _, a in members})),
-                             "frame_start": start, "frame_end": end, "world": world, "basis": None,
-                             "frames": frames, "key_frames": key_frames, "key_world": key_world,
-                             "key_mask": key_mask, "animated": sorted(animated)})  # fmt: skip
+        rig["clips"].append(
+            {
+                "name": take,
+                "action": ",".join(sorted({a.name for _, a in members})),
+                "frame_start": start,
+                "frame_end": end,
+                "world": world,
+                "basis": None,
+                "frames": frames,
+                "key_frames": key_frames,
+                "key_world": key_world,
+                "key_mask": key_mask,
+                "animated": sorted(animated),
+            }
+        )
     for o in objs:
         if o.animation_data is not None:
             assign(o, None)

@@ -44,10 +44,13 @@ def _unlimited_address_space() -> None:
     _, hard = resource.getrlimit(resource.RLIMIT_AS)
     resource.setrlimit(resource.RLIMIT_AS, (hard, hard))
 
+
 WORKER_SCRIPT = Path(__file__).with_name("worker.py")
 ENV_VAR = "MOBJAVERSE_BLENDER_PYTHON"
-INSTALL_HINT = ("run `make install-blender` (bpy 5.0.1 in .venv-blender), set MOBJAVERSE_BLENDER_PYTHON, or name it "
-                "in the configuration file ([blender] python = ...)")
+INSTALL_HINT = (
+    "run `make install-blender` (bpy 5.0.1 in .venv-blender), set MOBJAVERSE_BLENDER_PYTHON, or name it "
+    "in the configuration file ([blender] python = ...)"
+)
 #: How long a fresh worker may take to import bpy and say it is ready.
 STARTUP_TIMEOUT_S = 120.0
 POLL_S = 0.1
@@ -62,8 +65,10 @@ def blender_python() -> Path | None:
     candidates = [Path(env)] if env else []
     configured = get_path("blender", "python")
     candidates += [configured] if configured is not None else []
-    candidates += [Path(__file__).resolve().parents[3] / ".venv-blender" / "bin" / "python",
-                   Path.cwd() / ".venv-blender" / "bin" / "python"]  # fmt: skip
+    candidates += [
+        Path(__file__).resolve().parents[3] / ".venv-blender" / "bin" / "python",
+        Path.cwd() / ".venv-blender" / "bin" / "python",
+    ]
     for c in candidates:
         if c.is_file() and os.access(c, os.X_OK):
             return c
@@ -94,8 +99,14 @@ class _Worker:
             ["--test-hooks"] if test_hooks else []
         )
         t0 = time.perf_counter()
-        self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self._log,
-                                     start_new_session=True, preexec_fn=_unlimited_address_space)  # fmt: skip
+        self.proc = subprocess.Popen(
+            cmd,
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=self._log,
+            start_new_session=True,
+            preexec_fn=_unlimited_address_space,
+        )
         self._buf = b""
         self.baseline_rss = 0
         ready = self.read(STARTUP_TIMEOUT_S, None)
@@ -175,9 +186,15 @@ class BlenderPool:
         IngestError: ``missing_dependency`` when no Blender environment is found.
     """
 
-    def __init__(self, workers: int = 2, timeout_s: float = 120.0, memory_mb: int = 4096,
-                 log_dir: str | os.PathLike | None = None, python: str | os.PathLike | None = None,
-                 test_hooks: bool = False):  # fmt: skip
+    def __init__(
+        self,
+        workers: int = 2,
+        timeout_s: float = 120.0,
+        memory_mb: int = 4096,
+        log_dir: str | os.PathLike | None = None,
+        python: str | os.PathLike | None = None,
+        test_hooks: bool = False,
+    ):
         found = Path(python) if python is not None else blender_python()
         if found is None or not found.is_file():
             raise IngestError("missing_dependency", f"no Blender environment: {INSTALL_HINT}")
@@ -236,8 +253,14 @@ class BlenderPool:
         log_path = self.log_dir / f"{seq:06d}_{path.name}.log"
         out = self._tmp / f"{seq:06d}.npz"
         w = self._worker(slot)
-        job = {"seq": seq, "path": str(path.resolve()), "fps": float(fps), "out": str(out), "log": str(log_path),
-               "limits": {k: v for k, v in asdict(limits).items() if k.startswith("max_")}}  # fmt: skip
+        job = {
+            "seq": seq,
+            "path": str(path.resolve()),
+            "fps": float(fps),
+            "out": str(out),
+            "log": str(log_path),
+            "limits": {k: v for k, v in asdict(limits).items() if k.startswith("max_")},
+        }
         t0 = time.perf_counter()
         try:
             w.send(job)
@@ -281,8 +304,9 @@ class BlenderPool:
         except (KeyError, TypeError, ValueError, IndexError) as e:
             raise _error("bad_worker_output", f"{type(e).__name__}: {e}", path, log_path) from None
 
-    def imap(self, paths: Iterable[str | os.PathLike], fps: float = 30.0,
-             limits: Limits = DEFAULT_LIMITS) -> Iterator[tuple[Path, ReadResult | IngestError]]:  # fmt: skip
+    def imap(
+        self, paths: Iterable[str | os.PathLike], fps: float = 30.0, limits: Limits = DEFAULT_LIMITS
+    ) -> Iterator[tuple[Path, ReadResult | IngestError]]:
         """Ingest ``paths`` on the pool's workers; yields ``(path, result or error)`` in completion order."""
         jobs: queue.Queue = queue.Queue()
         count = 0

@@ -98,10 +98,19 @@ def _serialise(rigs: list[dict], meta: dict) -> dict:
                     arrays[f"rig{k}_tex{t}"] = np.frombuffer(tex["data"], dtype=np.uint8)
                     entry["packed"] = True
                 textures.append(entry)
-        rig_meta.append({"kind": rig["kind"], "name": rig["name"], "joint_names": rig["joint_names"],
-                         "num_bone_joints": rig.get("num_bone_joints", len(rig["joint_names"])),
-                         "virtual_root": rig["virtual_root"], "clips": clips, "warnings": rig["warnings"],
-                         "mesh_objects": [] if mesh is None else mesh["objects"], "textures": textures})  # fmt: skip
+        rig_meta.append(
+            {
+                "kind": rig["kind"],
+                "name": rig["name"],
+                "joint_names": rig["joint_names"],
+                "num_bone_joints": rig.get("num_bone_joints", len(rig["joint_names"])),
+                "virtual_root": rig["virtual_root"],
+                "clips": clips,
+                "warnings": rig["warnings"],
+                "mesh_objects": [] if mesh is None else mesh["objects"],
+                "textures": textures,
+            }
+        )
     arrays["meta"] = np.array(json.dumps({**meta, "rigs": rig_meta}))
     return arrays
 
@@ -127,29 +136,49 @@ def extract_file(path: str, fps: float, limits: dict) -> tuple[list[dict], dict]
         rigs.append((rig, arm))
     orig = object_rig.object_rig(limits)
     if orig is not None:
-        orig["mesh"] = mesh.extract_mesh(mesh.bindings_for_objects(orig["_objects"], orig["_index"]),
-                                         orig["joint_names"], limits)  # fmt: skip
+        orig["mesh"] = mesh.extract_mesh(
+            mesh.bindings_for_objects(orig["_objects"], orig["_index"]), orig["joint_names"], limits
+        )
     rigs_armature = list(rigs)
     # Sample after every rest-pose mesh is read: sampling changes the objects' animated properties.
     is_gltf = path.lower().endswith((".gltf", ".glb"))
     key_poses = path.lower().endswith((".gltf", ".glb", ".bvh"))  # the formats slerped between keys
     for rig, arm in rigs:
-        extract.sample_armature(rig, arm, armatures, fps, limits, rest_take=is_gltf and rig["mesh"] is not None,
-                                nla_timing=path.lower().endswith(".blend"), key_poses=key_poses)  # fmt: skip
+        extract.sample_armature(
+            rig,
+            arm,
+            armatures,
+            fps,
+            limits,
+            rest_take=is_gltf and rig["mesh"] is not None,
+            nla_timing=path.lower().endswith(".blend"),
+            key_poses=key_poses,
+        )
     rigs = [r for r, _ in rigs]
     if orig is not None:
         object_rig.sample_objects(orig, fps, limits, key_poses=key_poses)
         rigs.append(orig)
     if not rigs:
         n_mesh = sum(o.type == "MESH" for o in objects)
-        raise extract.ExtractError("no_skeleton", f"no armature and no animated object ({len(objects)} objects, "
-                                   f"{n_mesh} meshes)")  # fmt: skip
-    meta = {"blender": bpy.app.version_string, "scene_fps": extract.scene_fps(),
-            "unit_scale": float(bpy.context.scene.unit_settings.scale_length), "warnings": [],
-            "libraries": [lib.filepath for lib in bpy.data.libraries]}  # fmt: skip
+        raise extract.ExtractError(
+            "no_skeleton", f"no armature and no animated object ({len(objects)} objects, {n_mesh} meshes)"
+        )
+    meta = {
+        "blender": bpy.app.version_string,
+        "scene_fps": extract.scene_fps(),
+        "unit_scale": float(bpy.context.scene.unit_settings.scale_length),
+        "warnings": [],
+        "libraries": [lib.filepath for lib in bpy.data.libraries],
+    }
     extracted = {o.name for rig, _ in rigs_armature for o in rig["_props"]}
-    ignored = [o.name for o in objects if o.type != "ARMATURE" and actions._owned_actions(o)
-               and object_rig._under_armature(o) and o.name not in extracted]  # fmt: skip
+    ignored = [
+        o.name
+        for o in objects
+        if o.type != "ARMATURE"
+        and actions._owned_actions(o)
+        and object_rig._under_armature(o)
+        and o.name not in extracted
+    ]
     if meta["libraries"]:
         meta["warnings"].append(f"the file links {len(meta['libraries'])} external .blend libraries")
     if ignored:

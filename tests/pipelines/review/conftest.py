@@ -50,8 +50,17 @@ class Server:
 
     def start(self, timeout: float = 30.0) -> Server:
         env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
-        cmd = [sys.executable, "-m", "mobjaverse_pipelines.review", str(self.dataset), "--host", "127.0.0.1",
-               "--port", str(self.port), *self.args]  # fmt: skip
+        cmd = [
+            sys.executable,
+            "-m",
+            "mobjaverse_pipelines.review",
+            str(self.dataset),
+            "--host",
+            "127.0.0.1",
+            "--port",
+            str(self.port),
+            *self.args,
+        ]
         self._out = open(self.log, "ab")
         self.proc = subprocess.Popen(cmd, env=env, stdout=self._out, stderr=subprocess.STDOUT, cwd=ROOT)
         deadline = time.monotonic() + timeout

@@ -49,8 +49,9 @@ def test_sign_in_review_and_model(client):
     assert clip["joints"] == 10 and clip["frames"] == 40 and clip["mesh"]
     glb = client.get(clip["model_url"])
     assert glb.status_code == 200 and glb.content[:4] == b"glTF"
-    saved = client.post("/api/decide", headers=h, json={"num": clip["num"], "verdict": "accept",
-                                                         "action_id": "abcdef0123456789"})  # fmt: skip
+    saved = client.post(
+        "/api/decide", headers=h, json={"num": clip["num"], "verdict": "accept", "action_id": "abcdef0123456789"}
+    )
     assert saved.status_code == 200 and saved.json()["saved"]
     assert client.post("/api/undo", headers=h, json={}).json()["clip_id"] == clip["clip_id"]
 
@@ -67,8 +68,12 @@ def test_every_state_change_needs_the_csrf_token(client):
 def test_other_host_names_are_refused(client):
     # DNS rebinding: a page of evil.example resolving to 127.0.0.1 is same-origin with itself, not with the app
     assert client.get("/login", headers={"Host": "evil.example:8765"}).status_code == 400
-    assert client.post("/api/login", headers={"Host": "evil.example", "Origin": "http://evil.example"},
-                       json={}).status_code == 400  # fmt: skip
+    assert (
+        client.post(
+            "/api/login", headers={"Host": "evil.example", "Origin": "http://evil.example"}, json={}
+        ).status_code
+        == 400
+    )
     assert client.get("/login", headers={"Host": "localhost:8765"}).status_code == 200
 
 
@@ -95,8 +100,13 @@ def test_clip_numbers_are_validated(client):
 def test_static_files_come_from_the_package_only(client):
     assert client.get("/static/review.js").status_code == 200
     assert client.get("/static/player.js").headers["content-type"].startswith("text/javascript")
-    for bad in ("/static/..%2Fapp.py", "/static/%2E%2E/db.py", "/static/review.html", "/static/app.py",
-                "/static/../../pyproject.toml"):  # fmt: skip
+    for bad in (
+        "/static/..%2Fapp.py",
+        "/static/%2E%2E/db.py",
+        "/static/review.html",
+        "/static/app.py",
+        "/static/../../pyproject.toml",
+    ):
         assert client.get(bad).status_code == 404, bad
 
 

@@ -40,8 +40,11 @@ def act(page, *keys: str, note: str | None = None) -> str:
         page.keyboard.type(note)
         page.keyboard.press("Enter")
     # attribute selectors, not wait_for_function: the page's CSP forbids evaluating strings as script
-    page.wait_for_selector(f'body[data-last-saved]:not([data-last-saved="{before}"]):is([data-state=ready], '
-                           '[data-state=done])', state="attached", timeout=30000)  # fmt: skip
+    page.wait_for_selector(
+        f'body[data-last-saved]:not([data-last-saved="{before}"]):is([data-state=ready], [data-state=done])',
+        state="attached",
+        timeout=30000,
+    )
     return page.get_attribute("body", "data-last-saved")
 
 
@@ -122,8 +125,13 @@ def test_two_reviewers_keyboard_undo_kill_restart(browser, dataset, server_facto
     rows = {r["id"]: r for r in ReviewDB(dataset / "review" / "review.sqlite").decisions(include_undone=True)}
     for did, (who, clip, verdict, reason, note) in acked.items():
         r = rows[did]
-        assert (r["reviewer"], r["clip_id"], r["verdict"], r["reason"], r["note"]) == (who, clip, verdict, reason,
-                                                                                       note), did  # fmt: skip
+        assert (r["reviewer"], r["clip_id"], r["verdict"], r["reason"], r["note"]) == (
+            who,
+            clip,
+            verdict,
+            reason,
+            note,
+        ), did
         assert r["undone"] is None
     assert rows[undone_id]["undone"] is not None
     assert len([r for r in rows.values() if r["undone"] is None]) == len(acked)

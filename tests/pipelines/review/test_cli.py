@@ -39,8 +39,20 @@ def test_hold_stops_the_pipeline_command(dataset, tmp_path, caplog):
 
     cfg = tmp_path / "p.yaml"
     cfg.write_text(yaml.safe_dump({"stages": ["validate_tree", {"stage": "manual_review", "policy": "hold"}]}))
-    code = main(["run", "--config", str(cfg), "--input", str(dataset), "--output", str(tmp_path / "c"),
-                 "--workers", "1", "--no-progress"])  # fmt: skip
+    code = main(
+        [
+            "run",
+            "--config",
+            str(cfg),
+            "--input",
+            str(dataset),
+            "--output",
+            str(tmp_path / "c"),
+            "--workers",
+            "1",
+            "--no-progress",
+        ]
+    )
     assert code == 3 and "12 of 12 clips are not reviewed" in caplog.text
 
 
@@ -61,10 +73,12 @@ def test_flagged_clips_and_vlm_priority(dataset, tmp_path):
     from mobjaverse_pipelines.review.queue import build_queue, resolve_source
 
     judged = tmp_path / "judged"
-    metas = [{"vlm": {"label": "dynamic_meaningful", "confidence": 0.9}},
-             {"vlm": {"label": "static_or_broken", "confidence": 0.3}, "needs_review": True},
-             {"vlm": {"label": "vlm_unparseable"}, "needs_review": True},
-             {"vlm": {"label": "dynamic_meaningful", "confidence": 0.6}}]  # fmt: skip
+    metas = [
+        {"vlm": {"label": "dynamic_meaningful", "confidence": 0.9}},
+        {"vlm": {"label": "static_or_broken", "confidence": 0.3}, "needs_review": True},
+        {"vlm": {"label": "vlm_unparseable"}, "needs_review": True},
+        {"vlm": {"label": "dynamic_meaningful", "confidence": 0.6}},
+    ]
     reader = ShardReader(dataset, "clips")
     with ShardWriter(judged, "clips") as w:
         for i in range(4):

@@ -11,8 +11,12 @@ from mobjaverse_pipelines.review.db import LeaseLost, NothingToUndo, ReviewDB, f
 
 def _db(tmp_path, n=6, lease=600.0, required=None) -> ReviewDB:
     db = ReviewDB(tmp_path / "r.sqlite", lease_seconds=lease)
-    db.sync_clips([{"clip_id": f"a/{i}", "category": "biped", "priority": 0.0,
-                    "required": (required or {}).get(i, 1)} for i in range(n)])  # fmt: skip
+    db.sync_clips(
+        [
+            {"clip_id": f"a/{i}", "category": "biped", "priority": 0.0, "required": (required or {}).get(i, 1)}
+            for i in range(n)
+        ]
+    )
     return db
 
 

@@ -54,8 +54,7 @@ class Reviewer:
 
 def test_eight_reviewers_thousand_clips(tmp_path, server_factory, output_dir):
     ds = tmp_path / "ds"
-    make_dataset(ds, num_clips=CLIPS, num_joints=4, num_frames=8, seed=5, defects=False,
-                 row_group_rows=256)  # fmt: skip
+    make_dataset(ds, num_clips=CLIPS, num_joints=4, num_frames=8, seed=5, defects=False, row_group_rows=256)
     server = server_factory(ds).start()
     next_ms: list[float] = []
     decide_ms: list[float] = []
@@ -126,11 +125,15 @@ def test_eight_reviewers_thousand_clips(tmp_path, server_factory, output_dir):
     assert sorted(r["clip_id"] for r in active) == sorted({r["clip_id"] for r in active})  # one per clip
     assert len(active) == CLIPS and db.progress()["pending"] == 0
     figures = {
-        "reviewers": REVIEWERS, "clips": CLIPS, "decisions": len(acked), "undone": len(undone),
-        "wall_seconds": round(wall, 2), "next_requests": len(next_ms),
+        "reviewers": REVIEWERS,
+        "clips": CLIPS,
+        "decisions": len(acked),
+        "undone": len(undone),
+        "wall_seconds": round(wall, 2),
+        "next_requests": len(next_ms),
         "next_p50_ms": round(float(np.percentile(next_ms, 50)), 2),
         "next_p95_ms": round(float(np.percentile(next_ms, 95)), 2),
         "decide_p95_ms": round(float(np.percentile(decide_ms, 95)), 2),
-    }  # fmt: skip
+    }
     (output_dir / "load.json").write_text(json.dumps(figures, indent=1))
     print("review load test:", figures)

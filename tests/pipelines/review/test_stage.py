@@ -18,8 +18,12 @@ from mobjaverse_schemas.tables import REVIEWS_SCHEMA
 
 
 def _pipeline(**review) -> Pipeline:
-    return Pipeline.from_dict({"stages": ["validate_tree", {"stage": "manual_review", **review},
-                                          {"stage": "stats", "plots": False}], "rows_per_task": 4})  # fmt: skip
+    return Pipeline.from_dict(
+        {
+            "stages": ["validate_tree", {"stage": "manual_review", **review}, {"stage": "stats", "plots": False}],
+            "rows_per_task": 4,
+        }
+    )
 
 
 def _ids(folder) -> set[str]:
