@@ -30,6 +30,8 @@ from mobjaverse import records
 from mobjaverse.arrow_rows import ArrowRow
 from mobjaverse.data import Clip, InvalidData
 
+from .plans import load_plan
+
 log = logging.getLogger(__name__)
 
 Metrics = dict[str, float]
@@ -275,8 +277,6 @@ class DatasetStage(Transform):
 
     def setup(self, context: TaskContext) -> None:
         super().setup(context)
-        from .tasks import load_plan  # late: tasks imports this module
-
         self.plan_data = load_plan(context.stage_dir)
         self.prepare(self.plan_data)
 

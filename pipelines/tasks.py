@@ -34,11 +34,11 @@ from mobjaverse.tasks import Output, TaskSink, TaskStage, WorkerCrashed, call_is
 from mobjaverse.tasks.atomic import read_json, write_json_atomic  # noqa: F401 (re-exported)
 
 from .base import Decision, TaskContext
+from .plans import PLAN_FILE, load_plan  # noqa: F401 (re-exported)
 
 log = logging.getLogger(__name__)
 
 DONE_DIR = "_done"
-PLAN_FILE = "_plan.json"
 STAGE_FILE = "_stage.json"
 
 
@@ -369,16 +369,3 @@ def _process_one(stage_def: CurationStage, row: dict[str, Any]):
     stage = stage_def.build()
     out = list(stage.process_batch([row]))
     return (out[0] if out else None), stage.take_decisions(), dict(stage.counts)
-
-
-@lru_cache(maxsize=4)
-def _cached_plan(path: str, mtime: float) -> dict[str, Any]:
-    return read_json(Path(path))
-
-
-def load_plan(stage_dir: Path) -> dict[str, Any]:
-    """The plan of a dataset-level stage (cached per process: many tasks share one worker)."""
-    p = Path(stage_dir) / PLAN_FILE
-    if not p.exists():
-        raise FileNotFoundError(f"{p} is missing: the plan of a dataset stage is made before its tasks run")
-    return _cached_plan(str(p), p.stat().st_mtime)
