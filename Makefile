@@ -66,7 +66,7 @@ bench: install
 schemas: install
 	$(PY) -m mobjaverse_schemas
 
-LINT_DIRS := mobjaverse pipelines topocap_model schemas tests benchmarks
+LINT_DIRS := mobjaverse pipelines topocap_model schemas tests benchmarks experiments
 lint: install
 	$(PY) -m ruff check $(LINT_DIRS)
 	$(PY) -m ruff format --check $(LINT_DIRS)

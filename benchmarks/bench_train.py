@@ -20,7 +20,7 @@ batches reach (reported as the compile time, process and compiler-worker CPU tim
 
 measures the flow model's training step instead, one side per visual encoder (:data:`ENCODERS`), each against
 the first: the generated clips get placeholder videos with cameras
-(:mod:`topocap_model.experiments.placeholder_videos`; the frames' content does not change a step's cost) and a
+(:mod:`experiments.placeholder_videos`; the frames' content does not change a step's cost) and a
 CVAE trained for a few steps (the flow model only reads it), and every side trains on the README's stage II
 model overrides (:data:`FLOW_OVERRIDES`) plus its encoder's and any ``KEY=VALUE`` given.
 """
@@ -157,7 +157,7 @@ def _flow_sides(a, data: Path, tmp: Path, extra: list[str]) -> dict:
     """``--model flow``: placeholder videos and a briefly trained CVAE for ``data``; one side per encoder."""
     import torch
 
-    from topocap_model.experiments.placeholder_videos import write_placeholder_videos
+    from experiments.placeholder_videos import write_placeholder_videos
     from topocap_model.train import load_config, train
 
     torch.set_num_threads(a.threads)
@@ -200,7 +200,7 @@ def main(argv: list[str] | None = None) -> None:
     if a.model == "flow" and any(e not in ENCODERS for e in a.encoders):
         ap.error(f"--encoders: unknown {[e for e in a.encoders if e not in ENCODERS]}; known: {', '.join(ENCODERS)}")
     sys.path.insert(0, str(ROOT))
-    from topocap_model.experiments.synthetic_data import write_dataset
+    from experiments.synthetic_data import write_dataset
 
     with tempfile.TemporaryDirectory() as tmp:
         data = write_dataset(Path(tmp) / "data", clips_per_topology=6, frames=64)

@@ -20,7 +20,7 @@ error; the two means above are the plain, not squared, forms, so they do not add
 
 :func:`travel_along_view` splits the travel error once more, by the axes of the video camera's heading frame
 (lateral, vertical, along the view): what a monocular video shows directly and what it shows only through
-a change of size. It is a diagnostic (``python -m topocap_model.experiments.flow_diagnostics``), not a table
+a change of size. It is a diagnostic (``python -m experiments.flow_diagnostics``), not a table
 column.
 """
 

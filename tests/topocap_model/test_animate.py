@@ -8,6 +8,8 @@ import pytest
 import torch
 from PIL import Image
 
+from experiments.placeholder_videos import noise_frames, write_placeholder_videos
+from experiments.synthetic_data import write_unsplit
 from mobjaverse import synthetic
 from mobjaverse.readers import read_file
 from mobjaverse.writers.gltf import write_gltf
@@ -15,8 +17,6 @@ from topocap_model.animate import animate
 from topocap_model.animate.pipeline import check_rig, read_frames
 from topocap_model.cli import main
 from topocap_model.cvae import CVAEConfig
-from topocap_model.experiments.placeholder_videos import noise_frames, write_placeholder_videos
-from topocap_model.experiments.synthetic_data import write_unsplit
 from topocap_model.train import load_config, train
 
 torch.set_num_threads(1)

@@ -1,10 +1,10 @@
 import pytest
 import torch
 
+from experiments.synthetic_data import write_dataset
 from topocap_model import baselines
 from topocap_model.cvae import GraphCVAE, cvae_smoke
 from topocap_model.evaluate import batch_metrics as model_metrics
-from topocap_model.experiments.synthetic_data import write_dataset
 
 from .helpers import batch_from_clips, make_clips
 
@@ -64,7 +64,7 @@ def test_evaluate_over_a_split_and_unknown_name(tmp_path):
 def test_ablation_table_has_baseline_rows(tmp_path):
     from pathlib import Path
 
-    from topocap_model.experiments.ablation import run
+    from experiments.ablation import run
 
     data = write_dataset(
         tmp_path / "d", clips_per_topology=2, frames=12, seen=((2, 3, 2, 0, 1),), unseen=((4, 3, 1, 1, 1),)

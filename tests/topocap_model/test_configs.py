@@ -1,16 +1,20 @@
-"""Every packaged config (topocap_model/configs/*.yaml) loads and trains a few steps at a tiny size."""
+"""Every config, packaged (topocap_model/configs/*.yaml) or an experiment's (experiments/configs/*.yaml), loads and
+trains a few steps at a tiny size."""
 
 from pathlib import Path
 
 import pytest
 import yaml
 
+from experiments.placeholder_videos import write_placeholder_videos
+from experiments.synthetic_data import write_dataset
 from topocap_model.checkpoint import load_model
-from topocap_model.experiments.placeholder_videos import write_placeholder_videos
-from topocap_model.experiments.synthetic_data import write_dataset
 from topocap_model.train import load_config, train
 
-CONFIGS = sorted((Path(__file__).resolve().parents[2] / "topocap_model" / "configs").glob("*.yaml"))
+ROOT = Path(__file__).resolve().parents[2]
+CONFIGS = sorted(
+    [*(ROOT / "topocap_model" / "configs").glob("*.yaml"), *(ROOT / "experiments" / "configs").glob("*.yaml")]
+)
 #: Small enough for a few seconds per config, whatever size the file asks for.
 TINY = ["train.steps=2", "train.batch_size=2", "train.window=8", "train.max_minutes=5", "train.log_every=1"]
 
@@ -36,6 +40,8 @@ def cvae_run(data, tmp_path_factory):
 def test_every_config_is_tested():
     expected = {"cpu_recipe", "cpu_recipe_wide_latent", "smoke", "small", "flow_smoke", "flow_small"}
     assert expected <= {p.stem for p in CONFIGS}
+    packaged = {p.stem for p in (ROOT / "topocap_model" / "configs").glob("*.yaml")}
+    assert packaged == {"smoke", "small", "flow_smoke", "flow_small"}  # the experiments' own stay out of the wheel
 
 
 @pytest.mark.parametrize("path", CONFIGS, ids=[p.stem for p in CONFIGS])

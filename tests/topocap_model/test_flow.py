@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 import torch
 
+from experiments.placeholder_videos import write_placeholder_videos
+from experiments.synthetic_data import write_unsplit
 from topocap_model.checkpoint import load_model
 from topocap_model.evaluate import evaluate, evaluate_flow
-from topocap_model.experiments.placeholder_videos import write_placeholder_videos
-from topocap_model.experiments.synthetic_data import write_unsplit
 from topocap_model.flow.context import ContextRefiner
 from topocap_model.flow.dit import LatentDiT
 from topocap_model.flow.model import zero_motion
@@ -390,7 +390,7 @@ def test_decoded_position_error_of_the_head(trained, tmp_path):
 
 
 def test_flow_diagnostics_split_the_error_as_the_evaluation_does(trained, tmp_path, capsys):
-    from topocap_model.experiments import flow_diagnostics as D
+    from experiments import flow_diagnostics as D
 
     data, root = trained
     flow, _ = load_model(root / "flow")
@@ -419,7 +419,7 @@ def test_flow_diagnostics_split_the_error_as_the_evaluation_does(trained, tmp_pa
 
 
 def test_flow_diagnostics_say_how_precisely_z_must_be_read(trained):
-    from topocap_model.experiments import flow_diagnostics as D
+    from experiments import flow_diagnostics as D
 
     data, root = trained
     flow, _ = load_model(root / "flow")
@@ -440,7 +440,7 @@ def test_flow_diagnostics_say_how_precisely_z_must_be_read(trained):
 
 
 def test_flow_diagnostics_split_z_between_and_within_windows(trained, tmp_path):
-    from topocap_model.experiments import flow_diagnostics as D
+    from experiments import flow_diagnostics as D
 
     g = torch.Generator().manual_seed(0)
     level = torch.randn(3, 1, 2, 4, generator=g)  # each window's own level
@@ -817,7 +817,7 @@ def test_a_flow_model_with_the_keypoint_encoder_learns_where_the_joints_are(trai
     with pytest.raises(ValueError, match="w_keypoints .*encoder=keypoints"):
         TopoCapFlow(replace(flow.cfg, encoder="builtin"))
     # the diagnostics' table of the detections, and its measure: a perfect detector is 0 px off
-    from topocap_model.experiments import flow_diagnostics as D
+    from experiments import flow_diagnostics as D
     from topocap_model.visual.joints import image_coordinates
 
     k = D.diagnose_keypoints(flow, data, None, window=12)

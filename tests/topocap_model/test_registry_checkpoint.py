@@ -4,12 +4,12 @@ import pytest
 import torch
 from safetensors.torch import load_file
 
+from experiments.synthetic_data import write_unsplit
 from topocap_model import checkpoint as ckpt
 from topocap_model import registry
 from topocap_model.cli import main
 from topocap_model.config import parse_overrides
 from topocap_model.cvae import CVAEConfig
-from topocap_model.experiments.synthetic_data import write_unsplit
 from topocap_model.train import load_config
 
 torch.set_num_threads(1)

@@ -3,10 +3,10 @@ import csv
 import pytest
 import torch
 
+from experiments.synthetic_data import write_dataset, write_unsplit
 from mobjaverse.shards import ShardReader
 from topocap_model import checkpoint as ckpt
 from topocap_model.cli import main
-from topocap_model.experiments.synthetic_data import write_dataset, write_unsplit
 from topocap_model.train import TrainConfig, load_config, lr_at
 from topocap_model.training.optim import budget_fraction
 
@@ -277,8 +277,8 @@ def test_training_windows_change_between_draws_of_a_clip(data, tmp_path):
 def test_cut_into_windows_keeps_the_evaluated_window_of_held_out_clips(data, tmp_path):
     import numpy as np
 
+    from experiments.synthetic_data import cut_into_windows
     from mobjaverse.records import row_to_clip
-    from topocap_model.experiments.synthetic_data import cut_into_windows
 
     def clips(root):
         r = ShardReader(root, "clips", cache_dir=None)
@@ -305,8 +305,8 @@ def test_cut_into_windows_keeps_the_evaluated_window_of_held_out_clips(data, tmp
 def test_more_clips_of_the_training_trees(data, tmp_path):
     import numpy as np
 
+    from experiments.synthetic_data import write_more_of_topologies
     from mobjaverse.records import row_to_clip
-    from topocap_model.experiments.synthetic_data import write_more_of_topologies
 
     def clips(root):
         r = ShardReader(root, "clips", cache_dir=None)

@@ -96,8 +96,8 @@ def test_world_inputs_remove_the_rest_orientation(batch):
 
 
 def test_clock_must_be_wall_or_cpu(tmp_path):
+    from experiments.synthetic_data import write_dataset
     from topocap_model.config import TrainConfig
-    from topocap_model.experiments.synthetic_data import write_dataset
     from topocap_model.train import train
 
     data = write_dataset(tmp_path / "data", clips_per_topology=2, frames=16)
@@ -131,11 +131,11 @@ def test_recipe_initialisation_gives_an_informative_z(batch):
 def test_cpu_recipe_config_loads_and_trains(tmp_path):
     from pathlib import Path
 
+    from experiments.synthetic_data import write_dataset
     from topocap_model.checkpoint import load_model
-    from topocap_model.experiments.synthetic_data import write_dataset
     from topocap_model.train import load_config, train
 
-    path = Path(C.__file__).parent / "configs" / "cpu_recipe.yaml"
+    path = Path(__file__).resolve().parents[2] / "experiments" / "configs" / "cpu_recipe.yaml"
     mcfg, tcfg = load_config(path, overrides=["train.steps=3", "batch_size=2", "window=8", "max_minutes=5"])
     assert mcfg.root_head and mcfg.world_inputs and mcfg.logvar_init == -6.0 and tcfg.clock == "cpu"
     data = write_dataset(tmp_path / "data", clips_per_topology=2, frames=16)
@@ -149,8 +149,8 @@ def test_cpu_recipe_config_loads_and_trains(tmp_path):
 def test_cpu_recipe_script_trains_evaluates_and_resumes(tmp_path, config):
     import json
 
+    from experiments import cpu_recipe
     from topocap_model.checkpoint import load_model
-    from topocap_model.experiments import cpu_recipe
 
     data, out = tmp_path / "data", tmp_path / "out"
     args = [

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import torch
 
+from experiments.synthetic_data import write_unsplit
 from mobjaverse.shards import ShardReader
 from topocap_model.cli import main
-from topocap_model.experiments.synthetic_data import write_unsplit
 from topocap_model.flow.data import VideoWindowDataset, collate_video
 
 torch.set_num_threads(1)
@@ -81,8 +81,8 @@ def test_flow_results_on_window_clips_with_several_videos(tmp_path):
     """The experiment script end to end at a tiny size: CVAE, clips cut into windows, 2 videos each, flow model,
     tables at temperature 1 and 0."""
     _renderer_or_skip()
-    from topocap_model.experiments import flow_results
-    from topocap_model.experiments.synthetic_data import write_dataset
+    from experiments import flow_results
+    from experiments.synthetic_data import write_dataset
 
     data = write_dataset(
         tmp_path / "data", clips_per_topology=2, frames=32, seen=((2, 3, 2, 0, 1),), unseen=((4, 3, 1, 1, 1),)
@@ -264,7 +264,7 @@ def test_decoded_frames_are_cached_within_a_bound_and_equal_to_decoding(tmp_path
     """The dataset keeps decoded frames (least recently used out first, within ``frame_cache_mb``): a second
     epoch decodes nothing while the cache holds the dataset, the frames equal those decoded afresh, and a bound
     smaller than the dataset keeps the cache at that bound."""
-    from topocap_model.experiments.placeholder_videos import write_placeholder_videos
+    from experiments.placeholder_videos import write_placeholder_videos
     from topocap_model.flow import data as flow_data
 
     data = write_placeholder_videos(write_unsplit(tmp_path / "d", n=3, frames=10), size=24)

@@ -1,13 +1,13 @@
 """The paper's Table 3 at CPU scale: the full CVAE and its three ablations, trained for the same budget each.
 
-    python -m topocap_model.experiments.ablation --data DIR --minutes 3 [--out runs/ablation] [--generate]
+    python -m experiments.ablation --data DIR --minutes 3 [--out runs/ablation] [--generate]
 
 Each variant starts from the same config (``--config``, default the packaged ``small``) with one switch
 flipped: ``global_first=False`` (w/o absolute decoding), ``temporal_attention=False``, ``velocity_loss=False``.
 Every variant gets the same wall-clock budget (``--minutes``; ``--steps`` caps the steps too) and the same
 seed; all four are evaluated on ``val_seen`` and ``val_unseen`` and a Markdown table goes to
 ``OUT/results.md``. With ``--generate`` the data folder is first filled with generated clips of several
-topologies (:mod:`topocap_model.experiments.synthetic_data`).
+topologies (:mod:`experiments.synthetic_data`).
 """
 
 from __future__ import annotations
@@ -21,9 +21,11 @@ from pathlib import Path
 
 import torch
 
-from ..checkpoint import load_model
-from ..evaluate import COLUMNS, MM_COLUMNS, available_splits, evaluate
-from ..train import load_config, train
+from topocap_model.checkpoint import load_model
+from topocap_model.evaluate import COLUMNS, MM_COLUMNS, available_splits, evaluate
+from topocap_model.train import load_config, train
+
+from . import cli_common
 
 VARIANTS = {
     "full": {},
@@ -60,7 +62,7 @@ def run(
             r = evaluate(model, data, split, window=tcfg.window)
             results.append({"variant": name, "steps": state["step"], "minutes": (time.perf_counter() - t0) / 60, **r})
         log.info("%s: %d steps", name, state["step"])
-    from .. import baselines
+    from topocap_model import baselines
 
     for name in baselines.BASELINES:  # the trivial predictors on the same windows, for reading the numbers
         for split in splits:
@@ -75,7 +77,7 @@ def format_results(results: list[dict], splits: list) -> str:
     head = "| variant | steps | " + " | ".join(f"{s} {h}" for s in splits for h, _ in COLUMNS) + " |"
     sep = "|" + "---|" * (2 + len(splits) * len(COLUMNS))
     lines = [head, sep]
-    from ..baselines import BASELINES
+    from topocap_model.baselines import BASELINES
 
     for name in [*VARIANTS, *BASELINES]:
         rows = {r["split"]: r for r in results if r["variant"] == name}
@@ -112,7 +114,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, default=Path("runs/ablation"))
     p.add_argument("--minutes", type=float, default=3.0, help="training budget per variant")
     p.add_argument("--steps", type=int, default=None, help="step cap per variant")
-    p.add_argument("--config", type=Path, default=Path(__file__).resolve().parents[1] / "configs" / "small.yaml")
+    p.add_argument("--config", type=Path, default=cli_common.PACKAGED / "small.yaml")
     p.add_argument("--generate", action="store_true", help="write generated clips into --data first")
     p.add_argument("--clips-per-topology", type=int, default=12)
     p.add_argument(

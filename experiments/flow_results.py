@@ -1,6 +1,6 @@
 """The paper's Table 4 at small scale: the flow model per split and keyframe stride, against the baselines.
 
-    python -m topocap_model.experiments.flow_results --data DIR [--generate] [--cvae-minutes 10] [--flow-minutes 10]
+    python -m experiments.flow_results --data DIR [--generate] [--cvae-minutes 10] [--flow-minutes 10]
                                                      [--videos-per-clip 1] [--window-clips FRAMES] [--more-clips N]
                                                      [--capsule-radius EXTENTS] [--supersample K] [--fill LO HI]
 
@@ -27,17 +27,13 @@ import shutil
 import time
 from pathlib import Path
 
-from ..evaluate import available_splits, evaluate, evaluate_flow, format_table
-from ..videos import add_look_arguments, look_fields
+from topocap_model.evaluate import available_splits, evaluate, evaluate_flow, format_table
+from topocap_model.videos import add_look_arguments, look_fields
+
 from . import cli_common
 
 log = logging.getLogger(__name__)
-CONFIGS = Path(__file__).resolve().parents[1] / "configs"
-
-
-def _config(name: str) -> Path:
-    p = Path(name)
-    return p if p.is_file() else CONFIGS / f"{name}.yaml"
+_config = cli_common.config_path
 
 
 def run(
@@ -57,7 +53,8 @@ def run(
 ) -> str:
     """See the module docstring; ``video``: more :class:`~topocap_model.videos.VideoSettings` fields of every
     render (``capsule_radius``, ``supersample``, ``fill``)."""
-    from ..videos import VideoSettings
+    from topocap_model.videos import VideoSettings
+
     from .synthetic_data import cut_into_windows, write_more_of_topologies
 
     out.mkdir(parents=True, exist_ok=True)
@@ -108,7 +105,7 @@ def run(
 
 def _render(data: Path, settings) -> None:
     """``topocap render-videos`` of ``data`` unless its videos table is there."""
-    from ..videos import render_videos
+    from topocap_model.videos import render_videos
 
     if (data / "videos").is_dir():
         return

@@ -19,8 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from mobjaverse.shards import ShardReader, ShardWriter
-
-from ..flow.data import encode_frame
+from topocap_model.flow.data import encode_frame
 
 
 def noise_frames(seed: int, frames: int, size: int) -> np.ndarray:

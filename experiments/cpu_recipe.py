@@ -1,7 +1,7 @@
 """The CPU recipe's results: train the CVAE with ``configs/cpu_recipe.yaml`` and evaluate it per split against
 the baselines (the README's stage I table "at CPU scale").
 
-    python -m topocap_model.experiments.cpu_recipe --data DIR [--generate] [--minutes 30] [--out runs/cpu_recipe]
+    python -m experiments.cpu_recipe --data DIR [--generate] [--minutes 30] [--out runs/cpu_recipe]
                                                    [--config cpu_recipe|cpu_recipe_wide_latent|PATH.yaml]
 
 ``--generate`` first fills an empty ``DIR`` with the generated clips the README's tables use (7 creature
@@ -19,17 +19,13 @@ from pathlib import Path
 
 import torch
 
-from ..evaluate import available_splits, evaluate, format_table
+from topocap_model.evaluate import available_splits, evaluate, format_table
+
 from . import cli_common
 
 log = logging.getLogger(__name__)
-CONFIG = Path(__file__).resolve().parents[1] / "configs" / "cpu_recipe.yaml"
-
-
-def config_path(name: str | Path) -> Path:
-    """A packaged config's path from its name (``cpu_recipe``), or the given YAML path."""
-    p = Path(name)
-    return p if p.suffix in (".yaml", ".yml") else CONFIG.with_name(f"{name}.yaml")
+CONFIG = cli_common.CONFIGS / "cpu_recipe.yaml"
+config_path = cli_common.config_path
 
 
 def run(

@@ -1,6 +1,6 @@
 """Where a flow model's position error is: pose, and travel along each axis of the video camera's heading frame.
 
-    python -m topocap_model.experiments.flow_diagnostics --data VIDEO_DATA RUN [RUN ...] [--splits val_seen val_unseen]
+    python -m experiments.flow_diagnostics --data VIDEO_DATA RUN [RUN ...] [--splits val_seen val_unseen]
                                                         [--max-clips N] [--window 16] [--out TABLE.md]
                                                         [--z-noise 0.1 0.3 0.6] [--latent-parts] [--keypoints]
 
@@ -49,7 +49,7 @@ COLUMNS = ("MPJPE", "pose MPJPE", "travel", "lateral", "vertical", "depth")
 
 def error_parts(batch: dict, local_rot: torch.Tensor, offsets: torch.Tensor) -> torch.Tensor:
     """``(B, 6)`` per sample, mm: MPJPE, pose MPJPE, travel and its lateral, vertical and depth parts."""
-    from .. import metrics as M
+    from topocap_model import metrics as M
 
     pred, true = M.posed_positions(batch, local_rot, offsets)
     jm, fm = batch["joint_mask"], batch["frame_mask"]
@@ -70,7 +70,7 @@ def flow_readings(flow, data: str | Path, split: str | None, window: int, max_cl
     """Per batch of the clips of ``split`` that have a video: ``(batch, {reading: z (B, T, L, d)})`` (CVAE scale)
     of the flow model's deterministic sample (``flow T=0``) and, when it has one, its regression head
     (``regress``), with every frame as evidence. The caller sets the grad mode."""
-    from ..evaluate import _loader
+    from topocap_model.evaluate import _loader
 
     flow.eval()
     loader = _loader(
@@ -118,8 +118,8 @@ def diagnose(
 ) -> tuple[dict[str, list[float]], int]:
     """Mean :func:`error_parts` per reading (module docstring) over the clips of ``split`` that have a video,
     and the number of clips; ``z_noise``: also :func:`latent_readings` (empty: none)."""
-    from .. import baselines
-    from ..cvae import root_shift
+    from topocap_model import baselines
+    from topocap_model.cvae import root_shift
 
     acc: dict[str, list[torch.Tensor]] = {}
     for k, (batch, readings) in enumerate(flow_readings(flow, data, split, window, max_clips, seed)):
@@ -179,8 +179,8 @@ def diagnose_keypoints(
     """The keypoint encoder's detection error over the clips of ``split`` that have a video (module docstring):
     ``clips``, ``joints`` (joint-frames counted), ``mean_px``, ``within_2px``, ``within_4px`` and the centroid
     reference's ``centroid_px``, in pixels of the ``image_size`` frames the model reads."""
-    from ..evaluate import _loader
-    from ..flow.locate import joint_labels
+    from topocap_model.evaluate import _loader
+    from topocap_model.flow.locate import joint_labels
 
     if flow.encoder.reads != "frames_and_rig":
         raise ValueError(
@@ -221,7 +221,7 @@ def format_rows(run: str, split: str, rows: dict[str, list[float]], clips: int) 
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(
-        prog="python -m topocap_model.experiments.flow_diagnostics",
+        prog="python -m experiments.flow_diagnostics",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -256,7 +256,7 @@ def main(argv: list[str] | None = None) -> int:
     a = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     torch.set_num_threads(a.threads)
-    from ..checkpoint import load_model
+    from topocap_model.checkpoint import load_model
 
     head = "| run | split | reading | clips | " + " | ".join(f"{c} (mm)" for c in COLUMNS) + " |"
     body = [head, "|" + "---|" * (4 + len(COLUMNS))]

@@ -7,6 +7,20 @@ import argparse
 import logging
 from pathlib import Path
 
+#: the experiments' own configs; the model's packaged configs are in ``topocap_model/configs``
+CONFIGS = Path(__file__).resolve().parent / "configs"
+PACKAGED = Path(__file__).resolve().parents[1] / "topocap_model" / "configs"
+
+
+def config_path(name: str | Path) -> Path:
+    """A config's path from its name (``cpu_recipe``, ``small``: the experiments' configs, then the model's
+    packaged ones), or the given YAML path."""
+    p = Path(name)
+    if p.is_file() or p.suffix in (".yaml", ".yml"):
+        return p
+    mine = CONFIGS / f"{name}.yaml"
+    return mine if mine.is_file() else PACKAGED / f"{name}.yaml"
+
 
 def parser(description: str | None, default_out: str, overrides_help: str) -> argparse.ArgumentParser:
     """An argument parser with the options every experiment takes (its own are added by the caller)."""
@@ -36,8 +50,8 @@ def set_up(a: argparse.Namespace) -> None:
 def train_once(data: Path, config, kind: str, overrides: list[str], out: Path):
     """Train ``kind`` into ``out`` unless a finished model is there (a rerun evaluates it again); returns
     ``load_model(out)``."""
-    from ..checkpoint import load_model
-    from ..train import load_config, train
+    from topocap_model.checkpoint import load_model
+    from topocap_model.train import load_config, train
 
     if not (out / "model.safetensors").is_file():
         mcfg, tcfg = load_config(config, kind, overrides)
