@@ -12,7 +12,7 @@ that load from other processes on a shared machine hurts both sides alike. A ste
 difference between a run of ``--warmup + --steps`` steps and one of ``--warmup`` steps (start-up cancels
 out), in process CPU time (robust to waiting for the CPU) and in wall time. Prints samples/s of both and
 their ratio. ``--baseline none`` (or no git) measures this tree alone. ``--compile`` measures this tree also
-with ``train.compile=true`` (the compiled forward + loss): its first run compiles every joint bucket the
+with ``model.compile=true`` (the compiled forward + loss): its first run compiles every joint bucket the
 batches reach (reported as the compile time, process and compiler-worker CPU time) before the timed runs.
 
     python benchmarks/bench_train.py --model flow [--config flow_smoke] [--encoders builtin keypoints joints]
@@ -69,8 +69,11 @@ def child(a) -> None:
     else:
         mcfg, tcfg = load_config(_config_path(a.config), a.model, a.override)
     tcfg = replace(tcfg, log_every=10**9, ckpt_every=10**9, max_minutes=None)
-    if a.compiled:
-        tcfg = replace(tcfg, compile=True)
+    if a.compiled:  # a model option (model.compile) in this tree, a train option in older ones
+        if hasattr(tcfg, "compile"):
+            tcfg = replace(tcfg, compile=True)
+        else:
+            mcfg = replace(mcfg, compile=True)
 
     def run(steps: int, tmp: str) -> tuple[float, float]:
         c0, w0 = time.process_time(), time.perf_counter()
@@ -178,7 +181,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--baseline", default=BASELINE, help="git revision to compare with ('none': skip; cvae only)")
-    ap.add_argument("--compile", action="store_true", help="also measure this tree with train.compile=true")
+    ap.add_argument("--compile", action="store_true", help="also measure this tree with model.compile=true")
     ap.add_argument(
         "--encoders",
         nargs="+",

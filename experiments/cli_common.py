@@ -7,6 +7,8 @@ import argparse
 import logging
 from pathlib import Path
 
+from . import diagnostics  # noqa: F401 (registers model.encoder=joints)
+
 #: the experiments' own configs; the model's packaged configs are in ``topocap_model/configs``
 CONFIGS = Path(__file__).resolve().parent / "configs"
 PACKAGED = Path(__file__).resolve().parents[1] / "topocap_model" / "configs"

@@ -43,6 +43,8 @@ from pathlib import Path
 
 import torch
 
+from . import diagnostics  # noqa: F401 (registers model.encoder=joints)
+
 log = logging.getLogger(__name__)
 COLUMNS = ("MPJPE", "pose MPJPE", "travel", "lateral", "vertical", "depth")
 

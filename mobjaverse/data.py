@@ -1,7 +1,7 @@
 """The data model: skeleton, motion, skin, mesh, provenance, and the clip and asset records.
 
 Every reader produces these; every stage consumes and returns them. Constructors check the
-invariants later stages rely on (REPRESENTATION.md) and raise :class:`InvalidData` naming the field,
+invariants later stages rely on (docs/conventions.md) and raise :class:`InvalidData` naming the field,
 so a bad asset fails once, at ingest, with a reason. Arrays are stored as float32 (indices int32).
 """
 

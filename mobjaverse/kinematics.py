@@ -1,4 +1,4 @@
-"""Elastic forward kinematics, analytic IK and linear blend skinning in numpy (REPRESENTATION.md).
+"""Elastic forward kinematics, analytic IK and linear blend skinning in numpy (docs/conventions.md).
 
 This is the reference implementation that readers, curation stages and tests use. The batched,
 differentiable torch version lives in ``topocap_model.kinematics`` and is tested against this one.

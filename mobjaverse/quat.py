@@ -1,6 +1,6 @@
 """Quaternion and rotation maths in numpy: the one place the convention lives.
 
-Convention (see REPRESENTATION.md): unit quaternions, **scalar first** ``(w, x, y, z)``, right-handed,
+Convention (see docs/conventions.md): unit quaternions, **scalar first** ``(w, x, y, z)``, right-handed,
 active rotations, ``qmul(a, b)`` applies ``b`` first then ``a`` (so ``R(qmul(a, b)) = R(a) @ R(b)``).
 Every function is batched over any leading dimensions ``(..., 4)``; libraries that use ``(x, y, z, w)``
 (scipy, roma) are converted at the boundary with :func:`from_xyzw` / :func:`to_xyzw`.

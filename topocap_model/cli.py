@@ -20,7 +20,7 @@ from pathlib import Path
 
 from mobjaverse import cliutil
 
-from .registry import NAMES
+from . import registry
 
 log = logging.getLogger("topocap")
 
@@ -36,10 +36,31 @@ def _config_path(name: str) -> Path:
     raise cliutil.UserError(f"config {name!r} is neither a file nor a packaged config")
 
 
+def _dataset(location: str) -> str:
+    """``location`` when it is a dataset folder (a local one with a clip table, or a URL on object storage whose
+    clip table can be listed); else a UserError naming it."""
+    from mobjaverse import storage
+
+    if not storage.is_remote(location):
+        cliutil.dataset_dir(location)
+        return location
+    from mobjaverse.shards import shard_files
+
+    try:
+        found = shard_files(location, "clips")
+    except (OSError, ValueError) as e:
+        raise cliutil.UserError(f"dataset {location}: cannot be listed ({e})") from None
+    if not found:
+        raise cliutil.UserError(
+            f"dataset {location} holds no clips table (clips/*.parquet): is it the output of ingest?"
+        )
+    return location
+
+
 def _train(a) -> int:
     from .train import load_config, train
 
-    cliutil.dataset_dir(a.data)
+    _dataset(a.data)
     mcfg, tcfg = load_config(_config_path(a.config) if a.config else None, a.model, a.overrides)
     if a.steps is not None:
         tcfg = replace(tcfg, steps=a.steps)
@@ -54,41 +75,31 @@ def _train(a) -> int:
 
 def _eval(a) -> int:
     from .checkpoint import load_model
-    from .evaluate import BASELINES, available_splits, evaluate, evaluate_flow, format_table
+    from .evaluate import available_splits, format_table
+    from .spec import EvalOptions
 
+    spec = registry.get(a.model)
     model, state = load_model(a.checkpoint, use_ema=not a.no_ema, map_location=a.device)
     if state["model_name"] != a.model:
         raise ValueError(f"{a.checkpoint}: holds a {state['model_name']} model, not {a.model}")
     model.to(a.device)
-    cliutil.dataset_dir(a.data)
+    _dataset(a.data)
     present = available_splits(a.data)
     splits = a.split or present
     if not splits:
         raise cliutil.UserError(f"{a.data} has no val_seen/val_unseen clips; pass --split")
     _check_splits(a.data, a.split)
     window = None if a.window == 0 else (a.window or state["train_config"].get("window", 64))
+    options = EvalOptions(
+        window=window,
+        batch_size=a.batch_size,
+        device=a.device,
+        baselines=not a.no_baselines,
+        extra={k: getattr(a, k) for k in a.model_options},
+    )
     rows = []
     for s in splits:
-        if a.model == "flow":
-            r = evaluate_flow(
-                model,
-                a.data,
-                s,
-                window=window,
-                strides=tuple(a.strides),
-                batch_size=a.batch_size,
-                device=a.device,
-                steps=a.sample_steps,
-                method=a.sampler,
-                seed=a.seed,
-                temperatures=tuple(a.temperature or [None]),
-            )
-            rows += [x for x in r if not a.no_baselines or x["model"] not in BASELINES]
-        else:
-            r = evaluate(
-                model, a.data, s, window=window, batch_size=a.batch_size, device=a.device, baselines=not a.no_baselines
-            )
-            rows += r if isinstance(r, list) else [r]
+        rows += spec.evaluate(model, a.data, s, options)
     if a.json:
         cliutil.print_json(rows)
         return 0
@@ -106,7 +117,7 @@ def _retarget(a) -> int:
         raise cliutil.UserError("retarget: give --data (and optionally --target-data)")
     for d in (a.data, a.target_data):
         if d is not None:
-            cliutil.dataset_dir(d)
+            _dataset(d)
     model, _ = load_model(a.checkpoint, map_location="cpu")
     source = find_clip(a.data or a.target_data, a.source)
     target = find_clip(a.target_data or a.data, a.target)
@@ -205,51 +216,63 @@ def build_parser() -> argparse.ArgumentParser:
     cliutil.add_version(p)
     cliutil.add_verbosity(p, top=True)
     sub = p.add_subparsers(dest="command", required=True)
-    t = sub.add_parser("train", help="train a model")
-    t.add_argument("model", choices=list(NAMES))
-    t.add_argument("--data", required=True, help="curated shard folder (clips/*.parquet)")
-    t.add_argument("--config", help="YAML config file or packaged name (smoke, small, flow_smoke, ...)")
-    t.add_argument("--out", help="run folder (checkpoints, weights, log.csv; default runs/MODEL)")
-    t.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
-    t.add_argument("--steps", type=cliutil.positive_int, help="override train.steps")
-    t.add_argument("--minutes", type=cliutil.positive_float, help="override train.max_minutes")
-    t.add_argument("--device", default=None)
-    _threads_option(t)
-    cliutil.add_verbosity(t)
-    t.add_argument(
-        "overrides",
-        nargs="*",
-        metavar="KEY=VALUE",
-        help="config overrides after the file: model.dim=64 train.lr=1e-3 (or a bare unique key)",
-    )
-    t.set_defaults(func=_train)
-    e = sub.add_parser("eval", help="evaluate a checkpoint per split")
-    e.add_argument("model", choices=list(NAMES))
-    e.add_argument("--data", required=True)
-    e.add_argument("--checkpoint", required=True)
-    e.add_argument("--split", action="append", help="split(s) to evaluate (default val_seen, val_unseen)")
-    e.add_argument(
-        "--window", type=int, default=None, help="frames per clip (default: the training window; 0: whole clips)"
-    )
-    e.add_argument("--batch-size", type=cliutil.positive_int, default=16)
-    _threads_option(e)
-    e.add_argument("--no-ema", action="store_true", help="use the raw weights, not the EMA")
-    e.add_argument("--strides", type=int, nargs="+", default=[1, 4, 8], help="flow: keyframe strides")
-    e.add_argument("--sampler", choices=["euler", "heun"], help="flow: ODE sampler (default: the config's)")
-    e.add_argument("--sample-steps", type=int, help="flow: sampler steps (default: the config's)")
-    e.add_argument(
-        "--temperature",
-        type=float,
-        nargs="+",
-        metavar="T",
-        help="flow: sampling temperatures, rows for each (default: the config's, 1; 0: deterministic)",
-    )
-    e.add_argument("--seed", type=int, default=0, help="flow: sampling seed")
-    e.add_argument("--no-baselines", action="store_true", help="omit the rest-pose and first-frame-held rows")
-    e.add_argument("--device", default="cpu")
-    cliutil.add_json(e)
-    cliutil.add_verbosity(e)
-    e.set_defaults(func=_eval)
+    for add in (_add_train, _add_eval, _add_render_videos, _add_features, _add_animate, _add_retarget):
+        add(sub)
+    return p
+
+
+def _per_model(sub, command: str, help: str, description: str):
+    """The ``command`` parser with one subparser per registered model (``topocap COMMAND MODEL ...``); yields
+    ``(parser, spec)`` for each so that the caller adds the options every model takes."""
+    c = sub.add_parser(command, help=help, description=description)
+    models = c.add_subparsers(dest="model", required=True, metavar="MODEL", title="models")
+    for name in registry.names():
+        yield models.add_parser(name, help=f"{command} the {name} model"), registry.get(name)
+
+
+def _add_train(sub) -> None:
+    for t, _ in _per_model(sub, "train", "train a model", "Train a registered model on a curated dataset."):
+        t.add_argument("--data", required=True, help="curated shard folder or URL (clips/*.parquet)")
+        t.add_argument("--config", help="YAML config file or packaged name (smoke, small, flow_smoke, flow_small)")
+        t.add_argument("--out", help="run folder (checkpoints, weights, log.csv; default runs/MODEL)")
+        t.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
+        t.add_argument("--steps", type=cliutil.positive_int, help="override train.steps")
+        t.add_argument("--minutes", type=cliutil.positive_float, help="override train.max_minutes")
+        t.add_argument("--device", default=None)
+        _threads_option(t)
+        cliutil.add_verbosity(t)
+        t.add_argument(
+            "overrides",
+            nargs="*",
+            metavar="KEY=VALUE",
+            help="config overrides after the file: model.dim=64 train.lr=1e-3 (or a bare unique key)",
+        )
+        t.set_defaults(func=_train)
+
+
+def _add_eval(sub) -> None:
+    for e, spec in _per_model(sub, "eval", "evaluate a checkpoint per split", "Evaluate a checkpoint per split."):
+        e.add_argument("--data", required=True, help="curated shard folder or URL")
+        e.add_argument("--checkpoint", required=True)
+        e.add_argument("--split", action="append", help="split(s) to evaluate (default val_seen, val_unseen)")
+        e.add_argument(
+            "--window", type=int, default=None, help="frames per clip (default: the training window; 0: whole clips)"
+        )
+        e.add_argument("--batch-size", type=cliutil.positive_int, default=16)
+        _threads_option(e)
+        e.add_argument("--no-ema", action="store_true", help="use the raw weights, not the EMA")
+        before = {a.dest for a in e._actions}
+        if spec.add_eval_arguments is not None:
+            spec.add_eval_arguments(e.add_argument_group(f"{spec.name} options"))
+        own = [a.dest for a in e._actions if a.dest not in before]
+        e.add_argument("--no-baselines", action="store_true", help="omit the rest-pose and first-frame-held rows")
+        e.add_argument("--device", default="cpu")
+        cliutil.add_json(e)
+        cliutil.add_verbosity(e)
+        e.set_defaults(func=_eval, model_options=own)
+
+
+def _add_render_videos(sub) -> None:
     v = sub.add_parser("render-videos", help="render the clips of a dataset into training videos (videos/ table)")
     v.add_argument("--data", required=True, help="dataset folder (clips/, and assets/ for meshes)")
     v.add_argument("--assets", help="another folder whose asset table has the meshes (e.g. the ingest output)")
@@ -267,6 +290,9 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--clips-per-shard", type=int, default=64, help="clips per resumable task (one shard each)")
     cliutil.add_verbosity(v)
     v.set_defaults(func=_render_videos)
+
+
+def _add_features(sub) -> None:
     f = sub.add_parser("features", help="cache a frozen visual encoder's tokens of every video (features/ table)")
     f.add_argument("--data", required=True, help="dataset folder with a videos/ table")
     f.add_argument("--encoder", default="dinov2", choices=["dinov2"], help="frozen encoder")
@@ -277,6 +303,9 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--device", default="cpu")
     cliutil.add_verbosity(f)
     f.set_defaults(func=_features)
+
+
+def _add_animate(sub) -> None:
     n = sub.add_parser("animate", help="animate a rig from a video (encoder, flow model, CVAE decoder; CPU)")
     n.add_argument("--video", required=True, help="video file or folder of frames (sorted by name)")
     n.add_argument("--rig", required=True, help="rigged character: any file mobjaverse ingest reads")
@@ -307,6 +336,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     cliutil.add_verbosity(n)
     n.set_defaults(func=_animate)
+
+
+def _add_retarget(sub) -> None:
     r = sub.add_parser("retarget", help="decode a clip's motion on another skeleton")
     r.add_argument("--checkpoint", required=True)
     r.add_argument("--source", required=True, help="source clip id or position in --data")
@@ -316,7 +348,6 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--target-data", help="shard folder of the target rig, when different")
     cliutil.add_verbosity(r)
     r.set_defaults(func=_retarget)
-    return p
 
 
 def _threads_option(p: argparse.ArgumentParser) -> None:

@@ -29,20 +29,12 @@ class TrainConfig:
     amp: str = "bf16"  # bf16, fp16 or none; used only on CUDA
     balanced: bool = True  # sample every topology equally
     num_workers: int = 0
-    frame_cache_mb: float = 512.0  # the flow model's decoded video frames kept per dataset (topocap_model.flow.data)
     log_every: int = 10
     ckpt_every: int = 200
     max_minutes: float | None = None  # stop (and checkpoint) after this much training time
     clock: str = "wall"  # what max_minutes counts: "wall" (elapsed time) or "cpu" (this process's CPU time)
     seed: int = 0
-    # torch.compile of the forward + loss with static shapes (models that offer it: the CVAE); joints are padded to
-    # a multiple of compile_joint_bucket so that a run compiles once per bucket (docs/topocap.md)
-    compile: bool = False
-    compile_joint_bucket: int = 8
-    # motion augmentation of the CVAE's training windows (mobjaverse.augment.MotionAugment): e.g.
-    # {mirror: 0.5, yaw_degrees: 180, speed: [0.8, 1.25], prune: 0.5, graft: 0.5}; empty = none. The flow model
-    # refuses it (its videos show the motion as stored).
-    augment: dict[str, Any] = field(default_factory=dict)
+    # what only one model's training uses (compilation, augmentation, frame caches) is in that model's config
     extra: dict[str, Any] = field(default_factory=dict)  # free-form notes carried into the checkpoint
 
 

@@ -1,4 +1,4 @@
-"""Batched, differentiable elastic FK and analytic IK in torch (REPRESENTATION.md), on padded batches.
+"""Batched, differentiable elastic FK and analytic IK in torch (docs/conventions.md), on padded batches.
 
 For joint ``i`` with parent ``f`` (the root, and every padded joint, takes ``m_f = m*_f = I``, ``p_f = p*_f = 0``)::
 

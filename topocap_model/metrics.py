@@ -1,6 +1,6 @@
 """Reconstruction metrics of the paper's Sec. 5.1 on padded batches; each returns per-sample values ``(B,)``.
 
-Positions are compared after the rest-skeleton normalisation of REPRESENTATION.md: each sample is scaled so
+Positions are compared after the rest-skeleton normalisation of docs/conventions.md: each sample is scaled so
 its **true** rest skeleton's largest bounding-box side is ``extent_mm`` (default :data:`EXTENT_MM` = 1000 mm).
 
 - MPJPE (mm): mean over real joints and frames of ``‖p̂* − p*‖``.

@@ -1,6 +1,6 @@
 """Differentiable rotation maths in torch: the model's one place for the rotation convention.
 
-Convention (REPRESENTATION.md, the same as :mod:`mobjaverse.quat`): unit quaternions **scalar first**
+Convention (docs/conventions.md, the same as :mod:`mobjaverse.quat`): unit quaternions **scalar first**
 ``(w, x, y, z)``, right-handed, active; ``mul(a, b)`` applies ``b`` first, so ``R(mul(a, b)) = R(a) @ R(b)``.
 The 6D rotation is the **first two columns** of the rotation matrix, flattened column by column
 ``(m00, m10, m20, m01, m11, m21)``. Every function is batched over any leading dimensions and keeps the

@@ -128,11 +128,7 @@ def train(
     net = distributed.wrap(model, dev, world)
     trainable = [p for p in model.parameters() if p.requires_grad]
     loader = spec.loader(data, tcfg, mcfg, split, tcfg.seed + rank + 1000 * step)
-    step_fn = spec.step
-    if tcfg.compile:
-        if spec.compiled_step is None:
-            raise ValueError(f"train.compile: the {name} model has no compiled training step")
-        step_fn = spec.compiled_step(tcfg, out)
+    step_fn = (spec.compiled_step(mcfg, out) if spec.compiled_step is not None else None) or spec.step
 
     def save_state(path: Path) -> None:
         if rank != 0:

@@ -1,5 +1,5 @@
 # The CPU recipe with the `small` size's latent (L x d = 8 x 16 per frame instead of 4 x 8) on the same smoke network.
-# Measured (docs/topocap.md, "Training at CPU scale", second round): better than cpu_recipe at 2 CPU-minutes on
+# Measured (benchmarks/results/topocap-log.md, "Training at CPU scale"): better than cpu_recipe at 2 CPU-minutes on
 # unseen topologies, worse on both splits at 15; kept to reproduce that run, not the recipe.
 #   python -m experiments.cpu_recipe --data DIR --generate --config cpu_recipe_wide_latent --minutes 15
 model:

@@ -1,4 +1,4 @@
-"""Readers, chosen by file extension. Each converts its format to REPRESENTATION.md at the boundary.
+"""Readers, chosen by file extension. Each converts its format to docs/conventions.md at the boundary.
 
 A reader is ``read(path, *, fps=30.0, limits=DEFAULT_LIMITS, **options) -> ReadResult`` and raises
 :class:`~mobjaverse.readers.base.IngestError` with a reason code for anything it cannot ingest. :func:`read_file`

@@ -1,4 +1,4 @@
-"""BVH (Biovision hierarchy) reader: one clip per file, converted to REPRESENTATION.md at the boundary.
+"""BVH (Biovision hierarchy) reader: one clip per file, converted to docs/conventions.md at the boundary.
 
 What it accepts (docs/readers-bvh-npz.md has the full contract):
 

@@ -1,10 +1,10 @@
 """Reader for the public Mobjaverse release: ``mobjaverse/<6-digit id>/raw_data.npz`` plus its ``datalist``.
 
-Mapping (REPRESENTATION.md, FIELD.md; docs/readers-bvh-npz.md has the whole contract):
+Mapping (docs/conventions.md; docs/readers-bvh-npz.md has the whole contract):
 
 - ``matrix_local (J,4,4)`` -> rest frames ``(m, p)``; ``matrix_basis (T,J,4,4)`` -> ``(r, o)``: rotation part
   ``r``, translation part ``o`` (scale in either is dropped with a warning). The authors' FK
-  ``G[i] = G[p] · L[p]⁻¹ · L[i] · B[i]`` is REPRESENTATION.md's FK, so this is exact.
+  ``G[i] = G[p] · L[p]⁻¹ · L[i] · B[i]`` is docs/conventions.md's FK, so this is exact.
 - ``matrix_world`` (the armature object's transform, rotation + uniform scale + translation) is applied,
   then Blender's Z up is mapped to Y up: ``(x, y, z) -> (x, z, -y)``. Offsets scale with the world scale.
 - The mesh: ``vertices`` are in Blender world space (the authors bake each mesh object's transform), so only

@@ -1,7 +1,7 @@
 """Format-neutral scene code every reader shares: node hierarchy, world matrices, rigs and rest poses.
 
 A reader parses its format into a :class:`Hierarchy` (parent of each node, default local matrices and TRS,
-names), already in our coordinates (REPRESENTATION, docs/conventions.md); from there the steps are the same
+names), already in our coordinates (docs/conventions.md); from there the steps are the same
 for every format: choose the nodes that are joints, arrange them as a :class:`Rig` (:func:`make_rig`),
 evaluate their world matrices, static or animated (:func:`rig_world`), take the rest pose from the rest
 world matrices (:func:`rest_from_matrices`) and the motion from the posed ones

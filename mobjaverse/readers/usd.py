@@ -1,7 +1,7 @@
 """USD reader (usd-core): UsdSkel skeletons, their animation, skinned meshes and skin weights.
 
 Each ``UsdSkel.Skeleton`` becomes one :class:`~mobjaverse.data.Asset` and one :class:`~mobjaverse.data.Clip`.
-The conversion to REPRESENTATION.md, in column-vector 4x4 matrices (Gf matrices are row-vector and are
+The conversion to docs/conventions.md, in column-vector 4x4 matrices (Gf matrices are row-vector and are
 transposed at the boundary):
 
 - ``C`` is the stage conversion: ``metersPerUnit`` scale, and for ``upAxis = Z`` the rotation

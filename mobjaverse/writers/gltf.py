@@ -2,7 +2,7 @@
 
 One node per joint carries the rest local transform (``m_f⁻¹ m_i``, ``m_f⁻¹ (p_i − p_f)``); one animation holds
 the clip's motion as LINEAR rotation and translation channels per joint, where the posed local transform is
-exactly what the elastic FK of REPRESENTATION.md defines::
+exactly what the elastic FK of docs/conventions.md defines::
 
     rotation[t, i]    = m_f⁻¹ · m_i · r[t, i]
     translation[t, i] = m_f⁻¹ · (p_i − p_f) + (m_f⁻¹ · m_i) · o[t, i]

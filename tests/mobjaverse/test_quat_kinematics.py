@@ -1,4 +1,4 @@
-"""Quaternion maths and the reference elastic FK / analytic IK, in float64 (REPRESENTATION.md)."""
+"""Quaternion maths and the reference elastic FK / analytic IK, in float64 (docs/conventions.md)."""
 
 from __future__ import annotations
 

@@ -31,7 +31,7 @@ def data(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def cvae_run(data, tmp_path_factory):
-    mcfg, tcfg = load_config(CONFIGS[0].with_name("smoke.yaml"), overrides=TINY)
+    mcfg, tcfg = load_config(ROOT / "topocap_model" / "configs" / "smoke.yaml", overrides=TINY)
     out = tmp_path_factory.mktemp("cvae")
     train(data, mcfg, tcfg, out, progress=False)
     return out

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import torch
 
+import experiments.diagnostics  # noqa: F401 (registers the true-joints diagnostic, encoder "joints")
 from experiments.placeholder_videos import write_placeholder_videos
 from experiments.synthetic_data import write_unsplit
 from topocap_model.checkpoint import load_model
@@ -585,43 +586,6 @@ def test_joint_location_error_counts_frames_with_evidence_and_joints_in_view():
     assert float(joint_location_error(off, batch, visible)) == pytest.approx(2 * 9.0 / 14)  # 3 in u and in v
 
 
-def test_the_joint_head_trains_the_visual_side_on_where_the_joints_are(trained, tmp_path):
-    from topocap_model.flow.data import VideoWindowDataset, collate_video
-    from topocap_model.flow.training import flow_loss
-
-    _, root = trained
-    data = write_placeholder_videos(write_unsplit(tmp_path / "d", n=3, frames=12), camera=True)
-    args = [
-        "steps=40",
-        "batch_size=3",
-        "window=12",
-        "warmup=1",
-        "ema=0",
-        "log_every=5",
-        "ckpt_every=100000",
-        "w_aux_joints=1.0",
-        f"cvae_checkpoint={root / 'cvae'}",
-    ]
-    mcfg, tcfg = load_config(None, "flow", args)
-    train(data, mcfg, tcfg, tmp_path / "located", progress=False)
-    log = list(csv.DictReader(open(tmp_path / "located" / "log.csv")))
-    assert float(log[-1]["aux_joints"]) < float(log[0]["aux_joints"])  # it learns where the joints are
-    flow, _ = load_model(tmp_path / "located")
-    ds = VideoWindowDataset(data, image_size=flow.cfg.image_size, window=12, random_crop=False, joints=True)
-    batch = collate_video([ds[i] for i in range(3)])
-    cond = flow.conditioning(batch)
-    assert flow.locate_joints(cond, batch).shape == (3, 12, int(batch["num_joints"].max()), 2)
-    flow.train()
-    flow.zero_grad()
-    loss, parts = flow_loss(flow, batch, replace(flow.cfg, w_aux_joints=1.0, frame_dropout=0.0))
-    assert parts["aux_joints"] > 0
-    loss.backward()
-    assert flow.encoder.net[0].weight.grad.abs().sum() > 0 and flow.joint_head.query[1].weight.grad.abs().sum() > 0
-    plain, _ = load_model(root / "flow")
-    with pytest.raises(ValueError, match="no joint head"):
-        plain.locate_joints(plain.conditioning(batch), batch)
-
-
 def test_the_keyframe_warmup_shows_every_frame_first(trained):
     from topocap_model.flow.training import keyframe_schedule, keyframe_visibility
 
@@ -702,62 +666,6 @@ def test_the_training_loop_follows_the_models_schedule(trained, tmp_path, monkey
     assert seen == [([1], 0.0)] * 4 + [([4], 0.2)] * 4  # steps 0-3 are the first half of the budget
     assert "step 4 (50% of the budget): training on the model config as set" in caplog.text
     assert json.loads((tmp_path / "warm" / "config.json").read_text())["model_config"]["keyframe_strides"] == [4]
-
-
-def test_the_motion_route_reads_each_joint_and_lets_the_cvae_encode_it(trained, tmp_path):
-    from topocap_model import rotations as R
-    from topocap_model.flow.data import VideoWindowDataset, collate_video
-    from topocap_model.flow.read_motion import MotionReader, motion_input_error
-
-    data, root = trained
-    common = [
-        "batch_size=3",
-        "window=12",
-        "warmup=5",
-        "ema=0",
-        "log_every=10",
-        "ckpt_every=100000",
-        "lr=2e-3",
-        "frame_dropout=0",
-        f"cvae_checkpoint={root / 'cvae'}",
-    ]
-    mcfg, tcfg = load_config(None, "flow", ["steps=60", "w_aux=1.0", "aux_route=motion", "w_aux_motion=1.0", *common])
-    train(data, mcfg, tcfg, tmp_path / "motion", progress=False)
-    log = list(csv.DictReader(open(tmp_path / "motion" / "log.csv")))
-    assert float(log[-1]["aux_mse"]) < 0.7 * float(log[0]["aux_mse"])
-    assert float(log[-1]["aux_motion"]) < 0.7 * float(log[0]["aux_motion"])
-    flow, meta = load_model(tmp_path / "motion")
-    assert meta["model_config"]["aux_route"] == "motion" and isinstance(flow.aux_head, MotionReader)
-    rows = {(r["model"], r["stride"]): r for r in evaluate_flow(flow, data, None, window=12, strides=(1,))}
-    assert rows[("regress", 1)]["clips"] == 3
-
-    ds = VideoWindowDataset(data, image_size=flow.cfg.image_size, window=12, random_crop=False)
-    batch = collate_video([ds[i] for i in range(3)])
-    batch["joint_mask"][0, -1] = False  # a padding joint: it gets the batch's own motion, not the reading
-    flow.train()
-    cond = flow.condition(batch, flow.visible_frames(batch))
-    motion, rigs, sk = flow.read_motion(cond, batch)
-    own = flow.cvae.motion_inputs(rigs, sk)
-    assert motion.shape == own.shape == (*batch["frame_mask"].shape, batch["joint_mask"].shape[1], 9)
-    assert torch.equal(motion[0, :, -1], own[0, :, -1]) and not torch.allclose(motion[1], own[1])
-    # a perfect reading is the CVAE's own z; the route's z is that of the reading
-    assert torch.allclose(flow.latent_of_motion(own, rigs, sk), flow.target_latent(batch), atol=1e-5)
-    z = flow.regress_from_context(cond, batch)
-    assert torch.allclose(z, flow.latent_of_motion(motion, rigs, sk))
-    assert motion_input_error(own, own, batch) == 0 and motion_input_error(motion, own, batch) > 0
-    # the gradient reaches the visual encoder through the frozen CVAE's encoder, which stays unchanged
-    z.square().mean().backward()
-    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in flow.encoder.parameters())
-    assert all(p.grad is None for p in flow.cvae.parameters())
-    with pytest.raises(ValueError, match="pass the batch"):
-        flow.regress_from_context(cond)
-    # the reader starts at the rest pose
-    fresh = MotionReader(16, 8, 2)
-    rest = R.quat_from_6d(fresh.out[1].bias[:6])
-    assert torch.allclose(rest, torch.tensor([1.0, 0.0, 0.0, 0.0])) and fresh.out[1].bias[6:].abs().max() == 0
-    for bad, match in ((dict(aux_route="joints"), "aux_route"), (dict(aux_route="latent"), "w_aux_motion")):
-        with pytest.raises(ValueError, match=match):
-            type(flow)(replace(flow.cfg, **bad))
 
 
 def test_a_flow_model_with_the_keypoint_encoder_learns_where_the_joints_are(trained, tmp_path):

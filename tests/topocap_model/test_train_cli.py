@@ -218,17 +218,17 @@ def test_train_split_values(tmp_path):
         train_split(write(tmp_path / "d", ["val_seen", "val_unseen"]))
 
 
-def test_train_augment_reaches_the_cvae_loader_and_the_flow_model_refuses_it(data, tmp_path):
+def test_augment_reaches_the_cvae_loader_and_the_flow_model_refuses_it(data, tmp_path):
     from mobjaverse.augment import MotionAugment
     from topocap_model import registry
 
-    ov = ["train.augment={mirror: 0.5, speed: [0.8, 1.25]}"]
+    ov = ["model.augment={mirror: 0.5, speed: [0.8, 1.25]}"]
     mcfg, tcfg = load_config(_config(tmp_path, 2), "cvae", ov)
-    assert tcfg.augment == {"mirror": 0.5, "speed": [0.8, 1.25]}
+    assert mcfg.augment == {"mirror": 0.5, "speed": [0.8, 1.25]}
     loader = registry.get("cvae").loader(data, tcfg, mcfg, "train", 0)
     assert loader.dataset.augment == MotionAugment(mirror=0.5, speed=(0.8, 1.25))
     assert (
-        registry.get("cvae").loader(data, load_config(_config(tmp_path, 2))[1], mcfg, "train", 0).dataset.augment
+        registry.get("cvae").loader(data, tcfg, load_config(_config(tmp_path, 2))[0], "train", 0).dataset.augment
         is None
     )
     run = tmp_path / "aug"
@@ -249,10 +249,11 @@ def test_train_augment_reaches_the_cvae_loader_and_the_flow_model_refuses_it(dat
         )
         == 0
     )
-    assert torch.load(run / "final.pt", weights_only=True)["train_config"]["augment"]["mirror"] == 0.5
-    fcfg, ftcfg = load_config(_config(tmp_path, 2), "flow", ov)
-    with pytest.raises(ValueError, match="cannot augment motion"):
-        registry.get("flow").loader(data, ftcfg, fcfg, "train", 0)
+    assert torch.load(run / "final.pt", weights_only=True)["model_config"]["augment"]["mirror"] == 0.5
+    with pytest.raises(ValueError, match="unknown model keys"):  # the flow model's videos show the clips as stored
+        load_config(_config(tmp_path, 2), "flow", ov)
+    with pytest.raises(ValueError, match="augment"):  # no longer a training option of every model
+        load_config(_config(tmp_path, 2), "cvae", ["train.augment={mirror: 0.5}"])
 
 
 def test_training_windows_change_between_draws_of_a_clip(data, tmp_path):

@@ -2,6 +2,7 @@ import numpy as np
 import pytest
 import torch
 
+import experiments.diagnostics  # noqa: F401 (registers the true-joints diagnostic, encoder "joints")
 from topocap_model.visual import build_encoder, frames_to_tensor
 
 torch.set_num_threads(1)

@@ -1,34 +1,15 @@
-"""Where each of the rig's joints is in each frame, read from the refined visual context: a training-only head
-(``model.w_aux_joints``) that gives the visual side a direct signal about the pose.
+"""Where each of the rig's joints is in each frame, as the videos' cameras see them: the labels and the loss that
+supervise the keypoint encoder's detections (``model.w_keypoints``, :mod:`topocap_model.visual.keypoints`).
 
 The rendered training videos come with their cameras, so every frame's joints have known image positions
 (``joints_camera`` and ``focal`` of :mod:`.data`, :func:`topocap_model.visual.joints.image_coordinates`): the
-labels a 2D pose estimator learns from, free here. The head asks for them: each joint's query (the frozen CVAE's
-structural token of that joint on the rig in the heading frame, projected to the model width) attends over its
-frame's refined context tokens, and an MLP gives the joint's ``(u, v)``. The loss is their squared error over
-the frames that carry evidence and the joints in front of the camera (:func:`joint_location_error`). It asks
-the encoder and the refiner to find each joint in the frame, where the other losses ask only for the latent
-that the whole window decodes to.
+labels a 2D pose estimator learns from, free here. The loss is the squared error of predicted positions over the
+frames that carry evidence and the joints in front of the camera (:func:`joint_location_error`).
 """
 
 from __future__ import annotations
 
 import torch
-from torch import nn
-
-from .joint_query import JointQuery
-
-
-class JointLocator(JointQuery):
-    """``(N, P, D)`` context tokens of a frame and ``(N, J, Ds)`` joint queries -> ``(N, J, 2)`` image positions
-    (the arguments of :class:`.joint_query.JointQuery`)."""
-
-    def __init__(self, dim: int, skeleton_dim: int, heads: int):
-        super().__init__(dim, skeleton_dim, heads)
-        self.out = nn.Sequential(nn.LayerNorm(dim), nn.Linear(dim, dim), nn.GELU(), nn.Linear(dim, 2))
-
-    def forward(self, context: torch.Tensor, skeleton: torch.Tensor) -> torch.Tensor:
-        return self.out(self.read_joints(context, skeleton))  # (N, J, 2)
 
 
 def joint_labels(batch: dict, visible: torch.Tensor, in_frame: bool = False) -> tuple[torch.Tensor, torch.Tensor]:

@@ -60,6 +60,7 @@ class FlowConfig:
     joint_noise_px: float = 0.0
     image_size: int = 64  # frames are resized to image_size x image_size
     cached_features: bool = False  # train on the features table (topocap features) instead of decoding frames
+    frame_cache_mb: float = 512.0  # training: decoded video frames kept per dataset (topocap_model.flow.data)
     # the frozen stage-I model
     cvae_checkpoint: str | None = None  # run folder / weights of a trained CVAE (read before training)
     cvae_config: dict = field(default_factory=dict)  # that CVAE's config, stored so a checkpoint is self-contained
@@ -95,19 +96,10 @@ class FlowConfig:
     # w_aux_pose (0: off; needs w_aux > 0). The whole error is the pose's plus the travel's, and on these clips the
     # travel's is several times the pose's, so the pose gets a small share of the head's gradient without it
     w_aux_pose: float = 0.0
-    # a training-only head (flow/locate.py) reads every joint's image position in every frame with evidence from the
-    # refined context, against the positions the recorded camera gives (MSE, weight w_aux_joints; 0: off): a direct
-    # signal for the pose, the labels a 2D pose estimator learns from. Needs videos with a recorded camera
-    w_aux_joints: float = 0.0
     # encoder=keypoints: the detections' squared distance (normalised image units) from the joints' true image
     # positions, over frames with video and joints inside the frame, weight w_keypoints (0: learnt from the other
     # losses alone). Needs videos with a recorded camera
     w_keypoints: float = 0.0
-    # how the regression head reads z: latent (a linear map of each frame's averaged context) or motion
-    # (flow/read_motion.py: each joint's rotation and offset in every frame, which the frozen CVAE encodes); with
-    # w_aux_motion > 0 the motion route's reading is also compared with the clip's (MSE, weight w_aux_motion)
-    aux_route: str = "latent"
-    w_aux_motion: float = 0.0
     # sampling
     sampler: str = "heun"  # euler or heun
     sample_steps: int = 8
@@ -198,25 +190,9 @@ class TopoCapFlow(nn.Module):
                 raise ValueError(
                     f"{name}={getattr(cfg, name)} decodes the regression head's reading: it needs w_aux > 0"
                 )
-        if cfg.aux_route not in ("latent", "motion"):
-            raise ValueError(f"aux_route must be 'latent' or 'motion', not {cfg.aux_route!r}")
-        if cfg.w_aux_motion > 0 and (cfg.w_aux <= 0 or cfg.aux_route != "motion"):
-            raise ValueError(
-                "w_aux_motion compares the motion route's reading with the clip's: it needs w_aux > 0 "
-                "and aux_route=motion"
-            )
-        if cfg.w_aux > 0 and cfg.aux_route == "motion":
-            from .read_motion import MotionReader
-
-            self.aux_head = MotionReader(cfg.dim, ccfg.dim, cfg.heads)
-        elif cfg.w_aux > 0:
+        if cfg.w_aux > 0:
             out = ccfg.num_latents * ccfg.latent_dim
             self.aux_head = nn.Sequential(nn.LayerNorm(cfg.dim), nn.Linear(cfg.dim, out))
-        self.joint_head = None
-        if cfg.w_aux_joints > 0:
-            from .locate import JointLocator
-
-            self.joint_head = JointLocator(cfg.dim, ccfg.dim, cfg.heads)
         self.register_buffer("z_mean", torch.zeros(ccfg.latent_dim))
         self.register_buffer("z_std", torch.ones(ccfg.latent_dim))
 
@@ -304,50 +280,13 @@ class TopoCapFlow(nn.Module):
         n = self.cvae.cfg.num_latents
         return cond["context"][:, : cond["context"].shape[1] - n].unflatten(1, (cond["frame_mask"].shape[1], -1))
 
-    def regress_from_context(self, cond: dict, batch: dict | None = None) -> torch.Tensor:
+    def regress_from_context(self, cond: dict) -> torch.Tensor:
         """The auxiliary head's standardised z ``(B, T, L, d)`` from :meth:`condition`'s output (its visual part:
-        the refined tokens of each frame, averaged over the frame's patches, for the latent route; each frame's
-        tokens read joint by joint on the batch's rigs, then encoded by the frozen CVAE, for the motion route,
-        which needs ``batch``)."""
+        the refined tokens of each frame, averaged over the frame's patches)."""
         if self.aux_head is None:
             raise ValueError("this flow model has no regression head (trained with model.w_aux=0)")
-        if self.cfg.aux_route == "motion":
-            if batch is None:
-                raise ValueError("the motion route reads z on the batch's rigs: pass the batch")
-            return self.latent_of_motion(*self.read_motion(cond, batch))
         frames = self.frame_context(cond).mean(2)  # (B, T, D)
         return self.aux_head(frames).unflatten(-1, (self.cvae.cfg.num_latents, self.cvae.cfg.latent_dim))
-
-    def read_motion(self, cond: dict, batch: dict) -> tuple[torch.Tensor, dict, dict]:
-        """The motion route's reading (:mod:`.read_motion`): each joint's motion input ``(B, T, J, 9)`` in the form
-        of :meth:`topocap_model.cvae.GraphCVAE.motion_inputs`, on the batch's rigs in the heading frame; also those
-        rigs and their structural tokens. Padding joints get the batch's own values."""
-        frames = self.frame_context(cond)  # (B, T, P, D)
-        b, t = frames.shape[:2]
-        rigs = self.in_heading_frame(batch)
-        with torch.no_grad():
-            sk = self.cvae.skeleton_tokens(rigs)
-            own = self.cvae.motion_inputs(rigs, sk)  # (B, T, J, 9)
-        jm = batch["joint_mask"]
-        motion = self.aux_head(frames.flatten(0, 1), sk["query"].repeat_interleave(t, 0), jm.repeat_interleave(t, 0))
-        motion = torch.where(jm[:, None, :, None], motion.unflatten(0, (b, t)).to(own.dtype), own)
-        return motion, rigs, sk
-
-    def latent_of_motion(self, motion: torch.Tensor, rigs: dict, sk: dict) -> torch.Tensor:
-        """The standardised z ``(B, T, L, d)`` the frozen CVAE encodes ``motion (B, T, J, 9)`` to on ``rigs``."""
-        mu, _ = self.cvae.encode(rigs, sk, motion=motion)
-        return (mu - self.z_mean) / self.z_std
-
-    def locate_joints(self, cond: dict, batch: dict) -> torch.Tensor:
-        """The joint head's image positions ``(B, T, J, 2)`` of every joint of the batch's rigs in every frame
-        (:mod:`.locate`), read from :meth:`condition`'s output."""
-        if self.joint_head is None:
-            raise ValueError("this flow model has no joint head (trained with model.w_aux_joints=0)")
-        frames = self.frame_context(cond)  # (B, T, P, D)
-        b, t = frames.shape[:2]
-        query = self.rig_tokens(batch)["query"]  # (B, J, Ds)
-        uv = self.joint_head(frames.flatten(0, 1), query.repeat_interleave(t, 0))  # (B*T, J, 2)
-        return uv.unflatten(0, (b, t))
 
     @torch.no_grad()
     def regress(self, batch: dict, stride: int = 1, cond: dict | None = None) -> torch.Tensor:
@@ -355,7 +294,7 @@ class TopoCapFlow(nn.Module):
 
         ``cond``: :meth:`conditioning` of the batch at ``stride`` when already computed."""
         cond = self.conditioning(batch, stride) if cond is None else cond
-        return self.regress_from_context(cond, batch) * self.z_std + self.z_mean
+        return self.regress_from_context(cond) * self.z_std + self.z_mean
 
     def conditioning(self, batch: dict, stride: int = 1) -> dict:
         """:meth:`condition` with evidence every ``stride``-th frame: what :meth:`sample` and :meth:`regress`

@@ -2,15 +2,12 @@
 
 Training step (rectified flow): x1 = standardised CVAE mean of the window's motion, x0 ~ N(0, I),
 t ~ logit-normal, x_t on the straight path; the DiT regresses the velocity x1 - x0 (MSE over real frames).
-With ``w_aux > 0`` the auxiliary head also regresses x1 from the visual context (MSE, weight ``w_aux``; with
-``aux_route=motion`` through a reading of every joint's motion that the frozen CVAE encodes, :mod:`.read_motion`,
-itself compared with the clip's motion with weight ``w_aux_motion``), and with
+With ``w_aux > 0`` the auxiliary head also regresses x1 from the visual context (MSE, weight ``w_aux``), and with
 ``w_aux_pos > 0`` its reading is decoded by the frozen CVAE and the joint positions compared with the clip's
 (:func:`decoded_position_error`, weight ``w_aux_pos``), and with ``w_aux_pose > 0`` the pose part of that error
-(each frame's joint centroid removed) once more with weight ``w_aux_pose``. With ``w_aux_joints > 0`` a head reads
-every joint's image position from the frames with evidence (:mod:`.locate`, weight ``w_aux_joints``), and with
-``w_keypoints > 0`` the keypoint encoder's detections (:mod:`topocap_model.visual.keypoints`) are compared with the
-joints' true image positions in every frame with video (weight ``w_keypoints``).
+(each frame's joint centroid removed) once more with weight ``w_aux_pose``. With ``w_keypoints > 0`` the keypoint
+encoder's detections (:mod:`topocap_model.visual.keypoints`) are compared with the joints' true image positions in
+every frame with video (weight ``w_keypoints``).
 Every clip draws a keyframe stride from ``keyframe_strides`` (visual evidence every X frames) and each
 frame's evidence is also hidden with probability ``frame_dropout``, once the first ``keyframe_warmup`` of the
 training budget, which shows every frame, is over (:func:`keyframe_schedule`).
@@ -26,7 +23,7 @@ from dataclasses import replace
 
 import torch
 
-from ..registry import ModelSpec
+from ..spec import EvalOptions, ModelSpec
 from .data import make_video_loader
 from .model import FlowConfig, TopoCapFlow
 from .path import RectifiedFlowPath
@@ -125,17 +122,7 @@ def flow_loss(net, batch: dict, cfg: FlowConfig) -> tuple[torch.Tensor, dict[str
     loss = err.sum() / denom
     parts = {"velocity_mse": float(loss.detach())}
     if cfg.w_aux > 0:
-        if cfg.aux_route == "motion":
-            from .read_motion import motion_input_error
-
-            motion, rigs, sk = model.read_motion(cond, batch)
-            z_hat = model.latent_of_motion(motion, rigs, sk).float()  # (B, T, L, d) standardised
-            if cfg.w_aux_motion > 0:
-                read = motion_input_error(motion, model.cvae.motion_inputs(rigs, sk), batch)
-                parts["aux_motion"] = float(read.detach())
-                loss = loss + cfg.w_aux_motion * read
-        else:
-            z_hat = model.regress_from_context(cond).float()  # (B, T, L, d) standardised
+        z_hat = model.regress_from_context(cond).float()  # (B, T, L, d) standardised
         aux = (((z_hat - x1) ** 2) * m).sum() / denom
         parts["aux_mse"] = float(aux.detach())
         loss = loss + cfg.w_aux * aux
@@ -143,12 +130,6 @@ def flow_loss(net, batch: dict, cfg: FlowConfig) -> tuple[torch.Tensor, dict[str
             pos, pose = decoded_errors(model, batch, z_hat * model.z_std + model.z_mean)
             parts["aux_pos"], parts["aux_pose"] = float(pos.detach()), float(pose.detach())
             loss = loss + cfg.w_aux_pos * pos + cfg.w_aux_pose * pose
-    if cfg.w_aux_joints > 0:
-        from .locate import joint_location_error
-
-        located = joint_location_error(model.locate_joints(cond, batch), batch, visible)
-        parts["aux_joints"] = float(located.detach())
-        loss = loss + cfg.w_aux_joints * located
     if cfg.w_keypoints > 0:
         from .locate import joint_location_error
 
@@ -190,8 +171,6 @@ def decoded_errors(model: TopoCapFlow, batch: dict, z: torch.Tensor) -> tuple[to
 
 
 def _loader(data, tcfg, cfg: FlowConfig, split, seed):
-    if tcfg.augment:
-        raise ValueError("train.augment: the flow model cannot augment motion (its videos show the clips as stored)")
     return make_video_loader(
         data,
         tcfg.batch_size,
@@ -204,14 +183,14 @@ def _loader(data, tcfg, cfg: FlowConfig, split, seed):
         whole_batches=True,
         use_features=cfg.cached_features,
         joints=needs_joints(cfg),
-        frame_cache_mb=tcfg.frame_cache_mb,
+        frame_cache_mb=cfg.frame_cache_mb,
     )
 
 
 def needs_joints(cfg: FlowConfig) -> bool:
     """Whether training reads the clips' joints as the videos' cameras see them (``joints_camera``, ``focal``): the
-    true-joints diagnostic reads them, the joint head and the keypoint encoder's loss are supervised by them."""
-    return cfg.encoder == "joints" or cfg.w_aux_joints > 0 or cfg.w_keypoints > 0
+    true-joints diagnostic reads them, the keypoint encoder's loss is supervised by them."""
+    return cfg.encoder == "joints" or cfg.w_keypoints > 0
 
 
 @torch.no_grad()
@@ -244,6 +223,54 @@ def prepare(model: TopoCapFlow, cfg: FlowConfig, tcfg, data, split, device, batc
     )
 
 
+def add_eval_arguments(p) -> None:
+    """``topocap eval flow``'s own options: keyframe strides and how z is sampled."""
+    p.add_argument("--strides", type=int, nargs="+", default=[1, 4, 8], help="keyframe strides")
+    p.add_argument("--sampler", choices=["euler", "heun"], help="ODE sampler (default: the config's)")
+    p.add_argument("--sample-steps", type=int, help="sampler steps (default: the config's)")
+    p.add_argument(
+        "--temperature",
+        type=float,
+        nargs="+",
+        metavar="T",
+        help="sampling temperatures, rows for each (default: the config's, 1; 0: deterministic)",
+    )
+    p.add_argument("--seed", type=int, default=0, help="sampling seed")
+
+
+def evaluate(model: TopoCapFlow, data, split, options: EvalOptions) -> list[dict]:
+    """Rows of ``split`` per keyframe stride and temperature (:func:`topocap_model.evaluate.evaluate_flow`), the
+    baselines' last unless ``options.baselines`` is false."""
+    from ..baselines import BASELINES
+    from ..evaluate import evaluate_flow
+
+    x = {"strides": [1, 4, 8], "sampler": None, "sample_steps": None, "temperature": None, "seed": 0, **options.extra}
+    rows = evaluate_flow(
+        model,
+        data,
+        split,
+        window=options.window,
+        strides=tuple(x["strides"]),
+        batch_size=options.batch_size,
+        device=options.device,
+        steps=x["sample_steps"],
+        method=x["sampler"],
+        seed=x["seed"],
+        temperatures=tuple(x["temperature"] or [None]),
+    )
+    return [r for r in rows if options.baselines or r["model"] not in BASELINES]
+
+
 SPEC = ModelSpec(
-    "flow", FlowConfig, PRESETS, TopoCapFlow, flow_loss, _loader, prepare, "smoke", schedule=keyframe_schedule
+    "flow",
+    FlowConfig,
+    PRESETS,
+    TopoCapFlow,
+    flow_loss,
+    _loader,
+    prepare,
+    "smoke",
+    schedule=keyframe_schedule,
+    evaluate=evaluate,
+    add_eval_arguments=add_eval_arguments,
 )

@@ -16,6 +16,7 @@ frames: it reads the clip's true joints.
 
 from __future__ import annotations
 
-from .base import VisualEncoder, build_encoder, frames_to_tensor
+from .base import VisualEncoder, frames_to_tensor
+from .factory import build_encoder, register_encoder
 
-__all__ = ["VisualEncoder", "build_encoder", "frames_to_tensor"]
+__all__ = ["VisualEncoder", "build_encoder", "frames_to_tensor", "register_encoder"]

@@ -1,4 +1,4 @@
-"""The visual-encoder interface, the factory and frame preprocessing."""
+"""The visual-encoder interface and frame preprocessing (the factory is :mod:`.factory`)."""
 
 from __future__ import annotations
 
@@ -58,62 +58,3 @@ def frames_to_tensor(frames: np.ndarray | torch.Tensor, size: int) -> torch.Tens
     if x.shape[-2:] != (size, size):
         x = F.interpolate(x, size=(size, size), mode="bilinear", align_corners=False, antialias=True)
     return x
-
-
-def build_encoder(
-    kind: str,
-    grid: int,
-    width: int = 64,
-    path: str | None = None,
-    keypoints: int = 0,
-    depth: int = 1,
-    joint_depth: bool = False,
-    skeleton_dim: int | None = None,
-    joint_relations: bool = True,
-    joint_noise: float = 0.0,
-) -> VisualEncoder:
-    """The encoder ``kind`` (``builtin``, ``keypoints``, ``dinov2`` or ``joints``; ``dinov2`` needs the local
-    checkpoint folder ``path``); ``keypoints`` and ``depth``: the built-in encoder's soft keypoints and
-    convolutions per stage (:class:`~.builtin.BuiltinEncoder`; ``depth`` also the backbone's of the ``keypoints``
-    encoder, :class:`~.keypoints.KeypointEncoder`, which finds every joint of the rig); ``skeleton_dim``: the width
-    of the structural tokens that say which joint is which (the ``keypoints`` encoder and the ``joints``
-    diagnostic); ``joint_depth`` and ``joint_relations``: the true-joints diagnostic's 3D reading and its bones
-    and self-attention, and ``joint_noise`` the noise it adds to the image positions
-    (:class:`~.joints.JointEvidenceEncoder`)."""
-    for name, value in (("joint_depth", joint_depth), ("joint_noise", joint_noise)):
-        if value and kind != "joints":
-            raise ValueError(f"{name} is a feature of the 'joints' diagnostic, not of {kind!r}")
-    if kind == "builtin":
-        from .builtin import BuiltinEncoder
-
-        return BuiltinEncoder(width, grid, keypoints, depth)
-    if kind == "keypoints":
-        if keypoints:
-            raise ValueError(
-                f"keypoints ({keypoints}): the 'keypoints' encoder finds every joint of the rig, "
-                "it takes no count of soft keypoints"
-            )
-        if skeleton_dim is None:
-            raise ValueError("encoder 'keypoints' needs skeleton_dim, the width of the CVAE's structural tokens")
-        from .keypoints import KeypointEncoder
-
-        return KeypointEncoder(width, grid, skeleton_dim, depth)
-    if keypoints:
-        raise ValueError(f"keypoints ({keypoints}) are a feature of the builtin encoder, not of {kind!r}")
-    if depth != 1:
-        raise ValueError(f"depth ({depth}) is a feature of the builtin encoder, not of {kind!r}")
-    if kind == "dinov2":
-        if not path:
-            raise ValueError("encoder 'dinov2' needs encoder_path: a local folder with config.json and weights")
-        from .dinov2 import Dinov2Encoder
-
-        return Dinov2Encoder(path, grid)
-    if kind == "joints":
-        if skeleton_dim is None:
-            raise ValueError("encoder 'joints' needs skeleton_dim, the width of the CVAE's structural tokens")
-        from .joints import JointEvidenceEncoder
-
-        return JointEvidenceEncoder(
-            width, grid, skeleton_dim, joint_depth, relations=joint_relations, noise=joint_noise
-        )
-    raise ValueError(f"unknown visual encoder {kind!r}; choose 'builtin', 'keypoints', 'dinov2' or 'joints'")

@@ -1,4 +1,4 @@
-"""Main-process side of the Blender path: a worker's ``.npz`` -> :class:`ReadResult` in REPRESENTATION.md.
+"""Main-process side of the Blender path: a worker's ``.npz`` -> :class:`ReadResult` in docs/conventions.md.
 
 Blender is Z up; ours is Y up, so every world quantity is rotated by ``C``, the map
 ``(x, y, z)_blender -> (x, z, -y)_ours`` (a proper rotation, -90 degrees about X). Positions become
@@ -8,7 +8,7 @@ dropped from orientations.
 
 Motion: the worker samples, per frame, the evaluated world matrix of every joint
 (``armature.matrix_world @ pose_bone.matrix``). We take ``(m*, p*)`` from it and recover ``(r, o)`` with the
-analytic IK of REPRESENTATION.md. For a bone without constraints under a uniformly scaled armature
+analytic IK of docs/conventions.md. For a bone without constraints under a uniformly scaled armature
 this *is* Blender's ``matrix_basis`` (``r`` its rotation, ``o`` its translation times the armature's
 scale; ``tests/readers/test_blender.py`` checks it); where constraints, IK or drivers move a bone, the
 evaluated pose is what the mesh shows, so it is the one we keep.

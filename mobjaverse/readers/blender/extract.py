@@ -1,7 +1,7 @@
 """Blender-side extraction: runs inside the Blender environment (bpy + numpy only, never mobjaverse).
 
 Everything here stays in Blender's own frame (Z up, Blender units times the objects' transforms); the
-main process converts to REPRESENTATION.md (``convert.py``). What one asset yields is a list of *rigs*:
+main process converts to docs/conventions.md (``convert.py``). What one asset yields is a list of *rigs*:
 
 - an **armature rig** per armature object: joints are its bones (plus a virtual root at the armature
   object when it has several root bones); rest frames are ``matrix_world @ bone.matrix_local``; each

@@ -16,15 +16,15 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import torch
 from torch import nn
 
-from . import kinematics as K
-from . import rotations as R
-from .attention import AttnBlock, FFBlock, prepare_mask, xavier_linears
-from .structure import log_bucket, normalisation, structural_features
+from .. import kinematics as K
+from .. import rotations as R
+from ..attention import AttnBlock, FFBlock, prepare_mask, xavier_linears
+from ..structure import log_bucket, normalisation, structural_features
 
 _IDENT_6D = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0)
 
@@ -70,6 +70,14 @@ class CVAEConfig:
     w_acc: float = 0.5
     w_kl: float = 1e-4
     velocity_loss: bool = True
+    # training only (they change no weight's shape, so a stored config loads whatever they were):
+    # torch.compile of the forward + loss with static shapes; joints are padded to a multiple of
+    # compile_joint_bucket so that a run compiles once per bucket (docs/topocap.md, "The training step")
+    compile: bool = False
+    compile_joint_bucket: int = 8
+    # motion augmentation of the training windows (mobjaverse.augment.MotionAugment): e.g.
+    # {mirror: 0.5, yaw_degrees: 180, speed: [0.8, 1.25], prune: 0.5, graft: 0.5}; empty = none
+    augment: dict = field(default_factory=dict)
 
 
 def frame_code(t: int, dim: int, device, dtype) -> torch.Tensor:
