@@ -1,11 +1,11 @@
 """Every file of the repository that a docstring, a comment or a documentation page cites exists.
 
-A citation is a path ending in ``.py`` or a ``docs/*.md`` page, in a docstring or a comment of the repository's
-Python files, or anywhere in ``README.md`` and ``docs/*.md`` (where relative Markdown links count too). A path
-with a folder resolves against the repository root, the citing file's folder or one of its parents, or a
-package folder (``flow/model.py`` inside ``topocap_model/``); a bare file name (``heading.py``) must name some
-file of the repository. Paths outside it (``../shared/...``), URLs and patterns (``*``, ``NN_``) are not
-citations of a repository file.
+A citation is a path ending in ``.py``, a ``docs/*.md`` page or a document named in capitals (``README.md``), in
+a docstring or a comment of the repository's Python files, or anywhere in ``README.md`` and ``docs/*.md``
+(where relative Markdown links count too). A path with a folder resolves against the repository root, the
+citing file's folder or one of its parents, or a package folder (``flow/model.py`` inside ``topocap_model/``);
+a bare file name (``heading.py``) must name some file of the repository. Paths outside it (``../shared/...``),
+URLs and patterns (``*``, ``NN_``) are not citations of a repository file.
 """
 
 from __future__ import annotations
@@ -20,8 +20,12 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 SOURCES = ("mobjaverse", "pipelines", "topocap_model", "schemas", "tests", "benchmarks", "experiments", "tools")
 SKIP_PARTS = {"node_modules", ".venv", ".venv-blender", "__pycache__", ".git"}
-#: a path-like token ending in .py, or a docs page
-CITED = re.compile(r"(?<![\w./-])((?:\.\./)*[\w.-]+(?:/[\w.-]+)*\.py|docs/[\w.-]+\.md)(?![\w/])")
+#: a path-like token ending in .py, a docs page, or a top-level document named in capitals (README.md)
+CITED = re.compile(
+    r"(?<![\w./-])((?:\.\./)*[\w.-]+(?:/[\w.-]+)*\.py|docs/[\w.-]+\.md|(?:\.\./)*(?:[\w.-]+/)*[A-Z][A-Z_]+\.md)(?![\w/])"
+)
+#: capitalised names that are files the code writes or placeholders of a usage line, not citations
+WRITTEN = {"LICENSE.md", "TABLE.md"}
 MD_LINK = re.compile(r"\]\(([\w./-]+\.(?:md|py))(?:#[\w-]*)?\)")
 
 
@@ -80,7 +84,7 @@ def citations(path: Path) -> list[str]:
     if path.suffix == ".md":
         found += [m.group(1) for m in MD_LINK.finditer(text) if "://" not in m.group(1)]
     # patterns, and the example names of a how-to page (``mobjaverse/readers/myformat.py``), cite no file
-    return [c for c in found if not re.search(r"[*{}<>]|NN_|XXX|(^|/)(test_)?my\w*\.py$", c)]
+    return [c for c in found if c not in WRITTEN and not re.search(r"[*{}<>]|NN_|XXX|(^|/)(test_)?my\w*\.py$", c)]
 
 
 def missing() -> list[str]:
@@ -97,10 +101,14 @@ def test_the_scan_finds_citations_in_comments_docstrings_and_pages(tmp_path):
     f = tmp_path / "m.py"
     f.write_text('"""See docs/nosuch.md."""\n\nx = "docs/not-a-citation.md"  # and flow/gone.py\n')
     assert set(citations(f)) == {"flow/gone.py", "docs/nosuch.md"}  # not the string constant
+    g = tmp_path / "n.py"
+    g.write_text("# conventions: REPRESENTATION.md\n")
+    assert citations(g) == ["REPRESENTATION.md"]
     names = _names()
     assert not resolves("flow/gone.py", ROOT / "topocap_model" / "x.py", names)
     assert not resolves("docs/nosuch.md", ROOT / "mobjaverse" / "x.py", names)
     assert not resolves("gone.py", ROOT / "mobjaverse" / "x.py", names)
+    assert not resolves("REPRESENTATION.md", ROOT / "mobjaverse" / "x.py", names)
     assert resolves("flow/model.py", ROOT / "topocap_model" / "x.py", names)  # inside a package folder
     assert resolves("docs/conventions.md", ROOT / "mobjaverse" / "x.py", names)
     assert resolves("../shared/docs/anything.md", ROOT / "docs" / "x.md", names)  # outside the repository

@@ -1,8 +1,9 @@
-"""``topocap``: train and evaluate the stage-I Graph CVAE, and retarget clips between skeletons.
+"""``topocap``: train and evaluate the registered models (the stage-I Graph CVAE, the stage-II flow model), render
+training videos, animate a rig from a video, and retarget clips between skeletons.
 
-topocap train cvae|flow --data DIR [--config CONFIG] [--out RUN] [--resume] [--steps N] [--minutes M] [--threads N]
+topocap train cvae|flow --data DIR|URL [--config CONFIG] [--out RUN] [--resume] [--steps N] [--minutes M] [--threads N]
               [KEY=VALUE ...]
-topocap eval cvae|flow --data DIR --checkpoint RUN|WEIGHTS|CKPT [--split S ...] [--window W]
+topocap eval cvae|flow --data DIR|URL --checkpoint RUN|WEIGHTS|CKPT [--split S ...] [--window W] [MODEL OPTIONS]
 topocap render-videos --data DIR [--size 128] [--videos-per-clip 1] [--seed 0] [--assets DIR]
 topocap features --data DIR --encoder dinov2 --encoder-path LOCAL_DIR [--grid 4] [--image-size 224]
 topocap animate --video VIDEO_OR_FRAME_DIR --rig RIG --out OUT.glb --checkpoint RUN [--bvh OUT.bvh] [--compare OUT.mp4]
@@ -225,6 +226,7 @@ def _per_model(sub, command: str, help: str, description: str):
     """The ``command`` parser with one subparser per registered model (``topocap COMMAND MODEL ...``); yields
     ``(parser, spec)`` for each so that the caller adds the options every model takes."""
     c = sub.add_parser(command, help=help, description=description)
+    cliutil.add_verbosity(c)  # ``topocap eval -v MODEL ...`` as well as ``topocap eval MODEL -v ...``
     models = c.add_subparsers(dest="model", required=True, metavar="MODEL", title="models")
     for name in registry.names():
         yield models.add_parser(name, help=f"{command} the {name} model"), registry.get(name)

@@ -1,4 +1,4 @@
-"""The CVAE's training step (forward + loss) under ``torch.compile`` with static shapes (``train.compile: true``).
+"""The CVAE's training step (forward + loss) under ``torch.compile`` with static shapes (``model.compile: true``).
 
 At CPU training sizes the eager step costs per op, not per element (a few thousand aten calls of about a
 thousand elements each), so fusing ops is what makes it faster. ``torch.compile(dynamic=False)`` compiles one

@@ -8,7 +8,7 @@ When launched by ``torchrun`` (``WORLD_SIZE`` > 1) it trains data-parallel with 
 own stream (seed + rank) and rank 0 writes the logs and checkpoints.
 
 What differs between models (building, the forward + loss step, the data loader, preparation before a
-fresh start) comes from the model's :class:`~topocap_model.registry.ModelSpec`.
+fresh start) comes from the model's :class:`~topocap_model.spec.ModelSpec`.
 
 Data: clips with ``split == "train"``; when no clip has a split (the split stage has not run), all clips.
 """

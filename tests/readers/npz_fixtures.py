@@ -1,4 +1,5 @@
-"""A small fake Mobjaverse release (FIELD.md layout) written from synthetic rigs, for the npz reader's tests.
+"""A small fake Mobjaverse release (the layout of docs/readers-bvh-npz.md) written from synthetic rigs, for the npz
+reader's tests.
 
 Each asset is a synthetic skeleton taken as a Blender armature (Z up, armature space): ``matrix_local`` is its
 rest frames, ``matrix_basis`` its motion, ``matrix_world`` a turn about Z with uniform scale and a shift, and the

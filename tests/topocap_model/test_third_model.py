@@ -51,7 +51,7 @@ def _evaluate(model, data, split, options: EvalOptions):
     from topocap_model import baselines
 
     row = baselines.evaluate("rest pose", data, split, window=options.window, batch_size=options.batch_size)
-    rows = [{**row, "model": options.extra["label"], "w": float(model.w[0])}]
+    rows = [{**row, "model": options.extra["label"], "w": float(model.w.detach()[0])}]
     if options.baselines:
         rows.append(baselines.evaluate("first frame held", data, split, options.window, options.batch_size))
     return rows
@@ -91,13 +91,13 @@ def test_a_registered_model_trains_and_evaluates_through_the_command_line(mean_m
     assert main([*argv, "model.init=0.5", "train.batch_size=2", "train.window=8", "train.warmup=1"]) == 0
     model, meta = load_model(run)
     assert meta["model_name"] == "mean" and meta["model_config"]["init"] == 0.5 and meta["step"] == 3
-    assert isinstance(model, MeanModel) and float(model.w[0]) != 0.5  # trained
+    assert isinstance(model, MeanModel) and float(model.w.detach()[0]) != 0.5  # trained
     capsys.readouterr()
     assert main(["eval", "mean", "--data", str(data), "--checkpoint", str(run), "--label", "m1", "--json"]) == 0
     rows = json.loads(capsys.readouterr().out)
     assert [r["model"] for r in rows] == ["m1", "first frame held"] * 2
     assert {r["split"] for r in rows} == {"val_seen", "val_unseen"}
-    assert rows[0]["w"] == pytest.approx(float(model.w[0]))
+    assert rows[0]["w"] == pytest.approx(float(model.w.detach()[0]))
 
 
 def test_a_models_own_options_belong_to_it_alone(mean_model, data, tmp_path, capsys):

@@ -4,11 +4,11 @@ of the CPU recipe (root-trajectory head, world-frame inputs, CPU-time budget) be
 import pytest
 import torch
 
-from topocap_model import cvae as C
 from topocap_model import kinematics as K
 from topocap_model import rotations as R
 from topocap_model.attention import PreparedMask
 from topocap_model.cvae import GraphCVAE, cvae_smoke
+from topocap_model.cvae import model as C
 
 from .helpers import loss_and_grads, perturbed_model
 

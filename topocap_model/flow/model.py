@@ -217,7 +217,7 @@ class TopoCapFlow(nn.Module):
     def rig_tokens(self, batch: dict) -> dict:
         """The frozen CVAE's structural tokens of the batch's rigs in the heading frame
         (:meth:`topocap_model.cvae.GraphCVAE.skeleton_tokens`: ``query (B, J, Ds)`` says which joint is which,
-        ``scale`` the rest extent): what the keypoint encoder, the joints diagnostic and the joint head are told."""
+        ``scale`` the rest extent): what the keypoint encoder and the joints diagnostic are told."""
         return self.cvae.skeleton_tokens(self.in_heading_frame(batch))
 
     # ---- conditioning ----
