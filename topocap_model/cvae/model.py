@@ -72,7 +72,7 @@ class CVAEConfig:
     velocity_loss: bool = True
     # training only (they change no weight's shape, so a stored config loads whatever they were):
     # torch.compile of the forward + loss with static shapes; joints are padded to a multiple of
-    # compile_joint_bucket so that a run compiles once per bucket (docs/topocap.md, "The training step")
+    # compile_joint_bucket so that a run compiles once per bucket (docs/topocap.md, "The Graph CVAE")
     compile: bool = False
     compile_joint_bucket: int = 8
     # motion augmentation of the training windows (mobjaverse.augment.MotionAugment): e.g.

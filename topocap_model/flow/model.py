@@ -69,8 +69,8 @@ class FlowConfig:
     frame_dropout: float = 0.1  # further probability of hiding a frame's evidence
     # the first keyframe_warmup of the training budget (a fraction of the steps or of the time budget, whichever
     # runs out first) shows every frame: stride 1 and no dropout; keyframe_strides and frame_dropout apply after it.
-    # Trained on sparse keyframes from the start, the heads learn to guess no change between frames (docs/topocap.md,
-    # "Ninth round"); this lets them learn to read each frame first
+    # Trained on sparse keyframes from the start, the heads learn to guess no change between frames
+    # (benchmarks/results/topocap-log.md); this lets them learn to read each frame first
     keyframe_warmup: float = 0.0
     # after the warm-up, over the next keyframe_ramp of the budget, the share of windows that see every frame falls
     # linearly from 1 to keyframe_dense, so the strides come in gradually rather than at once (0: at once)

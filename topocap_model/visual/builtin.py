@@ -50,7 +50,7 @@ class BuiltinEncoder(VisualEncoder):
     spatial softmax (:func:`spatial_softmax`: expected position and spread of each map), and a linear layer
     maps their ``4K`` numbers to a token. Pooling to a few patch tokens keeps what is in each cell but
     blurs where in the cell it is; a creature's travel across the frame (most of a motion's error when it
-    is missed: docs/topocap.md, "Sixth round") is such a shift of position and, towards or away from the
+    is missed: benchmarks/results/topocap-log.md) is such a shift of position and, towards or away from the
     camera, of spread. The token count is then ``grid**2 + 1`` (:attr:`tokens`).
 
     With ``depth`` D > 1, each stage's stride-2 convolution is followed by D - 1 residual blocks (a 3x3

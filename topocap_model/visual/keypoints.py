@@ -2,7 +2,7 @@
 frame's pose from where it put them.
 
 Why: the true-joints diagnostic (:mod:`.joints`) shows that the flow model reads a pose from the joints' image
-positions alone (docs/topocap.md, "Ninth round": the 2D reading's pose error near the CVAE's floor), while from
+positions alone (benchmarks/results/topocap-log.md: the 2D reading's pose error near the CVAE's floor), while from
 the built-in encoder's pooled patch tokens it never does. This encoder puts that reading behind a detector, so
 that it works on pixels, and so on a user's video:
 
