@@ -194,12 +194,11 @@ def test_eval_flow_cli_and_resume(trained, tmp_path, capsys):
 
 def test_the_flow_model_works_in_the_camera_heading_frame(trained):
     """A batch's rigs enter the frozen CVAE turned by their video's camera_yaw (flow.heading): the target latent,
-    the structural context and the decoding; with camera_frame off, or without a camera, the rigs as they are."""
+    the structural context and the decoding; without a camera, the rigs as they are."""
     from topocap_model.flow.heading import turn_rig
 
     _, root = trained
     flow, _ = load_model(root / "flow")
-    assert flow.cfg.camera_frame
     batch = batch_from_clips(make_clips(2, joints=(5, 9), frames=10))
     yaw = torch.tensor([0.7, -1.9])
     seen = dict(batch, camera_yaw=yaw)
@@ -212,8 +211,7 @@ def test_the_flow_model_works_in_the_camera_heading_frame(trained):
     out = flow.decode(mu, seen)
     ref = flow.cvae.decode(mu, turn_rig(batch, yaw), batch["frame_mask"])
     assert torch.allclose(out["local_off"], ref["local_off"]) and torch.allclose(out["local_mat"], ref["local_mat"])
-    flow.cfg.camera_frame = False
-    assert torch.equal(flow.target_latent(seen), flow.target_latent(batch))
+    assert torch.equal(flow.in_heading_frame(batch)["rest_rotations"], batch["rest_rotations"])
 
 
 def test_the_auxiliary_head_reads_z_from_the_video_and_trains_the_encoder(trained, tmp_path):

@@ -80,9 +80,6 @@ class FlowConfig:
     keyframe_dense: float = 0.0
     logit_mean: float = 0.0  # logit-normal flow-time distribution
     logit_std: float = 1.0
-    # the motion's frame: the camera's heading frame (heading.py; the rig turned by each video's camera_yaw)
-    # or, False, the world frame, in which a video from a random azimuth cannot tell where a creature travels
-    camera_frame: bool = True
     # auxiliary latent regression: a linear head reads each frame's z from the refined visual context, trained by
     # MSE with weight w_aux (0: no head). It gives the visual encoder a direct, low-noise signal to read the motion
     # (the velocity loss alone reaches it through the DiT, mixed with noise), and TopoCapFlow.regress is a
@@ -205,9 +202,8 @@ class TopoCapFlow(nn.Module):
     def in_heading_frame(self, batch: dict) -> dict:
         """``batch`` with its rigs turned into their video's camera heading frame (:mod:`.heading`): what the
         frozen CVAE encodes and decodes on. A batch without ``camera_yaw`` (a video whose camera is unknown) is
-        taken as seen by a camera looking down -Z (the rigs as they are); with ``camera_frame`` off every batch
-        keeps its rigs (the world frame)."""
-        if not self.cfg.camera_frame or "camera_yaw" not in batch:
+        taken as seen by a camera looking down -Z (the rigs as they are)."""
+        if "camera_yaw" not in batch:
             return batch
         from .heading import turn_rig
 
