@@ -87,3 +87,20 @@ def test_math_attention_equals_sdpa():
         r = torch.autograd.grad(ref.square().sum(), (q, k, v))
         for a, b in zip(g, r, strict=True):
             torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
+
+
+def test_the_compiled_step_is_a_cvae_config_option(tmp_path):
+    """``model.compile: true`` (not a training option of every model) gives the CVAE's compiled step, with the
+    config's joint bucket; the flow model has none and refuses the key."""
+    from topocap_model import registry
+    from topocap_model.train import load_config
+
+    spec = registry.get("cvae")
+    mcfg, _ = load_config(None, "cvae", ["model.compile=true", "model.compile_joint_bucket=4"])
+    step = spec.compiled_step(mcfg, tmp_path)
+    assert isinstance(step, CompiledCVAEStep) and step.joint_bucket == 4
+    assert spec.compiled_step(load_config(None, "cvae")[0], tmp_path) is None
+    with pytest.raises(ValueError, match="compile"):
+        load_config(None, "cvae", ["train.compile=true"])
+    with pytest.raises(ValueError, match="unknown model keys"):
+        load_config(None, "flow", ["model.compile=true"])
