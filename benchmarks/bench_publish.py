@@ -45,7 +45,7 @@ def _arrow_scan(out: Path, col: str, lists: bool) -> float:
     for f in sorted((out / "data").glob("*.parquet")):
         c = pq.read_table(f, columns=[col]).column(col).combine_chunks()
         if lists:
-            total += float(np.asarray(c.flatten().flatten()).sum())
+            total += float(np.asarray(c.flatten().flatten().flatten()).sum())
         else:
             offs = np.frombuffer(c.buffers()[1], np.int32, count=len(c) + 1, offset=c.offset * 4)
             total += float(np.frombuffer(c.buffers()[2], "<f4", count=(offs[-1] - offs[0]) // 4, offset=offs[0]).sum())
@@ -53,10 +53,26 @@ def _arrow_scan(out: Path, col: str, lists: bool) -> float:
 
 
 def _duckdb_scan(duckdb, files: str, col: str, lists: bool) -> None:
-    if lists:  # SQL reaches the values: the sum of every quaternion's w
-        duckdb.sql(f"SELECT sum(q[1]) FROM (SELECT unnest({col}) AS q FROM read_parquet('{files}'))").fetchall()
+    if lists:  # SQL reaches the values: the sum of every quaternion's w (frames, then joints, unnested)
+        frames = f"SELECT unnest({col}) AS f FROM read_parquet('{files}')"
+        duckdb.sql(f"SELECT sum(q[1]) FROM (SELECT unnest(f) AS q FROM ({frames}))").fetchall()
     else:  # a blob is opaque to SQL: its length is all a query can use
         duckdb.sql(f"SELECT sum(octet_length({col})) FROM read_parquet('{files}')").fetchall()
+
+
+def _datasets_load(out: Path, cache: Path) -> float:
+    """``load_dataset`` of the folder into a fresh cache, then every row's rotations as numpy (blobs: decoded)."""
+    import datasets
+
+    t0 = time.perf_counter()
+    ds = datasets.load_dataset(str(out), split="train", cache_dir=str(cache)).with_format("numpy")
+    if "rotations_list" in ds.column_names:
+        for r in ds.iter(batch_size=64):
+            _ = r["rotations_list"]
+    else:
+        for r in ds.iter(batch_size=64):
+            _ = [np.frombuffer(b, "<f4") for b in r["rotations"]]
+    return time.perf_counter() - t0
 
 
 def main(argv: list[str] | None = None) -> dict[str, float]:
@@ -91,12 +107,14 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
         arrow_s = _time(lambda o=out, c=col, li=lists: _arrow_scan(o, c, li))
         duck_s = _time(lambda f=files, c=col, li=lists: _duckdb_scan(duckdb, f, c, li))
         polars_s = _time(lambda f=files, c=col: pl.read_parquet(f, columns=[c]))
+        datasets_s = _datasets_load(out, args.out / f"hf-cache-{name}")
         res[name] = {
             "publish_s": pub_s,
             "mb": _size(out) / 1e6,
             "arrow_s": arrow_s,
             "duckdb_s": duck_s,
             "polars_s": polars_s,
+            "datasets_s": datasets_s,
         }
     b, li = res["blobs"], res["lists"]
     log.info("%d clips, %.0f MB of rotations (float32)", len(rows), payload)
@@ -108,6 +126,7 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
         ("arrow_s", "pyarrow full scan s"),
         ("duckdb_s", "duckdb scan s (lists: sum over every quaternion)"),
         ("polars_s", "polars read of the column s"),
+        ("datasets_s", "datasets load_dataset + numpy read of every rotations array s"),
     ):
         log.info("| %s | %.3f | %.3f | %.1fx |", label, b[k], li[k], li[k] / b[k] if b[k] else float("nan"))
     log.info("pyarrow scan MB/s of rotations: blobs %.0f, lists %.0f", payload / b["arrow_s"], payload / li["arrow_s"])

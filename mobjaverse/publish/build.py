@@ -123,7 +123,7 @@ def _write_card(
         card.DECODE_SNIPPET.format(repo=repo or "path/to/this/folder", split=first),
     ]
     if lists:
-        L += [card.LISTS_SNIPPET]
+        L += [card.LISTS_SNIPPET.format(repo=repo or "path/to/this/folder", split=first)]
     L += ["## Conventions", "", card.CONVENTIONS, ""]
     if asset_files:
         L += ["## Assets", "", card.ASSETS_SNIPPET.format(repo=repo or "path/to/this/folder", n=len(asset_files)), ""]
@@ -224,7 +224,14 @@ def publish(
         total = sum(s.clips for s in stats.values())
         with tqdm(total=total, desc="publish", unit="clip", disable=not progress) as bar:
             schema = tables.write_splits(
-                clips_root, stage, stats, root, lists=lists, max_file_bytes=max_file_bytes, progress=bar
+                clips_root,
+                stage,
+                stats,
+                root,
+                lists=lists,
+                max_file_bytes=max_file_bytes,
+                progress=bar,
+                curated=curated,
             )
         (stage / "meta").mkdir(exist_ok=True)
         meta = tables.info(stats, schema, lists, __version__)

@@ -112,11 +112,16 @@ SELECT split, count(*) AS clips, sum(num_frames) AS frames FROM 'data/*.parquet'
 Every array column's dtype and shape formula is in `meta/info.json` (`columns.<name>.shape_formula`).
 """
 
-LISTS_SNIPPET = """With `--lists`, every motion array also has a nested-list column (`rotations_list`:
-the (T, J, 4) array as T * J rows of 4 floats), which SQL and dataframe tools read directly:
+LISTS_SNIPPET = """Every motion array also has a typed nested-list column in its own shape (`rotations_list`:
+frames x joints x 4), which `datasets`, SQL and dataframe tools read directly:
+
+```python
+ds = load_dataset("{repo}", split="{split}").with_format("numpy")
+rotations = ds[0]["rotations_list"]                                      # float32, (T, J, 4)
+```
 
 ```sql
-SELECT clip_id, rotations_list[1] AS first_joint_first_frame FROM 'data/train-*.parquet' LIMIT 3;
+SELECT clip_id, rotations_list[1][1] AS first_frame_first_joint FROM 'data/train-*.parquet' LIMIT 3;
 ```
 """
 

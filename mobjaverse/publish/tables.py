@@ -3,13 +3,17 @@
 Rows are the curated clip table's, unchanged but for ``source_path``, which is made relative to the
 sources' common folder (a published file names no path of the machine that built it). Arrays stay raw
 little-endian float32 blobs (the fast default, see docs/dataset.md); with ``lists`` every motion array is
-also written as a nested list column ``<name>_list`` of fixed-size lists (``list<fixed_size_list<float32,
-k>>``, one entry per row of the array flattened to two dimensions) that SQL engines, polars and the Hub's
-viewer read without decoding bytes.
+also written as a typed nested list column ``<name>_list`` in the array's own shape (``rotations_list``:
+``list<list<fixed_size_list<float32, 4>>>``, frames x joints x 4), which SQL engines, polars, ``datasets``
+and the Hub's viewer read without decoding bytes. A ``preview`` column holds each clip's contact sheet as PNG
+bytes (a Hugging Face ``Image``), null where the curated folder rendered none. The Arrow schema's
+``huggingface`` metadata records the features the way ``datasets`` records them, so ``with_format("numpy")``
+gives float32 arrays of those shapes.
 """
 
 from __future__ import annotations
 
+import json
 import math
 import os
 from collections import Counter, defaultdict
@@ -26,8 +30,20 @@ from mobjaverse_schemas import CLIP_SCHEMA, SCHEMA_VERSION
 from ..records import ARRAY_COLUMNS
 from ..shards import ShardReader
 
-#: Array columns that also get a nested-list copy with ``lists``: column -> size of the innermost list.
-LIST_COLUMNS = {"rest_positions": 3, "rest_rotations": 4, "rotations": 4, "offsets": 3, "joint_skin_weight": 1}
+#: Array columns that also get a typed nested-list copy with ``lists``: column -> the array's shape, where "T"
+#: and "J" are the row's ``num_frames`` and ``num_joints`` and an integer is a fixed inner size.
+LIST_COLUMNS: dict[str, tuple] = {
+    "rest_positions": ("J", 3),
+    "rest_rotations": ("J", 4),
+    "rotations": ("T", "J", 4),
+    "offsets": ("T", "J", 3),
+    "joint_skin_weight": ("J",),
+}
+#: The image column: each clip's contact sheet (PNG bytes), as the Hub's ``Image`` feature stores it.
+PREVIEW_COLUMN = "preview"
+PREVIEW_TYPE = pa.struct([("bytes", pa.binary()), ("path", pa.string())])
+#: A contact sheet larger than this is left out of the table (the column stays null for that clip).
+MAX_PREVIEW_BYTES = 8 << 20
 UNSPLIT = "unsplit"
 #: Rows per Parquet row group: small groups let the Hub's viewer and random readers fetch a few rows cheaply.
 ROW_GROUP_ROWS = 64
@@ -65,52 +81,155 @@ def relative_source(path: str, root: str) -> str:
     return Path(path).name
 
 
+def list_type(dims: tuple) -> pa.DataType:
+    """The Arrow type of an array of shape ``dims`` as nested lists (a fixed-size list for an integer size)."""
+    t: pa.DataType = pa.float32()
+    variable = dims
+    if isinstance(dims[-1], int):
+        t, variable = pa.list_(t, dims[-1]), dims[:-1]
+    for _ in variable:
+        t = pa.list_(t)
+    return t
+
+
 def list_schema(schema: pa.Schema) -> pa.Schema:
     """``schema`` with a ``<name>_list`` column after each array column of :data:`LIST_COLUMNS`."""
     fields = []
     for f in schema:
         fields.append(f)
         if f.name in LIST_COLUMNS:
-            k = LIST_COLUMNS[f.name]
-            inner = pa.list_(pa.float32()) if k == 1 else pa.list_(pa.list_(pa.float32(), k))
             dims = ARRAY_COLUMNS[f.name][1]
-            doc = (
-                f"{f.name} as a list of {dims[0]} values"
-                if k == 1
-                else f"{f.name} as nested lists: the {' x '.join(dims)} array as rows of {k}"
+            doc = f"{f.name} as nested lists of shape ({', '.join(dims)})"
+            fields.append(
+                pa.field(f"{f.name}_list", list_type(LIST_COLUMNS[f.name]), nullable=f.nullable, metadata={"doc": doc})
             )
-            fields.append(pa.field(f"{f.name}_list", inner, nullable=f.nullable, metadata={"doc": doc}))
     return pa.schema(fields, metadata=schema.metadata)
 
 
-def _as_lists(arr: pa.Array, k: int) -> pa.Array:
-    """A binary column of float32 blobs to ``list<fixed_size_list<float32, k>>`` (``list<float32>`` for 1)."""
+def published_schema(schema: pa.Schema, lists: bool) -> pa.Schema:
+    """The published clip table's schema: the curated one, the list columns with ``lists``, the ``preview`` image
+    column, and the ``huggingface`` features metadata."""
+    out = list_schema(schema) if lists else schema
+    doc = "the clip's contact sheet (PNG), null where none was rendered"
+    out = out.append(pa.field(PREVIEW_COLUMN, PREVIEW_TYPE, nullable=True, metadata={"doc": doc}))
+    meta = dict(out.metadata or {})
+    meta[b"huggingface"] = json.dumps({"info": {"features": hf_features(out)}}).encode()
+    return out.with_metadata(meta)
+
+
+_HF_VALUES = {
+    pa.string(): "string",
+    pa.large_string(): "large_string",
+    pa.binary(): "binary",
+    pa.large_binary(): "large_binary",
+    pa.bool_(): "bool",
+    pa.int8(): "int8",
+    pa.int16(): "int16",
+    pa.int32(): "int32",
+    pa.int64(): "int64",
+    pa.uint8(): "uint8",
+    pa.uint16(): "uint16",
+    pa.uint32(): "uint32",
+    pa.uint64(): "uint64",
+    pa.float16(): "float16",
+    pa.float32(): "float32",
+    pa.float64(): "float64",
+}
+
+
+def _hf_feature(t: pa.DataType) -> dict:
+    if pa.types.is_fixed_size_list(t):
+        return {"feature": _hf_feature(t.value_type), "length": t.list_size, "_type": "Sequence"}
+    if pa.types.is_list(t) or pa.types.is_large_list(t):
+        return {"feature": _hf_feature(t.value_type), "_type": "Sequence"}
+    if pa.types.is_struct(t):
+        return {t.field(i).name: _hf_feature(t.field(i).type) for i in range(t.num_fields)}
+    if t not in _HF_VALUES:
+        raise TypeError(f"no Hugging Face feature for the Arrow type {t}")
+    return {"dtype": _HF_VALUES[t], "_type": "Value"}
+
+
+def hf_features(schema: pa.Schema) -> dict:
+    """Every column's ``datasets`` feature, as ``datasets`` writes it in ``huggingface`` schema metadata (nested
+    lists as ``Sequence`` with the fixed inner ``length``; the preview column as ``Image``)."""
+    return {f.name: {"_type": "Image"} if f.name == PREVIEW_COLUMN else _hf_feature(f.type) for f in schema}
+
+
+def _blob_column(arr: pa.Array) -> pa.Array:
     if isinstance(arr, pa.ChunkedArray):
         arr = pa.concat_arrays(arr.chunks) if arr.num_chunks != 1 else arr.chunks[0]
-    arr = arr.cast(pa.binary())
-    offs = np.frombuffer(arr.buffers()[1], np.int32, count=len(arr) + 1, offset=arr.offset * 4)
-    data = arr.buffers()[2]
+    return arr.cast(pa.binary())
+
+
+def _as_lists(arr: pa.Array, dims: tuple, frames: np.ndarray, joints: np.ndarray) -> pa.Array:
+    """A binary column of float32 blobs to nested lists of shape ``dims`` per row (see :data:`LIST_COLUMNS`).
+
+    Args:
+        arr: the blob column, one array per row.
+        dims: the array's shape, "T" and "J" standing for the row's ``frames`` and ``joints``.
+        frames, joints: ``(N,)`` the rows' ``num_frames`` and ``num_joints``.
+
+    Raises:
+        ValueError: a blob's size is not the one its shape says.
+    """
+    arr = _blob_column(arr)
+    n = len(arr)
+    valid = ~np.asarray(arr.is_null().to_numpy(zero_copy_only=False), bool) if arr.null_count else np.ones(n, bool)
+    sizes = {"T": np.where(valid, frames, 0).astype(np.int64), "J": np.where(valid, joints, 0).astype(np.int64)}
+    shape = [sizes[d] if isinstance(d, str) else np.full(n, d, np.int64) for d in dims]
+    offs = np.frombuffer(arr.buffers()[1], np.int32, count=n + 1, offset=arr.offset * 4).astype(np.int64)
+    if np.any(np.diff(offs) != 4 * np.prod(shape, axis=0)):
+        bad = int(np.flatnonzero(np.diff(offs) != 4 * np.prod(shape, axis=0))[0])
+        raise ValueError(f"row {bad}: the array blob does not hold ({', '.join(map(str, dims))}) float32 values")
     lo, hi = int(offs[0]), int(offs[-1])
+    data = arr.buffers()[2]
     flat = np.frombuffer(data, dtype="<f4", count=(hi - lo) // 4, offset=lo) if hi > lo else np.zeros(0, "<f4")
     values: pa.Array = pa.array(flat, type=pa.float32())
-    step = 4 * k
-    if np.any((offs - lo) % step):
-        raise ValueError(f"an array blob is not a whole number of rows of {k} float32 values")
-    if k > 1:
-        values = pa.FixedSizeListArray.from_arrays(values, k)
-    list_offsets = pa.array(((offs - lo) // step).astype(np.int32))
-    mask = arr.is_null() if arr.null_count else None
-    return pa.ListArray.from_arrays(list_offsets, values, mask=mask)
+    variable = list(range(len(dims)))
+    if isinstance(dims[-1], int):
+        values = pa.FixedSizeListArray.from_arrays(values, dims[-1])
+        variable = variable[:-1]
+    # innermost variable level first: level l holds one list per (row, index of every outer level), each of the
+    # row's size along l
+    for level in reversed(variable):
+        repeat = np.prod(shape[:level], axis=0) if level else np.ones(n, np.int64)
+        lengths = np.repeat(shape[level], repeat)
+        offsets = pa.array(np.concatenate([[0], np.cumsum(lengths)]).astype(np.int32))
+        mask = pa.array(~valid) if level == 0 and arr.null_count else None
+        values = pa.ListArray.from_arrays(offsets, values, mask=mask)
+    return values
 
 
-def _rewrite(batch: pa.RecordBatch, root: str, lists: bool, schema: pa.Schema) -> pa.RecordBatch:
+def _previews(meta_json: list, curated: Path | None) -> pa.Array:
+    """Each clip's contact sheet (``renders/<clip>/contact_sheet.png``, named by ``meta["preview"]``) as image
+    structs; null where there is none, it is larger than :data:`MAX_PREVIEW_BYTES` or it lies outside ``curated``."""
+    out = []
+    root = curated.resolve() if curated is not None else None
+    for m in meta_json:
+        item = None
+        try:
+            rel = json.loads(m).get("preview") if m and root is not None else None
+        except (ValueError, AttributeError):
+            rel = None
+        if isinstance(rel, str) and rel:
+            sheet = (root / rel / "contact_sheet.png").resolve()
+            if sheet.is_relative_to(root) and sheet.is_file() and sheet.stat().st_size <= MAX_PREVIEW_BYTES:
+                item = {"bytes": sheet.read_bytes(), "path": f"{Path(rel).name}.png"}
+        out.append(item)
+    return pa.array(out, PREVIEW_TYPE)
+
+
+def _rewrite(batch: pa.RecordBatch, root: str, lists: bool, schema: pa.Schema, curated: Path | None) -> pa.RecordBatch:
     cols: dict[str, pa.Array] = {}
     for name in batch.schema.names:
         cols[name] = batch.column(name)
     cols["source_path"] = pa.array([relative_source(p, root) for p in cols["source_path"].to_pylist()], pa.string())
     if lists:
-        for name, k in LIST_COLUMNS.items():
-            cols[f"{name}_list"] = _as_lists(cols[name], k)
+        frames = np.asarray(cols["num_frames"].to_numpy(zero_copy_only=False), np.int64)
+        joints = np.asarray(cols["num_joints"].to_numpy(zero_copy_only=False), np.int64)
+        for name, dims in LIST_COLUMNS.items():
+            cols[f"{name}_list"] = _as_lists(cols[name], dims, frames, joints)
+    cols[PREVIEW_COLUMN] = _previews(cols["meta_json"].to_pylist(), curated)
     return pa.RecordBatch.from_arrays([cols[f.name] for f in schema], schema=schema)
 
 
@@ -148,9 +267,13 @@ def write_splits(
     max_file_bytes: int = 512 << 20,
     compression: str = "zstd",
     progress=None,
+    curated: Path | None = None,
 ) -> pa.Schema:
-    """Stream the clip table into ``out/data/<split>-NNNNN-of-MMMMM.parquet``; fills ``stats[split].files``."""
-    schema = list_schema(CLIP_SCHEMA) if lists else CLIP_SCHEMA
+    """Stream the clip table into ``out/data/<split>-NNNNN-of-MMMMM.parquet``; fills ``stats[split].files``.
+
+    ``curated`` is the curated folder whose rendered contact sheets fill the ``preview`` column.
+    """
+    schema = published_schema(CLIP_SCHEMA, lists)
     data = out / "data"
     data.mkdir(parents=True, exist_ok=True)
     factor = 2 if lists else 1
@@ -181,7 +304,7 @@ def write_splits(
                 while idx:
                     room = per_file[split] - written[split] % per_file[split]
                     take, idx = idx[:room], idx[room:]
-                    part = _rewrite(batch.take(pa.array(take, pa.int32())), root, lists, schema)
+                    part = _rewrite(batch.take(pa.array(take, pa.int32())), root, lists, schema, curated)
                     writer_for(split).write_batch(part, row_group_size=ROW_GROUP_ROWS)
                     written[split] += len(take)
                     if progress is not None:
@@ -208,15 +331,14 @@ def info(stats: dict[str, SplitStats], schema: pa.Schema, lists: bool, version: 
             )
         elif f.name.endswith("_list") and f.name[:-5] in LIST_COLUMNS:
             dtype, dims = ARRAY_COLUMNS[f.name[:-5]]
-            k = LIST_COLUMNS[f.name[:-5]]
-            rows = " * ".join(d for d in dims[:-1]) if k > 1 else " * ".join(dims)
             entry.update(
+                encoding="nested lists, one level per dimension (the innermost of fixed size)",
                 dtype=dtype,
                 shape=[int(d) if d.isdigit() else d for d in dims],
                 shape_formula="(" + ", ".join(dims) + ("," if len(dims) == 1 else "") + ")",
-                list_length=rows,
-                inner_length=k,
             )
+        elif f.name == PREVIEW_COLUMN:
+            entry.update(encoding="PNG bytes in a {bytes, path} struct (the Hugging Face Image feature)")
         columns[f.name] = entry
     return {
         "format": "mobjaverse clip table",

@@ -35,7 +35,7 @@ shape = [row[d] if isinstance(d, str) else d for d in info["columns"]["rotations
 rot = np.frombuffer(row["rotations"], info["columns"]["rotations"]["dtype"]).reshape(shape)
 res["first"] = {"clip_id": row["clip_id"], "rotations": rot.tolist()}
 if "rotations_list" in row:
-    res["first"]["rotations_list"] = np.asarray(row["rotations_list"], np.float32).reshape(shape).tolist()
+    res["first"]["rotations_list"] = np.asarray(row["rotations_list"], np.float32).tolist()
 sql = f"SELECT split, count(*) FROM read_parquet('{out}/data/*.parquet') GROUP BY split"
 res["duckdb"] = dict(duckdb.sql(sql).fetchall())
 df = pl.read_parquet(f"{out}/data/*.parquet")
@@ -112,12 +112,12 @@ def test_card_header_info_and_layout(curated_small, tmp_path):
     assert info["columns"]["rotations"]["dtype"] == "float32"
     assert info["columns"]["rotations"]["shape_formula"] == "(num_frames, num_joints, 4)"
     assert info["columns"]["joint_skin_weight"]["shape_formula"] == "(num_joints,)"
-    assert info["columns"]["rotations_list"]["type"] == "list<item: fixed_size_list<item: float>[4]>"
+    assert info["columns"]["rotations_list"]["type"] == "list<item: list<item: fixed_size_list<item: float>[4]>>"
     assert sum(s["clips"] for s in info["splits"].values()) == len(ShardReader(curated_small))
     assert json.loads((out / "meta" / "pipeline.json").read_text())["stages"][0][0] == "validate_tree"
     assert "source" not in json.loads((out / "meta" / "pipeline.json").read_text())  # no machine path
     t = pq.read_table(next((out / "data").glob("train-*.parquet")))
-    assert t.schema.field("rotations_list").type.value_type.list_size == 4
+    assert t.schema.field("rotations_list").type.value_type.value_type.list_size == 4
     assert not any(p.startswith("/") for p in t.column("source_path").to_pylist())
     sources = (out / "meta" / "sources.csv").read_text().splitlines()
     assert sources[0].startswith("asset_id,source_path") and len(sources) > 1
