@@ -4,7 +4,12 @@ Curation stages that remove joints keep ``clip.meta["source_joints"]`` (for each
 the ingested skeleton, the asset's); :func:`remap_skin` moves the asset's skin onto the curated skeleton
 (weights of removed joints go to the nearest kept ancestor, the Mobjaverse authors' rule) and
 :func:`asset_for_clip` also applies the clip's standardisation (``meta["standardise"]``, a similarity
-``x' = s R x + t``) to the mesh. The exporters (:mod:`mobjaverse.writers`) and the curation stages use it.
+``x' = s R x + t``) to the mesh, and :func:`unstandardise` undoes it on a clip. The exporters
+(:mod:`mobjaverse.writers`) and the curation stages use them.
+
+A similarity acts on the representation as: rest positions ``p' = s R p + t``, rest orientations ``m' = R m``,
+local rotations unchanged, elastic offsets ``o' = s o`` (they live in each joint's rest frame, which turns
+with ``R``).
 """
 
 from __future__ import annotations
@@ -12,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import quat
-from .data import Asset, Clip, Mesh, Skin
+from .data import Asset, Clip, Mesh, Motion, Skeleton, Skin
 
 
 def source_joints(clip: Clip) -> np.ndarray:
@@ -84,3 +89,33 @@ def asset_for_clip(asset: Asset, clip: Clip) -> Asset:
         v = similarity_points(mesh.vertices, std["scale"], np.asarray(std["rotation"]), np.asarray(std["translation"]))
         mesh = Mesh(v, mesh.faces, mesh.uvs, mesh.textures)
     return Asset(asset.asset_id, clip.skeleton, asset.provenance, mesh, remap_skin(asset, clip), dict(asset.meta))
+
+
+def similarity_clip(clip: Clip, scale: float, rotation: np.ndarray, translation: np.ndarray) -> Clip:
+    """The clip moved by ``x' = s R x + t``: every joint's world motion is mapped by the same similarity."""
+    if not scale > 0:
+        raise ValueError(f"scale must be positive, got {scale}")
+    rot = np.asarray(rotation, np.float64)
+    s = clip.skeleton
+    rest_pos = similarity_points(s.rest_positions, scale, rot, translation)
+    rest_rot = quat.normalize(quat.mul(np.broadcast_to(rot, s.rest_rotations.shape), s.rest_rotations))
+    skel = Skeleton(s.parents, rest_rot, rest_pos, s.joint_names)
+    motion = Motion(clip.motion.fps, clip.motion.rotations, clip.motion.offsets * np.float32(scale))
+    return clip.replace(skeleton=skel, motion=motion)
+
+
+def inverse_similarity(scale: float, rotation: np.ndarray, translation: np.ndarray):
+    """``(s, R, t)`` of the inverse map ``x = s⁻¹ R⁻¹ (x' − t)``."""
+    inv_r = quat.conj(np.asarray(rotation, np.float64))
+    return 1.0 / scale, inv_r, -quat.rotate(inv_r, np.asarray(translation, np.float64)) / scale
+
+
+def unstandardise(clip: Clip) -> Clip:
+    """Undo the curation's standardisation (``meta["standardise"]``) on a clip: back to the ingested placement
+    and metres (a clip never standardised comes back unchanged)."""
+    std = clip.meta.get("standardise")
+    if std is None:
+        return clip
+    s, r, t = inverse_similarity(std["scale"], np.asarray(std["rotation"]), np.asarray(std["translation"]))
+    out = similarity_clip(clip, s, r, t)
+    return out.replace(meta={k: v for k, v in out.meta.items() if k != "standardise"})

@@ -14,9 +14,16 @@ from __future__ import annotations
 
 import numpy as np
 
-from mobjaverse import quat
-from mobjaverse.data import Clip, Motion, Skeleton
-from mobjaverse.rig import asset_for_clip, nearest_kept_ancestor, remap_skin, similarity_points, source_joints
+from mobjaverse.data import Clip, Motion
+from mobjaverse.rig import (
+    asset_for_clip,
+    inverse_similarity,
+    nearest_kept_ancestor,
+    remap_skin,
+    similarity_clip,
+    similarity_points,
+    source_joints,
+)
 
 __all__ = [
     "asset_for_clip",
@@ -54,22 +61,3 @@ def subset_clip(
         joint_skin_weight=clip.joint_skin_weight[keep],
         meta_update={"source_joints": source_joints(clip)[keep].tolist()},
     )
-
-
-def similarity_clip(clip: Clip, scale: float, rotation: np.ndarray, translation: np.ndarray) -> Clip:
-    """The clip moved by ``x' = s R x + t``: every joint's world motion is mapped by the same similarity."""
-    if not scale > 0:
-        raise ValueError(f"scale must be positive, got {scale}")
-    rot = np.asarray(rotation, np.float64)
-    s = clip.skeleton
-    rest_pos = similarity_points(s.rest_positions, scale, rot, translation)
-    rest_rot = quat.normalize(quat.mul(np.broadcast_to(rot, s.rest_rotations.shape), s.rest_rotations))
-    skel = Skeleton(s.parents, rest_rot, rest_pos, s.joint_names)
-    motion = Motion(clip.motion.fps, clip.motion.rotations, clip.motion.offsets * np.float32(scale))
-    return clip.replace(skeleton=skel, motion=motion)
-
-
-def inverse_similarity(scale: float, rotation: np.ndarray, translation: np.ndarray):
-    """``(s, R, t)`` of the inverse map ``x = s⁻¹ R⁻¹ (x' − t)``."""
-    inv_r = quat.conj(np.asarray(rotation, np.float64))
-    return 1.0 / scale, inv_r, -quat.rotate(inv_r, np.asarray(translation, np.float64)) / scale

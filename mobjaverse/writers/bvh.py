@@ -48,7 +48,13 @@ UNITS = {"m": 1.0, "cm": 100.0}
 
 
 def write_bvh(
-    clip: Clip, path: str | os.PathLike, *, order: str = "ZXY", positions: str = "auto", units: str = "m"
+    clip: Clip,
+    path: str | os.PathLike,
+    *,
+    order: str = "ZXY",
+    positions: str = "auto",
+    units: str = "m",
+    length_scale: float | None = None,
 ) -> np.ndarray:
     """Write ``clip`` as a BVH file (metres or centimetres, Y up, frame time ``1 / fps``).
 
@@ -58,6 +64,7 @@ def write_bvh(
         order: rotation channel order, a permutation of ``XYZ``.
         positions: ``auto`` (position channels on the root and where offsets are non-zero) or ``all``.
         units: ``m`` or ``cm``, the unit of every length in the file.
+        length_scale: file units per metre, overriding ``units`` (for a source's own unit).
 
     Returns:
         ``(J,)`` the clip's joint index of each joint in file order (End Sites included), which is the joint
@@ -67,7 +74,9 @@ def write_bvh(
         raise ValueError(f"positions must be auto or all, got {positions!r}")
     if units not in UNITS:
         raise ValueError(f"units must be one of {sorted(UNITS)}, got {units!r}")
-    k = UNITS[units]
+    k = UNITS[units] if length_scale is None else float(length_scale)
+    if not 0 < k < float("inf"):
+        raise ValueError(f"length_scale must be a positive number, got {length_scale}")
     s, m = clip.skeleton, clip.motion
     parents = s.parents
     rest_rot = s.rest_rotations.astype(np.float64)

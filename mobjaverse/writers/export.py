@@ -2,7 +2,14 @@
 
 glTF carries the clip's asset (skinned mesh, skin, material and embedded texture) when the dataset's asset
 table holds it, so Blender and other viewers import an animated character; otherwise the skeleton alone, still
-as an armature. BVH has no mesh; ``--units`` picks metres or centimetres. :func:`clip_asset` is the shared way
+as an armature. BVH has no mesh.
+
+``--units`` (:data:`UNITS`) picks the space written: ``source`` (the default) undoes the curation's
+standardisation exactly, back to the ingested placement, and writes BVH lengths in the source file's own unit
+(the reader's ``unit_scale``: centimetres for a centimetre BVH); ``metres`` undoes the standardisation and
+writes metres; ``cm`` is ``metres`` with BVH lengths in centimetres; ``standardised`` writes the clip as stored
+(unit box, root over the origin, heading +Z). glTF lengths are metres by its specification, so for glTF
+``source`` and ``metres`` write the same file. :func:`clip_asset` is the shared way
 from a clip to its asset on the clip's skeleton (used by retargeting and animation outputs too).
 """
 
@@ -21,6 +28,31 @@ from ..shards import ShardReader, shard_files
 log = logging.getLogger(__name__)
 
 FORMATS = ("glb", "gltf", "bvh")
+#: ``--units`` choices (``m`` is accepted for ``metres``).
+UNITS = ("source", "metres", "cm", "standardised")
+
+
+def in_units(clip: Clip, units: str) -> tuple[Clip, float]:
+    """``clip`` in the space ``units`` names, and the factor from its lengths (metres) to the file's unit.
+
+    Raises:
+        ValueError: an unknown ``units``.
+    """
+    from ..rig import unstandardise
+
+    units = "metres" if units == "m" else units
+    if units not in UNITS:
+        raise ValueError(f"unknown units {units!r}: choose one of {', '.join(UNITS)}")
+    if units == "standardised":
+        return clip, 1.0
+    clip = unstandardise(clip)
+    if units == "cm":
+        return clip, 100.0
+    if units == "source":
+        scale = clip.meta.get("unit_scale")  # metres per source unit, as the reader recorded it
+        if isinstance(scale, int | float) and 0 < scale < float("inf"):
+            return clip, 1.0 / float(scale)
+    return clip, 1.0
 
 
 def clip_asset(root: str | os.PathLike, clip: Clip) -> Asset | None:
@@ -71,24 +103,26 @@ def export_clip(
     key: str | int,
     out: str | os.PathLike,
     fmt: str | None = None,
-    units: str = "m",
+    units: str = "source",
     mesh: bool = True,
 ) -> Path:
-    """Write clip ``key`` of dataset ``root`` to ``out`` as glb, gltf or bvh (``fmt`` defaults to the suffix)."""
+    """Write clip ``key`` of dataset ``root`` to ``out`` as glb, gltf or bvh (``fmt`` defaults to the suffix), in
+    the space ``units`` names (see :func:`in_units`)."""
     out = Path(out)
     fmt = (fmt or out.suffix.lstrip(".")).lower()
     if fmt not in FORMATS:
         raise ValueError(f"unknown format {fmt!r}: choose one of {', '.join(FORMATS)}")
     if out.suffix.lower() != f".{fmt}":
         out = out.with_name(out.name + f".{fmt}")
-    if fmt != "bvh" and units != "m":
-        raise ValueError("glTF lengths are metres by its specification: --units applies to bvh only")
-    clip = find_clip(root, key)
+    if fmt != "bvh" and units == "cm":
+        raise ValueError("glTF lengths are metres by its specification: --units cm applies to bvh only")
+    stored = find_clip(root, key)
+    clip, length_scale = in_units(stored, units)
     out.parent.mkdir(parents=True, exist_ok=True)
     if fmt == "bvh":
         from .bvh import write_bvh
 
-        write_bvh(clip, out, units=units)
+        write_bvh(clip, out, length_scale=length_scale)
         return out
     from ..publish.layout import final_clip_table
     from .gltf import write_gltf
@@ -111,7 +145,13 @@ def register(sub) -> None:
     p.add_argument("clip", help="clip id, or position in the clip table (negative counts from the end)")
     p.add_argument("--format", choices=FORMATS, default=None, help="file format (default: from --out's suffix)")
     p.add_argument("--out", required=True, help="output file")
-    p.add_argument("--units", choices=["m", "cm"], default="m", help="BVH length unit (glTF is always metres)")
+    p.add_argument(
+        "--units",
+        choices=[*UNITS, "m"],
+        default="source",
+        help="source: the ingested placement, BVH in the source's length unit (default); metres; cm (BVH); "
+        "standardised: as stored (unit box, root over the origin)",
+    )
     p.add_argument("--no-mesh", action="store_true", help="glTF: the skeleton only, even when the asset has a mesh")
     cliutil.add_verbosity(p)
     p.set_defaults(func=_export)

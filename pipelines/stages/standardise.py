@@ -15,7 +15,7 @@ motion), chosen as follows:
    (joints or mesh, as for the box) to y = 0.
 
 What was applied is stored in ``meta["standardise"]`` (``scale``, ``rotation`` (w, x, y, z),
-``translation``, ``bbox``, ``heading``); :func:`unstandardise` undoes it.
+``translation``, ``bbox``, ``heading``); :func:`mobjaverse.rig.unstandardise` undoes it.
 Reason code: ``standardised`` (change; metrics ``scale``, ``yaw_degrees``).
 """
 
@@ -30,7 +30,7 @@ from mobjaverse import kinematics, quat
 from mobjaverse.data import Clip
 
 from ..base import Transform
-from ..rig import asset_for_clip, inverse_similarity, similarity_clip
+from ..rig import asset_for_clip, similarity_clip
 
 log = logging.getLogger(__name__)
 
@@ -41,17 +41,6 @@ def yaw_to_z(direction: np.ndarray) -> tuple[np.ndarray, float]:
     """The quaternion turning the horizontal part of ``direction`` onto +Z, and its angle in degrees."""
     theta = float(np.arctan2(direction[0], direction[2]))
     return quat.from_axis_angle(np.array([0.0, 1.0, 0.0]), np.array(-theta)), float(np.degrees(-theta))
-
-
-def unstandardise(clip: Clip) -> Clip:
-    """Undo :class:`Standardise` on a clip (a clip never standardised comes back unchanged)."""
-    std = clip.meta.get("standardise")
-    if std is None:
-        return clip
-    s, r, t = inverse_similarity(std["scale"], np.asarray(std["rotation"]), np.asarray(std["translation"]))
-    out = similarity_clip(clip, s, r, t)
-    meta = {k: v for k, v in out.meta.items() if k != "standardise"}
-    return out.replace(meta=meta)
 
 
 def skinned_points(asset, clip: Clip, max_vertices: int = 512) -> np.ndarray | None:

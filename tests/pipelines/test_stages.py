@@ -7,6 +7,7 @@ import pytest
 
 from mobjaverse import quat, records, synthetic
 from mobjaverse.data import Clip, InvalidData, Motion, Provenance, Skeleton
+from mobjaverse.rig import unstandardise
 from mobjaverse.shards import ShardReader
 from mobjaverse_pipelines.base import Drop
 from mobjaverse_pipelines.fixtures import add_pseudo_roots, add_zero_weight_leaves, hold_frames
@@ -16,7 +17,7 @@ from mobjaverse_pipelines.stages.collapse import CollapsePseudoRoots
 from mobjaverse_pipelines.stages.merge_static import MergeStaticFrames
 from mobjaverse_pipelines.stages.prune import PruneZeroWeightLeaves
 from mobjaverse_pipelines.stages.split import plan_split
-from mobjaverse_pipelines.stages.standardise import Standardise, unstandardise
+from mobjaverse_pipelines.stages.standardise import Standardise
 from mobjaverse_pipelines.stages.validate_tree import ValidateTree
 
 

@@ -16,7 +16,7 @@ from mobjaverse.cli import main
 from mobjaverse.data import Asset, Mesh, TextureRef
 from mobjaverse.readers.bvh import read_bvh
 from mobjaverse.readers.gltf import read_gltf
-from mobjaverse.rig import asset_for_clip
+from mobjaverse.rig import asset_for_clip, unstandardise
 from mobjaverse.shards import ShardReader
 from mobjaverse.writers.bvh import write_bvh
 from mobjaverse.writers.export import clip_asset, export_clip
@@ -97,7 +97,8 @@ def test_export_curated_clip_carries_its_asset(curated_small, tmp_path, capsys):
     clip = reader.clip(0)
     asset = clip_asset(curated_small, clip)
     assert asset is not None and asset.skeleton.num_joints == clip.skeleton.num_joints
-    assert main(["export", str(curated_small), clip.clip_id, "--out", str(tmp_path / "c.glb")]) == 0
+    args = ["export", str(curated_small), clip.clip_id, "--units", "standardised", "--out", str(tmp_path / "c.glb")]
+    assert main(args) == 0
     assert main(["export", str(curated_small), "1", "--format", "gltf", "--out", str(tmp_path / "d"), "-q"]) == 0
     assert main(["export", str(curated_small), "-1", "--no-mesh", "--out", str(tmp_path / "e.glb")]) == 0
     assert_valid_gltf(tmp_path / "c.glb", tmp_path / "d.gltf", tmp_path / "e.glb")
@@ -144,7 +145,7 @@ def test_bvh_units(tmp_path, units):
 def test_export_bvh_cli_in_cm(curated_small, tmp_path):
     args = ["export", str(curated_small), "2", "--format", "bvh", "--units", "cm", "--out", str(tmp_path / "a")]
     assert main(args) == 0
-    clip = ShardReader(curated_small).clip(2)
+    clip = unstandardise(ShardReader(curated_small).clip(2))  # cm is metres placement, lengths in cm
     order = write_bvh(clip, tmp_path / "ref.bvh")
     back = read_bvh(tmp_path / "a.bvh", units="cm", sample_times=np.arange(clip.motion.num_frames) / clip.motion.fps)
     np.testing.assert_allclose(back.clips[0].world()[1], clip.world()[1][:, order], atol=1e-4)
@@ -197,3 +198,60 @@ def test_texture_by_uri_beside_the_source_never_outside(tmp_path):
         doc = json.loads(p.read_text())
         assert ("images" in doc) == embedded, uri
         assert_valid_gltf(p)
+
+
+def _ingested_view(ingested, curated_row: dict, clip):
+    """The ingested clip's world positions on the curated clip's joints and frames."""
+    joints = clip.meta.get("source_joints", list(range(clip.skeleton.num_joints)))
+    frames = curated_row.get("source_frames")
+    frames = np.arange(clip.motion.num_frames) if frames is None else np.frombuffer(frames, "<i4")
+    return ingested.world()[1][frames][:, joints]
+
+
+def test_export_in_source_units_undoes_the_standardisation(curated_small, tmp_path):
+    """The default export puts a curated clip back where the ingested source had it; standardised keeps the box."""
+    ingest = ShardReader(curated_small.parent / "ingest")
+    reader = ShardReader(curated_small)
+    clip = reader.clip(0)
+    assert clip.meta.get("standardise"), "the curated clip is standardised"
+    want = _ingested_view(ingest.clip(clip.clip_id), reader.row(0), clip)
+    assert main(["export", str(curated_small), clip.clip_id, "--out", str(tmp_path / "src.glb"), "-q"]) == 0
+    assert (
+        main(["export", str(curated_small), "0", "--units", "standardised", "--out", str(tmp_path / "std.glb")]) == 0
+    )
+    assert_valid_gltf(tmp_path / "src.glb")
+    t = np.arange(clip.motion.num_frames) / clip.motion.fps
+    src = read_gltf(tmp_path / "src.glb", sample_times=t).clips[0]
+    std = read_gltf(tmp_path / "std.glb", sample_times=t).clips[0]
+    extent = clip.skeleton.extent()
+    np.testing.assert_allclose(src.world()[1], want, atol=1e-5 * max(1.0, float(np.abs(want).max())))
+    np.testing.assert_allclose(std.world()[1], clip.world()[1], atol=1e-5 * extent)
+    assert np.abs(std.world()[1] - want).max() > 1e-2  # the two spaces differ: the test can fail
+
+
+def test_export_bvh_in_the_source_unit(tmp_path):
+    """A centimetre BVH, ingested and curated, exports in centimetres at its source placement by default."""
+    from mobjaverse_pipelines import DEFAULT_CONFIG, LocalExecutor, Pipeline
+
+    src = tmp_path / "src"
+    src.mkdir()
+    for i in range(3):
+        c = synthetic.make_clip(i, num_joints=9, num_frames=40, seed=11 + i)
+        write_bvh(c, src / f"walk{i}.bvh", units="cm")
+    assert main(["ingest", str(src), "--out", str(tmp_path / "data"), "--units", "*.bvh=cm", "-q"]) == 0
+    Pipeline.from_yaml(DEFAULT_CONFIG).run(tmp_path / "data", tmp_path / "cur", LocalExecutor(1), progress=False)
+    from mobjaverse.publish import final_clip_table
+
+    reader = ShardReader(final_clip_table(tmp_path / "cur"))
+    assert len(reader) > 0
+    clip = reader.clip(0)
+    ingested = ShardReader(tmp_path / "data").clip(clip.clip_id)
+    assert main(["export", str(tmp_path / "cur"), clip.clip_id, "--format", "bvh", "--out", str(tmp_path / "o")]) == 0
+    t = np.arange(clip.motion.num_frames) / clip.motion.fps
+    back = read_bvh(tmp_path / "o.bvh", units="cm", sample_times=t).clips[0]
+    order = write_bvh(unstandardise(clip), tmp_path / "ref.bvh")
+    want = _ingested_view(ingested, reader.row(0), clip)[:, order]
+    np.testing.assert_allclose(back.world()[1], want, atol=1e-4 * ingested.skeleton.extent())
+    # read as metres, the file's numbers are 100 times the metres: the lengths are in the source's centimetres
+    as_m = read_bvh(tmp_path / "o.bvh", units="m", sample_times=t).clips[0]
+    np.testing.assert_allclose(as_m.world()[1], 100 * want, atol=1e-2 * ingested.skeleton.extent())
