@@ -1,8 +1,9 @@
-"""``mobjaverse export DATASET CLIP_ID --format glb|gltf|bvh --out FILE``: one clip as a file other tools open.
+"""``mobjaverse export DATASET CLIP_ID --format glb|gltf|bvh|fbx --out FILE``: one clip as a file other tools open.
 
 glTF carries the clip's asset (skinned mesh, skin, material and embedded texture) when the dataset's asset
 table holds it, so Blender and other viewers import an animated character; otherwise the skeleton alone, still
-as an armature. BVH has no mesh.
+as an armature. FBX (binary 7.4, through Blender's exporter in the Blender environment) carries the same
+armature, skinned mesh and one take at the clip's frame rate. BVH has no mesh.
 
 ``--units`` (:data:`UNITS`) picks the space written: ``source`` (the default) undoes the curation's
 standardisation exactly, back to the ingested placement, and writes BVH lengths in the source file's own unit
@@ -27,7 +28,7 @@ from ..shards import ShardReader, shard_files
 
 log = logging.getLogger(__name__)
 
-FORMATS = ("glb", "gltf", "bvh")
+FORMATS = ("glb", "gltf", "bvh", "fbx")
 #: ``--units`` choices (``m`` is accepted for ``metres``).
 UNITS = ("source", "metres", "cm", "standardised")
 
@@ -106,8 +107,9 @@ def export_clip(
     units: str = "source",
     mesh: bool = True,
 ) -> Path:
-    """Write clip ``key`` of dataset ``root`` to ``out`` as glb, gltf or bvh (``fmt`` defaults to the suffix), in
-    the space ``units`` names (see :func:`in_units`)."""
+    """Write clip ``key`` of dataset ``root`` to ``out`` as glb, gltf, bvh or fbx (``fmt`` defaults to the suffix),
+    in the space ``units`` names (see :func:`in_units`). FBX goes through the Blender environment
+    (:mod:`mobjaverse.writers.fbx`)."""
     out = Path(out)
     fmt = (fmt or out.suffix.lstrip(".")).lower()
     if fmt not in FORMATS:
@@ -115,7 +117,7 @@ def export_clip(
     if out.suffix.lower() != f".{fmt}":
         out = out.with_name(out.name + f".{fmt}")
     if fmt != "bvh" and units == "cm":
-        raise ValueError("glTF lengths are metres by its specification: --units cm applies to bvh only")
+        raise ValueError(f"{fmt} is written in metres: --units cm applies to bvh only")
     stored = find_clip(root, key)
     clip, length_scale = in_units(stored, units)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -125,22 +127,33 @@ def export_clip(
         write_bvh(clip, out, length_scale=length_scale)
         return out
     from ..publish.layout import final_clip_table
-    from .gltf import write_gltf
 
     asset = clip_asset(final_clip_table(root), clip) if mesh else None
+    if fmt == "fbx":
+        from .fbx import write_fbx
+
+        write_fbx(clip, out, asset=asset)
+        return out
+    from .gltf import write_gltf
+
     write_gltf(clip, out, asset=asset)
     return out
 
 
 def _export(args: argparse.Namespace) -> int:
+    from .fbx import FbxExportError
+
     cliutil.dataset_dir(args.dataset)
-    path = export_clip(args.dataset, args.clip, args.out, args.format, args.units, mesh=not args.no_mesh)
+    try:
+        path = export_clip(args.dataset, args.clip, args.out, args.format, args.units, mesh=not args.no_mesh)
+    except FbxExportError as e:
+        raise cliutil.UserError(str(e)) from None
     sys.stdout.write(f"wrote {path}\n")
     return 0
 
 
 def register(sub) -> None:
-    p = sub.add_parser("export", help="write one clip as glTF/GLB (with its skinned mesh) or BVH")
+    p = sub.add_parser("export", help="write one clip as glTF/GLB or FBX (with its skinned mesh) or BVH")
     p.add_argument("dataset", help="dataset folder (an ingest or curated folder)")
     p.add_argument("clip", help="clip id, or position in the clip table (negative counts from the end)")
     p.add_argument("--format", choices=FORMATS, default=None, help="file format (default: from --out's suffix)")
