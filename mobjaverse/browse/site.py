@@ -115,7 +115,7 @@ def _render_missing(src: DatasetSource, rows: list[dict[str, Any]], out: Path, p
     """``--render``: previews of the clips that have none, by :mod:`mobjaverse.render`, kept in ``SITE/.renders``."""
     try:
         from ..render.batch import render_dataset
-        from ..render.renderer import RenderOptions
+        from ..render.renderer import PREVIEW_FRAMING, RenderOptions
     except ImportError as e:
         raise ImportError(f"--render needs the renderer: pip install 'mobjaverse[render]' ({e})") from e
     todo = [r["clip_id"] for r in rows if not src.previews(r["clip_id"])]
@@ -126,7 +126,7 @@ def _render_missing(src: DatasetSource, rows: list[dict[str, Any]], out: Path, p
         src.clips,
         cache,
         todo,
-        RenderOptions(views=3, frames=8, size=256, skeleton=True),
+        RenderOptions(views=3, frames=8, size=256, skeleton=True, **PREVIEW_FRAMING),
         assets_dir=src.assets,
         video="gif",
         frames=False,

@@ -20,7 +20,19 @@ def add_parser(sub, func) -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="seed of the camera ring's jitter")
     p.add_argument("--jitter", type=float, default=0.0, help="random turn of the camera ring, +- degrees")
     p.add_argument("--elevation", type=float, default=15.0, help="camera elevation in degrees")
-    p.add_argument("--distance", type=float, default=3.0, help="camera distance in half diagonals of the clip's box")
+    p.add_argument(
+        "--layout",
+        choices=["preview", "ring"],
+        default="preview",
+        help="preview: front, three-quarter, back, side, ... views following the root; ring: K views spread evenly",
+    )
+    p.add_argument(
+        "--fill",
+        type=float,
+        default=0.9,
+        help="each camera frames the clip to fill this share of the image (0: --distance)",
+    )
+    p.add_argument("--distance", type=float, default=3.0, help="with --fill 0: camera distance in half diagonals")
     p.add_argument("--skeleton", action="store_true", help="draw the skeleton over the images")
     p.add_argument("--depth", action="store_true", help="also write depth maps (.npy)")
     p.add_argument("--mask", action="store_true", help="also write silhouette masks")
@@ -36,7 +48,7 @@ def add_parser(sub, func) -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace) -> int:
     from .batch import render_dataset
-    from .renderer import RenderOptions
+    from .renderer import PREVIEW_FRAMING, RenderOptions
 
     opts = RenderOptions(
         views=args.views,
@@ -46,6 +58,10 @@ def run(args: argparse.Namespace) -> int:
         azimuth_jitter_deg=args.jitter,
         elevation_deg=args.elevation,
         distance=args.distance,
+        layout=args.layout,
+        fill=args.fill,
+        track=args.layout == "preview",
+        capsule_color=PREVIEW_FRAMING["capsule_color"] if args.layout == "preview" else None,
         skeleton=args.skeleton,
         depth=args.depth,
         mask=args.mask,

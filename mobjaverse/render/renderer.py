@@ -36,6 +36,12 @@ class RenderOptions:
         depth, mask: also return the depth (distance along the view axis, 0 on the background) and the
             silhouette; ``skeleton``: draw the posed skeleton over the colour image.
         textures: use the asset's texture where it has one (else the mesh is shaded in clay grey).
+        layout: ``ring`` (views spread evenly) or ``preview`` (front, three-quarter, back, side, ...);
+            ``fill``: above 0, each camera sits where the clip fills that share of its image (previews use 0.9).
+        track: the cameras follow the root across the ground (its horizontal travel is taken out of every
+            drawn frame, as the public release's renders zeroed the root translation), so a clip that walks
+            far is still drawn large.
+        capsule_color: colour of bone capsules (a rig without a skinned mesh); None: ``base_color``.
     """
 
     views: int = 4
@@ -55,6 +61,10 @@ class RenderOptions:
     capsule_radius: float | None = None
     background: tuple[float, float, float] = (1.0, 1.0, 1.0)
     base_color: tuple[float, float, float] = (0.72, 0.72, 0.75)
+    layout: str = "ring"
+    fill: float = 0.0
+    track: bool = False
+    capsule_color: tuple[float, float, float] | None = None
 
     def replace(self, **changes) -> RenderOptions:
         return dataclasses.replace(self, **changes)
@@ -128,6 +138,12 @@ def shared_backend(name: str = "pyrender") -> Backend:
     return b
 
 
+#: What previews of curated clips use (the render stage, ``mobjaverse render``, the browse site, the review app):
+#: front, three-quarter and back views, each framed so the figure fills most of it, following the root, bone
+#: capsules in a colour that stands out on the white background.
+PREVIEW_FRAMING = {"layout": "preview", "fill": 0.9, "track": True, "capsule_color": (0.2, 0.4, 0.78)}
+
+
 def cameras_for(geometry: Geometry, options: RenderOptions) -> list[Camera]:
     """The K cameras of ``options`` fitted to the clip (the ring turned by the seeded jitter, if any)."""
     az = options.azimuth_deg
@@ -143,6 +159,8 @@ def cameras_for(geometry: Geometry, options: RenderOptions) -> list[Camera]:
         az,
         options.focal_mm,
         options.sensor_mm,
+        layout=options.layout,
+        fill=options.fill,
     )
 
 
@@ -161,9 +179,25 @@ def draw_skeleton(rgb: np.ndarray, joints_2d: np.ndarray, parents: np.ndarray, w
     return np.asarray(im)
 
 
+def tracked(geometry: Geometry) -> Geometry:
+    """``geometry`` with the root's horizontal travel since the first drawn frame taken out of every frame."""
+    if len(geometry.frames) == 0 or geometry.joints.shape[1] == 0:
+        return geometry
+    shift = np.zeros_like(geometry.joints[:, :1, :])  # (M, 1, 3)
+    shift[:, 0, [0, 2]] = geometry.joints[:, 0, [0, 2]] - geometry.joints[:1, 0, [0, 2]]
+    vertices = geometry.vertices - shift.astype(geometry.vertices.dtype)
+    joints = geometry.joints - shift.astype(geometry.joints.dtype)
+    bounds = np.concatenate([vertices.reshape(-1, 3), joints.reshape(-1, 3)])
+    return dataclasses.replace(geometry, vertices=vertices, joints=joints, bounds_points=bounds)
+
+
 def render_geometry(
     geometry: Geometry, options: RenderOptions, backend: Backend, clip_id: str = "", fps: float = 30.0
 ) -> RenderResult:
+    if options.track:
+        geometry = tracked(geometry)
+    if geometry.kind == "bone_capsules" and options.capsule_color is not None:
+        options = options.replace(base_color=tuple(options.capsule_color))
     cameras = cameras_for(geometry, options)
     rgb, depth = backend.draw(geometry, cameras, options)
     j2d = np.stack([cam.project(geometry.joints)[0] for cam in cameras])  # (K, M, J, 2)

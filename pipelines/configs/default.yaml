@@ -7,8 +7,8 @@ options:
   vlm_filter:       # small renders are enough for the offline judge; use 4 x 4 at 256+ px for a real VLM
     views: 3
     size: 128
-  render:           # previews of every curated clip: small GIFs (mp4 needs imageio-ffmpeg)
-    views: 2
+  render:           # previews of every curated clip: front, three-quarter and back; small GIFs (mp4 needs imageio-ffmpeg)
+    views: 3
     frames: 6
     size: 160
     video: gif

@@ -19,7 +19,7 @@ log = logging.getLogger(__name__)
 
 KINDS = {"mp4": "video/mp4", "gif": "image/gif", "sheet.png": "image/png"}
 _RENDERED = {"mp4": "preview.mp4", "gif": "preview.gif", "sheet.png": "contact_sheet.png", "info": "render.json"}
-_DEFAULT_OPTIONS = {"views": 3, "frames": 12, "size": 256, "skeleton": True}
+_DEFAULT_OPTIONS = {"views": 3, "frames": 12, "size": 256, "skeleton": True, "layout": "preview", "fill": 0.9}
 _RENDER_LOCK = threading.Lock()  # one render at a time: an offscreen GL context per process
 
 

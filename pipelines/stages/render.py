@@ -44,13 +44,16 @@ class RenderPreviews(Transform):
         super().setup(context)
         from mobjaverse.render import RenderOptions
         from mobjaverse.render.batch import AssetLookup
+        from mobjaverse.render.renderer import PREVIEW_FRAMING
 
         # the bound asset table: in the bind_textures folder while the run goes on, published to the run's own
         # assets/ at its end; else the ingest's
         bound = [d for k, d in context.stage_dirs.items() if k == "bind_textures"]
         folders = [*bound, context.run_dir, context.source_dir]
         self._assets = AssetLookup(folders)
-        self._options = RenderOptions(views=self.views, frames=self.frames, size=self.size, skeleton=self.skeleton)
+        self._options = RenderOptions(
+            views=self.views, frames=self.frames, size=self.size, skeleton=self.skeleton, **PREVIEW_FRAMING
+        )
         self._out = context.run_dir / self.out
         self._backend = None
 

@@ -264,3 +264,68 @@ def test_every_shared_asset_renders(shared_ingest, tmp_path, backend):
         sheet = np.asarray(Image.open(folder / "contact_sheet.png"))
         assert (sheet < 250).any(axis=-1).sum() >= 8, f"{cid} rendered nothing visible"
     assert textured >= 2  # Fox and greenman carry textures
+
+
+def test_previews_frame_the_figure_from_front_three_quarter_and_back(tmp_path):
+    """`mobjaverse render`'s default previews: the figure fills most of each image, even on a clip that walks
+    away, the views include a three-quarter one, and a bare skeleton is drawn in a colour that stands out."""
+    pytest.importorskip("pyrender")
+    from mobjaverse.readers.bvh import read_bvh
+    from mobjaverse.shards import ShardWriter
+    from mobjaverse.writers.bvh import write_bvh
+    from tests.interface_helpers import run_python
+
+    clip = synthetic.make_clip(2, num_joints=12, num_frames=60, seed=2)
+    from mobjaverse import quat
+
+    walk = np.zeros((60, 3))
+    walk[:, 2] = np.linspace(0, 20 * clip.skeleton.extent(), 60)  # the root travels twenty body sizes along +Z
+    rest = clip.skeleton.rest_rotations[0].astype(np.float64)  # offsets live in the root's rest frame
+    off = clip.motion.offsets.copy()
+    off[:, 0] += quat.rotate(quat.conj(rest)[None], walk).astype(np.float32)
+    clip = clip.replace(motion=type(clip.motion)(clip.motion.fps, clip.motion.rotations, off))
+    write_bvh(clip, tmp_path / "walk.bvh")
+    bare = read_bvh(tmp_path / "walk.bvh").clips[0]  # a skeleton without a mesh: bone capsules
+    from mobjaverse.records import clip_to_row
+
+    with ShardWriter(tmp_path / "data", "clips") as w:
+        w.write(clip_to_row(bare))
+    r = run_python(
+        [
+            "-m",
+            "mobjaverse.cli",
+            "render",
+            str(tmp_path / "data"),
+            "--out",
+            str(tmp_path / "r"),
+            "--views",
+            "3",
+            "--frames",
+            "4",
+            "--size",
+            "96",
+            "--mask",
+            "--video",
+            "none",
+            "-q",
+        ]
+    )
+    assert r.returncode == 0, r.stderr[-2000:]
+    folder = next((tmp_path / "r").iterdir())
+    info = json.loads((folder / "render.json").read_text())
+    assert [round(c["azimuth_deg"]) for c in info["cameras"]] == [0, 45, 180]
+    from PIL import Image
+
+    for v in range(3):
+        masks = [np.asarray(Image.open(p)) > 0 for p in sorted((folder / "frames").glob(f"mask_v{v}_f*.png"))]
+        assert len(masks) == 4
+
+        def span(m):
+            ys, xs = np.nonzero(m)
+            return max(ys.max() - ys.min() + 1, xs.max() - xs.min() + 1) if len(ys) else 0
+
+        assert span(np.any(masks, axis=0)) >= 0.75 * 96, v  # the figure fills the view, wherever it walked
+        assert min(span(m) for m in masks) >= 0.4 * 96, v  # and is large in every frame
+    rgb = np.asarray(Image.open(next((folder / "frames").glob("v0_f*.png"))).convert("RGB")).astype(int)
+    blue = (rgb[..., 2] - rgb[..., 0] > 60).sum()
+    assert blue > 0.02 * 96 * 96  # bone capsules in the preview colour, not grey on white
