@@ -36,6 +36,10 @@ log = logging.getLogger(__name__)
 STATIC = Path(__file__).resolve().parent / "static"
 MARKER = ".mobjaverse-browse"
 THUMB_WIDTH = 360
+#: Side of a clip's poster in the tables (one view at one frame, large enough to tell a dog from a man).
+THUMB_SIDE = 160
+#: The white border between a contact sheet's tiles (mobjaverse.render.output.contact_sheet's ``pad``).
+SHEET_PAD = 2
 
 
 @dataclass
@@ -90,8 +94,30 @@ def _copy_static(out: Path, three_d: bool) -> None:
             _write(out / "static" / legal.name, legal.read_bytes())
 
 
-def _thumbnail(sheet: Path, dst: Path) -> bool:
-    """A small copy of a contact sheet (Pillow, from the render extra); False when it cannot be made."""
+def _poster_box(size: tuple[int, int], info: Path | None) -> tuple[int, int, int, int] | None:
+    """The contact sheet's tile to show as a clip's poster: the second view (the three-quarter one of the preview
+    layout; the only one when there is one) at the middle frame; None when ``render.json`` does not describe
+    the sheet."""
+    try:
+        meta = json.loads(info.read_text()) if info is not None else None
+        k, m = len(meta["cameras"]), len(meta["frames"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    w, h = size
+    pad = SHEET_PAD
+    if k < 1 or m < 1 or (w - pad) % m or (h - pad) % k:
+        return None
+    ts = (w - pad) // m - pad
+    if ts < 1 or (h - pad) // k - pad != ts:
+        return None
+    row, col = (1 if k > 1 else 0), m // 2
+    x, y = pad + col * (ts + pad), pad + row * (ts + pad)
+    return x, y, x + ts, y + ts
+
+
+def _thumbnail(sheet: Path, dst: Path, info: Path | None = None) -> bool:
+    """A clip's poster (one tile of its contact sheet, :data:`THUMB_SIDE` px, with Pillow from the render extra;
+    the whole sheet scaled to :data:`THUMB_WIDTH` when the tile cannot be found); False when none can be made."""
     try:
         from PIL import Image
     except ImportError:
@@ -99,9 +125,13 @@ def _thumbnail(sheet: Path, dst: Path) -> bool:
     try:
         with Image.open(sheet) as im:
             im = im.convert("RGB")
-            w, h = im.size
-            if w > THUMB_WIDTH:
-                im = im.resize((THUMB_WIDTH, max(1, round(h * THUMB_WIDTH / w))), Image.LANCZOS)
+            box = _poster_box(im.size, info)
+            if box is not None:
+                im = im.crop(box).resize((THUMB_SIDE, THUMB_SIDE), Image.LANCZOS)
+            else:
+                w, h = im.size
+                if w > THUMB_WIDTH:
+                    im = im.resize((THUMB_WIDTH, max(1, round(h * THUMB_WIDTH / w))), Image.LANCZOS)
             tmp = dst.with_name(f".{dst.name}.tmp{os.getpid()}.png")
             im.save(tmp, format="PNG", optimize=True)
             os.replace(tmp, dst)
@@ -207,7 +237,8 @@ def build_site(
             name = f"{r['slug']}.{'sheet.png' if kind == 'sheet' else kind}"
             _write(out / "clips" / name, path.read_bytes())
             previews[kind] = name
-        if "sheet" in previews and _thumbnail(out / "clips" / previews["sheet"], base.with_suffix(".thumb.png")):
+        info = src.previews(r["clip_id"], ("info",)).get("info")
+        if "sheet" in previews and _thumbnail(out / "clips" / previews["sheet"], base.with_suffix(".thumb.png"), info):
             r["thumb"] = f"clips/{r['slug']}.thumb.png"
         elif "sheet" in previews or "gif" in previews:
             r["thumb"] = f"clips/{previews.get('sheet') or previews['gif']}"

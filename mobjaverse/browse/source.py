@@ -36,6 +36,8 @@ LIST_COLUMNS = [
     "joint_names",
 ]
 PREVIEW_FILES = {"sheet": "contact_sheet.png", "gif": "preview.gif", "mp4": "preview.mp4"}
+#: Files of a clip's render folder that are read but not published: ``info`` says the sheet's views and frames.
+RENDER_FILES = {**PREVIEW_FILES, "info": "render.json"}
 MAX_DECISIONS_PER_CLIP = 200
 
 
@@ -49,12 +51,13 @@ class DatasetSource:
     decisions: Path | None
     renders: list[Path] = field(default_factory=list)
 
-    def previews(self, clip_id: str) -> dict[str, Path]:
-        """The render stage's preview files of a clip (``sheet``, ``gif``, ``mp4``), those that exist."""
+    def previews(self, clip_id: str, kinds: tuple[str, ...] = tuple(PREVIEW_FILES)) -> dict[str, Path]:
+        """The render stage's files of a clip among ``kinds`` (of :data:`RENDER_FILES`), those that exist."""
         found: dict[str, Path] = {}
         for root in self.renders:
             d = root / clip_folder(clip_id)
-            for kind, name in PREVIEW_FILES.items():
+            for kind in kinds:
+                name = RENDER_FILES[kind]
                 if kind not in found and (d / name).is_file():
                     found[kind] = d / name
         return found

@@ -159,6 +159,18 @@ def test_curated_folder_with_renders(browser, curated_small, tmp_path, output_di
     page.locator("#clips img").last.scroll_into_view_if_needed()  # thumbnails load lazily
     page.wait_for_function("() => [...document.querySelectorAll('#clips img')].every(i => i.complete)")
     assert all(w > 0 for w in page.eval_on_selector_all("#clips img", "els => els.map(e => e.naturalWidth)"))
+    # each thumbnail is one view at one frame, shown large enough to tell a dog from a man (not a squeezed strip)
+    shown = page.eval_on_selector_all("#clips img", "els => els.map(e => [e.clientWidth, e.clientHeight])")
+    assert all(w >= 150 and h >= 150 for w, h in shown), shown
+    import numpy as np
+    from PIL import Image
+
+    for p in sorted(site.glob("clips/*.thumb.png")):
+        im = np.asarray(Image.open(p).convert("RGB")).astype(int)
+        assert im.shape[:2] == (160, 160), p
+        ys, xs = np.nonzero(np.abs(im - 255).sum(-1) > 60)
+        span = max(np.ptp(ys), np.ptp(xs)) + 1 if len(ys) else 0
+        assert span >= 0.4 * 160, (p.name, span)  # the figure is large in the poster
     page.evaluate("() => window.scrollTo(0, 0)")
     page.screenshot(path=str(output_dir / "06_curated_index.png"), full_page=True)
     _follow(page, page.locator("a.clip").first)
