@@ -109,7 +109,7 @@ def _eval(a) -> int:
 
 
 def _retarget(a) -> int:
-    from mobjaverse.writers.export import clip_asset
+    from mobjaverse.writers.export import clip_asset, in_units
 
     from .checkpoint import load_model
     from .retarget import find_clip, retarget, write_outputs
@@ -123,7 +123,10 @@ def _retarget(a) -> int:
     source = find_clip(a.data or a.target_data, a.source)
     target = find_clip(a.target_data or a.data, a.target)
     clip = retarget(model, source, target)
-    paths = write_outputs(clip, a.out, asset=clip_asset(a.target_data or a.data, target))
+    if a.units == "cm":
+        raise cliutil.UserError("retarget writes glTF too, whose lengths are metres: --units cm is for export")
+    asset = clip_asset(a.target_data or a.data, in_units(target, a.units)[0])
+    paths = write_outputs(clip, a.out, asset=asset, units=a.units)
     print(
         f"retargeted {source.clip_id} ({source.skeleton.num_joints} joints) onto {target.clip_id} "
         f"({target.skeleton.num_joints} joints): " + ", ".join(f"{k}={v}" for k, v in paths.items())
@@ -207,6 +210,7 @@ def _animate(a) -> int:
         progress=not a.quiet,
         camera_azimuth_deg=a.camera_azimuth,
         temperature=a.temperature,
+        units=a.units,
     )
     print(", ".join(f"{k}={v}" for k, v in paths.items()))
     return 0
@@ -314,6 +318,12 @@ def _add_animate(sub) -> None:
     n.add_argument("--out", required=True, help="output .glb (a copy of a glTF rig with a new animation)")
     n.add_argument("--checkpoint", required=True, help="flow run folder or model.safetensors")
     n.add_argument("--bvh", help="also write the motion as BVH")
+    n.add_argument(
+        "--units",
+        choices=["source", "metres", "m", "cm"],
+        default="source",
+        help="BVH lengths: source (the rig file's unit; default), metres or cm; the glTF is in metres",
+    )
     n.add_argument("--compare", help="also write an MP4 of the input beside the animated rig")
     n.add_argument("--stride", type=int, default=1, help="use every STRIDE-th frame as evidence (sparse keyframes)")
     n.add_argument("--sampler", choices=["euler", "heun"], help="ODE sampler (default: the config's)")
@@ -348,6 +358,13 @@ def _add_retarget(sub) -> None:
     r.add_argument("--out", required=True, help="output folder (clips/ shard, retarget.bvh, retarget.glb)")
     r.add_argument("--data", help="shard folder of the source (and target) clips")
     r.add_argument("--target-data", help="shard folder of the target rig, when different")
+    r.add_argument(
+        "--units",
+        choices=["source", "metres", "m", "standardised"],
+        default="source",
+        help="space of retarget.bvh/.glb: source (the target's source placement, BVH in its unit; default), "
+        "metres, or standardised (as the curated clips are stored)",
+    )
     cliutil.add_verbosity(r)
     r.set_defaults(func=_retarget)
 

@@ -82,7 +82,7 @@ def retarget(model: GraphCVAE, source: Clip, target: Clip) -> Clip:
         source.motion.fps,
     )
     meta = {"retarget_source": source.clip_id, "retarget_target": target.clip_id}
-    for k in ("category",):
+    for k in ("category", "standardise", "unit_scale"):  # the target's placement, so exports can undo it
         if k in target.meta:
             meta[k] = target.meta[k]
     return Clip(
@@ -97,11 +97,16 @@ def retarget(model: GraphCVAE, source: Clip, target: Clip) -> Clip:
     )
 
 
-def write_outputs(clip: Clip, out: str | os.PathLike, asset: Asset | None = None) -> dict[str, Path]:
-    """Write ``clip`` to ``out/clips/`` (a shard), ``out/retarget.bvh`` and ``out/retarget.glb``.
+def write_outputs(
+    clip: Clip, out: str | os.PathLike, asset: Asset | None = None, units: str = "standardised"
+) -> dict[str, Path]:
+    """Write ``clip`` to ``out/clips/`` (a shard, as decoded), ``out/retarget.bvh`` and ``out/retarget.glb``.
 
     ``asset``: the target rig's asset on the clip's skeleton (:func:`mobjaverse.writers.export.clip_asset`),
     so the glTF holds its skinned mesh and material; the skeleton alone (as an armature) without it.
+    ``units``: the space of the BVH and glTF files, as ``mobjaverse export --units`` takes it
+    (:func:`mobjaverse.writers.export.in_units`; ``source`` puts the motion where the target's source had it;
+    give the asset mapped onto the clip in the same space).
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -111,10 +116,17 @@ def write_outputs(clip: Clip, out: str | os.PathLike, asset: Asset | None = None
     paths["clips"] = w.files[0]
     try:
         from mobjaverse.writers.bvh import write_bvh
+        from mobjaverse.writers.export import in_units
         from mobjaverse.writers.gltf import write_gltf
     except ImportError as e:  # the writers are part of the builder; say clearly when they are absent
         log.warning("BVH/glTF writers unavailable (%s); wrote the clip row only", e)
         return paths
+    placed, length_scale = in_units(clip, units)
+    write_bvh(placed, out / "retarget.bvh", length_scale=length_scale)
+    paths["bvh"] = out / "retarget.bvh"
+    write_gltf(placed, out / "retarget.glb", asset=asset)
+    paths["gltf"] = out / "retarget.glb"
+    return paths
     write_bvh(clip, out / "retarget.bvh")
     paths["bvh"] = out / "retarget.bvh"
     write_gltf(clip, out / "retarget.glb", asset=asset)

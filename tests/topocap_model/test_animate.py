@@ -243,3 +243,25 @@ def test_animate_a_real_rig_with_the_keypoint_encoder(flow_run, keypoint_run, tm
     res = _assert_reproduces(paths["glb"], clip)
     assert [c.clip_name for c in res.clips] == [c.clip_name for c in src.clips] + ["topocap"]
     _validate(paths["glb"])
+
+
+def test_animate_writes_bvh_in_the_rig_files_unit(flow_run, tmp_path):
+    """A centimetre BVH rig: ``--units source`` (the default) writes the BVH in centimetres, ``metres`` in metres."""
+    from mobjaverse.readers.bvh import read_bvh
+    from mobjaverse.writers.bvh import write_bvh
+
+    from mobjaverse.rig import similarity_clip
+
+    src = synthetic.make_clip(3, num_joints=7, num_frames=4)
+    src = similarity_clip(src, 1.7 / src.skeleton.extent(), np.array([1.0, 0, 0, 0]), np.zeros(3))  # human-sized
+    write_bvh(src, tmp_path / "rig.bvh", units="cm")
+    assert read_file(tmp_path / "rig.bvh").assets[0].meta["units"] == "cm"  # what the reader found
+    args = ["animate", "--video", str(flow_run / "frames"), "--checkpoint", str(flow_run / "flow")]
+    args += ["--rig", str(tmp_path / "rig.bvh"), "--out", str(tmp_path / "o.glb"), "-q"]
+    assert main([*args, "--bvh", str(tmp_path / "cm.bvh"), "--units", "cm"]) == 0
+    assert main([*args, "--bvh", str(tmp_path / "src.bvh")]) == 0
+    assert main([*args, "--bvh", str(tmp_path / "m.bvh"), "--units", "metres"]) == 0
+    m = read_bvh(tmp_path / "m.bvh", units="m").clips[0].world()[1]
+    np.testing.assert_allclose(read_bvh(tmp_path / "src.bvh", units="cm").clips[0].world()[1], m, atol=1e-5)
+    np.testing.assert_allclose(read_bvh(tmp_path / "cm.bvh", units="cm").clips[0].world()[1], m, atol=1e-5)
+    assert np.abs(read_bvh(tmp_path / "src.bvh", units="m").clips[0].world()[1] - m).max() > 1e-3

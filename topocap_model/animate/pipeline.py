@@ -119,6 +119,18 @@ def load_rig(path: str | os.PathLike) -> tuple[Asset, Clip]:
     return asset, clip
 
 
+def _bvh_scale(units: str, meta: dict) -> float:
+    """File units per metre of the BVH that ``animate --units`` asks for."""
+    if units in ("metres", "m"):
+        return 1.0
+    if units == "cm":
+        return 100.0
+    if units != "source":
+        raise ValueError(f"unknown units {units!r}: choose one of source, metres, cm")
+    scale = meta.get("unit_scale")  # metres per unit of the rig file
+    return 1.0 / float(scale) if isinstance(scale, int | float) and 0 < scale < float("inf") else 1.0
+
+
 def _rest_motion(joints: int, frames: int, fps: float) -> Motion:
     rot = np.tile(np.array([1, 0, 0, 0], np.float32), (frames, joints, 1))
     return Motion(fps, rot, np.zeros((frames, joints, 3), np.float32))
@@ -224,8 +236,12 @@ def animate(
     progress: bool = True,
     camera_azimuth_deg: float = 0.0,
     temperature: float | None = None,
+    units: str = "source",
 ) -> tuple[dict[str, Path], Clip]:
     """Run the whole pipeline (module docstring); returns the written paths by kind and the predicted clip.
+
+    ``units``: the BVH's lengths: ``source`` (the rig file's own unit, as its reader recorded it), ``metres``
+    or ``cm``; the motion is in the rig file's placement, and the glTF in metres.
 
     ``camera_azimuth_deg``: see :func:`predict_motion`; the comparison video is rendered from there too.
     ``temperature``: the sampling temperature (default: the model config's; 0: deterministic)."""
@@ -267,7 +283,7 @@ def animate(
     if bvh:
         from mobjaverse.writers.bvh import write_bvh
 
-        write_bvh(clip, bvh)
+        write_bvh(clip, bvh, length_scale=_bvh_scale(units, {**asset.meta, **rest_clip.meta}))
         paths["bvh"] = Path(bvh)
     if compare:
         from .compare import write_comparison
