@@ -84,12 +84,19 @@ def _ingest(args: argparse.Namespace) -> int:
     if summary.tasks_skipped:
         sys.stdout.write(f" (resumed: {summary.tasks_skipped} tasks already complete)")
     sys.stdout.write("\n" + summary.table() + "\n")
+    if summary.clips == 0 and summary.failures:
+        n = sum(summary.failures.values())
+        why = ", ".join(f"{k} {v}" for k, v in sorted(summary.failures.items()))
+        cliutil.error(
+            "mobjaverse", f"every input failed ({n} files: {why}); `mobjaverse failures {args.out}` lists them"
+        )
+        return 1
     return 0
 
 
 def _dataset(where: str, tables=("clips",)):
-    """A dataset folder checked for its tables (one line and exit 2 when it is not one), or a URL as given."""
-    return where if "://" in str(where) else cliutil.dataset_dir(where, tables)
+    """A dataset folder or URL, checked for its tables (one line and exit 2 when it is not one)."""
+    return cliutil.dataset_dir(where, tables)
 
 
 def _info(args: argparse.Namespace) -> int:
@@ -106,22 +113,26 @@ def _info(args: argparse.Namespace) -> int:
 def _failures(args: argparse.Namespace) -> int:
     from .ingest import iter_failures
 
-    rows = iter_failures(_dataset(args.dir, ("clips", "failures")))
+    where = _dataset(args.dir, ("clips", "failures"))
+    rows = iter_failures(where)
     if args.json:
         keys = ("source_path", "source_format", "reason", "message", "sha256", "log_path")
         cliutil.print_json([{k: r.get(k) for k in keys} for r in rows])
         return 0
+    n = 0
     for row in rows:
         sys.stdout.write(f"{row['reason']:<22} {row['source_path']}: {row['message']}\n")
+        n += 1
+    if n == 0:  # silence would read as "the command did nothing"
+        sys.stdout.write(f"no failures in {args.dir}\n")
     return 0
 
 
 def _verify(args: argparse.Namespace) -> int:
     from .verify import verify_dataset
 
-    if not args.dir.is_dir():
-        raise cliutil.UserError(f"dataset folder {args.dir} does not exist")
-    report = verify_dataset(args.dir)
+    with cliutil.local_dataset(args.dir, ("clips", "failures", "assets"), fresh=True) as local:
+        report = verify_dataset(local)
     if args.json:
         cliutil.print_json(report.to_dict())
     else:
@@ -190,8 +201,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--engine",
         choices=["auto", "native", "blender"],
         default="auto",
-        help="auto: native glTF/BVH/npz, usd-core for USD, Blender for FBX/DAE/.blend/OBJ; "
-        "blender: also glTF and BVH through Blender",
+        help="auto: native glTF/BVH/npz/Collada, usd-core for USD, Blender for FBX/.blend/OBJ; "
+        "blender: also glTF, BVH and Collada through Blender",
     )
     ing.add_argument("--task-size", type=cliutil.positive_int, default=32, help="files per resumable task")
     ing.add_argument("--licence", default=None, help="licence to record where the source names none")
@@ -255,7 +266,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="check every shard against the commit-time manifest and its page checksums "
         "(exit 1 when something is damaged)",
     )
-    ver.add_argument("dir", type=Path)
+    ver.add_argument("dir", help="dataset folder or URL (a URL is downloaded whole into a temporary folder)")
     cliutil.add_json(ver)
     cliutil.add_verbosity(ver)
     ver.set_defaults(func=_verify)
@@ -271,7 +282,7 @@ def build_parser() -> argparse.ArgumentParser:
     from .render.cli import add_parser as _add_render_parser
 
     _add_render_parser(sub, _render)
-    _add_plugin_commands(sub)
+    p.unavailable_commands = _add_plugin_commands(sub)
     return p
 
 
@@ -342,29 +353,56 @@ def _add_source_commands(sub) -> None:
 PLUGIN_GROUP = "mobjaverse.commands"
 
 
-def _add_plugin_commands(sub) -> None:
+def _add_plugin_commands(sub) -> dict[str, str]:
     """Subcommands that packages above the library provide (``mobjaverse curate``, ``mobjaverse review``).
 
     Each entry point of the ``mobjaverse.commands`` group is a callable ``register(subparsers)`` that adds its
-    parser with ``set_defaults(func=...)``. The library never imports those packages by name; a plugin that
-    cannot be imported (an optional part not installed) is left out with a debug message.
+    parser with ``set_defaults(func=...)``; registering must not import the command's optional dependencies
+    (those are imported when it runs). The library never imports those packages by name. A plugin that still
+    cannot be loaded or registered for a missing optional module is listed anyway: running it (``--help``
+    included) answers one line naming the extra to install, exit 2; any other import failure leaves it out
+    with a debug message. Returns ``name -> the install hint`` of those unavailable commands.
     """
     from importlib.metadata import entry_points
 
+    unavailable: dict[str, str] = {}
     for ep in sorted(entry_points(group=PLUGIN_GROUP), key=lambda e: e.name):
-        try:
-            register = ep.load()
-        except ImportError as e:
-            logging.getLogger("mobjaverse").debug("command %s unavailable: %s", ep.name, e)
-            continue
         before = set(sub.choices)
-        register(sub)
+        try:
+            ep.load()(sub)
+        except ImportError as e:
+            hint = cliutil.missing_extra(e)
+            logging.getLogger("mobjaverse").debug("command %s unavailable: %s", ep.name, e)
+            for name in set(sub.choices) - before:  # a half-made parser is replaced by the stub
+                sub.choices.pop(name, None)
+                sub._choices_actions[:] = [a for a in sub._choices_actions if a.dest != name]
+            if hint is not None and ep.name not in sub.choices:
+                _add_unavailable(sub, ep.name, hint)
+                unavailable[ep.name] = hint
+            continue
         for name in set(sub.choices) - before:  # one -v/-q spelling on plugin commands too
             cliutil.add_verbosity(sub.choices[name], tolerant=True)
+    return unavailable
+
+
+def _add_unavailable(sub, name: str, hint: str) -> None:
+    """A subcommand whose optional dependency is missing, listed in ``--help``; :func:`main` answers it with one
+    line naming the extra (exit 2) whatever its arguments."""
+    p = sub.add_parser(name, help=f"(unavailable: {hint})", add_help=False)
+    p.add_argument("rest", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)
+
+    def answer(args: argparse.Namespace) -> int:
+        return cliutil.error("mobjaverse", f"{name}: {hint}")
+
+    p.set_defaults(func=answer)
 
 
 def main(argv: list[str] | None = None) -> int:
-    return cliutil.run("mobjaverse", build_parser(), argv)
+    parser = build_parser()
+    words = [a for a in (sys.argv[1:] if argv is None else argv) if not a.startswith("-")]
+    if words and words[0] in parser.unavailable_commands:  # before parsing: its options are unknown here
+        return cliutil.error("mobjaverse", f"{words[0]}: {parser.unavailable_commands[words[0]]}")
+    return cliutil.run("mobjaverse", parser, argv)
 
 
 if __name__ == "__main__":

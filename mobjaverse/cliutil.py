@@ -7,10 +7,13 @@ stderr, ``PROG: error: WHAT``, no traceback; argparse's own usage errors also ex
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
+import math
 import sys
-from collections.abc import Callable
+import tempfile
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -34,6 +37,19 @@ MODULE_EXTRAS = {
     "OpenGL": "render",
     "imageio": "render",
     "bpy": "blender",
+    "PIL": "render",
+    "starlette": "review",
+    "uvicorn": "review",
+    "pygltflib": "torch",
+    "fsspec": "storage",
+    "s3fs": "storage",
+    "gcsfs": "storage",
+    "numba": "fast",
+    "zstandard": "blend",
+    "av": "video",
+    "transformers": "video",
+    "objaverse": "sources",
+    "ufbx": "fbx-reference",
 }
 
 
@@ -45,6 +61,23 @@ class Parser(argparse.ArgumentParser):
 
     def error(self, message: str):
         self.exit(2, f"{self.prog}: error: {' '.join(message.split())} (see {self.prog} --help)\n")
+
+    def parse_known_args(self, args=None, namespace=None):
+        """As argparse's, except that an unknown option given where the subcommand is missing is named as
+        unknown (argparse reports the missing subcommand first, which hides the typo)."""
+        sub = next((a for a in self._actions if isinstance(a, argparse._SubParsersAction)), None)
+        if sub is None or not sub.required or sub.dest == argparse.SUPPRESS:
+            return super().parse_known_args(args, namespace)
+        sub.required = False
+        try:
+            ns, extras = super().parse_known_args(args, namespace)
+        finally:
+            sub.required = True
+        if getattr(ns, sub.dest, None) is None:
+            if extras:
+                self.error(f"unrecognized arguments: {' '.join(extras)}")
+            self.error(f"the following arguments are required: {sub.metavar or sub.dest}")
+        return ns, extras
 
 
 class UserError(Exception):
@@ -84,20 +117,137 @@ def positive_int(text: str) -> int:
     return v
 
 
-def dataset_dir(path: str | Path, table: str | tuple[str, ...] = "clips", what: str = "dataset folder") -> Path:
+def non_negative_int(text: str) -> int:
+    """argparse type: an integer >= 0."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"must be 0 or more, got {v}")
+    return v
+
+
+def int_range(low: int, high: int):
+    """argparse type: an integer from ``low`` to ``high`` (a bound on what a value makes the command allocate)."""
+
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+        if not low <= v <= high:
+            raise argparse.ArgumentTypeError(f"must be {low} to {high}, got {v}")
+        return v
+
+    return parse
+
+
+def float_range(low: float, high: float):
+    """argparse type: a number from ``low`` to ``high``."""
+
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+        if not low <= v <= high:
+            raise argparse.ArgumentTypeError(f"must be {low:g} to {high:g}, got {text}")
+        return v
+
+    return parse
+
+
+def finite_float(text: str) -> float:
+    """argparse type: a finite number (of any sign)."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"must be a finite number, got {text}")
+    return v
+
+
+def dataset_dir(path: str | Path, table: str | tuple[str, ...] = "clips", what: str = "dataset folder") -> Path | str:
     """``path`` when it is a folder holding shards of ``table`` (or of any of several tables), directly or in
-    a stage folder; else a UserError naming the folder and what is missing."""
-    p = Path(path)
+    a stage folder; else a UserError naming the folder and what is missing.
+
+    ``path`` may be a URL (:mod:`mobjaverse.storage`): ``file://`` gives the local Path, a remote URL is checked
+    on its store (one listing, nothing downloaded) and returned as the URL string.
+    """
+    tables = (table,) if isinstance(table, str) else tuple(table)
+    from . import storage
+
+    try:
+        loc = storage.normalise(path)
+    except ValueError as e:  # an unknown scheme, or a file:// URL naming a host
+        raise UserError(f"{what} {path}: {e}") from None
+    if isinstance(loc, str):
+        return _remote_dataset(loc, tables, what)
+    p = loc
     if not p.exists():
         raise UserError(f"{what} {p} does not exist")
     if not p.is_dir():
         raise UserError(f"{what} {p} is not a folder")
-    tables = (table,) if isinstance(table, str) else tuple(table)
     direct = any(p.glob("*.parquet"))  # a folder of shards itself, as ShardReader accepts
     if not direct and not any(any(p.glob(f"{t}/*.parquet")) or any(p.glob(f"*/{t}/*.parquet")) for t in tables):
         names = " or ".join(f"{t}/*.parquet" for t in tables)
         raise UserError(f"{what} {p} holds no {' or '.join(tables)} table ({names}): is it the output of ingest?")
     return p
+
+
+def _remote_dataset(url: str, tables: tuple[str, ...], what: str) -> str:
+    from . import storage
+
+    r = storage.Remote.of(url)  # a missing filesystem package: an ImportError naming the extra
+    base = r.path.rstrip("/")
+    try:
+        r.fs.invalidate_cache()
+        if not r.fs.isdir(base):
+            raise UserError(f"{what} {url} does not exist (no objects under it)")
+        patterns = [f"{base}/*.parquet"] + [
+            p for t in tables for p in (f"{base}/{t}/*.parquet", f"{base}/*/{t}/*.parquet")
+        ]
+        found = any(r.fs.glob(p) for p in patterns)
+    except UserError:
+        raise
+    except Exception as e:  # the store unreachable, credentials refused, ...: the store's own words
+        first = (str(e).strip().splitlines() or [type(e).__name__])[0]
+        raise UserError(f"{what} {url}: cannot list it ({type(e).__name__}: {first})") from e
+    if not found:
+        names = " or ".join(f"{t}/*.parquet" for t in tables)
+        raise UserError(f"{what} {url} holds no {' or '.join(tables)} table ({names}): is it the output of ingest?")
+    return url
+
+
+@contextlib.contextmanager
+def local_dataset(
+    path: str | Path, table: str | tuple[str, ...] = "clips", what: str = "dataset folder", fresh: bool = False
+) -> Iterator[Path]:
+    """The dataset ``path`` (checked as :func:`dataset_dir` does) as a local folder, for commands that read
+    files of it beside its tables (previews, reports, manifests).
+
+    A remote dataset is mirrored into the private per-user cache (``$XDG_CACHE_HOME/mobjaverse/mirror/<digest of
+    the URL>``): files missing locally or of another size are fetched, files the store no longer holds are
+    removed. With ``fresh``, every file is downloaded into a temporary folder removed afterwards (``verify``: it
+    checks the store's bytes, never a cached copy).
+    """
+    loc = dataset_dir(path, table, what)
+    if isinstance(loc, Path):
+        yield loc
+        return
+    from . import storage
+    from .tasks.remote import pull_tree
+
+    if fresh:
+        with tempfile.TemporaryDirectory(prefix="mobjaverse-dataset-") as d:
+            pull_tree(loc, Path(d))
+            yield Path(d)
+        return
+    local = storage.private_cache_dir("mirror", loc)
+    pull_tree(loc, local, exact=True)
+    yield local
 
 
 class _Version(argparse.Action):
@@ -114,7 +264,8 @@ def add_version(parser: argparse.ArgumentParser) -> None:
 
 
 def add_verbosity(parser: argparse.ArgumentParser, top: bool = False, tolerant: bool = False) -> None:
-    """``-v``/``--verbose`` (count) and ``-q``/``--quiet`` (no progress bars; warnings still shown).
+    """``-v``/``--verbose`` (count) and ``-q``/``--quiet`` (no progress bars; warnings still shown), and on a
+    subcommand ``--version`` too (``prog cmd --version`` answers as ``prog --version`` does).
 
     Added to the top-level parser (``top``) and to every subcommand, so both ``prog -v cmd`` and
     ``prog cmd -v`` work; a subcommand's default does not override the top-level value. ``tolerant`` skips
@@ -138,6 +289,8 @@ def add_verbosity(parser: argparse.ArgumentParser, top: bool = False, tolerant: 
         except argparse.ArgumentError:
             if not tolerant:
                 raise
+    if not top and "--version" not in parser._option_string_actions:
+        add_version(parser)
 
 
 def add_json(parser: argparse.ArgumentParser) -> None:

@@ -27,7 +27,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     cliutil.add_json(conf)
     rep = sub.add_parser("report", help="print the report of a curated folder (writing it if missing)")
-    rep.add_argument("curated")
+    rep.add_argument("curated", help="curated folder or URL (a URL is read through a local mirror, never written)")
     rep.add_argument("--regenerate", action="store_true", help="rebuild report/ from the folder first")
     cliutil.add_json(rep)
     cliutil.add_verbosity(rep)
@@ -36,7 +36,10 @@ def main(argv: list[str] | None = None) -> int:
 
 def _command(args: argparse.Namespace) -> int:
     if args.cmd == "run":
-        return run_pipeline(args)
+        try:
+            return run_pipeline(args)
+        except RuntimeError as e:  # a folder this run refuses (made with other options, ...): the message says why
+            raise cliutil.UserError(str(e)) from e
     if args.cmd == "stages":
         from .stages import REGISTRY
 
@@ -52,14 +55,14 @@ def _command(args: argparse.Namespace) -> int:
         else:
             sys.stdout.write(to_yaml(resolved, (cfg or {}).get("description")))
         return 0
-    curated = cliutil.dataset_dir(args.curated, what="curated folder")
-    md = curated / "report" / "report.md"
-    if args.regenerate or not md.exists():
-        md = write_report(curated)
-    if args.json:
-        sys.stdout.write((md.parent / "report.json").read_text().rstrip() + "\n")
-        return 0
-    sys.stdout.write(md.read_text())
+    with cliutil.local_dataset(args.curated, what="curated folder") as curated:
+        md = curated / "report" / "report.md"
+        if args.regenerate or not md.exists():
+            md = write_report(curated)
+        if args.json:
+            sys.stdout.write((md.parent / "report.json").read_text().rstrip() + "\n")
+            return 0
+        sys.stdout.write(md.read_text())
     return 0
 
 

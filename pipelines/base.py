@@ -133,6 +133,13 @@ class Stage:
     def params(self) -> dict[str, Any]:
         return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
 
+    def needs(self) -> dict[str, str]:
+        """The optional modules this stage imports as configured: ``module -> the extra that installs it``.
+
+        ``python -m mobjaverse_pipelines run`` and ``mobjaverse curate`` leave out a stage whose modules are not
+        installed, with one warning naming the extra, recorded in ``pipeline.json`` and the report."""
+        return {}
+
     def outside_dirs(self, run_dir: Path) -> list[Path]:
         """Folders outside the stage folder that the stage's tasks write (a side table kept across reruns).
 

@@ -11,16 +11,18 @@ import json
 import logging
 import sys
 
-from mobjaverse import cliutil
+from mobjaverse import cliutil, storage
 
 from . import DEFAULT_CONFIG
+
+log = logging.getLogger("mobjaverse_pipelines")
 
 
 def add_run_arguments(p: argparse.ArgumentParser) -> None:
     """The options of a curation run."""
     p.add_argument("--config", default=str(DEFAULT_CONFIG), help="pipeline YAML (default: %(default)s)")
-    p.add_argument("--input", required=True, help="the folder `mobjaverse ingest` wrote (clips/, assets/, ...)")
-    p.add_argument("--output", required=True, help="the curated output folder")
+    p.add_argument("--input", required=True, help="the folder or URL `mobjaverse ingest` wrote (clips/, assets/, ...)")
+    p.add_argument("--output", required=True, help="the curated output folder or URL")
     p.add_argument(
         "--scheduler", default=None, help="use dask.distributed: a scheduler address, or 'local' for a LocalCluster"
     )
@@ -42,7 +44,13 @@ def run(args: argparse.Namespace) -> int:
 
     args.no_progress = args.no_progress or getattr(args, "quiet", False)
     cliutil.dataset_dir(args.input, what="--input folder")
-    pipeline = Pipeline.from_yaml(args.config)
+    try:
+        storage.normalise(args.output, write=True)
+    except ValueError as e:
+        raise cliutil.UserError(f"--output {args.output}: {e}") from None
+    pipeline = leave_out_unavailable(Pipeline.from_yaml(args.config))
+    if args.only is not None and args.only in pipeline.left_out:
+        raise cliutil.UserError(f"--only {args.only}: the stage is left out: {pipeline.left_out[args.only]}")
     if args.dry_run:
         for row in pipeline.plan(args.input, args.output):
             sys.stdout.write(json.dumps(row) + "\n")
@@ -65,20 +73,50 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def leave_out_unavailable(pipeline):
+    """``pipeline`` less the stages whose optional modules are not installed (:meth:`Stage.needs`), each with one
+    warning naming the extra; what was left out is in ``pipeline.left_out`` (and so in ``pipeline.json`` and the
+    report)."""
+    import importlib.util
+
+    from .tasks import stage_class
+
+    def installed(module: str) -> bool:
+        try:
+            return importlib.util.find_spec(module) is not None
+        except (ImportError, ValueError):
+            return False
+
+    kept = []
+    for sc in pipeline.stages:
+        needs = stage_class(sc.key).from_config(sc.params).needs()
+        missing = sorted(m for m in needs if not installed(m))
+        if not missing:
+            kept.append(sc)
+            continue
+        extras = " ".join(f"'mobjaverse[{e}]'" for e in sorted({needs[m] for m in missing}))
+        why = f"needs {', '.join(missing)}: pip install {extras}"
+        log.warning("stage %s left out: it %s", sc.key, why)
+        pipeline.left_out[sc.key] = why
+    pipeline.stages = kept
+    return pipeline
+
+
 def _curate(args: argparse.Namespace) -> int:
     from .report import write_report
 
     try:
         code = run(args)
-    except (ValueError, RuntimeError, FileNotFoundError) as e:
-        sys.stderr.write(f"error: {e}\n")
-        return 2
+    except (ValueError, RuntimeError) as e:  # a config or folder this run refuses: the message says why
+        raise cliutil.UserError(str(e)) from e
     if code == 0 and not args.dry_run and args.only is None:
-        from pathlib import Path
-
-        md = Path(args.output) / "report" / "report.md"
+        out = storage.normalise(args.output, write=True)
+        if isinstance(out, str):  # the run wrote its report there with the rest
+            sys.stdout.write(f"report: {storage.join(out, 'report', 'report.md')}\n")
+            return code
+        md = out / "report" / "report.md"
         if not md.exists():
-            md = write_report(Path(args.output))
+            md = write_report(out)
         sys.stdout.write(f"report: {md}\n")
     return code
 

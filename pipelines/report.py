@@ -188,8 +188,18 @@ def _collect(run_dir: str | os.PathLike, clips_dir: str | os.PathLike | None) ->
         "formats": dict(sorted(formats.items())),
         "stages": stages,
         "ingest_failures": dict(sorted(failures.items())),
+        "stages_left_out": _left_out(run_dir),
         **render_summary(run_dir, clips_dir),
     }
+
+
+def _left_out(run_dir: Path) -> dict[str, str]:
+    """The config's stages the run left out (``pipeline.json``: an optional module they need is missing)."""
+    f = run_dir / "pipeline.json"
+    try:
+        return dict(read_json(f).get("left_out") or {}) if f.is_file() else {}
+    except (OSError, ValueError, AttributeError):
+        return {}
 
 
 def _median(counts: Counter, n: int) -> float:
@@ -290,6 +300,8 @@ def to_markdown(data: dict[str, Any], plots: list[str] = ()) -> str:
         d = ", ".join(f"{k}: {v}" for k, v in sorted(s["dropped"].items())) or "-"
         c = ", ".join(f"{k}: {v}" for k, v in sorted(s["changed"].items())) or "-"
         L.append(f"| {s['stage']} | {s['in']} | {s['out']} | {d} | {c} | {s['clips_per_second'] or '-'} |")
+    for stage, why in data.get("stages_left_out", {}).items():
+        L += ["", f"**Stage {stage} was left out** of this run: it {why}."]
     if data["ingest_failures"]:
         L += [
             "",
@@ -326,7 +338,11 @@ def write_report(run_dir: str | os.PathLike, clips_dir: str | os.PathLike | None
                 "report without plots: %s is not installed (pip install 'mobjaverse[pipeline]')",
                 getattr(e, "name", None) or e,
             )
-    data["category_sheets"] = category_sheets(run_dir, data, out)
+    try:
+        data["category_sheets"] = category_sheets(run_dir, data, out)
+    except ImportError as e:  # Pillow is optional (the render extra): the report is still written
+        log.warning("report without contact sheets: %s is not installed (pip install 'mobjaverse[render]')", e.name)
+        data["category_sheets"] = {}
     write_json_atomic(out / "report.json", data)
     md = out / "report.md"
     tmp = out / ".report.md.tmp"

@@ -33,7 +33,7 @@ import shutil
 import threading
 import time
 from collections import Counter
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -89,6 +89,8 @@ class Pipeline:
     keep_intermediate: bool = False
     #: run consecutive per-clip stages as one task each (:meth:`segments`); off with ``keep_intermediate``
     fuse: bool = True
+    #: stages of the config left out of this pipeline (``stage -> why``), recorded in ``pipeline.json``
+    left_out: dict[str, str] = field(default_factory=dict)
 
     @classmethod
     def from_dict(cls, cfg: dict[str, Any] | None, source: str = "config") -> Pipeline:
@@ -219,6 +221,7 @@ class Pipeline:
                 "rows_per_task": self.rows_per_task,
                 "stages": [[s.key, s.params] for s in self.stages],
                 "segments": [[self.stages[i].key for i in seg] for seg in segments],
+                **({"left_out": self.left_out} if self.left_out else {}),
             },
         )
         executor = executor or LocalExecutor(1)

@@ -21,6 +21,7 @@ from .renderer import (
     Backend,
     RenderOptions,
     RenderResult,
+    backend_needs,
     get_backend,
     render_clip,
     render_geometry,
@@ -30,6 +31,7 @@ from .renderer import (
 __all__ = [
     "BACKENDS",
     "Backend",
+    "backend_needs",
     "Camera",
     "Geometry",
     "RenderOptions",

@@ -100,6 +100,15 @@ class Backend:
         self.close()
 
 
+def backend_needs(name: str) -> dict[str, str]:
+    """The optional modules rendering with backend ``name`` imports: ``module -> the extra that installs it``
+    (the workbench backend runs Blender in worker processes: its environment is checked when it starts)."""
+    need = {"PIL": "render"}  # contact sheets, GIFs, the skeleton overlay
+    if name == "pyrender":
+        need.update(pyrender="render", OpenGL="render")
+    return need
+
+
 def get_backend(name: str = "pyrender", **kwargs) -> Backend:
     """A backend by name (imported on use; a missing optional dependency names the extra to install)."""
     if name not in BACKENDS:

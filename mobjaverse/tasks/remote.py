@@ -84,20 +84,23 @@ class RemoteMirror:
         return content
 
 
-def pull_tree(url: str, local: Path, include=None) -> None:
+def pull_tree(url: str, local: Path, include=None, exact: bool = False) -> None:
     """Copy every object under ``url`` into ``local`` where the local file is missing or of another size.
 
-    ``include(relpath) -> bool`` limits what is copied (e.g. only the tables a stage reads).
+    ``include(relpath) -> bool`` limits what is copied (e.g. only the tables a stage reads). With ``exact``,
+    local files the remote does not hold (under ``include``) are removed, so ``local`` is a copy of the remote.
     """
     r = storage.Remote.of(url)
     r.fs.invalidate_cache()
     base = r.path.rstrip("/")
     if not r.fs.isdir(base):
         raise FileNotFoundError(f"{url}: no such prefix")
+    held = set()
     for p, info in r.fs.find(base, detail=True).items():
         rel = p[len(base) :].lstrip("/")
         if not rel or (include is not None and not include(rel)):
             continue
+        held.add(rel)
         target = local / rel
         if target.is_file() and target.stat().st_size == info.get("size"):
             continue
@@ -105,6 +108,11 @@ def pull_tree(url: str, local: Path, include=None) -> None:
         tmp = target.with_name(f".{target.name}.pull.tmp")
         r.fs.get_file(p, str(tmp))
         tmp.replace(target)
+    if exact and local.is_dir():
+        for f in local.rglob("*"):
+            rel = f.relative_to(local).as_posix()
+            if f.is_file() and rel not in held and (include is None or include(rel)):
+                f.unlink()
 
 
 def push_tree(local: Path, url: str) -> None:

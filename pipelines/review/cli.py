@@ -17,7 +17,9 @@ TOKEN_ENV = "MOBJAVERSE_REVIEW_TOKEN"
 
 
 def register(sub) -> None:
-    from .app import DEFAULT_REASONS
+    """Add ``mobjaverse review``; imports nothing of the web app (its extra is needed only to serve)."""
+    from mobjaverse import cliutil
+
     from .queue import PRIORITIES, SELECTIONS
 
     p = sub.add_parser(
@@ -38,7 +40,7 @@ def register(sub) -> None:
         default="127.0.0.1",
         help="address to bind; other than loopback needs a token or passwords (default: %(default)s)",
     )
-    s.add_argument("--port", type=int, default=8765, help="port (default: %(default)s)")
+    s.add_argument("--port", type=_port, default=8765, help="port (default: %(default)s)")
     s.add_argument(
         "--token-file", type=Path, default=None, help=f"file holding the shared access token (or set {TOKEN_ENV})"
     )
@@ -54,25 +56,28 @@ def register(sub) -> None:
         default="all",
         help="queue: all clips, the VLM-flagged ones, or a sample per category",
     )
-    s.add_argument("--per-category", type=int, default=50, help="clips per category with --select sample")
+    s.add_argument(
+        "--per-category", type=cliutil.positive_int, default=50, help="clips per category with --select sample"
+    )
     s.add_argument("--priority", choices=PRIORITIES, default="dataset", help="queue order (default: %(default)s)")
     s.add_argument(
         "--double-review",
-        type=float,
+        type=_fraction,
         default=0.0,
         help="fraction of clips that two reviewers see, for the agreement figure (default: 0)",
     )
     s.add_argument("--seed", type=int, default=0, help="seed of the sample, random order and double-review draw")
     s.add_argument(
         "--lease-minutes",
-        type=float,
+        type=cliutil.positive_float,
         default=10.0,
         help="a clip returns to the queue when its reviewer is idle this long (default: 10)",
     )
     s.add_argument(
         "--reasons",
-        default=",".join(DEFAULT_REASONS),
-        help="comma-separated rejection reasons, keys 1.. in order (default: %(default)s)",
+        default=None,
+        help="comma-separated rejection reasons, keys 1.. in order (default: the app's own list: tearing, "
+        "twisting, implausible_structure, static, other)",
     )
     s.add_argument("--secure-cookies", action="store_true", help="mark cookies Secure (behind an HTTPS proxy)")
     s.add_argument(
@@ -87,16 +92,39 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
+def _port(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a port number") from None
+    if not 0 <= v <= 65535:
+        raise argparse.ArgumentTypeError(f"a port is 0 to 65535, got {v}")
+    return v
+
+
+def _fraction(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not 0 <= v <= 1:
+        raise argparse.ArgumentTypeError(f"a fraction is 0 to 1, got {text}")
+    return v
+
+
 def run(args: argparse.Namespace) -> int:
+    """The command; user errors (ValueError, a missing file, a missing extra) go up to the command line's one
+    ``mobjaverse: error:`` line, exit 2 (:func:`mobjaverse.cliutil.run`)."""
+    from mobjaverse import cliutil
+
     try:
         if args.dataset == "export" and args.export_dataset:
             return _export(args, Path(args.export_dataset))
         if args.export_dataset:
             raise ValueError(f"unexpected argument {args.export_dataset!r} (did you mean `review export ...`?)")
         return _serve(args)
-    except (ValueError, FileNotFoundError, ImportError) as e:
-        logging.getLogger("mobjaverse").error("%s", e)
-        return 2
+    except (ValueError, FileNotFoundError) as e:
+        raise cliutil.UserError(str(e)) from e
 
 
 def _db_path(args, review_dir: Path) -> Path:
@@ -140,9 +168,12 @@ def _serve(args) -> int:
 
     auth = Auth.make(token=_token(args), passwords=args.passwords)
     auth.check_bind(args.host)
-    reasons = tuple(r.strip() for r in args.reasons.split(",") if r.strip())
+    from .app import DEFAULT_REASONS
+
+    given = ",".join(DEFAULT_REASONS) if args.reasons is None else args.reasons
+    reasons = tuple(r.strip() for r in given.split(",") if r.strip())
     if not reasons or len(reasons) > 9 or len(set(reasons)) != len(reasons):
-        raise ValueError(f"--reasons: 1 to 9 distinct reasons, got {args.reasons!r}")
+        raise ValueError(f"--reasons: 1 to 9 distinct reasons, got {given!r}")
     source = resolve_source(args.dataset)
     db = ReviewDB(_db_path(args, source.review_dir), lease_seconds=args.lease_minutes * 60)
     entries = build_queue(source, args.select, args.priority, args.per_category, args.double_review, args.seed)

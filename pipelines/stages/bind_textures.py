@@ -64,6 +64,9 @@ class BindTextures(DatasetStage):
     views: int = 4
     size: int = 256
 
+    def needs(self) -> dict[str, str]:
+        return {"PIL": "render"}  # reading and writing the textures
+
     def plan(self, view) -> dict:
         return self.bind_assets(view.context)
 

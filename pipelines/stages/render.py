@@ -40,6 +40,11 @@ class RenderPreviews(Transform):
     skeleton: bool = False
     out: str = "renders"
 
+    def needs(self) -> dict[str, str]:
+        from mobjaverse.render import backend_needs
+
+        return {**backend_needs(self.backend), **({"imageio": "render"} if self.video == "mp4" else {})}
+
     def setup(self, context) -> None:
         super().setup(context)
         from mobjaverse.render import RenderOptions

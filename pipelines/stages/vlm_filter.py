@@ -66,6 +66,11 @@ class VlmFilter(Stage):
         folder = Path(self.verdicts_dir) if self.verdicts_dir else Path("vlm_verdicts")
         return folder if folder.is_absolute() else Path(run_dir) / folder
 
+    def needs(self) -> dict[str, str]:
+        from mobjaverse.render import backend_needs
+
+        return backend_needs(self.backend)  # every judge is shown renders
+
     def outside_dirs(self, run_dir: Path) -> list[Path]:
         return [self._verdicts_folder(run_dir)]
 

@@ -123,7 +123,7 @@ def test_missing_blender_environment_is_a_user_error(tmp_path, monkeypatch, caps
     from mobjaverse.cli import main
 
     (tmp_path / "a.fbx").write_bytes(b"Kaydara FBX Binary  \x00" + b"\0" * 64)
-    (tmp_path / "b.bvh").write_text("")
+    write_bvh(synthetic.make_clip(0, num_joints=4, num_frames=5), tmp_path / "b.bvh")
     monkeypatch.setattr(pool, "blender_python", lambda: None)  # no environment anywhere
     assert main(["ingest", str(tmp_path), "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err
