@@ -333,13 +333,13 @@ def _add_source_commands(sub) -> None:
     xl.add_argument("--formats", default=None, help="comma-separated file types (default: every animatable one)")
     xl.add_argument("--sources", default=None, help="comma-separated sources (github,sketchfab,...; default all)")
     xl.add_argument("--animated-only", action="store_true", help="only rows whose metadata says they are animated")
-    xl.add_argument("--limit", type=int, default=None, help="at most this many candidates")
+    xl.add_argument("--limit", type=cliutil.positive_int, default=None, help="at most this many candidates")
     cliutil.add_verbosity(xl)
     xl.set_defaults(func=_sources)
     fe = sub.add_parser("fetch", help="download a manifest's files with checksums (resumable)")
     fe.add_argument("manifest", help="the manifest (from `mobjaverse sources`)")
     fe.add_argument("--out", required=True, help="folder for the files and the fetched manifest")
-    fe.add_argument("--workers", type=int, default=4, help="parallel downloads")
+    fe.add_argument("--workers", type=cliutil.positive_int, default=4, help="parallel downloads")
     fe.add_argument(
         "--via",
         choices=["auto", "objaverse", "fsspec"],

@@ -12,7 +12,7 @@ from .cli import run as run_pipeline
 from .report import write_report
 
 
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
     ap = cliutil.Parser(prog="python -m mobjaverse_pipelines", description=__doc__)
     cliutil.add_version(ap)
     cliutil.add_verbosity(ap, top=True)
@@ -20,18 +20,24 @@ def main(argv: list[str] | None = None) -> int:
     run = sub.add_parser("run", help="run the curation stages (resumes an interrupted run)")
     add_run_arguments(run)
     cliutil.add_verbosity(run)
-    sub.add_parser("stages", help="print the registered stage names (what the make targets are made from)")
+    stages = sub.add_parser("stages", help="print the registered stage names (what the make targets are made from)")
+    cliutil.add_verbosity(stages)
     conf = sub.add_parser("config", help="print a pipeline config resolved: every stage with every option")
     conf.add_argument(
         "--config", default=None, help="the config to resolve (default: the registry's stages with their own defaults)"
     )
     cliutil.add_json(conf)
+    cliutil.add_verbosity(conf)
     rep = sub.add_parser("report", help="print the report of a curated folder (writing it if missing)")
     rep.add_argument("curated", help="curated folder or URL (a URL is read through a local mirror, never written)")
     rep.add_argument("--regenerate", action="store_true", help="rebuild report/ from the folder first")
     cliutil.add_json(rep)
     cliutil.add_verbosity(rep)
-    return cliutil.run("python -m mobjaverse_pipelines", ap, argv, _command)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    return cliutil.run("python -m mobjaverse_pipelines", build_parser(), argv, _command)
 
 
 def _command(args: argparse.Namespace) -> int:

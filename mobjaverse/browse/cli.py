@@ -13,15 +13,16 @@ def _browse(args: argparse.Namespace) -> int:
     from .site import build_site
 
     try:
-        res = build_site(
-            args.dataset,
-            args.out,
-            limit=args.limit,
-            three_d=not args.no_3d,
-            render=args.render,
-            max_glb_mb=args.max_glb_mb,
-            progress=not args.quiet,
-        )
+        with cliutil.local_dataset(args.dataset) as dataset:
+            res = build_site(
+                dataset,
+                args.out,
+                limit=args.limit,
+                three_d=not args.no_3d,
+                render=args.render,
+                max_glb_mb=args.max_glb_mb,
+                progress=not args.quiet,
+            )
     except (FileNotFoundError, FileExistsError) as e:
         raise cliutil.UserError(str(e)) from None
     index = Path(args.out).resolve() / "index.html"
@@ -36,7 +37,7 @@ def _browse(args: argparse.Namespace) -> int:
 
 def register(sub) -> None:
     p = sub.add_parser("browse", help="write a static HTML browser of a dataset (opens from disk or any web server)")
-    p.add_argument("dataset", help="dataset folder: a curated folder or an ingest folder")
+    p.add_argument("dataset", help="dataset folder or URL: a curated folder or an ingest folder")
     p.add_argument("--out", required=True, help="site folder to write (new, empty, or a site written before)")
     p.add_argument("--limit", type=cliutil.positive_int, default=None, help="only the first N clips")
     p.add_argument("--no-3d", action="store_true", help="no GLB exports and no 3D player (a smaller site)")

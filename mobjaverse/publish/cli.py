@@ -12,18 +12,19 @@ def _publish(args: argparse.Namespace) -> int:
     from .build import publish
 
     try:
-        res = publish(
-            args.curated,
-            args.out,
-            lists=args.lists,
-            splits=args.split,
-            name=args.name,
-            repo=args.push,
-            overwrite=args.overwrite,
-            max_file_bytes=int(args.max_file_mb * (1 << 20)),
-            assets=args.assets,
-            progress=not args.quiet,
-        )
+        with cliutil.local_dataset(args.curated, what="curated folder") as curated:
+            res = publish(
+                curated,
+                args.out,
+                lists=args.lists,
+                splits=args.split,
+                name=args.name,
+                repo=args.push,
+                overwrite=args.overwrite,
+                max_file_bytes=int(args.max_file_mb * (1 << 20)),
+                assets=args.assets,
+                progress=not args.quiet,
+            )
     except FileExistsError as e:
         raise cliutil.UserError(str(e)) from None
     clips = sum(s["clips"] for s in res.splits.values())
@@ -50,7 +51,7 @@ def _publish(args: argparse.Namespace) -> int:
 
 def register(sub) -> None:
     p = sub.add_parser("publish", help="write a Hugging Face-ready dataset folder from a curated folder")
-    p.add_argument("curated", help="curated folder (the output of the curation pipeline)")
+    p.add_argument("curated", help="curated folder or URL (the output of the curation pipeline)")
     p.add_argument("--out", required=True, help="dataset folder to write (README.md, data/, meta/, images/)")
     p.add_argument(
         "--lists",

@@ -99,15 +99,15 @@ def export_clip(
 
 
 def _export(args: argparse.Namespace) -> int:
-    cliutil.dataset_dir(args.dataset)
-    path = export_clip(args.dataset, args.clip, args.out, args.format, args.units, mesh=not args.no_mesh)
+    with cliutil.local_dataset(args.dataset) as dataset:
+        path = export_clip(dataset, args.clip, args.out, args.format, args.units, mesh=not args.no_mesh)
     sys.stdout.write(f"wrote {path}\n")
     return 0
 
 
 def register(sub) -> None:
     p = sub.add_parser("export", help="write one clip as glTF/GLB (with its skinned mesh) or BVH")
-    p.add_argument("dataset", help="dataset folder (an ingest or curated folder)")
+    p.add_argument("dataset", help="dataset folder or URL (an ingest or curated folder)")
     p.add_argument("clip", help="clip id, or position in the clip table (negative counts from the end)")
     p.add_argument("--format", choices=FORMATS, default=None, help="file format (default: from --out's suffix)")
     p.add_argument("--out", required=True, help="output file")

@@ -66,7 +66,12 @@ def register(sub) -> None:
         default=0.0,
         help="fraction of clips that two reviewers see, for the agreement figure (default: 0)",
     )
-    s.add_argument("--seed", type=int, default=0, help="seed of the sample, random order and double-review draw")
+    s.add_argument(
+        "--seed",
+        type=cliutil.non_negative_int,
+        default=0,
+        help="seed of the sample, random order and double-review draw",
+    )
     s.add_argument(
         "--lease-minutes",
         type=cliutil.positive_float,

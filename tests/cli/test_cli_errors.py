@@ -42,7 +42,9 @@ def _subcommands(parser: argparse.ArgumentParser) -> list[str]:
 
 
 def _pipelines_parser() -> list[str]:
-    return ["run", "report"]
+    from mobjaverse_pipelines.__main__ import build_parser
+
+    return _subcommands(build_parser())
 
 
 @pytest.fixture(scope="module")
@@ -235,3 +237,87 @@ def test_plugin_commands_get_v_and_q(monkeypatch, capsys):
     monkeypatch.setattr(md, "entry_points", lambda group: [EP("own", own), EP("bare", bare)])
     assert mcli.main(["own", "--verbose", "-q"]) == 0 and capsys.readouterr().out.split() == ["verbose", "quiet"]
     assert mcli.main(["bare", "-vv", "-q"]) == 0 and capsys.readouterr().out.split() == ["bare", "2", "True"]
+
+
+# -- the bad-value walk: generated from the parsers, so that an option added later is covered ------------------
+#: values tried on every option with a type; each one the option's type refuses must be refused by the command
+BAD_VALUES = ("not-a-number", "0", "-1", "nan", "inf", "1e999", "")
+
+
+def _parsers() -> dict[str, argparse.ArgumentParser]:
+    from mobjaverse_pipelines.__main__ import build_parser as pipelines_parser
+
+    return {"mobjaverse": mcli.build_parser(), "pipelines": pipelines_parser(), "topocap": tcli.build_parser()}
+
+
+def _commands(parser: argparse.ArgumentParser, path=()):
+    """``(subcommand words, its parser)`` for every leaf command of ``parser``, nested subcommands included."""
+    subs = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+    if not subs:
+        yield list(path), parser
+        return
+    for name, p in sorted(subs[0].choices.items()):
+        yield from _commands(p, (*path, name))
+
+
+def _refused(action: argparse.Action, value: str) -> bool:
+    try:
+        action.type(value)
+    except (argparse.ArgumentTypeError, ValueError, TypeError):
+        return True
+    return False
+
+
+def _valued_options(parser: argparse.ArgumentParser):
+    for a in parser._actions:
+        if a.option_strings and a.nargs != 0 and (a.type is not None or a.choices is not None):
+            yield a
+
+
+def test_every_option_refuses_a_bad_value(capsys):
+    """Every option of every subcommand that has a type or choices, walked from the parsers: each value its type
+    refuses (and a value outside its choices) is one ``PROG CMD: error:`` line naming the option, exit 2."""
+    tried = 0
+    for prog, parser in _parsers().items():
+        if prog == "mobjaverse" and parser.unavailable_commands:
+            pytest.fail(f"plugin commands unavailable in the test environment: {parser.unavailable_commands}")
+        for words, sub in _commands(parser):
+            for action in _valued_options(sub):
+                flag = max(action.option_strings, key=len)
+                bad = [v for v in BAD_VALUES if action.type is not None and _refused(action, v)]
+                if action.choices is not None:
+                    bad.append("no-such-choice")
+                if not bad and action.type in (Path, str):  # any text names a path: checked when it is used
+                    continue
+                assert bad, (prog, words, flag, "no value tried is refused: give the option a checking type")
+                for value in bad:
+                    rc, out, err = _call(prog, [*words, f"{flag}={value}"], capsys)
+                    lines = [ln for ln in err.splitlines() if ln.strip()]
+                    assert rc == 2, (prog, words, flag, value, rc, err)
+                    assert len(lines) == 1 and "Traceback" not in err, (prog, words, flag, value, err)
+                    assert lines[0].startswith(f"{sub.prog}: error: ") and flag in lines[0], (lines[0], flag)
+                    tried += 1
+    assert tried > 100  # the walk reached the options (ingest, render, review, curate, train, ...)
+
+
+def test_numeric_options_say_their_range():
+    """A bare ``int`` or ``float`` takes 0, negatives, nan and inf: every numeric option of ``mobjaverse`` and
+    ``python -m mobjaverse_pipelines`` declares what it accepts (cliutil's checking types)."""
+    bare = []
+    for prog, parser in _parsers().items():
+        if prog == "topocap":  # its options belong to topocap_model's own command line
+            continue
+        for words, sub in _commands(parser):
+            bare += [
+                (prog, *words, max(a.option_strings, key=len)) for a in _valued_options(sub) if a.type in (int, float)
+            ]
+    assert not bare, bare
+
+
+def test_every_subcommand_answers_version(capsys):
+    for prog, parser in _parsers().items():
+        for words, _ in _commands(parser):
+            if not words:
+                continue
+            rc, out, err = _call(prog, [*words, "--version"], capsys)
+            assert rc == 0 and out.strip().endswith(__version__), (prog, words, out, err)

@@ -34,17 +34,36 @@ def _without(modules: list[str], module: str, *args: str, env: dict | None = Non
     return run_python(["-m", "tests.cli.without_modules", ",".join(modules), "--", module, *args], env=env)
 
 
-def test_base_install_ingests_curates_and_publishes(tmp_path):
-    src = tmp_path / "src"
-    src.mkdir()
+def _corpus(folder):
+    folder.mkdir()
     for i in range(6):
         clip = synthetic.make_clip(i, num_joints=8 + i, num_frames=30, seed=i)
-        write_gltf(clip, src / f"rig{i}.glb", asset=synthetic.make_asset(clip))
-        write_bvh(clip, src / f"rig{i}.bvh")
-    r = _without(EXTRAS, "mobjaverse.cli", "ingest", str(src), "--out", str(tmp_path / "data"), "-q")
+        write_gltf(clip, folder / f"rig{i}.glb", asset=synthetic.make_asset(clip))
+        write_bvh(clip, folder / f"rig{i}.bvh")
+    return folder
+
+
+def _one_error_line(r, *words):
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert r.returncode == 2 and len(lines) == 1 and "Traceback" not in r.stderr, (r.returncode, r.stderr[-3000:])
+    assert lines[0].startswith("mobjaverse: error: "), lines
+    for w in words:
+        assert w in lines[0], (w, lines[0])
+
+
+def test_base_install_ingests_curates_and_publishes(tmp_path):
+    """Every module a plain ``pip install .`` lacks is unimportable (``BASE``: derived from pyproject.toml)."""
+    src = _corpus(tmp_path / "src")
+    r = _without(["BASE"], "mobjaverse.cli", "--help")
+    assert r.returncode == 0 and "review" in r.stdout and "curate" in r.stdout, r.stderr[-3000:]
+    r = _without(["BASE"], "mobjaverse.cli", "review", "--help")  # the plugin registers without its extra
+    assert r.returncode == 0 and "--port" in r.stdout, r.stderr[-3000:]
+    r = _without(["BASE"], "mobjaverse.cli", "ingest", str(src), "--out", str(tmp_path / "data"), "-q")
     assert r.returncode == 0, r.stderr[-3000:]
+    r = _without(["BASE"], "mobjaverse.cli", "review", str(tmp_path / "data"))  # serving needs the extra
+    _one_error_line(r, "pip install 'mobjaverse[review]'")
     r = _without(
-        EXTRAS,
+        ["BASE"],
         "mobjaverse_pipelines",
         "run",
         "--input",
@@ -57,11 +76,34 @@ def test_base_install_ingests_curates_and_publishes(tmp_path):
     )
     assert r.returncode == 0, r.stderr[-3000:]
     assert "report without plots" in r.stderr and "matplotlib" in r.stderr  # a warning, not a failure
-    assert (tmp_path / "cur" / "report" / "report.md").is_file()
+    for stage in ("vlm_filter", "bind_textures", "render"):  # one warning each, naming the extra
+        lines = [ln for ln in r.stderr.splitlines() if f"stage {stage} left out" in ln]
+        assert len(lines) == 1 and "pip install 'mobjaverse[render]'" in lines[0], r.stderr[-3000:]
+    report = (tmp_path / "cur" / "report" / "report.md").read_text()
+    assert "Stage render was left out" in report and "mobjaverse[render]" in report
     assert not list((tmp_path / "cur" / "report").glob("*.png"))
-    r = _without(EXTRAS, "mobjaverse.cli", "publish", str(tmp_path / "cur"), "--out", str(tmp_path / "pub"), "-q")
+    r = _without(
+        ["BASE"], "mobjaverse.cli", "curate", "--input", str(tmp_path / "data"), "--output", str(tmp_path / "c2")
+    )
+    assert r.returncode == 0 and "report:" in r.stdout, r.stderr[-3000:]
+    r = _without(["BASE"], "mobjaverse.cli", "publish", str(tmp_path / "cur"), "--out", str(tmp_path / "pub"), "-q")
     assert r.returncode == 0, r.stderr[-3000:]
     assert (tmp_path / "pub" / "README.md").is_file() and list((tmp_path / "pub" / "data").glob("train-*.parquet"))
+    r = _without(["BASE"], "mobjaverse.cli", "render", str(tmp_path / "cur"), "--out", str(tmp_path / "r"))
+    _one_error_line(r, "mobjaverse[render]")
+
+
+def test_the_base_dependencies_leave_out_the_extras():
+    """pygltflib is read only by topocap_model.animate and the tests: it is not a base dependency."""
+    import tomllib
+
+    from tests.cli.without_modules import REPO, base_modules
+
+    project = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]
+    assert not [d for d in project["dependencies"] if d.startswith("pygltflib")]
+    assert any(d.startswith("pygltflib") for d in project["optional-dependencies"]["torch"])
+    assert any(d.startswith("pygltflib") for d in project["optional-dependencies"]["dev"])
+    assert not {"pygltflib", "PIL", "starlette", "matplotlib", "torch"} & base_modules()
 
 
 def test_missing_extras_are_named(tmp_path):
