@@ -321,3 +321,32 @@ def test_every_subcommand_answers_version(capsys):
                 continue
             rc, out, err = _call(prog, [*words, "--version"], capsys)
             assert rc == 0 and out.strip().endswith(__version__), (prog, words, out, err)
+
+
+def test_a_plugin_whose_extra_is_missing_is_listed_and_names_it(monkeypatch, capsys):
+    """A plugin whose registration needs a missing optional module: listed by --help, and every call of it
+    (--help included) answers one line naming the extra, exit 2; the other commands are untouched."""
+
+    class EP:
+        def __init__(self, name, fn):
+            self.name, self.load = name, lambda: fn
+
+    def needs_starlette(sub):
+        sub.add_parser("web")  # half made when the import fails: replaced by the listing
+        raise ModuleNotFoundError("No module named 'starlette'", name="starlette")
+
+    def needs_nothing_known(sub):
+        raise ModuleNotFoundError("No module named 'nowhere'", name="nowhere")
+
+    import importlib.metadata as md
+
+    monkeypatch.setattr(md, "entry_points", lambda group: [EP("web", needs_starlette), EP("odd", needs_nothing_known)])
+    rc, out, _ = _call("mobjaverse", ["--help"], capsys)
+    assert rc == 0 and "web" in out and "mobjaverse[review]" in out and out.count("    web ") == 1, out
+    for argv in (["web"], ["web", "--help"], ["-v", "web", "DATA", "--port", "1"]):
+        rc, out, err = _call("mobjaverse", argv, capsys)
+        want = "web: the optional module 'starlette' is not installed: pip install 'mobjaverse[review]'"
+        assert rc == 2 and err.strip() == f"mobjaverse: error: {want}", (argv, err)
+    _assert_user_error("mobjaverse", ["odd"], capsys, "odd")  # an unknown import failure: left out
+    rc, out, _ = _call("mobjaverse", ["info", "--help"], capsys)
+    assert rc == 0

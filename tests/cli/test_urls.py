@@ -72,15 +72,15 @@ def test_render_reads_a_url(remote, tmp_path, private_cache):
 
 def test_curate_and_run_take_url_inputs(remote, s3, tmp_path, private_cache):
     ingest, _, _ = remote
-    r = _ok(_mj("curate", "--input", ingest, "--output", str(tmp_path / "cur"), "--workers", "1", "-q"))
-    assert (tmp_path / "cur" / "report" / "report.md").is_file() and "report:" in r.stdout
-    r = run_python(
-        ["-m", "mobjaverse_pipelines", "run", "--input", ingest, "--output", "s3://mjv-out/cmd/cur", "--workers", "1"]
-        + ["-q"]
-    )
-    _ok(r)
+    args = ["curate", "--input", ingest, "--output", "s3://mjv-out/cmd/cur", "--workers", "1", "-q"]
+    r = _ok(run_python(["-m", "mobjaverse.cli", *args], cwd=tmp_path))
+    assert "report: s3://mjv-out/cmd/cur/report/report.md" in r.stdout
     s3.invalidate_cache()
     assert s3.exists("mjv-out/cmd/cur/report/report.md")
+    assert not list(tmp_path.glob("s3*"))  # no local folder named after the URL
+    r = run_python(["-m", "mobjaverse_pipelines", "run", "--input", ingest, "--output", str(tmp_path / "cur"), "-q"])
+    _ok(r)
+    assert (tmp_path / "cur" / "report" / "report.md").is_file()
 
 
 def test_a_url_that_holds_no_dataset_is_one_line(remote, private_cache):
