@@ -279,7 +279,7 @@ def test_every_option_refuses_a_bad_value(capsys):
     refuses (and a value outside its choices) is one ``PROG CMD: error:`` line naming the option, exit 2."""
     tried = 0
     for prog, parser in _parsers().items():
-        if prog == "mobjaverse" and parser.unavailable_commands:
+        if getattr(parser, "unavailable_commands", None):
             pytest.fail(f"plugin commands unavailable in the test environment: {parser.unavailable_commands}")
         for words, sub in _commands(parser):
             for action in _valued_options(sub):

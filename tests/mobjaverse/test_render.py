@@ -208,7 +208,10 @@ def test_render_cli_on_a_dataset_and_resume(tmp_path):
     write_table(tmp_path / "data", "clips", [records.clip_to_row(c) for c in clips])
     write_table(tmp_path / "data", "assets", [records.asset_to_row(synthetic.make_asset(c)) for c in clips[:2]])
     out = tmp_path / "r"
-    ids = ",".join(c.clip_id for c in clips[:2]) + ",nope/0000"
+    ids = ",".join(c.clip_id for c in clips[:2])
+    # an unknown id is refused before anything is rendered
+    assert main(["render", str(tmp_path / "data"), "--clips", ids + ",nope/0000", "--out", str(out), "-q"]) == 2
+    assert not out.exists()
     rc = main(
         [
             "render",

@@ -10,16 +10,18 @@ from mobjaverse_pipelines.review.cli import register
 
 
 def _run(*argv: str) -> int:
+    from mobjaverse import cliutil
+
     ap = argparse.ArgumentParser()
     register(ap.add_subparsers(dest="command"))
-    args = ap.parse_args(["review", *argv])
-    return args.func(args)
+    return cliutil.run("mobjaverse", ap, ["review", *argv])
 
 
-def test_public_bind_without_token_is_refused(dataset, caplog, monkeypatch):
+def test_public_bind_without_token_is_refused(dataset, capsys, monkeypatch):
     monkeypatch.delenv("MOBJAVERSE_REVIEW_TOKEN", raising=False)
     assert _run(str(dataset), "--host", "0.0.0.0") == 2
-    assert "token" in caplog.text
+    err = capsys.readouterr().err
+    assert "token" in err and err.startswith("mobjaverse: error: ") and len(err.splitlines()) == 1
     assert not (dataset / "review").exists()  # refused before anything was written
 
 
