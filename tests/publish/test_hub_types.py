@@ -17,7 +17,7 @@ import pytest
 from mobjaverse import synthetic
 from mobjaverse.records import clip_to_row
 from mobjaverse.render.output import clip_folder
-from mobjaverse.shards import ShardReader, ShardWriter
+from mobjaverse.shards import ShardWriter
 from tests.interface_helpers import run_python
 
 pytest.importorskip("datasets")

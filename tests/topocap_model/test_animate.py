@@ -248,9 +248,8 @@ def test_animate_a_real_rig_with_the_keypoint_encoder(flow_run, keypoint_run, tm
 def test_animate_writes_bvh_in_the_rig_files_unit(flow_run, tmp_path):
     """A centimetre BVH rig: ``--units source`` (the default) writes the BVH in centimetres, ``metres`` in metres."""
     from mobjaverse.readers.bvh import read_bvh
-    from mobjaverse.writers.bvh import write_bvh
-
     from mobjaverse.rig import similarity_clip
+    from mobjaverse.writers.bvh import write_bvh
 
     src = synthetic.make_clip(3, num_joints=7, num_frames=4)
     src = similarity_clip(src, 1.7 / src.skeleton.extent(), np.array([1.0, 0, 0, 0]), np.zeros(3))  # human-sized
