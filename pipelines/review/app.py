@@ -41,7 +41,11 @@ log = logging.getLogger(__name__)
 STATIC_DIR = Path(__file__).resolve().parent / "static"
 COOKIE, LOGIN_COOKIE = "mj_review", "mj_login"
 DEFAULT_REASONS = ("tearing", "twisting", "implausible_structure", "static", "other")
-_ACTION_RE = re.compile(r"^[A-Za-z0-9_-]{8,64}$")
+_ACTION_RE = re.compile(r"[A-Za-z0-9_-]{8,64}")
+#: the largest request body any route accepts; a longer one is refused before routing or sign-in
+MAX_BODY = 16384
+#: clip numbers are SQLite integers: a larger number names no clip (and would overflow the query)
+_MAX_NUM = 2**63 - 1
 _TYPES = {".js": "text/javascript", ".css": "text/css", ".html": "text/html", ".txt": "text/plain"}
 _HEADERS = {
     "Content-Security-Policy": "default-src 'self'; script-src 'self'; style-src 'self' 'unsafe-inline'; "
@@ -112,6 +116,13 @@ class ReviewApp:
         )
 
     async def __call__(self, scope, receive, send):
+        if scope["type"] == "http":
+            body = await _read_capped(scope, receive)
+            if body is None:
+                await _too_large(send)
+                return
+            receive = _replay(body, receive)
+
         async def send_with_headers(message):
             if message["type"] == "http.response.start":
                 headers = list(message.get("headers", []))
@@ -286,7 +297,7 @@ class ReviewApp:
             return got
         reviewer, body = got
         num, verdict = body.get("num"), body.get("verdict")
-        if not isinstance(num, int) or isinstance(num, bool) or self.db.clip_id(num) is None:
+        if not _valid_num(num) or self.db.clip_id(num) is None:
             return _error(400, "unknown clip number")
         if verdict not in ("accept", "reject", "skip"):
             return _error(400, "verdict is accept, reject or skip")
@@ -301,10 +312,10 @@ class ReviewApp:
         else:
             reason = None
         action_id = body.get("action_id")
-        if action_id is not None and not (isinstance(action_id, str) and _ACTION_RE.match(action_id)):
+        if action_id is not None and not (isinstance(action_id, str) and _ACTION_RE.fullmatch(action_id)):
             return _error(400, "bad action_id")
         try:
-            row = self.db.decide(reviewer, num, verdict, reason, note.strip() or None, action_id)
+            row = self.db.decide(reviewer, num, verdict, reason, note.strip() or None, action_id, require_lease=True)
         except LeaseLost as e:
             return _error(409, str(e))
         return JSONResponse(
@@ -332,7 +343,7 @@ class ReviewApp:
         if self._session(request) is None:
             return _error(401, "not signed in")
         num = int(request.path_params["num"])
-        clip_id = self.db.clip_id(num)
+        clip_id = self.db.clip_id(num) if _valid_num(num) else None
         if clip_id is None:
             return _error(404, "unknown clip number")
         with self._lock:
@@ -352,7 +363,7 @@ class ReviewApp:
         if self._session(request) is None:
             return _error(401, "not signed in")
         num, kind = int(request.path_params["num"]), request.path_params["kind"]
-        clip_id = self.db.clip_id(num)
+        clip_id = self.db.clip_id(num) if _valid_num(num) else None
         if clip_id is None or kind not in previews.KINDS:
             return _error(404, "no such preview")
         try:
@@ -377,9 +388,60 @@ def _error(status: int, message: str) -> JSONResponse:
     return JSONResponse({"error": message}, status_code=status)
 
 
+def _valid_num(num: object) -> bool:
+    return isinstance(num, int) and not isinstance(num, bool) and 0 <= num <= _MAX_NUM
+
+
+async def _read_capped(scope, receive) -> list[dict] | None:
+    """The request body's messages, at most :data:`MAX_BODY` bytes in all; None when it is longer.
+
+    A declared ``Content-Length`` over the cap is refused before a byte of the body is read; a body without
+    one (chunked) is read only up to the cap, so no request costs more memory than that, signed in or not.
+    """
+    for k, v in scope.get("headers", []):
+        if k.lower() == b"content-length":
+            if not v.strip().isdigit() or int(v) > MAX_BODY:
+                return None
+    messages: list[dict] = []
+    total = 0
+    while True:
+        message = await receive()
+        messages.append(message)
+        if message["type"] != "http.request":
+            return messages
+        total += len(message.get("body", b""))
+        if total > MAX_BODY:
+            return None
+        if not message.get("more_body", False):
+            return messages
+
+
+def _replay(messages: list[dict], receive):
+    pending = list(messages)
+
+    async def replayed():
+        if pending:
+            return pending.pop(0)
+        return await receive()
+
+    return replayed
+
+
+async def _too_large(send) -> None:
+    body = json.dumps({"error": f"request body over {MAX_BODY} bytes refused"}).encode()
+    headers = [
+        (b"content-type", b"application/json"),
+        (b"content-length", str(len(body)).encode()),
+        (b"connection", b"close"),
+    ]
+    headers += [(k.lower().encode(), v.encode()) for k, v in _HEADERS.items()]
+    await send({"type": "http.response.start", "status": 413, "headers": headers})
+    await send({"type": "http.response.body", "body": body})
+
+
 async def _json_body(request: Request) -> dict[str, Any] | None:
     raw = await request.body()
-    if len(raw) > 16384:
+    if len(raw) > MAX_BODY:
         return None
     if not raw:
         return {}

@@ -16,12 +16,13 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
-NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9 ._@-]{0,39}$")
+#: matched whole (fullmatch): ``$`` would also accept a trailing newline, a second reviewer named like the first
+NAME_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9 ._@-]{0,39}")
 _N, _R, _P = 2**14, 8, 1
 
 
 def valid_name(name: object) -> bool:
-    return isinstance(name, str) and bool(NAME_RE.match(name))
+    return isinstance(name, str) and NAME_RE.fullmatch(name) is not None
 
 
 def hash_password(password: str, salt: bytes | None = None) -> str:

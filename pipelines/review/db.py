@@ -255,12 +255,18 @@ class ReviewDB:
         reason: str | None = None,
         note: str | None = None,
         action_id: str | None = None,
+        require_lease: bool = False,
     ) -> dict[str, Any]:
-        """Record accept / reject / skip of clip ``num`` by ``reviewer`` (who must hold it) and release it.
+        """Record accept / reject / skip of clip ``num`` by ``reviewer`` and release it.
 
         Returns the stored decision; a repeated ``action_id`` returns the first one without a second row.
+        ``require_lease``: the reviewer must hold the clip's lease (what the web app asks, so a reviewer decides
+        only the clip on their screen); without it an operator's script may record a decision on any clip
+        nobody else holds.
+
         Raises:
-            LeaseLost: another reviewer holds the clip now, or this reviewer already decided it.
+            LeaseLost: another reviewer holds the clip now, this reviewer already decided it, or
+                ``require_lease`` and the reviewer does not hold it.
         """
         if verdict not in ("accept", "reject", "skip"):
             raise ValueError(f"verdict must be accept, reject or skip, not {verdict!r}")
@@ -281,6 +287,8 @@ class ReviewDB:
             ).fetchone()
             if mine is not None:
                 raise LeaseLost(f"clip {clip['clip_id']} was already decided by {reviewer}")
+            if require_lease and (lease is None or lease["reviewer"] != reviewer):
+                raise LeaseLost(f"clip {clip['clip_id']} is not the one you hold: take it with next")
             if lease is None or lease["reviewer"] != reviewer:
                 full = c.execute("SELECT reviews >= required FROM clips WHERE num = ?", (num,)).fetchone()[0]
                 if full and verdict != "skip":
