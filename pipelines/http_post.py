@@ -1,13 +1,21 @@
 """The one JSON POST the service clients share (the VLM judge, the texture-binding service).
 
 Each client keeps its own retry policy; what they share is the request itself: JSON body, optional bearer
-key, a timeout, and a reply read with a size bound so a hostile or broken service cannot make us buffer
-without limit.
+key, a deadline for the whole exchange, no redirects, and a reply read with a size bound, so a hostile or
+broken service can neither make us buffer without limit, nor hold a request past its deadline, nor send the
+key to another host.
 """
 
 from __future__ import annotations
 
-import urllib.request
+import http.client
+import io
+import socket
+import ssl
+import threading
+import time
+import urllib.error
+import urllib.parse
 
 
 class ReplyTooLarge(ValueError):
@@ -23,11 +31,69 @@ def json_headers(api_key: str | None) -> dict[str, str]:
 
 
 def post(url: str, data: bytes, headers: dict[str, str], timeout_s: float, max_bytes: int) -> bytes:
-    """POST ``data`` and return the reply body; :class:`ReplyTooLarge` past ``max_bytes``; urllib's errors
-    (``HTTPError``, ``URLError``, timeouts) pass through for the caller's retry policy."""
-    req = urllib.request.Request(url, data=data, headers=headers, method="POST")
-    with urllib.request.urlopen(req, timeout=timeout_s) as resp:
-        payload = resp.read(max_bytes + 1)
-    if len(payload) > max_bytes:
+    """POST ``data`` and return the reply body.
+
+    ``timeout_s`` is a deadline for the whole exchange (connect, send, status line, headers and body): a
+    server that sends a byte at a time, or one header line at a time, is cut at the deadline with
+    ``TimeoutError``. Redirects are never followed (a 3xx is an ``HTTPError``), so the ``Authorization``
+    header goes only to ``url``'s host. A status of 300 or more raises ``urllib.error.HTTPError`` (its body
+    cut at 4 KB), a body past ``max_bytes`` :class:`ReplyTooLarge`; connection errors pass through, all for
+    the caller's retry policy.
+    """
+    parts = urllib.parse.urlsplit(url)
+    if parts.scheme not in ("http", "https") or not parts.hostname:
+        raise ValueError(f"{url!r} is not an http(s) URL")
+    deadline = time.monotonic() + timeout_s
+    if parts.scheme == "https":
+        conn: http.client.HTTPConnection = http.client.HTTPSConnection(
+            parts.hostname, parts.port, timeout=timeout_s, context=ssl.create_default_context()
+        )
+    else:
+        conn = http.client.HTTPConnection(parts.hostname, parts.port, timeout=timeout_s)
+    expired = threading.Event()
+
+    def cut() -> None:  # wakes a read blocked on a server that trickles bytes
+        expired.set()
+        sock = conn.sock
+        if sock is not None:
+            try:
+                sock.shutdown(socket.SHUT_RDWR)
+            except OSError:
+                pass
+
+    timer = threading.Timer(timeout_s, cut)
+    timer.daemon = True
+    timer.start()
+    path = (parts.path or "/") + (f"?{parts.query}" if parts.query else "")
+    try:
+        try:
+            conn.request("POST", path, body=data, headers=headers)
+            resp = conn.getresponse()
+            if resp.status >= 300:
+                detail = resp.read(4096)
+                raise urllib.error.HTTPError(url, resp.status, resp.reason, resp.headers, io.BytesIO(detail))
+            chunks: list[bytes] = []
+            got = 0
+            while got <= max_bytes:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise TimeoutError(f"no complete reply from {url} within {timeout_s} s")
+                if conn.sock is not None:
+                    conn.sock.settimeout(left)
+                chunk = resp.read1(min(65536, max_bytes + 1 - got))
+                if not chunk:
+                    break
+                chunks.append(chunk)
+                got += len(chunk)
+        except (OSError, http.client.HTTPException) as e:
+            if expired.is_set() and not isinstance(e, urllib.error.HTTPError):
+                raise TimeoutError(f"no complete reply from {url} within {timeout_s} s") from None
+            if isinstance(e, http.client.HTTPException):
+                raise ConnectionError(f"bad reply from {url}: {type(e).__name__}: {e}") from None
+            raise
+    finally:
+        timer.cancel()
+        conn.close()
+    if got > max_bytes:
         raise ReplyTooLarge(f"reply larger than {max_bytes} bytes")
-    return payload
+    return b"".join(chunks)

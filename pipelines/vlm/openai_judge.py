@@ -7,7 +7,9 @@ and frames as columns) or one image per view and frame (``images: frames``).
 Robustness, all from the config:
 
 * ``concurrency`` requests in flight at once (a thread pool);
-* ``timeout_s`` per request (connect and each read); a reply slower than that is a retryable failure;
+* ``timeout_s``: a deadline for each request as a whole (connect, headers and body); a reply not complete by
+  then is a retryable failure; redirects are never followed (a 3xx fails the clip), so the key goes to
+  ``base_url``'s host only;
 * ``max_retries`` retries on 429, 5xx, timeouts and connection errors, waiting ``backoff_s * 2**attempt``
   (capped at ``max_backoff_s``) times a random jitter in [0.5, 1.5), or the server's ``Retry-After`` when it
   sends one (also capped); any other 4xx fails at once;
@@ -161,10 +163,16 @@ class OpenAIJudge(Judge):
                     raise RequestFailed(str(e)) from None
                 try:
                     reply = json.loads(payload)
-                    return reply["choices"][0]["message"]["content"] or ""
-                except (ValueError, KeyError, IndexError, TypeError):
-                    # a 200 whose body is not a chat completion: the answer is unusable, like a malformed one
+                    content = reply["choices"][0]["message"]["content"]
+                except (ValueError, KeyError, IndexError, TypeError, RecursionError):
+                    # a 200 whose body is not a chat completion (or nests deeper than the decoder goes): the
+                    # answer is unusable, like a malformed one
                     return payload[:2000].decode("utf-8", "replace")
+                if content is None:
+                    return ""
+                if not isinstance(content, str):
+                    return f"the reply's message content is a JSON {type(content).__name__}, not text"
+                return content
             except urllib.error.HTTPError as e:
                 if e.code not in RETRY_STATUS:
                     detail = e.read(300).decode("utf-8", "replace")
@@ -221,18 +229,20 @@ class OpenAIJudge(Judge):
                 a = parse_answer(text)
             except Unparseable as e:
                 why = str(e)
-                log.info("%s: unparseable answer (%s), attempt %d", request.clip_id, why, attempt + 1)
-                continue
-            return Verdict(
-                **base,
-                label=a.label,
-                confidence=a.confidence,
-                rationale=a.rationale,
-                category=a.category,
-                raw_answer=text[:4000],
-                attempts=attempt + 1,
-                elapsed_s=time.perf_counter() - t0,
-            )
+            except Exception as e:  # a parser bug on one reply is that clip's unparseable answer, no more
+                why = f"{type(e).__name__}: {e}"[:300]
+            else:
+                return Verdict(
+                    **base,
+                    label=a.label,
+                    confidence=a.confidence,
+                    rationale=a.rationale,
+                    category=a.category,
+                    raw_answer=text[:4000],
+                    attempts=attempt + 1,
+                    elapsed_s=time.perf_counter() - t0,
+                )
+            log.info("%s: unparseable answer (%s), attempt %d", request.clip_id, why, attempt + 1)
         why = f"unparseable after {self.parse_retries + 1} answers: {why}"
         return Verdict(
             **base,
@@ -252,7 +262,19 @@ class OpenAIJudge(Judge):
         lock = threading.Lock()
 
         def one(r):
-            v = self.judge(r)
+            try:
+                v = self.judge(r)
+            except Exception as e:  # one clip's failure never cancels the others nor relabels their verdicts
+                log.warning("%s: judge failed: %s", r.clip_id, e, exc_info=True)
+                v = Verdict(
+                    clip_id=r.clip_id,
+                    judge=self.name,
+                    model=self.model,
+                    prompt_version=self.prompt_version,
+                    label="vlm_error",
+                    rationale=f"{type(e).__name__}: {e}"[:500],
+                    final=False,
+                )
             if on_verdict is not None:
                 with lock:
                     on_verdict(v)
