@@ -9,7 +9,8 @@ folder, so the reader resolves them exactly as it does for a local file. The rul
   ``..`` escapes, absolute paths and URIs with a scheme (``file:``, ``http:``, ``s3:``) are never fetched, and
   the reader then refuses the file with ``uri_escape`` as it would locally;
 - a referenced file missing on the remote is not an error here: the reader reports ``missing_file``;
-- sizes are checked before anything is downloaded: each file against ``Limits.max_file_bytes``, the whole
+- sizes are checked before anything is downloaded, and again while the bytes stream (a store that reports
+  no size, or a wrong one, is cut at the limit): each file against ``Limits.max_file_bytes``, the whole
   download (the document and its references together) against the same figure, and at most
   :data:`MAX_REFERENCES` referenced files (``too_large``).
 
@@ -35,6 +36,8 @@ from .tasks.atomic import tmp_name
 
 #: the most files one remote document may name beside itself (buffers and images together)
 MAX_REFERENCES = 1024
+#: bytes read from a store at a time
+CHUNK = 1 << 20
 
 
 def _size(fs, path: str) -> int | None:
@@ -49,21 +52,33 @@ def _size(fs, path: str) -> int | None:
 def fetch_file(fs, path: str, target: Path, url: str, limits: Limits, used: list[int], what: str) -> None:
     """Download ``path`` to ``target`` within the per-file limit and the whole download's (``used[0]`` so far).
 
-    The bytes go to a temporary name beside ``target``, renamed once complete and within the limits, so a
-    ``target`` that exists is whole.
+    The limits hold while the bytes stream, whatever the store reports: a size it reports is checked before
+    the download, and a body it does not size (chunked, or a size it misreports) is cut at the limit. A body
+    shorter than the size the store reported is an ``OSError``. The bytes go to a temporary name beside
+    ``target``, renamed once complete and within the limits, so a ``target`` that exists is whole.
     """
     total = "the file and its references"
     size = _size(fs, path)
     if size is not None:
         limits.check("file_bytes", size, url, what)
         limits.check("file_bytes", used[0] + size, url, total)
+    cap = max(0, min(limits.max_file_bytes, limits.max_file_bytes - used[0]))
     target.parent.mkdir(parents=True, exist_ok=True)
     tmp = tmp_name(target)
+    got = 0
     try:
-        fs.get_file(path, str(tmp))
-        got = tmp.stat().st_size
-        limits.check("file_bytes", got, url, what)  # a store that reported no size, or the wrong one
-        limits.check("file_bytes", used[0] + got, url, total)
+        with fs.open(path, "rb") as src, open(tmp, "wb") as dst:
+            while True:
+                chunk = src.read(min(CHUNK, cap + 1 - got))
+                if not chunk:
+                    break
+                got += len(chunk)
+                if got > cap:  # the store said less, or nothing: stop reading here
+                    limits.check("file_bytes", got, url, what)
+                    limits.check("file_bytes", used[0] + got, url, total)
+                dst.write(chunk)
+        if size is not None and got < size:
+            raise OSError(f"{url}: {what} ended after {got} of the {size} bytes the store reported")
         os.replace(tmp, target)
     finally:
         tmp.unlink(missing_ok=True)

@@ -30,7 +30,9 @@ import hashlib
 import json
 import logging
 import os
+import re
 import shutil
+import tempfile
 from collections import Counter
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path, PurePosixPath
@@ -41,7 +43,7 @@ from tqdm import tqdm
 from .. import storage
 from ..readers.base import DEFAULT_LIMITS, IngestError, Limits
 from ..readers.references import external_uris
-from ..remote_input import fetch_references
+from ..remote_input import fetch_file, fetch_references
 from ..tasks.atomic import TMP_SUFFIX, commit, read_json, tmp_name, write_json_atomic
 from ..tasks.markers import file_digest
 from .manifest import read_manifest, resolve, write_manifest
@@ -54,11 +56,23 @@ STATUS_DIR = "_fetch"
 REFERENCES_FILE = "references.json"
 
 
+_SHA256 = re.compile(r"[0-9a-f]{64}")
+_FILE_TYPE = re.compile(r"[a-z0-9]{1,16}")
+
+
 def target_for(raw: Path, row: dict[str, Any]) -> Path:
-    key = (row.get("sha256") or hashlib.sha256(row["path"].encode()).hexdigest()).lower()
-    ext = (row.get("file_type") or PurePosixPath(row["path"]).suffix.lstrip(".") or "bin").lower()
-    if not key.isalnum() or not ext.isalnum():
-        raise ValueError(f"manifest row {row['path']!r}: sha256 {key!r} / type {ext!r} is not a safe file name")
+    """``RAW/files/<sha256>.<type>``; ValueError when the row's sha256 is not 64 hex digits or its type is not
+    1 to 16 letters and digits (what the manifest schema allows)."""
+    sha = row.get("sha256")
+    if sha is not None and not (isinstance(sha, str) and _SHA256.fullmatch(sha.lower())):
+        raise ValueError(f"manifest row {row['path']!r}: sha256 {str(sha)[:80]!r} is not 64 hex digits")
+    key = (sha or hashlib.sha256(row["path"].encode()).hexdigest()).lower()
+    given = row.get("file_type")
+    ext = (given or PurePosixPath(row["path"]).suffix.lstrip(".") or "bin").lower()
+    if not _FILE_TYPE.fullmatch(ext):
+        if given:
+            raise ValueError(f"manifest row {row['path']!r}: file_type {str(given)[:40]!r} is not 1 to 16 letters")
+        ext = "bin"
     return raw / "files" / f"{key}.{ext}"
 
 
@@ -108,6 +122,32 @@ def _local_fs(local: Path):
     return fsspec.filesystem("file"), str(local)
 
 
+class _RootedFiles:
+    """The local files :func:`~mobjaverse.remote_input.fetch_file` may read: those inside ``root`` only.
+
+    A path is resolved first (symbolic links followed), so neither ``..`` nor a link leads out of the folder.
+    """
+
+    def __init__(self, root: Path):
+        self.root = root.resolve()
+
+    def inside(self, path: str | Path) -> Path:
+        real = Path(path).resolve()
+        if not real.is_relative_to(self.root):
+            raise IngestError("uri_escape", f"{path} resolves outside the manifest's folder {self.root}", str(path))
+        return real
+
+    def info(self, path: str) -> dict[str, Any]:
+        real = self.inside(path)
+        st = real.stat()
+        return {"type": "directory" if real.is_dir() else "file", "size": st.st_size}
+
+    def open(self, path: str, mode: str = "rb"):
+        if mode != "rb":
+            raise ValueError("local sources are read only")
+        return open(self.inside(path), "rb")
+
+
 def _place(local: Path, target: Path, sha: str | None, source=None, limits: Limits = DEFAULT_LIMITS) -> str | None:
     """Copy ``local`` onto ``target`` atomically when its digest matches; returns the mismatching digest.
 
@@ -119,6 +159,7 @@ def _place(local: Path, target: Path, sha: str | None, source=None, limits: Limi
     digest = file_digest(local)
     if sha is not None and digest != sha.lower():
         return digest
+    limits.check("file_bytes", local.stat().st_size, str(local), "the file")
     target.parent.mkdir(parents=True, exist_ok=True)
     uris = external_uris(local, limits) if source is not None else []
     if uris:
@@ -215,23 +256,59 @@ def _via_objaverse(
 _REFUSAL = {"missing_file": "missing"}
 
 
-def _via_fsspec(raw: Path, manifest: str, limits: Limits, row: dict[str, Any], target: Path) -> None:
-    src = resolve(manifest, row["path"])
+def _local_source(root: Path | None, entry: str) -> Path:
+    """The file a local row names, which must lie inside ``root`` (IngestError ``uri_escape`` otherwise)."""
+    p = storage.local_path(entry)
+    if root is None:
+        raise IngestError("uri_escape", f"{entry!r} is a local path in a manifest that is not local", entry)
+    rooted = _RootedFiles(root)
+    real = rooted.inside(p if p.is_absolute() else root / p)
+    if not real.exists():
+        raise FileNotFoundError(f"{entry}: no such file under {rooted.root}")
+    if not real.is_file():
+        raise IngestError("uri_escape", f"{entry!r} is not a regular file", entry)
+    return real
+
+
+def _via_fsspec(
+    raw: Path, manifest: str, root: Path | None, limits: Limits, row: dict[str, Any], target: Path
+) -> None:
+    """Fetch one row; whatever goes wrong is that row's status, never the manifest's end."""
+    sha = row.get("sha256")
+    entry = row["path"]
     try:
-        fs, path = storage.filesystem(str(src)) if storage.is_remote(str(src)) else _local_fs(Path(src))
-        with storage.local_copy(src) as local:
-            bad = _place(local, target, row.get("sha256"), (fs, path, str(src)), limits)
+        if storage.scheme(entry) in (None, "file"):
+            if root is not None or storage.scheme(entry) == "file" or storage.local_path(entry).is_absolute():
+                src = _local_source(root, entry)
+                bad = _place(src, target, sha, (_RootedFiles(root), str(src), str(src)), limits)
+                if bad:  # never the digest itself: it would tell a local file's content to whoever reads this
+                    _status(raw, target, "checksum_mismatch", f"the file's sha256 is not the manifest's {sha}")
+                return
+            # a relative path in a remote manifest: the object beside the manifest
+        url = str(resolve(manifest, row["path"]))
+        fs, path = storage.filesystem(url)
+        with tempfile.TemporaryDirectory(prefix="mobjaverse-fetch-") as d:
+            local = Path(d) / "asset" / (storage.basename(url) or "file")
+            fetch_file(fs, path, local, url, limits, [0], "the file")
+            bad = _place(local, target, sha, (fs, path, url), limits)
+        if bad:
+            _status(raw, target, "checksum_mismatch", f"got sha256 {bad}, expected {sha}")
     except IngestError as e:
         _status(raw, target, _REFUSAL.get(e.reason, "refused"), f"{e.reason}: {e.message}")
-        return
     except FileNotFoundError as e:
         _status(raw, target, "missing", str(e))
-        return
-    except (OSError, ValueError, ImportError) as e:
-        _status(raw, target, "error", f"{type(e).__name__}: {e}")
-        return
-    if bad:
-        _status(raw, target, "checksum_mismatch", f"got sha256 {bad}, expected {row.get('sha256')}")
+    except Exception as e:  # a store's own error types (HTTP client, redirects, short bodies): this row's failure
+        _status(raw, target, "error", f"{type(e).__name__}: {e}"[:1000])
+
+
+def _routed_to_objaverse(row: dict[str, Any], via: str) -> bool:
+    """Rows of the objaverse package's sources whose path is a web URL (its API parses those; a local path or
+    a ``file://`` URL in such a row is fetched like any other local row)."""
+    return (
+        via != "fsspec"
+        and (row.get("source") or "") in OBJAVERSE_SOURCES
+        and storage.scheme(row["path"]) in ("http", "https")
+    )
 
 
 def fetch(
@@ -242,47 +319,78 @@ def fetch(
     via: str = "auto",
     progress: bool = True,
     limits: Limits = DEFAULT_LIMITS,
+    local_root: str | os.PathLike | None = None,
 ) -> Counter:
     """Fetch every file of ``manifest`` into the folder ``out``; returns counts by status.
 
-    ``limits``: the size limits on a glTF's references (``max_file_bytes``), as ingest applies them.
+    ``limits``: ``max_file_bytes`` for each file and for a glTF with its references, held while the bytes
+    stream. ``local_root``: the folder local rows must lie in (default: the manifest's folder).
     """
     if via not in ("auto", "objaverse", "fsspec"):
         raise ValueError(f"via must be auto, objaverse or fsspec, got {via!r}")
     raw = storage.local_path(out)
     rows = read_manifest(manifest)
+    if local_root is not None:
+        root: Path | None = Path(local_root)
+    else:
+        base = storage.normalise(manifest)
+        root = base.parent if isinstance(base, Path) else None
     (raw / STATUS_DIR).mkdir(parents=True, exist_ok=True)
     for stale in (raw / "files").glob(f".*{TMP_SUFFIX}") if (raw / "files").is_dir() else ():  # a killed run's
         if stale.is_dir():
             shutil.rmtree(stale, ignore_errors=True)
         else:
             stale.unlink(missing_ok=True)
-    targets = [target_for(raw, r) for r in rows]
-    todo = [(r, t) for r, t in zip(rows, targets, strict=True) if fetched_path(t, r.get("sha256")) is None]
+    targets: list[Path | None] = []
+    invalid: dict[int, str] = {}
+    for k, r in enumerate(rows):
+        try:
+            targets.append(target_for(raw, r))
+        except ValueError as e:  # a row the schema does not allow: its own failure row
+            targets.append(None)
+            invalid[k] = str(e)
+    todo = [
+        (r, t)
+        for r, t in zip(rows, targets, strict=True)
+        if t is not None and fetched_path(t, r.get("sha256")) is None
+    ]
     for _, t in todo:
         (raw / STATUS_DIR / f"{t.name}.json").unlink(missing_ok=True)
-    use_objaverse = [(r, t) for r, t in todo if via != "fsspec" and (r.get("source") or "") in OBJAVERSE_SOURCES]
-    direct = [(r, t) for r, t in todo if (r, t) not in use_objaverse]
+    use_objaverse = [(r, t) for r, t in todo if _routed_to_objaverse(r, via)]
+    direct = [(r, t) for r, t in todo if not _routed_to_objaverse(r, via)]
     log.info(
-        "fetch: %d files, %d already here, %d via objaverse, %d via fsspec",
+        "fetch: %d files, %d already here, %d via objaverse, %d via fsspec, %d refused",
         len(rows),
-        len(rows) - len(todo),
+        len(rows) - len(todo) - len(invalid),
         len(use_objaverse),
         len(direct),
+        len(invalid),
     )
     if use_objaverse:
-        _via_objaverse(
-            raw, [r for r, _ in use_objaverse], {r["path"]: str(t) for r, t in use_objaverse}, workers, limits
-        )
+        try:
+            _via_objaverse(
+                raw, [r for r, _ in use_objaverse], {r["path"]: str(t) for r, t in use_objaverse}, workers, limits
+            )
+        except ImportError:
+            raise
+        except Exception as e:  # the package failed as a whole: each of its rows not placed yet fails alone
+            log.warning("fetch: the objaverse package failed: %s", e, exc_info=True)
+            for r, t in use_objaverse:
+                if fetched_path(t, r.get("sha256")) is None and not (raw / STATUS_DIR / f"{t.name}.json").exists():
+                    _status(raw, t, "error", f"objaverse package: {type(e).__name__}: {e}"[:1000])
     with (
         ThreadPoolExecutor(max(1, workers)) as pool,
         tqdm(total=len(direct), desc="fetch", unit="file", disable=not progress) as bar,
     ):
-        for _ in pool.map(lambda rt: _via_fsspec(raw, str(manifest), limits, *rt), direct):
+        for _ in pool.map(lambda rt: _via_fsspec(raw, str(manifest), root, limits, *rt), direct):
             bar.update(1)
     counts: Counter = Counter()
     out_rows = []
-    for r, t in zip(rows, targets, strict=True):
+    for k, (r, t) in enumerate(zip(rows, targets, strict=True)):
+        if t is None:
+            out_rows.append({**r, "fetch_status": "refused", "fetch_message": invalid[k]})
+            counts["refused"] += 1
+            continue
         status_file = raw / STATUS_DIR / f"{t.name}.json"
         got = None if status_file.exists() else t if t.is_file() else _document(t) if _document(t).is_file() else None
         if got is not None:

@@ -260,9 +260,11 @@ def test_fetch_gltf_with_its_buffers_and_images(tmp_path, http_root):
     assert fetch(manifest, raw, progress=False)["ok"] == 2
     assert (doc.parent / "tex" / "skin.png").read_bytes() == PNG
 
-    # the size limit on a reference, as ingest applies it: that document is refused, the rest fetched
+    # the size limit on a reference, as ingest applies it, and on a document alone: those are refused
     small = Limits(max_file_bytes=(www / "good" / "data" / "a buf.bin").stat().st_size - 1)
+    assert (www / "m.glb").stat().st_size > small.max_file_bytes
     counts = fetch(manifest, tmp_path / "raw2", progress=False, limits=small)
-    assert counts["ok"] == 1 and counts["refused"] == 2
+    assert counts["ok"] == 0 and counts["refused"] == 3
     msg = {k: r["fetch_message"] for k, r in _by_name(tmp_path / "raw2" / "manifest.parquet").items()}
     assert msg["a.gltf"].startswith("too_large") and "a%20buf.bin" in msg["a.gltf"]
+    assert msg["m.glb"].startswith("too_large")
