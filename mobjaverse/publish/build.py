@@ -103,7 +103,7 @@ def _write_card(
     clips = sum(s.clips for s in stats.values())
     licence = card.card_licence(lic)
     first = next(iter(stats), "train")
-    L = [card.header(name, stats, licence, clips, assets=bool(asset_files)), "", f"# {name}", ""]
+    L = [card.header(name, stats, licence, clips, assets=bool(asset_files)), "", f"# {card.md_text(name)}", ""]
     L += [
         f"Rigged, animated 3D assets curated into one clip table: {clips} clips of "
         f"{len({h for s in stats.values() for h in s.topologies})} skeletal topologies, made with `mobjaverse` "
@@ -112,7 +112,10 @@ def _write_card(
         "",
     ]
     L += ["## Splits", "", "| split | clips | frames | topologies | files |", "|---|---:|---:|---:|---:|"]
-    L += [f"| {s} | {st.clips} | {st.frames} | {len(st.topologies)} | {len(st.files)} |" for s, st in stats.items()]
+    L += [
+        f"| {card.md_text(s)} | {st.clips} | {st.frames} | {len(st.topologies)} | {len(st.files)} |"
+        for s, st in stats.items()
+    ]
     L += [
         "",
         "## How to decode the arrays",

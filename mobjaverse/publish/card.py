@@ -50,8 +50,36 @@ def card_licence(licences: Counter) -> dict[str, str]:
     return {"license": "other", "license_name": "mixed-per-clip", "license_link": "LICENSE.md"}
 
 
+#: what a string from an asset becomes in the card's Markdown: HTML's specials as entities, Markdown's
+#: punctuation backslash-escaped (``|`` included, so a table cell stays one cell)
+_MD_ESCAPES = {"&": "&amp;", "<": "&lt;", ">": "&gt;", '"': "&quot;", "'": "&#39;"}
+_MD_PUNCTUATION = set("\\`*_[]|~#")
+
+
+def md_text(value: object) -> str:
+    """``value`` as literal text for a Markdown table cell or line (strings from assets are data, not markup).
+
+    Line breaks and other whitespace runs become one space (a newline would end the table row); HTML's
+    special characters become entities; the Markdown punctuation that can open markup inside a line
+    (emphasis, code, links and images, strike-through, cells) is backslash-escaped. The text never starts a
+    line of the card (it follows ``| `` or ``# ``), so no heading, list or ``---`` rule can come from it.
+    """
+    text = " ".join(str(value).split())
+    out = []
+    for ch in text:
+        if ch in _MD_ESCAPES:
+            out.append(_MD_ESCAPES[ch])
+        elif ch in _MD_PUNCTUATION:
+            out.append("\\" + ch)
+        elif ord(ch) < 32 or 0x7F <= ord(ch) < 0xA0:
+            out.append(" ")  # control characters have no place in a card
+        else:
+            out.append(ch)
+    return "".join(out)
+
+
 def _yaml_str(s: str) -> str:
-    return json.dumps(s)  # a JSON string is a valid YAML scalar
+    return json.dumps(s, ensure_ascii=True)  # a JSON string (ASCII, every control escaped) is a valid YAML scalar
 
 
 def header(name: str, splits: dict[str, Any], licence: dict[str, str], clips: int, assets: bool = False) -> str:
@@ -147,8 +175,8 @@ where `f = parents[i]`; with the `mobjaverse` package, `ShardReader(...).clip(i)
 def licence_table(licences: Counter, assets_by_licence: Counter, formats: dict[str | None, Counter]) -> str:
     rows = ["| licence | clips | assets | source formats |", "|---|---:|---:|---|"]
     for lic, n in sorted(licences.items(), key=lambda kv: (-kv[1], str(kv[0]))):
-        f = ", ".join(f"{k}: {v}" for k, v in sorted(formats[lic].items()))
-        rows.append(f"| {lic or 'unknown'} | {n} | {assets_by_licence[lic]} | {f} |")
+        f = ", ".join(f"{md_text(k)}: {v}" for k, v in sorted(formats[lic].items(), key=lambda kv: str(kv[0])))
+        rows.append(f"| {md_text(lic or 'unknown')} | {n} | {assets_by_licence[lic]} | {f} |")
     return "\n".join(rows)
 
 
