@@ -18,8 +18,12 @@ from __future__ import annotations
 
 import copy
 import json
+import math
 import os
-from dataclasses import asdict
+import pickletools
+import typing
+import zipfile
+from dataclasses import asdict, fields, is_dataclass
 from pathlib import Path
 from typing import Any
 
@@ -42,11 +46,87 @@ def save(path: str | os.PathLike, state: dict[str, Any]) -> Path:
     return _atomic(Path(path), lambda tmp: torch.save(state, tmp))
 
 
+#: the largest pickle (``data.pkl`` inside a ``.pt``) read: a training state's is a few hundred KB
+MAX_PICKLE_BYTES = 16 << 20
+#: the largest ``config.json`` read beside weights
+MAX_CONFIG_JSON_BYTES = 1 << 20
+#: what the pickle of a training state may name: dicts, tensors and their storages; nothing that computes or
+#: allocates from an argument (torch's own ``weights_only`` list allows ``bytearray(2**31)``, for one)
+_SAFE_GLOBALS = {
+    ("collections", "OrderedDict"),
+    ("torch._utils", "_rebuild_tensor_v2"),
+    ("torch._utils", "_rebuild_parameter"),
+    ("torch", "Size"),
+} | {
+    ("torch", f"{kind}Storage")
+    for kind in (
+        "Float",
+        "Double",
+        "Half",
+        "BFloat16",
+        "Long",
+        "Int",
+        "Short",
+        "Char",
+        "Byte",
+        "Bool",
+        "ComplexFloat",
+        "ComplexDouble",
+    )
+}
+#: opcodes that build objects from classes found on the stack or elsewhere than an allowed global
+_REFUSED_OPS = {"STACK_GLOBAL", "INST", "OBJ", "NEWOBJ", "NEWOBJ_EX", "EXT1", "EXT2", "EXT4", "PERSID"}
+
+
+def check_training_state(path: Path) -> None:
+    """Refuse a ``.pt`` that would cost more than its size to unpickle, before torch unpickles it.
+
+    The file must be torch's zip format with every member stored uncompressed (so no member is larger than
+    the file), a pickle of at most :data:`MAX_PICKLE_BYTES`, and a pickle that names only the globals a
+    training state holds (:data:`_SAFE_GLOBALS`); its opcodes are read, nothing is built.
+
+    Raises:
+        ValueError: naming the file and the reason.
+    """
+    size = path.stat().st_size
+    try:
+        with zipfile.ZipFile(path) as z:
+            infos = z.infolist()
+            for info in infos:
+                if info.compress_type != zipfile.ZIP_STORED or info.file_size > size:
+                    raise ValueError(f"{path}: member {info.filename!r} is compressed or larger than the file")
+            pickles = [i for i in infos if i.filename.endswith("data.pkl")]
+            if len(pickles) != 1:
+                raise ValueError(f"{path}: not a torch checkpoint (no single data.pkl)")
+            if pickles[0].file_size > MAX_PICKLE_BYTES:
+                raise ValueError(
+                    f"{path}: its pickle is {pickles[0].file_size} bytes, above the {MAX_PICKLE_BYTES} a training "
+                    "state needs"
+                )
+            data = z.read(pickles[0])
+    except zipfile.BadZipFile as e:
+        raise ValueError(f"{path}: not a torch zip checkpoint ({e})") from None
+    try:
+        for op, arg, _ in pickletools.genops(data):
+            if op.name in _REFUSED_OPS:
+                raise ValueError(f"{path}: its pickle uses {op.name}, which a training state never holds")
+            if op.name == "GLOBAL":
+                module, _, name = str(arg).partition(" ")
+                if (module, name) not in _SAFE_GLOBALS:
+                    raise ValueError(f"{path}: its pickle names {module}.{name}, which a training state never holds")
+    except ValueError as e:
+        if str(e).startswith(str(path)):
+            raise
+        raise ValueError(f"{path}: not a readable pickle ({e})") from None
+
+
 def load(path: str | os.PathLike, map_location="cpu") -> dict[str, Any]:
-    """Read a training state (``weights_only=True``); ValueError naming the file when it is not one of ours."""
+    """Read a training state (``weights_only=True``, after :func:`check_training_state`); ValueError naming the
+    file when it is not one of ours."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such checkpoint")
+    check_training_state(path)
     try:
         state = torch.load(path, map_location=map_location, weights_only=True)
     except Exception as e:  # noqa: BLE001 - torch raises several types for a bad file
@@ -100,6 +180,8 @@ def read(path: str | os.PathLike, use_ema: bool = True, map_location="cpu") -> t
             raise FileNotFoundError(f"{path}: no such weights file")
         if not cfg_path.is_file():
             raise FileNotFoundError(f"{cfg_path}: missing beside {path.name} (it names the model and its config)")
+        if cfg_path.stat().st_size > MAX_CONFIG_JSON_BYTES:
+            raise ValueError(f"{cfg_path}: larger than the {MAX_CONFIG_JSON_BYTES} bytes a config needs")
         try:
             meta = json.loads(cfg_path.read_text())
             weights = load_file(str(path), device=str(map_location))
@@ -154,13 +236,132 @@ def _check_config_ints(cfg, path, name: str) -> None:
             raise ValueError(f"{path}: the stored {name} config asks for {f.name} = {v}, above {MAX_CONFIG_INT}")
 
 
-def load_model(path: str | os.PathLike, use_ema: bool = True, map_location="cpu") -> tuple[torch.nn.Module, dict]:
-    """The model stored at ``path`` (see :func:`read`), rebuilt from its registry name and config, in eval mode."""
+#: the most blocks, layers or heads a stored config may ask for (each costs time to build, whatever its width)
+MAX_CONFIG_DEPTH = 64
+#: the widest integer a stored config may hold at all (widths above it are refused by the size check anyway)
+MAX_CONFIG_WIDTH = 1 << 20
+#: per-field bounds tighter than the above, for fields that size work rather than weights
+_FIELD_MAX = {"window": 1 << 14, "batch_size": 1 << 14, "max_frames": 1 << 16}
+#: a stored dict or list field holds at most this many items, this deep
+_MAX_ITEMS, _MAX_NEST = 1024, 8
+
+
+def _is_depth(name: str) -> bool:
+    return name.endswith(("layers", "depth", "heads", "blocks"))
+
+
+def _check_plain(value: Any, where: str, depth: int = 0) -> int:
+    """A JSON-like value of bounded size: returns its item count; ValueError otherwise."""
+    if depth > _MAX_NEST:
+        raise ValueError(f"{where}: nested deeper than {_MAX_NEST}")
+    if isinstance(value, dict):
+        items = list(value.items())
+    elif isinstance(value, list | tuple):
+        items = list(enumerate(value))
+    elif value is None or isinstance(value, bool | str):
+        return 1
+    elif isinstance(value, int | float):
+        if not math.isfinite(value) or abs(value) > MAX_CONFIG_WIDTH:
+            raise ValueError(f"{where}: {value!r} is out of range")
+        return 1
+    else:
+        raise ValueError(f"{where}: a {type(value).__name__} is not a config value")
+    if len(items) > _MAX_ITEMS:
+        raise ValueError(f"{where}: {len(items)} items, above {_MAX_ITEMS}")
+    n = 1
+    for k, v in items:
+        n += _check_plain(v, f"{where}.{k}", depth + 1)
+        if n > _MAX_ITEMS:
+            raise ValueError(f"{where}: more than {_MAX_ITEMS} values")
+    return n
+
+
+def _check_field(name: str, kind: Any, value: Any, where: str) -> None:
+    args = typing.get_args(kind)
+    if value is None and type(None) in args:
+        return
+    base = [a for a in args if a is not type(None)] if args and typing.get_origin(kind) is not dict else [kind]
+    base = [typing.get_origin(b) or b for b in base]
+    if bool in base:
+        if not isinstance(value, bool):
+            raise ValueError(f"{where}: {name} = {value!r} is not true or false")
+    elif int in base and float not in base:
+        if not isinstance(value, int) or isinstance(value, bool):
+            raise ValueError(f"{where}: {name} = {value!r} is not an integer")
+        top = MAX_CONFIG_DEPTH if _is_depth(name) else _FIELD_MAX.get(name, MAX_CONFIG_WIDTH)
+        if name != "seed" and not 0 <= value <= top:
+            raise ValueError(f"{where}: {name} = {value} is outside [0, {top}]")
+        if name == "seed" and not 0 <= value < 2**63:
+            raise ValueError(f"{where}: seed = {value} is outside [0, 2**63)")
+    elif float in base:
+        if not isinstance(value, int | float) or isinstance(value, bool) or not math.isfinite(value):
+            raise ValueError(f"{where}: {name} = {value!r} is not a finite number")
+    elif str in base:
+        if not isinstance(value, str) or len(value) > 4096:
+            raise ValueError(f"{where}: {name} = {str(value)[:80]!r} is not a string of at most 4096 characters")
+    elif dict in base or list in base or tuple in base:
+        want = dict if dict in base else (list, tuple)
+        if not isinstance(value, want):
+            raise ValueError(
+                f"{where}: {name} is a {type(value).__name__}, not a {'mapping' if want is dict else 'list'}"
+            )
+        _check_plain(value, f"{where}: {name}")
+    else:
+        _check_plain(value, f"{where}: {name}")
+
+
+def check_config_dict(cls, d: Any, where: str) -> None:
+    """Refuse a stored config whose fields are not of their declared type or in range, before anything is built.
+
+    ``cls``: the config dataclass; ``d``: what the file holds (must be a mapping); unknown keys are ignored as
+    :func:`~topocap_model.config.config_from_dict` ignores them. Integers are counts or sizes: at least 0,
+    at most :data:`MAX_CONFIG_DEPTH` for layers, depths, heads and blocks, and the bounds in ``_FIELD_MAX``
+    or :data:`MAX_CONFIG_WIDTH` otherwise.
+
+    Raises:
+        ValueError: naming ``where``, the field and the reason.
+    """
+    if not isinstance(d, dict):
+        raise ValueError(f"{where}: a {type(d).__name__}, not a mapping of config fields")
+    hints = typing.get_type_hints(cls)
+    for f in fields(cls):
+        if f.name not in d:
+            continue
+        kind = hints.get(f.name, Any)
+        if is_dataclass(kind):
+            check_config_dict(kind, d[f.name], f"{where}: {f.name}")
+        else:
+            _check_field(f.name, kind, d[f.name], where)
+
+
+def check_meta(meta: dict, path) -> Any:
+    """The registry spec of a stored ``meta`` whose model and train configs pass :func:`check_config_dict`."""
     from . import registry
+    from .config import TrainConfig
+
+    name = meta.get("model_name")
+    if not isinstance(name, str):
+        raise ValueError(f"{path}: model_name {str(name)[:80]!r} is not a registered model's name")
+    spec = registry.get(name)
+    check_config_dict(spec.config_cls, meta.get("model_config"), f"{path}: model_config")
+    if meta.get("train_config") is not None:
+        check_config_dict(TrainConfig, meta["train_config"], f"{path}: train_config")
+    nested = meta["model_config"].get("cvae_config")
+    if isinstance(nested, dict) and nested and name != "cvae":  # a model that carries a CVAE's config builds it
+        check_config_dict(registry.get("cvae").config_cls, nested, f"{path}: model_config.cvae_config")
+    return spec
+
+
+def load_model(path: str | os.PathLike, use_ema: bool = True, map_location="cpu") -> tuple[torch.nn.Module, dict]:
+    """The model stored at ``path`` (see :func:`read`), rebuilt from its registry name and config, in eval mode.
+
+    Every config field is checked for type and range (:func:`check_meta`), then the model is sized on the
+    meta device (:func:`check_model_size`), before the real model is built.
+    """
     from .config import config_from_dict
 
     meta, weights = read(path, use_ema, map_location)
-    spec = registry.get(meta["model_name"])
+    spec = check_meta(meta, path)
     cfg = config_from_dict(spec.config_cls, meta["model_config"])
     check_model_size(spec, cfg, path)
     model = spec.build(cfg)
