@@ -18,6 +18,8 @@ from pathlib import Path
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from .shard_files import named, shard_files
+
 log = logging.getLogger(__name__)
 
 #: Target size of one record batch in the IPC cache (row groups are merged up to it).
@@ -115,9 +117,10 @@ def materialize(
 
     Returns:
         The cache files, in shard order.
-    """
-    from .shards import shard_files
 
+    Raises:
+        ShardError: a shard that cannot be read (truncated, zeroed, a page whose checksum fails), naming it.
+    """
     out_dir = Path(cache_dir if cache_dir is not None else default_cache_dir(root)) / table
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = []
@@ -141,28 +144,32 @@ def _convert(shard: Path, target: Path, batch_bytes: int) -> None:
     tmp = target.with_name(f".{target.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
     with contextlib.ExitStack() as stack:
         if isinstance(shard, Path):
-            pf = pq.ParquetFile(shard, memory_map=True, page_checksum_verification=True)
+            with named(shard):  # a damaged shard is named on this path as on the plain Parquet one
+                pf = pq.ParquetFile(shard, memory_map=True, page_checksum_verification=True)
         else:
             from . import storage
 
             # read in this thread and closed here: Arrow's threads never hold the Python file (see
             # shards.read_remote_table)
             fs, path = storage.filesystem(shard)
-            pf = pq.ParquetFile(stack.enter_context(fs.open(path, "rb")), page_checksum_verification=True)
+            with named(shard):
+                pf = pq.ParquetFile(stack.enter_context(fs.open(path, "rb")), page_checksum_verification=True)
         stack.enter_context(pf)
         _convert_file(pf, shard, target, tmp, batch_bytes)
     log.debug("materialised %s -> %s", shard, target)
 
 
 def _convert_file(pf: pq.ParquetFile, shard, target: Path, tmp: Path, batch_bytes: int) -> None:
-    stamp = _source_stamp(shard)
-    schema = pf.schema_arrow
+    with named(shard):
+        stamp = _source_stamp(shard)
+        schema = pf.schema_arrow
     try:
         with pa.OSFile(str(tmp), "wb") as sink, pa.ipc.new_file(sink, schema) as w:
             pending: list[pa.Table] = []
             size = 0
             for g in range(pf.metadata.num_row_groups):
-                t = pf.read_row_group(g, use_threads=False)
+                with named(shard):
+                    t = pf.read_row_group(g, use_threads=False)
                 pending.append(t)
                 size += t.nbytes
                 if size >= batch_bytes:

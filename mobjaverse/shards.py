@@ -31,24 +31,10 @@ from mobjaverse_schemas import SCHEMAS
 from . import records, storage
 from .arrow_rows import ArrowRow, arrow_runs
 from .shard_cache import CACHE_BATCH_BYTES, default_cache_dir, materialize  # noqa: F401 (re-exported)
+from .shard_files import ShardError, named, shard_files  # noqa: F401 (re-exported)
 from .tasks.atomic import commit, tmp_name
 
 log = logging.getLogger(__name__)
-
-
-class ShardError(OSError):
-    """A shard that cannot be read (truncated, zeroed, a page whose checksum fails): names the file and why."""
-
-
-@contextmanager
-def named(path: str | os.PathLike):
-    """Re-raise a pyarrow read error inside the block as :class:`ShardError` naming ``path``."""
-    try:
-        yield
-    except ShardError:
-        raise
-    except (pa.ArrowException, OSError) as e:
-        raise ShardError(f"{path}: damaged or unreadable shard: {e}") from e
 
 
 def open_shard(path: str | os.PathLike, memory_map: bool = True) -> pq.ParquetFile:
@@ -244,25 +230,6 @@ class ShardWriter:
             self.close()
         else:
             self.abort()
-
-
-def shard_files(root: str | os.PathLike, table: str = "clips") -> list[Path]:
-    """The finished shards of ``table`` under ``root`` (or in ``root`` itself when it holds them), sorted.
-
-    ``root`` may be a URL (:mod:`mobjaverse.storage`); the shards are then URL strings.
-    """
-    if storage.is_remote(root):
-        return _remote_shard_files(str(root), table)
-    root = storage.local_path(root)
-    d = root / table if (root / table).is_dir() else root
-    return sorted(p for p in d.glob("*.parquet") if not p.name.startswith("."))
-
-
-def _remote_shard_files(url: str, table: str) -> list:
-    r = storage.Remote.of(url)
-    base = f"{r.path.rstrip('/')}/{table}" if r.fs.isdir(f"{r.path.rstrip('/')}/{table}") else r.path.rstrip("/")
-    names = [p for p in r.fs.glob(f"{base}/*.parquet") if not p.rsplit("/", 1)[-1].startswith(".")]
-    return [r.url_of(p) for p in sorted(names)]
 
 
 # ---------------------------------------------------------------------------------------------------------------

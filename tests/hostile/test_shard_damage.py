@@ -113,3 +113,23 @@ def test_planted_cache_file_is_not_served(dataset, tmp_path):
     os.replace(sorted((tmp_path / "ocache" / "clips").glob("*.arrow"))[0], files[0])
     again = ShardReader(dataset, cache_dir=cache)
     assert sorted(again.ids) == ids and all(again.get(k)["clip_id"] == k for k in ids)
+
+
+@pytest.mark.parametrize("how", ["flip", "truncate", "zero"])
+@pytest.mark.parametrize("surface", ["ShardReader", "ClipWindowDataset"])
+def test_damaged_shard_through_the_default_cache_names_the_file(dataset, how, surface):
+    """The memory-mapped cache (``cache_dir="auto"``, the default of ClipWindowDataset) converts each shard
+    once; a damaged one raises :class:`ShardError` naming it there too, not a bare Arrow error."""
+    shard = shard_files(dataset, "clips")[0]
+    _damage(shard, how)
+    with pytest.raises(ShardError) as e:
+        if surface == "ShardReader":
+            reader = ShardReader(dataset, cache_dir="auto")
+            [reader.clip(i) for i in range(len(reader))]
+        else:
+            pytest.importorskip("torch")
+            from mobjaverse.torch_data import ClipWindowDataset
+
+            ds = ClipWindowDataset(dataset)
+            [ds[i] for i in range(len(ds))]
+    assert str(shard) in str(e.value)
