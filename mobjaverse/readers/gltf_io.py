@@ -215,8 +215,9 @@ class Document:
         elem = ncomp * dtype.itemsize
         view_index = a.get("bufferView")
         if view_index is None:
-            if count > 16 * self.limits.max_vertices:
-                raise IngestError("too_large", f"accessor {i} has {count} zero-filled elements", self.path)
+            # no bytes back a zero-filled accessor, so its count alone sizes the arrays (and their float64
+            # copies): it is held to the vertex limit, the largest per-element count a document may ask for
+            self.limits.check("vertices", count, self.path, f"accessor {i} (zero-filled, no bufferView)")
             out = np.zeros((count, ncomp), dtype)
         else:
             data, off, length, stride = self.buffer_view(view_index)

@@ -122,6 +122,19 @@ def _(f):
     return f / "a.gltf"
 
 
+@case("gltf_zero_filled_accessor_count", "gltf", "too_large")
+def _(f):
+    """A 5 KB document whose weights accessor has no bufferView and a count of 5e7: 800 MB of zeros."""
+
+    def huge(d):
+        a = d["accessors"][d["meshes"][0]["primitives"][0]["attributes"]["WEIGHTS_0"]]
+        a.pop("bufferView", None)
+        a.pop("byteOffset", None)
+        a["count"] = 50_000_000
+
+    return _gltf_doc(skinned_chain(3), f, huge)
+
+
 @case("gltf_cyclic_nodes", "gltf", "cyclic_hierarchy")
 def _(f):
     return _gltf_doc(two_bone(), f, lambda d: d["nodes"][1].setdefault("children", []).append(0))
