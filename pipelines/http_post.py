@@ -16,6 +16,7 @@ import threading
 import time
 import urllib.error
 import urllib.parse
+import urllib.request
 
 
 class ReplyTooLarge(ValueError):
@@ -38,18 +39,29 @@ def post(url: str, data: bytes, headers: dict[str, str], timeout_s: float, max_b
     ``TimeoutError``. Redirects are never followed (a 3xx is an ``HTTPError``), so the ``Authorization``
     header goes only to ``url``'s host. A status of 300 or more raises ``urllib.error.HTTPError`` (its body
     cut at 4 KB), a body past ``max_bytes`` :class:`ReplyTooLarge`; connection errors pass through, all for
-    the caller's retry policy.
+    the caller's retry policy. The proxies of the environment (``$https_proxy``, ``$http_proxy``,
+    ``$no_proxy``) are used as urllib uses them.
     """
     parts = urllib.parse.urlsplit(url)
     if parts.scheme not in ("http", "https") or not parts.hostname:
         raise ValueError(f"{url!r} is not an http(s) URL")
     deadline = time.monotonic() + timeout_s
+    path = (parts.path or "/") + (f"?{parts.query}" if parts.query else "")
+    proxy = urllib.request.getproxies().get(parts.scheme)
+    if proxy and urllib.request.proxy_bypass(parts.hostname):
+        proxy = None
+    via = urllib.parse.urlsplit(proxy if "://" in proxy else f"http://{proxy}") if proxy else None
+    host, port = (via.hostname, via.port or 80) if via else (parts.hostname, parts.port)
     if parts.scheme == "https":
         conn: http.client.HTTPConnection = http.client.HTTPSConnection(
-            parts.hostname, parts.port, timeout=timeout_s, context=ssl.create_default_context()
+            host, port, timeout=timeout_s, context=ssl.create_default_context()
         )
+        if via:  # the proxy ($https_proxy) carries a tunnel: the key travels inside TLS to the service only
+            conn.set_tunnel(parts.hostname, parts.port or 443)
     else:
-        conn = http.client.HTTPConnection(parts.hostname, parts.port, timeout=timeout_s)
+        conn = http.client.HTTPConnection(host, port, timeout=timeout_s)
+        if via:  # an $http_proxy is sent the absolute URL
+            path = url
     expired = threading.Event()
 
     def cut() -> None:  # wakes a read blocked on a server that trickles bytes
@@ -64,7 +76,6 @@ def post(url: str, data: bytes, headers: dict[str, str], timeout_s: float, max_b
     timer = threading.Timer(timeout_s, cut)
     timer.daemon = True
     timer.start()
-    path = (parts.path or "/") + (f"?{parts.query}" if parts.query else "")
     try:
         try:
             conn.request("POST", path, body=data, headers=headers)
