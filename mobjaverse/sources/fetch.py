@@ -116,12 +116,6 @@ def fetched_path(target: Path, sha: str | None) -> Path | None:
     return None
 
 
-def _local_fs(local: Path):
-    import fsspec
-
-    return fsspec.filesystem("file"), str(local)
-
-
 class _RootedFiles:
     """The local files :func:`~mobjaverse.remote_input.fetch_file` may read: those inside ``root`` only.
 
@@ -207,10 +201,17 @@ def _found(
     raw: str, targets: dict, limits: Limits, local_path: str, file_identifier: str, sha256: str, metadata, **_
 ) -> None:
     target = Path(targets[file_identifier])
+    local = Path(local_path)
     try:
-        bad = _place(Path(local_path), target, sha256, (*_local_fs(Path(local_path)), file_identifier), limits)
+        if local.is_symlink():  # a repository may hold links to anywhere on this machine
+            raise IngestError("uri_escape", f"{file_identifier} is a symbolic link in its source", file_identifier)
+        # the document's references are read from its own folder of the download only, links not followed out
+        bad = _place(local, target, sha256, (_RootedFiles(local.parent), str(local), file_identifier), limits)
     except IngestError as e:
         _status(Path(raw), target, _REFUSAL.get(e.reason, "refused"), f"{e.reason}: {e.message}")
+        return
+    except Exception as e:  # this file's failure, not the package's run
+        _status(Path(raw), target, "error", f"{type(e).__name__}: {e}"[:1000])
         return
     if bad:
         _status(Path(raw), target, "checksum_mismatch", f"got {bad}")

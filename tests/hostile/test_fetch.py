@@ -126,3 +126,24 @@ def test_unsized_bodies_are_cut_at_the_limit_as_they_stream(tmp_path, behaviour)
     assert dict(counts) == {"refused": 1} and row["fetch_message"].startswith("too_large"), row
     left = [f for f in (tmp_path / "raw").rglob("*") if f.is_file() and f.stat().st_size > limit]
     assert not left, left
+
+
+def test_a_link_in_a_downloaded_repository_is_not_followed(tmp_path):
+    """The objaverse package hands fetch files of repositories it cloned; a file there that is a symbolic link
+    (to anywhere on this machine) is refused, not copied."""
+    from mobjaverse.readers.base import DEFAULT_LIMITS
+    from mobjaverse.sources.fetch import STATUS_DIR, _found
+
+    canary = tmp_path / "secret.bin"
+    canary.write_bytes(CANARY)
+    clone = tmp_path / "clone"
+    clone.mkdir()
+    (clone / "model.glb").symlink_to(canary)
+    raw = tmp_path / "raw"
+    (raw / STATUS_DIR).mkdir(parents=True)
+    ident = "https://github.com/someone/repo/blob/abc/model.glb"
+    target = raw / "files" / f"{_sha(CANARY)}.glb"
+    _found(str(raw), {ident: str(target)}, DEFAULT_LIMITS, str(clone / "model.glb"), ident, _sha(CANARY), {})
+    status = (raw / STATUS_DIR / f"{target.name}.json").read_text()
+    assert "refused" in status and "symbolic link" in status
+    assert not target.exists()
