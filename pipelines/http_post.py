@@ -93,6 +93,8 @@ def post(url: str, data: bytes, headers: dict[str, str], timeout_s: float, max_b
                     conn.sock.settimeout(left)
                 chunk = resp.read1(min(65536, max_bytes + 1 - got))
                 if not chunk:
+                    if resp.length:  # the server closed before the length it announced
+                        raise ConnectionError(f"reply from {url} ended {resp.length} bytes short of its length")
                     break
                 chunks.append(chunk)
                 got += len(chunk)

@@ -91,3 +91,19 @@ def test_redirects_are_not_followed_and_the_key_stays_home(monkeypatch):
                 assert "30" in v.rationale
             assert all(s.headers.get("authorization") == f"Bearer {KEY}" for s in server.seen)
     assert elsewhere.seen == [], [s.headers for s in elsewhere.seen]
+
+
+def test_short_and_endless_replies_fail_the_request(monkeypatch):
+    """A body shorter than its length is a failed request, not a truncated answer; an endless one stops at the
+    reply cap."""
+    reply = json.dumps({"choices": [{"message": {"content": json.dumps(GOOD)}}]}).encode()
+    routes = {
+        "/short/chat/completions": h.short_body(reply[: len(reply) // 2], len(reply)),
+        "/endless/chat/completions": h.endless(chunk=b" " * 65536),
+    }
+    with h.HostileServer(routes) as server:
+        for base in ("/short", "/endless"):
+            judge = _judge(server, monkeypatch, base_url=server.url(base), timeout_s=10.0)
+            (v,), wall = _timed(judge, [_request(0)])
+            assert v.label == "vlm_error" and not v.final, (base, v)
+            assert wall < 10.0, (base, wall)
