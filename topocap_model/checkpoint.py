@@ -21,6 +21,7 @@ import json
 import math
 import os
 import pickletools
+import types
 import typing
 import zipfile
 from dataclasses import asdict, fields, is_dataclass
@@ -280,8 +281,9 @@ def _check_field(name: str, kind: Any, value: Any, where: str) -> None:
     args = typing.get_args(kind)
     if value is None and type(None) in args:
         return
-    base = [a for a in args if a is not type(None)] if args and typing.get_origin(kind) is not dict else [kind]
-    base = [typing.get_origin(b) or b for b in base]
+    union = typing.get_origin(kind) in (typing.Union, types.UnionType)
+    base = [a for a in args if a is not type(None)] if union else [kind]
+    base = [typing.get_origin(b) or b for b in base]  # list[int] -> list, dict[str, Any] -> dict
     if bool in base:
         if not isinstance(value, bool):
             raise ValueError(f"{where}: {name} = {value!r} is not true or false")
