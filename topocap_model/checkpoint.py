@@ -168,7 +168,9 @@ def export(
 def read(path: str | os.PathLike, use_ema: bool = True, map_location="cpu") -> tuple[dict, dict[str, torch.Tensor]]:
     """``(meta, weights)`` of a run folder, a ``model.safetensors`` file or a ``.pt`` training state.
 
-    ``meta`` has ``model_name``, ``model_config`` and ``train_config`` (and ``step``).
+    ``meta`` has ``model_name``, ``model_config`` and ``train_config`` (and ``step``), each field checked for
+    type and range (:func:`check_meta`), so whoever builds a model from it (``load_model``, the flow model's
+    frozen CVAE) builds nothing a hostile file asked for.
     """
     path = Path(path)
     if path.is_dir():
@@ -190,8 +192,10 @@ def read(path: str | os.PathLike, use_ema: bool = True, map_location="cpu") -> t
             raise ValueError(f"{path}: not readable weights ({e})") from e
         if not isinstance(meta, dict) or "model_name" not in meta or "model_config" not in meta:
             raise ValueError(f"{cfg_path}: not a TopoCap config (no model_name/model_config)")
+        check_meta(meta, path)
         return meta, weights
     state = load(path, map_location)
+    check_meta(state, path)
     weights = state.get("ema") if use_ema and state.get("ema") else state["model"]
     return state, weights
 
@@ -363,7 +367,7 @@ def load_model(path: str | os.PathLike, use_ema: bool = True, map_location="cpu"
     from .config import config_from_dict
 
     meta, weights = read(path, use_ema, map_location)
-    spec = check_meta(meta, path)
+    spec = check_meta(meta, path)  # already checked by read: returns the registry spec
     cfg = config_from_dict(spec.config_cls, meta["model_config"])
     check_model_size(spec, cfg, path)
     model = spec.build(cfg)
