@@ -150,10 +150,10 @@ def _place(local: Path, target: Path, sha: str | None, source=None, limits: Limi
     :class:`IngestError` of a reference that escapes, is missing or is too large propagates, and nothing of the
     document is kept.
     """
+    limits.check("file_bytes", local.stat().st_size, str(local), "the file")
     digest = file_digest(local)
     if sha is not None and digest != sha.lower():
         return digest
-    limits.check("file_bytes", local.stat().st_size, str(local), "the file")
     target.parent.mkdir(parents=True, exist_ok=True)
     uris = external_uris(local, limits) if source is not None else []
     if uris:
