@@ -49,6 +49,15 @@ def _size(fs, path: str) -> int | None:
     return int(size) if size is not None else None
 
 
+def _open_stream(fs, path: str):
+    """``path`` opened for one read from start to end: over HTTP a streaming file (servers need not support
+    range requests, which fsspec's random-access file requires)."""
+    protocols = fs.protocol if isinstance(fs.protocol, tuple | list) else (fs.protocol,)
+    if any(p in ("http", "https") for p in protocols):
+        return fs.open(path, "rb", block_size=0)
+    return fs.open(path, "rb")
+
+
 def fetch_file(fs, path: str, target: Path, url: str, limits: Limits, used: list[int], what: str) -> None:
     """Download ``path`` to ``target`` within the per-file limit and the whole download's (``used[0]`` so far).
 
@@ -67,7 +76,7 @@ def fetch_file(fs, path: str, target: Path, url: str, limits: Limits, used: list
     tmp = tmp_name(target)
     got = 0
     try:
-        with fs.open(path, "rb") as src, open(tmp, "wb") as dst:
+        with _open_stream(fs, path) as src, open(tmp, "wb") as dst:
             while True:
                 chunk = src.read(min(CHUNK, cap + 1 - got))
                 if not chunk:

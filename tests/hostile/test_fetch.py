@@ -147,3 +147,18 @@ def test_a_link_in_a_downloaded_repository_is_not_followed(tmp_path):
     status = (raw / STATUS_DIR / f"{target.name}.json").read_text()
     assert "refused" in status and "symbolic link" in status
     assert not target.exists()
+
+
+def test_a_large_file_from_a_server_without_range_requests(tmp_path):
+    """Streaming with a cap reads start to end: a server that ignores ``Range`` (most simple ones) still serves
+    a file larger than one of fsspec's blocks."""
+    from mobjaverse.sources.fetch import fetch
+
+    data = os.urandom(12 << 20)
+    with h.HostileServer({"/big.bin": h.body(data, "application/octet-stream")}) as server:
+        manifest = tmp_path / "m.parquet"
+        write_manifest(manifest, [{"path": server.url("/big.bin"), "sha256": _sha(data), "source": "web"}])
+        counts = fetch(manifest, tmp_path / "raw", progress=False)
+    assert dict(counts) == {"ok": 1}, read_manifest(tmp_path / "raw" / "manifest.parquet")
+    (row,) = read_manifest(tmp_path / "raw" / "manifest.parquet")
+    assert (tmp_path / "raw" / row["path"]).read_bytes() == data
