@@ -34,7 +34,9 @@ from .ingest_plan import (  # noqa: F401 (re-exported)
     input_roots,
     lossless_name,
     make_tasks,
+    name_bytes,
     plan_record,
+    printable,
 )
 from .readers import engine_for, read_file
 from .readers.base import DEFAULT_LIMITS, IngestError, Limits, sha256_file
@@ -116,7 +118,7 @@ class IngestSummary:
 
 def _failure_row(path: Path | str, err: IngestError | InvalidData | Exception, options: IngestOptions) -> dict:
     reason = getattr(err, "reason", None) or "reader_error"
-    message = lossless_name(getattr(err, "message", None) or f"{type(err).__name__}: {err}")
+    message = printable(getattr(err, "message", None) or f"{type(err).__name__}: {err}")
     ext = PurePosixPath(str(path)).suffix.lower().lstrip(".") or "unknown"
     try:
         fmt = f"blender:{ext}" if engine_for(path, options.engine) == "blender" else ext
@@ -135,7 +137,7 @@ def _failure_row(path: Path | str, err: IngestError | InvalidData | Exception, o
         "reason": reason,
         "message": message,
         "sha256": sha,
-        "log_path": getattr(err, "log_path", None),
+        "log_path": None if getattr(err, "log_path", None) is None else printable(str(err.log_path)),
     }
 
 
@@ -258,19 +260,21 @@ class IngestStage(TaskStage):
         info: dict | None = None,
     ) -> str:
         options = self.options
-        name = name or str(path)
+        name = name or lossless_name(str(path))  # task names are already escaped
         if isinstance(result, BaseException):
             log.warning("%s", result if getattr(result, "path", None) else f"{path}: {result}")
-            row = {**_failure_row(path, result, options), "source_path": lossless_name(name)}
+            row = {**_failure_row(path, result, options), "source_path": name}
             sink.write("failures", row)
             return row["reason"]
         result = _with_source(result, name, info)
         result = _with_licence(result, options.licence)
         try:
-            rows_a = [records.asset_to_row(a) for a in result.assets]
-            rows_c = [records.clip_to_row(c) for c in result.clips]
+            # names a reader took from the file name (a BVH clip's) or from inside the file may hold bytes that
+            # are not UTF-8: escaped, so that one odd name never fails the task's shard
+            rows_a = [_printable_row(records.asset_to_row(a)) for a in result.assets]
+            rows_c = [_printable_row(records.clip_to_row(c)) for c in result.clips]
         except (InvalidData, ValueError, TypeError) as e:
-            row = _failure_row(path, e, options)
+            row = {**_failure_row(path, e, options), "source_path": name}
             sink.write("failures", row)
             return row["reason"]
         for w in result.warnings:
@@ -278,6 +282,17 @@ class IngestStage(TaskStage):
         sink.write_many("assets", rows_a)
         sink.write_many("clips", rows_c)
         return "ok"
+
+
+def _printable_row(value):
+    """``value`` (a row, or a value in one) with every string made :func:`printable`; binary columns untouched."""
+    if isinstance(value, str):
+        return printable(value)
+    if isinstance(value, dict):
+        return {k: _printable_row(v) for k, v in value.items()}
+    if isinstance(value, list | tuple) and value and isinstance(value[0], str | list | dict | tuple):
+        return [_printable_row(v) for v in value]
+    return value
 
 
 def _read_one(path: Path | str, options: IngestOptions) -> ReadResult | BaseException:

@@ -55,13 +55,54 @@ def _walk(root: Path):
 
 
 def lossless_name(name: str) -> str:
-    """``name`` as text every table can hold: bytes of a file name that are not UTF-8 (which Python keeps as
-    surrogate escapes) become ``\\xNN``, so the original bytes can be recovered and nothing fails to encode."""
+    """``name`` (a path or URL) as text every table can hold, from which :func:`name_bytes` gives back its exact bytes.
+
+    The escaping: a backslash is written ``\\\\``, and each byte of the name that is not part of valid UTF-8 (which
+    Python keeps as a surrogate escape, ``os.fsdecode``) is written ``\\xNN``; everything else is kept as it is.
+    """
     try:
-        name.encode("utf-8")
-        return name
+        raw = name.encode("utf-8", "surrogateescape")
+    except UnicodeEncodeError:  # a lone surrogate no file system gives: kept visible, not recoverable
+        return printable(name.replace("\\", "\\\\"))
+    return raw.replace(b"\\", b"\\\\").decode("utf-8", "backslashreplace")
+
+
+def name_bytes(text: str) -> bytes:
+    """The exact bytes of the name that :func:`lossless_name` wrote as ``text`` (``os.fsdecode`` of them is the path
+    to open)."""
+    out = bytearray()
+    i = 0
+    while i < len(text):
+        j = text.find("\\", i)
+        if j < 0:
+            out += text[i:].encode("utf-8", "surrogateescape")
+            break
+        out += text[i:j].encode("utf-8", "surrogateescape")
+        if text.startswith("\\\\", j):
+            out += b"\\"
+            i = j + 2
+        elif text[j + 1 : j + 2] == "x" and len(text) >= j + 4:
+            out.append(int(text[j + 2 : j + 4], 16))
+            i = j + 4
+        else:
+            raise ValueError(f"{text!r}: not a name written by lossless_name (a lone backslash at {j})")
+    return bytes(out)
+
+
+def printable(text: str) -> str:
+    """``text`` (a message, a joint or clip name read from a file) with whatever UTF-8 cannot hold written as
+    backslash escapes, so a row never fails to encode; text that UTF-8 holds is kept unchanged."""
+    try:
+        text.encode("utf-8")
+        return text
     except UnicodeEncodeError:
-        return name.encode("utf-8", "surrogateescape").decode("utf-8", "backslashreplace")
+        return text.encode("utf-8", "surrogateescape" if _only_byte_escapes(text) else "backslashreplace").decode(
+            "utf-8", "backslashreplace"
+        )
+
+
+def _only_byte_escapes(text: str) -> bool:
+    return all(not 0xD800 <= ord(c) <= 0xDFFF or 0xDC80 <= ord(c) <= 0xDCFF for c in text)
 
 
 def input_roots(paths: Iterable[str | os.PathLike]) -> tuple[str, ...]:
@@ -192,7 +233,7 @@ def source_names(paths: Iterable[str | os.PathLike], files: list[Path | str]) ->
     names = {}
     for f in files:
         if isinstance(f, str):
-            names[f] = f
+            names[f] = lossless_name(f)
             continue
         name = f.name
         for r in roots:
@@ -215,7 +256,7 @@ def manifest_inputs(manifest: str | os.PathLike) -> tuple[list[Path | str], dict
         if isinstance(f, Path) and not f.is_file():
             raise FileNotFoundError(f"{manifest}: {row['path']} ({f}) is missing; run `mobjaverse fetch` first")
         files.append(f)
-        names[str(f)] = row["path"]
+        names[str(f)] = lossless_name(row["path"])
         info[str(f)] = {k: row.get(k) for k in ("licence", "source_url", "source", "sha256", "metadata_json")}
     return files, names, info
 

@@ -189,6 +189,16 @@ def read_usd(path, *, fps: float = 30.0, limits: Limits = DEFAULT_LIMITS, sample
     """
     path = Path(path)
     check_file(path, limits)
+    try:
+        str(path.resolve()).encode("utf-8")
+    except UnicodeEncodeError:
+        # pxr takes paths as UTF-8 text and cannot be given other bytes, nor can its layers be read from a
+        # renamed copy without breaking the paths they name relative to their folder
+        raise IngestError(
+            "unsupported_name",
+            "USD (pxr) opens only files whose path is UTF-8; rename the file or its folder to read it",
+            path,
+        ) from None
     stage = _open_stage(path)
     sha = sha256_file(path)
     conv, up, mpu = stage_conversion(stage, path)

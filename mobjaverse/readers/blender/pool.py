@@ -250,7 +250,8 @@ class BlenderPool:
         libraries = check_libraries(path, limits) if path.suffix.lower() == ".blend" else None
         sha = sha256_file(path)
         seq = next(self._seq)
-        log_path = self.log_dir / f"{seq:06d}_{path.name}.log"
+        # the log's own name is plain UTF-8 (a file name's other bytes as \xNN), so a row can record it
+        log_path = self.log_dir / f"{seq:06d}_{os.fsencode(path.name).decode('utf-8', 'backslashreplace')}.log"
         out = self._tmp / f"{seq:06d}.npz"
         w = self._worker(slot)
         job = {
