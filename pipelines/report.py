@@ -24,7 +24,7 @@ import pyarrow.parquet as pq
 from mobjaverse.shards import shard_files, system_memory_pool
 from mobjaverse_schemas import CATEGORIES
 
-from .tasks import STAGE_FILE, read_json, write_json_atomic
+from .tasks import PLAN_FILE, STAGE_FILE, read_json, write_json_atomic
 
 log = logging.getLogger(__name__)
 
@@ -122,9 +122,15 @@ def _collect(run_dir: str | os.PathLike, clips_dir: str | os.PathLike | None) ->
                 "changed": {k.split(":", 1)[1]: v for k, v in c.items() if k.startswith("changed:")},
                 "task_seconds": s["task_seconds"],
                 "wall_seconds": s["wall_seconds"],
+                "warm_up_seconds": s.get("warm_up_seconds", 0),
                 "clips_per_second": round(s["rows_in"] / s["task_seconds"], 1) if s["task_seconds"] > 0 else None,
             }
         )
+    # what a stage's plan found worth saying (a split left empty, ...): shown, never only logged
+    warnings = []
+    for d in _stage_dirs(run_dir):
+        if (d / STAGE_FILE).exists() and (d / PLAN_FILE).exists():
+            warnings += [{"stage": d.name[3:], "message": w} for w in read_json(d / PLAN_FILE).get("warnings", [])]
     failures = Counter(r["reason"] for rows in _table_batches(run_dir, "failures", ["reason"]) for r in rows)
     # one pass over the light columns, in table order, keeping counts only: memory is flat in the clips
     n, seconds, joint_sum = 0, 0, 0
@@ -187,6 +193,9 @@ def _collect(run_dir: str | os.PathLike, clips_dir: str | os.PathLike | None) ->
         "split_by_category": {k: dict(sorted(v.items())) for k, v in sorted(by_cat.items())},
         "formats": dict(sorted(formats.items())),
         "stages": stages,
+        # loading (or, with no cache yet, compiling) the compiled kernels in the workers, kept out of every stage
+        "warm_up_seconds": round(sum(s["warm_up_seconds"] for s in stages), 3),
+        "warnings": warnings,
         "ingest_failures": dict(sorted(failures.items())),
         **render_summary(run_dir, clips_dir),
     }
@@ -290,6 +299,14 @@ def to_markdown(data: dict[str, Any], plots: list[str] = ()) -> str:
         d = ", ".join(f"{k}: {v}" for k, v in sorted(s["dropped"].items())) or "-"
         c = ", ".join(f"{k}: {v}" for k, v in sorted(s["changed"].items())) or "-"
         L.append(f"| {s['stage']} | {s['in']} | {s['out']} | {d} | {c} | {s['clips_per_second'] or '-'} |")
+    if data.get("warm_up_seconds"):
+        L += [
+            "",
+            f"Loading the compiled kernels in the workers (numba; compiling them where no cache held them yet) "
+            f"took {data['warm_up_seconds']} s before their first tasks, counted in no stage's clips/s.",
+        ]
+    if data.get("warnings"):
+        L += ["", "## Warnings", ""] + [f"- {w['stage']}: {w['message']}" for w in data["warnings"]]
     if data["ingest_failures"]:
         L += [
             "",
@@ -366,7 +383,20 @@ def render_summary(run_dir: Path, clips_dir: Path) -> dict[str, Any]:
             "needs_review": review,
         },
         "previews": {k: sorted(v) for k, v in sorted(previews.items())},
+        # what each preview folder really holds, so the report links files that exist (a GIF or an MP4, as
+        # the render stage's `video` option chose, or the contact sheet alone)
+        "preview_files": {
+            rel: _preview_file(run_dir / rel) for folders in previews.values() for rel in sorted(folders)
+        },
     }
+
+
+#: the file a report links for a clip's previews, in order of preference
+PREVIEW_FILES = ("preview.mp4", "preview.gif", "contact_sheet.png")
+
+
+def _preview_file(folder: Path) -> str | None:
+    return next((name for name in PREVIEW_FILES if (folder / name).is_file()), None)
 
 
 def category_sheets(run_dir: Path, data: dict[str, Any], out: Path, per_category: int = SHEET_CLIPS) -> dict[str, str]:
@@ -420,10 +450,13 @@ def render_markdown(data: dict[str, Any]) -> list[str]:
         ]
     if data.get("previews"):
         L += ["", "## Contact sheets per category", ""]
+        files = data.get("preview_files") or {}
+        sheets = data.get("category_sheets") or {}
         for cat, folders in data["previews"].items():
-            L.append(
-                f"- **{cat}** ({len(folders)} clips): "
-                + ", ".join(f"[{Path(p).name}](../{p}/preview.mp4)" for p in folders[:SHEET_CLIPS])
-            )
-            L.append(f"  ![{cat}](sheets/{cat}.png)")
+            links = [
+                f"[{Path(p).name}](../{p}/{files[p]})" if files.get(p) else Path(p).name for p in folders[:SHEET_CLIPS]
+            ]
+            L.append(f"- **{cat}** ({len(folders)} clips): " + ", ".join(links))
+            if cat in sheets:
+                L.append(f"  ![{cat}]({sheets[cat]})")
     return L

@@ -42,7 +42,7 @@ from tqdm.auto import tqdm
 from mobjaverse import storage
 from mobjaverse.shards import shard_files
 from mobjaverse.tasks.atomic import fsync_dir, remove_stale_tmp, tmp_name, write_bytes_atomic
-from mobjaverse.tasks.markers import unsynced_damage
+from mobjaverse.tasks.markers import MANIFEST_DIR, record_files, unsynced_damage
 from mobjaverse.tasks.plan import jsonable
 from mobjaverse.tasks.remote import pull_tree, push_tree
 from mobjaverse.tasks.stage import run_stage
@@ -340,7 +340,7 @@ class Pipeline:
         _check_or_record(cfg_file, fingerprint)
         if done.exists() and _intact(ctx.run_dir, [sd]):
             log.info("stage %s: complete, skipped", sc.key)
-            return read_json(done)
+            return {**read_json(done), "skipped": True}  # its times are an earlier run's
         remove_stale_tmp(sd)  # stage-level JSON whose atomic write a kill cut short
         if stage.streams and not (ctx.input_dir / "clips").is_dir():
             raise RuntimeError(
@@ -383,6 +383,10 @@ class Pipeline:
             "task_seconds": round(sum(m["seconds"] for m in markers), 3),
             "wall_seconds": round(time.perf_counter() - t0, 3),
             "executor": getattr(executor, "name", "?"),
+            # tasks an earlier, interrupted run completed: the times above are this run's part only
+            "tasks_resumed": skipped,
+            # the workers' loading or compiling of their kernels, before their first task: not in task_seconds
+            "warm_up_seconds": round(sum(m.get("warm_up_seconds", 0) for m in markers), 3),
         }
         write_json_atomic(done, summary)
         return summary
@@ -403,7 +407,7 @@ class Pipeline:
         dirs = [c.stage_dir for c in ctxs]
         src = ctxs[0].input_dir
         inputs = _fingerprint(src, input_stage)
-        for sc, sd in zip(scs, dirs, strict=True):
+        for sc, sd, ctx in zip(scs, dirs, ctxs, strict=True):
             fingerprint = {
                 "stage": sc.key,
                 "params": sc.params,
@@ -411,10 +415,13 @@ class Pipeline:
                 "rows_per_task": self.rows_per_task,
                 "fused": keys,
             }
+            if getattr(stage_class(sc.key), "refresh_on_change", False):  # only a segment's head (can_follow)
+                fingerprint["external"] = sc.build().external_state(ctx)
+                _refresh_if_changed(sd / "_config.json", fingerprint, ctx)  # redoes the segment and those after
             _check_or_record(sd / "_config.json", fingerprint)
         if (dirs[-1] / STAGE_FILE).exists() and _intact(ctxs[0].run_dir, dirs):
             log.info("stages %s: complete, skipped", "+".join(keys))
-            return {k: read_json(sd / STAGE_FILE) for k, sd in zip(keys, dirs, strict=True)}
+            return {k: {**read_json(sd / STAGE_FILE), "skipped": True} for k, sd in zip(keys, dirs, strict=True)}
         for sd in dirs:
             remove_stale_tmp(sd)
         if not (src / "clips").is_dir():
@@ -460,6 +467,9 @@ class Pipeline:
                 "segment_task_seconds": seconds,
                 "wall_seconds": round(time.perf_counter() - t0, 3),
                 "executor": getattr(executor, "name", "?"),
+                "tasks_resumed": skipped,
+                # the segment's, once (on its first member), as a stage's own: not in any task_seconds
+                "warm_up_seconds": round(sum(m.get("warm_up_seconds", 0) for m in markers), 3) if k == keys[0] else 0,
             }
             write_json_atomic(sd / STAGE_FILE, summaries[k])  # the last member's is written last
         return summaries
@@ -614,6 +624,8 @@ def publish(
         same = dst.is_dir() and sorted(p.name for p in shard_files(output, table)) == sorted(f.name for f in files)
         # the same files, not only the same names: a redone stage rewrites its shards under the same names
         if same and all(os.path.samefile(f, dst / f.name) for f in files):
+            if not (output / MANIFEST_DIR / f"{table}.json").is_file():
+                record_files(output, shard_files(output, table), table)
             continue
         for stale in output.glob(f".{table}.*tmp"):  # left by a killed run
             shutil.rmtree(stale, ignore_errors=True)
@@ -621,9 +633,12 @@ def publish(
         tmp.mkdir(parents=True)
         for f in files:
             _link_or_copy(f, tmp / f.name)
+        (output / MANIFEST_DIR / f"{table}.json").unlink(missing_ok=True)  # a kill now: the rerun writes it anew
         if dst.exists():
             shutil.rmtree(dst)
         os.replace(tmp, dst)
+        # the published table is vouched for like a stage's output (`mobjaverse verify`)
+        record_files(output, shard_files(output, table) if files else [], table)
         if move and origin is not source:  # the stage's table is now the published one: one copy only
             shutil.rmtree(origin / table, ignore_errors=True)
 

@@ -149,6 +149,9 @@ class CurationStage(TaskStage):
         stage.setup(self.context)
         return stage
 
+    def warm_up(self) -> None:
+        warm_kernels()
+
     def execute(self, task: Task, sink: TaskSink, isolate: bool) -> dict[str, Any]:
         if isolate:
             counts = self._execute_isolated(task, sink)
@@ -191,14 +194,20 @@ class CurationStage(TaskStage):
         return out
 
 
+def warm_kernels() -> None:
+    """Load the compiled forward kinematics in this process (from numba's on-disk cache; compiled on a process's
+    first use when no cache holds it), so that no stage's figures carry it."""
+    from mobjaverse import kinematics_jit
+
+    kinematics_jit.kernel()
+
+
 def can_lead(cls) -> bool:
-    """Whether stages may run fused after one of class ``cls`` (its clips handed on in memory)."""
+    """Whether stages may run fused after one of class ``cls`` (its clips handed on in memory). A stage that keeps
+    its input or reads outside state (manual_review) may head a segment (the segment's input is what it keeps, and
+    a change of that state redoes the segment), never follow in one."""
     return bool(
-        getattr(cls, "streams", True)
-        and getattr(cls, "fusable", True)
-        and not getattr(cls, "keeps_input", False)
-        and not getattr(cls, "refresh_on_change", False)
-        and not getattr(cls, "writes_assets", False)
+        getattr(cls, "streams", True) and getattr(cls, "fusable", True) and not getattr(cls, "writes_assets", False)
     )
 
 
@@ -210,7 +219,7 @@ def can_follow(cls, before: list | tuple = ()) -> bool:
     ``apply`` changes none of the columns this one's plan reads (``plan_columns``, declared)."""
     from .base import DatasetStage
 
-    if not can_lead(cls):
+    if not can_lead(cls) or getattr(cls, "keeps_input", False) or getattr(cls, "refresh_on_change", False):
         return False
     if not issubclass(cls, DatasetStage):
         return True
@@ -300,6 +309,9 @@ class SegmentStage(TaskStage):
 
     def marker(self, task: Task) -> Path:
         return self.members[-1].marker(task)
+
+    def warm_up(self) -> None:
+        warm_kernels()
 
     def task_id(self, task: Task) -> dict[str, Any]:
         return {

@@ -21,9 +21,10 @@ REGISTRY: dict[str, str] = {
     "categories": "mobjaverse_pipelines.stages.categories:Categories",
     "check_scale": "mobjaverse_pipelines.stages.check_scale:CheckScale",
     "dedupe": "mobjaverse_pipelines.stages.dedupe:Dedupe",
-    "split": "mobjaverse_pipelines.stages.split:Split",
-    # stage 4: the decisions of `mobjaverse review CURATED` (docs/review.md)
+    # stage 4: the decisions of `mobjaverse review CURATED` (docs/review.md); the split comes after it, so it is
+    # planned over the clips reviewers kept and a rejection can never empty a split the data can fill
     "manual_review": "mobjaverse_pipelines.stages.manual_review:ManualReview",
+    "split": "mobjaverse_pipelines.stages.split:Split",
     # stage 5: a texture for assets whose texture is missing or poor; then previews (docs/render.md) and stats
     "bind_textures": "mobjaverse_pipelines.stages.bind_textures:BindTextures",
     "render": "mobjaverse_pipelines.stages.render:RenderPreviews",

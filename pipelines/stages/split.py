@@ -15,6 +15,7 @@ Reason codes (every clip, as changes): ``split_train``, ``split_val_seen``, ``sp
 
 from __future__ import annotations
 
+import logging
 import math
 from dataclasses import dataclass
 
@@ -27,6 +28,8 @@ from mobjaverse.shards import system_memory_pool
 from mobjaverse_schemas import TRAIN, VAL_SEEN, VAL_UNSEEN
 
 from ..base import DatasetStage, DatasetView
+
+log = logging.getLogger(__name__)
 
 
 def _strings(values) -> pa.Array:
@@ -118,13 +121,29 @@ class Split(DatasetStage):
         if len(view) == 0:
             return plan_split([], [], self.val_fraction, self.seed, self.min_per_split)
         with system_memory_pool():  # what the reads free is reused, not kept in proportion to the table
-            return plan_split(
+            plan = plan_split(
                 view.reader.read_column("clip_id"),
                 view.reader.read_column("topology_hash"),
                 self.val_fraction,
                 self.seed,
                 self.min_per_split,
             )
+        empty = [
+            name
+            for name, n in ((VAL_UNSEEN, plan["val_unseen_clips"]), (VAL_SEEN, len(plan["val_seen"])))
+            if n < self.min_per_split
+        ]
+        if empty:
+            # said, not silent: a run whose data cannot fill a validation split shows it in the log and the report
+            msg = (
+                f"{', '.join(empty)} got fewer than min_per_split={self.min_per_split} clip(s) of "
+                f"{plan['clips']} ({plan['clips'] - plan['val_unseen_clips']} outside held-out topologies; "
+                f"val_seen needs a topology with at least two clips, val_unseen a topology besides the "
+                f"training ones)"
+            )
+            log.warning("split: %s", msg)
+            plan["warnings"] = [msg]
+        return plan
 
     def prepare(self, plan):
         self._unseen = set(plan["val_unseen_topologies"])
