@@ -16,10 +16,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .shards import ShardError, open_shard
-from .tasks.markers import digest_file, output_digest
+from .tasks.markers import MANIFEST_DIR, digest_file, output_digest
 
-#: marker files of the task framework, by where they live
+#: marker files of the task framework, by where they live (their paths relative to the dataset folder)
 MARKER_GLOBS = ("**/_tasks/*.done", "**/_done/*.json", "**/_tasks/*.json")
+#: manifests of files committed outside a task (:func:`mobjaverse.tasks.markers.record_files`: a curated folder's
+#: published ``assets/`` and ``failures/``, the ``vlm_verdicts/`` shards, ``review/decisions.parquet``); their
+#: paths are relative to the folder holding the ``_manifest`` folder
+MANIFEST_GLOB = f"**/{MANIFEST_DIR}/*.json"
 
 
 @dataclass
@@ -50,16 +54,18 @@ class VerifyReport:
 def manifest(root: Path) -> dict[str, dict]:
     """``relative path -> {size, digest}`` from every completion marker under ``root``."""
     out: dict[str, dict] = {}
-    for pattern in MARKER_GLOBS:
-        for m in sorted(root.glob(pattern)):
-            try:
-                content = json.loads(m.read_text())
-            except (OSError, ValueError):
-                continue
-            for o in content.get("outputs", []) if isinstance(content, dict) else []:
-                digest = output_digest(o) if isinstance(o, dict) else None
-                if digest is not None and {"path", "size"} <= set(o):
-                    out[o["path"]] = {"size": o["size"], "digest": digest, "marker": str(m.relative_to(root))}
+    markers = [(m, "") for pattern in MARKER_GLOBS for m in sorted(root.glob(pattern))]
+    markers += [(m, m.parent.parent.relative_to(root).as_posix()) for m in sorted(root.glob(MANIFEST_GLOB))]
+    for m, base in markers:
+        try:
+            content = json.loads(m.read_text())
+        except (OSError, ValueError):
+            continue
+        for o in content.get("outputs", []) if isinstance(content, dict) else []:
+            digest = output_digest(o) if isinstance(o, dict) else None
+            if digest is not None and {"path", "size"} <= set(o) and isinstance(o["path"], str):
+                rel = o["path"] if base in ("", ".") else f"{base}/{o['path']}"
+                out[rel] = {"size": o["size"], "digest": digest, "marker": str(m.relative_to(root))}
     return out
 
 

@@ -57,12 +57,23 @@ def run(args: argparse.Namespace) -> int:
         return 3
     for name, s in summaries.items():
         if "rows_in" in s:
-            others = len(s["fused"]) - 1 if s.get("fused") else 0
-            fused = f" (fused with {others} other{'s' if others != 1 else ''}: the segment's time)" if others else ""
-            sys.stdout.write(
-                f"{name}: {s['rows_in']} in, {s['rows_out']} out, {s.get('wall_seconds', 0):.2f} s{fused}\n"
-            )
+            sys.stdout.write(_summary_line(name, s) + "\n")
     return 0
+
+
+def _summary_line(name: str, s: dict) -> str:
+    """One stage's line: its counts and this run's time; a stage this run did not redo says so, not an old time."""
+    counts = f"{name}: {s['rows_in']} in, {s['rows_out']} out"
+    if s.get("skipped"):
+        return f"{counts}, complete: skipped"
+    others = len(s["fused"]) - 1 if s.get("fused") else 0
+    fused = f"fused with {others} other{'s' if others != 1 else ''}: the segment's time" if others else ""
+    k = s.get("tasks_resumed") or 0
+    resumed = f"resumed: {k} of {s.get('tasks', k)} tasks were complete, the time is the rest's" if k else ""
+    w = s.get("warm_up_seconds") or 0
+    warm = f"{w:.2f} s of it loading the compiled kernels" if w >= 0.01 else ""
+    notes = "; ".join(n for n in (fused, resumed, warm) if n)
+    return f"{counts}, {s.get('wall_seconds', 0):.2f} s" + (f" ({notes})" if notes else "")
 
 
 def _curate(args: argparse.Namespace) -> int:

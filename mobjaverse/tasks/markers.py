@@ -93,6 +93,20 @@ def describe_outputs(root: Path, files: list[Path]) -> list[dict[str, Any]]:
     ]
 
 
+#: the folder of :func:`record_files` manifests, beside the files they vouch for
+MANIFEST_DIR = "_manifest"
+
+
+def record_files(folder: Path, files: list[Path], name: str) -> Path:
+    """Vouch for ``files`` of ``folder`` committed outside any task (a published table, a side table): write
+    ``folder/_manifest/<name>.json`` with their size and checksum, paths relative to ``folder``, so that
+    ``mobjaverse verify`` checks them as it checks a task's outputs. Returns the manifest's path."""
+    path = Path(folder) / MANIFEST_DIR / f"{name}.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(path, {"outputs": describe_outputs(Path(folder), list(files))})
+    return path
+
+
 def write_marker(
     path: Path, task: dict[str, Any], root: Path, files: list[Path], info: dict[str, Any] | None = None
 ) -> dict[str, Any]:

@@ -66,6 +66,10 @@ class TaskStage:
         """Do the work of ``task`` into ``sink``; return JSON-able facts for the marker (counts ...)."""
         raise NotImplementedError
 
+    def warm_up(self) -> None:
+        """Load (or compile) once per process what every task needs, before the task's time starts: a compiled
+        kernel's first call is not the work of the stage that happens to make it (see :func:`run_task`)."""
+
 
 class TaskSink:
     """The shard writers of one task, opened lazily; committed together before the marker is written."""
@@ -138,6 +142,8 @@ def run_task(spec: TaskSpec) -> dict[str, Any]:
     if done is not None:
         return done
     clean(stage, task)
+    w0 = time.perf_counter()
+    stage.warm_up()
     t0 = time.perf_counter()
     sink = TaskSink(stage, task)
     try:
@@ -147,6 +153,8 @@ def run_task(spec: TaskSpec) -> dict[str, Any]:
         sink.abort()
         raise
     info = {**info, "seconds": round(time.perf_counter() - t0, 4)}
+    if t0 - w0 >= 0.001:  # this process loaded or compiled its kernels first: reported apart from the task's time
+        info["warm_up_seconds"] = round(t0 - w0, 4)
     unsynced = [t for t in stage.unsynced_tables if t in sink.writers]
     if unsynced:
         info["unsynced"] = {"tables": unsynced, "boot": boot_id()}

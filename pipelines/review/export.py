@@ -12,6 +12,7 @@ from pathlib import Path
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from mobjaverse.tasks.markers import record_files
 from mobjaverse_schemas.tables import REVIEWS_SCHEMA
 
 from .db import ReviewDB
@@ -45,4 +46,5 @@ def export_decisions(db: ReviewDB, out: str | Path, include_undone: bool = False
     tmp = out.with_name(f".{out.name}.tmp{os.getpid()}")
     pq.write_table(table, tmp)
     os.replace(tmp, out)
+    record_files(out.parent, [out], out.name)  # so that `mobjaverse verify` checks it
     return len(rows)

@@ -22,6 +22,7 @@ import uuid
 from pathlib import Path
 
 from mobjaverse.tasks.atomic import commit, tmp_name
+from mobjaverse.tasks.markers import record_files
 
 from .judges import Verdict
 
@@ -104,6 +105,7 @@ class VerdictStore:
             commit(tmp, out)  # durable before the journal it replaces goes
         finally:
             tmp.unlink(missing_ok=True)
+        record_files(self.folder, [out], out.stem)  # so that `mobjaverse verify` checks the shard
         self.journal.unlink()
         self._new_journal()
         return out
