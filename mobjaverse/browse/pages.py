@@ -114,7 +114,7 @@ def clip_table(rows: list[dict[str, Any]], root: str) -> str:
             f'<td>{e(public_path(r.get("source_path")))} <span class="unit">{e(r.get("source_format"))}</span></td>'
             f"<td>{e(r.get('licence')) or '<i>unknown</i>'}</td></tr>"
         )
-    out.append("</tbody></table>")
+    out.append("</tbody></table></div>")
     return "".join(out)
 
 
@@ -135,17 +135,17 @@ def decisions_table(rows: list[dict[str, Any]]) -> str:
     if not rows:
         return '<p class="none">No stage dropped or changed this clip.</p>'
     out = [
-        '<table class="decisions"><thead><tr><th>stage</th><th>kept</th><th>changed</th><th>reason</th>'
-        "<th>message</th><th>metrics</th></tr></thead><tbody>"
+        '<div class="table-scroll"><table class="decisions"><thead><tr><th>stage</th><th>kept</th><th>changed</th>'
+        "<th>reason</th><th>message</th><th>metrics</th></tr></thead><tbody>"
     ]
     for d in rows:
         metrics = "<br>".join(f"{e(k)} = {float(v):.4g}" for k, v in sorted(d["metrics"].items()))
         out.append(
             f"<tr><td>{e(d['stage'])}</td><td>{'yes' if d['kept'] else 'no'}</td>"
             f"<td>{'yes' if d['changed'] else 'no'}</td><td>{e(d['reason'])}</td>"
-            f'<td>{e(d["message"])}</td><td class="unit metrics">{metrics}</td></tr>'
+            f'<td class="message">{e(d["message"])}</td><td class="unit metrics">{metrics}</td></tr>'
         )
-    out.append("</tbody></table>")
+    out.append("</tbody></table></div>")
     return "".join(out)
 
 
@@ -212,10 +212,11 @@ def clip_page(
         f'{header}<main class="clip-page"><p class="pager">{links}</p>'
         f'<h1 data-testid="clip-name">{e(r["clip_name"])}</h1><div class="cols"><section class="view">{view}'
         f'<div class="media">{"".join(media)}</div></section><section class="info">{_kv(items)}'
-        f"<h2>Decisions</h2>{decisions_table(decisions)}"
         f'<details><summary>{len(names)} joint names</summary><ol start="0">{shown_names}{more}</ol></details>'
         f"<details><summary>further metadata</summary><pre>{e(json.dumps(meta, indent=1, sort_keys=True))}"
-        f"</pre></details></section></div></main>"
+        f"</pre></details></section></div>"
+        # the decisions span the page: six columns of messages and metrics do not fit beside the player
+        f'<section class="decisions"><h2>Decisions</h2>{decisions_table(decisions)}</section></main>'
     )
     scripts = ("player.js", "browse.js") if player is not None else ("browse.js",)
     return page(str(r["clip_name"]), body, "../", scripts=scripts)

@@ -193,8 +193,9 @@ def test_curate_s3_to_s3(tmp_path, ingest, small_pipeline, curated, s3, private_
 
 
 def test_segments_follow_the_stages_needs(monkeypatch):
-    """Per-clip stages fuse; a dataset stage only starts a segment; one that keeps its input (manual_review) or
-    writes the asset table (bind_textures) stands alone; a stage may refuse (``fusable = False``)."""
+    """Per-clip stages fuse; a dataset stage only starts a segment; one that keeps its input (manual_review) only
+    heads one (what it keeps is the segment's input); one that writes the asset table (bind_textures) stands
+    alone; a stage may refuse (``fusable = False``)."""
     from tests.pipelines.crash_stage import CrashOn
 
     monkeypatch.setitem(REGISTRY, "crash_on", "tests.pipelines.crash_stage:CrashOn")
@@ -216,7 +217,7 @@ def test_segments_follow_the_stages_needs(monkeypatch):
             ]
         }
     )
-    assert p.segments() == [[0, 1], [2], [3], [4, 5], [6], [7], [8], [9], [10]]
+    assert p.segments() == [[0, 1], [2], [3], [4, 5], [6, 7], [8], [9], [10]]
     assert Pipeline(p.stages, fuse=False).segments() == [[i] for i in range(11)]
     assert Pipeline(p.stages, keep_intermediate=True).segments() == [[i] for i in range(11)]
 
