@@ -266,7 +266,7 @@ class IngestStage(TaskStage):
             row = {**_failure_row(path, result, options), "source_path": name}
             sink.write("failures", row)
             return row["reason"]
-        result = _with_source(result, name, info)
+        result = _with_source(result, name, info, path)
         result = _with_licence(result, options.licence)
         try:
             # names a reader took from the file name (a BVH clip's) or from inside the file may hold bytes that
@@ -356,11 +356,39 @@ def _via_local_copy(url: str, read, limits: Limits = DEFAULT_LIMITS) -> ReadResu
     return _with_source(result, url)
 
 
-def _with_source(result: ReadResult, source: str, info: dict | None = None) -> ReadResult:
-    """Rows name ``source`` as their ``source_path``; a manifest's licence wins, its source goes to ``meta``."""
+def _source_place(info: dict | None) -> PurePosixPath | None:
+    """Where a manifest row's file came from (its ``source_url``'s path), when it says so."""
+    from urllib.parse import unquote, urlsplit
+
+    url = (info or {}).get("source_url")
+    if not url:
+        return None
+    place = PurePosixPath(unquote(urlsplit(url).path if "://" in url else url))
+    return place if place.name else None
+
+
+def _source_clip_name(name: str, local: Path | str | None, origin: PurePosixPath | None) -> str:
+    """A clip name a reader took from the file's own place (a BVH clip's file name, a release npz's folder),
+    taken from the source's place instead: ``mobjaverse fetch`` stores files under their digest."""
+    if origin is None or local is None:
+        return name
+    here = PurePosixPath(str(local))
+    if name == here.stem:
+        return printable(origin.stem)
+    if name == here.parent.name and len(origin.parts) > 1:
+        return printable(origin.parent.name)
+    return name
+
+
+def _with_source(
+    result: ReadResult, source: str, info: dict | None = None, local: Path | str | None = None
+) -> ReadResult:
+    """Rows name ``source`` as their ``source_path``; a manifest's licence wins, its source goes to ``meta``, and
+    names a reader took from the fetched file's place (``local``) come from the source's place."""
     import dataclasses
 
     licence = (info or {}).get("licence")
+    origin = _source_place(info)
 
     def fix(prov):
         prov = dataclasses.replace(prov, source_path=source)
@@ -370,7 +398,14 @@ def _with_source(result: ReadResult, source: str, info: dict | None = None) -> R
     if info:
         extra = json.loads(info["metadata_json"]) if info.get("metadata_json") else None
         meta = {"source": {"url": info.get("source_url"), "name": info.get("source"), "metadata": extra}}
-    clips = [c.replace(provenance=fix(c.provenance), **({"meta_update": meta} if meta else {})) for c in result.clips]
+    clips = [
+        c.replace(
+            provenance=fix(c.provenance),
+            clip_name=_source_clip_name(c.clip_name, local, origin),
+            **({"meta_update": meta} if meta else {}),
+        )
+        for c in result.clips
+    ]
     return ReadResult(
         [dataclasses.replace(a, provenance=fix(a.provenance)) for a in result.assets], clips, list(result.warnings)
     )
