@@ -24,7 +24,7 @@ import pyarrow.parquet as pq
 from mobjaverse.shards import shard_files, system_memory_pool
 from mobjaverse_schemas import CATEGORIES
 
-from .tasks import PLAN_FILE, STAGE_FILE, read_json, write_json_atomic
+from .tasks import STAGE_FILE, WARNINGS_FILE, read_json, write_json_atomic
 
 log = logging.getLogger(__name__)
 
@@ -129,8 +129,8 @@ def _collect(run_dir: str | os.PathLike, clips_dir: str | os.PathLike | None) ->
     # what a stage's plan found worth saying (a split left empty, ...): shown, never only logged
     warnings = []
     for d in _stage_dirs(run_dir):
-        if (d / STAGE_FILE).exists() and (d / PLAN_FILE).exists():
-            warnings += [{"stage": d.name[3:], "message": w} for w in read_json(d / PLAN_FILE).get("warnings", [])]
+        if (d / STAGE_FILE).exists() and (d / WARNINGS_FILE).exists():
+            warnings += [{"stage": d.name[3:], "message": w} for w in read_json(d / WARNINGS_FILE)]
     failures = Counter(r["reason"] for rows in _table_batches(run_dir, "failures", ["reason"]) for r in rows)
     # one pass over the light columns, in table order, keeping counts only: memory is flat in the clips
     n, seconds, joint_sum = 0, 0, 0

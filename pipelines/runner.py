@@ -52,6 +52,7 @@ from .executors import Executor, LocalExecutor
 from .tasks import (
     PLAN_FILE,
     STAGE_FILE,
+    WARNINGS_FILE,
     CurationStage,
     SegmentStage,
     can_follow,
@@ -356,7 +357,7 @@ class Pipeline:
             return summary
         if isinstance(stage, DatasetStage) and not (sd / PLAN_FILE).exists():
             log.info("stage %s: planning over %s", sc.key, ctx.input_dir)
-            write_json_atomic(sd / PLAN_FILE, stage.plan(DatasetView(ctx, executor=executor)))
+            _write_plan(sd, stage.plan(DatasetView(ctx, executor=executor)))
         tasks = make_tasks(ctx.input_dir, self.rows_per_task)
         task_stage = CurationStage(sc.key, sc.params, ctx, impl=stage_spec(sc.key))
         task_stage.unsynced_tables = unsynced
@@ -501,9 +502,19 @@ class Pipeline:
                 )
                 view = DatasetView(ctx, dropped, stage.plan_columns if dropped is not None else None, executor)
                 plan = stage.plan(view)
-                write_json_atomic(plan_file, plan)
+                _write_plan(ctx.stage_dir, plan)
             drops = stage.planned_drops(plan)
             dropped = None if drops is None else sorted(set(dropped or ()) | set(drops))
+
+
+def _write_plan(stage_dir: Path, plan: dict[str, Any]) -> None:
+    """Save a dataset stage's plan; what it warns of (``plan["warnings"]``) also goes to a small file of its own,
+    which the report reads without loading plans that list every clip."""
+    if plan.get("warnings"):
+        write_json_atomic(stage_dir / WARNINGS_FILE, plan["warnings"])
+    else:
+        (stage_dir / WARNINGS_FILE).unlink(missing_ok=True)
+    write_json_atomic(stage_dir / PLAN_FILE, plan)
 
 
 def _preload(classes: list[type]) -> None:

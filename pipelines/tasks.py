@@ -39,6 +39,8 @@ log = logging.getLogger(__name__)
 
 DONE_DIR = "_done"
 PLAN_FILE = "_plan.json"
+#: what a dataset stage's plan warns of (a split left empty), beside the plan: the report shows it
+WARNINGS_FILE = "_warnings.json"
 STAGE_FILE = "_stage.json"
 
 
