@@ -128,3 +128,32 @@ def test_verify_lists_every_pipeline_table(curated):
 
 def _shards(folder: Path) -> list[str]:
     return [p.relative_to(folder).as_posix() for p in folder.rglob("*.parquet")]
+
+
+def test_resumed_stage_says_so(tmp_path):
+    """A stage an earlier run left half done: the rerun redoes only its missing tasks and says so, with its own
+    time for them, instead of a time that reads as the whole stage's."""
+    import yaml
+
+    make_dataset(
+        tmp_path / "ingest", num_clips=8, num_joints=8, num_frames=20, seed=6, defects=False, row_group_rows=4
+    )
+    config = tmp_path / "small.yaml"
+    stages = ["validate_tree", "dedupe", {"stage": "stats", "plots": False}]
+    config.write_text(yaml.safe_dump({"stages": stages, "rows_per_task": 4, "keep_intermediate": True}))
+    env = _env(tmp_path / "numba-cache")
+    cmd = ["-m", "mobjaverse_pipelines", "run", "--input", str(tmp_path / "ingest"), "--output", str(tmp_path / "c")]
+    cmd += ["--config", str(config), "--workers", "1", "-q"]
+    res = _run(*cmd, env=env)
+    assert res.returncode == 0, res.stderr
+    dedupe = tmp_path / "c" / "02_dedupe"
+    markers = sorted((dedupe / "_done").glob("task-*.json"))
+    assert len(markers) == 2
+    # as if killed after its first task: the second task's marker and the stage's summary are not written yet
+    markers[1].unlink()
+    (dedupe / "_stage.json").unlink()
+    res = _run(*cmd, env=env)
+    assert res.returncode == 0, res.stderr
+    lines = {line.split(":", 1)[0]: line for line in res.stdout.splitlines() if " in, " in line}
+    assert lines["validate_tree"].endswith("complete: skipped"), lines
+    assert "resumed: 1 of 2 tasks were complete" in lines["dedupe"], lines
