@@ -370,9 +370,14 @@ def _source_place(info: dict | None) -> PurePosixPath | None:
 def _source_clip_name(name: str, local: Path | str | None, origin: PurePosixPath | None) -> str:
     """A clip name a reader took from the file's own place (a BVH clip's file name, a release npz's folder),
     taken from the source's place instead: ``mobjaverse fetch`` stores files under their digest."""
-    if origin is None or local is None:
+    if local is None:
         return name
     here = PurePosixPath(str(local))
+    if origin is None:
+        # Blender names an object after a file name's stem with each byte that is not UTF-8 as "?": the name
+        # is the stem's, escaped as a native reader's is, so both engines name the clip alike
+        odd = "".join("?" if 0xDC80 <= ord(ch) <= 0xDCFF else ch for ch in here.stem)
+        return printable(here.stem) if odd != here.stem and name == odd else name
     if name == here.stem:
         return printable(origin.stem)
     if name == here.parent.name and len(origin.parts) > 1:

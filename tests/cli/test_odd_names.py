@@ -121,6 +121,7 @@ def test_blender_readers_odd_names_cost_no_batch(tmp_path):
     assert res.returncode == 0, res.stderr
     clips, failures = _rows(out)
     assert {b"good.bvh", b"m\xe9.fbx", b"c\xe9.blend", b"sk\xff.glb", b"caf\xe9.bvh"} <= set(clips), sorted(clips)
+    assert clips[b"caf\xe9.bvh"]["clip_name"] == "caf\\xe9"  # as the native reader names it
     assert set(failures) == {b"old\xe9.fbx"}, failures
     log = failures[b"old\xe9.fbx"]["log_path"]
     assert log and Path(log).is_file(), log  # the log it names exists under that name
