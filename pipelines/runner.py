@@ -42,7 +42,7 @@ from tqdm.auto import tqdm
 from mobjaverse import storage
 from mobjaverse.shards import shard_files
 from mobjaverse.tasks.atomic import fsync_dir, remove_stale_tmp, tmp_name, write_bytes_atomic
-from mobjaverse.tasks.markers import unsynced_damage
+from mobjaverse.tasks.markers import MANIFEST_DIR, record_files, unsynced_damage
 from mobjaverse.tasks.plan import jsonable
 from mobjaverse.tasks.remote import pull_tree, push_tree
 from mobjaverse.tasks.stage import run_stage
@@ -52,6 +52,7 @@ from .executors import Executor, LocalExecutor
 from .tasks import (
     PLAN_FILE,
     STAGE_FILE,
+    WARNINGS_FILE,
     CurationStage,
     SegmentStage,
     can_follow,
@@ -343,7 +344,7 @@ class Pipeline:
         _check_or_record(cfg_file, fingerprint)
         if done.exists() and _intact(ctx.run_dir, [sd]):
             log.info("stage %s: complete, skipped", sc.key)
-            return read_json(done)
+            return {**read_json(done), "skipped": True}  # its times are an earlier run's
         remove_stale_tmp(sd)  # stage-level JSON whose atomic write a kill cut short
         if stage.streams and not (ctx.input_dir / "clips").is_dir():
             raise RuntimeError(
@@ -359,7 +360,7 @@ class Pipeline:
             return summary
         if isinstance(stage, DatasetStage) and not (sd / PLAN_FILE).exists():
             log.info("stage %s: planning over %s", sc.key, ctx.input_dir)
-            write_json_atomic(sd / PLAN_FILE, stage.plan(DatasetView(ctx, executor=executor)))
+            _write_plan(sd, stage.plan(DatasetView(ctx, executor=executor)))
         tasks = make_tasks(ctx.input_dir, self.rows_per_task)
         task_stage = CurationStage(sc.key, sc.params, ctx, impl=stage_spec(sc.key))
         task_stage.unsynced_tables = unsynced
@@ -386,6 +387,10 @@ class Pipeline:
             "task_seconds": round(sum(m["seconds"] for m in markers), 3),
             "wall_seconds": round(time.perf_counter() - t0, 3),
             "executor": getattr(executor, "name", "?"),
+            # tasks an earlier, interrupted run completed: the times above are this run's part only
+            "tasks_resumed": skipped,
+            # the workers' loading or compiling of their kernels, before their first task: not in task_seconds
+            "warm_up_seconds": round(sum(m.get("warm_up_seconds", 0) for m in markers), 3),
         }
         write_json_atomic(done, summary)
         return summary
@@ -406,7 +411,7 @@ class Pipeline:
         dirs = [c.stage_dir for c in ctxs]
         src = ctxs[0].input_dir
         inputs = _fingerprint(src, input_stage)
-        for sc, sd in zip(scs, dirs, strict=True):
+        for sc, sd, ctx in zip(scs, dirs, ctxs, strict=True):
             fingerprint = {
                 "stage": sc.key,
                 "params": sc.params,
@@ -414,10 +419,13 @@ class Pipeline:
                 "rows_per_task": self.rows_per_task,
                 "fused": keys,
             }
+            if getattr(stage_class(sc.key), "refresh_on_change", False):  # only a segment's head (can_follow)
+                fingerprint["external"] = sc.build().external_state(ctx)
+                _refresh_if_changed(sd / "_config.json", fingerprint, ctx)  # redoes the segment and those after
             _check_or_record(sd / "_config.json", fingerprint)
         if (dirs[-1] / STAGE_FILE).exists() and _intact(ctxs[0].run_dir, dirs):
             log.info("stages %s: complete, skipped", "+".join(keys))
-            return {k: read_json(sd / STAGE_FILE) for k, sd in zip(keys, dirs, strict=True)}
+            return {k: {**read_json(sd / STAGE_FILE), "skipped": True} for k, sd in zip(keys, dirs, strict=True)}
         for sd in dirs:
             remove_stale_tmp(sd)
         if not (src / "clips").is_dir():
@@ -463,6 +471,9 @@ class Pipeline:
                 "segment_task_seconds": seconds,
                 "wall_seconds": round(time.perf_counter() - t0, 3),
                 "executor": getattr(executor, "name", "?"),
+                "tasks_resumed": skipped,
+                # the segment's, once (on its first member), as a stage's own: not in any task_seconds
+                "warm_up_seconds": round(sum(m.get("warm_up_seconds", 0) for m in markers), 3) if k == keys[0] else 0,
             }
             write_json_atomic(sd / STAGE_FILE, summaries[k])  # the last member's is written last
         return summaries
@@ -494,9 +505,19 @@ class Pipeline:
                 )
                 view = DatasetView(ctx, dropped, stage.plan_columns if dropped is not None else None, executor)
                 plan = stage.plan(view)
-                write_json_atomic(plan_file, plan)
+                _write_plan(ctx.stage_dir, plan)
             drops = stage.planned_drops(plan)
             dropped = None if drops is None else sorted(set(dropped or ()) | set(drops))
+
+
+def _write_plan(stage_dir: Path, plan: dict[str, Any]) -> None:
+    """Save a dataset stage's plan; what it warns of (``plan["warnings"]``) also goes to a small file of its own,
+    which the report reads without loading plans that list every clip."""
+    if plan.get("warnings"):
+        write_json_atomic(stage_dir / WARNINGS_FILE, plan["warnings"])
+    else:
+        (stage_dir / WARNINGS_FILE).unlink(missing_ok=True)
+    write_json_atomic(stage_dir / PLAN_FILE, plan)
 
 
 def _preload(classes: list[type]) -> None:
@@ -617,6 +638,8 @@ def publish(
         same = dst.is_dir() and sorted(p.name for p in shard_files(output, table)) == sorted(f.name for f in files)
         # the same files, not only the same names: a redone stage rewrites its shards under the same names
         if same and all(os.path.samefile(f, dst / f.name) for f in files):
+            if not (output / MANIFEST_DIR / f"{table}.json").is_file():
+                record_files(output, shard_files(output, table), table)
             continue
         for stale in output.glob(f".{table}.*tmp"):  # left by a killed run
             shutil.rmtree(stale, ignore_errors=True)
@@ -624,9 +647,12 @@ def publish(
         tmp.mkdir(parents=True)
         for f in files:
             _link_or_copy(f, tmp / f.name)
+        (output / MANIFEST_DIR / f"{table}.json").unlink(missing_ok=True)  # a kill now: the rerun writes it anew
         if dst.exists():
             shutil.rmtree(dst)
         os.replace(tmp, dst)
+        # the published table is vouched for like a stage's output (`mobjaverse verify`)
+        record_files(output, shard_files(output, table) if files else [], table)
         if move and origin is not source:  # the stage's table is now the published one: one copy only
             shutil.rmtree(origin / table, ignore_errors=True)
 
