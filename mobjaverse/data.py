@@ -400,6 +400,37 @@ class Asset:
         return self.skin.joint_weight
 
 
+#: Where a stored asset's UV origin can be: OpenGL's (``v = 0`` is the image's bottom row) or glTF's (its top row).
+UV_ORIGINS = ("bottom_left", "top_left")
+#: Source formats whose UVs are stored with the origin at the top left when ``asset.meta`` does not say.
+TOP_LEFT_UV_FORMATS = frozenset({"gltf", "glb"})
+
+
+def uv_origin(asset: Asset) -> str:
+    """The origin of ``asset.mesh.uvs`` as stored: ``asset.meta["uv_origin"]``, else guessed by source format.
+
+    Stored UVs keep the source's own convention (docs/conventions.md, "Texture coordinates"): a reader or stage
+    that writes UVs may name it in ``meta["uv_origin"]``; otherwise glTF/GLB sources are ``top_left`` and every
+    other source ``bottom_left``.
+    """
+    origin = asset.meta.get("uv_origin")
+    if origin in UV_ORIGINS:
+        return origin
+    return "top_left" if asset.provenance.source_format.lower() in TOP_LEFT_UV_FORMATS else "bottom_left"
+
+
+def uvs_with_origin(asset: Asset, origin: str) -> np.ndarray | None:
+    """``(N, 2)`` float32 copy of the mesh's UVs with their origin at ``origin`` (``v' = 1 - v`` across), or None."""
+    if origin not in UV_ORIGINS:
+        raise ValueError(f"uv origin {origin!r} is not one of {UV_ORIGINS}")
+    if asset.mesh is None or asset.mesh.uvs is None:
+        return None
+    uv = np.array(asset.mesh.uvs, dtype=np.float32)
+    if uv_origin(asset) != origin:
+        uv[:, 1] = 1.0 - uv[:, 1]
+    return uv
+
+
 @dataclass
 class ReadResult:
     """What a reader returns for one source file: its assets and the clips that animate them."""

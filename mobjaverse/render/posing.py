@@ -9,10 +9,8 @@
   the asset's skin onto the clip's joints (weights of removed joints go to the nearest kept ancestor, the
   rule ``clip.meta["source_joints"]`` records) and applies the clip's standardisation to the mesh.
 
-UVs: the data model keeps each source's own UV convention; glTF's origin is the top left, every other
-format here (Collada, USD, FBX, .blend, OBJ) has it at the bottom left. ``asset.meta["uv_origin"]``
-(``top_left`` or ``bottom_left``, set by whatever wrote the UVs, e.g. the bind_textures stage) overrides
-the guess by format. :class:`Geometry` holds UVs with the origin at the bottom left (OpenGL's).
+UVs: stored UVs keep each source's own convention (:func:`mobjaverse.data.uv_origin`, docs/conventions.md);
+:class:`Geometry` holds them with the origin at the bottom left (OpenGL's).
 """
 
 from __future__ import annotations
@@ -25,14 +23,13 @@ from pathlib import Path
 import numpy as np
 
 from .. import kinematics, quat
-from ..data import Asset, Clip, Mesh, Skin
+from ..data import Asset, Clip, Mesh, Skin, uvs_with_origin
 
 log = logging.getLogger(__name__)
 
 #: Textures larger than this (bytes on disk or embedded, or pixels) are not loaded; the mesh is shaded instead.
 MAX_TEXTURE_BYTES = 64 << 20
 MAX_TEXTURE_PIXELS = 8192 * 8192
-TOP_LEFT_FORMATS = {"gltf", "glb"}
 
 
 @dataclass
@@ -140,15 +137,7 @@ def load_texture(asset: Asset) -> np.ndarray | None:
 
 def gl_uvs(asset: Asset) -> np.ndarray | None:
     """The mesh's UVs with the origin at the bottom left (see the module docstring), or None."""
-    if asset.mesh is None or asset.mesh.uvs is None:
-        return None
-    origin = asset.meta.get("uv_origin")
-    if origin is None:
-        origin = "top_left" if asset.provenance.source_format.lower() in TOP_LEFT_FORMATS else "bottom_left"
-    uv = np.array(asset.mesh.uvs, dtype=np.float32)
-    if origin == "top_left":
-        uv[:, 1] = 1.0 - uv[:, 1]
-    return uv
+    return uvs_with_origin(asset, "bottom_left")
 
 
 # -- bone capsules -------------------------------------------------------------------------------------

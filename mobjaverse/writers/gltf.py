@@ -12,8 +12,12 @@ the joint nodes (inverse bind matrices: the inverse rest frames) is always writt
 Blender build an armature, not empties. With an asset, the mesh is a separate top-level node bound to that
 skin, with normals, UVs and a material whose base colour is the asset's first PNG or JPEG texture (embedded
 bytes, or the file its relative URI names beside the source, never outside that folder), or plain grey.
-Every file passes the Khronos glTF validator without errors or warnings (tests/writers). The asset must
-already be on the clip's skeleton (:func:`mobjaverse.rig.asset_for_clip`).
+UVs are written with glTF's origin (the image's top left), converted from the stored convention
+(:func:`mobjaverse.data.uv_origin`). Rotations are unit in float32, the precision written; skin weights are
+normalised in float32, and a vertex the source left with no weight at all is bound to its nearest joint in
+the rest pose (the mesh node's ``extras`` count them under ``weightless_vertices``). Every file passes the
+Khronos glTF validator without errors or warnings (tests/writers). The asset must already be on the clip's
+skeleton (:func:`mobjaverse.rig.asset_for_clip`).
 """
 
 from __future__ import annotations
@@ -27,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import quat
-from ..data import Asset, Clip
+from ..data import Asset, Clip, uvs_with_origin
 
 _FLOAT, _USHORT, _UINT = 5126, 5123, 5125
 _TYPES = {1: "SCALAR", 2: "VEC2", 3: "VEC3", 4: "VEC4", 16: "MAT4"}
@@ -62,6 +66,19 @@ class _Buffer:
             acc["max"] = [float(x) for x in a2.max(0)]
         self.accessors.append(acc)
         return len(self.accessors) - 1
+
+
+def _unit_quats(q: np.ndarray) -> np.ndarray:
+    """``(..., 4)`` quaternions as float32, normalised in float32 and clamped to [-1, 1].
+
+    The file holds float32 (accessors) or its exact decimal (node JSON), so the unit length must hold in
+    float32: a float64 quaternion a few ulps off unit, or its float32 rounding, can carry a component of
+    ``1.0000001``, which the validator rejects as out of range.
+    """
+    q32 = np.asarray(q, dtype=np.float32)
+    norm = np.sqrt(np.sum(q32 * q32, axis=-1, keepdims=True, dtype=np.float32))
+    q32 = q32 / np.where(norm > 0, norm, np.float32(1))
+    return np.clip(q32, np.float32(-1), np.float32(1))
 
 
 def _rest_locals(clip: Clip) -> tuple[np.ndarray, np.ndarray]:
@@ -159,6 +176,49 @@ def _material(asset: Asset, buf: _Buffer, doc: dict) -> int:
     return 0
 
 
+#: How the writer binds a vertex whose skin weights are all zero (recorded in the mesh node's extras).
+WEIGHTLESS_RULE = "nearest_joint"
+
+
+def _skin_attributes(asset: Asset, num_joints: int) -> tuple[np.ndarray, np.ndarray, int]:
+    """``JOINTS (N, K4) uint16`` and ``WEIGHTS (N, K4) float32`` (K4 a multiple of 4), and the weightless count.
+
+    Weights are normalised in float32 so that each row sums to one as the validator checks it. A vertex with
+    no weight at all (a source that left it unbound) is bound wholly to the joint nearest to it in the rest
+    pose (:data:`WEIGHTLESS_RULE`), so that it moves with the body instead of staying at the rest pose.
+    """
+    n = len(asset.mesh.vertices)
+    k = asset.skin.joints.shape[1]
+    k4 = max(4, -(-k // 4) * 4)
+    jj = np.zeros((n, k4), np.uint16)
+    ww = np.zeros((n, k4), np.float32)
+    w = np.clip(np.nan_to_num(asset.skin.weights.astype(np.float32)), 0, None)
+    jj[:, :k] = np.where(w > 0, asset.skin.joints, 0)
+    ww[:, :k] = w
+    total = ww.sum(axis=1, dtype=np.float32)
+    weightless = ~(total > 0)
+    if weightless.any():
+        v = asset.mesh.vertices[weightless].astype(np.float64)
+        p = asset.skeleton.rest_positions.astype(np.float64)
+        nearest = np.concatenate(
+            [
+                np.argmin(((c[:, None, :] - p[None]) ** 2).sum(-1), axis=1)
+                for c in np.array_split(v, -(-len(v) // 4096))
+            ]
+        )  # in blocks of (4096, J) distances
+        jj[weightless] = 0
+        ww[weightless] = 0
+        jj[weightless, 0] = nearest
+        ww[weightless, 0] = 1
+        total[weightless] = 1
+    ww /= total[:, None]
+    # float32 division leaves a residual of a few ulps: give it to each row's largest weight
+    top = np.argmax(ww, axis=1)
+    rows = np.arange(n)
+    ww[rows, top] += np.float32(1) - ww.sum(axis=1, dtype=np.float32)
+    return jj, ww, int(weightless.sum())
+
+
 def _skin_mesh(asset: Asset, buf: _Buffer, doc: dict, num_joints: int) -> None:
     mesh = asset.mesh
     attrs = {
@@ -166,24 +226,23 @@ def _skin_mesh(asset: Asset, buf: _Buffer, doc: dict, num_joints: int) -> None:
         "NORMAL": buf.add(_normals(mesh.vertices, mesh.faces), _FLOAT, target=34962),
     }
     if mesh.uvs is not None:
-        attrs["TEXCOORD_0"] = buf.add(mesh.uvs, _FLOAT, target=34962)
+        # glTF puts the UV origin at the image's top left; stored UVs keep their source's origin
+        attrs["TEXCOORD_0"] = buf.add(uvs_with_origin(asset, "top_left"), _FLOAT, target=34962)
+    node: dict = {"name": asset.asset_id, "mesh": 0, "skin": 0}
     if asset.skin is not None:
-        k = asset.skin.joints.shape[1]
-        k4 = max(4, -(-k // 4) * 4)
-        jj = np.zeros((len(mesh.vertices), k4), np.uint16)
-        ww = np.zeros((len(mesh.vertices), k4), np.float32)
-        jj[:, :k] = asset.skin.joints
-        ww[:, :k] = asset.skin.weights
-        for n in range(k4 // 4):
+        jj, ww, weightless = _skin_attributes(asset, num_joints)
+        for n in range(jj.shape[1] // 4):
             attrs[f"JOINTS_{n}"] = buf.add(jj[:, 4 * n : 4 * n + 4], _USHORT, target=34962)
             attrs[f"WEIGHTS_{n}"] = buf.add(ww[:, 4 * n : 4 * n + 4], _FLOAT, target=34962)
+        if weightless:
+            node["extras"] = {"weightless_vertices": weightless, "weightless_vertices_bound_to": WEIGHTLESS_RULE}
     prim = {"attributes": attrs, "mode": 4, "material": _material(asset, buf, doc)}
     if len(mesh.faces):
         prim["indices"] = buf.add(mesh.faces.reshape(-1), _UINT, target=34963)
     else:
         prim["mode"] = 0  # points: a mesh without faces still shows where its vertices are
     doc["meshes"] = [{"name": asset.asset_id, "primitives": [prim]}]
-    doc["nodes"].append({"name": asset.asset_id, "mesh": 0, "skin": 0})
+    doc["nodes"].append(node)
     doc["scenes"][0]["nodes"].append(len(doc["nodes"]) - 1)
 
 
@@ -212,7 +271,7 @@ def write_gltf(clip: Clip, path: str | os.PathLike, asset: Asset | None = None) 
     nodes = [
         {
             "name": names[i],
-            "rotation": [float(x) for x in quat.to_xyzw(rel_rot[i])],
+            "rotation": [float(x) for x in _unit_quats(quat.to_xyzw(rel_rot[i]))],
             "translation": [float(x) for x in rel_pos[i]],
         }
         for i in range(j)
@@ -231,7 +290,7 @@ def write_gltf(clip: Clip, path: str | os.PathLike, asset: Asset | None = None) 
     o = m.offsets.astype(np.float64)
     channels, samplers = [], []
     for i in range(j):
-        rot = quat.to_xyzw(quat.canonical(quat.mul(rel_rot[i], r[:, i])))  # (T, 4)
+        rot = _unit_quats(quat.to_xyzw(quat.canonical(quat.mul(rel_rot[i], r[:, i]))))  # (T, 4)
         tr = rel_pos[i] + quat.rotate(rel_rot[i], o[:, i])  # (T, 3)
         for prop, values in (("rotation", rot), ("translation", tr)):
             samplers.append({"input": times, "output": buf.add(values, _FLOAT), "interpolation": "LINEAR"})
