@@ -102,8 +102,9 @@
     }
     err.textContent = '';
     if (!$('previews').open) return;
-    // the MP4, else the GIF (the render stage may have made only that), then the contact sheet
-    const wanted = [[['mp4', video], ['gif', gif]], [['sheet.png', sheet]]];
+    // the GIF (what the default render stage makes, and what an on-demand render makes with the MP4), else
+    // the MP4 (a render stage set to make only that), then the contact sheet
+    const wanted = [[['gif', gif], ['mp4', video]], [['sheet.png', sheet]]];
     for (const choices of wanted) {
       let message = '';
       for (const [kind, el] of choices) {

@@ -138,21 +138,80 @@ def test_two_reviewers_keyboard_undo_kill_restart(browser, dataset, server_facto
     assert not alice.errors and not bob.errors, alice.errors + bob.errors
 
 
-def test_real_asset_plays_with_its_mesh(browser, tmp_path, server_factory, output_dir):
+def watch_network(page) -> dict[str, list[str]]:
+    """Console errors and failed requests (network failures and HTTP 4xx/5xx answers) of ``page`` from now on."""
+    seen: dict[str, list[str]] = {"console_errors": [], "failed_requests": []}
+    page.on("console", lambda m: seen["console_errors"].append(m.text) if m.type == "error" else None)
+    page.on("requestfailed", lambda r: seen["failed_requests"].append(f"{r.url} {r.failure}"))
+    page.on("response", lambda r: seen["failed_requests"].append(f"{r.url} {r.status}") if r.status >= 400 else None)
+    return seen
+
+
+def warm_pixels(image: np.ndarray) -> float:
+    """The share of pixels coloured like the Fox's fur texture (orange and brown), not like the joint overlay."""
+    r, g, b = (image[..., k] for k in range(3))
+    fur = (r - b > 50) & (r - g > 25)
+    overlay = np.abs(image - JOINT).max(-1) < 50
+    return float((fur & ~overlay).mean())
+
+
+def open_page(browser, url: str, name: str):
+    """A signed-in review page whose console errors and failed requests are watched from its first request."""
+    ctx = browser.new_context(viewport={"width": 1280, "height": 800})
+    page = ctx.new_page()
+    seen = watch_network(page)
+    page.errors = []
+    page.on("pageerror", lambda e: page.errors.append(str(e)))
+    page.goto(url + "/")
+    page.fill("#name", name)
+    page.keyboard.press("Enter")
+    page.wait_for_selector("body[data-state=ready]", timeout=90000)  # a loaded machine: the first GLB export
+    return page, seen
+
+
+def open_previews(page) -> None:
+    """Unfold the rendered previews and wait for the animation (GIF or MP4) and the contact sheet."""
+    page.click("#previews summary")
+    page.wait_for_selector("#preview-sheet:not([hidden])", state="visible", timeout=120000)
+    page.wait_for_selector("#preview-gif:not([hidden]), #preview-video:not([hidden])", state="visible", timeout=10000)
+    page.wait_for_timeout(300)
+
+
+def test_real_asset_plays_with_its_mesh_and_texture(browser, tmp_path, server_factory, output_dir):
+    """The Fox is drawn with its fur texture (orange), not white; no console error, no failed request."""
     from mobjaverse.ingest import ingest
     from tests.conftest import asset
 
     fox = asset("gltf/Fox.glb")
     ingest([fox], tmp_path / "fox", workers=1, progress=False)
     server = server_factory(tmp_path / "fox").start()
-    page = sign_in(browser, server.url, "carol")
+    page, seen = open_page(browser, server.url, "carol")
     assert page.inner_text("dd[data-key=view]") == "skinned mesh"
     assert page.inner_text("dd[data-key=source]").endswith("Fox.glb")
+    page.wait_for_timeout(1500)  # the texture decodes after the mesh is first drawn
     a = canvas_image(page)
     page.wait_for_timeout(400)
     b = canvas_image(page)
-    mesh = (np.abs(a - np.array([0xB0, 0xB0, 0xB0])).max(-1) < 60).mean()  # the untextured mesh is light grey
-    assert mesh > 0.01, f"the Fox's mesh covers {mesh:.4f} of the canvas"
-    assert (np.abs(a - b).max(-1) > 24).sum() > 20
     page.screenshot(path=str(output_dir / "05_real_fox.png"))
+    drawn = (np.abs(a - BACKGROUND).max(-1) > 24).mean()
+    assert drawn > 0.01, f"the Fox covers {drawn:.4f} of the canvas"
+    fur = warm_pixels(a)
+    assert fur > 0.3 * drawn, f"only {fur:.4f} of the canvas has the fur's colours ({drawn:.4f} drawn): untextured"
+    assert (np.abs(a - b).max(-1) > 24).sum() > 20
+    open_previews(page)  # made on demand: no render stage ran on this folder
     assert not page.errors, page.errors
+    assert seen == {"console_errors": [], "failed_requests": []}, seen
+
+
+def test_curated_previews_load_without_a_failed_request(browser, curated_small, tmp_path, server_factory):
+    """A curated folder whose render stage made GIFs: the page asks for what exists, nothing answers 404."""
+    import shutil
+
+    folder = tmp_path / "curated"
+    shutil.copytree(curated_small, folder)  # the review database is written beside the dataset
+    server = server_factory(folder).start()
+    page, seen = open_page(browser, server.url, "dana")
+    open_previews(page)
+    assert page.is_visible("#preview-gif") and page.inner_text("#preview-error") == ""
+    assert not page.errors, page.errors
+    assert seen == {"console_errors": [], "failed_requests": []}, seen
