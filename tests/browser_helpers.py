@@ -46,3 +46,24 @@ def launch_chromium() -> Iterator:
         b = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS, headless=True)
         yield b
         b.close()
+
+
+def watch_network(page) -> dict[str, list[str]]:
+    """Console errors and failed requests (network failures and HTTP 4xx/5xx answers) of ``page`` from now on."""
+    seen: dict[str, list[str]] = {"console_errors": [], "failed_requests": []}
+    page.on("console", lambda m: seen["console_errors"].append(m.text) if m.type == "error" else None)
+    page.on("requestfailed", lambda r: seen["failed_requests"].append(f"{r.url} {r.failure}"))
+    page.on("response", lambda r: seen["failed_requests"].append(f"{r.url} {r.status}") if r.status >= 400 else None)
+    return seen
+
+
+def fur_pixels(image, exclude=None) -> float:
+    """The share of ``image (H, W, 3)``'s pixels coloured like the Fox's fur texture (orange and brown, however
+    lit), leaving out pixels near the colour ``exclude`` (an overlay's); an untextured grey mesh has none."""
+    import numpy as np
+
+    r, g, b = (image[..., k].astype(int) for k in range(3))
+    fur = (r - b > 50) & (r - g > 25)
+    if exclude is not None:
+        fur &= np.abs(image.astype(int) - np.asarray(exclude)).max(-1) >= 50
+    return float(fur.mean())

@@ -7,6 +7,7 @@ import io
 import numpy as np
 
 from mobjaverse_pipelines.review.db import ReviewDB
+from tests.browser_helpers import fur_pixels, watch_network
 
 BACKGROUND = np.array([0x20, 0x24, 0x2B])
 JOINT = np.array([0xFF, 0xC8, 0x57])  # the skeleton overlay's joint points
@@ -138,23 +139,6 @@ def test_two_reviewers_keyboard_undo_kill_restart(browser, dataset, server_facto
     assert not alice.errors and not bob.errors, alice.errors + bob.errors
 
 
-def watch_network(page) -> dict[str, list[str]]:
-    """Console errors and failed requests (network failures and HTTP 4xx/5xx answers) of ``page`` from now on."""
-    seen: dict[str, list[str]] = {"console_errors": [], "failed_requests": []}
-    page.on("console", lambda m: seen["console_errors"].append(m.text) if m.type == "error" else None)
-    page.on("requestfailed", lambda r: seen["failed_requests"].append(f"{r.url} {r.failure}"))
-    page.on("response", lambda r: seen["failed_requests"].append(f"{r.url} {r.status}") if r.status >= 400 else None)
-    return seen
-
-
-def warm_pixels(image: np.ndarray) -> float:
-    """The share of pixels coloured like the Fox's fur texture (orange and brown), not like the joint overlay."""
-    r, g, b = (image[..., k] for k in range(3))
-    fur = (r - b > 50) & (r - g > 25)
-    overlay = np.abs(image - JOINT).max(-1) < 50
-    return float((fur & ~overlay).mean())
-
-
 def open_page(browser, url: str, name: str):
     """A signed-in review page whose console errors and failed requests are watched from its first request."""
     ctx = browser.new_context(viewport={"width": 1280, "height": 800})
@@ -195,7 +179,7 @@ def test_real_asset_plays_with_its_mesh_and_texture(browser, tmp_path, server_fa
     page.screenshot(path=str(output_dir / "05_real_fox.png"))
     drawn = (np.abs(a - BACKGROUND).max(-1) > 24).mean()
     assert drawn > 0.01, f"the Fox covers {drawn:.4f} of the canvas"
-    fur = warm_pixels(a)
+    fur = fur_pixels(a, exclude=JOINT)
     assert fur > 0.3 * drawn, f"only {fur:.4f} of the canvas has the fur's colours ({drawn:.4f} drawn): untextured"
     assert (np.abs(a - b).max(-1) > 24).sum() > 20
     open_previews(page)  # made on demand: no render stage ran on this folder
