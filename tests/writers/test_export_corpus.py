@@ -222,3 +222,26 @@ def test_bound_texture_colours_agree_with_the_preview_per_body_part(corpus, expo
             if max(abs(a - b) for a, b in zip(top[:3], rgb, strict=True)) > 3:
                 wrong[part] = (top[:3], rgb)
         assert not wrong, (name, i, f"{len(wrong)} of {len(want)} parts differ (Blender, preview)", wrong)
+
+
+@pytest.mark.blender
+def test_a_gltf_read_through_blender_exports_its_uvs_as_the_native_reader_does(tmp_path):
+    """Blender's UVs have their origin at the bottom left whatever the source: the export flips them back."""
+    from mobjaverse.readers.gltf import read_gltf
+    from tests.conftest import asset
+
+    if BLENDER is None:
+        pytest.skip("no Blender environment (make install-blender)")
+    fox = asset("gltf/Fox.glb")
+    meshes = {}
+    for engine in ("native", "blender"):
+        args = ["ingest", str(fox), "--out", str(tmp_path / engine), "--engine", engine, "--workers", "1", "-q"]
+        assert main(args) == 0
+        assert main(["export", str(tmp_path / engine), "0", "--out", str(tmp_path / f"{engine}.glb"), "-q"]) == 0
+        meshes[engine] = read_gltf(tmp_path / f"{engine}.glb").assets[0].mesh
+    a, b = meshes["native"], meshes["blender"]
+    d = ((b.vertices[:, None] - a.vertices[None]) ** 2).sum(-1)  # (Nb, Na)
+    assert np.sqrt(d.min(1)).max() < 1e-3 * np.ptp(a.vertices, 0).max()
+    same_place = d <= d.min(1, keepdims=True) + 1e-8  # a vertex on a UV seam has copies at its place
+    uv_gap = np.where(same_place, np.abs(b.uvs[:, None] - a.uvs[None]).max(-1), np.inf).min(1)
+    assert (uv_gap < 1e-3).mean() > 0.99, f"{(uv_gap >= 1e-3).mean():.2%} of the vertices have other UVs"

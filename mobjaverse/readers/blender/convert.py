@@ -305,6 +305,8 @@ def convert(
                 "blender": meta.get("blender"),
                 "mesh_objects": rig.get("mesh_objects", []),
             }
+            if mesh is not None and mesh.uvs is not None:
+                asset_meta["uv_origin"] = "bottom_left"  # Blender's, whatever the source format (a glTF's too)
             result.assets.append(Asset(aid, skeleton, prov, mesh, skin, asset_meta))
             weight = None if skin is None else skin.joint_weight
             rc = _Rig(k, rig, parents, rest_q, rest_p * unit_scale, rest_s, skeleton, conv, unit_scale, units)
