@@ -68,7 +68,7 @@ class _Buffer:
         return len(self.accessors) - 1
 
 
-def _unit_quats(q: np.ndarray) -> np.ndarray:
+def unit_quaternions(q: np.ndarray) -> np.ndarray:
     """``(..., 4)`` quaternions as float32, normalised in float32 and clamped to [-1, 1].
 
     The file holds float32 (accessors) or its exact decimal (node JSON), so the unit length must hold in
@@ -271,7 +271,7 @@ def write_gltf(clip: Clip, path: str | os.PathLike, asset: Asset | None = None) 
     nodes = [
         {
             "name": names[i],
-            "rotation": [float(x) for x in _unit_quats(quat.to_xyzw(rel_rot[i]))],
+            "rotation": [float(x) for x in unit_quaternions(quat.to_xyzw(rel_rot[i]))],
             "translation": [float(x) for x in rel_pos[i]],
         }
         for i in range(j)
@@ -290,7 +290,7 @@ def write_gltf(clip: Clip, path: str | os.PathLike, asset: Asset | None = None) 
     o = m.offsets.astype(np.float64)
     channels, samplers = [], []
     for i in range(j):
-        rot = _unit_quats(quat.to_xyzw(quat.canonical(quat.mul(rel_rot[i], r[:, i]))))  # (T, 4)
+        rot = unit_quaternions(quat.to_xyzw(quat.canonical(quat.mul(rel_rot[i], r[:, i]))))  # (T, 4)
         tr = rel_pos[i] + quat.rotate(rel_rot[i], o[:, i])  # (T, 3)
         for prop, values in (("rotation", rot), ("translation", tr)):
             samplers.append({"input": times, "output": buf.add(values, _FLOAT), "interpolation": "LINEAR"})

@@ -21,6 +21,7 @@ import numpy as np
 
 from mobjaverse import kinematics, quat
 from mobjaverse.data import Asset, Clip
+from mobjaverse.writers.gltf import unit_quaternions
 
 _FLOAT = 5126
 
@@ -129,7 +130,8 @@ def write_animation(
     anim = pygltflib.Animation(name=name, samplers=[], channels=[])
     for node, mats in sorted(locals_.items()):
         t, q, s = _trs(mats)
-        paths = [("translation", t, "VEC3"), ("rotation", quat.to_xyzw(q), "VEC4")]
+        # unit in float32, as the file stores them (the validator refuses a component of 1.0000001)
+        paths = [("translation", t, "VEC3"), ("rotation", quat.to_xyzw(unit_quaternions(q)), "VEC4")]
         if not np.allclose(s, 1.0, atol=1e-6):
             paths.append(("scale", s, "VEC3"))
         for path, values, typ in paths:
