@@ -19,8 +19,8 @@ pruning, collapsing and merging stages do real work), cached under ``--out`` per
    of their **task path** (``CurationStage.execute`` over every task of the stage's input, then the commit:
    read the shards, decode, process, encode, write, fsync; no planning or markers), and the SHA-256 of each
    tree's clip and decisions tables says whether the outputs are byte-identical. The whole pipeline is
-   timed as configured and without ``--pool-without`` (the rendering stages, which joined the default after
-   issue 8's original 16 clips/s figure); ``--stages-without`` leaves them out of the per-stage runs too.
+   timed as configured and without ``--pool-without`` (the rendering stages and the review, the stage list
+   of the curation-throughput target); ``--stages-without`` leaves them out of the per-stage runs too.
 4. **Memory**: peak resident memory (``ru_maxrss`` of a fresh process running the pipeline inline) on
    ``--memory-clips`` (10,000) clips and on a tenth of that (J = 16, T = 64, small clips so that 10k fit the
    disk quickly). Stages stream row groups, so the two peaks should be close, not ten-fold apart.
@@ -122,7 +122,7 @@ for key, params, impl, inp in [(sc.key, sc.params, stage_spec(sc.key), None) for
         prev = dirs[key]
 shutil.rmtree(out / "task_path", ignore_errors=True)
 fused = {}
-try:  # the fused task path: the per-clip stages as one task (trees from issue 8's fusing on)
+try:  # the fused task path: the per-clip stages as one task (in trees that fuse stages)
     from mobjaverse_pipelines.tasks import SegmentStage
 except ImportError:
     SegmentStage = None
@@ -197,7 +197,7 @@ pool = out / "run_pool"
 walls, cpus = {}, {}
 without = [k for k in sys.argv[7].split(",") if k] if len(sys.argv) > 7 else []
 runs = [("default", []), ("without " + ",".join(without), without)][: 2 if without else 1]
-if len(sys.argv) > 9 and sys.argv[9] == "1" and without:  # --pool-only: the pipeline of the issue's figure
+if len(sys.argv) > 9 and sys.argv[9] == "1" and without:  # --pool-only: the pipeline of the throughput target
     runs = runs[1:]
 for label, keys in runs:
     pp = Pipeline.from_yaml(DEFAULT_CONFIG)
@@ -481,8 +481,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--pool-without",
         default="vlm_filter,manual_review,bind_textures,render",
-        help="with --baseline: also time the whole pipeline without these stages (the stage list of "
-        "issue 8's original 16 clips/s figure, before the rendering stages joined the default)",
+        help="with --baseline: also time the whole pipeline without these stages (the stage list of the "
+        "curation-throughput target, without the rendering stages)",
     )
     ap.add_argument(
         "--pool-only",

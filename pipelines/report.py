@@ -368,7 +368,7 @@ def write_report(run_dir: str | os.PathLike, clips_dir: str | os.PathLike | None
     return md
 
 
-# -- renders: VLM verdict counts and one contact sheet per category (issue 9) ----------------------------
+# -- renders: VLM verdict counts and one contact sheet per category --------------------------------------
 SHEET_CLIPS = 6
 
 
