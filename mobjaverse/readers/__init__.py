@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import functools
 import importlib
+import logging
 import os
 from pathlib import Path
 
@@ -29,7 +30,7 @@ READERS: dict[str, tuple[str, str]] = {
     ".usda": ("usd", "mobjaverse.readers.usd:read_usd"),
     ".usdc": ("usd", "mobjaverse.readers.usd:read_usd"),
     ".usdz": ("usd", "mobjaverse.readers.usd:read_usd"),
-    ".fbx": ("blender", "mobjaverse.readers.blender:read_blender"),
+    ".fbx": ("native", "mobjaverse.readers.fbx:read_fbx"),
     ".dae": ("native", "mobjaverse.readers.collada:read_collada"),
     ".blend": ("blender", "mobjaverse.readers.blender:read_blender"),
     ".obj": ("blender", "mobjaverse.readers.blender:read_blender"),
@@ -52,7 +53,30 @@ FORMAT_NAMES = {
 }
 
 #: Formats Blender can also read, for ``--engine blender``.
-BLENDER_ALSO = {".gltf", ".glb", ".bvh", ".dae"}
+BLENDER_ALSO = {".gltf", ".glb", ".bvh", ".dae", ".fbx"}
+
+#: native readers whose optional dependency may be absent: extension -> (module that must import, extra);
+#: without it the format is read through Blender, with a note in the log
+NATIVE_NEEDS = {".fbx": ("ufbx", "fbx")}
+
+log = logging.getLogger(__name__)
+
+
+@functools.cache
+def _native_missing(ext: str) -> bool:
+    """Whether the native reader of ``ext`` lacks its dependency (checked once per process, logged once)."""
+    import importlib.util
+
+    module, extra = NATIVE_NEEDS[ext]
+    if importlib.util.find_spec(module) is not None:
+        return False
+    log.warning(
+        "%s files are read through Blender: the native reader needs %s (pip install 'mobjaverse[%s]')",
+        ext,
+        module,
+        extra,
+    )
+    return True
 
 
 def supported_extensions() -> set[str]:
@@ -70,6 +94,8 @@ def engine_for(path: str | os.PathLike, engine: str = "auto") -> str:
         raise IngestError("unsupported_format", f"Blender does not read {ext}", path)
     if engine not in ("auto", "native"):
         raise ValueError(f"engine must be auto, native or blender, got {engine!r}")
+    if ext in NATIVE_NEEDS and _native_missing(ext):
+        return "blender"
     return READERS[ext][0]
 
 

@@ -122,12 +122,12 @@ def test_blender_environment_from_flag_config_or_variable(tmp_path, monkeypatch)
 def test_missing_blender_environment_is_a_user_error(tmp_path, monkeypatch, capsys):
     from mobjaverse.cli import main
 
-    (tmp_path / "a.fbx").write_bytes(b"Kaydara FBX Binary  \x00" + b"\0" * 64)
+    (tmp_path / "a.blend").write_bytes(b"BLENDER-v300" + b"\0" * 64)
     (tmp_path / "b.bvh").write_text("")
     monkeypatch.setattr(pool, "blender_python", lambda: None)  # no environment anywhere
     assert main(["ingest", str(tmp_path), "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err
-    assert "need Blender" in err and "a.fbx" in err and "--blender-python" in err and len(err.splitlines()) == 1
+    assert "need Blender" in err and "a.blend" in err and "--blender-python" in err and len(err.splitlines()) == 1
     assert main(["ingest", str(tmp_path), "--out", str(tmp_path / "o"), "--blender-python", str(tmp_path / "x")]) == 2
     assert "--blender-python" in capsys.readouterr().err
     assert main(["ingest", str(tmp_path / "b.bvh"), "--out", str(tmp_path / "o2"), "-q"]) == 0  # no Blender needed

@@ -549,13 +549,13 @@ def _(f):
 
 
 # ------------------------------------------------------------------------------------------ FBX and .blend
-@case("fbx_garbage", "fbx", "unsupported_format", "parse_error", "import_failed", blender=True)
+@case("fbx_garbage", "fbx", "unsupported_format", "parse_error", "truncated")
 def _(f):
     (f / "a.fbx").write_bytes(b"Kaydara FBX Binary  \x00\x1a\x00" + os.urandom(2048))
     return f / "a.fbx"
 
 
-@case("fbx_empty", "fbx", "empty_file", blender=True)
+@case("fbx_empty", "fbx", "empty_file")
 def _(f):
     (f / "a.fbx").write_bytes(b"")
     return f / "a.fbx"

@@ -1,0 +1,570 @@
+"""FBX reader on ufbx: ASCII and binary, FBX 6.x and 7.x, skeletons, skins, every take, in our conventions.
+
+ufbx parses the file and evaluates FBX's own transform model (pre/post-rotation, rotation order, rotation and
+scaling pivots and offsets, layered takes). It loads with our axes (Y up, right-handed) and metres as its
+target: the file's axis system and ``UnitScaleFactor`` become one transform on the scene's root node, so
+every node's world matrix is already in our frame. Scaling inheritance modes other than the default
+(Maya's segment scale compensation) are compensated at load (``InheritModeHandling.COMPENSATE``, with
+helper nodes where compensation cannot be exact), so a node's world matrix is its parent's times its local
+transform, which lets this reader evaluate only the animated nodes' local transforms per frame and compose
+the rest itself.
+
+What comes out (docs/readers-fbx.md):
+
+* joints: the limb nodes and every node a skin cluster binds, arranged by :func:`scene.make_rig`; a file
+  with neither gives a rig of its scene nodes (lights and cameras left out), as a rigid-object rig;
+* rest pose: the clusters' bind matrices for the nodes they bind, their ancestors' and descendants' scene
+  placement moved with them;
+* mesh: every skinned mesh instance (or, without a skin, every mesh instance under the rig) in its bind
+  placement, polygons fan-triangulated, UVs per control point, every influence normalised (the 8 largest
+  per vertex), material textures embedded or referenced inside the file's folder;
+* clips: one per animation stack that moves a joint, over its keys' time range, on the ``fps`` grid.
+
+The ufbx Python binding's objects must not be seen by Python's cyclic garbage collector (visiting them
+crashes the process) and must be kept referenced while anything read from them is used, so the reader
+collects every object it touches in one list, reads everything into numpy arrays with the collector off,
+drops the list and only then turns the collector back on; no exception leaves with a ufbx object in its
+frames.
+"""
+
+from __future__ import annotations
+
+import gc
+import logging
+import traceback
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .. import kinematics, quat
+from ..data import Asset, Clip, Mesh, Motion, Provenance, ReadResult, Skeleton, Skin, TextureRef
+from . import scene
+from .base import DEFAULT_LIMITS, IngestError, Limits, asset_id, check_file, clip_id, read_guarded, safe_join
+from .base import sample_grid, sha256_file
+
+log = logging.getLogger(__name__)
+
+#: the extra that installs ufbx
+EXTRA = "fbx"
+#: influences kept per vertex
+MAX_INFLUENCES = 8
+#: nesting depth of the FBX document ufbx accepts (a hostile file nests without end)
+NODE_DEPTH_LIMIT = 256
+#: node attribute types that are never joints of a rigid-object rig
+_NOT_OBJECTS = {"LIGHT", "CAMERA", "STEREO_CAMERA", "CAMERA_SWITCHER"}
+
+
+def import_ufbx():
+    """The ufbx module, or ImportError naming the extra that installs it."""
+    try:
+        import ufbx
+    except ImportError as e:
+        raise ImportError(f"the FBX reader needs ufbx: pip install 'mobjaverse[{EXTRA}]' ({e})") from None
+    return ufbx
+
+
+def available() -> bool:
+    """Whether ufbx can be imported (the native FBX reader works)."""
+    import importlib.util
+
+    return importlib.util.find_spec("ufbx") is not None
+
+
+def read_fbx(path, *, fps: float = 30.0, limits: Limits = DEFAULT_LIMITS, sample_times=None, **_options) -> ReadResult:
+    """Read one FBX file (any version ufbx parses: 6.x and 7.x, ASCII or binary).
+
+    Args:
+        path: the ``.fbx`` file; textures it references must lie inside its folder.
+        fps: the output frame rate; each take is sampled on this grid from its first key.
+        limits: caps on untrusted input, checked before the matching work.
+        sample_times: explicit sample times in seconds (tests), instead of the ``fps`` grid.
+
+    Returns:
+        One asset (rig, mesh, skin) and one clip per animation stack that moves a joint.
+
+    Raises:
+        IngestError: ``empty_file``, ``truncated``, ``parse_error``, ``unsupported_format``, ``too_large``,
+            ``uri_escape``, ``no_skeleton``, ``no_animation``, ``non_finite``.
+    """
+    path = Path(path)
+    return read_guarded(path, "FBX", _read, path, fps, limits, sample_times, sample_times=sample_times)
+
+
+@dataclass
+class _Data:
+    """Everything read from the scene, as plain arrays (no ufbx object)."""
+
+    version: int
+    source_fps: float
+    names: list[str]
+    parents: np.ndarray  # (N,) hierarchy parents, the scene root's children at -1
+    members: list[int]
+    object_rig: bool
+    rig_name: str
+    rest: np.ndarray | None = None  # (J, 4, 4)
+    rig: scene.Rig | None = None
+    clips: list[tuple[str, dict, np.ndarray]] = field(default_factory=list)  # name, meta, (T, J, 4, 4)
+    vertices: list[np.ndarray] = field(default_factory=list)
+    faces: list[np.ndarray] = field(default_factory=list)
+    uvs: list[np.ndarray | None] = field(default_factory=list)
+    influences: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = field(default_factory=list)  # v, j, w
+    textures: list[TextureRef] = field(default_factory=list)
+    mesh_names: list[str] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+
+
+def _read(path: Path, fps: float, limits: Limits, sample_times) -> ReadResult:
+    check_file(path, limits)
+    ufbx = import_ufbx()
+    sha = sha256_file(path)
+    was_on = gc.isenabled()
+    gc.disable()
+    try:
+        data = _extract_safely(ufbx, path, fps, limits, sample_times)
+    finally:
+        if was_on:
+            gc.enable()
+    return _build(path, sha, fps, data)
+
+
+def _extract_safely(ufbx, path: Path, fps, limits, sample_times) -> _Data:
+    """:func:`_extract`, with every failure re-raised as a new exception that holds no ufbx object."""
+    err: Exception
+    try:
+        keep: list = []
+        try:
+            return _extract(ufbx, path, fps, limits, sample_times, keep)
+        finally:
+            keep.clear()
+    except IngestError as e:
+        err = IngestError(e.reason, e.message, path)
+    except ufbx.UfbxError as e:
+        err = _load_error(ufbx, e, path)
+    except (TypeError, AttributeError, KeyError, IndexError, ValueError, OverflowError) as e:
+        err = IngestError("parse_error", f"malformed FBX: {type(e).__name__}: {e}", path)
+    except Exception as e:  # noqa: BLE001  a bug: its text survives, its frames (holding scene objects) do not
+        err = RuntimeError(f"{path}: FBX reader error: {''.join(traceback.format_exception(e))}")
+    raise err
+
+
+def _load_error(ufbx, e: Exception, path: Path) -> IngestError:
+    text = str(e) or type(e).__name__
+    table = [
+        ("EmptyFileError", "empty_file"),
+        ("TruncatedFileError", "truncated"),
+        ("UnrecognizedFileFormatError", "parse_error"),
+        ("UnsupportedVersionError", "unsupported_format"),
+        ("NodeDepthLimitError", "too_large"),
+        ("MemoryLimitError", "too_large"),
+        ("AllocationLimitError", "too_large"),
+        ("OutOfMemoryError", "out_of_memory"),
+        ("FileNotFoundError", "not_found"),
+    ]
+    for cls, reason in table:
+        if isinstance(e, getattr(ufbx, cls, ())):
+            if cls == "UnrecognizedFileFormatError":
+                text = "not an FBX file (no binary or ASCII FBX header)"
+            return IngestError(reason, text, path)
+    return IngestError("parse_error", f"malformed FBX: {text}", path)
+
+
+def _mat(m) -> np.ndarray:
+    """A ufbx ``Matrix`` (four column vectors) -> ``(4, 4)``."""
+    out = np.eye(4)
+    out[:3, :4] = np.asarray(m, dtype=np.float64).reshape(4, 3).T
+    return out
+
+
+def _buf(keep: list, obj, dtype, width: int) -> np.ndarray:
+    """A copy of a ufbx list that exports a buffer (the list kept referenced while it is read)."""
+    keep.append(obj)
+    return np.array(np.asarray(obj, dtype=dtype).reshape(-1, width))
+
+
+def _ints(keep: list, obj, dtype=np.int64) -> np.ndarray:
+    """A ufbx integer or real list as an array (the list kept referenced while it is read)."""
+    keep.append(obj)
+    return np.fromiter(obj, dtype=dtype, count=len(obj))
+
+
+def _extract(ufbx, path: Path, fps, limits: Limits, sample_times, keep: list) -> _Data:
+    axes = ufbx.CoordinateAxes(
+        ufbx.CoordinateAxis.POSITIVE_X, ufbx.CoordinateAxis.POSITIVE_Y, ufbx.CoordinateAxis.POSITIVE_Z
+    )
+    sc = ufbx.load_file(
+        str(path),
+        target_axes=axes,
+        target_unit_meters=1.0,
+        space_conversion=ufbx.SpaceConversion.TRANSFORM_ROOT,
+        inherit_mode_handling=ufbx.InheritModeHandling.COMPENSATE,
+        load_external_files=False,
+        node_depth_limit=NODE_DEPTH_LIMIT,
+    )
+    keep.append(sc)
+    nodes = list(sc.nodes)
+    keep.append(nodes)
+    limits.check("nodes", len(nodes), path)
+    meta = sc.metadata
+    keep.append(meta)
+    version = int(meta.version)
+    settings = sc.settings
+    keep.append(settings)
+    src_fps = float(settings.frames_per_second) or 24.0
+    n_nodes = len(nodes)
+    up = np.full(n_nodes, -1, dtype=np.int64)  # parents for evaluation (the scene root included)
+    roots = set()
+    names, kinds = [], []
+    for k, n in enumerate(nodes):
+        par = n.parent
+        keep.append(par)
+        up[k] = -1 if par is None else int(par.typed_id)
+        if n.is_root:
+            roots.add(k)
+        names.append(n.name or f"node{k}")
+        kinds.append(n.attrib_type.name)
+    parents = np.where(np.isin(up, list(roots)), -1, up)
+    for r in roots:
+        parents[r] = -1
+    depth = scene.validated_depths(parents, path)
+    h = scene.Hierarchy(parents, depth, [], np.zeros((0, 4, 4)), names)
+
+    # skins: bind matrices and the nodes they bind
+    meshes = list(sc.meshes)
+    keep.append(meshes)
+    bind: dict[int, np.ndarray] = {}
+    skinned = []
+    for m in meshes:
+        keep.append(m)
+        skins = list(m.skin_deformers)
+        keep.append(skins)
+        clusters = []
+        for sk in skins:
+            cl = list(sk.clusters)
+            keep.append(cl)
+            clusters += cl
+        if clusters:
+            skinned.append((m, clusters))
+        for c in clusters:
+            bn = c.bone_node
+            keep.append(bn)
+            if bn is not None:
+                bind.setdefault(int(bn.typed_id), _mat(c.bind_to_world))
+    members = [k for k in range(n_nodes) if k not in roots and (kinds[k] == "BONE" or k in bind)]
+    object_rig = not members
+    if object_rig:
+        members = [k for k in range(n_nodes) if k not in roots and kinds[k] not in _NOT_OBJECTS]
+    if not members:
+        raise IngestError("no_skeleton", "no limb node, skin cluster or scene node to make joints of", path)
+    limits.check("joints", len(members), path)
+    data = _Data(version, src_fps, names, parents, members, object_rig, "")
+    rig = scene.make_rig(h, members, path)
+    data.rig = rig
+    data.rig_name = _rig_name(h, rig, object_rig)
+
+    # rest pose: scene placement, with the clusters' bind matrices and what hangs under them moved along
+    needed = h.closure([n for n in rig.nodes if n != scene.SYNTHETIC])
+    default = {}
+    for k in needed:
+        default[k] = _mat(nodes[k].node_to_world)
+    fix = {k: bind[k] @ np.linalg.inv(default[k]) for k in bind if k in default}
+    rest = np.broadcast_to(np.eye(4), (len(rig.nodes), 4, 4)).copy()
+    for j, k in enumerate(rig.nodes):
+        if k == scene.SYNTHETIC:
+            continue
+        a = k
+        while a >= 0 and a not in fix:
+            a = int(parents[a])
+        rest[j] = default[k] if a < 0 else fix[a] @ default[k]
+    data.rest = rest
+
+    _read_mesh(data, ufbx, path, nodes, skinned, meshes, rig, bind, limits, keep)
+    _read_clips(data, ufbx, path, sc, nodes, up, needed, rig, fps, limits, sample_times, keep)
+    return data
+
+
+def _rig_name(h: scene.Hierarchy, rig: scene.Rig, object_rig: bool) -> str:
+    """The name Blender's importer gives the armature: the node above the root limb nodes, else ``Armature``."""
+    root = rig.nodes[0]
+    if root == scene.SYNTHETIC:
+        return "Armature"
+    if rig.added_root or object_rig:
+        return h.names[root]
+    p = int(h.parents[root])
+    return h.names[p] if p >= 0 else "Armature"
+
+
+def _read_mesh(data: _Data, ufbx, path, nodes, skinned, meshes, rig, bind, limits: Limits, keep) -> None:
+    joint_of = rig.joint_of()
+    chosen = []
+    for m, clusters in skinned:
+        inst = list(m.instances)
+        keep.append(inst)
+        for node in inst:
+            chosen.append((m, clusters, node))
+    if data.object_rig:  # rigid objects: the meshes of the rig's nodes, bound to their node
+        for m in meshes:
+            inst = list(m.instances)
+            keep.append(inst)
+            for node in inst:
+                if int(node.typed_id) in joint_of:
+                    chosen.append((m, [], node))
+    total_v = total_f = 0
+    for m, _, _ in chosen:
+        total_v += int(m.num_vertices)
+        total_f += int(m.num_triangles)
+    limits.check("vertices", total_v, path, "meshes")
+    limits.check("faces", total_f, path, "meshes")
+    seen_tex: set[int] = set()
+    for m, clusters, node in chosen:
+        keep.append(node)
+        v = _buf(keep, m.vertices, np.float64, 3)
+        if clusters:
+            g = _mat(clusters[0].geometry_to_world)
+        else:
+            g = _mat(node.geometry_to_world)
+        v = v @ g[:3, :3].T + g[:3, 3]
+        idx = _ints(keep, m.vertex_indices)
+        fl = _buf(keep, m.faces, np.int64, 2)
+        data.faces.append(_triangulate(idx, fl))
+        data.vertices.append(v)
+        uv = m.vertex_uv
+        keep.append(uv)
+        if uv.exists and len(idx):
+            values = _buf(keep, uv.values, np.float64, 2)
+            uidx = _ints(keep, uv.indices)
+            per_vertex = np.zeros((len(v), 2))
+            first = np.unique(idx, return_index=True)
+            per_vertex[first[0]] = values[uidx[first[1]]]
+            data.uvs.append(per_vertex)
+        else:
+            data.uvs.append(None)
+        data.mesh_names.append(node.name)
+        vv, jj, ww = [], [], []
+        for c in clusters:
+            bn = c.bone_node
+            keep.append(bn)
+            if bn is None or int(bn.typed_id) not in joint_of:
+                continue
+            cv = _ints(keep, c.vertices)
+            cw = _ints(keep, c.weights, np.float64)
+            vv.append(cv)
+            ww.append(cw)
+            jj.append(np.full(len(cv), joint_of[int(bn.typed_id)], dtype=np.int64))
+        if not clusters and data.object_rig:
+            vv.append(np.arange(len(v)))
+            jj.append(np.full(len(v), joint_of[int(node.typed_id)]))
+            ww.append(np.ones(len(v)))
+        if vv:
+            data.influences.append((np.concatenate(vv), np.concatenate(jj), np.concatenate(ww)))
+        else:
+            data.influences.append((np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)))
+        mats = list(m.materials)
+        keep.append(mats)
+        for mat in mats:
+            keep.append(mat)
+            mts = list(mat.textures)
+            keep.append(mts)
+            for mt in mts:
+                tex = mt.texture
+                keep.append(tex)
+                if tex is None or int(tex.typed_id) in seen_tex:
+                    continue
+                seen_tex.add(int(tex.typed_id))
+                ref = _texture(tex, path)
+                if ref is not None:
+                    data.textures.append(ref)
+
+
+def _texture(tex, path: Path) -> TextureRef | None:
+    """An embedded texture's bytes, or its relative file name checked to stay inside the file's folder."""
+    content = bytes(tex.content or b"")
+    name = tex.name or None
+    if content:
+        return TextureRef(data=content, name=name)
+    rel = (tex.relative_filename or "").replace("\\", "/")
+    if not rel:
+        absolute = tex.filename or tex.absolute_filename
+        if absolute:
+            safe_join(path.parent, absolute.replace("\\", "/"), path)  # an absolute path: refused
+        return None
+    target = safe_join(path.parent, rel, path)
+    return TextureRef(uri=target.relative_to(path.parent.resolve()).as_posix(), name=name)
+
+
+def _triangulate(idx: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Fan triangles ``(F, 3)`` of control-point indices from polygons ``(begin, count)`` over ``idx``."""
+    counts = faces[:, 1]
+    ok = counts >= 3
+    begin, counts = faces[ok, 0], counts[ok]
+    if not len(begin):
+        return np.zeros((0, 3), np.int64)
+    per = counts - 2
+    first = np.repeat(begin, per)
+    k = np.arange(per.sum()) - np.repeat(np.cumsum(per) - per, per)
+    tri = np.stack([first, first + k + 1, first + k + 2], axis=1)
+    if tri.max() >= len(idx):
+        raise IngestError("parse_error", "a polygon runs past the mesh's index list", None)
+    return idx[tri]
+
+
+def _read_clips(data: _Data, ufbx, path, sc, nodes, up, needed, rig, fps, limits: Limits, sample_times, keep) -> None:
+    stacks = list(sc.anim_stacks)
+    keep.append(stacks)
+    needed_set = set(needed)
+    for stack in stacks:
+        keep.append(stack)
+        layers = list(stack.layers)
+        keep.append(layers)
+        animated: set[int] = set()
+        lo, hi = np.inf, -np.inf
+        for layer in layers:
+            keep.append(layer)
+            for k in needed:
+                props = ufbx.find_anim_props(layer, nodes[k])
+                keep.append(props)
+                for ap in list(props):
+                    keep.append(ap)
+                    value = ap.anim_value
+                    keep.append(value)
+                    curves = value.curves
+                    keep.append(curves)
+                    for i in range(3):
+                        curve = curves[i]
+                        keep.append(curve)
+                        if curve is None:
+                            continue
+                        keys = curve.keyframes
+                        keep.append(keys)
+                        if len(keys):
+                            animated.add(k)
+                            lo, hi = min(lo, float(curve.min_time)), max(hi, float(curve.max_time))
+        if not animated:
+            continue
+        times = sample_grid(lo, hi, fps, sample_times, limits, path, joints=len(needed))
+        anim = stack.anim
+        keep.append(anim)
+        world = _evaluate(ufbx, nodes, up, needed_set, animated, anim, times, keep)
+        out = np.broadcast_to(np.eye(4), (len(times), len(rig.nodes), 4, 4)).copy()
+        for j, k in enumerate(rig.nodes):
+            if k != scene.SYNTHETIC:
+                out[:, j] = world[k]
+        layer_names = [la.name for la in layers]
+        take = stack.name or "Take"
+        if len(layer_names) == 1 and layer_names[0] != take:
+            name = f"{data.rig_name}|{take}|{layer_names[0]}"
+        else:
+            name = f"{data.rig_name}|{take}"
+        meta = {
+            "source_take": take,
+            "layers": layer_names,
+            "start_time_s": float(times[0]),
+            "source_frame_start": float(lo * data.source_fps),
+            "source_frame_end": float(hi * data.source_fps),
+            "fbx_version": data.version,
+        }
+        data.clips.append((name, meta, out))
+
+
+def _evaluate(ufbx, nodes, up, needed: set[int], animated: set[int], anim, times, keep) -> dict[int, np.ndarray]:
+    """World matrices ``(T, 4, 4)`` of ``needed`` nodes: animated locals evaluated by ufbx, composed here."""
+    world: dict[int, np.ndarray] = {}
+    order = sorted(needed, key=lambda k: _depth(up, k))
+    t_count = len(times)
+    for k in order:
+        node = nodes[k]
+        p = int(up[k])
+        if k in animated:
+            tq = np.empty((t_count, 10))
+            for i, t in enumerate(times):
+                tr = ufbx.evaluate_transform(anim, node, float(t))
+                tq[i, :3] = tr.translation
+                tq[i, 3:7] = tr.rotation
+                tq[i, 7:] = tr.scale
+            local = quat.compose_matrix(tq[:, :3], quat.from_xyzw(tq[:, 3:7]), tq[:, 7:])
+        else:
+            local = np.broadcast_to(_mat(node.node_to_parent), (t_count, 4, 4))
+        if p < 0:
+            world[k] = np.broadcast_to(_mat(node.node_to_world), (t_count, 4, 4))
+        else:
+            if p not in world:
+                world[p] = np.broadcast_to(_mat(nodes[p].node_to_world), (t_count, 4, 4))
+            world[k] = world[p] @ local
+    return world
+
+
+def _depth(up, k: int) -> int:
+    d = 0
+    while up[k] >= 0:
+        k = int(up[k])
+        d += 1
+    return d
+
+
+def _build(path: Path, sha: str, fps: float, data: _Data) -> ReadResult:
+    rig = data.rig
+    rest_q, rest_p = scene.rest_from_matrices(data.rest)
+    skel = Skeleton(rig.parents, rest_q, rest_p, rig.names)
+    aid = asset_id(sha)
+    prov = Provenance(str(path), sha, "fbx", None, data.source_fps)
+    mesh = skin = None
+    if data.vertices:
+        offsets = np.cumsum([0] + [len(v) for v in data.vertices])
+        verts = np.concatenate(data.vertices)
+        faces = np.concatenate([f + o for f, o in zip(data.faces, offsets[:-1], strict=True)])
+        uvs = None
+        if all(u is not None for u in data.uvs):
+            uvs = np.concatenate(data.uvs)
+        mesh = Mesh(verts, faces, uvs, tuple(data.textures))
+        vv = np.concatenate([i[0] + o for i, o in zip(data.influences, offsets[:-1], strict=True)])
+        jj = np.concatenate([i[1] for i in data.influences])
+        ww = np.concatenate([i[2] for i in data.influences])
+        if len(vv):
+            skin = _sparse_skin(len(verts), vv, jj, ww, skel.num_joints)
+    meta = {
+        "rig_kind": "objects" if data.object_rig else "skeleton",
+        "rig_name": data.rig_name,
+        "added_root": rig.added_root,
+        "mesh_objects": data.mesh_names,
+        "fbx_version": data.version,
+    }
+    asset = Asset(aid, skel, prov, mesh, skin, meta)
+    weight = asset.joint_skin_weight
+    clips = []
+    for c, (name, cmeta, world) in enumerate(data.clips):
+        r, o = kinematics.inverse_matrices(skel.parents, skel.rest_rotations, skel.rest_positions, world)
+        motion = Motion(fps, quat.normalize(r), o)
+        clips.append(
+            Clip(clip_id(aid, c), aid, name, skel, motion, prov, weight, {**cmeta, "source_fps": data.source_fps})
+        )
+    warnings = list(data.warnings)
+    if not clips:
+        if skin is None:
+            raise IngestError(
+                "no_animation",
+                f"no take moves a joint, and no skinned mesh: a bare skeleton ({data.rig_name} ({skel.num_joints} joints))",
+                path,
+            )
+        warnings.append("rigged and skinned but not animated: assets only, no clips")
+    return ReadResult([asset], clips, warnings)
+
+
+def _sparse_skin(n: int, vv: np.ndarray, jj: np.ndarray, ww: np.ndarray, num_joints: int) -> Skin:
+    """``(n, 8)`` influences from ``(vertex, joint, weight)`` triples: a joint's weights on one vertex summed,
+    the largest 8 kept."""
+    keep = (ww > 0) & (vv >= 0) & (vv < n)
+    vv, jj, ww = vv[keep], jj[keep], ww[keep]
+    key = vv * num_joints + jj
+    uniq, inv = np.unique(key, return_inverse=True)
+    wsum = np.bincount(inv, ww)
+    uv, uj = uniq // num_joints, uniq % num_joints
+    order = np.lexsort((-wsum, uv))
+    uv, uj, wsum = uv[order], uj[order], wsum[order]
+    starts = np.searchsorted(uv, uv, side="left")
+    rank = np.arange(len(uv)) - starts
+    sel = rank < MAX_INFLUENCES
+    joints = np.zeros((n, MAX_INFLUENCES), np.int32)
+    weights = np.zeros((n, MAX_INFLUENCES), np.float32)
+    joints[uv[sel], rank[sel]] = uj[sel]
+    weights[uv[sel], rank[sel]] = wsum[sel]
+    return Skin(joints, weights, num_joints)
