@@ -40,8 +40,18 @@ import numpy as np
 from .. import kinematics, quat
 from ..data import Asset, Clip, Mesh, Motion, Provenance, ReadResult, Skeleton, Skin, TextureRef
 from . import scene
-from .base import DEFAULT_LIMITS, IngestError, Limits, asset_id, check_file, clip_id, read_guarded, safe_join
-from .base import sample_grid, sha256_file
+from .base import (
+    DEFAULT_LIMITS,
+    IngestError,
+    Limits,
+    asset_id,
+    check_file,
+    clip_id,
+    read_guarded,
+    safe_join,
+    sample_grid,
+    sha256_file,
+)
 
 log = logging.getLogger(__name__)
 
@@ -129,23 +139,36 @@ def _read(path: Path, fps: float, limits: Limits, sample_times) -> ReadResult:
 
 
 def _extract_safely(ufbx, path: Path, fps, limits, sample_times) -> _Data:
-    """:func:`_extract`, with every failure re-raised as a new exception that holds no ufbx object."""
-    err: Exception
+    """:func:`_extract`, with every failure re-raised as a new exception that holds no ufbx object.
+
+    Every ufbx object the extraction touched is in ``keep``, acquired parents first; they are released in the
+    reverse order (an object before the scene it belongs to), after a failure's frames have let go of theirs.
+    """
+    keep: list = []
+    err: Exception | None = None
     try:
-        keep: list = []
-        try:
-            return _extract(ufbx, path, fps, limits, sample_times, keep)
-        finally:
-            keep.clear()
-    except IngestError as e:
-        err = IngestError(e.reason, e.message, path)
-    except ufbx.UfbxError as e:
-        err = _load_error(ufbx, e, path)
-    except (TypeError, AttributeError, KeyError, IndexError, ValueError, OverflowError) as e:
-        err = IngestError("parse_error", f"malformed FBX: {type(e).__name__}: {e}", path)
-    except Exception as e:  # noqa: BLE001  a bug: its text survives, its frames (holding scene objects) do not
-        err = RuntimeError(f"{path}: FBX reader error: {''.join(traceback.format_exception(e))}")
+        return _extract(ufbx, path, fps, limits, sample_times, keep)
+    except BaseException as e:  # noqa: BLE001  converted below; nothing escapes with scene objects in its frames
+        err = _converted(ufbx, e, path)
+        traceback.clear_frames(e.__traceback__)
+        e.__traceback__ = None
+    finally:
+        while keep:
+            keep.pop()
     raise err
+
+
+def _converted(ufbx, e: BaseException, path: Path) -> BaseException:
+    if isinstance(e, IngestError):
+        return IngestError(e.reason, e.message, path)
+    if isinstance(e, ufbx.UfbxError):
+        return _load_error(ufbx, e, path)
+    if isinstance(e, (TypeError, AttributeError, KeyError, IndexError, ValueError, OverflowError)):
+        return IngestError("parse_error", f"malformed FBX: {type(e).__name__}: {e}", path)
+    if not isinstance(e, Exception):  # KeyboardInterrupt, SystemExit, the ingest guard's timeout
+        return type(e)(*e.args)
+    # a bug: its text survives, its frames (holding scene objects) do not
+    return RuntimeError(f"{path}: FBX reader error: {''.join(traceback.format_exception(e))}")
 
 
 def _load_error(ufbx, e: Exception, path: Path) -> IngestError:
@@ -319,8 +342,8 @@ def _read_mesh(data: _Data, ufbx, path, nodes, skinned, meshes, rig, bind, limit
     for m, clusters, node in chosen:
         keep.append(node)
         v = _buf(keep, m.vertices, np.float64, 3)
-        if clusters:
-            g = _mat(clusters[0].geometry_to_world)
+        if clusters:  # the mesh where the skin was bound: the bone's bind matrix after geometry-to-bone
+            g = _mat(clusters[0].bind_to_world) @ _mat(clusters[0].geometry_to_bone)
         else:
             g = _mat(node.geometry_to_world)
         v = v @ g[:3, :3].T + g[:3, 3]
@@ -542,7 +565,8 @@ def _build(path: Path, sha: str, fps: float, data: _Data) -> ReadResult:
         if skin is None:
             raise IngestError(
                 "no_animation",
-                f"no take moves a joint, and no skinned mesh: a bare skeleton ({data.rig_name} ({skel.num_joints} joints))",
+                "no take moves a joint, and no skinned mesh: "
+                f"a bare skeleton ({data.rig_name} ({skel.num_joints} joints))",
                 path,
             )
         warnings.append("rigged and skinned but not animated: assets only, no clips")

@@ -25,7 +25,9 @@ def test_one_blender_per_executor_worker(tmp_path):
     for i, name in enumerate(names):
         shutil.copy(asset(name), src / f"f{i}.fbx")
     opts = IngestOptions(engine="blender")  # FBX is read natively by default
-    s = ingest([src], tmp_path / "out", options=opts, workers=1, task_size=1, progress=False)  # 3 tasks, one executor worker
+    s = ingest(
+        [src], tmp_path / "out", options=opts, workers=1, task_size=1, progress=False
+    )  # 3 tasks, one executor worker
     assert s.clips >= 3 and not s.failures, s.table()
     starts = sorted((tmp_path / "out" / "logs" / "blender").glob("worker*.log"))
     assert len(starts) == 1, [p.name for p in starts]  # started once, for all three tasks
