@@ -21,7 +21,7 @@ $(VENV)/.installed: pyproject.toml
 	@if ! ldconfig -p 2>/dev/null | grep -q libOSMesa; then \
 		if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then apt-get update -qq && apt-get install -y -qq libosmesa6; \
 		else echo "libosmesa6 is missing: install it (apt-get install -y libosmesa6) for CPU rendering"; fi; fi
-	$(PY) -m pip install -q -e '.[torch,usd,pipeline,render,dev,publish,fbx-reference,storage,sources,review,video,blend,fast]'
+	$(PY) -m pip install -q -e '.[torch,usd,pipeline,render,dev,publish,fbx,storage,sources,review,video,blend,fast]'
 	@# pyrender pins PyOpenGL 3.1.0, which cannot load OSMesa or EGL: a second pip command lifts it.
 	$(PY) -m pip install -q 'PyOpenGL>=3.1.5'
 	touch $@

@@ -18,6 +18,7 @@ BENCHMARKS = [  # one a line, so that adding one never conflicts with another
     "bench_flow",  # the flow model's training step by visual encoder (bench_train --model flow)
     "bench_pipeline",
     "bench_blender",
+    "bench_fbx",  # the native FBX reader against the warm Blender pool (docs/readers-fbx.md)
     "bench_categories",
     "bench_scale",
     "bench_publish",

@@ -211,6 +211,14 @@ def _ints(keep: list, obj, dtype=np.int64) -> np.ndarray:
     return np.fromiter(obj, dtype=dtype, count=len(obj))
 
 
+def _items(keep: list, container) -> list:
+    """The elements of a ufbx list, the list object kept referenced with them (they point into it)."""
+    keep.append(container)
+    out = list(container)
+    keep.append(out)
+    return out
+
+
 def _extract(ufbx, path: Path, fps, limits: Limits, sample_times, keep: list) -> _Data:
     axes = ufbx.CoordinateAxes(
         ufbx.CoordinateAxis.POSITIVE_X, ufbx.CoordinateAxis.POSITIVE_Y, ufbx.CoordinateAxis.POSITIVE_Z
@@ -225,8 +233,7 @@ def _extract(ufbx, path: Path, fps, limits: Limits, sample_times, keep: list) ->
         node_depth_limit=NODE_DEPTH_LIMIT,
     )
     keep.append(sc)
-    nodes = list(sc.nodes)
-    keep.append(nodes)
+    nodes = _items(keep, sc.nodes)
     limits.check("nodes", len(nodes), path)
     meta = sc.metadata
     keep.append(meta)
@@ -253,18 +260,15 @@ def _extract(ufbx, path: Path, fps, limits: Limits, sample_times, keep: list) ->
     h = scene.Hierarchy(parents, depth, [], np.zeros((0, 4, 4)), names)
 
     # skins: bind matrices and the nodes they bind
-    meshes = list(sc.meshes)
-    keep.append(meshes)
+    meshes = _items(keep, sc.meshes)
     bind: dict[int, np.ndarray] = {}
     skinned = []
     for m in meshes:
         keep.append(m)
-        skins = list(m.skin_deformers)
-        keep.append(skins)
+        skins = _items(keep, m.skin_deformers)
         clusters = []
         for sk in skins:
-            cl = list(sk.clusters)
-            keep.append(cl)
+            cl = _items(keep, sk.clusters)
             clusters += cl
         if clusters:
             skinned.append((m, clusters))
@@ -273,10 +277,14 @@ def _extract(ufbx, path: Path, fps, limits: Limits, sample_times, keep: list) ->
             keep.append(bn)
             if bn is not None:
                 bind.setdefault(int(bn.typed_id), _mat(c.bind_to_world))
+    takes = _scan_takes(ufbx, sc, nodes, keep)
+    moving = set().union(*(t.keys for t in takes)) if takes else set()
     members = [k for k in range(n_nodes) if k not in roots and (kinds[k] == "BONE" or k in bind)]
     object_rig = not members
     if object_rig:
         members = [k for k in range(n_nodes) if k not in roots and kinds[k] not in _NOT_OBJECTS]
+    else:  # props: animated nodes under a joint (a mesh parented to a bone), with the nodes between
+        members += _props(parents, set(members), moving, kinds)
     if not members:
         raise IngestError("no_skeleton", "no limb node, skin cluster or scene node to make joints of", path)
     limits.check("joints", len(members), path)
@@ -302,8 +310,68 @@ def _extract(ufbx, path: Path, fps, limits: Limits, sample_times, keep: list) ->
     data.rest = rest
 
     _read_mesh(data, ufbx, path, nodes, skinned, meshes, rig, bind, limits, keep)
-    _read_clips(data, ufbx, path, sc, nodes, up, needed, rig, fps, limits, sample_times, keep)
+    _read_clips(data, ufbx, path, takes, nodes, up, needed, rig, fps, limits, sample_times, keep)
     return data
+
+
+@dataclass
+class _Take:
+    """An animation stack: its ufbx objects (kept alive by ``keep``), layer names, and per animated node the
+    time range of its keys."""
+
+    stack: object
+    name: str
+    layers: list[str]
+    keys: dict[int, tuple[float, float]]
+
+
+def _scan_takes(ufbx, sc, nodes, keep: list) -> list[_Take]:
+    """Every stack, with the nodes its curves move (curves that have keys, on any property of a node)."""
+    node_of = {}
+    for k, n in enumerate(nodes):
+        node_of[int(n.element_id)] = k
+    out = []
+    for stack in _items(keep, sc.anim_stacks):
+        keys: dict[int, tuple[float, float]] = {}
+        layer_names = []
+        for layer in _items(keep, stack.layers):
+            layer_names.append(layer.name)
+            for ap in _items(keep, layer.anim_props):
+                element = ap.element
+                keep.append(element)
+                k = node_of.get(int(element.element_id))
+                if k is None:
+                    continue
+                value = ap.anim_value
+                keep.append(value)
+                curves = value.curves
+                keep.append(curves)
+                for curve in curves:
+                    keep.append(curve)
+                    if curve is None:
+                        continue
+                    kf = curve.keyframes
+                    keep.append(kf)
+                    if len(kf):
+                        lo, hi = keys.get(k, (np.inf, -np.inf))
+                        keys[k] = (min(lo, float(curve.min_time)), max(hi, float(curve.max_time)))
+        out.append(_Take(stack, stack.name or "Take", layer_names, keys))
+    return out
+
+
+def _props(parents: np.ndarray, members: set[int], moving: set[int], kinds: list[str]) -> list[int]:
+    """Animated nodes (not lights or cameras) below a member, and the nodes between them and that member."""
+    extra: set[int] = set()
+    for k in sorted(moving - members):
+        if kinds[k] in _NOT_OBJECTS:
+            continue
+        chain, a = [], k
+        while a >= 0 and a not in members:
+            chain.append(a)
+            a = int(parents[a])
+        if a >= 0:
+            extra.update(chain)
+    return sorted(extra)
 
 
 def _rig_name(h: scene.Hierarchy, rig: scene.Rig, object_rig: bool) -> str:
@@ -321,17 +389,17 @@ def _read_mesh(data: _Data, ufbx, path, nodes, skinned, meshes, rig, bind, limit
     joint_of = rig.joint_of()
     chosen = []
     for m, clusters in skinned:
-        inst = list(m.instances)
-        keep.append(inst)
+        inst = _items(keep, m.instances)
         for node in inst:
             chosen.append((m, clusters, node))
-    if data.object_rig:  # rigid objects: the meshes of the rig's nodes, bound to their node
-        for m in meshes:
-            inst = list(m.instances)
-            keep.append(inst)
-            for node in inst:
-                if int(node.typed_id) in joint_of:
-                    chosen.append((m, [], node))
+    skinned_meshes = {int(m.typed_id) for m, _ in skinned}
+    # rigid objects and props: the unskinned meshes of the rig's nodes, bound to their node
+    for m in meshes:
+        if int(m.typed_id) in skinned_meshes:
+            continue
+        for node in _items(keep, m.instances):
+            if int(node.typed_id) in joint_of:
+                chosen.append((m, [], node))
     total_v = total_f = 0
     for m, _, _ in chosen:
         total_v += int(m.num_vertices)
@@ -374,7 +442,7 @@ def _read_mesh(data: _Data, ufbx, path, nodes, skinned, meshes, rig, bind, limit
             vv.append(cv)
             ww.append(cw)
             jj.append(np.full(len(cv), joint_of[int(bn.typed_id)], dtype=np.int64))
-        if not clusters and data.object_rig:
+        if not clusters:
             vv.append(np.arange(len(v)))
             jj.append(np.full(len(v), joint_of[int(node.typed_id)]))
             ww.append(np.ones(len(v)))
@@ -382,12 +450,10 @@ def _read_mesh(data: _Data, ufbx, path, nodes, skinned, meshes, rig, bind, limit
             data.influences.append((np.concatenate(vv), np.concatenate(jj), np.concatenate(ww)))
         else:
             data.influences.append((np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)))
-        mats = list(m.materials)
-        keep.append(mats)
+        mats = _items(keep, m.materials)
         for mat in mats:
             keep.append(mat)
-            mts = list(mat.textures)
-            keep.append(mts)
+            mts = _items(keep, mat.textures)
             for mt in mts:
                 tex = mt.texture
                 keep.append(tex)
@@ -431,56 +497,29 @@ def _triangulate(idx: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return idx[tri]
 
 
-def _read_clips(data: _Data, ufbx, path, sc, nodes, up, needed, rig, fps, limits: Limits, sample_times, keep) -> None:
-    stacks = list(sc.anim_stacks)
-    keep.append(stacks)
+def _read_clips(data: _Data, ufbx, path, takes, nodes, up, needed, rig, fps, limits: Limits, sample_times, keep):
     needed_set = set(needed)
-    for stack in stacks:
-        keep.append(stack)
-        layers = list(stack.layers)
-        keep.append(layers)
-        animated: set[int] = set()
-        lo, hi = np.inf, -np.inf
-        for layer in layers:
-            keep.append(layer)
-            for k in needed:
-                props = ufbx.find_anim_props(layer, nodes[k])
-                keep.append(props)
-                for ap in list(props):
-                    keep.append(ap)
-                    value = ap.anim_value
-                    keep.append(value)
-                    curves = value.curves
-                    keep.append(curves)
-                    for i in range(3):
-                        curve = curves[i]
-                        keep.append(curve)
-                        if curve is None:
-                            continue
-                        keys = curve.keyframes
-                        keep.append(keys)
-                        if len(keys):
-                            animated.add(k)
-                            lo, hi = min(lo, float(curve.min_time)), max(hi, float(curve.max_time))
+    for take in takes:
+        animated = {k: r for k, r in take.keys.items() if k in needed_set}
         if not animated:
             continue
+        lo = min(r[0] for r in animated.values())
+        hi = max(r[1] for r in animated.values())
         times = sample_grid(lo, hi, fps, sample_times, limits, path, joints=len(needed))
-        anim = stack.anim
+        anim = take.stack.anim
         keep.append(anim)
-        world = _evaluate(ufbx, nodes, up, needed_set, animated, anim, times, keep)
+        world = _evaluate(ufbx, nodes, up, needed_set, set(animated), anim, times, keep)
         out = np.broadcast_to(np.eye(4), (len(times), len(rig.nodes), 4, 4)).copy()
         for j, k in enumerate(rig.nodes):
             if k != scene.SYNTHETIC:
                 out[:, j] = world[k]
-        layer_names = [la.name for la in layers]
-        take = stack.name or "Take"
-        if len(layer_names) == 1 and layer_names[0] != take:
-            name = f"{data.rig_name}|{take}|{layer_names[0]}"
+        if len(take.layers) == 1 and take.layers[0] != take.name:
+            name = f"{data.rig_name}|{take.name}|{take.layers[0]}"
         else:
-            name = f"{data.rig_name}|{take}"
+            name = f"{data.rig_name}|{take.name}"
         meta = {
-            "source_take": take,
-            "layers": layer_names,
+            "source_take": take.name,
+            "layers": take.layers,
             "start_time_s": float(times[0]),
             "source_frame_start": float(lo * data.source_fps),
             "source_frame_end": float(hi * data.source_fps),
