@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import gc
 import logging
+import threading
 import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -128,14 +129,32 @@ def _read(path: Path, fps: float, limits: Limits, sample_times) -> ReadResult:
     check_file(path, limits)
     ufbx = import_ufbx()
     sha = sha256_file(path)
-    was_on = gc.isenabled()
-    gc.disable()
-    try:
-        data = _extract_safely(ufbx, path, fps, limits, sample_times)
-    finally:
-        if was_on:
-            gc.enable()
+    # one read at a time per process: the collector is process-wide, and so are the objects in _LIVE
+    with _LOCK:
+        was_on = gc.isenabled()
+        gc.disable()
+        try:
+            data = _extract_safely(ufbx, path, fps, limits, sample_times)
+        finally:
+            if _LIVE:  # a release was interrupted (a time limit raised into it): the collector must never see them
+                gc.freeze()
+            if was_on:
+                gc.enable()
     return _build(path, sha, fps, data)
+
+
+_LOCK = threading.Lock()
+#: the ufbx objects of reads in progress; a module-level home, so that an interrupted release leaves them
+#: referenced (and released by the next read, in order) instead of freed in any order by a frame's teardown
+_LIVE: list[list] = []
+
+
+def _release() -> None:
+    while _LIVE:
+        keep = _LIVE[-1]
+        while keep:
+            keep.pop()
+        _LIVE.pop()
 
 
 def _extract_safely(ufbx, path: Path, fps, limits, sample_times) -> _Data:
@@ -144,8 +163,10 @@ def _extract_safely(ufbx, path: Path, fps, limits, sample_times) -> _Data:
     Every ufbx object the extraction touched is in ``keep``, acquired parents first; they are released in the
     reverse order (an object before the scene it belongs to), after a failure's frames have let go of theirs.
     """
+    _release()
     keep: list = []
-    err: Exception | None = None
+    _LIVE.append(keep)
+    err: BaseException | None = None
     try:
         return _extract(ufbx, path, fps, limits, sample_times, keep)
     except BaseException as e:  # noqa: BLE001  converted below; nothing escapes with scene objects in its frames
@@ -153,8 +174,8 @@ def _extract_safely(ufbx, path: Path, fps, limits, sample_times) -> _Data:
         traceback.clear_frames(e.__traceback__)
         e.__traceback__ = None
     finally:
-        while keep:
-            keep.pop()
+        del keep
+        _release()
     raise err
 
 
@@ -529,30 +550,45 @@ def _read_clips(data: _Data, ufbx, path, takes, nodes, up, needed, rig, fps, lim
 
 
 def _evaluate(ufbx, nodes, up, needed: set[int], animated: set[int], anim, times, keep) -> dict[int, np.ndarray]:
-    """World matrices ``(T, 4, 4)`` of ``needed`` nodes: animated locals evaluated by ufbx, composed here."""
-    world: dict[int, np.ndarray] = {}
+    """World matrices ``(T, 4, 4)`` of ``needed`` nodes: animated locals evaluated by ufbx, composed here.
+
+    A static node under static parents keeps one ``(4, 4)`` matrix; only below an animated node do the
+    products run per frame.
+    """
     order = sorted(needed, key=lambda k: _depth(up, k))
-    t_count = len(times)
-    for k in order:
+    moving = [k for k in order if k in animated]
+    ts = [float(t) for t in times]
+    trs = np.empty((len(moving), len(ts), 10))
+    evaluate = ufbx.evaluate_transform
+    for i, k in enumerate(moving):
         node = nodes[k]
+        row = trs[i]
+        for f, t in enumerate(ts):
+            tr = evaluate(anim, node, t)
+            row[f, :3] = tr.translation
+            row[f, 3:7] = tr.rotation
+            row[f, 7:] = tr.scale
+    locals_ = quat.compose_matrix(trs[..., :3], quat.from_xyzw(trs[..., 3:7]), trs[..., 7:]) if moving else None
+    slot = {k: i for i, k in enumerate(moving)}
+    world: dict[int, np.ndarray] = {}
+    for k in order:
         p = int(up[k])
-        if k in animated:
-            tq = np.empty((t_count, 10))
-            for i, t in enumerate(times):
-                tr = ufbx.evaluate_transform(anim, node, float(t))
-                tq[i, :3] = tr.translation
-                tq[i, 3:7] = tr.rotation
-                tq[i, 7:] = tr.scale
-            local = quat.compose_matrix(tq[:, :3], quat.from_xyzw(tq[:, 3:7]), tq[:, 7:])
+        if k in slot:
+            local = locals_[slot[k]]
         else:
-            local = np.broadcast_to(_mat(node.node_to_parent), (t_count, 4, 4))
+            local = _mat(nodes[k].node_to_parent)
         if p < 0:
-            world[k] = np.broadcast_to(_mat(node.node_to_world), (t_count, 4, 4))
+            world[k] = _mat(nodes[k].node_to_world)
+            continue
+        if p not in world:
+            world[p] = _mat(nodes[p].node_to_world)
+        parent = world[p]
+        if k not in slot and parent.ndim == 2:  # static under static: the scene's own placement
+            world[k] = _mat(nodes[k].node_to_world)
         else:
-            if p not in world:
-                world[p] = np.broadcast_to(_mat(nodes[p].node_to_world), (t_count, 4, 4))
-            world[k] = world[p] @ local
-    return world
+            world[k] = parent @ local
+    t_count = len(ts)
+    return {k: np.broadcast_to(w, (t_count, 4, 4)) if w.ndim == 2 else w for k, w in world.items()}
 
 
 def _depth(up, k: int) -> int:

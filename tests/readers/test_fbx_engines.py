@@ -121,3 +121,41 @@ def test_native_fbx_matches_blender_on_blender_exports(pool, scenes, name):
     _compare(name, native, blender)
     if name == "light_rig":
         assert not {"Light", "Camera"} & set(native.assets[0].skeleton.joint_names)
+
+
+def test_cli_ingest_reads_fbx_natively_and_through_blender_on_request(tmp_path):
+    """``mobjaverse ingest``: FBX by the native reader by default (an ASCII FBX too), through Blender with
+    ``--engine blender`` (which refuses ASCII FBX, as Blender's importer does)."""
+    import shutil
+    import subprocess
+    import sys
+
+    from mobjaverse.shards import ShardReader
+    from tests.readers.fbx_ascii import write_fbx7
+    from tests.readers.test_fbx import _scene
+
+    src = tmp_path / "in"
+    src.mkdir()
+    write_fbx7(_scene(), src / "leg_ascii.fbx")
+    sausage = ASSETS / "fbx" / "maya_game_sausage_7500_binary_wiggle.fbx"
+    if not sausage.is_file():
+        pytest.skip(f"{sausage} is absent")
+    shutil.copy(sausage, src / "sausage.fbx")
+    rows = {}
+    for engine in ("auto", "blender"):
+        out = tmp_path / f"out_{engine}"
+        cmd = [sys.executable, "-m", "mobjaverse.cli", "ingest", str(src), "--out", str(out), "-q"]
+        cmd += ["--engine", engine] if engine != "auto" else []
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        clips = sorted((r["source_path"], r["clip_name"]) for r in ShardReader(out, "clips"))
+        failures = {r["source_path"]: (r["source_format"], r["reason"]) for r in ShardReader(out, "failures")}
+        rows[engine] = clips, failures
+    assert rows["auto"][0] == [
+        ("leg_ascii.fbx", "Rig|walk|Base"),
+        ("leg_ascii.fbx", "Rig|wave"),
+        ("sausage.fbx", "Armature|wiggle|BaseLayer"),
+    ]
+    assert rows["auto"][1] == {}
+    assert rows["blender"][0] == [("sausage.fbx", "Armature|wiggle|BaseLayer")]
+    assert rows["blender"][1] == {"leg_ascii.fbx": ("blender:fbx", "unsupported_format")}
