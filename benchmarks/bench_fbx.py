@@ -111,8 +111,10 @@ def main(argv=None) -> dict:
         return {}
     a = per_asset(files, args.repeat, args.fps)
     ratio = a["blender_s"] / a["native_s"]
-    print(f"per asset ({len(files)} FBX files x {args.repeat}): native {a['native_s'] * 1e3:.2f} ms, ")
-    print(f"  warm Blender pool {a['blender_s'] * 1e3:.1f} ms, ratio {ratio:.1f}x")
+    print(
+        f"per asset ({len(files)} FBX files x {args.repeat}): native {a['native_s'] * 1e3:.2f} ms, "
+        f"warm Blender pool {a['blender_s'] * 1e3:.1f} ms, ratio {ratio:.1f}x"
+    )
     m = mixed(args.assets, args.files)
     mratio = m["blender"]["seconds"] / m["native"]["seconds"]
     print(

@@ -190,8 +190,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--engine",
         choices=["auto", "native", "blender"],
         default="auto",
-        help="auto: native glTF/BVH/npz, usd-core for USD, Blender for FBX/DAE/.blend/OBJ; "
-        "blender: also glTF and BVH through Blender",
+        help="auto: native glTF/BVH/npz/FBX/DAE, usd-core for USD, Blender for .blend/OBJ; "
+        "blender: also glTF, BVH and FBX through Blender",
     )
     ing.add_argument("--task-size", type=cliutil.positive_int, default=32, help="files per resumable task")
     ing.add_argument("--licence", default=None, help="licence to record where the source names none")
