@@ -29,9 +29,13 @@ frames.
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import logging
-import threading
+import os
+import pickle
+import select
+import signal
 import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -129,54 +133,118 @@ def _read(path: Path, fps: float, limits: Limits, sample_times) -> ReadResult:
     check_file(path, limits)
     ufbx = import_ufbx()
     sha = sha256_file(path)
-    # one read at a time per process: the collector is process-wide, and so are the objects in _LIVE
-    with _LOCK:
-        was_on = gc.isenabled()
-        gc.disable()
-        try:
-            data = _extract_safely(ufbx, path, fps, limits, sample_times)
-        finally:
-            if _LIVE:  # a release was interrupted (a time limit raised into it): the collector must never see them
-                gc.freeze()
-            if was_on:
-                gc.enable()
+    data = _extract_in_child(ufbx, path, fps, limits, sample_times)
     return _build(path, sha, fps, data)
 
 
-_LOCK = threading.Lock()
-#: the ufbx objects of reads in progress; a module-level home, so that an interrupted release leaves them
-#: referenced (and released by the next read, in order) instead of freed in any order by a frame's teardown
-_LIVE: list[list] = []
+#: how often the parent looks at the child while it waits (a time limit raised into it lands within this)
+_POLL_S = 0.05
 
 
-def _release() -> None:
-    while _LIVE:
-        keep = _LIVE[-1]
-        while keep:
-            keep.pop()
-        _LIVE.pop()
+def _extract_in_child(ufbx, path: Path, fps, limits: Limits, sample_times) -> _Data:
+    """:func:`_extract` in a forked child process, which sends back plain arrays and exits without freeing.
 
-
-def _extract_safely(ufbx, path: Path, fps, limits, sample_times) -> _Data:
-    """:func:`_extract`, with every failure re-raised as a new exception that holds no ufbx object.
-
-    Every ufbx object the extraction touched is in ``keep``, acquired parents first; they are released in the
-    reverse order (an object before the scene it belongs to), after a failure's frames have let go of theirs.
+    The binding's objects are not safe to free or to collect (an element fetched twice is returned without a
+    new reference, and the cyclic collector crashes on them), so no ufbx object ever lives in the calling
+    process: the child reads with the collector off, pickles the result (or the failure's reason and
+    message) into a pipe and ends with ``os._exit``. A crash of the child costs this file only
+    (``worker_crashed``); a time limit raised into the waiting parent, or any other exception, kills it. The
+    child's address space is capped at its size at the fork plus the memory allowance of the read's guard
+    (``IngestOptions.native_memory_mb``), so that a file that makes ufbx allocate without end fails as
+    ``out_of_memory`` there instead of growing unseen by the parent's watchdog.
     """
-    _release()
-    keep: list = []
-    _LIVE.append(keep)
-    err: BaseException | None = None
+    allowance = _memory_allowance()
+    r, w = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # the child: never returns
+        _child(ufbx, path, fps, limits, sample_times, w, r, allowance)
+    os.close(w)
+    chunks: list[bytes] = []
+    status = None
     try:
-        return _extract(ufbx, path, fps, limits, sample_times, keep)
-    except BaseException as e:  # noqa: BLE001  converted below; nothing escapes with scene objects in its frames
-        err = _converted(ufbx, e, path)
-        traceback.clear_frames(e.__traceback__)
-        e.__traceback__ = None
+        while True:
+            ready, _, _ = select.select([r], [], [], _POLL_S)
+            if ready:
+                block = os.read(r, 1 << 20)
+                if not block:
+                    break
+                chunks.append(block)
+        _, status = os.waitpid(pid, 0)
     finally:
-        del keep
-        _release()
-    raise err
+        os.close(r)
+        if status is None:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
+            with contextlib.suppress(ChildProcessError):
+                os.waitpid(pid, 0)
+    if not chunks or not os.WIFEXITED(status) or os.WEXITSTATUS(status) != 0:
+        how = (
+            f"signal {os.WTERMSIG(status)}"
+            if os.WIFSIGNALED(status)
+            else f"exit code {os.waitstatus_to_exitcode(status)}"
+        )
+        raise IngestError("worker_crashed", f"the FBX parser process died on this file ({how})", path)
+    kind, payload = pickle.loads(b"".join(chunks))
+    if kind == "ok":
+        return payload
+    if kind == "ingest":
+        raise IngestError(payload[0], payload[1], path)
+    raise RuntimeError(payload)
+
+
+#: in the child, where the objects of the read stay referenced until the process ends
+_KEPT: list[list] = []
+
+
+def _child(ufbx, path: Path, fps, limits, sample_times, w: int, r: int, allowance: int) -> None:
+    code = 0
+    try:
+        os.close(r)
+        gc.disable()
+        if allowance > 0:
+            _cap_address_space(allowance)
+        keep: list = []  # every ufbx object the read touches: never freed, the process ends with os._exit
+        _KEPT.append(keep)
+        try:
+            payload = ("ok", _extract(ufbx, path, fps, limits, sample_times, keep))
+        except BaseException as e:  # noqa: BLE001  everything goes back to the parent as a reason and message
+            err = _converted(ufbx, e, path)
+            if isinstance(err, IngestError):
+                payload = ("ingest", (err.reason, err.message))
+            else:
+                payload = ("bug", str(err))
+        blob = pickle.dumps(payload, protocol=pickle.HIGHEST_PROTOCOL)
+        view = memoryview(blob)
+        while view:
+            view = view[os.write(w, view) :]
+    except BaseException:  # noqa: BLE001  nothing may run the parent's code in this process
+        code = 1
+        with contextlib.suppress(BaseException):
+            os.write(2, traceback.format_exc().encode(errors="replace"))
+    finally:
+        os._exit(code)
+
+
+def _memory_allowance() -> int:
+    """Bytes the enclosing ingest guard allows this read (0: none)."""
+    from ..tasks import watchdog
+
+    return watchdog.current_allowance()
+
+
+def _cap_address_space(allowance: int) -> None:
+    import resource
+
+    try:
+        with open("/proc/self/statm", "rb") as f:
+            size = int(f.read().split()[0]) * os.sysconf("SC_PAGE_SIZE")
+    except (OSError, ValueError, IndexError):
+        return
+    soft, hard = resource.getrlimit(resource.RLIMIT_AS)
+    cap = size + allowance
+    if hard != resource.RLIM_INFINITY:
+        cap = min(cap, hard)
+    resource.setrlimit(resource.RLIMIT_AS, (cap, hard))
 
 
 def _converted(ufbx, e: BaseException, path: Path) -> BaseException:
@@ -184,6 +252,8 @@ def _converted(ufbx, e: BaseException, path: Path) -> BaseException:
         return IngestError(e.reason, e.message, path)
     if isinstance(e, ufbx.UfbxError):
         return _load_error(ufbx, e, path)
+    if isinstance(e, MemoryError):
+        return IngestError("out_of_memory", "the FBX parser ran out of its memory allowance", path)
     if isinstance(e, (TypeError, AttributeError, KeyError, IndexError, ValueError, OverflowError)):
         return IngestError("parse_error", f"malformed FBX: {type(e).__name__}: {e}", path)
     if not isinstance(e, Exception):  # KeyboardInterrupt, SystemExit, the ingest guard's timeout
@@ -302,8 +372,10 @@ def _extract(ufbx, path: Path, fps, limits: Limits, sample_times, keep: list) ->
     moving = set().union(*(t.keys for t in takes)) if takes else set()
     members = [k for k in range(n_nodes) if k not in roots and (kinds[k] == "BONE" or k in bind)]
     object_rig = not members
-    if object_rig:
-        members = [k for k in range(n_nodes) if k not in roots and kinds[k] not in _NOT_OBJECTS]
+    if object_rig:  # the trees that hold animation (all of them when nothing moves), lights and cameras left out
+        objects = [k for k in range(n_nodes) if k not in roots and kinds[k] not in _NOT_OBJECTS]
+        tops = {_top(parents, k) for k in objects if k in moving}
+        members = [k for k in objects if not tops or _top(parents, k) in tops]
     else:  # props: animated nodes under a joint (a mesh parented to a bone), with the nodes between
         members += _props(parents, set(members), moving, kinds)
     if not members:
@@ -313,6 +385,8 @@ def _extract(ufbx, path: Path, fps, limits: Limits, sample_times, keep: list) ->
     rig = scene.make_rig(h, members, path)
     data.rig = rig
     data.rig_name = _rig_name(h, rig, object_rig)
+    if object_rig and moving & set(members):  # Blender names an object's action after the object it moves
+        data.rig_name = names[min(moving & set(members))]
 
     # rest pose: scene placement, with the clusters' bind matrices and what hangs under them moved along
     needed = h.closure([n for n in rig.nodes if n != scene.SYNTHETIC])
@@ -380,6 +454,12 @@ def _scan_takes(ufbx, sc, nodes, keep: list) -> list[_Take]:
     return out
 
 
+def _top(parents: np.ndarray, k: int) -> int:
+    while parents[k] >= 0:
+        k = int(parents[k])
+    return k
+
+
 def _props(parents: np.ndarray, members: set[int], moving: set[int], kinds: list[str]) -> list[int]:
     """Animated nodes (not lights or cameras) below a member, and the nodes between them and that member."""
     extra: set[int] = set()
@@ -415,12 +495,14 @@ def _read_mesh(data: _Data, ufbx, path, nodes, skinned, meshes, rig, bind, limit
             chosen.append((m, clusters, node))
     skinned_meshes = {int(m.typed_id) for m, _ in skinned}
     # rigid objects and props: the unskinned meshes of the rig's nodes, bound to their node
+    rigid = []
     for m in meshes:
         if int(m.typed_id) in skinned_meshes:
             continue
         for node in _items(keep, m.instances):
             if int(node.typed_id) in joint_of:
-                chosen.append((m, [], node))
+                rigid.append((joint_of[int(node.typed_id)], len(rigid), m, node))
+    chosen += [(m, [], node) for _, _, m, node in sorted(rigid, key=lambda e: e[:2])]  # in joint order
     total_v = total_f = 0
     for m, _, _ in chosen:
         total_v += int(m.num_vertices)

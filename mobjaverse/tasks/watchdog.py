@@ -258,6 +258,17 @@ def _after_fork() -> None:
 os.register_at_fork(after_in_child=_after_fork)
 
 
+def current_allowance() -> int:
+    """The memory allowance in bytes of the innermost guarded item running in this thread (0: none).
+
+    For a reader that does part of its work in a child process, whose growth this process's watchdog cannot
+    see: it caps the child with the same allowance."""
+    me = threading.get_ident()
+    with _watchdog.lock:
+        mine = [w.allowance for w in _watchdog.watches.values() if w.thread_id == me and w.allowance]
+    return min(mine) if mine else 0
+
+
 @contextlib.contextmanager
 def guard(seconds: float = 0.0, memory_mb: int = 0, label: str = "item", alone: bool = False):
     """Run the block under a time limit (``seconds``, 0: none) and a resident-memory allowance (``memory_mb``

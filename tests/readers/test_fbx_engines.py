@@ -18,7 +18,7 @@ import pytest
 from mobjaverse.readers import read_file
 from mobjaverse.readers.base import IngestError
 from tests.conftest import ASSETS
-from tests.readers.blender_helpers import ingest, needs_blender
+from tests.readers.blender_helpers import BLENDER, ingest, needs_blender
 
 pytestmark = needs_blender
 pytest.importorskip("ufbx", reason="ufbx is not installed (pip install '.[fbx]')")
@@ -31,6 +31,8 @@ BLENDER_CANNOT = {
     "maya_character_6100_ascii.fbx": "no_animation",
 }
 EXPORTED = ["nla_timing", "props", "light_rig"]
+#: shared glTF files exported to FBX by Blender: rigid object animation (no armature) and a skinned cylinder
+GLTF_EXPORTS = ["blend/06_parent-inverse-anim.gltf", "blend/07_nla-anim.gltf", "blend/03_skinned_cylinder.gltf"]
 
 
 def _both(pool, path, fps=30.0):
@@ -50,8 +52,7 @@ def _joint_error(cn, cb) -> float:
     i_b = [sb.joint_names.index(n) for n in names]
     _, pn = cn.world()
     _, pb = cb.world()
-    size = max(float(np.ptp(sn.rest_positions[i_n], axis=0).max()), 1e-9)
-    return float(np.abs(pn[:, i_n] - pb[:, i_b]).max() / size)
+    return float(np.abs(pn[:, i_n] - pb[:, i_b]).max() / sn.extent())
 
 
 def _same_mesh_and_skin(an, ab) -> None:
@@ -159,3 +160,23 @@ def test_cli_ingest_reads_fbx_natively_and_through_blender_on_request(tmp_path):
     assert rows["auto"][1] == {}
     assert rows["blender"][0] == [("sausage.fbx", "Armature|wiggle|BaseLayer")]
     assert rows["blender"][1] == {"leg_ascii.fbx": ("blender:fbx", "unsupported_format")}
+
+
+@pytest.mark.parametrize("rel", GLTF_EXPORTS)
+def test_native_fbx_matches_blender_on_object_animation(pool, tmp_path, rel):
+    """No armature: the trees that hold animation are the rig in both engines, the clip named after the
+    object the take moves."""
+    import subprocess
+    from pathlib import Path
+
+    src = ASSETS / rel
+    if not src.is_file():
+        pytest.skip(f"{src} is absent")
+    out = tmp_path / (src.stem + ".fbx")
+    script = Path(__file__).with_name("blender_gltf_to_fbx.py")
+    proc = subprocess.run([str(BLENDER), str(script), str(src), str(out)], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0 and out.is_file(), proc.stderr[-2000:]
+    native, blender = _both(pool, out)
+    _compare(rel, native, blender)
+    if "03_" not in rel:
+        assert native.assets[0].meta["rig_kind"] == "objects"
