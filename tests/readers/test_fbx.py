@@ -287,3 +287,74 @@ def test_native_matches_ufbx_scene_evaluation(name):
         _, p = c.world()
         size = float(np.ptp(ref[0], axis=0).max())
         assert np.abs(p - ref).max() / size < 1e-6, c.clip_name
+
+
+# ------------------------------------------------------------------------------------- the parser's child process
+def _ingest_rows(tmp_path, options):
+    from mobjaverse.ingest import ingest
+    from mobjaverse.shards import ShardReader
+
+    out = tmp_path / "out"
+    ingest([tmp_path / "in"], out, workers=0, options=options, progress=False)
+    fails = {r["source_path"]: r["reason"] for r in ShardReader(out, "failures")}
+    clips = sorted({r["source_path"] for r in ShardReader(out, "clips")})
+    return fails, clips
+
+
+def _two_files(tmp_path):
+    (tmp_path / "in").mkdir()
+    write_fbx7(_scene(), tmp_path / "in" / "bad.fbx")
+    sc = _scene()
+    sc.nodes[1].t = (0, 120, 0)
+    write_fbx7(sc, tmp_path / "in" / "good.fbx")
+
+
+def _hook(monkeypatch, action):
+    """Make the parser's child do ``action`` for ``bad.fbx`` (the child is a fork: it runs the patched code)."""
+    from mobjaverse.readers import fbx
+
+    real = fbx._extract
+
+    def patched(ufbx, path, *args):
+        if path.name == "bad.fbx":
+            action()
+        return real(ufbx, path, *args)
+
+    monkeypatch.setattr(fbx, "_extract", patched)
+
+
+def test_parser_crash_costs_that_file_only(tmp_path, monkeypatch):
+    import os
+    import signal
+
+    from mobjaverse.ingest import IngestOptions
+
+    _two_files(tmp_path)
+    _hook(monkeypatch, lambda: os.kill(os.getpid(), signal.SIGSEGV))
+    fails, clips = _ingest_rows(tmp_path, IngestOptions())
+    assert fails == {"bad.fbx": "worker_crashed"} and clips == ["good.fbx"]
+
+
+def test_parser_memory_allowance(tmp_path, monkeypatch):
+    from mobjaverse.ingest import IngestOptions
+
+    _two_files(tmp_path)
+    _hook(monkeypatch, lambda: bytearray(1 << 30))  # 1 GB in the child, past its 200 MB allowance
+    fails, clips = _ingest_rows(tmp_path, IngestOptions(native_memory_mb=200))
+    assert fails == {"bad.fbx": "out_of_memory"} and clips == ["good.fbx"]
+
+
+def test_parser_time_limit_kills_the_child(tmp_path, monkeypatch):
+    import os
+    import time
+
+    from mobjaverse.ingest import IngestOptions
+
+    _two_files(tmp_path)
+    _hook(monkeypatch, lambda: time.sleep(60))
+    t = time.monotonic()
+    fails, clips = _ingest_rows(tmp_path, IngestOptions(native_timeout_s=1.0))
+    assert fails == {"bad.fbx": "timeout"} and clips == ["good.fbx"]
+    assert time.monotonic() - t < 30
+    with pytest.raises(ChildProcessError):  # no child left behind
+        os.waitpid(-1, os.WNOHANG)
