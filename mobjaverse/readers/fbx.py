@@ -36,6 +36,7 @@ import os
 import pickle
 import select
 import signal
+import threading
 import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -132,59 +133,53 @@ class _Data:
 def _read(path: Path, fps: float, limits: Limits, sample_times) -> ReadResult:
     check_file(path, limits)
     ufbx = import_ufbx()
-    sha = sha256_file(path)
-    data = _extract_in_child(ufbx, path, fps, limits, sample_times)
-    return _build(path, sha, fps, data)
+    holder: list[str] = []
+    # the file's hash is taken here while the helper parses it
+    data = _extract_in_child(ufbx, path, fps, limits, sample_times, lambda: holder.append(sha256_file(path)))
+    return _build(path, holder[0] if holder else sha256_file(path), fps, data)
 
 
-#: how often the parent looks at the child while it waits (a time limit raised into it lands within this)
+#: how often the parent looks at the helper while it waits (a time limit raised into it lands within this)
 _POLL_S = 0.05
+#: a helper retires after this many reads, or once it has grown this much (the objects it keeps are never freed)
+HELPER_MAX_READS = 500
+HELPER_MAX_GROWTH = 512 << 20
 
 
-def _extract_in_child(ufbx, path: Path, fps, limits: Limits, sample_times) -> _Data:
-    """:func:`_extract` in a forked child process, which sends back plain arrays and exits without freeing.
+def _extract_in_child(ufbx, path: Path, fps, limits: Limits, sample_times, meanwhile=None) -> _Data:
+    """:func:`_extract` in a helper process of this one, which sends back plain arrays and never frees.
 
     The binding's objects are not safe to free or to collect (an element fetched twice is returned without a
     new reference, and the cyclic collector crashes on them), so no ufbx object ever lives in the calling
-    process: the child reads with the collector off, pickles the result (or the failure's reason and
-    message) into a pipe and ends with ``os._exit``. A crash of the child costs this file only
-    (``worker_crashed``); a time limit raised into the waiting parent, or any other exception, kills it. The
-    child's address space is capped at its size at the fork plus the memory allowance of the read's guard
-    (``IngestOptions.native_memory_mb``), so that a file that makes ufbx allocate without end fails as
-    ``out_of_memory`` there instead of growing unseen by the parent's watchdog.
+    process. A helper, forked at the first read (and again after a fork of this process), reads with the
+    collector off, keeps every object it touched and pickles the result (or the failure's reason and message)
+    back; it retires after :data:`HELPER_MAX_READS` reads or :data:`HELPER_MAX_GROWTH` bytes of growth, and the
+    next read starts a fresh one. ``meanwhile`` runs here while the helper works.
+    A crash of the helper costs this file only (``worker_crashed``); a time limit
+    raised into the waiting caller, or any other exception, kills it. With a memory allowance on the read
+    (``IngestOptions.native_memory_mb``, seen through :func:`mobjaverse.tasks.watchdog.current_allowance`) the
+    helper's address space is capped at its size at start plus that allowance, so a file that makes ufbx
+    allocate without end fails as ``out_of_memory`` there instead of growing unseen by the caller's watchdog.
     """
     allowance = _memory_allowance()
-    r, w = os.pipe()
-    pid = os.fork()
-    if pid == 0:  # the child: never returns
-        _child(ufbx, path, fps, limits, sample_times, w, r, allowance)
-    os.close(w)
-    chunks: list[bytes] = []
-    status = None
-    try:
-        while True:
-            ready, _, _ = select.select([r], [], [], _POLL_S)
-            if ready:
-                block = os.read(r, 1 << 20)
-                if not block:
-                    break
-                chunks.append(block)
-        _, status = os.waitpid(pid, 0)
-    finally:
-        os.close(r)
-        if status is None:
-            with contextlib.suppress(ProcessLookupError):
-                os.kill(pid, signal.SIGKILL)
-            with contextlib.suppress(ChildProcessError):
-                os.waitpid(pid, 0)
-    if not chunks or not os.WIFEXITED(status) or os.WEXITSTATUS(status) != 0:
-        how = (
-            f"signal {os.WTERMSIG(status)}"
-            if os.WIFSIGNALED(status)
-            else f"exit code {os.waitstatus_to_exitcode(status)}"
-        )
-        raise IngestError("worker_crashed", f"the FBX parser process died on this file ({how})", path)
-    kind, payload = pickle.loads(b"".join(chunks))
+    with _HELPER_LOCK:
+        global _helper
+        h = _helper
+        if h is None or h.owner != os.getpid() or h.allowance != allowance or not h.alive:
+            if h is not None and h.owner == os.getpid():
+                h.stop()
+            h = _helper = _Helper(ufbx, allowance)
+        ok = False
+        try:
+            reply = h.call((path, fps, limits, sample_times), meanwhile)
+            ok = True
+        finally:
+            if not ok:
+                h.stop()
+                _helper = None
+    if reply is None:
+        raise IngestError("worker_crashed", f"the FBX parser process died on this file ({h.exit_text()})", path)
+    kind, payload = reply
     if kind == "ok":
         return payload
     if kind == "ingest":
@@ -192,37 +187,154 @@ def _extract_in_child(ufbx, path: Path, fps, limits: Limits, sample_times) -> _D
     raise RuntimeError(payload)
 
 
-#: in the child, where the objects of the read stay referenced until the process ends
+class _Helper:
+    """One helper process and the two pipes to it (length-prefixed pickles)."""
+
+    def __init__(self, ufbx, allowance: int):
+        self.owner = os.getpid()
+        self.allowance = allowance
+        self.status: int | None = None
+        req_r, req_w = os.pipe()
+        rep_r, rep_w = os.pipe()
+        pid = os.fork()
+        if pid == 0:  # the helper: never returns
+            os.close(req_w)
+            os.close(rep_r)
+            _serve(ufbx, req_r, rep_w, allowance)
+        os.close(req_r)
+        os.close(rep_w)
+        self.pid, self.req, self.rep = pid, req_w, rep_r
+
+    @property
+    def alive(self) -> bool:
+        return self.status is None
+
+    def call(self, request, meanwhile=None) -> tuple | None:
+        """The helper's reply to ``request``; None when it died (its exit status is kept)."""
+        _send(self.req, request)
+        if meanwhile is not None:
+            meanwhile()
+        reply = _receive(self.rep, wait=True)
+        if reply is None:
+            self._reap()
+            return None
+        kind, payload, retire = reply
+        if retire:
+            self._reap()
+        return kind, payload
+
+    def _reap(self) -> None:
+        with contextlib.suppress(OSError):
+            os.close(self.req)
+        with contextlib.suppress(OSError):
+            os.close(self.rep)
+        with contextlib.suppress(ChildProcessError):
+            _, self.status = os.waitpid(self.pid, 0)
+        if self.status is None:
+            self.status = 0
+
+    def stop(self) -> None:
+        if self.alive:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(self.pid, signal.SIGKILL)
+            self._reap()
+
+    def exit_text(self) -> str:
+        st = self.status or 0
+        return f"signal {os.WTERMSIG(st)}" if os.WIFSIGNALED(st) else f"exit code {os.waitstatus_to_exitcode(st)}"
+
+
+_HELPER_LOCK = threading.Lock()
+_helper: _Helper | None = None
+
+
+def stop_helper() -> None:
+    """End this process's parser helper, if any (the next read starts a fresh one)."""
+    global _helper
+    with _HELPER_LOCK:
+        if _helper is not None and _helper.owner == os.getpid():
+            _helper.stop()
+        _helper = None
+
+
+def _send(fd: int, obj) -> None:
+    blob = pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
+    view = memoryview(len(blob).to_bytes(8, "little") + blob)
+    while view:
+        view = view[os.write(fd, view) :]
+
+
+def _receive(fd: int, wait: bool):
+    """One message from ``fd``; None at end of file. ``wait``: poll, so an exception raised into this thread
+    (a time limit) lands while it waits."""
+    head = _read_exactly(fd, 8, wait)
+    if head is None:
+        return None
+    body = _read_exactly(fd, int.from_bytes(head, "little"), wait)
+    return None if body is None else pickle.loads(body)
+
+
+def _read_exactly(fd: int, n: int, wait: bool) -> bytes | None:
+    chunks, got = [], 0
+    while got < n:
+        if wait:
+            ready, _, _ = select.select([fd], [], [], _POLL_S)
+            if not ready:
+                continue
+        block = os.read(fd, min(n - got, 1 << 22))
+        if not block:
+            return None
+        chunks.append(block)
+        got += len(block)
+    return b"".join(chunks)
+
+
+#: in the helper, where the objects of every read stay referenced until the process ends
 _KEPT: list[list] = []
 
 
-def _child(ufbx, path: Path, fps, limits, sample_times, w: int, r: int, allowance: int) -> None:
+def _serve(ufbx, req: int, rep: int, allowance: int) -> None:
     code = 0
     try:
-        os.close(r)
         gc.disable()
-        if allowance > 0:
-            _cap_address_space(allowance)
-        keep: list = []  # every ufbx object the read touches: never freed, the process ends with os._exit
-        _KEPT.append(keep)
-        try:
-            payload = ("ok", _extract(ufbx, path, fps, limits, sample_times, keep))
-        except BaseException as e:  # noqa: BLE001  everything goes back to the parent as a reason and message
-            err = _converted(ufbx, e, path)
-            if isinstance(err, IngestError):
-                payload = ("ingest", (err.reason, err.message))
-            else:
-                payload = ("bug", str(err))
-        blob = pickle.dumps(payload, protocol=pickle.HIGHEST_PROTOCOL)
-        view = memoryview(blob)
-        while view:
-            view = view[os.write(w, view) :]
-    except BaseException:  # noqa: BLE001  nothing may run the parent's code in this process
+        start = _vm_size()
+        budget = HELPER_MAX_GROWTH
+        if allowance > 0:  # what it keeps must leave each read most of its allowance
+            _cap_address_space(start + allowance)
+            budget = min(budget, allowance // 4)
+        for n in range(1, HELPER_MAX_READS + 1):
+            request = _receive(req, wait=False)
+            if request is None:
+                break
+            path, fps, limits, sample_times = request
+            keep: list = []  # every ufbx object the read touches: never freed, the process ends with os._exit
+            _KEPT.append(keep)
+            try:
+                kind, payload = "ok", _extract(ufbx, path, fps, limits, sample_times, keep)
+            except BaseException as e:  # noqa: BLE001  everything goes back as a reason and message
+                err = _converted(ufbx, e, path)
+                kind, payload = (
+                    ("ingest", (err.reason, err.message)) if isinstance(err, IngestError) else ("bug", str(err))
+                )
+            grown = _vm_size() - start
+            retire = n == HELPER_MAX_READS or grown > budget or (kind == "ingest" and payload[0] == "out_of_memory")
+            _send(rep, (kind, payload, retire))
+            if retire:
+                break
+    except BaseException:  # noqa: BLE001  nothing may run the caller's code in this process
         code = 1
         with contextlib.suppress(BaseException):
             os.write(2, traceback.format_exc().encode(errors="replace"))
     finally:
         os._exit(code)
+
+
+def _vm_size() -> int:
+    try:
+        with open("/proc/self/statm", "rb") as f:
+            return int(f.read().split()[0]) * os.sysconf("SC_PAGE_SIZE")
+    except (OSError, ValueError, IndexError):
+        return 0
 
 
 def _memory_allowance() -> int:
@@ -232,16 +344,10 @@ def _memory_allowance() -> int:
     return watchdog.current_allowance()
 
 
-def _cap_address_space(allowance: int) -> None:
+def _cap_address_space(cap: int) -> None:
     import resource
 
-    try:
-        with open("/proc/self/statm", "rb") as f:
-            size = int(f.read().split()[0]) * os.sysconf("SC_PAGE_SIZE")
-    except (OSError, ValueError, IndexError):
-        return
     soft, hard = resource.getrlimit(resource.RLIMIT_AS)
-    cap = size + allowance
     if hard != resource.RLIM_INFINITY:
         cap = min(cap, hard)
     resource.setrlimit(resource.RLIMIT_AS, (cap, hard))

@@ -320,7 +320,19 @@ def _hook(monkeypatch, action):
             action()
         return real(ufbx, path, *args)
 
+    fbx.stop_helper()  # the next read forks a helper that runs the patched code
     monkeypatch.setattr(fbx, "_extract", patched)
+    monkeypatch.setattr(fbx, "HELPER_MAX_READS", 1)  # a helper per file: the good file's is not the bad one's
+
+
+@pytest.fixture(autouse=True)
+def _fresh_helper():
+    """Each test starts and ends without a parser helper (tests patch the code a helper runs)."""
+    from mobjaverse.readers import fbx
+
+    fbx.stop_helper()
+    yield
+    fbx.stop_helper()
 
 
 def test_parser_crash_costs_that_file_only(tmp_path, monkeypatch):
@@ -356,5 +368,8 @@ def test_parser_time_limit_kills_the_child(tmp_path, monkeypatch):
     fails, clips = _ingest_rows(tmp_path, IngestOptions(native_timeout_s=1.0))
     assert fails == {"bad.fbx": "timeout"} and clips == ["good.fbx"]
     assert time.monotonic() - t < 30
-    with pytest.raises(ChildProcessError):  # no child left behind
+    from mobjaverse.readers import fbx
+
+    fbx.stop_helper()
+    with pytest.raises(ChildProcessError):  # the stopped helper was not left behind
         os.waitpid(-1, os.WNOHANG)
