@@ -11,20 +11,19 @@ the rest itself.
 
 What comes out (docs/readers-fbx.md):
 
-* joints: the limb nodes and every node a skin cluster binds, arranged by :func:`scene.make_rig`; a file
-  with neither gives a rig of its scene nodes (lights and cameras left out), as a rigid-object rig;
-* rest pose: the clusters' bind matrices for the nodes they bind, their ancestors' and descendants' scene
-  placement moved with them;
-* mesh: every skinned mesh instance (or, without a skin, every mesh instance under the rig) in its bind
+* joints: the limb nodes, every node a skin cluster binds and the animated nodes under them (props),
+  arranged by :func:`scene.make_rig`; a file with neither gives a rig of the scene trees that hold
+  animation (lights and cameras left out), as a rigid-object rig;
+* rest pose: the clusters' bind matrices for the nodes they bind, the nodes below them moved along;
+* mesh: every skinned mesh instance, and the unskinned meshes of joints bound rigidly to them, in their bind
   placement, polygons fan-triangulated, UVs per control point, every influence normalised (the 8 largest
   per vertex), material textures embedded or referenced inside the file's folder;
 * clips: one per animation stack that moves a joint, over its keys' time range, on the ``fps`` grid.
 
-The ufbx Python binding's objects must not be seen by Python's cyclic garbage collector (visiting them
-crashes the process) and must be kept referenced while anything read from them is used, so the reader
-collects every object it touches in one list, reads everything into numpy arrays with the collector off,
-drops the list and only then turns the collector back on; no exception leaves with a ufbx object in its
-frames.
+The ufbx Python binding's objects are not safe to free or to collect (an element fetched twice comes back
+without a new reference; Python's cyclic collector crashes on them), so no ufbx object lives in the calling
+process: a parser helper forked from it reads the files, keeps every object it touches, never frees, and
+sends back plain arrays (see :func:`_extract_in_child`).
 """
 
 from __future__ import annotations
