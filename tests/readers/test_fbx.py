@@ -373,3 +373,22 @@ def test_parser_time_limit_kills_the_child(tmp_path, monkeypatch):
     fbx.stop_helper()
     with pytest.raises(ChildProcessError):  # the stopped helper was not left behind
         os.waitpid(-1, os.WNOHANG)
+
+
+@pytest.mark.parametrize("frame", [5, 15])
+def test_fbx_5000_skin_matches_exported_obj(frame):
+    """``max7_skin_*.obj`` (3ds Max's export, centimetres, its own vertex order): every exported vertex has
+    one of ours within 1e-3 of the mesh's size and the other way round, at the frame in the name (30 fps)."""
+    result = read_file(asset("fbx/max7_skin_5000_binary.fbx"), fps=30.0)
+    (a,) = result.assets
+    (clip,) = result.clips
+    assert clip.provenance.source_fps == 30.0
+    gq, gp = clip.world()
+    mats = kinematics.skinning_matrices(a.skeleton.rest_rotations, a.skeleton.rest_positions, gq[frame], gp[frame])
+    ours = kinematics.linear_blend_skin(a.mesh.vertices, a.skin.joints, a.skin.weights, mats) * 100.0
+    ref = _obj_vertices(asset(f"fbx/max7_skin_{frame}.obj"))
+    d = np.sqrt(((ours[:, None] - ref[None]) ** 2).sum(-1))
+    size = np.ptp(ref, axis=0).max()
+    assert ours.shape == ref.shape
+    assert max(d.min(0).max(), d.min(1).max()) / size < 1e-3
+    assert np.sqrt(((a.mesh.vertices[:, None] * 100.0 - ref[None]) ** 2).sum(-1)).min(1).max() / size > 1e-2
