@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import contextlib
 import gc
-import logging
 import os
 import pickle
 import select
@@ -58,8 +57,6 @@ from .base import (
     sha256_file,
 )
 
-log = logging.getLogger(__name__)
-
 #: the extra that installs ufbx
 EXTRA = "fbx"
 #: influences kept per vertex
@@ -79,13 +76,6 @@ def import_ufbx():
     return ufbx
 
 
-def available() -> bool:
-    """Whether ufbx can be imported (the native FBX reader works)."""
-    import importlib.util
-
-    return importlib.util.find_spec("ufbx") is not None
-
-
 def read_fbx(path, *, fps: float = 30.0, limits: Limits = DEFAULT_LIMITS, sample_times=None, **_options) -> ReadResult:
     """Read one FBX file (any version ufbx parses: 6.x and 7.x, ASCII or binary).
 
@@ -100,7 +90,8 @@ def read_fbx(path, *, fps: float = 30.0, limits: Limits = DEFAULT_LIMITS, sample
 
     Raises:
         IngestError: ``empty_file``, ``truncated``, ``parse_error``, ``unsupported_format``, ``too_large``,
-            ``uri_escape``, ``no_skeleton``, ``no_animation``, ``non_finite``.
+            ``uri_escape``, ``no_skeleton``, ``no_animation``, ``non_finite``, ``out_of_memory``,
+            ``worker_crashed`` (the parser helper died on the file).
     """
     path = Path(path)
     return read_guarded(path, "FBX", _read, path, fps, limits, sample_times, sample_times=sample_times)
