@@ -161,7 +161,12 @@ def _extract_in_child(ufbx, path: Path, fps, limits: Limits, sample_times, meanw
             h = _helper = _Helper(ufbx, allowance)
         ok = False
         try:
-            reply = h.call((path, fps, limits, sample_times), meanwhile)
+            try:
+                reply = h.call((path, fps, limits, sample_times), meanwhile)
+            except BrokenPipeError:  # the helper ended between two reads (killed from outside): a fresh one
+                h.stop()
+                h = _helper = _Helper(ufbx, allowance)
+                reply = h.call((path, fps, limits, sample_times), meanwhile)
             ok = True
         finally:
             if not ok:

@@ -392,3 +392,16 @@ def test_fbx_5000_skin_matches_exported_obj(frame):
     assert ours.shape == ref.shape
     assert max(d.min(0).max(), d.min(1).max()) / size < 1e-3
     assert np.sqrt(((a.mesh.vertices[:, None] * 100.0 - ref[None]) ** 2).sum(-1)).min(1).max() / size > 1e-2
+
+
+def test_helper_killed_between_reads_is_replaced(tmp_path):
+    import os
+    import signal
+
+    from mobjaverse.readers import fbx
+
+    path = _good(tmp_path)
+    assert read_file(path).clips
+    os.kill(fbx._helper.pid, signal.SIGKILL)  # e.g. the kernel's OOM killer, between two files
+    os.waitpid(fbx._helper.pid, 0)
+    assert read_file(path).clips
