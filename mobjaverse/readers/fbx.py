@@ -271,11 +271,13 @@ def _receive(fd: int, wait: bool):
 
 def _read_exactly(fd: int, n: int, wait: bool) -> bytes | None:
     chunks, got = [], 0
+    poller = None
+    if wait:  # poll, not select: a process with many open files may hold descriptors past FD_SETSIZE
+        poller = select.poll()
+        poller.register(fd, select.POLLIN | select.POLLHUP | select.POLLERR)
     while got < n:
-        if wait:
-            ready, _, _ = select.select([fd], [], [], _POLL_S)
-            if not ready:
-                continue
+        if poller is not None and not poller.poll(_POLL_S * 1000):
+            continue
         block = os.read(fd, min(n - got, 1 << 22))
         if not block:
             return None
