@@ -123,6 +123,8 @@ def test_worker_output_is_checked_before_it_is_trusted(tmp_path):
 @pytest.mark.blender
 @pytest.mark.skipif(BLENDER is None, reason="no Blender environment (make install-blender)")
 def test_read_file_dispatches_fbx_to_blender():
-    result = read_file(asset("fbx/maya_game_sausage_7500_binary_wiggle.fbx"), fps=30.0)
+    """With ``engine="blender"`` (FBX is read natively by default, docs/readers-fbx.md)."""
+    result = read_file(asset("fbx/maya_game_sausage_7500_binary_wiggle.fbx"), fps=30.0, engine="blender")
     (a,) = result.assets
     assert a.provenance.source_format == "fbx" and result.clips[0].motion.num_frames == 24
+    assert "blender" in a.meta
