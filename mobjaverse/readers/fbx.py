@@ -191,6 +191,7 @@ class _Helper:
         self.status: int | None = None
         req_r, req_w = os.pipe()
         rep_r, rep_w = os.pipe()
+        _widen(rep_w)
         pid = os.fork()
         if pid == 0:  # the helper: never returns
             os.close(req_w)
@@ -250,6 +251,18 @@ def stop_helper() -> None:
         if _helper is not None and _helper.owner == os.getpid():
             _helper.stop()
         _helper = None
+
+
+#: the reply pipe's capacity: a reply of a few hundred kilobytes goes through without the helper waiting on
+#: the caller chunk by chunk (Linux's default is 64 KiB; the system's maximum, 1 MiB by default, caps it)
+PIPE_BYTES = 1 << 20
+
+
+def _widen(fd: int) -> None:
+    import fcntl
+
+    with contextlib.suppress(OSError, AttributeError):
+        fcntl.fcntl(fd, fcntl.F_SETPIPE_SZ, PIPE_BYTES)
 
 
 def _send(fd: int, obj) -> None:
