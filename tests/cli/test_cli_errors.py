@@ -102,7 +102,7 @@ def cases(f: dict) -> list[tuple[str, list[str], tuple[str, ...]]]:
         ("mobjaverse", ["export", cur, "1000", "--out", out + ".glb"], ("1000", "out of range")),
         ("mobjaverse", ["export", cur, "no/such", "--out", out + ".glb"], ("no/such",)),
         ("mobjaverse", ["export", empty, "0", "--out", out + ".glb"], ("empty",)),
-        ("mobjaverse", ["export", cur, "0", "--format", "fbx", "--out", out], ("--format",)),
+        ("mobjaverse", ["export", cur, "0", "--format", "obj", "--out", out], ("--format",)),
         ("mobjaverse", ["export", cur, "0", "--out", out + ".obj"], ("obj",)),
         ("mobjaverse", ["frobnicate"], ("frobnicate",)),
         ("pipelines", ["run", "--input", miss, "--output", out], ("missing",)),
