@@ -65,6 +65,17 @@ def test_fbx_export_reads_back_within_1e4(curated_small, tmp_path):
     assert got["fps"] == pytest.approx(clip.motion.fps)
     begin, end = got["stacks"][0][1:]
     assert end - begin == pytest.approx((clip.motion.num_frames - 1) / clip.motion.fps, abs=1e-6)
+    # the project's own FBX reader reads it back too: one clip, the same joints, the same motion
+    from mobjaverse.readers.fbx import read_fbx
+
+    back = read_fbx(path, fps=clip.motion.fps, sample_times=t)
+    assert len(back.clips) == 1 and back.clips[0].clip_name.split("|")[-1] == clip.clip_name  # <armature>|<take>
+    bc = back.clips[0]
+    where = {n: i for i, n in enumerate(bc.skeleton.joint_names)}
+    assert set(names) <= set(where)
+    p_back = bc.world()[1][:, [where[n] for n in names]]
+    np.testing.assert_allclose(p_back, clip.world()[1], atol=1e-4 * extent)
+    assert back.assets[0].mesh is not None and len(back.assets[0].mesh.vertices) == len(asset.mesh.vertices)
 
 
 def test_fbx_export_errors_are_one_line(curated_small, tmp_path, capsys, monkeypatch):
