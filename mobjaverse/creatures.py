@@ -349,3 +349,508 @@ def make_creature(name: str) -> Clip:
     except KeyError:
         raise ValueError(f"unknown creature {name!r}; known: {sorted(CREATURES)}") from None
     return factory()
+
+
+# -- rigs with several clips: randomised body plans in varied motion ------------------------------------------
+#
+# A category is a property of a rig, not of one clip, so the evaluation needs rigs with many clips: walking,
+# sitting, lying down, falling, crawling on hands and knees. :func:`make_rig` builds one from a family
+# (:data:`RIG_FAMILIES`) and a seed: proportions, joint counts, helper bones and units are drawn from the
+# seed, motions are keyframed poses blended over time. Everything is deterministic for ``(family, seed)``.
+
+
+def _q(axis, angle) -> np.ndarray:
+    """``(4,)`` rotation by ``angle`` radians about ``axis`` (w, x, y, z)."""
+    axis = np.asarray(axis, dtype=np.float64)
+    return quat.from_axis_angle(axis / np.linalg.norm(axis), np.asarray(angle, dtype=np.float64))
+
+
+def _qs(*parts) -> np.ndarray:
+    """The rotation ``parts[0]`` then ``parts[1]`` ... as ``(axis, angle)`` pairs composed in the parent frame."""
+    out = quat.identity((), np.float64)
+    for axis, angle in parts:
+        out = quat.mul(_q(axis, angle), out)
+    return out
+
+
+@dataclass
+class _Body:
+    """A generated rig: the skeleton under construction and the roles of its joints, for keyframed motion."""
+
+    rig: _Rig
+    roles: dict[str, list] = field(default_factory=dict)
+    hip_height: float = 1.0
+    height: float = 1.8
+    units: float = 1.0  # metres per unit of the written positions
+
+    def role(self, name: str) -> list:
+        return self.roles.setdefault(name, [])
+
+
+def _pose_clip(body: _Body, name: str, aid: str, index: int, poses, seconds: float, fps: float = 30.0) -> Clip:
+    """A clip whose frame at time ``t`` is ``poses(t) -> ({joint: quaternion}, root offset (3,))``."""
+    r = body.rig
+    j = len(r.names)
+    n = int(round(seconds * fps))
+    rot = np.tile(quat.identity((j,)), (n, 1, 1))
+    off = np.zeros((n, j, 3))
+    for k in range(n):
+        local, root_off = poses(k / fps)
+        for joint, qv in local.items():
+            rot[k, joint] = qv
+        off[k, 0] = np.asarray(root_off) / body.units
+    rest = (np.stack(r.positions) / body.units).astype(np.float32)
+    skel = Skeleton(np.asarray(r.parents, np.int32), quat.identity((j,)), rest, list(r.names))
+    if body.roles.get("ik"):  # IK targets follow the joints they drive, as an animator keys them
+        from .kinematics import forward
+
+        m_g, p_g = forward(skel.parents, skel.rest_rotations, rest, rot, off)
+        for ik, target in body.roles["ik"]:
+            f = int(skel.parents[ik])
+            local = quat.rotate(quat.conj(m_g[:, f]), p_g[:, target] - p_g[:, f])
+            off[:, ik] = local - (rest[ik] - rest[f])
+    sha = hashlib.sha256(aid.encode()).hexdigest()
+    prov = Provenance(f"generated://rigs/{aid}", sha, "generated", "CC0-1.0", fps)
+    return Clip(
+        f"{aid}/{index:04d}",
+        aid,
+        name,
+        skel,
+        Motion(fps, rot.astype(np.float32), off.astype(np.float32)),
+        prov,
+        np.ones(j, dtype=np.float32),
+        {"creature": aid},
+    )
+
+
+def _ramp(t: float, start: float, length: float) -> float:
+    """0 before ``start``, 1 after ``start + length``, smooth in between."""
+    x = min(max((t - start) / max(length, 1e-9), 0.0), 1.0)
+    return x * x * (3 - 2 * x)
+
+
+def _biped_body(rng: np.random.Generator, kind: str) -> _Body:
+    """A humanoid of random proportions; ``kind`` adds what its family has (helper bones, tail, arms, units)."""
+    s = rng.uniform(0.8, 1.15) * (rng.uniform(0.4, 0.8) if kind == "crouching" else 1.0)
+    leg = s * rng.uniform(0.82, 1.0)
+    hip_w = s * rng.uniform(0.08, 0.13)
+    r = _Rig()
+    b = _Body(r, hip_height=leg + 0.05 * s)
+    h = b.hip_height
+    hips = r.add("Hips", -1, (0, h, 0))
+    mocap = kind == "mocap"
+    n_spine = int(rng.integers(2, 4)) if mocap else 3
+    torso = s * rng.uniform(0.5, 0.62)
+    spine = r.chain("Spine", hips, [(0, h + torso * (k + 1) / n_spine, 0) for k in range(n_spine)])
+    top = h + torso
+    neck = r.chain("Neck", spine[-1], [(0, top + 0.1 * s, 0.01), (0, top + 0.22 * s, 0.02)])
+    if mocap and rng.random() < 0.5:
+        r.add("HeadEnd", neck[-1], (0, top + 0.32 * s, 0.02))
+    b.height = top + 0.3 * s
+    pairs = int(rng.integers(2, 4)) if kind == "multi_armed" else 1
+    helpers = kind == "robot"
+    fingers = helpers or (mocap and rng.random() < 0.5)
+    # a skeleton is symmetric: what a side has is drawn once for both
+    n_fingers, n_knuckles = (2, 1) if helpers else (int(rng.integers(1, 3)), 3)
+    toe_end = mocap and rng.random() < 0.6
+    for side, sg in (("L", 1.0), ("R", -1.0)):
+        for p in range(pairs):
+            y0 = top - 0.05 * s - p * 0.18 * s
+            collar = r.add(f"{side}Collar{p}", spine[-1], (sg * 0.05 * s, y0, 0)) if mocap else spine[-1]
+            upper, fore = s * rng.uniform(0.27, 0.33), s * rng.uniform(0.24, 0.29)
+            arm = r.chain(
+                f"{side}Arm{p}_",
+                collar,
+                [(sg * 0.18 * s, y0, 0), (sg * (0.18 * s + upper), y0, 0), (sg * (0.18 * s + upper + fore), y0, 0)],
+            )
+            b.role(f"arm{p}").append((arm, sg))
+            hand = np.asarray(r.positions[arm[-1]])
+            if fingers:
+                # a robot's two gripper fingers of one joint; a mocap hand's one or two of three
+                for f in range(n_fingers):
+                    base = hand + np.array([sg * 0.02 * s, 0, 0.02 * s * (f - 2)])
+                    r.chain(
+                        f"{side}Finger{p}{f}_", arm[-1], [base + (sg * 0.03 * s * k, 0, 0) for k in range(n_knuckles)]
+                    )
+            elif mocap:
+                r.add(f"{side}HandEnd{p}", arm[-1], hand + (sg * 0.08 * s, 0, 0))
+            if helpers:
+                r.add(f"{side}UpperTwist{p}", arm[0], (sg * (0.18 * s + upper / 2), y0, 0))
+                r.add(f"{side}ForeTwist{p}", arm[1], (sg * (0.18 * s + upper + fore / 2), y0, 0))
+                r.add(f"{side}ShoulderPad{p}", arm[0], (sg * 0.25 * s, y0 + 0.1 * s, 0))
+        x = sg * hip_w
+        root_joint = r.add(f"{side}HipJoint", hips, (x * 0.5, h - 0.02 * s, 0)) if mocap else hips
+        knee_y = h * rng.uniform(0.5, 0.56)
+        ankle_y = 0.07 * s
+        legj = r.chain(f"{side}Leg", root_joint, [(x, h - 0.05 * s, 0), (x, knee_y, 0.02 * s), (x, ankle_y, 0)])
+        toe = r.add(f"{side}Toe", legj[-1], (x, 0.02 * s, 0.12 * s))
+        if toe_end:
+            r.add(f"{side}ToeEnd", toe, (x, 0.01 * s, 0.18 * s))
+        b.role("legs").append((legj, sg))
+        if helpers:
+            r.add(f"{side}ThighTwist", legj[0], (x, (h + knee_y) / 2, 0))
+            r.add(f"{side}KneePlate", legj[1], (x, knee_y + 0.02 * s, 0.1 * s))
+            b.role("ik").append((r.add(f"{side}FootIK", hips, (x, ankle_y, 0)), legj[-1]))  # where the foot is
+    if helpers:
+        r.add("Antenna", neck[-1], (0, top + 0.4 * s, -0.03 * s))
+        r.add("ChestPlate", spine[-2], (0, top - 0.1 * s, 0.14 * s))
+        r.add("BackVent", spine[0], (0, h + 0.15 * s, -0.16 * s))
+        for arm, sg in b.roles["arm0"]:
+            b.role("ik").append((r.add(f"HandIK{sg:+.0f}", hips, r.positions[arm[-1]]), arm[-1]))
+        arm_r = b.roles["arm0"][1][0]
+        hand_r = np.asarray(r.positions[arm_r[-1]])
+        r.chain("Prop", arm_r[-1], [hand_r + (0, 0, 0.15 * s), hand_r + (0, 0, 0.7 * s)])
+    if kind == "tailed":
+        n_tail = int(rng.integers(4, 8))
+        tail_len = s * rng.uniform(0.6, 1.1)
+        pts = [(0, h * (1 - (k + 1) / n_tail) + 0.02 * s, -tail_len * (k + 1) / n_tail) for k in range(n_tail)]
+        b.role("tail").extend(r.chain("Tail", hips, pts))
+    b.roles["hips"] = [hips]
+    b.roles["spine"] = spine
+    b.units = {"mocap": float(rng.choice([0.01, 0.0254, 1.0]))}.get(kind, 1.0)
+    return b
+
+
+def _biped_motions(b: _Body, rng: np.random.Generator, crouch: float = 0.0) -> list:
+    """``(name, poses(t), seconds)`` for a humanoid: a repertoire from walking to lying down."""
+    legs, arms = b.roles["legs"], [a for k, v in b.roles.items() if k.startswith("arm") for a in v]
+    spine, h = b.roles["spine"], b.hip_height
+    speed = rng.uniform(0.8, 1.3)
+
+    def base(t, bend=crouch):
+        """A standing pose (knees bent by ``bend`` radians) with arms down from the T-pose."""
+        out = {}
+        for legj, _ in legs:
+            out[legj[0]] = _q(X, -bend)
+            out[legj[1]] = _q(X, 2 * bend)
+            out[legj[2]] = _q(X, -bend)
+        for arm, sg in arms:
+            out[arm[0]] = _q(Z, -sg * 1.2)
+        drop = h * (1 - np.cos(bend))
+        return out, np.array([0.0, -drop, 0.0])
+
+    def gait(t, amp, travel, bob=0.0):
+        out, off = base(t)
+        for legj, sg in legs:
+            ph = 2 * np.pi * speed * t + (0 if sg > 0 else np.pi)
+            out[legj[0]] = _q(X, -crouch + amp * np.sin(ph))
+            out[legj[1]] = _q(X, 2 * crouch + amp * 0.8 * max(0.0, np.sin(ph + 1.2)))
+        for arm, sg in arms:
+            ph = 2 * np.pi * speed * t + (np.pi if sg > 0 else 0)
+            out[arm[0]] = _qs((Z, -sg * 1.2), (X, 0.5 * amp * np.sin(ph)))
+        off = off + np.array([0, bob * abs(np.sin(2 * np.pi * speed * t)), travel * t])
+        return out, off
+
+    def sit(t):
+        k = _ramp(t, 0.3, 1.0)
+        out, _ = base(t, 0.0)
+        for legj, _ in legs:
+            out[legj[0]] = _q(X, -np.pi / 2 * k)
+            out[legj[1]] = _q(X, np.pi / 2 * k)
+        thigh = h - 0.5 * h
+        return out, np.array([0, -thigh * k, 0.0])
+
+    def lie(t, start=0.4, length=1.2, sign=-1.0):
+        k = _ramp(t, start, length)
+        out, off = base(t, crouch * (1 - k))
+        out[b.roles["hips"][0]] = _q(X, sign * np.pi / 2 * k)
+        return out, off * (1 - k) + np.array([0, -(h - 0.08 * b.height) * k, 0.0])
+
+    def crawl(t):
+        k = _ramp(t, 0.2, 0.8)
+        out = {b.roles["hips"][0]: _q(X, 1.35 * k)}
+        swing = 0.25 * np.sin(2 * np.pi * speed * t) * k
+        for legj, sg in legs:
+            out[legj[0]] = _q(X, -1.35 * k + sg * swing)
+            out[legj[1]] = _q(X, 1.5 * k)
+        for arm, sg in arms:
+            out[arm[0]] = _qs((Z, -sg * 1.2 * (1 - k)), (X, -1.35 * k - sg * swing))
+        return out, np.array([0, -(h - 0.5 * h) * k, 0.3 * t * k])
+
+    def jump(t):
+        ph = (t * 1.2) % 1.0
+        crouch_k = np.sin(np.pi * ph / 0.3) if ph < 0.3 else 0.0
+        air = np.sin(np.pi * (ph - 0.3) / 0.7) if ph >= 0.3 else 0.0
+        out, off = base(t, crouch + 0.6 * crouch_k)
+        for arm, sg in arms:
+            out[arm[0]] = _q(Z, -sg * (1.2 - 1.8 * air))
+        return out, off + np.array([0, 0.5 * air, 0.0])
+
+    def dance(t):
+        out, off = base(t)
+        for arm, sg in arms:
+            out[arm[0]] = _qs((Z, -sg * (1.2 - 1.6 * abs(np.sin(np.pi * t)))), (Y, 0.5 * np.sin(3 * t)))
+            out[arm[1]] = _q(Y, sg * 0.8 * np.sin(4 * t))
+        out[spine[0]] = _q(Y, 0.4 * np.sin(2 * t))
+        out[b.roles["hips"][0]] = _q(Z, 0.12 * np.sin(4 * t))
+        return out, off + np.array([0.1 * np.sin(2 * t), 0.04 * abs(np.sin(4 * t)), 0.0])
+
+    def punch(t):
+        out, off = base(t)
+        arm, sg = arms[int(t * 2) % len(arms)]
+        out[arm[0]] = _qs((Z, -sg * 0.2), (Y, -sg * 1.3 * abs(np.sin(2 * np.pi * t))))
+        return out, off
+
+    def kick(t):
+        out, off = base(t)
+        legj, _ = legs[0]
+        out[legj[0]] = _q(X, -1.4 * abs(np.sin(np.pi * t)))
+        return out, off
+
+    def idle(t):
+        out, off = base(t)
+        out[spine[0]] = _q(X, 0.04 * np.sin(2 * t))
+        for arm, sg in arms:
+            out[arm[1]] = _q(Z, sg * 0.1 * np.sin(1.5 * t))
+        return out, off
+
+    def wave(t):
+        out, off = idle(t)
+        arm, sg = arms[0]
+        out[arm[0]] = _q(Z, sg * 1.1)
+        out[arm[1]] = _q(Z, sg * 0.5 * np.sin(6 * t))
+        return out, off
+
+    return [
+        ("idle", idle, 2.0),
+        ("walk", lambda t: gait(t, 0.45, 1.2 * speed), 2.0),
+        ("run", lambda t: gait(t, 0.8, 3.0 * speed, 0.05 * h), 1.5),
+        ("jump", jump, 2.0),
+        ("sit_down", sit, 2.5),
+        ("lie_down", lie, 3.0),
+        ("death_fall", lambda t: lie(t, 0.2, 0.6, -1.0), 2.5),
+        ("fall_forward", lambda t: lie(t, 0.2, 0.7, 1.0), 2.5),
+        ("crawl", crawl, 3.0),
+        ("dance", dance, 3.0),
+        ("punch", punch, 2.0),
+        ("kick", kick, 2.0),
+        ("wave", wave, 2.0),
+    ]
+
+
+def _tailed_biped_motions(b, rng):
+    motions = _biped_motions(b, rng)
+    tail = b.roles.get("tail", [])
+
+    def with_tail(poses):
+        def f(t):
+            out, off = poses(t)
+            for k, joint in enumerate(tail):
+                out[joint] = _q(Y, 0.15 * np.sin(3 * t + 0.5 * k))
+            return out, off
+
+        return f
+
+    return [(n, with_tail(p), s) for n, p, s in motions]
+
+
+def _legged_body(rng: np.random.Generator, pairs: int, kind: str) -> _Body:
+    """A body carried on ``pairs`` pairs of legs: quadrupeds (long-necked or not) and six-legged robots."""
+    r = _Rig()
+    long_neck = kind == "long_neck"
+    leg = rng.uniform(0.3, 1.6) if pairs == 2 else rng.uniform(0.1, 0.5)
+    body_len = leg * rng.uniform(0.9, 1.6) if pairs == 2 else leg * rng.uniform(1.5, 3.0)
+    h = leg + 0.08 * leg
+    b = _Body(r, hip_height=h)
+    n_spine = int(rng.integers(2, 6))
+    pelvis = r.add("Pelvis", -1, (0, h, -body_len / 2))
+    spine = r.chain("Spine", pelvis, [(0, h, -body_len / 2 + body_len * (k + 1) / n_spine) for k in range(n_spine)])
+    n_neck = int(rng.integers(5, 9)) if long_neck else int(rng.integers(1, 4))
+    neck_len = body_len * (rng.uniform(1.2, 2.2) if long_neck else rng.uniform(0.2, 0.5))
+    rise = 0.85 if long_neck else 0.5
+    neck = r.chain(
+        "Neck",
+        spine[-1],
+        [
+            (0, h + neck_len * rise * (k + 1) / n_neck, body_len / 2 + neck_len * 0.5 * (k + 1) / n_neck)
+            for k in range(n_neck)
+        ],
+    )
+    r.add("Head", neck[-1], np.asarray(r.positions[neck[-1]]) + (0, 0.02, 0.15 * leg))
+    if pairs == 2 or rng.random() < 0.5:
+        n_tail = int(rng.integers(1, 6))
+        r.chain("Tail", pelvis, [(0, h - 0.05 * leg * k, -body_len / 2 - 0.2 * leg * (k + 1)) for k in range(n_tail)])
+    if kind == "robot":
+        for k in range(int(rng.integers(2, 6))):  # sensors and antennae on the hull
+            r.add(f"Sensor{k}", spine[k % len(spine)], (0.05 * (k - 2) * leg, h + 0.1 * leg, 0.0))
+    attach = [pelvis] + spine
+    foot_joint = rng.random() < 0.6
+    legs = []
+    for p in range(pairs):
+        z = -body_len / 2 + body_len * p / max(pairs - 1, 1)
+        host = attach[int(round(p / max(pairs - 1, 1) * (len(attach) - 1)))]
+        for side, sg in (("L", 1.0), ("R", -1.0)):
+            w = 0.12 * leg if pairs == 2 else 0.5 * leg
+            if pairs == 2:
+                pts = [(sg * w, h - 0.05 * leg, z), (sg * w, h * 0.5, z + 0.05 * leg), (sg * w, 0.06 * leg, z)]
+            else:
+                pts = [(sg * w * 0.4, h, z), (sg * w, h + 0.3 * leg, z), (sg * w * 1.6, 0.05 * leg, z)]
+            legj = r.chain(f"Leg{p}{side}_", host, pts)
+            if foot_joint:
+                r.add(f"Leg{p}{side}_foot", legj[-1], np.asarray(pts[-1]) * (1, 0, 1) + (0, 0.01 * leg, 0.06 * leg))
+            legs.append((legj, sg, p))
+    b.roles["legs"] = legs
+    b.roles["neck"] = neck
+    b.height = h + neck_len * rise
+    return b
+
+
+def _legged_motions(b: _Body, rng: np.random.Generator) -> list:
+    legs, neck = b.roles["legs"], b.roles["neck"]
+    speed = rng.uniform(0.8, 1.6)
+
+    def gait(t, amp, travel):
+        out = {}
+        for legj, sg, p in legs:
+            ph = 2 * np.pi * speed * t + (0 if sg > 0 else np.pi) + p * np.pi / 2
+            out[legj[0]] = _q(X, amp * np.sin(ph))
+            out[legj[1]] = _q(X, amp * 0.6 * max(0.0, np.sin(ph + 1.0)))
+        return out, np.array([0, 0, travel * t])
+
+    def graze(t):
+        out, off = gait(0.0, 0.0, 0.0)
+        out[neck[0]] = _q(X, 0.9 * _ramp(t, 0.3, 1.0))
+        return out, off
+
+    def look(t):
+        out, off = gait(0.0, 0.0, 0.0)
+        for k, joint in enumerate(neck):
+            out[joint] = _q(Y, 0.3 * np.sin(2 * t + 0.3 * k))
+        return out, off
+
+    return [
+        ("walk", lambda t: gait(t, 0.35, 0.8 * speed), 2.0),
+        ("run", lambda t: gait(t, 0.7, 2.5 * speed), 1.5),
+        ("idle", look, 2.0),
+        ("graze", graze, 2.0),
+    ]
+
+
+def _bird_body(rng: np.random.Generator) -> _Body:
+    """A bird standing upright (owl, penguin, heron): a near-vertical body on short legs, wings folded."""
+    r = _Rig()
+    s = rng.uniform(0.2, 1.2)
+    leg = s * rng.uniform(0.12, 0.3)
+    h = leg + 0.03 * s
+    b = _Body(r, hip_height=h)
+    pelvis = r.add("Pelvis", -1, (0, h, 0))
+    lean = rng.uniform(0.0, 0.25)
+    body = r.chain("Body", pelvis, [(0, h + s * 0.25 * (k + 1), s * lean * 0.25 * (k + 1)) for k in range(2)])
+    top = np.asarray(r.positions[body[-1]])
+    r.chain("Neck", body[-1], [top + (0, 0.1 * s, 0.02 * s), top + (0, 0.18 * s, 0.06 * s)])
+    tail = r.add("Tail", pelvis, (0, h - 0.05 * s, -0.12 * s))
+    for f in range(int(rng.integers(1, 4))):
+        r.add(f"TailFeather{f}", tail, (0.03 * s * (f - 1), h - 0.08 * s, -0.2 * s))
+    wing_len = float(top[1] - h) * rng.uniform(0.75, 1.0)  # folded along the body, the tips over the tail
+    wings = []
+    feathers = int(rng.integers(0, 4))
+    for side, sg in (("L", 1.0), ("R", -1.0)):
+        shoulder = top + (sg * 0.06 * s, -0.02 * s, 0)
+        pts = [
+            shoulder,
+            shoulder + (sg * 0.03 * s, -wing_len * 0.45, -0.03 * s),
+            shoulder + (sg * 0.03 * s, -wing_len, -0.08 * s),
+        ]
+        wing = r.chain(f"Wing{side}", body[-1], pts)
+        for f in range(feathers):
+            r.add(f"Wing{side}Feather{f}", wing[-1], np.asarray(pts[-1]) + (0, -0.03 * s, -0.03 * s * f))
+        wings.append((wing, sg))
+        toes = [[(sg * 0.05 * s + 0.03 * s * (k - 1), 0.005 * s, 0.06 * s)] for k in range(3)]
+        legj = _leg(
+            r,
+            f"Leg{side}",
+            pelvis,
+            (sg * 0.05 * s, h - 0.01 * s, 0),
+            (sg * 0.05 * s, h * 0.55, 0.02 * s),
+            (sg * 0.05 * s, 0.02 * s, 0),
+            toes,
+            0.0,
+            0.0,
+        )
+        b.role("legs").append((legj, sg))
+    r.swings.clear()
+    b.roles["wings"] = wings
+    b.height = float(top[1] + 0.18 * s)
+    return b
+
+
+def _bird_motions(b: _Body, rng: np.random.Generator) -> list:
+    legs, wings = b.roles["legs"], b.roles["wings"]
+
+    def waddle(t):
+        out = {}
+        for legj, sg in legs:
+            ph = 4 * np.pi * t + (0 if sg > 0 else np.pi)
+            out[legj[0]] = _q(X, 0.35 * np.sin(ph))
+        return out, np.array([0.02 * np.sin(4 * np.pi * t), 0, 0.2 * t])
+
+    def flap(t):
+        out = {}
+        for wing, sg in wings:
+            out[wing[0]] = _q(Z, sg * (1.2 + 0.6 * np.sin(6 * np.pi * t)))
+        return out, np.zeros(3)
+
+    def preen(t):
+        out = {wings[0][0][0]: _q(Z, 0.3 * np.sin(2 * t))}
+        return out, np.zeros(3)
+
+    return [("waddle", waddle, 2.0), ("flap", flap, 2.0), ("preen", preen, 2.0)]
+
+
+def _family_biped(kind):
+    def build(rng):
+        b = _biped_body(rng, kind)
+        motions = _tailed_biped_motions(b, rng) if kind == "tailed" else _biped_motions(b, rng)
+        if kind == "crouching":  # the whole repertoire with knees bent
+            motions = _biped_motions(b, rng, crouch=float(rng.uniform(0.4, 0.7)))
+        return b, motions
+
+    return build
+
+
+def _family_legged(pairs, kind):
+    def build(rng):
+        b = _legged_body(rng, pairs, kind)
+        return b, _legged_motions(b, rng)
+
+    return build
+
+
+def _family_bird(rng):
+    b = _bird_body(rng)
+    return b, _bird_motions(b, rng)
+
+
+#: family -> (builder(rng) -> (body, motions), the category a person gives it, why)
+RIG_FAMILIES: dict[str, tuple[Callable, str, str]] = {
+    "humanoid_robot": (
+        _family_biped("robot"),
+        "biped",
+        "humanoid robot with fingers, twist bones, armour plates, IK targets and a prop; 13 clips from walking "
+        "to lying down, sitting and crawling",
+    ),
+    "mocap_human": (
+        _family_biped("mocap"),
+        "biped",
+        "mocap-like human skeleton (collars, hip joints, end sites) in cm, inches or m, 13 varied clips",
+    ),
+    "crouching_biped": (_family_biped("crouching"), "biped", "a humanoid that moves with its knees bent"),
+    "tailed_humanoid": (_family_biped("tailed"), "biped", "a humanoid with a tail reaching the ground behind it"),
+    "multi_armed": (_family_biped("multi_armed"), "biped", "a humanoid with two or three pairs of arms"),
+    "long_neck_quadruped": (_family_legged(2, "long_neck"), "quadruped", "four legs and a long rising neck"),
+    "quadruped": (_family_legged(2, "plain"), "quadruped", "four legs of random length under a horizontal body"),
+    "hexapod_robot": (_family_legged(3, "robot"), "hexapod", "a six-legged robot with sensors on its hull"),
+    "upright_bird": (_family_bird, "avian", "a bird standing upright on short legs, wings folded at its sides"),
+}
+
+
+def make_rig(family: str, seed: int) -> list[Clip]:
+    """The clips of one generated rig of ``family`` (:data:`RIG_FAMILIES`), drawn from ``seed``; one asset."""
+    try:
+        build = RIG_FAMILIES[family][0]
+    except KeyError:
+        raise ValueError(f"unknown rig family {family!r}; known: {sorted(RIG_FAMILIES)}") from None
+    rng = np.random.default_rng([seed, *family.encode()])
+    body, motions = build(rng)
+    aid = f"rig_{family}_{seed:05d}"
+    return [_pose_clip(body, name, aid, k, poses, seconds) for k, (name, poses, seconds) in enumerate(motions)]

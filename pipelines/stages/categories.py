@@ -35,20 +35,28 @@ replaced).
 
 from __future__ import annotations
 
+from collections import Counter
 from dataclasses import dataclass
 
 import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
 
 from mobjaverse import kinematics
 from mobjaverse.data import Clip
+from mobjaverse.shards import ShardReader, system_memory_pool
 from mobjaverse.topology import children_lists, joint_depths
 from mobjaverse_schemas import CATEGORIES
 
-from ..base import Transform
+from ..base import DatasetStage, DatasetView
 
 #: frames of a clip the features look at (evenly spaced)
 MAX_FRAMES = 64
 MAX_FEET = 256
+#: clips of one piece of the plan's work on the run's workers
+PIECE_CLIPS = 64
+#: a pair of limbs reaching less than this times the legs is no pair of arms (fingers, toes, plates)
+MIN_ARM = 0.25
 
 
 def _path(parents: np.ndarray, depth: np.ndarray, a: int, b: int) -> tuple[list[int], int]:
@@ -92,7 +100,10 @@ def _sibling_pairs(parents, kids, size, reach, bone, med, excluded):
         for ai, a in enumerate(cand):
             for b in cand[ai + 1 :]:
                 ra, rb = reach[a] + bone[a], reach[b] + bone[b]
-                if size[a] != size[b] or min(ra, rb) < 0.8 * max(ra, rb) or max(ra, rb) <= 0:
+                # of one joint count within a few (a finger more on one hand, a prop in it), reaches within 20%
+                if abs(size[a] - size[b]) > max(2, 0.25 * max(size[a], size[b])):
+                    continue
+                if min(ra, rb) < 0.8 * max(ra, rb) or max(ra, rb) <= 0:
                     continue
                 apart = float(np.linalg.norm((med[a] - med[b])[[0, 2]]))
                 if apart > 0 and abs(med[a, 1] - med[b, 1]) <= 0.25 * apart:
@@ -122,14 +133,37 @@ def skeleton_features(
     foot_height: float = 0.2,
     leg_rise: float = 0.12,
     wing_ratio: float = 1.6,
+    foot_merge: float = 0.02,
 ) -> dict[str, float]:
-    """The body-plan features the heuristic reads (see the module docstring), from the posed clip."""
-    s = clip.skeleton
-    parents = s.parents.astype(np.int64)
-    j = len(parents)
-    m = clip.motion
+    """The body-plan features the heuristic reads (see the module docstring), from all sampled poses of the clip."""
+    pos = sampled_positions(clip)
+    return pose_features(
+        clip.skeleton.parents, pos, ground_tol, min_contact, foot_height, leg_rise, wing_ratio, foot_merge
+    )
+
+
+def sampled_positions(clip: Clip) -> np.ndarray:
+    """``(F, J, 3)`` world joint positions of up to :data:`MAX_FRAMES` evenly spaced frames."""
+    s, m = clip.skeleton, clip.motion
     frames = np.unique(np.linspace(0, m.num_frames - 1, min(MAX_FRAMES, m.num_frames)).astype(np.int64))
-    pos = kinematics.forward(parents, s.rest_rotations, s.rest_positions, m.rotations[frames], m.offsets[frames])[1]
+    return kinematics.forward(
+        s.parents.astype(np.int64), s.rest_rotations, s.rest_positions, m.rotations[frames], m.offsets[frames]
+    )[1]
+
+
+def pose_features(
+    parents: np.ndarray,
+    pos: np.ndarray,
+    ground_tol: float = 0.15,
+    min_contact: float = 0.1,
+    foot_height: float = 0.2,
+    leg_rise: float = 0.12,
+    wing_ratio: float = 1.6,
+    foot_merge: float = 0.02,
+) -> dict[str, float]:
+    """The body-plan features of the poses ``pos`` ``(F, J, 3)`` (Y up) of a skeleton with ``parents``."""
+    parents = np.asarray(parents, dtype=np.int64)
+    j = len(parents)
     y = pos[..., 1]
     ground = float(y.min())
     height = float(np.median(np.ptp(y, axis=1)))
@@ -145,7 +179,7 @@ def skeleton_features(
     size, reach = _subtree_sizes_and_reach(parents, bone)
 
     contact = ((y - ground) <= ground_tol * tall).mean(axis=0)  # (J,)
-    feet = [int(i) for i in np.argsort(hmed)[:MAX_FEET] if contact[i] >= min_contact]
+    feet = [int(i) for i in np.argsort(hmed, kind="stable")[:MAX_FEET] if contact[i] >= min_contact]
     group = {f: f for f in feet}
 
     def find(i):
@@ -155,12 +189,15 @@ def skeleton_features(
         return i
 
     low = foot_height * tall
+    near = foot_merge * tall
     for ai, a in enumerate(feet):
         for b in feet[ai + 1 :]:
             if find(a) != find(b):
-                path, _ = _path(parents, depth, a, b)
-                if hmed[path].max() <= low:
-                    group[find(a)] = find(b)
+                path, lca = _path(parents, depth, a, b)
+                if float(np.linalg.norm(med[a] - med[b])) <= near:
+                    group[find(a)] = find(b)  # a target standing where the foot stands (IK)
+                elif lca in (a, b) or (hmed[path].max() <= low and hmed[lca] <= 0.5 * low):
+                    group[find(a)] = find(b)  # one foot: ankle and toe, or heel, toes and claws joined low
     members: dict[int, list[int]] = {}
     for f in feet:
         members.setdefault(find(f), []).append(f)
@@ -202,10 +239,11 @@ def skeleton_features(
         for ra, a, _ in _sibling_pairs(parents, kids, size, reach, bone, med, footed):
             if best is None or ra > best[0]:
                 best = (ra, int(parents[a]))
+        leg_len = max(float(np.mean([_path_length(bone, parents, fs[0], pelvis) for _, fs in legs])), 1e-9)
+        if best is not None and best[0] < MIN_ARM * leg_len:
+            best = None  # fingers, toes or plates, not arms
         if best is not None:
-            feats["arm_ratio"] = float(
-                best[0] / max(np.mean([_path_length(bone, parents, fs[0], pelvis) for _, fs in legs]), 1e-9)
-            )
+            feats["arm_ratio"] = float(best[0] / leg_len)
             d = med[best[1]] - med[pelvis]
             n = float(np.linalg.norm(d))
             feats["upright"] = float(d[1] / n) if n > 1e-9 else 1.0
@@ -240,59 +278,316 @@ def infer_category(
     return "others"
 
 
+def rig_groups(asset_ids, rig_hashes) -> tuple[list[str], np.ndarray]:
+    """The rig of every clip: its asset, or its asset and rig hash where one asset holds several skeletons.
+
+    Args:
+        asset_ids: ``(N,)`` the clips' asset ids (a list or an Arrow (chunked) string array).
+        rig_hashes: ``(N,)`` their rig hashes.
+
+    Returns:
+        The rig names (in the order of their first clip) and ``(N,)`` the rig index of every clip. What is held
+        per clip is an integer code; Python strings are made per rig only.
+    """
+    table = pa.table({"a": _strings(asset_ids), "r": _strings(rig_hashes)})
+    if table.num_rows == 0:
+        return [], np.zeros(0, dtype=np.int64)
+    pair = pc.binary_join_element_wise(pc.fill_null(table["a"], ""), pc.fill_null(table["r"], ""), "\t")
+    enc = pc.dictionary_encode(pair).combine_chunks()
+    codes = enc.indices.to_numpy().astype(np.int64)
+    pairs = [p.split("\t", 1) for p in enc.dictionary.to_pylist()]
+    per_asset = Counter(a for a, _ in pairs)
+    names = [a if per_asset[a] == 1 else f"{a}#{r}" for a, r in pairs]
+    # rigs numbered by their first clip, so the plan does not depend on the dictionary's order
+    first = np.full(len(pairs), len(codes), dtype=np.int64)
+    np.minimum.at(first, codes, np.arange(len(codes)))
+    order = np.argsort(first, kind="stable")
+    renumber = np.empty_like(order)
+    renumber[order] = np.arange(len(order))
+    return [names[k] for k in order], renumber[codes]
+
+
+def _strings(values) -> pa.Array:
+    if isinstance(values, pa.ChunkedArray):
+        return values.combine_chunks() if values.num_chunks else pa.array([], pa.string())
+    return values if isinstance(values, pa.Array) else pa.array(list(values), pa.string())
+
+
+#: the per-clip features a decision row and the plan carry (the rest stay in the worker)
+CLIP_FEATURES = ("legs", "feet", "branch_joints", "arm_ratio", "upright", "stand_ratio", "standing_frames")
+
+
 @dataclass
-class Categories(Transform):
-    """Carry known categories; infer the others from the body plan and mark them inferred.
+class Categories(DatasetStage):
+    """One category per rig: carried from metadata where known, else named by the VLM judge, else inferred.
 
     Attributes:
         ground_tol: a joint this close to the ground (fraction of the body height) touches it.
         min_contact: a joint touching the ground in at least this fraction of the frames is a foot.
         foot_height: feet joined by a tree path below this fraction of the body height are one foot.
+        foot_merge: feet closer than this fraction of the body height are one foot (an IK target on a foot).
         leg_rise: a foot is a leg when the body above it rises at least this fraction of the extent.
         wing_ratio: two-legged with arms reaching more than this times the legs: avian.
         upright: two-legged with a body from pelvis to arms rising less than this (sine): avian.
         flat_ratio: legless and flatter than this times the span: aquatic.
         min_chain: a single flat chain of at least this many joints: serpentine.
+        stand_frames: the poses a clip is judged on are those at least this fraction of its tallest (the
+            clip's 90th percentile of pose height): a clip that ends lying down is judged standing.
+        stand_clips: a clip votes for its rig when its standing height is at least this fraction of the rig's
+            (the tallest of its clips and its rest pose): a clip spent lying, sitting or crawling does not.
         use_vlm: take the category the vlm_filter judge named (``meta["vlm"]["category"]``) before the heuristic.
     """
 
     name = "categories"
+    changes_columns = ("category", "category_inferred", "category_source")
     ground_tol: float = 0.15
     min_contact: float = 0.1
     foot_height: float = 0.2
+    foot_merge: float = 0.02
     leg_rise: float = 0.12
     wing_ratio: float = 1.6
     upright: float = 0.5
     flat_ratio: float = 0.35
     min_chain: int = 5
+    stand_frames: float = 0.85
+    stand_clips: float = 0.75
     use_vlm: bool = True
 
-    def infer(self, clip: Clip) -> tuple[str, dict[str, float]]:
-        """The inferred category of ``clip`` and the features behind it."""
-        f = skeleton_features(
-            clip, self.ground_tol, self.min_contact, self.foot_height, self.leg_rise, self.wing_ratio
-        )
-        return infer_category(f, self.wing_ratio, self.upright, self.flat_ratio, self.min_chain), f
+    def __post_init__(self):
+        super().__post_init__()
+        self._rigs: list[dict] | None = None
+        self._clips: dict[str, list] = {}
 
-    def transform(self, clip: Clip):
-        label = clip.meta.get("category")
-        if label in CATEGORIES:
-            update = {}
-            if clip.meta.get("category_inferred") is None:
-                update["category_inferred"] = False
-            if clip.meta.get("category_source") is None:
-                update["category_source"] = "heuristic" if clip.meta.get("category_inferred") else "metadata"
-            return (clip.replace(meta_update=update), None) if update else clip
+    # -- per clip: features of the poses in which it stands -------------------------------------------
+    def _features(self, parents, pos) -> dict[str, float]:
+        return pose_features(
+            parents,
+            pos,
+            self.ground_tol,
+            self.min_contact,
+            self.foot_height,
+            self.leg_rise,
+            self.wing_ratio,
+            self.foot_merge,
+        )
+
+    def _label(self, f: dict[str, float]) -> str:
+        return infer_category(f, self.wing_ratio, self.upright, self.flat_ratio, self.min_chain)
+
+    def clip_evidence(self, clip: Clip) -> dict:
+        """A clip's own label and features, from the poses in which it stands, and its standing height.
+
+        Returns ``{"label", "features", "stand_height"}``: the features of the sampled frames at least
+        ``stand_frames`` times the clip's tall poses (90th percentile of the pose heights), and that height in
+        the source's units (the standardisation undone, so the clips of one rig compare).
+        """
+        pos = sampled_positions(clip)
+        h = np.ptp(pos[..., 1], axis=1)
+        tall = float(np.quantile(h, 0.9))
+        keep = h >= self.stand_frames * tall
+        f = self._features(clip.skeleton.parents, pos[keep])
+        f["standing_frames"] = float(keep.sum())
+        return {"label": self._label(f), "features": f, "stand_height": tall / _scale(clip)}
+
+    def rest_evidence(self, clip: Clip) -> dict:
+        """The label and features of the rig's rest pose (one frame), and its height in the source's units."""
+        pos = clip.skeleton.rest_positions.astype(np.float64)[None]
+        f = self._features(clip.skeleton.parents, pos)
+        return {"label": self._label(f), "features": f, "stand_height": float(np.ptp(pos[0, :, 1])) / _scale(clip)}
+
+    def infer(self, clip: Clip) -> tuple[str, dict[str, float]]:
+        """The inferred category of ``clip`` alone (its standing poses) and the features behind it."""
+        ev = self.clip_evidence(clip)
+        return ev["label"], ev["features"]
+
+    def evidence(self, clip: Clip) -> dict:
+        """What one clip contributes to its rig's decision: a given label, the VLM's, the heuristic's."""
+        given = clip.meta.get("category")
         vlm = clip.meta.get("vlm") or {}
-        if self.use_vlm and vlm.get("category") in CATEGORIES:  # the VLM judge named the body plan it saw
-            out = clip.replace(
-                meta_update={"category": vlm["category"], "category_inferred": True, "category_source": "vlm"}
-            )
-            conf = {"confidence": float(vlm["confidence"])} if vlm.get("confidence") is not None else {}
-            return out, "category_vlm", f"{vlm['category']}: named by {vlm.get('judge')} ({vlm.get('model')})", conf
-        cat, f = self.infer(clip)
-        out = clip.replace(meta_update={"category": cat, "category_inferred": True, "category_source": "heuristic"})
-        detail = f"{cat}: {int(f['legs'])} legs, {int(f['branch_joints'])} branching joints"
-        if label is None:
-            return out, "category_inferred", detail, f
-        return out, "category_unknown_label", f"label {label!r} is not one of the eight; inferred {detail}", f
+        out = {
+            "clip_id": clip.clip_id,
+            "given": given if given in CATEGORIES else None,
+            "unknown": given if given is not None and given not in CATEGORIES else None,
+            "vlm": vlm.get("category") if vlm.get("category") in CATEGORIES else None,
+            "vlm_confidence": float(vlm["confidence"]) if vlm.get("confidence") is not None else 1.0,
+            "vlm_by": f"{vlm.get('judge')} ({vlm.get('model')})",
+        }
+        if out["given"] is None:
+            out.update(self.clip_evidence(clip))
+        return out
+
+    # -- per rig: one decision from the evidence of all its clips ----------------------------------------
+    def decide(self, name: str, clips: list[dict], rest: dict) -> dict:
+        """The category of rig ``name`` from its clips' evidence (:meth:`evidence`) and its rest pose's.
+
+        Order: a label given in metadata (the most common of them), else the VLM judge's (votes weighted by
+        confidence), else the heuristic: each clip that stands (``stand_clips``) votes its own label, and the
+        rest pose votes too; ties go to the label of the tallest standing voter, the rest pose first.
+        Returns the rig's row of the plan: label, source, rule, the deciding clip, the votes and their count.
+        """
+        given = Counter(c["given"] for c in clips if c["given"])
+        if given:
+            label = _top(given)
+            first = next(c["clip_id"] for c in clips if c["given"] == label)
+            return _rig(name, label, "metadata", "metadata", first, given, len(clips), len(clips))
+        vlm: Counter[str] = Counter()
+        for c in clips:
+            if self.use_vlm and c["vlm"]:
+                vlm[c["vlm"]] += c["vlm_confidence"]
+        if vlm:
+            label = _top(vlm)
+            first = next(c for c in clips if c["vlm"] == label)
+            out = _rig(name, label, "vlm", f"vlm: {first['vlm_by']}", first["clip_id"], vlm, len(clips), len(clips))
+            return out
+        ref = max([rest["stand_height"]] + [c["stand_height"] for c in clips])
+        voters = [c for c in clips if c["stand_height"] >= self.stand_clips * ref]
+        votes = Counter(c["label"] for c in voters)
+        votes[rest["label"]] += 1
+        label = _top(votes)
+        tied = {k for k, v in votes.items() if v == votes[label]}
+        if len(tied) > 1:
+            label = rest["label"] if rest["label"] in tied else None
+            if label is None:
+                tallest = max((c for c in voters if c["label"] in tied), key=lambda c: (c["stand_height"], c["label"]))
+                label = tallest["label"]
+        deciding = next((c["clip_id"] for c in voters if c["label"] == label), "rest_pose")
+        rule = "vote of the standing clips and the rest pose"
+        if not voters:
+            rule = "rest pose: no clip stands"
+        elif len(tied) > 1:
+            rule = "vote of the standing clips and the rest pose, tie broken by the rest pose or the tallest clip"
+        out = _rig(name, label, "heuristic", rule, deciding, votes, len(voters), len(clips))
+        out["reference"] = float(ref)
+        return out
+
+    # -- the plan and the per-clip labels --------------------------------------------------------------------
+    def plan(self, view: DatasetView) -> dict:
+        if len(view) == 0:
+            return {"rigs": [], "clips": {}}
+        with system_memory_pool():
+            names, codes = rig_groups(view.reader.read_column("asset_id"), view.reader.read_column("rig_hash"))
+        order = np.argsort(codes, kind="stable")  # positions grouped by rig, each group in dataset order
+        bounds = np.flatnonzero(np.diff(codes[order])) + 1
+        groups = np.split(order, bounds)
+        # pieces of about PIECE_CLIPS clips on the run's workers; a large rig falls into several
+        pieces, piece, size = [], [], 0
+        for g in groups:
+            for start in range(0, len(g), PIECE_CLIPS):
+                part = g[start : start + PIECE_CLIPS]
+                piece.append((int(codes[part[0]]), start == 0, part.tolist()))
+                size += len(part)
+                if size >= PIECE_CLIPS:
+                    pieces.append(piece)
+                    piece, size = [], 0
+        pieces += [piece] if piece else []
+        found = view.map(_piece_evidence, [(self, str(view.context.input_dir), p) for p in pieces])
+        per_rig: list[list[dict]] = [[] for _ in names]
+        rests: list[dict | None] = [None] * len(names)
+        for part in found:
+            for rig, rest, evs in part:
+                per_rig[rig].extend(evs)
+                rests[rig] = rest if rest is not None else rests[rig]
+        rigs, clips = [], {}
+        for k, name in enumerate(names):
+            evs = sorted(per_rig[k], key=lambda e: e["position"])
+            rigs.append(self.decide(name, evs, rests[k]))
+            for e in evs:
+                clips[e["clip_id"]] = _clip_row(k, e, rigs[-1])
+        return {"rigs": rigs, "clips": clips}
+
+    def planned_drops(self, plan):
+        return []
+
+    def prepare(self, plan):
+        self._rigs = plan["rigs"]
+        self._clips = plan["clips"]
+
+    def apply(self, clip: Clip):
+        row = self._clips.get(clip.clip_id) if self._rigs is not None else None
+        if row is None:  # outside a run (a clip on its own, or one the plan never saw): a rig of one clip
+            ev = self.evidence(clip)
+            rig = self.decide(clip.asset_id, [ev], self.rest_evidence(clip))
+            row = _clip_row(0, ev, rig)
+        else:
+            rig = self._rigs[row[0]]
+        return self._label_clip(clip, row, rig)
+
+    def _label_clip(self, clip: Clip, row: list, rig: dict):
+        label, source = rig["label"], rig["source"]
+        given = clip.meta.get("category")
+        update = {"category": label, "category_inferred": source != "metadata", "category_source": source}
+        if given == label and source == "metadata":
+            update = {k: v for k, v in update.items() if clip.meta.get(k) is None}
+            if clip.meta.get("category_inferred") is not None:
+                update.pop("category_inferred", None)
+                update["category_source"] = "heuristic" if clip.meta.get("category_inferred") else "metadata"
+                update = {k: v for k, v in update.items() if clip.meta.get(k) is None}
+            return (clip.replace(meta_update=update), None) if update else clip
+        out = clip.replace(meta_update=update)
+        metrics = {f"clip_{k}": float(v) for k, v in zip(CLIP_FEATURES, row[2:], strict=True) if v is not None}
+        metrics.update({f"rig_votes_{k}": float(v) for k, v in rig["votes"].items()})
+        metrics.update({"rig_clips": float(rig["clips"]), "rig_voters": float(rig["voters"])})
+        own = f"this clip alone: {row[1]}" if row[1] else "this clip: no evidence of its own"
+        why = (
+            f"{label}: rig {rig['rig']} ({rig['clips']} clips) by {rig['rule']}, decided by {rig['decided_by']}; {own}"
+        )
+        if given is not None and given not in CATEGORIES:
+            return out, "category_unknown_label", f"label {given!r} is not one of the eight; {why}", metrics
+        reason = {"metadata": "category_rig", "vlm": "category_vlm", "heuristic": "category_inferred"}[source]
+        if source == "vlm" and rig.get("confidence") is not None:
+            metrics["confidence"] = rig["confidence"]
+        return out, reason, why, metrics
+
+
+def _scale(clip: Clip) -> float:
+    return float((clip.meta.get("standardise") or {}).get("scale", 1.0)) or 1.0
+
+
+def _top(votes: Counter) -> str:
+    """The label with most votes (alphabetical among equals, so the plan is deterministic)."""
+    return min(votes, key=lambda k: (-votes[k], k))
+
+
+def _rig(name, label, source, rule, decided_by, votes, voters, clips) -> dict:
+    out = {
+        "rig": name,
+        "label": label,
+        "source": source,
+        "rule": rule,
+        "decided_by": decided_by,
+        "votes": {k: round(float(v), 4) for k, v in sorted(votes.items())},
+        "voters": voters,
+        "clips": clips,
+    }
+    if source == "vlm":
+        out["confidence"] = round(float(votes[label]) / max(float(sum(votes.values())), 1e-12), 4)
+    return out
+
+
+def _clip_row(rig: int, ev: dict, decision: dict) -> list:
+    """A clip's row of the plan: ``[rig, own label, *CLIP_FEATURES]`` (None where the clip had no heuristic)."""
+    f = ev.get("features")
+    if f is None:
+        return [rig, ev.get("given") or ev.get("vlm"), *([None] * len(CLIP_FEATURES))]
+    ref = max(decision.get("reference", 0.0), 1e-12)
+    extra = {"stand_ratio": ev["stand_height"] / ref if decision.get("reference") else None}
+    vals = [round(float(f[k]), 4) if k in f else extra.get(k) for k in CLIP_FEATURES]
+    return [rig, ev["label"], *vals]
+
+
+def _piece_evidence(work) -> list[tuple[int, dict | None, list[dict]]]:
+    """The evidence of the clips of a piece of rigs (in a worker or in the driver): ``(rig, rest, clips)``."""
+    stage, folder, piece = work
+    reader = ShardReader(folder, "clips", memory_map=False, open_files=2)
+    out = []
+    for rig, first, positions in piece:
+        evs, rest = [], None
+        for k, p in enumerate(positions):
+            clip = reader.clip(int(p))
+            if first and k == 0:
+                rest = stage.rest_evidence(clip)
+            ev = stage.evidence(clip)
+            ev["position"] = int(p)
+            evs.append(ev)
+        out.append((rig, rest, evs))
+    return out
