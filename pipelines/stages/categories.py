@@ -35,6 +35,7 @@ replaced).
 
 from __future__ import annotations
 
+import logging
 from collections import Counter
 from dataclasses import dataclass
 
@@ -49,6 +50,8 @@ from mobjaverse.topology import children_lists, joint_depths
 from mobjaverse_schemas import CATEGORIES
 
 from ..base import DatasetStage, DatasetView
+
+log = logging.getLogger(__name__)
 
 #: frames of a clip the features look at (evenly spaced)
 MAX_FRAMES = 64
@@ -438,6 +441,8 @@ class Categories(DatasetStage):
             label = _top(vlm)
             first = next(c for c in clips if c["vlm"] == label)
             out = _rig(name, label, "vlm", f"vlm: {first['vlm_by']}", first["clip_id"], vlm, len(clips), len(clips))
+            # the confidence behind the label over the clips the judge answered for (one clip: its own)
+            out["confidence"] = round(float(vlm[label]) / sum(1 for c in clips if c["vlm"]), 4)
             return out
         ref = max([rest["stand_height"]] + [c["stand_height"] for c in clips])
         voters = [c for c in clips if c["stand_height"] >= self.stand_clips * ref]
@@ -474,7 +479,7 @@ class Categories(DatasetStage):
         for g in groups:
             for start in range(0, len(g), PIECE_CLIPS):
                 part = g[start : start + PIECE_CLIPS]
-                piece.append((int(codes[part[0]]), start == 0, part.tolist()))
+                piece.append((int(codes[part[0]]), part.tolist()))
                 size += len(part)
                 if size >= PIECE_CLIPS:
                     pieces.append(piece)
@@ -486,10 +491,13 @@ class Categories(DatasetStage):
         for part in found:
             for rig, rest, evs in part:
                 per_rig[rig].extend(evs)
-                rests[rig] = rest if rest is not None else rests[rig]
+                rests[rig] = rests[rig] if rests[rig] is not None else rest
         rigs, clips = [], {}
         for k, name in enumerate(names):
             evs = sorted(per_rig[k], key=lambda e: e["position"])
+            if not evs:  # no clip of the rig could be read: apply drops each with its reason
+                rigs.append(_rig(name, None, None, "no readable clip", None, Counter(), 0, 0))
+                continue
             rigs.append(self.decide(name, evs, rests[k]))
             for e in evs:
                 clips[e["clip_id"]] = _clip_row(k, e, rigs[-1])
@@ -559,8 +567,6 @@ def _rig(name, label, source, rule, decided_by, votes, voters, clips) -> dict:
         "voters": voters,
         "clips": clips,
     }
-    if source == "vlm":
-        out["confidence"] = round(float(votes[label]) / max(float(sum(votes.values())), 1e-12), 4)
     return out
 
 
@@ -580,13 +586,17 @@ def _piece_evidence(work) -> list[tuple[int, dict | None, list[dict]]]:
     stage, folder, piece = work
     reader = ShardReader(folder, "clips", memory_map=False, open_files=2)
     out = []
-    for rig, first, positions in piece:
+    for rig, positions in piece:
         evs, rest = [], None
-        for k, p in enumerate(positions):
-            clip = reader.clip(int(p))
-            if first and k == 0:
-                rest = stage.rest_evidence(clip)
-            ev = stage.evidence(clip)
+        for p in positions:
+            try:
+                clip = reader.clip(int(p))
+                if rest is None:  # cheap (one pose): every piece has it, the rig's first piece's is used
+                    rest = stage.rest_evidence(clip)
+                ev = stage.evidence(clip)
+            except Exception as e:  # one bad clip never stops the plan: apply drops it with its reason
+                log.warning("categories: clip at %d of rig %d skipped by the plan: %s", p, rig, e)
+                continue
             ev["position"] = int(p)
             evs.append(ev)
         out.append((rig, rest, evs))

@@ -19,15 +19,22 @@ to find and fix the clips (a rerun of ingest with ``--units PATTERN=UNIT``):
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from mobjaverse.data import Clip
+from mobjaverse.data import Clip, InvalidData
 from mobjaverse.shards import ShardReader, system_memory_pool
 
 from ..base import DatasetStage, DatasetView, Decision
 from .categories import rig_groups
+
+log = logging.getLogger(__name__)
+
+#: clips of a rig the plan tries to read before it gives up judging the rig (each unreadable one is dropped
+#: by the stage anyway)
+READ_TRIES = 8
 
 #: category -> plausible (lowest, tallest) rest-skeleton height in metres; for the legless body plans that lie
 #: along the ground (serpentine, aquatic) the bound is on the largest side, not the height
@@ -129,13 +136,20 @@ class CheckScale(DatasetStage):
         with system_memory_pool():
             assets, hashes = view.reader.read_column("asset_id"), view.reader.read_column("rig_hash")
             names, codes = rig_groups(assets, hashes)
-        first = np.full(len(names), len(codes), dtype=np.int64)
-        np.minimum.at(first, codes, np.arange(len(codes)))
         counts = np.bincount(codes, minlength=len(names))
+        order = np.argsort(codes, kind="stable")  # positions grouped by rig, each group in dataset order
+        starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
         reader = ShardReader(view.context.input_dir, "clips", memory_map=False, open_files=2)
         rigs: dict[str, list] = {}
-        for k, name in enumerate(names):  # one clip per rig, read and judged one at a time
-            d = self.judge(reader.clip(int(first[k])))
+        for k, name in enumerate(names):  # one clip per rig (the first that reads), judged one at a time
+            clip = None
+            for pos in order[starts[k] : starts[k] + min(int(counts[k]), READ_TRIES)].tolist():
+                try:
+                    clip = reader.clip(int(pos))
+                    break
+                except InvalidData as e:  # a clip the stage would drop anyway: the rig is judged on the next
+                    log.info("check_scale: rig %s: clip at %d unreadable (%s)", name, pos, e)
+            d = None if clip is None else self.judge(clip)
             if d is not None:
                 msg = f"{d.message}; rig {name} ({int(counts[k])} clips, judged on {d.item_id})"
                 rigs[name] = [d.reason, msg, d.metrics]

@@ -149,7 +149,7 @@ def test_mobjaverse_curate_command(tmp_path, ingest):
     )
     assert r.returncode == 0, r.stderr[-2000:]
     assert "split:" in r.stdout and (tmp_path / "c" / "report" / "report.md").exists()
-    assert "validate_tree:" in r.stdout and "(fused with 7 others: the segment's time)" in r.stdout
+    assert "validate_tree:" in r.stdout and "(fused with 5 others: the segment's time)" in r.stdout
     assert "split:" in r.stdout and "(fused with 1 other: the segment's time)" in r.stdout  # dedupe and split
     r = subprocess.run(
         [
@@ -216,7 +216,7 @@ def test_segments_follow_the_stages_needs(monkeypatch):
             ]
         }
     )
-    assert p.segments() == [[0, 1], [2], [3], [4, 5], [6], [7], [8], [9], [10]]
+    assert p.segments() == [[0, 1], [2], [3], [4], [5], [6], [7], [8], [9], [10]]
     assert Pipeline(p.stages, fuse=False).segments() == [[i] for i in range(11)]
     assert Pipeline(p.stages, keep_intermediate=True).segments() == [[i] for i in range(11)]
 
@@ -228,11 +228,14 @@ def test_a_dataset_stage_fuses_after_dataset_stages_that_name_their_drops(monkey
     (its plan reads clips) never follows another stage."""
     from mobjaverse_pipelines.stages.dedupe import Dedupe
 
-    p = Pipeline.from_dict({"stages": ["dedupe", "split", "categories", "check_scale", "stats"]})
-    assert p.segments() == [[0, 1, 2, 3], [4]]
-    p = Pipeline.from_dict({"stages": ["split", "dedupe", "categories"]})
+    p = Pipeline.from_dict({"stages": ["dedupe", "split", "prune_zero_weight_leaves", "check_scale", "stats"]})
+    assert p.segments() == [[0, 1, 2], [3], [4]]
+    p = Pipeline.from_dict({"stages": ["split", "dedupe", "prune_zero_weight_leaves"]})
     assert p.segments() == [[0], [1, 2]]  # dedupe's plan reads clips: it never follows
-    assert Pipeline.from_dict({"stages": ["dedupe", "categories", "split"]}).segments() == [[0, 1], [2]]
+    # categories and check_scale plan over the clips of each rig: each starts a segment; split, whose plan reads
+    # two columns that categories never changes (and categories drops nothing by its plan), may follow
+    assert Pipeline.from_dict({"stages": ["dedupe", "categories", "split"]}).segments() == [[0], [1, 2]]
+    assert Pipeline.from_dict({"stages": ["categories", "check_scale"]}).segments() == [[0], [1]]
     monkeypatch.setattr(Dedupe, "changes_columns", ("topology_hash",))
     assert Pipeline.from_dict({"stages": ["dedupe", "split"]}).segments() == [[0], [1]]
     monkeypatch.setattr(Dedupe, "changes_columns", None)  # undeclared: it may change anything

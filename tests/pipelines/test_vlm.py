@@ -275,7 +275,7 @@ def test_categories_take_metadata_then_vlm_then_heuristic():
     )
     out, reason, message, metrics = stage.transform(base.replace(meta_update={"vlm": vlm}))
     assert (out.meta["category"], out.meta["category_source"], reason) == ("octopod", "vlm", "category_vlm")
-    assert "openai" in message and metrics == {"confidence": 0.8}
+    assert "openai" in message and metrics["confidence"] == 0.8 and metrics["rig_votes_octopod"] == 0.8
     offline = {**vlm, "category": None, "judge": "offline"}  # the offline judge names no category
     h = stage.transform(base.replace(meta_update={"vlm": offline}))[0]
     assert h.meta["category_source"] == "heuristic" and h.meta["category"] != "octopod"
