@@ -35,6 +35,7 @@ LIGHT_COLUMNS = [
     "num_frames",
     "fps",
     "topology_hash",
+    "rig_hash",
     "category",
     "category_inferred",
     "split",
@@ -133,6 +134,10 @@ def _collect(run_dir: str | os.PathLike, clips_dir: str | os.PathLike | None) ->
     hist = np.zeros(len(JOINT_BINS) - 1, dtype=np.int64)
     topologies, assets = _Distinct(), _Distinct()
     cats: dict[str, dict[str, int]] = {c: {"metadata": 0, "inferred": 0} for c in CATEGORIES}
+    # a rig (asset and skeleton) per category and label source, so the labels can be counted per rig, as the
+    # paper's figure counts characters
+    cat_rigs: dict[tuple[str, str], _Distinct] = defaultdict(_Distinct)
+    all_rigs = _Distinct()
     splits: dict[str, dict[str, Any]] = defaultdict(lambda: {"clips": 0, "frames": 0, "topologies": _Distinct()})
     by_cat: dict[str, Counter] = defaultdict(Counter)
     formats: Counter = Counter()
@@ -145,12 +150,14 @@ def _collect(run_dir: str | os.PathLike, clips_dir: str | os.PathLike | None) ->
         topologies.add([r["topology_hash"] for r in rows])
         assets.add([r["asset_id"] for r in rows])
         batch_topos: dict[str, list] = defaultdict(list)
+        batch_rigs: dict[tuple[str, str], list] = defaultdict(list)
         for r in rows:
             frames_of[r["num_frames"]] += 1
             seconds += r["num_frames"] / r["fps"]
             c = r["category"] or "unlabelled"
             kind = "inferred" if r["category_inferred"] else "metadata"
             cats.setdefault(c, {"metadata": 0, "inferred": 0})[kind] += 1
+            batch_rigs[c, kind].append(f"{r['asset_id']}\t{r['rig_hash']}")
             sp = r["split"] or "unsplit"
             splits[sp]["clips"] += 1
             splits[sp]["frames"] += r["num_frames"]
@@ -159,6 +166,9 @@ def _collect(run_dir: str | os.PathLike, clips_dir: str | os.PathLike | None) ->
             formats[r["source_format"]] += 1
         for sp, topos in batch_topos.items():
             splits[sp]["topologies"].add(topos)
+        for key, rigs in batch_rigs.items():
+            cat_rigs[key].add(rigs)
+            all_rigs.add(rigs)
     return {
         "clips": n,
         "frames": sum(t * k for t, k in frames_of.items()),
@@ -180,6 +190,7 @@ def _collect(run_dir: str | os.PathLike, clips_dir: str | os.PathLike | None) ->
             "median": _median(frames_of, n),
         },
         "categories": cats,
+        "categories_by_rig": _rigs_by_category(cats, cat_rigs, all_rigs),
         "splits": {
             k: {"clips": v["clips"], "frames": v["frames"], "topologies": len(v["topologies"])}
             for k, v in sorted(splits.items())
@@ -190,6 +201,24 @@ def _collect(run_dir: str | os.PathLike, clips_dir: str | os.PathLike | None) ->
         "ingest_failures": dict(sorted(failures.items())),
         **render_summary(run_dir, clips_dir),
     }
+
+
+def _rigs_by_category(cats, cat_rigs, all_rigs) -> dict[str, Any]:
+    """``category -> {rigs, clips, rigs_metadata, rigs_inferred}``, and ``rigs`` and ``rigs_with_several_labels``
+    (rigs counted under more than one category or label source: zero when the stage labels per rig)."""
+    out: dict[str, Any] = {}
+    listed = 0
+    for c, v in cats.items():
+        meta, inf = len(cat_rigs.get((c, "metadata"), ())), len(cat_rigs.get((c, "inferred"), ()))
+        listed += meta + inf
+        out[c] = {
+            "rigs": meta + inf,
+            "clips": v["metadata"] + v["inferred"],
+            "rigs_metadata": meta,
+            "rigs_inferred": inf,
+        }
+    total = len(all_rigs)
+    return {"per_category": out, "rigs": total, "rigs_with_several_labels": listed - total}
 
 
 def _median(counts: Counter, n: int) -> float:
@@ -221,13 +250,14 @@ def _plots(data: dict[str, Any], out: Path) -> list[str]:
     plt = preload_plotting()
 
     made = []
-    cats = [c for c, v in data["categories"].items() if c in CATEGORIES or sum(v.values())]
-    meta = [data["categories"][c]["metadata"] for c in cats]
-    inf = [data["categories"][c]["inferred"] for c in cats]
+    by_rig = data["categories_by_rig"]["per_category"]
+    cats = [c for c, v in by_rig.items() if c in CATEGORIES or v["rigs"]]
+    meta = [by_rig[c]["rigs_metadata"] for c in cats]
+    inf = [by_rig[c]["rigs_inferred"] for c in cats]
     fig, ax = plt.subplots(figsize=(7, 3.5))
     ax.bar(cats, meta, label="from metadata", color="#3b6ea5")
     ax.bar(cats, inf, bottom=meta, label="inferred from skeleton", color="#e49b3a")
-    ax.set_ylabel("clips")
+    ax.set_ylabel("rigs (one label per rig)")
     ax.set_title("Label distribution")
     ax.legend(frameon=False)
     plt.setp(ax.get_xticklabels(), rotation=30, ha="right")
@@ -299,9 +329,14 @@ def to_markdown(data: dict[str, Any], plots: list[str] = ()) -> str:
     L += ["", "## Splits", "", "| split | clips | frames | topologies |", "|---|---:|---:|---:|"]
     for k, v in data["splits"].items():
         L.append(f"| {k} | {v['clips']} | {v['frames']} | {v['topologies']} |")
-    L += ["", "## Categories", "", "| category | from metadata | inferred |", "|---|---:|---:|"]
+    by_rig = data["categories_by_rig"]
+    L += ["", "## Categories", "", f"One label per rig (an asset and its skeleton): {by_rig['rigs']} rigs."]
+    if by_rig["rigs_with_several_labels"]:
+        L.append(f"Rigs whose clips carry more than one label: {by_rig['rigs_with_several_labels']}.")
+    L += ["", "| category | rigs | clips | clips from metadata | clips inferred |", "|---|---:|---:|---:|---:|"]
     for k, v in data["categories"].items():
-        L.append(f"| {k} | {v['metadata']} | {v['inferred']} |")
+        r = by_rig["per_category"][k]
+        L.append(f"| {k} | {r['rigs']} | {r['clips']} | {v['metadata']} | {v['inferred']} |")
     L += ["", "## Joint-count histogram", "", "| joints | clips |", "|---|---:|"]
     L += [f"| {k} | {v} |" for k, v in data["joints"]["histogram"].items()]
     L += ["", "Source formats: " + (", ".join(f"{k}: {v}" for k, v in data["formats"].items()) or "-")]
