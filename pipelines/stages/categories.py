@@ -576,7 +576,7 @@ def _clip_row(rig: int, ev: dict, decision: dict) -> list:
     if f is None:
         return [rig, ev.get("given") or ev.get("vlm"), *([None] * len(CLIP_FEATURES))]
     ref = max(decision.get("reference", 0.0), 1e-12)
-    extra = {"stand_ratio": ev["stand_height"] / ref if decision.get("reference") else None}
+    extra = {"stand_ratio": round(ev["stand_height"] / ref, 4) if decision.get("reference") else None}
     vals = [round(float(f[k]), 4) if k in f else extra.get(k) for k in CLIP_FEATURES]
     return [rig, ev["label"], *vals]
 
