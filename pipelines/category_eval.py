@@ -150,7 +150,7 @@ def _shared_rigs(ingest_dir: str | Path, labels: dict[str, tuple[str, str]]) -> 
     reader = ShardReader(ingest_dir)
     if len(reader) == 0:
         return
-    names, codes = rig_groups(reader.read_column("asset_id"), reader.read_column("rig_hash"))
+    names, codes = rig_groups(reader.read_column("asset_id"), reader.read_column("topology_hash"))
     paths = reader.read_column("source_path").to_pylist()
     per_file = Counter(paths[int(np.flatnonzero(codes == k)[0])] for k in range(len(names)))
     for k in range(len(names)):
@@ -291,24 +291,39 @@ def format_report(results: list[RigResult]) -> str:
     return "\n".join(lines)
 
 
-def write_corpus(folder: str | Path, parts: Iterable[str] = ("tuning",)) -> dict[str, str]:
+def write_corpus(
+    folder: str | Path, parts: Iterable[str] = ("tuning",), per_family: int | None = None, extra: Iterable = ()
+) -> dict[str, str]:
     """Write the generated rigs of ``parts`` (and the one-clip creatures) as an ingest folder (clips only).
+
+    Args:
+        folder: the ingest folder to write (``clips/``).
+        parts: ``tuning`` and/or ``held_out``.
+        per_family: at most this many rigs of each family per part (None: all).
+        extra: further ``(clips, expected)`` rigs to write.
 
     Returns ``asset_id -> expected category``."""
     from mobjaverse.shards import ShardWriter
 
     expected: dict[str, str] = {}
+    rigs = []
+    for part in parts:
+        taken: Counter[str] = Counter()
+        for source, label, _, clips in generated_rigs(part):
+            family = source.split(":")[1]
+            if per_family is None or taken[family] < per_family:
+                taken[family] += 1
+                rigs.append((clips, label))
     writer = ShardWriter(Path(folder), "clips", prefix="part")
     try:
         for name, (_, label, _) in CREATURES.items():
             clip = make_creature(name)
             writer.write(records.clip_to_row(clip.replace(meta={})))
             expected[clip.asset_id] = label
-        for part in parts:
-            for _, label, _, clips in generated_rigs(part):
-                for clip in clips:
-                    writer.write(records.clip_to_row(clip.replace(meta={})))
-                expected[clips[0].asset_id] = label
+        for clips, label in [*rigs, *extra]:
+            for clip in clips:
+                writer.write(records.clip_to_row(clip.replace(meta={})))
+            expected[clips[0].asset_id] = label
     finally:
         writer.close()
     return expected

@@ -35,7 +35,6 @@ LIGHT_COLUMNS = [
     "num_frames",
     "fps",
     "topology_hash",
-    "rig_hash",
     "category",
     "category_inferred",
     "split",
@@ -157,7 +156,7 @@ def _collect(run_dir: str | os.PathLike, clips_dir: str | os.PathLike | None) ->
             c = r["category"] or "unlabelled"
             kind = "inferred" if r["category_inferred"] else "metadata"
             cats.setdefault(c, {"metadata": 0, "inferred": 0})[kind] += 1
-            batch_rigs[c, kind].append(f"{r['asset_id']}\t{r['rig_hash']}")
+            batch_rigs[c, kind].append(f"{r['asset_id']}\t{r['topology_hash']}")
             sp = r["split"] or "unsplit"
             splits[sp]["clips"] += 1
             splits[sp]["frames"] += r["num_frames"]

@@ -281,18 +281,22 @@ def infer_category(
     return "others"
 
 
-def rig_groups(asset_ids, rig_hashes) -> tuple[list[str], np.ndarray]:
-    """The rig of every clip: its asset, or its asset and rig hash where one asset holds several skeletons.
+def rig_groups(asset_ids, skeletons) -> tuple[list[str], np.ndarray]:
+    """The rig of every clip: its asset, or its asset and skeleton where one asset holds several skeletons.
+
+    The skeleton is told apart by its ``topology_hash``: the ``rig_hash`` (topology and quantised rest geometry)
+    of standardised clips depends on each clip's own similarity (heading, scale), so the clips of one skeleton
+    may carry several; the topology does not change with it.
 
     Args:
         asset_ids: ``(N,)`` the clips' asset ids (a list or an Arrow (chunked) string array).
-        rig_hashes: ``(N,)`` their rig hashes.
+        skeletons: ``(N,)`` their topology hashes.
 
     Returns:
-        The rig names (in the order of their first clip) and ``(N,)`` the rig index of every clip. What is held
-        per clip is an integer code; Python strings are made per rig only.
+        The rig names (``asset`` or ``asset#topology``, in the order of their first clip) and ``(N,)`` the rig
+        index of every clip. What is held per clip is an integer code; Python strings are made per rig only.
     """
-    table = pa.table({"a": _strings(asset_ids), "r": _strings(rig_hashes)})
+    table = pa.table({"a": _strings(asset_ids), "r": _strings(skeletons)})
     if table.num_rows == 0:
         return [], np.zeros(0, dtype=np.int64)
     pair = pc.binary_join_element_wise(pc.fill_null(table["a"], ""), pc.fill_null(table["r"], ""), "\t")
@@ -470,7 +474,7 @@ class Categories(DatasetStage):
         if len(view) == 0:
             return {"rigs": [], "clips": {}}
         with system_memory_pool():
-            names, codes = rig_groups(view.reader.read_column("asset_id"), view.reader.read_column("rig_hash"))
+            names, codes = rig_groups(view.reader.read_column("asset_id"), view.reader.read_column("topology_hash"))
         order = np.argsort(codes, kind="stable")  # positions grouped by rig, each group in dataset order
         bounds = np.flatnonzero(np.diff(codes[order])) + 1
         groups = np.split(order, bounds)

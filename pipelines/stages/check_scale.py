@@ -134,7 +134,7 @@ class CheckScale(DatasetStage):
         if len(view) == 0:
             return {"rigs": {}, "clips": 0}
         with system_memory_pool():
-            assets, hashes = view.reader.read_column("asset_id"), view.reader.read_column("rig_hash")
+            assets, hashes = view.reader.read_column("asset_id"), view.reader.read_column("topology_hash")
             names, codes = rig_groups(assets, hashes)
         counts = np.bincount(codes, minlength=len(names))
         order = np.argsort(codes, kind="stable")  # positions grouped by rig, each group in dataset order
@@ -167,10 +167,10 @@ class CheckScale(DatasetStage):
     def process(self, clip: Clip):
         if self._findings is None:  # outside a run: the clip is its own rig
             return clip, self.judge(clip)
-        # a rig is named by its asset, or by asset and rig hash where the asset holds several (rig_groups)
+        # a rig is named by its asset, or by asset and topology where the asset holds several (rig_groups)
         found = self._findings.get(clip.asset_id)
         if found is None and any(k.startswith(f"{clip.asset_id}#") for k in self._by_asset.get(clip.asset_id, ())):
-            found = self._findings.get(f"{clip.asset_id}#{clip.skeleton.rig_hash}")
+            found = self._findings.get(f"{clip.asset_id}#{clip.skeleton.topology_hash}")
         if found is None:
             return clip, None
         reason, message, metrics = found
