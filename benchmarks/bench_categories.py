@@ -1,10 +1,11 @@
-"""Category inference benchmark: the confusion matrix on the hand-labelled rigs, against a majority-class baseline.
+"""Category inference benchmark: one label per rig, on the labelled, tuning and held-out rigs, against a baseline.
 
-Data: the labelled set of :mod:`mobjaverse_pipelines.category_eval` (generated creatures, and every rig of the shared
-assets when ``--assets`` (default ``../shared/assets``) exists; they are ingested once under ``--out``).
-Prints the matrix, the accuracy over distinct rigs against always answering the most common label (the
-baseline any classifier must beat), and the time per clip of the category stage against the standardise
-stage on the same clips, in the same run.
+Data: the three parts of :mod:`mobjaverse_pipelines.category_eval` (the hand-labelled table: generated creatures and
+every rig of the shared assets when ``--assets`` (default ``../shared/assets``) exists, ingested once under
+``--out``; the generated rigs of many clips the rule was tuned on; the held-out ones it never read). Prints per
+part the per-rig accuracy and label consistency, the confusion matrices, the accuracy against always answering
+the most common label (the baseline any classifier must beat), and the time per clip of the category stage's
+evidence against the standardise stage on the same clips, in the same run.
 
 Run: ``python -m benchmarks.bench_categories [--assets DIR] [--out DIR]``.
 """
@@ -37,18 +38,21 @@ def main(argv: list[str] | None = None) -> int:
         ingest([a.assets], ingest_dir, workers=1, progress=False)
     else:
         log.warning("%s absent: generated creatures only", a.assets)
-    results = evaluate(ingest_dir)
+    results = evaluate(ingest_dir, parts=("labelled", "tuning", "held_out"))
     log.info("%s", format_report(results))
-    right, n = accuracy(results)
-    majority = Counter(r.expected for r in results).most_common(1)[0]
-    log.info(
-        "\naccuracy over %d distinct rigs: %.1f%%; majority-class baseline (always %r): %.1f%%; ratio %.2fx",
-        n,
-        100 * right / n,
-        majority[0],
-        100 * majority[1] / n,
-        right / majority[1],
-    )
+    for part in ("labelled", "tuning", "held_out"):
+        rs = [r for r in results if r.part == part]
+        right, n = accuracy(rs)
+        majority = Counter(r.expected for r in rs).most_common(1)[0]
+        log.info(
+            "%s: per-rig accuracy over %d rigs: %.1f%%; majority-class baseline (always %r): %.1f%%; ratio %.2fx",
+            part,
+            n,
+            100 * right / n,
+            majority[0],
+            100 * majority[1] / n,
+            right / majority[1],
+        )
 
     stages, cat = prefix_stages()
     std = next(s for s in stages if s.name == "standardise")
@@ -57,7 +61,7 @@ def main(argv: list[str] | None = None) -> int:
     for _ in range(a.repeat):
         for c in clips:
             t0 = time.perf_counter()
-            cat.infer(c)
+            cat.evidence(c)
             t1 = time.perf_counter()
             std.process(c)
             t_std += time.perf_counter() - t1

@@ -1,36 +1,52 @@
-"""Categories: the eight Mobjaverse labels, carried from metadata where known, else inferred and marked so.
+"""Categories: the eight Mobjaverse labels, one per rig, carried from metadata where known, else inferred.
 
-A category in the clip's metadata (the ``category`` column: the public release's datalist, or a reader
-that knows it) is kept with ``category_inferred = False``. Otherwise a documented heuristic reads the body
-plan of the standardised clip (Y up, ground at y = 0) over the **whole clip**, not one frame, and the clip
-gets ``category_inferred = True``. Joint names are never read. Measured on a hand-labelled set of real and
-generated rigs (:mod:`mobjaverse_pipelines.category_eval`, docs/categories.md).
+A category belongs to a character, not to one of its clips: the stage is a dataset stage whose plan decides
+each **rig** (an asset, or an asset and its skeleton where one asset holds several: :func:`rig_groups`) once,
+from the evidence of all its clips and its rest pose, and whose ``apply`` gives every clip of the rig that
+label. In order:
+
+1. a category given in the clips' metadata (the ``category`` column: the public release's datalist, or a reader
+   that knows it): the most common such label over the rig's clips, ``category_inferred = False``;
+2. the category the vlm_filter stage's judge named (a VLM answering the prompt's body-plan question; the offline
+   judge names none), combined over the rig's clips by votes weighted by confidence;
+3. the heuristic: each clip's own label from the poses in which it **stands** (the sampled frames at least
+   ``stand_frames`` of the clip's tall poses: a clip that ends lying down is judged on its first part), and the
+   rest pose's label; the clips that stand (their standing height at least ``stand_clips`` of the rig's: not
+   one spent lying, sitting or crawling) and the rest pose vote, ties going to the rest pose, else to the
+   tallest standing clip.
+
+``category_source`` records which: ``metadata``, ``vlm`` or ``heuristic``. Joint names are never read. Measured
+on labelled, tuning and held-out rigs (:mod:`mobjaverse_pipelines.category_eval`, docs/categories.md).
+
+The body-plan rule on a set of poses (Y up, ground at the lowest joint):
 
 1. **Feet**: joints within ``ground_tol`` times the body height of the ground in at least ``min_contact``
-   of the frames (a walking foot is lifted half the time; a static clip counts its one pose).
-2. **Legs**: feet joined by a tree path that stays below ``foot_height`` times the body height are one
-   foot (heel, toes and claws of one leg); a foot is a leg when the body above it rises at least
-   ``leg_rise`` times the clip's extent (fins and props lying on the ground are not legs).
+   of the poses (a walking foot is lifted half the time; the rest pose counts its one pose).
+2. **Legs**: feet are one foot when one is the other's ancestor (ankle and toe), when a tree path below
+   ``foot_height`` times the body height joins them through a low joint (heel, toes and claws of one leg), or
+   when they stand within ``foot_merge`` of the height of each other (an IK target on its foot); a foot is a
+   leg when the body above it rises at least ``leg_rise`` times the pose's extent (fins and props lying on the
+   ground are not legs).
 3. No joint with two or more children (a single chain): ``serpentine`` from ``min_chain`` joints on when
    the chain lies flat (vertical extent below half the horizontal one), else ``others``.
 4. ``legs`` >= 8: ``octopod``; 6 or 7: ``hexapod``; 4 or 5 (a tail may touch the ground): ``quadruped``.
-5. 2 or 3 legs: the **arms** are the largest pair of sibling subtrees that hold no foot, with the same
-   joint count and reaches within 20%. ``avian`` when the arms reach more than ``wing_ratio`` times the
-   legs (wings), or when the body from the pelvis (where the legs meet) to the arms' root is not upright
-   (its rise is below ``upright`` of its length: a bird's horizontal back); else ``biped``, whatever the
-   joint count (fingers, toes, armour plates and helper bones change no part of this).
+5. 2 or 3 legs: the **arms** are the largest pair of sibling subtrees that hold no foot, of one joint count
+   within a few (a finger more on one hand, a prop in it), reaches within 20%, and reaching at least
+   :data:`MIN_ARM` of the legs (smaller pairs are fingers or plates). ``avian`` when the arms reach more than
+   ``wing_ratio`` times the legs (wings), or when the body from the pelvis (where the legs meet) to the arms'
+   root is not upright (its rise is below ``upright`` of its length: a bird's horizontal back); else
+   ``biped``, whatever the joint count (fingers, toes, armour plates and helper bones change no part of this).
 6. Fewer than 2 legs and a flat body (vertical extent below ``flat_ratio`` times the horizontal span):
    ``aquatic``.
 7. Anything else: ``others``.
 
-Order (issue 14): metadata first, then the category the vlm_filter stage's judge named (a VLM answering
-the prompt's body-plan question; the offline judge names none), then the heuristic. ``category_source``
-records which: ``metadata``, ``vlm`` or ``heuristic``.
-
-The decision row's metrics carry the features (``legs``, ``feet``, ``branch_joints``, ``arm_ratio``,
-``upright``, ``height``, ``span``), so every label can be audited and the rule retuned.
-Reason codes: ``category_inferred``, ``category_vlm``, ``category_unknown_label`` (a label outside the eight,
-replaced).
+The plan (``_plan.json``) holds per rig its label, source, rule, the clip that decided, the votes and the
+number of voting clips, and per clip ``[rig, its own label, *CLIP_FEATURES]``: tens of bytes a clip; the plan
+reads clips one at a time in pieces of :data:`PIECE_CLIPS` on the run's workers and keeps only those summaries.
+Each clip's decision row carries its own features (``clip_*``) and its rig's votes (``rig_votes_*``,
+``rig_clips``, ``rig_voters``), so every label can be audited and the rule retuned.
+Reason codes: ``category_inferred``, ``category_vlm``, ``category_rig`` (a clip given the label its rig's
+metadata names), ``category_unknown_label`` (a label outside the eight, replaced).
 """
 
 from __future__ import annotations

@@ -14,11 +14,13 @@ from mobjaverse.ingest import ingest
 from mobjaverse_pipelines.category_eval import (
     LABELS,
     accuracy,
+    consistency,
     curate_clip,
     evaluate,
     format_report,
     prefix_stages,
     read_labels,
+    summary,
 )
 
 log = logging.getLogger(__name__)
@@ -77,7 +79,7 @@ def test_first_frame_alone_does_not_decide():
 
 def test_confusion_matrix_on_shared_assets(assets_dir, tmp_path):
     ingest([assets_dir], tmp_path / "ingest", workers=1, progress=False)
-    results = evaluate(tmp_path / "ingest")
+    results = evaluate(tmp_path / "ingest", parts=("labelled",))
     report = format_report(results)
     log.info("category confusion matrix:\n%s", report)
     print(report)  # the matrix in the test output (pytest -s)
@@ -86,3 +88,37 @@ def test_confusion_matrix_on_shared_assets(assets_dir, tmp_path):
     right, n = accuracy(results)
     assert right >= 0.85 * n, report
     assert all(r.label == "biped" for r in results if r.expected == "biped"), report
+    assert consistency(results) == (n, n), report
+    fox = next(r for r in shared if r.source == "shared:gltf/Fox.glb")
+    assert fox.clip_labels == ["quadruped"] * 3 and fox.decision["clips"] == 3
+
+
+def test_per_rig_accuracy_and_consistency_on_tuning_and_held_out_rigs():
+    """The evaluation prints both parts; every rig's clips carry one label in both. The held-out rigs were drawn
+    from a seed tuning never read: the bar for them is lower (docs/categories.md reports the measurement)."""
+    results = evaluate(parts=("tuning", "held_out"))
+    report = format_report(results)
+    print(report)
+    for part, bar in (("tuning", 1.0), ("held_out", 0.8)):
+        rs = [r for r in results if r.part == part]
+        s = summary(rs)
+        assert s["rigs"] == 36 and s["clips"] > 300
+        assert s["consistency"] == 1.0, report
+        assert s["accuracy"] >= bar, report
+        assert f"| {part} | {s['rigs']} | {s['clips']} |" in report
+    robots = [r for r in results if r.source.startswith("rig:humanoid_robot:")]
+    assert len(robots) == 8 and all(r.clip_labels == ["biped"] * 13 for r in robots)
+    tuning = {r.source for r in results if r.part == "tuning"}
+    assert tuning.isdisjoint({r.source for r in results if r.part == "held_out"})
+
+
+def test_evaluation_command_prints_both_parts(tmp_path):
+    import subprocess
+    import sys
+
+    from ..conftest import REPO
+
+    cmd = [sys.executable, "-m", "mobjaverse_pipelines.category_eval", "--parts", "labelled,held_out"]
+    r = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "| labelled |" in r.stdout and "| held_out |" in r.stdout and "label consistency" in r.stdout
