@@ -257,3 +257,14 @@ def test_the_plan_is_deterministic_and_labels_every_clip_of_a_rig(tmp_path):
     assert json.dumps(plans[0], sort_keys=True) == json.dumps(plans[1], sort_keys=True)
     assert [r["label"] for r in plans[0]["rigs"]] == [RIG_FAMILIES["tailed_humanoid"][1], "hexapod"]
     assert len(plans[0]["clips"]) == len(clips)
+
+
+def test_published_card_states_labels_per_rig(corpus_run, tmp_path):
+    root, expected = corpus_run
+    cmd = [sys.executable, "-m", "mobjaverse.cli", "publish", str(root / "out"), "--out", str(tmp_path / "hub")]
+    r = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    card = (tmp_path / "hub" / "README.md").read_text()
+    assert f"One label per rig (an asset and its skeleton): {len(expected)} rigs." in card
+    bipeds = sum(1 for v in expected.values() if v == "biped")
+    assert any(line.startswith(f"| biped | {bipeds} |") for line in card.splitlines())
