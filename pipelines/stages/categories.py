@@ -544,12 +544,12 @@ class Categories(DatasetStage):
         label, source = rig["label"], rig["source"]
         given = clip.meta.get("category")
         update = {"category": label, "category_inferred": source != "metadata", "category_source": source}
-        if given == label and source == "metadata":
-            update = {k: v for k, v in update.items() if clip.meta.get(k) is None}
-            if clip.meta.get("category_inferred") is not None:
-                update.pop("category_inferred", None)
+        if given == label and source == "metadata":  # the clip's own label is its rig's: kept as it came
+            update = {}
+            if clip.meta.get("category_inferred") is None:
+                update["category_inferred"] = False
+            if clip.meta.get("category_source") is None:
                 update["category_source"] = "heuristic" if clip.meta.get("category_inferred") else "metadata"
-                update = {k: v for k, v in update.items() if clip.meta.get(k) is None}
             return (clip.replace(meta_update=update), None) if update else clip
         out = clip.replace(meta_update=update)
         metrics = {f"clip_{k}": float(v) for k, v in zip(CLIP_FEATURES, row[2:], strict=True) if v is not None}
@@ -577,7 +577,8 @@ def _top(votes: Counter) -> str:
 
 
 def _rig(name, label, source, rule, decided_by, votes, voters, clips) -> dict:
-    out = {
+    """A rig's row of the plan."""
+    return {
         "rig": name,
         "label": label,
         "source": source,
@@ -587,7 +588,6 @@ def _rig(name, label, source, rule, decided_by, votes, voters, clips) -> dict:
         "voters": voters,
         "clips": clips,
     }
-    return out
 
 
 def _clip_row(rig: int, ev: dict, decision: dict) -> list:

@@ -268,3 +268,23 @@ def test_published_card_states_labels_per_rig(corpus_run, tmp_path):
     assert f"One label per rig (an asset and its skeleton): {len(expected)} rigs." in card
     bipeds = sum(1 for v in expected.values() if v == "biped")
     assert any(line.startswith(f"| biped | {bipeds} |") for line in card.splitlines())
+
+
+def test_apply_gives_a_metadata_rig_label_to_every_clip():
+    cat = Categories()
+    a, b = make_rig("quadruped", 0)[:2]
+    a = a.replace(meta_update={"category": "quadruped"})
+    evs = [cat.evidence(a), cat.evidence(b)]
+    rig = cat.decide("r", evs, cat.rest_evidence(a))
+    from mobjaverse_pipelines.stages.categories import _clip_row
+
+    cat.prepare({"rigs": [rig], "clips": {e["clip_id"]: _clip_row(0, e, rig) for e in evs}})
+    kept = cat.apply(a)[0]
+    assert (kept.meta["category"], kept.meta["category_inferred"], kept.meta["category_source"]) == (
+        "quadruped",
+        False,
+        "metadata",
+    )
+    out, reason, message, metrics = cat.apply(b)
+    assert (out.meta["category"], out.meta["category_source"], reason) == ("quadruped", "metadata", "category_rig")
+    assert f"decided by {a.clip_id}" in message and metrics["rig_clips"] == 2
