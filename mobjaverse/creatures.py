@@ -4,7 +4,9 @@
 are built like an artist's: named joints at plausible places (metres, Y up, facing +Z, identity rest
 orientations), and a gait or swim cycle of a few seconds, so that ground contact, symmetry and limb
 lengths mean what they mean on real rigs. Each creature carries the category a person would give it and
-why; :data:`CREATURES` lists them by name. Everything is deterministic (no random numbers).
+why; :data:`CREATURES` lists them by name (one clip each, no random numbers). :data:`RIG_FAMILIES` and
+:func:`make_rig` make rigs of many clips (walking to lying down) of proportions drawn from a seed,
+deterministic for the seed: the evaluation's tuning and held-out rigs.
 """
 
 from __future__ import annotations
