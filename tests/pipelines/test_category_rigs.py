@@ -288,3 +288,26 @@ def test_apply_gives_a_metadata_rig_label_to_every_clip():
     out, reason, message, metrics = cat.apply(b)
     assert (out.meta["category"], out.meta["category_source"], reason) == ("quadruped", "metadata", "category_rig")
     assert f"decided by {a.clip_id}" in message and metrics["rig_clips"] == 2
+
+
+def test_every_rig_of_the_shared_assets_has_one_label(assets_dir, tmp_path):
+    """All the shared assets, ingested with ``mobjaverse ingest`` and curated: every rig one label, the labelled
+    one (``pipelines/data/category_labels.csv``)."""
+    from mobjaverse_pipelines.category_eval import read_labels
+
+    ingest = [sys.executable, "-m", "mobjaverse.cli", "ingest", str(assets_dir), "--out", str(tmp_path / "i")]
+    r = subprocess.run([*ingest, "--workers", "1", "-q"], cwd=REPO, capture_output=True, text=True, timeout=900)
+    assert r.returncode == 0, r.stderr[-2000:]
+    config = tmp_path / "curate.yaml"
+    config.write_text(json.dumps({"stages": STAGES}))
+    run_pipeline(tmp_path / "i", tmp_path / "o", config, workers=1)
+    src = {r["clip_id"]: r["source_path"] for r in table(tmp_path / "i", "clips", ["clip_id", "source_path"])}
+    expected = {s.split(":", 1)[1]: e for s, e, _ in read_labels() if s.startswith("shared:")}
+    labels, files = defaultdict(set), {}
+    for c in final_clips(tmp_path / "o"):
+        labels[c["asset_id"]].add(c["category"])
+        path = src[c["clip_id"]].replace("\\", "/")  # as given to ingest: relative to the folder
+        files[c["asset_id"]] = path.split("assets/", 1)[1] if "assets/" in path else path
+    assert len(labels) >= 15
+    assert {a: v for a, v in labels.items() if len(v) != 1} == {}
+    assert {files[a]: v for a, v in labels.items() if v != {expected[files[a]]}} == {}
