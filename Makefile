@@ -11,7 +11,7 @@ FPS ?= 30
 WORKERS ?= 2
 TORCH_VERSION := 2.13.0
 
-.PHONY: install install-blender demo test test-fast bench lint format ingest clean schemas topocap-demo viewer chromium
+.PHONY: install install-blender demo test test-fast journeys bench lint format ingest clean schemas topocap-demo viewer chromium
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -50,6 +50,11 @@ install-gltf-validator: $(GLTF_VALIDATOR)
 
 test: install install-blender install-gltf-validator
 	$(PY) -m pytest -q -m "not slow" --durations=15
+
+# The journey suite alone (tests/journeys, docs/testing.md): the README's quick start and every path a user takes
+# from it, in a plain install and in the full environment. `make test` runs it too.
+journeys: install install-blender install-gltf-validator
+	$(PY) -m pytest -q tests/journeys --durations=15
 
 test-fast: install
 	$(PY) -m pytest -q -x -m "not slow and not blender"

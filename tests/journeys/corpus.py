@@ -1,0 +1,67 @@
+"""The journeys' generated corpus: a few rigged, skinned, animated source files that a base install reads.
+
+Every glTF carries an embedded texture of one saturated colour, :data:`TEXTURE_RGB`, so that a screenshot of a page
+that draws any of them can be searched for that colour (an untextured mesh is drawn grey or white).
+"""
+
+from __future__ import annotations
+
+import struct
+import zlib
+from pathlib import Path
+
+import numpy as np
+
+from mobjaverse import synthetic
+from mobjaverse.data import Asset, Mesh, TextureRef
+from mobjaverse.writers.bvh import write_bvh
+from mobjaverse.writers.gltf import write_gltf
+
+#: The generated textures' colour: a magenta no shading of a grey mesh and no background can produce.
+TEXTURE_RGB = (225, 30, 200)
+#: (file name, joints, frames) of each generated glTF rig; distinct joint counts give distinct topologies.
+GLTF_PLAN = [
+    ("gen_rig_a.glb", 9, 40),
+    ("gen_rig_b.glb", 13, 48),
+    ("gen_rig_c.gltf", 17, 36),
+    ("gen_rig_d.glb", 24, 40),
+]
+#: (file name, joints, frames) of each generated BVH.
+BVH_PLAN = [("gen_mocap_a.bvh", 11, 45), ("gen_mocap_b.bvh", 19, 40)]
+
+
+def solid_png(rgb: tuple[int, int, int], size: int = 8) -> bytes:
+    """A ``size`` x ``size`` RGB PNG of one colour (standard library only)."""
+
+    def chunk(tag: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", zlib.crc32(tag + data) & 0xFFFFFFFF)
+
+    row = b"\0" + bytes(rgb) * size
+    ihdr = struct.pack(">IIBBBBB", size, size, 8, 2, 0, 0, 0)
+    return (
+        b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", zlib.compress(row * size)) + chunk(b"IEND", b"")
+    )
+
+
+def textured_asset(clip) -> Asset:
+    """The generated tube mesh of ``clip`` with UVs in [0, 1] and the solid :data:`TEXTURE_RGB` texture."""
+    a = synthetic.make_asset(clip)
+    v = a.mesh.vertices
+    lo, hi = v.min(0), v.max(0)
+    uvs = ((v[:, :2] - lo[:2]) / np.maximum(hi[:2] - lo[:2], 1e-6)).astype(np.float32)
+    tex = TextureRef(data=solid_png(TEXTURE_RGB), mime="image/png", name="albedo")
+    return Asset(a.asset_id, a.skeleton, a.provenance, Mesh(v, a.mesh.faces, uvs, (tex,)), a.skin)
+
+
+def write_corpus(folder: Path, seed: int = 11) -> list[Path]:
+    """Write the generated source files into ``folder``; return their paths."""
+    folder.mkdir(parents=True, exist_ok=True)
+    out = []
+    for i, (name, joints, frames) in enumerate(GLTF_PLAN):
+        clip = synthetic.make_clip(i, num_joints=joints, num_frames=frames, seed=seed)
+        out.append(write_gltf(clip, folder / name, asset=textured_asset(clip)))
+    for i, (name, joints, frames) in enumerate(BVH_PLAN, start=len(GLTF_PLAN)):
+        clip = synthetic.make_clip(i, num_joints=joints, num_frames=frames, seed=seed, skinned=False)
+        write_bvh(clip, folder / name)
+        out.append(folder / name)
+    return out
