@@ -2,7 +2,8 @@
 
 Two environments: ``plain``, a venv made by ``python -m venv`` and ``pip install .`` of a copy of the repository
 with no extras (built once per test session under a temporary folder), and ``full``, the repository's ``.venv``
-with every extra. For each, a working folder holds ``.venv`` (a link to the environment), the repository folders
+with every extra. For each, a working folder holds ``.venv`` (a link to the environment), ``.venv-blender`` (the
+Blender workers' environment, which no pip extra provides), the repository folders
 the README's commands name (``pipelines/configs/...``) and ``../shared/assets``: a copy of the real shared assets
 where present plus the generated corpus (:mod:`tests.journeys.corpus`). The README's quick-start commands then
 run there, literally and in order, each in its own shell; every later step of a journey runs in the same folder.
@@ -144,7 +145,7 @@ def plain_venv(tmp_path_factory) -> Path:
     return venv
 
 
-def _layout(root: Path, venv: Path, commands: list[str], blender: bool) -> Path:
+def _layout(root: Path, venv: Path, commands: list[str]) -> Path:
     """``root/proj`` (the working folder) and ``root/shared/assets`` (real assets where present, generated corpus)."""
     assets = root / "shared" / "assets"
     if ASSETS.is_dir():
@@ -153,7 +154,8 @@ def _layout(root: Path, venv: Path, commands: list[str], blender: bool) -> Path:
     work = root / "proj"
     work.mkdir()
     (work / ".venv").symlink_to(venv, target_is_directory=True)
-    if blender and (REPO / ".venv-blender").is_dir():
+    # Blender is no pip extra: its environment sits beside the project's (make install-blender), for either install
+    if (REPO / ".venv-blender").is_dir():
         (work / ".venv-blender").symlink_to((REPO / ".venv-blender").resolve(), target_is_directory=True)
     # the tracked repository folders the commands name by a relative path (a config file), as in a clone
     tracked = subprocess.run(["git", "ls-files"], cwd=REPO, capture_output=True, text=True, check=True).stdout
@@ -175,8 +177,7 @@ def journey(request, tmp_path_factory) -> Journey:
         if not (venv / "bin" / "python").is_file():
             pytest.skip("no .venv with every extra (make install)")
     root = tmp_path_factory.mktemp(f"journey-{request.param}")
-    # a plain install has no Blender environment either: the files that need Blender cost a failure row each
-    work = _layout(root, venv, commands, blender=request.param == "full")
+    work = _layout(root, venv, commands)
     j = Journey(request.param, work, venv, _clean_env())
     for cmd in commands:
         j.readme.append(j.run(cmd))

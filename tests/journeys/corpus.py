@@ -1,4 +1,5 @@
-"""The journeys' generated corpus: a few rigged, skinned, animated source files that a base install reads.
+"""The journeys' generated corpus: a few rigged, skinned, animated source files that a base install reads, a
+truncated file and a file whose name is not UTF-8, as users' folders hold them.
 
 Every glTF carries an embedded texture of one saturated colour, :data:`TEXTURE_RGB`, so that a screenshot of a page
 that draws any of them can be searched for that colour (an untextured mesh is drawn grey or white).
@@ -6,6 +7,7 @@ that draws any of them can be searched for that colour (an untextured mesh is dr
 
 from __future__ import annotations
 
+import os
 import struct
 import zlib
 from pathlib import Path
@@ -28,6 +30,10 @@ GLTF_PLAN = [
 ]
 #: (file name, joints, frames) of each generated BVH.
 BVH_PLAN = [("gen_mocap_a.bvh", 11, 45), ("gen_mocap_b.bvh", 19, 40)]
+#: A GLB cut short: one failure row (``truncated``), never a stopped batch.
+BROKEN = "gen_broken.glb"
+#: A valid BVH whose file name is the Latin-1 bytes of "café": not UTF-8, so Python sees it surrogate-escaped.
+ODD_NAME = os.fsdecode(b"gen_caf\xe9.bvh")
 
 
 def solid_png(rgb: tuple[int, int, int], size: int = 8) -> bytes:
@@ -64,4 +70,8 @@ def write_corpus(folder: Path, seed: int = 11) -> list[Path]:
         clip = synthetic.make_clip(i, num_joints=joints, num_frames=frames, seed=seed, skinned=False)
         write_bvh(clip, folder / name)
         out.append(folder / name)
-    return out
+    glb = out[0].read_bytes()
+    (folder / BROKEN).write_bytes(glb[: len(glb) // 3])
+    clip = synthetic.make_clip(len(out), num_joints=7, num_frames=30, seed=seed, skinned=False)
+    write_bvh(clip, folder / ODD_NAME)
+    return [*out, folder / BROKEN, folder / ODD_NAME]

@@ -30,7 +30,7 @@ import pytest
 from tests.conftest import REPO
 from tests.interface_helpers import validate_gltf
 from tests.journeys.conftest import Journey, Step, _clean_env
-from tests.journeys.corpus import BVH_PLAN, GLTF_PLAN, TEXTURE_RGB, solid_png
+from tests.journeys.corpus import BROKEN, BVH_PLAN, GLTF_PLAN, ODD_NAME, TEXTURE_RGB, solid_png
 from tests.readers.blender_helpers import BLENDER
 
 HERE = Path(__file__).parent
@@ -155,6 +155,11 @@ def test_info_failures_report_agree_as_json(journey):
     assert info["clips"] >= len(GLTF_PLAN) + len(BVH_PLAN)
     assert sum(info["failures"].values()) == len(fails)
     assert all(f["reason"] and f["message"] and f["source_path"] for f in fails), fails
+    failed = {Path(f["source_path"]).name: f["reason"] for f in fails}
+    assert BROKEN in failed and BROKEN not in sources, failed
+    # the file whose name is not UTF-8 is a clip or one failure row, under a name that shows where it is
+    stem = ODD_NAME.split("caf")[0] + "caf"
+    assert any(stem in n for n in [*sources, *failed]), (sources, failed)
     text = journey.readme_step("mobjaverse failures")
     assert len([line for line in text.out.splitlines() if line.strip()]) >= len(fails), text.out
     if not fails:
@@ -239,6 +244,7 @@ def test_every_clip_exports_and_validates(journey):
     assert not bad, f"{len(bad)} of {len(paths)} exports fail the Khronos validator:\n" + "\n".join(bad)
 
 
+@pytest.mark.blender
 def test_every_export_opens_in_blender_as_a_moving_character(journey):
     if BLENDER is None:
         pytest.skip("no Blender environment (make install-blender)")
