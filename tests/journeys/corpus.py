@@ -36,26 +36,28 @@ BROKEN = "gen_broken.glb"
 ODD_NAME = os.fsdecode(b"gen_caf\xe9.bvh")
 
 
-def solid_png(rgb: tuple[int, int, int], size: int = 8) -> bytes:
-    """A ``size`` x ``size`` RGB PNG of one colour (standard library only)."""
+def solid_png(rgb: tuple[int, int, int], size: int = 8, checker: int = 0) -> bytes:
+    """A ``size`` x ``size`` RGB PNG of one colour (standard library only), with an 8-pixel checker darker by
+    ``checker`` levels."""
 
     def chunk(tag: bytes, data: bytes) -> bytes:
         return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", zlib.crc32(tag + data) & 0xFFFFFFFF)
 
-    row = b"\0" + bytes(rgb) * size
+    dark = bytes(max(0, c - checker) for c in rgb)
+    rows = [b"\0" + b"".join(dark if (x // 8 + y // 8) % 2 else bytes(rgb) for x in range(size)) for y in range(size)]
     ihdr = struct.pack(">IIBBBBB", size, size, 8, 2, 0, 0, 0)
-    return (
-        b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", zlib.compress(row * size)) + chunk(b"IEND", b"")
-    )
+    idat = zlib.compress(b"".join(rows))
+    return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", idat) + chunk(b"IEND", b"")
 
 
 def textured_asset(clip) -> Asset:
-    """The generated tube mesh of ``clip`` with UVs in [0, 1] and the solid :data:`TEXTURE_RGB` texture."""
+    """The generated tube mesh of ``clip`` with UVs in [0, 1] and a :data:`TEXTURE_RGB` texture: 64 pixels square
+    with a faint checker, so that the curation's texture binder judges it good and keeps it."""
     a = synthetic.make_asset(clip)
     v = a.mesh.vertices
     lo, hi = v.min(0), v.max(0)
     uvs = ((v[:, :2] - lo[:2]) / np.maximum(hi[:2] - lo[:2], 1e-6)).astype(np.float32)
-    tex = TextureRef(data=solid_png(TEXTURE_RGB), mime="image/png", name="albedo")
+    tex = TextureRef(data=solid_png(TEXTURE_RGB, size=64, checker=16), mime="image/png", name="albedo")
     return Asset(a.asset_id, a.skeleton, a.provenance, Mesh(v, a.mesh.faces, uvs, (tex,)), a.skin)
 
 

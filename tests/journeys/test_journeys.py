@@ -80,15 +80,18 @@ def _textured_clips(j: Journey) -> list[dict]:
 
 
 def _texture_pixels(rgb: np.ndarray) -> int:
-    """Pixels whose hue is the generated texture's magenta (shaded darker or lighter): red and blue well above green.
+    """Pixels of the generated texture's magenta, shaded darker or lighter, when they are most of the image's
+    colourful pixels (else 0: a procedural texture put in its place has patches of every hue).
 
     Args:
         rgb: ``(H, W, 3)`` integer image.
     """
     r, g, b = rgb[..., 0], rgb[..., 1], rgb[..., 2]
     want = np.array(TEXTURE_RGB, float)
-    ratio = want[2] / want[0]
-    return int(((r - g > 50) & (b - g > 50) & (np.abs(b - ratio * r) < 0.25 * r + 10)).sum())
+    magenta = (r > 60) & (g < 0.4 * r) & (g < 0.4 * b) & (np.abs(b - want[2] / want[0] * r) < 0.25 * r + 10)
+    colourful = (rgb.max(-1) - rgb.min(-1)) > 60
+    n = int(magenta.sum())
+    return n if n >= 0.5 * max(int(colourful.sum()), 1) else 0
 
 
 def _no_project_in_base(j: Journey, step: Step, extra: str) -> None:
