@@ -94,7 +94,7 @@ def _texture_pixels(rgb: np.ndarray) -> int:
     return n if n >= 0.5 * max(int(colourful.sum()), 1) else 0
 
 
-def _no_project_in_base(j: Journey, step: Step, extra: str) -> None:
+def _works_or_names_extra(j: Journey, step: Step, extra: str) -> None:
     """Plain: the command names ``extra`` in one line, exit 2. Full: it works."""
     if j.plain:
         assert step.names_extra(extra), step.describe()
@@ -296,7 +296,7 @@ def test_render_draws_the_texture(journey):
         f".venv/bin/mobjaverse render {curated.name} --out renders-cli --clips {clip['clip_id']} "
         "--views 2 --frames 2 --size 96 --video none -q",
     )
-    _no_project_in_base(journey, s, "render")
+    _works_or_names_extra(journey, s, "render")
     if journey.plain:
         return
     from PIL import Image
