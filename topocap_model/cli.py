@@ -391,8 +391,10 @@ def main(argv: list[str] | None = None) -> int:
         if extra:
             a.overrides = [*(a.overrides or []), *extra]
         if getattr(a, "threads", None) is not None:  # before any torch work of the command
-            import torch
-
+            try:
+                import torch
+            except ImportError:  # the command itself then names the extra, in one line
+                return a
             torch.set_num_threads(a.threads)
         return a
 

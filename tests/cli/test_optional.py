@@ -119,6 +119,7 @@ def test_missing_extras_are_named(tmp_path):
     for args in (
         ["train", "cvae", "--data", str(data), "--config", "smoke"],
         ["eval", "cvae", "--data", str(data), "--checkpoint", str(tmp_path / "x.pt")],
+        ["train", "cvae", "--data", str(data), "--config", "smoke", "--threads", "1"],  # --threads sets no torch
     ):
         r = _without(["torch"], "topocap_model.cli", *args)
         assert r.returncode == 2 and "mobjaverse[torch]" in r.stderr and "Traceback" not in r.stderr, r.stderr
