@@ -228,12 +228,17 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _per_model(sub, command: str, help: str, description: str):
     """The ``command`` parser with one subparser per registered model (``topocap COMMAND MODEL ...``); yields
-    ``(parser, spec)`` for each so that the caller adds the options every model takes."""
+    ``(parser, spec)`` for each so that the caller adds the options every model takes (``spec`` is None for a
+    model whose modules cannot be imported here)."""
     c = sub.add_parser(command, help=help, description=description)
     cliutil.add_verbosity(c)  # ``topocap eval -v MODEL ...`` as well as ``topocap eval MODEL -v ...``
     models = c.add_subparsers(dest="model", required=True, metavar="MODEL", title="models")
     for name in registry.names():
-        yield models.add_parser(name, help=f"{command} the {name} model"), registry.get(name)
+        try:
+            spec = registry.get(name)
+        except ImportError:  # the model needs an extra (torch): running the command then names it, in one line
+            spec = None
+        yield models.add_parser(name, help=f"{command} the {name} model"), spec
 
 
 def _add_train(sub) -> None:
@@ -268,7 +273,7 @@ def _add_eval(sub) -> None:
         _threads_option(e)
         e.add_argument("--no-ema", action="store_true", help="use the raw weights, not the EMA")
         before = {a.dest for a in e._actions}
-        if spec.add_eval_arguments is not None:
+        if spec is not None and spec.add_eval_arguments is not None:
             spec.add_eval_arguments(e.add_argument_group(f"{spec.name} options"))
         own = [a.dest for a in e._actions if a.dest not in before]
         e.add_argument("--no-baselines", action="store_true", help="omit the rest-pose and first-frame-held rows")
