@@ -201,7 +201,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--engine",
         choices=["auto", "native", "blender"],
         default="auto",
-        help="auto: native glTF/BVH/npz/FBX/DAE, usd-core for USD, Blender for .blend/OBJ; "
+        help="auto: native glTF/BVH/npz/FBX/Collada, usd-core for USD, Blender for .blend/OBJ; "
         "blender: also glTF, BVH, Collada and FBX through Blender",
     )
     ing.add_argument("--task-size", type=cliutil.positive_int, default=32, help="files per resumable task")

@@ -85,9 +85,11 @@ def test_sigkill_mid_stage_then_resume(tmp_path):
     before = {p.name: p.stat().st_mtime_ns for p in (seg / "_done").iterdir()}
     assert len(before) >= 3
 
-    # dedupe and split, both plans made first (categories and check_scale, planning per rig, run alone before)
-    second = next([pipeline.names[i] for i in s] for s in pipeline.segments() if pipeline.names[s[0]] == "dedupe")
-    assert second == ["dedupe", "split"]
+    # manual_review and split, both plans made first (categories, check_scale and dedupe run alone before)
+    second = next(
+        [pipeline.names[i] for i in s] for s in pipeline.segments() if pipeline.names[s[0]] == "manual_review"
+    )
+    assert second == ["manual_review", "split"]
     tail = dirs[second[-1]]
     _kill_when(_start(cfg_path, src, out, workers=2), tail, markers=2)  # this time with a process pool
     assert not (tail / STAGE_FILE).exists() and all((dirs[k] / STAGE_FILE).exists() for k in fused)
