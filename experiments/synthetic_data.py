@@ -37,8 +37,14 @@ def write_dataset(
     seen=SEEN,
     unseen=UNSEEN,
     real_assets: str | os.PathLike | None = None,
+    travel: float = 1.0,
 ) -> Path:
-    """Write ``root/clips/*.parquet`` (plus windows of the real clips under ``real_assets``) and return ``root``."""
+    """Write ``root/clips/*.parquet`` (plus windows of the real clips under ``real_assets``) and return ``root``.
+
+    ``travel`` scales each generated clip's root travel (its root offsets' displacement from the first frame):
+    the generator's creatures cross about their own size in 16 frames where curated real clips move a tenth of
+    that (``python -m experiments.cpu_recipe --curated`` prints both), so a corpus meant to sit beside real clips
+    takes a travel well below 1 (walks nearly in place)."""
     root = Path(root)
     k = 0
     with ShardWriter(root, "clips", prefix="synthetic") as w:
@@ -54,6 +60,8 @@ def write_dataset(
                     category=synthetic.CATEGORIES[k % len(synthetic.CATEGORIES)],
                 )
                 split = "val_unseen" if group == "unseen" else ("val_seen" if c < val_per_seen else "train")
+                if travel != 1.0:
+                    clip = _scale_travel(clip, travel)
                 w.write(clip_to_row(clip.replace(meta_update={"split": split})))
                 k += 1
         if real_assets is not None:
@@ -144,6 +152,16 @@ def write_more_of_topologies(
                 w.write(clip_to_row(clip.replace(meta_update={"split": "train"})))
                 k += 1
     return k
+
+
+def _scale_travel(clip, factor: float):
+    """``clip`` with its root offsets' displacement from the first frame scaled by ``factor``."""
+    from mobjaverse.data import Motion
+
+    m = clip.motion
+    off = np.array(m.offsets, copy=True)
+    off[:, 0] = off[:1, 0] + factor * (off[:, 0] - off[:1, 0])
+    return clip.replace(motion=Motion(m.fps, m.rotations, off.astype(m.offsets.dtype)))
 
 
 def _window_of(clip, k: int, a: int, b: int, meta_update: dict | None = None):

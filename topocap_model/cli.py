@@ -3,7 +3,8 @@ training videos, animate a rig from a video, and retarget clips between skeleton
 
 topocap train cvae|flow --data DIR|URL [--config CONFIG] [--out RUN] [--resume] [--steps N] [--minutes M] [--threads N]
               [KEY=VALUE ...]
-topocap eval cvae|flow --data DIR|URL --checkpoint RUN|WEIGHTS|CKPT [--split S ...] [--window W] [MODEL OPTIONS]
+topocap eval cvae|flow --data DIR|URL --checkpoint RUN|WEIGHTS|CKPT [--split S|all ...] [--window W] [--groups]
+             [--per-clip FILE.csv] [MODEL OPTIONS]
 topocap render-videos --data DIR [--size 128] [--videos-per-clip 1] [--seed 0] [--assets DIR]
 topocap features --data DIR --encoder dinov2 --encoder-path LOCAL_DIR [--grid 4] [--image-size 224]
 topocap animate --video VIDEO_OR_FRAME_DIR --rig RIG --out OUT.glb --checkpoint RUN [--bvh OUT.bvh] [--compare OUT.mp4]
@@ -24,6 +25,8 @@ from mobjaverse import cliutil
 from . import registry
 
 log = logging.getLogger("topocap")
+#: ``--split all``: every clip of the folder, whatever its split column says.
+ALL = "all"
 
 
 def _config_path(name: str) -> Path:
@@ -90,22 +93,46 @@ def _eval(a) -> int:
     if not splits:
         raise cliutil.UserError(f"{a.data} has no val_seen/val_unseen clips; pass --split")
     _check_splits(a.data, a.split)
+    splits = [None if s == ALL else s for s in splits]
     window = None if a.window == 0 else (a.window or state["train_config"].get("window", 64))
     options = EvalOptions(
         window=window,
         batch_size=a.batch_size,
         device=a.device,
         baselines=not a.no_baselines,
+        groups=a.groups,
+        per_clip=a.per_clip is not None,
         extra={k: getattr(a, k) for k in a.model_options},
     )
     rows = []
     for s in splits:
         rows += spec.evaluate(model, a.data, s, options)
+    if a.per_clip is not None:
+        clips = [r for r in rows if "clip_id" in r]
+        rows = [r for r in rows if "clip_id" not in r]
+        _write_csv(a.per_clip, clips)
     if a.json:
         cliutil.print_json(rows)
         return 0
     print(format_table(rows))
     return 0
+
+
+def _write_csv(path: str, rows: list[dict]) -> None:
+    """``rows`` as a CSV file at ``path``, written atomically (a temporary file renamed)."""
+    import csv
+    import os
+
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(f".{out.name}.tmp")
+    fields = list(dict.fromkeys(k for r in rows for k in r))
+    with open(tmp, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=fields)
+        w.writeheader()
+        w.writerows(rows)
+    os.replace(tmp, out)
+    log.info("per-clip metrics of %d clip rows: %s", len(rows), out)
 
 
 def _retarget(a) -> int:
@@ -136,6 +163,7 @@ def _retarget(a) -> int:
 
 def _check_splits(data, wanted: list[str] | None) -> None:
     """An unknown ``--split`` is a user error naming the splits the clip table holds."""
+    wanted = [s for s in wanted or () if s != ALL]
     if not wanted:
         return
     from mobjaverse.shards import ShardReader
@@ -260,7 +288,19 @@ def _add_eval(sub) -> None:
     for e, spec in _per_model(sub, "eval", "evaluate a checkpoint per split", "Evaluate a checkpoint per split."):
         e.add_argument("--data", required=True, help="curated shard folder or URL")
         e.add_argument("--checkpoint", required=True)
-        e.add_argument("--split", action="append", help="split(s) to evaluate (default val_seen, val_unseen)")
+        e.add_argument(
+            "--split",
+            action="append",
+            help="split(s) to evaluate (default val_seen, val_unseen); 'all': every clip, whatever its split",
+        )
+        e.add_argument(
+            "--groups",
+            action="store_true",
+            help="also rows per clip group: humans (mocap BVH), animals, robots/props, generated",
+        )
+        e.add_argument(
+            "--per-clip", metavar="FILE.csv", help="write one row per clip and predictor (metrics, asset, rig, group)"
+        )
         e.add_argument(
             "--window", type=int, default=None, help="frames per clip (default: the training window; 0: whole clips)"
         )

@@ -98,6 +98,35 @@ class _Mean:
         return {**labels, "clips": n, **{k: (v / n if n else float("nan")) for k, v in self.sums.items()}}
 
 
+#: The clip groups of :func:`clip_group`, in table order.
+GROUPS = ("humans", "animals", "robots/props", "generated")
+_ANIMALS = ("quadruped", "hexapod", "octopod", "bird", "fish", "serpentine", "insect", "animal")
+#: Clip-table columns the per-clip rows and groups are read from.
+_CLIP_COLUMNS = ("clip_id", "asset_id", "rig_hash", "source_format", "category")
+
+
+def clip_group(meta: dict[str, Any]) -> str:
+    """The evaluation group of a clip from its clip-table row (``source_format``, ``category``): ``generated``
+    (the project's own generator), ``humans`` (human motion capture: a BVH of a biped), ``animals`` (a real rig
+    of a legged or limbless animal category) or ``robots/props`` (every other real rig: figures, machines,
+    articulated objects)."""
+    fmt, cat = meta.get("source_format"), (meta.get("category") or "").lower()
+    if fmt == "synthetic":
+        return "generated"
+    if fmt == "bvh" and cat in ("biped", "human", "humanoid"):
+        return "humans"
+    if cat in _ANIMALS:
+        return "animals"
+    return "robots/props"
+
+
+def _clip_table(data) -> dict[str, dict[str, Any]]:
+    """clip id -> its :data:`_CLIP_COLUMNS` (those the table has)."""
+    reader = ShardReader(data, "clips", columns=list(_CLIP_COLUMNS))
+    cols = {c: reader.read_column(c).to_pylist() for c in _CLIP_COLUMNS}
+    return {cid: {c: v[i] for c, v in cols.items()} for i, cid in enumerate(cols["clip_id"])}
+
+
 @torch.no_grad()
 def evaluate(
     model,
@@ -108,20 +137,55 @@ def evaluate(
     device: str | torch.device = "cpu",
     max_clips: int | None = None,
     baselines: bool = False,
+    groups: bool = False,
+    per_clip: bool = False,
 ) -> dict[str, Any] | list[dict[str, Any]]:
-    """CVAE reconstruction: mean metrics over the clips of ``split`` (``clips``: their number; 0 when empty).
+    """CVAE reconstruction: mean metrics over the clips of ``split`` (None: every clip; ``clips``: their number,
+    0 when empty).
 
-    With ``baselines`` a list of rows: the model's, then one per entry of :data:`BASELINES`.
+    With ``baselines`` a list of rows: the model's, then one per entry of :data:`BASELINES`. ``groups`` adds
+    the same rows per clip group (:func:`clip_group`; a ``group`` key, groups in :data:`GROUPS` order), and
+    ``per_clip`` one row per clip and predictor (``clip_id``, ``asset_id``, ``rig_hash``, ``group``), after
+    the mean rows; either makes the result a list.
     """
     model.eval()
-    acc = {"cvae": _Mean(), **{k: _Mean() for k in (BASELINES if baselines else {})}}
+    names = ["cvae", *(BASELINES if baselines else ())]
+    acc = {(n, None): _Mean() for n in names}
+    clips: list[dict[str, Any]] = []
+    table = _clip_table(data) if groups or per_clip else {}
     for batch in _loader(data, split, window, batch_size, max_clips, video=False):
         batch = to_device(batch, device)
-        acc["cvae"].add(batch_metrics(model, batch))
+        vals = {"cvae": batch_metrics(model, batch)}
         for name, fn in BASELINES.items() if baselines else ():
-            acc[name].add(prediction_metrics(*fn(batch), batch))
-    rows = [a.row(split=split or "all", model=name) for name, a in acc.items()]
-    return rows if baselines else rows[0]
+            vals[name] = prediction_metrics(*fn(batch), batch)
+        meta = [table.get(c, {}) for c in batch["clip_id"]] if table else []
+        for name, v in vals.items():
+            acc[name, None].add(v)
+            if groups:
+                for i, m in enumerate(meta):
+                    acc.setdefault((name, clip_group(m)), _Mean()).add({k: x[i : i + 1] for k, x in v.items()})
+            if per_clip:
+                for i, cid in enumerate(batch["clip_id"]):
+                    m = meta[i]
+                    clips.append(
+                        {
+                            "split": split or "all",
+                            "model": name,
+                            "clip_id": cid,
+                            "asset_id": m.get("asset_id"),
+                            "rig_hash": m.get("rig_hash"),
+                            "group": clip_group(m),
+                            "frames": int(batch["frame_mask"][i].sum()),
+                            **{k: float(v[k][i]) for _, k in COLUMNS},
+                        }
+                    )
+    sp = split or "all"
+    rows = [acc[n, None].row(split=sp, model=n) for n in names]
+    if groups:
+        rows += [acc[n, g].row(split=sp, group=g, model=n) for g in GROUPS for n in names if (n, g) in acc]
+    if not (baselines or groups or per_clip):
+        return rows[0]
+    return rows + clips
 
 
 @torch.no_grad()
@@ -197,12 +261,12 @@ def available_splits(data: str | os.PathLike) -> list[str | None]:
 def format_table(rows: list[dict[str, Any]], label: str = "split") -> str:
     """A Markdown table of evaluation rows (units in the headers); ``model``/``stride`` columns when present
     (a row without ``model`` is the evaluated checkpoint)."""
-    extra = [c for c in ("model", "stride") if any(c in r for r in rows)]
+    extra = [c for c in ("group", "model", "stride") if any(c in r for r in rows)]
     head = f"| {label} | " + "".join(f"{c} | " for c in extra) + "clips | " + " | ".join(h for h, _ in COLUMNS) + " |"
     sep = "|" + "---|" * (len(COLUMNS) + 2 + len(extra))
     body = []
     for r in rows:
         vals = " | ".join(f"{r[k]:.2f}" if k in MM_COLUMNS else f"{r[k]:.4f}" for _, k in COLUMNS)
-        cells = "".join(f"{r.get(c, 'checkpoint' if c == 'model' else '')} | " for c in extra)
+        cells = "".join(f"{r.get(c, {'model': 'checkpoint', 'group': 'all'}.get(c, ''))} | " for c in extra)
         body.append(f"| {r.get(label, r['split'])} | {cells}{r['clips']} | {vals} |")
     return "\n".join([head, sep, *body])

@@ -69,7 +69,8 @@ def retarget(model: GraphCVAE, source: Clip, target: Clip) -> Clip:
     src = collate([clip_item(source)])
     tgt = collate([clip_item(source, target.skeleton)])  # target skeleton, source frame count
     mu, _ = model.encode(src)  # (1, T, L, d)
-    out = model.decode(mu, tgt, src["frame_mask"])
+    # the source's root motion (trajectory in rest extents, orientation about its rest) placed on the target's root
+    out = model.decode(mu, tgt, src["frame_mask"], root=model.input_root(src))
     scale = out["scale"][:, None, None, None]
     rot = R.normalize(out["local_rot"].float())[0].numpy()  # (T, J, 4)
     off = (out["local_off"].float() * scale)[0].numpy()  # (T, J, 3) metres

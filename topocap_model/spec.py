@@ -17,7 +17,9 @@ package knows which models exist. The spec's callables:
 * ``evaluate(model, data, split, options) -> rows``: the evaluation rows of one split (the model's rows, then
   the baselines' when ``options.baselines``), as dicts with ``split``, ``model``, ``clips`` and every metric of
   :data:`topocap_model.metrics.METRICS` (:func:`topocap_model.evaluate.format_table` prints them).
-  ``options`` is an :class:`EvalOptions`.
+  ``options`` is an :class:`EvalOptions`; with ``options.groups`` the rows also come per clip group
+  (:func:`topocap_model.evaluate.clip_group`, a ``group`` key), with ``options.per_clip`` one row per clip and
+  predictor follows (a ``clip_id`` key). ``split`` None: every clip of the folder, whatever its split.
 * ``add_eval_arguments(parser)``: the model's own options of ``topocap eval NAME`` (they land in
   ``options.extra``); may be None.
 
@@ -36,12 +38,15 @@ from typing import Any
 @dataclass(frozen=True)
 class EvalOptions:
     """What ``topocap eval`` asks of every model: the window (None: whole clips), batch size, device, whether
-    to add the baselines' rows, and the model's own options (``extra``, from ``add_eval_arguments``)."""
+    to add the baselines' rows, rows per clip group (``groups``) and per clip (``per_clip``), and the model's own
+    options (``extra``, from ``add_eval_arguments``)."""
 
     window: int | None = 64
     batch_size: int = 16
     device: str = "cpu"
     baselines: bool = True
+    groups: bool = False
+    per_clip: bool = False
     extra: dict[str, Any] = field(default_factory=dict)
 
 

@@ -49,6 +49,15 @@ class CVAEConfig:
     # root's offset; zero-initialised, so an untrained decoder still outputs the rest pose.
     root_head: bool = False
     root_scale: float = 1.0
+    # Where the decoded root's placement comes from when the input motion is known (reconstruction, retargeting):
+    # "input": the decoded body is moved rigidly, frame by frame, so that its root has the input's position and
+    # orientation (the trajectory and the first frame's placement pass through; the model reconstructs the pose
+    # about the root, as the paper's model, which leaves global trajectories out, does); "position": only the
+    # root's position passes through; "decoded": the root as decoded (root head, z). Decoding without an input
+    # motion (the flow model's samples) always takes the decoded root, so a CVAE meant to be the flow model's
+    # frozen decoder of travelling motion is trained with "decoded" and root_head (the root head gets no gradient
+    # otherwise).
+    root_motion: str = "input"
     # Encoder inputs in the world-aligned frame: the local rotation conjugated by the rest orientation
     # (m r m⁻¹) and the offset rotated by it (m o), instead of both in the joint's own rest frame. The
     # decoder's targets are world-frame deltas of the rest pose (global rotation m* m⁻¹ = product of the
@@ -78,6 +87,9 @@ class CVAEConfig:
     # motion augmentation of the training windows (mobjaverse.augment.MotionAugment): e.g.
     # {mirror: 0.5, yaw_degrees: 180, speed: [0.8, 1.25], prune: 0.5, graft: 0.5}; empty = none
     augment: dict = field(default_factory=dict)
+
+
+ROOT_MOTIONS = ("input", "position", "decoded")
 
 
 def frame_code(t: int, dim: int, device, dtype) -> torch.Tensor:
@@ -207,6 +219,8 @@ class GraphCVAE(nn.Module):
 
     def __init__(self, cfg: CVAEConfig):
         super().__init__()
+        if cfg.root_motion not in ROOT_MOTIONS:
+            raise ValueError(f"model.root_motion must be one of {list(ROOT_MOTIONS)}, got {cfg.root_motion!r}")
         self.cfg = cfg
         d = cfg.dim
         self.role = RoleEmbedding(cfg)
@@ -297,9 +311,43 @@ class GraphCVAE(nn.Module):
         mu, logvar = stats.view(b, t, stats.shape[1], 2, -1).unbind(3)  # 2 x (B, T, L, d)
         return mu, logvar.clamp(-10.0, 10.0)
 
+    def input_root(self, batch: dict, sk: dict | None = None) -> dict | None:
+        """The input's root motion in the world-aligned, normalised frame, for :meth:`decode`'s ``root``; None when
+        ``cfg.root_motion`` is "decoded".
+
+        ``rot (B, T, 3, 3)``: the root's global rotation relative to its rest orientation (``m r m⁻¹``);
+        ``disp (B, T, 3)``: the root's displacement from its rest position (``m o``, in rest extents, the
+        window's first-frame root offset removed). Both are free of the rig's rest frame, so the same motion
+        can be placed on another skeleton's root (retargeting).
+        """
+        if self.cfg.root_motion == "decoded":
+            return None
+        sk = self.skeleton_tokens(batch) if sk is None else sk
+        off = normalised_offsets(batch["offsets"][:, :, :1], sk["scale"], root_shift(batch, sk))[:, :, 0]  # (B, T, 3)
+        m = batch["rest_rotations"][:, None, 0]  # (B, 1, 4)
+        rot = R.mul(R.mul(m, batch["rotations"][:, :, 0]), R.conj(m))  # (B, T, 4)
+        return {"rot": R.to_matrix(rot).float(), "disp": R.rotate(m, off).float()}
+
+    def _root_placement(self, root: dict, rr_root: torch.Tensor, rp_root: torch.Tensor):
+        """The root's global rotation ``(B, T, 3, 3)`` and position ``(B, T, 3)`` on skeletons with root rest
+        rotation ``rr_root (B, 4)`` and normalised rest position ``rp_root (B, 3)`` of :meth:`input_root`'s
+        ``root``."""
+        return root["rot"] @ R.to_matrix(rr_root)[:, None], rp_root[:, None] + root["disp"]
+
     # ---- decoder ----
-    def decode(self, z: torch.Tensor, skel: dict, frame_mask: torch.Tensor, sk: dict | None = None) -> dict:
+    def decode(
+        self,
+        z: torch.Tensor,
+        skel: dict,
+        frame_mask: torch.Tensor,
+        sk: dict | None = None,
+        root: dict | None = None,
+    ) -> dict:
         """Motion of ``z (B, T, L, d)`` on the skeletons ``skel`` (batch-contract skeleton keys).
+
+        ``root``: the input's root motion (:meth:`input_root`); with it the decoded root takes the input's
+        placement as ``cfg.root_motion`` says (the decoded body moved rigidly with it, or only translated for
+        "position"); None: the root as decoded.
 
         Returns normalised ``global_pos (B, T, J, 3)``, ``global_rot (B, T, J, 4)``, ``local_rot`` and
         normalised ``local_off``, the rotations also as matrices ``global_mat``/``local_mat (B, T, J, 3, 3)``,
@@ -324,6 +372,8 @@ class GraphCVAE(nn.Module):
             g_pos = rp[:, None] + out[..., :3]  # (B, T, J, 3) displacement of the rest position
             if traj is not None:
                 g_pos = g_pos + traj[:, :, None]  # the whole skeleton moves with the root
+            if root is not None:
+                g_mat, g_pos = self._place_body(root, rr[:, 0], rp[:, 0], g_mat, g_pos)
             l_mat, l_off = K.inverse_matrices(par, rr, rp, g_mat, g_pos)  # analytic IK
             return DecoderOutputs(
                 global_pos=g_pos,
@@ -337,6 +387,12 @@ class GraphCVAE(nn.Module):
         if traj is not None:  # the root's offset lives in its rest frame: rotate the world translation into it
             root_traj = R.rotate(R.conj(rr[:, None, :1]), traj[:, :, None])  # (B, T, 1, 3)
             l_off = torch.cat([l_off[:, :, :1] + root_traj, l_off[:, :, 1:]], 2)
+        if root is not None:  # the root's local motion is its global one: the input's, in the root's rest frame
+            mi = R.conj(rr[:, None, :1])  # (B, 1, 1, 4)
+            l_off = torch.cat([R.rotate(mi, root["disp"][:, :, None]), l_off[:, :, 1:]], 2)
+            if self.cfg.root_motion == "input":
+                r_in = R.mul(R.mul(mi, R.from_matrix(root["rot"])[:, :, None]), rr[:, None, :1])  # (B, T, 1, 4)
+                l_rot = torch.cat([r_in, l_rot[:, :, 1:]], 2)
         g_rot, g_pos = K.forward_doubling(par, rr, rp, l_rot, l_off)
         return DecoderOutputs(
             global_pos=g_pos,
@@ -348,6 +404,16 @@ class GraphCVAE(nn.Module):
             centre=sk["centre"],
             scale=sk["scale"],
         )
+
+    def _place_body(self, root: dict, rr_root, rp_root, g_mat, g_pos):
+        """Decoded globals ``g_mat (B, T, J, 3, 3)``, ``g_pos (B, T, J, 3)`` moved per frame so that the root
+        (joint 0) has the input's placement: rigidly ("input") or by a translation ("position")."""
+        m_in, p_in = self._root_placement(root, rr_root, rp_root)
+        rel = g_pos - g_pos[:, :, :1]  # (B, T, J, 3) about the decoded root
+        if self.cfg.root_motion == "position":
+            return g_mat, p_in[:, :, None] + rel
+        c = (m_in @ g_mat[:, :, 0].transpose(-1, -2))[:, :, None]  # (B, T, 1, 3, 3) decoded root -> input root
+        return c @ g_mat, p_in[:, :, None] + (c @ rel[..., None])[..., 0]
 
     def root_trajectory(self, z: torch.Tensor) -> torch.Tensor | None:
         """``(B, T, 3)`` translation of the skeleton per frame (normalised units) from ``z (B, T, L, d)``, or None
@@ -369,7 +435,7 @@ class GraphCVAE(nn.Module):
             z = mu + (torch.randn_like(mu) if noise is None else noise) * torch.exp(0.5 * logvar)  # (B, T, L, d)
         else:
             z = mu
-        out = self.decode(z, batch, batch["frame_mask"], sk)
+        out = self.decode(z, batch, batch["frame_mask"], sk, root=self.input_root(batch, sk))
         shift = root_shift(batch, sk)  # (B, 3)
         out.update(mu=mu, logvar=logvar, z=z, root_shift=shift)
         off = out["local_off"].clone()

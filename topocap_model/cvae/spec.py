@@ -53,6 +53,8 @@ def evaluate(model, data, split, options: EvalOptions) -> list[dict]:
         batch_size=options.batch_size,
         device=options.device,
         baselines=options.baselines,
+        groups=options.groups,
+        per_clip=options.per_clip,
     )
     return rows if isinstance(rows, list) else [rows]
 
