@@ -60,7 +60,8 @@ def run(
     out.mkdir(parents=True, exist_ok=True)
     splits = available_splits(data)
     info: dict = {}
-    ov = [f"train.max_minutes={cvae_minutes}", f"seed={seed}"]
+    # the flow model decodes its samples with no input motion: the frozen CVAE's root head must have learnt the travel
+    ov = [f"train.max_minutes={cvae_minutes}", f"seed={seed}", "model.root_motion=decoded"]
     cvae, cmeta = cli_common.train_once(data, _config(cvae_config), "cvae", ov, out / "cvae")
     window = int(cmeta["train_config"]["window"])
     rows_c = [r for s in splits for r in evaluate(cvae, data, s, window=window, baselines=True)]

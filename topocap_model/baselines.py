@@ -5,7 +5,8 @@ model must beat:
 
 - ``rest pose``: every frame is the rig's rest pose (identity local rotations, zero elastic offsets), with
   the root placed where the window's root starts (its first-frame offset). This is exactly what an untrained
-  CVAE outputs (its zero-initialised decoder gives the rest pose and the root shift is added back).
+  CVAE with ``root_motion: decoded`` outputs (its zero-initialised decoder gives the rest pose and the root shift
+  is added back); with the default ``input`` the untrained CVAE's rest pose follows the input's root.
 - ``first frame held``: every frame repeats the window's first real frame (local rotations and offsets).
 
 Both are evaluated on the same windows (each clip's first ``window`` frames) and with the same metrics

@@ -42,7 +42,8 @@ def test_rest_pose_is_exact_on_a_clip_standing_in_rest_pose():
 
 def test_rest_pose_is_what_an_untrained_cvae_outputs():
     batch = batch_from_clips(make_clips(3, frames=10))
-    model = GraphCVAE(cvae_smoke()).eval()  # zero-initialised head: decodes the rest pose
+    # zero-initialised head, the root as decoded: the rest pose where the window's root starts
+    model = GraphCVAE(cvae_smoke(root_motion="decoded")).eval()
     with torch.no_grad():
         got = model_metrics(model, batch)
     want = baselines.batch_metrics("rest pose", batch)
