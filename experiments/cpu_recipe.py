@@ -57,7 +57,12 @@ def run(
     model, meta = cli_common.train_once(data, config_path(config), "cvae", ov, out / "cvae")
     windows = windows or [int(window or meta["train_config"]["window"])]
     state = torch.load(out / "cvae" / "final.pt", map_location="cpu", weights_only=True)
-    info = {"steps": int(meta["step"]), "cpu_minutes": float(state.get("elapsed_s", 0.0)) / 60, "windows": windows}
+    info = {
+        "steps": int(meta["step"]),
+        "cpu_minutes": float(state.get("elapsed_s", 0.0)) / 60,
+        "window": windows[0],
+        "windows": windows,
+    }
     text = f"CVAE `{config_path(config).stem}`: {info['steps']} steps in {info['cpu_minutes']:.1f} CPU-minutes.\n"
     rows, clips = [], []
     for w in windows:

@@ -78,12 +78,19 @@ def cvae_loss_terms(out: dict, batch: dict, cfg: CVAEConfig) -> tuple[torch.Tens
         parts["acc"] = _masked_mean(acc.square().sum(-1), v3)
     else:
         parts["acc"] = p.new_zeros(())
+    if "decoded_root" in out and out.get("placed", False):
+        # the root passes through from the input: its decoded position (what a decode without input motion
+        # gives, e.g. the flow model's) is still trained, as the position term would without the placement
+        parts["root"] = _masked_mean((out["decoded_root"] - pt[:, :, 0]).square().sum(-1), fm)
+    else:
+        parts["root"] = p.new_zeros(())
     mu, logvar = out["mu"], out["logvar"]
     kl = -0.5 * (1 + logvar - mu.square() - logvar.exp())  # (B, T, L, d)
     parts["kl"] = _masked_mean(kl.mean((-1, -2)), fm)
     w_vel = cfg.w_vel if cfg.velocity_loss else 0.0
     weights = {
         "pos": cfg.w_pos,
+        "root": cfg.w_pos,
         "rot": cfg.w_rot,
         "quat": cfg.w_quat,
         "local": cfg.w_local,

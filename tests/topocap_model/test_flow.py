@@ -99,7 +99,8 @@ def trained(tmp_path_factory):
     root = tmp_path_factory.mktemp("flow")
     data = write_placeholder_videos(write_unsplit(root / "data", n=3, frames=12))
     common = ["batch_size=3", "window=12", "warmup=10", "ema=0", "log_every=25", "ckpt_every=100000"]
-    mcfg, tcfg = load_config(None, "cvae", ["steps=150", "lr=3e-3", "w_kl=0", *common])
+    # the flow model's frozen decoder decodes without an input motion: its CVAE is trained with the decoded root
+    mcfg, tcfg = load_config(None, "cvae", ["steps=150", "lr=3e-3", "w_kl=0", "root_motion=decoded", *common])
     train(data, mcfg, tcfg, root / "cvae", progress=False)
     flow = ["steps=150", "lr=2e-3", "frame_dropout=0", f"cvae_checkpoint={root / 'cvae'}"]
     mcfg, tcfg = load_config(None, "flow", [*flow, *common])

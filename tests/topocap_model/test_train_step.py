@@ -48,7 +48,7 @@ def test_prepared_masks_give_the_original_loss_and_gradients(batch, kw, monkeypa
 @pytest.mark.parametrize("global_first", [True, False])
 def test_root_head_moves_the_whole_skeleton_consistently(batch, global_first):
     torch.manual_seed(0)
-    cfg = cvae_smoke(root_head=True, root_scale=2.0, global_first=global_first)
+    cfg = cvae_smoke(root_head=True, root_scale=2.0, global_first=global_first, root_motion="decoded")
     model = GraphCVAE(cfg).eval()
     with torch.no_grad():
         rest = model(batch, sample=False)  # zero-initialised heads: the rest pose

@@ -349,7 +349,9 @@ class GraphCVAE(nn.Module):
         placement as ``cfg.root_motion`` says (the decoded body moved rigidly with it, or only translated for
         "position"); None: the root as decoded.
 
-        Returns normalised ``global_pos (B, T, J, 3)``, ``global_rot (B, T, J, 4)``, ``local_rot`` and
+        Returns ``decoded_root (B, T, 3)`` (the root's normalised position as decoded, before any input
+        placement: the training loss keeps it learning the travel, which decoding without an input motion
+        needs), normalised ``global_pos (B, T, J, 3)``, ``global_rot (B, T, J, 4)``, ``local_rot`` and
         normalised ``local_off``, the rotations also as matrices ``global_mat``/``local_mat (B, T, J, 3, 3)``,
         plus ``centre``/``scale`` to undo the normalisation.
         """
@@ -372,10 +374,12 @@ class GraphCVAE(nn.Module):
             g_pos = rp[:, None] + out[..., :3]  # (B, T, J, 3) displacement of the rest position
             if traj is not None:
                 g_pos = g_pos + traj[:, :, None]  # the whole skeleton moves with the root
+            free_root = g_pos[:, :, 0]  # (B, T, 3) the root as decoded
             if root is not None:
                 g_mat, g_pos = self._place_body(root, rr[:, 0], rp[:, 0], g_mat, g_pos)
             l_mat, l_off = K.inverse_matrices(par, rr, rp, g_mat, g_pos)  # analytic IK
             return DecoderOutputs(
+                decoded_root=free_root,
                 global_pos=g_pos,
                 local_off=l_off,
                 global_mat=g_mat,
@@ -387,6 +391,7 @@ class GraphCVAE(nn.Module):
         if traj is not None:  # the root's offset lives in its rest frame: rotate the world translation into it
             root_traj = R.rotate(R.conj(rr[:, None, :1]), traj[:, :, None])  # (B, T, 1, 3)
             l_off = torch.cat([l_off[:, :, :1] + root_traj, l_off[:, :, 1:]], 2)
+        free_root = rp[:, None, 0] + R.rotate(rr[:, None, 0], l_off[:, :, 0])  # (B, T, 3) the root as decoded
         if root is not None:  # the root's local motion is its global one: the input's, in the root's rest frame
             mi = R.conj(rr[:, None, :1])  # (B, 1, 1, 4)
             l_off = torch.cat([R.rotate(mi, root["disp"][:, :, None]), l_off[:, :, 1:]], 2)
@@ -395,6 +400,7 @@ class GraphCVAE(nn.Module):
                 l_rot = torch.cat([r_in, l_rot[:, :, 1:]], 2)
         g_rot, g_pos = K.forward_doubling(par, rr, rp, l_rot, l_off)
         return DecoderOutputs(
+            decoded_root=free_root,
             global_pos=g_pos,
             global_rot=g_rot,
             local_rot=l_rot,
@@ -435,9 +441,10 @@ class GraphCVAE(nn.Module):
             z = mu + (torch.randn_like(mu) if noise is None else noise) * torch.exp(0.5 * logvar)  # (B, T, L, d)
         else:
             z = mu
-        out = self.decode(z, batch, batch["frame_mask"], sk, root=self.input_root(batch, sk))
+        root = self.input_root(batch, sk)
+        out = self.decode(z, batch, batch["frame_mask"], sk, root=root)
         shift = root_shift(batch, sk)  # (B, 3)
-        out.update(mu=mu, logvar=logvar, z=z, root_shift=shift)
+        out.update(mu=mu, logvar=logvar, z=z, root_shift=shift, placed=root is not None)
         off = out["local_off"].clone()
         off[:, :, 0] = off[:, :, 0] + shift[:, None]
         out["offsets_m"] = off * sk["scale"][:, None, None, None]  # (B, T, J, 3) metres
