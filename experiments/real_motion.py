@@ -118,3 +118,81 @@ def format_stats(rows: list[dict], window: int) -> str:
         for r in rows
     ]
     return "\n".join([head, "|---|---|---|---|---|", *body])
+
+
+def summarise(runs: list[str | os.PathLike]) -> str:
+    """One Markdown table per window over the folds' ``per_clip.csv`` (of ``python -m experiments.cpu_recipe
+    --curated``): every held-out real clip once (each fold holds out its own rigs), per real group, then the
+    generated clips of the first run (every fold has the same generated corpus), labelled as such."""
+    import csv
+
+    from topocap_model.evaluate import COLUMNS, GROUPS
+
+    keep = ("mpjpe", "mpjve", "gd", "pose", "travel")
+    clips: list[dict] = []
+    for k, run in enumerate(runs):
+        for r in csv.DictReader(open(Path(run) / "per_clip.csv")):
+            if r["group"] != "generated" and r["split"] == "val_unseen":
+                clips.append(r)
+            elif r["group"] == "generated" and k == 0:
+                clips.append({**r, "group": f"generated {r['split']}"})
+    heads = {k: h for h, k in COLUMNS}
+    out = []
+    for w in sorted({int(r["window"]) for r in clips}):
+        lines = [
+            "| clips | model | n | " + " | ".join(heads[k] for k in keep) + " |",
+            "|---|---|---:|" + "---:|" * len(keep),
+        ]
+        order = [g for g in GROUPS if g != "generated"] + ["generated val_seen", "generated val_unseen"]
+        real = [g for g in order if not g.startswith("generated")]
+        for label, groups in [("real rigs, all", real), *((g, [g]) for g in order)]:
+            for model in ("cvae", "rest pose", "first frame held"):
+                sel = [r for r in clips if int(r["window"]) == w and r["group"] in groups and r["model"] == model]
+                if not sel:
+                    continue
+                vals = " | ".join(f"{np.mean([float(r[k]) for r in sel]):.{2 if k != 'gd' else 3}f}" for k in keep)
+                name = f"real {label}" if not label.startswith(("generated", "real")) else label
+                lines.append(f"| {name} | {model} | {len(sel)} | {vals} |")
+        out.append(f"Window {w}:\n\n" + "\n".join(lines))
+    return "\n\n".join(out)
+
+
+def main(argv: list[str] | None = None) -> int:
+    import argparse
+
+    p = argparse.ArgumentParser(description="the table over the folds of `experiments.cpu_recipe --curated` runs")
+    p.add_argument("runs", nargs="+", help="the folds' --out folders")
+    print(summarise(p.parse_args(argv).runs))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
+
+
+def motion_summary(clip) -> dict[str, float]:
+    """What a retargeted clip does, in its stored space (metres): root travel, mean joint speed (m/frame), the
+    lowest joint's height over the clip against the rest pose's lowest joint (the ground the rig stands on) and
+    the share of frames whose lowest joint is more than 1 % of the rest extent below it."""
+    import torch
+
+    from topocap_model import kinematics as K
+
+    s, m = clip.skeleton, clip.motion
+    as_t = lambda x: torch.as_tensor(np.array(x, np.float32))[None]  # noqa: E731
+    par = torch.as_tensor(s.parents.astype(np.int64))[None]
+    _, pos = K.forward_doubling(
+        par, as_t(s.rest_rotations), as_t(s.rest_positions), as_t(m.rotations), as_t(m.offsets)
+    )
+    pos = pos[0].numpy()  # (T, J, 3)
+    rest = np.asarray(s.rest_positions)
+    extent = float(np.ptp(rest, axis=0).max())
+    ground = float(rest[:, 1].min())
+    low = pos[:, :, 1].min(1)  # (T,)
+    return {
+        "frames": int(len(pos)),
+        "travel_m": float(np.linalg.norm(pos[-1, 0] - pos[0, 0])),
+        "joint_speed_m": float(np.linalg.norm(np.diff(pos, axis=0), axis=-1).mean()) if len(pos) > 1 else 0.0,
+        "lowest_below_ground_m": float(ground - low.min()),
+        "frames_below_ground": float(np.mean(low < ground - 0.01 * extent)),
+    }

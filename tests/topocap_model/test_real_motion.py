@@ -216,3 +216,42 @@ def test_real_rigs_held_out_by_rig(tmp_path, capsys):
     clips = list(csv.DictReader(open(per_clip)))
     assert clips and {c["rig_hash"] for c in clips} == {rigs[0]}  # only the held-out rig is evaluated
     assert {r["group"] for r in rows if "group" in r} <= {"humans", "animals", "robots/props"}
+
+
+@pytest.mark.skipif(not ASSETS.is_dir(), reason=f"real assets folder {ASSETS} is absent")
+def test_cpu_recipe_on_real_rigs_folded_by_rig(tmp_path, capsys):
+    """The recipe on real rigs (three ingested files) held out by rig, with generated creatures added."""
+    ingested = tmp_path / "ingested"
+    files = [
+        str(ASSETS / "bvh" / "01_01.bvh"),
+        str(ASSETS / "gltf" / "Fox.glb"),
+        str(ASSETS / "gltf" / "greenman.glb"),
+    ]
+    subprocess.run(
+        [sys.executable, "-m", "mobjaverse.cli", "ingest", *files, "--out", str(ingested), "--workers", "1", "-q"],
+        check=True,
+        timeout=300,
+    )
+    from experiments import cpu_recipe
+    from experiments.real_motion import real_rigs, summarise
+
+    runs = []
+    for fold in range(3):
+        data, out = tmp_path / f"data{fold}", tmp_path / f"out{fold}"
+        args = [*("--data", str(data), "--out", str(out), "--curated", str(ingested), "--folds", "3")]
+        args += [*("--fold", str(fold), "--clips-per-topology", "1", "--minutes", "5", "--windows", "8,16")]
+        args += ["train.steps=2", "batch_size=2", "window=8"]
+        assert cpu_recipe.main(args) == 0
+        runs.append(out)
+        clips = list(csv.DictReader(open(out / "per_clip.csv")))
+        held = {c["rig_hash"] for c in clips if c["split"] == "val_unseen" and c["group"] != "generated"}
+        assert held == {real_rigs(ingested)[fold]}  # each fold holds out its own rig
+        assert {c["window"] for c in clips} == {"8", "16"}
+        motion = (out / "motion.md").read_text()
+        assert "| generated |" in motion and "travel in 16 frames" in motion
+    capsys.readouterr()
+    table = summarise(runs)
+    assert "Window 8:" in table and "Window 16:" in table
+    line = next(x for x in table.splitlines() if x.startswith("| real rigs, all | first frame held |"))
+    n_real = len(ShardReader(ingested, "clips"))
+    assert int(line.split("|")[3]) == n_real  # every real clip held out once over the folds
