@@ -149,7 +149,7 @@ def _retarget(a) -> int:
     model, _ = load_model(a.checkpoint, map_location="cpu")
     source = find_clip(a.data or a.target_data, a.source)
     target = find_clip(a.target_data or a.data, a.target)
-    clip = retarget(model, source, target)
+    clip = retarget(model, source, target, ground=not a.no_ground)
     if a.units == "cm":
         raise cliutil.UserError("retarget writes glTF too, whose lengths are metres: --units cm is for export")
     asset = clip_asset(a.target_data or a.data, in_units(target, a.units)[0])
@@ -404,6 +404,11 @@ def _add_retarget(sub) -> None:
         default="source",
         help="space of retarget.bvh/.glb: source (the target's source placement, BVH in its unit; default), "
         "metres, or standardised (as the curated clips are stored)",
+    )
+    r.add_argument(
+        "--no-ground",
+        action="store_true",
+        help="keep the decoded root height even where the lowest joint goes below the target's rest floor",
     )
     cliutil.add_verbosity(r)
     r.set_defaults(func=_retarget)

@@ -61,8 +61,12 @@ def find_clip(data: str | os.PathLike, key: str) -> Clip:
 
 
 @torch.no_grad()
-def retarget(model: GraphCVAE, source: Clip, target: Clip) -> Clip:
-    """``source``'s motion on ``target``'s skeleton, as a new clip."""
+def retarget(model: GraphCVAE, source: Clip, target: Clip, ground: bool = True) -> Clip:
+    """``source``'s motion on ``target``'s skeleton, as a new clip.
+
+    ``ground``: lift each frame whose lowest joint is below the target's ground (the lowest joint of its rest
+    pose, the floor the standardised rig stands on) by the difference, moving the root only (the model has no
+    foot contact; a source's dip or a longer decoded leg would put the feet through the floor)."""
     from mobjaverse.torch_data import collate
 
     model.eval()
@@ -74,6 +78,8 @@ def retarget(model: GraphCVAE, source: Clip, target: Clip) -> Clip:
     scale = out["scale"][:, None, None, None]
     rot = R.normalize(out["local_rot"].float())[0].numpy()  # (T, J, 4)
     off = (out["local_off"].float() * scale)[0].numpy()  # (T, J, 3) metres
+    if ground:
+        off = _above_ground(target.skeleton, rot, off)
     digest = hashlib.sha256(f"{source.clip_id}->{target.clip_id}".encode()).hexdigest()
     prov = Provenance(
         f"retarget://{source.clip_id}->{target.clip_id}",
@@ -96,6 +102,29 @@ def retarget(model: GraphCVAE, source: Clip, target: Clip) -> Clip:
         target.joint_skin_weight,
         meta,
     )
+
+
+def _above_ground(skeleton: Skeleton, rot: np.ndarray, off: np.ndarray) -> np.ndarray:
+    """Offsets ``(T, J, 3)`` with the root raised (along +Y) in every frame whose lowest joint is below the rest
+    pose's lowest joint."""
+    from . import kinematics as K
+
+    as_t = lambda x: torch.as_tensor(np.array(x, np.float32))[None]  # noqa: E731
+    par = torch.as_tensor(skeleton.parents.astype(np.int64))[None]
+    _, pos = K.forward_doubling(
+        par, as_t(skeleton.rest_rotations), as_t(skeleton.rest_positions), as_t(rot), as_t(off)
+    )
+    floor = float(np.asarray(skeleton.rest_positions)[:, 1].min())
+    lift = np.maximum(floor - pos[0, :, :, 1].numpy().min(1), 0.0)  # (T,)
+    if not lift.any():
+        return off
+    up = np.zeros((len(lift), 3), np.float32)
+    up[:, 1] = lift
+    m = torch.as_tensor(np.array(skeleton.rest_rotations[0], np.float32))
+    local = R.rotate(R.conj(m)[None], torch.as_tensor(up)).numpy()  # (T, 3) in the root's rest frame
+    out = off.copy()
+    out[:, 0] += local
+    return out
 
 
 def write_outputs(

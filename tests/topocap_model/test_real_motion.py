@@ -255,3 +255,28 @@ def test_cpu_recipe_on_real_rigs_folded_by_rig(tmp_path, capsys):
     line = next(x for x in table.splitlines() if x.startswith("| real rigs, all | first frame held |"))
     n_real = len(ShardReader(ingested, "clips"))
     assert int(line.split("|")[3]) == n_real  # every real clip held out once over the folds
+
+
+@pytest.mark.skipif(not ASSETS.is_dir(), reason=f"real assets folder {ASSETS} is absent")
+def test_retarget_human_mocap_onto_the_fox_moves_and_keeps_feet_above_ground(tmp_path):
+    ingested = tmp_path / "ingested"
+    files = [str(ASSETS / "bvh" / "01_01.bvh"), str(ASSETS / "gltf" / "Fox.glb")]
+    subprocess.run(
+        [sys.executable, "-m", "mobjaverse.cli", "ingest", *files, "--out", str(ingested), "--workers", "1", "-q"],
+        check=True,
+        timeout=300,
+    )
+    from experiments.real_motion import motion_summary
+
+    reader = ShardReader(ingested, "clips", columns=["clip_id", "source_format"])
+    ids, fmts = reader.read_column("clip_id").to_pylist(), reader.read_column("source_format").to_pylist()
+    human = next(c for c, f in zip(ids, fmts, strict=True) if f == "bvh")
+    fox = next(c for c, f in zip(ids, fmts, strict=True) if f != "bvh")
+    ckpt = _train(ingested, tmp_path, steps=2)
+    out = tmp_path / "fox"
+    args = ["retarget", "--checkpoint", str(ckpt), "--data", str(ingested), "--source", human, "--target", fox]
+    assert main([*args, "--out", str(out), "--units", "standardised"]) == 0
+    got = motion_summary(row_to_clip(ShardReader(out, "clips").row(0)))
+    ext = float(np.ptp(row_to_clip(ShardReader(out, "clips").row(0)).skeleton.rest_positions, axis=0).max())
+    assert got["travel_m"] > 0.5 * ext  # the human walks: the Fox travels, several of its sizes over the clip
+    assert got["lowest_below_ground_m"] <= 1e-4 * ext and got["frames_below_ground"] == 0.0
