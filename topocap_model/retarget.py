@@ -89,7 +89,7 @@ def retarget(model: GraphCVAE, source: Clip, target: Clip, ground: bool = True) 
         source.motion.fps,
     )
     meta = {"retarget_source": source.clip_id, "retarget_target": target.clip_id}
-    for k in ("category", "standardise", "unit_scale"):  # the target's placement, so exports can undo it
+    for k in ("category", "standardise", "unit_scale", "source_joints"):  # placement (exports), joint map (renders)
         if k in target.meta:
             meta[k] = target.meta[k]
     return Clip(
