@@ -157,6 +157,34 @@ def summarise(runs: list[str | os.PathLike]) -> str:
     return "\n\n".join(out)
 
 
+def motion_summary(clip) -> dict[str, float]:
+    """What a retargeted clip does, in its stored space (metres): root travel, mean joint speed (m/frame), the
+    lowest joint's height over the clip against the rest pose's lowest joint (the ground the rig stands on) and
+    the share of frames whose lowest joint is more than 1 % of the rest extent below it."""
+    import torch
+
+    from topocap_model import kinematics as K
+
+    s, m = clip.skeleton, clip.motion
+    as_t = lambda x: torch.as_tensor(np.array(x, np.float32))[None]  # noqa: E731
+    par = torch.as_tensor(s.parents.astype(np.int64))[None]
+    _, pos = K.forward_doubling(
+        par, as_t(s.rest_rotations), as_t(s.rest_positions), as_t(m.rotations), as_t(m.offsets)
+    )
+    pos = pos[0].numpy()  # (T, J, 3)
+    rest = np.asarray(s.rest_positions)
+    extent = float(np.ptp(rest, axis=0).max())
+    ground = float(rest[:, 1].min())
+    low = pos[:, :, 1].min(1)  # (T,)
+    return {
+        "frames": int(len(pos)),
+        "travel_m": float(np.linalg.norm(pos[-1, 0] - pos[0, 0])),
+        "joint_speed_m": float(np.linalg.norm(np.diff(pos, axis=0), axis=-1).mean()) if len(pos) > 1 else 0.0,
+        "lowest_below_ground_m": float(ground - low.min()),
+        "frames_below_ground": float(np.mean(low < ground - 0.01 * extent)),
+    }
+
+
 def side_by_side(renders: list[str | os.PathLike], out: str | os.PathLike) -> Path:
     """One PNG of the frames of ``mobjaverse render`` clip folders, a row per folder (frames in time order)."""
     from PIL import Image

@@ -16,6 +16,7 @@ from mobjaverse.data import Motion
 from mobjaverse.records import clip_to_row, row_to_clip
 from mobjaverse.shards import ShardReader, ShardWriter
 from tests.conftest import ASSETS
+from topocap_model import rotations as R
 from topocap_model.cli import main
 
 torch.set_num_threads(1)
@@ -96,7 +97,7 @@ def test_unknown_split_is_still_an_error(data, tmp_path, capsys):
 
 
 def _travelling(root, n=4, frames=16):
-    """Clips whose only motion is the root travelling (two rest lengths over the clip)."""
+    """Clips whose only motion is the root travelling (two rest lengths along +X over the clip)."""
     with ShardWriter(root, "clips", prefix="t") as w:
         for i in range(n):
             clip = synthetic.make_clip(i, num_joints=6 + i, num_frames=frames, seed=1)
@@ -105,7 +106,10 @@ def _travelling(root, n=4, frames=16):
             rot[..., 0] = 1
             off = np.zeros_like(m.offsets)
             ext = float(np.ptp(clip.skeleton.rest_positions, axis=0).max())
-            off[:, 0, 0] = np.linspace(0, 2 * ext, frames)
+            world = np.zeros((frames, 3), np.float32)
+            world[:, 0] = np.linspace(0, 2 * ext, frames)  # along +X, level with the ground
+            q = torch.as_tensor(np.array(clip.skeleton.rest_rotations[0], np.float32))
+            off[:, 0] = R.rotate(R.conj(q)[None], torch.as_tensor(world)).numpy()  # in the root's rest frame
             w.write(
                 clip_to_row(
                     clip.replace(motion=Motion(m.fps, rot, off), meta_update={"split": ("train", "val_seen")[i % 2]})
