@@ -107,6 +107,9 @@ def _eval(a) -> int:
     rows = []
     for s in splits:
         rows += spec.evaluate(model, a.data, s, options)
+    for asked, key, option in ((a.groups, "group", "--groups"), (a.per_clip is not None, "clip_id", "--per-clip")):
+        if asked and rows and not any(key in r for r in rows):
+            raise cliutil.UserError(f"{option}: the {a.model} model's evaluation gives no rows per {key}")
     if a.per_clip is not None:
         clips = [r for r in rows if "clip_id" in r]
         rows = [r for r in rows if "clip_id" not in r]

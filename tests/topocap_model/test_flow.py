@@ -172,6 +172,9 @@ def test_eval_flow_cli_and_resume(trained, tmp_path, capsys):
     assert main([*args, "--temperature", "1", "0", "--no-baselines"]) == 0
     rows = [[c.strip() for c in line.split("|")[1:-1]] for line in capsys.readouterr().out.splitlines()[2:]]
     assert [(r[1], r[2]) for r in rows] == [("flow", "1"), ("flow", "8"), ("flow T=0", "1"), ("flow T=0", "8")]
+    # per-clip rows and clip groups are the CVAE's: asked of the flow model they are a clear error, not ignored
+    assert main([*args, "--per-clip", str(tmp_path / "clips.csv")]) == 2
+    assert "--per-clip" in capsys.readouterr().err and not (tmp_path / "clips.csv").exists()
     run = tmp_path / "flow"
     common = [
         "batch_size=2",
