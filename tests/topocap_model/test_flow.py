@@ -99,7 +99,8 @@ def trained(tmp_path_factory):
     root = tmp_path_factory.mktemp("flow")
     data = write_placeholder_videos(write_unsplit(root / "data", n=3, frames=12))
     common = ["batch_size=3", "window=12", "warmup=10", "ema=0", "log_every=25", "ckpt_every=100000"]
-    mcfg, tcfg = load_config(None, "cvae", ["steps=150", "lr=3e-3", "w_kl=0", *common])
+    # the flow model's frozen decoder decodes without an input motion: its CVAE is trained with the decoded root
+    mcfg, tcfg = load_config(None, "cvae", ["steps=150", "lr=3e-3", "w_kl=0", "root_motion=decoded", *common])
     train(data, mcfg, tcfg, root / "cvae", progress=False)
     flow = ["steps=150", "lr=2e-3", "frame_dropout=0", f"cvae_checkpoint={root / 'cvae'}"]
     mcfg, tcfg = load_config(None, "flow", [*flow, *common])
@@ -171,6 +172,9 @@ def test_eval_flow_cli_and_resume(trained, tmp_path, capsys):
     assert main([*args, "--temperature", "1", "0", "--no-baselines"]) == 0
     rows = [[c.strip() for c in line.split("|")[1:-1]] for line in capsys.readouterr().out.splitlines()[2:]]
     assert [(r[1], r[2]) for r in rows] == [("flow", "1"), ("flow", "8"), ("flow T=0", "1"), ("flow T=0", "8")]
+    # per-clip rows and clip groups are the CVAE's: asked of the flow model they are a clear error, not ignored
+    assert main([*args, "--per-clip", str(tmp_path / "clips.csv")]) == 2
+    assert "--per-clip" in capsys.readouterr().err and not (tmp_path / "clips.csv").exists()
     run = tmp_path / "flow"
     common = [
         "batch_size=2",
