@@ -19,7 +19,9 @@ from topocap_model import registry  # noqa: E402
 from topocap_model.config import TrainConfig  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[2]
-RSS_MB = 1200  # torch itself takes a few hundred MB; the attacks asked for 2 GB and more
+#: what a refusal may add to the child's peak RSS over its start (torch and the command imported, the first one
+#: loaded); the attacks asked for 2 GB and more. Relative, since the start itself varies with the environment.
+RSS_MB = 800
 SECONDS = 120
 
 
@@ -35,8 +37,10 @@ class Amplifier:
 
 CHILD = r"""
 import contextlib, io, json, resource, sys
+import torch
 from topocap_model.cli import main
 data = sys.argv[1]
+base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 for path in sys.argv[2:]:
     err = io.StringIO()
     with contextlib.redirect_stderr(err):
@@ -44,14 +48,14 @@ for path in sys.argv[2:]:
             rc = main(["eval", "cvae", "--data", data, "--checkpoint", path])
         except BaseException as e:  # a traceback out of main is a failure the test reports
             rc, _ = 99, err.write(f"Traceback: {type(e).__name__}: {e}")
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024 - base
     print(json.dumps({"path": path, "rc": rc, "stderr": err.getvalue()[-3000:], "peak_mb": peak}), flush=True)
 """
 
 
 def _eval_all(paths: list[Path], data: Path) -> dict[str, dict]:
     """``topocap eval cvae`` on each checkpoint in one child process (torch imported once): rc, stderr and
-    the child's peak RSS after each."""
+    the child's peak RSS after each, over its RSS once torch and the command are imported."""
     cmd = [sys.executable, "-c", CHILD, str(data), *map(str, paths)]
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     p = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=SECONDS, env=env)
@@ -87,7 +91,7 @@ def _refused(r: dict, path: Path, *words: str) -> None:
     assert r["rc"] not in (0, 99), r
     assert "Traceback" not in r["stderr"], r["stderr"]
     assert str(path) in r["stderr"] and all(w in r["stderr"] for w in words), r["stderr"]
-    assert r["peak_mb"] < RSS_MB, f"peak RSS {r['peak_mb']:.0f} MB before refusing {path}"
+    assert r["peak_mb"] < RSS_MB, f"peak RSS {r['peak_mb']:.0f} MB over the start before refusing {path}"
 
 
 CASES = {
