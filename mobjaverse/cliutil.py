@@ -128,34 +128,30 @@ def non_negative_int(text: str) -> int:
     return v
 
 
-def int_range(low: int, high: int):
-    """argparse type: an integer from ``low`` to ``high`` (a bound on what a value makes the command allocate)."""
+def _bounded(kind, noun: str, low, high, shown):
+    """argparse type: a ``kind`` from ``low`` to ``high``; ``shown(text, value)`` is how the refusal quotes it."""
+    span = f"{low} to {high}" if kind is int else f"{low:g} to {high:g}"
 
-    def parse(text: str) -> int:
+    def parse(text: str):
         try:
-            v = int(text)
+            v = kind(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+            raise argparse.ArgumentTypeError(f"{text!r} is not {noun}") from None
         if not low <= v <= high:
-            raise argparse.ArgumentTypeError(f"must be {low} to {high}, got {v}")
+            raise argparse.ArgumentTypeError(f"must be {span}, got {shown(text, v)}")
         return v
 
     return parse
+
+
+def int_range(low: int, high: int):
+    """argparse type: an integer from ``low`` to ``high`` (a bound on what a value makes the command allocate)."""
+    return _bounded(int, "an integer", low, high, lambda _text, v: v)
 
 
 def float_range(low: float, high: float):
     """argparse type: a number from ``low`` to ``high``."""
-
-    def parse(text: str) -> float:
-        try:
-            v = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-        if not low <= v <= high:
-            raise argparse.ArgumentTypeError(f"must be {low:g} to {high:g}, got {text}")
-        return v
-
-    return parse
+    return _bounded(float, "a number", low, high, lambda text, _v: text)
 
 
 def finite_float(text: str) -> float:
