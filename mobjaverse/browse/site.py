@@ -38,8 +38,6 @@ MARKER = ".mobjaverse-browse"
 THUMB_WIDTH = 360
 #: Side of a clip's poster in the tables (one view at one frame, large enough to tell a dog from a man).
 THUMB_SIDE = 160
-#: The white border between a contact sheet's tiles (mobjaverse.render.output.contact_sheet's ``pad``).
-SHEET_PAD = 2
 
 
 @dataclass
@@ -103,6 +101,8 @@ def _poster_box(size: tuple[int, int], info: Path | None) -> tuple[int, int, int
         k, m = len(meta["cameras"]), len(meta["frames"])
     except (OSError, ValueError, KeyError, TypeError):
         return None
+    from ..render.output import SHEET_PAD
+
     w, h = size
     pad = SHEET_PAD
     if k < 1 or m < 1 or (w - pad) % m or (h - pad) % k:

@@ -75,7 +75,11 @@ def save_png(path: Path, image: np.ndarray) -> Path:
     return _atomic(Path(path), lambda p: Image.fromarray(image).save(p, format="PNG"))
 
 
-def contact_sheet(rgb: np.ndarray, pad: int = 2, max_side: int | None = None) -> np.ndarray:
+#: The white border around and between a contact sheet's tiles, in pixels (the browse site finds tiles by it).
+SHEET_PAD = 2
+
+
+def contact_sheet(rgb: np.ndarray, pad: int = SHEET_PAD, max_side: int | None = None) -> np.ndarray:
     """``(K, M, S, S, 3)`` images as one ``(K rows, M columns)`` sheet, padded in white.
 
     ``max_side`` shrinks each tile (by an integer stride) so that the sheet's long side stays near it.
