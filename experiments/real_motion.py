@@ -21,6 +21,7 @@ import numpy as np
 
 from mobjaverse.records import clip_to_row, row_to_clip
 from mobjaverse.shards import ShardReader, ShardWriter
+from topocap_model.baselines import BASELINES
 
 log = logging.getLogger(__name__)
 
@@ -146,7 +147,7 @@ def summarise(runs: list[str | os.PathLike]) -> str:
         order = [g for g in GROUPS if g != "generated"] + ["generated val_seen", "generated val_unseen"]
         real = [g for g in order if not g.startswith("generated")]
         for label, groups in [("real rigs, all", real), *((g, [g]) for g in order)]:
-            for model in ("cvae", "rest pose", "first frame held"):
+            for model in ("cvae", *BASELINES):
                 sel = [r for r in clips if int(r["window"]) == w and r["group"] in groups and r["model"] == model]
                 if not sel:
                     continue

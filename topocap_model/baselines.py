@@ -1,6 +1,6 @@
 """Trivial reconstruction baselines, scored exactly like the CVAE (``topocap eval cvae`` prints their rows).
 
-A number such as "MPJPE 120 mm" means little alone; these two predictors need no training and show what a
+A number such as "MPJPE 120 mm" means little alone; these three predictors need no training and show what a
 model must beat:
 
 - ``rest pose``: every frame is the rig's rest pose (identity local rotations, zero elastic offsets), with
@@ -8,8 +8,12 @@ model must beat:
   CVAE with ``root_motion: decoded`` outputs (its zero-initialised decoder gives the rest pose and the root shift
   is added back); with the default ``input`` the untrained CVAE's rest pose follows the input's root.
 - ``first frame held``: every frame repeats the window's first real frame (local rotations and offsets).
+- ``first frame, input root``: the first frame's pose carried by the input's root (the root's local rotation and
+  offset of every frame, every other joint's of the first frame). This is what an untrained CVAE decoding from the
+  first frame (``reference: first_frame``) with the default ``root_motion: input`` outputs, so a model that passes
+  the first frame and the root through shows what its latent adds by beating this row.
 
-Both are evaluated on the same windows (each clip's first ``window`` frames) and with the same metrics
+All are evaluated on the same windows (each clip's first ``window`` frames) and with the same metrics
 (:func:`topocap_model.metrics.reconstruction_metrics`) as the model.
 """
 
@@ -23,7 +27,7 @@ from torch.utils.data import DataLoader
 
 from . import metrics as M
 
-BASELINES = ("rest pose", "first frame held")
+BASELINES = ("rest pose", "first frame held", "first frame, input root")
 
 
 def predict(name: str, batch: dict) -> tuple[torch.Tensor, torch.Tensor]:
@@ -37,6 +41,10 @@ def predict(name: str, batch: dict) -> tuple[torch.Tensor, torch.Tensor]:
         return r, o
     if name == "first frame held":
         return rot[:, :1].expand_as(rot).clone(), off[:, :1].expand_as(off).clone()
+    if name == "first frame, input root":
+        r, o = rot[:, :1].expand_as(rot).clone(), off[:, :1].expand_as(off).clone()
+        r[:, :, 0], o[:, :, 0] = rot[:, :, 0], off[:, :, 0]
+        return r, o
     raise ValueError(f"unknown baseline {name!r}; choose from {list(BASELINES)}")
 
 

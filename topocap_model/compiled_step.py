@@ -85,10 +85,10 @@ def _cache_dir(run_dir: str | os.PathLike | None) -> None:
     os.environ["TORCHINDUCTOR_CACHE_DIR"] = str(path)
 
 
-def _forward_loss(net, batch: dict, noise: torch.Tensor, cfg):
+def _forward_loss(net, batch: dict, noise: torch.Tensor, keep: torch.Tensor | None, cfg):
     from .losses import cvae_loss_terms
 
-    out = net(batch, noise=noise)
+    out = net(batch, noise=noise, keep_reference=keep)
     out = {k: (v.float() if torch.is_tensor(v) else v) for k, v in out.items()}
     return cvae_loss_terms(out, batch, cfg)
 
@@ -114,10 +114,12 @@ class CompiledCVAEStep:
         padded = pad_joints({k: v for k, v in batch.items() if torch.is_tensor(v)}, size)
         b, t = padded["frame_mask"].shape
         noise = torch.randn(b, t, model.cfg.num_latents, model.cfg.latent_dim, device=padded["rotations"].device)
+        # the reference dropout's draw also stays outside the graph (the eager RNG)
+        keep = model.reference_keep(b, noise.device) if model.cfg.reference_dropout > 0 and net.training else None
         key = (b, t, size)
         first = key not in self.shapes
         t0 = time.perf_counter()
-        loss, parts = self._fn(net, padded, noise, cfg)
+        loss, parts = self._fn(net, padded, noise, keep, cfg)
         if first:
             self.shapes[key] = time.perf_counter() - t0
             log.info(

@@ -73,4 +73,23 @@ def test_ablation_table_has_baseline_rows(tmp_path):
     config = Path(baselines.__file__).parent / "configs" / "smoke.yaml"
     table = run(data, tmp_path / "out", 1.0, 1, config, variants=["full"])
     rows = [line.split("|")[1].strip() for line in table.splitlines()[2:]]
-    assert rows == ["full", "rest pose", "first frame held"]
+    assert rows == ["full", *baselines.BASELINES]
+
+
+def test_first_frame_on_the_input_root_is_what_an_untrained_first_frame_cvae_outputs():
+    """The root's motion passes through, every other joint holds its first frame: exactly an untrained CVAE that
+    decodes from the first frame with the root from the input; on a clip whose body is still and whose root
+    moves it is exact where holding the whole first frame is not."""
+    batch = batch_from_clips(make_clips(3, frames=10))
+    model = GraphCVAE(cvae_smoke(reference="first_frame")).eval()
+    with torch.no_grad():
+        got = model_metrics(model, batch)
+    want = baselines.batch_metrics("first frame, input root", batch)
+    for k in ("mpjpe", "mpjve", "cd", "gd"):
+        assert torch.allclose(got[k], want[k], rtol=1e-3, atol=1e-3), k
+    carried = _static(batch, frame=0)
+    carried["rotations"][:, :, 0] = batch["rotations"][:, :, 0]
+    carried["offsets"][:, :, 0] = batch["offsets"][:, :, 0]
+    exact = baselines.batch_metrics("first frame, input root", carried)
+    assert torch.allclose(exact["mpjpe"], torch.zeros(3), atol=1e-3)
+    assert bool((baselines.batch_metrics("first frame held", carried)["mpjpe"] > 1.0).all())

@@ -166,7 +166,13 @@ def test_eval_flow_cli_and_resume(trained, tmp_path, capsys):
     assert main(args) == 0
     table = capsys.readouterr().out
     rows = [[c.strip() for c in line.split("|")[1:-1]] for line in table.splitlines()[2:]]
-    expected = [("flow", "1"), ("flow", "8"), ("rest pose", "-"), ("first frame held", "-")]
+    expected = [
+        ("flow", "1"),
+        ("flow", "8"),
+        ("rest pose", "-"),
+        ("first frame held", "-"),
+        ("first frame, input root", "-"),
+    ]
     assert [(r[1], r[2]) for r in rows] == expected
     assert main(args) == 0 and capsys.readouterr().out == table  # seeded: the same table again
     assert main([*args, "--temperature", "1", "0", "--no-baselines"]) == 0
@@ -398,7 +404,13 @@ def test_flow_diagnostics_split_the_error_as_the_evaluation_does(trained, tmp_pa
     data, root = trained
     flow, _ = load_model(root / "flow")
     rows, clips = D.diagnose(flow, data, None, window=12)
-    assert clips == 3 and set(rows) == {"flow T=0", "cvae", "rest pose", "first frame held"}  # no head: no regress
+    assert clips == 3 and set(rows) == {
+        "flow T=0",
+        "cvae",
+        "rest pose",
+        "first frame held",
+        "first frame, input root",
+    }  # no head: no regress
     table = {
         (r["model"], r["stride"]): r
         for r in evaluate_flow(flow, data, None, window=12, strides=(1,), temperatures=(0.0,))
@@ -417,7 +429,7 @@ def test_flow_diagnostics_split_the_error_as_the_evaluation_does(trained, tmp_pa
     out = tmp_path / "diag.md"
     assert D.main(["--data", str(data), "--splits", "all", "--out", str(out), str(root)]) == 0
     lines = out.read_text().splitlines()
-    assert len(lines) == 2 + 4 and lines[2].startswith(f"| {root.name} | all | flow T=0 | 3 | ")
+    assert len(lines) == 2 + 5 and lines[2].startswith(f"| {root.name} | all | flow T=0 | 3 | ")
     assert capsys.readouterr().out.strip() == out.read_text().strip()
 
 
@@ -467,7 +479,7 @@ def test_flow_diagnostics_split_z_between_and_within_windows(trained, tmp_path):
     out = tmp_path / "diag.md"
     assert D.main(["--data", str(data), "--splits", "all", "--latent-parts", "--out", str(out), str(root)]) == 0
     lines = out.read_text().splitlines()
-    assert len(lines) == 2 + 4 + 1 + 2 + 1 and lines[-1].startswith(f"| {root.name} | all | flow T=0 | ")
+    assert len(lines) == 2 + 5 + 1 + 2 + 1 and lines[-1].startswith(f"| {root.name} | all | flow T=0 | ")
 
 
 def test_video_windows_carry_their_joints_as_the_camera_sees_them(tmp_path):

@@ -17,6 +17,7 @@ from mobjaverse.records import clip_to_row, row_to_clip
 from mobjaverse.shards import ShardReader, ShardWriter
 from tests.conftest import ASSETS
 from topocap_model import rotations as R
+from topocap_model.baselines import BASELINES
 from topocap_model.cli import main
 
 torch.set_num_threads(1)
@@ -77,12 +78,12 @@ def test_eval_split_all_groups_and_per_clip(data, tmp_path, capsys):
     )
     means = [r for r in rows if "group" not in r]
     assert [(r["split"], r["model"], r["clips"]) for r in means] == [
-        ("all", m, n) for m in ("cvae", "rest pose", "first frame held")
+        ("all", m, n) for m in ("cvae", *BASELINES)
     ]  # every clip, whatever its split
     groups = [r for r in rows if "group" in r]
     assert {r["group"] for r in groups} == {"generated"} and all(r["clips"] == n for r in groups)
     clips = list(csv.DictReader(open(per_clip)))
-    assert len(clips) == 3 * n and {c["group"] for c in clips} == {"generated"}
+    assert len(clips) == (1 + len(BASELINES)) * n and {c["group"] for c in clips} == {"generated"}
     assert {c["clip_id"] for c in clips} == set(ShardReader(data, "clips").read_column("clip_id").to_pylist())
     for m in means:  # the per-clip rows average to the table's row
         mine = [float(c["mpjpe"]) for c in clips if c["model"] == m["model"]]

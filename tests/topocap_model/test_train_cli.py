@@ -6,6 +6,7 @@ import torch
 from experiments.synthetic_data import write_dataset, write_unsplit
 from mobjaverse.shards import ShardReader
 from topocap_model import checkpoint as ckpt
+from topocap_model.baselines import BASELINES
 from topocap_model.cli import main
 from topocap_model.train import TrainConfig, load_config, lr_at
 from topocap_model.training.optim import budget_fraction
@@ -57,7 +58,7 @@ def test_train_eval_retarget_end_to_end(data, tmp_path, capsys):
     table = capsys.readouterr().out
     assert "val_seen" in table and "val_unseen" in table and "MPJPE (mm)" in table
     vals = [[c.strip() for c in line.split("|")] for line in table.splitlines() if line.startswith("| val_")]
-    assert [v[2] for v in vals] == ["cvae", "rest pose", "first frame held"] * 2  # model, then the baselines
+    assert [v[2] for v in vals] == ["cvae", *BASELINES] * 2  # model, then the baselines
     assert all(float(v[4]) > 0 for v in vals)  # MPJPE of an untrained model (and of the baselines) is not zero
     reader = ShardReader(data, "clips")
     src, tgt = reader.clip(0), reader.clip(len(reader) - 1)

@@ -182,3 +182,57 @@ def test_cpu_recipe_script_trains_evaluates_and_resumes(tmp_path, config):
     mtime = (out / "cvae" / "model.safetensors").stat().st_mtime
     assert cpu_recipe.main(args) == 0  # a finished run is evaluated again, not retrained
     assert (out / "cvae" / "model.safetensors").stat().st_mtime == mtime
+
+
+def test_first_frame_reference_holds_the_first_frame_until_trained(batch):
+    """``reference=first_frame``: zero-initialised heads decode every frame as the window's first frame, carried
+    rigidly by the input's root; a decode without a reference (retargeting, the flow model) is the rest pose."""
+    from topocap_model.losses import targets
+
+    torch.manual_seed(0)
+    model = GraphCVAE(cvae_smoke(reference="first_frame", root_motion="position")).eval()
+    jm = batch["joint_mask"][:, None, :, None]
+    with torch.no_grad():
+        out = model(batch, sample=False)
+        tgt = targets(batch, out)
+        rel = out["global_pos"] - out["global_pos"][:, :, :1]  # about the root: the first frame's, every frame
+        first = tgt["global_pos"][:, :1] - tgt["global_pos"][:, :1, :1]
+        torch.testing.assert_close(
+            torch.where(jm, rel, 0), torch.where(jm, first.expand_as(rel), 0), atol=1e-5, rtol=0
+        )
+        torch.testing.assert_close(out["global_pos"][:, :, 0], tgt["global_pos"][:, :, 0], atol=1e-5, rtol=0)
+        sk = model.skeleton_tokens(batch)
+        mu, _ = model.encode(batch, sk)
+        rest = model.decode(mu, batch, batch["frame_mask"], sk)  # no reference: the rest pose
+        torch.testing.assert_close(
+            torch.where(jm, rest["global_pos"], 0), torch.where(jm, sk["rest_pos"][:, None].expand_as(rel), 0)
+        )
+        # trained heads decode the change since frame 0: that frame stays the input's exactly
+        model.head.weight.normal_(std=0.05)  # outputs that differ from frame to frame
+        moved = model(batch, sample=False)
+        first_pos = torch.where(jm[:, 0], tgt["global_pos"][:, 0], 0)
+        torch.testing.assert_close(torch.where(jm[:, 0], moved["global_pos"][:, 0], 0), first_pos, atol=1e-5, rtol=0)
+        assert not torch.allclose(moved["global_pos"], out["global_pos"], atol=1e-3)
+    # training drops the reference for a fraction of the windows: the decoder learns the rest-pose start too
+    model = GraphCVAE(cvae_smoke(reference="first_frame", reference_dropout=1.0, root_motion="position")).train()
+    with torch.no_grad():
+        dropped = model(batch, sample=False)
+    torch.testing.assert_close(
+        torch.where(jm, dropped["global_pos"] - dropped["global_pos"][:, :, :1], 0),
+        torch.where(jm, (sk["rest_pos"] - sk["rest_pos"][:, :1])[:, None].expand_as(rel), 0),
+        atol=1e-5,
+        rtol=0,
+    )
+
+
+@pytest.mark.parametrize(
+    "kw, message",
+    [
+        (dict(reference="last_frame"), "model.reference must be one of"),
+        (dict(reference="first_frame", global_first=False), "needs model.global_first"),
+        (dict(reference="first_frame", reference_dropout=1.5), "reference_dropout must be in"),
+    ],
+)
+def test_reference_options_are_checked(kw, message):
+    with pytest.raises(ValueError, match=message):
+        GraphCVAE(cvae_smoke(**kw))

@@ -58,6 +58,13 @@ class CVAEConfig:
     # frozen decoder of travelling motion is trained with "decoded" and root_head (the root head gets no gradient
     # otherwise).
     root_motion: str = "input"
+    # The pose the decoder's heads displace: "rest" (a zero output is the rest pose) or "first_frame" (a zero
+    # output holds the input window's first frame; the decoder's queries see that frame's pose, so the heads
+    # predict each joint's change since it). With "first_frame", a decode without an input motion (retargeting
+    # onto another rig, the flow model's samples) starts from the rest pose, and reference_dropout is the
+    # fraction of training windows decoded that way so the model learns both.
+    reference: str = "rest"
+    reference_dropout: float = 0.0
     # Encoder inputs in the world-aligned frame: the local rotation conjugated by the rest orientation
     # (m r m⁻¹) and the offset rotated by it (m o), instead of both in the joint's own rest frame. The
     # decoder's targets are world-frame deltas of the rest pose (global rotation m* m⁻¹ = product of the
@@ -90,6 +97,7 @@ class CVAEConfig:
 
 
 ROOT_MOTIONS = ("input", "position", "decoded")
+REFERENCES = ("rest", "first_frame")
 
 
 def frame_code(t: int, dim: int, device, dtype) -> torch.Tensor:
@@ -221,6 +229,12 @@ class GraphCVAE(nn.Module):
         super().__init__()
         if cfg.root_motion not in ROOT_MOTIONS:
             raise ValueError(f"model.root_motion must be one of {list(ROOT_MOTIONS)}, got {cfg.root_motion!r}")
+        if cfg.reference not in REFERENCES:
+            raise ValueError(f"model.reference must be one of {list(REFERENCES)}, got {cfg.reference!r}")
+        if cfg.reference != "rest" and not cfg.global_first:
+            raise ValueError("model.reference=first_frame needs model.global_first=true (the heads displace globals)")
+        if not 0.0 <= cfg.reference_dropout <= 1.0:
+            raise ValueError(f"model.reference_dropout must be in [0, 1], got {cfg.reference_dropout!r}")
         self.cfg = cfg
         d = cfg.dim
         self.role = RoleEmbedding(cfg)
@@ -240,6 +254,9 @@ class GraphCVAE(nn.Module):
         self.dec_norm = nn.LayerNorm(d)
         self.head = nn.Linear(d, 3 + 6)  # position (global or offset) and rotation 6D (global or local)
         self.root_out = nn.Linear(cfg.num_latents * cfg.latent_dim, 3) if cfg.root_head else None
+        # the reference pose seen by the decoder's queries: world-frame change from the rest (6D), displacement,
+        # and whether it is the input's first frame (1) or the rest pose (0)
+        self.ref_in = nn.Linear(6 + 3 + 1, d) if cfg.reference != "rest" else None
         self.initialize_weights()
 
     def initialize_weights(self):
@@ -334,6 +351,45 @@ class GraphCVAE(nn.Module):
         ``root``."""
         return root["rot"] @ R.to_matrix(rr_root)[:, None], rp_root[:, None] + root["disp"]
 
+    def reference_pose(self, batch: dict, sk: dict | None = None) -> dict | None:
+        """The input window's first frame as the decoder's reference (``cfg.reference == "first_frame"``), else
+        None: global rotations ``mat (B, J, 3, 3)`` and normalised positions ``pos (B, J, 3)`` by FK, in the frame of
+        the training targets (the window's first root offset removed)."""
+        if self.cfg.reference == "rest":
+            return None
+        sk = self.skeleton_tokens(batch) if sk is None else sk
+        off = normalised_offsets(batch["offsets"][:, :1], sk["scale"], root_shift(batch, sk))  # (B, 1, J, 3)
+        rot = batch["rotations"][:, :1]
+        g_rot, g_pos = K.forward_doubling(batch["parents"], batch["rest_rotations"], sk["rest_pos"], rot, off)
+        return {"mat": R.to_matrix(g_rot[:, 0]).float(), "pos": g_pos[:, 0].float()}
+
+    def _reference_frame(self, reference: dict | None, rr: torch.Tensor, rp: torch.Tensor):
+        """Base rotations ``(B, J, 3, 3)`` and positions ``(B, J, 3)`` the heads displace, and the query features
+        ``(B, J, 10)`` of them (``ref_in``'s input): the reference pose where a window has one, else the rest."""
+        rest_mat = R.to_matrix(rr).float()
+        if reference is None:
+            base_mat, base_pos, flag = rest_mat, rp, rp.new_zeros(rp.shape[:2] + (1,))
+        else:
+            base_mat, base_pos = reference["mat"], reference["pos"]
+            flag = reference.get("flag")
+            flag = rp.new_ones(rp.shape[:2] + (1,)) if flag is None else flag[:, None, None].expand(-1, rp.shape[1], 1)
+        change = R.matrix_to_6d(base_mat @ rest_mat.transpose(-1, -2))  # (B, J, 6)
+        return base_mat, base_pos, torch.cat([change, base_pos - rp, flag], -1)
+
+    def reference_keep(self, b: int, device=None) -> torch.Tensor:
+        """Training: which of ``b`` windows keep their reference (probability 1 - ``reference_dropout``), ``(B,)``."""
+        return torch.rand(b, device=device) >= self.cfg.reference_dropout
+
+    def _drop_reference(self, reference: dict, rr: torch.Tensor, rp: torch.Tensor, keep: torch.Tensor) -> dict:
+        """The reference of the windows where ``keep (B,)`` is True, the rest pose elsewhere."""
+        k = keep[:, None, None]
+        rest_mat = R.to_matrix(rr).float()
+        return {
+            "mat": torch.where(k[..., None], reference["mat"], rest_mat),
+            "pos": torch.where(k, reference["pos"], rp),
+            "flag": keep.to(rp.dtype),
+        }
+
     # ---- decoder ----
     def decode(
         self,
@@ -342,12 +398,14 @@ class GraphCVAE(nn.Module):
         frame_mask: torch.Tensor,
         sk: dict | None = None,
         root: dict | None = None,
+        reference: dict | None = None,
     ) -> dict:
         """Motion of ``z (B, T, L, d)`` on the skeletons ``skel`` (batch-contract skeleton keys).
 
         ``root``: the input's root motion (:meth:`input_root`); with it the decoded root takes the input's
         placement as ``cfg.root_motion`` says (the decoded body moved rigidly with it, or only translated for
-        "position"); None: the root as decoded.
+        "position"); None: the root as decoded. ``reference``: the pose the heads displace
+        (:meth:`reference_pose`); None: the rest pose.
 
         Returns ``decoded_root (B, T, 3)`` (the root's normalised position as decoded, before any input
         placement: the training loss keeps it learning the travel, which decoding without an input motion
@@ -359,19 +417,32 @@ class GraphCVAE(nn.Module):
         b, t = z.shape[:2]
         j = skel["parents"].shape[1]
         ctx = self.from_z(z)  # (B, T, L, D)
-        x = sk["query"][:, None].expand(b, t, j, -1) + frame_code(t, self.cfg.dim, z.device, z.dtype)[None, :, None]
+        query = sk["query"]
+        par, rr, rp = skel["parents"], skel["rest_rotations"], sk["rest_pos"]
+        if self.ref_in is not None:
+            base_mat, base_pos, ref_feat = self._reference_frame(reference, rr, rp)
+            query = query + self.ref_in(ref_feat.to(query.dtype))
+        elif reference is not None:
+            raise ValueError("this model decodes from the rest pose (model.reference=rest): no reference pose")
+        x = query[:, None].expand(b, t, j, -1) + frame_code(t, self.cfg.dim, z.device, z.dtype)[None, :, None]
         masks = block_masks(skel["neighbour_mask"], frame_mask, t, j)
         for blk in self.decoder:
             x = blk(x, sk["role"], skel["neighbour_mask"], frame_mask, context=ctx, masks=masks)  # (B, T, J, D)
         out = self.head(self.dec_norm(x)).float()  # (B, T, J, 9); geometry in float32 even under autocast
         d6 = out[..., 3:] + out.new_tensor(_IDENT_6D)  # zero output = identity rotation
-        par, rr, rp = skel["parents"], skel["rest_rotations"], sk["rest_pos"]
         traj = self.root_trajectory(z)  # (B, T, 3) or None
         if self.cfg.global_first:
             # Rotation matrices throughout (a few batched 3x3 products instead of quaternion algebra);
             # quaternions only as outputs, which the training loss does not use.
-            g_mat = R.matrix_from_6d(d6) @ R.to_matrix(rr)[:, None]  # (B, T, J, 3, 3) rotation of the rest orientation
-            g_pos = rp[:, None] + out[..., :3]  # (B, T, J, 3) displacement of the rest position
+            turn, disp = R.matrix_from_6d(d6), out[..., :3]  # (B, T, J, 3, 3), (B, T, J, 3)
+            if self.ref_in is None:
+                base_mat, base_pos = R.to_matrix(rr), rp
+            else:  # from a first frame, the heads' change since frame 0: that frame is the reference exactly
+                held = ref_feat[:, :1, 9] > 0.5  # (B, 1)
+                turn = torch.where(held[:, :, None, None, None], turn @ turn[:, :1].transpose(-1, -2), turn)
+                disp = torch.where(held[:, :, None, None], disp - disp[:, :1], disp)
+            g_mat = turn @ base_mat[:, None]  # (B, T, J, 3, 3) rotation of the base orientation
+            g_pos = base_pos[:, None] + disp  # (B, T, J, 3) displacement of the base position
             if traj is not None:
                 g_pos = g_pos + traj[:, :, None]  # the whole skeleton moves with the root
             free_root = g_pos[:, :, 0]  # (B, T, 3) the root as decoded
@@ -428,9 +499,16 @@ class GraphCVAE(nn.Module):
             return None
         return self.cfg.root_scale * self.root_out(z.flatten(2)).float()
 
-    def forward(self, batch: dict, sample: bool = True, noise: torch.Tensor | None = None) -> dict:
+    def forward(
+        self,
+        batch: dict,
+        sample: bool = True,
+        noise: torch.Tensor | None = None,
+        keep_reference: torch.Tensor | None = None,
+    ) -> dict:
         """Encode, reparameterise (``sample``; with ``noise (B, T, L, d)`` when given, else drawn here) and decode
-        on the same skeletons.
+        on the same skeletons. ``keep_reference (B,)``: which windows decode from their reference pose (training
+        with ``reference_dropout``; drawn here when None).
 
         ``offsets_m`` are the decoded local offsets in metres with the window's root shift restored, so
         ``FK(local_rot, offsets_m)`` on the batch's skeletons is the reconstruction in model space.
@@ -442,7 +520,12 @@ class GraphCVAE(nn.Module):
         else:
             z = mu
         root = self.input_root(batch, sk)
-        out = self.decode(z, batch, batch["frame_mask"], sk, root=root)
+        reference = self.reference_pose(batch, sk)
+        if reference is not None and self.training and self.cfg.reference_dropout > 0:
+            if keep_reference is None:
+                keep_reference = self.reference_keep(mu.shape[0], mu.device)
+            reference = self._drop_reference(reference, batch["rest_rotations"], sk["rest_pos"], keep_reference)
+        out = self.decode(z, batch, batch["frame_mask"], sk, root=root, reference=reference)
         shift = root_shift(batch, sk)  # (B, 3)
         out.update(mu=mu, logvar=logvar, z=z, root_shift=shift, placed=root is not None)
         off = out["local_off"].clone()
