@@ -89,7 +89,7 @@ clean:
 TOPOCAP_MINUTES ?= 2
 topocap-demo: install
 	@test -d demo_out/curated/clips || $(MAKE) demo
-	$(PY) -m topocap_model.cli train cvae --data demo_out/curated --config smoke --out demo_out/topocap --minutes $(TOPOCAP_MINUTES) --quiet
+	$(PY) -m topocap_model.cli train cvae --data demo_out/curated --config experiments/configs/real_motion.yaml --out demo_out/topocap --minutes $(TOPOCAP_MINUTES) --quiet
 	$(PY) -m topocap_model.cli eval cvae --data demo_out/curated --checkpoint demo_out/topocap/final.pt --split all --groups
 	$(PY) -m topocap_model.cli retarget --checkpoint demo_out/topocap/final.pt --data demo_out/curated --source 0 --target -1 --out demo_out/retarget
 

@@ -2,14 +2,15 @@
 the baselines (the README's stage I table "at CPU scale").
 
     python -m experiments.cpu_recipe --data DIR [--generate] [--minutes 30] [--out runs/cpu_recipe]
-                                                   [--config cpu_recipe|cpu_recipe_wide_latent|PATH.yaml]
+                                                   [--config cpu_recipe|real_motion|cpu_recipe_wide_latent|PATH.yaml]
                                                    [--curated CURATED --folds 3 --fold 0 --travel 0.1]
                                                    [--windows 16,32]
 
 ``--curated`` makes an empty ``DIR`` from a curated folder of real assets (the builder's output, e.g. the
 demo's ``demo_out/curated``): its rigs folded by rig hash, the rigs of ``--fold`` held out (``val_unseen``) and
 the others trained on, plus the generated creatures as an addition with their root travel scaled by
-``--travel`` (:func:`.real_motion.fold_dataset`). The table then has one row per clip group (real humans,
+``--travel`` (:func:`.real_motion.fold_dataset`), trained with ``configs/real_motion.yaml`` unless ``--config``
+says otherwise (the CPU recipe decoding from the input's first frame). The table then has one row per clip group (real humans,
 animals, robots/props of the held-out rigs, then the generated clips), and ``OUT/motion.md`` the real and
 generated clips' speeds and travel side by side, ``OUT/per_clip.csv`` every clip's numbers.
 
@@ -107,13 +108,16 @@ def main(argv: list[str] | None = None) -> int:
     p = cli_common.parser(__doc__, "runs/cpu_recipe", "config overrides (model.dim=64, lr=1e-3)")
     p.add_argument("--minutes", type=float, default=30.0, help="training budget in CPU-minutes")
     p.add_argument("--window", type=int, default=None, help="frames per evaluated clip (default: the training window)")
-    p.add_argument("--config", default="cpu_recipe", help="packaged config name or YAML path")
+    p.add_argument(
+        "--config", help="packaged config name or YAML path (default: real_motion with --curated, else cpu_recipe)"
+    )
     p.add_argument("--windows", help="comma-separated windows to evaluate at (e.g. 16,32)")
     p.add_argument("--curated", type=Path, help="curated folder of real assets to make --data from (folded by rig)")
     p.add_argument("--folds", type=int, default=3, help="folds over the real rigs (with --curated)")
     p.add_argument("--fold", type=int, default=0, help="the fold held out (with --curated)")
     p.add_argument("--travel", type=float, default=0.1, help="generated clips' root travel scale (with --curated)")
     a = p.parse_args(argv)
+    a.config = a.config or ("real_motion" if a.curated is not None else "cpu_recipe")
     cli_common.set_up(a)
     if a.curated is not None:
         prepare_curated(a)
