@@ -18,7 +18,7 @@ import time
 from collections import Counter
 from pathlib import Path
 
-from mobjaverse.creatures import CREATURES, make_creature
+from mobjaverse.synthetic.creatures import CREATURES, make_creature
 from mobjaverse_pipelines.category_eval import accuracy, curate_clip, evaluate, format_report, prefix_stages
 
 log = logging.getLogger("bench_categories")

@@ -1,6 +1,6 @@
 """Curation pipeline benchmark: clips/s per stage, dask against the local pool, peak memory against dataset size.
 
-Data: generated ingest folders (:func:`mobjaverse_pipelines.fixtures.make_dataset`, every defect kind mixed in, so the
+Data: generated ingest folders (:func:`mobjaverse.synthetic.defects.make_dataset`, every defect kind mixed in, so the
 pruning, collapsing and merging stages do real work), cached under ``--out`` per size and seed.
 
 1. **Stages** (``--clips`` clips, J = ``--joints`` (64), T = ``--frames`` (256)): the default pipeline run
@@ -41,8 +41,8 @@ import time
 from pathlib import Path
 
 from mobjaverse.shards import shard_files
+from mobjaverse.synthetic.defects import make_dataset
 from mobjaverse_pipelines import DEFAULT_CONFIG, DaskExecutor, LocalExecutor, Pipeline
-from mobjaverse_pipelines.fixtures import make_dataset
 
 log = logging.getLogger("bench_pipeline")
 

@@ -73,7 +73,7 @@ def make_glbs(root: Path, n: int) -> Path:
 
 
 def make_clips(root: Path, n: int) -> Path:
-    from mobjaverse_pipelines.fixtures import make_dataset
+    from mobjaverse.synthetic.defects import make_dataset
 
     d = root / f"clips_{n}"
     if not (d / "_complete").exists():

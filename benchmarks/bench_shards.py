@@ -31,7 +31,7 @@ import pyarrow.parquet as pq
 from mobjaverse import records, synthetic
 from mobjaverse.shards import ShardReader, ShardWriter, shard_files
 from mobjaverse.torch_data import ITEM_COLUMNS, ClipWindowDataset, collate
-from mobjaverse_schemas import CLIP_SCHEMA
+from mobjaverse_schemas import CATEGORIES, CLIP_SCHEMA
 
 log = logging.getLogger("bench_shards")
 
@@ -50,7 +50,7 @@ def generate_rows(n: int, seed: int = 0, pool: int = 128) -> list[dict]:
     templates, motions = [], []
     for k, j in enumerate(js):
         clip = synthetic.make_clip(
-            k, num_joints=int(j), num_frames=256, seed=seed, skinned=False, category=synthetic.CATEGORIES[k % 8]
+            k, num_joints=int(j), num_frames=256, seed=seed, skinned=False, category=CATEGORIES[k % 8]
         )
         templates.append(records.clip_to_row(clip))
         motions.append((clip.motion.rotations, clip.motion.offsets))

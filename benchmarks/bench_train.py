@@ -203,7 +203,7 @@ def main(argv: list[str] | None = None) -> None:
     if a.model == "flow" and any(e not in ENCODERS for e in a.encoders):
         ap.error(f"--encoders: unknown {[e for e in a.encoders if e not in ENCODERS]}; known: {', '.join(ENCODERS)}")
     sys.path.insert(0, str(ROOT))
-    from experiments.synthetic_data import write_dataset
+    from mobjaverse.synthetic.topologies import write_dataset
 
     with tempfile.TemporaryDirectory() as tmp:
         data = write_dataset(Path(tmp) / "data", clips_per_topology=6, frames=64)

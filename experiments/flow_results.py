@@ -9,7 +9,7 @@ CVAE (``--cvae-config``, default ``small``) and its reconstruction table with th
 videos (``topocap render-videos``: ``--videos-per-clip`` random cameras per clip, default 1; with
 ``--window-clips FRAMES`` of the clips cut into windows first, :func:`.synthetic_data.cut_into_windows`, so
 that every video is framed on its window; with ``--more-clips N`` the flow model also trains on videos of N
-more generated clips of every training tree, :func:`.synthetic_data.write_more_of_topologies`, cut and
+more generated clips of every training tree, :func:`mobjaverse.synthetic.topologies.write_more_of_topologies`, cut and
 rendered the same way under seeds of their own, while the CVAE and every table keep the dataset's clips; every
 render takes the look options of ``topocap render-videos``: ``--capsule-radius``, ``--supersample``, ``--fill``),
 the flow model on the videos (``--flow-config``, default
@@ -53,9 +53,10 @@ def run(
 ) -> str:
     """See the module docstring; ``video``: more :class:`~topocap_model.videos.VideoSettings` fields of every
     render (``capsule_radius``, ``supersample``, ``fill``)."""
+    from mobjaverse.synthetic.topologies import write_more_of_topologies
     from topocap_model.videos import VideoSettings
 
-    from .synthetic_data import cut_into_windows, write_more_of_topologies
+    from .synthetic_data import cut_into_windows
 
     out.mkdir(parents=True, exist_ok=True)
     splits = available_splits(data)

@@ -4,8 +4,8 @@ The labelled set has three parts:
 
 - ``labelled``: the hand-labelled table ``pipelines/data/category_labels.csv`` (source, expected category,
   why): every rig of the shared assets (``shared:<path under the assets folder>``) and the one-clip creatures
-  of :mod:`mobjaverse.creatures` (``generated:<name>``);
-- ``tuning``: generated rigs of many clips (:data:`mobjaverse.creatures.RIG_FAMILIES`, seeds
+  of :mod:`mobjaverse.synthetic.creatures` (``generated:<name>``);
+- ``tuning``: generated rigs of many clips (:data:`mobjaverse.synthetic.creatures.RIG_FAMILIES`, seeds
   :data:`TUNING_SEEDS`): humanoid robots with helper bones, mocap-like skeletons in cm, crouching, tailed and
   multi-armed humanoids, long-necked quadrupeds, six-legged robots, upright birds, in motions from walking to
   lying down. The rule was tuned on these;
@@ -36,8 +36,8 @@ from pathlib import Path
 import numpy as np
 
 from mobjaverse import records
-from mobjaverse.creatures import CREATURES, RIG_FAMILIES, make_creature, make_rig
 from mobjaverse.data import Clip
+from mobjaverse.synthetic.creatures import CREATURES, RIG_FAMILIES, make_creature, make_rig
 from mobjaverse_schemas import CATEGORIES
 
 from . import DEFAULT_CONFIG

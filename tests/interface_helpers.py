@@ -20,8 +20,8 @@ VALIDATOR = REPO / "tools" / "gltf-validator"
 @pytest.fixture(scope="session")
 def curated_small(tmp_path_factory) -> Path:
     """A curated folder made by the default pipeline from generated clips (three splits, skinned assets)."""
+    from mobjaverse.synthetic.defects import make_dataset
     from mobjaverse_pipelines import DEFAULT_CONFIG, LocalExecutor, Pipeline
-    from mobjaverse_pipelines.fixtures import make_dataset
 
     root = tmp_path_factory.mktemp("ifaces")
     make_dataset(root / "ingest", num_clips=42, num_joints=12, num_frames=40, seed=1, clips_per_shard=24)

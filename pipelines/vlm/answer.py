@@ -12,7 +12,7 @@ import json
 import re
 from dataclasses import dataclass
 
-from mobjaverse.synthetic import CATEGORIES
+from mobjaverse_schemas import CATEGORIES
 
 LABELS = ("dynamic_meaningful", "static_or_broken")
 UNPARSEABLE = "vlm_unparseable"

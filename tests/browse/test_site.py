@@ -95,7 +95,7 @@ def test_cli(browse_dataset, tmp_path, capsys):
 
 
 def test_ingest_folder_without_previews(tmp_path):
-    from mobjaverse_pipelines.fixtures import make_dataset
+    from mobjaverse.synthetic.defects import make_dataset
 
     make_dataset(tmp_path / "ds", num_clips=3, num_joints=8, num_frames=12, seed=2, defects=False)
     res = build_site(tmp_path / "ds", tmp_path / "site", three_d=False)

@@ -57,7 +57,7 @@ def folders(tmp_path_factory, curated_small):
 
     (root / "src").mkdir()
     write_bvh(synthetic.make_clip(0, num_joints=4, num_frames=5), root / "src" / "a.bvh")
-    from experiments.synthetic_data import write_dataset
+    from mobjaverse.synthetic.topologies import write_dataset
 
     data = root / "tc"
     write_dataset(

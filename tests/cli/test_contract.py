@@ -12,7 +12,7 @@ from tests.interface_helpers import run_python
 
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory):
-    from mobjaverse_pipelines.fixtures import make_dataset
+    from mobjaverse.synthetic.defects import make_dataset
 
     root = tmp_path_factory.mktemp("contract")
     make_dataset(root / "data", num_clips=3, num_joints=6, num_frames=12, seed=3)

@@ -17,7 +17,7 @@ private_cache = s3_server.private_cache
 @pytest.fixture(scope="module")
 def remote(s3, curated_small, tmp_path_factory):
     """An ingest folder and a curated folder on the store: ``(ingest URL, curated URL, local curated folder)``."""
-    from mobjaverse_pipelines.fixtures import make_dataset
+    from mobjaverse.synthetic.defects import make_dataset
 
     root = tmp_path_factory.mktemp("urls")
     make_dataset(root / "ingest", num_clips=4, num_joints=6, num_frames=16, seed=5)

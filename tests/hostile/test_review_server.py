@@ -15,7 +15,7 @@ import pytest
 pytest.importorskip("starlette", reason="needs the review extra (pip install 'mobjaverse[review]')")
 pytest.importorskip("uvicorn", reason="needs the review extra (pip install 'mobjaverse[review]')")
 
-from mobjaverse_pipelines.fixtures import make_dataset  # noqa: E402
+from mobjaverse.synthetic.defects import make_dataset  # noqa: E402
 from tests.pipelines.review.conftest import Server  # noqa: E402
 
 ROUTES = [

@@ -40,7 +40,7 @@ def test_unknown_shape_symbol_is_refused(monkeypatch):
 
 
 def test_categories_and_splits_come_from_schemas():
-    assert synthetic.CATEGORIES is mobjaverse_schemas.CATEGORIES and len(mobjaverse_schemas.CATEGORIES) == 8
+    assert len(mobjaverse_schemas.CATEGORIES) == 8
     assert mobjaverse_schemas.SPLITS == ("train", "val_seen", "val_unseen")
     from mobjaverse_pipelines.stages import categories, split
 

@@ -12,7 +12,7 @@ import pytest
 
 from mobjaverse import records, synthetic
 from mobjaverse.shards import ShardReader, ShardWriter, materialize, shard_files, write_table
-from mobjaverse_schemas import CLIP_SCHEMA, DECISIONS_SCHEMA, FAILURES_SCHEMA
+from mobjaverse_schemas import CATEGORIES, CLIP_SCHEMA, DECISIONS_SCHEMA, FAILURES_SCHEMA
 
 
 def _clips(n: int, seed: int = 0):
@@ -25,7 +25,7 @@ def _clips(n: int, seed: int = 0):
             num_frames=int(rng.integers(3, 40)),
             seed=seed,
             skinned=i % 2 == 0,
-            category=synthetic.CATEGORIES[i % 8],
+            category=CATEGORIES[i % 8],
         )
         out.append(c.replace(meta_update={"split": "train" if i % 3 else "val_seen", "note": i}))
     return out

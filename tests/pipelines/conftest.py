@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 
+from mobjaverse.synthetic.defects import make_dataset
 from mobjaverse_pipelines import DEFAULT_CONFIG, LocalExecutor, Pipeline
-from mobjaverse_pipelines.fixtures import make_dataset
 
 
 @pytest.fixture(scope="session")

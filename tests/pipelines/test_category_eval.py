@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from mobjaverse import quat
-from mobjaverse.creatures import CREATURES, make_creature
 from mobjaverse.data import Motion
 from mobjaverse.ingest import ingest
+from mobjaverse.synthetic.creatures import CREATURES, make_creature
 from mobjaverse_pipelines.category_eval import (
     LABELS,
     accuracy,

@@ -17,9 +17,9 @@ import pyarrow.parquet as pq
 import pytest
 
 from mobjaverse import records
-from mobjaverse.creatures import RIG_FAMILIES, make_rig
 from mobjaverse.data import Motion, Skeleton
 from mobjaverse.shards import ShardReader, ShardWriter, shard_files
+from mobjaverse.synthetic.creatures import RIG_FAMILIES, make_rig
 from mobjaverse_pipelines.category_eval import curate_clip, prefix_stages, write_corpus
 from mobjaverse_pipelines.stages.categories import Categories, infer_category, rig_groups, skeleton_features
 

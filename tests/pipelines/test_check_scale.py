@@ -9,9 +9,9 @@ import pyarrow.parquet as pq
 import pytest
 
 from mobjaverse.cli import main as mobjaverse_main
-from mobjaverse.creatures import make_creature
 from mobjaverse.data import Motion, Skeleton
 from mobjaverse.shards import ShardReader
+from mobjaverse.synthetic.creatures import make_creature
 from mobjaverse.units import parse_unit_overrides, unit_override
 from mobjaverse_pipelines import DEFAULT_CONFIG, LocalExecutor, Pipeline
 from mobjaverse_pipelines.category_eval import curate_clip, prefix_stages

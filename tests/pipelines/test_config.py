@@ -124,7 +124,7 @@ def test_config_errors_name_the_file_and_the_reason(tmp_path, cfg, message):
 def test_cli_refuses_a_bad_config_in_one_line(tmp_path):
     f = tmp_path / "bad.yaml"
     f.write_text("options:\n  standardise: {bboxx: mesh}\n")
-    from mobjaverse_pipelines.fixtures import make_dataset
+    from mobjaverse.synthetic.defects import make_dataset
 
     make_dataset(tmp_path / "in", num_clips=2, num_joints=4, num_frames=8, seed=0)
     r = subprocess.run(

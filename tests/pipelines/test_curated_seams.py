@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from mobjaverse.shards import ShardReader
-from mobjaverse_pipelines.fixtures import make_dataset
+from mobjaverse.synthetic.defects import make_dataset
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -12,9 +12,9 @@ import pytest
 
 from mobjaverse import arrow_rows, records
 from mobjaverse.shards import named, open_shard
+from mobjaverse.synthetic.defects import make_dataset
 from mobjaverse_pipelines import DEFAULT_CONFIG, LocalExecutor, Pipeline
 from mobjaverse_pipelines import tasks as curation_tasks
-from mobjaverse_pipelines.fixtures import make_dataset
 
 #: rendering stages are tested on their own (docs/render.md); the maths and storage stages all run here
 SKIP = ("vlm_filter", "render", "bind_textures")

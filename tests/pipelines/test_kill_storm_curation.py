@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import yaml
 
+from mobjaverse.synthetic.defects import make_dataset
 from mobjaverse_pipelines import DEFAULT_CONFIG, LocalExecutor, Pipeline
-from mobjaverse_pipelines.fixtures import make_dataset
 from tests.kill_storm import data_files, finish, hidden_files, storm
 
 

@@ -6,7 +6,7 @@ import numpy as np
 
 from mobjaverse import records, synthetic
 from mobjaverse.render import RenderOptions, get_backend, pose_clip, render_clip, render_geometry
-from mobjaverse_pipelines.fixtures import add_pseudo_roots, add_zero_weight_leaves
+from mobjaverse.synthetic.defects import add_pseudo_roots, add_zero_weight_leaves
 from mobjaverse_pipelines.stages.collapse import CollapsePseudoRoots
 from mobjaverse_pipelines.stages.prune import PruneZeroWeightLeaves
 from mobjaverse_pipelines.stages.standardise import Standardise

@@ -13,8 +13,8 @@ import pytest
 import yaml
 
 from mobjaverse.shards import ShardReader
+from mobjaverse.synthetic.defects import make_dataset
 from mobjaverse_pipelines import DEFAULT_CONFIG, LocalExecutor, Pipeline
-from mobjaverse_pipelines.fixtures import make_dataset
 from mobjaverse_pipelines.tasks import STAGE_FILE, read_json
 
 from .test_framework import _tables

@@ -7,7 +7,7 @@ import pytest
 
 from mobjaverse import kinematics, records, synthetic
 from mobjaverse.data import Asset, Mesh, Skin
-from mobjaverse_pipelines.fixtures import add_pseudo_roots, add_zero_weight_leaves
+from mobjaverse.synthetic.defects import add_pseudo_roots, add_zero_weight_leaves
 from mobjaverse_pipelines.rig import asset_for_clip, remap_skin, similarity_points, subset_clip
 from mobjaverse_pipelines.stages.collapse import CollapsePseudoRoots
 from mobjaverse_pipelines.stages.prune import PruneZeroWeightLeaves

@@ -9,8 +9,8 @@ from mobjaverse import quat, records, synthetic
 from mobjaverse.data import Clip, InvalidData, Motion, Provenance, Skeleton
 from mobjaverse.rig import unstandardise
 from mobjaverse.shards import ShardReader
+from mobjaverse.synthetic.defects import add_pseudo_roots, add_zero_weight_leaves, hold_frames
 from mobjaverse_pipelines.base import Drop
-from mobjaverse_pipelines.fixtures import add_pseudo_roots, add_zero_weight_leaves, hold_frames
 from mobjaverse_pipelines.rig import source_joints
 from mobjaverse_pipelines.stages.categories import Categories, infer_category, skeleton_features
 from mobjaverse_pipelines.stages.collapse import CollapsePseudoRoots
@@ -19,6 +19,7 @@ from mobjaverse_pipelines.stages.prune import PruneZeroWeightLeaves
 from mobjaverse_pipelines.stages.split import plan_split
 from mobjaverse_pipelines.stages.standardise import Standardise
 from mobjaverse_pipelines.stages.validate_tree import ValidateTree
+from mobjaverse_schemas import CATEGORIES
 
 
 def run(stage, clip_or_row):
@@ -296,7 +297,7 @@ def test_category_chain_and_metadata():
     out, dec = run(Categories(), synthetic.make_clip(1, num_joints=8))
     assert dec["reason"] == "category_inferred" and out.meta["category_inferred"] is True
     out, dec = run(Categories(), synthetic.make_clip(1, num_joints=8).replace(meta={"category": "furniture"}))
-    assert dec["reason"] == "category_unknown_label" and out.meta["category"] in synthetic.CATEGORIES
+    assert dec["reason"] == "category_unknown_label" and out.meta["category"] in CATEGORIES
 
 
 # -- split ---------------------------------------------------------------------------------------------------

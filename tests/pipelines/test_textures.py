@@ -15,8 +15,8 @@ from PIL import Image
 from mobjaverse import synthetic
 from mobjaverse.data import Asset, Mesh, TextureRef
 from mobjaverse.shards import ShardReader, shard_files
+from mobjaverse.synthetic.defects import make_dataset
 from mobjaverse_pipelines import LocalExecutor, Pipeline
-from mobjaverse_pipelines.fixtures import make_dataset
 from mobjaverse_pipelines.textures import HttpBinder, ProceduralBinder, make_binder, part_palette, texture_problem
 
 

@@ -16,8 +16,8 @@ import pytest
 
 from mobjaverse import synthetic
 from mobjaverse.shards import ShardReader, shard_files
+from mobjaverse.synthetic.defects import hold_frames, make_dataset
 from mobjaverse_pipelines import LocalExecutor, Pipeline
-from mobjaverse_pipelines.fixtures import hold_frames, make_dataset
 from mobjaverse_pipelines.vlm import JudgeRequest, Unparseable, load_prompt, make_judge, parse_answer, read_verdicts
 from mobjaverse_pipelines.vlm.fake_server import FakeVLM
 

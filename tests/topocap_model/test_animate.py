@@ -9,9 +9,9 @@ import torch
 from PIL import Image
 
 from experiments.placeholder_videos import noise_frames, write_placeholder_videos
-from experiments.synthetic_data import write_unsplit
 from mobjaverse import synthetic
 from mobjaverse.readers import read_file
+from mobjaverse.synthetic.topologies import write_unsplit
 from mobjaverse.writers.gltf import write_gltf
 from topocap_model.animate import animate
 from topocap_model.animate.pipeline import check_rig, read_frames

@@ -1,7 +1,7 @@
 import pytest
 import torch
 
-from experiments.synthetic_data import write_dataset
+from mobjaverse.synthetic.topologies import write_dataset
 from topocap_model import baselines
 from topocap_model.cvae import GraphCVAE, cvae_smoke
 from topocap_model.evaluate import batch_metrics as model_metrics

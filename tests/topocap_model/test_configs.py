@@ -7,7 +7,7 @@ import pytest
 import yaml
 
 from experiments.placeholder_videos import write_placeholder_videos
-from experiments.synthetic_data import write_dataset
+from mobjaverse.synthetic.topologies import write_dataset
 from topocap_model.checkpoint import load_model
 from topocap_model.train import load_config, train
 

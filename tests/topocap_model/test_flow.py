@@ -8,7 +8,7 @@ import torch
 
 import experiments.diagnostics  # noqa: F401 (registers the true-joints diagnostic, encoder "joints")
 from experiments.placeholder_videos import write_placeholder_videos
-from experiments.synthetic_data import write_unsplit
+from mobjaverse.synthetic.topologies import write_unsplit
 from topocap_model.checkpoint import load_model
 from topocap_model.evaluate import evaluate, evaluate_flow
 from topocap_model.flow.context import ContextRefiner

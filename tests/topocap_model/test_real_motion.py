@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 import torch
 
-from experiments.synthetic_data import write_dataset
 from mobjaverse import synthetic
 from mobjaverse.data import Motion
 from mobjaverse.records import clip_to_row, row_to_clip
 from mobjaverse.shards import ShardReader, ShardWriter
+from mobjaverse.synthetic.topologies import write_dataset
 from tests.conftest import ASSETS
 from topocap_model import rotations as R
 from topocap_model.cli import main

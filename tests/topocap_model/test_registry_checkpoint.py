@@ -4,7 +4,7 @@ import pytest
 import torch
 from safetensors.torch import load_file
 
-from experiments.synthetic_data import write_unsplit
+from mobjaverse.synthetic.topologies import write_unsplit
 from topocap_model import checkpoint as ckpt
 from topocap_model import registry
 from topocap_model.cli import main

@@ -7,7 +7,7 @@ import json
 import subprocess
 import sys
 
-from experiments.synthetic_data import write_dataset
+from mobjaverse.synthetic.topologies import write_dataset
 from tests import s3_server
 
 s3 = s3_server.s3  # fixture: a moto S3 server on 127.0.0.1

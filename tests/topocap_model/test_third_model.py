@@ -11,7 +11,7 @@ import pytest
 import torch
 from torch import nn
 
-from experiments.synthetic_data import write_dataset
+from mobjaverse.synthetic.topologies import write_dataset
 from topocap_model import registry
 from topocap_model.checkpoint import load_model
 from topocap_model.cli import main

@@ -3,8 +3,8 @@ import csv
 import pytest
 import torch
 
-from experiments.synthetic_data import write_dataset, write_unsplit
 from mobjaverse.shards import ShardReader
+from mobjaverse.synthetic.topologies import write_dataset, write_unsplit
 from topocap_model import checkpoint as ckpt
 from topocap_model.cli import main
 from topocap_model.train import TrainConfig, load_config, lr_at
@@ -306,8 +306,8 @@ def test_cut_into_windows_keeps_the_evaluated_window_of_held_out_clips(data, tmp
 def test_more_clips_of_the_training_trees(data, tmp_path):
     import numpy as np
 
-    from experiments.synthetic_data import write_more_of_topologies
     from mobjaverse.records import row_to_clip
+    from mobjaverse.synthetic.topologies import write_more_of_topologies
 
     def clips(root):
         r = ShardReader(root, "clips", cache_dir=None)

@@ -96,7 +96,7 @@ def test_world_inputs_remove_the_rest_orientation(batch):
 
 
 def test_clock_must_be_wall_or_cpu(tmp_path):
-    from experiments.synthetic_data import write_dataset
+    from mobjaverse.synthetic.topologies import write_dataset
     from topocap_model.config import TrainConfig
     from topocap_model.train import train
 
@@ -131,7 +131,7 @@ def test_recipe_initialisation_gives_an_informative_z(batch):
 def test_cpu_recipe_config_loads_and_trains(tmp_path):
     from pathlib import Path
 
-    from experiments.synthetic_data import write_dataset
+    from mobjaverse.synthetic.topologies import write_dataset
     from topocap_model.checkpoint import load_model
     from topocap_model.train import load_config, train
 

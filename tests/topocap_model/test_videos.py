@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from experiments.synthetic_data import write_unsplit
 from mobjaverse.shards import ShardReader
+from mobjaverse.synthetic.topologies import write_unsplit
 from topocap_model.cli import main
 from topocap_model.flow.data import VideoWindowDataset, collate_video
 
@@ -82,7 +82,7 @@ def test_flow_results_on_window_clips_with_several_videos(tmp_path):
     tables at temperature 1 and 0."""
     _renderer_or_skip()
     from experiments import flow_results
-    from experiments.synthetic_data import write_dataset
+    from mobjaverse.synthetic.topologies import write_dataset
 
     data = write_dataset(
         tmp_path / "data", clips_per_topology=2, frames=32, seen=((2, 3, 2, 0, 1),), unseen=((4, 3, 1, 1, 1),)

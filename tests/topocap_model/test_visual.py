@@ -46,8 +46,8 @@ def test_dinov2_from_a_local_folder(tmp_path):
 def test_feature_cache_feeds_flow_training(tmp_path, capsys):
     transformers = pytest.importorskip("transformers")
     from experiments.placeholder_videos import write_placeholder_videos
-    from experiments.synthetic_data import write_unsplit
     from mobjaverse.shards import ShardReader
+    from mobjaverse.synthetic.topologies import write_unsplit
     from topocap_model.checkpoint import load_model
     from topocap_model.cli import main
     from topocap_model.flow.data import VideoWindowDataset, collate_video

@@ -21,11 +21,11 @@ import pytest
 
 from mobjaverse import records, synthetic
 from mobjaverse.cli import main
-from mobjaverse.creatures import CREATURES, make_creature
 from mobjaverse.data import Asset, Skin
 from mobjaverse.publish.layout import final_clip_table
 from mobjaverse.render.posing import gl_uvs, load_texture
 from mobjaverse.shards import ShardReader, ShardWriter
+from mobjaverse.synthetic.creatures import CREATURES, make_creature
 from mobjaverse.writers.bvh import write_bvh
 from mobjaverse.writers.export import clip_asset
 from tests.conftest import ASSETS
@@ -59,7 +59,7 @@ def _weightless_folder(root: Path) -> Path:
 @pytest.fixture(scope="module")
 def corpus(tmp_path_factory, curated_small) -> dict[str, Path]:
     """Dataset folders by name: generated always, the shared assets ingested and curated when present."""
-    from mobjaverse_pipelines.fixtures import make_dataset
+    from mobjaverse.synthetic.defects import make_dataset
 
     root = tmp_path_factory.mktemp("corpus")
     bvh = root / "creature_files"

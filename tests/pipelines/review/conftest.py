@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from mobjaverse_pipelines.fixtures import make_dataset
+from mobjaverse.synthetic.defects import make_dataset
 from tests.browser_helpers import launch_chromium
 from tests.browser_helpers import output_dir as browser_output_dir
 

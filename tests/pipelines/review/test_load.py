@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 
-from mobjaverse_pipelines.fixtures import make_dataset
+from mobjaverse.synthetic.defects import make_dataset
 from mobjaverse_pipelines.review.db import ReviewDB
 
 REVIEWERS = 8

@@ -1,10 +1,9 @@
-"""Generated ingest folders with the defects the stages exist for: tests, benchmarks, demos without assets.
+"""Generated ingest folders with the defects the curation stages exist for.
 
-:func:`make_dataset` writes ``clips/`` and ``assets/`` like ``mobjaverse ingest`` does, from
-:mod:`mobjaverse.synthetic` rigs, and mixes in: pseudo-root chains above the real root, zero-weight
-leaves and control-bone chains, static segments and fully static clips, exact duplicates, quaternions
-with small drift (renormalised) or garbage norms, too many joints, cycles, several roots, NaN values and
-skeleton-only clips. Everything is deterministic for the seed.
+:func:`make_dataset` writes ``clips/`` and ``assets/`` like ``mobjaverse ingest`` does, from :mod:`.clips` rigs,
+and mixes in: pseudo-root chains above the real root, zero-weight leaves and control-bone chains, static segments
+and fully static clips, exact duplicates, quaternions with small drift (renormalised) or garbage norms, too many
+joints, cycles, several roots, NaN values and skeleton-only clips. Everything is deterministic for the seed.
 """
 
 from __future__ import annotations
@@ -14,9 +13,10 @@ from pathlib import Path
 
 import numpy as np
 
-from mobjaverse import quat, records, synthetic
-from mobjaverse.data import Asset, Clip, Motion, Skeleton, Skin
-from mobjaverse.shards import ShardWriter
+from .. import quat, records
+from ..data import Asset, Clip, Motion, Skeleton, Skin
+from ..shards import ShardWriter
+from . import clips
 
 
 def add_pseudo_roots(clip: Clip, asset: Asset | None, count: int, rng: np.random.Generator):
@@ -52,7 +52,7 @@ def add_zero_weight_leaves(clip: Clip, asset: Asset | None, count: int, rng: np.
             p = len(parents) - 1
     n = len(parents) - s.num_joints
     skel = Skeleton(np.array(parents), np.array(rot), np.array(pos))
-    extra = synthetic.random_motion(skel, m.num_frames, rng, fps=m.fps, root_motion=False)
+    extra = clips.random_motion(skel, m.num_frames, rng, fps=m.fps, root_motion=False)
     motion = Motion(
         m.fps,
         np.concatenate([m.rotations, extra.rotations[:, -n:]], axis=1),
@@ -135,8 +135,8 @@ def make_dataset(
             assets = ShardWriter(root, "assets", prefix="part", max_row_group_rows=row_group_rows)
         kind = KINDS[i % len(KINDS)] if defects else "plain"
         j = 140 if kind == "too_many_joints" else num_joints
-        clip = synthetic.make_clip(i, num_joints=j, num_frames=num_frames, seed=seed, skinned=kind != "skeleton_only")
-        asset = synthetic.make_asset(clip) if kind != "skeleton_only" else None
+        clip = clips.make_clip(i, num_joints=j, num_frames=num_frames, seed=seed, skinned=kind != "skeleton_only")
+        asset = clips.make_asset(clip) if kind != "skeleton_only" else None
         if kind in ("pseudo_root", "both"):
             clip, asset = add_pseudo_roots(clip, asset, 2, rng)
         if kind in ("control_bones", "both"):
@@ -161,7 +161,7 @@ def make_dataset(
             o[1, 2, 0] = np.nan
             row["offsets"] = o.astype("<f4").tobytes()
         clip_writer.write(row)
-        if asset is not None:
+        if asset is not None and assets is not None:
             assets.write(records.asset_to_row(asset))
         kinds[clip.clip_id] = kind
         previous = (clip, asset)

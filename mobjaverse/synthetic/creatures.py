@@ -1,6 +1,6 @@
 """Generated creatures with a body plan: labelled rigs of every category, for evaluating category inference.
 
-:mod:`mobjaverse.synthetic` makes random trees with random bone directions (topology fixtures). The rigs here
+:mod:`.clips` makes random trees with random bone directions (topology fixtures). The rigs here
 are built like an artist's: named joints at plausible places (metres, Y up, facing +Z, identity rest
 orientations), and a gait or swim cycle of a few seconds, so that ground contact, symmetry and limb
 lengths mean what they mean on real rigs. Each creature carries the category a person would give it and
@@ -17,8 +17,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import quat
-from .data import Clip, Motion, Provenance, Skeleton
+from .. import kinematics, quat
+from ..data import Clip, Motion, Provenance, Skeleton
 
 X, Y, Z = np.eye(3)
 
@@ -404,9 +404,7 @@ def _pose_clip(body: _Body, name: str, aid: str, index: int, poses, seconds: flo
     rest = (np.stack(r.positions) / body.units).astype(np.float32)
     skel = Skeleton(np.asarray(r.parents, np.int32), quat.identity((j,)), rest, list(r.names))
     if body.roles.get("ik"):  # IK targets follow the joints they drive, as an animator keys them
-        from .kinematics import forward
-
-        m_g, p_g = forward(skel.parents, skel.rest_rotations, rest, rot, off)
+        m_g, p_g = kinematics.forward(skel.parents, skel.rest_rotations, rest, rot, off)
         for ik, target in body.roles["ik"]:
             f = int(skel.parents[ik])
             local = quat.rotate(quat.conj(m_g[:, f]), p_g[:, target] - p_g[:, f])

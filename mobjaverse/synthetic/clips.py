@@ -1,18 +1,17 @@
-"""Generated rigs and motion: fixtures for tests, the demo without real assets, and benchmarks.
+"""Random rigs and motion: trees, skeletons, smooth motion and tube meshes, and the clips and assets built of them.
 
-Everything is deterministic for a seed. Skeletons are random trees (chains, limbs, fans) with bones of
-plausible length; motion is a sum of smooth sinusoids per joint, optionally with root translation and
-elastic offsets; assets get a tube mesh around each bone with distance-based skin weights.
+Everything is deterministic for a seed. Skeletons are random trees (chains, limbs, fans) or stylised creatures
+with bones of plausible length and random directions; motion is a sum of smooth sinusoids per joint, optionally
+with root translation and elastic offsets; assets get a tube mesh around each bone with distance-based skin
+weights.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from mobjaverse_schemas import CATEGORIES  # noqa: F401  (re-exported: generated clips draw from it)
-
-from . import kinematics, quat
-from .data import Asset, Clip, Mesh, Motion, Provenance, Skeleton, Skin
+from .. import kinematics, quat
+from ..data import Asset, Clip, Mesh, Motion, Provenance, Skeleton, Skin
 
 
 def random_parents(num_joints: int, rng: np.random.Generator, chain_bias: float = 0.7) -> np.ndarray:
