@@ -9,14 +9,14 @@ CVAE (``--cvae-config``, default ``small``) and its reconstruction table with th
 videos (``topocap render-videos``: ``--videos-per-clip`` random cameras per clip, default 1; with
 ``--window-clips FRAMES`` of the clips cut into windows first, :func:`.synthetic_data.cut_into_windows`, so
 that every video is framed on its window; with ``--more-clips N`` the flow model also trains on videos of N
-more generated clips of every training tree, :func:`mobjaverse.synthetic.topologies.write_more_of_topologies`, cut and
-rendered the same way under seeds of their own, while the CVAE and every table keep the dataset's clips; every
-render takes the look options of ``topocap render-videos``: ``--capsule-radius``, ``--supersample``, ``--fill``),
-the flow model on the videos (``--flow-config``, default
-``flow_small``, with the CVAE frozen), and its table on ``val_seen`` and ``val_unseen`` at strides 1, 4 and
-8, sampled at temperature 1 and 0 (the deterministic sample; ``flow T=0`` rows), with the regression head's
-rows when it has one (``model.w_aux``). ``OUT/results.md`` holds both tables and ``OUT/results.json`` the
-rows. The same command runs on a GPU machine unchanged (the training loop picks CUDA when there is one).
+more generated clips of every training tree, :func:`mobjaverse.synthetic.topologies.write_more_of_topologies`,
+cut and rendered the same way under seeds of their own, while the CVAE and every table keep the dataset's clips;
+every render takes the look options of ``topocap render-videos``: ``--capsule-radius``, ``--supersample``,
+``--fill``), the flow model on the videos (``--flow-config``, default ``flow_small``, with the CVAE frozen),
+and its table on ``val_seen`` and ``val_unseen`` at strides 1, 4 and 8, sampled at temperature 1 and 0 (the
+deterministic sample; ``flow T=0`` rows), with the regression head's rows when it has one (``model.w_aux``).
+``OUT/results.md`` holds both tables and ``OUT/results.json`` the rows. The same command runs on a GPU machine
+unchanged (the training loop picks CUDA when there is one).
 """
 
 from __future__ import annotations
