@@ -27,10 +27,10 @@ from pathlib import Path
 
 from tqdm.auto import tqdm
 
-from mobjaverse_schemas import describe
+from mobjaverse_schemas import layout as folders
 
 from .. import __version__
-from ..shards import ShardReader, shard_files
+from ..shards import ShardReader
 from . import card, layout, tables
 
 log = logging.getLogger(__name__)
@@ -59,11 +59,11 @@ def _licences(clips_root: Path, curated: Path, root: str, out: Path):
     assets_by_lic = Counter(used_assets.values())
     if lic.get(None):
         log.warning("%d clips name no licence: the card says so; set one at ingest (--licence) where known", lic[None])
-    (out / "meta").mkdir(parents=True, exist_ok=True)
-    with open(out / "meta" / "sources.csv", "w", newline="") as fh:
+    folders.meta_dir(out).mkdir(parents=True, exist_ok=True)
+    with open(folders.meta_dir(out) / folders.SOURCES_FILE, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(["asset_id", "source_path", "source_format", "licence", "sha256"])
-        if shard_files(curated / "assets", "assets") if (curated / "assets").is_dir() else []:
+        if layout.has_table(curated, folders.ASSETS):
             cols = ["asset_id", "source_path", "source_format", "licence", "sha256"]
             for b in ShardReader(curated, "assets", columns=cols).iter_batches():
                 for r in b.to_pylist():
@@ -78,109 +78,6 @@ def _licences(clips_root: Path, curated: Path, root: str, out: Path):
                             ]
                         )
     return lic, assets_by_lic, formats, set(used_assets)
-
-
-def _write_card(
-    out: Path,
-    curated: Path,
-    name: str,
-    repo: str,
-    stats,
-    lic,
-    assets_by_lic,
-    formats,
-    lists: bool,
-    schema,
-    asset_files: list[str],
-) -> None:
-    rep = layout.report_files(curated)
-    images = out / "images"
-    renamed: dict[str, str] = {}
-    for p in rep["plots"] + rep["contact_sheets"]:
-        images.mkdir(exist_ok=True)
-        shutil.copy2(p, images / p.name)
-        renamed[p.name] = f"images/{p.name}"
-    clips = sum(s.clips for s in stats.values())
-    licence = card.card_licence(lic)
-    first = next(iter(stats), "train")
-    L = [card.header(name, stats, licence, clips, assets=bool(asset_files)), "", f"# {card.md_text(name)}", ""]
-    L += [
-        f"Rigged, animated 3D assets curated into one clip table: {clips} clips of "
-        f"{len({h for s in stats.values() for h in s.topologies})} skeletal topologies, made with `mobjaverse` "
-        f"{__version__}. Each row is one animation of one skeleton: the skeleton (parents, rest pose), the motion "
-        "(local rotations and elastic offsets per frame and joint) and where it came from.",
-        "",
-    ]
-    L += ["## Splits", "", "| split | clips | frames | topologies | files |", "|---|---:|---:|---:|---:|"]
-    L += [
-        f"| {card.md_text(s)} | {st.clips} | {st.frames} | {len(st.topologies)} | {len(st.files)} |"
-        for s, st in stats.items()
-    ]
-    L += [
-        "",
-        "## How to decode the arrays",
-        "",
-        "Array columns are raw little-endian float32 bytes in row-major "
-        "order; their shapes come from `num_frames` (T) and `num_joints` (J).",
-        "",
-        card.DECODE_SNIPPET.format(repo=repo or "path/to/this/folder", split=first),
-    ]
-    if lists:
-        L += [card.LISTS_SNIPPET.format(repo=repo or "path/to/this/folder", split=first)]
-    L += ["## Conventions", "", card.CONVENTIONS, ""]
-    if asset_files:
-        L += ["## Assets", "", card.ASSETS_SNIPPET.format(repo=repo or "path/to/this/folder", n=len(asset_files)), ""]
-    L += [
-        "## Columns",
-        "",
-        "Array columns give their dtype and shape (T = `num_frames`, J = `num_joints`).",
-        "",
-        describe(schema).replace("<", "&lt;").replace(">", "&gt;"),
-        "",
-        "`source_path` is relative to the folder all sources shared when the dataset was built.",
-        "",
-    ]
-    if rep["contact_sheets"]:
-        L += ["## Contact sheet", ""] + [f"![{p.stem}](images/{p.name})" for p in rep["contact_sheets"]] + [""]
-    L += ["## Statistics", "", card.body_from_report(rep["markdown"], renamed), ""]
-    L += [
-        "## Licences and sources",
-        "",
-        card.licence_table(lic, assets_by_lic, formats),
-        "",
-        "Every asset with its source file (relative to the sources' common folder), format, licence and "
-        "SHA-256: [`meta/sources.csv`](meta/sources.csv). Each clip row names its `licence`; use a clip under its "
-        "own licence's terms.",
-        "",
-    ]
-    cfg = layout.pipeline_config(curated)
-    L += [
-        "## How it was made",
-        "",
-        f"`mobjaverse` {__version__}, clip table schema "
-        f"{tables.SCHEMA_VERSION}. Curation stages and their options (`meta/pipeline.json`):",
-        "",
-    ]
-    if cfg is not None:
-        (out / "meta" / "pipeline.json").write_text(json.dumps(cfg, indent=1) + "\n")
-        stages = cfg.get("stages", [])
-        for st in stages:
-            nm, opts = (st[0], st[1]) if isinstance(st, list | tuple) and len(st) == 2 else (str(st), {})
-            o = ", ".join(f"{k}={v}" for k, v in sorted(opts.items())) if isinstance(opts, dict) else ""
-            L.append(f"1. `{nm}`" + (f": {o}" if o else ""))
-    else:
-        L.append("_No `pipeline.json` in the curated folder._")
-    (out / "README.md").write_text("\n".join(L).rstrip() + "\n")
-    if licence.get("license") == "other":
-        M = [
-            "# Licences",
-            "",
-            "The clips do not share one licence. Each clip row's `licence` column is binding for that clip.",
-            "",
-            card.licence_table(lic, assets_by_lic, formats),
-            "",
-        ]
-        (out / "LICENSE.md").write_text("\n".join(M))
 
 
 def publish(
@@ -236,18 +133,18 @@ def publish(
                 progress=bar,
                 curated=curated,
             )
-        (stage / "meta").mkdir(exist_ok=True)
+        folders.meta_dir(stage).mkdir(exist_ok=True)
         meta = tables.info(stats, schema, lists, __version__)
-        (stage / "meta" / "info.json").write_text(json.dumps(meta, indent=1) + "\n")
+        (folders.meta_dir(stage) / folders.INFO_FILE).write_text(json.dumps(meta, indent=1) + "\n")
         lic, assets_by_lic, formats, used = _licences(clips_root, curated, root, stage)
         asset_files: list[str] = []
         if assets:
-            if not ((curated / "assets").is_dir() and shard_files(curated / "assets", "assets")):
+            if not layout.has_table(curated, folders.ASSETS):
                 raise FileNotFoundError(f"{curated} has no asset table (assets/*.parquet) to publish")
             asset_files, n_assets = tables.write_assets(curated, stage, used, root, max_file_bytes=max_file_bytes)
             meta["assets"] = {"files": asset_files, "assets": n_assets}
-            (stage / "meta" / "info.json").write_text(json.dumps(meta, indent=1) + "\n")
-        _write_card(
+            (folders.meta_dir(stage) / folders.INFO_FILE).write_text(json.dumps(meta, indent=1) + "\n")
+        card.write_published_card(
             stage,
             curated,
             name or out.name,

@@ -1,11 +1,25 @@
-"""The dataset card (``README.md``): the Hub's YAML header, statistics, plots, licences, config, decoding."""
+"""The dataset cards (``README.md``) the project writes, and their parts.
+
+A curated folder's card (:func:`write_curated_card`, called by the curation runner) names each table as a
+Hugging Face ``datasets`` configuration. A published folder's card (:func:`write_published_card`, called by
+:func:`mobjaverse.publish.build.publish`) adds the Hub's YAML header, statistics, plots, licences, the pipeline
+config and how to decode the arrays.
+"""
 
 from __future__ import annotations
 
 import json
 import re
+import shutil
 from collections import Counter
+from pathlib import Path
 from typing import Any
+
+from mobjaverse_schemas import SCHEMA_VERSION, describe, layout
+
+from .. import __version__
+from ..tasks.atomic import write_bytes_atomic
+from . import layout as found
 
 #: Licence spellings found in sources -> the Hub's licence identifiers.
 _HUB_LICENCES = {
@@ -199,3 +213,136 @@ def body_from_report(markdown: str | None, image_names: dict[str, str]) -> str:
             line = line.replace(f"]({old})", f"]({new})")
         out.append(line)
     return "\n".join(out).strip()
+
+
+def write_published_card(
+    out: Path,
+    curated: Path,
+    name: str,
+    repo: str,
+    stats,
+    lic,
+    assets_by_lic,
+    formats,
+    lists: bool,
+    schema,
+    asset_files: list[str],
+) -> None:
+    """Write the published folder ``out``'s card (``README.md``), ``LICENSE.md`` when the clips do not share one
+    licence, ``meta/pipeline.json`` and ``images/`` (the report's plots and contact sheets of ``curated``)."""
+    rep = found.report_files(curated)
+    images = layout.images_dir(out)
+    renamed: dict[str, str] = {}
+    for p in rep["plots"] + rep["contact_sheets"]:
+        images.mkdir(exist_ok=True)
+        shutil.copy2(p, images / p.name)
+        renamed[p.name] = f"images/{p.name}"
+    clips = sum(s.clips for s in stats.values())
+    licence = card_licence(lic)
+    first = next(iter(stats), "train")
+    L = [header(name, stats, licence, clips, assets=bool(asset_files)), "", f"# {md_text(name)}", ""]
+    L += [
+        f"Rigged, animated 3D assets curated into one clip table: {clips} clips of "
+        f"{len({h for s in stats.values() for h in s.topologies})} skeletal topologies, made with `mobjaverse` "
+        f"{__version__}. Each row is one animation of one skeleton: the skeleton (parents, rest pose), the motion "
+        "(local rotations and elastic offsets per frame and joint) and where it came from.",
+        "",
+    ]
+    L += ["## Splits", "", "| split | clips | frames | topologies | files |", "|---|---:|---:|---:|---:|"]
+    L += [
+        f"| {md_text(s)} | {st.clips} | {st.frames} | {len(st.topologies)} | {len(st.files)} |"
+        for s, st in stats.items()
+    ]
+    L += [
+        "",
+        "## How to decode the arrays",
+        "",
+        "Array columns are raw little-endian float32 bytes in row-major "
+        "order; their shapes come from `num_frames` (T) and `num_joints` (J).",
+        "",
+        DECODE_SNIPPET.format(repo=repo or "path/to/this/folder", split=first),
+    ]
+    if lists:
+        L += [LISTS_SNIPPET.format(repo=repo or "path/to/this/folder", split=first)]
+    L += ["## Conventions", "", CONVENTIONS, ""]
+    if asset_files:
+        L += ["## Assets", "", ASSETS_SNIPPET.format(repo=repo or "path/to/this/folder", n=len(asset_files)), ""]
+    L += [
+        "## Columns",
+        "",
+        "Array columns give their dtype and shape (T = `num_frames`, J = `num_joints`).",
+        "",
+        describe(schema).replace("<", "&lt;").replace(">", "&gt;"),
+        "",
+        "`source_path` is relative to the folder all sources shared when the dataset was built.",
+        "",
+    ]
+    if rep["contact_sheets"]:
+        L += ["## Contact sheet", ""] + [f"![{p.stem}](images/{p.name})" for p in rep["contact_sheets"]] + [""]
+    L += ["## Statistics", "", body_from_report(rep["markdown"], renamed), ""]
+    L += [
+        "## Licences and sources",
+        "",
+        licence_table(lic, assets_by_lic, formats),
+        "",
+        "Every asset with its source file (relative to the sources' common folder), format, licence and "
+        "SHA-256: [`meta/sources.csv`](meta/sources.csv). Each clip row names its `licence`; use a clip under its "
+        "own licence's terms.",
+        "",
+    ]
+    cfg = found.pipeline_config(curated)
+    L += [
+        "## How it was made",
+        "",
+        f"`mobjaverse` {__version__}, clip table schema "
+        f"{SCHEMA_VERSION}. Curation stages and their options (`meta/pipeline.json`):",
+        "",
+    ]
+    if cfg is not None:
+        (layout.meta_dir(out) / layout.PIPELINE_FILE).write_text(json.dumps(cfg, indent=1) + "\n")
+        stages = cfg.get("stages", [])
+        for st in stages:
+            nm, opts = (st[0], st[1]) if isinstance(st, list | tuple) and len(st) == 2 else (str(st), {})
+            o = ", ".join(f"{k}={v}" for k, v in sorted(opts.items())) if isinstance(opts, dict) else ""
+            L.append(f"1. `{nm}`" + (f": {o}" if o else ""))
+    else:
+        L.append("_No `pipeline.json` in the curated folder._")
+    layout.card_file(out).write_text("\n".join(L).rstrip() + "\n")
+    if licence.get("license") == "other":
+        M = [
+            "# Licences",
+            "",
+            "The clips do not share one licence. Each clip row's `licence` column is binding for that clip.",
+            "",
+            licence_table(lic, assets_by_lic, formats),
+            "",
+        ]
+        (out / layout.LICENCE_FILE).write_text("\n".join(M))
+
+
+def curated_card(folder: str | Path) -> str:
+    """The card of a curated folder: one ``datasets`` configuration per table present (``clips`` the default)."""
+    lines = ["---", "configs:"]
+    for t in layout.CURATED_TABLES:
+        if layout.table_dir(folder, t).is_dir():
+            lines += [f"- config_name: {t}", f'  data_files: "{t}/*.parquet"']
+            lines += ["  default: true"] if t == layout.CLIPS else []
+    lines += [
+        "---",
+        "",
+        "# Curated Mobjaverse clips",
+        "",
+        "Tables (Parquet): `clips/` (the curated clip table), `decisions/` (every clip a stage dropped or "
+        "changed), `failures/` (files the ingest could not read), `assets/` (meshes and skins). "
+        f"The report is in `{layout.REPORT_DIR}/{layout.REPORT_MD}`.",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def write_curated_card(folder: str | Path) -> None:
+    """Write :func:`curated_card` as the folder's ``README.md`` (atomically; untouched when already the same)."""
+    text = curated_card(folder)
+    card = layout.card_file(folder)
+    if not card.exists() or card.read_text() != text:
+        write_bytes_atomic(card, text.encode())
