@@ -8,8 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from mobjaverse.tasks.atomic import read_json
-
-PLAN_FILE = "_plan.json"
+from mobjaverse_schemas.layout import PLAN_FILE, plan_path  # noqa: F401 (PLAN_FILE re-exported)
 
 
 @lru_cache(maxsize=4)
@@ -19,7 +18,7 @@ def _cached_plan(path: str, mtime: float) -> dict[str, Any]:
 
 def load_plan(stage_dir: Path) -> dict[str, Any]:
     """The plan of a dataset-level stage (cached per process: many tasks share one worker)."""
-    p = Path(stage_dir) / PLAN_FILE
+    p = plan_path(stage_dir)
     if not p.exists():
         raise FileNotFoundError(f"{p} is missing: the plan of a dataset stage is made before its tasks run")
     return _cached_plan(str(p), p.stat().st_mtime)

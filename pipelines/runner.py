@@ -1,6 +1,6 @@
 """A pipeline: an ordered list of configured stages read from YAML, run stage by stage on an executor.
 
-Output layout (``CURATED``), once the run is finished::
+Output layout (``CURATED``), once the run is finished (every name is :mod:`mobjaverse_schemas.layout`'s)::
 
     pipeline.json                 config and input of the run
     clips/                        the curated clip table: the one clip table in the folder
@@ -40,19 +40,19 @@ from typing import Any
 from tqdm.auto import tqdm
 
 from mobjaverse import storage
+from mobjaverse.publish.card import write_curated_card
 from mobjaverse.shards import shard_files
-from mobjaverse.tasks.atomic import fsync_dir, remove_stale_tmp, tmp_name, write_bytes_atomic
-from mobjaverse.tasks.markers import MANIFEST_DIR, record_files, unsynced_damage
+from mobjaverse.tasks.atomic import fsync_dir, remove_stale_tmp, tmp_name
+from mobjaverse.tasks.markers import record_files, unsynced_damage
 from mobjaverse.tasks.plan import jsonable
 from mobjaverse.tasks.remote import pull_tree, push_tree
 from mobjaverse.tasks.stage import run_stage
+from mobjaverse_schemas import layout
+from mobjaverse_schemas.layout import KEPT_INPUT  # noqa: F401 (re-exported)
 
 from .base import DatasetStage, DatasetView, Stage, TaskContext
 from .executors import Executor, LocalExecutor
 from .tasks import (
-    PLAN_FILE,
-    STAGE_FILE,
-    WARNINGS_FILE,
     CurationStage,
     SegmentStage,
     can_follow,
@@ -65,10 +65,6 @@ from .tasks import (
 )
 
 log = logging.getLogger(__name__)
-
-#: where the input of a ``keeps_input`` stage (manual_review) stays in a finished folder: not named ``clips``,
-#: so that the folder still holds one clip table for duckdb's ``**/clips`` and pyarrow.dataset
-KEPT_INPUT = "input.kept"
 
 
 @dataclass
@@ -119,7 +115,7 @@ class Pipeline:
         return [s.key for s in self.stages]
 
     def stage_dirs(self, output: Path) -> dict[str, Path]:
-        return {s.key: output / f"{i + 1:02d}_{s.key}" for i, s in enumerate(self.stages)}
+        return {s.key: layout.stage_dir(output, i + 1, s.key) for i, s in enumerate(self.stages)}
 
     def segments(self) -> list[list[int]]:
         """The stages' positions grouped into segments, each run as one set of tasks: consecutive per-clip
@@ -170,7 +166,7 @@ class Pipeline:
         src, out = storage.normalise(source), storage.normalise(output, write=True)
         if isinstance(src, str):
             local_src = storage.private_cache_dir("mirror", src)
-            pull_tree(src, local_src, include=lambda rel: rel.split("/", 1)[0] in ("clips", "assets", "failures"))
+            pull_tree(src, local_src, include=lambda rel: rel.split("/", 1)[0] in layout.INGEST_TABLES)
             src = local_src
         if not isinstance(out, str):
             return self._run(src, out, executor, only, progress, None, str(source))
@@ -192,14 +188,14 @@ class Pipeline:
         after_stage,
         label: str,
     ) -> dict[str, Any]:
-        if not (source / "clips").is_dir():
+        if not layout.table_dir(source, layout.CLIPS).is_dir():
             raise ValueError(f"{source} has no clips/ folder: expected the output of `mobjaverse ingest`")
         if only is not None and only not in self.names:
             raise ValueError(f"--only {only!r} is not a stage of this pipeline; stages: {self.names}")
         dirs = self.stage_dirs(output)
         fused = self._fused_with()
         for sc in self.stages:  # refuse before writing anything when the folder was made with other options
-            cfg = dirs[sc.key] / "_config.json"
+            cfg = layout.config_path(dirs[sc.key])
             if cfg.exists():
                 old = read_json(cfg)
                 if [old["params"], old["rows_per_task"], old.get("fused")] != _jsonable(
@@ -216,7 +212,7 @@ class Pipeline:
                 remove_stale_tmp(d)
         segments = self.segments()
         write_json_atomic(
-            output / "pipeline.json",
+            layout.pipeline_file(output),
             {
                 "source": label,
                 "rows_per_task": self.rows_per_task,
@@ -237,8 +233,14 @@ class Pipeline:
             last = seg[-1]
             sd = dirs[keys[-1]]
             keeps = input_stage is not None and getattr(stage_class(keys[0]), "keeps_input", False)
-            if keeps and not (input_stage / "clips").is_dir() and (input_stage / KEPT_INPUT).is_dir():
-                os.replace(input_stage / KEPT_INPUT, input_stage / "clips")  # the stage may be redone from it
+            if (
+                keeps
+                and not layout.table_dir(input_stage, layout.CLIPS).is_dir()
+                and layout.kept_input_dir(input_stage).is_dir()
+            ):
+                os.replace(
+                    layout.kept_input_dir(input_stage), layout.table_dir(input_stage, layout.CLIPS)
+                )  # the stage may be redone from it
             ctxs = [TaskContext(source, output, dirs[k], input_dir, dirs) for k in keys]
             # a table made from the ingest folder (kept) that a later stage replaces needs no fsync: a machine
             # crash costs a check of its tasks and the redoing of those it damaged
@@ -257,17 +259,19 @@ class Pipeline:
                     after_stage()
             if last not in streaming:
                 continue
-            if not (sd / STAGE_FILE).exists():  # --only a stage: nothing after an incomplete one can run
+            if not layout.stage_file(sd).exists():  # --only a stage: nothing after an incomplete one can run
                 if only is not None and only not in summaries:
                     raise RuntimeError(f"stage {only} needs {sd.name} complete first: run it before")
                 break
             if input_stage is not None and not self.keep_intermediate:
                 if keeps:  # a stage whose outside state may change (manual review) keeps its input, off `clips`
-                    if (input_stage / "clips").is_dir():
-                        shutil.rmtree(input_stage / KEPT_INPUT, ignore_errors=True)
-                        os.replace(input_stage / "clips", input_stage / KEPT_INPUT)
+                    if layout.table_dir(input_stage, layout.CLIPS).is_dir():
+                        shutil.rmtree(layout.kept_input_dir(input_stage), ignore_errors=True)
+                        os.replace(layout.table_dir(input_stage, layout.CLIPS), layout.kept_input_dir(input_stage))
                 else:
-                    shutil.rmtree(input_stage / "clips", ignore_errors=True)  # committed downstream: not needed now
+                    shutil.rmtree(
+                        layout.table_dir(input_stage, layout.CLIPS), ignore_errors=True
+                    )  # committed downstream: not needed now
             if last == last_streaming:
                 # a stage that writes the asset table anew (bind_textures) gives the published one
                 writers = [dirs[c.key] for c in self.stages if getattr(stage_class(c.key), "writes_assets", False)]
@@ -278,8 +282,8 @@ class Pipeline:
             else:
                 input_dir = sd
             input_stage = sd
-        if (output / "clips").is_dir():
-            write_dataset_card(output)
+        if layout.table_dir(output, layout.CLIPS).is_dir():
+            write_curated_card(output)
         return summaries
 
     def plan(self, source: str | os.PathLike, output: str | os.PathLike) -> list[dict[str, Any]]:
@@ -287,7 +291,7 @@ class Pipeline:
         source, output = storage.normalise(source), storage.normalise(output, write=True)
         if isinstance(source, str) or isinstance(output, str):
             raise ValueError("a dry run reads local folders only; run it where the folders are mirrored")
-        if not (source / "clips").is_dir():
+        if not layout.table_dir(source, layout.CLIPS).is_dir():
             raise ValueError(f"{source} has no clips/ folder: expected the output of `mobjaverse ingest`")
         rows = []
         first, input_dir = True, source
@@ -300,18 +304,18 @@ class Pipeline:
             reached = first  # every stage before this segment is complete: its tasks can be listed
             for k in keys:
                 sd = dirs[k]
-                row: dict[str, Any] = {"stage": k, "folder": sd.name, "complete": (sd / STAGE_FILE).exists()}
+                row: dict[str, Any] = {"stage": k, "folder": sd.name, "complete": layout.stage_file(sd).exists()}
                 if len(keys) > 1:
                     row["fused"] = keys
                 if row["complete"]:
-                    summary = read_json(sd / STAGE_FILE)
+                    summary = read_json(layout.stage_file(sd))
                     row.update({f: summary[f] for f in ("tasks", "rows_in", "rows_out") if f in summary})
-                elif reached and streams and (input_dir / "clips").is_dir():
+                elif reached and streams and layout.table_dir(input_dir, layout.CLIPS).is_dir():
                     tasks = tasks if tasks is not None else make_tasks(input_dir, self.rows_per_task)
                     row.update(
                         tasks=len(tasks),
                         rows_in=sum(t.rows for t in tasks) if k == keys[0] else None,
-                        tasks_complete=sum(1 for t in tasks if (last_sd / "_done" / f"{t.name}.json").exists()),
+                        tasks_complete=sum(1 for t in tasks if layout.marker_path(last_sd, t.name).exists()),
                     )
                 first = first and row["complete"]
                 rows.append(row)
@@ -329,7 +333,7 @@ class Pipeline:
         unsynced: tuple[str, ...] = (),
     ) -> dict[str, Any]:
         sd = ctx.stage_dir
-        done = sd / STAGE_FILE
+        done = layout.stage_file(sd)
         stage = sc.build()
         fingerprint = {
             "stage": sc.key,
@@ -337,7 +341,7 @@ class Pipeline:
             "input": _fingerprint(ctx.input_dir, input_stage),
             "rows_per_task": self.rows_per_task,
         }
-        cfg_file = sd / "_config.json"
+        cfg_file = layout.config_path(sd)
         if getattr(stage, "refresh_on_change", False):  # a stage reading outside state (manual_review)
             fingerprint["external"] = stage.external_state(ctx)
             _refresh_if_changed(cfg_file, fingerprint, ctx)
@@ -346,7 +350,7 @@ class Pipeline:
             log.info("stage %s: complete, skipped", sc.key)
             return {**read_json(done), "skipped": True}  # its times are an earlier run's
         remove_stale_tmp(sd)  # stage-level JSON whose atomic write a kill cut short
-        if stage.streams and not (ctx.input_dir / "clips").is_dir():
+        if stage.streams and not layout.table_dir(ctx.input_dir, layout.CLIPS).is_dir():
             raise RuntimeError(
                 f"stage {sc.key}: its input {ctx.input_dir} has no clips/ (removed as intermediate?); "
                 f"rerun from the first incomplete stage or set keep_intermediate: true"
@@ -358,7 +362,7 @@ class Pipeline:
             summary = {"stage": sc.key, "wall_seconds": round(time.perf_counter() - t0, 3), **(result or {})}
             write_json_atomic(done, summary)
             return summary
-        if isinstance(stage, DatasetStage) and not (sd / PLAN_FILE).exists():
+        if isinstance(stage, DatasetStage) and not layout.plan_path(sd).exists():
             log.info("stage %s: planning over %s", sc.key, ctx.input_dir)
             _write_plan(sd, stage.plan(DatasetView(ctx, executor=executor)))
         tasks = make_tasks(ctx.input_dir, self.rows_per_task)
@@ -375,7 +379,7 @@ class Pipeline:
             (Path(o["path"]).name, o["size"])
             for m in markers
             for o in m["outputs"]
-            if o["path"].startswith(f"{sd.name}/clips/")
+            if o["path"].startswith(f"{sd.name}/{layout.CLIPS}/")
         )
         summary = {
             "stage": sc.key,
@@ -421,14 +425,14 @@ class Pipeline:
             }
             if getattr(stage_class(sc.key), "refresh_on_change", False):  # only a segment's head (can_follow)
                 fingerprint["external"] = sc.build().external_state(ctx)
-                _refresh_if_changed(sd / "_config.json", fingerprint, ctx)  # redoes the segment and those after
-            _check_or_record(sd / "_config.json", fingerprint)
-        if (dirs[-1] / STAGE_FILE).exists() and _intact(ctxs[0].run_dir, dirs):
+                _refresh_if_changed(layout.config_path(sd), fingerprint, ctx)  # redoes the segment and those after
+            _check_or_record(layout.config_path(sd), fingerprint)
+        if layout.stage_file(dirs[-1]).exists() and _intact(ctxs[0].run_dir, dirs):
             log.info("stages %s: complete, skipped", "+".join(keys))
-            return {k: {**read_json(sd / STAGE_FILE), "skipped": True} for k, sd in zip(keys, dirs, strict=True)}
+            return {k: {**read_json(layout.stage_file(sd)), "skipped": True} for k, sd in zip(keys, dirs, strict=True)}
         for sd in dirs:
             remove_stale_tmp(sd)
-        if not (src / "clips").is_dir():
+        if not layout.table_dir(src, layout.CLIPS).is_dir():
             raise RuntimeError(
                 f"stage {keys[0]}: its input {src} has no clips/ (removed as intermediate?); rerun "
                 f"from the first incomplete stage or set keep_intermediate: true"
@@ -448,7 +452,7 @@ class Pipeline:
             (Path(o["path"]).name, o["size"])
             for m in markers
             for o in m["outputs"]
-            if o["path"].startswith(f"{dirs[-1].name}/clips/")
+            if o["path"].startswith(f"{dirs[-1].name}/{layout.CLIPS}/")
         )
         seconds = round(sum(m["seconds"] for m in markers), 3)
         summaries = {}
@@ -475,7 +479,7 @@ class Pipeline:
                 # the segment's, once (on its first member), as a stage's own: not in any task_seconds
                 "warm_up_seconds": round(sum(m.get("warm_up_seconds", 0) for m in markers), 3) if k == keys[0] else 0,
             }
-            write_json_atomic(sd / STAGE_FILE, summaries[k])  # the last member's is written last
+            write_json_atomic(layout.stage_file(sd), summaries[k])  # the last member's is written last
         return summaries
 
     @staticmethod
@@ -493,7 +497,7 @@ class Pipeline:
                     f"stage {sc.key} runs fused after a dataset stage whose plan did not name the "
                     f"clips it drops, so its input is not known before the segment runs"
                 )
-            plan_file = ctx.stage_dir / PLAN_FILE
+            plan_file = layout.plan_path(ctx.stage_dir)
             if plan_file.exists():
                 plan = read_json(plan_file)
             else:
@@ -514,10 +518,10 @@ def _write_plan(stage_dir: Path, plan: dict[str, Any]) -> None:
     """Save a dataset stage's plan; what it warns of (``plan["warnings"]``) also goes to a small file of its own,
     which the report reads without loading plans that list every clip."""
     if plan.get("warnings"):
-        write_json_atomic(stage_dir / WARNINGS_FILE, plan["warnings"])
+        write_json_atomic(layout.warnings_path(stage_dir), plan["warnings"])
     else:
-        (stage_dir / WARNINGS_FILE).unlink(missing_ok=True)
-    write_json_atomic(stage_dir / PLAN_FILE, plan)
+        layout.warnings_path(stage_dir).unlink(missing_ok=True)
+    write_json_atomic(layout.plan_path(stage_dir), plan)
 
 
 def _preload(classes: list[type]) -> None:
@@ -542,14 +546,14 @@ def _intact(run_dir: Path, dirs: list[Path]) -> bool:
     has what its markers vouch for. Only tables written without ``fsync`` in another boot are read (a machine
     crash since); tasks whose files it damaged lose their markers, and the stage its completion, so it runs
     again and redoes just those tasks. Its input is the ingest folder, which is kept, so it always can."""
-    if not (dirs[-1] / "clips").is_dir():
+    if not layout.table_dir(dirs[-1], layout.CLIPS).is_dir():
         return True  # consumed by the next stage already (which is durable) or published
-    bad = unsynced_damage(dirs[-1] / "_done", run_dir)
+    bad = unsynced_damage(layout.done_dir(dirs[-1]), run_dir)
     if not bad:
         return True
     log.warning("stage %s: %d of its tasks lost files in a machine crash; redoing them", dirs[-1].name, len(bad))
     for sd in reversed(dirs):  # the last member's completion first: the segment is incomplete from then on
-        (sd / STAGE_FILE).unlink(missing_ok=True)
+        layout.stage_file(sd).unlink(missing_ok=True)
     for m in bad:
         m.unlink()
     return False
@@ -590,9 +594,9 @@ def _jsonable(obj: Any) -> Any:
 
 def _fingerprint(folder: Path, stage_dir: Path | None) -> list[list]:
     """The clip shards a stage reads, as ``[name, size]``: from its predecessor's summary once that is complete."""
-    if stage_dir is not None and (stage_dir / STAGE_FILE).exists():
-        return [list(o) for o in read_json(stage_dir / STAGE_FILE).get("outputs", [])]
-    return [[f.name, f.stat().st_size] for f in shard_files(folder, "clips")]
+    if stage_dir is not None and layout.stage_file(stage_dir).exists():
+        return [list(o) for o in read_json(layout.stage_file(stage_dir)).get("outputs", [])]
+    return [[f.name, f.stat().st_size] for f in shard_files(folder, layout.CLIPS)]
 
 
 def _link_or_copy(src: Path, dst: Path) -> None:
@@ -615,11 +619,11 @@ def publish(
     ``assets`` and ``failures`` are hard links (copies across filesystems) into a temporary folder renamed
     into place. Idempotent.
     """
-    src_clips = final_stage_dir / "clips"
-    dst = output / "clips"
+    src_clips = layout.table_dir(final_stage_dir, layout.CLIPS)
+    dst = layout.table_dir(output, layout.CLIPS)
     if src_clips.is_dir():
         dst.mkdir(exist_ok=True)
-        for f in shard_files(final_stage_dir, "clips"):
+        for f in shard_files(final_stage_dir, layout.CLIPS):
             target = dst / f.name
             if move:
                 os.replace(f, target)
@@ -629,16 +633,20 @@ def publish(
         if move:
             shutil.rmtree(src_clips, ignore_errors=True)
     dst.mkdir(exist_ok=True)
-    for table in ("assets", "failures"):
-        origin = assets_from if table == "assets" and assets_from is not None else source
-        if origin is not source and not (origin / table).is_dir() and (output / table).is_dir():
+    for table in (layout.ASSETS, layout.FAILURES):
+        origin = assets_from if table == layout.ASSETS and assets_from is not None else source
+        if (
+            origin is not source
+            and not layout.table_dir(origin, table).is_dir()
+            and layout.table_dir(output, table).is_dir()
+        ):
             continue  # published from that stage by an earlier run (which moved its files): keep it
-        files = shard_files(origin, table) if (origin / table).is_dir() else []
-        dst = output / table
+        files = shard_files(origin, table) if layout.table_dir(origin, table).is_dir() else []
+        dst = layout.table_dir(output, table)
         same = dst.is_dir() and sorted(p.name for p in shard_files(output, table)) == sorted(f.name for f in files)
         # the same files, not only the same names: a redone stage rewrites its shards under the same names
         if same and all(os.path.samefile(f, dst / f.name) for f in files):
-            if not (output / MANIFEST_DIR / f"{table}.json").is_file():
+            if not layout.manifest_path(output, table).is_file():
                 record_files(output, shard_files(output, table), table)
             continue
         for stale in output.glob(f".{table}.*tmp"):  # left by a killed run
@@ -647,37 +655,11 @@ def publish(
         tmp.mkdir(parents=True)
         for f in files:
             _link_or_copy(f, tmp / f.name)
-        (output / MANIFEST_DIR / f"{table}.json").unlink(missing_ok=True)  # a kill now: the rerun writes it anew
+        layout.manifest_path(output, table).unlink(missing_ok=True)  # a kill now: the rerun writes it anew
         if dst.exists():
             shutil.rmtree(dst)
         os.replace(tmp, dst)
         # the published table is vouched for like a stage's output (`mobjaverse verify`)
         record_files(output, shard_files(output, table) if files else [], table)
         if move and origin is not source:  # the stage's table is now the published one: one copy only
-            shutil.rmtree(origin / table, ignore_errors=True)
-
-
-CARD_TABLES = ("clips", "decisions", "failures", "assets")
-
-
-def write_dataset_card(output: Path) -> None:
-    """``README.md`` with one Hugging Face ``datasets`` config per table, so each loads on its own."""
-    lines = ["---", "configs:"]
-    for t in CARD_TABLES:
-        if (output / t).is_dir():
-            lines += [f"- config_name: {t}", f'  data_files: "{t}/*.parquet"']
-            lines += ["  default: true"] if t == "clips" else []
-    lines += [
-        "---",
-        "",
-        "# Curated Mobjaverse clips",
-        "",
-        "Tables (Parquet): `clips/` (the curated clip table), `decisions/` (every clip a stage dropped or "
-        "changed), `failures/` (files the ingest could not read), `assets/` (meshes and skins). "
-        "The report is in `report/report.md`.",
-        "",
-    ]
-    text = "\n".join(lines)
-    card = output / "README.md"
-    if not card.exists() or card.read_text() != text:
-        write_bytes_atomic(card, text.encode())
+            shutil.rmtree(layout.table_dir(origin, table), ignore_errors=True)

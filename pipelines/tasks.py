@@ -32,16 +32,13 @@ from mobjaverse.arrow_rows import ArrowRow, table_rows
 from mobjaverse.shards import named, open_shard, shard_files
 from mobjaverse.tasks import Output, TaskSink, TaskStage, WorkerCrashed, call_isolated
 from mobjaverse.tasks.atomic import read_json, write_json_atomic  # noqa: F401 (re-exported)
+from mobjaverse_schemas import layout
+from mobjaverse_schemas.layout import DONE_DIR, STAGE_FILE, WARNINGS_FILE  # noqa: F401 (re-exported)
 
 from .base import Decision, TaskContext
 from .plans import PLAN_FILE, load_plan  # noqa: F401 (re-exported)
 
 log = logging.getLogger(__name__)
-
-DONE_DIR = "_done"
-#: what a dataset stage's plan warns of (a split left empty), beside the plan: the report shows it
-WARNINGS_FILE = "_warnings.json"
-STAGE_FILE = "_stage.json"
 
 
 @dataclass(frozen=True)
@@ -62,7 +59,7 @@ class Task:
 
     @property
     def name(self) -> str:
-        return f"task-{self.index:05d}"
+        return layout.task_name(self.index)
 
 
 def make_tasks(input_dir: Path, rows_per_task: int) -> list[Task]:
@@ -84,7 +81,7 @@ def make_tasks(input_dir: Path, rows_per_task: int) -> list[Task]:
 
 
 def marker_path(stage_dir: Path, task: Task) -> Path:
-    return stage_dir / DONE_DIR / f"{task.name}.json"
+    return layout.marker_path(stage_dir, task.name)
 
 
 def stage_spec(key: str) -> str:
@@ -133,8 +130,10 @@ class CurationStage(TaskStage):
     def outputs(self, task: Task) -> list[Output]:
         sd = self.context.stage_dir
         return [
-            Output("clips", sd / "clips", task.name),
-            Output("decisions", self.context.run_dir / "decisions", f"{sd.name}-{task.name}"),
+            Output(layout.CLIPS, layout.table_dir(sd, layout.CLIPS), task.name),
+            Output(
+                layout.DECISIONS, layout.table_dir(self.context.run_dir, layout.DECISIONS), f"{sd.name}-{task.name}"
+            ),
         ]
 
     def marker(self, task: Task) -> Path:
@@ -300,11 +299,13 @@ class SegmentStage(TaskStage):
 
     def outputs(self, task: Task) -> list[Output]:
         last = self.members[-1]
-        outs = [Output("clips", last.context.stage_dir / "clips", task.name)]
+        outs = [Output(layout.CLIPS, layout.table_dir(last.context.stage_dir, layout.CLIPS), task.name)]
         for m in self.members:
             outs.append(
                 Output(
-                    f"decisions:{m.key}", m.context.run_dir / "decisions", f"{m.context.stage_dir.name}-{task.name}"
+                    f"decisions:{m.key}",
+                    layout.table_dir(m.context.run_dir, layout.DECISIONS),
+                    f"{m.context.stage_dir.name}-{task.name}",
                 )
             )
         return outs
