@@ -2,7 +2,8 @@
 
 Work is split deterministically into tasks of ``task_size`` files (sorted paths, native and USD files first,
 then Blender files). Each task writes its own shards (``clips/task-00007-00000.parquet`` ...) and, last, a
-completion marker ``_tasks/task-00007.done`` listing them with sizes and checksums. Ingest is the first stage
+completion marker ``00_ingest/_done/task-00007.json`` listing them with sizes and checksums; the inputs and
+options are recorded once in ``00_ingest/_config.json`` (:mod:`mobjaverse_schemas.layout`). Ingest is the first stage
 of the task framework that curation uses too (:mod:`mobjaverse.tasks`): the same plan check, markers, atomic
 writes, resume, executors (a local process pool or dask.distributed) and crash isolation (a file that kills
 its process costs that file only: a ``worker_crashed`` failure row). Blender files go through one
@@ -22,6 +23,8 @@ from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath
 
 from tqdm import tqdm
+
+from mobjaverse_schemas import layout
 
 from . import records, storage
 from .data import InvalidData, ReadResult
@@ -61,8 +64,7 @@ from .units import unit_override
 
 log = logging.getLogger(__name__)
 
-TASKS_DIR = "_tasks"
-TABLES = ("clips", "assets", "failures")
+TABLES = layout.INGEST_TABLES
 
 
 @dataclass
@@ -182,10 +184,10 @@ class IngestStage(TaskStage):
         return self.out
 
     def outputs(self, task: Task) -> list[Output]:
-        return [Output(t, self.out / t, f"task-{task.index:05d}") for t in TABLES]
+        return [Output(t, layout.table_dir(self.out, t), layout.task_name(task.index)) for t in TABLES]
 
     def marker(self, task: Task) -> Path:
-        return self.out / TASKS_DIR / f"task-{task.index:05d}.done"
+        return layout.marker_path(layout.ingest_stage_dir(self.out), layout.task_name(task.index))
 
     def task_id(self, task: Task) -> dict:
         return {"index": task.index, "files": [str(f) for f in task.files], "blender": task.blender}
@@ -223,7 +225,7 @@ class IngestStage(TaskStage):
                 yield IngestError("missing_dependency", msg, f)
             return
         o = self.options
-        log_dir = self.out / "logs" / "blender"
+        log_dir = layout.logs_dir(self.out, "blender")
         key = ("blender", o.blender_timeout_s, o.blender_memory_mb, str(log_dir))
 
         def start() -> BlenderPool:
@@ -465,7 +467,8 @@ def plan_ingest(
     tasks = make_tasks(files, task_size, options.engine, names, info)
     matches = None
     if isinstance(target, Path):
-        plan = target / TASKS_DIR / "plan.json"
+        _refuse_legacy(target)
+        plan = layout.config_path(layout.ingest_stage_dir(target))
         if plan.is_file():
             matches = read_json(plan) == jsonable(plan_record(files, task_size, options, info, names))
         stage = IngestStage(target, options)
@@ -520,15 +523,19 @@ def ingest(
     files, names, info = gather_inputs(paths, manifest, options.engine)
     duplicates = find_duplicates(files, names, options.limits.allowed_roots)
     tasks = make_tasks(files, task_size, options.engine, names, info, duplicates)
-    (out / TASKS_DIR).mkdir(parents=True, exist_ok=True)
-    if mirror:
-        mirror.pull(TASKS_DIR)  # what is done is what the remote says is done
-    remove_stale_tmp(out / TASKS_DIR)  # a plan or marker whose atomic write a kill cut short
+    _refuse_legacy(target if mirror is None else mirror)
+    stage_dir = layout.ingest_stage_dir(out)
+    layout.done_dir(stage_dir).mkdir(parents=True, exist_ok=True)
+    if mirror:  # what is done is what the remote says is done
+        for folder in (stage_dir, layout.done_dir(stage_dir)):
+            mirror.pull(folder.relative_to(out).as_posix())
+    for folder in (stage_dir, layout.done_dir(stage_dir)):
+        remove_stale_tmp(folder)  # a plan or marker whose atomic write a kill cut short
     _check_plan(out, files, task_size, options, info, names)
     if not append:
         _refuse_foreign_tables(out, tasks)
     if mirror:
-        mirror.push_file(out / TASKS_DIR / "plan.json")
+        mirror.push_file(layout.config_path(stage_dir))
     stage = IngestStage(out, options, remote=target if mirror else None)
     bar = tqdm(total=len(files), unit="file", desc="ingest", disable=not progress)
 
@@ -552,18 +559,35 @@ def ingest(
     return summary
 
 
+def _refuse_legacy(out: Path | RemoteMirror) -> None:
+    """ValueError naming an ingest folder written with the earlier bookkeeping (``_tasks/plan.json`` and
+    ``_tasks/task-NNNNN.done``), whose tasks this version does not resume."""
+    if isinstance(out, RemoteMirror):
+        where, legacy = out.url, out.remote.fs.isdir(f"{out.remote.path.rstrip('/')}/{layout.LEGACY_INGEST_TASKS_DIR}")
+    else:
+        where, legacy = str(out), (Path(out) / layout.LEGACY_INGEST_TASKS_DIR).is_dir()
+    if legacy:
+        raise ValueError(
+            f"{where} is an ingest folder of an earlier version (its plan and task markers are in "
+            f"{layout.LEGACY_INGEST_TASKS_DIR}/; this version keeps them in "
+            f"{layout.INGEST_STAGE_DIR}/): its tasks cannot be resumed; ingest into an empty folder"
+        )
+
+
 def _refuse_foreign_tables(out: Path, tasks: list[Task]) -> None:
     """ValueError naming the table files in ``out`` that no task of this plan wrote or is about to redo."""
     vouched: set[str] = set()
-    for m in (out / TASKS_DIR).glob("*.done"):
+    for m in layout.done_dir(layout.ingest_stage_dir(out)).glob("*.json"):
         try:
             vouched |= {o["path"] for o in json.loads(m.read_text()).get("outputs", [])}
         except (OSError, ValueError, AttributeError, KeyError, TypeError):
             continue  # a torn marker: its task is redone from a clean slate
-    prefixes = tuple(f"task-{t.index:05d}-" for t in tasks)
+    prefixes = tuple(f"{layout.task_name(t.index)}-" for t in tasks)
     foreign = []
     for table in TABLES:
-        for f in sorted((out / table).glob("*.parquet")) if (out / table).is_dir() else []:
+        for f in (
+            sorted(layout.table_dir(out, table).glob("*.parquet")) if layout.table_dir(out, table).is_dir() else []
+        ):
             rel = f.relative_to(out).as_posix()
             if rel not in vouched and not f.name.startswith(prefixes):
                 foreign.append(rel)
@@ -580,7 +604,7 @@ def _check_plan(
 ) -> None:
     current = plan_record(files, task_size, options, info, names)
     try:
-        check_plan(out / TASKS_DIR / "plan.json", current, str(out))
+        check_plan(layout.config_path(layout.ingest_stage_dir(out)), current, str(out))
     except PlanMismatch as e:
         raise ValueError(str(e)) from None
 
@@ -589,7 +613,7 @@ def summarise(out: str | os.PathLike) -> IngestSummary:
     """Totals over the finished shards in ``out`` (a folder or URL; reads a few columns, never the motion arrays)."""
     out = storage.normalise(out)
     s = IngestSummary()
-    plan = storage.join(out, TASKS_DIR, "plan.json")
+    plan = storage.join(out, layout.INGEST_STAGE_DIR, layout.CONFIG_FILE)
     if isinstance(plan, Path):
         if plan.is_file():
             s.files = len(json.loads(plan.read_text())["files"])

@@ -15,15 +15,21 @@ import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .shards import ShardError, open_shard
-from .tasks.markers import MANIFEST_DIR, digest_file, output_digest
+from mobjaverse_schemas import layout
 
-#: marker files of the task framework, by where they live (their paths relative to the dataset folder)
-MARKER_GLOBS = ("**/_tasks/*.done", "**/_done/*.json", "**/_tasks/*.json")
+from .shards import ShardError, open_shard
+from .tasks.markers import digest_file, output_digest
+
+#: the markers of an ingest folder written before every stage kept its markers in ``_done/`` (read, never
+#: written: such a folder can still be verified, though ingest no longer resumes it)
+LEGACY_MARKER_GLOBS = (f"**/{layout.LEGACY_INGEST_TASKS_DIR}/*.done", f"**/{layout.LEGACY_INGEST_TASKS_DIR}/*.json")
+#: marker files of the task framework (every stage folder's ``_done/<task>.json``; paths relative to the dataset
+#: folder), then those of the earlier ingest bookkeeping
+MARKER_GLOBS = (layout.MARKER_GLOB, *LEGACY_MARKER_GLOBS)
 #: manifests of files committed outside a task (:func:`mobjaverse.tasks.markers.record_files`: a curated folder's
 #: published ``assets/`` and ``failures/``, the ``vlm_verdicts/`` shards, ``review/decisions.parquet``); their
 #: paths are relative to the folder holding the ``_manifest`` folder
-MANIFEST_GLOB = f"**/{MANIFEST_DIR}/*.json"
+MANIFEST_GLOB = layout.MANIFEST_GLOB
 
 
 @dataclass

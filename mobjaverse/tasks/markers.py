@@ -22,6 +22,8 @@ import logging
 from pathlib import Path
 from typing import Any
 
+from mobjaverse_schemas import layout
+
 from .atomic import boot_id, is_tmp_of, read_json, write_json_atomic
 
 log = logging.getLogger(__name__)
@@ -94,14 +96,14 @@ def describe_outputs(root: Path, files: list[Path]) -> list[dict[str, Any]]:
 
 
 #: the folder of :func:`record_files` manifests, beside the files they vouch for
-MANIFEST_DIR = "_manifest"
+MANIFEST_DIR = layout.MANIFEST_DIR
 
 
 def record_files(folder: Path, files: list[Path], name: str) -> Path:
     """Vouch for ``files`` of ``folder`` committed outside any task (a published table, a side table): write
     ``folder/_manifest/<name>.json`` with their size and checksum, paths relative to ``folder``, so that
     ``mobjaverse verify`` checks them as it checks a task's outputs. Returns the manifest's path."""
-    path = Path(folder) / MANIFEST_DIR / f"{name}.json"
+    path = layout.manifest_path(folder, name)
     path.parent.mkdir(parents=True, exist_ok=True)
     write_json_atomic(path, {"outputs": describe_outputs(Path(folder), list(files))})
     return path

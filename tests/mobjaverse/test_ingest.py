@@ -11,6 +11,7 @@ from mobjaverse import readers
 from mobjaverse.cli import main
 from mobjaverse.ingest import IngestOptions, collect_files, ingest, summarise
 from mobjaverse.shards import ShardReader, shard_files
+from mobjaverse_schemas import layout
 
 
 @pytest.fixture
@@ -70,13 +71,13 @@ def test_rerun_resumes_without_duplicates(tmp_path, fake_ext):
     first = ingest([tmp_path / "in"], out, task_size=2, progress=False)
     ids = _rows(out, "clips", "clip_id")
     # Simulate a run killed inside task 1: its marker never written, a partial temp shard left behind.
-    (out / "_tasks" / "task-00001.done").unlink()
+    layout.marker_path(layout.ingest_stage_dir(out), "task-00001").unlink()
     for f in shard_files(out, "clips"):
         if f.name.startswith("task-00001-"):
             f.unlink()
     (out / "clips" / ".task-00001-00000.parquet.tmp").write_bytes(b"partial")
     again = ingest([tmp_path / "in"], out, task_size=2, progress=False)
-    assert again.tasks_skipped == len(list((out / "_tasks").glob("*.done"))) - 1
+    assert again.tasks_skipped == len(list(layout.done_dir(layout.ingest_stage_dir(out)).glob("*.json"))) - 1
     assert _rows(out, "clips", "clip_id") == ids
     assert again.clips == first.clips and again.failures == first.failures
     assert not (out / "clips" / ".task-00001-00000.parquet.tmp").exists()

@@ -7,6 +7,7 @@ from pathlib import Path
 from mobjaverse import synthetic
 from mobjaverse.ingest import ingest
 from mobjaverse.writers.gltf import write_gltf
+from mobjaverse_schemas import layout
 from tests.kill_storm import data_files, finish, hidden_files, storm
 
 
@@ -27,13 +28,13 @@ def test_ingest_kill_storm(tmp_path):
     ingest([src], ref, workers=0, task_size=1, progress=False)
     out = tmp_path / "out"
     args = ["-m", "mobjaverse.cli", "ingest", str(src), "--out", str(out), "--workers", "2", "--task-size", "1", "-q"]
-    total = len(list((ref / "_tasks").glob("*.done")))
+    total = len(list(layout.done_dir(layout.ingest_stage_dir(ref)).glob("*.json")))
     log = storm(
         args,
         kills=20,
         total=total,
         jitter=0.2,
-        progress=lambda: len(list((out / "_tasks").glob("*.done"))) if (out / "_tasks").is_dir() else 0,
+        progress=lambda: len(list(layout.done_dir(layout.ingest_stage_dir(out)).glob("*.json"))),
     )
     assert log.kills >= 18 and log.mid_work >= 15, log
     assert not log.orphans, f"pool workers outlived their killed parent: {log.orphans}"

@@ -18,6 +18,7 @@ from mobjaverse.ingest import ingest
 from mobjaverse.shards import ShardReader
 from mobjaverse.storage import UnsupportedURL, local_path, normalise
 from mobjaverse.writers.gltf import write_gltf
+from mobjaverse_schemas import layout
 from tests import s3_server
 from tests.kill_storm import REPO, data_files
 
@@ -93,14 +94,14 @@ def test_ingest_to_s3_resumes_after_kill(tmp_path, s3, private_cache):
     t0 = time.monotonic()
     while time.monotonic() - t0 < 120 and proc.poll() is None:
         s3.invalidate_cache()
-        if len(s3.glob("mjv-out/k/_tasks/*.done")) >= 3:
+        if len(s3.glob(f"mjv-out/k/{layout.INGEST_STAGE_DIR}/{layout.DONE_DIR}/*.json")) >= 3:
             break
         time.sleep(0.05)
     assert proc.poll() is None, "the run ended before it could be killed"
     os.kill(proc.pid, signal.SIGKILL)  # the main process only: its workers must die with it
     proc.wait()
     s3.invalidate_cache()
-    assert 3 <= len(s3.glob("mjv-out/k/_tasks/*.done")) < 13
+    assert 3 <= len(s3.glob(f"mjv-out/k/{layout.INGEST_STAGE_DIR}/{layout.DONE_DIR}/*.json")) < 13
     proc = subprocess.run(args, cwd=REPO, env=env, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "resumed" in proc.stdout

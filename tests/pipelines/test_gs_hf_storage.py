@@ -14,6 +14,7 @@ from mobjaverse.ingest import ingest as run_ingest
 from mobjaverse.shards import ShardReader
 from mobjaverse.writers.gltf import write_gltf
 from mobjaverse_pipelines import LocalExecutor, Pipeline
+from mobjaverse_schemas import layout
 from tests import object_stores, s3_server
 from tests.kill_storm import data_files
 
@@ -115,7 +116,7 @@ def test_ingest_from_and_to_the_url(tmp_path, store):
     # a rerun finds every task complete on the store
     again = run_ingest([url_in], url_out, workers=0, task_size=2, progress=False)
     assert again.tasks_skipped == 3 and again.clips == 5
-    assert [n for n in store.names("ingested") if n.startswith("_tasks/")]
+    assert [n for n in store.names("ingested") if n.startswith(f"{layout.INGEST_STAGE_DIR}/{layout.DONE_DIR}/")]
 
 
 def test_curate_from_and_to_the_url(tmp_path, ingest, store):
