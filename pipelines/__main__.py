@@ -6,6 +6,7 @@ import argparse
 import sys
 
 from mobjaverse import cliutil
+from mobjaverse_schemas import layout
 
 from .cli import add_run_arguments
 from .cli import run as run_pipeline
@@ -62,11 +63,11 @@ def _command(args: argparse.Namespace) -> int:
             sys.stdout.write(to_yaml(resolved, (cfg or {}).get("description")))
         return 0
     with cliutil.local_dataset(args.curated, what="curated folder") as curated:
-        md = curated / "report" / "report.md"
+        md = layout.report_dir(curated) / layout.REPORT_MD
         if args.regenerate or not md.exists():
             md = write_report(curated)
         if args.json:
-            sys.stdout.write((md.parent / "report.json").read_text().rstrip() + "\n")
+            sys.stdout.write((md.parent / layout.REPORT_JSON).read_text().rstrip() + "\n")
             return 0
         sys.stdout.write(md.read_text())
     return 0

@@ -12,6 +12,7 @@ import logging
 import sys
 
 from mobjaverse import cliutil, storage
+from mobjaverse_schemas import layout
 
 from . import DEFAULT_CONFIG
 
@@ -123,9 +124,9 @@ def _curate(args: argparse.Namespace) -> int:
     if code == 0 and not args.dry_run and args.only is None:
         out = storage.normalise(args.output, write=True)
         if isinstance(out, str):  # the run wrote its report there with the rest
-            sys.stdout.write(f"report: {storage.join(out, 'report', 'report.md')}\n")
+            sys.stdout.write(f"report: {storage.join(out, layout.REPORT_DIR, layout.REPORT_MD)}\n")
             return code
-        md = out / "report" / "report.md"
+        md = layout.report_dir(out) / layout.REPORT_MD
         if not md.exists():
             md = write_report(out)
         sys.stdout.write(f"report: {md}\n")

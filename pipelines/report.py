@@ -22,9 +22,9 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from mobjaverse.shards import shard_files, system_memory_pool
-from mobjaverse_schemas import CATEGORIES
+from mobjaverse_schemas import CATEGORIES, layout
 
-from .tasks import STAGE_FILE, WARNINGS_FILE, read_json, write_json_atomic
+from .tasks import read_json, write_json_atomic
 
 log = logging.getLogger(__name__)
 
@@ -81,15 +81,11 @@ class _Distinct:
         return self.size
 
 
-def _stage_dirs(run_dir: Path) -> list[Path]:
-    return sorted(p for p in run_dir.iterdir() if p.is_dir() and p.name[:2].isdigit() and p.name[2:3] == "_")
-
-
 def final_clips_dir(run_dir: Path) -> Path:
     """Where the curated clips are: ``clips/`` once published, else the last stage that wrote clips."""
-    if (run_dir / "clips").is_dir():
+    if layout.table_dir(run_dir, layout.CLIPS).is_dir():
         return run_dir
-    with_clips = [d for d in _stage_dirs(run_dir) if (d / "clips").is_dir()]
+    with_clips = [d for d in layout.stage_dirs(run_dir) if layout.table_dir(d, layout.CLIPS).is_dir()]
     if not with_clips:
         raise FileNotFoundError(f"{run_dir} holds no curated clips: run `python -m mobjaverse_pipelines run` first")
     return with_clips[-1]
@@ -105,10 +101,10 @@ def _collect(run_dir: str | os.PathLike, clips_dir: str | os.PathLike | None) ->
     run_dir = Path(run_dir)
     clips_dir = Path(clips_dir) if clips_dir is not None else final_clips_dir(run_dir)
     stages = []
-    for d in _stage_dirs(run_dir):
-        if not (d / STAGE_FILE).exists():
+    for d in layout.stage_dirs(run_dir):
+        if not layout.stage_file(d).exists():
             continue
-        s = read_json(d / STAGE_FILE)
+        s = read_json(layout.stage_file(d))
         if "counts" not in s:
             continue
         c = s["counts"]
@@ -128,9 +124,9 @@ def _collect(run_dir: str | os.PathLike, clips_dir: str | os.PathLike | None) ->
         )
     # what a stage's plan found worth saying (a split left empty, ...): shown, never only logged
     warnings = []
-    for d in _stage_dirs(run_dir):
-        if (d / STAGE_FILE).exists() and (d / WARNINGS_FILE).exists():
-            warnings += [{"stage": d.name[3:], "message": w} for w in read_json(d / WARNINGS_FILE)]
+    for d in layout.stage_dirs(run_dir):
+        if layout.stage_file(d).exists() and layout.warnings_path(d).exists():
+            warnings += [{"stage": layout.stage_key(d), "message": w} for w in read_json(layout.warnings_path(d))]
     failures = Counter(r["reason"] for rows in _table_batches(run_dir, "failures", ["reason"]) for r in rows)
     # one pass over the light columns, in table order, keeping counts only: memory is flat in the clips
     n, seconds, joint_sum = 0, 0, 0
@@ -214,7 +210,7 @@ def _collect(run_dir: str | os.PathLike, clips_dir: str | os.PathLike | None) ->
 
 def _left_out(run_dir: Path) -> dict[str, str]:
     """The config's stages the run left out (``pipeline.json``: an optional module they need is missing)."""
-    f = run_dir / "pipeline.json"
+    f = layout.pipeline_file(run_dir)
     try:
         return dict(read_json(f).get("left_out") or {}) if f.is_file() else {}
     except (OSError, ValueError, AttributeError):
@@ -377,7 +373,7 @@ def to_markdown(data: dict[str, Any], plots: list[str] = ()) -> str:
 def write_report(run_dir: str | os.PathLike, clips_dir: str | os.PathLike | None = None, plots: bool = True) -> Path:
     """Write ``run_dir/report/`` (``report.json``, ``report.md``, PNGs); returns the Markdown file."""
     run_dir = Path(run_dir)
-    out = run_dir / "report"
+    out = layout.report_dir(run_dir)
     out.mkdir(parents=True, exist_ok=True)
     data = collect(run_dir, clips_dir)
     made: list[str] = []
@@ -394,8 +390,8 @@ def write_report(run_dir: str | os.PathLike, clips_dir: str | os.PathLike | None
     except ImportError as e:  # Pillow is optional (the render extra): the report is still written
         log.warning("report without contact sheets: %s is not installed (pip install 'mobjaverse[render]')", e.name)
         data["category_sheets"] = {}
-    write_json_atomic(out / "report.json", data)
-    md = out / "report.md"
+    write_json_atomic(out / layout.REPORT_JSON, data)
+    md = out / layout.REPORT_MD
     tmp = out / ".report.md.tmp"
     tmp.write_text(to_markdown(data, made))
     os.replace(tmp, md)
@@ -414,7 +410,7 @@ def render_summary(run_dir: Path, clips_dir: Path) -> dict[str, Any]:
     from .vlm.store import read_verdicts
 
     by_judge: dict[str, Counter] = defaultdict(Counter)
-    for v in read_verdicts(run_dir / "vlm_verdicts"):
+    for v in read_verdicts(layout.verdicts_dir(run_dir)):
         by_judge[f"{v.judge} ({v.model})"][v.label] += 1
     curated: Counter = Counter()
     review = 0
@@ -454,7 +450,7 @@ def category_sheets(run_dir: Path, data: dict[str, Any], out: Path, per_category
     from PIL import Image, ImageDraw
 
     made = {}
-    (out / "sheets").mkdir(parents=True, exist_ok=True)
+    (out / layout.SHEETS_DIR).mkdir(parents=True, exist_ok=True)
     for cat, folders in data.get("previews", {}).items():
         strips = []
         for rel in folders[:per_category]:

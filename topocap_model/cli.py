@@ -21,6 +21,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from mobjaverse import cliutil
+from mobjaverse_schemas import layout
 
 from . import registry
 
@@ -218,7 +219,7 @@ def _features(a) -> int:
     n = cache_features(
         a.data, enc, name, a.image_size, batch_frames=a.batch_frames, device=a.device, progress=not a.quiet
     )
-    print(f"features of {n} videos written to {Path(a.data) / 'features'}")
+    print(f"features of {n} videos written to {layout.table_dir(a.data, layout.FEATURES)}")
     return 0
 
 

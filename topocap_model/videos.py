@@ -25,9 +25,10 @@ import logging
 import math
 import os
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
+
+from mobjaverse_schemas import layout
 
 log = logging.getLogger(__name__)
 
@@ -190,7 +191,7 @@ def render_videos(
     if limit is not None:
         positions = positions[:limit]
     assets = AssetLookup([p for p in (assets_dir, data) if p is not None])
-    out_dir = Path(data) / "videos"
+    out_dir = layout.table_dir(data, layout.VIDEOS)
     summary = RenderSummary()
     tasks = [positions[i : i + clips_per_shard] for i in range(0, len(positions), clips_per_shard)]
     bar = tqdm(total=len(positions), desc="render-videos", unit="clip", disable=not progress)

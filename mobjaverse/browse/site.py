@@ -35,6 +35,8 @@ log = logging.getLogger(__name__)
 
 STATIC = Path(__file__).resolve().parent / "static"
 MARKER = ".mobjaverse-browse"
+#: the site's folder of clip pages and their previews (the site's own layout, not a dataset table)
+CLIP_PAGES = "clips"
 THUMB_WIDTH = 360
 #: Side of a clip's poster in the tables (one view at one frame, large enough to tell a dog from a man).
 THUMB_SIDE = 160
@@ -231,14 +233,16 @@ def build_site(
             return x
 
     for i, r in enumerate(tqdm(rows, desc="browse", unit="clip", disable=not progress)):
-        base = out / "clips" / r["slug"]
+        base = out / CLIP_PAGES / r["slug"]
         previews: dict[str, str] = {}
         for kind, path in src.previews(r["clip_id"]).items():
             name = f"{r['slug']}.{'sheet.png' if kind == 'sheet' else kind}"
-            _write(out / "clips" / name, path.read_bytes())
+            _write(out / CLIP_PAGES / name, path.read_bytes())
             previews[kind] = name
         info = src.previews(r["clip_id"], ("info",)).get("info")
-        if "sheet" in previews and _thumbnail(out / "clips" / previews["sheet"], base.with_suffix(".thumb.png"), info):
+        if "sheet" in previews and _thumbnail(
+            out / CLIP_PAGES / previews["sheet"], base.with_suffix(".thumb.png"), info
+        ):
             r["thumb"] = f"clips/{r['slug']}.thumb.png"
         elif "sheet" in previews or "gif" in previews:
             r["thumb"] = f"clips/{previews.get('sheet') or previews['gif']}"

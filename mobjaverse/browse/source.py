@@ -15,6 +15,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from mobjaverse_schemas import layout
+
 from ..render.output import clip_folder
 from ..shards import read_columns, shard_files
 
@@ -64,11 +66,11 @@ class DatasetSource:
 
 
 def _has(folder: Path | None, table: str) -> bool:
-    return folder is not None and (folder / table).is_dir() and bool(shard_files(folder, table))
+    return folder is not None and layout.table_dir(folder, table).is_dir() and bool(shard_files(folder, table))
 
 
 def _pipeline_source(dataset: Path) -> Path | None:
-    pj = dataset / "pipeline.json"
+    pj = layout.pipeline_file(dataset)
     try:
         src = json.loads(pj.read_text()).get("source") if pj.is_file() else None
     except (OSError, ValueError, AttributeError):
@@ -83,9 +85,9 @@ def resolve(dataset: str | os.PathLike) -> DatasetSource:
 
     dataset = Path(dataset)
     clips = final_clip_table(dataset)
-    assets = next((c for c in (clips, dataset, _pipeline_source(dataset)) if _has(c, "assets")), None)
-    decisions = next((c for c in (dataset, clips) if _has(c, "decisions")), None)
-    renders = [d for d in (dataset / "renders", clips / "renders") if d.is_dir()]
+    assets = next((c for c in (clips, dataset, _pipeline_source(dataset)) if _has(c, layout.ASSETS)), None)
+    decisions = next((c for c in (dataset, clips) if _has(c, layout.DECISIONS)), None)
+    renders = [d for d in (layout.renders_dir(dataset), layout.renders_dir(clips)) if d.is_dir()]
     return DatasetSource(dataset, clips, assets, decisions, list(dict.fromkeys(renders)))
 
 

@@ -1,8 +1,9 @@
-"""What ``mobjaverse publish`` reads from a curated folder, found by file layout only (no pipeline imports).
+"""What ``mobjaverse publish`` (and every reader of a curated folder) finds in it, by the folder contract only.
 
 A curated folder (``python -m mobjaverse_pipelines run``'s output) holds the final clip table, the ingest's
 ``assets/`` and ``failures/`` tables, ``pipeline.json`` (the stages and their options) and ``report/``
-(``report.json``, ``report.md``, PNG plots, contact sheets where previews were rendered).
+(``report.json``, ``report.md``, PNG plots, contact sheets where previews were rendered); the names are
+:mod:`mobjaverse_schemas.layout`'s, and this module reads the disk with them (no pipeline imports).
 """
 
 from __future__ import annotations
@@ -13,13 +14,16 @@ import os
 from pathlib import Path
 from typing import Any
 
+from mobjaverse_schemas import layout
+
 from ..shards import shard_files
 
 log = logging.getLogger(__name__)
 
 
-def _stage_dirs(curated: Path) -> list[Path]:
-    return sorted(p for p in curated.iterdir() if p.is_dir() and p.name[:2].isdigit() and p.name[2:3] == "_")
+def has_table(folder: str | os.PathLike, table: str) -> bool:
+    """Whether ``folder`` holds ``table`` with at least one shard."""
+    return layout.table_dir(folder, table).is_dir() and bool(shard_files(folder, table))
 
 
 def final_clip_table(curated: str | os.PathLike) -> Path:
@@ -31,9 +35,9 @@ def final_clip_table(curated: str | os.PathLike) -> Path:
     curated = Path(curated)
     if not curated.is_dir():
         raise FileNotFoundError(f"{curated}: no such folder")
-    if shard_files(curated / "clips", "clips") if (curated / "clips").is_dir() else []:
+    if has_table(curated, layout.CLIPS):
         return curated
-    with_clips = [d for d in _stage_dirs(curated) if (d / "clips").is_dir() and shard_files(d, "clips")]
+    with_clips = [d for d in layout.stage_dirs(curated) if has_table(d, layout.CLIPS)]
     if not with_clips:
         raise FileNotFoundError(
             f"{curated} holds no clip table (clips/*.parquet): give a curated folder, the "
@@ -55,7 +59,7 @@ def read_json(path: Path) -> Any | None:
 
 def pipeline_config(curated: Path) -> dict[str, Any] | None:
     """The stages and options that made the folder (``pipeline.json`` without the machine's input path)."""
-    cfg = read_json(curated / "pipeline.json")
+    cfg = read_json(layout.pipeline_file(curated))
     if not isinstance(cfg, dict):
         return None
     return {k: v for k, v in cfg.items() if k != "source"}
@@ -63,15 +67,15 @@ def pipeline_config(curated: Path) -> dict[str, Any] | None:
 
 def report_files(curated: Path) -> dict[str, Any]:
     """``report/``'s JSON, Markdown, plots and contact sheets (PNG files), whatever of them exists."""
-    rep = curated / "report"
+    rep = layout.report_dir(curated)
     images = sorted(p for p in rep.glob("*.png")) if rep.is_dir() else []
-    previews = curated / "previews"
+    previews = layout.previews_dir(curated)
     sheets = [p for p in images if "contact" in p.name.lower()]
     if previews.is_dir():
         sheets += sorted(p for p in previews.glob("*.png") if "contact" in p.name.lower())
-    md = rep / "report.md"
+    md = rep / layout.REPORT_MD
     return {
-        "json": read_json(rep / "report.json"),
+        "json": read_json(rep / layout.REPORT_JSON),
         "markdown": md.read_text() if md.is_file() else None,
         "plots": [p for p in images if p not in sheets],
         "contact_sheets": sheets,

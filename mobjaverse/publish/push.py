@@ -6,6 +6,8 @@ import logging
 import os
 from pathlib import Path
 
+from mobjaverse_schemas import layout
+
 log = logging.getLogger(__name__)
 
 
@@ -28,7 +30,7 @@ def push(
     except ImportError as e:
         raise ImportError("--push needs huggingface_hub: pip install 'mobjaverse[publish]'") from e
     folder = Path(folder)
-    if not (folder / "README.md").is_file():
+    if not layout.card_file(folder).is_file():
         raise FileNotFoundError(f"{folder} is not a published dataset folder (no README.md)")
     api = HfApi(endpoint=endpoint, token=token)
     api.create_repo(repo, repo_type="dataset", private=private, exist_ok=True)

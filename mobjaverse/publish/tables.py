@@ -25,7 +25,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from mobjaverse_schemas import CLIP_SCHEMA, SCHEMA_VERSION
+from mobjaverse_schemas import CLIP_SCHEMA, SCHEMA_VERSION, layout
 
 from ..records import ARRAY_COLUMNS
 from ..shards import ShardReader
@@ -274,7 +274,7 @@ def write_splits(
     ``curated`` is the curated folder whose rendered contact sheets fill the ``preview`` column.
     """
     schema = published_schema(CLIP_SCHEMA, lists)
-    data = out / "data"
+    data = layout.data_dir(out)
     data.mkdir(parents=True, exist_ok=True)
     factor = 2 if lists else 1
     nfiles = {s: max(1, math.ceil(st.bytes_estimate * factor / max_file_bytes)) for s, st in stats.items()}
@@ -366,7 +366,7 @@ def write_assets(
     """The asset rows the published clips use into ``out/assets/assets-NNNNN-of-MMMMM.parquet``: the files and
     the number of rows (clips without an asset row, such as skeleton-only sources, have none)."""
     reader = ShardReader(curated, "assets")
-    folder = out / "assets"
+    folder = layout.table_dir(out, layout.ASSETS)
     folder.mkdir(parents=True, exist_ok=True)
     parts: list[Path] = []
     writer, size, rows = None, 0, 0

@@ -16,6 +16,8 @@ from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from mobjaverse_schemas import layout
+
 from .output import clip_folder, write_outputs
 from .renderer import Backend, RenderOptions, get_backend, render_clip
 
@@ -46,7 +48,7 @@ class AssetLookup:
 
         self.readers = []
         for f in folders:
-            if (Path(f) / "assets").is_dir():
+            if layout.table_dir(f, layout.ASSETS).is_dir():
                 self.readers.append(ShardReader(f, "assets"))
 
     def get(self, asset_id: str):

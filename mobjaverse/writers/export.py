@@ -22,6 +22,8 @@ import os
 import sys
 from pathlib import Path
 
+from mobjaverse_schemas import layout
+
 from .. import cliutil
 from ..data import Asset, Clip
 from ..shards import ShardReader, shard_files
@@ -64,7 +66,7 @@ def clip_asset(root: str | os.PathLike, clip: Clip) -> Asset | None:
     root = Path(root)
     folders = [root, root.parent]  # a stage folder of a curated run: the assets live one level up
     for f in folders:
-        if (f / "assets").is_dir() and shard_files(f, "assets"):
+        if layout.table_dir(f, layout.ASSETS).is_dir() and shard_files(f, layout.ASSETS):
             try:
                 asset = ShardReader(f, "assets").asset(clip.asset_id)
             except KeyError:

@@ -30,6 +30,7 @@ from starlette.routing import Route
 
 from mobjaverse import viewer
 from mobjaverse.shards import ShardReader
+from mobjaverse_schemas import layout
 
 from . import previews
 from .auth import Auth, valid_name
@@ -96,7 +97,9 @@ class ReviewApp:
         self._clips = ShardReader(source.clips, "clips")
         self._assets = ShardReader(source.assets, "assets") if source.assets is not None else None
         self._glb: OrderedDict[int, bytes] = OrderedDict()
-        self.previews = previews.PreviewMaker(source.review_dir / "previews", renders=source.dataset / "renders")
+        self.previews = previews.PreviewMaker(
+            layout.previews_dir(source.review_dir), renders=layout.renders_dir(source.dataset)
+        )
         routes = [
             Route("/", self.page, methods=["GET"]),
             Route("/login", self.login_page, methods=["GET"]),

@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from mobjaverse.shards import ShardReader, shard_files
+from mobjaverse_schemas import layout
 
 log = logging.getLogger(__name__)
 
@@ -52,21 +53,19 @@ def resolve_source(dataset: str | Path) -> Source:
     if not dataset.is_dir():
         raise ValueError(f"{dataset}: not a folder (expected a curated or ingest folder with clips/)")
     clips = dataset
-    pj = dataset / "pipeline.json"
+    pj = layout.pipeline_file(dataset)
     if pj.exists():
         clips = _manual_review_input(dataset, pj) or dataset
-        from mobjaverse_pipelines.runner import KEPT_INPUT
-
-        if not (clips / "clips").is_dir() and (clips / KEPT_INPUT).is_dir():
-            clips = clips / KEPT_INPUT  # a finished run keeps the reviewed clips there
+        if not layout.table_dir(clips, layout.CLIPS).is_dir() and layout.kept_input_dir(clips).is_dir():
+            clips = layout.kept_input_dir(clips)  # a finished run keeps the reviewed clips there
     if not shard_files(clips, "clips"):
         raise ValueError(f"{clips}: no clip shards under clips/ (run `mobjaverse ingest` or `make curate` first)")
     assets = None
     for cand in (clips, dataset, _pipeline_source(pj)):
-        if cand is not None and (cand / "assets").is_dir() and shard_files(cand, "assets"):
+        if cand is not None and layout.table_dir(cand, layout.ASSETS).is_dir() and shard_files(cand, layout.ASSETS):
             assets = cand
             break
-    return Source(dataset, clips, assets, dataset / "review")
+    return Source(dataset, clips, assets, layout.review_dir(dataset))
 
 
 def _pipeline_source(pj: Path) -> Path | None:

@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from mobjaverse.data import Asset, Mesh, TextureRef
+from mobjaverse_schemas import layout
 
 from ..base import DatasetStage
 
@@ -106,7 +107,7 @@ class BindTextures(DatasetStage):
         outcome: dict[str, dict[str, Any]] = {}
         bound = 0
         with ShardWriter(tmp, "assets", prefix="part") as out:
-            for row in ShardReader(src, "assets") if (src / "assets").is_dir() else []:
+            for row in ShardReader(src, "assets") if layout.table_dir(src, layout.ASSETS).is_dir() else []:
                 asset = records.row_to_asset(row)
                 if asset.asset_id in first_clip:
                     problem = texture_problem(asset, self.min_side, self.flat_std)
@@ -131,9 +132,9 @@ class BindTextures(DatasetStage):
                                 "message": f"{problem}: {type(e).__name__}: {e}",
                             }
                 out.write(records.asset_to_row(asset))
-        if (sd / "assets").exists():
-            shutil.rmtree(sd / "assets")
-        os.replace(tmp / "assets", sd / "assets")
+        if layout.table_dir(sd, layout.ASSETS).exists():
+            shutil.rmtree(layout.table_dir(sd, layout.ASSETS))
+        os.replace(layout.table_dir(tmp, layout.ASSETS), layout.table_dir(sd, layout.ASSETS))
         shutil.rmtree(tmp, ignore_errors=True)
         return {
             "assets_checked": len(first_clip),

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from mobjaverse.data import Clip
+from mobjaverse_schemas import layout
 
 from ..base import Transform
 
@@ -38,7 +39,7 @@ class RenderPreviews(Transform):
     video: str = "mp4"
     frames_png: bool = False
     skeleton: bool = False
-    out: str = "renders"
+    out: str = layout.RENDERS_DIR
 
     def needs(self) -> dict[str, str]:
         from mobjaverse.render import backend_needs

@@ -28,6 +28,7 @@ import numpy as np
 
 from mobjaverse import kinematics, quat
 from mobjaverse.data import Clip
+from mobjaverse_schemas import layout
 
 from ..base import Transform
 from ..rig import asset_for_clip, similarity_clip
@@ -90,7 +91,7 @@ class Standardise(Transform):
 
     def setup(self, context):
         super().setup(context)
-        if self.bbox == "mesh" and (context.source_dir / "assets").is_dir():
+        if self.bbox == "mesh" and layout.table_dir(context.source_dir, layout.ASSETS).is_dir():
             from mobjaverse.shards import ShardReader
 
             self._assets = ShardReader(context.source_dir, "assets")

@@ -9,6 +9,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+from mobjaverse_schemas import layout
+
 from ..base import Stage
 from ..report import write_report
 
@@ -32,7 +34,7 @@ class Stats(Stage):
         preload_plotting()
 
     def outside_dirs(self, run_dir: Path) -> list[Path]:
-        return [Path(run_dir) / "report", Path(run_dir) / "report" / "sheets"]
+        return [layout.report_dir(run_dir), layout.sheets_dir(run_dir)]
 
     def run_once(self, context) -> dict:
         md = write_report(context.run_dir, context.input_dir, plots=self.plots)

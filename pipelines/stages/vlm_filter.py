@@ -31,6 +31,7 @@ from typing import Any
 
 from mobjaverse import records
 from mobjaverse.data import Clip, InvalidData
+from mobjaverse_schemas import layout
 
 from ..base import Decision, Stage
 
@@ -63,7 +64,7 @@ class VlmFilter(Stage):
     verdicts_dir: str | None = None
 
     def _verdicts_folder(self, run_dir: Path) -> Path:
-        folder = Path(self.verdicts_dir) if self.verdicts_dir else Path("vlm_verdicts")
+        folder = Path(self.verdicts_dir) if self.verdicts_dir else Path(layout.VERDICTS_DIR)
         return folder if folder.is_absolute() else Path(run_dir) / folder
 
     def needs(self) -> dict[str, str]:

@@ -47,6 +47,7 @@ from torch.utils.data import DataLoader
 from mobjaverse import kinematics
 from mobjaverse.shards import ShardReader, shard_files
 from mobjaverse.torch_data import ClipWindowDataset, collate, make_sampler, training_draws
+from mobjaverse_schemas import layout
 
 from .heading import camera_yaw
 
@@ -131,7 +132,7 @@ class VideoWindowDataset(ClipWindowDataset):
     def _feature_cameras(self, root) -> list[str | None] | None:
         """For a features table: the recorded camera of each row's video, from the videos table (None without
         one). A videos table's own rows carry their camera."""
-        if not (Path(root) / "videos").is_dir() or not shard_files(root, "videos"):
+        if not layout.table_dir(root, layout.VIDEOS).is_dir() or not shard_files(root, layout.VIDEOS):
             log.warning("%s: features without their videos table: no camera, taken as looking down -Z", root)
             return None
         videos = ShardReader(root, "videos", columns=["video_id", "camera"], cache_dir=None)

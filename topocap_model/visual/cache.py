@@ -11,10 +11,11 @@ tasks. (The built-in encoder is trained with the flow model, so its tokens are n
 from __future__ import annotations
 
 import os
-from pathlib import Path
 
 import numpy as np
 import torch
+
+from mobjaverse_schemas import layout
 
 
 @torch.no_grad()
@@ -36,11 +37,11 @@ def cache_features(
     from ..flow.data import decode_frame
     from .base import frames_to_tensor
 
-    if not (Path(data) / "videos").is_dir():
+    if not layout.table_dir(data, layout.VIDEOS).is_dir():
         raise ValueError(f"{data}: no videos table (run `topocap render-videos` first)")
     videos = ShardReader(data, "videos", columns=["video_id", "clip_id", "frames"], cache_dir=None)
     encoder = encoder.to(device).eval()
-    out_dir = Path(data) / "features"
+    out_dir = layout.table_dir(data, layout.FEATURES)
     slug = "".join(ch if ch.isalnum() else "_" for ch in encoder_name)[:40]
     done = 0
     n = len(videos)
