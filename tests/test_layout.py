@@ -49,12 +49,13 @@ CONTRACT_NAMES = (
 )
 _NAMES = "|".join(re.escape(n) for n in CONTRACT_NAMES)
 #: a path built by hand: ``x / "clips"``, ``Path(x, "clips")``, ``os.path.join(x, "clips")``, ``join(x, "clips")``,
-#: a stage folder's name guessed (``name[:2].isdigit()``) or made (``f"{i:02d}_{key}"``)
+#: a stage folder's name guessed (``name[:2].isdigit()``, ``glob("[0-9][0-9]_name")``) or made (``f"{i:02d}_{key}"``)
 BY_HAND = (
     re.compile(rf'/\s*["\']({_NAMES})["\']'),
     re.compile(rf'(?:Path|join)\([^()\n]*,\s*["\']({_NAMES})["\']'),
     re.compile(r"\[:2\]\.isdigit\(\)"),
     re.compile(r":02d\}_"),
+    re.compile(r"\[0-9\]\[0-9\]_"),
 )
 
 
@@ -92,6 +93,7 @@ def test_no_module_builds_a_dataset_path_by_hand():
         'os.path.join(out, "pipeline.json")',
         "keep = [p for p in d.iterdir() if p.name[:2].isdigit()]",
         'name = f"{i + 1:02d}_{key}"',
+        'bound = sorted(Path(dataset).glob("[0-9][0-9]_bind_textures"))',
     ],
 )
 def test_the_check_sees_each_way_of_building_a_path(line):

@@ -81,7 +81,7 @@ def render_dataset(
     for c in unknown:
         summary.failed[c] = "no such clip in the dataset"
     if assets_dir is None:  # a curated folder: its bind_textures stage's asset table holds the bound textures
-        bound = sorted(Path(dataset).glob("[0-9][0-9]_bind_textures"))
+        bound = [d for d in layout.stage_dirs(dataset) if layout.stage_key(d) == "bind_textures"]
         assets_dir = bound[-1] if bound else None
     assets = AssetLookup([p for p in (assets_dir, dataset) if p is not None])
     own = isinstance(backend, str)

@@ -1,5 +1,8 @@
 """Completion markers: a task is done when its marker exists and everything the marker vouches for is intact.
 
+Every stage, ingest and each curation stage alike, keeps its markers at ``<stage folder>/_done/<task>.json``
+(:func:`mobjaverse_schemas.layout.marker_path`): one dialect for every output of the task framework.
+
 A marker is a small JSON file written (atomically, durably) only after every output file of its task has
 been committed. It records what the task was (so a marker of another plan is not trusted) and, for each
 output file, its path relative to the run's root, size and checksum (``"digest": "<algorithm>:<hex>"``). On
