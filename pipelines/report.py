@@ -83,9 +83,9 @@ class _Distinct:
 
 def final_clips_dir(run_dir: Path) -> Path:
     """Where the curated clips are: ``clips/`` once published, else the last stage that wrote clips."""
-    if layout.table_dir(run_dir, layout.CLIPS).is_dir():
+    if layout.clips_dir(run_dir).is_dir():
         return run_dir
-    with_clips = [d for d in layout.stage_dirs(run_dir) if layout.table_dir(d, layout.CLIPS).is_dir()]
+    with_clips = [d for d in layout.stage_dirs(run_dir) if layout.clips_dir(d).is_dir()]
     if not with_clips:
         raise FileNotFoundError(f"{run_dir} holds no curated clips: run `python -m mobjaverse_pipelines run` first")
     return with_clips[-1]

@@ -188,7 +188,7 @@ class Pipeline:
         after_stage,
         label: str,
     ) -> dict[str, Any]:
-        if not layout.table_dir(source, layout.CLIPS).is_dir():
+        if not layout.clips_dir(source).is_dir():
             raise ValueError(f"{source} has no clips/ folder: expected the output of `mobjaverse ingest`")
         if only is not None and only not in self.names:
             raise ValueError(f"--only {only!r} is not a stage of this pipeline; stages: {self.names}")
@@ -233,14 +233,9 @@ class Pipeline:
             last = seg[-1]
             sd = dirs[keys[-1]]
             keeps = input_stage is not None and getattr(stage_class(keys[0]), "keeps_input", False)
-            if (
-                keeps
-                and not layout.table_dir(input_stage, layout.CLIPS).is_dir()
-                and layout.kept_input_dir(input_stage).is_dir()
-            ):
-                os.replace(
-                    layout.kept_input_dir(input_stage), layout.table_dir(input_stage, layout.CLIPS)
-                )  # the stage may be redone from it
+            if keeps and not layout.clips_dir(input_stage).is_dir() and layout.kept_input_dir(input_stage).is_dir():
+                # the stage may be redone from it
+                os.replace(layout.kept_input_dir(input_stage), layout.clips_dir(input_stage))
             ctxs = [TaskContext(source, output, dirs[k], input_dir, dirs) for k in keys]
             # a table made from the ingest folder (kept) that a later stage replaces needs no fsync: a machine
             # crash costs a check of its tasks and the redoing of those it damaged
@@ -265,13 +260,12 @@ class Pipeline:
                 break
             if input_stage is not None and not self.keep_intermediate:
                 if keeps:  # a stage whose outside state may change (manual review) keeps its input, off `clips`
-                    if layout.table_dir(input_stage, layout.CLIPS).is_dir():
+                    if layout.clips_dir(input_stage).is_dir():
                         shutil.rmtree(layout.kept_input_dir(input_stage), ignore_errors=True)
-                        os.replace(layout.table_dir(input_stage, layout.CLIPS), layout.kept_input_dir(input_stage))
+                        os.replace(layout.clips_dir(input_stage), layout.kept_input_dir(input_stage))
                 else:
-                    shutil.rmtree(
-                        layout.table_dir(input_stage, layout.CLIPS), ignore_errors=True
-                    )  # committed downstream: not needed now
+                    # committed downstream: not needed now
+                    shutil.rmtree(layout.clips_dir(input_stage), ignore_errors=True)
             if last == last_streaming:
                 # a stage that writes the asset table anew (bind_textures) gives the published one
                 writers = [dirs[c.key] for c in self.stages if getattr(stage_class(c.key), "writes_assets", False)]
@@ -282,7 +276,7 @@ class Pipeline:
             else:
                 input_dir = sd
             input_stage = sd
-        if layout.table_dir(output, layout.CLIPS).is_dir():
+        if layout.clips_dir(output).is_dir():
             write_curated_card(output)
         return summaries
 
@@ -291,7 +285,7 @@ class Pipeline:
         source, output = storage.normalise(source), storage.normalise(output, write=True)
         if isinstance(source, str) or isinstance(output, str):
             raise ValueError("a dry run reads local folders only; run it where the folders are mirrored")
-        if not layout.table_dir(source, layout.CLIPS).is_dir():
+        if not layout.clips_dir(source).is_dir():
             raise ValueError(f"{source} has no clips/ folder: expected the output of `mobjaverse ingest`")
         rows = []
         first, input_dir = True, source
@@ -310,7 +304,7 @@ class Pipeline:
                 if row["complete"]:
                     summary = read_json(layout.stage_file(sd))
                     row.update({f: summary[f] for f in ("tasks", "rows_in", "rows_out") if f in summary})
-                elif reached and streams and layout.table_dir(input_dir, layout.CLIPS).is_dir():
+                elif reached and streams and layout.clips_dir(input_dir).is_dir():
                     tasks = tasks if tasks is not None else make_tasks(input_dir, self.rows_per_task)
                     row.update(
                         tasks=len(tasks),
@@ -350,7 +344,7 @@ class Pipeline:
             log.info("stage %s: complete, skipped", sc.key)
             return {**read_json(done), "skipped": True}  # its times are an earlier run's
         remove_stale_tmp(sd)  # stage-level JSON whose atomic write a kill cut short
-        if stage.streams and not layout.table_dir(ctx.input_dir, layout.CLIPS).is_dir():
+        if stage.streams and not layout.clips_dir(ctx.input_dir).is_dir():
             raise RuntimeError(
                 f"stage {sc.key}: its input {ctx.input_dir} has no clips/ (removed as intermediate?); "
                 f"rerun from the first incomplete stage or set keep_intermediate: true"
@@ -432,7 +426,7 @@ class Pipeline:
             return {k: {**read_json(layout.stage_file(sd)), "skipped": True} for k, sd in zip(keys, dirs, strict=True)}
         for sd in dirs:
             remove_stale_tmp(sd)
-        if not layout.table_dir(src, layout.CLIPS).is_dir():
+        if not layout.clips_dir(src).is_dir():
             raise RuntimeError(
                 f"stage {keys[0]}: its input {src} has no clips/ (removed as intermediate?); rerun "
                 f"from the first incomplete stage or set keep_intermediate: true"
@@ -546,7 +540,7 @@ def _intact(run_dir: Path, dirs: list[Path]) -> bool:
     has what its markers vouch for. Only tables written without ``fsync`` in another boot are read (a machine
     crash since); tasks whose files it damaged lose their markers, and the stage its completion, so it runs
     again and redoes just those tasks. Its input is the ingest folder, which is kept, so it always can."""
-    if not layout.table_dir(dirs[-1], layout.CLIPS).is_dir():
+    if not layout.clips_dir(dirs[-1]).is_dir():
         return True  # consumed by the next stage already (which is durable) or published
     bad = unsynced_damage(layout.done_dir(dirs[-1]), run_dir)
     if not bad:
@@ -619,8 +613,8 @@ def publish(
     ``assets`` and ``failures`` are hard links (copies across filesystems) into a temporary folder renamed
     into place. Idempotent.
     """
-    src_clips = layout.table_dir(final_stage_dir, layout.CLIPS)
-    dst = layout.table_dir(output, layout.CLIPS)
+    src_clips = layout.clips_dir(final_stage_dir)
+    dst = layout.clips_dir(output)
     if src_clips.is_dir():
         dst.mkdir(exist_ok=True)
         for f in shard_files(final_stage_dir, layout.CLIPS):

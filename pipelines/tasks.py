@@ -130,7 +130,7 @@ class CurationStage(TaskStage):
     def outputs(self, task: Task) -> list[Output]:
         sd = self.context.stage_dir
         return [
-            Output(layout.CLIPS, layout.table_dir(sd, layout.CLIPS), task.name),
+            Output(layout.CLIPS, layout.clips_dir(sd), task.name),
             Output(
                 layout.DECISIONS, layout.table_dir(self.context.run_dir, layout.DECISIONS), f"{sd.name}-{task.name}"
             ),
@@ -299,7 +299,7 @@ class SegmentStage(TaskStage):
 
     def outputs(self, task: Task) -> list[Output]:
         last = self.members[-1]
-        outs = [Output(layout.CLIPS, layout.table_dir(last.context.stage_dir, layout.CLIPS), task.name)]
+        outs = [Output(layout.CLIPS, layout.clips_dir(last.context.stage_dir), task.name)]
         for m in self.members:
             outs.append(
                 Output(

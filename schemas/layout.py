@@ -122,6 +122,11 @@ def table_dir(root: str | os.PathLike, table: str) -> Path:
     return Path(root) / table
 
 
+def clips_dir(root: str | os.PathLike) -> Path:
+    """The clip table's folder under ``root`` (``root/clips``): the table every reader looks for first."""
+    return Path(root) / CLIPS
+
+
 def stage_name(index: int, name: str) -> str:
     """The folder name of stage ``name`` at 1-based position ``index`` of a pipeline (``01_validate_tree``)."""
     if not 0 <= index <= 99:

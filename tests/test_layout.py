@@ -101,7 +101,7 @@ def test_the_check_sees_each_way_of_building_a_path(line):
 
 
 def test_the_check_leaves_names_that_are_not_paths():
-    assert not by_hand('ShardReader(root, "clips")\nlayout.table_dir(root, layout.CLIPS)\n# root / "clips"\n')
+    assert not by_hand('ShardReader(root, "clips")\nlayout.clips_dir(root)\n# root / "clips"\n')
 
 
 def test_stage_folders(tmp_path):
@@ -127,7 +127,7 @@ def test_stage_folders(tmp_path):
 
 
 def test_tables_and_bookkeeping(tmp_path):
-    assert layout.table_dir(tmp_path, "clips") == tmp_path / "clips"
+    assert layout.table_dir(tmp_path, "clips") == layout.clips_dir(tmp_path) == tmp_path / "clips"
     assert layout.table_dir(tmp_path, layout.FEATURES) == tmp_path / "features"
     with pytest.raises(ValueError, match="unknown table 'clip'"):
         layout.table_dir(tmp_path, "clip")

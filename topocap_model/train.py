@@ -51,7 +51,7 @@ def train_split(data: str | os.PathLike) -> str | list | None:
     clips whose split is null (not assigned)."""
     splits = ShardReader(data, "clips", columns=["split"]).read_column("split").to_pylist()
     if not splits:
-        raise ValueError(f"{data}: no clips under {layout.table_dir(data, layout.CLIPS)}")
+        raise ValueError(f"{data}: no clips under {layout.clips_dir(data)}")
     if all(s is None for s in splits):
         log.warning("%s: no clip has a split; training on all %d clips", data, len(splits))
         return None

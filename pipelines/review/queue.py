@@ -56,7 +56,7 @@ def resolve_source(dataset: str | Path) -> Source:
     pj = layout.pipeline_file(dataset)
     if pj.exists():
         clips = _manual_review_input(dataset, pj) or dataset
-        if not layout.table_dir(clips, layout.CLIPS).is_dir() and layout.kept_input_dir(clips).is_dir():
+        if not layout.clips_dir(clips).is_dir() and layout.kept_input_dir(clips).is_dir():
             clips = layout.kept_input_dir(clips)  # a finished run keeps the reviewed clips there
     if not shard_files(clips, "clips"):
         raise ValueError(f"{clips}: no clip shards under clips/ (run `mobjaverse ingest` or `make curate` first)")
