@@ -585,9 +585,8 @@ def _refuse_foreign_tables(out: Path, tasks: list[Task]) -> None:
     prefixes = tuple(f"{layout.task_name(t.index)}-" for t in tasks)
     foreign = []
     for table in TABLES:
-        for f in (
-            sorted(layout.table_dir(out, table).glob("*.parquet")) if layout.table_dir(out, table).is_dir() else []
-        ):
+        folder = layout.table_dir(out, table)
+        for f in sorted(folder.glob("*.parquet")) if folder.is_dir() else []:
             rel = f.relative_to(out).as_posix()
             if rel not in vouched and not f.name.startswith(prefixes):
                 foreign.append(rel)
