@@ -16,6 +16,8 @@ from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from mobjaverse_schemas import layout
+
 from .output import clip_folder, write_outputs
 from .renderer import Backend, RenderOptions, get_backend, render_clip
 
@@ -46,7 +48,7 @@ class AssetLookup:
 
         self.readers = []
         for f in folders:
-            if (Path(f) / "assets").is_dir():
+            if layout.table_dir(f, layout.ASSETS).is_dir():
                 self.readers.append(ShardReader(f, "assets"))
 
     def get(self, asset_id: str):
@@ -79,7 +81,7 @@ def render_dataset(
     for c in unknown:
         summary.failed[c] = "no such clip in the dataset"
     if assets_dir is None:  # a curated folder: its bind_textures stage's asset table holds the bound textures
-        bound = sorted(Path(dataset).glob("[0-9][0-9]_bind_textures"))
+        bound = [d for d in layout.stage_dirs(dataset) if layout.stage_key(d) == "bind_textures"]
         assets_dir = bound[-1] if bound else None
     assets = AssetLookup([p for p in (assets_dir, dataset) if p is not None])
     own = isinstance(backend, str)

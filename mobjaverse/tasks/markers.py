@@ -1,5 +1,8 @@
 """Completion markers: a task is done when its marker exists and everything the marker vouches for is intact.
 
+Every stage, ingest and each curation stage alike, keeps its markers at ``<stage folder>/_done/<task>.json``
+(:func:`mobjaverse_schemas.layout.marker_path`): one dialect for every output of the task framework.
+
 A marker is a small JSON file written (atomically, durably) only after every output file of its task has
 been committed. It records what the task was (so a marker of another plan is not trusted) and, for each
 output file, its path relative to the run's root, size and checksum (``"digest": "<algorithm>:<hex>"``). On
@@ -21,6 +24,8 @@ import hashlib
 import logging
 from pathlib import Path
 from typing import Any
+
+from mobjaverse_schemas import layout
 
 from .atomic import boot_id, is_tmp_of, read_json, write_json_atomic
 
@@ -94,14 +99,14 @@ def describe_outputs(root: Path, files: list[Path]) -> list[dict[str, Any]]:
 
 
 #: the folder of :func:`record_files` manifests, beside the files they vouch for
-MANIFEST_DIR = "_manifest"
+MANIFEST_DIR = layout.MANIFEST_DIR
 
 
 def record_files(folder: Path, files: list[Path], name: str) -> Path:
     """Vouch for ``files`` of ``folder`` committed outside any task (a published table, a side table): write
     ``folder/_manifest/<name>.json`` with their size and checksum, paths relative to ``folder``, so that
     ``mobjaverse verify`` checks them as it checks a task's outputs. Returns the manifest's path."""
-    path = Path(folder) / MANIFEST_DIR / f"{name}.json"
+    path = layout.manifest_path(folder, name)
     path.parent.mkdir(parents=True, exist_ok=True)
     write_json_atomic(path, {"outputs": describe_outputs(Path(folder), list(files))})
     return path
