@@ -5,8 +5,8 @@ topocap train cvae|flow --data DIR|URL [--config CONFIG] [--out RUN] [--resume] 
               [KEY=VALUE ...]
 topocap eval cvae|flow --data DIR|URL --checkpoint RUN|WEIGHTS|CKPT [--split S|all ...] [--window W] [--groups]
              [--per-clip FILE.csv] [MODEL OPTIONS]
-topocap render-videos --data DIR [--size 128] [--videos-per-clip 1] [--seed 0] [--assets DIR]
-topocap features --data DIR --encoder dinov2 --encoder-path LOCAL_DIR [--grid 4] [--image-size 224]
+topocap render-videos --data DIR [--size 128] [--videos-per-clip 1] [--seed 0] [--assets DIR] [--overwrite]
+topocap features --data DIR --encoder dinov2 --encoder-path LOCAL_DIR [--grid 4] [--image-size 224] [--overwrite]
 topocap animate --video VIDEO_OR_FRAME_DIR --rig RIG --out OUT.glb --checkpoint RUN [--bvh OUT.bvh] [--compare OUT.mp4]
                 [--camera-azimuth DEG]
 topocap retarget --checkpoint CKPT --source CLIP --target RIG --out OUT [--data DIR] [--target-data DIR]
@@ -200,6 +200,7 @@ def _render_videos(a) -> int:
         limit=a.limit,
         clips_per_shard=a.clips_per_shard,
         progress=not a.quiet,
+        overwrite=a.overwrite,
     )
     print(f"videos written {s.written}, tasks already done {s.skipped_tasks}, failed {len(s.failed)}")
     for k, msg in sorted(s.failed.items()):
@@ -208,6 +209,7 @@ def _render_videos(a) -> int:
 
 
 def _features(a) -> int:
+    from .table_tasks import folder_identity
     from .visual import build_encoder
     from .visual.cache import cache_features
 
@@ -215,8 +217,17 @@ def _features(a) -> int:
     if not enc.frozen:
         raise ValueError(f"encoder {a.encoder!r} is trained with the flow model; only frozen encoders are cached")
     name = f"{a.encoder}:{Path(a.encoder_path).name}" if a.encoder_path else a.encoder
+    identity = {"encoder": a.encoder, "grid": a.grid, "weights": folder_identity(a.encoder_path)}
     n = cache_features(
-        a.data, enc, name, a.image_size, batch_frames=a.batch_frames, device=a.device, progress=not a.quiet
+        a.data,
+        enc,
+        name,
+        a.image_size,
+        batch_frames=a.batch_frames,
+        device=a.device,
+        progress=not a.quiet,
+        identity=identity,
+        overwrite=a.overwrite,
     )
     print(f"features of {n} videos written to {Path(a.data) / 'features'}")
     return 0
@@ -342,6 +353,7 @@ def _add_render_videos(sub) -> None:
     v.add_argument("--split", help="only clips of this split")
     v.add_argument("--limit", type=int, help="at most this many clips")
     v.add_argument("--clips-per-shard", type=int, default=64, help="clips per resumable task (one shard each)")
+    _overwrite_option(v, "videos")
     cliutil.add_verbosity(v)
     v.set_defaults(func=_render_videos)
 
@@ -355,6 +367,7 @@ def _add_features(sub) -> None:
     f.add_argument("--image-size", type=int, default=224, help="frame size fed to the encoder (model.image_size)")
     f.add_argument("--batch-frames", type=int, default=64)
     f.add_argument("--device", default="cpu")
+    _overwrite_option(f, "features")
     cliutil.add_verbosity(f)
     f.set_defaults(func=_features)
 
@@ -420,6 +433,15 @@ def _add_retarget(sub) -> None:
     )
     cliutil.add_verbosity(r)
     r.set_defaults(func=_retarget)
+
+
+def _overwrite_option(p: argparse.ArgumentParser, table: str) -> None:
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help=f"replace a {table}/ table made with other options or from another input (once the new one is "
+        "complete); without it such a table is refused",
+    )
 
 
 def _threads_option(p: argparse.ArgumentParser) -> None:

@@ -11,10 +11,12 @@ lines up with a motion frame. The camera (intrinsics and camera-to-world pose, m
 thicker bone capsules, anti-aliasing, and a distance set from the lens so that the clip fills a given part of
 the frame.
 
-Output: the ``videos`` table (``mobjaverse_schemas.VIDEO_SCHEMA``) next to the clip table, frames PNG-encoded.
-The work is split into tasks of ``clips_per_shard`` clips; each task writes one shard under a name of its
-own, atomically, and a rerun skips tasks whose shard exists, so an interrupted run resumes. A clip that
-fails to render is logged and counted, never fatal.
+Output: the ``videos`` table (``mobjaverse_schemas.VIDEO_SCHEMA``) next to the clip table, frames PNG-encoded,
+written on the task framework (:mod:`topocap_model.table_tasks`): tasks of ``clips_per_shard`` clips, each
+committed atomically with a completion marker, under a plan of every option above and of the clip and asset
+tables' checksums. A rerun resumes; one with other options or on another input is refused unless
+``overwrite``, which replaces the table once the new one is complete. A clip that fails to render is logged and
+counted, never fatal.
 """
 
 from __future__ import annotations
@@ -26,8 +28,14 @@ import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+from .table_tasks import TableStage, TableTask, build_table, make_tasks, shard_identity
+
+if TYPE_CHECKING:
+    from mobjaverse.tasks import TaskSink
 
 log = logging.getLogger(__name__)
 
@@ -162,6 +170,99 @@ def downsample(frames: np.ndarray, k: int) -> np.ndarray:
     return np.rint(blocks.mean((2, 4))).astype(np.uint8)
 
 
+@dataclass
+class VideoStage(TableStage):
+    """``render-videos`` as a stage of the task framework: task ``k`` renders its clips into ``videos/task-k-*``."""
+
+    out: Path
+    data: Path
+    settings: VideoSettings
+    backend: str = "pyrender"
+    asset_folders: tuple[Path, ...] = ()
+    table = "videos"
+
+    def __getstate__(self):  # the readers are opened again where the stage runs
+        return {k: v for k, v in self.__dict__.items() if not k.startswith("_")}
+
+    def execute(self, task: TableTask, sink: TaskSink, isolate: bool) -> dict:
+        from mobjaverse.render import get_backend
+        from mobjaverse.render.batch import AssetLookup
+        from mobjaverse.shards import ShardReader
+        from mobjaverse.tasks.worker import resource
+
+        if "_clips" not in self.__dict__:
+            self._clips = ShardReader(self.data, "clips")
+            self._assets = AssetLookup(self.asset_folders)
+        b = resource(("render-backend", self.backend), lambda: get_backend(self.backend))
+        failed: dict[str, str] = {}
+        written = 0
+        for pos in task.rows:
+            written += self._render_clip(pos, b, sink, failed)
+            self.progress(1)
+        return {"written": written, "failed": failed}
+
+    def progress(self, clips: int) -> None:
+        """Called after each clip (the driver's progress bar, when the stage runs in the driver)."""
+
+    def _render_clip(self, pos: int, b, sink: TaskSink, failed: dict[str, str]) -> int:
+        from mobjaverse.render import render_clip
+
+        from .flow.data import encode_frame
+
+        settings = self.settings
+        clip = self._clips.clip(pos)
+        if clip.motion.num_frames > settings.max_frames:
+            m, n = clip.motion, settings.max_frames
+            clip = clip.replace(motion=dataclasses.replace(m, rotations=m.rotations[:n], offsets=m.offsets[:n]))
+        try:
+            asset = self._assets.get(clip.asset_id)
+        except Exception as e:  # noqa: BLE001 - a bad asset row costs its mesh, not the clip
+            log.warning("%s: asset %s unreadable (%s); drawing bone capsules", clip.clip_id, clip.asset_id, e)
+            asset = None
+        radius = (settings.capsule_radius or 0.0) * clip.skeleton.extent()  # one per clip
+        written = 0
+        for v in range(settings.videos_per_clip):
+            opts = random_view(settings, pos, v)
+            if radius > 0:  # (a single joint has no extent: the renderer's radius then)
+                opts = opts.replace(capsule_radius=radius)
+            try:
+                res = render_clip(clip, asset, opts, b)
+            except Exception as e:  # noqa: BLE001 - one bad clip never stops a batch
+                log.warning("render failed for %s: %s", clip.clip_id, e)
+                failed[f"{clip.clip_id}/{v}"] = f"{type(e).__name__}: {e}"
+                continue
+            rgb = downsample(res.rgb[0], settings.supersample)  # (M, S, S, 3)
+            frames = [encode_frame(f, settings.image_format) for f in rgb]
+            draw = {
+                "renderer": res.backend,
+                "kind": res.kind,
+                "textured": res.textured,
+                "background": opts.background,
+                "base_color": opts.base_color,
+                "seed": opts.seed,
+                "lighting": "renderer default",
+                "capsule_radius": settings.capsule_radius,
+                "supersample": settings.supersample,
+            }
+            sink.write(
+                "videos",
+                {
+                    "clip_id": clip.clip_id,
+                    "video_id": f"{clip.clip_id}/{v}",
+                    "num_frames": len(frames),
+                    "width": settings.size,
+                    "height": settings.size,
+                    "fps": float(clip.motion.fps),
+                    "image_format": settings.image_format,
+                    "frames": frames,
+                    "camera": camera_json(res.cameras[0], opts, settings.supersample),
+                    "render": json.dumps(draw),
+                },
+            )
+            written += 1
+        return written
+
+
 def render_videos(
     data: str | os.PathLike,
     settings: VideoSettings | None = None,
@@ -171,90 +272,62 @@ def render_videos(
     limit: int | None = None,
     clips_per_shard: int = 64,
     progress: bool = True,
+    overwrite: bool = False,
 ) -> RenderSummary:
-    """Render the clips of ``data`` into ``data/videos/``; see the module docstring."""
+    """Render the clips of ``data`` into ``data/videos/``; see the module docstring.
+
+    Raises:
+        mobjaverse.tasks.PlanMismatch: ``data/videos`` was made otherwise and ``overwrite`` is off.
+    """
     from tqdm import tqdm
 
-    from mobjaverse.render import get_backend, render_clip
-    from mobjaverse.render.batch import AssetLookup
-    from mobjaverse.shards import ShardReader, ShardWriter
-
-    from .flow.data import encode_frame
+    from mobjaverse.shards import ShardReader
+    from mobjaverse.tasks.worker import drop_resource
 
     settings = settings or VideoSettings()
-    clips = ShardReader(data, "clips")
-    positions = list(range(len(clips)))
+    data = Path(data)
+    clips = ShardReader(data, "clips", columns=["clip_id", "split"])
+    ids = clips.read_column("clip_id").to_pylist()
+    positions = list(range(len(ids)))
     if split is not None:
         splits = clips.read_column("split").to_pylist()
         positions = [i for i in positions if splits[i] == split]
     if limit is not None:
         positions = positions[:limit]
-    assets = AssetLookup([p for p in (assets_dir, data) if p is not None])
-    out_dir = Path(data) / "videos"
+    folders = tuple(Path(p) for p in (assets_dir, data) if p is not None)
+    tasks = make_tasks(positions, [ids[i] for i in positions], clips_per_shard)
+    plan = {
+        "command": "topocap render-videos",
+        "settings": dataclasses.asdict(settings),
+        "backend": backend,
+        "split": split,
+        "limit": limit,
+        "clips_per_shard": clips_per_shard,
+        "input": {"clips": shard_identity(data, "clips"), "assets": [shard_identity(f, "assets") for f in folders]},
+    }
     summary = RenderSummary()
-    tasks = [positions[i : i + clips_per_shard] for i in range(0, len(positions), clips_per_shard)]
     bar = tqdm(total=len(positions), desc="render-videos", unit="clip", disable=not progress)
-    with get_backend(backend) as b:
-        for k, task in enumerate(tasks):
-            prefix = f"render-s{settings.seed}-{settings.size}px-t{k:05d}"
-            if out_dir.is_dir() and any(out_dir.glob(f"{prefix}-*.parquet")):
-                summary.skipped_tasks += 1
-                bar.update(len(task))
-                continue
-            with ShardWriter(data, "videos", prefix=prefix) as w:
-                for pos in task:
-                    bar.update(1)
-                    clip = clips.clip(pos)
-                    if clip.motion.num_frames > settings.max_frames:
-                        m, n = clip.motion, settings.max_frames
-                        clip = clip.replace(
-                            motion=dataclasses.replace(m, rotations=m.rotations[:n], offsets=m.offsets[:n])
-                        )
-                    try:
-                        asset = assets.get(clip.asset_id)
-                    except Exception as e:  # noqa: BLE001 - a bad asset row costs its mesh, not the clip
-                        log.warning(
-                            "%s: asset %s unreadable (%s); drawing bone capsules", clip.clip_id, clip.asset_id, e
-                        )
-                        asset = None
-                    radius = (settings.capsule_radius or 0.0) * clip.skeleton.extent()  # one per clip
-                    for v in range(settings.videos_per_clip):
-                        opts = random_view(settings, pos, v)
-                        if radius > 0:  # (a single joint has no extent: the renderer's radius then)
-                            opts = opts.replace(capsule_radius=radius)
-                        try:
-                            res = render_clip(clip, asset, opts, b)
-                        except Exception as e:  # noqa: BLE001 - one bad clip never stops a batch
-                            log.warning("render failed for %s: %s", clip.clip_id, e)
-                            summary.failed[f"{clip.clip_id}/{v}"] = f"{type(e).__name__}: {e}"
-                            continue
-                        rgb = downsample(res.rgb[0], settings.supersample)  # (M, S, S, 3)
-                        frames = [encode_frame(f, settings.image_format) for f in rgb]
-                        draw = {
-                            "renderer": res.backend,
-                            "kind": res.kind,
-                            "textured": res.textured,
-                            "background": opts.background,
-                            "base_color": opts.base_color,
-                            "seed": opts.seed,
-                            "lighting": "renderer default",
-                            "capsule_radius": settings.capsule_radius,
-                            "supersample": settings.supersample,
-                        }
-                        w.write(
-                            {
-                                "clip_id": clip.clip_id,
-                                "video_id": f"{clip.clip_id}/{v}",
-                                "num_frames": len(frames),
-                                "width": settings.size,
-                                "height": settings.size,
-                                "fps": float(clip.motion.fps),
-                                "image_format": settings.image_format,
-                                "frames": frames,
-                                "camera": camera_json(res.cameras[0], opts, settings.supersample),
-                                "render": json.dumps(draw),
-                            }
-                        )
-                        summary.written += 1
-    bar.close()
+
+    class Stage(VideoStage):
+        def progress(self, clips: int) -> None:
+            bar.update(clips)
+
+    def done(task: TableTask, marker: dict) -> None:
+        summary.written += marker["written"]
+        summary.failed.update(marker["failed"])
+
+    try:
+        _, summary.skipped_tasks = build_table(
+            data,
+            "videos",
+            plan,
+            tasks,
+            lambda out: Stage(out, data, settings, backend, folders),
+            "topocap render-videos",
+            overwrite,
+            on_done=done,
+        )
+    finally:
+        drop_resource(("render-backend", backend))
+        bar.close()
     return summary
