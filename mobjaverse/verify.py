@@ -56,6 +56,9 @@ def manifest(root: Path) -> dict[str, dict]:
     out: dict[str, dict] = {}
     markers = [(m, "") for pattern in MARKER_GLOBS for m in sorted(root.glob(pattern))]
     markers += [(m, m.parent.parent.relative_to(root).as_posix()) for m in sorted(root.glob(MANIFEST_GLOB))]
+    # a hidden folder is an unfinished write (a table being built to replace another): its markers vouch for
+    # files that are not in place yet
+    markers = [(m, base) for m, base in markers if not _hidden(m, root)]
     for m, base in markers:
         try:
             content = json.loads(m.read_text())
@@ -67,6 +70,10 @@ def manifest(root: Path) -> dict[str, dict]:
                 rel = o["path"] if base in ("", ".") else f"{base}/{o['path']}"
                 out[rel] = {"size": o["size"], "digest": digest, "marker": str(m.relative_to(root))}
     return out
+
+
+def _hidden(path: Path, root: Path) -> bool:
+    return any(part.startswith(".") for part in path.relative_to(root).parts)
 
 
 def read_every_page(path: Path) -> None:
@@ -90,8 +97,8 @@ def verify_dataset(root: str | os.PathLike) -> VerifyReport:
     report = VerifyReport()
     seen_digests = set()
     for f in sorted(root.rglob("*.parquet")):
-        if f.name.startswith("."):
-            continue  # a temporary file of an unfinished write
+        if _hidden(f, root):
+            continue  # a temporary file (or folder) of an unfinished write
         rel = f.relative_to(root).as_posix()
         report.checked += 1
         try:

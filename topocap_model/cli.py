@@ -224,6 +224,7 @@ def _features(a) -> int:
         name,
         a.image_size,
         batch_frames=a.batch_frames,
+        videos_per_shard=a.videos_per_shard,
         device=a.device,
         progress=not a.quiet,
         identity=identity,
@@ -366,6 +367,7 @@ def _add_features(sub) -> None:
     f.add_argument("--grid", type=int, default=4, help="tokens per side after pooling (must match model.grid)")
     f.add_argument("--image-size", type=int, default=224, help="frame size fed to the encoder (model.image_size)")
     f.add_argument("--batch-frames", type=int, default=64)
+    f.add_argument("--videos-per-shard", type=int, default=64, help="videos per resumable task (one shard each)")
     f.add_argument("--device", default="cpu")
     _overwrite_option(f, "features")
     cliutil.add_verbosity(f)
