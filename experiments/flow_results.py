@@ -105,11 +105,9 @@ def run(
 
 
 def _render(data: Path, settings) -> None:
-    """``topocap render-videos`` of ``data`` unless its videos table is there."""
+    """``topocap render-videos`` of ``data`` (finished tasks are kept; a table of other settings is refused)."""
     from topocap_model.videos import render_videos
 
-    if (data / "videos").is_dir():
-        return
     t0 = time.perf_counter()
     s = render_videos(data, settings, progress=True)
     log.info("rendered %d videos (%d failed) in %.1f min", s.written, len(s.failed), (time.perf_counter() - t0) / 60)
