@@ -189,3 +189,25 @@ def test_a_killed_render_resumes_to_the_bytes_of_an_uninterrupted_one(tmp_path):
     topocap("render-videos", "--data", fresh, *again, "--overwrite")
     assert shards(data, "videos") == shards(fresh, "videos") != old
     assert verify_dataset(data).ok
+
+
+def test_a_killed_feature_cache_resumes_to_the_bytes_of_an_uninterrupted_one(tmp_path):
+    transformers = pytest.importorskip("transformers")
+    import torch
+
+    from experiments.placeholder_videos import write_placeholder_videos
+
+    cfg = transformers.Dinov2Config(
+        hidden_size=16, num_hidden_layers=1, num_attention_heads=2, intermediate_size=32, patch_size=8, image_size=32
+    )
+    torch.manual_seed(0)
+    transformers.Dinov2Model(cfg).save_pretrained(tmp_path / "dino")
+    n = 12
+    data, fresh = (write_placeholder_videos(write_unsplit(tmp_path / k, n=n, frames=48)) for k in ("d", "fresh"))
+    args = ["--encoder-path", tmp_path / "dino", "--grid", "2", "--image-size", "64", "--videos-per-shard", "1"]
+    done = _kill_after_markers(["features", "--data", data, *args], data / "features" / "_tasks")
+    assert 1 <= done < n, done
+    assert f"features of {n - done} videos" in topocap("features", "--data", data, *args).stdout
+    topocap("features", "--data", fresh, *args)
+    assert shards(data, "features") == shards(fresh, "features")
+    assert not [p for p in (data / "features").rglob(".*")]
