@@ -183,11 +183,10 @@ def build_table(
     try:
         saved = read_json(saved_file) if saved_file.is_file() else None
     except ValueError:
-        saved = None  # torn: only a plan written before atomic writes could be, and no task ran under it
-    if saved is None and (final / TASKS_DIR).is_dir():
-        remove_stale_tmp(final / TASKS_DIR)  # a plan whose atomic write a kill cut short: the folder was empty
+        saved = None  # unreadable (written by hand?): the table counts as one of unknown making
     wanted = jsonable(plan)
-    foreign = _foreign(final, len(tasks))
+    # without a plan nothing in the folder is known to be this command's: every shard is foreign
+    foreign = _foreign(final, 0 if saved is None else len(tasks))
     if saved == wanted and not foreign:
         out = data
         if staging.exists():
@@ -196,7 +195,8 @@ def build_table(
             )
             shutil.rmtree(staging)
     elif saved is None and not foreign:
-        out = data  # a new table
+        out = data  # a new table; markers of no plan (a kill before any shard) vouch for nothing
+        shutil.rmtree(final / TASKS_DIR, ignore_errors=True)
     elif not overwrite:
         if saved is None:
             why = (
@@ -213,7 +213,7 @@ def build_table(
         if staging.exists() and (not old.is_file() or read_json(old) != wanted):
             shutil.rmtree(staging)  # an unfinished replacement of yet another plan
         log.info("%s: building the replacement in %s", final, staging / table)
-    remove_stale_tmp(out / table)
+    remove_stale_tmp(out / table)  # shards and markers whose atomic write a kill cut short
     remove_stale_tmp(out / table / TASKS_DIR)
     check_plan(out / table / TASKS_DIR / PLAN_FILE, plan, str(out / table))
     stage = make_stage(out)
