@@ -140,6 +140,27 @@ def _foreign(folder: Path, tasks: int) -> list[str]:
     return out
 
 
+def unfinished(data: str | os.PathLike, table: str) -> str | None:
+    """Why ``data/table`` is not whole (tasks of its plan lack their marker: a run was interrupted), or None: whole,
+    or not made by a task stage (no plan), or on object storage."""
+    from mobjaverse import storage
+
+    if storage.is_remote(data):
+        return None
+    tasks_dir = Path(data) / table / TASKS_DIR
+    try:
+        plan = read_json(tasks_dir / PLAN_FILE)
+        total = int(plan["tasks"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    done = len(list(tasks_dir.glob("task-*.done")))
+    if done >= total:
+        return None
+    return (
+        f"{Path(data) / table}: {done} of its {total} tasks are done; run `{plan.get('command')}` again to finish it"
+    )
+
+
 def _recover(data: Path, table: str) -> None:
     """Finish a swap a kill interrupted (the old table moved away, the new one not yet in place) and remove what an
     earlier swap left."""
@@ -178,6 +199,7 @@ def build_table(
     """
     data = Path(data)
     final, staging = data / table, data / f".{table}.new"
+    plan = {**plan, "tasks": len(tasks)}  # (given by the plan's options: recorded for readers, see unfinished)
     _recover(data, table)
     saved_file = final / TASKS_DIR / PLAN_FILE
     try:

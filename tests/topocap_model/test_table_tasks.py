@@ -15,6 +15,7 @@ import pytest
 from experiments.synthetic_data import write_unsplit
 from mobjaverse.shards import ShardReader
 from mobjaverse.verify import verify_dataset
+from topocap_model.flow.data import VideoWindowDataset
 
 REPO = Path(__file__).resolve().parents[2]
 ENV = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(REPO)}
@@ -170,6 +171,8 @@ def test_a_killed_render_resumes_to_the_bytes_of_an_uninterrupted_one(tmp_path):
     data, fresh = write_unsplit(tmp_path / "d", n=n, frames=24), write_unsplit(tmp_path / "fresh", n=n, frames=24)
     done = _kill_after_markers(["render-videos", "--data", data, *args], data / "videos" / "_tasks")
     assert 1 <= done < n, done
+    with pytest.raises(ValueError, match=f"{done} of its {n} tasks are done; run `topocap render-videos` again"):
+        VideoWindowDataset(data, image_size=16, window=4)  # the part of the table a killed run left is not served
     r = topocap("render-videos", "--data", data, *args)
     assert f"videos written {n - done}, tasks already done {done}" in r.stdout
     topocap("render-videos", "--data", fresh, *args)
