@@ -161,6 +161,26 @@ def unfinished(data: str | os.PathLike, table: str) -> str | None:
     )
 
 
+def made_from_other(data: str | os.PathLike, table: str, source: str) -> str | None:
+    """Why ``data/table`` was made from another ``data/source`` table than the one there now (its plan's input
+    lists other shard names or sizes: the source was made again since), or None. Sizes, not checksums: cheap enough
+    for every reader, and a table made again from other options or inputs differs in them."""
+    from mobjaverse import storage
+    from mobjaverse.shards import shard_files
+
+    if storage.is_remote(data):
+        return None
+    try:
+        recorded = read_json(Path(data) / table / TASKS_DIR / PLAN_FILE)["input"][source]
+        then = [[str(name), int(size)] for name, size, *_ in recorded]
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    now = [[f.name, f.stat().st_size] for f in shard_files(data, source)] if (Path(data) / source).is_dir() else []
+    if now == then:
+        return None
+    return f"{Path(data) / table} was made from another {source} table than {Path(data) / source}; make it again"
+
+
 def _recover(data: Path, table: str) -> None:
     """Finish a swap a kill interrupted (the old table moved away, the new one not yet in place) and remove what an
     earlier swap left."""

@@ -140,7 +140,10 @@ def test_a_recurated_input_is_never_served_stale_videos_or_features(tmp_path):
     assert shards(data, "videos") == shards(fresh, "videos")
     r = topocap(*feat, check=2)  # the features were made from the old videos
     assert "input.videos changed" in r.stderr and str(data / "features") in r.stderr
+    with pytest.raises(ValueError, match="features was made from another videos table"):
+        VideoWindowDataset(data, use_features=True, window=2)  # nor does training read them
     assert "features of 2 videos" in topocap(*feat, "--overwrite").stdout
+    assert len(VideoWindowDataset(data, use_features=True, window=2)) == 2
     topocap(*[fresh if a == data else a for a in feat])
     assert shards(data, "features") == shards(fresh, "features")
 

@@ -48,7 +48,7 @@ from mobjaverse import kinematics
 from mobjaverse.shards import ShardReader, shard_files
 from mobjaverse.torch_data import ClipWindowDataset, collate, make_sampler, training_draws
 
-from ..table_tasks import unfinished
+from ..table_tasks import made_from_other, unfinished
 from .heading import camera_yaw
 
 log = logging.getLogger(__name__)
@@ -112,7 +112,7 @@ class VideoWindowDataset(ClipWindowDataset):
         if not (Path(root) / table).is_dir() or not shard_files(root, table):
             hint = "topocap features" if use_features else "topocap render-videos"
             raise ValueError(f"{root}: no {table} table (run `{hint}` first)")
-        why = unfinished(root, table)
+        why = unfinished(root, table) or (made_from_other(root, table, "videos") if use_features else None)
         if why is not None:  # an interrupted run's part of the table would train on some clips only
             raise ValueError(why)
         self.table = table
