@@ -15,7 +15,8 @@ killed run resumes. A rerun with another plan, or into a table this command did 
 folder and what differs, as ``mobjaverse curate`` refuses a stage folder made otherwise: stale rows are never
 kept beside new ones. ``overwrite`` builds the new table in ``DATA/.T.new/T/`` (resumable like any other) and
 puts it in place of the old one only once every task is done, so readers see the old table or the new one,
-whole.
+whole. Readers check the rest (:func:`unfinished`: a table a killed run left part-written; :func:`made_from_other`:
+a table made from another version of its input).
 """
 
 from __future__ import annotations
