@@ -262,11 +262,15 @@ class DatasetStage(Transform):
     Per clip, :meth:`apply` works like :meth:`Transform.transform`.
     """
 
-    #: the columns :meth:`plan` reads (through ``view.reader.read_column``), or None when it reads clips or
-    #: anything else of its input: then the stage can only start a segment. A stage that declares them may run
-    #: fused after dataset stages that only drop clips by their plan (:meth:`planned_drops`) and change none of
-    #: these columns: its plan is made over their input less the clips they will drop, which is their output
+    #: the columns :meth:`plan` reads (through ``view.reader.read_column``; whole clips it reads only through
+    #: :meth:`DatasetView.clips`), or None when it reads its input otherwise: then the stage can only start a
+    #: segment. A stage that declares them may run fused after dataset stages that only drop clips by their
+    #: plan (:meth:`planned_drops`) and change none of these columns: its plan is made over their input less
+    #: the clips they will drop, which is their output (the clips it reads are handed through those stages)
     plan_columns: ClassVar[tuple[str, ...] | None] = None
+    #: the columns of the clips :meth:`plan` reads (through :meth:`DatasetView.clips`) that it looks at (None:
+    #: any): the clips are handed only through the stages fused before it that change one of these
+    plan_clip_columns: ClassVar[tuple[str, ...] | None] = None
     #: the columns :meth:`apply` may change (None: any); a stage that drops clips only by its plan and changes
     #: no column a later dataset stage's plan reads lets that stage fuse after it
     changes_columns: ClassVar[tuple[str, ...] | None] = None
@@ -308,14 +312,23 @@ class DatasetView:
         dropped: list[str] | None = None,
         columns: tuple[str, ...] | None = None,
         executor=None,
+        before: list | tuple = (),
     ):
         from mobjaverse.shards import ShardReader
 
         self.context = context
         self.executor = executor
         self.reader = ShardReader(context.input_dir, "clips")
+        self._before = list(before)
         if dropped is not None:
             self.reader = _KeptRows(self.reader, dropped, columns or ())
+
+    def clips(self) -> ClipSource:
+        """The view's clips by position (picklable, for a plan's pieces on the workers): with stages fused
+        before this one (``before``, their plans made), each clip as they hand it on, so that it is what their
+        output table holds."""
+        keep = getattr(self.reader, "positions", None)
+        return ClipSource(str(self.context.input_dir), self._before, keep() if keep is not None else None)
 
     def map(self, fn, items) -> list:
         """``[fn(item) for item in items]``, run on the run's workers (the executor's processes, where the
@@ -368,6 +381,12 @@ class _KeptRows:
     def __len__(self) -> int:
         return self._n
 
+    def positions(self):
+        """The input positions of the kept rows, in order (``int64``)."""
+        import numpy as np
+
+        return np.flatnonzero(self._keep.to_numpy(zero_copy_only=False)).astype(np.int64)
+
     def read_column(self, name: str):
         if name not in self._columns:
             raise KeyError(
@@ -381,3 +400,70 @@ def _call_piece(piece):
     """One piece of :meth:`DatasetView.map` in a worker: ``(index, fn, item) -> fn(item)``."""
     _, fn, item = piece
     return fn(item)
+
+
+#: the stages a :class:`ClipSource` hands clips through, built once per process: ``(stage folder, plan size and
+#: time) -> stage`` (the plans of a running segment do not change; a new one has another time)
+_BUILT: dict[tuple, Stage] = {}
+
+
+class ClipSource:
+    """The clips of a stage's input by position, each handed through the stages fused before it (the
+    :class:`~mobjaverse_pipelines.tasks.CurationStage` of each, rebuilt with its plan in the process that reads),
+    as a fused task hands a clip from stage to stage: the clip is the one their output table holds. Picklable:
+    it holds folders and options, not clips; shards are read without memory-mapping, two open at most (a plan
+    reads clips from all over the table).
+
+    Args:
+        folder: the input folder (its ``clips/`` table).
+        before: the stages fused before the reading one, in order.
+        positions: the input positions of the view's rows (a view less dropped clips), or None (all rows).
+    """
+
+    def __init__(self, folder: str, before: list | tuple = (), positions=None):
+        self.folder, self.before, self.positions = folder, list(before), positions
+        self._reader = None
+
+    def __getstate__(self):
+        return {**self.__dict__, "_reader": None}
+
+    def __len__(self) -> int:
+        return len(self._open()) if self.positions is None else len(self.positions)
+
+    def _open(self):
+        if self._reader is None:
+            from mobjaverse.shards import ShardReader
+
+            self._reader = ShardReader(self.folder, "clips", memory_map=False, open_files=2)
+        return self._reader
+
+    def _stages(self) -> list[Stage]:
+        out = []
+        for cs in self.before:
+            plan = cs.context.stage_dir / "_plan.json"
+            st = plan.stat() if plan.exists() else None
+            key = (str(cs.context.stage_dir), cs.key, None if st is None else (st.st_size, st.st_mtime_ns))
+            if key not in _BUILT:
+                _BUILT[key] = cs.build()
+            out.append(_BUILT[key])
+        return out
+
+    def clip(self, position: int) -> Clip:
+        """The clip at ``position`` of the view, as the stages before hand it on (InvalidData when one of them
+        drops it: a clip no stage after them sees)."""
+        from .tasks import as_stored
+
+        i = int(position) if self.positions is None else int(self.positions[int(position)])
+        if not self.before:
+            return self._open().clip(i)
+        row: Any = self._open().raw_row(i)
+        for st in self._stages():
+            out = st.process_row(row)
+            decisions, st.decisions = st.decisions, []
+            st.counts.clear()
+            if out is None:
+                d = decisions[-1] if decisions else None
+                why = f"{d.reason}: {d.message}" if d is not None else "dropped"
+                raise InvalidData("dropped_before", f"clip at {i} dropped by stage {st.name} ({why})")
+            row = as_stored(out)  # a dict: the raw row read here is no Arrow row to pass through
+        return records.row_to_clip(records.decode(row), checked=isinstance(row, records.CheckedRow))

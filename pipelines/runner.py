@@ -484,6 +484,7 @@ class Pipeline:
         each later one over the input less the clips the earlier ones' plans drop (their output, known before
         they run: :func:`~mobjaverse_pipelines.tasks.can_follow`)."""
         dropped: list[str] | None = None
+        planned: list[CurationStage] = []  # the members planned so far, to hand the clips a later plan reads through
         for sc, ctx in zip(scs, ctxs, strict=True):
             stage = sc.build()
             if not isinstance(stage, DatasetStage):
@@ -503,11 +504,18 @@ class Pipeline:
                     ctx.input_dir,
                     "" if dropped is None else f" less the {len(dropped)} clips dropped before it",
                 )
-                view = DatasetView(ctx, dropped, stage.plan_columns if dropped is not None else None, executor)
-                plan = stage.plan(view)
+                looks = stage.plan_clip_columns
+                before = [
+                    cs
+                    for cs in planned
+                    if looks is None or (ch := stage_class(cs.key).changes_columns) is None or set(ch) & set(looks)
+                ]
+                columns = stage.plan_columns if dropped is not None else None
+                plan = stage.plan(DatasetView(ctx, dropped, columns, executor, before))
                 _write_plan(ctx.stage_dir, plan)
             drops = stage.planned_drops(plan)
             dropped = None if drops is None else sorted(set(dropped or ()) | set(drops))
+            planned.append(CurationStage(sc.key, sc.params, ctx, impl=stage_spec(sc.key)))
 
 
 def _write_plan(stage_dir: Path, plan: dict[str, Any]) -> None:

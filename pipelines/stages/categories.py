@@ -61,7 +61,7 @@ import pyarrow.compute as pc
 
 from mobjaverse import kinematics
 from mobjaverse.data import Clip
-from mobjaverse.shards import ShardReader, system_memory_pool
+from mobjaverse.shards import system_memory_pool
 from mobjaverse.topology import children_lists, joint_depths
 from mobjaverse_schemas import CATEGORIES
 
@@ -505,7 +505,8 @@ class Categories(DatasetStage):
                     pieces.append(piece)
                     piece, size = [], 0
         pieces += [piece] if piece else []
-        found = view.map(_piece_evidence, [(self, str(view.context.input_dir), p) for p in pieces])
+        clips = view.clips()
+        found = view.map(_piece_evidence, [(self, clips, p) for p in pieces])
         per_rig: list[list[dict]] = [[] for _ in names]
         rests: list[dict | None] = [None] * len(names)
         for part in found:
@@ -603,8 +604,7 @@ def _clip_row(rig: int, ev: dict, decision: dict) -> list:
 
 def _piece_evidence(work) -> list[tuple[int, dict | None, list[dict]]]:
     """The evidence of the clips of a piece of rigs (in a worker or in the driver): ``(rig, rest, clips)``."""
-    stage, folder, piece = work
-    reader = ShardReader(folder, "clips", memory_map=False, open_files=2)
+    stage, reader, piece = work
     out = []
     for rig, positions in piece:
         evs, rest = [], None

@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mobjaverse.data import Clip, InvalidData
-from mobjaverse.shards import ShardReader, system_memory_pool
+from mobjaverse.shards import system_memory_pool
 
 from ..base import DatasetStage, DatasetView, Decision
 from .categories import rig_groups
@@ -81,6 +81,7 @@ class CheckScale(DatasetStage):
 
     name = "check_scale"
     changes_columns = ()  # decision rows only
+    plan_columns = ("asset_id", "topology_hash")  # and one clip of each rig, through view.clips()
     biped_min_m: float = 0.3
     biped_max_m: float = 3.0
     min_bone_m: float = 1e-4
@@ -139,7 +140,7 @@ class CheckScale(DatasetStage):
         counts = np.bincount(codes, minlength=len(names))
         order = np.argsort(codes, kind="stable")  # positions grouped by rig, each group in dataset order
         starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-        reader = ShardReader(view.context.input_dir, "clips", memory_map=False, open_files=2)
+        reader = view.clips()  # each clip as the stages fused before hand it on (categories' label)
         rigs: dict[str, list] = {}
         for k, name in enumerate(names):  # one clip per rig (the first that reads), judged one at a time
             clip = None

@@ -27,9 +27,9 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from mobjaverse.data import Clip
-from mobjaverse.shards import ShardReader, system_memory_pool
+from mobjaverse.shards import system_memory_pool
 
-from ..base import DatasetStage, DatasetView, Drop
+from ..base import ClipSource, DatasetStage, DatasetView, Drop
 
 #: signatures a group's comparison keeps at once (the rest are computed again when a candidate needs them)
 SIGNATURE_CACHE = 256
@@ -68,23 +68,13 @@ def candidate_groups(rigs: pa.ChunkedArray | pa.Array, frames: pa.ChunkedArray |
     return groups
 
 
-def _piece_duplicates(work: tuple[Dedupe, str, list[list[int]]]) -> list[tuple[int, int]]:
+def _piece_duplicates(work: tuple[Dedupe, ClipSource, list[list[int]]]) -> list[tuple[int, int]]:
     """``(duplicate, kept)`` positions within some candidate groups (a piece of :meth:`Dedupe.plan`, in a worker
-    or in the driver). Clips by position come from a reader that does not map the shards (a plan reads clips
-    from all over the table, and mapped pages it touched would stay resident) and keeps two open."""
-    stage, folder, groups = work
-    reader = ShardReader(folder, "clips", memory_map=False, open_files=2)
-    return [pair for g in groups for pair in stage._group_duplicates(_ByPosition(reader), g).items()]
-
-
-class _ByPosition:
-    """``clip(position)`` of a reader, the one method :meth:`Dedupe._group_duplicates` needs of a view."""
-
-    def __init__(self, reader: ShardReader):
-        self.reader = reader
-
-    def clip(self, position: int) -> Clip:
-        return self.reader.clip(int(position))
+    or in the driver). Clips by position come from the view's :class:`~mobjaverse_pipelines.base.ClipSource`,
+    which does not map the shards (a plan reads clips from all over the table, and mapped pages it touched
+    would stay resident) and keeps two open."""
+    stage, clips, groups = work
+    return [pair for g in groups for pair in stage._group_duplicates(clips, g).items()]
 
 
 def motion_signature(clip: Clip) -> np.ndarray:
@@ -103,6 +93,9 @@ class Dedupe(DatasetStage):
 
     name = "dedupe"
     changes_columns = ()  # it only drops clips, all named by its plan
+    plan_columns = ("rig_hash", "num_frames", "clip_id")  # and the clips of candidate groups, through view.clips()
+    #: what :func:`motion_signature` looks at: the skeleton and the motion
+    plan_clip_columns = ("parents", "rest_positions", "rest_rotations", "rotations", "offsets", "fps", "num_frames")
     tolerance: float = 1e-3
 
     def plan(self, view: DatasetView) -> dict:
@@ -119,7 +112,8 @@ class Dedupe(DatasetStage):
                     pieces.append(piece)
                     piece, size = [], 0
             pieces += [piece] if piece else []
-            work = [(self, str(view.context.input_dir), p) for p in pieces]
+            clips = view.clips()
+            work = [(self, clips, p) for p in pieces]
             found = [pair for part in view.map(_piece_duplicates, work) for pair in part]
             ids = view.reader.read_column("clip_id")  # read only now: the ids of the duplicates and the clips kept
             dup, kept = (ids.take(np.array([p[k] for p in found], dtype=np.int64)).to_pylist() for k in (0, 1))

@@ -16,6 +16,7 @@ import pytest
 from mobjaverse.shards import ShardReader, shard_files
 from mobjaverse_pipelines import LocalExecutor, Pipeline
 from mobjaverse_pipelines.stages import REGISTRY
+from mobjaverse_schemas import CATEGORIES
 from tests import s3_server
 
 s3 = s3_server.s3  # fixtures: a moto S3 server on 127.0.0.1, private caches
@@ -217,7 +218,8 @@ def test_segments_follow_the_stages_needs(monkeypatch):
             ]
         }
     )
-    assert p.segments() == [[0, 1], [2], [3], [4], [5], [6], [7], [8], [9], [10]]
+    # check_scale plans over columns manual_review never changes and reads clips through the view: it follows
+    assert p.segments() == [[0, 1], [2], [3], [4], [5], [6, 7], [8], [9], [10]]
     assert Pipeline(p.stages, fuse=False).segments() == [[i] for i in range(11)]
     assert Pipeline(p.stages, keep_intermediate=True).segments() == [[i] for i in range(11)]
 
@@ -225,18 +227,21 @@ def test_segments_follow_the_stages_needs(monkeypatch):
 def test_a_dataset_stage_fuses_after_dataset_stages_that_name_their_drops(monkeypatch):
     """``split`` plans over two columns that ``dedupe`` never changes, and dedupe's plan names every clip it
     drops: so split's input is known before they run, and the two run as one segment. After a per-clip stage,
-    or after a dataset stage that changes what split's plan reads, split starts a segment of its own; dedupe
-    (its plan reads clips) never follows another stage."""
+    or after a dataset stage that changes what split's plan reads, split starts a segment of its own. Dedupe and
+    check_scale read clips through the view, which hands them through the stages fused before: they follow
+    dataset stages that name their drops (categories, check_scale), not split (whose plan names none)."""
     from mobjaverse_pipelines.stages.dedupe import Dedupe
 
     p = Pipeline.from_dict({"stages": ["dedupe", "split", "prune_zero_weight_leaves", "check_scale", "stats"]})
     assert p.segments() == [[0, 1, 2], [3], [4]]
     p = Pipeline.from_dict({"stages": ["split", "dedupe", "prune_zero_weight_leaves"]})
-    assert p.segments() == [[0], [1, 2]]  # dedupe's plan reads clips: it never follows
-    # categories and check_scale plan over the clips of each rig: each starts a segment; split, whose plan reads
-    # two columns that categories never changes (and categories drops nothing by its plan), may follow
+    assert p.segments() == [[0], [1, 2]]  # split does not name the clips it drops: nothing plans after it
+    # categories plans over every clip's poses: it starts a segment; split, whose plan reads two columns that
+    # categories never changes (and categories drops nothing by its plan), may follow, and so may check_scale
+    # and dedupe
     assert Pipeline.from_dict({"stages": ["dedupe", "categories", "split"]}).segments() == [[0], [1, 2]]
-    assert Pipeline.from_dict({"stages": ["categories", "check_scale"]}).segments() == [[0], [1]]
+    assert Pipeline.from_dict({"stages": ["categories", "check_scale", "dedupe"]}).segments() == [[0, 1, 2]]
+    assert Pipeline.from_dict({"stages": ["split", "check_scale"]}).segments() == [[0], [1]]
     monkeypatch.setattr(Dedupe, "changes_columns", ("topology_hash",))
     assert Pipeline.from_dict({"stages": ["dedupe", "split"]}).segments() == [[0], [1]]
     monkeypatch.setattr(Dedupe, "changes_columns", None)  # undeclared: it may change anything
@@ -267,6 +272,36 @@ def test_a_fused_dataset_stage_plans_over_its_predecessors_output(tmp_path, inge
     assert sorted(dup)[0] not in view.reader.read_column("clip_id").to_pylist()
     with pytest.raises(KeyError, match="plan_columns"):
         view.reader.read_column("topology_hash")
+    assert shard_files(tmp_path / "f", "clips") and _tables_equal(tmp_path / "f", tmp_path / "a")
+
+
+def test_rig_stages_and_dedupe_plan_over_their_predecessors_output_when_fused(tmp_path, ingest):
+    """categories, check_scale, dedupe and split run as one segment, every plan made before it runs: check_scale
+    judges each rig by the label categories gives it (the clips its plan reads are handed through categories),
+    dedupe and split plan over what the stages before them keep. Plans and tables equal those of the stages run
+    one after the other, byte for byte."""
+    implausible = {c: [100.0, 200.0] for c in CATEGORIES}  # every labelled rig is implausible: the label matters
+    cfg = {
+        "stages": ["validate_tree", "categories", "check_scale", "dedupe", "split"],
+        "options": {"check_scale": {"biped_min_m": 100.0, "biped_max_m": 200.0, "plausible_m": implausible}},
+        "rows_per_task": 8,
+    }
+    fused = Pipeline.from_dict(cfg)
+    apart = Pipeline(fused.stages, fused.rows_per_task, fuse=False)
+    assert fused.segments() == [[0], [1, 2, 3, 4]]
+    with LocalExecutor(2) as ex:  # the plans' pieces on the workers, as in a run
+        fused.run(ingest[0], tmp_path / "f", ex, progress=False)
+    apart.run(ingest[0], tmp_path / "a", LocalExecutor(1), progress=False)
+    for key in ("categories", "check_scale", "dedupe", "split"):
+        plans = [
+            (p.stage_dirs(tmp_path / k)[key] / "_plan.json").read_bytes() for p, k in ((fused, "f"), (apart, "a"))
+        ]
+        assert plans[0] == plans[1], key
+    rigs = json.loads((fused.stage_dirs(tmp_path / "f")["check_scale"] / "_plan.json").read_text())["rigs"]
+    assert rigs and all(
+        r[0] == "implausible_scale" and (" m tall" in r[1] or " m long" in r[1]) for r in rigs.values()
+    )
+    assert json.loads((fused.stage_dirs(tmp_path / "f")["dedupe"] / "_plan.json").read_text())["duplicates"]
     assert shard_files(tmp_path / "f", "clips") and _tables_equal(tmp_path / "f", tmp_path / "a")
 
 
