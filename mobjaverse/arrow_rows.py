@@ -79,8 +79,8 @@ def _source_row(values: dict, source: ArrowRow) -> SourceRow:
 def _binary_views(col: pa.Array, name: str) -> tuple[list[Any], np.ndarray]:
     """Per row: a numpy view of the value (typed where the schema gives a dtype), or None; and the value sizes."""
     n = len(col)
-    if isinstance(col, pa.ChunkedArray):
-        col = col.combine_chunks()
+    if isinstance(col, pa.ChunkedArray):  # one chunk (a row group read) is used in place: combining would copy it
+        col = col.chunk(0) if col.num_chunks == 1 else col.combine_chunks()
     off_type = np.int64 if col.type == pa.large_binary() else np.int32
     bufs = col.buffers()
     offsets = np.frombuffer(bufs[1], dtype=off_type)[col.offset : col.offset + n + 1].astype(np.int64)
