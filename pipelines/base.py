@@ -402,9 +402,10 @@ def _call_piece(piece):
     return fn(item)
 
 
-#: the stages a :class:`ClipSource` hands clips through, built once per process: ``(stage folder, plan size and
-#: time) -> stage`` (the plans of a running segment do not change; a new one has another time)
-_BUILT: dict[tuple, Stage] = {}
+#: the stages a :class:`ClipSource` hands clips through, built once per process: ``(stage folder, stage) ->
+#: (its plan's size and time, the stage)`` (the plans of a running segment do not change; a new one has another
+#: time, and replaces the stage built with the old one)
+_BUILT: dict[tuple[str, str], tuple[Any, Stage]] = {}
 
 
 class ClipSource:
@@ -442,10 +443,10 @@ class ClipSource:
         for cs in self.before:
             plan = cs.context.stage_dir / "_plan.json"
             st = plan.stat() if plan.exists() else None
-            key = (str(cs.context.stage_dir), cs.key, None if st is None else (st.st_size, st.st_mtime_ns))
-            if key not in _BUILT:
-                _BUILT[key] = cs.build()
-            out.append(_BUILT[key])
+            key, stamp = (str(cs.context.stage_dir), cs.key), None if st is None else (st.st_size, st.st_mtime_ns)
+            if key not in _BUILT or _BUILT[key][0] != stamp:
+                _BUILT[key] = (stamp, cs.build())
+            out.append(_BUILT[key][1])
         return out
 
     def clip(self, position: int) -> Clip:

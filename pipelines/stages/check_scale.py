@@ -35,6 +35,8 @@ log = logging.getLogger(__name__)
 #: clips of a rig the plan tries to read before it gives up judging the rig (each unreadable one is dropped
 #: by the stage anyway)
 READ_TRIES = 8
+#: rigs of one piece of the plan's work on the run's workers
+PIECE_RIGS = 64
 
 #: category -> plausible (lowest, tallest) rest-skeleton height in metres; for the legless body plans that lie
 #: along the ground (serpentine, aquatic) the bound is on the largest side, not the height
@@ -57,6 +59,25 @@ def rest_sizes_m(clip: Clip) -> tuple[float, np.ndarray]:
     p = s.rest_positions.astype(np.float64) / scale
     bones = np.linalg.norm(p[1:] - p[s.parents[1:]], axis=-1) if s.num_joints > 1 else np.zeros(0)
     return float(np.ptp(p[:, 1])), bones
+
+
+def _judge_rigs(work) -> dict[str, list]:
+    """The findings on a piece of rigs (in a worker or in the driver), each judged on its first clip that reads:
+    ``rig -> [reason, message, metrics]`` for the rigs with one, in the piece's order."""
+    stage, clips, piece = work
+    out: dict[str, list] = {}
+    for name, count, positions in piece:
+        clip = None
+        for pos in positions:
+            try:
+                clip = clips.clip(int(pos))
+                break
+            except InvalidData as e:  # a clip the stage would drop anyway: the rig is judged on the next
+                log.info("check_scale: rig %s: clip at %d unreadable (%s)", name, pos, e)
+        d = None if clip is None else stage.judge(clip)
+        if d is not None:
+            out[name] = [d.reason, f"{d.message}; rig {name} ({count} clips, judged on {d.item_id})", d.metrics]
+    return out
 
 
 def rest_length_m(clip: Clip) -> float:
@@ -140,20 +161,18 @@ class CheckScale(DatasetStage):
         counts = np.bincount(codes, minlength=len(names))
         order = np.argsort(codes, kind="stable")  # positions grouped by rig, each group in dataset order
         starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-        reader = view.clips()  # each clip as the stages fused before hand it on (categories' label)
+        # the rigs in pieces on the run's workers; each clip as the stages fused before hand it on (categories'
+        # label). Results come back in order, so the plan lists the rigs as one pass over them would
+        work, clips = [], view.clips()
+        for a in range(0, len(names), PIECE_RIGS):
+            piece = [
+                (names[k], int(counts[k]), order[starts[k] : starts[k] + min(int(counts[k]), READ_TRIES)].tolist())
+                for k in range(a, min(a + PIECE_RIGS, len(names)))
+            ]
+            work.append((self, clips, piece))
         rigs: dict[str, list] = {}
-        for k, name in enumerate(names):  # one clip per rig (the first that reads), judged one at a time
-            clip = None
-            for pos in order[starts[k] : starts[k] + min(int(counts[k]), READ_TRIES)].tolist():
-                try:
-                    clip = reader.clip(int(pos))
-                    break
-                except InvalidData as e:  # a clip the stage would drop anyway: the rig is judged on the next
-                    log.info("check_scale: rig %s: clip at %d unreadable (%s)", name, pos, e)
-            d = None if clip is None else self.judge(clip)
-            if d is not None:
-                msg = f"{d.message}; rig {name} ({int(counts[k])} clips, judged on {d.item_id})"
-                rigs[name] = [d.reason, msg, d.metrics]
+        for part in view.map(_judge_rigs, work):
+            rigs.update(part)
         return {"rigs": rigs, "clips": int(len(codes)), "rigs_judged": len(names)}
 
     def planned_drops(self, plan):
