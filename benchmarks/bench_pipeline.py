@@ -3,6 +3,11 @@
 Data: generated ingest folders (:func:`mobjaverse_pipelines.fixtures.make_dataset`, every defect kind mixed in, so the
 pruning, collapsing and merging stages do real work), cached under ``--out`` per size and seed.
 
+0. **Against the I/O floor** (without ``--baseline``): the default pipeline without the rendering stages and the
+   review (:data:`RENDERING`) on the local pool of ``--workers`` processes, against reading and rewriting the same
+   shards once with pyarrow (LZ4, one process), alternated ``--rounds`` times, best of each, and the ratio of the
+   two; then the whole default pipeline (rendering too) on ``--render-clips`` clips, in clips/s.
+   ``--floor-only`` stops there.
 1. **Stages** (``--clips`` clips, J = ``--joints`` (64), T = ``--frames`` (256)): the default pipeline run
    inline in one process; clips/s of each stage = its input clips / the summed time of its tasks.
 2. **Executors**: the same run with the local process pool (``--workers`` processes) and with a dask
@@ -26,7 +31,8 @@ pruning, collapsing and merging stages do real work), cached under ``--out`` per
    disk quickly). Stages stream row groups, so the two peaks should be close, not ten-fold apart.
 
 Run: ``python -m benchmarks.bench_pipeline [--clips N] [--memory-clips N]`` (``--clips 50 --memory-clips
-1000`` for a quick pass). Writes ``bench_pipeline.json`` under ``--out``.
+1000`` for a quick pass; ``--clips 2000 --floor-only --rows-per-task 32`` for the curation-throughput target).
+Writes ``bench_pipeline.json`` under ``--out``.
 """
 
 from __future__ import annotations
@@ -434,6 +440,83 @@ def _print_comparison(now: dict, base: dict, clips: int, workers: int) -> None:
     )
 
 
+RENDERING = ("vlm_filter", "manual_review", "bind_textures", "render")
+
+
+def io_floor(src: Path, out: Path) -> float:
+    """Wall seconds to read every clip shard of ``src`` and write it again once with pyarrow (LZ4, the input's
+    row-group size), in this process: what any pass over the clip table costs at the least."""
+    import pyarrow.parquet as pq
+
+    scratch = out / "io_floor"
+    shutil.rmtree(scratch, ignore_errors=True)
+    scratch.mkdir(parents=True)
+    t0 = time.perf_counter()
+    for f in shard_files(src, "clips"):
+        pf = pq.ParquetFile(f)
+        rows = pf.metadata.row_group(0).num_rows if pf.metadata.num_row_groups else None
+        pq.write_table(pf.read(use_threads=False), scratch / f.name, compression="lz4", row_group_size=rows)
+    wall = time.perf_counter() - t0
+    shutil.rmtree(scratch, ignore_errors=True)
+    return wall
+
+
+def bench_floor(
+    src: Path, out: Path, workers: int, rows_per_task: int, without: tuple[str, ...], rounds: int, render_src: Path
+) -> dict:
+    """The curation pipeline without ``without`` (the rendering stages) on the local pool against the I/O floor
+    (:func:`io_floor`) of the same shards, alternated ``rounds`` times (best of each), then the whole default
+    pipeline (rendering too) on ``render_src``."""
+    floors, walls = [], []
+    for _ in range(max(1, rounds)):
+        floors.append(io_floor(src, out))
+        p = _pipeline(rows_per_task)
+        p.stages = [s for s in p.stages if s.key not in without]
+        run = out / "run_floor"
+        shutil.rmtree(run, ignore_errors=True)
+        t0 = time.perf_counter()
+        with LocalExecutor(workers) as ex:
+            p.run(src, run, ex, progress=False)
+        walls.append(time.perf_counter() - t0)
+        shutil.rmtree(run, ignore_errors=True)
+    clips = len_clips(src)
+    res = {
+        "clips": clips,
+        "floor_s": round(min(floors), 3),
+        "curation_s": round(min(walls), 3),
+        "ratio": round(min(walls) / min(floors), 2),
+        "rounds": {"floor_s": [round(x, 3) for x in floors], "curation_s": [round(x, 3) for x in walls]},
+    }
+    run = out / "run_rendering"
+    shutil.rmtree(run, ignore_errors=True)
+    t0 = time.perf_counter()
+    with LocalExecutor(workers) as ex:
+        _pipeline(rows_per_task).run(render_src, run, ex, progress=False)
+    res["whole"] = {"clips": len_clips(render_src), "wall_s": round(time.perf_counter() - t0, 2)}
+    shutil.rmtree(run, ignore_errors=True)
+    return res
+
+
+def len_clips(root: Path) -> int:
+    from mobjaverse.shards import open_shard
+
+    return sum(open_shard(f).metadata.num_rows for f in shard_files(root, "clips"))
+
+
+def _print_floor(f: dict, workers: int, without: tuple[str, ...]) -> None:
+    n, w = f["clips"], f["whole"]
+    print(
+        f"\nCuration against its I/O floor, {n} clips, best of {len(f['rounds']['floor_s'])} alternated runs:\n\n"
+        "| run | seconds | clips/s | x the floor |\n|---|---:|---:|---:|\n"
+        f"| I/O floor: read and rewrite the shards once (pyarrow, LZ4, one process) | {f['floor_s']} | "
+        f"{n / f['floor_s']:.0f} | 1 |\n"
+        f"| the default pipeline without {', '.join(without)}, local pool of {workers} workers | {f['curation_s']} | "
+        f"{n / f['curation_s']:.0f} | **{f['ratio']}** |\n"
+        f"| the whole default pipeline (rendering too), {w['clips']} clips, local pool of {workers} workers | "
+        f"{w['wall_s']} | {w['clips'] / w['wall_s']:.1f} | |"
+    )
+
+
 def bench_memory(out: Path, clips: int, seed: int) -> list[dict]:
     rows = []
     for n in (max(1, clips // 10), clips):
@@ -501,6 +584,15 @@ def main(argv: list[str] | None = None) -> int:
         help="with --baseline: leave the --pool-without stages out of the per-stage runs as well "
         "(rendering every clip twice per tree is most of the benchmark's time)",
     )
+    ap.add_argument(
+        "--floor-only",
+        action="store_true",
+        help="time only the curation pipeline without the rendering stages against the I/O floor of the same "
+        "shards, and the whole default pipeline on --render-clips clips, then stop",
+    )
+    ap.add_argument(
+        "--render-clips", type=int, default=200, help="clips of the whole default pipeline's run (rendering too)"
+    )
     args, unknown = ap.parse_known_args(argv)
     if unknown:
         log.info("bench_pipeline ignores %s", unknown)
@@ -514,6 +606,15 @@ def main(argv: list[str] | None = None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     src = dataset(args.out, args.clips, args.joints, args.frames, args.seed)
     result: dict = {"clips": args.clips, "joints": args.joints, "frames": args.frames, "workers": args.workers}
+    if args.baseline is None:
+        render_src = dataset(args.out, args.render_clips, args.joints, args.frames, args.seed)
+        result["floor"] = bench_floor(
+            src, args.out, args.workers, args.rows_per_task, RENDERING, args.rounds, render_src
+        )
+        _print_floor(result["floor"], args.workers, RENDERING)
+        if args.floor_only:
+            (args.out / "bench_pipeline.json").write_text(json.dumps(result, indent=1))
+            return 0
 
     if args.baseline is not None:
         nows, bases = [], []
