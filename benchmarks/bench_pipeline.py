@@ -591,7 +591,7 @@ def main(argv: list[str] | None = None) -> int:
         "shards, and the whole default pipeline on --render-clips clips, then stop",
     )
     ap.add_argument(
-        "--render-clips", type=int, default=200, help="clips of the whole default pipeline's run (rendering too)"
+        "--render-clips", type=int, default=100, help="clips of the whole default pipeline's run (rendering too)"
     )
     args, unknown = ap.parse_known_args(argv)
     if unknown:
