@@ -1,12 +1,13 @@
 """Tables made from a dataset folder's own tables (``videos`` from ``clips``, ``features`` from ``videos``), written
 on the task framework (:mod:`mobjaverse.tasks`) as ingest and every curation stage are.
 
-A table ``T`` of the folder ``DATA`` keeps its bookkeeping with it, in ingest's form:
+A table ``T`` of the folder ``DATA`` keeps its bookkeeping with it, in the task framework's one dialect (the table's
+folder is its stage folder; names from :mod:`mobjaverse_schemas.layout`):
 
-``DATA/T/_tasks/plan.json``
+``DATA/T/_config.json``
     what the table is made of: every option that changes its rows, and its input's identity (each input shard's
     name, size and checksum, so that a curation rerun or a new render that changes the input changes the plan).
-``DATA/T/_tasks/task-NNNNN.done``
+``DATA/T/_done/task-NNNNN.json``
     the completion marker of task ``k``, written after its shards ``DATA/T/task-k-NNNNN.parquet`` are committed,
     listing them with their sizes and checksums (paths relative to ``DATA``, as ``mobjaverse verify`` reads them).
 
@@ -36,12 +37,10 @@ from mobjaverse.tasks.atomic import fsync_dir, remove_stale_tmp
 from mobjaverse.tasks.markers import digest_file
 from mobjaverse.tasks.plan import jsonable
 from mobjaverse.tasks.stage import run_stage
+from mobjaverse_schemas import layout
 
 log = logging.getLogger(__name__)
 
-#: the bookkeeping folder and plan file inside a table's folder (ingest's: ``mobjaverse.ingest.TASKS_DIR``)
-TASKS_DIR = "_tasks"
-PLAN_FILE = "plan.json"
 #: files of an encoder's weights folder hashed into a plan, at most
 MAX_IDENTITY_FILES = 10_000
 _TASK_SHARD = re.compile(r"task-(\d{5})-\d{5}\.parquet")
@@ -111,7 +110,7 @@ class TableStage(TaskStage):
         return [Output(self.table, self.out / self.table, task.name)]
 
     def marker(self, task: TableTask) -> Path:
-        return self.out / self.table / TASKS_DIR / f"{task.name}.done"
+        return layout.marker_path(self.out / self.table, task.name)
 
     def task_id(self, task: TableTask) -> dict[str, Any]:
         return {"table": self.table, "index": task.index, "ids": list(task.ids)}
@@ -148,13 +147,13 @@ def unfinished(data: str | os.PathLike, table: str) -> str | None:
 
     if storage.is_remote(data):
         return None
-    tasks_dir = Path(data) / table / TASKS_DIR
+    folder = Path(data) / table
     try:
-        plan = read_json(tasks_dir / PLAN_FILE)
+        plan = read_json(layout.config_path(folder))
         total = int(plan["tasks"])
     except (OSError, ValueError, KeyError, TypeError):
         return None
-    done = len(list(tasks_dir.glob("task-*.done")))
+    done = len(list(layout.done_dir(folder).glob("task-*.json")))
     if done >= total:
         return None
     return (
@@ -172,7 +171,7 @@ def made_from_other(data: str | os.PathLike, table: str, source: str) -> str | N
     if storage.is_remote(data):
         return None
     try:
-        recorded = read_json(Path(data) / table / TASKS_DIR / PLAN_FILE)["input"][source]
+        recorded = read_json(layout.config_path(Path(data) / table))["input"][source]
         then = [[str(name), int(size)] for name, size, *_ in recorded]
     except (OSError, ValueError, KeyError, TypeError):
         return None
@@ -186,7 +185,7 @@ def _recover(data: Path, table: str) -> None:
     """Finish a swap a kill interrupted (the old table moved away, the new one not yet in place) and remove what an
     earlier swap left."""
     final, staged = data / table, data / f".{table}.new" / table
-    if not final.exists() and (staged / TASKS_DIR / PLAN_FILE).is_file():
+    if not final.exists() and layout.config_path(staged).is_file():
         os.replace(staged, final)
         fsync_dir(data)
     shutil.rmtree(data / f".{table}.old", ignore_errors=True)
@@ -222,7 +221,7 @@ def build_table(
     final, staging = data / table, data / f".{table}.new"
     plan = {**plan, "tasks": len(tasks)}  # (given by the plan's options: recorded for readers, see unfinished)
     _recover(data, table)
-    saved_file = final / TASKS_DIR / PLAN_FILE
+    saved_file = layout.config_path(final)
     try:
         saved = read_json(saved_file) if saved_file.is_file() else None
     except ValueError:
@@ -239,7 +238,7 @@ def build_table(
             shutil.rmtree(staging)
     elif saved is None and not foreign:
         out = data  # a new table; markers of no plan (a kill before any shard) vouch for nothing
-        shutil.rmtree(final / TASKS_DIR, ignore_errors=True)
+        shutil.rmtree(layout.done_dir(final), ignore_errors=True)
     elif not overwrite:
         if saved is None:
             why = (
@@ -252,13 +251,13 @@ def build_table(
         raise PlanMismatch(f"{final} {why}; pass --overwrite to replace it (once the new table is complete)")
     else:
         out = staging
-        old = staging / table / TASKS_DIR / PLAN_FILE
+        old = layout.config_path(staging / table)
         if staging.exists() and (not old.is_file() or read_json(old) != wanted):
             shutil.rmtree(staging)  # an unfinished replacement of yet another plan
         log.info("%s: building the replacement in %s", final, staging / table)
     remove_stale_tmp(out / table)  # shards and markers whose atomic write a kill cut short
-    remove_stale_tmp(out / table / TASKS_DIR)
-    check_plan(out / table / TASKS_DIR / PLAN_FILE, plan, str(out / table))
+    remove_stale_tmp(layout.done_dir(out / table))
+    check_plan(layout.config_path(out / table), plan, str(out / table))
     stage = make_stage(out)
     markers, skipped = run_stage(stage, tasks, executor or InlineExecutor(), on_done=on_done)
     if out != data:

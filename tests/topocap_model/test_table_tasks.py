@@ -61,11 +61,9 @@ def test_render_videos_rerun_is_a_no_op_and_other_options_are_refused_or_replace
     _renderer_or_skip()
     data = write_unsplit(tmp_path / "d", n=3, frames=4)
     assert "videos written 3, tasks already done 0" in render(data).stdout
-    assert sorted((data / "videos" / "_tasks").iterdir()) == sorted(
-        [
-            data / "videos" / "_tasks" / n
-            for n in ("plan.json", "task-00000.done", "task-00001.done", "task-00002.done")
-        ]
+    assert (data / "videos" / "_config.json").is_file()  # the plan, in the task framework's one dialect
+    assert sorted((data / "videos" / "_done").iterdir()) == sorted(
+        data / "videos" / "_done" / f"task-0000{k}.json" for k in range(3)
     )
     before = files(data / "videos")
     stamps = {p: p.stat().st_mtime_ns for p in (data / "videos").rglob("*")}
@@ -158,11 +156,11 @@ def _kill_after_markers(args: list, tasks: Path) -> int:
         stderr=subprocess.DEVNULL,
     )
     t0 = time.monotonic()
-    while proc.poll() is None and not list(tasks.glob("task-*.done")) and time.monotonic() - t0 < 300:
+    while proc.poll() is None and not list(tasks.glob("task-*.json")) and time.monotonic() - t0 < 300:
         time.sleep(0.005)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
-    return len(list(tasks.glob("task-*.done")))
+    return len(list(tasks.glob("task-*.json")))
 
 
 def test_a_killed_render_resumes_to_the_bytes_of_an_uninterrupted_one(tmp_path):
@@ -172,7 +170,7 @@ def test_a_killed_render_resumes_to_the_bytes_of_an_uninterrupted_one(tmp_path):
     n = 6
     args = ["--size", "48", "--clips-per-shard", "1"]
     data, fresh = write_unsplit(tmp_path / "d", n=n, frames=24), write_unsplit(tmp_path / "fresh", n=n, frames=24)
-    done = _kill_after_markers(["render-videos", "--data", data, *args], data / "videos" / "_tasks")
+    done = _kill_after_markers(["render-videos", "--data", data, *args], data / "videos" / "_done")
     assert 1 <= done < n, done
     with pytest.raises(ValueError, match=f"{done} of its {n} tasks are done; run `topocap render-videos` again"):
         VideoWindowDataset(data, image_size=16, window=4)  # the part of the table a killed run left is not served
@@ -184,7 +182,7 @@ def test_a_killed_render_resumes_to_the_bytes_of_an_uninterrupted_one(tmp_path):
 
     old = shards(data, "videos")
     again = [*args, "--seed", "1"]
-    staged = data / ".videos.new" / "videos" / "_tasks"  # where the replacement is built
+    staged = data / ".videos.new" / "videos" / "_done"  # where the replacement is built
     done = _kill_after_markers(["render-videos", "--data", data, *again, "--overwrite"], staged)
     assert 1 <= done < n, done
     assert shards(data, "videos") == old  # the old table, whole, until the new one is complete
@@ -211,7 +209,7 @@ def test_a_killed_feature_cache_resumes_to_the_bytes_of_an_uninterrupted_one(tmp
     n = 12
     data, fresh = (write_placeholder_videos(write_unsplit(tmp_path / k, n=n, frames=48)) for k in ("d", "fresh"))
     args = ["--encoder-path", tmp_path / "dino", "--grid", "2", "--image-size", "64", "--videos-per-shard", "1"]
-    done = _kill_after_markers(["features", "--data", data, *args], data / "features" / "_tasks")
+    done = _kill_after_markers(["features", "--data", data, *args], data / "features" / "_done")
     assert 1 <= done < n, done
     assert f"features of {n - done} videos" in topocap("features", "--data", data, *args).stdout
     topocap("features", "--data", fresh, *args)
