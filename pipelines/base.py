@@ -23,12 +23,16 @@ import logging
 from collections import Counter
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
+from functools import lru_cache
 from pathlib import Path
 from typing import Any, ClassVar
+
+import numpy as np
 
 from mobjaverse import records
 from mobjaverse.arrow_rows import ArrowRow
 from mobjaverse.data import Clip, InvalidData
+from mobjaverse_schemas import layout
 
 from .plans import load_plan
 
@@ -408,6 +412,28 @@ def _call_piece(piece):
 _BUILT: dict[tuple[str, str], tuple[Any, Stage]] = {}
 
 
+@lru_cache(maxsize=1)
+def _float32_columns() -> tuple[str, ...]:
+    import pyarrow as pa
+
+    from mobjaverse_schemas import CLIP_SCHEMA
+
+    return tuple(f.name for f in CLIP_SCHEMA if pa.types.is_floating(f.type) and f.type.bit_width < 64)
+
+
+def as_stored(row):
+    """``row`` as the next stage would read it back from the clip table: a row a stage built (a dict) gets its
+    scalar floats rounded to the schema's float32, as Parquet stores them; a row read from a table (passed on
+    unchanged) is already so. Arrays are bytes either way and decode to the same values."""
+    if not isinstance(row, dict):
+        return row
+    for k in _float32_columns():
+        v = row.get(k)
+        if v is not None:
+            row[k] = float(np.float32(v))
+    return row
+
+
 class ClipSource:
     """The clips of a stage's input by position, each handed through the stages fused before it (the
     :class:`~mobjaverse_pipelines.tasks.CurationStage` of each, rebuilt with its plan in the process that reads),
@@ -441,7 +467,7 @@ class ClipSource:
     def _stages(self) -> list[Stage]:
         out = []
         for cs in self.before:
-            plan = cs.context.stage_dir / "_plan.json"
+            plan = layout.plan_path(cs.context.stage_dir)
             st = plan.stat() if plan.exists() else None
             key, stamp = (str(cs.context.stage_dir), cs.key), None if st is None else (st.st_size, st.st_mtime_ns)
             if key not in _BUILT or _BUILT[key][0] != stamp:
@@ -452,8 +478,6 @@ class ClipSource:
     def clip(self, position: int) -> Clip:
         """The clip at ``position`` of the view, as the stages before hand it on (InvalidData when one of them
         drops it: a clip no stage after them sees)."""
-        from .tasks import as_stored
-
         i = int(position) if self.positions is None else int(self.positions[int(position)])
         if not self.before:
             return self._open().clip(i)

@@ -22,11 +22,8 @@ import logging
 import time
 from collections import Counter
 from dataclasses import dataclass
-from functools import lru_cache
 from pathlib import Path
 from typing import Any
-
-import numpy as np
 
 from mobjaverse.arrow_rows import ArrowRow, table_rows
 from mobjaverse.shards import named, open_shard, shard_files
@@ -35,7 +32,7 @@ from mobjaverse.tasks.atomic import read_json, write_json_atomic  # noqa: F401 (
 from mobjaverse_schemas import layout
 from mobjaverse_schemas.layout import DONE_DIR, STAGE_FILE, WARNINGS_FILE  # noqa: F401 (re-exported)
 
-from .base import Decision, TaskContext
+from .base import Decision, TaskContext, as_stored
 from .plans import PLAN_FILE, load_plan  # noqa: F401 (re-exported)
 
 log = logging.getLogger(__name__)
@@ -236,28 +233,6 @@ def can_follow(cls, before: list | tuple = ()) -> bool:
             for b in before
         )
     )
-
-
-@lru_cache(maxsize=1)
-def _float32_columns() -> tuple[str, ...]:
-    import pyarrow as pa
-
-    from mobjaverse_schemas import CLIP_SCHEMA
-
-    return tuple(f.name for f in CLIP_SCHEMA if pa.types.is_floating(f.type) and f.type.bit_width < 64)
-
-
-def as_stored(row):
-    """``row`` as the next stage would read it back from the clip table: a row a stage built (a dict) gets its
-    scalar floats rounded to the schema's float32, as Parquet stores them; a row read from a table (passed on
-    unchanged) is already so. Arrays are bytes either way and decode to the same values."""
-    if not isinstance(row, dict):
-        return row
-    for k in _float32_columns():
-        v = row.get(k)
-        if v is not None:
-            row[k] = float(np.float32(v))
-    return row
 
 
 def _timed(rows, seconds: dict[str, float], key: str):

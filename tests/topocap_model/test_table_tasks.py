@@ -12,8 +12,8 @@ from pathlib import Path
 
 import pytest
 
-from experiments.synthetic_data import write_unsplit
 from mobjaverse.shards import ShardReader
+from mobjaverse.synthetic.topologies import write_unsplit
 from mobjaverse.verify import verify_dataset
 from topocap_model.flow.data import VideoWindowDataset
 

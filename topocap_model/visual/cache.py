@@ -21,6 +21,8 @@ from typing import Any
 import numpy as np
 import torch
 
+from mobjaverse_schemas import layout
+
 from ..table_tasks import TableStage, TableTask, build_table, make_tasks, shard_identity
 
 
@@ -101,7 +103,7 @@ def cache_features(
     from mobjaverse.shards import ShardReader
 
     data = Path(data)
-    if not (data / "videos").is_dir():
+    if not layout.table_dir(data, layout.VIDEOS).is_dir():
         raise ValueError(f"{data}: no videos table (run `topocap render-videos` first)")
     ids = ShardReader(data, "videos", columns=["video_id"], cache_dir=None).read_column("video_id").to_pylist()
     tasks = make_tasks(list(range(len(ids))), ids, videos_per_shard)
