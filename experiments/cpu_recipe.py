@@ -10,9 +10,9 @@ the baselines (the README's stage I table "at CPU scale").
 demo's ``demo_out/curated``): its rigs folded by rig hash, the rigs of ``--fold`` held out (``val_unseen``) and
 the others trained on, plus the generated creatures as an addition with their root travel scaled by
 ``--travel`` (:func:`.real_motion.fold_dataset`), trained with ``configs/real_motion.yaml`` unless ``--config``
-says otherwise (the CPU recipe decoding from the input's first frame). The table then has one row per clip group (real humans,
-animals, robots/props of the held-out rigs, then the generated clips), and ``OUT/motion.md`` the real and
-generated clips' speeds and travel side by side, ``OUT/per_clip.csv`` every clip's numbers.
+says otherwise (the CPU recipe decoding from the input's first frame). The table then has one row per clip group
+(real humans, animals, robots/props of the held-out rigs, then the generated clips), and ``OUT/motion.md`` the
+real and generated clips' speeds and travel side by side, ``OUT/per_clip.csv`` every clip's numbers.
 
 ``--generate`` first fills an empty ``DIR`` with the generated clips the README's tables use (7 creature
 topologies, 5 seen and 2 unseen, 12 clips of 64 frames each; :mod:`.synthetic_data`). The training budget is
