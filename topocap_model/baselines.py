@@ -42,7 +42,7 @@ def predict(name: str, batch: dict) -> tuple[torch.Tensor, torch.Tensor]:
     if name == "first frame held":
         return rot[:, :1].expand_as(rot).clone(), off[:, :1].expand_as(off).clone()
     if name == "first frame, input root":
-        r, o = rot[:, :1].expand_as(rot).clone(), off[:, :1].expand_as(off).clone()
+        r, o = predict("first frame held", batch)
         r[:, :, 0], o[:, :, 0] = rot[:, :, 0], off[:, :, 0]
         return r, o
     raise ValueError(f"unknown baseline {name!r}; choose from {list(BASELINES)}")

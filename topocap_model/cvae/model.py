@@ -364,31 +364,26 @@ class GraphCVAE(nn.Module):
         return {"mat": R.to_matrix(g_rot[:, 0]).float(), "pos": g_pos[:, 0].float()}
 
     def _reference_frame(self, reference: dict | None, rr: torch.Tensor, rp: torch.Tensor):
-        """Base rotations ``(B, J, 3, 3)`` and positions ``(B, J, 3)`` the heads displace, and the query features
-        ``(B, J, 10)`` of them (``ref_in``'s input): the reference pose where a window has one, else the rest."""
+        """Base rotations ``(B, J, 3, 3)`` and positions ``(B, J, 3)`` the heads displace, whether each window
+        decodes from its first frame ``held (B,)``, and the query features ``(B, J, 10)`` of the base (``ref_in``'s
+        input): the reference pose where a window has one (and, in training, keeps it: ``reference["keep"]``),
+        else the rest."""
         rest_mat = R.to_matrix(rr).float()
         if reference is None:
-            base_mat, base_pos, flag = rest_mat, rp, rp.new_zeros(rp.shape[:2] + (1,))
+            held = torch.zeros(rp.shape[0], dtype=torch.bool, device=rp.device)
+            base_mat, base_pos = rest_mat, rp
         else:
-            base_mat, base_pos = reference["mat"], reference["pos"]
-            flag = reference.get("flag")
-            flag = rp.new_ones(rp.shape[:2] + (1,)) if flag is None else flag[:, None, None].expand(-1, rp.shape[1], 1)
+            keep = reference.get("keep")
+            held = torch.ones(rp.shape[0], dtype=torch.bool, device=rp.device) if keep is None else keep
+            base_mat = torch.where(held[:, None, None, None], reference["mat"], rest_mat)
+            base_pos = torch.where(held[:, None, None], reference["pos"], rp)
         change = R.matrix_to_6d(base_mat @ rest_mat.transpose(-1, -2))  # (B, J, 6)
-        return base_mat, base_pos, torch.cat([change, base_pos - rp, flag], -1)
+        flag = held.to(rp.dtype)[:, None, None].expand(-1, rp.shape[1], 1)
+        return base_mat, base_pos, held, torch.cat([change, base_pos - rp, flag], -1)
 
     def reference_keep(self, b: int, device=None) -> torch.Tensor:
         """Training: which of ``b`` windows keep their reference (probability 1 - ``reference_dropout``), ``(B,)``."""
         return torch.rand(b, device=device) >= self.cfg.reference_dropout
-
-    def _drop_reference(self, reference: dict, rr: torch.Tensor, rp: torch.Tensor, keep: torch.Tensor) -> dict:
-        """The reference of the windows where ``keep (B,)`` is True, the rest pose elsewhere."""
-        k = keep[:, None, None]
-        rest_mat = R.to_matrix(rr).float()
-        return {
-            "mat": torch.where(k[..., None], reference["mat"], rest_mat),
-            "pos": torch.where(k, reference["pos"], rp),
-            "flag": keep.to(rp.dtype),
-        }
 
     # ---- decoder ----
     def decode(
@@ -420,7 +415,7 @@ class GraphCVAE(nn.Module):
         query = sk["query"]
         par, rr, rp = skel["parents"], skel["rest_rotations"], sk["rest_pos"]
         if self.ref_in is not None:
-            base_mat, base_pos, ref_feat = self._reference_frame(reference, rr, rp)
+            base_mat, base_pos, held, ref_feat = self._reference_frame(reference, rr, rp)
             query = query + self.ref_in(ref_feat.to(query.dtype))
         elif reference is not None:
             raise ValueError("this model decodes from the rest pose (model.reference=rest): no reference pose")
@@ -438,9 +433,8 @@ class GraphCVAE(nn.Module):
             if self.ref_in is None:
                 base_mat, base_pos = R.to_matrix(rr), rp
             else:  # from a first frame, the heads' change since frame 0: that frame is the reference exactly
-                held = ref_feat[:, :1, 9] > 0.5  # (B, 1)
-                turn = torch.where(held[:, :, None, None, None], turn @ turn[:, :1].transpose(-1, -2), turn)
-                disp = torch.where(held[:, :, None, None], disp - disp[:, :1], disp)
+                turn = torch.where(held[:, None, None, None, None], turn @ turn[:, :1].transpose(-1, -2), turn)
+                disp = torch.where(held[:, None, None, None], disp - disp[:, :1], disp)
             g_mat = turn @ base_mat[:, None]  # (B, T, J, 3, 3) rotation of the base orientation
             g_pos = base_pos[:, None] + disp  # (B, T, J, 3) displacement of the base position
             if traj is not None:
@@ -524,7 +518,7 @@ class GraphCVAE(nn.Module):
         if reference is not None and self.training and self.cfg.reference_dropout > 0:
             if keep_reference is None:
                 keep_reference = self.reference_keep(mu.shape[0], mu.device)
-            reference = self._drop_reference(reference, batch["rest_rotations"], sk["rest_pos"], keep_reference)
+            reference = {**reference, "keep": keep_reference}
         out = self.decode(z, batch, batch["frame_mask"], sk, root=root, reference=reference)
         shift = root_shift(batch, sk)  # (B, 3)
         out.update(mu=mu, logvar=logvar, z=z, root_shift=shift, placed=root is not None)
