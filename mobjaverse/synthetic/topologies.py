@@ -30,19 +30,11 @@ UNSEEN = ((2, 5, 2, 3, 1), (8, 5, 2, 0, 1))
 PREFIX = "synthetic"
 
 
-def write_dataset(
-    root: str | os.PathLike,
-    clips_per_topology: int = 8,
-    frames: int = 48,
-    val_per_seen: int = 1,
-    seed: int = 0,
-    seen=SEEN,
-    unseen=UNSEEN,
-    travel: float = 1.0,
-) -> Path:
-    """Write ``root/clips/*.parquet`` (see :func:`write_topologies` for the arguments) and return ``root``."""
+def write_dataset(root: str | os.PathLike, **options) -> Path:
+    """Write ``root/clips/*.parquet`` (``options``: the keyword arguments of :func:`write_topologies`) and return
+    ``root``."""
     with ShardWriter(root, "clips", prefix=PREFIX) as w:
-        write_topologies(w, clips_per_topology, frames, val_per_seen, seed, seen, unseen, travel)
+        write_topologies(w, **options)
     return Path(root)
 
 

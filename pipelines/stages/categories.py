@@ -145,20 +145,10 @@ def _two_arms_two_legs(parents, kids, size, reach, bone, med, hmed, tall, wing_r
     return False
 
 
-def skeleton_features(
-    clip: Clip,
-    ground_tol: float = 0.15,
-    min_contact: float = 0.1,
-    foot_height: float = 0.2,
-    leg_rise: float = 0.12,
-    wing_ratio: float = 1.6,
-    foot_merge: float = 0.02,
-) -> dict[str, float]:
-    """The body-plan features the heuristic reads (see the module docstring), from all sampled poses of the clip."""
-    pos = sampled_positions(clip)
-    return pose_features(
-        clip.skeleton.parents, pos, ground_tol, min_contact, foot_height, leg_rise, wing_ratio, foot_merge
-    )
+def skeleton_features(clip: Clip, **thresholds: float) -> dict[str, float]:
+    """The body-plan features the heuristic reads (see the module docstring), from all sampled poses of the clip;
+    ``thresholds``: those of :func:`pose_features`."""
+    return pose_features(clip.skeleton.parents, sampled_positions(clip), **thresholds)
 
 
 def sampled_positions(clip: Clip) -> np.ndarray:
