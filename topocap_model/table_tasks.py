@@ -50,7 +50,7 @@ def shard_identity(data: str | os.PathLike, table: str) -> list[list]:
     """``[[name, size, checksum], ...]`` of the shards of ``data/table`` (empty when there is no such table)."""
     from mobjaverse.shards import shard_files
 
-    if not (Path(data) / table).is_dir():
+    if not layout.table_dir(data, table).is_dir():
         return []
     return [[f.name, f.stat().st_size, digest_file(f)] for f in shard_files(data, table)]
 
@@ -107,10 +107,10 @@ class TableStage(TaskStage):
         return self.out
 
     def outputs(self, task: TableTask) -> list[Output]:
-        return [Output(self.table, self.out / self.table, task.name)]
+        return [Output(self.table, layout.table_dir(self.out, self.table), task.name)]
 
     def marker(self, task: TableTask) -> Path:
-        return layout.marker_path(self.out / self.table, task.name)
+        return layout.marker_path(layout.table_dir(self.out, self.table), task.name)
 
     def task_id(self, task: TableTask) -> dict[str, Any]:
         return {"table": self.table, "index": task.index, "ids": list(task.ids)}
@@ -147,7 +147,7 @@ def unfinished(data: str | os.PathLike, table: str) -> str | None:
 
     if storage.is_remote(data):
         return None
-    folder = Path(data) / table
+    folder = layout.table_dir(data, table)
     try:
         plan = read_json(layout.config_path(folder))
         total = int(plan["tasks"])
@@ -156,9 +156,7 @@ def unfinished(data: str | os.PathLike, table: str) -> str | None:
     done = len(list(layout.done_dir(folder).glob("task-*.json")))
     if done >= total:
         return None
-    return (
-        f"{Path(data) / table}: {done} of its {total} tasks are done; run `{plan.get('command')}` again to finish it"
-    )
+    return f"{folder}: {done} of its {total} tasks are done; run `{plan.get('command')}` again to finish it"
 
 
 def made_from_other(data: str | os.PathLike, table: str, source: str) -> str | None:
@@ -170,21 +168,22 @@ def made_from_other(data: str | os.PathLike, table: str, source: str) -> str | N
 
     if storage.is_remote(data):
         return None
+    folder, source_dir = layout.table_dir(data, table), layout.table_dir(data, source)
     try:
-        recorded = read_json(layout.config_path(Path(data) / table))["input"][source]
+        recorded = read_json(layout.config_path(folder))["input"][source]
         then = [[str(name), int(size)] for name, size, *_ in recorded]
     except (OSError, ValueError, KeyError, TypeError):
         return None
-    now = [[f.name, f.stat().st_size] for f in shard_files(data, source)] if (Path(data) / source).is_dir() else []
+    now = [[f.name, f.stat().st_size] for f in shard_files(data, source)] if source_dir.is_dir() else []
     if now == then:
         return None
-    return f"{Path(data) / table} was made from another {source} table than {Path(data) / source}; make it again"
+    return f"{folder} was made from another {source} table than {source_dir}; make it again"
 
 
 def _recover(data: Path, table: str) -> None:
     """Finish a swap a kill interrupted (the old table moved away, the new one not yet in place) and remove what an
     earlier swap left."""
-    final, staged = data / table, data / f".{table}.new" / table
+    final, staged = layout.table_dir(data, table), layout.table_dir(data / f".{table}.new", table)
     if not final.exists() and layout.config_path(staged).is_file():
         os.replace(staged, final)
         fsync_dir(data)
@@ -218,7 +217,7 @@ def build_table(
         PlanMismatch: the table was made with another plan, or not by this command, and ``overwrite`` is off.
     """
     data = Path(data)
-    final, staging = data / table, data / f".{table}.new"
+    final, staging = layout.table_dir(data, table), data / f".{table}.new"
     plan = {**plan, "tasks": len(tasks)}  # (given by the plan's options: recorded for readers, see unfinished)
     _recover(data, table)
     saved_file = layout.config_path(final)
@@ -251,20 +250,21 @@ def build_table(
         raise PlanMismatch(f"{final} {why}; pass --overwrite to replace it (once the new table is complete)")
     else:
         out = staging
-        old = layout.config_path(staging / table)
+        old = layout.config_path(layout.table_dir(staging, table))
         if staging.exists() and (not old.is_file() or read_json(old) != wanted):
             shutil.rmtree(staging)  # an unfinished replacement of yet another plan
-        log.info("%s: building the replacement in %s", final, staging / table)
-    remove_stale_tmp(out / table)  # shards and markers whose atomic write a kill cut short
-    remove_stale_tmp(layout.done_dir(out / table))
-    check_plan(layout.config_path(out / table), plan, str(out / table))
+        log.info("%s: building the replacement in %s", final, layout.table_dir(staging, table))
+    target = layout.table_dir(out, table)
+    remove_stale_tmp(target)  # shards and markers whose atomic write a kill cut short
+    remove_stale_tmp(layout.done_dir(target))
+    check_plan(layout.config_path(target), plan, str(target))
     stage = make_stage(out)
     markers, skipped = run_stage(stage, tasks, executor or InlineExecutor(), on_done=on_done)
     if out != data:
         trash = data / f".{table}.old"
         if final.exists():
             os.replace(final, trash)
-        os.replace(out / table, final)
+        os.replace(target, final)
         fsync_dir(data)
         shutil.rmtree(trash, ignore_errors=True)
         shutil.rmtree(staging, ignore_errors=True)
