@@ -40,15 +40,20 @@ def test_rest_pose_is_exact_on_a_clip_standing_in_rest_pose():
     assert bool((baselines.batch_metrics("rest pose", batch)["mpjpe"] > 1.0).all())
 
 
+def _assert_untrained_model_is(baseline: str, batch, **config):
+    """An untrained CVAE of ``config`` scores exactly as ``baseline`` on ``batch``."""
+    model = GraphCVAE(cvae_smoke(**config)).eval()
+    with torch.no_grad():
+        got = model_metrics(model, batch)
+    want = baselines.batch_metrics(baseline, batch)
+    for k in ("mpjpe", "mpjve", "cd", "gd"):
+        assert torch.allclose(got[k], want[k], rtol=1e-3, atol=1e-3), k
+
+
 def test_rest_pose_is_what_an_untrained_cvae_outputs():
     batch = batch_from_clips(make_clips(3, frames=10))
     # zero-initialised head, the root as decoded: the rest pose where the window's root starts
-    model = GraphCVAE(cvae_smoke(root_motion="decoded")).eval()
-    with torch.no_grad():
-        got = model_metrics(model, batch)
-    want = baselines.batch_metrics("rest pose", batch)
-    for k in ("mpjpe", "mpjve", "cd", "gd"):
-        assert torch.allclose(got[k], want[k], rtol=1e-3, atol=1e-3), k
+    _assert_untrained_model_is("rest pose", batch, root_motion="decoded")
 
 
 def test_evaluate_over_a_split_and_unknown_name(tmp_path):
@@ -81,12 +86,7 @@ def test_first_frame_on_the_input_root_is_what_an_untrained_first_frame_cvae_out
     decodes from the first frame with the root from the input; on a clip whose body is still and whose root
     moves it is exact where holding the whole first frame is not."""
     batch = batch_from_clips(make_clips(3, frames=10))
-    model = GraphCVAE(cvae_smoke(reference="first_frame")).eval()
-    with torch.no_grad():
-        got = model_metrics(model, batch)
-    want = baselines.batch_metrics("first frame, input root", batch)
-    for k in ("mpjpe", "mpjve", "cd", "gd"):
-        assert torch.allclose(got[k], want[k], rtol=1e-3, atol=1e-3), k
+    _assert_untrained_model_is("first frame, input root", batch, reference="first_frame")
     carried = _static(batch, frame=0)
     carried["rotations"][:, :, 0] = batch["rotations"][:, :, 0]
     carried["offsets"][:, :, 0] = batch["offsets"][:, :, 0]

@@ -60,6 +60,25 @@ def data(tmp_path_factory):
     return root
 
 
+def _ingest(names: list[str], out):
+    """``mobjaverse ingest`` of the shared assets ``names`` (paths under the assets folder) into ``out``."""
+    files = [str(ASSETS / n) for n in names]
+    subprocess.run(
+        [sys.executable, "-m", "mobjaverse.cli", "ingest", *files, "--out", str(out), "--workers", "1", "-q"],
+        check=True,
+        timeout=300,
+    )
+    return out
+
+
+@pytest.fixture(scope="module")
+def human_and_fox(tmp_path_factory):
+    """The CMU human mocap BVH and the Fox, ingested once for the tests that only read them."""
+    if not ASSETS.is_dir():
+        pytest.skip(f"real assets folder {ASSETS} is absent")
+    return _ingest(["bvh/01_01.bvh", "gltf/Fox.glb"], tmp_path_factory.mktemp("real") / "ingested")
+
+
 def test_eval_split_all_groups_and_per_clip(data, tmp_path, capsys):
     ckpt = _train(data, tmp_path)
     n = len(ShardReader(data, "clips"))
@@ -187,15 +206,8 @@ def test_retarget_carries_the_source_trajectory(tmp_path, capsys):
     assert travel == pytest.approx(2 * ext, rel=0.05)  # two of the target's rest lengths
 
 
-@pytest.mark.skipif(not ASSETS.is_dir(), reason=f"real assets folder {ASSETS} is absent")
-def test_real_rigs_held_out_by_rig(tmp_path, capsys):
-    ingested = tmp_path / "ingested"
-    files = [str(ASSETS / "bvh" / "01_01.bvh"), str(ASSETS / "gltf" / "Fox.glb")]
-    subprocess.run(
-        [sys.executable, "-m", "mobjaverse.cli", "ingest", *files, "--out", str(ingested), "--workers", "1", "-q"],
-        check=True,
-        timeout=300,
-    )
+def test_real_rigs_held_out_by_rig(human_and_fox, tmp_path, capsys):
+    ingested = human_and_fox
     from experiments.real_motion import fold_dataset, real_rigs
 
     rigs = real_rigs(ingested)
@@ -226,17 +238,7 @@ def test_real_rigs_held_out_by_rig(tmp_path, capsys):
 @pytest.mark.skipif(not ASSETS.is_dir(), reason=f"real assets folder {ASSETS} is absent")
 def test_cpu_recipe_on_real_rigs_folded_by_rig(tmp_path, capsys):
     """The recipe on real rigs (three ingested files) held out by rig, with generated creatures added."""
-    ingested = tmp_path / "ingested"
-    files = [
-        str(ASSETS / "bvh" / "01_01.bvh"),
-        str(ASSETS / "gltf" / "Fox.glb"),
-        str(ASSETS / "gltf" / "greenman.glb"),
-    ]
-    subprocess.run(
-        [sys.executable, "-m", "mobjaverse.cli", "ingest", *files, "--out", str(ingested), "--workers", "1", "-q"],
-        check=True,
-        timeout=300,
-    )
+    ingested = _ingest(["bvh/01_01.bvh", "gltf/Fox.glb", "gltf/greenman.glb"], tmp_path / "ingested")
     from experiments import cpu_recipe
     from experiments.real_motion import real_rigs, summarise
 
@@ -262,15 +264,8 @@ def test_cpu_recipe_on_real_rigs_folded_by_rig(tmp_path, capsys):
     assert int(line.split("|")[3]) == n_real  # every real clip held out once over the folds
 
 
-@pytest.mark.skipif(not ASSETS.is_dir(), reason=f"real assets folder {ASSETS} is absent")
-def test_retarget_human_mocap_onto_the_fox_moves_and_keeps_feet_above_ground(tmp_path):
-    ingested = tmp_path / "ingested"
-    files = [str(ASSETS / "bvh" / "01_01.bvh"), str(ASSETS / "gltf" / "Fox.glb")]
-    subprocess.run(
-        [sys.executable, "-m", "mobjaverse.cli", "ingest", *files, "--out", str(ingested), "--workers", "1", "-q"],
-        check=True,
-        timeout=300,
-    )
+def test_retarget_human_mocap_onto_the_fox_moves_and_keeps_feet_above_ground(human_and_fox, tmp_path):
+    ingested = human_and_fox
     from experiments.real_motion import motion_summary
 
     reader = ShardReader(ingested, "clips", columns=["clip_id", "source_format"])
